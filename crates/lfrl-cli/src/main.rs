@@ -1,1 +1,56 @@
-fn main() {}
+//! `lfrl`: lifelong federated reinforcement learning for robot navigation.
+//!
+//! Only this crate knows argv, stdout, stderr and exit codes.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod cmd;
+mod observer;
+
+/// Lifelong federated reinforcement learning for robot navigation (Liu, Wang & Liu, 2019).
+///
+/// Robots learn navigation with DQN in simulated TurtleBot3 arenas and produce private
+/// Q-networks, stored as safetensors files.
+#[derive(Parser)]
+#[command(name = "lfrl", version, about, long_about = None, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// List the built-in arenas (or print one as TOML).
+    Arenas(cmd::arenas::Args),
+    /// Train private Q-networks with DQN, one per arena, in parallel.
+    Train(cmd::train::Args),
+    /// Evaluate a model greedily: success rate, SPL and score.
+    Eval(cmd::eval::Args),
+    /// Show a model file's metadata and layers.
+    Inspect(cmd::inspect::Args),
+    /// Step one episode and print one JSON object per step.
+    Rollout(cmd::rollout::Args),
+    /// Measure simulator and training speed on one core.
+    Bench(cmd::bench::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Arenas(args) => cmd::arenas::run(args),
+        Command::Train(args) => cmd::train::run(args),
+        Command::Eval(args) => cmd::eval::run(args),
+        Command::Inspect(args) => cmd::inspect::run(args),
+        Command::Rollout(args) => cmd::rollout::run(args),
+        Command::Bench(args) => cmd::bench::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,43 @@
+//! `lfrl arenas`
+
+use anyhow::Result;
+use lfrl_sim::ArenaSpec;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Print this arena (a built-in name or a TOML file) as TOML instead of the list.
+    #[arg(long, value_name = "ARENA")]
+    show: Option<String>,
+    /// Print the list as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    if let Some(name) = args.show {
+        print!("{}", super::load_arena(&name)?.to_toml_string());
+        return Ok(());
+    }
+    let arenas: Vec<ArenaSpec> =
+        ArenaSpec::builtin_names().iter().map(|n| ArenaSpec::builtin(n).expect("built-in arena parses")).collect();
+    if args.json {
+        let list: Vec<_> = arenas
+            .iter()
+            .map(|a| {
+                serde_json::json!({
+                    "name": a.name, "description": a.description,
+                    "step_limit": a.step_limit, "score_requirement": a.score_requirement,
+                })
+            })
+            .collect();
+        println!("{}", serde_json::to_string_pretty(&list)?);
+        return Ok(());
+    }
+    println!("{:<7} {:>6} {:>11}  description", "name", "steps", "requirement");
+    for a in &arenas {
+        let req = a.score_requirement.map_or("-".to_string(), |r| format!("{r:.0}"));
+        println!("{:<7} {:>6} {:>11}  {}", a.name, a.step_limit, req, a.description);
+    }
+    println!("\nUse `lfrl arenas --show NAME` for the full definition; any such TOML file works as --env FILE.toml.");
+    Ok(())
+}

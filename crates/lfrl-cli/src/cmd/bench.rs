@@ -1,0 +1,108 @@
+//! `lfrl bench`
+
+use std::time::Instant;
+
+use anyhow::Result;
+use lfrl_rl::{Backend, DqnConfig, NoObserver, TrainRequest, train};
+use lfrl_sim::{ArenaSpec, Env, N_ACTIONS, SimConfig};
+use serde_json::{Map, Value, json};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Simulator steps per arena.
+    #[arg(long, default_value_t = 400_000)]
+    sim_steps: u64,
+    /// DQN training steps (one update of batch 64 per step).
+    #[arg(long, default_value_t = 30_000)]
+    train_steps: u64,
+    /// Arenas to train in for the training benchmark.
+    #[arg(long, value_delimiter = ',', default_value = "env2")]
+    train_env: Vec<String>,
+    /// Also time the candle reference backend.
+    #[arg(long)]
+    candle: bool,
+    /// Print {"sim": {arena: steps/s}, "train": {arena: steps/s}} as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// A fixed pseudo-random action sequence (xorshift64*), the same in every run.
+struct Actions(u64);
+impl Actions {
+    fn next(&mut self) -> usize {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        (self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 33) as usize % N_ACTIONS
+    }
+}
+
+fn sim_steps_per_s(arena: &ArenaSpec, steps: u64) -> Result<f64> {
+    let mut env = Env::new(arena.clone(), SimConfig::default())?;
+    env.reset(Some(0));
+    let mut actions = Actions(0x9E37_79B9_7F4A_7C15);
+    // Mostly straight ahead with some turning, so episodes last long enough to matter.
+    let started = Instant::now();
+    for _ in 0..steps {
+        let a = actions.next();
+        let step = env.step(if a == 4 { 2 } else { a });
+        if step.terminated || step.truncated {
+            env.reset(None);
+        }
+    }
+    Ok(steps as f64 / started.elapsed().as_secs_f64())
+}
+
+fn train_steps_per_s(arena: &ArenaSpec, steps: u64, backend: Backend) -> Result<f64> {
+    let dqn = DqnConfig {
+        total_timesteps: steps,
+        learning_starts: 64,
+        train_frequency: 1,
+        batch_size: 64,
+        backend,
+        metrics_interval: 0,
+        ..DqnConfig::default()
+    };
+    let request = TrainRequest { arena: arena.clone(), sim: SimConfig::default(), dqn, seed: 0, init: None, init_name: None };
+    let outcome = train(&request, &mut NoObserver)?;
+    Ok(outcome.env_steps as f64 / outcome.wall_s)
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let mut sim = Map::new();
+    for name in ArenaSpec::builtin_names() {
+        let arena = ArenaSpec::builtin(name).expect("built-in arena parses");
+        let sps = sim_steps_per_s(&arena, args.sim_steps)?;
+        if !args.json {
+            println!("sim    {name:<6} {sps:>12.0} env steps/s");
+        }
+        sim.insert(name.to_string(), json!(sps.round()));
+    }
+    let mut trained = Map::new();
+    let mut candle = Map::new();
+    for name in &args.train_env {
+        let arena = super::load_arena(name)?;
+        let sps = train_steps_per_s(&arena, args.train_steps, Backend::Fast)?;
+        if !args.json {
+            println!("train  {name:<6} {sps:>12.0} env steps/s (DQN, 1 update of batch 64 per step, fast backend)");
+        }
+        trained.insert(arena.name.clone(), json!(sps.round()));
+        if args.candle {
+            let sps = train_steps_per_s(&arena, args.train_steps / 5, Backend::Candle)?;
+            if !args.json {
+                println!("train  {name:<6} {sps:>12.0} env steps/s (candle backend)");
+            }
+            candle.insert(arena.name.clone(), json!(sps.round()));
+        }
+    }
+    if args.json {
+        let mut value = json!({"sim": Value::Object(sim), "train": Value::Object(trained)});
+        if args.candle {
+            value["train_candle"] = Value::Object(candle);
+        }
+        println!("{}", serde_json::to_string_pretty(&value)?);
+    } else {
+        println!("(one core; every figure is whole loop time including resets)");
+    }
+    Ok(())
+}

@@ -1,0 +1,66 @@
+//! `lfrl eval`
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use lfrl_rl::{EvalConfig, evaluate};
+use lfrl_sim::SimConfig;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Model file to evaluate.
+    model: PathBuf,
+    /// Arena: a built-in name or a TOML file.
+    #[arg(long)]
+    env: String,
+    /// Navigation episodes (each ends at the first goal); as many training-style episodes give the score.
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Seed of the first episode (episode i uses seed + i).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Gaussian laser noise standard deviation in metres.
+    #[arg(long, value_name = "SIGMA")]
+    laser_noise: Option<f32>,
+    /// Episode step limit (default: the arena's).
+    #[arg(long, value_name = "N")]
+    step_limit: Option<u32>,
+    /// Print a JSON object: env, episodes, success_rate, collision_rate, timeout_rate,
+    /// mean_steps_to_goal, spl, mean_score (and score_episodes, seed, model).
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let mut sim = SimConfig::default();
+    if let Some(sigma) = args.laser_noise {
+        sim.laser_noise_std = sigma;
+    }
+    sim.step_limit = args.step_limit;
+    let arena = super::load_arena(&args.env)?;
+    let model = super::load_model(&args.model, &sim)?;
+    let config = EvalConfig { episodes: args.episodes, score_episodes: args.episodes, seed: args.seed };
+    let report = evaluate(&model, &arena, &sim, &config)?;
+    if args.json {
+        let mut value = serde_json::to_value(&report)?;
+        value["model"] = serde_json::Value::String(args.model.display().to_string());
+        println!("{}", serde_json::to_string_pretty(&value)?);
+        return Ok(());
+    }
+    println!("model              {}", args.model.display());
+    println!("arena              {}", report.env);
+    println!("episodes           {} (seeds {}..{})", report.episodes, args.seed, args.seed + args.episodes as u64);
+    println!("success rate       {:.3}", report.success_rate);
+    println!("collision rate     {:.3}", report.collision_rate);
+    println!("timeout rate       {:.3}", report.timeout_rate);
+    match report.mean_steps_to_goal {
+        Some(s) => println!("mean steps to goal {s:.1}"),
+        None => println!("mean steps to goal - (no success)"),
+    }
+    println!("SPL                {:.3}", report.spl);
+    println!("mean score         {:.1} over {} training-style episodes", report.mean_score, report.score_episodes);
+    if let Some(req) = arena.score_requirement {
+        println!("score requirement  {req:.0}");
+    }
+    Ok(())
+}

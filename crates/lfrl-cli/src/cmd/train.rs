@@ -1,0 +1,287 @@
+//! `lfrl train`
+
+use std::path::{Path, PathBuf};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use anyhow::{Context, Result, bail};
+use indicatif::{MultiProgress, ProgressBar};
+use lfrl_rl::{DqnConfig, EvalConfig, TrainObserver, TrainRequest, evaluate, train_parallel};
+use lfrl_sim::SimConfig;
+use serde::{Deserialize, Serialize};
+
+use crate::observer::{CliObserver, bar_style};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Arenas to train in, comma-separated built-in names (see `lfrl arenas`) or TOML files.
+    /// Several arenas train several private models at once.
+    #[arg(long, value_name = "ARENA[,ARENA..]", value_delimiter = ',', required = true)]
+    env: Vec<String>,
+    /// Environment steps per model (default: the config's total_timesteps).
+    #[arg(long, value_name = "N")]
+    steps: Option<u64>,
+    /// Seed of everything random; the k-th repeat of the same arena uses seed + k.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output model file (one arena) or folder (several); default: inside the run folder.
+    #[arg(long, value_name = "PATH")]
+    out: Option<PathBuf>,
+    /// Start from this model's parameters (parameter transfer).
+    #[arg(long, value_name = "FILE.st")]
+    init: Option<PathBuf>,
+    /// Hidden layer sizes (default 64,64, or the --init model's).
+    #[arg(long, value_name = "H1,H2,..", value_parser = super::parse_hidden)]
+    hidden: Option<std::vec::Vec<usize>>,
+    /// TOML file with [dqn] and [sim] tables (as written to the run folder's config.toml).
+    #[arg(long, value_name = "FILE.toml")]
+    config: Option<PathBuf>,
+    /// Folder for config.toml, episode CSVs and summary.json (default: runs/<time>-<arenas>-s<seed>).
+    #[arg(long, value_name = "DIR")]
+    run_dir: Option<PathBuf>,
+    /// Training threads (default: one per model, at most the number of cores).
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+    /// Gaussian laser noise standard deviation in metres (Gazebo uses 0.01).
+    #[arg(long, value_name = "SIGMA")]
+    laser_noise: Option<f32>,
+    /// Episode step limit (default: the arena's, 500 as ROBOTIS).
+    #[arg(long, value_name = "N")]
+    step_limit: Option<u32>,
+    /// Stop each run as soon as its arena's score requirement is met.
+    #[arg(long)]
+    stop_at_requirement: bool,
+    /// Evaluation episodes after training (0 skips evaluation).
+    #[arg(long, default_value_t = 100, value_name = "N")]
+    eval_episodes: usize,
+    /// No progress bars.
+    #[arg(long, short)]
+    quiet: bool,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+/// The resolved configuration of a run, written to `config.toml` before step 0.
+#[derive(Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunConfig {
+    /// DQN hyperparameters.
+    pub dqn: DqnConfig,
+    /// Simulator settings.
+    pub sim: SimConfig,
+}
+
+#[derive(Serialize)]
+struct RunSummary {
+    arena: String,
+    seed: u64,
+    model: String,
+    env_steps: u64,
+    episodes: u64,
+    wall_s: f64,
+    steps_per_s: f64,
+    requirement: Option<f32>,
+    steps_to_requirement: Option<u64>,
+    wall_s_to_requirement: Option<f64>,
+    last20_return: f64,
+    eval: Option<lfrl_rl::EvalReport>,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let mut config = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+            toml::from_str::<RunConfig>(&text).with_context(|| format!("invalid config file {}", path.display()))?
+        }
+        None => RunConfig::default(),
+    };
+    if let Some(steps) = args.steps {
+        config.dqn.total_timesteps = steps;
+    }
+    if let Some(sigma) = args.laser_noise {
+        config.sim.laser_noise_std = sigma;
+    }
+    if args.step_limit.is_some() {
+        config.sim.step_limit = args.step_limit;
+    }
+    if args.stop_at_requirement {
+        config.dqn.stop_at_requirement = true;
+    }
+
+    let (init, init_name) = match &args.init {
+        Some(path) => {
+            let model = super::load_model(path, &config.sim)?;
+            if args.hidden.is_none() {
+                config.dqn.hidden = model.params.hidden().to_vec();
+            }
+            (Some(model.params), Some(path.display().to_string()))
+        }
+        None => (None, None),
+    };
+    if let Some(hidden) = &args.hidden {
+        config.dqn.hidden = hidden.clone();
+    }
+    config.dqn.validate()?;
+
+    let arenas = args.env.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
+    let mut requests = Vec::new();
+    let mut names = Vec::new();
+    let mut seen = std::collections::BTreeMap::<String, usize>::new();
+    for arena in &arenas {
+        let count = seen.entry(arena.name.clone()).or_default();
+        let repeat = *count;
+        *count += 1;
+        names.push(if repeat == 0 { arena.name.clone() } else { format!("{}-{}", arena.name, repeat) });
+        requests.push(TrainRequest {
+            arena: arena.clone(),
+            sim: config.sim.clone(),
+            dqn: config.dqn.clone(),
+            seed: args.seed + repeat as u64,
+            init: init.clone(),
+            init_name: init_name.clone(),
+        });
+    }
+
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(&names, args.seed));
+    std::fs::create_dir_all(&run_dir).with_context(|| format!("cannot create run folder {}", run_dir.display()))?;
+    super::write_atomic(&run_dir.join("config.toml"), toml::to_string_pretty(&config)?.as_bytes())?;
+    let outputs = output_paths(&args.out, &run_dir, &names)?;
+
+    let multi = MultiProgress::new();
+    if args.quiet {
+        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut observers = Vec::new();
+    let mut boxed: Vec<Box<dyn TrainObserver + Send>> = Vec::new();
+    for (request, name) in requests.iter().zip(&names) {
+        let bar = multi.add(ProgressBar::new(request.dqn.total_timesteps));
+        bar.set_style(bar_style());
+        bar.set_prefix(name.clone());
+        let csv = run_dir.join(format!("episodes-{name}.csv"));
+        observers.push(CliObserver::new(bar, &csv, name, request.seed)?);
+    }
+    // Observers move into the training threads and come back through the channel of results.
+    let (tx, rx) = std::sync::mpsc::channel();
+    for (index, observer) in observers.into_iter().enumerate() {
+        boxed.push(Box::new(ReturnOnDrop { index, inner: Some(observer), tx: tx.clone() }));
+    }
+    drop(tx);
+
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = args.threads.unwrap_or(requests.len().min(cores)).max(1);
+    let results = train_parallel(&requests, boxed, threads)?;
+    let mut returned: Vec<(usize, CliObserver)> = rx.iter().collect();
+    returned.sort_by_key(|(i, _)| *i);
+    for (_, observer) in returned {
+        observer.finish()?;
+    }
+
+    let mut summaries = Vec::new();
+    for ((result, request), (name, out)) in results.into_iter().zip(&requests).zip(names.iter().zip(&outputs)) {
+        let outcome = result.with_context(|| format!("training in {name} failed"))?;
+        outcome.model.save(out).with_context(|| format!("cannot save {}", out.display()))?;
+        let eval = if args.eval_episodes > 0 {
+            let cfg = EvalConfig { episodes: args.eval_episodes, score_episodes: args.eval_episodes, seed: 0 };
+            Some(evaluate(&outcome.model, &request.arena, &request.sim, &cfg)?)
+        } else {
+            None
+        };
+        let recent = &outcome.returns[outcome.returns.len().saturating_sub(20)..];
+        summaries.push(RunSummary {
+            arena: name.clone(),
+            seed: request.seed,
+            model: out.display().to_string(),
+            env_steps: outcome.env_steps,
+            episodes: outcome.episodes,
+            wall_s: outcome.wall_s,
+            steps_per_s: outcome.env_steps as f64 / outcome.wall_s.max(1e-9),
+            requirement: request.arena.score_requirement,
+            steps_to_requirement: outcome.requirement_step,
+            wall_s_to_requirement: outcome.requirement_wall_s,
+            last20_return: if recent.is_empty() {
+                f64::NAN
+            } else {
+                recent.iter().map(|&r| f64::from(r)).sum::<f64>() / recent.len() as f64
+            },
+            eval,
+        });
+    }
+    super::write_atomic(&run_dir.join("summary.json"), serde_json::to_string_pretty(&summaries)?.as_bytes())?;
+
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summaries)?);
+        return Ok(());
+    }
+    println!(
+        "{:<8} {:>9} {:>7} {:>8} {:>16} {:>9} {:>8} {:>6} {:>8}  model",
+        "arena", "steps", "wall_s", "steps/s", "to_requirement", "ret(20)", "success", "spl", "score"
+    );
+    for s in &summaries {
+        let req = match (s.steps_to_requirement, s.wall_s_to_requirement) {
+            (Some(step), Some(w)) => format!("{step} ({w:.1}s)"),
+            _ if s.requirement.is_none() => "no requirement".into(),
+            _ => "not met".into(),
+        };
+        let (success, spl, score) = match &s.eval {
+            Some(e) => (format!("{:.2}", e.success_rate), format!("{:.2}", e.spl), format!("{:.0}", e.mean_score)),
+            None => ("-".into(), "-".into(), "-".into()),
+        };
+        println!(
+            "{:<8} {:>9} {:>7.1} {:>8.0} {:>16} {:>9.1} {:>8} {:>6} {:>8}  {}",
+            s.arena, s.env_steps, s.wall_s, s.steps_per_s, req, s.last20_return, success, spl, score, s.model
+        );
+    }
+    println!("run folder: {}", run_dir.display());
+    Ok(())
+}
+
+/// Sends the observer back to the CLI when the training task drops it.
+struct ReturnOnDrop {
+    index: usize,
+    inner: Option<CliObserver>,
+    tx: std::sync::mpsc::Sender<(usize, CliObserver)>,
+}
+
+impl TrainObserver for ReturnOnDrop {
+    fn on_episode_end(&mut self, report: &lfrl_rl::EpisodeReport) {
+        self.inner.as_mut().expect("observer present until drop").on_episode_end(report);
+    }
+    fn on_metrics(&mut self, report: &lfrl_rl::MetricsReport) {
+        self.inner.as_mut().expect("observer present until drop").on_metrics(report);
+    }
+}
+
+impl Drop for ReturnOnDrop {
+    fn drop(&mut self) {
+        if let Some(inner) = self.inner.take() {
+            let _ = self.tx.send((self.index, inner));
+        }
+    }
+}
+
+fn default_run_dir(names: &[String], seed: u64) -> PathBuf {
+    let secs = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let mut label = names.join("+");
+    if label.len() > 40 {
+        label = format!("{}-models", names.len());
+    }
+    PathBuf::from("runs").join(format!("{secs}-{label}-s{seed}"))
+}
+
+fn output_paths(out: &Option<PathBuf>, run_dir: &Path, names: &[String]) -> Result<Vec<PathBuf>> {
+    match (out, names.len()) {
+        (Some(path), 1) => {
+            if path.is_dir() {
+                bail!("--out {} is a folder; give a file name such as {}/{}.st", path.display(), path.display(), names[0]);
+            }
+            Ok(vec![path.clone()])
+        }
+        (Some(dir), _) => {
+            if dir.extension().is_some_and(|e| e == "st") {
+                bail!("several arenas train several models: --out must be a folder, got {}", dir.display());
+            }
+            Ok(names.iter().map(|n| dir.join(format!("{n}.st"))).collect())
+        }
+        (None, _) => Ok(names.iter().map(|n| run_dir.join(format!("{n}.st"))).collect()),
+    }
+}

@@ -1,0 +1,128 @@
+//! The CLI's training observer: a progress bar and a per-episode CSV.
+
+use std::collections::VecDeque;
+use std::fs::File;
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use lfrl_rl::{EpisodeReport, MetricsReport, TrainObserver};
+
+/// Columns of `episodes-*.csv`.
+const CSV_HEADER: [&str; 11] = [
+    "arena",
+    "seed",
+    "episode",
+    "global_step",
+    "episodic_return",
+    "length",
+    "goals",
+    "terminated",
+    "truncated",
+    "epsilon",
+    "wall_s",
+];
+
+/// Draws one progress bar and writes one CSV row per episode.
+pub struct CliObserver {
+    bar: ProgressBar,
+    csv: csv::Writer<File>,
+    arena: String,
+    seed: u64,
+    recent: VecDeque<f32>,
+    episodes: u64,
+    epsilon: f32,
+    started: Instant,
+    csv_error: Option<String>,
+}
+
+impl CliObserver {
+    pub fn new(bar: ProgressBar, csv_path: &Path, arena: &str, seed: u64) -> Result<CliObserver> {
+        let mut csv = csv::Writer::from_path(csv_path).with_context(|| format!("cannot create {}", csv_path.display()))?;
+        csv.write_record(CSV_HEADER)?;
+        Ok(CliObserver {
+            bar,
+            csv,
+            arena: arena.to_string(),
+            seed,
+            recent: VecDeque::with_capacity(21),
+            episodes: 0,
+            epsilon: 1.0,
+            started: Instant::now(),
+            csv_error: None,
+        })
+    }
+
+    /// Flush the CSV; report the first write error, if any.
+    pub fn finish(mut self) -> Result<()> {
+        self.bar.finish();
+        self.csv.flush()?;
+        match self.csv_error {
+            Some(e) => anyhow::bail!("writing the episode log failed: {e}"),
+            None => Ok(()),
+        }
+    }
+
+    fn refresh(&self) {
+        let mean = if self.recent.is_empty() {
+            f32::NAN
+        } else {
+            self.recent.iter().sum::<f32>() / self.recent.len() as f32
+        };
+        self.bar.set_message(format!("ep {:>5}  return(20) {:>8.1}  eps {:.3}", self.episodes, mean, self.epsilon));
+    }
+}
+
+pub fn bar_style() -> ProgressStyle {
+    ProgressStyle::with_template(
+        "{prefix:>8} [{bar:28.cyan/blue}] {human_pos:>9}/{human_len} {per_sec:>12} ETA {eta:>4}  {msg}",
+    )
+    .expect("valid progress template")
+    .progress_chars("=> ")
+}
+
+impl TrainObserver for CliObserver {
+    fn on_episode_end(&mut self, r: &EpisodeReport) {
+        self.episodes = r.episode + 1;
+        self.epsilon = r.epsilon;
+        if self.recent.len() == 20 {
+            self.recent.pop_front();
+        }
+        self.recent.push_back(r.episodic_return);
+        let row = [
+            self.arena.clone(),
+            self.seed.to_string(),
+            r.episode.to_string(),
+            r.global_step.to_string(),
+            format!("{:.2}", r.episodic_return),
+            r.length.to_string(),
+            r.goals.to_string(),
+            r.terminated.to_string(),
+            r.truncated.to_string(),
+            format!("{:.4}", r.epsilon),
+            format!("{:.3}", self.started.elapsed().as_secs_f64()),
+        ];
+        if let Err(e) = self.csv.write_record(&row)
+            && self.csv_error.is_none()
+        {
+            self.csv_error = Some(e.to_string());
+        }
+        self.bar.set_position(r.global_step);
+        if r.requirement_met {
+            self.bar.println(format!(
+                "{}: score requirement met at step {} ({:.1} s)",
+                self.arena,
+                r.global_step,
+                self.started.elapsed().as_secs_f64()
+            ));
+        }
+        self.refresh();
+    }
+
+    fn on_metrics(&mut self, m: &MetricsReport) {
+        self.epsilon = m.epsilon;
+        self.bar.set_position(m.global_step);
+        self.refresh();
+    }
+}

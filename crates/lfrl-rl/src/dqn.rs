@@ -1,0 +1,519 @@
+//! Deep Q-learning on one arena: the training loop, its config and its observer.
+//!
+//! Reads top to bottom as cleanrl's `dqn.py`: act (epsilon-greedy), store the transition, learn
+//! (one TD update per `train_frequency` steps), sync the target network. The loop never prints;
+//! it reports through [`TrainObserver`].
+
+use std::time::Instant;
+
+use lfrl_sim::{ArenaSpec, Env, N_ACTIONS, OBS_DIM, SimConfig};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::model_file::{ModelFile, ModelMeta};
+use crate::network::{
+    CandleMlp, FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action,
+    set_flush_to_zero,
+};
+use crate::obs::{ObsScaler, action_spec, obs_spec};
+use crate::{Error, Result};
+
+/// How the exploration rate changes during training.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum EpsilonSchedule {
+    /// cleanrl: linear from `start_e` to `end_e` over the first `exploration_fraction` of
+    /// `total_timesteps`, then constant.
+    Linear {
+        /// Exploration rate at step 0.
+        start_e: f32,
+        /// Exploration rate at the end of the decay.
+        end_e: f32,
+        /// Fraction of the budget over which epsilon decays.
+        exploration_fraction: f32,
+    },
+    /// ROBOTIS: `epsilon *= decay` after every episode, floored at `end_e`.
+    PerEpisode {
+        /// Exploration rate of the first episode.
+        start_e: f32,
+        /// Multiplier applied at the end of each episode (ROBOTIS: 0.99).
+        decay: f32,
+        /// Lowest exploration rate (ROBOTIS: 0.05).
+        end_e: f32,
+    },
+}
+
+/// Which implementation of the Q-network trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Backend {
+    /// Hand-written sgemm forward/backward and optimizer (the default; fastest).
+    Fast,
+    /// candle tensors and autograd (the reference implementation).
+    Candle,
+}
+
+/// Every DQN hyperparameter, with cleanrl's names where they fit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DqnConfig {
+    /// Environment steps to train for.
+    pub total_timesteps: u64,
+    /// Hidden layer sizes of the Q-network.
+    pub hidden: Vec<usize>,
+    /// Replay buffer capacity, in transitions.
+    pub buffer_size: usize,
+    /// Discount factor.
+    pub gamma: f32,
+    /// Transitions per TD update.
+    pub batch_size: usize,
+    /// Environment steps before the first update.
+    pub learning_starts: u64,
+    /// Environment steps between TD updates (1 = one update per step, as ROBOTIS).
+    pub train_frequency: u64,
+    /// Environment steps between target network syncs; 0 syncs at every episode end (ROBOTIS).
+    pub target_network_frequency: u64,
+    /// Target sync rate: 1.0 copies the online network, smaller values blend (Polyak).
+    pub tau: f32,
+    /// Double DQN: the online network picks the next action, the target network values it.
+    pub double_dqn: bool,
+    /// Multiplier applied to rewards before they enter the TD target (returns are reported unscaled).
+    pub reward_scale: f32,
+    /// Exploration schedule.
+    pub epsilon: EpsilonSchedule,
+    /// Optimizer, learning rate, loss and gradient clipping.
+    pub optimizer: OptimizerConfig,
+    /// Q-network implementation.
+    pub backend: Backend,
+    /// Stop as soon as the arena's score requirement is met (used by the experiments).
+    pub stop_at_requirement: bool,
+    /// Environment steps between metric reports.
+    pub metrics_interval: u64,
+}
+
+impl Default for DqnConfig {
+    fn default() -> DqnConfig {
+        DqnConfig {
+            total_timesteps: 100_000,
+            hidden: vec![64, 64],
+            buffer_size: 100_000,
+            gamma: 0.99,
+            batch_size: 64,
+            learning_starts: 1_000,
+            train_frequency: 1,
+            target_network_frequency: 500,
+            tau: 1.0,
+            double_dqn: true,
+            reward_scale: 0.01,
+            epsilon: EpsilonSchedule::Linear { start_e: 1.0, end_e: 0.02, exploration_fraction: 0.3 },
+            optimizer: OptimizerConfig::default(),
+            backend: Backend::Fast,
+            stop_at_requirement: false,
+            metrics_interval: 5_000,
+        }
+    }
+}
+
+impl DqnConfig {
+    /// Reject values that would make training meaningless or panic.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |what: String| Err(Error::Config(what));
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad(format!("hidden sizes must be positive, got {:?}", self.hidden));
+        }
+        if self.batch_size == 0 || self.buffer_size == 0 {
+            return bad(format!(
+                "batch_size and buffer_size must be positive, got {} and {}",
+                self.batch_size, self.buffer_size
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return bad(format!("gamma must be in [0, 1], got {}", self.gamma));
+        }
+        if self.train_frequency == 0 {
+            return bad("train_frequency must be at least 1".into());
+        }
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            return bad(format!("tau must be in (0, 1], got {}", self.tau));
+        }
+        if !(self.optimizer.learning_rate > 0.0) {
+            return bad(format!("learning_rate must be positive, got {}", self.optimizer.learning_rate));
+        }
+        Ok(())
+    }
+}
+
+/// Exploration rate at `global_step` for the linear schedule (cleanrl's `linear_schedule`).
+pub fn linear_schedule(start_e: f32, end_e: f32, duration: f32, t: f32) -> f32 {
+    let slope = (end_e - start_e) / duration.max(1.0);
+    (slope * t + start_e).max(end_e.min(start_e))
+}
+
+/// What the loop reports at the end of every episode.
+#[derive(Clone, Debug, Serialize)]
+pub struct EpisodeReport {
+    /// 0-based episode index.
+    pub episode: u64,
+    /// Environment steps taken so far, including this episode.
+    pub global_step: u64,
+    /// Undiscounted, unscaled return: the paper's score.
+    pub episodic_return: f32,
+    /// Steps in this episode.
+    pub length: u32,
+    /// Goals reached in this episode.
+    pub goals: u32,
+    /// Ended by a collision.
+    pub terminated: bool,
+    /// Ended by the step limit.
+    pub truncated: bool,
+    /// Exploration rate during the episode's last step.
+    pub epsilon: f32,
+    /// Set on the episode that first completes 5 consecutive episodes at or above the requirement.
+    pub requirement_met: bool,
+}
+
+/// Periodic training metrics.
+#[derive(Clone, Debug, Serialize)]
+pub struct MetricsReport {
+    /// Environment steps taken so far.
+    pub global_step: u64,
+    /// Mean TD loss over the updates since the last report (`losses/td_loss`).
+    pub td_loss: f32,
+    /// Environment steps per second since training started (`charts/SPS`).
+    pub sps: f64,
+    /// Current exploration rate.
+    pub epsilon: f32,
+    /// Mean return of the last (up to) 20 episodes.
+    pub mean_return: f32,
+    /// Episodes finished so far.
+    pub episodes: u64,
+}
+
+/// Receives training progress. Every method has an empty default.
+pub trait TrainObserver {
+    /// Called after every episode.
+    fn on_episode_end(&mut self, _report: &EpisodeReport) {}
+    /// Called every `metrics_interval` environment steps.
+    fn on_metrics(&mut self, _report: &MetricsReport) {}
+}
+
+/// An observer that ignores everything.
+pub struct NoObserver;
+impl TrainObserver for NoObserver {}
+
+/// Episodes in a row that must reach the score requirement (the paper's "5 consecutive times").
+pub const REQUIREMENT_STREAK: u32 = 5;
+
+/// One training run: what to train, where, from what.
+#[derive(Clone, Debug)]
+pub struct TrainRequest {
+    /// The arena to train in.
+    pub arena: ArenaSpec,
+    /// Simulator settings.
+    pub sim: SimConfig,
+    /// DQN hyperparameters.
+    pub dqn: DqnConfig,
+    /// Seed of everything random in the run.
+    pub seed: u64,
+    /// Initial parameters (parameter transfer); random init when `None`.
+    pub init: Option<MlpParams>,
+    /// Name of the initial model, recorded in the output's metadata.
+    pub init_name: Option<String>,
+}
+
+/// What a run produced.
+#[derive(Clone, Debug)]
+pub struct TrainOutcome {
+    /// The trained private model.
+    pub model: ModelFile,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Environment steps taken.
+    pub env_steps: u64,
+    /// Environment step at which 5 consecutive episodes first reached the requirement.
+    pub requirement_step: Option<u64>,
+    /// Wall time (s) from the start of training to that step.
+    pub requirement_wall_s: Option<f64>,
+    /// Whole training wall time (s).
+    pub wall_s: f64,
+    /// Return of every episode, in order.
+    pub returns: Vec<f32>,
+}
+
+fn make_network(dqn: &DqnConfig, params: MlpParams) -> Result<Box<dyn QNetwork>> {
+    Ok(match dqn.backend {
+        Backend::Fast => Box::new(FastMlp::new(params, dqn.optimizer.clone(), dqn.batch_size)),
+        Backend::Candle => Box::new(CandleMlp::new(params, dqn.optimizer.clone())?),
+    })
+}
+
+/// Train one private Q-network with DQN.
+///
+/// Deterministic: the same request gives the same model, bit for bit. Sets flush-to-zero on the
+/// calling thread (subnormal Adam moments otherwise slow updates down).
+pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result<TrainOutcome> {
+    let TrainRequest { arena, sim, dqn, seed, init, init_name } = request;
+    dqn.validate()?;
+    set_flush_to_zero();
+    let started = Instant::now();
+
+    let mut rng = ChaCha8Rng::seed_from_u64(*seed);
+    let env_seed: u64 = rng.random();
+    let mut env = Env::new(arena.clone(), sim.clone())?;
+    let scaler = ObsScaler::new(&obs_spec(sim));
+
+    let mut sizes = vec![OBS_DIM];
+    sizes.extend_from_slice(&dqn.hidden);
+    sizes.push(N_ACTIONS);
+    let params = match init {
+        Some(p) => {
+            if p.sizes != sizes {
+                return Err(Error::Incompatible(format!(
+                    "initial model has layer sizes {:?}, training expects {:?} (use --hidden to match)",
+                    p.sizes, sizes
+                )));
+            }
+            p.clone()
+        }
+        None => MlpParams::new_random(&sizes, &mut rng),
+    };
+    let mut q_network = make_network(dqn, params.clone())?;
+    let mut target_params = params;
+
+    let capacity = dqn.buffer_size.min(dqn.total_timesteps.max(1) as usize);
+    let mut replay = crate::replay::ReplayBuffer::new(capacity, OBS_DIM);
+    let mut batch = crate::replay::Batch::new(dqn.batch_size, OBS_DIM);
+    let mut scratch = ForwardScratch::new(&sizes, dqn.batch_size);
+    let mut q_next = vec![0.0f32; dqn.batch_size * N_ACTIONS]; // [batch, n_actions]
+    let mut q_next_online = vec![0.0f32; dqn.batch_size * N_ACTIONS]; // [batch, n_actions]
+    let mut td_target = vec![0.0f32; dqn.batch_size]; // [batch]
+    let mut q_one = [0.0f32; N_ACTIONS];
+
+    let mut obs = [0.0f32; OBS_DIM];
+    let mut next_obs = [0.0f32; OBS_DIM];
+    scaler.scale(env.reset(Some(env_seed)), &mut obs);
+
+    let requirement = arena.score_requirement;
+    let mut streak = 0u32;
+    let mut requirement_step = None;
+    let mut requirement_wall_s = None;
+
+    let mut epsilon = match dqn.epsilon {
+        EpsilonSchedule::Linear { start_e, .. } | EpsilonSchedule::PerEpisode { start_e, .. } => start_e,
+    };
+    let mut episode = 0u64;
+    let mut episodic_return = 0.0f32;
+    let mut length = 0u32;
+    let mut goals = 0u32;
+    let mut returns = Vec::new();
+    let mut loss_sum = 0.0f64;
+    let mut loss_count = 0u64;
+
+    for global_step in 0..dqn.total_timesteps {
+        // Act.
+        if let EpsilonSchedule::Linear { start_e, end_e, exploration_fraction } = dqn.epsilon {
+            let duration = exploration_fraction * dqn.total_timesteps as f32;
+            epsilon = linear_schedule(start_e, end_e, duration, global_step as f32);
+        }
+        let action = if rng.random::<f32>() < epsilon {
+            rng.random_range(0..N_ACTIONS)
+        } else {
+            q_network.forward(&obs, 1, &mut q_one);
+            greedy_action(&q_one)
+        };
+        let step = env.step(action);
+        scaler.scale(env.observation(), &mut next_obs);
+
+        // Store transition. Truncation is not termination: the target still bootstraps.
+        replay.push(&obs, action, step.reward * dqn.reward_scale, &next_obs, step.terminated);
+        episodic_return += step.reward;
+        length += 1;
+        goals += u32::from(step.goal_reached);
+
+        if step.terminated || step.truncated {
+            let mut requirement_met = false;
+            if let Some(req) = requirement {
+                streak = if episodic_return >= req { streak + 1 } else { 0 };
+                if streak >= REQUIREMENT_STREAK && requirement_step.is_none() {
+                    requirement_step = Some(global_step + 1);
+                    requirement_wall_s = Some(started.elapsed().as_secs_f64());
+                    requirement_met = true;
+                }
+            }
+            observer.on_episode_end(&EpisodeReport {
+                episode,
+                global_step: global_step + 1,
+                episodic_return,
+                length,
+                goals,
+                terminated: step.terminated,
+                truncated: step.truncated,
+                epsilon,
+                requirement_met,
+            });
+            returns.push(episodic_return);
+            episode += 1;
+            episodic_return = 0.0;
+            length = 0;
+            goals = 0;
+            if let EpsilonSchedule::PerEpisode { decay, end_e, .. } = dqn.epsilon {
+                epsilon = (epsilon * decay).max(end_e);
+            }
+            if dqn.target_network_frequency == 0 {
+                sync_target(&mut target_params, q_network.params(), dqn.tau);
+            }
+            scaler.scale(env.reset(None), &mut obs);
+            if requirement_met && dqn.stop_at_requirement {
+                let env_steps = global_step + 1;
+                return Ok(finish(request, q_network.params(), episode, env_steps, requirement_step, requirement_wall_s, started, returns));
+            }
+        } else {
+            obs = next_obs;
+        }
+
+        // Learn.
+        if global_step >= dqn.learning_starts && global_step % dqn.train_frequency == 0 && !replay.is_empty() {
+            replay.sample(&mut rng, &mut batch);
+            let b = dqn.batch_size;
+            forward(&target_params, &batch.next_obs, b, &mut scratch, &mut q_next);
+            if dqn.double_dqn {
+                q_network.forward(&batch.next_obs, b, &mut q_next_online);
+            }
+            for i in 0..b {
+                let row = &q_next[i * N_ACTIONS..(i + 1) * N_ACTIONS];
+                let next_value = if dqn.double_dqn {
+                    row[greedy_action(&q_next_online[i * N_ACTIONS..(i + 1) * N_ACTIONS])]
+                } else {
+                    row.iter().copied().fold(f32::NEG_INFINITY, f32::max)
+                };
+                td_target[i] = batch.rewards[i] + dqn.gamma * (1.0 - batch.terminated[i]) * next_value;
+            }
+            let loss = q_network.train_step(&batch.obs, &batch.actions, &td_target, b);
+            loss_sum += f64::from(loss);
+            loss_count += 1;
+        }
+
+        // Sync target.
+        if dqn.target_network_frequency > 0 && (global_step + 1) % dqn.target_network_frequency == 0 {
+            sync_target(&mut target_params, q_network.params(), dqn.tau);
+        }
+
+        if dqn.metrics_interval > 0 && (global_step + 1) % dqn.metrics_interval == 0 {
+            let recent = &returns[returns.len().saturating_sub(20)..];
+            observer.on_metrics(&MetricsReport {
+                global_step: global_step + 1,
+                td_loss: if loss_count > 0 { (loss_sum / loss_count as f64) as f32 } else { f32::NAN },
+                sps: (global_step + 1) as f64 / started.elapsed().as_secs_f64().max(1e-9),
+                epsilon,
+                mean_return: if recent.is_empty() { f32::NAN } else { recent.iter().sum::<f32>() / recent.len() as f32 },
+                episodes: episode,
+            });
+            loss_sum = 0.0;
+            loss_count = 0;
+        }
+    }
+    let _ = init_name;
+    Ok(finish(request, q_network.params(), episode, dqn.total_timesteps, requirement_step, requirement_wall_s, started, returns))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn finish(
+    request: &TrainRequest,
+    params: &MlpParams,
+    episodes: u64,
+    env_steps: u64,
+    requirement_step: Option<u64>,
+    requirement_wall_s: Option<f64>,
+    started: Instant,
+    returns: Vec<f32>,
+) -> TrainOutcome {
+    let mut meta = ModelMeta {
+        format_version: crate::model_file::FORMAT_VERSION,
+        obs: obs_spec(&request.sim),
+        actions: action_spec(),
+        hidden: request.dqn.hidden.clone(),
+        arena: request.arena.name.clone(),
+        env_steps,
+        seed: request.seed,
+        extra: Default::default(),
+    };
+    meta.extra.insert("kind".into(), "private".into());
+    meta.extra.insert("episodes".into(), episodes.to_string());
+    if let Some(init) = &request.init_name {
+        meta.extra.insert("init".into(), init.clone());
+    }
+    if let Some(step) = requirement_step {
+        meta.extra.insert("requirement_step".into(), step.to_string());
+    }
+    TrainOutcome {
+        model: ModelFile { params: params.clone(), meta },
+        episodes,
+        env_steps,
+        requirement_step,
+        requirement_wall_s,
+        wall_s: started.elapsed().as_secs_f64(),
+        returns,
+    }
+}
+
+/// `target <- tau * online + (1 - tau) * target`, in place (a deep copy when `tau == 1`).
+fn sync_target(target: &mut MlpParams, online: &MlpParams, tau: f32) {
+    let layers = target.weights.iter_mut().chain(target.biases.iter_mut());
+    let sources = online.weights.iter().chain(online.biases.iter());
+    for (t, o) in layers.zip(sources) {
+        if tau >= 1.0 {
+            t.copy_from_slice(o);
+        } else {
+            for (t, o) in t.iter_mut().zip(o) {
+                *t = tau * o + (1.0 - tau) * *t;
+            }
+        }
+    }
+}
+
+/// Train several private models at once on an explicit rayon pool of `threads` threads, one
+/// agent per task. Each run is as deterministic as when trained alone.
+pub fn train_parallel(
+    requests: &[TrainRequest],
+    observers: Vec<Box<dyn TrainObserver + Send>>,
+    threads: usize,
+) -> Result<Vec<Result<TrainOutcome>>> {
+    use rayon::prelude::*;
+    assert_eq!(requests.len(), observers.len(), "one observer per request");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()
+        .map_err(|e| Error::Config(format!("cannot build a thread pool of {threads} threads: {e}")))?;
+    Ok(pool.install(|| {
+        requests
+            .par_iter()
+            .zip(observers.into_par_iter())
+            .map(|(request, mut observer)| train(request, observer.as_mut()))
+            .collect()
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn linear_schedule_matches_cleanrl() {
+        assert_eq!(linear_schedule(1.0, 0.05, 100.0, 0.0), 1.0);
+        assert!((linear_schedule(1.0, 0.05, 100.0, 50.0) - 0.525).abs() < 1e-6);
+        assert_eq!(linear_schedule(1.0, 0.05, 100.0, 1000.0), 0.05);
+    }
+
+    #[test]
+    fn soft_sync_blends_and_hard_sync_copies() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let a = MlpParams::new_random(&[3, 4, 2], &mut rng);
+        let mut t = MlpParams::new_random(&[3, 4, 2], &mut rng);
+        let before = t.weights[0][0];
+        sync_target(&mut t, &a, 0.5);
+        assert!((t.weights[0][0] - 0.5 * (before + a.weights[0][0])).abs() < 1e-6);
+        sync_target(&mut t, &a, 1.0);
+        assert_eq!(t, a);
+    }
+}

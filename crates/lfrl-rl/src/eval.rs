@@ -1,0 +1,154 @@
+//! Greedy evaluation: success, collision and timeout rates, SPL, and the paper's score.
+
+use lfrl_sim::{ArenaSpec, DT, Env, LINEAR_VELOCITY, N_ACTIONS, OBS_DIM, Observation, SimConfig};
+use serde::Serialize;
+
+use crate::Result;
+use crate::model_file::ModelFile;
+use crate::network::{ForwardScratch, MlpParams, forward, greedy_action};
+use crate::obs::ObsScaler;
+
+/// A model acting greedily on raw observations.
+pub struct GreedyPolicy {
+    params: MlpParams,
+    scaler: ObsScaler,
+    scratch: ForwardScratch,
+    scaled: [f32; OBS_DIM],
+    q: [f32; N_ACTIONS],
+}
+
+impl GreedyPolicy {
+    /// The greedy policy of a loaded model (call [`ModelFile::check_compatible`] first).
+    pub fn new(model: &ModelFile) -> GreedyPolicy {
+        GreedyPolicy {
+            scratch: ForwardScratch::new(&model.params.sizes, 1),
+            params: model.params.clone(),
+            scaler: ObsScaler::new(&model.meta.obs),
+            scaled: [0.0; OBS_DIM],
+            q: [0.0; N_ACTIONS],
+        }
+    }
+
+    /// Q-values of every action for a raw observation.
+    pub fn q_values(&mut self, observation: &Observation) -> &[f32; N_ACTIONS] {
+        self.scaler.scale(observation, &mut self.scaled);
+        forward(&self.params, &self.scaled, 1, &mut self.scratch, &mut self.q);
+        &self.q
+    }
+
+    /// The action with the largest Q-value (first on ties).
+    pub fn act(&mut self, observation: &Observation) -> usize {
+        greedy_action(self.q_values(observation))
+    }
+}
+
+/// How to evaluate.
+#[derive(Clone, Debug)]
+pub struct EvalConfig {
+    /// Navigation episodes, each ending at the first goal.
+    pub episodes: usize,
+    /// Training-style episodes (goals respawn until collision or the step limit) for the score.
+    pub score_episodes: usize,
+    /// Episode `i` is seeded with `seed + i`.
+    pub seed: u64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> EvalConfig {
+        EvalConfig { episodes: 100, score_episodes: 100, seed: 0 }
+    }
+}
+
+/// Evaluation results; the JSON form of `lfrl eval --json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct EvalReport {
+    /// Arena name.
+    pub env: String,
+    /// Navigation episodes run.
+    pub episodes: usize,
+    /// Fraction of episodes that reached the goal.
+    pub success_rate: f64,
+    /// Fraction that ended in a collision.
+    pub collision_rate: f64,
+    /// Fraction that hit the step limit.
+    pub timeout_rate: f64,
+    /// Mean steps of the successful episodes (`null` when none succeeded).
+    pub mean_steps_to_goal: Option<f64>,
+    /// Success weighted by (geodesic shortest path / max(path taken, shortest path)), as Habitat.
+    pub spl: f64,
+    /// Mean return of training-style episodes: the paper's score.
+    pub mean_score: f64,
+    /// Training-style episodes behind `mean_score`.
+    pub score_episodes: usize,
+    /// First episode seed.
+    pub seed: u64,
+}
+
+/// Evaluate `model` greedily in `arena`.
+pub fn evaluate(model: &ModelFile, arena: &ArenaSpec, sim: &SimConfig, config: &EvalConfig) -> Result<EvalReport> {
+    let mut policy = GreedyPolicy::new(model);
+
+    let nav_sim = SimConfig { end_at_goal: true, random_first_goal: true, ..sim.clone() };
+    let mut env = Env::new(arena.clone(), nav_sim)?;
+    let (mut successes, mut collisions, mut timeouts) = (0usize, 0usize, 0usize);
+    let mut steps_to_goal = 0u64;
+    let mut spl_sum = 0.0f64;
+    for i in 0..config.episodes {
+        let mut observation = *env.reset(Some(config.seed.wrapping_add(i as u64)));
+        let start = env.pose();
+        let shortest = env.geodesic_distance([start.x, start.y], env.goal());
+        let mut steps = 0u64;
+        loop {
+            let step = env.step(policy.act(&observation));
+            steps += 1;
+            observation = *env.observation();
+            if step.goal_reached {
+                successes += 1;
+                steps_to_goal += steps;
+                if let Some(shortest) = shortest {
+                    let taken = steps as f64 * f64::from(LINEAR_VELOCITY * DT);
+                    let shortest = f64::from(shortest);
+                    spl_sum += shortest / taken.max(shortest).max(1e-9);
+                }
+                break;
+            }
+            if step.terminated {
+                collisions += 1;
+                break;
+            }
+            if step.truncated {
+                timeouts += 1;
+                break;
+            }
+        }
+    }
+
+    let mut env = Env::new(arena.clone(), sim.clone())?;
+    let mut score_sum = 0.0f64;
+    for i in 0..config.score_episodes {
+        let seed = config.seed.wrapping_add(1_000_000).wrapping_add(i as u64);
+        let mut observation = *env.reset(Some(seed));
+        loop {
+            let step = env.step(policy.act(&observation));
+            observation = *env.observation();
+            score_sum += f64::from(step.reward);
+            if step.terminated || step.truncated {
+                break;
+            }
+        }
+    }
+
+    let n = config.episodes.max(1) as f64;
+    Ok(EvalReport {
+        env: arena.name.clone(),
+        episodes: config.episodes,
+        success_rate: successes as f64 / n,
+        collision_rate: collisions as f64 / n,
+        timeout_rate: timeouts as f64 / n,
+        mean_steps_to_goal: (successes > 0).then(|| steps_to_goal as f64 / successes as f64),
+        spl: spl_sum / n,
+        mean_score: score_sum / config.score_episodes.max(1) as f64,
+        score_episodes: config.score_episodes,
+        seed: config.seed,
+    })
+}

@@ -1,0 +1,123 @@
+//! A preallocated uniform replay buffer.
+
+use rand::Rng;
+
+/// Ring buffer of transitions `(obs, action, reward, next_obs, terminated)`, stored flat.
+///
+/// All memory is allocated in [`ReplayBuffer::new`]; `push` and `sample` never allocate.
+pub struct ReplayBuffer {
+    obs_dim: usize,
+    capacity: usize,
+    len: usize,
+    next: usize,
+    obs: Vec<f32>,      // [capacity, obs_dim]
+    next_obs: Vec<f32>, // [capacity, obs_dim]
+    actions: Vec<u32>,
+    rewards: Vec<f32>,
+    terminated: Vec<f32>, // 1.0 when the episode terminated (no bootstrap), else 0.0
+}
+
+/// A sampled minibatch, reused between calls.
+pub struct Batch {
+    pub size: usize,
+    pub obs: Vec<f32>,      // [size, obs_dim]
+    pub next_obs: Vec<f32>, // [size, obs_dim]
+    pub actions: Vec<u32>,
+    pub rewards: Vec<f32>,
+    pub terminated: Vec<f32>,
+}
+
+impl Batch {
+    /// Buffers for `size` transitions of `obs_dim` values.
+    pub fn new(size: usize, obs_dim: usize) -> Batch {
+        Batch {
+            size,
+            obs: vec![0.0; size * obs_dim],
+            next_obs: vec![0.0; size * obs_dim],
+            actions: vec![0; size],
+            rewards: vec![0.0; size],
+            terminated: vec![0.0; size],
+        }
+    }
+}
+
+impl ReplayBuffer {
+    /// A buffer holding the latest `capacity` transitions.
+    pub fn new(capacity: usize, obs_dim: usize) -> ReplayBuffer {
+        assert!(capacity > 0, "replay capacity must be positive");
+        ReplayBuffer {
+            obs_dim,
+            capacity,
+            len: 0,
+            next: 0,
+            obs: vec![0.0; capacity * obs_dim],
+            next_obs: vec![0.0; capacity * obs_dim],
+            actions: vec![0; capacity],
+            rewards: vec![0.0; capacity],
+            terminated: vec![0.0; capacity],
+        }
+    }
+
+    /// Number of stored transitions.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// True when nothing is stored.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Store one transition, overwriting the oldest when full.
+    pub fn push(&mut self, obs: &[f32], action: usize, reward: f32, next_obs: &[f32], terminated: bool) {
+        let d = self.obs_dim;
+        let i = self.next;
+        self.obs[i * d..(i + 1) * d].copy_from_slice(obs);
+        self.next_obs[i * d..(i + 1) * d].copy_from_slice(next_obs);
+        self.actions[i] = action as u32;
+        self.rewards[i] = reward;
+        self.terminated[i] = if terminated { 1.0 } else { 0.0 };
+        self.next = (self.next + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+    }
+
+    /// Fill `batch` with `batch.size` transitions drawn uniformly with replacement.
+    pub fn sample(&self, rng: &mut impl Rng, batch: &mut Batch) {
+        assert!(!self.is_empty(), "sample from an empty replay buffer");
+        let d = self.obs_dim;
+        for b in 0..batch.size {
+            let i = rng.random_range(0..self.len);
+            batch.obs[b * d..(b + 1) * d].copy_from_slice(&self.obs[i * d..(i + 1) * d]);
+            batch.next_obs[b * d..(b + 1) * d].copy_from_slice(&self.next_obs[i * d..(i + 1) * d]);
+            batch.actions[b] = self.actions[i];
+            batch.rewards[b] = self.rewards[i];
+            batch.terminated[b] = self.terminated[i];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn ring_overwrites_oldest_and_samples_stored_values() {
+        let mut buffer = ReplayBuffer::new(3, 2);
+        for k in 0..5 {
+            let v = k as f32;
+            buffer.push(&[v, v], k, v, &[v + 1.0, v + 1.0], k == 4);
+        }
+        assert_eq!(buffer.len(), 3);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let mut batch = Batch::new(64, 2);
+        buffer.sample(&mut rng, &mut batch);
+        for b in 0..64 {
+            let v = batch.obs[2 * b];
+            assert!((2.0..=4.0).contains(&v), "sampled an overwritten transition {v}");
+            assert_eq!(batch.next_obs[2 * b], v + 1.0);
+            assert_eq!(batch.actions[b] as f32, v);
+            assert_eq!(batch.terminated[b], if v == 4.0 { 1.0 } else { 0.0 });
+        }
+    }
+}
