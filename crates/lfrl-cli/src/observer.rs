@@ -39,7 +39,8 @@ pub struct CliObserver {
 
 impl CliObserver {
     pub fn new(bar: ProgressBar, csv_path: &Path, arena: &str, seed: u64) -> Result<CliObserver> {
-        let mut csv = csv::Writer::from_path(csv_path).with_context(|| format!("cannot create {}", csv_path.display()))?;
+        let mut csv =
+            csv::Writer::from_path(csv_path).with_context(|| format!("cannot create {}", csv_path.display()))?;
         csv.write_record(CSV_HEADER)?;
         Ok(CliObserver {
             bar,
@@ -65,11 +66,8 @@ impl CliObserver {
     }
 
     fn refresh(&self) {
-        let mean = if self.recent.is_empty() {
-            f32::NAN
-        } else {
-            self.recent.iter().sum::<f32>() / self.recent.len() as f32
-        };
+        let mean =
+            if self.recent.is_empty() { f32::NAN } else { self.recent.iter().sum::<f32>() / self.recent.len() as f32 };
         self.bar.set_message(format!("ep {:>5}  return(20) {:>8.1}  eps {:.3}", self.episodes, mean, self.epsilon));
     }
 }

@@ -1,1 +1,65 @@
-//! placeholder
+//! `lfrl-sim`: the 2D navigation simulator of LFRL. A TurtleBot3 Burger with a 24-beam laser
+//! drives in arenas rebuilt from the ROBOTIS TurtleBot3 DQN stages 1-4 (`env1`..`env4`) and in
+//! three test arenas after the paper's Test-Env-1..3 (`test1`..`test3`). Geometry and ray casts
+//! run on rapier2d; arenas are TOML data (`arenas/*.toml`, embedded); observation, reward and
+//! episode rules follow ML-2018 `environment_stage_N.py`.
+//!
+//! ```
+//! use lfrl_sim::{ArenaSpec, Env, SimConfig, N_ACTIONS};
+//!
+//! let arena = ArenaSpec::builtin("env2").expect("env2 is builtin");
+//! let mut env = Env::new(arena, SimConfig::default())?;
+//! let observation = env.reset(Some(7));
+//! assert_eq!(observation[25], 0.6); // distance to the initial goal (0.6, 0)
+//! let mut episodic_return = 0.0;
+//! for global_step in 0..1000 {
+//!     let step = env.step(global_step % N_ACTIONS);
+//!     episodic_return += step.reward;
+//!     if step.terminated || step.truncated {
+//!         env.reset(None);
+//!     }
+//! }
+//! assert!(episodic_return.is_finite());
+//! # Ok::<(), lfrl_sim::Error>(())
+//! ```
+
+pub use arena::{
+    ArenaSpec, GoalRule, GoalSpec, GridGoalRule, MovingObstacle, Motion, Pose, ProximityPenalty,
+    Rewards, Shape,
+};
+pub use env::{Env, SimConfig, Step};
+pub use error::Error;
+
+mod arena;
+mod env;
+mod error;
+mod geodesic;
+mod goals;
+mod world;
+
+/// Number of laser beams (Gazebo samples edited 360 -> 24 for the DQN).
+pub const N_BEAMS: usize = 24;
+/// Observation length: 24 ranges, heading, goal distance, minimum range, its index.
+pub const OBS_DIM: usize = 28;
+/// Number of discrete actions.
+pub const N_ACTIONS: usize = 5;
+/// One observation (see [`Env::observation`]).
+pub type Observation = [f32; OBS_DIM];
+/// Angular velocity of action a, rad/s: (2 - a) * 0.75 => [1.5, 0.75, 0.0, -0.75, -1.5]
+/// (positive = counter-clockwise = left).
+pub const ANGULAR_VELOCITIES: [f32; N_ACTIONS] = [1.5, 0.75, 0.0, -0.75, -1.5];
+/// Forward speed for every action, m/s.
+pub const LINEAR_VELOCITY: f32 = 0.15;
+/// Simulated seconds per step (one 5 Hz laser scan).
+pub const DT: f32 = 0.2;
+/// A laser reading below this, m, is a collision (ML-2018 `min_range`).
+pub const COLLISION_RANGE: f32 = 0.13;
+/// The goal is reached when the rounded distance to it is below this, m.
+pub const GOAL_RADIUS: f32 = 0.2;
+/// Laser origin along the robot's x axis, m (behind the axle).
+pub const LASER_OFFSET_X: f32 = -0.032;
+/// Lower clamp of noisy laser readings, m (Gazebo `range min`).
+pub const LASER_MIN_RANGE: f32 = 0.12;
+/// Robot radius used to inflate the static map for [`Env::geodesic_distance`], m (the Burger
+/// navigation footprint's half width).
+pub const ROBOT_RADIUS: f32 = 0.105;

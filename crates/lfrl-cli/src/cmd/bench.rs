@@ -41,11 +41,9 @@ fn sim_steps_per_s(arena: &ArenaSpec, steps: u64) -> Result<f64> {
     let mut env = Env::new(arena.clone(), SimConfig::default())?;
     env.reset(Some(0));
     let mut actions = Actions(0x9E37_79B9_7F4A_7C15);
-    // Mostly straight ahead with some turning, so episodes last long enough to matter.
     let started = Instant::now();
     for _ in 0..steps {
-        let a = actions.next();
-        let step = env.step(if a == 4 { 2 } else { a });
+        let step = env.step(actions.next());
         if step.terminated || step.truncated {
             env.reset(None);
         }
@@ -63,7 +61,8 @@ fn train_steps_per_s(arena: &ArenaSpec, steps: u64, backend: Backend) -> Result<
         metrics_interval: 0,
         ..DqnConfig::default()
     };
-    let request = TrainRequest { arena: arena.clone(), sim: SimConfig::default(), dqn, seed: 0, init: None, init_name: None };
+    let request =
+        TrainRequest { arena: arena.clone(), sim: SimConfig::default(), dqn, seed: 0, init: None, init_name: None };
     let outcome = train(&request, &mut NoObserver)?;
     Ok(outcome.env_steps as f64 / outcome.wall_s)
 }

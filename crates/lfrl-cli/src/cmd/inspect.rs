@@ -51,11 +51,23 @@ pub fn run(args: Args) -> Result<()> {
     println!("env steps     {}", m.env_steps);
     println!("seed          {}", m.seed);
     println!("inputs        {} ({}; laser {} beams, {} m)", m.obs.n_inputs, m.obs.layout, m.obs.beams, m.obs.range_max);
-    println!("actions       {} (v = {} m/s, omega = {:?} rad/s)", m.actions.angular_velocities.len(), m.actions.linear_velocity, m.actions.angular_velocities);
+    println!(
+        "actions       {} (v = {} m/s, omega = {:?} rad/s)",
+        m.actions.angular_velocities.len(),
+        m.actions.linear_velocity,
+        m.actions.angular_velocities
+    );
     println!("hidden        {:?}", m.hidden);
     println!("parameters    {n_params}");
     for l in 0..p.n_layers() {
-        println!("  layers.{}.weight [{}, {}]  layers.{}.bias [{}]", 2 * l, p.sizes[l + 1], p.sizes[l], 2 * l, p.sizes[l + 1]);
+        println!(
+            "  layers.{}.weight [{}, {}]  layers.{}.bias [{}]",
+            2 * l,
+            p.sizes[l + 1],
+            p.sizes[l],
+            2 * l,
+            p.sizes[l + 1]
+        );
     }
     for (k, v) in &m.extra {
         println!("{k:<13} {v}");

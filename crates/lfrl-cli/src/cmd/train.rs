@@ -272,7 +272,12 @@ fn output_paths(out: &Option<PathBuf>, run_dir: &Path, names: &[String]) -> Resu
     match (out, names.len()) {
         (Some(path), 1) => {
             if path.is_dir() {
-                bail!("--out {} is a folder; give a file name such as {}/{}.st", path.display(), path.display(), names[0]);
+                bail!(
+                    "--out {} is a folder; give a file name such as {}/{}.st",
+                    path.display(),
+                    path.display(),
+                    names[0]
+                );
             }
             Ok(vec![path.clone()])
         }

@@ -1,0 +1,589 @@
+//! Model files: one Q-network in safetensors, with what it was trained on in `__metadata__`.
+//!
+//! Tensors are named as PyTorch would name `nn.Sequential(Linear, ReLU, Linear, ReLU, Linear)`
+//! stored under the attribute `layers`: `layers.{2l}.weight` `[out, in]` and `layers.{2l}.bias`
+//! `[out]`, f32 little-endian. `__metadata__` (string to string) holds `format` =
+//! `lfrl-q-network`, `format_version` = `1`, `obs_spec` and `action_spec` (JSON of [`ObsSpec`] and
+//! [`ActionSpec`]), `hidden` (e.g. `64,64`), `arena`, `env_steps`, `seed`, and every entry of
+//! [`ModelMeta::extra`]. Loading checks all of it, so a model that loads can be used without
+//! further checks (except [`ModelFile::check_compatible`] against the environment).
+//!
+//! The same model always gives the same bytes (keys are written in sorted order).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use safetensors::{Dtype, SafeTensors};
+use serde::{Deserialize, Serialize};
+
+use crate::Error;
+use crate::network::MlpParams;
+
+/// Value of the `format` metadata entry of every LFRL model file.
+pub const FORMAT: &str = "lfrl-q-network";
+/// The model file version this build writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Metadata keys written by [`ModelFile`]; [`ModelMeta::extra`] may not use them.
+const RESERVED_KEYS: [&str; 8] = ["format", "format_version", "obs_spec", "action_spec", "hidden", "arena", "env_steps", "seed"];
+
+/// What the network's inputs are.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObsSpec {
+    /// Number of inputs (28).
+    pub n_inputs: usize,
+    /// Laser beams among them (24).
+    pub beams: usize,
+    /// Laser range (m) at which readings saturate (3.5).
+    pub range_max: f32,
+    /// Order of the inputs, e.g. `ranges[24],heading,goal_distance,min_range,min_range_index`.
+    pub layout: String,
+    /// Per-input multiplier applied to raw observations before layer 0; `n_inputs` values.
+    pub input_scale: Vec<f32>,
+}
+
+/// What the network's outputs mean: output `a` drives at `linear_velocity` and
+/// `angular_velocities[a]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActionSpec {
+    /// Forward speed (m/s) of every action.
+    pub linear_velocity: f32,
+    /// Turn rate (rad/s) of each action, e.g. `[1.5, 0.75, 0, -0.75, -1.5]`.
+    pub angular_velocities: Vec<f32>,
+}
+
+/// Everything in a model file besides the parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelMeta {
+    /// File format version ([`FORMAT_VERSION`]).
+    pub format_version: u32,
+    /// The inputs.
+    pub obs: ObsSpec,
+    /// The outputs.
+    pub actions: ActionSpec,
+    /// Hidden layer widths.
+    pub hidden: Vec<usize>,
+    /// Name of the arena the model was trained on.
+    pub arena: String,
+    /// Environment steps of training.
+    pub env_steps: u64,
+    /// Seed of the training run.
+    pub seed: u64,
+    /// Free-form entries (e.g. `kind`, `generation`), stored as metadata entries of their own.
+    pub extra: BTreeMap<String, String>,
+}
+
+/// A Q-network with its metadata, as stored in a `.st` (safetensors) file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelFile {
+    /// The parameters (PyTorch layout).
+    pub params: MlpParams,
+    /// What the parameters mean.
+    pub meta: ModelMeta,
+}
+
+impl ModelFile {
+    /// Write the model to `path`: first to a temporary file in the same folder, then renamed over
+    /// `path`, so `path` never holds a half-written model.
+    pub fn save(&self, path: &Path) -> Result<(), Error> {
+        let bytes = self.encode().map_err(|reason| model_error(path, reason))?;
+        let dir = match path.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p,
+            _ => Path::new("."),
+        };
+        let file_name = path.file_name().ok_or_else(|| model_error(path, "is not a file name".to_string()))?;
+        let mut tmp_name = std::ffi::OsString::from(".");
+        tmp_name.push(file_name);
+        tmp_name.push(format!(".{}.tmp", std::process::id()));
+        let tmp = dir.join(tmp_name);
+        let written = write_synced(&tmp, &bytes).and_then(|()| std::fs::rename(&tmp, path));
+        if let Err(source) = written {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(Error::Io { path: path.to_path_buf(), source });
+        }
+        Ok(())
+    }
+
+    /// Read and check a model file.
+    pub fn load(path: &Path) -> Result<ModelFile, Error> {
+        let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+        ModelFile::decode(&bytes).map_err(|reason| model_error(path, reason))
+    }
+
+    /// The bytes [`ModelFile::save`] writes.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, Error> {
+        self.encode().map_err(|reason| Error::Model { path: IN_MEMORY.to_string(), reason })
+    }
+
+    /// Parse and check the bytes of a model file.
+    pub fn from_bytes(bytes: &[u8]) -> Result<ModelFile, Error> {
+        ModelFile::decode(bytes).map_err(|reason| Error::Model { path: IN_MEMORY.to_string(), reason })
+    }
+
+    /// Refuse a model whose inputs or actions differ from the environment's, e.g.
+    /// `model expects 26 inputs, environment gives 28`.
+    ///
+    /// Compares the input count, beams, laser range, layout and the actions; not `input_scale`,
+    /// which is the model's own preprocessing and is applied from the file.
+    pub fn check_compatible(&self, expected: &ObsSpec, expected_actions: &ActionSpec) -> Result<(), Error> {
+        let obs = &self.meta.obs;
+        let actions = &self.meta.actions;
+        let problem = if obs.n_inputs != expected.n_inputs {
+            format!("model expects {} inputs, environment gives {}", obs.n_inputs, expected.n_inputs)
+        } else if obs.beams != expected.beams {
+            format!("model expects {} laser beams, environment has {}", obs.beams, expected.beams)
+        } else if obs.range_max != expected.range_max {
+            format!("model expects a laser range of {} m, environment has {} m", obs.range_max, expected.range_max)
+        } else if obs.layout != expected.layout {
+            format!("model expects inputs {:?}, environment gives {:?}", obs.layout, expected.layout)
+        } else if actions.angular_velocities.len() != expected_actions.angular_velocities.len() {
+            format!(
+                "model has {} actions, environment has {}",
+                actions.angular_velocities.len(),
+                expected_actions.angular_velocities.len()
+            )
+        } else if actions != expected_actions {
+            format!(
+                "model actions are v = {} m/s, omega = {:?} rad/s; environment has v = {} m/s, omega = {:?} rad/s",
+                actions.linear_velocity,
+                actions.angular_velocities,
+                expected_actions.linear_velocity,
+                expected_actions.angular_velocities
+            )
+        } else {
+            return Ok(());
+        };
+        Err(Error::Incompatible(problem))
+    }
+
+    /// The safetensors bytes, or why the model cannot be written.
+    fn encode(&self) -> Result<Vec<u8>, String> {
+        let (params, meta) = (&self.params, &self.meta);
+        let sizes = expected_sizes(meta);
+        if params.sizes != sizes {
+            return Err(format!(
+                "parameters have layer sizes {:?}, metadata implies {:?} (inputs, hidden, actions)",
+                params.sizes, sizes
+            ));
+        }
+        if meta.obs.input_scale.len() != meta.obs.n_inputs {
+            return Err(format!(
+                "input_scale has {} values, obs_spec has {} inputs",
+                meta.obs.input_scale.len(),
+                meta.obs.n_inputs
+            ));
+        }
+        if let Some(key) = meta.extra.keys().find(|k| RESERVED_KEYS.contains(&k.as_str())) {
+            return Err(format!("extra metadata entry {key:?} would overwrite a standard entry"));
+        }
+        if params.weights.len() != params.n_layers() || params.biases.len() != params.n_layers() {
+            return Err(format!("parameters of {} layers hold {} weight and {} bias tensors", params.n_layers(), params.weights.len(), params.biases.len()));
+        }
+
+        let mut metadata = BTreeMap::new();
+        metadata.insert("format".to_string(), FORMAT.to_string());
+        metadata.insert("format_version".to_string(), meta.format_version.to_string());
+        metadata.insert("obs_spec".to_string(), serde_json::to_string(&meta.obs).map_err(|e| e.to_string())?);
+        metadata.insert("action_spec".to_string(), serde_json::to_string(&meta.actions).map_err(|e| e.to_string())?);
+        metadata.insert("hidden".to_string(), hidden_string(&meta.hidden));
+        metadata.insert("arena".to_string(), meta.arena.clone());
+        metadata.insert("env_steps".to_string(), meta.env_steps.to_string());
+        metadata.insert("seed".to_string(), meta.seed.to_string());
+        metadata.extend(meta.extra.iter().map(|(k, v)| (k.clone(), v.clone())));
+
+        // Header: {"__metadata__": {..}, "layers.0.bias": {dtype, shape, data_offsets}, ..}.
+        let mut header = serde_json::Map::new();
+        header.insert("__metadata__".to_string(), serde_json::to_value(&metadata).map_err(|e| e.to_string())?);
+        let mut data: Vec<&[f32]> = Vec::new();
+        let mut offset = 0usize;
+        let mut entries = BTreeMap::new();
+        for l in 0..params.n_layers() {
+            let (n_in, n_out) = (params.sizes[l], params.sizes[l + 1]);
+            for (name, shape, values) in [
+                (weight_name(l), vec![n_out, n_in], &params.weights[l]),
+                (bias_name(l), vec![n_out], &params.biases[l]),
+            ] {
+                if values.len() != shape.iter().product::<usize>() {
+                    return Err(format!("{name} holds {} values, shape {shape:?} needs {}", values.len(), shape.iter().product::<usize>()));
+                }
+                let end = offset + 4 * values.len();
+                entries.insert(name, serde_json::json!({ "dtype": "F32", "shape": shape, "data_offsets": [offset, end] }));
+                data.push(values);
+                offset = end;
+            }
+        }
+        header.extend(entries);
+        let mut header = serde_json::to_string(&header).map_err(|e| e.to_string())?.into_bytes();
+        header.resize(header.len().next_multiple_of(8), b' ');
+
+        let mut bytes = Vec::with_capacity(8 + header.len() + offset);
+        bytes.extend_from_slice(&(header.len() as u64).to_le_bytes());
+        bytes.extend_from_slice(&header);
+        for values in data {
+            for v in values {
+                bytes.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        Ok(bytes)
+    }
+
+    /// Parse and check model file bytes, or say what is wrong.
+    fn decode(bytes: &[u8]) -> Result<ModelFile, String> {
+        let file = SafeTensors::deserialize(bytes).map_err(|e| format!("not a valid safetensors file: {e}"))?;
+        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| format!("not a valid safetensors file: {e}"))?;
+        let metadata = header.metadata().clone().unwrap_or_default();
+        let mut tensor_names: Vec<&str> = file.names();
+        tensor_names.sort_unstable();
+
+        let found = || {
+            let mut keys: Vec<&String> = metadata.keys().collect();
+            keys.sort_unstable();
+            format!("found metadata keys {keys:?} and tensors {tensor_names:?}")
+        };
+        match metadata.get("format") {
+            Some(format) if format == FORMAT => {}
+            Some(format) => return Err(format!("not an lfrl model: format is {format:?}, expected {FORMAT:?} ({})", found())),
+            None => return Err(format!("not an lfrl model: no `format` metadata entry ({})", found())),
+        }
+        let entry = |key: &str| metadata.get(key).ok_or_else(|| format!("metadata has no `{key}` entry"));
+        let version = entry("format_version")?;
+        let format_version: u32 = version.parse().map_err(|_| format!("format_version {version:?} is not a number"))?;
+        if format_version != FORMAT_VERSION {
+            return Err(format!("format_version {format_version} is not supported (this build reads {FORMAT_VERSION})"));
+        }
+        let obs: ObsSpec = serde_json::from_str(entry("obs_spec")?).map_err(|e| format!("obs_spec is not valid: {e}"))?;
+        let actions: ActionSpec =
+            serde_json::from_str(entry("action_spec")?).map_err(|e| format!("action_spec is not valid: {e}"))?;
+        let hidden_text = entry("hidden")?;
+        let hidden = parse_hidden(hidden_text)
+            .ok_or_else(|| format!("hidden {hidden_text:?} is not a list of positive sizes like \"64,64\""))?;
+        let number = |key: &str| -> Result<u64, String> {
+            let text = entry(key)?;
+            text.parse().map_err(|_| format!("{key} {text:?} is not a number"))
+        };
+        let env_steps = number("env_steps")?;
+        let seed = number("seed")?;
+        let arena = entry("arena")?.clone();
+        if obs.n_inputs == 0 {
+            return Err("obs_spec has 0 inputs".to_string());
+        }
+        if obs.input_scale.len() != obs.n_inputs {
+            return Err(format!("input_scale has {} values, obs_spec has {} inputs", obs.input_scale.len(), obs.n_inputs));
+        }
+        if actions.angular_velocities.is_empty() {
+            return Err("action_spec has no actions".to_string());
+        }
+        let extra: BTreeMap<String, String> =
+            metadata.iter().filter(|(k, _)| !RESERVED_KEYS.contains(&k.as_str())).map(|(k, v)| (k.clone(), v.clone())).collect();
+        let meta = ModelMeta { format_version, obs, actions, hidden, arena, env_steps, seed, extra };
+
+        // Tensors: exactly the chain inputs -> hidden.. -> actions.
+        let sizes = expected_sizes(&meta);
+        let n_layers = sizes.len() - 1;
+        let expected_names: Vec<String> = (0..n_layers).flat_map(|l| [weight_name(l), bias_name(l)]).collect();
+        let unexpected: Vec<&str> = tensor_names.iter().copied().filter(|n| !expected_names.iter().any(|e| e == n)).collect();
+        if !unexpected.is_empty() {
+            return Err(format!(
+                "unexpected tensors {unexpected:?} (hidden = {hidden_text:?} means {n_layers} layers: {expected_names:?})"
+            ));
+        }
+        let mut weights = Vec::with_capacity(n_layers);
+        let mut biases = Vec::with_capacity(n_layers);
+        for l in 0..n_layers {
+            for (name, shape) in [(weight_name(l), vec![sizes[l + 1], sizes[l]]), (bias_name(l), vec![sizes[l + 1]])] {
+                let view = file.tensor(&name).map_err(|_| format!("missing tensor {name} (found {tensor_names:?})"))?;
+                if view.dtype() != Dtype::F32 {
+                    return Err(format!("{name} has dtype {}, expected F32", view.dtype()));
+                }
+                if view.shape() != shape.as_slice() {
+                    return Err(format!(
+                        "{name} has shape {:?}, expected {shape:?} (inputs {}, hidden {hidden_text:?}, {} actions)",
+                        view.shape(),
+                        sizes[0],
+                        sizes[n_layers]
+                    ));
+                }
+                let values: Vec<f32> =
+                    view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+                if name.ends_with("weight") { weights.push(values) } else { biases.push(values) }
+            }
+        }
+        Ok(ModelFile { params: MlpParams { sizes, weights, biases }, meta })
+    }
+}
+
+/// Stands for the path in errors of [`ModelFile::to_bytes`] and [`ModelFile::from_bytes`].
+const IN_MEMORY: &str = "(in memory)";
+
+fn model_error(path: &Path, reason: String) -> Error {
+    Error::Model { path: path.display().to_string(), reason }
+}
+
+fn weight_name(layer: usize) -> String {
+    format!("layers.{}.weight", 2 * layer)
+}
+
+fn bias_name(layer: usize) -> String {
+    format!("layers.{}.bias", 2 * layer)
+}
+
+/// `[n_inputs, hidden.., n_actions]`.
+fn expected_sizes(meta: &ModelMeta) -> Vec<usize> {
+    let mut sizes = vec![meta.obs.n_inputs];
+    sizes.extend_from_slice(&meta.hidden);
+    sizes.push(meta.actions.angular_velocities.len());
+    sizes
+}
+
+/// `[64, 64]` -> `"64,64"`; no hidden layers -> `""`.
+fn hidden_string(hidden: &[usize]) -> String {
+    hidden.iter().map(usize::to_string).collect::<Vec<_>>().join(",")
+}
+
+fn parse_hidden(text: &str) -> Option<Vec<usize>> {
+    if text.trim().is_empty() {
+        return Some(Vec::new());
+    }
+    text.split(',').map(|s| s.trim().parse().ok().filter(|&n: &usize| n > 0)).collect()
+}
+
+fn write_synced(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut file = std::fs::File::create(path)?;
+    file.write_all(bytes)?;
+    file.sync_all()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    fn obs_spec(n_inputs: usize) -> ObsSpec {
+        ObsSpec {
+            n_inputs,
+            beams: 24,
+            range_max: 3.5,
+            layout: "ranges[24],heading,goal_distance,min_range,min_range_index".to_string(),
+            input_scale: vec![1.0 / 3.5; n_inputs],
+        }
+    }
+
+    fn action_spec() -> ActionSpec {
+        ActionSpec { linear_velocity: 0.15, angular_velocities: vec![1.5, 0.75, 0.0, -0.75, -1.5] }
+    }
+
+    fn model(n_inputs: usize, hidden: &[usize]) -> ModelFile {
+        let mut sizes = vec![n_inputs];
+        sizes.extend_from_slice(hidden);
+        sizes.push(5);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut extra = BTreeMap::new();
+        extra.insert("kind".to_string(), "private".to_string());
+        extra.insert("generation".to_string(), "2".to_string());
+        ModelFile {
+            params: MlpParams::new_random(&sizes, &mut rng),
+            meta: ModelMeta {
+                format_version: FORMAT_VERSION,
+                obs: obs_spec(n_inputs),
+                actions: action_spec(),
+                hidden: hidden.to_vec(),
+                arena: "env1".to_string(),
+                env_steps: 123_456,
+                seed: u64::MAX,
+                extra,
+            },
+        }
+    }
+
+    /// A safetensors file with the given tensors (all F32) and metadata.
+    fn raw_file(tensors: &[(&str, Vec<usize>)], metadata: Option<BTreeMap<String, String>>) -> Vec<u8> {
+        let buffers: Vec<Vec<u8>> = tensors.iter().map(|(_, s)| vec![0u8; 4 * s.iter().product::<usize>()]).collect();
+        let views: Vec<(String, safetensors::tensor::TensorView)> = tensors
+            .iter()
+            .zip(&buffers)
+            .map(|((name, shape), data)| {
+                (name.to_string(), safetensors::tensor::TensorView::new(Dtype::F32, shape.clone(), data).unwrap())
+            })
+            .collect();
+        safetensors::serialize(views, metadata.map(|m| m.into_iter().collect())).unwrap()
+    }
+
+    /// The metadata of `model` as written, for building variants.
+    fn metadata_of(model: &ModelFile) -> BTreeMap<String, String> {
+        let bytes = model.to_bytes().unwrap();
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        header.metadata().clone().unwrap().into_iter().collect()
+    }
+
+    fn error_of(bytes: &[u8]) -> String {
+        ModelFile::from_bytes(bytes).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn round_trip_is_bit_exact() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("model.st");
+        for hidden in [&[64, 64][..], &[32, 16, 8], &[]] {
+            let original = model(28, hidden);
+            original.save(&path).unwrap();
+            let loaded = ModelFile::load(&path).unwrap();
+            assert_eq!(loaded, original);
+            let bits = |p: &MlpParams| p.weights.iter().chain(&p.biases).flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&loaded.params), bits(&original.params));
+            assert_eq!(std::fs::read(&path).unwrap(), original.to_bytes().unwrap(), "same model, same bytes");
+        }
+    }
+
+    #[test]
+    fn files_follow_the_pytorch_naming() {
+        let m = model(28, &[64, 64]);
+        let bytes = m.to_bytes().unwrap();
+        let file = SafeTensors::deserialize(&bytes).unwrap();
+        let mut names = file.names();
+        names.sort_unstable();
+        assert_eq!(
+            names,
+            ["layers.0.bias", "layers.0.weight", "layers.2.bias", "layers.2.weight", "layers.4.bias", "layers.4.weight"]
+        );
+        assert_eq!(file.tensor("layers.2.weight").unwrap().shape(), [64, 64]);
+        assert_eq!(file.tensor("layers.4.weight").unwrap().shape(), [5, 64]);
+        let meta = metadata_of(&m);
+        assert_eq!(meta["format"], "lfrl-q-network");
+        assert_eq!(meta["format_version"], "1");
+        assert_eq!(meta["hidden"], "64,64");
+        assert_eq!(meta["seed"], u64::MAX.to_string());
+        assert_eq!(meta["generation"], "2");
+        assert_eq!(serde_json::from_str::<ObsSpec>(&meta["obs_spec"]).unwrap(), m.meta.obs);
+        let first = f32::from_le_bytes(file.tensor("layers.0.weight").unwrap().data()[..4].try_into().unwrap());
+        assert_eq!(first, m.params.weights[0][0], "[out, in] row-major, little-endian");
+    }
+
+    #[test]
+    fn save_leaves_no_temporary_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.st");
+        model(28, &[8]).save(&path).unwrap();
+        model(28, &[8]).save(&path).unwrap(); // over an existing file
+        let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, ["m.st"]);
+    }
+
+    #[test]
+    fn save_into_a_missing_folder_fails_cleanly() {
+        let dir = tempfile::tempdir().unwrap();
+        let err = model(28, &[8]).save(&dir.path().join("nope/m.st")).unwrap_err().to_string();
+        assert!(err.contains("nope/m.st"), "{err}");
+    }
+
+    #[test]
+    fn truncated_and_random_bytes_are_refused() {
+        let bytes = model(28, &[16]).to_bytes().unwrap();
+        for cut in [0, 7, 8, 100, bytes.len() - 1] {
+            let err = error_of(&bytes[..cut]);
+            assert!(err.contains("is not a valid safetensors file") || err.contains("not a valid safetensors file"), "{err}");
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let noise: Vec<u8> = (0..4096).map(|_| rand::Rng::random(&mut rng)).collect();
+        assert!(error_of(&noise).contains("not a valid safetensors file"));
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("cut.st");
+        std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+        let err = ModelFile::load(&path).unwrap_err().to_string();
+        assert!(err.starts_with(&format!("model file {}: not a valid safetensors file: ", path.display())), "{err}");
+    }
+
+    #[test]
+    fn foreign_safetensors_file_is_refused() {
+        let err = error_of(&raw_file(&[("weight", vec![4, 3])], None));
+        assert!(err.contains("not an lfrl model") && err.contains("\"weight\""), "{err}");
+        let mut meta = BTreeMap::new();
+        meta.insert("format".to_string(), "pt".to_string());
+        let err = error_of(&raw_file(&[("weight", vec![4, 3])], Some(meta)));
+        assert!(err.contains("format is \"pt\", expected \"lfrl-q-network\""), "{err}");
+    }
+
+    #[test]
+    fn unsupported_version_is_refused() {
+        let m = model(28, &[8]);
+        let mut meta = metadata_of(&m);
+        meta.insert("format_version".to_string(), "2".to_string());
+        let tensors = [("layers.0.weight", vec![8, 28]), ("layers.0.bias", vec![8]), ("layers.2.weight", vec![5, 8]), ("layers.2.bias", vec![5])];
+        let err = error_of(&raw_file(&tensors, Some(meta)));
+        assert!(err.contains("format_version 2 is not supported"), "{err}");
+    }
+
+    #[test]
+    fn wrong_shapes_missing_and_extra_tensors_are_refused() {
+        let m = model(28, &[64, 64]);
+        let meta = metadata_of(&m);
+        let good = vec![
+            ("layers.0.weight", vec![64, 28]),
+            ("layers.0.bias", vec![64]),
+            ("layers.2.weight", vec![64, 64]),
+            ("layers.2.bias", vec![64]),
+            ("layers.4.weight", vec![5, 64]),
+            ("layers.4.bias", vec![5]),
+        ];
+        assert!(ModelFile::from_bytes(&raw_file(&good, Some(meta.clone()))).is_ok());
+
+        let mut bad = good.clone();
+        bad[2].1 = vec![64, 32];
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("x.st");
+        std::fs::write(&path, raw_file(&bad, Some(meta.clone()))).unwrap();
+        let err = ModelFile::load(&path).unwrap_err().to_string();
+        let want = format!("model file {}: layers.2.weight has shape [64, 32], expected [64, 64]", path.display());
+        assert!(err.starts_with(&want), "{err}");
+
+        let err = error_of(&raw_file(&good[..5], Some(meta.clone())));
+        assert!(err.contains("missing tensor layers.4.bias"), "{err}");
+
+        let mut extra = good.clone();
+        extra.push(("layers.6.weight", vec![5, 5]));
+        let err = error_of(&raw_file(&extra, Some(meta.clone())));
+        assert!(err.contains("unexpected tensors [\"layers.6.weight\"]"), "{err}");
+
+        let mut hidden_lies = meta.clone();
+        hidden_lies.insert("hidden".to_string(), "64,32".to_string());
+        let err = error_of(&raw_file(&good, Some(hidden_lies)));
+        assert!(err.contains("layers.2.weight has shape [64, 64], expected [32, 64]"), "{err}");
+
+        let mut bad_scale = meta.clone();
+        let mut obs = m.meta.obs.clone();
+        obs.input_scale.pop();
+        bad_scale.insert("obs_spec".to_string(), serde_json::to_string(&obs).unwrap());
+        let err = error_of(&raw_file(&good, Some(bad_scale)));
+        assert!(err.contains("input_scale has 27 values, obs_spec has 28 inputs"), "{err}");
+
+        let mut no_arena = meta;
+        no_arena.remove("arena");
+        assert!(error_of(&raw_file(&good, Some(no_arena))).contains("no `arena` entry"));
+    }
+
+    #[test]
+    fn other_input_count_loads_but_is_incompatible() {
+        let bytes = model(26, &[64, 64]).to_bytes().unwrap();
+        let loaded = ModelFile::from_bytes(&bytes).unwrap();
+        assert_eq!(loaded.params.n_inputs(), 26);
+        let err = loaded.check_compatible(&obs_spec(28), &action_spec()).unwrap_err().to_string();
+        assert!(err.contains("model expects 26 inputs, environment gives 28"), "{err}");
+        let ok = model(28, &[64, 64]);
+        ok.check_compatible(&obs_spec(28), &action_spec()).unwrap();
+        let three = ActionSpec { linear_velocity: 0.15, angular_velocities: vec![1.0, 0.0, -1.0] };
+        let err = ok.check_compatible(&obs_spec(28), &three).unwrap_err().to_string();
+        assert!(err.contains("model has 5 actions, environment has 3"), "{err}");
+    }
+
+    #[test]
+    fn inconsistent_models_are_not_saved() {
+        let mut m = model(28, &[8]);
+        m.meta.hidden = vec![9];
+        assert!(m.to_bytes().unwrap_err().to_string().contains("metadata implies [28, 9, 5]"));
+        let mut m = model(28, &[8]);
+        m.meta.extra.insert("seed".to_string(), "1".to_string());
+        assert!(m.to_bytes().is_err());
+    }
+}

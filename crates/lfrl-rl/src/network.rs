@@ -1,0 +1,379 @@
+//! The Q-network: a small MLP (`n_in -> hidden.. (ReLU) -> n_out`, linear output) behind the
+//! [`QNetwork`] trait.
+//!
+//! - [`MlpParams`] holds the parameters in PyTorch layout and is what model files, target
+//!   networks and fusion exchange.
+//! - [`forward`] evaluates any [`MlpParams`] (target network, greedy policy) into preallocated
+//!   [`ForwardScratch`] buffers, without allocating.
+//! - [`FastMlp`] trains with hand-written kernels (AVX2+FMA when the CPU has them, portable loops
+//!   otherwise), all buffers preallocated: the default.
+//! - [`CandleMlp`] trains the same network with candle autograd: the reference the tests compare
+//!   [`FastMlp`] against. candle spreads even tiny matmuls over all cores by default, which makes
+//!   it about 16x slower at these sizes; set `RAYON_NUM_THREADS=1` before the first candle call to
+//!   keep it on one thread (candle 0.11 reads that variable at every matmul).
+//!
+//! Numerics follow PyTorch: `nn.Linear` init, `nn.MSELoss` / `nn.HuberLoss`, `torch.optim.Adam`
+//! (bias-corrected, no weight decay), `torch.optim.RMSprop` (`eps` outside the square root) and
+//! `torch.nn.utils.clip_grad_norm_`.
+//!
+//! ```
+//! use lfrl_rl::network::{FastMlp, MlpParams, OptimizerConfig, QNetwork, greedy_action};
+//! use rand::SeedableRng;
+//!
+//! let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+//! let params = MlpParams::new_random(&[28, 64, 64, 5], &mut rng);
+//! let mut q_network = FastMlp::new(params, OptimizerConfig::default(), 64);
+//! let obs = [0.5f32; 28];
+//! let mut q = [0.0f32; 5];
+//! q_network.forward(&obs, 1, &mut q); // [1, 5]
+//! let action = greedy_action(&q);
+//! let loss = q_network.train_step(&obs, &[action as u32], &[1.0], 1);
+//! assert!(loss.is_finite());
+//! ```
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+mod candle_mlp;
+mod fast;
+mod kernels;
+
+pub use candle_mlp::CandleMlp;
+pub use fast::FastMlp;
+
+use kernels::Isa;
+
+/// Parameters in PyTorch layout: `weights[l]` is `[out, in]` row-major, `biases[l]` is `[out]`.
+///
+/// Layer `l` maps `sizes[l]` inputs to `sizes[l + 1]` outputs; every layer but the last is followed
+/// by a ReLU.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MlpParams {
+    /// Layer widths `[n_in, h1, .., n_out]`; at least two entries, all positive.
+    pub sizes: Vec<usize>,
+    /// `weights[l]`: `[sizes[l + 1], sizes[l]]`, row-major.
+    pub weights: Vec<Vec<f32>>,
+    /// `biases[l]`: `[sizes[l + 1]]`.
+    pub biases: Vec<Vec<f32>>,
+}
+
+impl MlpParams {
+    /// Random parameters as PyTorch's `nn.Linear` default init: every weight and bias of a layer
+    /// with `fan_in` inputs drawn from `U(-1/sqrt(fan_in), 1/sqrt(fan_in))`, layer by layer,
+    /// weights (row-major) before biases.
+    ///
+    /// # Panics
+    /// If `sizes` has fewer than two entries or contains a zero.
+    pub fn new_random(sizes: &[usize], rng: &mut impl Rng) -> MlpParams {
+        assert_valid_sizes(sizes);
+        let mut weights = Vec::with_capacity(sizes.len() - 1);
+        let mut biases = Vec::with_capacity(sizes.len() - 1);
+        for pair in sizes.windows(2) {
+            let (fan_in, fan_out) = (pair[0], pair[1]);
+            let bound = 1.0 / (fan_in as f32).sqrt();
+            weights.push((0..fan_out * fan_in).map(|_| rng.random_range(-bound..bound)).collect());
+            biases.push((0..fan_out).map(|_| rng.random_range(-bound..bound)).collect());
+        }
+        MlpParams { sizes: sizes.to_vec(), weights, biases }
+    }
+
+    /// All-zero parameters of the given layer widths.
+    ///
+    /// # Panics
+    /// If `sizes` has fewer than two entries or contains a zero.
+    pub fn zeros(sizes: &[usize]) -> MlpParams {
+        assert_valid_sizes(sizes);
+        MlpParams {
+            sizes: sizes.to_vec(),
+            weights: sizes.windows(2).map(|p| vec![0.0; p[0] * p[1]]).collect(),
+            biases: sizes.windows(2).map(|p| vec![0.0; p[1]]).collect(),
+        }
+    }
+
+    /// Number of inputs (`sizes[0]`).
+    pub fn n_inputs(&self) -> usize {
+        self.sizes[0]
+    }
+
+    /// Number of outputs, i.e. actions (`sizes[last]`).
+    pub fn n_outputs(&self) -> usize {
+        self.sizes[self.sizes.len() - 1]
+    }
+
+    /// Hidden layer widths (`sizes` without the first and last entries).
+    pub fn hidden(&self) -> &[usize] {
+        &self.sizes[1..self.sizes.len() - 1]
+    }
+
+    /// Number of linear layers (`sizes.len() - 1`).
+    pub fn n_layers(&self) -> usize {
+        self.sizes.len() - 1
+    }
+
+    /// Number of scalar parameters (weights and biases).
+    pub fn n_parameters(&self) -> usize {
+        self.sizes.windows(2).map(|p| p[0] * p[1] + p[1]).sum()
+    }
+
+    /// Whether `other` has the same layer widths (so parameters can be copied or blended).
+    pub fn same_shape(&self, other: &MlpParams) -> bool {
+        self.sizes == other.sizes
+    }
+
+    /// Panics unless the vectors have the lengths `sizes` implies (the fields are public, so a
+    /// hand-built value may be inconsistent).
+    fn assert_consistent(&self) {
+        assert_valid_sizes(&self.sizes);
+        let n_layers = self.n_layers();
+        assert!(
+            self.weights.len() == n_layers && self.biases.len() == n_layers,
+            "MlpParams with sizes {:?} needs {n_layers} weight and bias vectors, has {} and {}",
+            self.sizes,
+            self.weights.len(),
+            self.biases.len()
+        );
+        for (l, pair) in self.sizes.windows(2).enumerate() {
+            assert!(
+                self.weights[l].len() == pair[0] * pair[1] && self.biases[l].len() == pair[1],
+                "MlpParams layer {l} should have {}x{} weights and {} biases, has {} and {}",
+                pair[1],
+                pair[0],
+                pair[1],
+                self.weights[l].len(),
+                self.biases[l].len()
+            );
+        }
+    }
+}
+
+fn assert_valid_sizes(sizes: &[usize]) {
+    assert!(sizes.len() >= 2 && !sizes.contains(&0), "MLP layer sizes must be at least two positive numbers, got {sizes:?}");
+}
+
+/// Preallocated buffers for [`forward`], so inference never allocates.
+#[derive(Clone, Debug)]
+pub struct ForwardScratch {
+    max_batch: usize,
+    width: usize,
+    ping: Vec<f32>,
+    pong: Vec<f32>,
+}
+
+impl ForwardScratch {
+    /// Buffers for networks whose hidden layers are at most as wide as those of `sizes`
+    /// (`[n_in, h1, .., n_out]`), evaluated on at most `max_batch` rows at once.
+    pub fn new(sizes: &[usize], max_batch: usize) -> ForwardScratch {
+        let width = sizes.get(1..sizes.len().saturating_sub(1)).unwrap_or(&[]).iter().copied().max().unwrap_or(0);
+        let len = width * max_batch;
+        ForwardScratch { max_batch, width, ping: vec![0.0; len], pong: vec![0.0; len] }
+    }
+
+    /// Largest batch these buffers hold.
+    pub fn max_batch(&self) -> usize {
+        self.max_batch
+    }
+}
+
+/// Q-values of any parameters: `obs` `[batch, n_in]` row-major -> `q` `[batch, n_out]`.
+///
+/// Does not allocate. Deterministic: the same inputs give bit-identical outputs on a machine.
+///
+/// # Panics
+/// If the slices are shorter than `batch` rows, `batch` exceeds the scratch's `max_batch`, or a
+/// hidden layer is wider than the scratch was made for.
+pub fn forward(params: &MlpParams, obs: &[f32], batch: usize, scratch: &mut ForwardScratch, q: &mut [f32]) {
+    params.assert_consistent();
+    assert!(batch <= scratch.max_batch, "forward on {batch} rows, scratch holds {}", scratch.max_batch);
+    assert!(
+        params.hidden().iter().all(|&h| h <= scratch.width),
+        "hidden sizes {:?} wider than the scratch ({})",
+        params.hidden(),
+        scratch.width
+    );
+    assert!(obs.len() >= batch * params.n_inputs(), "obs holds {} values, {batch} rows need more", obs.len());
+    assert!(q.len() >= batch * params.n_outputs(), "q holds {} values, {batch} rows need more", q.len());
+    let isa = Isa::detect();
+    let ForwardScratch { ping, pong, .. } = scratch;
+    fast::forward_layers(isa, params, obs, batch, [ping, pong], q);
+}
+
+/// Index of the largest value, the first one on ties (NaNs are never preferred over a number).
+///
+/// # Panics
+/// If `q` is empty.
+pub fn greedy_action(q: &[f32]) -> usize {
+    assert!(!q.is_empty(), "greedy_action of no Q-values");
+    let mut best = 0;
+    for (a, &value) in q.iter().enumerate().skip(1) {
+        if value > q[best] || (q[best].is_nan() && !value.is_nan()) {
+            best = a;
+        }
+    }
+    best
+}
+
+/// Which optimizer updates the online network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OptimizerKind {
+    /// `torch.optim.Adam` (bias-corrected moments, no weight decay).
+    Adam,
+    /// `torch.optim.RMSprop` without momentum or centering.
+    RmsProp,
+}
+
+/// The TD loss.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossKind {
+    /// Mean squared TD error (`nn.MSELoss`).
+    Mse,
+    /// Huber loss with [`OptimizerConfig::huber_delta`] (`nn.HuberLoss`; equal to
+    /// `smooth_l1_loss` for `delta = 1`).
+    Huber,
+}
+
+/// Optimizer, loss and gradient clipping of a [`QNetwork`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OptimizerConfig {
+    /// Which optimizer.
+    pub kind: OptimizerKind,
+    /// Step size (both optimizers).
+    pub learning_rate: f32,
+    /// Adam: decay rate of the first moment (PyTorch `betas[0]`).
+    pub adam_beta1: f32,
+    /// Adam: decay rate of the second moment (PyTorch `betas[1]`).
+    pub adam_beta2: f32,
+    /// Adam: added to the bias-corrected root of the second moment.
+    pub adam_eps: f32,
+    /// RMSprop: decay rate of the mean square (PyTorch `alpha`, Keras `rho`).
+    pub rmsprop_alpha: f32,
+    /// RMSprop: PyTorch-style, outside the root: `w -= lr * g / (sqrt(v) + eps)`. (Keras adds it
+    /// inside: `sqrt(v + eps)`; `1e-6` outside is close to Keras' `1e-7` inside for typical `v`.)
+    pub rmsprop_eps: f32,
+    /// If set, gradients are scaled so their global L2 norm over all parameters is at most this
+    /// (`torch.nn.utils.clip_grad_norm_`, including its `1e-6` in the denominator).
+    pub max_grad_norm: Option<f32>,
+    /// The TD loss, averaged over the batch.
+    pub loss: LossKind,
+    /// Huber: errors beyond this are penalized linearly.
+    pub huber_delta: f32,
+}
+
+impl Default for OptimizerConfig {
+    fn default() -> OptimizerConfig {
+        OptimizerConfig {
+            kind: OptimizerKind::Adam,
+            learning_rate: 1e-3,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-8,
+            rmsprop_alpha: 0.9,
+            rmsprop_eps: 1e-6,
+            max_grad_norm: None,
+            loss: LossKind::Mse,
+            huber_delta: 1.0,
+        }
+    }
+}
+
+/// A trainable Q-network. Implementations: [`FastMlp`] (hand-written, the default) and
+/// [`CandleMlp`] (candle; the reference in tests).
+pub trait QNetwork: Send {
+    /// Current parameters.
+    fn params(&self) -> &MlpParams;
+
+    /// Replace the parameters (e.g. `--init`) and reset the optimizer state.
+    ///
+    /// # Panics
+    /// If `params` has other layer sizes than the network.
+    fn set_params(&mut self, params: &MlpParams);
+
+    /// Q-values of `obs` `[batch, n_in]` into `q` `[batch, n_out]`.
+    fn forward(&mut self, obs: &[f32], batch: usize, q: &mut [f32]);
+
+    /// One optimizer step on the TD loss `mean_b loss(Q(obs_b)[actions_b] - targets_b)`: only the
+    /// taken action's output gets a gradient; MSE is the mean squared error, Huber the PyTorch
+    /// Huber loss with `huber_delta`. Returns the loss before the step.
+    ///
+    /// `obs` is `[batch, n_in]`, `actions` and `targets` are `[batch]`.
+    fn train_step(&mut self, obs: &[f32], actions: &[u32], targets: &[f32], batch: usize) -> f32;
+}
+
+/// Set flush-to-zero and denormals-are-zero for SSE/AVX arithmetic on the calling thread.
+///
+/// Adam's moments of dead ReLU units decay into subnormal floats, which x86 CPUs process slowly
+/// (updates 1.1-1.8x slower). Call at the start of every training thread; results stay
+/// deterministic (the same flags give the same bits). A no-op on other architectures.
+pub fn set_flush_to_zero() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        const FLUSH_TO_ZERO: u32 = 1 << 15;
+        const DENORMALS_ARE_ZERO: u32 = 1 << 6;
+        let mut mxcsr: u32 = 0;
+        // SAFETY: `stmxcsr`/`ldmxcsr` read and write the calling thread's SSE control register
+        // from/to a valid local; setting FTZ and DAZ only changes how subnormals are rounded.
+        unsafe {
+            std::arch::asm!("stmxcsr [{}]", in(reg) &mut mxcsr, options(nostack, preserves_flags));
+            mxcsr |= FLUSH_TO_ZERO | DENORMALS_ARE_ZERO;
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &mxcsr, options(nostack, preserves_flags));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+
+    #[test]
+    fn greedy_action_takes_first_max() {
+        assert_eq!(greedy_action(&[1.0, 3.0, 3.0, 2.0]), 1);
+        assert_eq!(greedy_action(&[5.0]), 0);
+        assert_eq!(greedy_action(&[f32::NAN, 1.0, 0.5]), 1);
+        assert_eq!(greedy_action(&[-1.0, f32::NAN, -0.5]), 2);
+    }
+
+    #[test]
+    fn new_random_follows_pytorch_bounds() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let p = MlpParams::new_random(&[28, 64, 5], &mut rng);
+        assert_eq!((p.n_inputs(), p.hidden(), p.n_outputs(), p.n_layers()), (28, &[64][..], 5, 2));
+        assert_eq!(p.n_parameters(), 28 * 64 + 64 + 64 * 5 + 5);
+        let b0 = 1.0 / 28f32.sqrt();
+        assert!(p.weights[0].iter().chain(&p.biases[0]).all(|w| w.abs() <= b0));
+        assert!(p.weights[0].iter().any(|w| w.abs() > 0.9 * b0), "uses the whole range");
+        assert!(p.weights[1].iter().all(|w| w.abs() <= 0.125));
+        assert!(p.same_shape(&MlpParams::zeros(&[28, 64, 5])));
+        assert!(!p.same_shape(&MlpParams::zeros(&[28, 32, 5])));
+    }
+
+    #[test]
+    fn forward_matches_hand_computed_values() {
+        // 2 -> 2 (ReLU) -> 1 by hand: h = relu([1*1 + 2*-1 + 0.5, 1*2 + 2*1 - 1]) = [0, 3],
+        // q = 0*1 + 3*0.5 + 0.25 = 1.75.
+        let p = MlpParams {
+            sizes: vec![2, 2, 1],
+            weights: vec![vec![1.0, -1.0, 2.0, 1.0], vec![1.0, 0.5]],
+            biases: vec![vec![0.5, -1.0], vec![0.25]],
+        };
+        let mut scratch = ForwardScratch::new(&p.sizes, 1);
+        let mut q = [0.0];
+        forward(&p, &[1.0, 2.0], 1, &mut scratch, &mut q);
+        assert_eq!(q, [1.75]);
+    }
+
+    #[test]
+    fn flush_to_zero_flushes_subnormals() {
+        let handle = std::thread::spawn(|| {
+            set_flush_to_zero();
+            let tiny = std::hint::black_box(f32::MIN_POSITIVE);
+            std::hint::black_box(tiny) * std::hint::black_box(0.5f32)
+        });
+        let product = handle.join().expect("thread");
+        if cfg!(target_arch = "x86_64") {
+            assert_eq!(product, 0.0);
+        }
+    }
+}

@@ -1,0 +1,424 @@
+//! [`FastMlp`]: forward, backward and optimizer by hand, every buffer allocated at construction.
+
+use super::kernels::{self, Isa};
+use super::{LossKind, MlpParams, OptimizerConfig, OptimizerKind, QNetwork};
+
+/// The hand-written Q-network trainer (the default backend).
+///
+/// Forward and backward use the register-blocked kernels of this module (AVX2+FMA when the CPU
+/// has them); the output layer's backward is sparse (only the taken action has a gradient).
+/// [`QNetwork::train_step`] and [`QNetwork::forward`] never allocate and use no threads; the same
+/// inputs give bit-identical parameters on a machine.
+#[derive(Clone, Debug)]
+pub struct FastMlp {
+    params: MlpParams,
+    opt: OptimizerConfig,
+    isa: Isa,
+    max_batch: usize,
+    /// Adam steps taken since construction or [`QNetwork::set_params`] (for bias correction).
+    step: u64,
+    /// `activations[l]`: output of layer `l` (after ReLU for hidden layers), `[max_batch, sizes[l + 1]]`.
+    activations: Vec<Vec<f32>>,
+    /// `deltas[l]`: gradient of the loss w.r.t. the pre-activation of hidden layer `l`, `[max_batch, sizes[l + 1]]`.
+    deltas: Vec<Vec<f32>>,
+    /// `[batch]`: d loss / d Q(obs_b)[actions_b].
+    d_q: Vec<f32>,
+    grad_weights: Vec<Vec<f32>>,
+    grad_biases: Vec<Vec<f32>>,
+    /// Adam first moments (unused by RMSprop), shaped as the parameters.
+    moment1_weights: Vec<Vec<f32>>,
+    moment1_biases: Vec<Vec<f32>>,
+    /// Adam second moments / RMSprop mean squares, shaped as the parameters.
+    moment2_weights: Vec<Vec<f32>>,
+    moment2_biases: Vec<Vec<f32>>,
+}
+
+impl FastMlp {
+    /// A trainer for `params` that takes batches of up to `max_batch` rows.
+    ///
+    /// # Panics
+    /// If `params` is inconsistent (vector lengths not matching `sizes`) or `max_batch` is 0.
+    pub fn new(params: MlpParams, opt: OptimizerConfig, max_batch: usize) -> FastMlp {
+        params.assert_consistent();
+        assert!(max_batch > 0, "FastMlp needs max_batch > 0");
+        let isa = Isa::detect();
+        let zeros_like = |v: &[Vec<f32>]| v.iter().map(|x| vec![0.0; x.len()]).collect::<Vec<_>>();
+        let per_layer = |n_layers: usize| {
+            params.sizes[1..=n_layers].iter().map(|&width| vec![0.0; width * max_batch]).collect::<Vec<_>>()
+        };
+        FastMlp {
+            isa,
+            max_batch,
+            step: 0,
+            activations: per_layer(params.n_layers()),
+            deltas: per_layer(params.n_layers() - 1),
+            d_q: vec![0.0; max_batch],
+            grad_weights: zeros_like(&params.weights),
+            grad_biases: zeros_like(&params.biases),
+            moment1_weights: zeros_like(&params.weights),
+            moment1_biases: zeros_like(&params.biases),
+            moment2_weights: zeros_like(&params.weights),
+            moment2_biases: zeros_like(&params.biases),
+            params,
+            opt,
+        }
+    }
+
+    /// The optimizer configuration.
+    pub fn optimizer(&self) -> &OptimizerConfig {
+        &self.opt
+    }
+
+    /// Largest batch [`QNetwork::train_step`] and [`QNetwork::forward`] accept.
+    pub fn max_batch(&self) -> usize {
+        self.max_batch
+    }
+
+    fn check_batch(&self, obs: &[f32], batch: usize) {
+        assert!(batch <= self.max_batch, "batch of {batch} rows, FastMlp was built for at most {}", self.max_batch);
+        let n_in = self.params.n_inputs();
+        assert!(obs.len() >= batch * n_in, "obs holds {} values, {batch} rows of {n_in} need more", obs.len());
+    }
+
+    #[inline(always)]
+    fn forward_impl(&mut self, obs: &[f32], batch: usize, q: &mut [f32]) {
+        let n_layers = self.params.n_layers();
+        for l in 0..n_layers - 1 {
+            let (done, rest) = self.activations.split_at_mut(l);
+            let input = if l == 0 { obs } else { &done[l - 1][..] };
+            layer_forward(self.isa, &self.params, l, input, batch, &mut rest[0]);
+        }
+        let input = if n_layers == 1 { obs } else { &self.activations[n_layers - 2][..] };
+        layer_forward(self.isa, &self.params, n_layers - 1, input, batch, q);
+    }
+
+    #[inline(always)]
+    fn train_step_impl(&mut self, obs: &[f32], actions: &[u32], targets: &[f32], batch: usize) -> f32 {
+        let n_layers = self.params.n_layers();
+        let n_out = self.params.n_outputs();
+        let last = n_layers - 1;
+
+        // Forward, keeping every layer's output. activations[last]: [batch, n_out]
+        let mut q = std::mem::take(&mut self.activations[last]);
+        self.forward_impl(obs, batch, &mut q);
+
+        // Loss and its gradient w.r.t. Q(obs_b)[actions_b]. d_q: [batch]
+        let scale = 1.0 / batch as f32;
+        let mut loss_sum = 0.0f32;
+        for b in 0..batch {
+            let td_error = q[b * n_out + actions[b] as usize] - targets[b];
+            let (loss, grad) = match self.opt.loss {
+                LossKind::Mse => (td_error * td_error, 2.0 * td_error),
+                LossKind::Huber => huber(td_error, self.opt.huber_delta),
+            };
+            loss_sum += loss;
+            self.d_q[b] = grad * scale;
+        }
+        self.activations[last] = q;
+
+        // Backward through the output layer: one nonzero per row of dQ.
+        let n_below = self.params.sizes[last];
+        let grad_w = &mut self.grad_weights[last]; // [n_out, n_below]
+        let grad_b = &mut self.grad_biases[last]; // [n_out]
+        grad_w.fill(0.0);
+        grad_b.fill(0.0);
+        let below = if last == 0 { obs } else { &self.activations[last - 1][..] }; // [batch, n_below]
+        for b in 0..batch {
+            let (a, g) = (actions[b] as usize, self.d_q[b]);
+            let x = &below[b * n_below..(b + 1) * n_below];
+            for (gw, x) in grad_w[a * n_below..(a + 1) * n_below].iter_mut().zip(x) {
+                *gw += g * x;
+            }
+            grad_b[a] += g;
+        }
+        if last > 0 {
+            // deltas[last - 1] = (dQ W) * relu'(below): [batch, n_below]
+            let w = &self.params.weights[last];
+            let delta = &mut self.deltas[last - 1];
+            for b in 0..batch {
+                let (a, g) = (actions[b] as usize, self.d_q[b]);
+                let w_row = &w[a * n_below..(a + 1) * n_below];
+                let h = &below[b * n_below..(b + 1) * n_below];
+                for ((d, w), h) in delta[b * n_below..(b + 1) * n_below].iter_mut().zip(w_row).zip(h) {
+                    *d = if *h > 0.0 { g * w } else { 0.0 };
+                }
+            }
+        }
+
+        // Backward through the hidden layers.
+        for l in (0..last).rev() {
+            let (n_in, n_out_l) = (self.params.sizes[l], self.params.sizes[l + 1]);
+            let (deltas_below, deltas_here) = self.deltas.split_at_mut(l);
+            let delta = &deltas_here[0][..batch * n_out_l]; // [batch, n_out_l]
+            let x = if l == 0 { obs } else { &self.activations[l - 1][..] }; // [batch, n_in]
+            // grad_w = deltaᵀ x: [n_out_l, n_in]
+            kernels::gemm_nn(
+                self.isa,
+                (n_out_l, n_in, batch),
+                delta,
+                (1, n_out_l),
+                x,
+                n_in,
+                None,
+                &mut self.grad_weights[l],
+                n_in,
+            );
+            // grad_b = Σ_b delta[b]: [n_out_l]
+            let grad_b = &mut self.grad_biases[l];
+            grad_b.fill(0.0);
+            for row in delta.chunks_exact(n_out_l) {
+                for (g, d) in grad_b.iter_mut().zip(row) {
+                    *g += d;
+                }
+            }
+            if l > 0 {
+                // deltas[l - 1] = (delta W) * relu'(x): [batch, n_in]
+                kernels::gemm_nn(
+                    self.isa,
+                    (batch, n_in, n_out_l),
+                    delta,
+                    (n_out_l, 1),
+                    &self.params.weights[l],
+                    n_in,
+                    Some((x, n_in)),
+                    &mut deltas_below[l - 1],
+                    n_in,
+                );
+            }
+        }
+
+        // Clip.
+        if let Some(max_norm) = self.opt.max_grad_norm {
+            let sum_sq: f32 = self.grad_weights.iter().chain(&self.grad_biases).map(|g| sum_of_squares(g)).sum();
+            let clip_coef = max_norm / (sum_sq.sqrt() + 1e-6);
+            if clip_coef < 1.0 {
+                for g in self.grad_weights.iter_mut().chain(self.grad_biases.iter_mut()) {
+                    for x in g.iter_mut() {
+                        *x *= clip_coef;
+                    }
+                }
+            }
+        }
+
+        // Optimizer step.
+        let params = self.params.weights.iter_mut().chain(self.params.biases.iter_mut());
+        let grads = self.grad_weights.iter().chain(&self.grad_biases);
+        let moments = self.moment1_weights.iter_mut().chain(self.moment1_biases.iter_mut());
+        let squares = self.moment2_weights.iter_mut().chain(self.moment2_biases.iter_mut());
+        match self.opt.kind {
+            OptimizerKind::Adam => {
+                self.step += 1;
+                let step = AdamStep::new(&self.opt, self.step);
+                for (((p, g), m), v) in params.zip(grads).zip(moments).zip(squares) {
+                    step.apply(p, g, m, v);
+                }
+            }
+            OptimizerKind::RmsProp => {
+                let step = RmsPropStep::new(&self.opt);
+                for ((p, g), v) in params.zip(grads).zip(squares) {
+                    step.apply(p, g, v);
+                }
+            }
+        }
+        loss_sum * scale
+    }
+}
+
+impl QNetwork for FastMlp {
+    fn params(&self) -> &MlpParams {
+        &self.params
+    }
+
+    fn set_params(&mut self, params: &MlpParams) {
+        assert!(
+            self.params.same_shape(params),
+            "set_params with sizes {:?} on a network of sizes {:?}",
+            params.sizes,
+            self.params.sizes
+        );
+        params.assert_consistent();
+        for (dst, src) in self.params.weights.iter_mut().chain(self.params.biases.iter_mut()).zip(params.weights.iter().chain(&params.biases)) {
+            dst.copy_from_slice(src);
+        }
+        for state in [&mut self.moment1_weights, &mut self.moment1_biases, &mut self.moment2_weights, &mut self.moment2_biases] {
+            for x in state.iter_mut() {
+                x.fill(0.0);
+            }
+        }
+        self.step = 0;
+    }
+
+    fn forward(&mut self, obs: &[f32], batch: usize, q: &mut [f32]) {
+        self.check_batch(obs, batch);
+        let n_out = self.params.n_outputs();
+        assert!(q.len() >= batch * n_out, "q holds {} values, {batch} rows of {n_out} need more", q.len());
+        match self.isa {
+            Isa::Portable => self.forward_impl(obs, batch, q),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the CPU has AVX2 and FMA (detected at construction).
+            Isa::Avx2Fma => unsafe { forward_avx2(self, obs, batch, q) },
+        }
+    }
+
+    fn train_step(&mut self, obs: &[f32], actions: &[u32], targets: &[f32], batch: usize) -> f32 {
+        self.check_batch(obs, batch);
+        assert!(batch > 0, "train_step on an empty batch");
+        assert!(actions.len() >= batch && targets.len() >= batch, "actions and targets need {batch} values");
+        let n_out = self.params.n_outputs();
+        if let Some(a) = actions[..batch].iter().find(|&&a| a as usize >= n_out) {
+            panic!("action {a} out of range for {n_out} outputs");
+        }
+        match self.isa {
+            Isa::Portable => self.train_step_impl(obs, actions, targets, batch),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the CPU has AVX2 and FMA (detected at construction).
+            Isa::Avx2Fma => unsafe { train_step_avx2(self, obs, actions, targets, batch) },
+        }
+    }
+}
+
+/// The same code as the portable path, compiled with AVX2 so the elementwise loops (optimizer,
+/// gradients of the output layer) use 8 lanes. No FMA contraction happens outside the kernels,
+/// so these loops give the same bits as the portable ones.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn train_step_avx2(net: &mut FastMlp, obs: &[f32], actions: &[u32], targets: &[f32], batch: usize) -> f32 {
+    net.train_step_impl(obs, actions, targets, batch)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn forward_avx2(net: &mut FastMlp, obs: &[f32], batch: usize, q: &mut [f32]) {
+    net.forward_impl(obs, batch, q)
+}
+
+/// Layer `l` of `params` on `input` `[batch, sizes[l]]` into `output` `[batch, sizes[l + 1]]`,
+/// with ReLU unless it is the last layer.
+fn layer_forward(isa: Isa, params: &MlpParams, l: usize, input: &[f32], batch: usize, output: &mut [f32]) {
+    let (n_in, n_out) = (params.sizes[l], params.sizes[l + 1]);
+    let relu = l + 1 < params.n_layers();
+    kernels::gemm_nt(isa, (batch, n_out, n_in), input, n_in, &params.weights[l], n_in, &params.biases[l], relu, output, n_out);
+}
+
+/// The forward of [`super::forward`]: hidden layer `l` writes `scratch[l % 2]`, the last layer `q`.
+pub(super) fn forward_layers(isa: Isa, params: &MlpParams, obs: &[f32], batch: usize, scratch: [&mut [f32]; 2], q: &mut [f32]) {
+    let n_layers = params.n_layers();
+    let [even, odd] = scratch;
+    for l in 0..n_layers {
+        let (previous, output): (&[f32], &mut [f32]) = if l % 2 == 0 { (odd, even) } else { (even, odd) };
+        let input = if l == 0 { obs } else { previous };
+        if l + 1 == n_layers {
+            layer_forward(isa, params, l, input, batch, q);
+        } else {
+            layer_forward(isa, params, l, input, batch, output);
+        }
+    }
+}
+
+/// Huber loss (PyTorch `nn.HuberLoss`) of one error and its derivative.
+fn huber(error: f32, delta: f32) -> (f32, f32) {
+    if error.abs() < delta {
+        (0.5 * error * error, error)
+    } else {
+        (delta * (error.abs() - 0.5 * delta), delta * error.signum())
+    }
+}
+
+/// `Σ x²` with 16 independent partial sums (so it vectorizes), in a fixed order.
+fn sum_of_squares(x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let chunks = x.chunks_exact(16);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for (a, v) in acc.iter_mut().zip(chunk) {
+            *a += v * v;
+        }
+    }
+    for (a, v) in acc.iter_mut().zip(rest) {
+        *a += v * v;
+    }
+    let mut width = 16;
+    while width > 1 {
+        width /= 2;
+        for i in 0..width {
+            acc[i] += acc[i + width];
+        }
+    }
+    acc[0]
+}
+
+/// One step of `torch.optim.Adam` (weight decay 0), constants precomputed.
+struct AdamStep {
+    beta1: f32,
+    one_minus_beta1: f32,
+    beta2: f32,
+    one_minus_beta2: f32,
+    /// `lr / (1 - beta1^t)`.
+    step_size: f32,
+    /// `sqrt(1 - beta2^t)`.
+    bias_correction2_sqrt: f32,
+    eps: f32,
+}
+
+impl AdamStep {
+    fn new(opt: &OptimizerConfig, t: u64) -> AdamStep {
+        let t = t.min(i32::MAX as u64) as i32;
+        let bias_correction1 = 1.0 - f64::from(opt.adam_beta1).powi(t);
+        let bias_correction2 = 1.0 - f64::from(opt.adam_beta2).powi(t);
+        AdamStep {
+            beta1: opt.adam_beta1,
+            one_minus_beta1: (1.0 - f64::from(opt.adam_beta1)) as f32,
+            beta2: opt.adam_beta2,
+            one_minus_beta2: (1.0 - f64::from(opt.adam_beta2)) as f32,
+            step_size: (f64::from(opt.learning_rate) / bias_correction1) as f32,
+            bias_correction2_sqrt: bias_correction2.sqrt() as f32,
+            eps: opt.adam_eps,
+        }
+    }
+
+    #[inline(always)]
+    fn apply(&self, params: &mut [f32], grads: &[f32], moment1: &mut [f32], moment2: &mut [f32]) {
+        let n = params.len();
+        let (grads, moment1, moment2) = (&grads[..n], &mut moment1[..n], &mut moment2[..n]);
+        for i in 0..n {
+            let g = grads[i];
+            let m = self.beta1 * moment1[i] + self.one_minus_beta1 * g;
+            let v = self.beta2 * moment2[i] + self.one_minus_beta2 * (g * g);
+            moment1[i] = m;
+            moment2[i] = v;
+            let denom = v.sqrt() / self.bias_correction2_sqrt + self.eps;
+            params[i] -= self.step_size * (m / denom);
+        }
+    }
+}
+
+/// One step of `torch.optim.RMSprop` (no momentum, not centered, weight decay 0).
+struct RmsPropStep {
+    alpha: f32,
+    one_minus_alpha: f32,
+    learning_rate: f32,
+    eps: f32,
+}
+
+impl RmsPropStep {
+    fn new(opt: &OptimizerConfig) -> RmsPropStep {
+        RmsPropStep {
+            alpha: opt.rmsprop_alpha,
+            one_minus_alpha: (1.0 - f64::from(opt.rmsprop_alpha)) as f32,
+            learning_rate: opt.learning_rate,
+            eps: opt.rmsprop_eps,
+        }
+    }
+
+    #[inline(always)]
+    fn apply(&self, params: &mut [f32], grads: &[f32], square_avg: &mut [f32]) {
+        let n = params.len();
+        let (grads, square_avg) = (&grads[..n], &mut square_avg[..n]);
+        for i in 0..n {
+            let g = grads[i];
+            let v = self.alpha * square_avg[i] + self.one_minus_alpha * (g * g);
+            square_avg[i] = v;
+            params[i] -= self.learning_rate * (g / (v.sqrt() + self.eps));
+        }
+    }
+}

@@ -1,0 +1,61 @@
+//! Learning smoke tests: the real DQN on the real simulator, small seeded budgets, asserted outcomes.
+
+use lfrl_rl::{DqnConfig, EvalConfig, NoObserver, TrainRequest, evaluate, train, train_parallel};
+use lfrl_sim::{ArenaSpec, SimConfig};
+
+fn request(arena: &str, steps: u64, seed: u64) -> TrainRequest {
+    TrainRequest {
+        arena: ArenaSpec::builtin(arena).expect("built-in arena"),
+        sim: SimConfig::default(),
+        dqn: DqnConfig { total_timesteps: steps, ..DqnConfig::default() },
+        seed,
+        init: None,
+        init_name: None,
+    }
+}
+
+fn eval(outcome: &lfrl_rl::TrainOutcome, request: &TrainRequest) -> lfrl_rl::EvalReport {
+    let config = EvalConfig { episodes: 50, score_episodes: 10, seed: 0 };
+    evaluate(&outcome.model, &request.arena, &request.sim, &config).unwrap()
+}
+
+#[test]
+fn dqn_learns_env1() {
+    let trained_request = request("env1", 40_000, 1);
+    let trained = eval(&train(&trained_request, &mut NoObserver).unwrap(), &trained_request);
+    assert!(trained.success_rate >= 0.9, "env1 after 40k steps: {trained:?}");
+    assert!(trained.spl > 0.5, "successful paths should be reasonably short: {trained:?}");
+    // An untrained network does much worse: learning, not luck.
+    let untrained_request = request("env1", 1, 1);
+    let untrained = eval(&train(&untrained_request, &mut NoObserver).unwrap(), &untrained_request);
+    assert!(untrained.success_rate < 0.5, "untrained baseline: {untrained:?}");
+}
+
+#[test]
+fn training_is_deterministic_alone_and_in_parallel() {
+    let a = request("env2", 4_000, 5);
+    let b = request("env3", 4_000, 6);
+    let alone_a = train(&a, &mut NoObserver).unwrap();
+    let alone_a2 = train(&a, &mut NoObserver).unwrap();
+    assert_eq!(alone_a.model.params, alone_a2.model.params, "same seed, same model");
+    assert_eq!(alone_a.returns, alone_a2.returns);
+    let both = train_parallel(&[a.clone(), b.clone()], vec![Box::new(NoObserver), Box::new(NoObserver)], 2).unwrap();
+    let mut both = both.into_iter();
+    let par_a = both.next().unwrap().unwrap();
+    let par_b = both.next().unwrap().unwrap();
+    assert_eq!(par_a.model.params, alone_a.model.params, "parallel training gives the model training alone gives");
+    let alone_b = train(&b, &mut NoObserver).unwrap();
+    assert_eq!(par_b.model.params, alone_b.model.params);
+    let other = train(&request("env2", 4_000, 99), &mut NoObserver).unwrap();
+    assert_ne!(other.model.params, alone_a.model.params, "the seed matters");
+}
+
+#[test]
+fn init_with_wrong_shape_is_refused() {
+    let mut r = request("env1", 10, 1);
+    let outcome = train(&r, &mut NoObserver).unwrap();
+    r.dqn.hidden = vec![32];
+    r.init = Some(outcome.model.params);
+    let err = train(&r, &mut NoObserver).unwrap_err().to_string();
+    assert!(err.contains("[28, 64, 64, 5]") && err.contains("[28, 32, 5]"), "{err}");
+}

@@ -1,0 +1,671 @@
+//! Arenas as data: walls, obstacles, moving obstacles, goal rule, start, rewards, limits.
+//!
+//! An arena is a TOML file (see `arenas/*.toml` at the repository root). Every coordinate is in
+//! metres in the world frame, every angle in radians (counter-clockwise positive, 0 = +x).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::Error;
+use crate::goals::GoalSampler;
+use crate::world::World;
+use crate::{COLLISION_RANGE, GOAL_RADIUS};
+
+/// A planar pose: position of the robot's `base_footprint` (wheel-axle midpoint) and heading.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Pose {
+    /// x position, m.
+    pub x: f32,
+    /// y position, m.
+    pub y: f32,
+    /// Heading, rad, counter-clockwise from +x.
+    pub yaw: f32,
+}
+
+/// A 2D shape placed in the world. In TOML a shape is a one-key table naming its kind, e.g.
+/// `{ circle = { centre = [0.6, 0.6], radius = 0.15 } }`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum Shape {
+    /// A disc (cylinder seen from above).
+    Circle {
+        /// Centre, m.
+        centre: [f32; 2],
+        /// Radius, m (> 0).
+        radius: f32,
+    },
+    /// A rectangle.
+    Box {
+        /// Centre, m.
+        centre: [f32; 2],
+        /// Full side lengths along its own x and y axes, m (> 0).
+        size: [f32; 2],
+        /// Rotation about the centre, rad (default 0).
+        #[serde(default, skip_serializing_if = "is_zero")]
+        angle: f32,
+    },
+    /// A convex polygon given by its vertices (every point must be a hull vertex).
+    Polygon {
+        /// Vertices, m, in either winding order.
+        points: Vec<[f32; 2]>,
+    },
+    /// A straight wall piece from `from` to `to` (no end caps): a box of that length.
+    Segment {
+        /// First end of the centre line, m.
+        from: [f32; 2],
+        /// Second end of the centre line, m.
+        to: [f32; 2],
+        /// Full thickness, m (> 0).
+        thickness: f32,
+    },
+}
+
+fn is_zero(value: &f32) -> bool {
+    *value == 0.0
+}
+
+/// How a moving obstacle moves. Positions are pure functions of simulated time `t`, with the
+/// shapes exactly where the file puts them at `t = 0`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum Motion {
+    /// Rigid rotation of all the group's shapes about `pivot` by the angle `rate * t`.
+    Rotation {
+        /// Centre of rotation, m.
+        pivot: [f32; 2],
+        /// Angular rate, rad/s, counter-clockwise positive.
+        rate: f32,
+    },
+    /// Translation along a closed polyline at constant speed (the loop closes from the last
+    /// waypoint back to the first). At `t = 0` the group's reference point is `offset` metres
+    /// along the loop from `waypoints[0]`; the shapes keep their orientation.
+    WaypointLoop {
+        /// Loop corners, m (at least 2).
+        waypoints: Vec<[f32; 2]>,
+        /// Speed along the loop, m/s (>= 0).
+        speed: f32,
+        /// Arc length along the loop at `t = 0`, m (default 0).
+        #[serde(default, skip_serializing_if = "is_zero")]
+        offset: f32,
+    },
+}
+
+/// A group of shapes moving together.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MovingObstacle {
+    /// The motion shared by all shapes of the group.
+    pub motion: Motion,
+    /// The shapes at `t = 0` (world frame).
+    pub shapes: Vec<Shape>,
+}
+
+/// Terminal and shaping reward values (ML-2018 `setReward`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Rewards {
+    /// Reward on reaching the goal (replaces the shaping reward).
+    pub goal: f32,
+    /// Reward on collision (replaces the shaping reward).
+    pub collision: f32,
+    /// Optional stage-4 style penalty added to the shaping reward near obstacles.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub proximity: Option<ProximityPenalty>,
+}
+
+/// `value` is added to the step reward when the rounded minimum laser range is below `distance`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProximityPenalty {
+    /// Added reward (stage 4: -5).
+    pub value: f32,
+    /// Minimum laser range below which it applies, m (stage 4: 0.5).
+    pub distance: f32,
+}
+
+/// Where goals appear.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GoalSpec {
+    /// The first goal after a seeded reset ((0.6, 0) in every ROBOTIS stage), m.
+    pub initial: [f32; 2],
+    /// How the next goal is drawn once one is reached.
+    pub rule: GoalRule,
+}
+
+/// Goal respawn rule (ML-2018 `respawnGoal.py`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum GoalRule {
+    /// Stages 1-3: uniform draws on a square grid with rejection.
+    Grid(GridGoalRule),
+    /// Stage 4: a uniform index into a fixed list, redrawn while equal to the previous index
+    /// (which starts at 0, the index of the initial goal).
+    List {
+        /// Goal points, m (at least 2).
+        points: Vec<[f32; 2]>,
+    },
+}
+
+/// Uniform draws of `(x, y)` from the grid `{min, min + spacing, ..., max}²`, rejected while
+/// inside any exclusion box (`|x - cx| <= exclusion_half_size && |y - cy| <= exclusion_half_size`),
+/// while `|x - last_x| < min_separation && |y - last_y| < min_separation` for the previous goal,
+/// or while closer than `min_clearance` to a static shape. Stages 1-3: `[-1.2, 1.2]`, 0.1, the
+/// four cylinder centres and (0, 0), 0.4, 1.0, 0.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridGoalRule {
+    /// Smallest coordinate, m.
+    pub min: f32,
+    /// Largest coordinate, m.
+    pub max: f32,
+    /// Grid spacing, m (> 0).
+    pub spacing: f32,
+    /// Centres of the square exclusion zones, m.
+    #[serde(default)]
+    pub exclusion_centres: Vec<[f32; 2]>,
+    /// Half side of every exclusion square, m (boundary excluded too).
+    pub exclusion_half_size: f32,
+    /// Per-axis distance to the previous goal below which a draw is rejected, m.
+    pub min_separation: f32,
+    /// Draws closer than this to a wall or static obstacle are rejected, m (default 0).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub min_clearance: f32,
+}
+
+/// A complete arena: geometry, motion, goals, start, rewards and episode limits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArenaSpec {
+    /// Short identifier, e.g. `env2`.
+    pub name: String,
+    /// One paragraph for humans: origin, layout, reward style.
+    pub description: String,
+    /// Steps after which an episode is truncated (ROBOTIS: 500), unless
+    /// [`SimConfig::step_limit`](crate::SimConfig::step_limit) overrides it.
+    pub step_limit: u32,
+    /// Score an agent must reach to count as trained here; absent until measured.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub score_requirement: Option<f32>,
+    /// Robot pose at every reset.
+    pub start: Pose,
+    /// Reward values.
+    pub rewards: Rewards,
+    /// Goal placement.
+    pub goals: GoalSpec,
+    /// Static boundary shapes; their bounding box defines [`ArenaSpec::scale`].
+    pub walls: Vec<Shape>,
+    /// Static obstacles inside the walls.
+    #[serde(default)]
+    pub obstacles: Vec<Shape>,
+    /// Moving obstacle groups.
+    #[serde(default)]
+    pub moving: Vec<MovingObstacle>,
+}
+
+const BUILTIN_NAMES: [&str; 7] = ["env1", "env2", "env3", "env4", "test1", "test2", "test3"];
+
+const BUILTIN_TOML: [&str; 7] = [
+    include_str!("../../../arenas/env1.toml"),
+    include_str!("../../../arenas/env2.toml"),
+    include_str!("../../../arenas/env3.toml"),
+    include_str!("../../../arenas/env4.toml"),
+    include_str!("../../../arenas/test1.toml"),
+    include_str!("../../../arenas/test2.toml"),
+    include_str!("../../../arenas/test3.toml"),
+];
+
+impl ArenaSpec {
+    /// Names accepted by [`ArenaSpec::builtin`]: the four ROBOTIS stages and three test arenas.
+    pub fn builtin_names() -> &'static [&'static str] {
+        &BUILTIN_NAMES
+    }
+
+    /// A builtin arena, parsed from the TOML embedded from `arenas/`; `None` for other names.
+    pub fn builtin(name: &str) -> Option<ArenaSpec> {
+        let index = BUILTIN_NAMES.iter().position(|builtin| *builtin == name)?;
+        let spec = ArenaSpec::from_toml_str(BUILTIN_TOML[index])
+            .unwrap_or_else(|error| panic!("builtin arena `{name}` is invalid: {error}"));
+        Some(spec)
+    }
+
+    /// Parses and validates an arena file's text.
+    ///
+    /// Malformed input (syntax, unknown or missing field, wrong type) gives [`Error::Parse`]
+    /// with the line and the field; out-of-range values give [`Error::InvalidArena`].
+    pub fn from_toml_str(text: &str) -> Result<ArenaSpec, Error> {
+        let spec: ArenaSpec = toml::from_str(text).map_err(|error| {
+            let (line, column) = error
+                .span()
+                .map(|span| line_and_column(text, span.start))
+                .unwrap_or((1, 1));
+            Error::Parse {
+                line,
+                column,
+                message: error.message().trim().to_string(),
+            }
+        })?;
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    /// Reads, parses and validates an arena file; errors name the path.
+    pub fn from_path(path: &Path) -> Result<ArenaSpec, Error> {
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        ArenaSpec::from_toml_str(&text).map_err(|source| Error::File {
+            path: path.to_path_buf(),
+            source: Box::new(source),
+        })
+    }
+
+    /// A builtin name (see [`ArenaSpec::builtin_names`]) or a path to a `.toml` arena file.
+    pub fn load(name_or_path: &str) -> Result<ArenaSpec, Error> {
+        if let Some(spec) = ArenaSpec::builtin(name_or_path) {
+            return Ok(spec);
+        }
+        let path = Path::new(name_or_path);
+        if path.is_file() {
+            return ArenaSpec::from_path(path);
+        }
+        Err(Error::UnknownArena {
+            name: name_or_path.to_string(),
+            builtins: BUILTIN_NAMES.join(", "),
+        })
+    }
+
+    /// The arena as TOML; [`ArenaSpec::from_toml_str`] gives back an equal spec.
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string(self).expect("an ArenaSpec always serializes to TOML")
+    }
+
+    /// Side length, m, of the square bounding the walls' bounding box (4.0 for stages 1-3,
+    /// 5.0 for stage 4).
+    pub fn scale(&self) -> f32 {
+        let [min, max] = bounding_box(&self.walls);
+        (max[0] - min[0]).max(max[1] - min[1])
+    }
+
+    /// Checks every value and the geometry: positive sizes, convex polygons, a collision-free
+    /// start, goals outside static shapes, a goal rule that can always draw a next goal.
+    /// [`ArenaSpec::from_toml_str`] and [`Env::new`](crate::Env::new) call it.
+    pub fn validate(&self) -> Result<(), Error> {
+        let invalid = |field: String, reason: String| Error::InvalidArena {
+            arena: self.name.clone(),
+            field,
+            reason,
+        };
+        if self.name.trim().is_empty() {
+            return Err(invalid("name".into(), "must not be empty".into()));
+        }
+        if self.step_limit == 0 {
+            return Err(invalid("step_limit".into(), "must be at least 1".into()));
+        }
+        if let Some(score) = self.score_requirement {
+            check_finite(score, "score_requirement").map_err(|reason| invalid("score_requirement".into(), reason))?;
+        }
+        for (value, field) in [(self.start.x, "start.x"), (self.start.y, "start.y"), (self.start.yaw, "start.yaw")] {
+            check_finite(value, field).map_err(|reason| invalid(field.into(), reason))?;
+        }
+        check_finite(self.rewards.goal, "rewards.goal").map_err(|reason| invalid("rewards.goal".into(), reason))?;
+        check_finite(self.rewards.collision, "rewards.collision")
+            .map_err(|reason| invalid("rewards.collision".into(), reason))?;
+        if let Some(proximity) = &self.rewards.proximity {
+            check_finite(proximity.value, "value").map_err(|reason| invalid("rewards.proximity.value".into(), reason))?;
+            check_positive(proximity.distance).map_err(|reason| invalid("rewards.proximity.distance".into(), reason))?;
+        }
+        if self.walls.is_empty() {
+            return Err(invalid("walls".into(), "must contain at least one shape".into()));
+        }
+        for (index, shape) in self.walls.iter().enumerate() {
+            check_shape(shape).map_err(|(field, reason)| invalid(format!("walls[{index}].{field}"), reason))?;
+        }
+        for (index, shape) in self.obstacles.iter().enumerate() {
+            check_shape(shape).map_err(|(field, reason)| invalid(format!("obstacles[{index}].{field}"), reason))?;
+        }
+        for (index, moving) in self.moving.iter().enumerate() {
+            check_motion(&moving.motion)
+                .map_err(|(field, reason)| invalid(format!("moving[{index}].motion.{field}"), reason))?;
+            if moving.shapes.is_empty() {
+                return Err(invalid(format!("moving[{index}].shapes"), "must contain at least one shape".into()));
+            }
+            for (shape_index, shape) in moving.shapes.iter().enumerate() {
+                check_shape(shape).map_err(|(field, reason)| {
+                    invalid(format!("moving[{index}].shapes[{shape_index}].{field}"), reason)
+                })?;
+            }
+        }
+        check_point(self.goals.initial).map_err(|reason| invalid("goals.initial".into(), reason))?;
+        match &self.goals.rule {
+            GoalRule::Grid(grid) => {
+                for (value, field) in [(grid.min, "min"), (grid.max, "max")] {
+                    check_finite(value, field).map_err(|reason| invalid(format!("goals.rule.grid.{field}"), reason))?;
+                }
+                check_positive(grid.spacing).map_err(|reason| invalid("goals.rule.grid.spacing".into(), reason))?;
+                if grid.min > grid.max {
+                    return Err(invalid(
+                        "goals.rule.grid.max".into(),
+                        format!("must be >= min = {}, got {}", grid.min, grid.max),
+                    ));
+                }
+                if (grid.max - grid.min) / grid.spacing > 10_000.0 {
+                    return Err(invalid(
+                        "goals.rule.grid.spacing".into(),
+                        format!("gives more than 10000 grid values per axis, got spacing {}", grid.spacing),
+                    ));
+                }
+                for (value, field) in [
+                    (grid.exclusion_half_size, "exclusion_half_size"),
+                    (grid.min_separation, "min_separation"),
+                    (grid.min_clearance, "min_clearance"),
+                ] {
+                    check_non_negative(value).map_err(|reason| invalid(format!("goals.rule.grid.{field}"), reason))?;
+                }
+                for (index, centre) in grid.exclusion_centres.iter().enumerate() {
+                    check_point(*centre)
+                        .map_err(|reason| invalid(format!("goals.rule.grid.exclusion_centres[{index}]"), reason))?;
+                }
+            }
+            GoalRule::List { points } => {
+                if points.len() < 2 {
+                    return Err(invalid(
+                        "goals.rule.list.points".into(),
+                        format!("needs at least 2 points (the next goal must differ), got {}", points.len()),
+                    ));
+                }
+                for (index, point) in points.iter().enumerate() {
+                    check_point(*point).map_err(|reason| invalid(format!("goals.rule.list.points[{index}]"), reason))?;
+                }
+            }
+        }
+
+        // Geometry: build the world once.
+        let world = World::new(self);
+        let start = crate::env::RobotPose::from(self.start);
+        if world.footprint_collides(&start) {
+            return Err(invalid(
+                "start".into(),
+                format!("robot footprint at ({}, {}) overlaps a wall or obstacle", self.start.x, self.start.y),
+            ));
+        }
+        let mut ranges = [0.0; crate::N_BEAMS];
+        world.scan(&start, 3.5, &mut ranges);
+        let min_range = ranges.iter().copied().fold(f32::INFINITY, f32::min);
+        if min_range < COLLISION_RANGE {
+            return Err(invalid(
+                "start".into(),
+                format!("laser range {min_range} at ({}, {}) is below the collision range {COLLISION_RANGE}", self.start.x, self.start.y),
+            ));
+        }
+        let goal_points: Vec<(String, [f32; 2])> = match &self.goals.rule {
+            GoalRule::List { points } => points
+                .iter()
+                .enumerate()
+                .map(|(index, point)| (format!("goals.rule.list.points[{index}]"), *point))
+                .collect(),
+            GoalRule::Grid(_) => Vec::new(),
+        };
+        for (field, point) in std::iter::once(("goals.initial".to_string(), self.goals.initial)).chain(goal_points) {
+            if world.static_clearance(point) <= 0.0 {
+                return Err(invalid(field, format!("goal ({}, {}) lies inside a wall or obstacle", point[0], point[1])));
+            }
+            let dx = point[0] - self.start.x;
+            let dy = point[1] - self.start.y;
+            if dx.hypot(dy) < GOAL_RADIUS {
+                return Err(invalid(
+                    field,
+                    format!("goal ({}, {}) is within the goal radius {GOAL_RADIUS} of the start", point[0], point[1]),
+                ));
+            }
+        }
+        GoalSampler::new(&self.goals, &world).map_err(|reason| invalid("goals.rule".into(), reason))?;
+        Ok(())
+    }
+}
+
+fn line_and_column(text: &str, offset: usize) -> (usize, usize) {
+    let offset = offset.min(text.len());
+    let before = &text[..offset];
+    let line = before.matches('\n').count() + 1;
+    let line_start = before.rfind('\n').map_or(0, |index| index + 1);
+    let column = before[line_start..].chars().count() + 1;
+    (line, column)
+}
+
+fn check_finite(value: f32, _field: &str) -> Result<(), String> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(format!("must be finite, got {value}"))
+    }
+}
+
+fn check_positive(value: f32) -> Result<(), String> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(format!("must be positive, got {value}"))
+    }
+}
+
+fn check_non_negative(value: f32) -> Result<(), String> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(format!("must be >= 0, got {value}"))
+    }
+}
+
+fn check_point(point: [f32; 2]) -> Result<(), String> {
+    if point.iter().all(|value| value.is_finite()) {
+        Ok(())
+    } else {
+        Err(format!("must be finite, got [{}, {}]", point[0], point[1]))
+    }
+}
+
+/// Checks one shape; on error returns (field path below the shape, reason).
+fn check_shape(shape: &Shape) -> Result<(), (String, String)> {
+    match shape {
+        Shape::Circle { centre, radius } => {
+            check_point(*centre).map_err(|reason| ("circle.centre".into(), reason))?;
+            check_positive(*radius).map_err(|reason| ("circle.radius".into(), reason))
+        }
+        Shape::Box { centre, size, angle } => {
+            check_point(*centre).map_err(|reason| ("box.centre".into(), reason))?;
+            if !(size.iter().all(|side| side.is_finite() && *side > 0.0)) {
+                return Err(("box.size".into(), format!("sides must be positive, got [{}, {}]", size[0], size[1])));
+            }
+            check_finite(*angle, "angle").map_err(|reason| ("box.angle".into(), reason))
+        }
+        Shape::Polygon { points } => {
+            for (index, point) in points.iter().enumerate() {
+                check_point(*point).map_err(|reason| (format!("polygon.points[{index}]"), reason))?;
+            }
+            if points.len() < 3 {
+                return Err(("polygon.points".into(), format!("needs at least 3 points, got {}", points.len())));
+            }
+            if !is_strictly_convex(points) {
+                return Err((
+                    "polygon.points".into(),
+                    "must be the vertices of a convex polygon in order (no repeated, collinear or reflex vertex)"
+                        .into(),
+                ));
+            }
+            Ok(())
+        }
+        Shape::Segment { from, to, thickness } => {
+            check_point(*from).map_err(|reason| ("segment.from".into(), reason))?;
+            check_point(*to).map_err(|reason| ("segment.to".into(), reason))?;
+            check_positive(*thickness).map_err(|reason| ("segment.thickness".into(), reason))?;
+            if from == to {
+                return Err(("segment.to".into(), format!("must differ from `from` = [{}, {}]", from[0], from[1])));
+            }
+            Ok(())
+        }
+    }
+}
+
+/// True when consecutive edges always turn the same way (either winding).
+fn is_strictly_convex(points: &[[f32; 2]]) -> bool {
+    let n = points.len();
+    let mut sign = 0.0f64;
+    for i in 0..n {
+        let a = points[i];
+        let b = points[(i + 1) % n];
+        let c = points[(i + 2) % n];
+        let cross = (f64::from(b[0]) - f64::from(a[0])) * (f64::from(c[1]) - f64::from(b[1]))
+            - (f64::from(b[1]) - f64::from(a[1])) * (f64::from(c[0]) - f64::from(b[0]));
+        if cross.abs() < 1e-9 {
+            return false;
+        }
+        if sign == 0.0 {
+            sign = cross.signum();
+        } else if cross.signum() != sign {
+            return false;
+        }
+    }
+    // Same turn direction everywhere also holds for star polygons; the angles must sum to 2π.
+    let mut total_turn = 0.0f64;
+    for i in 0..n {
+        let a = points[i];
+        let b = points[(i + 1) % n];
+        let c = points[(i + 2) % n];
+        let heading_1 = (f64::from(b[1]) - f64::from(a[1])).atan2(f64::from(b[0]) - f64::from(a[0]));
+        let heading_2 = (f64::from(c[1]) - f64::from(b[1])).atan2(f64::from(c[0]) - f64::from(b[0]));
+        total_turn += crate::env::wrap_angle(heading_2 - heading_1);
+    }
+    (total_turn.abs() - std::f64::consts::TAU).abs() < 1e-6
+}
+
+fn check_motion(motion: &Motion) -> Result<(), (String, String)> {
+    match motion {
+        Motion::Rotation { pivot, rate } => {
+            check_point(*pivot).map_err(|reason| ("rotation.pivot".into(), reason))?;
+            check_finite(*rate, "rate").map_err(|reason| ("rotation.rate".into(), reason))
+        }
+        Motion::WaypointLoop { waypoints, speed, offset } => {
+            if waypoints.len() < 2 {
+                return Err((
+                    "waypoint_loop.waypoints".into(),
+                    format!("needs at least 2 waypoints, got {}", waypoints.len()),
+                ));
+            }
+            for (index, point) in waypoints.iter().enumerate() {
+                check_point(*point).map_err(|reason| (format!("waypoint_loop.waypoints[{index}]"), reason))?;
+            }
+            if waypoints.iter().all(|point| *point == waypoints[0]) {
+                return Err(("waypoint_loop.waypoints".into(), "loop has zero length".into()));
+            }
+            check_non_negative(*speed).map_err(|reason| ("waypoint_loop.speed".into(), reason))?;
+            check_finite(*offset, "offset").map_err(|reason| ("waypoint_loop.offset".into(), reason))
+        }
+    }
+}
+
+/// Axis-aligned bounding box `[min, max]` of some shapes.
+pub(crate) fn bounding_box(shapes: &[Shape]) -> [[f32; 2]; 2] {
+    let mut min = [f32::INFINITY; 2];
+    let mut max = [f32::NEG_INFINITY; 2];
+    let mut add = |point: [f32; 2]| {
+        for axis in 0..2 {
+            min[axis] = min[axis].min(point[axis]);
+            max[axis] = max[axis].max(point[axis]);
+        }
+    };
+    for shape in shapes {
+        match shape {
+            Shape::Circle { centre, radius } => {
+                add([centre[0] - radius, centre[1] - radius]);
+                add([centre[0] + radius, centre[1] + radius]);
+            }
+            Shape::Polygon { points } => points.iter().copied().for_each(&mut add),
+            Shape::Box { .. } | Shape::Segment { .. } => {
+                let (centre, half, angle) = shape_box(shape).expect("boxes and segments are boxes");
+                let (sin, cos) = angle.sin_cos();
+                for (sx, sy) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
+                    let local = [sx * half[0], sy * half[1]];
+                    add([
+                        centre[0] + cos * local[0] - sin * local[1],
+                        centre[1] + sin * local[0] + cos * local[1],
+                    ]);
+                }
+            }
+        }
+    }
+    [min, max]
+}
+
+/// Centre, half extents and angle of a box or segment shape.
+pub(crate) fn shape_box(shape: &Shape) -> Option<([f32; 2], [f32; 2], f32)> {
+    match shape {
+        Shape::Box { centre, size, angle } => Some((*centre, [size[0] / 2.0, size[1] / 2.0], *angle)),
+        Shape::Segment { from, to, thickness } => {
+            let dx = to[0] - from[0];
+            let dy = to[1] - from[1];
+            Some((
+                [(from[0] + to[0]) / 2.0, (from[1] + to[1]) / 2.0],
+                [dx.hypot(dy) / 2.0, thickness / 2.0],
+                dy.atan2(dx),
+            ))
+        }
+        Shape::Circle { .. } | Shape::Polygon { .. } => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// ASCII picture of every builtin arena at t = 0 and t = 10 s (`cargo test -p lfrl-sim
+    /// print_maps -- --ignored --nocapture`): `#` static, `o` moving, `S` start, `g` goals.
+    #[test]
+    #[ignore]
+    fn print_maps() {
+        for name in ArenaSpec::builtin_names() {
+            let spec = ArenaSpec::builtin(name).unwrap();
+            for time in [0.0, 10.0] {
+                let mut world = World::new(&spec);
+                let static_world = World::new(&spec);
+                world.set_time(time);
+                let [min, max] = bounding_box(&spec.walls);
+                let cell = 0.1;
+                let goals: Vec<[f32; 2]> = match &spec.goals.rule {
+                    GoalRule::List { points } => points.clone(),
+                    GoalRule::Grid(_) => vec![spec.goals.initial],
+                };
+                println!("{name} t = {time}");
+                let mut y = max[1] - cell / 2.0;
+                while y > min[1] {
+                    let mut line = String::new();
+                    let mut x = min[0] + cell / 2.0;
+                    while x < max[0] {
+                        let near = |p: [f32; 2]| (p[0] - x).abs() <= cell / 2.0 && (p[1] - y).abs() <= cell / 2.0;
+                        let c = if near([spec.start.x, spec.start.y]) {
+                            'S'
+                        } else if goals.iter().any(|g| near(*g)) {
+                            'g'
+                        } else if static_world.static_clearance([x, y]) <= 0.0 {
+                            '#'
+                        } else if world.footprint_collides(&crate::env::RobotPose { x: x as f64, y: y as f64, yaw: 0.0 })
+                            && world.static_clearance([x, y]) > 0.2
+                        {
+                            'o'
+                        } else {
+                            '.'
+                        };
+                        line.push(c);
+                        line.push(' ');
+                        x += cell;
+                    }
+                    println!("{line}");
+                    y -= cell;
+                }
+            }
+        }
+    }
+}

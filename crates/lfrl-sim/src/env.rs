@@ -1,0 +1,404 @@
+//! The environment: robot kinematics, laser, observation, reward and episode rules
+//! (ML-2018 `environment_stage_N.py`, see the project's `turtlebot3-stages.md`).
+
+use std::f64::consts::{PI, TAU};
+use std::sync::OnceLock;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+use crate::arena::{ArenaSpec, Pose};
+use crate::error::Error;
+use crate::geodesic::OccupancyGrid;
+use crate::goals::GoalSampler;
+use crate::world::World;
+use crate::{
+    ANGULAR_VELOCITIES, COLLISION_RANGE, GOAL_RADIUS, LASER_MIN_RANGE, N_ACTIONS, N_BEAMS,
+    OBS_DIM, Observation,
+};
+
+/// Step length, s, in f64 (the `DT` constant is its f32 value).
+const DT_SECONDS: f64 = 0.2;
+/// Forward speed, m/s, in f64.
+const LINEAR_VELOCITY_F64: f64 = 0.15;
+/// Floor of the distance-rate denominator, m (guards a goal drawn at the robot's position).
+const MIN_GOAL_DISTANCE: f64 = 0.01;
+
+/// Simulator settings that are not part of an arena.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// Laser range cap, m: beams with no return read this value (TurtleBot3 LDS-01: 3.5).
+    pub laser_range: f32,
+    /// Standard deviation, m, of Gaussian noise added to every beam with a return (0 = off;
+    /// Gazebo uses 0.01). Noisy readings are clamped to [0.12, `laser_range`].
+    pub laser_noise_std: f32,
+    /// Steps after which an episode is truncated; `None` uses the arena's `step_limit`
+    /// (500 in ROBOTIS stages; the paper's 6000 training / 1000 testing are options).
+    pub step_limit: Option<u32>,
+    /// false (ROBOTIS): reaching the goal gives the goal reward, a new goal appears and the
+    /// episode goes on. true: reaching the goal also terminates the episode (evaluation).
+    pub end_at_goal: bool,
+    /// false: a seeded reset puts the goal at the arena's initial goal ((0.6, 0) in every stage).
+    /// true: a seeded reset draws the first goal from the arena's goal rule (evaluation).
+    pub random_first_goal: bool,
+}
+
+impl Default for SimConfig {
+    fn default() -> SimConfig {
+        SimConfig {
+            laser_range: 3.5,
+            laser_noise_std: 0.0,
+            step_limit: None,
+            end_at_goal: false,
+            random_first_goal: false,
+        }
+    }
+}
+
+impl SimConfig {
+    fn validate(&self) -> Result<(), Error> {
+        if !(self.laser_range.is_finite() && self.laser_range > COLLISION_RANGE) {
+            return Err(Error::InvalidConfig {
+                field: "laser_range",
+                reason: format!(
+                    "must be finite and above the collision range {COLLISION_RANGE}, got {}",
+                    self.laser_range
+                ),
+            });
+        }
+        if !(self.laser_noise_std.is_finite() && self.laser_noise_std >= 0.0) {
+            return Err(Error::InvalidConfig {
+                field: "laser_noise_std",
+                reason: format!("must be finite and >= 0, got {}", self.laser_noise_std),
+            });
+        }
+        if self.step_limit == Some(0) {
+            return Err(Error::InvalidConfig {
+                field: "step_limit",
+                reason: "must be at least 1, got 0".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Outcome of one [`Env::step`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Step {
+    /// Reward of the transition.
+    pub reward: f32,
+    /// The episode ended by collision (or by reaching the goal with `end_at_goal`).
+    pub terminated: bool,
+    /// The episode hit the step limit without terminating.
+    pub truncated: bool,
+    /// The robot reached the goal on this step (a new goal has been drawn).
+    pub goal_reached: bool,
+    /// The robot collided on this step.
+    pub collision: bool,
+}
+
+/// Robot pose in f64 (yaw kept in (-π, π]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct RobotPose {
+    pub(crate) x: f64,
+    pub(crate) y: f64,
+    pub(crate) yaw: f64,
+}
+
+impl From<Pose> for RobotPose {
+    fn from(pose: Pose) -> RobotPose {
+        RobotPose {
+            x: f64::from(pose.x),
+            y: f64::from(pose.y),
+            yaw: wrap_angle(f64::from(pose.yaw)),
+        }
+    }
+}
+
+/// Wraps an angle into (-π, π].
+pub(crate) fn wrap_angle(angle: f64) -> f64 {
+    let wrapped = (angle + PI).rem_euclid(TAU) - PI;
+    if wrapped <= -PI { wrapped + TAU } else { wrapped }
+}
+
+/// Python's `round(x, 2)` (ties to even on the scaled value).
+pub(crate) fn round2(value: f64) -> f64 {
+    (value * 100.0).round_ties_even() / 100.0
+}
+
+/// Exact unicycle motion over `dt`: an arc of radius `v / ω`, or a straight line when ω = 0.
+pub(crate) fn integrate_unicycle(pose: RobotPose, linear: f64, angular: f64, dt: f64) -> RobotPose {
+    if angular == 0.0 {
+        let (sin, cos) = pose.yaw.sin_cos();
+        return RobotPose {
+            x: pose.x + linear * dt * cos,
+            y: pose.y + linear * dt * sin,
+            yaw: pose.yaw,
+        };
+    }
+    let yaw_end = pose.yaw + angular * dt;
+    let radius = linear / angular;
+    RobotPose {
+        x: pose.x + radius * (yaw_end.sin() - pose.yaw.sin()),
+        y: pose.y - radius * (yaw_end.cos() - pose.yaw.cos()),
+        yaw: wrap_angle(yaw_end),
+    }
+}
+
+/// Heading shaping of ML-2018 `setReward`, literally:
+/// `1 - 4·|0.5 - modf(0.25 + ((0.5·angle) mod 2π)/π)[0]|` with
+/// `angle = -π/4 + heading + (π/8)·i + π/2`; equals `1 - 2·|wrap(heading + (i-2)·π/8)|/π`.
+pub(crate) fn heading_shaping(heading: f64, action: usize) -> f64 {
+    let angle = -PI / 4.0 + heading + (PI / 8.0) * action as f64 + PI / 2.0;
+    let fraction = (0.25 + (0.5 * angle).rem_euclid(TAU) / PI).fract();
+    1.0 - 4.0 * (0.5 - fraction).abs()
+}
+
+/// A TurtleBot3 Burger in an arena, stepped at 5 Hz with 5 discrete actions.
+pub struct Env {
+    arena: ArenaSpec,
+    config: SimConfig,
+    world: World,
+    goals: GoalSampler,
+    rng: ChaCha8Rng,
+    noise: Option<Normal<f32>>,
+    step_limit: u32,
+    robot: RobotPose,
+    steps: u32,
+    goal: [f32; 2],
+    /// Rounded distance to the goal when it was set (ROBOTIS `goal_distance`).
+    goal_distance: f64,
+    /// Rounded heading to the goal, rad.
+    heading: f64,
+    /// Rounded distance to the goal, m.
+    distance: f64,
+    /// Rounded minimum laser range, m.
+    min_range: f64,
+    /// Unrounded minimum laser reading, m.
+    min_reading: f32,
+    ranges: [f32; N_BEAMS],
+    observation: Observation,
+    occupancy: OnceLock<OccupancyGrid>,
+}
+
+impl Env {
+    /// Builds an environment; it starts as after `reset(Some(0))`.
+    pub fn new(arena: ArenaSpec, config: SimConfig) -> Result<Env, Error> {
+        arena.validate()?;
+        config.validate()?;
+        let world = World::new(&arena);
+        let goals = GoalSampler::new(&arena.goals, &world).map_err(|reason| Error::InvalidArena {
+            arena: arena.name.clone(),
+            field: "goals.rule".into(),
+            reason,
+        })?;
+        let noise = (config.laser_noise_std > 0.0).then(|| {
+            Normal::new(0.0, config.laser_noise_std).expect("noise std was validated")
+        });
+        let step_limit = config.step_limit.unwrap_or(arena.step_limit);
+        let robot = RobotPose::from(arena.start);
+        let goal = goals.initial();
+        let mut env = Env {
+            arena,
+            config,
+            world,
+            goals,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            noise,
+            step_limit,
+            robot,
+            steps: 0,
+            goal,
+            goal_distance: 1.0,
+            heading: 0.0,
+            distance: 0.0,
+            min_range: 0.0,
+            min_reading: 0.0,
+            ranges: [0.0; N_BEAMS],
+            observation: [0.0; OBS_DIM],
+            occupancy: OnceLock::new(),
+        };
+        env.reset(Some(0));
+        Ok(env)
+    }
+
+    /// Starts an episode (Gymnasium semantics). `Some(seed)` reseeds the RNG and puts the goal
+    /// back to the initial goal (or draws one, with `random_first_goal`); `None` continues the
+    /// RNG stream and keeps the current goal, as ROBOTIS' reset does. Always: robot at the start
+    /// pose, time 0, moving obstacles at their `t = 0` poses, step count 0.
+    pub fn reset(&mut self, seed: Option<u64>) -> &Observation {
+        if let Some(seed) = seed {
+            self.rng = ChaCha8Rng::seed_from_u64(seed);
+            self.goals.restart();
+            self.goal = if self.config.random_first_goal {
+                self.goals.next_goal(&mut self.rng)
+            } else {
+                self.goals.initial()
+            };
+        }
+        self.robot = RobotPose::from(self.arena.start);
+        self.steps = 0;
+        self.world.set_time(0.0);
+        self.sense();
+        self.goal_distance = self.distance;
+        &self.observation
+    }
+
+    /// Applies action `action` for one step of [`DT`](crate::DT) seconds.
+    ///
+    /// # Panics
+    /// If `action >= N_ACTIONS` (a caller bug).
+    pub fn step(&mut self, action: usize) -> Step {
+        let angular = *ANGULAR_VELOCITIES.get(action).unwrap_or_else(|| {
+            panic!("action {action} is out of range: expected 0..{N_ACTIONS}")
+        });
+
+        // Move.
+        self.robot = integrate_unicycle(self.robot, LINEAR_VELOCITY_F64, f64::from(angular), DT_SECONDS);
+        self.steps += 1;
+        self.world.set_time(self.time_f64());
+
+        // Sense.
+        self.sense();
+        let collision = self.min_reading < COLLISION_RANGE || self.world.footprint_collides(&self.robot);
+        let goal_reached = self.distance < f64::from(GOAL_RADIUS);
+
+        // Reward: shaping, replaced by the terminal values.
+        let rewards = &self.arena.rewards;
+        let mut reward = round2(heading_shaping(self.heading, action) * 5.0)
+            * 2f64.powf(self.distance / self.goal_distance.max(MIN_GOAL_DISTANCE));
+        if let Some(proximity) = &rewards.proximity
+            && self.min_range < f64::from(proximity.distance)
+        {
+            reward += f64::from(proximity.value);
+        }
+        if collision {
+            reward = f64::from(rewards.collision);
+        }
+        if goal_reached {
+            reward = f64::from(rewards.goal);
+            self.goal = self.goals.next_goal(&mut self.rng);
+            self.update_goal_terms();
+            self.goal_distance = self.distance;
+        }
+
+        let terminated = collision || (goal_reached && self.config.end_at_goal);
+        Step {
+            reward: reward as f32,
+            terminated,
+            truncated: !terminated && self.steps >= self.step_limit,
+            goal_reached,
+            collision,
+        }
+    }
+
+    /// The current observation: 24 ranges (m), heading to the goal (rad, 2 d.p.), distance to
+    /// the goal (m, 2 d.p.), minimum range (m, 2 d.p.), index of the minimum range.
+    pub fn observation(&self) -> &Observation {
+        &self.observation
+    }
+
+    /// Robot pose (`base_footprint`, the wheel-axle midpoint); yaw in (-π, π].
+    pub fn pose(&self) -> Pose {
+        Pose {
+            x: self.robot.x as f32,
+            y: self.robot.y as f32,
+            yaw: self.robot.yaw as f32,
+        }
+    }
+
+    /// Current goal, m.
+    pub fn goal(&self) -> [f32; 2] {
+        self.goal
+    }
+
+    /// Simulated seconds since the last reset.
+    pub fn time(&self) -> f32 {
+        self.time_f64() as f32
+    }
+
+    fn time_f64(&self) -> f64 {
+        f64::from(self.steps) * DT_SECONDS
+    }
+
+    /// Steps since the last reset.
+    pub fn episode_steps(&self) -> u32 {
+        self.steps
+    }
+
+    /// The arena.
+    pub fn arena(&self) -> &ArenaSpec {
+        &self.arena
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+
+    /// Centres of the moving obstacles' shapes now, m, in arena order (allocates).
+    pub fn obstacle_positions(&self) -> Vec<[f32; 2]> {
+        self.world.moving_positions()
+    }
+
+    /// Shortest path length, m, from `from` to `to` on the static map (moving obstacles ignored)
+    /// for a disc robot of radius [`ROBOT_RADIUS`](crate::ROBOT_RADIUS): a 0.05 m occupancy grid,
+    /// A* with 16 neighbours and line-of-sight shortcuts. `None` if either point is blocked or
+    /// no path exists. The grid is built on first use.
+    pub fn geodesic_distance(&self, from: [f32; 2], to: [f32; 2]) -> Option<f32> {
+        self.occupancy
+            .get_or_init(|| OccupancyGrid::new(&self.world, &self.arena))
+            .distance(from, to)
+    }
+
+    /// Teleports the robot (tests, demos) and recomputes the observation; time, step count and
+    /// goal are unchanged.
+    pub fn set_pose(&mut self, pose: Pose) {
+        self.robot = RobotPose::from(pose);
+        self.sense();
+    }
+
+    /// True when the robot footprint at the current pose overlaps a wall or obstacle.
+    pub fn footprint_collides(&self) -> bool {
+        self.world.footprint_collides(&self.robot)
+    }
+
+    /// Casts the laser and fills the observation.
+    fn sense(&mut self) {
+        let range_cap = self.config.laser_range;
+        self.world.scan(&self.robot, range_cap, &mut self.ranges);
+        if let Some(noise) = &self.noise {
+            for range in &mut self.ranges {
+                let sample = noise.sample(&mut self.rng);
+                if *range < range_cap {
+                    *range = (*range + sample).clamp(LASER_MIN_RANGE, range_cap);
+                }
+            }
+        }
+        let mut min_index = 0;
+        for (index, range) in self.ranges.iter().enumerate() {
+            if *range < self.ranges[min_index] {
+                min_index = index;
+            }
+        }
+        self.min_reading = self.ranges[min_index];
+        self.min_range = round2(f64::from(self.min_reading));
+        self.observation[..N_BEAMS].copy_from_slice(&self.ranges);
+        self.observation[N_BEAMS + 2] = self.min_range as f32;
+        self.observation[N_BEAMS + 3] = min_index as f32;
+        self.update_goal_terms();
+    }
+
+    /// Recomputes heading and distance to the goal (both rounded to 2 d.p.).
+    fn update_goal_terms(&mut self) {
+        let dx = f64::from(self.goal[0]) - self.robot.x;
+        let dy = f64::from(self.goal[1]) - self.robot.y;
+        self.heading = round2(wrap_angle(dy.atan2(dx) - self.robot.yaw));
+        self.distance = round2(dx.hypot(dy));
+        self.observation[N_BEAMS] = self.heading as f32;
+        self.observation[N_BEAMS + 1] = self.distance as f32;
+    }
+}

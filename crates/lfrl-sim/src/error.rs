@@ -1,0 +1,63 @@
+//! The crate's one error type.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong when loading an arena or building an [`Env`](crate::Env).
+///
+/// Errors are reported where input enters (arena files, configs), so [`Env::step`](crate::Env::step)
+/// has no error path.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The arena TOML is malformed: bad syntax, an unknown or missing field, a wrong type.
+    #[error("arena file line {line}, column {column}: {message}")]
+    Parse {
+        /// 1-based line of the offending text.
+        line: usize,
+        /// 1-based column (in characters) of the offending text.
+        column: usize,
+        /// The TOML/serde message, naming the field.
+        message: String,
+    },
+    /// The arena parsed but a value is out of range or geometrically impossible.
+    #[error("invalid arena `{arena}`: field `{field}`: {reason}")]
+    InvalidArena {
+        /// Arena name.
+        arena: String,
+        /// Path of the field, e.g. `obstacles[2].circle.radius`.
+        field: String,
+        /// What is wrong, with the values involved.
+        reason: String,
+    },
+    /// A [`SimConfig`](crate::SimConfig) value is out of range.
+    #[error("invalid sim config: field `{field}`: {reason}")]
+    InvalidConfig {
+        /// Field name.
+        field: &'static str,
+        /// What is wrong, with the value.
+        reason: String,
+    },
+    /// An arena file could not be read.
+    #[error("cannot read arena file {}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// An arena file was read but its content is bad.
+    #[error("{}: {source}", path.display())]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// The parse or validation error.
+        source: Box<Error>,
+    },
+    /// [`ArenaSpec::load`](crate::ArenaSpec::load) got neither a builtin name nor an existing file.
+    #[error("unknown arena `{name}`: not a builtin arena ({builtins}) and no such file")]
+    UnknownArena {
+        /// What was asked for.
+        name: String,
+        /// Comma-separated builtin names.
+        builtins: String,
+    },
+}

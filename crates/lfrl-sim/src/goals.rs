@@ -1,0 +1,194 @@
+//! Goal respawn rules (ML-2018 `respawnGoal.py`), evaluated in f64 on the decimal values of the
+//! arena file so that boundary cases (`|x - 0.6| <= 0.4` at x = 1.0) fall as they do in Python.
+
+use rand::Rng;
+
+use crate::arena::{GoalRule, GoalSpec};
+use crate::world::World;
+
+/// The exact decimal value an f32 was written as (`0.6f32` -> `0.6f64`, not 0.6000000238...).
+fn decimal(value: f32) -> f64 {
+    value
+        .to_string()
+        .parse()
+        .expect("an f32's Display output parses as f64")
+}
+
+#[derive(Clone, Debug)]
+enum Rule {
+    Grid {
+        /// Grid values along either axis.
+        values: Vec<f64>,
+        /// `admissible[ix * n + iy]`: outside every exclusion box and clear of static shapes.
+        admissible: Vec<bool>,
+        min_separation: f64,
+        /// Previous goal.
+        last: [f64; 2],
+    },
+    List {
+        points: Vec<[f32; 2]>,
+        /// Index of the previous goal.
+        last_index: usize,
+    },
+}
+
+/// Draws goals and remembers the previous one.
+#[derive(Clone, Debug)]
+pub(crate) struct GoalSampler {
+    rule: Rule,
+    initial: [f32; 2],
+}
+
+impl GoalSampler {
+    /// Compiles a goal spec; errors if some previous goal would leave no admissible next goal.
+    pub(crate) fn new(spec: &GoalSpec, world: &World) -> Result<GoalSampler, String> {
+        let initial = [decimal(spec.initial[0]), decimal(spec.initial[1])];
+        let rule = match &spec.rule {
+            GoalRule::List { points } => Rule::List {
+                points: points.clone(),
+                last_index: 0,
+            },
+            GoalRule::Grid(grid) => {
+                let min = decimal(grid.min);
+                let max = decimal(grid.max);
+                let spacing = decimal(grid.spacing);
+                let values = grid_values(min, max, spacing);
+                let half = decimal(grid.exclusion_half_size);
+                let centres: Vec<[f64; 2]> = grid
+                    .exclusion_centres
+                    .iter()
+                    .map(|centre| [decimal(centre[0]), decimal(centre[1])])
+                    .collect();
+                let min_clearance = grid.min_clearance;
+                let mut admissible = Vec::with_capacity(values.len() * values.len());
+                for &x in &values {
+                    for &y in &values {
+                        let excluded = centres
+                            .iter()
+                            .any(|centre| (x - centre[0]).abs() <= half && (y - centre[1]).abs() <= half);
+                        let clear = min_clearance <= 0.0
+                            || world.static_clearance([x as f32, y as f32]) >= min_clearance;
+                        admissible.push(!excluded && clear);
+                    }
+                }
+                let min_separation = decimal(grid.min_separation);
+                let points: Vec<[f64; 2]> = values
+                    .iter()
+                    .flat_map(|&x| values.iter().map(move |&y| [x, y]))
+                    .zip(&admissible)
+                    .filter_map(|(point, ok)| ok.then_some(point))
+                    .collect();
+                if points.is_empty() {
+                    return Err("the grid rule admits no goal at all".into());
+                }
+                let separated = |a: [f64; 2], b: [f64; 2]| {
+                    !((a[0] - b[0]).abs() < min_separation && (a[1] - b[1]).abs() < min_separation)
+                };
+                for last in std::iter::once(initial).chain(points.iter().copied()) {
+                    if !points.iter().any(|point| separated(*point, last)) {
+                        return Err(format!(
+                            "after a goal at ({}, {}) no grid point is min_separation = {min_separation} away",
+                            last[0], last[1]
+                        ));
+                    }
+                }
+                Rule::Grid {
+                    values,
+                    admissible,
+                    min_separation,
+                    last: initial,
+                }
+            }
+        };
+        Ok(GoalSampler {
+            rule,
+            initial: spec.initial,
+        })
+    }
+
+    /// The arena's initial goal.
+    pub(crate) fn initial(&self) -> [f32; 2] {
+        self.initial
+    }
+
+    /// Forgets the history: the previous goal becomes the initial goal (list index 0).
+    pub(crate) fn restart(&mut self) {
+        match &mut self.rule {
+            Rule::Grid { last, .. } => *last = [decimal(self.initial[0]), decimal(self.initial[1])],
+            Rule::List { last_index, .. } => *last_index = 0,
+        }
+    }
+
+    /// Draws the next goal and remembers it as the previous one.
+    pub(crate) fn next_goal(&mut self, rng: &mut impl Rng) -> [f32; 2] {
+        match &mut self.rule {
+            Rule::Grid {
+                values,
+                admissible,
+                min_separation,
+                last,
+            } => {
+                let n = values.len();
+                loop {
+                    let ix = rng.random_range(0..n);
+                    let iy = rng.random_range(0..n);
+                    let (x, y) = (values[ix], values[iy]);
+                    if !admissible[ix * n + iy] {
+                        continue;
+                    }
+                    if (x - last[0]).abs() < *min_separation && (y - last[1]).abs() < *min_separation {
+                        continue;
+                    }
+                    *last = [x, y];
+                    return [x as f32, y as f32];
+                }
+            }
+            Rule::List { points, last_index } => {
+                let mut index = *last_index;
+                while index == *last_index {
+                    index = rng.random_range(0..points.len());
+                }
+                *last_index = index;
+                points[index]
+            }
+        }
+    }
+}
+
+/// `min, min + spacing, ..., max`; as `k / (1 / spacing)` when both `min / spacing` and
+/// `1 / spacing` are integers, which is how `randrange(-12, 13) / 10` spells 0.1 steps.
+fn grid_values(min: f64, max: f64, spacing: f64) -> Vec<f64> {
+    let count = ((max - min) / spacing + 1e-9).floor() as i64 + 1;
+    let first = min / spacing;
+    let divisor = 1.0 / spacing;
+    let integral = |value: f64| (value - value.round()).abs() < 1e-9;
+    if integral(first) && integral(divisor) {
+        let first = first.round() as i64;
+        let divisor = divisor.round();
+        (0..count).map(|k| (first + k) as f64 / divisor).collect()
+    } else {
+        (0..count).map(|k| min + k as f64 * spacing).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn robotis_grid_values_are_exact_tenths() {
+        let values = grid_values(-1.2, 1.2, 0.1);
+        assert_eq!(values.len(), 25);
+        assert_eq!(values[0], -1.2);
+        assert_eq!(values[10], -0.2);
+        assert_eq!(values[12], 0.0);
+        assert_eq!(values[24], 1.2);
+    }
+
+    #[test]
+    fn decimal_recovers_the_written_value() {
+        assert_eq!(decimal(0.6), 0.6);
+        assert_eq!(decimal(-1.2), -1.2);
+        assert_eq!(1.0 - decimal(0.6), 0.4);
+    }
+}
