@@ -237,15 +237,17 @@ impl ArenaSpec {
     /// with the line and the field; out-of-range values give [`Error::InvalidArena`].
     pub fn from_toml_str(text: &str) -> Result<ArenaSpec, Error> {
         let spec: ArenaSpec = toml::from_str(text).map_err(|error| {
-            let (line, column) = error
-                .span()
-                .map(|span| line_and_column(text, span.start))
-                .unwrap_or((1, 1));
-            Error::Parse {
-                line,
-                column,
-                message: error.message().trim().to_string(),
+            let offset = error.span().map_or(0, |span| span.start);
+            let (line, column) = line_and_column(text, offset);
+            let mut message = error.message().trim().to_string();
+            // Type errors ("invalid type: string \"far\", expected f32") point at the value
+            // and do not name the field.
+            if let Some(key) = key_before(text, offset)
+                && !message.contains(&format!("`{key}`"))
+            {
+                message = format!("field `{key}`: {message}");
             }
+            Error::Parse { line, column, message }
         })?;
         spec.validate()?;
         Ok(spec)
@@ -253,14 +255,9 @@ impl ArenaSpec {
 
     /// Reads, parses and validates an arena file; errors name the path.
     pub fn from_path(path: &Path) -> Result<ArenaSpec, Error> {
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        ArenaSpec::from_toml_str(&text).map_err(|source| Error::File {
-            path: path.to_path_buf(),
-            source: Box::new(source),
-        })
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+        ArenaSpec::from_toml_str(&text)
+            .map_err(|source| Error::File { path: path.to_path_buf(), source: Box::new(source) })
     }
 
     /// A builtin name (see [`ArenaSpec::builtin_names`]) or a path to a `.toml` arena file.
@@ -272,10 +269,7 @@ impl ArenaSpec {
         if path.is_file() {
             return ArenaSpec::from_path(path);
         }
-        Err(Error::UnknownArena {
-            name: name_or_path.to_string(),
-            builtins: BUILTIN_NAMES.join(", "),
-        })
+        Err(Error::UnknownArena { name: name_or_path.to_string(), builtins: BUILTIN_NAMES.join(", ") })
     }
 
     /// The arena as TOML; [`ArenaSpec::from_toml_str`] gives back an equal spec.
@@ -294,11 +288,17 @@ impl ArenaSpec {
     /// start, goals outside static shapes, a goal rule that can always draw a next goal.
     /// [`ArenaSpec::from_toml_str`] and [`Env::new`](crate::Env::new) call it.
     pub fn validate(&self) -> Result<(), Error> {
-        let invalid = |field: String, reason: String| Error::InvalidArena {
-            arena: self.name.clone(),
-            field,
-            reason,
-        };
+        self.validate_values()?;
+        self.validate_geometry()
+    }
+
+    fn invalid(&self, field: String, reason: String) -> Error {
+        Error::InvalidArena { arena: self.name.clone(), field, reason }
+    }
+
+    /// Ranges of the individual values.
+    fn validate_values(&self) -> Result<(), Error> {
+        let invalid = |field: String, reason: String| self.invalid(field, reason);
         if self.name.trim().is_empty() {
             return Err(invalid("name".into(), "must not be empty".into()));
         }
@@ -306,17 +306,17 @@ impl ArenaSpec {
             return Err(invalid("step_limit".into(), "must be at least 1".into()));
         }
         if let Some(score) = self.score_requirement {
-            check_finite(score, "score_requirement").map_err(|reason| invalid("score_requirement".into(), reason))?;
+            check_finite(score).map_err(|reason| invalid("score_requirement".into(), reason))?;
         }
         for (value, field) in [(self.start.x, "start.x"), (self.start.y, "start.y"), (self.start.yaw, "start.yaw")] {
-            check_finite(value, field).map_err(|reason| invalid(field.into(), reason))?;
+            check_finite(value).map_err(|reason| invalid(field.into(), reason))?;
         }
-        check_finite(self.rewards.goal, "rewards.goal").map_err(|reason| invalid("rewards.goal".into(), reason))?;
-        check_finite(self.rewards.collision, "rewards.collision")
-            .map_err(|reason| invalid("rewards.collision".into(), reason))?;
+        check_finite(self.rewards.goal).map_err(|reason| invalid("rewards.goal".into(), reason))?;
+        check_finite(self.rewards.collision).map_err(|reason| invalid("rewards.collision".into(), reason))?;
         if let Some(proximity) = &self.rewards.proximity {
-            check_finite(proximity.value, "value").map_err(|reason| invalid("rewards.proximity.value".into(), reason))?;
-            check_positive(proximity.distance).map_err(|reason| invalid("rewards.proximity.distance".into(), reason))?;
+            check_finite(proximity.value).map_err(|reason| invalid("rewards.proximity.value".into(), reason))?;
+            check_positive(proximity.distance)
+                .map_err(|reason| invalid("rewards.proximity.distance".into(), reason))?;
         }
         if self.walls.is_empty() {
             return Err(invalid("walls".into(), "must contain at least one shape".into()));
@@ -343,7 +343,7 @@ impl ArenaSpec {
         match &self.goals.rule {
             GoalRule::Grid(grid) => {
                 for (value, field) in [(grid.min, "min"), (grid.max, "max")] {
-                    check_finite(value, field).map_err(|reason| invalid(format!("goals.rule.grid.{field}"), reason))?;
+                    check_finite(value).map_err(|reason| invalid(format!("goals.rule.grid.{field}"), reason))?;
                 }
                 check_positive(grid.spacing).map_err(|reason| invalid("goals.rule.grid.spacing".into(), reason))?;
                 if grid.min > grid.max {
@@ -378,12 +378,18 @@ impl ArenaSpec {
                     ));
                 }
                 for (index, point) in points.iter().enumerate() {
-                    check_point(*point).map_err(|reason| invalid(format!("goals.rule.list.points[{index}]"), reason))?;
+                    check_point(*point)
+                        .map_err(|reason| invalid(format!("goals.rule.list.points[{index}]"), reason))?;
                 }
             }
         }
 
-        // Geometry: build the world once.
+        Ok(())
+    }
+
+    /// Start, goals and goal rule against the built geometry.
+    fn validate_geometry(&self) -> Result<(), Error> {
+        let invalid = |field: String, reason: String| self.invalid(field, reason);
         let world = World::new(self);
         let start = crate::env::RobotPose::from(self.start);
         if world.footprint_collides(&start) {
@@ -398,7 +404,10 @@ impl ArenaSpec {
         if min_range < COLLISION_RANGE {
             return Err(invalid(
                 "start".into(),
-                format!("laser range {min_range} at ({}, {}) is below the collision range {COLLISION_RANGE}", self.start.x, self.start.y),
+                format!(
+                    "laser range {min_range} at ({}, {}) is below the collision range {COLLISION_RANGE}",
+                    self.start.x, self.start.y
+                ),
             ));
         }
         let goal_points: Vec<(String, [f32; 2])> = match &self.goals.rule {
@@ -411,7 +420,10 @@ impl ArenaSpec {
         };
         for (field, point) in std::iter::once(("goals.initial".to_string(), self.goals.initial)).chain(goal_points) {
             if world.static_clearance(point) <= 0.0 {
-                return Err(invalid(field, format!("goal ({}, {}) lies inside a wall or obstacle", point[0], point[1])));
+                return Err(invalid(
+                    field,
+                    format!("goal ({}, {}) lies inside a wall or obstacle", point[0], point[1]),
+                ));
             }
             let dx = point[0] - self.start.x;
             let dy = point[1] - self.start.y;
@@ -436,28 +448,41 @@ fn line_and_column(text: &str, offset: usize) -> (usize, usize) {
     (line, column)
 }
 
-fn check_finite(value: f32, _field: &str) -> Result<(), String> {
-    if value.is_finite() {
-        Ok(())
-    } else {
-        Err(format!("must be finite, got {value}"))
+/// The key of the `key = value` pair whose value (or an array element of it) starts at
+/// `offset` on the same line; `None` when `offset` points at a key or a table.
+fn key_before(text: &str, offset: usize) -> Option<String> {
+    let offset = offset.min(text.len());
+    let line_start = text[..offset].rfind('\n').map_or(0, |index| index + 1);
+    let before = &text[line_start..offset];
+    let equals = before.rfind('=')?;
+    let value_so_far = &before[equals + 1..];
+    let in_value = value_so_far.trim().is_empty()
+        || (!value_so_far.contains('{') && value_so_far.matches('[').count() > value_so_far.matches(']').count());
+    if !in_value {
+        return None;
     }
+    let key: String = before[..equals]
+        .trim_end()
+        .chars()
+        .rev()
+        .take_while(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
+        .collect::<Vec<char>>()
+        .into_iter()
+        .rev()
+        .collect();
+    (!key.is_empty()).then_some(key)
+}
+
+fn check_finite(value: f32) -> Result<(), String> {
+    if value.is_finite() { Ok(()) } else { Err(format!("must be finite, got {value}")) }
 }
 
 fn check_positive(value: f32) -> Result<(), String> {
-    if value.is_finite() && value > 0.0 {
-        Ok(())
-    } else {
-        Err(format!("must be positive, got {value}"))
-    }
+    if value.is_finite() && value > 0.0 { Ok(()) } else { Err(format!("must be positive, got {value}")) }
 }
 
 fn check_non_negative(value: f32) -> Result<(), String> {
-    if value.is_finite() && value >= 0.0 {
-        Ok(())
-    } else {
-        Err(format!("must be >= 0, got {value}"))
-    }
+    if value.is_finite() && value >= 0.0 { Ok(()) } else { Err(format!("must be >= 0, got {value}")) }
 }
 
 fn check_point(point: [f32; 2]) -> Result<(), String> {
@@ -480,7 +505,7 @@ fn check_shape(shape: &Shape) -> Result<(), (String, String)> {
             if !(size.iter().all(|side| side.is_finite() && *side > 0.0)) {
                 return Err(("box.size".into(), format!("sides must be positive, got [{}, {}]", size[0], size[1])));
             }
-            check_finite(*angle, "angle").map_err(|reason| ("box.angle".into(), reason))
+            check_finite(*angle).map_err(|reason| ("box.angle".into(), reason))
         }
         Shape::Polygon { points } => {
             for (index, point) in points.iter().enumerate() {
@@ -546,7 +571,7 @@ fn check_motion(motion: &Motion) -> Result<(), (String, String)> {
     match motion {
         Motion::Rotation { pivot, rate } => {
             check_point(*pivot).map_err(|reason| ("rotation.pivot".into(), reason))?;
-            check_finite(*rate, "rate").map_err(|reason| ("rotation.rate".into(), reason))
+            check_finite(*rate).map_err(|reason| ("rotation.rate".into(), reason))
         }
         Motion::WaypointLoop { waypoints, speed, offset } => {
             if waypoints.len() < 2 {
@@ -562,7 +587,7 @@ fn check_motion(motion: &Motion) -> Result<(), (String, String)> {
                 return Err(("waypoint_loop.waypoints".into(), "loop has zero length".into()));
             }
             check_non_negative(*speed).map_err(|reason| ("waypoint_loop.speed".into(), reason))?;
-            check_finite(*offset, "offset").map_err(|reason| ("waypoint_loop.offset".into(), reason))
+            check_finite(*offset).map_err(|reason| ("waypoint_loop.offset".into(), reason))
         }
     }
 }
@@ -589,10 +614,7 @@ pub(crate) fn bounding_box(shapes: &[Shape]) -> [[f32; 2]; 2] {
                 let (sin, cos) = angle.sin_cos();
                 for (sx, sy) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
                     let local = [sx * half[0], sy * half[1]];
-                    add([
-                        centre[0] + cos * local[0] - sin * local[1],
-                        centre[1] + sin * local[0] + cos * local[1],
-                    ]);
+                    add([centre[0] + cos * local[0] - sin * local[1], centre[1] + sin * local[0] + cos * local[1]]);
                 }
             }
         }
@@ -651,8 +673,11 @@ mod tests {
                             'g'
                         } else if static_world.static_clearance([x, y]) <= 0.0 {
                             '#'
-                        } else if world.footprint_collides(&crate::env::RobotPose { x: x as f64, y: y as f64, yaw: 0.0 })
-                            && world.static_clearance([x, y]) > 0.2
+                        } else if world.footprint_collides(&crate::env::RobotPose {
+                            x: x as f64,
+                            y: y as f64,
+                            yaw: 0.0,
+                        }) && world.static_clearance([x, y]) > 0.2
                         {
                             'o'
                         } else {

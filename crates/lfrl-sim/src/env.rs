@@ -15,8 +15,7 @@ use crate::geodesic::OccupancyGrid;
 use crate::goals::GoalSampler;
 use crate::world::World;
 use crate::{
-    ANGULAR_VELOCITIES, COLLISION_RANGE, GOAL_RADIUS, LASER_MIN_RANGE, N_ACTIONS, N_BEAMS,
-    OBS_DIM, Observation,
+    ANGULAR_VELOCITIES, COLLISION_RANGE, GOAL_RADIUS, LASER_MIN_RANGE, N_ACTIONS, N_BEAMS, OBS_DIM, Observation,
 };
 
 /// Step length, s, in f64 (the `DT` constant is its f32 value).
@@ -76,10 +75,7 @@ impl SimConfig {
             });
         }
         if self.step_limit == Some(0) {
-            return Err(Error::InvalidConfig {
-                field: "step_limit",
-                reason: "must be at least 1, got 0".into(),
-            });
+            return Err(Error::InvalidConfig { field: "step_limit", reason: "must be at least 1, got 0".into() });
         }
         Ok(())
     }
@@ -110,11 +106,7 @@ pub(crate) struct RobotPose {
 
 impl From<Pose> for RobotPose {
     fn from(pose: Pose) -> RobotPose {
-        RobotPose {
-            x: f64::from(pose.x),
-            y: f64::from(pose.y),
-            yaw: wrap_angle(f64::from(pose.yaw)),
-        }
+        RobotPose { x: f64::from(pose.x), y: f64::from(pose.y), yaw: wrap_angle(f64::from(pose.yaw)) }
     }
 }
 
@@ -124,20 +116,31 @@ pub(crate) fn wrap_angle(angle: f64) -> f64 {
     if wrapped <= -PI { wrapped + TAU } else { wrapped }
 }
 
-/// Python's `round(x, 2)` (ties to even on the scaled value).
+/// Python's `round(x, 2)`: the exact binary value rounded to hundredths, exact ties to even.
 pub(crate) fn round2(value: f64) -> f64 {
-    (value * 100.0).round_ties_even() / 100.0
+    let scaled = value * 100.0;
+    let floor = scaled.floor();
+    let rounded = if scaled - floor == 0.5 {
+        // The product may have been rounded onto the tie: its exact residual decides.
+        let residual = value.mul_add(100.0, -scaled);
+        if residual > 0.0 {
+            floor + 1.0
+        } else if residual < 0.0 {
+            floor
+        } else {
+            scaled.round_ties_even()
+        }
+    } else {
+        scaled.round()
+    };
+    rounded / 100.0
 }
 
 /// Exact unicycle motion over `dt`: an arc of radius `v / ω`, or a straight line when ω = 0.
 pub(crate) fn integrate_unicycle(pose: RobotPose, linear: f64, angular: f64, dt: f64) -> RobotPose {
     if angular == 0.0 {
         let (sin, cos) = pose.yaw.sin_cos();
-        return RobotPose {
-            x: pose.x + linear * dt * cos,
-            y: pose.y + linear * dt * sin,
-            yaw: pose.yaw,
-        };
+        return RobotPose { x: pose.x + linear * dt * cos, y: pose.y + linear * dt * sin, yaw: pose.yaw };
     }
     let yaw_end = pose.yaw + angular * dt;
     let radius = linear / angular;
@@ -195,9 +198,8 @@ impl Env {
             field: "goals.rule".into(),
             reason,
         })?;
-        let noise = (config.laser_noise_std > 0.0).then(|| {
-            Normal::new(0.0, config.laser_noise_std).expect("noise std was validated")
-        });
+        let noise = (config.laser_noise_std > 0.0)
+            .then(|| Normal::new(0.0, config.laser_noise_std).expect("noise std was validated"));
         let step_limit = config.step_limit.unwrap_or(arena.step_limit);
         let robot = RobotPose::from(arena.start);
         let goal = goals.initial();
@@ -233,11 +235,8 @@ impl Env {
         if let Some(seed) = seed {
             self.rng = ChaCha8Rng::seed_from_u64(seed);
             self.goals.restart();
-            self.goal = if self.config.random_first_goal {
-                self.goals.next_goal(&mut self.rng)
-            } else {
-                self.goals.initial()
-            };
+            self.goal =
+                if self.config.random_first_goal { self.goals.next_goal(&mut self.rng) } else { self.goals.initial() };
         }
         self.robot = RobotPose::from(self.arena.start);
         self.steps = 0;
@@ -247,14 +246,24 @@ impl Env {
         &self.observation
     }
 
-    /// Applies action `action` for one step of [`DT`](crate::DT) seconds.
+    /// Applies action `action` for one step of [`DT`](crate::DT) seconds: the robot drives the
+    /// exact unicycle arc, moving obstacles go to their poses at the new time, the laser is cast.
+    ///
+    /// Reward: `round(5·tr[action], 2) · 2^(distance / goal_distance)` plus the arena's
+    /// proximity penalty, replaced by the collision reward on a collision (a laser reading
+    /// below [`COLLISION_RANGE`](crate::COLLISION_RANGE) or the navigation footprint touching a
+    /// shape) and by the goal reward when the rounded goal distance is below
+    /// [`GOAL_RADIUS`](crate::GOAL_RADIUS) (both on one step: goal reward, terminated). On a goal
+    /// a new goal is drawn at once, and the returned observation already points at it. The step
+    /// that reaches the step limit is truncated unless it terminated. Stepping on after an
+    /// episode ended simply continues; callers reset.
     ///
     /// # Panics
     /// If `action >= N_ACTIONS` (a caller bug).
     pub fn step(&mut self, action: usize) -> Step {
-        let angular = *ANGULAR_VELOCITIES.get(action).unwrap_or_else(|| {
-            panic!("action {action} is out of range: expected 0..{N_ACTIONS}")
-        });
+        let angular = *ANGULAR_VELOCITIES
+            .get(action)
+            .unwrap_or_else(|| panic!("action {action} is out of range: expected 0..{N_ACTIONS}"));
 
         // Move.
         self.robot = integrate_unicycle(self.robot, LINEAR_VELOCITY_F64, f64::from(angular), DT_SECONDS);
@@ -303,11 +312,7 @@ impl Env {
 
     /// Robot pose (`base_footprint`, the wheel-axle midpoint); yaw in (-π, π].
     pub fn pose(&self) -> Pose {
-        Pose {
-            x: self.robot.x as f32,
-            y: self.robot.y as f32,
-            yaw: self.robot.yaw as f32,
-        }
+        Pose { x: self.robot.x as f32, y: self.robot.y as f32, yaw: self.robot.yaw as f32 }
     }
 
     /// Current goal, m.
@@ -344,14 +349,18 @@ impl Env {
         self.world.moving_positions()
     }
 
+    /// Every goal the arena's goal rule can draw (list points, or admissible grid points
+    /// ignoring the previous-goal rule), m; for evaluation and tests (allocates).
+    pub fn goal_candidates(&self) -> Vec<[f32; 2]> {
+        self.goals.candidates()
+    }
+
     /// Shortest path length, m, from `from` to `to` on the static map (moving obstacles ignored)
     /// for a disc robot of radius [`ROBOT_RADIUS`](crate::ROBOT_RADIUS): a 0.05 m occupancy grid,
     /// A* with 16 neighbours and line-of-sight shortcuts. `None` if either point is blocked or
     /// no path exists. The grid is built on first use.
     pub fn geodesic_distance(&self, from: [f32; 2], to: [f32; 2]) -> Option<f32> {
-        self.occupancy
-            .get_or_init(|| OccupancyGrid::new(&self.world, &self.arena))
-            .distance(from, to)
+        self.occupancy.get_or_init(|| OccupancyGrid::new(&self.world, &self.arena)).distance(from, to)
     }
 
     /// Teleports the robot (tests, demos) and recomputes the observation; time, step count and
@@ -400,5 +409,72 @@ impl Env {
         self.distance = round2(dx.hypot(dy));
         self.observation[N_BEAMS] = self.heading as f32;
         self.observation[N_BEAMS + 1] = self.distance as f32;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn heading_shaping_matches_spec_example_and_closed_form() {
+        // Spec §5: heading 0 -> [0.5, 0.75, 1, 0.75, 0.5].
+        let at_zero: Vec<f64> = (0..N_ACTIONS).map(|action| heading_shaping(0.0, action)).collect();
+        for (value, expected) in at_zero.iter().zip([0.5, 0.75, 1.0, 0.75, 0.5]) {
+            assert!((value - expected).abs() < 1e-12, "{at_zero:?}");
+        }
+        // Closed form 1 - 2|wrap(heading + (i - 2)π/8)|/π over a sweep of headings.
+        for k in -314..=314 {
+            let heading = f64::from(k) / 100.0;
+            for action in 0..N_ACTIONS {
+                let closed = 1.0 - 2.0 * wrap_angle(heading + (action as f64 - 2.0) * PI / 8.0).abs() / PI;
+                assert!((heading_shaping(heading, action) - closed).abs() < 1e-9, "{heading} {action}");
+            }
+        }
+    }
+
+    #[test]
+    fn round2_is_python_round() {
+        assert_eq!(round2(0.125), 0.12); // tie to even, as round(0.125, 2)
+        assert_eq!(round2(0.375), 0.38);
+        assert_eq!(round2(2.675), 2.67); // 2.675 is 2.67499999... in binary
+        assert_eq!(round2(-1.005), -1.0);
+        assert_eq!(round2(0.6), 0.6);
+    }
+
+    #[test]
+    fn wrap_angle_range() {
+        assert_eq!(wrap_angle(PI), PI);
+        assert_eq!(wrap_angle(-PI), PI);
+        assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
+        assert!((wrap_angle(-7.0) - (-7.0 + TAU)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn every_builtin_goal_is_clear_of_static_obstacles_and_reachable() {
+        for name in ArenaSpec::builtin_names() {
+            let env = Env::new(ArenaSpec::builtin(name).unwrap(), SimConfig::default()).unwrap();
+            let start = [env.arena.start.x, env.arena.start.y];
+            let mut goals = env.goal_candidates();
+            goals.push(env.arena.goals.initial);
+            assert!(!goals.is_empty());
+            for goal in goals {
+                let clearance = env.world.static_clearance(goal);
+                assert!(clearance >= 0.25, "{name}: goal {goal:?} only {clearance} m from a static shape");
+                assert!(
+                    env.geodesic_distance(start, goal).is_some(),
+                    "{name}: goal {goal:?} unreachable from {start:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn every_builtin_start_is_collision_free() {
+        for name in ArenaSpec::builtin_names() {
+            let env = Env::new(ArenaSpec::builtin(name).unwrap(), SimConfig::default()).unwrap();
+            assert!(!env.footprint_collides(), "{name}");
+            assert!(env.observation()[26] >= 0.3, "{name}: {}", env.observation()[26]);
+        }
     }
 }

@@ -11,8 +11,11 @@ use crate::world::World;
 /// Grid cell side, m.
 const CELL: f64 = 0.05;
 
+/// A cell offset `(dx, dy)`.
+type Offset = (i64, i64);
+
 /// Moves of the 16-neighbourhood with the cells each move sweeps besides its end cell.
-const MOVES: [((i64, i64), &[(i64, i64)]); 16] = [
+const MOVES: [(Offset, &[Offset]); 16] = [
     ((1, 0), &[]),
     ((-1, 0), &[]),
     ((0, 1), &[]),
@@ -50,10 +53,7 @@ impl Eq for Candidate {}
 impl Ord for Candidate {
     fn cmp(&self, other: &Candidate) -> Ordering {
         // Min-heap on the estimate; ties broken by cell index for determinism.
-        other
-            .estimate
-            .total_cmp(&self.estimate)
-            .then_with(|| other.cell.cmp(&self.cell))
+        other.estimate.total_cmp(&self.estimate).then_with(|| other.cell.cmp(&self.cell))
     }
 }
 
@@ -79,19 +79,13 @@ impl OccupancyGrid {
                 free.push(world.static_clearance([x as f32, y as f32]) > ROBOT_RADIUS);
             }
         }
-        OccupancyGrid {
-            origin,
-            nx,
-            ny,
-            free,
-        }
+        OccupancyGrid { origin, nx, ny, free }
     }
 
     fn cell_of(&self, point: [f64; 2]) -> Option<(i64, i64)> {
         let ix = ((point[0] - self.origin[0]) / CELL).floor();
         let iy = ((point[1] - self.origin[1]) / CELL).floor();
-        (ix >= 0.0 && iy >= 0.0 && (ix as usize) < self.nx && (iy as usize) < self.ny)
-            .then_some((ix as i64, iy as i64))
+        (ix >= 0.0 && iy >= 0.0 && (ix as usize) < self.nx && (iy as usize) < self.ny).then_some((ix as i64, iy as i64))
     }
 
     fn is_free(&self, (ix, iy): (i64, i64)) -> bool {
@@ -140,10 +134,7 @@ impl OccupancyGrid {
         let mut parent = vec![usize::MAX; self.free.len()];
         let mut open = BinaryHeap::new();
         cost[start_index] = 0.0;
-        open.push(Candidate {
-            estimate: euclid(self.centre(start_index), goal_centre),
-            cell: start_index,
-        });
+        open.push(Candidate { estimate: euclid(self.centre(start_index), goal_centre), cell: start_index });
         while let Some(Candidate { estimate, cell }) = open.pop() {
             if cell == goal_index {
                 break;

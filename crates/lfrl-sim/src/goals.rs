@@ -8,10 +8,7 @@ use crate::world::World;
 
 /// The exact decimal value an f32 was written as (`0.6f32` -> `0.6f64`, not 0.6000000238...).
 fn decimal(value: f32) -> f64 {
-    value
-        .to_string()
-        .parse()
-        .expect("an f32's Display output parses as f64")
+    value.to_string().parse().expect("an f32's Display output parses as f64")
 }
 
 #[derive(Clone, Debug)]
@@ -37,6 +34,8 @@ enum Rule {
 pub(crate) struct GoalSampler {
     rule: Rule,
     initial: [f32; 2],
+    /// `initial` as decimal f64.
+    initial_decimal: [f64; 2],
 }
 
 impl GoalSampler {
@@ -44,30 +43,23 @@ impl GoalSampler {
     pub(crate) fn new(spec: &GoalSpec, world: &World) -> Result<GoalSampler, String> {
         let initial = [decimal(spec.initial[0]), decimal(spec.initial[1])];
         let rule = match &spec.rule {
-            GoalRule::List { points } => Rule::List {
-                points: points.clone(),
-                last_index: 0,
-            },
+            GoalRule::List { points } => Rule::List { points: points.clone(), last_index: 0 },
             GoalRule::Grid(grid) => {
                 let min = decimal(grid.min);
                 let max = decimal(grid.max);
                 let spacing = decimal(grid.spacing);
                 let values = grid_values(min, max, spacing);
                 let half = decimal(grid.exclusion_half_size);
-                let centres: Vec<[f64; 2]> = grid
-                    .exclusion_centres
-                    .iter()
-                    .map(|centre| [decimal(centre[0]), decimal(centre[1])])
-                    .collect();
+                let centres: Vec<[f64; 2]> =
+                    grid.exclusion_centres.iter().map(|centre| [decimal(centre[0]), decimal(centre[1])]).collect();
                 let min_clearance = grid.min_clearance;
                 let mut admissible = Vec::with_capacity(values.len() * values.len());
                 for &x in &values {
                     for &y in &values {
-                        let excluded = centres
-                            .iter()
-                            .any(|centre| (x - centre[0]).abs() <= half && (y - centre[1]).abs() <= half);
-                        let clear = min_clearance <= 0.0
-                            || world.static_clearance([x as f32, y as f32]) >= min_clearance;
+                        let excluded =
+                            centres.iter().any(|centre| (x - centre[0]).abs() <= half && (y - centre[1]).abs() <= half);
+                        let clear =
+                            min_clearance <= 0.0 || world.static_clearance([x as f32, y as f32]) >= min_clearance;
                         admissible.push(!excluded && clear);
                     }
                 }
@@ -92,18 +84,10 @@ impl GoalSampler {
                         ));
                     }
                 }
-                Rule::Grid {
-                    values,
-                    admissible,
-                    min_separation,
-                    last: initial,
-                }
+                Rule::Grid { values, admissible, min_separation, last: initial }
             }
         };
-        Ok(GoalSampler {
-            rule,
-            initial: spec.initial,
-        })
+        Ok(GoalSampler { rule, initial: spec.initial, initial_decimal: initial })
     }
 
     /// The arena's initial goal.
@@ -111,10 +95,23 @@ impl GoalSampler {
         self.initial
     }
 
+    /// Every goal the rule can produce (ignoring the previous-goal rule), in grid/list order.
+    pub(crate) fn candidates(&self) -> Vec<[f32; 2]> {
+        match &self.rule {
+            Rule::Grid { values, admissible, .. } => values
+                .iter()
+                .flat_map(|&x| values.iter().map(move |&y| [x as f32, y as f32]))
+                .zip(admissible)
+                .filter_map(|(point, ok)| ok.then_some(point))
+                .collect(),
+            Rule::List { points, .. } => points.clone(),
+        }
+    }
+
     /// Forgets the history: the previous goal becomes the initial goal (list index 0).
     pub(crate) fn restart(&mut self) {
         match &mut self.rule {
-            Rule::Grid { last, .. } => *last = [decimal(self.initial[0]), decimal(self.initial[1])],
+            Rule::Grid { last, .. } => *last = self.initial_decimal,
             Rule::List { last_index, .. } => *last_index = 0,
         }
     }
@@ -122,12 +119,7 @@ impl GoalSampler {
     /// Draws the next goal and remembers it as the previous one.
     pub(crate) fn next_goal(&mut self, rng: &mut impl Rng) -> [f32; 2] {
         match &mut self.rule {
-            Rule::Grid {
-                values,
-                admissible,
-                min_separation,
-                last,
-            } => {
+            Rule::Grid { values, admissible, min_separation, last } => {
                 let n = values.len();
                 loop {
                     let ix = rng.random_range(0..n);

@@ -2,7 +2,7 @@
 //! drives in arenas rebuilt from the ROBOTIS TurtleBot3 DQN stages 1-4 (`env1`..`env4`) and in
 //! three test arenas after the paper's Test-Env-1..3 (`test1`..`test3`). Geometry and ray casts
 //! run on rapier2d; arenas are TOML data (`arenas/*.toml`, embedded); observation, reward and
-//! episode rules follow ML-2018 `environment_stage_N.py`.
+//! episode rules follow ML-2018 `environment_stage_N.py` (see `turtlebot3-stages.md`).
 //!
 //! ```
 //! use lfrl_sim::{ArenaSpec, Env, SimConfig, N_ACTIONS};
@@ -22,10 +22,20 @@
 //! assert!(episodic_return.is_finite());
 //! # Ok::<(), lfrl_sim::Error>(())
 //! ```
+//!
+//! Choices where the ROBOTIS code leaves room (all documented at the item):
+//! - collision = a laser reading below 0.13 m **or** the navigation footprint
+//!   (x ∈ [-0.105, 0.041], y ∈ ±0.105 m) touching a shape, tested exactly every step;
+//! - a reached goal is replaced at once and the same step's observation points at the new goal
+//!   (ROBOTIS returns the state computed before the respawn, and pauses 0.5 s);
+//! - episodes truncate on the `step_limit`-th step (ROBOTIS: after 501, stage 2: 502);
+//! - noise-free readings below 0.12 m are kept as they are (Gazebo reports -inf there).
+//!
+//! Nothing in [`Env::step`] or [`Env::reset`] allocates; the same seed gives the same
+//! episode bit for bit.
 
 pub use arena::{
-    ArenaSpec, GoalRule, GoalSpec, GridGoalRule, MovingObstacle, Motion, Pose, ProximityPenalty,
-    Rewards, Shape,
+    ArenaSpec, GoalRule, GoalSpec, GridGoalRule, Motion, MovingObstacle, Pose, ProximityPenalty, Rewards, Shape,
 };
 pub use env::{Env, SimConfig, Step};
 pub use error::Error;

@@ -14,8 +14,7 @@
 
 use rapier2d::dynamics::RigidBodySet;
 use rapier2d::geometry::{
-    Aabb, BoundingVolume, Bvh, BvhBuildStrategy, ColliderBuilder, ColliderHandle, ColliderSet, Cuboid,
-    Ray,
+    Aabb, BoundingVolume, Bvh, BvhBuildStrategy, ColliderBuilder, ColliderHandle, ColliderSet, Cuboid, Ray,
 };
 use rapier2d::math::{Pose as Pose2, Vector};
 use rapier2d::parry::partitioning::{BvhLeafUpdateStatus, BvhWorkspace};
@@ -58,19 +57,12 @@ enum CompiledMotion {
 impl CompiledMotion {
     fn new(motion: &Motion) -> CompiledMotion {
         match motion {
-            Motion::Rotation { pivot, rate } => CompiledMotion::Rotation {
-                pivot: [f64::from(pivot[0]), f64::from(pivot[1])],
-                rate: f64::from(*rate),
-            },
-            Motion::WaypointLoop {
-                waypoints,
-                speed,
-                offset,
-            } => {
-                let waypoints: Vec<[f64; 2]> = waypoints
-                    .iter()
-                    .map(|point| [f64::from(point[0]), f64::from(point[1])])
-                    .collect();
+            Motion::Rotation { pivot, rate } => {
+                CompiledMotion::Rotation { pivot: [f64::from(pivot[0]), f64::from(pivot[1])], rate: f64::from(*rate) }
+            }
+            Motion::WaypointLoop { waypoints, speed, offset } => {
+                let waypoints: Vec<[f64; 2]> =
+                    waypoints.iter().map(|point| [f64::from(point[0]), f64::from(point[1])]).collect();
                 let mut cumulative = Vec::with_capacity(waypoints.len() + 1);
                 let mut length = 0.0;
                 cumulative.push(0.0);
@@ -98,31 +90,17 @@ impl CompiledMotion {
 
     /// Point on the loop at time `t` (waypoint loops only).
     fn loop_point(&self, time: f64) -> [f64; 2] {
-        let CompiledMotion::WaypointLoop {
-            waypoints,
-            cumulative,
-            speed,
-            offset,
-            ..
-        } = self
-        else {
+        let CompiledMotion::WaypointLoop { waypoints, cumulative, speed, offset, .. } = self else {
             unreachable!("loop_point called on a rotation");
         };
         let length = *cumulative.last().expect("a loop has segments");
         let arc = (offset + speed * time).rem_euclid(length);
         // Segment i runs from cumulative[i] to cumulative[i + 1]; zero-length ones are skipped.
-        let segment = cumulative[1..]
-            .iter()
-            .position(|end| arc < *end)
-            .unwrap_or(waypoints.len() - 1);
+        let segment = cumulative[1..].iter().position(|end| arc < *end).unwrap_or(waypoints.len() - 1);
         let a = waypoints[segment];
         let b = waypoints[(segment + 1) % waypoints.len()];
         let segment_length = cumulative[segment + 1] - cumulative[segment];
-        let fraction = if segment_length > 0.0 {
-            (arc - cumulative[segment]) / segment_length
-        } else {
-            0.0
-        };
+        let fraction = if segment_length > 0.0 { (arc - cumulative[segment]) / segment_length } else { 0.0 };
         [a[0] + (b[0] - a[0]) * fraction, a[1] + (b[1] - a[1]) * fraction]
     }
 
@@ -132,13 +110,7 @@ impl CompiledMotion {
             CompiledMotion::Rotation { pivot, rate } => {
                 let angle = (rate * time).rem_euclid(std::f64::consts::TAU);
                 let (sin, cos) = angle.sin_cos();
-                RigidTransform {
-                    pivot: *pivot,
-                    cos,
-                    sin,
-                    angle,
-                    shift: [0.0; 2],
-                }
+                RigidTransform { pivot: *pivot, cos, sin, angle, shift: [0.0; 2] }
             }
             CompiledMotion::WaypointLoop { origin, .. } => {
                 let point = self.loop_point(time);
@@ -171,13 +143,8 @@ struct RigidTransform {
 }
 
 impl RigidTransform {
-    const IDENTITY: RigidTransform = RigidTransform {
-        pivot: [0.0; 2],
-        cos: 1.0,
-        sin: 0.0,
-        angle: 0.0,
-        shift: [0.0; 2],
-    };
+    const IDENTITY: RigidTransform =
+        RigidTransform { pivot: [0.0; 2], cos: 1.0, sin: 0.0, angle: 0.0, shift: [0.0; 2] };
 
     fn apply(&self, translation: [f64; 2], angle: f64) -> ([f64; 2], f64) {
         let dx = translation[0] - self.pivot[0];
@@ -245,10 +212,7 @@ impl World {
                     translation: [f64::from(pose.translation.x), f64::from(pose.translation.y)],
                     angle: f64::from(pose.rotation.angle()),
                 });
-                moving_leaves.push((
-                    leaf_index(handle),
-                    collider.compute_aabb().loosened(MOVING_LEAF_MARGIN),
-                ));
+                moving_leaves.push((leaf_index(handle), collider.compute_aabb().loosened(MOVING_LEAF_MARGIN)));
             }
         }
         // The set's list of modified colliders is never drained (no physics pipeline runs);
@@ -286,16 +250,9 @@ impl World {
         }
         let mut tree_changed = false;
         for moving in &self.moving {
-            let (translation, angle) =
-                self.transforms[moving.motion].apply(moving.translation, moving.angle);
-            let collider = self
-                .colliders
-                .get_mut(moving.handle)
-                .expect("moving collider handles stay valid");
-            collider.set_position(Pose2::new(
-                Vector::new(translation[0] as f32, translation[1] as f32),
-                angle as f32,
-            ));
+            let (translation, angle) = self.transforms[moving.motion].apply(moving.translation, moving.angle);
+            let collider = self.colliders.get_mut(moving.handle).expect("moving collider handles stay valid");
+            collider.set_position(Pose2::new(Vector::new(translation[0] as f32, translation[1] as f32), angle as f32));
             let status = self.moving_bvh.update_partially_if_present(
                 collider.compute_aabb(),
                 leaf_index(moving.handle) as u32,
@@ -328,14 +285,9 @@ impl World {
             (pose.y + f64::from(LASER_OFFSET_X) * sin_yaw) as f32,
         );
         for (range, [cos, sin]) in ranges.iter_mut().zip(&self.beam_offsets) {
-            let direction = Vector::new(
-                (cos_yaw * cos - sin_yaw * sin) as f32,
-                (sin_yaw * cos + cos_yaw * sin) as f32,
-            );
+            let direction = Vector::new((cos_yaw * cos - sin_yaw * sin) as f32, (sin_yaw * cos + cos_yaw * sin) as f32);
             let ray = Ray::new(origin, direction);
-            let mut distance = static_query
-                .cast_ray(&ray, range_cap, true)
-                .map_or(range_cap, |(_, distance)| distance);
+            let mut distance = static_query.cast_ray(&ray, range_cap, true).map_or(range_cap, |(_, distance)| distance);
             if let Some(moving_query) = &moving_query
                 && let Some((_, moving_distance)) = moving_query.cast_ray(&ray, distance, true)
             {
@@ -350,32 +302,31 @@ impl World {
         let centre_x = f64::from(FOOTPRINT_MIN_X + FOOTPRINT_MAX_X) / 2.0;
         let (sin_yaw, cos_yaw) = pose.yaw.sin_cos();
         let shape_pose = Pose2::new(
-            Vector::new(
-                (pose.x + centre_x * cos_yaw) as f32,
-                (pose.y + centre_x * sin_yaw) as f32,
-            ),
+            Vector::new((pose.x + centre_x * cos_yaw) as f32, (pose.y + centre_x * sin_yaw) as f32),
             pose.yaw as f32,
         );
-        let hits = |bvh: &Bvh| {
-            self.query_pipeline(bvh)
-                .intersect_shape(shape_pose, &self.footprint)
-                .next()
-                .is_some()
-        };
+        let hits = |bvh: &Bvh| self.query_pipeline(bvh).intersect_shape(shape_pose, &self.footprint).next().is_some();
         hits(&self.static_bvh) || (!self.moving.is_empty() && hits(&self.moving_bvh))
     }
 
     /// Distance, m, from `point` to the nearest wall or static obstacle; 0 inside one.
     pub(crate) fn static_clearance(&self, point: [f32; 2]) -> f32 {
         let point = Vector::new(point[0], point[1]);
-        match self
-            .query_pipeline(&self.static_bvh)
-            .project_point(point, f32::MAX, true)
-        {
+        match self.query_pipeline(&self.static_bvh).project_point(point, f32::MAX, true) {
             Some((_, projection)) if projection.is_inside => 0.0,
             Some((_, projection)) => (projection.point - point).length(),
             None => f32::INFINITY,
         }
+    }
+
+    /// True when some moving obstacle overlaps a wall or static obstacle now.
+    #[cfg(test)]
+    pub(crate) fn moving_overlaps_static(&self) -> bool {
+        let query = self.query_pipeline(&self.static_bvh);
+        self.moving.iter().any(|moving| {
+            let collider = &self.colliders[moving.handle];
+            query.intersect_shape(*collider.position(), collider.shape()).next().is_some()
+        })
     }
 
     /// Centres of the moving obstacles' shapes now, in arena order.
@@ -418,18 +369,14 @@ fn collider_builder(shape: &Shape) -> ColliderBuilder {
         }
         Shape::Box { .. } | Shape::Segment { .. } => {
             let (centre, half, angle) = shape_box(shape).expect("boxes and segments are boxes");
-            ColliderBuilder::cuboid(half[0], half[1])
-                .translation(Vector::new(centre[0], centre[1]))
-                .rotation(angle)
+            ColliderBuilder::cuboid(half[0], half[1]).translation(Vector::new(centre[0], centre[1])).rotation(angle)
         }
         Shape::Polygon { points } => {
             let n = points.len() as f32;
             let centre_x = points.iter().map(|point| point[0]).sum::<f32>() / n;
             let centre_y = points.iter().map(|point| point[1]).sum::<f32>() / n;
-            let local: Vec<Vector> = points
-                .iter()
-                .map(|point| Vector::new(point[0] - centre_x, point[1] - centre_y))
-                .collect();
+            let local: Vec<Vector> =
+                points.iter().map(|point| Vector::new(point[0] - centre_x, point[1] - centre_y)).collect();
             ColliderBuilder::convex_hull(&local)
                 .expect("validated polygons are convex and non-degenerate")
                 .translation(Vector::new(centre_x, centre_y))
@@ -484,51 +431,37 @@ mod tests {
     }
 
     #[test]
-    fn rotation_pose_at_quarter_turn() {
-        let motion = CompiledMotion::new(&Motion::Rotation {
-            pivot: [1.0, 0.0],
-            rate: 0.5,
+    fn test_arena_obstacles_never_move_through_static_shapes() {
+        // The spec warns that env4's Gazebo paths may cross inner walls (teleporting); the
+        // waypoint polylines themselves stay clear, like the test arenas' obstacles.
+        for name in ["env3", "env4", "test2", "test3"] {
+            let spec = ArenaSpec::builtin(name).unwrap();
+            let mut world = World::new(&spec);
+            for tick in 0..=6000 {
+                let time = f64::from(tick) * 0.1;
+                world.set_time(time);
+                assert!(!world.moving_overlaps_static(), "{name}: overlap at t = {time}");
+            }
+        }
+        // Control: a post on env3's orbit (radius 0.849 m) is hit within a revolution.
+        let mut spec = ArenaSpec::builtin("env3").unwrap();
+        spec.obstacles.push(Shape::Circle { centre: [0.0, 0.849], radius: 0.02 });
+        let mut world = World::new(&spec);
+        let hit_at = (0..=130).map(|tick| f64::from(tick) * 0.1).find(|time| {
+            world.set_time(*time);
+            world.moving_overlaps_static()
         });
+        // (0.6, 0.6) starts at 45° and reaches 90° after π/4 / 0.5 = 1.571 s.
+        let hit_at = hit_at.expect("the orbit crosses the post");
+        assert!((1.2..=1.6).contains(&hit_at), "{hit_at}");
+    }
+
+    #[test]
+    fn rotation_pose_at_quarter_turn() {
+        let motion = CompiledMotion::new(&Motion::Rotation { pivot: [1.0, 0.0], rate: 0.5 });
         // π s at 0.5 rad/s = π/2 CCW: (2, 0) -> (1, 1), orientation +π/2.
         let (position, angle) = motion.pose_at(std::f64::consts::PI, [2.0, 0.0], 0.0);
         assert!((position[0] - 1.0).abs() < 1e-12 && (position[1] - 1.0).abs() < 1e-12);
         assert!((angle - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
-    }
-}
-
-#[cfg(test)]
-mod timing {
-    use super::*;
-
-    #[test]
-    #[ignore]
-    fn time_world_parts() {
-        for name in ["env2", "env3", "env4", "test2", "test3"] {
-            let spec = ArenaSpec::builtin(name).unwrap();
-            let mut world = World::new(&spec);
-            let n = 200_000;
-            let start = std::time::Instant::now();
-            for i in 0..n {
-                world.set_time(i as f64 * 0.2);
-            }
-            let set_time = start.elapsed().as_nanos() as f64 / n as f64;
-            let pose = RobotPose { x: 0.0, y: 0.0, yaw: 0.3 };
-            let mut ranges = [0.0; N_BEAMS];
-            let start = std::time::Instant::now();
-            for i in 0..n {
-                let pose = RobotPose { yaw: i as f64 * 0.001, ..pose };
-                world.scan(&pose, 3.5, &mut ranges);
-                std::hint::black_box(&ranges);
-            }
-            let scan = start.elapsed().as_nanos() as f64 / n as f64;
-            let start = std::time::Instant::now();
-            let mut hits = 0;
-            for i in 0..n {
-                let pose = RobotPose { yaw: i as f64 * 0.001, ..pose };
-                hits += world.footprint_collides(&pose) as usize;
-            }
-            let footprint = start.elapsed().as_nanos() as f64 / n as f64;
-            println!("{name}: set_time {set_time:.0} ns, scan {scan:.0} ns, footprint {footprint:.0} ns ({hits})");
-        }
     }
 }

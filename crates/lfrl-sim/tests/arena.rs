@@ -1,0 +1,170 @@
+//! Arena files: builtins, TOML errors with line numbers, validation, round trips.
+
+use lfrl_sim::{ArenaSpec, Env, Error, GoalRule, Motion, SimConfig};
+
+fn env2_text() -> String {
+    ArenaSpec::builtin("env2").unwrap().to_toml_string()
+}
+
+/// 1-based line of the first occurrence of `needle` in `text`.
+fn line_of(text: &str, needle: &str) -> usize {
+    let offset = text.find(needle).unwrap_or_else(|| panic!("`{needle}` not in\n{text}"));
+    text[..offset].matches('\n').count() + 1
+}
+
+#[test]
+fn builtins_load_and_round_trip() {
+    assert_eq!(ArenaSpec::builtin_names(), ["env1", "env2", "env3", "env4", "test1", "test2", "test3"]);
+    for name in ArenaSpec::builtin_names() {
+        let arena = ArenaSpec::builtin(name).unwrap();
+        assert_eq!(arena.name, *name);
+        assert!(!arena.description.is_empty());
+        assert_eq!(arena.score_requirement, None, "{name}: set by the lead after measuring");
+        let text = arena.to_toml_string();
+        let back = ArenaSpec::from_toml_str(&text).unwrap_or_else(|error| panic!("{name}: {error}\n{text}"));
+        assert_eq!(back, arena, "{name}");
+        assert_eq!(ArenaSpec::load(name).unwrap(), arena);
+    }
+    assert_eq!(ArenaSpec::builtin("env5"), None);
+}
+
+#[test]
+fn builtin_stages_match_the_spec() {
+    let env1 = ArenaSpec::builtin("env1").unwrap();
+    assert_eq!(env1.scale(), 4.0);
+    assert!(env1.obstacles.is_empty() && env1.moving.is_empty());
+    assert_eq!((env1.rewards.collision, env1.rewards.goal), (-200.0, 200.0));
+    let env2 = ArenaSpec::builtin("env2").unwrap();
+    assert_eq!(env2.obstacles.len(), 4);
+    assert_eq!((env2.rewards.collision, env2.rewards.goal), (-150.0, 200.0));
+    let env3 = ArenaSpec::builtin("env3").unwrap();
+    assert!(matches!(env3.moving[0].motion, Motion::Rotation { rate: 0.5, pivot: [0.0, 0.0] }));
+    assert_eq!(env3.moving[0].shapes.len(), 4);
+    let env4 = ArenaSpec::builtin("env4").unwrap();
+    assert_eq!(env4.scale(), 5.0);
+    assert_eq!(env4.obstacles.len(), 8);
+    assert_eq!((env4.start.x, env4.start.y, env4.start.yaw), (-0.7, 0.0, 0.0));
+    assert_eq!((env4.rewards.collision, env4.rewards.goal), (-500.0, 1000.0));
+    let proximity = env4.rewards.proximity.clone().unwrap();
+    assert_eq!((proximity.value, proximity.distance), (-5.0, 0.5));
+    let GoalRule::List { points } = &env4.goals.rule else {
+        panic!("env4 uses the goal list");
+    };
+    assert_eq!(points.len(), 13);
+    for arena in [&env1, &env2, &env3, &env4] {
+        assert_eq!(arena.goals.initial, [0.6, 0.0]);
+        assert_eq!(arena.step_limit, 500);
+    }
+}
+
+#[test]
+fn unknown_field_is_refused_with_line_and_name() {
+    let text = env2_text().replacen("radius = 0.15", "radiuss = 0.15", 1);
+    let expected_line = line_of(&text, "radiuss");
+    let error = ArenaSpec::from_toml_str(&text).unwrap_err();
+    let message = error.to_string();
+    assert!(matches!(error, Error::Parse { line, .. } if line == expected_line), "{message}");
+    assert!(message.contains(&format!("line {expected_line}")), "{message}");
+    assert!(message.contains("radiuss"), "{message}");
+}
+
+#[test]
+fn hand_written_typos_name_line_and_field() {
+    let builtin = include_str!("../../../arenas/env3.toml");
+    for (from, to, field) in [
+        ("rate = 0.5", "rat = 0.5", "rat"),
+        ("collision = -150.0", "colision = -150.0", "colision"),
+        ("min_separation = 1.0", "min_separation = \"far\"", "min_separation"),
+        ("step_limit = 500", "step_limit = -3", "step_limit"),
+        ("{ rotation = {", "{ rotate = {", "rotate"),
+        ("radius = 0.15 }", "radius = 0.15, radiuss = 1 }", "radiuss"),
+        ("[-0.6, 0.6], radius", "[-0.6, \"a\"], radius", "centre"),
+    ] {
+        let text = builtin.replacen(from, to, 1);
+        assert_ne!(text, builtin, "`{from}` not found");
+        let line = line_of(&text, to);
+        let message = ArenaSpec::from_toml_str(&text).unwrap_err().to_string();
+        assert!(message.starts_with(&format!("arena file line {line}")), "{to}: {message}");
+        assert!(message.contains(field), "{to}: {message}");
+    }
+    let message = ArenaSpec::from_toml_str(&builtin.replacen("[goals]", "[goals", 1)).unwrap_err().to_string();
+    assert!(message.contains("arena file line"), "{message}");
+    let missing = builtin.replacen("step_limit = 500\n", "", 1);
+    let message = ArenaSpec::from_toml_str(&missing).unwrap_err().to_string();
+    assert!(message.contains("step_limit"), "{message}");
+}
+
+#[test]
+fn semantic_errors_name_the_field() {
+    let env2 = ArenaSpec::builtin("env2").unwrap();
+    let text = env2.to_toml_string();
+    let cases = [
+        (text.replacen("radius = 0.15", "radius = -0.1", 1), "obstacles[0].circle.radius", "-0.1"),
+        (text.replacen("step_limit = 500", "step_limit = 0", 1), "step_limit", "at least 1"),
+        (text.replacen("spacing = 0.1", "spacing = 0.0", 1), "goals.rule.grid.spacing", "positive"),
+    ];
+    for (text, field, detail) in cases {
+        let message = ArenaSpec::from_toml_str(&text).unwrap_err().to_string();
+        assert!(message.contains(field) && message.contains(detail), "{message}");
+    }
+
+    let mut arena = ArenaSpec::builtin("env4").unwrap();
+    arena.goals.rule = GoalRule::List { points: vec![] };
+    let message = arena.validate().unwrap_err().to_string();
+    assert!(message.contains("goals.rule.list.points"), "{message}");
+
+    let mut arena = ArenaSpec::builtin("env2").unwrap();
+    arena.start.x = 0.6;
+    arena.start.y = 0.6;
+    let message = Env::new(arena, SimConfig::default()).err().unwrap().to_string();
+    assert!(message.contains("field `start`") && message.contains("overlaps"), "{message}");
+
+    let mut arena = ArenaSpec::builtin("env4").unwrap();
+    arena.goals.rule = GoalRule::List { points: vec![[0.6, 0.0], [0.2, 0.2]] };
+    let message = arena.validate().unwrap_err().to_string();
+    assert!(message.contains("goals.rule.list.points[1]") && message.contains("inside"), "{message}");
+
+    let mut arena = ArenaSpec::builtin("env1").unwrap();
+    if let GoalRule::Grid(grid) = &mut arena.goals.rule {
+        grid.min_separation = 5.0;
+    }
+    let message = arena.validate().unwrap_err().to_string();
+    assert!(message.contains("goals.rule") && message.contains("min_separation"), "{message}");
+
+    let mut arena = ArenaSpec::builtin("env1").unwrap();
+    arena.obstacles.push(lfrl_sim::Shape::Polygon { points: vec![[0.5, 0.5], [1.0, 0.5], [0.6, 0.6], [0.5, 1.0]] });
+    let message = arena.validate().unwrap_err().to_string();
+    assert!(message.contains("obstacles[0].polygon.points") && message.contains("convex"), "{message}");
+
+    let message =
+        Env::new(ArenaSpec::builtin("env1").unwrap(), SimConfig { laser_noise_std: -1.0, ..SimConfig::default() })
+            .err()
+            .unwrap()
+            .to_string();
+    assert!(message.contains("laser_noise_std") && message.contains("-1"), "{message}");
+}
+
+#[test]
+fn load_by_path_and_unknown_names() {
+    let message = ArenaSpec::load("env9").unwrap_err().to_string();
+    for name in ArenaSpec::builtin_names() {
+        assert!(message.contains(name), "{message}");
+    }
+    assert!(message.contains("env9"));
+
+    let directory = std::env::temp_dir().join(format!("lfrl-sim-test-{}", std::process::id()));
+    std::fs::create_dir_all(&directory).unwrap();
+    let good = directory.join("mine.toml");
+    let mut arena = ArenaSpec::builtin("test3").unwrap();
+    arena.name = "mine".into();
+    std::fs::write(&good, arena.to_toml_string()).unwrap();
+    assert_eq!(ArenaSpec::load(good.to_str().unwrap()).unwrap(), arena);
+
+    let bad = directory.join("bad.toml");
+    std::fs::write(&bad, env2_text().replacen("radius = 0.15", "radiuss = 0.15", 1)).unwrap();
+    let message = ArenaSpec::from_path(&bad).unwrap_err().to_string();
+    assert!(message.contains("bad.toml") && message.contains("radiuss"), "{message}");
+    let message = ArenaSpec::from_path(&directory.join("missing.toml")).unwrap_err().to_string();
+    assert!(message.contains("missing.toml"), "{message}");
+    std::fs::remove_dir_all(&directory).unwrap();
+}
