@@ -13,8 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::model_file::{ModelFile, ModelMeta};
 use crate::network::{
-    CandleMlp, FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action,
-    set_flush_to_zero,
+    CandleMlp, FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action, set_flush_to_zero,
 };
 use crate::obs::{ObsScaler, action_spec, obs_spec};
 use crate::{Error, Result};
@@ -137,7 +136,7 @@ impl DqnConfig {
         if !(self.tau > 0.0 && self.tau <= 1.0) {
             return bad(format!("tau must be in (0, 1], got {}", self.tau));
         }
-        if !(self.optimizer.learning_rate > 0.0) {
+        if self.optimizer.learning_rate.is_nan() || self.optimizer.learning_rate <= 0.0 {
             return bad(format!("learning_rate must be positive, got {}", self.optimizer.learning_rate));
         }
         Ok(())
@@ -366,7 +365,16 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
             scaler.scale(env.reset(None), &mut obs);
             if requirement_met && dqn.stop_at_requirement {
                 let env_steps = global_step + 1;
-                return Ok(finish(request, q_network.params(), episode, env_steps, requirement_step, requirement_wall_s, started, returns));
+                return Ok(finish(
+                    request,
+                    q_network.params(),
+                    episode,
+                    env_steps,
+                    requirement_step,
+                    requirement_wall_s,
+                    started,
+                    returns,
+                ));
             }
         } else {
             obs = next_obs;
@@ -406,7 +414,11 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
                 td_loss: if loss_count > 0 { (loss_sum / loss_count as f64) as f32 } else { f32::NAN },
                 sps: (global_step + 1) as f64 / started.elapsed().as_secs_f64().max(1e-9),
                 epsilon,
-                mean_return: if recent.is_empty() { f32::NAN } else { recent.iter().sum::<f32>() / recent.len() as f32 },
+                mean_return: if recent.is_empty() {
+                    f32::NAN
+                } else {
+                    recent.iter().sum::<f32>() / recent.len() as f32
+                },
                 episodes: episode,
             });
             loss_sum = 0.0;
@@ -414,7 +426,16 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
         }
     }
     let _ = init_name;
-    Ok(finish(request, q_network.params(), episode, dqn.total_timesteps, requirement_step, requirement_wall_s, started, returns))
+    Ok(finish(
+        request,
+        q_network.params(),
+        episode,
+        dqn.total_timesteps,
+        requirement_step,
+        requirement_wall_s,
+        started,
+        returns,
+    ))
 }
 
 #[allow(clippy::too_many_arguments)]

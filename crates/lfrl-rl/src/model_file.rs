@@ -25,7 +25,8 @@ pub const FORMAT: &str = "lfrl-q-network";
 pub const FORMAT_VERSION: u32 = 1;
 
 /// Metadata keys written by [`ModelFile`]; [`ModelMeta::extra`] may not use them.
-const RESERVED_KEYS: [&str; 8] = ["format", "format_version", "obs_spec", "action_spec", "hidden", "arena", "env_steps", "seed"];
+const RESERVED_KEYS: [&str; 8] =
+    ["format", "format_version", "obs_spec", "action_spec", "hidden", "arena", "env_steps", "seed"];
 
 /// What the network's inputs are.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -57,7 +58,7 @@ pub struct ActionSpec {
 /// Everything in a model file besides the parameters.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ModelMeta {
-    /// File format version ([`FORMAT_VERSION`]).
+    /// File format version (this build writes and reads 1).
     pub format_version: u32,
     /// The inputs.
     pub obs: ObsSpec,
@@ -96,7 +97,10 @@ impl ModelFile {
         let file_name = path.file_name().ok_or_else(|| model_error(path, "is not a file name".to_string()))?;
         let mut tmp_name = std::ffi::OsString::from(".");
         tmp_name.push(file_name);
-        tmp_name.push(format!(".{}.tmp", std::process::id()));
+        // Unique per process and call, so concurrent saves never share a temporary file.
+        static SAVES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        let n = SAVES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        tmp_name.push(format!(".{}-{n}.tmp", std::process::id()));
         let tmp = dir.join(tmp_name);
         let written = write_synced(&tmp, &bytes).and_then(|()| std::fs::rename(&tmp, path));
         if let Err(source) = written {
@@ -179,7 +183,12 @@ impl ModelFile {
             return Err(format!("extra metadata entry {key:?} would overwrite a standard entry"));
         }
         if params.weights.len() != params.n_layers() || params.biases.len() != params.n_layers() {
-            return Err(format!("parameters of {} layers hold {} weight and {} bias tensors", params.n_layers(), params.weights.len(), params.biases.len()));
+            return Err(format!(
+                "parameters of {} layers hold {} weight and {} bias tensors",
+                params.n_layers(),
+                params.weights.len(),
+                params.biases.len()
+            ));
         }
 
         let mut metadata = BTreeMap::new();
@@ -206,10 +215,15 @@ impl ModelFile {
                 (bias_name(l), vec![n_out], &params.biases[l]),
             ] {
                 if values.len() != shape.iter().product::<usize>() {
-                    return Err(format!("{name} holds {} values, shape {shape:?} needs {}", values.len(), shape.iter().product::<usize>()));
+                    return Err(format!(
+                        "{name} holds {} values, shape {shape:?} needs {}",
+                        values.len(),
+                        shape.iter().product::<usize>()
+                    ));
                 }
                 let end = offset + 4 * values.len();
-                entries.insert(name, serde_json::json!({ "dtype": "F32", "shape": shape, "data_offsets": [offset, end] }));
+                entries
+                    .insert(name, serde_json::json!({ "dtype": "F32", "shape": shape, "data_offsets": [offset, end] }));
                 data.push(values);
                 offset = end;
             }
@@ -232,7 +246,8 @@ impl ModelFile {
     /// Parse and check model file bytes, or say what is wrong.
     fn decode(bytes: &[u8]) -> Result<ModelFile, String> {
         let file = SafeTensors::deserialize(bytes).map_err(|e| format!("not a valid safetensors file: {e}"))?;
-        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| format!("not a valid safetensors file: {e}"))?;
+        let (_, header) =
+            SafeTensors::read_metadata(bytes).map_err(|e| format!("not a valid safetensors file: {e}"))?;
         let metadata = header.metadata().clone().unwrap_or_default();
         let mut tensor_names: Vec<&str> = file.names();
         tensor_names.sort_unstable();
@@ -244,16 +259,21 @@ impl ModelFile {
         };
         match metadata.get("format") {
             Some(format) if format == FORMAT => {}
-            Some(format) => return Err(format!("not an lfrl model: format is {format:?}, expected {FORMAT:?} ({})", found())),
+            Some(format) => {
+                return Err(format!("not an lfrl model: format is {format:?}, expected {FORMAT:?} ({})", found()));
+            }
             None => return Err(format!("not an lfrl model: no `format` metadata entry ({})", found())),
         }
         let entry = |key: &str| metadata.get(key).ok_or_else(|| format!("metadata has no `{key}` entry"));
         let version = entry("format_version")?;
         let format_version: u32 = version.parse().map_err(|_| format!("format_version {version:?} is not a number"))?;
         if format_version != FORMAT_VERSION {
-            return Err(format!("format_version {format_version} is not supported (this build reads {FORMAT_VERSION})"));
+            return Err(format!(
+                "format_version {format_version} is not supported (this build reads {FORMAT_VERSION})"
+            ));
         }
-        let obs: ObsSpec = serde_json::from_str(entry("obs_spec")?).map_err(|e| format!("obs_spec is not valid: {e}"))?;
+        let obs: ObsSpec =
+            serde_json::from_str(entry("obs_spec")?).map_err(|e| format!("obs_spec is not valid: {e}"))?;
         let actions: ActionSpec =
             serde_json::from_str(entry("action_spec")?).map_err(|e| format!("action_spec is not valid: {e}"))?;
         let hidden_text = entry("hidden")?;
@@ -270,20 +290,28 @@ impl ModelFile {
             return Err("obs_spec has 0 inputs".to_string());
         }
         if obs.input_scale.len() != obs.n_inputs {
-            return Err(format!("input_scale has {} values, obs_spec has {} inputs", obs.input_scale.len(), obs.n_inputs));
+            return Err(format!(
+                "input_scale has {} values, obs_spec has {} inputs",
+                obs.input_scale.len(),
+                obs.n_inputs
+            ));
         }
         if actions.angular_velocities.is_empty() {
             return Err("action_spec has no actions".to_string());
         }
-        let extra: BTreeMap<String, String> =
-            metadata.iter().filter(|(k, _)| !RESERVED_KEYS.contains(&k.as_str())).map(|(k, v)| (k.clone(), v.clone())).collect();
+        let extra: BTreeMap<String, String> = metadata
+            .iter()
+            .filter(|(k, _)| !RESERVED_KEYS.contains(&k.as_str()))
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
         let meta = ModelMeta { format_version, obs, actions, hidden, arena, env_steps, seed, extra };
 
         // Tensors: exactly the chain inputs -> hidden.. -> actions.
         let sizes = expected_sizes(&meta);
         let n_layers = sizes.len() - 1;
         let expected_names: Vec<String> = (0..n_layers).flat_map(|l| [weight_name(l), bias_name(l)]).collect();
-        let unexpected: Vec<&str> = tensor_names.iter().copied().filter(|n| !expected_names.iter().any(|e| e == n)).collect();
+        let unexpected: Vec<&str> =
+            tensor_names.iter().copied().filter(|n| !expected_names.iter().any(|e| e == n)).collect();
         if !unexpected.is_empty() {
             return Err(format!(
                 "unexpected tensors {unexpected:?} (hidden = {hidden_text:?} means {n_layers} layers: {expected_names:?})"
@@ -431,7 +459,8 @@ mod tests {
             original.save(&path).unwrap();
             let loaded = ModelFile::load(&path).unwrap();
             assert_eq!(loaded, original);
-            let bits = |p: &MlpParams| p.weights.iter().chain(&p.biases).flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let bits =
+                |p: &MlpParams| p.weights.iter().chain(&p.biases).flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&loaded.params), bits(&original.params));
             assert_eq!(std::fs::read(&path).unwrap(), original.to_bytes().unwrap(), "same model, same bytes");
         }
@@ -446,7 +475,14 @@ mod tests {
         names.sort_unstable();
         assert_eq!(
             names,
-            ["layers.0.bias", "layers.0.weight", "layers.2.bias", "layers.2.weight", "layers.4.bias", "layers.4.weight"]
+            [
+                "layers.0.bias",
+                "layers.0.weight",
+                "layers.2.bias",
+                "layers.2.weight",
+                "layers.4.bias",
+                "layers.4.weight"
+            ]
         );
         assert_eq!(file.tensor("layers.2.weight").unwrap().shape(), [64, 64]);
         assert_eq!(file.tensor("layers.4.weight").unwrap().shape(), [5, 64]);
@@ -483,7 +519,10 @@ mod tests {
         let bytes = model(28, &[16]).to_bytes().unwrap();
         for cut in [0, 7, 8, 100, bytes.len() - 1] {
             let err = error_of(&bytes[..cut]);
-            assert!(err.contains("is not a valid safetensors file") || err.contains("not a valid safetensors file"), "{err}");
+            assert!(
+                err.contains("is not a valid safetensors file") || err.contains("not a valid safetensors file"),
+                "{err}"
+            );
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let noise: Vec<u8> = (0..4096).map(|_| rand::Rng::random(&mut rng)).collect();
@@ -510,7 +549,12 @@ mod tests {
         let m = model(28, &[8]);
         let mut meta = metadata_of(&m);
         meta.insert("format_version".to_string(), "2".to_string());
-        let tensors = [("layers.0.weight", vec![8, 28]), ("layers.0.bias", vec![8]), ("layers.2.weight", vec![5, 8]), ("layers.2.bias", vec![5])];
+        let tensors = [
+            ("layers.0.weight", vec![8, 28]),
+            ("layers.0.bias", vec![8]),
+            ("layers.2.weight", vec![5, 8]),
+            ("layers.2.bias", vec![5]),
+        ];
         let err = error_of(&raw_file(&tensors, Some(meta)));
         assert!(err.contains("format_version 2 is not supported"), "{err}");
     }

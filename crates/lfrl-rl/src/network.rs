@@ -147,7 +147,10 @@ impl MlpParams {
 }
 
 fn assert_valid_sizes(sizes: &[usize]) {
-    assert!(sizes.len() >= 2 && !sizes.contains(&0), "MLP layer sizes must be at least two positive numbers, got {sizes:?}");
+    assert!(
+        sizes.len() >= 2 && !sizes.contains(&0),
+        "MLP layer sizes must be at least two positive numbers, got {sizes:?}"
+    );
 }
 
 /// Preallocated buffers for [`forward`], so inference never allocates.
@@ -157,6 +160,8 @@ pub struct ForwardScratch {
     width: usize,
     ping: Vec<f32>,
     pong: Vec<f32>,
+    /// Room for one layer's weights transposed (batched forward).
+    weights_t: Vec<f32>,
 }
 
 impl ForwardScratch {
@@ -165,7 +170,8 @@ impl ForwardScratch {
     pub fn new(sizes: &[usize], max_batch: usize) -> ForwardScratch {
         let width = sizes.get(1..sizes.len().saturating_sub(1)).unwrap_or(&[]).iter().copied().max().unwrap_or(0);
         let len = width * max_batch;
-        ForwardScratch { max_batch, width, ping: vec![0.0; len], pong: vec![0.0; len] }
+        let weights_t = vec![0.0; fast::transposed_scratch_len(sizes)];
+        ForwardScratch { max_batch, width, ping: vec![0.0; len], pong: vec![0.0; len], weights_t }
     }
 
     /// Largest batch these buffers hold.
@@ -193,8 +199,8 @@ pub fn forward(params: &MlpParams, obs: &[f32], batch: usize, scratch: &mut Forw
     assert!(obs.len() >= batch * params.n_inputs(), "obs holds {} values, {batch} rows need more", obs.len());
     assert!(q.len() >= batch * params.n_outputs(), "q holds {} values, {batch} rows need more", q.len());
     let isa = Isa::detect();
-    let ForwardScratch { ping, pong, .. } = scratch;
-    fast::forward_layers(isa, params, obs, batch, [ping, pong], q);
+    let ForwardScratch { ping, pong, weights_t, .. } = scratch;
+    fast::forward_layers(isa, params, obs, batch, [ping, pong], weights_t, q);
 }
 
 /// Index of the largest value, the first one on ties (NaNs are never preferred over a number).
@@ -218,7 +224,8 @@ pub fn greedy_action(q: &[f32]) -> usize {
 pub enum OptimizerKind {
     /// `torch.optim.Adam` (bias-corrected moments, no weight decay).
     Adam,
-    /// `torch.optim.RMSprop` without momentum or centering.
+    /// `torch.optim.RMSprop` without momentum or centering (serialized as `rmsprop`).
+    #[serde(rename = "rmsprop")]
     RmsProp,
 }
 
@@ -362,6 +369,17 @@ mod tests {
         let mut q = [0.0];
         forward(&p, &[1.0, 2.0], 1, &mut scratch, &mut q);
         assert_eq!(q, [1.75]);
+    }
+
+    #[test]
+    fn optimizer_config_reads_partial_json() {
+        let opt: OptimizerConfig =
+            serde_json::from_str(r#"{"kind": "rmsprop", "loss": "huber", "max_grad_norm": 10.0}"#).unwrap();
+        assert_eq!(opt.kind, OptimizerKind::RmsProp);
+        assert_eq!(opt.loss, LossKind::Huber);
+        assert_eq!(opt.max_grad_norm, Some(10.0));
+        assert_eq!(opt.learning_rate, OptimizerConfig::default().learning_rate);
+        assert!(serde_json::from_str::<OptimizerConfig>(r#"{"lr": 1.0}"#).is_err(), "unknown fields are refused");
     }
 
     #[test]

@@ -447,13 +447,14 @@ mod tests {
         let mut spec = ArenaSpec::builtin("env3").unwrap();
         spec.obstacles.push(Shape::Circle { centre: [0.0, 0.849], radius: 0.02 });
         let mut world = World::new(&spec);
-        let hit_at = (0..=130).map(|tick| f64::from(tick) * 0.1).find(|time| {
+        let hit_at = (0..=400).map(|tick| f64::from(tick) * 0.1).find(|time| {
             world.set_time(*time);
             world.moving_overlaps_static()
         });
-        // (0.6, 0.6) starts at 45° and reaches 90° after π/4 / 0.5 = 1.571 s.
+        // (0.6, 0.6) starts at 45° and reaches 90° after π/4 / 0.15708 = 5.0 s; the radii
+        // (0.15 + 0.02 m, 0.2 rad of orbit) make contact 1.3 s earlier.
         let hit_at = hit_at.expect("the orbit crosses the post");
-        assert!((1.2..=1.6).contains(&hit_at), "{hit_at}");
+        assert!((3.5..=4.0).contains(&hit_at), "{hit_at}");
     }
 
     #[test]

@@ -38,7 +38,7 @@ fn builtin_stages_match_the_spec() {
     assert_eq!(env2.obstacles.len(), 4);
     assert_eq!((env2.rewards.collision, env2.rewards.goal), (-150.0, 200.0));
     let env3 = ArenaSpec::builtin("env3").unwrap();
-    assert!(matches!(env3.moving[0].motion, Motion::Rotation { rate: 0.5, pivot: [0.0, 0.0] }));
+    assert!(matches!(env3.moving[0].motion, Motion::Rotation { rate: 0.15708, pivot: [0.0, 0.0] }));
     assert_eq!(env3.moving[0].shapes.len(), 4);
     let env4 = ArenaSpec::builtin("env4").unwrap();
     assert_eq!(env4.scale(), 5.0);
@@ -72,7 +72,7 @@ fn unknown_field_is_refused_with_line_and_name() {
 fn hand_written_typos_name_line_and_field() {
     let builtin = include_str!("../../../arenas/env3.toml");
     for (from, to, field) in [
-        ("rate = 0.5", "rat = 0.5", "rat"),
+        ("rate = 0.15708", "rat = 0.15708", "rat"),
         ("collision = -150.0", "colision = -150.0", "colision"),
         ("min_separation = 1.0", "min_separation = \"far\"", "min_separation"),
         ("step_limit = 500", "step_limit = -3", "step_limit"),

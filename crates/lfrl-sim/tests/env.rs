@@ -351,13 +351,21 @@ fn reset_semantics() {
 }
 
 #[test]
-fn env3_cylinders_rotate_at_half_a_radian_per_second() {
-    let mut env = builtin_env("env3");
+fn env3_cylinders_rotate_rigidly_about_the_centre() {
+    // The built-in env3 at one revolution per 40 s, the nominal file at 0.5 rad/s.
+    let nominal = ArenaSpec::from_toml_str(include_str!("../../../arenas/env3-nominal.toml")).unwrap();
+    let nominal = Env::new(nominal, SimConfig::default()).unwrap();
+    for (mut env, rate) in [(builtin_env("env3"), 0.15708), (nominal, 0.5)] {
+        check_rotation(&mut env, rate);
+    }
+}
+
+fn check_rotation(env: &mut Env, rate: f64) {
     let initial = [[-0.6f64, -0.6], [-0.6, 0.6], [0.6, -0.6], [0.6, 0.6]];
     for step_index in 1..=80 {
         env.step(step_index % N_ACTIONS);
         let time = 0.2 * f64::from(step_index as u32);
-        let (sin, cos) = (0.5 * time).sin_cos();
+        let (sin, cos) = (rate * time).sin_cos();
         for (position, start) in env.obstacle_positions().iter().zip(initial) {
             let expected = [cos * start[0] - sin * start[1], sin * start[0] + cos * start[1]];
             assert!(
@@ -490,4 +498,37 @@ fn env_can_move_between_threads() {
         env.episode_steps()
     });
     assert_eq!(handle.join().unwrap(), 1);
+}
+
+/// Why the built-in env3 does not use the nominal 0.5 rad/s: at that rate the cylinders move at
+/// 0.42 m/s, and a robot at 0.15 m/s cannot cross their orbit whatever it waits for. Every timed
+/// dash (circle in place k + 21 m steps, then straight) ends in a collision inside the orbit,
+/// while at the built-in rate some dash gets through.
+#[test]
+fn env3_nominal_orbit_cannot_be_crossed_but_builtin_can() {
+    let nominal = ArenaSpec::from_toml_str(include_str!("../../../arenas/env3-nominal.toml")).unwrap();
+    let crossings = |arena: ArenaSpec| {
+        let mut env = Env::new(arena, SimConfig::default()).unwrap();
+        let mut crossed = 0;
+        for k in 0..21 {
+            for m in 0..4 {
+                env.reset(Some(0));
+                let actions = std::iter::repeat_n(0, k + 21 * m).chain(std::iter::repeat_n(2, 70));
+                for action in actions {
+                    let step = env.step(action);
+                    let pose = env.pose();
+                    if pose.x.hypot(pose.y) > 1.25 {
+                        crossed += 1;
+                        break;
+                    }
+                    if step.terminated {
+                        break;
+                    }
+                }
+            }
+        }
+        crossed
+    };
+    assert_eq!(crossings(nominal), 0);
+    assert!(crossings(ArenaSpec::builtin("env3").unwrap()) > 10);
 }

@@ -46,14 +46,8 @@ impl CandleMlp {
             weights.push(Var::from_slice(&params.weights[l], (pair[1], pair[0]), &device)?);
             biases.push(Var::from_slice(&params.biases[l], pair[1], &device)?);
         }
-        let mut net = CandleMlp {
-            params,
-            opt,
-            device,
-            weights,
-            biases,
-            optimizer: CandleOptimizer::RmsProp(Vec::new()),
-        };
+        let mut net =
+            CandleMlp { params, opt, device, weights, biases, optimizer: CandleOptimizer::RmsProp(Vec::new()) };
         net.optimizer = net.new_optimizer()?;
         Ok(net)
     }
@@ -108,13 +102,20 @@ impl CandleMlp {
 
     fn try_forward(&self, obs: &[f32], batch: usize, q: &mut [f32]) -> candle_core::Result<()> {
         let n_out = self.params.n_outputs();
-        let x = Tensor::from_slice(&obs[..batch * self.params.n_inputs()], (batch, self.params.n_inputs()), &self.device)?;
+        let x =
+            Tensor::from_slice(&obs[..batch * self.params.n_inputs()], (batch, self.params.n_inputs()), &self.device)?;
         let values: Vec<f32> = self.forward_tensor(&x)?.flatten_all()?.to_vec1()?;
         q[..batch * n_out].copy_from_slice(&values);
         Ok(())
     }
 
-    fn try_train_step(&mut self, obs: &[f32], actions: &[u32], targets: &[f32], batch: usize) -> candle_core::Result<f32> {
+    fn try_train_step(
+        &mut self,
+        obs: &[f32],
+        actions: &[u32],
+        targets: &[f32],
+        batch: usize,
+    ) -> candle_core::Result<f32> {
         let n_in = self.params.n_inputs();
         let x = Tensor::from_slice(&obs[..batch * n_in], (batch, n_in), &self.device)?;
         let taken = Tensor::from_slice(&actions[..batch], (batch, 1), &self.device)?;

@@ -17,6 +17,9 @@ pub struct FastMlp {
     max_batch: usize,
     /// Adam steps taken since construction or [`QNetwork::set_params`] (for bias correction).
     step: u64,
+    /// `weights_t[l]`: layer `l`'s weights transposed to `[in, out]` for the batched forward,
+    /// refreshed after every change of the parameters (empty for layers that never use it).
+    weights_t: Vec<Vec<f32>>,
     /// `activations[l]`: output of layer `l` (after ReLU for hidden layers), `[max_batch, sizes[l + 1]]`.
     activations: Vec<Vec<f32>>,
     /// `deltas[l]`: gradient of the loss w.r.t. the pre-activation of hidden layer `l`, `[max_batch, sizes[l + 1]]`.
@@ -46,10 +49,16 @@ impl FastMlp {
         let per_layer = |n_layers: usize| {
             params.sizes[1..=n_layers].iter().map(|&width| vec![0.0; width * max_batch]).collect::<Vec<_>>()
         };
-        FastMlp {
+        let weights_t = params
+            .sizes
+            .windows(2)
+            .map(|pair| if uses_transposed(pair[1]) { vec![0.0; pair[0] * pair[1]] } else { Vec::new() })
+            .collect();
+        let mut net = FastMlp {
             isa,
             max_batch,
             step: 0,
+            weights_t,
             activations: per_layer(params.n_layers()),
             deltas: per_layer(params.n_layers() - 1),
             d_q: vec![0.0; max_batch],
@@ -61,6 +70,19 @@ impl FastMlp {
             moment2_biases: zeros_like(&params.biases),
             params,
             opt,
+        };
+        net.refresh_transposed();
+        net
+    }
+
+    /// Recompute `weights_t` from the parameters.
+    #[inline(always)]
+    fn refresh_transposed(&mut self) {
+        for (l, wt) in self.weights_t.iter_mut().enumerate() {
+            if !wt.is_empty() {
+                let (n_in, n_out) = (self.params.sizes[l], self.params.sizes[l + 1]);
+                kernels::transpose(self.isa, &self.params.weights[l], n_out, n_in, wt);
+            }
         }
     }
 
@@ -86,10 +108,10 @@ impl FastMlp {
         for l in 0..n_layers - 1 {
             let (done, rest) = self.activations.split_at_mut(l);
             let input = if l == 0 { obs } else { &done[l - 1][..] };
-            layer_forward(self.isa, &self.params, l, input, batch, &mut rest[0]);
+            layer_forward(self.isa, &self.params, Some(&self.weights_t[l]), l, input, batch, &mut rest[0]);
         }
         let input = if n_layers == 1 { obs } else { &self.activations[n_layers - 2][..] };
-        layer_forward(self.isa, &self.params, n_layers - 1, input, batch, q);
+        layer_forward(self.isa, &self.params, Some(&self.weights_t[n_layers - 1]), n_layers - 1, input, batch, q);
     }
 
     #[inline(always)]
@@ -159,7 +181,7 @@ impl FastMlp {
                 (1, n_out_l),
                 x,
                 n_in,
-                None,
+                kernels::Epilogue::Store,
                 &mut self.grad_weights[l],
                 n_in,
             );
@@ -180,7 +202,7 @@ impl FastMlp {
                     (n_out_l, 1),
                     &self.params.weights[l],
                     n_in,
-                    Some((x, n_in)),
+                    kernels::Epilogue::ReluMask { h: x, ldh: n_in },
                     &mut deltas_below[l - 1],
                     n_in,
                 );
@@ -220,6 +242,7 @@ impl FastMlp {
                 }
             }
         }
+        self.refresh_transposed();
         loss_sum * scale
     }
 }
@@ -237,15 +260,24 @@ impl QNetwork for FastMlp {
             self.params.sizes
         );
         params.assert_consistent();
-        for (dst, src) in self.params.weights.iter_mut().chain(self.params.biases.iter_mut()).zip(params.weights.iter().chain(&params.biases)) {
+        for (dst, src) in self
+            .params
+            .weights
+            .iter_mut()
+            .chain(self.params.biases.iter_mut())
+            .zip(params.weights.iter().chain(&params.biases))
+        {
             dst.copy_from_slice(src);
         }
-        for state in [&mut self.moment1_weights, &mut self.moment1_biases, &mut self.moment2_weights, &mut self.moment2_biases] {
+        for state in
+            [&mut self.moment1_weights, &mut self.moment1_biases, &mut self.moment2_weights, &mut self.moment2_biases]
+        {
             for x in state.iter_mut() {
                 x.fill(0.0);
             }
         }
         self.step = 0;
+        self.refresh_transposed();
     }
 
     fn forward(&mut self, obs: &[f32], batch: usize, q: &mut [f32]) {
@@ -292,25 +324,89 @@ fn forward_avx2(net: &mut FastMlp, obs: &[f32], batch: usize, q: &mut [f32]) {
     net.forward_impl(obs, batch, q)
 }
 
-/// Layer `l` of `params` on `input` `[batch, sizes[l]]` into `output` `[batch, sizes[l + 1]]`,
-/// with ReLU unless it is the last layer.
-fn layer_forward(isa: Isa, params: &MlpParams, l: usize, input: &[f32], batch: usize, output: &mut [f32]) {
-    let (n_in, n_out) = (params.sizes[l], params.sizes[l + 1]);
-    let relu = l + 1 < params.n_layers();
-    kernels::gemm_nt(isa, (batch, n_out, n_in), input, n_in, &params.weights[l], n_in, &params.biases[l], relu, output, n_out);
+/// Batches from this size on run a layer as `X Wᵀ` from `[in, out]` weights (axpy form, no
+/// horizontal sums) when those are at hand; smaller ones use dot products on `[out, in]` weights.
+const TRANSPOSED_MIN_BATCH: usize = 4;
+
+/// [`super::forward`] transposes weights itself from this batch size on (the transpose then
+/// costs less than it saves).
+const FREE_TRANSPOSED_MIN_BATCH: usize = 16;
+
+/// Whether a layer with `n_out` outputs runs in axpy form for large batches (narrower layers,
+/// such as the 5 Q-values, are faster as dot products).
+fn uses_transposed(n_out: usize) -> bool {
+    n_out >= 8
 }
 
-/// The forward of [`super::forward`]: hidden layer `l` writes `scratch[l % 2]`, the last layer `q`.
-pub(super) fn forward_layers(isa: Isa, params: &MlpParams, obs: &[f32], batch: usize, scratch: [&mut [f32]; 2], q: &mut [f32]) {
+/// Layer `l` of `params` on `input` `[batch, sizes[l]]` into `output` `[batch, sizes[l + 1]]`,
+/// with ReLU unless it is the last layer. `weights_t`: the layer's weights as `[in, out]`, if
+/// available.
+fn layer_forward(
+    isa: Isa,
+    params: &MlpParams,
+    weights_t: Option<&[f32]>,
+    l: usize,
+    input: &[f32],
+    batch: usize,
+    output: &mut [f32],
+) {
+    let (n_in, n_out) = (params.sizes[l], params.sizes[l + 1]);
+    let (bias, relu) = (&params.biases[l][..], l + 1 < params.n_layers());
+    match weights_t {
+        Some(wt) if batch >= TRANSPOSED_MIN_BATCH && uses_transposed(n_out) && !wt.is_empty() => {
+            let epilogue = kernels::Epilogue::Bias { bias, relu };
+            kernels::gemm_nn(isa, (batch, n_out, n_in), input, (n_in, 1), wt, n_out, epilogue, output, n_out);
+        }
+        _ => kernels::gemm_nt(
+            isa,
+            (batch, n_out, n_in),
+            input,
+            n_in,
+            &params.weights[l],
+            n_in,
+            bias,
+            relu,
+            output,
+            n_out,
+        ),
+    }
+}
+
+/// Room [`forward_layers`] needs to transpose the weights of the widest layer of `sizes`.
+pub(super) fn transposed_scratch_len(sizes: &[usize]) -> usize {
+    sizes.windows(2).filter(|p| uses_transposed(p[1])).map(|p| p[0] * p[1]).max().unwrap_or(0)
+}
+
+/// The forward of [`super::forward`]: hidden layer `l` writes `scratch[l % 2]`, the last layer
+/// `q`. From [`FREE_TRANSPOSED_MIN_BATCH`] rows on, each wide layer's weights are first
+/// transposed into `weights_t` (if it is large enough).
+pub(super) fn forward_layers(
+    isa: Isa,
+    params: &MlpParams,
+    obs: &[f32],
+    batch: usize,
+    scratch: [&mut [f32]; 2],
+    weights_t: &mut [f32],
+    q: &mut [f32],
+) {
     let n_layers = params.n_layers();
     let [even, odd] = scratch;
     for l in 0..n_layers {
+        let (n_in, n_out) = (params.sizes[l], params.sizes[l + 1]);
+        let transposed =
+            batch >= FREE_TRANSPOSED_MIN_BATCH && uses_transposed(n_out) && weights_t.len() >= n_in * n_out;
+        let wt = if transposed {
+            kernels::transpose(isa, &params.weights[l], n_out, n_in, weights_t);
+            Some(&weights_t[..n_in * n_out])
+        } else {
+            None
+        };
         let (previous, output): (&[f32], &mut [f32]) = if l % 2 == 0 { (odd, even) } else { (even, odd) };
         let input = if l == 0 { obs } else { previous };
         if l + 1 == n_layers {
-            layer_forward(isa, params, l, input, batch, q);
+            layer_forward(isa, params, wt, l, input, batch, q);
         } else {
-            layer_forward(isa, params, l, input, batch, output);
+            layer_forward(isa, params, wt, l, input, batch, output);
         }
     }
 }
@@ -324,10 +420,13 @@ fn huber(error: f32, delta: f32) -> (f32, f32) {
     }
 }
 
-/// `Σ x²` with 16 independent partial sums (so it vectorizes), in a fixed order.
+/// `Σ x²` with 32 independent partial sums (so it vectorizes and hides the add latency), in a
+/// fixed order.
+#[inline(always)]
 fn sum_of_squares(x: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 16];
-    let chunks = x.chunks_exact(16);
+    const LANES: usize = 32;
+    let mut acc = [0.0f32; LANES];
+    let chunks = x.chunks_exact(LANES);
     let rest = chunks.remainder();
     for chunk in chunks {
         for (a, v) in acc.iter_mut().zip(chunk) {
@@ -337,7 +436,7 @@ fn sum_of_squares(x: &[f32]) -> f32 {
     for (a, v) in acc.iter_mut().zip(rest) {
         *a += v * v;
     }
-    let mut width = 16;
+    let mut width = LANES;
     while width > 1 {
         width /= 2;
         for i in 0..width {
@@ -355,8 +454,8 @@ struct AdamStep {
     one_minus_beta2: f32,
     /// `lr / (1 - beta1^t)`.
     step_size: f32,
-    /// `sqrt(1 - beta2^t)`.
-    bias_correction2_sqrt: f32,
+    /// `1 / sqrt(1 - beta2^t)`.
+    inv_bias_correction2_sqrt: f32,
     eps: f32,
 }
 
@@ -371,7 +470,7 @@ impl AdamStep {
             beta2: opt.adam_beta2,
             one_minus_beta2: (1.0 - f64::from(opt.adam_beta2)) as f32,
             step_size: (f64::from(opt.learning_rate) / bias_correction1) as f32,
-            bias_correction2_sqrt: bias_correction2.sqrt() as f32,
+            inv_bias_correction2_sqrt: (1.0 / bias_correction2.sqrt()) as f32,
             eps: opt.adam_eps,
         }
     }
@@ -386,7 +485,8 @@ impl AdamStep {
             let v = self.beta2 * moment2[i] + self.one_minus_beta2 * (g * g);
             moment1[i] = m;
             moment2[i] = v;
-            let denom = v.sqrt() / self.bias_correction2_sqrt + self.eps;
+            // PyTorch divides by sqrt(1 - beta2^t); multiplying by the inverse saves a division.
+            let denom = v.sqrt() * self.inv_bias_correction2_sqrt + self.eps;
             params[i] -= self.step_size * (m / denom);
         }
     }
@@ -420,5 +520,61 @@ impl RmsPropStep {
             square_avg[i] = v;
             params[i] -= self.learning_rate * (g / (v.sqrt() + self.eps));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn portable_and_simd_paths_agree() {
+        if Isa::detect() == Isa::Portable {
+            return;
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        for hidden in [&[64, 64][..], &[20, 7], &[]] {
+            let mut sizes = vec![28];
+            sizes.extend_from_slice(hidden);
+            sizes.push(5);
+            let params = MlpParams::new_random(&sizes, &mut rng);
+            let opt = OptimizerConfig { max_grad_norm: Some(1.0), ..OptimizerConfig::default() };
+            let mut simd = FastMlp::new(params.clone(), opt.clone(), 33);
+            let mut portable = FastMlp::new(params, opt, 33);
+            portable.isa = Isa::Portable;
+            for _ in 0..10 {
+                let obs: Vec<f32> = (0..33 * 28).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let actions: Vec<u32> = (0..33).map(|_| rng.random_range(0..5)).collect();
+                let targets: Vec<f32> = (0..33).map(|_| rng.random_range(-2.0..2.0)).collect();
+                let a = simd.train_step(&obs, &actions, &targets, 33);
+                let b = portable.train_step(&obs, &actions, &targets, 33);
+                assert!((a - b).abs() <= 1e-5 * b.abs().max(1.0), "{hidden:?}: loss {a} vs {b}");
+            }
+            let pairs = simd
+                .params
+                .weights
+                .iter()
+                .chain(&simd.params.biases)
+                .flatten()
+                .zip(portable.params.weights.iter().chain(&portable.params.biases).flatten());
+            for (a, b) in pairs {
+                assert!((a - b).abs() <= 1e-4 * b.abs().max(1.0), "{hidden:?}: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn huber_matches_pytorch() {
+        // torch.nn.HuberLoss(delta=1.0): 0.5 x^2 inside, |x| - 0.5 outside.
+        assert_eq!(huber(0.5, 1.0), (0.125, 0.5));
+        assert_eq!(huber(-3.0, 1.0), (2.5, -1.0));
+        assert_eq!(huber(3.0, 2.0), (4.0, 2.0));
+    }
+
+    #[test]
+    fn sum_of_squares_sums() {
+        let x: Vec<f32> = (0..37).map(|i| i as f32).collect();
+        assert_eq!(sum_of_squares(&x), (0..37).map(|i| (i * i) as f32).sum::<f32>());
     }
 }

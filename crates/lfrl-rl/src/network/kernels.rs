@@ -65,23 +65,33 @@ pub(crate) fn gemm_nt(
         // SAFETY: the features were detected at run time and every index the kernel touches
         // was bounds-checked above.
         Isa::Avx2Fma => unsafe {
-            avx2::gemm_nt(
-                (m, n, k),
-                a.as_ptr(),
-                lda,
-                b.as_ptr(),
-                ldb,
-                bias.as_ptr(),
-                relu,
-                c.as_mut_ptr(),
-                ldc,
-            )
+            avx2::gemm_nt((m, n, k), a.as_ptr(), lda, b.as_ptr(), ldb, bias.as_ptr(), relu, c.as_mut_ptr(), ldc)
         },
     }
 }
 
-/// `c[i*ldc + j] = mask_ij * Σ_p a[i*rsa + p*csa] * b[p*ldb + j]` for `i < m`, `j < n`, `p < k`,
-/// where `mask_ij = (h[i*ldh + j] > 0)` if `mask = Some((h, ldh))` and 1 otherwise.
+/// What [`gemm_nn`] does to each element of the product before storing it.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Epilogue<'a> {
+    /// Store the product.
+    Store,
+    /// Zero element `(i, j)` unless `h[i*ldh + j] > 0` (the ReLU derivative of a hidden layer).
+    ReluMask {
+        /// Post-ReLU activations, row-major.
+        h: &'a [f32],
+        /// Row stride of `h`.
+        ldh: usize,
+    },
+    /// Add `bias[j]`, then apply ReLU if `relu`.
+    Bias {
+        /// One value per column.
+        bias: &'a [f32],
+        /// Whether to clamp at zero.
+        relu: bool,
+    },
+}
+
+/// `c[i*ldc + j] = epilogue(Σ_p a[i*rsa + p*csa] * b[p*ldb + j])` for `i < m`, `j < n`, `p < k`.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn gemm_nn(
     isa: Isa,
@@ -90,7 +100,7 @@ pub(crate) fn gemm_nn(
     (rsa, csa): (usize, usize),
     b: &[f32],
     ldb: usize,
-    mask: Option<(&[f32], usize)>,
+    epilogue: Epilogue<'_>,
     c: &mut [f32],
     ldc: usize,
 ) {
@@ -102,18 +112,53 @@ pub(crate) fn gemm_nn(
         assert!(a.len() > (m - 1) * rsa + (k - 1) * csa, "a too small for [{m}, {k}] with strides ({rsa}, {csa})");
         assert!(ldb >= n && b.len() >= (k - 1) * ldb + n, "b too small for [{k}, {n}] with ldb {ldb}");
     }
-    if let Some((h, ldh)) = mask {
-        assert!(ldh >= n && h.len() >= (m - 1) * ldh + n, "mask too small for [{m}, {n}] with ldh {ldh}");
+    match epilogue {
+        Epilogue::Store => {}
+        Epilogue::ReluMask { h, ldh } => {
+            assert!(ldh >= n && h.len() >= (m - 1) * ldh + n, "mask too small for [{m}, {n}] with ldh {ldh}")
+        }
+        Epilogue::Bias { bias, .. } => assert!(bias.len() >= n, "bias of {} values for {n} columns", bias.len()),
     }
     match isa {
-        Isa::Portable => gemm_nn_portable((m, n, k), a, (rsa, csa), b, ldb, mask, c, ldc),
+        Isa::Portable => gemm_nn_portable((m, n, k), a, (rsa, csa), b, ldb, epilogue, c, ldc),
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the features were detected at run time and every index the kernel touches
         // was bounds-checked above.
         Isa::Avx2Fma => unsafe {
-            let (h, ldh) = mask.map_or((std::ptr::null(), 0), |(h, ldh)| (h.as_ptr(), ldh));
-            avx2::gemm_nn((m, n, k), a.as_ptr(), (rsa, csa), b.as_ptr(), ldb, (h, ldh), c.as_mut_ptr(), ldc)
+            let epilogue = match epilogue {
+                Epilogue::Store => avx2::NnEpilogue::Store,
+                Epilogue::ReluMask { h, ldh } => avx2::NnEpilogue::ReluMask(h.as_ptr(), ldh),
+                Epilogue::Bias { bias, relu } => avx2::NnEpilogue::Bias(bias.as_ptr(), relu),
+            };
+            avx2::gemm_nn((m, n, k), a.as_ptr(), (rsa, csa), b.as_ptr(), ldb, epilogue, c.as_mut_ptr(), ldc)
         },
+    }
+}
+
+/// `dst[c*rows + r] = src[r*cols + c]`: the `[cols, rows]` transpose of a row-major `[rows, cols]`.
+pub(crate) fn transpose(isa: Isa, src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+    let (src, dst) = (&src[..rows * cols], &mut dst[..rows * cols]);
+    match isa {
+        Isa::Portable => transpose_block(src, rows, cols, dst, (0, rows), (0, cols)),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the features were detected at run time; the slices hold rows * cols values.
+        Isa::Avx2Fma => unsafe { avx2::transpose(src, rows, cols, dst) },
+    }
+}
+
+/// [`transpose`] of the rows `r0..r1` and columns `c0..c1` only.
+fn transpose_block(
+    src: &[f32],
+    rows: usize,
+    cols: usize,
+    dst: &mut [f32],
+    (r0, r1): (usize, usize),
+    (c0, c1): (usize, usize),
+) {
+    for r in r0..r1 {
+        for c in c0..c1 {
+            dst[c * rows + r] = src[r * cols + c];
+        }
     }
 }
 
@@ -156,7 +201,7 @@ fn gemm_nn_portable(
     (rsa, csa): (usize, usize),
     b: &[f32],
     ldb: usize,
-    mask: Option<(&[f32], usize)>,
+    epilogue: Epilogue<'_>,
     c: &mut [f32],
     ldc: usize,
 ) {
@@ -169,9 +214,18 @@ fn gemm_nn_portable(
                 *c_ij += a_ip * b_pj;
             }
         }
-        if let Some((h, ldh)) = mask {
-            for (c_ij, h_ij) in c_row.iter_mut().zip(&h[i * ldh..i * ldh + n]) {
-                *c_ij = if *h_ij > 0.0 { *c_ij } else { 0.0 };
+        match epilogue {
+            Epilogue::Store => {}
+            Epilogue::ReluMask { h, ldh } => {
+                for (c_ij, h_ij) in c_row.iter_mut().zip(&h[i * ldh..i * ldh + n]) {
+                    *c_ij = if *h_ij > 0.0 { *c_ij } else { 0.0 };
+                }
+            }
+            Epilogue::Bias { bias, relu } => {
+                for (c_ij, b_j) in c_row.iter_mut().zip(bias) {
+                    let z = *c_ij + b_j;
+                    *c_ij = if relu { relu_of(z) } else { z };
+                }
             }
         }
     }
@@ -335,14 +389,16 @@ mod avx2 {
         // SAFETY: p + 8 <= k for full loads; the masked load touches only lanes p..k.
         unsafe {
             while p + 8 <= ctx.k {
-                let mut bv = [_mm256_setzero_ps(); NR];
-                for (jj, v) in bv.iter_mut().enumerate() {
-                    *v = _mm256_loadu_ps(b.add(jj * ctx.ldb + p));
+                // MR rows of A in registers, then one column of B at a time: MR * NR + MR + 1
+                // registers.
+                let mut av = [_mm256_setzero_ps(); MR];
+                for (r, v) in av.iter_mut().enumerate() {
+                    *v = _mm256_loadu_ps(a.add(r * ctx.lda + p));
                 }
-                for (r, acc_r) in acc.iter_mut().enumerate() {
-                    let av = _mm256_loadu_ps(a.add(r * ctx.lda + p));
-                    for (acc_rj, v) in acc_r.iter_mut().zip(&bv) {
-                        *acc_rj = _mm256_fmadd_ps(av, *v, *acc_rj);
+                for jj in 0..NR {
+                    let bv = _mm256_loadu_ps(b.add(jj * ctx.ldb + p));
+                    for (acc_r, v) in acc.iter_mut().zip(&av) {
+                        acc_r[jj] = _mm256_fmadd_ps(*v, bv, acc_r[jj]);
                     }
                 }
                 p += 8;
@@ -383,7 +439,15 @@ mod avx2 {
         }
     }
 
-    /// See [`super::gemm_nn`]; `h` is null when there is no mask.
+    /// [`super::Epilogue`] with raw pointers.
+    #[derive(Clone, Copy)]
+    pub(super) enum NnEpilogue {
+        Store,
+        ReluMask(*const f32, usize),
+        Bias(*const f32, bool),
+    }
+
+    /// See [`super::gemm_nn`].
     #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn gemm_nn(
@@ -392,11 +456,11 @@ mod avx2 {
         (rsa, csa): (usize, usize),
         b: *const f32,
         ldb: usize,
-        (h, ldh): (*const f32, usize),
+        epilogue: NnEpilogue,
         c: *mut f32,
         ldc: usize,
     ) {
-        let ctx = NnCtx { k, csa, ldb, h, ldh, ldc, rsa };
+        let ctx = NnCtx { k, rsa, csa, ldb, epilogue, ldc };
         let mut i = 0;
         // SAFETY (all calls): rows i..i+MR < m are in bounds (checked by the caller).
         unsafe {
@@ -422,8 +486,7 @@ mod avx2 {
         rsa: usize,
         csa: usize,
         ldb: usize,
-        h: *const f32,
-        ldh: usize,
+        epilogue: NnEpilogue,
         ldc: usize,
     }
 
@@ -448,7 +511,7 @@ mod avx2 {
         }
     }
 
-    /// `C[0..MR, 0..8*NV] = mask(A[0..MR, :] B[:, 0..8*NV])`, one broadcast of `A` and `NV`
+    /// `C[0..MR, 0..8*NV] = epilogue(A[0..MR, :] B[:, 0..8*NV])`, one broadcast of `A` and `NV`
     /// loads of `B` per step of `k`. With `MASKED`, only the first `lanes` (< 8) columns exist.
     #[allow(clippy::too_many_arguments)]
     #[inline]
@@ -463,14 +526,17 @@ mod avx2 {
         c: *mut f32,
     ) {
         let cmask = mask_of(lanes);
-        let mut acc = [[_mm256_setzero_ps(); NV]; MR];
         // SAFETY: p < k, rows < MR, and columns within the block (masked past `lanes`).
+        let load =
+            |ptr: *const f32| unsafe { if MASKED { _mm256_maskload_ps(ptr, cmask) } else { _mm256_loadu_ps(ptr) } };
+        let mut acc = [[_mm256_setzero_ps(); NV]; MR];
+        // SAFETY: as above.
         unsafe {
             for p in 0..ctx.k {
                 let b_row = b.add(p * ctx.ldb);
                 let mut bv = [_mm256_setzero_ps(); NV];
                 for (v, b_v) in bv.iter_mut().enumerate() {
-                    *b_v = if MASKED { _mm256_maskload_ps(b_row, cmask) } else { _mm256_loadu_ps(b_row.add(8 * v)) };
+                    *b_v = load(b_row.add(8 * v));
                 }
                 for (r, acc_r) in acc.iter_mut().enumerate() {
                     let av = _mm256_broadcast_ss(&*a.add(r * ctx.rsa + p * ctx.csa));
@@ -482,12 +548,17 @@ mod avx2 {
             for (r, acc_r) in acc.iter().enumerate() {
                 let c_row = c.add(r * ctx.ldc);
                 for (v, &acc_rv) in acc_r.iter().enumerate() {
-                    let mut out = acc_rv;
-                    if !ctx.h.is_null() {
-                        let h_ptr = ctx.h.add((i + r) * ctx.ldh + j + 8 * v);
-                        let hv = if MASKED { _mm256_maskload_ps(h_ptr, cmask) } else { _mm256_loadu_ps(h_ptr) };
-                        out = _mm256_and_ps(out, _mm256_cmp_ps::<_CMP_GT_OQ>(hv, _mm256_setzero_ps()));
-                    }
+                    let out = match ctx.epilogue {
+                        NnEpilogue::Store => acc_rv,
+                        NnEpilogue::ReluMask(h, ldh) => {
+                            let hv = load(h.add((i + r) * ldh + j + 8 * v));
+                            _mm256_and_ps(acc_rv, _mm256_cmp_ps::<_CMP_GT_OQ>(hv, _mm256_setzero_ps()))
+                        }
+                        NnEpilogue::Bias(bias, relu) => {
+                            let z = _mm256_add_ps(acc_rv, load(bias.add(j + 8 * v)));
+                            if relu { _mm256_max_ps(z, _mm256_setzero_ps()) } else { z }
+                        }
+                    };
                     if MASKED {
                         _mm256_maskstore_ps(c_row, cmask, out);
                     } else {
@@ -496,6 +567,44 @@ mod avx2 {
                 }
             }
         }
+    }
+
+    /// See [`super::transpose`]: 8x8 tiles through registers, scalar edges.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn transpose(src: &[f32], rows: usize, cols: usize, dst: &mut [f32]) {
+        let (full_rows, full_cols) = (rows / 8 * 8, cols / 8 * 8);
+        let (s, d) = (src.as_ptr(), dst.as_mut_ptr());
+        for r0 in (0..full_rows).step_by(8) {
+            for c0 in (0..full_cols).step_by(8) {
+                // SAFETY: rows r0..r0+8 and columns c0..c0+8 exist in both matrices.
+                unsafe {
+                    let row = |i: usize| _mm256_loadu_ps(s.add((r0 + i) * cols + c0));
+                    let (t0, t1) = (_mm256_unpacklo_ps(row(0), row(1)), _mm256_unpackhi_ps(row(0), row(1)));
+                    let (t2, t3) = (_mm256_unpacklo_ps(row(2), row(3)), _mm256_unpackhi_ps(row(2), row(3)));
+                    let (t4, t5) = (_mm256_unpacklo_ps(row(4), row(5)), _mm256_unpackhi_ps(row(4), row(5)));
+                    let (t6, t7) = (_mm256_unpacklo_ps(row(6), row(7)), _mm256_unpackhi_ps(row(6), row(7)));
+                    let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+                    let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+                    let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+                    let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+                    let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+                    let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+                    let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+                    let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+                    let out = |c: usize| d.add((c0 + c) * rows + r0);
+                    _mm256_storeu_ps(out(0), _mm256_permute2f128_ps::<0x20>(u0, u4));
+                    _mm256_storeu_ps(out(1), _mm256_permute2f128_ps::<0x20>(u1, u5));
+                    _mm256_storeu_ps(out(2), _mm256_permute2f128_ps::<0x20>(u2, u6));
+                    _mm256_storeu_ps(out(3), _mm256_permute2f128_ps::<0x20>(u3, u7));
+                    _mm256_storeu_ps(out(4), _mm256_permute2f128_ps::<0x31>(u0, u4));
+                    _mm256_storeu_ps(out(5), _mm256_permute2f128_ps::<0x31>(u1, u5));
+                    _mm256_storeu_ps(out(6), _mm256_permute2f128_ps::<0x31>(u2, u6));
+                    _mm256_storeu_ps(out(7), _mm256_permute2f128_ps::<0x31>(u3, u7));
+                }
+            }
+        }
+        super::transpose_block(src, rows, cols, dst, (0, full_rows), (full_cols, cols));
+        super::transpose_block(src, rows, cols, dst, (full_rows, rows), (0, cols));
     }
 }
 
@@ -538,7 +647,9 @@ mod tests {
                         let want: Vec<f64> = (0..n)
                             .map(|j| {
                                 let z = f64::from(bias[j])
-                                    + (0..k).map(|p| f64::from(a[i * lda + p]) * f64::from(b[j * ldb + p])).sum::<f64>();
+                                    + (0..k)
+                                        .map(|p| f64::from(a[i * lda + p]) * f64::from(b[j * ldb + p]))
+                                        .sum::<f64>();
                                 if relu { z.max(0.0) } else { z }
                             })
                             .collect();
@@ -562,23 +673,57 @@ mod tests {
                     let (ldb, ldc, ldh) = (n + 2, n + 1, n + 3);
                     let b = random(k.max(1) * ldb, &mut rng);
                     let h = random(m * ldh, &mut rng);
-                    for masked in [false, true] {
-                        let mask = masked.then_some((&h[..], ldh));
+                    let bias = random(n, &mut rng);
+                    for epilogue in 0..4 {
+                        let (name, ep) = match epilogue {
+                            0 => ("store", Epilogue::Store),
+                            1 => ("mask", Epilogue::ReluMask { h: &h, ldh }),
+                            2 => ("bias", Epilogue::Bias { bias: &bias, relu: false }),
+                            _ => ("bias+relu", Epilogue::Bias { bias: &bias, relu: true }),
+                        };
                         let mut c = vec![f32::NAN; m * ldc];
-                        gemm_nn(isa, (m, n, k), &a, (rsa, csa), &b, ldb, mask, &mut c, ldc);
+                        gemm_nn(isa, (m, n, k), &a, (rsa, csa), &b, ldb, ep, &mut c, ldc);
                         for i in 0..m {
                             let want: Vec<f64> = (0..n)
                                 .map(|j| {
                                     let s: f64 = (0..k)
                                         .map(|p| f64::from(a[i * rsa + p * csa]) * f64::from(b[p * ldb + j]))
                                         .sum();
-                                    if masked && h[i * ldh + j] <= 0.0 { 0.0 } else { s }
+                                    match epilogue {
+                                        0 => s,
+                                        1 => {
+                                            if h[i * ldh + j] > 0.0 {
+                                                s
+                                            } else {
+                                                0.0
+                                            }
+                                        }
+                                        2 => s + f64::from(bias[j]),
+                                        _ => (s + f64::from(bias[j])).max(0.0),
+                                    }
                                 })
                                 .collect();
-                            let what = format!("{isa:?} nn {m}x{n}x{k} t{transposed_a} m{masked} row {i}");
+                            let what = format!("{isa:?} nn {m}x{n}x{k} t{transposed_a} {name} row {i}");
                             assert_close(&c[i * ldc..i * ldc + n], &want, &what);
                             assert!(c[i * ldc + n..(i + 1) * ldc].iter().all(|x| x.is_nan()), "wrote past n");
                         }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn transpose_transposes() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        for isa in isas() {
+            for &(rows, cols) in &[(64, 28), (5, 64), (16, 16), (1, 9), (13, 1), (9, 17)] {
+                let src = random(rows * cols, &mut rng);
+                let mut dst = vec![f32::NAN; rows * cols];
+                transpose(isa, &src, rows, cols, &mut dst);
+                for r in 0..rows {
+                    for c in 0..cols {
+                        assert_eq!(dst[c * rows + r], src[r * cols + c], "{isa:?} {rows}x{cols} at ({r}, {c})");
                     }
                 }
             }
