@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use lfrl_rl::GreedyPolicy;
 use lfrl_sim::{Env, N_ACTIONS, SimConfig};
-use serde_json::json;
+use serde_json::{Value, json};
 
 #[derive(clap::Args)]
 #[command(group(clap::ArgGroup::new("policy").required(true).args(["actions", "model"])))]
@@ -52,10 +52,10 @@ pub fn run(args: Args) -> Result<()> {
     let mut out = std::io::BufWriter::new(stdout.lock());
     let pose = env.pose();
     let mut line = json!({
-        "t": 0, "pose": [pose.x, pose.y, pose.yaw], "goal": env.goal(), "obs": env.observation().to_vec(),
+        "t": 0, "pose": floats(&[pose.x, pose.y, pose.yaw]), "goal": floats(&env.goal()), "obs": floats(env.observation()),
     });
     if let Some(policy) = policy.as_mut() {
-        line["q"] = json!(policy.q_values(env.observation()).to_vec());
+        line["q"] = floats(policy.q_values(env.observation()));
     }
     writeln!(out, "{line}")?;
     let max_steps = args.steps.unwrap_or(u64::MAX);
@@ -73,14 +73,14 @@ pub fn run(args: Args) -> Result<()> {
         t += 1;
         let pose = env.pose();
         let mut line = json!({
-            "t": t, "pose": [pose.x, pose.y, pose.yaw], "goal": env.goal(), "obs": env.observation().to_vec(),
-            "action": action, "reward": step.reward, "terminated": step.terminated, "truncated": step.truncated,
+            "t": t, "pose": floats(&[pose.x, pose.y, pose.yaw]), "goal": floats(&env.goal()), "obs": floats(env.observation()),
+            "action": action, "reward": float(step.reward), "terminated": step.terminated, "truncated": step.truncated,
         });
         if step.goal_reached {
             line["goal_reached"] = json!(true);
         }
         if let Some(policy) = policy.as_mut() {
-            line["q"] = json!(policy.q_values(env.observation()).to_vec());
+            line["q"] = floats(policy.q_values(env.observation()));
         }
         writeln!(out, "{line}")?;
         if step.terminated || step.truncated {
@@ -89,4 +89,14 @@ pub fn run(args: Args) -> Result<()> {
     }
     out.flush()?;
     Ok(())
+}
+
+/// An f32 as the shortest decimal that reads back to it (0.6, not 0.6000000238418579).
+fn float(value: f32) -> Value {
+    let shortest: f64 = value.to_string().parse().expect("f32 display parses as f64");
+    serde_json::Number::from_f64(shortest).map_or(Value::Null, Value::Number)
+}
+
+fn floats(values: &[f32]) -> Value {
+    Value::Array(values.iter().map(|&v| float(v)).collect())
 }

@@ -179,6 +179,9 @@ pub fn run(args: Args) -> Result<()> {
     let mut summaries = Vec::new();
     for ((result, request), (name, out)) in results.into_iter().zip(&requests).zip(names.iter().zip(&outputs)) {
         let outcome = result.with_context(|| format!("training in {name} failed"))?;
+        if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
+        }
         outcome.model.save(out).with_context(|| format!("cannot save {}", out.display()))?;
         let eval = if args.eval_episodes > 0 {
             let cfg = EvalConfig { episodes: args.eval_episodes, score_episodes: args.eval_episodes, seed: 0 };
