@@ -94,7 +94,7 @@ pub struct DqnConfig {
 impl Default for DqnConfig {
     fn default() -> DqnConfig {
         DqnConfig {
-            total_timesteps: 100_000,
+            total_timesteps: 250_000,
             hidden: vec![64, 64],
             buffer_size: 100_000,
             gamma: 0.99,
