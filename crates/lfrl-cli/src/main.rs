@@ -14,7 +14,7 @@ mod observer;
 /// Robots learn navigation with DQN in simulated TurtleBot3 arenas and produce private
 /// Q-networks, stored as safetensors files.
 #[derive(Parser)]
-#[command(name = "lfrl", version, about, long_about = None, propagate_version = true)]
+#[command(name = "lfrl", version, propagate_version = true)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -68,16 +68,18 @@ impl CliObserver {
     fn refresh(&self) {
         let mean =
             if self.recent.is_empty() { f32::NAN } else { self.recent.iter().sum::<f32>() / self.recent.len() as f32 };
-        self.bar.set_message(format!("ep {:>5}  return(20) {:>8.1}  eps {:.3}", self.episodes, mean, self.epsilon));
+        let sps = self.bar.position() as f64 / self.started.elapsed().as_secs_f64().max(1e-9);
+        self.bar.set_message(format!(
+            "{sps:>6.0} steps/s  ep {:>5}  return(20) {:>8.1}  eps {:.3}",
+            self.episodes, mean, self.epsilon
+        ));
     }
 }
 
 pub fn bar_style() -> ProgressStyle {
-    ProgressStyle::with_template(
-        "{prefix:>8} [{bar:28.cyan/blue}] {human_pos:>9}/{human_len} {per_sec:>12} ETA {eta:>4}  {msg}",
-    )
-    .expect("valid progress template")
-    .progress_chars("=> ")
+    ProgressStyle::with_template("{prefix:>8} [{bar:28.cyan/blue}] {human_pos:>9}/{human_len} ETA {eta:>4}  {msg}")
+        .expect("valid progress template")
+        .progress_chars("=> ")
 }
 
 impl TrainObserver for CliObserver {

@@ -36,8 +36,18 @@ pub fn run(args: Args) -> Result<()> {
     println!("{:<7} {:>6} {:>11}  description", "name", "steps", "requirement");
     for a in &arenas {
         let req = a.score_requirement.map_or("-".to_string(), |r| format!("{r:.0}"));
-        println!("{:<7} {:>6} {:>11}  {}", a.name, a.step_limit, req, a.description);
+        println!("{:<7} {:>6} {:>11}  {}", a.name, a.step_limit, req, summary(&a.description));
     }
     println!("\nUse `lfrl arenas --show NAME` for the full definition; any such TOML file works as --env FILE.toml.");
     Ok(())
+}
+
+/// The first sentence of a description, at most 90 characters.
+fn summary(description: &str) -> String {
+    let first = description.split(". ").next().unwrap_or(description);
+    if first.chars().count() <= 90 {
+        return first.to_string();
+    }
+    let cut: String = first.chars().take(89).collect();
+    format!("{cut}…")
 }

@@ -18,9 +18,12 @@ pub struct Args {
     /// Arenas to train in for the training benchmark.
     #[arg(long, value_delimiter = ',', default_value = "env2")]
     train_env: Vec<String>,
-    /// Also time the candle reference backend.
+    /// Also time the candle reference backend (on one candle thread).
     #[arg(long)]
     candle: bool,
+    /// Repeats of every measurement; the median is reported.
+    #[arg(long, default_value_t = 3)]
+    repeats: usize,
     /// Print {"sim": {arena: steps/s}, "train": {arena: steps/s}} as JSON.
     #[arg(long)]
     json: bool,
@@ -67,11 +70,23 @@ fn train_steps_per_s(arena: &ArenaSpec, steps: u64, backend: Backend) -> Result<
     Ok(outcome.env_steps as f64 / outcome.wall_s)
 }
 
+/// The median of `repeats` measurements.
+fn median(repeats: usize, mut measure: impl FnMut() -> Result<f64>) -> Result<f64> {
+    let mut values = (0..repeats.max(1)).map(|_| measure()).collect::<Result<Vec<f64>>>()?;
+    values.sort_by(f64::total_cmp);
+    Ok(values[values.len() / 2])
+}
+
 pub fn run(args: Args) -> Result<()> {
+    if args.candle && std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // candle spreads even tiny matmuls over every core; the benchmark is per core.
+        // SAFETY: no other thread exists yet.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
     let mut sim = Map::new();
     for name in ArenaSpec::builtin_names() {
         let arena = ArenaSpec::builtin(name).expect("built-in arena parses");
-        let sps = sim_steps_per_s(&arena, args.sim_steps)?;
+        let sps = median(args.repeats, || sim_steps_per_s(&arena, args.sim_steps))?;
         if !args.json {
             println!("sim    {name:<6} {sps:>12.0} env steps/s");
         }
@@ -81,13 +96,13 @@ pub fn run(args: Args) -> Result<()> {
     let mut candle = Map::new();
     for name in &args.train_env {
         let arena = super::load_arena(name)?;
-        let sps = train_steps_per_s(&arena, args.train_steps, Backend::Fast)?;
+        let sps = median(args.repeats, || train_steps_per_s(&arena, args.train_steps, Backend::Fast))?;
         if !args.json {
             println!("train  {name:<6} {sps:>12.0} env steps/s (DQN, 1 update of batch 64 per step, fast backend)");
         }
         trained.insert(arena.name.clone(), json!(sps.round()));
         if args.candle {
-            let sps = train_steps_per_s(&arena, args.train_steps / 5, Backend::Candle)?;
+            let sps = median(1, || train_steps_per_s(&arena, args.train_steps / 5, Backend::Candle))?;
             if !args.json {
                 println!("train  {name:<6} {sps:>12.0} env steps/s (candle backend)");
             }
