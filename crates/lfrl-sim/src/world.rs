@@ -2,8 +2,10 @@
 //! laser ray casts, the footprint intersection test, and analytic moving-obstacle poses.
 //!
 //! Only this module names rapier2d. The robot itself is not a collider but a query shape, so
-//! rays never hit it and no contact bookkeeping is needed. Every wall and obstacle is a
-//! standalone collider. Rapier's [`QueryPipeline`] runs over two parry [`Bvh`]s owned here, whose
+//! rays never hit it and no contact bookkeeping is needed. Walls and static obstacles are
+//! standalone (fixed) colliders; each moving group is a kinematic position-based rigid body
+//! carrying its shapes' colliders, posed from simulated time (no physics step runs, so the
+//! colliders' world poses are written together with their body's). Rapier's [`QueryPipeline`] runs over two parry [`Bvh`]s owned here, whose
 //! leaf `i` is the collider with arena index `i` (the layout `BroadPhaseBvh` uses): one built
 //! once for the static shapes, one for the moving obstacles. Moving obstacles get their poses
 //! from simulated time; their leaves carry a fattened AABB (change-detection margin) and the
@@ -12,7 +14,7 @@
 //! 350-1000 ns per step on env3/test2), and keeps the static tree optimal while obstacles
 //! travel. Nothing allocates after construction.
 
-use rapier2d::dynamics::RigidBodySet;
+use rapier2d::dynamics::{RigidBodyBuilder, RigidBodyHandle, RigidBodySet};
 use rapier2d::geometry::{
     Aabb, BoundingVolume, Bvh, BvhBuildStrategy, ColliderBuilder, ColliderHandle, ColliderSet, Cuboid, Ray,
 };
@@ -163,6 +165,7 @@ impl RigidTransform {
 #[derive(Clone, Debug)]
 struct MovingCollider {
     handle: ColliderHandle,
+    body: RigidBodyHandle,
     motion: usize,
     translation: [f64; 2],
     angle: f64,
@@ -170,8 +173,9 @@ struct MovingCollider {
 
 /// Colliders plus the BVHs the scene queries run on.
 pub(crate) struct World {
-    /// Always empty; the query pipeline wants one.
+    /// One kinematic body per moving group (indexed by motion).
     bodies: RigidBodySet,
+    group_bodies: Vec<RigidBodyHandle>,
     colliders: ColliderSet,
     /// Leaves: walls and static obstacles, never changed.
     static_bvh: Bvh,
@@ -200,14 +204,21 @@ impl World {
         let mut motions = Vec::with_capacity(spec.moving.len());
         let mut moving = Vec::new();
         let mut moving_leaves = Vec::new();
+        let mut bodies = RigidBodySet::new();
+        let mut group_bodies = Vec::with_capacity(spec.moving.len());
         for (motion_index, group) in spec.moving.iter().enumerate() {
             motions.push(CompiledMotion::new(&group.motion));
+            // At t = 0 every motion is the identity, so the body starts at the origin and each
+            // collider's pose relative to it is its arena pose.
+            let body = bodies.insert(RigidBodyBuilder::kinematic_position_based());
+            group_bodies.push(body);
             for shape in &group.shapes {
-                let handle = colliders.insert(collider_builder(shape));
+                let handle = colliders.insert_with_parent(collider_builder(shape), body, &mut bodies);
                 let collider = &colliders[handle];
                 let pose = collider.position();
                 moving.push(MovingCollider {
                     handle,
+                    body,
                     motion: motion_index,
                     translation: [f64::from(pose.translation.x), f64::from(pose.translation.y)],
                     angle: f64::from(pose.rotation.angle()),
@@ -224,7 +235,8 @@ impl World {
             *offset = [angle.cos(), angle.sin()];
         }
         World {
-            bodies: RigidBodySet::new(),
+            bodies,
+            group_bodies,
             colliders,
             static_bvh: build_bvh(static_leaves),
             moving_bvh: build_bvh(moving_leaves),
@@ -245,11 +257,15 @@ impl World {
             return;
         }
         self.time = time;
-        for (transform, motion) in self.transforms.iter_mut().zip(&self.motions) {
+        for ((transform, motion), body) in self.transforms.iter_mut().zip(&self.motions).zip(&self.group_bodies) {
             *transform = motion.transform_at(time);
+            let (origin, angle) = transform.apply([0.0, 0.0], 0.0);
+            let body = self.bodies.get_mut(*body).expect("moving body handles stay valid");
+            body.set_position(Pose2::new(Vector::new(origin[0] as f32, origin[1] as f32), angle as f32), false);
         }
         let mut tree_changed = false;
         for moving in &self.moving {
+            debug_assert!(self.colliders[moving.handle].parent() == Some(moving.body));
             let (translation, angle) = self.transforms[moving.motion].apply(moving.translation, moving.angle);
             let collider = self.colliders.get_mut(moving.handle).expect("moving collider handles stay valid");
             collider.set_position(Pose2::new(Vector::new(translation[0] as f32, translation[1] as f32), angle as f32));

@@ -19,7 +19,7 @@ fn builtins_load_and_round_trip() {
         let arena = ArenaSpec::builtin(name).unwrap();
         assert_eq!(arena.name, *name);
         assert!(!arena.description.is_empty());
-        assert_eq!(arena.score_requirement, None, "{name}: set by the lead after measuring");
+        assert!(arena.score_requirement.is_some_and(|r| r > 0.0), "{name}: every built-in has a score requirement");
         let text = arena.to_toml_string();
         let back = ArenaSpec::from_toml_str(&text).unwrap_or_else(|error| panic!("{name}: {error}\n{text}"));
         assert_eq!(back, arena, "{name}");
