@@ -4,6 +4,7 @@
 
 use std::process::ExitCode;
 
+use clap::error::ErrorKind;
 use clap::{Parser, Subcommand};
 
 mod cmd;
@@ -37,7 +38,16 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(err) if !err.use_stderr() || err.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
+            err.exit() // --help, --version, or `lfrl` alone: the help text, as clap prints it
+        }
+        Err(err) => {
+            eprintln!("error: {}", one_line(&err));
+            return ExitCode::FAILURE;
+        }
+    };
     let result = match cli.command {
         Command::Arenas(args) => cmd::arenas::run(args),
         Command::Train(args) => cmd::train::run(args),
@@ -53,4 +63,21 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// A clap usage error as one line, like every other error: the message with its tips, without
+/// the usage block and the `--help` hint.
+fn one_line(err: &clap::Error) -> String {
+    let text = err.render().to_string();
+    let mut parts = Vec::new();
+    for paragraph in text.split("\n\n") {
+        let paragraph = paragraph.trim();
+        if paragraph.starts_with("Usage:") || paragraph.starts_with("For more information") || paragraph.is_empty() {
+            continue;
+        }
+        let words: Vec<&str> = paragraph.split_whitespace().collect();
+        parts.push(words.join(" "));
+    }
+    let line = parts.join("; ");
+    line.strip_prefix("error: ").unwrap_or(&line).to_string()
 }

@@ -66,12 +66,15 @@ impl CliObserver {
     }
 
     fn refresh(&self) {
-        let mean =
-            if self.recent.is_empty() { f32::NAN } else { self.recent.iter().sum::<f32>() / self.recent.len() as f32 };
+        let mean = if self.recent.is_empty() {
+            "-".to_string()
+        } else {
+            format!("{:.1}", self.recent.iter().sum::<f32>() / self.recent.len() as f32)
+        };
         let sps = self.bar.position() as f64 / self.started.elapsed().as_secs_f64().max(1e-9);
         self.bar.set_message(format!(
-            "{sps:>6.0} steps/s  ep {:>5}  return(20) {:>8.1}  eps {:.3}",
-            self.episodes, mean, self.epsilon
+            "{sps:>6.0} steps/s  ep {:>5}  return(20) {mean:>8}  eps {:.3}",
+            self.episodes, self.epsilon
         ));
     }
 }

@@ -23,14 +23,35 @@ fn ok(args: &[&str], dir: &Path) -> String {
     String::from_utf8(out.stdout).expect("utf-8 stdout")
 }
 
-/// Runs lfrl expecting failure; returns stderr.
+/// Runs lfrl expecting failure; returns stderr, which must be one line `error: ...`.
 fn fails(args: &[&str], dir: &Path) -> String {
     let out = lfrl(args, dir);
     assert!(!out.status.success(), "lfrl {args:?} should fail but succeeded");
     assert_eq!(out.status.code(), Some(1), "a refused input exits with 1, not a panic");
     let stderr = String::from_utf8(out.stderr).expect("utf-8 stderr");
     assert!(!stderr.contains("panicked"), "lfrl {args:?} panicked: {stderr}");
+    assert!(
+        stderr.starts_with("error: ") && stderr.trim_end().lines().count() == 1,
+        "lfrl {args:?} should print one line `error: ...`, got:\n{stderr}"
+    );
     stderr
+}
+
+/// Every file and folder under `dir`, relative to it, sorted.
+fn files_under(dir: &Path) -> Vec<String> {
+    let mut found = Vec::new();
+    let mut pending = vec![dir.to_path_buf()];
+    while let Some(folder) = pending.pop() {
+        for entry in std::fs::read_dir(&folder).unwrap() {
+            let path = entry.unwrap().path();
+            found.push(path.strip_prefix(dir).unwrap().display().to_string());
+            if path.is_dir() {
+                pending.push(path);
+            }
+        }
+    }
+    found.sort();
+    found
 }
 
 fn train_small(dir: &Path, name: &str, seed: &str) -> PathBuf {
@@ -212,6 +233,199 @@ fn missing_model_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
     let err = fails(&["eval", "nope.st", "--env", "env1"], dir.path());
     assert!(err.contains("nope.st"), "{err}");
+    // Regression: the OS error was printed twice.
+    assert_eq!(err.trim_end(), "error: cannot read model file nope.st: No such file or directory (os error 2)");
+    let err = fails(&["train", "--env", "env1", "--init", "nope.st", "--quiet"], dir.path());
+    assert_eq!(err.trim_end(), "error: cannot read model file nope.st: No such file or directory (os error 2)");
+}
+
+#[test]
+fn files_that_are_not_models_are_named_for_what_they_are() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::create_dir(d.join("folder.st")).unwrap();
+    std::fs::write(d.join("empty.st"), b"").unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let noise: Vec<u8> = (0..4096).map(|_| rand::Rng::random(&mut rng)).collect();
+    std::fs::write(d.join("noise.st"), noise).unwrap();
+    std::fs::write(d.join("summary.st"), b"{\"arena\": \"env1\", \"seed\": 1}\n").unwrap();
+    let good = std::fs::read(write_model(d, "good.st", 28)).unwrap();
+    std::fs::write(d.join("cut.st"), &good[..good.len() - 100]).unwrap();
+    for (file, want) in [
+        ("folder.st", "cannot read model file folder.st: "),
+        ("empty.st", "model file empty.st: not a valid safetensors file: the file is empty"),
+        ("noise.st", "model file noise.st: not a valid safetensors file: the header length says "),
+        ("summary.st", "model file summary.st: not a valid safetensors file: it is text starting with "),
+        ("cut.st", "model file cut.st: not a valid safetensors file: the tensor data does not match"),
+    ] {
+        for command in [&["eval", file, "--env", "env1"][..], &["inspect", file]] {
+            let err = fails(command, d);
+            assert!(err.starts_with(&format!("error: {want}")), "{command:?}: {err}");
+        }
+    }
+}
+
+#[test]
+fn inspect_refuses_a_foreign_safetensors_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = vec![0u8; 48];
+    let view = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![4, 3], &data).unwrap();
+    let path = dir.path().join("resnet.safetensors");
+    let metadata = std::collections::HashMap::from([("format".to_string(), "pt".to_string())]);
+    safetensors::serialize_to_file([("fc.weight", view)], Some(metadata), &path).unwrap();
+    let err = fails(&["inspect", "resnet.safetensors"], dir.path());
+    assert!(err.contains("not an lfrl model: format is \"pt\", expected \"lfrl-q-network\""), "{err}");
+    assert!(err.contains("\"fc.weight\""), "the message lists what the file holds: {err}");
+}
+
+#[test]
+fn bad_arena_files_give_one_line_naming_file_line_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let env2 = ok(&["arenas", "--show", "env2"], d);
+    let env4 = ok(&["arenas", "--show", "env4"], d);
+    let radius_line = env2.lines().position(|l| l == "radius = 0.15").unwrap() + 1;
+    let cases = [
+        ("wrong-type.toml", env2.replacen("radius = 0.15", "radius = \"big\"", 1)),
+        ("unknown-field.toml", env2.replacen("step_limit", "colour = \"red\"\nstep_limit", 1)),
+        ("negative.toml", env2.replacen("radius = 0.15", "radius = -0.15", 1)),
+        (
+            "no-goals.toml",
+            env4.lines()
+                .map(|l| if l.starts_with("points = ") { "points = []" } else { l })
+                .collect::<Vec<_>>()
+                .join("\n"),
+        ),
+    ];
+    for (file, text) in &cases {
+        std::fs::write(d.join(file), text).unwrap();
+    }
+    let want = [
+        format!("error: arena file wrong-type.toml, line {radius_line}, column 10: field `radius`: invalid type: string \"big\""),
+        "error: arena file unknown-field.toml, line 3, column 1: unknown field `colour`".to_string(),
+        "error: arena file negative.toml: invalid arena `env2`: field `obstacles[0].circle.radius`: must be positive, got -0.15"
+            .to_string(),
+        "error: arena file no-goals.toml: invalid arena `env4`: field `goals.rule.list.points`: needs at least 2 points"
+            .to_string(),
+    ];
+    for ((file, _), want) in cases.iter().zip(want) {
+        let err = fails(&["rollout", "--env", file, "--actions", "2"], d);
+        assert!(err.starts_with(&want), "{file}: {err}");
+        let err = fails(&["train", "--env", file, "--steps", "10", "--quiet"], d);
+        assert!(err.starts_with(&want), "{file}: {err}");
+    }
+    // A missing file and a folder are named as files, not as unknown arena names.
+    let err = fails(&["train", "--env", "some.toml", "--steps", "10", "--quiet"], d);
+    assert_eq!(err.trim_end(), "error: cannot read arena file some.toml: No such file or directory (os error 2)");
+    std::fs::create_dir(d.join("arenas")).unwrap();
+    let err = fails(&["eval", "x.st", "--env", "arenas"], d);
+    assert!(err.starts_with("error: cannot read arena file arenas: "), "{err}");
+    let err = fails(&["train", "--env", "env9", "--steps", "10", "--quiet"], d);
+    assert!(err.starts_with("error: unknown arena `env9`: not a builtin arena (env1, env2"), "{err}");
+    assert!(!d.join("runs").exists(), "nothing is written for a refused arena");
+}
+
+#[test]
+fn bad_config_file_names_key_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("typo.toml"), "[dqn]\ngamma = 0.9\nlearnin_rate = 0.1\n").unwrap();
+    std::fs::write(d.join("type.toml"), "[dqn]\ngamma = \"high\"\n").unwrap();
+    std::fs::write(d.join("sim.toml"), "[sim]\nlaser_noise_std = -1.0\n").unwrap();
+    let train = |config: &str| fails(&["train", "--env", "env1", "--config", config, "--steps", "10", "--quiet"], d);
+    let err = train("typo.toml");
+    assert!(err.starts_with("error: config file typo.toml, line 3, column 1: unknown field `learnin_rate`"), "{err}");
+    let err = train("type.toml");
+    assert!(err.starts_with("error: config file type.toml, line 2, column 9: field `gamma`: invalid type"), "{err}");
+    let err = train("sim.toml");
+    assert!(err.contains("field `laser_noise_std`: must be finite and >= 0, got -1"), "{err}");
+    let err = train("missing.toml");
+    assert!(err.starts_with("error: cannot read config file missing.toml: "), "{err}");
+    assert!(!d.join("runs").exists(), "a refused config starts no run folder");
+}
+
+#[test]
+fn bad_flags_are_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let init = write_model(d, "init.st", 28);
+    let err = fails(
+        &["train", "--env", "env1", "--init", init.to_str().unwrap(), "--hidden", "32", "--steps", "10", "--quiet"],
+        d,
+    );
+    assert!(err.contains("--init model has hidden layers [64, 64], training asks for [32]"), "{err}");
+    let err = fails(&["train", "--env", "env1", "--laser-noise", "-1", "--steps", "10", "--quiet"], d);
+    assert!(err.contains("field `laser_noise_std`: must be finite and >= 0, got -1"), "{err}");
+    let err = fails(&["eval", "init.st", "--env", "env1", "--episodes", "0"], d);
+    assert_eq!(err.trim_end(), "error: --episodes must be at least 1");
+    let err = fails(&["rollout", "--env", "env1"], d);
+    assert!(err.contains("rollout needs a policy: give --actions") && err.contains("--model"), "{err}");
+    let err = fails(&["rollout", "--env", "env1", "--actions", "7"], d);
+    assert!(err.contains("action 7 is out of range: actions are 0..4"), "{err}");
+    // clap's usage errors too are one line with status 1 (no usage block).
+    for hidden in ["0,3", "abc"] {
+        let err = fails(&["train", "--env", "env1", "--hidden", hidden, "--quiet"], d);
+        let want = format!("hidden sizes are positive integers separated by commas, got {hidden:?}");
+        assert!(err.starts_with("error: invalid value ") && err.contains(&want), "{err}");
+    }
+    let err = fails(&["rollout", "--env", "env1", "--actions", "2", "--model", "init.st"], d);
+    assert!(err.contains("'--actions <A,A,..>' cannot be used with '--model <MODEL.st>'"), "{err}");
+    let err = fails(&["train", "--env", "env1", "--stpes", "10"], d);
+    assert!(err.contains("unexpected argument '--stpes' found; tip: a similar argument exists: '--steps'"), "{err}");
+    let err = fails(&["train", "--steps", "10"], d);
+    assert!(err.contains("required arguments were not provided: --env"), "{err}");
+    assert!(!d.join("runs").exists(), "refused flags start no run folder");
+}
+
+#[test]
+fn unwritable_out_is_refused_before_training() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("plain-file"), b"x").unwrap();
+    let train = |out: &str| fails(&["train", "--env", "env1", "--steps", "10", "--out", out, "--quiet"], d);
+    let err = train("plain-file/deep/m.st");
+    assert_eq!(err.trim_end(), "error: --out plain-file/deep/m.st: plain-file is a file, not a folder");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let read_only = d.join("read-only");
+        std::fs::create_dir(&read_only).unwrap();
+        std::fs::set_permissions(&read_only, std::fs::Permissions::from_mode(0o555)).unwrap();
+        // root writes into read-only folders anyway; only check the refusal where it applies.
+        if std::fs::write(read_only.join("root-check"), b"").is_ok() {
+            std::fs::remove_file(read_only.join("root-check")).unwrap();
+        } else {
+            let err = train("read-only/m.st");
+            assert!(err.contains("--out read-only/m.st: cannot write into folder read-only: "), "{err}");
+        }
+        std::fs::set_permissions(&read_only, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    assert!(!d.join("runs").exists(), "no run folder for a refused --out");
+    // A deep folder that does not exist yet is created.
+    ok(&["train", "--env", "env1", "--steps", "10", "--out", "a/b/c/m.st", "--eval-episodes", "0", "--quiet"], d);
+    assert!(d.join("a/b/c/m.st").is_file());
+    assert!(!files_under(d).iter().any(|f| f.contains(".tmp") || f.contains("probe")), "{:?}", files_under(d));
+}
+
+#[test]
+fn zero_steps_and_zero_eval_episodes_print_no_nan() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args = ["train", "--env", "env1", "--out", "m.st", "--run-dir", "run", "--quiet"];
+    let text = ok(&[&args[..], &["--steps", "0", "--eval-episodes", "2"]].concat(), d);
+    assert!(!text.contains("NaN"), "{text}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("run/summary.json")).unwrap()).unwrap();
+    assert_eq!(summary[0]["env_steps"], 0);
+    assert_eq!(summary[0]["last20_return"], serde_json::Value::Null, "no episode, no mean return");
+    assert_eq!(summary[0]["eval"]["episodes"], 2);
+    let info: serde_json::Value = serde_json::from_str(&ok(&["inspect", "m.st", "--json"], d)).unwrap();
+    assert_eq!(info["env_steps"], 0, "the untrained model is saved as such");
+    let text = ok(&[&args[..], &["--steps", "5", "--eval-episodes", "0"]].concat(), d);
+    assert!(!text.contains("NaN"), "{text}");
+    let row = text.lines().find(|l| l.starts_with("env1")).unwrap();
+    let columns: Vec<&str> = row.split_whitespace().collect();
+    assert_eq!(columns[6..10], ["-", "-", "-", "-"], "ret(20), success, spl and score are blank: {row}");
 }
 
 #[test]

@@ -252,7 +252,7 @@ fn make_network(dqn: &DqnConfig, params: MlpParams) -> Result<Box<dyn QNetwork>>
 /// Deterministic: the same request gives the same model, bit for bit. Sets flush-to-zero on the
 /// calling thread (subnormal Adam moments otherwise slow updates down).
 pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result<TrainOutcome> {
-    let TrainRequest { arena, sim, dqn, seed, init, init_name } = request;
+    let TrainRequest { arena, sim, dqn, seed, init, init_name: _ } = request;
     dqn.validate()?;
     set_flush_to_zero();
     let started = Instant::now();
@@ -425,7 +425,6 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
             loss_count = 0;
         }
     }
-    let _ = init_name;
     Ok(finish(
         request,
         q_network.params(),

@@ -3,14 +3,20 @@
 use std::path::PathBuf;
 
 /// Everything that can go wrong in `lfrl-rl`. Messages are lowercase and carry the values involved.
+///
+/// Every message is complete on its own: no variant has a separate `source`, so a printer of
+/// error chains (anyhow's `{:#}`) shows each cause once.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// An I/O error on a named file.
-    #[error("{path}: {source}")]
+    /// An I/O error on a named file, e.g. `cannot read model file m.st: No such file or directory`.
+    #[error("cannot {action} {}: {error}", path.display())]
     Io {
+        /// What was being done, e.g. `read model file`.
+        action: &'static str,
+        /// The file.
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        /// The OS error.
+        error: std::io::Error,
     },
     /// A model file that cannot be used; the message says why.
     #[error("model file {path}: {reason}")]
@@ -26,7 +32,13 @@ pub enum Error {
     Sim(#[from] lfrl_sim::Error),
     /// An error from candle (reference backend only).
     #[error("candle: {0}")]
-    Candle(#[from] candle_core::Error),
+    Candle(candle_core::Error),
+}
+
+impl From<candle_core::Error> for Error {
+    fn from(error: candle_core::Error) -> Error {
+        Error::Candle(error)
+    }
 }
 
 /// `Result` with [`Error`].

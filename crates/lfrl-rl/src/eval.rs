@@ -3,10 +3,10 @@
 use lfrl_sim::{ArenaSpec, DT, Env, LINEAR_VELOCITY, N_ACTIONS, OBS_DIM, Observation, SimConfig};
 use serde::Serialize;
 
-use crate::Result;
 use crate::model_file::ModelFile;
 use crate::network::{ForwardScratch, MlpParams, forward, greedy_action};
 use crate::obs::ObsScaler;
+use crate::{Error, Result};
 
 /// A model acting greedily on raw observations.
 pub struct GreedyPolicy {
@@ -45,9 +45,10 @@ impl GreedyPolicy {
 /// How to evaluate.
 #[derive(Clone, Debug)]
 pub struct EvalConfig {
-    /// Navigation episodes, each ending at the first goal.
+    /// Navigation episodes, each ending at the first goal (at least 1).
     pub episodes: usize,
-    /// Training-style episodes (goals respawn until collision or the step limit) for the score.
+    /// Training-style episodes (goals respawn until collision or the step limit) for the score
+    /// (at least 1).
     pub score_episodes: usize,
     /// Episode `i` is seeded with `seed + i`.
     pub seed: u64,
@@ -84,8 +85,14 @@ pub struct EvalReport {
     pub seed: u64,
 }
 
-/// Evaluate `model` greedily in `arena`.
+/// Evaluate `model` greedily in `arena`. Refuses 0 episodes, whose rates would be meaningless.
 pub fn evaluate(model: &ModelFile, arena: &ArenaSpec, sim: &SimConfig, config: &EvalConfig) -> Result<EvalReport> {
+    if config.episodes == 0 || config.score_episodes == 0 {
+        return Err(Error::Config(format!(
+            "evaluation needs at least 1 episode and 1 score episode, got {} and {}",
+            config.episodes, config.score_episodes
+        )));
+    }
     let mut policy = GreedyPolicy::new(model);
 
     let nav_sim = SimConfig { end_at_goal: true, random_first_goal: true, ..sim.clone() };
@@ -138,7 +145,7 @@ pub fn evaluate(model: &ModelFile, arena: &ArenaSpec, sim: &SimConfig, config: &
         }
     }
 
-    let n = config.episodes.max(1) as f64;
+    let n = config.episodes as f64;
     Ok(EvalReport {
         env: arena.name.clone(),
         episodes: config.episodes,
@@ -147,7 +154,7 @@ pub fn evaluate(model: &ModelFile, arena: &ArenaSpec, sim: &SimConfig, config: &
         timeout_rate: timeouts as f64 / n,
         mean_steps_to_goal: (successes > 0).then(|| steps_to_goal as f64 / successes as f64),
         spl: spl_sum / n,
-        mean_score: score_sum / config.score_episodes.max(1) as f64,
+        mean_score: score_sum / config.score_episodes as f64,
         score_episodes: config.score_episodes,
         seed: config.seed,
     })

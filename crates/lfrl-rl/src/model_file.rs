@@ -103,16 +103,20 @@ impl ModelFile {
         tmp_name.push(format!(".{}-{n}.tmp", std::process::id()));
         let tmp = dir.join(tmp_name);
         let written = write_synced(&tmp, &bytes).and_then(|()| std::fs::rename(&tmp, path));
-        if let Err(source) = written {
+        if let Err(error) = written {
             let _ = std::fs::remove_file(&tmp);
-            return Err(Error::Io { path: path.to_path_buf(), source });
+            return Err(Error::Io { action: "write model file", path: path.to_path_buf(), error });
         }
         Ok(())
     }
 
     /// Read and check a model file.
     pub fn load(path: &Path) -> Result<ModelFile, Error> {
-        let bytes = std::fs::read(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+        let bytes = std::fs::read(path).map_err(|error| Error::Io {
+            action: "read model file",
+            path: path.to_path_buf(),
+            error,
+        })?;
         ModelFile::decode(&bytes).map_err(|reason| model_error(path, reason))
     }
 
@@ -245,9 +249,11 @@ impl ModelFile {
 
     /// Parse and check model file bytes, or say what is wrong.
     fn decode(bytes: &[u8]) -> Result<ModelFile, String> {
-        let file = SafeTensors::deserialize(bytes).map_err(|e| format!("not a valid safetensors file: {e}"))?;
-        let (_, header) =
-            SafeTensors::read_metadata(bytes).map_err(|e| format!("not a valid safetensors file: {e}"))?;
+        if bytes.is_empty() {
+            return Err("not a valid safetensors file: the file is empty".to_string());
+        }
+        let file = SafeTensors::deserialize(bytes).map_err(|e| not_safetensors(bytes, &e))?;
+        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| not_safetensors(bytes, &e))?;
         let metadata = header.metadata().clone().unwrap_or_default();
         let mut tensor_names: Vec<&str> = file.names();
         tensor_names.sort_unstable();
@@ -340,6 +346,31 @@ impl ModelFile {
         }
         Ok(ModelFile { params: MlpParams { sizes, weights, biases }, meta })
     }
+}
+
+/// Why `bytes` did not parse as safetensors, in the words of a user holding the wrong file: text
+/// (a JSON or TOML file given as a model), a truncated file, or the parser's own reason.
+fn not_safetensors(bytes: &[u8], error: &safetensors::SafeTensorError) -> String {
+    let head = &bytes[..bytes.len().min(64)];
+    let is_text = head.iter().all(|b| b.is_ascii_graphic() || b.is_ascii_whitespace())
+        || std::str::from_utf8(head).is_ok_and(|text| !text.contains('\0'));
+    let reason = if is_text {
+        let start: String = String::from_utf8_lossy(head).lines().next().unwrap_or("").chars().take(24).collect();
+        format!("it is text starting with {start:?}, not a binary safetensors model")
+    } else if bytes.len() < 8 {
+        format!("the file has {} bytes, fewer than the 8 of the header length", bytes.len())
+    } else {
+        let header_len = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes"));
+        let rest = bytes.len() as u64 - 8;
+        if header_len > rest {
+            format!("the header length says {header_len} bytes but only {rest} follow (truncated or not safetensors)")
+        } else if let safetensors::SafeTensorError::MetadataIncompleteBuffer = error {
+            "the tensor data does not match the sizes in the header (truncated file, or extra bytes)".to_string()
+        } else {
+            error.to_string()
+        }
+    };
+    format!("not a valid safetensors file: {reason}")
 }
 
 /// Stands for the path in errors of [`ModelFile::to_bytes`] and [`ModelFile::from_bytes`].
@@ -532,6 +563,32 @@ mod tests {
         std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
         let err = ModelFile::load(&path).unwrap_err().to_string();
         assert!(err.starts_with(&format!("model file {}: not a valid safetensors file: ", path.display())), "{err}");
+    }
+
+    #[test]
+    fn wrong_files_are_named_for_what_they_are() {
+        let bytes = model(28, &[16]).to_bytes().unwrap();
+        assert!(error_of(&[]).ends_with("not a valid safetensors file: the file is empty"));
+        assert!(error_of(&bytes[..5]).contains("the file has 5 bytes"), "{}", error_of(&bytes[..5]));
+        let err = error_of(&bytes[..100]);
+        assert!(err.contains("the header length says") && err.contains("only 92 follow"), "{err}");
+        let err = error_of(&bytes[..bytes.len() - 4]);
+        assert!(err.contains("tensor data does not match the sizes in the header"), "{err}");
+        let err = error_of(b"{\"episodes\": 10, \"seed\": 1}\n");
+        assert!(err.contains("it is text starting with \"{\\\"episodes\\\""), "{err}");
+        let err = error_of(b"name = \"env1\"\n");
+        assert!(err.contains("it is text"), "{err}");
+    }
+
+    /// Regression: `Io` printed its cause and returned it as `source()`, so anyhow's `{:#}`
+    /// showed "No such file or directory" twice.
+    #[test]
+    fn io_errors_print_their_cause_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("missing.st");
+        let err = ModelFile::load(&path).unwrap_err();
+        assert!(std::error::Error::source(&err).is_none());
+        assert!(err.to_string().starts_with(&format!("cannot read model file {}: ", path.display())), "{err}");
     }
 
     #[test]

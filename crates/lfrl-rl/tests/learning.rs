@@ -59,3 +59,14 @@ fn init_with_wrong_shape_is_refused() {
     let err = train(&r, &mut NoObserver).unwrap_err().to_string();
     assert!(err.contains("[28, 64, 64, 5]") && err.contains("[28, 32, 5]"), "{err}");
 }
+
+#[test]
+fn evaluation_of_zero_episodes_is_refused() {
+    let r = request("env1", 10, 1);
+    let outcome = train(&r, &mut NoObserver).unwrap();
+    for (episodes, score_episodes) in [(0, 1), (1, 0)] {
+        let config = EvalConfig { episodes, score_episodes, seed: 0 };
+        let err = evaluate(&outcome.model, &r.arena, &r.sim, &config).unwrap_err().to_string();
+        assert!(err.contains("at least 1 episode"), "{err}");
+    }
+}

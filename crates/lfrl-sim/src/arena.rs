@@ -255,18 +255,25 @@ impl ArenaSpec {
 
     /// Reads, parses and validates an arena file; errors name the path.
     pub fn from_path(path: &Path) -> Result<ArenaSpec, Error> {
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|error| Error::Io { path: path.to_path_buf(), error })?;
         ArenaSpec::from_toml_str(&text)
-            .map_err(|source| Error::File { path: path.to_path_buf(), source: Box::new(source) })
+            .map_err(|error| Error::File { path: path.to_path_buf(), error: Box::new(error) })
     }
 
     /// A builtin name (see [`ArenaSpec::builtin_names`]) or a path to a `.toml` arena file.
+    ///
+    /// Anything that exists, ends in `.toml` or contains a `/` is read as a file, so a missing
+    /// `some.toml` or a folder gives [`Error::Io`] naming the file; other names give
+    /// [`Error::UnknownArena`] listing the builtins.
     pub fn load(name_or_path: &str) -> Result<ArenaSpec, Error> {
         if let Some(spec) = ArenaSpec::builtin(name_or_path) {
             return Ok(spec);
         }
         let path = Path::new(name_or_path);
-        if path.is_file() {
+        let looks_like_path = path.extension().is_some_and(|extension| extension == "toml")
+            || name_or_path.contains('/')
+            || name_or_path.contains(std::path::MAIN_SEPARATOR);
+        if looks_like_path || path.exists() {
             return ArenaSpec::from_path(path);
         }
         Err(Error::UnknownArena { name: name_or_path.to_string(), builtins: BUILTIN_NAMES.join(", ") })

@@ -58,7 +58,8 @@ impl Default for SimConfig {
 }
 
 impl SimConfig {
-    fn validate(&self) -> Result<(), Error> {
+    /// Checks every value; [`Env::new`] calls it. Call it to refuse a bad config before any work.
+    pub fn validate(&self) -> Result<(), Error> {
         if !(self.laser_range.is_finite() && self.laser_range > COLLISION_RANGE) {
             return Err(Error::InvalidConfig {
                 field: "laser_range",

@@ -5,7 +5,8 @@ use std::path::PathBuf;
 /// Everything that can go wrong when loading an arena or building an [`Env`](crate::Env).
 ///
 /// Errors are reported where input enters (arena files, configs), so [`Env::step`](crate::Env::step)
-/// has no error path.
+/// has no error path. Every message is complete on its own: no variant has a `source`, so a
+/// printer of error chains (anyhow's `{:#}`) shows each cause once.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// The arena TOML is malformed: bad syntax, an unknown or missing field, a wrong type.
@@ -37,22 +38,22 @@ pub enum Error {
         reason: String,
     },
     /// An arena file could not be read.
-    #[error("cannot read arena file {}: {source}", path.display())]
+    #[error("cannot read arena file {}: {error}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
-        /// The OS error.
-        source: std::io::Error,
+        /// The OS error (part of the message, not a separate `source`).
+        error: std::io::Error,
     },
     /// An arena file was read but its content is bad.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", file_message(path, error))]
     File {
         /// The file.
         path: PathBuf,
-        /// The parse or validation error.
-        source: Box<Error>,
+        /// The parse or validation error (part of the message, not a separate `source`).
+        error: Box<Error>,
     },
-    /// [`ArenaSpec::load`](crate::ArenaSpec::load) got neither a builtin name nor an existing file.
+    /// [`ArenaSpec::load`](crate::ArenaSpec::load) got neither a builtin name nor a file path.
     #[error("unknown arena `{name}`: not a builtin arena ({builtins}) and no such file")]
     UnknownArena {
         /// What was asked for.
@@ -60,4 +61,14 @@ pub enum Error {
         /// Comma-separated builtin names.
         builtins: String,
     },
+}
+
+/// `arena file x.toml, line 3, column 1: ...` or `arena file x.toml: invalid arena ...`.
+fn file_message(path: &std::path::Path, error: &Error) -> String {
+    match error {
+        Error::Parse { line, column, message } => {
+            format!("arena file {}, line {line}, column {column}: {message}", path.display())
+        }
+        other => format!("arena file {}: {other}", path.display()),
+    }
 }

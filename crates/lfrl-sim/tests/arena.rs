@@ -166,5 +166,33 @@ fn load_by_path_and_unknown_names() {
     assert!(message.contains("bad.toml") && message.contains("radiuss"), "{message}");
     let message = ArenaSpec::from_path(&directory.join("missing.toml")).unwrap_err().to_string();
     assert!(message.contains("missing.toml"), "{message}");
+
+    // Paths that do not exist, and folders, are read as files: the error names the file.
+    let missing = directory.join("missing.toml");
+    let error = ArenaSpec::load(missing.to_str().unwrap()).unwrap_err();
+    assert!(matches!(error, Error::Io { .. }), "{error}");
+    assert!(error.to_string().starts_with(&format!("cannot read arena file {}: ", missing.display())), "{error}");
+    let error = ArenaSpec::load("some.toml").unwrap_err();
+    assert!(error.to_string().starts_with("cannot read arena file some.toml: "), "{error}");
+    let error = ArenaSpec::load(directory.to_str().unwrap()).unwrap_err();
+    assert!(matches!(error, Error::Io { .. }), "{error}");
+    std::fs::remove_dir_all(&directory).unwrap();
+}
+
+/// Regression: `Io` and `File` both printed their cause and returned it as `source()`, so
+/// anyhow's `{:#}` showed every arena error twice.
+#[test]
+fn file_errors_print_their_cause_once() {
+    let directory = std::env::temp_dir().join(format!("lfrl-sim-chain-{}", std::process::id()));
+    std::fs::create_dir_all(&directory).unwrap();
+    let bad = directory.join("bad.toml");
+    std::fs::write(&bad, env2_text().replacen("radius = 0.15", "radius = \"big\"", 1)).unwrap();
+    let error = ArenaSpec::from_path(&bad).unwrap_err();
+    assert!(std::error::Error::source(&error).is_none(), "the message is complete on its own");
+    let line = line_of(&env2_text(), "radius = 0.15");
+    let want = format!("arena file {}, line {line}, column 10: field `radius`: invalid type", bad.display());
+    assert!(error.to_string().starts_with(&want), "{error}");
+    let error = ArenaSpec::from_path(&directory.join("missing.toml")).unwrap_err();
+    assert!(std::error::Error::source(&error).is_none(), "{error}");
     std::fs::remove_dir_all(&directory).unwrap();
 }

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use lfrl_rl::{EvalConfig, evaluate};
 use lfrl_sim::SimConfig;
 
@@ -20,7 +20,7 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Gaussian laser noise standard deviation in metres.
-    #[arg(long, value_name = "SIGMA")]
+    #[arg(long, value_name = "SIGMA", allow_negative_numbers = true)]
     laser_noise: Option<f32>,
     /// Episode step limit (default: the arena's).
     #[arg(long, value_name = "N")]
@@ -32,6 +32,9 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
     let mut sim = SimConfig::default();
     if let Some(sigma) = args.laser_noise {
         sim.laser_noise_std = sigma;
@@ -49,7 +52,12 @@ pub fn run(args: Args) -> Result<()> {
     }
     println!("model              {}", args.model.display());
     println!("arena              {}", report.env);
-    println!("episodes           {} (seeds {}..{})", report.episodes, args.seed, args.seed + args.episodes as u64);
+    println!(
+        "episodes           {} (seeds {}..{})",
+        report.episodes,
+        args.seed,
+        args.seed.wrapping_add(args.episodes as u64)
+    );
     println!("success rate       {:.3}", report.success_rate);
     println!("collision rate     {:.3}", report.collision_rate);
     println!("timeout rate       {:.3}", report.timeout_rate);

@@ -9,7 +9,7 @@ pub mod train;
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use lfrl_rl::ModelFile;
 use lfrl_sim::{ArenaSpec, SimConfig};
 
@@ -23,9 +23,9 @@ pub fn parse_hidden(text: &str) -> Result<Vec<usize>, String> {
         .collect()
 }
 
-/// A built-in arena name or a TOML file.
+/// A built-in arena name or a TOML file (the error names the file, line and field).
 pub fn load_arena(name_or_path: &str) -> Result<ArenaSpec> {
-    ArenaSpec::load(name_or_path).with_context(|| format!("cannot load arena {name_or_path:?}"))
+    Ok(ArenaSpec::load(name_or_path)?)
 }
 
 /// Load a model and check it fits the simulator.
@@ -37,13 +37,68 @@ pub fn load_model(path: &Path, sim: &SimConfig) -> Result<ModelFile> {
     Ok(model)
 }
 
-/// Write `bytes` to `path` atomically: a temporary file in the same folder, then a rename.
+/// The folder a file goes into (`.` for a bare file name).
+fn folder_of(path: &Path) -> &Path {
+    path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."))
+}
+
+/// Write `bytes` to `path` atomically: a temporary file in the same folder, then a rename. On
+/// failure neither `path` nor the temporary file is left half-written.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = folder_of(path);
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
     let tmp =
         dir.join(format!(".{}.tmp{}", path.file_name().and_then(|n| n.to_str()).unwrap_or("out"), std::process::id()));
-    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))?;
+    let written = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path));
+    if let Err(error) = written {
+        let _ = std::fs::remove_file(&tmp);
+        bail!("cannot write {}: {error}", path.display());
+    }
     Ok(())
+}
+
+/// Make sure a file can be created at `path` before hours of work go into it: create its folder
+/// and a (removed) probe file there. `what` names the flag, e.g. `--out`.
+pub fn check_writable(what: &str, path: &Path) -> Result<()> {
+    if path.file_name().is_none() {
+        bail!("{what} {:?} is not a file name", path.display().to_string());
+    }
+    let dir = folder_of(path);
+    if let Some(file) = dir.ancestors().find(|a| a.exists()).filter(|a| !a.is_dir()) {
+        bail!("{what} {}: {} is a file, not a folder", path.display(), file.display());
+    }
+    if let Err(error) = std::fs::create_dir_all(dir) {
+        bail!("{what} {}: cannot create folder {}: {error}", path.display(), dir.display());
+    }
+    let probe = dir.join(format!(".lfrl-probe-{}", std::process::id()));
+    match std::fs::OpenOptions::new().write(true).create_new(true).open(&probe) {
+        Ok(_) => {
+            let _ = std::fs::remove_file(&probe);
+            Ok(())
+        }
+        Err(error) if error.kind() == std::io::ErrorKind::AlreadyExists => Ok(()),
+        Err(error) => bail!("{what} {}: cannot write into folder {}: {error}", path.display(), dir.display()),
+    }
+}
+
+/// A TOML file deserialized into `T`; errors are one line naming the file, line, column and key,
+/// e.g. `config file c.toml, line 3, column 1: unknown field `learnin_rate`, expected one of ..`.
+pub fn read_toml<T: serde::de::DeserializeOwned>(kind: &str, path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {kind} file {}", path.display()))?;
+    toml::from_str(&text).map_err(|error| {
+        let offset = error.span().map_or(0, |span| span.start).min(text.len());
+        let line_start = text[..offset].rfind('\n').map_or(0, |i| i + 1);
+        let line = text[..offset].matches('\n').count() + 1;
+        let column = text[line_start..offset].chars().count() + 1;
+        let mut message = error.message().trim().replace('\n', " ");
+        // Type errors ("invalid type: string \"x\", expected f32") point at the value, not the key.
+        let before = &text[line_start..offset];
+        if let Some((key, _)) = before.split_once('=') {
+            let key = key.trim();
+            if !key.is_empty() && !message.contains(&format!("`{key}`")) {
+                message = format!("field `{key}`: {message}");
+            }
+        }
+        anyhow::anyhow!("{kind} file {}, line {line}, column {column}: {message}", path.display())
+    })
 }

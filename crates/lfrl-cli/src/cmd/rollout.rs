@@ -9,7 +9,7 @@ use lfrl_sim::{Env, N_ACTIONS, SimConfig};
 use serde_json::{Value, json};
 
 #[derive(clap::Args)]
-#[command(group(clap::ArgGroup::new("policy").required(true).args(["actions", "model"])))]
+#[command(group(clap::ArgGroup::new("policy").args(["actions", "model"])))]
 pub struct Args {
     /// Arena: a built-in name or a TOML file.
     #[arg(long)]
@@ -27,11 +27,14 @@ pub struct Args {
     #[arg(long, value_name = "N")]
     steps: Option<u64>,
     /// Gaussian laser noise standard deviation in metres.
-    #[arg(long, value_name = "SIGMA")]
+    #[arg(long, value_name = "SIGMA", allow_negative_numbers = true)]
     laser_noise: Option<f32>,
 }
 
 pub fn run(args: Args) -> Result<()> {
+    if args.actions.is_none() && args.model.is_none() {
+        bail!("rollout needs a policy: give --actions A,A,.. (e.g. --actions 2,2,1) or --model MODEL.st");
+    }
     let mut sim = SimConfig::default();
     if let Some(sigma) = args.laser_noise {
         sim.laser_noise_std = sigma;
@@ -67,7 +70,7 @@ pub fn run(args: Args) -> Result<()> {
                 None => break,
             },
             (None, Some(policy)) => policy.act(env.observation()),
-            (None, None) => unreachable!("clap requires --actions or --model"),
+            (None, None) => unreachable!("run() refuses a rollout without --actions or --model"),
         };
         let step = env.step(action);
         t += 1;

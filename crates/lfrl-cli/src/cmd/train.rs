@@ -42,7 +42,7 @@ pub struct Args {
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
     /// Gaussian laser noise standard deviation in metres (Gazebo uses 0.01).
-    #[arg(long, value_name = "SIGMA")]
+    #[arg(long, value_name = "SIGMA", allow_negative_numbers = true)]
     laser_noise: Option<f32>,
     /// Episode step limit (default: the arena's, 500 as ROBOTIS).
     #[arg(long, value_name = "N")]
@@ -83,16 +83,14 @@ struct RunSummary {
     requirement: Option<f32>,
     steps_to_requirement: Option<u64>,
     wall_s_to_requirement: Option<f64>,
-    last20_return: f64,
+    /// Mean return of the last (up to) 20 episodes; `None` when no episode finished.
+    last20_return: Option<f64>,
     eval: Option<lfrl_rl::EvalReport>,
 }
 
 pub fn run(args: Args) -> Result<()> {
     let mut config = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-            toml::from_str::<RunConfig>(&text).with_context(|| format!("invalid config file {}", path.display()))?
-        }
+        Some(path) => super::read_toml::<RunConfig>("config", path)?,
         None => RunConfig::default(),
     };
     if let Some(steps) = args.steps {
@@ -121,7 +119,17 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(hidden) = &args.hidden {
         config.dqn.hidden = hidden.clone();
     }
+    if let Some(init) = &init
+        && init.hidden() != config.dqn.hidden.as_slice()
+    {
+        bail!(
+            "--init model has hidden layers {:?}, training asks for {:?} (leave out --hidden to use the model's)",
+            init.hidden(),
+            config.dqn.hidden
+        );
+    }
     config.dqn.validate()?;
+    config.sim.validate()?;
 
     let arenas = args.env.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
     let mut requests = Vec::new();
@@ -136,16 +144,22 @@ pub fn run(args: Args) -> Result<()> {
             arena: arena.clone(),
             sim: config.sim.clone(),
             dqn: config.dqn.clone(),
-            seed: args.seed + repeat as u64,
+            seed: args.seed.wrapping_add(repeat as u64),
             init: init.clone(),
             init_name: init_name.clone(),
         });
     }
 
+    // Every input is checked before the run folder is made and before training starts.
     let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(&names, args.seed));
+    let outputs = output_paths(&args.out, &run_dir, &names)?;
+    if args.out.is_some() {
+        for out in &outputs {
+            super::check_writable("--out", out)?;
+        }
+    }
     std::fs::create_dir_all(&run_dir).with_context(|| format!("cannot create run folder {}", run_dir.display()))?;
     super::write_atomic(&run_dir.join("config.toml"), toml::to_string_pretty(&config)?.as_bytes())?;
-    let outputs = output_paths(&args.out, &run_dir, &names)?;
 
     let multi = MultiProgress::new();
     if args.quiet {
@@ -179,10 +193,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut summaries = Vec::new();
     for ((result, request), (name, out)) in results.into_iter().zip(&requests).zip(names.iter().zip(&outputs)) {
         let outcome = result.with_context(|| format!("training in {name} failed"))?;
-        if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
-        }
-        outcome.model.save(out).with_context(|| format!("cannot save {}", out.display()))?;
+        outcome.model.save(out)?;
         let eval = if args.eval_episodes > 0 {
             let cfg = EvalConfig { episodes: args.eval_episodes, score_episodes: args.eval_episodes, seed: 0 };
             Some(evaluate(&outcome.model, &request.arena, &request.sim, &cfg)?)
@@ -201,11 +212,8 @@ pub fn run(args: Args) -> Result<()> {
             requirement: request.arena.score_requirement,
             steps_to_requirement: outcome.requirement_step,
             wall_s_to_requirement: outcome.requirement_wall_s,
-            last20_return: if recent.is_empty() {
-                f64::NAN
-            } else {
-                recent.iter().map(|&r| f64::from(r)).sum::<f64>() / recent.len() as f64
-            },
+            last20_return: (!recent.is_empty())
+                .then(|| recent.iter().map(|&r| f64::from(r)).sum::<f64>() / recent.len() as f64),
             eval,
         });
     }
@@ -229,9 +237,10 @@ pub fn run(args: Args) -> Result<()> {
             Some(e) => (format!("{:.2}", e.success_rate), format!("{:.2}", e.spl), format!("{:.0}", e.mean_score)),
             None => ("-".into(), "-".into(), "-".into()),
         };
+        let last20 = s.last20_return.map_or("-".into(), |r| format!("{r:.1}"));
         println!(
-            "{:<8} {:>9} {:>7.1} {:>8.0} {:>16} {:>9.1} {:>8} {:>6} {:>8}  {}",
-            s.arena, s.env_steps, s.wall_s, s.steps_per_s, req, s.last20_return, success, spl, score, s.model
+            "{:<8} {:>9} {:>7.1} {:>8.0} {:>16} {:>9} {:>8} {:>6} {:>8}  {}",
+            s.arena, s.env_steps, s.wall_s, s.steps_per_s, req, last20, success, spl, score, s.model
         );
     }
     println!("run folder: {}", run_dir.display());
