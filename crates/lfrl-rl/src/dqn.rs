@@ -460,6 +460,9 @@ fn finish(
     };
     meta.extra.insert("kind".into(), "private".into());
     meta.extra.insert("episodes".into(), episodes.to_string());
+    // Q-values are in units of reward * reward_scale, discounted by gamma.
+    meta.extra.insert("reward_scale".into(), request.dqn.reward_scale.to_string());
+    meta.extra.insert("gamma".into(), request.dqn.gamma.to_string());
     if let Some(init) = &request.init_name {
         meta.extra.insert("init".into(), init.clone());
     }
