@@ -120,6 +120,18 @@ impl MlpParams {
         self.sizes == other.sizes
     }
 
+    /// Panics unless `incoming` can replace `self` in `set_params`: the same layer sizes and
+    /// consistent vectors (a caller bug otherwise).
+    fn assert_replaceable_by(&self, incoming: &MlpParams) {
+        assert!(
+            self.same_shape(incoming),
+            "set_params with sizes {:?} on a network of sizes {:?}",
+            incoming.sizes,
+            self.sizes
+        );
+        incoming.assert_consistent();
+    }
+
     /// Panics unless the vectors have the lengths `sizes` implies (the fields are public, so a
     /// hand-built value may be inconsistent).
     fn assert_consistent(&self) {

@@ -189,13 +189,7 @@ impl QNetwork for CandleMlp {
     }
 
     fn set_params(&mut self, params: &MlpParams) {
-        assert!(
-            self.params.same_shape(params),
-            "set_params with sizes {:?} on a network of sizes {:?}",
-            params.sizes,
-            self.params.sizes
-        );
-        params.assert_consistent();
+        self.params.assert_replaceable_by(params);
         let result = (|| -> candle_core::Result<()> {
             for (l, pair) in params.sizes.windows(2).enumerate() {
                 self.weights[l].set(&Tensor::from_slice(&params.weights[l], (pair[1], pair[0]), &self.device)?)?;

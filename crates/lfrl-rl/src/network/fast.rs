@@ -253,13 +253,7 @@ impl QNetwork for FastMlp {
     }
 
     fn set_params(&mut self, params: &MlpParams) {
-        assert!(
-            self.params.same_shape(params),
-            "set_params with sizes {:?} on a network of sizes {:?}",
-            params.sizes,
-            self.params.sizes
-        );
-        params.assert_consistent();
+        self.params.assert_replaceable_by(params);
         for (dst, src) in self
             .params
             .weights
