@@ -490,6 +490,6 @@ fn write_model(dir: &Path, name: &str, n_inputs: usize) -> PathBuf {
         extra: Default::default(),
     };
     let path = dir.join(name);
-    ModelFile { params, meta }.save(&path).unwrap();
+    ModelFile { params, extractor: None, meta }.save(&path).unwrap();
     path
 }

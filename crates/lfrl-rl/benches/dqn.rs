@@ -28,6 +28,8 @@ fn benches(c: &mut Criterion) {
         seed: 0,
         init: None,
         init_name: None,
+        features: None,
+        features_name: None,
     };
     let mut group = c.benchmark_group("dqn");
     // About 0.25 s per iteration: few samples of one iteration each.

@@ -39,6 +39,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         seed,
         init: None,
         init_name: None,
+        features: None,
+        features_name: None,
     };
     let outcome = train(&request, &mut PrintProgress)?;
     println!("trained {} steps, {} episodes in {:.1} s", outcome.env_steps, outcome.episodes, outcome.wall_s);

@@ -16,6 +16,7 @@ use crate::network::{
     CandleMlp, FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action, set_flush_to_zero,
 };
 use crate::obs::{ObsScaler, action_spec, obs_spec};
+use crate::qfunction::FeatureExtractor;
 use crate::{Error, Result};
 
 /// How the exploration rate changes during training.
@@ -219,6 +220,24 @@ pub struct TrainRequest {
     pub init: Option<MlpParams>,
     /// Name of the initial model, recorded in the output's metadata.
     pub init_name: Option<String>,
+    /// Frozen feature extractor (feature-extractor transfer, the paper's Fig. 5): its outputs
+    /// for the scaled observation are appended to the network's inputs, and it is embedded in
+    /// the output model file. Takes the 28 observation values, gives one value per action.
+    pub features: Option<MlpParams>,
+    /// Name of the extractor's model, recorded in the output's metadata.
+    pub features_name: Option<String>,
+}
+
+impl TrainRequest {
+    /// Training from scratch: random initial parameters, no feature extractor.
+    pub fn new(arena: ArenaSpec, sim: SimConfig, dqn: DqnConfig, seed: u64) -> TrainRequest {
+        TrainRequest { arena, sim, dqn, seed, init: None, init_name: None, features: None, features_name: None }
+    }
+
+    /// Number of network inputs: the observation, plus the extractor's outputs if any.
+    pub fn n_inputs(&self) -> usize {
+        OBS_DIM + self.features.as_ref().map_or(0, MlpParams::n_outputs)
+    }
 }
 
 /// What a run produced.
@@ -252,8 +271,16 @@ fn make_network(dqn: &DqnConfig, params: MlpParams) -> Result<Box<dyn QNetwork>>
 /// Deterministic: the same request gives the same model, bit for bit. Sets flush-to-zero on the
 /// calling thread (subnormal Adam moments otherwise slow updates down).
 pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result<TrainOutcome> {
-    let TrainRequest { arena, sim, dqn, seed, init, init_name: _ } = request;
+    let TrainRequest { arena, sim, dqn, seed, init, init_name: _, features, features_name: _ } = request;
     dqn.validate()?;
+    if let Some(f) = features
+        && (f.n_inputs() != OBS_DIM || f.n_outputs() != N_ACTIONS)
+    {
+        return Err(Error::Incompatible(format!(
+            "a feature extractor must map the {OBS_DIM} observation values to {N_ACTIONS} action values, this one has layer sizes {:?}",
+            f.sizes
+        )));
+    }
     set_flush_to_zero();
     let started = Instant::now();
 
@@ -261,8 +288,19 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
     let env_seed: u64 = rng.random();
     let mut env = Env::new(arena.clone(), sim.clone())?;
     let scaler = ObsScaler::new(&obs_spec(sim));
+    let n_in = request.n_inputs();
+    let mut extractor = features.clone().map(|f| FeatureExtractor::new(f, 1));
+    let mut scaled = [0.0f32; OBS_DIM];
+    // Network input of one observation: scaled, then the extractor's outputs appended.
+    let mut observe = |raw: &[f32; OBS_DIM], out: &mut [f32]| {
+        scaler.scale(raw, &mut scaled);
+        match &mut extractor {
+            Some(e) => e.append(&scaled, 1, out),
+            None => out.copy_from_slice(&scaled),
+        }
+    };
 
-    let mut sizes = vec![OBS_DIM];
+    let mut sizes = vec![n_in];
     sizes.extend_from_slice(&dqn.hidden);
     sizes.push(N_ACTIONS);
     let params = match init {
@@ -281,17 +319,17 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
     let mut target_params = params;
 
     let capacity = dqn.buffer_size.min(dqn.total_timesteps.max(1) as usize);
-    let mut replay = crate::replay::ReplayBuffer::new(capacity, OBS_DIM);
-    let mut batch = crate::replay::Batch::new(dqn.batch_size, OBS_DIM);
+    let mut replay = crate::replay::ReplayBuffer::new(capacity, n_in);
+    let mut batch = crate::replay::Batch::new(dqn.batch_size, n_in);
     let mut scratch = ForwardScratch::new(&sizes, dqn.batch_size);
     let mut q_next = vec![0.0f32; dqn.batch_size * N_ACTIONS]; // [batch, n_actions]
     let mut q_next_online = vec![0.0f32; dqn.batch_size * N_ACTIONS]; // [batch, n_actions]
     let mut td_target = vec![0.0f32; dqn.batch_size]; // [batch]
     let mut q_one = [0.0f32; N_ACTIONS];
 
-    let mut obs = [0.0f32; OBS_DIM];
-    let mut next_obs = [0.0f32; OBS_DIM];
-    scaler.scale(env.reset(Some(env_seed)), &mut obs);
+    let mut obs = vec![0.0f32; n_in];
+    let mut next_obs = vec![0.0f32; n_in];
+    observe(env.reset(Some(env_seed)), &mut obs);
 
     let requirement = arena.score_requirement;
     let mut streak = 0u32;
@@ -322,7 +360,7 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
             greedy_action(&q_one)
         };
         let step = env.step(action);
-        scaler.scale(env.observation(), &mut next_obs);
+        observe(env.observation(), &mut next_obs);
 
         // Store transition. Truncation is not termination: the target still bootstraps.
         replay.push(&obs, action, step.reward * dqn.reward_scale, &next_obs, step.terminated);
@@ -362,7 +400,7 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
             if dqn.target_network_frequency == 0 {
                 sync_target(&mut target_params, q_network.params(), dqn.tau);
             }
-            scaler.scale(env.reset(None), &mut obs);
+            observe(env.reset(None), &mut obs);
             if requirement_met && dqn.stop_at_requirement {
                 let env_steps = global_step + 1;
                 return Ok(finish(
@@ -377,7 +415,7 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
                 ));
             }
         } else {
-            obs = next_obs;
+            obs.copy_from_slice(&next_obs);
         }
 
         // Learn.
@@ -466,11 +504,14 @@ fn finish(
     if let Some(init) = &request.init_name {
         meta.extra.insert("init".into(), init.clone());
     }
+    if let Some(features) = &request.features_name {
+        meta.extra.insert("features".into(), features.clone());
+    }
     if let Some(step) = requirement_step {
         meta.extra.insert("requirement_step".into(), step.to_string());
     }
     TrainOutcome {
-        model: ModelFile { params: params.clone(), meta },
+        model: ModelFile { params: params.clone(), extractor: request.features.clone(), meta },
         episodes,
         env_steps,
         requirement_step,

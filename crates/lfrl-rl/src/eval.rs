@@ -1,38 +1,28 @@
 //! Greedy evaluation: success, collision and timeout rates, SPL, and the paper's score.
 
-use lfrl_sim::{ArenaSpec, DT, Env, LINEAR_VELOCITY, N_ACTIONS, OBS_DIM, Observation, SimConfig};
+use lfrl_sim::{ArenaSpec, DT, Env, LINEAR_VELOCITY, N_ACTIONS, Observation, SimConfig};
 use serde::Serialize;
 
 use crate::model_file::ModelFile;
-use crate::network::{ForwardScratch, MlpParams, forward, greedy_action};
-use crate::obs::ObsScaler;
+use crate::network::greedy_action;
+use crate::qfunction::QFunction;
 use crate::{Error, Result};
 
 /// A model acting greedily on raw observations.
 pub struct GreedyPolicy {
-    params: MlpParams,
-    scaler: ObsScaler,
-    scratch: ForwardScratch,
-    scaled: [f32; OBS_DIM],
+    q_function: QFunction,
     q: [f32; N_ACTIONS],
 }
 
 impl GreedyPolicy {
     /// The greedy policy of a loaded model (call [`ModelFile::check_compatible`] first).
     pub fn new(model: &ModelFile) -> GreedyPolicy {
-        GreedyPolicy {
-            scratch: ForwardScratch::new(&model.params.sizes, 1),
-            params: model.params.clone(),
-            scaler: ObsScaler::new(&model.meta.obs),
-            scaled: [0.0; OBS_DIM],
-            q: [0.0; N_ACTIONS],
-        }
+        GreedyPolicy { q_function: QFunction::new(model, 1), q: [0.0; N_ACTIONS] }
     }
 
     /// Q-values of every action for a raw observation.
     pub fn q_values(&mut self, observation: &Observation) -> &[f32; N_ACTIONS] {
-        self.scaler.scale(observation, &mut self.scaled);
-        forward(&self.params, &self.scaled, 1, &mut self.scratch, &mut self.q);
+        self.q_function.q_values(observation, 1, &mut self.q);
         &self.q
     }
 

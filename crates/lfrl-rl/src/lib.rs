@@ -12,6 +12,8 @@
 //!     seed: 1,
 //!     init: None,
 //!     init_name: None,
+//!     features: None,
+//!     features_name: None,
 //! };
 //! let outcome = train(&request, &mut NoObserver).unwrap();
 //! outcome.model.save("env1.st".as_ref()).unwrap();
@@ -25,6 +27,7 @@ pub use crate::error::{Error, Result};
 pub use crate::eval::{EvalConfig, EvalReport, GreedyPolicy, evaluate};
 pub use crate::model_file::{ActionSpec, ModelFile, ModelMeta, ObsSpec};
 pub use crate::obs::{ObsScaler, action_spec, obs_spec};
+pub use crate::qfunction::{FeatureExtractor, QFunction};
 
 pub mod network;
 
@@ -33,6 +36,7 @@ mod error;
 mod eval;
 mod model_file;
 mod obs;
+mod qfunction;
 mod replay;
 
 pub use crate::replay::{Batch, ReplayBuffer};

@@ -8,6 +8,11 @@
 //! [`ModelMeta::extra`]. Loading checks all of it, so a model that loads can be used without
 //! further checks (except [`ModelFile::check_compatible`] against the environment).
 //!
+//! A model trained with a frozen feature extractor (the paper's Fig. 5) also holds the extractor:
+//! tensors `extractor.layers.{2l}.weight` / `.bias` of a network `n_inputs -> extractor_hidden..
+//! -> n_actions`, and the metadata entry `extractor_hidden`. Its own network then takes
+//! `n_inputs + n_actions` inputs: the scaled observation followed by the extractor's outputs.
+//!
 //! The same model always gives the same bytes (keys are written in sorted order).
 
 use std::collections::BTreeMap;
@@ -25,8 +30,11 @@ pub const FORMAT: &str = "lfrl-q-network";
 pub const FORMAT_VERSION: u32 = 1;
 
 /// Metadata keys written by [`ModelFile`]; [`ModelMeta::extra`] may not use them.
-const RESERVED_KEYS: [&str; 8] =
-    ["format", "format_version", "obs_spec", "action_spec", "hidden", "arena", "env_steps", "seed"];
+const RESERVED_KEYS: [&str; 9] =
+    ["format", "format_version", "obs_spec", "action_spec", "hidden", "arena", "env_steps", "seed", "extractor_hidden"];
+
+/// Tensor name prefix of the embedded feature extractor.
+const EXTRACTOR_PREFIX: &str = "extractor.";
 
 /// What the network's inputs are.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -81,6 +89,9 @@ pub struct ModelMeta {
 pub struct ModelFile {
     /// The parameters (PyTorch layout).
     pub params: MlpParams,
+    /// The frozen feature extractor whose outputs are appended to the inputs of `params`
+    /// (feature-extractor transfer), or `None` for a plain Q-network.
+    pub extractor: Option<MlpParams>,
     /// What the parameters mean.
     pub meta: ModelMeta,
 }
@@ -168,13 +179,22 @@ impl ModelFile {
 
     /// The safetensors bytes, or why the model cannot be written.
     fn encode(&self) -> Result<Vec<u8>, String> {
-        let (params, meta) = (&self.params, &self.meta);
-        let sizes = expected_sizes(meta);
-        if params.sizes != sizes {
+        let meta = &self.meta;
+        let sizes = expected_sizes(meta, self.extractor.as_ref().map(|e| e.hidden()));
+        if self.params.sizes != sizes {
             return Err(format!(
                 "parameters have layer sizes {:?}, metadata implies {:?} (inputs, hidden, actions)",
-                params.sizes, sizes
+                self.params.sizes, sizes
             ));
+        }
+        if let Some(extractor) = &self.extractor {
+            let want = extractor_sizes(meta, extractor.hidden());
+            if extractor.sizes != want {
+                return Err(format!(
+                    "the feature extractor has layer sizes {:?}, expected {want:?} (inputs, hidden, actions)",
+                    extractor.sizes
+                ));
+            }
         }
         if meta.obs.input_scale.len() != meta.obs.n_inputs {
             return Err(format!(
@@ -186,13 +206,17 @@ impl ModelFile {
         if let Some(key) = meta.extra.keys().find(|k| RESERVED_KEYS.contains(&k.as_str())) {
             return Err(format!("extra metadata entry {key:?} would overwrite a standard entry"));
         }
-        if params.weights.len() != params.n_layers() || params.biases.len() != params.n_layers() {
-            return Err(format!(
-                "parameters of {} layers hold {} weight and {} bias tensors",
-                params.n_layers(),
-                params.weights.len(),
-                params.biases.len()
-            ));
+        let networks: Vec<(&str, &MlpParams)> =
+            std::iter::once(("", &self.params)).chain(self.extractor.iter().map(|e| (EXTRACTOR_PREFIX, e))).collect();
+        for (prefix, params) in &networks {
+            if params.weights.len() != params.n_layers() || params.biases.len() != params.n_layers() {
+                return Err(format!(
+                    "{prefix}parameters of {} layers hold {} weight and {} bias tensors",
+                    params.n_layers(),
+                    params.weights.len(),
+                    params.biases.len()
+                ));
+            }
         }
 
         let mut metadata = BTreeMap::new();
@@ -204,6 +228,9 @@ impl ModelFile {
         metadata.insert("arena".to_string(), meta.arena.clone());
         metadata.insert("env_steps".to_string(), meta.env_steps.to_string());
         metadata.insert("seed".to_string(), meta.seed.to_string());
+        if let Some(extractor) = &self.extractor {
+            metadata.insert("extractor_hidden".to_string(), hidden_string(extractor.hidden()));
+        }
         metadata.extend(meta.extra.iter().map(|(k, v)| (k.clone(), v.clone())));
 
         // Header: {"__metadata__": {..}, "layers.0.bias": {dtype, shape, data_offsets}, ..}.
@@ -212,11 +239,13 @@ impl ModelFile {
         let mut data: Vec<&[f32]> = Vec::new();
         let mut offset = 0usize;
         let mut entries = BTreeMap::new();
-        for l in 0..params.n_layers() {
+        for (l, prefix, params) in
+            networks.iter().flat_map(|&(prefix, params)| (0..params.n_layers()).map(move |l| (l, prefix, params)))
+        {
             let (n_in, n_out) = (params.sizes[l], params.sizes[l + 1]);
             for (name, shape, values) in [
-                (weight_name(l), vec![n_out, n_in], &params.weights[l]),
-                (bias_name(l), vec![n_out], &params.biases[l]),
+                (format!("{prefix}{}", weight_name(l)), vec![n_out, n_in], &params.weights[l]),
+                (format!("{prefix}{}", bias_name(l)), vec![n_out], &params.biases[l]),
             ] {
                 if values.len() != shape.iter().product::<usize>() {
                     return Err(format!(
@@ -312,39 +341,69 @@ impl ModelFile {
             .collect();
         let meta = ModelMeta { format_version, obs, actions, hidden, arena, env_steps, seed, extra };
 
-        // Tensors: exactly the chain inputs -> hidden.. -> actions.
-        let sizes = expected_sizes(&meta);
-        let n_layers = sizes.len() - 1;
-        let expected_names: Vec<String> = (0..n_layers).flat_map(|l| [weight_name(l), bias_name(l)]).collect();
+        let extractor_hidden =
+            match metadata.get("extractor_hidden") {
+                Some(text) => Some(parse_hidden(text).ok_or_else(|| {
+                    format!("extractor_hidden {text:?} is not a list of positive sizes like \"64,64\"")
+                })?),
+                None => None,
+            };
+
+        // Tensors: exactly the chain inputs -> hidden.. -> actions (and the extractor's).
+        let sizes = expected_sizes(&meta, extractor_hidden.as_deref());
+        let mut networks = vec![("", sizes)];
+        if let Some(hidden) = &extractor_hidden {
+            networks.push((EXTRACTOR_PREFIX, extractor_sizes(&meta, hidden)));
+        }
+        let expected_names: Vec<String> = networks
+            .iter()
+            .flat_map(|(prefix, sizes)| {
+                (0..sizes.len() - 1)
+                    .flat_map(move |l| [format!("{prefix}{}", weight_name(l)), format!("{prefix}{}", bias_name(l))])
+            })
+            .collect();
         let unexpected: Vec<&str> =
             tensor_names.iter().copied().filter(|n| !expected_names.iter().any(|e| e == n)).collect();
         if !unexpected.is_empty() {
+            let layers = networks[0].1.len() - 1;
+            let extractor_note = if extractor_hidden.is_some() { " plus the extractor's" } else { "" };
             return Err(format!(
-                "unexpected tensors {unexpected:?} (hidden = {hidden_text:?} means {n_layers} layers: {expected_names:?})"
+                "unexpected tensors {unexpected:?} (hidden = {hidden_text:?} means {layers} layers{extractor_note}: {expected_names:?})"
             ));
         }
-        let mut weights = Vec::with_capacity(n_layers);
-        let mut biases = Vec::with_capacity(n_layers);
-        for l in 0..n_layers {
-            for (name, shape) in [(weight_name(l), vec![sizes[l + 1], sizes[l]]), (bias_name(l), vec![sizes[l + 1]])] {
-                let view = file.tensor(&name).map_err(|_| format!("missing tensor {name} (found {tensor_names:?})"))?;
-                if view.dtype() != Dtype::F32 {
-                    return Err(format!("{name} has dtype {}, expected F32", view.dtype()));
+        let mut loaded = Vec::with_capacity(networks.len());
+        for (prefix, sizes) in networks {
+            let n_layers = sizes.len() - 1;
+            let mut weights = Vec::with_capacity(n_layers);
+            let mut biases = Vec::with_capacity(n_layers);
+            for l in 0..n_layers {
+                for (name, shape) in [
+                    (format!("{prefix}{}", weight_name(l)), vec![sizes[l + 1], sizes[l]]),
+                    (format!("{prefix}{}", bias_name(l)), vec![sizes[l + 1]]),
+                ] {
+                    let view =
+                        file.tensor(&name).map_err(|_| format!("missing tensor {name} (found {tensor_names:?})"))?;
+                    if view.dtype() != Dtype::F32 {
+                        return Err(format!("{name} has dtype {}, expected F32", view.dtype()));
+                    }
+                    if view.shape() != shape.as_slice() {
+                        return Err(format!(
+                            "{name} has shape {:?}, expected {shape:?} (inputs {}, hidden {hidden_text:?}, {} actions)",
+                            view.shape(),
+                            sizes[0],
+                            sizes[n_layers]
+                        ));
+                    }
+                    let values: Vec<f32> =
+                        view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+                    if name.ends_with("weight") { weights.push(values) } else { biases.push(values) }
                 }
-                if view.shape() != shape.as_slice() {
-                    return Err(format!(
-                        "{name} has shape {:?}, expected {shape:?} (inputs {}, hidden {hidden_text:?}, {} actions)",
-                        view.shape(),
-                        sizes[0],
-                        sizes[n_layers]
-                    ));
-                }
-                let values: Vec<f32> =
-                    view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-                if name.ends_with("weight") { weights.push(values) } else { biases.push(values) }
             }
+            loaded.push(MlpParams { sizes, weights, biases });
         }
-        Ok(ModelFile { params: MlpParams { sizes, weights, biases }, meta })
+        let extractor = if loaded.len() > 1 { loaded.pop() } else { None };
+        let params = loaded.pop().expect("the main network");
+        Ok(ModelFile { params, extractor, meta })
     }
 }
 
@@ -388,10 +447,19 @@ fn bias_name(layer: usize) -> String {
     format!("layers.{}.bias", 2 * layer)
 }
 
-/// `[n_inputs, hidden.., n_actions]`.
-fn expected_sizes(meta: &ModelMeta) -> Vec<usize> {
-    let mut sizes = vec![meta.obs.n_inputs];
+/// `[n_inputs (+ n_actions with an extractor), hidden.., n_actions]`.
+fn expected_sizes(meta: &ModelMeta, extractor_hidden: Option<&[usize]>) -> Vec<usize> {
+    let n_actions = meta.actions.angular_velocities.len();
+    let mut sizes = vec![meta.obs.n_inputs + if extractor_hidden.is_some() { n_actions } else { 0 }];
     sizes.extend_from_slice(&meta.hidden);
+    sizes.push(n_actions);
+    sizes
+}
+
+/// `[n_inputs, extractor_hidden.., n_actions]`.
+fn extractor_sizes(meta: &ModelMeta, hidden: &[usize]) -> Vec<usize> {
+    let mut sizes = vec![meta.obs.n_inputs];
+    sizes.extend_from_slice(hidden);
     sizes.push(meta.actions.angular_velocities.len());
     sizes
 }
@@ -444,6 +512,7 @@ mod tests {
         extra.insert("generation".to_string(), "2".to_string());
         ModelFile {
             params: MlpParams::new_random(&sizes, &mut rng),
+            extractor: None,
             meta: ModelMeta {
                 format_version: FORMAT_VERSION,
                 obs: obs_spec(n_inputs),

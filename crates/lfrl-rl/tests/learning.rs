@@ -11,6 +11,8 @@ fn request(arena: &str, steps: u64, seed: u64) -> TrainRequest {
         seed,
         init: None,
         init_name: None,
+        features: None,
+        features_name: None,
     }
 }
 

@@ -64,8 +64,16 @@ fn train_steps_per_s(arena: &ArenaSpec, steps: u64, backend: Backend) -> Result<
         metrics_interval: 0,
         ..DqnConfig::default()
     };
-    let request =
-        TrainRequest { arena: arena.clone(), sim: SimConfig::default(), dqn, seed: 0, init: None, init_name: None };
+    let request = TrainRequest {
+        arena: arena.clone(),
+        sim: SimConfig::default(),
+        dqn,
+        seed: 0,
+        init: None,
+        init_name: None,
+        features: None,
+        features_name: None,
+    };
     let outcome = train(&request, &mut NoObserver)?;
     Ok(outcome.env_steps as f64 / outcome.wall_s)
 }

@@ -5,6 +5,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result, bail};
 use indicatif::{MultiProgress, ProgressBar};
+use lfrl_rl::network::MlpParams;
 use lfrl_rl::{DqnConfig, EvalConfig, TrainObserver, TrainRequest, evaluate, train_parallel};
 use lfrl_sim::SimConfig;
 use serde::{Deserialize, Serialize};
@@ -26,9 +27,13 @@ pub struct Args {
     /// Output model file (one arena) or folder (several); default: inside the run folder.
     #[arg(long, value_name = "PATH")]
     out: Option<PathBuf>,
-    /// Start from this model's parameters (parameter transfer).
+    /// Start from this model's parameters (parameter transfer): hidden sizes come from the file.
     #[arg(long, value_name = "FILE.st")]
     init: Option<PathBuf>,
+    /// Freeze this model as a feature extractor: its Q-values are appended to the inputs
+    /// (28 + 5), as the paper's Fig. 5 (feature-extractor transfer). The trained file embeds it.
+    #[arg(long, value_name = "FILE.st")]
+    features: Option<PathBuf>,
     /// Hidden layer sizes (default 64,64, or the --init model's).
     #[arg(long, value_name = "H1,H2,..", value_parser = super::parse_hidden)]
     hidden: Option<std::vec::Vec<usize>>,
@@ -59,6 +64,55 @@ pub struct Args {
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
+}
+
+/// What a run starts from: initial parameters and/or a frozen feature extractor, with the
+/// names recorded in the output's metadata.
+#[derive(Default)]
+pub struct Transfer {
+    pub init: Option<MlpParams>,
+    pub init_name: Option<String>,
+    pub features: Option<MlpParams>,
+    pub features_name: Option<String>,
+}
+
+impl Transfer {
+    /// Load `--init` and `--features`. An `--init` model that carries its own extractor keeps
+    /// it (continued training of a feature-extractor model) unless `--features` replaces it.
+    pub fn resolve(init: Option<&Path>, features: Option<&Path>, sim: &SimConfig) -> Result<Transfer> {
+        let mut transfer = Transfer::default();
+        if let Some(path) = features {
+            let model = super::load_model(path, sim)?;
+            if model.extractor.is_some() {
+                bail!(
+                    "--features {}: this model has a feature extractor of its own; use a plain network such as a fused shared model",
+                    path.display()
+                );
+            }
+            transfer.features = Some(model.params);
+            transfer.features_name = Some(path.display().to_string());
+        }
+        if let Some(path) = init {
+            let model = super::load_model(path, sim)?;
+            if transfer.features.is_none() {
+                transfer.features = model.extractor.clone();
+                transfer.features_name = model.meta.extra.get("features").cloned();
+            }
+            let n_inputs = lfrl_sim::OBS_DIM + transfer.features.as_ref().map_or(0, MlpParams::n_outputs);
+            if model.params.n_inputs() != n_inputs {
+                let what = if model.extractor.is_some() { "has a feature extractor" } else { "is a plain network" };
+                let want = if transfer.features.is_some() { "with --features" } else { "without --features" };
+                bail!(
+                    "--init {}: the model {what} ({} inputs), but training {want} needs {n_inputs} inputs",
+                    path.display(),
+                    model.params.n_inputs()
+                );
+            }
+            transfer.init = Some(model.params);
+            transfer.init_name = Some(path.display().to_string());
+        }
+        Ok(transfer)
+    }
 }
 
 /// The resolved configuration of a run, written to `config.toml` before step 0.
@@ -106,20 +160,13 @@ pub fn run(args: Args) -> Result<()> {
         config.dqn.stop_at_requirement = true;
     }
 
-    let (init, init_name) = match &args.init {
-        Some(path) => {
-            let model = super::load_model(path, &config.sim)?;
-            if args.hidden.is_none() {
-                config.dqn.hidden = model.params.hidden().to_vec();
-            }
-            (Some(model.params), Some(path.display().to_string()))
-        }
-        None => (None, None),
-    };
+    let transfer = Transfer::resolve(args.init.as_deref(), args.features.as_deref(), &config.sim)?;
     if let Some(hidden) = &args.hidden {
         config.dqn.hidden = hidden.clone();
+    } else if let Some(init) = &transfer.init {
+        config.dqn.hidden = init.hidden().to_vec();
     }
-    if let Some(init) = &init
+    if let Some(init) = &transfer.init
         && init.hidden() != config.dqn.hidden.as_slice()
     {
         bail!(
@@ -145,8 +192,10 @@ pub fn run(args: Args) -> Result<()> {
             sim: config.sim.clone(),
             dqn: config.dqn.clone(),
             seed: args.seed.wrapping_add(repeat as u64),
-            init: init.clone(),
-            init_name: init_name.clone(),
+            init: transfer.init.clone(),
+            init_name: transfer.init_name.clone(),
+            features: transfer.features.clone(),
+            features_name: transfer.features_name.clone(),
         });
     }
 

@@ -26,6 +26,8 @@ pub struct FastMlp {
     deltas: Vec<Vec<f32>>,
     /// `[batch]`: d loss / d Q(obs_b)[actions_b].
     d_q: Vec<f32>,
+    /// `[batch, n_out]`: d loss / d Q(obs_b) of the dense (distillation) loss.
+    d_out: Vec<f32>,
     grad_weights: Vec<Vec<f32>>,
     grad_biases: Vec<Vec<f32>>,
     /// Adam first moments (unused by RMSprop), shaped as the parameters.
@@ -62,6 +64,7 @@ impl FastMlp {
             activations: per_layer(params.n_layers()),
             deltas: per_layer(params.n_layers() - 1),
             d_q: vec![0.0; max_batch],
+            d_out: vec![0.0; max_batch * params.n_outputs()],
             grad_weights: zeros_like(&params.weights),
             grad_biases: zeros_like(&params.biases),
             moment1_weights: zeros_like(&params.weights),
@@ -94,6 +97,29 @@ impl FastMlp {
     /// Largest batch [`QNetwork::train_step`] and [`QNetwork::forward`] accept.
     pub fn max_batch(&self) -> usize {
         self.max_batch
+    }
+
+    /// One optimizer step on the MSE over every output: `targets` is `[batch, n_out]` (the
+    /// distillation loss of knowledge fusion, formula (6) of the paper). Returns the loss before
+    /// the step. Never allocates; deterministic like [`QNetwork::train_step`].
+    ///
+    /// # Panics
+    /// If `batch` is 0 or exceeds `max_batch`, or the slices are shorter than `batch` rows.
+    pub fn train_step_dense(&mut self, obs: &[f32], targets: &[f32], batch: usize) -> f32 {
+        self.check_batch(obs, batch);
+        assert!(batch > 0, "train_step_dense on an empty batch");
+        let n_out = self.params.n_outputs();
+        assert!(
+            targets.len() >= batch * n_out,
+            "targets hold {} values, {batch} rows of {n_out} need more",
+            targets.len()
+        );
+        match self.isa {
+            Isa::Portable => self.train_step_dense_impl(obs, targets, batch),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the CPU has AVX2 and FMA (detected at construction).
+            Isa::Avx2Fma => unsafe { train_step_dense_avx2(self, obs, targets, batch) },
+        }
     }
 
     fn check_batch(&self, obs: &[f32], batch: usize) {
@@ -167,6 +193,77 @@ impl FastMlp {
             }
         }
 
+        self.backward_hidden_and_step(obs, batch);
+        loss_sum * scale
+    }
+
+    /// Regression on every output: one optimizer step on `mean over batch and outputs of
+    /// (Q(obs_b)[a] - targets[b, a])^2` (`nn.MSELoss` on the whole output), as knowledge
+    /// distillation trains a student. Returns the loss before the step.
+    #[inline(always)]
+    fn train_step_dense_impl(&mut self, obs: &[f32], targets: &[f32], batch: usize) -> f32 {
+        let n_layers = self.params.n_layers();
+        let n_out = self.params.n_outputs();
+        let last = n_layers - 1;
+
+        let mut q = std::mem::take(&mut self.activations[last]);
+        self.forward_impl(obs, batch, &mut q);
+        let scale = 1.0 / (batch * n_out) as f32;
+        let mut loss_sum = 0.0f32;
+        for ((d, q), t) in
+            self.d_out[..batch * n_out].iter_mut().zip(&q[..batch * n_out]).zip(&targets[..batch * n_out])
+        {
+            let error = q - t;
+            loss_sum += error * error;
+            *d = 2.0 * error * scale;
+        }
+        self.activations[last] = q;
+
+        // Output layer: grad_w = d_outᵀ below [n_out, n_below], grad_b = Σ_b d_out[b].
+        let n_below = self.params.sizes[last];
+        let below = if last == 0 { obs } else { &self.activations[last - 1][..] }; // [batch, n_below]
+        let d_out = &self.d_out[..batch * n_out];
+        kernels::gemm_nn(
+            self.isa,
+            (n_out, n_below, batch),
+            d_out,
+            (1, n_out),
+            below,
+            n_below,
+            kernels::Epilogue::Store,
+            &mut self.grad_weights[last],
+            n_below,
+        );
+        let grad_b = &mut self.grad_biases[last];
+        grad_b.fill(0.0);
+        for row in d_out.chunks_exact(n_out) {
+            for (g, d) in grad_b.iter_mut().zip(row) {
+                *g += d;
+            }
+        }
+        if last > 0 {
+            // deltas[last - 1] = (d_out W) * relu'(below): [batch, n_below]
+            kernels::gemm_nn(
+                self.isa,
+                (batch, n_below, n_out),
+                d_out,
+                (n_out, 1),
+                &self.params.weights[last],
+                n_below,
+                kernels::Epilogue::ReluMask { h: below, ldh: n_below },
+                &mut self.deltas[last - 1],
+                n_below,
+            );
+        }
+        self.backward_hidden_and_step(obs, batch);
+        loss_sum * scale
+    }
+
+    /// Backward through the hidden layers from `deltas[last - 1]`, clip, take the optimizer step
+    /// and refresh the transposed weights. The output layer's gradients must be in place.
+    #[inline(always)]
+    fn backward_hidden_and_step(&mut self, obs: &[f32], batch: usize) {
+        let last = self.params.n_layers() - 1;
         // Backward through the hidden layers.
         for l in (0..last).rev() {
             let (n_in, n_out_l) = (self.params.sizes[l], self.params.sizes[l + 1]);
@@ -243,7 +340,6 @@ impl FastMlp {
             }
         }
         self.refresh_transposed();
-        loss_sum * scale
     }
 }
 
@@ -310,6 +406,12 @@ impl QNetwork for FastMlp {
 #[target_feature(enable = "avx2,fma")]
 fn train_step_avx2(net: &mut FastMlp, obs: &[f32], actions: &[u32], targets: &[f32], batch: usize) -> f32 {
     net.train_step_impl(obs, actions, targets, batch)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn train_step_dense_avx2(net: &mut FastMlp, obs: &[f32], targets: &[f32], batch: usize) -> f32 {
+    net.train_step_dense_impl(obs, targets, batch)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -554,6 +656,43 @@ mod tests {
                 .zip(portable.params.weights.iter().chain(&portable.params.biases).flatten());
             for (a, b) in pairs {
                 assert!((a - b).abs() <= 1e-4 * b.abs().max(1.0), "{hidden:?}: {a} vs {b}");
+            }
+        }
+    }
+
+    /// The dense MSE over all outputs equals the TD-style MSE with every (row, action) pair as a
+    /// row of its own: same loss, same step.
+    #[test]
+    fn dense_step_equals_sparse_step_on_every_action() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        for hidden in [&[64, 64][..], &[12], &[]] {
+            let mut sizes = vec![28];
+            sizes.extend_from_slice(hidden);
+            sizes.push(5);
+            let params = MlpParams::new_random(&sizes, &mut rng);
+            let opt = OptimizerConfig { loss: LossKind::Mse, ..OptimizerConfig::default() };
+            let (batch, n_out) = (16, 5);
+            let mut dense = FastMlp::new(params.clone(), opt.clone(), batch);
+            let mut sparse = FastMlp::new(params, opt, batch * n_out);
+            for _ in 0..5 {
+                let obs: Vec<f32> = (0..batch * 28).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let targets: Vec<f32> = (0..batch * n_out).map(|_| rng.random_range(-2.0..2.0)).collect();
+                let repeated: Vec<f32> =
+                    obs.chunks(28).flat_map(|row| (0..n_out).flat_map(move |_| row.to_vec())).collect();
+                let actions: Vec<u32> = (0..batch * n_out).map(|i| (i % n_out) as u32).collect();
+                let a = dense.train_step_dense(&obs, &targets, batch);
+                let b = sparse.train_step(&repeated, &actions, &targets, batch * n_out);
+                assert!((a - b).abs() <= 1e-5 * b.abs().max(1.0), "{hidden:?}: loss {a} vs {b}");
+            }
+            let pairs = dense
+                .params
+                .weights
+                .iter()
+                .chain(&dense.params.biases)
+                .flatten()
+                .zip(sparse.params.weights.iter().chain(&sparse.params.biases).flatten());
+            for (a, b) in pairs {
+                assert!((a - b).abs() <= 1e-4 * b.abs().max(1e-2), "{hidden:?}: {a} vs {b}");
             }
         }
     }
