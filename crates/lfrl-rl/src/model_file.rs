@@ -748,6 +748,37 @@ mod tests {
     }
 
     #[test]
+    fn an_embedded_feature_extractor_round_trips() {
+        let mut m = model(28, &[64, 64]);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        m.params = MlpParams::new_random(&[33, 64, 64, 5], &mut rng);
+        m.extractor = Some(MlpParams::new_random(&[28, 32, 5], &mut rng));
+        let bytes = m.to_bytes().unwrap();
+        assert_eq!(ModelFile::from_bytes(&bytes).unwrap(), m);
+        let file = SafeTensors::deserialize(&bytes).unwrap();
+        assert_eq!(file.tensor("layers.0.weight").unwrap().shape(), [64, 33], "28 inputs + 5 features");
+        assert_eq!(file.tensor("extractor.layers.0.weight").unwrap().shape(), [32, 28]);
+        assert_eq!(file.tensor("extractor.layers.2.weight").unwrap().shape(), [5, 32]);
+        assert_eq!(metadata_of(&m)["extractor_hidden"], "32");
+
+        // Without the extractor_hidden entry the extractor's tensors are unexpected.
+        let mut meta = metadata_of(&m);
+        meta.remove("extractor_hidden");
+        let tensors: Vec<(String, Vec<usize>)> =
+            file.tensors().into_iter().map(|(name, view)| (name, view.shape().to_vec())).collect();
+        let tensors: Vec<(&str, Vec<usize>)> = tensors.iter().map(|(n, s)| (n.as_str(), s.clone())).collect();
+        let err = error_of(&raw_file(&tensors, Some(meta.clone())));
+        assert!(err.contains("unexpected tensors [\"extractor.layers.0.bias\""), "{err}");
+        meta.insert("extractor_hidden".to_string(), "16".to_string());
+        let err = error_of(&raw_file(&tensors, Some(meta)));
+        assert!(err.contains("extractor.layers.0.weight has shape [32, 28], expected [16, 28]"), "{err}");
+
+        let mut wrong = m.clone();
+        wrong.extractor = Some(MlpParams::new_random(&[28, 32, 4], &mut rng));
+        assert!(wrong.to_bytes().unwrap_err().to_string().contains("feature extractor has layer sizes [28, 32, 4]"));
+    }
+
+    #[test]
     fn inconsistent_models_are_not_saved() {
         let mut m = model(28, &[8]);
         m.meta.hidden = vec![9];

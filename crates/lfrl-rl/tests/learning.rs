@@ -72,3 +72,53 @@ fn evaluation_of_zero_episodes_is_refused() {
         assert!(err.contains("at least 1 episode"), "{err}");
     }
 }
+
+/// Feature-extractor transfer (the paper's Fig. 5): the frozen model's Q-values are appended to
+/// the inputs, the file embeds the extractor, and the model evaluates the same after a reload.
+#[test]
+fn feature_extractor_model_learns_and_evaluates_the_same_after_save_load() {
+    let prior_request = request("env1", 30_000, 3);
+    let prior = train(&prior_request, &mut NoObserver).unwrap().model;
+
+    let mut r = request("env2", 40_000, 4);
+    r.features = Some(prior.params.clone());
+    r.features_name = Some("env1.st".into());
+    let outcome = train(&r, &mut NoObserver).unwrap();
+    let model = &outcome.model;
+    assert_eq!(model.extractor.as_ref(), Some(&prior.params), "the file embeds the frozen extractor unchanged");
+    assert_eq!(model.params.sizes, [28 + 5, 64, 64, 5]);
+    assert_eq!(model.meta.extra["features"], "env1.st");
+    let before = eval(&outcome, &r);
+    assert!(before.success_rate >= 0.8, "env2 with env1 features after 40k steps: {before:?}");
+
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("features.st");
+    model.save(&path).unwrap();
+    let loaded = lfrl_rl::ModelFile::load(&path).unwrap();
+    assert_eq!(&loaded, model);
+    let config = EvalConfig { episodes: 50, score_episodes: 10, seed: 0 };
+    let after = evaluate(&loaded, &r.arena, &r.sim, &config).unwrap();
+    assert_eq!(
+        (after.success_rate, after.spl, after.mean_score),
+        (before.success_rate, before.spl, before.mean_score),
+        "same model, same evaluation"
+    );
+
+    let mut bad = request("env2", 10, 4);
+    bad.features = Some(lfrl_rl::network::MlpParams::zeros(&[26, 8, 5]));
+    let err = train(&bad, &mut NoObserver).unwrap_err().to_string();
+    assert!(
+        err.contains("feature extractor must map the 28 observation values to 5") && err.contains("[26, 8, 5]"),
+        "{err}"
+    );
+}
+
+/// Parameter transfer starts from the given parameters: with no update yet, the output is the input.
+#[test]
+fn parameter_transfer_starts_from_the_given_parameters() {
+    let prior = train(&request("env1", 2_000, 3), &mut NoObserver).unwrap().model;
+    let mut r = request("env3", 500, 8); // fewer steps than learning_starts: no update
+    r.init = Some(prior.params.clone());
+    let outcome = train(&r, &mut NoObserver).unwrap();
+    assert_eq!(outcome.model.params, prior.params);
+}

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use lfrl_rl::ModelFile;
+use lfrl_rl::network::MlpParams;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -18,16 +19,22 @@ pub fn run(args: Args) -> Result<()> {
     let model = ModelFile::load(&args.model)?;
     let p = &model.params;
     let m = &model.meta;
-    let layers: Vec<_> = (0..p.n_layers())
-        .map(|l| {
-            serde_json::json!({
-                "weight": format!("layers.{}.weight", 2 * l),
-                "shape": [p.sizes[l + 1], p.sizes[l]],
-                "bias": format!("layers.{}.bias", 2 * l),
+    let layers_of = |p: &MlpParams, prefix: &str| -> Vec<serde_json::Value> {
+        (0..p.n_layers())
+            .map(|l| {
+                serde_json::json!({
+                    "weight": format!("{prefix}layers.{}.weight", 2 * l),
+                    "shape": [p.sizes[l + 1], p.sizes[l]],
+                    "bias": format!("{prefix}layers.{}.bias", 2 * l),
+                })
             })
-        })
-        .collect();
-    let n_params: usize = p.weights.iter().chain(&p.biases).map(Vec::len).sum();
+            .collect()
+    };
+    let mut layers = layers_of(p, "");
+    if let Some(e) = &model.extractor {
+        layers.extend(layers_of(e, "extractor."));
+    }
+    let n_params: usize = p.n_parameters() + model.extractor.as_ref().map_or(0, MlpParams::n_parameters);
     if args.json {
         let value = serde_json::json!({
             "file": args.model.display().to_string(),
@@ -36,6 +43,7 @@ pub fn run(args: Args) -> Result<()> {
             "env_steps": m.env_steps,
             "seed": m.seed,
             "hidden": m.hidden,
+            "extractor_hidden": model.extractor.as_ref().map(|e| e.hidden().to_vec()),
             "n_parameters": n_params,
             "obs_spec": m.obs,
             "action_spec": m.actions,
@@ -58,16 +66,27 @@ pub fn run(args: Args) -> Result<()> {
         m.actions.angular_velocities
     );
     println!("hidden        {:?}", m.hidden);
-    println!("parameters    {n_params}");
-    for l in 0..p.n_layers() {
+    if let Some(e) = &model.extractor {
         println!(
-            "  layers.{}.weight [{}, {}]  layers.{}.bias [{}]",
-            2 * l,
-            p.sizes[l + 1],
-            p.sizes[l],
-            2 * l,
-            p.sizes[l + 1]
+            "extractor     frozen {:?} -> {:?} -> {}, outputs appended to the {} inputs",
+            e.n_inputs(),
+            e.hidden(),
+            e.n_outputs(),
+            m.obs.n_inputs
         );
+    }
+    println!("parameters    {n_params}");
+    for (prefix, p) in std::iter::once(("", p)).chain(model.extractor.iter().map(|e| ("extractor.", e))) {
+        for l in 0..p.n_layers() {
+            println!(
+                "  {prefix}layers.{}.weight [{}, {}]  {prefix}layers.{}.bias [{}]",
+                2 * l,
+                p.sizes[l + 1],
+                p.sizes[l],
+                2 * l,
+                p.sizes[l + 1]
+            );
+        }
     }
     for (k, v) in &m.extra {
         println!("{k:<13} {v}");
