@@ -17,53 +17,59 @@ pub struct Args {
     /// Arenas to train in, comma-separated built-in names (see `lfrl arenas`) or TOML files.
     /// Several arenas train several private models at once.
     #[arg(long, value_name = "ARENA[,ARENA..]", value_delimiter = ',', required = true)]
-    env: Vec<String>,
+    pub env: Vec<String>,
     /// Environment steps per model (default: the config's total_timesteps).
     #[arg(long, value_name = "N")]
-    steps: Option<u64>,
+    pub steps: Option<u64>,
     /// Seed of everything random; the k-th repeat of the same arena uses seed + k.
     #[arg(long, default_value_t = 1)]
-    seed: u64,
+    pub seed: u64,
     /// Output model file (one arena) or folder (several); default: inside the run folder.
     #[arg(long, value_name = "PATH")]
-    out: Option<PathBuf>,
+    pub out: Option<PathBuf>,
     /// Start from this model's parameters (parameter transfer): hidden sizes come from the file.
     #[arg(long, value_name = "FILE.st")]
-    init: Option<PathBuf>,
+    pub init: Option<PathBuf>,
     /// Freeze this model as a feature extractor: its Q-values are appended to the inputs
     /// (28 + 5), as the paper's Fig. 5 (feature-extractor transfer). The trained file embeds it.
     #[arg(long, value_name = "FILE.st")]
-    features: Option<PathBuf>,
+    pub features: Option<PathBuf>,
     /// Hidden layer sizes (default 64,64, or the --init model's).
     #[arg(long, value_name = "H1,H2,..", value_parser = super::parse_hidden)]
-    hidden: Option<std::vec::Vec<usize>>,
+    pub hidden: Option<std::vec::Vec<usize>>,
     /// TOML file with [dqn] and [sim] tables (as written to the run folder's config.toml).
     #[arg(long, value_name = "FILE.toml")]
-    config: Option<PathBuf>,
+    pub config: Option<PathBuf>,
     /// Folder for config.toml, episode CSVs and summary.json (default: runs/<time>-<arenas>-s<seed>).
     #[arg(long, value_name = "DIR")]
-    run_dir: Option<PathBuf>,
+    pub run_dir: Option<PathBuf>,
     /// Training threads (default: one per model, at most the number of cores).
     #[arg(long, value_name = "N")]
-    threads: Option<usize>,
+    pub threads: Option<usize>,
     /// Gaussian laser noise standard deviation in metres (Gazebo uses 0.01).
     #[arg(long, value_name = "SIGMA", allow_negative_numbers = true)]
-    laser_noise: Option<f32>,
+    pub laser_noise: Option<f32>,
     /// Episode step limit (default: the arena's, 500 as ROBOTIS).
     #[arg(long, value_name = "N")]
-    step_limit: Option<u32>,
+    pub step_limit: Option<u32>,
+    /// Exploration rate at step 0 (default 1.0; parameter transfer usually wants less).
+    #[arg(long, value_name = "EPS")]
+    pub start_e: Option<f32>,
+    /// Fraction of the budget over which exploration decays to its final rate (default 0.3).
+    #[arg(long, value_name = "F")]
+    pub exploration_fraction: Option<f32>,
     /// Stop each run as soon as its arena's score requirement is met.
     #[arg(long)]
-    stop_at_requirement: bool,
+    pub stop_at_requirement: bool,
     /// Evaluation episodes after training (0 skips evaluation).
     #[arg(long, default_value_t = 100, value_name = "N")]
-    eval_episodes: usize,
+    pub eval_episodes: usize,
     /// No progress bars.
     #[arg(long, short)]
-    quiet: bool,
+    pub quiet: bool,
     /// Print the summary as JSON.
     #[arg(long)]
-    json: bool,
+    pub json: bool,
 }
 
 /// What a run starts from: initial parameters and/or a frozen feature extractor, with the
@@ -159,6 +165,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.stop_at_requirement {
         config.dqn.stop_at_requirement = true;
     }
+    apply_exploration(&mut config.dqn, args.start_e, args.exploration_fraction)?;
 
     let transfer = Transfer::resolve(args.init.as_deref(), args.features.as_deref(), &config.sim)?;
     if let Some(hidden) = &args.hidden {
@@ -293,6 +300,40 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     println!("run folder: {}", run_dir.display());
+    Ok(())
+}
+
+/// Override the exploration schedule's start rate and decay fraction.
+pub fn apply_exploration(dqn: &mut DqnConfig, start: Option<f32>, fraction: Option<f32>) -> Result<()> {
+    if let Some(e) = start
+        && !(0.0..=1.0).contains(&e)
+    {
+        bail!("--start-e must be in [0, 1], got {e}");
+    }
+    if let Some(f) = fraction
+        && !(f > 0.0 && f <= 1.0)
+    {
+        bail!("--exploration-fraction must be in (0, 1], got {f}");
+    }
+    match &mut dqn.epsilon {
+        lfrl_rl::EpsilonSchedule::Linear { start_e, end_e, exploration_fraction } => {
+            if let Some(e) = start {
+                *start_e = e;
+                *end_e = end_e.min(e);
+            }
+            if let Some(f) = fraction {
+                *exploration_fraction = f;
+            }
+        }
+        lfrl_rl::EpsilonSchedule::PerEpisode { start_e, .. } => {
+            if fraction.is_some() {
+                bail!("--exploration-fraction needs the linear schedule; the config has the per-episode one");
+            }
+            if let Some(e) = start {
+                *start_e = e;
+            }
+        }
+    }
     Ok(())
 }
 

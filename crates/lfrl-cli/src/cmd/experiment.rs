@@ -1,0 +1,470 @@
+//! What `lfrl lifelong` and `lfrl reproduce` share: batches of training runs spread over the
+//! cores under one progress bar, fusion rounds, the lifelong chain, per-run metrics and tables.
+//!
+//! Every run is deterministic on its own (see `lfrl_rl::train`) and every fusion is
+//! deterministic for any thread count, so an experiment gives the same numbers (except wall
+//! times) whatever `--threads` is.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use anyhow::{Context, Result, bail};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use lfrl_fusion::{FusionConfig, FusionInput, FusionOutcome};
+use lfrl_rl::{
+    DqnConfig, EpisodeReport, EpsilonSchedule, MetricsReport, ModelFile, TrainObserver, TrainOutcome, TrainRequest,
+};
+use lfrl_sim::{ArenaSpec, DT, SimConfig};
+use serde::Serialize;
+
+/// Seed offset between robots of the same seed (`--robots 2`): robot r trains with seed + r * 1000.
+pub const ROBOT_SEED_STRIDE: u64 = 1000;
+
+/// One training run of an experiment and what identifies it in tables.
+pub struct Run {
+    /// e.g. `generic`, `lfrl`, `shared`, `generic2`, `scratch`, `params`, `features`.
+    pub approach: String,
+    /// Experiment seed (the run's own seed adds the robot offset).
+    pub seed: u64,
+    /// 0-based robot index (multi-robot lifelong runs).
+    pub robot: usize,
+    pub request: TrainRequest,
+}
+
+/// A finished run.
+pub struct RunResult {
+    pub approach: String,
+    pub arena: String,
+    pub seed: u64,
+    pub robot: usize,
+    pub budget: u64,
+    pub outcome: TrainOutcome,
+    /// `(global_step, episodic_return)` of every episode.
+    pub curve: Vec<(u64, f32)>,
+}
+
+impl RunResult {
+    /// Environment steps to 5 consecutive episodes at or above the requirement.
+    pub fn steps_to_requirement(&self) -> Option<u64> {
+        self.outcome.requirement_step
+    }
+
+    /// Simulated seconds to the requirement (steps x 0.2 s).
+    pub fn sim_s_to_requirement(&self) -> Option<f64> {
+        self.outcome.requirement_step.map(|s| s as f64 * f64::from(DT))
+    }
+
+    /// Mean return over every training episode (the paper's "average score").
+    pub fn mean_return(&self) -> Option<f64> {
+        mean(self.outcome.returns.iter().map(|&r| f64::from(r)))
+    }
+
+    /// Mean return of the last five training episodes.
+    pub fn last5_return(&self) -> Option<f64> {
+        let r = &self.outcome.returns;
+        mean(r[r.len().saturating_sub(5)..].iter().map(|&r| f64::from(r)))
+    }
+
+    /// Steps to requirement, or the budget when not met (for ranking; a censored value).
+    pub fn steps_or_budget(&self) -> u64 {
+        self.outcome.requirement_step.unwrap_or(self.budget)
+    }
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    (n > 0).then(|| sum / n as f64)
+}
+
+/// Mean and sample standard deviation (0 for one value), or `None` for none.
+pub fn mean_std(values: &[f64]) -> Option<(f64, f64)> {
+    let m = mean(values.iter().copied())?;
+    let var = if values.len() > 1 {
+        values.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / (values.len() - 1) as f64
+    } else {
+        0.0
+    };
+    Some((m, var.sqrt()))
+}
+
+/// One progress bar over every environment step (and fusion) of an experiment, with an ETA.
+pub struct Progress {
+    bar: ProgressBar,
+}
+
+impl Progress {
+    pub fn new(total_steps: u64, quiet: bool) -> Progress {
+        let bar = ProgressBar::new(total_steps);
+        if quiet {
+            bar.set_draw_target(ProgressDrawTarget::hidden());
+        }
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{prefix:>10} [{bar:28.cyan/blue}] {percent:>3}% {elapsed:>4} ETA {eta:>4}  {msg}",
+            )
+            .expect("valid progress template")
+            .progress_chars("=> "),
+        );
+        bar.enable_steady_tick(std::time::Duration::from_millis(500));
+        Progress { bar }
+    }
+
+    pub fn stage(&self, prefix: &str, message: String) {
+        self.bar.set_prefix(prefix.to_string());
+        self.bar.set_message(message);
+    }
+
+    /// A line above the bar (dropped when the bar is hidden).
+    pub fn println(&self, line: String) {
+        self.bar.println(line);
+    }
+
+    pub fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+}
+
+/// Counts a run's steps into the shared bar and keeps its curve.
+struct StepCounter {
+    bar: ProgressBar,
+    counted: u64,
+    curve: Arc<Mutex<Vec<(u64, f32)>>>,
+}
+
+impl StepCounter {
+    fn advance(&mut self, global_step: u64) {
+        if global_step > self.counted {
+            self.bar.inc(global_step - self.counted);
+            self.counted = global_step;
+        }
+    }
+}
+
+impl TrainObserver for StepCounter {
+    fn on_episode_end(&mut self, r: &EpisodeReport) {
+        self.curve.lock().expect("curve lock").push((r.global_step, r.episodic_return));
+        self.advance(r.global_step);
+    }
+    fn on_metrics(&mut self, m: &MetricsReport) {
+        self.advance(m.global_step);
+    }
+}
+
+/// Train `runs` on `threads` cores; results in the order of `runs`.
+pub fn run_batch(runs: Vec<Run>, threads: usize, progress: &Progress) -> Result<Vec<RunResult>> {
+    let curves: Vec<Arc<Mutex<Vec<(u64, f32)>>>> = runs.iter().map(|_| Arc::default()).collect();
+    let observers: Vec<Box<dyn TrainObserver + Send>> = curves
+        .iter()
+        .map(|curve| {
+            Box::new(StepCounter { bar: progress.bar.clone(), counted: 0, curve: Arc::clone(curve) })
+                as Box<dyn TrainObserver + Send>
+        })
+        .collect();
+    let requests: Vec<TrainRequest> = runs.iter().map(|r| r.request.clone()).collect();
+    let results = lfrl_rl::train_parallel(&requests, observers, threads)?;
+    let mut out = Vec::with_capacity(runs.len());
+    for ((run, result), curve) in runs.into_iter().zip(results).zip(curves) {
+        let outcome =
+            result.with_context(|| format!("training {} in {} failed", run.approach, run.request.arena.name))?;
+        let budget = run.request.dqn.total_timesteps;
+        // A run that stopped early leaves steps the bar counted on.
+        if outcome.env_steps < budget {
+            progress.bar.set_length(progress.bar.length().unwrap_or(0).saturating_sub(budget - outcome.env_steps));
+        }
+        let curve = std::mem::take(&mut *curve.lock().expect("curve lock"));
+        out.push(RunResult {
+            approach: run.approach,
+            arena: run.request.arena.name.clone(),
+            seed: run.seed,
+            robot: run.robot,
+            budget,
+            outcome,
+            curve,
+        });
+    }
+    Ok(out)
+}
+
+/// A fusion job: private models (+ the current shared one) into the next generation.
+pub struct FusionJob {
+    pub seed: u64,
+    pub privates: Vec<FusionInput>,
+    pub shared: Option<FusionInput>,
+    pub out: PathBuf,
+}
+
+/// Run fusion jobs side by side on `threads` cores (each fusion on one core, so results do not
+/// depend on `threads`), save every output model, and return the outcomes in order.
+pub fn fuse_batch(
+    jobs: Vec<FusionJob>,
+    config: &FusionConfig,
+    threads: usize,
+    progress: &Progress,
+) -> Result<Vec<FusionOutcome>> {
+    use rayon::prelude::*;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
+    let config = FusionConfig { threads: 1, ..config.clone() };
+    let results: Vec<Result<FusionOutcome>> = pool.install(|| {
+        jobs.par_iter()
+            .map(|job| {
+                let outcome = lfrl_fusion::fuse(
+                    &job.privates,
+                    job.shared.as_ref(),
+                    &FusionConfig { seed: job.seed, ..config.clone() },
+                    &mut lfrl_fusion::NoObserver,
+                )
+                .with_context(|| format!("fusing into {} failed", job.out.display()))?;
+                outcome.model.save(&job.out)?;
+                progress.println(format!(
+                    "fused {} (generation {}): R2 {:.3}, action agreement {:.1}%, {:.1} s",
+                    job.out.display(),
+                    outcome.report.generation,
+                    outcome.report.fit.r2,
+                    100.0 * outcome.report.fit.action_agreement,
+                    outcome.report.seconds
+                ));
+                Ok(outcome)
+            })
+            .collect()
+    });
+    results.into_iter().collect()
+}
+
+/// The experiments' settings shared by every run.
+#[derive(Clone, Debug, Serialize)]
+pub struct Settings {
+    /// DQN of runs from scratch (the defaults with the budget applied).
+    pub dqn: DqnConfig,
+    /// DQN of parameter-transfer runs: the same with [`EpsilonSchedule::parameter_transfer`].
+    pub dqn_transfer: DqnConfig,
+    pub sim: SimConfig,
+    pub fusion: FusionConfig,
+    pub threads: usize,
+}
+
+impl Settings {
+    pub fn new(steps: u64, fusion: FusionConfig, threads: Option<usize>) -> Settings {
+        let dqn = DqnConfig { total_timesteps: steps, ..DqnConfig::default() };
+        let dqn_transfer = DqnConfig { epsilon: EpsilonSchedule::parameter_transfer(), ..dqn.clone() };
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        Settings { dqn, dqn_transfer, sim: SimConfig::default(), fusion, threads: threads.unwrap_or(cores).max(1) }
+    }
+
+    /// A run from scratch.
+    pub fn scratch(&self, arena: &ArenaSpec, seed: u64) -> TrainRequest {
+        TrainRequest::new(arena.clone(), self.sim.clone(), self.dqn.clone(), seed)
+    }
+
+    /// A parameter-transfer run from `model`.
+    pub fn from_params(&self, arena: &ArenaSpec, seed: u64, model: &ModelFile, name: &str) -> TrainRequest {
+        TrainRequest {
+            init: Some(model.params.clone()),
+            init_name: Some(name.to_string()),
+            dqn: DqnConfig { hidden: model.params.hidden().to_vec(), ..self.dqn_transfer.clone() },
+            features: model.extractor.clone(),
+            features_name: model.extractor.as_ref().and_then(|_| model.meta.extra.get("features").cloned()),
+            ..self.scratch(arena, seed)
+        }
+    }
+
+    /// A feature-extractor run on top of `model` (a plain network).
+    pub fn from_features(&self, arena: &ArenaSpec, seed: u64, model: &ModelFile, name: &str) -> TrainRequest {
+        TrainRequest {
+            features: Some(model.params.clone()),
+            features_name: Some(name.to_string()),
+            ..self.scratch(arena, seed)
+        }
+    }
+}
+
+/// What the lifelong loop of one seed produced.
+pub struct Chain {
+    pub seed: u64,
+    /// `shared[k]`: the (k+1)G model and where it was saved.
+    pub shared: Vec<(ModelFile, PathBuf)>,
+    pub fusions: Vec<FusionOutcome>,
+}
+
+/// Everything `lfrl lifelong` computes.
+pub struct Lifelong {
+    /// Generic (from scratch) runs, per env and seed.
+    pub generic: Vec<RunResult>,
+    /// LFRL runs: env1 from scratch (robot 0 is the generic run itself), env k from (k-1)G.
+    pub lfrl: Vec<RunResult>,
+    pub chains: Vec<Chain>,
+}
+
+/// The paper's Fig. 6 for every seed: generic runs from scratch in each env; the LFRL robot(s)
+/// train env1 from scratch, fused into 1G; env k from (k-1)G, fused with it into kG.
+///
+/// Round k trains generic env k and LFRL env k of every seed and robot in one batch (so both
+/// cores stay busy), then fuses every seed's kG side by side. Models go to `models_dir`.
+pub fn lifelong(
+    envs: &[ArenaSpec],
+    seeds: &[u64],
+    robots: usize,
+    settings: &Settings,
+    models_dir: &Path,
+    progress: &Progress,
+) -> Result<Lifelong> {
+    if envs.is_empty() {
+        bail!("--envs needs at least one arena");
+    }
+    std::fs::create_dir_all(models_dir).with_context(|| format!("cannot create folder {}", models_dir.display()))?;
+    let mut generic = Vec::new();
+    let mut lfrl = Vec::new();
+    let mut chains: Vec<Chain> =
+        seeds.iter().map(|&seed| Chain { seed, shared: Vec::new(), fusions: Vec::new() }).collect();
+    for (k, arena) in envs.iter().enumerate() {
+        let generation = k; // the shared model the robots start from: kG (0 = none)
+        let mut runs = Vec::new();
+        for &seed in seeds {
+            runs.push(Run { approach: "generic".into(), seed, robot: 0, request: settings.scratch(arena, seed) });
+        }
+        for (chain, &seed) in chains.iter().zip(seeds) {
+            for robot in 0..robots {
+                let run_seed = seed + ROBOT_SEED_STRIDE * robot as u64;
+                if generation == 0 && robot == 0 {
+                    continue; // the generic run is this run
+                }
+                let request = match chain.shared.last() {
+                    None => settings.scratch(arena, run_seed),
+                    Some((model, path)) => settings.from_params(arena, run_seed, model, &file_name(path)),
+                };
+                runs.push(Run { approach: "lfrl".into(), seed, robot, request });
+            }
+        }
+        progress.stage(
+            &arena.name,
+            format!("training {} runs ({} generic, {} lfrl)", runs.len(), seeds.len(), runs.len() - seeds.len()),
+        );
+        let mut results = run_batch(runs, settings.threads, progress)?.into_iter();
+        let generic_here: Vec<RunResult> = results.by_ref().take(seeds.len()).collect();
+        let mut lfrl_here: Vec<RunResult> = results.collect();
+        if generation == 0 {
+            for g in &generic_here {
+                lfrl_here.push(RunResult {
+                    approach: "lfrl".into(),
+                    arena: g.arena.clone(),
+                    seed: g.seed,
+                    robot: 0,
+                    budget: g.budget,
+                    outcome: g.outcome.clone(),
+                    curve: g.curve.clone(),
+                });
+            }
+            lfrl_here.sort_by_key(|r| (r.seed, r.robot));
+        }
+
+        // Save every private model, then fuse each seed's into the next generation.
+        let mut jobs = Vec::new();
+        for g in &generic_here {
+            g.outcome.model.save(&models_dir.join(format!("generic-{}-s{}.st", g.arena, g.seed)))?;
+        }
+        for chain in &chains {
+            let mut privates = Vec::new();
+            for r in lfrl_here.iter().filter(|r| r.seed == chain.seed) {
+                let path = models_dir.join(format!("private-{}-s{}-r{}.st", r.arena, r.seed, r.robot));
+                r.outcome.model.save(&path)?;
+                privates.push(FusionInput { name: file_name(&path), model: r.outcome.model.clone() });
+            }
+            let shared = chain.shared.last().map(|(m, p)| FusionInput { name: file_name(p), model: m.clone() });
+            let out = models_dir.join(format!("shared-{}G-s{}.st", generation + 1, chain.seed));
+            jobs.push(FusionJob { seed: chain.seed, privates, shared, out });
+        }
+        progress.stage(&format!("{}G", generation + 1), format!("fusing {} shared models", jobs.len()));
+        let outs: Vec<PathBuf> = jobs.iter().map(|j| j.out.clone()).collect();
+        let fused = fuse_batch(jobs, &settings.fusion, settings.threads, progress)?;
+        for ((chain, outcome), out) in chains.iter_mut().zip(fused).zip(outs) {
+            chain.shared.push((outcome.model.clone(), out));
+            chain.fusions.push(outcome);
+        }
+        generic.extend(generic_here);
+        lfrl.extend(lfrl_here);
+    }
+    Ok(Lifelong { generic, lfrl, chains })
+}
+
+pub fn file_name(path: &Path) -> String {
+    path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned())
+}
+
+/// Write every run's episodes as `curves.csv`: approach, arena, seed, robot, episode,
+/// global_step, episodic_return.
+pub fn write_curves(path: &Path, runs: &[&RunResult]) -> Result<()> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(["approach", "arena", "seed", "robot", "episode", "global_step", "episodic_return"])?;
+    for r in runs {
+        for (i, (step, ret)) in r.curve.iter().enumerate() {
+            w.write_record([
+                r.approach.clone(),
+                r.arena.clone(),
+                r.seed.to_string(),
+                r.robot.to_string(),
+                i.to_string(),
+                step.to_string(),
+                format!("{ret:.2}"),
+            ])?;
+        }
+    }
+    super::write_atomic(path, &w.into_inner()?)
+}
+
+/// `12,345 ± 1,234 (2/3 met)`-style cell for steps to requirement over seeds.
+pub fn steps_cell(runs: &[&RunResult]) -> String {
+    let met: Vec<f64> = runs.iter().filter_map(|r| r.steps_to_requirement()).map(|s| s as f64).collect();
+    let budget = runs.first().map_or(0, |r| r.budget);
+    match mean_std(&met) {
+        None => format!("not met (> {})", thousands(budget as f64)),
+        Some((m, s)) if met.len() == runs.len() => format!("{} ± {}", thousands(m), thousands(s)),
+        Some((m, s)) => format!("{} ± {} ({}/{} met)", thousands(m), thousands(s), met.len(), runs.len()),
+    }
+}
+
+/// `1234 ± 56` over seeds of a per-run value.
+pub fn value_cell(runs: &[&RunResult], value: impl Fn(&RunResult) -> Option<f64>) -> String {
+    let values: Vec<f64> = runs.iter().filter_map(|r| value(r)).collect();
+    match mean_std(&values) {
+        Some((m, s)) => format!("{m:.0} ± {s:.0}"),
+        None => "-".into(),
+    }
+}
+
+/// `12345.6` -> `12,346`.
+pub fn thousands(x: f64) -> String {
+    let n = x.round() as i64;
+    let digits = n.unsigned_abs().to_string();
+    let mut out = String::new();
+    for (i, c) in digits.chars().enumerate() {
+        if i > 0 && (digits.len() - i) % 3 == 0 {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    if n < 0 { format!("-{out}") } else { out }
+}
+
+/// The experiment's output folder: `--out`, or `runs/<time>-<name>`; refuses a file.
+pub fn out_dir(out: Option<&Path>, name: &str) -> Result<PathBuf> {
+    let dir = match out {
+        Some(d) => d.to_path_buf(),
+        None => {
+            let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+            PathBuf::from("runs").join(format!("{secs}-{name}"))
+        }
+    };
+    if dir.is_file() {
+        bail!("--out {} is a file, not a folder", dir.display());
+    }
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
+    super::check_writable("--out", &dir.join("probe"))?;
+    Ok(dir)
+}
+
+/// Seeds `first, first + 1, ..` (`count` of them); refuses 0.
+pub fn seeds(first: u64, count: usize) -> Result<Vec<u64>> {
+    if count == 0 {
+        bail!("--seeds must be at least 1");
+    }
+    Ok((0..count as u64).map(|i| first + i).collect())
+}

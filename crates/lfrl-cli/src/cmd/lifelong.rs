@@ -1,0 +1,196 @@
+//! `lfrl lifelong`: the paper's Fig. 6, LFRL against the generic approach.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use serde::Serialize;
+
+use super::experiment::{self, Lifelong, Progress, RunResult, Settings};
+use super::fuse_options::FuseOptions;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Arenas in the order the robot meets them (built-in names or TOML files).
+    #[arg(long, value_name = "ARENA,..", value_delimiter = ',', default_value = "env1,env2,env3,env4")]
+    envs: Vec<String>,
+    /// Number of seeds (first, first + 1, ..).
+    #[arg(long, default_value_t = 3, value_name = "N")]
+    seeds: usize,
+    /// First seed.
+    #[arg(long, default_value_t = 1, value_name = "S")]
+    seed: u64,
+    /// Robots per generation: with 2, two robots train in parallel from the same shared model
+    /// and both private models are fused into the next (the paper's multi-robot procedure).
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    robots: usize,
+    /// Environment steps of every training run.
+    #[arg(long, default_value_t = 100_000, value_name = "N")]
+    steps: u64,
+    #[command(flatten)]
+    fusion: FuseOptions,
+    /// Output folder (default: runs/<time>-lifelong).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Threads (default: all cores).
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+    /// Print the rows of lifelong.csv as JSON instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// A row of `lifelong.csv`.
+#[derive(Serialize)]
+pub struct Row {
+    pub arena: String,
+    pub approach: String,
+    pub seed: u64,
+    pub steps_to_requirement: Option<u64>,
+    pub mean_return: Option<f64>,
+    pub robot: usize,
+    pub wall_s_to_requirement: Option<f64>,
+    pub last5_return: Option<f64>,
+    pub env_steps: u64,
+    pub init: String,
+}
+
+impl Row {
+    pub fn of(r: &RunResult) -> Row {
+        Row {
+            arena: r.arena.clone(),
+            approach: r.approach.clone(),
+            seed: r.seed,
+            steps_to_requirement: r.steps_to_requirement(),
+            mean_return: r.mean_return(),
+            robot: r.robot,
+            wall_s_to_requirement: r.outcome.requirement_wall_s,
+            last5_return: r.last5_return(),
+            env_steps: r.outcome.env_steps,
+            init: r.outcome.model.meta.extra.get("init").cloned().unwrap_or_default(),
+        }
+    }
+}
+
+pub fn run(args: Args) -> Result<()> {
+    if args.robots == 0 {
+        anyhow::bail!("--robots must be at least 1");
+    }
+    let envs = args.envs.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
+    let seeds = experiment::seeds(args.seed, args.seeds)?;
+    let fusion = args.fusion.config()?;
+    let settings = Settings::new(args.steps, fusion, args.threads);
+    settings.dqn.validate()?;
+    let dir = experiment::out_dir(args.out.as_deref(), "lifelong")?;
+
+    let runs_total = envs.len() * seeds.len() * (1 + args.robots) - seeds.len();
+    let progress = Progress::new(runs_total as u64 * args.steps, args.quiet);
+    let started = std::time::Instant::now();
+    let result = experiment::lifelong(&envs, &seeds, args.robots, &settings, &dir.join("models"), &progress)?;
+    progress.finish();
+    let report = write_outputs(&dir, &result, &settings)?;
+    if args.json {
+        let rows: Vec<Row> = result.lfrl.iter().chain(&result.generic).map(Row::of).collect();
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        print!("{report}");
+        println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
+    }
+    Ok(())
+}
+
+/// Write `lifelong.csv`, `curves.csv`, `fusion.csv`, `settings.json` and `lifelong.md`; return the Markdown.
+pub fn write_outputs(dir: &std::path::Path, result: &Lifelong, settings: &Settings) -> Result<String> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for r in result.lfrl.iter().chain(&result.generic) {
+        w.serialize(Row::of(r))?;
+    }
+    super::write_atomic(&dir.join("lifelong.csv"), &w.into_inner()?)?;
+    let all: Vec<&RunResult> = result.lfrl.iter().chain(&result.generic).collect();
+    experiment::write_curves(&dir.join("curves.csv"), &all)?;
+
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(["seed", "generation", "file", "r2", "mse", "action_agreement", "seconds", "inputs"])?;
+    for chain in &result.chains {
+        for (outcome, (_, path)) in chain.fusions.iter().zip(&chain.shared) {
+            let r = &outcome.report;
+            let inputs: Vec<String> = r
+                .inputs
+                .iter()
+                .map(|i| format!("{} (confidence {:.3}, weight {:.3})", i.file, i.mean_confidence, i.mean_weight))
+                .collect();
+            w.write_record([
+                chain.seed.to_string(),
+                r.generation.to_string(),
+                path.display().to_string(),
+                format!("{:.4}", r.fit.r2),
+                format!("{:.6}", r.fit.mse),
+                format!("{:.4}", r.fit.action_agreement),
+                format!("{:.2}", r.seconds),
+                inputs.join("; "),
+            ])?;
+        }
+    }
+    super::write_atomic(&dir.join("fusion.csv"), &w.into_inner()?)?;
+    super::write_atomic(&dir.join("settings.json"), serde_json::to_string_pretty(settings)?.as_bytes())?;
+
+    let md = markdown(result, settings);
+    super::write_atomic(&dir.join("lifelong.md"), md.as_bytes())?;
+    Ok(md)
+}
+
+fn markdown(result: &Lifelong, settings: &Settings) -> String {
+    let mut arenas: Vec<&str> = Vec::new();
+    for r in &result.generic {
+        if !arenas.contains(&r.arena.as_str()) {
+            arenas.push(&r.arena);
+        }
+    }
+    let n_seeds = result.chains.len();
+    let mut md = format!(
+        "# Lifelong learning (the paper's Fig. 6)\n\n{} seeds, {} environment steps per run; mean ± std over seeds \
+         (and robots). LFRL trains each arena from the previous generation's shared model (parameter transfer, \
+         exploration from 0.3); generic trains each from scratch.\n\n\
+         | arena | start | steps to requirement, LFRL | generic | wall s, LFRL | generic | mean return, LFRL | generic |\n\
+         |---|---|---|---|---|---|---|---|\n",
+        n_seeds, settings.dqn.total_timesteps
+    );
+    for (k, arena) in arenas.iter().enumerate() {
+        let lfrl: Vec<&RunResult> = result.lfrl.iter().filter(|r| r.arena == *arena).collect();
+        let generic: Vec<&RunResult> = result.generic.iter().filter(|r| r.arena == *arena).collect();
+        let start = if k == 0 { "scratch".to_string() } else { format!("{k}G") };
+        let wall = |runs: &[&RunResult]| {
+            let v: Vec<f64> = runs.iter().filter_map(|r| r.outcome.requirement_wall_s).collect();
+            experiment::mean_std(&v).map_or("-".into(), |(m, s)| format!("{m:.1} ± {s:.1}"))
+        };
+        md.push_str(&format!(
+            "| {arena} | {start} | {} | {} | {} | {} | {} | {} |\n",
+            experiment::steps_cell(&lfrl),
+            experiment::steps_cell(&generic),
+            wall(&lfrl),
+            wall(&generic),
+            experiment::value_cell(&lfrl, RunResult::mean_return),
+            experiment::value_cell(&generic, RunResult::mean_return),
+        ));
+    }
+    md.push_str("\nFusion (per seed): ");
+    let fits: Vec<String> = result
+        .chains
+        .iter()
+        .flat_map(|c| c.fusions.iter().map(move |f| (c.seed, f)))
+        .map(|(seed, f)| {
+            format!(
+                "s{seed} {}G R2 {:.3} agreement {:.0}% {:.1} s",
+                f.report.generation,
+                f.report.fit.r2,
+                100.0 * f.report.fit.action_agreement,
+                f.report.seconds
+            )
+        })
+        .collect();
+    md.push_str(&fits.join("; "));
+    md.push('\n');
+    md
+}

@@ -1,0 +1,426 @@
+//! `lfrl reproduce table1|transfer`: the paper's Table 1 and Fig. 8.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use lfrl_rl::ModelFile;
+use serde::Serialize;
+
+use super::experiment::{self, Progress, Run, RunResult, Settings};
+use super::fuse_options::FuseOptions;
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    experiment: Experiment,
+}
+
+#[derive(clap::Subcommand)]
+enum Experiment {
+    /// Table 1: generic models 1-4 and the shared 4G model, each transferred into the test
+    /// arenas, against training from scratch.
+    Table1(Table1Args),
+    /// Fig. 8: training from scratch vs parameter transfer vs feature extractor, over seeds.
+    Transfer(TransferArgs),
+}
+
+#[derive(clap::Args)]
+struct Common {
+    /// Number of seeds (first, first + 1, ..).
+    #[arg(long, default_value_t = 3, value_name = "N")]
+    seeds: usize,
+    /// First seed.
+    #[arg(long, default_value_t = 1, value_name = "S")]
+    seed: u64,
+    /// Output folder (default: runs/<time>-<experiment>).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Threads (default: all cores).
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(clap::Args)]
+struct Table1Args {
+    #[command(flatten)]
+    common: Common,
+    /// Training arenas of the generic models and the lifelong loop that makes the shared model.
+    #[arg(long, value_name = "ARENA,..", value_delimiter = ',', default_value = "env1,env2,env3,env4")]
+    envs: Vec<String>,
+    /// Test arenas the models are transferred into.
+    #[arg(long, value_name = "ARENA,..", value_delimiter = ',', default_value = "test1,test2,test3")]
+    tests: Vec<String>,
+    /// Environment steps of each training-arena run (generic models, lifelong loop).
+    #[arg(long, default_value_t = 100_000, value_name = "N")]
+    steps: u64,
+    /// Environment steps of each test-arena run; "not met" means not within these.
+    #[arg(long, default_value_t = 200_000, value_name = "N")]
+    test_steps: u64,
+    #[command(flatten)]
+    fusion: FuseOptions,
+}
+
+#[derive(clap::Args)]
+struct TransferArgs {
+    #[command(flatten)]
+    common: Common,
+    /// The test arena.
+    #[arg(long, default_value = "test3", value_name = "ARENA")]
+    env: String,
+    /// Shared model to transfer; default: run the lifelong loop over --envs (first seed) for 4G.
+    #[arg(long, value_name = "FILE.st")]
+    from: Option<PathBuf>,
+    /// Training arenas of the lifelong loop (without --from).
+    #[arg(long, value_name = "ARENA,..", value_delimiter = ',', default_value = "env1,env2,env3,env4")]
+    envs: Vec<String>,
+    /// Environment steps of each lifelong run (without --from).
+    #[arg(long, default_value_t = 100_000, value_name = "N")]
+    steps: u64,
+    /// Environment steps of each test-arena run.
+    #[arg(long, default_value_t = 200_000, value_name = "N")]
+    test_steps: u64,
+    #[command(flatten)]
+    fusion: FuseOptions,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    match args.experiment {
+        Experiment::Table1(a) => table1(a),
+        Experiment::Transfer(a) => transfer(a),
+    }
+}
+
+/// A row of `table1.csv`.
+#[derive(Serialize)]
+struct Table1Row {
+    model: String,
+    arena: String,
+    seed: u64,
+    steps_to_requirement: Option<u64>,
+    /// Wall seconds to the requirement (empty when not met).
+    wall_s: Option<f64>,
+    mean_score: Option<f64>,
+    last5_score: Option<f64>,
+    sim_s_to_requirement: Option<f64>,
+    env_steps: u64,
+    wall_s_total: f64,
+}
+
+impl Table1Row {
+    fn of(r: &RunResult) -> Table1Row {
+        Table1Row {
+            model: r.approach.clone(),
+            arena: r.arena.clone(),
+            seed: r.seed,
+            steps_to_requirement: r.steps_to_requirement(),
+            wall_s: r.outcome.requirement_wall_s,
+            mean_score: r.mean_return(),
+            last5_score: r.last5_return(),
+            sim_s_to_requirement: r.sim_s_to_requirement(),
+            env_steps: r.outcome.env_steps,
+            wall_s_total: r.outcome.wall_s,
+        }
+    }
+}
+
+fn table1(args: Table1Args) -> Result<()> {
+    let c = &args.common;
+    let envs = args.envs.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?;
+    let tests = args.tests.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?;
+    let seeds = experiment::seeds(c.seed, c.seeds)?;
+    let settings = Settings::new(args.steps, args.fusion.config()?, c.threads);
+    let test_settings = Settings::new(args.test_steps, settings.fusion.clone(), c.threads);
+    let dir = experiment::out_dir(c.out.as_deref(), "table1")?;
+    let started = std::time::Instant::now();
+
+    let lifelong_runs = (envs.len() * seeds.len() * 2 - seeds.len()) as u64;
+    let test_runs = (tests.len() * seeds.len() * (envs.len() + 2)) as u64;
+    let progress = Progress::new(lifelong_runs * args.steps + test_runs * args.test_steps, c.quiet);
+    let lifelong = experiment::lifelong(&envs, &seeds, 1, &settings, &dir.join("models"), &progress)?;
+    super::lifelong::write_outputs(&dir, &lifelong, &settings)?;
+
+    // Generic model k of seed s, the shared model of seed s, or nothing, into every test arena.
+    let mut runs = Vec::new();
+    for test in &tests {
+        for &seed in &seeds {
+            for (k, env) in envs.iter().enumerate() {
+                let generic = lifelong
+                    .generic
+                    .iter()
+                    .find(|r| r.seed == seed && r.arena == env.name)
+                    .expect("a generic run per env and seed");
+                let name = format!("generic-{}-s{seed}.st", env.name);
+                let request = test_settings.from_params(test, seed, &generic.outcome.model, &name);
+                runs.push(Run { approach: format!("generic{}", k + 1), seed, robot: 0, request });
+            }
+            let chain = lifelong.chains.iter().find(|ch| ch.seed == seed).expect("a chain per seed");
+            let (shared, path) = chain.shared.last().expect("at least one generation");
+            let request = test_settings.from_params(test, seed, shared, &experiment::file_name(path));
+            runs.push(Run { approach: "shared".into(), seed, robot: 0, request });
+            runs.push(Run { approach: "scratch".into(), seed, robot: 0, request: test_settings.scratch(test, seed) });
+        }
+    }
+    progress.stage("tests", format!("{} transfer runs in {}", runs.len(), args.tests.join(", ")));
+    let results = experiment::run_batch(runs, test_settings.threads, &progress)?;
+    progress.finish();
+
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for r in &results {
+        w.serialize(Table1Row::of(r))?;
+    }
+    super::write_atomic(&dir.join("table1.csv"), &w.into_inner()?)?;
+    let refs: Vec<&RunResult> = results.iter().collect();
+    experiment::write_curves(&dir.join("curves-tests.csv"), &refs)?;
+    let mut models: Vec<String> = (1..=envs.len()).map(|k| format!("generic{k}")).collect();
+    models.extend(["shared".to_string(), "scratch".to_string()]);
+    let test_names: Vec<String> = tests.iter().map(|t| t.name.clone()).collect();
+    let md = table1_markdown(&results, &models, &test_names, &seeds, &args, &lifelong);
+    super::write_atomic(&dir.join("table1.md"), md.as_bytes())?;
+    print!("{md}");
+    println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
+    Ok(())
+}
+
+fn table1_markdown(
+    results: &[RunResult],
+    models: &[String],
+    tests: &[String],
+    seeds: &[u64],
+    args: &Table1Args,
+    lifelong: &experiment::Lifelong,
+) -> String {
+    let runs = |model: &str, test: &str| -> Vec<&RunResult> {
+        results.iter().filter(|r| r.approach == model && r.arena == test).collect()
+    };
+    let mut md = format!(
+        "# Table 1: transfer into the test arenas\n\n\
+         Generic model k: trained from scratch in {} ({} steps). Shared: the {}G model of the lifelong loop \
+         over the same arenas. Each is transferred by parameters (exploration from 0.3) into every test arena for \
+         {} steps; scratch trains from random parameters (exploration from 1.0). Mean ± std over {} seeds ({}). \
+         Requirement: 5 consecutive episodes at or above the arena's score requirement; \"not met\" = not \
+         within the budget (the paper's \"> 3h\").\n\n",
+        args.envs.join(", "),
+        args.steps,
+        args.envs.len(),
+        args.test_steps,
+        seeds.len(),
+        seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
+    );
+    let header = |title: &str| {
+        let mut h = format!("| {title} |");
+        let mut sep = "|---|".to_string();
+        for t in tests {
+            h.push_str(&format!(" {t} |"));
+            sep.push_str("---|");
+        }
+        format!("{h}\n{sep}\n")
+    };
+    let sections: [(&str, &dyn Fn(&[&RunResult]) -> String); 5] = [
+        ("Steps to meet the requirement", &|r| experiment::steps_cell(r)),
+        ("Simulated time to requirement (min)", &|r| {
+            let v: Vec<f64> = r.iter().filter_map(|r| r.sim_s_to_requirement()).map(|s| s / 60.0).collect();
+            cell_met(&v, r.len(), 1)
+        }),
+        ("Wall time to requirement (s)", &|r| {
+            let v: Vec<f64> = r.iter().filter_map(|r| r.outcome.requirement_wall_s).collect();
+            cell_met(&v, r.len(), 1)
+        }),
+        ("Average score", &|r| experiment::value_cell(r, RunResult::mean_return)),
+        ("Average of the last five scores", &|r| experiment::value_cell(r, RunResult::last5_return)),
+    ];
+    for (title, cell) in sections {
+        md.push_str(&format!("## {title}\n\n"));
+        md.push_str(&header("model"));
+        for model in models {
+            md.push_str(&format!("| {model} |"));
+            for t in tests {
+                md.push_str(&format!(" {} |", cell(&runs(model, t))));
+            }
+            md.push('\n');
+        }
+        md.push('\n');
+    }
+
+    md.push_str("## Ranking of the transferred models\n\nBy mean steps to requirement, a run that did not meet it counted as the budget (lower is better):\n\n");
+    for t in tests {
+        let mut ranked: Vec<(f64, &str)> = models
+            .iter()
+            .filter(|m| *m != "scratch")
+            .map(|m| {
+                let r = runs(m, t);
+                (r.iter().map(|r| r.steps_or_budget() as f64).sum::<f64>() / r.len().max(1) as f64, m.as_str())
+            })
+            .collect();
+        ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let shared_rank = ranked.iter().position(|(_, m)| *m == "shared").map_or(0, |p| p + 1);
+        let scratch = runs("scratch", t);
+        let scratch_mean =
+            scratch.iter().map(|r| r.steps_or_budget() as f64).sum::<f64>() / scratch.len().max(1) as f64;
+        let order: Vec<String> = ranked.iter().map(|(s, m)| format!("{m} {}", experiment::thousands(*s))).collect();
+        md.push_str(&format!(
+            "- {t}: shared ranks {shared_rank} of {}; {}; scratch {}\n",
+            ranked.len(),
+            order.join(" < "),
+            experiment::thousands(scratch_mean)
+        ));
+    }
+    md.push_str("\n## Fusion of the shared models\n\n| seed | generation | R2 | action agreement | seconds |\n|---|---|---|---|---|\n");
+    for chain in &lifelong.chains {
+        for f in &chain.fusions {
+            md.push_str(&format!(
+                "| {} | {}G | {:.3} | {:.1}% | {:.1} |\n",
+                chain.seed,
+                f.report.generation,
+                f.report.fit.r2,
+                100.0 * f.report.fit.action_agreement,
+                f.report.seconds
+            ));
+        }
+    }
+    md
+}
+
+/// `12.3 ± 4.5` over the runs that met the requirement, with `(k/n met)` or `not met`.
+fn cell_met(values: &[f64], n: usize, decimals: usize) -> String {
+    match experiment::mean_std(values) {
+        None => "not met".into(),
+        Some((m, s)) if values.len() == n => format!("{m:.decimals$} ± {s:.decimals$}"),
+        Some((m, s)) => format!("{m:.decimals$} ± {s:.decimals$} ({}/{n} met)", values.len()),
+    }
+}
+
+/// A row of `transfer.csv`.
+#[derive(Serialize)]
+struct TransferRow {
+    approach: String,
+    arena: String,
+    seed: u64,
+    steps_to_requirement: Option<u64>,
+    wall_s: Option<f64>,
+    mean_return: Option<f64>,
+    last5_return: Option<f64>,
+}
+
+fn transfer(args: TransferArgs) -> Result<()> {
+    let c = &args.common;
+    let test = super::load_arena(&args.env)?;
+    let seeds = experiment::seeds(c.seed, c.seeds)?;
+    let settings = Settings::new(args.test_steps, args.fusion.config()?, c.threads);
+    let dir = experiment::out_dir(c.out.as_deref(), "transfer")?;
+    let started = std::time::Instant::now();
+    let mut total = 3 * seeds.len() as u64 * args.test_steps;
+    let envs = match &args.from {
+        Some(_) => Vec::new(),
+        None => args.envs.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?,
+    };
+    total += (envs.len() * 2).saturating_sub(1) as u64 * args.steps;
+    let progress = Progress::new(total, c.quiet);
+
+    let (shared, shared_name) = match &args.from {
+        Some(path) => (super::load_model(path, &settings.sim)?, path.display().to_string()),
+        None => {
+            let lifelong_settings = Settings::new(args.steps, settings.fusion.clone(), c.threads);
+            let chain = experiment::lifelong(&envs, &[c.seed], 1, &lifelong_settings, &dir.join("models"), &progress)?;
+            super::lifelong::write_outputs(&dir, &chain, &lifelong_settings)?;
+            let (model, path) = chain.chains[0].shared.last().cloned().expect("one generation at least");
+            (model, path.display().to_string())
+        }
+    };
+    check_plain(&shared, &shared_name)?;
+
+    let mut runs = Vec::new();
+    for &seed in &seeds {
+        runs.push(Run { approach: "scratch".into(), seed, robot: 0, request: settings.scratch(&test, seed) });
+        let request = settings.from_params(&test, seed, &shared, &shared_name);
+        runs.push(Run { approach: "params".into(), seed, robot: 0, request });
+        let request = settings.from_features(&test, seed, &shared, &shared_name);
+        runs.push(Run { approach: "features".into(), seed, robot: 0, request });
+    }
+    progress.stage(&test.name, format!("{} runs: scratch, params, features x {} seeds", runs.len(), seeds.len()));
+    let results = experiment::run_batch(runs, settings.threads, &progress)?;
+    progress.finish();
+
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for r in &results {
+        w.serialize(TransferRow {
+            approach: r.approach.clone(),
+            arena: r.arena.clone(),
+            seed: r.seed,
+            steps_to_requirement: r.steps_to_requirement(),
+            wall_s: r.outcome.requirement_wall_s,
+            mean_return: r.mean_return(),
+            last5_return: r.last5_return(),
+        })?;
+    }
+    super::write_atomic(&dir.join("transfer.csv"), &w.into_inner()?)?;
+    let refs: Vec<&RunResult> = results.iter().collect();
+    experiment::write_curves(&dir.join("curves.csv"), &refs)?;
+    let md = transfer_markdown(&results, &test.name, &shared_name, &seeds, args.test_steps);
+    super::write_atomic(&dir.join("transfer.md"), md.as_bytes())?;
+    print!("{md}");
+    println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
+    Ok(())
+}
+
+fn check_plain(model: &ModelFile, name: &str) -> Result<()> {
+    if model.extractor.is_some() {
+        anyhow::bail!("{name} embeds a feature extractor; transfer a plain network such as a fused shared model");
+    }
+    Ok(())
+}
+
+/// Spread between seeds of the return curves: the mean over evaluation points (every 5% of
+/// the budget) of the standard deviation across seeds of the mean return of the episodes
+/// ending in that window.
+fn curve_spread(runs: &[&RunResult], budget: u64) -> Option<f64> {
+    let windows = 20u64;
+    let width = (budget / windows).max(1);
+    let mut spreads = Vec::new();
+    for w in 0..windows {
+        let (lo, hi) = (w * width, (w + 1) * width);
+        let means: Vec<f64> = runs
+            .iter()
+            .filter_map(|r| {
+                let v: Vec<f64> =
+                    r.curve.iter().filter(|(s, _)| *s > lo && *s <= hi).map(|(_, ret)| f64::from(*ret)).collect();
+                experiment::mean_std(&v).map(|(m, _)| m)
+            })
+            .collect();
+        if means.len() == runs.len() && means.len() > 1 {
+            spreads.push(experiment::mean_std(&means)?.1);
+        }
+    }
+    experiment::mean_std(&spreads).map(|(m, _)| m)
+}
+
+fn transfer_markdown(results: &[RunResult], arena: &str, shared: &str, seeds: &[u64], budget: u64) -> String {
+    let mut md = format!(
+        "# Fig. 8: transfer approaches in {arena}\n\nShared model: {shared}. {} seeds, {budget} steps per run. \
+         params: the shared model's parameters as the initial Q-network (exploration from 0.3); features: the shared \
+         model frozen, its Q-values appended to the inputs (28 + 5) of a new network (exploration from 1.0); scratch: \
+         a new network (exploration from 1.0).\n\n\
+         | approach | steps to requirement | wall s to requirement | mean return | last five | spread between seeds |\n\
+         |---|---|---|---|---|---|\n",
+        seeds.len()
+    );
+    for approach in ["scratch", "params", "features"] {
+        let runs: Vec<&RunResult> = results.iter().filter(|r| r.approach == approach).collect();
+        let wall: Vec<f64> = runs.iter().filter_map(|r| r.outcome.requirement_wall_s).collect();
+        md.push_str(&format!(
+            "| {approach} | {} | {} | {} | {} | {} |\n",
+            experiment::steps_cell(&runs),
+            cell_met(&wall, runs.len(), 1),
+            experiment::value_cell(&runs, RunResult::mean_return),
+            experiment::value_cell(&runs, RunResult::last5_return),
+            curve_spread(&runs, budget).map_or("-".into(), |s| format!("{s:.0}")),
+        ));
+    }
+    md.push_str(
+        "\nSpread between seeds: the standard deviation across seeds of the mean return in each 5% window of the \
+         budget, averaged over the windows (lower is more stable).\n",
+    );
+    md
+}

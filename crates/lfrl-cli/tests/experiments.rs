@@ -1,0 +1,231 @@
+//! End-to-end tests of `lfrl transfer`, `lfrl lifelong` and `lfrl reproduce` with tiny budgets:
+//! the files, columns and model lineage a user and their scripts rely on.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use lfrl_rl::ModelFile;
+
+fn lfrl(args: &[&str], dir: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lfrl")).args(args).current_dir(dir).output().expect("run lfrl")
+}
+
+fn ok(args: &[&str], dir: &Path) -> String {
+    let out = lfrl(args, dir);
+    assert!(
+        out.status.success(),
+        "lfrl {args:?} failed: {}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        String::from_utf8_lossy(&out.stdout)
+    );
+    String::from_utf8(out.stdout).expect("utf-8 stdout")
+}
+
+fn fails(args: &[&str], dir: &Path) -> String {
+    let out = lfrl(args, dir);
+    assert_eq!(out.status.code(), Some(1), "lfrl {args:?} should exit with 1");
+    let stderr = String::from_utf8(out.stderr).expect("utf-8 stderr");
+    assert!(stderr.starts_with("error: ") && stderr.trim_end().lines().count() == 1, "{stderr}");
+    stderr
+}
+
+/// Header and rows of a CSV file.
+fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let mut reader = csv::Reader::from_path(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let header = reader.headers().unwrap().iter().map(str::to_string).collect();
+    let rows = reader.records().map(|r| r.unwrap().iter().map(str::to_string).collect()).collect();
+    (header, rows)
+}
+
+fn column(header: &[String], name: &str) -> usize {
+    header.iter().position(|h| h == name).unwrap_or_else(|| panic!("no column {name} in {header:?}"))
+}
+
+#[test]
+fn transfer_in_both_modes_records_its_origin() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&["train", "--env", "env1", "--steps", "1500", "--out", "prior.st", "-q", "--eval-episodes", "0"], d);
+    ok(&["fuse", "prior.st", "--out", "shared-1G.st", "--samples", "500", "--json"], d);
+
+    ok(
+        &[
+            "transfer",
+            "--from",
+            "shared-1G.st",
+            "--mode",
+            "params",
+            "--env",
+            "env2",
+            "--steps",
+            "1500",
+            "--out",
+            "p.st",
+            "--run-dir",
+            "rp",
+            "-q",
+            "--eval-episodes",
+            "2",
+        ],
+        d,
+    );
+    let params = ModelFile::load(&d.join("p.st")).unwrap();
+    assert!(params.extractor.is_none());
+    assert_eq!(params.meta.extra["init"], "shared-1G.st");
+    let config = std::fs::read_to_string(d.join("rp/config.toml")).unwrap();
+    assert!(config.contains("start_e = 0.3"), "params mode explores less: {config}");
+
+    ok(
+        &[
+            "transfer",
+            "--from",
+            "shared-1G.st",
+            "--mode",
+            "features",
+            "--env",
+            "env2",
+            "--steps",
+            "1500",
+            "--out",
+            "f.st",
+            "-q",
+            "--eval-episodes",
+            "2",
+        ],
+        d,
+    );
+    let features = ModelFile::load(&d.join("f.st")).unwrap();
+    let shared = ModelFile::load(&d.join("shared-1G.st")).unwrap();
+    assert_eq!(features.extractor.as_ref(), Some(&shared.params), "the extractor is the shared model, frozen");
+    assert_eq!(features.params.n_inputs(), 33);
+    // The feature-extractor model evaluates on its own and can continue training from --init.
+    ok(&["eval", "f.st", "--env", "env2", "--episodes", "2"], d);
+    ok(
+        &["train", "--env", "env2", "--init", "f.st", "--steps", "500", "--out", "f2.st", "-q", "--eval-episodes", "0"],
+        d,
+    );
+    assert_eq!(ModelFile::load(&d.join("f2.st")).unwrap().extractor, features.extractor);
+
+    let err = fails(&["train", "--env", "env2", "--features", "f.st", "--steps", "100"], d);
+    assert!(err.contains("has a feature extractor of its own"), "{err}");
+    let err = fails(&["transfer", "--from", "missing.st", "--env", "env2"], d);
+    assert!(err.contains("missing.st"), "{err}");
+}
+
+#[test]
+fn lifelong_writes_the_generations_and_the_comparison() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args =
+        ["lifelong", "--envs", "env1,env2", "--seeds", "2", "--steps", "1200", "--samples", "400", "--robots", "2"];
+    ok(&[&args[..], &["--out", "ll", "-q"]].concat(), d);
+    let (header, rows) = read_csv(&d.join("ll/lifelong.csv"));
+    assert_eq!(header[..5], ["arena", "approach", "seed", "steps_to_requirement", "mean_return"]);
+    // generic: 2 envs x 2 seeds; lfrl: 2 envs x 2 seeds x 2 robots.
+    let approach = column(&header, "approach");
+    assert_eq!(rows.iter().filter(|r| r[approach] == "generic").count(), 4);
+    assert_eq!(rows.iter().filter(|r| r[approach] == "lfrl").count(), 8);
+    for row in &rows {
+        assert!(row[4].parse::<f64>().is_ok(), "mean_return is a number: {row:?}");
+    }
+    let (curve_header, curves) = read_csv(&d.join("ll/curves.csv"));
+    assert_eq!(curve_header, ["approach", "arena", "seed", "robot", "episode", "global_step", "episodic_return"]);
+    assert!(!curves.is_empty());
+
+    for seed in [1, 2] {
+        let one = ModelFile::load(&d.join(format!("ll/models/shared-1G-s{seed}.st"))).unwrap();
+        let two = ModelFile::load(&d.join(format!("ll/models/shared-2G-s{seed}.st"))).unwrap();
+        assert_eq!(one.meta.extra["generation"], "1");
+        assert_eq!(two.meta.extra["generation"], "2");
+        // env2's robots started from 1G; 2G was fused from both of them and 1G.
+        let private = ModelFile::load(&d.join(format!("ll/models/private-env2-s{seed}-r1.st"))).unwrap();
+        assert_eq!(private.meta.extra["init"], format!("shared-1G-s{seed}.st"));
+        let sources = &two.meta.extra["fused_from"];
+        for name in [
+            format!("private-env2-s{seed}-r0.st"),
+            format!("private-env2-s{seed}-r1.st"),
+            format!("shared-1G-s{seed}.st"),
+        ] {
+            assert!(sources.contains(&name), "{name} not in {sources}");
+        }
+    }
+    assert!(std::fs::read_to_string(d.join("ll/lifelong.md")).unwrap().contains("| env2 | 1G |"));
+
+    // The same command gives the same models (wall times aside).
+    ok(&[&args[..], &["--out", "again", "-q"]].concat(), d);
+    for name in ["shared-2G-s2.st", "private-env2-s1-r1.st"] {
+        assert_eq!(
+            std::fs::read(d.join("ll/models").join(name)).unwrap(),
+            std::fs::read(d.join("again/models").join(name)).unwrap(),
+            "{name}"
+        );
+    }
+
+    let err = fails(&["lifelong", "--envs", "env1,nowhere", "--steps", "100"], d);
+    assert!(err.contains("nowhere"), "{err}");
+    let err = fails(&["lifelong", "--seeds", "0"], d);
+    assert!(err.contains("--seeds"), "{err}");
+}
+
+#[test]
+fn reproduce_table1_and_transfer_write_their_tables() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let out = ok(
+        &[
+            "reproduce",
+            "table1",
+            "--envs",
+            "env1,env2",
+            "--tests",
+            "test1",
+            "--seeds",
+            "1",
+            "--steps",
+            "1200",
+            "--test-steps",
+            "1200",
+            "--samples",
+            "400",
+            "--out",
+            "t1",
+            "-q",
+        ],
+        d,
+    );
+    assert!(out.contains("# Table 1"), "{out}");
+    let (header, rows) = read_csv(&d.join("t1/table1.csv"));
+    assert_eq!(header[..7], ["model", "arena", "seed", "steps_to_requirement", "wall_s", "mean_score", "last5_score"]);
+    let models: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();
+    assert_eq!(models, ["generic1", "generic2", "shared", "scratch"]);
+    assert!(rows.iter().all(|r| r[1] == "test1" && r[2] == "1"));
+    let md = std::fs::read_to_string(d.join("t1/table1.md")).unwrap();
+    assert!(md.contains("| shared |") && md.contains("shared ranks"), "{md}");
+    assert!(d.join("t1/lifelong.csv").is_file() && d.join("t1/models/shared-2G-s1.st").is_file());
+
+    ok(&["train", "--env", "env1", "--steps", "1500", "--out", "prior.st", "-q", "--eval-episodes", "0"], d);
+    ok(&["fuse", "prior.st", "--out", "shared.st", "--samples", "400"], d);
+    ok(
+        &[
+            "reproduce",
+            "transfer",
+            "--env",
+            "test1",
+            "--from",
+            "shared.st",
+            "--seeds",
+            "2",
+            "--test-steps",
+            "1200",
+            "--out",
+            "f8",
+            "-q",
+        ],
+        d,
+    );
+    let (header, rows) = read_csv(&d.join("f8/transfer.csv"));
+    assert_eq!(header[..4], ["approach", "arena", "seed", "steps_to_requirement"]);
+    let approaches: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();
+    assert_eq!(approaches, ["scratch", "params", "features", "scratch", "params", "features"]);
+    assert!(std::fs::read_to_string(d.join("f8/transfer.md")).unwrap().contains("| features |"));
+}
