@@ -31,8 +31,16 @@ enum Command {
     Eval(cmd::eval::Args),
     /// Show a model file's metadata and layers.
     Inspect(cmd::inspect::Args),
+    /// Fuse private models (and the current shared model) into the next shared model (Algorithm 2).
+    Fuse(cmd::fuse::Args),
     /// Step one episode and print one JSON object per step.
     Rollout(cmd::rollout::Args),
+    /// Train from a shared model: as initial parameters or as a frozen feature extractor.
+    Transfer(cmd::transfer::Args),
+    /// The paper's Fig. 6: the lifelong loop env1 -> 1G -> env2 -> 2G .. vs training from scratch.
+    Lifelong(cmd::lifelong::Args),
+    /// Reproduce the paper's experiments: `table1` (Table 1) and `transfer` (Fig. 8).
+    Reproduce(cmd::reproduce::Args),
     /// Measure simulator and training speed on one core.
     Bench(cmd::bench::Args),
 }
@@ -53,7 +61,11 @@ fn main() -> ExitCode {
         Command::Train(args) => cmd::train::run(args),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Inspect(args) => cmd::inspect::run(args),
+        Command::Fuse(args) => cmd::fuse::run(args),
         Command::Rollout(args) => cmd::rollout::run(args),
+        Command::Transfer(args) => cmd::transfer::run(args),
+        Command::Lifelong(args) => cmd::lifelong::run(args),
+        Command::Reproduce(args) => cmd::reproduce::run(args),
         Command::Bench(args) => cmd::bench::run(args),
     };
     match result {

@@ -124,11 +124,14 @@ impl Progress {
     }
 }
 
+/// `(global_step, episodic_return)` of every episode, filled from a training thread.
+type SharedCurve = Arc<Mutex<Vec<(u64, f32)>>>;
+
 /// Counts a run's steps into the shared bar and keeps its curve.
 struct StepCounter {
     bar: ProgressBar,
     counted: u64,
-    curve: Arc<Mutex<Vec<(u64, f32)>>>,
+    curve: SharedCurve,
 }
 
 impl StepCounter {
@@ -152,7 +155,7 @@ impl TrainObserver for StepCounter {
 
 /// Train `runs` on `threads` cores; results in the order of `runs`.
 pub fn run_batch(runs: Vec<Run>, threads: usize, progress: &Progress) -> Result<Vec<RunResult>> {
-    let curves: Vec<Arc<Mutex<Vec<(u64, f32)>>>> = runs.iter().map(|_| Arc::default()).collect();
+    let curves: Vec<SharedCurve> = runs.iter().map(|_| Arc::default()).collect();
     let observers: Vec<Box<dyn TrainObserver + Send>> = curves
         .iter()
         .map(|curve| {
@@ -256,7 +259,7 @@ impl Settings {
     }
 
     /// A parameter-transfer run from `model`.
-    pub fn from_params(&self, arena: &ArenaSpec, seed: u64, model: &ModelFile, name: &str) -> TrainRequest {
+    pub fn transfer_params(&self, arena: &ArenaSpec, seed: u64, model: &ModelFile, name: &str) -> TrainRequest {
         TrainRequest {
             init: Some(model.params.clone()),
             init_name: Some(name.to_string()),
@@ -268,7 +271,7 @@ impl Settings {
     }
 
     /// A feature-extractor run on top of `model` (a plain network).
-    pub fn from_features(&self, arena: &ArenaSpec, seed: u64, model: &ModelFile, name: &str) -> TrainRequest {
+    pub fn transfer_features(&self, arena: &ArenaSpec, seed: u64, model: &ModelFile, name: &str) -> TrainRequest {
         TrainRequest {
             features: Some(model.params.clone()),
             features_name: Some(name.to_string()),
@@ -329,7 +332,7 @@ pub fn lifelong(
                 }
                 let request = match chain.shared.last() {
                     None => settings.scratch(arena, run_seed),
-                    Some((model, path)) => settings.from_params(arena, run_seed, model, &file_name(path)),
+                    Some((model, path)) => settings.transfer_params(arena, run_seed, model, &file_name(path)),
                 };
                 runs.push(Run { approach: "lfrl".into(), seed, robot, request });
             }
@@ -436,7 +439,7 @@ pub fn thousands(x: f64) -> String {
     let digits = n.unsigned_abs().to_string();
     let mut out = String::new();
     for (i, c) in digits.chars().enumerate() {
-        if i > 0 && (digits.len() - i) % 3 == 0 {
+        if i > 0 && (digits.len() - i).is_multiple_of(3) {
             out.push(',');
         }
         out.push(c);

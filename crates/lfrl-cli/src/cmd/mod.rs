@@ -3,9 +3,15 @@
 pub mod arenas;
 pub mod bench;
 pub mod eval;
+pub mod experiment;
+pub mod fuse;
+pub mod fuse_options;
 pub mod inspect;
+pub mod lifelong;
+pub mod reproduce;
 pub mod rollout;
 pub mod train;
+pub mod transfer;
 
 use std::path::Path;
 

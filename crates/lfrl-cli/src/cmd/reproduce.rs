@@ -153,12 +153,12 @@ fn table1(args: Table1Args) -> Result<()> {
                     .find(|r| r.seed == seed && r.arena == env.name)
                     .expect("a generic run per env and seed");
                 let name = format!("generic-{}-s{seed}.st", env.name);
-                let request = test_settings.from_params(test, seed, &generic.outcome.model, &name);
+                let request = test_settings.transfer_params(test, seed, &generic.outcome.model, &name);
                 runs.push(Run { approach: format!("generic{}", k + 1), seed, robot: 0, request });
             }
             let chain = lifelong.chains.iter().find(|ch| ch.seed == seed).expect("a chain per seed");
             let (shared, path) = chain.shared.last().expect("at least one generation");
-            let request = test_settings.from_params(test, seed, shared, &experiment::file_name(path));
+            let request = test_settings.transfer_params(test, seed, shared, &experiment::file_name(path));
             runs.push(Run { approach: "shared".into(), seed, robot: 0, request });
             runs.push(Run { approach: "scratch".into(), seed, robot: 0, request: test_settings.scratch(test, seed) });
         }
@@ -218,7 +218,8 @@ fn table1_markdown(
         }
         format!("{h}\n{sep}\n")
     };
-    let sections: [(&str, &dyn Fn(&[&RunResult]) -> String); 5] = [
+    type Cell<'a> = &'a dyn Fn(&[&RunResult]) -> String;
+    let sections: [(&str, Cell); 5] = [
         ("Steps to meet the requirement", &|r| experiment::steps_cell(r)),
         ("Simulated time to requirement (min)", &|r| {
             let v: Vec<f64> = r.iter().filter_map(|r| r.sim_s_to_requirement()).map(|s| s / 60.0).collect();
@@ -334,9 +335,9 @@ fn transfer(args: TransferArgs) -> Result<()> {
     let mut runs = Vec::new();
     for &seed in &seeds {
         runs.push(Run { approach: "scratch".into(), seed, robot: 0, request: settings.scratch(&test, seed) });
-        let request = settings.from_params(&test, seed, &shared, &shared_name);
+        let request = settings.transfer_params(&test, seed, &shared, &shared_name);
         runs.push(Run { approach: "params".into(), seed, robot: 0, request });
-        let request = settings.from_features(&test, seed, &shared, &shared_name);
+        let request = settings.transfer_features(&test, seed, &shared, &shared_name);
         runs.push(Run { approach: "features".into(), seed, robot: 0, request });
     }
     progress.stage(&test.name, format!("{} runs: scratch, params, features x {} seeds", runs.len(), seeds.len()));

@@ -1,0 +1,196 @@
+//! `lfrl fuse`
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Result, bail};
+use indicatif::{ProgressBar, ProgressDrawTarget};
+use lfrl_fusion::{FusionConfig, FusionInput, FusionObserver, FusionReport, Method, Normalization, Sampling, fuse};
+use lfrl_rl::ModelFile;
+
+use crate::observer::bar_style;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Private models to fuse (safetensors files from `lfrl train`).
+    #[arg(required = true, value_name = "PRIVATE.st")]
+    privates: Vec<PathBuf>,
+    /// The current shared model (kG); the output is then generation k + 1.
+    #[arg(long, value_name = "FILE.st")]
+    shared: Option<PathBuf>,
+    /// Output model file (the new shared model).
+    #[arg(long, value_name = "FILE.st")]
+    out: PathBuf,
+    /// Generated samples K (the paper: 50,000).
+    #[arg(long, value_name = "N")]
+    samples: Option<usize>,
+    /// How labels weigh the models: entropy (the paper's formula (1)), uniform, fedavg
+    /// (parameter averaging), variance or std (spread of the scores).
+    #[arg(long, value_enum, default_value = "entropy")]
+    method: MethodArg,
+    /// Sample generator: uniform (the paper's independent draws) or scenes (scans ray-cast in
+    /// random rooms).
+    #[arg(long, value_enum, default_value = "uniform")]
+    sampling: SamplingArg,
+    /// How Q-values become the distribution of formula (1): shift (make non-negative) or softmax.
+    #[arg(long, value_enum, default_value = "shift")]
+    normalize: NormalizeArg,
+    /// Softmax temperature, in Q-value units (with --normalize softmax; default 1).
+    #[arg(long, value_name = "T")]
+    temperature: Option<f32>,
+    /// Seed of the samples, the split and the new network.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Hidden layer sizes of the new model (default: the shared model's, else the first private's).
+    #[arg(long, value_name = "H1,H2,..", value_parser = super::parse_hidden)]
+    hidden: Option<std::vec::Vec<usize>>,
+    /// Threads for sampling and scoring (default: all cores); the result does not depend on it.
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+    /// Print one JSON object: generation, inputs (file, mean_confidence, mean_weight, ..), fit
+    /// (r2, mse, action_agreement), seconds, out.
+    #[arg(long)]
+    json: bool,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum MethodArg {
+    Entropy,
+    Uniform,
+    Fedavg,
+    Variance,
+    Std,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum SamplingArg {
+    Uniform,
+    Scenes,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum NormalizeArg {
+    Shift,
+    Softmax,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    let mut config = FusionConfig {
+        method: match args.method {
+            MethodArg::Entropy => Method::Entropy,
+            MethodArg::Uniform => Method::Uniform,
+            MethodArg::Fedavg => Method::Fedavg,
+            MethodArg::Variance => Method::Variance,
+            MethodArg::Std => Method::StdDev,
+        },
+        sampling: match args.sampling {
+            SamplingArg::Uniform => Sampling::Uniform,
+            SamplingArg::Scenes => Sampling::Scenes,
+        },
+        normalization: match (args.normalize, args.temperature) {
+            (NormalizeArg::Shift, None) => Normalization::Shift,
+            (NormalizeArg::Shift, Some(_)) => bail!("--temperature needs --normalize softmax"),
+            (NormalizeArg::Softmax, temperature) => Normalization::Softmax { temperature: temperature.unwrap_or(1.0) },
+        },
+        seed: args.seed,
+        hidden: args.hidden.clone(),
+        threads: args.threads.unwrap_or(0),
+        ..FusionConfig::default()
+    };
+    if let Some(samples) = args.samples {
+        config.samples = samples;
+    }
+    if args.threads == Some(0) {
+        bail!("--threads must be at least 1");
+    }
+    config.validate()?;
+
+    // Every input is checked before the work starts.
+    let privates = args.privates.iter().map(|path| load(path)).collect::<Result<Vec<_>>>()?;
+    let shared = args.shared.as_deref().map(load).transpose()?;
+    super::check_writable("--out", &args.out)?;
+
+    let bar = ProgressBar::new(0);
+    bar.set_style(bar_style());
+    if args.quiet || args.json {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    let mut observer = BarObserver { bar: bar.clone() };
+    let outcome = fuse(&privates, shared.as_ref(), &config, &mut observer);
+    bar.finish_and_clear();
+    let outcome = outcome?;
+    outcome.model.save(&args.out)?;
+
+    let report = &outcome.report;
+    if args.json {
+        let mut value = serde_json::to_value(report)?;
+        value["out"] = serde_json::Value::String(args.out.display().to_string());
+        println!("{}", serde_json::to_string_pretty(&value)?);
+        return Ok(());
+    }
+    print_summary(report, &args.out);
+    Ok(())
+}
+
+fn load(path: &Path) -> Result<FusionInput> {
+    let model = ModelFile::load(path)?;
+    Ok(FusionInput { name: path.display().to_string(), model })
+}
+
+fn print_summary(report: &FusionReport, out: &Path) {
+    let width = report.inputs.iter().map(|i| i.file.len()).max().unwrap_or(4).max(5);
+    println!("{:<width$}  {:<7}  {:<8}  {:>15}  {:>11}", "input", "role", "arena", "mean_confidence", "mean_weight");
+    for input in &report.inputs {
+        println!(
+            "{:<width$}  {:<7}  {:<8}  {:>15.4}  {:>11.4}",
+            input.file, input.role, input.arena, input.mean_confidence, input.mean_weight
+        );
+    }
+    let fit = &report.fit;
+    println!(
+        "fit on {} held-out of {} samples: R^2 {:.4}, MSE {:.4}, action agreement {:.1}%, mean regret {:.4}",
+        report.held_out,
+        report.samples,
+        fit.r2,
+        fit.mse,
+        100.0 * fit.action_agreement,
+        fit.mean_regret
+    );
+    let training = if report.epochs == 0 {
+        "parameters averaged".to_string()
+    } else {
+        format!("{} epochs (best {})", report.epochs, report.best_epoch)
+    };
+    println!(
+        "method {}, sampling {}, hidden {:?}, {training}",
+        report.method.name(),
+        report.sampling.name(),
+        report.hidden
+    );
+    println!("wrote {} (generation {}) in {:.1} s", out.display(), report.generation, report.seconds);
+}
+
+/// Stages and epochs on one progress bar.
+struct BarObserver {
+    bar: ProgressBar,
+}
+
+impl FusionObserver for BarObserver {
+    fn on_stage(&mut self, stage: &str, total: u64) {
+        self.bar.set_prefix(stage.to_string());
+        self.bar.set_length(total);
+        self.bar.set_position(0);
+        self.bar.set_message("");
+        self.bar.reset_eta();
+    }
+
+    fn on_progress(&mut self, done: u64) {
+        self.bar.set_position(done);
+    }
+
+    fn on_epoch(&mut self, epoch: usize, train_mse: f64, val_mse: f64) {
+        self.bar.set_message(format!("epoch {epoch}  train MSE {train_mse:.3e}  val MSE {val_mse:.3e}"));
+    }
+}

@@ -1,0 +1,174 @@
+//! End-to-end tests of `lfrl fuse`, run as a user would.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use lfrl_rl::network::MlpParams;
+use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
+use lfrl_sim::SimConfig;
+use rand::SeedableRng;
+
+fn lfrl(args: &[&str], dir: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lfrl")).args(args).current_dir(dir).output().expect("run lfrl")
+}
+
+fn ok(args: &[&str], dir: &Path) -> Output {
+    let out = lfrl(args, dir);
+    assert!(
+        out.status.success(),
+        "lfrl {args:?} failed: {}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        String::from_utf8_lossy(&out.stdout)
+    );
+    out
+}
+
+/// Runs lfrl expecting failure; returns stderr, which must be one line `error: ...`.
+fn fails(args: &[&str], dir: &Path) -> String {
+    let out = lfrl(args, dir);
+    assert_eq!(out.status.code(), Some(1), "lfrl {args:?} should exit with 1");
+    let stderr = String::from_utf8(out.stderr).expect("utf-8 stderr");
+    assert!(!stderr.contains("panicked"), "lfrl {args:?} panicked: {stderr}");
+    assert!(
+        stderr.starts_with("error: ") && stderr.trim_end().lines().count() == 1,
+        "lfrl {args:?} should print one line `error: ...`, got:\n{stderr}"
+    );
+    stderr
+}
+
+/// A model file `n_inputs -> hidden -> 5` with random parameters.
+fn write_model(dir: &Path, name: &str, n_inputs: usize, hidden: &[usize], seed: u64) -> PathBuf {
+    let mut obs = obs_spec(&SimConfig::default());
+    obs.n_inputs = n_inputs;
+    obs.input_scale.truncate(n_inputs);
+    let mut sizes = vec![n_inputs];
+    sizes.extend_from_slice(hidden);
+    sizes.push(5);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let meta = ModelMeta {
+        format_version: 1,
+        obs,
+        actions: action_spec(),
+        hidden: hidden.to_vec(),
+        arena: format!("env{seed}"),
+        env_steps: 100,
+        seed,
+        extra: Default::default(),
+    };
+    let path = dir.join(name);
+    ModelFile { params: MlpParams::new_random(&sizes, &mut rng), extractor: None, meta }.save(&path).unwrap();
+    path
+}
+
+fn json_of(out: &Output) -> serde_json::Value {
+    let text = String::from_utf8(out.stdout.clone()).unwrap();
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("stdout is not one JSON object ({e}):\n{text}"))
+}
+
+#[test]
+fn fuse_prints_json_and_writes_generation_1_then_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write_model(d, "a.st", 28, &[64, 64], 1);
+    write_model(d, "b.st", 28, &[32], 2);
+    let out = ok(&["fuse", "a.st", "b.st", "--out", "s1.st", "--json", "--samples", "2000"], d);
+    assert!(out.stderr.is_empty(), "no progress bar with --json: {}", String::from_utf8_lossy(&out.stderr));
+    let v = json_of(&out);
+    assert_eq!(v["generation"], 1);
+    let inputs = v["inputs"].as_array().unwrap();
+    assert_eq!(inputs.len(), 2);
+    assert_eq!(inputs[0]["file"], "a.st");
+    assert_eq!(inputs[1]["file"], "b.st");
+    let weights: f64 = inputs.iter().map(|i| i["mean_weight"].as_f64().unwrap()).sum();
+    assert!((weights - 1.0).abs() < 1e-9, "{v}");
+    assert!(inputs.iter().all(|i| i["mean_confidence"].as_f64().is_some()));
+    for key in ["r2", "mse", "action_agreement"] {
+        assert!(v["fit"][key].as_f64().unwrap().is_finite(), "fit.{key}: {v}");
+    }
+    assert!(v["seconds"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["samples"], 2000);
+
+    let s1 = ModelFile::load(&d.join("s1.st")).unwrap();
+    assert_eq!(s1.meta.extra["kind"], "shared");
+    assert_eq!(s1.meta.extra["generation"], "1");
+    assert_eq!(s1.params.sizes, [28, 64, 64, 5]);
+
+    write_model(d, "c.st", 28, &[64, 64], 3);
+    let out = ok(&["fuse", "c.st", "--shared", "s1.st", "--out", "s2.st", "--json", "--samples", "2000"], d);
+    let v = json_of(&out);
+    assert_eq!(v["generation"], 2);
+    assert_eq!(v["inputs"][1]["file"], "s1.st");
+    assert_eq!(v["inputs"][1]["role"], "shared");
+    let s2 = ModelFile::load(&d.join("s2.st")).unwrap();
+    assert_eq!(s2.meta.extra["generation"], "2");
+    let from: serde_json::Value = serde_json::from_str(&s2.meta.extra["fused_from"]).unwrap();
+    assert_eq!(from[1]["file"], "s1.st");
+    assert_eq!(from[1]["generation"], 1);
+}
+
+#[test]
+fn fuse_prints_a_summary_and_is_deterministic() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write_model(d, "a.st", 28, &[16], 1);
+    write_model(d, "b.st", 28, &[16], 2);
+    let args = |out: &'static str, threads: &'static str| {
+        vec!["fuse", "a.st", "b.st", "--out", out, "--samples", "1000", "--seed", "4", "--threads", threads, "-q"]
+    };
+    let out = ok(&args("x.st", "1"), d);
+    let text = String::from_utf8(out.stdout).unwrap();
+    for needle in ["a.st", "b.st", "mean_confidence", "mean_weight", "R^2", "action agreement", "x.st (generation 1)"] {
+        assert!(text.contains(needle), "{needle} missing from:\n{text}");
+    }
+    assert!(out.stderr.is_empty(), "--quiet hides the progress bar");
+    ok(&args("y.st", "2"), d);
+    assert_eq!(std::fs::read(d.join("x.st")).unwrap(), std::fs::read(d.join("y.st")).unwrap());
+    // Other methods and samplers run too.
+    for extra in [
+        &["--method", "fedavg"][..],
+        &["--method", "variance", "--sampling", "scenes"],
+        &["--method", "std", "--normalize", "softmax", "--temperature", "0.5"],
+        &["--method", "uniform", "--hidden", "8,8"],
+    ] {
+        let mut all = vec!["fuse", "a.st", "b.st", "--out", "z.st", "--samples", "500", "--json"];
+        all.extend_from_slice(extra);
+        let v = json_of(&ok(&all, d));
+        assert_eq!(v["generation"], 1, "{extra:?}");
+    }
+}
+
+#[test]
+fn bad_inputs_give_one_error_line_and_no_output() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write_model(d, "a.st", 28, &[16], 1);
+    write_model(d, "b.st", 28, &[32], 2);
+    write_model(d, "short.st", 26, &[16], 3);
+    std::fs::write(d.join("notes.st"), "these are notes\n").unwrap();
+    let cases: [(&[&str], &str); 7] = [
+        (&["missing.st", "--out", "o.st"], "missing.st"),
+        (&["a.st", "notes.st", "--out", "o.st"], "notes.st: not a valid safetensors file: it is text"),
+        (&["a.st", "short.st", "--out", "o.st"], "cannot fuse short.st with a.st: short.st has 26 inputs"),
+        (&["a.st", "--shared", "short.st", "--out", "o.st"], "short.st has 26 inputs"),
+        (
+            &["a.st", "b.st", "--out", "o.st", "--method", "fedavg"],
+            "fedavg averages parameters of identical networks only: b.st has layers [28, 32, 5], a.st has [28, 16, 5]",
+        ),
+        (&["a.st", "--out", "o.st", "--samples", "5"], "samples must be at least 10, got 5"),
+        (&["a.st", "--out", "o.st", "--temperature", "2"], "--temperature needs --normalize softmax"),
+    ];
+    for (args, needle) in cases {
+        let mut all = vec!["fuse"];
+        all.extend_from_slice(args);
+        let err = fails(&all, d);
+        assert!(err.contains(needle), "lfrl {all:?}: {needle:?} missing from {err}");
+        assert!(!d.join("o.st").exists(), "lfrl {all:?} left an output file");
+    }
+    let err = fails(&["fuse", "a.st", "--out", "a.st/x.st"], d);
+    assert!(err.contains("--out"), "{err}");
+    let err = fails(&["fuse", "--out", "o.st"], d);
+    assert!(err.contains("PRIVATE.st"), "{err}");
+    let leftovers: Vec<_> =
+        std::fs::read_dir(d).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    assert!(leftovers.iter().all(|n| !n.starts_with('.')), "temporary files left: {leftovers:?}");
+}

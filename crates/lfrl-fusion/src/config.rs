@@ -1,0 +1,265 @@
+//! [`FusionConfig`]: every setting of a fusion, with the paper's defaults.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::Error;
+
+/// How the K inputs are drawn.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sampling {
+    /// The paper's "randomly generated based on sensor data attributes": every laser range,
+    /// the heading and the goal distance drawn independently and uniformly over their domains;
+    /// min range and its index computed from the ranges.
+    #[default]
+    Uniform,
+    /// Scans ray-cast by the simulator in random rooms with random circles and boxes, from a
+    /// random free robot pose, towards a random goal in the room: inputs that look like real
+    /// observations.
+    Scenes,
+}
+
+impl Sampling {
+    /// The name used on the command line and in reports: `uniform`, `scenes`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Sampling::Uniform => "uniform",
+            Sampling::Scenes => "scenes",
+        }
+    }
+}
+
+/// How a sample's label weighs the models' scores.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// The paper's: weights from the normalized information entropy of each model's scores,
+    /// formulas (1), (2)/(4); a sharper score vector weighs more.
+    #[default]
+    Entropy,
+    /// Every model weighs `1 / n` (the baseline the confidence is meant to beat).
+    Uniform,
+    /// No labels: the new model is the elementwise mean of the inputs' parameters (FedAvg with
+    /// equal weights). Needs identical layer sizes and no feature extractors.
+    Fedavg,
+    /// Weights proportional to the variance of each model's scores (an alternative the paper
+    /// weighs against entropy).
+    Variance,
+    /// Weights proportional to the standard deviation of each model's scores.
+    StdDev,
+}
+
+impl Method {
+    /// The name used on the command line and in reports: `entropy`, `uniform`, `fedavg`,
+    /// `variance`, `std_dev`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Entropy => "entropy",
+            Method::Uniform => "uniform",
+            Method::Fedavg => "fedavg",
+            Method::Variance => "variance",
+            Method::StdDev => "std_dev",
+        }
+    }
+}
+
+/// How a score vector becomes the distribution formula (1) takes.
+///
+/// Q-values can be negative, while `p_i = s_i / sum s` needs non-negative scores.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Normalization {
+    /// `s - min(0, min s)`, then `p = s / sum s`: a vector without negative entries is used as
+    /// the paper writes it; one with negative entries is shifted so its smallest entry is 0.
+    #[default]
+    Shift,
+    /// `p = softmax(s / temperature)`: positive for any scores, invariant to shifts.
+    Softmax {
+        /// In the units of the scores (reward x reward_scale); > 0.
+        temperature: f32,
+    },
+}
+
+/// Every setting of a fusion. `Default` holds the paper's settings where it has them and
+/// measured ones elsewhere.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FusionConfig {
+    /// K, the number of generated samples (the paper: 50,000); at least 10.
+    pub samples: usize,
+    /// How samples are drawn.
+    pub sampling: Sampling,
+    /// How labels weigh the models.
+    pub method: Method,
+    /// How scores become the distribution of formula (1) (entropy confidences, also reported
+    /// for the other methods).
+    pub normalization: Normalization,
+    /// Hidden layer widths of the new shared model; `None`: the shared input's, else the first
+    /// private model's.
+    pub hidden: Option<Vec<usize>>,
+    /// Seed of the samples, the split, the network init and the batch order.
+    pub seed: u64,
+    /// Share of the samples held out for early stopping and the reported fit, in (0, 1).
+    pub validation_fraction: f32,
+    /// Most passes over the training samples.
+    pub max_epochs: usize,
+    /// Stop after this many epochs without a lower held-out MSE (0: never stop early). The
+    /// best epoch's parameters are kept either way.
+    pub patience: usize,
+    /// Samples per Adam step.
+    pub batch_size: usize,
+    /// Adam step size (constant: a step decay measured no better than early stopping alone).
+    pub learning_rate: f32,
+    /// Largest goal distance of uniform samples, m; `None`: the largest diagonal of the
+    /// built-in arenas' wall bounds, `sqrt(2) x ArenaSpec::scale()` (7.07 m, the 5 m plaza).
+    pub max_goal_distance: Option<f32>,
+    /// Worker threads for sampling and scoring (0: all cores). The result does not depend on it.
+    pub threads: usize,
+}
+
+impl Default for FusionConfig {
+    fn default() -> FusionConfig {
+        FusionConfig {
+            samples: 50_000,
+            sampling: Sampling::Uniform,
+            method: Method::Entropy,
+            normalization: Normalization::Shift,
+            hidden: None,
+            seed: 0,
+            validation_fraction: 0.1,
+            // Measured on trained privates (64-64, 50,000 samples): four privates stop early
+            // after ~300 epochs (~7 s), a private with a 1G shared model still improves at 400
+            // (R^2 0.986 at 400, 0.990 at 750); batch 64 beats 128 (MSE 1.46 vs 1.82) at the
+            // same cost per epoch; halving and quartering the rate late gained nothing.
+            max_epochs: 500,
+            patience: 40,
+            batch_size: 64,
+            learning_rate: 1e-3,
+            max_goal_distance: None,
+            threads: 0,
+        }
+    }
+}
+
+/// Fewest samples a fusion takes.
+pub const MIN_SAMPLES: usize = 10;
+
+impl FusionConfig {
+    /// Refuse values outside their domains, naming the field and the value.
+    pub fn validate(&self) -> Result<(), Error> {
+        let bad = |message: String| Err(Error::Config(message));
+        if self.samples < MIN_SAMPLES {
+            return bad(format!("samples must be at least {MIN_SAMPLES}, got {}", self.samples));
+        }
+        let fraction = self.validation_fraction;
+        if !(fraction.is_finite() && fraction > 0.0 && fraction < 1.0) {
+            return bad(format!("validation_fraction must be in (0, 1), got {fraction}"));
+        }
+        if self.max_epochs == 0 {
+            return bad("max_epochs must be at least 1, got 0".to_string());
+        }
+        if self.batch_size == 0 {
+            return bad("batch_size must be at least 1, got 0".to_string());
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return bad(format!("learning_rate must be finite and > 0, got {}", self.learning_rate));
+        }
+        if let Normalization::Softmax { temperature } = self.normalization
+            && !(temperature.is_finite() && temperature > 0.0)
+        {
+            return bad(format!("softmax temperature must be finite and > 0, got {temperature}"));
+        }
+        if let Some(hidden) = &self.hidden
+            && hidden.contains(&0)
+        {
+            return bad(format!("hidden sizes must be positive, got {hidden:?}"));
+        }
+        if let Some(distance) = self.max_goal_distance
+            && !(distance.is_finite() && distance > lfrl_sim::GOAL_RADIUS)
+        {
+            return bad(format!(
+                "max_goal_distance must be finite and above the goal radius {} m, got {distance}",
+                lfrl_sim::GOAL_RADIUS
+            ));
+        }
+        Ok(())
+    }
+
+    /// Samples held out: `round(samples x validation_fraction)`, at least 1 and leaving at
+    /// least 1 for training.
+    pub fn held_out(&self) -> usize {
+        let n = (self.samples as f64 * f64::from(self.validation_fraction)).round() as usize;
+        n.clamp(1, self.samples.saturating_sub(1).max(1))
+    }
+
+    /// [`FusionConfig::max_goal_distance`] or its default.
+    pub fn resolved_max_goal_distance(&self) -> f32 {
+        self.max_goal_distance.unwrap_or_else(default_max_goal_distance)
+    }
+}
+
+/// The largest diagonal of the built-in arenas' wall bounds: `sqrt(2) x max scale` (7.07 m).
+pub fn default_max_goal_distance() -> f32 {
+    lfrl_sim::ArenaSpec::builtin_names()
+        .iter()
+        .filter_map(|name| lfrl_sim::ArenaSpec::builtin(name))
+        .map(|arena| arena.scale() * std::f32::consts::SQRT_2)
+        .fold(0.0, f32::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_the_paper_s() {
+        let config = FusionConfig::default();
+        config.validate().unwrap();
+        assert_eq!(config.samples, 50_000);
+        assert_eq!(config.method, Method::Entropy);
+        assert_eq!(config.held_out(), 5_000);
+        assert!((default_max_goal_distance() - 5.0 * std::f32::consts::SQRT_2).abs() < 1e-5);
+    }
+
+    #[test]
+    fn bad_values_are_refused_with_their_name() {
+        let cases: [(FusionConfig, &str); 6] = [
+            (FusionConfig { samples: 9, ..FusionConfig::default() }, "samples must be at least 10, got 9"),
+            (FusionConfig { validation_fraction: 1.0, ..FusionConfig::default() }, "validation_fraction"),
+            (FusionConfig { validation_fraction: f32::NAN, ..FusionConfig::default() }, "validation_fraction"),
+            (FusionConfig { batch_size: 0, ..FusionConfig::default() }, "batch_size"),
+            (
+                FusionConfig { normalization: Normalization::Softmax { temperature: 0.0 }, ..FusionConfig::default() },
+                "temperature",
+            ),
+            (FusionConfig { hidden: Some(vec![64, 0]), ..FusionConfig::default() }, "hidden sizes"),
+        ];
+        for (config, needle) in cases {
+            let err = config.validate().unwrap_err().to_string();
+            assert!(err.starts_with("invalid fusion config: ") && err.contains(needle), "{err}");
+        }
+    }
+
+    #[test]
+    fn config_reads_partial_json_with_tagged_normalization() {
+        let config: FusionConfig = serde_json::from_str(
+            r#"{"samples": 2000, "method": "std_dev", "normalization": {"kind": "softmax", "temperature": 0.5}}"#,
+        )
+        .unwrap();
+        assert_eq!(config.samples, 2000);
+        assert_eq!(config.method, Method::StdDev);
+        assert_eq!(config.normalization, Normalization::Softmax { temperature: 0.5 });
+        assert_eq!(config.batch_size, FusionConfig::default().batch_size);
+        assert!(serde_json::from_str::<FusionConfig>(r#"{"sample": 1}"#).is_err(), "unknown fields are refused");
+        let text = serde_json::to_string(&FusionConfig::default()).unwrap();
+        assert!(text.contains(r#""normalization":{"kind":"shift"}"#), "{text}");
+    }
+
+    #[test]
+    fn held_out_keeps_both_parts_non_empty() {
+        let tiny = FusionConfig { samples: 10, validation_fraction: 0.01, ..FusionConfig::default() };
+        assert_eq!(tiny.held_out(), 1);
+        let most = FusionConfig { samples: 10, validation_fraction: 0.99, ..FusionConfig::default() };
+        assert_eq!(most.held_out(), 9);
+    }
+}

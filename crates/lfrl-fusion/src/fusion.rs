@@ -1,0 +1,718 @@
+//! Algorithm 2, top to bottom: check the inputs, generate samples, score them with every model,
+//! weigh the scores into labels, train the new shared model on (x, label), measure the fit,
+//! record where the model came from.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::Instant;
+
+use lfrl_rl::network::{FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action};
+use lfrl_rl::{ModelFile, ModelMeta, ObsScaler, ObsSpec, QFunction};
+use rand::seq::SliceRandom;
+use rayon::prelude::*;
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+
+use crate::confidence::{entropy_confidence, fused_label, sample_weights};
+use crate::config::{FusionConfig, Method, Normalization, Sampling};
+use crate::error::Error;
+use crate::samples::{generate_samples_in, in_pool, stream_rng};
+
+/// Rows evaluated per forward call when scoring and measuring the fit. Fixed, so the bits do
+/// not depend on the thread count.
+pub const SCORE_CHUNK: usize = 256;
+/// RNG stream of the new network's initial parameters.
+const INIT_STREAM: u64 = 1;
+/// RNG stream of the batch order.
+const SHUFFLE_STREAM: u64 = 2;
+
+/// One model to fuse, with the name reports and errors show (e.g. its path).
+#[derive(Clone, Debug)]
+pub struct FusionInput {
+    /// Shown in reports and errors; its last path component is recorded in the output.
+    pub name: String,
+    /// The model.
+    pub model: ModelFile,
+}
+
+/// Progress of a fusion, for a progress bar. Stages, in order: `sampling` (total: samples),
+/// `scoring` (samples), `labelling` (samples), then `distilling` (total: max epochs; also
+/// [`FusionObserver::on_epoch`]) or, for fedavg, `averaging` (1).
+pub trait FusionObserver {
+    /// A stage starts; `total` is the count `on_progress` goes up to.
+    fn on_stage(&mut self, _stage: &str, _total: u64) {}
+    /// `done` units of the current stage are finished.
+    fn on_progress(&mut self, _done: u64) {}
+    /// An epoch of distillation ended (1-based): mean training loss over the epoch's batches
+    /// (before each step) and MSE on the held-out samples.
+    fn on_epoch(&mut self, _epoch: usize, _train_mse: f64, _val_mse: f64) {}
+}
+
+/// Observes nothing.
+pub struct NoObserver;
+
+impl FusionObserver for NoObserver {}
+
+/// The new shared model and what happened.
+#[derive(Clone, Debug)]
+pub struct FusionOutcome {
+    /// The (k+1)G shared model: a plain network with the inputs' observation spec.
+    pub model: ModelFile,
+    /// Weights, fit, timing.
+    pub report: FusionReport,
+}
+
+/// What a fusion did (`--json` prints it).
+#[derive(Clone, Debug, Serialize)]
+pub struct FusionReport {
+    /// Generation of the new shared model.
+    pub generation: u32,
+    /// Label method.
+    pub method: Method,
+    /// Sample generator.
+    pub sampling: Sampling,
+    /// Score normalization of formula (1).
+    pub normalization: Normalization,
+    /// Generated samples (K).
+    pub samples: usize,
+    /// Of them held out for early stopping and the fit.
+    pub held_out: usize,
+    /// Hidden layer widths of the new model.
+    pub hidden: Vec<usize>,
+    /// Epochs trained (0 for fedavg).
+    pub epochs: usize,
+    /// Epoch whose parameters were kept (lowest held-out MSE; 0 for fedavg).
+    pub best_epoch: usize,
+    /// One entry per input: the privates in order, then the shared model.
+    pub inputs: Vec<InputReport>,
+    /// Fit of the new model to the labels on the held-out samples.
+    pub fit: FitReport,
+    /// Wall time of the whole fusion, s.
+    pub seconds: f64,
+}
+
+/// One input model's part in the labels.
+#[derive(Clone, Debug, Serialize)]
+pub struct InputReport {
+    /// Its name ([`FusionInput::name`]).
+    pub file: String,
+    /// `private` or `shared`.
+    pub role: String,
+    /// The arena it was trained on (metadata).
+    pub arena: String,
+    /// Its training seed (metadata).
+    pub seed: u64,
+    /// Its generation, for shared models (metadata `generation`).
+    pub generation: Option<u32>,
+    /// SHA-256 of its tensor data (see [`tensor_sha256`]).
+    pub sha256: String,
+    /// Mean over the samples of the confidence the method weighs by: formula (1)'s `c_j` (the
+    /// normalized entropy, 1 = unsure) for entropy, uniform and fedavg; the variance or the
+    /// standard deviation of the scores for those methods.
+    pub mean_confidence: f64,
+    /// Mean over the samples of its weight `w_j` in the labels (1 / n for uniform and fedavg).
+    pub mean_weight: f64,
+    /// Mean over the samples of formula (1)'s `c_j`, whatever the method.
+    pub mean_entropy: f64,
+}
+
+/// Fit of a network to labels on held-out samples.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct FitReport {
+    /// `1 - SSE / SST` pooled over every action, SST around each action's own mean label
+    /// (1 when SST = 0 and SSE = 0, 0 when only SST = 0).
+    pub r2: f64,
+    /// Mean squared error over samples and actions (formula (6)).
+    pub mse: f64,
+    /// Share of samples where the network's greedy action is the label's.
+    pub action_agreement: f64,
+    /// Mean over samples of `max_a y_a - y_(greedy action of the network)`: the label value lost
+    /// by acting greedily on the network, in Q units (0 when every greedy action agrees;
+    /// disagreements on near-ties cost little).
+    pub mean_regret: f64,
+}
+
+/// Fuse `privates` and the current `shared` model (if any) into the next shared model:
+/// the paper's Algorithm 2 (see the crate docs).
+///
+/// Deterministic: the same inputs and config give the same model, bit for bit, whatever
+/// `config.threads`. Sets flush-to-zero on the calling thread, as training does.
+pub fn fuse(
+    privates: &[FusionInput],
+    shared: Option<&FusionInput>,
+    config: &FusionConfig,
+    observer: &mut dyn FusionObserver,
+) -> Result<FusionOutcome, Error> {
+    let started = Instant::now();
+
+    // Check the inputs.
+    config.validate()?;
+    let reference = privates.first().ok_or(Error::NoPrivates)?;
+    let inputs: Vec<(&FusionInput, &str)> =
+        privates.iter().map(|p| (p, "private")).chain(shared.map(|s| (s, "shared"))).collect();
+    for (input, _) in &inputs {
+        check_consistent(input)?;
+    }
+    for (input, _) in &inputs[1..] {
+        check_same_spec(reference, input)?;
+    }
+    let reward_scale = common_entry(&inputs, "reward_scale")?;
+    let gamma = inputs.iter().map(|(i, _)| i.model.meta.extra.get("gamma")).collect::<Option<Vec<_>>>();
+    let generation = match shared {
+        None => 1,
+        Some(shared) => generation_of(shared)?.unwrap_or(0).checked_add(1).ok_or_else(|| Error::Input {
+            file: shared.name.clone(),
+            reason: "generation is already the largest number".to_string(),
+        })?,
+    };
+    let hidden = match (&config.hidden, shared) {
+        (Some(hidden), _) => hidden.clone(),
+        (None, Some(shared)) => shared.model.meta.hidden.clone(),
+        (None, None) => reference.model.meta.hidden.clone(),
+    };
+    if config.method == Method::Fedavg {
+        check_fedavg(&inputs, &hidden)?;
+    }
+    let obs = reference.model.meta.obs.clone();
+    let n_inputs = obs.n_inputs;
+    let n_actions = reference.model.meta.actions.angular_velocities.len();
+    let n_models = inputs.len();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(config.threads)
+        .start_handler(|_| lfrl_rl::network::set_flush_to_zero())
+        .build()
+        .map_err(|e| Error::Threads { threads: config.threads, reason: e.to_string() })?;
+    lfrl_rl::network::set_flush_to_zero();
+
+    // Generate samples. x: [K, n_inputs]
+    let k = config.samples;
+    observer.on_stage("sampling", k as u64);
+    let x = generate_samples_in(
+        Some(&pool),
+        &obs,
+        config.sampling,
+        k,
+        config.resolved_max_goal_distance(),
+        config.seed,
+        &mut |done| observer.on_progress(done),
+    )?;
+
+    // Score. scores: [K, n_models, n_actions]
+    observer.on_stage("scoring", k as u64);
+    let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
+    let scores = score_samples_in(Some(&pool), &models, &x, &mut |done| observer.on_progress(done));
+    for (j, (input, _)) in inputs.iter().enumerate() {
+        let bad = (0..k).find(|&i| {
+            let row = &scores[(i * n_models + j) * n_actions..][..n_actions];
+            !row.iter().all(|q| q.is_finite())
+        });
+        if let Some(i) = bad {
+            return Err(Error::Input {
+                file: input.name.clone(),
+                reason: format!(
+                    "gives non-finite Q-values for generated sample {i}: {:?}",
+                    &x[i * n_inputs..][..n_inputs]
+                ),
+            });
+        }
+    }
+
+    // Label: confidences, weights, y = sum_j w_j score_j. [K, n_models], [K, n_actions]
+    observer.on_stage("labelling", k as u64);
+    let label_method = if config.method == Method::Fedavg { Method::Uniform } else { config.method };
+    let labelled = pool.install(|| label_samples(&scores, n_models, n_actions, label_method, config.normalization));
+    observer.on_progress(k as u64);
+    let input_reports: Vec<InputReport> = inputs
+        .iter()
+        .enumerate()
+        .map(|(j, (input, role))| {
+            let mean = |v: &[f64]| v.iter().skip(j).step_by(n_models).sum::<f64>() / k as f64;
+            InputReport {
+                file: input.name.clone(),
+                role: role.to_string(),
+                arena: input.model.meta.arena.clone(),
+                seed: input.model.meta.seed,
+                generation: generation_of(input).ok().flatten(),
+                sha256: tensor_sha256(&input.model),
+                mean_confidence: mean(&labelled.confidences),
+                mean_weight: mean(&labelled.weights),
+                mean_entropy: mean(&labelled.entropies),
+            }
+        })
+        .collect();
+
+    // Split: the last `held_out` samples are the validation set.
+    let n_val = config.held_out();
+    let n_train = k - n_val;
+    let scaler = ObsScaler::new(&obs);
+    let mut scaled = vec![0.0f32; x.len()]; // [K, n_inputs]
+    for (raw, out) in x.chunks_exact(n_inputs).zip(scaled.chunks_exact_mut(n_inputs)) {
+        scaler.scale(raw, out);
+    }
+    let (train_x, val_x) = scaled.split_at(n_train * n_inputs);
+    let (train_y, val_y) = labelled.labels.split_at(n_train * n_actions);
+
+    // Train the new shared model (formulas (6), (7)), or average parameters.
+    let mut sizes = vec![n_inputs];
+    sizes.extend_from_slice(&hidden);
+    sizes.push(n_actions);
+    let (params, epochs, best_epoch) = if config.method == Method::Fedavg {
+        observer.on_stage("averaging", 1);
+        let params = average_params(&models);
+        observer.on_progress(1);
+        (params, 0, 0)
+    } else {
+        observer.on_stage("distilling", config.max_epochs as u64);
+        let data = Dataset { train_x, train_y, val_x, val_y, n_inputs, n_actions };
+        distill(&data, &sizes, config, observer)
+    };
+    let fit = measure_fit(&params, val_x, val_y);
+
+    // Record where it came from.
+    let mut extra = BTreeMap::new();
+    extra.insert("kind".to_string(), "shared".to_string());
+    extra.insert("generation".to_string(), generation.to_string());
+    extra.insert("fused_from".to_string(), fused_from_json(&inputs));
+    extra.insert("fusion_config".to_string(), config_json(config, &hidden));
+    extra.insert("fusion_fit".to_string(), serde_json::to_string(&fit).expect("fit serializes"));
+    if let Some(scale) = reward_scale {
+        extra.insert("reward_scale".to_string(), scale);
+    }
+    if let Some(gammas) = gamma
+        && gammas.windows(2).all(|w| w[0] == w[1])
+    {
+        extra.insert("gamma".to_string(), gammas[0].clone());
+    }
+    let meta = ModelMeta {
+        format_version: reference.model.meta.format_version,
+        obs,
+        actions: reference.model.meta.actions.clone(),
+        hidden: hidden.clone(),
+        arena: "fused".to_string(),
+        env_steps: inputs.iter().fold(0u64, |sum, (i, _)| sum.saturating_add(i.model.meta.env_steps)),
+        seed: config.seed,
+        extra,
+    };
+    let model = ModelFile { params, extractor: None, meta };
+    let report = FusionReport {
+        generation,
+        method: config.method,
+        sampling: config.sampling,
+        normalization: config.normalization,
+        samples: k,
+        held_out: n_val,
+        hidden,
+        epochs,
+        best_epoch,
+        inputs: input_reports,
+        fit,
+        seconds: started.elapsed().as_secs_f64(),
+    };
+    Ok(FusionOutcome { model, report })
+}
+
+/// Q-values of every model for every sample: `samples` `[K, n_inputs]` raw observations ->
+/// `[K, n_models, n_actions]`. Batched in chunks of [`SCORE_CHUNK`] rows on the current rayon
+/// pool; the result does not depend on its size.
+///
+/// # Panics
+/// If the models do not share the input and action counts, or `samples` is not whole rows.
+pub fn score_samples(models: &[&ModelFile], samples: &[f32]) -> Vec<f32> {
+    score_samples_in(None, models, samples, &mut |_| {})
+}
+
+fn score_samples_in(
+    pool: Option<&rayon::ThreadPool>,
+    models: &[&ModelFile],
+    samples: &[f32],
+    progress: &mut dyn FnMut(u64),
+) -> Vec<f32> {
+    let n_inputs = models[0].meta.obs.n_inputs;
+    let n_actions = models[0].params.n_outputs();
+    assert!(models.iter().all(|m| m.meta.obs.n_inputs == n_inputs && m.params.n_outputs() == n_actions));
+    assert_eq!(samples.len() % n_inputs, 0, "samples are not whole rows of {n_inputs}");
+    let n_models = models.len();
+    let k = samples.len() / n_inputs;
+    let mut scores = vec![0.0f32; k * n_models * n_actions];
+    let block_rows = SCORE_CHUNK * 32;
+    for (b, (x_block, s_block)) in
+        samples.chunks(block_rows * n_inputs).zip(scores.chunks_mut(block_rows * n_models * n_actions)).enumerate()
+    {
+        let run = || {
+            x_block
+                .par_chunks(SCORE_CHUNK * n_inputs)
+                .zip(s_block.par_chunks_mut(SCORE_CHUNK * n_models * n_actions))
+                .for_each_init(
+                    || {
+                        (
+                            models.iter().map(|m| QFunction::new(m, SCORE_CHUNK)).collect::<Vec<_>>(),
+                            vec![0.0f32; SCORE_CHUNK * n_actions],
+                        )
+                    },
+                    |(q_functions, q), (x, s)| {
+                        let rows = x.len() / n_inputs;
+                        for (j, q_function) in q_functions.iter_mut().enumerate() {
+                            q_function.q_values(x, rows, q); // [rows, n_actions]
+                            for (i, q_row) in q[..rows * n_actions].chunks_exact(n_actions).enumerate() {
+                                s[(i * n_models + j) * n_actions..][..n_actions].copy_from_slice(q_row);
+                            }
+                        }
+                    },
+                )
+        };
+        in_pool(pool, run);
+        progress(((b + 1) * block_rows).min(k) as u64);
+    }
+    scores
+}
+
+/// Labels and the weights behind them.
+struct Labelled {
+    /// `[K, n_actions]`.
+    labels: Vec<f32>,
+    /// `[K, n_models]`: what the method weighs by.
+    confidences: Vec<f64>,
+    /// `[K, n_models]`.
+    weights: Vec<f64>,
+    /// `[K, n_models]`: formula (1).
+    entropies: Vec<f64>,
+}
+
+/// Formulas (1)-(5) for every sample of `scores` `[K, n_models, n_actions]`.
+fn label_samples(
+    scores: &[f32],
+    n_models: usize,
+    n_actions: usize,
+    method: Method,
+    normalization: Normalization,
+) -> Labelled {
+    let k = scores.len() / (n_models * n_actions);
+    let mut out = Labelled {
+        labels: vec![0.0; k * n_actions],
+        confidences: vec![0.0; k * n_models],
+        weights: vec![0.0; k * n_models],
+        entropies: vec![0.0; k * n_models],
+    };
+    scores
+        .par_chunks(n_models * n_actions)
+        .zip(out.labels.par_chunks_mut(n_actions))
+        .zip(out.confidences.par_chunks_mut(n_models))
+        .zip(out.weights.par_chunks_mut(n_models))
+        .zip(out.entropies.par_chunks_mut(n_models))
+        .for_each(|((((s, y), c), w), e)| {
+            sample_weights(s, method, normalization, c, w);
+            fused_label(s, w, y);
+            for (e, row) in e.iter_mut().zip(s.chunks_exact(n_actions)) {
+                *e = entropy_confidence(row, normalization);
+            }
+        });
+    out
+}
+
+/// Training and held-out samples: scaled inputs and labels.
+struct Dataset<'a> {
+    train_x: &'a [f32],
+    train_y: &'a [f32],
+    val_x: &'a [f32],
+    val_y: &'a [f32],
+    n_inputs: usize,
+    n_actions: usize,
+}
+
+/// Formulas (6)/(7): a fresh network of layer `sizes` trained by Adam on the MSE to the labels,
+/// in shuffled mini-batches; early stopping on the held-out MSE, keeping the best epoch's
+/// parameters. Returns them, the epochs run and the best epoch.
+fn distill(
+    data: &Dataset,
+    sizes: &[usize],
+    config: &FusionConfig,
+    observer: &mut dyn FusionObserver,
+) -> (MlpParams, usize, usize) {
+    let (n_inputs, n_actions) = (data.n_inputs, data.n_actions);
+    let n_train = data.train_x.len() / n_inputs;
+    let batch_size = config.batch_size.min(n_train);
+    let init = MlpParams::new_random(sizes, &mut stream_rng(config.seed, INIT_STREAM));
+    let optimizer = OptimizerConfig { learning_rate: config.learning_rate, ..OptimizerConfig::default() };
+    let mut network = FastMlp::new(init.clone(), optimizer, batch_size);
+    let mut shuffle_rng = stream_rng(config.seed, SHUFFLE_STREAM);
+    let mut order: Vec<u32> = (0..n_train as u32).collect();
+    let mut batch_x = vec![0.0f32; batch_size * n_inputs]; // [batch, n_inputs]
+    let mut batch_y = vec![0.0f32; batch_size * n_actions]; // [batch, n_actions]
+    let mut best = (f64::INFINITY, init, 0usize);
+    let mut epochs = 0;
+    for epoch in 1..=config.max_epochs {
+        epochs = epoch;
+        order.shuffle(&mut shuffle_rng);
+        let mut loss_sum = 0.0f64;
+        for indices in order.chunks(batch_size) {
+            for (slot, &i) in indices.iter().enumerate() {
+                let i = i as usize;
+                batch_x[slot * n_inputs..][..n_inputs].copy_from_slice(&data.train_x[i * n_inputs..][..n_inputs]);
+                batch_y[slot * n_actions..][..n_actions].copy_from_slice(&data.train_y[i * n_actions..][..n_actions]);
+            }
+            let loss = network.train_step_dense(&batch_x, &batch_y, indices.len());
+            loss_sum += f64::from(loss) * indices.len() as f64;
+        }
+        let val_mse = measure_fit(network.params(), data.val_x, data.val_y).mse;
+        observer.on_epoch(epoch, loss_sum / n_train as f64, val_mse);
+        observer.on_progress(epoch as u64);
+        if val_mse < best.0 {
+            best = (val_mse, network.params().clone(), epoch);
+        } else if config.patience > 0 && epoch - best.2 >= config.patience {
+            break;
+        }
+    }
+    (best.1, epochs, best.2)
+}
+
+/// MSE, R^2 and action agreement of `params` on scaled inputs `x` `[n, n_inputs]` against
+/// `labels` `[n, n_actions]`.
+pub fn measure_fit(params: &MlpParams, x: &[f32], labels: &[f32]) -> FitReport {
+    let (n_inputs, n_actions) = (params.n_inputs(), params.n_outputs());
+    let n = x.len() / n_inputs;
+    let mut scratch = ForwardScratch::new(&params.sizes, SCORE_CHUNK);
+    let mut predictions = vec![0.0f32; n * n_actions]; // [n, n_actions]
+    for (x, p) in x.chunks(SCORE_CHUNK * n_inputs).zip(predictions.chunks_mut(SCORE_CHUNK * n_actions)) {
+        forward(params, x, x.len() / n_inputs, &mut scratch, p);
+    }
+    let mut means = vec![0.0f64; n_actions];
+    for row in labels.chunks_exact(n_actions) {
+        for (m, &y) in means.iter_mut().zip(row) {
+            *m += f64::from(y);
+        }
+    }
+    means.iter_mut().for_each(|m| *m /= n.max(1) as f64);
+    let (mut sse, mut sst, mut agree, mut regret) = (0.0f64, 0.0f64, 0usize, 0.0f64);
+    for (y, p) in labels.chunks_exact(n_actions).zip(predictions.chunks_exact(n_actions)) {
+        for ((&y, &p), m) in y.iter().zip(p).zip(&means) {
+            sse += (f64::from(y) - f64::from(p)).powi(2);
+            sst += (f64::from(y) - m).powi(2);
+        }
+        let (best, chosen) = (greedy_action(y), greedy_action(p));
+        agree += usize::from(best == chosen);
+        regret += f64::from(y[best]) - f64::from(y[chosen]);
+    }
+    let r2 = if sst > 0.0 {
+        1.0 - sse / sst
+    } else if sse == 0.0 {
+        1.0
+    } else {
+        0.0
+    };
+    let per_sample = 1.0 / n.max(1) as f64;
+    FitReport {
+        r2,
+        mse: sse / (n * n_actions).max(1) as f64,
+        action_agreement: agree as f64 * per_sample,
+        mean_regret: regret * per_sample,
+    }
+}
+
+/// Elementwise mean of the models' parameters (equal weights), summed in f64 in input order.
+///
+/// # Panics
+/// If the shapes differ (checked by [`fuse`] before).
+pub fn average_params(models: &[&ModelFile]) -> MlpParams {
+    let first = &models[0].params;
+    assert!(models.iter().all(|m| m.params.same_shape(first)), "average_params of different shapes");
+    let n = models.len() as f64;
+    let mean = |pick: &dyn Fn(&MlpParams) -> &Vec<Vec<f32>>| -> Vec<Vec<f32>> {
+        pick(first)
+            .iter()
+            .enumerate()
+            .map(|(l, tensor)| {
+                (0..tensor.len())
+                    .map(|i| (models.iter().map(|m| f64::from(pick(&m.params)[l][i])).sum::<f64>() / n) as f32)
+                    .collect()
+            })
+            .collect()
+    };
+    MlpParams { sizes: first.sizes.clone(), weights: mean(&|p| &p.weights), biases: mean(&|p| &p.biases) }
+}
+
+/// SHA-256 (lowercase hex) of a model's tensor data as its file stores it: every tensor's f32
+/// little-endian values, in file order (`layers.0.weight`, `layers.0.bias`, `layers.2.weight`,
+/// .., then the extractor's in the same order). Equal to the hash of the file's data section.
+pub fn tensor_sha256(model: &ModelFile) -> String {
+    let mut hasher = Sha256::new();
+    for params in std::iter::once(&model.params).chain(model.extractor.as_ref()) {
+        for (weights, biases) in params.weights.iter().zip(&params.biases) {
+            for tensor in [weights, biases] {
+                let bytes: Vec<u8> = tensor.iter().flat_map(|v| v.to_le_bytes()).collect();
+                hasher.update(&bytes);
+            }
+        }
+    }
+    hasher.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A model's `generation` entry: `None` when absent, an error when not a whole number.
+fn generation_of(input: &FusionInput) -> Result<Option<u32>, Error> {
+    match input.model.meta.extra.get("generation") {
+        None => Ok(None),
+        Some(text) => text.trim().parse().map(Some).map_err(|_| Error::Input {
+            file: input.name.clone(),
+            reason: format!("metadata entry generation = {text:?} is not a whole number"),
+        }),
+    }
+}
+
+/// The value of metadata entry `key` that every input carrying it agrees on; an error naming two
+/// inputs that disagree (their Q-values would be in different units).
+fn common_entry(inputs: &[(&FusionInput, &str)], key: &str) -> Result<Option<String>, Error> {
+    let mut found: Option<(&FusionInput, &String)> = None;
+    for (input, _) in inputs {
+        if let Some(value) = input.model.meta.extra.get(key) {
+            match found {
+                Some((first, first_value)) if first_value != value => {
+                    return Err(Error::Incompatible {
+                        file: input.name.clone(),
+                        reference: first.name.clone(),
+                        reason: format!(
+                            "{} has {key} = {value}, {} has {key} = {first_value}: their Q-values are in different units",
+                            input.name, first.name
+                        ),
+                    });
+                }
+                Some(_) => {}
+                None => found = Some((input, value)),
+            }
+        }
+    }
+    Ok(found.map(|(_, value)| value.clone()))
+}
+
+/// Refuse a hand-built model whose parameters do not fit its metadata (a loaded file always
+/// does): the checks `ModelFile::save` makes.
+fn check_consistent(input: &FusionInput) -> Result<(), Error> {
+    match input.model.to_bytes() {
+        Ok(_) => Ok(()),
+        Err(lfrl_rl::Error::Model { reason, .. }) => Err(Error::Input { file: input.name.clone(), reason }),
+        Err(other) => Err(Error::Input { file: input.name.clone(), reason: other.to_string() }),
+    }
+}
+
+/// Refuse an input whose observations or actions differ from the reference's (compared as
+/// `ModelFile::check_compatible` compares: inputs, beams, laser range, layout, actions).
+fn check_same_spec(reference: &FusionInput, input: &FusionInput) -> Result<(), Error> {
+    let (a, b) = (&reference.model.meta, &input.model.meta);
+    if input.model.check_compatible(&a.obs, &a.actions).is_ok() {
+        return Ok(());
+    }
+    Err(Error::Incompatible {
+        file: input.name.clone(),
+        reference: reference.name.clone(),
+        reason: format!(
+            "{} has {}; {} has {}",
+            input.name,
+            describe_spec(&b.obs, &b.actions),
+            reference.name,
+            describe_spec(&a.obs, &a.actions)
+        ),
+    })
+}
+
+fn describe_spec(obs: &ObsSpec, actions: &lfrl_rl::ActionSpec) -> String {
+    format!(
+        "{} inputs ({}), {} beams, laser range {} m, {} actions (v = {} m/s, omega = {:?} rad/s)",
+        obs.n_inputs,
+        obs.layout,
+        obs.beams,
+        obs.range_max,
+        actions.angular_velocities.len(),
+        actions.linear_velocity,
+        actions.angular_velocities
+    )
+}
+
+/// Fedavg needs the same layer sizes everywhere, no extractors, and no other hidden sizes asked.
+fn check_fedavg(inputs: &[(&FusionInput, &str)], hidden: &[usize]) -> Result<(), Error> {
+    if let Some((input, _)) = inputs.iter().find(|(i, _)| i.model.extractor.is_some()) {
+        return Err(Error::Fedavg(format!(
+            "{} embeds a feature extractor (its network takes {} inputs)",
+            input.name,
+            input.model.params.n_inputs()
+        )));
+    }
+    let (first, _) = inputs[0];
+    for (input, _) in &inputs[1..] {
+        if !input.model.params.same_shape(&first.model.params) {
+            return Err(Error::Fedavg(format!(
+                "{} has layers {:?}, {} has {:?}",
+                input.name, input.model.params.sizes, first.name, first.model.params.sizes
+            )));
+        }
+    }
+    if first.model.params.hidden() != hidden {
+        return Err(Error::Fedavg(format!(
+            "the average keeps the inputs' hidden sizes {:?}, hidden sizes {hidden:?} were asked for",
+            first.model.params.hidden()
+        )));
+    }
+    Ok(())
+}
+
+/// One entry of the `fused_from` metadata. Typed (not a JSON map), so the bytes do not depend
+/// on serde_json's `preserve_order` feature.
+#[derive(Serialize)]
+struct FusedFrom<'a> {
+    file: String,
+    role: &'a str,
+    arena: &'a str,
+    seed: u64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    generation: Option<u32>,
+    sha256: String,
+}
+
+/// `fused_from` metadata: `[{"file", "role", "arena", "seed", "generation"?, "sha256"}, ..]`.
+fn fused_from_json(inputs: &[(&FusionInput, &str)]) -> String {
+    let entries: Vec<FusedFrom> = inputs
+        .iter()
+        .map(|&(input, role)| FusedFrom {
+            file: Path::new(&input.name).file_name().map_or(input.name.clone(), |n| n.to_string_lossy().into()),
+            role,
+            arena: &input.model.meta.arena,
+            seed: input.model.meta.seed,
+            generation: generation_of(input).ok().flatten(),
+            sha256: tensor_sha256(&input.model),
+        })
+        .collect();
+    serde_json::to_string(&entries).expect("fused_from serializes")
+}
+
+/// The `fusion_config` metadata: [`FusionConfig`] with `hidden` and `max_goal_distance`
+/// resolved and without `threads` (which does not change the result).
+#[derive(Serialize)]
+struct RecordedConfig<'a> {
+    samples: usize,
+    sampling: Sampling,
+    method: Method,
+    normalization: Normalization,
+    hidden: &'a [usize],
+    seed: u64,
+    validation_fraction: f32,
+    max_epochs: usize,
+    patience: usize,
+    batch_size: usize,
+    learning_rate: f32,
+    max_goal_distance: f32,
+}
+
+fn config_json(config: &FusionConfig, hidden: &[usize]) -> String {
+    let recorded = RecordedConfig {
+        samples: config.samples,
+        sampling: config.sampling,
+        method: config.method,
+        normalization: config.normalization,
+        hidden,
+        seed: config.seed,
+        validation_fraction: config.validation_fraction,
+        max_epochs: config.max_epochs,
+        patience: config.patience,
+        batch_size: config.batch_size,
+        learning_rate: config.learning_rate,
+        max_goal_distance: config.resolved_max_goal_distance(),
+    };
+    serde_json::to_string(&recorded).expect("config serializes")
+}

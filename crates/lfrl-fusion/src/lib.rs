@@ -1,0 +1,105 @@
+//! Knowledge fusion of LFRL (the paper's Section "Knowledge fusion algorithm in cloud",
+//! formulas (1)-(7), Algorithm 2): private models and the current shared model (kG) become the
+//! next shared model ((k+1)G).
+//!
+//! ```no_run
+//! use lfrl_fusion::{FusionConfig, FusionInput, NoObserver, fuse};
+//! use lfrl_rl::ModelFile;
+//!
+//! let privates: Vec<FusionInput> = ["env1.st", "env2.st"]
+//!     .iter()
+//!     .map(|path| FusionInput { name: path.to_string(), model: ModelFile::load(path.as_ref()).unwrap() })
+//!     .collect();
+//! let outcome = fuse(&privates, None, &FusionConfig::default(), &mut NoObserver).unwrap();
+//! println!("R^2 {:.3}", outcome.report.fit.r2);
+//! outcome.model.save("shared-1G.st".as_ref()).unwrap();
+//! ```
+//!
+//! # The algorithm
+//!
+//! 1. **Samples** ([`generate_samples`]): K raw observations `x = [x~, x^]` drawn from the
+//!    observation spec the models carry: 24 ranges in [0.13 m, `range_max`], heading in
+//!    (-pi, pi], goal distance in [0.2 m, `max_goal_distance`], then the indirect features `x^`
+//!    (min range, its index) computed from the ranges. [`Sampling::Uniform`] draws every value
+//!    independently (the paper's); [`Sampling::Scenes`] ray-casts scans with `lfrl_sim::Env` in
+//!    random rooms with random obstacles.
+//! 2. **Scores** ([`score_samples`]): every private model and the shared model give their
+//!    Q-values for every sample, `[K, n_models, n_actions]`, through `lfrl_rl::QFunction` (input
+//!    scaling and embedded feature extractors included), in chunks of [`SCORE_CHUNK`] rows.
+//! 3. **Confidence**, formula (1) ([`entropy_confidence`]): for model j with scores `s_ij` over
+//!    the m actions, `p_ij = s_ij / sum_i s_ij` and `c_j = -(1 / ln m) sum_i p_ij ln p_ij`, the
+//!    normalized entropy: 1 for a uniform (unsure) vector, 0 for a one-hot (sure) one.
+//! 4. **Weights**, formulas (2)/(4) ([`entropy_weights`]): `w_j = (1 - c_j) / sum_j (1 - c_j)`,
+//!    so the sharper score vector weighs more. For the paper's example, private
+//!    `(85, 85, 84, 83, 86)` has `c = 0.99995` and the shared `(20, 20, 100, 10, 10)` has
+//!    `c = 0.72086`: weights 0.00016 and 0.99984.
+//! 5. **Labels**, formulas (3)/(5) ([`fused_label`]): `y = sum_j w_j score_j`, per sample.
+//! 6. **Distillation**, formulas (6)/(7): a fresh network (hidden sizes of the shared input, else
+//!    of the first private, or [`FusionConfig::hidden`]) trained by Adam on the MSE to the
+//!    labels, mini-batches of [`FusionConfig::batch_size`], early stopping on a held-out share
+//!    (the best epoch's parameters are kept). The held-out samples measure the fit
+//!    ([`FitReport`]): MSE; `R^2 = 1 - SSE / SST` pooled over all actions, SST around each
+//!    action's own mean label; action agreement, the share of samples where the network's
+//!    greedy action is the label's; and the mean regret `max y - y[greedy(network)]`.
+//!
+//! # Normalization and degenerate cases
+//!
+//! Q-values may be negative; formula (1) needs a distribution. [`Normalization::Shift`] (the
+//! default) shifts a vector by `-min(0, min s)`: vectors without negative entries are used
+//! exactly as the paper writes them, others get their smallest entry moved to 0.
+//! [`Normalization::Softmax`] uses `softmax(s / T)` instead. Degenerate cases: `0 ln 0 = 0`;
+//! all-equal scores (also all zero) give `c = 1`; a single action gives `c = 1`; when every
+//! `1 - c_j` is 0 the weights are equal (`1 / n`); non-finite Q-values are refused with the
+//! model's name.
+//!
+//! # Other methods (ablation)
+//!
+//! [`Method::Variance`] and [`Method::StdDev`] weigh by the spread of each score vector (larger
+//! spread = more confident), `w_j = v_j / sum v_j` (equal when all are 0). [`Method::Uniform`]
+//! weighs every model `1 / n`. [`Method::Fedavg`] skips labels and training: the new parameters
+//! are the elementwise mean of the inputs' (equal weights, privates and shared alike), for
+//! identical layer sizes without extractors only; its fit is measured against uniform-weight
+//! labels.
+//!
+//! # The output
+//!
+//! A plain model file (no extractor) with the observation and action spec of the inputs (the
+//! first private's `input_scale`), `arena = fused`, `env_steps` = the inputs' sum, `seed` = the
+//! fusion seed, and metadata entries: `kind = shared`; `generation` = the shared input's + 1,
+//! or 1 without one (a shared input without a `generation` entry counts as 0, one that is not a
+//! whole number is refused); `fused_from`, a JSON list of `{file, role, arena, seed,
+//! generation?, sha256}` per input ([`tensor_sha256`]); `fusion_config`, the config as JSON
+//! (hidden and max goal distance resolved, threads left out); `fusion_fit`, the
+//! [`FitReport`] as JSON; `reward_scale` and `gamma` when the inputs agree (inputs with
+//! different `reward_scale` are refused: their Q-values are in different units).
+//!
+//! Inputs must share the observation and action spec (inputs, beams, laser range, layout,
+//! actions; compared as `ModelFile::check_compatible` does); they may differ in hidden sizes
+//! and embed feature extractors.
+//!
+//! # Determinism
+//!
+//! Every random draw comes from ChaCha8 streams of [`FusionConfig::seed`] (one per chunk of
+//! samples, one for the initial parameters, one for the batch order), scoring uses fixed
+//! chunks and training runs on one thread: the same inputs and config give the same bytes,
+//! whatever [`FusionConfig::threads`].
+
+pub use crate::confidence::{
+    entropy_confidence, entropy_weights, fused_label, normalize_scores, normalized_entropy, sample_weights,
+    score_std_dev, score_variance, spread_weights,
+};
+pub use crate::config::{FusionConfig, MIN_SAMPLES, Method, Normalization, Sampling, default_max_goal_distance};
+pub use crate::error::{Error, Result};
+pub use crate::fusion::{
+    FitReport, FusionInput, FusionObserver, FusionOutcome, FusionReport, InputReport, NoObserver, SCORE_CHUNK,
+    average_params, fuse, measure_fit, score_samples, tensor_sha256,
+};
+pub use crate::samples::{
+    SCENE_SAMPLES, UNIFORM_CHUNK, check_layout, generate_samples, goal_terms, indirect_features, round2, wrap_angle,
+};
+
+mod confidence;
+mod config;
+mod error;
+mod fusion;
+mod samples;

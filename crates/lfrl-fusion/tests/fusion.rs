@@ -1,0 +1,392 @@
+//! End-to-end fusions of small models: shapes, extractors, fedavg, determinism, metadata,
+//! refusals.
+
+use std::collections::BTreeMap;
+
+use lfrl_fusion::{
+    Error, FusionConfig, FusionInput, FusionObserver, Method, NoObserver, Normalization, Sampling, fuse, tensor_sha256,
+};
+use lfrl_rl::network::MlpParams;
+use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
+use lfrl_sim::SimConfig;
+use rand::SeedableRng;
+use sha2::{Digest, Sha256};
+
+/// A plain model `28 -> hidden -> 5` with random parameters of `seed`.
+fn model(hidden: &[usize], seed: u64) -> ModelFile {
+    let mut sizes = vec![28];
+    sizes.extend_from_slice(hidden);
+    sizes.push(5);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut params = MlpParams::new_random(&sizes, &mut rng);
+    // Q-values of a few units with a positive offset, as trained models give.
+    let last = params.n_layers() - 1;
+    params.weights[last].iter_mut().for_each(|w| *w *= 8.0);
+    params.biases[last].iter_mut().for_each(|b| *b = *b * 4.0 + 3.0);
+    let mut extra = BTreeMap::new();
+    extra.insert("kind".to_string(), "private".to_string());
+    extra.insert("reward_scale".to_string(), "0.01".to_string());
+    ModelFile {
+        params,
+        extractor: None,
+        meta: ModelMeta {
+            format_version: 1,
+            obs: obs_spec(&SimConfig::default()),
+            actions: action_spec(),
+            hidden: hidden.to_vec(),
+            arena: format!("env{seed}"),
+            env_steps: 1000 * seed,
+            seed,
+            extra,
+        },
+    }
+}
+
+fn input(name: &str, model: ModelFile) -> FusionInput {
+    FusionInput { name: name.to_string(), model }
+}
+
+/// A shared model of generation `generation` (None: no entry).
+fn shared(generation: Option<&str>) -> FusionInput {
+    let mut m = model(&[32, 32], 9);
+    m.meta.arena = "fused".to_string();
+    m.meta.extra.insert("kind".to_string(), "shared".to_string());
+    if let Some(g) = generation {
+        m.meta.extra.insert("generation".to_string(), g.to_string());
+    }
+    input("dir/shared-kG.st", m)
+}
+
+fn small() -> FusionConfig {
+    FusionConfig { samples: 2000, max_epochs: 40, patience: 0, seed: 5, ..FusionConfig::default() }
+}
+
+fn metadata(model: &ModelFile, key: &str) -> serde_json::Value {
+    serde_json::from_str(&model.meta.extra[key]).unwrap_or_else(|e| panic!("{key} is not JSON: {e}"))
+}
+
+#[test]
+fn models_of_different_hidden_sizes_fuse_and_the_network_fits_the_labels() {
+    let privates =
+        [input("c.st", model(&[64, 64], 3)), input("a.st", model(&[16], 1)), input("b.st", model(&[32, 16], 2))];
+    let config = FusionConfig { max_epochs: 150, ..small() };
+    let outcome = fuse(&privates, None, &config, &mut NoObserver).unwrap();
+    let report = &outcome.report;
+    assert_eq!(outcome.model.params.sizes, [28, 64, 64, 5], "hidden sizes of the first private by default");
+    assert!(outcome.model.extractor.is_none());
+    assert!(report.fit.r2 > 0.9, "held-out R^2 {}", report.fit.r2);
+    assert!(report.fit.action_agreement > 0.85, "agreement {}", report.fit.action_agreement);
+    assert_eq!(report.held_out, 200);
+    let weights: f64 = report.inputs.iter().map(|i| i.mean_weight).sum();
+    assert!((weights - 1.0).abs() < 1e-9, "mean weights sum to 1: {weights}");
+    assert!(report.inputs.iter().all(|i| (0.0..=1.0).contains(&i.mean_confidence)));
+    // The recorded fit is the reported one, and the file round-trips.
+    let fit = metadata(&outcome.model, "fusion_fit");
+    assert!((fit["r2"].as_f64().unwrap() - report.fit.r2).abs() < 1e-12, "{fit}");
+    let bytes = outcome.model.to_bytes().unwrap();
+    assert_eq!(ModelFile::from_bytes(&bytes).unwrap(), outcome.model);
+    // Other hidden sizes on request.
+    let wide =
+        fuse(&privates, None, &FusionConfig { hidden: Some(vec![24, 12]), max_epochs: 2, ..small() }, &mut NoObserver)
+            .unwrap();
+    assert_eq!(wide.model.params.sizes, [28, 24, 12, 5]);
+    assert_eq!(wide.model.meta.hidden, [24, 12]);
+}
+
+#[test]
+fn every_method_and_sampling_fuses() {
+    let privates = [input("a.st", model(&[16], 1)), input("b.st", model(&[16], 2))];
+    for method in [Method::Entropy, Method::Uniform, Method::Variance, Method::StdDev, Method::Fedavg] {
+        for sampling in [Sampling::Uniform, Sampling::Scenes] {
+            let config = FusionConfig { method, sampling, samples: 500, max_epochs: 3, ..small() };
+            let report = fuse(&privates, None, &config, &mut NoObserver).unwrap().report;
+            assert!(report.fit.mse.is_finite() && report.fit.r2.is_finite(), "{method:?} {sampling:?}");
+            if matches!(method, Method::Uniform | Method::Fedavg) {
+                assert!(report.inputs.iter().all(|i| i.mean_weight == 0.5), "{method:?}");
+            }
+        }
+    }
+    let soft = FusionConfig { normalization: Normalization::Softmax { temperature: 0.5 }, max_epochs: 2, ..small() };
+    let report = fuse(&privates, None, &soft, &mut NoObserver).unwrap().report;
+    assert!(report.inputs.iter().all(|i| i.mean_confidence < 1.0));
+}
+
+#[test]
+fn the_sharper_model_weighs_more() {
+    // b's outputs spread 10x wider than a's: lower entropy, larger weight, under every method.
+    let a = model(&[16], 1);
+    let mut b = model(&[16], 2);
+    b.params.weights[1].iter_mut().for_each(|w| *w *= 10.0);
+    let privates = [input("a.st", a), input("b.st", b)];
+    for method in [Method::Entropy, Method::Variance, Method::StdDev] {
+        let config = FusionConfig { method, max_epochs: 1, ..small() };
+        let inputs = fuse(&privates, None, &config, &mut NoObserver).unwrap().report.inputs;
+        assert!(inputs[1].mean_weight > 0.7, "{method:?}: {inputs:?}");
+    }
+}
+
+#[test]
+fn fedavg_is_the_elementwise_mean() {
+    let models = [model(&[16, 8], 1), model(&[16, 8], 2), model(&[16, 8], 3)];
+    let privates: Vec<FusionInput> =
+        models[..2].iter().enumerate().map(|(i, m)| input(&format!("{i}.st"), m.clone())).collect();
+    let mut s = models[2].clone();
+    s.meta.extra.insert("generation".to_string(), "1".to_string());
+    let shared = input("shared.st", s);
+    let config = FusionConfig { method: Method::Fedavg, ..small() };
+    let outcome = fuse(&privates, Some(&shared), &config, &mut NoObserver).unwrap();
+    let p = &outcome.model.params;
+    for l in 0..p.n_layers() {
+        for (i, &w) in p.weights[l].iter().enumerate() {
+            let mean = (models.iter().map(|m| f64::from(m.params.weights[l][i])).sum::<f64>() / 3.0) as f32;
+            assert_eq!(w, mean);
+        }
+        for (i, &b) in p.biases[l].iter().enumerate() {
+            let mean = (models.iter().map(|m| f64::from(m.params.biases[l][i])).sum::<f64>() / 3.0) as f32;
+            assert_eq!(b, mean);
+        }
+    }
+    let report = &outcome.report;
+    assert_eq!((report.epochs, report.generation), (0, 2));
+    assert!(report.inputs.iter().all(|i| (i.mean_weight - 1.0 / 3.0).abs() < 1e-12));
+    assert!(report.fit.mse.is_finite() && report.fit.mse > 0.0, "fit against uniform-weight labels");
+}
+
+#[test]
+fn fedavg_refuses_other_shapes_and_extractors_naming_them() {
+    let privates = [input("a.st", model(&[16, 8], 1)), input("b.st", model(&[32], 2))];
+    let config = FusionConfig { method: Method::Fedavg, ..small() };
+    let err = fuse(&privates, None, &config, &mut NoObserver).unwrap_err().to_string();
+    assert_eq!(
+        err,
+        "fedavg averages parameters of identical networks only: b.st has layers [28, 32, 5], a.st has [28, 16, 8, 5]"
+    );
+    let privates = [input("a.st", model(&[16], 1)), input("fx.st", with_extractor(2))];
+    let err = fuse(&privates, None, &config, &mut NoObserver).unwrap_err().to_string();
+    assert!(err.contains("fx.st embeds a feature extractor"), "{err}");
+    let privates = [input("a.st", model(&[16], 1)), input("b.st", model(&[16], 2))];
+    let hidden = FusionConfig { hidden: Some(vec![8]), ..config };
+    let err = fuse(&privates, None, &hidden, &mut NoObserver).unwrap_err().to_string();
+    assert!(err.contains("keeps the inputs' hidden sizes [16]"), "{err}");
+}
+
+/// A model trained with a frozen feature extractor: `[28 + 5] -> 16 -> 5` on top of
+/// `28 -> 8 -> 5`.
+fn with_extractor(seed: u64) -> ModelFile {
+    let mut m = model(&[16], seed);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed + 100);
+    m.params = MlpParams::new_random(&[33, 16, 5], &mut rng);
+    m.extractor = Some(MlpParams::new_random(&[28, 8, 5], &mut rng));
+    ModelFile::from_bytes(&m.to_bytes().unwrap()).expect("a valid extractor model")
+}
+
+#[test]
+fn a_model_with_a_feature_extractor_fuses_into_a_plain_model() {
+    let fx = with_extractor(4);
+    let privates = [input("fx.st", fx.clone()), input("b.st", model(&[16], 2))];
+    let outcome = fuse(&privates, None, &small(), &mut NoObserver).unwrap();
+    assert!(outcome.model.extractor.is_none());
+    assert_eq!(outcome.model.params.sizes, [28, 16, 5], "the extractor model's hidden sizes, 28 inputs");
+    assert!(outcome.report.fit.r2 > 0.5, "{:?}", outcome.report.fit);
+    // Its hash covers the extractor too.
+    let mut plain = fx.clone();
+    plain.extractor.as_mut().unwrap().biases[0][0] += 1.0;
+    assert_ne!(tensor_sha256(&fx), tensor_sha256(&plain));
+}
+
+#[test]
+fn same_seed_same_bytes_whatever_the_thread_count() {
+    let privates = [input("a.st", model(&[16], 1)), input("b.st", model(&[24], 2))];
+    let shared = shared(Some("1"));
+    for sampling in [Sampling::Uniform, Sampling::Scenes] {
+        let run = |threads: usize, seed: u64| {
+            let config = FusionConfig { threads, seed, sampling, samples: 1000, max_epochs: 5, ..small() };
+            fuse(&privates, Some(&shared), &config, &mut NoObserver).unwrap().model.to_bytes().unwrap()
+        };
+        let one = run(1, 3);
+        assert_eq!(one, run(2, 3), "{sampling:?}: 1 vs 2 threads");
+        assert_eq!(one, run(0, 3), "{sampling:?}: 1 thread vs all cores");
+        assert_ne!(one, run(1, 4), "{sampling:?}: another seed");
+    }
+}
+
+#[test]
+fn other_observation_specs_are_refused_naming_both_files() {
+    let mut other = model(&[16], 2);
+    other.meta.obs.range_max = 5.0;
+    let privates = [input("a.st", model(&[16], 1)), input("far.st", other)];
+    let err = fuse(&privates, None, &small(), &mut NoObserver).unwrap_err();
+    assert!(matches!(err, Error::Incompatible { .. }));
+    let err = err.to_string();
+    assert!(err.starts_with("cannot fuse far.st with a.st: far.st has 28 inputs"), "{err}");
+    assert!(err.contains("laser range 5 m") && err.contains("laser range 3.5 m"), "{err}");
+
+    let mut fewer = model(&[16], 3);
+    fewer.meta.actions.angular_velocities.pop();
+    fewer.params = MlpParams::new_random(&[28, 16, 4], &mut rand_chacha::ChaCha8Rng::seed_from_u64(3));
+    let s = input("s.st", fewer);
+    let privates = [input("a.st", model(&[16], 1))];
+    let err = fuse(&privates, Some(&s), &small(), &mut NoObserver).unwrap_err().to_string();
+    assert!(err.contains("s.st has 28 inputs") && err.contains("4 actions") && err.contains("5 actions"), "{err}");
+
+    let mut units = model(&[16], 2);
+    units.meta.extra.insert("reward_scale".to_string(), "1".to_string());
+    let privates = [input("a.st", model(&[16], 1)), input("u.st", units)];
+    let err = fuse(&privates, None, &small(), &mut NoObserver).unwrap_err().to_string();
+    assert!(err.contains("u.st has reward_scale = 1, a.st has reward_scale = 0.01"), "{err}");
+}
+
+#[test]
+fn generation_counts_up_from_the_shared_model() {
+    let privates = [input("a.st", model(&[16], 1))];
+    let config = FusionConfig { max_epochs: 1, ..small() };
+    let generation = |shared: Option<&FusionInput>| {
+        let outcome = fuse(&privates, shared, &config, &mut NoObserver).unwrap();
+        assert_eq!(outcome.model.meta.extra["generation"], outcome.report.generation.to_string());
+        outcome.report.generation
+    };
+    assert_eq!(generation(None), 1);
+    assert_eq!(generation(Some(&shared(Some("1")))), 2);
+    assert_eq!(generation(Some(&shared(Some("7")))), 8);
+    assert_eq!(generation(Some(&shared(None))), 1, "a shared model without a generation counts as 0");
+    let outcome = fuse(&privates, Some(&shared(Some("3"))), &config, &mut NoObserver).unwrap();
+    assert_eq!(outcome.model.params.sizes, [28, 32, 32, 5], "hidden sizes of the shared model by default");
+    let err = fuse(&privates, Some(&shared(Some("two"))), &config, &mut NoObserver).unwrap_err().to_string();
+    assert_eq!(err, "dir/shared-kG.st: metadata entry generation = \"two\" is not a whole number");
+}
+
+#[test]
+fn metadata_records_the_inputs_config_and_fit() {
+    let privates = [input("runs/x/a.st", model(&[16], 1)), input("b.st", model(&[16], 2))];
+    let s = shared(Some("2"));
+    let config = FusionConfig { max_epochs: 2, threads: 2, ..small() };
+    let outcome = fuse(&privates, Some(&s), &config, &mut NoObserver).unwrap();
+    let m = &outcome.model;
+    assert_eq!(m.meta.extra["kind"], "shared");
+    assert_eq!(m.meta.extra["generation"], "3");
+    assert_eq!(m.meta.extra["reward_scale"], "0.01");
+    assert_eq!(m.meta.arena, "fused");
+    assert_eq!(m.meta.seed, 5);
+    assert_eq!(m.meta.env_steps, 1000 + 2000 + 9000);
+    assert_eq!(m.meta.obs, privates[0].model.meta.obs);
+    let from = metadata(m, "fused_from");
+    let from = from.as_array().unwrap();
+    assert_eq!(from.len(), 3);
+    assert_eq!(from[0]["file"], "a.st", "the file name, not the folder");
+    assert_eq!(from[0]["role"], "private");
+    assert_eq!(from[0]["arena"], "env1");
+    assert_eq!(from[2]["role"], "shared");
+    assert_eq!(from[2]["generation"], 2);
+    assert!(from[0].get("generation").is_none());
+    for (entry, input) in from.iter().zip(privates.iter().chain([&s])) {
+        // The hash is the SHA-256 of the file's tensor data section.
+        let bytes = input.model.to_bytes().unwrap();
+        let header = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let digest: String = Sha256::digest(&bytes[8 + header..]).iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(entry["sha256"], digest);
+        assert_eq!(entry["sha256"], tensor_sha256(&input.model));
+    }
+    let recorded = metadata(m, "fusion_config");
+    assert!(recorded.get("threads").is_none(), "threads do not change the result");
+    assert_eq!(recorded["hidden"], serde_json::json!([32, 32]));
+    assert_eq!(recorded["samples"], 2000);
+    assert_eq!(recorded["validation_fraction"], serde_json::json!(0.1), "f32 values as written");
+    // Every field but threads is recorded.
+    let all = serde_json::to_value(FusionConfig::default()).unwrap();
+    let mut want: Vec<&String> = all.as_object().unwrap().keys().filter(|k| *k != "threads").collect();
+    let mut got: Vec<&String> = recorded.as_object().unwrap().keys().collect();
+    want.sort();
+    got.sort();
+    assert_eq!(got, want);
+    let back: FusionConfig = serde_json::from_value(recorded.clone()).unwrap();
+    assert_eq!(back.method, Method::Entropy);
+    let report = &outcome.report;
+    assert_eq!(report.inputs[2].role, "shared");
+    assert_eq!(report.inputs[2].generation, Some(2));
+    assert_eq!(report.inputs[0].sha256, tensor_sha256(&privates[0].model));
+}
+
+#[test]
+fn bad_inputs_are_errors_not_panics() {
+    let one = [input("a.st", model(&[16], 1))];
+    assert!(matches!(fuse(&[], None, &small(), &mut NoObserver), Err(Error::NoPrivates)));
+    for config in [
+        FusionConfig { samples: 9, ..small() },
+        FusionConfig { samples: 0, ..small() },
+        FusionConfig { validation_fraction: 0.0, ..small() },
+        FusionConfig { validation_fraction: -0.5, ..small() },
+        FusionConfig { max_epochs: 0, ..small() },
+        FusionConfig { learning_rate: f32::INFINITY, ..small() },
+    ] {
+        let err = fuse(&one, None, &config, &mut NoObserver).unwrap_err();
+        assert!(matches!(err, Error::Config(_)), "{err}");
+    }
+    // The smallest fusion works.
+    let tiny = FusionConfig { samples: 10, max_epochs: 2, ..small() };
+    assert_eq!(fuse(&one, None, &tiny, &mut NoObserver).unwrap().report.held_out, 1);
+    // A model that outputs NaN is named.
+    let mut broken = model(&[16], 2);
+    broken.params.biases[1][3] = f32::NAN;
+    let err = fuse(&[input("a.st", model(&[16], 1)), input("nan.st", broken)], None, &small(), &mut NoObserver)
+        .unwrap_err()
+        .to_string();
+    assert!(err.starts_with("nan.st: gives non-finite Q-values"), "{err}");
+    // A hand-built model whose parameters do not fit its metadata is named.
+    let mut lying = model(&[16], 2);
+    lying.meta.hidden = vec![17];
+    let err = fuse(&[input("lie.st", lying)], None, &small(), &mut NoObserver).unwrap_err().to_string();
+    assert!(err.starts_with("lie.st: parameters have layer sizes [28, 16, 5], metadata implies [28, 17, 5]"), "{err}");
+    // An unknown layout is named.
+    let mut odd = model(&[16], 1);
+    odd.meta.obs.layout = "something,else".to_string();
+    let err = fuse(&[input("odd.st", odd)], None, &small(), &mut NoObserver).unwrap_err().to_string();
+    assert!(err.starts_with("cannot generate samples: the inputs are \"something,else\""), "{err}");
+}
+
+#[derive(Default)]
+struct Recorder {
+    stages: Vec<(String, u64)>,
+    last_progress: u64,
+    epochs: Vec<(usize, f64, f64)>,
+}
+
+impl FusionObserver for Recorder {
+    fn on_stage(&mut self, stage: &str, total: u64) {
+        self.stages.push((stage.to_string(), total));
+    }
+    fn on_progress(&mut self, done: u64) {
+        self.last_progress = done;
+    }
+    fn on_epoch(&mut self, epoch: usize, train_mse: f64, val_mse: f64) {
+        self.epochs.push((epoch, train_mse, val_mse));
+    }
+}
+
+#[test]
+fn the_observer_sees_every_stage_and_epoch() {
+    let privates = [input("a.st", model(&[16], 1))];
+    let mut recorder = Recorder::default();
+    let config = FusionConfig { max_epochs: 6, ..small() };
+    let outcome = fuse(&privates, None, &config, &mut recorder).unwrap();
+    let stages: Vec<&str> = recorder.stages.iter().map(|(s, _)| s.as_str()).collect();
+    assert_eq!(stages, ["sampling", "scoring", "labelling", "distilling"]);
+    assert_eq!(recorder.stages[0].1, 2000);
+    assert_eq!(recorder.stages[3].1, 6);
+    assert_eq!(recorder.last_progress, 6);
+    assert_eq!(recorder.epochs.len(), 6);
+    assert!(recorder.epochs.iter().all(|&(_, t, v)| t.is_finite() && v.is_finite()));
+    let best = recorder.epochs.iter().map(|e| e.2).fold(f64::INFINITY, f64::min);
+    assert_eq!(outcome.report.fit.mse, best, "the best epoch's parameters are kept");
+    assert!(recorder.epochs.last().unwrap().2 < recorder.epochs[0].2, "the held-out MSE falls");
+}
+
+#[test]
+fn early_stopping_keeps_the_best_epoch() {
+    // A single private distilled into itself converges; with patience 2 the run stops before
+    // max_epochs once the held-out MSE stops falling, and reports the best epoch.
+    let privates = [input("a.st", model(&[8], 1))];
+    let config = FusionConfig { samples: 300, max_epochs: 500, patience: 2, learning_rate: 0.05, ..small() };
+    let report = fuse(&privates, None, &config, &mut NoObserver).unwrap().report;
+    assert!(report.epochs < 500, "stopped early after {} epochs", report.epochs);
+    assert!(report.best_epoch <= report.epochs && report.epochs - report.best_epoch == 2, "{report:?}");
+}
