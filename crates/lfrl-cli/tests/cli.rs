@@ -493,3 +493,26 @@ fn write_model(dir: &Path, name: &str, n_inputs: usize) -> PathBuf {
     ModelFile { params, extractor: None, meta }.save(&path).unwrap();
     path
 }
+
+/// `lfrl rollout .. | head -1`: a closed pipe ends the output quietly, without a panic.
+#[test]
+fn a_closed_stdout_pipe_is_not_a_panic() {
+    use std::io::{BufRead, BufReader};
+    use std::process::Stdio;
+    let dir = tempfile::tempdir().unwrap();
+    // Circling on the spot (action 0) until the 500-step limit: about 200 kB of JSON lines.
+    let actions = vec!["0"; 500].join(",");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lfrl"))
+        .args(["rollout", "--env", "env2", "--seed", "1", "--actions", &actions])
+        .current_dir(dir.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    BufReader::new(child.stdout.take().unwrap()).read_line(&mut first).unwrap(); // then the pipe closes
+    let out = child.wait_with_output().unwrap();
+    assert!(first.starts_with('{'), "{first}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}

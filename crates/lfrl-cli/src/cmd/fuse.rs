@@ -4,9 +4,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressDrawTarget};
-use lfrl_fusion::{FusionConfig, FusionInput, FusionObserver, FusionReport, Method, Normalization, Sampling, fuse};
+use lfrl_fusion::{FusionConfig, FusionInput, FusionObserver, FusionReport, Normalization, fuse};
 use lfrl_rl::ModelFile;
 
+use super::fuse_options::{MethodArg, SamplingArg};
 use crate::observer::bar_style;
 
 #[derive(clap::Args)]
@@ -56,21 +57,6 @@ pub struct Args {
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
-enum MethodArg {
-    Entropy,
-    Uniform,
-    Fedavg,
-    Variance,
-    Std,
-}
-
-#[derive(Clone, Copy, clap::ValueEnum)]
-enum SamplingArg {
-    Uniform,
-    Scenes,
-}
-
-#[derive(Clone, Copy, clap::ValueEnum)]
 enum NormalizeArg {
     Shift,
     Softmax,
@@ -78,17 +64,8 @@ enum NormalizeArg {
 
 pub fn run(args: Args) -> Result<()> {
     let mut config = FusionConfig {
-        method: match args.method {
-            MethodArg::Entropy => Method::Entropy,
-            MethodArg::Uniform => Method::Uniform,
-            MethodArg::Fedavg => Method::Fedavg,
-            MethodArg::Variance => Method::Variance,
-            MethodArg::Std => Method::StdDev,
-        },
-        sampling: match args.sampling {
-            SamplingArg::Uniform => Sampling::Uniform,
-            SamplingArg::Scenes => Sampling::Scenes,
-        },
+        method: args.method.method(),
+        sampling: args.sampling.sampling(),
         normalization: match (args.normalize, args.temperature) {
             (NormalizeArg::Shift, None) => Normalization::Shift,
             (NormalizeArg::Shift, Some(_)) => bail!("--temperature needs --normalize softmax"),

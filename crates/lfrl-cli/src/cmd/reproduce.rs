@@ -56,8 +56,9 @@ struct Table1Args {
     /// Environment steps of each training-arena run (generic models, lifelong loop).
     #[arg(long, default_value_t = 100_000, value_name = "N")]
     steps: u64,
-    /// Environment steps of each test-arena run; "not met" means not within these.
-    #[arg(long, default_value_t = 200_000, value_name = "N")]
+    /// Environment steps of each test-arena run (the default training budget, at which the
+    /// test arenas' requirements were set); "not met" means not within these.
+    #[arg(long, default_value_t = 250_000, value_name = "N")]
     test_steps: u64,
     #[command(flatten)]
     fusion: FuseOptions,
@@ -80,7 +81,7 @@ struct TransferArgs {
     #[arg(long, default_value_t = 100_000, value_name = "N")]
     steps: u64,
     /// Environment steps of each test-arena run.
-    #[arg(long, default_value_t = 200_000, value_name = "N")]
+    #[arg(long, default_value_t = 250_000, value_name = "N")]
     test_steps: u64,
     #[command(flatten)]
     fusion: FuseOptions,
