@@ -13,7 +13,8 @@ mod observer;
 /// Lifelong federated reinforcement learning for robot navigation (Liu, Wang & Liu, 2019).
 ///
 /// Robots learn navigation with DQN in simulated TurtleBot3 arenas and produce private
-/// Q-networks, stored as safetensors files.
+/// Q-networks, stored as safetensors files; the cloud fuses them into shared models (1G, 2G, ..)
+/// that new robots transfer, as initial parameters or as a frozen feature extractor.
 #[derive(Parser)]
 #[command(name = "lfrl", version, propagate_version = true)]
 struct Cli {

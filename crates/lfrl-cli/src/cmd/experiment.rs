@@ -196,8 +196,8 @@ pub struct FusionJob {
     pub out: PathBuf,
 }
 
-/// Run fusion jobs side by side on `threads` cores (each fusion on one core, so results do not
-/// depend on `threads`), save every output model, and return the outcomes in order.
+/// Run fusion jobs side by side on `threads` cores, save every output model, and return the
+/// outcomes in order. Fusion results do not depend on the thread count.
 pub fn fuse_batch(
     jobs: Vec<FusionJob>,
     config: &FusionConfig,
@@ -205,8 +205,10 @@ pub fn fuse_batch(
     progress: &Progress,
 ) -> Result<Vec<FusionOutcome>> {
     use rayon::prelude::*;
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads.max(1)).build()?;
-    let config = FusionConfig { threads: 1, ..config.clone() };
+    // Jobs side by side, the cores shared out among them (the result does not depend on it).
+    let side_by_side = threads.max(1).min(jobs.len().max(1));
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(side_by_side).build()?;
+    let config = FusionConfig { threads: (threads / side_by_side).max(1), ..config.clone() };
     let results: Vec<Result<FusionOutcome>> = pool.install(|| {
         jobs.par_iter()
             .map(|job| {
