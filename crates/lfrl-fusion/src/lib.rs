@@ -94,9 +94,7 @@ pub use crate::fusion::{
     FitReport, FusionInput, FusionObserver, FusionOutcome, FusionReport, InputReport, NoObserver, SCORE_CHUNK,
     average_params, fuse, measure_fit, score_samples, tensor_sha256,
 };
-pub use crate::samples::{
-    SCENE_SAMPLES, UNIFORM_CHUNK, check_layout, generate_samples, goal_terms, indirect_features, round2, wrap_angle,
-};
+pub use crate::samples::{SCENE_SAMPLES, UNIFORM_CHUNK, check_layout, generate_samples, goal_terms, indirect_features};
 
 mod confidence;
 mod config;

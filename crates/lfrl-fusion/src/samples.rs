@@ -21,7 +21,10 @@
 use std::f64::consts::{PI, TAU};
 
 use lfrl_rl::ObsSpec;
-use lfrl_sim::{ArenaSpec, COLLISION_RANGE, Env, GOAL_RADIUS, GoalRule, GoalSpec, Pose, Rewards, Shape, SimConfig};
+use lfrl_sim::{
+    ArenaSpec, COLLISION_RANGE, Env, GOAL_RADIUS, GoalRule, GoalSpec, Pose, Rewards, Shape, SimConfig, round2,
+    wrap_angle,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -296,32 +299,6 @@ fn random_yaw(rng: &mut ChaCha8Rng) -> f32 {
 
 fn distance(a: [f32; 2], b: [f32; 2]) -> f32 {
     (a[0] - b[0]).hypot(a[1] - b[1])
-}
-
-/// `angle` wrapped to (-pi, pi], as `lfrl_sim` wraps headings.
-pub fn wrap_angle(angle: f64) -> f64 {
-    let wrapped = (angle + PI).rem_euclid(TAU) - PI;
-    if wrapped <= -PI { wrapped + TAU } else { wrapped }
-}
-
-/// Python's `round(x, 2)` as `lfrl_sim` rounds observations: the exact binary value rounded to
-/// hundredths, exact ties to even.
-pub fn round2(value: f64) -> f64 {
-    let scaled = value * 100.0;
-    let floor = scaled.floor();
-    let rounded = if scaled - floor == 0.5 {
-        let residual = value.mul_add(100.0, -scaled);
-        if residual > 0.0 {
-            floor + 1.0
-        } else if residual < 0.0 {
-            floor
-        } else {
-            scaled.round_ties_even()
-        }
-    } else {
-        scaled.round()
-    };
-    rounded / 100.0
 }
 
 #[cfg(test)]

@@ -112,13 +112,14 @@ impl From<Pose> for RobotPose {
 }
 
 /// Wraps an angle into (-π, π].
-pub(crate) fn wrap_angle(angle: f64) -> f64 {
+pub fn wrap_angle(angle: f64) -> f64 {
     let wrapped = (angle + PI).rem_euclid(TAU) - PI;
     if wrapped <= -PI { wrapped + TAU } else { wrapped }
 }
 
-/// Python's `round(x, 2)`: the exact binary value rounded to hundredths, exact ties to even.
-pub(crate) fn round2(value: f64) -> f64 {
+/// Python's `round(x, 2)`: the exact binary value rounded to hundredths, exact ties to even
+/// (how ROBOTIS rounds the heading, distances and ranges of an observation).
+pub fn round2(value: f64) -> f64 {
     let scaled = value * 100.0;
     let floor = scaled.floor();
     let rounded = if scaled - floor == 0.5 {

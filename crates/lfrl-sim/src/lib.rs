@@ -37,7 +37,7 @@
 pub use arena::{
     ArenaSpec, GoalRule, GoalSpec, GridGoalRule, Motion, MovingObstacle, Pose, ProximityPenalty, Rewards, Shape,
 };
-pub use env::{Env, SimConfig, Step};
+pub use env::{Env, SimConfig, Step, round2, wrap_angle};
 pub use error::Error;
 
 mod arena;
