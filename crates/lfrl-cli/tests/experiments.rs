@@ -73,7 +73,7 @@ fn transfer_in_both_modes_records_its_origin() {
     assert!(params.extractor.is_none());
     assert_eq!(params.meta.extra["init"], "shared-1G.st");
     let config = std::fs::read_to_string(d.join("rp/config.toml")).unwrap();
-    assert!(config.contains("start_e = 0.3"), "params mode explores less: {config}");
+    assert!(config.contains("start_e = 0.1"), "params mode explores less: {config}");
 
     ok(
         &[

@@ -46,11 +46,11 @@ pub enum EpsilonSchedule {
 
 impl EpsilonSchedule {
     /// The schedule of parameter transfer (`lfrl transfer --mode params`, the experiments): the
-    /// network starts from a trained policy, so exploration starts at 0.3 instead of 1.0 and
-    /// decays over the first 20% of the budget (the paper: "reduce the probability of random
+    /// network starts from a trained policy, so exploration starts at 0.1 instead of 1.0 and
+    /// decays over the first 10% of the budget (the paper: "reduce the probability of random
     /// action").
     pub fn parameter_transfer() -> EpsilonSchedule {
-        EpsilonSchedule::Linear { start_e: 0.3, end_e: 0.02, exploration_fraction: 0.2 }
+        EpsilonSchedule::Linear { start_e: 0.1, end_e: 0.02, exploration_fraction: 0.1 }
     }
 }
 

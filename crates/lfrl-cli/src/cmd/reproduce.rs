@@ -199,7 +199,7 @@ fn table1_markdown(
     let mut md = format!(
         "# Table 1: transfer into the test arenas\n\n\
          Generic model k: trained from scratch in {} ({} steps). Shared: the {}G model of the lifelong loop \
-         over the same arenas. Each is transferred by parameters (exploration from 0.3) into every test arena for \
+         over the same arenas. Each is transferred by parameters (exploration from 0.1) into every test arena for \
          {} steps; scratch trains from random parameters (exploration from 1.0). Mean ± std over {} seeds ({}). \
          Requirement: 5 consecutive episodes at or above the arena's score requirement; \"not met\" = not \
          within the budget (the paper's \"> 3h\").\n\n",
@@ -401,7 +401,7 @@ fn curve_spread(runs: &[&RunResult], budget: u64) -> Option<f64> {
 fn transfer_markdown(results: &[RunResult], arena: &str, shared: &str, seeds: &[u64], budget: u64) -> String {
     let mut md = format!(
         "# Fig. 8: transfer approaches in {arena}\n\nShared model: {shared}. {} seeds, {budget} steps per run. \
-         params: the shared model's parameters as the initial Q-network (exploration from 0.3); features: the shared \
+         params: the shared model's parameters as the initial Q-network (exploration from 0.1); features: the shared \
          model frozen, its Q-values appended to the inputs (28 + 5) of a new network (exploration from 1.0); scratch: \
          a new network (exploration from 1.0).\n\n\
          | approach | steps to requirement | wall s to requirement | mean return | last five | spread between seeds |\n\

@@ -8,7 +8,7 @@ use lfrl_rl::EpsilonSchedule;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Mode {
     /// The shared model is the initial Q-network ("initial actor network"); exploration starts
-    /// at 0.3 instead of 1.0 and decays over the first 20% of the budget.
+    /// at 0.1 instead of 1.0 and decays over the first 10% of the budget.
     Params,
     /// The shared model is a frozen feature extractor: its 5 Q-values are appended to the 28
     /// inputs of a new network (the paper's Fig. 5), which the output file embeds.
@@ -47,10 +47,10 @@ pub struct Args {
     /// Training threads (default: one per model, at most the number of cores).
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
-    /// Exploration rate at step 0 (default: 0.3 in params mode, 1.0 in features mode).
+    /// Exploration rate at step 0 (default: 0.1 in params mode, 1.0 in features mode).
     #[arg(long, value_name = "EPS")]
     start_e: Option<f32>,
-    /// Fraction of the budget over which exploration decays (default: 0.2 params, 0.3 features).
+    /// Fraction of the budget over which exploration decays (default: 0.1 params, 0.3 features).
     #[arg(long, value_name = "F")]
     exploration_fraction: Option<f32>,
     /// Stop each run as soon as its arena's score requirement is met.
