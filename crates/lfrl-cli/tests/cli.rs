@@ -1,41 +1,15 @@
 //! End-to-end tests of the `lfrl` binary, run as a user would.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 
 use lfrl_rl::network::MlpParams;
 use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
 use lfrl_sim::SimConfig;
 use rand::SeedableRng;
 
-fn lfrl(args: &[&str], dir: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lfrl")).args(args).current_dir(dir).output().expect("run lfrl")
-}
-
-fn ok(args: &[&str], dir: &Path) -> String {
-    let out = lfrl(args, dir);
-    assert!(
-        out.status.success(),
-        "lfrl {args:?} failed: {}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        String::from_utf8_lossy(&out.stdout)
-    );
-    String::from_utf8(out.stdout).expect("utf-8 stdout")
-}
-
-/// Runs lfrl expecting failure; returns stderr, which must be one line `error: ...`.
-fn fails(args: &[&str], dir: &Path) -> String {
-    let out = lfrl(args, dir);
-    assert!(!out.status.success(), "lfrl {args:?} should fail but succeeded");
-    assert_eq!(out.status.code(), Some(1), "a refused input exits with 1, not a panic");
-    let stderr = String::from_utf8(out.stderr).expect("utf-8 stderr");
-    assert!(!stderr.contains("panicked"), "lfrl {args:?} panicked: {stderr}");
-    assert!(
-        stderr.starts_with("error: ") && stderr.trim_end().lines().count() == 1,
-        "lfrl {args:?} should print one line `error: ...`, got:\n{stderr}"
-    );
-    stderr
-}
+mod common;
+use common::{fails, ok};
 
 /// Every file and folder under `dir`, relative to it, sorted.
 fn files_under(dir: &Path) -> Vec<String> {

@@ -2,32 +2,11 @@
 //! the files, columns and model lineage a user and their scripts rely on.
 
 use std::path::Path;
-use std::process::{Command, Output};
 
 use lfrl_rl::ModelFile;
 
-fn lfrl(args: &[&str], dir: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lfrl")).args(args).current_dir(dir).output().expect("run lfrl")
-}
-
-fn ok(args: &[&str], dir: &Path) -> String {
-    let out = lfrl(args, dir);
-    assert!(
-        out.status.success(),
-        "lfrl {args:?} failed: {}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        String::from_utf8_lossy(&out.stdout)
-    );
-    String::from_utf8(out.stdout).expect("utf-8 stdout")
-}
-
-fn fails(args: &[&str], dir: &Path) -> String {
-    let out = lfrl(args, dir);
-    assert_eq!(out.status.code(), Some(1), "lfrl {args:?} should exit with 1");
-    let stderr = String::from_utf8(out.stderr).expect("utf-8 stderr");
-    assert!(stderr.starts_with("error: ") && stderr.trim_end().lines().count() == 1, "{stderr}");
-    stderr
-}
+mod common;
+use common::{fails, ok};
 
 /// Header and rows of a CSV file.
 fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {

@@ -1,40 +1,15 @@
 //! End-to-end tests of `lfrl fuse`, run as a user would.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
 use lfrl_rl::network::MlpParams;
 use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
 use lfrl_sim::SimConfig;
 use rand::SeedableRng;
 
-fn lfrl(args: &[&str], dir: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lfrl")).args(args).current_dir(dir).output().expect("run lfrl")
-}
-
-fn ok(args: &[&str], dir: &Path) -> Output {
-    let out = lfrl(args, dir);
-    assert!(
-        out.status.success(),
-        "lfrl {args:?} failed: {}\n{}",
-        String::from_utf8_lossy(&out.stderr),
-        String::from_utf8_lossy(&out.stdout)
-    );
-    out
-}
-
-/// Runs lfrl expecting failure; returns stderr, which must be one line `error: ...`.
-fn fails(args: &[&str], dir: &Path) -> String {
-    let out = lfrl(args, dir);
-    assert_eq!(out.status.code(), Some(1), "lfrl {args:?} should exit with 1");
-    let stderr = String::from_utf8(out.stderr).expect("utf-8 stderr");
-    assert!(!stderr.contains("panicked"), "lfrl {args:?} panicked: {stderr}");
-    assert!(
-        stderr.starts_with("error: ") && stderr.trim_end().lines().count() == 1,
-        "lfrl {args:?} should print one line `error: ...`, got:\n{stderr}"
-    );
-    stderr
-}
+mod common;
+use common::{fails, ok_output};
 
 /// A model file `n_inputs -> hidden -> 5` with random parameters.
 fn write_model(dir: &Path, name: &str, n_inputs: usize, hidden: &[usize], seed: u64) -> PathBuf {
@@ -71,7 +46,7 @@ fn fuse_prints_json_and_writes_generation_1_then_2() {
     let d = dir.path();
     write_model(d, "a.st", 28, &[64, 64], 1);
     write_model(d, "b.st", 28, &[32], 2);
-    let out = ok(&["fuse", "a.st", "b.st", "--out", "s1.st", "--json", "--samples", "2000"], d);
+    let out = ok_output(&["fuse", "a.st", "b.st", "--out", "s1.st", "--json", "--samples", "2000"], d);
     assert!(out.stderr.is_empty(), "no progress bar with --json: {}", String::from_utf8_lossy(&out.stderr));
     let v = json_of(&out);
     assert_eq!(v["generation"], 1);
@@ -94,7 +69,7 @@ fn fuse_prints_json_and_writes_generation_1_then_2() {
     assert_eq!(s1.params.sizes, [28, 64, 64, 5]);
 
     write_model(d, "c.st", 28, &[64, 64], 3);
-    let out = ok(&["fuse", "c.st", "--shared", "s1.st", "--out", "s2.st", "--json", "--samples", "2000"], d);
+    let out = ok_output(&["fuse", "c.st", "--shared", "s1.st", "--out", "s2.st", "--json", "--samples", "2000"], d);
     let v = json_of(&out);
     assert_eq!(v["generation"], 2);
     assert_eq!(v["inputs"][1]["file"], "s1.st");
@@ -115,13 +90,13 @@ fn fuse_prints_a_summary_and_is_deterministic() {
     let args = |out: &'static str, threads: &'static str| {
         vec!["fuse", "a.st", "b.st", "--out", out, "--samples", "1000", "--seed", "4", "--threads", threads, "-q"]
     };
-    let out = ok(&args("x.st", "1"), d);
+    let out = ok_output(&args("x.st", "1"), d);
     let text = String::from_utf8(out.stdout).unwrap();
     for needle in ["a.st", "b.st", "mean_confidence", "mean_weight", "R^2", "action agreement", "x.st (generation 1)"] {
         assert!(text.contains(needle), "{needle} missing from:\n{text}");
     }
     assert!(out.stderr.is_empty(), "--quiet hides the progress bar");
-    ok(&args("y.st", "2"), d);
+    ok_output(&args("y.st", "2"), d);
     assert_eq!(std::fs::read(d.join("x.st")).unwrap(), std::fs::read(d.join("y.st")).unwrap());
     // Other methods and samplers run too.
     for extra in [
@@ -132,7 +107,7 @@ fn fuse_prints_a_summary_and_is_deterministic() {
     ] {
         let mut all = vec!["fuse", "a.st", "b.st", "--out", "z.st", "--samples", "500", "--json"];
         all.extend_from_slice(extra);
-        let v = json_of(&ok(&all, d));
+        let v = json_of(&ok_output(&all, d));
         assert_eq!(v["generation"], 1, "{extra:?}");
     }
 }
