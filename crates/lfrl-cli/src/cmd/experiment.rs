@@ -20,6 +20,26 @@ use serde::Serialize;
 /// Seed offset between robots of the same seed (`--robots 2`): robot r trains with seed + r * 1000.
 pub const ROBOT_SEED_STRIDE: u64 = 1000;
 
+/// The flags every experiment takes: seeds, output folder, threads, quiet.
+#[derive(clap::Args)]
+pub struct Common {
+    /// Number of seeds (first, first + 1, ..).
+    #[arg(long, default_value_t = 3, value_name = "N")]
+    pub seeds: usize,
+    /// First seed.
+    #[arg(long, default_value_t = 1, value_name = "S")]
+    pub seed: u64,
+    /// Output folder (default: runs/<time>-<experiment>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Threads (default: all cores).
+    #[arg(long, value_name = "N")]
+    pub threads: Option<usize>,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
 /// One training run of an experiment and what identifies it in tables.
 pub struct Run {
     /// e.g. `generic`, `lfrl`, `shared`, `generic2`, `scratch`, `params`, `features`.

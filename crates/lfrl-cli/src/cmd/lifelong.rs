@@ -1,11 +1,9 @@
 //! `lfrl lifelong`: the paper's Fig. 6, LFRL against the generic approach.
 
-use std::path::PathBuf;
-
 use anyhow::Result;
 use serde::Serialize;
 
-use super::experiment::{self, Lifelong, Progress, RunResult, Settings};
+use super::experiment::{self, Common, Lifelong, Progress, RunResult, Settings};
 use super::fuse_options::FuseOptions;
 
 #[derive(clap::Args)]
@@ -13,12 +11,8 @@ pub struct Args {
     /// Arenas in the order the robot meets them (built-in names or TOML files).
     #[arg(long, value_name = "ARENA,..", value_delimiter = ',', default_value = "env1,env2,env3,env4")]
     envs: Vec<String>,
-    /// Number of seeds (first, first + 1, ..).
-    #[arg(long, default_value_t = 3, value_name = "N")]
-    seeds: usize,
-    /// First seed.
-    #[arg(long, default_value_t = 1, value_name = "S")]
-    seed: u64,
+    #[command(flatten)]
+    common: Common,
     /// Robots per generation: with 2, two robots train in parallel from the same shared model
     /// and both private models are fused into the next (the paper's multi-robot procedure).
     #[arg(long, default_value_t = 1, value_name = "N")]
@@ -28,15 +22,6 @@ pub struct Args {
     steps: u64,
     #[command(flatten)]
     fusion: FuseOptions,
-    /// Output folder (default: runs/<time>-lifelong).
-    #[arg(long, value_name = "DIR")]
-    out: Option<PathBuf>,
-    /// Threads (default: all cores).
-    #[arg(long, value_name = "N")]
-    threads: Option<usize>,
-    /// No progress bar.
-    #[arg(long, short)]
-    quiet: bool,
     /// Print the rows of lifelong.csv as JSON instead of the table.
     #[arg(long)]
     json: bool,
@@ -79,14 +64,14 @@ pub fn run(args: Args) -> Result<()> {
         anyhow::bail!("--robots must be at least 1");
     }
     let envs = args.envs.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
-    let seeds = experiment::seeds(args.seed, args.seeds)?;
+    let seeds = experiment::seeds(args.common.seed, args.common.seeds)?;
     let fusion = args.fusion.config()?;
-    let settings = Settings::new(args.steps, fusion, args.threads);
+    let settings = Settings::new(args.steps, fusion, args.common.threads);
     settings.dqn.validate()?;
-    let dir = experiment::out_dir(args.out.as_deref(), "lifelong")?;
+    let dir = experiment::out_dir(args.common.out.as_deref(), "lifelong")?;
 
     let runs_total = envs.len() * seeds.len() * (1 + args.robots) - seeds.len();
-    let progress = Progress::new(runs_total as u64 * args.steps, args.quiet);
+    let progress = Progress::new(runs_total as u64 * args.steps, args.common.quiet);
     let started = std::time::Instant::now();
     let result = experiment::lifelong(&envs, &seeds, args.robots, &settings, &dir.join("models"), &progress)?;
     progress.finish();

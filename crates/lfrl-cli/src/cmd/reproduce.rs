@@ -6,7 +6,7 @@ use anyhow::Result;
 use lfrl_rl::ModelFile;
 use serde::Serialize;
 
-use super::experiment::{self, Progress, Run, RunResult, Settings};
+use super::experiment::{self, Common, Progress, Run, RunResult, Settings};
 use super::fuse_options::FuseOptions;
 
 #[derive(clap::Args)]
@@ -22,25 +22,6 @@ enum Experiment {
     Table1(Table1Args),
     /// Fig. 8: training from scratch vs parameter transfer vs feature extractor, over seeds.
     Transfer(TransferArgs),
-}
-
-#[derive(clap::Args)]
-struct Common {
-    /// Number of seeds (first, first + 1, ..).
-    #[arg(long, default_value_t = 3, value_name = "N")]
-    seeds: usize,
-    /// First seed.
-    #[arg(long, default_value_t = 1, value_name = "S")]
-    seed: u64,
-    /// Output folder (default: runs/<time>-<experiment>).
-    #[arg(long, value_name = "DIR")]
-    out: Option<PathBuf>,
-    /// Threads (default: all cores).
-    #[arg(long, value_name = "N")]
-    threads: Option<usize>,
-    /// No progress bar.
-    #[arg(long, short)]
-    quiet: bool,
 }
 
 #[derive(clap::Args)]
