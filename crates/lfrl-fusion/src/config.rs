@@ -80,6 +80,42 @@ pub enum Normalization {
     },
 }
 
+/// Where the new shared model's training starts.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StudentInit {
+    /// From the parameters of the input model with the largest mean weight, when it has the
+    /// new model's layer sizes and no feature extractor; random otherwise. Measured on trained
+    /// models: the fit to the same labels gains more from this start than from twice the
+    /// epochs.
+    #[default]
+    Teacher,
+    /// Random (He-uniform) parameters from the fusion seed.
+    Random,
+}
+
+impl StudentInit {
+    /// The name used on the command line and in reports: `teacher`, `random`.
+    pub fn name(self) -> &'static str {
+        match self {
+            StudentInit::Teacher => "teacher",
+            StudentInit::Random => "random",
+        }
+    }
+}
+
+/// The learning rate over the epochs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// `learning_rate` throughout.
+    Constant,
+    /// Cosine from `learning_rate` at the first epoch to 0 after `max_epochs` (SGDR without
+    /// restarts): the late small steps settle the fine structure the greedy actions need.
+    #[default]
+    Cosine,
+}
+
 /// Every setting of a fusion. `Default` holds the paper's settings where it has them and
 /// measured ones elsewhere.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -101,15 +137,26 @@ pub struct FusionConfig {
     pub seed: u64,
     /// Share of the samples held out for early stopping and the reported fit, in (0, 1).
     pub validation_fraction: f32,
-    /// Most passes over the training samples.
+    /// Passes over the training samples (the length of the cosine schedule).
     pub max_epochs: usize,
     /// Stop after this many epochs without a lower held-out MSE (0: never stop early). The
     /// best epoch's parameters are kept either way.
     pub patience: usize,
     /// Samples per Adam step.
     pub batch_size: usize,
-    /// Adam step size (constant: a step decay measured no better than early stopping alone).
+    /// Adam step size (at the first epoch, for the cosine schedule).
     pub learning_rate: f32,
+    /// The learning rate over the epochs.
+    pub lr_schedule: LrSchedule,
+    /// Where training starts.
+    pub init: StudentInit,
+    /// Weight of the policy-distillation term added to the MSE of formula (6): the KL
+    /// divergence from `softmax(label / T)` to `softmax(output / T)` per sample (Rusu et al.
+    /// 2016). 0: the paper's MSE alone. It keeps the order of near-tied Q-values, and so the
+    /// greedy actions, which the MSE alone blurs.
+    pub kl_weight: f32,
+    /// T of the policy-distillation term, in Q units (reward x reward_scale); > 0.
+    pub kl_temperature: f32,
     /// Largest goal distance of uniform samples, m; `None`: the largest diagonal of the
     /// built-in arenas' wall bounds, `sqrt(2) x ArenaSpec::scale()` (7.07 m, the 5 m plaza).
     pub max_goal_distance: Option<f32>,
@@ -127,14 +174,17 @@ impl Default for FusionConfig {
             hidden: None,
             seed: 0,
             validation_fraction: 0.1,
-            // Measured on trained privates (64-64, 50,000 samples): four privates stop early
-            // after ~300 epochs (~7 s), a private with a 1G shared model still improves at 400
-            // (R^2 0.986 at 400, 0.990 at 750); batch 64 beats 128 (MSE 1.46 vs 1.82) at the
-            // same cost per epoch; halving and quartering the rate late gained nothing.
+            // Measured on trained privates (64-64, 50,000 samples; CHANGELOG 0.4.0): with the
+            // cosine schedule the held-out MSE still falls in the last epochs, so early
+            // stopping is off; 500 epochs of batch 128 take ~13 s, 1,000 gained little.
             max_epochs: 500,
-            patience: 40,
-            batch_size: 64,
-            learning_rate: 1e-3,
+            patience: 0,
+            batch_size: 128,
+            learning_rate: 3e-3,
+            lr_schedule: LrSchedule::Cosine,
+            init: StudentInit::Teacher,
+            kl_weight: 3.0,
+            kl_temperature: 0.1,
             max_goal_distance: None,
             threads: 0,
         }
@@ -163,6 +213,12 @@ impl FusionConfig {
         }
         if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
             return bad(format!("learning_rate must be finite and > 0, got {}", self.learning_rate));
+        }
+        if !(self.kl_weight.is_finite() && self.kl_weight >= 0.0) {
+            return bad(format!("kl_weight must be finite and >= 0, got {}", self.kl_weight));
+        }
+        if !(self.kl_temperature.is_finite() && self.kl_temperature > 0.0) {
+            return bad(format!("kl_temperature must be finite and > 0, got {}", self.kl_temperature));
         }
         if let Normalization::Softmax { temperature } = self.normalization
             && !(temperature.is_finite() && temperature > 0.0)

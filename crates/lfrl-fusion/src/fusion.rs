@@ -6,7 +6,9 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
-use lfrl_rl::network::{FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action};
+use lfrl_rl::network::{
+    DistillLoss, FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action,
+};
 use lfrl_rl::{ModelFile, ModelMeta, ObsScaler, ObsSpec, QFunction};
 use rand::seq::SliceRandom;
 use rayon::prelude::*;
@@ -14,7 +16,7 @@ use serde::Serialize;
 use sha2::{Digest, Sha256};
 
 use crate::confidence::{entropy_confidence, fused_label, sample_weights};
-use crate::config::{FusionConfig, Method, Normalization, Sampling};
+use crate::config::{FusionConfig, LrSchedule, Method, Normalization, Sampling, StudentInit};
 use crate::error::Error;
 use crate::samples::{generate_samples_in, in_pool, stream_rng};
 
@@ -83,6 +85,9 @@ pub struct FusionReport {
     pub epochs: usize,
     /// Epoch whose parameters were kept (lowest held-out MSE; 0 for fedavg).
     pub best_epoch: usize,
+    /// Where training started: the file name of the input whose parameters it took, or
+    /// `random` (`none` for fedavg).
+    pub init: String,
     /// One entry per input: the privates in order, then the shared model.
     pub inputs: Vec<InputReport>,
     /// Fit of the new model to the labels on the held-out samples.
@@ -256,15 +261,31 @@ pub fn fuse(
     let mut sizes = vec![n_inputs];
     sizes.extend_from_slice(&hidden);
     sizes.push(n_actions);
-    let (params, epochs, best_epoch) = if config.method == Method::Fedavg {
+    let (params, epochs, best_epoch, init) = if config.method == Method::Fedavg {
         observer.on_stage("averaging", 1);
         let params = average_params(&models);
         observer.on_progress(1);
-        (params, 0, 0)
+        (params, 0, 0, "none".to_string())
     } else {
+        let teacher = match config.init {
+            StudentInit::Random => None,
+            // The heaviest input, if the new model can take its parameters (a lighter one is
+            // a worse start than random: measured on the tests' models).
+            StudentInit::Teacher => input_reports
+                .iter()
+                .zip(&inputs)
+                .max_by(|(a, _), (b, _)| a.mean_weight.total_cmp(&b.mean_weight))
+                .map(|(_, (input, _))| *input)
+                .filter(|input| input.model.extractor.is_none() && input.model.params.sizes == sizes),
+        };
+        let init = match teacher {
+            Some(teacher) => teacher.model.params.clone(),
+            None => MlpParams::new_random(&sizes, &mut stream_rng(config.seed, INIT_STREAM)),
+        };
         observer.on_stage("distilling", config.max_epochs as u64);
         let data = Dataset { train_x, train_y, val_x, val_y, n_inputs, n_actions };
-        distill(&data, &sizes, config, observer)
+        let (params, epochs, best_epoch) = distill(&data, init, config, observer);
+        (params, epochs, best_epoch, teacher.map_or_else(|| "random".to_string(), |t| t.name.clone()))
     };
     let fit = measure_fit(&params, val_x, val_y);
 
@@ -304,6 +325,7 @@ pub fn fuse(
         hidden,
         epochs,
         best_epoch,
+        init,
         inputs: input_reports,
         fit,
         seconds: started.elapsed().as_secs_f64(),
@@ -419,19 +441,25 @@ struct Dataset<'a> {
     n_actions: usize,
 }
 
-/// Formulas (6)/(7): a fresh network of layer `sizes` trained by Adam on the MSE to the labels,
-/// in shuffled mini-batches; early stopping on the held-out MSE, keeping the best epoch's
-/// parameters. Returns them, the epochs run and the best epoch.
+/// Formulas (6)/(7): the network `init` trained by Adam on the MSE to the labels (plus the
+/// policy-distillation term of [`FusionConfig::kl_weight`]), in shuffled mini-batches, the
+/// learning rate following [`FusionConfig::lr_schedule`]; keeps the parameters of the epoch
+/// with the lowest held-out MSE (stopping early after [`FusionConfig::patience`] epochs
+/// without one, when > 0). Returns them, the epochs run and the best epoch.
 fn distill(
     data: &Dataset,
-    sizes: &[usize],
+    init: MlpParams,
     config: &FusionConfig,
     observer: &mut dyn FusionObserver,
 ) -> (MlpParams, usize, usize) {
     let (n_inputs, n_actions) = (data.n_inputs, data.n_actions);
     let n_train = data.train_x.len() / n_inputs;
     let batch_size = config.batch_size.min(n_train);
-    let init = MlpParams::new_random(sizes, &mut stream_rng(config.seed, INIT_STREAM));
+    let loss_kind = if config.kl_weight > 0.0 {
+        DistillLoss::MseKl { weight: config.kl_weight, temperature: config.kl_temperature }
+    } else {
+        DistillLoss::Mse
+    };
     let optimizer = OptimizerConfig { learning_rate: config.learning_rate, ..OptimizerConfig::default() };
     let mut network = FastMlp::new(init.clone(), optimizer, batch_size);
     let mut shuffle_rng = stream_rng(config.seed, SHUFFLE_STREAM);
@@ -442,6 +470,11 @@ fn distill(
     let mut epochs = 0;
     for epoch in 1..=config.max_epochs {
         epochs = epoch;
+        if config.lr_schedule == LrSchedule::Cosine {
+            let progress = (epoch - 1) as f64 / config.max_epochs as f64;
+            let rate = f64::from(config.learning_rate) * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos());
+            network.set_learning_rate(rate as f32);
+        }
         order.shuffle(&mut shuffle_rng);
         let mut loss_sum = 0.0f64;
         for indices in order.chunks(batch_size) {
@@ -450,7 +483,7 @@ fn distill(
                 batch_x[slot * n_inputs..][..n_inputs].copy_from_slice(&data.train_x[i * n_inputs..][..n_inputs]);
                 batch_y[slot * n_actions..][..n_actions].copy_from_slice(&data.train_y[i * n_actions..][..n_actions]);
             }
-            let loss = network.train_step_dense(&batch_x, &batch_y, indices.len());
+            let loss = network.train_step_distill(&batch_x, &batch_y, indices.len(), loss_kind);
             loss_sum += f64::from(loss) * indices.len() as f64;
         }
         let val_mse = measure_fit(network.params(), data.val_x, data.val_y).mse;
@@ -696,6 +729,10 @@ struct RecordedConfig<'a> {
     patience: usize,
     batch_size: usize,
     learning_rate: f32,
+    lr_schedule: LrSchedule,
+    init: StudentInit,
+    kl_weight: f32,
+    kl_temperature: f32,
     max_goal_distance: f32,
 }
 
@@ -712,6 +749,10 @@ fn config_json(config: &FusionConfig, hidden: &[usize]) -> String {
         patience: config.patience,
         batch_size: config.batch_size,
         learning_rate: config.learning_rate,
+        lr_schedule: config.lr_schedule,
+        init: config.init,
+        kl_weight: config.kl_weight,
+        kl_temperature: config.kl_temperature,
         max_goal_distance: config.resolved_max_goal_distance(),
     };
     serde_json::to_string(&recorded).expect("config serializes")

@@ -34,10 +34,18 @@
 //!    `(85, 85, 84, 83, 86)` has `c = 0.99995` and the shared `(20, 20, 100, 10, 10)` has
 //!    `c = 0.72086`: weights 0.00016 and 0.99984.
 //! 5. **Labels**, formulas (3)/(5) ([`fused_label`]): `y = sum_j w_j score_j`, per sample.
-//! 6. **Distillation**, formulas (6)/(7): a fresh network (hidden sizes of the shared input, else
-//!    of the first private, or [`FusionConfig::hidden`]) trained by Adam on the MSE to the
-//!    labels, mini-batches of [`FusionConfig::batch_size`], early stopping on a held-out share
-//!    (the best epoch's parameters are kept). The held-out samples measure the fit
+//! 6. **Distillation**, formulas (6)/(7): a network (hidden sizes of the shared input, else of
+//!    the first private, or [`FusionConfig::hidden`]) trained by Adam on the MSE to the labels,
+//!    mini-batches of [`FusionConfig::batch_size`], a cosine learning-rate schedule over
+//!    [`FusionConfig::max_epochs`], keeping the parameters of the epoch with the lowest MSE on
+//!    a held-out share. Two additions to the paper, both measured and both switchable: training
+//!    starts from the heaviest input's parameters when it has the new model's sizes
+//!    ([`StudentInit::Teacher`]; `random` otherwise or on request), and the loss adds
+//!    [`FusionConfig::kl_weight`] times the policy-distillation KL divergence between the
+//!    softmaxes of labels and outputs at [`FusionConfig::kl_temperature`] (0: the MSE alone).
+//!    Q-values' action gaps are small against their spread (median 0.2 against a spread of
+//!    3.7 on uniform samples), so the MSE alone fits the values well and the greedy actions
+//!    poorly; the KL term weighs the order of the actions. The held-out samples measure the fit
 //!    ([`FitReport`]): MSE; `R^2 = 1 - SSE / SST` pooled over all actions, SST around each
 //!    action's own mean label; action agreement, the share of samples where the network's
 //!    greedy action is the label's; and the mean regret `max y - y[greedy(network)]`.
@@ -88,7 +96,9 @@ pub use crate::confidence::{
     entropy_confidence, entropy_weights, fused_label, normalize_scores, normalized_entropy, sample_weights,
     score_std_dev, score_variance, spread_weights,
 };
-pub use crate::config::{FusionConfig, MIN_SAMPLES, Method, Normalization, Sampling, default_max_goal_distance};
+pub use crate::config::{
+    FusionConfig, LrSchedule, MIN_SAMPLES, Method, Normalization, Sampling, StudentInit, default_max_goal_distance,
+};
 pub use crate::error::{Error, Result};
 pub use crate::fusion::{
     FitReport, FusionInput, FusionObserver, FusionOutcome, FusionReport, InputReport, NoObserver, SCORE_CHUNK,

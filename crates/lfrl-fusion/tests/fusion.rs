@@ -4,7 +4,8 @@
 use std::collections::BTreeMap;
 
 use lfrl_fusion::{
-    Error, FusionConfig, FusionInput, FusionObserver, Method, NoObserver, Normalization, Sampling, fuse, tensor_sha256,
+    Error, FusionConfig, FusionInput, FusionObserver, Method, NoObserver, Normalization, Sampling, StudentInit, fuse,
+    tensor_sha256,
 };
 use lfrl_rl::network::MlpParams;
 use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
@@ -69,10 +70,13 @@ fn metadata(model: &ModelFile, key: &str) -> serde_json::Value {
 fn models_of_different_hidden_sizes_fuse_and_the_network_fits_the_labels() {
     let privates =
         [input("c.st", model(&[64, 64], 3)), input("a.st", model(&[16], 1)), input("b.st", model(&[32, 16], 2))];
-    let config = FusionConfig { max_epochs: 150, ..small() };
+    let config = FusionConfig { max_epochs: 300, ..small() };
     let outcome = fuse(&privates, None, &config, &mut NoObserver).unwrap();
     let report = &outcome.report;
     assert_eq!(outcome.model.params.sizes, [28, 64, 64, 5], "hidden sizes of the first private by default");
+    let heaviest = report.inputs.iter().max_by(|a, b| a.mean_weight.total_cmp(&b.mean_weight)).unwrap();
+    assert_eq!(heaviest.file, "c.st");
+    assert_eq!(report.init, "c.st", "training starts from the heaviest input of the same sizes");
     assert!(outcome.model.extractor.is_none());
     assert!(report.fit.r2 > 0.9, "held-out R^2 {}", report.fit.r2);
     assert!(report.fit.action_agreement > 0.85, "agreement {}", report.fit.action_agreement);
@@ -184,10 +188,13 @@ fn with_extractor(seed: u64) -> ModelFile {
 fn a_model_with_a_feature_extractor_fuses_into_a_plain_model() {
     let fx = with_extractor(4);
     let privates = [input("fx.st", fx.clone()), input("b.st", model(&[16], 2))];
-    let outcome = fuse(&privates, None, &small(), &mut NoObserver).unwrap();
+    let config = FusionConfig { max_epochs: 150, ..small() };
+    let outcome = fuse(&privates, None, &config, &mut NoObserver).unwrap();
     assert!(outcome.model.extractor.is_none());
     assert_eq!(outcome.model.params.sizes, [28, 16, 5], "the extractor model's hidden sizes, 28 inputs");
-    assert!(outcome.report.fit.r2 > 0.5, "{:?}", outcome.report.fit);
+    assert!(outcome.report.inputs[0].mean_weight > outcome.report.inputs[1].mean_weight);
+    assert_eq!(outcome.report.init, "random", "the heaviest input has an extractor: no teacher start");
+    assert!(outcome.report.fit.r2 > 0.6, "{:?}", outcome.report.fit);
     // Its hash covers the extractor too.
     let mut plain = fx.clone();
     plain.extractor.as_mut().unwrap().biases[0][0] += 1.0;
@@ -366,7 +373,8 @@ impl FusionObserver for Recorder {
 fn the_observer_sees_every_stage_and_epoch() {
     let privates = [input("a.st", model(&[16], 1))];
     let mut recorder = Recorder::default();
-    let config = FusionConfig { max_epochs: 6, ..small() };
+    // From random parameters: from the teacher, a lone private's labels fit from the start.
+    let config = FusionConfig { max_epochs: 6, init: StudentInit::Random, ..small() };
     let outcome = fuse(&privates, None, &config, &mut recorder).unwrap();
     let stages: Vec<&str> = recorder.stages.iter().map(|(s, _)| s.as_str()).collect();
     assert_eq!(stages, ["sampling", "scoring", "labelling", "distilling"]);
@@ -390,3 +398,4 @@ fn early_stopping_keeps_the_best_epoch() {
     assert!(report.epochs < 500, "stopped early after {} epochs", report.epochs);
     assert!(report.best_epoch <= report.epochs && report.epochs - report.best_epoch == 2, "{report:?}");
 }
+

@@ -241,6 +241,17 @@ pub enum OptimizerKind {
     RmsProp,
 }
 
+/// The loss of [`FastMlp::train_step_distill`] (knowledge fusion's student training).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum DistillLoss {
+    /// Mean squared error over every output: formula (6) of the paper.
+    Mse,
+    /// The MSE plus `weight` times the KL divergence from the targets' softmax at
+    /// `temperature` to the outputs' (policy distillation, Rusu et al. 2016): it keeps the
+    /// order of near-tied Q-values, which the MSE alone blurs.
+    MseKl { weight: f32, temperature: f32 },
+}
+
 /// The TD loss.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressDrawTarget};
-use lfrl_fusion::{FusionConfig, FusionInput, FusionObserver, FusionReport, Normalization, fuse};
+use lfrl_fusion::{FusionConfig, FusionInput, FusionObserver, FusionReport, Normalization, StudentInit, fuse};
 use lfrl_rl::ModelFile;
 
 use super::fuse_options::{MethodArg, SamplingArg};
@@ -44,6 +44,23 @@ pub struct Args {
     /// Hidden layer sizes of the new model (default: the shared model's, else the first private's).
     #[arg(long, value_name = "H1,H2,..", value_parser = super::parse_hidden)]
     hidden: Option<std::vec::Vec<usize>>,
+    /// Where the new model's training starts: teacher (the parameters of the input with the
+    /// largest mean weight, if it has the new model's layer sizes; else random) or random.
+    #[arg(long, value_enum, default_value = "teacher")]
+    init: InitArg,
+    /// Weight of the policy-distillation (KL) term beside the MSE; 0 trains on the paper's MSE
+    /// alone.
+    #[arg(long, value_name = "W", default_value_t = FusionConfig::default().kl_weight)]
+    kl_weight: f32,
+    /// Temperature of the policy-distillation term, in Q-value units.
+    #[arg(long, value_name = "T", default_value_t = FusionConfig::default().kl_temperature)]
+    kl_temperature: f32,
+    /// Adam learning rate at the first epoch (it follows a cosine down to 0).
+    #[arg(long, value_name = "LR", default_value_t = FusionConfig::default().learning_rate)]
+    learning_rate: f32,
+    /// Training epochs (the length of the cosine learning-rate schedule).
+    #[arg(long, value_name = "N", default_value_t = FusionConfig::default().max_epochs)]
+    epochs: usize,
     /// Threads for sampling and scoring (default: all cores); the result does not depend on it.
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
@@ -54,6 +71,12 @@ pub struct Args {
     /// No progress bar.
     #[arg(long, short)]
     quiet: bool,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum InitArg {
+    Teacher,
+    Random,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -74,6 +97,14 @@ pub fn run(args: Args) -> Result<()> {
         seed: args.seed,
         hidden: args.hidden.clone(),
         threads: args.threads.unwrap_or(0),
+        init: match args.init {
+            InitArg::Teacher => StudentInit::Teacher,
+            InitArg::Random => StudentInit::Random,
+        },
+        kl_weight: args.kl_weight,
+        kl_temperature: args.kl_temperature,
+        max_epochs: args.epochs,
+        learning_rate: args.learning_rate,
         ..FusionConfig::default()
     };
     if let Some(samples) = args.samples {
@@ -138,7 +169,7 @@ fn print_summary(report: &FusionReport, out: &Path) {
     let training = if report.epochs == 0 {
         "parameters averaged".to_string()
     } else {
-        format!("{} epochs (best {})", report.epochs, report.best_epoch)
+        format!("{} epochs (best {}) from {}", report.epochs, report.best_epoch, report.init)
     };
     println!(
         "method {}, sampling {}, hidden {:?}, {training}",

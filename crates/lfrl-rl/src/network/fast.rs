@@ -1,7 +1,7 @@
 //! [`FastMlp`]: forward, backward and optimizer by hand, every buffer allocated at construction.
 
 use super::kernels::{self, Isa};
-use super::{LossKind, MlpParams, OptimizerConfig, OptimizerKind, QNetwork};
+use super::{DistillLoss, LossKind, MlpParams, OptimizerConfig, OptimizerKind, QNetwork};
 
 /// The hand-written Q-network trainer (the default backend).
 ///
@@ -94,6 +94,11 @@ impl FastMlp {
         &self.opt
     }
 
+    /// Change the learning rate of the following steps (for a schedule); the optimizer state is kept.
+    pub fn set_learning_rate(&mut self, learning_rate: f32) {
+        self.opt.learning_rate = learning_rate;
+    }
+
     /// Largest batch [`QNetwork::train_step`] and [`QNetwork::forward`] accept.
     pub fn max_batch(&self) -> usize {
         self.max_batch
@@ -106,6 +111,15 @@ impl FastMlp {
     /// # Panics
     /// If `batch` is 0 or exceeds `max_batch`, or the slices are shorter than `batch` rows.
     pub fn train_step_dense(&mut self, obs: &[f32], targets: &[f32], batch: usize) -> f32 {
+        self.train_step_distill(obs, targets, batch, DistillLoss::Mse)
+    }
+
+    /// [`FastMlp::train_step_dense`] with a choice of loss (see [`DistillLoss`]). Returns the
+    /// MSE part of the loss before the step.
+    ///
+    /// # Panics
+    /// As [`FastMlp::train_step_dense`].
+    pub fn train_step_distill(&mut self, obs: &[f32], targets: &[f32], batch: usize, loss: DistillLoss) -> f32 {
         self.check_batch(obs, batch);
         assert!(batch > 0, "train_step_dense on an empty batch");
         let n_out = self.params.n_outputs();
@@ -115,10 +129,10 @@ impl FastMlp {
             targets.len()
         );
         match self.isa {
-            Isa::Portable => self.train_step_dense_impl(obs, targets, batch),
+            Isa::Portable => self.train_step_dense_impl(obs, targets, batch, loss),
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the CPU has AVX2 and FMA (detected at construction).
-            Isa::Avx2Fma => unsafe { train_step_dense_avx2(self, obs, targets, batch) },
+            Isa::Avx2Fma => unsafe { train_step_dense_avx2(self, obs, targets, batch, loss) },
         }
     }
 
@@ -201,7 +215,7 @@ impl FastMlp {
     /// (Q(obs_b)[a] - targets[b, a])^2` (`nn.MSELoss` on the whole output), as knowledge
     /// distillation trains a student. Returns the loss before the step.
     #[inline(always)]
-    fn train_step_dense_impl(&mut self, obs: &[f32], targets: &[f32], batch: usize) -> f32 {
+    fn train_step_dense_impl(&mut self, obs: &[f32], targets: &[f32], batch: usize, loss: DistillLoss) -> f32 {
         let n_layers = self.params.n_layers();
         let n_out = self.params.n_outputs();
         let last = n_layers - 1;
@@ -216,6 +230,29 @@ impl FastMlp {
             let error = q - t;
             loss_sum += error * error;
             *d = 2.0 * error * scale;
+        }
+        if let DistillLoss::MseKl { weight, temperature } = loss {
+            // + weight * KL(softmax(t / T) || softmax(q / T)) per row, averaged over the batch:
+            // d/dq = weight * (softmax(q / T) - softmax(t / T)) / (T * batch).
+            let factor = weight / (temperature * batch as f32);
+            for ((d, q), t) in self.d_out[..batch * n_out]
+                .chunks_exact_mut(n_out)
+                .zip(q[..batch * n_out].chunks_exact(n_out))
+                .zip(targets[..batch * n_out].chunks_exact(n_out))
+            {
+                let q_max = q.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+                let t_max = t.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+                let (mut q_sum, mut t_sum) = (0.0f32, 0.0f32);
+                for (&q, &t) in q.iter().zip(t) {
+                    q_sum += ((q - q_max) / temperature).exp();
+                    t_sum += ((t - t_max) / temperature).exp();
+                }
+                for ((d, &q), &t) in d.iter_mut().zip(q).zip(t) {
+                    let p_q = ((q - q_max) / temperature).exp() / q_sum;
+                    let p_t = ((t - t_max) / temperature).exp() / t_sum;
+                    *d += factor * (p_q - p_t);
+                }
+            }
         }
         self.activations[last] = q;
 
@@ -410,8 +447,8 @@ fn train_step_avx2(net: &mut FastMlp, obs: &[f32], actions: &[u32], targets: &[f
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn train_step_dense_avx2(net: &mut FastMlp, obs: &[f32], targets: &[f32], batch: usize) -> f32 {
-    net.train_step_dense_impl(obs, targets, batch)
+fn train_step_dense_avx2(net: &mut FastMlp, obs: &[f32], targets: &[f32], batch: usize, loss: DistillLoss) -> f32 {
+    net.train_step_dense_impl(obs, targets, batch, loss)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -694,6 +731,52 @@ mod tests {
             for (a, b) in pairs {
                 assert!((a - b).abs() <= 1e-4 * b.abs().max(1e-2), "{hidden:?}: {a} vs {b}");
             }
+        }
+    }
+
+    /// The gradient the KL term adds is that of `weight x mean_b KL(softmax(t/T) || softmax(q/T))`
+    /// (plus the MSE's), by central differences in f64.
+    #[test]
+    fn distill_loss_gradient_matches_finite_differences() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let params = MlpParams::new_random(&[28, 12, 5], &mut rng);
+        let (batch, n_out) = (4, 5);
+        let obs: Vec<f32> = (0..batch * 28).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let targets: Vec<f32> = (0..batch * n_out).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let (weight, temperature) = (2.0f32, 0.3f32);
+        let mut net = FastMlp::new(params, OptimizerConfig::default(), batch);
+        let mut q = vec![0.0f32; batch * n_out];
+        net.forward(&obs, batch, &mut q);
+        net.train_step_distill(&obs, &targets, batch, DistillLoss::MseKl { weight, temperature });
+        let softmax = |v: &[f64]| -> Vec<f64> {
+            let max = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            let e: Vec<f64> = v.iter().map(|x| ((x - max) / f64::from(temperature)).exp()).collect();
+            let sum: f64 = e.iter().sum();
+            e.iter().map(|x| x / sum).collect()
+        };
+        let loss = |q: &[f64]| -> f64 {
+            let t: Vec<f64> = targets.iter().map(|&t| f64::from(t)).collect();
+            let mse = q.iter().zip(&t).map(|(q, t)| (q - t).powi(2)).sum::<f64>() / (batch * n_out) as f64;
+            let kl: f64 = q
+                .chunks(n_out)
+                .zip(t.chunks(n_out))
+                .map(|(q, t)| {
+                    let (p_q, p_t) = (softmax(q), softmax(t));
+                    p_t.iter().zip(&p_q).map(|(a, b)| a * (a / b).ln()).sum::<f64>()
+                })
+                .sum::<f64>()
+                / batch as f64;
+            mse + f64::from(weight) * kl
+        };
+        let q: Vec<f64> = q.iter().map(|&v| f64::from(v)).collect();
+        for i in 0..batch * n_out {
+            let h = 1e-5;
+            let (mut up, mut down) = (q.clone(), q.clone());
+            up[i] += h;
+            down[i] -= h;
+            let numeric = (loss(&up) - loss(&down)) / (2.0 * h);
+            let analytic = f64::from(net.d_out[i]);
+            assert!((numeric - analytic).abs() <= 1e-4 * numeric.abs().max(1e-2), "output {i}: {analytic} vs {numeric}");
         }
     }
 
