@@ -9,6 +9,8 @@ use crate::config::{Method, Normalization};
 /// - [`Normalization::Shift`]: `s' = s - min(0, min s)`, `p = s' / sum s'`. Scores without a
 ///   negative entry are used as written; when `sum s' = 0` (all zero) `p` is all zero, which
 ///   [`normalized_entropy`] treats as uniform.
+/// - [`Normalization::MinShift`]: `s' = s - min s`, `p = s' / sum s'`; all-equal scores give
+///   an all-zero `p`, treated as uniform.
 /// - [`Normalization::Softmax`]: `p = exp((s - max s) / T) / sum exp((s - max s) / T)`.
 ///
 /// # Panics
@@ -18,6 +20,12 @@ pub fn normalize_scores(scores: &[f32], normalization: Normalization, p: &mut [f
     match normalization {
         Normalization::Shift => {
             let min = scores.iter().map(|&s| f64::from(s)).fold(0.0, f64::min);
+            for (p, &s) in p.iter_mut().zip(scores) {
+                *p = f64::from(s) - min;
+            }
+        }
+        Normalization::MinShift => {
+            let min = scores.iter().map(|&s| f64::from(s)).fold(f64::INFINITY, f64::min);
             for (p, &s) in p.iter_mut().zip(scores) {
                 *p = f64::from(s) - min;
             }
@@ -221,6 +229,27 @@ mod tests {
             assert!(close(f64::from(*y), want, 1e-4), "{label:?}");
         }
         assert!(close(f64::from(label[2]), 99.997_41, 1e-4), "{label:?}");
+    }
+
+    /// The paper's example with the default min-shift, by hand: private (85, 85, 84, 83, 86) - 83
+    /// = (2, 2, 1, 0, 3), p = (0.25, 0.25, 0.125, 0, 0.375), H = 1.3208881, c = 0.8207141;
+    /// shared (20, 20, 100, 10, 10) - 10 = (10, 10, 90, 0, 0), p = (1, 1, 9, 0, 0) / 11,
+    /// H = 0.6001661, c = 0.3729041. Weights: 1 - c = (0.1792859, 0.6270959) -> (0.2223, 0.7777).
+    #[test]
+    fn paper_example_under_min_shift_still_favours_the_shared_model() {
+        let private = [85.0, 85.0, 84.0, 83.0, 86.0];
+        let shared = [20.0, 20.0, 100.0, 10.0, 10.0];
+        let c_private = entropy_confidence(&private, Normalization::MinShift);
+        let c_shared = entropy_confidence(&shared, Normalization::MinShift);
+        assert!(close(c_private, 0.820_714_1, 1e-6), "{c_private}");
+        assert!(close(c_shared, 0.372_904_1, 1e-6), "{c_shared}");
+        let mut w = [0.0; 2];
+        entropy_weights(&[c_private, c_shared], &mut w);
+        assert!(close(w[0], 0.222_334, 1e-5) && close(w[1], 0.777_666, 1e-5), "{w:?}");
+        // Invariant to an offset and a positive scale of the scores.
+        let moved: Vec<f32> = private.iter().map(|s| 0.5 * s - 60.0).collect();
+        assert!(close(entropy_confidence(&moved, Normalization::MinShift), c_private, 1e-6));
+        assert_eq!(entropy_confidence(&[-2.0; 5], Normalization::MinShift), 1.0, "all equal: unsure");
     }
 
     #[test]

@@ -71,8 +71,17 @@ impl Method {
 pub enum Normalization {
     /// `s - min(0, min s)`, then `p = s / sum s`: a vector without negative entries is used as
     /// the paper writes it; one with negative entries is shifted so its smallest entry is 0.
-    #[default]
+    /// The confidence then depends on the scores' offset (the state's value, the same for
+    /// every action): large positive Q-values look unsure, a negative entry looks sure, and the
+    /// weights jump between models as their smallest Q-value crosses 0.
     Shift,
+    /// `s - min s`, then `p = s / sum s` (the default): every vector shifted so its smallest
+    /// entry is 0. The confidence depends only on how the actions' scores differ, not on their
+    /// offset or scale (reward units). The paper's example still gives the shared model the
+    /// larger weight (0.78). Measured on trained models, the labels are smoother: the fit of
+    /// four privates goes from R^2 0.930 to 0.949 and of 3G + env4 from 0.932 to 0.977.
+    #[default]
+    MinShift,
     /// `p = softmax(s / temperature)`: positive for any scores, invariant to shifts.
     Softmax {
         /// In the units of the scores (reward x reward_scale); > 0.
@@ -170,7 +179,7 @@ impl Default for FusionConfig {
             samples: 50_000,
             sampling: Sampling::Uniform,
             method: Method::Entropy,
-            normalization: Normalization::Shift,
+            normalization: Normalization::MinShift,
             hidden: None,
             seed: 0,
             validation_fraction: 0.1,
@@ -308,7 +317,7 @@ mod tests {
         assert_eq!(config.batch_size, FusionConfig::default().batch_size);
         assert!(serde_json::from_str::<FusionConfig>(r#"{"sample": 1}"#).is_err(), "unknown fields are refused");
         let text = serde_json::to_string(&FusionConfig::default()).unwrap();
-        assert!(text.contains(r#""normalization":{"kind":"shift"}"#), "{text}");
+        assert!(text.contains(r#""normalization":{"kind":"min_shift"}"#), "{text}");
     }
 
     #[test]

@@ -78,8 +78,10 @@ fn models_of_different_hidden_sizes_fuse_and_the_network_fits_the_labels() {
     assert_eq!(heaviest.file, "c.st");
     assert_eq!(report.init, "c.st", "training starts from the heaviest input of the same sizes");
     assert!(outcome.model.extractor.is_none());
-    assert!(report.fit.r2 > 0.9, "held-out R^2 {}", report.fit.r2);
-    assert!(report.fit.action_agreement > 0.85, "agreement {}", report.fit.action_agreement);
+    // These labels spread little (variance ~0.06), so the KL term at T = 0.1 trades some R^2
+    // for the greedy actions (R^2 0.94 at --kl-weight 0).
+    assert!(report.fit.r2 > 0.85, "held-out R^2 {}", report.fit.r2);
+    assert!(report.fit.action_agreement > 0.9, "agreement {}", report.fit.action_agreement);
     assert_eq!(report.held_out, 200);
     let weights: f64 = report.inputs.iter().map(|i| i.mean_weight).sum();
     assert!((weights - 1.0).abs() < 1e-9, "mean weights sum to 1: {weights}");
@@ -117,16 +119,30 @@ fn every_method_and_sampling_fuses() {
 
 #[test]
 fn the_sharper_model_weighs_more() {
-    // b's outputs spread 10x wider than a's: lower entropy, larger weight, under every method.
+    // b is a with a 20-unit preference for action 0: lower entropy, larger weight, under every
+    // method and normalization.
+    let a = model(&[16], 1);
+    let mut b = a.clone();
+    b.params.biases[1][0] += 20.0;
+    let privates = [input("a.st", a), input("b.st", b)];
+    for (method, normalization) in [
+        (Method::Entropy, Normalization::MinShift),
+        (Method::Entropy, Normalization::Shift),
+        (Method::Variance, Normalization::MinShift),
+        (Method::StdDev, Normalization::MinShift),
+    ] {
+        let config = FusionConfig { method, normalization, max_epochs: 1, ..small() };
+        let inputs = fuse(&privates, None, &config, &mut NoObserver).unwrap().report.inputs;
+        assert!(inputs[1].mean_weight > 0.7, "{method:?} {normalization:?}: {inputs:?}");
+    }
+    // Under shift, a vector's offset matters too: b's outputs spread 10x wider than a's.
     let a = model(&[16], 1);
     let mut b = model(&[16], 2);
     b.params.weights[1].iter_mut().for_each(|w| *w *= 10.0);
     let privates = [input("a.st", a), input("b.st", b)];
-    for method in [Method::Entropy, Method::Variance, Method::StdDev] {
-        let config = FusionConfig { method, max_epochs: 1, ..small() };
-        let inputs = fuse(&privates, None, &config, &mut NoObserver).unwrap().report.inputs;
-        assert!(inputs[1].mean_weight > 0.7, "{method:?}: {inputs:?}");
-    }
+    let config = FusionConfig { normalization: Normalization::Shift, max_epochs: 1, ..small() };
+    let inputs = fuse(&privates, None, &config, &mut NoObserver).unwrap().report.inputs;
+    assert!(inputs[1].mean_weight > 0.7, "{inputs:?}");
 }
 
 #[test]
@@ -180,6 +196,9 @@ fn with_extractor(seed: u64) -> ModelFile {
     let mut m = model(&[16], seed);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed + 100);
     m.params = MlpParams::new_random(&[33, 16, 5], &mut rng);
+    // Q-values of a few units with a clear preference for action 0: it outweighs plain models.
+    m.params.weights[1].iter_mut().for_each(|w| *w *= 8.0);
+    m.params.biases[1][0] += 10.0;
     m.extractor = Some(MlpParams::new_random(&[28, 8, 5], &mut rng));
     ModelFile::from_bytes(&m.to_bytes().unwrap()).expect("a valid extractor model")
 }
@@ -188,7 +207,8 @@ fn with_extractor(seed: u64) -> ModelFile {
 fn a_model_with_a_feature_extractor_fuses_into_a_plain_model() {
     let fx = with_extractor(4);
     let privates = [input("fx.st", fx.clone()), input("b.st", model(&[16], 2))];
-    let config = FusionConfig { max_epochs: 150, ..small() };
+    // The MSE alone: the labels' fit measures that the extractor model was scored right.
+    let config = FusionConfig { max_epochs: 400, kl_weight: 0.0, ..small() };
     let outcome = fuse(&privates, None, &config, &mut NoObserver).unwrap();
     assert!(outcome.model.extractor.is_none());
     assert_eq!(outcome.model.params.sizes, [28, 16, 5], "the extractor model's hidden sizes, 28 inputs");
@@ -398,4 +418,5 @@ fn early_stopping_keeps_the_best_epoch() {
     assert!(report.epochs < 500, "stopped early after {} epochs", report.epochs);
     assert!(report.best_epoch <= report.epochs && report.epochs - report.best_epoch == 2, "{report:?}");
 }
+
 

@@ -32,8 +32,10 @@ pub struct Args {
     /// random rooms).
     #[arg(long, value_enum, default_value = "uniform")]
     sampling: SamplingArg,
-    /// How Q-values become the distribution of formula (1): shift (make non-negative) or softmax.
-    #[arg(long, value_enum, default_value = "shift")]
+    /// How Q-values become the distribution of formula (1): min-shift (subtract the smallest
+    /// score), shift (subtract it only when negative: the paper's p = s / sum s for
+    /// non-negative scores) or softmax.
+    #[arg(long, value_enum, default_value = "min-shift")]
     normalize: NormalizeArg,
     /// Softmax temperature, in Q-value units (with --normalize softmax; default 1).
     #[arg(long, value_name = "T")]
@@ -82,6 +84,7 @@ enum InitArg {
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum NormalizeArg {
     Shift,
+    MinShift,
     Softmax,
 }
 
@@ -91,6 +94,8 @@ pub fn run(args: Args) -> Result<()> {
         sampling: args.sampling.sampling(),
         normalization: match (args.normalize, args.temperature) {
             (NormalizeArg::Shift, None) => Normalization::Shift,
+            (NormalizeArg::MinShift, None) => Normalization::MinShift,
+            (NormalizeArg::MinShift, Some(_)) => bail!("--temperature needs --normalize softmax"),
             (NormalizeArg::Shift, Some(_)) => bail!("--temperature needs --normalize softmax"),
             (NormalizeArg::Softmax, temperature) => Normalization::Softmax { temperature: temperature.unwrap_or(1.0) },
         },
