@@ -142,6 +142,19 @@ fn lifelong_writes_the_generations_and_the_comparison() {
 
     let err = fails(&["lifelong", "--envs", "env1,nowhere", "--steps", "100"], d);
     assert!(err.contains("nowhere"), "{err}");
+    // --fusion-config sets any fusion field; the fusion flags win over it.
+    std::fs::write(d.join("fit.json"), r#"{"kl_weight": 2, "samples": 50000, "init": "teacher"}"#).unwrap();
+    let fc = ["lifelong", "--envs", "env1", "--seeds", "1", "--steps", "300", "--samples", "200"];
+    ok(&[&fc[..], &["--fusion-config", "fit.json", "--out", "fc", "-q"]].concat(), d);
+    let one = ModelFile::load(&d.join("fc/models/shared-1G-s1.st")).unwrap();
+    let config: serde_json::Value = serde_json::from_str(&one.meta.extra["fusion_config"]).unwrap();
+    assert_eq!((config["kl_weight"].as_f64(), config["samples"].as_u64()), (Some(2.0), Some(200)), "{config}");
+    assert_eq!(config["init"], "teacher");
+    std::fs::write(d.join("typo.json"), r#"{"kl_wieght": 3}"#).unwrap();
+    let err = fails(&["lifelong", "--steps", "100", "--fusion-config", "typo.json"], d);
+    assert!(err.contains("--fusion-config typo.json is not a fusion config") && err.contains("kl_wieght"), "{err}");
+    let err = fails(&["lifelong", "--steps", "100", "--fusion-config", "none.json"], d);
+    assert!(err.contains("cannot read --fusion-config none.json"), "{err}");
     let err = fails(&["lifelong", "--seeds", "0"], d);
     assert!(err.contains("--seeds"), "{err}");
 }

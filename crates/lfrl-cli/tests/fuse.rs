@@ -120,7 +120,7 @@ fn bad_inputs_give_one_error_line_and_no_output() {
     write_model(d, "b.st", 28, &[32], 2);
     write_model(d, "short.st", 26, &[16], 3);
     std::fs::write(d.join("notes.st"), "these are notes\n").unwrap();
-    let cases: [(&[&str], &str); 7] = [
+    let cases: [(&[&str], &str); 8] = [
         (&["missing.st", "--out", "o.st"], "missing.st"),
         (&["a.st", "notes.st", "--out", "o.st"], "notes.st: not a valid safetensors file: it is text"),
         (&["a.st", "short.st", "--out", "o.st"], "cannot fuse short.st with a.st: short.st has 26 inputs"),
@@ -131,6 +131,7 @@ fn bad_inputs_give_one_error_line_and_no_output() {
         ),
         (&["a.st", "--out", "o.st", "--samples", "5"], "samples must be at least 10, got 5"),
         (&["a.st", "--out", "o.st", "--temperature", "2"], "--temperature needs --normalize softmax"),
+        (&["a.st", "--out", "o.st", "--kl-weight=-1"], "kl_weight must be finite and >= 0, got -1"),
     ];
     for (args, needle) in cases {
         let mut all = vec!["fuse"];
@@ -146,4 +147,55 @@ fn bad_inputs_give_one_error_line_and_no_output() {
     let leftovers: Vec<_> =
         std::fs::read_dir(d).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
     assert!(leftovers.iter().all(|n| !n.starts_with('.')), "temporary files left: {leftovers:?}");
+}
+
+#[test]
+fn fit_options_are_used_and_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write_model(d, "a.st", 28, &[16], 1);
+    write_model(d, "b.st", 28, &[32], 2);
+    let args = [
+        "fuse",
+        "a.st",
+        "b.st",
+        "--out",
+        "s.st",
+        "--samples",
+        "500",
+        "--init",
+        "teacher",
+        "--kl-weight",
+        "3",
+        "--cosine",
+        "--epochs",
+        "20",
+        "--patience",
+        "0",
+        "--batch-size",
+        "32",
+        "--normalize",
+        "min-shift",
+        "--json",
+    ];
+    let v = json_of(&ok_output(&args, d));
+    assert_eq!(v["epochs"], 20, "no early stopping with --patience 0: {v}");
+    assert_eq!(v["normalization"]["kind"], "min_shift");
+    let heaviest = if v["inputs"][0]["mean_weight"].as_f64() > v["inputs"][1]["mean_weight"].as_f64() { 0 } else { 1 };
+    // The new model has a's sizes (the first private's): it starts from a only if a weighs more.
+    let want = if heaviest == 0 { "a.st" } else { "random" };
+    assert_eq!(v["init"], want, "{v}");
+    let model = ModelFile::load(&d.join("s.st")).unwrap();
+    let config: serde_json::Value = serde_json::from_str(&model.meta.extra["fusion_config"]).unwrap();
+    assert_eq!(config["kl_weight"], 3.0);
+    assert_eq!(config["lr_schedule"], "cosine");
+    assert_eq!(config["init"], "teacher");
+    assert_eq!(config["batch_size"], 32);
+    // The defaults: the paper's MSE from random parameters.
+    let v = json_of(&ok_output(&["fuse", "a.st", "--out", "p.st", "--samples", "500", "--json"], d));
+    assert_eq!(v["init"], "random");
+    let model = ModelFile::load(&d.join("p.st")).unwrap();
+    let config: serde_json::Value = serde_json::from_str(&model.meta.extra["fusion_config"]).unwrap();
+    assert_eq!(config["kl_weight"], 0.0);
+    assert_eq!(config["normalization"]["kind"], "shift");
 }

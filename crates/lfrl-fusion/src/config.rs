@@ -72,15 +72,18 @@ pub enum Normalization {
     /// `s - min(0, min s)`, then `p = s / sum s`: a vector without negative entries is used as
     /// the paper writes it; one with negative entries is shifted so its smallest entry is 0.
     /// The confidence then depends on the scores' offset (the state's value, the same for
-    /// every action): large positive Q-values look unsure, a negative entry looks sure, and the
-    /// weights jump between models as their smallest Q-value crosses 0.
-    Shift,
-    /// `s - min s`, then `p = s / sum s` (the default): every vector shifted so its smallest
-    /// entry is 0. The confidence depends only on how the actions' scores differ, not on their
-    /// offset or scale (reward units). The paper's example still gives the shared model the
-    /// larger weight (0.78). Measured on trained models, the labels are smoother: the fit of
-    /// four privates goes from R^2 0.930 to 0.949 and of 3G + env4 from 0.932 to 0.977.
+    /// every action): large positive Q-values look unsure, a negative entry (a predicted
+    /// collision) looks sure, and the weights jump between models as their smallest Q-value
+    /// crosses 0.
     #[default]
+    Shift,
+    /// `s - min s`, then `p = s / sum s`: every vector shifted so its smallest entry is 0. The
+    /// confidence depends only on how the actions' scores differ, not on their offset or scale;
+    /// the paper's example still gives the shared model the larger weight (0.78). The weights
+    /// are smoother and the labels fit better (R^2 0.95-0.98 for every generation of the
+    /// lifelong loop), but the shared models are worse priors: in `lfrl reproduce table1` the
+    /// 4G models ranked last of five in test2 and test3. The offset is information: a model
+    /// that predicts a collision has a negative Q-value, and `Shift` trusts it.
     MinShift,
     /// `p = softmax(s / temperature)`: positive for any scores, invariant to shifts.
     Softmax {
@@ -94,12 +97,14 @@ pub enum Normalization {
 #[serde(rename_all = "snake_case")]
 pub enum StudentInit {
     /// From the parameters of the input model with the largest mean weight, when it has the
-    /// new model's layer sizes and no feature extractor; random otherwise. Measured on trained
-    /// models: the fit to the same labels gains more from this start than from twice the
-    /// epochs.
-    #[default]
+    /// new model's layer sizes and no feature extractor; random otherwise. The fit gains more
+    /// from this start than from twice the epochs (four privates: agreement 77% -> 82%), but
+    /// the model keeps its teacher's trained parameters and transfers worse: env2 from a 1G
+    /// started this way took 35,166 steps to its requirement against 19,744 from a freshly
+    /// distilled 1G (3 seeds).
     Teacher,
-    /// Random (He-uniform) parameters from the fusion seed.
+    /// Random (He-uniform) parameters from the fusion seed (the default).
+    #[default]
     Random,
 }
 
@@ -117,11 +122,12 @@ impl StudentInit {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LrSchedule {
-    /// `learning_rate` throughout.
+    /// `learning_rate` throughout (the default).
+    #[default]
     Constant,
     /// Cosine from `learning_rate` at the first epoch to 0 after `max_epochs` (SGDR without
     /// restarts): the late small steps settle the fine structure the greedy actions need.
-    #[default]
+    /// Use it with `patience: 0`, or early stopping ends it before the small steps.
     Cosine,
 }
 
@@ -161,8 +167,9 @@ pub struct FusionConfig {
     pub init: StudentInit,
     /// Weight of the policy-distillation term added to the MSE of formula (6): the KL
     /// divergence from `softmax(label / T)` to `softmax(output / T)` per sample (Rusu et al.
-    /// 2016). 0: the paper's MSE alone. It keeps the order of near-tied Q-values, and so the
-    /// greedy actions, which the MSE alone blurs.
+    /// 2016). 0 (the default): the paper's MSE alone. It keeps the order of near-tied
+    /// Q-values, and so the greedy actions, which the MSE alone blurs (four privates: action
+    /// agreement 64% -> 77% at 3 with the cosine schedule).
     pub kl_weight: f32,
     /// T of the policy-distillation term, in Q units (reward x reward_scale); > 0.
     pub kl_temperature: f32,
@@ -179,20 +186,23 @@ impl Default for FusionConfig {
             samples: 50_000,
             sampling: Sampling::Uniform,
             method: Method::Entropy,
-            normalization: Normalization::MinShift,
+            normalization: Normalization::Shift,
             hidden: None,
             seed: 0,
             validation_fraction: 0.1,
-            // Measured on trained privates (64-64, 50,000 samples; CHANGELOG 0.4.0): with the
-            // cosine schedule the held-out MSE still falls in the last epochs, so early
-            // stopping is off; 500 epochs of batch 128 take ~13 s, 1,000 gained little.
+            // Measured on trained privates (64-64, 50,000 samples): four privates stop early
+            // after ~300 epochs (~7 s), a private with a 1G shared model still improves at 400
+            // (R^2 0.986 at 400, 0.990 at 750); batch 64 beats 128 (MSE 1.46 vs 1.82) at the
+            // same cost per epoch. The options that fit the labels better (the KL term, the
+            // cosine schedule, a teacher start, min-shift) all made worse priors: see the
+            // README's "Fusion fit against prior".
             max_epochs: 500,
-            patience: 0,
-            batch_size: 128,
-            learning_rate: 3e-3,
-            lr_schedule: LrSchedule::Cosine,
-            init: StudentInit::Teacher,
-            kl_weight: 3.0,
+            patience: 40,
+            batch_size: 64,
+            learning_rate: 1e-3,
+            lr_schedule: LrSchedule::Constant,
+            init: StudentInit::Random,
+            kl_weight: 0.0,
             kl_temperature: 0.1,
             max_goal_distance: None,
             threads: 0,
@@ -317,7 +327,7 @@ mod tests {
         assert_eq!(config.batch_size, FusionConfig::default().batch_size);
         assert!(serde_json::from_str::<FusionConfig>(r#"{"sample": 1}"#).is_err(), "unknown fields are refused");
         let text = serde_json::to_string(&FusionConfig::default()).unwrap();
-        assert!(text.contains(r#""normalization":{"kind":"min_shift"}"#), "{text}");
+        assert!(text.contains(r#""normalization":{"kind":"shift"}"#), "{text}");
     }
 
     #[test]

@@ -31,30 +31,33 @@
 //!    normalized entropy: 1 for a uniform (unsure) vector, 0 for a one-hot (sure) one.
 //! 4. **Weights**, formulas (2)/(4) ([`entropy_weights`]): `w_j = (1 - c_j) / sum_j (1 - c_j)`,
 //!    so the sharper score vector weighs more. For the paper's example, private
-//!    `(85, 85, 84, 83, 86)` has `c = 0.99995` and the shared `(20, 20, 100, 10, 10)` has
-//!    `c = 0.72086`: weights 0.00016 and 0.99984.
+//!    `(85, 85, 84, 83, 86)` has `c = 0.82071` and the shared `(20, 20, 100, 10, 10)` has
+//!    `c = 0.37290` with [`Normalization::MinShift`]: weights 0.22233 and 0.77767. With the
+//!    default [`Normalization::Shift`], `c = 0.99995` and `0.72086`: weights 0.00016 and
+//!    0.99984.
 //! 5. **Labels**, formulas (3)/(5) ([`fused_label`]): `y = sum_j w_j score_j`, per sample.
-//! 6. **Distillation**, formulas (6)/(7): a network (hidden sizes of the shared input, else of
-//!    the first private, or [`FusionConfig::hidden`]) trained by Adam on the MSE to the labels,
-//!    mini-batches of [`FusionConfig::batch_size`], a cosine learning-rate schedule over
-//!    [`FusionConfig::max_epochs`], keeping the parameters of the epoch with the lowest MSE on
-//!    a held-out share. Two additions to the paper, both measured and both switchable: training
-//!    starts from the heaviest input's parameters when it has the new model's sizes
-//!    ([`StudentInit::Teacher`]; `random` otherwise or on request), and the loss adds
-//!    [`FusionConfig::kl_weight`] times the policy-distillation KL divergence between the
-//!    softmaxes of labels and outputs at [`FusionConfig::kl_temperature`] (0: the MSE alone).
-//!    Q-values' action gaps are small against their spread (median 0.2 against a spread of
-//!    3.7 on uniform samples), so the MSE alone fits the values well and the greedy actions
-//!    poorly; the KL term weighs the order of the actions. The held-out samples measure the fit
-//!    ([`FitReport`]): MSE; `R^2 = 1 - SSE / SST` pooled over all actions, SST around each
-//!    action's own mean label; action agreement, the share of samples where the network's
-//!    greedy action is the label's; and the mean regret `max y - y[greedy(network)]`.
+//! 6. **Distillation**, formulas (6)/(7): a fresh network (hidden sizes of the shared input,
+//!    else of the first private, or [`FusionConfig::hidden`]) trained by Adam on the MSE to the
+//!    labels, mini-batches of [`FusionConfig::batch_size`], early stopping on a held-out share
+//!    (the best epoch's parameters are kept). Options that fit better and, measured, made
+//!    worse priors (the README's "Fusion fit against prior"): [`FusionConfig::kl_weight`] adds
+//!    the policy-distillation KL divergence between the softmaxes of labels and outputs at
+//!    [`FusionConfig::kl_temperature`], which weighs the order of near-tied actions (Q-values'
+//!    action gaps are small against their spread: median 0.2 against 3.7 on uniform samples);
+//!    [`LrSchedule::Cosine`]; [`StudentInit::Teacher`] starts from the heaviest input. The
+//!    held-out samples measure the fit ([`FitReport`]): MSE; `R^2 = 1 - SSE / SST` pooled over
+//!    all actions, SST around each action's own mean label; action agreement, the share of
+//!    samples where the network's greedy action is the label's; and the mean regret
+//!    `max y - y[greedy(network)]`.
 //!
 //! # Normalization and degenerate cases
 //!
 //! Q-values may be negative; formula (1) needs a distribution. [`Normalization::Shift`] (the
 //! default) shifts a vector by `-min(0, min s)`: vectors without negative entries are used
-//! exactly as the paper writes them, others get their smallest entry moved to 0.
+//! exactly as the paper writes them, others get their smallest entry moved to 0, so a model
+//! that predicts a collision (a negative Q-value) weighs more. [`Normalization::MinShift`]
+//! subtracts every vector's smallest entry: confidences then ignore the Q-values' offset, the
+//! labels fit better and the shared models transfer worse (measured, see its docs).
 //! [`Normalization::Softmax`] uses `softmax(s / T)` instead. Degenerate cases: `0 ln 0 = 0`;
 //! all-equal scores (also all zero) give `c = 1`; a single action gives `c = 1`; when every
 //! `1 - c_j` is 0 the weights are equal (`1 / n`); non-finite Q-values are refused with the

@@ -70,7 +70,7 @@ fn metadata(model: &ModelFile, key: &str) -> serde_json::Value {
 fn models_of_different_hidden_sizes_fuse_and_the_network_fits_the_labels() {
     let privates =
         [input("c.st", model(&[64, 64], 3)), input("a.st", model(&[16], 1)), input("b.st", model(&[32, 16], 2))];
-    let config = FusionConfig { max_epochs: 300, ..small() };
+    let config = FusionConfig { max_epochs: 300, init: StudentInit::Teacher, ..small() };
     let outcome = fuse(&privates, None, &config, &mut NoObserver).unwrap();
     let report = &outcome.report;
     assert_eq!(outcome.model.params.sizes, [28, 64, 64, 5], "hidden sizes of the first private by default");
@@ -78,9 +78,7 @@ fn models_of_different_hidden_sizes_fuse_and_the_network_fits_the_labels() {
     assert_eq!(heaviest.file, "c.st");
     assert_eq!(report.init, "c.st", "training starts from the heaviest input of the same sizes");
     assert!(outcome.model.extractor.is_none());
-    // These labels spread little (variance ~0.06), so the KL term at T = 0.1 trades some R^2
-    // for the greedy actions (R^2 0.94 at --kl-weight 0).
-    assert!(report.fit.r2 > 0.85, "held-out R^2 {}", report.fit.r2);
+    assert!(report.fit.r2 > 0.9, "held-out R^2 {}", report.fit.r2);
     assert!(report.fit.action_agreement > 0.9, "agreement {}", report.fit.action_agreement);
     assert_eq!(report.held_out, 200);
     let weights: f64 = report.inputs.iter().map(|i| i.mean_weight).sum();
@@ -208,7 +206,7 @@ fn a_model_with_a_feature_extractor_fuses_into_a_plain_model() {
     let fx = with_extractor(4);
     let privates = [input("fx.st", fx.clone()), input("b.st", model(&[16], 2))];
     // The MSE alone: the labels' fit measures that the extractor model was scored right.
-    let config = FusionConfig { max_epochs: 400, kl_weight: 0.0, ..small() };
+    let config = FusionConfig { max_epochs: 400, kl_weight: 0.0, init: StudentInit::Teacher, ..small() };
     let outcome = fuse(&privates, None, &config, &mut NoObserver).unwrap();
     assert!(outcome.model.extractor.is_none());
     assert_eq!(outcome.model.params.sizes, [28, 16, 5], "the extractor model's hidden sizes, 28 inputs");
@@ -393,7 +391,8 @@ impl FusionObserver for Recorder {
 fn the_observer_sees_every_stage_and_epoch() {
     let privates = [input("a.st", model(&[16], 1))];
     let mut recorder = Recorder::default();
-    // From random parameters: from the teacher, a lone private's labels fit from the start.
+    // From random parameters (the default; from the teacher, a lone private's labels fit from
+    // the start).
     let config = FusionConfig { max_epochs: 6, init: StudentInit::Random, ..small() };
     let outcome = fuse(&privates, None, &config, &mut recorder).unwrap();
     let stages: Vec<&str> = recorder.stages.iter().map(|(s, _)| s.as_str()).collect();
@@ -418,5 +417,3 @@ fn early_stopping_keeps_the_best_epoch() {
     assert!(report.epochs < 500, "stopped early after {} epochs", report.epochs);
     assert!(report.best_epoch <= report.epochs && report.epochs - report.best_epoch == 2, "{report:?}");
 }
-
-

@@ -4,7 +4,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressDrawTarget};
-use lfrl_fusion::{FusionConfig, FusionInput, FusionObserver, FusionReport, Normalization, StudentInit, fuse};
+use lfrl_fusion::{
+    FusionConfig, FusionInput, FusionObserver, FusionReport, LrSchedule, Normalization, StudentInit, fuse,
+};
 use lfrl_rl::ModelFile;
 
 use super::fuse_options::{MethodArg, SamplingArg};
@@ -35,7 +37,7 @@ pub struct Args {
     /// How Q-values become the distribution of formula (1): min-shift (subtract the smallest
     /// score), shift (subtract it only when negative: the paper's p = s / sum s for
     /// non-negative scores) or softmax.
-    #[arg(long, value_enum, default_value = "min-shift")]
+    #[arg(long, value_enum, default_value = "shift")]
     normalize: NormalizeArg,
     /// Softmax temperature, in Q-value units (with --normalize softmax; default 1).
     #[arg(long, value_name = "T")]
@@ -46,23 +48,33 @@ pub struct Args {
     /// Hidden layer sizes of the new model (default: the shared model's, else the first private's).
     #[arg(long, value_name = "H1,H2,..", value_parser = super::parse_hidden)]
     hidden: Option<std::vec::Vec<usize>>,
-    /// Where the new model's training starts: teacher (the parameters of the input with the
-    /// largest mean weight, if it has the new model's layer sizes; else random) or random.
-    #[arg(long, value_enum, default_value = "teacher")]
+    /// Where the new model's training starts: random, or teacher (the parameters of the input
+    /// with the largest mean weight, if it has the new model's layer sizes; else random: a
+    /// better fit, a worse prior).
+    #[arg(long, value_enum, default_value = "random")]
     init: InitArg,
     /// Weight of the policy-distillation (KL) term beside the MSE; 0 trains on the paper's MSE
-    /// alone.
+    /// alone. A better fit of the greedy actions; a worse prior (README).
     #[arg(long, value_name = "W", default_value_t = FusionConfig::default().kl_weight)]
     kl_weight: f32,
     /// Temperature of the policy-distillation term, in Q-value units.
     #[arg(long, value_name = "T", default_value_t = FusionConfig::default().kl_temperature)]
     kl_temperature: f32,
-    /// Adam learning rate at the first epoch (it follows a cosine down to 0).
+    /// Adam learning rate (at the first epoch with --cosine).
     #[arg(long, value_name = "LR", default_value_t = FusionConfig::default().learning_rate)]
     learning_rate: f32,
-    /// Training epochs (the length of the cosine learning-rate schedule).
+    /// Most training epochs (the length of the schedule with --cosine).
     #[arg(long, value_name = "N", default_value_t = FusionConfig::default().max_epochs)]
     epochs: usize,
+    /// Samples per Adam step.
+    #[arg(long, value_name = "N", default_value_t = FusionConfig::default().batch_size)]
+    batch_size: usize,
+    /// Stop after this many epochs without a better held-out MSE (0: never).
+    #[arg(long, value_name = "N", default_value_t = FusionConfig::default().patience)]
+    patience: usize,
+    /// Let the learning rate fall to 0 on a cosine over --epochs.
+    #[arg(long)]
+    cosine: bool,
     /// Threads for sampling and scoring (default: all cores); the result does not depend on it.
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
@@ -110,6 +122,9 @@ pub fn run(args: Args) -> Result<()> {
         kl_temperature: args.kl_temperature,
         max_epochs: args.epochs,
         learning_rate: args.learning_rate,
+        batch_size: args.batch_size,
+        patience: args.patience,
+        lr_schedule: if args.cosine { LrSchedule::Cosine } else { LrSchedule::Constant },
         ..FusionConfig::default()
     };
     if let Some(samples) = args.samples {

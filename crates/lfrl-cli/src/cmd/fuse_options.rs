@@ -1,6 +1,8 @@
 //! The fusion flags `lfrl lifelong` and `lfrl reproduce` share.
 
-use anyhow::Result;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
 use lfrl_fusion::{FusionConfig, Method, Sampling};
 
 /// Label weighting of a fusion, as typed on the command line.
@@ -50,26 +52,42 @@ impl SamplingArg {
 
 #[derive(clap::Args, Clone, Debug)]
 pub struct FuseOptions {
-    /// Generated samples per fusion (the paper: 50,000).
-    #[arg(long, default_value_t = 50_000, value_name = "K")]
-    pub samples: usize,
-    /// How fusion weighs the models' scores.
-    #[arg(long, value_enum, default_value_t = MethodArg::Entropy)]
-    pub method: MethodArg,
-    /// How fusion samples are drawn.
-    #[arg(long, value_enum, default_value_t = SamplingArg::Uniform)]
-    pub sampling: SamplingArg,
+    /// Generated samples per fusion [default: 50000, the paper's].
+    #[arg(long, value_name = "K")]
+    pub samples: Option<usize>,
+    /// How fusion weighs the models' scores [default: entropy].
+    #[arg(long, value_enum)]
+    pub method: Option<MethodArg>,
+    /// How fusion samples are drawn [default: uniform].
+    #[arg(long, value_enum)]
+    pub sampling: Option<SamplingArg>,
+    /// Every other fusion setting, as JSON: any fields of the `fusion_config` entry that
+    /// `lfrl inspect` shows in a shared model, e.g. '{"kl_weight": 0}'; the flags above win.
+    #[arg(long, value_name = "FILE.json")]
+    pub fusion_config: Option<PathBuf>,
 }
 
 impl FuseOptions {
     /// The fusion config of these flags (defaults elsewhere), checked.
     pub fn config(&self) -> Result<FusionConfig> {
-        let config = FusionConfig {
-            samples: self.samples,
-            method: self.method.method(),
-            sampling: self.sampling.sampling(),
-            ..FusionConfig::default()
+        let mut config = match &self.fusion_config {
+            None => FusionConfig::default(),
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("cannot read --fusion-config {}", path.display()))?;
+                serde_json::from_str(&text)
+                    .with_context(|| format!("--fusion-config {} is not a fusion config", path.display()))?
+            }
         };
+        if let Some(samples) = self.samples {
+            config.samples = samples;
+        }
+        if let Some(method) = self.method {
+            config.method = method.method();
+        }
+        if let Some(sampling) = self.sampling {
+            config.sampling = sampling.sampling();
+        }
         config.validate()?;
         Ok(config)
     }

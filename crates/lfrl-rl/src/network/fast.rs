@@ -776,7 +776,10 @@ mod tests {
             down[i] -= h;
             let numeric = (loss(&up) - loss(&down)) / (2.0 * h);
             let analytic = f64::from(net.d_out[i]);
-            assert!((numeric - analytic).abs() <= 1e-4 * numeric.abs().max(1e-2), "output {i}: {analytic} vs {numeric}");
+            assert!(
+                (numeric - analytic).abs() <= 1e-4 * numeric.abs().max(1e-2),
+                "output {i}: {analytic} vs {numeric}"
+            );
         }
     }
 
