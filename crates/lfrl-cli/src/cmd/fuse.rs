@@ -34,9 +34,9 @@ pub struct Args {
     /// random rooms).
     #[arg(long, value_enum, default_value = "uniform")]
     sampling: SamplingArg,
-    /// How Q-values become the distribution of formula (1): min-shift (subtract the smallest
-    /// score), shift (subtract it only when negative: the paper's p = s / sum s for
-    /// non-negative scores) or softmax.
+    /// How Q-values become the distribution of formula (1): shift (subtract the smallest score
+    /// when it is negative, so non-negative scores give the paper's p = s / sum s), min-shift
+    /// (always subtract it: a better fit, a worse prior) or softmax.
     #[arg(long, value_enum, default_value = "shift")]
     normalize: NormalizeArg,
     /// Softmax temperature, in Q-value units (with --normalize softmax; default 1).
