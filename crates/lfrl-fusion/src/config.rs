@@ -127,7 +127,9 @@ pub enum LrSchedule {
     Constant,
     /// Cosine from `learning_rate` at the first epoch to 0 after `max_epochs` (SGDR without
     /// restarts): the late small steps settle the fine structure the greedy actions need.
-    /// Use it with `patience: 0`, or early stopping ends it before the small steps.
+    /// Use it with `patience: 0`, or early stopping ends it before the small steps. Measured
+    /// (at 3e-3, batch 128, 500 epochs): a better fit and a worse prior, env2 from its 1G
+    /// taking 31,955 steps against 19,744 from the default 1G.
     Cosine,
 }
 
@@ -169,7 +171,8 @@ pub struct FusionConfig {
     /// divergence from `softmax(label / T)` to `softmax(output / T)` per sample (Rusu et al.
     /// 2016). 0 (the default): the paper's MSE alone. It keeps the order of near-tied
     /// Q-values, and so the greedy actions, which the MSE alone blurs (four privates: action
-    /// agreement 64% -> 77% at 3 with the cosine schedule).
+    /// agreement 64% -> 78% at 3, R^2 0.896 -> 0.887). As priors, its shared models were
+    /// better in the lifelong loop and test1 and worse in test2 and test3 (README).
     pub kl_weight: f32,
     /// T of the policy-distillation term, in Q units (reward x reward_scale); > 0.
     pub kl_temperature: f32,
@@ -194,8 +197,8 @@ impl Default for FusionConfig {
             // after ~300 epochs (~7 s), a private with a 1G shared model still improves at 400
             // (R^2 0.986 at 400, 0.990 at 750); batch 64 beats 128 (MSE 1.46 vs 1.82) at the
             // same cost per epoch. The options that fit the labels better (the KL term, the
-            // cosine schedule, a teacher start, min-shift) all made worse priors: see the
-            // README's "Fusion fit against prior".
+            // cosine schedule, a teacher start, min-shift) made no prior better on every count:
+            // see the README's "Fusion fit against prior".
             max_epochs: 500,
             patience: 40,
             batch_size: 64,

@@ -39,8 +39,8 @@
 //! 6. **Distillation**, formulas (6)/(7): a fresh network (hidden sizes of the shared input,
 //!    else of the first private, or [`FusionConfig::hidden`]) trained by Adam on the MSE to the
 //!    labels, mini-batches of [`FusionConfig::batch_size`], early stopping on a held-out share
-//!    (the best epoch's parameters are kept). Options that fit better and, measured, made
-//!    worse priors (the README's "Fusion fit against prior"): [`FusionConfig::kl_weight`] adds
+//!    (the best epoch's parameters are kept). Options that fit better, measured as priors in
+//!    the README's "Fusion fit against prior": [`FusionConfig::kl_weight`] adds
 //!    the policy-distillation KL divergence between the softmaxes of labels and outputs at
 //!    [`FusionConfig::kl_temperature`], which weighs the order of near-tied actions (Q-values'
 //!    action gaps are small against their spread: median 0.2 against 3.7 on uniform samples);

@@ -54,7 +54,8 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "random")]
     init: InitArg,
     /// Weight of the policy-distillation (KL) term beside the MSE; 0 trains on the paper's MSE
-    /// alone. A better fit of the greedy actions; a worse prior (README).
+    /// alone. A better fit of the greedy actions; as a prior, better in some arenas and worse
+    /// in others (README).
     #[arg(long, value_name = "W", default_value_t = FusionConfig::default().kl_weight)]
     kl_weight: f32,
     /// Temperature of the policy-distillation term, in Q-value units.
