@@ -18,14 +18,10 @@ use crate::config::{Method, Normalization};
 pub fn normalize_scores(scores: &[f32], normalization: Normalization, p: &mut [f64]) {
     assert_eq!(scores.len(), p.len(), "normalize_scores: {} scores into {} slots", scores.len(), p.len());
     match normalization {
-        Normalization::Shift => {
-            let min = scores.iter().map(|&s| f64::from(s)).fold(0.0, f64::min);
-            for (p, &s) in p.iter_mut().zip(scores) {
-                *p = f64::from(s) - min;
-            }
-        }
-        Normalization::MinShift => {
-            let min = scores.iter().map(|&s| f64::from(s)).fold(f64::INFINITY, f64::min);
+        Normalization::Shift | Normalization::MinShift => {
+            // Shift: subtract min(0, min s); MinShift: subtract min s.
+            let start = if normalization == Normalization::Shift { 0.0 } else { f64::INFINITY };
+            let min = scores.iter().map(|&s| f64::from(s)).fold(start, f64::min);
             for (p, &s) in p.iter_mut().zip(scores) {
                 *p = f64::from(s) - min;
             }
