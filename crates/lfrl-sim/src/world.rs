@@ -447,6 +447,39 @@ mod tests {
     }
 
     #[test]
+    fn builtin_moving_obstacles_are_visible_and_never_outrun_the_robot() {
+        // test2's first stakes (r 0.03 m at up to 0.36 m/s) slipped between the beams and
+        // outran the robot, and no model learnt the arena. A circle of radius r at range d
+        // spans 2 asin(r / d); it meets a beam at any bearing while that is at least the
+        // beam spacing, so every moving circle must be seen from this far at any bearing.
+        const SEEN_FROM: f64 = 0.5;
+        let spacing = std::f64::consts::TAU / (N_BEAMS - 1) as f64;
+        let robot_speed = f64::from(crate::LINEAR_VELOCITY);
+        for name in ArenaSpec::builtin_names() {
+            let spec = ArenaSpec::builtin(name).unwrap();
+            for group in &spec.moving {
+                let motion = CompiledMotion::new(&group.motion);
+                for shape in &group.shapes {
+                    let Shape::Circle { centre, radius } = shape else { continue };
+                    let radius = f64::from(*radius);
+                    assert!(
+                        2.0 * (radius / SEEN_FROM).asin() >= spacing,
+                        "{name}: a moving circle of r {radius} m is not seen from {SEEN_FROM} m at every bearing"
+                    );
+                    let centre = [f64::from(centre[0]), f64::from(centre[1])];
+                    for tick in 0..6000 {
+                        let time = f64::from(tick) * 0.1;
+                        let (a, _) = motion.pose_at(time, centre, 0.0);
+                        let (b, _) = motion.pose_at(time + 0.01, centre, 0.0);
+                        let speed = (b[0] - a[0]).hypot(b[1] - a[1]) / 0.01;
+                        assert!(speed <= robot_speed, "{name}: a moving circle runs at {speed:.3} m/s at t = {time}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
     fn test_arena_obstacles_never_move_through_static_shapes() {
         // The spec warns that env4's Gazebo paths may cross inner walls (teleporting); the
         // waypoint polylines themselves stay clear, like the test arenas' obstacles.
