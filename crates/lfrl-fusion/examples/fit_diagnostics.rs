@@ -8,21 +8,12 @@
 
 use std::path::{Path, PathBuf};
 
-use lfrl_fusion::{FusionConfig, fused_label, generate_samples, indirect_features, sample_weights, score_samples};
+use lfrl_fusion::{FusionConfig, generate_samples, indirect_features, label_samples, score_samples};
 use lfrl_rl::ModelFile;
 
-/// Samples `[n, n_inputs]` -> labels `[n, n_actions]` by the config's weighting.
+/// Samples `[n, n_inputs]` -> labels `[n, n_actions]`, as `fuse` makes them.
 fn labels(inputs: &[&ModelFile], x: &[f32], config: &FusionConfig, n_actions: usize) -> Vec<f32> {
-    let n_models = inputs.len();
-    let scores = score_samples(inputs, x);
-    let mut confidences = vec![0.0; n_models];
-    let mut weights = vec![0.0; n_models];
-    let mut out = vec![0.0f32; scores.len() / n_models];
-    for (row, label) in scores.chunks_exact(n_models * n_actions).zip(out.chunks_exact_mut(n_actions)) {
-        sample_weights(row, config.method, config.normalization, &mut confidences, &mut weights);
-        fused_label(row, &weights, label);
-    }
-    out
+    label_samples(&score_samples(inputs, x), inputs.len(), n_actions, config.method, config.normalization).labels
 }
 
 fn argmax(values: &[f32]) -> usize {

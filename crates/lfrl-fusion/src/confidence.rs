@@ -227,7 +227,7 @@ mod tests {
         assert!(close(f64::from(label[2]), 99.997_41, 1e-4), "{label:?}");
     }
 
-    /// The paper's example with the default min-shift, by hand: private (85, 85, 84, 83, 86) - 83
+    /// The paper's example with min-shift, by hand: private (85, 85, 84, 83, 86) - 83
     /// = (2, 2, 1, 0, 3), p = (0.25, 0.25, 0.125, 0, 0.375), H = 1.3208881, c = 0.8207141;
     /// shared (20, 20, 100, 10, 10) - 10 = (10, 10, 90, 0, 0), p = (1, 1, 9, 0, 0) / 11,
     /// H = 0.6001661, c = 0.3729041. Weights: 1 - c = (0.1792859, 0.6270959) -> (0.2223, 0.7777).

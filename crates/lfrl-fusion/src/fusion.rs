@@ -224,8 +224,8 @@ pub fn fuse(
 
     // Label: confidences, weights, y = sum_j w_j score_j. [K, n_models], [K, n_actions]
     observer.on_stage("labelling", k as u64);
-    let label_method = if config.method == Method::Fedavg { Method::Uniform } else { config.method };
-    let labelled = pool.install(|| label_samples(&scores, n_models, n_actions, label_method, config.normalization));
+    // `sample_weights` gives `fedavg` equal weights, so its fit is measured against uniform labels.
+    let labelled = pool.install(|| label_samples(&scores, n_models, n_actions, config.method, config.normalization));
     observer.on_progress(k as u64);
     let input_reports: Vec<InputReport> = inputs
         .iter()
@@ -389,19 +389,21 @@ fn score_samples_in(
 }
 
 /// Labels and the weights behind them.
-struct Labelled {
+#[derive(Clone, Debug)]
+pub struct Labelled {
     /// `[K, n_actions]`.
-    labels: Vec<f32>,
+    pub labels: Vec<f32>,
     /// `[K, n_models]`: what the method weighs by.
-    confidences: Vec<f64>,
+    pub confidences: Vec<f64>,
     /// `[K, n_models]`.
-    weights: Vec<f64>,
+    pub weights: Vec<f64>,
     /// `[K, n_models]`: formula (1).
-    entropies: Vec<f64>,
+    pub entropies: Vec<f64>,
 }
 
-/// Formulas (1)-(5) for every sample of `scores` `[K, n_models, n_actions]`.
-fn label_samples(
+/// Formulas (1)-(5) for every sample of `scores` `[K, n_models, n_actions]` (as
+/// [`score_samples`] returns them), on the current rayon pool, as [`fuse`] labels its samples.
+pub fn label_samples(
     scores: &[f32],
     n_models: usize,
     n_actions: usize,

@@ -104,8 +104,8 @@ pub use crate::config::{
 };
 pub use crate::error::{Error, Result};
 pub use crate::fusion::{
-    FitReport, FusionInput, FusionObserver, FusionOutcome, FusionReport, InputReport, NoObserver, SCORE_CHUNK,
-    average_params, fuse, measure_fit, score_samples, tensor_sha256,
+    FitReport, FusionInput, FusionObserver, FusionOutcome, FusionReport, InputReport, Labelled, NoObserver,
+    SCORE_CHUNK, average_params, fuse, label_samples, measure_fit, score_samples, tensor_sha256,
 };
 pub use crate::samples::{SCENE_SAMPLES, UNIFORM_CHUNK, check_layout, generate_samples, goal_terms, indirect_features};
 
