@@ -1,7 +1,8 @@
 //! Why a fusion's fit stops where it does: regenerates a shared model's samples and labels from
 //! its inputs (with the settings recorded in its `fusion_config`) and measures, on the held-out
-//! samples, how rough the labels are against the input models and how the student's error
-//! compares with the labels' differences between actions.
+//! samples, how rough the labels are against the input models, how the student's error compares
+//! with the labels' differences between actions, whether the student underfits (the same
+//! measures on its training samples), and where the error lies (by the smallest range).
 //!
 //! `cargo run --release -p lfrl-fusion --example fit_diagnostics -- SHARED.st INPUT.st..`
 //! (the inputs as given to `lfrl fuse`, privates and `--shared`, in any order).
@@ -47,9 +48,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let beams = lfrl_fusion::check_layout(obs)?;
 
     // The held-out samples are the last ones, as in `fuse`.
-    let x = generate_samples(obs, config.sampling, config.samples, config.resolved_max_goal_distance(), config.seed)?;
+    let x_all =
+        generate_samples(obs, config.sampling, config.samples, config.resolved_max_goal_distance(), config.seed)?;
     let held_out = config.held_out();
-    let x = &x[(config.samples - held_out) * n_inputs..];
+    let x = &x_all[(config.samples - held_out) * n_inputs..];
     let y = labels(&inputs, x, &config, n_actions);
     let q = score_samples(&inputs, x);
     let out = score_samples(&[&student], x);
@@ -81,6 +83,51 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         100.0 * clear.len() as f64 / held_out as f64,
         clear.iter().filter(|r| agree(**r)).count() as f64 / clear.len().max(1) as f64
     );
+
+    // Underfit or overfit: the same measures on the training samples; and which part of the
+    // error the greedy actions see (the centred part) and which they do not (the common offset).
+    println!(
+        "MSE per action = common offset (the same error on every action) + centred (only this part moves greedy actions)"
+    );
+    let x_train = &x_all[..(config.samples - held_out) * n_inputs];
+    let (y_train, out_train) = (labels(&inputs, x_train, &config, n_actions), score_samples(&[&student], x_train));
+    for (name, y, out) in [("training", &y_train, &out_train), ("held-out", &y, &out)] {
+        let (mut offset, mut centred) = (0.0f64, 0.0f64);
+        let mut agreeing = 0;
+        for (l, p) in y.chunks_exact(n_actions).zip(out.chunks_exact(n_actions)) {
+            let d: Vec<f64> = l.iter().zip(p).map(|(a, b)| f64::from(a - b)).collect();
+            let mean = d.iter().sum::<f64>() / n_actions as f64;
+            offset += n_actions as f64 * mean * mean;
+            centred += d.iter().map(|d| (d - mean).powi(2)).sum::<f64>();
+            agreeing += usize::from(agree((l, p)));
+        }
+        let n = y.len() as f64;
+        println!(
+            "{name} samples: MSE {:.3} = common offset {:.3} + centred {:.3}; agreement {:.3}",
+            (offset + centred) / n,
+            offset / n,
+            centred / n,
+            agreeing as f64 / (n / n_actions as f64)
+        );
+    }
+    // Where the error is: by the smallest range (uniform samples put most below 0.26 m).
+    let min_range = beams + 2;
+    for (lo, hi) in [(0.0, 0.26), (0.26, 0.5), (0.5, f32::INFINITY)] {
+        let rows: Vec<_> = x
+            .chunks_exact(n_inputs)
+            .zip(rows())
+            .filter(|(row, _)| (lo..hi).contains(&row[min_range]))
+            .map(|(_, r)| r)
+            .collect();
+        let mse =
+            rows.iter().map(|(l, p)| l.iter().zip(*p).map(|(a, b)| f64::from(a - b).powi(2)).sum::<f64>()).sum::<f64>()
+                / (rows.len() * n_actions).max(1) as f64;
+        println!(
+            "min range in [{lo}, {hi}) m: {:.0}% of held-out samples, MSE {mse:.3}, agreement {:.3}",
+            100.0 * rows.len() as f64 / held_out as f64,
+            rows.iter().filter(|r| agree(**r)).count() as f64 / rows.len().max(1) as f64
+        );
+    }
 
     // Roughness: how far a small input change moves the labels and the input models' Q-values.
     for (column, delta, name) in
