@@ -5,7 +5,7 @@
 use std::process::ExitCode;
 
 use clap::error::ErrorKind;
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 mod cmd;
 mod observer;
@@ -46,6 +46,12 @@ enum Command {
     Bench(cmd::bench::Args),
 }
 
+/// `--steps -5` reaches the flag's own check ("must be at least 1") instead of clap's
+/// "unexpected argument '-5'", in every subcommand.
+fn negative_numbers(command: clap::Command) -> clap::Command {
+    command.allow_negative_numbers(true).mut_subcommands(negative_numbers)
+}
+
 fn main() -> ExitCode {
     // `lfrl fuse --json | head` should end quietly when the pipe closes, as Unix tools do,
     // instead of panicking on the failed write.
@@ -54,7 +60,8 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
-    let cli = match Cli::try_parse() {
+    let parsed = negative_numbers(Cli::command()).try_get_matches().and_then(|m| Cli::from_arg_matches(&m));
+    let cli = match parsed {
         Ok(cli) => cli,
         Err(err) if !err.use_stderr() || err.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
             err.exit() // --help, --version, or `lfrl` alone: the help text, as clap prints it

@@ -348,6 +348,20 @@ fn bad_flags_are_refused_before_any_work() {
     assert!(err.contains("unexpected argument '--stpes' found; tip: a similar argument exists: '--steps'"), "{err}");
     let err = fails(&["train", "--steps", "10"], d);
     assert!(err.contains("required arguments were not provided: --env"), "{err}");
+    // A typo in --threads is refused before threads are spawned; 0 is refused too.
+    let err = fails(&["train", "--env", "env1", "--threads", "100000", "--steps", "10"], d);
+    assert!(err.contains("100000 threads is more than the most, 256"), "{err}");
+    for command in [&["fuse", "init.st", "--out", "o.st"][..], &["lifelong", "--envs", "env1"][..]] {
+        let err = fails(&[command, &["--threads", "0"]].concat(), d);
+        assert!(err.contains("invalid value '0' for '--threads <N>': must be at least 1"), "{err}");
+    }
+    // A negative number reaches the flag's own check, not "unexpected argument '-1'".
+    let err = fails(&["train", "--env", "env1", "--exploration-fraction", "-1", "--steps", "10"], d);
+    assert_eq!(err.trim_end(), "error: --exploration-fraction must be in (0, 1], got -1");
+    let err = fails(&["bench", "--repeats", "0"], d);
+    assert!(err.contains("--repeats must be at least 1"), "{err}");
+    let err = fails(&["bench", "--train-env", "nosuch", "--sim-steps", "1"], d);
+    assert!(err.contains("nosuch"), "{err}");
     assert!(!d.join("runs").exists(), "refused flags start no run folder");
 }
 
@@ -489,4 +503,51 @@ fn a_closed_stdout_pipe_is_not_a_panic() {
     assert!(first.starts_with('{'), "{first}");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+/// `--out dir/` takes `<arena>.st`; runs started in the same second get their own folders.
+#[test]
+fn out_folders_and_default_run_folders() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args = ["train", "--env", "env1", "--steps", "10", "--eval-episodes", "0", "--quiet"];
+    ok(&[&args[..], &["--out", "models/"]].concat(), d);
+    assert!(d.join("models/env1.st").is_file(), "{:?}", files_under(d));
+    ok(&[&args[..], &["--out", "models"]].concat(), d); // now an existing folder
+    let runs: Vec<String> = (0..2)
+        .map(|_| {
+            let text = ok(&args, d);
+            text.lines().find_map(|l| l.strip_prefix("run folder: ")).unwrap().to_string()
+        })
+        .collect();
+    assert_ne!(runs[0], runs[1], "two runs, two folders");
+    for run in &runs {
+        assert!(d.join(run).join("env1.st").is_file() && d.join(run).join("summary.json").is_file(), "{run}");
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join(&runs[0]).join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary[0]["init"], serde_json::Value::Null);
+    assert_eq!(summary[0]["seed"], 1);
+}
+
+/// A model trained with other [sim] settings evaluates with its run's config.toml.
+#[test]
+fn eval_and_rollout_take_the_runs_sim_settings() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("short.toml"), "[sim]\nlaser_range = 2.0\n").unwrap();
+    let train = ["train", "--env", "env1", "--steps", "200", "--config", "short.toml", "--out", "m.st"];
+    ok(&[&train[..], &["--run-dir", "run", "--eval-episodes", "0", "--quiet"]].concat(), d);
+    let err = fails(&["eval", "m.st", "--env", "env1", "--episodes", "2"], d);
+    assert!(err.contains("laser range") && err.contains("--config"), "{err}");
+    let report: serde_json::Value = serde_json::from_str(&ok(
+        &["eval", "m.st", "--env", "env1", "--episodes", "2", "--config", "run/config.toml", "--json"],
+        d,
+    ))
+    .unwrap();
+    assert_eq!(report["episodes"], 2);
+    let text = ok(&["rollout", "--env", "env1", "--model", "m.st", "--steps", "3", "--config", "run/config.toml"], d);
+    let first: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+    let obs = first["obs"].as_array().unwrap();
+    assert!(obs[..24].iter().all(|r| r.as_f64().unwrap() <= 2.0 + 1e-6), "ranges clipped at 2 m: {obs:?}");
 }

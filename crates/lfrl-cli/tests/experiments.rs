@@ -89,6 +89,20 @@ fn transfer_in_both_modes_records_its_origin() {
     assert!(err.contains("has a feature extractor of its own"), "{err}");
     let err = fails(&["transfer", "--from", "missing.st", "--env", "env2"], d);
     assert!(err.contains("missing.st"), "{err}");
+
+    // --hidden sizes the new network in features mode (clap once panicked on this flag).
+    let args = ["transfer", "--from", "shared-1G.st", "--env", "env2", "--steps", "200", "-q", "--eval-episodes", "0"];
+    ok(&[&args[..], &["--mode", "features", "--hidden", "32,16", "--out", "f3.st"]].concat(), d);
+    assert_eq!(ModelFile::load(&d.join("f3.st")).unwrap().params.sizes, [33, 32, 16, 5]);
+    let err = fails(&[&args[..], &["--mode", "params", "--hidden", "32,16"]].concat(), d);
+    assert!(err.contains("--init model has hidden layers [64, 64], training asks for [32, 16]"), "{err}");
+
+    // A bad --from is refused before the experiment's folder is made.
+    let err = fails(&["reproduce", "transfer", "--from", "missing.st", "--out", "rt"], d);
+    assert!(err.contains("missing.st"), "{err}");
+    let err = fails(&["reproduce", "transfer", "--from", "f.st", "--out", "rt"], d);
+    assert!(err.contains("f.st"), "a model with an extractor is not a plain shared model: {err}");
+    assert!(!d.join("rt").exists(), "no folder for a refused --from");
 }
 
 #[test]

@@ -9,7 +9,7 @@ use lfrl_sim::SimConfig;
 use rand::SeedableRng;
 
 mod common;
-use common::{fails, ok_output};
+use common::{fails, lfrl, ok_output};
 
 /// A model file `n_inputs -> hidden -> 5` with random parameters.
 fn write_model(dir: &Path, name: &str, n_inputs: usize, hidden: &[usize], seed: u64) -> PathBuf {
@@ -198,4 +198,38 @@ fn fit_options_are_used_and_recorded() {
     let config: serde_json::Value = serde_json::from_str(&model.meta.extra["fusion_config"]).unwrap();
     assert_eq!(config["kl_weight"], 0.0);
     assert_eq!(config["normalization"]["kind"], "shift");
+}
+
+#[test]
+fn out_must_not_be_an_input_and_odd_roles_are_warned_about() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write_model(d, "a.st", 28, &[16], 1);
+    let before = std::fs::read(d.join("a.st")).unwrap();
+    let err = fails(&["fuse", "a.st", "--out", "a.st", "--samples", "100"], d);
+    assert!(err.contains("--out a.st is also an input (a.st)"), "{err}");
+    let err = fails(&["fuse", "a.st", "--out", "./a.st", "--samples", "100"], d);
+    assert!(err.contains("is also an input"), "the same file by another path: {err}");
+    assert_eq!(std::fs::read(d.join("a.st")).unwrap(), before, "the input is untouched");
+    std::fs::create_dir(d.join("folder.st")).unwrap();
+    let err = fails(&["fuse", "a.st", "--out", "folder.st", "--samples", "100"], d);
+    assert!(err.contains("--out folder.st is a folder"), "{err}");
+
+    // Accepted, with a warning on stderr: an input twice, a shared model among the privates,
+    // a --shared model that is not a fused one.
+    let warned = |args: &[&str], needle: &str| {
+        let out = lfrl(args, d);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{stderr}");
+        assert!(stderr.contains(needle), "{needle:?} missing from {stderr}");
+    };
+    warned(&["fuse", "a.st", "a.st", "--out", "s1.st", "--samples", "100", "-q"], "warning: a.st is given twice");
+    warned(
+        &["fuse", "s1.st", "--out", "s2.st", "--samples", "100", "-q"],
+        "warning: s1.st is a shared model (1G) given as a private one",
+    );
+    warned(
+        &["fuse", "s1.st", "--shared", "a.st", "--out", "s3.st", "--samples", "100", "-q"],
+        "warning: --shared a.st is not a fused model (kind = unknown); the new model is generation 1",
+    );
 }

@@ -2,7 +2,7 @@
 
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use lfrl_rl::{Backend, DqnConfig, NoObserver, TrainRequest, train};
 use lfrl_sim::{ArenaSpec, Env, N_ACTIONS, SimConfig};
 use serde_json::{Map, Value, json};
@@ -91,6 +91,16 @@ pub fn run(args: Args) -> Result<()> {
         // SAFETY: no other thread exists yet.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
     }
+    if args.sim_steps == 0 || args.train_steps == 0 || args.repeats == 0 {
+        bail!(
+            "--sim-steps, --train-steps and --repeats must be at least 1, got {}, {} and {}",
+            args.sim_steps,
+            args.train_steps,
+            args.repeats
+        );
+    }
+    // Every arena is loaded before the first measurement.
+    let train_arenas = args.train_env.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
     let mut sim = Map::new();
     for name in ArenaSpec::builtin_names() {
         let arena = ArenaSpec::builtin(name).expect("built-in arena parses");
@@ -102,15 +112,14 @@ pub fn run(args: Args) -> Result<()> {
     }
     let mut trained = Map::new();
     let mut candle = Map::new();
-    for name in &args.train_env {
-        let arena = super::load_arena(name)?;
-        let sps = median(args.repeats, || train_steps_per_s(&arena, args.train_steps, Backend::Fast))?;
+    for (name, arena) in args.train_env.iter().zip(&train_arenas) {
+        let sps = median(args.repeats, || train_steps_per_s(arena, args.train_steps, Backend::Fast))?;
         if !args.json {
             println!("train  {name:<6} {sps:>12.0} env steps/s (DQN, 1 update of batch 64 per step, fast backend)");
         }
         trained.insert(arena.name.clone(), json!(sps.round()));
         if args.candle {
-            let sps = median(1, || train_steps_per_s(&arena, args.train_steps / 5, Backend::Candle))?;
+            let sps = median(1, || train_steps_per_s(arena, (args.train_steps / 5).max(1), Backend::Candle))?;
             if !args.json {
                 println!("train  {name:<6} {sps:>12.0} env steps/s (candle backend)");
             }

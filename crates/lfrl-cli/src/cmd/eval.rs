@@ -4,7 +4,6 @@ use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use lfrl_rl::{EvalConfig, evaluate};
-use lfrl_sim::SimConfig;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -25,6 +24,10 @@ pub struct Args {
     /// Episode step limit (default: the arena's).
     #[arg(long, value_name = "N")]
     step_limit: Option<u32>,
+    /// A run's config.toml: its [sim] settings (laser range, noise, ..) are the simulator's, as
+    /// in training; the flags below override them.
+    #[arg(long, value_name = "FILE.toml")]
+    config: Option<PathBuf>,
     /// Print a JSON object: env, episodes, success_rate, collision_rate, timeout_rate,
     /// mean_steps_to_goal, spl, mean_score (and score_episodes, seed, model).
     #[arg(long)]
@@ -35,11 +38,14 @@ pub fn run(args: Args) -> Result<()> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let mut sim = SimConfig::default();
+    let mut sim = super::sim_config(args.config.as_deref())?;
     if let Some(sigma) = args.laser_noise {
         sim.laser_noise_std = sigma;
     }
-    sim.step_limit = args.step_limit;
+    if args.step_limit.is_some() {
+        sim.step_limit = args.step_limit;
+    }
+    sim.validate()?;
     let arena = super::load_arena(&args.env)?;
     let model = super::load_model(&args.model, &sim)?;
     let config = EvalConfig { episodes: args.episodes, score_episodes: args.episodes, seed: args.seed };
@@ -53,10 +59,10 @@ pub fn run(args: Args) -> Result<()> {
     println!("model              {}", args.model.display());
     println!("arena              {}", report.env);
     println!(
-        "episodes           {} (seeds {}..{})",
+        "episodes           {} (seeds {}-{})",
         report.episodes,
         args.seed,
-        args.seed.wrapping_add(args.episodes as u64)
+        args.seed.wrapping_add(args.episodes as u64 - 1)
     );
     println!("success rate       {:.3}", report.success_rate);
     println!("collision rate     {:.3}", report.collision_rate);

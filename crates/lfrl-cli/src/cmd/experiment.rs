@@ -33,7 +33,7 @@ pub struct Common {
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Threads (default: all cores).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     pub threads: Option<usize>,
     /// No progress bar.
     #[arg(long, short)]
@@ -475,7 +475,7 @@ pub fn out_dir(out: Option<&Path>, name: &str) -> Result<PathBuf> {
         Some(d) => d.to_path_buf(),
         None => {
             let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-            PathBuf::from("runs").join(format!("{secs}-{name}"))
+            super::fresh_run_dir(&format!("{secs}-{name}"))
         }
     };
     if dir.is_file() {

@@ -47,7 +47,7 @@ pub struct Args {
     seed: u64,
     /// Hidden layer sizes of the new model (default: the shared model's, else the first private's).
     #[arg(long, value_name = "H1,H2,..", value_parser = super::parse_hidden)]
-    hidden: Option<std::vec::Vec<usize>>,
+    hidden: Option<super::LayerSizes>,
     /// Where the new model's training starts: random, or teacher (the parameters of the input
     /// with the largest mean weight, if it has the new model's layer sizes; else random: a
     /// better fit, a worse prior).
@@ -77,7 +77,7 @@ pub struct Args {
     #[arg(long)]
     cosine: bool,
     /// Threads for sampling and scoring (default: all cores); the result does not depend on it.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     threads: Option<usize>,
     /// Print one JSON object: generation, inputs (file, mean_confidence, mean_weight, ..), fit
     /// (r2, mse, action_agreement), seconds, out.
@@ -131,14 +131,12 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(samples) = args.samples {
         config.samples = samples;
     }
-    if args.threads == Some(0) {
-        bail!("--threads must be at least 1");
-    }
     config.validate()?;
 
     // Every input is checked before the work starts.
     let privates = args.privates.iter().map(|path| load(path)).collect::<Result<Vec<_>>>()?;
     let shared = args.shared.as_deref().map(load).transpose()?;
+    let warnings = check_roles(&args, &privates, shared.as_ref())?;
     super::check_writable("--out", &args.out)?;
 
     let bar = ProgressBar::new(0);
@@ -151,6 +149,10 @@ pub fn run(args: Args) -> Result<()> {
     bar.finish_and_clear();
     let outcome = outcome?;
     outcome.model.save(&args.out)?;
+    // After the fusion's own checks, so a refused input gets its one error line alone.
+    for warning in warnings {
+        eprintln!("warning: {warning}");
+    }
 
     let report = &outcome.report;
     if args.json {
@@ -161,6 +163,48 @@ pub fn run(args: Args) -> Result<()> {
     }
     print_summary(report, &args.out);
     Ok(())
+}
+
+/// Refuse an `--out` that is one of the inputs; return warnings about an input given twice (it
+/// then weighs twice), a shared model among the privates and a `--shared` model that is not one
+/// (the new model's generation would not follow its lineage).
+fn check_roles(args: &Args, privates: &[FusionInput], shared: Option<&FusionInput>) -> Result<Vec<String>> {
+    let mut warnings = Vec::new();
+    let inputs: Vec<&PathBuf> = args.privates.iter().chain(&args.shared).collect();
+    let canonical: Vec<Option<PathBuf>> = inputs.iter().map(|p| std::fs::canonicalize(p).ok()).collect();
+    if let Ok(out) = std::fs::canonicalize(&args.out)
+        && let Some(i) = canonical.iter().position(|c| c.as_ref() == Some(&out))
+    {
+        bail!(
+            "--out {} is also an input ({}); write the new shared model to another file",
+            args.out.display(),
+            inputs[i].display()
+        );
+    }
+    for (i, path) in canonical.iter().enumerate() {
+        if path.is_some() && canonical[..i].contains(path) {
+            warnings.push(format!("{} is given twice; its scores count twice in the labels", inputs[i].display()));
+        }
+    }
+    for private in privates {
+        if private.model.meta.extra.get("kind").map(String::as_str) == Some("shared") {
+            let generation = private.model.meta.extra.get("generation").map_or("?", String::as_str);
+            warnings.push(format!(
+                "{} is a shared model ({generation}G) given as a private one; pass the current shared model with --shared so the new one is generation {generation} + 1",
+                private.name
+            ));
+        }
+    }
+    if let Some(shared) = shared
+        && shared.model.meta.extra.get("kind").map(String::as_str) != Some("shared")
+    {
+        warnings.push(format!(
+            "--shared {} is not a fused model (kind = {}); the new model is generation 1",
+            shared.name,
+            shared.model.meta.extra.get("kind").map_or("unknown", String::as_str)
+        ));
+    }
+    Ok(warnings)
 }
 
 fn load(path: &Path) -> Result<FusionInput> {

@@ -135,12 +135,13 @@ fn markdown(result: &Lifelong, settings: &Settings) -> String {
     }
     let n_seeds = result.chains.len();
     let mut md = format!(
-        "# Lifelong learning (the paper's Fig. 6)\n\n{} seeds, {} environment steps per run; mean ± std over seeds \
+        "# Lifelong learning (the paper's Fig. 6)\n\n{}, {} environment steps per run; mean ± std over seeds \
          (and robots). LFRL trains each arena from the previous generation's shared model (parameter transfer, \
          exploration from 0.1); generic trains each from scratch.\n\n\
          | arena | start | steps to requirement, LFRL | generic | wall s, LFRL | generic | mean return, LFRL | generic |\n\
          |---|---|---|---|---|---|---|---|\n",
-        n_seeds, settings.dqn.total_timesteps
+        super::count(n_seeds, "seed"),
+        settings.dqn.total_timesteps
     );
     for (k, arena) in arenas.iter().enumerate() {
         let lfrl: Vec<&RunResult> = result.lfrl.iter().filter(|r| r.arena == *arena).collect();

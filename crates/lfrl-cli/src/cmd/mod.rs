@@ -19,6 +19,40 @@ use anyhow::{Context, Result, bail};
 use lfrl_rl::ModelFile;
 use lfrl_sim::{ArenaSpec, SimConfig};
 
+/// Layer sizes from one `64,64` argument. A named type, so clap's derive does not read `Vec` as
+/// "the flag repeats" (which made `--hidden` panic).
+pub type LayerSizes = Vec<usize>;
+
+/// The most `--threads` a subcommand takes.
+pub const MAX_THREADS: usize = 256;
+
+/// Parse `--threads`: a whole number in 1..=[`MAX_THREADS`] (a typo such as 100000 would
+/// otherwise spawn that many threads before any output).
+pub fn parse_threads(text: &str) -> Result<usize, String> {
+    match text.trim().parse::<usize>() {
+        Ok(0) => Err("must be at least 1".to_string()),
+        Ok(n) if n <= MAX_THREADS => Ok(n),
+        Ok(n) => {
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            Err(format!("{n} threads is more than the most, {MAX_THREADS} (this machine has {cores} cores)"))
+        }
+        Err(_) => Err(format!("a whole number of threads, got {text:?}")),
+    }
+}
+
+/// `runs/<name>`, or `runs/<name>-2`, `-3`, .. when it exists (runs started in the same second).
+pub fn fresh_run_dir(name: &str) -> std::path::PathBuf {
+    (1..)
+        .map(|k| Path::new("runs").join(if k == 1 { name.to_string() } else { format!("{name}-{k}") }))
+        .find(|dir| !dir.exists())
+        .expect("an unused folder name")
+}
+
+/// `1 seed`, `3 seeds`.
+pub fn count(n: usize, noun: &str) -> String {
+    if n == 1 { format!("1 {noun}") } else { format!("{n} {noun}s") }
+}
+
 /// Parse "64,64" into layer sizes.
 pub fn parse_hidden(text: &str) -> Result<Vec<usize>, String> {
     text.split(',')
@@ -37,10 +71,23 @@ pub fn load_arena(name_or_path: &str) -> Result<ArenaSpec> {
 /// Load a model and check it fits the simulator.
 pub fn load_model(path: &Path, sim: &SimConfig) -> Result<ModelFile> {
     let model = ModelFile::load(path)?;
-    model
-        .check_compatible(&lfrl_rl::obs_spec(sim), &lfrl_rl::action_spec())
-        .with_context(|| format!("cannot use model {}", path.display()))?;
+    model.check_compatible(&lfrl_rl::obs_spec(sim), &lfrl_rl::action_spec()).with_context(|| {
+        format!(
+            "cannot use model {} (a model trained with other [sim] settings needs them: pass its run's config.toml with --config)",
+            path.display()
+        )
+    })?;
     Ok(model)
+}
+
+/// The simulator settings of `--config` (a run's `config.toml`; its `[dqn]` table is read and
+/// checked but not used), or the defaults.
+pub fn sim_config(config: Option<&Path>) -> Result<SimConfig> {
+    let sim = match config {
+        Some(path) => read_toml::<train::RunConfig>("config", path)?.sim,
+        None => SimConfig::default(),
+    };
+    Ok(sim)
 }
 
 /// The folder a file goes into (`.` for a bare file name).
@@ -68,6 +115,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 pub fn check_writable(what: &str, path: &Path) -> Result<()> {
     if path.file_name().is_none() {
         bail!("{what} {:?} is not a file name", path.display().to_string());
+    }
+    if path.is_dir() {
+        bail!("{what} {} is a folder; give a file name", path.display());
     }
     let dir = folder_of(path);
     if let Some(file) = dir.ancestors().find(|a| a.exists()).filter(|a| !a.is_dir()) {

@@ -181,14 +181,14 @@ fn table1_markdown(
         "# Table 1: transfer into the test arenas\n\n\
          Generic model k: trained from scratch in {} ({} steps). Shared: the {}G model of the lifelong loop \
          over the same arenas. Each is transferred by parameters (exploration from 0.1) into every test arena for \
-         {} steps; scratch trains from random parameters (exploration from 1.0). Mean ± std over {} seeds ({}). \
+         {} steps; scratch trains from random parameters (exploration from 1.0). Mean ± std over {} ({}). \
          Requirement: 5 consecutive episodes at or above the arena's score requirement; \"not met\" = not \
          within the budget (the paper's \"> 3h\").\n\n",
         args.envs.join(", "),
         args.steps,
         args.envs.len(),
         args.test_steps,
-        seeds.len(),
+        super::count(seeds.len(), "seed"),
         seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
     );
     let header = |title: &str| {
@@ -292,6 +292,15 @@ fn transfer(args: TransferArgs) -> Result<()> {
     let test = super::load_arena(&args.env)?;
     let seeds = experiment::seeds(c.seed, c.seeds)?;
     let settings = Settings::new(args.test_steps, args.fusion.config()?, c.threads);
+    // A given shared model is checked before the output folder is made.
+    let from = match &args.from {
+        Some(path) => {
+            let (model, name) = (super::load_model(path, &settings.sim)?, path.display().to_string());
+            check_plain(&model, &name)?;
+            Some((model, name))
+        }
+        None => None,
+    };
     let dir = experiment::out_dir(c.out.as_deref(), "transfer")?;
     let started = std::time::Instant::now();
     let mut total = 3 * seeds.len() as u64 * args.test_steps;
@@ -302,8 +311,8 @@ fn transfer(args: TransferArgs) -> Result<()> {
     total += (envs.len() * 2).saturating_sub(1) as u64 * args.steps;
     let progress = Progress::new(total, c.quiet);
 
-    let (shared, shared_name) = match &args.from {
-        Some(path) => (super::load_model(path, &settings.sim)?, path.display().to_string()),
+    let (shared, shared_name) = match from {
+        Some(given) => given,
         None => {
             let lifelong_settings = Settings::new(args.steps, settings.fusion.clone(), c.threads);
             let chain = experiment::lifelong(&envs, &[c.seed], 1, &lifelong_settings, &dir.join("models"), &progress)?;
@@ -322,7 +331,10 @@ fn transfer(args: TransferArgs) -> Result<()> {
         let request = settings.transfer_features(&test, seed, &shared, &shared_name);
         runs.push(Run { approach: "features".into(), seed, robot: 0, request });
     }
-    progress.stage(&test.name, format!("{} runs: scratch, params, features x {} seeds", runs.len(), seeds.len()));
+    progress.stage(
+        &test.name,
+        format!("{} runs: scratch, params, features x {}", runs.len(), super::count(seeds.len(), "seed")),
+    );
     let results = experiment::run_batch(runs, settings.threads, &progress)?;
     progress.finish();
 
@@ -381,13 +393,13 @@ fn curve_spread(runs: &[&RunResult], budget: u64) -> Option<f64> {
 
 fn transfer_markdown(results: &[RunResult], arena: &str, shared: &str, seeds: &[u64], budget: u64) -> String {
     let mut md = format!(
-        "# Fig. 8: transfer approaches in {arena}\n\nShared model: {shared}. {} seeds, {budget} steps per run. \
+        "# Fig. 8: transfer approaches in {arena}\n\nShared model: {shared}. {}, {budget} steps per run. \
          params: the shared model's parameters as the initial Q-network (exploration from 0.1); features: the shared \
          model frozen, its Q-values appended to the inputs (28 + 5) of a new network (exploration from 1.0); scratch: \
          a new network (exploration from 1.0).\n\n\
          | approach | steps to requirement | wall s to requirement | mean return | last five | spread between seeds |\n\
          |---|---|---|---|---|---|\n",
-        seeds.len()
+        super::count(seeds.len(), "seed")
     );
     for approach in ["scratch", "params", "features"] {
         let runs: Vec<&RunResult> = results.iter().filter(|r| r.approach == approach).collect();

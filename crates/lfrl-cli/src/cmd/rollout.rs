@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{Result, bail};
 use lfrl_rl::GreedyPolicy;
-use lfrl_sim::{Env, N_ACTIONS, SimConfig};
+use lfrl_sim::{Env, N_ACTIONS};
 use serde_json::{Value, json};
 
 #[derive(clap::Args)]
@@ -26,6 +26,10 @@ pub struct Args {
     /// At most this many steps.
     #[arg(long, value_name = "N")]
     steps: Option<u64>,
+    /// A run's config.toml: its [sim] settings (laser range, noise, ..) are the simulator's, as
+    /// in training; the flags below override them.
+    #[arg(long, value_name = "FILE.toml")]
+    config: Option<PathBuf>,
     /// Gaussian laser noise standard deviation in metres.
     #[arg(long, value_name = "SIGMA", allow_negative_numbers = true)]
     laser_noise: Option<f32>,
@@ -35,10 +39,11 @@ pub fn run(args: Args) -> Result<()> {
     if args.actions.is_none() && args.model.is_none() {
         bail!("rollout needs a policy: give --actions A,A,.. (e.g. --actions 2,2,1) or --model MODEL.st");
     }
-    let mut sim = SimConfig::default();
+    let mut sim = super::sim_config(args.config.as_deref())?;
     if let Some(sigma) = args.laser_noise {
         sim.laser_noise_std = sigma;
     }
+    sim.validate()?;
     if let Some(actions) = &args.actions
         && let Some(bad) = actions.iter().find(|&&a| a >= N_ACTIONS)
     {

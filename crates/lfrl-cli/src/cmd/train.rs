@@ -24,7 +24,8 @@ pub struct Args {
     /// Seed of everything random; the k-th repeat of the same arena uses seed + k.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Output model file (one arena) or folder (several); default: inside the run folder.
+    /// Output model file (one arena), or folder (several arenas, or a path ending in `/`) for
+    /// `<arena>.st` files; default: inside the run folder.
     #[arg(long, value_name = "PATH")]
     pub out: Option<PathBuf>,
     /// Start from this model's parameters (parameter transfer): hidden sizes come from the file.
@@ -36,7 +37,7 @@ pub struct Args {
     pub features: Option<PathBuf>,
     /// Hidden layer sizes (default 64,64, or the --init model's).
     #[arg(long, value_name = "H1,H2,..", value_parser = super::parse_hidden)]
-    pub hidden: Option<std::vec::Vec<usize>>,
+    pub hidden: Option<super::LayerSizes>,
     /// TOML file with [dqn] and [sim] tables (as written to the run folder's config.toml).
     #[arg(long, value_name = "FILE.toml")]
     pub config: Option<PathBuf>,
@@ -44,7 +45,7 @@ pub struct Args {
     #[arg(long, value_name = "DIR")]
     pub run_dir: Option<PathBuf>,
     /// Training threads (default: one per model, at most the number of cores).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     pub threads: Option<usize>,
     /// Gaussian laser noise standard deviation in metres (Gazebo uses 0.01).
     #[arg(long, value_name = "SIGMA", allow_negative_numbers = true)]
@@ -136,6 +137,10 @@ struct RunSummary {
     arena: String,
     seed: u64,
     model: String,
+    /// The `--init` model (parameter transfer), if any.
+    init: Option<String>,
+    /// The `--features` model (frozen feature extractor), if any.
+    features: Option<String>,
     env_steps: u64,
     episodes: u64,
     wall_s: f64,
@@ -261,6 +266,8 @@ pub fn run(args: Args) -> Result<()> {
             arena: name.clone(),
             seed: request.seed,
             model: out.display().to_string(),
+            init: request.init_name.clone(),
+            features: request.features_name.clone(),
             env_steps: outcome.env_steps,
             episodes: outcome.episodes,
             wall_s: outcome.wall_s,
@@ -367,22 +374,14 @@ fn default_run_dir(names: &[String], seed: u64) -> PathBuf {
     if label.len() > 40 {
         label = format!("{}-models", names.len());
     }
-    PathBuf::from("runs").join(format!("{secs}-{label}-s{seed}"))
+    super::fresh_run_dir(&format!("{secs}-{label}-s{seed}"))
 }
 
 fn output_paths(out: &Option<PathBuf>, run_dir: &Path, names: &[String]) -> Result<Vec<PathBuf>> {
+    // A folder (an existing one, or a path ending in `/`) takes `<arena>.st` files.
+    let is_folder = |path: &Path| path.is_dir() || path.as_os_str().to_string_lossy().ends_with(['/', '\\']);
     match (out, names.len()) {
-        (Some(path), 1) => {
-            if path.is_dir() {
-                bail!(
-                    "--out {} is a folder; give a file name such as {}/{}.st",
-                    path.display(),
-                    path.display(),
-                    names[0]
-                );
-            }
-            Ok(vec![path.clone()])
-        }
+        (Some(path), 1) if !is_folder(path) => Ok(vec![path.clone()]),
         (Some(dir), _) => {
             if dir.extension().is_some_and(|e| e == "st") {
                 bail!("several arenas train several models: --out must be a folder, got {}", dir.display());

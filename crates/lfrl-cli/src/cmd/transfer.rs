@@ -32,12 +32,13 @@ pub struct Args {
     /// Seed of everything random.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Output model file (one arena) or folder (several); default: inside the run folder.
+    /// Output model file (one arena), or folder (several arenas, or a path ending in `/`) for
+    /// `<arena>.st` files; default: inside the run folder.
     #[arg(long, value_name = "PATH")]
     out: Option<PathBuf>,
     /// Hidden layer sizes of the new network (features mode; params mode uses the model's).
     #[arg(long, value_name = "H1,H2,..", value_parser = super::parse_hidden)]
-    hidden: Option<Vec<usize>>,
+    hidden: Option<super::LayerSizes>,
     /// TOML file with [dqn] and [sim] tables.
     #[arg(long, value_name = "FILE.toml")]
     config: Option<PathBuf>,
@@ -45,7 +46,7 @@ pub struct Args {
     #[arg(long, value_name = "DIR")]
     run_dir: Option<PathBuf>,
     /// Training threads (default: one per model, at most the number of cores).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     threads: Option<usize>,
     /// Exploration rate at step 0 (default: 0.1 in params mode, 1.0 in features mode).
     #[arg(long, value_name = "EPS")]
