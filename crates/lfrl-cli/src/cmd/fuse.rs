@@ -23,7 +23,7 @@ pub struct Args {
     /// Output model file (the new shared model).
     #[arg(long, value_name = "FILE.st")]
     out: PathBuf,
-    /// Generated samples K (the paper: 50,000).
+    /// Generated samples K [default: 50000, the paper's].
     #[arg(long, value_name = "N")]
     samples: Option<usize>,
     /// How labels weigh the models: entropy (the paper's formula (1)), uniform, fedavg

@@ -88,8 +88,10 @@ pub fn run(args: Args) -> Result<()> {
             );
         }
     }
+    // Metadata entries line up with each other (and with the lines above when their keys fit).
+    let width = m.extra.keys().map(String::len).max().unwrap_or(0).max(13);
     for (k, v) in &m.extra {
-        println!("{k:<13} {v}");
+        println!("{k:<width$} {v}");
     }
     Ok(())
 }

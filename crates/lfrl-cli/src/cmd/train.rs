@@ -18,7 +18,7 @@ pub struct Args {
     /// Several arenas train several private models at once.
     #[arg(long, value_name = "ARENA[,ARENA..]", value_delimiter = ',', required = true)]
     pub env: Vec<String>,
-    /// Environment steps per model (default: the config's total_timesteps).
+    /// Environment steps per model [default: the config's total_timesteps, 250000].
     #[arg(long, value_name = "N")]
     pub steps: Option<u64>,
     /// Seed of everything random; the k-th repeat of the same arena uses seed + k.

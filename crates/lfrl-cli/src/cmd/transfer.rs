@@ -26,7 +26,7 @@ pub struct Args {
     /// Arenas to learn in, comma-separated (see `lfrl arenas`) or TOML files.
     #[arg(long, value_name = "ARENA[,ARENA..]", value_delimiter = ',', required = true)]
     env: Vec<String>,
-    /// Environment steps per model (default: the config's total_timesteps).
+    /// Environment steps per model [default: the config's total_timesteps, 250000].
     #[arg(long, value_name = "N")]
     steps: Option<u64>,
     /// Seed of everything random.
