@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::Error;
 use crate::goals::GoalSampler;
 use crate::world::World;
-use crate::{COLLISION_RANGE, GOAL_RADIUS};
+use crate::{COLLISION_RANGE, GOAL_RADIUS, ROBOT_RADIUS};
 
 /// A planar pose: position of the robot's `base_footprint` (wheel-axle midpoint) and heading.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -292,7 +292,9 @@ impl ArenaSpec {
     }
 
     /// Checks every value and the geometry: positive sizes, convex polygons, a collision-free
-    /// start, goals outside static shapes, a goal rule that can always draw a next goal.
+    /// start, goals outside static shapes, a start, goals and grid range inside the walls (their
+    /// bounding box less [`ROBOT_RADIUS`](crate::ROBOT_RADIUS)), a goal rule that can always
+    /// draw a next goal.
     /// [`ArenaSpec::from_toml_str`] and [`Env::new`](crate::Env::new) call it.
     pub fn validate(&self) -> Result<(), Error> {
         self.validate_values()?;
@@ -399,6 +401,21 @@ impl ArenaSpec {
         let invalid = |field: String, reason: String| self.invalid(field, reason);
         let world = World::new(self);
         let start = crate::env::RobotPose::from(self.start);
+        let [low, high] = self.interior_bounds();
+        let inside = |point: [f32; 2]| (0..2).all(|axis| point[axis] >= low[axis] && point[axis] <= high[axis]);
+        let bounds = format!(
+            "x {}..{}, y {}..{}: the walls' bounds less the robot radius {ROBOT_RADIUS}",
+            rounded(low[0]),
+            rounded(high[0]),
+            rounded(low[1]),
+            rounded(high[1])
+        );
+        let outside_walls = |what: &str, point: [f32; 2]| {
+            format!("{what} ({}, {}) lies outside the walls ({bounds})", point[0], point[1])
+        };
+        if !inside([self.start.x, self.start.y]) {
+            return Err(invalid("start".into(), outside_walls("start", [self.start.x, self.start.y])));
+        }
         if world.footprint_collides(&start) {
             return Err(invalid(
                 "start".into(),
@@ -432,6 +449,9 @@ impl ArenaSpec {
                     format!("goal ({}, {}) lies inside a wall or obstacle", point[0], point[1]),
                 ));
             }
+            if !inside(point) {
+                return Err(invalid(field, outside_walls("goal", point)));
+            }
             let dx = point[0] - self.start.x;
             let dy = point[1] - self.start.y;
             if dx.hypot(dy) < GOAL_RADIUS {
@@ -441,9 +461,36 @@ impl ArenaSpec {
                 ));
             }
         }
+        if let GoalRule::Grid(grid) = &self.goals.rule {
+            // The grid spans [min, max] on both axes: its corners are its extreme points.
+            for (value, field) in [(grid.min, "min"), (grid.max, "max")] {
+                if !inside([value, value]) {
+                    return Err(invalid(
+                        format!("goals.rule.grid.{field}"),
+                        format!(
+                            "grid corner ({value}, {value}) of the range {}..{} lies outside the walls ({bounds})",
+                            grid.min, grid.max
+                        ),
+                    ));
+                }
+            }
+        }
         GoalSampler::new(&self.goals, &world).map_err(|reason| invalid("goals.rule".into(), reason))?;
         Ok(())
     }
+
+    /// Where the robot's reference point may be: the walls' axis-aligned bounding box shrunk by
+    /// [`ROBOT_RADIUS`] on every side, as `[min, max]`. A start or goal outside it lies outside
+    /// the walls (or in them).
+    fn interior_bounds(&self) -> [[f32; 2]; 2] {
+        let [min, max] = bounding_box(&self.walls);
+        [[min[0] + ROBOT_RADIUS, min[1] + ROBOT_RADIUS], [max[0] - ROBOT_RADIUS, max[1] - ROBOT_RADIUS]]
+    }
+}
+
+/// `value` rounded to 4 decimals for messages (`-1.8950001` -> `-1.895`).
+fn rounded(value: f32) -> f64 {
+    (f64::from(value) * 1e4).round() / 1e4
 }
 
 fn line_and_column(text: &str, offset: usize) -> (usize, usize) {

@@ -196,3 +196,44 @@ fn file_errors_print_their_cause_once() {
     assert!(std::error::Error::source(&error).is_none(), "{error}");
     std::fs::remove_dir_all(&directory).unwrap();
 }
+
+/// Regression: a start, an initial goal, a list goal or a grid range beyond the walls loaded,
+/// and the robot was placed (or sent) into the void outside the arena.
+#[test]
+fn start_and_goals_outside_the_walls_are_refused() {
+    let env1 = include_str!("../../../arenas/env1.toml");
+    let bounds =
+        "lies outside the walls (x -1.895..1.895, y -1.895..1.895: the walls' bounds less the robot radius 0.105)";
+    let cases = [
+        (env1.replacen("x = 0.0", "x = 9.0", 1), "field `start`", "start (9, 0)"),
+        (env1.replacen("initial = [0.6, 0.0]", "initial = [5.0, 5.0]", 1), "field `goals.initial`", "goal (5, 5)"),
+        (
+            env1.replacen("min = -1.2\nmax = 1.2", "min = -5.0\nmax = 5.0", 1),
+            "field `goals.rule.grid.min`",
+            "grid corner (-5, -5) of the range -5..5",
+        ),
+        (env1.replacen("max = 1.2", "max = 2.5", 1), "field `goals.rule.grid.max`", "grid corner (2.5, 2.5)"),
+    ];
+    for (text, field, detail) in cases {
+        let error = ArenaSpec::from_toml_str(&text).unwrap_err();
+        let message = error.to_string();
+        assert!(matches!(error, Error::InvalidArena { .. }), "{message}");
+        assert!(message.contains(field) && message.contains(detail) && message.contains(bounds), "{message}");
+    }
+
+    // env4: the 5 x 5 m plaza; a list goal beyond its east wall.
+    let mut arena = ArenaSpec::builtin("env4").unwrap();
+    let GoalRule::List { points } = &mut arena.goals.rule else { panic!("env4 uses the goal list") };
+    points[3] = [3.0, 0.5];
+    let message = arena.validate().unwrap_err().to_string();
+    assert!(
+        message.contains("field `goals.rule.list.points[3]`")
+            && message.contains("goal (3, 0.5) lies outside the walls (x -2.395..2.395, y -2.395..2.395"),
+        "{message}"
+    );
+
+    // A goal between the inner wall face (1.85) and the margin still loads.
+    let mut arena = ArenaSpec::builtin("env1").unwrap();
+    arena.goals.initial = [0.6, -1.82];
+    arena.validate().unwrap();
+}
