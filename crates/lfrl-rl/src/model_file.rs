@@ -13,6 +13,9 @@
 //! -> n_actions`, and the metadata entry `extractor_hidden`. Its own network then takes
 //! `n_inputs + n_actions` inputs: the scaled observation followed by the extractor's outputs.
 //!
+//! Every parameter must be finite: a file holding a NaN or an infinity is refused on load,
+//! naming the tensor and the index.
+//!
 //! The same model always gives the same bytes (keys are written in sorted order).
 
 use std::collections::BTreeMap;
@@ -396,6 +399,9 @@ impl ModelFile {
                     }
                     let values: Vec<f32> =
                         view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+                    if let Some((index, value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                        return Err(format!("{name} holds a non-finite value ({value}) at index {index}"));
+                    }
                     if name.ends_with("weight") { weights.push(values) } else { biases.push(values) }
                 }
             }
@@ -776,6 +782,35 @@ mod tests {
         let mut wrong = m.clone();
         wrong.extractor = Some(MlpParams::new_random(&[28, 32, 4], &mut rng));
         assert!(wrong.to_bytes().unwrap_err().to_string().contains("feature extractor has layer sizes [28, 32, 4]"));
+    }
+
+    /// Regression: a model whose parameters had diverged to NaN or infinity loaded, and every
+    /// evaluation, fusion or transfer from it silently computed garbage.
+    #[test]
+    fn non_finite_parameters_are_refused_naming_the_tensor() {
+        let mut m = model(28, &[64, 64]);
+        m.params.biases[2][3] = f32::NAN;
+        let err = error_of(&m.to_bytes().unwrap());
+        assert!(err.ends_with("layers.4.bias holds a non-finite value (NaN) at index 3"), "{err}");
+
+        let mut m = model(28, &[16]);
+        m.params.weights[0][100] = f32::NEG_INFINITY;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("inf.st");
+        m.save(&path).unwrap();
+        let err = ModelFile::load(&path).unwrap_err().to_string();
+        let want =
+            format!("model file {}: layers.0.weight holds a non-finite value (-inf) at index 100", path.display());
+        assert_eq!(err, want);
+
+        let mut m = model(28, &[64, 64]);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        m.params = MlpParams::new_random(&[33, 64, 64, 5], &mut rng);
+        let mut extractor = MlpParams::new_random(&[28, 32, 5], &mut rng);
+        extractor.weights[1][7] = f32::INFINITY;
+        m.extractor = Some(extractor);
+        let err = error_of(&m.to_bytes().unwrap());
+        assert!(err.ends_with("extractor.layers.2.weight holds a non-finite value (inf) at index 7"), "{err}");
     }
 
     #[test]
