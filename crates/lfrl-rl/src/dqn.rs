@@ -126,7 +126,8 @@ impl Default for DqnConfig {
 }
 
 impl DqnConfig {
-    /// Reject values that would make training meaningless or panic.
+    /// Reject values that would make training meaningless or panic: every number outside its
+    /// domain, NaN and infinities included.
     pub fn validate(&self) -> Result<()> {
         let bad = |what: String| Err(Error::Config(what));
         if self.hidden.is_empty() || self.hidden.contains(&0) {
@@ -147,8 +148,64 @@ impl DqnConfig {
         if !(self.tau > 0.0 && self.tau <= 1.0) {
             return bad(format!("tau must be in (0, 1], got {}", self.tau));
         }
-        if self.optimizer.learning_rate.is_nan() || self.optimizer.learning_rate <= 0.0 {
-            return bad(format!("learning_rate must be positive, got {}", self.optimizer.learning_rate));
+        if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
+            return bad(format!("reward_scale must be finite and > 0, got {}", self.reward_scale));
+        }
+        let (EpsilonSchedule::Linear { start_e, end_e, .. } | EpsilonSchedule::PerEpisode { start_e, end_e, .. }) =
+            self.epsilon;
+        for (name, value) in [("start_e", start_e), ("end_e", end_e)] {
+            if !(0.0..=1.0).contains(&value) {
+                return bad(format!("{name} must be in [0, 1], got {value}"));
+            }
+        }
+        match self.epsilon {
+            EpsilonSchedule::Linear { exploration_fraction, .. } => {
+                if !(exploration_fraction > 0.0 && exploration_fraction <= 1.0) {
+                    return bad(format!("exploration_fraction must be in (0, 1], got {exploration_fraction}"));
+                }
+                // `linear_schedule` floors at the smaller rate only: a rising line would pass
+                // end_e and keep rising to the end of training.
+                if end_e > start_e {
+                    return bad(format!(
+                        "end_e must be at most start_e = {start_e} for the linear schedule, got {end_e}"
+                    ));
+                }
+            }
+            // end_e is a floor here: a start below it is raised to it after the first episode.
+            EpsilonSchedule::PerEpisode { decay, .. } => {
+                if !(0.0..=1.0).contains(&decay) {
+                    return bad(format!("decay must be in [0, 1], got {decay}"));
+                }
+            }
+        }
+        self.validate_optimizer()
+    }
+
+    fn validate_optimizer(&self) -> Result<()> {
+        let bad = |what: String| Err(Error::Config(what));
+        let opt = &self.optimizer;
+        for (name, value) in [
+            ("learning_rate", opt.learning_rate),
+            ("adam_eps", opt.adam_eps),
+            ("rmsprop_eps", opt.rmsprop_eps),
+            ("huber_delta", opt.huber_delta),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return bad(format!("{name} must be finite and > 0, got {value}"));
+            }
+        }
+        // 1 would stop the moments from moving (and divide by zero in Adam's bias correction).
+        for (name, value) in
+            [("adam_beta1", opt.adam_beta1), ("adam_beta2", opt.adam_beta2), ("rmsprop_alpha", opt.rmsprop_alpha)]
+        {
+            if !(0.0..1.0).contains(&value) {
+                return bad(format!("{name} must be in [0, 1), got {value}"));
+            }
+        }
+        if let Some(norm) = opt.max_grad_norm
+            && !(norm.is_finite() && norm > 0.0)
+        {
+            return bad(format!("max_grad_norm must be finite and > 0 (leave it out for no clipping), got {norm}"));
         }
         Ok(())
     }
@@ -571,6 +628,94 @@ pub fn train_parallel(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn config_error(config: &DqnConfig) -> String {
+        config.validate().unwrap_err().to_string()
+    }
+
+    /// Regression: `[dqn.epsilon] start_e = 2.0`, a negative reward_scale or max_grad_norm, a
+    /// zero huber_delta and the like were accepted from a `--config` file.
+    #[test]
+    fn out_of_domain_values_are_refused_with_their_name() {
+        DqnConfig::default().validate().unwrap();
+        let linear = |start_e, end_e, exploration_fraction| DqnConfig {
+            epsilon: EpsilonSchedule::Linear { start_e, end_e, exploration_fraction },
+            ..DqnConfig::default()
+        };
+        let per_episode = |start_e, decay, end_e| DqnConfig {
+            epsilon: EpsilonSchedule::PerEpisode { start_e, decay, end_e },
+            ..DqnConfig::default()
+        };
+        let optimizer = |optimizer: OptimizerConfig| DqnConfig { optimizer, ..DqnConfig::default() };
+        let opt = OptimizerConfig::default;
+        let cases = [
+            (linear(2.0, 0.02, 0.3), "start_e must be in [0, 1], got 2"),
+            (linear(1.0, -0.1, 0.3), "end_e must be in [0, 1], got -0.1"),
+            (linear(f32::NAN, 0.02, 0.3), "start_e must be in [0, 1], got NaN"),
+            (linear(0.1, 0.5, 0.3), "end_e must be at most start_e = 0.1 for the linear schedule, got 0.5"),
+            (linear(1.0, 0.02, 0.0), "exploration_fraction must be in (0, 1], got 0"),
+            (linear(1.0, 0.02, 1.5), "exploration_fraction must be in (0, 1], got 1.5"),
+            (per_episode(5.0, 0.99, 0.05), "start_e must be in [0, 1], got 5"),
+            (per_episode(1.0, 0.99, 1.5), "end_e must be in [0, 1], got 1.5"),
+            (per_episode(1.0, 1.01, 0.05), "decay must be in [0, 1], got 1.01"),
+            (DqnConfig { reward_scale: -1.0, ..DqnConfig::default() }, "reward_scale must be finite and > 0, got -1"),
+            (DqnConfig { reward_scale: 0.0, ..DqnConfig::default() }, "reward_scale must be finite and > 0, got 0"),
+            (
+                DqnConfig { reward_scale: f32::INFINITY, ..DqnConfig::default() },
+                "reward_scale must be finite and > 0, got inf",
+            ),
+            (
+                optimizer(OptimizerConfig { max_grad_norm: Some(-1.0), ..opt() }),
+                "max_grad_norm must be finite and > 0 (leave it out for no clipping), got -1",
+            ),
+            (optimizer(OptimizerConfig { max_grad_norm: Some(0.0), ..opt() }), "max_grad_norm must be finite"),
+            (optimizer(OptimizerConfig { max_grad_norm: Some(f32::NAN), ..opt() }), "max_grad_norm must be finite"),
+            (
+                optimizer(OptimizerConfig { loss: crate::network::LossKind::Huber, huber_delta: 0.0, ..opt() }),
+                "huber_delta must be finite and > 0, got 0",
+            ),
+            (optimizer(OptimizerConfig { huber_delta: f32::NAN, ..opt() }), "huber_delta must be finite and > 0"),
+            (
+                optimizer(OptimizerConfig { learning_rate: f32::INFINITY, ..opt() }),
+                "learning_rate must be finite and > 0, got inf",
+            ),
+            (optimizer(OptimizerConfig { learning_rate: 0.0, ..opt() }), "learning_rate must be finite and > 0"),
+            (optimizer(OptimizerConfig { adam_eps: 0.0, ..opt() }), "adam_eps must be finite and > 0, got 0"),
+            (optimizer(OptimizerConfig { rmsprop_eps: -1e-6, ..opt() }), "rmsprop_eps must be finite and > 0"),
+            (optimizer(OptimizerConfig { adam_beta1: 1.0, ..opt() }), "adam_beta1 must be in [0, 1), got 1"),
+            (optimizer(OptimizerConfig { adam_beta2: -0.5, ..opt() }), "adam_beta2 must be in [0, 1), got -0.5"),
+            (optimizer(OptimizerConfig { rmsprop_alpha: f32::NAN, ..opt() }), "rmsprop_alpha must be in [0, 1)"),
+            (DqnConfig { gamma: f32::NAN, ..DqnConfig::default() }, "gamma must be in [0, 1], got NaN"),
+            (DqnConfig { tau: 0.0, ..DqnConfig::default() }, "tau must be in (0, 1], got 0"),
+        ];
+        for (config, needle) in cases {
+            let err = config_error(&config);
+            assert!(err.starts_with("invalid config: ") && err.contains(needle), "{needle}: {err}");
+        }
+        // The edges of every domain are accepted.
+        for config in [
+            linear(0.0, 0.0, 1.0),
+            per_episode(0.02, 0.0, 0.05),
+            optimizer(OptimizerConfig { max_grad_norm: Some(10.0), loss: crate::network::LossKind::Huber, ..opt() }),
+            optimizer(OptimizerConfig { adam_beta1: 0.0, rmsprop_alpha: 0.0, ..opt() }),
+        ] {
+            config.validate().unwrap();
+        }
+    }
+
+    /// Values read from a config file (the CLI's `--config` TOML goes through the same serde
+    /// derive) are refused the same way.
+    #[test]
+    fn deserialized_values_are_validated() {
+        let parse = |text: &str| serde_json::from_str::<DqnConfig>(text).unwrap();
+        let config =
+            parse(r#"{"epsilon": {"kind": "linear", "start_e": 2.0, "end_e": 0.02, "exploration_fraction": 0.3}}"#);
+        assert!(config_error(&config).contains("start_e must be in [0, 1], got 2"));
+        let config = parse(r#"{"optimizer": {"loss": "huber", "huber_delta": 0.0}}"#);
+        assert!(config_error(&config).contains("huber_delta must be finite and > 0, got 0"));
+        let config = parse(r#"{"reward_scale": -1.0, "optimizer": {"max_grad_norm": -1.0}}"#);
+        assert!(config_error(&config).contains("reward_scale must be finite and > 0, got -1"));
+    }
 
     #[test]
     fn linear_schedule_matches_cleanrl() {
