@@ -148,7 +148,8 @@ pub struct FusionConfig {
     /// for the other methods).
     pub normalization: Normalization,
     /// Hidden layer widths of the new shared model; `None`: the shared input's, else the first
-    /// private model's.
+    /// private model's. At most [`MAX_PARAMETERS`](lfrl_rl::network::MAX_PARAMETERS)
+    /// parameters in all.
     pub hidden: Option<Vec<usize>>,
     /// Seed of the samples, the split, the network init and the batch order.
     pub seed: u64,
@@ -247,10 +248,15 @@ impl FusionConfig {
         {
             return bad(format!("softmax temperature must be finite and > 0, got {temperature}"));
         }
-        if let Some(hidden) = &self.hidden
-            && hidden.contains(&0)
-        {
-            return bad(format!("hidden sizes must be positive, got {hidden:?}"));
+        if let Some(hidden) = &self.hidden {
+            if hidden.contains(&0) {
+                return bad(format!("hidden sizes must be positive, got {hidden:?}"));
+            }
+            // The ROBOTIS observation and actions; `fuse` checks again with the inputs' sizes.
+            let mut sizes = vec![lfrl_sim::OBS_DIM];
+            sizes.extend_from_slice(hidden);
+            sizes.push(lfrl_sim::N_ACTIONS);
+            lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::Config)?;
         }
         if let Some(distance) = self.max_goal_distance
             && !(distance.is_finite() && distance > lfrl_sim::GOAL_RADIUS)
@@ -301,7 +307,7 @@ mod tests {
 
     #[test]
     fn bad_values_are_refused_with_their_name() {
-        let cases: [(FusionConfig, &str); 6] = [
+        let cases: [(FusionConfig, &str); 7] = [
             (FusionConfig { samples: 9, ..FusionConfig::default() }, "samples must be at least 10, got 9"),
             (FusionConfig { validation_fraction: 1.0, ..FusionConfig::default() }, "validation_fraction"),
             (FusionConfig { validation_fraction: f32::NAN, ..FusionConfig::default() }, "validation_fraction"),
@@ -311,6 +317,11 @@ mod tests {
                 "temperature",
             ),
             (FusionConfig { hidden: Some(vec![64, 0]), ..FusionConfig::default() }, "hidden sizes"),
+            (
+                FusionConfig { hidden: Some(vec![100_000, 100_000]), ..FusionConfig::default() },
+                "hidden sizes [100000, 100000] make a network of 10,003,500,005 parameters (28 inputs, 5 outputs); \
+                 the most is 50,000,000",
+            ),
         ];
         for (config, needle) in cases {
             let err = config.validate().unwrap_err().to_string();

@@ -13,7 +13,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::model_file::{ModelFile, ModelMeta};
 use crate::network::{
-    CandleMlp, FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action, set_flush_to_zero,
+    CandleMlp, FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, check_parameter_count, forward,
+    greedy_action, set_flush_to_zero,
 };
 use crate::obs::{ObsScaler, action_spec, obs_spec};
 use crate::qfunction::FeatureExtractor;
@@ -70,7 +71,8 @@ pub enum Backend {
 pub struct DqnConfig {
     /// Environment steps to train for.
     pub total_timesteps: u64,
-    /// Hidden layer sizes of the Q-network.
+    /// Hidden layer sizes of the Q-network: at most
+    /// [`MAX_PARAMETERS`](crate::network::MAX_PARAMETERS) parameters in all.
     pub hidden: Vec<usize>,
     /// Replay buffer capacity, in transitions.
     pub buffer_size: usize,
@@ -126,13 +128,17 @@ impl Default for DqnConfig {
 }
 
 impl DqnConfig {
-    /// Reject values that would make training meaningless or panic: every number outside its
-    /// domain, NaN and infinities included.
+    /// Reject values that would make training meaningless, panic or abort: every number
+    /// outside its domain (NaN and infinities included), and hidden sizes that make a network
+    /// of more than [`MAX_PARAMETERS`](crate::network::MAX_PARAMETERS) parameters (counting the
+    /// [`OBS_DIM`] inputs and [`N_ACTIONS`] outputs; [`train`] checks again with a feature
+    /// extractor's extra inputs).
     pub fn validate(&self) -> Result<()> {
         let bad = |what: String| Err(Error::Config(what));
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return bad(format!("hidden sizes must be positive, got {:?}", self.hidden));
         }
+        check_parameter_count(&network_sizes(OBS_DIM, &self.hidden)).map_err(Error::Config)?;
         if self.batch_size == 0 || self.buffer_size == 0 {
             return bad(format!(
                 "batch_size and buffer_size must be positive, got {} and {}",
@@ -209,6 +215,14 @@ impl DqnConfig {
         }
         Ok(())
     }
+}
+
+/// `[n_in, hidden.., N_ACTIONS]`.
+fn network_sizes(n_in: usize, hidden: &[usize]) -> Vec<usize> {
+    let mut sizes = vec![n_in];
+    sizes.extend_from_slice(hidden);
+    sizes.push(N_ACTIONS);
+    sizes
 }
 
 /// Exploration rate at `global_step` for the linear schedule (cleanrl's `linear_schedule`).
@@ -367,9 +381,8 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
         }
     };
 
-    let mut sizes = vec![n_in];
-    sizes.extend_from_slice(&dqn.hidden);
-    sizes.push(N_ACTIONS);
+    let sizes = network_sizes(n_in, &dqn.hidden);
+    check_parameter_count(&sizes).map_err(Error::Config)?;
     let params = match init {
         Some(p) => {
             if p.sizes != sizes {
@@ -715,6 +728,36 @@ mod tests {
         assert!(config_error(&config).contains("huber_delta must be finite and > 0, got 0"));
         let config = parse(r#"{"reward_scale": -1.0, "optimizer": {"max_grad_norm": -1.0}}"#);
         assert!(config_error(&config).contains("reward_scale must be finite and > 0, got -1"));
+    }
+
+    /// Regression: `--hidden 100000,100000` passed validation and aborted the process with
+    /// "memory allocation of 40000000000 bytes failed".
+    #[test]
+    fn networks_above_the_parameter_cap_are_refused() {
+        let config = DqnConfig { hidden: vec![100_000, 100_000], ..DqnConfig::default() };
+        let err = config_error(&config);
+        assert_eq!(
+            err,
+            "invalid config: hidden sizes [100000, 100000] make a network of 10,003,500,005 parameters \
+             (28 inputs, 5 outputs); the most is 50,000,000"
+        );
+        let err = config_error(&DqnConfig { hidden: vec![usize::MAX, usize::MAX], ..DqnConfig::default() });
+        assert!(err.contains("parameters (28 inputs, 5 outputs); the most is 50,000,000"), "{err}");
+        // 28 -> 4096 -> 4096 -> 5: 16.9M parameters, allowed.
+        DqnConfig { hidden: vec![4096, 4096], ..DqnConfig::default() }.validate().unwrap();
+
+        // With a feature extractor the network has 33 inputs, which train() counts: [7053, 7053]
+        // makes 49,991,669 parameters from 28 inputs and 50,026,934 from 33.
+        let config = DqnConfig { hidden: vec![7053, 7053], ..DqnConfig::default() };
+        config.validate().unwrap();
+        let mut request = TrainRequest::new(ArenaSpec::builtin("env1").unwrap(), SimConfig::default(), config, 1);
+        request.features = Some(MlpParams::new_random(&[OBS_DIM, 8, N_ACTIONS], &mut ChaCha8Rng::seed_from_u64(1)));
+        let err = train(&request, &mut NoObserver).expect_err("refused").to_string();
+        assert_eq!(
+            err,
+            "invalid config: hidden sizes [7053, 7053] make a network of 50,026,934 parameters \
+             (33 inputs, 5 outputs); the most is 50,000,000"
+        );
     }
 
     #[test]

@@ -158,6 +158,47 @@ impl MlpParams {
     }
 }
 
+/// Most scalar parameters (weights and biases) a network may have: 50 million, 200 MB of f32
+/// per copy (training keeps about five: parameters, gradients, two optimizer moments, target).
+/// Larger hidden sizes are refused by the configs' `validate` instead of aborting on allocation.
+pub const MAX_PARAMETERS: u64 = 50_000_000;
+
+/// Number of scalar parameters of a network of layer widths `sizes` (`[n_in, h1, .., n_out]`),
+/// without overflow for any sizes.
+pub fn parameter_count(sizes: &[usize]) -> u128 {
+    sizes.windows(2).map(|p| p[0] as u128 * p[1] as u128 + p[1] as u128).sum()
+}
+
+/// Refuse layer widths `sizes` (`[n_in, h1, .., n_out]`) above [`MAX_PARAMETERS`], e.g.
+/// `hidden sizes [100000, 100000] make a network of 10,003,500,005 parameters (28 inputs, 5
+/// outputs); the most is 50,000,000`. The error is the message, for the caller's own error type.
+pub fn check_parameter_count(sizes: &[usize]) -> Result<(), String> {
+    let count = parameter_count(sizes);
+    if count <= u128::from(MAX_PARAMETERS) {
+        return Ok(());
+    }
+    let (n_in, n_out) = (sizes[0], sizes[sizes.len() - 1]);
+    let hidden = &sizes[1..sizes.len() - 1];
+    Err(format!(
+        "hidden sizes {hidden:?} make a network of {} parameters ({n_in} inputs, {n_out} outputs); the most is {}",
+        thousands(count),
+        thousands(u128::from(MAX_PARAMETERS))
+    ))
+}
+
+/// `10003500005` -> `10,003,500,005`.
+fn thousands(n: u128) -> String {
+    let digits = n.to_string();
+    let mut out = String::with_capacity(digits.len() + digits.len() / 3);
+    for (i, c) in digits.chars().enumerate() {
+        if i > 0 && (digits.len() - i).is_multiple_of(3) {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    out
+}
+
 fn assert_valid_sizes(sizes: &[usize]) {
     assert!(
         sizes.len() >= 2 && !sizes.contains(&0),
