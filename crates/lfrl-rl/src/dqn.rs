@@ -13,7 +13,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::model_file::{ModelFile, ModelMeta};
 use crate::network::{
-    CandleMlp, FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action, set_flush_to_zero,
+    CandleMlp, FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, check_parameter_count, forward,
+    greedy_action, set_flush_to_zero,
 };
 use crate::obs::{ObsScaler, action_spec, obs_spec};
 use crate::qfunction::FeatureExtractor;
@@ -70,7 +71,8 @@ pub enum Backend {
 pub struct DqnConfig {
     /// Environment steps to train for.
     pub total_timesteps: u64,
-    /// Hidden layer sizes of the Q-network.
+    /// Hidden layer sizes of the Q-network: at most
+    /// [`MAX_PARAMETERS`](crate::network::MAX_PARAMETERS) parameters in all.
     pub hidden: Vec<usize>,
     /// Replay buffer capacity, in transitions.
     pub buffer_size: usize,
@@ -126,12 +128,17 @@ impl Default for DqnConfig {
 }
 
 impl DqnConfig {
-    /// Reject values that would make training meaningless or panic.
+    /// Reject values that would make training meaningless, panic or abort: every number
+    /// outside its domain (NaN and infinities included), and hidden sizes that make a network
+    /// of more than [`MAX_PARAMETERS`](crate::network::MAX_PARAMETERS) parameters (counting the
+    /// [`OBS_DIM`] inputs and [`N_ACTIONS`] outputs; [`train`] checks again with a feature
+    /// extractor's extra inputs).
     pub fn validate(&self) -> Result<()> {
         let bad = |what: String| Err(Error::Config(what));
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return bad(format!("hidden sizes must be positive, got {:?}", self.hidden));
         }
+        check_parameter_count(&network_sizes(OBS_DIM, &self.hidden)).map_err(Error::Config)?;
         if self.batch_size == 0 || self.buffer_size == 0 {
             return bad(format!(
                 "batch_size and buffer_size must be positive, got {} and {}",
@@ -147,11 +154,75 @@ impl DqnConfig {
         if !(self.tau > 0.0 && self.tau <= 1.0) {
             return bad(format!("tau must be in (0, 1], got {}", self.tau));
         }
-        if self.optimizer.learning_rate.is_nan() || self.optimizer.learning_rate <= 0.0 {
-            return bad(format!("learning_rate must be positive, got {}", self.optimizer.learning_rate));
+        if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
+            return bad(format!("reward_scale must be finite and > 0, got {}", self.reward_scale));
+        }
+        let (EpsilonSchedule::Linear { start_e, end_e, .. } | EpsilonSchedule::PerEpisode { start_e, end_e, .. }) =
+            self.epsilon;
+        for (name, value) in [("start_e", start_e), ("end_e", end_e)] {
+            if !(0.0..=1.0).contains(&value) {
+                return bad(format!("{name} must be in [0, 1], got {value}"));
+            }
+        }
+        match self.epsilon {
+            EpsilonSchedule::Linear { exploration_fraction, .. } => {
+                if !(exploration_fraction > 0.0 && exploration_fraction <= 1.0) {
+                    return bad(format!("exploration_fraction must be in (0, 1], got {exploration_fraction}"));
+                }
+                // `linear_schedule` floors at the smaller rate only: a rising line would pass
+                // end_e and keep rising to the end of training.
+                if end_e > start_e {
+                    return bad(format!(
+                        "end_e must be at most start_e = {start_e} for the linear schedule, got {end_e}"
+                    ));
+                }
+            }
+            // end_e is a floor here: a start below it is raised to it after the first episode.
+            EpsilonSchedule::PerEpisode { decay, .. } => {
+                if !(0.0..=1.0).contains(&decay) {
+                    return bad(format!("decay must be in [0, 1], got {decay}"));
+                }
+            }
+        }
+        self.validate_optimizer()
+    }
+
+    fn validate_optimizer(&self) -> Result<()> {
+        let bad = |what: String| Err(Error::Config(what));
+        let opt = &self.optimizer;
+        for (name, value) in [
+            ("learning_rate", opt.learning_rate),
+            ("adam_eps", opt.adam_eps),
+            ("rmsprop_eps", opt.rmsprop_eps),
+            ("huber_delta", opt.huber_delta),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                return bad(format!("{name} must be finite and > 0, got {value}"));
+            }
+        }
+        // 1 would stop the moments from moving (and divide by zero in Adam's bias correction).
+        for (name, value) in
+            [("adam_beta1", opt.adam_beta1), ("adam_beta2", opt.adam_beta2), ("rmsprop_alpha", opt.rmsprop_alpha)]
+        {
+            if !(0.0..1.0).contains(&value) {
+                return bad(format!("{name} must be in [0, 1), got {value}"));
+            }
+        }
+        if let Some(norm) = opt.max_grad_norm
+            && !(norm.is_finite() && norm > 0.0)
+        {
+            return bad(format!("max_grad_norm must be finite and > 0 (leave it out for no clipping), got {norm}"));
         }
         Ok(())
     }
+}
+
+/// `[n_in, hidden.., N_ACTIONS]`.
+fn network_sizes(n_in: usize, hidden: &[usize]) -> Vec<usize> {
+    let mut sizes = vec![n_in];
+    sizes.extend_from_slice(hidden);
+    sizes.push(N_ACTIONS);
+    sizes
 }
 
 /// Exploration rate at `global_step` for the linear schedule (cleanrl's `linear_schedule`).
@@ -310,9 +381,8 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
         }
     };
 
-    let mut sizes = vec![n_in];
-    sizes.extend_from_slice(&dqn.hidden);
-    sizes.push(N_ACTIONS);
+    let sizes = network_sizes(n_in, &dqn.hidden);
+    check_parameter_count(&sizes).map_err(Error::Config)?;
     let params = match init {
         Some(p) => {
             if p.sizes != sizes {
@@ -571,6 +641,124 @@ pub fn train_parallel(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn config_error(config: &DqnConfig) -> String {
+        config.validate().unwrap_err().to_string()
+    }
+
+    /// Regression: `[dqn.epsilon] start_e = 2.0`, a negative reward_scale or max_grad_norm, a
+    /// zero huber_delta and the like were accepted from a `--config` file.
+    #[test]
+    fn out_of_domain_values_are_refused_with_their_name() {
+        DqnConfig::default().validate().unwrap();
+        let linear = |start_e, end_e, exploration_fraction| DqnConfig {
+            epsilon: EpsilonSchedule::Linear { start_e, end_e, exploration_fraction },
+            ..DqnConfig::default()
+        };
+        let per_episode = |start_e, decay, end_e| DqnConfig {
+            epsilon: EpsilonSchedule::PerEpisode { start_e, decay, end_e },
+            ..DqnConfig::default()
+        };
+        let optimizer = |optimizer: OptimizerConfig| DqnConfig { optimizer, ..DqnConfig::default() };
+        let opt = OptimizerConfig::default;
+        let cases = [
+            (linear(2.0, 0.02, 0.3), "start_e must be in [0, 1], got 2"),
+            (linear(1.0, -0.1, 0.3), "end_e must be in [0, 1], got -0.1"),
+            (linear(f32::NAN, 0.02, 0.3), "start_e must be in [0, 1], got NaN"),
+            (linear(0.1, 0.5, 0.3), "end_e must be at most start_e = 0.1 for the linear schedule, got 0.5"),
+            (linear(1.0, 0.02, 0.0), "exploration_fraction must be in (0, 1], got 0"),
+            (linear(1.0, 0.02, 1.5), "exploration_fraction must be in (0, 1], got 1.5"),
+            (per_episode(5.0, 0.99, 0.05), "start_e must be in [0, 1], got 5"),
+            (per_episode(1.0, 0.99, 1.5), "end_e must be in [0, 1], got 1.5"),
+            (per_episode(1.0, 1.01, 0.05), "decay must be in [0, 1], got 1.01"),
+            (DqnConfig { reward_scale: -1.0, ..DqnConfig::default() }, "reward_scale must be finite and > 0, got -1"),
+            (DqnConfig { reward_scale: 0.0, ..DqnConfig::default() }, "reward_scale must be finite and > 0, got 0"),
+            (
+                DqnConfig { reward_scale: f32::INFINITY, ..DqnConfig::default() },
+                "reward_scale must be finite and > 0, got inf",
+            ),
+            (
+                optimizer(OptimizerConfig { max_grad_norm: Some(-1.0), ..opt() }),
+                "max_grad_norm must be finite and > 0 (leave it out for no clipping), got -1",
+            ),
+            (optimizer(OptimizerConfig { max_grad_norm: Some(0.0), ..opt() }), "max_grad_norm must be finite"),
+            (optimizer(OptimizerConfig { max_grad_norm: Some(f32::NAN), ..opt() }), "max_grad_norm must be finite"),
+            (
+                optimizer(OptimizerConfig { loss: crate::network::LossKind::Huber, huber_delta: 0.0, ..opt() }),
+                "huber_delta must be finite and > 0, got 0",
+            ),
+            (optimizer(OptimizerConfig { huber_delta: f32::NAN, ..opt() }), "huber_delta must be finite and > 0"),
+            (
+                optimizer(OptimizerConfig { learning_rate: f32::INFINITY, ..opt() }),
+                "learning_rate must be finite and > 0, got inf",
+            ),
+            (optimizer(OptimizerConfig { learning_rate: 0.0, ..opt() }), "learning_rate must be finite and > 0"),
+            (optimizer(OptimizerConfig { adam_eps: 0.0, ..opt() }), "adam_eps must be finite and > 0, got 0"),
+            (optimizer(OptimizerConfig { rmsprop_eps: -1e-6, ..opt() }), "rmsprop_eps must be finite and > 0"),
+            (optimizer(OptimizerConfig { adam_beta1: 1.0, ..opt() }), "adam_beta1 must be in [0, 1), got 1"),
+            (optimizer(OptimizerConfig { adam_beta2: -0.5, ..opt() }), "adam_beta2 must be in [0, 1), got -0.5"),
+            (optimizer(OptimizerConfig { rmsprop_alpha: f32::NAN, ..opt() }), "rmsprop_alpha must be in [0, 1)"),
+            (DqnConfig { gamma: f32::NAN, ..DqnConfig::default() }, "gamma must be in [0, 1], got NaN"),
+            (DqnConfig { tau: 0.0, ..DqnConfig::default() }, "tau must be in (0, 1], got 0"),
+        ];
+        for (config, needle) in cases {
+            let err = config_error(&config);
+            assert!(err.starts_with("invalid config: ") && err.contains(needle), "{needle}: {err}");
+        }
+        // The edges of every domain are accepted.
+        for config in [
+            linear(0.0, 0.0, 1.0),
+            per_episode(0.02, 0.0, 0.05),
+            optimizer(OptimizerConfig { max_grad_norm: Some(10.0), loss: crate::network::LossKind::Huber, ..opt() }),
+            optimizer(OptimizerConfig { adam_beta1: 0.0, rmsprop_alpha: 0.0, ..opt() }),
+        ] {
+            config.validate().unwrap();
+        }
+    }
+
+    /// Values read from a config file (the CLI's `--config` TOML goes through the same serde
+    /// derive) are refused the same way.
+    #[test]
+    fn deserialized_values_are_validated() {
+        let parse = |text: &str| serde_json::from_str::<DqnConfig>(text).unwrap();
+        let config =
+            parse(r#"{"epsilon": {"kind": "linear", "start_e": 2.0, "end_e": 0.02, "exploration_fraction": 0.3}}"#);
+        assert!(config_error(&config).contains("start_e must be in [0, 1], got 2"));
+        let config = parse(r#"{"optimizer": {"loss": "huber", "huber_delta": 0.0}}"#);
+        assert!(config_error(&config).contains("huber_delta must be finite and > 0, got 0"));
+        let config = parse(r#"{"reward_scale": -1.0, "optimizer": {"max_grad_norm": -1.0}}"#);
+        assert!(config_error(&config).contains("reward_scale must be finite and > 0, got -1"));
+    }
+
+    /// Regression: `--hidden 100000,100000` passed validation and aborted the process with
+    /// "memory allocation of 40000000000 bytes failed".
+    #[test]
+    fn networks_above_the_parameter_cap_are_refused() {
+        let config = DqnConfig { hidden: vec![100_000, 100_000], ..DqnConfig::default() };
+        let err = config_error(&config);
+        assert_eq!(
+            err,
+            "invalid config: hidden sizes [100000, 100000] make a network of 10,003,500,005 parameters \
+             (28 inputs, 5 outputs); the most is 50,000,000"
+        );
+        let err = config_error(&DqnConfig { hidden: vec![usize::MAX, usize::MAX], ..DqnConfig::default() });
+        assert!(err.contains("parameters (28 inputs, 5 outputs); the most is 50,000,000"), "{err}");
+        // 28 -> 4096 -> 4096 -> 5: 16.9M parameters, allowed.
+        DqnConfig { hidden: vec![4096, 4096], ..DqnConfig::default() }.validate().unwrap();
+
+        // With a feature extractor the network has 33 inputs, which train() counts: [7053, 7053]
+        // makes 49,991,669 parameters from 28 inputs and 50,026,934 from 33.
+        let config = DqnConfig { hidden: vec![7053, 7053], ..DqnConfig::default() };
+        config.validate().unwrap();
+        let mut request = TrainRequest::new(ArenaSpec::builtin("env1").unwrap(), SimConfig::default(), config, 1);
+        request.features = Some(MlpParams::new_random(&[OBS_DIM, 8, N_ACTIONS], &mut ChaCha8Rng::seed_from_u64(1)));
+        let err = train(&request, &mut NoObserver).expect_err("refused").to_string();
+        assert_eq!(
+            err,
+            "invalid config: hidden sizes [7053, 7053] make a network of 50,026,934 parameters \
+             (33 inputs, 5 outputs); the most is 50,000,000"
+        );
+    }
 
     #[test]
     fn linear_schedule_matches_cleanrl() {
