@@ -328,6 +328,8 @@ fn bad_flags_are_refused_before_any_work() {
         d,
     );
     assert!(err.contains("--init model has hidden layers [64, 64], training asks for [32]"), "{err}");
+    let err = fails(&["train", "--env", "env1", "--init", "init.st", "--out", "./init.st", "--steps", "10"], d);
+    assert!(err.contains("--out ./init.st is also an input (init.st); write to another file"), "{err}");
     let err = fails(&["train", "--env", "env1", "--laser-noise", "-1", "--steps", "10", "--quiet"], d);
     assert!(err.contains("field `laser_noise_std`: must be finite and >= 0, got -1"), "{err}");
     let err = fails(&["eval", "init.st", "--env", "env1", "--episodes", "0"], d);

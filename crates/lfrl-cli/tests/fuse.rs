@@ -207,7 +207,7 @@ fn out_must_not_be_an_input_and_odd_roles_are_warned_about() {
     write_model(d, "a.st", 28, &[16], 1);
     let before = std::fs::read(d.join("a.st")).unwrap();
     let err = fails(&["fuse", "a.st", "--out", "a.st", "--samples", "100"], d);
-    assert!(err.contains("--out a.st is also an input (a.st)"), "{err}");
+    assert!(err.contains("--out a.st is also an input (a.st); write to another file"), "{err}");
     let err = fails(&["fuse", "a.st", "--out", "./a.st", "--samples", "100"], d);
     assert!(err.contains("is also an input"), "the same file by another path: {err}");
     assert_eq!(std::fs::read(d.join("a.st")).unwrap(), before, "the input is untouched");

@@ -170,17 +170,9 @@ pub fn run(args: Args) -> Result<()> {
 /// (the new model's generation would not follow its lineage).
 fn check_roles(args: &Args, privates: &[FusionInput], shared: Option<&FusionInput>) -> Result<Vec<String>> {
     let mut warnings = Vec::new();
-    let inputs: Vec<&PathBuf> = args.privates.iter().chain(&args.shared).collect();
+    let inputs: Vec<&Path> = args.privates.iter().chain(&args.shared).map(PathBuf::as_path).collect();
+    super::check_not_an_input("--out", &args.out, &inputs)?;
     let canonical: Vec<Option<PathBuf>> = inputs.iter().map(|p| std::fs::canonicalize(p).ok()).collect();
-    if let Ok(out) = std::fs::canonicalize(&args.out)
-        && let Some(i) = canonical.iter().position(|c| c.as_ref() == Some(&out))
-    {
-        bail!(
-            "--out {} is also an input ({}); write the new shared model to another file",
-            args.out.display(),
-            inputs[i].display()
-        );
-    }
     for (i, path) in canonical.iter().enumerate() {
         if path.is_some() && canonical[..i].contains(path) {
             warnings.push(format!("{} is given twice; its scores count twice in the labels", inputs[i].display()));

@@ -48,6 +48,17 @@ pub fn fresh_run_dir(name: &str) -> std::path::PathBuf {
         .expect("an unused folder name")
 }
 
+/// Refuse an output file that is one of `inputs` (by any path to it): it would be overwritten.
+pub fn check_not_an_input(what: &str, out: &Path, inputs: &[&Path]) -> Result<()> {
+    let Ok(out_canonical) = std::fs::canonicalize(out) else {
+        return Ok(()); // not there yet, so not an input
+    };
+    if let Some(input) = inputs.iter().find(|i| std::fs::canonicalize(i).is_ok_and(|c| c == out_canonical)) {
+        bail!("{what} {} is also an input ({}); write to another file", out.display(), input.display());
+    }
+    Ok(())
+}
+
 /// `1 seed`, `3 seeds`.
 pub fn count(n: usize, noun: &str) -> String {
     if n == 1 { format!("1 {noun}") } else { format!("{n} {noun}s") }

@@ -215,7 +215,9 @@ pub fn run(args: Args) -> Result<()> {
     let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(&names, args.seed));
     let outputs = output_paths(&args.out, &run_dir, &names)?;
     if args.out.is_some() {
+        let inputs: Vec<&Path> = args.init.iter().chain(&args.features).map(PathBuf::as_path).collect();
         for out in &outputs {
+            super::check_not_an_input("--out", out, &inputs)?;
             super::check_writable("--out", out)?;
         }
     }
