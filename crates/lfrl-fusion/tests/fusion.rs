@@ -349,13 +349,19 @@ fn bad_inputs_are_errors_not_panics() {
     // The smallest fusion works.
     let tiny = FusionConfig { samples: 10, max_epochs: 2, ..small() };
     assert_eq!(fuse(&one, None, &tiny, &mut NoObserver).unwrap().report.held_out, 1);
-    // A model that outputs NaN is named.
+    // A model with a NaN parameter is named; so is one whose finite parameters overflow.
     let mut broken = model(&[16], 2);
     broken.params.biases[1][3] = f32::NAN;
     let err = fuse(&[input("a.st", model(&[16], 1)), input("nan.st", broken)], None, &small(), &mut NoObserver)
         .unwrap_err()
         .to_string();
-    assert!(err.starts_with("nan.st: gives non-finite Q-values"), "{err}");
+    assert!(err.starts_with("nan.st: layers.2.bias holds a non-finite value (NaN) at index 3"), "{err}");
+    let mut huge = model(&[16], 2);
+    huge.params.weights[0].fill(3e38);
+    let err = fuse(&[input("a.st", model(&[16], 1)), input("huge.st", huge)], None, &small(), &mut NoObserver)
+        .unwrap_err()
+        .to_string();
+    assert!(err.starts_with("huge.st: gives non-finite Q-values"), "{err}");
     // A hand-built model whose parameters do not fit its metadata is named.
     let mut lying = model(&[16], 2);
     lying.meta.hidden = vec![17];

@@ -220,6 +220,17 @@ impl ModelFile {
                     params.biases.len()
                 ));
             }
+            // A model that load would refuse is not written (a diverged training run fails here,
+            // naming the tensor, instead of leaving a file nothing can read).
+            for l in 0..params.n_layers() {
+                for (name, values) in [(weight_name(l), &params.weights[l]), (bias_name(l), &params.biases[l])] {
+                    if let Some((index, value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                        return Err(format!(
+                            "{prefix}{name} holds a non-finite value ({value}) at index {index} (diverged training?)"
+                        ));
+                    }
+                }
+            }
         }
 
         let mut metadata = BTreeMap::new();
@@ -788,28 +799,45 @@ mod tests {
     /// evaluation, fusion or transfer from it silently computed garbage.
     #[test]
     fn non_finite_parameters_are_refused_naming_the_tensor() {
+        /// `m`'s bytes with the parameter that holds `marker` (a value no random init gives)
+        /// replaced by `value`: a file from elsewhere, since `to_bytes` refuses non-finite values.
+        fn bytes_with(m: &ModelFile, marker: f32, value: f32) -> Vec<u8> {
+            let mut bytes = m.to_bytes().unwrap();
+            let at = bytes.windows(4).position(|w| w == marker.to_le_bytes()).expect("marker in the data");
+            bytes[at..at + 4].copy_from_slice(&value.to_le_bytes());
+            bytes
+        }
+        const MARKER: f32 = 1234.5678;
+
         let mut m = model(28, &[64, 64]);
-        m.params.biases[2][3] = f32::NAN;
-        let err = error_of(&m.to_bytes().unwrap());
+        m.params.biases[2][3] = MARKER;
+        let err = error_of(&bytes_with(&m, MARKER, f32::NAN));
         assert!(err.ends_with("layers.4.bias holds a non-finite value (NaN) at index 3"), "{err}");
+        m.params.biases[2][3] = f32::NAN;
+        let err = m.to_bytes().unwrap_err().to_string();
+        assert!(err.ends_with("layers.4.bias holds a non-finite value (NaN) at index 3 (diverged training?)"), "{err}");
 
         let mut m = model(28, &[16]);
-        m.params.weights[0][100] = f32::NEG_INFINITY;
+        m.params.weights[0][100] = MARKER;
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("inf.st");
-        m.save(&path).unwrap();
+        std::fs::write(&path, bytes_with(&m, MARKER, f32::NEG_INFINITY)).unwrap();
         let err = ModelFile::load(&path).unwrap_err().to_string();
         let want =
             format!("model file {}: layers.0.weight holds a non-finite value (-inf) at index 100", path.display());
         assert_eq!(err, want);
+        m.params.weights[0][100] = f32::NEG_INFINITY;
+        let out = dir.path().join("diverged.st");
+        assert!(m.save(&out).unwrap_err().to_string().contains("layers.0.weight holds a non-finite value (-inf)"));
+        assert!(!out.exists(), "nothing written");
 
         let mut m = model(28, &[64, 64]);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
         m.params = MlpParams::new_random(&[33, 64, 64, 5], &mut rng);
         let mut extractor = MlpParams::new_random(&[28, 32, 5], &mut rng);
-        extractor.weights[1][7] = f32::INFINITY;
+        extractor.weights[1][7] = MARKER;
         m.extractor = Some(extractor);
-        let err = error_of(&m.to_bytes().unwrap());
+        let err = error_of(&bytes_with(&m, MARKER, f32::INFINITY));
         assert!(err.ends_with("extractor.layers.2.weight holds a non-finite value (inf) at index 7"), "{err}");
     }
 
