@@ -65,6 +65,11 @@ pub enum Backend {
     Candle,
 }
 
+/// The most transitions a replay buffer preallocates (about 12 GB at 28-value observations).
+pub const MAX_REPLAY: usize = 50_000_000;
+/// The most samples per DQN update.
+pub const MAX_BATCH: usize = 1 << 20;
+
 /// Every DQN hyperparameter, with cleanrl's names where they fit.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -132,7 +137,8 @@ impl DqnConfig {
     /// outside its domain (NaN and infinities included), and hidden sizes that make a network
     /// of more than [`MAX_PARAMETERS`](crate::network::MAX_PARAMETERS) parameters (counting the
     /// [`OBS_DIM`] inputs and [`N_ACTIONS`] outputs; [`train`] checks again with a feature
-    /// extractor's extra inputs).
+    /// extractor's extra inputs), a replay buffer of more than [`MAX_REPLAY`] transitions, or
+    /// batches of more than [`MAX_BATCH`]: all before anything is allocated.
     pub fn validate(&self) -> Result<()> {
         let bad = |what: String| Err(Error::Config(what));
         if self.hidden.is_empty() || self.hidden.contains(&0) {
@@ -144,6 +150,17 @@ impl DqnConfig {
                 "batch_size and buffer_size must be positive, got {} and {}",
                 self.batch_size, self.buffer_size
             ));
+        }
+        // The replay buffer holds min(buffer_size, total_timesteps) transitions, preallocated.
+        let capacity = (self.buffer_size as u64).min(self.total_timesteps);
+        if capacity > MAX_REPLAY as u64 {
+            return bad(format!(
+                "buffer_size {} with total_timesteps {} preallocates {capacity} transitions; the most is {MAX_REPLAY}",
+                self.buffer_size, self.total_timesteps
+            ));
+        }
+        if self.batch_size > MAX_BATCH {
+            return bad(format!("batch_size must be at most {MAX_BATCH}, got {}", self.batch_size));
         }
         if !(0.0..=1.0).contains(&self.gamma) {
             return bad(format!("gamma must be in [0, 1], got {}", self.gamma));
@@ -671,6 +688,14 @@ mod tests {
             (per_episode(5.0, 0.99, 0.05), "start_e must be in [0, 1], got 5"),
             (per_episode(1.0, 0.99, 1.5), "end_e must be in [0, 1], got 1.5"),
             (per_episode(1.0, 1.01, 0.05), "decay must be in [0, 1], got 1.01"),
+            (
+                DqnConfig { buffer_size: usize::MAX, total_timesteps: u64::MAX, ..DqnConfig::default() },
+                "preallocates 18446744073709551615 transitions; the most is 50000000",
+            ),
+            (
+                DqnConfig { batch_size: 1 << 21, ..DqnConfig::default() },
+                "batch_size must be at most 1048576, got 2097152",
+            ),
             (DqnConfig { reward_scale: -1.0, ..DqnConfig::default() }, "reward_scale must be finite and > 0, got -1"),
             (DqnConfig { reward_scale: 0.0, ..DqnConfig::default() }, "reward_scale must be finite and > 0, got 0"),
             (
