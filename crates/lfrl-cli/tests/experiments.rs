@@ -157,13 +157,14 @@ fn lifelong_writes_the_generations_and_the_comparison() {
     let err = fails(&["lifelong", "--envs", "env1,nowhere", "--steps", "100"], d);
     assert!(err.contains("nowhere"), "{err}");
     // --fusion-config sets any fusion field; the fusion flags win over it.
-    std::fs::write(d.join("fit.json"), r#"{"kl_weight": 2, "samples": 50000, "init": "teacher"}"#).unwrap();
+    std::fs::write(d.join("fit.json"), r#"{"kl_weight": 2, "samples": 50000, "init": "teacher", "seed": 7}"#).unwrap();
     let fc = ["lifelong", "--envs", "env1", "--seeds", "1", "--steps", "300", "--samples", "200"];
     ok(&[&fc[..], &["--fusion-config", "fit.json", "--out", "fc", "-q"]].concat(), d);
     let one = ModelFile::load(&d.join("fc/models/shared-1G-s1.st")).unwrap();
     let config: serde_json::Value = serde_json::from_str(&one.meta.extra["fusion_config"]).unwrap();
     assert_eq!((config["kl_weight"].as_f64(), config["samples"].as_u64()), (Some(2.0), Some(200)), "{config}");
     assert_eq!(config["init"], "teacher");
+    assert_eq!(config["seed"], 8, "a fusion-config seed is added to the run's seed (1)");
     std::fs::write(d.join("typo.json"), r#"{"kl_wieght": 3}"#).unwrap();
     let err = fails(&["lifelong", "--steps", "100", "--fusion-config", "typo.json"], d);
     assert!(err.contains("--fusion-config typo.json is not a fusion config") && err.contains("kl_wieght"), "{err}");
@@ -234,4 +235,7 @@ fn reproduce_table1_and_transfer_write_their_tables() {
     let approaches: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();
     assert_eq!(approaches, ["scratch", "params", "features", "scratch", "params", "features"]);
     assert!(std::fs::read_to_string(d.join("f8/transfer.md")).unwrap().contains("| features |"));
+    let (header, rows) = read_csv(&d.join("f8/curves-transfer.csv"));
+    assert_eq!(header[..2], ["approach", "arena"]);
+    assert!(rows.iter().all(|r| r[1] == "test1"), "only the transfer runs' curves");
 }

@@ -79,6 +79,13 @@ fn fuse_prints_json_and_writes_generation_1_then_2() {
     let from: serde_json::Value = serde_json::from_str(&s2.meta.extra["fused_from"]).unwrap();
     assert_eq!(from[1]["file"], "s1.st");
     assert_eq!(from[1]["generation"], 1);
+    // `inspect --json` shows the lineage parsed, and the fit that fuse reported.
+    let info = json_of(&ok_output(&["inspect", "s2.st", "--json"], d));
+    assert_eq!(info["fusion"]["generation"], 2);
+    assert_eq!(info["fusion"]["fused_from"][1]["generation"], 1);
+    assert_eq!(info["fusion"]["fit"]["r2"], v["fit"]["r2"]);
+    assert_eq!(info["fusion"]["config"]["samples"], 2000);
+    assert_eq!(json_of(&ok_output(&["inspect", "c.st", "--json"], d))["fusion"], serde_json::Value::Null);
 }
 
 #[test]

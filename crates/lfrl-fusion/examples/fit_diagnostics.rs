@@ -2,15 +2,16 @@
 //! its inputs (with the settings recorded in its `fusion_config`) and measures, on the held-out
 //! samples, how rough the labels are against the input models, how the student's error compares
 //! with the labels' differences between actions, whether the student underfits (the same
-//! measures on its training samples), and where the error lies (by the smallest range).
+//! measures on its training samples), the fit on fresh samples (the held-out ones also pick the
+//! best epoch), and where the error lies (by the smallest range).
 //!
 //! `cargo run --release -p lfrl-fusion --example fit_diagnostics -- SHARED.st INPUT.st..`
 //! (the inputs as given to `lfrl fuse`, privates and `--shared`, in any order).
 
 use std::path::{Path, PathBuf};
 
-use lfrl_fusion::{FusionConfig, generate_samples, indirect_features, label_samples, score_samples};
-use lfrl_rl::ModelFile;
+use lfrl_fusion::{FusionConfig, generate_samples, indirect_features, label_samples, measure_fit, score_samples};
+use lfrl_rl::{ModelFile, ObsScaler};
 
 /// Samples `[n, n_inputs]` -> labels `[n, n_actions]`, as `fuse` makes them.
 fn labels(inputs: &[&ModelFile], x: &[f32], config: &FusionConfig, n_actions: usize) -> Vec<f32> {
@@ -110,6 +111,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             agreeing as f64 / (n / n_actions as f64)
         );
     }
+    // The held-out samples also pick the best epoch: the fit on samples the fusion never saw.
+    let fresh_seed = config.seed.wrapping_add(1_000_003);
+    let fresh = generate_samples(obs, config.sampling, 20_000, config.resolved_max_goal_distance(), fresh_seed)?;
+    let scaler = ObsScaler::new(obs);
+    let mut scaled = vec![0.0f32; fresh.len()];
+    for (raw, out) in fresh.chunks_exact(n_inputs).zip(scaled.chunks_exact_mut(n_inputs)) {
+        scaler.scale(raw, out);
+    }
+    let fit = measure_fit(&student.params, &scaled, &labels(&inputs, &fresh, &config, n_actions));
+    println!(
+        "20,000 fresh samples (seed {fresh_seed}): R^2 {:.4}, agreement {:.3}, mean regret {:.4}",
+        fit.r2, fit.action_agreement, fit.mean_regret
+    );
+
     // Where the error is: by the smallest range (uniform samples put most below 0.26 m).
     let min_range = beams + 2;
     for (lo, hi) in [(0.0, 0.26), (0.26, 0.5), (0.5, f32::INFINITY)] {

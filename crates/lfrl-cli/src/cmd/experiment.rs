@@ -217,7 +217,9 @@ pub struct FusionJob {
 }
 
 /// Run fusion jobs side by side on `threads` cores, save every output model, and return the
-/// outcomes in order. Fusion results do not depend on the thread count.
+/// outcomes in order. A job's fusion seed is its run's seed plus `config.seed` (0 by default, so
+/// a `--fusion-config` seed shifts every fusion's samples). Fusion results do not depend on the
+/// thread count.
 pub fn fuse_batch(
     jobs: Vec<FusionJob>,
     config: &FusionConfig,
@@ -235,7 +237,7 @@ pub fn fuse_batch(
                 let outcome = lfrl_fusion::fuse(
                     &job.privates,
                     job.shared.as_ref(),
-                    &FusionConfig { seed: job.seed, ..config.clone() },
+                    &FusionConfig { seed: job.seed.wrapping_add(config.seed), ..config.clone() },
                     &mut lfrl_fusion::NoObserver,
                 )
                 .with_context(|| format!("fusing into {} failed", job.out.display()))?;

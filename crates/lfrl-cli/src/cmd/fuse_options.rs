@@ -61,8 +61,10 @@ pub struct FuseOptions {
     /// How fusion samples are drawn [default: uniform].
     #[arg(long, value_enum)]
     pub sampling: Option<SamplingArg>,
-    /// Every other fusion setting, as JSON: any fields of the `fusion_config` entry that
-    /// `lfrl inspect` shows in a shared model, e.g. '{"kl_weight": 0}'; the flags above win.
+    /// A JSON file with any other fusion settings: fields of the `fusion_config` entry that
+    /// `lfrl inspect` shows in a shared model, e.g. a file holding {"kl_weight": 3} (see
+    /// examples/fusion-best-fit.json); the flags above win. Its `seed` is added to each run's
+    /// seed.
     #[arg(long, value_name = "FILE.json")]
     pub fusion_config: Option<PathBuf>,
 }

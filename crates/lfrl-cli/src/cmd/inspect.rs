@@ -10,7 +10,8 @@ use lfrl_rl::network::MlpParams;
 pub struct Args {
     /// Model file to show.
     model: PathBuf,
-    /// Print a JSON object instead of text.
+    /// Print a JSON object instead of text (a shared model's lineage also parsed, under `fusion`:
+    /// generation, fused_from, config, fit).
     #[arg(long)]
     json: bool,
 }
@@ -36,6 +37,16 @@ pub fn run(args: Args) -> Result<()> {
     }
     let n_params: usize = p.n_parameters() + model.extractor.as_ref().map_or(0, MlpParams::n_parameters);
     if args.json {
+        // A shared model's lineage, parsed: `extra` keeps the entries as stored (strings).
+        let parsed = |key: &str| m.extra.get(key).and_then(|text| serde_json::from_str::<serde_json::Value>(text).ok());
+        let fusion = (m.extra.get("kind").map(String::as_str) == Some("shared")).then(|| {
+            serde_json::json!({
+                "generation": parsed("generation"),
+                "fused_from": parsed("fused_from"),
+                "config": parsed("fusion_config"),
+                "fit": parsed("fusion_fit"),
+            })
+        });
         let value = serde_json::json!({
             "file": args.model.display().to_string(),
             "format_version": m.format_version,
@@ -49,6 +60,7 @@ pub fn run(args: Args) -> Result<()> {
             "action_spec": m.actions,
             "layers": layers,
             "extra": m.extra,
+            "fusion": fusion,
         });
         println!("{}", serde_json::to_string_pretty(&value)?);
         return Ok(());

@@ -238,15 +238,14 @@ fn table1_markdown(
             })
             .collect();
         ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let shared_rank = ranked.iter().position(|(_, m)| *m == "shared").map_or(0, |p| p + 1);
         let scratch = runs("scratch", t);
         let scratch_mean =
             scratch.iter().map(|r| r.steps_or_budget() as f64).sum::<f64>() / scratch.len().max(1) as f64;
-        let order: Vec<String> = ranked.iter().map(|(s, m)| format!("{m} {}", experiment::thousands(*s))).collect();
         md.push_str(&format!(
-            "- {t}: shared ranks {shared_rank} of {}; {}; scratch {}\n",
+            "- {t}: shared ranks {} of {}; {}; scratch {}\n",
+            rank_of(&ranked, "shared"),
             ranked.len(),
-            order.join(" < "),
+            ranking_text(&ranked),
             experiment::thousands(scratch_mean)
         ));
     }
@@ -297,6 +296,11 @@ fn transfer(args: TransferArgs) -> Result<()> {
         Some(path) => {
             let (model, name) = (super::load_model(path, &settings.sim)?, path.display().to_string());
             check_plain(&model, &name)?;
+            if model.meta.extra.get("kind").map(String::as_str) != Some("shared") {
+                eprintln!(
+                    "warning: --from {name} is not a fused model; it is transferred as the shared model all the same"
+                );
+            }
             Some((model, name))
         }
         None => None,
@@ -352,12 +356,38 @@ fn transfer(args: TransferArgs) -> Result<()> {
     }
     super::write_atomic(&dir.join("transfer.csv"), &w.into_inner()?)?;
     let refs: Vec<&RunResult> = results.iter().collect();
-    experiment::write_curves(&dir.join("curves.csv"), &refs)?;
+    experiment::write_curves(&dir.join("curves-transfer.csv"), &refs)?;
     let md = transfer_markdown(&results, &test.name, &shared_name, &seeds, args.test_steps);
     super::write_atomic(&dir.join("transfer.md"), md.as_bytes())?;
     print!("{md}");
     println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
     Ok(())
+}
+
+/// The rank of `who` in `ranked` (sorted by mean, lower first): equal means share a rank, so
+/// `"2"` alone or `"1-5 (tied)"` when tied with the others; `"-"` when absent.
+fn rank_of(ranked: &[(f64, &str)], who: &str) -> String {
+    match ranked.iter().find(|(_, m)| *m == who) {
+        Some(&(mean, _)) => {
+            let first = 1 + ranked.iter().filter(|(s, _)| *s < mean).count();
+            let last = ranked.iter().filter(|(s, _)| *s <= mean).count();
+            if first == last { first.to_string() } else { format!("{first}-{last} (tied)") }
+        }
+        None => "-".to_string(),
+    }
+}
+
+/// `generic3 20,000 < shared 21,500 = generic1 21,500`: `ranked` (sorted by mean) with `<`
+/// between different means and `=` between equal ones.
+fn ranking_text(ranked: &[(f64, &str)]) -> String {
+    let mut text = String::new();
+    for (i, (mean, model)) in ranked.iter().enumerate() {
+        if i > 0 {
+            text.push_str(if ranked[i - 1].0 < *mean { " < " } else { " = " });
+        }
+        text.push_str(&format!("{model} {}", experiment::thousands(*mean)));
+    }
+    text
 }
 
 fn check_plain(model: &ModelFile, name: &str) -> Result<()> {
@@ -418,4 +448,22 @@ fn transfer_markdown(results: &[RunResult], arena: &str, shared: &str, seeds: &[
          budget, averaged over the windows (lower is more stable).\n",
     );
     md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{rank_of, ranking_text};
+
+    #[test]
+    fn equal_means_share_a_rank() {
+        let tied = [(20_000.0, "generic1"), (20_000.0, "generic2"), (20_000.0, "shared")];
+        assert_eq!(rank_of(&tied, "shared"), "1-3 (tied)");
+        assert_eq!(ranking_text(&tied), "generic1 20,000 = generic2 20,000 = shared 20,000");
+        let mixed = [(10_000.0, "generic3"), (21_500.0, "shared"), (21_500.0, "generic1"), (30_000.0, "generic2")];
+        assert_eq!(rank_of(&mixed, "shared"), "2-3 (tied)");
+        assert_eq!(ranking_text(&mixed), "generic3 10,000 < shared 21,500 = generic1 21,500 < generic2 30,000");
+        let alone = [(10_000.0, "shared"), (12_000.0, "generic1")];
+        assert_eq!(rank_of(&alone, "shared"), "1");
+        assert_eq!(rank_of(&alone, "scratch"), "-");
+    }
 }

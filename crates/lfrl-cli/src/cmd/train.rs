@@ -29,6 +29,8 @@ pub struct Args {
     #[arg(long, value_name = "PATH")]
     pub out: Option<PathBuf>,
     /// Start from this model's parameters (parameter transfer): hidden sizes come from the file.
+    /// Exploration still starts at --start-e (1.0 by default); `lfrl transfer --mode params`
+    /// starts it at 0.1, as the paper reduces random actions after transfer.
     #[arg(long, value_name = "FILE.st")]
     pub init: Option<PathBuf>,
     /// Freeze this model as a feature extractor: its Q-values are appended to the inputs
