@@ -165,6 +165,15 @@ fn lifelong_writes_the_generations_and_the_comparison() {
     assert_eq!((config["kl_weight"].as_f64(), config["samples"].as_u64()), (Some(2.0), Some(200)), "{config}");
     assert_eq!(config["init"], "teacher");
     assert_eq!(config["seed"], 8, "a fusion-config seed is added to the run's seed (1)");
+    // Without a terminal the bar draws nothing; the stages and fusions are printed as lines.
+    let out = common::lfrl(
+        &["lifelong", "--envs", "env1", "--seeds", "1", "--steps", "300", "--samples", "200", "--out", "pl"],
+        d,
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("env1: training 1 run (1 generic, 0 lfrl)"), "{stderr}");
+    assert!(stderr.contains("fused pl/models/shared-1G-s1.st (generation 1): R2 "), "{stderr}");
     std::fs::write(d.join("typo.json"), r#"{"kl_wieght": 3}"#).unwrap();
     let err = fails(&["lifelong", "--steps", "100", "--fusion-config", "typo.json"], d);
     assert!(err.contains("--fusion-config typo.json is not a fusion config") && err.contains("kl_wieght"), "{err}");

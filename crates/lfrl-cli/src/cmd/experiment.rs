@@ -5,8 +5,11 @@
 //! deterministic for any thread count, so an experiment gives the same numbers (except wall
 //! times) whatever `--threads` is.
 
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -110,12 +113,19 @@ pub fn mean_std(values: &[f64]) -> Option<(f64, f64)> {
 /// One progress bar over every environment step (and fusion) of an experiment, with an ETA.
 pub struct Progress {
     bar: ProgressBar,
+    /// When stderr is not a terminal (nohup, CI logs), where the bar draws nothing: a thread
+    /// that prints a plain progress line every [`PLAIN_INTERVAL`], stopped by `finish`.
+    plain: Option<(Arc<AtomicBool>, std::thread::JoinHandle<()>)>,
 }
+
+/// How often a plain progress line is printed when stderr is not a terminal.
+const PLAIN_INTERVAL: Duration = Duration::from_secs(30);
 
 impl Progress {
     pub fn new(total_steps: u64, quiet: bool) -> Progress {
         let bar = ProgressBar::new(total_steps);
-        if quiet {
+        let plain_mode = !quiet && !std::io::stderr().is_terminal();
+        if quiet || plain_mode {
             bar.set_draw_target(ProgressDrawTarget::hidden());
         }
         bar.set_style(
@@ -125,23 +135,76 @@ impl Progress {
             .expect("valid progress template")
             .progress_chars("=> "),
         );
-        bar.enable_steady_tick(std::time::Duration::from_millis(500));
-        Progress { bar }
+        bar.enable_steady_tick(Duration::from_millis(500));
+        let plain = plain_mode.then(|| {
+            let done = Arc::new(AtomicBool::new(false));
+            let (bar, stop) = (bar.clone(), done.clone());
+            let handle = std::thread::spawn(move || {
+                let mut last = Instant::now();
+                while !stop.load(Ordering::Relaxed) {
+                    std::thread::sleep(Duration::from_millis(200));
+                    if last.elapsed() >= PLAIN_INTERVAL {
+                        last = Instant::now();
+                        eprintln!("{}", plain_line(&bar));
+                    }
+                }
+            });
+            (done, handle)
+        });
+        Progress { bar, plain }
     }
 
     pub fn stage(&self, prefix: &str, message: String) {
         self.bar.set_prefix(prefix.to_string());
+        if self.plain.is_some() {
+            eprintln!("{prefix}: {message}");
+        }
         self.bar.set_message(message);
     }
 
-    /// A line above the bar (dropped when the bar is hidden).
+    /// A line above the bar (on stderr when there is no bar to draw; dropped with `--quiet`).
     pub fn println(&self, line: String) {
-        self.bar.println(line);
+        if self.plain.is_some() {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
     }
 
     pub fn finish(&self) {
         self.bar.finish_and_clear();
+        if let Some((done, _)) = &self.plain {
+            done.store(true, Ordering::Relaxed);
+        }
     }
+}
+
+impl Drop for Progress {
+    fn drop(&mut self) {
+        if let Some((done, handle)) = self.plain.take() {
+            done.store(true, Ordering::Relaxed);
+            let _ = handle.join();
+        }
+    }
+}
+
+/// `table1 41% (1,230,000 of 3,000,000 env steps), 3m 05s elapsed, ETA 4m 27s: ..`.
+fn plain_line(bar: &ProgressBar) -> String {
+    let (done, total) = (bar.position(), bar.length().unwrap_or(0).max(1));
+    let time = |d: Duration| {
+        let s = d.as_secs();
+        if s >= 60 { format!("{}m {:02}s", s / 60, s % 60) } else { format!("{s}s") }
+    };
+    format!(
+        "{} {}% ({} of {} env steps), {} elapsed, ETA {}: {}",
+        bar.prefix(),
+        100 * done / total,
+        thousands(done as f64),
+        thousands(total as f64),
+        time(bar.elapsed()),
+        time(bar.eta()),
+        bar.message()
+    )
 }
 
 /// `(global_step, episodic_return)` of every episode, filled from a training thread.
@@ -363,7 +426,12 @@ pub fn lifelong(
         }
         progress.stage(
             &arena.name,
-            format!("training {} runs ({} generic, {} lfrl)", runs.len(), seeds.len(), runs.len() - seeds.len()),
+            format!(
+                "training {} ({} generic, {} lfrl)",
+                super::count(runs.len(), "run"),
+                seeds.len(),
+                runs.len() - seeds.len()
+            ),
         );
         let mut results = run_batch(runs, settings.threads, progress)?.into_iter();
         let generic_here: Vec<RunResult> = results.by_ref().take(seeds.len()).collect();
@@ -399,7 +467,7 @@ pub fn lifelong(
             let out = models_dir.join(format!("shared-{}G-s{}.st", generation + 1, chain.seed));
             jobs.push(FusionJob { seed: chain.seed, privates, shared, out });
         }
-        progress.stage(&format!("{}G", generation + 1), format!("fusing {} shared models", jobs.len()));
+        progress.stage(&format!("{}G", generation + 1), format!("fusing {}", super::count(jobs.len(), "shared model")));
         let outs: Vec<PathBuf> = jobs.iter().map(|j| j.out.clone()).collect();
         let fused = fuse_batch(jobs, &settings.fusion, settings.threads, progress)?;
         for ((chain, outcome), out) in chains.iter_mut().zip(fused).zip(outs) {
@@ -437,14 +505,21 @@ pub fn write_curves(path: &Path, runs: &[&RunResult]) -> Result<()> {
     super::write_atomic(path, &w.into_inner()?)
 }
 
+/// ` ± {spread}` after a mean over `n` values; nothing for one value, whose spread is unknown.
+pub fn plus_minus(n: usize, spread: String) -> String {
+    if n < 2 { String::new() } else { format!(" ± {spread}") }
+}
+
 /// `12,345 ± 1,234 (2/3 met)`-style cell for steps to requirement over seeds.
 pub fn steps_cell(runs: &[&RunResult]) -> String {
     let met: Vec<f64> = runs.iter().filter_map(|r| r.steps_to_requirement()).map(|s| s as f64).collect();
     let budget = runs.first().map_or(0, |r| r.budget);
     match mean_std(&met) {
         None => format!("not met (> {})", thousands(budget as f64)),
-        Some((m, s)) if met.len() == runs.len() => format!("{} ± {}", thousands(m), thousands(s)),
-        Some((m, s)) => format!("{} ± {} ({}/{} met)", thousands(m), thousands(s), met.len(), runs.len()),
+        Some((m, s)) if met.len() == runs.len() => format!("{}{}", thousands(m), plus_minus(met.len(), thousands(s))),
+        Some((m, s)) => {
+            format!("{}{} ({}/{} met)", thousands(m), plus_minus(met.len(), thousands(s)), met.len(), runs.len())
+        }
     }
 }
 
@@ -452,7 +527,7 @@ pub fn steps_cell(runs: &[&RunResult]) -> String {
 pub fn value_cell(runs: &[&RunResult], value: impl Fn(&RunResult) -> Option<f64>) -> String {
     let values: Vec<f64> = runs.iter().filter_map(|r| value(r)).collect();
     match mean_std(&values) {
-        Some((m, s)) => format!("{m:.0} ± {s:.0}"),
+        Some((m, s)) => format!("{m:.0}{}", plus_minus(values.len(), format!("{s:.0}"))),
         None => "-".into(),
     }
 }

@@ -149,7 +149,8 @@ fn markdown(result: &Lifelong, settings: &Settings) -> String {
         let start = if k == 0 { "scratch".to_string() } else { format!("{k}G") };
         let wall = |runs: &[&RunResult]| {
             let v: Vec<f64> = runs.iter().filter_map(|r| r.outcome.requirement_wall_s).collect();
-            experiment::mean_std(&v).map_or("-".into(), |(m, s)| format!("{m:.1} ± {s:.1}"))
+            experiment::mean_std(&v)
+                .map_or("-".into(), |(m, s)| format!("{m:.1}{}", experiment::plus_minus(v.len(), format!("{s:.1}"))))
         };
         md.push_str(&format!(
             "| {arena} | {start} | {} | {} | {} | {} | {} | {} |\n",

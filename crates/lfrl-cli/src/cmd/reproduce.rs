@@ -269,8 +269,14 @@ fn table1_markdown(
 fn cell_met(values: &[f64], n: usize, decimals: usize) -> String {
     match experiment::mean_std(values) {
         None => "not met".into(),
-        Some((m, s)) if values.len() == n => format!("{m:.decimals$} ± {s:.decimals$}"),
-        Some((m, s)) => format!("{m:.decimals$} ± {s:.decimals$} ({}/{n} met)", values.len()),
+        Some((m, s)) if values.len() == n => {
+            format!("{m:.decimals$}{}", experiment::plus_minus(values.len(), format!("{s:.decimals$}")))
+        }
+        Some((m, s)) => format!(
+            "{m:.decimals$}{} ({}/{n} met)",
+            experiment::plus_minus(values.len(), format!("{s:.decimals$}")),
+            values.len()
+        ),
     }
 }
 
