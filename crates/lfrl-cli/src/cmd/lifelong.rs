@@ -39,7 +39,8 @@ pub struct Row {
     pub wall_s_to_requirement: Option<f64>,
     pub last5_return: Option<f64>,
     pub env_steps: u64,
-    pub init: String,
+    /// The model it started from; `None` (empty in the CSV, null in JSON) from scratch.
+    pub init: Option<String>,
 }
 
 impl Row {
@@ -54,7 +55,7 @@ impl Row {
             wall_s_to_requirement: r.outcome.requirement_wall_s,
             last5_return: r.last5_return(),
             env_steps: r.outcome.env_steps,
-            init: r.outcome.model.meta.extra.get("init").cloned().unwrap_or_default(),
+            init: r.outcome.model.meta.extra.get("init").cloned(),
         }
     }
 }

@@ -110,9 +110,16 @@ impl Transfer {
             let n_inputs = lfrl_sim::OBS_DIM + transfer.features.as_ref().map_or(0, MlpParams::n_outputs);
             if model.params.n_inputs() != n_inputs {
                 let what = if model.extractor.is_some() { "has a feature extractor" } else { "is a plain network" };
-                let want = if transfer.features.is_some() { "with --features" } else { "without --features" };
+                let (want, hint) = if transfer.features.is_some() {
+                    (
+                        "with --features",
+                        "; with --features, --init takes a model trained with --features (leave --init out to start a new network on the extractor)",
+                    )
+                } else {
+                    ("without --features", "")
+                };
                 bail!(
-                    "--init {}: the model {what} ({} inputs), but training {want} needs {n_inputs} inputs",
+                    "--init {}: the model {what} ({} inputs), but training {want} needs {n_inputs} inputs{hint}",
                     path.display(),
                     model.params.n_inputs()
                 );
