@@ -343,12 +343,14 @@ pub fn apply_exploration(dqn: &mut DqnConfig, start: Option<f32>, fraction: Opti
                 *exploration_fraction = f;
             }
         }
-        lfrl_rl::EpsilonSchedule::PerEpisode { start_e, .. } => {
+        lfrl_rl::EpsilonSchedule::PerEpisode { start_e, end_e, .. } => {
             if fraction.is_some() {
                 bail!("--exploration-fraction needs the linear schedule; the config has the per-episode one");
             }
             if let Some(e) = start {
+                // As for the linear schedule: the floor never lifts exploration above the start.
                 *start_e = e;
+                *end_e = end_e.min(e);
             }
         }
     }
@@ -400,5 +402,27 @@ fn output_paths(out: &Option<PathBuf>, run_dir: &Path, names: &[String]) -> Resu
             Ok(names.iter().map(|n| dir.join(format!("{n}.st"))).collect())
         }
         (None, _) => Ok(names.iter().map(|n| run_dir.join(format!("{n}.st"))).collect()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use lfrl_rl::{DqnConfig, EpsilonSchedule};
+
+    use super::apply_exploration;
+
+    #[test]
+    fn a_lower_start_lowers_the_floor_in_both_schedules() {
+        let mut dqn = DqnConfig::default();
+        apply_exploration(&mut dqn, Some(0.01), None).unwrap();
+        assert!(matches!(dqn.epsilon, EpsilonSchedule::Linear { start_e: 0.01, end_e: 0.01, .. }), "{:?}", dqn.epsilon);
+        let mut dqn = DqnConfig {
+            epsilon: EpsilonSchedule::PerEpisode { start_e: 1.0, decay: 0.99, end_e: 0.05 },
+            ..DqnConfig::default()
+        };
+        apply_exploration(&mut dqn, Some(0.01), None).unwrap();
+        assert_eq!(dqn.epsilon, EpsilonSchedule::PerEpisode { start_e: 0.01, decay: 0.99, end_e: 0.01 });
+        dqn.validate().unwrap();
+        assert!(apply_exploration(&mut dqn, None, Some(0.5)).unwrap_err().to_string().contains("linear schedule"));
     }
 }
