@@ -233,7 +233,7 @@ fn out_must_not_be_an_input_and_odd_roles_are_warned_about() {
     warned(&["fuse", "a.st", "a.st", "--out", "s1.st", "--samples", "100", "-q"], "warning: a.st is given twice");
     warned(
         &["fuse", "s1.st", "--out", "s2.st", "--samples", "100", "-q"],
-        "warning: s1.st is a shared model (1G) given as a private one",
+        "warning: s1.st is a shared model (1G) given as a private one; pass the current shared model with --shared so the new one is generation 2",
     );
     warned(
         &["fuse", "s1.st", "--shared", "a.st", "--out", "s3.st", "--samples", "100", "-q"],

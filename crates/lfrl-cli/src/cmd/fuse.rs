@@ -180,9 +180,11 @@ fn check_roles(args: &Args, privates: &[FusionInput], shared: Option<&FusionInpu
     }
     for private in privates {
         if private.model.meta.extra.get("kind").map(String::as_str) == Some("shared") {
-            let generation = private.model.meta.extra.get("generation").map_or("?", String::as_str);
+            let generation = private.model.meta.extra.get("generation").and_then(|g| g.parse::<u32>().ok());
+            let (this, next) = generation
+                .map_or(("?".to_string(), "?".to_string()), |g| (g.to_string(), g.saturating_add(1).to_string()));
             warnings.push(format!(
-                "{} is a shared model ({generation}G) given as a private one; pass the current shared model with --shared so the new one is generation {generation} + 1",
+                "{} is a shared model ({this}G) given as a private one; pass the current shared model with --shared so the new one is generation {next}",
                 private.name
             ));
         }

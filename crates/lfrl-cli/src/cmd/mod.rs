@@ -82,17 +82,21 @@ pub fn load_arena(name_or_path: &str) -> Result<ArenaSpec> {
 /// Load a model and check it fits the simulator.
 pub fn load_model(path: &Path, sim: &SimConfig) -> Result<ModelFile> {
     let model = ModelFile::load(path)?;
-    model.check_compatible(&lfrl_rl::obs_spec(sim), &lfrl_rl::action_spec()).with_context(|| {
-        format!(
-            "cannot use model {} (a model trained with other [sim] settings needs them: pass its run's config.toml with --config)",
-            path.display()
-        )
-    })?;
+    let obs = lfrl_rl::obs_spec(sim);
+    // Of the simulator settings, only the laser range reaches the observation spec.
+    let hint = if model.meta.obs.range_max != obs.range_max {
+        " (a model trained with another laser range needs it: pass its run's config.toml with --config)"
+    } else {
+        ""
+    };
+    model
+        .check_compatible(&obs, &lfrl_rl::action_spec())
+        .with_context(|| format!("cannot use model {}{hint}", path.display()))?;
     Ok(model)
 }
 
-/// The simulator settings of `--config` (a run's `config.toml`; its `[dqn]` table is read and
-/// checked but not used), or the defaults.
+/// The simulator settings of `--config` (a run's `config.toml`; its `[dqn]` table is parsed,
+/// unknown keys refused, but not used), or the defaults.
 pub fn sim_config(config: Option<&Path>) -> Result<SimConfig> {
     let sim = match config {
         Some(path) => read_toml::<train::RunConfig>("config", path)?.sim,
