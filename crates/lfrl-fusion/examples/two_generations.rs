@@ -1,7 +1,8 @@
 //! Two generations of the lifelong loop with the library API: a robot learns env1, the cloud
 //! fuses its model into 1G, a second robot learns env2 from 1G, and the cloud fuses both into 2G.
 //!
-//! `cargo run --release -p lfrl-fusion --example two_generations` (about 10 s).
+//! `cargo run --release -p lfrl-fusion --example two_generations` (about 10 s); writes the 2G
+//! model to `shared-2G.st` in the current folder.
 
 use lfrl_fusion::{FusionConfig, FusionInput, NoObserver, fuse};
 use lfrl_rl::{DqnConfig, EpsilonSchedule, EvalConfig, TrainRequest, evaluate, train};
@@ -44,5 +45,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("2G in {}: success {:.2}, score {:.0}", arena.name, report.success_rate, report.mean_score);
     }
     g2.model.save("shared-2G.st".as_ref())?;
+    println!("wrote shared-2G.st");
     Ok(())
 }
