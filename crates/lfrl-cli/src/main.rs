@@ -2,6 +2,10 @@
 //!
 //! Only this crate knows argv, stdout, stderr and exit codes.
 
+// The flags' doc comments are their `--help` text, written for a terminal: `[sim]` names a TOML
+// table and `runs/<time>` a path, not links or HTML.
+#![allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
+
 use std::process::ExitCode;
 
 use clap::error::ErrorKind;

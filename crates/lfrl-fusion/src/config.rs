@@ -249,8 +249,9 @@ impl FusionConfig {
             return bad(format!("softmax temperature must be finite and > 0, got {temperature}"));
         }
         if let Some(hidden) = &self.hidden {
-            if hidden.contains(&0) {
-                return bad(format!("hidden sizes must be positive, got {hidden:?}"));
+            // At least one layer, as DQN needs to train from the shared model.
+            if hidden.is_empty() || hidden.contains(&0) {
+                return bad(format!("hidden sizes must be positive, and at least one, got {hidden:?}"));
             }
             // The ROBOTIS observation and actions; `fuse` checks again with the inputs' sizes.
             let mut sizes = vec![lfrl_sim::OBS_DIM];
@@ -307,7 +308,7 @@ mod tests {
 
     #[test]
     fn bad_values_are_refused_with_their_name() {
-        let cases: [(FusionConfig, &str); 7] = [
+        let cases: [(FusionConfig, &str); 8] = [
             (FusionConfig { samples: 9, ..FusionConfig::default() }, "samples must be at least 10, got 9"),
             (FusionConfig { validation_fraction: 1.0, ..FusionConfig::default() }, "validation_fraction"),
             (FusionConfig { validation_fraction: f32::NAN, ..FusionConfig::default() }, "validation_fraction"),
@@ -317,6 +318,7 @@ mod tests {
                 "temperature",
             ),
             (FusionConfig { hidden: Some(vec![64, 0]), ..FusionConfig::default() }, "hidden sizes"),
+            (FusionConfig { hidden: Some(vec![]), ..FusionConfig::default() }, "and at least one, got []"),
             (
                 FusionConfig { hidden: Some(vec![100_000, 100_000]), ..FusionConfig::default() },
                 "hidden sizes [100000, 100000] make a network of 10,003,500,005 parameters (28 inputs, 5 outputs); \

@@ -205,6 +205,11 @@ pub struct ArenaSpec {
     pub moving: Vec<MovingObstacle>,
 }
 
+/// The most values per axis of a grid goal rule (a million points in all).
+pub const MAX_GRID_VALUES: usize = 1000;
+/// The largest side of the walls' bounding box, m (the SPL map is a 0.05 m grid over it).
+pub const MAX_ARENA_SIDE: f32 = 100.0;
+
 const BUILTIN_NAMES: [&str; 7] = ["env1", "env2", "env3", "env4", "test1", "test2", "test3"];
 
 const BUILTIN_TOML: [&str; 7] = [
@@ -361,10 +366,26 @@ impl ArenaSpec {
                         format!("must be >= min = {}, got {}", grid.min, grid.max),
                     ));
                 }
-                if (grid.max - grid.min) / grid.spacing > 10_000.0 {
+                // The grid is compiled point by point (n² of them) when the arena loads.
+                let per_axis = (grid.max - grid.min) / grid.spacing + 1.0;
+                if per_axis > MAX_GRID_VALUES as f32 {
                     return Err(invalid(
                         "goals.rule.grid.spacing".into(),
-                        format!("gives more than 10000 grid values per axis, got spacing {}", grid.spacing),
+                        format!(
+                            "gives {} grid values per axis ({} points); the most is {MAX_GRID_VALUES} per axis, got spacing {}",
+                            per_axis.floor(),
+                            (per_axis.floor() as f64).powi(2),
+                            grid.spacing
+                        ),
+                    ));
+                }
+                if grid.min_separation < GOAL_RADIUS {
+                    return Err(invalid(
+                        "goals.rule.grid.min_separation".into(),
+                        format!(
+                            "must be at least the goal radius {GOAL_RADIUS} (else the next goal can be the one just reached), got {}",
+                            grid.min_separation
+                        ),
                     ));
                 }
                 for (value, field) in [
@@ -390,6 +411,29 @@ impl ArenaSpec {
                     check_point(*point)
                         .map_err(|reason| invalid(format!("goals.rule.list.points[{index}]"), reason))?;
                 }
+                // Reaching a goal must not reach the next one at once (a reward on every step).
+                let apart = |a: [f32; 2], b: [f32; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+                for j in 1..points.len() {
+                    if let Some(i) = (0..j).find(|&i| apart(points[i], points[j]) < GOAL_RADIUS) {
+                        return Err(invalid(
+                            format!("goals.rule.list.points[{j}]"),
+                            format!(
+                                "({}, {}) is closer than the goal radius {GOAL_RADIUS} to points[{i}] ({}, {}): reaching one reaches the other",
+                                points[j][0], points[j][1], points[i][0], points[i][1]
+                            ),
+                        ));
+                    }
+                    // The rule starts as if at points[0] and never redraws the current index.
+                    if apart(self.goals.initial, points[j]) < GOAL_RADIUS {
+                        return Err(invalid(
+                            "goals.initial".into(),
+                            format!(
+                                "({}, {}) is points[{j}] of the list, which can be drawn next; list it first (the rule starts at points[0])",
+                                self.goals.initial[0], self.goals.initial[1]
+                            ),
+                        ));
+                    }
+                }
             }
         }
 
@@ -399,6 +443,13 @@ impl ArenaSpec {
     /// Start, goals and goal rule against the built geometry.
     fn validate_geometry(&self) -> Result<(), Error> {
         let invalid = |field: String, reason: String| self.invalid(field, reason);
+        let [low, high] = bounding_box(&self.walls);
+        if let Some(axis) = (0..2).find(|&axis| high[axis] - low[axis] > MAX_ARENA_SIDE) {
+            return Err(invalid(
+                "walls".into(),
+                format!("span {} m along {}; the most is {MAX_ARENA_SIDE} m", high[axis] - low[axis], ["x", "y"][axis]),
+            ));
+        }
         let world = World::new(self);
         let start = crate::env::RobotPose::from(self.start);
         let [low, high] = self.interior_bounds();

@@ -1,5 +1,5 @@
 //! The environment: robot kinematics, laser, observation, reward and episode rules
-//! (ML-2018 `environment_stage_N.py`, see the project's `turtlebot3-stages.md`).
+//! (ML-2018 `environment_stage_N.py`; the README's "The arenas" summarizes the rules).
 
 use std::f64::consts::{PI, TAU};
 use std::sync::OnceLock;

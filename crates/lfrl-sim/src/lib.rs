@@ -2,7 +2,8 @@
 //! drives in arenas rebuilt from the ROBOTIS TurtleBot3 DQN stages 1-4 (`env1`..`env4`) and in
 //! three test arenas after the paper's Test-Env-1..3 (`test1`..`test3`). Geometry and ray casts
 //! run on rapier2d; arenas are TOML data (`arenas/*.toml`, embedded); observation, reward and
-//! episode rules follow ML-2018 `environment_stage_N.py` (see `turtlebot3-stages.md`).
+//! episode rules follow ML-2018 `environment_stage_N.py` of ROBOTIS `turtlebot3_machine_learning`
+//! (the README's "The arenas" summarizes them).
 //!
 //! ```
 //! use lfrl_sim::{ArenaSpec, Env, SimConfig, N_ACTIONS};
@@ -35,7 +36,8 @@
 //! episode bit for bit.
 
 pub use arena::{
-    ArenaSpec, GoalRule, GoalSpec, GridGoalRule, Motion, MovingObstacle, Pose, ProximityPenalty, Rewards, Shape,
+    ArenaSpec, GoalRule, GoalSpec, GridGoalRule, MAX_ARENA_SIDE, MAX_GRID_VALUES, Motion, MovingObstacle, Pose,
+    ProximityPenalty, Rewards, Shape,
 };
 pub use env::{Env, SimConfig, Step, round2, wrap_angle};
 pub use error::Error;

@@ -237,3 +237,36 @@ fn start_and_goals_outside_the_walls_are_refused() {
     arena.goals.initial = [0.6, -1.82];
     arena.validate().unwrap();
 }
+
+/// Goal rules under which reaching a goal reaches the next at once (a reward on every step),
+/// and arenas too large to map, are refused.
+#[test]
+fn goal_rules_that_farm_rewards_and_oversized_arenas_are_refused() {
+    let refused = |arena: &ArenaSpec, needle: &str| {
+        let message = arena.validate().unwrap_err().to_string();
+        assert!(message.contains(needle), "{needle:?} missing from {message}");
+    };
+    let env4 = ArenaSpec::builtin("env4").unwrap();
+    let mut arena = env4.clone();
+    let GoalRule::List { points } = &mut arena.goals.rule else { panic!("env4 uses the goal list") };
+    points[5] = points[2];
+    refused(&arena, "field `goals.rule.list.points[5]`: (0.5, -1.9) is closer than the goal radius 0.2 to points[2]");
+    let mut arena = env4.clone();
+    arena.goals.initial = [-1.0, 1.0]; // points[5]
+    refused(&arena, "field `goals.initial`: (-1, 1) is points[5] of the list, which can be drawn next");
+
+    let env1 = ArenaSpec::builtin("env1").unwrap();
+    let mut arena = env1.clone();
+    let GoalRule::Grid(grid) = &mut arena.goals.rule else { panic!("env1 uses the goal grid") };
+    grid.min_separation = 0.0;
+    refused(&arena, "field `goals.rule.grid.min_separation`: must be at least the goal radius 0.2");
+    let mut arena = env1.clone();
+    let GoalRule::Grid(grid) = &mut arena.goals.rule else { panic!("env1 uses the goal grid") };
+    grid.spacing = 0.0005; // 4,801 values per axis: 23 million points to compile
+    refused(&arena, "gives 4801 grid values per axis");
+
+    let mut arena = env1.clone();
+    let lfrl_sim::Shape::Box { centre, size, .. } = &mut arena.walls[0] else { panic!("env1's walls are boxes") };
+    (*centre, *size) = ([0.0, 1e9], [2e9, 0.15]);
+    refused(&arena, "field `walls`: span 2000000000 m along x; the most is 100 m");
+}

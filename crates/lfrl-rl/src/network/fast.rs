@@ -24,7 +24,7 @@ pub struct FastMlp {
     activations: Vec<Vec<f32>>,
     /// `deltas[l]`: gradient of the loss w.r.t. the pre-activation of hidden layer `l`, `[max_batch, sizes[l + 1]]`.
     deltas: Vec<Vec<f32>>,
-    /// `[batch]`: d loss / d Q(obs_b)[actions_b].
+    /// `[batch]`: `d loss / d Q(obs_b)[actions_b]`.
     d_q: Vec<f32>,
     /// `[batch, n_out]`: d loss / d Q(obs_b) of the dense (distillation) loss.
     d_out: Vec<f32>,
