@@ -32,6 +32,7 @@ pub enum Shape {
     /// A disc (cylinder seen from above).
     Circle {
         /// Centre, m.
+        #[serde(deserialize_with = "pair")]
         centre: [f32; 2],
         /// Radius, m (> 0).
         radius: f32,
@@ -39,8 +40,10 @@ pub enum Shape {
     /// A rectangle.
     Box {
         /// Centre, m.
+        #[serde(deserialize_with = "pair")]
         centre: [f32; 2],
         /// Full side lengths along its own x and y axes, m (> 0).
+        #[serde(deserialize_with = "pair")]
         size: [f32; 2],
         /// Rotation about the centre, rad (default 0).
         #[serde(default, skip_serializing_if = "is_zero")]
@@ -49,17 +52,34 @@ pub enum Shape {
     /// A convex polygon given by its vertices (every point must be a hull vertex).
     Polygon {
         /// Vertices, m, in either winding order.
+        #[serde(deserialize_with = "pairs")]
         points: Vec<[f32; 2]>,
     },
     /// A straight wall piece from `from` to `to` (no end caps): a box of that length.
     Segment {
         /// First end of the centre line, m.
+        #[serde(deserialize_with = "pair")]
         from: [f32; 2],
         /// Second end of the centre line, m.
+        #[serde(deserialize_with = "pair")]
         to: [f32; 2],
         /// Full thickness, m (> 0).
         thickness: f32,
     },
+}
+
+/// `[x, y]`, refusing arrays of any other length (serde's `[f32; 2]` drops extra values).
+fn pair<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<[f32; 2], D::Error> {
+    let values = Vec::<f32>::deserialize(deserializer)?;
+    <[f32; 2]>::try_from(values.as_slice())
+        .map_err(|_| serde::de::Error::invalid_length(values.len(), &"an array of length 2, [x, y]"))
+}
+
+/// A list of `[x, y]` points, each checked as [`pair`] checks one.
+fn pairs<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<Vec<[f32; 2]>, D::Error> {
+    #[derive(Deserialize)]
+    struct Point(#[serde(deserialize_with = "pair")] [f32; 2]);
+    Ok(Vec::<Point>::deserialize(deserializer)?.into_iter().map(|Point(point)| point).collect())
 }
 
 fn is_zero(value: &f32) -> bool {
@@ -74,6 +94,7 @@ pub enum Motion {
     /// Rigid rotation of all the group's shapes about `pivot` by the angle `rate * t`.
     Rotation {
         /// Centre of rotation, m.
+        #[serde(deserialize_with = "pair")]
         pivot: [f32; 2],
         /// Angular rate, rad/s, counter-clockwise positive.
         rate: f32,
@@ -83,6 +104,7 @@ pub enum Motion {
     /// along the loop from `waypoints[0]`; the shapes keep their orientation.
     WaypointLoop {
         /// Loop corners, m (at least 2).
+        #[serde(deserialize_with = "pairs")]
         waypoints: Vec<[f32; 2]>,
         /// Speed along the loop, m/s (>= 0).
         speed: f32,
@@ -130,6 +152,7 @@ pub struct ProximityPenalty {
 #[serde(deny_unknown_fields)]
 pub struct GoalSpec {
     /// The first goal after a seeded reset ((0.6, 0) in every ROBOTIS stage), m.
+    #[serde(deserialize_with = "pair")]
     pub initial: [f32; 2],
     /// How the next goal is drawn once one is reached.
     pub rule: GoalRule,
@@ -145,6 +168,7 @@ pub enum GoalRule {
     /// (which starts at 0, the index of the initial goal).
     List {
         /// Goal points, m (at least 2).
+        #[serde(deserialize_with = "pairs")]
         points: Vec<[f32; 2]>,
     },
 }
@@ -164,7 +188,7 @@ pub struct GridGoalRule {
     /// Grid spacing, m (> 0).
     pub spacing: f32,
     /// Centres of the square exclusion zones, m.
-    #[serde(default)]
+    #[serde(deserialize_with = "pairs", default)]
     pub exclusion_centres: Vec<[f32; 2]>,
     /// Half side of every exclusion square, m (boundary excluded too).
     pub exclusion_half_size: f32,

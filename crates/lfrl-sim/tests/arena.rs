@@ -270,3 +270,19 @@ fn goal_rules_that_farm_rewards_and_oversized_arenas_are_refused() {
     (*centre, *size) = ([0.0, 1e9], [2e9, 0.15]);
     refused(&arena, "field `walls`: span 2000000000 m along x; the most is 100 m");
 }
+
+/// A point with a third value is refused with its line, as one with a single value is.
+#[test]
+fn points_with_extra_values_are_refused() {
+    let env4 = include_str!("../../../arenas/env4.toml");
+    for (from, to) in [
+        ("initial = [0.6, 0.0]", "initial = [0.6, 0.0, 99.0]"),
+        ("[0.6, 0.0], [1.9, -0.5]", "[0.6, 0.0], [1.9, -0.5, 7.0]"),
+        ("box = { centre = [2.425, 0.0]", "box = { centre = [2.425, 0.0, 3.0]"),
+    ] {
+        assert!(env4.contains(from), "{from}");
+        let message = ArenaSpec::from_toml_str(&env4.replacen(from, to, 1)).unwrap_err().to_string();
+        assert!(message.contains("invalid length 3, expected an array of length 2, [x, y]"), "{message}");
+        assert!(message.contains("line "), "{message}");
+    }
+}
