@@ -50,8 +50,8 @@ enum Command {
     Bench(cmd::bench::Args),
 }
 
-/// `--steps -5` reaches the flag's own check ("must be at least 1") instead of clap's
-/// "unexpected argument '-5'", in every subcommand.
+/// `--exploration-fraction -1` reaches the flag's own check ("must be in (0, 1]") instead of
+/// clap's "unexpected argument '-1'", for every flag of every subcommand.
 fn negative_numbers(command: clap::Command) -> clap::Command {
     command.allow_negative_numbers(true).mut_subcommands(negative_numbers)
 }

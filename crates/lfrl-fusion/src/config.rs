@@ -254,9 +254,7 @@ impl FusionConfig {
                 return bad(format!("hidden sizes must be positive, and at least one, got {hidden:?}"));
             }
             // The ROBOTIS observation and actions; `fuse` checks again with the inputs' sizes.
-            let mut sizes = vec![lfrl_sim::OBS_DIM];
-            sizes.extend_from_slice(hidden);
-            sizes.push(lfrl_sim::N_ACTIONS);
+            let sizes = lfrl_rl::network::layer_sizes(lfrl_sim::OBS_DIM, hidden, lfrl_sim::N_ACTIONS);
             lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::Config)?;
         }
         if let Some(distance) = self.max_goal_distance

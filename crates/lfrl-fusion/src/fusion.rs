@@ -182,10 +182,8 @@ pub fn fuse(
     let n_inputs = obs.n_inputs;
     let n_actions = reference.model.meta.actions.angular_velocities.len();
     // The new model's layer sizes, checked before the samples are generated.
-    let mut student_sizes = vec![n_inputs];
-    student_sizes.extend_from_slice(&hidden);
-    student_sizes.push(n_actions);
-    lfrl_rl::network::check_parameter_count(&student_sizes).map_err(Error::Config)?;
+    let sizes = lfrl_rl::network::layer_sizes(n_inputs, &hidden, n_actions);
+    lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::Config)?;
     let n_models = inputs.len();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(config.threads)
@@ -263,7 +261,6 @@ pub fn fuse(
     let (train_y, val_y) = labelled.labels.split_at(n_train * n_actions);
 
     // Train the new shared model (formulas (6), (7)), or average parameters.
-    let sizes = student_sizes;
     let (params, epochs, best_epoch, init) = if config.method == Method::Fedavg {
         observer.on_stage("averaging", 1);
         let params = average_params(&models);

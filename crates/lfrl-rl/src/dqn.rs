@@ -236,10 +236,7 @@ impl DqnConfig {
 
 /// `[n_in, hidden.., N_ACTIONS]`.
 fn network_sizes(n_in: usize, hidden: &[usize]) -> Vec<usize> {
-    let mut sizes = vec![n_in];
-    sizes.extend_from_slice(hidden);
-    sizes.push(N_ACTIONS);
-    sizes
+    crate::network::layer_sizes(n_in, hidden, N_ACTIONS)
 }
 
 /// Exploration rate at `global_step` for the linear schedule (cleanrl's `linear_schedule`).

@@ -224,11 +224,8 @@ impl ModelFile {
             // naming the tensor, instead of leaving a file nothing can read).
             for l in 0..params.n_layers() {
                 for (name, values) in [(weight_name(l), &params.weights[l]), (bias_name(l), &params.biases[l])] {
-                    if let Some((index, value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-                        return Err(format!(
-                            "{prefix}{name} holds a non-finite value ({value}) at index {index} (diverged training?)"
-                        ));
-                    }
+                    check_finite(&format!("{prefix}{name}"), values)
+                        .map_err(|reason| format!("{reason} (diverged training?)"))?;
                 }
             }
         }
@@ -410,9 +407,7 @@ impl ModelFile {
                     }
                     let values: Vec<f32> =
                         view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-                    if let Some((index, value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-                        return Err(format!("{name} holds a non-finite value ({value}) at index {index}"));
-                    }
+                    check_finite(&name, &values)?;
                     if name.ends_with("weight") { weights.push(values) } else { biases.push(values) }
                 }
             }
@@ -454,6 +449,14 @@ const IN_MEMORY: &str = "(in memory)";
 
 fn model_error(path: &Path, reason: String) -> Error {
     Error::Model { path: path.display().to_string(), reason }
+}
+
+/// `name holds a non-finite value (NaN) at index 3` for the first NaN or infinity in `values`.
+fn check_finite(name: &str, values: &[f32]) -> Result<(), String> {
+    match values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        Some((index, value)) => Err(format!("{name} holds a non-finite value ({value}) at index {index}")),
+        None => Ok(()),
+    }
 }
 
 fn weight_name(layer: usize) -> String {

@@ -163,6 +163,15 @@ impl MlpParams {
 /// Larger hidden sizes are refused by the configs' `validate` instead of aborting on allocation.
 pub const MAX_PARAMETERS: u64 = 50_000_000;
 
+/// Layer widths `[n_in, hidden.., n_out]` of a network.
+pub fn layer_sizes(n_in: usize, hidden: &[usize], n_out: usize) -> Vec<usize> {
+    let mut sizes = Vec::with_capacity(hidden.len() + 2);
+    sizes.push(n_in);
+    sizes.extend_from_slice(hidden);
+    sizes.push(n_out);
+    sizes
+}
+
 /// Number of scalar parameters of a network of layer widths `sizes` (`[n_in, h1, .., n_out]`),
 /// without overflow for any sizes.
 pub fn parameter_count(sizes: &[usize]) -> u128 {

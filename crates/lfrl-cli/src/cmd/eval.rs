@@ -19,7 +19,7 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Gaussian laser noise standard deviation in metres.
-    #[arg(long, value_name = "SIGMA", allow_negative_numbers = true)]
+    #[arg(long, value_name = "SIGMA")]
     laser_noise: Option<f32>,
     /// Episode step limit (default: the arena's).
     #[arg(long, value_name = "N")]

@@ -179,7 +179,7 @@ fn check_roles(args: &Args, privates: &[FusionInput], shared: Option<&FusionInpu
         }
     }
     for private in privates {
-        if private.model.meta.extra.get("kind").map(String::as_str) == Some("shared") {
+        if super::kind(&private.model) == Some("shared") {
             let generation = private.model.meta.extra.get("generation").and_then(|g| g.parse::<u32>().ok());
             let (this, next) = generation
                 .map_or(("?".to_string(), "?".to_string()), |g| (g.to_string(), g.saturating_add(1).to_string()));
@@ -190,12 +190,12 @@ fn check_roles(args: &Args, privates: &[FusionInput], shared: Option<&FusionInpu
         }
     }
     if let Some(shared) = shared
-        && shared.model.meta.extra.get("kind").map(String::as_str) != Some("shared")
+        && super::kind(&shared.model) != Some("shared")
     {
         warnings.push(format!(
             "--shared {} is not a fused model (kind = {}); the new model is generation 1",
             shared.name,
-            shared.model.meta.extra.get("kind").map_or("unknown", String::as_str)
+            super::kind(&shared.model).unwrap_or("unknown")
         ));
     }
     Ok(warnings)

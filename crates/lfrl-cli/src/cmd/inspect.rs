@@ -39,7 +39,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.json {
         // A shared model's lineage, parsed: `extra` keeps the entries as stored (strings).
         let parsed = |key: &str| m.extra.get(key).and_then(|text| serde_json::from_str::<serde_json::Value>(text).ok());
-        let fusion = (m.extra.get("kind").map(String::as_str) == Some("shared")).then(|| {
+        let fusion = (super::kind(&model) == Some("shared")).then(|| {
             serde_json::json!({
                 "generation": parsed("generation"),
                 "fused_from": parsed("fused_from"),

@@ -59,6 +59,11 @@ pub fn check_not_an_input(what: &str, out: &Path, inputs: &[&Path]) -> Result<()
     Ok(())
 }
 
+/// A model file's `kind` metadata entry: `shared` for a fused model, `private` for a trained one.
+pub fn kind(model: &ModelFile) -> Option<&str> {
+    model.meta.extra.get("kind").map(String::as_str)
+}
+
 /// `1 seed`, `3 seeds`.
 pub fn count(n: usize, noun: &str) -> String {
     if n == 1 { format!("1 {noun}") } else { format!("{n} {noun}s") }

@@ -302,7 +302,7 @@ fn transfer(args: TransferArgs) -> Result<()> {
         Some(path) => {
             let (model, name) = (super::load_model(path, &settings.sim)?, path.display().to_string());
             check_plain(&model, &name)?;
-            if model.meta.extra.get("kind").map(String::as_str) != Some("shared") {
+            if super::kind(&model) != Some("shared") {
                 eprintln!(
                     "warning: --from {name} is not a fused model; it is transferred as the shared model all the same"
                 );

@@ -31,7 +31,7 @@ pub struct Args {
     #[arg(long, value_name = "FILE.toml")]
     config: Option<PathBuf>,
     /// Gaussian laser noise standard deviation in metres.
-    #[arg(long, value_name = "SIGMA", allow_negative_numbers = true)]
+    #[arg(long, value_name = "SIGMA")]
     laser_noise: Option<f32>,
 }
 

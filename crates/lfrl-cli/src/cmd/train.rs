@@ -50,7 +50,7 @@ pub struct Args {
     #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     pub threads: Option<usize>,
     /// Gaussian laser noise standard deviation in metres (Gazebo uses 0.01).
-    #[arg(long, value_name = "SIGMA", allow_negative_numbers = true)]
+    #[arg(long, value_name = "SIGMA")]
     pub laser_noise: Option<f32>,
     /// Episode step limit (default: the arena's, 500 as ROBOTIS).
     #[arg(long, value_name = "N")]
