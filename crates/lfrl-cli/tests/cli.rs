@@ -61,6 +61,12 @@ fn arenas_lists_every_builtin() {
     }
     let toml = ok(&["arenas", "--show", "env2"], dir.path());
     assert!(toml.contains("name = \"env2\""), "{toml}");
+    // A built-in prints its own file, comments and all; a file prints as parsed.
+    assert!(toml.starts_with("# ROBOTIS TurtleBot3 DQN stage 2"), "{toml}");
+    assert!(toml.contains("# 80% of the mean score"), "{toml}");
+    std::fs::write(dir.path().join("mine.toml"), &toml).unwrap();
+    let parsed = ok(&["arenas", "--show", "mine.toml"], dir.path());
+    assert!(!parsed.contains('#') && parsed.contains("name = \"env2\""), "{parsed}");
 }
 
 #[test]
@@ -256,8 +262,12 @@ fn inspect_refuses_a_foreign_safetensors_file() {
 fn bad_arena_files_give_one_line_naming_file_line_and_field() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let env2 = ok(&["arenas", "--show", "env2"], d);
-    let env4 = ok(&["arenas", "--show", "env4"], d);
+    // The parsed form: one field per line.
+    let parsed = |name: &str| {
+        std::fs::write(d.join("source.toml"), ok(&["arenas", "--show", name], d)).unwrap();
+        ok(&["arenas", "--show", "source.toml"], d)
+    };
+    let (env2, env4) = (parsed("env2"), parsed("env4"));
     let radius_line = env2.lines().position(|l| l == "radius = 0.15").unwrap() + 1;
     let cases = [
         ("wrong-type.toml", env2.replacen("radius = 0.15", "radius = \"big\"", 1)),

@@ -254,10 +254,14 @@ impl ArenaSpec {
 
     /// A builtin arena, parsed from the TOML embedded from `arenas/`; `None` for other names.
     pub fn builtin(name: &str) -> Option<ArenaSpec> {
-        let index = BUILTIN_NAMES.iter().position(|builtin| *builtin == name)?;
-        let spec = ArenaSpec::from_toml_str(BUILTIN_TOML[index])
+        let spec = ArenaSpec::from_toml_str(ArenaSpec::builtin_source(name)?)
             .unwrap_or_else(|error| panic!("builtin arena `{name}` is invalid: {error}"));
         Some(spec)
+    }
+
+    /// The TOML file a builtin arena is parsed from, comments included; `None` for other names.
+    pub fn builtin_source(name: &str) -> Option<&'static str> {
+        BUILTIN_NAMES.iter().position(|builtin| *builtin == name).map(|index| BUILTIN_TOML[index])
     }
 
     /// Parses and validates an arena file's text.
@@ -269,6 +273,14 @@ impl ArenaSpec {
             let offset = error.span().map_or(0, |span| span.start);
             let (line, column) = line_and_column(text, offset);
             let mut message = error.message().trim().to_string();
+            // serde's words for a table that must hold exactly one of an enum's kinds.
+            if let Some(rest) = message.strip_prefix("wanted exactly 1 element, ") {
+                let found = if rest.starts_with("more than") { "more than one" } else { "none" };
+                message = format!(
+                    "expected exactly one kind, found {found} (a shape is `circle` or `box`, a motion \
+                     `rotation` or `waypoint_loop`, a goal rule `grid` or `list`)"
+                );
+            }
             // Type errors ("invalid type: string \"far\", expected f32") point at the value
             // and do not name the field.
             if let Some(key) = key_before(text, offset)
@@ -602,23 +614,28 @@ fn key_before(text: &str, offset: usize) -> Option<String> {
     (!key.is_empty()).then_some(key)
 }
 
+/// A value for a message; an infinity is most often a number beyond f32's range in the file.
+fn non_finite(value: f32) -> String {
+    if value.is_infinite() { format!("{value} (numbers beyond ±3.4e38 read as infinite)") } else { value.to_string() }
+}
+
 fn check_finite(value: f32) -> Result<(), String> {
-    if value.is_finite() { Ok(()) } else { Err(format!("must be finite, got {value}")) }
+    if value.is_finite() { Ok(()) } else { Err(format!("must be finite, got {}", non_finite(value))) }
 }
 
 fn check_positive(value: f32) -> Result<(), String> {
-    if value.is_finite() && value > 0.0 { Ok(()) } else { Err(format!("must be positive, got {value}")) }
+    if value.is_finite() && value > 0.0 { Ok(()) } else { Err(format!("must be positive, got {}", non_finite(value))) }
 }
 
 fn check_non_negative(value: f32) -> Result<(), String> {
-    if value.is_finite() && value >= 0.0 { Ok(()) } else { Err(format!("must be >= 0, got {value}")) }
+    if value.is_finite() && value >= 0.0 { Ok(()) } else { Err(format!("must be >= 0, got {}", non_finite(value))) }
 }
 
 fn check_point(point: [f32; 2]) -> Result<(), String> {
     if point.iter().all(|value| value.is_finite()) {
         Ok(())
     } else {
-        Err(format!("must be finite, got [{}, {}]", point[0], point[1]))
+        Err(format!("must be finite, got [{}, {}]", non_finite(point[0]), non_finite(point[1])))
     }
 }
 

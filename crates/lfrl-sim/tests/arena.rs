@@ -95,6 +95,27 @@ fn hand_written_typos_name_line_and_field() {
 }
 
 #[test]
+fn a_table_of_two_kinds_and_an_overflowing_number_are_explained() {
+    let builtin = ArenaSpec::builtin_source("env3").unwrap();
+    assert_eq!(ArenaSpec::from_toml_str(builtin).unwrap(), ArenaSpec::builtin("env3").unwrap());
+    assert!(builtin.starts_with("# ROBOTIS"), "the source keeps its comments");
+    let two = builtin.replacen(
+        "{ circle = { centre = [-0.6, -0.6], radius = 0.15 } }",
+        "{ circle = { centre = [-0.6, -0.6], radius = 0.15 }, box = { centre = [1.0, 1.0], size = [0.1, 0.1] } }",
+        1,
+    );
+    assert_ne!(two, builtin);
+    let message = ArenaSpec::from_toml_str(&two).unwrap_err().to_string();
+    assert!(
+        message.contains("expected exactly one kind, found more than one (a shape is `circle` or `box`"),
+        "{message}"
+    );
+    let message =
+        ArenaSpec::from_toml_str(&builtin.replacen("rate = 0.15708", "rate = 1e39", 1)).unwrap_err().to_string();
+    assert!(message.contains("`moving[0].motion.rotation.rate`: must be finite, got inf (numbers beyond"), "{message}");
+}
+
+#[test]
 fn semantic_errors_name_the_field() {
     let env2 = ArenaSpec::builtin("env2").unwrap();
     let text = env2.to_toml_string();

@@ -5,7 +5,8 @@ use lfrl_sim::ArenaSpec;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Print this arena (a built-in name or a TOML file) as TOML instead of the list.
+    /// Print this arena as TOML instead of the list: a built-in's own file, with its comments;
+    /// a TOML file as parsed, with every default written out.
     #[arg(long, value_name = "ARENA")]
     show: Option<String>,
     /// Print the list as JSON.
@@ -15,7 +16,10 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     if let Some(name) = args.show {
-        print!("{}", super::load_arena(&name)?.to_toml_string());
+        match ArenaSpec::builtin_source(&name) {
+            Some(source) => print!("{source}"),
+            None => print!("{}", super::load_arena(&name)?.to_toml_string()),
+        }
         return Ok(());
     }
     let arenas: Vec<ArenaSpec> =
