@@ -2,17 +2,43 @@
 //! formulas (1)-(7), Algorithm 2): private models and the current shared model (kG) become the
 //! next shared model ((k+1)G).
 //!
-//! ```no_run
-//! use lfrl_fusion::{FusionConfig, FusionInput, NoObserver, fuse};
-//! use lfrl_rl::ModelFile;
+//! Two robots train in stages 1 and 2; the cloud fuses their private models into the first
+//! shared model (what `lfrl train` and `lfrl fuse env1.st env2.st --out shared-1G.st` do, here
+//! with small budgets):
 //!
-//! let privates: Vec<FusionInput> = ["env1.st", "env2.st"]
-//!     .iter()
-//!     .map(|path| FusionInput { name: path.to_string(), model: ModelFile::load(path.as_ref()).unwrap() })
-//!     .collect();
-//! let outcome = fuse(&privates, None, &FusionConfig::default(), &mut NoObserver).unwrap();
-//! println!("R^2 {:.3}", outcome.report.fit.r2);
-//! outcome.model.save("shared-1G.st".as_ref()).unwrap();
+//! ```
+//! use lfrl_fusion::{FusionConfig, FusionInput, NoObserver, fuse};
+//! use lfrl_rl::{DqnConfig, ModelFile, TrainRequest, train};
+//! use lfrl_sim::{ArenaSpec, SimConfig};
+//!
+//! let mut privates = Vec::new();
+//! for name in ["env1", "env2"] {
+//!     let request = TrainRequest {
+//!         arena: ArenaSpec::builtin(name).unwrap(),
+//!         sim: SimConfig::default(),
+//!         dqn: DqnConfig { total_timesteps: 3_000, ..DqnConfig::default() },
+//!         seed: 1,
+//!         init: None,
+//!         init_name: None,
+//!         features: None,
+//!         features_name: None,
+//!     };
+//!     let model = train(&request, &mut lfrl_rl::NoObserver)?.model;
+//!     privates.push(FusionInput { name: format!("{name}.st"), model });
+//! }
+//! // The paper's K is 50,000 (the default); 2,000 samples and 30 epochs keep the example quick.
+//! let config = FusionConfig { samples: 2_000, max_epochs: 30, ..FusionConfig::default() };
+//! let outcome = fuse(&privates, None, &config, &mut NoObserver)?;
+//! assert_eq!(outcome.report.generation, 1);
+//! println!("R^2 {:.3}, action agreement {:.3}", outcome.report.fit.r2, outcome.report.fit.action_agreement);
+//!
+//! let dir = tempfile::tempdir()?;
+//! let path = dir.path().join("shared-1G.st");
+//! outcome.model.save(&path)?;
+//! let shared = ModelFile::load(&path)?;
+//! assert_eq!(shared.meta.extra["kind"], "shared");
+//! assert_eq!(shared.meta.extra["generation"], "1");
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 //!
 //! # The algorithm

@@ -1,22 +1,35 @@
 //! Deep Q-learning for the LFRL navigation arenas: Q-networks, the DQN loop, evaluation and
 //! model files.
 //!
-//! ```no_run
-//! use lfrl_rl::{DqnConfig, NoObserver, TrainRequest, train};
+//! Train a private model in stage 1, save it, load it back and evaluate it greedily (what `lfrl
+//! train --env env1` and `lfrl eval` do):
+//!
+//! ```
+//! use lfrl_rl::{DqnConfig, EvalConfig, ModelFile, NoObserver, TrainRequest, evaluate, train};
 //! use lfrl_sim::{ArenaSpec, SimConfig};
 //!
+//! let arena = ArenaSpec::builtin("env1").unwrap();
 //! let request = TrainRequest {
-//!     arena: ArenaSpec::builtin("env1").unwrap(),
+//!     arena: arena.clone(),
 //!     sim: SimConfig::default(),
-//!     dqn: DqnConfig { total_timesteps: 20_000, ..DqnConfig::default() },
+//!     dqn: DqnConfig { total_timesteps: 5_000, ..DqnConfig::default() },
 //!     seed: 1,
 //!     init: None,
 //!     init_name: None,
 //!     features: None,
 //!     features_name: None,
 //! };
-//! let outcome = train(&request, &mut NoObserver).unwrap();
-//! outcome.model.save("env1.st".as_ref()).unwrap();
+//! let outcome = train(&request, &mut NoObserver)?;
+//! let dir = tempfile::tempdir()?;
+//! let path = dir.path().join("env1.st");
+//! outcome.model.save(&path)?;
+//! let model = ModelFile::load(&path)?;
+//! assert_eq!(model.params, outcome.model.params, "a model file keeps every parameter, bit for bit");
+//!
+//! let episodes = EvalConfig { episodes: 10, score_episodes: 2, seed: 0 };
+//! let report = evaluate(&model, &arena, &SimConfig::default(), &episodes)?;
+//! println!("success {:.2}, SPL {:.2}, score {:.0}", report.success_rate, report.spl, report.mean_score);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
 pub use crate::dqn::{
