@@ -7,7 +7,7 @@
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -110,20 +110,59 @@ pub fn mean_std(values: &[f64]) -> Option<(f64, f64)> {
     Some((m, var.sqrt()))
 }
 
-/// One progress bar over every environment step (and fusion) of an experiment, with an ETA.
+/// One progress bar over every environment step and fusion of an experiment, with an ETA.
+///
+/// The bar counts work in env steps: a run's steps as it takes them, and each fusion epoch as
+/// [`fusion_epoch_work`] steps. So the bar moves and the ETA holds while the models distil
+/// (it counted env steps alone, and showed ETAs of days while the generations fused).
 pub struct Progress {
     bar: ProgressBar,
+    /// Env steps and fusions done and planned, for the plain line.
+    counts: Arc<Counts>,
+    /// Env steps one fusion epoch counts for.
+    epoch_work: u64,
+    /// Epochs a fusion has at most (its share of the bar until it ends).
+    max_epochs: u64,
     /// When stderr is not a terminal (nohup, CI logs), where the bar draws nothing: a thread
     /// that prints a plain progress line every [`PLAIN_INTERVAL`], stopped by `finish`.
     plain: Option<(Arc<AtomicBool>, std::thread::JoinHandle<()>)>,
+}
+
+/// What an experiment's work is made of.
+#[derive(Default)]
+struct Counts {
+    env_done: AtomicU64,
+    env_total: AtomicU64,
+    fusions_done: AtomicU64,
+    fusions_total: u64,
+}
+
+/// The env steps a fusion epoch counts for on the progress bar: its Adam steps over the
+/// training samples, at the cost of DQN steps. Measured with the defaults, an epoch of 45,000
+/// samples costs about what 370 steps of DQN training do (one update of batch 64 each, plus
+/// the simulator): 1/128 step per sample, scaled by the student's parameters against the
+/// default 64-64 network's.
+pub fn fusion_epoch_work(config: &FusionConfig) -> u64 {
+    use lfrl_rl::network::{layer_sizes, parameter_count};
+    let dqn_hidden = DqnConfig::default().hidden;
+    let hidden = config.hidden.as_deref().unwrap_or(&dqn_hidden);
+    let (n_in, n_out) = (lfrl_sim::OBS_DIM, lfrl_sim::N_ACTIONS);
+    let ratio = parameter_count(&layer_sizes(n_in, hidden, n_out)) as f64
+        / parameter_count(&layer_sizes(n_in, &dqn_hidden, n_out)) as f64;
+    let n_train = config.samples - config.held_out();
+    (n_train as f64 / 128.0 * ratio).round().max(1.0) as u64
 }
 
 /// How often a plain progress line is printed when stderr is not a terminal.
 const PLAIN_INTERVAL: Duration = Duration::from_secs(30);
 
 impl Progress {
-    pub fn new(total_steps: u64, quiet: bool) -> Progress {
-        let bar = ProgressBar::new(total_steps);
+    /// A bar over `total_steps` env steps and `fusions` fusions with `fusion`'s settings.
+    pub fn new(total_steps: u64, fusions: u64, fusion: &FusionConfig, quiet: bool) -> Progress {
+        let (epoch_work, max_epochs) = (fusion_epoch_work(fusion), fusion.max_epochs as u64);
+        let counts =
+            Arc::new(Counts { env_total: AtomicU64::new(total_steps), fusions_total: fusions, ..Counts::default() });
+        let bar = ProgressBar::new(total_steps + fusions * max_epochs * epoch_work);
         let plain_mode = !quiet && !std::io::stderr().is_terminal();
         if quiet || plain_mode {
             bar.set_draw_target(ProgressDrawTarget::hidden());
@@ -138,20 +177,33 @@ impl Progress {
         bar.enable_steady_tick(Duration::from_millis(500));
         let plain = plain_mode.then(|| {
             let done = Arc::new(AtomicBool::new(false));
-            let (bar, stop) = (bar.clone(), done.clone());
+            let (bar, stop, counts) = (bar.clone(), done.clone(), counts.clone());
             let handle = std::thread::spawn(move || {
                 let mut last = Instant::now();
                 while !stop.load(Ordering::Relaxed) {
                     std::thread::sleep(Duration::from_millis(200));
                     if last.elapsed() >= PLAIN_INTERVAL {
                         last = Instant::now();
-                        eprintln!("{}", plain_line(&bar));
+                        eprintln!("{}", plain_line(&bar, &counts));
                     }
                 }
             });
             (done, handle)
         });
-        Progress { bar, plain }
+        Progress { bar, counts, epoch_work, max_epochs, plain }
+    }
+
+    /// A run stopped `unused` steps before its budget.
+    fn drop_env_steps(&self, unused: u64) {
+        self.counts.env_total.fetch_sub(unused, Ordering::Relaxed);
+        self.bar.set_length(self.bar.length().unwrap_or(0).saturating_sub(unused));
+    }
+
+    /// A fusion ended after `epochs` epochs: its unused epochs leave the bar.
+    fn fusion_done(&self, epochs: u64) {
+        self.counts.fusions_done.fetch_add(1, Ordering::Relaxed);
+        let unused = self.max_epochs.saturating_sub(epochs) * self.epoch_work;
+        self.bar.set_length(self.bar.length().unwrap_or(0).saturating_sub(unused));
     }
 
     pub fn stage(&self, prefix: &str, message: String) {
@@ -188,19 +240,23 @@ impl Drop for Progress {
     }
 }
 
-/// `table1 41% (1,230,000 of 3,000,000 env steps), 3m 05s elapsed, ETA 4m 27s: ..`.
-fn plain_line(bar: &ProgressBar) -> String {
+/// `table1 41% (1,230,000 of 3,000,000 env steps, 12 of 12 fusions), 3m 05s elapsed, ETA 4m 27s: ..`.
+fn plain_line(bar: &ProgressBar, counts: &Counts) -> String {
     let (done, total) = (bar.position(), bar.length().unwrap_or(0).max(1));
     let time = |d: Duration| {
         let s = d.as_secs();
         if s >= 60 { format!("{}m {:02}s", s / 60, s % 60) } else { format!("{s}s") }
     };
+    let fusions = match counts.fusions_total {
+        0 => String::new(),
+        n => format!(", {} of {n} fusions", counts.fusions_done.load(Ordering::Relaxed)),
+    };
     format!(
-        "{} {}% ({} of {} env steps), {} elapsed, ETA {}: {}",
+        "{} {}% ({} of {} env steps{fusions}), {} elapsed, ETA {}: {}",
         bar.prefix(),
-        100 * done / total,
-        thousands(done as f64),
-        thousands(total as f64),
+        (100 * done / total).min(100),
+        thousands(counts.env_done.load(Ordering::Relaxed) as f64),
+        thousands(counts.env_total.load(Ordering::Relaxed) as f64),
         time(bar.elapsed()),
         time(bar.eta()),
         bar.message()
@@ -213,6 +269,7 @@ type SharedCurve = Arc<Mutex<Vec<(u64, f32)>>>;
 /// Counts a run's steps into the shared bar and keeps its curve.
 struct StepCounter {
     bar: ProgressBar,
+    counts: Arc<Counts>,
     counted: u64,
     curve: SharedCurve,
 }
@@ -220,9 +277,23 @@ struct StepCounter {
 impl StepCounter {
     fn advance(&mut self, global_step: u64) {
         if global_step > self.counted {
-            self.bar.inc(global_step - self.counted);
+            let steps = global_step - self.counted;
+            self.counts.env_done.fetch_add(steps, Ordering::Relaxed);
+            self.bar.inc(steps);
             self.counted = global_step;
         }
+    }
+}
+
+/// Counts a fusion's epochs into the shared bar.
+struct EpochCounter {
+    bar: ProgressBar,
+    epoch_work: u64,
+}
+
+impl lfrl_fusion::FusionObserver for EpochCounter {
+    fn on_epoch(&mut self, _epoch: usize, _train_mse: f64, _val_mse: f64) {
+        self.bar.inc(self.epoch_work);
     }
 }
 
@@ -242,8 +313,12 @@ pub fn run_batch(runs: Vec<Run>, threads: usize, progress: &Progress) -> Result<
     let observers: Vec<Box<dyn TrainObserver + Send>> = curves
         .iter()
         .map(|curve| {
-            Box::new(StepCounter { bar: progress.bar.clone(), counted: 0, curve: Arc::clone(curve) })
-                as Box<dyn TrainObserver + Send>
+            Box::new(StepCounter {
+                bar: progress.bar.clone(),
+                counts: progress.counts.clone(),
+                counted: 0,
+                curve: Arc::clone(curve),
+            }) as Box<dyn TrainObserver + Send>
         })
         .collect();
     let requests: Vec<TrainRequest> = runs.iter().map(|r| r.request.clone()).collect();
@@ -255,7 +330,7 @@ pub fn run_batch(runs: Vec<Run>, threads: usize, progress: &Progress) -> Result<
         let budget = run.request.dqn.total_timesteps;
         // A run that stopped early leaves steps the bar counted on.
         if outcome.env_steps < budget {
-            progress.bar.set_length(progress.bar.length().unwrap_or(0).saturating_sub(budget - outcome.env_steps));
+            progress.drop_env_steps(budget - outcome.env_steps);
         }
         let curve = std::mem::take(&mut *curve.lock().expect("curve lock"));
         out.push(RunResult {
@@ -301,9 +376,10 @@ pub fn fuse_batch(
                     &job.privates,
                     job.shared.as_ref(),
                     &FusionConfig { seed: job.seed.wrapping_add(config.seed), ..config.clone() },
-                    &mut lfrl_fusion::NoObserver,
+                    &mut EpochCounter { bar: progress.bar.clone(), epoch_work: progress.epoch_work },
                 )
                 .with_context(|| format!("fusing into {} failed", job.out.display()))?;
+                progress.fusion_done(outcome.report.epochs as u64);
                 outcome.model.save(&job.out)?;
                 progress.println(format!(
                     "fused {} (generation {}): R2 {:.3}, action agreement {:.1}%, {:.1} s",
@@ -569,4 +645,35 @@ pub fn seeds(first: u64, count: usize) -> Result<Vec<u64>> {
         bail!("--seeds must be at least 1");
     }
     Ok((0..count as u64).map(|i| first + i).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fusion_epochs_count_on_the_bar_and_unused_ones_leave_it() {
+        let fusion = FusionConfig::default();
+        // 45,000 training samples at 1/128 step each, for the default 64-64 student.
+        assert_eq!(fusion_epoch_work(&fusion), 352);
+        let wide = FusionConfig { hidden: Some(vec![128, 128]), ..FusionConfig::default() };
+        assert!(fusion_epoch_work(&wide) > 3 * 352, "a wider student counts for more");
+
+        let progress = Progress::new(1000, 2, &fusion, true);
+        assert_eq!(progress.bar.length(), Some(1000 + 2 * 500 * 352));
+        let mut epochs = EpochCounter { bar: progress.bar.clone(), epoch_work: progress.epoch_work };
+        for epoch in 1..=300 {
+            lfrl_fusion::FusionObserver::on_epoch(&mut epochs, epoch, 0.0, 0.0);
+        }
+        progress.fusion_done(300);
+        assert_eq!(progress.bar.position(), 300 * 352);
+        assert_eq!(progress.bar.length(), Some(1000 + 500 * 352 + 300 * 352), "200 unused epochs leave the bar");
+        progress.drop_env_steps(400);
+        assert_eq!(progress.bar.length(), Some(600 + 800 * 352));
+        let line = plain_line(&progress.bar, &progress.counts);
+        assert!(line.contains("(0 of 600 env steps, 1 of 2 fusions)"), "{line}");
+        let no_fusions = Progress::new(1000, 0, &fusion, true);
+        let line = plain_line(&no_fusions.bar, &no_fusions.counts);
+        assert!(line.contains("(0 of 1,000 env steps)"), "{line}");
+    }
 }

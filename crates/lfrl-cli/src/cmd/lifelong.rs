@@ -72,7 +72,8 @@ pub fn run(args: Args) -> Result<()> {
     let dir = experiment::out_dir(args.common.out.as_deref(), "lifelong")?;
 
     let runs_total = envs.len() * seeds.len() * (1 + args.robots) - seeds.len();
-    let progress = Progress::new(runs_total as u64 * args.steps, args.common.quiet);
+    let fusions = (envs.len() * seeds.len()) as u64;
+    let progress = Progress::new(runs_total as u64 * args.steps, fusions, &settings.fusion, args.common.quiet);
     let started = std::time::Instant::now();
     let result = experiment::lifelong(&envs, &seeds, args.robots, &settings, &dir.join("models"), &progress)?;
     progress.finish();

@@ -120,7 +120,9 @@ fn table1(args: Table1Args) -> Result<()> {
 
     let lifelong_runs = (envs.len() * seeds.len() * 2 - seeds.len()) as u64;
     let test_runs = (tests.len() * seeds.len() * (envs.len() + 2)) as u64;
-    let progress = Progress::new(lifelong_runs * args.steps + test_runs * args.test_steps, c.quiet);
+    let fusions = (envs.len() * seeds.len()) as u64;
+    let progress =
+        Progress::new(lifelong_runs * args.steps + test_runs * args.test_steps, fusions, &settings.fusion, c.quiet);
     let lifelong = experiment::lifelong(&envs, &seeds, 1, &settings, &dir.join("models"), &progress)?;
     super::lifelong::write_outputs(&dir, &lifelong, &settings)?;
 
@@ -319,7 +321,7 @@ fn transfer(args: TransferArgs) -> Result<()> {
         None => args.envs.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?,
     };
     total += (envs.len() * 2).saturating_sub(1) as u64 * args.steps;
-    let progress = Progress::new(total, c.quiet);
+    let progress = Progress::new(total, envs.len() as u64, &settings.fusion, c.quiet);
 
     let (shared, shared_name) = match from {
         Some(given) => given,
