@@ -86,6 +86,13 @@ pub fn bar_style() -> ProgressStyle {
 }
 
 impl TrainObserver for CliObserver {
+    fn on_start(&mut self) {
+        // Runs queued behind others start later than their bars were made.
+        self.started = Instant::now();
+        self.bar.reset_elapsed();
+        self.bar.reset_eta();
+    }
+
     fn on_episode_end(&mut self, r: &EpisodeReport) {
         self.episodes = r.episode + 1;
         self.epsilon = r.epsilon;

@@ -341,7 +341,7 @@ fn bad_flags_are_refused_before_any_work() {
     let err = fails(&["train", "--env", "env1", "--init", "init.st", "--out", "./init.st", "--steps", "10"], d);
     assert!(err.contains("--out ./init.st is also an input (init.st); write to another file"), "{err}");
     let err = fails(&["train", "--env", "env1", "--laser-noise", "-1", "--steps", "10", "--quiet"], d);
-    assert!(err.contains("field `laser_noise_std`: must be finite and >= 0, got -1"), "{err}");
+    assert!(err.contains("invalid value '-1' for '--laser-noise <SIGMA>': must be finite and at least 0"), "{err}");
     let err = fails(&["eval", "init.st", "--env", "env1", "--episodes", "0"], d);
     assert_eq!(err.trim_end(), "error: --episodes must be at least 1");
     let err = fails(&["rollout", "--env", "env1"], d);
@@ -374,6 +374,26 @@ fn bad_flags_are_refused_before_any_work() {
     assert!(err.contains("--repeats must be at least 1"), "{err}");
     let err = fails(&["bench", "--train-env", "nosuch", "--sim-steps", "1"], d);
     assert!(err.contains("nosuch"), "{err}");
+    // Flags are refused with their own names, not the config fields they set.
+    let err = fails(&["eval", "init.st", "--env", "env2", "--laser-noise", "-1"], d);
+    assert!(err.contains("invalid value '-1' for '--laser-noise <SIGMA>': must be finite and at least 0"), "{err}");
+    let err = fails(&["train", "--env", "env2", "--step-limit", "0"], d);
+    assert!(err.contains("invalid value '0' for '--step-limit <N>'"), "{err}");
+    let err = fails(&["fuse", "init.st", "--out", "o.st", "--epochs", "0"], d);
+    assert!(err.contains("invalid value '0' for '--epochs <N>': must be at least 1"), "{err}");
+    let err = fails(&["arenas", "--json", "--show", "env1"], d);
+    assert!(err.contains("'--json' cannot be used with '--show <ARENA>'"), "{err}");
+    // An optimizer setting in [dqn] says where it goes; a duplicated key is named.
+    std::fs::write(d.join("opt.toml"), "[dqn]\nlearning_rate = 0.01\n").unwrap();
+    let err = fails(&["train", "--env", "env2", "--config", "opt.toml"], d);
+    assert!(err.contains("`learning_rate` is an optimizer setting: it goes in the [dqn.optimizer] table"), "{err}");
+    std::fs::write(d.join("dup.toml"), "[dqn]\ngamma = 0.9\ngamma = 0.8\n").unwrap();
+    let err = fails(&["train", "--env", "env2", "--config", "dup.toml"], d);
+    assert!(err.contains("dup.toml, line 3, column 1: duplicate key `gamma`"), "{err}");
+    // `--out x.st/` names a folder; when x.st is a file, that is the error.
+    std::fs::write(d.join("taken.st"), "").unwrap();
+    let err = fails(&["train", "--env", "env2", "--steps", "10", "--out", "taken.st/"], d);
+    assert_eq!(err.trim_end(), "error: --out taken.st/ names a folder, but taken.st is a file");
     assert!(!d.join("runs").exists(), "refused flags start no run folder");
 }
 

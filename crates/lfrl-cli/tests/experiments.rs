@@ -96,6 +96,7 @@ fn transfer_in_both_modes_records_its_origin() {
     assert_eq!(ModelFile::load(&d.join("f3.st")).unwrap().params.sizes, [33, 32, 16, 5]);
     let err = fails(&[&args[..], &["--mode", "params", "--hidden", "32,16"]].concat(), d);
     assert!(err.contains("--init model has hidden layers [64, 64], training asks for [32, 16]"), "{err}");
+    assert!(err.starts_with("error: --from shared-1G.st (--mode params trains with it as --init): "), "{err}");
 
     // A bad --from is refused before the experiment's folder is made.
     let err = fails(&["reproduce", "transfer", "--from", "missing.st", "--out", "rt"], d);

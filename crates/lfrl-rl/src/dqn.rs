@@ -287,6 +287,9 @@ pub struct MetricsReport {
 
 /// Receives training progress. Every method has an empty default.
 pub trait TrainObserver {
+    /// Called once when the run starts (a run queued behind others on a thread pool starts
+    /// when its turn comes, not when it was requested); wall times are measured from here.
+    fn on_start(&mut self) {}
     /// Called after every episode.
     fn on_episode_end(&mut self, _report: &EpisodeReport) {}
     /// Called every `metrics_interval` environment steps.
@@ -378,6 +381,7 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
     }
     set_flush_to_zero();
     let started = Instant::now();
+    observer.on_start();
 
     let mut rng = ChaCha8Rng::seed_from_u64(*seed);
     let env_seed: u64 = rng.random();

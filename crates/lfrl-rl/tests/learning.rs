@@ -122,3 +122,36 @@ fn parameter_transfer_starts_from_the_given_parameters() {
     let outcome = train(&r, &mut NoObserver).unwrap();
     assert_eq!(outcome.model.params, prior.params);
 }
+
+/// Logs `start` and `episode` events of one run into a shared list.
+struct EventLog {
+    run: usize,
+    events: std::sync::Arc<std::sync::Mutex<Vec<(usize, &'static str)>>>,
+}
+
+impl lfrl_rl::TrainObserver for EventLog {
+    fn on_start(&mut self) {
+        self.events.lock().unwrap().push((self.run, "start"));
+    }
+    fn on_episode_end(&mut self, _report: &lfrl_rl::EpisodeReport) {
+        self.events.lock().unwrap().push((self.run, "episode"));
+    }
+}
+
+#[test]
+fn a_queued_run_starts_when_its_turn_comes() {
+    // Two runs on one thread: the second starts (and its wall clock with it) after the first.
+    let events = std::sync::Arc::default();
+    let observers: Vec<Box<dyn lfrl_rl::TrainObserver + Send>> =
+        (0..2).map(|run| Box::new(EventLog { run, events: std::sync::Arc::clone(&events) }) as Box<_>).collect();
+    let results = train_parallel(&[request("env1", 1_500, 1), request("env2", 1_500, 2)], observers, 1).unwrap();
+    assert!(results.iter().all(Result::is_ok));
+    let events = events.lock().unwrap();
+    assert_eq!(events.iter().filter(|e| e.1 == "start").count(), 2, "one start per run: {events:?}");
+    let first_of = |run| events.iter().position(|e| e.0 == run).unwrap();
+    let last_of = |run| events.iter().rposition(|e| e.0 == run).unwrap();
+    let (first, second) = if events[0].0 == 0 { (0, 1) } else { (1, 0) };
+    assert_eq!(events[first_of(first)].1, "start");
+    assert_eq!(events[first_of(second)].1, "start");
+    assert!(first_of(second) > last_of(first), "the queued run starts after the first ends: {events:?}");
+}

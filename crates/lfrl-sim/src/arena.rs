@@ -270,24 +270,7 @@ impl ArenaSpec {
     /// with the line and the field; out-of-range values give [`Error::InvalidArena`].
     pub fn from_toml_str(text: &str) -> Result<ArenaSpec, Error> {
         let spec: ArenaSpec = toml::from_str(text).map_err(|error| {
-            let offset = error.span().map_or(0, |span| span.start);
-            let (line, column) = line_and_column(text, offset);
-            let mut message = error.message().trim().to_string();
-            // serde's words for a table that must hold exactly one of an enum's kinds.
-            if let Some(rest) = message.strip_prefix("wanted exactly 1 element, ") {
-                let found = if rest.starts_with("more than") { "more than one" } else { "none" };
-                message = format!(
-                    "expected exactly one kind, found {found} (a shape is `circle` or `box`, a motion \
-                     `rotation` or `waypoint_loop`, a goal rule `grid` or `list`)"
-                );
-            }
-            // Type errors ("invalid type: string \"far\", expected f32") point at the value
-            // and do not name the field.
-            if let Some(key) = key_before(text, offset)
-                && !message.contains(&format!("`{key}`"))
-            {
-                message = format!("field `{key}`: {message}");
-            }
+            let (line, column, message) = describe_toml_error(text, &error);
             Error::Parse { line, column, message }
         })?;
         spec.validate()?;
@@ -578,6 +561,39 @@ impl ArenaSpec {
 /// `value` rounded to 4 decimals for messages (`-1.8950001` -> `-1.895`).
 fn rounded(value: f32) -> f64 {
     (f64::from(value) * 1e4).round() / 1e4
+}
+
+/// A TOML error in `text` as (line, column, message), the message naming the key where the
+/// parser's does not: `field `radius`: invalid type: ..`, `duplicate key `y``, and which kinds go
+/// in a table that must hold exactly one. Shared by arena files and the CLI's config files.
+pub fn describe_toml_error(text: &str, error: &toml::de::Error) -> (usize, usize, String) {
+    let offset = error.span().map_or(0, |span| span.start).min(text.len());
+    let (line, column) = line_and_column(text, offset);
+    let mut message = error.message().trim().replace('\n', " ");
+    // serde's words for a table that must hold exactly one of an enum's kinds.
+    if let Some(rest) = message.strip_prefix("wanted exactly 1 element, ") {
+        let found = if rest.starts_with("more than") { "more than one" } else { "none" };
+        message = format!(
+            "expected exactly one kind, found {found} (a shape is `circle` or `box`, a motion `rotation` or \
+             `waypoint_loop`, a goal rule `grid` or `list`)"
+        );
+    }
+    if message == "duplicate key" {
+        // The span is the second occurrence of the key.
+        let key: String =
+            text[offset..].chars().take_while(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-')).collect();
+        if !key.is_empty() {
+            message = format!("duplicate key `{key}`");
+        }
+    }
+    // Type errors ("invalid type: string \"far\", expected f32") point at the value and do not
+    // name the field.
+    if let Some(key) = key_before(text, offset)
+        && !message.contains(&format!("`{key}`"))
+    {
+        message = format!("field `{key}`: {message}");
+    }
+    (line, column, message)
 }
 
 fn line_and_column(text: &str, offset: usize) -> (usize, usize) {

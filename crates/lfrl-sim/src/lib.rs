@@ -37,7 +37,7 @@
 
 pub use arena::{
     ArenaSpec, GoalRule, GoalSpec, GridGoalRule, MAX_ARENA_SIDE, MAX_GRID_VALUES, Motion, MovingObstacle, Pose,
-    ProximityPenalty, Rewards, Shape,
+    ProximityPenalty, Rewards, Shape, describe_toml_error,
 };
 pub use env::{Env, SimConfig, Step, round2, wrap_angle};
 pub use error::Error;

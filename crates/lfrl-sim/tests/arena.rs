@@ -113,6 +113,10 @@ fn a_table_of_two_kinds_and_an_overflowing_number_are_explained() {
     let message =
         ArenaSpec::from_toml_str(&builtin.replacen("rate = 0.15708", "rate = 1e39", 1)).unwrap_err().to_string();
     assert!(message.contains("`moving[0].motion.rotation.rate`: must be finite, got inf (numbers beyond"), "{message}");
+    let twice = builtin.replacen("step_limit = 500\n", "step_limit = 500\nstep_limit = 400\n", 1);
+    let line = line_of(&twice, "step_limit = 400");
+    let message = ArenaSpec::from_toml_str(&twice).unwrap_err().to_string();
+    assert_eq!(message, format!("arena file line {line}, column 1: duplicate key `step_limit`"));
 }
 
 #[test]

@@ -10,7 +10,7 @@ pub struct Args {
     #[arg(long, value_name = "ARENA")]
     show: Option<String>,
     /// Print the list as JSON.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "show")]
     json: bool,
 }
 

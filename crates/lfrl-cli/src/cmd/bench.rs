@@ -18,10 +18,11 @@ pub struct Args {
     /// Arenas to train in for the training benchmark.
     #[arg(long, value_delimiter = ',', default_value = "env2")]
     train_env: Vec<String>,
-    /// Also time the candle reference backend (on one candle thread).
+    /// Also time the candle reference backend (on one candle thread), once, over a fifth of
+    /// --train-steps (it is about five times slower).
     #[arg(long)]
     candle: bool,
-    /// Repeats of every measurement; the median is reported.
+    /// Repeats of every measurement but the candle one; the median is reported.
     #[arg(long, default_value_t = 3)]
     repeats: usize,
     /// Print {"sim": {arena: steps/s}, "train": {arena: steps/s}} as JSON.

@@ -19,13 +19,13 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Gaussian laser noise standard deviation in metres.
-    #[arg(long, value_name = "SIGMA")]
+    #[arg(long, value_name = "SIGMA", value_parser = super::parse_non_negative)]
     laser_noise: Option<f32>,
     /// Episode step limit (default: the arena's).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
     step_limit: Option<u32>,
     /// A run's config.toml: its [sim] settings (laser range, noise, ..) are the simulator's, as
-    /// in training; the flags below override them.
+    /// in training; --laser-noise and --step-limit override them.
     #[arg(long, value_name = "FILE.toml")]
     config: Option<PathBuf>,
     /// Print a JSON object: env, episodes, success_rate, collision_rate, timeout_rate,

@@ -65,10 +65,10 @@ pub struct Args {
     #[arg(long, value_name = "LR", default_value_t = FusionConfig::default().learning_rate)]
     learning_rate: f32,
     /// Most training epochs (the length of the schedule with --cosine).
-    #[arg(long, value_name = "N", default_value_t = FusionConfig::default().max_epochs)]
+    #[arg(long, value_name = "N", default_value_t = FusionConfig::default().max_epochs, value_parser = super::parse_count)]
     epochs: usize,
     /// Samples per Adam step.
-    #[arg(long, value_name = "N", default_value_t = FusionConfig::default().batch_size)]
+    #[arg(long, value_name = "N", default_value_t = FusionConfig::default().batch_size, value_parser = super::parse_count)]
     batch_size: usize,
     /// Stop after this many epochs without a better held-out MSE (0: never).
     #[arg(long, value_name = "N", default_value_t = FusionConfig::default().patience)]

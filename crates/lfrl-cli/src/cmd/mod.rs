@@ -40,6 +40,24 @@ pub fn parse_threads(text: &str) -> Result<usize, String> {
     }
 }
 
+/// A whole number of at least 1 (epochs, batch sizes).
+pub fn parse_count(text: &str) -> Result<usize, String> {
+    match text.trim().parse::<usize>() {
+        Ok(0) => Err("must be at least 1".to_string()),
+        Ok(n) => Ok(n),
+        Err(_) => Err(format!("a whole number of at least 1, got {text:?}")),
+    }
+}
+
+/// A finite number of at least 0 (a noise level).
+pub fn parse_non_negative(text: &str) -> Result<f32, String> {
+    match text.trim().parse::<f32>() {
+        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
+        Ok(x) => Err(format!("must be finite and at least 0, got {x}")),
+        Err(_) => Err(format!("a number, got {text:?}")),
+    }
+}
+
 /// `runs/<name>`, or `runs/<name>-2`, `-3`, .. when it exists (runs started in the same second).
 pub fn fresh_run_dir(name: &str) -> std::path::PathBuf {
     (1..)
@@ -90,7 +108,8 @@ pub fn load_model(path: &Path, sim: &SimConfig) -> Result<ModelFile> {
     let obs = lfrl_rl::obs_spec(sim);
     // Of the simulator settings, only the laser range reaches the observation spec.
     let hint = if model.meta.obs.range_max != obs.range_max {
-        " (a model trained with another laser range needs it: pass its run's config.toml with --config)"
+        " (the simulator settings give another laser range than it was trained with: pass its run's config.toml \
+         with --config)"
     } else {
         ""
     };
@@ -162,19 +181,20 @@ pub fn check_writable(what: &str, path: &Path) -> Result<()> {
 pub fn read_toml<T: serde::de::DeserializeOwned>(kind: &str, path: &Path) -> Result<T> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {kind} file {}", path.display()))?;
     toml::from_str(&text).map_err(|error| {
-        let offset = error.span().map_or(0, |span| span.start).min(text.len());
-        let line_start = text[..offset].rfind('\n').map_or(0, |i| i + 1);
-        let line = text[..offset].matches('\n').count() + 1;
-        let column = text[line_start..offset].chars().count() + 1;
-        let mut message = error.message().trim().replace('\n', " ");
-        // Type errors ("invalid type: string \"x\", expected f32") point at the value, not the key.
-        let before = &text[line_start..offset];
-        if let Some((key, _)) = before.split_once('=') {
-            let key = key.trim();
-            if !key.is_empty() && !message.contains(&format!("`{key}`")) {
-                message = format!("field `{key}`: {message}");
-            }
+        let (line, column, mut message) = lfrl_sim::describe_toml_error(&text, &error);
+        if let Some(field) = message.strip_prefix("unknown field `").and_then(|rest| rest.split('`').next())
+            && optimizer_fields().iter().any(|known| known == field)
+        {
+            message = format!("{message}; `{field}` is an optimizer setting: it goes in the [dqn.optimizer] table");
         }
         anyhow::anyhow!("{kind} file {}, line {line}, column {column}: {message}", path.display())
     })
+}
+
+/// The keys of `[dqn.optimizer]`, for the hint when one is given in `[dqn]`.
+fn optimizer_fields() -> Vec<String> {
+    match serde_json::to_value(lfrl_rl::network::OptimizerConfig::default()) {
+        Ok(serde_json::Value::Object(fields)) => fields.keys().cloned().collect(),
+        _ => Vec::new(),
+    }
 }

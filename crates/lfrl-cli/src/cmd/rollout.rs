@@ -27,11 +27,11 @@ pub struct Args {
     #[arg(long, value_name = "N")]
     steps: Option<u64>,
     /// A run's config.toml: its [sim] settings (laser range, noise, ..) are the simulator's, as
-    /// in training; the flags below override them.
+    /// in training; --laser-noise overrides its noise.
     #[arg(long, value_name = "FILE.toml")]
     config: Option<PathBuf>,
     /// Gaussian laser noise standard deviation in metres.
-    #[arg(long, value_name = "SIGMA")]
+    #[arg(long, value_name = "SIGMA", value_parser = super::parse_non_negative)]
     laser_noise: Option<f32>,
 }
 

@@ -50,10 +50,10 @@ pub struct Args {
     #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     pub threads: Option<usize>,
     /// Gaussian laser noise standard deviation in metres (Gazebo uses 0.01).
-    #[arg(long, value_name = "SIGMA")]
+    #[arg(long, value_name = "SIGMA", value_parser = super::parse_non_negative)]
     pub laser_noise: Option<f32>,
     /// Episode step limit (default: the arena's, 500 as ROBOTIS).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
     pub step_limit: Option<u32>,
     /// Exploration rate at step 0 (default 1.0; parameter transfer usually wants less).
     #[arg(long, value_name = "EPS")]
@@ -395,8 +395,13 @@ fn output_paths(out: &Option<PathBuf>, run_dir: &Path, names: &[String]) -> Resu
     let is_folder = |path: &Path| path.is_dir() || path.as_os_str().to_string_lossy().ends_with(['/', '\\']);
     match (out, names.len()) {
         (Some(path), 1) if !is_folder(path) => Ok(vec![path.clone()]),
-        (Some(dir), _) => {
-            if dir.extension().is_some_and(|e| e == "st") {
+        (Some(dir), n) => {
+            // `x.st/`: the path names a folder; refuse it when a file is there already.
+            let bare = PathBuf::from(dir.as_os_str().to_string_lossy().trim_end_matches(['/', '\\']));
+            if bare.is_file() {
+                bail!("--out {} names a folder, but {} is a file", dir.display(), bare.display());
+            }
+            if n > 1 && dir.extension().is_some_and(|e| e == "st") {
                 bail!("several arenas train several models: --out must be a folder, got {}", dir.display());
             }
             Ok(names.iter().map(|n| dir.join(format!("{n}.st"))).collect())

@@ -69,6 +69,12 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    // Errors about the model name the flag of `train` it becomes; say which.
+    let (flag, mode) = match args.mode {
+        Mode::Params => ("--init", "params"),
+        Mode::Features => ("--features", "features"),
+    };
+    let from_as = format!("--from {} (--mode {mode} trains with it as {flag})", args.from.display());
     let (init, features) = match args.mode {
         Mode::Params => (Some(args.from), None),
         Mode::Features => (None, Some(args.from)),
@@ -100,5 +106,9 @@ pub fn run(args: Args) -> Result<()> {
         eval_episodes: args.eval_episodes,
         quiet: args.quiet,
         json: args.json,
+    })
+    .map_err(|error| {
+        let message = format!("{error:#}");
+        if message.contains(flag) { error.context(from_as) } else { error }
     })
 }
