@@ -365,6 +365,9 @@ struct ReturnOnDrop {
 }
 
 impl TrainObserver for ReturnOnDrop {
+    fn on_start(&mut self) {
+        self.inner.as_mut().expect("observer present until drop").on_start();
+    }
     fn on_episode_end(&mut self, report: &lfrl_rl::EpisodeReport) {
         self.inner.as_mut().expect("observer present until drop").on_episode_end(report);
     }
