@@ -98,6 +98,13 @@ fn transfer_in_both_modes_records_its_origin() {
     assert!(err.contains("--init model has hidden layers [64, 64], training asks for [32, 16]"), "{err}");
     assert!(err.starts_with("error: --from shared-1G.st (--mode params trains with it as --init): "), "{err}");
 
+    // An experiment of zero steps is a typo, refused by the parser (`train --steps 0` is allowed).
+    let err = fails(&["lifelong", "--steps", "0", "--out", "z"], d);
+    assert!(err.contains("invalid value '0' for '--steps <N>'"), "{err}");
+    let err = fails(&["reproduce", "table1", "--test-steps", "0", "--out", "z"], d);
+    assert!(err.contains("invalid value '0' for '--test-steps <N>'"), "{err}");
+    assert!(!d.join("z").exists());
+
     // A bad --from is refused before the experiment's folder is made.
     let err = fails(&["reproduce", "transfer", "--from", "missing.st", "--out", "rt"], d);
     assert!(err.contains("missing.st"), "{err}");
