@@ -3,26 +3,11 @@
 //! An arena is a TOML file (see `arenas/*.toml` at the repository root). Every coordinate is in
 //! metres in the world frame, every angle in radians (counter-clockwise positive, 0 = +x).
 
-use std::path::Path;
-
 use serde::{Deserialize, Serialize};
 
+use crate::GOAL_RADIUS;
 use crate::error::Error;
-use crate::goals::GoalSampler;
-use crate::world::World;
-use crate::{COLLISION_RANGE, GOAL_RADIUS, ROBOT_RADIUS};
-
-/// A planar pose: position of the robot's `base_footprint` (wheel-axle midpoint) and heading.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Pose {
-    /// x position, m.
-    pub x: f32,
-    /// y position, m.
-    pub y: f32,
-    /// Heading, rad, counter-clockwise from +x.
-    pub yaw: f32,
-}
+use crate::robot::{Pose, wrap_angle};
 
 /// A 2D shape placed in the world. In TOML a shape is a one-key table naming its kind, e.g.
 /// `{ circle = { centre = [0.6, 0.6], radius = 0.15 } }`.
@@ -234,75 +219,7 @@ pub const MAX_GRID_VALUES: usize = 1000;
 /// The largest side of the walls' bounding box, m (the SPL map is a 0.05 m grid over it).
 pub const MAX_ARENA_SIDE: f32 = 100.0;
 
-const BUILTIN_NAMES: [&str; 7] = ["env1", "env2", "env3", "env4", "test1", "test2", "test3"];
-
-const BUILTIN_TOML: [&str; 7] = [
-    include_str!("../../../arenas/env1.toml"),
-    include_str!("../../../arenas/env2.toml"),
-    include_str!("../../../arenas/env3.toml"),
-    include_str!("../../../arenas/env4.toml"),
-    include_str!("../../../arenas/test1.toml"),
-    include_str!("../../../arenas/test2.toml"),
-    include_str!("../../../arenas/test3.toml"),
-];
-
 impl ArenaSpec {
-    /// Names accepted by [`ArenaSpec::builtin`]: the four ROBOTIS stages and three test arenas.
-    pub fn builtin_names() -> &'static [&'static str] {
-        &BUILTIN_NAMES
-    }
-
-    /// A builtin arena, parsed from the TOML embedded from `arenas/`; `None` for other names.
-    pub fn builtin(name: &str) -> Option<ArenaSpec> {
-        let spec = ArenaSpec::from_toml_str(ArenaSpec::builtin_source(name)?)
-            .unwrap_or_else(|error| panic!("builtin arena `{name}` is invalid: {error}"));
-        Some(spec)
-    }
-
-    /// The TOML file a builtin arena is parsed from, comments included; `None` for other names.
-    pub fn builtin_source(name: &str) -> Option<&'static str> {
-        BUILTIN_NAMES.iter().position(|builtin| *builtin == name).map(|index| BUILTIN_TOML[index])
-    }
-
-    /// Parses and validates an arena file's text.
-    ///
-    /// Malformed input (syntax, unknown or missing field, wrong type) gives [`Error::Parse`]
-    /// with the line and the field; out-of-range values give [`Error::InvalidArena`].
-    pub fn from_toml_str(text: &str) -> Result<ArenaSpec, Error> {
-        let spec: ArenaSpec = toml::from_str(text).map_err(|error| {
-            let (line, column, message) = describe_toml_error(text, &error);
-            Error::Parse { line, column, message }
-        })?;
-        spec.validate()?;
-        Ok(spec)
-    }
-
-    /// Reads, parses and validates an arena file; errors name the path.
-    pub fn from_path(path: &Path) -> Result<ArenaSpec, Error> {
-        let text = std::fs::read_to_string(path).map_err(|error| Error::Io { path: path.to_path_buf(), error })?;
-        ArenaSpec::from_toml_str(&text)
-            .map_err(|error| Error::File { path: path.to_path_buf(), error: Box::new(error) })
-    }
-
-    /// A builtin name (see [`ArenaSpec::builtin_names`]) or a path to a `.toml` arena file.
-    ///
-    /// Anything that exists, ends in `.toml` or contains a `/` is read as a file, so a missing
-    /// `some.toml` or a folder gives [`Error::Io`] naming the file; other names give
-    /// [`Error::UnknownArena`] listing the builtins.
-    pub fn load(name_or_path: &str) -> Result<ArenaSpec, Error> {
-        if let Some(spec) = ArenaSpec::builtin(name_or_path) {
-            return Ok(spec);
-        }
-        let path = Path::new(name_or_path);
-        let looks_like_path = path.extension().is_some_and(|extension| extension == "toml")
-            || name_or_path.contains('/')
-            || name_or_path.contains(std::path::MAIN_SEPARATOR);
-        if looks_like_path || path.exists() {
-            return ArenaSpec::from_path(path);
-        }
-        Err(Error::UnknownArena { name: name_or_path.to_string(), builtins: BUILTIN_NAMES.join(", ") })
-    }
-
     /// The arena as TOML; [`ArenaSpec::from_toml_str`] gives back an equal spec.
     pub fn to_toml_string(&self) -> String {
         toml::to_string(self).expect("an ArenaSpec always serializes to TOML")
@@ -315,22 +232,26 @@ impl ArenaSpec {
         (max[0] - min[0]).max(max[1] - min[1])
     }
 
-    /// Checks every value and the geometry: positive sizes, convex polygons, a collision-free
-    /// start, goals outside static shapes, a start, goals and grid range inside the walls (their
-    /// bounding box less [`ROBOT_RADIUS`](crate::ROBOT_RADIUS)), a goal rule that can always
-    /// draw a next goal.
-    /// [`ArenaSpec::from_toml_str`] and [`Env::new`](crate::Env::new) call it.
-    pub fn validate(&self) -> Result<(), Error> {
-        self.validate_values()?;
-        self.validate_geometry()
-    }
-
-    fn invalid(&self, field: String, reason: String) -> Error {
+    /// An [`Error::InvalidArena`] for this arena.
+    pub(crate) fn invalid(&self, field: String, reason: String) -> Error {
         Error::InvalidArena { arena: self.name.clone(), field, reason }
     }
 
-    /// Ranges of the individual values.
-    fn validate_values(&self) -> Result<(), Error> {
+    /// The checks that need no world, in the order their errors are reported: ranges of the
+    /// individual values, shapes, motions, the goal rule, and the walls' extent.
+    pub(crate) fn validate_values(&self) -> Result<(), Error> {
+        self.check_scalars()?;
+        self.check_shapes()?;
+        check_point(self.goals.initial).map_err(|reason| self.invalid("goals.initial".into(), reason))?;
+        match &self.goals.rule {
+            GoalRule::Grid(grid) => self.check_grid_rule(grid)?,
+            GoalRule::List { points } => self.check_list_rule(points)?,
+        }
+        self.check_walls_span()
+    }
+
+    /// Name, step limit, score requirement, start pose and rewards.
+    fn check_scalars(&self) -> Result<(), Error> {
         let invalid = |field: String, reason: String| self.invalid(field, reason);
         if self.name.trim().is_empty() {
             return Err(invalid("name".into(), "must not be empty".into()));
@@ -351,6 +272,12 @@ impl ArenaSpec {
             check_positive(proximity.distance)
                 .map_err(|reason| invalid("rewards.proximity.distance".into(), reason))?;
         }
+        Ok(())
+    }
+
+    /// Walls, static obstacles and moving groups (their motions and shapes).
+    fn check_shapes(&self) -> Result<(), Error> {
+        let invalid = |field: String, reason: String| self.invalid(field, reason);
         if self.walls.is_empty() {
             return Err(invalid("walls".into(), "must contain at least one shape".into()));
         }
@@ -372,262 +299,109 @@ impl ArenaSpec {
                 })?;
             }
         }
-        check_point(self.goals.initial).map_err(|reason| invalid("goals.initial".into(), reason))?;
-        match &self.goals.rule {
-            GoalRule::Grid(grid) => {
-                for (value, field) in [(grid.min, "min"), (grid.max, "max")] {
-                    check_finite(value).map_err(|reason| invalid(format!("goals.rule.grid.{field}"), reason))?;
-                }
-                check_positive(grid.spacing).map_err(|reason| invalid("goals.rule.grid.spacing".into(), reason))?;
-                if grid.min > grid.max {
-                    return Err(invalid(
-                        "goals.rule.grid.max".into(),
-                        format!("must be >= min = {}, got {}", grid.min, grid.max),
-                    ));
-                }
-                // The grid is compiled point by point (n² of them) when the arena loads.
-                let per_axis = (grid.max - grid.min) / grid.spacing + 1.0;
-                if per_axis > MAX_GRID_VALUES as f32 {
-                    return Err(invalid(
-                        "goals.rule.grid.spacing".into(),
-                        format!(
-                            "gives {} grid values per axis ({} points); the most is {MAX_GRID_VALUES} per axis, got spacing {}",
-                            per_axis.floor(),
-                            (per_axis.floor() as f64).powi(2),
-                            grid.spacing
-                        ),
-                    ));
-                }
-                if grid.min_separation < GOAL_RADIUS {
-                    return Err(invalid(
-                        "goals.rule.grid.min_separation".into(),
-                        format!(
-                            "must be at least the goal radius {GOAL_RADIUS} (else the next goal can be the one just reached), got {}",
-                            grid.min_separation
-                        ),
-                    ));
-                }
-                for (value, field) in [
-                    (grid.exclusion_half_size, "exclusion_half_size"),
-                    (grid.min_separation, "min_separation"),
-                    (grid.min_clearance, "min_clearance"),
-                ] {
-                    check_non_negative(value).map_err(|reason| invalid(format!("goals.rule.grid.{field}"), reason))?;
-                }
-                for (index, centre) in grid.exclusion_centres.iter().enumerate() {
-                    check_point(*centre)
-                        .map_err(|reason| invalid(format!("goals.rule.grid.exclusion_centres[{index}]"), reason))?;
-                }
-            }
-            GoalRule::List { points } => {
-                if points.len() < 2 {
-                    return Err(invalid(
-                        "goals.rule.list.points".into(),
-                        format!("needs at least 2 points (the next goal must differ), got {}", points.len()),
-                    ));
-                }
-                for (index, point) in points.iter().enumerate() {
-                    check_point(*point)
-                        .map_err(|reason| invalid(format!("goals.rule.list.points[{index}]"), reason))?;
-                }
-                // Reaching a goal must not reach the next one at once (a reward on every step).
-                let apart = |a: [f32; 2], b: [f32; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
-                for j in 1..points.len() {
-                    if let Some(i) = (0..j).find(|&i| apart(points[i], points[j]) < GOAL_RADIUS) {
-                        return Err(invalid(
-                            format!("goals.rule.list.points[{j}]"),
-                            format!(
-                                "({}, {}) is closer than the goal radius {GOAL_RADIUS} to points[{i}] ({}, {}): reaching one reaches the other",
-                                points[j][0], points[j][1], points[i][0], points[i][1]
-                            ),
-                        ));
-                    }
-                    // The rule starts as if at points[0] and never redraws the current index.
-                    if apart(self.goals.initial, points[j]) < GOAL_RADIUS {
-                        return Err(invalid(
-                            "goals.initial".into(),
-                            format!(
-                                "({}, {}) is points[{j}] of the list, which can be drawn next; list it first (the rule starts at points[0])",
-                                self.goals.initial[0], self.goals.initial[1]
-                            ),
-                        ));
-                    }
-                }
-            }
-        }
-
         Ok(())
     }
 
-    /// Start, goals and goal rule against the built geometry.
-    fn validate_geometry(&self) -> Result<(), Error> {
+    /// A grid rule's values: a finite, ordered range of at most [`MAX_GRID_VALUES`] per axis, a
+    /// separation of at least the goal radius, non-negative sizes, finite exclusion centres.
+    fn check_grid_rule(&self, grid: &GridGoalRule) -> Result<(), Error> {
         let invalid = |field: String, reason: String| self.invalid(field, reason);
+        for (value, field) in [(grid.min, "min"), (grid.max, "max")] {
+            check_finite(value).map_err(|reason| invalid(format!("goals.rule.grid.{field}"), reason))?;
+        }
+        check_positive(grid.spacing).map_err(|reason| invalid("goals.rule.grid.spacing".into(), reason))?;
+        if grid.min > grid.max {
+            return Err(invalid(
+                "goals.rule.grid.max".into(),
+                format!("must be >= min = {}, got {}", grid.min, grid.max),
+            ));
+        }
+        // The grid is compiled point by point (n² of them) when the arena loads.
+        let per_axis = (grid.max - grid.min) / grid.spacing + 1.0;
+        if per_axis > MAX_GRID_VALUES as f32 {
+            return Err(invalid(
+                "goals.rule.grid.spacing".into(),
+                format!(
+                    "gives {} grid values per axis ({} points); the most is {MAX_GRID_VALUES} per axis, got spacing {}",
+                    per_axis.floor(),
+                    (per_axis.floor() as f64).powi(2),
+                    grid.spacing
+                ),
+            ));
+        }
+        if grid.min_separation < GOAL_RADIUS {
+            return Err(invalid(
+                "goals.rule.grid.min_separation".into(),
+                format!(
+                    "must be at least the goal radius {GOAL_RADIUS} (else the next goal can be the one just reached), got {}",
+                    grid.min_separation
+                ),
+            ));
+        }
+        for (value, field) in [
+            (grid.exclusion_half_size, "exclusion_half_size"),
+            (grid.min_separation, "min_separation"),
+            (grid.min_clearance, "min_clearance"),
+        ] {
+            check_non_negative(value).map_err(|reason| invalid(format!("goals.rule.grid.{field}"), reason))?;
+        }
+        for (index, centre) in grid.exclusion_centres.iter().enumerate() {
+            check_point(*centre)
+                .map_err(|reason| invalid(format!("goals.rule.grid.exclusion_centres[{index}]"), reason))?;
+        }
+        Ok(())
+    }
+
+    /// A list rule's points: at least two, finite, pairwise farther apart than the goal radius,
+    /// and the initial goal not one of the points that can be drawn next.
+    fn check_list_rule(&self, points: &[[f32; 2]]) -> Result<(), Error> {
+        let invalid = |field: String, reason: String| self.invalid(field, reason);
+        if points.len() < 2 {
+            return Err(invalid(
+                "goals.rule.list.points".into(),
+                format!("needs at least 2 points (the next goal must differ), got {}", points.len()),
+            ));
+        }
+        for (index, point) in points.iter().enumerate() {
+            check_point(*point).map_err(|reason| invalid(format!("goals.rule.list.points[{index}]"), reason))?;
+        }
+        // Reaching a goal must not reach the next one at once (a reward on every step).
+        let apart = |a: [f32; 2], b: [f32; 2]| (a[0] - b[0]).hypot(a[1] - b[1]);
+        for j in 1..points.len() {
+            if let Some(i) = (0..j).find(|&i| apart(points[i], points[j]) < GOAL_RADIUS) {
+                return Err(invalid(
+                    format!("goals.rule.list.points[{j}]"),
+                    format!(
+                        "({}, {}) is closer than the goal radius {GOAL_RADIUS} to points[{i}] ({}, {}): reaching one reaches the other",
+                        points[j][0], points[j][1], points[i][0], points[i][1]
+                    ),
+                ));
+            }
+            // The rule starts as if at points[0] and never redraws the current index.
+            if apart(self.goals.initial, points[j]) < GOAL_RADIUS {
+                return Err(invalid(
+                    "goals.initial".into(),
+                    format!(
+                        "({}, {}) is points[{j}] of the list, which can be drawn next; list it first (the rule starts at points[0])",
+                        self.goals.initial[0], self.goals.initial[1]
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The walls span at most [`MAX_ARENA_SIDE`] along either axis (the SPL grid covers them).
+    fn check_walls_span(&self) -> Result<(), Error> {
         let [low, high] = bounding_box(&self.walls);
         if let Some(axis) = (0..2).find(|&axis| high[axis] - low[axis] > MAX_ARENA_SIDE) {
-            return Err(invalid(
+            return Err(self.invalid(
                 "walls".into(),
                 format!("span {} m along {}; the most is {MAX_ARENA_SIDE} m", high[axis] - low[axis], ["x", "y"][axis]),
             ));
         }
-        let world = World::new(self);
-        let start = crate::env::RobotPose::from(self.start);
-        let [low, high] = self.interior_bounds();
-        let inside = |point: [f32; 2]| (0..2).all(|axis| point[axis] >= low[axis] && point[axis] <= high[axis]);
-        let bounds = format!(
-            "x {}..{}, y {}..{}: the walls' bounds less the robot radius {ROBOT_RADIUS}",
-            rounded(low[0]),
-            rounded(high[0]),
-            rounded(low[1]),
-            rounded(high[1])
-        );
-        let outside_walls = |what: &str, point: [f32; 2]| {
-            format!("{what} ({}, {}) lies outside the walls ({bounds})", point[0], point[1])
-        };
-        if !inside([self.start.x, self.start.y]) {
-            return Err(invalid("start".into(), outside_walls("start", [self.start.x, self.start.y])));
-        }
-        if world.footprint_collides(&start) {
-            return Err(invalid(
-                "start".into(),
-                format!("robot footprint at ({}, {}) overlaps a wall or obstacle", self.start.x, self.start.y),
-            ));
-        }
-        let mut ranges = [0.0; crate::N_BEAMS];
-        world.scan(&start, 3.5, &mut ranges);
-        let min_range = ranges.iter().copied().fold(f32::INFINITY, f32::min);
-        if min_range < COLLISION_RANGE {
-            return Err(invalid(
-                "start".into(),
-                format!(
-                    "laser range {min_range} at ({}, {}) is below the collision range {COLLISION_RANGE}",
-                    self.start.x, self.start.y
-                ),
-            ));
-        }
-        let goal_points: Vec<(String, [f32; 2])> = match &self.goals.rule {
-            GoalRule::List { points } => points
-                .iter()
-                .enumerate()
-                .map(|(index, point)| (format!("goals.rule.list.points[{index}]"), *point))
-                .collect(),
-            GoalRule::Grid(_) => Vec::new(),
-        };
-        for (field, point) in std::iter::once(("goals.initial".to_string(), self.goals.initial)).chain(goal_points) {
-            if world.static_clearance(point) <= 0.0 {
-                return Err(invalid(
-                    field,
-                    format!("goal ({}, {}) lies inside a wall or obstacle", point[0], point[1]),
-                ));
-            }
-            if !inside(point) {
-                return Err(invalid(field, outside_walls("goal", point)));
-            }
-            let dx = point[0] - self.start.x;
-            let dy = point[1] - self.start.y;
-            if dx.hypot(dy) < GOAL_RADIUS {
-                return Err(invalid(
-                    field,
-                    format!("goal ({}, {}) is within the goal radius {GOAL_RADIUS} of the start", point[0], point[1]),
-                ));
-            }
-        }
-        if let GoalRule::Grid(grid) = &self.goals.rule {
-            // The grid spans [min, max] on both axes: its corners are its extreme points.
-            for (value, field) in [(grid.min, "min"), (grid.max, "max")] {
-                if !inside([value, value]) {
-                    return Err(invalid(
-                        format!("goals.rule.grid.{field}"),
-                        format!(
-                            "grid corner ({value}, {value}) of the range {}..{} lies outside the walls ({bounds})",
-                            grid.min, grid.max
-                        ),
-                    ));
-                }
-            }
-        }
-        GoalSampler::new(&self.goals, &world).map_err(|reason| invalid("goals.rule".into(), reason))?;
         Ok(())
     }
-
-    /// Where the robot's reference point may be: the walls' axis-aligned bounding box shrunk by
-    /// [`ROBOT_RADIUS`] on every side, as `[min, max]`. A start or goal outside it lies outside
-    /// the walls (or in them).
-    fn interior_bounds(&self) -> [[f32; 2]; 2] {
-        let [min, max] = bounding_box(&self.walls);
-        [[min[0] + ROBOT_RADIUS, min[1] + ROBOT_RADIUS], [max[0] - ROBOT_RADIUS, max[1] - ROBOT_RADIUS]]
-    }
-}
-
-/// `value` rounded to 4 decimals for messages (`-1.8950001` -> `-1.895`).
-fn rounded(value: f32) -> f64 {
-    (f64::from(value) * 1e4).round() / 1e4
-}
-
-/// A TOML error in `text` as (line, column, message), the message naming the key where the
-/// parser's does not: `field `radius`: invalid type: ..`, `duplicate key `y``, and which kinds go
-/// in a table that must hold exactly one. Shared by arena files and the CLI's config files.
-pub fn describe_toml_error(text: &str, error: &toml::de::Error) -> (usize, usize, String) {
-    let offset = error.span().map_or(0, |span| span.start).min(text.len());
-    let (line, column) = line_and_column(text, offset);
-    let mut message = error.message().trim().replace('\n', " ");
-    // serde's words for a table that must hold exactly one of an enum's kinds.
-    if let Some(rest) = message.strip_prefix("wanted exactly 1 element, ") {
-        let found = if rest.starts_with("more than") { "more than one" } else { "none" };
-        message = format!(
-            "expected exactly one kind, found {found} (a shape is `circle` or `box`, a motion `rotation` or \
-             `waypoint_loop`, a goal rule `grid` or `list`)"
-        );
-    }
-    if message == "duplicate key" {
-        // The span is the second occurrence of the key.
-        let key: String =
-            text[offset..].chars().take_while(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-')).collect();
-        if !key.is_empty() {
-            message = format!("duplicate key `{key}`");
-        }
-    }
-    // Type errors ("invalid type: string \"far\", expected f32") point at the value and do not
-    // name the field.
-    if let Some(key) = key_before(text, offset)
-        && !message.contains(&format!("`{key}`"))
-    {
-        message = format!("field `{key}`: {message}");
-    }
-    (line, column, message)
-}
-
-fn line_and_column(text: &str, offset: usize) -> (usize, usize) {
-    let offset = offset.min(text.len());
-    let before = &text[..offset];
-    let line = before.matches('\n').count() + 1;
-    let line_start = before.rfind('\n').map_or(0, |index| index + 1);
-    let column = before[line_start..].chars().count() + 1;
-    (line, column)
-}
-
-/// The key of the `key = value` pair whose value (or an array element of it) starts at
-/// `offset` on the same line; `None` when `offset` points at a key or a table.
-fn key_before(text: &str, offset: usize) -> Option<String> {
-    let offset = offset.min(text.len());
-    let line_start = text[..offset].rfind('\n').map_or(0, |index| index + 1);
-    let before = &text[line_start..offset];
-    let equals = before.rfind('=')?;
-    let value_so_far = &before[equals + 1..];
-    let in_value = value_so_far.trim().is_empty()
-        || (!value_so_far.contains('{') && value_so_far.matches('[').count() > value_so_far.matches(']').count());
-    if !in_value {
-        return None;
-    }
-    let key: String = before[..equals]
-        .trim_end()
-        .chars()
-        .rev()
-        .take_while(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
-        .collect::<Vec<char>>()
-        .into_iter()
-        .rev()
-        .collect();
-    (!key.is_empty()).then_some(key)
 }
 
 /// A value for a message; an infinity is most often a number beyond f32's range in the file.
@@ -724,7 +498,7 @@ fn is_strictly_convex(points: &[[f32; 2]]) -> bool {
         let c = points[(i + 2) % n];
         let heading_1 = (f64::from(b[1]) - f64::from(a[1])).atan2(f64::from(b[0]) - f64::from(a[0]));
         let heading_2 = (f64::from(c[1]) - f64::from(b[1])).atan2(f64::from(c[0]) - f64::from(b[0]));
-        total_turn += crate::env::wrap_angle(heading_2 - heading_1);
+        total_turn += wrap_angle(heading_2 - heading_1);
     }
     (total_turn.abs() - std::f64::consts::TAU).abs() < 1e-6
 }
@@ -798,61 +572,5 @@ pub(crate) fn shape_box(shape: &Shape) -> Option<([f32; 2], [f32; 2], f32)> {
             ))
         }
         Shape::Circle { .. } | Shape::Polygon { .. } => None,
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// ASCII picture of every builtin arena at t = 0 and t = 10 s (`cargo test -p lfrl-sim
-    /// print_maps -- --ignored --nocapture`): `#` static, `o` moving, `S` start, `g` goals.
-    #[test]
-    #[ignore]
-    fn print_maps() {
-        for name in ArenaSpec::builtin_names() {
-            let spec = ArenaSpec::builtin(name).unwrap();
-            for time in [0.0, 10.0] {
-                let mut world = World::new(&spec);
-                let static_world = World::new(&spec);
-                world.set_time(time);
-                let [min, max] = bounding_box(&spec.walls);
-                let cell = 0.1;
-                let goals: Vec<[f32; 2]> = match &spec.goals.rule {
-                    GoalRule::List { points } => points.clone(),
-                    GoalRule::Grid(_) => vec![spec.goals.initial],
-                };
-                println!("{name} t = {time}");
-                let mut y = max[1] - cell / 2.0;
-                while y > min[1] {
-                    let mut line = String::new();
-                    let mut x = min[0] + cell / 2.0;
-                    while x < max[0] {
-                        let near = |p: [f32; 2]| (p[0] - x).abs() <= cell / 2.0 && (p[1] - y).abs() <= cell / 2.0;
-                        let c = if near([spec.start.x, spec.start.y]) {
-                            'S'
-                        } else if goals.iter().any(|g| near(*g)) {
-                            'g'
-                        } else if static_world.static_clearance([x, y]) <= 0.0 {
-                            '#'
-                        } else if world.footprint_collides(&crate::env::RobotPose {
-                            x: x as f64,
-                            y: y as f64,
-                            yaw: 0.0,
-                        }) && world.static_clearance([x, y]) > 0.2
-                        {
-                            'o'
-                        } else {
-                            '.'
-                        };
-                        line.push(c);
-                        line.push(' ');
-                        x += cell;
-                    }
-                    println!("{line}");
-                    y -= cell;
-                }
-            }
-        }
     }
 }

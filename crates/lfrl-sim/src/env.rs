@@ -9,19 +9,17 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-use crate::arena::{ArenaSpec, Pose};
+use crate::arena::ArenaSpec;
 use crate::error::Error;
 use crate::geodesic::OccupancyGrid;
 use crate::goals::GoalSampler;
-use crate::world::World;
-use crate::{
-    ANGULAR_VELOCITIES, COLLISION_RANGE, GOAL_RADIUS, LASER_MIN_RANGE, N_ACTIONS, N_BEAMS, OBS_DIM, Observation,
+use crate::robot::{
+    ANGULAR_VELOCITIES, DT_SECONDS, LASER_MIN_RANGE, LINEAR_VELOCITY_F64, N_ACTIONS, N_BEAMS, Pose, RobotPose,
+    integrate_unicycle, wrap_angle,
 };
+use crate::world::World;
+use crate::{COLLISION_RANGE, GOAL_RADIUS, OBS_DIM, Observation};
 
-/// Step length, s, in f64 (the `DT` constant is its f32 value).
-const DT_SECONDS: f64 = 0.2;
-/// Forward speed, m/s, in f64.
-const LINEAR_VELOCITY_F64: f64 = 0.15;
 /// Floor of the distance-rate denominator, m (guards a goal drawn at the robot's position).
 const MIN_GOAL_DISTANCE: f64 = 0.01;
 
@@ -97,26 +95,6 @@ pub struct Step {
     pub collision: bool,
 }
 
-/// Robot pose in f64 (yaw kept in (-π, π]).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) struct RobotPose {
-    pub(crate) x: f64,
-    pub(crate) y: f64,
-    pub(crate) yaw: f64,
-}
-
-impl From<Pose> for RobotPose {
-    fn from(pose: Pose) -> RobotPose {
-        RobotPose { x: f64::from(pose.x), y: f64::from(pose.y), yaw: wrap_angle(f64::from(pose.yaw)) }
-    }
-}
-
-/// Wraps an angle into (-π, π].
-pub fn wrap_angle(angle: f64) -> f64 {
-    let wrapped = (angle + PI).rem_euclid(TAU) - PI;
-    if wrapped <= -PI { wrapped + TAU } else { wrapped }
-}
-
 /// Python's `round(x, 2)`: the exact binary value rounded to hundredths, exact ties to even
 /// (how ROBOTIS rounds the heading, distances and ranges of an observation).
 pub fn round2(value: f64) -> f64 {
@@ -136,21 +114,6 @@ pub fn round2(value: f64) -> f64 {
         scaled.round()
     };
     rounded / 100.0
-}
-
-/// Exact unicycle motion over `dt`: an arc of radius `v / ω`, or a straight line when ω = 0.
-pub(crate) fn integrate_unicycle(pose: RobotPose, linear: f64, angular: f64, dt: f64) -> RobotPose {
-    if angular == 0.0 {
-        let (sin, cos) = pose.yaw.sin_cos();
-        return RobotPose { x: pose.x + linear * dt * cos, y: pose.y + linear * dt * sin, yaw: pose.yaw };
-    }
-    let yaw_end = pose.yaw + angular * dt;
-    let radius = linear / angular;
-    RobotPose {
-        x: pose.x + radius * (yaw_end.sin() - pose.yaw.sin()),
-        y: pose.y - radius * (yaw_end.cos() - pose.yaw.cos()),
-        yaw: wrap_angle(yaw_end),
-    }
 }
 
 /// Heading shaping of ML-2018 `setReward`, literally:
@@ -442,14 +405,6 @@ mod tests {
         assert_eq!(round2(2.675), 2.67); // 2.675 is 2.67499999... in binary
         assert_eq!(round2(-1.005), -1.0);
         assert_eq!(round2(0.6), 0.6);
-    }
-
-    #[test]
-    fn wrap_angle_range() {
-        assert_eq!(wrap_angle(PI), PI);
-        assert_eq!(wrap_angle(-PI), PI);
-        assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
-        assert!((wrap_angle(-7.0) - (-7.0 + TAU)).abs() < 1e-12);
     }
 
     #[test]

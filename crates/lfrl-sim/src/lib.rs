@@ -35,43 +35,39 @@
 //! Nothing in [`Env::step`] or [`Env::reset`] allocates; the same seed gives the same
 //! episode bit for bit.
 
-pub use arena::{
-    ArenaSpec, GoalRule, GoalSpec, GridGoalRule, MAX_ARENA_SIDE, MAX_GRID_VALUES, Motion, MovingObstacle, Pose,
-    ProximityPenalty, Rewards, Shape, describe_toml_error,
-};
-pub use env::{Env, SimConfig, Step, round2, wrap_angle};
-pub use error::Error;
+#![warn(missing_docs)]
 
+pub use arena::{
+    ArenaSpec, GoalRule, GoalSpec, GridGoalRule, MAX_ARENA_SIDE, MAX_GRID_VALUES, Motion, MovingObstacle,
+    ProximityPenalty, Rewards, Shape,
+};
+pub use env::{Env, SimConfig, Step, round2};
+pub use error::Error;
+pub use robot::{
+    ANGULAR_VELOCITIES, DT, LASER_MIN_RANGE, LASER_OFFSET_X, LINEAR_VELOCITY, N_ACTIONS, N_BEAMS, Pose, ROBOT_RADIUS,
+    wrap_angle,
+};
+pub use toml_error::describe_toml_error;
+
+// Imports between these files run one way, leaves first: robot, error, toml_error <- arena (the
+// data and its pure checks) <- world <- goals, geodesic <- placement (the checks that need a
+// world) <- load; env builds on everything but load.
 mod arena;
 mod env;
 mod error;
 mod geodesic;
 mod goals;
+mod load;
+mod placement;
+mod robot;
+mod toml_error;
 mod world;
 
-/// Number of laser beams (Gazebo samples edited 360 -> 24 for the DQN).
-pub const N_BEAMS: usize = 24;
 /// Observation length: 24 ranges, heading, goal distance, minimum range, its index.
 pub const OBS_DIM: usize = 28;
-/// Number of discrete actions.
-pub const N_ACTIONS: usize = 5;
 /// One observation (see [`Env::observation`]).
 pub type Observation = [f32; OBS_DIM];
-/// Angular velocity of action a, rad/s: (2 - a) * 0.75 => [1.5, 0.75, 0.0, -0.75, -1.5]
-/// (positive = counter-clockwise = left).
-pub const ANGULAR_VELOCITIES: [f32; N_ACTIONS] = [1.5, 0.75, 0.0, -0.75, -1.5];
-/// Forward speed for every action, m/s.
-pub const LINEAR_VELOCITY: f32 = 0.15;
-/// Simulated seconds per step (one 5 Hz laser scan).
-pub const DT: f32 = 0.2;
 /// A laser reading below this, m, is a collision (ML-2018 `min_range`).
 pub const COLLISION_RANGE: f32 = 0.13;
 /// The goal is reached when the rounded distance to it is below this, m.
 pub const GOAL_RADIUS: f32 = 0.2;
-/// Laser origin along the robot's x axis, m (behind the axle).
-pub const LASER_OFFSET_X: f32 = -0.032;
-/// Lower clamp of noisy laser readings, m (Gazebo `range min`).
-pub const LASER_MIN_RANGE: f32 = 0.12;
-/// Robot radius used to inflate the static map for [`Env::geodesic_distance`], m (the Burger
-/// navigation footprint's half width).
-pub const ROBOT_RADIUS: f32 = 0.105;

@@ -24,18 +24,13 @@ use rapier2d::parry::query::DefaultQueryDispatcher;
 use rapier2d::pipeline::{QueryFilter, QueryPipeline};
 
 use crate::arena::{ArenaSpec, Motion, Shape, shape_box};
-use crate::env::RobotPose;
-use crate::{LASER_OFFSET_X, N_BEAMS};
+use crate::robot::{
+    FOOTPRINT_HALF_WIDTH, FOOTPRINT_MAX_X, FOOTPRINT_MIN_X, LASER_OFFSET_X, N_BEAMS, RobotPose, beam_directions,
+};
 
 /// Fattening of moving obstacles' BVH leaves, m: the tree is refitted only when an obstacle
 /// leaves its fat box (every few steps at the arenas' speeds).
 const MOVING_LEAF_MARGIN: f32 = 0.05;
-
-/// Navigation footprint of the Burger (`costmap_common_params_burger.yaml`): x ∈ [-0.105, 0.041],
-/// y ∈ [-0.105, 0.105] in the robot frame. It covers the body box and the wheels.
-pub(crate) const FOOTPRINT_MIN_X: f32 = -0.105;
-pub(crate) const FOOTPRINT_MAX_X: f32 = 0.041;
-pub(crate) const FOOTPRINT_HALF_WIDTH: f32 = 0.105;
 
 /// A moving obstacle's motion in f64, ready to evaluate.
 #[derive(Clone, Debug)]
@@ -229,11 +224,6 @@ impl World {
         // The set's list of modified colliders is never drained (no physics pipeline runs);
         // `get_mut` adds a collider to it only once, so it cannot grow.
         let half_length = (FOOTPRINT_MAX_X - FOOTPRINT_MIN_X) / 2.0;
-        let mut beam_offsets = [[0.0; 2]; N_BEAMS];
-        for (index, offset) in beam_offsets.iter_mut().enumerate() {
-            let angle = index as f64 * std::f64::consts::TAU / (N_BEAMS - 1) as f64;
-            *offset = [angle.cos(), angle.sin()];
-        }
         World {
             bodies,
             group_bodies,
@@ -245,7 +235,7 @@ impl World {
             motions,
             moving,
             footprint: Cuboid::new(Vector::new(half_length, FOOTPRINT_HALF_WIDTH)),
-            beam_offsets,
+            beam_offsets: beam_directions(),
             time: 0.0,
         }
     }

@@ -1,0 +1,78 @@
+//! Loading arenas: the builtin arena files embedded from `arenas/`, parsing TOML text and files,
+//! and validating what was parsed before it is handed out.
+
+use std::path::Path;
+
+use crate::arena::ArenaSpec;
+use crate::error::Error;
+use crate::toml_error::describe_toml_error;
+
+const BUILTIN_NAMES: [&str; 7] = ["env1", "env2", "env3", "env4", "test1", "test2", "test3"];
+
+const BUILTIN_TOML: [&str; 7] = [
+    include_str!("../../../arenas/env1.toml"),
+    include_str!("../../../arenas/env2.toml"),
+    include_str!("../../../arenas/env3.toml"),
+    include_str!("../../../arenas/env4.toml"),
+    include_str!("../../../arenas/test1.toml"),
+    include_str!("../../../arenas/test2.toml"),
+    include_str!("../../../arenas/test3.toml"),
+];
+
+impl ArenaSpec {
+    /// Names accepted by [`ArenaSpec::builtin`]: the four ROBOTIS stages and three test arenas.
+    pub fn builtin_names() -> &'static [&'static str] {
+        &BUILTIN_NAMES
+    }
+
+    /// A builtin arena, parsed from the TOML embedded from `arenas/`; `None` for other names.
+    pub fn builtin(name: &str) -> Option<ArenaSpec> {
+        let spec = ArenaSpec::from_toml_str(ArenaSpec::builtin_source(name)?)
+            .unwrap_or_else(|error| panic!("builtin arena `{name}` is invalid: {error}"));
+        Some(spec)
+    }
+
+    /// The TOML file a builtin arena is parsed from, comments included; `None` for other names.
+    pub fn builtin_source(name: &str) -> Option<&'static str> {
+        BUILTIN_NAMES.iter().position(|builtin| *builtin == name).map(|index| BUILTIN_TOML[index])
+    }
+
+    /// Parses and validates an arena file's text.
+    ///
+    /// Malformed input (syntax, unknown or missing field, wrong type) gives [`Error::Parse`]
+    /// with the line and the field; out-of-range values give [`Error::InvalidArena`].
+    pub fn from_toml_str(text: &str) -> Result<ArenaSpec, Error> {
+        let spec: ArenaSpec = toml::from_str(text).map_err(|error| {
+            let (line, column, message) = describe_toml_error(text, &error);
+            Error::Parse { line, column, message }
+        })?;
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    /// Reads, parses and validates an arena file; errors name the path.
+    pub fn from_path(path: &Path) -> Result<ArenaSpec, Error> {
+        let text = std::fs::read_to_string(path).map_err(|error| Error::Io { path: path.to_path_buf(), error })?;
+        ArenaSpec::from_toml_str(&text)
+            .map_err(|error| Error::File { path: path.to_path_buf(), error: Box::new(error) })
+    }
+
+    /// A builtin name (see [`ArenaSpec::builtin_names`]) or a path to a `.toml` arena file.
+    ///
+    /// Anything that exists, ends in `.toml` or contains a `/` is read as a file, so a missing
+    /// `some.toml` or a folder gives [`Error::Io`] naming the file; other names give
+    /// [`Error::UnknownArena`] listing the builtins.
+    pub fn load(name_or_path: &str) -> Result<ArenaSpec, Error> {
+        if let Some(spec) = ArenaSpec::builtin(name_or_path) {
+            return Ok(spec);
+        }
+        let path = Path::new(name_or_path);
+        let looks_like_path = path.extension().is_some_and(|extension| extension == "toml")
+            || name_or_path.contains('/')
+            || name_or_path.contains(std::path::MAIN_SEPARATOR);
+        if looks_like_path || path.exists() {
+            return ArenaSpec::from_path(path);
+        }
+        Err(Error::UnknownArena { name: name_or_path.to_string(), builtins: BUILTIN_NAMES.join(", ") })
+    }
+}
