@@ -1,4 +1,6 @@
-//! Arenas as data: walls, obstacles, moving obstacles, goal rule, start, rewards, limits.
+//! Arenas as data: walls, obstacles, moving obstacles, goal rule, start, rewards, limits, and
+//! the checks of them that need no world (value ranges, shapes, motions, goal rules); the
+//! `placement` module checks the rest against the built world.
 //!
 //! An arena is a TOML file (see `arenas/*.toml` at the repository root). Every coordinate is in
 //! metres in the world frame, every angle in radians (counter-clockwise positive, 0 = +x).

@@ -1,5 +1,5 @@
-//! The environment: robot kinematics, laser, observation, reward and episode rules
-//! (ML-2018 `environment_stage_N.py`; the README's "The arenas" summarizes the rules).
+//! The environment: the robot driven through a world, laser noise, observation, reward and
+//! episode rules (ML-2018 `environment_stage_N.py`; the README's "The arenas" summarizes them).
 
 use std::f64::consts::{PI, TAU};
 use std::sync::OnceLock;
@@ -216,9 +216,9 @@ impl Env {
     ///
     /// Reward: `round(5·tr[action], 2) · 2^(distance / goal_distance)` plus the arena's
     /// proximity penalty, replaced by the collision reward on a collision (a laser reading
-    /// below [`COLLISION_RANGE`](crate::COLLISION_RANGE) or the navigation footprint touching a
+    /// below [`COLLISION_RANGE`] or the navigation footprint touching a
     /// shape) and by the goal reward when the rounded goal distance is below
-    /// [`GOAL_RADIUS`](crate::GOAL_RADIUS) (both on one step: goal reward, terminated). On a goal
+    /// [`GOAL_RADIUS`] (both on one step: goal reward, terminated). On a goal
     /// a new goal is drawn at once, and the returned observation already points at it. The step
     /// that reaches the step limit is truncated unless it terminated. Stepping on after an
     /// episode ended simply continues; callers reset.

@@ -120,16 +120,35 @@ impl OccupancyGrid {
         let to = [f64::from(to[0]), f64::from(to[1])];
         let start = self.cell_of(from).filter(|cell| self.is_free(*cell))?;
         let goal = self.cell_of(to).filter(|cell| self.is_free(*cell))?;
-        let euclid = |a: [f64; 2], b: [f64; 2]| (b[0] - a[0]).hypot(b[1] - a[1]);
         if self.line_of_sight(from, to) {
             return Some(euclid(from, to) as f32);
         }
-        let index = |(ix, iy): (i64, i64)| iy as usize * self.nx + ix as usize;
-        let start_index = index(start);
-        let goal_index = index(goal);
-        let goal_centre = self.centre(goal_index);
+        let start_index = self.index(start);
+        let goal_index = self.index(goal);
+        let parent = self.a_star(start_index, goal_index)?;
 
-        // A* on cell centres.
+        // Path from `from` through the cell centres to `to`.
+        let mut path = vec![to];
+        let mut cell = goal_index;
+        while cell != start_index {
+            path.push(self.centre(cell));
+            cell = parent[cell];
+        }
+        path.push(self.centre(start_index));
+        path.push(from);
+        path.reverse();
+        Some(self.shortcut_length(&path) as f32)
+    }
+
+    /// Index into `free` of an in-grid cell.
+    fn index(&self, (ix, iy): (i64, i64)) -> usize {
+        iy as usize * self.nx + ix as usize
+    }
+
+    /// A* on cell centres from `start_index` to `goal_index`: each cell's parent on a shortest
+    /// path, or `None` when the goal cannot be reached.
+    fn a_star(&self, start_index: usize, goal_index: usize) -> Option<Vec<usize>> {
+        let goal_centre = self.centre(goal_index);
         let mut cost = vec![f64::INFINITY; self.free.len()];
         let mut parent = vec![usize::MAX; self.free.len()];
         let mut open = BinaryHeap::new();
@@ -149,7 +168,7 @@ impl OccupancyGrid {
                 if !self.is_free(next) || !swept.iter().all(|(sx, sy)| self.is_free((cx + sx, cy + sy))) {
                     continue;
                 }
-                let next_index = index(next);
+                let next_index = self.index(next);
                 let step = CELL * ((dx * dx + dy * dy) as f64).sqrt();
                 let next_cost = cost[cell] + step;
                 if next_cost < cost[next_index] {
@@ -162,20 +181,12 @@ impl OccupancyGrid {
                 }
             }
         }
-        if !cost[goal_index].is_finite() {
-            return None;
-        }
+        cost[goal_index].is_finite().then_some(parent)
+    }
 
-        // Path from `from` through the cell centres to `to`, then greedy shortcuts.
-        let mut path = vec![to];
-        let mut cell = goal_index;
-        while cell != start_index {
-            path.push(self.centre(cell));
-            cell = parent[cell];
-        }
-        path.push(self.centre(start_index));
-        path.push(from);
-        path.reverse();
+    /// Length of `path` (at least 2 points) after greedy line-of-sight shortcuts: from each
+    /// anchor, straight to the farthest point in a row that is still visible.
+    fn shortcut_length(&self, path: &[[f64; 2]]) -> f64 {
         let mut length = 0.0;
         let mut anchor = path[0];
         let mut last_visible = path[1];
@@ -189,6 +200,11 @@ impl OccupancyGrid {
             }
         }
         length += euclid(anchor, last_visible);
-        Some(length as f32)
+        length
     }
+}
+
+/// Euclidean distance between two points, m.
+fn euclid(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (b[0] - a[0]).hypot(b[1] - a[1])
 }

@@ -3,7 +3,7 @@
 
 use rand::Rng;
 
-use crate::arena::{GoalRule, GoalSpec};
+use crate::arena::{GoalRule, GoalSpec, GridGoalRule};
 use crate::world::World;
 
 /// The exact decimal value an f32 was written as (`0.6f32` -> `0.6f64`, not 0.6000000238...).
@@ -11,6 +11,7 @@ fn decimal(value: f32) -> f64 {
     value.to_string().parse().expect("an f32's Display output parses as f64")
 }
 
+/// A compiled goal rule with the previous goal it drew.
 #[derive(Clone, Debug)]
 enum Rule {
     Grid {
@@ -18,15 +19,62 @@ enum Rule {
         values: Vec<f64>,
         /// `admissible[ix * n + iy]`: outside every exclusion box and clear of static shapes.
         admissible: Vec<bool>,
+        /// Per-axis distance to the previous goal below which a draw is rejected.
         min_separation: f64,
         /// Previous goal.
         last: [f64; 2],
     },
     List {
+        /// Goal points, m.
         points: Vec<[f32; 2]>,
         /// Index of the previous goal.
         last_index: usize,
     },
+}
+
+impl Rule {
+    /// Compiles a grid rule with `initial` as the previous goal: the grid values, which points
+    /// are admissible, and a check that every possible previous goal leaves a next one.
+    fn grid(grid: &GridGoalRule, initial: [f64; 2], world: &World) -> Result<Rule, String> {
+        let min = decimal(grid.min);
+        let max = decimal(grid.max);
+        let spacing = decimal(grid.spacing);
+        let values = grid_values(min, max, spacing);
+        let half = decimal(grid.exclusion_half_size);
+        let centres: Vec<[f64; 2]> =
+            grid.exclusion_centres.iter().map(|centre| [decimal(centre[0]), decimal(centre[1])]).collect();
+        let min_clearance = grid.min_clearance;
+        let mut admissible = Vec::with_capacity(values.len() * values.len());
+        for &x in &values {
+            for &y in &values {
+                let excluded =
+                    centres.iter().any(|centre| (x - centre[0]).abs() <= half && (y - centre[1]).abs() <= half);
+                let clear = min_clearance <= 0.0 || world.static_clearance([x as f32, y as f32]) >= min_clearance;
+                admissible.push(!excluded && clear);
+            }
+        }
+        let min_separation = decimal(grid.min_separation);
+        let points: Vec<[f64; 2]> = values
+            .iter()
+            .flat_map(|&x| values.iter().map(move |&y| [x, y]))
+            .zip(&admissible)
+            .filter_map(|(point, ok)| ok.then_some(point))
+            .collect();
+        if points.is_empty() {
+            return Err("the grid rule admits no goal at all".into());
+        }
+        let separated =
+            |a: [f64; 2], b: [f64; 2]| !((a[0] - b[0]).abs() < min_separation && (a[1] - b[1]).abs() < min_separation);
+        for last in std::iter::once(initial).chain(points.iter().copied()) {
+            if !points.iter().any(|point| separated(*point, last)) {
+                return Err(format!(
+                    "after a goal at ({}, {}) no grid point is min_separation = {min_separation} away",
+                    last[0], last[1]
+                ));
+            }
+        }
+        Ok(Rule::Grid { values, admissible, min_separation, last: initial })
+    }
 }
 
 /// Draws goals and remembers the previous one.
@@ -44,48 +92,7 @@ impl GoalSampler {
         let initial = [decimal(spec.initial[0]), decimal(spec.initial[1])];
         let rule = match &spec.rule {
             GoalRule::List { points } => Rule::List { points: points.clone(), last_index: 0 },
-            GoalRule::Grid(grid) => {
-                let min = decimal(grid.min);
-                let max = decimal(grid.max);
-                let spacing = decimal(grid.spacing);
-                let values = grid_values(min, max, spacing);
-                let half = decimal(grid.exclusion_half_size);
-                let centres: Vec<[f64; 2]> =
-                    grid.exclusion_centres.iter().map(|centre| [decimal(centre[0]), decimal(centre[1])]).collect();
-                let min_clearance = grid.min_clearance;
-                let mut admissible = Vec::with_capacity(values.len() * values.len());
-                for &x in &values {
-                    for &y in &values {
-                        let excluded =
-                            centres.iter().any(|centre| (x - centre[0]).abs() <= half && (y - centre[1]).abs() <= half);
-                        let clear =
-                            min_clearance <= 0.0 || world.static_clearance([x as f32, y as f32]) >= min_clearance;
-                        admissible.push(!excluded && clear);
-                    }
-                }
-                let min_separation = decimal(grid.min_separation);
-                let points: Vec<[f64; 2]> = values
-                    .iter()
-                    .flat_map(|&x| values.iter().map(move |&y| [x, y]))
-                    .zip(&admissible)
-                    .filter_map(|(point, ok)| ok.then_some(point))
-                    .collect();
-                if points.is_empty() {
-                    return Err("the grid rule admits no goal at all".into());
-                }
-                let separated = |a: [f64; 2], b: [f64; 2]| {
-                    !((a[0] - b[0]).abs() < min_separation && (a[1] - b[1]).abs() < min_separation)
-                };
-                for last in std::iter::once(initial).chain(points.iter().copied()) {
-                    if !points.iter().any(|point| separated(*point, last)) {
-                        return Err(format!(
-                            "after a goal at ({}, {}) no grid point is min_separation = {min_separation} away",
-                            last[0], last[1]
-                        ));
-                    }
-                }
-                Rule::Grid { values, admissible, min_separation, last: initial }
-            }
+            GoalRule::Grid(grid) => Rule::grid(grid, initial, world)?,
         };
         Ok(GoalSampler { rule, initial: spec.initial, initial_decimal: initial })
     }

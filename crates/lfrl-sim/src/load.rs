@@ -7,8 +7,10 @@ use crate::arena::ArenaSpec;
 use crate::error::Error;
 use crate::toml_error::describe_toml_error;
 
+/// Names of the builtin arenas, in the order of [`BUILTIN_TOML`].
 const BUILTIN_NAMES: [&str; 7] = ["env1", "env2", "env3", "env4", "test1", "test2", "test3"];
 
+/// The builtin arena files, embedded at compile time.
 const BUILTIN_TOML: [&str; 7] = [
     include_str!("../../../arenas/env1.toml"),
     include_str!("../../../arenas/env2.toml"),

@@ -15,7 +15,7 @@ const START_SCAN_RANGE: f32 = 3.5;
 impl ArenaSpec {
     /// Checks every value and the geometry: positive sizes, convex polygons, a collision-free
     /// start, goals outside static shapes, a start, goals and grid range inside the walls (their
-    /// bounding box less [`ROBOT_RADIUS`](crate::ROBOT_RADIUS)), a goal rule that can always
+    /// bounding box less [`ROBOT_RADIUS`]), a goal rule that can always
     /// draw a next goal.
     /// [`ArenaSpec::from_toml_str`] and [`Env::new`](crate::Env::new) call it.
     pub fn validate(&self) -> Result<(), Error> {

@@ -34,6 +34,7 @@ pub fn describe_toml_error(text: &str, error: &toml::de::Error) -> (usize, usize
     (line, column, message)
 }
 
+/// 1-based line and column (in characters) of byte `offset` in `text`.
 fn line_and_column(text: &str, offset: usize) -> (usize, usize) {
     let offset = offset.min(text.len());
     let before = &text[..offset];

@@ -1,18 +1,19 @@
-//! The rapier2d side: colliders for walls and obstacles, the BVH that scene queries run on,
+//! The rapier2d side: colliders for walls and obstacles, the BVHs that scene queries run on,
 //! laser ray casts, the footprint intersection test, and analytic moving-obstacle poses.
 //!
 //! Only this module names rapier2d. The robot itself is not a collider but a query shape, so
 //! rays never hit it and no contact bookkeeping is needed. Walls and static obstacles are
 //! standalone (fixed) colliders; each moving group is a kinematic position-based rigid body
 //! carrying its shapes' colliders, posed from simulated time (no physics step runs, so the
-//! colliders' world poses are written together with their body's). Rapier's [`QueryPipeline`] runs over two parry [`Bvh`]s owned here, whose
-//! leaf `i` is the collider with arena index `i` (the layout `BroadPhaseBvh` uses): one built
-//! once for the static shapes, one for the moving obstacles. Moving obstacles get their poses
-//! from simulated time; their leaves carry a fattened AABB (change-detection margin) and the
-//! small moving tree is refitted only when one leaves its fat box. This replaces
-//! `BroadPhaseBvh::update`, which also maintains collision pairs nobody needs here (measured
-//! 350-1000 ns per step on env3/test2), and keeps the static tree optimal while obstacles
-//! travel. Nothing allocates after construction.
+//! colliders' world poses are written together with their body's).
+//!
+//! Rapier's [`QueryPipeline`] runs over two parry [`Bvh`]s owned here, whose leaf `i` is the
+//! collider with arena index `i` (the layout `BroadPhaseBvh` uses): one built once for the
+//! static shapes, one for the moving obstacles. Moving leaves carry a fattened AABB
+//! (change-detection margin), and the small moving tree is refitted only when an obstacle leaves
+//! its fat box. That is all `BroadPhaseBvh::update` would do here, without the collision pairs
+//! it also maintains and nobody needs, and the static tree stays optimal while obstacles travel.
+//! Nothing allocates after construction.
 
 use rapier2d::dynamics::{RigidBodyBuilder, RigidBodyHandle, RigidBodySet};
 use rapier2d::geometry::{
@@ -438,13 +439,13 @@ mod tests {
 
     #[test]
     fn builtin_moving_obstacles_are_visible_and_never_outrun_the_robot() {
-        // test2's first stakes (r 0.03 m at up to 0.36 m/s) slipped between the beams and
-        // outran the robot, and no model learnt the arena. A circle of radius r at range d
+        // An obstacle the laser can miss between two beams, or one faster than the robot, makes
+        // an arena unlearnable: the robot can neither see it coming nor get away. A circle of radius r at range d
         // spans 2 asin(r / d); it meets a beam at any bearing while that is at least the
         // beam spacing, so every moving circle must be seen from this far at any bearing.
         const SEEN_FROM: f64 = 0.5;
         let spacing = std::f64::consts::TAU / (N_BEAMS - 1) as f64;
-        let robot_speed = f64::from(crate::LINEAR_VELOCITY);
+        let robot_speed = f64::from(crate::robot::LINEAR_VELOCITY);
         for name in ArenaSpec::builtin_names() {
             let spec = ArenaSpec::builtin(name).unwrap();
             for group in &spec.moving {
