@@ -1,15 +1,17 @@
 //! Q-network speed: one TD update (batch 64) and forward (batch 1 and 64) on the default
-//! 28-64-64-5 network, hand-written (`FastMlp`) against candle (`CandleMlp`).
+//! 28-64-64-5 network, hand-written (`FastMlp`) against candle (`CandleMlp`, with the cargo
+//! feature `candle` only).
 //!
-//! Run with `cargo bench -p lfrl-rl --bench network`. candle runs on one thread here: unless
-//! `RAYON_NUM_THREADS` is already set, this bench sets it to 1 before the first candle call
-//! (candle 0.11 reads it at every matmul; set it in the environment to do the same elsewhere, or
-//! to another value to see candle multi-threaded). Flush-to-zero is on, as in training.
+//! Run with `cargo bench -p lfrl-rl --bench network` (add `--features candle` for the candle
+//! group). candle runs on one thread here: unless `RAYON_NUM_THREADS` is already set, this bench
+//! sets it to 1 before the first candle call (candle 0.11 reads it at every matmul; set it in the
+//! environment to do the same elsewhere, or to another value to see candle multi-threaded).
+//! Flush-to-zero is on, as in training.
 
 use criterion::{Criterion, criterion_group};
-use lfrl_rl::network::{
-    CandleMlp, FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, set_flush_to_zero,
-};
+#[cfg(feature = "candle")]
+use lfrl_rl::network::CandleMlp;
+use lfrl_rl::network::{FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, set_flush_to_zero};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
@@ -62,13 +64,17 @@ fn benches(c: &mut Criterion) {
         b.iter(|| forward(&d.params, black_box(&d.obs), BATCH, &mut scratch, black_box(&mut q)))
     });
 
-    let candle = CandleMlp::new(d.params.clone(), opt).expect("candle network");
-    bench_network(c, "candle", Box::new(candle), &d);
+    #[cfg(feature = "candle")]
+    {
+        let candle = CandleMlp::new(d.params.clone(), opt).expect("candle network");
+        bench_network(c, "candle", Box::new(candle), &d);
+    }
 }
 
 criterion_group!(network, benches);
 
 fn main() {
+    #[cfg(feature = "candle")]
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         // SAFETY: no other thread exists yet, so nothing reads the environment concurrently.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };

@@ -12,9 +12,11 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::model_file::{ModelFile, ModelMeta};
+#[cfg(feature = "candle")]
+use crate::network::CandleMlp;
 use crate::network::{
-    CandleMlp, FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, check_parameter_count, forward,
-    greedy_action, set_flush_to_zero,
+    FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, check_parameter_count, forward, greedy_action,
+    set_flush_to_zero,
 };
 use crate::obs::{ObsScaler, action_spec, obs_spec};
 use crate::qfunction::FeatureExtractor;
@@ -61,9 +63,25 @@ impl EpsilonSchedule {
 pub enum Backend {
     /// Hand-written sgemm forward/backward and optimizer (the default; fastest).
     Fast,
-    /// candle tensors and autograd (the reference implementation).
+    /// candle tensors and autograd (the reference implementation). Needs the cargo feature
+    /// `candle`; without it the variant still parses, and [`DqnConfig::validate`] refuses it.
     Candle,
 }
+
+impl Backend {
+    /// Whether this build can train with the backend: [`Backend::Candle`] needs the cargo feature
+    /// `candle`.
+    pub fn is_available(self) -> bool {
+        match self {
+            Backend::Fast => true,
+            Backend::Candle => cfg!(feature = "candle"),
+        }
+    }
+}
+
+/// Why [`Backend::Candle`] is refused by a build without the cargo feature `candle`.
+const CANDLE_MISSING: &str = "backend = \"candle\" needs the cargo feature `candle`, and this build was made without it \
+     (rebuild with `cargo build --release --features candle`)";
 
 /// The most transitions a replay buffer preallocates (about 12 GB at 28-value observations).
 pub const MAX_REPLAY: usize = 50_000_000;
@@ -138,9 +156,13 @@ impl DqnConfig {
     /// of more than [`MAX_PARAMETERS`](crate::network::MAX_PARAMETERS) parameters (counting the
     /// [`OBS_DIM`] inputs and [`N_ACTIONS`] outputs; [`train`] checks again with a feature
     /// extractor's extra inputs), a replay buffer of more than [`MAX_REPLAY`] transitions, or
-    /// batches of more than [`MAX_BATCH`]: all before anything is allocated.
+    /// batches of more than [`MAX_BATCH`]: all before anything is allocated. Also a backend this
+    /// build does not have ([`Backend::is_available`]).
     pub fn validate(&self) -> Result<()> {
         let bad = |what: String| Err(Error::Config(what));
+        if !self.backend.is_available() {
+            return bad(CANDLE_MISSING.into());
+        }
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return bad(format!("hidden sizes must be positive, got {:?}", self.hidden));
         }
@@ -360,7 +382,10 @@ pub struct TrainOutcome {
 fn make_network(dqn: &DqnConfig, params: MlpParams) -> Result<Box<dyn QNetwork>> {
     Ok(match dqn.backend {
         Backend::Fast => Box::new(FastMlp::new(params, dqn.optimizer.clone(), dqn.batch_size)),
+        #[cfg(feature = "candle")]
         Backend::Candle => Box::new(CandleMlp::new(params, dqn.optimizer.clone())?),
+        #[cfg(not(feature = "candle"))]
+        Backend::Candle => return Err(Error::Config(CANDLE_MISSING.into())),
     })
 }
 

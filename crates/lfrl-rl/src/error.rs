@@ -31,10 +31,12 @@ pub enum Error {
     #[error(transparent)]
     Sim(#[from] lfrl_sim::Error),
     /// An error from candle (reference backend only).
+    #[cfg(feature = "candle")]
     #[error("candle: {0}")]
     Candle(candle_core::Error),
 }
 
+#[cfg(feature = "candle")]
 impl From<candle_core::Error> for Error {
     fn from(error: candle_core::Error) -> Error {
         Error::Candle(error)

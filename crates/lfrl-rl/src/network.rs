@@ -7,10 +7,11 @@
 //!   [`ForwardScratch`] buffers, without allocating.
 //! - [`FastMlp`] trains with hand-written kernels (AVX2+FMA when the CPU has them, portable loops
 //!   otherwise), all buffers preallocated: the default.
-//! - [`CandleMlp`] trains the same network with candle autograd: the reference the tests compare
-//!   [`FastMlp`] against. candle spreads even tiny matmuls over all cores by default, which makes
-//!   it about 16x slower at these sizes; set `RAYON_NUM_THREADS=1` before the first candle call to
-//!   keep it on one thread (candle 0.11 reads that variable at every matmul).
+//! - `CandleMlp` (cargo feature `candle` only) trains the same network with candle autograd: the
+//!   reference the tests compare [`FastMlp`] against. candle spreads even tiny matmuls over all
+//!   cores by default, which makes it about 16x slower at these sizes; set `RAYON_NUM_THREADS=1`
+//!   before the first candle call to keep it on one thread (candle 0.11 reads that variable at
+//!   every matmul).
 //!
 //! Numerics follow PyTorch: `nn.Linear` init, `nn.MSELoss` / `nn.HuberLoss`, `torch.optim.Adam`
 //! (bias-corrected, no weight decay), `torch.optim.RMSprop` (`eps` outside the square root) and
@@ -34,10 +35,12 @@
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
+#[cfg(feature = "candle")]
 mod candle_mlp;
 mod fast;
 mod kernels;
 
+#[cfg(feature = "candle")]
 pub use candle_mlp::CandleMlp;
 pub use fast::FastMlp;
 
@@ -359,7 +362,7 @@ impl Default for OptimizerConfig {
 }
 
 /// A trainable Q-network. Implementations: [`FastMlp`] (hand-written, the default) and
-/// [`CandleMlp`] (candle; the reference in tests).
+/// `CandleMlp` (candle, cargo feature `candle`; the reference in tests).
 pub trait QNetwork: Send {
     /// Current parameters.
     fn params(&self) -> &MlpParams;

@@ -1,12 +1,16 @@
 //! `FastMlp` (hand-written) against `CandleMlp` (candle autograd, the reference): same forward,
 //! same parameters after training, for every optimizer, loss and clipping setting; plus learning,
-//! determinism and no-allocation checks of `FastMlp`.
+//! determinism and no-allocation checks of `FastMlp`. The comparisons need the cargo feature
+//! `candle` (`cargo test --release -p lfrl-rl --features candle`); the `FastMlp` checks run
+//! without it.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
+#[cfg(feature = "candle")]
+use lfrl_rl::network::CandleMlp;
 use lfrl_rl::network::{
-    CandleMlp, FastMlp, ForwardScratch, LossKind, MlpParams, OptimizerConfig, OptimizerKind, QNetwork, forward,
+    FastMlp, ForwardScratch, LossKind, MlpParams, OptimizerConfig, OptimizerKind, QNetwork, forward,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -76,6 +80,7 @@ fn max_param_difference(a: &MlpParams, b: &MlpParams) -> f32 {
     a.zip(b).map(|(x, y)| (x - y).abs() / (1.0 + y.abs())).fold(0.0, f32::max)
 }
 
+#[cfg(feature = "candle")]
 fn assert_forward_agrees(fast: &mut FastMlp, candle: &mut CandleMlp, obs: &[f32], batch: usize, what: &str) {
     let n_out = fast.params().n_outputs();
     let mut q_fast = vec![0.0; batch * n_out];
@@ -87,6 +92,7 @@ fn assert_forward_agrees(fast: &mut FastMlp, candle: &mut CandleMlp, obs: &[f32]
     }
 }
 
+#[cfg(feature = "candle")]
 #[test]
 fn fast_and_candle_agree_for_every_setting() {
     let mut worst = 0.0f32;
@@ -155,8 +161,11 @@ fn fitting_a_tiny_regression_drives_the_loss_down() {
     for kind in [OptimizerKind::Adam, OptimizerKind::RmsProp] {
         let opt = OptimizerConfig { kind, ..OptimizerConfig::default() };
         let params = MlpParams::new_random(&sizes(&[64, 64]), &mut rng);
-        let networks: [Box<dyn QNetwork>; 2] =
-            [Box::new(FastMlp::new(params.clone(), opt.clone(), 32)), Box::new(CandleMlp::new(params, opt).unwrap())];
+        let networks: Vec<Box<dyn QNetwork>> = vec![
+            Box::new(FastMlp::new(params.clone(), opt.clone(), 32)),
+            #[cfg(feature = "candle")]
+            Box::new(CandleMlp::new(params, opt).unwrap()),
+        ];
         for mut q_network in networks {
             let first = q_network.train_step(&data.obs, &data.actions, &data.targets, 32);
             let mut last = first;

@@ -19,7 +19,7 @@ pub struct Args {
     #[arg(long, value_delimiter = ',', default_value = "env2")]
     train_env: Vec<String>,
     /// Also time the candle reference backend (on one candle thread), once, over a fifth of
-    /// --train-steps (it is about five times slower).
+    /// --train-steps (it is about five times slower). Needs a build with `--features candle`.
     #[arg(long)]
     candle: bool,
     /// Repeats of every measurement but the candle one; the median is reported.
@@ -87,10 +87,18 @@ fn median(repeats: usize, mut measure: impl FnMut() -> Result<f64>) -> Result<f6
 }
 
 pub fn run(args: Args) -> Result<()> {
-    if args.candle && std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // candle spreads even tiny matmuls over every core; the benchmark is per core.
-        // SAFETY: no other thread exists yet.
-        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    if args.candle {
+        if !Backend::Candle.is_available() {
+            bail!(
+                "--candle needs the cargo feature `candle`, and this lfrl was built without it \
+                 (rebuild with `cargo build --release --features candle`)"
+            );
+        }
+        if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+            // candle spreads even tiny matmuls over every core; the benchmark is per core.
+            // SAFETY: no other thread exists yet.
+            unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+        }
     }
     if args.sim_steps == 0 || args.train_steps == 0 || args.repeats == 0 {
         bail!(
