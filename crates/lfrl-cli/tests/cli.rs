@@ -328,6 +328,23 @@ fn bad_config_file_names_key_and_line() {
     assert!(!d.join("runs").exists(), "a refused config starts no run folder");
 }
 
+/// A binary built without the cargo feature `candle` names the feature, before any work.
+#[cfg(not(feature = "candle"))]
+#[test]
+fn the_candle_backend_needs_its_cargo_feature() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("candle.toml"), "[dqn]\nbackend = \"candle\"\n").unwrap();
+    let err = fails(&["train", "--env", "env1", "--config", "candle.toml", "--steps", "10", "--quiet"], d);
+    assert!(
+        err.contains("backend = \"candle\" needs the cargo feature `candle`, and this build was made without it"),
+        "{err}"
+    );
+    assert!(!d.join("runs").exists(), "a refused backend starts no run folder");
+    let err = fails(&["bench", "--candle", "--sim-steps", "1", "--train-steps", "1"], d);
+    assert!(err.contains("--candle needs the cargo feature `candle`, and this lfrl was built without it"), "{err}");
+}
+
 #[test]
 fn bad_flags_are_refused_before_any_work() {
     let dir = tempfile::tempdir().unwrap();

@@ -689,6 +689,21 @@ mod tests {
         config.validate().unwrap_err().to_string()
     }
 
+    /// `backend = "candle"` parses in every build; without the cargo feature `candle` it is
+    /// refused by name instead of reaching a network that does not exist.
+    #[test]
+    fn the_candle_backend_parses_and_needs_its_feature() {
+        let backend: Backend = serde_json::from_str("\"candle\"").unwrap();
+        let config = DqnConfig { backend, ..DqnConfig::default() };
+        assert_eq!(backend.is_available(), cfg!(feature = "candle"));
+        if cfg!(feature = "candle") {
+            config.validate().unwrap();
+        } else {
+            assert!(config_error(&config).contains("needs the cargo feature `candle`"), "{}", config_error(&config));
+        }
+        assert!(Backend::Fast.is_available());
+    }
+
     /// Regression: `[dqn.epsilon] start_e = 2.0`, a negative reward_scale or max_grad_norm, a
     /// zero huber_delta and the like were accepted from a `--config` file.
     #[test]
