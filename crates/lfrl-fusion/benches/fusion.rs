@@ -8,7 +8,9 @@ use std::collections::BTreeMap;
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group};
-use lfrl_fusion::{FusionConfig, FusionInput, NoObserver, Sampling, fuse, generate_samples, score_samples};
+use lfrl_fusion::{
+    FusionConfig, FusionInput, NoObserver, Sampling, fuse_with_threads, generate_samples, score_samples,
+};
 use lfrl_rl::network::MlpParams;
 use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
 use lfrl_sim::SimConfig;
@@ -48,9 +50,9 @@ fn benches(c: &mut Criterion) {
     group.bench_function("score 50k samples x 4 models", |b| b.iter(|| score_samples(&refs, black_box(&samples))));
     let inputs: Vec<FusionInput> =
         models.iter().map(|m| FusionInput { name: m.meta.arena.clone(), model: m.clone() }).collect();
-    let one_epoch = FusionConfig { max_epochs: 1, threads: 1, ..FusionConfig::default() };
+    let one_epoch = FusionConfig { max_epochs: 1, ..FusionConfig::default() };
     group.bench_function("fuse 4 models, 50k samples, 1 epoch, 1 thread", |b| {
-        b.iter(|| fuse(&inputs, None, &one_epoch, &mut NoObserver).unwrap())
+        b.iter(|| fuse_with_threads(&inputs, None, &one_epoch, 1, &mut NoObserver).unwrap())
     });
     group.finish();
 }

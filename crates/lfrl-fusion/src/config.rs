@@ -180,8 +180,6 @@ pub struct FusionConfig {
     /// Largest goal distance of uniform samples, m; `None`: the largest diagonal of the
     /// built-in arenas' wall bounds, `sqrt(2) x ArenaSpec::scale()` (7.07 m, the 5 m plaza).
     pub max_goal_distance: Option<f32>,
-    /// Worker threads for sampling and scoring (0: all cores). The result does not depend on it.
-    pub threads: usize,
 }
 
 impl Default for FusionConfig {
@@ -209,7 +207,6 @@ impl Default for FusionConfig {
             kl_weight: 0.0,
             kl_temperature: 0.1,
             max_goal_distance: None,
-            threads: 0,
         }
     }
 }

@@ -138,14 +138,27 @@ pub struct FitReport {
 }
 
 /// Fuse `privates` and the current `shared` model (if any) into the next shared model:
-/// the paper's Algorithm 2 (see the crate docs).
-///
-/// Deterministic: the same inputs and config give the same model, bit for bit, whatever
-/// `config.threads`. Sets flush-to-zero on the calling thread, as training does.
+/// the paper's Algorithm 2 (see the crate docs). Samples and scores on every core; see
+/// [`fuse_with_threads`].
 pub fn fuse(
     privates: &[FusionInput],
     shared: Option<&FusionInput>,
     config: &FusionConfig,
+    observer: &mut dyn FusionObserver,
+) -> Result<FusionOutcome, Error> {
+    fuse_with_threads(privates, shared, config, 0, observer)
+}
+
+/// [`fuse`] with `threads` worker threads for sampling and scoring (0: all cores).
+///
+/// Deterministic: the same inputs and config give the same model, bit for bit, whatever
+/// `threads`, which is why the thread count is not part of [`FusionConfig`]. Sets
+/// flush-to-zero on the calling thread, as training does.
+pub fn fuse_with_threads(
+    privates: &[FusionInput],
+    shared: Option<&FusionInput>,
+    config: &FusionConfig,
+    threads: usize,
     observer: &mut dyn FusionObserver,
 ) -> Result<FusionOutcome, Error> {
     let started = Instant::now();
@@ -186,10 +199,10 @@ pub fn fuse(
     lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::Config)?;
     let n_models = inputs.len();
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(config.threads)
+        .num_threads(threads)
         .start_handler(|_| lfrl_rl::network::set_flush_to_zero())
         .build()
-        .map_err(|e| Error::Threads { threads: config.threads, reason: e.to_string() })?;
+        .map_err(|e| Error::Threads { threads, reason: e.to_string() })?;
     lfrl_rl::network::set_flush_to_zero();
 
     // Generate samples. x: [K, n_inputs]
@@ -716,46 +729,13 @@ fn fused_from_json(inputs: &[(&FusionInput, &str)]) -> String {
     serde_json::to_string(&entries).expect("fused_from serializes")
 }
 
-/// The `fusion_config` metadata: [`FusionConfig`] with `hidden` and `max_goal_distance`
-/// resolved and without `threads` (which does not change the result).
-#[derive(Serialize)]
-struct RecordedConfig<'a> {
-    samples: usize,
-    sampling: Sampling,
-    method: Method,
-    normalization: Normalization,
-    hidden: &'a [usize],
-    seed: u64,
-    validation_fraction: f32,
-    max_epochs: usize,
-    patience: usize,
-    batch_size: usize,
-    learning_rate: f32,
-    lr_schedule: LrSchedule,
-    init: StudentInit,
-    kl_weight: f32,
-    kl_temperature: f32,
-    max_goal_distance: f32,
-}
-
+/// The `fusion_config` metadata: the [`FusionConfig`] as JSON, with `hidden` and
+/// `max_goal_distance` resolved.
 fn config_json(config: &FusionConfig, hidden: &[usize]) -> String {
-    let recorded = RecordedConfig {
-        samples: config.samples,
-        sampling: config.sampling,
-        method: config.method,
-        normalization: config.normalization,
-        hidden,
-        seed: config.seed,
-        validation_fraction: config.validation_fraction,
-        max_epochs: config.max_epochs,
-        patience: config.patience,
-        batch_size: config.batch_size,
-        learning_rate: config.learning_rate,
-        lr_schedule: config.lr_schedule,
-        init: config.init,
-        kl_weight: config.kl_weight,
-        kl_temperature: config.kl_temperature,
-        max_goal_distance: config.resolved_max_goal_distance(),
+    let recorded = FusionConfig {
+        hidden: Some(hidden.to_vec()),
+        max_goal_distance: Some(config.resolved_max_goal_distance()),
+        ..config.clone()
     };
     serde_json::to_string(&recorded).expect("config serializes")
 }

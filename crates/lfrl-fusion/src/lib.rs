@@ -105,8 +105,8 @@
 //! fusion seed, and metadata entries: `kind = shared`; `generation` = the shared input's + 1,
 //! or 1 without one (a shared input without a `generation` entry counts as 0, one that is not a
 //! whole number is refused); `fused_from`, a JSON list of `{file, role, arena, seed,
-//! generation?, sha256}` per input ([`tensor_sha256`]); `fusion_config`, the config as JSON
-//! (hidden and max goal distance resolved, threads left out); `fusion_fit`, the
+//! generation?, sha256}` per input ([`tensor_sha256`]); `fusion_config`, the [`FusionConfig`]
+//! as JSON (hidden and max goal distance resolved); `fusion_fit`, the
 //! [`FitReport`] as JSON; `reward_scale` and `gamma` when the inputs agree (inputs with
 //! different `reward_scale` are refused: their Q-values are in different units).
 //!
@@ -119,7 +119,7 @@
 //! Every random draw comes from ChaCha8 streams of [`FusionConfig::seed`] (one per chunk of
 //! samples, one for the initial parameters, one for the batch order), scoring uses fixed
 //! chunks and training runs on one thread: the same inputs and config give the same bytes,
-//! whatever [`FusionConfig::threads`].
+//! whatever the thread count of [`fuse_with_threads`].
 
 pub use crate::confidence::{
     entropy_confidence, entropy_weights, fused_label, normalize_scores, normalized_entropy, sample_weights,
@@ -131,7 +131,7 @@ pub use crate::config::{
 pub use crate::error::{Error, Result};
 pub use crate::fusion::{
     FitReport, FusionInput, FusionObserver, FusionOutcome, FusionReport, InputReport, Labelled, NoObserver,
-    SCORE_CHUNK, average_params, fuse, label_samples, measure_fit, score_samples, tensor_sha256,
+    SCORE_CHUNK, average_params, fuse, fuse_with_threads, label_samples, measure_fit, score_samples, tensor_sha256,
 };
 pub use crate::samples::{SCENE_SAMPLES, UNIFORM_CHUNK, check_layout, generate_samples, goal_terms, indirect_features};
 

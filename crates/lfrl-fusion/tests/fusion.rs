@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 
 use lfrl_fusion::{
     Error, FusionConfig, FusionInput, FusionObserver, Method, NoObserver, Normalization, Sampling, StudentInit, fuse,
-    tensor_sha256,
+    fuse_with_threads, tensor_sha256,
 };
 use lfrl_rl::network::MlpParams;
 use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
@@ -225,8 +225,12 @@ fn same_seed_same_bytes_whatever_the_thread_count() {
     let shared = shared(Some("1"));
     for sampling in [Sampling::Uniform, Sampling::Scenes] {
         let run = |threads: usize, seed: u64| {
-            let config = FusionConfig { threads, seed, sampling, samples: 1000, max_epochs: 5, ..small() };
-            fuse(&privates, Some(&shared), &config, &mut NoObserver).unwrap().model.to_bytes().unwrap()
+            let config = FusionConfig { seed, sampling, samples: 1000, max_epochs: 5, ..small() };
+            fuse_with_threads(&privates, Some(&shared), &config, threads, &mut NoObserver)
+                .unwrap()
+                .model
+                .to_bytes()
+                .unwrap()
         };
         let one = run(1, 3);
         assert_eq!(one, run(2, 3), "{sampling:?}: 1 vs 2 threads");
@@ -284,8 +288,8 @@ fn generation_counts_up_from_the_shared_model() {
 fn metadata_records_the_inputs_config_and_fit() {
     let privates = [input("runs/x/a.st", model(&[16], 1)), input("b.st", model(&[16], 2))];
     let s = shared(Some("2"));
-    let config = FusionConfig { max_epochs: 2, threads: 2, ..small() };
-    let outcome = fuse(&privates, Some(&s), &config, &mut NoObserver).unwrap();
+    let config = FusionConfig { max_epochs: 2, ..small() };
+    let outcome = fuse_with_threads(&privates, Some(&s), &config, 2, &mut NoObserver).unwrap();
     let m = &outcome.model;
     assert_eq!(m.meta.extra["kind"], "shared");
     assert_eq!(m.meta.extra["generation"], "3");
@@ -316,9 +320,9 @@ fn metadata_records_the_inputs_config_and_fit() {
     assert_eq!(recorded["hidden"], serde_json::json!([32, 32]));
     assert_eq!(recorded["samples"], 2000);
     assert_eq!(recorded["validation_fraction"], serde_json::json!(0.1), "f32 values as written");
-    // Every field but threads is recorded.
+    // Every field is recorded.
     let all = serde_json::to_value(FusionConfig::default()).unwrap();
-    let mut want: Vec<&String> = all.as_object().unwrap().keys().filter(|k| *k != "threads").collect();
+    let mut want: Vec<&String> = all.as_object().unwrap().keys().collect();
     let mut got: Vec<&String> = recorded.as_object().unwrap().keys().collect();
     want.sort();
     got.sort();

@@ -368,14 +368,15 @@ pub fn fuse_batch(
     // Jobs side by side, the cores shared out among them (the result does not depend on it).
     let side_by_side = threads.max(1).min(jobs.len().max(1));
     let pool = rayon::ThreadPoolBuilder::new().num_threads(side_by_side).build()?;
-    let config = FusionConfig { threads: (threads / side_by_side).max(1), ..config.clone() };
+    let threads_per_job = (threads / side_by_side).max(1);
     let results: Vec<Result<FusionOutcome>> = pool.install(|| {
         jobs.par_iter()
             .map(|job| {
-                let outcome = lfrl_fusion::fuse(
+                let outcome = lfrl_fusion::fuse_with_threads(
                     &job.privates,
                     job.shared.as_ref(),
                     &FusionConfig { seed: job.seed.wrapping_add(config.seed), ..config.clone() },
+                    threads_per_job,
                     &mut EpochCounter { bar: progress.bar.clone(), epoch_work: progress.epoch_work },
                 )
                 .with_context(|| format!("fusing into {} failed", job.out.display()))?;

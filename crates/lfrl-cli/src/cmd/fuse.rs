@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressDrawTarget};
 use lfrl_fusion::{
-    FusionConfig, FusionInput, FusionObserver, FusionReport, LrSchedule, Normalization, StudentInit, fuse,
+    FusionConfig, FusionInput, FusionObserver, FusionReport, LrSchedule, Normalization, StudentInit, fuse_with_threads,
 };
 use lfrl_rl::ModelFile;
 
@@ -114,7 +114,6 @@ pub fn run(args: Args) -> Result<()> {
         },
         seed: args.seed,
         hidden: args.hidden.clone(),
-        threads: args.threads.unwrap_or(0),
         init: match args.init {
             InitArg::Teacher => StudentInit::Teacher,
             InitArg::Random => StudentInit::Random,
@@ -145,7 +144,7 @@ pub fn run(args: Args) -> Result<()> {
         bar.set_draw_target(ProgressDrawTarget::hidden());
     }
     let mut observer = BarObserver { bar: bar.clone() };
-    let outcome = fuse(&privates, shared.as_ref(), &config, &mut observer);
+    let outcome = fuse_with_threads(&privates, shared.as_ref(), &config, args.threads.unwrap_or(0), &mut observer);
     bar.finish_and_clear();
     let outcome = outcome?;
     outcome.model.save(&args.out)?;
