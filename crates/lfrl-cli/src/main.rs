@@ -12,6 +12,7 @@ use clap::error::ErrorKind;
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 mod cmd;
+mod csv_rows;
 mod observer;
 
 /// Lifelong federated reinforcement learning for robot navigation (Liu, Wang & Liu, 2019).

@@ -8,6 +8,9 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use lfrl_rl::{EpisodeReport, MetricsReport, TrainObserver};
+use serde::Serialize;
+
+use crate::csv_rows::{Decimals, writer_with_header};
 
 /// Columns of `episodes-*.csv`.
 const CSV_HEADER: [&str; 11] = [
@@ -24,6 +27,22 @@ const CSV_HEADER: [&str; 11] = [
     "wall_s",
 ];
 
+/// A row of `episodes-*.csv`, with the columns of [`CSV_HEADER`].
+#[derive(Serialize)]
+struct EpisodeRow<'a> {
+    arena: &'a str,
+    seed: u64,
+    episode: u64,
+    global_step: u64,
+    episodic_return: Decimals<2>,
+    length: u32,
+    goals: u32,
+    terminated: bool,
+    truncated: bool,
+    epsilon: Decimals<4>,
+    wall_s: Decimals<3>,
+}
+
 /// Draws one progress bar and writes one CSV row per episode.
 pub struct CliObserver {
     bar: ProgressBar,
@@ -39,9 +58,8 @@ pub struct CliObserver {
 
 impl CliObserver {
     pub fn new(bar: ProgressBar, csv_path: &Path, arena: &str, seed: u64) -> Result<CliObserver> {
-        let mut csv =
-            csv::Writer::from_path(csv_path).with_context(|| format!("cannot create {}", csv_path.display()))?;
-        csv.write_record(CSV_HEADER)?;
+        let file = File::create(csv_path).with_context(|| format!("cannot create {}", csv_path.display()))?;
+        let csv = writer_with_header(file, &CSV_HEADER)?;
         Ok(CliObserver {
             bar,
             csv,
@@ -100,20 +118,20 @@ impl TrainObserver for CliObserver {
             self.recent.pop_front();
         }
         self.recent.push_back(r.episodic_return);
-        let row = [
-            self.arena.clone(),
-            self.seed.to_string(),
-            r.episode.to_string(),
-            r.global_step.to_string(),
-            format!("{:.2}", r.episodic_return),
-            r.length.to_string(),
-            r.goals.to_string(),
-            r.terminated.to_string(),
-            r.truncated.to_string(),
-            format!("{:.4}", r.epsilon),
-            format!("{:.3}", self.started.elapsed().as_secs_f64()),
-        ];
-        if let Err(e) = self.csv.write_record(&row)
+        let row = EpisodeRow {
+            arena: &self.arena,
+            seed: self.seed,
+            episode: r.episode,
+            global_step: r.global_step,
+            episodic_return: Decimals(f64::from(r.episodic_return)),
+            length: r.length,
+            goals: r.goals,
+            terminated: r.terminated,
+            truncated: r.truncated,
+            epsilon: Decimals(f64::from(r.epsilon)),
+            wall_s: Decimals(self.started.elapsed().as_secs_f64()),
+        };
+        if let Err(e) = self.csv.serialize(&row)
             && self.csv_error.is_none()
         {
             self.csv_error = Some(e.to_string());
@@ -134,5 +152,28 @@ impl TrainObserver for CliObserver {
         self.epsilon = m.epsilon;
         self.bar.set_position(m.global_step);
         self.refresh();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_header_names_the_row_s_fields() {
+        let row = EpisodeRow {
+            arena: "env1",
+            seed: 1,
+            episode: 0,
+            global_step: 7,
+            episodic_return: Decimals(-1.5),
+            length: 7,
+            goals: 0,
+            terminated: true,
+            truncated: false,
+            epsilon: Decimals(1.0),
+            wall_s: Decimals(0.01),
+        };
+        assert_eq!(crate::csv_rows::header_of(&row), CSV_HEADER.join(","));
     }
 }

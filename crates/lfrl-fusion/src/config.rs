@@ -4,23 +4,27 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::Error;
 
-/// How the K inputs are drawn.
+/// How the K inputs are drawn. With the `clap` feature, also a command-line value (`uniform`,
+/// `scenes`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum Sampling {
     /// The paper's "randomly generated based on sensor data attributes": every laser range,
     /// the heading and the goal distance drawn independently and uniformly over their domains;
     /// min range and its index computed from the ranges.
     #[default]
+    #[cfg_attr(feature = "clap", value(help = "Independent uniform sensor values (the paper's)"))]
     Uniform,
     /// Scans ray-cast by the simulator in random rooms with random circles and boxes, from a
     /// random free robot pose, towards a random goal in the room: inputs that look like real
     /// observations.
+    #[cfg_attr(feature = "clap", value(help = "Scans ray-cast in random rooms with obstacles"))]
     Scenes,
 }
 
 impl Sampling {
-    /// The name used on the command line and in reports: `uniform`, `scenes`.
+    /// The name used in JSON, reports and on the command line: `uniform`, `scenes`.
     pub fn name(self) -> &'static str {
         match self {
             Sampling::Uniform => "uniform",
@@ -29,29 +33,36 @@ impl Sampling {
     }
 }
 
-/// How a sample's label weighs the models' scores.
+/// How a sample's label weighs the models' scores. Spelled `std_dev` etc. in JSON and reports;
+/// with the `clap` feature, also a command-line value, where [`Method::StdDev`] is `std`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum Method {
     /// The paper's: weights from the normalized information entropy of each model's scores,
     /// formulas (1), (2)/(4); a sharper score vector weighs more.
     #[default]
+    #[cfg_attr(feature = "clap", value(help = "The paper's entropy confidence, formulas (1)-(5)"))]
     Entropy,
     /// Every model weighs `1 / n` (the baseline the confidence is meant to beat).
+    #[cfg_attr(feature = "clap", value(help = "Equal weights"))]
     Uniform,
     /// No labels: the new model is the elementwise mean of the inputs' parameters (FedAvg with
     /// equal weights). Needs identical layer sizes and no feature extractors.
+    #[cfg_attr(feature = "clap", value(help = "Parameter averaging (identical shapes only)"))]
     Fedavg,
     /// Weights proportional to the variance of each model's scores (an alternative the paper
     /// weighs against entropy).
+    #[cfg_attr(feature = "clap", value(help = "Weights proportional to the variance of each model's scores"))]
     Variance,
     /// Weights proportional to the standard deviation of each model's scores.
+    #[cfg_attr(feature = "clap", value(name = "std", help = "Weights proportional to their standard deviation"))]
     StdDev,
 }
 
 impl Method {
-    /// The name used on the command line and in reports: `entropy`, `uniform`, `fedavg`,
-    /// `variance`, `std_dev`.
+    /// The name used in JSON and reports: `entropy`, `uniform`, `fedavg`, `variance`,
+    /// `std_dev`.
     pub fn name(self) -> &'static str {
         match self {
             Method::Entropy => "entropy",

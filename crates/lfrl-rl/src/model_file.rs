@@ -104,24 +104,14 @@ impl ModelFile {
     /// `path`, so `path` never holds a half-written model.
     pub fn save(&self, path: &Path) -> Result<(), Error> {
         let bytes = self.encode().map_err(|reason| model_error(path, reason))?;
-        let dir = match path.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p,
-            _ => Path::new("."),
-        };
-        let file_name = path.file_name().ok_or_else(|| model_error(path, "is not a file name".to_string()))?;
-        let mut tmp_name = std::ffi::OsString::from(".");
-        tmp_name.push(file_name);
-        // Unique per process and call, so concurrent saves never share a temporary file.
-        static SAVES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-        let n = SAVES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        tmp_name.push(format!(".{}-{n}.tmp", std::process::id()));
-        let tmp = dir.join(tmp_name);
-        let written = write_synced(&tmp, &bytes).and_then(|()| std::fs::rename(&tmp, path));
-        if let Err(error) = written {
-            let _ = std::fs::remove_file(&tmp);
-            return Err(Error::Io { action: "write model file", path: path.to_path_buf(), error });
+        if path.file_name().is_none() {
+            return Err(model_error(path, "is not a file name".to_string()));
         }
-        Ok(())
+        write_atomic(path, &bytes).map_err(|error| Error::Io {
+            action: "write model file",
+            path: path.to_path_buf(),
+            error,
+        })
     }
 
     /// Read and check a model file.
@@ -496,11 +486,29 @@ fn parse_hidden(text: &str) -> Option<Vec<usize>> {
     text.split(',').map(|s| s.trim().parse().ok().filter(|&n: &usize| n > 0)).collect()
 }
 
-fn write_synced(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+/// Write `bytes` to `path` atomically: to a temporary file `.<name>.<pid>-<n>.tmp` in the same
+/// folder (which must exist), synced, then renamed over `path`. So `path` holds either its old
+/// content or all of `bytes`, and on failure the temporary file is removed. The name is unique
+/// per process and call, so concurrent writes never share a temporary file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     use std::io::Write;
-    let mut file = std::fs::File::create(path)?;
-    file.write_all(bytes)?;
-    file.sync_all()
+    static WRITES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let mut tmp_name = std::ffi::OsString::from(".");
+    tmp_name.push(path.file_name().unwrap_or("out".as_ref()));
+    let n = WRITES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    tmp_name.push(format!(".{}-{n}.tmp", std::process::id()));
+    let tmp = dir.join(tmp_name);
+    let written = std::fs::File::create(&tmp)
+        .and_then(|mut file| file.write_all(bytes).and_then(|()| file.sync_all()))
+        .and_then(|()| std::fs::rename(&tmp, path));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
 }
 
 #[cfg(test)]

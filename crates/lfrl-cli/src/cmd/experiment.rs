@@ -12,13 +12,15 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use indicatif::{HumanCount, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use lfrl_fusion::{FusionConfig, FusionInput, FusionOutcome};
 use lfrl_rl::{
     DqnConfig, EpisodeReport, EpsilonSchedule, MetricsReport, ModelFile, TrainObserver, TrainOutcome, TrainRequest,
 };
 use lfrl_sim::{ArenaSpec, DT, SimConfig};
 use serde::Serialize;
+
+use crate::csv_rows::{Decimals, writer_with_header};
 
 /// Seed offset between robots of the same seed (`--robots 2`): robot r trains with seed + r * 1000.
 pub const ROBOT_SEED_STRIDE: u64 = 1000;
@@ -255,8 +257,8 @@ fn plain_line(bar: &ProgressBar, counts: &Counts) -> String {
         "{} {}% ({} of {} env steps{fusions}), {} elapsed, ETA {}: {}",
         bar.prefix(),
         (100 * done / total).min(100),
-        thousands(counts.env_done.load(Ordering::Relaxed) as f64),
-        thousands(counts.env_total.load(Ordering::Relaxed) as f64),
+        HumanCount(counts.env_done.load(Ordering::Relaxed)),
+        HumanCount(counts.env_total.load(Ordering::Relaxed)),
         time(bar.elapsed()),
         time(bar.eta()),
         bar.message()
@@ -561,29 +563,42 @@ pub fn file_name(path: &Path) -> String {
     path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned())
 }
 
-/// Write every run's episodes as `curves.csv`: approach, arena, seed, robot, episode,
-/// global_step, episodic_return.
+/// Columns of `curves.csv` (and `curves-*.csv`).
+const CURVES_HEADER: [&str; 7] = ["approach", "arena", "seed", "robot", "episode", "global_step", "episodic_return"];
+
+/// A row of `curves.csv`: one episode of one run.
+#[derive(Serialize)]
+struct CurveRow<'a> {
+    approach: &'a str,
+    arena: &'a str,
+    seed: u64,
+    robot: usize,
+    episode: usize,
+    global_step: u64,
+    episodic_return: Decimals<2>,
+}
+
+/// Write every run's episodes as `curves.csv`, with the columns of [`CURVES_HEADER`].
 pub fn write_curves(path: &Path, runs: &[&RunResult]) -> Result<()> {
-    let mut w = csv::Writer::from_writer(Vec::new());
-    w.write_record(["approach", "arena", "seed", "robot", "episode", "global_step", "episodic_return"])?;
+    let mut w = writer_with_header(Vec::new(), &CURVES_HEADER)?;
     for r in runs {
-        for (i, (step, ret)) in r.curve.iter().enumerate() {
-            w.write_record([
-                r.approach.clone(),
-                r.arena.clone(),
-                r.seed.to_string(),
-                r.robot.to_string(),
-                i.to_string(),
-                step.to_string(),
-                format!("{ret:.2}"),
-            ])?;
+        for (episode, &(global_step, episodic_return)) in r.curve.iter().enumerate() {
+            w.serialize(CurveRow {
+                approach: &r.approach,
+                arena: &r.arena,
+                seed: r.seed,
+                robot: r.robot,
+                episode,
+                global_step,
+                episodic_return: Decimals(f64::from(episodic_return)),
+            })?;
         }
     }
     super::write_atomic(path, &w.into_inner()?)
 }
 
 /// ` ± {spread}` after a mean over `n` values; nothing for one value, whose spread is unknown.
-pub fn plus_minus(n: usize, spread: String) -> String {
+pub fn plus_minus(n: usize, spread: impl std::fmt::Display) -> String {
     if n < 2 { String::new() } else { format!(" ± {spread}") }
 }
 
@@ -592,10 +607,10 @@ pub fn steps_cell(runs: &[&RunResult]) -> String {
     let met: Vec<f64> = runs.iter().filter_map(|r| r.steps_to_requirement()).map(|s| s as f64).collect();
     let budget = runs.first().map_or(0, |r| r.budget);
     match mean_std(&met) {
-        None => format!("not met (> {})", thousands(budget as f64)),
-        Some((m, s)) if met.len() == runs.len() => format!("{}{}", thousands(m), plus_minus(met.len(), thousands(s))),
+        None => format!("not met (> {})", HumanCount(budget)),
         Some((m, s)) => {
-            format!("{}{} ({}/{} met)", thousands(m), plus_minus(met.len(), thousands(s)), met.len(), runs.len())
+            let cell = format!("{}{}", rounded(m), plus_minus(met.len(), rounded(s)));
+            if met.len() == runs.len() { cell } else { format!("{cell} ({}/{} met)", met.len(), runs.len()) }
         }
     }
 }
@@ -609,18 +624,10 @@ pub fn value_cell(runs: &[&RunResult], value: impl Fn(&RunResult) -> Option<f64>
     }
 }
 
-/// `12345.6` -> `12,346`.
-pub fn thousands(x: f64) -> String {
-    let n = x.round() as i64;
-    let digits = n.unsigned_abs().to_string();
-    let mut out = String::new();
-    for (i, c) in digits.chars().enumerate() {
-        if i > 0 && (digits.len() - i).is_multiple_of(3) {
-            out.push(',');
-        }
-        out.push(c);
-    }
-    if n < 0 { format!("-{out}") } else { out }
+/// A mean or spread of step counts, rounded, with its digits grouped: `12345.6` -> `12,346`.
+/// Step counts are never negative.
+pub fn rounded(x: f64) -> HumanCount {
+    HumanCount(x.round() as u64)
 }
 
 /// The experiment's output folder: `--out`, or `runs/<time>-<name>`; refuses a file.
@@ -651,6 +658,20 @@ pub fn seeds(first: u64, count: usize) -> Result<Vec<u64>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_curves_header_names_the_row_s_fields() {
+        let row = CurveRow {
+            approach: "scratch",
+            arena: "env1",
+            seed: 1,
+            robot: 0,
+            episode: 0,
+            global_step: 7,
+            episodic_return: Decimals(-1.5),
+        };
+        assert_eq!(crate::csv_rows::header_of(&row), CURVES_HEADER.join(","));
+    }
 
     #[test]
     fn fusion_epochs_count_on_the_bar_and_unused_ones_leave_it() {

@@ -5,11 +5,11 @@ use std::path::{Path, PathBuf};
 use anyhow::{Result, bail};
 use indicatif::{ProgressBar, ProgressDrawTarget};
 use lfrl_fusion::{
-    FusionConfig, FusionInput, FusionObserver, FusionReport, LrSchedule, Normalization, StudentInit, fuse_with_threads,
+    FusionConfig, FusionInput, FusionObserver, FusionReport, LrSchedule, Method, Normalization, Sampling, StudentInit,
+    fuse_with_threads,
 };
 use lfrl_rl::ModelFile;
 
-use super::fuse_options::{MethodArg, SamplingArg};
 use crate::observer::bar_style;
 
 #[derive(clap::Args)]
@@ -29,11 +29,11 @@ pub struct Args {
     /// How labels weigh the models: entropy (the paper's formula (1)), uniform, fedavg
     /// (parameter averaging), variance or std (spread of the scores).
     #[arg(long, value_enum, default_value = "entropy")]
-    method: MethodArg,
+    method: Method,
     /// Sample generator: uniform (the paper's independent draws) or scenes (scans ray-cast in
     /// random rooms).
     #[arg(long, value_enum, default_value = "uniform")]
-    sampling: SamplingArg,
+    sampling: Sampling,
     /// How Q-values become the distribution of formula (1): shift (subtract the smallest score
     /// when it is negative, so non-negative scores give the paper's p = s / sum s), min-shift
     /// (always subtract it: a better fit, a worse prior) or softmax.
@@ -103,8 +103,8 @@ enum NormalizeArg {
 
 pub fn run(args: Args) -> Result<()> {
     let mut config = FusionConfig {
-        method: args.method.method(),
-        sampling: args.sampling.sampling(),
+        method: args.method,
+        sampling: args.sampling,
         normalization: match (args.normalize, args.temperature) {
             (NormalizeArg::Shift, None) => Normalization::Shift,
             (NormalizeArg::MinShift, None) => Normalization::MinShift,

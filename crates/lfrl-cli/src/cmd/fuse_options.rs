@@ -5,51 +5,6 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use lfrl_fusion::{FusionConfig, Method, Sampling};
 
-/// Label weighting of a fusion, as typed on the command line.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum MethodArg {
-    /// The paper's entropy confidence, formulas (1)-(5).
-    Entropy,
-    /// Equal weights.
-    Uniform,
-    /// Parameter averaging (identical shapes only).
-    Fedavg,
-    /// Weights proportional to the variance of each model's scores.
-    Variance,
-    /// Weights proportional to their standard deviation.
-    Std,
-}
-
-impl MethodArg {
-    pub fn method(self) -> Method {
-        match self {
-            MethodArg::Entropy => Method::Entropy,
-            MethodArg::Uniform => Method::Uniform,
-            MethodArg::Fedavg => Method::Fedavg,
-            MethodArg::Variance => Method::Variance,
-            MethodArg::Std => Method::StdDev,
-        }
-    }
-}
-
-/// How fusion samples are drawn, as typed on the command line.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum SamplingArg {
-    /// Independent uniform sensor values (the paper's).
-    Uniform,
-    /// Scans ray-cast in random rooms with obstacles.
-    Scenes,
-}
-
-impl SamplingArg {
-    pub fn sampling(self) -> Sampling {
-        match self {
-            SamplingArg::Uniform => Sampling::Uniform,
-            SamplingArg::Scenes => Sampling::Scenes,
-        }
-    }
-}
-
 #[derive(clap::Args, Clone, Debug)]
 pub struct FuseOptions {
     /// Generated samples per fusion [default: 50000, the paper's].
@@ -57,10 +12,10 @@ pub struct FuseOptions {
     pub samples: Option<usize>,
     /// How fusion weighs the models' scores [default: entropy].
     #[arg(long, value_enum)]
-    pub method: Option<MethodArg>,
+    pub method: Option<Method>,
     /// How fusion samples are drawn [default: uniform].
     #[arg(long, value_enum)]
-    pub sampling: Option<SamplingArg>,
+    pub sampling: Option<Sampling>,
     /// A JSON file with any other fusion settings: fields of the `fusion_config` entry that
     /// `lfrl inspect` shows in a shared model, e.g. a file holding {"kl_weight": 3} (see
     /// examples/fusion-best-fit.json); the flags above win. Its `seed` is added to each run's
@@ -85,10 +40,10 @@ impl FuseOptions {
             config.samples = samples;
         }
         if let Some(method) = self.method {
-            config.method = method.method();
+            config.method = method;
         }
         if let Some(sampling) = self.sampling {
-            config.sampling = sampling.sampling();
+            config.sampling = sampling;
         }
         config.validate()?;
         Ok(config)

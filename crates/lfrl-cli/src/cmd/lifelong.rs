@@ -1,10 +1,14 @@
 //! `lfrl lifelong`: the paper's Fig. 6, LFRL against the generic approach.
 
+use std::path::Path;
+
 use anyhow::Result;
+use lfrl_fusion::FusionReport;
 use serde::Serialize;
 
 use super::experiment::{self, Common, Lifelong, Progress, RunResult, Settings};
 use super::fuse_options::FuseOptions;
+use crate::csv_rows::{Decimals, writer_with_header};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -88,8 +92,45 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// Columns of `fusion.csv`.
+const FUSION_HEADER: [&str; 8] = ["seed", "generation", "file", "r2", "mse", "action_agreement", "seconds", "inputs"];
+
+/// A row of `fusion.csv`: one fusion of a chain.
+#[derive(Serialize)]
+struct FusionRow {
+    seed: u64,
+    generation: u32,
+    file: String,
+    r2: Decimals<4>,
+    mse: Decimals<6>,
+    action_agreement: Decimals<4>,
+    seconds: Decimals<2>,
+    /// `a.st (confidence 0.123, weight 0.456); ..`
+    inputs: String,
+}
+
+impl FusionRow {
+    fn of(seed: u64, r: &FusionReport, path: &Path) -> FusionRow {
+        let inputs: Vec<String> = r
+            .inputs
+            .iter()
+            .map(|i| format!("{} (confidence {:.3}, weight {:.3})", i.file, i.mean_confidence, i.mean_weight))
+            .collect();
+        FusionRow {
+            seed,
+            generation: r.generation,
+            file: path.display().to_string(),
+            r2: Decimals(r.fit.r2),
+            mse: Decimals(r.fit.mse),
+            action_agreement: Decimals(r.fit.action_agreement),
+            seconds: Decimals(r.seconds),
+            inputs: inputs.join("; "),
+        }
+    }
+}
+
 /// Write `lifelong.csv`, `curves.csv`, `fusion.csv`, `settings.json` and `lifelong.md`; return the Markdown.
-pub fn write_outputs(dir: &std::path::Path, result: &Lifelong, settings: &Settings) -> Result<String> {
+pub fn write_outputs(dir: &Path, result: &Lifelong, settings: &Settings) -> Result<String> {
     let mut w = csv::Writer::from_writer(Vec::new());
     for r in result.lfrl.iter().chain(&result.generic) {
         w.serialize(Row::of(r))?;
@@ -98,26 +139,10 @@ pub fn write_outputs(dir: &std::path::Path, result: &Lifelong, settings: &Settin
     let all: Vec<&RunResult> = result.lfrl.iter().chain(&result.generic).collect();
     experiment::write_curves(&dir.join("curves.csv"), &all)?;
 
-    let mut w = csv::Writer::from_writer(Vec::new());
-    w.write_record(["seed", "generation", "file", "r2", "mse", "action_agreement", "seconds", "inputs"])?;
+    let mut w = writer_with_header(Vec::new(), &FUSION_HEADER)?;
     for chain in &result.chains {
         for (outcome, (_, path)) in chain.fusions.iter().zip(&chain.shared) {
-            let r = &outcome.report;
-            let inputs: Vec<String> = r
-                .inputs
-                .iter()
-                .map(|i| format!("{} (confidence {:.3}, weight {:.3})", i.file, i.mean_confidence, i.mean_weight))
-                .collect();
-            w.write_record([
-                chain.seed.to_string(),
-                r.generation.to_string(),
-                path.display().to_string(),
-                format!("{:.4}", r.fit.r2),
-                format!("{:.6}", r.fit.mse),
-                format!("{:.4}", r.fit.action_agreement),
-                format!("{:.2}", r.seconds),
-                inputs.join("; "),
-            ])?;
+            w.serialize(FusionRow::of(chain.seed, &outcome.report, path))?;
         }
     }
     super::write_atomic(&dir.join("fusion.csv"), &w.into_inner()?)?;
@@ -182,4 +207,24 @@ fn markdown(result: &Lifelong, settings: &Settings) -> String {
     md.push_str(&fits.join("; "));
     md.push('\n');
     md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_fusion_header_names_the_row_s_fields() {
+        let row = FusionRow {
+            seed: 1,
+            generation: 1,
+            file: "shared-1G.st".into(),
+            r2: Decimals(0.9),
+            mse: Decimals(0.1),
+            action_agreement: Decimals(0.8),
+            seconds: Decimals(1.0),
+            inputs: String::new(),
+        };
+        assert_eq!(crate::csv_rows::header_of(&row), FUSION_HEADER.join(","));
+    }
 }

@@ -134,19 +134,12 @@ fn folder_of(path: &Path) -> &Path {
     path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."))
 }
 
-/// Write `bytes` to `path` atomically: a temporary file in the same folder, then a rename. On
-/// failure neither `path` nor the temporary file is left half-written.
+/// Create `path`'s folder and write `bytes` to it atomically ([`lfrl_rl::write_atomic`]: a
+/// temporary file in the same folder, then a rename; never a half-written `path`).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = folder_of(path);
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
-    let tmp =
-        dir.join(format!(".{}.tmp{}", path.file_name().and_then(|n| n.to_str()).unwrap_or("out"), std::process::id()));
-    let written = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path));
-    if let Err(error) = written {
-        let _ = std::fs::remove_file(&tmp);
-        bail!("cannot write {}: {error}", path.display());
-    }
-    Ok(())
+    lfrl_rl::write_atomic(path, bytes).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Make sure a file can be created at `path` before hours of work go into it: create its folder

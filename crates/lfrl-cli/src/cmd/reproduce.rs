@@ -248,7 +248,7 @@ fn table1_markdown(
             rank_of(&ranked, "shared"),
             ranked.len(),
             ranking_text(&ranked),
-            experiment::thousands(scratch_mean)
+            experiment::rounded(scratch_mean)
         ));
     }
     md.push_str("\n## Fusion of the shared models\n\n| seed | generation | R2 | action agreement | seconds |\n|---|---|---|---|---|\n");
@@ -393,7 +393,7 @@ fn ranking_text(ranked: &[(f64, &str)]) -> String {
         if i > 0 {
             text.push_str(if ranked[i - 1].0 < *mean { " < " } else { " = " });
         }
-        text.push_str(&format!("{model} {}", experiment::thousands(*mean)));
+        text.push_str(&format!("{model} {}", experiment::rounded(*mean)));
     }
     text
 }
