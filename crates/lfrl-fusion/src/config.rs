@@ -91,10 +91,9 @@ pub enum Normalization {
     /// `s - min s`, then `p = s / sum s`: every vector shifted so its smallest entry is 0. The
     /// confidence depends only on how the actions' scores differ, not on their offset or scale;
     /// the paper's example still gives the shared model the larger weight (0.78). The weights
-    /// are smoother and the labels fit better (R^2 0.95-0.98 for every generation of the
-    /// lifelong loop), but the shared models are worse priors: in `lfrl reproduce table1` the
-    /// 4G models ranked last of five in test2 and test3. The offset is information: a model
-    /// that predicts a collision has a negative Q-value, and `Shift` trusts it.
+    /// are smoother and the labels fit better, but the shared models are worse priors (README,
+    /// "Fusion fit against prior"): the offset is information, since a model that predicts a
+    /// collision has a negative Q-value, and `Shift` trusts it.
     MinShift,
     /// `p = softmax(s / temperature)`: positive for any scores, invariant to shifts.
     Softmax {
@@ -108,11 +107,9 @@ pub enum Normalization {
 #[serde(rename_all = "snake_case")]
 pub enum StudentInit {
     /// From the parameters of the input model with the largest mean weight, when it has the
-    /// new model's layer sizes and no feature extractor; random otherwise. The fit gains more
-    /// from this start than from twice the epochs (four privates: agreement 77% -> 82%), but
-    /// the model keeps its teacher's trained parameters and transfers worse: env2 from a 1G
-    /// started this way took 35,166 steps to its requirement against 19,744 from a freshly
-    /// distilled 1G (3 seeds).
+    /// new model's layer sizes and no feature extractor; random otherwise. A better fit, but
+    /// the model keeps its teacher's trained parameters and is a worse prior (README, "Fusion
+    /// fit against prior").
     Teacher,
     /// Random (He-uniform) parameters from the fusion seed (the default).
     #[default]
@@ -138,9 +135,8 @@ pub enum LrSchedule {
     Constant,
     /// Cosine from `learning_rate` at the first epoch to 0 after `max_epochs` (SGDR without
     /// restarts): the late small steps settle the fine structure the greedy actions need.
-    /// Use it with `patience: 0`, or early stopping ends it before the small steps. Measured
-    /// (at 3e-3, batch 128, 500 epochs): a better fit and a worse prior, env2 from its 1G
-    /// taking 31,955 steps against 19,744 from the default 1G.
+    /// Use it with `patience: 0`, or early stopping ends it before the small steps. A better
+    /// fit and a worse prior (README, "Fusion fit against prior").
     Cosine,
 }
 
@@ -182,9 +178,9 @@ pub struct FusionConfig {
     /// Weight of the policy-distillation term added to the MSE of formula (6): the KL
     /// divergence from `softmax(label / T)` to `softmax(output / T)` per sample (Rusu et al.
     /// 2016). 0 (the default): the paper's MSE alone. It keeps the order of near-tied
-    /// Q-values, and so the greedy actions, which the MSE alone blurs (four privates: action
-    /// agreement 64% -> 78% at 3, R^2 0.896 -> 0.887). As priors, its shared models were
-    /// better in the lifelong loop and test1 and worse in test2 and test3 (README).
+    /// Q-values, and so the greedy actions, which the MSE alone blurs; as a prior, its shared
+    /// models are better in some arenas and worse in others (README, "Fusion fit against
+    /// prior").
     pub kl_weight: f32,
     /// T of the policy-distillation term, in Q units (reward x reward_scale); > 0.
     pub kl_temperature: f32,
@@ -203,12 +199,10 @@ impl Default for FusionConfig {
             hidden: None,
             seed: 0,
             validation_fraction: 0.1,
-            // Measured on trained privates (64-64, 50,000 samples): four privates stop early
-            // after ~300 epochs (~7 s), a private with a 1G shared model still improves at 400
-            // (R^2 0.986 at 400, 0.990 at 750); batch 64 beats 128 (MSE 1.46 vs 1.82) at the
-            // same cost per epoch. The options that fit the labels better (the KL term, the
-            // cosine schedule, a teacher start, min-shift) made no prior better on every count:
-            // see the README's "Fusion fit against prior".
+            // 500 epochs leave room for the fits that still improve late (a private fused with
+            // a shared model); early stopping ends the others. Batch 64 fits better than 128 at
+            // the same cost per epoch. The options that fit the labels better made no prior
+            // better on every count. Measured in the README's "Fusion fit against prior".
             max_epochs: 500,
             patience: 40,
             batch_size: 64,

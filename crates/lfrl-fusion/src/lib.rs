@@ -83,7 +83,7 @@
 //! exactly as the paper writes them, others get their smallest entry moved to 0, so a model
 //! that predicts a collision (a negative Q-value) weighs more. [`Normalization::MinShift`]
 //! subtracts every vector's smallest entry: confidences then ignore the Q-values' offset, the
-//! labels fit better and the shared models transfer worse (measured, see its docs).
+//! labels fit better and the shared models transfer worse (measured in the README).
 //! [`Normalization::Softmax`] uses `softmax(s / T)` instead. Degenerate cases: `0 ln 0 = 0`;
 //! all-equal scores (also all zero) give `c = 1`; a single action gives `c = 1`; when every
 //! `1 - c_j` is 0 the weights are equal (`1 / n`); non-finite Q-values are refused with the

@@ -140,10 +140,9 @@ struct Counts {
 }
 
 /// The env steps a fusion epoch counts for on the progress bar: its Adam steps over the
-/// training samples, at the cost of DQN steps. Measured with the defaults, an epoch of 45,000
-/// samples costs about what 370 steps of DQN training do (one update of batch 64 each, plus
-/// the simulator): 1/128 step per sample, scaled by the student's parameters against the
-/// default 64-64 network's.
+/// training samples, at the cost of DQN steps (one simulator step and one update of batch 64
+/// each): 1/128 step per sample, the README's measured ratio, scaled by the student's
+/// parameters against the default 64-64 network's.
 pub fn fusion_epoch_work(config: &FusionConfig) -> u64 {
     use lfrl_rl::network::{layer_sizes, parameter_count};
     let dqn_hidden = DqnConfig::default().hidden;

@@ -19,8 +19,8 @@ use anyhow::{Context, Result, bail};
 use lfrl_rl::ModelFile;
 use lfrl_sim::{ArenaSpec, SimConfig};
 
-/// Layer sizes from one `64,64` argument. A named type, so clap's derive does not read `Vec` as
-/// "the flag repeats" (which made `--hidden` panic).
+/// Layer sizes from one `64,64` argument. A named type, so clap's derive takes one value
+/// for it instead of reading `Vec` as "the flag repeats".
 pub type LayerSizes = Vec<usize>;
 
 /// The most `--threads` a subcommand takes.
