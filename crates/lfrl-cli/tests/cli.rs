@@ -341,9 +341,9 @@ fn bad_flags_are_refused_before_any_work() {
     let err = fails(&["train", "--env", "env1", "--init", "init.st", "--out", "./init.st", "--steps", "10"], d);
     assert!(err.contains("--out ./init.st is also an input (init.st); write to another file"), "{err}");
     let err = fails(&["train", "--env", "env1", "--laser-noise", "-1", "--steps", "10", "--quiet"], d);
-    assert!(err.contains("invalid value '-1' for '--laser-noise <SIGMA>': must be finite and at least 0"), "{err}");
+    assert_eq!(err.trim_end(), "error: --laser-noise must be finite and >= 0, got -1");
     let err = fails(&["eval", "init.st", "--env", "env1", "--episodes", "0"], d);
-    assert_eq!(err.trim_end(), "error: --episodes must be at least 1");
+    assert_eq!(err.trim_end(), "error: --episodes must be at least 1, got 0");
     let err = fails(&["rollout", "--env", "env1"], d);
     assert!(err.contains("rollout needs a policy: give --actions") && err.contains("--model"), "{err}");
     let err = fails(&["rollout", "--env", "env1", "--actions", "7"], d);
@@ -376,11 +376,21 @@ fn bad_flags_are_refused_before_any_work() {
     assert!(err.contains("nosuch"), "{err}");
     // Flags are refused with their own names, not the config fields they set.
     let err = fails(&["eval", "init.st", "--env", "env2", "--laser-noise", "-1"], d);
-    assert!(err.contains("invalid value '-1' for '--laser-noise <SIGMA>': must be finite and at least 0"), "{err}");
+    assert_eq!(err.trim_end(), "error: --laser-noise must be finite and >= 0, got -1");
+    let err = fails(&["rollout", "--env", "env2", "--actions", "2", "--laser-noise", "nan"], d);
+    assert_eq!(err.trim_end(), "error: --laser-noise must be finite and >= 0, got NaN");
     let err = fails(&["train", "--env", "env2", "--step-limit", "0"], d);
-    assert!(err.contains("invalid value '0' for '--step-limit <N>'"), "{err}");
+    assert_eq!(err.trim_end(), "error: --step-limit must be at least 1, got 0");
+    let err = fails(&["train", "--env", "env2", "--start-e", "2"], d);
+    assert_eq!(err.trim_end(), "error: --start-e must be in [0, 1], got 2");
+    let err = fails(&["train", "--env", "env2", "--hidden", "100000,100000"], d);
+    assert!(err.starts_with("error: --hidden sizes [100000, 100000] make a network of 10,003,500,005"), "{err}");
     let err = fails(&["fuse", "init.st", "--out", "o.st", "--epochs", "0"], d);
-    assert!(err.contains("invalid value '0' for '--epochs <N>': must be at least 1"), "{err}");
+    assert_eq!(err.trim_end(), "error: --epochs must be at least 1, got 0");
+    // A value from a config file keeps the config's field name.
+    std::fs::write(d.join("gamma.toml"), "[dqn]\ngamma = 2.0\n").unwrap();
+    let err = fails(&["train", "--env", "env2", "--config", "gamma.toml"], d);
+    assert_eq!(err.trim_end(), "error: invalid config: gamma must be in [0, 1], got 2");
     let err = fails(&["arenas", "--json", "--show", "env1"], d);
     assert!(err.contains("'--json' cannot be used with '--show <ARENA>'"), "{err}");
     // An optimizer setting in [dqn] says where it goes; a duplicated key is named.

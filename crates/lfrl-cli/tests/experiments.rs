@@ -97,6 +97,8 @@ fn transfer_in_both_modes_records_its_origin() {
     let err = fails(&[&args[..], &["--mode", "params", "--hidden", "32,16"]].concat(), d);
     assert!(err.contains("--init model has hidden layers [64, 64], training asks for [32, 16]"), "{err}");
     assert!(err.starts_with("error: --from shared-1G.st (--mode params trains with it as --init): "), "{err}");
+    let err = fails(&[&args[..], &["--start-e", "1.5"]].concat(), d);
+    assert_eq!(err.trim_end(), "error: --start-e must be in [0, 1], got 1.5");
 
     // An experiment of zero steps is a typo, refused by the parser (`train --steps 0` is allowed).
     let err = fails(&["lifelong", "--steps", "0", "--out", "z"], d);

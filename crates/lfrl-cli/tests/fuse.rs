@@ -136,9 +136,9 @@ fn bad_inputs_give_one_error_line_and_no_output() {
             &["a.st", "b.st", "--out", "o.st", "--method", "fedavg"],
             "fedavg averages parameters of identical networks only: b.st has layers [28, 32, 5], a.st has [28, 16, 5]",
         ),
-        (&["a.st", "--out", "o.st", "--samples", "5"], "samples must be at least 10, got 5"),
+        (&["a.st", "--out", "o.st", "--samples", "5"], "--samples must be at least 10, got 5"),
         (&["a.st", "--out", "o.st", "--temperature", "2"], "--temperature needs --normalize softmax"),
-        (&["a.st", "--out", "o.st", "--kl-weight=-1"], "kl_weight must be finite and >= 0, got -1"),
+        (&["a.st", "--out", "o.st", "--kl-weight=-1"], "--kl-weight must be finite and >= 0, got -1"),
     ];
     for (args, needle) in cases {
         let mut all = vec!["fuse"];

@@ -5,7 +5,7 @@
 //! model to `shared-2G.st` in the current folder.
 
 use lfrl_fusion::{FusionConfig, FusionInput, NoObserver, fuse};
-use lfrl_rl::{DqnConfig, EpsilonSchedule, EvalConfig, TrainRequest, evaluate, train};
+use lfrl_rl::{DqnConfig, EpsilonSchedule, EvalConfig, Start, TrainRequest, evaluate, train};
 use lfrl_sim::{ArenaSpec, SimConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -22,8 +22,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Generation 2: a robot in env2 starts from 1G (parameter transfer, less exploration).
     let env2 = ArenaSpec::builtin("env2").expect("built-in");
     let request = TrainRequest {
-        init: Some(g1.model.params.clone()),
-        init_name: Some("shared-1G.st".into()),
+        start: Start::Params { model: g1.model.clone(), name: "shared-1G.st".into() },
         dqn: DqnConfig { epsilon: EpsilonSchedule::parameter_transfer(), ..dqn },
         ..TrainRequest::new(env2.clone(), sim.clone(), DqnConfig::default(), 2)
     };

@@ -218,52 +218,50 @@ impl Default for FusionConfig {
 pub const MIN_SAMPLES: usize = 10;
 
 impl FusionConfig {
-    /// Refuse values outside their domains, naming the field and the value.
+    /// Refuse values outside their domains with an [`Error::InvalidConfig`] naming the field
+    /// and the value.
     pub fn validate(&self) -> Result<(), Error> {
-        let bad = |message: String| Err(Error::Config(message));
         if self.samples < MIN_SAMPLES {
-            return bad(format!("samples must be at least {MIN_SAMPLES}, got {}", self.samples));
+            return invalid("samples", format!("must be at least {MIN_SAMPLES}, got {}", self.samples));
         }
         let fraction = self.validation_fraction;
         if !(fraction.is_finite() && fraction > 0.0 && fraction < 1.0) {
-            return bad(format!("validation_fraction must be in (0, 1), got {fraction}"));
+            return invalid("validation_fraction", format!("must be in (0, 1), got {fraction}"));
         }
-        if self.max_epochs == 0 {
-            return bad("max_epochs must be at least 1, got 0".to_string());
+        for (field, value) in [("max_epochs", self.max_epochs), ("batch_size", self.batch_size)] {
+            if value == 0 {
+                return invalid(field, "must be at least 1, got 0".to_string());
+            }
         }
-        if self.batch_size == 0 {
-            return bad("batch_size must be at least 1, got 0".to_string());
-        }
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return bad(format!("learning_rate must be finite and > 0, got {}", self.learning_rate));
+        for (field, value) in [("learning_rate", self.learning_rate), ("kl_temperature", self.kl_temperature)] {
+            if !(value.is_finite() && value > 0.0) {
+                return invalid(field, format!("must be finite and > 0, got {value}"));
+            }
         }
         if !(self.kl_weight.is_finite() && self.kl_weight >= 0.0) {
-            return bad(format!("kl_weight must be finite and >= 0, got {}", self.kl_weight));
-        }
-        if !(self.kl_temperature.is_finite() && self.kl_temperature > 0.0) {
-            return bad(format!("kl_temperature must be finite and > 0, got {}", self.kl_temperature));
+            return invalid("kl_weight", format!("must be finite and >= 0, got {}", self.kl_weight));
         }
         if let Normalization::Softmax { temperature } = self.normalization
             && !(temperature.is_finite() && temperature > 0.0)
         {
-            return bad(format!("softmax temperature must be finite and > 0, got {temperature}"));
+            return invalid("normalization.temperature", format!("must be finite and > 0, got {temperature}"));
         }
         if let Some(hidden) = &self.hidden {
             // At least one layer, as DQN needs to train from the shared model.
             if hidden.is_empty() || hidden.contains(&0) {
-                return bad(format!("hidden sizes must be positive, and at least one, got {hidden:?}"));
+                return invalid("hidden", format!("sizes must be positive, and at least one, got {hidden:?}"));
             }
             // The ROBOTIS observation and actions; `fuse` checks again with the inputs' sizes.
             let sizes = lfrl_rl::network::layer_sizes(lfrl_sim::OBS_DIM, hidden, lfrl_sim::N_ACTIONS);
-            lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::Config)?;
+            lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::config_of)?;
         }
         if let Some(distance) = self.max_goal_distance
             && !(distance.is_finite() && distance > lfrl_sim::GOAL_RADIUS)
         {
-            return bad(format!(
-                "max_goal_distance must be finite and above the goal radius {} m, got {distance}",
-                lfrl_sim::GOAL_RADIUS
-            ));
+            return invalid(
+                "max_goal_distance",
+                format!("must be finite and above the goal radius {} m, got {distance}", lfrl_sim::GOAL_RADIUS),
+            );
         }
         Ok(())
     }
@@ -279,6 +277,11 @@ impl FusionConfig {
     pub fn resolved_max_goal_distance(&self) -> f32 {
         self.max_goal_distance.unwrap_or_else(default_max_goal_distance)
     }
+}
+
+/// `Err(Error::InvalidConfig { field, reason })`.
+fn invalid(field: &'static str, reason: String) -> Result<(), Error> {
+    Err(Error::InvalidConfig { field, reason })
 }
 
 /// The largest diagonal of the built-in arenas' wall bounds: `sqrt(2) x max scale` (7.07 m).

@@ -8,9 +8,18 @@ pub enum Error {
     /// [`fuse`](crate::fuse) was called without private models.
     #[error("no private models to fuse: give at least one")]
     NoPrivates,
-    /// A [`FusionConfig`](crate::FusionConfig) value outside its domain.
-    #[error("invalid fusion config: {0}")]
-    Config(String),
+    /// A [`FusionConfig`](crate::FusionConfig) value outside its domain, e.g. `invalid fusion
+    /// config: samples must be at least 10, got 5`. `field` names the field, so a caller can
+    /// name its own source of the value instead (a command-line flag).
+    #[error("invalid fusion config: {field} {reason}")]
+    InvalidConfig {
+        /// Field name as serde spells it (a path for nested ones), e.g. `samples`,
+        /// `normalization.temperature`.
+        field: &'static str,
+        /// The rest of the sentence after the field name, with the value:
+        /// `must be at least 10, got 5`.
+        reason: String,
+    },
     /// Two inputs that do not take the same observations or actions, e.g.
     /// `cannot fuse b.st with a.st: b.st has 26 inputs (..), a.st has 28 inputs (..)`.
     #[error("cannot fuse {file} with {reference}: {reason}")]
@@ -51,6 +60,17 @@ pub enum Error {
     /// An error of the simulator (scene construction).
     #[error(transparent)]
     Sim(#[from] lfrl_sim::Error),
+}
+
+impl Error {
+    /// An [`lfrl_rl::Error::InvalidConfig`] (the network size of `hidden`) as this crate's
+    /// [`Error::InvalidConfig`]; other errors as [`Error::Rl`].
+    pub(crate) fn config_of(error: lfrl_rl::Error) -> Error {
+        match error {
+            lfrl_rl::Error::InvalidConfig { field, reason } => Error::InvalidConfig { field, reason },
+            other => Error::Rl(other),
+        }
+    }
 }
 
 /// `Result` with [`Error`].

@@ -183,7 +183,7 @@ pub fn fuse(
     let n_actions = reference.model.meta.actions.angular_velocities.len();
     // The new model's layer sizes, checked before the samples are generated.
     let sizes = lfrl_rl::network::layer_sizes(n_inputs, &hidden, n_actions);
-    lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::Config)?;
+    lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::config_of)?;
     let n_models = inputs.len();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(config.threads)

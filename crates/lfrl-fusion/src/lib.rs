@@ -8,7 +8,7 @@
 //!
 //! ```
 //! use lfrl_fusion::{FusionConfig, FusionInput, NoObserver, fuse};
-//! use lfrl_rl::{DqnConfig, ModelFile, TrainRequest, train};
+//! use lfrl_rl::{DqnConfig, ModelFile, Start, TrainRequest, train};
 //! use lfrl_sim::{ArenaSpec, SimConfig};
 //!
 //! let mut privates = Vec::new();
@@ -18,10 +18,7 @@
 //!         sim: SimConfig::default(),
 //!         dqn: DqnConfig { total_timesteps: 3_000, ..DqnConfig::default() },
 //!         seed: 1,
-//!         init: None,
-//!         init_name: None,
-//!         features: None,
-//!         features_name: None,
+//!         start: Start::Scratch,
 //!     };
 //!     let model = train(&request, &mut lfrl_rl::NoObserver)?.model;
 //!     privates.push(FusionInput { name: format!("{name}.st"), model });

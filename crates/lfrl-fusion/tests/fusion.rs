@@ -344,7 +344,7 @@ fn bad_inputs_are_errors_not_panics() {
         FusionConfig { learning_rate: f32::INFINITY, ..small() },
     ] {
         let err = fuse(&one, None, &config, &mut NoObserver).unwrap_err();
-        assert!(matches!(err, Error::Config(_)), "{err}");
+        assert!(matches!(err, Error::InvalidConfig { .. }), "{err}");
     }
     // The smallest fusion works.
     let tiny = FusionConfig { samples: 10, max_epochs: 2, ..small() };

@@ -8,7 +8,7 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
-use lfrl_rl::{DqnConfig, NoObserver, TrainRequest, train};
+use lfrl_rl::{DqnConfig, NoObserver, Start, TrainRequest, train};
 use lfrl_sim::{ArenaSpec, SimConfig};
 
 const STEPS: u64 = 5_000;
@@ -26,10 +26,7 @@ fn benches(c: &mut Criterion) {
             ..DqnConfig::default()
         },
         seed: 0,
-        init: None,
-        init_name: None,
-        features: None,
-        features_name: None,
+        start: Start::Scratch,
     };
     let mut group = c.benchmark_group("dqn");
     // About 0.25 s per iteration: few samples of one iteration each.

@@ -8,7 +8,7 @@
 
 use std::path::PathBuf;
 
-use lfrl_rl::{DqnConfig, EvalConfig, MetricsReport, TrainObserver, TrainRequest, evaluate, train};
+use lfrl_rl::{DqnConfig, EvalConfig, MetricsReport, TrainObserver, Start, TrainRequest, evaluate, train};
 use lfrl_sim::{ArenaSpec, SimConfig};
 
 /// Prints one line per metrics report (every `metrics_interval` environment steps).
@@ -37,10 +37,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         sim: SimConfig::default(),
         dqn: DqnConfig { total_timesteps: 40_000, metrics_interval: 10_000, ..DqnConfig::default() },
         seed,
-        init: None,
-        init_name: None,
-        features: None,
-        features_name: None,
+        start: Start::Scratch,
     };
     let outcome = train(&request, &mut PrintProgress)?;
     println!("trained {} steps, {} episodes in {:.1} s", outcome.env_steps, outcome.episodes, outcome.wall_s);

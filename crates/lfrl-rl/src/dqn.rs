@@ -139,99 +139,115 @@ impl DqnConfig {
     /// [`OBS_DIM`] inputs and [`N_ACTIONS`] outputs; [`train`] checks again with a feature
     /// extractor's extra inputs), a replay buffer of more than [`MAX_REPLAY`] transitions, or
     /// batches of more than [`MAX_BATCH`]: all before anything is allocated.
+    ///
+    /// Errors are [`Error::InvalidConfig`], naming the field.
     pub fn validate(&self) -> Result<()> {
-        let bad = |what: String| Err(Error::Config(what));
         if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return bad(format!("hidden sizes must be positive, got {:?}", self.hidden));
+            return invalid("hidden", format!("sizes must be positive, got {:?}", self.hidden));
         }
-        check_parameter_count(&network_sizes(OBS_DIM, &self.hidden)).map_err(Error::Config)?;
-        if self.batch_size == 0 || self.buffer_size == 0 {
-            return bad(format!(
-                "batch_size and buffer_size must be positive, got {} and {}",
-                self.batch_size, self.buffer_size
-            ));
+        check_parameter_count(&network_sizes(OBS_DIM, &self.hidden))?;
+        for (field, value) in [("batch_size", self.batch_size), ("buffer_size", self.buffer_size)] {
+            if value == 0 {
+                return invalid(field, "must be at least 1, got 0".into());
+            }
         }
         // The replay buffer holds min(buffer_size, total_timesteps) transitions, preallocated.
         let capacity = (self.buffer_size as u64).min(self.total_timesteps);
         if capacity > MAX_REPLAY as u64 {
-            return bad(format!(
-                "buffer_size {} with total_timesteps {} preallocates {capacity} transitions; the most is {MAX_REPLAY}",
-                self.buffer_size, self.total_timesteps
-            ));
+            return invalid(
+                "buffer_size",
+                format!(
+                    "{} with total_timesteps {} preallocates {capacity} transitions; the most is {MAX_REPLAY}",
+                    self.buffer_size, self.total_timesteps
+                ),
+            );
         }
         if self.batch_size > MAX_BATCH {
-            return bad(format!("batch_size must be at most {MAX_BATCH}, got {}", self.batch_size));
+            return invalid("batch_size", format!("must be at most {MAX_BATCH}, got {}", self.batch_size));
         }
         if !(0.0..=1.0).contains(&self.gamma) {
-            return bad(format!("gamma must be in [0, 1], got {}", self.gamma));
+            return invalid("gamma", format!("must be in [0, 1], got {}", self.gamma));
         }
         if self.train_frequency == 0 {
-            return bad("train_frequency must be at least 1".into());
+            return invalid("train_frequency", "must be at least 1".into());
         }
         if !(self.tau > 0.0 && self.tau <= 1.0) {
-            return bad(format!("tau must be in (0, 1], got {}", self.tau));
+            return invalid("tau", format!("must be in (0, 1], got {}", self.tau));
         }
         if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
-            return bad(format!("reward_scale must be finite and > 0, got {}", self.reward_scale));
+            return invalid("reward_scale", format!("must be finite and > 0, got {}", self.reward_scale));
         }
+        self.validate_epsilon()?;
+        self.validate_optimizer()
+    }
+
+    fn validate_epsilon(&self) -> Result<()> {
         let (EpsilonSchedule::Linear { start_e, end_e, .. } | EpsilonSchedule::PerEpisode { start_e, end_e, .. }) =
             self.epsilon;
-        for (name, value) in [("start_e", start_e), ("end_e", end_e)] {
+        for (field, value) in [("start_e", start_e), ("end_e", end_e)] {
             if !(0.0..=1.0).contains(&value) {
-                return bad(format!("{name} must be in [0, 1], got {value}"));
+                return invalid(field, format!("must be in [0, 1], got {value}"));
             }
         }
         match self.epsilon {
             EpsilonSchedule::Linear { exploration_fraction, .. } => {
                 if !(exploration_fraction > 0.0 && exploration_fraction <= 1.0) {
-                    return bad(format!("exploration_fraction must be in (0, 1], got {exploration_fraction}"));
+                    return invalid("exploration_fraction", format!("must be in (0, 1], got {exploration_fraction}"));
                 }
                 // `linear_schedule` floors at the smaller rate only: a rising line would pass
                 // end_e and keep rising to the end of training.
                 if end_e > start_e {
-                    return bad(format!(
-                        "end_e must be at most start_e = {start_e} for the linear schedule, got {end_e}"
-                    ));
+                    return invalid(
+                        "end_e",
+                        format!("must be at most start_e = {start_e} for the linear schedule, got {end_e}"),
+                    );
                 }
             }
             // end_e is a floor here: a start below it is raised to it after the first episode.
             EpsilonSchedule::PerEpisode { decay, .. } => {
                 if !(0.0..=1.0).contains(&decay) {
-                    return bad(format!("decay must be in [0, 1], got {decay}"));
+                    return invalid("decay", format!("must be in [0, 1], got {decay}"));
                 }
             }
         }
-        self.validate_optimizer()
+        Ok(())
     }
 
     fn validate_optimizer(&self) -> Result<()> {
-        let bad = |what: String| Err(Error::Config(what));
         let opt = &self.optimizer;
-        for (name, value) in [
+        for (field, value) in [
             ("learning_rate", opt.learning_rate),
             ("adam_eps", opt.adam_eps),
             ("rmsprop_eps", opt.rmsprop_eps),
             ("huber_delta", opt.huber_delta),
         ] {
             if !(value.is_finite() && value > 0.0) {
-                return bad(format!("{name} must be finite and > 0, got {value}"));
+                return invalid(field, format!("must be finite and > 0, got {value}"));
             }
         }
         // 1 would stop the moments from moving (and divide by zero in Adam's bias correction).
-        for (name, value) in
+        for (field, value) in
             [("adam_beta1", opt.adam_beta1), ("adam_beta2", opt.adam_beta2), ("rmsprop_alpha", opt.rmsprop_alpha)]
         {
             if !(0.0..1.0).contains(&value) {
-                return bad(format!("{name} must be in [0, 1), got {value}"));
+                return invalid(field, format!("must be in [0, 1), got {value}"));
             }
         }
         if let Some(norm) = opt.max_grad_norm
             && !(norm.is_finite() && norm > 0.0)
         {
-            return bad(format!("max_grad_norm must be finite and > 0 (leave it out for no clipping), got {norm}"));
+            return invalid(
+                "max_grad_norm",
+                format!("must be finite and > 0 (leave it out for no clipping), got {norm}"),
+            );
         }
         Ok(())
     }
+}
+
+/// `Err(Error::InvalidConfig { field, reason })`.
+fn invalid(field: &'static str, reason: String) -> Result<()> {
+    Err(Error::InvalidConfig { field, reason })
 }
 
 /// `[n_in, hidden.., N_ACTIONS]`.
@@ -303,6 +319,71 @@ impl TrainObserver for NoObserver {}
 /// Episodes in a row that must reach the score requirement (the paper's "5 consecutive times").
 pub const REQUIREMENT_STREAK: u32 = 5;
 
+/// What a training run starts from.
+#[derive(Clone, Debug, Default)]
+pub enum Start {
+    /// Random initial parameters, no feature extractor.
+    #[default]
+    Scratch,
+    /// Parameter transfer: `model`'s parameters are the initial Q-network. A model trained on
+    /// a feature extractor brings it along, frozen (continued training of such a model), with
+    /// the name its metadata records (`features`). `name` is recorded as the output's `init`.
+    Params {
+        /// The model to start from.
+        model: ModelFile,
+        /// Its name (a file name) for the output's metadata.
+        name: String,
+    },
+    /// Feature-extractor transfer (the paper's Fig. 5): a new random network whose inputs are
+    /// the scaled observation plus `extractor`'s outputs for it; the output file embeds the
+    /// extractor. It takes the 28 observation values and gives one value per action. `name` is
+    /// recorded as the output's `features`.
+    Features {
+        /// The frozen network.
+        extractor: MlpParams,
+        /// Its model's name (a file name) for the output's metadata.
+        name: String,
+    },
+}
+
+impl Start {
+    /// The initial parameters, for parameter transfer.
+    pub fn initial_params(&self) -> Option<&MlpParams> {
+        match self {
+            Start::Params { model, .. } => Some(&model.params),
+            Start::Scratch | Start::Features { .. } => None,
+        }
+    }
+
+    /// The name of the model the parameters come from (the output's `init` entry).
+    pub fn init_name(&self) -> Option<&str> {
+        match self {
+            Start::Params { name, .. } => Some(name),
+            Start::Scratch | Start::Features { .. } => None,
+        }
+    }
+
+    /// The frozen feature extractor, if any (given, or brought along by a `Params` model).
+    pub fn extractor(&self) -> Option<&MlpParams> {
+        match self {
+            Start::Scratch => None,
+            Start::Params { model, .. } => model.extractor.as_ref(),
+            Start::Features { extractor, .. } => Some(extractor),
+        }
+    }
+
+    /// The name of the extractor's model (the output's `features` entry), if known.
+    pub fn extractor_name(&self) -> Option<&str> {
+        match self {
+            Start::Scratch => None,
+            Start::Params { model, .. } => {
+                model.extractor.as_ref().and(model.meta.extra.get("features")).map(String::as_str)
+            }
+            Start::Features { name, .. } => Some(name),
+        }
+    }
+}
+
 /// One training run: what to train, where, from what.
 #[derive(Clone, Debug)]
 pub struct TrainRequest {
@@ -314,27 +395,19 @@ pub struct TrainRequest {
     pub dqn: DqnConfig,
     /// Seed of everything random in the run.
     pub seed: u64,
-    /// Initial parameters (parameter transfer); random init when `None`.
-    pub init: Option<MlpParams>,
-    /// Name of the initial model, recorded in the output's metadata.
-    pub init_name: Option<String>,
-    /// Frozen feature extractor (feature-extractor transfer, the paper's Fig. 5): its outputs
-    /// for the scaled observation are appended to the network's inputs, and it is embedded in
-    /// the output model file. Takes the 28 observation values, gives one value per action.
-    pub features: Option<MlpParams>,
-    /// Name of the extractor's model, recorded in the output's metadata.
-    pub features_name: Option<String>,
+    /// Random parameters, a model's parameters, or a new network on a frozen extractor.
+    pub start: Start,
 }
 
 impl TrainRequest {
     /// Training from scratch: random initial parameters, no feature extractor.
     pub fn new(arena: ArenaSpec, sim: SimConfig, dqn: DqnConfig, seed: u64) -> TrainRequest {
-        TrainRequest { arena, sim, dqn, seed, init: None, init_name: None, features: None, features_name: None }
+        TrainRequest { arena, sim, dqn, seed, start: Start::Scratch }
     }
 
     /// Number of network inputs: the observation, plus the extractor's outputs if any.
     pub fn n_inputs(&self) -> usize {
-        OBS_DIM + self.features.as_ref().map_or(0, MlpParams::n_outputs)
+        OBS_DIM + self.start.extractor().map_or(0, MlpParams::n_outputs)
     }
 }
 
@@ -369,8 +442,9 @@ fn make_network(dqn: &DqnConfig, params: MlpParams) -> Result<Box<dyn QNetwork>>
 /// Deterministic: the same request gives the same model, bit for bit. Sets flush-to-zero on the
 /// calling thread (subnormal Adam moments otherwise slow updates down).
 pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result<TrainOutcome> {
-    let TrainRequest { arena, sim, dqn, seed, init, init_name: _, features, features_name: _ } = request;
+    let TrainRequest { arena, sim, dqn, seed, start } = request;
     dqn.validate()?;
+    let features = start.extractor();
     if let Some(f) = features
         && (f.n_inputs() != OBS_DIM || f.n_outputs() != N_ACTIONS)
     {
@@ -388,7 +462,7 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
     let mut env = Env::new(arena.clone(), sim.clone())?;
     let scaler = ObsScaler::new(&obs_spec(sim));
     let n_in = request.n_inputs();
-    let mut extractor = features.clone().map(|f| FeatureExtractor::new(f, 1));
+    let mut extractor = features.cloned().map(|f| FeatureExtractor::new(f, 1));
     let mut scaled = [0.0f32; OBS_DIM];
     // Network input of one observation: scaled, then the extractor's outputs appended.
     let mut observe = |raw: &[f32; OBS_DIM], out: &mut [f32]| {
@@ -400,8 +474,8 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
     };
 
     let sizes = network_sizes(n_in, &dqn.hidden);
-    check_parameter_count(&sizes).map_err(Error::Config)?;
-    let params = match init {
+    check_parameter_count(&sizes)?;
+    let params = match start.initial_params() {
         Some(p) => {
             if p.sizes != sizes {
                 return Err(Error::Incompatible(format!(
@@ -599,17 +673,17 @@ fn finish(
     // Q-values are in units of reward * reward_scale, discounted by gamma.
     meta.extra.insert("reward_scale".into(), request.dqn.reward_scale.to_string());
     meta.extra.insert("gamma".into(), request.dqn.gamma.to_string());
-    if let Some(init) = &request.init_name {
-        meta.extra.insert("init".into(), init.clone());
+    if let Some(init) = request.start.init_name() {
+        meta.extra.insert("init".into(), init.to_string());
     }
-    if let Some(features) = &request.features_name {
-        meta.extra.insert("features".into(), features.clone());
+    if let Some(features) = request.start.extractor_name() {
+        meta.extra.insert("features".into(), features.to_string());
     }
     if let Some(step) = requirement_step {
         meta.extra.insert("requirement_step".into(), step.to_string());
     }
     TrainOutcome {
-        model: ModelFile { params: params.clone(), extractor: request.features.clone(), meta },
+        model: ModelFile { params: params.clone(), extractor: request.start.extractor().cloned(), meta },
         episodes,
         env_steps,
         requirement_step,
@@ -635,10 +709,12 @@ fn sync_target(target: &mut MlpParams, online: &MlpParams, tau: f32) {
 }
 
 /// Train several private models at once on an explicit rayon pool of `threads` threads, one
-/// agent per task. Each run is as deterministic as when trained alone.
-pub fn train_parallel(
+/// agent per task, `observers[i]` watching `requests[i]` (the caller keeps them, to read what
+/// they gathered). Each run is as deterministic as when trained alone. Results in the order of
+/// `requests`.
+pub fn train_parallel<O: TrainObserver + Send>(
     requests: &[TrainRequest],
-    observers: Vec<Box<dyn TrainObserver + Send>>,
+    observers: &mut [O],
     threads: usize,
 ) -> Result<Vec<Result<TrainOutcome>>> {
     use rayon::prelude::*;
@@ -646,13 +722,9 @@ pub fn train_parallel(
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads.max(1))
         .build()
-        .map_err(|e| Error::Config(format!("cannot build a thread pool of {threads} threads: {e}")))?;
+        .map_err(|e| Error::Threads { threads, reason: e.to_string() })?;
     Ok(pool.install(|| {
-        requests
-            .par_iter()
-            .zip(observers.into_par_iter())
-            .map(|(request, mut observer)| train(request, observer.as_mut()))
-            .collect()
+        requests.par_iter().zip(observers.par_iter_mut()).map(|(request, observer)| train(request, observer)).collect()
     }))
 }
 
@@ -777,7 +849,8 @@ mod tests {
         let config = DqnConfig { hidden: vec![7053, 7053], ..DqnConfig::default() };
         config.validate().unwrap();
         let mut request = TrainRequest::new(ArenaSpec::builtin("env1").unwrap(), SimConfig::default(), config, 1);
-        request.features = Some(MlpParams::new_random(&[OBS_DIM, 8, N_ACTIONS], &mut ChaCha8Rng::seed_from_u64(1)));
+        let extractor = MlpParams::new_random(&[OBS_DIM, 8, N_ACTIONS], &mut ChaCha8Rng::seed_from_u64(1));
+        request.start = Start::Features { extractor, name: "extractor.st".into() };
         let err = train(&request, &mut NoObserver).expect_err("refused").to_string();
         assert_eq!(
             err,

@@ -24,9 +24,26 @@ pub enum Error {
     /// A model that does not fit the environment or another model.
     #[error("incompatible model: {0}")]
     Incompatible(String),
-    /// A configuration value outside its domain.
-    #[error("invalid config: {0}")]
-    Config(String),
+    /// A configuration value outside its domain, e.g. `invalid config: start_e must be in
+    /// [0, 1], got 2`. `field` names the [`DqnConfig`](crate::DqnConfig) field (or
+    /// [`EvalConfig`](crate::EvalConfig) field), so a caller can name its own source of the
+    /// value instead (a command-line flag).
+    #[error("invalid config: {field} {reason}")]
+    InvalidConfig {
+        /// Field name as serde spells it, e.g. `start_e`, `hidden`.
+        field: &'static str,
+        /// The rest of the sentence after the field name, with the value:
+        /// `must be in [0, 1], got 2`.
+        reason: String,
+    },
+    /// The thread pool of [`train_parallel`](crate::train_parallel) could not be built.
+    #[error("cannot build a thread pool of {threads} threads: {reason}")]
+    Threads {
+        /// Threads asked for.
+        threads: usize,
+        /// The OS's reason.
+        reason: String,
+    },
     /// An error from the simulator (arena construction).
     #[error(transparent)]
     Sim(#[from] lfrl_sim::Error),

@@ -75,14 +75,22 @@ pub struct EvalReport {
     pub seed: u64,
 }
 
+impl EvalConfig {
+    /// Refuse 0 episodes (of either kind), whose rates would be meaningless, with an
+    /// [`Error::InvalidConfig`] naming the field.
+    pub fn validate(&self) -> Result<()> {
+        for (field, value) in [("episodes", self.episodes), ("score_episodes", self.score_episodes)] {
+            if value == 0 {
+                return Err(Error::InvalidConfig { field, reason: "must be at least 1, got 0".into() });
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Evaluate `model` greedily in `arena`. Refuses 0 episodes, whose rates would be meaningless.
 pub fn evaluate(model: &ModelFile, arena: &ArenaSpec, sim: &SimConfig, config: &EvalConfig) -> Result<EvalReport> {
-    if config.episodes == 0 || config.score_episodes == 0 {
-        return Err(Error::Config(format!(
-            "evaluation needs at least 1 episode and 1 score episode, got {} and {}",
-            config.episodes, config.score_episodes
-        )));
-    }
+    config.validate()?;
     let mut policy = GreedyPolicy::new(model);
 
     let nav_sim = SimConfig { end_at_goal: true, random_first_goal: true, ..sim.clone() };

@@ -5,7 +5,7 @@
 //! train --env env1` and `lfrl eval` do):
 //!
 //! ```
-//! use lfrl_rl::{DqnConfig, EvalConfig, ModelFile, NoObserver, TrainRequest, evaluate, train};
+//! use lfrl_rl::{DqnConfig, EvalConfig, ModelFile, NoObserver, Start, TrainRequest, evaluate, train};
 //! use lfrl_sim::{ArenaSpec, SimConfig};
 //!
 //! let arena = ArenaSpec::builtin("env1").unwrap();
@@ -14,10 +14,7 @@
 //!     sim: SimConfig::default(),
 //!     dqn: DqnConfig { total_timesteps: 5_000, ..DqnConfig::default() },
 //!     seed: 1,
-//!     init: None,
-//!     init_name: None,
-//!     features: None,
-//!     features_name: None,
+//!     start: Start::Scratch,
 //! };
 //! let outcome = train(&request, &mut NoObserver)?;
 //! let dir = tempfile::tempdir()?;
@@ -34,7 +31,7 @@
 
 pub use crate::dqn::{
     Backend, DqnConfig, EpisodeReport, EpsilonSchedule, MAX_BATCH, MAX_REPLAY, MetricsReport, NoObserver,
-    REQUIREMENT_STREAK, TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train, train_parallel,
+    REQUIREMENT_STREAK, Start, TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train, train_parallel,
 };
 pub use crate::error::{Error, Result};
 pub use crate::eval::{EvalConfig, EvalReport, GreedyPolicy, evaluate};

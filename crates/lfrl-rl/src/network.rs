@@ -180,19 +180,21 @@ pub fn parameter_count(sizes: &[usize]) -> u128 {
 
 /// Refuse layer widths `sizes` (`[n_in, h1, .., n_out]`) above [`MAX_PARAMETERS`], e.g.
 /// `hidden sizes [100000, 100000] make a network of 10,003,500,005 parameters (28 inputs, 5
-/// outputs); the most is 50,000,000`. The error is the message, for the caller's own error type.
-pub fn check_parameter_count(sizes: &[usize]) -> Result<(), String> {
+/// outputs); the most is 50,000,000`: an [`Error::InvalidConfig`](crate::Error::InvalidConfig)
+/// of the field `hidden`.
+pub fn check_parameter_count(sizes: &[usize]) -> crate::Result<()> {
     let count = parameter_count(sizes);
     if count <= u128::from(MAX_PARAMETERS) {
         return Ok(());
     }
     let (n_in, n_out) = (sizes[0], sizes[sizes.len() - 1]);
     let hidden = &sizes[1..sizes.len() - 1];
-    Err(format!(
-        "hidden sizes {hidden:?} make a network of {} parameters ({n_in} inputs, {n_out} outputs); the most is {}",
+    let reason = format!(
+        "sizes {hidden:?} make a network of {} parameters ({n_in} inputs, {n_out} outputs); the most is {}",
         thousands(count),
         thousands(u128::from(MAX_PARAMETERS))
-    ))
+    );
+    Err(crate::Error::InvalidConfig { field: "hidden", reason })
 }
 
 /// `10003500005` -> `10,003,500,005`.

@@ -1,6 +1,6 @@
 //! Learning smoke tests: the real DQN on the real simulator, small seeded budgets, asserted outcomes.
 
-use lfrl_rl::{DqnConfig, EvalConfig, NoObserver, TrainRequest, evaluate, train, train_parallel};
+use lfrl_rl::{DqnConfig, EvalConfig, NoObserver, Start, TrainRequest, evaluate, train, train_parallel};
 use lfrl_sim::{ArenaSpec, SimConfig};
 
 fn request(arena: &str, steps: u64, seed: u64) -> TrainRequest {
@@ -9,10 +9,7 @@ fn request(arena: &str, steps: u64, seed: u64) -> TrainRequest {
         sim: SimConfig::default(),
         dqn: DqnConfig { total_timesteps: steps, ..DqnConfig::default() },
         seed,
-        init: None,
-        init_name: None,
-        features: None,
-        features_name: None,
+        start: Start::Scratch,
     }
 }
 
@@ -41,7 +38,7 @@ fn training_is_deterministic_alone_and_in_parallel() {
     let alone_a2 = train(&a, &mut NoObserver).unwrap();
     assert_eq!(alone_a.model.params, alone_a2.model.params, "same seed, same model");
     assert_eq!(alone_a.returns, alone_a2.returns);
-    let both = train_parallel(&[a.clone(), b.clone()], vec![Box::new(NoObserver), Box::new(NoObserver)], 2).unwrap();
+    let both = train_parallel(&[a.clone(), b.clone()], &mut [NoObserver, NoObserver], 2).unwrap();
     let mut both = both.into_iter();
     let par_a = both.next().unwrap().unwrap();
     let par_b = both.next().unwrap().unwrap();
@@ -57,7 +54,7 @@ fn init_with_wrong_shape_is_refused() {
     let mut r = request("env1", 10, 1);
     let outcome = train(&r, &mut NoObserver).unwrap();
     r.dqn.hidden = vec![32];
-    r.init = Some(outcome.model.params);
+    r.start = Start::Params { model: outcome.model, name: "env1.st".into() };
     let err = train(&r, &mut NoObserver).unwrap_err().to_string();
     assert!(err.contains("[28, 64, 64, 5]") && err.contains("[28, 32, 5]"), "{err}");
 }
@@ -69,7 +66,7 @@ fn evaluation_of_zero_episodes_is_refused() {
     for (episodes, score_episodes) in [(0, 1), (1, 0)] {
         let config = EvalConfig { episodes, score_episodes, seed: 0 };
         let err = evaluate(&outcome.model, &r.arena, &r.sim, &config).unwrap_err().to_string();
-        assert!(err.contains("at least 1 episode"), "{err}");
+        assert!(err.contains("episodes must be at least 1, got 0"), "{err}");
     }
 }
 
@@ -81,8 +78,7 @@ fn feature_extractor_model_learns_and_evaluates_the_same_after_save_load() {
     let prior = train(&prior_request, &mut NoObserver).unwrap().model;
 
     let mut r = request("env2", 40_000, 4);
-    r.features = Some(prior.params.clone());
-    r.features_name = Some("env1.st".into());
+    r.start = Start::Features { extractor: prior.params.clone(), name: "env1.st".into() };
     let outcome = train(&r, &mut NoObserver).unwrap();
     let model = &outcome.model;
     assert_eq!(model.extractor.as_ref(), Some(&prior.params), "the file embeds the frozen extractor unchanged");
@@ -105,7 +101,7 @@ fn feature_extractor_model_learns_and_evaluates_the_same_after_save_load() {
     );
 
     let mut bad = request("env2", 10, 4);
-    bad.features = Some(lfrl_rl::network::MlpParams::zeros(&[26, 8, 5]));
+    bad.start = Start::Features { extractor: lfrl_rl::network::MlpParams::zeros(&[26, 8, 5]), name: "bad.st".into() };
     let err = train(&bad, &mut NoObserver).unwrap_err().to_string();
     assert!(
         err.contains("feature extractor must map the 28 observation values to 5") && err.contains("[26, 8, 5]"),
@@ -118,9 +114,11 @@ fn feature_extractor_model_learns_and_evaluates_the_same_after_save_load() {
 fn parameter_transfer_starts_from_the_given_parameters() {
     let prior = train(&request("env1", 2_000, 3), &mut NoObserver).unwrap().model;
     let mut r = request("env3", 500, 8); // fewer steps than learning_starts: no update
-    r.init = Some(prior.params.clone());
+    r.start = Start::Params { model: prior.clone(), name: "env1.st".into() };
     let outcome = train(&r, &mut NoObserver).unwrap();
     assert_eq!(outcome.model.params, prior.params);
+    assert_eq!(outcome.model.meta.extra["init"], "env1.st");
+    assert!(!outcome.model.meta.extra.contains_key("features"), "a plain network brings no extractor");
 }
 
 /// Logs `start` and `episode` events of one run into a shared list.
@@ -142,9 +140,9 @@ impl lfrl_rl::TrainObserver for EventLog {
 fn a_queued_run_starts_when_its_turn_comes() {
     // Two runs on one thread: the second starts (and its wall clock with it) after the first.
     let events = std::sync::Arc::default();
-    let observers: Vec<Box<dyn lfrl_rl::TrainObserver + Send>> =
-        (0..2).map(|run| Box::new(EventLog { run, events: std::sync::Arc::clone(&events) }) as Box<_>).collect();
-    let results = train_parallel(&[request("env1", 1_500, 1), request("env2", 1_500, 2)], observers, 1).unwrap();
+    let mut observers: Vec<EventLog> =
+        (0..2).map(|run| EventLog { run, events: std::sync::Arc::clone(&events) }).collect();
+    let results = train_parallel(&[request("env1", 1_500, 1), request("env2", 1_500, 2)], &mut observers, 1).unwrap();
     assert!(results.iter().all(Result::is_ok));
     let events = events.lock().unwrap();
     assert_eq!(events.iter().filter(|e| e.1 == "start").count(), 2, "one start per run: {events:?}");

@@ -3,7 +3,7 @@
 use std::time::Instant;
 
 use anyhow::{Result, bail};
-use lfrl_rl::{Backend, DqnConfig, NoObserver, TrainRequest, train};
+use lfrl_rl::{Backend, DqnConfig, NoObserver, Start, TrainRequest, train};
 use lfrl_sim::{ArenaSpec, Env, N_ACTIONS, SimConfig};
 use serde_json::{Map, Value, json};
 
@@ -70,10 +70,7 @@ fn train_steps_per_s(arena: &ArenaSpec, steps: u64, backend: Backend) -> Result<
         sim: SimConfig::default(),
         dqn,
         seed: 0,
-        init: None,
-        init_name: None,
-        features: None,
-        features_name: None,
+        start: Start::Scratch,
     };
     let outcome = train(&request, &mut NoObserver)?;
     Ok(outcome.env_steps as f64 / outcome.wall_s)

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::Result;
 use lfrl_rl::{EvalConfig, evaluate};
 
 #[derive(clap::Args)]
@@ -19,10 +19,10 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Gaussian laser noise standard deviation in metres.
-    #[arg(long, value_name = "SIGMA", value_parser = super::parse_non_negative)]
+    #[arg(long, value_name = "SIGMA")]
     laser_noise: Option<f32>,
     /// Episode step limit (default: the arena's).
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    #[arg(long, value_name = "N")]
     step_limit: Option<u32>,
     /// A run's config.toml: its [sim] settings (laser range, noise, ..) are the simulator's, as
     /// in training; --laser-noise and --step-limit override them.
@@ -35,20 +35,15 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    if args.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    let mut sim = super::sim_config(args.config.as_deref())?;
-    if let Some(sigma) = args.laser_noise {
-        sim.laser_noise_std = sigma;
-    }
-    if args.step_limit.is_some() {
-        sim.step_limit = args.step_limit;
-    }
-    sim.validate()?;
+    let sim = super::sim_config(args.config.as_deref())?;
+    let sim = super::sim_with_flags(sim, args.laser_noise, args.step_limit)?;
+    let config = EvalConfig { episodes: args.episodes, score_episodes: args.episodes, seed: args.seed };
+    let mut flags = super::Flags::default();
+    flags.set(true, "episodes", "--episodes");
+    flags.set(true, "score_episodes", "--episodes");
+    config.validate().map_err(|e| flags.rl(e))?;
     let arena = super::load_arena(&args.env)?;
     let model = super::load_model(&args.model, &sim)?;
-    let config = EvalConfig { episodes: args.episodes, score_episodes: args.episodes, seed: args.seed };
     let report = evaluate(&model, &arena, &sim, &config)?;
     if args.json {
         let mut value = serde_json::to_value(&report)?;

@@ -8,14 +8,15 @@
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use lfrl_fusion::{FusionConfig, FusionInput, FusionOutcome};
 use lfrl_rl::{
-    DqnConfig, EpisodeReport, EpsilonSchedule, MetricsReport, ModelFile, TrainObserver, TrainOutcome, TrainRequest,
+    DqnConfig, EpisodeReport, EpsilonSchedule, MetricsReport, ModelFile, Start, TrainObserver, TrainOutcome,
+    TrainRequest,
 };
 use lfrl_sim::{ArenaSpec, DT, SimConfig};
 use serde::Serialize;
@@ -263,15 +264,13 @@ fn plain_line(bar: &ProgressBar, counts: &Counts) -> String {
     )
 }
 
-/// `(global_step, episodic_return)` of every episode, filled from a training thread.
-type SharedCurve = Arc<Mutex<Vec<(u64, f32)>>>;
-
 /// Counts a run's steps into the shared bar and keeps its curve.
 struct StepCounter {
     bar: ProgressBar,
     counts: Arc<Counts>,
     counted: u64,
-    curve: SharedCurve,
+    /// `(global_step, episodic_return)` of every episode.
+    curve: Vec<(u64, f32)>,
 }
 
 impl StepCounter {
@@ -299,7 +298,7 @@ impl lfrl_fusion::FusionObserver for EpochCounter {
 
 impl TrainObserver for StepCounter {
     fn on_episode_end(&mut self, r: &EpisodeReport) {
-        self.curve.lock().expect("curve lock").push((r.global_step, r.episodic_return));
+        self.curve.push((r.global_step, r.episodic_return));
         self.advance(r.global_step);
     }
     fn on_metrics(&mut self, m: &MetricsReport) {
@@ -309,22 +308,19 @@ impl TrainObserver for StepCounter {
 
 /// Train `runs` on `threads` cores; results in the order of `runs`.
 pub fn run_batch(runs: Vec<Run>, threads: usize, progress: &Progress) -> Result<Vec<RunResult>> {
-    let curves: Vec<SharedCurve> = runs.iter().map(|_| Arc::default()).collect();
-    let observers: Vec<Box<dyn TrainObserver + Send>> = curves
+    let mut observers: Vec<StepCounter> = runs
         .iter()
-        .map(|curve| {
-            Box::new(StepCounter {
-                bar: progress.bar.clone(),
-                counts: progress.counts.clone(),
-                counted: 0,
-                curve: Arc::clone(curve),
-            }) as Box<dyn TrainObserver + Send>
+        .map(|_| StepCounter {
+            bar: progress.bar.clone(),
+            counts: progress.counts.clone(),
+            counted: 0,
+            curve: Vec::new(),
         })
         .collect();
     let requests: Vec<TrainRequest> = runs.iter().map(|r| r.request.clone()).collect();
-    let results = lfrl_rl::train_parallel(&requests, observers, threads)?;
+    let results = lfrl_rl::train_parallel(&requests, &mut observers, threads)?;
     let mut out = Vec::with_capacity(runs.len());
-    for ((run, result), curve) in runs.into_iter().zip(results).zip(curves) {
+    for ((run, result), observer) in runs.into_iter().zip(results).zip(observers) {
         let outcome =
             result.with_context(|| format!("training {} in {} failed", run.approach, run.request.arena.name))?;
         let budget = run.request.dqn.total_timesteps;
@@ -332,7 +328,6 @@ pub fn run_batch(runs: Vec<Run>, threads: usize, progress: &Progress) -> Result<
         if outcome.env_steps < budget {
             progress.drop_env_steps(budget - outcome.env_steps);
         }
-        let curve = std::mem::take(&mut *curve.lock().expect("curve lock"));
         out.push(RunResult {
             approach: run.approach,
             arena: run.request.arena.name.clone(),
@@ -340,7 +335,7 @@ pub fn run_batch(runs: Vec<Run>, threads: usize, progress: &Progress) -> Result<
             robot: run.robot,
             budget,
             outcome,
-            curve,
+            curve: observer.curve,
         });
     }
     Ok(out)
@@ -421,14 +416,11 @@ impl Settings {
         TrainRequest::new(arena.clone(), self.sim.clone(), self.dqn.clone(), seed)
     }
 
-    /// A parameter-transfer run from `model`.
+    /// A parameter-transfer run from `model` (with the extractor it was trained on, if any).
     pub fn transfer_params(&self, arena: &ArenaSpec, seed: u64, model: &ModelFile, name: &str) -> TrainRequest {
         TrainRequest {
-            init: Some(model.params.clone()),
-            init_name: Some(name.to_string()),
             dqn: DqnConfig { hidden: model.params.hidden().to_vec(), ..self.dqn_transfer.clone() },
-            features: model.extractor.clone(),
-            features_name: model.extractor.as_ref().and_then(|_| model.meta.extra.get("features").cloned()),
+            start: Start::Params { model: model.clone(), name: name.to_string() },
             ..self.scratch(arena, seed)
         }
     }
@@ -436,8 +428,7 @@ impl Settings {
     /// A feature-extractor run on top of `model` (a plain network).
     pub fn transfer_features(&self, arena: &ArenaSpec, seed: u64, model: &ModelFile, name: &str) -> TrainRequest {
         TrainRequest {
-            features: Some(model.params.clone()),
-            features_name: Some(name.to_string()),
+            start: Start::Features { extractor: model.params.clone(), name: name.to_string() },
             ..self.scratch(arena, seed)
         }
     }

@@ -65,10 +65,10 @@ pub struct Args {
     #[arg(long, value_name = "LR", default_value_t = FusionConfig::default().learning_rate)]
     learning_rate: f32,
     /// Most training epochs (the length of the schedule with --cosine).
-    #[arg(long, value_name = "N", default_value_t = FusionConfig::default().max_epochs, value_parser = super::parse_count)]
+    #[arg(long, value_name = "N", default_value_t = FusionConfig::default().max_epochs)]
     epochs: usize,
     /// Samples per Adam step.
-    #[arg(long, value_name = "N", default_value_t = FusionConfig::default().batch_size, value_parser = super::parse_count)]
+    #[arg(long, value_name = "N", default_value_t = FusionConfig::default().batch_size)]
     batch_size: usize,
     /// Stop after this many epochs without a better held-out MSE (0: never).
     #[arg(long, value_name = "N", default_value_t = FusionConfig::default().patience)]
@@ -101,7 +101,8 @@ enum NormalizeArg {
     Softmax,
 }
 
-pub fn run(args: Args) -> Result<()> {
+/// The fusion config of the flags, checked; errors name the flags.
+fn config(args: &Args) -> Result<FusionConfig> {
     let mut config = FusionConfig {
         method: args.method.method(),
         sampling: args.sampling.sampling(),
@@ -131,38 +132,77 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(samples) = args.samples {
         config.samples = samples;
     }
-    config.validate()?;
+    // The flags with defaults are always given.
+    let mut flags = super::Flags::default();
+    flags.set(args.samples.is_some(), "samples", "--samples");
+    flags.set(args.temperature.is_some(), "normalization.temperature", "--temperature");
+    flags.set(args.hidden.is_some(), "hidden", "--hidden");
+    for (field, flag) in [
+        ("kl_weight", "--kl-weight"),
+        ("kl_temperature", "--kl-temperature"),
+        ("max_epochs", "--epochs"),
+        ("learning_rate", "--learning-rate"),
+        ("batch_size", "--batch-size"),
+        ("patience", "--patience"),
+    ] {
+        flags.set(true, field, flag);
+    }
+    config.validate().map_err(|e| flags.fusion(e))?;
+    Ok(config)
+}
 
-    // Every input is checked before the work starts.
+pub fn run(args: Args) -> Result<()> {
+    job(&args)?.run()
+}
+
+/// A fusion with every input read and checked.
+struct Job {
+    config: FusionConfig,
+    privates: Vec<FusionInput>,
+    shared: Option<FusionInput>,
+    /// Printed after the fusion's own checks, so a refused input gets its one error line alone.
+    warnings: Vec<String>,
+    out: PathBuf,
+    quiet: bool,
+    json: bool,
+}
+
+/// `lfrl fuse`'s flags as a [`Job`]: every input is checked before the work starts.
+fn job(args: &Args) -> Result<Job> {
+    let config = config(args)?;
     let privates = args.privates.iter().map(|path| load(path)).collect::<Result<Vec<_>>>()?;
     let shared = args.shared.as_deref().map(load).transpose()?;
-    let warnings = check_roles(&args, &privates, shared.as_ref())?;
+    let warnings = check_roles(args, &privates, shared.as_ref())?;
     super::check_writable("--out", &args.out)?;
+    Ok(Job { config, privates, shared, warnings, out: args.out.clone(), quiet: args.quiet, json: args.json })
+}
 
-    let bar = ProgressBar::new(0);
-    bar.set_style(bar_style());
-    if args.quiet || args.json {
-        bar.set_draw_target(ProgressDrawTarget::hidden());
-    }
-    let mut observer = BarObserver { bar: bar.clone() };
-    let outcome = fuse(&privates, shared.as_ref(), &config, &mut observer);
-    bar.finish_and_clear();
-    let outcome = outcome?;
-    outcome.model.save(&args.out)?;
-    // After the fusion's own checks, so a refused input gets its one error line alone.
-    for warning in warnings {
-        eprintln!("warning: {warning}");
-    }
+impl Job {
+    fn run(self) -> Result<()> {
+        let bar = ProgressBar::new(0);
+        bar.set_style(bar_style());
+        if self.quiet || self.json {
+            bar.set_draw_target(ProgressDrawTarget::hidden());
+        }
+        let mut observer = BarObserver { bar: bar.clone() };
+        let outcome = fuse(&self.privates, self.shared.as_ref(), &self.config, &mut observer);
+        bar.finish_and_clear();
+        let outcome = outcome?;
+        outcome.model.save(&self.out)?;
+        for warning in &self.warnings {
+            eprintln!("warning: {warning}");
+        }
 
-    let report = &outcome.report;
-    if args.json {
-        let mut value = serde_json::to_value(report)?;
-        value["out"] = serde_json::Value::String(args.out.display().to_string());
-        println!("{}", serde_json::to_string_pretty(&value)?);
-        return Ok(());
+        let report = &outcome.report;
+        if self.json {
+            let mut value = serde_json::to_value(report)?;
+            value["out"] = serde_json::Value::String(self.out.display().to_string());
+            println!("{}", serde_json::to_string_pretty(&value)?);
+            return Ok(());
+        }
+        print_summary(report, &self.out);
+        Ok(())
     }
-    print_summary(report, &args.out);
-    Ok(())
 }
 
 /// Refuse an `--out` that is one of the inputs; return warnings about an input given twice (it

@@ -90,7 +90,9 @@ impl FuseOptions {
         if let Some(sampling) = self.sampling {
             config.sampling = sampling.sampling();
         }
-        config.validate()?;
+        let mut flags = super::Flags::default();
+        flags.set(self.samples.is_some(), "samples", "--samples");
+        config.validate().map_err(|e| flags.fusion(e))?;
         Ok(config)
     }
 }

@@ -40,22 +40,69 @@ pub fn parse_threads(text: &str) -> Result<usize, String> {
     }
 }
 
-/// A whole number of at least 1 (epochs, batch sizes).
-pub fn parse_count(text: &str) -> Result<usize, String> {
-    match text.trim().parse::<usize>() {
-        Ok(0) => Err("must be at least 1".to_string()),
-        Ok(n) => Ok(n),
-        Err(_) => Err(format!("a whole number of at least 1, got {text:?}")),
+/// Which flags set which config fields, so a config error names the flag the user typed:
+/// `--start-e must be in [0, 1], got 2` rather than `invalid config: start_e must be in ..`.
+/// The libraries check the values (`DqnConfig::validate` and the like); the CLI only renames.
+#[derive(Default)]
+pub struct Flags(Vec<(&'static str, &'static str)>);
+
+impl Flags {
+    /// Record that `flag` set `field`, when it was given.
+    pub fn set(&mut self, given: bool, field: &'static str, flag: &'static str) {
+        if given {
+            self.0.push((field, flag));
+        }
+    }
+
+    /// The flag that set `field`, if one did.
+    fn flag_of(&self, field: &str) -> Option<&'static str> {
+        self.0.iter().rev().find(|(f, _)| *f == field).map(|(_, flag)| *flag)
+    }
+
+    /// A DQN or evaluation config error, named after its flag.
+    pub fn rl(&self, error: lfrl_rl::Error) -> anyhow::Error {
+        if let lfrl_rl::Error::InvalidConfig { field, reason } = &error
+            && let Some(flag) = self.flag_of(field)
+        {
+            return anyhow::anyhow!("{flag} {reason}");
+        }
+        error.into()
+    }
+
+    /// A simulator config error, named after its flag.
+    pub fn sim(&self, error: lfrl_sim::Error) -> anyhow::Error {
+        if let lfrl_sim::Error::InvalidConfig { field, reason } = &error
+            && let Some(flag) = self.flag_of(field)
+        {
+            return anyhow::anyhow!("{flag} {reason}");
+        }
+        error.into()
+    }
+
+    /// A fusion config error, named after its flag.
+    pub fn fusion(&self, error: lfrl_fusion::Error) -> anyhow::Error {
+        if let lfrl_fusion::Error::InvalidConfig { field, reason } = &error
+            && let Some(flag) = self.flag_of(field)
+        {
+            return anyhow::anyhow!("{flag} {reason}");
+        }
+        error.into()
     }
 }
 
-/// A finite number of at least 0 (a noise level).
-pub fn parse_non_negative(text: &str) -> Result<f32, String> {
-    match text.trim().parse::<f32>() {
-        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
-        Ok(x) => Err(format!("must be finite and at least 0, got {x}")),
-        Err(_) => Err(format!("a number, got {text:?}")),
+/// Apply `--laser-noise` and `--step-limit` to `sim` and check it; errors name the flags.
+pub fn sim_with_flags(mut sim: SimConfig, laser_noise: Option<f32>, step_limit: Option<u32>) -> Result<SimConfig> {
+    let mut flags = Flags::default();
+    flags.set(laser_noise.is_some(), "laser_noise_std", "--laser-noise");
+    flags.set(step_limit.is_some(), "step_limit", "--step-limit");
+    if let Some(sigma) = laser_noise {
+        sim.laser_noise_std = sigma;
     }
+    if step_limit.is_some() {
+        sim.step_limit = step_limit;
+    }
+    sim.validate().map_err(|e| flags.sim(e))?;
+    Ok(sim)
 }
 
 /// `runs/<name>`, or `runs/<name>-2`, `-3`, .. when it exists (runs started in the same second).

@@ -31,7 +31,7 @@ pub struct Args {
     #[arg(long, value_name = "FILE.toml")]
     config: Option<PathBuf>,
     /// Gaussian laser noise standard deviation in metres.
-    #[arg(long, value_name = "SIGMA", value_parser = super::parse_non_negative)]
+    #[arg(long, value_name = "SIGMA")]
     laser_noise: Option<f32>,
 }
 
@@ -39,11 +39,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.actions.is_none() && args.model.is_none() {
         bail!("rollout needs a policy: give --actions A,A,.. (e.g. --actions 2,2,1) or --model MODEL.st");
     }
-    let mut sim = super::sim_config(args.config.as_deref())?;
-    if let Some(sigma) = args.laser_noise {
-        sim.laser_noise_std = sigma;
-    }
-    sim.validate()?;
+    let sim = super::sim_with_flags(super::sim_config(args.config.as_deref())?, args.laser_noise, None)?;
     if let Some(actions) = &args.actions
         && let Some(bad) = actions.iter().find(|&&a| a >= N_ACTIONS)
     {

@@ -6,10 +6,11 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use anyhow::{Context, Result, bail};
 use indicatif::{MultiProgress, ProgressBar};
 use lfrl_rl::network::MlpParams;
-use lfrl_rl::{DqnConfig, EvalConfig, TrainObserver, TrainRequest, evaluate, train_parallel};
+use lfrl_rl::{DqnConfig, EvalConfig, Start, TrainOutcome, TrainRequest, evaluate, train_parallel};
 use lfrl_sim::SimConfig;
 use serde::{Deserialize, Serialize};
 
+use super::Flags;
 use crate::observer::{CliObserver, bar_style};
 
 #[derive(clap::Args)]
@@ -50,10 +51,10 @@ pub struct Args {
     #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     pub threads: Option<usize>,
     /// Gaussian laser noise standard deviation in metres (Gazebo uses 0.01).
-    #[arg(long, value_name = "SIGMA", value_parser = super::parse_non_negative)]
+    #[arg(long, value_name = "SIGMA")]
     pub laser_noise: Option<f32>,
     /// Episode step limit (default: the arena's, 500 as ROBOTIS).
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    #[arg(long, value_name = "N")]
     pub step_limit: Option<u32>,
     /// Exploration rate at step 0 (default 1.0; parameter transfer usually wants less).
     #[arg(long, value_name = "EPS")]
@@ -75,22 +76,12 @@ pub struct Args {
     pub json: bool,
 }
 
-/// What a run starts from: initial parameters and/or a frozen feature extractor, with the
-/// names recorded in the output's metadata.
-#[derive(Default)]
-pub struct Transfer {
-    pub init: Option<MlpParams>,
-    pub init_name: Option<String>,
-    pub features: Option<MlpParams>,
-    pub features_name: Option<String>,
-}
-
-impl Transfer {
-    /// Load `--init` and `--features`. An `--init` model that carries its own extractor keeps
-    /// it (continued training of a feature-extractor model) unless `--features` replaces it.
-    pub fn resolve(init: Option<&Path>, features: Option<&Path>, sim: &SimConfig) -> Result<Transfer> {
-        let mut transfer = Transfer::default();
-        if let Some(path) = features {
+/// What the runs start from, from `--init` and `--features`. An `--init` model that carries
+/// its own extractor keeps it (continued training of a feature-extractor model) unless
+/// `--features` replaces it.
+pub fn resolve_start(init: Option<&Path>, features: Option<&Path>, sim: &SimConfig) -> Result<Start> {
+    let extractor = match features {
+        Some(path) => {
             let model = super::load_model(path, sim)?;
             if model.extractor.is_some() {
                 bail!(
@@ -98,37 +89,40 @@ impl Transfer {
                     path.display()
                 );
             }
-            transfer.features = Some(model.params);
-            transfer.features_name = Some(path.display().to_string());
+            Some((model.params, path.display().to_string()))
         }
-        if let Some(path) = init {
-            let model = super::load_model(path, sim)?;
-            if transfer.features.is_none() {
-                transfer.features = model.extractor.clone();
-                transfer.features_name = model.meta.extra.get("features").cloned();
-            }
-            let n_inputs = lfrl_sim::OBS_DIM + transfer.features.as_ref().map_or(0, MlpParams::n_outputs);
-            if model.params.n_inputs() != n_inputs {
-                let what = if model.extractor.is_some() { "has a feature extractor" } else { "is a plain network" };
-                let (want, hint) = if transfer.features.is_some() {
-                    (
-                        "with --features",
-                        "; with --features, --init takes a model trained with --features (leave --init out to start a new network on the extractor)",
-                    )
-                } else {
-                    ("without --features", "")
-                };
-                bail!(
-                    "--init {}: the model {what} ({} inputs), but training {want} needs {n_inputs} inputs{hint}",
-                    path.display(),
-                    model.params.n_inputs()
-                );
-            }
-            transfer.init = Some(model.params);
-            transfer.init_name = Some(path.display().to_string());
-        }
-        Ok(transfer)
+        None => None,
+    };
+    let Some(path) = init else {
+        return Ok(match extractor {
+            Some((extractor, name)) => Start::Features { extractor, name },
+            None => Start::Scratch,
+        });
+    };
+    let mut model = super::load_model(path, sim)?;
+    let had_extractor = model.extractor.is_some();
+    if let Some((extractor, name)) = extractor {
+        model.extractor = Some(extractor);
+        model.meta.extra.insert("features".into(), name);
     }
+    let n_inputs = lfrl_sim::OBS_DIM + model.extractor.as_ref().map_or(0, MlpParams::n_outputs);
+    if model.params.n_inputs() != n_inputs {
+        let what = if had_extractor { "has a feature extractor" } else { "is a plain network" };
+        let (want, hint) = if model.extractor.is_some() {
+            (
+                "with --features",
+                "; with --features, --init takes a model trained with --features (leave --init out to start a new network on the extractor)",
+            )
+        } else {
+            ("without --features", "")
+        };
+        bail!(
+            "--init {}: the model {what} ({} inputs), but training {want} needs {n_inputs} inputs{hint}",
+            path.display(),
+            model.params.n_inputs()
+        );
+    }
+    Ok(Start::Params { model, name: path.display().to_string() })
 }
 
 /// The resolved configuration of a run, written to `config.toml` before step 0.
@@ -163,10 +157,16 @@ struct RunSummary {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let mut config = match &args.config {
-        Some(path) => super::read_toml::<RunConfig>("config", path)?,
-        None => RunConfig::default(),
-    };
+    job(&args)?.run()
+}
+
+/// `lfrl train`'s flags as a [`Job`]: every input read and checked.
+fn job(args: &Args) -> Result<Job> {
+    let mut config = read_config(args.config.as_deref())?;
+    let mut flags = Flags::default();
+    flags.set(args.steps.is_some(), "total_timesteps", "--steps");
+    flags.set(args.laser_noise.is_some(), "laser_noise_std", "--laser-noise");
+    flags.set(args.step_limit.is_some(), "step_limit", "--step-limit");
     if let Some(steps) = args.steps {
         config.dqn.total_timesteps = steps;
     }
@@ -176,109 +176,205 @@ pub fn run(args: Args) -> Result<()> {
     if args.step_limit.is_some() {
         config.sim.step_limit = args.step_limit;
     }
-    if args.stop_at_requirement {
-        config.dqn.stop_at_requirement = true;
-    }
-    apply_exploration(&mut config.dqn, args.start_e, args.exploration_fraction)?;
+    config.dqn.stop_at_requirement |= args.stop_at_requirement;
+    apply_exploration(&mut config.dqn, args.start_e, args.exploration_fraction, &mut flags)?;
+    let start = resolve_start(args.init.as_deref(), args.features.as_deref(), &config.sim)?;
+    apply_hidden(&mut config.dqn, args.hidden.as_deref(), &start, &mut flags)?;
+    let inputs = args.init.iter().chain(&args.features).cloned().collect();
+    Job::new(Plan {
+        config,
+        flags,
+        start,
+        inputs,
+        env: &args.env,
+        seed: args.seed,
+        out: args.out.as_deref(),
+        run_dir: args.run_dir.as_deref(),
+        threads: args.threads,
+        eval_episodes: args.eval_episodes,
+        quiet: args.quiet,
+        json: args.json,
+    })
+}
 
-    let transfer = Transfer::resolve(args.init.as_deref(), args.features.as_deref(), &config.sim)?;
-    if let Some(hidden) = &args.hidden {
-        config.dqn.hidden = hidden.clone();
-    } else if let Some(init) = &transfer.init {
-        config.dqn.hidden = init.hidden().to_vec();
+/// `--config`'s [dqn] and [sim] tables, or the defaults.
+pub fn read_config(path: Option<&Path>) -> Result<RunConfig> {
+    match path {
+        Some(path) => super::read_toml::<RunConfig>("config", path),
+        None => Ok(RunConfig::default()),
     }
-    if let Some(init) = &transfer.init
-        && init.hidden() != config.dqn.hidden.as_slice()
+}
+
+/// Set the hidden sizes: `--hidden`, else the `--init` model's, else the config's. An `--init`
+/// model must have the sizes training asks for.
+pub fn apply_hidden(dqn: &mut DqnConfig, hidden: Option<&[usize]>, start: &Start, flags: &mut Flags) -> Result<()> {
+    let init = start.initial_params();
+    flags.set(hidden.is_some(), "hidden", "--hidden");
+    if let Some(hidden) = hidden {
+        dqn.hidden = hidden.to_vec();
+    } else if let Some(init) = init {
+        dqn.hidden = init.hidden().to_vec();
+    }
+    if let Some(init) = init
+        && init.hidden() != dqn.hidden.as_slice()
     {
         bail!(
             "--init model has hidden layers {:?}, training asks for {:?} (leave out --hidden to use the model's)",
             init.hidden(),
-            config.dqn.hidden
+            dqn.hidden
         );
     }
-    config.dqn.validate()?;
-    config.sim.validate()?;
+    Ok(())
+}
 
-    let arenas = args.env.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
-    let mut requests = Vec::new();
-    let mut names = Vec::new();
-    let mut seen = std::collections::BTreeMap::<String, usize>::new();
-    for arena in &arenas {
-        let count = seen.entry(arena.name.clone()).or_default();
-        let repeat = *count;
-        *count += 1;
-        names.push(if repeat == 0 { arena.name.clone() } else { format!("{}-{}", arena.name, repeat) });
-        requests.push(TrainRequest {
-            arena: arena.clone(),
-            sim: config.sim.clone(),
-            dqn: config.dqn.clone(),
-            seed: args.seed.wrapping_add(repeat as u64),
-            init: transfer.init.clone(),
-            init_name: transfer.init_name.clone(),
-            features: transfer.features.clone(),
-            features_name: transfer.features_name.clone(),
-        });
-    }
+/// A `lfrl train` or `lfrl transfer` job as its flags give it, before any check: the config
+/// with the flags applied, what the runs start from, where they go.
+pub struct Plan<'a> {
+    /// `--config` (or the defaults) with the flags' values in.
+    pub config: RunConfig,
+    /// Which flags set which fields, for errors.
+    pub flags: Flags,
+    /// What every run starts from.
+    pub start: Start,
+    /// The model files `start` was read from: no output may overwrite them.
+    pub inputs: Vec<PathBuf>,
+    /// Arenas, as given (built-in names or TOML files); one run each.
+    pub env: &'a [String],
+    /// Seed of the first run of each arena; repeats of an arena add 1, 2, ...
+    pub seed: u64,
+    /// `--out`: a model file (one run) or a folder.
+    pub out: Option<&'a Path>,
+    /// `--run-dir`.
+    pub run_dir: Option<&'a Path>,
+    /// `--threads`; default: one per run, at most the number of cores.
+    pub threads: Option<usize>,
+    /// Evaluation episodes after training (0: none).
+    pub eval_episodes: usize,
+    /// No progress bars.
+    pub quiet: bool,
+    /// The summary as JSON.
+    pub json: bool,
+}
 
-    // Every input is checked before the run folder is made and before training starts.
-    let run_dir = args.run_dir.clone().unwrap_or_else(|| default_run_dir(&names, args.seed));
-    let outputs = output_paths(&args.out, &run_dir, &names)?;
-    if args.out.is_some() {
-        let inputs: Vec<&Path> = args.init.iter().chain(&args.features).map(PathBuf::as_path).collect();
-        for out in &outputs {
-            super::check_not_an_input("--out", out, &inputs)?;
-            super::check_writable("--out", out)?;
+/// One run of a [`Job`].
+struct JobRun {
+    /// `env1`, or `env1-1` for the second run in env1.
+    name: String,
+    request: TrainRequest,
+    /// Where the model goes.
+    out: PathBuf,
+}
+
+/// Training runs with every input read and checked: what `lfrl train` and `lfrl transfer` run.
+pub struct Job {
+    /// Written to the run folder's `config.toml`.
+    config: RunConfig,
+    runs: Vec<JobRun>,
+    run_dir: PathBuf,
+    threads: usize,
+    eval_episodes: usize,
+    quiet: bool,
+    json: bool,
+}
+
+impl Job {
+    /// Check the plan's config (errors name the flags), load the arenas, name the runs and
+    /// check their outputs; nothing is written but probe files.
+    pub fn new(plan: Plan) -> Result<Job> {
+        let Plan { config, flags, start, inputs, env, seed, out, run_dir, threads, eval_episodes, quiet, json } = plan;
+        config.dqn.validate().map_err(|e| flags.rl(e))?;
+        config.sim.validate().map_err(|e| flags.sim(e))?;
+        let arenas = env.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
+        let mut seen = std::collections::BTreeMap::<String, usize>::new();
+        let mut names = Vec::new();
+        let mut requests = Vec::new();
+        for arena in arenas {
+            let count = seen.entry(arena.name.clone()).or_default();
+            let repeat = *count;
+            *count += 1;
+            names.push(if repeat == 0 { arena.name.clone() } else { format!("{}-{}", arena.name, repeat) });
+            requests.push(TrainRequest {
+                start: start.clone(),
+                ..TrainRequest::new(arena, config.sim.clone(), config.dqn.clone(), seed.wrapping_add(repeat as u64))
+            });
         }
-    }
-    std::fs::create_dir_all(&run_dir).with_context(|| format!("cannot create run folder {}", run_dir.display()))?;
-    super::write_atomic(&run_dir.join("config.toml"), toml::to_string_pretty(&config)?.as_bytes())?;
-
-    let multi = MultiProgress::new();
-    if args.quiet {
-        multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    let mut observers = Vec::new();
-    let mut boxed: Vec<Box<dyn TrainObserver + Send>> = Vec::new();
-    for (request, name) in requests.iter().zip(&names) {
-        let bar = multi.add(ProgressBar::new(request.dqn.total_timesteps));
-        bar.set_style(bar_style());
-        bar.set_prefix(name.clone());
-        let csv = run_dir.join(format!("episodes-{name}.csv"));
-        observers.push(CliObserver::new(bar, &csv, name, request.seed)?);
-    }
-    // Observers move into the training threads and come back through the channel of results.
-    let (tx, rx) = std::sync::mpsc::channel();
-    for (index, observer) in observers.into_iter().enumerate() {
-        boxed.push(Box::new(ReturnOnDrop { index, inner: Some(observer), tx: tx.clone() }));
-    }
-    drop(tx);
-
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let threads = args.threads.unwrap_or(requests.len().min(cores)).max(1);
-    let results = train_parallel(&requests, boxed, threads)?;
-    let mut returned: Vec<(usize, CliObserver)> = rx.iter().collect();
-    returned.sort_by_key(|(i, _)| *i);
-    for (_, observer) in returned {
-        observer.finish()?;
+        // Every input is checked before the run folder is made and before training starts.
+        let run_dir = run_dir.map_or_else(|| default_run_dir(&names, seed), Path::to_path_buf);
+        let outputs = output_paths(out, &run_dir, &names)?;
+        if out.is_some() {
+            let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
+            for out in &outputs {
+                super::check_not_an_input("--out", out, &inputs)?;
+                super::check_writable("--out", out)?;
+            }
+        }
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let threads = threads.unwrap_or(requests.len().min(cores)).max(1);
+        let runs = names
+            .into_iter()
+            .zip(requests)
+            .zip(outputs)
+            .map(|((name, request), out)| JobRun { name, request, out })
+            .collect();
+        Ok(Job { config, runs, run_dir, threads, eval_episodes, quiet, json })
     }
 
-    let mut summaries = Vec::new();
-    for ((result, request), (name, out)) in results.into_iter().zip(&requests).zip(names.iter().zip(&outputs)) {
-        let outcome = result.with_context(|| format!("training in {name} failed"))?;
-        outcome.model.save(out)?;
-        let eval = if args.eval_episodes > 0 {
-            let cfg = EvalConfig { episodes: args.eval_episodes, score_episodes: args.eval_episodes, seed: 0 };
+    /// Make the run folder, train, save, evaluate and print the summary.
+    pub fn run(self) -> Result<()> {
+        let run_dir = &self.run_dir;
+        std::fs::create_dir_all(run_dir)
+            .with_context(|| format!("cannot create run folder {}", run_dir.display()))?;
+        super::write_atomic(&run_dir.join("config.toml"), toml::to_string_pretty(&self.config)?.as_bytes())?;
+
+        let multi = MultiProgress::new();
+        if self.quiet {
+            multi.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+        }
+        let mut observers = Vec::new();
+        for run in &self.runs {
+            let bar = multi.add(ProgressBar::new(run.request.dqn.total_timesteps));
+            bar.set_style(bar_style());
+            bar.set_prefix(run.name.clone());
+            let csv = run_dir.join(format!("episodes-{}.csv", run.name));
+            observers.push(CliObserver::new(bar, &csv, &run.name, run.request.seed)?);
+        }
+        let requests: Vec<TrainRequest> = self.runs.iter().map(|run| run.request.clone()).collect();
+        let results = train_parallel(&requests, &mut observers, self.threads)?;
+        for observer in observers {
+            observer.finish()?;
+        }
+
+        let mut summaries = Vec::new();
+        for (result, run) in results.into_iter().zip(&self.runs) {
+            let outcome = result.with_context(|| format!("training in {} failed", run.name))?;
+            outcome.model.save(&run.out)?;
+            summaries.push(self.summary(run, &outcome)?);
+        }
+        super::write_atomic(&run_dir.join("summary.json"), serde_json::to_string_pretty(&summaries)?.as_bytes())?;
+        if self.json {
+            println!("{}", serde_json::to_string_pretty(&summaries)?);
+        } else {
+            print_summaries(&summaries, run_dir);
+        }
+        Ok(())
+    }
+
+    /// A run's summary, with its evaluation (unless `eval_episodes` is 0).
+    fn summary(&self, run: &JobRun, outcome: &TrainOutcome) -> Result<RunSummary> {
+        let request = &run.request;
+        let eval = if self.eval_episodes > 0 {
+            let cfg = EvalConfig { episodes: self.eval_episodes, score_episodes: self.eval_episodes, seed: 0 };
             Some(evaluate(&outcome.model, &request.arena, &request.sim, &cfg)?)
         } else {
             None
         };
         let recent = &outcome.returns[outcome.returns.len().saturating_sub(20)..];
-        summaries.push(RunSummary {
-            arena: name.clone(),
+        Ok(RunSummary {
+            arena: run.name.clone(),
             seed: request.seed,
-            model: out.display().to_string(),
-            init: request.init_name.clone(),
-            features: request.features_name.clone(),
+            model: run.out.display().to_string(),
+            init: request.start.init_name().map(str::to_string),
+            features: request.start.extractor_name().map(str::to_string),
             env_steps: outcome.env_steps,
             episodes: outcome.episodes,
             wall_s: outcome.wall_s,
@@ -289,19 +385,16 @@ pub fn run(args: Args) -> Result<()> {
             last20_return: (!recent.is_empty())
                 .then(|| recent.iter().map(|&r| f64::from(r)).sum::<f64>() / recent.len() as f64),
             eval,
-        });
+        })
     }
-    super::write_atomic(&run_dir.join("summary.json"), serde_json::to_string_pretty(&summaries)?.as_bytes())?;
+}
 
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&summaries)?);
-        return Ok(());
-    }
+fn print_summaries(summaries: &[RunSummary], run_dir: &Path) {
     println!(
         "{:<8} {:>9} {:>7} {:>8} {:>16} {:>9} {:>8} {:>6} {:>8}  model",
         "arena", "steps", "wall_s", "steps/s", "to_requirement", "ret(20)", "success", "spl", "score"
     );
-    for s in &summaries {
+    for s in summaries {
         let req = match (s.steps_to_requirement, s.wall_s_to_requirement) {
             (Some(step), Some(w)) => format!("{step} ({w:.1}s)"),
             _ if s.requirement.is_none() => "no requirement".into(),
@@ -318,21 +411,18 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     println!("run folder: {}", run_dir.display());
-    Ok(())
 }
 
-/// Override the exploration schedule's start rate and decay fraction.
-pub fn apply_exploration(dqn: &mut DqnConfig, start: Option<f32>, fraction: Option<f32>) -> Result<()> {
-    if let Some(e) = start
-        && !(0.0..=1.0).contains(&e)
-    {
-        bail!("--start-e must be in [0, 1], got {e}");
-    }
-    if let Some(f) = fraction
-        && !(f > 0.0 && f <= 1.0)
-    {
-        bail!("--exploration-fraction must be in (0, 1], got {f}");
-    }
+/// Override the exploration schedule's start rate and decay fraction (the values are checked
+/// with the rest of the config).
+pub fn apply_exploration(
+    dqn: &mut DqnConfig,
+    start: Option<f32>,
+    fraction: Option<f32>,
+    flags: &mut Flags,
+) -> Result<()> {
+    flags.set(start.is_some(), "start_e", "--start-e");
+    flags.set(fraction.is_some(), "exploration_fraction", "--exploration-fraction");
     match &mut dqn.epsilon {
         lfrl_rl::EpsilonSchedule::Linear { start_e, end_e, exploration_fraction } => {
             if let Some(e) = start {
@@ -357,33 +447,6 @@ pub fn apply_exploration(dqn: &mut DqnConfig, start: Option<f32>, fraction: Opti
     Ok(())
 }
 
-/// Sends the observer back to the CLI when the training task drops it.
-struct ReturnOnDrop {
-    index: usize,
-    inner: Option<CliObserver>,
-    tx: std::sync::mpsc::Sender<(usize, CliObserver)>,
-}
-
-impl TrainObserver for ReturnOnDrop {
-    fn on_start(&mut self) {
-        self.inner.as_mut().expect("observer present until drop").on_start();
-    }
-    fn on_episode_end(&mut self, report: &lfrl_rl::EpisodeReport) {
-        self.inner.as_mut().expect("observer present until drop").on_episode_end(report);
-    }
-    fn on_metrics(&mut self, report: &lfrl_rl::MetricsReport) {
-        self.inner.as_mut().expect("observer present until drop").on_metrics(report);
-    }
-}
-
-impl Drop for ReturnOnDrop {
-    fn drop(&mut self) {
-        if let Some(inner) = self.inner.take() {
-            let _ = self.tx.send((self.index, inner));
-        }
-    }
-}
-
 fn default_run_dir(names: &[String], seed: u64) -> PathBuf {
     let secs = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
     let mut label = names.join("+");
@@ -393,11 +456,11 @@ fn default_run_dir(names: &[String], seed: u64) -> PathBuf {
     super::fresh_run_dir(&format!("{secs}-{label}-s{seed}"))
 }
 
-fn output_paths(out: &Option<PathBuf>, run_dir: &Path, names: &[String]) -> Result<Vec<PathBuf>> {
+fn output_paths(out: Option<&Path>, run_dir: &Path, names: &[String]) -> Result<Vec<PathBuf>> {
     // A folder (an existing one, or a path ending in `/`) takes `<arena>.st` files.
     let is_folder = |path: &Path| path.is_dir() || path.as_os_str().to_string_lossy().ends_with(['/', '\\']);
     match (out, names.len()) {
-        (Some(path), 1) if !is_folder(path) => Ok(vec![path.clone()]),
+        (Some(path), 1) if !is_folder(path) => Ok(vec![path.to_path_buf()]),
         (Some(dir), n) => {
             // `x.st/`: the path names a folder; refuse it when a file is there already.
             let bare = PathBuf::from(dir.as_os_str().to_string_lossy().trim_end_matches(['/', '\\']));
@@ -418,19 +481,35 @@ mod tests {
     use lfrl_rl::{DqnConfig, EpsilonSchedule};
 
     use super::apply_exploration;
+    use crate::cmd::Flags;
 
     #[test]
     fn a_lower_start_lowers_the_floor_in_both_schedules() {
         let mut dqn = DqnConfig::default();
-        apply_exploration(&mut dqn, Some(0.01), None).unwrap();
+        let flags = &mut Flags::default();
+        apply_exploration(&mut dqn, Some(0.01), None, flags).unwrap();
         assert!(matches!(dqn.epsilon, EpsilonSchedule::Linear { start_e: 0.01, end_e: 0.01, .. }), "{:?}", dqn.epsilon);
         let mut dqn = DqnConfig {
             epsilon: EpsilonSchedule::PerEpisode { start_e: 1.0, decay: 0.99, end_e: 0.05 },
             ..DqnConfig::default()
         };
-        apply_exploration(&mut dqn, Some(0.01), None).unwrap();
+        apply_exploration(&mut dqn, Some(0.01), None, flags).unwrap();
         assert_eq!(dqn.epsilon, EpsilonSchedule::PerEpisode { start_e: 0.01, decay: 0.99, end_e: 0.01 });
         dqn.validate().unwrap();
-        assert!(apply_exploration(&mut dqn, None, Some(0.5)).unwrap_err().to_string().contains("linear schedule"));
+        let err = apply_exploration(&mut dqn, None, Some(0.5), flags).unwrap_err();
+        assert!(err.to_string().contains("linear schedule"));
+    }
+
+    #[test]
+    fn config_errors_name_the_flag_that_set_the_field() {
+        let mut dqn = DqnConfig::default();
+        let mut flags = Flags::default();
+        apply_exploration(&mut dqn, Some(2.0), None, &mut flags).unwrap();
+        let err = flags.rl(dqn.validate().unwrap_err());
+        assert_eq!(err.to_string(), "--start-e must be in [0, 1], got 2");
+        // A field no flag set keeps the library's message.
+        let dqn = DqnConfig { gamma: 2.0, ..DqnConfig::default() };
+        let err = flags.rl(dqn.validate().unwrap_err());
+        assert_eq!(err.to_string(), "invalid config: gamma must be in [0, 1], got 2");
     }
 }

@@ -2,8 +2,11 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use lfrl_rl::EpsilonSchedule;
+
+use super::Flags;
+use super::train::{self, Job, Plan};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Mode {
@@ -69,16 +72,18 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    // Errors about the model name the flag of `train` it becomes; say which.
-    let (flag, mode) = match args.mode {
-        Mode::Params => ("--init", "params"),
-        Mode::Features => ("--features", "features"),
-    };
-    let from_as = format!("--from {} (--mode {mode} trains with it as {flag})", args.from.display());
-    let (init, features) = match args.mode {
-        Mode::Params => (Some(args.from), None),
-        Mode::Features => (None, Some(args.from)),
-    };
+    job(&args)?.run()
+}
+
+/// The train job of `--from` and `--mode`: `lfrl train --init` (params) or `--features`.
+fn job(args: &Args) -> Result<Job> {
+    let mut config = train::read_config(args.config.as_deref())?;
+    let mut flags = Flags::default();
+    flags.set(args.steps.is_some(), "total_timesteps", "--steps");
+    if let Some(steps) = args.steps {
+        config.dqn.total_timesteps = steps;
+    }
+    config.dqn.stop_at_requirement |= args.stop_at_requirement;
     let (mut start_e, mut exploration_fraction) = (args.start_e, args.exploration_fraction);
     if args.mode == Mode::Params
         && let EpsilonSchedule::Linear { start_e: s, exploration_fraction: f, .. } =
@@ -87,28 +92,27 @@ pub fn run(args: Args) -> Result<()> {
         start_e = start_e.or(Some(s));
         exploration_fraction = exploration_fraction.or(Some(f));
     }
-    super::train::run(super::train::Args {
-        env: args.env,
-        steps: args.steps,
+    train::apply_exploration(&mut config.dqn, start_e, exploration_fraction, &mut flags)?;
+    // Errors about the model name the flag of `train` it becomes; say which.
+    let (init, features, from_as) = match args.mode {
+        Mode::Params => (Some(args.from.as_path()), None, "--mode params trains with it as --init"),
+        Mode::Features => (None, Some(args.from.as_path()), "--mode features trains with it as --features"),
+    };
+    let from_as = || format!("--from {} ({from_as})", args.from.display());
+    let start = train::resolve_start(init, features, &config.sim).with_context(from_as)?;
+    train::apply_hidden(&mut config.dqn, args.hidden.as_deref(), &start, &mut flags).with_context(from_as)?;
+    Job::new(Plan {
+        config,
+        flags,
+        start,
+        inputs: vec![args.from.clone()],
+        env: &args.env,
         seed: args.seed,
-        out: args.out,
-        init,
-        features,
-        hidden: args.hidden,
-        config: args.config,
-        run_dir: args.run_dir,
+        out: args.out.as_deref(),
+        run_dir: args.run_dir.as_deref(),
         threads: args.threads,
-        laser_noise: None,
-        step_limit: None,
-        start_e,
-        exploration_fraction,
-        stop_at_requirement: args.stop_at_requirement,
         eval_episodes: args.eval_episodes,
         quiet: args.quiet,
         json: args.json,
-    })
-    .map_err(|error| {
-        let message = format!("{error:#}");
-        if message.contains(flag) { error.context(from_as) } else { error }
     })
 }
