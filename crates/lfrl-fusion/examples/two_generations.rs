@@ -22,7 +22,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Generation 2: a robot in env2 starts from 1G (parameter transfer, less exploration).
     let env2 = ArenaSpec::builtin("env2").expect("built-in");
     let request = TrainRequest {
-        start: Start::Params { model: g1.model.clone(), name: "shared-1G.st".into() },
+        start: Start::Params { model: Box::new(g1.model.clone()), name: "shared-1G.st".into() },
         dqn: DqnConfig { epsilon: EpsilonSchedule::parameter_transfer(), ..dqn },
         ..TrainRequest::new(env2.clone(), sim.clone(), DqnConfig::default(), 2)
     };

@@ -8,7 +8,7 @@
 
 use std::path::PathBuf;
 
-use lfrl_rl::{DqnConfig, EvalConfig, MetricsReport, TrainObserver, Start, TrainRequest, evaluate, train};
+use lfrl_rl::{DqnConfig, EvalConfig, MetricsReport, Start, TrainObserver, TrainRequest, evaluate, train};
 use lfrl_sim::{ArenaSpec, SimConfig};
 
 /// Prints one line per metrics report (every `metrics_interval` environment steps).

@@ -329,8 +329,8 @@ pub enum Start {
     /// a feature extractor brings it along, frozen (continued training of such a model), with
     /// the name its metadata records (`features`). `name` is recorded as the output's `init`.
     Params {
-        /// The model to start from.
-        model: ModelFile,
+        /// The model to start from (boxed: a model is large beside the other variants).
+        model: Box<ModelFile>,
         /// Its name (a file name) for the output's metadata.
         name: String,
     },

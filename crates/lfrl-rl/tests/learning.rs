@@ -54,7 +54,7 @@ fn init_with_wrong_shape_is_refused() {
     let mut r = request("env1", 10, 1);
     let outcome = train(&r, &mut NoObserver).unwrap();
     r.dqn.hidden = vec![32];
-    r.start = Start::Params { model: outcome.model, name: "env1.st".into() };
+    r.start = Start::Params { model: Box::new(outcome.model), name: "env1.st".into() };
     let err = train(&r, &mut NoObserver).unwrap_err().to_string();
     assert!(err.contains("[28, 64, 64, 5]") && err.contains("[28, 32, 5]"), "{err}");
 }
@@ -114,7 +114,7 @@ fn feature_extractor_model_learns_and_evaluates_the_same_after_save_load() {
 fn parameter_transfer_starts_from_the_given_parameters() {
     let prior = train(&request("env1", 2_000, 3), &mut NoObserver).unwrap().model;
     let mut r = request("env3", 500, 8); // fewer steps than learning_starts: no update
-    r.start = Start::Params { model: prior.clone(), name: "env1.st".into() };
+    r.start = Start::Params { model: Box::new(prior.clone()), name: "env1.st".into() };
     let outcome = train(&r, &mut NoObserver).unwrap();
     assert_eq!(outcome.model.params, prior.params);
     assert_eq!(outcome.model.meta.extra["init"], "env1.st");

@@ -65,13 +65,7 @@ fn train_steps_per_s(arena: &ArenaSpec, steps: u64, backend: Backend) -> Result<
         metrics_interval: 0,
         ..DqnConfig::default()
     };
-    let request = TrainRequest {
-        arena: arena.clone(),
-        sim: SimConfig::default(),
-        dqn,
-        seed: 0,
-        start: Start::Scratch,
-    };
+    let request = TrainRequest { arena: arena.clone(), sim: SimConfig::default(), dqn, seed: 0, start: Start::Scratch };
     let outcome = train(&request, &mut NoObserver)?;
     Ok(outcome.env_steps as f64 / outcome.wall_s)
 }

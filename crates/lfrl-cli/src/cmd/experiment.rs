@@ -7,8 +7,8 @@
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
@@ -420,7 +420,7 @@ impl Settings {
     pub fn transfer_params(&self, arena: &ArenaSpec, seed: u64, model: &ModelFile, name: &str) -> TrainRequest {
         TrainRequest {
             dqn: DqnConfig { hidden: model.params.hidden().to_vec(), ..self.dqn_transfer.clone() },
-            start: Start::Params { model: model.clone(), name: name.to_string() },
+            start: Start::Params { model: Box::new(model.clone()), name: name.to_string() },
             ..self.scratch(arena, seed)
         }
     }

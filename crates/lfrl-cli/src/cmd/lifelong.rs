@@ -61,6 +61,22 @@ impl Row {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    job(&args)?.run()
+}
+
+/// A lifelong experiment with every input read and checked and its folder made.
+struct Job {
+    envs: Vec<lfrl_sim::ArenaSpec>,
+    seeds: Vec<u64>,
+    robots: usize,
+    settings: Settings,
+    dir: std::path::PathBuf,
+    quiet: bool,
+    json: bool,
+}
+
+/// `lfrl lifelong`'s flags as a [`Job`].
+fn job(args: &Args) -> Result<Job> {
     if args.robots == 0 {
         anyhow::bail!("--robots must be at least 1");
     }
@@ -70,22 +86,29 @@ pub fn run(args: Args) -> Result<()> {
     let settings = Settings::new(args.steps, fusion, args.common.threads);
     settings.dqn.validate()?;
     let dir = experiment::out_dir(args.common.out.as_deref(), "lifelong")?;
+    Ok(Job { envs, seeds, robots: args.robots, settings, dir, quiet: args.common.quiet, json: args.json })
+}
 
-    let runs_total = envs.len() * seeds.len() * (1 + args.robots) - seeds.len();
-    let fusions = (envs.len() * seeds.len()) as u64;
-    let progress = Progress::new(runs_total as u64 * args.steps, fusions, &settings.fusion, args.common.quiet);
-    let started = std::time::Instant::now();
-    let result = experiment::lifelong(&envs, &seeds, args.robots, &settings, &dir.join("models"), &progress)?;
-    progress.finish();
-    let report = write_outputs(&dir, &result, &settings)?;
-    if args.json {
-        let rows: Vec<Row> = result.lfrl.iter().chain(&result.generic).map(Row::of).collect();
-        println!("{}", serde_json::to_string_pretty(&rows)?);
-    } else {
-        print!("{report}");
-        println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
+impl Job {
+    fn run(self) -> Result<()> {
+        let Job { envs, seeds, robots, settings, dir, quiet, json } = self;
+        let runs_total = envs.len() * seeds.len() * (1 + robots) - seeds.len();
+        let fusions = (envs.len() * seeds.len()) as u64;
+        let steps = settings.dqn.total_timesteps;
+        let progress = Progress::new(runs_total as u64 * steps, fusions, &settings.fusion, quiet);
+        let started = std::time::Instant::now();
+        let result = experiment::lifelong(&envs, &seeds, robots, &settings, &dir.join("models"), &progress)?;
+        progress.finish();
+        let report = write_outputs(&dir, &result, &settings)?;
+        if json {
+            let rows: Vec<Row> = result.lfrl.iter().chain(&result.generic).map(Row::of).collect();
+            println!("{}", serde_json::to_string_pretty(&rows)?);
+        } else {
+            print!("{report}");
+            println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
+        }
+        Ok(())
     }
-    Ok(())
 }
 
 /// Write `lifelong.csv`, `curves.csv`, `fusion.csv`, `settings.json` and `lifelong.md`; return the Markdown.

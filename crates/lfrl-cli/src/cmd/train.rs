@@ -122,7 +122,7 @@ pub fn resolve_start(init: Option<&Path>, features: Option<&Path>, sim: &SimConf
             model.params.n_inputs()
         );
     }
-    Ok(Start::Params { model, name: path.display().to_string() })
+    Ok(Start::Params { model: Box::new(model), name: path.display().to_string() })
 }
 
 /// The resolved configuration of a run, written to `config.toml` before step 0.
@@ -322,8 +322,7 @@ impl Job {
     /// Make the run folder, train, save, evaluate and print the summary.
     pub fn run(self) -> Result<()> {
         let run_dir = &self.run_dir;
-        std::fs::create_dir_all(run_dir)
-            .with_context(|| format!("cannot create run folder {}", run_dir.display()))?;
+        std::fs::create_dir_all(run_dir).with_context(|| format!("cannot create run folder {}", run_dir.display()))?;
         super::write_atomic(&run_dir.join("config.toml"), toml::to_string_pretty(&self.config)?.as_bytes())?;
 
         let multi = MultiProgress::new();
