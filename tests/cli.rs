@@ -8,8 +8,7 @@ use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
 use lfrl_sim::SimConfig;
 use rand::SeedableRng;
 
-mod common;
-use common::{fails, ok};
+use crate::util::{fails, ok};
 
 /// Every file and folder under `dir`, relative to it, sorted.
 fn files_under(dir: &Path) -> Vec<String> {
@@ -549,7 +548,7 @@ fn a_closed_stdout_pipe_is_not_a_panic() {
     let dir = tempfile::tempdir().unwrap();
     // Circling on the spot (action 0) until the 500-step limit: about 200 kB of JSON lines.
     let actions = vec!["0"; 500].join(",");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_lfrl"))
+    let mut child = Command::new(crate::util::lfrl_bin())
         .args(["rollout", "--env", "env2", "--seed", "1", "--actions", &actions])
         .current_dir(dir.path())
         .stdout(Stdio::piped())

@@ -8,8 +8,7 @@ use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
 use lfrl_sim::SimConfig;
 use rand::SeedableRng;
 
-mod common;
-use common::{fails, lfrl, ok_output};
+use crate::util::{fails, lfrl, ok_output};
 
 /// A model file `n_inputs -> hidden -> 5` with random parameters.
 fn write_model(dir: &Path, name: &str, n_inputs: usize, hidden: &[usize], seed: u64) -> PathBuf {

@@ -5,8 +5,7 @@ use std::path::Path;
 
 use lfrl_rl::ModelFile;
 
-mod common;
-use common::{fails, ok};
+use crate::util::{fails, ok};
 
 /// Header and rows of a CSV file.
 fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
@@ -176,7 +175,7 @@ fn lifelong_writes_the_generations_and_the_comparison() {
     assert_eq!(config["init"], "teacher");
     assert_eq!(config["seed"], 8, "a fusion-config seed is added to the run's seed (1)");
     // Without a terminal the bar draws nothing; the stages and fusions are printed as lines.
-    let out = common::lfrl(
+    let out = crate::util::lfrl(
         &["lifelong", "--envs", "env1", "--seeds", "1", "--steps", "300", "--samples", "200", "--out", "pl"],
         d,
     );

@@ -1,0 +1,8 @@
+//! End-to-end tests of the `lfrl` binary, run as a user would: one test binary (as ripgrep's
+//! `tests/tests.rs`), one module per area, small helpers in `util`.
+
+mod util;
+
+mod cli;
+mod experiments;
+mod fuse;
