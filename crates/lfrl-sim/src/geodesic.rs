@@ -4,8 +4,8 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-use crate::ROBOT_RADIUS;
 use crate::arena::{ArenaSpec, bounding_box};
+use crate::robot::ROBOT_RADIUS;
 use crate::world::World;
 
 /// Grid cell side, m.
