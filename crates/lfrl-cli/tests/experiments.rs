@@ -93,7 +93,7 @@ fn transfer_in_both_modes_records_its_origin() {
     // --hidden sizes the new network in features mode (clap once panicked on this flag).
     let args = ["transfer", "--from", "shared-1G.st", "--env", "env2", "--steps", "200", "-q", "--eval-episodes", "0"];
     ok(&[&args[..], &["--mode", "features", "--hidden", "32,16", "--out", "f3.st"]].concat(), d);
-    assert_eq!(ModelFile::load(&d.join("f3.st")).unwrap().params.sizes, [33, 32, 16, 5]);
+    assert_eq!(ModelFile::load(&d.join("f3.st")).unwrap().params.sizes(), [33, 32, 16, 5]);
     let err = fails(&[&args[..], &["--mode", "params", "--hidden", "32,16"]].concat(), d);
     assert!(err.contains("--init model has hidden layers [64, 64], training asks for [32, 16]"), "{err}");
     assert!(err.starts_with("error: --from shared-1G.st (--mode params trains with it as --init): "), "{err}");

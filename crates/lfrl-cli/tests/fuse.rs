@@ -66,7 +66,7 @@ fn fuse_prints_json_and_writes_generation_1_then_2() {
     let s1 = ModelFile::load(&d.join("s1.st")).unwrap();
     assert_eq!(s1.meta.extra["kind"], "shared");
     assert_eq!(s1.meta.extra["generation"], "1");
-    assert_eq!(s1.params.sizes, [28, 64, 64, 5]);
+    assert_eq!(s1.params.sizes(), [28, 64, 64, 5]);
 
     write_model(d, "c.st", 28, &[64, 64], 3);
     let out = ok_output(&["fuse", "c.st", "--shared", "s1.st", "--out", "s2.st", "--json", "--samples", "2000"], d);

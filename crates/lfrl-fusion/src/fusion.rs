@@ -6,9 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
-use lfrl_rl::network::{
-    DistillLoss, FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action,
-};
+use lfrl_rl::network::{FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action};
 use lfrl_rl::{ModelFile, ModelMeta, ObsScaler, ObsSpec, QFunction};
 use rand::seq::SliceRandom;
 use rayon::prelude::*;
@@ -17,6 +15,7 @@ use sha2::{Digest, Sha256};
 
 use crate::confidence::{entropy_confidence, fused_label, sample_weights};
 use crate::config::{FusionConfig, LrSchedule, Method, Normalization, Sampling, StudentInit};
+use crate::distill_loss::{DistillLoss, Distillation};
 use crate::error::Error;
 use crate::samples::{generate_samples_in, in_pool, stream_rng};
 
@@ -276,7 +275,7 @@ pub fn fuse(
                 .zip(&inputs)
                 .max_by(|(a, _), (b, _)| a.mean_weight.total_cmp(&b.mean_weight))
                 .map(|(_, (input, _))| *input)
-                .filter(|input| input.model.extractor.is_none() && input.model.params.sizes == sizes),
+                .filter(|input| input.model.extractor.is_none() && input.model.params.sizes() == sizes),
         };
         let init = match teacher {
             Some(teacher) => teacher.model.params.clone(),
@@ -485,7 +484,8 @@ fn distill(
                 batch_x[slot * n_inputs..][..n_inputs].copy_from_slice(&data.train_x[i * n_inputs..][..n_inputs]);
                 batch_y[slot * n_actions..][..n_actions].copy_from_slice(&data.train_y[i * n_actions..][..n_actions]);
             }
-            let loss = network.train_step_distill(&batch_x, &batch_y, indices.len(), loss_kind);
+            let distillation = Distillation { loss: loss_kind, targets: &batch_y };
+            let loss = network.train_step_with(&batch_x, indices.len(), &distillation);
             loss_sum += f64::from(loss) * indices.len() as f64;
         }
         let val_mse = measure_fit(network.params(), data.val_x, data.val_y).mse;
@@ -505,7 +505,7 @@ fn distill(
 pub fn measure_fit(params: &MlpParams, x: &[f32], labels: &[f32]) -> FitReport {
     let (n_inputs, n_actions) = (params.n_inputs(), params.n_outputs());
     let n = x.len() / n_inputs;
-    let mut scratch = ForwardScratch::new(&params.sizes, SCORE_CHUNK);
+    let mut scratch = ForwardScratch::new(params.sizes(), SCORE_CHUNK);
     let mut predictions = vec![0.0f32; n * n_actions]; // [n, n_actions]
     for (x, p) in x.chunks(SCORE_CHUNK * n_inputs).zip(predictions.chunks_mut(SCORE_CHUNK * n_actions)) {
         forward(params, x, x.len() / n_inputs, &mut scratch, p);
@@ -551,18 +551,19 @@ pub fn average_params(models: &[&ModelFile]) -> MlpParams {
     let first = &models[0].params;
     assert!(models.iter().all(|m| m.params.same_shape(first)), "average_params of different shapes");
     let n = models.len() as f64;
-    let mean = |pick: &dyn Fn(&MlpParams) -> &Vec<Vec<f32>>| -> Vec<Vec<f32>> {
-        pick(first)
-            .iter()
-            .enumerate()
-            .map(|(l, tensor)| {
-                (0..tensor.len())
-                    .map(|i| (models.iter().map(|m| f64::from(pick(&m.params)[l][i])).sum::<f64>() / n) as f32)
-                    .collect()
-            })
-            .collect()
+    let mean = |pick: &dyn Fn(&MlpParams) -> &[f32], i: usize| -> f32 {
+        (models.iter().map(|m| f64::from(pick(&m.params)[i])).sum::<f64>() / n) as f32
     };
-    MlpParams { sizes: first.sizes.clone(), weights: mean(&|p| &p.weights), biases: mean(&|p| &p.biases) }
+    let mut out = first.clone();
+    for l in 0..out.n_layers() {
+        for (i, w) in out.weights_mut(l).iter_mut().enumerate() {
+            *w = mean(&|p| p.weights(l), i);
+        }
+        for (i, b) in out.biases_mut(l).iter_mut().enumerate() {
+            *b = mean(&|p| p.biases(l), i);
+        }
+    }
+    out
 }
 
 /// SHA-256 (lowercase hex) of a model's tensor data as its file stores it: every tensor's f32
@@ -570,12 +571,10 @@ pub fn average_params(models: &[&ModelFile]) -> MlpParams {
 /// .., then the extractor's in the same order). Equal to the hash of the file's data section.
 pub fn tensor_sha256(model: &ModelFile) -> String {
     let mut hasher = Sha256::new();
-    for params in std::iter::once(&model.params).chain(model.extractor.as_ref()) {
-        for (weights, biases) in params.weights.iter().zip(&params.biases) {
-            for tensor in [weights, biases] {
-                let bytes: Vec<u8> = tensor.iter().flat_map(|v| v.to_le_bytes()).collect();
-                hasher.update(&bytes);
-            }
+    for (prefix, params) in model.networks() {
+        for (_, tensor) in params.named_tensors(prefix) {
+            let bytes: Vec<u8> = tensor.iter().flat_map(|v| v.to_le_bytes()).collect();
+            hasher.update(&bytes);
         }
     }
     hasher.finalize().iter().map(|b| format!("{b:02x}")).collect()
@@ -674,7 +673,10 @@ fn check_fedavg(inputs: &[(&FusionInput, &str)], hidden: &[usize]) -> Result<(),
         if !input.model.params.same_shape(&first.model.params) {
             return Err(Error::Fedavg(format!(
                 "{} has layers {:?}, {} has {:?}",
-                input.name, input.model.params.sizes, first.name, first.model.params.sizes
+                input.name,
+                input.model.params.sizes(),
+                first.name,
+                first.model.params.sizes()
             )));
         }
     }

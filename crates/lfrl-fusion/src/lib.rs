@@ -137,6 +137,7 @@ pub use crate::samples::{SCENE_SAMPLES, UNIFORM_CHUNK, check_layout, generate_sa
 
 mod confidence;
 mod config;
+mod distill_loss;
 mod error;
 mod fusion;
 mod samples;

@@ -22,8 +22,8 @@ fn model(hidden: &[usize], seed: u64) -> ModelFile {
     let mut params = MlpParams::new_random(&sizes, &mut rng);
     // Q-values of a few units with a positive offset, as trained models give.
     let last = params.n_layers() - 1;
-    params.weights[last].iter_mut().for_each(|w| *w *= 8.0);
-    params.biases[last].iter_mut().for_each(|b| *b = *b * 4.0 + 3.0);
+    params.weights_mut(last).iter_mut().for_each(|w| *w *= 8.0);
+    params.biases_mut(last).iter_mut().for_each(|b| *b = *b * 4.0 + 3.0);
     let mut extra = BTreeMap::new();
     extra.insert("kind".to_string(), "private".to_string());
     extra.insert("reward_scale".to_string(), "0.01".to_string());
@@ -73,7 +73,7 @@ fn models_of_different_hidden_sizes_fuse_and_the_network_fits_the_labels() {
     let config = FusionConfig { max_epochs: 300, init: StudentInit::Teacher, ..small() };
     let outcome = fuse(&privates, None, &config, &mut NoObserver).unwrap();
     let report = &outcome.report;
-    assert_eq!(outcome.model.params.sizes, [28, 64, 64, 5], "hidden sizes of the first private by default");
+    assert_eq!(outcome.model.params.sizes(), [28, 64, 64, 5], "hidden sizes of the first private by default");
     let heaviest = report.inputs.iter().max_by(|a, b| a.mean_weight.total_cmp(&b.mean_weight)).unwrap();
     assert_eq!(heaviest.file, "c.st");
     assert_eq!(report.init, "c.st", "training starts from the heaviest input of the same sizes");
@@ -93,7 +93,7 @@ fn models_of_different_hidden_sizes_fuse_and_the_network_fits_the_labels() {
     let wide =
         fuse(&privates, None, &FusionConfig { hidden: Some(vec![24, 12]), max_epochs: 2, ..small() }, &mut NoObserver)
             .unwrap();
-    assert_eq!(wide.model.params.sizes, [28, 24, 12, 5]);
+    assert_eq!(wide.model.params.sizes(), [28, 24, 12, 5]);
     assert_eq!(wide.model.meta.hidden, [24, 12]);
 }
 
@@ -121,7 +121,7 @@ fn the_sharper_model_weighs_more() {
     // method and normalization.
     let a = model(&[16], 1);
     let mut b = a.clone();
-    b.params.biases[1][0] += 20.0;
+    b.params.biases_mut(1)[0] += 20.0;
     let privates = [input("a.st", a), input("b.st", b)];
     for (method, normalization) in [
         (Method::Entropy, Normalization::MinShift),
@@ -136,7 +136,7 @@ fn the_sharper_model_weighs_more() {
     // Under shift, a vector's offset matters too: b's outputs spread 10x wider than a's.
     let a = model(&[16], 1);
     let mut b = model(&[16], 2);
-    b.params.weights[1].iter_mut().for_each(|w| *w *= 10.0);
+    b.params.weights_mut(1).iter_mut().for_each(|w| *w *= 10.0);
     let privates = [input("a.st", a), input("b.st", b)];
     let config = FusionConfig { normalization: Normalization::Shift, max_epochs: 1, ..small() };
     let inputs = fuse(&privates, None, &config, &mut NoObserver).unwrap().report.inputs;
@@ -155,12 +155,12 @@ fn fedavg_is_the_elementwise_mean() {
     let outcome = fuse(&privates, Some(&shared), &config, &mut NoObserver).unwrap();
     let p = &outcome.model.params;
     for l in 0..p.n_layers() {
-        for (i, &w) in p.weights[l].iter().enumerate() {
-            let mean = (models.iter().map(|m| f64::from(m.params.weights[l][i])).sum::<f64>() / 3.0) as f32;
+        for (i, &w) in p.weights(l).iter().enumerate() {
+            let mean = (models.iter().map(|m| f64::from(m.params.weights(l)[i])).sum::<f64>() / 3.0) as f32;
             assert_eq!(w, mean);
         }
-        for (i, &b) in p.biases[l].iter().enumerate() {
-            let mean = (models.iter().map(|m| f64::from(m.params.biases[l][i])).sum::<f64>() / 3.0) as f32;
+        for (i, &b) in p.biases(l).iter().enumerate() {
+            let mean = (models.iter().map(|m| f64::from(m.params.biases(l)[i])).sum::<f64>() / 3.0) as f32;
             assert_eq!(b, mean);
         }
     }
@@ -195,8 +195,8 @@ fn with_extractor(seed: u64) -> ModelFile {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed + 100);
     m.params = MlpParams::new_random(&[33, 16, 5], &mut rng);
     // Q-values of a few units with a clear preference for action 0: it outweighs plain models.
-    m.params.weights[1].iter_mut().for_each(|w| *w *= 8.0);
-    m.params.biases[1][0] += 10.0;
+    m.params.weights_mut(1).iter_mut().for_each(|w| *w *= 8.0);
+    m.params.biases_mut(1)[0] += 10.0;
     m.extractor = Some(MlpParams::new_random(&[28, 8, 5], &mut rng));
     ModelFile::from_bytes(&m.to_bytes().unwrap()).expect("a valid extractor model")
 }
@@ -209,13 +209,13 @@ fn a_model_with_a_feature_extractor_fuses_into_a_plain_model() {
     let config = FusionConfig { max_epochs: 400, kl_weight: 0.0, init: StudentInit::Teacher, ..small() };
     let outcome = fuse(&privates, None, &config, &mut NoObserver).unwrap();
     assert!(outcome.model.extractor.is_none());
-    assert_eq!(outcome.model.params.sizes, [28, 16, 5], "the extractor model's hidden sizes, 28 inputs");
+    assert_eq!(outcome.model.params.sizes(), [28, 16, 5], "the extractor model's hidden sizes, 28 inputs");
     assert!(outcome.report.inputs[0].mean_weight > outcome.report.inputs[1].mean_weight);
     assert_eq!(outcome.report.init, "random", "the heaviest input has an extractor: no teacher start");
     assert!(outcome.report.fit.r2 > 0.6, "{:?}", outcome.report.fit);
     // Its hash covers the extractor too.
     let mut plain = fx.clone();
-    plain.extractor.as_mut().unwrap().biases[0][0] += 1.0;
+    plain.extractor.as_mut().unwrap().biases_mut(0)[0] += 1.0;
     assert_ne!(tensor_sha256(&fx), tensor_sha256(&plain));
 }
 
@@ -275,7 +275,7 @@ fn generation_counts_up_from_the_shared_model() {
     assert_eq!(generation(Some(&shared(Some("7")))), 8);
     assert_eq!(generation(Some(&shared(None))), 1, "a shared model without a generation counts as 0");
     let outcome = fuse(&privates, Some(&shared(Some("3"))), &config, &mut NoObserver).unwrap();
-    assert_eq!(outcome.model.params.sizes, [28, 32, 32, 5], "hidden sizes of the shared model by default");
+    assert_eq!(outcome.model.params.sizes(), [28, 32, 32, 5], "hidden sizes of the shared model by default");
     let err = fuse(&privates, Some(&shared(Some("two"))), &config, &mut NoObserver).unwrap_err().to_string();
     assert_eq!(err, "dir/shared-kG.st: metadata entry generation = \"two\" is not a whole number");
 }
@@ -351,13 +351,13 @@ fn bad_inputs_are_errors_not_panics() {
     assert_eq!(fuse(&one, None, &tiny, &mut NoObserver).unwrap().report.held_out, 1);
     // A model with a NaN parameter is named; so is one whose finite parameters overflow.
     let mut broken = model(&[16], 2);
-    broken.params.biases[1][3] = f32::NAN;
+    broken.params.biases_mut(1)[3] = f32::NAN;
     let err = fuse(&[input("a.st", model(&[16], 1)), input("nan.st", broken)], None, &small(), &mut NoObserver)
         .unwrap_err()
         .to_string();
     assert!(err.starts_with("nan.st: layers.2.bias holds a non-finite value (NaN) at index 3"), "{err}");
     let mut huge = model(&[16], 2);
-    huge.params.weights[0].fill(3e38);
+    huge.params.weights_mut(0).fill(3e38);
     let err = fuse(&[input("a.st", model(&[16], 1)), input("huge.st", huge)], None, &small(), &mut NoObserver)
         .unwrap_err()
         .to_string();

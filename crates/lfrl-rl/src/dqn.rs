@@ -13,8 +13,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::model_file::{ModelFile, ModelMeta};
 use crate::network::{
-    CandleMlp, FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, check_parameter_count, forward,
-    greedy_action, set_flush_to_zero,
+    CandleMlp, FastMlp, ForwardScratch, GradientSupport, LossKind, MlpParams, OptimizerConfig, OutputLoss, QNetwork,
+    check_parameter_count, forward, greedy_action, set_flush_to_zero,
 };
 use crate::obs::{ObsScaler, action_spec, obs_spec};
 use crate::qfunction::FeatureExtractor;
@@ -245,6 +245,61 @@ pub fn linear_schedule(start_e: f32, end_e: f32, duration: f32, t: f32) -> f32 {
     (slope * t + start_e).max(end_e.min(start_e))
 }
 
+/// The TD loss of one batch, `mean_b loss(Q(obs_b)[actions_b] - targets_b)`: only the taken
+/// action's output has a gradient ([`GradientSupport::OnePerRow`]). [`LossKind::Mse`] is the
+/// mean squared TD error (`nn.MSELoss`), [`LossKind::Huber`] PyTorch's `nn.HuberLoss` with
+/// `huber_delta`.
+#[derive(Clone, Copy, Debug)]
+pub struct TdLoss<'a> {
+    /// `[batch]`: the action taken in each row.
+    pub actions: &'a [u32],
+    /// `[batch]`: the TD target of each row.
+    pub targets: &'a [f32],
+    /// Which loss of the TD error.
+    pub kind: LossKind,
+    /// Huber: errors beyond this are penalized linearly.
+    pub huber_delta: f32,
+}
+
+impl<'a> TdLoss<'a> {
+    /// The TD loss `opt` configures ([`OptimizerConfig::loss`], [`OptimizerConfig::huber_delta`]).
+    pub fn new(opt: &OptimizerConfig, actions: &'a [u32], targets: &'a [f32]) -> TdLoss<'a> {
+        TdLoss { actions, targets, kind: opt.loss, huber_delta: opt.huber_delta }
+    }
+}
+
+impl OutputLoss for TdLoss<'_> {
+    fn support(&self) -> GradientSupport<'_> {
+        GradientSupport::OnePerRow(self.actions)
+    }
+
+    /// `grad[b] = d loss / d Q(obs_b)[actions_b]`; returns the loss.
+    fn loss_and_gradient(&self, q: &[f32], batch: usize, n_out: usize, grad: &mut [f32]) -> f32 {
+        assert!(self.targets.len() >= batch, "targets hold {} values for {batch} rows", self.targets.len());
+        let scale = 1.0 / batch as f32;
+        let mut loss_sum = 0.0f32;
+        for b in 0..batch {
+            let td_error = q[b * n_out + self.actions[b] as usize] - self.targets[b];
+            let (loss, d_loss) = match self.kind {
+                LossKind::Mse => (td_error * td_error, 2.0 * td_error),
+                LossKind::Huber => huber(td_error, self.huber_delta),
+            };
+            loss_sum += loss;
+            grad[b] = d_loss * scale;
+        }
+        loss_sum * scale
+    }
+}
+
+/// Huber loss (PyTorch `nn.HuberLoss`) of one error and its derivative.
+fn huber(error: f32, delta: f32) -> (f32, f32) {
+    if error.abs() < delta {
+        (0.5 * error * error, error)
+    } else {
+        (delta * (error.abs() - 0.5 * delta), delta * error.signum())
+    }
+}
+
 /// What the loop reports at the end of every episode.
 #[derive(Clone, Debug, Serialize)]
 pub struct EpisodeReport {
@@ -376,7 +431,7 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
     {
         return Err(Error::Incompatible(format!(
             "a feature extractor must map the {OBS_DIM} observation values to {N_ACTIONS} action values, this one has layer sizes {:?}",
-            f.sizes
+            f.sizes()
         )));
     }
     set_flush_to_zero();
@@ -403,10 +458,11 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
     check_parameter_count(&sizes).map_err(Error::Config)?;
     let params = match init {
         Some(p) => {
-            if p.sizes != sizes {
+            if p.sizes() != sizes {
                 return Err(Error::Incompatible(format!(
                     "initial model has layer sizes {:?}, training expects {:?} (use --hidden to match)",
-                    p.sizes, sizes
+                    p.sizes(),
+                    sizes
                 )));
             }
             p.clone()
@@ -533,7 +589,8 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
                 };
                 td_target[i] = batch.rewards[i] + dqn.gamma * (1.0 - batch.terminated[i]) * next_value;
             }
-            let loss = q_network.train_step(&batch.obs, &batch.actions, &td_target, b);
+            let td_loss = TdLoss::new(&dqn.optimizer, &batch.actions, &td_target);
+            let loss = q_network.train_step(&batch.obs, b, &td_loss);
             loss_sum += f64::from(loss);
             loss_count += 1;
         }
@@ -621,9 +678,7 @@ fn finish(
 
 /// `target <- tau * online + (1 - tau) * target`, in place (a deep copy when `tau == 1`).
 fn sync_target(target: &mut MlpParams, online: &MlpParams, tau: f32) {
-    let layers = target.weights.iter_mut().chain(target.biases.iter_mut());
-    let sources = online.weights.iter().chain(online.biases.iter());
-    for (t, o) in layers.zip(sources) {
+    for (t, o) in target.tensors_mut().zip(online.tensors()) {
         if tau >= 1.0 {
             t.copy_from_slice(o);
         } else {
@@ -794,13 +849,38 @@ mod tests {
     }
 
     #[test]
+    fn huber_matches_pytorch() {
+        // torch.nn.HuberLoss(delta=1.0): 0.5 x^2 inside, |x| - 0.5 outside.
+        assert_eq!(huber(0.5, 1.0), (0.125, 0.5));
+        assert_eq!(huber(-3.0, 1.0), (2.5, -1.0));
+        assert_eq!(huber(3.0, 2.0), (4.0, 2.0));
+    }
+
+    #[test]
+    fn td_loss_matches_hand_computed_values() {
+        // q = [[1, 2], [3, 4]], actions [1, 0], targets [0, 5]: errors 2 and -2.
+        // MSE: (4 + 4) / 2 = 4, grad = 2 * error / 2 = [2, -2].
+        // Huber (delta 1): (1.5 + 1.5) / 2 = 1.5, grad = sign(error) / 2 = [0.5, -0.5].
+        let q = [1.0, 2.0, 3.0, 4.0];
+        let (actions, targets) = ([1, 0], [0.0, 5.0]);
+        let mut grad = [0.0; 2];
+        let mse = TdLoss { actions: &actions, targets: &targets, kind: LossKind::Mse, huber_delta: 1.0 };
+        assert_eq!(mse.loss_and_gradient(&q, 2, 2, &mut grad), 4.0);
+        assert_eq!(grad, [2.0, -2.0]);
+        let huber = TdLoss { kind: LossKind::Huber, ..mse };
+        assert_eq!(huber.loss_and_gradient(&q, 2, 2, &mut grad), 1.5);
+        assert_eq!(grad, [0.5, -0.5]);
+        assert!(matches!(huber.support(), GradientSupport::OnePerRow(a) if a == [1, 0]));
+    }
+
+    #[test]
     fn soft_sync_blends_and_hard_sync_copies() {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         let a = MlpParams::new_random(&[3, 4, 2], &mut rng);
         let mut t = MlpParams::new_random(&[3, 4, 2], &mut rng);
-        let before = t.weights[0][0];
+        let before = t.weights(0)[0];
         sync_target(&mut t, &a, 0.5);
-        assert!((t.weights[0][0] - 0.5 * (before + a.weights[0][0])).abs() < 1e-6);
+        assert!((t.weights(0)[0] - 0.5 * (before + a.weights(0)[0])).abs() < 1e-6);
         sync_target(&mut t, &a, 1.0);
         assert_eq!(t, a);
     }

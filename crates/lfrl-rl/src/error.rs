@@ -24,6 +24,9 @@ pub enum Error {
     /// A model that does not fit the environment or another model.
     #[error("incompatible model: {0}")]
     Incompatible(String),
+    /// Network parameters whose vectors do not fit their layer sizes.
+    #[error("invalid network parameters: {0}")]
+    Params(String),
     /// A configuration value outside its domain.
     #[error("invalid config: {0}")]
     Config(String),

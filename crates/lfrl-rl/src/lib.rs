@@ -34,7 +34,7 @@
 
 pub use crate::dqn::{
     Backend, DqnConfig, EpisodeReport, EpsilonSchedule, MAX_BATCH, MAX_REPLAY, MetricsReport, NoObserver,
-    REQUIREMENT_STREAK, TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train, train_parallel,
+    REQUIREMENT_STREAK, TdLoss, TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train, train_parallel,
 };
 pub use crate::error::{Error, Result};
 pub use crate::eval::{EvalConfig, EvalReport, GreedyPolicy, evaluate};

@@ -1,8 +1,8 @@
 //! Model files: one Q-network in safetensors, with what it was trained on in `__metadata__`.
 //!
 //! Tensors are named as PyTorch would name `nn.Sequential(Linear, ReLU, Linear, ReLU, Linear)`
-//! stored under the attribute `layers`: `layers.{2l}.weight` `[out, in]` and `layers.{2l}.bias`
-//! `[out]`, f32 little-endian. `__metadata__` (string to string) holds `format` =
+//! stored under the attribute `layers` ([`MlpParams::tensor_specs`]): `layers.{2l}.weight`
+//! `[out, in]` and `layers.{2l}.bias` `[out]`, f32 little-endian. `__metadata__` (string to string) holds `format` =
 //! `lfrl-q-network`, `format_version` = `1`, `obs_spec` and `action_spec` (JSON of [`ObsSpec`] and
 //! [`ActionSpec`]), `hidden` (e.g. `64,64`), `arena`, `env_steps`, `seed`, and every entry of
 //! [`ModelMeta::extra`]. Loading checks all of it, so a model that loads can be used without
@@ -18,7 +18,7 @@
 //!
 //! The same model always gives the same bytes (keys are written in sorted order).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use safetensors::{Dtype, SafeTensors};
@@ -180,69 +180,16 @@ impl ModelFile {
         Err(Error::Incompatible(problem))
     }
 
+    /// The networks of the file with the prefix of their tensor names: the Q-network (`""`),
+    /// then the feature extractor (`extractor.`) if there is one.
+    pub fn networks(&self) -> impl Iterator<Item = (&'static str, &MlpParams)> {
+        std::iter::once(("", &self.params)).chain(self.extractor.iter().map(|e| (EXTRACTOR_PREFIX, e)))
+    }
+
     /// The safetensors bytes, or why the model cannot be written.
     fn encode(&self) -> Result<Vec<u8>, String> {
-        let meta = &self.meta;
-        let sizes = expected_sizes(meta, self.extractor.as_ref().map(|e| e.hidden()));
-        if self.params.sizes != sizes {
-            return Err(format!(
-                "parameters have layer sizes {:?}, metadata implies {:?} (inputs, hidden, actions)",
-                self.params.sizes, sizes
-            ));
-        }
-        if let Some(extractor) = &self.extractor {
-            let want = extractor_sizes(meta, extractor.hidden());
-            if extractor.sizes != want {
-                return Err(format!(
-                    "the feature extractor has layer sizes {:?}, expected {want:?} (inputs, hidden, actions)",
-                    extractor.sizes
-                ));
-            }
-        }
-        if meta.obs.input_scale.len() != meta.obs.n_inputs {
-            return Err(format!(
-                "input_scale has {} values, obs_spec has {} inputs",
-                meta.obs.input_scale.len(),
-                meta.obs.n_inputs
-            ));
-        }
-        if let Some(key) = meta.extra.keys().find(|k| RESERVED_KEYS.contains(&k.as_str())) {
-            return Err(format!("extra metadata entry {key:?} would overwrite a standard entry"));
-        }
-        let networks: Vec<(&str, &MlpParams)> =
-            std::iter::once(("", &self.params)).chain(self.extractor.iter().map(|e| (EXTRACTOR_PREFIX, e))).collect();
-        for (prefix, params) in &networks {
-            if params.weights.len() != params.n_layers() || params.biases.len() != params.n_layers() {
-                return Err(format!(
-                    "{prefix}parameters of {} layers hold {} weight and {} bias tensors",
-                    params.n_layers(),
-                    params.weights.len(),
-                    params.biases.len()
-                ));
-            }
-            // A model that load would refuse is not written (a diverged training run fails here,
-            // naming the tensor, instead of leaving a file nothing can read).
-            for l in 0..params.n_layers() {
-                for (name, values) in [(weight_name(l), &params.weights[l]), (bias_name(l), &params.biases[l])] {
-                    check_finite(&format!("{prefix}{name}"), values)
-                        .map_err(|reason| format!("{reason} (diverged training?)"))?;
-                }
-            }
-        }
-
-        let mut metadata = BTreeMap::new();
-        metadata.insert("format".to_string(), FORMAT.to_string());
-        metadata.insert("format_version".to_string(), meta.format_version.to_string());
-        metadata.insert("obs_spec".to_string(), serde_json::to_string(&meta.obs).map_err(|e| e.to_string())?);
-        metadata.insert("action_spec".to_string(), serde_json::to_string(&meta.actions).map_err(|e| e.to_string())?);
-        metadata.insert("hidden".to_string(), hidden_string(&meta.hidden));
-        metadata.insert("arena".to_string(), meta.arena.clone());
-        metadata.insert("env_steps".to_string(), meta.env_steps.to_string());
-        metadata.insert("seed".to_string(), meta.seed.to_string());
-        if let Some(extractor) = &self.extractor {
-            metadata.insert("extractor_hidden".to_string(), hidden_string(extractor.hidden()));
-        }
-        metadata.extend(meta.extra.iter().map(|(k, v)| (k.clone(), v.clone())));
+        self.check_encodable()?;
+        let metadata = self.metadata_entries()?;
 
         // Header: {"__metadata__": {..}, "layers.0.bias": {dtype, shape, data_offsets}, ..}.
         let mut header = serde_json::Map::new();
@@ -250,24 +197,11 @@ impl ModelFile {
         let mut data: Vec<&[f32]> = Vec::new();
         let mut offset = 0usize;
         let mut entries = BTreeMap::new();
-        for (l, prefix, params) in
-            networks.iter().flat_map(|&(prefix, params)| (0..params.n_layers()).map(move |l| (l, prefix, params)))
-        {
-            let (n_in, n_out) = (params.sizes[l], params.sizes[l + 1]);
-            for (name, shape, values) in [
-                (format!("{prefix}{}", weight_name(l)), vec![n_out, n_in], &params.weights[l]),
-                (format!("{prefix}{}", bias_name(l)), vec![n_out], &params.biases[l]),
-            ] {
-                if values.len() != shape.iter().product::<usize>() {
-                    return Err(format!(
-                        "{name} holds {} values, shape {shape:?} needs {}",
-                        values.len(),
-                        shape.iter().product::<usize>()
-                    ));
-                }
+        for (prefix, params) in self.networks() {
+            for (spec, values) in params.named_tensors(prefix) {
                 let end = offset + 4 * values.len();
-                entries
-                    .insert(name, serde_json::json!({ "dtype": "F32", "shape": shape, "data_offsets": [offset, end] }));
+                let entry = serde_json::json!({ "dtype": "F32", "shape": spec.shape, "data_offsets": [offset, end] });
+                entries.insert(spec.name, entry);
                 data.push(values);
                 offset = end;
             }
@@ -287,6 +221,66 @@ impl ModelFile {
         Ok(bytes)
     }
 
+    /// Why the model cannot be written, if it cannot: layer sizes that do not match the
+    /// metadata, inconsistent metadata, or a non-finite parameter.
+    fn check_encodable(&self) -> Result<(), String> {
+        let meta = &self.meta;
+        let sizes = expected_sizes(meta, self.extractor.as_ref().map(|e| e.hidden()));
+        if self.params.sizes() != sizes {
+            return Err(format!(
+                "parameters have layer sizes {:?}, metadata implies {:?} (inputs, hidden, actions)",
+                self.params.sizes(),
+                sizes
+            ));
+        }
+        if let Some(extractor) = &self.extractor {
+            let want = extractor_sizes(meta, extractor.hidden());
+            if extractor.sizes() != want {
+                return Err(format!(
+                    "the feature extractor has layer sizes {:?}, expected {want:?} (inputs, hidden, actions)",
+                    extractor.sizes()
+                ));
+            }
+        }
+        if meta.obs.input_scale.len() != meta.obs.n_inputs {
+            return Err(format!(
+                "input_scale has {} values, obs_spec has {} inputs",
+                meta.obs.input_scale.len(),
+                meta.obs.n_inputs
+            ));
+        }
+        if let Some(key) = meta.extra.keys().find(|k| RESERVED_KEYS.contains(&k.as_str())) {
+            return Err(format!("extra metadata entry {key:?} would overwrite a standard entry"));
+        }
+        // A model that load would refuse is not written (a diverged training run fails here,
+        // naming the tensor, instead of leaving a file nothing can read).
+        for (prefix, params) in self.networks() {
+            for (spec, values) in params.named_tensors(prefix) {
+                check_finite(&spec.name, values).map_err(|reason| format!("{reason} (diverged training?)"))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The `__metadata__` entries of the file.
+    fn metadata_entries(&self) -> Result<BTreeMap<String, String>, String> {
+        let meta = &self.meta;
+        let mut metadata = BTreeMap::new();
+        metadata.insert("format".to_string(), FORMAT.to_string());
+        metadata.insert("format_version".to_string(), meta.format_version.to_string());
+        metadata.insert("obs_spec".to_string(), serde_json::to_string(&meta.obs).map_err(|e| e.to_string())?);
+        metadata.insert("action_spec".to_string(), serde_json::to_string(&meta.actions).map_err(|e| e.to_string())?);
+        metadata.insert("hidden".to_string(), hidden_string(&meta.hidden));
+        metadata.insert("arena".to_string(), meta.arena.clone());
+        metadata.insert("env_steps".to_string(), meta.env_steps.to_string());
+        metadata.insert("seed".to_string(), meta.seed.to_string());
+        if let Some(extractor) = &self.extractor {
+            metadata.insert("extractor_hidden".to_string(), hidden_string(extractor.hidden()));
+        }
+        metadata.extend(meta.extra.iter().map(|(k, v)| (k.clone(), v.clone())));
+        Ok(metadata)
+    }
+
     /// Parse and check model file bytes, or say what is wrong.
     fn decode(bytes: &[u8]) -> Result<ModelFile, String> {
         if bytes.is_empty() {
@@ -297,61 +291,8 @@ impl ModelFile {
         let metadata = header.metadata().clone().unwrap_or_default();
         let mut tensor_names: Vec<&str> = file.names();
         tensor_names.sort_unstable();
-
-        let found = || {
-            let mut keys: Vec<&String> = metadata.keys().collect();
-            keys.sort_unstable();
-            format!("found metadata keys {keys:?} and tensors {tensor_names:?}")
-        };
-        match metadata.get("format") {
-            Some(format) if format == FORMAT => {}
-            Some(format) => {
-                return Err(format!("not an lfrl model: format is {format:?}, expected {FORMAT:?} ({})", found()));
-            }
-            None => return Err(format!("not an lfrl model: no `format` metadata entry ({})", found())),
-        }
-        let entry = |key: &str| metadata.get(key).ok_or_else(|| format!("metadata has no `{key}` entry"));
-        let version = entry("format_version")?;
-        let format_version: u32 = version.parse().map_err(|_| format!("format_version {version:?} is not a number"))?;
-        if format_version != FORMAT_VERSION {
-            return Err(format!(
-                "format_version {format_version} is not supported (this build reads {FORMAT_VERSION})"
-            ));
-        }
-        let obs: ObsSpec =
-            serde_json::from_str(entry("obs_spec")?).map_err(|e| format!("obs_spec is not valid: {e}"))?;
-        let actions: ActionSpec =
-            serde_json::from_str(entry("action_spec")?).map_err(|e| format!("action_spec is not valid: {e}"))?;
-        let hidden_text = entry("hidden")?;
-        let hidden = parse_hidden(hidden_text)
-            .ok_or_else(|| format!("hidden {hidden_text:?} is not a list of positive sizes like \"64,64\""))?;
-        let number = |key: &str| -> Result<u64, String> {
-            let text = entry(key)?;
-            text.parse().map_err(|_| format!("{key} {text:?} is not a number"))
-        };
-        let env_steps = number("env_steps")?;
-        let seed = number("seed")?;
-        let arena = entry("arena")?.clone();
-        if obs.n_inputs == 0 {
-            return Err("obs_spec has 0 inputs".to_string());
-        }
-        if obs.input_scale.len() != obs.n_inputs {
-            return Err(format!(
-                "input_scale has {} values, obs_spec has {} inputs",
-                obs.input_scale.len(),
-                obs.n_inputs
-            ));
-        }
-        if actions.angular_velocities.is_empty() {
-            return Err("action_spec has no actions".to_string());
-        }
-        let extra: BTreeMap<String, String> = metadata
-            .iter()
-            .filter(|(k, _)| !RESERVED_KEYS.contains(&k.as_str()))
-            .map(|(k, v)| (k.clone(), v.clone()))
-            .collect();
-        let meta = ModelMeta { format_version, obs, actions, hidden, arena, env_steps, seed, extra };
-
+        let meta = decode_meta(&metadata, &tensor_names)?;
+        let hidden_text = metadata.get("hidden").expect("decode_meta checked the hidden entry");
         let extractor_hidden =
             match metadata.get("extractor_hidden") {
                 Some(text) => Some(parse_hidden(text).ok_or_else(|| {
@@ -368,10 +309,8 @@ impl ModelFile {
         }
         let expected_names: Vec<String> = networks
             .iter()
-            .flat_map(|(prefix, sizes)| {
-                (0..sizes.len() - 1)
-                    .flat_map(move |l| [format!("{prefix}{}", weight_name(l)), format!("{prefix}{}", bias_name(l))])
-            })
+            .flat_map(|(prefix, sizes)| MlpParams::tensor_specs(sizes, prefix).into_iter().flatten())
+            .map(|spec| spec.name)
             .collect();
         let unexpected: Vec<&str> =
             tensor_names.iter().copied().filter(|n| !expected_names.iter().any(|e| e == n)).collect();
@@ -384,39 +323,100 @@ impl ModelFile {
         }
         let mut loaded = Vec::with_capacity(networks.len());
         for (prefix, sizes) in networks {
-            let n_layers = sizes.len() - 1;
-            let mut weights = Vec::with_capacity(n_layers);
-            let mut biases = Vec::with_capacity(n_layers);
-            for l in 0..n_layers {
-                for (name, shape) in [
-                    (format!("{prefix}{}", weight_name(l)), vec![sizes[l + 1], sizes[l]]),
-                    (format!("{prefix}{}", bias_name(l)), vec![sizes[l + 1]]),
-                ] {
-                    let view =
-                        file.tensor(&name).map_err(|_| format!("missing tensor {name} (found {tensor_names:?})"))?;
-                    if view.dtype() != Dtype::F32 {
-                        return Err(format!("{name} has dtype {}, expected F32", view.dtype()));
-                    }
-                    if view.shape() != shape.as_slice() {
-                        return Err(format!(
-                            "{name} has shape {:?}, expected {shape:?} (inputs {}, hidden {hidden_text:?}, {} actions)",
-                            view.shape(),
-                            sizes[0],
-                            sizes[n_layers]
-                        ));
-                    }
-                    let values: Vec<f32> =
-                        view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-                    check_finite(&name, &values)?;
-                    if name.ends_with("weight") { weights.push(values) } else { biases.push(values) }
-                }
-            }
-            loaded.push(MlpParams { sizes, weights, biases });
+            loaded.push(read_network(&file, &tensor_names, prefix, sizes, hidden_text)?);
         }
         let extractor = if loaded.len() > 1 { loaded.pop() } else { None };
         let params = loaded.pop().expect("the main network");
         Ok(ModelFile { params, extractor, meta })
     }
+}
+
+/// The metadata of a model file, checked; `tensor_names` (sorted) for the error of a file
+/// that is not an lfrl model.
+fn decode_meta(metadata: &HashMap<String, String>, tensor_names: &[&str]) -> Result<ModelMeta, String> {
+    let found = || {
+        let mut keys: Vec<&String> = metadata.keys().collect();
+        keys.sort_unstable();
+        format!("found metadata keys {keys:?} and tensors {tensor_names:?}")
+    };
+    match metadata.get("format") {
+        Some(format) if format == FORMAT => {}
+        Some(format) => {
+            return Err(format!("not an lfrl model: format is {format:?}, expected {FORMAT:?} ({})", found()));
+        }
+        None => return Err(format!("not an lfrl model: no `format` metadata entry ({})", found())),
+    }
+    let entry = |key: &str| metadata.get(key).ok_or_else(|| format!("metadata has no `{key}` entry"));
+    let version = entry("format_version")?;
+    let format_version: u32 = version.parse().map_err(|_| format!("format_version {version:?} is not a number"))?;
+    if format_version != FORMAT_VERSION {
+        return Err(format!("format_version {format_version} is not supported (this build reads {FORMAT_VERSION})"));
+    }
+    let obs: ObsSpec = serde_json::from_str(entry("obs_spec")?).map_err(|e| format!("obs_spec is not valid: {e}"))?;
+    let actions: ActionSpec =
+        serde_json::from_str(entry("action_spec")?).map_err(|e| format!("action_spec is not valid: {e}"))?;
+    let hidden_text = entry("hidden")?;
+    let hidden = parse_hidden(hidden_text)
+        .ok_or_else(|| format!("hidden {hidden_text:?} is not a list of positive sizes like \"64,64\""))?;
+    let number = |key: &str| -> Result<u64, String> {
+        let text = entry(key)?;
+        text.parse().map_err(|_| format!("{key} {text:?} is not a number"))
+    };
+    let env_steps = number("env_steps")?;
+    let seed = number("seed")?;
+    let arena = entry("arena")?.clone();
+    if obs.n_inputs == 0 {
+        return Err("obs_spec has 0 inputs".to_string());
+    }
+    if obs.input_scale.len() != obs.n_inputs {
+        return Err(format!("input_scale has {} values, obs_spec has {} inputs", obs.input_scale.len(), obs.n_inputs));
+    }
+    if actions.angular_velocities.is_empty() {
+        return Err("action_spec has no actions".to_string());
+    }
+    let extra: BTreeMap<String, String> = metadata
+        .iter()
+        .filter(|(k, _)| !RESERVED_KEYS.contains(&k.as_str()))
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .collect();
+    Ok(ModelMeta { format_version, obs, actions, hidden, arena, env_steps, seed, extra })
+}
+
+/// The network of layer widths `sizes` whose tensors are named with `prefix`, read from
+/// `file` and checked (present, F32, of the right shape, finite).
+fn read_network(
+    file: &SafeTensors<'_>,
+    tensor_names: &[&str],
+    prefix: &str,
+    sizes: Vec<usize>,
+    hidden_text: &str,
+) -> Result<MlpParams, String> {
+    let n_layers = sizes.len() - 1;
+    let mut weights = Vec::with_capacity(n_layers);
+    let mut biases = Vec::with_capacity(n_layers);
+    for [weight, bias] in MlpParams::tensor_specs(&sizes, prefix) {
+        for (spec, values_of_kind) in [(weight, &mut weights), (bias, &mut biases)] {
+            let name = &spec.name;
+            let view = file.tensor(name).map_err(|_| format!("missing tensor {name} (found {tensor_names:?})"))?;
+            if view.dtype() != Dtype::F32 {
+                return Err(format!("{name} has dtype {}, expected F32", view.dtype()));
+            }
+            if view.shape() != spec.shape.as_slice() {
+                return Err(format!(
+                    "{name} has shape {:?}, expected {:?} (inputs {}, hidden {hidden_text:?}, {} actions)",
+                    view.shape(),
+                    spec.shape,
+                    sizes[0],
+                    sizes[n_layers]
+                ));
+            }
+            let values: Vec<f32> =
+                view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            check_finite(name, &values)?;
+            values_of_kind.push(values);
+        }
+    }
+    MlpParams::new(sizes, weights, biases).map_err(|e| e.to_string())
 }
 
 /// Why `bytes` did not parse as safetensors, in the words of a user holding the wrong file: text
@@ -457,14 +457,6 @@ fn check_finite(name: &str, values: &[f32]) -> Result<(), String> {
         Some((index, value)) => Err(format!("{name} holds a non-finite value ({value}) at index {index}")),
         None => Ok(()),
     }
-}
-
-fn weight_name(layer: usize) -> String {
-    format!("layers.{}.weight", 2 * layer)
-}
-
-fn bias_name(layer: usize) -> String {
-    format!("layers.{}.bias", 2 * layer)
 }
 
 /// `[n_inputs (+ n_actions with an extractor), hidden.., n_actions]`.
@@ -579,8 +571,7 @@ mod tests {
             original.save(&path).unwrap();
             let loaded = ModelFile::load(&path).unwrap();
             assert_eq!(loaded, original);
-            let bits =
-                |p: &MlpParams| p.weights.iter().chain(&p.biases).flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let bits = |p: &MlpParams| p.tensors().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&loaded.params), bits(&original.params));
             assert_eq!(std::fs::read(&path).unwrap(), original.to_bytes().unwrap(), "same model, same bytes");
         }
@@ -614,7 +605,7 @@ mod tests {
         assert_eq!(meta["generation"], "2");
         assert_eq!(serde_json::from_str::<ObsSpec>(&meta["obs_spec"]).unwrap(), m.meta.obs);
         let first = f32::from_le_bytes(file.tensor("layers.0.weight").unwrap().data()[..4].try_into().unwrap());
-        assert_eq!(first, m.params.weights[0][0], "[out, in] row-major, little-endian");
+        assert_eq!(first, m.params.weights(0)[0], "[out, in] row-major, little-endian");
     }
 
     #[test]
@@ -813,15 +804,15 @@ mod tests {
         const MARKER: f32 = 1234.5678;
 
         let mut m = model(28, &[64, 64]);
-        m.params.biases[2][3] = MARKER;
+        m.params.biases_mut(2)[3] = MARKER;
         let err = error_of(&bytes_with(&m, MARKER, f32::NAN));
         assert!(err.ends_with("layers.4.bias holds a non-finite value (NaN) at index 3"), "{err}");
-        m.params.biases[2][3] = f32::NAN;
+        m.params.biases_mut(2)[3] = f32::NAN;
         let err = m.to_bytes().unwrap_err().to_string();
         assert!(err.ends_with("layers.4.bias holds a non-finite value (NaN) at index 3 (diverged training?)"), "{err}");
 
         let mut m = model(28, &[16]);
-        m.params.weights[0][100] = MARKER;
+        m.params.weights_mut(0)[100] = MARKER;
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("inf.st");
         std::fs::write(&path, bytes_with(&m, MARKER, f32::NEG_INFINITY)).unwrap();
@@ -829,7 +820,7 @@ mod tests {
         let want =
             format!("model file {}: layers.0.weight holds a non-finite value (-inf) at index 100", path.display());
         assert_eq!(err, want);
-        m.params.weights[0][100] = f32::NEG_INFINITY;
+        m.params.weights_mut(0)[100] = f32::NEG_INFINITY;
         let out = dir.path().join("diverged.st");
         assert!(m.save(&out).unwrap_err().to_string().contains("layers.0.weight holds a non-finite value (-inf)"));
         assert!(!out.exists(), "nothing written");
@@ -838,7 +829,7 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
         m.params = MlpParams::new_random(&[33, 64, 64, 5], &mut rng);
         let mut extractor = MlpParams::new_random(&[28, 32, 5], &mut rng);
-        extractor.weights[1][7] = MARKER;
+        extractor.weights_mut(1)[7] = MARKER;
         m.extractor = Some(extractor);
         let err = error_of(&bytes_with(&m, MARKER, f32::INFINITY));
         assert!(err.ends_with("extractor.layers.2.weight holds a non-finite value (inf) at index 7"), "{err}");

@@ -2,7 +2,7 @@
 //! [`QNetwork`] trait.
 //!
 //! - [`MlpParams`] holds the parameters in PyTorch layout and is what model files, target
-//!   networks and fusion exchange.
+//!   networks and fusion exchange; it alone names their tensors ([`MlpParams::tensor_specs`]).
 //! - [`forward`] evaluates any [`MlpParams`] (target network, greedy policy) into preallocated
 //!   [`ForwardScratch`] buffers, without allocating.
 //! - [`FastMlp`] trains with hand-written kernels (AVX2+FMA when the CPU has them, portable loops
@@ -11,12 +11,16 @@
 //!   [`FastMlp`] against. candle spreads even tiny matmuls over all cores by default, which makes
 //!   it about 16x slower at these sizes; set `RAYON_NUM_THREADS=1` before the first candle call to
 //!   keep it on one thread (candle 0.11 reads that variable at every matmul).
+//! - A training step minimizes an [`OutputLoss`]: a loss of the outputs that hands the network
+//!   its gradient, dense or one output per row ([`GradientSupport`]). The TD loss lives with DQN
+//!   ([`TdLoss`](crate::TdLoss)), the distillation loss with knowledge fusion.
 //!
-//! Numerics follow PyTorch: `nn.Linear` init, `nn.MSELoss` / `nn.HuberLoss`, `torch.optim.Adam`
+//! Numerics follow PyTorch: `nn.Linear` init, `torch.optim.Adam`
 //! (bias-corrected, no weight decay), `torch.optim.RMSprop` (`eps` outside the square root) and
 //! `torch.nn.utils.clip_grad_norm_`.
 //!
 //! ```
+//! use lfrl_rl::TdLoss;
 //! use lfrl_rl::network::{FastMlp, MlpParams, OptimizerConfig, QNetwork, greedy_action};
 //! use rand::SeedableRng;
 //!
@@ -27,134 +31,48 @@
 //! let mut q = [0.0f32; 5];
 //! q_network.forward(&obs, 1, &mut q); // [1, 5]
 //! let action = greedy_action(&q);
-//! let loss = q_network.train_step(&obs, &[action as u32], &[1.0], 1);
+//! let td_loss = TdLoss::new(q_network.optimizer(), &[action as u32], &[1.0]);
+//! let loss = q_network.train_step(&obs, 1, &td_loss);
 //! assert!(loss.is_finite());
 //! ```
 
-use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 mod candle_mlp;
 mod fast;
 mod kernels;
+mod params;
 
 pub use candle_mlp::CandleMlp;
 pub use fast::FastMlp;
+pub use params::{MlpParams, TensorSpec};
 
 use kernels::Isa;
 
-/// Parameters in PyTorch layout: `weights[l]` is `[out, in]` row-major, `biases[l]` is `[out]`.
-///
-/// Layer `l` maps `sizes[l]` inputs to `sizes[l + 1]` outputs; every layer but the last is followed
-/// by a ReLU.
-#[derive(Clone, Debug, PartialEq)]
-pub struct MlpParams {
-    /// Layer widths `[n_in, h1, .., n_out]`; at least two entries, all positive.
-    pub sizes: Vec<usize>,
-    /// `weights[l]`: `[sizes[l + 1], sizes[l]]`, row-major.
-    pub weights: Vec<Vec<f32>>,
-    /// `biases[l]`: `[sizes[l + 1]]`.
-    pub biases: Vec<Vec<f32>>,
-}
+/// The hand-written kernels on plain row-major slices, for `benches/network.rs` to compare with
+/// other matrix libraries at the network's sizes. Not part of the API.
+#[doc(hidden)]
+pub mod kernel_bench {
+    use super::kernels::{self, Epilogue, Isa, Mat, MatMut};
 
-impl MlpParams {
-    /// Random parameters as PyTorch's `nn.Linear` default init: every weight and bias of a layer
-    /// with `fan_in` inputs drawn from `U(-1/sqrt(fan_in), 1/sqrt(fan_in))`, layer by layer,
-    /// weights (row-major) before biases.
-    ///
-    /// # Panics
-    /// If `sizes` has fewer than two entries or contains a zero.
-    pub fn new_random(sizes: &[usize], rng: &mut impl Rng) -> MlpParams {
-        assert_valid_sizes(sizes);
-        let mut weights = Vec::with_capacity(sizes.len() - 1);
-        let mut biases = Vec::with_capacity(sizes.len() - 1);
-        for pair in sizes.windows(2) {
-            let (fan_in, fan_out) = (pair[0], pair[1]);
-            let bound = 1.0 / (fan_in as f32).sqrt();
-            weights.push((0..fan_out * fan_in).map(|_| rng.random_range(-bound..bound)).collect());
-            biases.push((0..fan_out).map(|_| rng.random_range(-bound..bound)).collect());
-        }
-        MlpParams { sizes: sizes.to_vec(), weights, biases }
+    /// `c = a bᵀ + bias` for `a` `[m, k]`, `b` `[n, k]`, `c` `[m, n]` (a layer's forward as dot
+    /// products).
+    pub fn nt(a: &[f32], b: &[f32], bias: &[f32], c: &mut [f32], (m, n, k): (usize, usize, usize)) {
+        let (a, b) = (Mat::row_major(a, m, k), Mat::row_major(b, n, k));
+        kernels::gemm_nt(Isa::detect(), a, b, bias, false, MatMut::row_major(c, m, n));
     }
 
-    /// All-zero parameters of the given layer widths.
-    ///
-    /// # Panics
-    /// If `sizes` has fewer than two entries or contains a zero.
-    pub fn zeros(sizes: &[usize]) -> MlpParams {
-        assert_valid_sizes(sizes);
-        MlpParams {
-            sizes: sizes.to_vec(),
-            weights: sizes.windows(2).map(|p| vec![0.0; p[0] * p[1]]).collect(),
-            biases: sizes.windows(2).map(|p| vec![0.0; p[1]]).collect(),
-        }
+    /// `c = a b` for `a` `[m, k]`, `b` `[k, n]`, `c` `[m, n]` (a layer's forward from transposed
+    /// weights; the gradient w.r.t. a layer's input).
+    pub fn nn(a: &[f32], b: &[f32], c: &mut [f32], (m, n, k): (usize, usize, usize)) {
+        let (a, b) = (Mat::row_major(a, m, k), Mat::row_major(b, k, n));
+        kernels::gemm_nn(Isa::detect(), a, b, Epilogue::Store, MatMut::row_major(c, m, n));
     }
 
-    /// Number of inputs (`sizes[0]`).
-    pub fn n_inputs(&self) -> usize {
-        self.sizes[0]
-    }
-
-    /// Number of outputs, i.e. actions (`sizes[last]`).
-    pub fn n_outputs(&self) -> usize {
-        self.sizes[self.sizes.len() - 1]
-    }
-
-    /// Hidden layer widths (`sizes` without the first and last entries).
-    pub fn hidden(&self) -> &[usize] {
-        &self.sizes[1..self.sizes.len() - 1]
-    }
-
-    /// Number of linear layers (`sizes.len() - 1`).
-    pub fn n_layers(&self) -> usize {
-        self.sizes.len() - 1
-    }
-
-    /// Number of scalar parameters (weights and biases).
-    pub fn n_parameters(&self) -> usize {
-        self.sizes.windows(2).map(|p| p[0] * p[1] + p[1]).sum()
-    }
-
-    /// Whether `other` has the same layer widths (so parameters can be copied or blended).
-    pub fn same_shape(&self, other: &MlpParams) -> bool {
-        self.sizes == other.sizes
-    }
-
-    /// Panics unless `incoming` can replace `self` in `set_params`: the same layer sizes and
-    /// consistent vectors (a caller bug otherwise).
-    fn assert_replaceable_by(&self, incoming: &MlpParams) {
-        assert!(
-            self.same_shape(incoming),
-            "set_params with sizes {:?} on a network of sizes {:?}",
-            incoming.sizes,
-            self.sizes
-        );
-        incoming.assert_consistent();
-    }
-
-    /// Panics unless the vectors have the lengths `sizes` implies (the fields are public, so a
-    /// hand-built value may be inconsistent).
-    fn assert_consistent(&self) {
-        assert_valid_sizes(&self.sizes);
-        let n_layers = self.n_layers();
-        assert!(
-            self.weights.len() == n_layers && self.biases.len() == n_layers,
-            "MlpParams with sizes {:?} needs {n_layers} weight and bias vectors, has {} and {}",
-            self.sizes,
-            self.weights.len(),
-            self.biases.len()
-        );
-        for (l, pair) in self.sizes.windows(2).enumerate() {
-            assert!(
-                self.weights[l].len() == pair[0] * pair[1] && self.biases[l].len() == pair[1],
-                "MlpParams layer {l} should have {}x{} weights and {} biases, has {} and {}",
-                pair[1],
-                pair[0],
-                pair[1],
-                self.weights[l].len(),
-                self.biases[l].len()
-            );
-        }
+    /// `c = aᵀ b` for `a` `[k, m]`, `b` `[k, n]`, `c` `[m, n]` (a layer's weight gradient).
+    pub fn tn(a: &[f32], b: &[f32], c: &mut [f32], (m, n, k): (usize, usize, usize)) {
+        let (a, b) = (Mat::row_major(a, k, m).t(), Mat::row_major(b, k, n));
+        kernels::gemm_nn(Isa::detect(), a, b, Epilogue::Store, MatMut::row_major(c, m, n));
     }
 }
 
@@ -208,13 +126,6 @@ fn thousands(n: u128) -> String {
     out
 }
 
-fn assert_valid_sizes(sizes: &[usize]) {
-    assert!(
-        sizes.len() >= 2 && !sizes.contains(&0),
-        "MLP layer sizes must be at least two positive numbers, got {sizes:?}"
-    );
-}
-
 /// Preallocated buffers for [`forward`], so inference never allocates.
 #[derive(Clone, Debug)]
 pub struct ForwardScratch {
@@ -250,7 +161,6 @@ impl ForwardScratch {
 /// If the slices are shorter than `batch` rows, `batch` exceeds the scratch's `max_batch`, or a
 /// hidden layer is wider than the scratch was made for.
 pub fn forward(params: &MlpParams, obs: &[f32], batch: usize, scratch: &mut ForwardScratch, q: &mut [f32]) {
-    params.assert_consistent();
     assert!(batch <= scratch.max_batch, "forward on {batch} rows, scratch holds {}", scratch.max_batch);
     assert!(
         params.hidden().iter().all(|&h| h <= scratch.width),
@@ -291,17 +201,6 @@ pub enum OptimizerKind {
     RmsProp,
 }
 
-/// The loss of [`FastMlp::train_step_distill`] (knowledge fusion's student training).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum DistillLoss {
-    /// Mean squared error over every output: formula (6) of the paper.
-    Mse,
-    /// The MSE plus `weight` times the KL divergence from the targets' softmax at
-    /// `temperature` to the outputs' (policy distillation, Rusu et al. 2016): it keeps the
-    /// order of near-tied Q-values, which the MSE alone blurs.
-    MseKl { weight: f32, temperature: f32 },
-}
-
 /// The TD loss.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -335,7 +234,8 @@ pub struct OptimizerConfig {
     /// If set, gradients are scaled so their global L2 norm over all parameters is at most this
     /// (`torch.nn.utils.clip_grad_norm_`, including its `1e-6` in the denominator).
     pub max_grad_norm: Option<f32>,
-    /// The TD loss, averaged over the batch.
+    /// The TD loss, averaged over the batch (read by [`TdLoss::new`](crate::TdLoss::new); the
+    /// networks train on whatever [`OutputLoss`] they are given).
     pub loss: LossKind,
     /// Huber: errors beyond this are penalized linearly.
     pub huber_delta: f32,
@@ -373,12 +273,40 @@ pub trait QNetwork: Send {
     /// Q-values of `obs` `[batch, n_in]` into `q` `[batch, n_out]`.
     fn forward(&mut self, obs: &[f32], batch: usize, q: &mut [f32]);
 
-    /// One optimizer step on the TD loss `mean_b loss(Q(obs_b)[actions_b] - targets_b)`: only the
-    /// taken action's output gets a gradient; MSE is the mean squared error, Huber the PyTorch
-    /// Huber loss with `huber_delta`. Returns the loss before the step.
+    /// One optimizer step on `loss` of the outputs for `obs` `[batch, n_in]` (the TD loss of DQN
+    /// is [`TdLoss`](crate::TdLoss)). Returns what the loss reports, before the step.
     ///
-    /// `obs` is `[batch, n_in]`, `actions` and `targets` are `[batch]`.
-    fn train_step(&mut self, obs: &[f32], actions: &[u32], targets: &[f32], batch: usize) -> f32;
+    /// # Panics
+    /// If `batch` is 0 or `obs` holds fewer rows, or a [`GradientSupport::OnePerRow`] loss names
+    /// fewer than `batch` columns or one out of range.
+    fn train_step(&mut self, obs: &[f32], batch: usize, loss: &dyn OutputLoss) -> f32;
+}
+
+/// Which outputs of a batch an [`OutputLoss`] gives a gradient.
+#[derive(Clone, Copy, Debug)]
+pub enum GradientSupport<'a> {
+    /// Every output: the gradient is `[batch, n_out]`.
+    Dense,
+    /// Output `columns[b]` of row `b` only (the taken action of a TD loss): the gradient is
+    /// `[batch]`, and [`FastMlp`]'s output layer backward touches one row of weights per sample.
+    OnePerRow(&'a [u32]),
+}
+
+/// What a training step minimizes: a loss of the network's outputs. The network computes the
+/// outputs, the loss gives its value and its gradient with respect to them, the network
+/// backpropagates that gradient and takes the optimizer step.
+///
+/// The TD loss of DQN ([`TdLoss`](crate::TdLoss)) and the distillation loss of knowledge fusion
+/// implement it.
+pub trait OutputLoss {
+    /// Which outputs get a gradient.
+    fn support(&self) -> GradientSupport<'_>;
+
+    /// The loss of the outputs `q` `[batch, n_out]`, with its gradient with respect to them
+    /// written into `grad`: `[batch, n_out]` for [`GradientSupport::Dense`], `[batch]`
+    /// (`d loss / d q[b, columns[b]]`) for [`GradientSupport::OnePerRow`]. Returns the value
+    /// to report.
+    fn loss_and_gradient(&self, q: &[f32], batch: usize, n_out: usize, grad: &mut [f32]) -> f32;
 }
 
 /// Set flush-to-zero and denormals-are-zero for SSE/AVX arithmetic on the calling thread.
@@ -422,9 +350,9 @@ mod tests {
         assert_eq!((p.n_inputs(), p.hidden(), p.n_outputs(), p.n_layers()), (28, &[64][..], 5, 2));
         assert_eq!(p.n_parameters(), 28 * 64 + 64 + 64 * 5 + 5);
         let b0 = 1.0 / 28f32.sqrt();
-        assert!(p.weights[0].iter().chain(&p.biases[0]).all(|w| w.abs() <= b0));
-        assert!(p.weights[0].iter().any(|w| w.abs() > 0.9 * b0), "uses the whole range");
-        assert!(p.weights[1].iter().all(|w| w.abs() <= 0.125));
+        assert!(p.weights(0).iter().chain(p.biases(0)).all(|w| w.abs() <= b0));
+        assert!(p.weights(0).iter().any(|w| w.abs() > 0.9 * b0), "uses the whole range");
+        assert!(p.weights(1).iter().all(|w| w.abs() <= 0.125));
         assert!(p.same_shape(&MlpParams::zeros(&[28, 64, 5])));
         assert!(!p.same_shape(&MlpParams::zeros(&[28, 32, 5])));
     }
@@ -433,12 +361,13 @@ mod tests {
     fn forward_matches_hand_computed_values() {
         // 2 -> 2 (ReLU) -> 1 by hand: h = relu([1*1 + 2*-1 + 0.5, 1*2 + 2*1 - 1]) = [0, 3],
         // q = 0*1 + 3*0.5 + 0.25 = 1.75.
-        let p = MlpParams {
-            sizes: vec![2, 2, 1],
-            weights: vec![vec![1.0, -1.0, 2.0, 1.0], vec![1.0, 0.5]],
-            biases: vec![vec![0.5, -1.0], vec![0.25]],
-        };
-        let mut scratch = ForwardScratch::new(&p.sizes, 1);
+        let p = MlpParams::new(
+            vec![2, 2, 1],
+            vec![vec![1.0, -1.0, 2.0, 1.0], vec![1.0, 0.5]],
+            vec![vec![0.5, -1.0], vec![0.25]],
+        )
+        .unwrap();
+        let mut scratch = ForwardScratch::new(p.sizes(), 1);
         let mut q = [0.0];
         forward(&p, &[1.0, 2.0], 1, &mut scratch, &mut q);
         assert_eq!(q, [1.75]);

@@ -24,7 +24,7 @@ impl FeatureExtractor {
     pub fn new(params: MlpParams, max_batch: usize) -> FeatureExtractor {
         let max_batch = max_batch.max(1);
         FeatureExtractor {
-            scratch: ForwardScratch::new(&params.sizes, max_batch),
+            scratch: ForwardScratch::new(params.sizes(), max_batch),
             features: vec![0.0; max_batch * params.n_outputs()],
             params,
             max_batch,
@@ -95,7 +95,7 @@ impl QFunction {
             None => Vec::new(),
         };
         QFunction {
-            scratch: ForwardScratch::new(&model.params.sizes, max_batch),
+            scratch: ForwardScratch::new(model.params.sizes(), max_batch),
             params: model.params.clone(),
             extractor,
             scaler: ObsScaler::new(&model.meta.obs),

@@ -86,7 +86,7 @@ fn feature_extractor_model_learns_and_evaluates_the_same_after_save_load() {
     let outcome = train(&r, &mut NoObserver).unwrap();
     let model = &outcome.model;
     assert_eq!(model.extractor.as_ref(), Some(&prior.params), "the file embeds the frozen extractor unchanged");
-    assert_eq!(model.params.sizes, [28 + 5, 64, 64, 5]);
+    assert_eq!(model.params.sizes(), [28 + 5, 64, 64, 5]);
     assert_eq!(model.meta.extra["features"], "env1.st");
     let before = eval(&outcome, &r);
     assert!(before.success_rate >= 0.8, "env2 with env1 features after 40k steps: {before:?}");

@@ -5,6 +5,7 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
+use lfrl_rl::TdLoss;
 use lfrl_rl::network::{
     CandleMlp, FastMlp, ForwardScratch, LossKind, MlpParams, OptimizerConfig, OptimizerKind, QNetwork, forward,
 };
@@ -61,6 +62,13 @@ fn random_batch(rng: &mut impl Rng, batch: usize, n_in: usize, n_out: usize) -> 
     }
 }
 
+impl Batch {
+    /// The TD loss `opt` configures on this batch.
+    fn td_loss(&self, opt: &OptimizerConfig) -> TdLoss<'_> {
+        TdLoss::new(opt, &self.actions, &self.targets)
+    }
+}
+
 fn sizes(hidden: &[usize]) -> Vec<usize> {
     let mut sizes = vec![28];
     sizes.extend_from_slice(hidden);
@@ -71,8 +79,8 @@ fn sizes(hidden: &[usize]) -> Vec<usize> {
 /// Largest `|a - b| / (1 + |b|)` over all parameters.
 fn max_param_difference(a: &MlpParams, b: &MlpParams) -> f32 {
     assert!(a.same_shape(b));
-    let a = a.weights.iter().chain(&a.biases).flatten();
-    let b = b.weights.iter().chain(&b.biases).flatten();
+    let a = a.tensors().flatten();
+    let b = b.tensors().flatten();
     a.zip(b).map(|(x, y)| (x - y).abs() / (1.0 + y.abs())).fold(0.0, f32::max)
 }
 
@@ -99,15 +107,15 @@ fn fast_and_candle_agree_for_every_setting() {
                     let mut rng = ChaCha8Rng::seed_from_u64(42);
                     let params = MlpParams::new_random(&sizes(hidden), &mut rng);
                     let mut fast = FastMlp::new(params.clone(), opt.clone(), 64);
-                    let mut candle = CandleMlp::new(params, opt).unwrap();
+                    let mut candle = CandleMlp::new(params, opt.clone()).unwrap();
 
                     let probe = random_batch(&mut rng, 64, 28, 5);
                     assert_forward_agrees(&mut fast, &mut candle, &probe.obs, 64, &what);
                     assert_forward_agrees(&mut fast, &mut candle, &probe.obs, 1, &what);
                     for step in 0..20 {
                         let b = random_batch(&mut rng, 64, 28, 5);
-                        let loss_fast = fast.train_step(&b.obs, &b.actions, &b.targets, 64);
-                        let loss_candle = candle.train_step(&b.obs, &b.actions, &b.targets, 64);
+                        let loss_fast = fast.train_step(&b.obs, 64, &b.td_loss(&opt));
+                        let loss_candle = candle.train_step(&b.obs, 64, &b.td_loss(&opt));
                         assert!(
                             (loss_fast - loss_candle).abs() <= 1e-4 * loss_candle.abs().max(1.0),
                             "{what} step {step}: loss fast {loss_fast} vs candle {loss_candle}"
@@ -141,9 +149,9 @@ fn training_actually_changes_parameters_and_clipping_bites() {
         OptimizerConfig { kind: OptimizerKind::RmsProp, ..OptimizerConfig::default() },
         64,
     );
-    plain.train_step(&b.obs, &b.actions, &b.targets, 64);
-    clipped.train_step(&b.obs, &b.actions, &b.targets, 64);
-    unclipped.train_step(&b.obs, &b.actions, &b.targets, 64);
+    plain.train_step(&b.obs, 64, &b.td_loss(&OptimizerConfig::default()));
+    clipped.train_step(&b.obs, 64, &b.td_loss(&OptimizerConfig::default()));
+    unclipped.train_step(&b.obs, 64, &b.td_loss(&OptimizerConfig::default()));
     assert!(max_param_difference(plain.params(), &params) > 1e-4);
     assert!(max_param_difference(clipped.params(), unclipped.params()) > 1e-5, "RMSprop's first step sees the clip");
 }
@@ -155,13 +163,15 @@ fn fitting_a_tiny_regression_drives_the_loss_down() {
     for kind in [OptimizerKind::Adam, OptimizerKind::RmsProp] {
         let opt = OptimizerConfig { kind, ..OptimizerConfig::default() };
         let params = MlpParams::new_random(&sizes(&[64, 64]), &mut rng);
-        let networks: [Box<dyn QNetwork>; 2] =
-            [Box::new(FastMlp::new(params.clone(), opt.clone(), 32)), Box::new(CandleMlp::new(params, opt).unwrap())];
+        let networks: [Box<dyn QNetwork>; 2] = [
+            Box::new(FastMlp::new(params.clone(), opt.clone(), 32)),
+            Box::new(CandleMlp::new(params, opt.clone()).unwrap()),
+        ];
         for mut q_network in networks {
-            let first = q_network.train_step(&data.obs, &data.actions, &data.targets, 32);
+            let first = q_network.train_step(&data.obs, 32, &data.td_loss(&opt));
             let mut last = first;
             for _ in 0..400 {
-                last = q_network.train_step(&data.obs, &data.actions, &data.targets, 32);
+                last = q_network.train_step(&data.obs, 32, &data.td_loss(&opt));
             }
             assert!(last.is_finite() && last * 10.0 < first, "{kind:?}: loss {first} -> {last}");
         }
@@ -175,7 +185,7 @@ fn fast_mlp_is_deterministic_and_set_params_resets_the_optimizer() {
     let batches: Vec<Batch> = (0..10).map(|_| random_batch(&mut rng, 64, 28, 5)).collect();
     let run = |net: &mut FastMlp| {
         for b in &batches {
-            net.train_step(&b.obs, &b.actions, &b.targets, 64);
+            net.train_step(&b.obs, 64, &b.td_loss(&OptimizerConfig::default()));
         }
     };
     let mut a = FastMlp::new(params.clone(), OptimizerConfig::default(), 64);
@@ -198,7 +208,7 @@ fn batch_one_and_free_forward_match_the_batched_forward() {
     let mut net = FastMlp::new(params.clone(), OptimizerConfig::default(), 64);
     let mut batched = vec![0.0; 64 * 5];
     net.forward(&obs, 64, &mut batched);
-    let mut scratch = ForwardScratch::new(&params.sizes, 64);
+    let mut scratch = ForwardScratch::new(params.sizes(), 64);
     let mut free = vec![0.0; 64 * 5];
     forward(&params, &obs, 64, &mut scratch, &mut free);
     assert_eq!(batched, free);
@@ -219,13 +229,13 @@ fn train_step_and_forward_do_not_allocate() {
     for kind in [OptimizerKind::Adam, OptimizerKind::RmsProp] {
         for loss in [LossKind::Mse, LossKind::Huber] {
             let opt = OptimizerConfig { kind, loss, max_grad_norm: Some(1.0), ..OptimizerConfig::default() };
-            let mut net = FastMlp::new(params.clone(), opt, 64);
-            let mut scratch = ForwardScratch::new(&params.sizes, 64);
+            let mut net = FastMlp::new(params.clone(), opt.clone(), 64);
+            let mut scratch = ForwardScratch::new(params.sizes(), 64);
             let mut q = vec![0.0; 64 * 5];
             let before = allocations();
             for _ in 0..5 {
-                net.train_step(&b.obs, &b.actions, &b.targets, 64);
-                net.train_step(&b.obs[..28 * 7], &b.actions[..7], &b.targets[..7], 7);
+                net.train_step(&b.obs, 64, &b.td_loss(&opt));
+                net.train_step(&b.obs[..28 * 7], 7, &TdLoss::new(&opt, &b.actions[..7], &b.targets[..7]));
                 net.forward(&b.obs, 64, &mut q);
                 net.forward(&b.obs, 1, &mut q);
                 forward(net.params(), &b.obs, 64, &mut scratch, &mut q);

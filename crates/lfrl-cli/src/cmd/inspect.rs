@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use lfrl_rl::ModelFile;
-use lfrl_rl::network::MlpParams;
+use lfrl_rl::network::{MlpParams, TensorSpec};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -19,52 +19,57 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     let model = ModelFile::load(&args.model)?;
     let p = &model.params;
-    let m = &model.meta;
-    let layers_of = |p: &MlpParams, prefix: &str| -> Vec<serde_json::Value> {
-        (0..p.n_layers())
-            .map(|l| {
-                serde_json::json!({
-                    "weight": format!("{prefix}layers.{}.weight", 2 * l),
-                    "shape": [p.sizes[l + 1], p.sizes[l]],
-                    "bias": format!("{prefix}layers.{}.bias", 2 * l),
-                })
-            })
-            .collect()
-    };
-    let mut layers = layers_of(p, "");
-    if let Some(e) = &model.extractor {
-        layers.extend(layers_of(e, "extractor."));
-    }
+    // `[weight, bias]` name and shape of every layer, the extractor's after the network's.
+    let layer_specs: Vec<[TensorSpec; 2]> =
+        model.networks().flat_map(|(prefix, p)| MlpParams::tensor_specs(p.sizes(), prefix)).collect();
+    let layers: Vec<serde_json::Value> = layer_specs
+        .iter()
+        .map(|[weight, bias]| serde_json::json!({ "weight": weight.name, "shape": weight.shape, "bias": bias.name }))
+        .collect();
     let n_params: usize = p.n_parameters() + model.extractor.as_ref().map_or(0, MlpParams::n_parameters);
     if args.json {
-        // A shared model's lineage, parsed: `extra` keeps the entries as stored (strings).
-        let parsed = |key: &str| m.extra.get(key).and_then(|text| serde_json::from_str::<serde_json::Value>(text).ok());
-        let fusion = (super::kind(&model) == Some("shared")).then(|| {
-            serde_json::json!({
-                "generation": parsed("generation"),
-                "fused_from": parsed("fused_from"),
-                "config": parsed("fusion_config"),
-                "fit": parsed("fusion_fit"),
-            })
-        });
-        let value = serde_json::json!({
-            "file": args.model.display().to_string(),
-            "format_version": m.format_version,
-            "arena": m.arena,
-            "env_steps": m.env_steps,
-            "seed": m.seed,
-            "hidden": m.hidden,
-            "extractor_hidden": model.extractor.as_ref().map(|e| e.hidden().to_vec()),
-            "n_parameters": n_params,
-            "obs_spec": m.obs,
-            "action_spec": m.actions,
-            "layers": layers,
-            "extra": m.extra,
-            "fusion": fusion,
-        });
-        println!("{}", serde_json::to_string_pretty(&value)?);
-        return Ok(());
+        print_json(&args, &model, n_params, layers)
+    } else {
+        print_text(&args, &model, n_params, &layer_specs);
+        Ok(())
     }
+}
+
+/// `lfrl inspect --json`.
+fn print_json(args: &Args, model: &ModelFile, n_params: usize, layers: Vec<serde_json::Value>) -> Result<()> {
+    let m = &model.meta;
+    // A shared model's lineage, parsed: `extra` keeps the entries as stored (strings).
+    let parsed = |key: &str| m.extra.get(key).and_then(|text| serde_json::from_str::<serde_json::Value>(text).ok());
+    let fusion = (super::kind(model) == Some("shared")).then(|| {
+        serde_json::json!({
+            "generation": parsed("generation"),
+            "fused_from": parsed("fused_from"),
+            "config": parsed("fusion_config"),
+            "fit": parsed("fusion_fit"),
+        })
+    });
+    let value = serde_json::json!({
+        "file": args.model.display().to_string(),
+        "format_version": m.format_version,
+        "arena": m.arena,
+        "env_steps": m.env_steps,
+        "seed": m.seed,
+        "hidden": m.hidden,
+        "extractor_hidden": model.extractor.as_ref().map(|e| e.hidden().to_vec()),
+        "n_parameters": n_params,
+        "obs_spec": m.obs,
+        "action_spec": m.actions,
+        "layers": layers,
+        "extra": m.extra,
+        "fusion": fusion,
+    });
+    println!("{}", serde_json::to_string_pretty(&value)?);
+    Ok(())
+}
+
+/// `lfrl inspect` without `--json`.
+fn print_text(args: &Args, model: &ModelFile, n_params: usize, layer_specs: &[[TensorSpec; 2]]) {
+    let m = &model.meta;
     println!("file          {}", args.model.display());
     println!("format        lfrl-q-network v{}", m.format_version);
     println!("arena         {}", m.arena);
@@ -88,22 +93,13 @@ pub fn run(args: Args) -> Result<()> {
         );
     }
     println!("parameters    {n_params}");
-    for (prefix, p) in std::iter::once(("", p)).chain(model.extractor.iter().map(|e| ("extractor.", e))) {
-        for l in 0..p.n_layers() {
-            println!(
-                "  {prefix}layers.{}.weight [{}, {}]  {prefix}layers.{}.bias [{}]",
-                2 * l,
-                p.sizes[l + 1],
-                p.sizes[l],
-                2 * l,
-                p.sizes[l + 1]
-            );
-        }
+    for [weight, bias] in layer_specs {
+        let shape = |spec: &TensorSpec| spec.shape.iter().map(usize::to_string).collect::<Vec<_>>().join(", ");
+        println!("  {} [{}]  {} [{}]", weight.name, shape(weight), bias.name, shape(bias));
     }
     // Metadata entries line up with each other (and with the lines above when their keys fit).
     let width = m.extra.keys().map(String::len).max().unwrap_or(0).max(13);
     for (k, v) in &m.extra {
         println!("{k:<width$} {v}");
     }
-    Ok(())
 }

@@ -4,11 +4,12 @@ use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 
-use super::{LossKind, MlpParams, OptimizerConfig, OptimizerKind, QNetwork};
+use super::{GradientSupport, MlpParams, OptimizerConfig, OptimizerKind, OutputLoss, QNetwork};
 use crate::Error;
 
-/// The Q-network on candle (CPU): forward with candle ops, gradients by backprop, Adam via
-/// `candle_nn::AdamW` with weight decay 0, RMSprop and gradient clipping with candle tensor ops.
+/// The Q-network on candle (CPU): forward with candle ops, gradients by backprop (of the
+/// [`OutputLoss`]'s gradient on the outputs), Adam via `candle_nn::AdamW` with weight decay 0,
+/// RMSprop and gradient clipping with candle tensor ops.
 ///
 /// It exists as the reference [`FastMlp`](super::FastMlp) is tested against and is several times
 /// slower. candle runs every matmul on `RAYON_NUM_THREADS` threads (all physical cores when
@@ -34,11 +35,7 @@ enum CandleOptimizer {
 
 impl CandleMlp {
     /// A candle network holding `params`.
-    ///
-    /// # Panics
-    /// If `params` is inconsistent (vector lengths not matching `sizes`).
     pub fn new(params: MlpParams, opt: OptimizerConfig) -> Result<CandleMlp, Error> {
-        params.assert_consistent();
         let device = Device::Cpu;
         let mut weights = Vec::with_capacity(params.n_layers());
         let mut biases = Vec::with_capacity(params.n_layers());
@@ -109,39 +106,29 @@ impl CandleMlp {
         Ok(())
     }
 
-    fn try_train_step(
-        &mut self,
-        obs: &[f32],
-        actions: &[u32],
-        targets: &[f32],
-        batch: usize,
-    ) -> candle_core::Result<f32> {
-        let n_in = self.params.n_inputs();
+    fn try_train_step(&mut self, obs: &[f32], batch: usize, loss: &dyn OutputLoss) -> candle_core::Result<f32> {
+        let (n_in, n_out) = (self.params.n_inputs(), self.params.n_outputs());
         let x = Tensor::from_slice(&obs[..batch * n_in], (batch, n_in), &self.device)?;
-        let taken = Tensor::from_slice(&actions[..batch], (batch, 1), &self.device)?;
-        let target = Tensor::from_slice(&targets[..batch], batch, &self.device)?;
-
         let q = self.forward_tensor(&x)?; // [batch, n_out]
-        let td_error = (q.gather(&taken, 1)?.squeeze(1)? - target)?; // [batch]
-        let loss = match self.opt.loss {
-            LossKind::Mse => td_error.sqr()?.mean_all()?,
-            LossKind::Huber => {
-                let delta = f64::from(self.opt.huber_delta);
-                let abs = td_error.abs()?;
-                let quadratic = (td_error.sqr()? * 0.5)?;
-                let linear = ((&abs - 0.5 * delta)? * delta)?;
-                abs.lt(delta)?.where_cond(&quadratic, &linear)?.mean_all()?
-            }
-        };
-        let loss_value = loss.to_scalar::<f32>()?;
-        let mut grads = loss.backward()?;
+        let q_values: Vec<f32> = q.flatten_all()?.to_vec1()?;
+        let (loss_value, d_q) = dense_output_gradient(loss, &q_values, batch, n_out);
+        // sum(q * d_q), d_q held constant, has the gradient d_q w.r.t. q: backprop from it gives
+        // the loss's gradient w.r.t. the parameters.
+        let d_q = Tensor::from_vec(d_q, (batch, n_out), &self.device)?;
+        let mut grads = (q * d_q)?.sum_all()?.backward()?;
 
         let vars = self.vars();
         if let Some(max_norm) = self.opt.max_grad_norm {
             clip_grad_norm(&mut grads, &vars, max_norm)?;
         }
+        self.optimizer_step(&vars, &grads)?;
+        self.sync_params()?;
+        Ok(loss_value)
+    }
+
+    fn optimizer_step(&mut self, vars: &[Var], grads: &GradStore) -> candle_core::Result<()> {
         match &mut self.optimizer {
-            CandleOptimizer::Adam(adam) => adam.step(&grads)?,
+            CandleOptimizer::Adam(adam) => adam.step(grads)?,
             CandleOptimizer::RmsProp(square_avgs) => {
                 let alpha = f64::from(self.opt.rmsprop_alpha);
                 let lr = f64::from(self.opt.learning_rate);
@@ -155,8 +142,27 @@ impl CandleMlp {
                 }
             }
         }
-        self.sync_params()?;
-        Ok(loss_value)
+        Ok(())
+    }
+}
+
+/// The loss of `q` `[batch, n_out]` and its gradient w.r.t. every output, `[batch, n_out]`
+/// (zeros where a [`GradientSupport::OnePerRow`] loss has none).
+fn dense_output_gradient(loss: &dyn OutputLoss, q: &[f32], batch: usize, n_out: usize) -> (f32, Vec<f32>) {
+    match loss.support() {
+        GradientSupport::Dense => {
+            let mut grad = vec![0.0; batch * n_out];
+            (loss.loss_and_gradient(q, batch, n_out, &mut grad), grad)
+        }
+        GradientSupport::OnePerRow(columns) => {
+            let mut per_row = vec![0.0; batch];
+            let value = loss.loss_and_gradient(q, batch, n_out, &mut per_row);
+            let mut grad = vec![0.0; batch * n_out];
+            for (b, (&column, g)) in columns.iter().zip(per_row).enumerate() {
+                grad[b * n_out + column as usize] = g;
+            }
+            (value, grad)
+        }
     }
 }
 
@@ -211,14 +217,16 @@ impl QNetwork for CandleMlp {
         self.try_forward(obs, batch, q).expect("candle CPU ops on checked shapes cannot fail");
     }
 
-    fn train_step(&mut self, obs: &[f32], actions: &[u32], targets: &[f32], batch: usize) -> f32 {
+    fn train_step(&mut self, obs: &[f32], batch: usize, loss: &dyn OutputLoss) -> f32 {
         assert!(batch > 0, "train_step on an empty batch");
         assert!(obs.len() >= batch * self.params.n_inputs(), "obs holds too few values for {batch} rows");
-        assert!(actions.len() >= batch && targets.len() >= batch, "actions and targets need {batch} values");
-        let n_out = self.params.n_outputs();
-        if let Some(a) = actions[..batch].iter().find(|&&a| a as usize >= n_out) {
-            panic!("action {a} out of range for {n_out} outputs");
+        if let GradientSupport::OnePerRow(columns) = loss.support() {
+            assert!(columns.len() >= batch, "the loss names {} columns for {batch} rows", columns.len());
+            let n_out = self.params.n_outputs();
+            if let Some(a) = columns[..batch].iter().find(|&&a| a as usize >= n_out) {
+                panic!("action {a} out of range for {n_out} outputs");
+            }
         }
-        self.try_train_step(obs, actions, targets, batch).expect("candle CPU ops on checked shapes cannot fail")
+        self.try_train_step(obs, batch, loss).expect("candle CPU ops on checked shapes cannot fail")
     }
 }

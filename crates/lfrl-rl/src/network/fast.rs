@@ -1,14 +1,15 @@
 //! [`FastMlp`]: forward, backward and optimizer by hand, every buffer allocated at construction.
 
-use super::kernels::{self, Isa};
-use super::{DistillLoss, LossKind, MlpParams, OptimizerConfig, OptimizerKind, QNetwork};
+use super::kernels::{self, Epilogue, Isa, Mat, MatMut};
+use super::{GradientSupport, MlpParams, OptimizerConfig, OptimizerKind, OutputLoss, QNetwork};
 
 /// The hand-written Q-network trainer (the default backend).
 ///
 /// Forward and backward use the register-blocked kernels of this module (AVX2+FMA when the CPU
-/// has them); the output layer's backward is sparse (only the taken action has a gradient).
-/// [`QNetwork::train_step`] and [`QNetwork::forward`] never allocate and use no threads; the same
-/// inputs give bit-identical parameters on a machine.
+/// has them); for a loss with [`GradientSupport::OnePerRow`] (the TD loss) the output layer's
+/// backward is sparse (only the taken action has a gradient). [`FastMlp::train_step_with`] and
+/// [`QNetwork::forward`] never allocate and use no threads; the same inputs give bit-identical
+/// parameters on a machine.
 #[derive(Clone, Debug)]
 pub struct FastMlp {
     params: MlpParams,
@@ -24,9 +25,7 @@ pub struct FastMlp {
     activations: Vec<Vec<f32>>,
     /// `deltas[l]`: gradient of the loss w.r.t. the pre-activation of hidden layer `l`, `[max_batch, sizes[l + 1]]`.
     deltas: Vec<Vec<f32>>,
-    /// `[batch]`: `d loss / d Q(obs_b)[actions_b]`.
-    d_q: Vec<f32>,
-    /// `[batch, n_out]`: d loss / d Q(obs_b) of the dense (distillation) loss.
+    /// The loss's gradient w.r.t. the outputs: `[batch, n_out]` (dense) or `[batch]` (one per row).
     d_out: Vec<f32>,
     grad_weights: Vec<Vec<f32>>,
     grad_biases: Vec<Vec<f32>>,
@@ -42,9 +41,8 @@ impl FastMlp {
     /// A trainer for `params` that takes batches of up to `max_batch` rows.
     ///
     /// # Panics
-    /// If `params` is inconsistent (vector lengths not matching `sizes`) or `max_batch` is 0.
+    /// If `max_batch` is 0.
     pub fn new(params: MlpParams, opt: OptimizerConfig, max_batch: usize) -> FastMlp {
-        params.assert_consistent();
         assert!(max_batch > 0, "FastMlp needs max_batch > 0");
         let isa = Isa::detect();
         let zeros_like = |v: &[Vec<f32>]| v.iter().map(|x| vec![0.0; x.len()]).collect::<Vec<_>>();
@@ -63,7 +61,6 @@ impl FastMlp {
             weights_t,
             activations: per_layer(params.n_layers()),
             deltas: per_layer(params.n_layers() - 1),
-            d_q: vec![0.0; max_batch],
             d_out: vec![0.0; max_batch * params.n_outputs()],
             grad_weights: zeros_like(&params.weights),
             grad_biases: zeros_like(&params.biases),
@@ -99,40 +96,29 @@ impl FastMlp {
         self.opt.learning_rate = learning_rate;
     }
 
-    /// Largest batch [`QNetwork::train_step`] and [`QNetwork::forward`] accept.
+    /// Largest batch [`FastMlp::train_step_with`] and [`QNetwork::forward`] accept.
     pub fn max_batch(&self) -> usize {
         self.max_batch
     }
 
-    /// One optimizer step on the MSE over every output: `targets` is `[batch, n_out]` (the
-    /// distillation loss of knowledge fusion, formula (6) of the paper). Returns the loss before
-    /// the step. Never allocates; deterministic like [`QNetwork::train_step`].
+    /// One optimizer step on `loss` of the outputs for `obs` `[batch, n_in]`; returns what the
+    /// loss reports, before the step. [`QNetwork::train_step`] with the loss's type known, so
+    /// its gradient is compiled into (and inlined in) the AVX2 path. Never allocates.
     ///
     /// # Panics
-    /// If `batch` is 0 or exceeds `max_batch`, or the slices are shorter than `batch` rows.
-    pub fn train_step_dense(&mut self, obs: &[f32], targets: &[f32], batch: usize) -> f32 {
-        self.train_step_distill(obs, targets, batch, DistillLoss::Mse)
-    }
-
-    /// [`FastMlp::train_step_dense`] with a choice of loss (see [`DistillLoss`]). Returns the
-    /// MSE part of the loss before the step.
-    ///
-    /// # Panics
-    /// As [`FastMlp::train_step_dense`].
-    pub fn train_step_distill(&mut self, obs: &[f32], targets: &[f32], batch: usize, loss: DistillLoss) -> f32 {
+    /// If `batch` is 0 or exceeds `max_batch`, `obs` holds fewer rows, or a
+    /// [`GradientSupport::OnePerRow`] loss names fewer than `batch` columns or one out of range.
+    pub fn train_step_with<L: OutputLoss + ?Sized>(&mut self, obs: &[f32], batch: usize, loss: &L) -> f32 {
         self.check_batch(obs, batch);
-        assert!(batch > 0, "train_step_dense on an empty batch");
-        let n_out = self.params.n_outputs();
-        assert!(
-            targets.len() >= batch * n_out,
-            "targets hold {} values, {batch} rows of {n_out} need more",
-            targets.len()
-        );
+        assert!(batch > 0, "train_step on an empty batch");
+        if let GradientSupport::OnePerRow(columns) = loss.support() {
+            check_columns(columns, batch, self.params.n_outputs());
+        }
         match self.isa {
-            Isa::Portable => self.train_step_dense_impl(obs, targets, batch, loss),
+            Isa::Portable => self.train_step_impl(obs, batch, loss),
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the CPU has AVX2 and FMA (detected at construction).
-            Isa::Avx2Fma => unsafe { train_step_dense_avx2(self, obs, targets, batch, loss) },
+            Isa::Avx2Fma => unsafe { train_step_avx2(self, obs, batch, loss) },
         }
     }
 
@@ -155,30 +141,37 @@ impl FastMlp {
     }
 
     #[inline(always)]
-    fn train_step_impl(&mut self, obs: &[f32], actions: &[u32], targets: &[f32], batch: usize) -> f32 {
-        let n_layers = self.params.n_layers();
+    fn train_step_impl<L: OutputLoss + ?Sized>(&mut self, obs: &[f32], batch: usize, loss: &L) -> f32 {
         let n_out = self.params.n_outputs();
-        let last = n_layers - 1;
+        let last = self.params.n_layers() - 1;
 
         // Forward, keeping every layer's output. activations[last]: [batch, n_out]
         let mut q = std::mem::take(&mut self.activations[last]);
         self.forward_impl(obs, batch, &mut q);
 
-        // Loss and its gradient w.r.t. Q(obs_b)[actions_b]. d_q: [batch]
-        let scale = 1.0 / batch as f32;
-        let mut loss_sum = 0.0f32;
-        for b in 0..batch {
-            let td_error = q[b * n_out + actions[b] as usize] - targets[b];
-            let (loss, grad) = match self.opt.loss {
-                LossKind::Mse => (td_error * td_error, 2.0 * td_error),
-                LossKind::Huber => huber(td_error, self.opt.huber_delta),
-            };
-            loss_sum += loss;
-            self.d_q[b] = grad * scale;
-        }
+        // The loss and its gradient w.r.t. the outputs. d_out: [batch, n_out] or [batch]
+        let support = loss.support();
+        let grad_len = match support {
+            GradientSupport::Dense => batch * n_out,
+            GradientSupport::OnePerRow(_) => batch,
+        };
+        let value = loss.loss_and_gradient(&q[..batch * n_out], batch, n_out, &mut self.d_out[..grad_len]);
         self.activations[last] = q;
 
-        // Backward through the output layer: one nonzero per row of dQ.
+        // Backward.
+        match support {
+            GradientSupport::OnePerRow(columns) => self.backward_output_one_per_row(obs, &columns[..batch], batch),
+            GradientSupport::Dense => self.backward_output_dense(obs, batch),
+        }
+        self.backward_hidden_and_step(obs, batch);
+        value
+    }
+
+    /// The output layer's gradients and `deltas[last - 1]` from `d_out` `[batch]`, the gradient
+    /// of output `columns[b]` of each row: one nonzero per row.
+    #[inline(always)]
+    fn backward_output_one_per_row(&mut self, obs: &[f32], columns: &[u32], batch: usize) {
+        let last = self.params.n_layers() - 1;
         let n_below = self.params.sizes[last];
         let grad_w = &mut self.grad_weights[last]; // [n_out, n_below]
         let grad_b = &mut self.grad_biases[last]; // [n_out]
@@ -186,7 +179,7 @@ impl FastMlp {
         grad_b.fill(0.0);
         let below = if last == 0 { obs } else { &self.activations[last - 1][..] }; // [batch, n_below]
         for b in 0..batch {
-            let (a, g) = (actions[b] as usize, self.d_q[b]);
+            let (a, g) = (columns[b] as usize, self.d_out[b]);
             let x = &below[b * n_below..(b + 1) * n_below];
             for (gw, x) in grad_w[a * n_below..(a + 1) * n_below].iter_mut().zip(x) {
                 *gw += g * x;
@@ -194,11 +187,11 @@ impl FastMlp {
             grad_b[a] += g;
         }
         if last > 0 {
-            // deltas[last - 1] = (dQ W) * relu'(below): [batch, n_below]
+            // deltas[last - 1] = (d_out W) * relu'(below): [batch, n_below]
             let w = &self.params.weights[last];
             let delta = &mut self.deltas[last - 1];
             for b in 0..batch {
-                let (a, g) = (actions[b] as usize, self.d_q[b]);
+                let (a, g) = (columns[b] as usize, self.d_out[b]);
                 let w_row = &w[a * n_below..(a + 1) * n_below];
                 let h = &below[b * n_below..(b + 1) * n_below];
                 for ((d, w), h) in delta[b * n_below..(b + 1) * n_below].iter_mut().zip(w_row).zip(h) {
@@ -206,94 +199,23 @@ impl FastMlp {
                 }
             }
         }
-
-        self.backward_hidden_and_step(obs, batch);
-        loss_sum * scale
     }
 
-    /// Regression on every output: one optimizer step on `mean over batch and outputs of
-    /// (Q(obs_b)[a] - targets[b, a])^2` (`nn.MSELoss` on the whole output), as knowledge
-    /// distillation trains a student. Returns the loss before the step.
+    /// The output layer's gradients and `deltas[last - 1]` from `d_out` `[batch, n_out]`.
     #[inline(always)]
-    fn train_step_dense_impl(&mut self, obs: &[f32], targets: &[f32], batch: usize, loss: DistillLoss) -> f32 {
-        let n_layers = self.params.n_layers();
-        let n_out = self.params.n_outputs();
-        let last = n_layers - 1;
-
-        let mut q = std::mem::take(&mut self.activations[last]);
-        self.forward_impl(obs, batch, &mut q);
-        let scale = 1.0 / (batch * n_out) as f32;
-        let mut loss_sum = 0.0f32;
-        for ((d, q), t) in
-            self.d_out[..batch * n_out].iter_mut().zip(&q[..batch * n_out]).zip(&targets[..batch * n_out])
-        {
-            let error = q - t;
-            loss_sum += error * error;
-            *d = 2.0 * error * scale;
-        }
-        if let DistillLoss::MseKl { weight, temperature } = loss {
-            // + weight * KL(softmax(t / T) || softmax(q / T)) per row, averaged over the batch:
-            // d/dq = weight * (softmax(q / T) - softmax(t / T)) / (T * batch).
-            let factor = weight / (temperature * batch as f32);
-            for ((d, q), t) in self.d_out[..batch * n_out]
-                .chunks_exact_mut(n_out)
-                .zip(q[..batch * n_out].chunks_exact(n_out))
-                .zip(targets[..batch * n_out].chunks_exact(n_out))
-            {
-                let q_max = q.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-                let t_max = t.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-                let (mut q_sum, mut t_sum) = (0.0f32, 0.0f32);
-                for (&q, &t) in q.iter().zip(t) {
-                    q_sum += ((q - q_max) / temperature).exp();
-                    t_sum += ((t - t_max) / temperature).exp();
-                }
-                for ((d, &q), &t) in d.iter_mut().zip(q).zip(t) {
-                    let p_q = ((q - q_max) / temperature).exp() / q_sum;
-                    let p_t = ((t - t_max) / temperature).exp() / t_sum;
-                    *d += factor * (p_q - p_t);
-                }
-            }
-        }
-        self.activations[last] = q;
-
-        // Output layer: grad_w = d_outᵀ below [n_out, n_below], grad_b = Σ_b d_out[b].
-        let n_below = self.params.sizes[last];
+    fn backward_output_dense(&mut self, obs: &[f32], batch: usize) {
+        let last = self.params.n_layers() - 1;
+        let (n_below, n_out) = (self.params.sizes[last], self.params.sizes[last + 1]);
         let below = if last == 0 { obs } else { &self.activations[last - 1][..] }; // [batch, n_below]
-        let d_out = &self.d_out[..batch * n_out];
-        kernels::gemm_nn(
-            self.isa,
-            (n_out, n_below, batch),
-            d_out,
-            (1, n_out),
-            below,
-            n_below,
-            kernels::Epilogue::Store,
-            &mut self.grad_weights[last],
-            n_below,
-        );
-        let grad_b = &mut self.grad_biases[last];
-        grad_b.fill(0.0);
-        for row in d_out.chunks_exact(n_out) {
-            for (g, d) in grad_b.iter_mut().zip(row) {
-                *g += d;
-            }
-        }
+        let d_out = Mat::row_major(&self.d_out, batch, n_out);
+        let (grad_w, grad_b) = (&mut self.grad_weights[last], &mut self.grad_biases[last]);
+        layer_gradients(self.isa, d_out, Mat::row_major(below, batch, n_below), grad_w, grad_b);
         if last > 0 {
             // deltas[last - 1] = (d_out W) * relu'(below): [batch, n_below]
-            kernels::gemm_nn(
-                self.isa,
-                (batch, n_below, n_out),
-                d_out,
-                (n_out, 1),
-                &self.params.weights[last],
-                n_below,
-                kernels::Epilogue::ReluMask { h: below, ldh: n_below },
-                &mut self.deltas[last - 1],
-                n_below,
-            );
+            let w = Mat::row_major(&self.params.weights[last], n_out, n_below);
+            let mask = Epilogue::ReluMask { h: below, ldh: n_below };
+            kernels::gemm_nn(self.isa, d_out, w, mask, MatMut::row_major(&mut self.deltas[last - 1], batch, n_below));
         }
-        self.backward_hidden_and_step(obs, batch);
-        loss_sum * scale
     }
 
     /// Backward through the hidden layers from `deltas[last - 1]`, clip, take the optimizer step
@@ -301,49 +223,28 @@ impl FastMlp {
     #[inline(always)]
     fn backward_hidden_and_step(&mut self, obs: &[f32], batch: usize) {
         let last = self.params.n_layers() - 1;
-        // Backward through the hidden layers.
         for l in (0..last).rev() {
             let (n_in, n_out_l) = (self.params.sizes[l], self.params.sizes[l + 1]);
             let (deltas_below, deltas_here) = self.deltas.split_at_mut(l);
-            let delta = &deltas_here[0][..batch * n_out_l]; // [batch, n_out_l]
+            let delta = Mat::row_major(&deltas_here[0], batch, n_out_l); // [batch, n_out_l]
             let x = if l == 0 { obs } else { &self.activations[l - 1][..] }; // [batch, n_in]
-            // grad_w = deltaᵀ x: [n_out_l, n_in]
-            kernels::gemm_nn(
-                self.isa,
-                (n_out_l, n_in, batch),
-                delta,
-                (1, n_out_l),
-                x,
-                n_in,
-                kernels::Epilogue::Store,
-                &mut self.grad_weights[l],
-                n_in,
-            );
-            // grad_b = Σ_b delta[b]: [n_out_l]
-            let grad_b = &mut self.grad_biases[l];
-            grad_b.fill(0.0);
-            for row in delta.chunks_exact(n_out_l) {
-                for (g, d) in grad_b.iter_mut().zip(row) {
-                    *g += d;
-                }
-            }
+            let (grad_w, grad_b) = (&mut self.grad_weights[l], &mut self.grad_biases[l]);
+            layer_gradients(self.isa, delta, Mat::row_major(x, batch, n_in), grad_w, grad_b);
             if l > 0 {
                 // deltas[l - 1] = (delta W) * relu'(x): [batch, n_in]
-                kernels::gemm_nn(
-                    self.isa,
-                    (batch, n_in, n_out_l),
-                    delta,
-                    (n_out_l, 1),
-                    &self.params.weights[l],
-                    n_in,
-                    kernels::Epilogue::ReluMask { h: x, ldh: n_in },
-                    &mut deltas_below[l - 1],
-                    n_in,
-                );
+                let w = Mat::row_major(&self.params.weights[l], n_out_l, n_in);
+                let mask = Epilogue::ReluMask { h: x, ldh: n_in };
+                kernels::gemm_nn(self.isa, delta, w, mask, MatMut::row_major(&mut deltas_below[l - 1], batch, n_in));
             }
         }
+        self.clip_gradients();
+        self.optimizer_step();
+        self.refresh_transposed();
+    }
 
-        // Clip.
+    /// `torch.nn.utils.clip_grad_norm_` over all gradients, if configured.
+    #[inline(always)]
+    fn clip_gradients(&mut self) {
         if let Some(max_norm) = self.opt.max_grad_norm {
             let sum_sq: f32 = self.grad_weights.iter().chain(&self.grad_biases).map(|g| sum_of_squares(g)).sum();
             let clip_coef = max_norm / (sum_sq.sqrt() + 1e-6);
@@ -355,8 +256,11 @@ impl FastMlp {
                 }
             }
         }
+    }
 
-        // Optimizer step.
+    /// One step of the configured optimizer on every parameter.
+    #[inline(always)]
+    fn optimizer_step(&mut self) {
         let params = self.params.weights.iter_mut().chain(self.params.biases.iter_mut());
         let grads = self.grad_weights.iter().chain(&self.grad_biases);
         let moments = self.moment1_weights.iter_mut().chain(self.moment1_biases.iter_mut());
@@ -376,7 +280,29 @@ impl FastMlp {
                 }
             }
         }
-        self.refresh_transposed();
+    }
+}
+
+/// Layer gradients from `delta` `[batch, out]` (the loss's gradient w.r.t. the layer's
+/// pre-activations) and the layer's input `x` `[batch, in]`: `grad_w = deltaᵀ x` `[out, in]`,
+/// `grad_b = Σ_b delta[b]` `[out]`.
+#[inline(always)]
+fn layer_gradients(isa: Isa, delta: Mat<'_>, x: Mat<'_>, grad_w: &mut [f32], grad_b: &mut [f32]) {
+    let (n_in, n_out) = (x.cols, delta.cols);
+    kernels::gemm_nn(isa, delta.t(), x, Epilogue::Store, MatMut::row_major(grad_w, n_out, n_in));
+    grad_b.fill(0.0);
+    for row in delta.data[..delta.rows * n_out].chunks_exact(n_out) {
+        for (g, d) in grad_b.iter_mut().zip(row) {
+            *g += d;
+        }
+    }
+}
+
+/// Panics unless `columns` names an output below `n_out` for each of the `batch` rows.
+fn check_columns(columns: &[u32], batch: usize, n_out: usize) {
+    assert!(columns.len() >= batch, "the loss names {} columns for {batch} rows", columns.len());
+    if let Some(a) = columns[..batch].iter().find(|&&a| a as usize >= n_out) {
+        panic!("action {a} out of range for {n_out} outputs");
     }
 }
 
@@ -387,13 +313,7 @@ impl QNetwork for FastMlp {
 
     fn set_params(&mut self, params: &MlpParams) {
         self.params.assert_replaceable_by(params);
-        for (dst, src) in self
-            .params
-            .weights
-            .iter_mut()
-            .chain(self.params.biases.iter_mut())
-            .zip(params.weights.iter().chain(&params.biases))
-        {
+        for (dst, src) in self.params.tensors_mut().zip(params.tensors()) {
             dst.copy_from_slice(src);
         }
         for state in
@@ -419,36 +339,18 @@ impl QNetwork for FastMlp {
         }
     }
 
-    fn train_step(&mut self, obs: &[f32], actions: &[u32], targets: &[f32], batch: usize) -> f32 {
-        self.check_batch(obs, batch);
-        assert!(batch > 0, "train_step on an empty batch");
-        assert!(actions.len() >= batch && targets.len() >= batch, "actions and targets need {batch} values");
-        let n_out = self.params.n_outputs();
-        if let Some(a) = actions[..batch].iter().find(|&&a| a as usize >= n_out) {
-            panic!("action {a} out of range for {n_out} outputs");
-        }
-        match self.isa {
-            Isa::Portable => self.train_step_impl(obs, actions, targets, batch),
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: the CPU has AVX2 and FMA (detected at construction).
-            Isa::Avx2Fma => unsafe { train_step_avx2(self, obs, actions, targets, batch) },
-        }
+    fn train_step(&mut self, obs: &[f32], batch: usize, loss: &dyn OutputLoss) -> f32 {
+        self.train_step_with(obs, batch, loss)
     }
 }
 
 /// The same code as the portable path, compiled with AVX2 so the elementwise loops (optimizer,
-/// gradients of the output layer) use 8 lanes. No FMA contraction happens outside the kernels,
-/// so these loops give the same bits as the portable ones.
+/// gradients of the output layer, a loss whose type is known here) use 8 lanes. No FMA
+/// contraction happens outside the kernels, so these loops give the same bits as the portable ones.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn train_step_avx2(net: &mut FastMlp, obs: &[f32], actions: &[u32], targets: &[f32], batch: usize) -> f32 {
-    net.train_step_impl(obs, actions, targets, batch)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn train_step_dense_avx2(net: &mut FastMlp, obs: &[f32], targets: &[f32], batch: usize, loss: DistillLoss) -> f32 {
-    net.train_step_dense_impl(obs, targets, batch, loss)
+fn train_step_avx2<L: OutputLoss + ?Sized>(net: &mut FastMlp, obs: &[f32], batch: usize, loss: &L) -> f32 {
+    net.train_step_impl(obs, batch, loss)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -485,23 +387,12 @@ fn layer_forward(
 ) {
     let (n_in, n_out) = (params.sizes[l], params.sizes[l + 1]);
     let (bias, relu) = (&params.biases[l][..], l + 1 < params.n_layers());
+    let (x, y) = (Mat::row_major(input, batch, n_in), MatMut::row_major(output, batch, n_out));
     match weights_t {
         Some(wt) if batch >= TRANSPOSED_MIN_BATCH && uses_transposed(n_out) && !wt.is_empty() => {
-            let epilogue = kernels::Epilogue::Bias { bias, relu };
-            kernels::gemm_nn(isa, (batch, n_out, n_in), input, (n_in, 1), wt, n_out, epilogue, output, n_out);
+            kernels::gemm_nn(isa, x, Mat::row_major(wt, n_in, n_out), Epilogue::Bias { bias, relu }, y);
         }
-        _ => kernels::gemm_nt(
-            isa,
-            (batch, n_out, n_in),
-            input,
-            n_in,
-            &params.weights[l],
-            n_in,
-            bias,
-            relu,
-            output,
-            n_out,
-        ),
+        _ => kernels::gemm_nt(isa, x, Mat::row_major(&params.weights[l], n_out, n_in), bias, relu, y),
     }
 }
 
@@ -541,15 +432,6 @@ pub(super) fn forward_layers(
         } else {
             layer_forward(isa, params, wt, l, input, batch, output);
         }
-    }
-}
-
-/// Huber loss (PyTorch `nn.HuberLoss`) of one error and its derivative.
-fn huber(error: f32, delta: f32) -> (f32, f32) {
-    if error.abs() < delta {
-        (0.5 * error * error, error)
-    } else {
-        (delta * (error.abs() - 0.5 * delta), delta * error.signum())
     }
 }
 
@@ -661,6 +543,63 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
+    /// `mean_b (q[b, columns[b]] - targets[b])²`, a gradient on one output per row (DQN's MSE
+    /// TD loss, which lives in `dqn.rs`).
+    struct OneOutputMse<'a> {
+        columns: &'a [u32],
+        targets: &'a [f32],
+    }
+
+    impl OutputLoss for OneOutputMse<'_> {
+        fn support(&self) -> GradientSupport<'_> {
+            GradientSupport::OnePerRow(self.columns)
+        }
+
+        fn loss_and_gradient(&self, q: &[f32], batch: usize, n_out: usize, grad: &mut [f32]) -> f32 {
+            let mut sum = 0.0;
+            for b in 0..batch {
+                let error = q[b * n_out + self.columns[b] as usize] - self.targets[b];
+                sum += error * error;
+                grad[b] = 2.0 * error / batch as f32;
+            }
+            sum / batch as f32
+        }
+    }
+
+    /// `mean over rows and outputs of (q - targets)²`, a gradient on every output.
+    struct EveryOutputMse<'a> {
+        targets: &'a [f32],
+    }
+
+    impl OutputLoss for EveryOutputMse<'_> {
+        fn support(&self) -> GradientSupport<'_> {
+            GradientSupport::Dense
+        }
+
+        fn loss_and_gradient(&self, q: &[f32], batch: usize, n_out: usize, grad: &mut [f32]) -> f32 {
+            let scale = 1.0 / (batch * n_out) as f32;
+            let mut sum = 0.0;
+            for ((g, q), t) in grad.iter_mut().zip(q).zip(self.targets) {
+                sum += (q - t) * (q - t);
+                *g = 2.0 * (q - t) * scale;
+            }
+            sum * scale
+        }
+    }
+
+    fn sizes(hidden: &[usize]) -> Vec<usize> {
+        let mut sizes = vec![28];
+        sizes.extend_from_slice(hidden);
+        sizes.push(5);
+        sizes
+    }
+
+    fn assert_params_close(a: &FastMlp, b: &FastMlp, tolerance: f32, floor: f32, what: &str) {
+        for (x, y) in a.params.tensors().flatten().zip(b.params.tensors().flatten()) {
+            assert!((x - y).abs() <= tolerance * y.abs().max(floor), "{what}: {x} vs {y}");
+        }
+    }
+
     #[test]
     fn portable_and_simd_paths_agree() {
         if Isa::detect() == Isa::Portable {
@@ -668,46 +607,37 @@ mod tests {
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         for hidden in [&[64, 64][..], &[20, 7], &[]] {
-            let mut sizes = vec![28];
-            sizes.extend_from_slice(hidden);
-            sizes.push(5);
-            let params = MlpParams::new_random(&sizes, &mut rng);
+            let params = MlpParams::new_random(&sizes(hidden), &mut rng);
             let opt = OptimizerConfig { max_grad_norm: Some(1.0), ..OptimizerConfig::default() };
             let mut simd = FastMlp::new(params.clone(), opt.clone(), 33);
             let mut portable = FastMlp::new(params, opt, 33);
             portable.isa = Isa::Portable;
             for _ in 0..10 {
                 let obs: Vec<f32> = (0..33 * 28).map(|_| rng.random_range(-1.0..1.0)).collect();
-                let actions: Vec<u32> = (0..33).map(|_| rng.random_range(0..5)).collect();
+                let columns: Vec<u32> = (0..33).map(|_| rng.random_range(0..5)).collect();
                 let targets: Vec<f32> = (0..33).map(|_| rng.random_range(-2.0..2.0)).collect();
-                let a = simd.train_step(&obs, &actions, &targets, 33);
-                let b = portable.train_step(&obs, &actions, &targets, 33);
+                let loss = OneOutputMse { columns: &columns, targets: &targets };
+                let a = simd.train_step_with(&obs, 33, &loss);
+                let b = portable.train_step_with(&obs, 33, &loss);
                 assert!((a - b).abs() <= 1e-5 * b.abs().max(1.0), "{hidden:?}: loss {a} vs {b}");
+                let dense_targets: Vec<f32> = (0..33 * 5).map(|_| rng.random_range(-2.0..2.0)).collect();
+                let dense = EveryOutputMse { targets: &dense_targets };
+                let a = simd.train_step_with(&obs, 33, &dense);
+                let b = portable.train_step_with(&obs, 33, &dense);
+                assert!((a - b).abs() <= 1e-5 * b.abs().max(1.0), "{hidden:?}: dense loss {a} vs {b}");
             }
-            let pairs = simd
-                .params
-                .weights
-                .iter()
-                .chain(&simd.params.biases)
-                .flatten()
-                .zip(portable.params.weights.iter().chain(&portable.params.biases).flatten());
-            for (a, b) in pairs {
-                assert!((a - b).abs() <= 1e-4 * b.abs().max(1.0), "{hidden:?}: {a} vs {b}");
-            }
+            assert_params_close(&simd, &portable, 1e-4, 1.0, &format!("{hidden:?}"));
         }
     }
 
-    /// The dense MSE over all outputs equals the TD-style MSE with every (row, action) pair as a
-    /// row of its own: same loss, same step.
+    /// The generic step with a gradient on every output equals the step with a gradient on one
+    /// output per row when every (row, output) pair is a row of its own: same loss, same step.
     #[test]
-    fn dense_step_equals_sparse_step_on_every_action() {
+    fn dense_gradient_equals_one_per_row_gradient_on_every_output() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
         for hidden in [&[64, 64][..], &[12], &[]] {
-            let mut sizes = vec![28];
-            sizes.extend_from_slice(hidden);
-            sizes.push(5);
-            let params = MlpParams::new_random(&sizes, &mut rng);
-            let opt = OptimizerConfig { loss: LossKind::Mse, ..OptimizerConfig::default() };
+            let params = MlpParams::new_random(&sizes(hidden), &mut rng);
+            let opt = OptimizerConfig::default();
             let (batch, n_out) = (16, 5);
             let mut dense = FastMlp::new(params.clone(), opt.clone(), batch);
             let mut sparse = FastMlp::new(params, opt, batch * n_out);
@@ -716,79 +646,22 @@ mod tests {
                 let targets: Vec<f32> = (0..batch * n_out).map(|_| rng.random_range(-2.0..2.0)).collect();
                 let repeated: Vec<f32> =
                     obs.chunks(28).flat_map(|row| (0..n_out).flat_map(move |_| row.to_vec())).collect();
-                let actions: Vec<u32> = (0..batch * n_out).map(|i| (i % n_out) as u32).collect();
-                let a = dense.train_step_dense(&obs, &targets, batch);
-                let b = sparse.train_step(&repeated, &actions, &targets, batch * n_out);
+                let columns: Vec<u32> = (0..batch * n_out).map(|i| (i % n_out) as u32).collect();
+                let a = dense.train_step_with(&obs, batch, &EveryOutputMse { targets: &targets });
+                let one_per_row = OneOutputMse { columns: &columns, targets: &targets };
+                let b = sparse.train_step_with(&repeated, batch * n_out, &one_per_row);
                 assert!((a - b).abs() <= 1e-5 * b.abs().max(1.0), "{hidden:?}: loss {a} vs {b}");
             }
-            let pairs = dense
-                .params
-                .weights
-                .iter()
-                .chain(&dense.params.biases)
-                .flatten()
-                .zip(sparse.params.weights.iter().chain(&sparse.params.biases).flatten());
-            for (a, b) in pairs {
-                assert!((a - b).abs() <= 1e-4 * b.abs().max(1e-2), "{hidden:?}: {a} vs {b}");
-            }
-        }
-    }
-
-    /// The gradient the KL term adds is that of `weight x mean_b KL(softmax(t/T) || softmax(q/T))`
-    /// (plus the MSE's), by central differences in f64.
-    #[test]
-    fn distill_loss_gradient_matches_finite_differences() {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
-        let params = MlpParams::new_random(&[28, 12, 5], &mut rng);
-        let (batch, n_out) = (4, 5);
-        let obs: Vec<f32> = (0..batch * 28).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let targets: Vec<f32> = (0..batch * n_out).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let (weight, temperature) = (2.0f32, 0.3f32);
-        let mut net = FastMlp::new(params, OptimizerConfig::default(), batch);
-        let mut q = vec![0.0f32; batch * n_out];
-        net.forward(&obs, batch, &mut q);
-        net.train_step_distill(&obs, &targets, batch, DistillLoss::MseKl { weight, temperature });
-        let softmax = |v: &[f64]| -> Vec<f64> {
-            let max = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-            let e: Vec<f64> = v.iter().map(|x| ((x - max) / f64::from(temperature)).exp()).collect();
-            let sum: f64 = e.iter().sum();
-            e.iter().map(|x| x / sum).collect()
-        };
-        let loss = |q: &[f64]| -> f64 {
-            let t: Vec<f64> = targets.iter().map(|&t| f64::from(t)).collect();
-            let mse = q.iter().zip(&t).map(|(q, t)| (q - t).powi(2)).sum::<f64>() / (batch * n_out) as f64;
-            let kl: f64 = q
-                .chunks(n_out)
-                .zip(t.chunks(n_out))
-                .map(|(q, t)| {
-                    let (p_q, p_t) = (softmax(q), softmax(t));
-                    p_t.iter().zip(&p_q).map(|(a, b)| a * (a / b).ln()).sum::<f64>()
-                })
-                .sum::<f64>()
-                / batch as f64;
-            mse + f64::from(weight) * kl
-        };
-        let q: Vec<f64> = q.iter().map(|&v| f64::from(v)).collect();
-        for i in 0..batch * n_out {
-            let h = 1e-5;
-            let (mut up, mut down) = (q.clone(), q.clone());
-            up[i] += h;
-            down[i] -= h;
-            let numeric = (loss(&up) - loss(&down)) / (2.0 * h);
-            let analytic = f64::from(net.d_out[i]);
-            assert!(
-                (numeric - analytic).abs() <= 1e-4 * numeric.abs().max(1e-2),
-                "output {i}: {analytic} vs {numeric}"
-            );
+            assert_params_close(&dense, &sparse, 1e-4, 1e-2, &format!("{hidden:?}"));
         }
     }
 
     #[test]
-    fn huber_matches_pytorch() {
-        // torch.nn.HuberLoss(delta=1.0): 0.5 x^2 inside, |x| - 0.5 outside.
-        assert_eq!(huber(0.5, 1.0), (0.125, 0.5));
-        assert_eq!(huber(-3.0, 1.0), (2.5, -1.0));
-        assert_eq!(huber(3.0, 2.0), (4.0, 2.0));
+    #[should_panic(expected = "action 5 out of range for 5 outputs")]
+    fn a_column_out_of_range_is_refused() {
+        let params = MlpParams::zeros(&sizes(&[8]));
+        let mut net = FastMlp::new(params, OptimizerConfig::default(), 2);
+        net.train_step_with(&[0.0; 56], 2, &OneOutputMse { columns: &[0, 5], targets: &[0.0, 0.0] });
     }
 
     #[test]

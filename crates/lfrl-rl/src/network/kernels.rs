@@ -1,10 +1,12 @@
 //! Dense kernels for the small matrices of [`FastMlp`](super::FastMlp) and [`forward`](super::forward).
 //!
-//! Two matrix products cover forward and backward without transposing anything:
+//! Two matrix products cover forward and backward without transposing anything, on matrices
+//! described by [`Mat`] (read) and [`MatMut`] (written), slices with their shape and strides:
 //! - [`gemm_nt`]: `C = act(A Bᵀ + bias)` with both operands contiguous along `k` (a layer's
 //!   forward: activations `[batch, in]` times weights `[out, in]`);
-//! - [`gemm_nn`]: `C = mask(A B)` with `A` of any strides and `B` contiguous along rows (weight
-//!   gradients `dZᵀ X` and input gradients `dZ W`, masked by the ReLU of the layer below).
+//! - [`gemm_nn`]: `C = mask(A B)` with `A` of any strides (e.g. [`Mat::t`]) and `B` contiguous
+//!   along rows (weight gradients `dZᵀ X` and input gradients `dZ W`, masked by the ReLU of the
+//!   layer below).
 //!
 //! Each has an AVX2+FMA path (register-blocked micro-kernels, chosen at run time when the CPU has
 //! the features) and a portable path. Neither allocates or spawns threads, and each always sums
@@ -35,38 +37,111 @@ impl Isa {
     }
 }
 
-/// `c[i*ldc + j] = act(bias[j] + Σ_p a[i*lda + p] * b[j*ldb + p])` for `i < m`, `j < n`, `p < k`,
-/// where `act` is ReLU if `relu` and the identity otherwise.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn gemm_nt(
-    isa: Isa,
-    (m, n, k): (usize, usize, usize),
-    a: &[f32],
-    lda: usize,
-    b: &[f32],
-    ldb: usize,
-    bias: &[f32],
-    relu: bool,
-    c: &mut [f32],
-    ldc: usize,
-) {
+/// A matrix to read: element `(i, j)` of `[rows, cols]` is `data[i * row_stride + j * col_stride]`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Mat<'a> {
+    pub(crate) data: &'a [f32],
+    pub(crate) rows: usize,
+    pub(crate) cols: usize,
+    pub(crate) row_stride: usize,
+    pub(crate) col_stride: usize,
+}
+
+impl<'a> Mat<'a> {
+    /// `[rows, cols]` row-major, rows `ld` apart (`data` may hold more).
+    pub(crate) fn strided(data: &'a [f32], rows: usize, cols: usize, ld: usize) -> Mat<'a> {
+        Mat { data, rows, cols, row_stride: ld, col_stride: 1 }
+    }
+
+    /// `[rows, cols]` row-major, rows contiguous (`data` may hold more).
+    pub(crate) fn row_major(data: &'a [f32], rows: usize, cols: usize) -> Mat<'a> {
+        Mat::strided(data, rows, cols, cols)
+    }
+
+    /// The `[cols, rows]` transpose, without copying.
+    pub(crate) fn t(self) -> Mat<'a> {
+        Mat { rows: self.cols, cols: self.rows, row_stride: self.col_stride, col_stride: self.row_stride, ..self }
+    }
+
+    /// Panics unless every element is inside `data`.
+    fn assert_in_bounds(&self, what: &str) {
+        if self.rows > 0 && self.cols > 0 {
+            let last = (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride;
+            assert!(
+                self.data.len() > last,
+                "{what} too small for [{}, {}] with strides ({}, {})",
+                self.rows,
+                self.cols,
+                self.row_stride,
+                self.col_stride
+            );
+        }
+    }
+
+    /// Panics unless the rows are contiguous and do not overlap, and every element is in `data`.
+    fn assert_rows_contiguous(&self, what: &str) {
+        assert!(
+            self.col_stride == 1 && (self.rows <= 1 || self.row_stride >= self.cols),
+            "{what}: rows must be contiguous"
+        );
+        self.assert_in_bounds(what);
+    }
+}
+
+/// A matrix to write: `[rows, cols]` row-major, rows `ld` apart.
+#[derive(Debug)]
+pub(crate) struct MatMut<'a> {
+    pub(crate) data: &'a mut [f32],
+    pub(crate) rows: usize,
+    pub(crate) cols: usize,
+    pub(crate) ld: usize,
+}
+
+impl<'a> MatMut<'a> {
+    /// `[rows, cols]` row-major, rows `ld` apart (`data` may hold more).
+    pub(crate) fn strided(data: &'a mut [f32], rows: usize, cols: usize, ld: usize) -> MatMut<'a> {
+        MatMut { data, rows, cols, ld }
+    }
+
+    /// `[rows, cols]` row-major, rows contiguous (`data` may hold more).
+    pub(crate) fn row_major(data: &'a mut [f32], rows: usize, cols: usize) -> MatMut<'a> {
+        MatMut::strided(data, rows, cols, cols)
+    }
+
+    /// Panics unless every element is inside `data` and rows do not overlap.
+    fn assert_in_bounds(&self) {
+        let (m, n, ldc) = (self.rows, self.cols, self.ld);
+        if m > 0 && n > 0 {
+            assert!(ldc >= n && self.data.len() >= (m - 1) * ldc + n, "c too small for [{m}, {n}] with ldc {ldc}");
+        }
+    }
+}
+
+/// `c = act(a bᵀ + bias)`: `c[i, j] = act(bias[j] + Σ_p a[i, p] * b[j, p])` for `a` `[m, k]`,
+/// `b` `[n, k]` (both with contiguous rows), `c` `[m, n]`; `act` is ReLU if `relu`, else the
+/// identity.
+pub(crate) fn gemm_nt(isa: Isa, a: Mat<'_>, b: Mat<'_>, bias: &[f32], relu: bool, c: MatMut<'_>) {
+    let (m, n, k) = (a.rows, b.rows, a.cols);
+    assert!(
+        b.cols == k && c.rows == m && c.cols == n,
+        "gemm_nt of [{m}, {k}] by [{n}, {}]ᵀ into [{}, {}]",
+        b.cols,
+        c.rows,
+        c.cols
+    );
     if m == 0 || n == 0 {
         return;
     }
     assert!(bias.len() >= n, "bias of {} values for {n} columns", bias.len());
-    assert!(ldc >= n && c.len() >= (m - 1) * ldc + n, "c too small for [{m}, {n}] with ldc {ldc}");
-    if k > 0 {
-        assert!(lda >= k && a.len() >= (m - 1) * lda + k, "a too small for [{m}, {k}] with lda {lda}");
-        assert!(ldb >= k && b.len() >= (n - 1) * ldb + k, "b too small for [{n}, {k}] with ldb {ldb}");
-    }
+    c.assert_in_bounds();
+    a.assert_rows_contiguous("a");
+    b.assert_rows_contiguous("b");
     match isa {
-        Isa::Portable => gemm_nt_portable((m, n, k), a, lda, b, ldb, bias, relu, c, ldc),
+        Isa::Portable => gemm_nt_portable(a, b, bias, relu, c),
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the features were detected at run time and every index the kernel touches
         // was bounds-checked above.
-        Isa::Avx2Fma => unsafe {
-            avx2::gemm_nt((m, n, k), a.as_ptr(), lda, b.as_ptr(), ldb, bias.as_ptr(), relu, c.as_mut_ptr(), ldc)
-        },
+        Isa::Avx2Fma => unsafe { avx2::gemm_nt(a, b, bias, relu, c) },
     }
 }
 
@@ -91,27 +166,23 @@ pub(crate) enum Epilogue<'a> {
     },
 }
 
-/// `c[i*ldc + j] = epilogue(Σ_p a[i*rsa + p*csa] * b[p*ldb + j])` for `i < m`, `j < n`, `p < k`.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn gemm_nn(
-    isa: Isa,
-    (m, n, k): (usize, usize, usize),
-    a: &[f32],
-    (rsa, csa): (usize, usize),
-    b: &[f32],
-    ldb: usize,
-    epilogue: Epilogue<'_>,
-    c: &mut [f32],
-    ldc: usize,
-) {
+/// `c = epilogue(a b)`: `c[i, j] = epilogue(Σ_p a[i, p] * b[p, j])` for `a` `[m, k]` of any
+/// strides, `b` `[k, n]` with contiguous rows, `c` `[m, n]`.
+pub(crate) fn gemm_nn(isa: Isa, a: Mat<'_>, b: Mat<'_>, epilogue: Epilogue<'_>, c: MatMut<'_>) {
+    let (m, n, k) = (a.rows, b.cols, a.cols);
+    assert!(
+        b.rows == k && c.rows == m && c.cols == n,
+        "gemm_nn of [{m}, {k}] by [{}, {n}] into [{}, {}]",
+        b.rows,
+        c.rows,
+        c.cols
+    );
     if m == 0 || n == 0 {
         return;
     }
-    assert!(ldc >= n && c.len() >= (m - 1) * ldc + n, "c too small for [{m}, {n}] with ldc {ldc}");
-    if k > 0 {
-        assert!(a.len() > (m - 1) * rsa + (k - 1) * csa, "a too small for [{m}, {k}] with strides ({rsa}, {csa})");
-        assert!(ldb >= n && b.len() >= (k - 1) * ldb + n, "b too small for [{k}, {n}] with ldb {ldb}");
-    }
+    c.assert_in_bounds();
+    a.assert_in_bounds("a");
+    b.assert_rows_contiguous("b");
     match epilogue {
         Epilogue::Store => {}
         Epilogue::ReluMask { h, ldh } => {
@@ -120,18 +191,11 @@ pub(crate) fn gemm_nn(
         Epilogue::Bias { bias, .. } => assert!(bias.len() >= n, "bias of {} values for {n} columns", bias.len()),
     }
     match isa {
-        Isa::Portable => gemm_nn_portable((m, n, k), a, (rsa, csa), b, ldb, epilogue, c, ldc),
+        Isa::Portable => gemm_nn_portable(a, b, epilogue, c),
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the features were detected at run time and every index the kernel touches
         // was bounds-checked above.
-        Isa::Avx2Fma => unsafe {
-            let epilogue = match epilogue {
-                Epilogue::Store => avx2::NnEpilogue::Store,
-                Epilogue::ReluMask { h, ldh } => avx2::NnEpilogue::ReluMask(h.as_ptr(), ldh),
-                Epilogue::Bias { bias, relu } => avx2::NnEpilogue::Bias(bias.as_ptr(), relu),
-            };
-            avx2::gemm_nn((m, n, k), a.as_ptr(), (rsa, csa), b.as_ptr(), ldb, epilogue, c.as_mut_ptr(), ldc)
-        },
+        Isa::Avx2Fma => unsafe { avx2::gemm_nn(a, b, epilogue, c) },
     }
 }
 
@@ -168,18 +232,10 @@ fn relu_of(z: f32) -> f32 {
     if z > 0.0 { z } else { 0.0 }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn gemm_nt_portable(
-    (m, n, k): (usize, usize, usize),
-    a: &[f32],
-    lda: usize,
-    b: &[f32],
-    ldb: usize,
-    bias: &[f32],
-    relu: bool,
-    c: &mut [f32],
-    ldc: usize,
-) {
+fn gemm_nt_portable(a: Mat<'_>, b: Mat<'_>, bias: &[f32], relu: bool, c: MatMut<'_>) {
+    let (m, n, k) = (a.rows, b.rows, a.cols);
+    let (lda, ldb, ldc) = (a.row_stride, b.row_stride, c.ld);
+    let (a, b, c) = (a.data, b.data, c.data);
     for i in 0..m {
         let a_row = &a[i * lda..i * lda + k];
         for j in 0..n {
@@ -194,17 +250,10 @@ fn gemm_nt_portable(
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn gemm_nn_portable(
-    (m, n, k): (usize, usize, usize),
-    a: &[f32],
-    (rsa, csa): (usize, usize),
-    b: &[f32],
-    ldb: usize,
-    epilogue: Epilogue<'_>,
-    c: &mut [f32],
-    ldc: usize,
-) {
+fn gemm_nn_portable(a: Mat<'_>, b: Mat<'_>, epilogue: Epilogue<'_>, c: MatMut<'_>) {
+    let (m, n, k) = (a.rows, b.cols, a.cols);
+    let (rsa, csa, ldb, ldc) = (a.row_stride, a.col_stride, b.row_stride, c.ld);
+    let (a, b, c) = (a.data, b.data, c.data);
     for i in 0..m {
         let c_row = &mut c[i * ldc..i * ldc + n];
         c_row.fill(0.0);
@@ -214,18 +263,24 @@ fn gemm_nn_portable(
                 *c_ij += a_ip * b_pj;
             }
         }
-        match epilogue {
-            Epilogue::Store => {}
-            Epilogue::ReluMask { h, ldh } => {
-                for (c_ij, h_ij) in c_row.iter_mut().zip(&h[i * ldh..i * ldh + n]) {
-                    *c_ij = if *h_ij > 0.0 { *c_ij } else { 0.0 };
-                }
+        apply_epilogue(epilogue, i, c_row);
+    }
+}
+
+/// The portable [`Epilogue`] of row `i` of the product.
+fn apply_epilogue(epilogue: Epilogue<'_>, i: usize, c_row: &mut [f32]) {
+    let n = c_row.len();
+    match epilogue {
+        Epilogue::Store => {}
+        Epilogue::ReluMask { h, ldh } => {
+            for (c_ij, h_ij) in c_row.iter_mut().zip(&h[i * ldh..i * ldh + n]) {
+                *c_ij = if *h_ij > 0.0 { *c_ij } else { 0.0 };
             }
-            Epilogue::Bias { bias, relu } => {
-                for (c_ij, b_j) in c_row.iter_mut().zip(bias) {
-                    let z = *c_ij + b_j;
-                    *c_ij = if relu { relu_of(z) } else { z };
-                }
+        }
+        Epilogue::Bias { bias, relu } => {
+            for (c_ij, b_j) in c_row.iter_mut().zip(bias) {
+                let z = *c_ij + b_j;
+                *c_ij = if relu { relu_of(z) } else { z };
             }
         }
     }
@@ -237,6 +292,8 @@ mod avx2 {
     //! all indices the public-in-crate wrappers checked are in bounds.
 
     use std::arch::x86_64::*;
+
+    use super::{Mat, MatMut};
 
     /// Lane masks for a trailing partial vector of `r` lanes (`MASKS[r]`), as `maskload` wants.
     const fn lane_mask(r: usize) -> [i32; 8] {
@@ -287,21 +344,13 @@ mod avx2 {
         _mm_add_ps(_mm256_castps256_ps128(t), _mm256_extractf128_ps::<1>(t))
     }
 
-    /// See [`super::gemm_nt`].
-    #[allow(clippy::too_many_arguments)]
+    /// See [`super::gemm_nt`]; the shapes and bounds must have been checked.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn gemm_nt(
-        (m, n, k): (usize, usize, usize),
-        a: *const f32,
-        lda: usize,
-        b: *const f32,
-        ldb: usize,
-        bias: *const f32,
-        relu: bool,
-        c: *mut f32,
-        ldc: usize,
-    ) {
-        let ctx = NtCtx { k, lda, ldb, ldc, relu, kmask: mask_of(k % 8) };
+    pub(super) unsafe fn gemm_nt(a: Mat<'_>, b: Mat<'_>, bias: &[f32], relu: bool, c: MatMut<'_>) {
+        let (m, n, k) = (a.rows, b.rows, a.cols);
+        let (lda, ldc) = (a.row_stride, c.ld);
+        let ctx = NtCtx { k, lda, ldb: b.row_stride, ldc, relu, kmask: mask_of(k % 8) };
+        let (a, b, bias, c) = (a.data.as_ptr(), b.data.as_ptr(), bias.as_ptr(), c.data.as_mut_ptr());
         let mut i = 0;
         // SAFETY (all calls): rows i..i+MR < m and the columns < n are in bounds (checked by the caller).
         unsafe {
@@ -447,20 +496,18 @@ mod avx2 {
         Bias(*const f32, bool),
     }
 
-    /// See [`super::gemm_nn`].
-    #[allow(clippy::too_many_arguments)]
+    /// See [`super::gemm_nn`]; the shapes and bounds must have been checked.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn gemm_nn(
-        (m, n, k): (usize, usize, usize),
-        a: *const f32,
-        (rsa, csa): (usize, usize),
-        b: *const f32,
-        ldb: usize,
-        epilogue: NnEpilogue,
-        c: *mut f32,
-        ldc: usize,
-    ) {
-        let ctx = NnCtx { k, rsa, csa, ldb, epilogue, ldc };
+    pub(super) unsafe fn gemm_nn(a: Mat<'_>, b: Mat<'_>, epilogue: super::Epilogue<'_>, c: MatMut<'_>) {
+        let (m, n, k) = (a.rows, b.cols, a.cols);
+        let (rsa, ldc) = (a.row_stride, c.ld);
+        let epilogue = match epilogue {
+            super::Epilogue::Store => NnEpilogue::Store,
+            super::Epilogue::ReluMask { h, ldh } => NnEpilogue::ReluMask(h.as_ptr(), ldh),
+            super::Epilogue::Bias { bias, relu } => NnEpilogue::Bias(bias.as_ptr(), relu),
+        };
+        let ctx = NnCtx { k, rsa, csa: a.col_stride, ldb: b.row_stride, epilogue, ldc };
+        let (a, b, c) = (a.data.as_ptr(), b.data.as_ptr(), c.data.as_mut_ptr());
         let mut i = 0;
         // SAFETY (all calls): rows i..i+MR < m are in bounds (checked by the caller).
         unsafe {
@@ -513,7 +560,6 @@ mod avx2 {
 
     /// `C[0..MR, 0..8*NV] = epilogue(A[0..MR, :] B[:, 0..8*NV])`, one broadcast of `A` and `NV`
     /// loads of `B` per step of `k`. With `MASKED`, only the first `lanes` (< 8) columns exist.
-    #[allow(clippy::too_many_arguments)]
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn nn_block<const MR: usize, const NV: usize, const MASKED: bool>(
@@ -642,7 +688,8 @@ mod tests {
                 let bias = random(n, &mut rng);
                 for relu in [false, true] {
                     let mut c = vec![f32::NAN; m * ldc];
-                    gemm_nt(isa, (m, n, k), &a, lda, &b, ldb, &bias, relu, &mut c, ldc);
+                    let (a_mat, b_mat) = (Mat::strided(&a, m, k, lda), Mat::strided(&b, n, k, ldb));
+                    gemm_nt(isa, a_mat, b_mat, &bias, relu, MatMut::strided(&mut c, m, n, ldc));
                     for i in 0..m {
                         let want: Vec<f64> = (0..n)
                             .map(|j| {
@@ -682,7 +729,8 @@ mod tests {
                             _ => ("bias+relu", Epilogue::Bias { bias: &bias, relu: true }),
                         };
                         let mut c = vec![f32::NAN; m * ldc];
-                        gemm_nn(isa, (m, n, k), &a, (rsa, csa), &b, ldb, ep, &mut c, ldc);
+                        let a_mat = Mat { data: &a, rows: m, cols: k, row_stride: rsa, col_stride: csa };
+                        gemm_nn(isa, a_mat, Mat::strided(&b, k, n, ldb), ep, MatMut::strided(&mut c, m, n, ldc));
                         for i in 0..m {
                             let want: Vec<f64> = (0..n)
                                 .map(|j| {

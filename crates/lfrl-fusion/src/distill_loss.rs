@@ -1,0 +1,134 @@
+//! The loss the new shared model trains on: formula (6), the MSE to the fused labels, plus
+//! optionally a policy-distillation term. An [`OutputLoss`] with a gradient on every output.
+
+use lfrl_rl::network::{GradientSupport, OutputLoss};
+
+/// Which loss the student trains on.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum DistillLoss {
+    /// Mean squared error over every output: formula (6) of the paper.
+    Mse,
+    /// The MSE plus `weight` times the KL divergence from the targets' softmax at
+    /// `temperature` to the outputs' (policy distillation, Rusu et al. 2016): it keeps the
+    /// order of near-tied Q-values, which the MSE alone blurs.
+    MseKl { weight: f32, temperature: f32 },
+}
+
+/// [`DistillLoss`] on one batch of labels.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Distillation<'a> {
+    /// The loss.
+    pub(crate) loss: DistillLoss,
+    /// `[batch, n_out]`: the labels.
+    pub(crate) targets: &'a [f32],
+}
+
+impl OutputLoss for Distillation<'_> {
+    fn support(&self) -> GradientSupport<'_> {
+        GradientSupport::Dense
+    }
+
+    /// `mean over batch and outputs of (q - targets)²` (`nn.MSELoss` on the whole output) and,
+    /// for [`DistillLoss::MseKl`], the KL term's gradient added; returns the MSE part.
+    #[inline]
+    fn loss_and_gradient(&self, q: &[f32], batch: usize, n_out: usize, grad: &mut [f32]) -> f32 {
+        let n = batch * n_out;
+        let (q, targets, grad) = (&q[..n], &self.targets[..n], &mut grad[..n]);
+        let scale = 1.0 / n as f32;
+        let mut loss_sum = 0.0f32;
+        for ((d, q), t) in grad.iter_mut().zip(q).zip(targets) {
+            let error = q - t;
+            loss_sum += error * error;
+            *d = 2.0 * error * scale;
+        }
+        if let DistillLoss::MseKl { weight, temperature } = self.loss {
+            add_kl_gradient(q, targets, n_out, weight, temperature, grad);
+        }
+        loss_sum * scale
+    }
+}
+
+/// `+ weight * KL(softmax(t / T) || softmax(q / T))` per row, averaged over the batch:
+/// `d/dq = weight * (softmax(q / T) - softmax(t / T)) / (T * batch)`.
+#[inline]
+fn add_kl_gradient(q: &[f32], targets: &[f32], n_out: usize, weight: f32, temperature: f32, grad: &mut [f32]) {
+    let batch = q.len() / n_out;
+    let factor = weight / (temperature * batch as f32);
+    for ((d, q), t) in grad.chunks_exact_mut(n_out).zip(q.chunks_exact(n_out)).zip(targets.chunks_exact(n_out)) {
+        let q_max = q.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+        let t_max = t.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+        let (mut q_sum, mut t_sum) = (0.0f32, 0.0f32);
+        for (&q, &t) in q.iter().zip(t) {
+            q_sum += ((q - q_max) / temperature).exp();
+            t_sum += ((t - t_max) / temperature).exp();
+        }
+        for ((d, &q), &t) in d.iter_mut().zip(q).zip(t) {
+            let p_q = ((q - q_max) / temperature).exp() / q_sum;
+            let p_t = ((t - t_max) / temperature).exp() / t_sum;
+            *d += factor * (p_q - p_t);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The gradient is that of `mse + weight x mean_b KL(softmax(t/T) || softmax(q/T))`, by
+    /// central differences in f64.
+    #[test]
+    fn distill_loss_gradient_matches_finite_differences() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let (batch, n_out) = (4, 5);
+        let q: Vec<f32> = (0..batch * n_out).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let targets: Vec<f32> = (0..batch * n_out).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let (weight, temperature) = (2.0f32, 0.3f32);
+        let distillation = Distillation { loss: DistillLoss::MseKl { weight, temperature }, targets: &targets };
+        let mut grad = vec![0.0f32; batch * n_out];
+        let mse = distillation.loss_and_gradient(&q, batch, n_out, &mut grad);
+        let softmax = |v: &[f64]| -> Vec<f64> {
+            let max = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            let e: Vec<f64> = v.iter().map(|x| ((x - max) / f64::from(temperature)).exp()).collect();
+            let sum: f64 = e.iter().sum();
+            e.iter().map(|x| x / sum).collect()
+        };
+        let t: Vec<f64> = targets.iter().map(|&t| f64::from(t)).collect();
+        let mse_of = |q: &[f64]| q.iter().zip(&t).map(|(q, t)| (q - t).powi(2)).sum::<f64>() / (batch * n_out) as f64;
+        let loss = |q: &[f64]| -> f64 {
+            let kl: f64 = q
+                .chunks(n_out)
+                .zip(t.chunks(n_out))
+                .map(|(q, t)| {
+                    let (p_q, p_t) = (softmax(q), softmax(t));
+                    p_t.iter().zip(&p_q).map(|(a, b)| a * (a / b).ln()).sum::<f64>()
+                })
+                .sum::<f64>()
+                / batch as f64;
+            mse_of(q) + f64::from(weight) * kl
+        };
+        let q: Vec<f64> = q.iter().map(|&v| f64::from(v)).collect();
+        assert!((f64::from(mse) - mse_of(&q)).abs() <= 1e-6, "reports the MSE part: {mse} vs {}", mse_of(&q));
+        for i in 0..batch * n_out {
+            let h = 1e-5;
+            let (mut up, mut down) = (q.clone(), q.clone());
+            up[i] += h;
+            down[i] -= h;
+            let numeric = (loss(&up) - loss(&down)) / (2.0 * h);
+            let analytic = f64::from(grad[i]);
+            assert!(
+                (numeric - analytic).abs() <= 1e-4 * numeric.abs().max(1e-2),
+                "output {i}: {analytic} vs {numeric}"
+            );
+        }
+    }
+
+    #[test]
+    fn mse_matches_hand_computed_values() {
+        // q = [1, 2], targets = [0, 4]: errors 1 and -2, MSE (1 + 4) / 2 = 2.5, grad 2 e / 2 = [1, -2].
+        let distillation = Distillation { loss: DistillLoss::Mse, targets: &[0.0, 4.0] };
+        let mut grad = [0.0; 2];
+        assert_eq!(distillation.loss_and_gradient(&[1.0, 2.0], 1, 2, &mut grad), 2.5);
+        assert_eq!(grad, [1.0, -2.0]);
+    }
+}
