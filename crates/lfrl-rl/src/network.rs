@@ -31,7 +31,8 @@
 //! let mut q = [0.0f32; 5];
 //! q_network.forward(&obs, 1, &mut q); // [1, 5]
 //! let action = greedy_action(&q);
-//! let td_loss = TdLoss::new(q_network.optimizer(), &[action as u32], &[1.0]);
+//! let (actions, targets) = ([action as u32], [1.0]); // [1], [1]
+//! let td_loss = TdLoss::new(q_network.optimizer(), &actions, &targets);
 //! let loss = q_network.train_step(&obs, 1, &td_loss);
 //! assert!(loss.is_finite());
 //! ```
