@@ -64,8 +64,8 @@ enum Product {
     Tn,
 }
 
-/// One matrix product of the network, `(product, m, n, k)`.
-type Shape = (Product, usize, usize, usize);
+/// One matrix product of the network, `(what it computes, product, m, n, k)`.
+type Shape = (&'static str, Product, usize, usize, usize);
 
 /// The products `FastMlp` runs for a `[n_in, h1, h2, n_out]` network: a forward of `batch` rows
 /// (wide layers from transposed weights from 4 rows on), and a TD step's backward (the output
@@ -73,13 +73,17 @@ type Shape = (Product, usize, usize, usize);
 fn forward_products(sizes: [usize; 4], batch: usize) -> Vec<Shape> {
     let [n_in, h1, h2, n_out] = sizes;
     let wide = if batch >= 4 { Product::Nn } else { Product::Nt };
-    vec![(wide, batch, h1, n_in), (wide, batch, h2, h1), (Product::Nt, batch, n_out, h2)]
+    vec![("out0", wide, batch, h1, n_in), ("out1", wide, batch, h2, h1), ("q", Product::Nt, batch, n_out, h2)]
 }
 
 fn train_step_products(sizes: [usize; 4], batch: usize) -> Vec<Shape> {
     let [n_in, h1, h2, _] = sizes;
     let mut products = forward_products(sizes, batch);
-    products.extend([(Product::Tn, h2, h1, batch), (Product::Nn, batch, h1, h2), (Product::Tn, h1, n_in, batch)]);
+    products.extend([
+        ("grad_w1", Product::Tn, h2, h1, batch),
+        ("grad_in1", Product::Nn, batch, h1, h2),
+        ("grad_w0", Product::Tn, h1, n_in, batch),
+    ]);
     products
 }
 
@@ -94,14 +98,14 @@ struct Operands {
 
 impl Operands {
     fn new(shape: Shape, rng: &mut impl Rng) -> Operands {
-        let (_, m, n, k) = shape;
+        let (_, _, m, n, k) = shape;
         let mut random = |len: usize| (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<_>>();
         Operands { shape, a: random(m * k), b: random(k * n), bias: vec![0.0; n], c: vec![0.0; m * n] }
     }
 
     /// With the hand-written kernels.
     fn kernels(&mut self) {
-        let (product, m, n, k) = self.shape;
+        let (_, product, m, n, k) = self.shape;
         match product {
             Product::Nt => kernel_bench::nt(&self.a, &self.b, &self.bias, &mut self.c, (m, n, k)),
             Product::Nn => kernel_bench::nn(&self.a, &self.b, &mut self.c, (m, n, k)),
@@ -111,7 +115,7 @@ impl Operands {
 
     /// With `gemm::gemm`, single-threaded.
     fn gemm(&mut self) {
-        let (product, m, n, k) = self.shape;
+        let (_, product, m, n, k) = self.shape;
         // (column stride, row stride) of each operand as the product reads it.
         let (lhs, rhs) = match product {
             Product::Nt => ((1, k), (k, 1)),
@@ -153,8 +157,8 @@ fn bench_products(c: &mut Criterion, what: &str, shapes: &[Shape], each: bool) {
     group.warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(2));
     if each {
         for o in operands.iter_mut() {
-            let (product, m, n, k) = o.shape;
-            let name = format!("{product:?}_{m}x{n}x{k}");
+            let (what, product, m, n, k) = o.shape;
+            let name = format!("{what}_{product:?}_{m}x{n}x{k}");
             group.bench_function(format!("kernels/{name}"), |b| b.iter(|| black_box(&mut *o).kernels()));
             group.bench_function(format!("gemm/{name}"), |b| b.iter(|| black_box(&mut *o).gemm()));
         }
