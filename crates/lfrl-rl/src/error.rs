@@ -44,6 +44,9 @@ pub enum Error {
         /// The OS's reason.
         reason: String,
     },
+    /// Network parameters whose vectors do not fit their layer sizes.
+    #[error("invalid network parameters: {0}")]
+    Params(String),
     /// An error from the simulator (arena construction).
     #[error(transparent)]
     Sim(#[from] lfrl_sim::Error),
