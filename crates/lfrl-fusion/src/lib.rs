@@ -118,6 +118,8 @@
 //! chunks and training runs on one thread: the same inputs and config give the same bytes,
 //! whatever the thread count of [`fuse_with_threads`].
 
+#![warn(missing_docs)]
+
 pub use crate::confidence::{
     entropy_confidence, entropy_weights, fused_label, normalize_scores, normalized_entropy, sample_weights,
     score_std_dev, score_variance, spread_weights,

@@ -20,7 +20,12 @@ pub enum Error {
     },
     /// A model file that cannot be used; the message says why.
     #[error("model file {path}: {reason}")]
-    Model { path: String, reason: String },
+    Model {
+        /// The model file (as given).
+        path: String,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// A model that does not fit the environment or another model.
     #[error("incompatible model: {0}")]
     Incompatible(String),

@@ -29,6 +29,8 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+#![warn(missing_docs)]
+
 pub use crate::dqn::{
     Backend, DqnConfig, EpisodeReport, EpsilonSchedule, MAX_BATCH, MAX_REPLAY, MetricsReport, NoObserver,
     REQUIREMENT_STREAK, Start, TdLoss, TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train,

@@ -19,11 +19,17 @@ pub struct ReplayBuffer {
 
 /// A sampled minibatch, reused between calls.
 pub struct Batch {
+    /// Transitions in the batch.
     pub size: usize,
-    pub obs: Vec<f32>,      // [size, obs_dim]
-    pub next_obs: Vec<f32>, // [size, obs_dim]
+    /// Observations, `[size, obs_dim]`.
+    pub obs: Vec<f32>,
+    /// Next observations, `[size, obs_dim]`.
+    pub next_obs: Vec<f32>,
+    /// Actions taken, `[size]`.
     pub actions: Vec<u32>,
+    /// Rewards received, `[size]`.
     pub rewards: Vec<f32>,
+    /// 1.0 where the episode terminated (no bootstrap), else 0.0, `[size]`.
     pub terminated: Vec<f32>,
 }
 
