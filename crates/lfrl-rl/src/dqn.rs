@@ -525,14 +525,7 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
     let TrainRequest { arena, sim, dqn, seed, start } = request;
     dqn.validate()?;
     let features = start.extractor();
-    if let Some(f) = features
-        && (f.n_inputs() != OBS_DIM || f.n_outputs() != N_ACTIONS)
-    {
-        return Err(Error::Incompatible(format!(
-            "a feature extractor must map the {OBS_DIM} observation values to {N_ACTIONS} action values, this one has layer sizes {:?}",
-            f.sizes()
-        )));
-    }
+    check_extractor(features)?;
     set_flush_to_zero();
     let started = Instant::now();
     observer.on_start();
@@ -554,51 +547,24 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
     };
 
     let sizes = network_sizes(n_in, &dqn.hidden);
-    check_parameter_count(&sizes)?;
-    let params = match start.initial_params() {
-        Some(p) => {
-            if p.sizes() != sizes {
-                return Err(Error::Incompatible(format!(
-                    "initial model has layer sizes {:?}, training expects {:?} (use --hidden to match)",
-                    p.sizes(),
-                    sizes
-                )));
-            }
-            p.clone()
-        }
-        None => MlpParams::new_random(&sizes, &mut rng),
-    };
+    let params = initial_params(start, &sizes, &mut rng)?;
     let mut q_network = make_network(dqn, params.clone())?;
     let mut target_params = params;
 
     let capacity = dqn.buffer_size.min(dqn.total_timesteps.max(1) as usize);
     let mut replay = crate::replay::ReplayBuffer::new(capacity, n_in);
-    let mut batch = crate::replay::Batch::new(dqn.batch_size, n_in);
-    let mut scratch = ForwardScratch::new(&sizes, dqn.batch_size);
-    let mut q_next = vec![0.0f32; dqn.batch_size * N_ACTIONS]; // [batch, n_actions]
-    let mut q_next_online = vec![0.0f32; dqn.batch_size * N_ACTIONS]; // [batch, n_actions]
-    let mut td_target = vec![0.0f32; dqn.batch_size]; // [batch]
+    let mut td_update = TdUpdate::new(dqn, &sizes);
     let mut q_one = [0.0f32; N_ACTIONS];
 
     let mut obs = vec![0.0f32; n_in];
     let mut next_obs = vec![0.0f32; n_in];
     observe(env.reset(Some(env_seed)), &mut obs);
 
-    let requirement = arena.score_requirement;
-    let mut streak = 0u32;
-    let mut requirement_step = None;
-    let mut requirement_wall_s = None;
-
+    let mut episodes = EpisodeTracker::new(arena.score_requirement);
     let mut epsilon = match dqn.epsilon {
         EpsilonSchedule::Linear { start_e, .. } | EpsilonSchedule::PerEpisode { start_e, .. } => start_e,
     };
-    let mut episode = 0u64;
-    let mut episodic_return = 0.0f32;
-    let mut length = 0u32;
-    let mut goals = 0u32;
-    let mut returns = Vec::new();
-    let mut loss_sum = 0.0f64;
-    let mut loss_count = 0u64;
+    let mut losses = LossMean::default();
 
     for global_step in 0..dqn.total_timesteps {
         // Act.
@@ -617,36 +583,11 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
 
         // Store transition. Truncation is not termination: the target still bootstraps.
         replay.push(&obs, action, step.reward * dqn.reward_scale, &next_obs, step.terminated);
-        episodic_return += step.reward;
-        length += 1;
-        goals += u32::from(step.goal_reached);
+        episodes.record_step(step.reward, step.goal_reached);
 
         if step.terminated || step.truncated {
-            let mut requirement_met = false;
-            if let Some(req) = requirement {
-                streak = if episodic_return >= req { streak + 1 } else { 0 };
-                if streak >= REQUIREMENT_STREAK && requirement_step.is_none() {
-                    requirement_step = Some(global_step + 1);
-                    requirement_wall_s = Some(started.elapsed().as_secs_f64());
-                    requirement_met = true;
-                }
-            }
-            observer.on_episode_end(&EpisodeReport {
-                episode,
-                global_step: global_step + 1,
-                episodic_return,
-                length,
-                goals,
-                terminated: step.terminated,
-                truncated: step.truncated,
-                epsilon,
-                requirement_met,
-            });
-            returns.push(episodic_return);
-            episode += 1;
-            episodic_return = 0.0;
-            length = 0;
-            goals = 0;
+            let report = episodes.end_episode(global_step + 1, &step, epsilon, started);
+            observer.on_episode_end(&report);
             if let EpsilonSchedule::PerEpisode { decay, end_e, .. } = dqn.epsilon {
                 epsilon = (epsilon * decay).max(end_e);
             }
@@ -654,18 +595,8 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
                 sync_target(&mut target_params, q_network.params(), dqn.tau);
             }
             observe(env.reset(None), &mut obs);
-            if requirement_met && dqn.stop_at_requirement {
-                let env_steps = global_step + 1;
-                return Ok(finish(
-                    request,
-                    q_network.params(),
-                    episode,
-                    env_steps,
-                    requirement_step,
-                    requirement_wall_s,
-                    started,
-                    returns,
-                ));
+            if report.requirement_met && dqn.stop_at_requirement {
+                return Ok(finish(request, q_network.params(), global_step + 1, episodes, started));
             }
         } else {
             obs.copy_from_slice(&next_obs);
@@ -673,25 +604,8 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
 
         // Learn.
         if global_step >= dqn.learning_starts && global_step % dqn.train_frequency == 0 && !replay.is_empty() {
-            replay.sample(&mut rng, &mut batch);
-            let b = dqn.batch_size;
-            forward(&target_params, &batch.next_obs, b, &mut scratch, &mut q_next);
-            if dqn.double_dqn {
-                q_network.forward(&batch.next_obs, b, &mut q_next_online);
-            }
-            for i in 0..b {
-                let row = &q_next[i * N_ACTIONS..(i + 1) * N_ACTIONS];
-                let next_value = if dqn.double_dqn {
-                    row[greedy_action(&q_next_online[i * N_ACTIONS..(i + 1) * N_ACTIONS])]
-                } else {
-                    row.iter().copied().fold(f32::NEG_INFINITY, f32::max)
-                };
-                td_target[i] = batch.rewards[i] + dqn.gamma * (1.0 - batch.terminated[i]) * next_value;
-            }
-            let td_loss = TdLoss::new(&dqn.optimizer, &batch.actions, &td_target);
-            let loss = q_network.train_step(&batch.obs, b, &td_loss);
-            loss_sum += f64::from(loss);
-            loss_count += 1;
+            replay.sample(&mut rng, &mut td_update.batch);
+            losses.add(td_update.step(dqn, q_network.as_mut(), &target_params));
         }
 
         // Sync target.
@@ -700,46 +614,201 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
         }
 
         if dqn.metrics_interval > 0 && (global_step + 1) % dqn.metrics_interval == 0 {
-            let recent = &returns[returns.len().saturating_sub(20)..];
             observer.on_metrics(&MetricsReport {
                 global_step: global_step + 1,
-                td_loss: if loss_count > 0 { (loss_sum / loss_count as f64) as f32 } else { f32::NAN },
+                td_loss: losses.take(),
                 sps: (global_step + 1) as f64 / started.elapsed().as_secs_f64().max(1e-9),
                 epsilon,
-                mean_return: if recent.is_empty() {
-                    f32::NAN
-                } else {
-                    recent.iter().sum::<f32>() / recent.len() as f32
-                },
-                episodes: episode,
+                mean_return: episodes.recent_mean_return(),
+                episodes: episodes.episode,
             });
-            loss_sum = 0.0;
-            loss_count = 0;
         }
     }
-    Ok(finish(
-        request,
-        q_network.params(),
-        episode,
-        dqn.total_timesteps,
-        requirement_step,
-        requirement_wall_s,
-        started,
-        returns,
-    ))
+    Ok(finish(request, q_network.params(), dqn.total_timesteps, episodes, started))
 }
 
-#[allow(clippy::too_many_arguments)]
+/// Refuse a feature extractor that does not map the observation to the action values.
+fn check_extractor(features: Option<&MlpParams>) -> Result<()> {
+    match features {
+        Some(f) if f.n_inputs() != OBS_DIM || f.n_outputs() != N_ACTIONS => Err(Error::Incompatible(format!(
+            "a feature extractor must map the {OBS_DIM} observation values to {N_ACTIONS} action values, this one has layer sizes {:?}",
+            f.sizes()
+        ))),
+        _ => Ok(()),
+    }
+}
+
+/// The online network's first parameters: the start's (parameter transfer), which must have
+/// the layer sizes `sizes`, or PyTorch's random init drawn from `rng`.
+fn initial_params(start: &Start, sizes: &[usize], rng: &mut ChaCha8Rng) -> Result<MlpParams> {
+    check_parameter_count(sizes)?;
+    match start.initial_params() {
+        Some(p) if p.sizes() != sizes => Err(Error::Incompatible(format!(
+            "initial model has layer sizes {:?}, training expects {:?} (use --hidden to match)",
+            p.sizes(),
+            sizes
+        ))),
+        Some(p) => Ok(p.clone()),
+        None => Ok(MlpParams::new_random(sizes, rng)),
+    }
+}
+
+/// The TD update's buffers, allocated once: a sampled minibatch, the target network's (and for
+/// Double DQN the online network's) Q-values of the next observations, and the TD targets.
+struct TdUpdate {
+    batch: crate::replay::Batch,
+    scratch: ForwardScratch,
+    /// `[batch, n_actions]`
+    q_next: Vec<f32>,
+    /// `[batch, n_actions]`
+    q_next_online: Vec<f32>,
+    /// `[batch]`
+    td_target: Vec<f32>,
+}
+
+impl TdUpdate {
+    fn new(dqn: &DqnConfig, sizes: &[usize]) -> TdUpdate {
+        let n_in = sizes[0];
+        TdUpdate {
+            batch: crate::replay::Batch::new(dqn.batch_size, n_in),
+            scratch: ForwardScratch::new(sizes, dqn.batch_size),
+            q_next: vec![0.0; dqn.batch_size * N_ACTIONS],
+            q_next_online: vec![0.0; dqn.batch_size * N_ACTIONS],
+            td_target: vec![0.0; dqn.batch_size],
+        }
+    }
+
+    /// One TD step on the sampled `batch`: `target = r + gamma * (1 - terminated) * Q'(s',
+    /// a*)`, with `a*` the online network's greedy action (Double DQN) or the target's; returns
+    /// the loss before the step.
+    fn step(&mut self, dqn: &DqnConfig, q_network: &mut dyn QNetwork, target_params: &MlpParams) -> f32 {
+        let (batch, b) = (&self.batch, dqn.batch_size);
+        forward(target_params, &batch.next_obs, b, &mut self.scratch, &mut self.q_next);
+        if dqn.double_dqn {
+            q_network.forward(&batch.next_obs, b, &mut self.q_next_online);
+        }
+        for i in 0..b {
+            let row = &self.q_next[i * N_ACTIONS..(i + 1) * N_ACTIONS];
+            let next_value = if dqn.double_dqn {
+                row[greedy_action(&self.q_next_online[i * N_ACTIONS..(i + 1) * N_ACTIONS])]
+            } else {
+                row.iter().copied().fold(f32::NEG_INFINITY, f32::max)
+            };
+            self.td_target[i] = batch.rewards[i] + dqn.gamma * (1.0 - batch.terminated[i]) * next_value;
+        }
+        let td_loss = TdLoss::new(&dqn.optimizer, &batch.actions, &self.td_target);
+        q_network.train_step(&batch.obs, b, &td_loss)
+    }
+}
+
+/// The mean TD loss over the updates since it was last taken.
+#[derive(Default)]
+struct LossMean {
+    sum: f64,
+    count: u64,
+}
+
+impl LossMean {
+    fn add(&mut self, loss: f32) {
+        self.sum += f64::from(loss);
+        self.count += 1;
+    }
+
+    /// The mean (NaN without updates), then start over.
+    fn take(&mut self) -> f32 {
+        let mean = if self.count > 0 { (self.sum / self.count as f64) as f32 } else { f32::NAN };
+        *self = LossMean::default();
+        mean
+    }
+}
+
+/// The running episode's counters, every episode's return, and the score requirement's streak.
+struct EpisodeTracker {
+    requirement: Option<f32>,
+    streak: u32,
+    requirement_step: Option<u64>,
+    requirement_wall_s: Option<f64>,
+    episode: u64,
+    episodic_return: f32,
+    length: u32,
+    goals: u32,
+    returns: Vec<f32>,
+}
+
+impl EpisodeTracker {
+    fn new(requirement: Option<f32>) -> EpisodeTracker {
+        EpisodeTracker {
+            requirement,
+            streak: 0,
+            requirement_step: None,
+            requirement_wall_s: None,
+            episode: 0,
+            episodic_return: 0.0,
+            length: 0,
+            goals: 0,
+            returns: Vec::new(),
+        }
+    }
+
+    fn record_step(&mut self, reward: f32, goal_reached: bool) {
+        self.episodic_return += reward;
+        self.length += 1;
+        self.goals += u32::from(goal_reached);
+    }
+
+    /// Close the running episode after `global_step` env steps: update the requirement's streak
+    /// (5 consecutive episodes at or above it), keep the return, start counting the next one.
+    fn end_episode(
+        &mut self,
+        global_step: u64,
+        step: &lfrl_sim::Step,
+        epsilon: f32,
+        started: Instant,
+    ) -> EpisodeReport {
+        let mut requirement_met = false;
+        if let Some(req) = self.requirement {
+            self.streak = if self.episodic_return >= req { self.streak + 1 } else { 0 };
+            if self.streak >= REQUIREMENT_STREAK && self.requirement_step.is_none() {
+                self.requirement_step = Some(global_step);
+                self.requirement_wall_s = Some(started.elapsed().as_secs_f64());
+                requirement_met = true;
+            }
+        }
+        let report = EpisodeReport {
+            episode: self.episode,
+            global_step,
+            episodic_return: self.episodic_return,
+            length: self.length,
+            goals: self.goals,
+            terminated: step.terminated,
+            truncated: step.truncated,
+            epsilon,
+            requirement_met,
+        };
+        self.returns.push(self.episodic_return);
+        self.episode += 1;
+        self.episodic_return = 0.0;
+        self.length = 0;
+        self.goals = 0;
+        report
+    }
+
+    /// Mean return of the last 20 episodes (NaN before the first).
+    fn recent_mean_return(&self) -> f32 {
+        let recent = &self.returns[self.returns.len().saturating_sub(20)..];
+        if recent.is_empty() { f32::NAN } else { recent.iter().sum::<f32>() / recent.len() as f32 }
+    }
+}
+
+/// The trained model with its metadata, and the run's figures.
 fn finish(
     request: &TrainRequest,
     params: &MlpParams,
-    episodes: u64,
     env_steps: u64,
-    requirement_step: Option<u64>,
-    requirement_wall_s: Option<f64>,
+    episodes: EpisodeTracker,
     started: Instant,
-    returns: Vec<f32>,
 ) -> TrainOutcome {
+    let EpisodeTracker { episode: episodes, requirement_step, requirement_wall_s, returns, .. } = episodes;
     let mut meta = ModelMeta {
         format_version: crate::model_file::FORMAT_VERSION,
         obs: obs_spec(&request.sim),
