@@ -221,45 +221,14 @@ pub fn fuse_with_threads(
     observer.on_stage("scoring", k as u64);
     let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
     let scores = score_samples_in(Some(&pool), &models, &x, &mut |done| observer.on_progress(done));
-    for (j, (input, _)) in inputs.iter().enumerate() {
-        let bad = (0..k).find(|&i| {
-            let row = &scores[(i * n_models + j) * n_actions..][..n_actions];
-            !row.iter().all(|q| q.is_finite())
-        });
-        if let Some(i) = bad {
-            return Err(Error::Input {
-                file: input.name.clone(),
-                reason: format!(
-                    "gives non-finite Q-values for generated sample {i}: {:?}",
-                    &x[i * n_inputs..][..n_inputs]
-                ),
-            });
-        }
-    }
+    check_finite_scores(&inputs, &scores, &x, n_inputs, n_actions)?;
 
     // Label: confidences, weights, y = sum_j w_j score_j. [K, n_models], [K, n_actions]
     observer.on_stage("labelling", k as u64);
     // `sample_weights` gives `fedavg` equal weights, so its fit is measured against uniform labels.
     let labelled = pool.install(|| label_samples(&scores, n_models, n_actions, config.method, config.normalization));
     observer.on_progress(k as u64);
-    let input_reports: Vec<InputReport> = inputs
-        .iter()
-        .enumerate()
-        .map(|(j, (input, role))| {
-            let mean = |v: &[f64]| v.iter().skip(j).step_by(n_models).sum::<f64>() / k as f64;
-            InputReport {
-                file: input.name.clone(),
-                role: role.to_string(),
-                arena: input.model.meta.arena.clone(),
-                seed: input.model.meta.seed,
-                generation: generation_of(input).ok().flatten(),
-                sha256: tensor_sha256(&input.model),
-                mean_confidence: mean(&labelled.confidences),
-                mean_weight: mean(&labelled.weights),
-                mean_entropy: mean(&labelled.entropies),
-            }
-        })
-        .collect();
+    let input_reports = input_reports(&inputs, &labelled, k);
 
     // Split: the last `held_out` samples are the validation set.
     let n_val = config.held_out();
@@ -273,59 +242,14 @@ pub fn fuse_with_threads(
     let (train_y, val_y) = labelled.labels.split_at(n_train * n_actions);
 
     // Train the new shared model (formulas (6), (7)), or average parameters.
-    let (params, epochs, best_epoch, init) = if config.method == Method::Fedavg {
-        observer.on_stage("averaging", 1);
-        let params = average_params(&models);
-        observer.on_progress(1);
-        (params, 0, 0, "none".to_string())
-    } else {
-        let teacher = match config.init {
-            StudentInit::Random => None,
-            // The heaviest input, if the new model can take its parameters (a lighter one is
-            // a worse start than random: measured on the tests' models).
-            StudentInit::Teacher => input_reports
-                .iter()
-                .zip(&inputs)
-                .max_by(|(a, _), (b, _)| a.mean_weight.total_cmp(&b.mean_weight))
-                .map(|(_, (input, _))| *input)
-                .filter(|input| input.model.extractor.is_none() && input.model.params.sizes() == sizes),
-        };
-        let init = match teacher {
-            Some(teacher) => teacher.model.params.clone(),
-            None => MlpParams::new_random(&sizes, &mut stream_rng(config.seed, INIT_STREAM)),
-        };
-        observer.on_stage("distilling", config.max_epochs as u64);
-        let data = Dataset { train_x, train_y, val_x, val_y, n_inputs, n_actions };
-        let (params, epochs, best_epoch) = distill(&data, init, config, observer);
-        (params, epochs, best_epoch, teacher.map_or_else(|| "random".to_string(), |t| t.name.clone()))
-    };
+    let data = Dataset { train_x, train_y, val_x, val_y, n_inputs, n_actions };
+    let student = train_student(&inputs, &models, &input_reports, &sizes, &data, config, observer);
+    let Student { params, epochs, best_epoch, init } = student;
     let fit = measure_fit(&params, val_x, val_y);
 
     // Record where it came from.
-    let mut extra = BTreeMap::new();
-    extra.insert("kind".to_string(), "shared".to_string());
-    extra.insert("generation".to_string(), generation.to_string());
-    extra.insert("fused_from".to_string(), fused_from_json(&inputs));
-    extra.insert("fusion_config".to_string(), config_json(config, &hidden));
-    extra.insert("fusion_fit".to_string(), serde_json::to_string(&fit).expect("fit serializes"));
-    if let Some(scale) = reward_scale {
-        extra.insert("reward_scale".to_string(), scale);
-    }
-    if let Some(gammas) = gamma
-        && gammas.windows(2).all(|w| w[0] == w[1])
-    {
-        extra.insert("gamma".to_string(), gammas[0].clone());
-    }
-    let meta = ModelMeta {
-        format_version: reference.model.meta.format_version,
-        obs,
-        actions: reference.model.meta.actions.clone(),
-        hidden: hidden.clone(),
-        arena: "fused".to_string(),
-        env_steps: inputs.iter().fold(0u64, |sum, (i, _)| sum.saturating_add(i.model.meta.env_steps)),
-        seed: config.seed,
-        extra,
-    };
+    let lineage = Lineage { generation, reward_scale, gamma, hidden: &hidden };
+    let meta = shared_meta(reference, &inputs, config, &lineage, &fit);
     let model = ModelFile { params, extractor: None, meta };
     let report = FusionReport {
         generation,
@@ -343,6 +267,147 @@ pub fn fuse_with_threads(
         seconds: started.elapsed().as_secs_f64(),
     };
     Ok(FusionOutcome { model, report })
+}
+
+/// Refuse an input whose Q-values of a generated sample are not finite, naming the input.
+fn check_finite_scores(
+    inputs: &[(&FusionInput, &str)],
+    scores: &[f32],
+    x: &[f32],
+    n_inputs: usize,
+    n_actions: usize,
+) -> Result<(), Error> {
+    let n_models = inputs.len();
+    let k = x.len() / n_inputs;
+    for (j, (input, _)) in inputs.iter().enumerate() {
+        let bad = (0..k).find(|&i| {
+            let row = &scores[(i * n_models + j) * n_actions..][..n_actions];
+            !row.iter().all(|q| q.is_finite())
+        });
+        if let Some(i) = bad {
+            return Err(Error::Input {
+                file: input.name.clone(),
+                reason: format!(
+                    "gives non-finite Q-values for generated sample {i}: {:?}",
+                    &x[i * n_inputs..][..n_inputs]
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Each input's role, origin and mean confidence, weight and entropy over the `k` samples.
+fn input_reports(inputs: &[(&FusionInput, &str)], labelled: &Labelled, k: usize) -> Vec<InputReport> {
+    let n_models = inputs.len();
+    inputs
+        .iter()
+        .enumerate()
+        .map(|(j, (input, role))| {
+            let mean = |v: &[f64]| v.iter().skip(j).step_by(n_models).sum::<f64>() / k as f64;
+            InputReport {
+                file: input.name.clone(),
+                role: role.to_string(),
+                arena: input.model.meta.arena.clone(),
+                seed: input.model.meta.seed,
+                generation: generation_of(input).ok().flatten(),
+                sha256: tensor_sha256(&input.model),
+                mean_confidence: mean(&labelled.confidences),
+                mean_weight: mean(&labelled.weights),
+                mean_entropy: mean(&labelled.entropies),
+            }
+        })
+        .collect()
+}
+
+/// The new shared model's parameters and how they were reached.
+struct Student {
+    params: MlpParams,
+    epochs: usize,
+    best_epoch: usize,
+    /// Where the student started: `random`, `none` (fedavg) or the teacher's name.
+    init: String,
+}
+
+/// Train the new shared model on the labels (formulas (6), (7)), or average parameters.
+fn train_student(
+    inputs: &[(&FusionInput, &str)],
+    models: &[&ModelFile],
+    input_reports: &[InputReport],
+    sizes: &[usize],
+    data: &Dataset,
+    config: &FusionConfig,
+    observer: &mut dyn FusionObserver,
+) -> Student {
+    if config.method == Method::Fedavg {
+        observer.on_stage("averaging", 1);
+        let params = average_params(models);
+        observer.on_progress(1);
+        Student { params, epochs: 0, best_epoch: 0, init: "none".to_string() }
+    } else {
+        let teacher = match config.init {
+            StudentInit::Random => None,
+            // The heaviest input, if the new model can take its parameters (a lighter one is
+            // a worse start than random: measured on the tests' models).
+            StudentInit::Teacher => input_reports
+                .iter()
+                .zip(inputs)
+                .max_by(|(a, _), (b, _)| a.mean_weight.total_cmp(&b.mean_weight))
+                .map(|(_, (input, _))| *input)
+                .filter(|input| input.model.extractor.is_none() && input.model.params.sizes() == sizes),
+        };
+        let init = match teacher {
+            Some(teacher) => teacher.model.params.clone(),
+            None => MlpParams::new_random(sizes, &mut stream_rng(config.seed, INIT_STREAM)),
+        };
+        observer.on_stage("distilling", config.max_epochs as u64);
+        let (params, epochs, best_epoch) = distill(data, init, config, observer);
+        Student { params, epochs, best_epoch, init: teacher.map_or_else(|| "random".to_string(), |t| t.name.clone()) }
+    }
+}
+
+/// What a shared model's metadata records beyond its inputs.
+struct Lineage<'a> {
+    generation: u32,
+    reward_scale: Option<String>,
+    /// Every input's `gamma` entry, if all have one.
+    gamma: Option<Vec<&'a String>>,
+    hidden: &'a [usize],
+}
+
+/// The new shared model's metadata: the first private's specs, and its lineage (`kind`,
+/// `generation`, `fused_from` with tensor hashes, the config, the fit).
+fn shared_meta(
+    reference: &FusionInput,
+    inputs: &[(&FusionInput, &str)],
+    config: &FusionConfig,
+    lineage: &Lineage,
+    fit: &FitReport,
+) -> ModelMeta {
+    let mut extra = BTreeMap::new();
+    extra.insert("kind".to_string(), "shared".to_string());
+    extra.insert("generation".to_string(), lineage.generation.to_string());
+    extra.insert("fused_from".to_string(), fused_from_json(inputs));
+    extra.insert("fusion_config".to_string(), config_json(config, lineage.hidden));
+    extra.insert("fusion_fit".to_string(), serde_json::to_string(fit).expect("fit serializes"));
+    if let Some(scale) = &lineage.reward_scale {
+        extra.insert("reward_scale".to_string(), scale.clone());
+    }
+    if let Some(gammas) = &lineage.gamma
+        && gammas.windows(2).all(|w| w[0] == w[1])
+    {
+        extra.insert("gamma".to_string(), gammas[0].to_string());
+    }
+    ModelMeta {
+        format_version: reference.model.meta.format_version,
+        obs: reference.model.meta.obs.clone(),
+        actions: reference.model.meta.actions.clone(),
+        hidden: lineage.hidden.to_vec(),
+        arena: "fused".to_string(),
+        env_steps: inputs.iter().fold(0u64, |sum, (i, _)| sum.saturating_add(i.model.meta.env_steps)),
+        seed: config.seed,
+        extra,
+    }
 }
 
 /// Q-values of every model for every sample: `samples` `[K, n_inputs]` raw observations ->
