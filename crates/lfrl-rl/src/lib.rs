@@ -35,7 +35,9 @@ pub use crate::dqn::{
 };
 pub use crate::error::{Error, Result};
 pub use crate::eval::{EvalConfig, EvalReport, GreedyPolicy, evaluate};
-pub use crate::model_file::{ActionSpec, ModelFile, ModelMeta, ObsSpec, write_atomic};
+pub use crate::model_file::{
+    ActionSpec, ModelFile, ModelMeta, ObsSpec, remove_stale_temporaries, write_atomic, write_target,
+};
 pub use crate::obs::{ObsScaler, action_spec, obs_spec};
 pub use crate::qfunction::{FeatureExtractor, QFunction};
 

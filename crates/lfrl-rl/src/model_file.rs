@@ -490,15 +490,21 @@ fn parse_hidden(text: &str) -> Option<Vec<usize>> {
 /// folder (which must exist), synced, then renamed over `path`. So `path` holds either its old
 /// content or all of `bytes`, and on failure the temporary file is removed. The name is unique
 /// per process and call, so concurrent writes never share a temporary file.
+///
+/// `path` must be a regular file or absent ([`write_target`]): a folder, FIFO, device or socket
+/// there is refused, never replaced. A symlink is written through, as `cp` and `>` do: its target
+/// gets the new content and the link stays. Temporary files of the target left by killed
+/// processes are removed first ([`remove_stale_temporaries`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     use std::io::Write;
     static WRITES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
+    let target = write_target(path)?;
+    let path = target.as_path();
+    let dir = folder_of(path);
+    let name = path.file_name().unwrap_or("out".as_ref());
+    remove_stale_temporaries(dir, name);
     let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(path.file_name().unwrap_or("out".as_ref()));
+    tmp_name.push(name);
     let n = WRITES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     tmp_name.push(format!(".{}-{n}.tmp", std::process::id()));
     let tmp = dir.join(tmp_name);
@@ -509,6 +515,111 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         let _ = std::fs::remove_file(&tmp);
     }
     written
+}
+
+/// The folder a file goes into (`.` for a bare file name).
+fn folder_of(path: &Path) -> &Path {
+    path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."))
+}
+
+/// The most symlinks [`write_target`] follows (Linux's own limit is 40).
+const MAX_SYMLINKS: usize = 40;
+
+/// The file a write to `path` replaces: `path` itself when it is a regular file or absent; for a
+/// symlink, the file it points to (followed to the end, which may be absent). Refused, with an
+/// [`InvalidInput`](std::io::ErrorKind::InvalidInput) error saying what is there: a folder, a
+/// FIFO, a device, a socket, or a symlink loop.
+pub fn write_target(path: &Path) -> std::io::Result<std::path::PathBuf> {
+    let mut target = path.to_path_buf();
+    for _ in 0..=MAX_SYMLINKS {
+        let file_type = match std::fs::symlink_metadata(&target) {
+            Ok(metadata) => metadata.file_type(),
+            Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(target),
+            Err(error) => return Err(error),
+        };
+        if file_type.is_file() {
+            return Ok(target);
+        }
+        if !file_type.is_symlink() {
+            let what = describe_file_type(&file_type);
+            let reason = if target == path {
+                format!("is {what}, not a regular file; lfrl only replaces regular files")
+            } else {
+                format!("is a symlink to {}, which is {what}, not a regular file", target.display())
+            };
+            return Err(std::io::Error::new(std::io::ErrorKind::InvalidInput, reason));
+        }
+        let link = std::fs::read_link(&target)?;
+        target = folder_of(&target).join(link);
+    }
+    let reason = format!("is a symlink that leads through more than {MAX_SYMLINKS} links");
+    Err(std::io::Error::new(std::io::ErrorKind::InvalidInput, reason))
+}
+
+/// `a folder`, `a FIFO (named pipe)`, `a character device`, ..
+fn describe_file_type(file_type: &std::fs::FileType) -> &'static str {
+    if file_type.is_dir() {
+        return "a folder";
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if file_type.is_fifo() {
+            return "a FIFO (named pipe)";
+        }
+        if file_type.is_char_device() {
+            return "a character device";
+        }
+        if file_type.is_block_device() {
+            return "a block device";
+        }
+        if file_type.is_socket() {
+            return "a socket";
+        }
+    }
+    "not a regular file"
+}
+
+/// Remove the temporary files of [`write_atomic`] for `name` in `dir` that processes no longer
+/// running left behind (killed mid-write): exactly the regular files `.<name>.<pid>-<n>.tmp`
+/// whose `<pid>` is no live process on this machine. Temporaries of live processes (this one
+/// included) are kept; on platforms without a liveness check (not Unix) none are removed.
+/// Failures are ignored: the cleanup is a courtesy, the write does not depend on it.
+pub fn remove_stale_temporaries(dir: &Path, name: &std::ffi::OsStr) {
+    let Some(name) = name.to_str() else { return };
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for entry in entries.flatten() {
+        let file_name = entry.file_name();
+        let Some(pid) = file_name.to_str().and_then(|file| temporary_pid(file, name)) else { continue };
+        if process_is_gone(pid) && entry.file_type().is_ok_and(|t| t.is_file()) {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
+}
+
+/// The `<pid>` of `.<name>.<pid>-<n>.tmp`, or `None` for any other file name.
+fn temporary_pid(file: &str, name: &str) -> Option<i32> {
+    let rest = file.strip_prefix('.')?.strip_prefix(name)?.strip_prefix('.')?.strip_suffix(".tmp")?;
+    let (pid, n) = rest.split_once('-')?;
+    let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
+    if !digits(pid) || !digits(n) {
+        return None;
+    }
+    pid.parse().ok().filter(|&pid: &i32| pid > 0)
+}
+
+/// Whether no process `pid` runs on this machine (`kill(pid, 0)` fails with `ESRCH`).
+#[cfg(unix)]
+fn process_is_gone(pid: i32) -> bool {
+    // SAFETY: signal 0 sends nothing; it only asks whether `pid` (> 0: one process) exists.
+    let result = unsafe { libc::kill(pid, 0) };
+    result != 0 && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH)
+}
+
+/// Without a liveness check, every process counts as running: nothing is removed.
+#[cfg(not(unix))]
+fn process_is_gone(_pid: i32) -> bool {
+    false
 }
 
 #[cfg(test)]
@@ -860,5 +971,98 @@ mod tests {
         let mut m = model(28, &[8]);
         m.meta.extra.insert("seed".to_string(), "1".to_string());
         assert!(m.to_bytes().is_err());
+    }
+
+    /// A FIFO made in `dir` (never a system file).
+    #[cfg(unix)]
+    fn fifo_in(dir: &Path) -> std::path::PathBuf {
+        let fifo = dir.join("pipe.st");
+        let status = std::process::Command::new("mkfifo").arg(&fifo).status().expect("run mkfifo");
+        assert!(status.success());
+        fifo
+    }
+
+    /// Regression: `--out` naming a FIFO (or a device) was replaced by a regular file.
+    #[cfg(unix)]
+    #[test]
+    fn out_replaces_whatever_is_at_the_path_a_fifo_is_refused_and_kept() {
+        use std::os::unix::fs::FileTypeExt;
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = fifo_in(dir.path());
+        let err = model(28, &[8]).save(&fifo).unwrap_err().to_string();
+        let want = format!(
+            "cannot write model file {}: is a FIFO (named pipe), not a regular file; lfrl only replaces regular files",
+            fifo.display()
+        );
+        assert_eq!(err, want);
+        assert!(std::fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo(), "the FIFO is still there");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no temporary file left");
+        let err = write_atomic(dir.path(), b"x").unwrap_err().to_string();
+        assert!(err.starts_with("is a folder, not a regular file"), "{err}");
+    }
+
+    /// Regression: a symlink at `--out` was replaced by a regular file; it is written through.
+    #[cfg(unix)]
+    #[test]
+    fn out_replaces_whatever_is_at_the_path_a_symlink_is_written_through() {
+        let dir = tempfile::tempdir().unwrap();
+        let (target, link) = (dir.path().join("target.st"), dir.path().join("link.st"));
+        std::fs::write(&target, b"old").unwrap();
+        std::os::unix::fs::symlink("target.st", &link).unwrap();
+        write_atomic(&link, b"new").unwrap();
+        assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink(), "the link stays");
+        assert_eq!(std::fs::read(&target).unwrap(), b"new");
+        // A dangling link: its target is created.
+        std::fs::remove_file(&target).unwrap();
+        write_atomic(&link, b"again").unwrap();
+        assert_eq!(std::fs::read(&target).unwrap(), b"again");
+        // A link to a FIFO is refused, naming the FIFO.
+        let fifo = fifo_in(dir.path());
+        let to_fifo = dir.path().join("to-fifo.st");
+        std::os::unix::fs::symlink(&fifo, &to_fifo).unwrap();
+        let err = write_atomic(&to_fifo, b"x").unwrap_err().to_string();
+        assert_eq!(
+            err,
+            format!("is a symlink to {}, which is a FIFO (named pipe), not a regular file", fifo.display())
+        );
+        // A loop is refused.
+        std::os::unix::fs::symlink("loop-b", dir.path().join("loop-a")).unwrap();
+        std::os::unix::fs::symlink("loop-a", dir.path().join("loop-b")).unwrap();
+        let err = write_atomic(&dir.path().join("loop-a"), b"x").unwrap_err().to_string();
+        assert!(err.contains("more than 40 links"), "{err}");
+    }
+
+    /// A PID no process has: above the kernel's largest.
+    fn dead_pid() -> u64 {
+        let max = std::fs::read_to_string("/proc/sys/kernel/pid_max").ok().and_then(|s| s.trim().parse().ok());
+        max.unwrap_or(4_194_304) + 1
+    }
+
+    /// Regression: temporary files of a killed write were never cleaned.
+    #[cfg(unix)]
+    #[test]
+    fn temporary_files_left_by_a_kill_are_removed_when_the_target_is_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let stale = dir.path().join(format!(".m.st.{}-0.tmp", dead_pid()));
+        let live = dir.path().join(format!(".m.st.{}-7.tmp", std::process::id()));
+        let other = [format!(".m.st.{}-0.tmp.keep", dead_pid()), format!(".n.st.{}-0.tmp", dead_pid())];
+        for path in [&stale, &live].into_iter().cloned().chain(other.iter().map(|o| dir.path().join(o))) {
+            std::fs::write(path, b"half a model").unwrap();
+        }
+        write_atomic(&dir.path().join("m.st"), b"model").unwrap();
+        assert!(!stale.exists(), "the dead process's temporary file is removed");
+        assert!(live.exists(), "a live process's temporary file is kept");
+        assert!(other.iter().all(|o| dir.path().join(o).exists()), "other names are kept");
+        assert_eq!(temporary_pid(".m.st.12-3.tmp", "m.st"), Some(12));
+        for name in [
+            ".m.st.-3.tmp",
+            ".m.st.12-.tmp",
+            ".m.st.0-1.tmp",
+            ".m.st.1x-1.tmp",
+            "m.st.12-3.tmp",
+            ".m.st.99999999999-1.tmp",
+        ] {
+            assert_eq!(temporary_pid(name, "m.st"), None, "{name}");
+        }
     }
 }
