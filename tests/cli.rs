@@ -467,7 +467,7 @@ fn zero_steps_and_zero_eval_episodes_print_no_nan() {
     assert_eq!(summary[0]["eval"]["episodes"], 2);
     let info: serde_json::Value = serde_json::from_str(&ok(&["inspect", "m.st", "--json"], d)).unwrap();
     assert_eq!(info["env_steps"], 0, "the untrained model is saved as such");
-    let text = ok(&[&args[..], &["--steps", "5", "--eval-episodes", "0"]].concat(), d);
+    let text = ok(&[&args[..], &["--steps", "5", "--eval-episodes", "0", "--force"]].concat(), d);
     assert!(!text.contains("NaN"), "{text}");
     let row = text.lines().find(|l| l.starts_with("env1")).unwrap();
     let columns: Vec<&str> = row.split_whitespace().collect();
@@ -608,4 +608,71 @@ fn eval_and_rollout_take_the_runs_sim_settings() {
     let first: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
     let obs = first["obs"].as_array().unwrap();
     assert!(obs[..24].iter().all(|r| r.as_f64().unwrap() <= 2.0 + 1e-6), "ranges clipped at 2 m: {obs:?}");
+}
+
+/// A FIFO made in `dir` (never a system file).
+#[cfg(unix)]
+fn mkfifo(dir: &Path, name: &str) -> PathBuf {
+    let fifo = dir.join(name);
+    assert!(Command::new("mkfifo").arg(&fifo).status().expect("run mkfifo").success());
+    fifo
+}
+
+/// Regression: `fuse` and `train` renamed their output over whatever was at `--out` (a FIFO, a
+/// device, a symlink). Now a non-regular file is refused before any work, and a symlink is
+/// written through to its target.
+#[cfg(unix)]
+#[test]
+fn out_replaces_whatever_is_at_the_path() {
+    use std::os::unix::fs::FileTypeExt;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let fifo = mkfifo(d, "pipe.st");
+    let train = ["train", "--env", "env1", "--steps", "10", "--eval-episodes", "0", "--quiet"];
+    let err = fails(&[&train[..], &["--out", "pipe.st", "--run-dir", "r0"]].concat(), d);
+    let want = "error: --out pipe.st is a FIFO (named pipe), not a regular file; lfrl only replaces regular files";
+    assert_eq!(err.trim_end(), want);
+    assert!(!d.join("r0").exists(), "refused before training: no run folder");
+    ok(&[&train[..], &["--out", "m.st", "--run-dir", "r1"]].concat(), d);
+    let err = fails(&["fuse", "m.st", "--out", "pipe.st", "--samples", "100"], d);
+    assert_eq!(err.trim_end(), want);
+    assert!(std::fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo(), "the FIFO is still there");
+    // A symlink is written through: the link stays, its target gets the model.
+    std::os::unix::fs::symlink("real.st", d.join("link.st")).unwrap();
+    ok(&["fuse", "m.st", "--out", "link.st", "--samples", "100", "-q"], d);
+    assert!(std::fs::symlink_metadata(d.join("link.st")).unwrap().file_type().is_symlink());
+    assert!(d.join("real.st").is_file());
+    ok(&[&train[..], &["--out", "link.st", "--run-dir", "r2"]].concat(), d);
+    assert!(std::fs::symlink_metadata(d.join("link.st")).unwrap().file_type().is_symlink());
+    // A symlink to a FIFO is refused, and so is a FIFO where a run folder's file goes.
+    std::os::unix::fs::symlink("pipe.st", d.join("to-pipe.st")).unwrap();
+    let err = fails(&["fuse", "m.st", "--out", "to-pipe.st", "--samples", "100"], d);
+    assert!(err.contains("is a symlink to ./pipe.st, which is a FIFO (named pipe)"), "{err}");
+    std::fs::create_dir(d.join("r3")).unwrap();
+    mkfifo(&d.join("r3"), "episodes-env1.csv");
+    let err = fails(&[&train[..], &["--out", "m3.st", "--run-dir", "r3", "--force"]].concat(), d);
+    assert!(err.contains("r3/episodes-env1.csv is a FIFO (named pipe)"), "{err}");
+}
+
+/// Regression: reusing `--run-dir` (or an experiment's `--out`) overwrote some of the first
+/// run's files and left the others, silently. A folder that is not empty needs `--force`.
+#[test]
+fn reusing_run_dir_silently_overwrites_or_mixes_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let train = ["train", "--env", "env1", "--steps", "10", "--eval-episodes", "0", "--quiet", "--run-dir", "run"];
+    ok(&train, d);
+    let before = std::fs::read(d.join("run/env1.st")).unwrap();
+    let err = fails(&[&train[..], &["--seed", "2"]].concat(), d);
+    assert!(err.contains("--run-dir run is not empty") && err.contains("--force"), "{err}");
+    assert_eq!(std::fs::read(d.join("run/env1.st")).unwrap(), before, "the first run's model is untouched");
+    ok(&[&train[..], &["--seed", "2", "--force"]].concat(), d);
+    assert_ne!(std::fs::read(d.join("run/env1.st")).unwrap(), before, "--force writes into it");
+    std::fs::create_dir(d.join("old")).unwrap();
+    std::fs::write(d.join("old/notes.txt"), b"keep").unwrap();
+    for command in [&["lifelong", "--envs", "env1"][..], &["reproduce", "table1"], &["reproduce", "transfer"]] {
+        let err = fails(&[command, &["--out", "old"]].concat(), d);
+        assert!(err.contains("--out old is not empty") && err.contains("--force"), "{command:?}: {err}");
+    }
+    assert_eq!(files_under(&d.join("old")), ["notes.txt"]);
 }

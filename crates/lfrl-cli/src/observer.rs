@@ -2,7 +2,7 @@
 
 use std::collections::VecDeque;
 use std::fs::File;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -46,7 +46,9 @@ struct EpisodeRow<'a> {
 /// Draws one progress bar and writes one CSV row per episode.
 pub struct CliObserver {
     bar: ProgressBar,
-    csv: csv::Writer<File>,
+    csv: csv::Writer<Box<dyn std::io::Write + Send>>,
+    /// The CSV's path, for errors.
+    csv_path: PathBuf,
     arena: String,
     seed: u64,
     recent: VecDeque<f32>,
@@ -57,12 +59,29 @@ pub struct CliObserver {
 }
 
 impl CliObserver {
+    /// An observer that writes its CSV to `csv_path`.
     pub fn new(bar: ProgressBar, csv_path: &Path, arena: &str, seed: u64) -> Result<CliObserver> {
-        let file = File::create(csv_path).with_context(|| format!("cannot create {}", csv_path.display()))?;
-        let csv = writer_with_header(file, &CSV_HEADER)?;
+        // A FIFO or device there is refused (opening a FIFO would wait for a reader); a symlink
+        // is written through.
+        let target = crate::cmd::check_target("episode log", csv_path)?;
+        let file = File::create(&target).with_context(|| format!("cannot create {}", csv_path.display()))?;
+        CliObserver::with_writer(bar, Box::new(file), csv_path, arena, seed)
+    }
+
+    /// An observer that writes its CSV to `sink`; `csv_path` names it in errors.
+    pub fn with_writer(
+        bar: ProgressBar,
+        sink: Box<dyn std::io::Write + Send>,
+        csv_path: &Path,
+        arena: &str,
+        seed: u64,
+    ) -> Result<CliObserver> {
+        let csv = writer_with_header(sink, &CSV_HEADER)
+            .with_context(|| format!("cannot write episode log {}", csv_path.display()))?;
         Ok(CliObserver {
             bar,
             csv,
+            csv_path: csv_path.to_path_buf(),
             arena: arena.to_string(),
             seed,
             recent: VecDeque::with_capacity(21),
@@ -76,9 +95,10 @@ impl CliObserver {
     /// Flush the CSV; report the first write error, if any.
     pub fn finish(mut self) -> Result<()> {
         self.bar.finish();
-        self.csv.flush()?;
+        let path = self.csv_path.display();
+        self.csv.flush().with_context(|| format!("cannot write episode log {path}"))?;
         match self.csv_error {
-            Some(e) => anyhow::bail!("writing the episode log failed: {e}"),
+            Some(e) => anyhow::bail!("cannot write episode log {path}: {e}"),
             None => Ok(()),
         }
     }

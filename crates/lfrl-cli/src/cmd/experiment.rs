@@ -38,6 +38,9 @@ pub struct Common {
     /// Output folder (default: runs/<time>-<experiment>).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Write into an --out folder that is not empty (a previous run's files there are overwritten).
+    #[arg(long)]
+    pub force: bool,
     /// Threads (default: all cores).
     #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     pub threads: Option<usize>,
@@ -620,8 +623,9 @@ pub fn rounded(x: f64) -> HumanCount {
     HumanCount(x.round() as u64)
 }
 
-/// The experiment's output folder: `--out`, or `runs/<time>-<name>`; refuses a file.
-pub fn out_dir(out: Option<&Path>, name: &str) -> Result<PathBuf> {
+/// The experiment's output folder: `--out`, or `runs/<time>-<name>`; refuses a file, and a
+/// folder that is not empty unless `force` (`--force`).
+pub fn out_dir(out: Option<&Path>, name: &str, force: bool) -> Result<PathBuf> {
     let dir = match out {
         Some(d) => d.to_path_buf(),
         None => {
@@ -632,6 +636,7 @@ pub fn out_dir(out: Option<&Path>, name: &str) -> Result<PathBuf> {
     if dir.is_file() {
         bail!("--out {} is a file, not a folder", dir.display());
     }
+    super::check_fresh_folder("--out", &dir, force)?;
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
     super::check_writable("--out", &dir.join("probe"))?;
     Ok(dir)

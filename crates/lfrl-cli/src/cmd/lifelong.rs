@@ -89,7 +89,7 @@ fn job(args: &Args) -> Result<Job> {
     let fusion = args.fusion.config()?;
     let settings = Settings::new(args.steps, fusion, args.common.threads);
     settings.dqn.validate()?;
-    let dir = experiment::out_dir(args.common.out.as_deref(), "lifelong")?;
+    let dir = experiment::out_dir(args.common.out.as_deref(), "lifelong", args.common.force)?;
     Ok(Job { envs, seeds, robots: args.robots, settings, dir, quiet: args.common.quiet, json: args.json })
 }
 

@@ -182,15 +182,17 @@ fn folder_of(path: &Path) -> &Path {
 }
 
 /// Create `path`'s folder and write `bytes` to it atomically ([`lfrl_rl::write_atomic`]: a
-/// temporary file in the same folder, then a rename; never a half-written `path`).
+/// temporary file in the same folder, then a rename; never a half-written `path`). A folder, FIFO,
+/// device or socket at `path` is refused; a symlink is written through to its target.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = folder_of(path);
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
     lfrl_rl::write_atomic(path, bytes).with_context(|| format!("cannot write {}", path.display()))
 }
 
-/// Make sure a file can be created at `path` before hours of work go into it: create its folder
-/// and a (removed) probe file there. `what` names the flag, e.g. `--out`.
+/// Make sure a file can be created at `path` before hours of work go into it: what is there must
+/// be a regular file or nothing (a symlink counts as its target, [`check_target`]); create its
+/// folder and a (removed) probe file there. `what` names the flag, e.g. `--out`.
 pub fn check_writable(what: &str, path: &Path) -> Result<()> {
     if path.file_name().is_none() {
         bail!("{what} {:?} is not a file name", path.display().to_string());
@@ -198,7 +200,8 @@ pub fn check_writable(what: &str, path: &Path) -> Result<()> {
     if path.is_dir() {
         bail!("{what} {} is a folder; give a file name", path.display());
     }
-    let dir = folder_of(path);
+    let target = check_target(what, path)?;
+    let dir = folder_of(&target);
     if let Some(file) = dir.ancestors().find(|a| a.exists()).filter(|a| !a.is_dir()) {
         bail!("{what} {}: {} is a file, not a folder", path.display(), file.display());
     }
@@ -214,6 +217,40 @@ pub fn check_writable(what: &str, path: &Path) -> Result<()> {
         Err(error) if error.kind() == std::io::ErrorKind::AlreadyExists => Ok(()),
         Err(error) => bail!("{what} {}: cannot write into folder {}: {error}", path.display(), dir.display()),
     }
+}
+
+/// The file that writing `path` replaces ([`lfrl_rl::write_target`]): refuses a folder, FIFO,
+/// device or socket there, saying which, e.g. `--out /dev/null is a character device, not a
+/// regular file; ..`. A symlink is written through: its target must be a regular file or absent.
+/// Other errors (a parent that is a file, say) are left to the caller's checks and the write.
+pub fn check_target(what: &str, path: &Path) -> Result<std::path::PathBuf> {
+    match lfrl_rl::write_target(path) {
+        Ok(target) => Ok(target),
+        Err(error) if error.kind() == std::io::ErrorKind::InvalidInput => bail!("{what} {} {error}", path.display()),
+        Err(_) => Ok(path.to_path_buf()),
+    }
+}
+
+/// Refuse a run or output folder that holds anything, unless `force` (`--force`): a second run
+/// would overwrite some of the first one's files and leave others, a mix of two runs. `what`
+/// names the flag, e.g. `--run-dir`.
+pub fn check_fresh_folder(what: &str, dir: &Path, force: bool) -> Result<()> {
+    let metadata = match std::fs::metadata(dir) {
+        Ok(metadata) => metadata,
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(error) => bail!("{what} {}: {error}", dir.display()),
+    };
+    if !metadata.is_dir() {
+        bail!("{what} {} is a file, not a folder", dir.display());
+    }
+    let mut entries = std::fs::read_dir(dir).with_context(|| format!("cannot read folder {}", dir.display()))?;
+    if !force && entries.next().is_some() {
+        bail!(
+            "{what} {} is not empty (a previous run's files?); give a new folder, or --force to write into it",
+            dir.display()
+        );
+    }
+    Ok(())
 }
 
 /// A TOML file deserialized into `T`; errors are one line naming the file, line, column and key,

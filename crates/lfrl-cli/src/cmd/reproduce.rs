@@ -115,7 +115,7 @@ fn table1(args: Table1Args) -> Result<()> {
     let seeds = experiment::seeds(c.seed, c.seeds)?;
     let settings = Settings::new(args.steps, args.fusion.config()?, c.threads);
     let test_settings = Settings::new(args.test_steps, settings.fusion.clone(), c.threads);
-    let dir = experiment::out_dir(c.out.as_deref(), "table1")?;
+    let dir = experiment::out_dir(c.out.as_deref(), "table1", c.force)?;
     let started = std::time::Instant::now();
 
     let lifelong_runs = (envs.len() * seeds.len() * 2 - seeds.len()) as u64;
@@ -313,7 +313,7 @@ fn transfer(args: TransferArgs) -> Result<()> {
         }
         None => None,
     };
-    let dir = experiment::out_dir(c.out.as_deref(), "transfer")?;
+    let dir = experiment::out_dir(c.out.as_deref(), "transfer", c.force)?;
     let started = std::time::Instant::now();
     let mut total = 3 * seeds.len() as u64 * args.test_steps;
     let envs = match &args.from {

@@ -47,6 +47,9 @@ pub struct Args {
     /// Folder for config.toml, episode CSVs and summary.json (default: runs/<time>-<arenas>-s<seed>).
     #[arg(long, value_name = "DIR")]
     pub run_dir: Option<PathBuf>,
+    /// Write into a --run-dir that is not empty (a previous run's files there are overwritten).
+    #[arg(long)]
+    pub force: bool,
     /// Training threads (default: one per model, at most the number of cores).
     #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     pub threads: Option<usize>,
@@ -190,6 +193,7 @@ fn job(args: &Args) -> Result<Job> {
         seed: args.seed,
         out: args.out.as_deref(),
         run_dir: args.run_dir.as_deref(),
+        force: args.force,
         threads: args.threads,
         eval_episodes: args.eval_episodes,
         quiet: args.quiet,
@@ -246,6 +250,8 @@ pub struct Plan<'a> {
     pub out: Option<&'a Path>,
     /// `--run-dir`.
     pub run_dir: Option<&'a Path>,
+    /// `--force`: write into a `--run-dir` that is not empty.
+    pub force: bool,
     /// `--threads`; default: one per run, at most the number of cores.
     pub threads: Option<usize>,
     /// Evaluation episodes after training (0: none).
@@ -281,7 +287,8 @@ impl Job {
     /// Check the plan's config (errors name the flags), load the arenas, name the runs and
     /// check their outputs; nothing is written but probe files.
     pub fn new(plan: Plan) -> Result<Job> {
-        let Plan { config, flags, start, inputs, env, seed, out, run_dir, threads, eval_episodes, quiet, json } = plan;
+        let Plan { config, flags, start, inputs, env, seed, out, run_dir, force, threads, eval_episodes, quiet, json } =
+            plan;
         config.dqn.validate().map_err(|e| flags.rl(e))?;
         config.sim.validate().map_err(|e| flags.sim(e))?;
         let arenas = env.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
@@ -300,6 +307,7 @@ impl Job {
         }
         // Every input is checked before the run folder is made and before training starts.
         let run_dir = run_dir.map_or_else(|| default_run_dir(&names, seed), Path::to_path_buf);
+        super::check_fresh_folder("--run-dir", &run_dir, force)?;
         let outputs = output_paths(out, &run_dir, &names)?;
         if out.is_some() {
             let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
@@ -308,6 +316,7 @@ impl Job {
                 super::check_writable("--out", out)?;
             }
         }
+        check_run_files(&run_dir, &names, &outputs)?;
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let threads = threads.unwrap_or(requests.len().min(cores)).max(1);
         let runs = names
@@ -339,15 +348,11 @@ impl Job {
         }
         let requests: Vec<TrainRequest> = self.runs.iter().map(|run| run.request.clone()).collect();
         let results = train_parallel(&requests, &mut observers, self.threads)?;
-        for observer in observers {
-            observer.finish()?;
-        }
+        let (saved, failures) = save_then_log(&self.runs, results, observers);
 
         let mut summaries = Vec::new();
-        for (result, run) in results.into_iter().zip(&self.runs) {
-            let outcome = result.with_context(|| format!("training in {} failed", run.name))?;
-            outcome.model.save(&run.out)?;
-            summaries.push(self.summary(run, &outcome)?);
+        for (run, outcome) in &saved {
+            summaries.push(self.summary(run, outcome)?);
         }
         super::write_atomic(&run_dir.join("summary.json"), serde_json::to_string_pretty(&summaries)?.as_bytes())?;
         if self.json {
@@ -355,7 +360,11 @@ impl Job {
         } else {
             print_summaries(&summaries, run_dir);
         }
-        Ok(())
+        match failures.as_slice() {
+            [] => Ok(()),
+            [only] => bail!("{only:#}"),
+            all => bail!("{}", all.iter().map(|e| format!("{e:#}")).collect::<Vec<_>>().join("; ")),
+        }
     }
 
     /// A run's summary, with its evaluation (unless `eval_episodes` is 0).
@@ -446,6 +455,43 @@ pub fn apply_exploration(
     Ok(())
 }
 
+/// Save each run's model to its `--out`, then flush the episode logs: the models first, as they
+/// are what the training bought and a log that cannot be written (a full run folder) must not
+/// cost them; a failed run, save or log does not stop the others. The saved runs with their
+/// outcomes, and the failures (each naming its run or file).
+fn save_then_log(
+    runs: &[JobRun],
+    results: Vec<lfrl_rl::Result<TrainOutcome>>,
+    observers: Vec<CliObserver>,
+) -> (Vec<(&JobRun, TrainOutcome)>, Vec<anyhow::Error>) {
+    let mut saved = Vec::new();
+    let mut failures = Vec::new();
+    for (result, run) in results.into_iter().zip(runs) {
+        match result {
+            Ok(outcome) => match outcome.model.save(&run.out) {
+                Ok(()) => saved.push((run, outcome)),
+                Err(error) => failures.push(error.into()),
+            },
+            Err(error) => failures.push(anyhow::Error::new(error).context(format!("training in {} failed", run.name))),
+        }
+    }
+    failures.extend(observers.into_iter().filter_map(|observer| observer.finish().err()));
+    (saved, failures)
+}
+
+/// Refuse a folder, FIFO, device or socket where the run folder's files go (a `--force`d
+/// `--run-dir` may hold anything), before any training.
+fn check_run_files(run_dir: &Path, names: &[String], outputs: &[PathBuf]) -> Result<()> {
+    let logs = names.iter().map(|name| format!("episodes-{name}.csv"));
+    for file in ["config.toml".to_string(), "summary.json".to_string()].into_iter().chain(logs) {
+        super::check_target("run folder file", &run_dir.join(file))?;
+    }
+    for out in outputs {
+        super::check_target("model file", out)?;
+    }
+    Ok(())
+}
+
 fn default_run_dir(names: &[String], seed: u64) -> PathBuf {
     let secs = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
     let mut label = names.join("+");
@@ -477,10 +523,57 @@ fn output_paths(out: Option<&Path>, run_dir: &Path, names: &[String]) -> Result<
 
 #[cfg(test)]
 mod tests {
-    use lfrl_rl::{DqnConfig, EpsilonSchedule};
+    use std::path::{Path, PathBuf};
 
-    use super::apply_exploration;
+    use indicatif::ProgressBar;
+    use lfrl_rl::{DqnConfig, EpsilonSchedule, TrainRequest};
+
+    use super::{JobRun, apply_exploration, save_then_log};
     use crate::cmd::Flags;
+    use crate::observer::CliObserver;
+
+    /// A sink that fails as a full disk does.
+    struct FullDisk;
+
+    impl std::io::Write for FullDisk {
+        fn write(&mut self, _: &[u8]) -> std::io::Result<usize> {
+            Err(std::io::Error::from_raw_os_error(28)) // ENOSPC: No space left on device
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    fn job_run(arena: &str, out: PathBuf) -> JobRun {
+        let dqn = DqnConfig { total_timesteps: 50, learning_starts: 10, ..DqnConfig::default() };
+        let arena = lfrl_sim::ArenaSpec::builtin(arena).unwrap();
+        JobRun { name: arena.name.clone(), request: TrainRequest::new(arena, Default::default(), dqn, 1), out }
+    }
+
+    /// Regression: a failed write of the episode log (a full run folder) came before `model.save`
+    /// and lost every model; with several arenas, one failed save dropped the others.
+    #[test]
+    fn a_log_write_failure_throws_away_the_trained_models() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("file"), b"").unwrap();
+        let good = dir.path().join("env1.st");
+        let bad = dir.path().join("file/env2.st"); // its folder is a file: the save fails
+        let runs = [job_run("env1", good.clone()), job_run("env2", bad.clone())];
+        let log = Path::new("run/episodes-env1.csv");
+        let mut observers: Vec<CliObserver> = ["env1", "env2"]
+            .map(|name| CliObserver::with_writer(ProgressBar::hidden(), Box::new(FullDisk), log, name, 1).unwrap())
+            .into();
+        let requests: Vec<TrainRequest> = runs.iter().map(|run| run.request.clone()).collect();
+        let results = lfrl_rl::train_parallel(&requests, &mut observers, 1).unwrap();
+        let (saved, failures) = save_then_log(&runs, results, observers);
+        assert!(good.is_file(), "the model is saved though its log failed");
+        assert_eq!(saved.len(), 1);
+        let failures: Vec<String> = failures.iter().map(|e| format!("{e:#}")).collect();
+        assert_eq!(failures.len(), 3, "{failures:?}");
+        assert!(failures[0].starts_with(&format!("cannot write model file {}: ", bad.display())), "{failures:?}");
+        let want = "cannot write episode log run/episodes-env1.csv: No space left on device (os error 28)";
+        assert!(failures[1..].iter().all(|f| f == want), "{failures:?}");
+    }
 
     #[test]
     fn a_lower_start_lowers_the_floor_in_both_schedules() {

@@ -48,6 +48,9 @@ pub struct Args {
     /// Folder for config.toml, episode CSVs and summary.json.
     #[arg(long, value_name = "DIR")]
     run_dir: Option<PathBuf>,
+    /// Write into a --run-dir that is not empty (a previous run's files there are overwritten).
+    #[arg(long)]
+    force: bool,
     /// Training threads (default: one per model, at most the number of cores).
     #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     threads: Option<usize>,
@@ -110,6 +113,7 @@ fn job(args: &Args) -> Result<Job> {
         seed: args.seed,
         out: args.out.as_deref(),
         run_dir: args.run_dir.as_deref(),
+        force: args.force,
         threads: args.threads,
         eval_episodes: args.eval_episodes,
         quiet: args.quiet,
