@@ -644,6 +644,11 @@ fn out_replaces_whatever_is_at_the_path() {
     assert!(d.join("real.st").is_file());
     ok(&[&train[..], &["--out", "link.st", "--run-dir", "r2"]].concat(), d);
     assert!(std::fs::symlink_metadata(d.join("link.st")).unwrap().file_type().is_symlink());
+    // A dangling symlink into a missing folder is refused: no folder is made where it points.
+    std::os::unix::fs::symlink("missing/x.st", d.join("dangling.st")).unwrap();
+    let err = fails(&["fuse", "m.st", "--out", "dangling.st", "--samples", "100"], d);
+    assert!(err.contains("is a symlink to ./missing/x.st, whose folder does not exist"), "{err}");
+    assert!(!d.join("missing").exists());
     // A symlink to a FIFO is refused, and so is a FIFO where a run folder's file goes.
     std::os::unix::fs::symlink("pipe.st", d.join("to-pipe.st")).unwrap();
     let err = fails(&["fuse", "m.st", "--out", "to-pipe.st", "--samples", "100"], d);

@@ -202,6 +202,10 @@ pub fn check_writable(what: &str, path: &Path) -> Result<()> {
     }
     let target = check_target(what, path)?;
     let dir = folder_of(&target);
+    // The folders of `path` are made; those of a symlink's target are the link's business.
+    if target != path && !dir.is_dir() {
+        bail!("{what} {} is a symlink to {}, whose folder does not exist", path.display(), target.display());
+    }
     if let Some(file) = dir.ancestors().find(|a| a.exists()).filter(|a| !a.is_dir()) {
         bail!("{what} {}: {} is a file, not a folder", path.display(), file.display());
     }
