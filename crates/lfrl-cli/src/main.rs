@@ -14,6 +14,7 @@ use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 mod cmd;
 mod csv_rows;
 mod observer;
+mod output;
 
 /// Lifelong federated reinforcement learning for robot navigation (Liu, Wang & Liu, 2019).
 ///

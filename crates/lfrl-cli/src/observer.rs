@@ -63,7 +63,7 @@ impl CliObserver {
     pub fn new(bar: ProgressBar, csv_path: &Path, arena: &str, seed: u64) -> Result<CliObserver> {
         // A FIFO or device there is refused (opening a FIFO would wait for a reader); a symlink
         // is written through.
-        let target = crate::cmd::check_target("episode log", csv_path)?;
+        let target = crate::output::check_target("episode log", csv_path)?;
         let file = File::create(&target).with_context(|| format!("cannot create {}", csv_path.display()))?;
         CliObserver::with_writer(bar, Box::new(file), csv_path, arena, seed)
     }
