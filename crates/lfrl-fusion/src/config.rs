@@ -145,7 +145,9 @@ pub enum LrSchedule {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FusionConfig {
-    /// K, the number of generated samples (the paper: 50,000); at least 10.
+    /// K, the number of generated samples (the paper: 50,000); at least [`MIN_SAMPLES`], at
+    /// most [`MAX_SAMPLES`], and their arrays at most [`MAX_FUSION_BYTES`] for the models fused
+    /// ([`FusionConfig::check_memory`]).
     pub samples: usize,
     /// How samples are drawn.
     pub sampling: Sampling,
@@ -218,6 +220,32 @@ impl Default for FusionConfig {
 
 /// Fewest samples a fusion takes.
 pub const MIN_SAMPLES: usize = 10;
+/// Most samples a fusion takes: 200 times the paper's 50,000 (3.1 GB of arrays with one model,
+/// [`sample_bytes`]).
+pub const MAX_SAMPLES: usize = 10_000_000;
+/// Most bytes the arrays of a fusion's samples may take ([`sample_bytes`]): 8 GiB, so two
+/// fusions side by side (`lfrl lifelong` on two cores) fit in 24 GB.
+pub const MAX_FUSION_BYTES: u64 = 8 << 30;
+
+/// Bytes a fusion allocates per sample for `n_models` models of `n_inputs` inputs and
+/// `n_actions` actions: the raw and the scaled inputs (`2 x n_inputs` f32), the scores
+/// (`n_models x n_actions` f32), the label and the fit's prediction (`2 x n_actions` f32), the
+/// confidences, weights and entropies (`3 x n_models` f64) and the batch order (one u32). 268 +
+/// 44 per model for the ROBOTIS observation (28 inputs, 5 actions).
+pub fn sample_bytes(n_models: usize, n_inputs: usize, n_actions: usize) -> u64 {
+    let (m, i, a) = (n_models as u64, n_inputs as u64, n_actions as u64);
+    4 * (2 * i + m * a + 2 * a) + 8 * 3 * m + 4
+}
+
+/// `1.2 GB`: `bytes` in decimal units, for messages.
+pub fn human_bytes(bytes: u64) -> String {
+    match bytes {
+        b if b >= 1_000_000_000_000 => format!("{:.1} TB", b as f64 / 1e12),
+        b if b >= 1_000_000_000 => format!("{:.1} GB", b as f64 / 1e9),
+        b if b >= 1_000_000 => format!("{:.1} MB", b as f64 / 1e6),
+        b => format!("{b} bytes"),
+    }
+}
 
 impl FusionConfig {
     /// Refuse values outside their domains with an [`Error::InvalidConfig`] naming the field
@@ -225,6 +253,17 @@ impl FusionConfig {
     pub fn validate(&self) -> Result<(), Error> {
         if self.samples < MIN_SAMPLES {
             return invalid("samples", format!("must be at least {MIN_SAMPLES}, got {}", self.samples));
+        }
+        if self.samples > MAX_SAMPLES {
+            let bytes = (self.samples as u64).saturating_mul(sample_bytes(1, lfrl_sim::OBS_DIM, lfrl_sim::N_ACTIONS));
+            return invalid(
+                "samples",
+                format!(
+                    "must be at most {MAX_SAMPLES}, got {}: their arrays would take {} with one model",
+                    self.samples,
+                    human_bytes(bytes)
+                ),
+            );
         }
         let fraction = self.validation_fraction;
         if !(fraction.is_finite() && fraction > 0.0 && fraction < 1.0) {
@@ -263,6 +302,26 @@ impl FusionConfig {
             return invalid(
                 "max_goal_distance",
                 format!("must be finite and above the goal radius {} m, got {distance}", lfrl_sim::GOAL_RADIUS),
+            );
+        }
+        Ok(())
+    }
+
+    /// Refuse samples whose arrays ([`sample_bytes`]) would take more than
+    /// [`MAX_FUSION_BYTES`] for `n_models` models of `n_inputs` inputs and `n_actions` actions,
+    /// with an [`Error::InvalidConfig`] naming `samples` and the bytes.
+    pub fn check_memory(&self, n_models: usize, n_inputs: usize, n_actions: usize) -> Result<(), Error> {
+        let bytes = (self.samples as u64).saturating_mul(sample_bytes(n_models, n_inputs, n_actions));
+        if bytes > MAX_FUSION_BYTES {
+            return invalid(
+                "samples",
+                format!(
+                    "{} with {} would take {} for the samples, scores and labels; the most is 8 GiB: \
+                     give fewer samples or models",
+                    self.samples,
+                    if n_models == 1 { "1 model".to_string() } else { format!("{n_models} models") },
+                    human_bytes(bytes)
+                ),
             );
         }
         Ok(())
@@ -332,6 +391,31 @@ mod tests {
             let err = config.validate().unwrap_err().to_string();
             assert!(err.starts_with("invalid fusion config: ") && err.contains(needle), "{err}");
         }
+    }
+
+    /// Regression: `fuse --samples 18446744073709551615` panicked (capacity overflow) and
+    /// `--samples 1000000000` aborted on a 112 GB allocation.
+    #[test]
+    fn huge_sample_counts_are_refused_with_their_memory() {
+        let err = FusionConfig { samples: usize::MAX, ..FusionConfig::default() }.validate().unwrap_err().to_string();
+        assert!(err.contains("samples must be at most 10000000, got 18446744073709551615"), "{err}");
+        let err = FusionConfig { samples: 1_000_000_000, ..FusionConfig::default() }.validate().unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "invalid fusion config: samples must be at most 10000000, got 1000000000: their arrays would take \
+             312.0 GB with one model"
+        );
+        let most = FusionConfig { samples: MAX_SAMPLES, ..FusionConfig::default() };
+        most.validate().unwrap();
+        // 268 + 44 per model bytes per sample: 10M samples fit 8 GiB with up to 13 models.
+        assert_eq!(sample_bytes(2, 28, 5), 356);
+        most.check_memory(13, 28, 5).unwrap();
+        let err = most.check_memory(14, 28, 5).unwrap_err().to_string();
+        assert_eq!(
+            err,
+            "invalid fusion config: samples 10000000 with 14 models would take 8.8 GB for the samples, scores and \
+             labels; the most is 8 GiB: give fewer samples or models"
+        );
     }
 
     #[test]

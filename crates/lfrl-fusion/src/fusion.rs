@@ -198,6 +198,7 @@ pub fn fuse_with_threads(
     let sizes = lfrl_rl::network::layer_sizes(n_inputs, &hidden, n_actions);
     lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::config_of)?;
     let n_models = inputs.len();
+    config.check_memory(n_models, n_inputs, n_actions)?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .start_handler(|_| lfrl_rl::network::set_flush_to_zero())

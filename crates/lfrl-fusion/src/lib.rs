@@ -123,7 +123,8 @@ pub use crate::confidence::{
     score_std_dev, score_variance, spread_weights,
 };
 pub use crate::config::{
-    FusionConfig, LrSchedule, MIN_SAMPLES, Method, Normalization, Sampling, StudentInit, default_max_goal_distance,
+    FusionConfig, LrSchedule, MAX_FUSION_BYTES, MAX_SAMPLES, MIN_SAMPLES, Method, Normalization, Sampling, StudentInit,
+    default_max_goal_distance, human_bytes, sample_bytes,
 };
 pub use crate::error::{Error, Result};
 pub use crate::fusion::{
