@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use lfrl_rl::human_bytes;
+
 use crate::error::Error;
 
 /// How the K inputs are drawn. With the `clap` feature, also a command-line value (`uniform`,
@@ -235,16 +237,6 @@ pub const MAX_FUSION_BYTES: u64 = 8 << 30;
 pub fn sample_bytes(n_models: usize, n_inputs: usize, n_actions: usize) -> u64 {
     let (m, i, a) = (n_models as u64, n_inputs as u64, n_actions as u64);
     4 * (2 * i + m * a + 2 * a) + 8 * 3 * m + 4
-}
-
-/// `1.2 GB`: `bytes` in decimal units, for messages.
-pub fn human_bytes(bytes: u64) -> String {
-    match bytes {
-        b if b >= 1_000_000_000_000 => format!("{:.1} TB", b as f64 / 1e12),
-        b if b >= 1_000_000_000 => format!("{:.1} GB", b as f64 / 1e9),
-        b if b >= 1_000_000 => format!("{:.1} MB", b as f64 / 1e6),
-        b => format!("{b} bytes"),
-    }
 }
 
 impl FusionConfig {

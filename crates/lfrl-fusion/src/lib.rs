@@ -124,7 +124,7 @@ pub use crate::confidence::{
 };
 pub use crate::config::{
     FusionConfig, LrSchedule, MAX_FUSION_BYTES, MAX_SAMPLES, MIN_SAMPLES, Method, Normalization, Sampling, StudentInit,
-    default_max_goal_distance, human_bytes, sample_bytes,
+    default_max_goal_distance, sample_bytes,
 };
 pub use crate::error::{Error, Result};
 pub use crate::fusion::{

@@ -83,8 +83,10 @@ impl Backend {
 const CANDLE_MISSING: &str = "= \"candle\" needs the cargo feature `candle`, and this build was made without it \
      (rebuild with `cargo build --release --features candle`)";
 
-/// The most transitions a replay buffer preallocates (about 12 GB at 28-value observations).
-pub const MAX_REPLAY: usize = 50_000_000;
+/// The most bytes a replay buffer preallocates ([`ReplayBuffer::bytes`](crate::ReplayBuffer::bytes)):
+/// 4 GiB, 18,199,013 transitions of the 28-value observation. `lfrl train` trains up to one run
+/// per thread at once, each with its own buffer: two cores hold two, 8 GiB.
+pub const MAX_REPLAY_BYTES: u64 = 4 << 30;
 /// The most samples per DQN update.
 pub const MAX_BATCH: usize = 1 << 20;
 
@@ -155,7 +157,7 @@ impl DqnConfig {
     /// outside its domain (NaN and infinities included), and hidden sizes that make a network
     /// of more than [`MAX_PARAMETERS`](crate::network::MAX_PARAMETERS) parameters (counting the
     /// [`OBS_DIM`] inputs and [`N_ACTIONS`] outputs; [`train`] checks again with a feature
-    /// extractor's extra inputs), a replay buffer of more than [`MAX_REPLAY`] transitions, or
+    /// extractor's extra inputs), a replay buffer of more than [`MAX_REPLAY_BYTES`], or
     /// batches of more than [`MAX_BATCH`]: all before anything is allocated. Also a backend this
     /// build does not have ([`Backend::is_available`]).
     ///
@@ -173,17 +175,7 @@ impl DqnConfig {
                 return invalid(field, "must be at least 1, got 0".into());
             }
         }
-        // The replay buffer holds min(buffer_size, total_timesteps) transitions, preallocated.
-        let capacity = (self.buffer_size as u64).min(self.total_timesteps);
-        if capacity > MAX_REPLAY as u64 {
-            return invalid(
-                "buffer_size",
-                format!(
-                    "{} with total_timesteps {} preallocates {capacity} transitions; the most is {MAX_REPLAY}",
-                    self.buffer_size, self.total_timesteps
-                ),
-            );
-        }
+        check_replay_bytes(self, OBS_DIM)?;
         if self.batch_size > MAX_BATCH {
             return invalid("batch_size", format!("must be at most {MAX_BATCH}, got {}", self.batch_size));
         }
@@ -265,6 +257,28 @@ impl DqnConfig {
         }
         Ok(())
     }
+}
+
+/// Refuse a replay buffer of more than [`MAX_REPLAY_BYTES`] for `n_inputs`-value observations:
+/// it holds min(buffer_size, total_timesteps) transitions, preallocated.
+fn check_replay_bytes(dqn: &DqnConfig, n_inputs: usize) -> Result<()> {
+    let capacity = (dqn.buffer_size as u64).min(dqn.total_timesteps.max(1));
+    let bytes = crate::ReplayBuffer::bytes(capacity.try_into().unwrap_or(usize::MAX), n_inputs);
+    if bytes > MAX_REPLAY_BYTES {
+        let per_transition = crate::ReplayBuffer::bytes(1, n_inputs);
+        return invalid(
+            "buffer_size",
+            format!(
+                "{} with total_timesteps {} preallocates {capacity} transitions of {n_inputs} inputs, {} \
+                 ({per_transition} bytes each); the most is 4 GiB ({} transitions)",
+                dqn.buffer_size,
+                dqn.total_timesteps,
+                crate::human_bytes(bytes),
+                MAX_REPLAY_BYTES / per_transition
+            ),
+        );
+    }
+    Ok(())
 }
 
 /// `Err(Error::InvalidConfig { field, reason })`.
@@ -500,6 +514,7 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
 
     let sizes = network_sizes(n_in, &dqn.hidden);
     check_parameter_count(&sizes)?;
+    check_replay_bytes(dqn, n_in)?;
     let params = match start.initial_params() {
         Some(p) => {
             if p.sizes != sizes {
@@ -516,7 +531,7 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
     let mut target_params = params;
 
     let capacity = dqn.buffer_size.min(dqn.total_timesteps.max(1) as usize);
-    let mut replay = crate::replay::ReplayBuffer::new(capacity, n_in);
+    let mut replay = crate::replay::ReplayBuffer::new(capacity, n_in)?;
     let mut batch = crate::replay::Batch::new(dqn.batch_size, n_in);
     let mut scratch = ForwardScratch::new(&sizes, dqn.batch_size);
     let mut q_next = vec![0.0f32; dqn.batch_size * N_ACTIONS]; // [batch, n_actions]
@@ -803,7 +818,13 @@ mod tests {
             (per_episode(1.0, 1.01, 0.05), "decay must be in [0, 1], got 1.01"),
             (
                 DqnConfig { buffer_size: usize::MAX, total_timesteps: u64::MAX, ..DqnConfig::default() },
-                "preallocates 18446744073709551615 transitions; the most is 50000000",
+                "preallocates 18446744073709551615 transitions of 28 inputs, 18446744.1 TB (236 bytes each); the \
+                 most is 4 GiB (18199013 transitions)",
+            ),
+            (
+                DqnConfig { buffer_size: 50_000_000, total_timesteps: 50_000_000, ..DqnConfig::default() },
+                "buffer_size 50000000 with total_timesteps 50000000 preallocates 50000000 transitions of 28 inputs, \
+                 11.8 GB (236 bytes each); the most is 4 GiB (18199013 transitions)",
             ),
             (
                 DqnConfig { batch_size: 1 << 21, ..DqnConfig::default() },

@@ -36,6 +36,17 @@ pub enum Error {
         /// `must be in [0, 1], got 2`.
         reason: String,
     },
+    /// A large buffer the system would not allocate, e.g. `cannot allocate a replay buffer of
+    /// 50000000 transitions of 28 inputs: 11800000000 bytes (11.8 GB): memory allocation failed`.
+    #[error("cannot allocate {what}: {bytes} bytes ({}): {reason}", human_bytes(*bytes))]
+    Allocation {
+        /// What was being allocated.
+        what: String,
+        /// Bytes asked for.
+        bytes: u64,
+        /// The allocator's reason.
+        reason: String,
+    },
     /// The thread pool of [`train_parallel`](crate::train_parallel) could not be built.
     #[error("cannot build a thread pool of {threads} threads: {reason}")]
     Threads {
@@ -57,6 +68,16 @@ pub enum Error {
 impl From<candle_core::Error> for Error {
     fn from(error: candle_core::Error) -> Error {
         Error::Candle(error)
+    }
+}
+
+/// `1.2 GB`: `bytes` in decimal units, for messages.
+pub fn human_bytes(bytes: u64) -> String {
+    match bytes {
+        b if b >= 1_000_000_000_000 => format!("{:.1} TB", b as f64 / 1e12),
+        b if b >= 1_000_000_000 => format!("{:.1} GB", b as f64 / 1e9),
+        b if b >= 1_000_000 => format!("{:.1} MB", b as f64 / 1e6),
+        b => format!("{b} bytes"),
     }
 }
 

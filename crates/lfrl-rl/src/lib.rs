@@ -30,10 +30,10 @@
 //! ```
 
 pub use crate::dqn::{
-    Backend, DqnConfig, EpisodeReport, EpsilonSchedule, MAX_BATCH, MAX_REPLAY, MetricsReport, NoObserver,
+    Backend, DqnConfig, EpisodeReport, EpsilonSchedule, MAX_BATCH, MAX_REPLAY_BYTES, MetricsReport, NoObserver,
     REQUIREMENT_STREAK, Start, TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train, train_parallel,
 };
-pub use crate::error::{Error, Result};
+pub use crate::error::{Error, Result, human_bytes};
 pub use crate::eval::{EvalConfig, EvalReport, GreedyPolicy, evaluate};
 pub use crate::model_file::{ActionSpec, ModelFile, ModelMeta, ObsSpec, write_atomic};
 pub use crate::obs::{ObsScaler, action_spec, obs_spec};

@@ -2,6 +2,8 @@
 
 use rand::Rng;
 
+use crate::{Error, Result};
+
 /// Ring buffer of transitions `(obs, action, reward, next_obs, terminated)`, stored flat.
 ///
 /// All memory is allocated in [`ReplayBuffer::new`]; `push` and `sample` never allocate.
@@ -42,20 +44,47 @@ impl Batch {
 }
 
 impl ReplayBuffer {
-    /// A buffer holding the latest `capacity` transitions.
-    pub fn new(capacity: usize, obs_dim: usize) -> ReplayBuffer {
+    /// A buffer holding the latest `capacity` transitions of `obs_dim` values, its
+    /// [`ReplayBuffer::bytes`] allocated up front. An allocation the system refuses is an
+    /// [`Error::Allocation`] naming the bytes, not an abort.
+    pub fn new(capacity: usize, obs_dim: usize) -> Result<ReplayBuffer> {
         assert!(capacity > 0, "replay capacity must be positive");
-        ReplayBuffer {
+        let bytes = ReplayBuffer::bytes(capacity, obs_dim);
+        let refused = |reason: String| Error::Allocation {
+            what: format!("a replay buffer of {capacity} transitions of {obs_dim} inputs"),
+            bytes,
+            reason,
+        };
+        let rows = capacity.checked_mul(obs_dim).ok_or_else(|| refused("capacity overflow".to_string()))?;
+        let zeros = |n: usize| -> Result<Vec<f32>> {
+            let mut v = Vec::new();
+            v.try_reserve_exact(n).map_err(|e| refused(e.to_string()))?;
+            v.resize(n, 0.0);
+            Ok(v)
+        };
+        let obs = zeros(rows)?;
+        let next_obs = zeros(rows)?;
+        let mut actions = Vec::new();
+        actions.try_reserve_exact(capacity).map_err(|e| refused(e.to_string()))?;
+        actions.resize(capacity, 0);
+        Ok(ReplayBuffer {
             obs_dim,
             capacity,
             len: 0,
             next: 0,
-            obs: vec![0.0; capacity * obs_dim],
-            next_obs: vec![0.0; capacity * obs_dim],
-            actions: vec![0; capacity],
-            rewards: vec![0.0; capacity],
-            terminated: vec![0.0; capacity],
-        }
+            obs,
+            next_obs,
+            actions,
+            rewards: zeros(capacity)?,
+            terminated: zeros(capacity)?,
+        })
+    }
+
+    /// Bytes a buffer of `capacity` transitions of `obs_dim` values allocates: two observations
+    /// (f32) and an action (u32), a reward and a terminated flag (f32) per transition, 236 for
+    /// the 28-value observation. Saturates instead of overflowing.
+    pub fn bytes(capacity: usize, obs_dim: usize) -> u64 {
+        (capacity as u64).saturating_mul(4 * (2 * obs_dim as u64 + 3))
     }
 
     /// Number of stored transitions.
@@ -103,7 +132,7 @@ mod tests {
 
     #[test]
     fn ring_overwrites_oldest_and_samples_stored_values() {
-        let mut buffer = ReplayBuffer::new(3, 2);
+        let mut buffer = ReplayBuffer::new(3, 2).unwrap();
         for k in 0..5 {
             let v = k as f32;
             buffer.push(&[v, v], k, v, &[v + 1.0, v + 1.0], k == 4);
@@ -119,5 +148,20 @@ mod tests {
             assert_eq!(batch.actions[b] as f32, v);
             assert_eq!(batch.terminated[b], if v == 4.0 { 1.0 } else { 0.0 });
         }
+    }
+
+    /// Regression: a replay buffer the system cannot allocate aborted the process with a
+    /// backtrace ("memory allocation of .. bytes failed").
+    #[test]
+    fn an_allocation_the_system_refuses_is_an_error() {
+        assert_eq!(ReplayBuffer::bytes(100_000, 28), 23_600_000);
+        // 2^44 transitions: 4.1 PB, more than any address space.
+        let err = ReplayBuffer::new(1 << 44, 28).err().expect("refused").to_string();
+        assert!(
+            err.starts_with("cannot allocate a replay buffer of 17592186044416 transitions of 28 inputs: 4151755906482176 bytes"),
+            "{err}"
+        );
+        let err = ReplayBuffer::new(usize::MAX, 28).err().expect("refused").to_string();
+        assert!(err.ends_with("capacity overflow"), "{err}");
     }
 }
