@@ -609,3 +609,75 @@ fn eval_and_rollout_take_the_runs_sim_settings() {
     let obs = first["obs"].as_array().unwrap();
     assert!(obs[..24].iter().all(|r| r.as_f64().unwrap() <= 2.0 + 1e-6), "ranges clipped at 2 m: {obs:?}");
 }
+
+/// Regression: `lifelong`/`reproduce --seeds 18446744073709551615` panicked, `--seeds 10000000`
+/// and `--robots 100000` were accepted and exhausted memory, and `seed + k` wrapped from 2^64 - 1
+/// to 0 (lifelong, train's repeated arenas, eval's episode seeds). Each is refused before any
+/// folder is made.
+#[test]
+fn huge_counts_and_overflowing_seeds_are_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let max = "18446744073709551615";
+    let cases: [(&[&str], &str); 9] = [
+        (&["lifelong", "--seeds", max], "--seeds 18446744073709551615 is more than the most, 1000"),
+        (&["lifelong", "--seeds", "10000000"], "it would make 70,000,000 training runs (7 per seed)"),
+        (&["lifelong", "--robots", "100000"], "--robots 100000 is more than the most, 64"),
+        (
+            &["lifelong", "--robots", "13", "--samples", "10000000"],
+            "--samples 10000000 with 14 models would take 8.8 GB",
+        ),
+        (&["reproduce", "table1", "--seeds", max], "--seeds 18446744073709551615 is more than the most, 1000"),
+        (&["reproduce", "transfer", "--seeds", "1001"], "it would make 3,003 training runs (3 per seed)"),
+        (
+            &["lifelong", "--seed", max, "--seeds", "2"],
+            "--seed 18446744073709551615 is too large: 2 seeds from it pass",
+        ),
+        (&["train", "--env", "env1,env1", "--seed", max, "--steps", "10"], "repeat 1 of env1 trains with seed + 1"),
+        (&["eval", "m.st", "--env", "env1", "--seed", max], "--seed 18446744073709551615 is too large: 100 episodes"),
+    ];
+    for (args, needle) in cases {
+        let err = fails(args, d);
+        assert!(err.contains(needle), "lfrl {args:?}: {needle:?} missing from {err}");
+    }
+    assert_eq!(files_under(d), Vec::<String>::new(), "a refused command left files");
+}
+
+/// Regression: a learning rate of 1e6 trained to Q-values of 1e21 with no warning.
+#[test]
+fn a_diverging_run_is_warned_about_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(
+        d.join("lr.toml"),
+        "[dqn]\nlearning_starts = 100\nmetrics_interval = 500\n[dqn.optimizer]\nlearning_rate = 1e6\n",
+    )
+    .unwrap();
+    let args = ["train", "--env", "env1", "--steps", "3000", "--config", "lr.toml", "--quiet", "--eval-episodes", "0"];
+    let out = crate::util::ok_output(&[&args[..], &["--run-dir", "r", "--out", "m.st"]].concat(), d);
+    let stderr = String::from_utf8(out.stderr).unwrap();
+    let warnings: Vec<&str> = stderr.lines().filter(|l| l.starts_with("warning: ")).collect();
+    assert_eq!(warnings.len(), 1, "{stderr}");
+    assert!(
+        warnings[0].starts_with("warning: env1 (seed 1): the ") && warnings[0].contains("training diverges"),
+        "{stderr}"
+    );
+    let out = crate::util::ok_output(
+        &[
+            "train",
+            "--env",
+            "env1",
+            "--steps",
+            "3000",
+            "--quiet",
+            "--eval-episodes",
+            "0",
+            "--run-dir",
+            "s",
+            "--out",
+            "s.st",
+        ],
+        d,
+    );
+    assert!(!String::from_utf8(out.stderr).unwrap().contains("warning"), "a sane run is not warned about");
+}

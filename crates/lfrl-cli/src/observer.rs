@@ -54,6 +54,8 @@ pub struct CliObserver {
     epsilon: f32,
     started: Instant,
     csv_error: Option<String>,
+    /// Whether the run's one divergence warning was printed.
+    warned: bool,
 }
 
 impl CliObserver {
@@ -70,6 +72,7 @@ impl CliObserver {
             epsilon: 1.0,
             started: Instant::now(),
             csv_error: None,
+            warned: false,
         })
     }
 
@@ -94,6 +97,19 @@ impl CliObserver {
             "{sps:>6.0} steps/s  ep {:>5}  return(20) {mean:>8}  eps {:.3}",
             self.episodes, self.epsilon
         ));
+    }
+}
+
+/// Print one `warning: ..` line per run the first time its metrics look diverged
+/// ([`MetricsReport::divergence`]): above the bar, or on stderr when the bar is hidden.
+pub fn warn_once(warned: &mut bool, bar: &ProgressBar, run: &str, m: &MetricsReport) {
+    if *warned {
+        return;
+    }
+    if let Some(reason) = m.divergence() {
+        *warned = true;
+        let line = format!("warning: {run}: {reason}; training diverges (try a smaller learning rate)");
+        if bar.is_hidden() { eprintln!("{line}") } else { bar.println(line) }
     }
 }
 
@@ -149,6 +165,7 @@ impl TrainObserver for CliObserver {
     }
 
     fn on_metrics(&mut self, m: &MetricsReport) {
+        warn_once(&mut self.warned, &self.bar, &format!("{} (seed {})", self.arena, self.seed), m);
         self.epsilon = m.epsilon;
         self.bar.set_position(m.global_step);
         self.refresh();

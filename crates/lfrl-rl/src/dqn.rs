@@ -335,6 +335,32 @@ pub struct MetricsReport {
     pub mean_return: f32,
     /// Episodes finished so far.
     pub episodes: u64,
+    /// Mean |Q| of the target network over the last update's batch and actions (NaN when no
+    /// update ran since the last report): how large the Q-values have grown.
+    pub mean_abs_q: f32,
+}
+
+/// Largest mean |Q| [`MetricsReport::divergence`] takes as sane: rewards are at most a few
+/// hundred and scaled by `reward_scale`, so Q-values stay far below it unless training diverges.
+pub const MAX_SANE_Q: f32 = 1e6;
+
+impl MetricsReport {
+    /// Why the report looks like a diverging run, if it does: a TD loss that is not finite
+    /// although updates ran, or a mean |Q| that is not finite or above [`MAX_SANE_Q`] (a
+    /// learning rate far too large trains to Q-values of 1e21).
+    pub fn divergence(&self) -> Option<String> {
+        let updated = !self.mean_abs_q.is_nan();
+        if updated && !self.td_loss.is_finite() {
+            return Some(format!("the TD loss is {} at step {}", self.td_loss, self.global_step));
+        }
+        if !(self.mean_abs_q.is_nan() || self.mean_abs_q <= MAX_SANE_Q) {
+            return Some(format!(
+                "the mean |Q| is {:e} at step {} (sane values stay below {MAX_SANE_Q:e})",
+                self.mean_abs_q, self.global_step
+            ));
+        }
+        None
+    }
 }
 
 /// Receives training progress. Every method has an empty default.
@@ -670,6 +696,12 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
                     recent.iter().sum::<f32>() / recent.len() as f32
                 },
                 episodes: episode,
+                // [batch, n_actions] of the last update, read once per report.
+                mean_abs_q: if loss_count > 0 {
+                    (q_next.iter().map(|q| f64::from(q.abs())).sum::<f64>() / q_next.len() as f64) as f32
+                } else {
+                    f32::NAN
+                },
             });
             loss_sum = 0.0;
             loss_count = 0;
@@ -918,6 +950,52 @@ mod tests {
             "invalid config: hidden sizes [7053, 7053] make a network of 50,026,934 parameters \
              (33 inputs, 5 outputs); the most is 50,000,000"
         );
+    }
+
+    /// Regression: a learning rate of 1e6 trained to Q-values of 1e21 with no warning.
+    #[test]
+    fn diverging_metrics_are_told_apart_from_sane_ones() {
+        let report = |td_loss: f32, mean_abs_q: f32| MetricsReport {
+            global_step: 5000,
+            td_loss,
+            sps: 1.0,
+            epsilon: 0.1,
+            mean_return: 0.0,
+            episodes: 3,
+            mean_abs_q,
+        };
+        assert_eq!(report(0.5, 2.0).divergence(), None);
+        assert_eq!(report(f32::NAN, f32::NAN).divergence(), None, "no update yet");
+        assert_eq!(report(f32::INFINITY, 2.0).divergence().unwrap(), "the TD loss is inf at step 5000");
+        assert_eq!(
+            report(1e30, 1e21).divergence().unwrap(),
+            "the mean |Q| is 1e21 at step 5000 (sane values stay below 1e6)"
+        );
+        assert!(report(0.5, f32::INFINITY).divergence().is_some());
+
+        let dqn = DqnConfig {
+            total_timesteps: 2000,
+            learning_starts: 100,
+            metrics_interval: 1000,
+            optimizer: OptimizerConfig { learning_rate: 1e6, ..OptimizerConfig::default() },
+            ..DqnConfig::default()
+        };
+        struct Last(Vec<MetricsReport>);
+        impl TrainObserver for Last {
+            fn on_metrics(&mut self, report: &MetricsReport) {
+                self.0.push(report.clone());
+            }
+        }
+        let mut last = Last(Vec::new());
+        let request = TrainRequest::new(ArenaSpec::builtin("env1").unwrap(), SimConfig::default(), dqn, 1);
+        train(&request, &mut last).unwrap();
+        assert!(last.0.iter().any(|r| r.divergence().is_some()), "{:?}", last.0);
+        let sane =
+            DqnConfig { total_timesteps: 2000, learning_starts: 100, metrics_interval: 1000, ..DqnConfig::default() };
+        let mut last = Last(Vec::new());
+        train(&TrainRequest::new(ArenaSpec::builtin("env1").unwrap(), SimConfig::default(), sane, 1), &mut last)
+            .unwrap();
+        assert!(last.0.iter().all(|r| r.divergence().is_none() && r.mean_abs_q.is_finite()), "{:?}", last.0);
     }
 
     #[test]

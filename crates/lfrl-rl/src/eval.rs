@@ -40,9 +40,13 @@ pub struct EvalConfig {
     /// Training-style episodes (goals respawn until collision or the step limit) for the score
     /// (at least 1).
     pub score_episodes: usize,
-    /// Episode `i` is seeded with `seed + i`.
+    /// Navigation episode `i` is seeded with `seed + i`, score episode `i` with `seed +`
+    /// [`SCORE_SEED_OFFSET`] `+ i`; both ranges must stay below 2^64.
     pub seed: u64,
 }
+
+/// Offset of the score episodes' seeds from the navigation episodes'.
+pub const SCORE_SEED_OFFSET: u64 = 1_000_000;
 
 impl Default for EvalConfig {
     fn default() -> EvalConfig {
@@ -76,13 +80,32 @@ pub struct EvalReport {
 }
 
 impl EvalConfig {
-    /// Refuse 0 episodes (of either kind), whose rates would be meaningless, with an
-    /// [`Error::InvalidConfig`] naming the field.
+    /// Refuse 0 episodes (of either kind), whose rates would be meaningless, and a seed whose
+    /// episode seeds would pass 2^64 - 1 (they wrapped to 0), with an [`Error::InvalidConfig`]
+    /// naming the field.
     pub fn validate(&self) -> Result<()> {
         for (field, value) in [("episodes", self.episodes), ("score_episodes", self.score_episodes)] {
             if value == 0 {
                 return Err(Error::InvalidConfig { field, reason: "must be at least 1, got 0".into() });
             }
+        }
+        let last = |offset: u64, episodes: usize| self.seed.checked_add(offset)?.checked_add(episodes as u64 - 1);
+        if last(0, self.episodes).is_none() || last(SCORE_SEED_OFFSET, self.score_episodes).is_none() {
+            return Err(Error::InvalidConfig {
+                field: "seed",
+                reason: format!(
+                    "{} is too large: {} episodes and {} score episodes (seeds from seed + {SCORE_SEED_OFFSET}) \
+                     take seeds past {}; the largest first seed is {}",
+                    self.seed,
+                    self.episodes,
+                    self.score_episodes,
+                    u64::MAX,
+                    u64::MAX
+                        - SCORE_SEED_OFFSET
+                            .saturating_add(self.score_episodes as u64 - 1)
+                            .max(self.episodes as u64 - 1)
+                ),
+            });
         }
         Ok(())
     }
@@ -99,7 +122,7 @@ pub fn evaluate(model: &ModelFile, arena: &ArenaSpec, sim: &SimConfig, config: &
     let mut steps_to_goal = 0u64;
     let mut spl_sum = 0.0f64;
     for i in 0..config.episodes {
-        let mut observation = *env.reset(Some(config.seed.wrapping_add(i as u64)));
+        let mut observation = *env.reset(Some(config.seed + i as u64));
         let start = env.pose();
         let shortest = env.geodesic_distance([start.x, start.y], env.goal());
         let mut steps = 0u64;
@@ -131,7 +154,7 @@ pub fn evaluate(model: &ModelFile, arena: &ArenaSpec, sim: &SimConfig, config: &
     let mut env = Env::new(arena.clone(), sim.clone())?;
     let mut score_sum = 0.0f64;
     for i in 0..config.score_episodes {
-        let seed = config.seed.wrapping_add(1_000_000).wrapping_add(i as u64);
+        let seed = config.seed + SCORE_SEED_OFFSET + i as u64;
         let mut observation = *env.reset(Some(seed));
         loop {
             let step = env.step(policy.act(&observation));
@@ -156,4 +179,27 @@ pub fn evaluate(model: &ModelFile, arena: &ArenaSpec, sim: &SimConfig, config: &
         score_episodes: config.score_episodes,
         seed: config.seed,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Regression: episode seeds `seed + i` wrapped silently from 2^64 - 1 to 0.
+    #[test]
+    fn seeds_whose_episode_seeds_overflow_are_refused() {
+        let config = |seed| EvalConfig { episodes: 100, score_episodes: 100, seed };
+        let largest = u64::MAX - SCORE_SEED_OFFSET - 99;
+        config(largest).validate().unwrap();
+        let err = config(largest + 1).validate().unwrap_err().to_string();
+        assert_eq!(
+            err,
+            format!(
+                "invalid config: seed {} is too large: 100 episodes and 100 score episodes (seeds from seed + \
+                 1000000) take seeds past 18446744073709551615; the largest first seed is {largest}",
+                largest + 1
+            )
+        );
+        assert!(config(u64::MAX).validate().is_err());
+    }
 }

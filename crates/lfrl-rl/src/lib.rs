@@ -30,8 +30,9 @@
 //! ```
 
 pub use crate::dqn::{
-    Backend, DqnConfig, EpisodeReport, EpsilonSchedule, MAX_BATCH, MAX_REPLAY_BYTES, MetricsReport, NoObserver,
-    REQUIREMENT_STREAK, Start, TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train, train_parallel,
+    Backend, DqnConfig, EpisodeReport, EpsilonSchedule, MAX_BATCH, MAX_REPLAY_BYTES, MAX_SANE_Q, MetricsReport,
+    NoObserver, REQUIREMENT_STREAK, Start, TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train,
+    train_parallel,
 };
 pub use crate::error::{Error, Result, human_bytes};
 pub use crate::eval::{EvalConfig, EvalReport, GreedyPolicy, evaluate};

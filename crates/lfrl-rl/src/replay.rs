@@ -158,7 +158,9 @@ mod tests {
         // 2^44 transitions: 4.1 PB, more than any address space.
         let err = ReplayBuffer::new(1 << 44, 28).err().expect("refused").to_string();
         assert!(
-            err.starts_with("cannot allocate a replay buffer of 17592186044416 transitions of 28 inputs: 4151755906482176 bytes"),
+            err.starts_with(
+                "cannot allocate a replay buffer of 17592186044416 transitions of 28 inputs: 4151755906482176 bytes"
+            ),
             "{err}"
         );
         let err = ReplayBuffer::new(usize::MAX, 28).err().expect("refused").to_string();

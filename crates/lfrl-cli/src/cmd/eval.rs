@@ -41,6 +41,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut flags = super::Flags::default();
     flags.set(true, "episodes", "--episodes");
     flags.set(true, "score_episodes", "--episodes");
+    flags.set(true, "seed", "--seed");
     config.validate().map_err(|e| flags.rl(e))?;
     let arena = super::load_arena(&args.env)?;
     let model = super::load_model(&args.model, &sim)?;
@@ -53,12 +54,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     println!("model              {}", args.model.display());
     println!("arena              {}", report.env);
-    println!(
-        "episodes           {} (seeds {}-{})",
-        report.episodes,
-        args.seed,
-        args.seed.wrapping_add(args.episodes as u64 - 1)
-    );
+    println!("episodes           {} (seeds {}-{})", report.episodes, args.seed, args.seed + (args.episodes as u64 - 1));
     println!("success rate       {:.3}", report.success_rate);
     println!("collision rate     {:.3}", report.collision_rate);
     println!("timeout rate       {:.3}", report.timeout_rate);

@@ -272,6 +272,9 @@ struct StepCounter {
     counted: u64,
     /// `(global_step, episodic_return)` of every episode.
     curve: Vec<(u64, f32)>,
+    /// `lfrl in env2 (seed 1, robot 0)`, for its warning.
+    name: String,
+    warned: bool,
 }
 
 impl StepCounter {
@@ -303,6 +306,7 @@ impl TrainObserver for StepCounter {
         self.advance(r.global_step);
     }
     fn on_metrics(&mut self, m: &MetricsReport) {
+        crate::observer::warn_once(&mut self.warned, &self.bar, &self.name, m);
         self.advance(m.global_step);
     }
 }
@@ -311,11 +315,13 @@ impl TrainObserver for StepCounter {
 pub fn run_batch(runs: Vec<Run>, threads: usize, progress: &Progress) -> Result<Vec<RunResult>> {
     let mut observers: Vec<StepCounter> = runs
         .iter()
-        .map(|_| StepCounter {
+        .map(|run| StepCounter {
             bar: progress.bar.clone(),
             counts: progress.counts.clone(),
             counted: 0,
             curve: Vec::new(),
+            name: format!("{} in {} (seed {}, robot {})", run.approach, run.request.arena.name, run.seed, run.robot),
+            warned: false,
         })
         .collect();
     let requests: Vec<TrainRequest> = runs.iter().map(|r| r.request.clone()).collect();
@@ -637,12 +643,57 @@ pub fn out_dir(out: Option<&Path>, name: &str) -> Result<PathBuf> {
     Ok(dir)
 }
 
-/// Seeds `first, first + 1, ..` (`count` of them); refuses 0.
-pub fn seeds(first: u64, count: usize) -> Result<Vec<u64>> {
+/// The most `--seeds` an experiment takes: every run's model and curve stay in memory until
+/// the tables are written.
+pub const MAX_SEEDS: usize = 1000;
+/// The most `--robots` of `lfrl lifelong`: each generation fuses this many private models.
+pub const MAX_ROBOTS: usize = 64;
+
+/// Seeds `first, first + 1, ..` (`count` of them), for an experiment of `runs_per_seed`
+/// training runs per seed whose runs and fusions add up to `span` to a seed. Refuses 0, more than
+/// [`MAX_SEEDS`], and a `first` whose seeds would pass `u64::MAX` (they wrapped to 0).
+pub fn seeds(first: u64, count: usize, runs_per_seed: usize, span: u64) -> Result<Vec<u64>> {
     if count == 0 {
         bail!("--seeds must be at least 1");
     }
+    if count > MAX_SEEDS {
+        let runs = (count as u64).saturating_mul(runs_per_seed as u64);
+        bail!(
+            "--seeds {count} is more than the most, {MAX_SEEDS}: it would make {} training runs ({runs_per_seed} per \
+             seed), each kept in memory with its model and curve",
+            HumanCount(runs)
+        );
+    }
+    let reach = (count as u64 - 1).saturating_add(span);
+    if first.checked_add(reach).is_none() {
+        let offsets =
+            if span > 0 { format!(" (plus up to {span} for robots and the fusion seed)") } else { String::new() };
+        bail!(
+            "--seed {first} is too large: {} from it{offsets} pass {}; the largest first seed is {}",
+            super::count(count, "seed"),
+            u64::MAX,
+            u64::MAX.saturating_sub(reach)
+        );
+    }
     Ok((0..count as u64).map(|i| first + i).collect())
+}
+
+/// Refuse `--robots` outside 1..=[`MAX_ROBOTS`], and fusions of `robots` private models and
+/// the shared one whose samples would not fit [`lfrl_fusion::MAX_FUSION_BYTES`].
+pub fn check_robots(robots: usize, fusion: &FusionConfig) -> Result<()> {
+    if robots == 0 {
+        bail!("--robots must be at least 1");
+    }
+    if robots > MAX_ROBOTS {
+        bail!(
+            "--robots {robots} is more than the most, {MAX_ROBOTS}: every generation would train {robots} runs per \
+             seed and fuse {} models",
+            robots + 1
+        );
+    }
+    let mut flags = super::Flags::default();
+    flags.set(true, "samples", "--samples");
+    fusion.check_memory(robots + 1, lfrl_sim::OBS_DIM, lfrl_sim::N_ACTIONS).map_err(|e| flags.fusion(e))
 }
 
 #[cfg(test)]
@@ -661,6 +712,38 @@ mod tests {
             episodic_return: Decimals(-1.5),
         };
         assert_eq!(crate::csv_rows::header_of(&row), CURVES_HEADER.join(","));
+    }
+
+    /// Regression: `--seeds 18446744073709551615` panicked, `--seeds 10000000` was accepted and
+    /// exhausted memory, and `--seed 18446744073709551615 --seeds 2` wrapped to seed 0.
+    #[test]
+    fn seed_counts_and_ranges_are_bounded() {
+        assert_eq!(seeds(5, 3, 7, 0).unwrap(), [5, 6, 7]);
+        let err = seeds(1, usize::MAX, 7, 0).unwrap_err().to_string();
+        assert!(err.starts_with("--seeds 18446744073709551615 is more than the most, 1000"), "{err}");
+        let err = seeds(1, 10_000_000, 7, 0).unwrap_err().to_string();
+        assert!(err.contains("it would make 70,000,000 training runs (7 per seed)"), "{err}");
+        assert_eq!(seeds(u64::MAX - 1001, 2, 7, 1000).unwrap(), [u64::MAX - 1001, u64::MAX - 1000]);
+        let err = seeds(u64::MAX, 2, 7, 0).unwrap_err().to_string();
+        assert_eq!(
+            err,
+            "--seed 18446744073709551615 is too large: 2 seeds from it pass 18446744073709551615; the largest first \
+             seed is 18446744073709551614"
+        );
+        let err = seeds(u64::MAX - 1001, 2, 7, 1001).unwrap_err().to_string();
+        assert!(err.contains("(plus up to 1001 for robots and the fusion seed)"), "{err}");
+    }
+
+    /// Regression: `--robots 100000` was accepted and exhausted memory.
+    #[test]
+    fn robot_counts_are_bounded_with_the_fusion_memory() {
+        let fusion = FusionConfig::default();
+        check_robots(MAX_ROBOTS, &fusion).unwrap();
+        let err = check_robots(100_000, &fusion).unwrap_err().to_string();
+        assert!(err.starts_with("--robots 100000 is more than the most, 64"), "{err}");
+        let big = FusionConfig { samples: 10_000_000, ..FusionConfig::default() };
+        let err = check_robots(13, &big).unwrap_err().to_string();
+        assert!(err.starts_with("--samples 10000000 with 14 models would take 8.8 GB"), "{err}");
     }
 
     #[test]

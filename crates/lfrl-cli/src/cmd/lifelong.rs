@@ -81,12 +81,12 @@ struct Job {
 
 /// `lfrl lifelong`'s flags as a [`Job`].
 fn job(args: &Args) -> Result<Job> {
-    if args.robots == 0 {
-        anyhow::bail!("--robots must be at least 1");
-    }
-    let envs = args.envs.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
-    let seeds = experiment::seeds(args.common.seed, args.common.seeds)?;
     let fusion = args.fusion.config()?;
+    experiment::check_robots(args.robots, &fusion)?;
+    let envs = args.envs.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
+    let runs_per_seed = (envs.len() * (1 + args.robots)).saturating_sub(1);
+    let span = (experiment::ROBOT_SEED_STRIDE * (args.robots as u64 - 1)).max(fusion.seed);
+    let seeds = experiment::seeds(args.common.seed, args.common.seeds, runs_per_seed, span)?;
     let settings = Settings::new(args.steps, fusion, args.common.threads);
     settings.dqn.validate()?;
     let dir = experiment::out_dir(args.common.out.as_deref(), "lifelong")?;

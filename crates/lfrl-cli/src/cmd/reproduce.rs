@@ -112,8 +112,10 @@ fn table1(args: Table1Args) -> Result<()> {
     let c = &args.common;
     let envs = args.envs.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?;
     let tests = args.tests.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?;
-    let seeds = experiment::seeds(c.seed, c.seeds)?;
-    let settings = Settings::new(args.steps, args.fusion.config()?, c.threads);
+    let fusion = args.fusion.config()?;
+    let runs_per_seed = (envs.len() * 2).saturating_sub(1) + tests.len() * (envs.len() + 2);
+    let seeds = experiment::seeds(c.seed, c.seeds, runs_per_seed, fusion.seed)?;
+    let settings = Settings::new(args.steps, fusion, c.threads);
     let test_settings = Settings::new(args.test_steps, settings.fusion.clone(), c.threads);
     let dir = experiment::out_dir(c.out.as_deref(), "table1")?;
     let started = std::time::Instant::now();
@@ -297,8 +299,9 @@ struct TransferRow {
 fn transfer(args: TransferArgs) -> Result<()> {
     let c = &args.common;
     let test = super::load_arena(&args.env)?;
-    let seeds = experiment::seeds(c.seed, c.seeds)?;
-    let settings = Settings::new(args.test_steps, args.fusion.config()?, c.threads);
+    let fusion = args.fusion.config()?;
+    let seeds = experiment::seeds(c.seed, c.seeds, 3, fusion.seed)?;
+    let settings = Settings::new(args.test_steps, fusion, c.threads);
     // A given shared model is checked before the output folder is made.
     let from = match &args.from {
         Some(path) => {

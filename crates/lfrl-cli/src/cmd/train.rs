@@ -293,9 +293,16 @@ impl Job {
             let repeat = *count;
             *count += 1;
             names.push(if repeat == 0 { arena.name.clone() } else { format!("{}-{}", arena.name, repeat) });
+            let Some(run_seed) = seed.checked_add(repeat as u64) else {
+                bail!(
+                    "--seed {seed} is too large: repeat {repeat} of {} trains with seed + {repeat}, past {}",
+                    arena.name,
+                    u64::MAX
+                );
+            };
             requests.push(TrainRequest {
                 start: start.clone(),
-                ..TrainRequest::new(arena, config.sim.clone(), config.dqn.clone(), seed.wrapping_add(repeat as u64))
+                ..TrainRequest::new(arena, config.sim.clone(), config.dqn.clone(), run_seed)
             });
         }
         // Every input is checked before the run folder is made and before training starts.
