@@ -126,7 +126,7 @@ fn bad_inputs_give_one_error_line_and_no_output() {
     write_model(d, "b.st", 28, &[32], 2);
     write_model(d, "short.st", 26, &[16], 3);
     std::fs::write(d.join("notes.st"), "these are notes\n").unwrap();
-    let cases: [(&[&str], &str); 10] = [
+    let cases: [(&[&str], &str); 11] = [
         (&["missing.st", "--out", "o.st"], "missing.st"),
         (&["a.st", "notes.st", "--out", "o.st"], "notes.st: not a valid safetensors file: it is text"),
         (&["a.st", "short.st", "--out", "o.st"], "cannot fuse short.st with a.st: short.st has 26 inputs"),
@@ -139,6 +139,10 @@ fn bad_inputs_give_one_error_line_and_no_output() {
         // Regression: 2^64 - 1 panicked (capacity overflow), 1e9 aborted on a 112 GB allocation.
         (&["a.st", "--out", "o.st", "--samples", "18446744073709551615"], "--samples must be at most 10000000"),
         (&["a.st", "--out", "o.st", "--samples", "1000000000"], "would take 312.0 GB with one model"),
+        (
+            &["a.st", "--out", "o.st", "--samples", "10000000", "--batch-size", "10000000"],
+            "--batch-size 9000000 with layer sizes [28, 16, 5] would take 4.6 GB for one training step",
+        ),
         (&["a.st", "--out", "o.st", "--temperature", "2"], "--temperature needs --normalize softmax"),
         (&["a.st", "--out", "o.st", "--kl-weight=-1"], "--kl-weight must be finite and >= 0, got -1"),
     ];

@@ -199,6 +199,9 @@ pub fn fuse_with_threads(
     lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::config_of)?;
     let n_models = inputs.len();
     config.check_memory(n_models, n_inputs, n_actions)?;
+    // Distillation trains on batches of at most the training samples.
+    let batch = config.batch_size.min(config.samples - config.held_out());
+    lfrl_rl::network::check_batch_bytes(&sizes, batch).map_err(Error::config_of)?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .start_handler(|_| lfrl_rl::network::set_flush_to_zero())

@@ -179,6 +179,7 @@ impl DqnConfig {
         if self.batch_size > MAX_BATCH {
             return invalid("batch_size", format!("must be at most {MAX_BATCH}, got {}", self.batch_size));
         }
+        crate::network::check_batch_bytes(&network_sizes(OBS_DIM, &self.hidden), self.batch_size)?;
         if !(0.0..=1.0).contains(&self.gamma) {
             return invalid("gamma", format!("must be in [0, 1], got {}", self.gamma));
         }
@@ -540,6 +541,7 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
 
     let sizes = network_sizes(n_in, &dqn.hidden);
     check_parameter_count(&sizes)?;
+    crate::network::check_batch_bytes(&sizes, dqn.batch_size)?;
     check_replay_bytes(dqn, n_in)?;
     let params = match start.initial_params() {
         Some(p) => {
@@ -861,6 +863,11 @@ mod tests {
             (
                 DqnConfig { batch_size: 1 << 21, ..DqnConfig::default() },
                 "batch_size must be at most 1048576, got 2097152",
+            ),
+            (
+                DqnConfig { batch_size: 1 << 20, hidden: vec![4096, 4096], ..DqnConfig::default() },
+                "batch_size 1048576 with layer sizes [28, 4096, 4096, 5] would take 103.4 GB for one training step; \
+                 the most is 4 GiB",
             ),
             (DqnConfig { reward_scale: -1.0, ..DqnConfig::default() }, "reward_scale must be finite and > 0, got -1"),
             (DqnConfig { reward_scale: 0.0, ..DqnConfig::default() }, "reward_scale must be finite and > 0, got 0"),

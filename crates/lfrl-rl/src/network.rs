@@ -200,6 +200,34 @@ pub fn check_parameter_count(sizes: &[usize]) -> crate::Result<()> {
     Err(crate::Error::InvalidConfig { field: "hidden", reason })
 }
 
+/// The most bytes a training step's per-sample buffers may take ([`batch_bytes`]): 4 GiB.
+pub const MAX_BATCH_BYTES: u64 = 4 << 30;
+
+/// An upper estimate of the bytes a training step of `batch` samples allocates for a network of
+/// layer widths `sizes`: activations, deltas and the network's outputs (`3 x` the widths after
+/// the input), the batch's inputs and next inputs (`2 x n_in`) and the targets, actions and
+/// rewards (8), all 4-byte values. Saturates instead of overflowing.
+pub fn batch_bytes(sizes: &[usize], batch: usize) -> u64 {
+    let widths: u64 = sizes[1..].iter().map(|&w| w as u64).sum();
+    let per_sample = 4 * (3 * widths + 2 * sizes[0] as u64 + 8);
+    (batch as u64).saturating_mul(per_sample)
+}
+
+/// Refuse a `batch` whose training buffers ([`batch_bytes`]) would pass [`MAX_BATCH_BYTES`] for
+/// layer widths `sizes`: an [`Error::InvalidConfig`](crate::Error::InvalidConfig) of the field
+/// `batch_size`.
+pub fn check_batch_bytes(sizes: &[usize], batch: usize) -> crate::Result<()> {
+    let bytes = batch_bytes(sizes, batch);
+    if bytes <= MAX_BATCH_BYTES {
+        return Ok(());
+    }
+    let reason = format!(
+        "{batch} with layer sizes {sizes:?} would take {} for one training step; the most is 4 GiB",
+        crate::human_bytes(bytes)
+    );
+    Err(crate::Error::InvalidConfig { field: "batch_size", reason })
+}
+
 /// `10003500005` -> `10,003,500,005`.
 fn thousands(n: u128) -> String {
     let digits = n.to_string();

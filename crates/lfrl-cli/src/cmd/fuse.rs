@@ -101,8 +101,9 @@ enum NormalizeArg {
     Softmax,
 }
 
-/// The fusion config of the flags, checked; errors name the flags.
-fn config(args: &Args) -> Result<FusionConfig> {
+/// The fusion config of the flags, checked, and which flags set which fields (for the checks
+/// the fusion makes with the inputs); errors name the flags.
+fn config(args: &Args) -> Result<(FusionConfig, super::Flags)> {
     let mut config = FusionConfig {
         method: args.method,
         sampling: args.sampling,
@@ -147,7 +148,7 @@ fn config(args: &Args) -> Result<FusionConfig> {
         flags.set(true, field, flag);
     }
     config.validate().map_err(|e| flags.fusion(e))?;
-    Ok(config)
+    Ok((config, flags))
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -166,11 +167,13 @@ struct Job {
     threads: usize,
     quiet: bool,
     json: bool,
+    /// Names the flags in the errors of the checks `fuse` makes with the inputs (memory).
+    flags: super::Flags,
 }
 
 /// `lfrl fuse`'s flags as a [`Job`]: every input is checked before the work starts.
 fn job(args: &Args) -> Result<Job> {
-    let config = config(args)?;
+    let (config, flags) = config(args)?;
     let privates = args.privates.iter().map(|path| load(path)).collect::<Result<Vec<_>>>()?;
     let shared = args.shared.as_deref().map(load).transpose()?;
     let warnings = check_roles(args, &privates, shared.as_ref())?;
@@ -184,6 +187,7 @@ fn job(args: &Args) -> Result<Job> {
         threads: args.threads.unwrap_or(0),
         quiet: args.quiet,
         json: args.json,
+        flags,
     })
 }
 
@@ -198,7 +202,7 @@ impl Job {
         let outcome =
             fuse_with_threads(&self.privates, self.shared.as_ref(), &self.config, self.threads, &mut observer);
         bar.finish_and_clear();
-        let outcome = outcome?;
+        let outcome = outcome.map_err(|e| self.flags.fusion(e))?;
         outcome.model.save(&self.out)?;
         for warning in &self.warnings {
             eprintln!("warning: {warning}");
