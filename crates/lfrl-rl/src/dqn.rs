@@ -83,8 +83,10 @@ impl Backend {
 const CANDLE_MISSING: &str = "= \"candle\" needs the cargo feature `candle`, and this build was made without it \
      (rebuild with `cargo build --release --features candle`)";
 
-/// The most transitions a replay buffer preallocates (about 12 GB at 28-value observations).
-pub const MAX_REPLAY: usize = 50_000_000;
+/// The most bytes a replay buffer preallocates ([`ReplayBuffer::bytes`](crate::ReplayBuffer::bytes)):
+/// 4 GiB, 18,199,013 transitions of the 28-value observation. `lfrl train` trains up to one run
+/// per thread at once, each with its own buffer: two cores hold two, 8 GiB.
+pub const MAX_REPLAY_BYTES: u64 = 4 << 30;
 /// The most samples per DQN update.
 pub const MAX_BATCH: usize = 1 << 20;
 
@@ -155,7 +157,7 @@ impl DqnConfig {
     /// outside its domain (NaN and infinities included), and hidden sizes that make a network
     /// of more than [`MAX_PARAMETERS`](crate::network::MAX_PARAMETERS) parameters (counting the
     /// [`OBS_DIM`] inputs and [`N_ACTIONS`] outputs; [`train`] checks again with a feature
-    /// extractor's extra inputs), a replay buffer of more than [`MAX_REPLAY`] transitions, or
+    /// extractor's extra inputs), a replay buffer of more than [`MAX_REPLAY_BYTES`], or
     /// batches of more than [`MAX_BATCH`]: all before anything is allocated. Also a backend this
     /// build does not have ([`Backend::is_available`]).
     ///
@@ -173,20 +175,11 @@ impl DqnConfig {
                 return invalid(field, "must be at least 1, got 0".into());
             }
         }
-        // The replay buffer holds min(buffer_size, total_timesteps) transitions, preallocated.
-        let capacity = (self.buffer_size as u64).min(self.total_timesteps);
-        if capacity > MAX_REPLAY as u64 {
-            return invalid(
-                "buffer_size",
-                format!(
-                    "{} with total_timesteps {} preallocates {capacity} transitions; the most is {MAX_REPLAY}",
-                    self.buffer_size, self.total_timesteps
-                ),
-            );
-        }
+        check_replay_bytes(self, OBS_DIM)?;
         if self.batch_size > MAX_BATCH {
             return invalid("batch_size", format!("must be at most {MAX_BATCH}, got {}", self.batch_size));
         }
+        crate::network::check_batch_bytes(&network_sizes(OBS_DIM, &self.hidden), self.batch_size)?;
         if !(0.0..=1.0).contains(&self.gamma) {
             return invalid("gamma", format!("must be in [0, 1], got {}", self.gamma));
         }
@@ -265,6 +258,28 @@ impl DqnConfig {
         }
         Ok(())
     }
+}
+
+/// Refuse a replay buffer of more than [`MAX_REPLAY_BYTES`] for `n_inputs`-value observations:
+/// it holds min(buffer_size, total_timesteps) transitions, preallocated.
+fn check_replay_bytes(dqn: &DqnConfig, n_inputs: usize) -> Result<()> {
+    let capacity = (dqn.buffer_size as u64).min(dqn.total_timesteps.max(1));
+    let bytes = crate::ReplayBuffer::bytes(capacity.try_into().unwrap_or(usize::MAX), n_inputs);
+    if bytes > MAX_REPLAY_BYTES {
+        let per_transition = crate::ReplayBuffer::bytes(1, n_inputs);
+        return invalid(
+            "buffer_size",
+            format!(
+                "{} with total_timesteps {} preallocates {capacity} transitions of {n_inputs} inputs, {} \
+                 ({per_transition} bytes each); the most is 4 GiB ({} transitions)",
+                dqn.buffer_size,
+                dqn.total_timesteps,
+                crate::human_bytes(bytes),
+                MAX_REPLAY_BYTES / per_transition
+            ),
+        );
+    }
+    Ok(())
 }
 
 /// `Err(Error::InvalidConfig { field, reason })`.
@@ -376,6 +391,32 @@ pub struct MetricsReport {
     pub mean_return: f32,
     /// Episodes finished so far.
     pub episodes: u64,
+    /// Mean |Q| of the target network over the last update's batch and actions (NaN when no
+    /// update ran since the last report): how large the Q-values have grown.
+    pub mean_abs_q: f32,
+}
+
+/// Largest mean |Q| [`MetricsReport::divergence`] takes as sane: rewards are at most a few
+/// hundred and scaled by `reward_scale`, so Q-values stay far below it unless training diverges.
+pub const MAX_SANE_Q: f32 = 1e6;
+
+impl MetricsReport {
+    /// Why the report looks like a diverging run, if it does: a TD loss that is not finite
+    /// although updates ran, or a mean |Q| that is not finite or above [`MAX_SANE_Q`] (a
+    /// learning rate far too large trains to Q-values of 1e21).
+    pub fn divergence(&self) -> Option<String> {
+        let updated = !self.mean_abs_q.is_nan();
+        if updated && !self.td_loss.is_finite() {
+            return Some(format!("the TD loss is {} at step {}", self.td_loss, self.global_step));
+        }
+        if !(self.mean_abs_q.is_nan() || self.mean_abs_q <= MAX_SANE_Q) {
+            return Some(format!(
+                "the mean |Q| is {:e} at step {} (sane values stay below {MAX_SANE_Q:e})",
+                self.mean_abs_q, self.global_step
+            ));
+        }
+        None
+    }
 }
 
 /// Receives training progress. Every method has an empty default.
@@ -547,12 +588,15 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
     };
 
     let sizes = network_sizes(n_in, &dqn.hidden);
+    check_parameter_count(&sizes)?;
+    crate::network::check_batch_bytes(&sizes, dqn.batch_size)?;
+    check_replay_bytes(dqn, n_in)?;
     let params = initial_params(start, &sizes, &mut rng)?;
     let mut q_network = make_network(dqn, params.clone())?;
     let mut target_params = params;
 
     let capacity = dqn.buffer_size.min(dqn.total_timesteps.max(1) as usize);
-    let mut replay = crate::replay::ReplayBuffer::new(capacity, n_in);
+    let mut replay = crate::replay::ReplayBuffer::new(capacity, n_in)?;
     let mut td_update = TdUpdate::new(dqn, &sizes);
     let mut q_one = [0.0f32; N_ACTIONS];
 
@@ -614,6 +658,7 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
         }
 
         if dqn.metrics_interval > 0 && (global_step + 1) % dqn.metrics_interval == 0 {
+            let mean_abs_q = if losses.count > 0 { td_update.mean_abs_q_next() } else { f32::NAN };
             observer.on_metrics(&MetricsReport {
                 global_step: global_step + 1,
                 td_loss: losses.take(),
@@ -621,6 +666,7 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
                 epsilon,
                 mean_return: episodes.recent_mean_return(),
                 episodes: episodes.episode,
+                mean_abs_q,
             });
         }
     }
@@ -698,6 +744,13 @@ impl TdUpdate {
         }
         let td_loss = TdLoss::new(&dqn.optimizer, &batch.actions, &self.td_target);
         q_network.train_step(&batch.obs, b, &td_loss)
+    }
+}
+
+impl TdUpdate {
+    /// Mean |Q| of the target network's values of the last update's next observations.
+    fn mean_abs_q_next(&self) -> f32 {
+        (self.q_next.iter().map(|q| f64::from(q.abs())).sum::<f64>() / self.q_next.len() as f64) as f32
     }
 }
 
@@ -927,11 +980,22 @@ mod tests {
             (per_episode(1.0, 1.01, 0.05), "decay must be in [0, 1], got 1.01"),
             (
                 DqnConfig { buffer_size: usize::MAX, total_timesteps: u64::MAX, ..DqnConfig::default() },
-                "preallocates 18446744073709551615 transitions; the most is 50000000",
+                "preallocates 18446744073709551615 transitions of 28 inputs, 18446744.1 TB (236 bytes each); the \
+                 most is 4 GiB (18199013 transitions)",
+            ),
+            (
+                DqnConfig { buffer_size: 50_000_000, total_timesteps: 50_000_000, ..DqnConfig::default() },
+                "buffer_size 50000000 with total_timesteps 50000000 preallocates 50000000 transitions of 28 inputs, \
+                 11.8 GB (236 bytes each); the most is 4 GiB (18199013 transitions)",
             ),
             (
                 DqnConfig { batch_size: 1 << 21, ..DqnConfig::default() },
                 "batch_size must be at most 1048576, got 2097152",
+            ),
+            (
+                DqnConfig { batch_size: 1 << 20, hidden: vec![4096, 4096], ..DqnConfig::default() },
+                "batch_size 1048576 with layer sizes [28, 4096, 4096, 5] would take 103.4 GB for one training step; \
+                 the most is 4 GiB",
             ),
             (DqnConfig { reward_scale: -1.0, ..DqnConfig::default() }, "reward_scale must be finite and > 0, got -1"),
             (DqnConfig { reward_scale: 0.0, ..DqnConfig::default() }, "reward_scale must be finite and > 0, got 0"),
@@ -1021,6 +1085,52 @@ mod tests {
             "invalid config: hidden sizes [7053, 7053] make a network of 50,026,934 parameters \
              (33 inputs, 5 outputs); the most is 50,000,000"
         );
+    }
+
+    /// Regression: a learning rate of 1e6 trained to Q-values of 1e21 with no warning.
+    #[test]
+    fn diverging_metrics_are_told_apart_from_sane_ones() {
+        let report = |td_loss: f32, mean_abs_q: f32| MetricsReport {
+            global_step: 5000,
+            td_loss,
+            sps: 1.0,
+            epsilon: 0.1,
+            mean_return: 0.0,
+            episodes: 3,
+            mean_abs_q,
+        };
+        assert_eq!(report(0.5, 2.0).divergence(), None);
+        assert_eq!(report(f32::NAN, f32::NAN).divergence(), None, "no update yet");
+        assert_eq!(report(f32::INFINITY, 2.0).divergence().unwrap(), "the TD loss is inf at step 5000");
+        assert_eq!(
+            report(1e30, 1e21).divergence().unwrap(),
+            "the mean |Q| is 1e21 at step 5000 (sane values stay below 1e6)"
+        );
+        assert!(report(0.5, f32::INFINITY).divergence().is_some());
+
+        let dqn = DqnConfig {
+            total_timesteps: 2000,
+            learning_starts: 100,
+            metrics_interval: 1000,
+            optimizer: OptimizerConfig { learning_rate: 1e6, ..OptimizerConfig::default() },
+            ..DqnConfig::default()
+        };
+        struct Last(Vec<MetricsReport>);
+        impl TrainObserver for Last {
+            fn on_metrics(&mut self, report: &MetricsReport) {
+                self.0.push(report.clone());
+            }
+        }
+        let mut last = Last(Vec::new());
+        let request = TrainRequest::new(ArenaSpec::builtin("env1").unwrap(), SimConfig::default(), dqn, 1);
+        train(&request, &mut last).unwrap();
+        assert!(last.0.iter().any(|r| r.divergence().is_some()), "{:?}", last.0);
+        let sane =
+            DqnConfig { total_timesteps: 2000, learning_starts: 100, metrics_interval: 1000, ..DqnConfig::default() };
+        let mut last = Last(Vec::new());
+        train(&TrainRequest::new(ArenaSpec::builtin("env1").unwrap(), SimConfig::default(), sane, 1), &mut last)
+            .unwrap();
+        assert!(last.0.iter().all(|r| r.divergence().is_none() && r.mean_abs_q.is_finite()), "{:?}", last.0);
     }
 
     #[test]

@@ -32,11 +32,11 @@
 #![warn(missing_docs)]
 
 pub use crate::dqn::{
-    Backend, DqnConfig, EpisodeReport, EpsilonSchedule, MAX_BATCH, MAX_REPLAY, MetricsReport, NoObserver,
-    REQUIREMENT_STREAK, Start, TdLoss, TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train,
+    Backend, DqnConfig, EpisodeReport, EpsilonSchedule, MAX_BATCH, MAX_REPLAY_BYTES, MAX_SANE_Q, MetricsReport,
+    NoObserver, REQUIREMENT_STREAK, Start, TdLoss, TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train,
     train_parallel,
 };
-pub use crate::error::{Error, Result};
+pub use crate::error::{Error, Result, human_bytes};
 pub use crate::eval::{EvalConfig, EvalReport, GreedyPolicy, evaluate};
 pub use crate::model_file::{
     ActionSpec, ModelFile, ModelMeta, ObsSpec, remove_stale_temporaries, write_atomic, write_target,
