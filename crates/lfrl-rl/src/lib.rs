@@ -36,7 +36,9 @@ pub use crate::dqn::{
 };
 pub use crate::error::{Error, Result};
 pub use crate::eval::{EvalConfig, EvalReport, GreedyPolicy, evaluate};
-pub use crate::model_file::{ActionSpec, ModelFile, ModelMeta, ObsSpec, write_atomic};
+pub use crate::model_file::{
+    ActionSpec, MAX_HEADER_BYTES, MAX_MODEL_FILE_BYTES, ModelFile, ModelMeta, ObsSpec, write_atomic,
+};
 pub use crate::obs::{ObsScaler, action_spec, obs_spec};
 pub use crate::qfunction::{FeatureExtractor, QFunction};
 

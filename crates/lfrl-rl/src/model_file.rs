@@ -25,7 +25,7 @@ use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
-use crate::network::MlpParams;
+use crate::network::{MAX_PARAMETERS, MlpParams};
 
 /// Value of the `format` metadata entry of every LFRL model file.
 pub const FORMAT: &str = "lfrl-q-network";
@@ -38,6 +38,20 @@ const RESERVED_KEYS: [&str; 9] =
 
 /// Tensor name prefix of the embedded feature extractor.
 const EXTRACTOR_PREFIX: &str = "extractor.";
+
+/// Largest JSON header a model file may have: 1 MiB. A model of 28 inputs and 64,64 hidden
+/// units needs about 3 KB (with the fusion metadata); 1 MiB holds the tensor entries of about
+/// 7,000 layers or an `input_scale` of about 50,000 inputs. [`ModelFile::save`] refuses a
+/// model whose header would be larger.
+pub const MAX_HEADER_BYTES: u64 = 1 << 20;
+
+/// Largest model file [`ModelFile::load`] reads: the 8 bytes of the header length, the
+/// largest header and two networks (the Q-network and a feature extractor) of
+/// [`MAX_PARAMETERS`] f32 parameters each, 401,048,584 bytes.
+pub const MAX_MODEL_FILE_BYTES: u64 = 8 + MAX_HEADER_BYTES + 2 * 4 * MAX_PARAMETERS;
+
+/// Bytes at the start of a file that tell text from a binary model.
+const TEXT_PROBE_BYTES: usize = 64;
 
 /// What the network's inputs are.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -115,12 +129,12 @@ impl ModelFile {
     }
 
     /// Read and check a model file.
+    ///
+    /// Only a regular file is read (a FIFO, a device or a folder is refused before it is
+    /// opened), at most [`MAX_MODEL_FILE_BYTES`] of it, and its header length and the sizes the
+    /// header gives are checked against the file's size before the rest is read.
     pub fn load(path: &Path) -> Result<ModelFile, Error> {
-        let bytes = std::fs::read(path).map_err(|error| Error::Io {
-            action: "read model file",
-            path: path.to_path_buf(),
-            error,
-        })?;
+        let bytes = read_model_bytes(path)?;
         ModelFile::decode(&bytes).map_err(|reason| model_error(path, reason))
     }
 
@@ -199,6 +213,12 @@ impl ModelFile {
         header.extend(entries);
         let mut header = serde_json::to_string(&header).map_err(|e| e.to_string())?.into_bytes();
         header.resize(header.len().next_multiple_of(8), b' ');
+        if header.len() as u64 > MAX_HEADER_BYTES {
+            return Err(format!(
+                "the header would have {} bytes, more than the {MAX_HEADER_BYTES} a model file may have",
+                header.len()
+            ));
+        }
 
         let mut bytes = Vec::with_capacity(8 + header.len() + offset);
         bytes.extend_from_slice(&(header.len() as u64).to_le_bytes());
@@ -239,6 +259,7 @@ impl ModelFile {
                 meta.obs.n_inputs
             ));
         }
+        check_meta_finite(meta)?;
         if let Some(key) = meta.extra.keys().find(|k| RESERVED_KEYS.contains(&k.as_str())) {
             return Err(format!("extra metadata entry {key:?} would overwrite a standard entry"));
         }
@@ -275,6 +296,12 @@ impl ModelFile {
     fn decode(bytes: &[u8]) -> Result<ModelFile, String> {
         if bytes.is_empty() {
             return Err("not a valid safetensors file: the file is empty".to_string());
+        }
+        // The parser keeps the last of repeated keys; a file holding two is refused instead.
+        if let Some(header_len) = bytes.get(..8).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
+            && let Some(header) = usize::try_from(header_len).ok().and_then(|n| bytes.get(8..8usize.checked_add(n)?))
+        {
+            scan_header(header)?;
         }
         let file = SafeTensors::deserialize(bytes).map_err(|e| not_safetensors(bytes, &e))?;
         let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| not_safetensors(bytes, &e))?;
@@ -364,12 +391,26 @@ fn decode_meta(metadata: &HashMap<String, String>, tensor_names: &[&str]) -> Res
     if actions.angular_velocities.is_empty() {
         return Err("action_spec has no actions".to_string());
     }
+    let meta = ModelMeta { format_version, obs, actions, hidden, arena, env_steps, seed, extra: BTreeMap::new() };
+    check_meta_finite(&meta)?;
     let extra: BTreeMap<String, String> = metadata
         .iter()
         .filter(|(k, _)| !RESERVED_KEYS.contains(&k.as_str()))
         .map(|(k, v)| (k.clone(), v.clone()))
         .collect();
-    Ok(ModelMeta { format_version, obs, actions, hidden, arena, env_steps, seed, extra })
+    Ok(ModelMeta { extra, ..meta })
+}
+
+/// Refuse a non-finite number in the metadata (`obs_spec.input_scale` of `1e300` reads as an
+/// infinity in f32, and the policy would then output constants).
+fn check_meta_finite(meta: &ModelMeta) -> Result<(), String> {
+    let fields = [
+        ("obs_spec.range_max", std::slice::from_ref(&meta.obs.range_max)),
+        ("obs_spec.input_scale", meta.obs.input_scale.as_slice()),
+        ("action_spec.linear_velocity", std::slice::from_ref(&meta.actions.linear_velocity)),
+        ("action_spec.angular_velocities", meta.actions.angular_velocities.as_slice()),
+    ];
+    fields.into_iter().try_for_each(|(name, values)| check_finite(name, values))
 }
 
 /// The network of layer widths `sizes` whose tensors are named with `prefix`, read from
@@ -412,19 +453,16 @@ fn read_network(
 /// Why `bytes` did not parse as safetensors, in the words of a user holding the wrong file: text
 /// (a JSON or TOML file given as a model), a truncated file, or the parser's own reason.
 fn not_safetensors(bytes: &[u8], error: &safetensors::SafeTensorError) -> String {
-    let head = &bytes[..bytes.len().min(64)];
-    let is_text = head.iter().all(|b| b.is_ascii_graphic() || b.is_ascii_whitespace())
-        || std::str::from_utf8(head).is_ok_and(|text| !text.contains('\0'));
-    let reason = if is_text {
-        let start: String = String::from_utf8_lossy(head).lines().next().unwrap_or("").chars().take(24).collect();
-        format!("it is text starting with {start:?}, not a binary safetensors model")
+    let head = &bytes[..bytes.len().min(TEXT_PROBE_BYTES)];
+    let reason = if is_text(head) {
+        text_reason(head)
     } else if bytes.len() < 8 {
         format!("the file has {} bytes, fewer than the 8 of the header length", bytes.len())
     } else {
         let header_len = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes"));
         let rest = bytes.len() as u64 - 8;
         if header_len > rest {
-            format!("the header length says {header_len} bytes but only {rest} follow (truncated or not safetensors)")
+            truncated_header_reason(header_len, rest)
         } else if let safetensors::SafeTensorError::MetadataIncompleteBuffer = error {
             "the tensor data does not match the sizes in the header (truncated file, or extra bytes)".to_string()
         } else {
@@ -432,6 +470,186 @@ fn not_safetensors(bytes: &[u8], error: &safetensors::SafeTensorError) -> String
         }
     };
     format!("not a valid safetensors file: {reason}")
+}
+
+/// Whether the start of a file is text (a JSON or TOML file given as a model).
+fn is_text(head: &[u8]) -> bool {
+    head.iter().all(|b| b.is_ascii_graphic() || b.is_ascii_whitespace())
+        || std::str::from_utf8(head).is_ok_and(|text| !text.contains('\0'))
+}
+
+fn text_reason(head: &[u8]) -> String {
+    let start: String = String::from_utf8_lossy(head).lines().next().unwrap_or("").chars().take(24).collect();
+    format!("it is text starting with {start:?}, not a binary safetensors model")
+}
+
+fn truncated_header_reason(header_len: u64, rest: u64) -> String {
+    format!("the header length says {header_len} bytes but only {rest} follow (truncated or not safetensors)")
+}
+
+/// The bytes of the model file at `path`, read only after checking that it is a regular file
+/// of at most [`MAX_MODEL_FILE_BYTES`] whose header length fits the cap and the file, and whose
+/// header's tensors need exactly the rest of the file. A file that passes is read whole (never
+/// more than its size, even if the size lies); one that does not is refused naming the limit.
+fn read_model_bytes(path: &Path) -> Result<Vec<u8>, Error> {
+    use std::io::Read;
+    let io = |error| Error::Io { action: "read model file", path: path.to_path_buf(), error };
+    let refuse = |reason: String| Err(model_error(path, reason));
+    let metadata = std::fs::metadata(path).map_err(io)?;
+    if let Some(kind) = not_a_regular_file(&metadata.file_type()) {
+        return refuse(format!("is {kind}, not a regular file"));
+    }
+    let size = metadata.len();
+    if size > MAX_MODEL_FILE_BYTES {
+        return refuse(format!(
+            "the file has {size} bytes, more than the {MAX_MODEL_FILE_BYTES} of the largest model \
+             (two networks of {MAX_PARAMETERS} f32 parameters and a {MAX_HEADER_BYTES}-byte header)"
+        ));
+    }
+    let mut file = std::fs::File::open(path).map_err(io)?;
+    let mut read_up_to = |bytes: &mut Vec<u8>, total: u64| {
+        let more = total.saturating_sub(bytes.len() as u64);
+        (&mut file).take(more).read_to_end(bytes).map(|_| ()).map_err(io)
+    };
+    let mut bytes = Vec::new();
+    read_up_to(&mut bytes, TEXT_PROBE_BYTES as u64)?;
+    if bytes.len() < 8 || is_text(&bytes) {
+        return Ok(bytes); // decode says what it is
+    }
+    let header_len = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes"));
+    if header_len > MAX_HEADER_BYTES {
+        return refuse(format!(
+            "not a valid safetensors file: the header length says {header_len} bytes, more than the \
+             {MAX_HEADER_BYTES} a model file may have"
+        ));
+    }
+    let rest = size.saturating_sub(8);
+    if header_len > rest {
+        return refuse(format!("not a valid safetensors file: {}", truncated_header_reason(header_len, rest)));
+    }
+    read_up_to(&mut bytes, 8 + header_len)?;
+    // A header that does not parse is left to decode; the file's size bounds what is read.
+    let mut total = size;
+    if let Some(data_len) =
+        scan_header(bytes.get(8..).unwrap_or_default()).map_err(|reason| model_error(path, reason))?
+    {
+        if data_len != rest - header_len {
+            return refuse(format!(
+                "not a valid safetensors file: the tensor data does not match the sizes in the header: \
+                 they need {data_len} bytes, {} follow the header (truncated file, or extra bytes)",
+                rest - header_len
+            ));
+        }
+        total = 8 + header_len + data_len;
+    }
+    // One byte more than expected, so a file that grew (or whose size lies) is refused by decode.
+    read_up_to(&mut bytes, total + 1)?;
+    Ok(bytes)
+}
+
+/// What a file type is if it is not a regular file: `a FIFO`, `a character device`, ..
+pub(crate) fn not_a_regular_file(file_type: &std::fs::FileType) -> Option<&'static str> {
+    #[cfg(unix)]
+    use std::os::unix::fs::FileTypeExt;
+    if file_type.is_file() {
+        return None;
+    }
+    if file_type.is_dir() {
+        return Some("a directory");
+    }
+    #[cfg(unix)]
+    {
+        if file_type.is_fifo() {
+            return Some("a FIFO");
+        }
+        if file_type.is_char_device() {
+            return Some("a character device");
+        }
+        if file_type.is_block_device() {
+            return Some("a block device");
+        }
+        if file_type.is_socket() {
+            return Some("a socket");
+        }
+    }
+    Some("not a regular file")
+}
+
+/// Scan the JSON header of a safetensors file: an error for a key given twice (at the top
+/// level or in `__metadata__`); otherwise the bytes of tensor data the header's entries need
+/// (the largest end offset), or `None` for a header that does not parse as one (the
+/// safetensors parser then says why).
+fn scan_header(header: &[u8]) -> Result<Option<u64>, String> {
+    let mut deserializer = serde_json::Deserializer::from_slice(header);
+    match serde::Deserializer::deserialize_map(&mut deserializer, HeaderScan) {
+        Ok(Ok(data_len)) => Ok(Some(data_len)),
+        Ok(Err(duplicate)) => Err(duplicate),
+        Err(_) => Ok(None),
+    }
+}
+
+/// The visitor of [`scan_header`].
+struct HeaderScan;
+
+/// The one field of a tensor entry [`scan_header`] needs.
+#[derive(Deserialize)]
+struct TensorEntry {
+    data_offsets: (u64, u64),
+}
+
+impl<'de> serde::de::Visitor<'de> for HeaderScan {
+    type Value = Result<u64, String>;
+
+    fn expecting(&self, formatter: &mut std::fmt::Formatter) -> std::fmt::Result {
+        formatter.write_str("a safetensors header")
+    }
+
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
+        let mut keys = std::collections::HashSet::new();
+        let mut data_len = 0u64;
+        let mut duplicate = None;
+        while let Some(key) = map.next_key::<String>()? {
+            if key == "__metadata__" {
+                let MetadataKeys(repeated) = map.next_value()?;
+                if let Some(repeated) = repeated {
+                    duplicate.get_or_insert(format!("metadata entry {repeated:?} appears twice in the header"));
+                }
+            } else {
+                data_len = data_len.max(map.next_value::<TensorEntry>()?.data_offsets.1);
+            }
+            if !keys.insert(key.clone()) {
+                duplicate.get_or_insert(format!("tensor key {key:?} appears twice in the header"));
+            }
+        }
+        Ok(duplicate.map_or(Ok(data_len), Err))
+    }
+}
+
+/// The first key of `__metadata__` given twice, if one is.
+struct MetadataKeys(Option<String>);
+
+impl<'de> Deserialize<'de> for MetadataKeys {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Keys;
+        impl<'de> serde::de::Visitor<'de> for Keys {
+            type Value = MetadataKeys;
+            fn expecting(&self, formatter: &mut std::fmt::Formatter) -> std::fmt::Result {
+                formatter.write_str("a map of strings")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<MetadataKeys, A::Error> {
+                let mut keys = std::collections::HashSet::new();
+                let mut repeated = None;
+                while let Some(key) = map.next_key::<String>()? {
+                    map.next_value::<serde::de::IgnoredAny>()?;
+                    if !keys.insert(key.clone()) {
+                        repeated.get_or_insert(key);
+                    }
+                }
+                Ok(MetadataKeys(repeated))
+            }
+        }
+        deserializer.deserialize_map(Keys)
+    }
 }
 
 /// Stands for the path in errors of [`ModelFile::to_bytes`] and [`ModelFile::from_bytes`].
@@ -841,6 +1059,113 @@ mod tests {
         m.extractor = Some(extractor);
         let err = error_of(&bytes_with(&m, MARKER, f32::INFINITY));
         assert!(err.ends_with("extractor.layers.2.weight holds a non-finite value (inf) at index 7"), "{err}");
+    }
+
+    /// Regression: a file was read whole before any check, so a 2 GB file whose header length
+    /// claims 2^60 bytes took 2.1 GB of memory before it was refused.
+    #[test]
+    fn huge_header_length_is_refused_without_reading_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("huge.st");
+        let mut bytes = (1u64 << 60).to_le_bytes().to_vec();
+        bytes.resize(1024, 0);
+        std::fs::write(&path, &bytes).unwrap();
+        let err = ModelFile::load(&path).unwrap_err().to_string();
+        let want = format!(
+            "model file {}: not a valid safetensors file: the header length says 1152921504606846976 bytes, more than the 1048576 a model file may have",
+            path.display()
+        );
+        assert_eq!(err, want);
+
+        bytes[..8].copy_from_slice(&2000u64.to_le_bytes());
+        std::fs::write(&path, &bytes).unwrap();
+        let err = ModelFile::load(&path).unwrap_err().to_string();
+        assert!(err.ends_with("the header length says 2000 bytes but only 1016 follow (truncated or not safetensors)"));
+
+        // A sparse 2 GB file is refused by its size alone.
+        std::fs::File::create(&path).unwrap().set_len(2 << 30).unwrap();
+        let err = ModelFile::load(&path).unwrap_err().to_string();
+        assert!(err.contains("the file has 2147483648 bytes, more than the 401048584 of the largest model"), "{err}");
+    }
+
+    #[test]
+    fn tensor_data_of_the_wrong_size_is_refused_before_it_is_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.st");
+        let mut bytes = model(28, &[16]).to_bytes().unwrap();
+        bytes.extend_from_slice(&[0; 4]);
+        std::fs::write(&path, &bytes).unwrap();
+        let err = ModelFile::load(&path).unwrap_err().to_string();
+        assert!(
+            err.contains("the tensor data does not match the sizes in the header: they need 2196 bytes, 2200 follow"),
+            "{err}"
+        );
+    }
+
+    /// Regression: `lfrl inspect /dev/zero` grew to 15.6 GB; a FIFO blocked forever.
+    #[test]
+    fn files_that_are_not_regular_are_refused_before_they_are_opened() {
+        let err = ModelFile::load(Path::new("/dev/zero")).unwrap_err().to_string();
+        assert_eq!(err, "model file /dev/zero: is a character device, not a regular file");
+        let dir = tempfile::tempdir().unwrap();
+        let err = ModelFile::load(dir.path()).unwrap_err().to_string();
+        assert!(err.ends_with(": is a directory, not a regular file"), "{err}");
+        let fifo = dir.path().join("fifo.st");
+        let made = std::process::Command::new("mkfifo").arg(&fifo).status().unwrap();
+        assert!(made.success());
+        let err = ModelFile::load(&fifo).unwrap_err().to_string();
+        assert!(err.ends_with(": is a FIFO, not a regular file"), "{err}");
+    }
+
+    /// Regression: the safetensors parser silently kept the last of two entries with one name.
+    #[test]
+    fn duplicate_header_keys_are_refused() {
+        let bytes = model(28, &[16]).to_bytes().unwrap();
+        // `bytes` with one key of the header renamed to another of the same length.
+        let same_length = |from: &str, to: &str| {
+            let end = 8 + u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+            let header = std::str::from_utf8(&bytes[8..end]).unwrap().replacen(from, to, 1);
+            assert_eq!(header.len(), end - 8);
+            [&bytes[..8], header.as_bytes(), &bytes[end..]].concat()
+        };
+        let err = error_of(&same_length("\"layers.2.bias\"", "\"layers.0.bias\""));
+        assert!(err.ends_with("tensor key \"layers.0.bias\" appears twice in the header"), "{err}");
+        let err = error_of(&same_length("\"hidden\":", "\"format\":"));
+        assert!(err.ends_with("metadata entry \"format\" appears twice in the header"), "{err}");
+    }
+
+    /// Regression: a non-finite `input_scale` loaded, and the policy output constants.
+    #[test]
+    fn non_finite_metadata_values_are_refused() {
+        let m = model(28, &[8]);
+        let tensors = [
+            ("layers.0.weight", vec![8, 28]),
+            ("layers.0.bias", vec![8]),
+            ("layers.2.weight", vec![5, 8]),
+            ("layers.2.bias", vec![5]),
+        ];
+        let with_obs = |obs: String| {
+            let mut meta = metadata_of(&m);
+            meta.insert("obs_spec".to_string(), obs);
+            raw_file(&tensors, Some(meta))
+        };
+        let obs = serde_json::to_string(&m.meta.obs).unwrap();
+        let scale = serde_json::to_string(&m.meta.obs.input_scale[3]).unwrap();
+        let at = obs.find(&format!(",{scale}")).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("scale.st");
+        std::fs::write(&path, with_obs(format!("{}1e300{}", &obs[..at + 1], &obs[at + 1 + scale.len()..]))).unwrap();
+        let err = ModelFile::load(&path).unwrap_err().to_string();
+        let want =
+            format!("model file {}: obs_spec.input_scale holds a non-finite value (inf) at index 1", path.display());
+        assert_eq!(err, want);
+        let err = error_of(&with_obs(obs.replace("\"range_max\":3.5", "\"range_max\":-1e39")));
+        assert!(err.ends_with("obs_spec.range_max holds a non-finite value (-inf) at index 0"), "{err}");
+
+        let mut nan = m.clone();
+        nan.meta.obs.input_scale[5] = f32::NAN;
+        let err = nan.to_bytes().unwrap_err().to_string();
+        assert!(err.ends_with("obs_spec.input_scale holds a non-finite value (NaN) at index 5"), "{err}");
     }
 
     #[test]
