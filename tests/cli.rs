@@ -609,3 +609,51 @@ fn eval_and_rollout_take_the_runs_sim_settings() {
     let obs = first["obs"].as_array().unwrap();
     assert!(obs[..24].iter().all(|r| r.as_f64().unwrap() <= 2.0 + 1e-6), "ranges clipped at 2 m: {obs:?}");
 }
+
+/// Regression: input files were read whole before any check: a 2 GB file whose header claimed
+/// 2^60 bytes took 2.1 GB, `lfrl inspect /dev/zero` grew to 15.6 GB, and a FIFO blocked.
+#[test]
+fn input_files_that_are_not_small_regular_files_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mut huge = std::fs::File::create(d.join("huge.st")).unwrap();
+    std::io::Write::write_all(&mut huge, &(1u64 << 60).to_le_bytes()).unwrap();
+    huge.set_len(2 << 30).unwrap(); // sparse
+    let err = fails(&["inspect", "huge.st"], d);
+    assert!(err.contains("model file huge.st: the file has 2147483648 bytes, more than the 401048584"), "{err}");
+    let err = fails(&["inspect", "/dev/zero"], d);
+    assert_eq!(err.trim_end(), "error: model file /dev/zero: is a character device, not a regular file");
+    assert!(std::process::Command::new("mkfifo").arg(d.join("fifo")).status().unwrap().success());
+    let err = fails(&["inspect", "fifo"], d);
+    assert_eq!(err.trim_end(), "error: model file fifo: is a FIFO, not a regular file");
+
+    let train = |config: &str| fails(&["train", "--env", "env1", "--config", config, "--steps", "10", "--quiet"], d);
+    let err = train("/dev/zero");
+    assert_eq!(err.trim_end(), "error: cannot read config file /dev/zero: is a character device, not a regular file");
+    let err = train("fifo");
+    assert_eq!(err.trim_end(), "error: cannot read config file fifo: is a FIFO, not a regular file");
+    std::fs::File::create(d.join("big.toml")).unwrap().set_len(2 << 20).unwrap();
+    let err = train("big.toml");
+    let want =
+        "error: cannot read config file big.toml: the file has more than the 1048576 bytes a config file may have";
+    assert_eq!(err.trim_end(), want);
+    let err = fails(&["train", "--env", "./fifo", "--steps", "10", "--quiet"], d);
+    assert_eq!(err.trim_end(), "error: cannot read arena file ./fifo: is a FIFO, not a regular file");
+    let err = fails(&["lifelong", "--steps", "100", "--fusion-config", "/dev/zero"], d);
+    assert!(err.starts_with("error: cannot read --fusion-config /dev/zero: is a character device"), "{err}");
+}
+
+/// Regression: `[]` was accepted as a fusion config (serde reads a struct from an array too).
+#[test]
+fn a_fusion_config_that_is_not_an_object_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    for (name, text) in [("empty.json", "[]"), ("null.json", "null"), ("list.json", " [5000]")] {
+        std::fs::write(d.join(name), text).unwrap();
+        let err = fails(&["lifelong", "--steps", "100", "--fusion-config", name], d);
+        let want = format!(
+            "error: --fusion-config {name} is not a fusion config: it must hold a JSON object such as {{\"kl_weight\": 3}}"
+        );
+        assert_eq!(err.trim_end(), want);
+    }
+}

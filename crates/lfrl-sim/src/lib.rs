@@ -43,6 +43,7 @@ pub use arena::{
 };
 pub use env::{Env, SimConfig, Step, round2};
 pub use error::Error;
+pub use load::MAX_ARENA_FILE_BYTES;
 pub use robot::{
     ANGULAR_VELOCITIES, DT, LASER_MIN_RANGE, LASER_OFFSET_X, LINEAR_VELOCITY, N_ACTIONS, N_BEAMS, Pose, ROBOT_RADIUS,
     wrap_angle,

@@ -21,6 +21,9 @@ const BUILTIN_TOML: [&str; 7] = [
     include_str!("../../../arenas/test3.toml"),
 ];
 
+/// Largest arena file [`ArenaSpec::from_path`] reads: 1 MiB (the builtin ones have about 2 KB).
+pub const MAX_ARENA_FILE_BYTES: u64 = 1 << 20;
+
 impl ArenaSpec {
     /// Names accepted by [`ArenaSpec::builtin`]: the four ROBOTIS stages and three test arenas.
     pub fn builtin_names() -> &'static [&'static str] {
@@ -54,7 +57,8 @@ impl ArenaSpec {
 
     /// Reads, parses and validates an arena file; errors name the path.
     pub fn from_path(path: &Path) -> Result<ArenaSpec, Error> {
-        let text = std::fs::read_to_string(path).map_err(|error| Error::Io { path: path.to_path_buf(), error })?;
+        let text =
+            read_capped(path, MAX_ARENA_FILE_BYTES).map_err(|error| Error::Io { path: path.to_path_buf(), error })?;
         ArenaSpec::from_toml_str(&text)
             .map_err(|error| Error::File { path: path.to_path_buf(), error: Box::new(error) })
     }
@@ -76,5 +80,83 @@ impl ArenaSpec {
             return ArenaSpec::from_path(path);
         }
         Err(Error::UnknownArena { name: name_or_path.to_string(), builtins: BUILTIN_NAMES.join(", ") })
+    }
+}
+
+/// The text of the file at `path`, if it is a regular file of at most `max_bytes`; a FIFO, a
+/// device or a folder is refused before it is opened, and never more than `max_bytes + 1` bytes
+/// are read, even from a file whose size lies (procfs).
+fn read_capped(path: &Path, max_bytes: u64) -> std::io::Result<String> {
+    use std::io::Read;
+    let metadata = std::fs::metadata(path)?;
+    if let Some(kind) = not_a_regular_file(&metadata.file_type()) {
+        return Err(std::io::Error::other(format!("is {kind}, not a regular file")));
+    }
+    let too_large =
+        || std::io::Error::other(format!("the file has more than the {max_bytes} bytes an arena file may have"));
+    if metadata.len() > max_bytes {
+        return Err(too_large());
+    }
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)?.take(max_bytes + 1).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > max_bytes {
+        return Err(too_large());
+    }
+    String::from_utf8(bytes)
+        .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "stream did not contain valid UTF-8"))
+}
+
+/// What a file type is if it is not a regular file: `a FIFO`, `a character device`, ..
+fn not_a_regular_file(file_type: &std::fs::FileType) -> Option<&'static str> {
+    #[cfg(unix)]
+    use std::os::unix::fs::FileTypeExt;
+    if file_type.is_file() {
+        return None;
+    }
+    if file_type.is_dir() {
+        return Some("a directory");
+    }
+    #[cfg(unix)]
+    {
+        if file_type.is_fifo() {
+            return Some("a FIFO");
+        }
+        if file_type.is_char_device() {
+            return Some("a character device");
+        }
+        if file_type.is_block_device() {
+            return Some("a block device");
+        }
+        if file_type.is_socket() {
+            return Some("a socket");
+        }
+    }
+    Some("not a regular file")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Regression: arena files were read whole whatever they were (`/dev/zero` grew without end,
+    /// a FIFO blocked).
+    #[test]
+    fn arena_files_that_are_not_small_regular_files_are_refused() {
+        let err = ArenaSpec::from_path(Path::new("/dev/zero")).unwrap_err().to_string();
+        assert_eq!(err, "cannot read arena file /dev/zero: is a character device, not a regular file");
+        let dir = std::env::temp_dir().join(format!("lfrl-sim-load-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let fifo = dir.join("fifo.toml");
+        let _ = std::fs::remove_file(&fifo);
+        assert!(std::process::Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+        let err = ArenaSpec::from_path(&fifo).unwrap_err().to_string();
+        assert!(err.ends_with(": is a FIFO, not a regular file"), "{err}");
+        let err = ArenaSpec::from_path(&dir).unwrap_err().to_string();
+        assert!(err.ends_with(": is a directory, not a regular file"), "{err}");
+        let big = dir.join("big.toml");
+        std::fs::File::create(&big).unwrap().set_len(MAX_ARENA_FILE_BYTES + 1).unwrap();
+        let err = ArenaSpec::from_path(&big).unwrap_err().to_string();
+        assert!(err.ends_with(": the file has more than the 1048576 bytes an arena file may have"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

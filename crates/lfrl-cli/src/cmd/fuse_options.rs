@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use lfrl_fusion::{FusionConfig, Method, Sampling};
 
 #[derive(clap::Args, Clone, Debug)]
@@ -30,8 +30,15 @@ impl FuseOptions {
         let mut config = match &self.fusion_config {
             None => FusionConfig::default(),
             Some(path) => {
-                let text = std::fs::read_to_string(path)
+                let text = super::read_capped(path, super::MAX_TEXT_FILE_BYTES, "fusion config")
                     .with_context(|| format!("cannot read --fusion-config {}", path.display()))?;
+                // serde also takes a struct from a JSON array (`[]` would be all defaults).
+                if !text.trim_start().starts_with('{') {
+                    bail!(
+                        "--fusion-config {} is not a fusion config: it must hold a JSON object such as {{\"kl_weight\": 3}}",
+                        path.display()
+                    );
+                }
                 serde_json::from_str(&text)
                     .with_context(|| format!("--fusion-config {} is not a fusion config", path.display()))?
             }
