@@ -177,7 +177,7 @@ pub fn fuse_with_threads(
     let gamma = inputs.iter().map(|(i, _)| i.model.meta.extra.get("gamma")).collect::<Option<Vec<_>>>();
     let generation = match shared {
         None => 1,
-        Some(shared) => generation_of(shared)?.unwrap_or(0).checked_add(1).ok_or_else(|| Error::Input {
+        Some(shared) => shared_generation(shared)?.checked_add(1).ok_or_else(|| Error::Input {
             file: shared.name.clone(),
             reason: "generation is already the largest number".to_string(),
         })?,
@@ -593,15 +593,33 @@ pub fn tensor_sha256(model: &ModelFile) -> String {
     hasher.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// A model's `generation` entry: `None` when absent, an error when not a whole number.
+/// A model's `generation` entry: `None` when absent, an error when not a whole number or
+/// larger than a `u32`.
 fn generation_of(input: &FusionInput) -> Result<Option<u32>, Error> {
-    match input.model.meta.extra.get("generation") {
-        None => Ok(None),
-        Some(text) => text.trim().parse().map(Some).map_err(|_| Error::Input {
-            file: input.name.clone(),
-            reason: format!("metadata entry generation = {text:?} is not a whole number"),
-        }),
-    }
+    let Some(text) = input.model.meta.extra.get("generation") else { return Ok(None) };
+    let digits = text.trim();
+    let reason = if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
+        format!("metadata entry generation = {text:?} is not a whole number")
+    } else if let Ok(generation) = digits.parse() {
+        return Ok(Some(generation));
+    } else {
+        format!("metadata entry generation = {text:?} is too large (the most is {})", u32::MAX)
+    };
+    Err(Error::Input { file: input.name.clone(), reason })
+}
+
+/// The generation of the model given as the shared one: its `generation` entry, which a model
+/// of kind `shared` must have and which is at least 1 (fusion writes 1 for the first); 0 for a
+/// model of another kind without one (a private model as the shared one: the new model is then
+/// generation 1).
+fn shared_generation(shared: &FusionInput) -> Result<u32, Error> {
+    let is_shared = shared.model.meta.extra.get("kind").is_some_and(|kind| kind == "shared");
+    let problem = match generation_of(shared)? {
+        Some(0) => "metadata entry generation is 0; fused models start at generation 1",
+        None if is_shared => "a shared model without a `generation` metadata entry",
+        generation => return Ok(generation.unwrap_or(0)),
+    };
+    Err(Error::Input { file: shared.name.clone(), reason: problem.to_string() })
 }
 
 /// The value of metadata entry `key` that every input carrying it agrees on; an error naming two

@@ -277,11 +277,33 @@ fn generation_counts_up_from_the_shared_model() {
     assert_eq!(generation(None), 1);
     assert_eq!(generation(Some(&shared(Some("1")))), 2);
     assert_eq!(generation(Some(&shared(Some("7")))), 8);
-    assert_eq!(generation(Some(&shared(None))), 1, "a shared model without a generation counts as 0");
     let outcome = fuse(&privates, Some(&shared(Some("3"))), &config, &mut NoObserver).unwrap();
     assert_eq!(outcome.model.params.sizes(), [28, 32, 32, 5], "hidden sizes of the shared model by default");
     let err = fuse(&privates, Some(&shared(Some("two"))), &config, &mut NoObserver).unwrap_err().to_string();
     assert_eq!(err, "dir/shared-kG.st: metadata entry generation = \"two\" is not a whole number");
+}
+
+/// Regression: a shared model without a generation, or of generation 0, was fused as if it were
+/// generation 0, and generation 2^64-1 was reported as "not a whole number".
+#[test]
+fn shared_models_without_a_proper_generation_are_refused() {
+    let privates = [input("a.st", model(&[16], 1))];
+    let config = FusionConfig { max_epochs: 1, ..small() };
+    let error = |shared: &FusionInput| fuse(&privates, Some(shared), &config, &mut NoObserver).unwrap_err().to_string();
+    let err = error(&shared(None));
+    assert_eq!(err, "dir/shared-kG.st: a shared model without a `generation` metadata entry");
+    let err = error(&shared(Some("0")));
+    assert_eq!(err, "dir/shared-kG.st: metadata entry generation is 0; fused models start at generation 1");
+    let err = error(&shared(Some("18446744073709551615")));
+    assert_eq!(
+        err,
+        "dir/shared-kG.st: metadata entry generation = \"18446744073709551615\" is too large (the most is 4294967295)"
+    );
+    let err = error(&shared(Some("4294967295")));
+    assert_eq!(err, "dir/shared-kG.st: generation is already the largest number");
+    // A private model given as the shared one has no generation: the new model is generation 1.
+    let outcome = fuse(&privates, Some(&input("b.st", model(&[16], 2))), &config, &mut NoObserver).unwrap();
+    assert_eq!(outcome.report.generation, 1);
 }
 
 #[test]
