@@ -231,7 +231,7 @@ fn files_that_are_not_models_are_named_for_what_they_are() {
     let good = std::fs::read(write_model(d, "good.st", 28)).unwrap();
     std::fs::write(d.join("cut.st"), &good[..good.len() - 100]).unwrap();
     for (file, want) in [
-        ("folder.st", "cannot read model file folder.st: "),
+        ("folder.st", "model file folder.st: is a directory, not a regular file"),
         ("empty.st", "model file empty.st: not a valid safetensors file: the file is empty"),
         ("noise.st", "model file noise.st: not a valid safetensors file: the header length says "),
         ("summary.st", "model file summary.st: not a valid safetensors file: it is text starting with "),
