@@ -533,6 +533,7 @@ fn write_model(dir: &Path, name: &str, n_inputs: usize) -> PathBuf {
         arena: "env1".into(),
         env_steps: 0,
         seed: 0,
+        provenance: lfrl_rl::Provenance::Unrecorded,
         extra: Default::default(),
     };
     let path = dir.join(name);

@@ -27,6 +27,7 @@ fn write_model(dir: &Path, name: &str, n_inputs: usize, hidden: &[usize], seed: 
         arena: format!("env{seed}"),
         env_steps: 100,
         seed,
+        provenance: lfrl_rl::Provenance::Unrecorded,
         extra: Default::default(),
     };
     let path = dir.join(name);
@@ -63,8 +64,8 @@ fn fuse_prints_json_and_writes_generation_1_then_2() {
     assert_eq!(v["samples"], 2000);
 
     let s1 = ModelFile::load(&d.join("s1.st")).unwrap();
-    assert_eq!(s1.meta.extra["kind"], "shared");
-    assert_eq!(s1.meta.extra["generation"], "1");
+    assert_eq!(s1.meta.provenance.kind(), Some("shared"));
+    assert_eq!(s1.meta.provenance.generation(), Some(1));
     assert_eq!(s1.params.sizes(), [28, 64, 64, 5]);
 
     write_model(d, "c.st", 28, &[64, 64], 3);
@@ -74,8 +75,8 @@ fn fuse_prints_json_and_writes_generation_1_then_2() {
     assert_eq!(v["inputs"][1]["file"], "s1.st");
     assert_eq!(v["inputs"][1]["role"], "shared");
     let s2 = ModelFile::load(&d.join("s2.st")).unwrap();
-    assert_eq!(s2.meta.extra["generation"], "2");
-    let from: serde_json::Value = serde_json::from_str(&s2.meta.extra["fused_from"]).unwrap();
+    assert_eq!(s2.meta.provenance.generation(), Some(2));
+    let from = serde_json::to_value(&s2.meta.provenance.shared().unwrap().inputs).unwrap();
     assert_eq!(from[1]["file"], "s1.st");
     assert_eq!(from[1]["generation"], 1);
     // `inspect --json` shows the lineage parsed, and the fit that fuse reported.
@@ -199,7 +200,8 @@ fn fit_options_are_used_and_recorded() {
     let want = if heaviest == 0 { "a.st" } else { "random" };
     assert_eq!(v["init"], want, "{v}");
     let model = ModelFile::load(&d.join("s.st")).unwrap();
-    let config: serde_json::Value = serde_json::from_str(&model.meta.extra["fusion_config"]).unwrap();
+    let config: serde_json::Value =
+        serde_json::from_str(&model.meta.provenance.shared().unwrap().fusion_config).unwrap();
     assert_eq!(config["kl_weight"], 3.0);
     assert_eq!(config["lr_schedule"], "cosine");
     assert_eq!(config["init"], "teacher");
@@ -208,7 +210,8 @@ fn fit_options_are_used_and_recorded() {
     let v = json_of(&ok_output(&["fuse", "a.st", "--out", "p.st", "--samples", "500", "--json"], d));
     assert_eq!(v["init"], "random");
     let model = ModelFile::load(&d.join("p.st")).unwrap();
-    let config: serde_json::Value = serde_json::from_str(&model.meta.extra["fusion_config"]).unwrap();
+    let config: serde_json::Value =
+        serde_json::from_str(&model.meta.provenance.shared().unwrap().fusion_config).unwrap();
     assert_eq!(config["kl_weight"], 0.0);
     assert_eq!(config["normalization"]["kind"], "shift");
 }

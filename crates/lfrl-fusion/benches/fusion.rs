@@ -29,6 +29,7 @@ fn model(seed: u64) -> ModelFile {
             arena: format!("env{seed}"),
             env_steps: 0,
             seed,
+            provenance: lfrl_rl::Provenance::Unrecorded,
             extra: BTreeMap::new(),
         },
     }

@@ -36,12 +36,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         return Err("usage: fit_diagnostics SHARED.st INPUT.st..".into());
     }
     let student = ModelFile::load(shared_path)?;
-    let recorded = student
+    let shared = student
         .meta
-        .extra
-        .get("fusion_config")
+        .provenance
+        .shared()
         .ok_or_else(|| format!("{}: no fusion_config (not a fused model)", shared_path.display()))?;
-    let config: FusionConfig = serde_json::from_str(recorded)?;
+    let config: FusionConfig = serde_json::from_str(&shared.fusion_config)?;
     let inputs = input_paths.iter().map(|p| ModelFile::load(Path::new(p))).collect::<Result<Vec<_>, _>>()?;
     let inputs: Vec<&ModelFile> = inputs.iter().collect();
     let obs = &student.meta.obs;

@@ -7,7 +7,9 @@ use std::path::Path;
 use std::time::Instant;
 
 use lfrl_rl::network::{FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action};
-use lfrl_rl::{ModelFile, ModelMeta, ObsScaler, ObsSpec, QFunction};
+use lfrl_rl::{
+    FitReport, FusedInput, InputRole, ModelFile, ModelMeta, ObsScaler, ObsSpec, Provenance, QFunction, SharedOrigin,
+};
 use rand::seq::SliceRandom;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -120,22 +122,6 @@ pub struct InputReport {
     pub mean_entropy: f64,
 }
 
-/// Fit of a network to labels on held-out samples.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct FitReport {
-    /// `1 - SSE / SST` pooled over every action, SST around each action's own mean label
-    /// (1 when SST = 0 and SSE = 0, 0 when only SST = 0).
-    pub r2: f64,
-    /// Mean squared error over samples and actions (formula (6)).
-    pub mse: f64,
-    /// Share of samples where the network's greedy action is the label's.
-    pub action_agreement: f64,
-    /// Mean over samples of `max_a y_a - y_(greedy action of the network)`: the label value lost
-    /// by acting greedily on the network, in Q units (0 when every greedy action agrees;
-    /// disagreements on near-ties cost little).
-    pub mean_regret: f64,
-}
-
 /// Fuse `privates` and the current `shared` model (if any) into the next shared model:
 /// the paper's Algorithm 2 (see the crate docs). Samples and scores on every core; see
 /// [`fuse_with_threads`].
@@ -165,8 +151,8 @@ pub fn fuse_with_threads(
     // Check the inputs.
     config.validate()?;
     let reference = privates.first().ok_or(Error::NoPrivates)?;
-    let inputs: Vec<(&FusionInput, &str)> =
-        privates.iter().map(|p| (p, "private")).chain(shared.map(|s| (s, "shared"))).collect();
+    let inputs: Vec<(&FusionInput, InputRole)> =
+        privates.iter().map(|p| (p, InputRole::Private)).chain(shared.map(|s| (s, InputRole::Shared))).collect();
     for (input, _) in &inputs {
         check_consistent(input)?;
     }
@@ -275,7 +261,7 @@ pub fn fuse_with_threads(
 
 /// Refuse an input whose Q-values of a generated sample are not finite, naming the input.
 fn check_finite_scores(
-    inputs: &[(&FusionInput, &str)],
+    inputs: &[(&FusionInput, InputRole)],
     scores: &[f32],
     x: &[f32],
     n_inputs: usize,
@@ -302,7 +288,7 @@ fn check_finite_scores(
 }
 
 /// Each input's role, origin and mean confidence, weight and entropy over the `k` samples.
-fn input_reports(inputs: &[(&FusionInput, &str)], labelled: &Labelled, k: usize) -> Vec<InputReport> {
+fn input_reports(inputs: &[(&FusionInput, InputRole)], labelled: &Labelled, k: usize) -> Vec<InputReport> {
     let n_models = inputs.len();
     inputs
         .iter()
@@ -311,10 +297,10 @@ fn input_reports(inputs: &[(&FusionInput, &str)], labelled: &Labelled, k: usize)
             let mean = |v: &[f64]| v.iter().skip(j).step_by(n_models).sum::<f64>() / k as f64;
             InputReport {
                 file: input.name.clone(),
-                role: role.to_string(),
+                role: role.as_str().to_string(),
                 arena: input.model.meta.arena.clone(),
                 seed: input.model.meta.seed,
-                generation: generation_of(input).ok().flatten(),
+                generation: input.model.meta.provenance.generation(),
                 sha256: tensor_sha256(&input.model),
                 mean_confidence: mean(&labelled.confidences),
                 mean_weight: mean(&labelled.weights),
@@ -335,7 +321,7 @@ struct Student {
 
 /// Train the new shared model on the labels (formulas (6), (7)), or average parameters.
 fn train_student(
-    inputs: &[(&FusionInput, &str)],
+    inputs: &[(&FusionInput, InputRole)],
     models: &[&ModelFile],
     input_reports: &[InputReport],
     sizes: &[usize],
@@ -383,17 +369,18 @@ struct Lineage<'a> {
 /// `generation`, `fused_from` with tensor hashes, the config, the fit).
 fn shared_meta(
     reference: &FusionInput,
-    inputs: &[(&FusionInput, &str)],
+    inputs: &[(&FusionInput, InputRole)],
     config: &FusionConfig,
     lineage: &Lineage,
     fit: &FitReport,
 ) -> ModelMeta {
+    let provenance = Provenance::Shared(SharedOrigin {
+        generation: lineage.generation,
+        inputs: fused_from(inputs),
+        fusion_config: config_json(config, lineage.hidden),
+        fit: fit.clone(),
+    });
     let mut extra = BTreeMap::new();
-    extra.insert("kind".to_string(), "shared".to_string());
-    extra.insert("generation".to_string(), lineage.generation.to_string());
-    extra.insert("fused_from".to_string(), fused_from_json(inputs));
-    extra.insert("fusion_config".to_string(), config_json(config, lineage.hidden));
-    extra.insert("fusion_fit".to_string(), serde_json::to_string(fit).expect("fit serializes"));
     if let Some(scale) = &lineage.reward_scale {
         extra.insert("reward_scale".to_string(), scale.clone());
     }
@@ -410,6 +397,7 @@ fn shared_meta(
         arena: "fused".to_string(),
         env_steps: inputs.iter().fold(0u64, |sum, (i, _)| sum.saturating_add(i.model.meta.env_steps)),
         seed: config.seed,
+        provenance,
         extra,
     }
 }
@@ -662,38 +650,21 @@ pub fn tensor_sha256(model: &ModelFile) -> String {
     hasher.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// A model's `generation` entry: `None` when absent, an error when not a whole number or
-/// larger than a `u32`.
-fn generation_of(input: &FusionInput) -> Result<Option<u32>, Error> {
-    let Some(text) = input.model.meta.extra.get("generation") else { return Ok(None) };
-    let digits = text.trim();
-    let reason = if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
-        format!("metadata entry generation = {text:?} is not a whole number")
-    } else if let Ok(generation) = digits.parse() {
-        return Ok(Some(generation));
-    } else {
-        format!("metadata entry generation = {text:?} is too large (the most is {})", u32::MAX)
-    };
-    Err(Error::Input { file: input.name.clone(), reason })
-}
-
-/// The generation of the model given as the shared one: its `generation` entry, which a model
-/// of kind `shared` must have and which is at least 1 (fusion writes 1 for the first); 0 for a
-/// model of another kind without one (a private model as the shared one: the new model is then
-/// generation 1).
+/// The generation of the model given as the shared one (at least 1, as fusion writes 1 for
+/// the first); 0 for a private model as the shared one (the new model is then generation 1).
 fn shared_generation(shared: &FusionInput) -> Result<u32, Error> {
-    let is_shared = shared.model.meta.extra.get("kind").is_some_and(|kind| kind == "shared");
-    let problem = match generation_of(shared)? {
-        Some(0) => "metadata entry generation is 0; fused models start at generation 1",
-        None if is_shared => "a shared model without a `generation` metadata entry",
-        generation => return Ok(generation.unwrap_or(0)),
-    };
-    Err(Error::Input { file: shared.name.clone(), reason: problem.to_string() })
+    match shared.model.meta.provenance.generation() {
+        Some(0) => Err(Error::Input {
+            file: shared.name.clone(),
+            reason: "metadata entry generation is 0; fused models start at generation 1".to_string(),
+        }),
+        generation => Ok(generation.unwrap_or(0)),
+    }
 }
 
 /// The value of metadata entry `key` that every input carrying it agrees on; an error naming two
 /// inputs that disagree (their Q-values would be in different units).
-fn common_entry(inputs: &[(&FusionInput, &str)], key: &str) -> Result<Option<String>, Error> {
+fn common_entry(inputs: &[(&FusionInput, InputRole)], key: &str) -> Result<Option<String>, Error> {
     let mut found: Option<(&FusionInput, &String)> = None;
     for (input, _) in inputs {
         if let Some(value) = input.model.meta.extra.get(key) {
@@ -760,7 +731,7 @@ fn describe_spec(obs: &ObsSpec, actions: &lfrl_rl::ActionSpec) -> String {
 }
 
 /// Fedavg needs the same layer sizes everywhere, no extractors, and no other hidden sizes asked.
-fn check_fedavg(inputs: &[(&FusionInput, &str)], hidden: &[usize]) -> Result<(), Error> {
+fn check_fedavg(inputs: &[(&FusionInput, InputRole)], hidden: &[usize]) -> Result<(), Error> {
     if let Some((input, _)) = inputs.iter().find(|(i, _)| i.model.extractor.is_some()) {
         return Err(Error::Fedavg(format!(
             "{} embeds a feature extractor (its network takes {} inputs)",
@@ -791,31 +762,19 @@ fn check_fedavg(inputs: &[(&FusionInput, &str)], hidden: &[usize]) -> Result<(),
 
 /// One entry of the `fused_from` metadata. Typed (not a JSON map), so the bytes do not depend
 /// on serde_json's `preserve_order` feature.
-#[derive(Serialize)]
-struct FusedFrom<'a> {
-    file: String,
-    role: &'a str,
-    arena: &'a str,
-    seed: u64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    generation: Option<u32>,
-    sha256: String,
-}
-
-/// `fused_from` metadata: `[{"file", "role", "arena", "seed", "generation"?, "sha256"}, ..]`.
-fn fused_from_json(inputs: &[(&FusionInput, &str)]) -> String {
-    let entries: Vec<FusedFrom> = inputs
+/// `fused_from`: every input's file name, role, origin and tensor hash.
+fn fused_from(inputs: &[(&FusionInput, InputRole)]) -> Vec<FusedInput> {
+    inputs
         .iter()
-        .map(|&(input, role)| FusedFrom {
+        .map(|&(input, role)| FusedInput {
             file: Path::new(&input.name).file_name().map_or(input.name.clone(), |n| n.to_string_lossy().into()),
             role,
-            arena: &input.model.meta.arena,
+            arena: input.model.meta.arena.clone(),
             seed: input.model.meta.seed,
-            generation: generation_of(input).ok().flatten(),
+            generation: input.model.meta.provenance.generation(),
             sha256: tensor_sha256(&input.model),
         })
-        .collect();
-    serde_json::to_string(&entries).expect("fused_from serializes")
+        .collect()
 }
 
 /// The `fusion_config` metadata: the [`FusionConfig`] as JSON, with `hidden` and

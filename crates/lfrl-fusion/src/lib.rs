@@ -129,9 +129,11 @@ pub use crate::config::{
     default_max_goal_distance, sample_bytes,
 };
 pub use crate::error::{Error, Result};
+pub use lfrl_rl::FitReport;
+
 pub use crate::fusion::{
-    FitReport, FusionInput, FusionObserver, FusionOutcome, FusionReport, InputReport, Labelled, NoObserver,
-    SCORE_CHUNK, average_params, fuse, fuse_with_threads, label_samples, measure_fit, score_samples, tensor_sha256,
+    FusionInput, FusionObserver, FusionOutcome, FusionReport, InputReport, Labelled, NoObserver, SCORE_CHUNK,
+    average_params, fuse, fuse_with_threads, label_samples, measure_fit, score_samples, tensor_sha256,
 };
 pub use crate::samples::{SCENE_SAMPLES, UNIFORM_CHUNK, check_layout, generate_samples, goal_terms, indirect_features};
 

@@ -8,7 +8,7 @@ use lfrl_fusion::{
     fuse_with_threads, tensor_sha256,
 };
 use lfrl_rl::network::MlpParams;
-use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
+use lfrl_rl::{FitReport, ModelFile, ModelMeta, PrivateOrigin, Provenance, SharedOrigin, action_spec, obs_spec};
 use lfrl_sim::SimConfig;
 use rand::SeedableRng;
 use sha2::{Digest, Sha256};
@@ -25,7 +25,6 @@ fn model(hidden: &[usize], seed: u64) -> ModelFile {
     params.weights_mut(last).iter_mut().for_each(|w| *w *= 8.0);
     params.biases_mut(last).iter_mut().for_each(|b| *b = *b * 4.0 + 3.0);
     let mut extra = BTreeMap::new();
-    extra.insert("kind".to_string(), "private".to_string());
     extra.insert("reward_scale".to_string(), "0.01".to_string());
     ModelFile {
         params,
@@ -38,6 +37,7 @@ fn model(hidden: &[usize], seed: u64) -> ModelFile {
             arena: format!("env{seed}"),
             env_steps: 1000 * seed,
             seed,
+            provenance: Provenance::Private(PrivateOrigin::default()),
             extra,
         },
     }
@@ -47,14 +47,16 @@ fn input(name: &str, model: ModelFile) -> FusionInput {
     FusionInput { name: name.to_string(), model }
 }
 
-/// A shared model of generation `generation` (None: no entry).
-fn shared(generation: Option<&str>) -> FusionInput {
+/// A shared model of generation `generation`.
+fn shared(generation: u32) -> FusionInput {
     let mut m = model(&[32, 32], 9);
     m.meta.arena = "fused".to_string();
-    m.meta.extra.insert("kind".to_string(), "shared".to_string());
-    if let Some(g) = generation {
-        m.meta.extra.insert("generation".to_string(), g.to_string());
-    }
+    m.meta.provenance = Provenance::Shared(SharedOrigin {
+        generation,
+        inputs: Vec::new(),
+        fusion_config: "{}".to_string(),
+        fit: FitReport { r2: 0.0, mse: 0.0, action_agreement: 0.0, mean_regret: 0.0 },
+    });
     input("dir/shared-kG.st", m)
 }
 
@@ -63,7 +65,8 @@ fn small() -> FusionConfig {
 }
 
 fn metadata(model: &ModelFile, key: &str) -> serde_json::Value {
-    serde_json::from_str(&model.meta.extra[key]).unwrap_or_else(|e| panic!("{key} is not JSON: {e}"))
+    let entries = model.meta.provenance.entries();
+    serde_json::from_str(&entries[key]).unwrap_or_else(|e| panic!("{key} is not JSON: {e}"))
 }
 
 #[test]
@@ -149,7 +152,7 @@ fn fedavg_is_the_elementwise_mean() {
     let privates: Vec<FusionInput> =
         models[..2].iter().enumerate().map(|(i, m)| input(&format!("{i}.st"), m.clone())).collect();
     let mut s = models[2].clone();
-    s.meta.extra.insert("generation".to_string(), "1".to_string());
+    s.meta.provenance = shared(1).model.meta.provenance;
     let shared = input("shared.st", s);
     let config = FusionConfig { method: Method::Fedavg, ..small() };
     let outcome = fuse(&privates, Some(&shared), &config, &mut NoObserver).unwrap();
@@ -222,7 +225,7 @@ fn a_model_with_a_feature_extractor_fuses_into_a_plain_model() {
 #[test]
 fn same_seed_same_bytes_whatever_the_thread_count() {
     let privates = [input("a.st", model(&[16], 1)), input("b.st", model(&[24], 2))];
-    let shared = shared(Some("1"));
+    let shared = shared(1);
     for sampling in [Sampling::Uniform, Sampling::Scenes] {
         let run = |threads: usize, seed: u64| {
             let config = FusionConfig { seed, sampling, samples: 1000, max_epochs: 5, ..small() };
@@ -271,35 +274,27 @@ fn generation_counts_up_from_the_shared_model() {
     let config = FusionConfig { max_epochs: 1, ..small() };
     let generation = |shared: Option<&FusionInput>| {
         let outcome = fuse(&privates, shared, &config, &mut NoObserver).unwrap();
-        assert_eq!(outcome.model.meta.extra["generation"], outcome.report.generation.to_string());
+        assert_eq!(outcome.model.meta.provenance.generation(), Some(outcome.report.generation));
         outcome.report.generation
     };
     assert_eq!(generation(None), 1);
-    assert_eq!(generation(Some(&shared(Some("1")))), 2);
-    assert_eq!(generation(Some(&shared(Some("7")))), 8);
-    let outcome = fuse(&privates, Some(&shared(Some("3"))), &config, &mut NoObserver).unwrap();
+    assert_eq!(generation(Some(&shared(1))), 2);
+    assert_eq!(generation(Some(&shared(7))), 8);
+    let outcome = fuse(&privates, Some(&shared(3)), &config, &mut NoObserver).unwrap();
     assert_eq!(outcome.model.params.sizes(), [28, 32, 32, 5], "hidden sizes of the shared model by default");
-    let err = fuse(&privates, Some(&shared(Some("two"))), &config, &mut NoObserver).unwrap_err().to_string();
-    assert_eq!(err, "dir/shared-kG.st: metadata entry generation = \"two\" is not a whole number");
 }
 
-/// Regression: a shared model without a generation, or of generation 0, was fused as if it were
-/// generation 0, and generation 2^64-1 was reported as "not a whole number".
+/// A shared model of generation 0 (built in memory: a file saying so does not load) or of the
+/// largest generation is refused. Files with a missing or malformed `generation` entry are
+/// refused on load (lfrl-rl's provenance tests).
 #[test]
 fn shared_models_without_a_proper_generation_are_refused() {
     let privates = [input("a.st", model(&[16], 1))];
     let config = FusionConfig { max_epochs: 1, ..small() };
     let error = |shared: &FusionInput| fuse(&privates, Some(shared), &config, &mut NoObserver).unwrap_err().to_string();
-    let err = error(&shared(None));
-    assert_eq!(err, "dir/shared-kG.st: a shared model without a `generation` metadata entry");
-    let err = error(&shared(Some("0")));
+    let err = error(&shared(0));
     assert_eq!(err, "dir/shared-kG.st: metadata entry generation is 0; fused models start at generation 1");
-    let err = error(&shared(Some("18446744073709551615")));
-    assert_eq!(
-        err,
-        "dir/shared-kG.st: metadata entry generation = \"18446744073709551615\" is too large (the most is 4294967295)"
-    );
-    let err = error(&shared(Some("4294967295")));
+    let err = error(&shared(u32::MAX));
     assert_eq!(err, "dir/shared-kG.st: generation is already the largest number");
     // A private model given as the shared one has no generation: the new model is generation 1.
     let outcome = fuse(&privates, Some(&input("b.st", model(&[16], 2))), &config, &mut NoObserver).unwrap();
@@ -309,12 +304,12 @@ fn shared_models_without_a_proper_generation_are_refused() {
 #[test]
 fn metadata_records_the_inputs_config_and_fit() {
     let privates = [input("runs/x/a.st", model(&[16], 1)), input("b.st", model(&[16], 2))];
-    let s = shared(Some("2"));
+    let s = shared(2);
     let config = FusionConfig { max_epochs: 2, ..small() };
     let outcome = fuse_with_threads(&privates, Some(&s), &config, 2, &mut NoObserver).unwrap();
     let m = &outcome.model;
-    assert_eq!(m.meta.extra["kind"], "shared");
-    assert_eq!(m.meta.extra["generation"], "3");
+    assert_eq!(m.meta.provenance.kind(), Some("shared"));
+    assert_eq!(m.meta.provenance.generation(), Some(3));
     assert_eq!(m.meta.extra["reward_scale"], "0.01");
     assert_eq!(m.meta.arena, "fused");
     assert_eq!(m.meta.seed, 5);

@@ -19,6 +19,7 @@ use crate::network::{
     check_parameter_count, forward, greedy_action, set_flush_to_zero,
 };
 use crate::obs::{ObsScaler, action_spec, obs_spec};
+use crate::provenance::{PrivateOrigin, Provenance};
 use crate::qfunction::FeatureExtractor;
 use crate::{Error, Result};
 
@@ -495,7 +496,7 @@ impl Start {
         match self {
             Start::Scratch => None,
             Start::Params { model, .. } => {
-                model.extractor.as_ref().and(model.meta.extra.get("features")).map(String::as_str)
+                model.extractor.as_ref().and(model.meta.provenance.private()?.features.as_deref())
             }
             Start::Features { name, .. } => Some(name),
         }
@@ -862,6 +863,11 @@ fn finish(
     started: Instant,
 ) -> TrainOutcome {
     let EpisodeTracker { episode: episodes, requirement_step, requirement_wall_s, returns, .. } = episodes;
+    let provenance = Provenance::Private(PrivateOrigin {
+        robot: None,
+        init: request.start.init_name().map(str::to_string),
+        features: request.start.extractor_name().map(str::to_string),
+    });
     let mut meta = ModelMeta {
         format_version: crate::model_file::FORMAT_VERSION,
         obs: obs_spec(&request.sim),
@@ -870,19 +876,13 @@ fn finish(
         arena: request.arena.name.clone(),
         env_steps,
         seed: request.seed,
+        provenance,
         extra: Default::default(),
     };
-    meta.extra.insert("kind".into(), "private".into());
     meta.extra.insert("episodes".into(), episodes.to_string());
     // Q-values are in units of reward * reward_scale, discounted by gamma.
     meta.extra.insert("reward_scale".into(), request.dqn.reward_scale.to_string());
     meta.extra.insert("gamma".into(), request.dqn.gamma.to_string());
-    if let Some(init) = request.start.init_name() {
-        meta.extra.insert("init".into(), init.to_string());
-    }
-    if let Some(features) = request.start.extractor_name() {
-        meta.extra.insert("features".into(), features.to_string());
-    }
     if let Some(step) = requirement_step {
         meta.extra.insert("requirement_step".into(), step.to_string());
     }

@@ -43,9 +43,11 @@ pub use crate::model_file::{
     write_atomic, write_target,
 };
 pub use crate::obs::{ObsScaler, action_spec, obs_spec};
+pub use crate::provenance::{FitReport, FusedInput, InputRole, PrivateOrigin, Provenance, SharedOrigin};
 pub use crate::qfunction::{FeatureExtractor, QFunction};
 
 pub mod network;
+pub mod provenance;
 
 mod dqn;
 mod error;

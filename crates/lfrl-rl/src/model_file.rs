@@ -26,15 +26,21 @@ use serde::{Deserialize, Serialize};
 
 use crate::Error;
 use crate::network::{MAX_PARAMETERS, MlpParams};
+use crate::provenance::{LINEAGE_KEYS, Provenance};
 
 /// Value of the `format` metadata entry of every LFRL model file.
 pub const FORMAT: &str = "lfrl-q-network";
 /// The model file version this build writes and reads.
 pub const FORMAT_VERSION: u32 = 1;
 
-/// Metadata keys written by [`ModelFile`]; [`ModelMeta::extra`] may not use them.
+/// Metadata keys written by [`ModelFile`] besides the lineage; [`ModelMeta::extra`] may not use them.
 const RESERVED_KEYS: [&str; 9] =
     ["format", "format_version", "obs_spec", "action_spec", "hidden", "arena", "env_steps", "seed", "extractor_hidden"];
+
+/// A key [`ModelMeta::extra`] may not use: a standard entry or a lineage entry.
+fn is_reserved(key: &str) -> bool {
+    RESERVED_KEYS.contains(&key) || LINEAGE_KEYS.contains(&key)
+}
 
 /// Tensor name prefix of the embedded feature extractor.
 const EXTRACTOR_PREFIX: &str = "extractor.";
@@ -97,7 +103,10 @@ pub struct ModelMeta {
     pub env_steps: u64,
     /// Seed of the training run.
     pub seed: u64,
-    /// Free-form entries (e.g. `kind`, `generation`), stored as metadata entries of their own.
+    /// Where the model came from (entries `kind`, `generation`, `fused_from`, ..; see
+    /// [`crate::provenance`]).
+    pub provenance: Provenance,
+    /// Other entries (e.g. `episodes`, `gamma`), stored as metadata entries of their own.
     pub extra: BTreeMap<String, String>,
 }
 
@@ -260,7 +269,7 @@ impl ModelFile {
             ));
         }
         check_meta_finite(meta)?;
-        if let Some(key) = meta.extra.keys().find(|k| RESERVED_KEYS.contains(&k.as_str())) {
+        if let Some(key) = meta.extra.keys().find(|k| is_reserved(k)) {
             return Err(format!("extra metadata entry {key:?} would overwrite a standard entry"));
         }
         // A model that load would refuse is not written (a diverged training run fails here,
@@ -288,6 +297,7 @@ impl ModelFile {
         if let Some(extractor) = &self.extractor {
             metadata.insert("extractor_hidden".to_string(), hidden_string(extractor.hidden()));
         }
+        metadata.extend(meta.provenance.entries());
         metadata.extend(meta.extra.iter().map(|(k, v)| (k.clone(), v.clone())));
         Ok(metadata)
     }
@@ -391,13 +401,12 @@ fn decode_meta(metadata: &HashMap<String, String>, tensor_names: &[&str]) -> Res
     if actions.angular_velocities.is_empty() {
         return Err("action_spec has no actions".to_string());
     }
-    let meta = ModelMeta { format_version, obs, actions, hidden, arena, env_steps, seed, extra: BTreeMap::new() };
+    let provenance = Provenance::from_entries(metadata)?;
+    let meta =
+        ModelMeta { format_version, obs, actions, hidden, arena, env_steps, seed, provenance, extra: BTreeMap::new() };
     check_meta_finite(&meta)?;
-    let extra: BTreeMap<String, String> = metadata
-        .iter()
-        .filter(|(k, _)| !RESERVED_KEYS.contains(&k.as_str()))
-        .map(|(k, v)| (k.clone(), v.clone()))
-        .collect();
+    let extra: BTreeMap<String, String> =
+        metadata.iter().filter(|(k, _)| !is_reserved(k)).map(|(k, v)| (k.clone(), v.clone())).collect();
     Ok(ModelMeta { extra, ..meta })
 }
 
@@ -857,8 +866,20 @@ mod tests {
         sizes.push(5);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         let mut extra = BTreeMap::new();
-        extra.insert("kind".to_string(), "private".to_string());
-        extra.insert("generation".to_string(), "2".to_string());
+        extra.insert("episodes".to_string(), "17".to_string());
+        let provenance = Provenance::Shared(crate::SharedOrigin {
+            generation: 2,
+            inputs: vec![crate::FusedInput {
+                file: "env1.st".to_string(),
+                role: crate::InputRole::Private,
+                arena: "env1".to_string(),
+                seed: 3,
+                generation: None,
+                sha256: "0f".repeat(32),
+            }],
+            fusion_config: r#"{"samples":50000}"#.to_string(),
+            fit: crate::FitReport { r2: 0.875, mse: 0.5, action_agreement: 0.9, mean_regret: 0.01 },
+        });
         ModelFile {
             params: MlpParams::new_random(&sizes, &mut rng),
             extractor: None,
@@ -870,6 +891,7 @@ mod tests {
                 arena: "env1".to_string(),
                 env_steps: 123_456,
                 seed: u64::MAX,
+                provenance,
                 extra,
             },
         }

@@ -83,7 +83,7 @@ fn feature_extractor_model_learns_and_evaluates_the_same_after_save_load() {
     let model = &outcome.model;
     assert_eq!(model.extractor.as_ref(), Some(&prior.params), "the file embeds the frozen extractor unchanged");
     assert_eq!(model.params.sizes(), [28 + 5, 64, 64, 5]);
-    assert_eq!(model.meta.extra["features"], "env1.st");
+    assert_eq!(model.meta.provenance.private().unwrap().features.as_deref(), Some("env1.st"));
     let before = eval(&outcome, &r);
     assert!(before.success_rate >= 0.8, "env2 with env1 features after 40k steps: {before:?}");
 
@@ -117,8 +117,9 @@ fn parameter_transfer_starts_from_the_given_parameters() {
     r.start = Start::Params { model: Box::new(prior.clone()), name: "env1.st".into() };
     let outcome = train(&r, &mut NoObserver).unwrap();
     assert_eq!(outcome.model.params, prior.params);
-    assert_eq!(outcome.model.meta.extra["init"], "env1.st");
-    assert!(!outcome.model.meta.extra.contains_key("features"), "a plain network brings no extractor");
+    let origin = outcome.model.meta.provenance.private().unwrap();
+    assert_eq!(origin.init.as_deref(), Some("env1.st"));
+    assert_eq!(origin.features, None, "a plain network brings no extractor");
 }
 
 /// Logs `start` and `episode` events of one run into a shared list.

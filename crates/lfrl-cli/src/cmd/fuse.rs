@@ -235,7 +235,7 @@ fn check_roles(args: &Args, privates: &[FusionInput], shared: Option<&FusionInpu
     }
     for private in privates {
         if super::kind(&private.model) == Some("shared") {
-            let generation = private.model.meta.extra.get("generation").and_then(|g| g.parse::<u32>().ok());
+            let generation = private.model.meta.provenance.generation();
             let (this, next) = generation
                 .map_or(("?".to_string(), "?".to_string()), |g| (g.to_string(), g.saturating_add(1).to_string()));
             warnings.push(format!(

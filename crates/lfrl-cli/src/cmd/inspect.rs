@@ -38,16 +38,16 @@ pub fn run(args: Args) -> Result<()> {
 /// `lfrl inspect --json`.
 fn print_json(args: &Args, model: &ModelFile, n_params: usize, layers: Vec<serde_json::Value>) -> Result<()> {
     let m = &model.meta;
-    // A shared model's lineage, parsed: `extra` keeps the entries as stored (strings).
-    let parsed = |key: &str| m.extra.get(key).and_then(|text| serde_json::from_str::<serde_json::Value>(text).ok());
-    let fusion = (super::kind(model) == Some("shared")).then(|| {
+    // A shared model's lineage, parsed; `extra` keeps every entry as stored (strings).
+    let fusion = m.provenance.shared().map(|shared| {
         serde_json::json!({
-            "generation": parsed("generation"),
-            "fused_from": parsed("fused_from"),
-            "config": parsed("fusion_config"),
-            "fit": parsed("fusion_fit"),
+            "generation": shared.generation,
+            "fused_from": shared.inputs,
+            "config": serde_json::from_str::<serde_json::Value>(&shared.fusion_config).ok(),
+            "fit": shared.fit,
         })
     });
+    let entries = recorded_entries(m);
     let value = serde_json::json!({
         "file": args.model.display().to_string(),
         "format_version": m.format_version,
@@ -60,7 +60,7 @@ fn print_json(args: &Args, model: &ModelFile, n_params: usize, layers: Vec<serde
         "obs_spec": m.obs,
         "action_spec": m.actions,
         "layers": layers,
-        "extra": m.extra,
+        "extra": entries,
         "fusion": fusion,
     });
     println!("{}", serde_json::to_string_pretty(&value)?);
@@ -98,8 +98,16 @@ fn print_text(args: &Args, model: &ModelFile, n_params: usize, layer_specs: &[[T
         println!("  {} [{}]  {} [{}]", weight.name, shape(weight), bias.name, shape(bias));
     }
     // Metadata entries line up with each other (and with the lines above when their keys fit).
-    let width = m.extra.keys().map(String::len).max().unwrap_or(0).max(13);
-    for (k, v) in &m.extra {
+    let entries = recorded_entries(m);
+    let width = entries.keys().map(String::len).max().unwrap_or(0).max(13);
+    for (k, v) in &entries {
         println!("{k:<width$} {v}");
     }
+}
+
+/// The lineage and the other metadata entries, as the file stores them.
+fn recorded_entries(meta: &lfrl_rl::ModelMeta) -> std::collections::BTreeMap<String, String> {
+    let mut entries = meta.provenance.entries();
+    entries.extend(meta.extra.clone());
+    entries
 }

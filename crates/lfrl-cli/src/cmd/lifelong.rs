@@ -59,7 +59,7 @@ impl Row {
             wall_s_to_requirement: r.outcome.requirement_wall_s,
             last5_return: r.last5_return(),
             env_steps: r.outcome.env_steps,
-            init: r.outcome.model.meta.extra.get("init").cloned(),
+            init: r.outcome.model.meta.provenance.private().and_then(|p| p.init.clone()),
         }
     }
 }

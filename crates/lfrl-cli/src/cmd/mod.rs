@@ -126,7 +126,7 @@ pub fn check_not_an_input(what: &str, out: &Path, inputs: &[&Path]) -> Result<()
 
 /// A model file's `kind` metadata entry: `shared` for a fused model, `private` for a trained one.
 pub fn kind(model: &ModelFile) -> Option<&str> {
-    model.meta.extra.get("kind").map(String::as_str)
+    model.meta.provenance.kind()
 }
 
 /// `1 seed`, `3 seeds`.

@@ -6,7 +6,9 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use anyhow::{Context, Result, bail};
 use indicatif::{MultiProgress, ProgressBar};
 use lfrl_rl::network::MlpParams;
-use lfrl_rl::{DqnConfig, EvalConfig, Start, TrainOutcome, TrainRequest, evaluate, train_parallel};
+use lfrl_rl::{
+    DqnConfig, EvalConfig, PrivateOrigin, Provenance, Start, TrainOutcome, TrainRequest, evaluate, train_parallel,
+};
 use lfrl_sim::SimConfig;
 use serde::{Deserialize, Serialize};
 
@@ -106,7 +108,11 @@ pub fn resolve_start(init: Option<&Path>, features: Option<&Path>, sim: &SimConf
     let had_extractor = model.extractor.is_some();
     if let Some((extractor, name)) = extractor {
         model.extractor = Some(extractor);
-        model.meta.extra.insert("features".into(), name);
+        // The extractor's name, for the trained model's `features` entry.
+        match &mut model.meta.provenance {
+            Provenance::Private(private) => private.features = Some(name),
+            other => *other = Provenance::Private(PrivateOrigin { features: Some(name), ..PrivateOrigin::default() }),
+        }
     }
     let n_inputs = lfrl_sim::OBS_DIM + model.extractor.as_ref().map_or(0, MlpParams::n_outputs);
     if model.params.n_inputs() != n_inputs {
