@@ -11,7 +11,6 @@ use lfrl_rl::{ModelFile, ModelMeta, ObsScaler, ObsSpec, QFunction};
 use rand::seq::SliceRandom;
 use rayon::prelude::*;
 use serde::Serialize;
-use sha2::{Digest, Sha256};
 
 use crate::confidence::{entropy_confidence, fused_label, sample_weights};
 use crate::config::{FusionConfig, LrSchedule, Method, Normalization, Sampling, StudentInit};
@@ -648,18 +647,10 @@ pub fn average_params(models: &[&ModelFile]) -> MlpParams {
     out
 }
 
-/// SHA-256 (lowercase hex) of a model's tensor data as its file stores it: every tensor's f32
-/// little-endian values, in file order (`layers.0.weight`, `layers.0.bias`, `layers.2.weight`,
-/// .., then the extractor's in the same order). Equal to the hash of the file's data section.
+/// SHA-256 (lowercase hex) of a model's tensor data: [`ModelFile::tensor_sha256`], kept here
+/// under its earlier name.
 pub fn tensor_sha256(model: &ModelFile) -> String {
-    let mut hasher = Sha256::new();
-    for (prefix, params) in model.networks() {
-        for (_, tensor) in params.named_tensors(prefix) {
-            let bytes: Vec<u8> = tensor.iter().flat_map(|v| v.to_le_bytes()).collect();
-            hasher.update(&bytes);
-        }
-    }
-    hasher.finalize().iter().map(|b| format!("{b:02x}")).collect()
+    model.tensor_sha256()
 }
 
 /// A model's `generation` entry: `None` when absent, an error when not a whole number or

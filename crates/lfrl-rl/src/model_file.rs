@@ -23,6 +23,7 @@ use std::path::Path;
 
 use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 
 use crate::Error;
 use crate::network::{MAX_PARAMETERS, MlpParams};
@@ -188,6 +189,22 @@ impl ModelFile {
     /// then the feature extractor (`extractor.`) if there is one.
     pub fn networks(&self) -> impl Iterator<Item = (&'static str, &MlpParams)> {
         std::iter::once(("", &self.params)).chain(self.extractor.iter().map(|e| (EXTRACTOR_PREFIX, e)))
+    }
+
+    /// SHA-256 (64 lowercase hex digits) of the model's tensor data as its file stores it: every
+    /// tensor's f32 little-endian values, in file order (`layers.0.weight`, `layers.0.bias`,
+    /// `layers.2.weight`, .., then the extractor's in the same order). Equal to the hash of the
+    /// file's data section; the metadata does not enter it. Lineage records it, and the model
+    /// store names private models by it.
+    pub fn tensor_sha256(&self) -> String {
+        let mut hasher = Sha256::new();
+        for (prefix, params) in self.networks() {
+            for (_, tensor) in params.named_tensors(prefix) {
+                let bytes: Vec<u8> = tensor.iter().flat_map(|v| v.to_le_bytes()).collect();
+                hasher.update(&bytes);
+            }
+        }
+        hasher.finalize().iter().map(|b| format!("{b:02x}")).collect()
     }
 
     /// The safetensors bytes, or why the model cannot be written.

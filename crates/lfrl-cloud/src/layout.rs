@@ -1,0 +1,171 @@
+//! Object keys of a store: built only from SHA-256 hashes and generation numbers.
+
+use std::fmt;
+
+use crate::{Error, Result};
+
+/// Key of the store's marker object, `{"format":"lfrl-store","version":1}`.
+pub const MARKER_KEY: &str = "store.json";
+/// `format` of the marker object.
+pub const STORE_FORMAT: &str = "lfrl-store";
+/// Store layout version this build writes and reads.
+pub const STORE_VERSION: u32 = 1;
+
+/// Digits of a shared model's key: `shared/000001.st` is generation 1. Larger generations
+/// take more digits (`shared/1000000.st`).
+pub const GENERATION_DIGITS: usize = 6;
+
+/// The folders of a store, as [`Store::list`](crate::Store::list) takes them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Area {
+    /// `privates/`: uploaded private models, `<sha256>.st`.
+    Privates,
+    /// `shared/`: shared models, `<NNNNNN>.st`.
+    Shared,
+    /// `refused/`: the evolver's records of privates it refused, `<sha256>.json`.
+    Refused,
+}
+
+impl Area {
+    /// The key prefix, without the trailing `/`: `privates`, `shared` or `refused`.
+    pub fn prefix(self) -> &'static str {
+        match self {
+            Area::Privates => "privates",
+            Area::Shared => "shared",
+            Area::Refused => "refused",
+        }
+    }
+}
+
+/// The key of an object of the layout. It can only be built from a validated hash or
+/// generation number, so no user-supplied path ever becomes a key.
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct Key(String);
+
+impl Key {
+    /// `privates/<sha256>.st`, the private model whose tensor data has this hash.
+    pub fn private(sha256: &str) -> Result<Key> {
+        check_sha256(sha256)?;
+        Ok(Key(format!("{}/{sha256}.st", Area::Privates.prefix())))
+    }
+
+    /// `shared/<NNNNNN>.st`, the shared model of a generation (1 is 1G; 0 is refused).
+    pub fn shared(generation: u32) -> Result<Key> {
+        if generation == 0 {
+            return Err(Error::InvalidKey("invalid generation 0: generations start at 1".to_string()));
+        }
+        Ok(Key(format!("{}/{generation:0width$}.st", Area::Shared.prefix(), width = GENERATION_DIGITS)))
+    }
+
+    /// `refused/<sha256>.json`, the record of why the evolver refused the private of that hash.
+    pub fn refused(sha256: &str) -> Result<Key> {
+        check_sha256(sha256)?;
+        Ok(Key(format!("{}/{sha256}.json", Area::Refused.prefix())))
+    }
+
+    /// `store.json`, the marker object.
+    pub fn marker() -> Key {
+        Key(MARKER_KEY.to_string())
+    }
+
+    /// The key as the store names the object, e.g. `shared/000001.st`.
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl fmt::Display for Key {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+/// Whether `text` is a SHA-256 as keys hold it: 64 lowercase hex digits.
+pub fn is_sha256(text: &str) -> bool {
+    text.len() == 64 && text.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+}
+
+/// Refuse anything but 64 lowercase hex digits.
+pub fn check_sha256(text: &str) -> Result<()> {
+    if is_sha256(text) {
+        Ok(())
+    } else {
+        Err(Error::InvalidKey(format!("invalid sha256 {text:?}: expected 64 lowercase hex digits")))
+    }
+}
+
+/// The hash in a key of `privates/` (`privates/<sha256>.st`), `None` for any other key.
+pub fn parse_private_key(key: &str) -> Option<&str> {
+    parse_hash_key(key, Area::Privates, ".st")
+}
+
+/// The hash in a key of `refused/` (`refused/<sha256>.json`), `None` for any other key.
+pub fn parse_refused_key(key: &str) -> Option<&str> {
+    parse_hash_key(key, Area::Refused, ".json")
+}
+
+/// The generation in a key of `shared/` as [`Key::shared`] writes it (`shared/000012.st` is
+/// 12), `None` for any other key (`shared/12.st`, `shared/000000.st`, `shared/x.st`).
+pub fn parse_shared_key(key: &str) -> Option<u32> {
+    let digits = key.strip_prefix(Area::Shared.prefix())?.strip_prefix('/')?.strip_suffix(".st")?;
+    if !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    let generation: u32 = digits.parse().ok()?;
+    (Key::shared(generation).ok()?.as_str() == key).then_some(generation)
+}
+
+fn parse_hash_key<'k>(key: &'k str, area: Area, extension: &str) -> Option<&'k str> {
+    let hash = key.strip_prefix(area.prefix())?.strip_prefix('/')?.strip_suffix(extension)?;
+    is_sha256(hash).then_some(hash)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const HASH: &str = "0123456789abcdef0123456789abcdef0123456789abcdef0123456789abcdef";
+
+    #[test]
+    fn keys_are_built_from_hashes_and_generations_only() {
+        assert_eq!(Key::private(HASH).unwrap().as_str(), format!("privates/{HASH}.st"));
+        assert_eq!(Key::refused(HASH).unwrap().as_str(), format!("refused/{HASH}.json"));
+        assert_eq!(Key::shared(1).unwrap().as_str(), "shared/000001.st");
+        assert_eq!(Key::shared(123_456).unwrap().as_str(), "shared/123456.st");
+        assert_eq!(Key::shared(1_234_567).unwrap().as_str(), "shared/1234567.st");
+        for bad in ["", "../../etc/passwd", &HASH.to_uppercase(), &HASH[1..], &format!("{HASH}0"), "privates/x"] {
+            let error = Key::private(bad).unwrap_err().to_string();
+            assert!(error.contains("expected 64 lowercase hex digits"), "{error}");
+            assert!(Key::refused(bad).is_err());
+        }
+        let mut slash = HASH.to_string();
+        slash.replace_range(10..11, "/");
+        assert!(Key::private(&slash).is_err());
+        assert!(Key::shared(0).unwrap_err().to_string().contains("generations start at 1"));
+    }
+
+    #[test]
+    fn keys_parse_back_and_strays_do_not() {
+        for generation in [1, 9, 10, 999_999, 1_000_000, u32::MAX] {
+            assert_eq!(parse_shared_key(Key::shared(generation).unwrap().as_str()), Some(generation));
+        }
+        for stray in [
+            "shared/1.st",
+            "shared/000000.st",
+            "shared/0000001.st",
+            "shared/00001x.st",
+            "shared/000001.st.tmp",
+            "shared/+00001.st",
+            "shared/sub/000001.st",
+            "privates/000001.st",
+            "shared/99999999999.st",
+        ] {
+            assert_eq!(parse_shared_key(stray), None, "{stray}");
+        }
+        assert_eq!(parse_private_key(&format!("privates/{HASH}.st")), Some(HASH));
+        assert_eq!(parse_private_key(&format!("privates/{HASH}.json")), None);
+        assert_eq!(parse_private_key(&format!("refused/{HASH}.st")), None);
+        assert_eq!(parse_refused_key(&format!("refused/{HASH}.json")), Some(HASH));
+        assert_eq!(parse_private_key(&format!("privates/{}.st", HASH.to_uppercase())), None);
+    }
+}

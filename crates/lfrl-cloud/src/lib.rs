@@ -1,0 +1,107 @@
+//! The cloud side of LFRL: the model store that robots upload private models to and download
+//! shared models from, on the `object_store` crate.
+//!
+//! A store is a local folder (a plain path or `file:///path`, nothing to start),
+//! `s3://bucket/prefix` on any S3-compatible service (AWS S3, MinIO, SeaweedFS, Ceph, moto,
+//! reached with the `AWS_*` variables of [`S3Settings::from_env`]), or `memory://` for tests.
+//! The API is synchronous: a [`Store`] owns a current-thread tokio runtime.
+//!
+//! A robot uploads its private model; the cloud publishes generation 1 (1G); the robot reads
+//! the latest generation back:
+//!
+//! ```
+//! use lfrl_cloud::{PutOutcome, Store};
+//! # use lfrl_rl::{ModelFile, ModelMeta, network::MlpParams};
+//! # use rand::SeedableRng;
+//! # fn model(kind: &str, seed: u64) -> ModelFile {
+//! #     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+//! #     let sim = lfrl_sim::SimConfig::default();
+//! #     let mut extra = std::collections::BTreeMap::new();
+//! #     extra.insert("kind".to_string(), kind.to_string());
+//! #     if kind == "shared" { extra.insert("generation".to_string(), "1".to_string()); }
+//! #     ModelFile {
+//! #         params: MlpParams::new_random(&[28, 8, 5], &mut rng),
+//! #         extractor: None,
+//! #         meta: ModelMeta {
+//! #             format_version: 1, obs: lfrl_rl::obs_spec(&sim), actions: lfrl_rl::action_spec(),
+//! #             hidden: vec![8], arena: "env1".into(), env_steps: 0, seed, extra,
+//! #         },
+//! #     }
+//! # }
+//! let store = Store::open("memory://")?;
+//! let private: ModelFile = model("private", 1); // e.g. `train(..)?.model`
+//! let upload = store.upload_private_model(&private)?;
+//! assert!(upload.new);
+//! assert_eq!(upload.key.as_str(), format!("privates/{}.st", private.tensor_sha256()));
+//! assert!(!store.upload_private_model(&private)?.new, "uploads are idempotent");
+//!
+//! let shared: ModelFile = model("shared", 2); // e.g. `fuse(..)?.model`
+//! assert_eq!(store.put_generation(1, &shared.to_bytes()?)?, PutOutcome::Created);
+//! assert_eq!(store.put_generation(1, &shared.to_bytes()?)?, PutOutcome::AlreadyExists);
+//! assert_eq!(store.latest_generation()?, Some(1));
+//! let (latest, _bytes) = store.get_generation(1)?;
+//! assert_eq!(latest, shared);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//!
+//! # Layout (a stable contract)
+//!
+//! Keys are relative to the store's root (the folder, or the bucket's prefix), and are built
+//! only from SHA-256 hashes (64 lowercase hex digits, checked) and generation numbers, never
+//! from user-supplied paths ([`Key`]).
+//!
+//! | key | what | written |
+//! |---|---|---|
+//! | `store.json` | marker `{"format":"lfrl-store","version":1}` | create-only, before the first other object |
+//! | `privates/<sha256>.st` | an uploaded private model, named by the SHA-256 of its tensor data ([`lfrl_rl::ModelFile::tensor_sha256`]) | create-only: a second upload of the same tensors writes nothing |
+//! | `shared/<NNNNNN>.st` | the shared model of generation N, zero-padded to 6 digits (`000001.st` is 1G) | create-only: exactly one evolver wins a generation number; never overwritten |
+//! | `refused/<sha256>.json` | why the evolver refused the private `privates/<sha256>.st`: `{"key", "sha256", "reason", "time"}` (RFC 3339, UTC) | create-only |
+//!
+//! "Latest" is the highest generation present; there is no mutable pointer. Model files are
+//! the `.st` files of `lfrl_rl::ModelFile` (safetensors, readable by PyTorch).
+//!
+//! A location is a store when it holds `store.json` of format `lfrl-store` and version 1, or
+//! when it is empty (the marker is then written with the first object). Anything else is
+//! refused ([`Error::NotAStore`]): a folder or prefix with other objects and no marker, another
+//! marker, a regular file given as the folder. Reading a folder that does not exist is
+//! [`Error::NoStore`]; [`Store::open_or_create`] creates it.
+//!
+//! # Writes are whole or absent
+//!
+//! No reader ever sees part of an object under its final key, even when the writer is killed:
+//! - local folder: `object_store` writes to a staging file `<key>#<n>` beside the object,
+//!   fsyncs it, then hard-links it to the key (create-only; fails if the key exists) and
+//!   fsyncs the folder. A killed writer leaves at most a staging file, which listings skip.
+//! - S3: one `PUT` with `If-None-Match: *` (no multipart upload); S3 makes the object visible
+//!   only once the whole body has arrived, and answers `412 Precondition Failed` when the key
+//!   exists.
+//! - memory: the object is inserted under a lock, complete.
+//!
+//! # Time bounds
+//!
+//! Every operation gives up within [`OPERATION_TIMEOUT`] (15 s) with [`Error::Timeout`] or the
+//! backend's error: S3 requests have [`CONNECT_TIMEOUT`] to connect and [`REQUEST_TIMEOUT`] to
+//! finish, and at most [`MAX_RETRIES`] retries. S3 credentials are taken only from the settings
+//! (never from instance metadata or config files), so a missing credential is an immediate
+//! error, and they never appear in messages or `Debug` output.
+
+#![warn(missing_docs)]
+
+pub use crate::error::{Error, Result};
+pub use crate::layout::{
+    Area, GENERATION_DIGITS, Key, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256, is_sha256, parse_private_key,
+    parse_refused_key, parse_shared_key,
+};
+pub use crate::models::{Refusal, UploadOutcome, is_shared};
+pub use crate::store::{
+    CONNECT_TIMEOUT, MAX_RETRIES, OPERATION_TIMEOUT, ObjectInfo, OpenOptions, PutOutcome, REQUEST_TIMEOUT, S3Settings,
+    Store,
+};
+
+mod error;
+mod layout;
+mod models;
+mod store;
+
+#[cfg(test)]
+mod tests;

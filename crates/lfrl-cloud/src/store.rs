@@ -1,0 +1,696 @@
+//! The store: an address opened on `object_store`, with synchronous create-only writes, capped
+//! reads and listings, each bounded in time.
+
+use std::fmt;
+use std::future::Future;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, SystemTime};
+
+use futures_util::TryStreamExt;
+use object_store::aws::AmazonS3Builder;
+use object_store::local::LocalFileSystem;
+use object_store::memory::InMemory;
+use object_store::path::Path as ObjectPath;
+use object_store::prefix::PrefixStore;
+use object_store::{
+    BackoffConfig, ClientOptions, ObjectStore, ObjectStoreExt, PutMode, PutOptions, PutPayload, RetryConfig,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::layout::{Area, Key, MARKER_KEY, STORE_FORMAT, STORE_VERSION};
+use crate::{Error, Result};
+
+/// Longest time one store operation (a write, a read, a listing, opening) takes before it
+/// fails with [`Error::Timeout`]: 15 s, whatever the network does. Within it, an S3 request
+/// has [`CONNECT_TIMEOUT`] to connect and [`REQUEST_TIMEOUT`] to finish, and a failed request
+/// is retried at most [`MAX_RETRIES`] times; an endpoint that refuses connections fails in
+/// about a second.
+pub const OPERATION_TIMEOUT: Duration = Duration::from_secs(15);
+/// Time an S3 request has to connect: 3 s.
+pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(3);
+/// Time an S3 request has from start to end, body included: 10 s (a 64-64 model is 30 KB).
+pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(10);
+/// Retries of a failed S3 request (connection refused, 5xx, timeout of a read).
+pub const MAX_RETRIES: usize = 2;
+
+/// Largest marker object read: 4 KiB.
+const MAX_MARKER_BYTES: u64 = 4096;
+/// Length a backend's message is cut to.
+const MAX_REASON_CHARS: usize = 400;
+
+/// How to reach an S3-compatible service. [`S3Settings::from_env`] reads the usual `AWS_*`
+/// variables; tests fill the fields instead. Its `Debug` shows no secret.
+#[derive(Clone, Default)]
+pub struct S3Settings {
+    /// `AWS_ACCESS_KEY_ID`.
+    pub access_key_id: Option<String>,
+    /// `AWS_SECRET_ACCESS_KEY`.
+    pub secret_access_key: Option<String>,
+    /// `AWS_SESSION_TOKEN`, for temporary credentials.
+    pub session_token: Option<String>,
+    /// `AWS_REGION` (or `AWS_DEFAULT_REGION`); `us-east-1` when unset.
+    pub region: Option<String>,
+    /// `AWS_ENDPOINT_URL` (or `AWS_ENDPOINT`), e.g. `http://127.0.0.1:9000` for MinIO; AWS
+    /// itself when unset. Buckets are addressed in path style (`ENDPOINT/BUCKET/KEY`).
+    pub endpoint: Option<String>,
+    /// `AWS_ALLOW_HTTP` = `true` or `1`: allow a plain-HTTP endpoint.
+    pub allow_http: bool,
+}
+
+impl S3Settings {
+    /// The settings from the process environment: `AWS_ACCESS_KEY_ID`, `AWS_SECRET_ACCESS_KEY`,
+    /// `AWS_SESSION_TOKEN`, `AWS_REGION` (or `AWS_DEFAULT_REGION`), `AWS_ENDPOINT_URL` (or
+    /// `AWS_ENDPOINT`), `AWS_ALLOW_HTTP`. Empty variables count as unset.
+    pub fn from_env() -> S3Settings {
+        let var = |name: &str| std::env::var(name).ok().filter(|value| !value.is_empty());
+        S3Settings {
+            access_key_id: var("AWS_ACCESS_KEY_ID"),
+            secret_access_key: var("AWS_SECRET_ACCESS_KEY"),
+            session_token: var("AWS_SESSION_TOKEN"),
+            region: var("AWS_REGION").or_else(|| var("AWS_DEFAULT_REGION")),
+            endpoint: var("AWS_ENDPOINT_URL").or_else(|| var("AWS_ENDPOINT")),
+            allow_http: var("AWS_ALLOW_HTTP").is_some_and(|v| v.eq_ignore_ascii_case("true") || v == "1"),
+        }
+    }
+
+    /// The secrets to mask in messages.
+    fn secrets(&self) -> Vec<String> {
+        [&self.access_key_id, &self.secret_access_key, &self.session_token]
+            .into_iter()
+            .flatten()
+            .filter(|secret| !secret.is_empty())
+            .cloned()
+            .collect()
+    }
+}
+
+impl fmt::Debug for S3Settings {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let hidden = |value: &Option<String>| value.as_ref().map(|_| "***");
+        f.debug_struct("S3Settings")
+            .field("access_key_id", &hidden(&self.access_key_id))
+            .field("secret_access_key", &hidden(&self.secret_access_key))
+            .field("session_token", &hidden(&self.session_token))
+            .field("region", &self.region)
+            .field("endpoint", &self.endpoint)
+            .field("allow_http", &self.allow_http)
+            .finish()
+    }
+}
+
+/// How [`Store::open_with`] opens an address.
+#[derive(Clone, Debug, Default)]
+pub struct OpenOptions {
+    /// Create a local folder that does not exist (writing commands); otherwise a missing
+    /// folder is [`Error::NoStore`]. Buckets are never created.
+    pub create: bool,
+    /// How to reach S3, for `s3://` addresses.
+    pub s3: S3Settings,
+}
+
+/// What a create-only write found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PutOutcome {
+    /// The object was written.
+    Created,
+    /// An object was already there under the key; it was left as it was.
+    AlreadyExists,
+}
+
+/// An object of a listing.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ObjectInfo {
+    /// Its key, e.g. `shared/000001.st`. Listings show every object under the prefix, also
+    /// those whose key is not of the layout.
+    pub key: String,
+    /// Its size in bytes.
+    pub size: u64,
+    /// When it was written, as the store says.
+    pub last_modified: SystemTime,
+}
+
+/// A model store: a local folder, an S3 prefix or memory, with the layout of the crate docs.
+///
+/// Every method is synchronous: the store owns a current-thread tokio runtime and blocks on it,
+/// so it must not be called from async code. A `Store` is cheap to clone (the clones share the
+/// connection) and can be used from many threads at once.
+#[derive(Clone)]
+pub struct Store {
+    inner: Arc<Inner>,
+}
+
+struct Inner {
+    /// The address as shown in messages (no credentials).
+    url: String,
+    objects: Arc<dyn ObjectStore>,
+    runtime: tokio::runtime::Runtime,
+    /// Strings masked in messages.
+    secrets: Vec<String>,
+    /// Whether the marker is known to be there.
+    marker_present: Mutex<bool>,
+    /// Observation and action spec of the store's models, once one was read.
+    reference: Mutex<Option<crate::models::Reference>>,
+}
+
+impl fmt::Debug for Store {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Store").field("url", &self.inner.url).finish_non_exhaustive()
+    }
+}
+
+/// The marker object's contents.
+#[derive(Serialize, Deserialize)]
+struct Marker {
+    format: String,
+    version: u32,
+}
+
+/// Where an address points.
+#[derive(Debug, PartialEq)]
+enum Location {
+    Local(PathBuf),
+    S3 { bucket: String, prefix: String },
+    Memory,
+}
+
+impl Store {
+    /// Open an existing store for reading and writing, with S3 settings from the environment
+    /// ([`S3Settings::from_env`]).
+    ///
+    /// The address is a folder (a plain path or `file:///absolute/path`), `s3://bucket/prefix`,
+    /// or `memory://` (a new empty store held by this `Store` and its clones). A folder that
+    /// does not exist is [`Error::NoStore`]. The location is checked: a marker `store.json` of
+    /// another format, or objects but no marker, is [`Error::NotAStore`]; an empty location is
+    /// an empty store (its marker is written with its first object).
+    pub fn open(url: &str) -> Result<Store> {
+        Store::open_with(url, &OpenOptions { create: false, s3: S3Settings::from_env() })
+    }
+
+    /// [`Store::open`], creating a local folder that does not exist (for writing commands).
+    pub fn open_or_create(url: &str) -> Result<Store> {
+        Store::open_with(url, &OpenOptions { create: true, s3: S3Settings::from_env() })
+    }
+
+    /// [`Store::open`] with explicit options.
+    pub fn open_with(url: &str, options: &OpenOptions) -> Result<Store> {
+        let location = parse_address(url)?;
+        let shown = match &location {
+            Location::Local(_) => url.to_string(),
+            Location::S3 { bucket, prefix } if prefix.is_empty() => format!("s3://{bucket}"),
+            Location::S3 { bucket, prefix } => format!("s3://{bucket}/{prefix}"),
+            Location::Memory => "memory://".to_string(),
+        };
+        let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().map_err(|error| {
+            Error::Backend { url: shown.clone(), action: "open", key: String::new(), reason: error.to_string() }
+        })?;
+        let mut secrets = Vec::new();
+        let objects: Arc<dyn ObjectStore> = match location {
+            Location::Memory => Arc::new(InMemory::new()),
+            Location::Local(path) => Arc::new(open_folder(url, &path, options.create)?),
+            Location::S3 { bucket, prefix } => {
+                secrets = options.s3.secrets();
+                let s3 = s3_builder(&shown, &bucket, &options.s3)?.build().map_err(|error| Error::Settings {
+                    url: shown.clone(),
+                    reason: mask(&error.to_string(), &secrets),
+                })?;
+                if prefix.is_empty() { Arc::new(s3) } else { Arc::new(PrefixStore::new(s3, prefix.as_str())) }
+            }
+        };
+        let store = Store {
+            inner: Arc::new(Inner {
+                url: shown,
+                objects,
+                runtime,
+                secrets,
+                marker_present: Mutex::new(false),
+                reference: Mutex::new(None),
+            }),
+        };
+        store.check_marker()?;
+        Ok(store)
+    }
+
+    /// The address as messages show it: the path as given, `s3://bucket/prefix` or `memory://`.
+    pub fn url(&self) -> &str {
+        &self.inner.url
+    }
+
+    /// Where the store's observation and action spec is kept once found.
+    pub(crate) fn reference_cell(&self) -> &Mutex<Option<crate::models::Reference>> {
+        &self.inner.reference
+    }
+
+    /// Write `bytes` under `key` unless an object is there already (`PutMode::Create`).
+    ///
+    /// Of several writers of one key at once, exactly one gets [`PutOutcome::Created`]. The
+    /// object appears whole or not at all (see the crate docs for each backend). The first
+    /// write to an empty store writes the marker `store.json` first.
+    ///
+    /// On S3, a create whose answer was lost and that was retried reports
+    /// [`PutOutcome::AlreadyExists`] for the object it wrote itself: a caller that must know
+    /// compares the stored object with its own.
+    pub fn put_create(&self, key: &Key, bytes: Vec<u8>) -> Result<PutOutcome> {
+        if key.as_str() != MARKER_KEY {
+            self.ensure_marker()?;
+        }
+        self.put_create_raw(key, bytes)
+    }
+
+    /// The object under `key`, refused without reading it when larger than `max_bytes`.
+    pub fn get(&self, key: &Key, max_bytes: u64) -> Result<Vec<u8>> {
+        self.get_raw(key.as_str(), max_bytes)
+    }
+
+    /// Every object under `area/`, sorted by key (the backend pages through long listings).
+    pub fn list(&self, area: Area) -> Result<Vec<ObjectInfo>> {
+        self.list_raw(Some(area.prefix()))
+    }
+
+    // ----- The marker.
+
+    /// Check the marker, or that the location is empty when there is none.
+    fn check_marker(&self) -> Result<()> {
+        match self.get_raw(MARKER_KEY, MAX_MARKER_BYTES) {
+            Ok(bytes) => {
+                self.check_marker_bytes(&bytes)?;
+                *self.inner.marker_present.lock().expect("marker flag poisoned") = true;
+                Ok(())
+            }
+            Err(Error::TooLarge { .. }) => {
+                Err(self.not_a_store(format!("its {MARKER_KEY} is not an lfrl store marker")))
+            }
+            Err(Error::NotFound { .. }) => {
+                if self.list_first()?.is_some() {
+                    Err(self.not_a_store(format!("it holds other files and no {MARKER_KEY}")))
+                } else {
+                    Ok(())
+                }
+            }
+            Err(other) => Err(other),
+        }
+    }
+
+    fn check_marker_bytes(&self, bytes: &[u8]) -> Result<()> {
+        let Ok(marker) = serde_json::from_slice::<Marker>(bytes) else {
+            return Err(self.not_a_store(format!("its {MARKER_KEY} is not an lfrl store marker")));
+        };
+        if marker.format != STORE_FORMAT {
+            return Err(self.not_a_store(format!("its {MARKER_KEY} has format {:?}", marker.format)));
+        }
+        if marker.version != STORE_VERSION {
+            return Err(self.not_a_store(format!(
+                "its {MARKER_KEY} has layout version {}, this build reads version {STORE_VERSION}",
+                marker.version
+            )));
+        }
+        Ok(())
+    }
+
+    /// Write the marker unless it is known to be there.
+    fn ensure_marker(&self) -> Result<()> {
+        let mut present = self.inner.marker_present.lock().expect("marker flag poisoned");
+        if *present {
+            return Ok(());
+        }
+        let marker = Marker { format: STORE_FORMAT.to_string(), version: STORE_VERSION };
+        let bytes = serde_json::to_vec(&marker).expect("the marker serializes");
+        if self.put_create_raw(&Key::marker(), bytes)? == PutOutcome::AlreadyExists {
+            // Written by another writer since this store was opened: check it is ours.
+            let bytes = self.get_raw(MARKER_KEY, MAX_MARKER_BYTES)?;
+            self.check_marker_bytes(&bytes)?;
+        }
+        *present = true;
+        Ok(())
+    }
+
+    fn not_a_store(&self, reason: String) -> Error {
+        Error::NotAStore { url: self.inner.url.clone(), reason }
+    }
+
+    // ----- Raw operations, each bounded by OPERATION_TIMEOUT.
+
+    fn put_create_raw(&self, key: &Key, bytes: Vec<u8>) -> Result<PutOutcome> {
+        let objects = &self.inner.objects;
+        let path = ObjectPath::from(key.as_str());
+        let options = PutOptions::from(PutMode::Create);
+        let result = self.block("write", key.as_str(), objects.put_opts(&path, PutPayload::from(bytes), options))?;
+        match result {
+            Ok(_) => Ok(PutOutcome::Created),
+            Err(object_store::Error::AlreadyExists { .. }) => Ok(PutOutcome::AlreadyExists),
+            Err(error) => Err(self.backend_error("write", key.as_str(), error)),
+        }
+    }
+
+    fn get_raw(&self, key: &str, max_bytes: u64) -> Result<Vec<u8>> {
+        let objects = &self.inner.objects;
+        let path = ObjectPath::from(key);
+        let read = async {
+            let result = objects.get(&path).await?;
+            let size = result.meta.size;
+            if size > max_bytes {
+                return Ok(Err(size));
+            }
+            Ok(Ok(result.bytes().await?))
+        };
+        match self.block("read", key, read)? {
+            Ok(Ok(bytes)) => Ok(bytes.to_vec()),
+            Ok(Err(size)) => {
+                Err(Error::TooLarge { url: self.inner.url.clone(), key: key.to_string(), size, max: max_bytes })
+            }
+            Err(error) => Err(self.backend_error("read", key, error)),
+        }
+    }
+
+    fn list_raw(&self, prefix: Option<&str>) -> Result<Vec<ObjectInfo>> {
+        let objects = &self.inner.objects;
+        let path = prefix.map(ObjectPath::from);
+        let shown = prefix.map_or(String::new(), |p| format!("{p}/"));
+        let listing = objects.list(path.as_ref()).try_collect::<Vec<_>>();
+        let metas = self.block("list", &shown, listing)?.map_err(|error| self.backend_error("list", &shown, error))?;
+        let mut infos: Vec<ObjectInfo> = metas
+            .into_iter()
+            .map(|meta| ObjectInfo {
+                key: meta.location.to_string(),
+                size: meta.size,
+                last_modified: meta.last_modified.into(),
+            })
+            .collect();
+        infos.sort_by(|a, b| a.key.cmp(&b.key));
+        Ok(infos)
+    }
+
+    /// The first object of the whole location, if any.
+    fn list_first(&self) -> Result<Option<String>> {
+        let objects = &self.inner.objects;
+        let first = async {
+            let mut stream = objects.list(None);
+            stream.try_next().await
+        };
+        let meta = self.block("list", "", first)?.map_err(|error| self.backend_error("list", "", error))?;
+        Ok(meta.map(|meta| meta.location.to_string()))
+    }
+
+    /// Run `future` on the store's runtime, failing after [`OPERATION_TIMEOUT`].
+    fn block<T>(&self, action: &'static str, key: &str, future: impl Future<Output = T>) -> Result<T> {
+        self.inner.runtime.block_on(async { tokio::time::timeout(OPERATION_TIMEOUT, future).await }).map_err(|_| {
+            Error::Timeout {
+                url: self.inner.url.clone(),
+                action,
+                key: key.to_string(),
+                seconds: OPERATION_TIMEOUT.as_secs(),
+            }
+        })
+    }
+
+    /// One clear line for a backend error, secrets masked.
+    fn backend_error(&self, action: &'static str, key: &str, error: object_store::Error) -> Error {
+        let url = self.inner.url.clone();
+        let key = key.to_string();
+        let text = error_chain(&error);
+        let reason = if text.contains("NoSuchBucket") {
+            "the bucket does not exist".to_string()
+        } else if let object_store::Error::NotFound { .. } = error {
+            return Error::NotFound { url, key };
+        } else if matches!(
+            error,
+            object_store::Error::PermissionDenied { .. } | object_store::Error::Unauthenticated { .. }
+        ) || text.contains("InvalidAccessKeyId")
+            || text.contains("SignatureDoesNotMatch")
+        {
+            format!(
+                "access denied (check AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY): {}",
+                short_reason(&text, &self.inner.secrets)
+            )
+        } else {
+            short_reason(&text, &self.inner.secrets)
+        };
+        Error::Backend { url, action, key, reason }
+    }
+}
+
+/// Where `url` points, or why it is no address this crate opens.
+fn parse_address(url: &str) -> Result<Location> {
+    let refuse = |reason: &str| Error::Address { url: hide_userinfo(url), reason: reason.to_string() };
+    if url.trim().is_empty() {
+        return Err(refuse("the address is empty"));
+    }
+    let Some((scheme, rest)) = url.split_once("://") else {
+        return Ok(Location::Local(PathBuf::from(url)));
+    };
+    match scheme.to_ascii_lowercase().as_str() {
+        "file" => {
+            let path = rest.strip_prefix("localhost").unwrap_or(rest);
+            if !path.starts_with('/') {
+                return Err(refuse("a file:// address takes an absolute path: file:///path/to/store"));
+            }
+            Ok(Location::Local(PathBuf::from(path)))
+        }
+        "memory" if rest.is_empty() => Ok(Location::Memory),
+        "memory" => Err(refuse("a memory store has no path: use memory://")),
+        "s3" => {
+            let (bucket, prefix) = rest.split_once('/').unwrap_or((rest, ""));
+            if bucket.contains('@') || bucket.contains(':') {
+                return Err(refuse(
+                    "credentials go in AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY, the endpoint in AWS_ENDPOINT_URL, not in the address",
+                ));
+            }
+            if rest.contains(['?', '#']) {
+                return Err(refuse("an s3:// address has no query or fragment"));
+            }
+            check_bucket(bucket).map_err(|reason| refuse(&reason))?;
+            let prefix = prefix.trim_end_matches('/');
+            if !prefix.is_empty() {
+                let bad = prefix.split('/').find(|segment| segment.is_empty() || *segment == "." || *segment == "..");
+                if let Some(segment) = bad {
+                    return Err(refuse(&format!("the prefix has a segment {segment:?}")));
+                }
+                ObjectPath::parse(prefix).map_err(|error| refuse(&format!("invalid prefix: {error}")))?;
+            }
+            Ok(Location::S3 { bucket: bucket.to_string(), prefix: prefix.to_string() })
+        }
+        _ => Err(refuse("use a folder, file://, s3:// or memory://")),
+    }
+}
+
+/// S3's bucket naming rules, in short: 3 to 63 lowercase letters, digits, dots and hyphens,
+/// starting and ending with a letter or digit.
+fn check_bucket(bucket: &str) -> std::result::Result<(), String> {
+    let allowed = bucket.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'.' || b == b'-');
+    let ends = |b: Option<u8>| b.is_some_and(|b| b.is_ascii_lowercase() || b.is_ascii_digit());
+    if (3..=63).contains(&bucket.len()) && allowed && ends(bucket.bytes().next()) && ends(bucket.bytes().last()) {
+        Ok(())
+    } else {
+        Err(format!(
+            "invalid bucket name {bucket:?}: 3 to 63 lowercase letters, digits, dots and hyphens, s3://bucket/prefix"
+        ))
+    }
+}
+
+/// `scheme://user:password@rest` shown as `scheme://***@rest`.
+fn hide_userinfo(url: &str) -> String {
+    match url.split_once("://") {
+        Some((scheme, rest)) => match rest.split_once('/').unwrap_or((rest, "")) {
+            (authority, path) if authority.contains('@') => {
+                let host = authority.rsplit_once('@').map_or("", |(_, host)| host);
+                let slash = if rest.contains('/') { "/" } else { "" };
+                format!("{scheme}://***@{host}{slash}{path}")
+            }
+            _ => url.to_string(),
+        },
+        None => url.to_string(),
+    }
+}
+
+/// The local folder of a store, created if asked.
+fn open_folder(url: &str, path: &std::path::Path, create: bool) -> Result<LocalFileSystem> {
+    let io_error = |error: std::io::Error| Error::Backend {
+        url: url.to_string(),
+        action: "open",
+        key: String::new(),
+        reason: error.to_string(),
+    };
+    match std::fs::metadata(path) {
+        Ok(meta) if meta.is_dir() => {}
+        Ok(_) => {
+            return Err(Error::NotAStore { url: url.to_string(), reason: "it is a file, not a folder".to_string() });
+        }
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => {
+            if !create {
+                return Err(Error::NoStore { path: url.to_string() });
+            }
+            std::fs::create_dir_all(path).map_err(io_error)?;
+        }
+        Err(error) => return Err(io_error(error)),
+    }
+    let folder = LocalFileSystem::new_with_prefix(path).map_err(|error| Error::Backend {
+        url: url.to_string(),
+        action: "open",
+        key: String::new(),
+        reason: error.to_string(),
+    })?;
+    // Durable objects: each write is fsynced with its folder before it counts as done.
+    Ok(folder.with_fsync(true))
+}
+
+/// The S3 client of a bucket: explicit settings only (no instance metadata, no config files),
+/// bounded timeouts and retries, create-only writes with `If-None-Match: *`.
+fn s3_builder(url: &str, bucket: &str, settings: &S3Settings) -> Result<AmazonS3Builder> {
+    let settings_error = |reason: String| Error::Settings { url: url.to_string(), reason };
+    let (Some(access_key_id), Some(secret_access_key)) = (&settings.access_key_id, &settings.secret_access_key) else {
+        return Err(settings_error("no credentials: set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY".to_string()));
+    };
+    let client = ClientOptions::new().with_connect_timeout(CONNECT_TIMEOUT).with_timeout(REQUEST_TIMEOUT);
+    let retry = RetryConfig {
+        backoff: BackoffConfig {
+            init_backoff: Duration::from_millis(200),
+            max_backoff: Duration::from_secs(2),
+            base: 2.0,
+        },
+        max_retries: MAX_RETRIES,
+        retry_timeout: Duration::from_secs(8),
+    };
+    let mut builder = AmazonS3Builder::new()
+        .with_bucket_name(bucket)
+        .with_region(settings.region.as_deref().unwrap_or("us-east-1"))
+        .with_access_key_id(access_key_id)
+        .with_secret_access_key(secret_access_key)
+        .with_client_options(client)
+        .with_allow_http(settings.allow_http)
+        .with_retry(retry)
+        // Create-only writes send `If-None-Match: *` (AWS S3, MinIO, moto, R2 honour it).
+        .with_conditional_put(object_store::aws::S3ConditionalPut::ETagMatch);
+    if let Some(token) = &settings.session_token {
+        builder = builder.with_token(token);
+    }
+    if let Some(endpoint) = &settings.endpoint {
+        if endpoint.starts_with("http://") && !settings.allow_http {
+            return Err(settings_error(format!(
+                "the endpoint {endpoint} is plain HTTP: set AWS_ALLOW_HTTP=true to use it"
+            )));
+        }
+        builder = builder.with_endpoint(endpoint);
+    }
+    Ok(builder)
+}
+
+/// The error and its sources, one after the other, each only once.
+fn error_chain(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut source = error.source();
+    while let Some(cause) = source {
+        let message = cause.to_string();
+        if !text.contains(&message) {
+            text.push_str(": ");
+            text.push_str(&message);
+        }
+        source = cause.source();
+    }
+    text
+}
+
+/// A backend's message made one short line: an S3 error body's code and message when there is
+/// one, whitespace collapsed, secrets masked, cut to [`MAX_REASON_CHARS`].
+fn short_reason(text: &str, secrets: &[String]) -> String {
+    let tag = |name: &str| {
+        let start = text.find(&format!("<{name}>"))? + name.len() + 2;
+        let end = start + text[start..].find(&format!("</{name}>"))?;
+        Some(text[start..end].to_string())
+    };
+    let status = text.find("status code: ").map(|i| {
+        let rest = &text[i + "status code: ".len()..];
+        rest.split(':').next().unwrap_or(rest).trim().to_string()
+    });
+    let line = match (tag("Code"), tag("Message")) {
+        (Some(code), Some(message)) => match status {
+            Some(status) => format!("{status}: {code}: {message}"),
+            None => format!("{code}: {message}"),
+        },
+        _ => text.split_whitespace().collect::<Vec<_>>().join(" "),
+    };
+    let line = mask(&line, secrets);
+    if line.chars().count() > MAX_REASON_CHARS {
+        let cut: String = line.chars().take(MAX_REASON_CHARS).collect();
+        format!("{cut}...")
+    } else {
+        line
+    }
+}
+
+/// `text` with every secret replaced by `***`.
+fn mask(text: &str, secrets: &[String]) -> String {
+    secrets.iter().fold(text.to_string(), |text, secret| text.replace(secret.as_str(), "***"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn addresses_parse() {
+        assert_eq!(parse_address("runs/store").unwrap(), Location::Local(PathBuf::from("runs/store")));
+        assert_eq!(parse_address("file:///tmp/s").unwrap(), Location::Local(PathBuf::from("/tmp/s")));
+        assert_eq!(parse_address("file://localhost/tmp/s").unwrap(), Location::Local(PathBuf::from("/tmp/s")));
+        assert_eq!(parse_address("memory://").unwrap(), Location::Memory);
+        assert_eq!(
+            parse_address("s3://fleet/lab/a/").unwrap(),
+            Location::S3 { bucket: "fleet".into(), prefix: "lab/a".into() }
+        );
+        assert_eq!(
+            parse_address("s3://fleet").unwrap(),
+            Location::S3 { bucket: "fleet".into(), prefix: String::new() }
+        );
+    }
+
+    #[test]
+    fn bad_addresses_are_refused_without_their_credentials() {
+        for (url, needle) in [
+            ("", "empty"),
+            ("http://host/x", "use a folder, file://, s3:// or memory://"),
+            ("gs://bucket/x", "use a folder"),
+            ("file://relative/x", "absolute path"),
+            ("memory://x", "memory://"),
+            ("s3://", "invalid bucket name"),
+            ("s3://Bad_Bucket/x", "invalid bucket name"),
+            ("s3://b/x", "invalid bucket name"),
+            ("s3://fleet/a//b", "segment \"\""),
+            ("s3://fleet/a/../b", "segment \"..\""),
+            ("s3://fleet/a?x=1", "no query"),
+            ("s3://host:9000/fleet", "AWS_ENDPOINT_URL"),
+        ] {
+            let error = parse_address(url).unwrap_err().to_string();
+            assert!(error.contains(needle), "{url}: {error}");
+        }
+        let error = parse_address("s3://AKIDSECRET:hunter2@fleet/lab").unwrap_err().to_string();
+        assert!(error.contains("AWS_ACCESS_KEY_ID"), "{error}");
+        assert!(!error.contains("hunter2") && !error.contains("AKIDSECRET"), "{error}");
+        assert!(error.contains("s3://***@fleet/lab"), "{error}");
+    }
+
+    #[test]
+    fn reasons_are_one_short_line_without_secrets() {
+        let text = "Generic S3 error: Error performing PUT http://h/b/k in 2ms - Server returned non-2xx status code: \
+                    403 Forbidden: <?xml version=\"1.0\"?>\n<Error><Code>InvalidAccessKeyId</Code>\n<Message>The key \
+                    AKIAEXAMPLE does not exist</Message><AWSAccessKeyId>AKIAEXAMPLE</AWSAccessKeyId></Error>";
+        let reason = short_reason(text, &["AKIAEXAMPLE".to_string()]);
+        assert_eq!(reason, "403 Forbidden: InvalidAccessKeyId: The key *** does not exist");
+        let long = "word\n".repeat(500);
+        let reason = short_reason(&long, &[]);
+        assert!(!reason.contains('\n') && reason.chars().count() == MAX_REASON_CHARS + 3, "{reason}");
+    }
+
+    #[test]
+    fn settings_debug_hides_secrets() {
+        let settings = S3Settings {
+            access_key_id: Some("AKIAEXAMPLE".into()),
+            secret_access_key: Some("hunter2".into()),
+            session_token: Some("tok".into()),
+            region: Some("eu-west-1".into()),
+            endpoint: None,
+            allow_http: false,
+        };
+        let debug = format!("{settings:?}");
+        assert!(!debug.contains("AKIAEXAMPLE") && !debug.contains("hunter2") && !debug.contains("tok\""), "{debug}");
+        assert!(debug.contains("eu-west-1"), "{debug}");
+    }
+}
