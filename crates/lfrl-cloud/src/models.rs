@@ -133,15 +133,15 @@ impl Store {
         if is_shared(model) {
             return Err(Error::Refused("a shared model (kind = shared): upload is for private models".to_string()));
         }
-        if let Some(reference) = self.reference()? {
-            if model.check_compatible(&reference.obs, &reference.actions).is_err() {
-                return Err(Error::Refused(format!(
-                    "its observations or actions differ from the store's: it has {}; {} has {}",
-                    describe_spec(&model.meta.obs, &model.meta.actions),
-                    reference.key,
-                    describe_spec(&reference.obs, &reference.actions)
-                )));
-            }
+        if let Some(reference) = self.reference()?
+            && model.check_compatible(&reference.obs, &reference.actions).is_err()
+        {
+            return Err(Error::Refused(format!(
+                "its observations or actions differ from the store's: it has {}; {} has {}",
+                describe_spec(&model.meta.obs, &model.meta.actions),
+                reference.key,
+                describe_spec(&reference.obs, &reference.actions)
+            )));
         }
         let sha256 = model.tensor_sha256();
         let key = Key::private(&sha256)?;

@@ -1,0 +1,220 @@
+//! The store on a real S3 server: moto, started by each test on 127.0.0.1 at a free port.
+//! These tests fail (they do not skip) when `moto_server` is not installed.
+
+#[path = "support/moto.rs"]
+mod moto;
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use lfrl_cloud::{Area, Error, Key, OPERATION_TIMEOUT, OpenOptions, PutOutcome, Store};
+use lfrl_rl::network::MlpParams;
+use lfrl_rl::{ModelFile, ModelMeta};
+use moto::{MotoServer, SECRET_ACCESS_KEY};
+use rand::SeedableRng;
+
+fn model(kind: &str, generation: Option<u32>, seed: u64) -> ModelFile {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut extra = BTreeMap::new();
+    extra.insert("kind".to_string(), kind.to_string());
+    if let Some(generation) = generation {
+        extra.insert("generation".to_string(), generation.to_string());
+    }
+    ModelFile {
+        params: MlpParams::new_random(&[28, 64, 64, 5], &mut rng),
+        extractor: None,
+        meta: ModelMeta {
+            format_version: 1,
+            obs: lfrl_rl::obs_spec(&lfrl_sim::SimConfig::default()),
+            actions: lfrl_rl::action_spec(),
+            hidden: vec![64, 64],
+            arena: "env1".to_string(),
+            env_steps: 1000,
+            seed,
+            extra,
+        },
+    }
+}
+
+fn private(seed: u64) -> ModelFile {
+    model("private", None, seed)
+}
+
+fn shared(generation: u32, seed: u64) -> ModelFile {
+    model("shared", Some(generation), seed)
+}
+
+/// A server with bucket `fleet` and a store at `s3://fleet/lab`.
+fn fleet() -> (MotoServer, Store) {
+    let server = MotoServer::start();
+    server.create_bucket("fleet");
+    let store = Store::open_with("s3://fleet/lab", &server.options()).unwrap();
+    (server, store)
+}
+
+#[test]
+fn models_go_up_and_come_back() {
+    let (server, store) = fleet();
+    assert_eq!(store.url(), "s3://fleet/lab");
+    assert!(store.privates().unwrap().is_empty());
+    assert_eq!(store.latest_generation().unwrap(), None);
+
+    let robot = private(1);
+    let upload = store.upload_private_model(&robot).unwrap();
+    assert!(upload.new);
+    assert!(!store.upload_private(&robot.to_bytes().unwrap()).unwrap().new, "idempotent");
+    assert_eq!(store.privates().unwrap(), vec![robot.tensor_sha256()]);
+    let (back, bytes) = store.get_private(&upload.sha256).unwrap();
+    assert_eq!(back, robot);
+    assert_eq!(bytes, robot.to_bytes().unwrap());
+
+    for generation in 1..=3 {
+        let bytes = shared(generation, 10 + u64::from(generation)).to_bytes().unwrap();
+        assert_eq!(store.put_generation(generation, &bytes).unwrap(), PutOutcome::Created);
+    }
+    assert_eq!(store.generations().unwrap(), vec![1, 2, 3]);
+    assert_eq!(store.get_generation(3).unwrap().0, shared(3, 13));
+    store.put_refused(&upload.sha256, "test").unwrap();
+    assert_eq!(store.refused().unwrap()[0].reason, "test");
+
+    let listed = store.list(Area::Shared).unwrap();
+    let keys: Vec<&str> = listed.iter().map(|o| o.key.as_str()).collect();
+    assert_eq!(keys, ["shared/000001.st", "shared/000002.st", "shared/000003.st"]);
+    for (object, generation) in listed.iter().zip(1..) {
+        assert_eq!(object.size, shared(generation, 10 + u64::from(generation)).to_bytes().unwrap().len() as u64);
+    }
+
+    // Another handle on the same prefix sees it all; the bucket's root, which holds lab/.. but
+    // no store.json, is not a store.
+    let again = Store::open_with("s3://fleet/lab/", &server.options()).unwrap();
+    assert_eq!(again.latest_generation().unwrap(), Some(3));
+    let error = Store::open_with("s3://fleet", &server.options()).unwrap_err().to_string();
+    assert_eq!(error, "s3://fleet is not an lfrl store: it holds other files and no store.json");
+    // A corrupt object is refused on read.
+    let stray = private(2).tensor_sha256();
+    store.put_create(&Key::private(&stray).unwrap(), b"truncated".to_vec()).unwrap();
+    assert!(matches!(store.get_private(&stray), Err(Error::Corrupt { .. })));
+}
+
+#[test]
+fn create_only_writes_have_one_winner() {
+    let (server, store) = fleet();
+    // Two separate clients (as two evolvers on two machines) race for each key.
+    let other = Store::open_with("s3://fleet/lab", &server.options()).unwrap();
+    for round in 1..=8u32 {
+        let key = Key::shared(round).unwrap();
+        let outcomes: Vec<PutOutcome> = std::thread::scope(|scope| {
+            let a = scope.spawn(|| store.put_create(&key, vec![1; 1000]).unwrap());
+            let b = scope.spawn(|| other.put_create(&key, vec![2; 1000]).unwrap());
+            vec![a.join().unwrap(), b.join().unwrap()]
+        });
+        let created = outcomes.iter().filter(|o| **o == PutOutcome::Created).count();
+        assert_eq!(created, 1, "round {round}: {outcomes:?}");
+        let stored = store.get(&key, 2000).unwrap();
+        let winner = if outcomes[0] == PutOutcome::Created { 1 } else { 2 };
+        assert_eq!(stored, vec![winner; 1000], "round {round}: the winner's object stays");
+    }
+    // And through the typed call.
+    let first = shared(9, 1).to_bytes().unwrap();
+    assert_eq!(store.put_generation(9, &first).unwrap(), PutOutcome::Created);
+    assert_eq!(other.put_generation(9, &shared(9, 2).to_bytes().unwrap()).unwrap(), PutOutcome::AlreadyExists);
+    assert_eq!(store.get_generation(9).unwrap().1, first);
+}
+
+#[test]
+fn uploads_from_eight_threads_all_land() {
+    let (server, store) = fleet();
+    let models: Vec<ModelFile> = (0..32).map(|seed| private(100 + seed)).collect();
+    std::thread::scope(|scope| {
+        for chunk in models.chunks(4) {
+            let options = server.options();
+            scope.spawn(move || {
+                let store = Store::open_with("s3://fleet/lab", &options).unwrap();
+                for model in chunk {
+                    assert!(store.upload_private_model(model).unwrap().new);
+                }
+            });
+        }
+    });
+    let mut expected: Vec<String> = models.iter().map(ModelFile::tensor_sha256).collect();
+    expected.sort();
+    assert_eq!(store.privates().unwrap(), expected);
+}
+
+#[test]
+fn an_unreachable_endpoint_fails_within_the_timeout() {
+    let closed = moto::free_port();
+    let mut options = OpenOptions { create: true, ..OpenOptions::default() };
+    options.s3 = lfrl_cloud::S3Settings {
+        access_key_id: Some("AKIAUNREACHABLE".to_string()),
+        secret_access_key: Some(SECRET_ACCESS_KEY.to_string()),
+        endpoint: Some(format!("http://127.0.0.1:{closed}")),
+        allow_http: true,
+        ..lfrl_cloud::S3Settings::default()
+    };
+    let start = Instant::now();
+    let error = Store::open_with("s3://fleet/lab", &options).unwrap_err();
+    let elapsed = start.elapsed();
+    assert!(elapsed < OPERATION_TIMEOUT + Duration::from_secs(5), "took {elapsed:?}: {error}");
+    assert!(elapsed < Duration::from_secs(60));
+    let message = error.to_string();
+    assert!(message.starts_with("store s3://fleet/lab: cannot read store.json: "), "{message}");
+    assert!(!message.contains(SECRET_ACCESS_KEY) && !message.contains('\n'), "{message}");
+}
+
+#[test]
+fn a_missing_bucket_is_named() {
+    let server = MotoServer::start();
+    let error = Store::open_with("s3://nobucket/lab", &server.options()).unwrap_err().to_string();
+    assert!(error.contains("s3://nobucket/lab") && error.contains("the bucket does not exist"), "{error}");
+}
+
+#[test]
+fn wrong_credentials_are_named_and_not_shown() {
+    // Told to check credentials, moto knows none of the test's.
+    let server = MotoServer::start_with_env(&[("INITIAL_NO_AUTH_ACTION_COUNT", "0")]);
+    let options = server.options();
+    let start = Instant::now();
+    let error = Store::open_with("s3://fleet/lab", &options).unwrap_err().to_string();
+    assert!(start.elapsed() < Duration::from_secs(60));
+    assert!(error.contains("access denied (check AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY)"), "{error}");
+    assert!(!error.contains(SECRET_ACCESS_KEY) && !error.contains(moto::ACCESS_KEY_ID), "{error}");
+    assert!(!error.contains('\n'), "{error}");
+}
+
+#[test]
+fn a_server_that_never_answers_fails_within_the_timeout() {
+    // Accepts connections and never answers: the request timeout, not the connect one, ends it.
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    listener.set_nonblocking(true).unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        scope.spawn(|| {
+            let mut held = Vec::new();
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                if let Ok((connection, _)) = listener.accept() {
+                    held.push(connection);
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        });
+        let options = OpenOptions {
+            create: true,
+            s3: lfrl_cloud::S3Settings {
+                access_key_id: Some("AKIASILENT".to_string()),
+                secret_access_key: Some(SECRET_ACCESS_KEY.to_string()),
+                endpoint: Some(format!("http://127.0.0.1:{port}")),
+                allow_http: true,
+                ..lfrl_cloud::S3Settings::default()
+            },
+        };
+        let start = Instant::now();
+        let result = Store::open_with("s3://fleet/lab", &options);
+        let elapsed = start.elapsed();
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let error = result.unwrap_err().to_string();
+        assert!(elapsed <= OPERATION_TIMEOUT + Duration::from_secs(5), "took {elapsed:?}: {error}");
+        assert!(error.starts_with("store s3://fleet/lab: cannot read store.json: "), "{error}");
+    });
+}
