@@ -248,8 +248,9 @@ impl Store {
     /// write to an empty store writes the marker `store.json` first.
     ///
     /// On S3, a create whose answer was lost and that was retried reports
-    /// [`PutOutcome::AlreadyExists`] for the object it wrote itself: a caller that must know
-    /// compares the stored object with its own.
+    /// [`PutOutcome::AlreadyExists`] for the object it wrote itself, and a write that failed
+    /// with [`Error::Timeout`] may still land: a caller that must know compares the stored
+    /// object with its own.
     pub fn put_create(&self, key: &Key, bytes: Vec<u8>) -> Result<PutOutcome> {
         if key.as_str() != MARKER_KEY {
             self.ensure_marker()?;

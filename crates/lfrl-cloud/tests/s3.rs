@@ -126,10 +126,13 @@ fn uploads_from_eight_threads_all_land() {
     let (server, store) = fleet();
     let models: Vec<ModelFile> = (0..32).map(|seed| private(100 + seed)).collect();
     std::thread::scope(|scope| {
-        for chunk in models.chunks(4) {
+        for (thread, chunk) in models.chunks(4).enumerate() {
             let options = server.options();
+            let shared_handle = store.clone();
             scope.spawn(move || {
-                let store = Store::open_with("s3://fleet/lab", &options).unwrap();
+                // Half the threads share one client (and its runtime), half have their own.
+                let store =
+                    if thread % 2 == 0 { shared_handle } else { Store::open_with("s3://fleet/lab", &options).unwrap() };
                 for model in chunk {
                     assert!(store.upload_private_model(model).unwrap().new);
                 }

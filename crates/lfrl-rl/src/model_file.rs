@@ -932,6 +932,22 @@ mod tests {
     }
 
     #[test]
+    fn tensor_sha256_hashes_the_data_section_only() {
+        let mut zeros = model(28, &[8]);
+        for l in 0..zeros.params.n_layers() {
+            zeros.params.weights_mut(l).fill(0.0);
+            zeros.params.biases_mut(l).fill(0.0);
+        }
+        // 28*8 + 8 + 8*5 + 5 = 277 zero f32s: hashlib.sha256(b"\0" * 1108).hexdigest().
+        assert_eq!(zeros.tensor_sha256(), "b61465acf0031e6a4cc34a66d568bd1735668abf591a6badb1f5f5bc20bf9919");
+        let mut renamed = zeros.clone();
+        renamed.meta.extra.insert("robot".to_string(), "r2".to_string());
+        assert_eq!(renamed.tensor_sha256(), zeros.tensor_sha256(), "metadata is not hashed");
+        renamed.params.biases_mut(1)[4] = -0.0;
+        assert_ne!(renamed.tensor_sha256(), zeros.tensor_sha256(), "bits are hashed");
+    }
+
+    #[test]
     fn files_follow_the_pytorch_naming() {
         let m = model(28, &[64, 64]);
         let bytes = m.to_bytes().unwrap();
