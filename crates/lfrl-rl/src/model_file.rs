@@ -495,11 +495,10 @@ fn read_model_bytes(path: &Path) -> Result<Vec<u8>, Error> {
     use std::io::Read;
     let io = |error| Error::Io { action: "read model file", path: path.to_path_buf(), error };
     let refuse = |reason: String| Err(model_error(path, reason));
-    let metadata = std::fs::metadata(path).map_err(io)?;
-    if let Some(kind) = not_a_regular_file(&metadata.file_type()) {
-        return refuse(format!("is {kind}, not a regular file"));
-    }
-    let size = metadata.len();
+    let size = lfrl_sim::regular_file_size(path).map_err(|error| match error {
+        lfrl_sim::ReadError::Io(error) => io(error),
+        refused => model_error(path, refused.to_string()),
+    })?;
     if size > MAX_MODEL_FILE_BYTES {
         return refuse(format!(
             "the file has {size} bytes, more than the {MAX_MODEL_FILE_BYTES} of the largest model \
@@ -545,34 +544,6 @@ fn read_model_bytes(path: &Path) -> Result<Vec<u8>, Error> {
     // One byte more than expected, so a file that grew (or whose size lies) is refused by decode.
     read_up_to(&mut bytes, total + 1)?;
     Ok(bytes)
-}
-
-/// What a file type is if it is not a regular file: `a FIFO`, `a character device`, ..
-pub(crate) fn not_a_regular_file(file_type: &std::fs::FileType) -> Option<&'static str> {
-    #[cfg(unix)]
-    use std::os::unix::fs::FileTypeExt;
-    if file_type.is_file() {
-        return None;
-    }
-    if file_type.is_dir() {
-        return Some("a directory");
-    }
-    #[cfg(unix)]
-    {
-        if file_type.is_fifo() {
-            return Some("a FIFO");
-        }
-        if file_type.is_char_device() {
-            return Some("a character device");
-        }
-        if file_type.is_block_device() {
-            return Some("a block device");
-        }
-        if file_type.is_socket() {
-            return Some("a socket");
-        }
-    }
-    Some("not a regular file")
 }
 
 /// Scan the JSON header of a safetensors file: an error for a key given twice (at the top

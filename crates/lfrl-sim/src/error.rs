@@ -42,8 +42,9 @@ pub enum Error {
     Io {
         /// The file.
         path: PathBuf,
-        /// The OS error (part of the message, not a separate `source`).
-        error: std::io::Error,
+        /// Why: the OS error, or the file is not a small regular file (part of the message, not
+        /// a separate `source`).
+        error: crate::ReadError,
     },
     /// An arena file was read but its content is bad.
     #[error("{}", file_message(path, error))]

@@ -44,15 +44,16 @@ pub use arena::{
 pub use env::{Env, SimConfig, Step, round2};
 pub use error::Error;
 pub use load::MAX_ARENA_FILE_BYTES;
+pub use read::{ReadError, read_capped, read_capped_to_string, regular_file_size};
 pub use robot::{
     ANGULAR_VELOCITIES, DT, LASER_MIN_RANGE, LASER_OFFSET_X, LINEAR_VELOCITY, N_ACTIONS, N_BEAMS, Pose, ROBOT_RADIUS,
     wrap_angle,
 };
 pub use toml_error::describe_toml_error;
 
-// Imports between these files run one way, leaves first: robot, error, toml_error <- arena (the
-// data and its pure checks) <- world <- goals, geodesic <- placement (the checks that need a
-// world) <- load; env builds on everything but load.
+// Imports between these files run one way, leaves first: robot, read, toml_error, error (which
+// names read's ReadError) <- arena (the data and its pure checks) <- world <- goals, geodesic <-
+// placement (the checks that need a world) <- load; env builds on everything but load.
 mod arena;
 mod env;
 mod error;
@@ -60,6 +61,7 @@ mod geodesic;
 mod goals;
 mod load;
 mod placement;
+mod read;
 mod robot;
 mod toml_error;
 mod world;

@@ -5,6 +5,7 @@ use std::path::Path;
 
 use crate::arena::ArenaSpec;
 use crate::error::Error;
+use crate::read::read_capped_to_string;
 use crate::toml_error::describe_toml_error;
 
 /// Names of the builtin arenas, in the order of [`BUILTIN_TOML`].
@@ -57,8 +58,8 @@ impl ArenaSpec {
 
     /// Reads, parses and validates an arena file; errors name the path.
     pub fn from_path(path: &Path) -> Result<ArenaSpec, Error> {
-        let text =
-            read_capped(path, MAX_ARENA_FILE_BYTES).map_err(|error| Error::Io { path: path.to_path_buf(), error })?;
+        let text = read_capped_to_string(path, MAX_ARENA_FILE_BYTES, "an arena file")
+            .map_err(|error| Error::Io { path: path.to_path_buf(), error })?;
         ArenaSpec::from_toml_str(&text)
             .map_err(|error| Error::File { path: path.to_path_buf(), error: Box::new(error) })
     }
@@ -81,57 +82,6 @@ impl ArenaSpec {
         }
         Err(Error::UnknownArena { name: name_or_path.to_string(), builtins: BUILTIN_NAMES.join(", ") })
     }
-}
-
-/// The text of the file at `path`, if it is a regular file of at most `max_bytes`; a FIFO, a
-/// device or a folder is refused before it is opened, and never more than `max_bytes + 1` bytes
-/// are read, even from a file whose size lies (procfs).
-fn read_capped(path: &Path, max_bytes: u64) -> std::io::Result<String> {
-    use std::io::Read;
-    let metadata = std::fs::metadata(path)?;
-    if let Some(kind) = not_a_regular_file(&metadata.file_type()) {
-        return Err(std::io::Error::other(format!("is {kind}, not a regular file")));
-    }
-    let too_large =
-        || std::io::Error::other(format!("the file has more than the {max_bytes} bytes an arena file may have"));
-    if metadata.len() > max_bytes {
-        return Err(too_large());
-    }
-    let mut bytes = Vec::new();
-    std::fs::File::open(path)?.take(max_bytes + 1).read_to_end(&mut bytes)?;
-    if bytes.len() as u64 > max_bytes {
-        return Err(too_large());
-    }
-    String::from_utf8(bytes)
-        .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "stream did not contain valid UTF-8"))
-}
-
-/// What a file type is if it is not a regular file: `a FIFO`, `a character device`, ..
-fn not_a_regular_file(file_type: &std::fs::FileType) -> Option<&'static str> {
-    #[cfg(unix)]
-    use std::os::unix::fs::FileTypeExt;
-    if file_type.is_file() {
-        return None;
-    }
-    if file_type.is_dir() {
-        return Some("a directory");
-    }
-    #[cfg(unix)]
-    {
-        if file_type.is_fifo() {
-            return Some("a FIFO");
-        }
-        if file_type.is_char_device() {
-            return Some("a character device");
-        }
-        if file_type.is_block_device() {
-            return Some("a block device");
-        }
-        if file_type.is_socket() {
-            return Some("a socket");
-        }
-    }
-    Some("not a regular file")
 }
 
 #[cfg(test)]

@@ -30,7 +30,7 @@ impl FuseOptions {
         let mut config = match &self.fusion_config {
             None => FusionConfig::default(),
             Some(path) => {
-                let text = super::read_capped(path, super::MAX_TEXT_FILE_BYTES, "fusion config")
+                let text = lfrl_sim::read_capped_to_string(path, super::MAX_TEXT_FILE_BYTES, "a fusion config file")
                     .with_context(|| format!("cannot read --fusion-config {}", path.display()))?;
                 // serde also takes a struct from a JSON array (`[]` would be all defaults).
                 if !text.trim_start().starts_with('{') {

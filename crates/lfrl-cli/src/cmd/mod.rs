@@ -250,7 +250,7 @@ pub fn check_fresh_folder(what: &str, dir: &Path, force: bool) -> Result<()> {
 /// A TOML file deserialized into `T`; errors are one line naming the file, line, column and key,
 /// e.g. `config file c.toml, line 3, column 1: unknown field `learnin_rate`, expected one of ..`.
 pub fn read_toml<T: serde::de::DeserializeOwned>(kind: &str, path: &Path) -> Result<T> {
-    let text = read_capped(path, MAX_TEXT_FILE_BYTES, kind)
+    let text = lfrl_sim::read_capped_to_string(path, MAX_TEXT_FILE_BYTES, &format!("a {kind} file"))
         .with_context(|| format!("cannot read {kind} file {}", path.display()))?;
     toml::from_str(&text).map_err(|error| {
         let (line, column, mut message) = lfrl_sim::describe_toml_error(&text, &error);
@@ -265,58 +265,6 @@ pub fn read_toml<T: serde::de::DeserializeOwned>(kind: &str, path: &Path) -> Res
 
 /// Largest `--config` TOML or `--fusion-config` JSON file read: 1 MiB.
 pub const MAX_TEXT_FILE_BYTES: u64 = 1 << 20;
-
-/// The text of the file at `path`, if it is a regular file of at most `max_bytes`; a FIFO, a
-/// device or a folder is refused before it is opened, and never more than `max_bytes + 1` bytes
-/// are read, even from a file whose size lies (procfs). `kind` names the file in the error
-/// (`config` file).
-pub fn read_capped(path: &Path, max_bytes: u64, kind: &str) -> std::io::Result<String> {
-    use std::io::Read;
-    let metadata = std::fs::metadata(path)?;
-    if let Some(file_kind) = not_a_regular_file(&metadata.file_type()) {
-        return Err(std::io::Error::other(format!("is {file_kind}, not a regular file")));
-    }
-    let too_large =
-        || std::io::Error::other(format!("the file has more than the {max_bytes} bytes a {kind} file may have"));
-    if metadata.len() > max_bytes {
-        return Err(too_large());
-    }
-    let mut bytes = Vec::new();
-    std::fs::File::open(path)?.take(max_bytes + 1).read_to_end(&mut bytes)?;
-    if bytes.len() as u64 > max_bytes {
-        return Err(too_large());
-    }
-    String::from_utf8(bytes)
-        .map_err(|_| std::io::Error::new(std::io::ErrorKind::InvalidData, "stream did not contain valid UTF-8"))
-}
-
-/// What a file type is if it is not a regular file: `a FIFO`, `a character device`, ..
-fn not_a_regular_file(file_type: &std::fs::FileType) -> Option<&'static str> {
-    #[cfg(unix)]
-    use std::os::unix::fs::FileTypeExt;
-    if file_type.is_file() {
-        return None;
-    }
-    if file_type.is_dir() {
-        return Some("a directory");
-    }
-    #[cfg(unix)]
-    {
-        if file_type.is_fifo() {
-            return Some("a FIFO");
-        }
-        if file_type.is_char_device() {
-            return Some("a character device");
-        }
-        if file_type.is_block_device() {
-            return Some("a block device");
-        }
-        if file_type.is_socket() {
-            return Some("a socket");
-        }
-    }
-    Some("not a regular file")
-}
 
 /// The keys of `[dqn.optimizer]`, for the hint when one is given in `[dqn]`.
 fn optimizer_fields() -> Vec<String> {
