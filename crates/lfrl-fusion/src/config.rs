@@ -78,7 +78,9 @@ impl Method {
 
 /// How a score vector becomes the distribution formula (1) takes.
 ///
-/// Q-values can be negative, while `p_i = s_i / sum s` needs non-negative scores.
+/// Q-values can be negative, while `p_i = s_i / sum s` needs non-negative scores. With the
+/// `clap` feature, also a command-line value: `shift`, `min-shift` or `softmax` (at temperature
+/// 1; the CLI takes the temperature from a flag of its own).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Normalization {
@@ -104,8 +106,26 @@ pub enum Normalization {
     },
 }
 
-/// Where the new shared model's training starts.
+// Written out, since derive(ValueEnum) takes only unit variants.
+#[cfg(feature = "clap")]
+impl clap::ValueEnum for Normalization {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[Normalization::Shift, Normalization::MinShift, Normalization::Softmax { temperature: 1.0 }]
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(match self {
+            Normalization::Shift => "shift",
+            Normalization::MinShift => "min-shift",
+            Normalization::Softmax { .. } => "softmax",
+        }))
+    }
+}
+
+/// Where the new shared model's training starts. With the `clap` feature, also a command-line
+/// value (`teacher`, `random`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum StudentInit {
     /// From the parameters of the input model with the largest mean weight, when it has the

@@ -38,7 +38,7 @@ pub struct Args {
     /// when it is negative, so non-negative scores give the paper's p = s / sum s), min-shift
     /// (always subtract it: a better fit, a worse prior) or softmax.
     #[arg(long, value_enum, default_value = "shift")]
-    normalize: NormalizeArg,
+    normalize: Normalization,
     /// Softmax temperature, in Q-value units (with --normalize softmax; default 1).
     #[arg(long, value_name = "T")]
     temperature: Option<f32>,
@@ -52,7 +52,7 @@ pub struct Args {
     /// with the largest mean weight, if it has the new model's layer sizes; else random: a
     /// better fit, a worse prior).
     #[arg(long, value_enum, default_value = "random")]
-    init: InitArg,
+    init: StudentInit,
     /// Weight of the policy-distillation (KL) term beside the MSE; 0 trains on the paper's MSE
     /// alone. A better fit of the greedy actions; as a prior, better in some arenas and worse
     /// in others (README).
@@ -88,19 +88,6 @@ pub struct Args {
     quiet: bool,
 }
 
-#[derive(Clone, Copy, clap::ValueEnum)]
-enum InitArg {
-    Teacher,
-    Random,
-}
-
-#[derive(Clone, Copy, clap::ValueEnum)]
-enum NormalizeArg {
-    Shift,
-    MinShift,
-    Softmax,
-}
-
 /// The fusion config of the flags, checked, and which flags set which fields (for the checks
 /// the fusion makes with the inputs); errors name the flags.
 fn config(args: &Args) -> Result<(FusionConfig, super::Flags)> {
@@ -108,18 +95,15 @@ fn config(args: &Args) -> Result<(FusionConfig, super::Flags)> {
         method: args.method,
         sampling: args.sampling,
         normalization: match (args.normalize, args.temperature) {
-            (NormalizeArg::Shift, None) => Normalization::Shift,
-            (NormalizeArg::MinShift, None) => Normalization::MinShift,
-            (NormalizeArg::MinShift, Some(_)) => bail!("--temperature needs --normalize softmax"),
-            (NormalizeArg::Shift, Some(_)) => bail!("--temperature needs --normalize softmax"),
-            (NormalizeArg::Softmax, temperature) => Normalization::Softmax { temperature: temperature.unwrap_or(1.0) },
+            (Normalization::Softmax { .. }, temperature) => {
+                Normalization::Softmax { temperature: temperature.unwrap_or(1.0) }
+            }
+            (_, Some(_)) => bail!("--temperature needs --normalize softmax"),
+            (normalization, None) => normalization,
         },
         seed: args.seed,
         hidden: args.hidden.clone(),
-        init: match args.init {
-            InitArg::Teacher => StudentInit::Teacher,
-            InitArg::Random => StudentInit::Random,
-        },
+        init: args.init,
         kl_weight: args.kl_weight,
         kl_temperature: args.kl_temperature,
         max_epochs: args.epochs,
