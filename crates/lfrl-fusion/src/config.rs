@@ -125,7 +125,6 @@ impl clap::ValueEnum for Normalization {
 /// Where the new shared model's training starts. With the `clap` feature, also a command-line
 /// value (`teacher`, `random`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum StudentInit {
     /// From the parameters of the input model with the largest mean weight, when it has the
@@ -145,6 +144,19 @@ impl StudentInit {
             StudentInit::Teacher => "teacher",
             StudentInit::Random => "random",
         }
+    }
+}
+
+// Written out: derive(ValueEnum) would print the variants' docs in `lfrl fuse --help`, and
+// `--init`'s own help says it shorter.
+#[cfg(feature = "clap")]
+impl clap::ValueEnum for StudentInit {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[StudentInit::Teacher, StudentInit::Random]
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.name()))
     }
 }
 
