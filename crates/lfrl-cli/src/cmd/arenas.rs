@@ -15,35 +15,62 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    if let Some(name) = args.show {
-        match ArenaSpec::builtin_source(&name) {
-            Some(source) => print!("{source}"),
-            None => print!("{}", super::load_arena(&name)?.to_toml_string()),
-        }
-        return Ok(());
-    }
-    let arenas: Vec<ArenaSpec> =
-        ArenaSpec::builtin_names().iter().map(|n| ArenaSpec::builtin(n).expect("built-in arena parses")).collect();
-    if args.json {
-        let list: Vec<_> = arenas
-            .iter()
-            .map(|a| {
-                serde_json::json!({
-                    "name": a.name, "description": a.description,
-                    "step_limit": a.step_limit, "score_requirement": a.score_requirement,
+    job(&args)?.run()
+}
+
+/// What `lfrl arenas` prints.
+enum Job {
+    /// `--show`: the arena's TOML text.
+    Show(String),
+    /// The list of the built-in arenas, as a table or JSON.
+    List { json: bool },
+}
+
+/// `lfrl arenas`'s flags as a [`Job`]: a `--show` arena is read and checked.
+fn job(args: &Args) -> Result<Job> {
+    Ok(match &args.show {
+        Some(name) => Job::Show(match ArenaSpec::builtin_source(name) {
+            Some(source) => source.to_string(),
+            None => super::load_arena(name)?.to_toml_string(),
+        }),
+        None => Job::List { json: args.json },
+    })
+}
+
+impl Job {
+    fn run(self) -> Result<()> {
+        let json = match self {
+            Job::Show(toml) => {
+                print!("{toml}");
+                return Ok(());
+            }
+            Job::List { json } => json,
+        };
+        let arenas: Vec<ArenaSpec> =
+            ArenaSpec::builtin_names().iter().map(|n| ArenaSpec::builtin(n).expect("built-in arena parses")).collect();
+        if json {
+            let list: Vec<_> = arenas
+                .iter()
+                .map(|a| {
+                    serde_json::json!({
+                        "name": a.name, "description": a.description,
+                        "step_limit": a.step_limit, "score_requirement": a.score_requirement,
+                    })
                 })
-            })
-            .collect();
-        println!("{}", serde_json::to_string_pretty(&list)?);
-        return Ok(());
+                .collect();
+            println!("{}", serde_json::to_string_pretty(&list)?);
+            return Ok(());
+        }
+        println!("{:<7} {:>6} {:>11}  description", "name", "steps", "requirement");
+        for a in &arenas {
+            let req = a.score_requirement.map_or("-".to_string(), |r| format!("{r:.0}"));
+            println!("{:<7} {:>6} {:>11}  {}", a.name, a.step_limit, req, summary(&a.description));
+        }
+        println!(
+            "\nUse `lfrl arenas --show NAME` for the full definition; any such TOML file works as --env FILE.toml."
+        );
+        Ok(())
     }
-    println!("{:<7} {:>6} {:>11}  description", "name", "steps", "requirement");
-    for a in &arenas {
-        let req = a.score_requirement.map_or("-".to_string(), |r| format!("{r:.0}"));
-        println!("{:<7} {:>6} {:>11}  {}", a.name, a.step_limit, req, summary(&a.description));
-    }
-    println!("\nUse `lfrl arenas --show NAME` for the full definition; any such TOML file works as --env FILE.toml.");
-    Ok(())
 }
 
 /// The first sentence of a description, at most 90 characters.

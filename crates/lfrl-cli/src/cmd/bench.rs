@@ -78,18 +78,28 @@ fn median(repeats: usize, mut measure: impl FnMut() -> Result<f64>) -> Result<f6
 }
 
 pub fn run(args: Args) -> Result<()> {
-    if args.candle {
-        if !Backend::Candle.is_available() {
-            bail!(
-                "--candle needs the cargo feature `candle`, and this lfrl was built without it \
-                 (rebuild with `cargo build --release --features candle`)"
-            );
-        }
-        if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-            // candle spreads even tiny matmuls over every core; the benchmark is per core.
-            // SAFETY: no other thread exists yet.
-            unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
-        }
+    job(&args)?.run()
+}
+
+/// The measurements to make, with every arena loaded.
+struct Job {
+    sim_steps: u64,
+    train_steps: u64,
+    /// The training arenas as given, and loaded.
+    train_arenas: Vec<(String, ArenaSpec)>,
+    /// Also time the candle backend (this build has it).
+    candle: bool,
+    repeats: usize,
+    json: bool,
+}
+
+/// `lfrl bench`'s flags as a [`Job`]: every arena is loaded before the first measurement.
+fn job(args: &Args) -> Result<Job> {
+    if args.candle && !Backend::Candle.is_available() {
+        bail!(
+            "--candle needs the cargo feature `candle`, and this lfrl was built without it \
+             (rebuild with `cargo build --release --features candle`)"
+        );
     }
     if args.sim_steps == 0 || args.train_steps == 0 || args.repeats == 0 {
         bail!(
@@ -99,41 +109,59 @@ pub fn run(args: Args) -> Result<()> {
             args.repeats
         );
     }
-    // Every arena is loaded before the first measurement.
-    let train_arenas = args.train_env.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
-    let mut sim = Map::new();
-    for name in ArenaSpec::builtin_names() {
-        let arena = ArenaSpec::builtin(name).expect("built-in arena parses");
-        let sps = median(args.repeats, || sim_steps_per_s(&arena, args.sim_steps))?;
-        if !args.json {
-            println!("sim    {name:<6} {sps:>12.0} env steps/s");
+    let train_arenas =
+        args.train_env.iter().map(|name| Ok((name.clone(), super::load_arena(name)?))).collect::<Result<Vec<_>>>()?;
+    Ok(Job {
+        sim_steps: args.sim_steps,
+        train_steps: args.train_steps,
+        train_arenas,
+        candle: args.candle,
+        repeats: args.repeats,
+        json: args.json,
+    })
+}
+
+impl Job {
+    fn run(self) -> Result<()> {
+        if self.candle && std::env::var_os("RAYON_NUM_THREADS").is_none() {
+            // candle spreads even tiny matmuls over every core; the benchmark is per core.
+            // SAFETY: no other thread exists yet.
+            unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
         }
-        sim.insert(name.to_string(), json!(sps.round()));
-    }
-    let mut trained = Map::new();
-    let mut candle = Map::new();
-    for (name, arena) in args.train_env.iter().zip(&train_arenas) {
-        let sps = median(args.repeats, || train_steps_per_s(arena, args.train_steps, Backend::Fast))?;
-        if !args.json {
-            println!("train  {name:<6} {sps:>12.0} env steps/s (DQN, 1 update of batch 64 per step, fast backend)");
-        }
-        trained.insert(arena.name.clone(), json!(sps.round()));
-        if args.candle {
-            let sps = median(1, || train_steps_per_s(arena, (args.train_steps / 5).max(1), Backend::Candle))?;
-            if !args.json {
-                println!("train  {name:<6} {sps:>12.0} env steps/s (candle backend)");
+        let mut sim = Map::new();
+        for name in ArenaSpec::builtin_names() {
+            let arena = ArenaSpec::builtin(name).expect("built-in arena parses");
+            let sps = median(self.repeats, || sim_steps_per_s(&arena, self.sim_steps))?;
+            if !self.json {
+                println!("sim    {name:<6} {sps:>12.0} env steps/s");
             }
-            candle.insert(arena.name.clone(), json!(sps.round()));
+            sim.insert(name.to_string(), json!(sps.round()));
         }
-    }
-    if args.json {
-        let mut value = json!({"sim": Value::Object(sim), "train": Value::Object(trained)});
-        if args.candle {
-            value["train_candle"] = Value::Object(candle);
+        let mut trained = Map::new();
+        let mut candle = Map::new();
+        for (name, arena) in &self.train_arenas {
+            let sps = median(self.repeats, || train_steps_per_s(arena, self.train_steps, Backend::Fast))?;
+            if !self.json {
+                println!("train  {name:<6} {sps:>12.0} env steps/s (DQN, 1 update of batch 64 per step, fast backend)");
+            }
+            trained.insert(arena.name.clone(), json!(sps.round()));
+            if self.candle {
+                let sps = median(1, || train_steps_per_s(arena, (self.train_steps / 5).max(1), Backend::Candle))?;
+                if !self.json {
+                    println!("train  {name:<6} {sps:>12.0} env steps/s (candle backend)");
+                }
+                candle.insert(arena.name.clone(), json!(sps.round()));
+            }
         }
-        println!("{}", serde_json::to_string_pretty(&value)?);
-    } else {
-        println!("(one core; every figure is whole loop time including resets)");
+        if self.json {
+            let mut value = json!({"sim": Value::Object(sim), "train": Value::Object(trained)});
+            if self.candle {
+                value["train_candle"] = Value::Object(candle);
+            }
+            println!("{}", serde_json::to_string_pretty(&value)?);
+        } else {
+            println!("(one core; every figure is whole loop time including resets)");
+        }
+        Ok(())
     }
-    Ok(())
 }

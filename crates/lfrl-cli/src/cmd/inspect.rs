@@ -1,6 +1,6 @@
 //! `lfrl inspect`
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use lfrl_rl::ModelFile;
@@ -17,26 +17,47 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let model = ModelFile::load(&args.model)?;
-    let p = &model.params;
-    // `[weight, bias]` name and shape of every layer, the extractor's after the network's.
-    let layer_specs: Vec<[TensorSpec; 2]> =
-        model.networks().flat_map(|(prefix, p)| MlpParams::tensor_specs(p.sizes(), prefix)).collect();
-    let layers: Vec<serde_json::Value> = layer_specs
-        .iter()
-        .map(|[weight, bias]| serde_json::json!({ "weight": weight.name, "shape": weight.shape, "bias": bias.name }))
-        .collect();
-    let n_params: usize = p.n_parameters() + model.extractor.as_ref().map_or(0, MlpParams::n_parameters);
-    if args.json {
-        print_json(&args, &model, n_params, layers)
-    } else {
-        print_text(&args, &model, n_params, &layer_specs);
-        Ok(())
+    job(&args)?.run()
+}
+
+/// A model file read and checked, and how to show it.
+struct Job {
+    /// The file as given.
+    file: PathBuf,
+    model: ModelFile,
+    json: bool,
+}
+
+/// `lfrl inspect`'s flags as a [`Job`]: the model file read and checked.
+fn job(args: &Args) -> Result<Job> {
+    Ok(Job { file: args.model.clone(), model: ModelFile::load(&args.model)?, json: args.json })
+}
+
+impl Job {
+    fn run(self) -> Result<()> {
+        let model = &self.model;
+        let p = &model.params;
+        // `[weight, bias]` name and shape of every layer, the extractor's after the network's.
+        let layer_specs: Vec<[TensorSpec; 2]> =
+            model.networks().flat_map(|(prefix, p)| MlpParams::tensor_specs(p.sizes(), prefix)).collect();
+        let layers: Vec<serde_json::Value> = layer_specs
+            .iter()
+            .map(
+                |[weight, bias]| serde_json::json!({ "weight": weight.name, "shape": weight.shape, "bias": bias.name }),
+            )
+            .collect();
+        let n_params: usize = p.n_parameters() + model.extractor.as_ref().map_or(0, MlpParams::n_parameters);
+        if self.json {
+            print_json(&self.file, model, n_params, layers)
+        } else {
+            print_text(&self.file, model, n_params, &layer_specs);
+            Ok(())
+        }
     }
 }
 
 /// `lfrl inspect --json`.
-fn print_json(args: &Args, model: &ModelFile, n_params: usize, layers: Vec<serde_json::Value>) -> Result<()> {
+fn print_json(file: &Path, model: &ModelFile, n_params: usize, layers: Vec<serde_json::Value>) -> Result<()> {
     let m = &model.meta;
     // A shared model's lineage, parsed: `extra` keeps the entries as stored (strings).
     let parsed = |key: &str| m.extra.get(key).and_then(|text| serde_json::from_str::<serde_json::Value>(text).ok());
@@ -49,7 +70,7 @@ fn print_json(args: &Args, model: &ModelFile, n_params: usize, layers: Vec<serde
         })
     });
     let value = serde_json::json!({
-        "file": args.model.display().to_string(),
+        "file": file.display().to_string(),
         "format_version": m.format_version,
         "arena": m.arena,
         "env_steps": m.env_steps,
@@ -68,9 +89,9 @@ fn print_json(args: &Args, model: &ModelFile, n_params: usize, layers: Vec<serde
 }
 
 /// `lfrl inspect` without `--json`.
-fn print_text(args: &Args, model: &ModelFile, n_params: usize, layer_specs: &[[TensorSpec; 2]]) {
+fn print_text(file: &Path, model: &ModelFile, n_params: usize, layer_specs: &[[TensorSpec; 2]]) {
     let m = &model.meta;
-    println!("file          {}", args.model.display());
+    println!("file          {}", file.display());
     println!("format        lfrl-q-network v{}", m.format_version);
     println!("arena         {}", m.arena);
     println!("env steps     {}", m.env_steps);

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use lfrl_rl::ModelFile;
+use lfrl_sim::ArenaSpec;
 use serde::Serialize;
 
 use super::experiment::{self, Common, Progress, Run, RunResult, Settings};
@@ -69,9 +70,29 @@ struct TransferArgs {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    match args.experiment {
-        Experiment::Table1(a) => table1(a),
-        Experiment::Transfer(a) => transfer(a),
+    job(&args)?.run()
+}
+
+/// An experiment with every input read and checked and its folder made.
+enum Job {
+    Table1(Table1Job),
+    Transfer(TransferJob),
+}
+
+/// `lfrl reproduce`'s flags as a [`Job`].
+fn job(args: &Args) -> Result<Job> {
+    Ok(match &args.experiment {
+        Experiment::Table1(a) => Job::Table1(table1_job(a)?),
+        Experiment::Transfer(a) => Job::Transfer(transfer_job(a)?),
+    })
+}
+
+impl Job {
+    fn run(self) -> Result<()> {
+        match self {
+            Job::Table1(job) => job.run(),
+            Job::Transfer(job) => job.run(),
+        }
     }
 }
 
@@ -108,7 +129,25 @@ impl Table1Row {
     }
 }
 
-fn table1(args: Table1Args) -> Result<()> {
+/// `reproduce table1` with its arenas loaded, its settings checked and its folder made.
+struct Table1Job {
+    /// Training arenas (generic models, lifelong loop).
+    envs: Vec<ArenaSpec>,
+    /// Test arenas.
+    tests: Vec<ArenaSpec>,
+    /// `--envs` and `--tests` as given, for the report.
+    env_names: Vec<String>,
+    test_names: Vec<String>,
+    seeds: Vec<u64>,
+    /// Runs in the training arenas (`--steps`).
+    settings: Settings,
+    /// Runs in the test arenas (`--test-steps`).
+    test_settings: Settings,
+    dir: PathBuf,
+    quiet: bool,
+}
+
+fn table1_job(args: &Table1Args) -> Result<Table1Job> {
     let c = &args.common;
     let envs = args.envs.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?;
     let tests = args.tests.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?;
@@ -118,64 +157,99 @@ fn table1(args: Table1Args) -> Result<()> {
     let settings = Settings::new(args.steps, fusion, c.threads);
     let test_settings = Settings::new(args.test_steps, settings.fusion.clone(), c.threads);
     let dir = experiment::out_dir(c.out.as_deref(), "table1", c.force)?;
-    let started = std::time::Instant::now();
+    Ok(Table1Job {
+        envs,
+        tests,
+        env_names: args.envs.clone(),
+        test_names: args.tests.clone(),
+        seeds,
+        settings,
+        test_settings,
+        dir,
+        quiet: c.quiet,
+    })
+}
 
-    let lifelong_runs = (envs.len() * seeds.len() * 2 - seeds.len()) as u64;
-    let test_runs = (tests.len() * seeds.len() * (envs.len() + 2)) as u64;
-    let fusions = (envs.len() * seeds.len()) as u64;
-    let progress =
-        Progress::new(lifelong_runs * args.steps + test_runs * args.test_steps, fusions, &settings.fusion, c.quiet);
-    let lifelong = experiment::lifelong(&envs, &seeds, 1, &settings, &dir.join("models"), &progress)?;
-    super::lifelong::write_outputs(&dir, &lifelong, &settings)?;
+impl Table1Job {
+    /// Environment steps of each training-arena run.
+    fn steps(&self) -> u64 {
+        self.settings.dqn.total_timesteps
+    }
 
-    // Generic model k of seed s, the shared model of seed s, or nothing, into every test arena.
-    let mut runs = Vec::new();
-    for test in &tests {
-        for &seed in &seeds {
-            for (k, env) in envs.iter().enumerate() {
-                let generic = lifelong
-                    .generic
-                    .iter()
-                    .find(|r| r.seed == seed && r.arena == env.name)
-                    .expect("a generic run per env and seed");
-                let name = format!("generic-{}-s{seed}.st", env.name);
-                let request = test_settings.transfer_params(test, seed, &generic.outcome.model, &name);
-                runs.push(Run { approach: format!("generic{}", k + 1), seed, robot: 0, request });
+    /// Environment steps of each test-arena run.
+    fn test_steps(&self) -> u64 {
+        self.test_settings.dqn.total_timesteps
+    }
+
+    fn run(self) -> Result<()> {
+        let Table1Job { envs, tests, seeds, settings, test_settings, dir, .. } = &self;
+        let started = std::time::Instant::now();
+
+        let lifelong_runs = (envs.len() * seeds.len() * 2 - seeds.len()) as u64;
+        let test_runs = (tests.len() * seeds.len() * (envs.len() + 2)) as u64;
+        let fusions = (envs.len() * seeds.len()) as u64;
+        let progress = Progress::new(
+            lifelong_runs * self.steps() + test_runs * self.test_steps(),
+            fusions,
+            &settings.fusion,
+            self.quiet,
+        );
+        let lifelong = experiment::lifelong(envs, seeds, 1, settings, &dir.join("models"), &progress)?;
+        super::lifelong::write_outputs(dir, &lifelong, settings)?;
+
+        // Generic model k of seed s, the shared model of seed s, or nothing, into every test arena.
+        let mut runs = Vec::new();
+        for test in tests {
+            for &seed in seeds {
+                for (k, env) in envs.iter().enumerate() {
+                    let generic = lifelong
+                        .generic
+                        .iter()
+                        .find(|r| r.seed == seed && r.arena == env.name)
+                        .expect("a generic run per env and seed");
+                    let name = format!("generic-{}-s{seed}.st", env.name);
+                    let request = test_settings.transfer_params(test, seed, &generic.outcome.model, &name);
+                    runs.push(Run { approach: format!("generic{}", k + 1), seed, robot: 0, request });
+                }
+                let chain = lifelong.chains.iter().find(|ch| ch.seed == seed).expect("a chain per seed");
+                let (shared, path) = chain.shared.last().expect("at least one generation");
+                let request = test_settings.transfer_params(test, seed, shared, &experiment::file_name(path));
+                runs.push(Run { approach: "shared".into(), seed, robot: 0, request });
+                runs.push(Run {
+                    approach: "scratch".into(),
+                    seed,
+                    robot: 0,
+                    request: test_settings.scratch(test, seed),
+                });
             }
-            let chain = lifelong.chains.iter().find(|ch| ch.seed == seed).expect("a chain per seed");
-            let (shared, path) = chain.shared.last().expect("at least one generation");
-            let request = test_settings.transfer_params(test, seed, shared, &experiment::file_name(path));
-            runs.push(Run { approach: "shared".into(), seed, robot: 0, request });
-            runs.push(Run { approach: "scratch".into(), seed, robot: 0, request: test_settings.scratch(test, seed) });
         }
-    }
-    progress.stage("tests", format!("{} transfer runs in {}", runs.len(), args.tests.join(", ")));
-    let results = experiment::run_batch(runs, test_settings.threads, &progress)?;
-    progress.finish();
+        progress.stage("tests", format!("{} transfer runs in {}", runs.len(), self.test_names.join(", ")));
+        let results = experiment::run_batch(runs, test_settings.threads, &progress)?;
+        progress.finish();
 
-    let mut w = csv::Writer::from_writer(Vec::new());
-    for r in &results {
-        w.serialize(Table1Row::of(r))?;
+        let mut w = csv::Writer::from_writer(Vec::new());
+        for r in &results {
+            w.serialize(Table1Row::of(r))?;
+        }
+        super::write_atomic(&dir.join("table1.csv"), &w.into_inner()?)?;
+        let refs: Vec<&RunResult> = results.iter().collect();
+        experiment::write_curves(&dir.join("curves-tests.csv"), &refs)?;
+        let mut models: Vec<String> = (1..=envs.len()).map(|k| format!("generic{k}")).collect();
+        models.extend(["shared".to_string(), "scratch".to_string()]);
+        let test_names: Vec<String> = tests.iter().map(|t| t.name.clone()).collect();
+        let md = table1_markdown(&results, &models, &test_names, &self, &lifelong);
+        super::write_atomic(&dir.join("table1.md"), md.as_bytes())?;
+        print!("{md}");
+        println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
+        Ok(())
     }
-    super::write_atomic(&dir.join("table1.csv"), &w.into_inner()?)?;
-    let refs: Vec<&RunResult> = results.iter().collect();
-    experiment::write_curves(&dir.join("curves-tests.csv"), &refs)?;
-    let mut models: Vec<String> = (1..=envs.len()).map(|k| format!("generic{k}")).collect();
-    models.extend(["shared".to_string(), "scratch".to_string()]);
-    let test_names: Vec<String> = tests.iter().map(|t| t.name.clone()).collect();
-    let md = table1_markdown(&results, &models, &test_names, &seeds, &args, &lifelong);
-    super::write_atomic(&dir.join("table1.md"), md.as_bytes())?;
-    print!("{md}");
-    println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
-    Ok(())
 }
 
 fn table1_markdown(
     results: &[RunResult],
     models: &[String],
     tests: &[String],
-    seeds: &[u64],
-    args: &Table1Args,
+    job: &Table1Job,
     lifelong: &experiment::Lifelong,
 ) -> String {
     let runs = |model: &str, test: &str| -> Vec<&RunResult> {
@@ -188,12 +262,12 @@ fn table1_markdown(
          {} steps; scratch trains from random parameters (exploration from 1.0). Mean ± std over {} ({}). \
          Requirement: 5 consecutive episodes at or above the arena's score requirement; \"not met\" = not \
          within the budget (the paper's \"> 3h\").\n\n",
-        args.envs.join(", "),
-        args.steps,
-        args.envs.len(),
-        args.test_steps,
-        super::count(seeds.len(), "seed"),
-        seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
+        job.env_names.join(", "),
+        job.steps(),
+        job.env_names.len(),
+        job.test_steps(),
+        super::count(job.seeds.len(), "seed"),
+        job.seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
     );
     let header = |title: &str| {
         let mut h = format!("| {title} |");
@@ -296,83 +370,124 @@ struct TransferRow {
     last5_return: Option<f64>,
 }
 
-fn transfer(args: TransferArgs) -> Result<()> {
+/// `reproduce transfer` with its arenas and shared model loaded, its settings checked and its
+/// folder made.
+struct TransferJob {
+    /// The test arena.
+    test: ArenaSpec,
+    seeds: Vec<u64>,
+    /// Runs in the test arena (`--test-steps`).
+    settings: Settings,
+    shared: SharedSource,
+    dir: PathBuf,
+    quiet: bool,
+    /// Printed before the work starts.
+    warnings: Vec<String>,
+}
+
+/// The shared model `reproduce transfer` transfers.
+enum SharedSource {
+    /// `--from`, read and checked.
+    Given { model: ModelFile, name: String },
+    /// The last of the lifelong loop over these arenas from `seed`, with these settings (`--steps`).
+    Lifelong { envs: Vec<ArenaSpec>, seed: u64, settings: Settings },
+}
+
+fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
     let c = &args.common;
     let test = super::load_arena(&args.env)?;
     let fusion = args.fusion.config()?;
     let seeds = experiment::seeds(c.seed, c.seeds, 3, fusion.seed)?;
     let settings = Settings::new(args.test_steps, fusion, c.threads);
+    let mut warnings = Vec::new();
     // A given shared model is checked before the output folder is made.
-    let from = match &args.from {
+    let shared = match &args.from {
         Some(path) => {
             let (model, name) = (super::load_model(path, &settings.sim)?, path.display().to_string());
             check_plain(&model, &name)?;
             if super::kind(&model) != Some("shared") {
-                eprintln!(
-                    "warning: --from {name} is not a fused model; it is transferred as the shared model all the same"
-                );
+                warnings.push(format!(
+                    "--from {name} is not a fused model; it is transferred as the shared model all the same"
+                ));
             }
-            Some((model, name))
+            SharedSource::Given { model, name }
         }
-        None => None,
+        None => SharedSource::Lifelong {
+            envs: args.envs.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?,
+            seed: c.seed,
+            settings: Settings::new(args.steps, settings.fusion.clone(), c.threads),
+        },
     };
     let dir = experiment::out_dir(c.out.as_deref(), "transfer", c.force)?;
-    let started = std::time::Instant::now();
-    let mut total = 3 * seeds.len() as u64 * args.test_steps;
-    let envs = match &args.from {
-        Some(_) => Vec::new(),
-        None => args.envs.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?,
-    };
-    total += (envs.len() * 2).saturating_sub(1) as u64 * args.steps;
-    let progress = Progress::new(total, envs.len() as u64, &settings.fusion, c.quiet);
+    Ok(TransferJob { test, seeds, settings, shared, dir, quiet: c.quiet, warnings })
+}
 
-    let (shared, shared_name) = match from {
-        Some(given) => given,
-        None => {
-            let lifelong_settings = Settings::new(args.steps, settings.fusion.clone(), c.threads);
-            let chain = experiment::lifelong(&envs, &[c.seed], 1, &lifelong_settings, &dir.join("models"), &progress)?;
-            super::lifelong::write_outputs(&dir, &chain, &lifelong_settings)?;
-            let (model, path) = chain.chains[0].shared.last().cloned().expect("one generation at least");
-            (model, path.display().to_string())
+impl TransferJob {
+    fn run(self) -> Result<()> {
+        let TransferJob { test, seeds, settings, shared, dir, quiet, warnings } = self;
+        for warning in &warnings {
+            eprintln!("warning: {warning}");
         }
-    };
-    check_plain(&shared, &shared_name)?;
+        let started = std::time::Instant::now();
+        let test_steps = settings.dqn.total_timesteps;
+        let mut total = 3 * seeds.len() as u64 * test_steps;
+        let fusions = match &shared {
+            SharedSource::Given { .. } => 0,
+            SharedSource::Lifelong { envs, settings, .. } => {
+                total += (envs.len() * 2).saturating_sub(1) as u64 * settings.dqn.total_timesteps;
+                envs.len() as u64
+            }
+        };
+        let progress = Progress::new(total, fusions, &settings.fusion, quiet);
 
-    let mut runs = Vec::new();
-    for &seed in &seeds {
-        runs.push(Run { approach: "scratch".into(), seed, robot: 0, request: settings.scratch(&test, seed) });
-        let request = settings.transfer_params(&test, seed, &shared, &shared_name);
-        runs.push(Run { approach: "params".into(), seed, robot: 0, request });
-        let request = settings.transfer_features(&test, seed, &shared, &shared_name);
-        runs.push(Run { approach: "features".into(), seed, robot: 0, request });
-    }
-    progress.stage(
-        &test.name,
-        format!("{} runs: scratch, params, features x {}", runs.len(), super::count(seeds.len(), "seed")),
-    );
-    let results = experiment::run_batch(runs, settings.threads, &progress)?;
-    progress.finish();
+        let (shared, shared_name) = match shared {
+            SharedSource::Given { model, name } => (model, name),
+            SharedSource::Lifelong { envs, seed, settings: lifelong_settings } => {
+                let chain =
+                    experiment::lifelong(&envs, &[seed], 1, &lifelong_settings, &dir.join("models"), &progress)?;
+                super::lifelong::write_outputs(&dir, &chain, &lifelong_settings)?;
+                let (model, path) = chain.chains[0].shared.last().cloned().expect("one generation at least");
+                (model, path.display().to_string())
+            }
+        };
+        check_plain(&shared, &shared_name)?;
 
-    let mut w = csv::Writer::from_writer(Vec::new());
-    for r in &results {
-        w.serialize(TransferRow {
-            approach: r.approach.clone(),
-            arena: r.arena.clone(),
-            seed: r.seed,
-            steps_to_requirement: r.steps_to_requirement(),
-            wall_s: r.outcome.requirement_wall_s,
-            mean_return: r.mean_return(),
-            last5_return: r.last5_return(),
-        })?;
+        let mut runs = Vec::new();
+        for &seed in &seeds {
+            runs.push(Run { approach: "scratch".into(), seed, robot: 0, request: settings.scratch(&test, seed) });
+            let request = settings.transfer_params(&test, seed, &shared, &shared_name);
+            runs.push(Run { approach: "params".into(), seed, robot: 0, request });
+            let request = settings.transfer_features(&test, seed, &shared, &shared_name);
+            runs.push(Run { approach: "features".into(), seed, robot: 0, request });
+        }
+        progress.stage(
+            &test.name,
+            format!("{} runs: scratch, params, features x {}", runs.len(), super::count(seeds.len(), "seed")),
+        );
+        let results = experiment::run_batch(runs, settings.threads, &progress)?;
+        progress.finish();
+
+        let mut w = csv::Writer::from_writer(Vec::new());
+        for r in &results {
+            w.serialize(TransferRow {
+                approach: r.approach.clone(),
+                arena: r.arena.clone(),
+                seed: r.seed,
+                steps_to_requirement: r.steps_to_requirement(),
+                wall_s: r.outcome.requirement_wall_s,
+                mean_return: r.mean_return(),
+                last5_return: r.last5_return(),
+            })?;
+        }
+        super::write_atomic(&dir.join("transfer.csv"), &w.into_inner()?)?;
+        let refs: Vec<&RunResult> = results.iter().collect();
+        experiment::write_curves(&dir.join("curves-transfer.csv"), &refs)?;
+        let md = transfer_markdown(&results, &test.name, &shared_name, &seeds, test_steps);
+        super::write_atomic(&dir.join("transfer.md"), md.as_bytes())?;
+        print!("{md}");
+        println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
+        Ok(())
     }
-    super::write_atomic(&dir.join("transfer.csv"), &w.into_inner()?)?;
-    let refs: Vec<&RunResult> = results.iter().collect();
-    experiment::write_curves(&dir.join("curves-transfer.csv"), &refs)?;
-    let md = transfer_markdown(&results, &test.name, &shared_name, &seeds, args.test_steps);
-    super::write_atomic(&dir.join("transfer.md"), md.as_bytes())?;
-    print!("{md}");
-    println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
-    Ok(())
 }
 
 /// The rank of `who` in `ranked` (sorted by mean, lower first): equal means share a rank, so

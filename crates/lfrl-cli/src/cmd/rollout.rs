@@ -36,6 +36,29 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    job(&args)?.run()
+}
+
+/// One episode to step, with its arena, simulator and policy checked.
+struct Job {
+    /// The arena's environment, not reset yet.
+    env: Env,
+    seed: u64,
+    policy: Policy,
+    /// At most this many steps.
+    max_steps: u64,
+}
+
+/// What chooses the actions.
+enum Policy {
+    /// `--actions`, in range; the episode stops after the last.
+    Actions(Vec<usize>),
+    /// `--model`, played greedily; its Q-values are printed.
+    Model(Box<GreedyPolicy>),
+}
+
+/// `lfrl rollout`'s flags as a [`Job`]: every input read and checked.
+fn job(args: &Args) -> Result<Job> {
     if args.actions.is_none() && args.model.is_none() {
         bail!("rollout needs a policy: give --actions A,A,.. (e.g. --actions 2,2,1) or --model MODEL.st");
     }
@@ -46,53 +69,60 @@ pub fn run(args: Args) -> Result<()> {
         bail!("action {bad} is out of range: actions are 0..{}", N_ACTIONS - 1);
     }
     let arena = super::load_arena(&args.env)?;
-    let mut policy = match &args.model {
-        Some(path) => Some(GreedyPolicy::new(&super::load_model(path, &sim)?)),
-        None => None,
+    // clap's `policy` group allows one of the two.
+    let policy = match (&args.actions, &args.model) {
+        (Some(actions), _) => Policy::Actions(actions.clone()),
+        (None, Some(path)) => Policy::Model(Box::new(GreedyPolicy::new(&super::load_model(path, &sim)?))),
+        (None, None) => unreachable!("checked above"),
     };
-    let mut env = Env::new(arena, sim)?;
-    env.reset(Some(args.seed));
-    let stdout = std::io::stdout();
-    let mut out = std::io::BufWriter::new(stdout.lock());
-    let pose = env.pose();
-    let mut line = json!({
-        "t": 0, "pose": floats(&[pose.x, pose.y, pose.yaw]), "goal": floats(&env.goal()), "obs": floats(env.observation()),
-    });
-    if let Some(policy) = policy.as_mut() {
-        line["q"] = floats(policy.q_values(env.observation()));
-    }
-    writeln!(out, "{line}")?;
-    let max_steps = args.steps.unwrap_or(u64::MAX);
-    let mut t = 0u64;
-    while t < max_steps {
-        let action = match (&args.actions, policy.as_mut()) {
-            (Some(actions), _) => match actions.get(t as usize) {
-                Some(&a) => a,
-                None => break,
-            },
-            (None, Some(policy)) => policy.act(env.observation()),
-            (None, None) => unreachable!("run() refuses a rollout without --actions or --model"),
-        };
-        let step = env.step(action);
-        t += 1;
+    let env = Env::new(arena, sim)?;
+    Ok(Job { env, seed: args.seed, policy, max_steps: args.steps.unwrap_or(u64::MAX) })
+}
+
+impl Job {
+    fn run(self) -> Result<()> {
+        let Job { mut env, seed, mut policy, max_steps } = self;
+        env.reset(Some(seed));
+        let stdout = std::io::stdout();
+        let mut out = std::io::BufWriter::new(stdout.lock());
         let pose = env.pose();
         let mut line = json!({
-            "t": t, "pose": floats(&[pose.x, pose.y, pose.yaw]), "goal": floats(&env.goal()), "obs": floats(env.observation()),
-            "action": action, "reward": float(step.reward), "terminated": step.terminated, "truncated": step.truncated,
+            "t": 0, "pose": floats(&[pose.x, pose.y, pose.yaw]), "goal": floats(&env.goal()), "obs": floats(env.observation()),
         });
-        if step.goal_reached {
-            line["goal_reached"] = json!(true);
-        }
-        if let Some(policy) = policy.as_mut() {
+        if let Policy::Model(policy) = &mut policy {
             line["q"] = floats(policy.q_values(env.observation()));
         }
         writeln!(out, "{line}")?;
-        if step.terminated || step.truncated {
-            break;
+        let mut t = 0u64;
+        while t < max_steps {
+            let action = match &mut policy {
+                Policy::Actions(actions) => match actions.get(t as usize) {
+                    Some(&a) => a,
+                    None => break,
+                },
+                Policy::Model(policy) => policy.act(env.observation()),
+            };
+            let step = env.step(action);
+            t += 1;
+            let pose = env.pose();
+            let mut line = json!({
+                "t": t, "pose": floats(&[pose.x, pose.y, pose.yaw]), "goal": floats(&env.goal()), "obs": floats(env.observation()),
+                "action": action, "reward": float(step.reward), "terminated": step.terminated, "truncated": step.truncated,
+            });
+            if step.goal_reached {
+                line["goal_reached"] = json!(true);
+            }
+            if let Policy::Model(policy) = &mut policy {
+                line["q"] = floats(policy.q_values(env.observation()));
+            }
+            writeln!(out, "{line}")?;
+            if step.terminated || step.truncated {
+                break;
+            }
         }
+        out.flush()?;
+        Ok(())
     }
-    out.flush()?;
-    Ok(())
 }
 
 /// An f32 as the shortest decimal that reads back to it (0.6, not 0.6000000238418579).
