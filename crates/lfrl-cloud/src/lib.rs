@@ -18,7 +18,7 @@
 //! #     let sim = lfrl_sim::SimConfig::default();
 //! #     let provenance = if kind == "shared" {
 //! #         lfrl_rl::Provenance::Shared(lfrl_rl::SharedOrigin {
-//! #             generation: 1, inputs: vec![], fusion_config: "{}".into(),
+//! #             tensor_sha256: None, generation: 1, inputs: vec![], fusion_config: "{}".into(),
 //! #             fit: lfrl_rl::FitReport { r2: 1.0, mse: 0.0, action_agreement: 1.0, mean_regret: 0.0 },
 //! #         })
 //! #     } else {

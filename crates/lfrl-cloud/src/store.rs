@@ -282,10 +282,21 @@ impl Store {
                 Err(self.not_a_store(format!("its {MARKER_KEY} is not an lfrl store marker")))
             }
             Err(Error::NotFound { .. }) => {
-                if self.list_first()?.is_some() {
-                    Err(self.not_a_store(format!("it holds other files and no {MARKER_KEY}")))
-                } else {
-                    Ok(())
+                if self.list_first()?.is_none() {
+                    return Ok(());
+                }
+                // Another writer may have written the marker and its first object between the
+                // two reads: the marker is always written first, so read it once more.
+                match self.get_raw(MARKER_KEY, MAX_MARKER_BYTES) {
+                    Ok(bytes) => {
+                        self.check_marker_bytes(&bytes)?;
+                        *self.inner.marker_present.lock().expect("marker flag poisoned") = true;
+                        Ok(())
+                    }
+                    Err(Error::NotFound { .. }) => {
+                        Err(self.not_a_store(format!("it holds other files and no {MARKER_KEY}")))
+                    }
+                    Err(other) => Err(other),
                 }
             }
             Err(other) => Err(other),

@@ -13,6 +13,7 @@ fn model(kind: &str, generation: Option<u32>, seed: u64) -> ModelFile {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let provenance = match (kind, generation) {
         ("shared", Some(generation)) => lfrl_rl::Provenance::Shared(lfrl_rl::SharedOrigin {
+            tensor_sha256: None,
             generation,
             inputs: Vec::new(),
             fusion_config: "{}".to_string(),
@@ -110,7 +111,7 @@ fn upload_is_idempotent_and_named_by_the_tensor_hash() {
         assert_eq!(first.key.as_str(), format!("privates/{}.st", first.sha256));
         // The same tensors with other metadata are the same private.
         let mut renamed = model.clone();
-        renamed.meta.extra.insert("robot".to_string(), "r2".to_string());
+        renamed.meta.extra.insert("note".to_string(), "r2".to_string());
         let second = store.upload_private_model(&renamed).unwrap();
         assert_eq!((second.key.clone(), second.new), (first.key.clone(), false));
         assert_eq!(store.privates().unwrap(), vec![first.sha256.clone()]);
@@ -227,7 +228,7 @@ fn generations_are_create_only_and_checked() {
             other => panic!("expected a refusal, got {other:?}"),
         };
         let reason = refused(store.put_generation(4, &shared(5, 1).to_bytes().unwrap()));
-        assert!(reason.contains("records generation \"5\""), "{reason}");
+        assert!(reason.contains("records generation 5"), "{reason}");
         let reason = refused(store.put_generation(4, &private(1).to_bytes().unwrap()));
         assert!(reason.contains("not a shared model (kind = private)"), "{reason}");
         let reason = refused(store.put_generation(4, b"junk"));

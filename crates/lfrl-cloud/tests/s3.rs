@@ -17,6 +17,7 @@ fn model(kind: &str, generation: Option<u32>, seed: u64) -> ModelFile {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let provenance = match (kind, generation) {
         ("shared", Some(generation)) => lfrl_rl::Provenance::Shared(lfrl_rl::SharedOrigin {
+            tensor_sha256: None,
             generation,
             inputs: Vec::new(),
             fusion_config: "{}".to_string(),

@@ -239,7 +239,11 @@ pub fn fuse_with_threads(
     // Record where it came from.
     let lineage = Lineage { generation, reward_scale, gamma, hidden: &hidden };
     let meta = shared_meta(reference, &inputs, config, &lineage, &fit);
-    let model = ModelFile { params, extractor: None, meta };
+    let mut model = ModelFile { params, extractor: None, meta };
+    let own_hash = model.tensor_sha256();
+    if let Provenance::Shared(shared) = &mut model.meta.provenance {
+        shared.tensor_sha256 = Some(own_hash);
+    }
     let report = FusionReport {
         generation,
         method: config.method,
@@ -375,6 +379,8 @@ fn shared_meta(
 ) -> ModelMeta {
     let provenance = Provenance::Shared(SharedOrigin {
         generation: lineage.generation,
+        // Set once the parameters are in the model.
+        tensor_sha256: None,
         inputs: fused_from(inputs),
         fusion_config: config_json(config, lineage.hidden),
         fit: fit.clone(),

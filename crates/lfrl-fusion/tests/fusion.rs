@@ -52,6 +52,7 @@ fn shared(generation: u32) -> FusionInput {
     let mut m = model(&[32, 32], 9);
     m.meta.arena = "fused".to_string();
     m.meta.provenance = Provenance::Shared(SharedOrigin {
+        tensor_sha256: None,
         generation,
         inputs: Vec::new(),
         fusion_config: "{}".to_string(),

@@ -289,6 +289,7 @@ impl ModelFile {
         if let Some(key) = meta.extra.keys().find(|k| is_reserved(k)) {
             return Err(format!("extra metadata entry {key:?} would overwrite a standard entry"));
         }
+        self.check_recorded_hash()?;
         // A model that load would refuse is not written (a diverged training run fails here,
         // naming the tensor, instead of leaving a file nothing can read).
         for (prefix, params) in self.networks() {
@@ -371,7 +372,23 @@ impl ModelFile {
         }
         let extractor = if loaded.len() > 1 { loaded.pop() } else { None };
         let params = loaded.pop().expect("the main network");
-        Ok(ModelFile { params, extractor, meta })
+        let model = ModelFile { params, extractor, meta };
+        model.check_recorded_hash()?;
+        Ok(model)
+    }
+
+    /// Refuse a shared model whose tensor data does not have the hash its lineage records.
+    fn check_recorded_hash(&self) -> Result<(), String> {
+        let Some(recorded) = self.meta.provenance.shared().and_then(|s| s.tensor_sha256.as_deref()) else {
+            return Ok(());
+        };
+        let actual = self.tensor_sha256();
+        if actual != recorded {
+            return Err(format!(
+                "its tensor data has sha256 {actual}, but its metadata records {recorded} (a corrupt or altered file)"
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -857,6 +874,7 @@ mod tests {
         extra.insert("episodes".to_string(), "17".to_string());
         let provenance = Provenance::Shared(crate::SharedOrigin {
             generation: 2,
+            tensor_sha256: None,
             inputs: vec![crate::FusedInput {
                 file: "env1.st".to_string(),
                 role: crate::InputRole::Private,

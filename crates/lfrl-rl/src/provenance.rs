@@ -10,6 +10,7 @@
 //! | `init` | private | the model whose parameters training started from (parameter transfer) |
 //! | `features` | private | the model frozen as its feature extractor (feature transfer) |
 //! | `generation` | shared | 1 for 1G, 2 for 2G, ... |
+//! | `tensor_sha256` | shared | SHA-256 of its own tensor data ([`ModelFile::tensor_sha256`](crate::ModelFile::tensor_sha256)), checked on load |
 //! | `fused_from` | shared | JSON list of [`FusedInput`]: the inputs with role and tensor hash |
 //! | `fusion_config` | shared | JSON object: the fusion settings (`lfrl_fusion::FusionConfig`) |
 //! | `fusion_fit` | shared | JSON of [`FitReport`]: the fit on held-out samples |
@@ -24,8 +25,11 @@ use std::collections::{BTreeMap, HashMap};
 use serde::{Deserialize, Serialize};
 
 /// Metadata keys of the lineage; [`ModelMeta::extra`](crate::ModelMeta::extra) may not use them.
-pub(crate) const LINEAGE_KEYS: [&str; 8] =
-    ["kind", "robot", "init", "features", "generation", "fused_from", "fusion_config", "fusion_fit"];
+pub(crate) const LINEAGE_KEYS: [&str; 9] =
+    ["kind", "robot", "init", "features", "generation", "tensor_sha256", "fused_from", "fusion_config", "fusion_fit"];
+
+/// The lineage keys only a shared model has.
+const SHARED_KEYS: [&str; 5] = ["generation", "tensor_sha256", "fused_from", "fusion_config", "fusion_fit"];
 
 /// Where a model came from.
 #[derive(Clone, Debug, PartialEq)]
@@ -54,6 +58,9 @@ pub struct PrivateOrigin {
 pub struct SharedOrigin {
     /// 1 for 1G, 2 for 2G, ...; never 0.
     pub generation: u32,
+    /// SHA-256 of the model's own tensor data, as fusion wrote it; loading a file whose tensors
+    /// do not match it fails. `None` in files written before it was recorded.
+    pub tensor_sha256: Option<String>,
     /// The models fused into it, privates first, then the shared model it continues (if any).
     pub inputs: Vec<FusedInput>,
     /// The fusion settings as a JSON object (`lfrl_fusion::FusionConfig`, which this crate
@@ -78,7 +85,7 @@ pub struct FusedInput {
     /// Its generation, for a shared input.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub generation: Option<u32>,
-    /// SHA-256 (lowercase hex) of its tensor data (`lfrl_fusion::tensor_sha256`).
+    /// SHA-256 (lowercase hex) of its tensor data ([`ModelFile::tensor_sha256`](crate::ModelFile::tensor_sha256)).
     pub sha256: String,
 }
 
@@ -173,6 +180,9 @@ impl Provenance {
             Provenance::Shared(shared) => {
                 put("kind", "shared".to_string());
                 put("generation", shared.generation.to_string());
+                if let Some(sha256) = &shared.tensor_sha256 {
+                    put("tensor_sha256", sha256.clone());
+                }
                 put("fused_from", serde_json::to_string(&shared.inputs).expect("fused_from serializes"));
                 put("fusion_config", shared.fusion_config.clone());
                 put("fusion_fit", serde_json::to_string(&shared.fit).expect("fit serializes"));
@@ -191,7 +201,7 @@ impl Provenance {
                 None => Ok(Provenance::Unrecorded),
             },
             Some("private") => {
-                if let Some(key) = present(&["generation", "fused_from", "fusion_config", "fusion_fit"]) {
+                if let Some(key) = present(&SHARED_KEYS) {
                     return Err(format!("metadata entry {key} belongs to a shared model, but kind is \"private\""));
                 }
                 Ok(Provenance::Private(PrivateOrigin {
@@ -207,6 +217,10 @@ impl Provenance {
                 let entry =
                     |key: &str| get(key).ok_or_else(|| format!("a shared model without a `{key}` metadata entry"));
                 let generation = parse_generation(entry("generation")?)?;
+                let tensor_sha256 = get("tensor_sha256").cloned();
+                if let Some(sha256) = tensor_sha256.as_ref().filter(|sha256| !is_sha256(sha256)) {
+                    return Err(format!("metadata entry tensor_sha256 = {sha256:?} is not 64 lowercase hex digits"));
+                }
                 let inputs: Vec<FusedInput> = serde_json::from_str(entry("fused_from")?)
                     .map_err(|e| format!("metadata entry fused_from is not valid: {e}"))?;
                 if let Some(input) = inputs.iter().find(|input| !is_sha256(&input.sha256)) {
@@ -223,7 +237,13 @@ impl Provenance {
                 }
                 let fit: FitReport = serde_json::from_str(entry("fusion_fit")?)
                     .map_err(|e| format!("metadata entry fusion_fit is not valid: {e}"))?;
-                Ok(Provenance::Shared(SharedOrigin { generation, inputs, fusion_config: fusion_config.clone(), fit }))
+                Ok(Provenance::Shared(SharedOrigin {
+                    generation,
+                    tensor_sha256,
+                    inputs,
+                    fusion_config: fusion_config.clone(),
+                    fit,
+                }))
             }
             Some(other) => Err(format!("metadata entry kind = {other:?} is neither \"private\" nor \"shared\"")),
         }
@@ -258,6 +278,7 @@ mod tests {
     fn shared() -> Provenance {
         Provenance::Shared(SharedOrigin {
             generation: 3,
+            tensor_sha256: Some("cd".repeat(32)),
             inputs: vec![FusedInput {
                 file: "env3.st".into(),
                 role: InputRole::Private,
