@@ -105,6 +105,12 @@ pub enum Error {
     /// (upload is for private models)`.
     #[error("model refused: {0}")]
     Refused(String),
+    /// An evolution that cannot go on, e.g. `cannot evolve: min_privates must be at least 1`.
+    #[error("cannot evolve: {0}")]
+    Evolve(String),
+    /// The fusion failed (an invalid fusion config, or an input that cannot be fused).
+    #[error(transparent)]
+    Fusion(#[from] lfrl_fusion::Error),
 }
 
 /// `Result` with this crate's [`Error`].

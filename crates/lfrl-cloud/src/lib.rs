@@ -94,6 +94,9 @@
 #![warn(missing_docs)]
 
 pub use crate::error::{Error, Result};
+pub use crate::evolve::{
+    Evolution, EvolveConfig, GenerationInfo, MAX_ATTEMPTS, PrivateInfo, Published, StoreState, evolve,
+};
 pub use crate::layout::{
     Area, GENERATION_DIGITS, Key, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256, is_sha256, parse_private_key,
     parse_refused_key, parse_shared_key,
@@ -105,6 +108,7 @@ pub use crate::store::{
 };
 
 mod error;
+mod evolve;
 mod layout;
 mod models;
 mod store;
