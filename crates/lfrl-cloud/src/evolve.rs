@@ -200,6 +200,15 @@ pub struct Published {
     pub created: bool,
 }
 
+/// A private [`evolve`] refused (also recorded in the store, [`Store::refused`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Refused {
+    /// Its hash.
+    pub sha256: String,
+    /// Why.
+    pub reason: String,
+}
+
 /// What [`evolve`] did.
 #[derive(Clone, Debug)]
 pub struct Evolution {
@@ -209,8 +218,8 @@ pub struct Evolution {
     pub latest: Option<u32>,
     /// Privates pending when the store was last read (before this call's fusion).
     pub pending: usize,
-    /// Privates refused by this call, with the reason.
-    pub refused: Vec<(String, String)>,
+    /// Privates refused by this call.
+    pub refused: Vec<Refused>,
     /// Times another evolver published the generation first.
     pub lost_races: usize,
     /// Wall time of the call, s.
@@ -304,7 +313,7 @@ fn load_pending(
     store: &Store,
     pending: &[String],
     shared: Option<&FusionInput>,
-) -> Result<(Vec<FusionInput>, Vec<(String, String)>)> {
+) -> Result<(Vec<FusionInput>, Vec<Refused>)> {
     let mut inputs: Vec<FusionInput> = Vec::new();
     let mut refused = Vec::new();
     for sha in pending {
@@ -330,7 +339,7 @@ fn load_pending(
         };
         if let Some(reason) = problem {
             store.put_refused(sha, &reason)?;
-            refused.push((sha.clone(), reason));
+            refused.push(Refused { sha256: sha.clone(), reason });
         }
     }
     Ok((inputs, refused))
@@ -344,7 +353,7 @@ fn fuse_refusing(
     shared: Option<&FusionInput>,
     config: &EvolveConfig,
     observer: &mut dyn FusionObserver,
-    refused: &mut Vec<(String, String)>,
+    refused: &mut Vec<Refused>,
 ) -> Result<Option<(lfrl_fusion::FusionOutcome, Vec<String>)>> {
     loop {
         if inputs.is_empty() {
@@ -360,7 +369,7 @@ fn fuse_refusing(
             {
                 let sha = hash_of_name(&file).to_string();
                 store.put_refused(&sha, &reason)?;
-                refused.push((sha, reason));
+                refused.push(Refused { sha256: sha, reason });
                 inputs.retain(|input| input.name != file);
             }
             Err(other) => return Err(Error::Fusion(other)),

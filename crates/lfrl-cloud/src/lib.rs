@@ -95,7 +95,7 @@
 
 pub use crate::error::{Error, Result};
 pub use crate::evolve::{
-    Evolution, EvolveConfig, GenerationInfo, MAX_ATTEMPTS, PrivateInfo, Published, StoreState, evolve,
+    Evolution, EvolveConfig, GenerationInfo, MAX_ATTEMPTS, PrivateInfo, Published, Refused, StoreState, evolve,
 };
 pub use crate::layout::{
     Area, GENERATION_DIGITS, Key, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256, is_sha256, parse_private_key,
