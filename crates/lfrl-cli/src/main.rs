@@ -46,6 +46,8 @@ enum Command {
     Transfer(cmd::transfer::Args),
     /// The paper's Fig. 6: the lifelong loop env1 -> 1G -> env2 -> 2G .. vs training from scratch.
     Lifelong(cmd::lifelong::Args),
+    /// The cloud: evolve the shared model in a store (once, or as Algorithm 1's loop), show its status.
+    Cloud(cmd::cloud::Args),
     /// Reproduce the paper's experiments: `table1` (Table 1) and `transfer` (Fig. 8).
     Reproduce(cmd::reproduce::Args),
     /// Measure simulator and training speed on one core.
@@ -87,6 +89,7 @@ fn main() -> ExitCode {
         Command::Transfer(args) => cmd::transfer::run(args),
         Command::Lifelong(args) => cmd::lifelong::run(args),
         Command::Reproduce(args) => cmd::reproduce::run(args),
+        Command::Cloud(args) => cmd::cloud::run(args),
         Command::Bench(args) => cmd::bench::run(args),
     };
     match result {

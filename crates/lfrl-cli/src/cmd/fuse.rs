@@ -23,6 +23,23 @@ pub struct Args {
     /// Output model file (the new shared model).
     #[arg(long, value_name = "FILE.st")]
     out: PathBuf,
+    #[command(flatten)]
+    fusion: FusionFlags,
+    /// Threads for sampling and scoring (default: all cores); the result does not depend on it.
+    #[arg(long, value_name = "N", value_parser = super::parse_threads)]
+    threads: Option<usize>,
+    /// Print one JSON object: generation, inputs (file, mean_confidence, mean_weight, ..), fit
+    /// (r2, mse, action_agreement), seconds, out.
+    #[arg(long)]
+    json: bool,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+/// Algorithm 2's settings as flags (`lfrl fuse`, `lfrl cloud evolve`, `lfrl cloud run`).
+#[derive(clap::Args, Clone, Debug)]
+pub struct FusionFlags {
     /// Generated samples K [default: 50000, the paper's].
     #[arg(long, value_name = "N")]
     samples: Option<usize>,
@@ -76,21 +93,17 @@ pub struct Args {
     /// Let the learning rate fall to 0 on a cosine over --epochs.
     #[arg(long)]
     cosine: bool,
-    /// Threads for sampling and scoring (default: all cores); the result does not depend on it.
-    #[arg(long, value_name = "N", value_parser = super::parse_threads)]
-    threads: Option<usize>,
-    /// Print one JSON object: generation, inputs (file, mean_confidence, mean_weight, ..), fit
-    /// (r2, mse, action_agreement), seconds, out.
-    #[arg(long)]
-    json: bool,
-    /// No progress bar.
-    #[arg(long, short)]
-    quiet: bool,
 }
 
-/// The fusion config of the flags, checked, and which flags set which fields (for the checks
-/// the fusion makes with the inputs); errors name the flags.
-fn config(args: &Args) -> Result<(FusionConfig, super::Flags)> {
+impl FusionFlags {
+    /// The fusion config of the flags, checked, and which flags set which fields (for the
+    /// checks the fusion makes with the inputs); errors name the flags.
+    pub fn config(&self) -> Result<(FusionConfig, super::Flags)> {
+        config(self)
+    }
+}
+
+fn config(args: &FusionFlags) -> Result<(FusionConfig, super::Flags)> {
     let mut config = FusionConfig {
         method: args.method,
         sampling: args.sampling,
@@ -157,7 +170,7 @@ struct Job {
 
 /// `lfrl fuse`'s flags as a [`Job`]: every input is checked before the work starts.
 fn job(args: &Args) -> Result<Job> {
-    let (config, flags) = config(args)?;
+    let (config, flags) = args.fusion.config()?;
     let privates = args.privates.iter().map(|path| load(path)).collect::<Result<Vec<_>>>()?;
     let shared = args.shared.as_deref().map(load).transpose()?;
     let warnings = check_roles(args, &privates, shared.as_ref())?;

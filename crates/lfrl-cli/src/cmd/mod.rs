@@ -2,6 +2,7 @@
 
 pub mod arenas;
 pub mod bench;
+pub mod cloud;
 pub mod eval;
 pub mod experiment;
 pub mod fuse;

@@ -1,0 +1,373 @@
+//! `lfrl cloud evolve | run | status`: the cloud side of Algorithm 1 on a model store.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::{Context, Result};
+use lfrl_cloud::{Evolution, EvolveConfig, Store, StoreState, evolve};
+use lfrl_fusion::{FusionConfig, NoObserver};
+
+use super::fuse::FusionFlags;
+use super::fuse_options::FuseOptions;
+
+/// Help text of every `--store` flag.
+const STORE_HELP: &str = "The model store: a folder, file:///path, s3://bucket/prefix (credentials from AWS_* variables) or memory://; every store operation gives up after 15 s";
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(clap::Subcommand)]
+enum Command {
+    /// One evolution: fuse every pending private with the latest generation into the next one.
+    Evolve(EvolveArgs),
+    /// Algorithm 1's loop: check the store every --every and evolve when enough privates wait.
+    Run(RunArgs),
+    /// Generations with their inputs and fits, pending privates, refused privates.
+    Status(StatusArgs),
+}
+
+/// What `evolve` and `run` share.
+#[derive(clap::Args)]
+struct EvolveFlags {
+    #[arg(long, value_name = "URL", help = STORE_HELP)]
+    store: String,
+    /// Evolve only when at least this many privates are pending.
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=100_000))]
+    min_privates: u64,
+    #[command(flatten)]
+    fusion: FusionFlags,
+    /// A JSON file of fusion settings (fields of a shared model's `fusion_config`, e.g.
+    /// examples/fusion-best-fit.json), instead of the fusion flags.
+    #[arg(long, value_name = "FILE.json", conflicts_with = "FusionFlags")]
+    fusion_config: Option<PathBuf>,
+    /// Threads for sampling and scoring (default: all cores); the result does not depend on it.
+    #[arg(long, value_name = "N", value_parser = super::parse_threads)]
+    threads: Option<usize>,
+}
+
+#[derive(clap::Args)]
+struct EvolveArgs {
+    #[command(flatten)]
+    evolve: EvolveFlags,
+    /// Print one JSON object: generation, key, sha256, fused privates, refused, fit, seconds.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    #[command(flatten)]
+    evolve: EvolveFlags,
+    /// Time between checks of the store, e.g. 60s, 5m, 1h30m.
+    #[arg(long, value_name = "DURATION", default_value = "60s", value_parser = parse_duration)]
+    every: Duration,
+    /// Stop after publishing this many generations (default: run until Ctrl-C or SIGTERM).
+    #[arg(long, value_name = "N")]
+    generations: Option<u64>,
+    /// One JSON object per check instead of a log line.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+struct StatusArgs {
+    #[arg(long, value_name = "URL", help = STORE_HELP)]
+    store: String,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: Args) -> Result<()> {
+    match args.command {
+        Command::Evolve(args) => {
+            let (store, config) = evolve_job(&args.evolve, false)?;
+            run_evolve(&store, &config, args.json)
+        }
+        Command::Run(args) => {
+            let (store, config) = evolve_job(&args.evolve, true)?;
+            run_loop(&store, &config, &args)
+        }
+        Command::Status(args) => {
+            let store = Store::open(&args.store)?;
+            status(&store, args.json)
+        }
+    }
+}
+
+fn parse_duration(text: &str) -> Result<Duration, String> {
+    let duration = humantime::parse_duration(text).map_err(|e| format!("{e} (e.g. 30s, 5m, 1h30m)"))?;
+    if duration < Duration::from_millis(10) {
+        return Err("must be at least 10ms".to_string());
+    }
+    Ok(duration)
+}
+
+/// The store and the evolution settings of the flags, checked before any work. `create`: a
+/// local store folder that does not exist is made (`cloud run` may start before any robot).
+fn evolve_job(flags: &EvolveFlags, create: bool) -> Result<(Store, EvolveConfig)> {
+    let fusion: FusionConfig = match &flags.fusion_config {
+        Some(path) => {
+            let options =
+                FuseOptions { samples: None, method: None, sampling: None, fusion_config: Some(path.clone()) };
+            options.config()?
+        }
+        None => flags.fusion.config()?.0,
+    };
+    let store = if create { Store::open_or_create(&flags.store)? } else { Store::open(&flags.store)? };
+    let min_privates = usize::try_from(flags.min_privates).expect("at most 100,000");
+    Ok((store, EvolveConfig { min_privates, fusion, threads: flags.threads.unwrap_or(0) }))
+}
+
+fn run_evolve(store: &Store, config: &EvolveConfig, json: bool) -> Result<()> {
+    let evolution = evolve(store, config, &mut NoObserver)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&evolution_json(store, &evolution))?);
+    } else {
+        for refused in &evolution.refused {
+            eprintln!("warning: refused privates/{}.st: {}", refused.sha256, refused.reason);
+        }
+        println!("{}", evolution_line(&evolution, config.min_privates));
+    }
+    Ok(())
+}
+
+/// One line about an evolution, as `cloud run` logs each check.
+fn evolution_line(evolution: &Evolution, min_privates: usize) -> String {
+    let latest = evolution.latest.map_or("none".to_string(), |g| format!("{g}G"));
+    match &evolution.published {
+        Some(p) => {
+            let fit = &p.report.fit;
+            let from = p.previous.map_or("1G from privates only".to_string(), |g| format!("onto {g}G"));
+            format!(
+                "published {}G ({}): fused {} of {} pending {from}, fit r2 {:.3} agreement {:.1}%, {} refused, {:.1} s",
+                p.generation,
+                p.key,
+                p.fused.len(),
+                evolution.pending,
+                fit.r2,
+                100.0 * fit.action_agreement,
+                evolution.refused.len(),
+                evolution.seconds
+            )
+        }
+        None => format!(
+            "latest {latest}: {} pending (evolving needs {min_privates}), {} refused, {:.1} s",
+            evolution.pending,
+            evolution.refused.len(),
+            evolution.seconds
+        ),
+    }
+}
+
+fn evolution_json(store: &Store, evolution: &Evolution) -> serde_json::Value {
+    let published = evolution.published.as_ref().map(|p| {
+        serde_json::json!({
+            "generation": p.generation,
+            "key": p.key.as_str(),
+            "sha256": p.sha256,
+            "previous": p.previous,
+            "fused": p.fused,
+            "created": p.created,
+            "fit": p.report.fit,
+            "inputs": p.report.inputs,
+            "fusion_seconds": p.report.seconds,
+        })
+    });
+    let refused: Vec<serde_json::Value> =
+        evolution.refused.iter().map(|r| serde_json::json!({ "sha256": r.sha256, "reason": r.reason })).collect();
+    serde_json::json!({
+        "store": store.url(),
+        "time": humantime::format_rfc3339_seconds(SystemTime::now()).to_string(),
+        "published": published,
+        "latest": evolution.latest,
+        "pending": evolution.pending,
+        "refused": refused,
+        "lost_races": evolution.lost_races,
+        "seconds": evolution.seconds,
+    })
+}
+
+/// Algorithm 1's loop. The first Ctrl-C or SIGTERM stops it after the current check (a fusion
+/// in progress finishes and is published); a second one exits at once (nothing half-written:
+/// every store write is whole or absent).
+fn run_loop(store: &Store, config: &EvolveConfig, args: &RunArgs) -> Result<()> {
+    let signals = Arc::new(AtomicUsize::new(0));
+    let handler_signals = Arc::clone(&signals);
+    ctrlc::set_handler(move || {
+        if handler_signals.fetch_add(1, Ordering::SeqCst) >= 1 {
+            eprintln!("second interrupt: exiting now");
+            std::process::exit(130);
+        }
+        eprintln!("interrupt: stopping after the current check (again to exit now)");
+    })
+    .context("cannot install the Ctrl-C handler")?;
+    let stopped = || signals.load(Ordering::SeqCst) > 0;
+    eprintln!(
+        "lfrl cloud run: store {}, a check every {}, evolving at {} pending",
+        store.url(),
+        humantime::format_duration(args.every),
+        config.min_privates
+    );
+    let mut published = 0u64;
+    let mut check = 0u64;
+    while !stopped() {
+        check += 1;
+        let started = Instant::now();
+        // A failed check (the store unreachable for a moment) is logged; the loop goes on.
+        match evolve(store, config, &mut NoObserver) {
+            Ok(evolution) => {
+                published += u64::from(evolution.published.is_some());
+                if args.json {
+                    let mut value = evolution_json(store, &evolution);
+                    value["check"] = check.into();
+                    println!("{}", serde_json::to_string(&value)?);
+                } else {
+                    let time = humantime::format_rfc3339_seconds(SystemTime::now());
+                    for refused in &evolution.refused {
+                        println!("{time} check {check}: refused privates/{}.st: {}", refused.sha256, refused.reason);
+                    }
+                    println!("{time} check {check}: {}", evolution_line(&evolution, config.min_privates));
+                }
+            }
+            Err(error) => {
+                let time = humantime::format_rfc3339_seconds(SystemTime::now());
+                eprintln!("{time} check {check}: error: {error}");
+            }
+        }
+        if args.generations.is_some_and(|n| published >= n) {
+            break;
+        }
+        // Sleep until the next check, waking for a signal.
+        while !stopped() && started.elapsed() < args.every {
+            std::thread::sleep((args.every - started.elapsed().min(args.every)).min(Duration::from_millis(100)));
+        }
+    }
+    eprintln!("lfrl cloud run: stopped after {check} checks, {published} generations published");
+    if stopped() {
+        std::process::exit(130);
+    }
+    Ok(())
+}
+
+fn status(store: &Store, json: bool) -> Result<()> {
+    let state = StoreState::read(store)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&status_json(store, &state))?);
+        return Ok(());
+    }
+    let time = |t: SystemTime| humantime::format_rfc3339_seconds(t).to_string();
+    let pending: Vec<_> = state.pending().collect();
+    println!(
+        "store {}: {} generations (latest {}), {} privates, {} pending, {} refused",
+        store.url(),
+        state.generations.len(),
+        state.latest_number().map_or("none".to_string(), |g| format!("{g}G")),
+        state.privates.len(),
+        pending.len(),
+        state.refused.len()
+    );
+    if !state.generations.is_empty() {
+        println!();
+        println!(
+            "{:>4}  {:<20}  {:>8}  {:>7}  {:>9}  {:>11}  inputs",
+            "gen", "published", "privates", "r2", "agreement", "env steps"
+        );
+        for g in &state.generations {
+            let arenas: Vec<String> = g
+                .inputs
+                .iter()
+                .map(|i| match i.generation {
+                    Some(generation) => format!("{generation}G"),
+                    None => format!("{}:{}", i.arena, &i.sha256[..8]),
+                })
+                .collect();
+            println!(
+                "{:>3}G  {:<20}  {:>8}  {:>7.3}  {:>8.1}%  {:>11}  {}",
+                g.generation,
+                time(g.published),
+                g.private_hashes().count(),
+                g.fit.r2,
+                100.0 * g.fit.action_agreement,
+                g.env_steps,
+                arenas.join(" ")
+            );
+        }
+    }
+    for (generation, reason) in &state.unreadable {
+        println!("{generation:>3}G  unreadable: {reason}");
+    }
+    if !pending.is_empty() {
+        println!();
+        println!("pending (fused by the next evolution):");
+        for p in &pending {
+            println!("  {}  uploaded {}  {} bytes", p.key, time(p.uploaded), p.size);
+        }
+    }
+    if !state.refused.is_empty() {
+        println!();
+        println!("refused by the evolver:");
+        for r in &state.refused {
+            println!("  {}  {}  {}", r.key, time(r.time), r.reason);
+        }
+    }
+    Ok(())
+}
+
+fn status_json(store: &Store, state: &StoreState) -> serde_json::Value {
+    let time = |t: SystemTime| humantime::format_rfc3339_seconds(t).to_string();
+    let generations: Vec<serde_json::Value> = state
+        .generations
+        .iter()
+        .map(|g| {
+            serde_json::json!({
+                "generation": g.generation,
+                "key": g.key,
+                "sha256": g.sha256,
+                "published": time(g.published),
+                "inputs": g.inputs,
+                "fit": g.fit,
+                "env_steps": g.env_steps,
+                "fusion_config": serde_json::from_str::<serde_json::Value>(&g.fusion_config).ok(),
+                "size": g.size,
+            })
+        })
+        .collect();
+    let unreadable: Vec<serde_json::Value> = state
+        .unreadable
+        .iter()
+        .map(|(generation, reason)| serde_json::json!({ "generation": generation, "reason": reason }))
+        .collect();
+    let privates = |filter: &dyn Fn(&lfrl_cloud::PrivateInfo) -> bool| -> Vec<serde_json::Value> {
+        state
+            .privates
+            .iter()
+            .filter(|p| filter(p))
+            .map(|p| {
+                serde_json::json!({
+                    "sha256": p.sha256, "key": p.key, "uploaded": time(p.uploaded), "size": p.size, "fused_in": p.fused_in,
+                })
+            })
+            .collect()
+    };
+    let refused: Vec<serde_json::Value> = state
+        .refused
+        .iter()
+        .map(|r| serde_json::json!({ "sha256": r.sha256, "key": r.key, "reason": r.reason, "time": time(r.time) }))
+        .collect();
+    serde_json::json!({
+        "store": store.url(),
+        "latest": state.latest_number(),
+        "generations": generations,
+        "unreadable": unreadable,
+        "privates": state.privates.len(),
+        "pending": privates(&|p| p.fused_in.is_none() && !p.refused),
+        "fused": privates(&|p| p.fused_in.is_some()),
+        "refused": refused,
+    })
+}
