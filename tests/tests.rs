@@ -4,5 +4,6 @@
 mod util;
 
 mod cli;
+mod evolve;
 mod experiments;
 mod fuse;
