@@ -279,14 +279,7 @@ fn status(store: &Store, json: bool) -> Result<()> {
             "gen", "published", "privates", "r2", "agreement", "env steps"
         );
         for g in &state.generations {
-            let arenas: Vec<String> = g
-                .inputs
-                .iter()
-                .map(|i| match i.generation {
-                    Some(generation) => format!("{generation}G"),
-                    None => format!("{}:{}", i.arena, &i.sha256[..8]),
-                })
-                .collect();
+            let arenas = inputs_summary(&g.inputs);
             println!(
                 "{:>3}G  {:<20}  {:>8}  {:>7.3}  {:>8.1}%  {:>11}  {}",
                 g.generation,
@@ -295,7 +288,7 @@ fn status(store: &Store, json: bool) -> Result<()> {
                 g.fit.r2,
                 100.0 * g.fit.action_agreement,
                 g.env_steps,
-                arenas.join(" ")
+                arenas
             );
         }
     }
@@ -317,6 +310,25 @@ fn status(store: &Store, json: bool) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// A generation's inputs in a few words: `env1:1fd04f7c env2:6255e6f8 onto 1G`, or counts per
+/// arena when there are many (`20 privates (env1 5, env2 5, env3 5, env4 5) onto 49G`).
+fn inputs_summary(inputs: &[lfrl_rl::FusedInput]) -> String {
+    let shared: Vec<String> = inputs.iter().filter_map(|i| i.generation.map(|g| format!("{g}G"))).collect();
+    let privates: Vec<&lfrl_rl::FusedInput> = inputs.iter().filter(|i| i.role == lfrl_rl::InputRole::Private).collect();
+    let mut words: Vec<String> = if privates.len() <= 6 {
+        privates.iter().map(|i| format!("{}:{}", i.arena, &i.sha256[..8])).collect()
+    } else {
+        let mut counts = std::collections::BTreeMap::new();
+        for input in &privates {
+            *counts.entry(input.arena.as_str()).or_insert(0usize) += 1;
+        }
+        let counts: Vec<String> = counts.iter().map(|(arena, n)| format!("{arena} {n}")).collect();
+        vec![format!("{} privates ({})", privates.len(), counts.join(", "))]
+    };
+    words.extend(shared.into_iter().map(|g| format!("onto {g}")));
+    words.join(" ")
 }
 
 fn status_json(store: &Store, state: &StoreState) -> serde_json::Value {
