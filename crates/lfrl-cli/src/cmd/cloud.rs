@@ -9,7 +9,7 @@ use anyhow::{Context, Result};
 use lfrl_cloud::{Evolution, EvolveConfig, Store, StoreState, evolve};
 use lfrl_fusion::{FusionConfig, NoObserver};
 
-use super::fuse::FusionFlags;
+use super::fuse::{BarObserver, FusionFlags};
 use super::fuse_options::FuseOptions;
 
 /// Help text of every `--store` flag.
@@ -57,6 +57,9 @@ struct EvolveArgs {
     /// Print one JSON object: generation, key, sha256, fused privates, refused, fit, seconds.
     #[arg(long)]
     json: bool,
+    /// No progress bar.
+    #[arg(long, short)]
+    quiet: bool,
 }
 
 #[derive(clap::Args)]
@@ -87,7 +90,7 @@ pub fn run(args: Args) -> Result<()> {
     match args.command {
         Command::Evolve(args) => {
             let (store, config) = evolve_job(&args.evolve, false)?;
-            run_evolve(&store, &config, args.json)
+            run_evolve(&store, &config, args.json, args.quiet)
         }
         Command::Run(args) => {
             let (store, config) = evolve_job(&args.evolve, true)?;
@@ -124,8 +127,15 @@ fn evolve_job(flags: &EvolveFlags, create: bool) -> Result<(Store, EvolveConfig)
     Ok((store, EvolveConfig { min_privates, fusion, threads: flags.threads.unwrap_or(0) }))
 }
 
-fn run_evolve(store: &Store, config: &EvolveConfig, json: bool) -> Result<()> {
-    let evolution = evolve(store, config, &mut NoObserver)?;
+fn run_evolve(store: &Store, config: &EvolveConfig, json: bool, quiet: bool) -> Result<()> {
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(crate::observer::bar_style());
+    if quiet || json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let evolution = evolve(store, config, &mut BarObserver { bar: bar.clone() });
+    bar.finish_and_clear();
+    let evolution = evolution?;
     if json {
         println!("{}", serde_json::to_string_pretty(&evolution_json(store, &evolution))?);
     } else {

@@ -292,8 +292,8 @@ fn print_summary(report: &FusionReport, out: &Path) {
 }
 
 /// Stages and epochs on one progress bar.
-struct BarObserver {
-    bar: ProgressBar,
+pub struct BarObserver {
+    pub bar: ProgressBar,
 }
 
 impl FusionObserver for BarObserver {
