@@ -48,6 +48,10 @@ enum Command {
     Lifelong(cmd::lifelong::Args),
     /// Reproduce the paper's experiments: `table1` (Table 1) and `transfer` (Fig. 8).
     Reproduce(cmd::reproduce::Args),
+    /// Upload private models to a model store.
+    Upload(cmd::upload::Args),
+    /// Download a shared model (a generation) from a model store.
+    Download(cmd::download::Args),
     /// Measure simulator and training speed on one core.
     Bench(cmd::bench::Args),
 }
@@ -87,6 +91,8 @@ fn main() -> ExitCode {
         Command::Transfer(args) => cmd::transfer::run(args),
         Command::Lifelong(args) => cmd::lifelong::run(args),
         Command::Reproduce(args) => cmd::reproduce::run(args),
+        Command::Upload(args) => cmd::upload::run(args),
+        Command::Download(args) => cmd::download::run(args),
         Command::Bench(args) => cmd::bench::run(args),
     };
     match result {

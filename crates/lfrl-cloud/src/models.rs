@@ -130,6 +130,18 @@ impl Store {
     }
 
     fn upload_checked(&self, model: &ModelFile, bytes: &[u8]) -> Result<UploadOutcome> {
+        self.check_private(model)?;
+        let sha256 = model.tensor_sha256();
+        let key = Key::private(&sha256)?;
+        let outcome = self.put_create(&key, bytes.to_vec())?;
+        Ok(UploadOutcome { key, sha256, new: outcome == PutOutcome::Created })
+    }
+
+    /// The checks of [`Store::upload_private`] on a loaded model, writing nothing: refused with
+    /// [`Error::Refused`] when it is a shared model or its observations or actions differ from
+    /// the store's models. A caller uploading several models checks them all first, so that a
+    /// bad one leaves nothing written.
+    pub fn check_private(&self, model: &ModelFile) -> Result<()> {
         if is_shared(model) {
             return Err(Error::Refused("a shared model (kind = shared): upload is for private models".to_string()));
         }
@@ -143,10 +155,7 @@ impl Store {
                 describe_spec(&reference.obs, &reference.actions)
             )));
         }
-        let sha256 = model.tensor_sha256();
-        let key = Key::private(&sha256)?;
-        let outcome = self.put_create(&key, bytes.to_vec())?;
-        Ok(UploadOutcome { key, sha256, new: outcome == PutOutcome::Created })
+        Ok(())
     }
 
     /// The spec the store's models share: the latest generation's, else the first private in

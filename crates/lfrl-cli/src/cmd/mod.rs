@@ -2,6 +2,7 @@
 
 pub mod arenas;
 pub mod bench;
+pub mod download;
 pub mod eval;
 pub mod experiment;
 pub mod fuse;
@@ -10,8 +11,10 @@ pub mod inspect;
 pub mod lifelong;
 pub mod reproduce;
 pub mod rollout;
+pub mod store;
 pub mod train;
 pub mod transfer;
+pub mod upload;
 
 use std::path::Path;
 

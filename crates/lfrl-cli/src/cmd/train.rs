@@ -5,6 +5,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result, bail};
 use indicatif::{MultiProgress, ProgressBar};
+use lfrl_cloud::Store;
 use lfrl_rl::network::MlpParams;
 use lfrl_rl::{
     DqnConfig, EvalConfig, PrivateOrigin, Provenance, Start, TrainOutcome, TrainRequest, evaluate, train_parallel,
@@ -13,6 +14,7 @@ use lfrl_sim::SimConfig;
 use serde::{Deserialize, Serialize};
 
 use super::Flags;
+use super::store::UploadRecord;
 use crate::observer::{CliObserver, bar_style};
 
 #[derive(clap::Args)]
@@ -33,12 +35,14 @@ pub struct Args {
     pub out: Option<PathBuf>,
     /// Start from this model's parameters (parameter transfer): hidden sizes come from the file.
     /// Exploration still starts at --start-e (1.0 by default); `lfrl transfer --mode params`
-    /// starts it at 0.1, as the paper reduces random actions after transfer.
-    #[arg(long, value_name = "FILE.st")]
+    /// starts it at 0.1, as the paper reduces random actions after transfer. A file, or a
+    /// store's shared model: URL@latest or URL@N (downloaded and checked).
+    #[arg(long, value_name = "FILE.st|URL@N")]
     pub init: Option<PathBuf>,
     /// Freeze this model as a feature extractor: its Q-values are appended to the inputs
     /// (28 + 5), as the paper's Fig. 5 (feature-extractor transfer). The trained file embeds it.
-    #[arg(long, value_name = "FILE.st")]
+    /// A file, or URL@latest / URL@N as for --init.
+    #[arg(long, value_name = "FILE.st|URL@N")]
     pub features: Option<PathBuf>,
     /// Hidden layer sizes (default 64,64, or the --init model's).
     #[arg(long, value_name = "H1,H2,..", value_parser = super::parse_hidden)]
@@ -79,6 +83,14 @@ pub struct Args {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+    /// After training and saving, upload the models to this store: a folder (created if
+    /// missing), file:///path or s3://bucket/prefix (AWS_* variables as for `lfrl upload`).
+    /// Each store operation gives up after 15 s.
+    #[arg(long, value_name = "URL")]
+    pub upload: Option<String>,
+    /// Record this robot in the trained models' lineage.
+    #[arg(long, value_name = "NAME", value_parser = super::store::parse_robot)]
+    pub robot: Option<String>,
 }
 
 /// What the runs start from, from `--init` and `--features`. An `--init` model that carries
@@ -87,14 +99,14 @@ pub struct Args {
 pub fn resolve_start(init: Option<&Path>, features: Option<&Path>, sim: &SimConfig) -> Result<Start> {
     let extractor = match features {
         Some(path) => {
-            let model = super::load_model(path, sim)?;
+            let (model, name) = super::store::load_model_input(path, sim)?;
             if model.extractor.is_some() {
                 bail!(
                     "--features {}: this model has a feature extractor of its own; use a plain network such as a fused shared model",
                     path.display()
                 );
             }
-            Some((model.params, path.display().to_string()))
+            Some((model.params, name))
         }
         None => None,
     };
@@ -104,7 +116,7 @@ pub fn resolve_start(init: Option<&Path>, features: Option<&Path>, sim: &SimConf
             None => Start::Scratch,
         });
     };
-    let mut model = super::load_model(path, sim)?;
+    let (mut model, init_name) = super::store::load_model_input(path, sim)?;
     let had_extractor = model.extractor.is_some();
     if let Some((extractor, name)) = extractor {
         model.extractor = Some(extractor);
@@ -131,7 +143,7 @@ pub fn resolve_start(init: Option<&Path>, features: Option<&Path>, sim: &SimConf
             model.params.n_inputs()
         );
     }
-    Ok(Start::Params { model: Box::new(model), name: path.display().to_string() })
+    Ok(Start::Params { model: Box::new(model), name: init_name })
 }
 
 /// The resolved configuration of a run, written to `config.toml` before step 0.
@@ -163,6 +175,9 @@ struct RunSummary {
     /// Mean return of the last (up to) 20 episodes; `None` when no episode finished.
     last20_return: Option<f64>,
     eval: Option<lfrl_rl::EvalReport>,
+    /// The upload of `--upload`, if any.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    upload: Option<UploadRecord>,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -204,6 +219,8 @@ fn job(args: &Args) -> Result<Job> {
         eval_episodes: args.eval_episodes,
         quiet: args.quiet,
         json: args.json,
+        upload: args.upload.clone(),
+        robot: args.robot.clone(),
     })
 }
 
@@ -266,6 +283,10 @@ pub struct Plan<'a> {
     pub quiet: bool,
     /// The summary as JSON.
     pub json: bool,
+    /// `--upload`: the store the trained models go to.
+    pub upload: Option<String>,
+    /// `--robot`: recorded in the trained models' lineage.
+    pub robot: Option<String>,
 }
 
 /// One run of a [`Job`].
@@ -287,14 +308,32 @@ pub struct Job {
     eval_episodes: usize,
     quiet: bool,
     json: bool,
+    /// Where the trained models are uploaded.
+    upload: Option<Store>,
+    robot: Option<String>,
 }
 
 impl Job {
     /// Check the plan's config (errors name the flags), load the arenas, name the runs and
     /// check their outputs; nothing is written but probe files.
     pub fn new(plan: Plan) -> Result<Job> {
-        let Plan { config, flags, start, inputs, env, seed, out, run_dir, force, threads, eval_episodes, quiet, json } =
-            plan;
+        let Plan {
+            config,
+            flags,
+            start,
+            inputs,
+            env,
+            seed,
+            out,
+            run_dir,
+            force,
+            threads,
+            eval_episodes,
+            quiet,
+            json,
+            upload,
+            robot,
+        } = plan;
         config.dqn.validate().map_err(|e| flags.rl(e))?;
         config.sim.validate().map_err(|e| flags.sim(e))?;
         let arenas = env.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
@@ -338,7 +377,9 @@ impl Job {
             .zip(outputs)
             .map(|((name, request), out)| JobRun { name, request, out })
             .collect();
-        Ok(Job { config, runs, run_dir, threads, eval_episodes, quiet, json })
+        // Last of the checks: a local store's folder is made here.
+        let upload = upload.as_deref().map(Store::open_or_create).transpose()?;
+        Ok(Job { config, runs, run_dir, threads, eval_episodes, quiet, json, upload, robot })
     }
 
     /// Make the run folder, train, save, evaluate and print the summary.
@@ -360,18 +401,39 @@ impl Job {
             observers.push(CliObserver::new(bar, &csv, &run.name, run.request.seed)?);
         }
         let requests: Vec<TrainRequest> = self.runs.iter().map(|run| run.request.clone()).collect();
-        let results = train_parallel(&requests, &mut observers, self.threads)?;
-        let (saved, failures) = save_then_log(&self.runs, results, observers);
+        let mut results = train_parallel(&requests, &mut observers, self.threads)?;
+        if let Some(robot) = &self.robot {
+            for (outcome, run) in results.iter_mut().zip(&self.runs) {
+                if let Ok(outcome) = outcome {
+                    super::store::set_robot(&mut outcome.model, robot, &run.name)?;
+                }
+            }
+        }
+        let (saved, mut failures) = save_then_log(&self.runs, results, observers);
+        let mut uploads = Vec::new();
+        for (run, outcome) in &saved {
+            let upload = self.upload.as_ref().and_then(|store| match store.upload_private_model(&outcome.model) {
+                Ok(done) => Some(UploadRecord::new(&run.out, &outcome.model, done)),
+                Err(error) => {
+                    failures.push(anyhow::anyhow!("{} is saved, but its upload failed: {error}", run.out.display()));
+                    None
+                }
+            });
+            uploads.push(upload);
+        }
 
         let mut summaries = Vec::new();
-        for (run, outcome) in &saved {
-            summaries.push(self.summary(run, outcome)?);
+        for ((run, outcome), upload) in saved.iter().zip(uploads) {
+            summaries.push(RunSummary { upload, ..self.summary(run, outcome)? });
         }
         super::write_atomic(&run_dir.join("summary.json"), serde_json::to_string_pretty(&summaries)?.as_bytes())?;
         if self.json {
             println!("{}", serde_json::to_string_pretty(&summaries)?);
         } else {
             print_summaries(&summaries, run_dir);
+            for upload in summaries.iter().filter_map(|s| s.upload.as_ref()) {
+                println!("uploaded {}", upload.line());
+            }
         }
         match failures.as_slice() {
             [] => Ok(()),
@@ -406,6 +468,7 @@ impl Job {
             last20_return: (!recent.is_empty())
                 .then(|| recent.iter().map(|&r| f64::from(r)).sum::<f64>() / recent.len() as f64),
             eval,
+            upload: None,
         })
     }
 }

@@ -20,8 +20,9 @@ pub enum Mode {
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// The shared model to transfer, e.g. shared-2G.st.
-    #[arg(long, value_name = "FILE.st")]
+    /// The shared model to transfer: a file, e.g. shared-2G.st, or a store's: URL@latest or
+    /// URL@N (downloaded and checked).
+    #[arg(long, value_name = "FILE.st|URL@N")]
     from: PathBuf,
     /// How to transfer it.
     #[arg(long, value_enum, default_value_t = Mode::Params)]
@@ -72,6 +73,13 @@ pub struct Args {
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
+    /// After training and saving, upload the models to this store (as `lfrl train --upload`).
+    /// Each store operation gives up after 15 s.
+    #[arg(long, value_name = "URL")]
+    upload: Option<String>,
+    /// Record this robot in the trained models' lineage.
+    #[arg(long, value_name = "NAME", value_parser = super::store::parse_robot)]
+    robot: Option<String>,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -118,5 +126,7 @@ fn job(args: &Args) -> Result<Job> {
         eval_episodes: args.eval_episodes,
         quiet: args.quiet,
         json: args.json,
+        upload: args.upload.clone(),
+        robot: args.robot.clone(),
     })
 }
