@@ -541,7 +541,12 @@ fn s3_builder(url: &str, bucket: &str, settings: &S3Settings) -> Result<AmazonS3
     let (Some(access_key_id), Some(secret_access_key)) = (&settings.access_key_id, &settings.secret_access_key) else {
         return Err(settings_error("no credentials: set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY".to_string()));
     };
-    let client = ClientOptions::new().with_connect_timeout(CONNECT_TIMEOUT).with_timeout(REQUEST_TIMEOUT);
+    let mut client = ClientOptions::new().with_connect_timeout(CONNECT_TIMEOUT).with_timeout(REQUEST_TIMEOUT);
+    if settings.endpoint.as_deref().is_some_and(|endpoint| endpoint.starts_with("http://")) {
+        // A plain-HTTP endpoint verifies no certificate: skip reading the system's trust store,
+        // which is most of the time a short command spends (about 10 ms of 30).
+        client = client.with_no_system_certificates(true);
+    }
     let retry = RetryConfig {
         backoff: BackoffConfig {
             init_backoff: Duration::from_millis(200),
