@@ -22,16 +22,14 @@ export AWS_ACCESS_KEY_ID=bench AWS_SECRET_ACCESS_KEY=bench AWS_REGION=us-east-1
 export AWS_ENDPOINT_URL=http://127.0.0.1:$PORT AWS_ALLOW_HTTP=true
 STORE=s3://bench/lab
 cd "$WORK"
-# 64-64 privates (300 steps each; different seeds, different tensors), and a shared model as
-# 1G (put under its layout key with an unsigned PUT, which moto accepts: no evolver needed).
+# 64-64 privates (300 steps each; different seeds, different tensors), and 1G evolved from the
+# first one.
 for seed in $(seq 0 "$RUNS"); do
     "$LFRL" train --env env1 --steps 300 --seed "$seed" --eval-episodes 0 -q --out "m$seed.st" --run-dir "r$seed" >/dev/null
 done
-"$LFRL" fuse m0.st --out shared.st --samples 2000 --epochs 5 -q >/dev/null
 "$LFRL" upload m0.st --store "$STORE" >/dev/null
-curl -sf --max-time 10 -H "Expect:" -T shared.st "http://127.0.0.1:$PORT/bench/lab/shared/000001.st" >/dev/null
-"$LFRL" download --store "$STORE" --out check.st >/dev/null
-cmp check.st shared.st
+"$LFRL" cloud evolve --store "$STORE" --samples 2000 --epochs 5 >/dev/null
+"$LFRL" download --store "$STORE" --out shared.st >/dev/null
 echo "model files: $(stat -c %s m0.st) bytes (private), $(stat -c %s shared.st) bytes (shared); $RUNS runs each"
 
 # Milliseconds of each run of a command, whole process (fork, exec, parse, open, requests, exit).

@@ -5,5 +5,6 @@ mod util;
 
 mod cli;
 mod cloud;
+mod evolve;
 mod experiments;
 mod fuse;

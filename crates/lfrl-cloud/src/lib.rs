@@ -18,7 +18,7 @@
 //! #     let sim = lfrl_sim::SimConfig::default();
 //! #     let provenance = if kind == "shared" {
 //! #         lfrl_rl::Provenance::Shared(lfrl_rl::SharedOrigin {
-//! #             generation: 1, inputs: vec![], fusion_config: "{}".into(),
+//! #             tensor_sha256: None, generation: 1, inputs: vec![], fusion_config: "{}".into(),
 //! #             fit: lfrl_rl::FitReport { r2: 1.0, mse: 0.0, action_agreement: 1.0, mean_regret: 0.0 },
 //! #         })
 //! #     } else {
@@ -94,6 +94,9 @@
 #![warn(missing_docs)]
 
 pub use crate::error::{Error, Result};
+pub use crate::evolve::{
+    Evolution, EvolveConfig, GenerationInfo, MAX_ATTEMPTS, PrivateInfo, Published, Refused, StoreState, evolve,
+};
 pub use crate::layout::{
     Area, GENERATION_DIGITS, Key, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256, is_sha256, parse_private_key,
     parse_refused_key, parse_shared_key,
@@ -105,6 +108,7 @@ pub use crate::store::{
 };
 
 mod error;
+mod evolve;
 mod layout;
 mod models;
 mod store;

@@ -2,6 +2,7 @@
 
 pub mod arenas;
 pub mod bench;
+pub mod cloud;
 pub mod download;
 pub mod eval;
 pub mod experiment;
