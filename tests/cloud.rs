@@ -138,6 +138,11 @@ fn upload_is_idempotent_and_checks_every_file_before_writing() {
         None,
         "the file is left as it is"
     );
+    std::fs::copy(d.join("store2").join(&b_key), d.join("b-robot.st")).unwrap();
+    let err = fails(&["upload", "b-robot.st", "--store", "store2", "--robot", "tb3-c"], d);
+    assert!(err.contains("b-robot.st records robot \"tb3-b\"; --robot \"tb3-c\" would replace it"), "{err}");
+    let again = ok(&["upload", "b-robot.st", "--store", "store2", "--robot", "tb3-b"], d);
+    assert_eq!(again.trim(), format!("b-robot.st: {b_key} (already there, robot tb3-b)"));
     let err = fails(&["upload", "b.st", "--store", "store2", "--robot", ""], d);
     assert!(err.contains("a robot name cannot be empty"), "{err}");
     let err = fails(&["upload", "b.st", "--store", "store2", "--robot", "a\tb"], d);
@@ -194,6 +199,10 @@ fn train_starts_from_a_store_generation_and_uploads_what_it_trained() {
     assert!(err.contains("the store store has no shared model yet"), "{err}");
     let err = fails(&with(&["--features", "store@2", "--run-dir", "r0"]), d);
     assert!(err.contains("the store store has no shared model yet"), "{err}");
+    for address in ["s3://AKIDSECRET:hunter2@fleet/lab@latest", "s3://AKIDSECRET:hunter2@fleet/lab@0"] {
+        let err = fails(&with(&["--init", address, "--run-dir", "r0"]), d);
+        assert!(!err.contains("hunter2") && !err.contains("AKIDSECRET"), "{err}");
+    }
     assert!(!d.join("b.st").exists() && !d.join("r0").exists(), "nothing trained");
 
     train(d, "a.st", 1);

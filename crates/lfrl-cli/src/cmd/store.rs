@@ -77,7 +77,8 @@ pub fn store_model(input: &Path) -> Option<Result<StoreModel>> {
     Some(
         parse_generation(suffix)
             .map(|generation| StoreModel { url: url.to_string(), generation })
-            .map_err(|reason| anyhow::anyhow!("{text}: {reason}")),
+            // Not the address itself: it is checked for credentials only when opened.
+            .map_err(|reason| anyhow::anyhow!("store address ending in @{suffix}: {reason}")),
     )
 }
 
