@@ -554,8 +554,8 @@ fn s3_builder(url: &str, bucket: &str, settings: &S3Settings) -> Result<AmazonS3
     };
     let mut client = ClientOptions::new().with_connect_timeout(CONNECT_TIMEOUT).with_timeout(REQUEST_TIMEOUT);
     if settings.endpoint.as_deref().is_some_and(|endpoint| endpoint.starts_with("http://")) {
-        // A plain-HTTP endpoint verifies no certificate: skip reading the system's trust store,
-        // which is most of the time a short command spends (about 10 ms of 30).
+        // A plain-HTTP endpoint verifies no certificate: skip reading the system trust store,
+        // about 8 ms of the 38 a whole `lfrl download` took against a local moto.
         client = client.with_no_system_certificates(true);
     }
     let retry = RetryConfig {
