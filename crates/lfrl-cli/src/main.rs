@@ -46,6 +46,10 @@ enum Command {
     Transfer(cmd::transfer::Args),
     /// The paper's Fig. 6: the lifelong loop env1 -> 1G -> env2 -> 2G .. vs training from scratch.
     Lifelong(cmd::lifelong::Args),
+    /// Upload private models to a model store.
+    Upload(cmd::upload::Args),
+    /// Download a shared model (a generation) from a model store.
+    Download(cmd::download::Args),
     /// The cloud: evolve the shared model in a store (once, or as Algorithm 1's loop), show its status.
     Cloud(cmd::cloud::Args),
     /// Reproduce the paper's experiments: `table1` (Table 1) and `transfer` (Fig. 8).
@@ -89,6 +93,8 @@ fn main() -> ExitCode {
         Command::Transfer(args) => cmd::transfer::run(args),
         Command::Lifelong(args) => cmd::lifelong::run(args),
         Command::Reproduce(args) => cmd::reproduce::run(args),
+        Command::Upload(args) => cmd::upload::run(args),
+        Command::Download(args) => cmd::download::run(args),
         Command::Cloud(args) => cmd::cloud::run(args),
         Command::Bench(args) => cmd::bench::run(args),
     };

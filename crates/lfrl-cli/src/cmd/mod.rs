@@ -3,6 +3,7 @@
 pub mod arenas;
 pub mod bench;
 pub mod cloud;
+pub mod download;
 pub mod eval;
 pub mod experiment;
 pub mod fuse;
@@ -11,8 +12,10 @@ pub mod inspect;
 pub mod lifelong;
 pub mod reproduce;
 pub mod rollout;
+pub mod store;
 pub mod train;
 pub mod transfer;
+pub mod upload;
 
 use std::path::Path;
 
