@@ -123,19 +123,34 @@ pub fn fetch_generation(store: &Store, which: Generation) -> Result<Fetched> {
 /// A model input of `train` / `transfer`: a model file, or `URL@latest` / `URL@N` (downloaded
 /// and checked). Either must fit the simulator. Gives the model and its name for the trained
 /// model's lineage: the path as given, or `URL@N` with the generation resolved.
-pub fn load_model_input(input: &Path, sim: &SimConfig) -> Result<(ModelFile, String)> {
+///
+/// `empty_is_none`: `URL@latest` of a store without a generation yet (the first robot of a
+/// fleet) gives `None` and a warning instead of an error.
+pub fn load_model_input(input: &Path, sim: &SimConfig, empty_is_none: bool) -> Result<Option<(ModelFile, String)>> {
     let Some(address) = store_model(input) else {
-        return Ok((super::load_model(input, sim)?, input.display().to_string()));
+        return Ok(Some((super::load_model(input, sim)?, input.display().to_string())));
     };
     let address = address?;
-    let store = Store::open(&address.url)?;
+    let store = match Store::open(&address.url) {
+        Err(lfrl_cloud::Error::NoStore { .. }) if empty_is_none && address.generation == Generation::Latest => None,
+        store => Some(store?),
+    };
+    let latest = match &store {
+        Some(store) => store.latest_generation()?,
+        None => None,
+    };
+    let Some(store) = store.filter(|_| latest.is_some() || !empty_is_none || address.generation != Generation::Latest)
+    else {
+        eprintln!("warning: {} has no shared model yet; training starts from scratch", address.url);
+        return Ok(None);
+    };
     let fetched = fetch_generation(&store, address.generation)?;
     let name = format!("{}@{}", store.url(), fetched.generation);
     fetched
         .model
         .check_compatible(&lfrl_rl::obs_spec(sim), &lfrl_rl::action_spec())
         .with_context(|| format!("cannot use model {name} ({})", fetched.key))?;
-    Ok((fetched.model, name))
+    Ok(Some((fetched.model, name)))
 }
 
 /// Record `robot` as the robot that trained `model` (a model without lineage becomes a private

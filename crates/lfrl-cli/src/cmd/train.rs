@@ -95,11 +95,21 @@ pub struct Args {
 
 /// What the runs start from, from `--init` and `--features`. An `--init` model that carries
 /// its own extractor keeps it (continued training of a feature-extractor model) unless
-/// `--features` replaces it.
-pub fn resolve_start(init: Option<&Path>, features: Option<&Path>, sim: &SimConfig) -> Result<Start> {
+/// `--features` replaces it. `empty_is_scratch`: `URL@latest` of a store without a
+/// generation yet is left out (with a warning) instead of refused.
+pub fn resolve_start(
+    init: Option<&Path>,
+    features: Option<&Path>,
+    sim: &SimConfig,
+    empty_is_scratch: bool,
+) -> Result<Start> {
+    let load = |path: &Path| super::store::load_model_input(path, sim, empty_is_scratch);
+    let features = match features {
+        Some(path) => load(path)?.map(|model| (path, model)),
+        None => None,
+    };
     let extractor = match features {
-        Some(path) => {
-            let (model, name) = super::store::load_model_input(path, sim)?;
+        Some((path, (model, name))) => {
             if model.extractor.is_some() {
                 bail!(
                     "--features {}: this model has a feature extractor of its own; use a plain network such as a fused shared model",
@@ -110,13 +120,16 @@ pub fn resolve_start(init: Option<&Path>, features: Option<&Path>, sim: &SimConf
         }
         None => None,
     };
-    let Some(path) = init else {
+    let init = match init {
+        Some(path) => load(path)?.map(|model| (path, model)),
+        None => None,
+    };
+    let Some((path, (mut model, init_name))) = init else {
         return Ok(match extractor {
             Some((extractor, name)) => Start::Features { extractor, name },
             None => Start::Scratch,
         });
     };
-    let (mut model, init_name) = super::store::load_model_input(path, sim)?;
     let had_extractor = model.extractor.is_some();
     if let Some((extractor, name)) = extractor {
         model.extractor = Some(extractor);
@@ -202,7 +215,7 @@ fn job(args: &Args) -> Result<Job> {
     }
     config.dqn.stop_at_requirement |= args.stop_at_requirement;
     apply_exploration(&mut config.dqn, args.start_e, args.exploration_fraction, &mut flags)?;
-    let start = resolve_start(args.init.as_deref(), args.features.as_deref(), &config.sim)?;
+    let start = resolve_start(args.init.as_deref(), args.features.as_deref(), &config.sim, true)?;
     apply_hidden(&mut config.dqn, args.hidden.as_deref(), &start, &mut flags)?;
     let inputs = args.init.iter().chain(&args.features).cloned().collect();
     Job::new(Plan {

@@ -110,7 +110,7 @@ fn job(args: &Args) -> Result<Job> {
         Mode::Features => (None, Some(args.from.as_path()), "--mode features trains with it as --features"),
     };
     let from_as = || format!("--from {} ({from_as})", args.from.display());
-    let start = train::resolve_start(init, features, &config.sim).with_context(from_as)?;
+    let start = train::resolve_start(init, features, &config.sim, false).with_context(from_as)?;
     train::apply_hidden(&mut config.dqn, args.hidden.as_deref(), &start, &mut flags).with_context(from_as)?;
     Job::new(Plan {
         config,
