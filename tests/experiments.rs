@@ -139,14 +139,15 @@ fn lifelong_writes_the_generations_and_the_comparison() {
         let two = ModelFile::load(&d.join(format!("ll/models/shared-2G-s{seed}.st"))).unwrap();
         assert_eq!(one.meta.extra["generation"], "1");
         assert_eq!(two.meta.extra["generation"], "2");
-        // env2's robots started from 1G; 2G was fused from both of them and 1G.
-        let private = ModelFile::load(&d.join(format!("ll/models/private-env2-s{seed}-r1.st"))).unwrap();
-        assert_eq!(private.meta.extra["init"], format!("shared-1G-s{seed}.st"));
+        // env2's robots started from 1G, downloaded from the seed's store; 2G was fused there
+        // from both of their uploads and 1G.
+        let private = |robot| ModelFile::load(&d.join(format!("ll/models/private-env2-s{seed}-r{robot}.st"))).unwrap();
+        assert_eq!(private(1).meta.extra["init"], "shared/000001.st");
         let sources = &two.meta.extra["fused_from"];
         for name in [
-            format!("private-env2-s{seed}-r0.st"),
-            format!("private-env2-s{seed}-r1.st"),
-            format!("shared-1G-s{seed}.st"),
+            format!("privates/{}.st", private(0).tensor_sha256()),
+            format!("privates/{}.st", private(1).tensor_sha256()),
+            "shared/000001.st".to_string(),
         ] {
             assert!(sources.contains(&name), "{name} not in {sources}");
         }
@@ -190,6 +191,43 @@ fn lifelong_writes_the_generations_and_the_comparison() {
     assert!(err.contains("cannot read --fusion-config none.json"), "{err}");
     let err = fails(&["lifelong", "--seeds", "0"], d);
     assert!(err.contains("--seeds"), "{err}");
+}
+
+/// `lfrl lifelong --store DIR` runs the loop through a store per seed, kept afterwards: every
+/// generation is there and every private model was fused.
+#[test]
+fn lifelong_runs_through_a_store_per_seed() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args = ["lifelong", "--seeds", "2", "--steps", "300", "--samples", "200", "-q"];
+    ok(&[&args[..], &["--store", "cloud", "--out", "a"]].concat(), d);
+    for seed in [1, 2] {
+        let store = lfrl_cloud::Store::open(&d.join(format!("cloud/seed-{seed}")).display().to_string()).unwrap();
+        let state = lfrl_cloud::StoreState::read(&store).unwrap();
+        assert_eq!(state.generations.iter().map(|g| g.generation).collect::<Vec<_>>(), [1, 2, 3, 4]);
+        assert!(state.unreadable.is_empty() && state.refused.is_empty(), "{state:?}");
+        // One robot per arena: four privates, generation k fused the one of env k.
+        assert_eq!(state.privates.len(), 4);
+        assert_eq!(state.pending().count(), 0, "every private is fused: {state:?}");
+        for (k, generation) in state.generations.iter().enumerate() {
+            let private = ModelFile::load(&d.join(format!("a/models/private-env{}-s{seed}-r0.st", k + 1))).unwrap();
+            assert_eq!(generation.private_hashes().collect::<Vec<_>>(), [private.tensor_sha256()]);
+            // The copy in the output folder is the published model.
+            let copy = ModelFile::load(&d.join(format!("a/models/shared-{}G-s{seed}.st", k + 1))).unwrap();
+            assert_eq!(copy.tensor_sha256(), generation.sha256);
+        }
+    }
+    assert!(!d.join("a/store").exists(), "--store replaces the default store in the output folder");
+    // A used store is refused: the loop starts from an empty one.
+    let err = fails(&[&args[..], &["--store", "cloud", "--out", "b"]].concat(), d);
+    assert!(err.contains("already holds 4 generations and 4 privates"), "{err}");
+
+    // By default the stores are in the output folder; --force replaces them with the run's files.
+    let short = ["lifelong", "--envs", "env1,env2", "--seeds", "1", "--steps", "300", "--samples", "200", "-q"];
+    ok(&[&short[..], &["--out", "c"]].concat(), d);
+    ok(&[&short[..], &["--out", "c", "--force"]].concat(), d);
+    let store = lfrl_cloud::Store::open(&d.join("c/store/seed-1").display().to_string()).unwrap();
+    assert_eq!(lfrl_cloud::StoreState::read(&store).unwrap().generations.len(), 2);
 }
 
 #[test]

@@ -108,6 +108,9 @@ pub enum Error {
     /// An evolution that cannot go on, e.g. `cannot evolve: min_privates must be at least 1`.
     #[error("cannot evolve: {0}")]
     Evolve(String),
+    /// An experiment that cannot go on, e.g. `training lfrl in env2 (seed 1, robot 0) failed: ..`.
+    #[error("{0}")]
+    Experiment(String),
     /// The fusion failed (an invalid fusion config, or an input that cannot be fused).
     #[error(transparent)]
     Fusion(#[from] lfrl_fusion::Error),

@@ -107,6 +107,8 @@ pub use crate::store::{
     Store,
 };
 
+pub mod lifelong;
+
 mod error;
 mod evolve;
 mod layout;

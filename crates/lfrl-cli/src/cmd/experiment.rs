@@ -1,9 +1,6 @@
-//! What `lfrl lifelong` and `lfrl reproduce` share: batches of training runs spread over the
-//! cores under one progress bar, fusion rounds, the lifelong chain, per-run metrics and tables.
-//!
-//! Every run is deterministic on its own (see `lfrl_rl::train`) and every fusion is
-//! deterministic for any thread count, so an experiment gives the same numbers (except wall
-//! times) whatever `--threads` is.
+//! What `lfrl lifelong` and `lfrl reproduce` share: their flags, one progress bar over every
+//! run and fusion (the observer of `lfrl_cloud::lifelong`), tables and output folders. The runs,
+//! the lifelong loop and its store live in `lfrl_cloud::lifelong`.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -13,18 +10,14 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use indicatif::{HumanCount, ProgressBar, ProgressDrawTarget, ProgressStyle};
-use lfrl_fusion::{FusionConfig, FusionInput, FusionOutcome};
-use lfrl_rl::{
-    DqnConfig, EpisodeReport, EpsilonSchedule, MetricsReport, ModelFile, Start, TrainObserver, TrainOutcome,
-    TrainRequest,
-};
-use lfrl_sim::{ArenaSpec, DT, SimConfig};
+use lfrl_cloud::Published;
+pub use lfrl_cloud::lifelong::{Lifelong, ROBOT_SEED_STRIDE, Run, RunResult, Settings, mean_std};
+use lfrl_fusion::FusionConfig;
+use lfrl_rl::{DqnConfig, EpisodeReport, MetricsReport, TrainObserver};
+use lfrl_sim::ArenaSpec;
 use serde::Serialize;
 
 use crate::csv_rows::{Decimals, writer_with_header};
-
-/// Seed offset between robots of the same seed (`--robots 2`): robot r trains with seed + r * 1000.
-pub const ROBOT_SEED_STRIDE: u64 = 1000;
 
 /// The flags every experiment takes: seeds, output folder, threads, quiet.
 #[derive(clap::Args)]
@@ -47,73 +40,6 @@ pub struct Common {
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
-}
-
-/// One training run of an experiment and what identifies it in tables.
-pub struct Run {
-    /// e.g. `generic`, `lfrl`, `shared`, `generic2`, `scratch`, `params`, `features`.
-    pub approach: String,
-    /// Experiment seed (the run's own seed adds the robot offset).
-    pub seed: u64,
-    /// 0-based robot index (multi-robot lifelong runs).
-    pub robot: usize,
-    pub request: TrainRequest,
-}
-
-/// A finished run.
-pub struct RunResult {
-    pub approach: String,
-    pub arena: String,
-    pub seed: u64,
-    pub robot: usize,
-    pub budget: u64,
-    pub outcome: TrainOutcome,
-    /// `(global_step, episodic_return)` of every episode.
-    pub curve: Vec<(u64, f32)>,
-}
-
-impl RunResult {
-    /// Environment steps to 5 consecutive episodes at or above the requirement.
-    pub fn steps_to_requirement(&self) -> Option<u64> {
-        self.outcome.requirement_step
-    }
-
-    /// Simulated seconds to the requirement (steps x 0.2 s).
-    pub fn sim_s_to_requirement(&self) -> Option<f64> {
-        self.outcome.requirement_step.map(|s| s as f64 * f64::from(DT))
-    }
-
-    /// Mean return over every training episode (the paper's "average score").
-    pub fn mean_return(&self) -> Option<f64> {
-        mean(self.outcome.returns.iter().map(|&r| f64::from(r)))
-    }
-
-    /// Mean return of the last five training episodes.
-    pub fn last5_return(&self) -> Option<f64> {
-        let r = &self.outcome.returns;
-        mean(r[r.len().saturating_sub(5)..].iter().map(|&r| f64::from(r)))
-    }
-
-    /// Steps to requirement, or the budget when not met (for ranking; a censored value).
-    pub fn steps_or_budget(&self) -> u64 {
-        self.outcome.requirement_step.unwrap_or(self.budget)
-    }
-}
-
-fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
-    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
-    (n > 0).then(|| sum / n as f64)
-}
-
-/// Mean and sample standard deviation (0 for one value), or `None` for none.
-pub fn mean_std(values: &[f64]) -> Option<(f64, f64)> {
-    let m = mean(values.iter().copied())?;
-    let var = if values.len() > 1 {
-        values.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / (values.len() - 1) as f64
-    } else {
-        0.0
-    };
-    Some((m, var.sqrt()))
 }
 
 /// One progress bar over every environment step and fusion of an experiment, with an ETA.
@@ -268,13 +194,11 @@ fn plain_line(bar: &ProgressBar, counts: &Counts) -> String {
     )
 }
 
-/// Counts a run's steps into the shared bar and keeps its curve.
+/// Counts a run's steps into the shared bar.
 struct StepCounter {
     bar: ProgressBar,
     counts: Arc<Counts>,
     counted: u64,
-    /// `(global_step, episodic_return)` of every episode.
-    curve: Vec<(u64, f32)>,
     /// `lfrl in env2 (seed 1, robot 0)`, for its warning.
     name: String,
     warned: bool,
@@ -291,21 +215,8 @@ impl StepCounter {
     }
 }
 
-/// Counts a fusion's epochs into the shared bar.
-struct EpochCounter {
-    bar: ProgressBar,
-    epoch_work: u64,
-}
-
-impl lfrl_fusion::FusionObserver for EpochCounter {
-    fn on_epoch(&mut self, _epoch: usize, _train_mse: f64, _val_mse: f64) {
-        self.bar.inc(self.epoch_work);
-    }
-}
-
 impl TrainObserver for StepCounter {
     fn on_episode_end(&mut self, r: &EpisodeReport) {
-        self.curve.push((r.global_step, r.episodic_return));
         self.advance(r.global_step);
     }
     fn on_metrics(&mut self, m: &MetricsReport) {
@@ -314,248 +225,92 @@ impl TrainObserver for StepCounter {
     }
 }
 
-/// Train `runs` on `threads` cores; results in the order of `runs`.
-pub fn run_batch(runs: Vec<Run>, threads: usize, progress: &Progress) -> Result<Vec<RunResult>> {
-    let mut observers: Vec<StepCounter> = runs
-        .iter()
-        .map(|run| StepCounter {
-            bar: progress.bar.clone(),
-            counts: progress.counts.clone(),
+impl lfrl_cloud::lifelong::Observer for Progress {
+    fn run_observer(&self, run: &Run) -> Box<dyn TrainObserver + Send + '_> {
+        Box::new(StepCounter {
+            bar: self.bar.clone(),
+            counts: self.counts.clone(),
             counted: 0,
-            curve: Vec::new(),
-            name: format!("{} in {} (seed {}, robot {})", run.approach, run.request.arena.name, run.seed, run.robot),
+            name: run.name(),
             warned: false,
         })
-        .collect();
-    let requests: Vec<TrainRequest> = runs.iter().map(|r| r.request.clone()).collect();
-    let results = lfrl_rl::train_parallel(&requests, &mut observers, threads)?;
-    let mut out = Vec::with_capacity(runs.len());
-    for ((run, result), observer) in runs.into_iter().zip(results).zip(observers) {
-        let outcome =
-            result.with_context(|| format!("training {} in {} failed", run.approach, run.request.arena.name))?;
-        let budget = run.request.dqn.total_timesteps;
+    }
+
+    fn on_run_end(&self, result: &RunResult) {
         // A run that stopped early leaves steps the bar counted on.
-        if outcome.env_steps < budget {
-            progress.drop_env_steps(budget - outcome.env_steps);
-        }
-        out.push(RunResult {
-            approach: run.approach,
-            arena: run.request.arena.name.clone(),
-            seed: run.seed,
-            robot: run.robot,
-            budget,
-            outcome,
-            curve: observer.curve,
-        });
-    }
-    Ok(out)
-}
-
-/// A fusion job: private models (+ the current shared one) into the next generation.
-pub struct FusionJob {
-    pub seed: u64,
-    pub privates: Vec<FusionInput>,
-    pub shared: Option<FusionInput>,
-    pub out: PathBuf,
-}
-
-/// Run fusion jobs side by side on `threads` cores, save every output model, and return the
-/// outcomes in order. A job's fusion seed is its run's seed plus `config.seed` (0 by default, so
-/// a `--fusion-config` seed shifts every fusion's samples). Fusion results do not depend on the
-/// thread count.
-pub fn fuse_batch(
-    jobs: Vec<FusionJob>,
-    config: &FusionConfig,
-    threads: usize,
-    progress: &Progress,
-) -> Result<Vec<FusionOutcome>> {
-    use rayon::prelude::*;
-    // Jobs side by side, the cores shared out among them (the result does not depend on it).
-    let side_by_side = threads.max(1).min(jobs.len().max(1));
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(side_by_side).build()?;
-    let threads_per_job = (threads / side_by_side).max(1);
-    let results: Vec<Result<FusionOutcome>> = pool.install(|| {
-        jobs.par_iter()
-            .map(|job| {
-                let outcome = lfrl_fusion::fuse_with_threads(
-                    &job.privates,
-                    job.shared.as_ref(),
-                    &FusionConfig { seed: job.seed.wrapping_add(config.seed), ..config.clone() },
-                    threads_per_job,
-                    &mut EpochCounter { bar: progress.bar.clone(), epoch_work: progress.epoch_work },
-                )
-                .with_context(|| format!("fusing into {} failed", job.out.display()))?;
-                progress.fusion_done(outcome.report.epochs as u64);
-                outcome.model.save(&job.out)?;
-                progress.println(format!(
-                    "fused {} (generation {}): R2 {:.3}, action agreement {:.1}%, {:.1} s",
-                    job.out.display(),
-                    outcome.report.generation,
-                    outcome.report.fit.r2,
-                    100.0 * outcome.report.fit.action_agreement,
-                    outcome.report.seconds
-                ));
-                Ok(outcome)
-            })
-            .collect()
-    });
-    results.into_iter().collect()
-}
-
-/// The experiments' settings shared by every run.
-#[derive(Clone, Debug, Serialize)]
-pub struct Settings {
-    /// DQN of runs from scratch (the defaults with the budget applied).
-    pub dqn: DqnConfig,
-    /// DQN of parameter-transfer runs: the same with [`EpsilonSchedule::parameter_transfer`].
-    pub dqn_transfer: DqnConfig,
-    pub sim: SimConfig,
-    pub fusion: FusionConfig,
-    pub threads: usize,
-}
-
-impl Settings {
-    pub fn new(steps: u64, fusion: FusionConfig, threads: Option<usize>) -> Settings {
-        let dqn = DqnConfig { total_timesteps: steps, ..DqnConfig::default() };
-        let dqn_transfer = DqnConfig { epsilon: EpsilonSchedule::parameter_transfer(), ..dqn.clone() };
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        Settings { dqn, dqn_transfer, sim: SimConfig::default(), fusion, threads: threads.unwrap_or(cores).max(1) }
-    }
-
-    /// A run from scratch.
-    pub fn scratch(&self, arena: &ArenaSpec, seed: u64) -> TrainRequest {
-        TrainRequest::new(arena.clone(), self.sim.clone(), self.dqn.clone(), seed)
-    }
-
-    /// A parameter-transfer run from `model` (with the extractor it was trained on, if any).
-    pub fn transfer_params(&self, arena: &ArenaSpec, seed: u64, model: &ModelFile, name: &str) -> TrainRequest {
-        TrainRequest {
-            dqn: DqnConfig { hidden: model.params.hidden().to_vec(), ..self.dqn_transfer.clone() },
-            start: Start::Params { model: Box::new(model.clone()), name: name.to_string() },
-            ..self.scratch(arena, seed)
+        if result.outcome.env_steps < result.budget {
+            self.drop_env_steps(result.budget - result.outcome.env_steps);
         }
     }
 
-    /// A feature-extractor run on top of `model` (a plain network).
-    pub fn transfer_features(&self, arena: &ArenaSpec, seed: u64, model: &ModelFile, name: &str) -> TrainRequest {
-        TrainRequest {
-            start: Start::Features { extractor: model.params.clone(), name: name.to_string() },
-            ..self.scratch(arena, seed)
-        }
-    }
-}
-
-/// What the lifelong loop of one seed produced.
-pub struct Chain {
-    pub seed: u64,
-    /// `shared[k]`: the (k+1)G model and where it was saved.
-    pub shared: Vec<(ModelFile, PathBuf)>,
-    pub fusions: Vec<FusionOutcome>,
-}
-
-/// Everything `lfrl lifelong` computes.
-pub struct Lifelong {
-    /// Generic (from scratch) runs, per env and seed.
-    pub generic: Vec<RunResult>,
-    /// LFRL runs: env1 from scratch (robot 0 is the generic run itself), env k from (k-1)G.
-    pub lfrl: Vec<RunResult>,
-    pub chains: Vec<Chain>,
-}
-
-/// The paper's Fig. 6 for every seed: generic runs from scratch in each env; the LFRL robot(s)
-/// train env1 from scratch, fused into 1G; env k from (k-1)G, fused with it into kG.
-///
-/// Round k trains generic env k and LFRL env k of every seed and robot in one batch (so both
-/// cores stay busy), then fuses every seed's kG side by side. Models go to `models_dir`.
-pub fn lifelong(
-    envs: &[ArenaSpec],
-    seeds: &[u64],
-    robots: usize,
-    settings: &Settings,
-    models_dir: &Path,
-    progress: &Progress,
-) -> Result<Lifelong> {
-    if envs.is_empty() {
-        bail!("--envs needs at least one arena");
-    }
-    std::fs::create_dir_all(models_dir).with_context(|| format!("cannot create folder {}", models_dir.display()))?;
-    let mut generic = Vec::new();
-    let mut lfrl = Vec::new();
-    let mut chains: Vec<Chain> =
-        seeds.iter().map(|&seed| Chain { seed, shared: Vec::new(), fusions: Vec::new() }).collect();
-    for (k, arena) in envs.iter().enumerate() {
-        let generation = k; // the shared model the robots start from: kG (0 = none)
-        let mut runs = Vec::new();
-        for &seed in seeds {
-            runs.push(Run { approach: "generic".into(), seed, robot: 0, request: settings.scratch(arena, seed) });
-        }
-        for (chain, &seed) in chains.iter().zip(seeds) {
-            for robot in 0..robots {
-                let run_seed = seed + ROBOT_SEED_STRIDE * robot as u64;
-                if generation == 0 && robot == 0 {
-                    continue; // the generic run is this run
-                }
-                let request = match chain.shared.last() {
-                    None => settings.scratch(arena, run_seed),
-                    Some((model, path)) => settings.transfer_params(arena, run_seed, model, &file_name(path)),
-                };
-                runs.push(Run { approach: "lfrl".into(), seed, robot, request });
-            }
-        }
-        progress.stage(
+    fn on_round(&self, arena: &ArenaSpec, generic: usize, lfrl: usize) {
+        self.stage(
             &arena.name,
-            format!(
-                "training {} ({} generic, {} lfrl)",
-                super::count(runs.len(), "run"),
-                seeds.len(),
-                runs.len() - seeds.len()
-            ),
+            format!("training {} ({generic} generic, {lfrl} lfrl)", super::count(generic + lfrl, "run")),
         );
-        let mut results = run_batch(runs, settings.threads, progress)?.into_iter();
-        let generic_here: Vec<RunResult> = results.by_ref().take(seeds.len()).collect();
-        let mut lfrl_here: Vec<RunResult> = results.collect();
-        if generation == 0 {
-            for g in &generic_here {
-                lfrl_here.push(RunResult {
-                    approach: "lfrl".into(),
-                    arena: g.arena.clone(),
-                    seed: g.seed,
-                    robot: 0,
-                    budget: g.budget,
-                    outcome: g.outcome.clone(),
-                    curve: g.curve.clone(),
-                });
-            }
-            lfrl_here.sort_by_key(|r| (r.seed, r.robot));
-        }
-
-        // Save every private model, then fuse each seed's into the next generation.
-        let mut jobs = Vec::new();
-        for g in &generic_here {
-            g.outcome.model.save(&models_dir.join(format!("generic-{}-s{}.st", g.arena, g.seed)))?;
-        }
-        for chain in &chains {
-            let mut privates = Vec::new();
-            for r in lfrl_here.iter().filter(|r| r.seed == chain.seed) {
-                let path = models_dir.join(format!("private-{}-s{}-r{}.st", r.arena, r.seed, r.robot));
-                r.outcome.model.save(&path)?;
-                privates.push(FusionInput { name: file_name(&path), model: r.outcome.model.clone() });
-            }
-            let shared = chain.shared.last().map(|(m, p)| FusionInput { name: file_name(p), model: m.clone() });
-            let out = models_dir.join(format!("shared-{}G-s{}.st", generation + 1, chain.seed));
-            jobs.push(FusionJob { seed: chain.seed, privates, shared, out });
-        }
-        progress.stage(&format!("{}G", generation + 1), format!("fusing {}", super::count(jobs.len(), "shared model")));
-        let outs: Vec<PathBuf> = jobs.iter().map(|j| j.out.clone()).collect();
-        let fused = fuse_batch(jobs, &settings.fusion, settings.threads, progress)?;
-        for ((chain, outcome), out) in chains.iter_mut().zip(fused).zip(outs) {
-            chain.shared.push((outcome.model.clone(), out));
-            chain.fusions.push(outcome);
-        }
-        generic.extend(generic_here);
-        lfrl.extend(lfrl_here);
     }
-    Ok(Lifelong { generic, lfrl, chains })
+
+    fn on_evolve(&self, generation: u32, stores: usize) {
+        self.stage(&format!("{generation}G"), format!("fusing {}", super::count(stores, "shared model")));
+    }
+
+    fn on_fusion_epoch(&self, _seed: u64, _epoch: usize, _train_mse: f64, _val_mse: f64) {
+        self.bar.inc(self.epoch_work);
+    }
+
+    fn on_published(&self, _seed: u64, published: &Published, saved: &Path) {
+        let report = &published.report;
+        self.fusion_done(report.epochs as u64);
+        self.println(format!(
+            "fused {} (generation {}): R2 {:.3}, action agreement {:.1}%, {:.1} s",
+            saved.display(),
+            report.generation,
+            report.fit.r2,
+            100.0 * report.fit.action_agreement,
+            report.seconds
+        ));
+    }
+}
+
+/// Train `runs` on `threads` cores under the bar; results in the order of `runs`.
+pub fn run_batch(runs: Vec<Run>, threads: usize, progress: &Progress) -> Result<Vec<RunResult>> {
+    Ok(lfrl_cloud::lifelong::run_batch(runs, threads, progress)?)
+}
+
+/// `--store`: where the lifelong loop keeps its models, a store per seed.
+#[derive(clap::Args)]
+pub struct StoreOption {
+    /// Model store the lifelong loop runs through: a folder, file:///path or s3://bucket/prefix,
+    /// with a store per seed in it (`<store>/seed-<n>`), each empty or absent; kept after the
+    /// run (`lfrl cloud status --store <store>/seed-1`) [default: <out>/store].
+    #[arg(long, value_name = "URL")]
+    pub store: Option<String>,
+}
+
+impl StoreOption {
+    /// The stores' base address: `--store`, or `<dir>/store`. With `--force`, the default's seed
+    /// stores of a previous run in `dir` are removed first (an explicit `--store` never is).
+    pub fn base(&self, dir: &Path, seeds: &[u64], force: bool) -> Result<String> {
+        if let Some(url) = &self.store {
+            return Ok(url.clone());
+        }
+        let base = dir.join("store");
+        if force {
+            for &seed in seeds {
+                let folder = PathBuf::from(lfrl_cloud::lifelong::seed_store_url(&base.display().to_string(), seed));
+                if folder.join(lfrl_cloud::MARKER_KEY).is_file() {
+                    std::fs::remove_dir_all(&folder)
+                        .with_context(|| format!("cannot remove the previous run's store {}", folder.display()))?;
+                }
+            }
+        }
+        Ok(base.display().to_string())
+    }
+}
+
+/// The lifelong loop of `plan` under the bar.
+pub fn lifelong(plan: &lfrl_cloud::lifelong::Plan, progress: &Progress) -> Result<Lifelong> {
+    Ok(lfrl_cloud::lifelong::run(plan, progress)?)
 }
 
 pub fn file_name(path: &Path) -> String {
@@ -761,9 +516,8 @@ mod tests {
 
         let progress = Progress::new(1000, 2, &fusion, true);
         assert_eq!(progress.bar.length(), Some(1000 + 2 * 500 * 352));
-        let mut epochs = EpochCounter { bar: progress.bar.clone(), epoch_work: progress.epoch_work };
         for epoch in 1..=300 {
-            lfrl_fusion::FusionObserver::on_epoch(&mut epochs, epoch, 0.0, 0.0);
+            lfrl_cloud::lifelong::Observer::on_fusion_epoch(&progress, 1, epoch, 0.0, 0.0);
         }
         progress.fusion_done(300);
         assert_eq!(progress.bar.position(), 300 * 352);

@@ -6,7 +6,7 @@ use anyhow::Result;
 use lfrl_fusion::FusionReport;
 use serde::Serialize;
 
-use super::experiment::{self, Common, Lifelong, Progress, RunResult, Settings};
+use super::experiment::{self, Common, Lifelong, Progress, RunResult, Settings, StoreOption};
 use super::fuse_options::FuseOptions;
 use crate::csv_rows::{Decimals, writer_with_header};
 
@@ -26,6 +26,8 @@ pub struct Args {
     steps: u64,
     #[command(flatten)]
     fusion: FuseOptions,
+    #[command(flatten)]
+    store: StoreOption,
     /// Print the rows of lifelong.csv as JSON instead of the table.
     #[arg(long)]
     json: bool,
@@ -75,6 +77,8 @@ struct Job {
     robots: usize,
     settings: Settings,
     dir: std::path::PathBuf,
+    /// The stores' base address (seed n's store is `<store>/seed-<n>`).
+    store: String,
     quiet: bool,
     json: bool,
 }
@@ -90,19 +94,22 @@ fn job(args: &Args) -> Result<Job> {
     let settings = Settings::new(args.steps, fusion, args.common.threads);
     settings.dqn.validate()?;
     let dir = experiment::out_dir(args.common.out.as_deref(), "lifelong", args.common.force)?;
-    Ok(Job { envs, seeds, robots: args.robots, settings, dir, quiet: args.common.quiet, json: args.json })
+    let store = args.store.base(&dir, &seeds, args.common.force)?;
+    Ok(Job { envs, seeds, robots: args.robots, settings, dir, store, quiet: args.common.quiet, json: args.json })
 }
 
 impl Job {
     fn run(self) -> Result<()> {
-        let Job { envs, seeds, robots, settings, dir, quiet, json } = self;
+        let Job { envs, seeds, robots, settings, dir, store, quiet, json } = self;
         let runs_total = envs.len() * seeds.len() * (1 + robots) - seeds.len();
         let fusions = (envs.len() * seeds.len()) as u64;
         let steps = settings.dqn.total_timesteps;
         let progress = Progress::new(runs_total as u64 * steps, fusions, &settings.fusion, quiet);
         let started = std::time::Instant::now();
-        let result = experiment::lifelong(&envs, &seeds, robots, &settings, &dir.join("models"), &progress)?;
+        let plan = lfrl_cloud::lifelong::Plan { envs, seeds, robots, settings, store, models_dir: dir.join("models") };
+        let result = experiment::lifelong(&plan, &progress)?;
         progress.finish();
+        let settings = plan.settings;
         let report = write_outputs(&dir, &result, &settings)?;
         if json {
             let rows: Vec<Row> = result.lfrl.iter().chain(&result.generic).map(Row::of).collect();
@@ -164,8 +171,8 @@ pub fn write_outputs(dir: &Path, result: &Lifelong, settings: &Settings) -> Resu
 
     let mut w = writer_with_header(Vec::new(), &FUSION_HEADER)?;
     for chain in &result.chains {
-        for (outcome, (_, path)) in chain.fusions.iter().zip(&chain.shared) {
-            w.serialize(FusionRow::of(chain.seed, &outcome.report, path))?;
+        for generation in &chain.generations {
+            w.serialize(FusionRow::of(chain.seed, &generation.published.report, &generation.saved))?;
         }
     }
     super::write_atomic(&dir.join("fusion.csv"), &w.into_inner()?)?;
@@ -216,7 +223,7 @@ fn markdown(result: &Lifelong, settings: &Settings) -> String {
     let fits: Vec<String> = result
         .chains
         .iter()
-        .flat_map(|c| c.fusions.iter().map(move |f| (c.seed, f)))
+        .flat_map(|c| c.generations.iter().map(move |g| (c.seed, &g.published)))
         .map(|(seed, f)| {
             format!(
                 "s{seed} {}G R2 {:.3} agreement {:.0}% {:.1} s",

@@ -7,7 +7,7 @@ use lfrl_rl::ModelFile;
 use lfrl_sim::ArenaSpec;
 use serde::Serialize;
 
-use super::experiment::{self, Common, Progress, Run, RunResult, Settings};
+use super::experiment::{self, Common, Progress, Run, RunResult, Settings, StoreOption};
 use super::fuse_options::FuseOptions;
 
 #[derive(clap::Args)]
@@ -44,6 +44,8 @@ struct Table1Args {
     test_steps: u64,
     #[command(flatten)]
     fusion: FuseOptions,
+    #[command(flatten)]
+    store: StoreOption,
 }
 
 #[derive(clap::Args)]
@@ -67,6 +69,8 @@ struct TransferArgs {
     test_steps: u64,
     #[command(flatten)]
     fusion: FuseOptions,
+    #[command(flatten)]
+    store: StoreOption,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -144,6 +148,8 @@ struct Table1Job {
     /// Runs in the test arenas (`--test-steps`).
     test_settings: Settings,
     dir: PathBuf,
+    /// The lifelong loop's stores' base address (seed n's store is `<store>/seed-<n>`).
+    store: String,
     quiet: bool,
 }
 
@@ -157,6 +163,7 @@ fn table1_job(args: &Table1Args) -> Result<Table1Job> {
     let settings = Settings::new(args.steps, fusion, c.threads);
     let test_settings = Settings::new(args.test_steps, settings.fusion.clone(), c.threads);
     let dir = experiment::out_dir(c.out.as_deref(), "table1", c.force)?;
+    let store = args.store.base(&dir, &seeds, c.force)?;
     Ok(Table1Job {
         envs,
         tests,
@@ -166,6 +173,7 @@ fn table1_job(args: &Table1Args) -> Result<Table1Job> {
         settings,
         test_settings,
         dir,
+        store,
         quiet: c.quiet,
     })
 }
@@ -182,7 +190,7 @@ impl Table1Job {
     }
 
     fn run(self) -> Result<()> {
-        let Table1Job { envs, tests, seeds, settings, test_settings, dir, .. } = &self;
+        let Table1Job { envs, tests, seeds, settings, test_settings, dir, store, .. } = &self;
         let started = std::time::Instant::now();
 
         let lifelong_runs = (envs.len() * seeds.len() * 2 - seeds.len()) as u64;
@@ -194,7 +202,15 @@ impl Table1Job {
             &settings.fusion,
             self.quiet,
         );
-        let lifelong = experiment::lifelong(envs, seeds, 1, settings, &dir.join("models"), &progress)?;
+        let plan = lfrl_cloud::lifelong::Plan {
+            envs: envs.clone(),
+            seeds: seeds.clone(),
+            robots: 1,
+            settings: settings.clone(),
+            store: store.clone(),
+            models_dir: dir.join("models"),
+        };
+        let lifelong = experiment::lifelong(&plan, &progress)?;
         super::lifelong::write_outputs(dir, &lifelong, settings)?;
 
         // Generic model k of seed s, the shared model of seed s, or nothing, into every test arena.
@@ -212,8 +228,9 @@ impl Table1Job {
                     runs.push(Run { approach: format!("generic{}", k + 1), seed, robot: 0, request });
                 }
                 let chain = lifelong.chains.iter().find(|ch| ch.seed == seed).expect("a chain per seed");
-                let (shared, path) = chain.shared.last().expect("at least one generation");
-                let request = test_settings.transfer_params(test, seed, shared, &experiment::file_name(path));
+                let shared = chain.generations.last().expect("at least one generation");
+                let name = experiment::file_name(&shared.saved);
+                let request = test_settings.transfer_params(test, seed, &shared.published.model, &name);
                 runs.push(Run { approach: "shared".into(), seed, robot: 0, request });
                 runs.push(Run {
                     approach: "scratch".into(),
@@ -329,7 +346,7 @@ fn table1_markdown(
     }
     md.push_str("\n## Fusion of the shared models\n\n| seed | generation | R2 | action agreement | seconds |\n|---|---|---|---|---|\n");
     for chain in &lifelong.chains {
-        for f in &chain.fusions {
+        for f in chain.generations.iter().map(|g| &g.published) {
             md.push_str(&format!(
                 "| {} | {}G | {:.3} | {:.1}% | {:.1} |\n",
                 chain.seed,
@@ -390,7 +407,7 @@ enum SharedSource {
     /// `--from`, read and checked.
     Given { model: ModelFile, name: String },
     /// The last of the lifelong loop over these arenas from `seed`, with these settings (`--steps`).
-    Lifelong { envs: Vec<ArenaSpec>, seed: u64, settings: Settings },
+    Lifelong { envs: Vec<ArenaSpec>, seed: u64, settings: Settings, store: String },
 }
 
 fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
@@ -401,7 +418,7 @@ fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
     let settings = Settings::new(args.test_steps, fusion, c.threads);
     let mut warnings = Vec::new();
     // A given shared model is checked before the output folder is made.
-    let shared = match &args.from {
+    let mut shared = match &args.from {
         Some(path) => {
             let (model, name) = (super::load_model(path, &settings.sim)?, path.display().to_string());
             check_plain(&model, &name)?;
@@ -416,9 +433,13 @@ fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
             envs: args.envs.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?,
             seed: c.seed,
             settings: Settings::new(args.steps, settings.fusion.clone(), c.threads),
+            store: String::new(), // in the output folder by default, set once it is made
         },
     };
     let dir = experiment::out_dir(c.out.as_deref(), "transfer", c.force)?;
+    if let SharedSource::Lifelong { store, .. } = &mut shared {
+        *store = args.store.base(&dir, &[c.seed], c.force)?;
+    }
     Ok(TransferJob { test, seeds, settings, shared, dir, quiet: c.quiet, warnings })
 }
 
@@ -442,12 +463,19 @@ impl TransferJob {
 
         let (shared, shared_name) = match shared {
             SharedSource::Given { model, name } => (model, name),
-            SharedSource::Lifelong { envs, seed, settings: lifelong_settings } => {
-                let chain =
-                    experiment::lifelong(&envs, &[seed], 1, &lifelong_settings, &dir.join("models"), &progress)?;
-                super::lifelong::write_outputs(&dir, &chain, &lifelong_settings)?;
-                let (model, path) = chain.chains[0].shared.last().cloned().expect("one generation at least");
-                (model, path.display().to_string())
+            SharedSource::Lifelong { envs, seed, settings: lifelong_settings, store } => {
+                let plan = lfrl_cloud::lifelong::Plan {
+                    envs,
+                    seeds: vec![seed],
+                    robots: 1,
+                    settings: lifelong_settings,
+                    store,
+                    models_dir: dir.join("models"),
+                };
+                let chain = experiment::lifelong(&plan, &progress)?;
+                super::lifelong::write_outputs(&dir, &chain, &plan.settings)?;
+                let last = chain.chains[0].generations.last().expect("one generation at least");
+                (last.published.model.clone(), last.saved.display().to_string())
             }
         };
         check_plain(&shared, &shared_name)?;

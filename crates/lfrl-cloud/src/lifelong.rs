@@ -1,0 +1,344 @@
+//! The paper's lifelong experiment (Fig. 6) run through model stores, as Algorithm 1 runs it:
+//! each robot uploads its private model, the cloud step ([`evolve`](crate::evolve)) fuses it
+//! onto the latest generation, and the next robot downloads that generation and trains from it.
+//!
+//! Every seed has a store of its own ([`seed_store_url`]: `<store>/seed-<n>`), since a store's
+//! keys are fixed by its layout. Round k trains the generic run (from scratch) and the LFRL
+//! robots of env k of every seed in one batch, uploads each seed's privates, then evolves every
+//! seed's store into generation k side by side. A copy of every model is saved in a folder.
+//!
+//! Every run is deterministic on its own and every fusion is deterministic for any thread
+//! count, so an experiment gives the same models and numbers (wall times aside) whatever
+//! [`Settings::threads`] is. Nothing here prints: progress goes to an [`Observer`].
+//!
+//! ```no_run
+//! use lfrl_cloud::lifelong::{self, Plan, Settings, Silent};
+//! let plan = Plan {
+//!     envs: ["env1", "env2"].iter().map(|n| lfrl_sim::ArenaSpec::builtin(n).unwrap()).collect(),
+//!     seeds: vec![1],
+//!     robots: 1,
+//!     settings: Settings::new(2_000, lfrl_fusion::FusionConfig::default(), None),
+//!     store: "runs/ll/store".into(),
+//!     models_dir: "runs/ll/models".into(),
+//! };
+//! let result = lifelong::run(&plan, &Silent)?;
+//! assert_eq!(result.chains[0].generations.len(), 2); // 1G and 2G, in runs/ll/store/seed-1
+//! # Ok::<(), lfrl_cloud::Error>(())
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use lfrl_fusion::{FusionConfig, FusionObserver};
+use lfrl_rl::TrainObserver;
+use lfrl_sim::ArenaSpec;
+
+use crate::evolve::{EvolveConfig, Published, StoreState, evolve};
+use crate::layout::Key;
+use crate::store::Store;
+use crate::{Error, Result};
+
+pub use runs::{Run, RunResult, Settings, mean, mean_std, run_batch};
+
+mod runs;
+
+/// Seed offset between robots of the same seed: robot r trains with seed + r * 1000.
+pub const ROBOT_SEED_STRIDE: u64 = 1000;
+
+/// What an experiment reports as it goes. Every method has an empty default; the calls come
+/// from the worker threads, so an implementation is `Sync`.
+pub trait Observer: Sync {
+    /// The observer of one training run's episodes and metrics (the run's curve is kept
+    /// whatever this returns).
+    fn run_observer(&self, _run: &Run) -> Box<dyn TrainObserver + Send + '_> {
+        Box::new(NoTrainObserver)
+    }
+    /// A run finished (`env_steps` below its budget when it stopped early).
+    fn on_run_end(&self, _result: &RunResult) {}
+    /// A round starts training `generic` runs from scratch and `lfrl` robots in `arena`.
+    fn on_round(&self, _arena: &ArenaSpec, _generic: usize, _lfrl: usize) {}
+    /// The stores of `stores` seeds evolve into `generation`.
+    fn on_evolve(&self, _generation: u32, _stores: usize) {}
+    /// An epoch of seed `seed`'s fusion ended.
+    fn on_fusion_epoch(&self, _seed: u64, _epoch: usize, _train_mse: f64, _val_mse: f64) {}
+    /// Seed `seed`'s store published a generation; its copy is at `saved`.
+    fn on_published(&self, _seed: u64, _published: &Published, _saved: &Path) {}
+}
+
+/// An [`Observer`] that ignores everything.
+pub struct Silent;
+
+impl Observer for Silent {}
+
+struct NoTrainObserver;
+
+impl TrainObserver for NoTrainObserver {}
+
+/// A lifelong experiment to run.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    /// The arenas in the order the robots meet them (at least one).
+    pub envs: Vec<ArenaSpec>,
+    /// The experiment seeds (each its own chain and store).
+    pub seeds: Vec<u64>,
+    /// Robots per generation (at least 1): they train side by side from the same generation
+    /// and all their privates are fused into the next.
+    pub robots: usize,
+    /// Training and fusion settings of every run.
+    pub settings: Settings,
+    /// The stores' base address: seed n's store is [`seed_store_url`]`(store, n)`, which must be
+    /// empty or absent (a local folder is created).
+    pub store: String,
+    /// Where copies of every model are saved: `generic-<arena>-s<seed>.st`,
+    /// `private-<arena>-s<seed>-r<robot>.st`, `shared-<k>G-s<seed>.st`.
+    pub models_dir: PathBuf,
+}
+
+/// A generation of one seed's store.
+#[derive(Clone, Debug)]
+pub struct Generation {
+    /// What the evolver published.
+    pub published: Published,
+    /// Where its copy was saved.
+    pub saved: PathBuf,
+}
+
+/// What the lifelong loop of one seed produced.
+#[derive(Clone, Debug)]
+pub struct Chain {
+    /// The experiment seed.
+    pub seed: u64,
+    /// The seed's store.
+    pub store: Store,
+    /// `generations[k]`: the (k+1)G model.
+    pub generations: Vec<Generation>,
+}
+
+/// Everything a lifelong experiment computes.
+#[derive(Clone, Debug)]
+pub struct Lifelong {
+    /// Generic (from scratch) runs, per env and seed.
+    pub generic: Vec<RunResult>,
+    /// LFRL runs: env1 from scratch (robot 0 is the generic run itself), env k from (k-1)G.
+    pub lfrl: Vec<RunResult>,
+    /// Per seed, in the order of [`Plan::seeds`].
+    pub chains: Vec<Chain>,
+}
+
+/// The address of seed `seed`'s store under `base`: `<base>/seed-<seed>` (a folder, or an S3
+/// prefix); `memory://` stays `memory://` (every opening is a new store).
+pub fn seed_store_url(base: &str, seed: u64) -> String {
+    if base.starts_with("memory:") {
+        return base.to_string();
+    }
+    format!("{}/seed-{seed}", base.trim_end_matches('/'))
+}
+
+/// Run the paper's Fig. 6 for every seed of `plan`: generic runs from scratch in each env; the
+/// LFRL robot(s) train env1 from scratch, uploaded and evolved into 1G; env k from the
+/// downloaded (k-1)G, evolved onto it into kG.
+pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
+    let Plan { envs, seeds, robots, settings, store, models_dir } = plan;
+    if envs.is_empty() {
+        return Err(Error::Experiment("a lifelong experiment needs at least one arena".to_string()));
+    }
+    if *robots == 0 {
+        return Err(Error::Experiment("a lifelong experiment needs at least one robot".to_string()));
+    }
+    std::fs::create_dir_all(models_dir)
+        .map_err(|e| Error::Experiment(format!("cannot create folder {}: {e}", models_dir.display())))?;
+    let mut chains = Vec::with_capacity(seeds.len());
+    for &seed in seeds {
+        chains.push(Chain { seed, store: empty_store(&seed_store_url(store, seed))?, generations: Vec::new() });
+    }
+    let mut generic = Vec::new();
+    let mut lfrl = Vec::new();
+    for (k, arena) in envs.iter().enumerate() {
+        // Download: every seed's robots start from its store's latest generation (none in env1).
+        let mut runs = Vec::new();
+        for &seed in seeds {
+            runs.push(Run { approach: "generic".into(), seed, robot: 0, request: settings.scratch(arena, seed) });
+        }
+        for chain in &chains {
+            let latest = match chain.generations.last() {
+                None => None,
+                Some(g) => Some((chain.store.get_generation(g.published.generation)?.0, g.published.key.to_string())),
+            };
+            for robot in 0..*robots {
+                if latest.is_none() && robot == 0 {
+                    continue; // the generic run is this run
+                }
+                let run_seed = chain.seed + ROBOT_SEED_STRIDE * robot as u64;
+                let request = match &latest {
+                    None => settings.scratch(arena, run_seed),
+                    Some((model, key)) => settings.transfer_params(arena, run_seed, model, key),
+                };
+                runs.push(Run { approach: "lfrl".into(), seed: chain.seed, robot, request });
+            }
+        }
+
+        // Train.
+        observer.on_round(arena, seeds.len(), runs.len() - seeds.len());
+        let mut results = run_batch(runs, settings.threads, observer)?.into_iter();
+        let generic_here: Vec<RunResult> = results.by_ref().take(seeds.len()).collect();
+        let mut lfrl_here: Vec<RunResult> = results.collect();
+        if k == 0 {
+            lfrl_here.extend(generic_here.iter().map(|g| RunResult { approach: "lfrl".into(), ..g.clone() }));
+            lfrl_here.sort_by_key(|r| (r.seed, r.robot));
+        }
+
+        // Upload every private model (and save a copy of every model).
+        for g in &generic_here {
+            save(&g.outcome.model, &models_dir.join(format!("generic-{}-s{}.st", g.arena, g.seed)))?;
+        }
+        for chain in &chains {
+            for r in lfrl_here.iter().filter(|r| r.seed == chain.seed) {
+                save(&r.outcome.model, &models_dir.join(format!("private-{}-s{}-r{}.st", r.arena, r.seed, r.robot)))?;
+                chain.store.upload_private_model(&r.outcome.model)?;
+            }
+        }
+
+        // Evolve: every seed's store fuses its privates onto its latest generation.
+        let generation = k as u32 + 1;
+        observer.on_evolve(generation, chains.len());
+        let published = evolve_side_by_side(&chains, &settings.fusion, settings.threads, observer)?;
+        for (chain, published) in chains.iter_mut().zip(published) {
+            let expected = lfrl_here.iter().filter(|r| r.seed == chain.seed).count();
+            if published.generation != generation || published.fused.len() != expected {
+                return Err(Error::Experiment(format!(
+                    "store {} published generation {} of {} privates, expected generation {generation} of \
+                     {expected}: did another writer use the store?",
+                    chain.store.url(),
+                    published.generation,
+                    published.fused.len()
+                )));
+            }
+            let saved = models_dir.join(format!("shared-{generation}G-s{}.st", chain.seed));
+            save(&published.model, &saved)?;
+            observer.on_published(chain.seed, &published, &saved);
+            chain.generations.push(Generation { published, saved });
+        }
+        generic.extend(generic_here);
+        lfrl.extend(lfrl_here);
+    }
+    Ok(Lifelong { generic, lfrl, chains })
+}
+
+/// The store at `url`, created if absent; refused unless it is empty.
+fn empty_store(url: &str) -> Result<Store> {
+    let store = Store::open_or_create(url)?;
+    let state = StoreState::read(&store)?;
+    let generations = state.generations.len() + state.unreadable.len();
+    if generations > 0 || !state.privates.is_empty() || !state.refused.is_empty() {
+        return Err(Error::Experiment(format!(
+            "store {url} already holds {generations} generations and {} privates; a lifelong experiment starts \
+             from an empty store",
+            state.privates.len()
+        )));
+    }
+    Ok(store)
+}
+
+fn save(model: &lfrl_rl::ModelFile, path: &Path) -> Result<()> {
+    model.save(path).map_err(|e| Error::Experiment(format!("cannot save {}: {e}", path.display())))
+}
+
+/// Passes a fusion's epochs on to the experiment's observer.
+struct Epochs<'a> {
+    observer: &'a dyn Observer,
+    seed: u64,
+}
+
+impl FusionObserver for Epochs<'_> {
+    fn on_epoch(&mut self, epoch: usize, train_mse: f64, val_mse: f64) {
+        self.observer.on_fusion_epoch(self.seed, epoch, train_mse, val_mse);
+    }
+}
+
+/// Evolve every chain's store once, side by side on `threads` cores (shared out among them;
+/// the result does not depend on it). A chain's fusion seed is its seed plus `fusion.seed`.
+fn evolve_side_by_side(
+    chains: &[Chain],
+    fusion: &FusionConfig,
+    threads: usize,
+    observer: &dyn Observer,
+) -> Result<Vec<Published>> {
+    use rayon::prelude::*;
+    let side_by_side = threads.max(1).min(chains.len().max(1));
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(side_by_side)
+        .build()
+        .map_err(|e| Error::Experiment(format!("cannot start {side_by_side} threads: {e}")))?;
+    let threads_per_store = (threads / side_by_side).max(1);
+    pool.install(|| {
+        chains
+            .par_iter()
+            .map(|chain| {
+                let config = EvolveConfig {
+                    min_privates: 1,
+                    fusion: FusionConfig { seed: chain.seed.wrapping_add(fusion.seed), ..fusion.clone() },
+                    threads: threads_per_store,
+                };
+                let evolution = evolve(&chain.store, &config, &mut Epochs { observer, seed: chain.seed })?;
+                if let Some(refused) = evolution.refused.first() {
+                    return Err(Error::Experiment(format!(
+                        "store {} refused the private {}: {}",
+                        chain.store.url(),
+                        Key::private(&refused.sha256)?,
+                        refused.reason
+                    )));
+                }
+                evolution
+                    .published
+                    .ok_or_else(|| Error::Experiment(format!("store {} had no private to evolve", chain.store.url())))
+            })
+            .collect()
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_seed_has_a_store_of_its_own() {
+        assert_eq!(seed_store_url("runs/x/store", 3), "runs/x/store/seed-3");
+        assert_eq!(seed_store_url("s3://bucket/prefix/", 1), "s3://bucket/prefix/seed-1");
+        assert_eq!(seed_store_url("file:///tmp/s", 2), "file:///tmp/s/seed-2");
+        assert_eq!(seed_store_url("memory://", 2), "memory://");
+    }
+
+    fn plan(store: &str, models: &Path) -> Plan {
+        Plan {
+            envs: ["env1", "env2"].iter().map(|n| ArenaSpec::builtin(n).unwrap()).collect(),
+            seeds: vec![1],
+            robots: 1,
+            settings: Settings::new(300, FusionConfig { samples: 200, ..FusionConfig::default() }, Some(1)),
+            store: store.to_string(),
+            models_dir: models.to_path_buf(),
+        }
+    }
+
+    #[test]
+    fn the_loop_runs_through_the_store_and_refuses_a_used_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = dir.path().join("store").display().to_string();
+        let result = run(&plan(&store, &dir.path().join("models")), &Silent).unwrap();
+        let chain = &result.chains[0];
+        let state = StoreState::read(&Store::open(&seed_store_url(&store, 1)).unwrap()).unwrap();
+        assert_eq!(state.generations.iter().map(|g| g.generation).collect::<Vec<_>>(), [1, 2]);
+        assert_eq!(state.privates.len(), 2);
+        assert_eq!(state.pending().count(), 0, "every private is fused");
+        // env2's robot trained from the downloaded 1G; 2G fused its private onto 1G.
+        let env2 = result.lfrl.iter().find(|r| r.arena == "env2").unwrap();
+        let init = env2.outcome.model.meta.provenance.private().and_then(|p| p.init.clone());
+        assert_eq!(init.as_deref(), Some("shared/000001.st"));
+        let two = &chain.generations[1].published;
+        assert_eq!((two.previous, two.fused.clone()), (Some(1), vec![env2.outcome.model.tensor_sha256()]));
+        assert_eq!(lfrl_rl::ModelFile::load(&chain.generations[1].saved).unwrap(), two.model);
+
+        let err = run(&plan(&store, &dir.path().join("again")), &Silent).unwrap_err().to_string();
+        assert!(err.contains("already holds 2 generations and 2 privates"), "{err}");
+        let err = run(&Plan { envs: vec![], ..plan("memory://", dir.path()) }, &Silent).unwrap_err().to_string();
+        assert_eq!(err, "a lifelong experiment needs at least one arena");
+    }
+}

@@ -1,0 +1,191 @@
+//! Training runs of an experiment: the settings every run shares, a batch of runs spread over
+//! the cores, and what a finished run measured.
+
+use lfrl_rl::{
+    DqnConfig, EpisodeReport, EpsilonSchedule, MetricsReport, ModelFile, Start, TrainObserver, TrainOutcome,
+    TrainRequest,
+};
+use lfrl_sim::{ArenaSpec, DT, SimConfig};
+use serde::Serialize;
+
+use super::Observer;
+use crate::{Error, Result};
+
+/// The experiments' settings shared by every run.
+#[derive(Clone, Debug, Serialize)]
+pub struct Settings {
+    /// DQN of runs from scratch (the defaults with the budget applied).
+    pub dqn: DqnConfig,
+    /// DQN of parameter-transfer runs: the same with [`EpsilonSchedule::parameter_transfer`].
+    pub dqn_transfer: DqnConfig,
+    /// The simulator of every run.
+    pub sim: SimConfig,
+    /// Algorithm 2's settings of every fusion (each run's seed is added to its `seed`).
+    pub fusion: FusionConfig,
+    /// Worker threads (at least 1); results do not depend on it.
+    pub threads: usize,
+}
+
+use lfrl_fusion::FusionConfig;
+
+impl Settings {
+    /// Runs of `steps` environment steps, fusions with `fusion`, on `threads` threads (all cores
+    /// when `None`).
+    pub fn new(steps: u64, fusion: FusionConfig, threads: Option<usize>) -> Settings {
+        let dqn = DqnConfig { total_timesteps: steps, ..DqnConfig::default() };
+        let dqn_transfer = DqnConfig { epsilon: EpsilonSchedule::parameter_transfer(), ..dqn.clone() };
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        Settings { dqn, dqn_transfer, sim: SimConfig::default(), fusion, threads: threads.unwrap_or(cores).max(1) }
+    }
+
+    /// A run from scratch.
+    pub fn scratch(&self, arena: &ArenaSpec, seed: u64) -> TrainRequest {
+        TrainRequest::new(arena.clone(), self.sim.clone(), self.dqn.clone(), seed)
+    }
+
+    /// A parameter-transfer run from `model`, recorded as started from `name`.
+    pub fn transfer_params(&self, arena: &ArenaSpec, seed: u64, model: &ModelFile, name: &str) -> TrainRequest {
+        TrainRequest {
+            dqn: DqnConfig { hidden: model.params.hidden().to_vec(), ..self.dqn_transfer.clone() },
+            start: Start::Params { model: Box::new(model.clone()), name: name.to_string() },
+            ..self.scratch(arena, seed)
+        }
+    }
+
+    /// A feature-extractor run on top of `model` (a plain network), recorded as `name`.
+    pub fn transfer_features(&self, arena: &ArenaSpec, seed: u64, model: &ModelFile, name: &str) -> TrainRequest {
+        TrainRequest {
+            start: Start::Features { extractor: model.params.clone(), name: name.to_string() },
+            ..self.scratch(arena, seed)
+        }
+    }
+}
+
+/// One training run of an experiment and what identifies it in tables.
+#[derive(Clone, Debug)]
+pub struct Run {
+    /// e.g. `generic`, `lfrl`, `shared`, `generic2`, `scratch`, `params`, `features`.
+    pub approach: String,
+    /// Experiment seed (the run's own seed adds the robot offset).
+    pub seed: u64,
+    /// 0-based robot index (multi-robot lifelong runs).
+    pub robot: usize,
+    /// What to train.
+    pub request: TrainRequest,
+}
+
+impl Run {
+    /// `lfrl in env2 (seed 1, robot 0)`.
+    pub fn name(&self) -> String {
+        format!("{} in {} (seed {}, robot {})", self.approach, self.request.arena.name, self.seed, self.robot)
+    }
+}
+
+/// A finished run.
+#[derive(Clone, Debug)]
+pub struct RunResult {
+    /// As in its [`Run`].
+    pub approach: String,
+    /// The arena's name.
+    pub arena: String,
+    /// Experiment seed.
+    pub seed: u64,
+    /// 0-based robot index.
+    pub robot: usize,
+    /// Its budget of environment steps.
+    pub budget: u64,
+    /// What training returned, with the model.
+    pub outcome: TrainOutcome,
+    /// `(global_step, episodic_return)` of every episode.
+    pub curve: Vec<(u64, f32)>,
+}
+
+impl RunResult {
+    /// Environment steps to 5 consecutive episodes at or above the requirement.
+    pub fn steps_to_requirement(&self) -> Option<u64> {
+        self.outcome.requirement_step
+    }
+
+    /// Simulated seconds to the requirement (steps x 0.2 s).
+    pub fn sim_s_to_requirement(&self) -> Option<f64> {
+        self.outcome.requirement_step.map(|s| s as f64 * f64::from(DT))
+    }
+
+    /// Mean return over every training episode (the paper's "average score").
+    pub fn mean_return(&self) -> Option<f64> {
+        mean(self.outcome.returns.iter().map(|&r| f64::from(r)))
+    }
+
+    /// Mean return of the last five training episodes.
+    pub fn last5_return(&self) -> Option<f64> {
+        let r = &self.outcome.returns;
+        mean(r[r.len().saturating_sub(5)..].iter().map(|&r| f64::from(r)))
+    }
+
+    /// Steps to requirement, or the budget when not met (for ranking; a censored value).
+    pub fn steps_or_budget(&self) -> u64 {
+        self.outcome.requirement_step.unwrap_or(self.budget)
+    }
+}
+
+/// The mean of `values`, `None` for none.
+pub fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    (n > 0).then(|| sum / n as f64)
+}
+
+/// Mean and sample standard deviation (0 for one value), or `None` for none.
+pub fn mean_std(values: &[f64]) -> Option<(f64, f64)> {
+    let m = mean(values.iter().copied())?;
+    let var = if values.len() > 1 {
+        values.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / (values.len() - 1) as f64
+    } else {
+        0.0
+    };
+    Some((m, var.sqrt()))
+}
+
+/// Keeps a run's curve and passes every event on to the caller's observer.
+struct Recorder<'a> {
+    curve: Vec<(u64, f32)>,
+    inner: Box<dyn TrainObserver + Send + 'a>,
+}
+
+impl TrainObserver for Recorder<'_> {
+    fn on_start(&mut self) {
+        self.inner.on_start();
+    }
+    fn on_episode_end(&mut self, report: &EpisodeReport) {
+        self.curve.push((report.global_step, report.episodic_return));
+        self.inner.on_episode_end(report);
+    }
+    fn on_metrics(&mut self, report: &MetricsReport) {
+        self.inner.on_metrics(report);
+    }
+}
+
+/// Train `runs` on `threads` cores; results in the order of `runs`. Every run is deterministic
+/// on its own (`lfrl_rl::train`), so the results do not depend on `threads`.
+pub fn run_batch(runs: Vec<Run>, threads: usize, observer: &dyn Observer) -> Result<Vec<RunResult>> {
+    let mut recorders: Vec<Recorder> =
+        runs.iter().map(|run| Recorder { curve: Vec::new(), inner: observer.run_observer(run) }).collect();
+    let requests: Vec<TrainRequest> = runs.iter().map(|r| r.request.clone()).collect();
+    let results = lfrl_rl::train_parallel(&requests, &mut recorders, threads)
+        .map_err(|e| Error::Experiment(format!("cannot start the training runs: {e}")))?;
+    let mut out = Vec::with_capacity(runs.len());
+    for ((run, result), recorder) in runs.into_iter().zip(results).zip(recorders) {
+        let outcome = result.map_err(|e| Error::Experiment(format!("training {} failed: {e}", run.name())))?;
+        let finished = RunResult {
+            approach: run.approach,
+            arena: run.request.arena.name.clone(),
+            seed: run.seed,
+            robot: run.robot,
+            budget: run.request.dqn.total_timesteps,
+            outcome,
+            curve: recorder.curve,
+        };
+        observer.on_run_end(&finished);
+        out.push(finished);
+    }
+    Ok(out)
+}
