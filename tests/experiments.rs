@@ -49,7 +49,7 @@ fn transfer_in_both_modes_records_its_origin() {
     );
     let params = ModelFile::load(&d.join("p.st")).unwrap();
     assert!(params.extractor.is_none());
-    assert_eq!(params.meta.extra["init"], "shared-1G.st");
+    assert_eq!(params.meta.provenance.private().and_then(|p| p.init.as_deref()), Some("shared-1G.st"));
     let config = std::fs::read_to_string(d.join("rp/config.toml")).unwrap();
     assert!(config.contains("start_e = 0.1"), "params mode explores less: {config}");
 
@@ -137,20 +137,22 @@ fn lifelong_writes_the_generations_and_the_comparison() {
     for seed in [1, 2] {
         let one = ModelFile::load(&d.join(format!("ll/models/shared-1G-s{seed}.st"))).unwrap();
         let two = ModelFile::load(&d.join(format!("ll/models/shared-2G-s{seed}.st"))).unwrap();
-        assert_eq!(one.meta.extra["generation"], "1");
-        assert_eq!(two.meta.extra["generation"], "2");
+        assert_eq!(one.meta.provenance.generation(), Some(1));
+        assert_eq!(two.meta.provenance.generation(), Some(2));
         // env2's robots started from 1G, downloaded from the seed's store; 2G was fused there
         // from both of their uploads and 1G.
         let private = |robot| ModelFile::load(&d.join(format!("ll/models/private-env2-s{seed}-r{robot}.st"))).unwrap();
-        assert_eq!(private(1).meta.extra["init"], "shared/000001.st");
-        let sources = &two.meta.extra["fused_from"];
-        for name in [
-            format!("privates/{}.st", private(0).tensor_sha256()),
-            format!("privates/{}.st", private(1).tensor_sha256()),
-            "shared/000001.st".to_string(),
-        ] {
-            assert!(sources.contains(&name), "{name} not in {sources}");
+        let init = private(1).meta.provenance.private().and_then(|p| p.init.clone());
+        assert_eq!(init.as_deref(), Some("shared/000001.st"));
+        let inputs = &two.meta.provenance.shared().expect("a shared model").inputs;
+        let files: Vec<&str> = inputs.iter().map(|i| i.file.as_str()).collect();
+        let (r0, r1) = (private(0).tensor_sha256(), private(1).tensor_sha256());
+        for file in [format!("{r0}.st"), format!("{r1}.st"), "000001.st".to_string()] {
+            assert!(files.contains(&file.as_str()), "{file} not in {files:?}");
         }
+        let hashes: Vec<&str> = inputs.iter().map(|i| i.sha256.as_str()).collect();
+        assert_eq!(hashes.len(), 3);
+        assert!([r0, r1, one.tensor_sha256()].iter().all(|h| hashes.contains(&h.as_str())), "{hashes:?}");
     }
     assert!(std::fs::read_to_string(d.join("ll/lifelong.md")).unwrap().contains("| env2 | 1G |"));
 
@@ -171,7 +173,7 @@ fn lifelong_writes_the_generations_and_the_comparison() {
     let fc = ["lifelong", "--envs", "env1", "--seeds", "1", "--steps", "300", "--samples", "200"];
     ok(&[&fc[..], &["--fusion-config", "fit.json", "--out", "fc", "-q"]].concat(), d);
     let one = ModelFile::load(&d.join("fc/models/shared-1G-s1.st")).unwrap();
-    let config: serde_json::Value = serde_json::from_str(&one.meta.extra["fusion_config"]).unwrap();
+    let config: serde_json::Value = serde_json::from_str(&one.meta.provenance.shared().unwrap().fusion_config).unwrap();
     assert_eq!((config["kl_weight"].as_f64(), config["samples"].as_u64()), (Some(2.0), Some(200)), "{config}");
     assert_eq!(config["init"], "teacher");
     assert_eq!(config["seed"], 8, "a fusion-config seed is added to the run's seed (1)");
@@ -220,7 +222,8 @@ fn lifelong_runs_through_a_store_per_seed() {
     assert!(!d.join("a/store").exists(), "--store replaces the default store in the output folder");
     // A used store is refused: the loop starts from an empty one.
     let err = fails(&[&args[..], &["--store", "cloud", "--out", "b"]].concat(), d);
-    assert!(err.contains("already holds 4 generations and 4 privates"), "{err}");
+    assert!(err.contains("--store cloud: store cloud/seed-1 already holds 4 generations and 4 privates"), "{err}");
+    assert!(!d.join("b").exists(), "refused before the output folder is made");
 
     // By default the stores are in the output folder; --force replaces them with the run's files.
     let short = ["lifelong", "--envs", "env1,env2", "--seeds", "1", "--steps", "300", "--samples", "200", "-q"];

@@ -50,6 +50,10 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 //!
+//! The cloud step of the paper's Algorithm 1 is [`evolve`]: fuse every pending private onto the
+//! latest generation and publish the next. [`lifelong`] runs the paper's lifelong experiment
+//! (Fig. 6) through stores, a robot at a time: train, upload, evolve, download, train on.
+//!
 //! # Layout (a stable contract)
 //!
 //! Keys are relative to the store's root (the folder, or the bucket's prefix), and are built

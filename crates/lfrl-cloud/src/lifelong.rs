@@ -226,16 +226,32 @@ pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
 /// The store at `url`, created if absent; refused unless it is empty.
 fn empty_store(url: &str) -> Result<Store> {
     let store = Store::open_or_create(url)?;
-    let state = StoreState::read(&store)?;
+    refuse_used(&store)?;
+    Ok(store)
+}
+
+/// Check, without creating anything, that `url` is a store [`run`] can start from: absent (a
+/// local folder) or empty. For callers that check their inputs before they make folders.
+pub fn check_store(url: &str) -> Result<()> {
+    match Store::open(url) {
+        Ok(store) => refuse_used(&store),
+        Err(Error::NoStore { .. }) => Ok(()),
+        Err(other) => Err(other),
+    }
+}
+
+fn refuse_used(store: &Store) -> Result<()> {
+    let state = StoreState::read(store)?;
     let generations = state.generations.len() + state.unreadable.len();
     if generations > 0 || !state.privates.is_empty() || !state.refused.is_empty() {
         return Err(Error::Experiment(format!(
-            "store {url} already holds {generations} generations and {} privates; a lifelong experiment starts \
-             from an empty store",
+            "store {} already holds {generations} generations and {} privates; a lifelong experiment starts from \
+             an empty store",
+            store.url(),
             state.privates.len()
         )));
     }
-    Ok(store)
+    Ok(())
 }
 
 fn save(model: &lfrl_rl::ModelFile, path: &Path) -> Result<()> {
@@ -338,6 +354,10 @@ mod tests {
 
         let err = run(&plan(&store, &dir.path().join("again")), &Silent).unwrap_err().to_string();
         assert!(err.contains("already holds 2 generations and 2 privates"), "{err}");
+        let err = check_store(&seed_store_url(&store, 1)).unwrap_err().to_string();
+        assert!(err.contains("already holds 2 generations and 2 privates"), "{err}");
+        check_store(&seed_store_url(&store, 2)).expect("an absent store is one to start from");
+        assert!(!dir.path().join("store/seed-2").exists(), "checking creates nothing");
         let err = run(&Plan { envs: vec![], ..plan("memory://", dir.path()) }, &Silent).unwrap_err().to_string();
         assert_eq!(err, "a lifelong experiment needs at least one arena");
     }

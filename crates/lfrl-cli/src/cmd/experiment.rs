@@ -288,6 +288,18 @@ pub struct StoreOption {
 }
 
 impl StoreOption {
+    /// Refuse a `--store` whose seed stores cannot be opened or are not empty, before the
+    /// experiment's folder is made (the default, in a new folder, is empty).
+    pub fn check(&self, seeds: &[u64]) -> Result<()> {
+        if let Some(url) = &self.store {
+            for &seed in seeds {
+                lfrl_cloud::lifelong::check_store(&lfrl_cloud::lifelong::seed_store_url(url, seed))
+                    .with_context(|| format!("--store {url}"))?;
+            }
+        }
+        Ok(())
+    }
+
     /// The stores' base address: `--store`, or `<dir>/store`. With `--force`, the default's seed
     /// stores of a previous run in `dir` are removed first (an explicit `--store` never is).
     pub fn base(&self, dir: &Path, seeds: &[u64], force: bool) -> Result<String> {

@@ -93,6 +93,7 @@ fn job(args: &Args) -> Result<Job> {
     let seeds = experiment::seeds(args.common.seed, args.common.seeds, runs_per_seed, span)?;
     let settings = Settings::new(args.steps, fusion, args.common.threads);
     settings.dqn.validate()?;
+    args.store.check(&seeds)?;
     let dir = experiment::out_dir(args.common.out.as_deref(), "lifelong", args.common.force)?;
     let store = args.store.base(&dir, &seeds, args.common.force)?;
     Ok(Job { envs, seeds, robots: args.robots, settings, dir, store, quiet: args.common.quiet, json: args.json })

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use lfrl_rl::ModelFile;
 use lfrl_sim::ArenaSpec;
 use serde::Serialize;
@@ -162,6 +162,7 @@ fn table1_job(args: &Table1Args) -> Result<Table1Job> {
     let seeds = experiment::seeds(c.seed, c.seeds, runs_per_seed, fusion.seed)?;
     let settings = Settings::new(args.steps, fusion, c.threads);
     let test_settings = Settings::new(args.test_steps, settings.fusion.clone(), c.threads);
+    args.store.check(&seeds)?;
     let dir = experiment::out_dir(c.out.as_deref(), "table1", c.force)?;
     let store = args.store.base(&dir, &seeds, c.force)?;
     Ok(Table1Job {
@@ -418,6 +419,11 @@ fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
     let settings = Settings::new(args.test_steps, fusion, c.threads);
     let mut warnings = Vec::new();
     // A given shared model is checked before the output folder is made.
+    if args.from.is_some()
+        && let Some(store) = &args.store.store
+    {
+        bail!("--store {store} is where the lifelong loop keeps its models; with --from there is no loop");
+    }
     let mut shared = match &args.from {
         Some(path) => {
             let (model, name) = (super::load_model(path, &settings.sim)?, path.display().to_string());
@@ -436,6 +442,7 @@ fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
             store: String::new(), // in the output folder by default, set once it is made
         },
     };
+    args.store.check(&[c.seed])?;
     let dir = experiment::out_dir(c.out.as_deref(), "transfer", c.force)?;
     if let SharedSource::Lifelong { store, .. } = &mut shared {
         *store = args.store.base(&dir, &[c.seed], c.force)?;

@@ -1,6 +1,7 @@
 //! Training runs of an experiment: the settings every run shares, a batch of runs spread over
 //! the cores, and what a finished run measured.
 
+use lfrl_fusion::FusionConfig;
 use lfrl_rl::{
     DqnConfig, EpisodeReport, EpsilonSchedule, MetricsReport, ModelFile, Start, TrainObserver, TrainOutcome,
     TrainRequest,
@@ -25,8 +26,6 @@ pub struct Settings {
     /// Worker threads (at least 1); results do not depend on it.
     pub threads: usize,
 }
-
-use lfrl_fusion::FusionConfig;
 
 impl Settings {
     /// Runs of `steps` environment steps, fusions with `fusion`, on `threads` threads (all cores
