@@ -17,7 +17,7 @@
 #
 # Settings (environment): STEPS (each robot's budget, default 100000, as `lfrl lifelong`),
 # TEST_STEPS (the transfer runs' budget, default 250000), STAGGER (seconds between robot starts,
-# default 10), EVERY (the cloud's check interval, default 2s), SAMPLES (fusion samples, default
+# default 25: about one robot's training and one fusion), EVERY (the cloud's check interval, default 2s), SAMPLES (fusion samples, default
 # the paper's 50000), TRANSFER (1 or 0), LFRL (the binary; default: target/release/lfrl, built if
 # missing). Needs moto: `python3 -m pip install "moto[server]"`.
 set -euo pipefail
@@ -26,7 +26,7 @@ ROOT=$(cd "$(dirname "$0")/.." && pwd)
 OUT=${1:-fleet}
 STEPS=${STEPS:-100000}
 TEST_STEPS=${TEST_STEPS:-250000}
-STAGGER=${STAGGER:-10}
+STAGGER=${STAGGER:-25}
 EVERY=${EVERY:-2s}
 SAMPLES=${SAMPLES:-50000}
 TRANSFER=${TRANSFER:-1}
@@ -107,5 +107,5 @@ if [[ $TRANSFER == 1 ]]; then
     echo
     echo "the latest generation, transferred into test1..test3 (parameter transfer, seed 1):"
     "$LFRL" transfer --from "$OUT/shared-latest.st" --env test1,test2,test3 --steps "$TEST_STEPS" --seed 1 \
-        --out "$OUT/transfer/" --quiet
+        --out "$OUT/transfer/" --run-dir "$OUT/transfer-run" --quiet
 fi

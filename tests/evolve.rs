@@ -219,3 +219,27 @@ fn cloud_commands_refuse_bad_input() {
     let err = fails(&["cloud", "evolve", "--store", &url, "--samples", "3"], d);
     assert!(err.contains("--samples"), "{err}");
 }
+
+/// `examples/fleet.sh` in a reduced form: a local S3 server, `lfrl cloud run` and four robots
+/// that share only the store. Every private is fused, and the last generation is downloaded.
+#[test]
+fn the_fleet_example_runs_with_small_budgets() {
+    let dir = tempfile::tempdir().unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/fleet.sh");
+    let out = Command::new("bash")
+        .arg(&script)
+        .arg(dir.path().join("fleet"))
+        .envs([("STEPS", "2000"), ("STAGGER", "1"), ("EVERY", "200ms"), ("SAMPLES", "2000"), ("TRANSFER", "0")])
+        .env("LFRL", lfrl_bin())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "fleet.sh failed:\n{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("4 privates, 0 pending, 0 refused"), "{stdout}");
+    for robot in 1..=4 {
+        assert!(stdout.contains(&format!("robot{robot} done: uploaded")), "{stdout}");
+    }
+    let latest = ModelFile::load(&dir.path().join("fleet/shared-latest.st")).unwrap();
+    let generation = latest.meta.provenance.generation().unwrap();
+    assert!((1..=4).contains(&generation), "{generation}");
+}

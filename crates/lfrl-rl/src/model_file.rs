@@ -1310,12 +1310,12 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("scale.st");
         std::fs::write(&path, with_obs(format!("{}1e300{}", &obs[..at + 1], &obs[at + 1 + scale.len()..]))).unwrap();
+        // An f32 beyond f32::MAX is refused as it is parsed (serde_json's exact float parsing).
         let err = ModelFile::load(&path).unwrap_err().to_string();
-        let want =
-            format!("model file {}: obs_spec.input_scale holds a non-finite value (inf) at index 1", path.display());
-        assert_eq!(err, want);
+        let want = format!("model file {}: obs_spec is not valid: number out of range at line 1", path.display());
+        assert!(err.starts_with(&want), "{err}");
         let err = error_of(&with_obs(obs.replace("\"range_max\":3.5", "\"range_max\":-1e39")));
-        assert!(err.ends_with("obs_spec.range_max holds a non-finite value (-inf) at index 0"), "{err}");
+        assert!(err.contains("obs_spec is not valid: number out of range"), "{err}");
 
         let mut nan = m.clone();
         nan.meta.obs.input_scale[5] = f32::NAN;

@@ -153,7 +153,7 @@ fn evolution_line(evolution: &Evolution, min_privates: usize) -> String {
     match &evolution.published {
         Some(p) => {
             let fit = &p.report.fit;
-            let from = p.previous.map_or("1G from privates only".to_string(), |g| format!("onto {g}G"));
+            let from = p.previous.map_or("as the first generation".to_string(), |g| format!("onto {g}G"));
             format!(
                 "published {}G ({}): fused {} of {} pending {from}, fit r2 {:.3} agreement {:.1}%, {} refused, {:.1} s",
                 p.generation,
