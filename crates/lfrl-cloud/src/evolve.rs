@@ -20,7 +20,7 @@ use crate::store::{PutOutcome, Store};
 use crate::{Error, Result};
 
 /// How many times [`evolve`] reads the store again after losing a generation to another
-/// evolver before it gives up.
+/// evolver before it returns without publishing (the other evolver is doing the work).
 pub const MAX_ATTEMPTS: usize = 8;
 
 /// One generation as the store holds it.
@@ -301,9 +301,8 @@ pub fn evolve(store: &Store, config: &EvolveConfig, observer: &mut dyn FusionObs
         }
         lost_races += 1;
         if lost_races >= MAX_ATTEMPTS {
-            return Err(Error::Evolve(format!(
-                "lost generation {next} to other evolvers {lost_races} times in a row; try again"
-            )));
+            // Another evolver keeps publishing first: it is doing the work.
+            return Ok(finish(None, refused, lost_races));
         }
     }
 }

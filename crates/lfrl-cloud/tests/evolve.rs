@@ -175,3 +175,31 @@ fn racing_evolvers_publish_each_generation_once_and_fuse_each_private_once() {
     assert_eq!(uploader.list(Area::Shared).unwrap().len(), numbers.len(), "no stray objects");
     eprintln!("{} generations, {} lost races", numbers.len(), lost.load(std::sync::atomic::Ordering::SeqCst));
 }
+
+/// A private uploaded while a fusion runs is not in that generation, and the next evolution
+/// fuses it.
+#[test]
+fn an_upload_during_a_fusion_lands_in_the_next_generation() {
+    /// Uploads one private when the fusion starts distilling.
+    struct UploadMidway<'a> {
+        store: &'a Store,
+        uploaded: Option<String>,
+    }
+    impl lfrl_fusion::FusionObserver for UploadMidway<'_> {
+        fn on_stage(&mut self, stage: &str, _total: u64) {
+            if stage == "distilling" && self.uploaded.is_none() {
+                self.uploaded = Some(upload(self.store, 99));
+            }
+        }
+    }
+    let store = Store::open("memory://").unwrap();
+    let first = upload(&store, 1);
+    let mut observer = UploadMidway { store: &store, uploaded: None };
+    let one = evolve(&store, &config(1), &mut observer).unwrap().published.unwrap();
+    let late = observer.uploaded.expect("uploaded during the fusion");
+    assert_eq!(one.fused, vec![first]);
+    let state = StoreState::read(&store).unwrap();
+    assert_eq!(state.pending().map(|p| p.sha256.clone()).collect::<Vec<_>>(), vec![late.clone()]);
+    let two = evolve(&store, &config(1), &mut NoObserver).unwrap().published.unwrap();
+    assert_eq!((two.generation, two.fused), (2, vec![late]));
+}

@@ -228,3 +228,63 @@ fn a_server_that_never_answers_fails_within_the_timeout() {
         assert!(error.starts_with("store s3://fleet/lab: cannot read store.json: "), "{error}");
     });
 }
+
+/// Two evolvers with different fusion seeds (so their models for one generation differ) race
+/// over several generations on S3 while privates arrive: each generation is published once and
+/// every private is fused exactly once.
+#[test]
+fn racing_evolvers_on_s3_fuse_each_private_once() {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    let (server, store) = fleet();
+    let done = AtomicBool::new(false);
+    let lost = AtomicUsize::new(0);
+    let mut uploaded = Vec::new();
+    std::thread::scope(|scope| {
+        let evolvers: Vec<_> = (0..2u64)
+            .map(|i| {
+                let (options, done, lost) = (server.options(), &done, &lost);
+                scope.spawn(move || {
+                    let store = Store::open_with("s3://fleet/lab", &options).unwrap();
+                    let fusion = lfrl_fusion::FusionConfig {
+                        samples: 1000,
+                        max_epochs: 2,
+                        patience: 0,
+                        seed: 3 + i,
+                        ..lfrl_fusion::FusionConfig::default()
+                    };
+                    let config = lfrl_cloud::EvolveConfig { min_privates: 1, fusion, threads: 1 };
+                    let mut created = Vec::new();
+                    while !done.load(Ordering::SeqCst) {
+                        let evolution = lfrl_cloud::evolve(&store, &config, &mut lfrl_fusion::NoObserver).unwrap();
+                        lost.fetch_add(evolution.lost_races, Ordering::SeqCst);
+                        created.extend(evolution.published.filter(|p| p.created).map(|p| p.generation));
+                    }
+                    created
+                })
+            })
+            .collect();
+        for seed in 0..10 {
+            uploaded.push(store.upload_private_model(&private(200 + seed)).unwrap().sha256);
+            std::thread::sleep(Duration::from_millis(30));
+        }
+        done.store(true, Ordering::SeqCst);
+        let mut created: Vec<u32> = evolvers.into_iter().flat_map(|e| e.join().unwrap()).collect();
+        created.sort_unstable();
+        let before = created.len();
+        created.dedup();
+        assert_eq!(created.len(), before, "a generation created twice");
+    });
+    let config = lfrl_cloud::EvolveConfig {
+        fusion: lfrl_fusion::FusionConfig { samples: 1000, max_epochs: 2, ..lfrl_fusion::FusionConfig::default() },
+        ..lfrl_cloud::EvolveConfig::default()
+    };
+    lfrl_cloud::evolve(&store, &config, &mut lfrl_fusion::NoObserver).unwrap();
+    let state = lfrl_cloud::StoreState::read(&store).unwrap();
+    let numbers: Vec<u32> = state.generations.iter().map(|g| g.generation).collect();
+    assert_eq!(numbers, (1..=numbers.len() as u32).collect::<Vec<_>>());
+    let mut fused: Vec<&str> = state.generations.iter().flat_map(|g| g.private_hashes()).collect();
+    fused.sort_unstable();
+    uploaded.sort();
+    assert_eq!(fused, uploaded.iter().map(String::as_str).collect::<Vec<_>>(), "each private exactly once");
+    eprintln!("{} generations, {} lost races", numbers.len(), lost.load(Ordering::SeqCst));
+}

@@ -166,6 +166,10 @@ fn evolution_line(evolution: &Evolution, min_privates: usize) -> String {
                 evolution.seconds
             )
         }
+        None if evolution.lost_races > 0 => format!(
+            "latest {latest}: another evolver published first {} times; {} pending, {:.1} s",
+            evolution.lost_races, evolution.pending, evolution.seconds
+        ),
         None => format!(
             "latest {latest}: {} pending (evolving needs {min_privates}), {} refused, {:.1} s",
             evolution.pending,
