@@ -195,8 +195,6 @@ fn train_starts_from_a_store_generation_and_uploads_what_it_trained() {
     std::fs::create_dir(d.join("store")).unwrap();
     let args = ["train", "--env", "env1", "--steps", "300", "--eval-episodes", "0", "-q", "--out", "b.st"];
     let with = |extra: &[&'static str]| args.iter().copied().chain(extra.iter().copied()).collect::<Vec<_>>();
-    let err = fails(&with(&["--init", "store@latest", "--run-dir", "r0"]), d);
-    assert!(err.contains("the store store has no shared model yet"), "{err}");
     let err = fails(&with(&["--features", "store@2", "--run-dir", "r0"]), d);
     assert!(err.contains("the store store has no shared model yet"), "{err}");
     for address in ["s3://AKIDSECRET:hunter2@fleet/lab@latest", "s3://AKIDSECRET:hunter2@fleet/lab@0"] {
@@ -204,6 +202,12 @@ fn train_starts_from_a_store_generation_and_uploads_what_it_trained() {
         assert!(!err.contains("hunter2") && !err.contains("AKIDSECRET"), "{err}");
     }
     assert!(!d.join("b.st").exists() && !d.join("r0").exists(), "nothing trained");
+    // `@latest` of a store without a generation: the first robot of a fleet trains from scratch.
+    let out = ok_output(&with(&["--init", "store@latest", "--run-dir", "r0", "--json"]), d);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("warning: store has no shared model yet; training starts from scratch"), "{stderr}");
+    assert_eq!(json_of(&out)[0]["init"], serde_json::Value::Null);
+    std::fs::remove_file(d.join("b.st")).unwrap();
 
     train(d, "a.st", 1);
     let shared = fuse(d, &["a.st"], "shared.st");
