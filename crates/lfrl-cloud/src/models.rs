@@ -7,7 +7,7 @@ use lfrl_rl::{ActionSpec, MAX_MODEL_FILE_BYTES, ModelFile, ObsSpec};
 use serde::{Deserialize, Serialize};
 
 use crate::layout::{Area, Key, parse_private_key, parse_refused_key, parse_shared_key};
-use crate::store::{PutOutcome, Store};
+use crate::store::{PutOutcome, Reference, Store};
 use crate::{Error, Result};
 
 /// Largest refusal record read: 64 KiB.
@@ -49,14 +49,6 @@ struct RefusalRecord {
     sha256: String,
     reason: String,
     time: String,
-}
-
-/// The observation and action spec of a model of the store, with the key it was read from.
-#[derive(Clone, Debug)]
-pub(crate) struct Reference {
-    key: Key,
-    obs: ObsSpec,
-    actions: ActionSpec,
 }
 
 /// Whether a model is a shared one (its lineage says `kind` = `shared`). Upload refuses

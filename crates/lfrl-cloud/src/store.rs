@@ -19,6 +19,15 @@ use object_store::{
 use serde::{Deserialize, Serialize};
 
 use crate::layout::{Area, Key, MARKER_KEY, STORE_FORMAT, STORE_VERSION};
+
+/// The observation and action spec of a model of the store, with the key it was read from
+/// (what uploads are compared with; kept once found).
+#[derive(Clone, Debug)]
+pub(crate) struct Reference {
+    pub(crate) key: Key,
+    pub(crate) obs: lfrl_rl::ObsSpec,
+    pub(crate) actions: lfrl_rl::ActionSpec,
+}
 use crate::{Error, Result};
 
 /// Longest time one store operation (a write, a read, a listing, opening) takes before it
@@ -150,7 +159,7 @@ struct Inner {
     /// Whether the marker is known to be there.
     marker_present: Mutex<bool>,
     /// Observation and action spec of the store's models, once one was read.
-    reference: Mutex<Option<crate::models::Reference>>,
+    reference: Mutex<Option<Reference>>,
 }
 
 impl fmt::Debug for Store {
@@ -237,7 +246,7 @@ impl Store {
     }
 
     /// Where the store's observation and action spec is kept once found.
-    pub(crate) fn reference_cell(&self) -> &Mutex<Option<crate::models::Reference>> {
+    pub(crate) fn reference_cell(&self) -> &Mutex<Option<Reference>> {
         &self.inner.reference
     }
 

@@ -33,8 +33,8 @@
 //! let path = dir.path().join("shared-1G.st");
 //! outcome.model.save(&path)?;
 //! let shared = ModelFile::load(&path)?;
-//! assert_eq!(shared.meta.extra["kind"], "shared");
-//! assert_eq!(shared.meta.extra["generation"], "1");
+//! assert_eq!(shared.meta.provenance.kind(), Some("shared"));
+//! assert_eq!(shared.meta.provenance.generation(), Some(1));
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 //!
