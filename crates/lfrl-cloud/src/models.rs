@@ -3,7 +3,7 @@
 
 use std::time::SystemTime;
 
-use lfrl_rl::{ActionSpec, MAX_MODEL_FILE_BYTES, ModelFile, ObsSpec};
+use lfrl_rl::{MAX_MODEL_FILE_BYTES, ModelFile};
 use serde::{Deserialize, Serialize};
 
 use crate::layout::{Area, Key, parse_private_key, parse_refused_key, parse_shared_key};
@@ -80,19 +80,6 @@ fn model_reason(error: lfrl_rl::Error) -> String {
     }
 }
 
-fn describe_spec(obs: &ObsSpec, actions: &ActionSpec) -> String {
-    format!(
-        "{} inputs ({}), {} beams, laser range {} m, {} actions (v = {} m/s, omega = {:?} rad/s)",
-        obs.n_inputs,
-        obs.layout,
-        obs.beams,
-        obs.range_max,
-        actions.angular_velocities.len(),
-        actions.linear_velocity,
-        actions.angular_velocities
-    )
-}
-
 impl Store {
     /// Upload the bytes of a private model file as `privates/<sha256>.st`.
     ///
@@ -142,9 +129,9 @@ impl Store {
         {
             return Err(Error::Refused(format!(
                 "its observations or actions differ from the store's: it has {}; {} has {}",
-                describe_spec(&model.meta.obs, &model.meta.actions),
+                lfrl_rl::describe_spec(&model.meta.obs, &model.meta.actions),
                 reference.key,
-                describe_spec(&reference.obs, &reference.actions)
+                lfrl_rl::describe_spec(&reference.obs, &reference.actions)
             )));
         }
         Ok(())

@@ -7,9 +7,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use lfrl_rl::network::{FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action};
-use lfrl_rl::{
-    FitReport, FusedInput, InputRole, ModelFile, ModelMeta, ObsScaler, ObsSpec, Provenance, QFunction, SharedOrigin,
-};
+use lfrl_rl::{FitReport, FusedInput, InputRole, ModelFile, ModelMeta, ObsScaler, Provenance, QFunction, SharedOrigin};
 use rand::seq::SliceRandom;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -707,24 +705,11 @@ fn check_same_spec(reference: &FusionInput, input: &FusionInput) -> Result<(), E
         reason: format!(
             "{} has {}; {} has {}",
             input.name,
-            describe_spec(&b.obs, &b.actions),
+            lfrl_rl::describe_spec(&b.obs, &b.actions),
             reference.name,
-            describe_spec(&a.obs, &a.actions)
+            lfrl_rl::describe_spec(&a.obs, &a.actions)
         ),
     })
-}
-
-fn describe_spec(obs: &ObsSpec, actions: &lfrl_rl::ActionSpec) -> String {
-    format!(
-        "{} inputs ({}), {} beams, laser range {} m, {} actions (v = {} m/s, omega = {:?} rad/s)",
-        obs.n_inputs,
-        obs.layout,
-        obs.beams,
-        obs.range_max,
-        actions.angular_velocities.len(),
-        actions.linear_velocity,
-        actions.angular_velocities
-    )
 }
 
 /// Fedavg needs the same layer sizes everywhere, no extractors, and no other hidden sizes asked.

@@ -39,8 +39,8 @@ pub use crate::dqn::{
 pub use crate::error::{Error, Result, human_bytes};
 pub use crate::eval::{EvalConfig, EvalReport, GreedyPolicy, SCORE_SEED_OFFSET, evaluate};
 pub use crate::model_file::{
-    ActionSpec, MAX_HEADER_BYTES, MAX_MODEL_FILE_BYTES, ModelFile, ModelMeta, ObsSpec, remove_stale_temporaries,
-    write_atomic, write_target,
+    ActionSpec, MAX_HEADER_BYTES, MAX_MODEL_FILE_BYTES, ModelFile, ModelMeta, ObsSpec, describe_spec,
+    remove_stale_temporaries, write_atomic, write_target,
 };
 pub use crate::obs::{ObsScaler, action_spec, obs_spec};
 pub use crate::provenance::{FitReport, FusedInput, InputRole, PrivateOrigin, Provenance, SharedOrigin};

@@ -87,6 +87,21 @@ pub struct ActionSpec {
     pub angular_velocities: Vec<f32>,
 }
 
+/// A spec in words, for errors that compare two: `28 inputs (ranges[24],..), 24 beams, laser
+/// range 3.5 m, 5 actions (v = 0.15 m/s, omega = [1.5, ..] rad/s)`.
+pub fn describe_spec(obs: &ObsSpec, actions: &ActionSpec) -> String {
+    format!(
+        "{} inputs ({}), {} beams, laser range {} m, {} actions (v = {} m/s, omega = {:?} rad/s)",
+        obs.n_inputs,
+        obs.layout,
+        obs.beams,
+        obs.range_max,
+        actions.angular_velocities.len(),
+        actions.linear_velocity,
+        actions.angular_velocities
+    )
+}
+
 /// Everything in a model file besides the parameters.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ModelMeta {
