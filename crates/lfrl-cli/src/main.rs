@@ -15,6 +15,7 @@ mod cmd;
 mod csv_rows;
 mod observer;
 mod output;
+mod plot;
 
 /// Lifelong federated reinforcement learning for robot navigation (Liu, Wang & Liu, 2019).
 ///

@@ -1,7 +1,11 @@
 //! `lfrl arenas`
 
-use anyhow::Result;
-use lfrl_sim::ArenaSpec;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use lfrl_sim::{ArenaSpec, SimConfig};
+
+use crate::plot::{self, Format, arena::ArenaPicture};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -10,8 +14,15 @@ pub struct Args {
     #[arg(long, value_name = "ARENA")]
     show: Option<String>,
     /// Print the list as JSON.
-    #[arg(long, conflicts_with = "show")]
+    #[arg(long, conflicts_with_all = ["show", "render"])]
     json: bool,
+    /// Draw this arena (a built-in's name or a TOML file) from above into `--out`: walls,
+    /// obstacles, moving obstacles and their paths, start pose, goals, laser reach, scale bar.
+    #[arg(long, value_name = "ARENA", conflicts_with = "show", requires = "out")]
+    render: Option<String>,
+    /// The picture `--render` writes: FILE.png or FILE.svg.
+    #[arg(long, value_name = "FILE", requires = "render")]
+    out: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -24,10 +35,24 @@ enum Job {
     Show(String),
     /// The list of the built-in arenas, as a table or JSON.
     List { json: bool },
+    /// `--render`: the arena's picture, in memory, and where it goes.
+    Render { bytes: Vec<u8>, out: PathBuf },
 }
 
 /// `lfrl arenas`'s flags as a [`Job`]: a `--show` arena is read and checked.
 fn job(args: &Args) -> Result<Job> {
+    if let Some(name) = &args.render {
+        let out = args.out.clone().expect("clap requires --out with --render");
+        let format = Format::from_path("--out", &out)?;
+        super::check_writable("--out", &out)?;
+        let arena = super::load_arena(name)?;
+        let picture = ArenaPicture { arena: &arena, laser_range: f64::from(SimConfig::default().laser_range) };
+        let bytes = plot::render(&picture, format).with_context(|| format!("cannot draw arena {}", arena.name))?;
+        return Ok(Job::Render { bytes, out });
+    }
+    if args.out.is_some() {
+        bail!("--out needs --render ARENA");
+    }
     Ok(match &args.show {
         Some(name) => Job::Show(match ArenaSpec::builtin_source(name) {
             Some(source) => source.to_string(),
@@ -45,6 +70,11 @@ impl Job {
                 return Ok(());
             }
             Job::List { json } => json,
+            Job::Render { bytes, out } => {
+                super::write_atomic(&out, &bytes)?;
+                println!("wrote {} ({} bytes)", out.display(), bytes.len());
+                return Ok(());
+            }
         };
         let arenas: Vec<ArenaSpec> =
             ArenaSpec::builtin_names().iter().map(|n| ArenaSpec::builtin(n).expect("built-in arena parses")).collect();

@@ -1,0 +1,118 @@
+//! Pictures (PNG and SVG) drawn with plotters: arenas seen from above ([`arena`]) and the
+//! experiments' learning curves. Every picture is drawn into memory through one
+//! generic function, so PNG and SVG show the same thing; text uses the bundled DejaVu Sans
+//! (`assets/DejaVuSans.ttf`), so a picture looks the same on a machine without system fonts.
+
+use std::path::Path;
+use std::sync::Once;
+
+use anyhow::{Result, anyhow, bail};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+pub mod arena;
+
+/// The font family every picture's text names (registered from the bundled file).
+pub const FONT: &str = "sans-serif";
+
+/// DejaVu Sans 2.37 (Debian `fonts-dejavu-core`; licence in `assets/DejaVuSans-LICENSE`).
+static DEJAVU_SANS: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+
+/// Register the bundled font under [`FONT`] (once per process).
+fn register_fonts() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        if plotters::style::register_font(FONT, FontStyle::Normal, DEJAVU_SANS).is_err() {
+            panic!("the bundled DejaVuSans.ttf is a valid font");
+        }
+    });
+}
+
+/// A picture file's format, from its extension.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    /// `.png`: an 8-bit RGB bitmap.
+    Png,
+    /// `.svg`: vector graphics.
+    Svg,
+}
+
+impl Format {
+    /// The format `path`'s extension names (case-insensitive); `what` names the flag in the error.
+    pub fn from_path(what: &str, path: &Path) -> Result<Format> {
+        let extension = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+        match extension.as_deref() {
+            Some("png") => Ok(Format::Png),
+            Some("svg") => Ok(Format::Svg),
+            Some(other) => bail!("{what} {}: unknown picture format .{other}; use .png or .svg", path.display()),
+            None => bail!("{what} {}: no file extension; use .png or .svg", path.display()),
+        }
+    }
+}
+
+/// Something that draws itself on any plotters backend.
+pub trait Picture {
+    /// Width and height, pixels.
+    fn size(&self) -> (u32, u32);
+    /// Draw onto `root`, which covers the whole picture.
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>;
+}
+
+/// Draw `picture` into memory as a `format` file's bytes.
+pub fn render(picture: &impl Picture, format: Format) -> Result<Vec<u8>> {
+    register_fonts();
+    let (width, height) = picture.size();
+    match format {
+        Format::Png => {
+            let mut rgb = vec![0u8; width as usize * height as usize * 3];
+            {
+                let root = BitMapBackend::with_buffer(&mut rgb, (width, height)).into_drawing_area();
+                picture.draw(&root)?;
+                root.present().map_err(drawing)?;
+            }
+            encode_png(&rgb, width, height)
+        }
+        Format::Svg => {
+            let mut svg = String::new();
+            {
+                let root = SVGBackend::with_string(&mut svg, (width, height)).into_drawing_area();
+                picture.draw(&root)?;
+                root.present().map_err(drawing)?;
+            }
+            Ok(svg.into_bytes())
+        }
+    }
+}
+
+/// An 8-bit RGB buffer as PNG bytes.
+fn encode_png(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>> {
+    let mut bytes = Vec::new();
+    let mut encoder = png::Encoder::new(&mut bytes, width, height);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder.set_compression(png::Compression::Best);
+    encoder.set_adaptive_filter(png::AdaptiveFilterType::Adaptive);
+    let mut writer = encoder.write_header().map_err(|e| anyhow!("cannot encode PNG: {e}"))?;
+    writer.write_image_data(rgb).map_err(|e| anyhow!("cannot encode PNG: {e}"))?;
+    writer.finish().map_err(|e| anyhow!("cannot encode PNG: {e}"))?;
+    Ok(bytes)
+}
+
+/// A plotters drawing error as an [`anyhow::Error`] (their error types are generic over the backend).
+pub fn drawing<E: std::fmt::Display>(error: E) -> anyhow::Error {
+    anyhow!("cannot draw the picture: {error}")
+}
+
+/// Text in the bundled font at `size` pixels.
+pub fn text(size: u32) -> TextStyle<'static> {
+    (FONT, size).into_font().into()
+}
+
+/// The blue of generic (non-fused) models in the experiment plots, and of moving obstacles.
+pub const BLUE: RGBColor = RGBColor(31, 119, 180);
+/// The red of LFRL (fused) models in the experiment plots, and of goals.
+pub const RED: RGBColor = RGBColor(214, 39, 40);
+/// Green: the start pose.
+pub const GREEN: RGBColor = RGBColor(44, 160, 44);
+/// Orange: the laser's reach.
+pub const ORANGE: RGBColor = RGBColor(255, 127, 14);

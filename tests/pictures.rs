@@ -1,0 +1,70 @@
+//! End-to-end tests of the pictures: `lfrl arenas --render` for every built-in arena, as PNG
+//! and SVG, and the plots the experiments write.
+
+use std::path::Path;
+
+use crate::util::{fails, ok};
+
+/// Width and height of a PNG file, after decoding every pixel of it.
+pub fn decode_png(path: &Path) -> (u32, u32) {
+    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .unwrap_or_else(|e| panic!("{} is not a PNG: {e}", path.display()));
+    let mut pixels = vec![0; reader.output_buffer_size()];
+    let frame = reader.next_frame(&mut pixels).unwrap_or_else(|e| panic!("{} does not decode: {e}", path.display()));
+    // Not a blank picture: at least two colours.
+    let data = &pixels[..frame.buffer_size()];
+    let first = &data[..3];
+    assert!(data.chunks(3).any(|px| px != first), "{} is one flat colour", path.display());
+    (frame.width, frame.height)
+}
+
+/// The built-in arenas' names, from `lfrl arenas --json`.
+fn builtin_arenas(dir: &Path) -> Vec<String> {
+    let list: serde_json::Value = serde_json::from_str(&ok(&["arenas", "--json"], dir)).unwrap();
+    list.as_array().unwrap().iter().map(|a| a["name"].as_str().unwrap().to_string()).collect()
+}
+
+#[test]
+fn every_builtin_arena_renders_as_png_and_svg() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let names = builtin_arenas(d);
+    assert!(names.len() >= 7, "{names:?}");
+    for name in &names {
+        let png = format!("pics/{name}.png");
+        let out = ok(&["arenas", "--render", name, "--out", &png], d);
+        assert!(out.contains(&png), "{out}");
+        assert_eq!(decode_png(&d.join(&png)), (1040, 840), "{name}");
+
+        let svg_path = format!("pics/{name}.SVG");
+        ok(&["arenas", "--render", name, "--out", &svg_path], d);
+        let svg = std::fs::read_to_string(d.join(&svg_path)).unwrap();
+        assert!(svg.starts_with("<svg width=\"1040\" height=\"840\""), "{name}: {}", &svg[..80.min(svg.len())]);
+        assert!(svg.trim_end().ends_with("</svg>"), "{name}");
+        assert!(svg.matches("<polygon").count() >= 4, "{name}: walls are polygons");
+        assert!(svg.contains(&format!(">\nArena {name}\n</text>")), "{name}: the title");
+    }
+}
+
+#[test]
+fn an_arena_file_renders_and_bad_outputs_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let toml = ok(&["arenas", "--show", "env4"], d).replace("name = \"env4\"", "name = \"mine\"");
+    std::fs::write(d.join("mine.toml"), toml).unwrap();
+    ok(&["arenas", "--render", "mine.toml", "--out", "mine.png"], d);
+    assert_eq!(decode_png(&d.join("mine.png")), (1040, 840));
+
+    let err = fails(&["arenas", "--render", "env1", "--out", "env1.jpg"], d);
+    assert!(err.contains("unknown picture format .jpg; use .png or .svg"), "{err}");
+    let err = fails(&["arenas", "--render", "env1", "--out", "env1"], d);
+    assert!(err.contains("no file extension"), "{err}");
+    std::fs::create_dir(d.join("dir.png")).unwrap();
+    let err = fails(&["arenas", "--render", "env1", "--out", "dir.png"], d);
+    assert!(err.contains("is a folder"), "{err}");
+    let err = fails(&["arenas", "--render", "nowhere", "--out", "x.png"], d);
+    assert!(err.contains("nowhere"), "{err}");
+    assert!(!d.join("x.png").exists());
+}
