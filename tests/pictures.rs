@@ -68,3 +68,17 @@ fn an_arena_file_renders_and_bad_outputs_are_refused() {
     assert!(err.contains("nowhere"), "{err}");
     assert!(!d.join("x.png").exists());
 }
+
+#[test]
+fn lifelong_draws_its_curves_as_a_panel_per_arena() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let args = ["lifelong", "--envs", "env1,env2,env3", "--seeds", "1", "--steps", "300", "--samples", "200", "-q"];
+    ok(&[&args[..], &["--out", "ll"]].concat(), d);
+    assert!(d.join("ll/curves.csv").is_file());
+    // Three panels in rows of two (620 x 430 each) under a 100-pixel header.
+    assert_eq!(decode_png(&d.join("ll/curves.png")), (1240, 960));
+
+    ok(&["lifelong", "--envs", "env2", "--seeds", "1", "--steps", "300", "--samples", "200", "-q", "--out", "one"], d);
+    assert_eq!(decode_png(&d.join("one/curves.png")), (620, 530));
+}

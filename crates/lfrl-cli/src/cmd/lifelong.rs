@@ -2,13 +2,15 @@
 
 use std::path::Path;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use lfrl_fusion::FusionReport;
 use serde::Serialize;
 
 use super::experiment::{self, Common, Lifelong, Progress, RunResult, Settings, StoreOption};
 use super::fuse_options::FuseOptions;
 use crate::csv_rows::{Decimals, writer_with_header};
+use crate::plot::curves::{CurvesPicture, Panel, Run, lifelong_approaches};
+use crate::plot::{self, Format};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -110,8 +112,8 @@ impl Job {
         let plan = lfrl_cloud::lifelong::Plan { envs, seeds, robots, settings, store, models_dir: dir.join("models") };
         let result = experiment::lifelong(&plan, &progress)?;
         progress.finish();
-        let settings = plan.settings;
-        let report = write_outputs(&dir, &result, &settings)?;
+        let report = write_outputs(&dir, &result, &plan.settings)?;
+        write_curves_picture(&dir.join("curves.png"), &result, &plan.envs, steps)?;
         if json {
             let rows: Vec<Row> = result.lfrl.iter().chain(&result.generic).map(Row::of).collect();
             println!("{}", serde_json::to_string_pretty(&rows)?);
@@ -121,6 +123,37 @@ impl Job {
         }
         Ok(())
     }
+}
+
+/// Draw `curves.csv` as the paper's Fig. 6 into `path` (PNG): a panel per arena of `envs`, in
+/// their order, generic in blue and LFRL in red.
+pub fn write_curves_picture(path: &Path, result: &Lifelong, envs: &[lfrl_sim::ArenaSpec], budget: u64) -> Result<()> {
+    let panels: Vec<Panel> = envs
+        .iter()
+        .map(|arena| Panel { arena: arena.name.clone(), requirement: arena.score_requirement, budget })
+        .collect();
+    let runs = result
+        .generic
+        .iter()
+        .map(|r| (0, r))
+        .chain(result.lfrl.iter().map(|r| (1, r)))
+        .filter_map(|(approach, r)| {
+            let panel = envs.iter().position(|a| a.name == r.arena)?;
+            Some(Run { approach, panel, episodes: &r.curve })
+        })
+        .collect();
+    let n_seeds = result.chains.len();
+    let picture = CurvesPicture {
+        title: format!(
+            "Lifelong learning (Fig. 6): episode return against environment steps, {n_seeds} seed{}",
+            if n_seeds == 1 { "" } else { "s" }
+        ),
+        approaches: lifelong_approaches(),
+        panels,
+        runs,
+    };
+    let bytes = plot::render(&picture, Format::Png).context("cannot draw curves.png")?;
+    super::write_atomic(path, &bytes)
 }
 
 /// Columns of `fusion.csv`.

@@ -1,0 +1,330 @@
+//! Learning curves as in the paper's Fig. 6: one panel per arena, episode return (a rolling mean
+//! over episodes) against environment steps, one line per approach with its mean and a band of
+//! ± one standard deviation over runs (seeds, and robots), and the arena's score requirement.
+
+use anyhow::Result;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::{BLUE, Picture, RED, drawing, text};
+
+/// Episodes in the rolling mean of a run's returns (fewer while a run has fewer).
+pub const ROLLING_EPISODES: usize = 20;
+/// Points along the step axis where the runs' curves are averaged.
+const GRID_POINTS: usize = 200;
+
+const PANEL_WIDTH: u32 = 620;
+const PANEL_HEIGHT: u32 = 430;
+const HEADER_HEIGHT: u32 = 100;
+
+/// One training run's episodes: `(global_step, episodic_return)` at each episode's end.
+pub struct Run<'a> {
+    /// Which line it belongs to: an index into [`CurvesPicture::approaches`].
+    pub approach: usize,
+    /// The panel it belongs to: an index into [`CurvesPicture::panels`].
+    pub panel: usize,
+    /// Its episodes, in order.
+    pub episodes: &'a [(u64, f32)],
+}
+
+/// One arena's panel.
+pub struct Panel {
+    /// The arena's name, the panel's title.
+    pub arena: String,
+    /// The arena's score requirement, drawn as a dashed line.
+    pub requirement: Option<f32>,
+    /// The runs' budget of environment steps: the x axis' end.
+    pub budget: u64,
+}
+
+/// A line's name and colour.
+pub struct Approach {
+    /// Legend text, e.g. `LFRL (from the shared model)`.
+    pub label: String,
+    /// Its colour.
+    pub colour: RGBColor,
+}
+
+/// Generic in blue, LFRL in red: the two approaches of `lfrl lifelong`.
+pub fn lifelong_approaches() -> Vec<Approach> {
+    vec![
+        Approach { label: "generic (each arena from scratch)".into(), colour: BLUE },
+        Approach { label: "LFRL (from the previous shared model)".into(), colour: RED },
+    ]
+}
+
+/// The picture: a title, a legend, and the panels in rows of two.
+pub struct CurvesPicture<'a> {
+    /// The title line.
+    pub title: String,
+    /// The lines' names and colours.
+    pub approaches: Vec<Approach>,
+    /// The panels, in order.
+    pub panels: Vec<Panel>,
+    /// Every run.
+    pub runs: Vec<Run<'a>>,
+}
+
+/// Mean and standard deviation over runs at one step; `n` runs had finished an episode by then.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Band {
+    /// Environment step.
+    pub step: f64,
+    /// Mean over the runs.
+    pub mean: f64,
+    /// Population standard deviation over the runs (0 for one run).
+    pub std: f64,
+}
+
+/// The rolling mean of `returns` over the last `window` episodes (fewer at the start).
+pub fn rolling_mean(returns: &[f32], window: usize) -> Vec<f64> {
+    let window = window.max(1);
+    let mut sum = 0.0;
+    let mut out = Vec::with_capacity(returns.len());
+    for (i, &r) in returns.iter().enumerate() {
+        sum += f64::from(r);
+        if i >= window {
+            sum -= f64::from(returns[i - window]);
+        }
+        out.push(sum / (i + 1).min(window) as f64);
+    }
+    out
+}
+
+/// Mean and spread over `runs` (each `(step, value)` pairs in step order, a step function
+/// holding its last value) at `GRID_POINTS` steps up to `budget`; a step before every run's first
+/// value is left out.
+pub fn bands(runs: &[Vec<(u64, f64)>], budget: u64) -> Vec<Band> {
+    let mut out = vec![];
+    if runs.is_empty() {
+        return out;
+    }
+    let mut cursors = vec![0usize; runs.len()];
+    for g in 1..=GRID_POINTS {
+        let step = (budget as f64 * g as f64 / GRID_POINTS as f64).round() as u64;
+        let mut values = vec![];
+        for (run, cursor) in runs.iter().zip(cursors.iter_mut()) {
+            while *cursor < run.len() && run[*cursor].0 <= step {
+                *cursor += 1;
+            }
+            if *cursor > 0 {
+                values.push(run[*cursor - 1].1);
+            }
+        }
+        if values.len() == runs.len() {
+            let n = values.len() as f64;
+            let mean = values.iter().sum::<f64>() / n;
+            let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+            out.push(Band { step: step as f64, mean, std: var.sqrt() });
+        }
+    }
+    out
+}
+
+impl CurvesPicture<'_> {
+    fn columns(&self) -> usize {
+        self.panels.len().clamp(1, 2)
+    }
+
+    fn rows(&self) -> usize {
+        self.panels.len().div_ceil(2).max(1)
+    }
+
+    /// The bands of `approach` in `panel`, and how many runs they average.
+    fn panel_bands(&self, panel: usize, approach: usize) -> (Vec<Band>, usize) {
+        let runs: Vec<Vec<(u64, f64)>> = self
+            .runs
+            .iter()
+            .filter(|r| r.panel == panel && r.approach == approach && !r.episodes.is_empty())
+            .map(|r| {
+                let returns: Vec<f32> = r.episodes.iter().map(|e| e.1).collect();
+                let smooth = rolling_mean(&returns, ROLLING_EPISODES);
+                r.episodes.iter().map(|e| e.0).zip(smooth).collect()
+            })
+            .collect();
+        (bands(&runs, self.panels[panel].budget), runs.len())
+    }
+}
+
+impl Picture for CurvesPicture<'_> {
+    fn size(&self) -> (u32, u32) {
+        (PANEL_WIDTH * self.columns() as u32, HEADER_HEIGHT + PANEL_HEIGHT * self.rows() as u32)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
+        root.fill(&WHITE).map_err(drawing)?;
+        let (header, body) = root.split_vertically(HEADER_HEIGHT);
+        header.draw(&Text::new(self.title.clone(), (20, 12), text(22))).map_err(drawing)?;
+        // Legend: one entry per approach, then the band and the requirement.
+        let mut x = 20;
+        let y = 62;
+        for approach in &self.approaches {
+            header
+                .draw(&Rectangle::new([(x, y - 8), (x + 36, y + 8)], approach.colour.mix(0.2).filled()))
+                .map_err(drawing)?;
+            header
+                .draw(&PathElement::new(vec![(x, y), (x + 36, y)], approach.colour.stroke_width(3)))
+                .map_err(drawing)?;
+            let label = approach.label.clone();
+            let width = header.estimate_text_size(&label, &text(16)).map_err(drawing)?.0 as i32;
+            header.draw(&Text::new(label, (x + 44, y - 9), text(16))).map_err(drawing)?;
+            x += 44 + width + 30;
+        }
+        for dash in 0..4 {
+            header
+                .draw(&PathElement::new(vec![(x + dash * 10, y), (x + dash * 10 + 6, y)], BLACK.stroke_width(2)))
+                .map_err(drawing)?;
+        }
+        header.draw(&Text::new("score requirement", (x + 44, y - 9), text(16))).map_err(drawing)?;
+        header
+            .draw(&Text::new(
+                format!("lines: mean over runs of the rolling mean of {ROLLING_EPISODES} episodes; bands: ± one standard deviation over runs"),
+                (20, 82),
+                text(14),
+            ))
+            .map_err(drawing)?;
+
+        let cells = body.split_evenly((self.rows(), self.columns()));
+        for (index, (panel, cell)) in self.panels.iter().zip(&cells).enumerate() {
+            self.draw_panel(index, panel, cell)?;
+        }
+        Ok(())
+    }
+}
+
+impl CurvesPicture<'_> {
+    fn draw_panel<DB: DrawingBackend>(&self, index: usize, panel: &Panel, area: &DrawingArea<DB, Shift>) -> Result<()> {
+        let lines: Vec<(Vec<Band>, usize)> =
+            (0..self.approaches.len()).map(|approach| self.panel_bands(index, approach)).collect();
+        // The y range: every band and the requirement, with a margin.
+        let mut lo = f64::INFINITY;
+        let mut hi = f64::NEG_INFINITY;
+        for band in lines.iter().flat_map(|(bands, _)| bands) {
+            lo = lo.min(band.mean - band.std);
+            hi = hi.max(band.mean + band.std);
+        }
+        if let Some(r) = panel.requirement {
+            lo = lo.min(f64::from(r));
+            hi = hi.max(f64::from(r));
+        }
+        if !lo.is_finite() {
+            (lo, hi) = (-1.0, 1.0);
+        }
+        if hi - lo < 1e-6 {
+            (lo, hi) = (lo - 1.0, hi + 1.0);
+        }
+        let pad = (hi - lo) * 0.06;
+        let budget = panel.budget.max(1) as f64;
+        // "2 runs a line", or "runs: 2 generic, 4 LFRL" when the counts differ.
+        let counts = if lines.iter().all(|l| l.1 == lines[0].1) {
+            format!("{} runs a line", lines.first().map_or(0, |l| l.1))
+        } else {
+            let each: Vec<String> = lines
+                .iter()
+                .zip(&self.approaches)
+                .map(|(l, a)| format!("{} {}", l.1, a.label.split(' ').next().unwrap_or("")))
+                .collect();
+            format!("runs: {}", each.join(", "))
+        };
+        // Lines that coincide (LFRL's first arena is the generic runs themselves) are named.
+        let same = lines.len() > 1 && lines.iter().all(|l| l.0 == lines[0].0) && !lines[0].0.is_empty();
+        let note = if same { "; the lines coincide" } else { "" };
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("{} ({counts}{note})", panel.arena), text(18))
+            .margin(12)
+            .margin_right(24)
+            .x_label_area_size(44)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..budget, (lo - pad)..(hi + pad))
+            .map_err(drawing)?;
+        chart
+            .configure_mesh()
+            .x_desc("environment steps")
+            .y_desc("episode return")
+            .x_labels(6)
+            .y_labels(6)
+            .x_label_formatter(&|v| steps_label(*v))
+            .y_label_formatter(&|v| format!("{v:.0}"))
+            .label_style(text(14))
+            .axis_desc_style(text(15))
+            .bold_line_style(RGBColor(225, 225, 225))
+            .light_line_style(RGBColor(245, 245, 245))
+            .draw()
+            .map_err(drawing)?;
+        for ((bands, _), approach) in lines.iter().zip(&self.approaches) {
+            if bands.is_empty() {
+                continue;
+            }
+            let mut outline: Vec<(f64, f64)> = bands.iter().map(|b| (b.step, b.mean + b.std)).collect();
+            outline.extend(bands.iter().rev().map(|b| (b.step, b.mean - b.std)));
+            chart
+                .draw_series(std::iter::once(Polygon::new(outline, approach.colour.mix(0.18).filled())))
+                .map_err(drawing)?;
+        }
+        for ((bands, _), approach) in lines.iter().zip(&self.approaches) {
+            chart
+                .draw_series(LineSeries::new(bands.iter().map(|b| (b.step, b.mean)), approach.colour.stroke_width(2)))
+                .map_err(drawing)?;
+        }
+        if let Some(r) = panel.requirement {
+            let r = f64::from(r);
+            chart
+                .draw_series(DashedLineSeries::new(vec![(0.0, r), (budget, r)], 8, 6, BLACK.stroke_width(2)))
+                .map_err(drawing)?;
+            let anchor = text(14).pos(plotters::style::text_anchor::Pos::new(
+                plotters::style::text_anchor::HPos::Right,
+                plotters::style::text_anchor::VPos::Bottom,
+            ));
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    format!("requirement {r:.0}"),
+                    (budget * 0.99, r + pad * 0.15),
+                    anchor,
+                )))
+                .map_err(drawing)?;
+        }
+        Ok(())
+    }
+}
+
+/// `250k`, `1.5M`, `800`: a step count for an axis label.
+fn steps_label(steps: f64) -> String {
+    let trim = |s: String| if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s };
+    if steps.abs() >= 1e6 {
+        format!("{}M", trim(format!("{:.2}", steps / 1e6)))
+    } else if steps.abs() >= 1e3 {
+        format!("{}k", trim(format!("{:.1}", steps / 1e3)))
+    } else {
+        format!("{steps:.0}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rolling_mean_averages_the_last_window_episodes() {
+        // [1, 2, 3, 4] over 2: 1, 1.5, 2.5, 3.5.
+        assert_eq!(rolling_mean(&[1.0, 2.0, 3.0, 4.0], 2), vec![1.0, 1.5, 2.5, 3.5]);
+    }
+
+    #[test]
+    fn bands_hold_each_run_s_last_value_and_skip_steps_before_every_run_started() {
+        // Budget 200: grid steps 1, 2, .., 200. Run a has values from step 50, run b from 100.
+        let a = vec![(50, 1.0), (150, 3.0)];
+        let b = vec![(100, 3.0)];
+        let bands = bands(&[a, b], 200);
+        assert_eq!(bands.first().unwrap(), &Band { step: 100.0, mean: 2.0, std: 1.0 });
+        assert_eq!(bands.last().unwrap(), &Band { step: 200.0, mean: 3.0, std: 0.0 });
+        assert_eq!(bands.len(), 101);
+    }
+
+    #[test]
+    fn step_labels_are_short() {
+        assert_eq!(steps_label(250_000.0), "250k");
+        assert_eq!(steps_label(1_500_000.0), "1.5M");
+        assert_eq!(steps_label(800.0), "800");
+        assert_eq!(steps_label(0.0), "0");
+    }
+}
