@@ -82,3 +82,33 @@ fn lifelong_draws_its_curves_as_a_panel_per_arena() {
     ok(&["lifelong", "--envs", "env2", "--seeds", "1", "--steps", "300", "--samples", "200", "-q", "--out", "one"], d);
     assert_eq!(decode_png(&d.join("one/curves.png")), (620, 530));
 }
+
+#[test]
+fn reproduce_table1_draws_steps_to_the_requirement() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    // A requirement every run meets at once, so bars are drawn, next to one no run meets.
+    let easy = ok(&["arenas", "--show", "test1"], d)
+        .lines()
+        .map(|l| if l.starts_with("score_requirement") { "score_requirement = -100000.0" } else { l })
+        .map(|l| if l.starts_with("name =") { "name = \"easy\"" } else { l })
+        .collect::<Vec<_>>()
+        .join("\n");
+    std::fs::write(d.join("easy.toml"), easy).unwrap();
+    let args = ["reproduce", "table1", "--envs", "env1", "--tests", "easy.toml,test2", "--seeds", "1"];
+    ok(&[&args[..], &["--steps", "300", "--test-steps", "300", "--samples", "200", "-q", "--out", "t1"]].concat(), d);
+    assert_eq!(decode_png(&d.join("t1/table1.png")), (1240, 640));
+    assert_eq!(decode_png(&d.join("t1/curves.png")), (620, 530));
+    // The picture's bars are these: every easy run met the requirement, no test2 run did.
+    let mut reader = csv::Reader::from_path(d.join("t1/table1.csv")).unwrap();
+    let header: Vec<String> = reader.headers().unwrap().iter().map(str::to_string).collect();
+    let (arena, steps) = (
+        header.iter().position(|h| h == "arena").unwrap(),
+        header.iter().position(|h| h == "steps_to_requirement").unwrap(),
+    );
+    let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), 6, "3 models x 2 tests");
+    for row in &rows {
+        assert_eq!(row[arena] == *"easy", !row[steps].is_empty(), "{row:?}");
+    }
+}

@@ -2,13 +2,15 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use lfrl_rl::ModelFile;
 use lfrl_sim::ArenaSpec;
 use serde::Serialize;
 
 use super::experiment::{self, Common, Progress, Run, RunResult, Settings, StoreOption};
 use super::fuse_options::FuseOptions;
+use crate::plot::table::Table1Picture;
+use crate::plot::{self, Format};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -257,6 +259,33 @@ impl Table1Job {
         let test_names: Vec<String> = tests.iter().map(|t| t.name.clone()).collect();
         let md = table1_markdown(&results, &models, &test_names, &self, &lifelong);
         super::write_atomic(&dir.join("table1.md"), md.as_bytes())?;
+        super::lifelong::write_curves_picture(&dir.join("curves.png"), &lifelong, envs, self.steps())?;
+        let picture = Table1Picture {
+            title: format!(
+                "Table 1: environment steps to the requirement in the test arenas, {}",
+                super::count(seeds.len(), "seed")
+            ),
+            steps: test_names
+                .iter()
+                .map(|test| {
+                    models
+                        .iter()
+                        .map(|model| {
+                            results
+                                .iter()
+                                .filter(|r| &r.approach == model && &r.arena == test)
+                                .map(RunResult::steps_to_requirement)
+                                .collect()
+                        })
+                        .collect()
+                })
+                .collect(),
+            tests: test_names,
+            models,
+            budget: self.test_steps(),
+        };
+        let png = plot::render(&picture, Format::Png).context("cannot draw table1.png")?;
+        super::write_atomic(&dir.join("table1.png"), &png)?;
         print!("{md}");
         println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
         Ok(())

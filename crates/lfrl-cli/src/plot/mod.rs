@@ -1,5 +1,5 @@
 //! Pictures (PNG and SVG) drawn with plotters: arenas seen from above ([`arena`]) and the
-//! experiments' learning curves ([`curves`]). Every picture is drawn into memory through one
+//! experiments' learning curves ([`curves`]) and Table 1's steps to the requirement ([`table`]). Every picture is drawn into memory through one
 //! generic function, so PNG and SVG show the same thing; text uses the bundled DejaVu Sans
 //! (`assets/DejaVuSans.ttf`), so a picture looks the same on a machine without system fonts.
 
@@ -12,6 +12,7 @@ use plotters::prelude::*;
 
 pub mod arena;
 pub mod curves;
+pub mod table;
 
 /// The font family every picture's text names (registered from the bundled file).
 pub const FONT: &str = "sans-serif";
