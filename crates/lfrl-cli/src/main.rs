@@ -31,7 +31,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// List the built-in arenas (or print one as TOML).
+    /// List the built-in arenas (or print one as TOML, or draw one as PNG or SVG).
     Arenas(cmd::arenas::Args),
     /// Train private Q-networks with DQN, one per arena, in parallel.
     Train(cmd::train::Args),
@@ -45,7 +45,7 @@ enum Command {
     Rollout(cmd::rollout::Args),
     /// Train from a shared model: as initial parameters or as a frozen feature extractor.
     Transfer(cmd::transfer::Args),
-    /// The paper's Fig. 6: the lifelong loop env1 -> 1G -> env2 -> 2G .. vs training from scratch.
+    /// The paper's Fig. 6: the lifelong loop env1 -> 1G -> env2 -> 2G .. vs training from scratch (curves.png).
     Lifelong(cmd::lifelong::Args),
     /// Upload private models to a model store.
     Upload(cmd::upload::Args),

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use lfrl_sim::{ArenaSpec, SimConfig};
 
 use crate::plot::{self, Format, arena::ArenaPicture};
@@ -49,9 +49,6 @@ fn job(args: &Args) -> Result<Job> {
         let picture = ArenaPicture { arena: &arena, laser_range: f64::from(SimConfig::default().laser_range) };
         let bytes = plot::render(&picture, format).with_context(|| format!("cannot draw arena {}", arena.name))?;
         return Ok(Job::Render { bytes, out });
-    }
-    if args.out.is_some() {
-        bail!("--out needs --render ARENA");
     }
     Ok(match &args.show {
         Some(name) => Job::Show(match ArenaSpec::builtin_source(name) {

@@ -193,7 +193,8 @@ impl FusionRow {
     }
 }
 
-/// Write `lifelong.csv`, `curves.csv`, `fusion.csv`, `settings.json` and `lifelong.md`; return the Markdown.
+/// Write `lifelong.csv`, `curves.csv`, `fusion.csv`, `settings.json` and `lifelong.md`; return the Markdown
+/// (`curves.png` is drawn by [`write_curves_picture`]).
 pub fn write_outputs(dir: &Path, result: &Lifelong, settings: &Settings) -> Result<String> {
     let mut w = csv::Writer::from_writer(Vec::new());
     for r in result.lfrl.iter().chain(&result.generic) {
