@@ -80,7 +80,18 @@ fn lifelong_draws_its_curves_as_a_panel_per_arena() {
     assert_eq!(decode_png(&d.join("ll/curves.png")), (1240, 960));
 
     ok(&["lifelong", "--envs", "env2", "--seeds", "1", "--steps", "300", "--samples", "200", "-q", "--out", "one"], d);
-    assert_eq!(decode_png(&d.join("one/curves.png")), (620, 530));
+    // One panel spans the width.
+    assert_eq!(decode_png(&d.join("one/curves.png")), (1240, 530));
+}
+
+#[test]
+fn reproduce_transfer_draws_the_three_approaches() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let args = ["reproduce", "transfer", "--env", "test1", "--envs", "env1", "--seeds", "2", "--steps", "300"];
+    ok(&[&args[..], &["--test-steps", "300", "--samples", "200", "-q", "--out", "tr"]].concat(), d);
+    assert_eq!(decode_png(&d.join("tr/transfer.png")), (1240, 530));
+    assert_eq!(decode_png(&d.join("tr/curves.png")), (1240, 530));
 }
 
 #[test]
@@ -98,7 +109,7 @@ fn reproduce_table1_draws_steps_to_the_requirement() {
     let args = ["reproduce", "table1", "--envs", "env1", "--tests", "easy.toml,test2", "--seeds", "1"];
     ok(&[&args[..], &["--steps", "300", "--test-steps", "300", "--samples", "200", "-q", "--out", "t1"]].concat(), d);
     assert_eq!(decode_png(&d.join("t1/table1.png")), (1240, 640));
-    assert_eq!(decode_png(&d.join("t1/curves.png")), (620, 530));
+    assert_eq!(decode_png(&d.join("t1/curves.png")), (1240, 530));
     // The picture's bars are these: every easy run met the requirement, no test2 run did.
     let mut reader = csv::Reader::from_path(d.join("t1/table1.csv")).unwrap();
     let header: Vec<String> = reader.headers().unwrap().iter().map(str::to_string).collect();

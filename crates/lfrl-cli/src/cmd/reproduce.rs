@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use super::experiment::{self, Common, Progress, Run, RunResult, Settings, StoreOption};
 use super::fuse_options::FuseOptions;
+use crate::plot::curves::{Approach, CurvesPicture, Panel, Run as CurveRun};
 use crate::plot::table::Table1Picture;
 use crate::plot::{self, Format};
 
@@ -510,6 +511,8 @@ impl TransferJob {
                 };
                 let chain = experiment::lifelong(&plan, &progress)?;
                 super::lifelong::write_outputs(&dir, &chain, &plan.settings)?;
+                let budget = plan.settings.dqn.total_timesteps;
+                super::lifelong::write_curves_picture(&dir.join("curves.png"), &chain, &plan.envs, budget)?;
                 let last = chain.chains[0].generations.last().expect("one generation at least");
                 (last.published.model.clone(), last.saved.display().to_string())
             }
@@ -548,6 +551,32 @@ impl TransferJob {
         experiment::write_curves(&dir.join("curves-transfer.csv"), &refs)?;
         let md = transfer_markdown(&results, &test.name, &shared_name, &seeds, test_steps);
         super::write_atomic(&dir.join("transfer.md"), md.as_bytes())?;
+        let approaches = [
+            ("scratch", "from scratch", plot::GREY),
+            ("params", "parameter transfer", plot::RED),
+            ("features", "feature extractor", plot::BLUE),
+        ];
+        let picture = CurvesPicture {
+            title: format!(
+                "Transfer into {} (Fig. 8): episode return against environment steps, {}",
+                test.name,
+                super::count(seeds.len(), "seed")
+            ),
+            approaches: approaches
+                .iter()
+                .map(|(_, label, colour)| Approach { label: label.to_string(), colour: *colour })
+                .collect(),
+            panels: vec![Panel { arena: test.name.clone(), requirement: test.score_requirement, budget: test_steps }],
+            runs: results
+                .iter()
+                .filter_map(|r| {
+                    let approach = approaches.iter().position(|a| a.0 == r.approach)?;
+                    Some(CurveRun { approach, panel: 0, episodes: &r.curve })
+                })
+                .collect(),
+        };
+        let png = plot::render(&picture, Format::Png).context("cannot draw transfer.png")?;
+        super::write_atomic(&dir.join("transfer.png"), &png)?;
         print!("{md}");
         println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
         Ok(())

@@ -53,7 +53,7 @@ pub fn lifelong_approaches() -> Vec<Approach> {
     ]
 }
 
-/// The picture: a title, a legend, and the panels in rows of two.
+/// The picture: a title, a legend, and the panels in rows of two (one panel: the whole width).
 pub struct CurvesPicture<'a> {
     /// The title line.
     pub title: String,
@@ -148,7 +148,8 @@ impl CurvesPicture<'_> {
 
 impl Picture for CurvesPicture<'_> {
     fn size(&self) -> (u32, u32) {
-        (PANEL_WIDTH * self.columns() as u32, HEADER_HEIGHT + PANEL_HEIGHT * self.rows() as u32)
+        // Always two panels wide, for the header's legend: a single panel spans the width.
+        (PANEL_WIDTH * 2, HEADER_HEIGHT + PANEL_HEIGHT * self.rows() as u32)
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {

@@ -116,5 +116,7 @@ pub const BLUE: RGBColor = RGBColor(31, 119, 180);
 pub const RED: RGBColor = RGBColor(214, 39, 40);
 /// Green: the start pose.
 pub const GREEN: RGBColor = RGBColor(44, 160, 44);
+/// Grey: training from scratch in the transfer plots.
+pub const GREY: RGBColor = RGBColor(120, 120, 120);
 /// Orange: the laser's reach.
 pub const ORANGE: RGBColor = RGBColor(255, 127, 14);
