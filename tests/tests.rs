@@ -8,3 +8,4 @@ mod cloud;
 mod evolve;
 mod experiments;
 mod fuse;
+mod mcap;

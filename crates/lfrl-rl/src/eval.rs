@@ -1,6 +1,6 @@
 //! Greedy evaluation: success, collision and timeout rates, SPL, and the paper's score.
 
-use lfrl_sim::{ArenaSpec, DT, Env, LINEAR_VELOCITY, N_ACTIONS, Observation, SimConfig};
+use lfrl_sim::{ArenaSpec, DT, Env, LINEAR_VELOCITY, N_ACTIONS, Observation, SimConfig, Step};
 use serde::Serialize;
 
 use crate::model_file::ModelFile;
@@ -111,8 +111,36 @@ impl EvalConfig {
     }
 }
 
+/// Watches the episodes of [`evaluate_observed`] step by step (a recorder, a viewer); every
+/// method does nothing by default, and `()` watches nothing.
+pub trait EvalObserver {
+    /// `env` was just reset with `seed` for a navigation episode (`score` false) or a
+    /// training-style score episode (`score` true).
+    fn on_reset(&mut self, env: &Env, seed: u64, score: bool) {
+        let _ = (env, seed, score);
+    }
+
+    /// The policy chose `action` on `q_values` and `env` stepped to `step`'s outcome.
+    fn on_step(&mut self, env: &Env, action: usize, q_values: &[f32; N_ACTIONS], step: &Step) {
+        let _ = (env, action, q_values, step);
+    }
+}
+
+impl EvalObserver for () {}
+
 /// Evaluate `model` greedily in `arena`. Refuses 0 episodes, whose rates would be meaningless.
 pub fn evaluate(model: &ModelFile, arena: &ArenaSpec, sim: &SimConfig, config: &EvalConfig) -> Result<EvalReport> {
+    evaluate_observed(model, arena, sim, config, &mut ())
+}
+
+/// [`evaluate`], showing `observer` every reset and step.
+pub fn evaluate_observed(
+    model: &ModelFile,
+    arena: &ArenaSpec,
+    sim: &SimConfig,
+    config: &EvalConfig,
+    observer: &mut dyn EvalObserver,
+) -> Result<EvalReport> {
     config.validate()?;
     let mut policy = GreedyPolicy::new(model);
 
@@ -122,12 +150,17 @@ pub fn evaluate(model: &ModelFile, arena: &ArenaSpec, sim: &SimConfig, config: &
     let mut steps_to_goal = 0u64;
     let mut spl_sum = 0.0f64;
     for i in 0..config.episodes {
-        let mut observation = *env.reset(Some(config.seed + i as u64));
+        let seed = config.seed + i as u64;
+        let mut observation = *env.reset(Some(seed));
+        observer.on_reset(&env, seed, false);
         let start = env.pose();
         let shortest = env.geodesic_distance([start.x, start.y], env.goal());
         let mut steps = 0u64;
         loop {
-            let step = env.step(policy.act(&observation));
+            let q_values = *policy.q_values(&observation);
+            let action = greedy_action(&q_values);
+            let step = env.step(action);
+            observer.on_step(&env, action, &q_values, &step);
             steps += 1;
             observation = *env.observation();
             if step.goal_reached {
@@ -156,8 +189,12 @@ pub fn evaluate(model: &ModelFile, arena: &ArenaSpec, sim: &SimConfig, config: &
     for i in 0..config.score_episodes {
         let seed = config.seed + SCORE_SEED_OFFSET + i as u64;
         let mut observation = *env.reset(Some(seed));
+        observer.on_reset(&env, seed, true);
         loop {
-            let step = env.step(policy.act(&observation));
+            let q_values = *policy.q_values(&observation);
+            let action = greedy_action(&q_values);
+            let step = env.step(action);
+            observer.on_step(&env, action, &q_values, &step);
             observation = *env.observation();
             score_sum += f64::from(step.reward);
             if step.terminated || step.truncated {

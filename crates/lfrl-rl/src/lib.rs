@@ -37,7 +37,9 @@ pub use crate::dqn::{
     train_parallel,
 };
 pub use crate::error::{Error, Result, human_bytes};
-pub use crate::eval::{EvalConfig, EvalReport, GreedyPolicy, SCORE_SEED_OFFSET, evaluate};
+pub use crate::eval::{
+    EvalConfig, EvalObserver, EvalReport, GreedyPolicy, SCORE_SEED_OFFSET, evaluate, evaluate_observed,
+};
 pub use crate::model_file::{
     ActionSpec, MAX_HEADER_BYTES, MAX_MODEL_FILE_BYTES, ModelFile, ModelMeta, ObsSpec, describe_spec,
     remove_stale_temporaries, write_atomic, write_target,

@@ -3,7 +3,9 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use lfrl_rl::{EvalConfig, evaluate};
+use lfrl_rl::{EvalConfig, EvalObserver, evaluate_observed};
+
+use crate::mcap_log::{Decision, McapLog, RunInfo};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -32,6 +34,44 @@ pub struct Args {
     /// mean_steps_to_goal, spl, mean_score (and score_episodes, seed, model).
     #[arg(long)]
     json: bool,
+    /// Also record every episode (navigation, then score) in this MCAP file (Foxglove: /tf,
+    /// /scan, /arena, /robot/path, /log, /q, /reward, /episode).
+    #[arg(long, value_name = "FILE.mcap")]
+    mcap: Option<PathBuf>,
+    /// Replace an existing --mcap file.
+    #[arg(long, requires = "mcap")]
+    force: bool,
+}
+
+/// Feeds `lfrl_rl::evaluate_observed`'s episodes to an [`McapLog`], keeping its first error.
+struct Recorder {
+    log: McapLog,
+    error: Option<anyhow::Error>,
+}
+
+impl EvalObserver for Recorder {
+    fn on_reset(&mut self, env: &lfrl_sim::Env, seed: u64, _score: bool) {
+        if self.error.is_none()
+            && let Err(error) = self.log.begin_episode(env, seed)
+        {
+            self.error = Some(error);
+        }
+    }
+
+    fn on_step(
+        &mut self,
+        env: &lfrl_sim::Env,
+        action: usize,
+        q_values: &[f32; lfrl_sim::N_ACTIONS],
+        step: &lfrl_sim::Step,
+    ) {
+        let decision = Decision { q_values: Some(q_values), epsilon: 0.0, greedy: true };
+        if self.error.is_none()
+            && let Err(error) = self.log.step(env, action, &decision, step)
+        {
+            self.error = Some(error);
+        }
+    }
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -44,8 +84,36 @@ pub fn run(args: Args) -> Result<()> {
     flags.set(true, "seed", "--seed");
     config.validate().map_err(|e| flags.rl(e))?;
     let arena = super::load_arena(&args.env)?;
+    if let Some(path) = &args.mcap {
+        crate::mcap_log::check_target(path, args.force)?;
+    }
     let model = super::load_model(&args.model, &sim)?;
-    let report = evaluate(&model, &arena, &sim, &config)?;
+    let mut recorder = match &args.mcap {
+        Some(path) => {
+            let info = RunInfo {
+                command: "eval",
+                arena: &arena,
+                seed: args.seed,
+                model_kind: model.meta.provenance.kind().unwrap_or("unrecorded"),
+                generation: model.meta.provenance.generation(),
+                sim_toml: toml::to_string(&sim)?,
+            };
+            Some(Recorder { log: McapLog::new(path, &info)?, error: None })
+        }
+        None => None,
+    };
+    let report = match &mut recorder {
+        Some(recorder) => evaluate_observed(&model, &arena, &sim, &config, recorder)?,
+        None => evaluate_observed(&model, &arena, &sim, &config, &mut ())?,
+    };
+    if let Some(recorder) = recorder {
+        if let Some(error) = recorder.error {
+            return Err(error);
+        }
+        let path = args.mcap.as_deref().expect("a recorder has a path");
+        let size = recorder.log.finish()?;
+        eprintln!("mcap               {} ({})", path.display(), lfrl_rl::human_bytes(size));
+    }
     if args.json {
         let mut value = serde_json::to_value(&report)?;
         value["model"] = serde_json::Value::String(args.model.display().to_string());

@@ -8,6 +8,8 @@ use lfrl_rl::GreedyPolicy;
 use lfrl_sim::{Env, N_ACTIONS};
 use serde_json::{Value, json};
 
+use crate::mcap_log::{Decision, McapLog, RunInfo};
+
 #[derive(clap::Args)]
 #[command(group(clap::ArgGroup::new("policy").args(["actions", "model"])))]
 pub struct Args {
@@ -33,6 +35,13 @@ pub struct Args {
     /// Gaussian laser noise standard deviation in metres.
     #[arg(long, value_name = "SIGMA")]
     laser_noise: Option<f32>,
+    /// Also record the episode in this MCAP file (Foxglove: /tf, /scan, /arena, /robot/path,
+    /// /log, /q, /reward, /episode).
+    #[arg(long, value_name = "FILE.mcap")]
+    mcap: Option<PathBuf>,
+    /// Replace an existing --mcap file.
+    #[arg(long, requires = "mcap")]
+    force: bool,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -47,6 +56,8 @@ struct Job {
     policy: Policy,
     /// At most this many steps.
     max_steps: u64,
+    /// `--mcap`, started.
+    mcap: Option<McapLog>,
 }
 
 /// What chooses the actions.
@@ -70,19 +81,47 @@ fn job(args: &Args) -> Result<Job> {
     }
     let arena = super::load_arena(&args.env)?;
     // clap's `policy` group allows one of the two.
-    let policy = match (&args.actions, &args.model) {
+    let model = match (&args.actions, &args.model) {
+        (None, Some(path)) => Some(super::load_model(path, &sim)?),
+        _ => None,
+    };
+    let policy = match (&args.actions, &model) {
         (Some(actions), _) => Policy::Actions(actions.clone()),
-        (None, Some(path)) => Policy::Model(Box::new(GreedyPolicy::new(&super::load_model(path, &sim)?))),
+        (None, Some(model)) => Policy::Model(Box::new(GreedyPolicy::new(model))),
         (None, None) => unreachable!("checked above"),
     };
+    let mcap = match &args.mcap {
+        Some(path) => {
+            crate::mcap_log::check_target(path, args.force)?;
+            let (model_kind, generation) = match &model {
+                Some(model) => {
+                    (model.meta.provenance.kind().unwrap_or("unrecorded"), model.meta.provenance.generation())
+                }
+                None => ("none", None),
+            };
+            let info = RunInfo {
+                command: "rollout",
+                arena: &arena,
+                seed: args.seed,
+                model_kind,
+                generation,
+                sim_toml: toml::to_string(&sim)?,
+            };
+            Some(McapLog::new(path, &info)?)
+        }
+        None => None,
+    };
     let env = Env::new(arena, sim)?;
-    Ok(Job { env, seed: args.seed, policy, max_steps: args.steps.unwrap_or(u64::MAX) })
+    Ok(Job { env, seed: args.seed, policy, max_steps: args.steps.unwrap_or(u64::MAX), mcap })
 }
 
 impl Job {
     fn run(self) -> Result<()> {
-        let Job { mut env, seed, mut policy, max_steps } = self;
+        let Job { mut env, seed, mut policy, max_steps, mut mcap } = self;
         env.reset(Some(seed));
+        if let Some(mcap) = &mut mcap {
+            mcap.begin_episode(&env, seed)?;
+        }
         let stdout = std::io::stdout();
         let mut out = std::io::BufWriter::new(stdout.lock());
         let pose = env.pose();
@@ -95,14 +134,24 @@ impl Job {
         writeln!(out, "{line}")?;
         let mut t = 0u64;
         while t < max_steps {
+            let mut q_values = None;
             let action = match &mut policy {
                 Policy::Actions(actions) => match actions.get(t as usize) {
                     Some(&a) => a,
                     None => break,
                 },
-                Policy::Model(policy) => policy.act(env.observation()),
+                Policy::Model(policy) => {
+                    let q = *policy.q_values(env.observation());
+                    q_values = Some(q);
+                    lfrl_rl::network::greedy_action(&q)
+                }
             };
             let step = env.step(action);
+            if let Some(mcap) = &mut mcap {
+                let decision =
+                    Decision { q_values: q_values.as_ref().map(|q| &q[..]), epsilon: 0.0, greedy: q_values.is_some() };
+                mcap.step(&env, action, &decision, &step)?;
+            }
             t += 1;
             let pose = env.pose();
             let mut line = json!({
@@ -121,6 +170,11 @@ impl Job {
             }
         }
         out.flush()?;
+        if let Some(mcap) = mcap {
+            let path = mcap.path().to_path_buf();
+            let size = mcap.finish()?;
+            eprintln!("mcap {} ({})", path.display(), lfrl_rl::human_bytes(size));
+        }
         Ok(())
     }
 }

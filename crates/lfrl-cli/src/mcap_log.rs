@@ -1,0 +1,632 @@
+//! `--mcap FILE`: episodes recorded as an MCAP file that Foxglove opens.
+//!
+//! Written with the `mcap` crate, messages JSON-encoded under Foxglove's well-known schema names
+//! (`foxglove.FrameTransforms`, `foxglove.LaserScan`, `foxglove.SceneUpdate`,
+//! `foxglove.PosesInFrame`, `foxglove.Log`; schema encoding `jsonschema`), plus flat JSON topics
+//! for the Plot panel (`/q`, `/reward`, `/episode`). Time is simulated: [`EPOCH_NS`] plus 0.2 s a
+//! step, episodes laid end to end, so the same seed gives the same file; every message's log time,
+//! publish time and in-message timestamp are equal. The file is built in memory and written to a
+//! temporary name, then renamed ([`crate::cmd::write_atomic`]).
+
+use std::collections::BTreeMap;
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use lfrl_sim::{ArenaSpec, DT, Env, LASER_OFFSET_X, Motion, N_BEAMS, ROBOT_RADIUS, Shape, Step};
+use serde_json::{Value, json};
+
+/// The simulated clock's zero: 2001-09-09T01:46:40Z (10^9 s), fixed so files repeat.
+pub const EPOCH_NS: u64 = 1_000_000_000 * 1_000_000_000;
+/// One simulator step, ns.
+const STEP_NS: u64 = (DT as f64 * 1e9) as u64;
+/// Height of the walls and obstacles drawn in the 3D panel, m.
+const OBSTACLE_HEIGHT: f64 = 0.3;
+
+/// What the file's `lfrl` metadata record says about the run.
+pub struct RunInfo<'a> {
+    /// The command that wrote it: `rollout`, `eval`, `train`.
+    pub command: &'a str,
+    /// The arena.
+    pub arena: &'a ArenaSpec,
+    /// The (first) episode seed.
+    pub seed: u64,
+    /// The model's lineage kind (`private`, `shared`, `unrecorded`), or `none` for `--actions`.
+    pub model_kind: &'a str,
+    /// A shared model's generation.
+    pub generation: Option<u32>,
+    /// The simulator settings as TOML.
+    pub sim_toml: String,
+}
+
+/// What chose an action, for `/q`.
+pub struct Decision<'a> {
+    /// The Q-values of the observation the action was chosen on, if a network chose it.
+    pub q_values: Option<&'a [f32]>,
+    /// The exploration rate in force (0 for a greedy policy).
+    pub epsilon: f32,
+    /// The action was the greedy one (not a random exploration).
+    pub greedy: bool,
+}
+
+/// Channel ids of the topics.
+struct Channels {
+    tf: u16,
+    scan: u16,
+    arena: u16,
+    path: u16,
+    log: u16,
+    q: u16,
+    reward: u16,
+    episode: u16,
+}
+
+/// An MCAP file being recorded.
+pub struct McapLog {
+    path: PathBuf,
+    writer: mcap::Writer<Cursor<Vec<u8>>>,
+    channels: Channels,
+    /// Sequence number of the next message.
+    sequence: u32,
+    /// Simulated time of the current step, ns since the Unix epoch.
+    time_ns: u64,
+    /// An episode has been started (the next one begins one step after the last).
+    started: bool,
+    /// Episodes begun.
+    episode: u64,
+    /// The current episode's poses so far, as Foxglove poses.
+    poses: Vec<Value>,
+    /// The current episode's reward sum.
+    episodic_return: f64,
+    /// Goals reached in the current episode.
+    goals: u32,
+    /// The current episode has been closed with its `/episode` message.
+    closed: bool,
+    /// Laser range cap, m.
+    range_max: f32,
+}
+
+/// Refuses `--mcap FILE` before any work: an existing file (unless `force`), a folder, or a
+/// place that cannot be written ([`crate::cmd::check_writable`]).
+pub fn check_target(path: &Path, force: bool) -> Result<()> {
+    if !force && std::fs::symlink_metadata(path).is_ok() && !path.is_dir() {
+        anyhow::bail!("--mcap {} already exists; give a new file name, or --force to replace it", path.display());
+    }
+    crate::cmd::check_writable("--mcap", path)
+}
+
+impl McapLog {
+    /// Starts a file for `path` (checked by the caller: [`crate::cmd::check_writable`]), with
+    /// its metadata and the arena TOML as an attachment.
+    pub fn new(path: &Path, info: &RunInfo) -> Result<McapLog> {
+        let mut writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            // One thread: the same input gives the same bytes, and training keeps its cores.
+            .compression_threads(0)
+            .profile("")
+            .library(format!("lfrl {}", env!("CARGO_PKG_VERSION")))
+            .create(Cursor::new(Vec::new()))
+            .context("cannot start the MCAP file")?;
+        let channels = add_channels(&mut writer, info.sim_toml_range())?;
+        let mut metadata = BTreeMap::new();
+        metadata.insert("command".to_string(), info.command.to_string());
+        metadata.insert("arena".to_string(), info.arena.name.clone());
+        metadata.insert("seed".to_string(), info.seed.to_string());
+        metadata.insert("model_kind".to_string(), info.model_kind.to_string());
+        metadata.insert("generation".to_string(), info.generation.map_or_else(|| "-".to_string(), |g| g.to_string()));
+        metadata.insert("sim_config".to_string(), info.sim_toml.clone());
+        writer.write_metadata(&mcap::records::Metadata { name: "lfrl".to_string(), metadata })?;
+        let toml = info.arena.to_toml_string();
+        writer.attach(&mcap::Attachment {
+            log_time: EPOCH_NS,
+            create_time: EPOCH_NS,
+            name: format!("{}.toml", info.arena.name),
+            media_type: "application/toml".to_string(),
+            data: std::borrow::Cow::Owned(toml.into_bytes()),
+        })?;
+        Ok(McapLog {
+            path: path.to_path_buf(),
+            writer,
+            channels,
+            sequence: 0,
+            time_ns: EPOCH_NS,
+            started: false,
+            episode: 0,
+            poses: Vec::new(),
+            episodic_return: 0.0,
+            goals: 0,
+            closed: true,
+            range_max: info.sim_toml_range(),
+        })
+    }
+
+    /// Records a freshly reset `env`: `/log` (new episode), the arena's static shapes, the
+    /// moving obstacles, goal and robot, the transforms, the scan and the path's first pose.
+    pub fn begin_episode(&mut self, env: &Env, seed: u64) -> Result<()> {
+        if !self.closed {
+            self.end_episode("stopped")?;
+        }
+        if self.started {
+            self.time_ns += STEP_NS;
+        }
+        self.started = true;
+        self.closed = false;
+        self.episode += 1;
+        self.poses.clear();
+        self.episodic_return = 0.0;
+        self.goals = 0;
+        self.log(2, format!("episode {} begins (seed {seed})", self.episode))?;
+        let stamp = stamp(self.time_ns);
+        let arena = env.arena();
+        let mut entities = Vec::new();
+        for (i, shape) in arena.walls.iter().enumerate() {
+            entities.push(shape_entity(&stamp, &format!("wall/{i}"), shape, 0.0, [0.55, 0.55, 0.6, 1.0]));
+        }
+        for (i, shape) in arena.obstacles.iter().enumerate() {
+            entities.push(shape_entity(&stamp, &format!("obstacle/{i}"), shape, 0.0, [0.45, 0.35, 0.3, 1.0]));
+        }
+        let mut robot = entity(&stamp, "robot", "base_link");
+        robot["frame_locked"] = json!(true);
+        robot["cylinders"] = json!([{
+            "pose": pose_json(0.0, 0.0, 0.05, 0.0),
+            "size": {"x": 2.0 * f64::from(ROBOT_RADIUS), "y": 2.0 * f64::from(ROBOT_RADIUS), "z": 0.1},
+            "bottom_scale": 1.0, "top_scale": 1.0,
+            "color": color([0.1, 0.4, 0.9, 0.8]),
+        }]);
+        robot["arrows"] = json!([{
+            "pose": pose_json(0.0, 0.0, 0.11, 0.0),
+            "shaft_length": 0.12, "shaft_diameter": 0.02, "head_length": 0.05, "head_diameter": 0.05,
+            "color": color([1.0, 1.0, 1.0, 1.0]),
+        }]);
+        entities.push(robot);
+        self.write_json(self.channels.arena, &json!({"deletions": [], "entities": entities}))?;
+        self.write_state(env)
+    }
+
+    /// Records one step taken on `decision`'s `action` with outcome `step`; `env` is after it.
+    pub fn step(&mut self, env: &Env, action: usize, decision: &Decision, step: &Step) -> Result<()> {
+        self.time_ns += STEP_NS;
+        self.episodic_return += f64::from(step.reward);
+        let mut q = serde_json::Map::new();
+        for i in 0..lfrl_sim::N_ACTIONS {
+            let value = decision.q_values.and_then(|q| q.get(i)).map_or(Value::Null, |&v| json!(v));
+            q.insert(format!("q{i}"), value);
+        }
+        q.insert("action".to_string(), json!(action));
+        q.insert("epsilon".to_string(), json!(decision.epsilon));
+        q.insert("greedy".to_string(), json!(u8::from(decision.greedy)));
+        self.write_json(self.channels.q, &Value::Object(q))?;
+        let observation = env.observation();
+        self.write_json(
+            self.channels.reward,
+            &json!({
+                "reward": step.reward,
+                "return": self.episodic_return,
+                "distance": observation[N_BEAMS + 1],
+                "heading": observation[N_BEAMS],
+                "step": env.episode_steps(),
+            }),
+        )?;
+        self.write_state(env)?;
+        let steps = env.episode_steps();
+        if step.goal_reached {
+            self.goals += 1;
+            self.log(2, format!("goal reached at step {steps} (goal {} of the episode)", self.goals))?;
+        }
+        if step.collision {
+            self.log(3, format!("collision at step {steps}"))?;
+        }
+        if step.truncated {
+            self.log(2, format!("truncated at step {steps} (step limit)"))?;
+        }
+        if step.terminated || step.truncated {
+            let outcome = if step.collision {
+                "collision"
+            } else if step.truncated {
+                "truncated"
+            } else {
+                "goal"
+            };
+            self.end_episode(outcome)?;
+        }
+        Ok(())
+    }
+
+    /// Closes the current episode with its `/episode` message (`outcome`: `collision`,
+    /// `truncated`, `goal`, or `stopped` for one the caller ended).
+    fn end_episode(&mut self, outcome: &str) -> Result<()> {
+        self.closed = true;
+        let length = self.poses.len().saturating_sub(1);
+        let code = match outcome {
+            "collision" => 1,
+            "truncated" => 2,
+            "goal" => 3,
+            _ => 0,
+        };
+        self.write_json(
+            self.channels.episode,
+            &json!({
+                "episode": self.episode,
+                "return": self.episodic_return,
+                "length": length,
+                "goals": self.goals,
+                "outcome": outcome,
+                "outcome_code": code,
+            }),
+        )
+    }
+
+    /// Where the file goes.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Writes the file (temporary name, then rename) and returns its size in bytes.
+    pub fn finish(mut self) -> Result<u64> {
+        if !self.closed && self.started {
+            self.end_episode("stopped")?;
+        }
+        self.writer.finish().context("cannot finish the MCAP file")?;
+        let bytes = self.writer.into_inner().into_inner();
+        crate::cmd::write_atomic(&self.path, &bytes)?;
+        Ok(bytes.len() as u64)
+    }
+
+    /// `/tf`, `/scan`, moving obstacles and goal on `/arena`, `/robot/path`, at the current time.
+    fn write_state(&mut self, env: &Env) -> Result<()> {
+        let stamp = stamp(self.time_ns);
+        let pose = env.pose();
+        let (x, y, yaw) = (f64::from(pose.x), f64::from(pose.y), f64::from(pose.yaw));
+        let (_, _, rotation_z, rotation_w) = yaw_quaternion(yaw);
+        self.write_json(
+            self.channels.tf,
+            &json!({"transforms": [
+                {
+                    "timestamp": stamp, "parent_frame_id": "world", "child_frame_id": "base_link",
+                    "translation": {"x": x, "y": y, "z": 0.0},
+                    "rotation": {"x": 0.0, "y": 0.0, "z": rotation_z, "w": rotation_w},
+                },
+                {
+                    "timestamp": stamp, "parent_frame_id": "base_link", "child_frame_id": "base_scan",
+                    "translation": {"x": f64::from(LASER_OFFSET_X), "y": 0.0, "z": 0.17},
+                    "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                },
+            ]}),
+        )?;
+        let ranges = &env.observation()[..N_BEAMS];
+        self.write_json(
+            self.channels.scan,
+            &json!({
+                "timestamp": stamp,
+                "frame_id": "base_scan",
+                "pose": pose_json(0.0, 0.0, 0.0, 0.0),
+                "start_angle": 0.0,
+                "end_angle": std::f64::consts::TAU,
+                "ranges": ranges,
+                "intensities": [],
+                "range_max": self.range_max,
+            }),
+        )?;
+        let mut entities = Vec::new();
+        let time = f64::from(env.time());
+        let positions = env.obstacle_positions();
+        let mut index = 0;
+        for (group, moving) in env.arena().moving.iter().enumerate() {
+            let turn = match moving.motion {
+                Motion::Rotation { rate, .. } => f64::from(rate) * time,
+                Motion::WaypointLoop { .. } => 0.0,
+            };
+            for (i, shape) in moving.shapes.iter().enumerate() {
+                let Some(&[cx, cy]) = positions.get(index) else { break };
+                index += 1;
+                let moved = moved_shape(shape, [cx, cy], turn as f32);
+                entities.push(shape_entity(&stamp, &format!("moving/{group}/{i}"), &moved, 0.0, [0.9, 0.5, 0.1, 1.0]));
+            }
+        }
+        let [gx, gy] = env.goal();
+        let mut goal = entity(&stamp, "goal", "world");
+        goal["cylinders"] = json!([{
+            "pose": pose_json(f64::from(gx), f64::from(gy), 0.01, 0.0),
+            "size": {"x": 2.0 * f64::from(lfrl_sim::GOAL_RADIUS), "y": 2.0 * f64::from(lfrl_sim::GOAL_RADIUS), "z": 0.02},
+            "bottom_scale": 1.0, "top_scale": 1.0,
+            "color": color([0.1, 0.8, 0.2, 0.6]),
+        }]);
+        entities.push(goal);
+        self.write_json(self.channels.arena, &json!({"deletions": [], "entities": entities}))?;
+        self.poses.push(pose_json(x, y, 0.0, yaw));
+        let path = json!({"timestamp": stamp, "frame_id": "world", "poses": self.poses});
+        self.write_json(self.channels.path, &path)
+    }
+
+    /// A `/log` line at the current time (`level`: 2 info, 3 warning).
+    fn log(&mut self, level: u8, message: String) -> Result<()> {
+        let value = json!({
+            "timestamp": stamp(self.time_ns), "level": level, "message": message,
+            "name": "lfrl", "file": "", "line": 0,
+        });
+        self.write_json(self.channels.log, &value)
+    }
+
+    fn write_json(&mut self, channel_id: u16, value: &Value) -> Result<()> {
+        let data = serde_json::to_vec(value).expect("a JSON value serializes");
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: self.sequence,
+            log_time: self.time_ns,
+            publish_time: self.time_ns,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        self.writer.write_to_known_channel(&header, &data).context("cannot write an MCAP message")
+    }
+}
+
+impl RunInfo<'_> {
+    /// The laser range cap from the simulator settings (3.5 m unless they say otherwise).
+    fn sim_toml_range(&self) -> f32 {
+        toml::from_str::<lfrl_sim::SimConfig>(&self.sim_toml).map_or(3.5, |sim| sim.laser_range)
+    }
+}
+
+/// Schemas and channels of every topic.
+fn add_channels(writer: &mut mcap::Writer<Cursor<Vec<u8>>>, range_max: f32) -> Result<Channels> {
+    let mut channel = |topic: &str, schema: &str, schema_json: Value, metadata: BTreeMap<String, String>| {
+        let data = serde_json::to_vec(&schema_json).expect("a JSON value serializes");
+        let schema_id = writer.add_schema(schema, "jsonschema", &data)?;
+        writer.add_channel(schema_id, topic, "json", &metadata)
+    };
+    let none = BTreeMap::new;
+    let mut scan_metadata = BTreeMap::new();
+    scan_metadata.insert("range_min".to_string(), lfrl_sim::LASER_MIN_RANGE.to_string());
+    scan_metadata.insert("range_max".to_string(), range_max.to_string());
+    Ok(Channels {
+        tf: channel("/tf", "foxglove.FrameTransforms", schemas::frame_transforms(), none())?,
+        scan: channel("/scan", "foxglove.LaserScan", schemas::laser_scan(), scan_metadata)?,
+        arena: channel("/arena", "foxglove.SceneUpdate", schemas::scene_update(), none())?,
+        path: channel("/robot/path", "foxglove.PosesInFrame", schemas::poses_in_frame(), none())?,
+        log: channel("/log", "foxglove.Log", schemas::log(), none())?,
+        q: channel(
+            "/q",
+            "lfrl.Q",
+            schemas::flat(&["q0", "q1", "q2", "q3", "q4", "action", "epsilon", "greedy"]),
+            none(),
+        )?,
+        reward: channel(
+            "/reward",
+            "lfrl.Reward",
+            schemas::flat(&["reward", "return", "distance", "heading", "step"]),
+            none(),
+        )?,
+        episode: channel(
+            "/episode",
+            "lfrl.Episode",
+            schemas::flat(&["episode", "return", "length", "goals", "outcome_code"]),
+            none(),
+        )?,
+    })
+}
+
+/// A Foxglove `Time` (`sec`, `nsec`).
+fn stamp(time_ns: u64) -> Value {
+    json!({"sec": time_ns / 1_000_000_000, "nsec": time_ns % 1_000_000_000})
+}
+
+/// (x, y, z, w) of a rotation by `yaw` about +z.
+fn yaw_quaternion(yaw: f64) -> (f64, f64, f64, f64) {
+    (0.0, 0.0, (yaw / 2.0).sin(), (yaw / 2.0).cos())
+}
+
+/// A Foxglove `Pose` at (x, y, z) turned by `yaw` about +z.
+fn pose_json(x: f64, y: f64, z: f64, yaw: f64) -> Value {
+    let (qx, qy, qz, qw) = yaw_quaternion(yaw);
+    json!({"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}})
+}
+
+fn color([r, g, b, a]: [f64; 4]) -> Value {
+    json!({"r": r, "g": g, "b": b, "a": a})
+}
+
+/// A `SceneEntity` with no primitives yet, living until replaced (lifetime 0).
+fn entity(stamp: &Value, id: &str, frame_id: &str) -> Value {
+    json!({
+        "timestamp": stamp, "frame_id": frame_id, "id": id, "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": false, "metadata": [], "arrows": [], "cubes": [], "spheres": [], "cylinders": [],
+        "lines": [], "triangles": [], "texts": [], "models": [],
+    })
+}
+
+/// An arena shape as an entity in the `world` frame: circles as cylinders, boxes and segments as
+/// cubes, polygons as prisms' outlines (line loops).
+fn shape_entity(stamp: &Value, id: &str, shape: &Shape, z: f64, rgba: [f64; 4]) -> Value {
+    let mut value = entity(stamp, id, "world");
+    let height = OBSTACLE_HEIGHT;
+    let centre_z = z + height / 2.0;
+    match shape {
+        Shape::Circle { centre: [x, y], radius } => {
+            let d = 2.0 * f64::from(*radius);
+            value["cylinders"] = json!([{
+                "pose": pose_json(f64::from(*x), f64::from(*y), centre_z, 0.0),
+                "size": {"x": d, "y": d, "z": height}, "bottom_scale": 1.0, "top_scale": 1.0, "color": color(rgba),
+            }]);
+        }
+        Shape::Box { centre: [x, y], size: [sx, sy], angle } => {
+            value["cubes"] = json!([{
+                "pose": pose_json(f64::from(*x), f64::from(*y), centre_z, f64::from(*angle)),
+                "size": {"x": f64::from(*sx), "y": f64::from(*sy), "z": height}, "color": color(rgba),
+            }]);
+        }
+        Shape::Segment { from: [x0, y0], to: [x1, y1], thickness } => {
+            let (dx, dy) = (f64::from(x1 - x0), f64::from(y1 - y0));
+            let centre = (f64::from(x0 + x1) / 2.0, f64::from(y0 + y1) / 2.0);
+            value["cubes"] = json!([{
+                "pose": pose_json(centre.0, centre.1, centre_z, dy.atan2(dx)),
+                "size": {"x": dx.hypot(dy), "y": f64::from(*thickness), "z": height}, "color": color(rgba),
+            }]);
+        }
+        Shape::Polygon { points } => {
+            let mut outline: Vec<Value> = Vec::new();
+            for level in [z, z + height] {
+                for &[x, y] in points {
+                    outline.push(json!({"x": f64::from(x), "y": f64::from(y), "z": level}));
+                }
+            }
+            let n = points.len();
+            let ring = |offset: usize| (0..=n).map(move |i| offset + i % n);
+            let indices: Vec<usize> = ring(0).chain(ring(n)).collect();
+            value["lines"] = json!([{
+                "type": 0, "pose": pose_json(0.0, 0.0, 0.0, 0.0), "thickness": 0.02, "scale_invariant": false,
+                "points": outline, "color": color(rgba), "colors": [], "indices": indices,
+            }]);
+        }
+    }
+    value
+}
+
+/// `shape` (as the arena gives it at t = 0) with its centre moved to `centre` and turned by
+/// `turn` rad about it (a rotating group turns its shapes with it).
+fn moved_shape(shape: &Shape, centre: [f32; 2], turn: f32) -> Shape {
+    match shape {
+        Shape::Circle { radius, .. } => Shape::Circle { centre, radius: *radius },
+        Shape::Box { size, angle, .. } => Shape::Box { centre, size: *size, angle: angle + turn },
+        Shape::Segment { from, to, thickness } => {
+            let half = [(to[0] - from[0]) / 2.0, (to[1] - from[1]) / 2.0];
+            let (sin, cos) = turn.sin_cos();
+            let half = [half[0] * cos - half[1] * sin, half[0] * sin + half[1] * cos];
+            Shape::Segment {
+                from: [centre[0] - half[0], centre[1] - half[1]],
+                to: [centre[0] + half[0], centre[1] + half[1]],
+                thickness: *thickness,
+            }
+        }
+        Shape::Polygon { points } => {
+            let n = points.len().max(1) as f32;
+            let mean = points.iter().fold([0.0f32; 2], |acc, p| [acc[0] + p[0] / n, acc[1] + p[1] / n]);
+            let (sin, cos) = turn.sin_cos();
+            let points = points
+                .iter()
+                .map(|p| {
+                    let d = [p[0] - mean[0], p[1] - mean[1]];
+                    [centre[0] + d[0] * cos - d[1] * sin, centre[1] + d[0] * sin + d[1] * cos]
+                })
+                .collect();
+            Shape::Polygon { points }
+        }
+    }
+}
+
+/// JSON Schemas of the messages as this file writes them: the fields Foxglove's well-known
+/// schemas of the same name define, in their JSON encoding.
+mod schemas {
+    use serde_json::{Value, json};
+
+    fn number() -> Value {
+        json!({"type": "number"})
+    }
+
+    fn object(properties: Value) -> Value {
+        json!({"type": "object", "properties": properties})
+    }
+
+    fn time() -> Value {
+        object(json!({"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}}))
+    }
+
+    fn vector3() -> Value {
+        object(json!({"x": number(), "y": number(), "z": number()}))
+    }
+
+    fn quaternion() -> Value {
+        object(json!({"x": number(), "y": number(), "z": number(), "w": number()}))
+    }
+
+    fn pose() -> Value {
+        object(json!({"position": vector3(), "orientation": quaternion()}))
+    }
+
+    fn color() -> Value {
+        object(json!({"r": number(), "g": number(), "b": number(), "a": number()}))
+    }
+
+    fn array(items: Value) -> Value {
+        json!({"type": "array", "items": items})
+    }
+
+    fn string() -> Value {
+        json!({"type": "string"})
+    }
+
+    fn titled(title: &str, schema: Value) -> Value {
+        let mut schema = schema;
+        schema["title"] = json!(title);
+        schema
+    }
+
+    pub fn frame_transforms() -> Value {
+        let transform = object(json!({
+            "timestamp": time(), "parent_frame_id": string(), "child_frame_id": string(),
+            "translation": vector3(), "rotation": quaternion(),
+        }));
+        titled("foxglove.FrameTransforms", object(json!({"transforms": array(transform)})))
+    }
+
+    pub fn laser_scan() -> Value {
+        titled(
+            "foxglove.LaserScan",
+            object(json!({
+                "timestamp": time(), "frame_id": string(), "pose": pose(), "start_angle": number(),
+                "end_angle": number(), "ranges": array(number()), "intensities": array(number()),
+            })),
+        )
+    }
+
+    pub fn poses_in_frame() -> Value {
+        titled(
+            "foxglove.PosesInFrame",
+            object(json!({"timestamp": time(), "frame_id": string(), "poses": array(pose())})),
+        )
+    }
+
+    pub fn log() -> Value {
+        titled(
+            "foxglove.Log",
+            object(json!({
+                "timestamp": time(), "level": {"type": "integer", "minimum": 0, "maximum": 5},
+                "message": string(), "name": string(), "file": string(), "line": {"type": "integer", "minimum": 0},
+            })),
+        )
+    }
+
+    pub fn scene_update() -> Value {
+        let size = vector3();
+        let cube = object(json!({"pose": pose(), "size": size, "color": color()}));
+        let cylinder = object(json!({
+            "pose": pose(), "size": vector3(), "bottom_scale": number(), "top_scale": number(), "color": color(),
+        }));
+        let arrow = object(json!({
+            "pose": pose(), "shaft_length": number(), "shaft_diameter": number(), "head_length": number(),
+            "head_diameter": number(), "color": color(),
+        }));
+        let line = object(json!({
+            "type": {"type": "integer", "minimum": 0, "maximum": 2}, "pose": pose(), "thickness": number(),
+            "scale_invariant": {"type": "boolean"}, "points": array(vector3()), "color": color(),
+            "colors": array(color()), "indices": array(json!({"type": "integer", "minimum": 0})),
+        }));
+        let anything = json!({"type": "object"});
+        let entity = object(json!({
+            "timestamp": time(), "frame_id": string(), "id": string(), "lifetime": time(),
+            "frame_locked": {"type": "boolean"}, "metadata": array(anything.clone()), "arrows": array(arrow),
+            "cubes": array(cube), "spheres": array(anything.clone()), "cylinders": array(cylinder),
+            "lines": array(line), "triangles": array(anything.clone()), "texts": array(anything.clone()),
+            "models": array(anything.clone()),
+        }));
+        let deletion = object(json!({
+            "timestamp": time(), "type": {"type": "integer", "minimum": 0, "maximum": 1}, "id": string(),
+        }));
+        titled("foxglove.SceneUpdate", object(json!({"deletions": array(deletion), "entities": array(entity)})))
+    }
+
+    /// An object of the named numeric fields (the Plot panel's kind of message).
+    pub fn flat(fields: &[&str]) -> Value {
+        let properties: serde_json::Map<String, Value> = fields.iter().map(|f| (f.to_string(), number())).collect();
+        object(Value::Object(properties))
+    }
+}

@@ -1,0 +1,240 @@
+//! `--mcap FILE` of `lfrl rollout` and `lfrl eval`: the files read back with the `mcap` crate's
+//! reader, against what `lfrl rollout` prints for the same seed and actions.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use lfrl_rl::network::MlpParams;
+use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
+use lfrl_sim::SimConfig;
+use rand::SeedableRng;
+use serde_json::Value;
+
+use crate::util::{fails, lfrl, ok};
+
+/// One message as read back: topic, log time, publish time, JSON body.
+struct Read {
+    topic: String,
+    log_time: u64,
+    publish_time: u64,
+    body: Value,
+}
+
+/// Every message of the file, in file order, checking each channel's schema and encodings.
+fn read_messages(bytes: &[u8]) -> Vec<Read> {
+    let want: BTreeMap<&str, &str> = [
+        ("/tf", "foxglove.FrameTransforms"),
+        ("/scan", "foxglove.LaserScan"),
+        ("/arena", "foxglove.SceneUpdate"),
+        ("/robot/path", "foxglove.PosesInFrame"),
+        ("/log", "foxglove.Log"),
+        ("/q", "lfrl.Q"),
+        ("/reward", "lfrl.Reward"),
+        ("/episode", "lfrl.Episode"),
+    ]
+    .into_iter()
+    .collect();
+    let mut messages = Vec::new();
+    for message in ::mcap::MessageStream::new(bytes).expect("an MCAP file") {
+        let message = message.expect("a readable message");
+        let channel = &message.channel;
+        let schema = channel.schema.as_ref().expect("every channel has a schema");
+        assert_eq!(want.get(channel.topic.as_str()), Some(&schema.name.as_str()), "schema of {}", channel.topic);
+        assert_eq!(schema.encoding, "jsonschema", "{}", channel.topic);
+        assert_eq!(channel.message_encoding, "json", "{}", channel.topic);
+        serde_json::from_slice::<Value>(&schema.data).expect("the schema is JSON");
+        messages.push(Read {
+            topic: channel.topic.clone(),
+            log_time: message.log_time,
+            publish_time: message.publish_time,
+            body: serde_json::from_slice(&message.data).expect("a JSON message"),
+        });
+    }
+    messages
+}
+
+fn count(messages: &[Read], topic: &str) -> usize {
+    messages.iter().filter(|m| m.topic == topic).count()
+}
+
+fn bodies<'a>(messages: &'a [Read], topic: &'a str) -> impl Iterator<Item = &'a Value> + 'a {
+    messages.iter().filter(move |m| m.topic == topic).map(|m| &m.body)
+}
+
+/// Log times never go back; publish time and any in-message timestamp equal the log time.
+fn check_times(messages: &[Read]) {
+    let mut last = 0;
+    for m in messages {
+        assert!(m.log_time >= last, "{} at {} after {last}", m.topic, m.log_time);
+        last = m.log_time;
+        assert_eq!(m.publish_time, m.log_time, "{}", m.topic);
+        let stamp = match m.topic.as_str() {
+            "/tf" => Some(&m.body["transforms"][0]["timestamp"]),
+            "/scan" | "/robot/path" | "/log" => Some(&m.body["timestamp"]),
+            "/arena" => Some(&m.body["entities"][0]["timestamp"]),
+            _ => None,
+        };
+        if let Some(stamp) = stamp {
+            let ns = stamp["sec"].as_u64().unwrap() * 1_000_000_000 + stamp["nsec"].as_u64().unwrap();
+            assert_eq!(ns, m.log_time, "{} timestamp", m.topic);
+        }
+    }
+}
+
+fn f32s(value: &Value) -> Vec<f32> {
+    value.as_array().expect("an array").iter().map(|v| v.as_f64().expect("a number") as f32).collect()
+}
+
+#[test]
+fn rollout_mcap_holds_what_rollout_prints() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // Turn, go straight, turn back: 60 steps of env2 (static obstacles), seed 3.
+    let actions: Vec<String> = (0..60).map(|i| ["2", "1", "2", "3", "0"][i % 5].to_string()).collect();
+    let actions = actions.join(",");
+    let args = ["rollout", "--env", "env2", "--seed", "3", "--actions", &actions, "--mcap", "run.mcap"];
+    let printed = ok(&args, d);
+    let lines: Vec<Value> = printed.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let steps = lines.len() - 1;
+    assert!(steps >= 1, "{printed}");
+    let bytes = std::fs::read(d.join("run.mcap")).unwrap();
+    let messages = read_messages(&bytes);
+
+    // One state (tf, scan, path) at the reset and after every step; one /q, /reward per step.
+    assert_eq!(count(&messages, "/tf"), steps + 1);
+    assert_eq!(count(&messages, "/scan"), steps + 1);
+    assert_eq!(count(&messages, "/robot/path"), steps + 1);
+    assert_eq!(count(&messages, "/q"), steps);
+    assert_eq!(count(&messages, "/reward"), steps);
+    // The static shapes once, then goal and moving obstacles with every state.
+    assert_eq!(count(&messages, "/arena"), steps + 2);
+    assert_eq!(count(&messages, "/episode"), 1);
+    check_times(&messages);
+    let first = messages.first().unwrap().log_time;
+    let last = messages.last().unwrap().log_time;
+    assert_eq!(last - first, steps as u64 * 200_000_000, "0.2 s a step");
+
+    for (line, scan) in lines.iter().zip(bodies(&messages, "/scan")) {
+        assert_eq!(f32s(&scan["ranges"]), f32s(&line["obs"])[..24], "t = {}", line["t"]);
+        assert_eq!(scan["frame_id"], "base_scan");
+    }
+    for (line, tf) in lines.iter().zip(bodies(&messages, "/tf")) {
+        let pose = f32s(&line["pose"]);
+        let robot = &tf["transforms"][0];
+        assert_eq!(
+            (robot["parent_frame_id"].as_str(), robot["child_frame_id"].as_str()),
+            (Some("world"), Some("base_link"))
+        );
+        assert_eq!(robot["translation"]["x"].as_f64().unwrap() as f32, pose[0]);
+        assert_eq!(robot["translation"]["y"].as_f64().unwrap() as f32, pose[1]);
+        let yaw = 2.0 * robot["rotation"]["z"].as_f64().unwrap().atan2(robot["rotation"]["w"].as_f64().unwrap());
+        let turn = (yaw - f64::from(pose[2])).rem_euclid(std::f64::consts::TAU);
+        assert!(turn.min(std::f64::consts::TAU - turn) < 1e-5, "yaw {yaw} vs {}", pose[2]);
+        assert_eq!(tf["transforms"][1]["child_frame_id"], "base_scan");
+    }
+    for (line, reward) in lines[1..].iter().zip(bodies(&messages, "/reward")) {
+        assert_eq!(reward["reward"].as_f64().unwrap() as f32, line["reward"].as_f64().unwrap() as f32);
+    }
+    for (line, q) in lines[1..].iter().zip(bodies(&messages, "/q")) {
+        assert_eq!(q["action"], line["action"]);
+    }
+    // The walls get stable ids in the episode's first scene update.
+    let scene = bodies(&messages, "/arena").next().unwrap();
+    let ids: Vec<&str> = scene["entities"].as_array().unwrap().iter().map(|e| e["id"].as_str().unwrap()).collect();
+    assert!(ids.contains(&"wall/0") && ids.contains(&"obstacle/0") && ids.contains(&"robot"), "{ids:?}");
+    let path = bodies(&messages, "/robot/path").last().unwrap();
+    assert_eq!(path["poses"].as_array().unwrap().len(), steps + 1);
+    let episode = bodies(&messages, "/episode").next().unwrap();
+    assert_eq!(episode["length"].as_u64(), Some(steps as u64));
+
+    // Metadata and the arena as an attachment.
+    let summary = ::mcap::Summary::read(&bytes).unwrap().expect("a summary section");
+    assert_eq!(summary.chunk_indexes.iter().filter(|c| c.compression == "zstd").count(), summary.chunk_indexes.len());
+    let metadata = ::mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).unwrap();
+    assert_eq!(metadata.name, "lfrl");
+    assert_eq!(metadata.metadata["arena"], "env2");
+    assert_eq!(metadata.metadata["seed"], "3");
+    assert_eq!(metadata.metadata["model_kind"], "none");
+    let attachment = ::mcap::read::attachment(&bytes, &summary.attachment_indexes[0]).unwrap();
+    assert_eq!(attachment.name, "env2.toml");
+    let toml = std::str::from_utf8(&attachment.data).unwrap();
+    assert!(toml.contains("name = \"env2\""), "{toml}");
+
+    // An existing file is refused; --force replaces it, with the same bytes for the same seed.
+    let err = fails(&args, d);
+    assert!(err.contains("--mcap run.mcap already exists") && err.contains("--force"), "{err}");
+    let forced = [&args[..], &["--force"]].concat();
+    assert_eq!(ok(&forced, d), printed);
+    assert_eq!(std::fs::read(d.join("run.mcap")).unwrap(), bytes, "same seed and actions, same file");
+}
+
+#[test]
+fn mcap_into_a_place_that_cannot_be_written_is_refused_before_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("file"), "x").unwrap();
+    let err = fails(&["rollout", "--env", "env1", "--actions", "2", "--mcap", "file/run.mcap"], d);
+    assert!(err.contains("--mcap file/run.mcap: file is a file, not a folder"), "{err}");
+    std::fs::create_dir(d.join("folder")).unwrap();
+    let err = fails(&["rollout", "--env", "env1", "--actions", "2", "--mcap", "folder"], d);
+    assert!(err.contains("--mcap folder is a folder; give a file name"), "{err}");
+    write_model(d, "m.st");
+    let err = fails(&["eval", "m.st", "--env", "env1", "--episodes", "1", "--mcap", "file/e.mcap"], d);
+    assert!(err.contains("--mcap file/e.mcap: file is a file, not a folder"), "{err}");
+    // Refused before any output: nothing printed, no file.
+    let out = lfrl(&["rollout", "--env", "env1", "--actions", "2", "--mcap", "file/run.mcap"], d);
+    assert!(out.stdout.is_empty());
+    assert!(!d.join("folder/run.mcap").exists());
+}
+
+#[test]
+fn eval_mcap_records_every_episode() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write_model(d, "m.st");
+    let report: Value = serde_json::from_str(&ok(
+        &["eval", "m.st", "--env", "env1", "--episodes", "2", "--step-limit", "40", "--json", "--mcap", "e.mcap"],
+        d,
+    ))
+    .unwrap();
+    assert_eq!(report["episodes"], 2);
+    let bytes = std::fs::read(d.join("e.mcap")).unwrap();
+    let messages = read_messages(&bytes);
+    check_times(&messages);
+    // Two navigation episodes, then two training-style score episodes.
+    let episodes: Vec<&Value> = bodies(&messages, "/episode").collect();
+    assert_eq!(episodes.len(), 4);
+    let steps: u64 = episodes.iter().map(|e| e["length"].as_u64().unwrap()).sum();
+    assert_eq!(count(&messages, "/q") as u64, steps);
+    assert_eq!(count(&messages, "/scan") as u64, steps + 4);
+    assert_eq!(bodies(&messages, "/log").filter(|l| l["message"].as_str().unwrap().contains("begins")).count(), 4);
+    for q in bodies(&messages, "/q") {
+        let values: Vec<f64> = (0..5).map(|i| q[format!("q{i}")].as_f64().expect("a Q-value")).collect();
+        let best = (0..5).fold(0, |best, a| if values[a] > values[best] { a } else { best });
+        assert_eq!(q["action"].as_u64(), Some(best as u64), "greedy: {q}");
+        assert_eq!(q["greedy"], 1);
+    }
+    let summary = ::mcap::Summary::read(&bytes).unwrap().unwrap();
+    let metadata = ::mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).unwrap();
+    assert_eq!(metadata.metadata["command"], "eval");
+    assert_eq!(metadata.metadata["model_kind"], "unrecorded");
+}
+
+/// A random 28-input model for env1.
+fn write_model(dir: &Path, name: &str) {
+    let sim = SimConfig::default();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let params = MlpParams::new_random(&[28, 64, 64, 5], &mut rng);
+    let meta = ModelMeta {
+        format_version: 1,
+        obs: obs_spec(&sim),
+        actions: action_spec(),
+        hidden: vec![64, 64],
+        arena: "env1".into(),
+        env_steps: 0,
+        seed: 0,
+        provenance: lfrl_rl::Provenance::Unrecorded,
+        extra: Default::default(),
+    };
+    ModelFile { params, extractor: None, meta }.save(&dir.join(name)).unwrap();
+}
