@@ -19,7 +19,7 @@ use serde_json::{Value, json};
 /// The simulated clock's zero: 2001-09-09T01:46:40Z (10^9 s), fixed so files repeat.
 pub const EPOCH_NS: u64 = 1_000_000_000 * 1_000_000_000;
 /// One simulator step, ns.
-const STEP_NS: u64 = (DT as f64 * 1e9) as u64;
+const STEP_NS: u64 = (DT as f64 * 1e6).round() as u64 * 1000;
 /// Height of the walls and obstacles drawn in the 3D panel, m.
 const OBSTACLE_HEIGHT: f64 = 0.3;
 
@@ -59,6 +59,8 @@ struct Channels {
     q: u16,
     reward: u16,
     episode: u16,
+    /// `/train`, in a `train` file.
+    train: Option<u16>,
 }
 
 /// An MCAP file being recorded.
@@ -84,6 +86,11 @@ pub struct McapLog {
     closed: bool,
     /// Laser range cap, m.
     range_max: f32,
+    /// The log writes `/episode` itself at each episode's end (rollout, eval); training writes
+    /// it from its episode reports ([`McapLog::episode_report`]), recorded or not.
+    episode_messages: bool,
+    /// `/robot/path` every this many steps (and at the reset); 1: every step.
+    path_every: u32,
 }
 
 /// Refuses `--mcap FILE` before any work: an existing file (unless `force`), a folder, or a
@@ -107,7 +114,8 @@ impl McapLog {
             .library(format!("lfrl {}", env!("CARGO_PKG_VERSION")))
             .create(Cursor::new(Vec::new()))
             .context("cannot start the MCAP file")?;
-        let channels = add_channels(&mut writer, info.sim_toml_range())?;
+        let training = info.command == "train";
+        let channels = add_channels(&mut writer, info.sim_toml_range(), training)?;
         let mut metadata = BTreeMap::new();
         metadata.insert("command".to_string(), info.command.to_string());
         metadata.insert("arena".to_string(), info.arena.name.clone());
@@ -137,12 +145,16 @@ impl McapLog {
             goals: 0,
             closed: true,
             range_max: info.sim_toml_range(),
+            episode_messages: !training,
+            // A training file's long episodes would make a path message per step grow the file
+            // quadratically: once a second of simulated time there.
+            path_every: if training { 5 } else { 1 },
         })
     }
 
-    /// Records a freshly reset `env`: `/log` (new episode), the arena's static shapes, the
+    /// Records a freshly reset `env` (with its seed, if known): `/log` (new episode), the arena's static shapes, the
     /// moving obstacles, goal and robot, the transforms, the scan and the path's first pose.
-    pub fn begin_episode(&mut self, env: &Env, seed: u64) -> Result<()> {
+    pub fn begin_episode(&mut self, env: &Env, seed: Option<u64>) -> Result<()> {
         if !self.closed {
             self.end_episode("stopped")?;
         }
@@ -155,7 +167,11 @@ impl McapLog {
         self.poses.clear();
         self.episodic_return = 0.0;
         self.goals = 0;
-        self.log(2, format!("episode {} begins (seed {seed})", self.episode))?;
+        let begins = match seed {
+            Some(seed) => format!("episode {} begins (seed {seed})", self.episode),
+            None => format!("episode {} begins", self.episode),
+        };
+        self.log(2, begins)?;
         let stamp = stamp(self.time_ns);
         let arena = env.arena();
         let mut entities = Vec::new();
@@ -227,9 +243,39 @@ impl McapLog {
             } else {
                 "goal"
             };
-            self.end_episode(outcome)?;
+            if self.episode_messages {
+                self.end_episode(outcome)?;
+            } else {
+                self.closed = true;
+            }
         }
         Ok(())
+    }
+
+    /// Numbers the next episode `number` (1-based) in `/log`; training skips episodes.
+    pub fn number_next_episode(&mut self, number: u64) {
+        self.episode = number.saturating_sub(1);
+    }
+
+    /// An episode that was not recorded step by step: the clock moves over its `length` steps
+    /// (and the reset before it), as if it had been.
+    pub fn skip_episode(&mut self, length: u32) {
+        if self.started {
+            self.time_ns += STEP_NS;
+        }
+        self.started = true;
+        self.time_ns += u64::from(length) * STEP_NS;
+    }
+
+    /// A training episode's `/episode` message (recorded or not), at the current time.
+    pub fn episode_report(&mut self, value: &Value) -> Result<()> {
+        self.write_json(self.channels.episode, value)
+    }
+
+    /// A `/train` message at the current time (a `train` file only).
+    pub fn train_metrics(&mut self, value: &Value) -> Result<()> {
+        let channel = self.channels.train.expect("train_metrics in a train file");
+        self.write_json(channel, value)
     }
 
     /// Closes the current episode with its `/episode` message (`outcome`: `collision`,
@@ -263,7 +309,7 @@ impl McapLog {
 
     /// Writes the file (temporary name, then rename) and returns its size in bytes.
     pub fn finish(mut self) -> Result<u64> {
-        if !self.closed && self.started {
+        if !self.closed && self.started && self.episode_messages {
             self.end_episode("stopped")?;
         }
         self.writer.finish().context("cannot finish the MCAP file")?;
@@ -334,6 +380,9 @@ impl McapLog {
         entities.push(goal);
         self.write_json(self.channels.arena, &json!({"deletions": [], "entities": entities}))?;
         self.poses.push(pose_json(x, y, 0.0, yaw));
+        if env.episode_steps() % self.path_every != 0 {
+            return Ok(());
+        }
         let path = json!({"timestamp": stamp, "frame_id": "world", "poses": self.poses});
         self.write_json(self.channels.path, &path)
     }
@@ -368,7 +417,7 @@ impl RunInfo<'_> {
 }
 
 /// Schemas and channels of every topic.
-fn add_channels(writer: &mut mcap::Writer<Cursor<Vec<u8>>>, range_max: f32) -> Result<Channels> {
+fn add_channels(writer: &mut mcap::Writer<Cursor<Vec<u8>>>, range_max: f32, training: bool) -> Result<Channels> {
     let mut channel = |topic: &str, schema: &str, schema_json: Value, metadata: BTreeMap<String, String>| {
         let data = serde_json::to_vec(&schema_json).expect("a JSON value serializes");
         let schema_id = writer.add_schema(schema, "jsonschema", &data)?;
@@ -399,9 +448,18 @@ fn add_channels(writer: &mut mcap::Writer<Cursor<Vec<u8>>>, range_max: f32) -> R
         episode: channel(
             "/episode",
             "lfrl.Episode",
-            schemas::flat(&["episode", "return", "length", "goals", "outcome_code"]),
+            schemas::flat(&["episode", "return", "length", "goals", "outcome_code", "epsilon", "env_steps"]),
             none(),
         )?,
+        train: match training {
+            true => Some(channel(
+                "/train",
+                "lfrl.Train",
+                schemas::flat(&["td_loss", "mean_abs_q", "sps", "epsilon", "mean_return", "env_steps", "episodes"]),
+                none(),
+            )?),
+            false => None,
+        },
     })
 }
 

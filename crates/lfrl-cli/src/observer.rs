@@ -10,7 +10,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use lfrl_rl::{EpisodeReport, MetricsReport, TrainObserver};
 use serde::Serialize;
 
+use lfrl_sim::{Env, N_ACTIONS, Step};
+
 use crate::csv_rows::{Decimals, writer_with_header};
+use crate::mcap_log::{Decision, McapLog};
 
 /// Columns of `episodes-*.csv`.
 const CSV_HEADER: [&str; 11] = [
@@ -58,6 +61,34 @@ pub struct CliObserver {
     csv_error: Option<String>,
     /// Whether the run's one divergence warning was printed.
     warned: bool,
+    /// `--mcap`: the run's recording.
+    mcap: Option<TrainRecorder>,
+}
+
+/// A training run's MCAP file: every `every`th episode step by step, every episode's and every
+/// metrics report's numbers.
+pub struct TrainRecorder {
+    log: McapLog,
+    every: u64,
+    /// The current episode is recorded step by step.
+    recording: bool,
+    /// The first write error.
+    error: Option<anyhow::Error>,
+}
+
+impl TrainRecorder {
+    /// Records every `every`th episode (the first, then every `every`th after it; `every` >= 1).
+    pub fn new(log: McapLog, every: u64) -> TrainRecorder {
+        TrainRecorder { log, every: every.max(1), recording: false, error: None }
+    }
+
+    fn keep(&mut self, result: Result<()>) {
+        if let Err(error) = result
+            && self.error.is_none()
+        {
+            self.error = Some(error);
+        }
+    }
 }
 
 impl CliObserver {
@@ -92,7 +123,14 @@ impl CliObserver {
             started: Instant::now(),
             csv_error: None,
             warned: false,
+            mcap: None,
         })
+    }
+
+    /// Also record the run in `recorder`'s MCAP file.
+    pub fn with_mcap(mut self, recorder: TrainRecorder) -> CliObserver {
+        self.mcap = Some(recorder);
+        self
     }
 
     /// Flush the CSV; report the first write error, if any.
@@ -100,10 +138,19 @@ impl CliObserver {
         self.bar.finish();
         let path = self.csv_path.display();
         self.csv.flush().with_context(|| format!("cannot write episode log {path}"))?;
-        match self.csv_error {
-            Some(e) => anyhow::bail!("cannot write episode log {path}: {e}"),
-            None => Ok(()),
+        if let Some(e) = self.csv_error {
+            anyhow::bail!("cannot write episode log {path}: {e}");
         }
+        if let Some(recorder) = self.mcap {
+            if let Some(error) = recorder.error {
+                return Err(error);
+            }
+            let mcap_path = recorder.log.path().to_path_buf();
+            let size = recorder.log.finish()?;
+            let line = format!("mcap {} ({})", mcap_path.display(), lfrl_rl::human_bytes(size));
+            if self.bar.is_hidden() { eprintln!("{line}") } else { self.bar.println(line) }
+        }
+        Ok(())
     }
 
     fn refresh(&self) {
@@ -172,6 +219,22 @@ impl TrainObserver for CliObserver {
         {
             self.csv_error = Some(e.to_string());
         }
+        if let Some(recorder) = &mut self.mcap {
+            if !recorder.recording {
+                recorder.log.skip_episode(r.length);
+            }
+            let outcome = match (r.terminated, r.truncated) {
+                (true, _) => ("collision", 1),
+                (false, true) => ("truncated", 2),
+                (false, false) => ("stopped", 0),
+            };
+            let value = serde_json::json!({
+                "episode": r.episode, "return": r.episodic_return, "length": r.length, "goals": r.goals,
+                "outcome": outcome.0, "outcome_code": outcome.1, "epsilon": r.epsilon, "env_steps": r.global_step,
+            });
+            let result = recorder.log.episode_report(&value);
+            recorder.keep(result);
+        }
         self.bar.set_position(r.global_step);
         if r.requirement_met {
             self.bar.println(format!(
@@ -187,8 +250,40 @@ impl TrainObserver for CliObserver {
     fn on_metrics(&mut self, m: &MetricsReport) {
         warn_once(&mut self.warned, &self.bar, &format!("{} (seed {})", self.arena, self.seed), m);
         self.epsilon = m.epsilon;
+        if let Some(recorder) = &mut self.mcap {
+            let value = serde_json::json!({
+                "td_loss": m.td_loss, "mean_abs_q": m.mean_abs_q, "sps": m.sps, "epsilon": m.epsilon,
+                "mean_return": m.mean_return, "env_steps": m.global_step, "episodes": m.episodes,
+            });
+            let result = recorder.log.train_metrics(&value);
+            recorder.keep(result);
+        }
         self.bar.set_position(m.global_step);
         self.refresh();
+    }
+
+    fn records_episode(&mut self, episode: u64) -> bool {
+        let Some(recorder) = &mut self.mcap else { return false };
+        recorder.recording = episode % recorder.every == 0;
+        if recorder.recording {
+            recorder.log.number_next_episode(episode + 1);
+        }
+        recorder.recording
+    }
+
+    fn on_reset(&mut self, env: &Env) {
+        if let Some(recorder) = &mut self.mcap {
+            let result = recorder.log.begin_episode(env, None);
+            recorder.keep(result);
+        }
+    }
+
+    fn on_step(&mut self, env: &Env, action: usize, q_values: Option<&[f32; N_ACTIONS]>, epsilon: f32, step: &Step) {
+        if let Some(recorder) = &mut self.mcap {
+            let decision = Decision { q_values: q_values.map(|q| &q[..]), epsilon, greedy: q_values.is_some() };
+            let result = recorder.log.step(env, action, &decision, step);
+            recorder.keep(result);
+        }
     }
 }
 

@@ -6,7 +6,7 @@
 
 use std::time::Instant;
 
-use lfrl_sim::{ArenaSpec, Env, N_ACTIONS, OBS_DIM, SimConfig};
+use lfrl_sim::{ArenaSpec, Env, N_ACTIONS, OBS_DIM, SimConfig, Step};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -429,6 +429,17 @@ pub trait TrainObserver {
     fn on_episode_end(&mut self, _report: &EpisodeReport) {}
     /// Called every `metrics_interval` environment steps.
     fn on_metrics(&mut self, _report: &MetricsReport) {}
+    /// Asked once at each reset, `episode` being the 0-based number of the episode starting:
+    /// whether to show it step by step ([`TrainObserver::on_reset`], [`TrainObserver::on_step`]).
+    /// Default: no episode, and the loop does nothing more per step than test a flag.
+    fn records_episode(&mut self, _episode: u64) -> bool {
+        false
+    }
+    /// A recorded episode began: `env` was just reset.
+    fn on_reset(&mut self, _env: &Env) {}
+    /// A recorded episode's step: the action taken, its Q-values when it was chosen greedily
+    /// (`None` for a random one), the exploration rate, and the outcome; `env` is after the step.
+    fn on_step(&mut self, _env: &Env, _action: usize, _q_values: Option<&[f32; N_ACTIONS]>, _epsilon: f32, _step: &Step) {}
 }
 
 /// An observer that ignores everything.
@@ -604,6 +615,10 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
     let mut obs = vec![0.0f32; n_in];
     let mut next_obs = vec![0.0f32; n_in];
     observe(env.reset(Some(env_seed)), &mut obs);
+    let mut recording = observer.records_episode(0);
+    if recording {
+        observer.on_reset(&env);
+    }
 
     let mut episodes = EpisodeTracker::new(arena.score_requirement);
     let mut epsilon = match dqn.epsilon {
@@ -617,7 +632,8 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
             let duration = exploration_fraction * dqn.total_timesteps as f32;
             epsilon = linear_schedule(start_e, end_e, duration, global_step as f32);
         }
-        let action = if rng.random::<f32>() < epsilon {
+        let explore = rng.random::<f32>() < epsilon;
+        let action = if explore {
             rng.random_range(0..N_ACTIONS)
         } else {
             q_network.forward(&obs, 1, &mut q_one);
@@ -625,6 +641,9 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
         };
         let step = env.step(action);
         observe(env.observation(), &mut next_obs);
+        if recording {
+            observer.on_step(&env, action, (!explore).then_some(&q_one), epsilon, &step);
+        }
 
         // Store transition. Truncation is not termination: the target still bootstraps.
         replay.push(&obs, action, step.reward * dqn.reward_scale, &next_obs, step.terminated);
@@ -640,6 +659,10 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
                 sync_target(&mut target_params, q_network.params(), dqn.tau);
             }
             observe(env.reset(None), &mut obs);
+            recording = observer.records_episode(episodes.episode);
+            if recording {
+                observer.on_reset(&env);
+            }
             if report.requirement_met && dqn.stop_at_requirement {
                 return Ok(finish(request, q_network.params(), global_step + 1, episodes, started));
             }

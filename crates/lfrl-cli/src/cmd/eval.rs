@@ -52,7 +52,7 @@ struct Recorder {
 impl EvalObserver for Recorder {
     fn on_reset(&mut self, env: &lfrl_sim::Env, seed: u64, _score: bool) {
         if self.error.is_none()
-            && let Err(error) = self.log.begin_episode(env, seed)
+            && let Err(error) = self.log.begin_episode(env, Some(seed))
         {
             self.error = Some(error);
         }

@@ -120,7 +120,7 @@ impl Job {
         let Job { mut env, seed, mut policy, max_steps, mut mcap } = self;
         env.reset(Some(seed));
         if let Some(mcap) = &mut mcap {
-            mcap.begin_episode(&env, seed)?;
+            mcap.begin_episode(&env, Some(seed))?;
         }
         let stdout = std::io::stdout();
         let mut out = std::io::BufWriter::new(stdout.lock());

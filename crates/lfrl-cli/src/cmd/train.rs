@@ -15,7 +15,8 @@ use serde::{Deserialize, Serialize};
 
 use super::Flags;
 use super::store::UploadRecord;
-use crate::observer::{CliObserver, bar_style};
+use crate::mcap_log::{McapLog, RunInfo};
+use crate::observer::{CliObserver, TrainRecorder, bar_style};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -91,6 +92,14 @@ pub struct Args {
     /// Record this robot in the trained models' lineage.
     #[arg(long, value_name = "NAME", value_parser = super::store::parse_robot)]
     pub robot: Option<String>,
+    /// Record the run in an MCAP file for Foxglove (default RUN_DIR/run.mcap; several runs:
+    /// FILE's name plus `-<run>`): every --mcap-every'th episode step by step, every episode's
+    /// numbers (/episode) and the training metrics (/train). An existing file needs --force.
+    #[arg(long, value_name = "FILE.mcap", num_args = 0..=1)]
+    pub mcap: Option<Option<PathBuf>>,
+    /// With --mcap: record every N-th episode step by step (the first, then every N-th).
+    #[arg(long, value_name = "N", default_value_t = 50, requires = "mcap")]
+    pub mcap_every: u64,
 }
 
 /// What the runs start from, from `--init` and `--features`. An `--init` model that carries
@@ -234,7 +243,16 @@ fn job(args: &Args) -> Result<Job> {
         json: args.json,
         upload: args.upload.clone(),
         robot: args.robot.clone(),
+        mcap: args.mcap.as_ref().map(|file| McapPlan { file: file.clone(), every: args.mcap_every }),
     })
+}
+
+/// `--mcap [FILE]` and `--mcap-every N` of `lfrl train`.
+pub struct McapPlan {
+    /// The file; `None`: `RUN_DIR/run.mcap`.
+    pub file: Option<PathBuf>,
+    /// Every this many episodes one is recorded step by step.
+    pub every: u64,
 }
 
 /// `--config`'s [dqn] and [sim] tables, or the defaults.
@@ -300,6 +318,8 @@ pub struct Plan<'a> {
     pub upload: Option<String>,
     /// `--robot`: recorded in the trained models' lineage.
     pub robot: Option<String>,
+    /// `--mcap`.
+    pub mcap: Option<McapPlan>,
 }
 
 /// One run of a [`Job`].
@@ -309,6 +329,8 @@ struct JobRun {
     request: TrainRequest,
     /// Where the model goes.
     out: PathBuf,
+    /// Where its MCAP recording goes (`--mcap`).
+    mcap: Option<PathBuf>,
 }
 
 /// Training runs with every input read and checked: what `lfrl train` and `lfrl transfer` run.
@@ -324,6 +346,8 @@ pub struct Job {
     /// Where the trained models are uploaded.
     upload: Option<Store>,
     robot: Option<String>,
+    /// `--mcap-every`.
+    mcap_every: u64,
 }
 
 impl Job {
@@ -346,6 +370,7 @@ impl Job {
             json,
             upload,
             robot,
+            mcap,
         } = plan;
         config.dqn.validate().map_err(|e| flags.rl(e))?;
         config.sim.validate().map_err(|e| flags.sim(e))?;
@@ -382,17 +407,32 @@ impl Job {
             }
         }
         check_run_files(&run_dir, &names, &outputs)?;
+        let mcap_paths = match &mcap {
+            Some(plan) => {
+                if plan.every == 0 {
+                    bail!("--mcap-every must be at least 1, got 0");
+                }
+                let paths = mcap_paths(plan.file.as_deref(), &run_dir, &names);
+                for path in &paths {
+                    crate::mcap_log::check_target(path, force)?;
+                }
+                paths.into_iter().map(Some).collect()
+            }
+            None => vec![None; names.len()],
+        };
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let threads = threads.unwrap_or(requests.len().min(cores)).max(1);
         let runs = names
             .into_iter()
             .zip(requests)
             .zip(outputs)
-            .map(|((name, request), out)| JobRun { name, request, out })
+            .zip(mcap_paths)
+            .map(|(((name, request), out), mcap)| JobRun { name, request, out, mcap })
             .collect();
         // Last of the checks: a local store's folder is made here.
         let upload = upload.as_deref().map(Store::open_or_create).transpose()?;
-        Ok(Job { config, runs, run_dir, threads, eval_episodes, quiet, json, upload, robot })
+        let mcap_every = mcap.map_or(1, |plan| plan.every);
+        Ok(Job { config, runs, run_dir, threads, eval_episodes, quiet, json, upload, robot, mcap_every })
     }
 
     /// Make the run folder, train, save, evaluate and print the summary.
@@ -411,7 +451,25 @@ impl Job {
             bar.set_style(bar_style());
             bar.set_prefix(run.name.clone());
             let csv = run_dir.join(format!("episodes-{}.csv", run.name));
-            observers.push(CliObserver::new(bar, &csv, &run.name, run.request.seed)?);
+            let mut observer = CliObserver::new(bar, &csv, &run.name, run.request.seed)?;
+            if let Some(path) = &run.mcap {
+                let (model_kind, generation) = match &run.request.start {
+                    Start::Params { model, .. } => {
+                        (model.meta.provenance.kind().unwrap_or("unrecorded"), model.meta.provenance.generation())
+                    }
+                    _ => ("scratch", None),
+                };
+                let info = RunInfo {
+                    command: "train",
+                    arena: &run.request.arena,
+                    seed: run.request.seed,
+                    model_kind,
+                    generation,
+                    sim_toml: toml::to_string(&run.request.sim)?,
+                };
+                observer = observer.with_mcap(TrainRecorder::new(McapLog::new(path, &info)?, self.mcap_every));
+            }
+            observers.push(observer);
         }
         let requests: Vec<TrainRequest> = self.runs.iter().map(|run| run.request.clone()).collect();
         let mut results = train_parallel(&requests, &mut observers, self.threads)?;
@@ -568,6 +626,17 @@ fn save_then_log(
     (saved, failures)
 }
 
+/// Where `--mcap [FILE]` puts each run's recording: FILE (default `RUN_DIR/run.mcap`) for one
+/// run; for several, FILE's stem plus `-<run>` beside it.
+fn mcap_paths(file: Option<&Path>, run_dir: &Path, names: &[String]) -> Vec<PathBuf> {
+    let file = file.map_or_else(|| run_dir.join("run.mcap"), Path::to_path_buf);
+    if names.len() == 1 {
+        return vec![file];
+    }
+    let stem = file.file_stem().map_or_else(|| "run".into(), |s| s.to_string_lossy().into_owned());
+    names.iter().map(|name| file.with_file_name(format!("{stem}-{name}.mcap"))).collect()
+}
+
 /// Refuse a folder, FIFO, device or socket where the run folder's files go (a `--force`d
 /// `--run-dir` may hold anything), before any training.
 fn check_run_files(run_dir: &Path, names: &[String], outputs: &[PathBuf]) -> Result<()> {
@@ -636,7 +705,7 @@ mod tests {
     fn job_run(arena: &str, out: PathBuf) -> JobRun {
         let dqn = DqnConfig { total_timesteps: 50, learning_starts: 10, ..DqnConfig::default() };
         let arena = lfrl_sim::ArenaSpec::builtin(arena).unwrap();
-        JobRun { name: arena.name.clone(), request: TrainRequest::new(arena, Default::default(), dqn, 1), out }
+        JobRun { name: arena.name.clone(), request: TrainRequest::new(arena, Default::default(), dqn, 1), out, mcap: None }
     }
 
     /// Regression: a failed write of the episode log (a full run folder) came before `model.save`

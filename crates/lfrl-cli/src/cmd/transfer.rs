@@ -128,5 +128,6 @@ fn job(args: &Args) -> Result<Job> {
         json: args.json,
         upload: args.upload.clone(),
         robot: args.robot.clone(),
+        mcap: None,
     })
 }
