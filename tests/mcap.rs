@@ -238,3 +238,68 @@ fn write_model(dir: &Path, name: &str) {
     };
     ModelFile { params, extractor: None, meta }.save(&dir.join(name)).unwrap();
 }
+
+#[test]
+fn train_mcap_records_sampled_episodes_and_every_episode_s_numbers() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("metrics.toml"), "[dqn]\nmetrics_interval = 1000\n").unwrap();
+    let args =
+        ["train", "--env", "env1", "--steps", "3000", "--eval-episodes", "0", "--quiet", "--config", "metrics.toml"];
+    ok(&[&args[..], &["--run-dir", "run", "--mcap", "--mcap-every", "3"]].concat(), d);
+    let bytes = std::fs::read(d.join("run/run.mcap")).unwrap();
+    let messages = read_messages_with_train(&bytes);
+    check_times(&messages);
+    let csv = std::fs::read_to_string(d.join("run/episodes-env1.csv")).unwrap();
+    let lengths: Vec<u64> = csv.lines().skip(1).map(|l| l.split(',').nth(5).unwrap().parse().unwrap()).collect();
+    // Every episode's numbers, as the CSV has them.
+    let episodes: Vec<&Value> = bodies(&messages, "/episode").collect();
+    assert_eq!(episodes.len(), lengths.len());
+    for (i, (episode, length)) in episodes.iter().zip(&lengths).enumerate() {
+        assert_eq!(episode["episode"].as_u64(), Some(i as u64));
+        assert_eq!(episode["length"].as_u64(), Some(*length));
+    }
+    // Episodes 0, 3, 6, .. step by step (the last one may be cut by the budget).
+    let recorded: u64 = lengths.iter().step_by(3).sum();
+    let cut = 3000 - lengths.iter().sum::<u64>();
+    // The episode the budget cut is recorded if its number is a multiple of 3 (its reset, at least).
+    let last_recorded = lengths.len() % 3 == 0;
+    let want = recorded + if last_recorded { cut } else { 0 };
+    assert_eq!(count(&messages, "/q") as u64, want);
+    assert_eq!(count(&messages, "/tf") as u64, want + lengths.len().div_ceil(3) as u64 + u64::from(last_recorded));
+    let train: Vec<u64> = bodies(&messages, "/train").map(|t| t["env_steps"].as_u64().unwrap()).collect();
+    assert_eq!(train, [1000, 2000, 3000]);
+    // The clock runs over unrecorded episodes too: 0.2 s a step and a step between episodes.
+    let last_episode = messages.iter().filter(|m| m.topic == "/episode").last().unwrap().log_time;
+    let total_steps: u64 = lengths.iter().sum::<u64>() + lengths.len() as u64 - 1;
+    assert_eq!(last_episode - messages[0].log_time, total_steps * 200_000_000);
+    // Recording changes nothing in the model.
+    ok(&[&args[..], &["--run-dir", "plain"]].concat(), d);
+    assert_eq!(std::fs::read(d.join("run/env1.st")).unwrap(), std::fs::read(d.join("plain/env1.st")).unwrap());
+    // An existing file is refused before training.
+    let err = fails(
+        &["train", "--env", "env1", "--steps", "100", "--quiet", "--run-dir", "other", "--mcap", "run/run.mcap"],
+        d,
+    );
+    assert!(err.contains("--mcap run/run.mcap already exists"), "{err}");
+    assert!(!d.join("other/env1.st").exists());
+}
+
+/// [`read_messages`] for a training file, which also has `/train`.
+fn read_messages_with_train(bytes: &[u8]) -> Vec<Read> {
+    let mut messages = Vec::new();
+    for message in ::mcap::MessageStream::new(bytes).expect("an MCAP file") {
+        let message = message.expect("a readable message");
+        let schema = message.channel.schema.as_ref().expect("a schema");
+        if message.channel.topic == "/train" {
+            assert_eq!(schema.name, "lfrl.Train");
+        }
+        messages.push(Read {
+            topic: message.channel.topic.clone(),
+            log_time: message.log_time,
+            publish_time: message.publish_time,
+            body: serde_json::from_slice(&message.data).expect("a JSON message"),
+        });
+    }
+    messages
+}

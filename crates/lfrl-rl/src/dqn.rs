@@ -439,7 +439,15 @@ pub trait TrainObserver {
     fn on_reset(&mut self, _env: &Env) {}
     /// A recorded episode's step: the action taken, its Q-values when it was chosen greedily
     /// (`None` for a random one), the exploration rate, and the outcome; `env` is after the step.
-    fn on_step(&mut self, _env: &Env, _action: usize, _q_values: Option<&[f32; N_ACTIONS]>, _epsilon: f32, _step: &Step) {}
+    fn on_step(
+        &mut self,
+        _env: &Env,
+        _action: usize,
+        _q_values: Option<&[f32; N_ACTIONS]>,
+        _epsilon: f32,
+        _step: &Step,
+    ) {
+    }
 }
 
 /// An observer that ignores everything.

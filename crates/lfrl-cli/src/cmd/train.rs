@@ -705,7 +705,12 @@ mod tests {
     fn job_run(arena: &str, out: PathBuf) -> JobRun {
         let dqn = DqnConfig { total_timesteps: 50, learning_starts: 10, ..DqnConfig::default() };
         let arena = lfrl_sim::ArenaSpec::builtin(arena).unwrap();
-        JobRun { name: arena.name.clone(), request: TrainRequest::new(arena, Default::default(), dqn, 1), out, mcap: None }
+        JobRun {
+            name: arena.name.clone(),
+            request: TrainRequest::new(arena, Default::default(), dqn, 1),
+            out,
+            mcap: None,
+        }
     }
 
     /// Regression: a failed write of the episode log (a full run folder) came before `model.save`
