@@ -263,14 +263,14 @@ fn train_mcap_records_sampled_episodes_and_every_episode_s_numbers() {
     let recorded: u64 = lengths.iter().step_by(3).sum();
     let cut = 3000 - lengths.iter().sum::<u64>();
     // The episode the budget cut is recorded if its number is a multiple of 3 (its reset, at least).
-    let last_recorded = lengths.len() % 3 == 0;
+    let last_recorded = lengths.len().is_multiple_of(3);
     let want = recorded + if last_recorded { cut } else { 0 };
     assert_eq!(count(&messages, "/q") as u64, want);
     assert_eq!(count(&messages, "/tf") as u64, want + lengths.len().div_ceil(3) as u64 + u64::from(last_recorded));
     let train: Vec<u64> = bodies(&messages, "/train").map(|t| t["env_steps"].as_u64().unwrap()).collect();
     assert_eq!(train, [1000, 2000, 3000]);
     // The clock runs over unrecorded episodes too: 0.2 s a step and a step between episodes.
-    let last_episode = messages.iter().filter(|m| m.topic == "/episode").last().unwrap().log_time;
+    let last_episode = messages.iter().rfind(|m| m.topic == "/episode").unwrap().log_time;
     let total_steps: u64 = lengths.iter().sum::<u64>() + lengths.len() as u64 - 1;
     assert_eq!(last_episode - messages[0].log_time, total_steps * 200_000_000);
     // Recording changes nothing in the model.

@@ -13,13 +13,13 @@ use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use lfrl_sim::{ArenaSpec, DT, Env, LASER_OFFSET_X, Motion, N_BEAMS, ROBOT_RADIUS, Shape, Step};
+use lfrl_sim::{ArenaSpec, Env, LASER_OFFSET_X, Motion, N_BEAMS, ROBOT_RADIUS, Shape, Step};
 use serde_json::{Value, json};
 
 /// The simulated clock's zero: 2001-09-09T01:46:40Z (10^9 s), fixed so files repeat.
 pub const EPOCH_NS: u64 = 1_000_000_000 * 1_000_000_000;
-/// One simulator step, ns.
-const STEP_NS: u64 = (DT as f64 * 1e6).round() as u64 * 1000;
+/// One simulator step, ns: the simulator step `DT` (0.2 s) exactly, where the f32 is 0.200000003 s.
+const STEP_NS: u64 = 200_000_000;
 /// Height of the walls and obstacles drawn in the 3D panel, m.
 const OBSTACLE_HEIGHT: f64 = 0.3;
 
@@ -380,7 +380,7 @@ impl McapLog {
         entities.push(goal);
         self.write_json(self.channels.arena, &json!({"deletions": [], "entities": entities}))?;
         self.poses.push(pose_json(x, y, 0.0, yaw));
-        if env.episode_steps() % self.path_every != 0 {
+        if !env.episode_steps().is_multiple_of(self.path_every) {
             return Ok(());
         }
         let path = json!({"timestamp": stamp, "frame_id": "world", "poses": self.poses});
@@ -686,5 +686,16 @@ mod schemas {
     pub fn flat(fields: &[&str]) -> Value {
         let properties: serde_json::Map<String, Value> = fields.iter().map(|f| (f.to_string(), number())).collect();
         object(Value::Object(properties))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lfrl_sim::DT;
+
+    #[test]
+    fn a_step_of_the_clock_is_the_simulator_s_step() {
+        assert_eq!(STEP_NS, (f64::from(DT) * 1e6).round() as u64 * 1000);
     }
 }

@@ -264,7 +264,7 @@ impl TrainObserver for CliObserver {
 
     fn records_episode(&mut self, episode: u64) -> bool {
         let Some(recorder) = &mut self.mcap else { return false };
-        recorder.recording = episode % recorder.every == 0;
+        recorder.recording = episode.is_multiple_of(recorder.every);
         if recorder.recording {
             recorder.log.number_next_episode(episode + 1);
         }
