@@ -76,8 +76,11 @@ pub struct McapLog {
     started: bool,
     /// Episodes begun.
     episode: u64,
-    /// The current episode's poses so far, as Foxglove poses.
-    poses: Vec<Value>,
+    /// The current episode's poses so far, as Foxglove poses in JSON, comma-separated (kept
+    /// serialized: the path message repeats them all).
+    poses: String,
+    /// Poses in `poses`.
+    n_poses: usize,
     /// The current episode's reward sum.
     episodic_return: f64,
     /// Goals reached in the current episode.
@@ -89,7 +92,7 @@ pub struct McapLog {
     /// The log writes `/episode` itself at each episode's end (rollout, eval); training writes
     /// it from its episode reports ([`McapLog::episode_report`]), recorded or not.
     episode_messages: bool,
-    /// `/robot/path` every this many steps (and at the reset); 1: every step.
+    /// `/robot/path` every this many steps (and at the reset and the episode's end); 1: every step.
     path_every: u32,
 }
 
@@ -110,6 +113,8 @@ impl McapLog {
             .compression(Some(mcap::Compression::Zstd))
             // One thread: the same input gives the same bytes, and training keeps its cores.
             .compression_threads(0)
+            // zstd level 1: a recorded training step costs less; the file grows a little.
+            .compression_level(1)
             .profile("")
             .library(format!("lfrl {}", env!("CARGO_PKG_VERSION")))
             .create(Cursor::new(Vec::new()))
@@ -140,15 +145,17 @@ impl McapLog {
             time_ns: EPOCH_NS,
             started: false,
             episode: 0,
-            poses: Vec::new(),
+            poses: String::new(),
+            n_poses: 0,
             episodic_return: 0.0,
             goals: 0,
             closed: true,
             range_max: info.sim_toml_range(),
             episode_messages: !training,
-            // A training file's long episodes would make a path message per step grow the file
-            // quadratically: once a second of simulated time there.
-            path_every: if training { 5 } else { 1 },
+            // A path message per step of a training file's long episodes would cost training
+            // (and file size) quadratically in their length: every 5 s of simulated time there,
+            // and at each episode's end.
+            path_every: if training { 25 } else { 1 },
         })
     }
 
@@ -165,6 +172,7 @@ impl McapLog {
         self.closed = false;
         self.episode += 1;
         self.poses.clear();
+        self.n_poses = 0;
         self.episodic_return = 0.0;
         self.goals = 0;
         let begins = match seed {
@@ -196,7 +204,7 @@ impl McapLog {
         }]);
         entities.push(robot);
         self.write_json(self.channels.arena, &json!({"deletions": [], "entities": entities}))?;
-        self.write_state(env)
+        self.write_state(env, false)
     }
 
     /// Records one step taken on `decision`'s `action` with outcome `step`; `env` is after it.
@@ -223,7 +231,7 @@ impl McapLog {
                 "step": env.episode_steps(),
             }),
         )?;
-        self.write_state(env)?;
+        self.write_state(env, step.terminated || step.truncated)?;
         let steps = env.episode_steps();
         if step.goal_reached {
             self.goals += 1;
@@ -282,7 +290,7 @@ impl McapLog {
     /// `truncated`, `goal`, or `stopped` for one the caller ended).
     fn end_episode(&mut self, outcome: &str) -> Result<()> {
         self.closed = true;
-        let length = self.poses.len().saturating_sub(1);
+        let length = self.n_poses.saturating_sub(1);
         let code = match outcome {
             "collision" => 1,
             "truncated" => 2,
@@ -319,7 +327,8 @@ impl McapLog {
     }
 
     /// `/tf`, `/scan`, moving obstacles and goal on `/arena`, `/robot/path`, at the current time.
-    fn write_state(&mut self, env: &Env) -> Result<()> {
+    /// `last`: the episode's last state, whose path is always written.
+    fn write_state(&mut self, env: &Env, last: bool) -> Result<()> {
         let stamp = stamp(self.time_ns);
         let pose = env.pose();
         let (x, y, yaw) = (f64::from(pose.x), f64::from(pose.y), f64::from(pose.yaw));
@@ -379,12 +388,23 @@ impl McapLog {
         }]);
         entities.push(goal);
         self.write_json(self.channels.arena, &json!({"deletions": [], "entities": entities}))?;
-        self.poses.push(pose_json(x, y, 0.0, yaw));
-        if !env.episode_steps().is_multiple_of(self.path_every) {
+        if self.n_poses > 0 {
+            self.poses.push(',');
+        }
+        self.n_poses += 1;
+        // f32 values, printed shortest: the path repeats every pose in every message.
+        let (_, _, qz, qw) = yaw_quaternion(yaw);
+        let pose = json!({
+            "position": {"x": pose.x, "y": pose.y, "z": 0.0},
+            "orientation": {"x": 0.0, "y": 0.0, "z": qz as f32, "w": qw as f32},
+        });
+        self.poses.push_str(&pose.to_string());
+        if !last && !env.episode_steps().is_multiple_of(self.path_every) {
             return Ok(());
         }
-        let path = json!({"timestamp": stamp, "frame_id": "world", "poses": self.poses});
-        self.write_json(self.channels.path, &path)
+        let head = json!({"timestamp": stamp, "frame_id": "world"}).to_string();
+        let path = format!("{},\"poses\":[{}]}}", &head[..head.len() - 1], self.poses);
+        self.write_bytes(self.channels.path, path.as_bytes())
     }
 
     /// A `/log` line at the current time (`level`: 2 info, 3 warning).
@@ -398,6 +418,10 @@ impl McapLog {
 
     fn write_json(&mut self, channel_id: u16, value: &Value) -> Result<()> {
         let data = serde_json::to_vec(value).expect("a JSON value serializes");
+        self.write_bytes(channel_id, &data)
+    }
+
+    fn write_bytes(&mut self, channel_id: u16, data: &[u8]) -> Result<()> {
         let header = mcap::records::MessageHeader {
             channel_id,
             sequence: self.sequence,
@@ -405,7 +429,7 @@ impl McapLog {
             publish_time: self.time_ns,
         };
         self.sequence = self.sequence.wrapping_add(1);
-        self.writer.write_to_known_channel(&header, &data).context("cannot write an MCAP message")
+        self.writer.write_to_known_channel(&header, data).context("cannot write an MCAP message")
     }
 }
 
