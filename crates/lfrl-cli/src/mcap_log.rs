@@ -9,6 +9,7 @@
 //! temporary name, then renamed ([`crate::cmd::write_atomic`]).
 
 use std::collections::BTreeMap;
+use std::fmt::Write as _;
 use std::io::Cursor;
 use std::path::{Path, PathBuf};
 
@@ -92,6 +93,8 @@ pub struct McapLog {
     /// The log writes `/episode` itself at each episode's end (rollout, eval); training writes
     /// it from its episode reports ([`McapLog::episode_report`]), recorded or not.
     episode_messages: bool,
+    /// Reused for the messages of every step.
+    buffer: String,
     /// `/robot/path` every this many steps (and at the reset and the episode's end); 1: every step.
     path_every: u32,
 }
@@ -152,6 +155,7 @@ impl McapLog {
             closed: true,
             range_max: info.sim_toml_range(),
             episode_messages: !training,
+            buffer: String::new(),
             // A path message per step of a training file's long episodes would cost training
             // (and file size) quadratically in their length: every 5 s of simulated time there,
             // and at each episode's end.
@@ -211,26 +215,38 @@ impl McapLog {
     pub fn step(&mut self, env: &Env, action: usize, decision: &Decision, step: &Step) -> Result<()> {
         self.time_ns += STEP_NS;
         self.episodic_return += f64::from(step.reward);
-        let mut q = serde_json::Map::new();
+        let mut out = std::mem::take(&mut self.buffer);
+        out.clear();
+        out.push('{');
         for i in 0..lfrl_sim::N_ACTIONS {
-            let value = decision.q_values.and_then(|q| q.get(i)).map_or(Value::Null, |&v| json!(v));
-            q.insert(format!("q{i}"), value);
+            match decision.q_values.and_then(|q| q.get(i)) {
+                Some(&value) => write!(out, "\"q{i}\":{},", Num(value)),
+                None => write!(out, "\"q{i}\":null,"),
+            }
+            .expect("writing to a String");
         }
-        q.insert("action".to_string(), json!(action));
-        q.insert("epsilon".to_string(), json!(decision.epsilon));
-        q.insert("greedy".to_string(), json!(u8::from(decision.greedy)));
-        self.write_json(self.channels.q, &Value::Object(q))?;
+        write!(
+            out,
+            "\"action\":{action},\"epsilon\":{},\"greedy\":{}}}",
+            Num(decision.epsilon),
+            u8::from(decision.greedy)
+        )
+        .expect("writing to a String");
+        self.write_bytes(self.channels.q, out.as_bytes())?;
         let observation = env.observation();
-        self.write_json(
-            self.channels.reward,
-            &json!({
-                "reward": step.reward,
-                "return": self.episodic_return,
-                "distance": observation[N_BEAMS + 1],
-                "heading": observation[N_BEAMS],
-                "step": env.episode_steps(),
-            }),
-        )?;
+        out.clear();
+        write!(
+            out,
+            "{{\"reward\":{},\"return\":{},\"distance\":{},\"heading\":{},\"step\":{}}}",
+            Num(step.reward),
+            Num(self.episodic_return),
+            Num(observation[N_BEAMS + 1]),
+            Num(observation[N_BEAMS]),
+            env.episode_steps()
+        )
+        .expect("writing to a String");
+        self.write_bytes(self.channels.reward, out.as_bytes())?;
+        self.buffer = out;
         self.write_state(env, step.terminated || step.truncated)?;
         let steps = env.episode_steps();
         if step.goal_reached {
@@ -331,37 +347,45 @@ impl McapLog {
     fn write_state(&mut self, env: &Env, last: bool) -> Result<()> {
         let stamp = stamp(self.time_ns);
         let pose = env.pose();
-        let (x, y, yaw) = (f64::from(pose.x), f64::from(pose.y), f64::from(pose.yaw));
+        let yaw = f64::from(pose.yaw);
         let (_, _, rotation_z, rotation_w) = yaw_quaternion(yaw);
-        self.write_json(
-            self.channels.tf,
-            &json!({"transforms": [
-                {
-                    "timestamp": stamp, "parent_frame_id": "world", "child_frame_id": "base_link",
-                    "translation": {"x": x, "y": y, "z": 0.0},
-                    "rotation": {"x": 0.0, "y": 0.0, "z": rotation_z, "w": rotation_w},
-                },
-                {
-                    "timestamp": stamp, "parent_frame_id": "base_link", "child_frame_id": "base_scan",
-                    "translation": {"x": f64::from(LASER_OFFSET_X), "y": 0.0, "z": 0.17},
-                    "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
-                },
-            ]}),
-        )?;
-        let ranges = &env.observation()[..N_BEAMS];
-        self.write_json(
-            self.channels.scan,
-            &json!({
-                "timestamp": stamp,
-                "frame_id": "base_scan",
-                "pose": pose_json(0.0, 0.0, 0.0, 0.0),
-                "start_angle": 0.0,
-                "end_angle": std::f64::consts::TAU,
-                "ranges": ranges,
-                "intensities": [],
-                "range_max": self.range_max,
-            }),
-        )?;
+        // The messages of every step are written straight into a reused buffer: building
+        // `serde_json::Value`s for them costs a recorded training step more than the step.
+        let (sec, nsec) = (self.time_ns / 1_000_000_000, self.time_ns % 1_000_000_000);
+        let mut out = std::mem::take(&mut self.buffer);
+        out.clear();
+        let t = format!("{{\"sec\":{sec},\"nsec\":{nsec}}}");
+        write!(
+            out,
+            "{{\"transforms\":[{{\"timestamp\":{t},\"parent_frame_id\":\"world\",\"child_frame_id\":\"base_link\",\
+             \"translation\":{{\"x\":{},\"y\":{},\"z\":0}},\"rotation\":{{\"x\":0,\"y\":0,\"z\":{},\"w\":{}}}}},\
+             {{\"timestamp\":{t},\"parent_frame_id\":\"base_link\",\"child_frame_id\":\"base_scan\",\
+             \"translation\":{{\"x\":{},\"y\":0,\"z\":0.17}},\"rotation\":{{\"x\":0,\"y\":0,\"z\":0,\"w\":1}}}}]}}",
+            Num(pose.x),
+            Num(pose.y),
+            Num(rotation_z),
+            Num(rotation_w),
+            Num(LASER_OFFSET_X),
+        )
+        .expect("writing to a String");
+        self.write_bytes(self.channels.tf, out.as_bytes())?;
+        out.clear();
+        write!(
+            out,
+            "{{\"timestamp\":{t},\"frame_id\":\"base_scan\",\"pose\":{{\"position\":{{\"x\":0,\"y\":0,\"z\":0}},\
+             \"orientation\":{{\"x\":0,\"y\":0,\"z\":0,\"w\":1}}}},\"start_angle\":0,\"end_angle\":{},\"ranges\":[",
+            std::f64::consts::TAU
+        )
+        .expect("writing to a String");
+        for (i, &range) in env.observation()[..N_BEAMS].iter().enumerate() {
+            if i > 0 {
+                out.push(',');
+            }
+            write!(out, "{}", Num(range)).expect("writing to a String");
+        }
+        write!(out, "],\"intensities\":[],\"range_max\":{}}}", Num(self.range_max)).expect("writing to a String");
+        self.write_bytes(self.channels.scan, out.as_bytes())?;
+        self.buffer = out;
         let mut entities = Vec::new();
         let time = f64::from(env.time());
         let positions = env.obstacle_positions();
@@ -485,6 +509,15 @@ fn add_channels(writer: &mut mcap::Writer<Cursor<Vec<u8>>>, range_max: f32, trai
             false => None,
         },
     })
+}
+
+/// A number as JSON: the shortest decimal that reads back to it, `null` if not finite.
+struct Num<T>(T);
+
+impl<T: Into<f64> + Copy + std::fmt::Display> std::fmt::Display for Num<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        if self.0.into().is_finite() { write!(f, "{}", self.0) } else { f.write_str("null") }
+    }
 }
 
 /// A Foxglove `Time` (`sec`, `nsec`).
