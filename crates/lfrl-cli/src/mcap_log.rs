@@ -95,6 +95,8 @@ pub struct McapLog {
     episode_messages: bool,
     /// Reused for the messages of every step.
     buffer: String,
+    /// The goal's scene entity after its timestamp, serialized, and where the goal was.
+    goal_entity: Option<([f32; 2], String)>,
     /// `/robot/path` every this many steps (and at the reset and the episode's end); 1: every step.
     path_every: u32,
 }
@@ -156,6 +158,7 @@ impl McapLog {
             range_max: info.sim_toml_range(),
             episode_messages: !training,
             buffer: String::new(),
+            goal_entity: None,
             // A path message per step of a training file's long episodes would cost training
             // (and file size) quadratically in their length: every 5 s of simulated time there,
             // and at each episode's end.
@@ -402,16 +405,31 @@ impl McapLog {
                 entities.push(shape_entity(&stamp, &format!("moving/{group}/{i}"), &moved, 0.0, [0.9, 0.5, 0.1, 1.0]));
             }
         }
-        let [gx, gy] = env.goal();
-        let mut goal = entity(&stamp, "goal", "world");
-        goal["cylinders"] = json!([{
-            "pose": pose_json(f64::from(gx), f64::from(gy), 0.01, 0.0),
-            "size": {"x": 2.0 * f64::from(lfrl_sim::GOAL_RADIUS), "y": 2.0 * f64::from(lfrl_sim::GOAL_RADIUS), "z": 0.02},
-            "bottom_scale": 1.0, "top_scale": 1.0,
-            "color": color([0.1, 0.8, 0.2, 0.6]),
-        }]);
-        entities.push(goal);
-        self.write_json(self.channels.arena, &json!({"deletions": [], "entities": entities}))?;
+        let goal = env.goal();
+        if self.goal_entity.as_ref().is_none_or(|(at, _)| *at != goal) {
+            // The goal's entity after its timestamp (`entity` puts the timestamp first).
+            let mut entity = entity(&json!(0), "goal", "world");
+            entity["cylinders"] = json!([{
+                "pose": pose_json(f64::from(goal[0]), f64::from(goal[1]), 0.01, 0.0),
+                "size": {"x": 2.0 * f64::from(lfrl_sim::GOAL_RADIUS), "y": 2.0 * f64::from(lfrl_sim::GOAL_RADIUS), "z": 0.02},
+                "bottom_scale": 1.0, "top_scale": 1.0,
+                "color": color([0.1, 0.8, 0.2, 0.6]),
+            }]);
+            let text = entity.to_string();
+            let rest = text.strip_prefix("{\"timestamp\":0").expect("the timestamp comes first").to_string();
+            self.goal_entity = Some((goal, rest));
+        }
+        let (_, goal_rest) = self.goal_entity.as_ref().expect("set above");
+        let mut out = std::mem::take(&mut self.buffer);
+        out.clear();
+        out.push_str("{\"deletions\":[],\"entities\":[");
+        for entity in &entities {
+            out.push_str(&entity.to_string());
+            out.push(',');
+        }
+        write!(out, "{{\"timestamp\":{t}{goal_rest}]}}").expect("writing to a String");
+        self.write_bytes(self.channels.arena, out.as_bytes())?;
+        self.buffer = out;
         if self.n_poses > 0 {
             self.poses.push(',');
         }
