@@ -8,4 +8,5 @@ mod cloud;
 mod evolve;
 mod experiments;
 mod fuse;
+mod mcap;
 mod pictures;
