@@ -81,6 +81,8 @@ pub struct StoreState {
     pub privates: Vec<PrivateInfo>,
     /// The evolver's refusal records.
     pub refused: Vec<Refusal>,
+    /// The model of the latest readable generation (what the next generation continues).
+    pub latest_model: Option<ModelFile>,
 }
 
 impl StoreState {
@@ -88,6 +90,7 @@ impl StoreState {
     pub fn read(store: &Store) -> Result<StoreState> {
         let mut generations = Vec::new();
         let mut unreadable = Vec::new();
+        let mut latest_model = None;
         let mut shared: Vec<(u32, crate::store::ObjectInfo)> = store
             .list(Area::Shared)?
             .into_iter()
@@ -96,7 +99,10 @@ impl StoreState {
         shared.sort_by_key(|(generation, _)| *generation);
         for (generation, object) in shared {
             match store.get_generation(generation) {
-                Ok((model, _)) => generations.push(generation_info(generation, &model, &object)),
+                Ok((model, _)) => {
+                    generations.push(generation_info(generation, &model, &object));
+                    latest_model = Some(model);
+                }
                 Err(Error::Corrupt { reason, .. }) => unreadable.push((generation, reason)),
                 Err(other) => return Err(other),
             }
@@ -124,7 +130,7 @@ impl StoreState {
                 })
             })
             .collect();
-        Ok(StoreState { generations, unreadable, privates, refused })
+        Ok(StoreState { generations, unreadable, privates, refused, latest_model })
     }
 
     /// The latest generation, if any.
@@ -264,12 +270,9 @@ pub fn evolve(store: &Store, config: &EvolveConfig, observer: &mut dyn FusionObs
         if pending.len() < config.min_privates {
             return Ok(finish(None, refused, lost_races));
         }
-        let shared = match latest {
-            Some(generation) => {
-                let (model, _) = store.get_generation(generation)?;
-                Some(FusionInput { name: Key::shared(generation)?.to_string(), model })
-            }
-            None => None,
+        let shared = match (latest, state.latest_model) {
+            (Some(generation), Some(model)) => Some(FusionInput { name: Key::shared(generation)?.to_string(), model }),
+            _ => None,
         };
         let (inputs, newly_refused) = load_pending(store, &pending, shared.as_ref())?;
         refused.extend(newly_refused);

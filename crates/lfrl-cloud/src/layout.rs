@@ -80,10 +80,8 @@ impl fmt::Display for Key {
     }
 }
 
-/// Whether `text` is a SHA-256 as keys hold it: 64 lowercase hex digits.
-pub fn is_sha256(text: &str) -> bool {
-    text.len() == 64 && text.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
-}
+/// Whether `text` is a SHA-256 as keys (and lineage) hold it: 64 lowercase hex digits.
+pub use lfrl_rl::provenance::is_sha256;
 
 /// Refuse anything but 64 lowercase hex digits.
 pub fn check_sha256(text: &str) -> Result<()> {

@@ -10,7 +10,7 @@ use lfrl_cloud::{Evolution, EvolveConfig, Store, StoreState, evolve};
 use lfrl_fusion::{FusionConfig, NoObserver};
 
 use super::fuse::{BarObserver, FusionFlags};
-use super::fuse_options::FuseOptions;
+use super::fuse_options::read_fusion_config;
 
 /// Help text of every `--store` flag.
 const STORE_HELP: &str = "The model store: a folder, file:///path, s3://bucket/prefix (credentials from AWS_* variables) or memory://; every store operation gives up after 15 s";
@@ -116,9 +116,9 @@ fn parse_duration(text: &str) -> Result<Duration, String> {
 fn evolve_job(flags: &EvolveFlags, create: bool) -> Result<(Store, EvolveConfig)> {
     let fusion: FusionConfig = match &flags.fusion_config {
         Some(path) => {
-            let options =
-                FuseOptions { samples: None, method: None, sampling: None, fusion_config: Some(path.clone()) };
-            options.config()?
+            let config = read_fusion_config(path)?;
+            config.validate()?;
+            config
         }
         None => flags.fusion.config()?.0,
     };

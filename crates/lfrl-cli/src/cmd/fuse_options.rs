@@ -29,19 +29,7 @@ impl FuseOptions {
     pub fn config(&self) -> Result<FusionConfig> {
         let mut config = match &self.fusion_config {
             None => FusionConfig::default(),
-            Some(path) => {
-                let text = lfrl_sim::read_capped_to_string(path, super::MAX_TEXT_FILE_BYTES, "a fusion config file")
-                    .with_context(|| format!("cannot read --fusion-config {}", path.display()))?;
-                // serde also takes a struct from a JSON array (`[]` would be all defaults).
-                if !text.trim_start().starts_with('{') {
-                    bail!(
-                        "--fusion-config {} is not a fusion config: it must hold a JSON object such as {{\"kl_weight\": 3}}",
-                        path.display()
-                    );
-                }
-                serde_json::from_str(&text)
-                    .with_context(|| format!("--fusion-config {} is not a fusion config", path.display()))?
-            }
+            Some(path) => read_fusion_config(path)?,
         };
         if let Some(samples) = self.samples {
             config.samples = samples;
@@ -57,4 +45,19 @@ impl FuseOptions {
         config.validate().map_err(|e| flags.fusion(e))?;
         Ok(config)
     }
+}
+
+/// A `--fusion-config` file: a JSON object of `FusionConfig` fields (the others default), not
+/// yet validated.
+pub fn read_fusion_config(path: &std::path::Path) -> Result<FusionConfig> {
+    let text = lfrl_sim::read_capped_to_string(path, super::MAX_TEXT_FILE_BYTES, "a fusion config file")
+        .with_context(|| format!("cannot read --fusion-config {}", path.display()))?;
+    // serde also takes a struct from a JSON array (`[]` would be all defaults).
+    if !text.trim_start().starts_with('{') {
+        bail!(
+            "--fusion-config {} is not a fusion config: it must hold a JSON object such as {{\"kl_weight\": 3}}",
+            path.display()
+        );
+    }
+    serde_json::from_str(&text).with_context(|| format!("--fusion-config {} is not a fusion config", path.display()))
 }

@@ -131,16 +131,16 @@ pub fn load_model_input(input: &Path, sim: &SimConfig, empty_is_none: bool) -> R
         return Ok(Some((super::load_model(input, sim)?, input.display().to_string())));
     };
     let address = address?;
+    let scratch_if_empty = empty_is_none && address.generation == Generation::Latest;
     let store = match Store::open(&address.url) {
-        Err(lfrl_cloud::Error::NoStore { .. }) if empty_is_none && address.generation == Generation::Latest => None,
+        Err(lfrl_cloud::Error::NoStore { .. }) if scratch_if_empty => None,
         store => Some(store?),
     };
-    let latest = match &store {
-        Some(store) => store.latest_generation()?,
-        None => None,
+    let empty = match &store {
+        Some(store) => scratch_if_empty && store.latest_generation()?.is_none(),
+        None => true,
     };
-    let Some(store) = store.filter(|_| latest.is_some() || !empty_is_none || address.generation != Generation::Latest)
-    else {
+    let (Some(store), false) = (store, empty) else {
         eprintln!("warning: {} has no shared model yet; training starts from scratch", address.url);
         return Ok(None);
     };
