@@ -285,7 +285,105 @@ fn train_mcap_records_sampled_episodes_and_every_episode_s_numbers() {
     assert!(!d.join("other/env1.st").exists());
 }
 
-/// [`read_messages`] for a training file, which also has `/train`.
+#[test]
+fn train_mcap_ends_with_the_final_evaluation_and_the_summary_names_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args = ["train", "--env", "env1", "--steps", "1500", "--eval-episodes", "3", "--quiet", "--json"];
+    let out = ok(&[&args[..], &["--run-dir", "run", "--mcap", "--mcap-every", "1000"]].concat(), d);
+    let summary: Value = serde_json::from_str(&out).unwrap();
+    let bytes = std::fs::read(d.join("run/run.mcap")).unwrap();
+    assert_eq!(summary[0]["mcap"]["path"], "run/run.mcap");
+    assert_eq!(summary[0]["mcap"]["bytes"].as_u64(), Some(bytes.len() as u64));
+    let messages = read_messages_with_train(&bytes);
+    check_times(&messages);
+    let csv = std::fs::read_to_string(d.join("run/episodes-env1.csv")).unwrap();
+    let training_episodes = csv.lines().count() - 1;
+    // The evaluation's three navigation episodes, step by step, after training's.
+    let logs: Vec<&str> = bodies(&messages, "/log").map(|l| l["message"].as_str().unwrap()).collect();
+    let evaluation: Vec<&&str> = logs.iter().filter(|m| m.starts_with("evaluation episode")).collect();
+    assert_eq!(
+        evaluation,
+        [
+            &"evaluation episode 1 begins (seed 0)",
+            &"evaluation episode 2 begins (seed 1)",
+            &"evaluation episode 3 begins (seed 2)"
+        ]
+    );
+    let episodes: Vec<&Value> = bodies(&messages, "/episode").collect();
+    assert_eq!(episodes.len(), training_episodes + 3);
+    // /eval: the summary's figures, once, last.
+    let eval: Vec<&Value> = bodies(&messages, "/eval").collect();
+    assert_eq!(eval.len(), 1);
+    for field in ["success_rate", "collision_rate", "timeout_rate", "spl", "mean_score"] {
+        assert_eq!(eval[0][field].as_f64(), summary[0]["eval"][field].as_f64(), "{field}");
+    }
+    assert_eq!(eval[0]["episodes"], 3);
+    assert_eq!(eval[0]["env_steps"], 1500);
+    assert_eq!(messages.last().unwrap().topic, "/eval");
+    // The evaluation's outcomes on /episode add up to its rates.
+    let goals = episodes[training_episodes..].iter().filter(|e| e["outcome"] == "goal").count();
+    assert_eq!(goals as f64 / 3.0, summary[0]["eval"]["success_rate"].as_f64().unwrap());
+}
+
+/// `examples/foxglove-layout.json` is a layout of panels on topics a training file has.
+#[test]
+fn the_foxglove_layout_shows_topics_training_files_have() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(
+        &["train", "--env", "env1", "--steps", "300", "--eval-episodes", "1", "--quiet", "--run-dir", "run", "--mcap"],
+        d,
+    );
+    let bytes = std::fs::read(d.join("run/run.mcap")).unwrap();
+    let topics: std::collections::BTreeSet<String> =
+        read_messages_with_train(&bytes).into_iter().map(|m| m.topic).collect();
+    let layout_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/foxglove-layout.json");
+    let layout: Value = serde_json::from_str(&std::fs::read_to_string(layout_path).unwrap()).unwrap();
+    let panels = layout["configById"].as_object().unwrap();
+    let mut used = Vec::new();
+    for (id, config) in panels {
+        for path in config["paths"].as_array().into_iter().flatten() {
+            let value = path["value"].as_str().unwrap();
+            let (topic, field) = value.split_once('.').unwrap();
+            used.push(topic.to_string());
+            // The field is one the topic's messages have.
+            let message = read_messages_with_train(&bytes).into_iter().find(|m| m.topic == topic).unwrap();
+            assert!(message.body.get(field).is_some(), "{id}: {value}: no field {field} in {}", message.body);
+        }
+        if let Some(shown) = config["topics"].as_object() {
+            used.extend(shown.keys().cloned());
+        }
+        if let Some(topic) = config["topicToRender"].as_str() {
+            used.push(topic.to_string());
+        }
+    }
+    for topic in &used {
+        assert!(topics.contains(topic), "the layout shows {topic}, which a training file does not have");
+    }
+    for kind in ["3D!", "Plot!", "StateTransitions!", "RosOut!"] {
+        assert!(panels.keys().any(|id| id.starts_with(kind)), "a {kind} panel");
+    }
+    // Every panel of the layout tree is configured.
+    fn leaves(node: &Value, out: &mut Vec<String>) {
+        match node {
+            Value::String(id) => out.push(id.clone()),
+            Value::Object(split) => {
+                leaves(&split["first"], out);
+                leaves(&split["second"], out);
+            }
+            other => panic!("a layout node: {other}"),
+        }
+    }
+    let mut ids = Vec::new();
+    leaves(&layout["layout"], &mut ids);
+    ids.sort();
+    let mut configured: Vec<String> = panels.keys().cloned().collect();
+    configured.sort();
+    assert_eq!(ids, configured);
+}
+
+/// [`read_messages`] for a training file, which also has `/train` and `/eval`.
 fn read_messages_with_train(bytes: &[u8]) -> Vec<Read> {
     let mut messages = Vec::new();
     for message in ::mcap::MessageStream::new(bytes).expect("an MCAP file") {
@@ -293,6 +391,9 @@ fn read_messages_with_train(bytes: &[u8]) -> Vec<Read> {
         let schema = message.channel.schema.as_ref().expect("a schema");
         if message.channel.topic == "/train" {
             assert_eq!(schema.name, "lfrl.Train");
+        }
+        if message.channel.topic == "/eval" {
+            assert_eq!(schema.name, "lfrl.Eval");
         }
         messages.push(Read {
             topic: message.channel.topic.clone(),

@@ -8,5 +8,6 @@ mod cloud;
 mod evolve;
 mod experiments;
 mod fuse;
+mod live;
 mod mcap;
 mod pictures;

@@ -13,6 +13,7 @@ use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 mod cmd;
 mod csv_rows;
+mod live;
 mod mcap_log;
 mod observer;
 mod output;

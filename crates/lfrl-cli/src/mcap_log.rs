@@ -1,12 +1,15 @@
-//! `--mcap FILE`: episodes recorded as an MCAP file that Foxglove opens.
+//! `--mcap FILE`: episodes recorded as an MCAP file that Foxglove opens; the same messages feed
+//! the live view ([`crate::live`]).
 //!
-//! Written with the `mcap` crate, messages JSON-encoded under Foxglove's well-known schema names
-//! (`foxglove.FrameTransforms`, `foxglove.LaserScan`, `foxglove.SceneUpdate`,
+//! A [`Recorder`] turns episodes into messages, JSON-encoded under Foxglove's well-known schema
+//! names (`foxglove.FrameTransforms`, `foxglove.LaserScan`, `foxglove.SceneUpdate`,
 //! `foxglove.PosesInFrame`, `foxglove.Log`; schema encoding `jsonschema`), plus flat JSON topics
-//! for the Plot panel (`/q`, `/reward`, `/episode`). Time is simulated: [`EPOCH_NS`] plus 0.2 s a
-//! step, episodes laid end to end, so the same seed gives the same file; every message's log time,
-//! publish time and in-message timestamp are equal. The file is built in memory and written to a
-//! temporary name, then renamed ([`crate::cmd::write_atomic`]).
+//! for the Plot panel (`/q`, `/reward`, `/episode`; a training file adds `/train` and `/eval`),
+//! and writes them to a [`Sink`]. In a file ([`McapFile`], written with the `mcap` crate) time is
+//! simulated: [`EPOCH_NS`] plus 0.2 s a step, episodes laid end to end, so the same seed gives
+//! the same file; every message's log time, publish time and in-message timestamp are equal. The
+//! file is built in memory and written to a temporary name, then renamed
+//! ([`crate::cmd::write_atomic`]).
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -20,7 +23,7 @@ use serde_json::{Value, json};
 /// The simulated clock's zero: 2001-09-09T01:46:40Z (10^9 s), fixed so files repeat.
 pub const EPOCH_NS: u64 = 1_000_000_000 * 1_000_000_000;
 /// One simulator step, ns: the simulator step `DT` (0.2 s) exactly, where the f32 is 0.200000003 s.
-const STEP_NS: u64 = 200_000_000;
+pub const STEP_NS: u64 = 200_000_000;
 /// Height of the walls and obstacles drawn in the 3D panel, m.
 const OBSTACLE_HEIGHT: f64 = 0.3;
 
@@ -50,6 +53,51 @@ pub struct Decision<'a> {
     pub greedy: bool,
 }
 
+/// Feeds `lfrl_rl::evaluate_observed`'s episodes to an [`McapLog`], keeping the first error.
+pub struct EvalRecorder<'a> {
+    /// The file.
+    pub log: &'a mut McapLog,
+    /// Record the training-style score episodes too, not only the navigation episodes.
+    pub score_episodes: bool,
+    /// The first write error.
+    pub error: Option<anyhow::Error>,
+    /// The current episode is recorded.
+    recording: bool,
+}
+
+impl<'a> EvalRecorder<'a> {
+    /// Records into `log`; `score_episodes`: the training-style score episodes as well.
+    pub fn new(log: &'a mut McapLog, score_episodes: bool) -> EvalRecorder<'a> {
+        EvalRecorder { log, score_episodes, error: None, recording: false }
+    }
+
+    fn keep(&mut self, result: Result<()>) {
+        if let Err(error) = result
+            && self.error.is_none()
+        {
+            self.error = Some(error);
+        }
+    }
+}
+
+impl lfrl_rl::EvalObserver for EvalRecorder<'_> {
+    fn on_reset(&mut self, env: &Env, seed: u64, score: bool) {
+        self.recording = self.score_episodes || !score;
+        if self.recording {
+            let result = self.log.begin_episode(env, Some(seed));
+            self.keep(result);
+        }
+    }
+
+    fn on_step(&mut self, env: &Env, action: usize, q_values: &[f32; lfrl_sim::N_ACTIONS], step: &Step) {
+        if self.recording {
+            let decision = Decision { q_values: Some(q_values), epsilon: 0.0, greedy: true };
+            let result = self.log.step(env, action, &decision, step);
+            self.keep(result);
+        }
+    }
+}
+
 /// Channel ids of the topics.
 struct Channels {
     tf: u16,
@@ -62,17 +110,65 @@ struct Channels {
     episode: u16,
     /// `/train`, in a `train` file.
     train: Option<u16>,
+    /// `/eval`, in a `train` file.
+    eval: Option<u16>,
+}
+
+/// Where a [`Recorder`]'s messages go: an MCAP file ([`McapFile`]) or the live view
+/// ([`crate::live::LiveSink`]).
+pub trait Sink {
+    /// A topic whose messages are JSON under the JSON Schema `schema` named `schema_name`;
+    /// returns the id [`Sink::write`] takes.
+    fn add_channel(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema: &[u8],
+        metadata: BTreeMap<String, String>,
+    ) -> Result<u16>;
+    /// A message on `channel` at `log_time` (ns since the Unix epoch).
+    fn write(&mut self, channel: u16, log_time: u64, data: &[u8]) -> Result<()>;
+}
+
+/// An MCAP file being built in memory (written out by [`McapLog::finish`]).
+pub struct McapFile {
+    path: PathBuf,
+    writer: mcap::Writer<Cursor<Vec<u8>>>,
+    /// Sequence number of the next message.
+    sequence: u32,
+}
+
+impl Sink for McapFile {
+    fn add_channel(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        schema: &[u8],
+        metadata: BTreeMap<String, String>,
+    ) -> Result<u16> {
+        let schema_id = self.writer.add_schema(schema_name, "jsonschema", schema)?;
+        Ok(self.writer.add_channel(schema_id, topic, "json", &metadata)?)
+    }
+
+    fn write(&mut self, channel_id: u16, log_time: u64, data: &[u8]) -> Result<()> {
+        let header =
+            mcap::records::MessageHeader { channel_id, sequence: self.sequence, log_time, publish_time: log_time };
+        self.sequence = self.sequence.wrapping_add(1);
+        self.writer.write_to_known_channel(&header, data).context("cannot write an MCAP message")
+    }
 }
 
 /// An MCAP file being recorded.
-pub struct McapLog {
-    path: PathBuf,
-    writer: mcap::Writer<Cursor<Vec<u8>>>,
+pub type McapLog = Recorder<McapFile>;
+
+/// Episodes turned into Foxglove messages, written to a [`Sink`].
+pub struct Recorder<S: Sink> {
+    sink: S,
     channels: Channels,
-    /// Sequence number of the next message.
-    sequence: u32,
-    /// Simulated time of the current step, ns since the Unix epoch.
+    /// Time of the current step, ns since the Unix epoch.
     time_ns: u64,
+    /// One step of the clock, ns ([`STEP_NS`] in a file; shorter for a faster live view).
+    step_ns: u64,
     /// An episode has been started (the next one begins one step after the last).
     started: bool,
     /// Episodes begun.
@@ -99,6 +195,13 @@ pub struct McapLog {
     goal_entity: Option<([f32; 2], String)>,
     /// `/robot/path` every this many steps (and at the reset and the episode's end); 1: every step.
     path_every: u32,
+    /// What `/log` calls an episode: `episode`, or `evaluation episode` in a training file's
+    /// final evaluation.
+    episode_name: &'static str,
+    /// The current episode's static shapes (walls, obstacles, robot), kept to repeat them.
+    scene: Option<Value>,
+    /// Repeat `scene` every this many steps (0: never; a file has it once per episode).
+    scene_every: u32,
 }
 
 /// Refuses `--mcap FILE` before any work: an existing file (unless `force`), a folder, or a
@@ -124,8 +227,6 @@ impl McapLog {
             .library(format!("lfrl {}", env!("CARGO_PKG_VERSION")))
             .create(Cursor::new(Vec::new()))
             .context("cannot start the MCAP file")?;
-        let training = info.command == "train";
-        let channels = add_channels(&mut writer, info.sim_toml_range(), training)?;
         let mut metadata = BTreeMap::new();
         metadata.insert("command".to_string(), info.command.to_string());
         metadata.insert("arena".to_string(), info.arena.name.clone());
@@ -142,12 +243,39 @@ impl McapLog {
             media_type: "application/toml".to_string(),
             data: std::borrow::Cow::Owned(toml.into_bytes()),
         })?;
-        Ok(McapLog {
-            path: path.to_path_buf(),
-            writer,
+        let file = McapFile { path: path.to_path_buf(), writer, sequence: 0 };
+        Recorder::with_sink(file, info, EPOCH_NS, STEP_NS)
+    }
+
+    /// Where the file goes.
+    pub fn path(&self) -> &Path {
+        &self.sink.path
+    }
+
+    /// Writes the file (temporary name, then rename) and returns its size in bytes.
+    pub fn finish(mut self) -> Result<u64> {
+        if !self.closed && self.started && self.episode_messages {
+            self.end_episode("stopped")?;
+        }
+        let mut writer = self.sink.writer;
+        writer.finish().context("cannot finish the MCAP file")?;
+        let bytes = writer.into_inner().into_inner();
+        crate::cmd::write_atomic(&self.sink.path, &bytes)?;
+        Ok(bytes.len() as u64)
+    }
+}
+
+impl<S: Sink> Recorder<S> {
+    /// Records `info`'s run into `sink`, its clock starting at `time_ns` and moving `step_ns`
+    /// a step.
+    pub fn with_sink(mut sink: S, info: &RunInfo, time_ns: u64, step_ns: u64) -> Result<Recorder<S>> {
+        let training = info.command == "train";
+        let channels = add_channels(&mut sink, info.sim_toml_range(), training)?;
+        Ok(Recorder {
+            sink,
             channels,
-            sequence: 0,
-            time_ns: EPOCH_NS,
+            time_ns,
+            step_ns,
             started: false,
             episode: 0,
             poses: String::new(),
@@ -163,7 +291,42 @@ impl McapLog {
             // (and file size) quadratically in their length: every 5 s of simulated time there,
             // and at each episode's end.
             path_every: if training { 25 } else { 1 },
+            episode_name: "episode",
+            scene: None,
+            scene_every: 0,
         })
+    }
+
+    /// Training is over: the episodes that follow are the final evaluation's, recorded as
+    /// `lfrl eval` records them (each closed with its `/episode` message, numbered from 1).
+    pub fn begin_evaluation(&mut self) {
+        self.episode_messages = true;
+        self.path_every = 1;
+        self.episode = 0;
+        self.episode_name = "evaluation episode";
+    }
+
+    /// Restarts the clock at `time_ns` for the next episode (the live view plays each episode
+    /// it shows from the moment it starts showing it).
+    pub fn restart_clock(&mut self, time_ns: u64) {
+        self.time_ns = time_ns;
+        self.started = false;
+    }
+
+    /// The sink.
+    pub fn sink(&self) -> &S {
+        &self.sink
+    }
+
+    /// Writes the arena's static shapes again every `steps` steps of an episode (a live viewer
+    /// that connects mid-episode sees them).
+    pub fn repeat_scene_every(&mut self, steps: u32) {
+        self.scene_every = steps;
+    }
+
+    /// The time of the last message, ns since the Unix epoch.
+    pub fn time_ns(&self) -> u64 {
+        self.time_ns
     }
 
     /// Records a freshly reset `env` (with its seed, if known): `/log` (new episode), the arena's static shapes, the
@@ -173,7 +336,7 @@ impl McapLog {
             self.end_episode("stopped")?;
         }
         if self.started {
-            self.time_ns += STEP_NS;
+            self.time_ns += self.step_ns;
         }
         self.started = true;
         self.closed = false;
@@ -183,8 +346,8 @@ impl McapLog {
         self.episodic_return = 0.0;
         self.goals = 0;
         let begins = match seed {
-            Some(seed) => format!("episode {} begins (seed {seed})", self.episode),
-            None => format!("episode {} begins", self.episode),
+            Some(seed) => format!("{} {} begins (seed {seed})", self.episode_name, self.episode),
+            None => format!("{} {} begins", self.episode_name, self.episode),
         };
         self.log(2, begins)?;
         let stamp = stamp(self.time_ns);
@@ -210,13 +373,17 @@ impl McapLog {
             "color": color([1.0, 1.0, 1.0, 1.0]),
         }]);
         entities.push(robot);
-        self.write_json(self.channels.arena, &json!({"deletions": [], "entities": entities}))?;
+        let scene = json!({"deletions": [], "entities": entities});
+        self.write_json(self.channels.arena, &scene)?;
+        if self.scene_every > 0 {
+            self.scene = Some(scene);
+        }
         self.write_state(env, false)
     }
 
     /// Records one step taken on `decision`'s `action` with outcome `step`; `env` is after it.
     pub fn step(&mut self, env: &Env, action: usize, decision: &Decision, step: &Step) -> Result<()> {
-        self.time_ns += STEP_NS;
+        self.time_ns += self.step_ns;
         self.episodic_return += f64::from(step.reward);
         let mut out = std::mem::take(&mut self.buffer);
         out.clear();
@@ -252,6 +419,14 @@ impl McapLog {
         self.buffer = out;
         self.write_state(env, step.terminated || step.truncated)?;
         let steps = env.episode_steps();
+        if self.scene_every > 0
+            && steps.is_multiple_of(self.scene_every)
+            && let Some(scene) = self.scene.take()
+        {
+            let result = self.write_json(self.channels.arena, &scene);
+            self.scene = Some(scene);
+            result?;
+        }
         if step.goal_reached {
             self.goals += 1;
             self.log(2, format!("goal reached at step {steps} (goal {} of the episode)", self.goals))?;
@@ -288,10 +463,10 @@ impl McapLog {
     /// (and the reset before it), as if it had been.
     pub fn skip_episode(&mut self, length: u32) {
         if self.started {
-            self.time_ns += STEP_NS;
+            self.time_ns += self.step_ns;
         }
         self.started = true;
-        self.time_ns += u64::from(length) * STEP_NS;
+        self.time_ns += u64::from(length) * self.step_ns;
     }
 
     /// A training episode's `/episode` message (recorded or not), at the current time.
@@ -302,6 +477,12 @@ impl McapLog {
     /// A `/train` message at the current time (a `train` file only).
     pub fn train_metrics(&mut self, value: &Value) -> Result<()> {
         let channel = self.channels.train.expect("train_metrics in a train file");
+        self.write_json(channel, value)
+    }
+
+    /// The final evaluation's `/eval` message at the current time (a `train` file only).
+    pub fn eval_report(&mut self, value: &Value) -> Result<()> {
+        let channel = self.channels.eval.expect("eval_report in a train file");
         self.write_json(channel, value)
     }
 
@@ -327,22 +508,6 @@ impl McapLog {
                 "outcome_code": code,
             }),
         )
-    }
-
-    /// Where the file goes.
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
-
-    /// Writes the file (temporary name, then rename) and returns its size in bytes.
-    pub fn finish(mut self) -> Result<u64> {
-        if !self.closed && self.started && self.episode_messages {
-            self.end_episode("stopped")?;
-        }
-        self.writer.finish().context("cannot finish the MCAP file")?;
-        let bytes = self.writer.into_inner().into_inner();
-        crate::cmd::write_atomic(&self.path, &bytes)?;
-        Ok(bytes.len() as u64)
     }
 
     /// `/tf`, `/scan`, moving obstacles and goal on `/arena`, `/robot/path`, at the current time.
@@ -464,14 +629,7 @@ impl McapLog {
     }
 
     fn write_bytes(&mut self, channel_id: u16, data: &[u8]) -> Result<()> {
-        let header = mcap::records::MessageHeader {
-            channel_id,
-            sequence: self.sequence,
-            log_time: self.time_ns,
-            publish_time: self.time_ns,
-        };
-        self.sequence = self.sequence.wrapping_add(1);
-        self.writer.write_to_known_channel(&header, data).context("cannot write an MCAP message")
+        self.sink.write(channel_id, self.time_ns, data)
     }
 }
 
@@ -483,11 +641,10 @@ impl RunInfo<'_> {
 }
 
 /// Schemas and channels of every topic.
-fn add_channels(writer: &mut mcap::Writer<Cursor<Vec<u8>>>, range_max: f32, training: bool) -> Result<Channels> {
+fn add_channels(sink: &mut impl Sink, range_max: f32, training: bool) -> Result<Channels> {
     let mut channel = |topic: &str, schema: &str, schema_json: Value, metadata: BTreeMap<String, String>| {
         let data = serde_json::to_vec(&schema_json).expect("a JSON value serializes");
-        let schema_id = writer.add_schema(schema, "jsonschema", &data)?;
-        writer.add_channel(schema_id, topic, "json", &metadata)
+        sink.add_channel(topic, schema, &data, metadata)
     };
     let none = BTreeMap::new;
     let mut scan_metadata = BTreeMap::new();
@@ -522,6 +679,23 @@ fn add_channels(writer: &mut mcap::Writer<Cursor<Vec<u8>>>, range_max: f32, trai
                 "/train",
                 "lfrl.Train",
                 schemas::flat(&["td_loss", "mean_abs_q", "sps", "epsilon", "mean_return", "env_steps", "episodes"]),
+                none(),
+            )?),
+            false => None,
+        },
+        eval: match training {
+            true => Some(channel(
+                "/eval",
+                "lfrl.Eval",
+                schemas::flat(&[
+                    "episodes",
+                    "success_rate",
+                    "collision_rate",
+                    "timeout_rate",
+                    "spl",
+                    "mean_score",
+                    "env_steps",
+                ]),
                 none(),
             )?),
             false => None,

@@ -13,6 +13,7 @@ use serde::Serialize;
 use lfrl_sim::{Env, N_ACTIONS, Step};
 
 use crate::csv_rows::{Decimals, writer_with_header};
+use crate::live::LiveView;
 use crate::mcap_log::{Decision, McapLog};
 
 /// Columns of `episodes-*.csv`.
@@ -63,6 +64,17 @@ pub struct CliObserver {
     warned: bool,
     /// `--mcap`: the run's recording.
     mcap: Option<TrainRecorder>,
+    /// `--live`: the run's live view.
+    live: Option<LiveView>,
+}
+
+/// What a finished [`CliObserver`] hands back: the run's recordings, still open for the final
+/// evaluation.
+pub struct Recordings {
+    /// `--mcap`.
+    pub mcap: Option<TrainRecorder>,
+    /// `--live`.
+    pub live: Option<LiveView>,
 }
 
 /// A training run's MCAP file: every `every`th episode step by step, every episode's and every
@@ -82,7 +94,23 @@ impl TrainRecorder {
         TrainRecorder { log, every: every.max(1), recording: false, error: None }
     }
 
-    fn keep(&mut self, result: Result<()>) {
+    /// The recording's file.
+    pub fn log(&mut self) -> &mut McapLog {
+        &mut self.log
+    }
+
+    /// Writes the file (unless a write failed) and returns its path and size in bytes.
+    pub fn finish(self) -> Result<(PathBuf, u64)> {
+        if let Some(error) = self.error {
+            return Err(error);
+        }
+        let path = self.log.path().to_path_buf();
+        let size = self.log.finish()?;
+        Ok((path, size))
+    }
+
+    /// Keeps the first error of `result`.
+    pub fn keep(&mut self, result: Result<()>) {
         if let Err(error) = result
             && self.error.is_none()
         {
@@ -124,7 +152,14 @@ impl CliObserver {
             csv_error: None,
             warned: false,
             mcap: None,
+            live: None,
         })
+    }
+
+    /// Also show the run in `view`.
+    pub fn with_live(mut self, view: LiveView) -> CliObserver {
+        self.live = Some(view);
+        self
     }
 
     /// Also record the run in `recorder`'s MCAP file.
@@ -133,24 +168,17 @@ impl CliObserver {
         self
     }
 
-    /// Flush the CSV; report the first write error, if any.
-    pub fn finish(mut self) -> Result<()> {
+    /// Flush the CSV (reporting the first write error, if any) and hand back the recordings.
+    pub fn finish(mut self) -> (Result<()>, Recordings) {
         self.bar.finish();
+        let recordings = Recordings { mcap: self.mcap.take(), live: self.live.take() };
         let path = self.csv_path.display();
-        self.csv.flush().with_context(|| format!("cannot write episode log {path}"))?;
-        if let Some(e) = self.csv_error {
-            anyhow::bail!("cannot write episode log {path}: {e}");
-        }
-        if let Some(recorder) = self.mcap {
-            if let Some(error) = recorder.error {
-                return Err(error);
-            }
-            let mcap_path = recorder.log.path().to_path_buf();
-            let size = recorder.log.finish()?;
-            let line = format!("mcap {} ({})", mcap_path.display(), lfrl_rl::human_bytes(size));
-            if self.bar.is_hidden() { eprintln!("{line}") } else { self.bar.println(line) }
-        }
-        Ok(())
+        let flushed = match (self.csv.flush(), &self.csv_error) {
+            (Err(e), _) => Err(anyhow::Error::new(e).context(format!("cannot write episode log {path}"))),
+            (Ok(()), Some(e)) => Err(anyhow::anyhow!("cannot write episode log {path}: {e}")),
+            (Ok(()), None) => Ok(()),
+        };
+        (flushed, recordings)
     }
 
     fn refresh(&self) {
@@ -219,10 +247,7 @@ impl TrainObserver for CliObserver {
         {
             self.csv_error = Some(e.to_string());
         }
-        if let Some(recorder) = &mut self.mcap {
-            if !recorder.recording {
-                recorder.log.skip_episode(r.length);
-            }
+        if self.mcap.is_some() || self.live.is_some() {
             let outcome = match (r.terminated, r.truncated) {
                 (true, _) => ("collision", 1),
                 (false, true) => ("truncated", 2),
@@ -232,8 +257,16 @@ impl TrainObserver for CliObserver {
                 "episode": r.episode, "return": r.episodic_return, "length": r.length, "goals": r.goals,
                 "outcome": outcome.0, "outcome_code": outcome.1, "epsilon": r.epsilon, "env_steps": r.global_step,
             });
-            let result = recorder.log.episode_report(&value);
-            recorder.keep(result);
+            if let Some(recorder) = &mut self.mcap {
+                if !recorder.recording {
+                    recorder.log.skip_episode(r.length);
+                }
+                let result = recorder.log.episode_report(&value);
+                recorder.keep(result);
+            }
+            if let Some(view) = &mut self.live {
+                view.episode_report(&value);
+            }
         }
         self.bar.set_position(r.global_step);
         if r.requirement_met {
@@ -250,39 +283,64 @@ impl TrainObserver for CliObserver {
     fn on_metrics(&mut self, m: &MetricsReport) {
         warn_once(&mut self.warned, &self.bar, &format!("{} (seed {})", self.arena, self.seed), m);
         self.epsilon = m.epsilon;
-        if let Some(recorder) = &mut self.mcap {
+        if self.mcap.is_some() || self.live.is_some() {
             let value = serde_json::json!({
                 "td_loss": m.td_loss, "mean_abs_q": m.mean_abs_q, "sps": m.sps, "epsilon": m.epsilon,
                 "mean_return": m.mean_return, "env_steps": m.global_step, "episodes": m.episodes,
             });
-            let result = recorder.log.train_metrics(&value);
-            recorder.keep(result);
+            if let Some(recorder) = &mut self.mcap {
+                let result = recorder.log.train_metrics(&value);
+                recorder.keep(result);
+            }
+            if let Some(view) = &mut self.live {
+                view.train_metrics(&value);
+            }
         }
         self.bar.set_position(m.global_step);
         self.refresh();
     }
 
     fn records_episode(&mut self, episode: u64) -> bool {
-        let Some(recorder) = &mut self.mcap else { return false };
-        recorder.recording = episode.is_multiple_of(recorder.every);
-        if recorder.recording {
-            recorder.log.number_next_episode(episode + 1);
+        let mut records = false;
+        if let Some(recorder) = &mut self.mcap {
+            recorder.recording = episode.is_multiple_of(recorder.every);
+            if recorder.recording {
+                recorder.log.number_next_episode(episode + 1);
+            }
+            records |= recorder.recording;
         }
-        recorder.recording
+        if let Some(view) = &mut self.live {
+            records |= view.wants_episode(episode);
+        }
+        records
     }
 
     fn on_reset(&mut self, env: &Env) {
-        if let Some(recorder) = &mut self.mcap {
+        if let Some(recorder) = &mut self.mcap
+            && recorder.recording
+        {
             let result = recorder.log.begin_episode(env, None);
             recorder.keep(result);
+        }
+        if let Some(view) = &mut self.live
+            && view.showing()
+        {
+            view.begin(env);
         }
     }
 
     fn on_step(&mut self, env: &Env, action: usize, q_values: Option<&[f32; N_ACTIONS]>, epsilon: f32, step: &Step) {
-        if let Some(recorder) = &mut self.mcap {
-            let decision = Decision { q_values: q_values.map(|q| &q[..]), epsilon, greedy: q_values.is_some() };
+        let decision = Decision { q_values: q_values.map(|q| &q[..]), epsilon, greedy: q_values.is_some() };
+        if let Some(recorder) = &mut self.mcap
+            && recorder.recording
+        {
             let result = recorder.log.step(env, action, &decision, step);
             recorder.keep(result);
+        }
+        if let Some(view) = &mut self.live
+            && view.showing()
+        {
+            view.step(env, action, &decision, step);
         }
     }
 }

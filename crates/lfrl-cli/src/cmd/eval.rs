@@ -3,9 +3,9 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use lfrl_rl::{EvalConfig, EvalObserver, evaluate_observed};
+use lfrl_rl::{EvalConfig, evaluate_observed};
 
-use crate::mcap_log::{Decision, McapLog, RunInfo};
+use crate::mcap_log::{EvalRecorder, McapLog, RunInfo};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -43,37 +43,6 @@ pub struct Args {
     force: bool,
 }
 
-/// Feeds `lfrl_rl::evaluate_observed`'s episodes to an [`McapLog`], keeping its first error.
-struct Recorder {
-    log: McapLog,
-    error: Option<anyhow::Error>,
-}
-
-impl EvalObserver for Recorder {
-    fn on_reset(&mut self, env: &lfrl_sim::Env, seed: u64, _score: bool) {
-        if self.error.is_none()
-            && let Err(error) = self.log.begin_episode(env, Some(seed))
-        {
-            self.error = Some(error);
-        }
-    }
-
-    fn on_step(
-        &mut self,
-        env: &lfrl_sim::Env,
-        action: usize,
-        q_values: &[f32; lfrl_sim::N_ACTIONS],
-        step: &lfrl_sim::Step,
-    ) {
-        let decision = Decision { q_values: Some(q_values), epsilon: 0.0, greedy: true };
-        if self.error.is_none()
-            && let Err(error) = self.log.step(env, action, &decision, step)
-        {
-            self.error = Some(error);
-        }
-    }
-}
-
 pub fn run(args: Args) -> Result<()> {
     let sim = super::sim_config(args.config.as_deref())?;
     let sim = super::sim_with_flags(sim, args.laser_noise, args.step_limit)?;
@@ -88,7 +57,7 @@ pub fn run(args: Args) -> Result<()> {
         crate::mcap_log::check_target(path, args.force)?;
     }
     let model = super::load_model(&args.model, &sim)?;
-    let mut recorder = match &args.mcap {
+    let mut log = match &args.mcap {
         Some(path) => {
             let info = RunInfo {
                 command: "eval",
@@ -98,20 +67,24 @@ pub fn run(args: Args) -> Result<()> {
                 generation: model.meta.provenance.generation(),
                 sim_toml: toml::to_string(&sim)?,
             };
-            Some(Recorder { log: McapLog::new(path, &info)?, error: None })
+            Some(McapLog::new(path, &info)?)
         }
         None => None,
     };
-    let report = match &mut recorder {
-        Some(recorder) => evaluate_observed(&model, &arena, &sim, &config, recorder)?,
+    let report = match &mut log {
+        Some(log) => {
+            let mut recorder = EvalRecorder::new(log, true);
+            let report = evaluate_observed(&model, &arena, &sim, &config, &mut recorder)?;
+            if let Some(error) = recorder.error {
+                return Err(error);
+            }
+            report
+        }
         None => evaluate_observed(&model, &arena, &sim, &config, &mut ())?,
     };
-    if let Some(recorder) = recorder {
-        if let Some(error) = recorder.error {
-            return Err(error);
-        }
-        let path = args.mcap.as_deref().expect("a recorder has a path");
-        let size = recorder.log.finish()?;
+    if let Some(log) = log {
+        let path = args.mcap.as_deref().expect("a recording has a path");
+        let size = log.finish()?;
         eprintln!("mcap               {} ({})", path.display(), lfrl_rl::human_bytes(size));
     }
     if args.json {

@@ -8,15 +8,17 @@ use indicatif::{MultiProgress, ProgressBar};
 use lfrl_cloud::Store;
 use lfrl_rl::network::MlpParams;
 use lfrl_rl::{
-    DqnConfig, EvalConfig, PrivateOrigin, Provenance, Start, TrainOutcome, TrainRequest, evaluate, train_parallel,
+    DqnConfig, EvalConfig, PrivateOrigin, Provenance, Start, TrainOutcome, TrainRequest, evaluate, evaluate_observed,
+    train_parallel,
 };
 use lfrl_sim::SimConfig;
 use serde::{Deserialize, Serialize};
 
 use super::Flags;
 use super::store::UploadRecord;
-use crate::mcap_log::{McapLog, RunInfo};
-use crate::observer::{CliObserver, TrainRecorder, bar_style};
+use crate::live::LiveView;
+use crate::mcap_log::{EvalRecorder, McapLog, RunInfo};
+use crate::observer::{CliObserver, Recordings, TrainRecorder, bar_style};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -100,6 +102,16 @@ pub struct Args {
     /// With --mcap: record every N-th episode step by step (the first, then every N-th).
     #[arg(long, value_name = "N", default_value_t = 50, requires = "mcap")]
     pub mcap_every: u64,
+    /// Watch the run in Foxglove while it trains: serve the --mcap topics over the Foxglove
+    /// WebSocket protocol on ADDR (PORT or IP:PORT; default 127.0.0.1:8765, this machine only)
+    /// and open ws://ADDR in Foxglove. Shown episodes play at the robot's speed, one after
+    /// another while a client is connected; with none, nothing is recorded. The first run only.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::live::DEFAULT_ADDR,
+          value_parser = crate::live::parse_addr)]
+    pub live: Option<std::net::SocketAddr>,
+    /// With --live: play shown episodes this many times faster than the robot drives.
+    #[arg(long, value_name = "X", default_value_t = 1.0, requires = "live", value_parser = crate::live::parse_speed)]
+    pub live_speed: f64,
 }
 
 /// What the runs start from, from `--init` and `--features`. An `--init` model that carries
@@ -200,6 +212,19 @@ struct RunSummary {
     /// The upload of `--upload`, if any.
     #[serde(skip_serializing_if = "Option::is_none")]
     upload: Option<UploadRecord>,
+    /// The `--mcap` recording, if any.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    mcap: Option<McapRecord>,
+    /// The `--live` view's address, if this run was shown.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    live: Option<String>,
+}
+
+/// Where a run's `--mcap` recording went.
+#[derive(Serialize)]
+struct McapRecord {
+    path: String,
+    bytes: u64,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -244,7 +269,17 @@ fn job(args: &Args) -> Result<Job> {
         upload: args.upload.clone(),
         robot: args.robot.clone(),
         mcap: args.mcap.as_ref().map(|file| McapPlan { file: file.clone(), every: args.mcap_every }),
+        live: args.live.map(|addr| LivePlan { addr, speed: args.live_speed }),
     })
+}
+
+/// `--live [ADDR]` and `--live-speed X` of `lfrl train`.
+#[derive(Clone, Copy)]
+pub struct LivePlan {
+    /// Where the server listens.
+    pub addr: std::net::SocketAddr,
+    /// How many times faster than the robot shown episodes play.
+    pub speed: f64,
 }
 
 /// `--mcap [FILE]` and `--mcap-every N` of `lfrl train`.
@@ -320,6 +355,8 @@ pub struct Plan<'a> {
     pub robot: Option<String>,
     /// `--mcap`.
     pub mcap: Option<McapPlan>,
+    /// `--live`.
+    pub live: Option<LivePlan>,
 }
 
 /// One run of a [`Job`].
@@ -348,6 +385,8 @@ pub struct Job {
     robot: Option<String>,
     /// `--mcap-every`.
     mcap_every: u64,
+    /// `--live`.
+    live: Option<LivePlan>,
 }
 
 impl Job {
@@ -371,6 +410,7 @@ impl Job {
             upload,
             robot,
             mcap,
+            live,
         } = plan;
         config.dqn.validate().map_err(|e| flags.rl(e))?;
         config.sim.validate().map_err(|e| flags.sim(e))?;
@@ -432,11 +472,29 @@ impl Job {
         // Last of the checks: a local store's folder is made here.
         let upload = upload.as_deref().map(Store::open_or_create).transpose()?;
         let mcap_every = mcap.map_or(1, |plan| plan.every);
-        Ok(Job { config, runs, run_dir, threads, eval_episodes, quiet, json, upload, robot, mcap_every })
+        Ok(Job { config, runs, run_dir, threads, eval_episodes, quiet, json, upload, robot, mcap_every, live })
     }
 
     /// Make the run folder, train, save, evaluate and print the summary.
     pub fn run(self) -> Result<()> {
+        // The live view first: a port in use stops the job before the run folder is made.
+        let mut live = match (self.live, self.runs.first()) {
+            (Some(plan), Some(run)) => {
+                let info = run_info(run)?;
+                let view = LiveView::start(plan.addr, &info, plan.speed)?;
+                let shown = if self.runs.len() > 1 {
+                    format!(" (run {} of {})", run.name, self.runs.len())
+                } else {
+                    String::new()
+                };
+                eprintln!("live view{shown}: open {} in Foxglove (Open connection > Foxglove WebSocket)", view.url());
+                if !plan.addr.ip().is_loopback() {
+                    eprintln!("warning: --live {}: the live view can be reached from other machines", plan.addr);
+                }
+                Some(view)
+            }
+            _ => None,
+        };
         let run_dir = &self.run_dir;
         std::fs::create_dir_all(run_dir).with_context(|| format!("cannot create run folder {}", run_dir.display()))?;
         super::write_atomic(&run_dir.join("config.toml"), toml::to_string_pretty(&self.config)?.as_bytes())?;
@@ -453,21 +511,11 @@ impl Job {
             let csv = run_dir.join(format!("episodes-{}.csv", run.name));
             let mut observer = CliObserver::new(bar, &csv, &run.name, run.request.seed)?;
             if let Some(path) = &run.mcap {
-                let (model_kind, generation) = match &run.request.start {
-                    Start::Params { model, .. } => {
-                        (model.meta.provenance.kind().unwrap_or("unrecorded"), model.meta.provenance.generation())
-                    }
-                    _ => ("scratch", None),
-                };
-                let info = RunInfo {
-                    command: "train",
-                    arena: &run.request.arena,
-                    seed: run.request.seed,
-                    model_kind,
-                    generation,
-                    sim_toml: toml::to_string(&run.request.sim)?,
-                };
+                let info = run_info(run)?;
                 observer = observer.with_mcap(TrainRecorder::new(McapLog::new(path, &info)?, self.mcap_every));
+            }
+            if let Some(view) = live.take() {
+                observer = observer.with_live(view);
             }
             observers.push(observer);
         }
@@ -482,7 +530,7 @@ impl Job {
         }
         let (saved, mut failures) = save_then_log(&self.runs, results, observers);
         let mut uploads = Vec::new();
-        for (run, outcome) in &saved {
+        for (run, outcome, _) in &saved {
             let upload = self.upload.as_ref().and_then(|store| match store.upload_private_model(&outcome.model) {
                 Ok(done) => Some(UploadRecord::new(&run.out, &outcome.model, done)),
                 Err(error) => {
@@ -494,8 +542,19 @@ impl Job {
         }
 
         let mut summaries = Vec::new();
-        for ((run, outcome), upload) in saved.iter().zip(uploads) {
-            summaries.push(RunSummary { upload, ..self.summary(run, outcome)? });
+        for ((run, outcome, mut recordings), upload) in saved.into_iter().zip(uploads) {
+            let mut summary = RunSummary { upload, ..self.summary(run, &outcome, &mut recordings)? };
+            if let Some(recorder) = recordings.mcap {
+                match recorder.finish() {
+                    Ok((path, bytes)) => summary.mcap = Some(McapRecord { path: path.display().to_string(), bytes }),
+                    Err(error) => failures.push(error.context(format!("the MCAP recording of {} failed", run.name))),
+                }
+            }
+            if let Some(view) = recordings.live {
+                summary.live = Some(view.url().to_string());
+                view.finish();
+            }
+            summaries.push(summary);
         }
         super::write_atomic(&run_dir.join("summary.json"), serde_json::to_string_pretty(&summaries)?.as_bytes())?;
         if self.json {
@@ -513,12 +572,37 @@ impl Job {
         }
     }
 
-    /// A run's summary, with its evaluation (unless `eval_episodes` is 0).
-    fn summary(&self, run: &JobRun, outcome: &TrainOutcome) -> Result<RunSummary> {
+    /// A run's summary, with its evaluation (unless `eval_episodes` is 0), which is recorded
+    /// in `recordings`: the navigation episodes step by step in the MCAP file, the figures on
+    /// `/eval`.
+    fn summary(&self, run: &JobRun, outcome: &TrainOutcome, recordings: &mut Recordings) -> Result<RunSummary> {
         let request = &run.request;
         let eval = if self.eval_episodes > 0 {
             let cfg = EvalConfig { episodes: self.eval_episodes, score_episodes: self.eval_episodes, seed: 0 };
-            Some(evaluate(&outcome.model, &request.arena, &request.sim, &cfg)?)
+            let report = match &mut recordings.mcap {
+                Some(recording) => {
+                    recording.log().begin_evaluation();
+                    let mut recorder = EvalRecorder::new(recording.log(), false);
+                    let report = evaluate_observed(&outcome.model, &request.arena, &request.sim, &cfg, &mut recorder);
+                    let error = recorder.error.take();
+                    recording.keep(error.map_or(Ok(()), Err));
+                    report?
+                }
+                None => evaluate(&outcome.model, &request.arena, &request.sim, &cfg)?,
+            };
+            let value = serde_json::json!({
+                "episodes": report.episodes, "success_rate": report.success_rate,
+                "collision_rate": report.collision_rate, "timeout_rate": report.timeout_rate, "spl": report.spl,
+                "mean_score": report.mean_score, "env_steps": outcome.env_steps,
+            });
+            if let Some(recording) = &mut recordings.mcap {
+                let result = recording.log().eval_report(&value);
+                recording.keep(result);
+            }
+            if let Some(view) = &mut recordings.live {
+                view.eval_report(&value);
+            }
+            Some(report)
         } else {
             None
         };
@@ -540,6 +624,8 @@ impl Job {
                 .then(|| recent.iter().map(|&r| f64::from(r)).sum::<f64>() / recent.len() as f64),
             eval,
             upload: None,
+            mcap: None,
+            live: None,
         })
     }
 }
@@ -565,7 +651,33 @@ fn print_summaries(summaries: &[RunSummary], run_dir: &Path) {
             s.arena, s.env_steps, s.wall_s, s.steps_per_s, req, last20, success, spl, score, s.model
         );
     }
+    for s in summaries {
+        if let Some(mcap) = &s.mcap {
+            println!("mcap ({}): {} ({})", s.arena, mcap.path, lfrl_rl::human_bytes(mcap.bytes));
+        }
+        if let Some(url) = &s.live {
+            println!("live view ({}) at {url} has stopped", s.arena);
+        }
+    }
     println!("run folder: {}", run_dir.display());
+}
+
+/// What a run's recordings say about it.
+fn run_info(run: &JobRun) -> Result<RunInfo<'_>> {
+    let (model_kind, generation) = match &run.request.start {
+        Start::Params { model, .. } => {
+            (model.meta.provenance.kind().unwrap_or("unrecorded"), model.meta.provenance.generation())
+        }
+        _ => ("scratch", None),
+    };
+    Ok(RunInfo {
+        command: "train",
+        arena: &run.request.arena,
+        seed: run.request.seed,
+        model_kind,
+        generation,
+        sim_toml: toml::to_string(&run.request.sim)?,
+    })
 }
 
 /// Override the exploration schedule's start rate and decay fraction (the values are checked
@@ -605,25 +717,49 @@ pub fn apply_exploration(
 /// Save each run's model to its `--out`, then flush the episode logs: the models first, as they
 /// are what the training bought and a log that cannot be written (a full run folder) must not
 /// cost them; a failed run, save or log does not stop the others. The saved runs with their
-/// outcomes, and the failures (each naming its run or file).
+/// outcomes and recordings (still open for the evaluation), and the failures (each naming its
+/// run or file). A failed run's recordings are finished as they are.
 fn save_then_log(
     runs: &[JobRun],
     results: Vec<lfrl_rl::Result<TrainOutcome>>,
     observers: Vec<CliObserver>,
-) -> (Vec<(&JobRun, TrainOutcome)>, Vec<anyhow::Error>) {
+) -> (Vec<(&JobRun, TrainOutcome, Recordings)>, Vec<anyhow::Error>) {
     let mut saved = Vec::new();
     let mut failures = Vec::new();
     for (result, run) in results.into_iter().zip(runs) {
         match result {
             Ok(outcome) => match outcome.model.save(&run.out) {
-                Ok(()) => saved.push((run, outcome)),
-                Err(error) => failures.push(error.into()),
+                Ok(()) => saved.push(Some(outcome)),
+                Err(error) => {
+                    failures.push(error.into());
+                    saved.push(None);
+                }
             },
-            Err(error) => failures.push(anyhow::Error::new(error).context(format!("training in {} failed", run.name))),
+            Err(error) => {
+                failures.push(anyhow::Error::new(error).context(format!("training in {} failed", run.name)));
+                saved.push(None);
+            }
         }
     }
-    failures.extend(observers.into_iter().filter_map(|observer| observer.finish().err()));
-    (saved, failures)
+    let mut kept = Vec::new();
+    for ((outcome, observer), run) in saved.into_iter().zip(observers).zip(runs) {
+        let (flushed, recordings) = observer.finish();
+        failures.extend(flushed.err());
+        match outcome {
+            Some(outcome) => kept.push((run, outcome, recordings)),
+            None => {
+                if let Some(recorder) = recordings.mcap
+                    && let Err(error) = recorder.finish()
+                {
+                    failures.push(error);
+                }
+                if let Some(view) = recordings.live {
+                    view.finish();
+                }
+            }
+        }
+    }
+    (kept, failures)
 }
 
 /// Where `--mcap [FILE]` puts each run's recording: FILE (default `RUN_DIR/run.mcap`) for one

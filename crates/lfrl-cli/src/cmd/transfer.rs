@@ -129,5 +129,6 @@ fn job(args: &Args) -> Result<Job> {
         upload: args.upload.clone(),
         robot: args.robot.clone(),
         mcap: None,
+        live: None,
     })
 }
