@@ -331,10 +331,10 @@ fn train_mcap_ends_with_the_final_evaluation_and_the_summary_names_the_file() {
 fn the_foxglove_layout_shows_topics_training_files_have() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    ok(
-        &["train", "--env", "env1", "--steps", "300", "--eval-episodes", "1", "--quiet", "--run-dir", "run", "--mcap"],
-        d,
-    );
+    std::fs::write(d.join("metrics.toml"), "[dqn]\nmetrics_interval = 100\nlearning_starts = 100\n").unwrap();
+    let args =
+        ["train", "--env", "env1", "--steps", "300", "--eval-episodes", "1", "--quiet", "--config", "metrics.toml"];
+    ok(&[&args[..], &["--run-dir", "run", "--mcap"]].concat(), d);
     let bytes = std::fs::read(d.join("run/run.mcap")).unwrap();
     let topics: std::collections::BTreeSet<String> =
         read_messages_with_train(&bytes).into_iter().map(|m| m.topic).collect();
@@ -348,7 +348,8 @@ fn the_foxglove_layout_shows_topics_training_files_have() {
             let (topic, field) = value.split_once('.').unwrap();
             used.push(topic.to_string());
             // The field is one the topic's messages have.
-            let message = read_messages_with_train(&bytes).into_iter().find(|m| m.topic == topic).unwrap();
+            let message = read_messages_with_train(&bytes).into_iter().find(|m| m.topic == topic);
+            let message = message.unwrap_or_else(|| panic!("{id}: no message on {topic}"));
             assert!(message.body.get(field).is_some(), "{id}: {value}: no field {field} in {}", message.body);
         }
         if let Some(shown) = config["topics"].as_object() {
