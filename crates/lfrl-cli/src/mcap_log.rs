@@ -199,7 +199,7 @@ pub struct Recorder<S: Sink> {
     /// final evaluation.
     episode_name: &'static str,
     /// The current episode's static shapes (walls, obstacles, robot), kept to repeat them.
-    scene: Option<Value>,
+    scene: Option<String>,
     /// Repeat `scene` every this many steps (0: never; a file has it once per episode).
     scene_every: u32,
 }
@@ -351,13 +351,16 @@ impl<S: Sink> Recorder<S> {
         };
         self.log(2, begins)?;
         let stamp = stamp(self.time_ns);
+        let t = stamp.to_string();
         let arena = env.arena();
-        let mut entities = Vec::new();
+        let mut scene = String::from("{\"deletions\":[],\"entities\":[");
         for (i, shape) in arena.walls.iter().enumerate() {
-            entities.push(shape_entity(&stamp, &format!("wall/{i}"), shape, 0.0, [0.55, 0.55, 0.6, 1.0]));
+            write_shape_entity(&mut scene, &t, format_args!("wall/{i}"), shape, [0.55, 0.55, 0.6, 1.0]);
+            scene.push(',');
         }
         for (i, shape) in arena.obstacles.iter().enumerate() {
-            entities.push(shape_entity(&stamp, &format!("obstacle/{i}"), shape, 0.0, [0.45, 0.35, 0.3, 1.0]));
+            write_shape_entity(&mut scene, &t, format_args!("obstacle/{i}"), shape, [0.45, 0.35, 0.3, 1.0]);
+            scene.push(',');
         }
         let mut robot = entity(&stamp, "robot", "base_link");
         robot["frame_locked"] = json!(true);
@@ -372,9 +375,8 @@ impl<S: Sink> Recorder<S> {
             "shaft_length": 0.12, "shaft_diameter": 0.02, "head_length": 0.05, "head_diameter": 0.05,
             "color": color([1.0, 1.0, 1.0, 1.0]),
         }]);
-        entities.push(robot);
-        let scene = json!({"deletions": [], "entities": entities});
-        self.write_json(self.channels.arena, &scene)?;
+        write!(scene, "{robot}]}}").expect("writing to a String");
+        self.write_bytes(self.channels.arena, scene.as_bytes())?;
         if self.scene_every > 0 {
             self.scene = Some(scene);
         }
@@ -423,7 +425,7 @@ impl<S: Sink> Recorder<S> {
             && steps.is_multiple_of(self.scene_every)
             && let Some(scene) = self.scene.take()
         {
-            let result = self.write_json(self.channels.arena, &scene);
+            let result = self.write_bytes(self.channels.arena, scene.as_bytes());
             self.scene = Some(scene);
             result?;
         }
@@ -554,22 +556,6 @@ impl<S: Sink> Recorder<S> {
         write!(out, "],\"intensities\":[],\"range_max\":{}}}", Num(self.range_max)).expect("writing to a String");
         self.write_bytes(self.channels.scan, out.as_bytes())?;
         self.buffer = out;
-        let mut entities = Vec::new();
-        let time = f64::from(env.time());
-        let positions = env.obstacle_positions();
-        let mut index = 0;
-        for (group, moving) in env.arena().moving.iter().enumerate() {
-            let turn = match moving.motion {
-                Motion::Rotation { rate, .. } => f64::from(rate) * time,
-                Motion::WaypointLoop { .. } => 0.0,
-            };
-            for (i, shape) in moving.shapes.iter().enumerate() {
-                let Some(&[cx, cy]) = positions.get(index) else { break };
-                index += 1;
-                let moved = moved_shape(shape, [cx, cy], turn as f32);
-                entities.push(shape_entity(&stamp, &format!("moving/{group}/{i}"), &moved, 0.0, [0.9, 0.5, 0.1, 1.0]));
-            }
-        }
         let goal = env.goal();
         if self.goal_entity.as_ref().is_none_or(|(at, _)| *at != goal) {
             // The goal's entity after its timestamp (`entity` puts the timestamp first).
@@ -588,9 +574,21 @@ impl<S: Sink> Recorder<S> {
         let mut out = std::mem::take(&mut self.buffer);
         out.clear();
         out.push_str("{\"deletions\":[],\"entities\":[");
-        for entity in &entities {
-            out.push_str(&entity.to_string());
-            out.push(',');
+        let time = f64::from(env.time());
+        let positions = env.obstacle_positions();
+        let mut index = 0;
+        for (group, moving) in env.arena().moving.iter().enumerate() {
+            let turn = match moving.motion {
+                Motion::Rotation { rate, .. } => f64::from(rate) * time,
+                Motion::WaypointLoop { .. } => 0.0,
+            };
+            for (i, shape) in moving.shapes.iter().enumerate() {
+                let Some(&[cx, cy]) = positions.get(index) else { break };
+                index += 1;
+                let moved = moved_shape(shape, [cx, cy], turn as f32);
+                write_shape_entity(&mut out, &t, format_args!("moving/{group}/{i}"), &moved, [0.9, 0.5, 0.1, 1.0]);
+                out.push(',');
+            }
         }
         write!(out, "{{\"timestamp\":{t}{goal_rest}]}}").expect("writing to a String");
         self.write_bytes(self.channels.arena, out.as_bytes())?;
@@ -741,51 +739,99 @@ fn entity(stamp: &Value, id: &str, frame_id: &str) -> Value {
     })
 }
 
-/// An arena shape as an entity in the `world` frame: circles as cylinders, boxes and segments as
-/// cubes, polygons as prisms' outlines (line loops).
-fn shape_entity(stamp: &Value, id: &str, shape: &Shape, z: f64, rgba: [f64; 4]) -> Value {
-    let mut value = entity(stamp, id, "world");
+/// Writes an arena shape as a `SceneEntity` in the `world` frame, stamped `stamp` (a `Time` as
+/// JSON), into `out`: circles as cylinders, boxes and segments as cubes, polygons as prisms'
+/// outlines (line loops). Written as text: the moving obstacles' entities are rewritten every
+/// recorded step.
+fn write_shape_entity(out: &mut String, stamp: &str, id: std::fmt::Arguments, shape: &Shape, rgba: [f64; 4]) {
     let height = OBSTACLE_HEIGHT;
-    let centre_z = z + height / 2.0;
-    match shape {
-        Shape::Circle { centre: [x, y], radius } => {
-            let d = 2.0 * f64::from(*radius);
-            value["cylinders"] = json!([{
-                "pose": pose_json(f64::from(*x), f64::from(*y), centre_z, 0.0),
-                "size": {"x": d, "y": d, "z": height}, "bottom_scale": 1.0, "top_scale": 1.0, "color": color(rgba),
-            }]);
-        }
+    let centre_z = height / 2.0;
+    let [r, g, b, a] = rgba;
+    let color = format!("{{\"r\":{r},\"g\":{g},\"b\":{b},\"a\":{a}}}");
+    write!(
+        out,
+        "{{\"timestamp\":{stamp},\"frame_id\":\"world\",\"id\":\"{id}\",\"lifetime\":{{\"sec\":0,\"nsec\":0}},\
+         \"frame_locked\":false,\"metadata\":[],\"arrows\":[],\"cubes\":["
+    )
+    .expect("writing to a String");
+    let cube = match shape {
         Shape::Box { centre: [x, y], size: [sx, sy], angle } => {
-            value["cubes"] = json!([{
-                "pose": pose_json(f64::from(*x), f64::from(*y), centre_z, f64::from(*angle)),
-                "size": {"x": f64::from(*sx), "y": f64::from(*sy), "z": height}, "color": color(rgba),
-            }]);
+            Some(([f64::from(*x), f64::from(*y)], f64::from(*angle), [f64::from(*sx), f64::from(*sy)]))
         }
         Shape::Segment { from: [x0, y0], to: [x1, y1], thickness } => {
             let (dx, dy) = (f64::from(x1 - x0), f64::from(y1 - y0));
-            let centre = (f64::from(x0 + x1) / 2.0, f64::from(y0 + y1) / 2.0);
-            value["cubes"] = json!([{
-                "pose": pose_json(centre.0, centre.1, centre_z, dy.atan2(dx)),
-                "size": {"x": dx.hypot(dy), "y": f64::from(*thickness), "z": height}, "color": color(rgba),
-            }]);
+            let centre = [f64::from(x0 + x1) / 2.0, f64::from(y0 + y1) / 2.0];
+            Some((centre, dy.atan2(dx), [dx.hypot(dy), f64::from(*thickness)]))
         }
-        Shape::Polygon { points } => {
-            let mut outline: Vec<Value> = Vec::new();
-            for level in [z, z + height] {
-                for &[x, y] in points {
-                    outline.push(json!({"x": f64::from(x), "y": f64::from(y), "z": level}));
-                }
-            }
-            let n = points.len();
-            let ring = |offset: usize| (0..=n).map(move |i| offset + i % n);
-            let indices: Vec<usize> = ring(0).chain(ring(n)).collect();
-            value["lines"] = json!([{
-                "type": 0, "pose": pose_json(0.0, 0.0, 0.0, 0.0), "thickness": 0.02, "scale_invariant": false,
-                "points": outline, "color": color(rgba), "colors": [], "indices": indices,
-            }]);
-        }
+        _ => None,
+    };
+    if let Some(([x, y], yaw, [sx, sy])) = cube {
+        out.push_str("{\"pose\":");
+        write_pose(out, x, y, centre_z, yaw);
+        write!(
+            out,
+            ",\"size\":{{\"x\":{},\"y\":{},\"z\":{height}}},\"color\":{color}}}",
+            Num(sx as f32),
+            Num(sy as f32)
+        )
+        .expect("writing to a String");
     }
-    value
+    out.push_str("],\"spheres\":[],\"cylinders\":[");
+    if let Shape::Circle { centre: [x, y], radius } = shape {
+        let d = 2.0 * f64::from(*radius);
+        out.push_str("{\"pose\":");
+        write_pose(out, f64::from(*x), f64::from(*y), centre_z, 0.0);
+        write!(
+            out,
+            ",\"size\":{{\"x\":{},\"y\":{},\"z\":{height}}},\"bottom_scale\":1,\"top_scale\":1,\"color\":{color}}}",
+            Num(d as f32),
+            Num(d as f32)
+        )
+        .expect("writing to a String");
+    }
+    out.push_str("],\"lines\":[");
+    if let Shape::Polygon { points } = shape {
+        out.push_str("{\"type\":0,\"pose\":");
+        write_pose(out, 0.0, 0.0, 0.0, 0.0);
+        out.push_str(",\"thickness\":0.02,\"scale_invariant\":false,\"points\":[");
+        for (k, level) in [0.0, height].into_iter().enumerate() {
+            for (i, &[x, y]) in points.iter().enumerate() {
+                if k + i > 0 {
+                    out.push(',');
+                }
+                write!(out, "{{\"x\":{},\"y\":{},\"z\":{level}}}", Num(x), Num(y)).expect("writing to a String");
+            }
+        }
+        write!(out, "],\"color\":{color},\"colors\":[],\"indices\":[").expect("writing to a String");
+        // Two closed rings: the bottom outline, then the top one.
+        let n = points.len();
+        for (k, offset) in [0, n].into_iter().enumerate() {
+            for i in 0..=n {
+                if k + i > 0 {
+                    out.push(',');
+                }
+                write!(out, "{}", offset + i % n.max(1)).expect("writing to a String");
+            }
+        }
+        out.push_str("]}");
+    }
+    out.push_str("],\"triangles\":[],\"texts\":[],\"models\":[]}");
+}
+
+/// Writes a Foxglove `Pose` at (x, y, z) turned by `yaw` about +z into `out`, its numbers at
+/// f32 precision (the simulator's), printed shortest.
+fn write_pose(out: &mut String, x: f64, y: f64, z: f64, yaw: f64) {
+    let (_, _, qz, qw) = yaw_quaternion(yaw);
+    write!(
+        out,
+        "{{\"position\":{{\"x\":{},\"y\":{},\"z\":{}}},\"orientation\":{{\"x\":0,\"y\":0,\"z\":{},\"w\":{}}}}}",
+        Num(x as f32),
+        Num(y as f32),
+        Num(z as f32),
+        Num(qz as f32),
+        Num(qw as f32)
+    )
+    .expect("writing to a String");
 }
 
 /// `shape` (as the arena gives it at t = 0) with its centre moved to `centre` and turned by
