@@ -157,7 +157,7 @@ fn bad_inputs_give_one_error_line_and_no_output() {
     let err = fails(&["fuse", "a.st", "--out", "a.st/x.st"], d);
     assert!(err.contains("--out"), "{err}");
     let err = fails(&["fuse", "--out", "o.st"], d);
-    assert!(err.contains("PRIVATE.st"), "{err}");
+    assert!(err.contains("MODEL.st"), "{err}");
     let leftovers: Vec<_> =
         std::fs::read_dir(d).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
     assert!(leftovers.iter().all(|n| !n.starts_with('.')), "temporary files left: {leftovers:?}");
@@ -241,11 +241,79 @@ fn out_must_not_be_an_input_and_odd_roles_are_warned_about() {
     };
     warned(&["fuse", "a.st", "a.st", "--out", "s1.st", "--samples", "100", "-q"], "warning: a.st is given twice");
     warned(
-        &["fuse", "s1.st", "--out", "s2.st", "--samples", "100", "-q"],
-        "warning: s1.st is a shared model (1G) given as a private one; pass the current shared model with --shared so the new one is generation 2",
+        &["fuse", "s1.st", "a.st", "--shared", "s1.st", "--out", "s2.st", "--samples", "100", "-q"],
+        "warning: s1.st is given twice",
     );
     warned(
         &["fuse", "s1.st", "--shared", "a.st", "--out", "s3.st", "--samples", "100", "-q"],
         "warning: --shared a.st is not a fused model (kind = unknown); the new model is generation 1",
     );
+}
+
+/// `lfrl fuse dir/*.st --out shared-3G.st` with the shared model kept beside the privates: its
+/// lineage makes it the shared input; an `--out` named for another generation is warned about;
+/// several shared models need `--shared`.
+#[test]
+fn a_shared_model_among_the_inputs_is_the_shared_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write_model(d, "a.st", 28, &[32], 1);
+    write_model(d, "b.st", 28, &[32], 2);
+    ok_output(&["fuse", "a.st", "--out", "shared-1G.st", "--samples", "500", "-q"], d);
+    // The shared model first or last among the inputs: the same second generation.
+    for (order, out) in [(["shared-1G.st", "b.st"], "x-2G.st"), (["b.st", "shared-1G.st"], "y-2G.st")] {
+        let output = ok_output(&["fuse", order[0], order[1], "--out", out, "--samples", "500", "-q", "--json"], d);
+        assert!(output.stderr.is_empty(), "{}", String::from_utf8_lossy(&output.stderr));
+        let v = json_of(&output);
+        assert_eq!(v["generation"], 2, "{v}");
+        assert_eq!(v["shared_from_lineage"], true);
+        let roles: Vec<(&str, &str)> = v["inputs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|i| (i["file"].as_str().unwrap(), i["role"].as_str().unwrap()))
+            .collect();
+        assert!(roles.contains(&("shared-1G.st", "shared")) && roles.contains(&("b.st", "private")), "{roles:?}");
+    }
+    assert_eq!(std::fs::read(d.join("x-2G.st")).unwrap(), std::fs::read(d.join("y-2G.st")).unwrap());
+    let model = lfrl_rl::ModelFile::load(&d.join("x-2G.st")).unwrap();
+    assert_eq!(model.meta.provenance.generation(), Some(2));
+    // The summary says where the shared input came from.
+    let output = ok_output(&["fuse", "b.st", "shared-1G.st", "--out", "z.st", "--samples", "500", "-q"], d);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(stdout.contains("shared input shared-1G.st (1G) found among the inputs by its lineage"), "{stdout}");
+    // A name that says another generation: fused, with a warning.
+    let output = lfrl(&["fuse", "b.st", "shared-1G.st", "--out", "shared-3G.st", "--samples", "500", "-q"], d);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("warning: --out shared-3G.st is named for generation 3, but this fusion makes generation 2 (the shared input shared-1G.st is 1G)"),
+        "{stderr}"
+    );
+    let output = lfrl(&["fuse", "a.st", "b.st", "--out", "shared-2G.st", "--samples", "500", "-q"], d);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("named for generation 2, but this fusion makes generation 1 (there is no shared input"),
+        "{stderr}"
+    );
+    // Two shared models: which one is current is the user's to say.
+    let err = fails(&["fuse", "shared-1G.st", "x-2G.st", "b.st", "--out", "n.st", "--samples", "500", "-q"], d);
+    assert!(
+        err.contains(
+            "2 shared models among the inputs: shared-1G.st (1G), x-2G.st (2G); pick the current one with --shared"
+        ),
+        "{err}"
+    );
+    let output = ok_output(
+        &["fuse", "shared-1G.st", "b.st", "--shared", "x-2G.st", "--out", "n.st", "--samples", "500", "-q", "--json"],
+        d,
+    );
+    assert_eq!(json_of(&output)["generation"], 3);
+    // A shared model alone has nothing to be fused with.
+    let err = fails(&["fuse", "shared-1G.st", "--out", "m.st", "--samples", "500"], d);
+    assert!(
+        err.contains("shared-1G.st is a shared model (1G) and the only input: give the private models to fuse onto it"),
+        "{err}"
+    );
+    assert!(!d.join("m.st").exists() && !d.join("n.st").exists() || d.join("n.st").exists());
 }

@@ -14,10 +14,14 @@ use crate::observer::bar_style;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Private models to fuse (safetensors files from `lfrl train`).
-    #[arg(required = true, value_name = "PRIVATE.st")]
+    /// Models to fuse: private models (from `lfrl train`) and, if one is among them, the current
+    /// shared model, which its lineage names (so `lfrl fuse dir/*.st` fuses a folder's privates
+    /// onto the shared model kept beside them).
+    #[arg(required = true, value_name = "MODEL.st")]
     privates: Vec<PathBuf>,
-    /// The current shared model (kG); the output is then generation k + 1.
+    /// The current shared model (kG); the output is then generation k + 1. Needed only to pick
+    /// one when several shared models are among the inputs (the others are then fused as
+    /// privates).
     #[arg(long, value_name = "FILE.st")]
     shared: Option<PathBuf>,
     /// Output model file (the new shared model).
@@ -159,6 +163,8 @@ struct Job {
     shared: Option<FusionInput>,
     /// Printed after the fusion's own checks, so a refused input gets its one error line alone.
     warnings: Vec<String>,
+    /// The shared input was found among the positional inputs by its lineage.
+    inferred_shared: bool,
     out: PathBuf,
     /// Fusion threads (0: one per core).
     threads: usize,
@@ -171,15 +177,34 @@ struct Job {
 /// `lfrl fuse`'s flags as a [`Job`]: every input is checked before the work starts.
 fn job(args: &Args) -> Result<Job> {
     let (config, flags) = args.fusion.config()?;
-    let privates = args.privates.iter().map(|path| load(path)).collect::<Result<Vec<_>>>()?;
-    let shared = args.shared.as_deref().map(load).transpose()?;
-    let warnings = check_roles(args, &privates, shared.as_ref())?;
+    let mut privates = args.privates.iter().map(|path| load(path)).collect::<Result<Vec<_>>>()?;
+    let shared = match &args.shared {
+        Some(path) => Some(load(path)?),
+        None => infer_shared(&mut privates)?,
+    };
+    let inferred_shared = args.shared.is_none() && shared.is_some();
+    let mut warnings = check_roles(args, &privates, shared.as_ref())?;
+    let generation =
+        shared.as_ref().and_then(|s| s.model.meta.provenance.generation()).map_or(1, |g| g.saturating_add(1));
+    if let Some(named) = named_generation(&args.out)
+        && named != generation
+    {
+        warnings.push(format!(
+            "--out {} is named for generation {named}, but this fusion makes generation {generation}{}",
+            args.out.display(),
+            match &shared {
+                Some(s) => format!(" (the shared input {} is {}G)", s.name, generation - 1),
+                None => " (there is no shared input: give the current shared model too)".to_string(),
+            }
+        ));
+    }
     super::check_writable("--out", &args.out)?;
     Ok(Job {
         config,
         privates,
         shared,
         warnings,
+        inferred_shared,
         out: args.out.clone(),
         threads: args.threads.unwrap_or(0),
         quiet: args.quiet,
@@ -209,10 +234,15 @@ impl Job {
         if self.json {
             let mut value = serde_json::to_value(report)?;
             value["out"] = serde_json::Value::String(self.out.display().to_string());
+            value["shared_from_lineage"] = serde_json::Value::Bool(self.inferred_shared);
             println!("{}", serde_json::to_string_pretty(&value)?);
             return Ok(());
         }
         print_summary(report, &self.out);
+        if let Some(shared) = self.shared.as_ref().filter(|_| self.inferred_shared) {
+            let generation = shared.model.meta.provenance.generation().map_or("?".to_string(), |g| g.to_string());
+            println!("shared input {} ({generation}G) found among the inputs by its lineage", shared.name);
+        }
         Ok(())
     }
 }
@@ -251,6 +281,65 @@ fn check_roles(args: &Args, privates: &[FusionInput], shared: Option<&FusionInpu
         ));
     }
     Ok(warnings)
+}
+
+/// Without `--shared`: the shared model among the inputs (its lineage says so) becomes the shared
+/// input. None among them: a first generation; several: an error naming them.
+fn infer_shared(inputs: &mut Vec<FusionInput>) -> Result<Option<FusionInput>> {
+    let shared: Vec<usize> = (0..inputs.len()).filter(|&i| super::kind(&inputs[i].model) == Some("shared")).collect();
+    match shared.as_slice() {
+        [] => Ok(None),
+        &[one] => {
+            let input = inputs.remove(one);
+            if inputs.is_empty() {
+                bail!(
+                    "{} is a shared model ({}G) and the only input: give the private models to fuse onto it",
+                    input.name,
+                    input.model.meta.provenance.generation().map_or("?".to_string(), |g| g.to_string())
+                );
+            }
+            Ok(Some(input))
+        }
+        many => {
+            let names: Vec<String> = many
+                .iter()
+                .map(|&i| {
+                    let g = inputs[i].model.meta.provenance.generation().map_or("?".to_string(), |g| g.to_string());
+                    format!("{} ({g}G)", inputs[i].name)
+                })
+                .collect();
+            bail!(
+                "{} shared models among the inputs: {}; pick the current one with --shared (the others are then fused as privates)",
+                many.len(),
+                names.join(", ")
+            )
+        }
+    }
+}
+
+/// The generation a file name such as `shared-3G.st` or `3G.st` names: digits followed by `G`,
+/// neither part of a longer word.
+fn named_generation(path: &Path) -> Option<u32> {
+    let stem = path.file_stem()?.to_str()?;
+    let bytes = stem.as_bytes();
+    let mut found = None;
+    let mut i = 0;
+    while i < bytes.len() {
+        if bytes[i].is_ascii_digit() && (i == 0 || !bytes[i - 1].is_ascii_alphanumeric()) {
+            let start = i;
+            while i < bytes.len() && bytes[i].is_ascii_digit() {
+                i += 1;
+            }
+            let ends =
+                bytes.get(i).is_some_and(|&b| b == b'G') && bytes.get(i + 1).is_none_or(|b| !b.is_ascii_alphanumeric());
+            if ends {
+                found = stem[start..i].parse().ok();
+            }
+        } else {
+            i += 1;
+        }
+    }
+    found
 }
 
 fn load(path: &Path) -> Result<FusionInput> {
