@@ -128,32 +128,53 @@ impl Job {
 /// Draw `curves.csv` as the paper's Fig. 6 into `path` (PNG): a panel per arena of `envs`, in
 /// their order, generic in blue and LFRL in red.
 pub fn write_curves_picture(path: &Path, result: &Lifelong, envs: &[lfrl_sim::ArenaSpec], budget: u64) -> Result<()> {
-    let panels: Vec<Panel> = envs
-        .iter()
-        .map(|arena| Panel { arena: arena.name.clone(), requirement: arena.score_requirement, budget })
-        .collect();
+    let arenas: Vec<(String, Option<f32>)> = envs.iter().map(|a| (a.name.clone(), a.score_requirement)).collect();
     let runs = result
         .generic
         .iter()
-        .map(|r| (0, r))
-        .chain(result.lfrl.iter().map(|r| (1, r)))
-        .filter_map(|(approach, r)| {
-            let panel = envs.iter().position(|a| a.name == r.arena)?;
-            Some(Run { approach, panel, episodes: &r.curve })
+        .map(|r| (GENERIC, r))
+        .chain(result.lfrl.iter().map(|r| (LFRL, r)))
+        .map(|(approach, r)| (approach, r.arena.as_str(), r.curve.as_slice()));
+    let picture = curves_picture(&arenas, budget, result.chains.len(), runs);
+    let bytes = plot::render(&picture, Format::Png).context("cannot draw curves.png")?;
+    super::write_atomic(path, &bytes)
+}
+
+/// The line of the generic runs in [`curves_picture`] (approach `generic` in `curves.csv`).
+pub const GENERIC: usize = 0;
+/// The line of the LFRL runs in [`curves_picture`] (approach `lfrl` in `curves.csv`).
+pub const LFRL: usize = 1;
+
+/// The paper's Fig. 6: a panel per arena of `arenas` (name and score requirement), in their
+/// order, over `budget` steps; `runs` are `(line, arena, episodes)`, the line [`GENERIC`] or
+/// [`LFRL`], a run in no arena of `arenas` left out. `lfrl lifelong` draws it from its results,
+/// `lfrl plot` from `curves.csv`.
+pub fn curves_picture<'a>(
+    arenas: &[(String, Option<f32>)],
+    budget: u64,
+    n_seeds: usize,
+    runs: impl IntoIterator<Item = (usize, &'a str, &'a [(u64, f32)])>,
+) -> CurvesPicture<'a> {
+    let panels: Vec<Panel> = arenas
+        .iter()
+        .map(|(arena, requirement)| Panel { arena: arena.clone(), requirement: *requirement, budget })
+        .collect();
+    let runs = runs
+        .into_iter()
+        .filter_map(|(approach, arena, episodes)| {
+            let panel = arenas.iter().position(|a| a.0 == arena)?;
+            Some(Run { approach, panel, episodes })
         })
         .collect();
-    let n_seeds = result.chains.len();
-    let picture = CurvesPicture {
-        title: format!(
+    CurvesPicture::experiment(
+        format!(
             "Lifelong learning (Fig. 6): episode return against environment steps, {n_seeds} seed{}",
             if n_seeds == 1 { "" } else { "s" }
         ),
-        approaches: lifelong_approaches(),
+        lifelong_approaches(),
         panels,
         runs,
-    };
-    let bytes = plot::render(&picture, Format::Png).context("cannot draw curves.png")?;
-    super::write_atomic(path, &bytes)
+    )
 }
 
 /// Columns of `fusion.csv`.

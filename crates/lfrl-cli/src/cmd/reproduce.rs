@@ -261,30 +261,13 @@ impl Table1Job {
         let md = table1_markdown(&results, &models, &test_names, &self, &lifelong);
         super::write_atomic(&dir.join("table1.md"), md.as_bytes())?;
         super::lifelong::write_curves_picture(&dir.join("curves.png"), &lifelong, envs, self.steps())?;
-        let picture = Table1Picture {
-            title: format!(
-                "Table 1: environment steps to the requirement in the test arenas, {}",
-                super::count(seeds.len(), "seed")
-            ),
-            steps: test_names
+        let picture = table1_picture(seeds.len(), self.test_steps(), test_names, models, |test, model| {
+            results
                 .iter()
-                .map(|test| {
-                    models
-                        .iter()
-                        .map(|model| {
-                            results
-                                .iter()
-                                .filter(|r| &r.approach == model && &r.arena == test)
-                                .map(RunResult::steps_to_requirement)
-                                .collect()
-                        })
-                        .collect()
-                })
-                .collect(),
-            tests: test_names,
-            models,
-            budget: self.test_steps(),
-        };
+                .filter(|r| r.approach == model && r.arena == test)
+                .map(RunResult::steps_to_requirement)
+                .collect()
+        });
         let png = plot::render(&picture, Format::Png).context("cannot draw table1.png")?;
         super::write_atomic(&dir.join("table1.png"), &png)?;
         print!("{md}");
@@ -551,36 +534,73 @@ impl TransferJob {
         experiment::write_curves(&dir.join("curves-transfer.csv"), &refs)?;
         let md = transfer_markdown(&results, &test.name, &shared_name, &seeds, test_steps);
         super::write_atomic(&dir.join("transfer.md"), md.as_bytes())?;
-        let approaches = [
-            ("scratch", "from scratch", plot::GREY),
-            ("params", "parameter transfer", plot::RED),
-            ("features", "feature extractor", plot::BLUE),
-        ];
-        let picture = CurvesPicture {
-            title: format!(
-                "Transfer into {} (Fig. 8): episode return against environment steps, {}",
-                test.name,
-                super::count(seeds.len(), "seed")
-            ),
-            approaches: approaches
-                .iter()
-                .map(|(_, label, colour)| Approach { label: label.to_string(), colour: *colour })
-                .collect(),
-            panels: vec![Panel { arena: test.name.clone(), requirement: test.score_requirement, budget: test_steps }],
-            runs: results
-                .iter()
-                .filter_map(|r| {
-                    let approach = approaches.iter().position(|a| a.0 == r.approach)?;
-                    Some(CurveRun { approach, panel: 0, episodes: &r.curve })
-                })
-                .collect(),
-        };
+        let runs = results.iter().map(|r| (r.approach.as_str(), r.curve.as_slice()));
+        let picture = transfer_picture(&test.name, test.score_requirement, test_steps, seeds.len(), runs);
         let png = plot::render(&picture, Format::Png).context("cannot draw transfer.png")?;
         super::write_atomic(&dir.join("transfer.png"), &png)?;
         print!("{md}");
         println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
         Ok(())
     }
+}
+
+/// Table 1 as a picture: per test arena of `tests` a bar per model of `models`, from each run's
+/// steps to the requirement (`steps(test, model)`, `None` when not met within `budget`).
+/// `reproduce table1` draws it from its results, `lfrl plot` from `table1.csv`.
+pub fn table1_picture(
+    n_seeds: usize,
+    budget: u64,
+    tests: Vec<String>,
+    models: Vec<String>,
+    steps: impl Fn(&str, &str) -> Vec<Option<u64>>,
+) -> Table1Picture {
+    Table1Picture {
+        title: format!(
+            "Table 1: environment steps to the requirement in the test arenas, {}",
+            super::count(n_seeds, "seed")
+        ),
+        steps: tests.iter().map(|test| models.iter().map(|model| steps(test, model)).collect()).collect(),
+        tests,
+        models,
+        budget,
+    }
+}
+
+/// The approaches of Fig. 8: `(approach in transfer.csv, legend label, colour)`.
+pub const TRANSFER_APPROACHES: [(&str, &str, plotters::style::RGBColor); 3] = [
+    ("scratch", "from scratch", plot::GREY),
+    ("params", "parameter transfer", plot::RED),
+    ("features", "feature extractor", plot::BLUE),
+];
+
+/// Fig. 8 as a picture: one panel, the test arena `test` over `budget` steps, a line per
+/// approach of [`TRANSFER_APPROACHES`]; `runs` are `(approach, episodes)`, other approaches
+/// left out. `reproduce transfer` draws it from its results, `lfrl plot` from
+/// `curves-transfer.csv`.
+pub fn transfer_picture<'a>(
+    test: &str,
+    requirement: Option<f32>,
+    budget: u64,
+    n_seeds: usize,
+    runs: impl IntoIterator<Item = (&'a str, &'a [(u64, f32)])>,
+) -> CurvesPicture<'a> {
+    CurvesPicture::experiment(
+        format!(
+            "Transfer into {test} (Fig. 8): episode return against environment steps, {}",
+            super::count(n_seeds, "seed")
+        ),
+        TRANSFER_APPROACHES
+            .iter()
+            .map(|(_, label, colour)| Approach { label: label.to_string(), colour: *colour })
+            .collect(),
+        vec![Panel { arena: test.to_string(), requirement, budget }],
+        runs.into_iter()
+            .filter_map(|(approach, episodes)| {
+                let approach = TRANSFER_APPROACHES.iter().position(|a| a.0 == approach)?;
+                Some(CurveRun { approach, panel: 0, episodes })
+            })
+            .collect(),
+    )
 }
 
 /// The rank of `who` in `ranked` (sorted by mean, lower first): equal means share a rank, so

@@ -53,7 +53,8 @@ pub fn lifelong_approaches() -> Vec<Approach> {
     ]
 }
 
-/// The picture: a title, a legend, and the panels in rows of two (one panel: the whole width).
+/// The picture: a title, a legend, and the panels in rows (of two for the experiments; one
+/// panel: the whole width).
 pub struct CurvesPicture<'a> {
     /// The title line.
     pub title: String,
@@ -63,6 +64,69 @@ pub struct CurvesPicture<'a> {
     pub panels: Vec<Panel>,
     /// Every run.
     pub runs: Vec<Run<'a>>,
+    /// Episodes in the rolling mean of a run's returns.
+    pub window: usize,
+    /// What the runs' x values are.
+    pub x_axis: XAxis,
+    /// The line under the legend that says what the lines and bands are.
+    pub note: String,
+    /// What a panel's caption says beside the arena's name.
+    pub captions: Captions,
+    /// Where a line ends.
+    pub line_end: LineEnd,
+    /// The most panels in a row.
+    pub max_columns: usize,
+}
+
+/// What the x values of [`Run::episodes`] are.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum XAxis {
+    /// Environment steps.
+    EnvSteps,
+    /// Wall time since the run started, in milliseconds (drawn as seconds).
+    WallMillis,
+}
+
+/// A panel's caption beside the arena's name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Captions {
+    /// The experiments': `2 runs a line` (or `runs: 2 generic, 4 LFRL`), and whether the lines coincide.
+    Approaches,
+    /// How many runs the panel draws: `3 runs`.
+    Runs,
+}
+
+/// Where a line (and its band) ends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LineEnd {
+    /// At the panel's budget: each run holds its last value to the end.
+    Budget,
+    /// At the last episode of the line's shortest run (no run is drawn past its end).
+    ShortestRun,
+}
+
+impl<'a> CurvesPicture<'a> {
+    /// An experiment's picture (Fig. 6, Fig. 8): the rolling mean of [`ROLLING_EPISODES`]
+    /// episodes against environment steps, panels in rows of two, lines to the budget.
+    pub fn experiment(title: String, approaches: Vec<Approach>, panels: Vec<Panel>, runs: Vec<Run<'a>>) -> Self {
+        CurvesPicture {
+            title,
+            approaches,
+            panels,
+            runs,
+            window: ROLLING_EPISODES,
+            x_axis: XAxis::EnvSteps,
+            note: experiment_note(ROLLING_EPISODES),
+            captions: Captions::Approaches,
+            line_end: LineEnd::Budget,
+            max_columns: 2,
+        }
+    }
+}
+
+/// The experiments' line under the legend.
+pub fn experiment_note(window: usize) -> String {
+    format!("lines: mean over runs of the rolling mean of {window} episodes; bands: ± one standard deviation over runs")
 }
 
 /// Mean and standard deviation over runs at one step; `n` runs had finished an episode by then.
@@ -121,13 +185,67 @@ pub fn bands(runs: &[Vec<(u64, f64)>], budget: u64) -> Vec<Band> {
     out
 }
 
+/// Legend: the first row's middle, a row's height, and the gap between its entries, pixels.
+const LEGEND_Y: i32 = 62;
+const LEGEND_ROW: i32 = 26;
+const LEGEND_GAP: i32 = 30;
+/// A legend entry's swatch and the space before its text, pixels.
+const SWATCH: i32 = 44;
+/// The header's left margin, pixels.
+const MARGIN: i32 = 20;
+
+/// A legend entry's text width in the 16-pixel legend font (as a backend's `estimate_text_size`).
+fn legend_text_width(label: &str) -> i32 {
+    match text(16).font.layout_box(label) {
+        Ok(((x0, _), (x1, _))) => x1 - x0,
+        Err(_) => 9 * label.chars().count() as i32,
+    }
+}
+
 impl CurvesPicture<'_> {
     fn columns(&self) -> usize {
-        self.panels.len().clamp(1, 2)
+        self.panels.len().clamp(1, self.max_columns.max(1))
     }
 
     fn rows(&self) -> usize {
-        self.panels.len().div_ceil(2).max(1)
+        self.panels.len().div_ceil(self.columns()).max(1)
+    }
+
+    /// Whether any panel draws a score requirement (the legend names it).
+    fn has_requirement(&self) -> bool {
+        self.panels.iter().any(|p| p.requirement.is_some())
+    }
+
+    /// The legend's entries, `(label, colour)`, `None` for the dashed requirement, each at its
+    /// `(x, row)`: entries go left to right, onto a new row when the next would pass the edge.
+    fn legend(&self) -> Vec<(Option<usize>, i32, i32)> {
+        let width = self.size_without_legend().0 as i32;
+        let mut entries: Vec<(Option<usize>, i32)> =
+            self.approaches.iter().enumerate().map(|(i, a)| (Some(i), legend_text_width(&a.label))).collect();
+        if self.has_requirement() {
+            entries.push((None, legend_text_width("score requirement")));
+        }
+        let (mut x, mut row) = (MARGIN, 0);
+        let mut placed = Vec::with_capacity(entries.len());
+        for (entry, text_width) in entries {
+            if x > MARGIN && x + SWATCH + text_width > width - MARGIN {
+                (x, row) = (MARGIN, row + 1);
+            }
+            placed.push((entry, x, row));
+            x += SWATCH + text_width + LEGEND_GAP;
+        }
+        placed
+    }
+
+    /// Rows of the legend (at least one).
+    fn legend_rows(&self) -> i32 {
+        self.legend().iter().map(|e| e.2 + 1).max().unwrap_or(1)
+    }
+
+    /// Always at least two panels wide, for the header's legend: a single panel spans the width.
+    fn size_without_legend(&self) -> (u32, u32) {
+        let columns = self.columns().max(2) as u32;
+        (PANEL_WIDTH * columns, HEADER_HEIGHT + PANEL_HEIGHT * self.rows() as u32)
     }
 
     /// The bands of `approach` in `panel`, and how many runs they average.
@@ -138,52 +256,57 @@ impl CurvesPicture<'_> {
             .filter(|r| r.panel == panel && r.approach == approach && !r.episodes.is_empty())
             .map(|r| {
                 let returns: Vec<f32> = r.episodes.iter().map(|e| e.1).collect();
-                let smooth = rolling_mean(&returns, ROLLING_EPISODES);
+                let smooth = rolling_mean(&returns, self.window);
                 r.episodes.iter().map(|e| e.0).zip(smooth).collect()
             })
             .collect();
-        (bands(&runs, self.panels[panel].budget), runs.len())
+        let end = match self.line_end {
+            LineEnd::Budget => self.panels[panel].budget,
+            LineEnd::ShortestRun => runs.iter().filter_map(|r| r.last().map(|p| p.0)).min().unwrap_or(0),
+        };
+        (bands(&runs, end), runs.len())
     }
 }
 
 impl Picture for CurvesPicture<'_> {
     fn size(&self) -> (u32, u32) {
-        // Always two panels wide, for the header's legend: a single panel spans the width.
-        (PANEL_WIDTH * 2, HEADER_HEIGHT + PANEL_HEIGHT * self.rows() as u32)
+        let (width, height) = self.size_without_legend();
+        (width, height + (LEGEND_ROW * (self.legend_rows() - 1)) as u32)
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         root.fill(&WHITE).map_err(drawing)?;
-        let (header, body) = root.split_vertically(HEADER_HEIGHT);
-        header.draw(&Text::new(self.title.clone(), (20, 12), text(22))).map_err(drawing)?;
+        let extra = LEGEND_ROW * (self.legend_rows() - 1);
+        let (header, body) = root.split_vertically(HEADER_HEIGHT as i32 + extra);
+        header.draw(&Text::new(self.title.clone(), (MARGIN, 12), text(22))).map_err(drawing)?;
         // Legend: one entry per approach, then the band and the requirement.
-        let mut x = 20;
-        let y = 62;
-        for approach in &self.approaches {
-            header
-                .draw(&Rectangle::new([(x, y - 8), (x + 36, y + 8)], approach.colour.mix(0.2).filled()))
-                .map_err(drawing)?;
-            header
-                .draw(&PathElement::new(vec![(x, y), (x + 36, y)], approach.colour.stroke_width(3)))
-                .map_err(drawing)?;
-            let label = approach.label.clone();
-            let width = header.estimate_text_size(&label, &text(16)).map_err(drawing)?.0 as i32;
-            header.draw(&Text::new(label, (x + 44, y - 9), text(16))).map_err(drawing)?;
-            x += 44 + width + 30;
+        for (entry, x, row) in self.legend() {
+            let y = LEGEND_Y + LEGEND_ROW * row;
+            match entry {
+                Some(i) => {
+                    let approach = &self.approaches[i];
+                    header
+                        .draw(&Rectangle::new([(x, y - 8), (x + 36, y + 8)], approach.colour.mix(0.2).filled()))
+                        .map_err(drawing)?;
+                    header
+                        .draw(&PathElement::new(vec![(x, y), (x + 36, y)], approach.colour.stroke_width(3)))
+                        .map_err(drawing)?;
+                    header.draw(&Text::new(approach.label.clone(), (x + SWATCH, y - 9), text(16))).map_err(drawing)?;
+                }
+                None => {
+                    for dash in 0..4 {
+                        header
+                            .draw(&PathElement::new(
+                                vec![(x + dash * 10, y), (x + dash * 10 + 6, y)],
+                                BLACK.stroke_width(2),
+                            ))
+                            .map_err(drawing)?;
+                    }
+                    header.draw(&Text::new("score requirement", (x + SWATCH, y - 9), text(16))).map_err(drawing)?;
+                }
+            }
         }
-        for dash in 0..4 {
-            header
-                .draw(&PathElement::new(vec![(x + dash * 10, y), (x + dash * 10 + 6, y)], BLACK.stroke_width(2)))
-                .map_err(drawing)?;
-        }
-        header.draw(&Text::new("score requirement", (x + 44, y - 9), text(16))).map_err(drawing)?;
-        header
-            .draw(&Text::new(
-                format!("lines: mean over runs of the rolling mean of {ROLLING_EPISODES} episodes; bands: ± one standard deviation over runs"),
-                (20, 82),
-                text(14),
-            ))
-            .map_err(drawing)?;
+        header.draw(&Text::new(self.note.clone(), (MARGIN, 82 + extra), text(14))).map_err(drawing)?;
 
         let cells = body.split_evenly((self.rows(), self.columns()));
         for (index, (panel, cell)) in self.panels.iter().zip(&cells).enumerate() {
@@ -194,6 +317,33 @@ impl Picture for CurvesPicture<'_> {
 }
 
 impl CurvesPicture<'_> {
+    /// What the caption says beside the arena's name, from the lines' bands and run counts.
+    fn caption(&self, panel: &Panel, lines: &[(Vec<Band>, usize)]) -> String {
+        match self.captions {
+            Captions::Approaches => {
+                // "2 runs a line", or "runs: 2 generic, 4 LFRL" when the counts differ.
+                let counts = if lines.iter().all(|l| l.1 == lines[0].1) {
+                    format!("{} runs a line", lines.first().map_or(0, |l| l.1))
+                } else {
+                    let each: Vec<String> = lines
+                        .iter()
+                        .zip(&self.approaches)
+                        .map(|(l, a)| format!("{} {}", l.1, a.label.split(' ').next().unwrap_or("")))
+                        .collect();
+                    format!("runs: {}", each.join(", "))
+                };
+                // Lines that coincide (LFRL's first arena is the generic runs themselves) are named.
+                let same = lines.len() > 1 && lines.iter().all(|l| l.0 == lines[0].0) && !lines[0].0.is_empty();
+                let note = if same { "; the lines coincide" } else { "" };
+                format!("{} ({counts}{note})", panel.arena)
+            }
+            Captions::Runs => {
+                let runs: usize = lines.iter().map(|l| l.1).sum();
+                format!("{} ({})", panel.arena, if runs == 1 { "1 run".to_string() } else { format!("{runs} runs") })
+            }
+        }
+    }
+
     fn draw_panel<DB: DrawingBackend>(&self, index: usize, panel: &Panel, area: &DrawingArea<DB, Shift>) -> Result<()> {
         let lines: Vec<(Vec<Band>, usize)> =
             (0..self.approaches.len()).map(|approach| self.panel_bands(index, approach)).collect();
@@ -216,22 +366,13 @@ impl CurvesPicture<'_> {
         }
         let pad = (hi - lo) * 0.06;
         let budget = panel.budget.max(1) as f64;
-        // "2 runs a line", or "runs: 2 generic, 4 LFRL" when the counts differ.
-        let counts = if lines.iter().all(|l| l.1 == lines[0].1) {
-            format!("{} runs a line", lines.first().map_or(0, |l| l.1))
-        } else {
-            let each: Vec<String> = lines
-                .iter()
-                .zip(&self.approaches)
-                .map(|(l, a)| format!("{} {}", l.1, a.label.split(' ').next().unwrap_or("")))
-                .collect();
-            format!("runs: {}", each.join(", "))
+        let (x_desc, seconds) = match self.x_axis {
+            XAxis::EnvSteps => ("environment steps", false),
+            XAxis::WallMillis => ("wall time (s)", true),
         };
-        // Lines that coincide (LFRL's first arena is the generic runs themselves) are named.
-        let same = lines.len() > 1 && lines.iter().all(|l| l.0 == lines[0].0) && !lines[0].0.is_empty();
-        let note = if same { "; the lines coincide" } else { "" };
+        let x_label = |v: &f64| if seconds { seconds_label(*v / 1000.0, budget / 1000.0) } else { steps_label(*v) };
         let mut chart = ChartBuilder::on(area)
-            .caption(format!("{} ({counts}{note})", panel.arena), text(18))
+            .caption(self.caption(panel, &lines), text(18))
             .margin(12)
             .margin_right(24)
             .x_label_area_size(44)
@@ -240,11 +381,11 @@ impl CurvesPicture<'_> {
             .map_err(drawing)?;
         chart
             .configure_mesh()
-            .x_desc("environment steps")
+            .x_desc(x_desc)
             .y_desc("episode return")
             .x_labels(6)
             .y_labels(6)
-            .x_label_formatter(&|v| steps_label(*v))
+            .x_label_formatter(&x_label)
             .y_label_formatter(&|v| format!("{v:.0}"))
             .label_style(text(14))
             .axis_desc_style(text(15))
@@ -285,6 +426,18 @@ impl CurvesPicture<'_> {
                 .map_err(drawing)?;
         }
         Ok(())
+    }
+}
+
+/// `12`, `2.5`, `0.25`: seconds for an axis label, with the decimals an axis ending at `end`
+/// seconds needs.
+fn seconds_label(seconds: f64, end: f64) -> String {
+    if end >= 20.0 {
+        steps_label(seconds)
+    } else if end >= 2.0 {
+        format!("{seconds:.1}")
+    } else {
+        format!("{seconds:.2}")
     }
 }
 
