@@ -48,6 +48,8 @@ enum Command {
     Transfer(cmd::transfer::Args),
     /// The paper's Fig. 6: the lifelong loop env1 -> 1G -> env2 -> 2G .. vs training from scratch (curves.png).
     Lifelong(cmd::lifelong::Args),
+    /// Draw train runs' learning curves side by side, or an experiment folder's picture again, as PNG or SVG.
+    Plot(cmd::plot::Args),
     /// Upload private models to a model store.
     Upload(cmd::upload::Args),
     /// Download a shared model (a generation) from a model store.
@@ -95,6 +97,7 @@ fn main() -> ExitCode {
         Command::Transfer(args) => cmd::transfer::run(args),
         Command::Lifelong(args) => cmd::lifelong::run(args),
         Command::Reproduce(args) => cmd::reproduce::run(args),
+        Command::Plot(args) => cmd::plot::run(args),
         Command::Upload(args) => cmd::upload::run(args),
         Command::Download(args) => cmd::download::run(args),
         Command::Cloud(args) => cmd::cloud::run(args),

@@ -10,6 +10,7 @@ pub mod fuse;
 pub mod fuse_options;
 pub mod inspect;
 pub mod lifelong;
+pub mod plot;
 pub mod reproduce;
 pub mod rollout;
 pub mod store;

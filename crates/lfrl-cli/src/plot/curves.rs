@@ -70,10 +70,8 @@ pub struct CurvesPicture<'a> {
     pub x_axis: XAxis,
     /// The line under the legend that says what the lines and bands are.
     pub note: String,
-    /// What a panel's caption says beside the arena's name.
-    pub captions: Captions,
-    /// Where a line ends.
-    pub line_end: LineEnd,
+    /// The experiments' way of drawing, or `lfrl plot`'s.
+    pub style: Style,
     /// The most panels in a row.
     pub max_columns: usize,
 }
@@ -87,22 +85,18 @@ pub enum XAxis {
     WallMillis,
 }
 
-/// A panel's caption beside the arena's name.
+/// How lines, captions and the requirement's label are drawn.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Captions {
-    /// The experiments': `2 runs a line` (or `runs: 2 generic, 4 LFRL`), and whether the lines coincide.
-    Approaches,
-    /// How many runs the panel draws: `3 runs`.
+pub enum Style {
+    /// The experiments' (Fig. 6, Fig. 8): every run holds its last value to the panel's budget;
+    /// a caption says `2 runs a line` (or `runs: 2 generic, 4 LFRL`) and whether the lines
+    /// coincide; the requirement is labelled at the right.
+    Experiment,
+    /// `lfrl plot`'s, as rl-zoo3 draws runs: a line of one run is its own points, a line of
+    /// several ends at its shortest run's last episode (no run drawn past its end); a caption
+    /// says how many runs the panel draws; the requirement is labelled at the left, where the
+    /// curves have not risen yet.
     Runs,
-}
-
-/// Where a line (and its band) ends.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum LineEnd {
-    /// At the panel's budget: each run holds its last value to the end.
-    Budget,
-    /// At the last episode of the line's shortest run (no run is drawn past its end).
-    ShortestRun,
 }
 
 impl<'a> CurvesPicture<'a> {
@@ -117,8 +111,7 @@ impl<'a> CurvesPicture<'a> {
             window: ROLLING_EPISODES,
             x_axis: XAxis::EnvSteps,
             note: experiment_note(ROLLING_EPISODES),
-            captions: Captions::Approaches,
-            line_end: LineEnd::Budget,
+            style: Style::Experiment,
             max_columns: 2,
         }
     }
@@ -248,6 +241,17 @@ impl CurvesPicture<'_> {
         (PANEL_WIDTH * columns, HEADER_HEIGHT + PANEL_HEIGHT * self.rows() as u32)
     }
 
+    /// Whether `approach`'s line has a band somewhere (the experiments': always).
+    fn banded(&self, approach: usize) -> bool {
+        match self.style {
+            Style::Experiment => true,
+            Style::Runs => (0..self.panels.len()).any(|panel| {
+                let runs = self.runs.iter().filter(|r| r.panel == panel && r.approach == approach);
+                runs.filter(|r| !r.episodes.is_empty()).count() > 1
+            }),
+        }
+    }
+
     /// The bands of `approach` in `panel`, and how many runs they average.
     fn panel_bands(&self, panel: usize, approach: usize) -> (Vec<Band>, usize) {
         let runs: Vec<Vec<(u64, f64)>> = self
@@ -260,9 +264,14 @@ impl CurvesPicture<'_> {
                 r.episodes.iter().map(|e| e.0).zip(smooth).collect()
             })
             .collect();
-        let end = match self.line_end {
-            LineEnd::Budget => self.panels[panel].budget,
-            LineEnd::ShortestRun => runs.iter().filter_map(|r| r.last().map(|p| p.0)).min().unwrap_or(0),
+        let end = match self.style {
+            Style::Experiment => self.panels[panel].budget,
+            // One run: its own points.
+            Style::Runs if runs.len() == 1 => {
+                let points = runs[0].iter().map(|&(step, mean)| Band { step: step as f64, mean, std: 0.0 });
+                return (points.collect(), 1);
+            }
+            Style::Runs => runs.iter().filter_map(|r| r.last().map(|p| p.0)).min().unwrap_or(0),
         };
         (bands(&runs, end), runs.len())
     }
@@ -285,9 +294,11 @@ impl Picture for CurvesPicture<'_> {
             match entry {
                 Some(i) => {
                     let approach = &self.approaches[i];
-                    header
-                        .draw(&Rectangle::new([(x, y - 8), (x + 36, y + 8)], approach.colour.mix(0.2).filled()))
-                        .map_err(drawing)?;
+                    if self.banded(i) {
+                        header
+                            .draw(&Rectangle::new([(x, y - 8), (x + 36, y + 8)], approach.colour.mix(0.2).filled()))
+                            .map_err(drawing)?;
+                    }
                     header
                         .draw(&PathElement::new(vec![(x, y), (x + 36, y)], approach.colour.stroke_width(3)))
                         .map_err(drawing)?;
@@ -319,8 +330,8 @@ impl Picture for CurvesPicture<'_> {
 impl CurvesPicture<'_> {
     /// What the caption says beside the arena's name, from the lines' bands and run counts.
     fn caption(&self, panel: &Panel, lines: &[(Vec<Band>, usize)]) -> String {
-        match self.captions {
-            Captions::Approaches => {
+        match self.style {
+            Style::Experiment => {
                 // "2 runs a line", or "runs: 2 generic, 4 LFRL" when the counts differ.
                 let counts = if lines.iter().all(|l| l.1 == lines[0].1) {
                     format!("{} runs a line", lines.first().map_or(0, |l| l.1))
@@ -337,7 +348,7 @@ impl CurvesPicture<'_> {
                 let note = if same { "; the lines coincide" } else { "" };
                 format!("{} ({counts}{note})", panel.arena)
             }
-            Captions::Runs => {
+            Style::Runs => {
                 let runs: usize = lines.iter().map(|l| l.1).sum();
                 format!("{} ({})", panel.arena, if runs == 1 { "1 run".to_string() } else { format!("{runs} runs") })
             }
@@ -393,8 +404,9 @@ impl CurvesPicture<'_> {
             .light_line_style(RGBColor(245, 245, 245))
             .draw()
             .map_err(drawing)?;
-        for ((bands, _), approach) in lines.iter().zip(&self.approaches) {
-            if bands.is_empty() {
+        for ((bands, n_runs), approach) in lines.iter().zip(&self.approaches) {
+            // A band of one run has no width (the experiments draw it all the same).
+            if bands.is_empty() || (*n_runs == 1 && self.style == Style::Runs) {
                 continue;
             }
             let mut outline: Vec<(f64, f64)> = bands.iter().map(|b| (b.step, b.mean + b.std)).collect();
@@ -413,16 +425,30 @@ impl CurvesPicture<'_> {
             chart
                 .draw_series(DashedLineSeries::new(vec![(0.0, r), (budget, r)], 8, 6, BLACK.stroke_width(2)))
                 .map_err(drawing)?;
-            let anchor = text(14).pos(plotters::style::text_anchor::Pos::new(
-                plotters::style::text_anchor::HPos::Right,
-                plotters::style::text_anchor::VPos::Bottom,
-            ));
+            let right = (plotters::style::text_anchor::HPos::Right, budget * 0.99);
+            let (h_pos, x) = match self.style {
+                Style::Experiment => right,
+                Style::Runs => {
+                    // Where fewer line points fall in the label's box: a third of the width,
+                    // from the requirement up to about 20 pixels over it.
+                    let label_height = (hi - lo + 2.0 * pad) * 20.0 / f64::from(area.dim_in_pixel().1.max(1));
+                    let clashes = |from: f64, to: f64| {
+                        let points = lines.iter().flat_map(|(bands, _)| bands);
+                        points
+                            .filter(|b| b.step >= from && b.step <= to && b.mean >= r && b.mean <= r + label_height)
+                            .count()
+                    };
+                    if clashes(0.0, budget / 3.0) <= clashes(budget * 2.0 / 3.0, budget) {
+                        (plotters::style::text_anchor::HPos::Left, budget * 0.01)
+                    } else {
+                        right
+                    }
+                }
+            };
+            let anchor =
+                text(14).pos(plotters::style::text_anchor::Pos::new(h_pos, plotters::style::text_anchor::VPos::Bottom));
             chart
-                .draw_series(std::iter::once(Text::new(
-                    format!("requirement {r:.0}"),
-                    (budget * 0.99, r + pad * 0.15),
-                    anchor,
-                )))
+                .draw_series(std::iter::once(Text::new(format!("requirement {r:.0}"), (x, r + pad * 0.15), anchor)))
                 .map_err(drawing)?;
         }
         Ok(())

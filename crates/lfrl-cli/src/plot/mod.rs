@@ -120,3 +120,18 @@ pub const GREEN: RGBColor = RGBColor(44, 160, 44);
 pub const GREY: RGBColor = RGBColor(120, 120, 120);
 /// Orange: the laser's reach.
 pub const ORANGE: RGBColor = RGBColor(255, 127, 14);
+
+/// The lines of `lfrl plot`, in order (matplotlib's `tab10`, whose colours stay apart for most
+/// eyes and in print).
+pub const PALETTE: [RGBColor; 10] = [
+    BLUE,
+    ORANGE,
+    GREEN,
+    RED,
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
