@@ -501,6 +501,64 @@ mod tests {
     }
 
     #[test]
+    fn a_long_legend_wraps_onto_rows_within_the_width_and_the_picture_grows_by_them() {
+        super::super::register_fonts();
+        let panel = || Panel { arena: "env1".into(), requirement: Some(1.0), budget: 100 };
+        let picture = |n: usize| CurvesPicture {
+            approaches: (0..n)
+                .map(|i| Approach { label: format!("a-rather-long-run-folder-name-s{i}"), colour: BLUE })
+                .collect(),
+            style: Style::Runs,
+            ..CurvesPicture::experiment("title".into(), vec![], vec![panel(), panel()], vec![])
+        };
+        assert_eq!(picture(2).legend_rows(), 1);
+        assert_eq!(picture(2).size(), (1240, 530));
+        let long = picture(9);
+        let rows = long.legend_rows();
+        assert!(rows >= 3, "9 long labels and the requirement take rows: {rows}");
+        assert_eq!(long.size(), (1240, 530 + 26 * (rows as u32 - 1)));
+        for (entry, x, _) in long.legend() {
+            let label = entry.map_or("score requirement".to_string(), |i| long.approaches[i].label.clone());
+            assert!(x + SWATCH + legend_text_width(&label) <= 1240 - MARGIN, "{label} passes the edge");
+        }
+    }
+
+    #[test]
+    fn a_line_of_one_run_is_its_own_points_and_of_several_ends_at_the_shortest() {
+        let a = [(10, 1.0), (20, 3.0)];
+        let b = [(10, 3.0), (15, 5.0), (30, 7.0)];
+        let panel = Panel { arena: "env1".into(), requirement: None, budget: 40 };
+        let runs = vec![
+            Run { approach: 0, panel: 0, episodes: &a },
+            Run { approach: 1, panel: 0, episodes: &a },
+            Run { approach: 1, panel: 0, episodes: &b },
+        ];
+        let approaches =
+            vec![Approach { label: "a".into(), colour: BLUE }, Approach { label: "ab".into(), colour: RED }];
+        let picture = CurvesPicture {
+            window: 1,
+            style: Style::Runs,
+            ..CurvesPicture::experiment("title".into(), approaches, vec![panel], runs)
+        };
+        let (one, n) = picture.panel_bands(0, 0);
+        assert_eq!(n, 1);
+        assert_eq!(one, vec![Band { step: 10.0, mean: 1.0, std: 0.0 }, Band { step: 20.0, mean: 3.0, std: 0.0 }]);
+        // a and b: from step 10 (both started) to 20 (a's last episode); at 20, a holds 3 and b 5.
+        let (two, n) = picture.panel_bands(0, 1);
+        assert_eq!(n, 2);
+        assert_eq!(two.first().unwrap(), &Band { step: 10.0, mean: 2.0, std: 1.0 });
+        assert_eq!(two.last().unwrap(), &Band { step: 20.0, mean: 4.0, std: 1.0 });
+        assert!(picture.banded(1) && !picture.banded(0));
+    }
+
+    #[test]
+    fn seconds_labels_have_the_decimals_the_axis_needs() {
+        assert_eq!(seconds_label(1.25, 1.5), "1.25");
+        assert_eq!(seconds_label(2.5, 3.0), "2.5");
+        assert_eq!(seconds_label(1500.0, 3000.0), "1.5k");
+    }
+
+    #[test]
     fn step_labels_are_short() {
         assert_eq!(steps_label(250_000.0), "250k");
         assert_eq!(steps_label(1_500_000.0), "1.5M");
