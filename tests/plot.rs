@@ -164,6 +164,11 @@ fn experiment_folders_are_drawn_again_as_svg() {
     ok(&[&args[..], &["--test-steps", "300", "--samples", "200", "-q", "--out", "t1"]].concat(), d);
     ok(&["plot", "t1", "--out", "table1.png"], d);
     assert_eq!(std::fs::read(d.join("table1.png")).unwrap(), std::fs::read(d.join("t1/table1.png")).unwrap());
+    // A table1 folder's lifelong curves too.
+    ok(&["plot", "t1", "--picture", "curves", "--out", "t1-curves.png"], d);
+    assert_eq!(decode_png(&d.join("t1-curves.png")), decode_png(&d.join("t1/curves.png")));
+    let err = fails(&["plot", "ll", "--picture", "table1", "--out", "no.png"], d);
+    assert!(err.contains("--picture table1: ll is an `lfrl lifelong` folder, which has no table1.png"), "{err}");
     ok(&["plot", "t1", "--out", "table1.svg"], d);
     let texts = svg_texts(&d.join("table1.svg"));
     assert!(texts.iter().any(|t| t.starts_with("Table 1: environment steps to the requirement")), "{texts:?}");

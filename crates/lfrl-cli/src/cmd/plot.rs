@@ -39,6 +39,11 @@ pub struct Args {
     /// The title line [default: what the picture shows].
     #[arg(long, value_name = "TEXT")]
     title: Option<String>,
+    /// Which of an experiment folder's pictures to draw: `curves` (Fig. 6, of the lifelong loop
+    /// that `reproduce table1` and `reproduce transfer` run too), `table1` or `transfer`
+    /// [default: the folder's own: table1.png, transfer.png, or lifelong's curves.png].
+    #[arg(long, value_enum, value_name = "PICTURE")]
+    picture: Option<PictureChoice>,
     /// The x axis of train runs' curves: environment steps, or wall time (the episode logs'
     /// `wall_s`, seconds since the run started).
     #[arg(long, value_enum, default_value_t = XChoice::EnvSteps, value_name = "AXIS")]
@@ -52,6 +57,17 @@ enum XChoice {
     EnvSteps,
     /// Wall seconds since the run started (`wall_s`).
     Time,
+}
+
+/// `--picture`: an experiment folder's picture, by the name of the file the experiment wrote.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum PictureChoice {
+    /// curves.png: Fig. 6, the lifelong loop's curves.
+    Curves,
+    /// table1.png: Table 1's steps to the requirement.
+    Table1,
+    /// transfer.png: Fig. 8, the transfer approaches' curves.
+    Transfer,
 }
 
 /// The largest `--window`.
@@ -140,79 +156,111 @@ fn job(args: &Args) -> Result<Job> {
                 kind.name()
             );
         }
-        if kind == Kind::Table1 && args.window.is_some() {
-            bail!("--window smooths curves; {} is {}, whose picture is bars", dir.display(), kind.name());
+    }
+    let dir = &args.runs[0];
+    let picture = match (kind, args.picture) {
+        (Kind::Train, None) => Kind::Train,
+        (Kind::Train, Some(_)) => {
+            bail!("--picture picks one of an experiment folder's pictures; {} is {}", dir.display(), kind.name())
         }
+        (_, None) => kind,
+        (Kind::Table1 | Kind::Transfer, Some(PictureChoice::Curves)) => {
+            if !dir.join("curves.csv").is_file() || !dir.join("lifelong.csv").is_file() {
+                bail!(
+                    "--picture curves: {} has no lifelong loop's curves.csv and lifelong.csv (it transferred a given --from model?)",
+                    dir.display()
+                );
+            }
+            Kind::Lifelong
+        }
+        (Kind::Lifelong, Some(PictureChoice::Curves))
+        | (Kind::Table1, Some(PictureChoice::Table1))
+        | (Kind::Transfer, Some(PictureChoice::Transfer)) => kind,
+        (_, Some(other)) => bail!(
+            "--picture {}: {} is {}, which has no {}.png",
+            choice_name(other),
+            dir.display(),
+            kind.name(),
+            choice_name(other)
+        ),
+    };
+    if picture == Kind::Table1 && args.window.is_some() {
+        bail!("--window smooths curves; Table 1's picture is bars");
     }
     let window = args.window.map_or(ROLLING_EPISODES, |w| w as usize);
-    let dir = &args.runs[0];
-    let (bytes, what, warnings) = match kind {
+    let (bytes, what, warnings) = match picture {
         Kind::Train => {
             let runs = read_train_runs(&args.runs, args.labels.as_deref())?;
             let (bytes, warnings) = train_picture(&runs, args, window, format)?;
-            (
-                bytes,
-                format!("{} of {}", super::count(runs.runs.len(), "run"), super::count(args.runs.len(), "folder")),
-                warnings,
-            )
+            let what =
+                format!("{} of {}", super::count(runs.runs.len(), "run"), super::count(args.runs.len(), "folder"));
+            (bytes, what, warnings)
         }
-        Kind::Lifelong => {
-            let data = ExperimentCurves::read(dir, "curves.csv")?;
-            // Every run has a row in lifelong.csv; one without a finished episode none in curves.csv.
-            let rows: Vec<(u64, LifelongRow)> = read_csv(&dir.join("lifelong.csv"), &["arena", "seed"])?;
-            let arenas: Vec<(String, Option<f32>)> = distinct(rows.iter().map(|(_, r)| r.arena.clone()))
-                .into_iter()
-                .map(|a| (a.clone(), requirement_of(&a)))
-                .collect();
-            let seeds = distinct(rows.iter().map(|(_, r)| r.seed)).len();
-            let budget = lifelong_budget(dir)?;
-            let runs = data
-                .runs
-                .iter()
-                .map(|r| Ok((lifelong_line(&data.path, r)?, r.arena.as_str(), r.episodes.as_slice())))
-                .collect::<Result<Vec<_>>>()?;
-            let mut picture = super::lifelong::curves_picture(&arenas, budget, seeds, runs);
-            retitle(&mut picture.title, args.title.as_deref());
-            smooth(&mut picture, window);
-            (plot::render(&picture, format)?, "the lifelong curves (Fig. 6)".to_string(), vec![])
-        }
-        Kind::Transfer => {
-            let data = ExperimentCurves::read(dir, "curves-transfer.csv")?;
-            let rows: Vec<(u64, TransferRow)> = read_csv(&dir.join("transfer.csv"), &["approach", "arena", "seed"])?;
-            let Some((_, first)) = rows.first() else {
-                bail!("{} has no run", dir.join("transfer.csv").display());
-            };
-            let seeds = distinct(rows.iter().map(|(_, r)| r.seed)).len();
-            let budget = transfer_budget(dir)?;
-            let runs = data.runs.iter().map(|r| (r.approach.as_str(), r.episodes.as_slice()));
-            let mut picture =
-                super::reproduce::transfer_picture(&first.arena, requirement_of(&first.arena), budget, seeds, runs);
-            retitle(&mut picture.title, args.title.as_deref());
-            smooth(&mut picture, window);
-            (plot::render(&picture, format)?, "the transfer curves (Fig. 8)".to_string(), vec![])
-        }
-        Kind::Table1 => {
-            let path = dir.join("table1.csv");
-            let rows: Vec<(u64, Table1Row)> =
-                read_csv(&path, &["model", "arena", "seed", "steps_to_requirement", "env_steps"])?;
-            if rows.is_empty() {
-                bail!("{} has no run", path.display());
-            }
-            let tests = distinct(rows.iter().map(|(_, r)| r.arena.clone()));
-            let models = distinct(rows.iter().map(|(_, r)| r.model.clone()));
-            let seeds = distinct(rows.iter().map(|(_, r)| r.seed)).len();
-            let budget = rows.iter().map(|(_, r)| r.env_steps).max().unwrap_or(0);
-            let mut picture = super::reproduce::table1_picture(seeds, budget, tests, models, |test, model| {
-                rows.iter()
-                    .filter(|(_, r)| r.arena == test && r.model == model)
-                    .map(|(_, r)| r.steps_to_requirement)
-                    .collect()
-            });
-            retitle(&mut picture.title, args.title.as_deref());
-            (plot::render(&picture, format)?, "Table 1".to_string(), vec![])
-        }
+        Kind::Lifelong => (lifelong_folder(dir, args, window, format)?, "the lifelong curves (Fig. 6)".into(), vec![]),
+        Kind::Transfer => (transfer_folder(dir, args, window, format)?, "the transfer curves (Fig. 8)".into(), vec![]),
+        Kind::Table1 => (table1_folder(dir, args, format)?, "Table 1".into(), vec![]),
     };
     Ok(Job { bytes, out: args.out.clone(), warnings, what })
+}
+
+/// An `lfrl lifelong` folder's Fig. 6 (curves.png), drawn again from curves.csv, lifelong.csv
+/// and settings.json.
+fn lifelong_folder(dir: &Path, args: &Args, window: usize, format: Format) -> Result<Vec<u8>> {
+    let data = ExperimentCurves::read(dir, "curves.csv")?;
+    // Every run has a row in lifelong.csv; one without a finished episode none in curves.csv.
+    let rows: Vec<(u64, LifelongRow)> = read_csv(&dir.join("lifelong.csv"), &["arena", "seed"])?;
+    let arenas: Vec<(String, Option<f32>)> = distinct(rows.iter().map(|(_, r)| r.arena.clone()))
+        .into_iter()
+        .map(|a| (a.clone(), requirement_of(&a)))
+        .collect();
+    let seeds = distinct(rows.iter().map(|(_, r)| r.seed)).len();
+    let budget = lifelong_budget(dir)?;
+    let runs = data
+        .runs
+        .iter()
+        .map(|r| Ok((lifelong_line(&data.path, r)?, r.arena.as_str(), r.episodes.as_slice())))
+        .collect::<Result<Vec<_>>>()?;
+    let mut picture = super::lifelong::curves_picture(&arenas, budget, seeds, runs);
+    retitle(&mut picture.title, args.title.as_deref());
+    smooth(&mut picture, window);
+    plot::render(&picture, format)
+}
+
+/// A `reproduce transfer` folder's Fig. 8 (transfer.png), drawn again from curves-transfer.csv,
+/// transfer.csv and transfer.md.
+fn transfer_folder(dir: &Path, args: &Args, window: usize, format: Format) -> Result<Vec<u8>> {
+    let data = ExperimentCurves::read(dir, "curves-transfer.csv")?;
+    let rows: Vec<(u64, TransferRow)> = read_csv(&dir.join("transfer.csv"), &["approach", "arena", "seed"])?;
+    let Some((_, first)) = rows.first() else {
+        bail!("{} has no run", dir.join("transfer.csv").display());
+    };
+    let seeds = distinct(rows.iter().map(|(_, r)| r.seed)).len();
+    let budget = transfer_budget(dir)?;
+    let runs = data.runs.iter().map(|r| (r.approach.as_str(), r.episodes.as_slice()));
+    let mut picture =
+        super::reproduce::transfer_picture(&first.arena, requirement_of(&first.arena), budget, seeds, runs);
+    retitle(&mut picture.title, args.title.as_deref());
+    smooth(&mut picture, window);
+    plot::render(&picture, format)
+}
+
+/// A `reproduce table1` folder's Table 1 (table1.png), drawn again from table1.csv.
+fn table1_folder(dir: &Path, args: &Args, format: Format) -> Result<Vec<u8>> {
+    let path = dir.join("table1.csv");
+    let rows: Vec<(u64, Table1Row)> =
+        read_csv(&path, &["model", "arena", "seed", "steps_to_requirement", "env_steps"])?;
+    if rows.is_empty() {
+        bail!("{} has no run", path.display());
+    }
+    let tests = distinct(rows.iter().map(|(_, r)| r.arena.clone()));
+    let models = distinct(rows.iter().map(|(_, r)| r.model.clone()));
+    let seeds = distinct(rows.iter().map(|(_, r)| r.seed)).len();
+    let budget = rows.iter().map(|(_, r)| r.env_steps).max().unwrap_or(0);
+    let mut picture = super::reproduce::table1_picture(seeds, budget, tests, models, |test, model| {
+        rows.iter().filter(|(_, r)| r.arena == test && r.model == model).map(|(_, r)| r.steps_to_requirement).collect()
+    });
+    retitle(&mut picture.title, args.title.as_deref());
+    plot::render(&picture, format)
 }
 
 impl Job {
@@ -223,6 +271,15 @@ impl Job {
         super::write_atomic(&self.out, &self.bytes)?;
         println!("wrote {} ({} bytes): {}", self.out.display(), self.bytes.len(), self.what);
         Ok(())
+    }
+}
+
+/// `curves`, `table1`, `transfer`.
+fn choice_name(choice: PictureChoice) -> &'static str {
+    match choice {
+        PictureChoice::Curves => "curves",
+        PictureChoice::Table1 => "table1",
+        PictureChoice::Transfer => "transfer",
     }
 }
 
