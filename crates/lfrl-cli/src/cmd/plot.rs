@@ -121,10 +121,10 @@ impl Kind {
 /// picture drawn.
 fn job(args: &Args) -> Result<Job> {
     let format = Format::from_path("--out", &args.out)?;
+    super::check_writable("--out", &args.out)?;
     if !args.force && std::fs::symlink_metadata(&args.out).is_ok() {
         bail!("--out {} already exists; give a new file name, or --force to replace it", args.out.display());
     }
-    super::check_writable("--out", &args.out)?;
     let kinds = args.runs.iter().map(|dir| kind_of(dir)).collect::<Result<Vec<Kind>>>()?;
     check_distinct(&args.runs)?;
     let kind = kinds[0];
