@@ -11,3 +11,4 @@ mod fuse;
 mod live;
 mod mcap;
 mod pictures;
+mod plot;
