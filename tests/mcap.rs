@@ -384,6 +384,50 @@ fn the_foxglove_layout_shows_topics_training_files_have() {
     assert_eq!(ids, configured);
 }
 
+/// Every message of a file is valid under the JSON Schema its channel carries, and the
+/// well-known ones are Foxglove's own (`@foxglove/schemas`): rollouts in arenas with moving
+/// obstacles (env3) and polygons (test3), and a training file with its evaluation.
+#[test]
+fn every_message_is_valid_under_the_schema_its_file_carries() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let actions = [vec!["2"; 15], vec!["0"; 10], vec!["2"; 10]].concat().join(",");
+    for env in ["env3", "test3"] {
+        ok(&["rollout", "--env", env, "--seed", "2", "--actions", &actions, "--mcap", &format!("{env}.mcap")], d);
+    }
+    std::fs::write(d.join("metrics.toml"), "[dqn]\nmetrics_interval = 100\nlearning_starts = 100\n").unwrap();
+    let args =
+        ["train", "--env", "env3", "--steps", "400", "--eval-episodes", "2", "--quiet", "--config", "metrics.toml"];
+    ok(&[&args[..], &["--run-dir", "run", "--mcap", "train.mcap", "--mcap-every", "2"]].concat(), d);
+    let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("../crates/lfrl-cli/assets/foxglove-schemas");
+    for file in ["env3.mcap", "test3.mcap", "train.mcap"] {
+        let bytes = std::fs::read(d.join(file)).unwrap();
+        let mut validators = BTreeMap::new();
+        let mut checked = BTreeMap::<String, usize>::new();
+        for message in ::mcap::MessageStream::new(&bytes).unwrap() {
+            let message = message.unwrap();
+            let schema = message.channel.schema.as_ref().expect("a schema");
+            assert_eq!(schema.encoding, "jsonschema");
+            let validator = validators.entry(message.channel.id).or_insert_with(|| {
+                if let Some(name) = schema.name.strip_prefix("foxglove.") {
+                    let published = std::fs::read(assets.join(format!("{name}.json"))).unwrap();
+                    assert_eq!(schema.data.as_ref(), published, "{} is Foxglove's {name}", message.channel.topic);
+                }
+                let schema: Value = serde_json::from_slice(&schema.data).expect("a JSON schema");
+                jsonschema::validator_for(&schema).expect("a valid JSON Schema")
+            });
+            let body: Value = serde_json::from_slice(&message.data).expect("a JSON message");
+            if let Err(error) = validator.validate(&body) {
+                panic!("{file}: {} message {body} is invalid: {error}", message.channel.topic);
+            }
+            *checked.entry(message.channel.topic.clone()).or_default() += 1;
+        }
+        for topic in ["/tf", "/scan", "/arena", "/robot/path", "/log"] {
+            assert!(checked.get(topic).is_some_and(|&n| n > 0), "{file}: no {topic} messages: {checked:?}");
+        }
+    }
+}
+
 /// [`read_messages`] for a training file, which also has `/train` and `/eval`.
 fn read_messages_with_train(bytes: &[u8]) -> Vec<Read> {
     let mut messages = Vec::new();

@@ -640,20 +640,28 @@ impl RunInfo<'_> {
 
 /// Schemas and channels of every topic.
 fn add_channels(sink: &mut impl Sink, range_max: f32, training: bool) -> Result<Channels> {
-    let mut channel = |topic: &str, schema: &str, schema_json: Value, metadata: BTreeMap<String, String>| {
-        let data = serde_json::to_vec(&schema_json).expect("a JSON value serializes");
-        sink.add_channel(topic, schema, &data, metadata)
+    let mut foxglove = |topic: &str, schema: &str, data: &[u8], metadata: BTreeMap<String, String>| {
+        sink.add_channel(topic, schema, data, metadata)
     };
     let none = BTreeMap::new;
     let mut scan_metadata = BTreeMap::new();
     scan_metadata.insert("range_min".to_string(), lfrl_sim::LASER_MIN_RANGE.to_string());
     scan_metadata.insert("range_max".to_string(), range_max.to_string());
+    let tf = foxglove("/tf", "foxglove.FrameTransforms", schemas::FRAME_TRANSFORMS, none())?;
+    let scan = foxglove("/scan", "foxglove.LaserScan", schemas::LASER_SCAN, scan_metadata)?;
+    let arena = foxglove("/arena", "foxglove.SceneUpdate", schemas::SCENE_UPDATE, none())?;
+    let path = foxglove("/robot/path", "foxglove.PosesInFrame", schemas::POSES_IN_FRAME, none())?;
+    let log = foxglove("/log", "foxglove.Log", schemas::LOG, none())?;
+    let mut channel = |topic: &str, schema: &str, schema_json: Value, metadata: BTreeMap<String, String>| {
+        let data = serde_json::to_vec(&schema_json).expect("a JSON value serializes");
+        sink.add_channel(topic, schema, &data, metadata)
+    };
     Ok(Channels {
-        tf: channel("/tf", "foxglove.FrameTransforms", schemas::frame_transforms(), none())?,
-        scan: channel("/scan", "foxglove.LaserScan", schemas::laser_scan(), scan_metadata)?,
-        arena: channel("/arena", "foxglove.SceneUpdate", schemas::scene_update(), none())?,
-        path: channel("/robot/path", "foxglove.PosesInFrame", schemas::poses_in_frame(), none())?,
-        log: channel("/log", "foxglove.Log", schemas::log(), none())?,
+        tf,
+        scan,
+        arena,
+        path,
+        log,
         q: channel(
             "/q",
             "lfrl.Q",
@@ -866,121 +874,28 @@ fn moved_shape(shape: &Shape, centre: [f32; 2], turn: f32) -> Shape {
     }
 }
 
-/// JSON Schemas of the messages as this file writes them: the fields Foxglove's well-known
-/// schemas of the same name define, in their JSON encoding.
+/// The topics' JSON Schemas: Foxglove's own for its well-known schemas (as it publishes them,
+/// `assets/foxglove-schemas`), and flat objects of numbers for the Plot panel's topics.
 mod schemas {
     use serde_json::{Value, json};
 
-    fn number() -> Value {
-        json!({"type": "number"})
-    }
+    /// `foxglove.FrameTransforms`.
+    pub static FRAME_TRANSFORMS: &[u8] = include_bytes!("../assets/foxglove-schemas/FrameTransforms.json");
+    /// `foxglove.LaserScan`.
+    pub static LASER_SCAN: &[u8] = include_bytes!("../assets/foxglove-schemas/LaserScan.json");
+    /// `foxglove.SceneUpdate`.
+    pub static SCENE_UPDATE: &[u8] = include_bytes!("../assets/foxglove-schemas/SceneUpdate.json");
+    /// `foxglove.PosesInFrame`.
+    pub static POSES_IN_FRAME: &[u8] = include_bytes!("../assets/foxglove-schemas/PosesInFrame.json");
+    /// `foxglove.Log`.
+    pub static LOG: &[u8] = include_bytes!("../assets/foxglove-schemas/Log.json");
 
-    fn object(properties: Value) -> Value {
-        json!({"type": "object", "properties": properties})
-    }
-
-    fn time() -> Value {
-        object(json!({"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}}))
-    }
-
-    fn vector3() -> Value {
-        object(json!({"x": number(), "y": number(), "z": number()}))
-    }
-
-    fn quaternion() -> Value {
-        object(json!({"x": number(), "y": number(), "z": number(), "w": number()}))
-    }
-
-    fn pose() -> Value {
-        object(json!({"position": vector3(), "orientation": quaternion()}))
-    }
-
-    fn color() -> Value {
-        object(json!({"r": number(), "g": number(), "b": number(), "a": number()}))
-    }
-
-    fn array(items: Value) -> Value {
-        json!({"type": "array", "items": items})
-    }
-
-    fn string() -> Value {
-        json!({"type": "string"})
-    }
-
-    fn titled(title: &str, schema: Value) -> Value {
-        let mut schema = schema;
-        schema["title"] = json!(title);
-        schema
-    }
-
-    pub fn frame_transforms() -> Value {
-        let transform = object(json!({
-            "timestamp": time(), "parent_frame_id": string(), "child_frame_id": string(),
-            "translation": vector3(), "rotation": quaternion(),
-        }));
-        titled("foxglove.FrameTransforms", object(json!({"transforms": array(transform)})))
-    }
-
-    pub fn laser_scan() -> Value {
-        titled(
-            "foxglove.LaserScan",
-            object(json!({
-                "timestamp": time(), "frame_id": string(), "pose": pose(), "start_angle": number(),
-                "end_angle": number(), "ranges": array(number()), "intensities": array(number()),
-            })),
-        )
-    }
-
-    pub fn poses_in_frame() -> Value {
-        titled(
-            "foxglove.PosesInFrame",
-            object(json!({"timestamp": time(), "frame_id": string(), "poses": array(pose())})),
-        )
-    }
-
-    pub fn log() -> Value {
-        titled(
-            "foxglove.Log",
-            object(json!({
-                "timestamp": time(), "level": {"type": "integer", "minimum": 0, "maximum": 5},
-                "message": string(), "name": string(), "file": string(), "line": {"type": "integer", "minimum": 0},
-            })),
-        )
-    }
-
-    pub fn scene_update() -> Value {
-        let size = vector3();
-        let cube = object(json!({"pose": pose(), "size": size, "color": color()}));
-        let cylinder = object(json!({
-            "pose": pose(), "size": vector3(), "bottom_scale": number(), "top_scale": number(), "color": color(),
-        }));
-        let arrow = object(json!({
-            "pose": pose(), "shaft_length": number(), "shaft_diameter": number(), "head_length": number(),
-            "head_diameter": number(), "color": color(),
-        }));
-        let line = object(json!({
-            "type": {"type": "integer", "minimum": 0, "maximum": 2}, "pose": pose(), "thickness": number(),
-            "scale_invariant": {"type": "boolean"}, "points": array(vector3()), "color": color(),
-            "colors": array(color()), "indices": array(json!({"type": "integer", "minimum": 0})),
-        }));
-        let anything = json!({"type": "object"});
-        let entity = object(json!({
-            "timestamp": time(), "frame_id": string(), "id": string(), "lifetime": time(),
-            "frame_locked": {"type": "boolean"}, "metadata": array(anything.clone()), "arrows": array(arrow),
-            "cubes": array(cube), "spheres": array(anything.clone()), "cylinders": array(cylinder),
-            "lines": array(line), "triangles": array(anything.clone()), "texts": array(anything.clone()),
-            "models": array(anything.clone()),
-        }));
-        let deletion = object(json!({
-            "timestamp": time(), "type": {"type": "integer", "minimum": 0, "maximum": 1}, "id": string(),
-        }));
-        titled("foxglove.SceneUpdate", object(json!({"deletions": array(deletion), "entities": array(entity)})))
-    }
-
-    /// An object of the named numeric fields (the Plot panel's kind of message).
+    /// An object of the named numeric fields (the Plot panel's kind of message); `null` where a
+    /// value is missing (the Q-values of a random or played action) or not finite.
     pub fn flat(fields: &[&str]) -> Value {
-        let properties: serde_json::Map<String, Value> = fields.iter().map(|f| (f.to_string(), number())).collect();
-        object(Value::Object(properties))
+        let properties: serde_json::Map<String, Value> =
+            fields.iter().map(|f| (f.to_string(), json!({"type": ["number", "null"]}))).collect();
+        json!({"type": "object", "properties": properties})
     }
 }
 
