@@ -18,7 +18,7 @@ use crate::robot::{
     integrate_unicycle, wrap_angle,
 };
 use crate::world::World;
-use crate::{COLLISION_RANGE, GOAL_RADIUS, OBS_DIM, Observation};
+use crate::{COLLISION_RANGE, OBS_DIM, Observation};
 
 /// Floor of the distance-rate denominator, m (guards a goal drawn at the robot's position).
 const MIN_GOAL_DISTANCE: f64 = 0.01;
@@ -114,6 +114,18 @@ pub fn round2(value: f64) -> f64 {
         scaled.round()
     };
     rounded / 100.0
+}
+
+/// [`GOAL_RADIUS`](crate::GOAL_RADIUS) in f64, as ROBOTIS compares with it (`current_distance < 0.2`). Widening the
+/// f32 constant gives 0.2000000030, above the rounded distance 0.20, which would count a robot
+/// 0.195..0.2 m from the goal as arrived.
+const GOAL_RADIUS_F64: f64 = 0.2;
+
+/// ROBOTIS' goal test (ML-2018 `getState`): the distance rounded to 2 d.p. (`rounded_distance`,
+/// as [`round2`] gives it) is below 0.2 m. A robot 0.196 m away (0.20) has not arrived, one
+/// 0.194 m away (0.19) has.
+pub(crate) fn reaches_goal(rounded_distance: f64) -> bool {
+    rounded_distance < GOAL_RADIUS_F64
 }
 
 /// Heading shaping of ML-2018 `setReward`, literally:
@@ -218,7 +230,7 @@ impl Env {
     /// proximity penalty, replaced by the collision reward on a collision (a laser reading
     /// below [`COLLISION_RANGE`] or the navigation footprint touching a
     /// shape) and by the goal reward when the rounded goal distance is below
-    /// [`GOAL_RADIUS`] (both on one step: goal reward, terminated). On a goal
+    /// [`GOAL_RADIUS`](crate::GOAL_RADIUS) (both on one step: goal reward, terminated). On a goal
     /// a new goal is drawn at once, and the returned observation already points at it. The step
     /// that reaches the step limit is truncated unless it terminated. Stepping on after an
     /// episode ended simply continues; callers reset.
@@ -238,7 +250,7 @@ impl Env {
         // Sense.
         self.sense();
         let collision = self.min_reading < COLLISION_RANGE || self.world.footprint_collides(&self.robot);
-        let goal_reached = self.distance < f64::from(GOAL_RADIUS);
+        let goal_reached = reaches_goal(self.distance);
 
         // Reward: shaping, replaced by the terminal values.
         let rewards = &self.arena.rewards;
@@ -396,6 +408,15 @@ mod tests {
                 assert!((heading_shaping(heading, action) - closed).abs() < 1e-9, "{heading} {action}");
             }
         }
+    }
+
+    #[test]
+    fn goal_test_compares_the_rounded_distance_with_0_2() {
+        // ROBOTIS: round(hypot(...), 2) < 0.2. 0.196 -> 0.20 (not reached), 0.194 -> 0.19 (reached).
+        assert!(!reaches_goal(round2(0.196)));
+        assert!(!reaches_goal(round2(0.2)));
+        assert!(reaches_goal(round2(0.194)));
+        assert!(reaches_goal(round2(0.0)));
     }
 
     #[test]

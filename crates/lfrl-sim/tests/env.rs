@@ -253,6 +253,24 @@ fn goal_reached_respawns_and_continues() {
     assert!(step.goal_reached && step.terminated && !step.collision);
 }
 
+#[test]
+fn goal_needs_the_rounded_distance_below_0_2() {
+    // ROBOTIS: round(hypot(...), 2) < 0.2. One straight step (0.03 m) towards the goal (0.6, 0)
+    // ends 0.196 m away (0.20: not reached) or 0.194 m away (0.19: reached).
+    let mut env = builtin_env("env1");
+    env.set_pose(Pose { x: 0.6 - 0.226, y: 0.0, yaw: 0.0 });
+    let step = env.step(2);
+    assert!(!step.goal_reached && !step.terminated, "{step:?}");
+    assert_eq!(env.observation()[25], 0.2);
+    assert_eq!(env.goal(), [0.6, 0.0]);
+
+    let mut env = builtin_env("env1");
+    env.set_pose(Pose { x: 0.6 - 0.224, y: 0.0, yaw: 0.0 });
+    let step = env.step(2);
+    assert!(step.goal_reached && step.reward == 200.0, "{step:?}");
+    assert_ne!(env.goal(), [0.6, 0.0]);
+}
+
 /// Walks the goal sequence by teleporting onto each goal and stepping.
 fn goal_sequence(env: &mut Env, count: usize) -> Vec<[f32; 2]> {
     let mut goals = vec![env.goal()];
