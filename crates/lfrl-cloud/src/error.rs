@@ -108,6 +108,10 @@ pub enum Error {
     /// An evolution that cannot go on, e.g. `cannot evolve: min_privates must be at least 1`.
     #[error("cannot evolve: {0}")]
     Evolve(String),
+    /// An evaluation that cannot run, e.g. `cannot evaluate: generation 2 in env1: model expects
+    /// a laser range of 3.5 m, environment has 2 m`.
+    #[error("cannot evaluate: {0}")]
+    Evaluate(String),
     /// An experiment that cannot go on, e.g. `training lfrl in env2 (seed 1, robot 0) failed: ..`.
     #[error("{0}")]
     Experiment(String),

@@ -24,15 +24,18 @@ pub enum Area {
     Shared,
     /// `refused/`: the evolver's records of privates it refused, `<sha256>.json`.
     Refused,
+    /// `evals/`: greedy evaluations of generations, `<NNNNNN>.json`.
+    Evals,
 }
 
 impl Area {
-    /// The key prefix, without the trailing `/`: `privates`, `shared` or `refused`.
+    /// The key prefix, without the trailing `/`: `privates`, `shared`, `refused` or `evals`.
     pub fn prefix(self) -> &'static str {
         match self {
             Area::Privates => "privates",
             Area::Shared => "shared",
             Area::Refused => "refused",
+            Area::Evals => "evals",
         }
     }
 }
@@ -51,10 +54,12 @@ impl Key {
 
     /// `shared/<NNNNNN>.st`, the shared model of a generation (1 is 1G; 0 is refused).
     pub fn shared(generation: u32) -> Result<Key> {
-        if generation == 0 {
-            return Err(Error::InvalidKey("invalid generation 0: generations start at 1".to_string()));
-        }
-        Ok(Key(format!("{}/{generation:0width$}.st", Area::Shared.prefix(), width = GENERATION_DIGITS)))
+        generation_key(Area::Shared, generation, ".st")
+    }
+
+    /// `evals/<NNNNNN>.json`, the evaluation of a generation (numbered as [`Key::shared`]).
+    pub fn evaluation(generation: u32) -> Result<Key> {
+        generation_key(Area::Evals, generation, ".json")
     }
 
     /// `refused/<sha256>.json`, the record of why the evolver refused the private of that hash.
@@ -78,6 +83,13 @@ impl fmt::Display for Key {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(&self.0)
     }
+}
+
+fn generation_key(area: Area, generation: u32, extension: &str) -> Result<Key> {
+    if generation == 0 {
+        return Err(Error::InvalidKey("invalid generation 0: generations start at 1".to_string()));
+    }
+    Ok(Key(format!("{}/{generation:0width$}{extension}", area.prefix(), width = GENERATION_DIGITS)))
 }
 
 /// Whether `text` is a SHA-256 as keys (and lineage) hold it: 64 lowercase hex digits.
@@ -105,12 +117,22 @@ pub fn parse_refused_key(key: &str) -> Option<&str> {
 /// The generation in a key of `shared/` as [`Key::shared`] writes it (`shared/000012.st` is
 /// 12), `None` for any other key (`shared/12.st`, `shared/000000.st`, `shared/x.st`).
 pub fn parse_shared_key(key: &str) -> Option<u32> {
-    let digits = key.strip_prefix(Area::Shared.prefix())?.strip_prefix('/')?.strip_suffix(".st")?;
+    parse_generation_key(key, Area::Shared, ".st")
+}
+
+/// The generation in a key of `evals/` as [`Key::evaluation`] writes it (`evals/000012.json`
+/// is 12), `None` for any other key.
+pub fn parse_evaluation_key(key: &str) -> Option<u32> {
+    parse_generation_key(key, Area::Evals, ".json")
+}
+
+fn parse_generation_key(key: &str, area: Area, extension: &str) -> Option<u32> {
+    let digits = key.strip_prefix(area.prefix())?.strip_prefix('/')?.strip_suffix(extension)?;
     if !digits.bytes().all(|b| b.is_ascii_digit()) {
         return None;
     }
     let generation: u32 = digits.parse().ok()?;
-    (Key::shared(generation).ok()?.as_str() == key).then_some(generation)
+    (generation_key(area, generation, extension).ok()?.as_str() == key).then_some(generation)
 }
 
 fn parse_hash_key<'k>(key: &'k str, area: Area, extension: &str) -> Option<&'k str> {
@@ -164,6 +186,14 @@ mod tests {
         assert_eq!(parse_private_key(&format!("privates/{HASH}.json")), None);
         assert_eq!(parse_private_key(&format!("refused/{HASH}.st")), None);
         assert_eq!(parse_refused_key(&format!("refused/{HASH}.json")), Some(HASH));
+        assert_eq!(Key::evaluation(3).unwrap().as_str(), "evals/000003.json");
+        assert!(Key::evaluation(0).is_err());
+        for generation in [1, 12, 1_000_000, u32::MAX] {
+            assert_eq!(parse_evaluation_key(Key::evaluation(generation).unwrap().as_str()), Some(generation));
+        }
+        for stray in ["evals/1.json", "evals/000000.json", "evals/000001.st", "shared/000001.json", "evals/x.json"] {
+            assert_eq!(parse_evaluation_key(stray), None, "{stray}");
+        }
         assert_eq!(parse_private_key(&format!("privates/{}.st", HASH.to_uppercase())), None);
     }
 }

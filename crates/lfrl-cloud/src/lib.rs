@@ -66,6 +66,7 @@
 //! | `privates/<sha256>.st` | an uploaded private model, named by the SHA-256 of its tensor data ([`lfrl_rl::ModelFile::tensor_sha256`]) | create-only: a second upload of the same tensors writes nothing |
 //! | `shared/<NNNNNN>.st` | the shared model of generation N, zero-padded to 6 digits (`000001.st` is 1G) | create-only: exactly one evolver wins a generation number; never overwritten |
 //! | `refused/<sha256>.json` | why the evolver refused the private `privates/<sha256>.st`: `{"key", "sha256", "reason", "time"}` (RFC 3339, UTC) | create-only |
+//! | `evals/<NNNNNN>.json` | the greedy evaluation of generation N without further training ([`GenerationEvaluation`]): `{"format":"lfrl-eval", "generation", "key", "sha256", "time", "seconds", "results"}`, `results` holding one `lfrl eval --json` object per arena | create-only, only for a generation the store holds with that `sha256` |
 //!
 //! "Latest" is the highest generation present; there is no mutable pointer. Model files are
 //! the `.st` files of `lfrl_rl::ModelFile` (safetensors, readable by PyTorch).
@@ -98,12 +99,13 @@
 #![warn(missing_docs)]
 
 pub use crate::error::{Error, Result};
+pub use crate::evaluations::{EVALUATION_FORMAT, GenerationEvaluation, evaluate_generation};
 pub use crate::evolve::{
     Evolution, EvolveConfig, GenerationInfo, MAX_ATTEMPTS, PrivateInfo, Published, Refused, StoreState, evolve,
 };
 pub use crate::layout::{
-    Area, GENERATION_DIGITS, Key, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256, is_sha256, parse_private_key,
-    parse_refused_key, parse_shared_key,
+    Area, GENERATION_DIGITS, Key, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256, is_sha256,
+    parse_evaluation_key, parse_private_key, parse_refused_key, parse_shared_key,
 };
 pub use crate::models::{Refusal, UploadOutcome, is_shared};
 pub use crate::store::{
@@ -114,6 +116,7 @@ pub use crate::store::{
 pub mod lifelong;
 
 mod error;
+mod evaluations;
 mod evolve;
 mod layout;
 mod models;

@@ -37,8 +37,13 @@ use crate::layout::Key;
 use crate::store::Store;
 use crate::{Error, Result};
 
+pub use retention::{
+    CautiousRow, CautiousSummary, Retention, RetentionRow, cautious, cautious_summary, retention, retention_arenas,
+    retention_config,
+};
 pub use runs::{Run, RunResult, Settings, mean, mean_std, run_batch};
 
+mod retention;
 mod runs;
 
 /// Seed offset between robots of the same seed: robot r trains with seed + r * 1000.
@@ -360,5 +365,54 @@ mod tests {
         assert!(!dir.path().join("store/seed-2").exists(), "checking creates nothing");
         let err = run(&Plan { envs: vec![], ..plan("memory://", dir.path()) }, &Silent).unwrap_err().to_string();
         assert_eq!(err, "a lifelong experiment needs at least one arena");
+    }
+
+    #[test]
+    fn retention_evaluates_every_generation_everywhere_and_privates_at_home() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = dir.path().join("store").display().to_string();
+        let plan = plan(&store, &dir.path().join("models"));
+        let result = run(&plan, &Silent).unwrap();
+        let models_before: Vec<lfrl_rl::ModelFile> =
+            result.chains[0].generations.iter().map(|g| g.published.model.clone()).collect();
+        let test1 = ArenaSpec::builtin("test1").unwrap();
+        let retention = retention(&plan, &result, std::slice::from_ref(&test1), 4).unwrap();
+        assert_eq!(retention.arenas, ["env1", "env2", "test1"]);
+        let cells: Vec<(u32, &str, &str)> =
+            retention.rows.iter().map(|r| (r.generation, r.model.as_str(), r.report.env.as_str())).collect();
+        assert_eq!(
+            cells,
+            [
+                (1, "1G", "env1"),
+                (1, "1G", "env2"),
+                (1, "1G", "test1"),
+                (1, "private-env1-r0", "env1"),
+                (2, "2G", "env1"),
+                (2, "2G", "env2"),
+                (2, "2G", "test1"),
+                (2, "private-env2-r0", "env2"),
+            ]
+        );
+        for row in &retention.rows {
+            let r = &row.report;
+            assert_eq!((r.episodes, r.score_episodes, r.seed, row.seed), (4, 4, 1, 1));
+            assert_eq!(r.success_rate + r.collision_rate + r.timeout_rate, 1.0, "{r:?}");
+        }
+        // Each row is what `evaluate` gives alone, whatever the threads.
+        let private = &result.lfrl.iter().find(|r| r.arena == "env2").unwrap().outcome.model;
+        let alone = lfrl_rl::evaluate(private, &plan.envs[1], &plan.settings.sim, &retention_config(1, 4)).unwrap();
+        assert_eq!(retention.rows[7].report, alone);
+        // Stored with each generation.
+        let seed_store = Store::open(&seed_store_url(&store, 1)).unwrap();
+        let stored = seed_store.evaluations().unwrap();
+        assert_eq!(stored.iter().map(|e| e.generation).collect::<Vec<_>>(), [1, 2]);
+        assert_eq!(stored[1].results, retention.rows[4..7].iter().map(|r| r.report.clone()).collect::<Vec<_>>());
+        // Nothing trained or fused changed.
+        let after: Vec<lfrl_rl::ModelFile> = (1..=2).map(|g| seed_store.get_generation(g).unwrap().0).collect();
+        assert_eq!(after, models_before);
+        let cautious = cautious(&retention.rows);
+        let pairs: Vec<(u32, &str, &str)> =
+            cautious.iter().map(|r| (r.generation, r.arena.as_str(), r.input.as_str())).collect();
+        assert_eq!(pairs, [(1, "env1", "private-env1-r0"), (2, "env1", "1G"), (2, "env2", "private-env2-r0")]);
     }
 }

@@ -381,3 +381,53 @@ fn a_memory_store_is_shared_by_its_clones_only() {
     assert!(memory().privates().unwrap().is_empty());
     assert_eq!(format!("{store:?}"), "Store { url: \"memory://\", .. }");
 }
+
+#[test]
+fn evaluations_are_create_only_and_only_of_generations_held() {
+    on_both(|store| {
+        let one = shared(1, 7);
+        store.put_generation(1, &one.to_bytes().unwrap()).unwrap();
+        let arenas = [lfrl_sim::ArenaSpec::builtin("env1").unwrap(), lfrl_sim::ArenaSpec::builtin("test1").unwrap()];
+        let config = lfrl_rl::EvalConfig { episodes: 3, score_episodes: 2, seed: 5 };
+        let sim = lfrl_sim::SimConfig::default();
+        let evaluation = evaluate_generation(1, &one, &arenas, &sim, &config, 2).unwrap();
+        assert_eq!(evaluation.results.iter().map(|r| r.env.as_str()).collect::<Vec<_>>(), ["env1", "test1"]);
+        let alone = lfrl_rl::evaluate(&one, &arenas[1], &sim, &config).unwrap();
+        assert_eq!(evaluation.result("test1"), Some(&alone), "each arena as `evaluate` alone gives it");
+        assert!(store.evaluations().unwrap().is_empty());
+
+        // Refused before anything is written: no such generation, another model, another format.
+        let two = GenerationEvaluation { generation: 2, key: "shared/000002.st".into(), ..evaluation.clone() };
+        let err = store.put_evaluation(&two).unwrap_err().to_string();
+        assert_eq!(err, "model refused: an evaluation of shared/000002.st, which the store does not hold");
+        let other = GenerationEvaluation { sha256: shared(1, 8).tensor_sha256(), ..evaluation.clone() };
+        let err = store.put_evaluation(&other).unwrap_err().to_string();
+        assert!(err.contains(&format!("but shared/000001.st has {}", one.tensor_sha256())), "{err}");
+        let foreign = GenerationEvaluation { format: "x".into(), ..evaluation.clone() };
+        assert!(store.put_evaluation(&foreign).unwrap_err().to_string().contains("expected format \"lfrl-eval\""));
+        assert!(store.list(Area::Evals).unwrap().is_empty());
+
+        assert_eq!(store.put_evaluation(&evaluation).unwrap(), PutOutcome::Created);
+        let again = GenerationEvaluation { seconds: 99.0, ..evaluation.clone() };
+        assert_eq!(store.put_evaluation(&again).unwrap(), PutOutcome::AlreadyExists);
+        assert_eq!(store.evaluations().unwrap(), [evaluation.clone()]);
+        assert_eq!(store.get_evaluation(1).unwrap(), evaluation);
+        assert!(matches!(store.get_evaluation(2), Err(Error::NotFound { .. })));
+
+        // A record under another generation's key is corrupt.
+        let two_key = Key::evaluation(2).unwrap();
+        store.put_create(&two_key, serde_json::to_vec(&evaluation).unwrap()).unwrap();
+        let err = store.evaluations().unwrap_err().to_string();
+        assert!(err.contains("evals/000002.json is corrupt: it records shared/000001.st"), "{err}");
+    });
+}
+
+#[test]
+fn an_evaluation_of_a_model_that_does_not_fit_the_simulator_is_an_error() {
+    let one = shared(1, 7);
+    let arenas = [lfrl_sim::ArenaSpec::builtin("env1").unwrap()];
+    let sim = lfrl_sim::SimConfig { laser_range: 2.0, ..lfrl_sim::SimConfig::default() };
+    let config = lfrl_rl::EvalConfig { episodes: 1, score_episodes: 1, seed: 0 };
+    let err = evaluate_generation(1, &one, &arenas, &sim, &config, 1).unwrap_err().to_string();
+    assert!(err.starts_with("cannot evaluate: generation 1 in env1: ") && err.contains("laser range"), "{err}");
+}

@@ -1,7 +1,7 @@
 //! Greedy evaluation: success, collision and timeout rates, SPL, and the paper's score.
 
 use lfrl_sim::{ArenaSpec, DT, Env, LINEAR_VELOCITY, N_ACTIONS, Observation, SimConfig, Step};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::model_file::ModelFile;
 use crate::network::greedy_action;
@@ -55,7 +55,7 @@ impl Default for EvalConfig {
 }
 
 /// Evaluation results; the JSON form of `lfrl eval --json`.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {
     /// Arena name.
     pub env: String,
@@ -216,6 +216,40 @@ pub fn evaluate_observed(
         score_episodes: config.score_episodes,
         seed: config.seed,
     })
+}
+
+/// One evaluation of [`evaluate_parallel`]: `model` greedily in `arena`.
+#[derive(Clone, Copy, Debug)]
+pub struct EvalJob<'a> {
+    /// The model.
+    pub model: &'a ModelFile,
+    /// The arena.
+    pub arena: &'a ArenaSpec,
+    /// The simulator settings.
+    pub sim: &'a SimConfig,
+    /// Episodes and seeds.
+    pub config: &'a EvalConfig,
+}
+
+/// Run several evaluations at once on an explicit rayon pool of `threads` threads, one
+/// evaluation per task. Each gives what [`evaluate`] gives alone (episodes are seeded, and
+/// nothing is shared between tasks), so the results do not depend on `threads`. A model whose
+/// observations or actions do not fit `sim` is an error of its job. Results in the order of
+/// `jobs`.
+pub fn evaluate_parallel(jobs: &[EvalJob<'_>], threads: usize) -> Result<Vec<Result<EvalReport>>> {
+    use rayon::prelude::*;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()
+        .map_err(|e| Error::Threads { threads, reason: e.to_string() })?;
+    Ok(pool.install(|| {
+        jobs.par_iter()
+            .map(|job| {
+                job.model.check_compatible(&crate::obs_spec(job.sim), &crate::action_spec())?;
+                evaluate(job.model, job.arena, job.sim, job.config)
+            })
+            .collect()
+    }))
 }
 
 #[cfg(test)]

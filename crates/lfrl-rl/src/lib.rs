@@ -38,7 +38,8 @@ pub use crate::dqn::{
 };
 pub use crate::error::{Error, Result, human_bytes};
 pub use crate::eval::{
-    EvalConfig, EvalObserver, EvalReport, GreedyPolicy, SCORE_SEED_OFFSET, evaluate, evaluate_observed,
+    EvalConfig, EvalJob, EvalObserver, EvalReport, GreedyPolicy, SCORE_SEED_OFFSET, evaluate, evaluate_observed,
+    evaluate_parallel,
 };
 pub use crate::model_file::{
     ActionSpec, MAX_HEADER_BYTES, MAX_MODEL_FILE_BYTES, ModelFile, ModelMeta, ObsSpec, describe_spec,

@@ -1,6 +1,8 @@
 //! Learning smoke tests: the real DQN on the real simulator, small seeded budgets, asserted outcomes.
 
-use lfrl_rl::{DqnConfig, EvalConfig, NoObserver, Start, TrainRequest, evaluate, train, train_parallel};
+use lfrl_rl::{
+    DqnConfig, EvalConfig, EvalJob, NoObserver, Start, TrainRequest, evaluate, evaluate_parallel, train, train_parallel,
+};
 use lfrl_sim::{ArenaSpec, SimConfig};
 
 fn request(arena: &str, steps: u64, seed: u64) -> TrainRequest {
@@ -47,6 +49,29 @@ fn training_is_deterministic_alone_and_in_parallel() {
     assert_eq!(par_b.model.params, alone_b.model.params);
     let other = train(&request("env2", 4_000, 99), &mut NoObserver).unwrap();
     assert_ne!(other.model.params, alone_a.model.params, "the seed matters");
+}
+
+#[test]
+fn parallel_evaluation_gives_what_each_evaluation_gives_alone() {
+    let r = request("env1", 3_000, 2);
+    let model = train(&r, &mut NoObserver).unwrap().model;
+    let config = EvalConfig { episodes: 8, score_episodes: 3, seed: 4 };
+    let arenas: Vec<ArenaSpec> = ["env1", "env2", "test1"].iter().map(|n| ArenaSpec::builtin(n).unwrap()).collect();
+    let jobs: Vec<EvalJob> =
+        arenas.iter().map(|arena| EvalJob { model: &model, arena, sim: &r.sim, config: &config }).collect();
+    let alone: Vec<lfrl_rl::EvalReport> =
+        arenas.iter().map(|arena| evaluate(&model, arena, &r.sim, &config).unwrap()).collect();
+    for threads in [1, 2, 3] {
+        let parallel: Vec<lfrl_rl::EvalReport> =
+            evaluate_parallel(&jobs, threads).unwrap().into_iter().map(Result::unwrap).collect();
+        assert_eq!(parallel, alone, "{threads} threads");
+    }
+    assert_eq!(alone[2].env, "test1");
+    // A model that does not fit the simulator is an error of its job, not a panic.
+    let short_laser = SimConfig { laser_range: 2.0, ..SimConfig::default() };
+    let job = EvalJob { model: &model, arena: &arenas[0], sim: &short_laser, config: &config };
+    let err = evaluate_parallel(&[job], 1).unwrap().remove(0).unwrap_err().to_string();
+    assert!(err.contains("laser range"), "{err}");
 }
 
 #[test]

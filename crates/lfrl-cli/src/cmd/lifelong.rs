@@ -1,8 +1,10 @@
 //! `lfrl lifelong`: the paper's Fig. 6, LFRL against the generic approach.
 
+use std::collections::BTreeSet;
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use lfrl_cloud::lifelong::{CautiousRow, CautiousSummary, Retention, RetentionRow};
 use lfrl_fusion::FusionReport;
 use serde::Serialize;
 
@@ -33,6 +35,16 @@ pub struct Args {
     /// Print the rows of lifelong.csv as JSON instead of the table.
     #[arg(long)]
     json: bool,
+    /// After training, evaluate every generation greedily, without further training, in every
+    /// arena of --envs and in test1..test3, and each private model in its own arena: N navigation
+    /// episodes (seeds from the experiment seed, as `lfrl eval --episodes N --seed <seed>`) and N
+    /// training-style episodes for the score each. Writes retention.csv and cautious.csv, adds
+    /// the table to lifelong.md and stores each generation's evaluation in its store
+    /// (evals/<NNNNNN>.json). 0 turns it off. It costs (generations x arenas + privates)
+    /// evaluations per seed: with the defaults 4 x 7 + 4 = 32 of 2 x 100 episodes, about 20 s
+    /// per seed on 2 cores (the 4 trainings and fusions take about 100 s).
+    #[arg(long, default_value_t = 100, value_name = "N")]
+    retention_episodes: usize,
 }
 
 /// A row of `lifelong.csv`.
@@ -81,6 +93,10 @@ struct Job {
     dir: std::path::PathBuf,
     /// The stores' base address (seed n's store is `<store>/seed-<n>`).
     store: String,
+    /// Navigation (and score) episodes of the retention evaluation; 0: none.
+    retention_episodes: usize,
+    /// The arenas generations are evaluated in besides `envs`.
+    test_arenas: Vec<lfrl_sim::ArenaSpec>,
     quiet: bool,
     json: bool,
 }
@@ -95,15 +111,37 @@ fn job(args: &Args) -> Result<Job> {
     let seeds = experiment::seeds(args.common.seed, args.common.seeds, runs_per_seed, span)?;
     let settings = Settings::new(args.steps, fusion, args.common.threads);
     settings.dqn.validate()?;
+    if args.retention_episodes > 0 {
+        for &seed in &seeds {
+            lfrl_cloud::lifelong::retention_config(seed, args.retention_episodes)
+                .validate()
+                .with_context(|| format!("--retention-episodes {} with seed {seed}", args.retention_episodes))?;
+        }
+    }
+    let test_arenas = TEST_ARENAS.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
     args.store.check(&seeds)?;
     let dir = experiment::out_dir(args.common.out.as_deref(), "lifelong", args.common.force)?;
     let store = args.store.base(&dir, &seeds, args.common.force)?;
-    Ok(Job { envs, seeds, robots: args.robots, settings, dir, store, quiet: args.common.quiet, json: args.json })
+    Ok(Job {
+        envs,
+        seeds,
+        robots: args.robots,
+        settings,
+        dir,
+        store,
+        retention_episodes: args.retention_episodes,
+        test_arenas,
+        quiet: args.common.quiet,
+        json: args.json,
+    })
 }
+
+/// The built-in test arenas every generation is also evaluated in.
+const TEST_ARENAS: [&str; 3] = ["test1", "test2", "test3"];
 
 impl Job {
     fn run(self) -> Result<()> {
-        let Job { envs, seeds, robots, settings, dir, store, quiet, json } = self;
+        let Job { envs, seeds, robots, settings, dir, store, retention_episodes, test_arenas, quiet, json } = self;
         let runs_total = envs.len() * seeds.len() * (1 + robots) - seeds.len();
         let fusions = (envs.len() * seeds.len()) as u64;
         let steps = settings.dqn.total_timesteps;
@@ -112,8 +150,21 @@ impl Job {
         let plan = lfrl_cloud::lifelong::Plan { envs, seeds, robots, settings, store, models_dir: dir.join("models") };
         let result = experiment::lifelong(&plan, &progress)?;
         progress.finish();
-        let report = write_outputs(&dir, &result, &plan.settings)?;
+        let mut report = write_outputs(&dir, &result, &plan.settings)?;
         write_curves_picture(&dir.join("curves.png"), &result, &plan.envs, steps)?;
+        if retention_episodes > 0 {
+            if !quiet {
+                let models: usize = result.chains.iter().map(|c| c.generations.len()).sum();
+                eprintln!(
+                    "retention: evaluating {} and their privates, {} episodes each",
+                    super::count(models, "generation"),
+                    retention_episodes
+                );
+            }
+            let retention = lfrl_cloud::lifelong::retention(&plan, &result, &test_arenas, retention_episodes)?;
+            report.push_str(&write_retention(&dir, &retention)?);
+            super::write_atomic(&dir.join("lifelong.md"), report.as_bytes())?;
+        }
         if json {
             let rows: Vec<Row> = result.lfrl.iter().chain(&result.generic).map(Row::of).collect();
             println!("{}", serde_json::to_string_pretty(&rows)?);
@@ -274,9 +325,220 @@ fn markdown(result: &Lifelong, settings: &Settings) -> String {
     md
 }
 
+/// Columns of `retention.csv`.
+const RETENTION_HEADER: [&str; 9] =
+    ["generation", "seed", "model", "arena", "success_rate", "collision_rate", "timeout_rate", "spl", "mean_score"];
+
+/// A row of `retention.csv`: one model of one seed evaluated in one arena.
+#[derive(Serialize)]
+struct RetentionCsvRow<'a> {
+    /// For a private model, the generation that fused it.
+    generation: u32,
+    seed: u64,
+    /// `2G` or `private-<arena>-r<robot>`.
+    model: &'a str,
+    arena: &'a str,
+    success_rate: Decimals<4>,
+    collision_rate: Decimals<4>,
+    timeout_rate: Decimals<4>,
+    spl: Decimals<4>,
+    mean_score: Decimals<2>,
+}
+
+impl<'a> RetentionCsvRow<'a> {
+    fn of(row: &'a RetentionRow) -> Self {
+        let r = &row.report;
+        RetentionCsvRow {
+            generation: row.generation,
+            seed: row.seed,
+            model: &row.model,
+            arena: &r.env,
+            success_rate: Decimals(r.success_rate),
+            collision_rate: Decimals(r.collision_rate),
+            timeout_rate: Decimals(r.timeout_rate),
+            spl: Decimals(r.spl),
+            mean_score: Decimals(r.mean_score),
+        }
+    }
+}
+
+/// Columns of `cautious.csv`.
+const CAUTIOUS_HEADER: [&str; 10] = [
+    "generation",
+    "seed",
+    "arena",
+    "input",
+    "success_rate",
+    "input_success_rate",
+    "collision_rate",
+    "input_collision_rate",
+    "timeout_rate",
+    "input_timeout_rate",
+];
+
+/// A row of `cautious.csv`: a generation against the input that stands for one arena.
+#[derive(Serialize)]
+struct CautiousCsvRow<'a> {
+    generation: u32,
+    seed: u64,
+    arena: &'a str,
+    input: &'a str,
+    success_rate: Decimals<4>,
+    input_success_rate: Decimals<4>,
+    collision_rate: Decimals<4>,
+    input_collision_rate: Decimals<4>,
+    timeout_rate: Decimals<4>,
+    input_timeout_rate: Decimals<4>,
+}
+
+impl<'a> CautiousCsvRow<'a> {
+    fn of(r: &'a CautiousRow) -> Self {
+        CautiousCsvRow {
+            generation: r.generation,
+            seed: r.seed,
+            arena: &r.arena,
+            input: &r.input,
+            success_rate: Decimals(r.success_rate),
+            input_success_rate: Decimals(r.input_success_rate),
+            collision_rate: Decimals(r.collision_rate),
+            input_collision_rate: Decimals(r.input_collision_rate),
+            timeout_rate: Decimals(r.timeout_rate),
+            input_timeout_rate: Decimals(r.input_timeout_rate),
+        }
+    }
+}
+
+/// Write `retention.csv` and `cautious.csv`; return the Markdown section of `lifelong.md`.
+fn write_retention(dir: &Path, retention: &Retention) -> Result<String> {
+    let mut w = writer_with_header(Vec::new(), &RETENTION_HEADER)?;
+    for row in &retention.rows {
+        w.serialize(RetentionCsvRow::of(row))?;
+    }
+    super::write_atomic(&dir.join("retention.csv"), &w.into_inner()?)?;
+    let cautious = lfrl_cloud::lifelong::cautious(&retention.rows);
+    let mut w = writer_with_header(Vec::new(), &CAUTIOUS_HEADER)?;
+    for row in &cautious {
+        w.serialize(CautiousCsvRow::of(row))?;
+    }
+    super::write_atomic(&dir.join("cautious.csv"), &w.into_inner()?)?;
+    Ok(retention_markdown(retention, &lfrl_cloud::lifelong::cautious_summary(&cautious)))
+}
+
+/// The retention table (rows: generations, then privates; columns: arenas; cells success /
+/// collision % averaged over seeds), the cautious lines and the evaluation's time.
+fn retention_markdown(retention: &Retention, cautious: &[CautiousSummary]) -> String {
+    let seeds: BTreeSet<u64> = retention.rows.iter().map(|r| r.seed).collect();
+    let mut md = format!(
+        "\n## Retention\n\nEvery generation evaluated greedily, without further training, in every arena, and each \
+         private model in its own arena (what the generations were to retain): success / collision rate, % of {} \
+         navigation episodes per model and arena (seeds from the experiment seed), mean over {}. Every figure, with \
+         timeouts, SPL and score, is in retention.csv.\n\n| model | {} |\n|---|{}\n",
+        retention.episodes,
+        super::count(seeds.len(), "seed"),
+        retention.arenas.join(" | "),
+        "---|".repeat(retention.arenas.len())
+    );
+    let mut models: Vec<(bool, u32, &str)> = Vec::new();
+    for row in &retention.rows {
+        let key = (row.is_private(), row.generation, row.model.as_str());
+        if !models.contains(&key) {
+            models.push(key);
+        }
+    }
+    models.sort();
+    for (private, generation, model) in models {
+        let cells: Vec<String> = retention
+            .arenas
+            .iter()
+            .map(|arena| {
+                let here: Vec<&RetentionRow> = retention
+                    .rows
+                    .iter()
+                    .filter(|r| {
+                        r.is_private() == private
+                            && r.generation == generation
+                            && r.model == model
+                            && r.report.env == *arena
+                    })
+                    .collect();
+                let success = experiment::mean_std(&here.iter().map(|r| r.report.success_rate).collect::<Vec<_>>());
+                let collision = experiment::mean_std(&here.iter().map(|r| r.report.collision_rate).collect::<Vec<_>>());
+                match (success, collision) {
+                    (Some((s, _)), Some((c, _))) => format!("{:.0} / {:.0}", 100.0 * s, 100.0 * c),
+                    _ => "-".to_string(),
+                }
+            })
+            .collect();
+        md.push_str(&format!("| {model} | {} |\n", cells.join(" | ")));
+    }
+    md.push_str(
+        "\nCautious (the paper: the shared model \"will not make serious mistakes\" but is not the best): each \
+         generation's collision rate in the arenas of its inputs against the input that stands for each (a private \
+         fused into it in its own arena, the previous generation in the arenas before), mean over arenas and seeds; \
+         per arena in cautious.csv.\n\n",
+    );
+    let percent = |(own, inputs): (f64, f64)| format!("{:.1}% vs {:.1}%", 100.0 * own, 100.0 * inputs);
+    for summary in cautious {
+        md.push_str(&format!(
+            "- {}G: collisions {} ({}): {}; timeouts {}; success {}\n",
+            summary.generation,
+            percent(summary.collision_rate),
+            summary.inputs.join(", "),
+            if summary.is_cautious() { "cautious" } else { "not cautious" },
+            percent(summary.timeout_rate),
+            percent(summary.success_rate),
+        ));
+    }
+    md.push_str(&format!(
+        "\nRetention evaluation: {} ({} navigation + {} score episodes each) in {:.1} s.\n",
+        super::count(retention.rows.len(), "evaluation"),
+        retention.episodes,
+        retention.episodes,
+        retention.seconds
+    ));
+    md
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_retention_headers_name_the_rows_fields() {
+        let row = RetentionRow {
+            generation: 1,
+            seed: 1,
+            model: "1G".into(),
+            report: lfrl_rl::EvalReport {
+                env: "env1".into(),
+                episodes: 1,
+                success_rate: 1.0,
+                collision_rate: 0.0,
+                timeout_rate: 0.0,
+                mean_steps_to_goal: Some(10.0),
+                spl: 0.9,
+                mean_score: 100.0,
+                score_episodes: 1,
+                seed: 1,
+            },
+        };
+        assert_eq!(crate::csv_rows::header_of(&RetentionCsvRow::of(&row)), RETENTION_HEADER.join(","));
+        let cautious = lfrl_cloud::lifelong::cautious(&[row]);
+        assert!(cautious.is_empty(), "1G without its private has no input to meet");
+        let cautious = CautiousRow {
+            generation: 1,
+            seed: 1,
+            arena: "env1".into(),
+            input: "private-env1-r0".into(),
+            success_rate: 1.0,
+            input_success_rate: 1.0,
+            collision_rate: 0.0,
+            input_collision_rate: 0.0,
+            timeout_rate: 0.0,
+            input_timeout_rate: 0.0,
+        };
+        assert_eq!(crate::csv_rows::header_of(&CautiousCsvRow::of(&cautious)), CAUTIOUS_HEADER.join(","));
+    }
 
     #[test]
     fn the_fusion_header_names_the_row_s_fields() {
