@@ -10,3 +10,4 @@ mod experiments;
 mod fuse;
 mod mcap;
 mod pictures;
+mod retention;

@@ -61,7 +61,7 @@ impl GenerationEvaluation {
 }
 
 /// Evaluate `model`, the shared model of generation `generation`, greedily in every arena of
-/// `arenas` (side by side on `threads` threads; the numbers do not depend on it), each as
+/// `arenas` (side by side on `threads` threads, 0: one per core; the numbers do not depend on it), each as
 /// `config` says. Nothing is stored: see [`Store::put_evaluation`].
 pub fn evaluate_generation(
     generation: u32,

@@ -231,15 +231,15 @@ pub struct EvalJob<'a> {
     pub config: &'a EvalConfig,
 }
 
-/// Run several evaluations at once on an explicit rayon pool of `threads` threads, one
-/// evaluation per task. Each gives what [`evaluate`] gives alone (episodes are seeded, and
+/// Run several evaluations at once on an explicit rayon pool of `threads` threads (0: one per
+/// core), one evaluation per task. Each gives what [`evaluate`] gives alone (episodes are seeded, and
 /// nothing is shared between tasks), so the results do not depend on `threads`. A model whose
 /// observations or actions do not fit `sim` is an error of its job. Results in the order of
 /// `jobs`.
 pub fn evaluate_parallel(jobs: &[EvalJob<'_>], threads: usize) -> Result<Vec<Result<EvalReport>>> {
     use rayon::prelude::*;
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads.max(1))
+        .num_threads(threads)
         .build()
         .map_err(|e| Error::Threads { threads, reason: e.to_string() })?;
     Ok(pool.install(|| {

@@ -6,8 +6,10 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context, Result};
-use lfrl_cloud::{Evolution, EvolveConfig, Store, StoreState, evolve};
+use lfrl_cloud::{Evolution, EvolveConfig, GenerationEvaluation, PutOutcome, Store, StoreState, evolve};
 use lfrl_fusion::{FusionConfig, NoObserver};
+use lfrl_rl::EvalConfig;
+use lfrl_sim::{ArenaSpec, SimConfig};
 
 use super::fuse::{BarObserver, FusionFlags};
 use super::fuse_options::read_fusion_config;
@@ -48,6 +50,26 @@ struct EvolveFlags {
     /// Threads for sampling and scoring (default: all cores); the result does not depend on it.
     #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     threads: Option<usize>,
+    /// Evaluate each new generation as it is published, greedily and without further training,
+    /// in these arenas (built-in names or TOML files, e.g. env1,env2,test1; default simulator
+    /// settings), and store the result with it as evals/<NNNNNN>.json (`cloud status` shows it).
+    /// Costs --eval-episodes navigation and as many training-style episodes per arena.
+    #[arg(long, value_name = "ARENA,..", value_delimiter = ',')]
+    eval: Vec<String>,
+    /// Navigation episodes per arena of --eval (each ends at the first goal); as many
+    /// training-style episodes give the score.
+    #[arg(long, value_name = "N", default_value_t = 100, requires = "eval")]
+    eval_episodes: usize,
+    /// Seed of the first --eval episode (episode i uses seed + i, as `lfrl eval --seed`).
+    #[arg(long, value_name = "S", default_value_t = 0, requires = "eval")]
+    eval_seed: u64,
+}
+
+/// What `--eval` asks: the arenas, loaded, and the episodes.
+struct EvalPlan {
+    arenas: Vec<ArenaSpec>,
+    config: EvalConfig,
+    threads: usize,
 }
 
 #[derive(clap::Args)]
@@ -89,12 +111,12 @@ struct StatusArgs {
 pub fn run(args: Args) -> Result<()> {
     match args.command {
         Command::Evolve(args) => {
-            let (store, config) = evolve_job(&args.evolve, false)?;
-            run_evolve(&store, &config, args.json, args.quiet)
+            let (store, config, eval) = evolve_job(&args.evolve, false)?;
+            run_evolve(&store, &config, eval.as_ref(), args.json, args.quiet)
         }
         Command::Run(args) => {
-            let (store, config) = evolve_job(&args.evolve, true)?;
-            run_loop(&store, &config, &args)
+            let (store, config, eval) = evolve_job(&args.evolve, true)?;
+            run_loop(&store, &config, eval.as_ref(), &args)
         }
         Command::Status(args) => {
             let store = Store::open(&args.store)?;
@@ -111,9 +133,10 @@ fn parse_duration(text: &str) -> Result<Duration, String> {
     Ok(duration)
 }
 
-/// The store and the evolution settings of the flags, checked before any work. `create`: a
-/// local store folder that does not exist is made (`cloud run` may start before any robot).
-fn evolve_job(flags: &EvolveFlags, create: bool) -> Result<(Store, EvolveConfig)> {
+/// The store, the evolution settings and the evaluation of the flags, checked before any work.
+/// `create`: a local store folder that does not exist is made (`cloud run` may start before any
+/// robot).
+fn evolve_job(flags: &EvolveFlags, create: bool) -> Result<(Store, EvolveConfig, Option<EvalPlan>)> {
     let fusion: FusionConfig = match &flags.fusion_config {
         Some(path) => {
             let config = read_fusion_config(path)?;
@@ -122,12 +145,77 @@ fn evolve_job(flags: &EvolveFlags, create: bool) -> Result<(Store, EvolveConfig)
         }
         None => flags.fusion.config()?.0,
     };
+    let eval = if flags.eval.is_empty() {
+        None
+    } else {
+        let config =
+            EvalConfig { episodes: flags.eval_episodes, score_episodes: flags.eval_episodes, seed: flags.eval_seed };
+        let mut names = super::Flags::default();
+        names.set(true, "episodes", "--eval-episodes");
+        names.set(true, "score_episodes", "--eval-episodes");
+        names.set(true, "seed", "--eval-seed");
+        config.validate().map_err(|e| names.rl(e))?;
+        let mut arenas: Vec<ArenaSpec> = Vec::new();
+        for name in &flags.eval {
+            let arena = super::load_arena(name).with_context(|| format!("--eval {name}"))?;
+            if !arenas.iter().any(|a| a.name == arena.name) {
+                arenas.push(arena);
+            }
+        }
+        Some(EvalPlan { arenas, config, threads: flags.threads.unwrap_or(0) })
+    };
     let store = if create { Store::open_or_create(&flags.store)? } else { Store::open(&flags.store)? };
     let min_privates = usize::try_from(flags.min_privates).expect("at most 100,000");
-    Ok((store, EvolveConfig { min_privates, fusion, threads: flags.threads.unwrap_or(0) }))
+    Ok((store, EvolveConfig { min_privates, fusion, threads: flags.threads.unwrap_or(0) }, eval))
 }
 
-fn run_evolve(store: &Store, config: &EvolveConfig, json: bool, quiet: bool) -> Result<()> {
+/// Evaluate the generation `evolution` published, if any and if `--eval` asks, and store the
+/// result with it. `None` when there is nothing to evaluate.
+fn evaluate_published(
+    store: &Store,
+    evolution: &Evolution,
+    eval: Option<&EvalPlan>,
+) -> Result<Option<(GenerationEvaluation, PutOutcome)>> {
+    let (Some(published), Some(plan)) = (&evolution.published, eval) else { return Ok(None) };
+    let evaluation = lfrl_cloud::evaluate_generation(
+        published.generation,
+        &published.model,
+        &plan.arenas,
+        &SimConfig::default(),
+        &plan.config,
+        plan.threads,
+    )?;
+    let outcome = store.put_evaluation(&evaluation)?;
+    Ok(Some((evaluation, outcome)))
+}
+
+/// One line about a stored evaluation: `evaluated 2G (evals/000002.json, 100 episodes from seed
+/// 0, 3.1 s): env1 success 0.930 collision 0.020 timeout 0.050 SPL 0.812 score 2301.2; ..`.
+fn evaluation_line(evaluation: &GenerationEvaluation, outcome: PutOutcome) -> String {
+    let results: Vec<String> = evaluation
+        .results
+        .iter()
+        .map(|r| {
+            format!(
+                "{} success {:.3} collision {:.3} timeout {:.3} SPL {:.3} score {:.1}",
+                r.env, r.success_rate, r.collision_rate, r.timeout_rate, r.spl, r.mean_score
+            )
+        })
+        .collect();
+    let first = evaluation.results.first();
+    format!(
+        "evaluated {}G ({}{}, {} episodes from seed {}, {:.1} s): {}",
+        evaluation.generation,
+        lfrl_cloud::Key::evaluation(evaluation.generation).map_or_else(|_| "-".to_string(), |k| k.to_string()),
+        if outcome == PutOutcome::AlreadyExists { ", already stored: kept the first" } else { "" },
+        first.map_or(0, |r| r.episodes),
+        first.map_or(0, |r| r.seed),
+        evaluation.seconds,
+        results.join("; ")
+    )
+}
+
+fn run_evolve(store: &Store, config: &EvolveConfig, eval: Option<&EvalPlan>, json: bool, quiet: bool) -> Result<()> {
     let bar = indicatif::ProgressBar::new(0);
     bar.set_style(crate::observer::bar_style());
     if quiet || json {
@@ -136,13 +224,31 @@ fn run_evolve(store: &Store, config: &EvolveConfig, json: bool, quiet: bool) -> 
     let evolution = evolve(store, config, &mut BarObserver { bar: bar.clone() });
     bar.finish_and_clear();
     let evolution = evolution?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&evolution_json(store, &evolution))?);
-    } else {
+    if !json {
         for refused in &evolution.refused {
             eprintln!("warning: refused privates/{}.st: {}", refused.sha256, refused.reason);
         }
         println!("{}", evolution_line(&evolution, config.min_privates));
+    }
+    if let (Some(published), Some(plan)) = (&evolution.published, eval)
+        && !quiet
+        && !json
+    {
+        eprintln!(
+            "evaluating {}G in {} ({} episodes each)",
+            published.generation,
+            plan.arenas.iter().map(|a| a.name.as_str()).collect::<Vec<_>>().join(", "),
+            plan.config.episodes
+        );
+    }
+    let evaluation =
+        evaluate_published(store, &evolution, eval).context("the generation was published; its evaluation failed")?;
+    if json {
+        let mut value = evolution_json(store, &evolution);
+        value["evaluation"] = serde_json::to_value(evaluation.as_ref().map(|(e, _)| e))?;
+        println!("{}", serde_json::to_string_pretty(&value)?);
+    } else if let Some((evaluation, outcome)) = &evaluation {
+        println!("{}", evaluation_line(evaluation, *outcome));
     }
     Ok(())
 }
@@ -210,7 +316,7 @@ fn evolution_json(store: &Store, evolution: &Evolution) -> serde_json::Value {
 /// Algorithm 1's loop. The first Ctrl-C or SIGTERM stops it after the current check (a fusion
 /// in progress finishes and is published); a second one exits at once (nothing half-written:
 /// every store write is whole or absent).
-fn run_loop(store: &Store, config: &EvolveConfig, args: &RunArgs) -> Result<()> {
+fn run_loop(store: &Store, config: &EvolveConfig, eval: Option<&EvalPlan>, args: &RunArgs) -> Result<()> {
     let signals = Arc::new(AtomicUsize::new(0));
     let handler_signals = Arc::clone(&signals);
     ctrlc::set_handler(move || {
@@ -237,16 +343,31 @@ fn run_loop(store: &Store, config: &EvolveConfig, args: &RunArgs) -> Result<()> 
         match evolve(store, config, &mut NoObserver) {
             Ok(evolution) => {
                 published += u64::from(evolution.published.is_some());
+                // A failed evaluation is logged too; the generation stays published.
+                let evaluation = evaluate_published(store, &evolution, eval);
+                let time = humantime::format_rfc3339_seconds(SystemTime::now());
                 if args.json {
                     let mut value = evolution_json(store, &evolution);
                     value["check"] = check.into();
+                    if eval.is_some() {
+                        value["evaluation"] = match &evaluation {
+                            Ok(evaluation) => serde_json::to_value(evaluation.as_ref().map(|(e, _)| e))?,
+                            Err(error) => serde_json::json!({ "error": format!("{error:#}") }),
+                        };
+                    }
                     println!("{}", serde_json::to_string(&value)?);
                 } else {
-                    let time = humantime::format_rfc3339_seconds(SystemTime::now());
                     for refused in &evolution.refused {
                         println!("{time} check {check}: refused privates/{}.st: {}", refused.sha256, refused.reason);
                     }
                     println!("{time} check {check}: {}", evolution_line(&evolution, config.min_privates));
+                    match &evaluation {
+                        Ok(Some((evaluation, outcome))) => {
+                            println!("{time} check {check}: {}", evaluation_line(evaluation, *outcome));
+                        }
+                        Ok(None) => {}
+                        Err(error) => eprintln!("{time} check {check}: evaluation error: {error:#}"),
+                    }
                 }
             }
             Err(error) => {
@@ -271,8 +392,10 @@ fn run_loop(store: &Store, config: &EvolveConfig, args: &RunArgs) -> Result<()> 
 
 fn status(store: &Store, json: bool) -> Result<()> {
     let state = StoreState::read(store)?;
+    // A corrupt evaluation record is shown, and the rest of the status still is.
+    let evaluations = store.evaluations();
     if json {
-        println!("{}", serde_json::to_string_pretty(&status_json(store, &state))?);
+        println!("{}", serde_json::to_string_pretty(&status_json(store, &state, &evaluations))?);
         return Ok(());
     }
     let time = |t: SystemTime| humantime::format_rfc3339_seconds(t).to_string();
@@ -308,6 +431,37 @@ fn status(store: &Store, json: bool) -> Result<()> {
     }
     for (generation, reason) in &state.unreadable {
         println!("{generation:>3}G  unreadable: {reason}");
+    }
+    match &evaluations {
+        Ok(evaluations) if !evaluations.is_empty() => {
+            println!();
+            println!("evaluations (greedy, without further training; evals/):");
+            println!(
+                "{:>4}  {:<10}  {:>8}  {:>6}  {:>7}  {:>9}  {:>7}  {:>5}  {:>8}",
+                "gen", "arena", "episodes", "seed", "success", "collision", "timeout", "SPL", "score"
+            );
+            for evaluation in evaluations {
+                for r in &evaluation.results {
+                    println!(
+                        "{:>3}G  {:<10}  {:>8}  {:>6}  {:>7.3}  {:>9.3}  {:>7.3}  {:>5.3}  {:>8.1}",
+                        evaluation.generation,
+                        r.env,
+                        r.episodes,
+                        r.seed,
+                        r.success_rate,
+                        r.collision_rate,
+                        r.timeout_rate,
+                        r.spl,
+                        r.mean_score
+                    );
+                }
+            }
+        }
+        Ok(_) => {}
+        Err(error) => {
+            println!();
+            println!("evaluations unreadable: {error}");
+        }
     }
     if !pending.is_empty() {
         println!();
@@ -345,7 +499,11 @@ fn inputs_summary(inputs: &[lfrl_rl::FusedInput]) -> String {
     words.join(" ")
 }
 
-fn status_json(store: &Store, state: &StoreState) -> serde_json::Value {
+fn status_json(
+    store: &Store,
+    state: &StoreState,
+    evaluations: &lfrl_cloud::Result<Vec<GenerationEvaluation>>,
+) -> serde_json::Value {
     let time = |t: SystemTime| humantime::format_rfc3339_seconds(t).to_string();
     let generations: Vec<serde_json::Value> = state
         .generations
@@ -386,6 +544,10 @@ fn status_json(store: &Store, state: &StoreState) -> serde_json::Value {
         .iter()
         .map(|r| serde_json::json!({ "sha256": r.sha256, "key": r.key, "reason": r.reason, "time": time(r.time) }))
         .collect();
+    let (evaluations, evaluations_error) = match evaluations {
+        Ok(evaluations) => (serde_json::to_value(evaluations).expect("evaluations serialize"), None),
+        Err(error) => (serde_json::Value::Array(Vec::new()), Some(error.to_string())),
+    };
     serde_json::json!({
         "store": store.url(),
         "latest": state.latest_number(),
@@ -395,5 +557,7 @@ fn status_json(store: &Store, state: &StoreState) -> serde_json::Value {
         "pending": privates(&|p| p.fused_in.is_none() && !p.refused),
         "fused": privates(&|p| p.fused_in.is_some()),
         "refused": refused,
+        "evaluations": evaluations,
+        "evaluations_error": evaluations_error,
     })
 }
