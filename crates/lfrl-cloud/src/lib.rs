@@ -52,7 +52,10 @@
 //!
 //! The cloud step of the paper's Algorithm 1 is [`evolve`]: fuse every pending private onto the
 //! latest generation and publish the next. [`lifelong`] runs the paper's lifelong experiment
-//! (Fig. 6) through stores, a robot at a time: train, upload, evolve, download, train on.
+//! (Fig. 6) through stores, a robot at a time: train, upload, evolve, download, train on; and
+//! measures retention ([`lifelong::retention`]): every generation evaluated in every arena.
+//! [`evaluate_generation`] evaluates a generation and [`Store::put_evaluation`] keeps the result
+//! beside it.
 //!
 //! # Layout (a stable contract)
 //!

@@ -410,7 +410,7 @@ fn evaluations_are_create_only_and_only_of_generations_held() {
         assert_eq!(store.put_evaluation(&evaluation).unwrap(), PutOutcome::Created);
         let again = GenerationEvaluation { seconds: 99.0, ..evaluation.clone() };
         assert_eq!(store.put_evaluation(&again).unwrap(), PutOutcome::AlreadyExists);
-        assert_eq!(store.evaluations().unwrap(), [evaluation.clone()]);
+        assert_eq!(store.evaluations().unwrap(), std::slice::from_ref(&evaluation));
         assert_eq!(store.get_evaluation(1).unwrap(), evaluation);
         assert!(matches!(store.get_evaluation(2), Err(Error::NotFound { .. })));
 

@@ -1,4 +1,5 @@
-//! `lfrl cloud evolve | run | status`: the cloud side of Algorithm 1 on a model store.
+//! `lfrl cloud evolve | run | status`: the cloud side of Algorithm 1 on a model store, with
+//! `--eval` evaluating each new generation and storing the result beside it.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -29,7 +30,8 @@ enum Command {
     Evolve(EvolveArgs),
     /// Algorithm 1's loop: check the store every --every and evolve when enough privates wait.
     Run(RunArgs),
-    /// Generations with their inputs and fits, pending privates, refused privates.
+    /// Generations with their inputs and fits, their stored evaluations, pending privates,
+    /// refused privates.
     Status(StatusArgs),
 }
 
@@ -76,7 +78,8 @@ struct EvalPlan {
 struct EvolveArgs {
     #[command(flatten)]
     evolve: EvolveFlags,
-    /// Print one JSON object: generation, key, sha256, fused privates, refused, fit, seconds.
+    /// Print one JSON object: generation, key, sha256, fused privates, refused, fit, seconds,
+    /// and the evaluation (`null` without --eval).
     #[arg(long)]
     json: bool,
     /// No progress bar.
