@@ -41,8 +41,8 @@ pub struct Args {
     /// training-style episodes for the score each. Writes retention.csv and cautious.csv, adds
     /// the table to lifelong.md and stores each generation's evaluation in its store
     /// (evals/<NNNNNN>.json). 0 turns it off. It costs (generations x arenas + privates)
-    /// evaluations per seed: with the defaults 4 x 7 + 4 = 32 of 2 x 100 episodes, about 11 s
-    /// per seed on 2 cores (training and fusing take about 100 s).
+    /// evaluations per seed: with the defaults 4 x 7 + 4 = 32 of 2 x 100 episodes, 4 s per
+    /// seed on 2 free cores, 11 s on busy ones (training and fusing take about 100 s).
     #[arg(long, default_value_t = 100, value_name = "N")]
     retention_episodes: usize,
 }
