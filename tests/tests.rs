@@ -12,3 +12,4 @@ mod live;
 mod mcap;
 mod pictures;
 mod plot;
+mod retention;
