@@ -458,15 +458,28 @@ fn zero_steps_and_zero_eval_episodes_print_no_nan() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let args = ["train", "--env", "env1", "--out", "m.st", "--run-dir", "run", "--quiet"];
-    let text = ok(&[&args[..], &["--steps", "0", "--eval-episodes", "2"]].concat(), d);
+    // 0 steps is refused, as lifelong and reproduce refuse it, by flag or by config.
+    let err = fails(&[&args[..], &["--steps", "0", "--eval-episodes", "2"]].concat(), d);
+    assert!(err.contains("--steps must be at least 1: 0 steps train nothing"), "{err}");
+    std::fs::write(d.join("zero.toml"), "[dqn]\ntotal_timesteps = 0\n").unwrap();
+    let err = fails(&[&args[..], &["--config", "zero.toml"]].concat(), d);
+    assert!(err.contains("total_timesteps in --config must be at least 1"), "{err}");
+    assert!(!d.join("m.st").exists() && !d.join("run").exists());
+    // A run that ends before its first episode: no mean return, no NaN.
+    let text = ok(&[&args[..], &["--steps", "5", "--eval-episodes", "2"]].concat(), d);
     assert!(!text.contains("NaN"), "{text}");
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("run/summary.json")).unwrap()).unwrap();
-    assert_eq!(summary[0]["env_steps"], 0);
+    assert_eq!(summary[0]["env_steps"], 5);
     assert_eq!(summary[0]["last20_return"], serde_json::Value::Null, "no episode, no mean return");
     assert_eq!(summary[0]["eval"]["episodes"], 2);
     let info: serde_json::Value = serde_json::from_str(&ok(&["inspect", "m.st", "--json"], d)).unwrap();
-    assert_eq!(info["env_steps"], 0, "the untrained model is saved as such");
+    assert_eq!(info["env_steps"], 5);
+    // inspect --json: numbers as numbers, f32 values as the shortest decimal of the f32.
+    assert_eq!(info["action_spec"]["linear_velocity"].as_f64(), Some(0.15), "{info}");
+    assert_eq!(info["obs_spec"]["range_max"].as_f64(), Some(3.5));
+    assert!(info["extra"]["gamma"].is_number(), "{info}");
+    assert_eq!(info["extra"]["kind"], "private");
     let text = ok(&[&args[..], &["--steps", "5", "--eval-episodes", "0", "--force"]].concat(), d);
     assert!(!text.contains("NaN"), "{text}");
     let row = text.lines().find(|l| l.starts_with("env1")).unwrap();

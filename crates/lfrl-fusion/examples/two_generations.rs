@@ -2,13 +2,18 @@
 //! fuses its model into 1G, a second robot learns env2 from 1G, and the cloud fuses both into 2G.
 //!
 //! `cargo run --release -p lfrl-fusion --example two_generations` (about 10 s); writes the 2G
-//! model to `shared-2G.st` in the current folder.
+//! model to `two_generations/shared-2G.st` (a folder of its own, made if missing; a file already
+//! there is refused, never overwritten).
 
 use lfrl_fusion::{FusionConfig, FusionInput, NoObserver, fuse};
 use lfrl_rl::{DqnConfig, EpsilonSchedule, EvalConfig, Start, TrainRequest, evaluate, train};
 use lfrl_sim::{ArenaSpec, SimConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let out = std::path::Path::new("two_generations").join("shared-2G.st");
+    if out.exists() {
+        return Err(format!("{} exists; move it away to run the example again", out.display()).into());
+    }
     let sim = SimConfig::default();
     let dqn = DqnConfig { total_timesteps: 60_000, ..DqnConfig::default() };
     let config = FusionConfig { samples: 20_000, ..FusionConfig::default() };
@@ -43,7 +48,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let report = evaluate(&g2.model, &arena, &sim, &eval)?;
         println!("2G in {}: success {:.2}, score {:.0}", arena.name, report.success_rate, report.mean_score);
     }
-    g2.model.save("shared-2G.st".as_ref())?;
-    println!("wrote shared-2G.st");
+    std::fs::create_dir_all(out.parent().expect("a folder"))?;
+    g2.model.save(&out)?;
+    println!("wrote {}", out.display());
     Ok(())
 }

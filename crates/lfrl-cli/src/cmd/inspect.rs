@@ -78,10 +78,10 @@ fn print_json(file: &Path, model: &ModelFile, n_params: usize, layers: Vec<serde
         "hidden": m.hidden,
         "extractor_hidden": model.extractor.as_ref().map(|e| e.hidden().to_vec()),
         "n_parameters": n_params,
-        "obs_spec": m.obs,
-        "action_spec": m.actions,
+        "obs_spec": f32_numbers(serde_json::to_value(&m.obs)?),
+        "action_spec": f32_numbers(serde_json::to_value(&m.actions)?),
         "layers": layers,
-        "extra": entries,
+        "extra": entries.into_iter().map(|(k, v)| (k, entry_value(v))).collect::<serde_json::Map<_, _>>(),
         "fusion": fusion,
     });
     println!("{}", serde_json::to_string_pretty(&value)?);
@@ -123,6 +123,34 @@ fn print_text(file: &Path, model: &ModelFile, n_params: usize, layer_specs: &[[T
     let width = entries.keys().map(String::len).max().unwrap_or(0).max(13);
     for (k, v) in &entries {
         println!("{k:<width$} {v}");
+    }
+}
+
+/// `value` with every number that is an f32 (the specs' values are) printed as the shortest
+/// decimal that reads back to that f32: `0.15`, not `0.15000000596046448`.
+fn f32_numbers(value: serde_json::Value) -> serde_json::Value {
+    use serde_json::Value;
+    match value {
+        Value::Number(n) => match n.as_f64() {
+            Some(f) if !n.is_i64() && !n.is_u64() && f64::from(f as f32) == f => {
+                let shortest: f64 = (f as f32).to_string().parse().expect("an f32 prints as a number");
+                serde_json::Number::from_f64(shortest).map_or(Value::Number(n), Value::Number)
+            }
+            _ => Value::Number(n),
+        },
+        Value::Array(items) => Value::Array(items.into_iter().map(f32_numbers).collect()),
+        Value::Object(map) => Value::Object(map.into_iter().map(|(k, v)| (k, f32_numbers(v))).collect()),
+        other => other,
+    }
+}
+
+/// A metadata entry (stored as a string) as JSON: a number if it is one and reads back to the
+/// same text (`"186"` -> 186, `"0.99"` -> 0.99; a long run of digits stays a string), else the
+/// string.
+fn entry_value(text: String) -> serde_json::Value {
+    match serde_json::from_str::<serde_json::Value>(&text) {
+        Ok(number @ serde_json::Value::Number(_)) if number.to_string() == text => number,
+        _ => serde_json::Value::String(text),
     }
 }
 

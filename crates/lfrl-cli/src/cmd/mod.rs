@@ -60,7 +60,7 @@ impl Flags {
     }
 
     /// The flag that set `field`, if one did.
-    fn flag_of(&self, field: &str) -> Option<&'static str> {
+    pub fn flag_of(&self, field: &str) -> Option<&'static str> {
         self.0.iter().rev().find(|(f, _)| *f == field).map(|(_, flag)| *flag)
     }
 

@@ -414,6 +414,14 @@ impl Job {
         } = plan;
         config.dqn.validate().map_err(|e| flags.rl(e))?;
         config.sim.validate().map_err(|e| flags.sim(e))?;
+        if config.dqn.total_timesteps == 0 {
+            // One rule with `lifelong` and `reproduce`: a run of no steps is refused, not saved as
+            // an untrained model.
+            bail!(
+                "{} must be at least 1: 0 steps train nothing",
+                flags.flag_of("total_timesteps").unwrap_or("total_timesteps in --config")
+            );
+        }
         let arenas = env.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
         let mut seen = std::collections::BTreeMap::<String, usize>::new();
         let mut names = Vec::new();
