@@ -815,3 +815,28 @@ fn a_fusion_config_that_is_not_an_object_is_refused() {
         assert_eq!(err.trim_end(), want);
     }
 }
+
+/// Without a terminal (`lfrl train > o.txt 2> e.txt`), train and fuse print plain progress
+/// lines on stderr; `--quiet` prints none.
+#[test]
+fn progress_without_a_terminal_is_plain_lines() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let out = crate::util::ok_output(
+        &["train", "--env", "env1", "--steps", "3000", "--eval-episodes", "0", "--run-dir", "r"],
+        d,
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.starts_with("env1: training 3,000 env steps (seed 1)\n"), "{stderr}");
+    assert!(!stderr.contains('\r') && !stderr.contains('\x1b'), "no bar drawing: {stderr:?}");
+    let out = crate::util::ok_output(&["fuse", "r/env1.st", "--out", "s.st", "--samples", "1000"], d);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    for stage in ["fuse: sampling", "fuse: scoring", "fuse: labelling", "fuse: distilling"] {
+        assert!(stderr.contains(stage), "{stage} missing: {stderr}");
+    }
+    let out = crate::util::ok_output(
+        &["train", "--env", "env1", "--steps", "300", "--eval-episodes", "0", "--run-dir", "q", "-q"],
+        d,
+    );
+    assert!(out.stderr.is_empty(), "{}", String::from_utf8_lossy(&out.stderr));
+}

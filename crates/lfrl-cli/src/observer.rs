@@ -66,6 +66,24 @@ pub struct CliObserver {
     mcap: Option<TrainRecorder>,
     /// `--live`: the run's live view.
     live: Option<LiveView>,
+    /// Without a terminal: when the last plain progress line was printed.
+    plain: Option<Instant>,
+}
+
+/// How often `train` and `fuse` print a plain progress line when stderr is not a terminal.
+pub const PLAIN_INTERVAL: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Plain progress lines instead of a bar: stderr is not a terminal (a file, a pipe, a CI log)
+/// and progress was not turned off.
+pub fn plain_progress(quiet: bool) -> bool {
+    use std::io::IsTerminal;
+    !quiet && !std::io::stderr().is_terminal()
+}
+
+/// `12s`, `3m 05s`.
+pub fn short_duration(d: std::time::Duration) -> String {
+    let s = d.as_secs();
+    if s >= 60 { format!("{}m {:02}s", s / 60, s % 60) } else { format!("{s}s") }
 }
 
 /// What a finished [`CliObserver`] hands back: the run's recordings, still open for the final
@@ -153,7 +171,29 @@ impl CliObserver {
             warned: false,
             mcap: None,
             live: None,
+            plain: None,
         })
+    }
+
+    /// Print a plain progress line every [`PLAIN_INTERVAL`] (stderr is not a terminal).
+    pub fn with_plain_progress(mut self) -> CliObserver {
+        self.plain = Some(Instant::now());
+        self
+    }
+
+    /// `env2 12% (30,000 of 250,000 env steps), 8s elapsed, ETA 58s: <the bar's message>`.
+    fn plain_line(&self) -> String {
+        let (done, total) = (self.bar.position(), self.bar.length().unwrap_or(0).max(1));
+        format!(
+            "{} {}% ({} of {} env steps), {} elapsed, ETA {}: {}",
+            self.arena,
+            (100 * done / total).min(100),
+            indicatif::HumanCount(done),
+            indicatif::HumanCount(total),
+            short_duration(self.started.elapsed()),
+            short_duration(self.bar.eta()),
+            self.bar.message().split_whitespace().collect::<Vec<_>>().join(" "),
+        )
     }
 
     /// Also show the run in `view`.
@@ -181,7 +221,7 @@ impl CliObserver {
         (flushed, recordings)
     }
 
-    fn refresh(&self) {
+    fn refresh(&mut self) {
         let mean = if self.recent.is_empty() {
             "-".to_string()
         } else {
@@ -192,6 +232,12 @@ impl CliObserver {
             "{sps:>6.0} steps/s  ep {:>5}  return(20) {mean:>8}  eps {:.3}",
             self.episodes, self.epsilon
         ));
+        if let Some(last) = self.plain
+            && last.elapsed() >= PLAIN_INTERVAL
+        {
+            eprintln!("{}", self.plain_line());
+            self.plain = Some(Instant::now());
+        }
     }
 }
 
@@ -220,6 +266,15 @@ impl TrainObserver for CliObserver {
         self.started = Instant::now();
         self.bar.reset_elapsed();
         self.bar.reset_eta();
+        if self.plain.is_some() {
+            eprintln!(
+                "{}: training {} env steps (seed {})",
+                self.arena,
+                indicatif::HumanCount(self.bar.length().unwrap_or(0)),
+                self.seed
+            );
+            self.plain = Some(Instant::now());
+        }
     }
 
     fn on_episode_end(&mut self, r: &EpisodeReport) {
@@ -270,12 +325,16 @@ impl TrainObserver for CliObserver {
         }
         self.bar.set_position(r.global_step);
         if r.requirement_met {
-            self.bar.println(format!(
+            let line = format!(
                 "{}: score requirement met at step {} ({:.1} s)",
                 self.arena,
                 r.global_step,
                 self.started.elapsed().as_secs_f64()
-            ));
+            );
+            match self.plain {
+                Some(_) => eprintln!("{line}"),
+                None => self.bar.println(line),
+            }
         }
         self.refresh();
     }

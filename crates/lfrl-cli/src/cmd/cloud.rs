@@ -224,7 +224,8 @@ fn run_evolve(store: &Store, config: &EvolveConfig, eval: Option<&EvalPlan>, jso
     if quiet || json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let evolution = evolve(store, config, &mut BarObserver { bar: bar.clone() });
+    let plain = crate::observer::plain_progress(quiet || json).then(std::time::Instant::now);
+    let evolution = evolve(store, config, &mut BarObserver { bar: bar.clone(), plain });
     bar.finish_and_clear();
     let evolution = evolution?;
     if !json {

@@ -220,7 +220,8 @@ impl Job {
         if self.quiet || self.json {
             bar.set_draw_target(ProgressDrawTarget::hidden());
         }
-        let mut observer = BarObserver { bar: bar.clone() };
+        let plain = crate::observer::plain_progress(self.quiet || self.json);
+        let mut observer = BarObserver { bar: bar.clone(), plain: plain.then(std::time::Instant::now) };
         let outcome =
             fuse_with_threads(&self.privates, self.shared.as_ref(), &self.config, self.threads, &mut observer);
         bar.finish_and_clear();
@@ -380,9 +381,31 @@ fn print_summary(report: &FusionReport, out: &Path) {
     println!("wrote {} (generation {}) in {:.1} s", out.display(), report.generation, report.seconds);
 }
 
-/// Stages and epochs on one progress bar.
+/// Stages and epochs on one progress bar; without a terminal, plain lines instead.
 pub struct BarObserver {
     pub bar: ProgressBar,
+    /// Plain lines (stderr is not a terminal): when the last one was printed.
+    pub plain: Option<std::time::Instant>,
+}
+
+impl BarObserver {
+    /// A plain line, at most every [`crate::observer::PLAIN_INTERVAL`] unless `now`.
+    fn plain_line(&mut self, now: bool) {
+        let Some(last) = self.plain else { return };
+        if !now && last.elapsed() < crate::observer::PLAIN_INTERVAL {
+            return;
+        }
+        let (done, total) = (self.bar.position(), self.bar.length().unwrap_or(0).max(1));
+        let message = self.bar.message();
+        eprintln!(
+            "fuse: {} {}% ({done} of {total}), ETA {}{}{message}",
+            self.bar.prefix(),
+            (100 * done / total).min(100),
+            crate::observer::short_duration(self.bar.eta()),
+            if message.is_empty() { "" } else { ": " },
+        );
+        self.plain = Some(std::time::Instant::now());
+    }
 }
 
 impl FusionObserver for BarObserver {
@@ -392,13 +415,16 @@ impl FusionObserver for BarObserver {
         self.bar.set_position(0);
         self.bar.set_message("");
         self.bar.reset_eta();
+        self.plain_line(true);
     }
 
     fn on_progress(&mut self, done: u64) {
         self.bar.set_position(done);
+        self.plain_line(false);
     }
 
     fn on_epoch(&mut self, epoch: usize, train_mse: f64, val_mse: f64) {
         self.bar.set_message(format!("epoch {epoch}  train MSE {train_mse:.3e}  val MSE {val_mse:.3e}"));
+        self.plain_line(false);
     }
 }

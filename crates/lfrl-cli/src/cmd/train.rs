@@ -518,6 +518,9 @@ impl Job {
             bar.set_prefix(run.name.clone());
             let csv = run_dir.join(format!("episodes-{}.csv", run.name));
             let mut observer = CliObserver::new(bar, &csv, &run.name, run.request.seed)?;
+            if crate::observer::plain_progress(self.quiet) {
+                observer = observer.with_plain_progress();
+            }
             if let Some(path) = &run.mcap {
                 let info = run_info(run)?;
                 observer = observer.with_mcap(TrainRecorder::new(McapLog::new(path, &info)?, self.mcap_every));
