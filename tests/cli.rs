@@ -840,3 +840,51 @@ fn progress_without_a_terminal_is_plain_lines() {
     );
     assert!(out.stderr.is_empty(), "{}", String::from_utf8_lossy(&out.stderr));
 }
+
+/// SIGINT (a real signal to a real process) stops `lfrl train` at the end of a step: it exits
+/// 130 and leaves a loadable model marked where it stopped, a complete episode log and the
+/// summary; nothing half-written.
+#[cfg(unix)]
+#[test]
+fn sigint_during_train_keeps_the_model_the_log_and_the_summary() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mut child = std::process::Command::new(crate::util::lfrl_bin())
+        .args(["train", "--env", "env2", "--steps", "5000000", "--run-dir", "r", "-q"])
+        .current_dir(d)
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait for some finished episodes, then interrupt.
+    let csv = d.join("r/episodes-env2.csv");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) < 5 {
+        assert!(std::time::Instant::now() < deadline, "no episodes logged");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let pid = child.id().to_string();
+    assert!(std::process::Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("interrupted: kept r/env2.st (stopped at step"), "{stderr}");
+    let model = lfrl_rl::ModelFile::load(&d.join("r/env2.st")).expect("a loadable model");
+    let stopped: u64 = model.meta.extra["stopped_at_step"].parse().unwrap();
+    assert_eq!(model.meta.env_steps, stopped);
+    assert!(stopped > 0 && stopped < 5_000_000);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("r/summary.json")).unwrap()).unwrap();
+    assert_eq!(summary[0]["stopped_at_step"].as_u64(), Some(stopped));
+    assert_eq!(summary[0]["env_steps"].as_u64(), Some(stopped));
+    assert!(summary[0]["eval"].is_null(), "a stopped run is not evaluated");
+    let log = std::fs::read_to_string(&csv).unwrap();
+    assert!(log.ends_with('\n'), "the last row is complete");
+    let columns = log.lines().next().unwrap().split(',').count();
+    assert!(log.lines().all(|l| l.split(',').count() == columns), "every row is whole");
+    let last_step: u64 = log.lines().last().unwrap().split(',').nth(3).unwrap().parse().unwrap();
+    assert!(last_step <= stopped);
+    let names: Vec<String> =
+        std::fs::read_dir(d.join("r")).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    assert!(!names.iter().any(|n| n.contains(".tmp")), "{names:?}");
+}

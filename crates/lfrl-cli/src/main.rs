@@ -13,6 +13,7 @@ use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 mod cmd;
 mod csv_rows;
+mod interrupt;
 mod live;
 mod mcap_log;
 mod observer;
@@ -106,6 +107,10 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(err) if err.downcast_ref::<interrupt::Interrupted>().is_some() => {
+            eprintln!("{err:#}");
+            ExitCode::from(interrupt::EXIT_CODE)
+        }
         Err(err) => {
             eprintln!("error: {err:#}");
             ExitCode::FAILURE

@@ -359,6 +359,10 @@ impl TrainObserver for CliObserver {
         self.refresh();
     }
 
+    fn stop_requested(&mut self) -> bool {
+        crate::interrupt::requested()
+    }
+
     fn records_episode(&mut self, episode: u64) -> bool {
         let mut records = false;
         if let Some(recorder) = &mut self.mcap {

@@ -448,6 +448,11 @@ pub trait TrainObserver {
         _step: &Step,
     ) {
     }
+    /// Asked before every step: `true` ends the run there, as if its budget were spent (the
+    /// outcome, model and counts cover the steps taken). A Ctrl-C handler sets what this reads.
+    fn stop_requested(&mut self) -> bool {
+        false
+    }
 }
 
 /// An observer that ignores everything.
@@ -635,6 +640,9 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
     let mut losses = LossMean::default();
 
     for global_step in 0..dqn.total_timesteps {
+        if observer.stop_requested() {
+            return Ok(finish(request, q_network.params(), global_step, episodes, started));
+        }
         // Act.
         if let EpsilonSchedule::Linear { start_e, end_e, exploration_fraction } = dqn.epsilon {
             let duration = exploration_fraction * dqn.total_timesteps as f32;

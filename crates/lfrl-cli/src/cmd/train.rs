@@ -218,6 +218,9 @@ struct RunSummary {
     /// The `--live` view's address, if this run was shown.
     #[serde(skip_serializing_if = "Option::is_none")]
     live: Option<String>,
+    /// Where a Ctrl-C or SIGTERM stopped the run.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    stopped_at_step: Option<u64>,
 }
 
 /// Where a run's `--mcap` recording went.
@@ -503,6 +506,7 @@ impl Job {
             }
             _ => None,
         };
+        crate::interrupt::install("stopping training at the end of the current step")?;
         let run_dir = &self.run_dir;
         std::fs::create_dir_all(run_dir).with_context(|| format!("cannot create run folder {}", run_dir.display()))?;
         super::write_atomic(&run_dir.join("config.toml"), toml::to_string_pretty(&self.config)?.as_bytes())?;
@@ -532,6 +536,13 @@ impl Job {
         }
         let requests: Vec<TrainRequest> = self.runs.iter().map(|run| run.request.clone()).collect();
         let mut results = train_parallel(&requests, &mut observers, self.threads)?;
+        let interrupted = crate::interrupt::requested();
+        if interrupted {
+            // Marked in the lineage's neighbours: a model cut short says where.
+            for outcome in results.iter_mut().flatten() {
+                outcome.model.meta.extra.insert("stopped_at_step".to_string(), outcome.env_steps.to_string());
+            }
+        }
         if let Some(robot) = &self.robot {
             for (outcome, run) in results.iter_mut().zip(&self.runs) {
                 if let Ok(outcome) = outcome {
@@ -554,7 +565,10 @@ impl Job {
 
         let mut summaries = Vec::new();
         for ((run, outcome, mut recordings), upload) in saved.into_iter().zip(uploads) {
-            let mut summary = RunSummary { upload, ..self.summary(run, &outcome, &mut recordings)? };
+            let mut summary = RunSummary { upload, ..self.summary(run, &outcome, &mut recordings, interrupted)? };
+            if interrupted {
+                summary.stopped_at_step = Some(outcome.env_steps);
+            }
             if let Some(recorder) = recordings.mcap {
                 match recorder.finish() {
                     Ok((path, bytes)) => summary.mcap = Some(McapRecord { path: path.display().to_string(), bytes }),
@@ -576,6 +590,14 @@ impl Job {
                 println!("uploaded {}", upload.line());
             }
         }
+        if interrupted && failures.is_empty() {
+            let kept: Vec<String> = summaries
+                .iter()
+                .map(|s| format!("{} (stopped at step {})", s.model, s.env_steps))
+                .chain([run_dir.join("summary.json").display().to_string()])
+                .collect();
+            return Err(crate::interrupt::Interrupted(format!("kept {}", kept.join(", "))).into());
+        }
         match failures.as_slice() {
             [] => Ok(()),
             [only] => bail!("{only:#}"),
@@ -586,9 +608,16 @@ impl Job {
     /// A run's summary, with its evaluation (unless `eval_episodes` is 0), which is recorded
     /// in `recordings`: the navigation episodes step by step in the MCAP file, the figures on
     /// `/eval`.
-    fn summary(&self, run: &JobRun, outcome: &TrainOutcome, recordings: &mut Recordings) -> Result<RunSummary> {
+    fn summary(
+        &self,
+        run: &JobRun,
+        outcome: &TrainOutcome,
+        recordings: &mut Recordings,
+        interrupted: bool,
+    ) -> Result<RunSummary> {
         let request = &run.request;
-        let eval = if self.eval_episodes > 0 {
+        // A stopped run is not evaluated: the user asked to stop.
+        let eval = if self.eval_episodes > 0 && !interrupted {
             let cfg = EvalConfig { episodes: self.eval_episodes, score_episodes: self.eval_episodes, seed: 0 };
             let report = match &mut recordings.mcap {
                 Some(recording) => {
@@ -637,6 +666,7 @@ impl Job {
             upload: None,
             mcap: None,
             live: None,
+            stopped_at_step: None,
         })
     }
 }
