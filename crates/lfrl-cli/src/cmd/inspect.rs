@@ -148,10 +148,13 @@ fn f32_numbers(value: serde_json::Value) -> serde_json::Value {
 /// same text (`"186"` -> 186, `"0.99"` -> 0.99; a long run of digits stays a string), else the
 /// string.
 fn entry_value(text: String) -> serde_json::Value {
-    match serde_json::from_str::<serde_json::Value>(&text) {
-        Ok(number @ serde_json::Value::Number(_)) if number.to_string() == text => number,
-        _ => serde_json::Value::String(text),
+    if let Ok(serde_json::Value::Number(number)) = serde_json::from_str::<serde_json::Value>(&text) {
+        let printed = number.to_string();
+        if printed == text {
+            return serde_json::Value::Number(number);
+        }
     }
+    serde_json::Value::String(text)
 }
 
 /// The lineage and the other metadata entries, as the file stores them.
