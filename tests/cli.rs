@@ -849,7 +849,7 @@ fn progress_without_a_terminal_is_plain_lines() {
 fn sigint_during_train_keeps_the_model_the_log_and_the_summary() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let mut child = std::process::Command::new(crate::util::lfrl_bin())
+    let child = std::process::Command::new(crate::util::lfrl_bin())
         .args(["train", "--env", "env2", "--steps", "5000000", "--run-dir", "r", "-q"])
         .current_dir(d)
         .stderr(std::process::Stdio::piped())
