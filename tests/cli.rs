@@ -537,7 +537,7 @@ fn write_model(dir: &Path, name: &str, n_inputs: usize) -> PathBuf {
         extra: Default::default(),
     };
     let path = dir.join(name);
-    ModelFile { params, extractor: None, meta }.save(&path).unwrap();
+    ModelFile { params, extractor: None, meta, states: Vec::new() }.save(&path).unwrap();
     path
 }
 

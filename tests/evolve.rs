@@ -26,7 +26,7 @@ fn private(seed: u64) -> ModelFile {
         provenance: Provenance::Private(PrivateOrigin::default()),
         extra: Default::default(),
     };
-    ModelFile { params: MlpParams::new_random(&[28, 16, 5], &mut rng), extractor: None, meta }
+    ModelFile { params: MlpParams::new_random(&[28, 16, 5], &mut rng), extractor: None, meta, states: Vec::new() }
 }
 
 /// A folder store `dir/store` holding privates of these seeds.

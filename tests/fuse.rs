@@ -31,7 +31,9 @@ fn write_model(dir: &Path, name: &str, n_inputs: usize, hidden: &[usize], seed: 
         extra: Default::default(),
     };
     let path = dir.join(name);
-    ModelFile { params: MlpParams::new_random(&sizes, &mut rng), extractor: None, meta }.save(&path).unwrap();
+    ModelFile { params: MlpParams::new_random(&sizes, &mut rng), extractor: None, meta, states: Vec::new() }
+        .save(&path)
+        .unwrap();
     path
 }
 

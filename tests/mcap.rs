@@ -236,7 +236,7 @@ fn write_model(dir: &Path, name: &str) {
         provenance: lfrl_rl::Provenance::Unrecorded,
         extra: Default::default(),
     };
-    ModelFile { params, extractor: None, meta }.save(&dir.join(name)).unwrap();
+    ModelFile { params, extractor: None, meta, states: Vec::new() }.save(&dir.join(name)).unwrap();
 }
 
 #[test]

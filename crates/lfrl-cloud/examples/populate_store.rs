@@ -30,7 +30,7 @@ fn private(seed: u64) -> ModelFile {
         }),
         extra: Default::default(),
     };
-    ModelFile { params: MlpParams::new_random(&[28, 16, 5], &mut rng), extractor: None, meta }
+    ModelFile { params: MlpParams::new_random(&[28, 16, 5], &mut rng), extractor: None, meta, states: Vec::new() }
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

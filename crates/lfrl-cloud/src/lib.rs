@@ -32,6 +32,7 @@
 //! #             hidden: vec![8], arena: "env1".into(), env_steps: 0, seed, provenance,
 //! #             extra: Default::default(),
 //! #         },
+//! #         states: Vec::new(),
 //! #     }
 //! # }
 //! let store = Store::open("memory://")?;

@@ -31,6 +31,7 @@ fn private(seed: u64) -> ModelFile {
             provenance: Provenance::Private(PrivateOrigin::default()),
             extra,
         },
+        states: Vec::new(),
     }
 }
 

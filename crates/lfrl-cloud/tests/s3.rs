@@ -40,6 +40,7 @@ fn model(kind: &str, generation: Option<u32>, seed: u64) -> ModelFile {
             provenance,
             extra: BTreeMap::new(),
         },
+        states: Vec::new(),
     }
 }
 

@@ -32,6 +32,7 @@ fn model(seed: u64) -> ModelFile {
             provenance: lfrl_rl::Provenance::Unrecorded,
             extra: BTreeMap::new(),
         },
+        states: Vec::new(),
     }
 }
 

@@ -7,7 +7,7 @@ use lfrl_rl::human_bytes;
 use crate::error::Error;
 
 /// How the K inputs are drawn. With the `clap` feature, also a command-line value (`uniform`,
-/// `scenes`).
+/// `scenes`, `visited`, `mixed`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
@@ -23,15 +23,34 @@ pub enum Sampling {
     /// observations.
     #[cfg_attr(feature = "clap", value(help = "Scans ray-cast in random rooms with obstacles"))]
     Scenes,
+    /// The states robots visited: the union of the inputs' `states` (observations a private
+    /// model kept from its replay buffer, the reservoir a shared model carries), K of them
+    /// drawn without replacement when there are more. The new shared model carries a reservoir
+    /// of them ([`FusionConfig::max_states`]).
+    #[cfg_attr(feature = "clap", value(help = "The observations the inputs' robots visited (their states)"))]
+    Visited,
+    /// Visited states and uniform samples, the visited ones [`FusionConfig::visited_fraction`]
+    /// of the whole.
+    #[cfg_attr(feature = "clap", value(help = "Visited states plus uniform samples (--visited-fraction)"))]
+    Mixed,
 }
 
 impl Sampling {
-    /// The name used in JSON, reports and on the command line: `uniform`, `scenes`.
+    /// The name used in JSON, reports and on the command line: `uniform`, `scenes`,
+    /// `visited`, `mixed`.
     pub fn name(self) -> &'static str {
         match self {
             Sampling::Uniform => "uniform",
             Sampling::Scenes => "scenes",
+            Sampling::Visited => "visited",
+            Sampling::Mixed => "mixed",
         }
+    }
+
+    /// Whether the samples include the inputs' states (visited, mixed): the robots must keep
+    /// states (`DqnConfig::keep_states`), and the new model carries a reservoir of them.
+    pub fn uses_states(self) -> bool {
+        matches!(self, Sampling::Visited | Sampling::Mixed)
     }
 }
 
@@ -223,7 +242,25 @@ pub struct FusionConfig {
     /// Largest goal distance of uniform samples, m; `None`: the largest diagonal of the
     /// built-in arenas' wall bounds, `sqrt(2) x ArenaSpec::scale()` (7.07 m, the 5 m plaza).
     pub max_goal_distance: Option<f32>,
+    /// [`Sampling::Mixed`]: the share of visited states among the samples, in (0, 1]; `None`:
+    /// [`DEFAULT_VISITED_FRACTION`]. Left out of the JSON when `None` (a shared model records
+    /// it resolved when its sampling was mixed).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub visited_fraction: Option<f32>,
+    /// [`Sampling::Visited`] and [`Sampling::Mixed`]: the most states the new shared model
+    /// carries (a seeded reservoir of the visited states it was distilled on), at least 1, at
+    /// most [`MAX_KEEP_STATES`](lfrl_rl::MAX_KEEP_STATES); `None`: [`DEFAULT_MAX_STATES`]. Left
+    /// out of the JSON when `None` (recorded resolved with visited or mixed sampling).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_states: Option<usize>,
 }
+
+/// The share of visited states in [`Sampling::Mixed`] by default: half.
+pub const DEFAULT_VISITED_FRACTION: f32 = 0.5;
+/// States a shared model carries at most by default ([`FusionConfig::max_states`]): 20,000
+/// observations, 2.2 MB of its file (the network is 26 KB), room for the states of ten robots
+/// that keep 2,000 each.
+pub const DEFAULT_MAX_STATES: usize = 20_000;
 
 impl Default for FusionConfig {
     fn default() -> FusionConfig {
@@ -248,6 +285,8 @@ impl Default for FusionConfig {
             kl_weight: 0.0,
             kl_temperature: 0.1,
             max_goal_distance: None,
+            visited_fraction: None,
+            max_states: None,
         }
     }
 }
@@ -320,6 +359,16 @@ impl FusionConfig {
             let sizes = lfrl_rl::network::layer_sizes(lfrl_sim::OBS_DIM, hidden, lfrl_sim::N_ACTIONS);
             lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::config_of)?;
         }
+        if let Some(fraction) = self.visited_fraction
+            && !(fraction.is_finite() && fraction > 0.0 && fraction <= 1.0)
+        {
+            return invalid("visited_fraction", format!("must be in (0, 1], got {fraction}"));
+        }
+        if let Some(states) = self.max_states
+            && !(1..=lfrl_rl::MAX_KEEP_STATES).contains(&states)
+        {
+            return invalid("max_states", format!("must be between 1 and {}, got {states}", lfrl_rl::MAX_KEEP_STATES));
+        }
         if let Some(distance) = self.max_goal_distance
             && !(distance.is_finite() && distance > lfrl_sim::GOAL_RADIUS)
         {
@@ -356,6 +405,16 @@ impl FusionConfig {
     pub fn held_out(&self) -> usize {
         let n = (self.samples as f64 * f64::from(self.validation_fraction)).round() as usize;
         n.clamp(1, self.samples.saturating_sub(1).max(1))
+    }
+
+    /// [`FusionConfig::visited_fraction`] or its default.
+    pub fn resolved_visited_fraction(&self) -> f32 {
+        self.visited_fraction.unwrap_or(DEFAULT_VISITED_FRACTION)
+    }
+
+    /// [`FusionConfig::max_states`] or its default.
+    pub fn resolved_max_states(&self) -> usize {
+        self.max_states.unwrap_or(DEFAULT_MAX_STATES)
     }
 
     /// [`FusionConfig::max_goal_distance`] or its default.
@@ -455,6 +514,36 @@ mod tests {
         assert!(serde_json::from_str::<FusionConfig>(r#"{"sample": 1}"#).is_err(), "unknown fields are refused");
         let text = serde_json::to_string(&FusionConfig::default()).unwrap();
         assert!(text.contains(r#""normalization":{"kind":"shift"}"#), "{text}");
+    }
+
+    /// Old `--fusion-config` files and recorded `fusion_config` entries stay valid, and a
+    /// config without the state settings writes the JSON it wrote before they existed.
+    #[test]
+    fn state_settings_are_optional_in_json() {
+        let text = serde_json::to_string(&FusionConfig::default()).unwrap();
+        assert!(!text.contains("visited_fraction") && !text.contains("max_states"), "{text}");
+        let config: FusionConfig =
+            serde_json::from_str(r#"{"sampling": "mixed", "visited_fraction": 0.25, "max_states": 500}"#).unwrap();
+        assert_eq!(config.sampling, Sampling::Mixed);
+        assert_eq!((config.resolved_visited_fraction(), config.resolved_max_states()), (0.25, 500));
+        config.validate().unwrap();
+        let old: FusionConfig = serde_json::from_str(r#"{"sampling": "scenes", "samples": 100}"#).unwrap();
+        assert_eq!((old.resolved_visited_fraction(), old.resolved_max_states()), (0.5, 20_000));
+        assert!(Sampling::Visited.uses_states() && Sampling::Mixed.uses_states() && !Sampling::Uniform.uses_states());
+        for (config, needle) in [
+            (
+                FusionConfig { visited_fraction: Some(0.0), ..FusionConfig::default() },
+                "visited_fraction must be in (0, 1], got 0",
+            ),
+            (FusionConfig { visited_fraction: Some(1.5), ..FusionConfig::default() }, "visited_fraction"),
+            (
+                FusionConfig { max_states: Some(0), ..FusionConfig::default() },
+                "max_states must be between 1 and 1000000, got 0",
+            ),
+        ] {
+            let err = config.validate().unwrap_err().to_string();
+            assert!(err.contains(needle), "{err}");
+        }
     }
 
     #[test]

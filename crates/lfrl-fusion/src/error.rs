@@ -46,6 +46,9 @@ pub enum Error {
     /// The observation spec names a layout the sample generator does not know.
     #[error("cannot generate samples: {0}")]
     Samples(String),
+    /// Visited or mixed sampling without enough states among the inputs.
+    #[error("cannot sample visited states: {0}")]
+    States(String),
     /// The thread pool could not be built.
     #[error("cannot start {threads} fusion threads: {reason}")]
     Threads {

@@ -17,6 +17,7 @@ use crate::config::{FusionConfig, LrSchedule, Method, Normalization, Sampling, S
 use crate::distill_loss::{DistillLoss, Distillation};
 use crate::error::Error;
 use crate::samples::{generate_samples_in, in_pool, stream_rng};
+use crate::visited::{reservoir, sample_counts, shuffle_rows, visited_samples};
 
 /// Rows evaluated per forward call when scoring and measuring the fit. Fixed, so the bits do
 /// not depend on the thread count.
@@ -73,8 +74,12 @@ pub struct FusionReport {
     pub sampling: Sampling,
     /// Score normalization of formula (1).
     pub normalization: Normalization,
-    /// Generated samples (K).
+    /// Samples labelled (K; with visited sampling, the states there were when fewer).
     pub samples: usize,
+    /// Of them the inputs' states (visited, mixed sampling; 0 otherwise).
+    pub visited_samples: usize,
+    /// States the new model carries (its reservoir; 0 without visited or mixed sampling).
+    pub states_kept: usize,
     /// Of them held out for early stopping and the fit.
     pub held_out: usize,
     /// Hidden layer widths of the new model.
@@ -109,6 +114,8 @@ pub struct InputReport {
     pub generation: Option<u32>,
     /// SHA-256 of its tensor data (see [`tensor_sha256`]).
     pub sha256: String,
+    /// Observations its file holds (`states`).
+    pub states: usize,
     /// Mean over the samples of the confidence the method weighs by: formula (1)'s `c_j` (the
     /// normalized entropy, 1 = unsure) for entropy, uniform and fedavg; the variance or the
     /// standard deviation of the scores for those methods.
@@ -180,6 +187,17 @@ pub fn fuse_with_threads(
     let sizes = lfrl_rl::network::layer_sizes(n_inputs, &hidden, n_actions);
     lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::config_of)?;
     let n_models = inputs.len();
+    let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
+    // Visited states: how many, and how many generated beside them. The samples count from
+    // here on is the one the fusion takes.
+    let (n_visited, n_generated) = if config.sampling.uses_states() {
+        let states: usize = models.iter().map(|m| m.n_states()).sum();
+        let names: Vec<&str> = inputs.iter().map(|(i, _)| i.name.as_str()).collect();
+        sample_counts(config, states, &names)?
+    } else {
+        (0, config.samples)
+    };
+    let config = &FusionConfig { samples: n_visited + n_generated, ..config.clone() };
     config.check_memory(n_models, n_inputs, n_actions)?;
     // Distillation trains on batches of at most the training samples.
     let batch = config.batch_size.min(config.samples - config.held_out());
@@ -191,22 +209,33 @@ pub fn fuse_with_threads(
         .map_err(|e| Error::Threads { threads, reason: e.to_string() })?;
     lfrl_rl::network::set_flush_to_zero();
 
-    // Generate samples. x: [K, n_inputs]
+    // Generate samples, or take the visited states (and uniform samples beside them, mixed).
+    // x: [K, n_inputs]
     let k = config.samples;
     observer.on_stage("sampling", k as u64);
-    let x = generate_samples_in(
+    let visited = visited_samples(&models, n_visited, config.seed); // [n_visited, n_inputs]
+    let generator = if config.sampling.uses_states() { Sampling::Uniform } else { config.sampling };
+    let mut x = visited.clone();
+    x.extend(generate_samples_in(
         Some(&pool),
         &obs,
-        config.sampling,
-        k,
+        generator,
+        n_generated,
         config.resolved_max_goal_distance(),
         config.seed,
-        &mut |done| observer.on_progress(done),
-    )?;
+        &mut |done| observer.on_progress(n_visited as u64 + done),
+    )?);
+    if config.sampling.uses_states() {
+        // The held-out share then mixes every input's states and the generated samples.
+        shuffle_rows(&mut x, n_inputs, config.seed);
+    }
+    observer.on_progress(k as u64);
+    // The states the new model carries forward: a reservoir of the visited ones.
+    let states_kept = reservoir(&visited, n_inputs, config.resolved_max_states(), config.seed);
+    drop(visited);
 
     // Score. scores: [K, n_models, n_actions]
     observer.on_stage("scoring", k as u64);
-    let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
     let scores = score_samples_in(Some(&pool), &models, &x, &mut |done| observer.on_progress(done));
     check_finite_scores(&inputs, &scores, &x, n_inputs, n_actions)?;
 
@@ -237,7 +266,8 @@ pub fn fuse_with_threads(
     // Record where it came from.
     let lineage = Lineage { generation, reward_scale, gamma, hidden: &hidden };
     let meta = shared_meta(reference, &inputs, config, &lineage, &fit);
-    let mut model = ModelFile { params, extractor: None, meta };
+    let n_states_kept = states_kept.len() / n_inputs;
+    let mut model = ModelFile { params, extractor: None, meta, states: states_kept };
     let own_hash = model.tensor_sha256();
     if let Provenance::Shared(shared) = &mut model.meta.provenance {
         shared.tensor_sha256 = Some(own_hash);
@@ -248,6 +278,8 @@ pub fn fuse_with_threads(
         sampling: config.sampling,
         normalization: config.normalization,
         samples: k,
+        visited_samples: n_visited,
+        states_kept: n_states_kept,
         held_out: n_val,
         hidden,
         epochs,
@@ -278,10 +310,7 @@ fn check_finite_scores(
         if let Some(i) = bad {
             return Err(Error::Input {
                 file: input.name.clone(),
-                reason: format!(
-                    "gives non-finite Q-values for generated sample {i}: {:?}",
-                    &x[i * n_inputs..][..n_inputs]
-                ),
+                reason: format!("gives non-finite Q-values for sample {i}: {:?}", &x[i * n_inputs..][..n_inputs]),
             });
         }
     }
@@ -303,6 +332,7 @@ fn input_reports(inputs: &[(&FusionInput, InputRole)], labelled: &Labelled, k: u
                 seed: input.model.meta.seed,
                 generation: input.model.meta.provenance.generation(),
                 sha256: tensor_sha256(&input.model),
+                states: input.model.n_states(),
                 mean_confidence: mean(&labelled.confidences),
                 mean_weight: mean(&labelled.weights),
                 mean_entropy: mean(&labelled.entropies),
@@ -760,11 +790,17 @@ fn fused_from(inputs: &[(&FusionInput, InputRole)]) -> Vec<FusedInput> {
 }
 
 /// The `fusion_config` metadata: the [`FusionConfig`] as JSON, with `hidden` and
-/// `max_goal_distance` resolved.
+/// `max_goal_distance` resolved, and with visited or mixed sampling `max_states` (and for
+/// mixed `visited_fraction`); `samples` is the count the fusion took.
 fn config_json(config: &FusionConfig, hidden: &[usize]) -> String {
+    let sampling = config.sampling;
     let recorded = FusionConfig {
         hidden: Some(hidden.to_vec()),
         max_goal_distance: Some(config.resolved_max_goal_distance()),
+        max_states: sampling.uses_states().then(|| config.resolved_max_states()).or(config.max_states),
+        visited_fraction: (sampling == Sampling::Mixed)
+            .then(|| config.resolved_visited_fraction())
+            .or(config.visited_fraction),
         ..config.clone()
     };
     serde_json::to_string(&recorded).expect("config serializes")

@@ -125,8 +125,8 @@ pub use crate::confidence::{
     score_std_dev, score_variance, spread_weights,
 };
 pub use crate::config::{
-    FusionConfig, LrSchedule, MAX_FUSION_BYTES, MAX_SAMPLES, MIN_SAMPLES, Method, Normalization, Sampling, StudentInit,
-    default_max_goal_distance, sample_bytes,
+    DEFAULT_MAX_STATES, DEFAULT_VISITED_FRACTION, FusionConfig, LrSchedule, MAX_FUSION_BYTES, MAX_SAMPLES, MIN_SAMPLES,
+    Method, Normalization, Sampling, StudentInit, default_max_goal_distance, sample_bytes,
 };
 pub use crate::error::{Error, Result};
 pub use lfrl_rl::FitReport;
@@ -136,6 +136,7 @@ pub use crate::fusion::{
     average_params, fuse, fuse_with_threads, label_samples, measure_fit, score_samples, tensor_sha256,
 };
 pub use crate::samples::{SCENE_SAMPLES, UNIFORM_CHUNK, check_layout, generate_samples, goal_terms, indirect_features};
+pub use crate::visited::{MIX_STREAM, RESERVOIR_STREAM, VISITED_STREAM, reservoir, sample_counts, visited_samples};
 
 mod confidence;
 mod config;
@@ -143,3 +144,4 @@ mod distill_loss;
 mod error;
 mod fusion;
 mod samples;
+mod visited;

@@ -95,6 +95,12 @@ pub(crate) fn generate_samples_in(
 ) -> Result<Vec<f32>, Error> {
     let beams = check_layout(obs)?;
     let n_inputs = obs.n_inputs;
+    if sampling.uses_states() {
+        return Err(Error::Samples(format!(
+            "sampling {} takes the inputs' states, which are not generated (fuse draws them)",
+            sampling.name()
+        )));
+    }
     if sampling == Sampling::Scenes && (beams != lfrl_sim::N_BEAMS || n_inputs != lfrl_sim::OBS_DIM) {
         return Err(Error::Samples(format!(
             "scenes are cast by the simulator's {}-beam laser; the models take {beams} beams",
@@ -105,6 +111,7 @@ pub(crate) fn generate_samples_in(
     let chunk = match sampling {
         Sampling::Uniform => UNIFORM_CHUNK,
         Sampling::Scenes => SCENE_SAMPLES,
+        Sampling::Visited | Sampling::Mixed => unreachable!("refused above"),
     };
     let mut out = vec![0.0f32; samples * n_inputs]; // [samples, n_inputs]
     let block = chunk * CHUNKS_PER_REPORT * n_inputs;
@@ -124,6 +131,7 @@ pub(crate) fn generate_samples_in(
                         Ok(())
                     }
                     Sampling::Scenes => scene_samples(&mut stream_rng(seed, SCENE_STREAM + index), &sim, rows),
+                    Sampling::Visited | Sampling::Mixed => unreachable!("refused above"),
                 }
             })
         };

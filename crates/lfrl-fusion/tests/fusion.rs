@@ -40,6 +40,7 @@ fn model(hidden: &[usize], seed: u64) -> ModelFile {
             provenance: Provenance::Private(PrivateOrigin::default()),
             extra,
         },
+        states: Vec::new(),
     }
 }
 

@@ -90,6 +90,16 @@ const CANDLE_MISSING: &str = "= \"candle\" needs the cargo feature `candle`, and
 pub const MAX_REPLAY_BYTES: u64 = 4 << 30;
 /// The most samples per DQN update.
 pub const MAX_BATCH: usize = 1 << 20;
+/// The most observations [`DqnConfig::keep_states`] may ask for: 1,000,000 (112 MB in the
+/// model file), the `states` limit of model files.
+pub const MAX_KEEP_STATES: usize = 1_000_000;
+/// States `lfrl train --keep-states` keeps by default, and the robots of `lfrl lifelong` and
+/// `lfrl reproduce` when their fusions sample visited states: 2,000 observations, 224 KB of
+/// the model file (measured in the README, "Fusing on the states robots visit").
+pub const DEFAULT_KEEP_STATES: usize = 2_000;
+/// RNG stream (of ChaCha8 seeded with the run's seed) that draws the kept states; training
+/// draws from stream 0.
+pub const STATES_STREAM: u64 = 1 << 32;
 
 /// Every DQN hyperparameter, with cleanrl's names where they fit.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -128,6 +138,12 @@ pub struct DqnConfig {
     pub stop_at_requirement: bool,
     /// Environment steps between metric reports.
     pub metrics_interval: u64,
+    /// Observations the model file keeps as its `states` tensor: drawn uniformly without
+    /// replacement from the replay buffer's (its latest `buffer_size` steps) at the end of
+    /// training, from an RNG stream of their own ([`STATES_STREAM`]), so the trained weights do
+    /// not depend on it. 0 (the default here): none, and the file is what it was before states
+    /// existed. `lfrl fuse --sampling visited` labels these observations.
+    pub keep_states: usize,
 }
 
 impl Default for DqnConfig {
@@ -149,6 +165,7 @@ impl Default for DqnConfig {
             backend: Backend::Fast,
             stop_at_requirement: false,
             metrics_interval: 5_000,
+            keep_states: 0,
         }
     }
 }
@@ -177,6 +194,12 @@ impl DqnConfig {
             }
         }
         check_replay_bytes(self, OBS_DIM)?;
+        if self.keep_states > MAX_KEEP_STATES {
+            return invalid(
+                "keep_states",
+                format!("must be at most {MAX_KEEP_STATES}, got {} (the states of a model file)", self.keep_states),
+            );
+        }
         if self.batch_size > MAX_BATCH {
             return invalid("batch_size", format!("must be at most {MAX_BATCH}, got {}", self.batch_size));
         }
@@ -617,6 +640,8 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
 
     let capacity = dqn.buffer_size.min(dqn.total_timesteps.max(1) as usize);
     let mut replay = crate::replay::ReplayBuffer::new(capacity, n_in)?;
+    // The raw observations of the replay buffer's transitions, for `keep_states`.
+    let mut state_log = if dqn.keep_states > 0 { Some(crate::replay::StateLog::new(capacity, OBS_DIM)?) } else { None };
     let mut td_update = TdUpdate::new(dqn, &sizes);
     let mut q_one = [0.0f32; N_ACTIONS];
 
@@ -647,6 +672,9 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
             q_network.forward(&obs, 1, &mut q_one);
             greedy_action(&q_one)
         };
+        if let Some(log) = &mut state_log {
+            log.push(env.observation()); // the state `obs` was observed from
+        }
         let step = env.step(action);
         observe(env.observation(), &mut next_obs);
         if recording {
@@ -672,7 +700,8 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
                 observer.on_reset(&env);
             }
             if report.requirement_met && dqn.stop_at_requirement {
-                return Ok(finish(request, q_network.params(), global_step + 1, episodes, started));
+                let states = kept_states(state_log.as_ref(), dqn.keep_states, *seed);
+                return Ok(finish(request, q_network.params(), global_step + 1, episodes, states, started));
             }
         } else {
             obs.copy_from_slice(&next_obs);
@@ -702,7 +731,17 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
             });
         }
     }
-    Ok(finish(request, q_network.params(), dqn.total_timesteps, episodes, started))
+    let states = kept_states(state_log.as_ref(), dqn.keep_states, *seed);
+    Ok(finish(request, q_network.params(), dqn.total_timesteps, episodes, states, started))
+}
+
+/// `keep` observations of `log` (all when it holds fewer), drawn from [`STATES_STREAM`] of
+/// `seed`; none without a log.
+fn kept_states(log: Option<&crate::replay::StateLog>, keep: usize, seed: u64) -> Vec<f32> {
+    let Some(log) = log else { return Vec::new() };
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(STATES_STREAM);
+    log.sample(keep, &mut rng)
 }
 
 /// Refuse a feature extractor that does not map the observation to the action values.
@@ -891,6 +930,7 @@ fn finish(
     params: &MlpParams,
     env_steps: u64,
     episodes: EpisodeTracker,
+    states: Vec<f32>,
     started: Instant,
 ) -> TrainOutcome {
     let EpisodeTracker { episode: episodes, requirement_step, requirement_wall_s, returns, .. } = episodes;
@@ -918,7 +958,7 @@ fn finish(
         meta.extra.insert("requirement_step".into(), step.to_string());
     }
     TrainOutcome {
-        model: ModelFile { params: params.clone(), extractor: request.start.extractor().cloned(), meta },
+        model: ModelFile { params: params.clone(), extractor: request.start.extractor().cloned(), meta, states },
         episodes,
         env_steps,
         requirement_step,

@@ -32,17 +32,17 @@
 #![warn(missing_docs)]
 
 pub use crate::dqn::{
-    Backend, DqnConfig, EpisodeReport, EpsilonSchedule, MAX_BATCH, MAX_REPLAY_BYTES, MAX_SANE_Q, MetricsReport,
-    NoObserver, REQUIREMENT_STREAK, Start, TdLoss, TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train,
-    train_parallel,
+    Backend, DEFAULT_KEEP_STATES, DqnConfig, EpisodeReport, EpsilonSchedule, MAX_BATCH, MAX_KEEP_STATES,
+    MAX_REPLAY_BYTES, MAX_SANE_Q, MetricsReport, NoObserver, REQUIREMENT_STREAK, STATES_STREAM, Start, TdLoss,
+    TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train, train_parallel,
 };
 pub use crate::error::{Error, Result, human_bytes};
 pub use crate::eval::{
     EvalConfig, EvalObserver, EvalReport, GreedyPolicy, SCORE_SEED_OFFSET, evaluate, evaluate_observed,
 };
 pub use crate::model_file::{
-    ActionSpec, MAX_HEADER_BYTES, MAX_MODEL_FILE_BYTES, ModelFile, ModelMeta, ObsSpec, describe_spec,
-    remove_stale_temporaries, write_atomic, write_target,
+    ActionSpec, MAX_HEADER_BYTES, MAX_MODEL_FILE_BYTES, MAX_STATE_VALUES, ModelFile, ModelMeta, ObsSpec, STATES_TENSOR,
+    describe_spec, remove_stale_temporaries, write_atomic, write_target,
 };
 pub use crate::obs::{ObsScaler, action_spec, obs_spec};
 pub use crate::provenance::{FitReport, FusedInput, InputRole, PrivateOrigin, Provenance, SharedOrigin};
@@ -59,4 +59,4 @@ mod obs;
 mod qfunction;
 mod replay;
 
-pub use crate::replay::{Batch, ReplayBuffer};
+pub use crate::replay::{Batch, ReplayBuffer, StateLog};

@@ -13,8 +13,14 @@
 //! -> n_actions`, and the metadata entry `extractor_hidden`. Its own network then takes
 //! `n_inputs + n_actions` inputs: the scaled observation followed by the extractor's outputs.
 //!
-//! Every parameter must be finite: a file holding a NaN or an infinity is refused on load,
-//! naming the tensor and the index.
+//! A model may also hold the observations it was trained or distilled on: the tensor `states`
+//! `[N, n_inputs]` of raw observations (as the environment gives them, before `input_scale`),
+//! written after the networks' tensors in the data section. It is optional (a file without it
+//! is what this format always was) and is no network parameter: PyTorch code that loads the
+//! `layers.*` tensors is unaffected. [`ModelFile::tensor_sha256`] covers it.
+//!
+//! Every parameter and state must be finite: a file holding a NaN or an infinity is refused on
+//! load, naming the tensor and the index.
 //!
 //! The same model always gives the same bytes (keys are written in sorted order).
 
@@ -46,6 +52,13 @@ fn is_reserved(key: &str) -> bool {
 /// Tensor name prefix of the embedded feature extractor.
 const EXTRACTOR_PREFIX: &str = "extractor.";
 
+/// Name of the optional tensor of observations ([`ModelFile::states`]).
+pub const STATES_TENSOR: &str = "states";
+
+/// Most values the `states` tensor may hold: 28,000,000 (1,000,000 observations of 28 values,
+/// 112 MB).
+pub const MAX_STATE_VALUES: u64 = 28_000_000;
+
 /// Largest JSON header a model file may have: 1 MiB. A model of 28 inputs and 64,64 hidden
 /// units needs about 3 KB (with the fusion metadata); 1 MiB holds the tensor entries of about
 /// 7,000 layers or an `input_scale` of about 50,000 inputs. [`ModelFile::save`] refuses a
@@ -53,9 +66,10 @@ const EXTRACTOR_PREFIX: &str = "extractor.";
 pub const MAX_HEADER_BYTES: u64 = 1 << 20;
 
 /// Largest model file [`ModelFile::load`] reads: the 8 bytes of the header length, the
-/// largest header and two networks (the Q-network and a feature extractor) of
-/// [`MAX_PARAMETERS`] f32 parameters each, 401,048,584 bytes.
-pub const MAX_MODEL_FILE_BYTES: u64 = 8 + MAX_HEADER_BYTES + 2 * 4 * MAX_PARAMETERS;
+/// largest header, two networks (the Q-network and a feature extractor) of
+/// [`MAX_PARAMETERS`] f32 parameters each and the largest `states` tensor
+/// ([`MAX_STATE_VALUES`] f32), 513,048,584 bytes.
+pub const MAX_MODEL_FILE_BYTES: u64 = 8 + MAX_HEADER_BYTES + 2 * 4 * MAX_PARAMETERS + 4 * MAX_STATE_VALUES;
 
 /// Bytes at the start of a file that tell text from a binary model.
 const TEXT_PROBE_BYTES: usize = 64;
@@ -136,6 +150,9 @@ pub struct ModelFile {
     pub extractor: Option<MlpParams>,
     /// What the parameters mean.
     pub meta: ModelMeta,
+    /// Raw observations the model was trained or distilled on, `[N, meta.obs.n_inputs]` row by
+    /// row (the file's `states` tensor); empty for none (no tensor is written).
+    pub states: Vec<f32>,
 }
 
 impl ModelFile {
@@ -215,20 +232,41 @@ impl ModelFile {
         std::iter::once(("", &self.params)).chain(self.extractor.iter().map(|e| (EXTRACTOR_PREFIX, e)))
     }
 
+    /// Number of observations in [`ModelFile::states`].
+    pub fn n_states(&self) -> usize {
+        self.states.len() / self.meta.obs.n_inputs.max(1)
+    }
+
+    /// The observations of [`ModelFile::states`], one slice of `n_inputs` values each.
+    pub fn state_rows(&self) -> std::slice::ChunksExact<'_, f32> {
+        self.states.chunks_exact(self.meta.obs.n_inputs.max(1))
+    }
+
     /// SHA-256 (64 lowercase hex digits) of the model's tensor data as its file stores it: every
     /// tensor's f32 little-endian values, in file order (`layers.0.weight`, `layers.0.bias`,
-    /// `layers.2.weight`, .., then the extractor's in the same order). Equal to the hash of the
-    /// file's data section; the metadata does not enter it. Lineage records it, and the model
-    /// store names private models by it.
+    /// `layers.2.weight`, .., then the extractor's in the same order, then `states` if there
+    /// are any). Equal to the hash of the file's data section; the metadata does not enter it.
+    /// Lineage records it (so altered states are caught as altered parameters are), and the
+    /// model store names private models by it. A model without states hashes as before states
+    /// existed.
     pub fn tensor_sha256(&self) -> String {
         let mut hasher = Sha256::new();
-        for (prefix, params) in self.networks() {
-            for (_, tensor) in params.named_tensors(prefix) {
-                let bytes: Vec<u8> = tensor.iter().flat_map(|v| v.to_le_bytes()).collect();
-                hasher.update(&bytes);
-            }
+        for (_, tensor) in self.data_tensors() {
+            let bytes: Vec<u8> = tensor.iter().flat_map(|v| v.to_le_bytes()).collect();
+            hasher.update(&bytes);
         }
         hasher.finalize().iter().map(|b| format!("{b:02x}")).collect()
+    }
+
+    /// Every tensor in file order with its name and shape: the networks', then `states`.
+    fn data_tensors(&self) -> Vec<(crate::network::TensorSpec, &[f32])> {
+        let mut tensors: Vec<(crate::network::TensorSpec, &[f32])> =
+            self.networks().flat_map(|(prefix, params)| params.named_tensors(prefix)).collect();
+        if !self.states.is_empty() {
+            let shape = vec![self.n_states(), self.meta.obs.n_inputs];
+            tensors.push((crate::network::TensorSpec { name: STATES_TENSOR.to_string(), shape }, &self.states));
+        }
+        tensors
     }
 
     /// The safetensors bytes, or why the model cannot be written.
@@ -242,14 +280,12 @@ impl ModelFile {
         let mut data: Vec<&[f32]> = Vec::new();
         let mut offset = 0usize;
         let mut entries = BTreeMap::new();
-        for (prefix, params) in self.networks() {
-            for (spec, values) in params.named_tensors(prefix) {
-                let end = offset + 4 * values.len();
-                let entry = serde_json::json!({ "dtype": "F32", "shape": spec.shape, "data_offsets": [offset, end] });
-                entries.insert(spec.name, entry);
-                data.push(values);
-                offset = end;
-            }
+        for (spec, values) in self.data_tensors() {
+            let end = offset + 4 * values.len();
+            let entry = serde_json::json!({ "dtype": "F32", "shape": spec.shape, "data_offsets": [offset, end] });
+            entries.insert(spec.name, entry);
+            data.push(values);
+            offset = end;
         }
         header.extend(entries);
         let mut header = serde_json::to_string(&header).map_err(|e| e.to_string())?.into_bytes();
@@ -301,6 +337,8 @@ impl ModelFile {
             ));
         }
         check_meta_finite(meta)?;
+        check_states_shape(self.states.len(), meta.obs.n_inputs)?;
+        check_finite(STATES_TENSOR, &self.states)?;
         if let Some(key) = meta.extra.keys().find(|k| is_reserved(k)) {
             return Err(format!("extra metadata entry {key:?} would overwrite a standard entry"));
         }
@@ -371,6 +409,7 @@ impl ModelFile {
             .iter()
             .flat_map(|(prefix, sizes)| MlpParams::tensor_specs(sizes, prefix).into_iter().flatten())
             .map(|spec| spec.name)
+            .chain(std::iter::once(STATES_TENSOR.to_string()))
             .collect();
         let unexpected: Vec<&str> =
             tensor_names.iter().copied().filter(|n| !expected_names.iter().any(|e| e == n)).collect();
@@ -387,7 +426,11 @@ impl ModelFile {
         }
         let extractor = if loaded.len() > 1 { loaded.pop() } else { None };
         let params = loaded.pop().expect("the main network");
-        let model = ModelFile { params, extractor, meta };
+        let states = match tensor_names.binary_search(&STATES_TENSOR) {
+            Ok(_) => read_states(&file, meta.obs.n_inputs)?,
+            Err(_) => Vec::new(),
+        };
+        let model = ModelFile { params, extractor, meta, states };
         model.check_recorded_hash()?;
         Ok(model)
     }
@@ -457,6 +500,39 @@ fn decode_meta(metadata: &HashMap<String, String>, tensor_names: &[&str]) -> Res
     let extra: BTreeMap<String, String> =
         metadata.iter().filter(|(k, _)| !is_reserved(k)).map(|(k, v)| (k.clone(), v.clone())).collect();
     Ok(ModelMeta { extra, ..meta })
+}
+
+/// The `states` tensor of `file`, checked: F32, `[N, n_inputs]` with N >= 1, finite.
+fn read_states(file: &SafeTensors<'_>, n_inputs: usize) -> Result<Vec<f32>, String> {
+    let view = file.tensor(STATES_TENSOR).map_err(|e| format!("tensor {STATES_TENSOR}: {e}"))?;
+    if view.dtype() != Dtype::F32 {
+        return Err(format!("{STATES_TENSOR} has dtype {}, expected F32", view.dtype()));
+    }
+    let shape = view.shape();
+    if shape.len() != 2 || shape[1] != n_inputs || shape[0] == 0 {
+        return Err(format!(
+            "{STATES_TENSOR} has shape {shape:?}, expected [N, {n_inputs}] with N >= 1 (observations of the model's {n_inputs} inputs)"
+        ));
+    }
+    let values: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+    check_states_shape(values.len(), n_inputs)?;
+    check_finite(STATES_TENSOR, &values)?;
+    Ok(values)
+}
+
+/// Refuse `states` of `len` values that are not whole observations of `n_inputs` values, or
+/// more than [`MAX_STATE_VALUES`].
+fn check_states_shape(len: usize, n_inputs: usize) -> Result<(), String> {
+    if n_inputs == 0 || len % n_inputs != 0 {
+        return Err(format!("{STATES_TENSOR} holds {len} values, not whole observations of {n_inputs} inputs"));
+    }
+    if len as u64 > MAX_STATE_VALUES {
+        return Err(format!(
+            "{STATES_TENSOR} holds {len} values ({} observations), more than the {MAX_STATE_VALUES} a model file may have",
+            len / n_inputs
+        ));
+    }
+    Ok(())
 }
 
 /// Refuse a non-finite number in the metadata (`obs_spec.input_scale` of `1e300` reads as an
@@ -560,7 +636,8 @@ fn read_model_bytes(path: &Path) -> Result<Vec<u8>, Error> {
     if size > MAX_MODEL_FILE_BYTES {
         return refuse(format!(
             "the file has {size} bytes, more than the {MAX_MODEL_FILE_BYTES} of the largest model \
-             (two networks of {MAX_PARAMETERS} f32 parameters and a {MAX_HEADER_BYTES}-byte header)"
+             (two networks of {MAX_PARAMETERS} f32 parameters, {MAX_STATE_VALUES} f32 states and a \
+             {MAX_HEADER_BYTES}-byte header)"
         ));
     }
     let mut file = std::fs::File::open(path).map_err(io)?;
@@ -915,6 +992,7 @@ mod tests {
                 provenance,
                 extra,
             },
+            states: Vec::new(),
         }
     }
 
@@ -1255,7 +1333,7 @@ mod tests {
         // A sparse 2 GB file is refused by its size alone.
         std::fs::File::create(&path).unwrap().set_len(2 << 30).unwrap();
         let err = ModelFile::load(&path).unwrap_err().to_string();
-        assert!(err.contains("the file has 2147483648 bytes, more than the 401048584 of the largest model"), "{err}");
+        assert!(err.contains("the file has 2147483648 bytes, more than the 513048584 of the largest model"), "{err}");
     }
 
     #[test]

@@ -131,6 +131,70 @@ impl ReplayBuffer {
     }
 }
 
+/// The raw observations (as the environment gives them, before input scaling) of the
+/// transitions a [`ReplayBuffer`] of the same capacity holds: pushed once per environment step
+/// beside the transition, overwritten oldest first. `lfrl train --keep-states` samples the
+/// model file's `states` from it.
+pub struct StateLog {
+    obs_dim: usize,
+    capacity: usize,
+    len: usize,
+    next: usize,
+    obs: Vec<f32>, // [capacity, obs_dim]
+}
+
+impl StateLog {
+    /// A log of the latest `capacity` observations of `obs_dim` values, allocated up front (an
+    /// allocation the system refuses is an [`Error::Allocation`]).
+    pub fn new(capacity: usize, obs_dim: usize) -> Result<StateLog> {
+        assert!(capacity > 0, "state log capacity must be positive");
+        let refused = |reason: String| Error::Allocation {
+            what: format!("a log of {capacity} observations of {obs_dim} values"),
+            bytes: (capacity as u64).saturating_mul(4 * obs_dim as u64),
+            reason,
+        };
+        let n = capacity.checked_mul(obs_dim).ok_or_else(|| refused("capacity overflow".to_string()))?;
+        let mut obs = Vec::new();
+        obs.try_reserve_exact(n).map_err(|e| refused(e.to_string()))?;
+        obs.resize(n, 0.0);
+        Ok(StateLog { obs_dim, capacity, len: 0, next: 0, obs })
+    }
+
+    /// Observations stored.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// True when nothing is stored.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Store one observation, overwriting the oldest when full.
+    pub fn push(&mut self, obs: &[f32]) {
+        let d = self.obs_dim;
+        self.obs[self.next * d..][..d].copy_from_slice(obs);
+        self.next = (self.next + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+    }
+
+    /// `min(n, len)` stored observations drawn uniformly without replacement (a partial
+    /// Fisher-Yates shuffle of the slots), `[min(n, len), obs_dim]` in the order drawn.
+    pub fn sample(&self, n: usize, rng: &mut impl Rng) -> Vec<f32> {
+        let d = self.obs_dim;
+        let n = n.min(self.len);
+        let mut slots: Vec<u32> = (0..self.len as u32).collect();
+        let mut out = Vec::with_capacity(n * d);
+        for i in 0..n {
+            let j = rng.random_range(i..self.len);
+            slots.swap(i, j);
+            let slot = slots[i] as usize;
+            out.extend_from_slice(&self.obs[slot * d..][..d]);
+        }
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -154,6 +218,30 @@ mod tests {
             assert_eq!(batch.actions[b] as f32, v);
             assert_eq!(batch.terminated[b], if v == 4.0 { 1.0 } else { 0.0 });
         }
+    }
+
+    #[test]
+    fn state_log_samples_distinct_stored_observations() {
+        let mut log = StateLog::new(4, 2).unwrap();
+        for k in 0..6 {
+            log.push(&[k as f32, -(k as f32)]);
+        }
+        assert_eq!(log.len(), 4);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let drawn = log.sample(3, &mut rng);
+        assert_eq!(drawn.len(), 6);
+        let mut firsts: Vec<f32> = drawn.chunks_exact(2).map(|row| row[0]).collect();
+        for row in drawn.chunks_exact(2) {
+            assert!((2.0..=5.0).contains(&row[0]) && row[1] == -row[0], "{row:?}: only the latest 4, whole rows");
+        }
+        firsts.sort_by(f32::total_cmp);
+        firsts.dedup();
+        assert_eq!(firsts.len(), 3, "without replacement");
+        let mut all: Vec<f32> = log.sample(10, &mut rng).chunks_exact(2).map(|row| row[0]).collect();
+        all.sort_by(f32::total_cmp);
+        assert_eq!(all, [2.0, 3.0, 4.0, 5.0], "more than stored: each once");
+        let again = log.sample(3, &mut rand_chacha::ChaCha8Rng::seed_from_u64(3));
+        assert_eq!(again, drawn, "seeded");
     }
 
     /// Regression: a replay buffer the system cannot allocate aborted the process with a

@@ -47,10 +47,19 @@ pub struct FusionFlags {
     /// (parameter averaging), variance or std (spread of the scores).
     #[arg(long, value_enum, default_value = "entropy")]
     method: Method,
-    /// Sample generator: uniform (the paper's independent draws) or scenes (scans ray-cast in
-    /// random rooms).
+    /// Samples: uniform (the paper's independent draws), scenes (scans ray-cast in random
+    /// rooms), visited (the states the inputs carry: observations robots kept with `train
+    /// --keep-states`, a shared model's reservoir) or mixed (visited plus uniform samples).
     #[arg(long, value_enum, default_value = "uniform")]
     sampling: Sampling,
+    /// With --sampling mixed: the share of visited states among the samples, in (0, 1]
+    /// [default: 0.5].
+    #[arg(long, value_name = "F")]
+    visited_fraction: Option<f32>,
+    /// With --sampling visited or mixed: the most states the new shared model carries forward
+    /// (a seeded reservoir of the visited states it was fused on) [default: 20000].
+    #[arg(long, value_name = "N")]
+    max_states: Option<usize>,
     /// How Q-values become the distribution of formula (1): shift (subtract the smallest score
     /// when it is negative, so non-negative scores give the paper's p = s / sum s), min-shift
     /// (always subtract it: a better fit, a worse prior) or softmax.
@@ -124,8 +133,16 @@ fn config(args: &FusionFlags) -> Result<(FusionConfig, super::Flags)> {
         batch_size: args.batch_size,
         patience: args.patience,
         lr_schedule: if args.cosine { LrSchedule::Cosine } else { LrSchedule::Constant },
+        visited_fraction: args.visited_fraction,
+        max_states: args.max_states,
         ..FusionConfig::default()
     };
+    if args.visited_fraction.is_some() && args.sampling != Sampling::Mixed {
+        bail!("--visited-fraction needs --sampling mixed");
+    }
+    if args.max_states.is_some() && !args.sampling.uses_states() {
+        bail!("--max-states needs --sampling visited or mixed");
+    }
     if let Some(samples) = args.samples {
         config.samples = samples;
     }
@@ -134,6 +151,8 @@ fn config(args: &FusionFlags) -> Result<(FusionConfig, super::Flags)> {
     flags.set(args.samples.is_some(), "samples", "--samples");
     flags.set(args.temperature.is_some(), "normalization.temperature", "--temperature");
     flags.set(args.hidden.is_some(), "hidden", "--hidden");
+    flags.set(args.visited_fraction.is_some(), "visited_fraction", "--visited-fraction");
+    flags.set(args.max_states.is_some(), "max_states", "--max-states");
     for (field, flag) in [
         ("kl_weight", "--kl-weight"),
         ("kl_temperature", "--kl-temperature"),
@@ -288,6 +307,12 @@ fn print_summary(report: &FusionReport, out: &Path) {
         report.sampling.name(),
         report.hidden
     );
+    if report.sampling.uses_states() {
+        println!(
+            "{} of the samples are visited states; the new model carries {} states",
+            report.visited_samples, report.states_kept
+        );
+    }
     println!("wrote {} (generation {}) in {:.1} s", out.display(), report.generation, report.seconds);
 }
 

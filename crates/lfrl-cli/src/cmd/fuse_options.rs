@@ -13,9 +13,13 @@ pub struct FuseOptions {
     /// How fusion weighs the models' scores [default: entropy].
     #[arg(long, value_enum)]
     pub method: Option<Method>,
-    /// How fusion samples are drawn [default: uniform].
+    /// How fusion samples are drawn [default: uniform]: visited and mixed label the states the
+    /// robots keep (each run then keeps 2000 of its replay buffer's observations).
     #[arg(long, value_enum)]
     pub sampling: Option<Sampling>,
+    /// With --sampling mixed: the share of visited states among the samples [default: 0.5].
+    #[arg(long, value_name = "F")]
+    pub visited_fraction: Option<f32>,
     /// A JSON file with any other fusion settings: fields of the `fusion_config` entry that
     /// `lfrl inspect` shows in a shared model, e.g. a file holding {"kl_weight": 3} (see
     /// examples/fusion-best-fit.json); the flags above win. Its `seed` is added to each run's
@@ -40,8 +44,15 @@ impl FuseOptions {
         if let Some(sampling) = self.sampling {
             config.sampling = sampling;
         }
+        if self.visited_fraction.is_some() {
+            if config.sampling != Sampling::Mixed {
+                bail!("--visited-fraction needs --sampling mixed");
+            }
+            config.visited_fraction = self.visited_fraction;
+        }
         let mut flags = super::Flags::default();
         flags.set(self.samples.is_some(), "samples", "--samples");
+        flags.set(self.visited_fraction.is_some(), "visited_fraction", "--visited-fraction");
         config.validate().map_err(|e| flags.fusion(e))?;
         Ok(config)
     }

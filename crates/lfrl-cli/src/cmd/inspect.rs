@@ -81,6 +81,7 @@ fn print_json(file: &Path, model: &ModelFile, n_params: usize, layers: Vec<serde
         "obs_spec": m.obs,
         "action_spec": m.actions,
         "layers": layers,
+        "states": model.n_states(),
         "extra": entries,
         "fusion": fusion,
     });
@@ -117,6 +118,9 @@ fn print_text(file: &Path, model: &ModelFile, n_params: usize, layer_specs: &[[T
     for [weight, bias] in layer_specs {
         let shape = |spec: &TensorSpec| spec.shape.iter().map(usize::to_string).collect::<Vec<_>>().join(", ");
         println!("  {} [{}]  {} [{}]", weight.name, shape(weight), bias.name, shape(bias));
+    }
+    if !model.states.is_empty() {
+        println!("states        {} observations [{}, {}]", model.n_states(), model.n_states(), m.obs.n_inputs);
     }
     // Metadata entries line up with each other (and with the lines above when their keys fit).
     let entries = recorded_entries(m);

@@ -77,6 +77,12 @@ pub struct Args {
     /// Stop each run as soon as its arena's score requirement is met.
     #[arg(long)]
     pub stop_at_requirement: bool,
+    /// Keep N observations drawn uniformly from the replay buffer in the model file (its
+    /// `states` tensor, 112 bytes each), for `lfrl fuse --sampling visited`; 0 keeps none.
+    /// They are robot data the cloud then sees. The weights do not depend on it.
+    /// [default: 2000, or the --config file's keep_states]
+    #[arg(long, value_name = "N")]
+    pub keep_states: Option<usize>,
     /// Evaluation episodes after training (0 skips evaluation).
     #[arg(long, default_value_t = 100, value_name = "N")]
     pub eval_episodes: usize,
@@ -248,6 +254,13 @@ fn job(args: &Args) -> Result<Job> {
         config.sim.step_limit = args.step_limit;
     }
     config.dqn.stop_at_requirement |= args.stop_at_requirement;
+    flags.set(args.keep_states.is_some(), "keep_states", "--keep-states");
+    match (args.keep_states, &args.config) {
+        (Some(keep), _) => config.dqn.keep_states = keep,
+        // A config file repeats its run: one written before states existed keeps none.
+        (None, Some(_)) => {}
+        (None, None) => config.dqn.keep_states = lfrl_rl::DEFAULT_KEEP_STATES,
+    }
     apply_exploration(&mut config.dqn, args.start_e, args.exploration_fraction, &mut flags)?;
     let start = resolve_start(args.init.as_deref(), args.features.as_deref(), &config.sim, true)?;
     apply_hidden(&mut config.dqn, args.hidden.as_deref(), &start, &mut flags)?;

@@ -29,9 +29,11 @@ pub struct Settings {
 
 impl Settings {
     /// Runs of `steps` environment steps, fusions with `fusion`, on `threads` threads (all cores
-    /// when `None`).
+    /// when `None`). When fusion samples visited states, every run keeps
+    /// [`DEFAULT_KEEP_STATES`](lfrl_rl::DEFAULT_KEEP_STATES) of them.
     pub fn new(steps: u64, fusion: FusionConfig, threads: Option<usize>) -> Settings {
-        let dqn = DqnConfig { total_timesteps: steps, ..DqnConfig::default() };
+        let keep_states = if fusion.sampling.uses_states() { lfrl_rl::DEFAULT_KEEP_STATES } else { 0 };
+        let dqn = DqnConfig { total_timesteps: steps, keep_states, ..DqnConfig::default() };
         let dqn_transfer = DqnConfig { epsilon: EpsilonSchedule::parameter_transfer(), ..dqn.clone() };
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         Settings { dqn, dqn_transfer, sim: SimConfig::default(), fusion, threads: threads.unwrap_or(cores).max(1) }

@@ -1,0 +1,151 @@
+//! The states robots visited as fusion samples ([`Sampling::Visited`], [`Sampling::Mixed`]):
+//! the union of the inputs' `states` tensors, a seeded draw of them, and the reservoir the new
+//! shared model carries forward.
+//!
+//! Three ChaCha8 streams of the fusion seed: [`VISITED_STREAM`] picks the visited samples
+//! when the union holds more than wanted, [`MIX_STREAM`] shuffles the samples (so the held-out
+//! share mixes every input's states and the generated ones), [`RESERVOIR_STREAM`] fills the
+//! reservoir.
+
+use lfrl_rl::ModelFile;
+use rand::Rng;
+use rand::seq::SliceRandom;
+
+use crate::config::{FusionConfig, MIN_SAMPLES, Sampling};
+use crate::error::Error;
+use crate::samples::stream_rng;
+
+/// RNG stream that picks the visited samples among the inputs' states.
+pub const VISITED_STREAM: u64 = 3 << 40;
+/// RNG stream that shuffles the samples before the split.
+pub const MIX_STREAM: u64 = 4 << 40;
+/// RNG stream of the new shared model's reservoir of states.
+pub const RESERVOIR_STREAM: u64 = 5 << 40;
+
+/// How many visited and generated samples a fusion of `config` takes from `states` available
+/// states: visited: `min(samples, states)` and none generated; mixed: `v = min(round(samples x
+/// visited_fraction), states)` visited and `round(v x (1 - f) / f)` generated, so the shares
+/// are kept when the states are fewer. Refuses fewer than [`MIN_SAMPLES`] in all, naming
+/// `names` (the inputs) when none has states.
+pub fn sample_counts(config: &FusionConfig, states: usize, names: &[&str]) -> Result<(usize, usize), Error> {
+    let sampling = config.sampling.name();
+    if states == 0 {
+        return Err(Error::States(format!(
+            "sampling {sampling} labels the inputs' states, and none of {} has any (a private model keeps them \
+             when trained with keep_states > 0, `lfrl train --keep-states N`; a shared model when fused with \
+             visited or mixed sampling)",
+            names.join(", ")
+        )));
+    }
+    let (visited, generated) = match config.sampling {
+        Sampling::Mixed => {
+            let fraction = f64::from(config.resolved_visited_fraction());
+            let visited = ((config.samples as f64 * fraction).round() as usize).min(states);
+            (visited, (visited as f64 * (1.0 - fraction) / fraction).round() as usize)
+        }
+        _ => (config.samples.min(states), 0),
+    };
+    if visited + generated < MIN_SAMPLES {
+        return Err(Error::States(format!(
+            "sampling {sampling} has {states} states in all ({}), {} samples with the generated ones; a fusion \
+             takes at least {MIN_SAMPLES}",
+            names.join(", "),
+            visited + generated
+        )));
+    }
+    Ok((visited, generated))
+}
+
+/// `n` of the inputs' states `[n, n_inputs]`, in the order of the union (the inputs in order,
+/// each input's states in its file's order): all of them when they are `n`, else `n` drawn
+/// without replacement from [`VISITED_STREAM`] of `seed`.
+pub fn visited_samples(models: &[&ModelFile], n: usize, seed: u64) -> Vec<f32> {
+    let rows: Vec<&[f32]> = models.iter().flat_map(|m| m.state_rows()).collect();
+    let mut chosen: Vec<u32> = (0..rows.len() as u32).collect();
+    if n < rows.len() {
+        let mut rng = stream_rng(seed, VISITED_STREAM);
+        let (picked, _) = chosen.partial_shuffle(&mut rng, n);
+        let mut picked = picked.to_vec();
+        picked.sort_unstable();
+        chosen = picked;
+    }
+    chosen.iter().flat_map(|&i| rows[i as usize].iter().copied()).collect()
+}
+
+/// Shuffle the rows of `x` (`n_inputs` values each) with [`MIX_STREAM`] of `seed`.
+pub fn shuffle_rows(x: &mut [f32], n_inputs: usize, seed: u64) {
+    let n = x.len() / n_inputs;
+    let mut order: Vec<u32> = (0..n as u32).collect();
+    order.shuffle(&mut stream_rng(seed, MIX_STREAM));
+    let original = x.to_vec();
+    for (row, &from) in x.chunks_exact_mut(n_inputs).zip(&order) {
+        row.copy_from_slice(&original[from as usize * n_inputs..][..n_inputs]);
+    }
+}
+
+/// At most `cap` of `rows` (`n_inputs` values each), each with the same chance: reservoir
+/// sampling (Algorithm R) over the rows in order, from [`RESERVOIR_STREAM`] of `seed`. All of
+/// them, in order, when they are `cap` or fewer.
+pub fn reservoir(rows: &[f32], n_inputs: usize, cap: usize, seed: u64) -> Vec<f32> {
+    let n = rows.len() / n_inputs;
+    if n <= cap {
+        return rows.to_vec();
+    }
+    let mut kept = rows[..cap * n_inputs].to_vec();
+    let mut rng = stream_rng(seed, RESERVOIR_STREAM);
+    for i in cap..n {
+        let slot = rng.random_range(0..=i);
+        if slot < cap {
+            kept[slot * n_inputs..][..n_inputs].copy_from_slice(&rows[i * n_inputs..][..n_inputs]);
+        }
+    }
+    kept
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rows(n: usize) -> Vec<f32> {
+        (0..n).flat_map(|i| [i as f32, -(i as f32)]).collect()
+    }
+
+    #[test]
+    fn the_reservoir_is_seeded_and_capped() {
+        let all = rows(1000);
+        let kept = reservoir(&all, 2, 100, 7);
+        assert_eq!(kept.len(), 200, "capped at 100 rows");
+        assert_eq!(kept, reservoir(&all, 2, 100, 7), "seeded");
+        assert_ne!(kept, reservoir(&all, 2, 100, 8), "another seed, another reservoir");
+        let mut firsts: Vec<f32> = kept.chunks_exact(2).map(|r| r[0]).collect();
+        assert!(kept.chunks_exact(2).all(|r| r[1] == -r[0]), "whole rows");
+        firsts.sort_by(f32::total_cmp);
+        firsts.dedup();
+        assert_eq!(firsts.len(), 100, "no row twice");
+        // Every row has the same chance: the late half holds about half the reservoir.
+        let late = firsts.iter().filter(|&&v| v >= 500.0).count();
+        assert!((35..=65).contains(&late), "{late} of 100 from the second half");
+        assert_eq!(reservoir(&all[..20], 2, 100, 7), all[..20], "fewer than the cap: all, in order");
+    }
+
+    #[test]
+    fn counts_keep_the_mixed_share() {
+        let config = |sampling, samples, fraction| FusionConfig {
+            sampling,
+            samples,
+            visited_fraction: fraction,
+            ..FusionConfig::default()
+        };
+        assert_eq!(sample_counts(&config(Sampling::Visited, 50_000, None), 8_000, &["a"]).unwrap(), (8_000, 0));
+        assert_eq!(sample_counts(&config(Sampling::Visited, 5_000, None), 8_000, &["a"]).unwrap(), (5_000, 0));
+        assert_eq!(sample_counts(&config(Sampling::Mixed, 50_000, None), 8_000, &["a"]).unwrap(), (8_000, 8_000));
+        assert_eq!(
+            sample_counts(&config(Sampling::Mixed, 50_000, Some(0.8)), 100_000, &["a"]).unwrap(),
+            (40_000, 10_000)
+        );
+        let err = sample_counts(&config(Sampling::Visited, 50_000, None), 0, &["a.st", "b.st"]).unwrap_err();
+        assert!(err.to_string().contains("none of a.st, b.st has any"), "{err}");
+        let err = sample_counts(&config(Sampling::Visited, 50_000, None), 9, &["a.st"]).unwrap_err();
+        assert!(err.to_string().contains("9 samples with the generated ones; a fusion takes at least 10"), "{err}");
+    }
+}
