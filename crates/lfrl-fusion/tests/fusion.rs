@@ -446,3 +446,88 @@ fn early_stopping_keeps_the_best_epoch() {
     assert!(report.epochs < 500, "stopped early after {} epochs", report.epochs);
     assert!(report.best_epoch <= report.epochs && report.epochs - report.best_epoch == 2, "{report:?}");
 }
+
+/// `model(hidden, seed)` with `n` states: scans of a 3.7 m room drawn with `seed`.
+fn with_states(hidden: &[usize], seed: u64, n: usize) -> ModelFile {
+    let mut m = model(hidden, seed);
+    m.states = lfrl_fusion::generate_samples(&m.meta.obs, Sampling::Scenes, n, 5.0, seed).unwrap();
+    m
+}
+
+fn visited() -> FusionConfig {
+    FusionConfig { sampling: Sampling::Visited, ..small() }
+}
+
+#[test]
+fn visited_sampling_labels_the_inputs_states_and_carries_a_capped_reservoir() {
+    let privates = [input("a.st", with_states(&[16], 1, 300)), input("b.st", model(&[16], 2))];
+    // b.st has no states: the union is a.st's.
+    let outcome = fuse(&privates, None, &visited(), &mut NoObserver).unwrap();
+    let report = &outcome.report;
+    assert_eq!((report.samples, report.visited_samples, report.states_kept), (300, 300, 300));
+    assert_eq!((report.inputs[0].states, report.inputs[1].states), (300, 0));
+    let mut carried: Vec<&[f32]> = outcome.model.state_rows().collect();
+    let mut given: Vec<&[f32]> = privates[0].model.state_rows().collect();
+    carried.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    given.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    assert_eq!(carried, given, "every state carried while under the cap");
+    let config = metadata(&outcome.model, "fusion_config");
+    assert_eq!((config["sampling"].as_str(), config["max_states"].as_u64()), (Some("visited"), Some(20_000)));
+    assert_eq!(config["samples"], 300, "the samples the fusion took");
+
+    // Capped: the reservoir of a 2-input fusion is at most max_states, and seeded.
+    let privates = [input("a.st", with_states(&[16], 1, 300)), input("c.st", with_states(&[16], 3, 200))];
+    let capped = FusionConfig { max_states: Some(120), ..visited() };
+    let one = fuse(&privates, None, &capped, &mut NoObserver).unwrap();
+    assert_eq!((one.report.samples, one.model.n_states()), (500, 120));
+    let two = fuse(&privates, None, &capped, &mut NoObserver).unwrap();
+    assert_eq!(one.model.to_bytes().unwrap(), two.model.to_bytes().unwrap(), "same seed, same bytes");
+    let other = fuse(&privates, None, &FusionConfig { seed: 6, ..capped.clone() }, &mut NoObserver).unwrap();
+    assert_ne!(one.model.states, other.model.states, "another seed, another reservoir");
+    let union: Vec<&[f32]> = privates.iter().flat_map(|p| p.model.state_rows()).collect();
+    assert!(one.model.state_rows().all(|row| union.contains(&row)), "only the inputs' states");
+
+    // Fewer samples than states: K of them.
+    let few = fuse(&privates, None, &FusionConfig { samples: 100, ..visited() }, &mut NoObserver).unwrap();
+    assert_eq!((few.report.samples, few.model.n_states()), (100, 100));
+
+    // The shared model's reservoir is an input's states in the next fusion: env1's states
+    // still shape the 2G.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("shared-1G.st");
+    one.model.save(&path).unwrap();
+    let loaded = ModelFile::load(&path).unwrap();
+    assert_eq!(loaded.states, one.model.states, "the reservoir survives save and load (and its hash check)");
+    let next = fuse(&[input("d.st", model(&[16], 4))], Some(&input("shared-1G.st", loaded)), &visited(), &mut NoObserver)
+        .unwrap();
+    assert_eq!((next.report.generation, next.report.samples, next.model.n_states()), (2, 120, 120));
+}
+
+#[test]
+fn mixed_sampling_adds_uniform_samples_in_the_chosen_share() {
+    let privates = [input("a.st", with_states(&[16], 1, 300))];
+    let config = FusionConfig { sampling: Sampling::Mixed, visited_fraction: Some(0.25), ..small() };
+    let outcome = fuse(&privates, None, &config, &mut NoObserver).unwrap();
+    // 0.25 of 2000 would be 500 visited; 300 are there, so 900 uniform keep the share.
+    assert_eq!((outcome.report.visited_samples, outcome.report.samples), (300, 1200));
+    assert_eq!(outcome.model.n_states(), 300, "the reservoir holds visited states only");
+    assert_eq!(metadata(&outcome.model, "fusion_config")["visited_fraction"], 0.25);
+}
+
+#[test]
+fn visited_sampling_without_states_is_a_clear_error() {
+    let privates = [input("a.st", model(&[16], 1)), input("b.st", model(&[16], 2))];
+    for sampling in [Sampling::Visited, Sampling::Mixed] {
+        let config = FusionConfig { sampling, ..small() };
+        let err = fuse(&privates, None, &config, &mut NoObserver).unwrap_err();
+        assert!(matches!(err, Error::States(_)), "{err:?}");
+        let text = err.to_string();
+        assert!(text.contains("none of a.st, b.st has any") && text.contains("--keep-states"), "{text}");
+    }
+    // Uniform fusion of inputs with states carries none, and its fusion_config is as before.
+    let privates = [input("a.st", with_states(&[16], 1, 50))];
+    let outcome = fuse(&privates, None, &small(), &mut NoObserver).unwrap();
+    assert!(outcome.model.states.is_empty());
+    let config = metadata(&outcome.model, "fusion_config");
+    assert!(config.get("max_states").is_none() && config.get("visited_fraction").is_none(), "{config}");
+}

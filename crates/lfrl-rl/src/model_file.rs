@@ -1035,6 +1035,88 @@ mod tests {
         }
     }
 
+    /// A model with `n` states of distinct values.
+    fn with_states(n: usize) -> ModelFile {
+        let mut m = model(28, &[8]);
+        m.states = (0..n * 28).map(|i| i as f32 * 0.01).collect();
+        m
+    }
+
+    #[test]
+    fn states_survive_save_and_load_and_networks_ignore_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("states.st");
+        let m = with_states(3);
+        m.save(&path).unwrap();
+        let loaded = ModelFile::load(&path).unwrap();
+        assert_eq!(loaded, m);
+        assert_eq!((loaded.n_states(), loaded.state_rows().nth(2).unwrap()[0]), (3, (2 * 28) as f32 * 0.01));
+        let bytes = std::fs::read(&path).unwrap();
+        let file = SafeTensors::deserialize(&bytes).unwrap();
+        assert_eq!(file.tensor("states").unwrap().shape(), [3, 28]);
+        // The network's tensors are those of the model without states, and the data section
+        // is theirs followed by the states.
+        let plain = ModelFile { states: Vec::new(), ..m.clone() };
+        let plain_bytes = plain.to_bytes().unwrap();
+        let plain_file = SafeTensors::deserialize(&plain_bytes).unwrap();
+        for name in plain_file.names() {
+            assert_eq!(file.tensor(name).unwrap().data(), plain_file.tensor(name).unwrap().data(), "{name}");
+        }
+        assert_eq!(file.names().len(), plain_file.names().len() + 1);
+        let data_start = |b: &[u8]| 8 + u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+        let (data, plain_data) = (&bytes[data_start(&bytes)..], &plain_bytes[data_start(&plain_bytes)..]);
+        assert_eq!(&data[..plain_data.len()], plain_data);
+        assert_eq!(data.len() - plain_data.len(), 3 * 28 * 4);
+        // The hash covers the states, and a model without them hashes as before.
+        let hash = |d: &[u8]| Sha256::digest(d).iter().map(|b| format!("{b:02x}")).collect::<String>();
+        assert_eq!(m.tensor_sha256(), hash(data));
+        assert_eq!(plain.tensor_sha256(), hash(plain_data));
+    }
+
+    #[test]
+    fn a_tampered_states_tensor_of_a_shared_model_is_caught() {
+        let mut m = with_states(2);
+        let hash = m.tensor_sha256();
+        if let Provenance::Shared(shared) = &mut m.meta.provenance {
+            shared.tensor_sha256 = Some(hash);
+        }
+        let mut bytes = m.to_bytes().unwrap();
+        ModelFile::from_bytes(&bytes).unwrap();
+        let last = bytes.len() - 4;
+        bytes[last..].copy_from_slice(&9.5f32.to_le_bytes()); // the last state value
+        let err = error_of(&bytes);
+        assert!(err.contains("but its metadata records") && err.contains("altered file"), "{err}");
+    }
+
+    #[test]
+    fn misshapen_or_non_finite_states_are_refused() {
+        let m = model(28, &[8]);
+        let mut tensors: Vec<(&str, Vec<usize>)> = vec![
+            ("layers.0.weight", vec![8, 28]),
+            ("layers.0.bias", vec![8]),
+            ("layers.2.weight", vec![5, 8]),
+            ("layers.2.bias", vec![5]),
+        ];
+        let meta = metadata_of(&m);
+        for (shape, needle) in [
+            (vec![4, 27], "states has shape [4, 27], expected [N, 28] with N >= 1"),
+            (vec![0, 28], "states has shape [0, 28]"),
+            (vec![112], "states has shape [112]"),
+        ] {
+            tensors.push(("states", shape));
+            let err = error_of(&raw_file(&tensors, Some(meta.clone())));
+            assert!(err.contains(needle), "{err}");
+            tensors.pop();
+        }
+        let mut nan = with_states(2);
+        nan.states[30] = f32::NAN;
+        assert!(nan.to_bytes().unwrap_err().to_string().ends_with("states holds a non-finite value (NaN) at index 30"));
+        let mut ragged = with_states(2);
+        ragged.states.pop();
+        let err = ragged.to_bytes().unwrap_err().to_string();
+        assert!(err.ends_with("states holds 55 values, not whole observations of 28 inputs"), "{err}");
+    }
+
     #[test]
     fn tensor_sha256_hashes_the_data_section_only() {
         let mut zeros = model(28, &[8]);

@@ -1,6 +1,6 @@
 //! Learning smoke tests: the real DQN on the real simulator, small seeded budgets, asserted outcomes.
 
-use lfrl_rl::{DqnConfig, EvalConfig, NoObserver, Start, TrainRequest, evaluate, train, train_parallel};
+use lfrl_rl::{DqnConfig, EvalConfig, ModelFile, NoObserver, Start, TrainRequest, evaluate, train, train_parallel};
 use lfrl_sim::{ArenaSpec, SimConfig};
 
 fn request(arena: &str, steps: u64, seed: u64) -> TrainRequest {
@@ -153,4 +153,47 @@ fn a_queued_run_starts_when_its_turn_comes() {
     assert_eq!(events[first_of(first)].1, "start");
     assert_eq!(events[first_of(second)].1, "start");
     assert!(first_of(second) > last_of(first), "the queued run starts after the first ends: {events:?}");
+}
+
+/// The kept states come from a stream of their own: the weights are bit-identical with and
+/// without them, the file without them is what it was, and the states are observations the
+/// environment gave (28 values, ranges within the laser's reach).
+#[test]
+fn keeping_states_does_not_change_training() {
+    let plain_request = request("env2", 3_000, 4);
+    let mut keeping = request("env2", 3_000, 4);
+    keeping.dqn.keep_states = 500;
+    let plain = train(&plain_request, &mut NoObserver).unwrap().model;
+    let kept = train(&keeping, &mut NoObserver).unwrap().model;
+    assert_eq!(kept.params, plain.params, "bit-identical weights");
+    assert!(plain.states.is_empty());
+    assert_eq!((kept.n_states(), kept.states.len()), (500, 500 * lfrl_sim::OBS_DIM));
+    for row in kept.state_rows() {
+        assert!(row[..24].iter().all(|&r| (0.0..=3.5).contains(&r)), "{row:?}");
+        assert!(row[24].abs() <= 3.15 && row[27] >= 0.0 && row[27] <= 23.0, "{row:?}");
+    }
+    let mut distinct: Vec<Vec<u32>> = kept.state_rows().map(|r| r.iter().map(|v| v.to_bits()).collect()).collect();
+    distinct.sort();
+    distinct.dedup();
+    assert!(distinct.len() > 450, "drawn without replacement: {} distinct of 500", distinct.len());
+    let again = train(&keeping, &mut NoObserver).unwrap().model;
+    assert_eq!(again.states, kept.states, "seeded");
+    // More than the buffer holds: every transition's state once.
+    let mut all = request("env1", 300, 4);
+    all.dqn.keep_states = 10_000;
+    assert_eq!(train(&all, &mut NoObserver).unwrap().model.n_states(), 300);
+    // Saved and loaded: states intact, the weights' tensors unchanged.
+    let dir = tempfile::tempdir().unwrap();
+    let (with, without) = (dir.path().join("with.st"), dir.path().join("without.st"));
+    kept.save(&with).unwrap();
+    plain.save(&without).unwrap();
+    assert_eq!(ModelFile::load(&with).unwrap(), kept);
+    let (with, without) = (std::fs::read(&with).unwrap(), std::fs::read(&without).unwrap());
+    assert_eq!(with.len() - without.len(), 500 * 28 * 4 + header_growth(&with, &without));
+}
+
+/// Bytes the `states` entry adds to the header.
+fn header_growth(with: &[u8], without: &[u8]) -> usize {
+    let header = |b: &[u8]| u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+    header(with) - header(without)
 }
