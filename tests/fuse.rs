@@ -251,3 +251,49 @@ fn out_must_not_be_an_input_and_odd_roles_are_warned_about() {
         "warning: --shared a.st is not a fused model (kind = unknown); the new model is generation 1",
     );
 }
+
+/// `train --keep-states`, then `fuse --sampling visited`: a private file without states fuses
+/// beside one with them; with none, a clear error. `inspect` shows the count.
+#[test]
+fn fuse_sampling_visited_labels_the_states_train_keeps() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let train = |env: &str, keep: &str| {
+        let out = format!("{env}.st");
+        ok_output(
+            &["train", "--env", env, "--steps", "1500", "--keep-states", keep, "--eval-episodes", "0", "-q"]
+                .into_iter()
+                .chain(["--out", &out, "--run-dir", &format!("run-{env}")])
+                .collect::<Vec<_>>(),
+            d,
+        );
+    };
+    train("env1", "400");
+    train("env2", "0");
+    let kept = ModelFile::load(&d.join("env1.st")).unwrap();
+    assert_eq!(kept.n_states(), 400);
+    assert!(ModelFile::load(&d.join("env2.st")).unwrap().states.is_empty(), "--keep-states 0 keeps none");
+    let text = crate::util::ok(&["inspect", "env1.st"], d);
+    assert!(text.contains("states        400 observations [400, 28]"), "{text}");
+    let v: serde_json::Value = serde_json::from_str(&crate::util::ok(&["inspect", "env1.st", "--json"], d)).unwrap();
+    assert_eq!(v["states"], 400);
+
+    let err = fails(&["fuse", "env2.st", "--sampling", "visited", "--out", "s.st"], d);
+    assert!(err.contains("none of env2.st has any") && err.contains("--keep-states"), "{err}");
+    assert!(!d.join("s.st").exists());
+    let out = ok_output(
+        &["fuse", "env1.st", "env2.st", "--sampling", "visited", "--max-states", "300", "--out", "s.st", "--json"],
+        d,
+    );
+    let v = json_of(&out);
+    assert_eq!(
+        (v["samples"].as_u64(), v["visited_samples"].as_u64(), v["states_kept"].as_u64()),
+        (Some(400), Some(400), Some(300))
+    );
+    assert_eq!((v["inputs"][0]["states"].as_u64(), v["inputs"][1]["states"].as_u64()), (Some(400), Some(0)));
+    assert_eq!(ModelFile::load(&d.join("s.st")).unwrap().n_states(), 300);
+    let err = fails(&["fuse", "env1.st", "--visited-fraction", "0.3", "--out", "t.st"], d);
+    assert!(err.contains("--visited-fraction needs --sampling mixed"), "{err}");
+    let err = fails(&["fuse", "env1.st", "--sampling", "mixed", "--visited-fraction", "2", "--out", "t.st"], d);
+    assert!(err.contains("--visited-fraction") && err.contains("must be in (0, 1], got 2"), "{err}");
+}

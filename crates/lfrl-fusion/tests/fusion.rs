@@ -498,8 +498,9 @@ fn visited_sampling_labels_the_inputs_states_and_carries_a_capped_reservoir() {
     one.model.save(&path).unwrap();
     let loaded = ModelFile::load(&path).unwrap();
     assert_eq!(loaded.states, one.model.states, "the reservoir survives save and load (and its hash check)");
-    let next = fuse(&[input("d.st", model(&[16], 4))], Some(&input("shared-1G.st", loaded)), &visited(), &mut NoObserver)
-        .unwrap();
+    let next =
+        fuse(&[input("d.st", model(&[16], 4))], Some(&input("shared-1G.st", loaded)), &visited(), &mut NoObserver)
+            .unwrap();
     assert_eq!((next.report.generation, next.report.samples, next.model.n_states()), (2, 120, 120));
 }
 
