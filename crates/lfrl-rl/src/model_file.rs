@@ -523,7 +523,7 @@ fn read_states(file: &SafeTensors<'_>, n_inputs: usize) -> Result<Vec<f32>, Stri
 /// Refuse `states` of `len` values that are not whole observations of `n_inputs` values, or
 /// more than [`MAX_STATE_VALUES`].
 fn check_states_shape(len: usize, n_inputs: usize) -> Result<(), String> {
-    if n_inputs == 0 || len % n_inputs != 0 {
+    if n_inputs == 0 || !len.is_multiple_of(n_inputs) {
         return Err(format!("{STATES_TENSOR} holds {len} values, not whole observations of {n_inputs} inputs"));
     }
     if len as u64 > MAX_STATE_VALUES {
