@@ -204,3 +204,33 @@ fn an_upload_during_a_fusion_lands_in_the_next_generation() {
     let two = evolve(&store, &config(1), &mut NoObserver).unwrap().published.unwrap();
     assert_eq!((two.generation, two.fused), (2, vec![late]));
 }
+
+/// With visited sampling the latest generation's reservoir is an input's states: a private
+/// without states evolves onto a 1G that carries some, and a store whose inputs have none is
+/// a clear error, not a refused private.
+#[test]
+fn visited_sampling_evolves_on_the_latest_generation_s_states() {
+    let store = Store::open("memory://").unwrap();
+    let fusion = FusionConfig { sampling: lfrl_fusion::Sampling::Visited, max_states: Some(150), ..config(1).fusion };
+    let visited = EvolveConfig { fusion, ..config(1) };
+    store.upload_private_model(&private(5)).unwrap();
+    let err = evolve(&store, &visited, &mut NoObserver).unwrap_err().to_string();
+    assert!(err.contains("none of privates/") && err.contains("has any"), "{err}");
+    assert_eq!(StoreState::read(&store).unwrap().refused.len(), 0, "no private is refused for it");
+
+    for seed in [1, 2] {
+        let mut model = private(seed);
+        model.states =
+            lfrl_fusion::generate_samples(&model.meta.obs, lfrl_fusion::Sampling::Uniform, 100, 5.0, seed).unwrap();
+        store.upload_private_model(&model).unwrap();
+    }
+    let one = evolve(&store, &visited, &mut NoObserver).unwrap().published.expect("1G");
+    assert_eq!((one.report.samples, one.report.states_kept), (200, 150));
+    let (stored, _) = store.get_generation(1).unwrap();
+    assert_eq!(stored.n_states(), 150, "the store keeps the reservoir");
+
+    store.upload_private_model(&private(6)).unwrap();
+    let two = evolve(&store, &visited, &mut NoObserver).unwrap().published.expect("2G");
+    assert_eq!((two.generation, two.report.samples, two.report.visited_samples), (2, 150, 150));
+    assert_eq!(two.report.inputs.last().unwrap().states, 150, "the 1G's states");
+}
