@@ -258,8 +258,9 @@ pub struct FusionConfig {
 /// The share of visited states in [`Sampling::Mixed`] by default: half.
 pub const DEFAULT_VISITED_FRACTION: f32 = 0.5;
 /// States a shared model carries at most by default ([`FusionConfig::max_states`]): 20,000
-/// observations, 2.2 MB of its file (the network is 26 KB), room for the states of ten robots
-/// that keep 2,000 each.
+/// observations, 2.2 MB of its file (the network is 26 KB): two robots' worth at the 10,000
+/// `lfrl train --keep-states` keeps, so a generation fused from one new private keeps a third
+/// of its reservoir new and two thirds from the arenas before.
 pub const DEFAULT_MAX_STATES: usize = 20_000;
 
 impl Default for FusionConfig {

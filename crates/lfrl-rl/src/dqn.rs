@@ -94,9 +94,10 @@ pub const MAX_BATCH: usize = 1 << 20;
 /// model file), the `states` limit of model files.
 pub const MAX_KEEP_STATES: usize = 1_000_000;
 /// States `lfrl train --keep-states` keeps by default, and the robots of `lfrl lifelong` and
-/// `lfrl reproduce` when their fusions sample visited states: 2,000 observations, 224 KB of
-/// the model file (measured in the README, "Fusing on the states robots visit").
-pub const DEFAULT_KEEP_STATES: usize = 2_000;
+/// `lfrl reproduce` when their fusions sample visited states: 10,000 observations, 1.1 MB of
+/// the model file (the network is 26 KB). Fewer fused worse shared models (README, "Fusing on
+/// the states robots visit").
+pub const DEFAULT_KEEP_STATES: usize = 10_000;
 /// RNG stream (of ChaCha8 seeded with the run's seed) that draws the kept states; training
 /// draws from stream 0.
 pub const STATES_STREAM: u64 = 1 << 32;

@@ -14,7 +14,7 @@ pub struct FuseOptions {
     #[arg(long, value_enum)]
     pub method: Option<Method>,
     /// How fusion samples are drawn [default: uniform]: visited and mixed label the states the
-    /// robots keep (each run then keeps 2000 of its replay buffer's observations).
+    /// robots keep (each run then keeps 10000 of its replay buffer's observations).
     #[arg(long, value_enum)]
     pub sampling: Option<Sampling>,
     /// With --sampling mixed: the share of visited states among the samples [default: 0.5].

@@ -80,7 +80,7 @@ pub struct Args {
     /// Keep N observations drawn uniformly from the replay buffer in the model file (its
     /// `states` tensor, 112 bytes each), for `lfrl fuse --sampling visited`; 0 keeps none.
     /// They are robot data the cloud then sees. The weights do not depend on it.
-    /// [default: 2000, or the --config file's keep_states]
+    /// [default: 10000, or the --config file's keep_states]
     #[arg(long, value_name = "N")]
     pub keep_states: Option<usize>,
     /// Evaluation episodes after training (0 skips evaluation).
