@@ -58,7 +58,7 @@ fn fuse_prints_json_and_writes_generation_1_then_2() {
     assert_eq!(inputs[1]["file"], "b.st");
     let weights: f64 = inputs.iter().map(|i| i["mean_weight"].as_f64().unwrap()).sum();
     assert!((weights - 1.0).abs() < 1e-9, "{v}");
-    assert!(inputs.iter().all(|i| i["mean_confidence"].as_f64().is_some()));
+    assert!(inputs.iter().all(|i| i["mean_entropy"].as_f64().is_some() && i.get("mean_confidence").is_none()));
     for key in ["r2", "mse", "action_agreement"] {
         assert!(v["fit"][key].as_f64().unwrap().is_finite(), "fit.{key}: {v}");
     }
@@ -101,7 +101,7 @@ fn fuse_prints_a_summary_and_is_deterministic() {
     };
     let out = ok_output(&args("x.st", "1"), d);
     let text = String::from_utf8(out.stdout).unwrap();
-    for needle in ["a.st", "b.st", "mean_confidence", "mean_weight", "R^2", "action agreement", "x.st (generation 1)"] {
+    for needle in ["a.st", "b.st", "mean_entropy", "mean_weight", "R^2", "action agreement", "x.st (generation 1)"] {
         assert!(text.contains(needle), "{needle} missing from:\n{text}");
     }
     assert!(out.stderr.is_empty(), "--quiet hides the progress bar");

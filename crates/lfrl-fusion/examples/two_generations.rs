@@ -35,10 +35,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let shared = FusionInput { name: "shared-1G.st".into(), model: g1.model };
     let g2 = fuse(&[FusionInput { name: "env2.st".into(), model: private2 }], Some(&shared), &config, &mut NoObserver)?;
     for input in &g2.report.inputs {
-        println!(
-            "  {}: mean confidence {:.4}, mean weight {:.3}",
-            input.file, input.mean_confidence, input.mean_weight
-        );
+        println!("  {}: mean confidence {:.4}, mean weight {:.3}", input.file, input.mean_entropy, input.mean_weight);
     }
     println!("2G: R2 {:.3}, generation {}", g2.report.fit.r2, g2.report.generation);
 

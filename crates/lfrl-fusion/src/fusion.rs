@@ -116,14 +116,15 @@ pub struct InputReport {
     pub sha256: String,
     /// Observations its file holds (`states`).
     pub states: usize,
-    /// Mean over the samples of the confidence the method weighs by: formula (1)'s `c_j` (the
-    /// normalized entropy, 1 = unsure) for entropy, uniform and fedavg; the variance or the
-    /// standard deviation of the scores for those methods.
-    pub mean_confidence: f64,
+    /// Mean over the samples of formula (1)'s `c_j`, the normalized entropy of its scores: 1 when
+    /// it is unsure (all actions alike), 0 when it is sure. High means little weight under the
+    /// entropy method, whatever the method.
+    pub mean_entropy: f64,
     /// Mean over the samples of its weight `w_j` in the labels (1 / n for uniform and fedavg).
     pub mean_weight: f64,
-    /// Mean over the samples of formula (1)'s `c_j`, whatever the method.
-    pub mean_entropy: f64,
+    /// Mean over the samples of the spread the variance or std method weighs by (the variance or
+    /// the standard deviation of its scores); `None` for the other methods.
+    pub mean_spread: Option<f64>,
 }
 
 /// Fuse `privates` and the current `shared` model (if any) into the next shared model:
@@ -244,7 +245,7 @@ pub fn fuse_with_threads(
     // `sample_weights` gives `fedavg` equal weights, so its fit is measured against uniform labels.
     let labelled = pool.install(|| label_samples(&scores, n_models, n_actions, config.method, config.normalization));
     observer.on_progress(k as u64);
-    let input_reports = input_reports(&inputs, &labelled, k);
+    let input_reports = input_reports(&inputs, &labelled, k, config.method);
 
     // Split: the last `held_out` samples are the validation set.
     let n_val = config.held_out();
@@ -317,8 +318,14 @@ fn check_finite_scores(
     Ok(())
 }
 
-/// Each input's role, origin and mean confidence, weight and entropy over the `k` samples.
-fn input_reports(inputs: &[(&FusionInput, InputRole)], labelled: &Labelled, k: usize) -> Vec<InputReport> {
+/// Each input's role, origin and mean entropy, weight and (variance and std methods) spread over
+/// the `k` samples.
+fn input_reports(
+    inputs: &[(&FusionInput, InputRole)],
+    labelled: &Labelled,
+    k: usize,
+    method: Method,
+) -> Vec<InputReport> {
     let n_models = inputs.len();
     inputs
         .iter()
@@ -333,9 +340,9 @@ fn input_reports(inputs: &[(&FusionInput, InputRole)], labelled: &Labelled, k: u
                 generation: input.model.meta.provenance.generation(),
                 sha256: tensor_sha256(&input.model),
                 states: input.model.n_states(),
-                mean_confidence: mean(&labelled.confidences),
-                mean_weight: mean(&labelled.weights),
                 mean_entropy: mean(&labelled.entropies),
+                mean_weight: mean(&labelled.weights),
+                mean_spread: matches!(method, Method::Variance | Method::StdDev).then(|| mean(&labelled.confidences)),
             }
         })
         .collect()

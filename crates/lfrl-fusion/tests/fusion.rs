@@ -88,7 +88,7 @@ fn models_of_different_hidden_sizes_fuse_and_the_network_fits_the_labels() {
     assert_eq!(report.held_out, 200);
     let weights: f64 = report.inputs.iter().map(|i| i.mean_weight).sum();
     assert!((weights - 1.0).abs() < 1e-9, "mean weights sum to 1: {weights}");
-    assert!(report.inputs.iter().all(|i| (0.0..=1.0).contains(&i.mean_confidence)));
+    assert!(report.inputs.iter().all(|i| (0.0..=1.0).contains(&i.mean_entropy) && i.mean_spread.is_none()));
     // The recorded fit is the reported one, and the file round-trips.
     let fit = metadata(&outcome.model, "fusion_fit");
     assert!((fit["r2"].as_f64().unwrap() - report.fit.r2).abs() < 1e-12, "{fit}");
@@ -117,7 +117,7 @@ fn every_method_and_sampling_fuses() {
     }
     let soft = FusionConfig { normalization: Normalization::Softmax { temperature: 0.5 }, max_epochs: 2, ..small() };
     let report = fuse(&privates, None, &soft, &mut NoObserver).unwrap().report;
-    assert!(report.inputs.iter().all(|i| i.mean_confidence < 1.0));
+    assert!(report.inputs.iter().all(|i| i.mean_entropy < 1.0));
 }
 
 #[test]

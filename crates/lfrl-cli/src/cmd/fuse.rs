@@ -32,7 +32,7 @@ pub struct Args {
     /// Threads for sampling and scoring (default: all cores); the result does not depend on it.
     #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     threads: Option<usize>,
-    /// Print one JSON object: generation, inputs (file, mean_confidence, mean_weight, ..), fit
+    /// Print one JSON object: generation, inputs (file, mean_entropy, mean_weight, mean_spread, ..), fit
     /// (r2, mse, action_agreement), seconds, out.
     #[arg(long)]
     json: bool,
@@ -369,11 +369,11 @@ fn load(path: &Path) -> Result<FusionInput> {
 
 fn print_summary(report: &FusionReport, out: &Path) {
     let width = report.inputs.iter().map(|i| i.file.len()).max().unwrap_or(4).max(5);
-    println!("{:<width$}  {:<7}  {:<8}  {:>15}  {:>11}", "input", "role", "arena", "mean_confidence", "mean_weight");
+    println!("{:<width$}  {:<7}  {:<8}  {:>12}  {:>11}", "input", "role", "arena", "mean_entropy", "mean_weight");
     for input in &report.inputs {
         println!(
-            "{:<width$}  {:<7}  {:<8}  {:>15.4}  {:>11.4}",
-            input.file, input.role, input.arena, input.mean_confidence, input.mean_weight
+            "{:<width$}  {:<7}  {:<8}  {:>12.4}  {:>11.4}",
+            input.file, input.role, input.arena, input.mean_entropy, input.mean_weight
         );
     }
     let fit = &report.fit;

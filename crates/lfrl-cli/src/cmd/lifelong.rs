@@ -250,7 +250,7 @@ impl FusionRow {
         let inputs: Vec<String> = r
             .inputs
             .iter()
-            .map(|i| format!("{} (confidence {:.3}, weight {:.3})", i.file, i.mean_confidence, i.mean_weight))
+            .map(|i| format!("{} (entropy {:.3}, weight {:.3})", i.file, i.mean_entropy, i.mean_weight))
             .collect();
         FusionRow {
             seed,
