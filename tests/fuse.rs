@@ -341,6 +341,25 @@ fn fuse_sampling_visited_labels_the_states_train_keeps() {
     let kept = ModelFile::load(&d.join("env1.st")).unwrap();
     assert_eq!(kept.n_states(), 400);
     assert!(ModelFile::load(&d.join("env2.st")).unwrap().states.is_empty(), "--keep-states 0 keeps none");
+    // By default no robot data is kept: the file is the network alone.
+    ok_output(
+        &[
+            "train",
+            "--env",
+            "env3",
+            "--steps",
+            "300",
+            "--eval-episodes",
+            "0",
+            "-q",
+            "--out",
+            "env3.st",
+            "--run-dir",
+            "run-env3",
+        ],
+        d,
+    );
+    assert!(ModelFile::load(&d.join("env3.st")).unwrap().states.is_empty(), "no states unless asked");
     let text = crate::util::ok(&["inspect", "env1.st"], d);
     assert!(text.contains("states        400 observations [400, 28]"), "{text}");
     let v: serde_json::Value = serde_json::from_str(&crate::util::ok(&["inspect", "env1.st", "--json"], d)).unwrap();

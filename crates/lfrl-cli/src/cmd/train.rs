@@ -78,9 +78,9 @@ pub struct Args {
     #[arg(long)]
     pub stop_at_requirement: bool,
     /// Keep N observations drawn uniformly from the replay buffer in the model file (its
-    /// `states` tensor, 112 bytes each), for `lfrl fuse --sampling visited`; 0 keeps none.
-    /// They are robot data the cloud then sees. The weights do not depend on it.
-    /// [default: 10000, or the --config file's keep_states]
+    /// `states` tensor, 112 bytes each), for `lfrl fuse --sampling visited|mixed` (10000 fused
+    /// best). They are robot data the cloud then sees, so none are kept unless asked. The
+    /// weights do not depend on it. [default: 0, or the --config file's keep_states]
     #[arg(long, value_name = "N")]
     pub keep_states: Option<usize>,
     /// Evaluation episodes after training (0 skips evaluation).
@@ -260,9 +260,9 @@ fn job(args: &Args) -> Result<Job> {
     flags.set(args.keep_states.is_some(), "keep_states", "--keep-states");
     match (args.keep_states, &args.config) {
         (Some(keep), _) => config.dqn.keep_states = keep,
-        // A config file repeats its run: one written before states existed keeps none.
-        (None, Some(_)) => {}
-        (None, None) => config.dqn.keep_states = lfrl_rl::DEFAULT_KEEP_STATES,
+        // A config file repeats its run (one written before states existed keeps none);
+        // without one, nothing of the robot's data is kept unless asked.
+        (None, _) => {}
     }
     apply_exploration(&mut config.dqn, args.start_e, args.exploration_fraction, &mut flags)?;
     let start = resolve_start(args.init.as_deref(), args.features.as_deref(), &config.sim, true)?;
