@@ -30,7 +30,7 @@ for run in $(seq 1 "$RUNS"); do
     for variant in "${VARIANTS[@]}"; do
         dir="$WORK/$variant-$run"
         # shellcheck disable=SC2086
-        "$LFRL" train --env "$ENV" --steps "$STEPS" --seed 1 --eval-episodes 0 -q --run-dir "$dir" ${FLAGS[$variant]} >/dev/null
+        "$LFRL" train --env "$ENV" --steps "$STEPS" --seed 1 --eval-episodes 0 -q --run-dir "$dir" ${FLAGS[$variant]} >/dev/null 2>>"$WORK/stderr"
         python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))[0]["steps_per_s"])' "$dir/summary.json" >>"$WORK/$variant.sps"
         if [ -f "$dir/run.mcap" ]; then stat -c %s "$dir/run.mcap" >>"$WORK/$variant.bytes"; fi
     done
