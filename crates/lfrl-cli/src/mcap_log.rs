@@ -9,7 +9,7 @@
 //! simulated: [`EPOCH_NS`] plus 0.2 s a step, episodes laid end to end, so the same seed gives
 //! the same file; every message's log time, publish time and in-message timestamp are equal. The
 //! file is built in memory and written to a temporary name, then renamed
-//! ([`crate::cmd::write_atomic`]).
+//! ([`crate::output::write_atomic`]).
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -205,16 +205,16 @@ pub struct Recorder<S: Sink> {
 }
 
 /// Refuses `--mcap FILE` before any work: an existing file (unless `force`), a folder, or a
-/// place that cannot be written ([`crate::cmd::check_writable`]).
+/// place that cannot be written ([`crate::output::check_writable`]).
 pub fn check_target(path: &Path, force: bool) -> Result<()> {
     if !force && std::fs::symlink_metadata(path).is_ok() && !path.is_dir() {
         anyhow::bail!("--mcap {} already exists; give a new file name, or --force to replace it", path.display());
     }
-    crate::cmd::check_writable("--mcap", path)
+    crate::output::check_writable("--mcap", path)
 }
 
 impl McapLog {
-    /// Starts a file for `path` (checked by the caller: [`crate::cmd::check_writable`]), with
+    /// Starts a file for `path` (checked by the caller: [`crate::output::check_writable`]), with
     /// its metadata and the arena TOML as an attachment.
     pub fn new(path: &Path, info: &RunInfo) -> Result<McapLog> {
         let mut writer = mcap::WriteOptions::new()
@@ -260,7 +260,7 @@ impl McapLog {
         let mut writer = self.sink.writer;
         writer.finish().context("cannot finish the MCAP file")?;
         let bytes = writer.into_inner().into_inner();
-        crate::cmd::write_atomic(&self.sink.path, &bytes)?;
+        crate::output::write_atomic(&self.sink.path, &bytes)?;
         Ok(bytes.len() as u64)
     }
 }
