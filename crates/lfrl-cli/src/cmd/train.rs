@@ -258,11 +258,10 @@ fn job(args: &Args) -> Result<Job> {
     }
     config.dqn.stop_at_requirement |= args.stop_at_requirement;
     flags.set(args.keep_states.is_some(), "keep_states", "--keep-states");
-    match (args.keep_states, &args.config) {
-        (Some(keep), _) => config.dqn.keep_states = keep,
-        // A config file repeats its run (one written before states existed keeps none);
-        // without one, nothing of the robot's data is kept unless asked.
-        (None, _) => {}
+    // Without the flag, a --config file's value repeats its run (one written before states
+    // existed keeps none), and without either nothing of the robot's data is kept.
+    if let Some(keep) = args.keep_states {
+        config.dqn.keep_states = keep;
     }
     apply_exploration(&mut config.dqn, args.start_e, args.exploration_fraction, &mut flags)?;
     let start = resolve_start(args.init.as_deref(), args.features.as_deref(), &config.sim, true)?;
