@@ -102,7 +102,8 @@ pub struct Args {
     pub robot: Option<String>,
     /// Record the run in an MCAP file for Foxglove (default RUN_DIR/run.mcap; several runs:
     /// FILE's name plus `-<run>`): every --mcap-every'th episode step by step, every episode's
-    /// numbers (/episode) and the training metrics (/train). An existing file needs --force.
+    /// numbers (/episode), the training metrics (/train), then the final evaluation's
+    /// navigation episodes step by step and its figures (/eval). An existing file needs --force.
     #[arg(long, value_name = "FILE.mcap", num_args = 0..=1)]
     pub mcap: Option<Option<PathBuf>>,
     /// With --mcap: record every N-th episode step by step (the first, then every N-th).
