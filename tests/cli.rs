@@ -888,3 +888,44 @@ fn sigint_during_train_keeps_the_model_the_log_and_the_summary() {
         std::fs::read_dir(d.join("r")).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
     assert!(!names.iter().any(|n| n.contains(".tmp")), "{names:?}");
 }
+
+/// SIGINT during `lfrl fuse`'s distillation ends it after the current epoch: the best student so
+/// far is saved (marked `stopped_at_epoch`), the message names it, the exit code is 130.
+#[cfg(unix)]
+#[test]
+fn sigint_during_fuse_keeps_the_best_student_so_far() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    crate::util::ok(&["train", "--env", "env1", "--steps", "500", "--eval-episodes", "0", "-q", "--out", "a.st"], d);
+    let mut child = std::process::Command::new(crate::util::lfrl_bin())
+        .args(["fuse", "a.st", "--out", "s.st", "--samples", "5000", "--epochs", "1000000", "--patience", "0"])
+        .current_dir(d)
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Without a terminal fuse prints plain lines: wait for the distillation to start.
+    let mut stderr = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut seen = String::new();
+    loop {
+        let mut line = String::new();
+        assert!(stderr.read_line(&mut line).unwrap() > 0, "fuse ended early: {seen}");
+        seen.push_str(&line);
+        if line.starts_with("fuse: distilling") {
+            break;
+        }
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let pid = child.id().to_string();
+    assert!(std::process::Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut stderr, &mut rest).unwrap();
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "{seen}{rest}");
+    assert!(rest.contains("interrupted: kept s.st (distillation stopped after epoch"), "{rest}");
+    let model = lfrl_rl::ModelFile::load(&d.join("s.st")).expect("a loadable shared model");
+    assert_eq!(model.meta.provenance.generation(), Some(1));
+    let epochs: usize = model.meta.extra["stopped_at_epoch"].parse().unwrap();
+    assert!((1..1_000_000).contains(&epochs), "{epochs}");
+}

@@ -47,6 +47,11 @@ pub trait FusionObserver {
     /// An epoch of distillation ended (1-based): mean training loss over the epoch's batches
     /// (before each step) and MSE on the held-out samples.
     fn on_epoch(&mut self, _epoch: usize, _train_mse: f64, _val_mse: f64) {}
+    /// Asked after every epoch of distillation: `true` ends it there, as an early stop does
+    /// (the new model is the best student so far). A Ctrl-C handler sets what this reads.
+    fn stop_requested(&mut self) -> bool {
+        false
+    }
 }
 
 /// Observes nothing.
@@ -604,6 +609,9 @@ fn distill(
         if val_mse < best.0 {
             best = (val_mse, network.params().clone(), epoch);
         } else if config.patience > 0 && epoch - best.2 >= config.patience {
+            break;
+        }
+        if observer.stop_requested() {
             break;
         }
     }

@@ -234,6 +234,7 @@ fn job(args: &Args) -> Result<Job> {
 
 impl Job {
     fn run(self) -> Result<()> {
+        crate::interrupt::install("stopping the distillation at the end of the current epoch")?;
         let bar = ProgressBar::new(0);
         bar.set_style(bar_style());
         if self.quiet || self.json {
@@ -244,7 +245,12 @@ impl Job {
         let outcome =
             fuse_with_threads(&self.privates, self.shared.as_ref(), &self.config, self.threads, &mut observer);
         bar.finish_and_clear();
-        let outcome = outcome.map_err(|e| self.flags.fusion(e))?;
+        let mut outcome = outcome.map_err(|e| self.flags.fusion(e))?;
+        let interrupted = crate::interrupt::requested();
+        if interrupted {
+            let epochs = outcome.report.epochs;
+            outcome.model.meta.extra.insert("stopped_at_epoch".to_string(), epochs.to_string());
+        }
         outcome.model.save(&self.out)?;
         for warning in &self.warnings {
             eprintln!("warning: {warning}");
@@ -256,14 +262,29 @@ impl Job {
             value["out"] = serde_json::Value::String(self.out.display().to_string());
             value["shared_from_lineage"] = serde_json::Value::Bool(self.inferred_shared);
             println!("{}", serde_json::to_string_pretty(&value)?);
-            return Ok(());
+            return self.interrupted(interrupted, report);
         }
         print_summary(report, &self.out);
         if let Some(shared) = self.shared.as_ref().filter(|_| self.inferred_shared) {
             let generation = shared.model.meta.provenance.generation().map_or("?".to_string(), |g| g.to_string());
             println!("shared input {} ({generation}G) found among the inputs by its lineage", shared.name);
         }
-        Ok(())
+        self.interrupted(interrupted, report)
+    }
+
+    /// A fusion a signal stopped ends as [`crate::interrupt::Interrupted`], naming what it kept.
+    fn interrupted(&self, interrupted: bool, report: &FusionReport) -> Result<()> {
+        if !interrupted {
+            return Ok(());
+        }
+        Err(crate::interrupt::Interrupted(format!(
+            "kept {} (distillation stopped after epoch {} of at most {}: the best student so far, epoch {})",
+            self.out.display(),
+            report.epochs,
+            self.config.max_epochs,
+            report.best_epoch
+        ))
+        .into())
     }
 }
 
@@ -451,5 +472,9 @@ impl FusionObserver for BarObserver {
     fn on_epoch(&mut self, epoch: usize, train_mse: f64, val_mse: f64) {
         self.bar.set_message(format!("epoch {epoch}  train MSE {train_mse:.3e}  val MSE {val_mse:.3e}"));
         self.plain_line(false);
+    }
+
+    fn stop_requested(&mut self) -> bool {
+        crate::interrupt::requested()
     }
 }
