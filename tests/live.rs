@@ -72,7 +72,7 @@ fn a_foxglove_client_connects_subscribes_to_scan_and_receives_scans() {
     assert!(info["name"].as_str().unwrap().contains("env1"), "{info}");
     // Advertisements until every topic is known.
     let mut channels = std::collections::BTreeMap::new();
-    while channels.len() < 10 {
+    while channels.len() < crate::mcap::TOPICS.len() {
         let message = next_text(&mut socket, deadline);
         if message["op"] == "advertise" {
             for channel in message["channels"].as_array().unwrap() {
@@ -80,19 +80,7 @@ fn a_foxglove_client_connects_subscribes_to_scan_and_receives_scans() {
             }
         }
     }
-    let want = [
-        ("/tf", "foxglove.FrameTransforms"),
-        ("/scan", "foxglove.LaserScan"),
-        ("/arena", "foxglove.SceneUpdate"),
-        ("/robot/path", "foxglove.PosesInFrame"),
-        ("/log", "foxglove.Log"),
-        ("/q", "lfrl.Q"),
-        ("/reward", "lfrl.Reward"),
-        ("/episode", "lfrl.Episode"),
-        ("/train", "lfrl.Train"),
-        ("/eval", "lfrl.Eval"),
-    ];
-    for (topic, schema) in want {
+    for (topic, schema) in crate::mcap::TOPICS {
         let channel = &channels[topic];
         assert_eq!(channel["schemaName"], schema, "{channel}");
         assert_eq!(channel["encoding"], "json", "{channel}");

@@ -20,20 +20,24 @@ struct Read {
     body: Value,
 }
 
+/// Every topic with its schema name: those of every file, then the two only training has
+/// (`/train`, `/eval`); the live view offers them all.
+pub const TOPICS: [(&str, &str); 10] = [
+    ("/tf", "foxglove.FrameTransforms"),
+    ("/scan", "foxglove.LaserScan"),
+    ("/arena", "foxglove.SceneUpdate"),
+    ("/robot/path", "foxglove.PosesInFrame"),
+    ("/log", "foxglove.Log"),
+    ("/q", "lfrl.Q"),
+    ("/reward", "lfrl.Reward"),
+    ("/episode", "lfrl.Episode"),
+    ("/train", "lfrl.Train"),
+    ("/eval", "lfrl.Eval"),
+];
+
 /// Every message of the file, in file order, checking each channel's schema and encodings.
 fn read_messages(bytes: &[u8]) -> Vec<Read> {
-    let want: BTreeMap<&str, &str> = [
-        ("/tf", "foxglove.FrameTransforms"),
-        ("/scan", "foxglove.LaserScan"),
-        ("/arena", "foxglove.SceneUpdate"),
-        ("/robot/path", "foxglove.PosesInFrame"),
-        ("/log", "foxglove.Log"),
-        ("/q", "lfrl.Q"),
-        ("/reward", "lfrl.Reward"),
-        ("/episode", "lfrl.Episode"),
-    ]
-    .into_iter()
-    .collect();
+    let want: BTreeMap<&str, &str> = TOPICS[..8].iter().copied().collect();
     let mut messages = Vec::new();
     for message in ::mcap::MessageStream::new(bytes).expect("an MCAP file") {
         let message = message.expect("a readable message");

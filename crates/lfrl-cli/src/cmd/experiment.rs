@@ -174,10 +174,6 @@ impl Drop for Progress {
 /// `table1 41% (1,230,000 of 3,000,000 env steps, 12 of 12 fusions), 3m 05s elapsed, ETA 4m 27s: ..`.
 fn plain_line(bar: &ProgressBar, counts: &Counts) -> String {
     let (done, total) = (bar.position(), bar.length().unwrap_or(0).max(1));
-    let time = |d: Duration| {
-        let s = d.as_secs();
-        if s >= 60 { format!("{}m {:02}s", s / 60, s % 60) } else { format!("{s}s") }
-    };
     let fusions = match counts.fusions_total {
         0 => String::new(),
         n => format!(", {} of {n} fusions", counts.fusions_done.load(Ordering::Relaxed)),
@@ -188,8 +184,8 @@ fn plain_line(bar: &ProgressBar, counts: &Counts) -> String {
         (100 * done / total).min(100),
         HumanCount(counts.env_done.load(Ordering::Relaxed)),
         HumanCount(counts.env_total.load(Ordering::Relaxed)),
-        time(bar.elapsed()),
-        time(bar.eta()),
+        crate::observer::short_duration(bar.elapsed()),
+        crate::observer::short_duration(bar.eta()),
         bar.message()
     )
 }
