@@ -11,6 +11,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::checkpoint::{Checkpoint, TrainState};
 use crate::model_file::{ModelFile, ModelMeta};
 #[cfg(feature = "candle")]
 use crate::network::CandleMlp;
@@ -477,6 +478,15 @@ pub trait TrainObserver {
     fn stop_requested(&mut self) -> bool {
         false
     }
+    /// Asked after every step but the last, with the steps taken: whether to take a checkpoint
+    /// now ([`TrainObserver::on_checkpoint`]). Default: never.
+    fn checkpoint_due(&mut self, _steps_done: u64) -> bool {
+        false
+    }
+    /// The run's whole state, between two steps: when [`TrainObserver::checkpoint_due`] said
+    /// so, and when [`TrainObserver::stop_requested`] stopped the run (so a stopped run can be
+    /// resumed). [`Checkpoint::save`] writes it; [`resume`] continues from the file.
+    fn on_checkpoint(&mut self, _checkpoint: &Checkpoint<'_>) {}
 }
 
 /// An observer that ignores everything.
@@ -595,6 +605,9 @@ pub struct TrainOutcome {
     pub wall_s: f64,
     /// Return of every episode, in order.
     pub returns: Vec<f32>,
+    /// [`TrainObserver::stop_requested`] ended the run before its budget (and before the
+    /// requirement, with `stop_at_requirement`).
+    pub stopped: bool,
 }
 
 fn make_network(dqn: &DqnConfig, params: MlpParams) -> Result<Box<dyn QNetwork>> {
@@ -610,139 +623,320 @@ fn make_network(dqn: &DqnConfig, params: MlpParams) -> Result<Box<dyn QNetwork>>
 /// Train one private Q-network with DQN.
 ///
 /// Deterministic: the same request gives the same model, bit for bit. Sets flush-to-zero on the
-/// calling thread (subnormal Adam moments otherwise slow updates down).
+/// calling thread (subnormal Adam moments otherwise slow updates down). When the observer asks
+/// ([`TrainObserver::checkpoint_due`]), and when it stops the run, it is handed a
+/// [`Checkpoint`] of the whole state, from which [`resume`] continues.
 pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result<TrainOutcome> {
-    let TrainRequest { arena, sim, dqn, seed, start } = request;
-    dqn.validate()?;
-    let features = start.extractor();
-    check_extractor(features)?;
+    request.dqn.validate()?;
+    check_extractor(request.start.extractor())?;
     set_flush_to_zero();
-    let started = Instant::now();
+    let clock = Clock { started: Instant::now(), before_s: 0.0 };
     observer.on_start();
+    let run = Run::new(request, clock)?;
+    run.go(request, observer)
+}
 
-    let mut rng = ChaCha8Rng::seed_from_u64(*seed);
-    let env_seed: u64 = rng.random();
-    let mut env = Env::new(arena.clone(), sim.clone())?;
-    let scaler = ObsScaler::new(&obs_spec(sim));
-    let n_in = request.n_inputs();
-    let mut extractor = features.cloned().map(|f| FeatureExtractor::new(f, 1));
-    let mut scaled = [0.0f32; OBS_DIM];
-    // Network input of one observation: scaled, then the extractor's outputs appended.
-    let mut observe = |raw: &[f32; OBS_DIM], out: &mut [f32]| {
-        scaler.scale(raw, &mut scaled);
-        match &mut extractor {
-            Some(e) => e.append(&scaled, 1, out),
-            None => out.copy_from_slice(&scaled),
-        }
-    };
+/// Continue a run from a training state a [`Checkpoint`] saved: the outcome, and the model bit
+/// for bit, are those the run would have had without stopping (the observer sees the episodes
+/// and metrics from the checkpoint on; its wall times count the time before it too).
+pub fn resume(state: TrainState, observer: &mut dyn TrainObserver) -> Result<TrainOutcome> {
+    let TrainState { request, saved, .. } = state;
+    request.dqn.validate()?;
+    check_extractor(request.start.extractor())?;
+    set_flush_to_zero();
+    let clock = Clock { started: Instant::now(), before_s: saved.loop_f64[2] };
+    observer.on_start();
+    let mut run = Run::new(&request, clock)?;
+    run.restore(&request, saved).map_err(|reason| Error::State { path: "(resumed)".into(), reason })?;
+    run.go(&request, observer)
+}
 
-    let sizes = network_sizes(n_in, &dqn.hidden);
-    check_parameter_count(&sizes)?;
-    crate::network::check_batch_bytes(&sizes, dqn.batch_size)?;
-    check_replay_bytes(dqn, n_in)?;
-    let params = initial_params(start, &sizes, &mut rng)?;
-    let mut q_network = make_network(dqn, params.clone())?;
-    let mut target_params = params;
+/// Wall time of a run, across a resume.
+pub(crate) struct Clock {
+    started: Instant,
+    /// Seconds the run took before it was resumed.
+    before_s: f64,
+}
 
-    let capacity = dqn.buffer_size.min(dqn.total_timesteps.max(1) as usize);
-    let mut replay = crate::replay::ReplayBuffer::new(capacity, n_in)?;
-    // The raw observations of the replay buffer's transitions, for `keep_states`.
-    let mut state_log = if dqn.keep_states > 0 { Some(crate::replay::StateLog::new(capacity, OBS_DIM)?) } else { None };
-    let mut td_update = TdUpdate::new(dqn, &sizes);
-    let mut q_one = [0.0f32; N_ACTIONS];
-
-    let mut obs = vec![0.0f32; n_in];
-    let mut next_obs = vec![0.0f32; n_in];
-    observe(env.reset(Some(env_seed)), &mut obs);
-    let mut recording = observer.records_episode(0);
-    if recording {
-        observer.on_reset(&env);
+impl Clock {
+    pub(crate) fn elapsed_s(&self) -> f64 {
+        self.before_s + self.started.elapsed().as_secs_f64()
     }
+}
 
-    let mut episodes = EpisodeTracker::new(arena.score_requirement);
-    let mut epsilon = match dqn.epsilon {
-        EpsilonSchedule::Linear { start_e, .. } | EpsilonSchedule::PerEpisode { start_e, .. } => start_e,
-    };
-    let mut losses = LossMean::default();
+/// The network input of a raw observation: scaled, then the extractor's outputs appended.
+struct Inputs {
+    scaler: ObsScaler,
+    extractor: Option<FeatureExtractor>,
+    scaled: [f32; OBS_DIM],
+}
 
-    for global_step in 0..dqn.total_timesteps {
-        if observer.stop_requested() {
-            let states = kept_states(state_log.as_ref(), dqn.keep_states, *seed);
-            return Ok(finish(request, q_network.params(), global_step, episodes, states, started));
+impl Inputs {
+    fn observe(&mut self, raw: &[f32; OBS_DIM], out: &mut [f32]) {
+        self.scaler.scale(raw, &mut self.scaled);
+        match &mut self.extractor {
+            Some(e) => e.append(&self.scaled, 1, out),
+            None => out.copy_from_slice(&self.scaled),
         }
-        // Act.
-        if let EpsilonSchedule::Linear { start_e, end_e, exploration_fraction } = dqn.epsilon {
-            let duration = exploration_fraction * dqn.total_timesteps as f32;
-            epsilon = linear_schedule(start_e, end_e, duration, global_step as f32);
-        }
-        let explore = rng.random::<f32>() < epsilon;
-        let action = if explore {
-            rng.random_range(0..N_ACTIONS)
-        } else {
-            q_network.forward(&obs, 1, &mut q_one);
-            greedy_action(&q_one)
+    }
+}
+
+/// Everything a training run carries from one step to the next: what a [`Checkpoint`] saves.
+pub(crate) struct Run {
+    pub(crate) rng: ChaCha8Rng,
+    pub(crate) env: Env,
+    inputs: Inputs,
+    pub(crate) q_network: Box<dyn QNetwork>,
+    pub(crate) target_params: MlpParams,
+    pub(crate) replay: crate::replay::ReplayBuffer,
+    /// The raw observations of the replay buffer's transitions, for `keep_states`.
+    pub(crate) state_log: Option<crate::replay::StateLog>,
+    td_update: TdUpdate,
+    q_one: [f32; N_ACTIONS],
+    /// The network input of the current observation.
+    pub(crate) obs: Vec<f32>,
+    next_obs: Vec<f32>,
+    pub(crate) episodes: EpisodeTracker,
+    pub(crate) epsilon: f32,
+    pub(crate) losses: LossMean,
+    /// Environment steps taken.
+    pub(crate) steps_done: u64,
+    pub(crate) clock: Clock,
+}
+
+impl Run {
+    /// A run at step 0: seeded RNG, environment reset, initial parameters, empty buffers.
+    fn new(request: &TrainRequest, clock: Clock) -> Result<Run> {
+        let TrainRequest { arena, sim, dqn, seed, start } = request;
+        let mut rng = ChaCha8Rng::seed_from_u64(*seed);
+        let env_seed: u64 = rng.random();
+        let mut env = Env::new(arena.clone(), sim.clone())?;
+        let n_in = request.n_inputs();
+        let extractor = start.extractor().cloned().map(|f| FeatureExtractor::new(f, 1));
+        let mut inputs = Inputs { scaler: ObsScaler::new(&obs_spec(sim)), extractor, scaled: [0.0; OBS_DIM] };
+
+        let sizes = network_sizes(n_in, &dqn.hidden);
+        check_parameter_count(&sizes)?;
+        crate::network::check_batch_bytes(&sizes, dqn.batch_size)?;
+        check_replay_bytes(dqn, n_in)?;
+        let params = initial_params(start, &sizes, &mut rng)?;
+        let q_network = make_network(dqn, params.clone())?;
+
+        let capacity = dqn.buffer_size.min(dqn.total_timesteps.max(1) as usize);
+        let replay = crate::replay::ReplayBuffer::new(capacity, n_in)?;
+        let state_log = if dqn.keep_states > 0 { Some(crate::replay::StateLog::new(capacity, OBS_DIM)?) } else { None };
+        let mut obs = vec![0.0f32; n_in];
+        inputs.observe(env.reset(Some(env_seed)), &mut obs);
+        let epsilon = match dqn.epsilon {
+            EpsilonSchedule::Linear { start_e, .. } | EpsilonSchedule::PerEpisode { start_e, .. } => start_e,
         };
-        if let Some(log) = &mut state_log {
-            log.push(env.observation()); // the state `obs` was observed from
+        Ok(Run {
+            rng,
+            env,
+            inputs,
+            q_network,
+            target_params: params,
+            replay,
+            state_log,
+            td_update: TdUpdate::new(dqn, &sizes),
+            q_one: [0.0; N_ACTIONS],
+            obs,
+            next_obs: vec![0.0f32; n_in],
+            episodes: EpisodeTracker::new(arena.score_requirement),
+            epsilon,
+            losses: LossMean::default(),
+            steps_done: 0,
+            clock,
+        })
+    }
+
+    /// Put back a saved run's state into this fresh run of the same request.
+    fn restore(&mut self, request: &TrainRequest, saved: crate::checkpoint::SavedRun) -> Result<(), String> {
+        let c = &saved.counters;
+        if c.steps_done > request.dqn.total_timesteps {
+            return Err(format!(
+                "it is at step {}, past the run's {} steps",
+                c.steps_done, request.dqn.total_timesteps
+            ));
         }
-        let step = env.step(action);
-        observe(env.observation(), &mut next_obs);
+        self.rng = saved.rng()?;
+        self.env.set_state(&saved.env).map_err(|e| e.to_string())?;
+        self.q_network.set_params(&saved.online);
+        if !self.q_network.set_optimizer_state(&saved.optimizer) {
+            return Err(format!("the {:?} backend cannot take an optimizer state", request.dqn.backend));
+        }
+        self.target_params = saved.target;
+        let replay = crate::replay::ReplayParts {
+            next: c.replay_next,
+            obs: &saved.replay_obs,
+            next_obs: &saved.replay_next_obs,
+            actions: &saved.replay_actions,
+            rewards: &saved.replay_rewards,
+            terminated: &saved.replay_terminated,
+        };
+        self.replay.refill(&replay)?;
+        match (&mut self.state_log, &saved.state_log, c.state_log_next) {
+            (Some(log), Some(obs), Some(next)) => log.refill(obs, next)?,
+            (None, None, None) => {}
+            _ => return Err("its state log does not match keep_states".into()),
+        }
+        if saved.obs.len() != self.obs.len() {
+            return Err(format!("its observation has {} inputs, the network {}", saved.obs.len(), self.obs.len()));
+        }
+        self.obs.copy_from_slice(&saved.obs);
+        let [epsilon, episodic_return] = saved.loop_f32;
+        let [loss_sum, requirement_wall_s, _] = saved.loop_f64;
+        self.epsilon = epsilon;
+        self.losses = LossMean { sum: loss_sum, count: c.loss_count };
+        let e = &mut self.episodes;
+        e.streak = c.streak;
+        e.requirement_step = c.requirement_step;
+        e.requirement_wall_s = (!requirement_wall_s.is_nan()).then_some(requirement_wall_s);
+        e.episode = c.episode;
+        e.episodic_return = episodic_return;
+        e.length = c.length;
+        e.goals = c.goals;
+        e.returns = saved.returns;
+        self.steps_done = c.steps_done;
+        Ok(())
+    }
+
+    /// Train from `steps_done` to the end of the budget, a stop request, or the requirement.
+    fn go(mut self, request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result<TrainOutcome> {
+        let dqn = &request.dqn;
+        // An episode resumed mid-way is not shown: it started before the observer was there.
+        let mut recording = self.steps_done == 0 && observer.records_episode(0);
         if recording {
-            observer.on_step(&env, action, (!explore).then_some(&q_one), epsilon, &step);
+            observer.on_reset(&self.env);
         }
-
-        // Store transition. Truncation is not termination: the target still bootstraps.
-        replay.push(&obs, action, step.reward * dqn.reward_scale, &next_obs, step.terminated);
-        episodes.record_step(step.reward, step.goal_reached);
-
-        if step.terminated || step.truncated {
-            let report = episodes.end_episode(global_step + 1, &step, epsilon, started);
-            observer.on_episode_end(&report);
-            if let EpsilonSchedule::PerEpisode { decay, end_e, .. } = dqn.epsilon {
-                epsilon = (epsilon * decay).max(end_e);
+        for global_step in self.steps_done..dqn.total_timesteps {
+            if observer.stop_requested() {
+                observer.on_checkpoint(&Checkpoint { request, run: &self });
+                return Ok(self.finish(request, true));
             }
-            if dqn.target_network_frequency == 0 {
-                sync_target(&mut target_params, q_network.params(), dqn.tau);
+            // Act.
+            if let EpsilonSchedule::Linear { start_e, end_e, exploration_fraction } = dqn.epsilon {
+                let duration = exploration_fraction * dqn.total_timesteps as f32;
+                self.epsilon = linear_schedule(start_e, end_e, duration, global_step as f32);
             }
-            observe(env.reset(None), &mut obs);
-            recording = observer.records_episode(episodes.episode);
+            let explore = self.rng.random::<f32>() < self.epsilon;
+            let action = if explore {
+                self.rng.random_range(0..N_ACTIONS)
+            } else {
+                self.q_network.forward(&self.obs, 1, &mut self.q_one);
+                greedy_action(&self.q_one)
+            };
+            if let Some(log) = &mut self.state_log {
+                log.push(self.env.observation()); // the state `obs` was observed from
+            }
+            let step = self.env.step(action);
+            self.inputs.observe(self.env.observation(), &mut self.next_obs);
             if recording {
-                observer.on_reset(&env);
+                observer.on_step(&self.env, action, (!explore).then_some(&self.q_one), self.epsilon, &step);
             }
-            if report.requirement_met && dqn.stop_at_requirement {
-                let states = kept_states(state_log.as_ref(), dqn.keep_states, *seed);
-                return Ok(finish(request, q_network.params(), global_step + 1, episodes, states, started));
+
+            // Store transition. Truncation is not termination: the target still bootstraps.
+            self.replay.push(&self.obs, action, step.reward * dqn.reward_scale, &self.next_obs, step.terminated);
+            self.episodes.record_step(step.reward, step.goal_reached);
+
+            if step.terminated || step.truncated {
+                let report = self.episodes.end_episode(global_step + 1, &step, self.epsilon, &self.clock);
+                observer.on_episode_end(&report);
+                if let EpsilonSchedule::PerEpisode { decay, end_e, .. } = dqn.epsilon {
+                    self.epsilon = (self.epsilon * decay).max(end_e);
+                }
+                if dqn.target_network_frequency == 0 {
+                    sync_target(&mut self.target_params, self.q_network.params(), dqn.tau);
+                }
+                self.inputs.observe(self.env.reset(None), &mut self.obs);
+                recording = observer.records_episode(self.episodes.episode);
+                if recording {
+                    observer.on_reset(&self.env);
+                }
+                if report.requirement_met && dqn.stop_at_requirement {
+                    self.steps_done = global_step + 1;
+                    return Ok(self.finish(request, false));
+                }
+            } else {
+                self.obs.copy_from_slice(&self.next_obs);
             }
-        } else {
-            obs.copy_from_slice(&next_obs);
-        }
 
-        // Learn.
-        if global_step >= dqn.learning_starts && global_step % dqn.train_frequency == 0 && !replay.is_empty() {
-            replay.sample(&mut rng, &mut td_update.batch);
-            losses.add(td_update.step(dqn, q_network.as_mut(), &target_params));
-        }
+            // Learn.
+            if global_step >= dqn.learning_starts && global_step % dqn.train_frequency == 0 && !self.replay.is_empty() {
+                self.replay.sample(&mut self.rng, &mut self.td_update.batch);
+                self.losses.add(self.td_update.step(dqn, self.q_network.as_mut(), &self.target_params));
+            }
 
-        // Sync target.
-        if dqn.target_network_frequency > 0 && (global_step + 1) % dqn.target_network_frequency == 0 {
-            sync_target(&mut target_params, q_network.params(), dqn.tau);
-        }
+            // Sync target.
+            if dqn.target_network_frequency > 0 && (global_step + 1) % dqn.target_network_frequency == 0 {
+                sync_target(&mut self.target_params, self.q_network.params(), dqn.tau);
+            }
 
-        if dqn.metrics_interval > 0 && (global_step + 1) % dqn.metrics_interval == 0 {
-            let mean_abs_q = if losses.count > 0 { td_update.mean_abs_q_next() } else { f32::NAN };
-            observer.on_metrics(&MetricsReport {
-                global_step: global_step + 1,
-                td_loss: losses.take(),
-                sps: (global_step + 1) as f64 / started.elapsed().as_secs_f64().max(1e-9),
-                epsilon,
-                mean_return: episodes.recent_mean_return(),
-                episodes: episodes.episode,
-                mean_abs_q,
-            });
+            if dqn.metrics_interval > 0 && (global_step + 1) % dqn.metrics_interval == 0 {
+                let mean_abs_q = if self.losses.count > 0 { self.td_update.mean_abs_q_next() } else { f32::NAN };
+                observer.on_metrics(&MetricsReport {
+                    global_step: global_step + 1,
+                    td_loss: self.losses.take(),
+                    sps: (global_step + 1) as f64 / self.clock.elapsed_s().max(1e-9),
+                    epsilon: self.epsilon,
+                    mean_return: self.episodes.recent_mean_return(),
+                    episodes: self.episodes.episode,
+                    mean_abs_q,
+                });
+            }
+            self.steps_done = global_step + 1;
+            if self.steps_done < dqn.total_timesteps && observer.checkpoint_due(self.steps_done) {
+                observer.on_checkpoint(&Checkpoint { request, run: &self });
+            }
+        }
+        Ok(self.finish(request, false))
+    }
+
+    /// The trained model with its metadata (and its kept states), and the run's figures.
+    fn finish(self, request: &TrainRequest, stopped: bool) -> TrainOutcome {
+        let states = kept_states(self.state_log.as_ref(), request.dqn.keep_states, request.seed);
+        let model = model_of(request, self.q_network.params(), &self, states);
+        let wall_s = self.clock.elapsed_s();
+        let EpisodeTracker { episode: episodes, requirement_step, requirement_wall_s, returns, .. } = self.episodes;
+        TrainOutcome {
+            model,
+            episodes,
+            env_steps: self.steps_done,
+            requirement_step,
+            requirement_wall_s,
+            wall_s,
+            returns,
+            stopped,
         }
     }
-    let states = kept_states(state_log.as_ref(), dqn.keep_states, *seed);
-    Ok(finish(request, q_network.params(), dqn.total_timesteps, episodes, states, started))
+}
+
+/// The model file of `params` after `run.steps_done` steps of `request`.
+pub(crate) fn model_of(request: &TrainRequest, params: &MlpParams, run: &Run, states: Vec<f32>) -> ModelFile {
+    let provenance = Provenance::Private(PrivateOrigin {
+        robot: None,
+        init: request.start.init_name().map(str::to_string),
+        features: request.start.extractor_name().map(str::to_string),
+    });
+    let mut meta = ModelMeta {
+        format_version: crate::model_file::FORMAT_VERSION,
+        obs: obs_spec(&request.sim),
+        actions: action_spec(),
+        hidden: request.dqn.hidden.clone(),
+        arena: request.arena.name.clone(),
+        env_steps: run.steps_done,
+        seed: request.seed,
+        provenance,
+        extra: Default::default(),
+    };
+    meta.extra.insert("episodes".into(), run.episodes.episode.to_string());
+    // Q-values are in units of reward * reward_scale, discounted by gamma.
+    meta.extra.insert("reward_scale".into(), request.dqn.reward_scale.to_string());
+    meta.extra.insert("gamma".into(), request.dqn.gamma.to_string());
+    if let Some(step) = run.episodes.requirement_step {
+        meta.extra.insert("requirement_step".into(), step.to_string());
+    }
+    ModelFile { params: params.clone(), extractor: request.start.extractor().cloned(), meta, states }
 }
 
 /// `keep` observations of `log` (all when it holds fewer), drawn from [`STATES_STREAM`] of
@@ -837,9 +1031,9 @@ impl TdUpdate {
 
 /// The mean TD loss over the updates since it was last taken.
 #[derive(Default)]
-struct LossMean {
-    sum: f64,
-    count: u64,
+pub(crate) struct LossMean {
+    pub(crate) sum: f64,
+    pub(crate) count: u64,
 }
 
 impl LossMean {
@@ -857,16 +1051,16 @@ impl LossMean {
 }
 
 /// The running episode's counters, every episode's return, and the score requirement's streak.
-struct EpisodeTracker {
+pub(crate) struct EpisodeTracker {
     requirement: Option<f32>,
-    streak: u32,
-    requirement_step: Option<u64>,
-    requirement_wall_s: Option<f64>,
-    episode: u64,
-    episodic_return: f32,
-    length: u32,
-    goals: u32,
-    returns: Vec<f32>,
+    pub(crate) streak: u32,
+    pub(crate) requirement_step: Option<u64>,
+    pub(crate) requirement_wall_s: Option<f64>,
+    pub(crate) episode: u64,
+    pub(crate) episodic_return: f32,
+    pub(crate) length: u32,
+    pub(crate) goals: u32,
+    pub(crate) returns: Vec<f32>,
 }
 
 impl EpisodeTracker {
@@ -892,19 +1086,13 @@ impl EpisodeTracker {
 
     /// Close the running episode after `global_step` env steps: update the requirement's streak
     /// (5 consecutive episodes at or above it), keep the return, start counting the next one.
-    fn end_episode(
-        &mut self,
-        global_step: u64,
-        step: &lfrl_sim::Step,
-        epsilon: f32,
-        started: Instant,
-    ) -> EpisodeReport {
+    fn end_episode(&mut self, global_step: u64, step: &lfrl_sim::Step, epsilon: f32, clock: &Clock) -> EpisodeReport {
         let mut requirement_met = false;
         if let Some(req) = self.requirement {
             self.streak = if self.episodic_return >= req { self.streak + 1 } else { 0 };
             if self.streak >= REQUIREMENT_STREAK && self.requirement_step.is_none() {
                 self.requirement_step = Some(global_step);
-                self.requirement_wall_s = Some(started.elapsed().as_secs_f64());
+                self.requirement_wall_s = Some(clock.elapsed_s());
                 requirement_met = true;
             }
         }
@@ -934,50 +1122,6 @@ impl EpisodeTracker {
     }
 }
 
-/// The trained model with its metadata, and the run's figures.
-fn finish(
-    request: &TrainRequest,
-    params: &MlpParams,
-    env_steps: u64,
-    episodes: EpisodeTracker,
-    states: Vec<f32>,
-    started: Instant,
-) -> TrainOutcome {
-    let EpisodeTracker { episode: episodes, requirement_step, requirement_wall_s, returns, .. } = episodes;
-    let provenance = Provenance::Private(PrivateOrigin {
-        robot: None,
-        init: request.start.init_name().map(str::to_string),
-        features: request.start.extractor_name().map(str::to_string),
-    });
-    let mut meta = ModelMeta {
-        format_version: crate::model_file::FORMAT_VERSION,
-        obs: obs_spec(&request.sim),
-        actions: action_spec(),
-        hidden: request.dqn.hidden.clone(),
-        arena: request.arena.name.clone(),
-        env_steps,
-        seed: request.seed,
-        provenance,
-        extra: Default::default(),
-    };
-    meta.extra.insert("episodes".into(), episodes.to_string());
-    // Q-values are in units of reward * reward_scale, discounted by gamma.
-    meta.extra.insert("reward_scale".into(), request.dqn.reward_scale.to_string());
-    meta.extra.insert("gamma".into(), request.dqn.gamma.to_string());
-    if let Some(step) = requirement_step {
-        meta.extra.insert("requirement_step".into(), step.to_string());
-    }
-    TrainOutcome {
-        model: ModelFile { params: params.clone(), extractor: request.start.extractor().cloned(), meta, states },
-        episodes,
-        env_steps,
-        requirement_step,
-        requirement_wall_s,
-        wall_s: started.elapsed().as_secs_f64(),
-        returns,
-    }
-}
-
 /// `target <- tau * online + (1 - tau) * target`, in place (a deep copy when `tau == 1`).
 fn sync_target(target: &mut MlpParams, online: &MlpParams, tau: f32) {
     for (t, o) in target.tensors_mut().zip(online.tensors()) {
@@ -989,6 +1133,24 @@ fn sync_target(target: &mut MlpParams, online: &MlpParams, tau: f32) {
             }
         }
     }
+}
+
+/// [`resume`] several runs at once, as [`train_parallel`] trains them: `observers[i]` watching
+/// `states[i]`'s run, on a pool of `threads` threads.
+pub fn resume_parallel<O: TrainObserver + Send>(
+    states: Vec<TrainState>,
+    observers: &mut [O],
+    threads: usize,
+) -> Result<Vec<Result<TrainOutcome>>> {
+    use rayon::prelude::*;
+    assert_eq!(states.len(), observers.len(), "one observer per state");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()
+        .map_err(|e| Error::Threads { threads, reason: e.to_string() })?;
+    Ok(pool.install(|| {
+        states.into_par_iter().zip(observers.par_iter_mut()).map(|(state, observer)| resume(state, observer)).collect()
+    }))
 }
 
 /// Train several private models at once on an explicit rayon pool of `threads` threads, one

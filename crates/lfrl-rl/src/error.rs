@@ -26,6 +26,15 @@ pub enum Error {
         /// What is wrong with it.
         reason: String,
     },
+    /// A training state file (a checkpoint) is malformed, of another version, or cannot be
+    /// written.
+    #[error("training state {path}: {reason}")]
+    State {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// A model that does not fit the environment or another model.
     #[error("incompatible model: {0}")]
     Incompatible(String),

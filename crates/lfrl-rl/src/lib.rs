@@ -31,10 +31,11 @@
 
 #![warn(missing_docs)]
 
+pub use crate::checkpoint::{Checkpoint, MAX_STATE_FILE_BYTES, STATE_FORMAT, STATE_FORMAT_VERSION, TrainState};
 pub use crate::dqn::{
     Backend, DEFAULT_KEEP_STATES, DqnConfig, EpisodeReport, EpsilonSchedule, MAX_BATCH, MAX_KEEP_STATES,
     MAX_REPLAY_BYTES, MAX_SANE_Q, MetricsReport, NoObserver, REQUIREMENT_STREAK, STATES_STREAM, Start, TdLoss,
-    TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train, train_parallel,
+    TrainObserver, TrainOutcome, TrainRequest, linear_schedule, resume, resume_parallel, train, train_parallel,
 };
 pub use crate::error::{Error, Result, human_bytes};
 pub use crate::eval::{
@@ -43,7 +44,7 @@ pub use crate::eval::{
 };
 pub use crate::model_file::{
     ActionSpec, MAX_HEADER_BYTES, MAX_MODEL_FILE_BYTES, MAX_STATE_VALUES, ModelFile, ModelMeta, ObsSpec, STATES_TENSOR,
-    describe_spec, remove_stale_temporaries, write_atomic, write_target,
+    describe_spec, remove_stale_temporaries, write_atomic, write_atomic_with, write_target,
 };
 pub use crate::obs::{ObsScaler, action_spec, obs_spec};
 pub use crate::provenance::{FitReport, FusedInput, InputRole, PrivateOrigin, Provenance, SharedOrigin};
@@ -52,6 +53,7 @@ pub use crate::qfunction::{FeatureExtractor, QFunction};
 pub mod network;
 pub mod provenance;
 
+mod checkpoint;
 mod dqn;
 mod error;
 mod eval;

@@ -813,6 +813,13 @@ fn parse_hidden(text: &str) -> Option<Vec<usize>> {
 /// processes are removed first ([`remove_stale_temporaries`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     use std::io::Write;
+    write_atomic_with(path, |tmp| std::fs::File::create(tmp).and_then(|mut file| file.write_all(bytes)))
+}
+
+/// [`write_atomic`] for content that `write` puts into the temporary file it is given (a
+/// serializer that writes to a path): the file is then synced and renamed over `path`, or
+/// removed when anything failed.
+pub fn write_atomic_with(path: &Path, write: impl FnOnce(&Path) -> std::io::Result<()>) -> std::io::Result<()> {
     static WRITES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     let target = write_target(path)?;
     let path = target.as_path();
@@ -824,8 +831,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let n = WRITES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     tmp_name.push(format!(".{}-{n}.tmp", std::process::id()));
     let tmp = dir.join(tmp_name);
-    let written = std::fs::File::create(&tmp)
-        .and_then(|mut file| file.write_all(bytes).and_then(|()| file.sync_all()))
+    let written = write(&tmp)
+        .and_then(|()| std::fs::File::open(&tmp).and_then(|file| file.sync_all()))
         .and_then(|()| std::fs::rename(&tmp, path));
     if written.is_err() {
         let _ = std::fs::remove_file(&tmp);

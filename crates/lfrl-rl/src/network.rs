@@ -314,6 +314,30 @@ pub trait QNetwork: Send {
     /// If `batch` is 0 or `obs` holds fewer rows, or a [`GradientSupport::OnePerRow`] loss names
     /// fewer than `batch` columns or one out of range.
     fn train_step(&mut self, obs: &[f32], batch: usize, loss: &dyn OutputLoss) -> f32;
+
+    /// The optimizer's state, for a checkpoint; `None` when the backend cannot give it (the
+    /// candle backend: its optimizers keep their moments to themselves).
+    fn optimizer_state(&self) -> Option<OptimizerState> {
+        None
+    }
+
+    /// Put back what [`QNetwork::optimizer_state`] gave (for a network of the same sizes and
+    /// optimizer); `false` when the backend cannot, or the state's shapes differ.
+    fn set_optimizer_state(&mut self, _state: &OptimizerState) -> bool {
+        false
+    }
+}
+
+/// An optimizer's state beside the parameters: Adam's step count and moments (RMSprop keeps
+/// its mean squares in `moment2`; `moment1` is then zeros), shaped as the parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OptimizerState {
+    /// Adam steps taken (for bias correction).
+    pub step: u64,
+    /// Adam's first moments.
+    pub moment1: MlpParams,
+    /// Adam's second moments, or RMSprop's mean squares.
+    pub moment2: MlpParams,
 }
 
 /// Which outputs of a batch an [`OutputLoss`] gives a gradient.

@@ -116,6 +116,45 @@ impl ReplayBuffer {
         self.len = (self.len + 1).min(self.capacity);
     }
 
+    /// The stored transitions as flat arrays of their first `len` slots (a buffer not yet full
+    /// fills its slots in order), and the slot written next: what a checkpoint saves.
+    pub(crate) fn filled(&self) -> ReplayParts<'_> {
+        let (n, d) = (self.len, self.obs_dim);
+        ReplayParts {
+            next: self.next,
+            obs: &self.obs[..n * d],
+            next_obs: &self.next_obs[..n * d],
+            actions: &self.actions[..n],
+            rewards: &self.rewards[..n],
+            terminated: &self.terminated[..n],
+        }
+    }
+
+    /// Puts back what [`ReplayBuffer::filled`] gave, into this (empty, same-shaped) buffer.
+    pub(crate) fn refill(&mut self, parts: &ReplayParts<'_>) -> std::result::Result<(), String> {
+        let (n, d) = (parts.actions.len(), self.obs_dim);
+        let consistent = parts.obs.len() == n * d
+            && parts.next_obs.len() == n * d
+            && parts.rewards.len() == n
+            && parts.terminated.len() == n
+            && n <= self.capacity
+            && (if n < self.capacity { parts.next == n } else { parts.next < self.capacity });
+        if !consistent {
+            return Err(format!(
+                "the replay buffer of {n} transitions (next slot {}) does not fit a buffer of {} transitions of {d} inputs",
+                parts.next, self.capacity
+            ));
+        }
+        self.obs[..n * d].copy_from_slice(parts.obs);
+        self.next_obs[..n * d].copy_from_slice(parts.next_obs);
+        self.actions[..n].copy_from_slice(parts.actions);
+        self.rewards[..n].copy_from_slice(parts.rewards);
+        self.terminated[..n].copy_from_slice(parts.terminated);
+        self.len = n;
+        self.next = parts.next;
+        Ok(())
+    }
+
     /// Fill `batch` with `batch.size` transitions drawn uniformly with replacement.
     pub fn sample(&self, rng: &mut impl Rng, batch: &mut Batch) {
         assert!(!self.is_empty(), "sample from an empty replay buffer");
@@ -129,6 +168,17 @@ impl ReplayBuffer {
             batch.terminated[b] = self.terminated[i];
         }
     }
+}
+
+/// A [`ReplayBuffer`]'s stored transitions, borrowed ([`ReplayBuffer::filled`]).
+pub(crate) struct ReplayParts<'a> {
+    /// The slot the next transition goes to.
+    pub next: usize,
+    pub obs: &'a [f32],
+    pub next_obs: &'a [f32],
+    pub actions: &'a [u32],
+    pub rewards: &'a [f32],
+    pub terminated: &'a [f32],
 }
 
 /// The raw observations (as the environment gives them, before input scaling) of the
@@ -176,6 +226,31 @@ impl StateLog {
         self.obs[self.next * d..][..d].copy_from_slice(obs);
         self.next = (self.next + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
+    }
+
+    /// The stored observations (the first `len` slots) and the slot written next.
+    pub(crate) fn filled(&self) -> (&[f32], usize) {
+        (&self.obs[..self.len * self.obs_dim], self.next)
+    }
+
+    /// Puts back what [`StateLog::filled`] gave, into this (empty, same-shaped) log.
+    pub(crate) fn refill(&mut self, obs: &[f32], next: usize) -> std::result::Result<(), String> {
+        let d = self.obs_dim;
+        let n = obs.len() / d;
+        let consistent = obs.len() % d == 0
+            && n <= self.capacity
+            && (if n < self.capacity { next == n } else { next < self.capacity });
+        if !consistent {
+            return Err(format!(
+                "the state log of {} values (next slot {next}) does not fit a log of {} observations of {d} values",
+                obs.len(),
+                self.capacity
+            ));
+        }
+        self.obs[..obs.len()].copy_from_slice(obs);
+        self.len = n;
+        self.next = next;
+        Ok(())
     }
 
     /// `min(n, len)` stored observations drawn uniformly without replacement (a partial

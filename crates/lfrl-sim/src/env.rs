@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::arena::ArenaSpec;
 use crate::error::Error;
 use crate::geodesic::OccupancyGrid;
-use crate::goals::GoalSampler;
+use crate::goals::{GoalSampler, PreviousGoal};
 use crate::robot::{
     ANGULAR_VELOCITIES, DT_SECONDS, LASER_MIN_RANGE, LINEAR_VELOCITY_F64, N_ACTIONS, N_BEAMS, Pose, RobotPose,
     integrate_unicycle, wrap_angle,
@@ -135,6 +135,40 @@ pub(crate) fn heading_shaping(heading: f64, action: usize) -> f64 {
     let angle = -PI / 4.0 + heading + (PI / 8.0) * action as f64 + PI / 2.0;
     let fraction = (0.25 + (0.5 * angle).rem_euclid(TAU) / PI).fract();
     1.0 - 4.0 * (0.5 - fraction).abs()
+}
+
+/// Everything an [`Env`] changes as it runs, beyond its arena and config: [`Env::state`] takes
+/// it, [`Env::set_state`] puts it back, so a run can stop mid-episode and continue bit for bit
+/// (`lfrl train --resume`). The moving obstacles follow from the step count; the laser ranges
+/// are the observation's first [`N_BEAMS`] values.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnvState {
+    /// The episode RNG (goal draws, laser noise): ChaCha8's 32-byte seed.
+    pub rng_seed: [u8; 32],
+    /// Its stream.
+    pub rng_stream: u64,
+    /// Its word position (how far it has been drawn).
+    pub rng_word_pos: u128,
+    /// What the goal rule remembers of the previous goal.
+    pub previous_goal: PreviousGoal,
+    /// Robot pose in f64: x, y (m), yaw (rad).
+    pub robot: [f64; 3],
+    /// Steps since the last reset.
+    pub steps: u32,
+    /// Current goal, m.
+    pub goal: [f32; 2],
+    /// Rounded distance to the goal when it was set (ROBOTIS `goal_distance`).
+    pub goal_distance: f64,
+    /// Rounded heading to the goal, rad.
+    pub heading: f64,
+    /// Rounded distance to the goal, m.
+    pub distance: f64,
+    /// Rounded minimum laser range, m.
+    pub min_range: f64,
+    /// Unrounded minimum laser reading, m.
+    pub min_reading: f32,
+    /// The current observation.
+    pub observation: Observation,
 }
 
 /// A TurtleBot3 Burger in an arena, stepped at 5 Hz with 5 discrete actions.
@@ -281,6 +315,57 @@ impl Env {
         }
     }
 
+    /// The state of the running episode, to continue it later with [`Env::set_state`].
+    pub fn state(&self) -> EnvState {
+        EnvState {
+            rng_seed: self.rng.get_seed(),
+            rng_stream: self.rng.get_stream(),
+            rng_word_pos: self.rng.get_word_pos(),
+            previous_goal: self.goals.previous(),
+            robot: [self.robot.x, self.robot.y, self.robot.yaw],
+            steps: self.steps,
+            goal: self.goal,
+            goal_distance: self.goal_distance,
+            heading: self.heading,
+            distance: self.distance,
+            min_range: self.min_range,
+            min_reading: self.min_reading,
+            observation: self.observation,
+        }
+    }
+
+    /// Continues the episode [`Env::state`] took (from an `Env` of the same arena and config):
+    /// the next [`Env::step`] gives what it would have given then. Refuses a state that cannot
+    /// come from this arena (another kind of goal rule, a non-finite value) as
+    /// [`Error::InvalidState`], leaving the environment as it was.
+    pub fn set_state(&mut self, state: &EnvState) -> Result<(), Error> {
+        let invalid = |reason: String| Error::InvalidState { arena: self.arena.name.clone(), reason };
+        let finite =
+            state.robot.iter().chain([&state.goal_distance, &state.heading, &state.distance, &state.min_range]);
+        if !finite.copied().all(f64::is_finite)
+            || !state.goal.iter().chain([&state.min_reading]).chain(&state.observation).all(|v| v.is_finite())
+        {
+            return Err(invalid("a value is not finite".into()));
+        }
+        self.goals.set_previous(state.previous_goal).map_err(invalid)?;
+        let mut rng = ChaCha8Rng::from_seed(state.rng_seed);
+        rng.set_stream(state.rng_stream);
+        rng.set_word_pos(state.rng_word_pos);
+        self.rng = rng;
+        self.robot = RobotPose { x: state.robot[0], y: state.robot[1], yaw: state.robot[2] };
+        self.steps = state.steps;
+        self.goal = state.goal;
+        self.goal_distance = state.goal_distance;
+        self.heading = state.heading;
+        self.distance = state.distance;
+        self.min_range = state.min_range;
+        self.min_reading = state.min_reading;
+        self.observation = state.observation;
+        self.ranges.copy_from_slice(&state.observation[..N_BEAMS]);
+        self.world.set_time(self.time_f64());
+        Ok(())
+    }
+
     /// The current observation: 24 ranges (m), heading to the goal (rad, 2 d.p.), distance to
     /// the goal (m, 2 d.p.), minimum range (m, 2 d.p.), index of the minimum range.
     pub fn observation(&self) -> &Observation {
@@ -392,6 +477,54 @@ impl Env {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A state taken mid-episode and put into a fresh environment continues exactly: moving
+    /// obstacles, laser noise, goal draws (grid and list rules), resets after it.
+    #[test]
+    fn a_state_put_into_a_fresh_env_continues_bit_for_bit() {
+        use rand::Rng;
+        let config = SimConfig { laser_noise_std: 0.01, ..SimConfig::default() };
+        for arena in ["env3", "env4", "test3"] {
+            let spec = ArenaSpec::builtin(arena).unwrap();
+            let mut env = Env::new(spec.clone(), config.clone()).unwrap();
+            env.reset(Some(7));
+            let mut actions = ChaCha8Rng::seed_from_u64(3);
+            let drive = |env: &mut Env, steps: usize, actions: &mut ChaCha8Rng| {
+                let mut trace = Vec::new();
+                for _ in 0..steps {
+                    let step = env.step(actions.random_range(0..N_ACTIONS));
+                    trace.push((step, *env.observation(), env.goal()));
+                    if step.terminated || step.truncated {
+                        env.reset(None);
+                    }
+                }
+                trace
+            };
+            drive(&mut env, 333, &mut actions);
+            let state = env.state();
+            let mut copy = Env::new(spec, config.clone()).unwrap();
+            copy.set_state(&state).unwrap();
+            assert_eq!(copy.state(), state);
+            let mut same_actions = actions.clone();
+            let a = drive(&mut env, 2000, &mut actions);
+            let b = drive(&mut copy, 2000, &mut same_actions);
+            assert!(
+                a.iter().any(|(step, ..)| step.goal_reached || step.terminated),
+                "{arena}: the trace does something"
+            );
+            assert_eq!(a, b, "{arena}");
+        }
+    }
+
+    #[test]
+    fn a_state_of_another_goal_rule_is_refused() {
+        let mut env = Env::new(ArenaSpec::builtin("env1").unwrap(), SimConfig::default()).unwrap();
+        let before = env.state();
+        let state = EnvState { previous_goal: PreviousGoal::Index(3), ..before.clone() };
+        let err = env.set_state(&state).unwrap_err().to_string();
+        assert!(err.starts_with("cannot continue an episode in arena `env1`: the grid goal rule"), "{err}");
+        assert_eq!(env.state(), before);
+    }
 
     #[test]
     fn heading_shaping_matches_spec_example_and_closed_form() {

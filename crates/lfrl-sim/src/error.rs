@@ -37,6 +37,14 @@ pub enum Error {
         /// What is wrong, with the value.
         reason: String,
     },
+    /// [`Env::set_state`](crate::Env::set_state) got a state that cannot come from its arena.
+    #[error("cannot continue an episode in arena `{arena}`: {reason}")]
+    InvalidState {
+        /// Arena name.
+        arena: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// An arena file could not be read.
     #[error("cannot read arena file {}: {error}", path.display())]
     Io {

@@ -77,6 +77,15 @@ impl Rule {
     }
 }
 
+/// What a goal rule remembers of the goal it drew last, which the next draw depends on.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PreviousGoal {
+    /// A grid rule's previous goal, m, in the decimal f64 it was drawn in.
+    Point([f64; 2]),
+    /// A list rule's index of the previous goal.
+    Index(usize),
+}
+
 /// Draws goals and remembers the previous one.
 #[derive(Clone, Debug)]
 pub(crate) struct GoalSampler {
@@ -121,6 +130,37 @@ impl GoalSampler {
             Rule::Grid { last, .. } => *last = self.initial_decimal,
             Rule::List { last_index, .. } => *last_index = 0,
         }
+    }
+
+    /// What the rule remembers of the previous goal ([`EnvState::previous_goal`](crate::EnvState)).
+    pub(crate) fn previous(&self) -> PreviousGoal {
+        match &self.rule {
+            Rule::Grid { last, .. } => PreviousGoal::Point(*last),
+            Rule::List { last_index, .. } => PreviousGoal::Index(*last_index),
+        }
+    }
+
+    /// Puts back what [`GoalSampler::previous`] took; refuses a memory of another kind of rule,
+    /// or a list index out of range.
+    pub(crate) fn set_previous(&mut self, previous: PreviousGoal) -> Result<(), String> {
+        match (&mut self.rule, previous) {
+            (Rule::Grid { last, .. }, PreviousGoal::Point(point)) if point.iter().all(|v| v.is_finite()) => {
+                *last = point;
+            }
+            (Rule::List { points, last_index }, PreviousGoal::Index(index)) if index < points.len() => {
+                *last_index = index;
+            }
+            (Rule::Grid { .. }, other) => {
+                return Err(format!("the grid goal rule needs a previous point, got {other:?}"));
+            }
+            (Rule::List { points, .. }, other) => {
+                return Err(format!(
+                    "the list goal rule of {} points needs an index below it, got {other:?}",
+                    points.len()
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Draws the next goal and remembers it as the previous one.

@@ -41,8 +41,9 @@ pub use arena::{
     ArenaSpec, GoalRule, GoalSpec, GridGoalRule, MAX_ARENA_SIDE, MAX_GRID_VALUES, Motion, MovingObstacle,
     ProximityPenalty, Rewards, Shape,
 };
-pub use env::{Env, SimConfig, Step, round2};
+pub use env::{Env, EnvState, SimConfig, Step, round2};
 pub use error::Error;
+pub use goals::PreviousGoal;
 pub use load::MAX_ARENA_FILE_BYTES;
 pub use read::{ReadError, read_capped, read_capped_to_string, regular_file_size};
 pub use robot::{

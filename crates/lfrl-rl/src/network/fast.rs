@@ -1,7 +1,7 @@
 //! [`FastMlp`]: forward, backward and optimizer by hand, every buffer allocated at construction.
 
 use super::kernels::{self, Epilogue, Isa, Mat, MatMut};
-use super::{GradientSupport, MlpParams, OptimizerConfig, OptimizerKind, OutputLoss, QNetwork};
+use super::{GradientSupport, MlpParams, OptimizerConfig, OptimizerKind, OptimizerState, OutputLoss, QNetwork};
 
 /// The hand-written Q-network trainer (the default backend).
 ///
@@ -341,6 +341,35 @@ impl QNetwork for FastMlp {
 
     fn train_step(&mut self, obs: &[f32], batch: usize, loss: &dyn OutputLoss) -> f32 {
         self.train_step_with(obs, batch, loss)
+    }
+
+    fn optimizer_state(&self) -> Option<OptimizerState> {
+        let sizes = self.params.sizes().to_vec();
+        let moments = |weights: &[Vec<f32>], biases: &[Vec<f32>]| {
+            MlpParams::new(sizes.clone(), weights.to_vec(), biases.to_vec())
+                .expect("moments are shaped as the parameters")
+        };
+        Some(OptimizerState {
+            step: self.step,
+            moment1: moments(&self.moment1_weights, &self.moment1_biases),
+            moment2: moments(&self.moment2_weights, &self.moment2_biases),
+        })
+    }
+
+    fn set_optimizer_state(&mut self, state: &OptimizerState) -> bool {
+        if !(state.moment1.same_shape(&self.params) && state.moment2.same_shape(&self.params)) {
+            return false;
+        }
+        let targets = self.moment1_weights.iter_mut().chain(self.moment1_biases.iter_mut());
+        for (dst, src) in targets.zip(state.moment1.tensors()) {
+            dst.copy_from_slice(src);
+        }
+        let targets = self.moment2_weights.iter_mut().chain(self.moment2_biases.iter_mut());
+        for (dst, src) in targets.zip(state.moment2.tensors()) {
+            dst.copy_from_slice(src);
+        }
+        self.step = state.step;
+        true
     }
 }
 
