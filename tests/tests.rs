@@ -12,4 +12,5 @@ mod live;
 mod mcap;
 mod pictures;
 mod plot;
+mod resume;
 mod retention;

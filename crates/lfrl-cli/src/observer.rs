@@ -7,11 +7,12 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use lfrl_rl::{EpisodeReport, MetricsReport, TrainObserver};
+use lfrl_rl::{EpisodeReport, MetricsReport, TrainObserver, TrainState};
 use serde::Serialize;
 
 use lfrl_sim::{Env, N_ACTIONS, Step};
 
+use crate::checkpoints::CheckpointWriter;
 use crate::csv_rows::{Decimals, writer_with_header};
 use crate::live::LiveView;
 use crate::mcap_log::{Decision, McapLog};
@@ -68,6 +69,12 @@ pub struct CliObserver {
     live: Option<LiveView>,
     /// Without a terminal: when the last plain progress line was printed.
     plain: Option<Instant>,
+    /// Checkpoints (`--checkpoint-every`, and the state at a stop).
+    checkpoints: Option<CheckpointWriter>,
+    /// Wall seconds of the run before it was resumed (0 for a new run).
+    before_s: f64,
+    /// The step it was resumed at (0 for a new run).
+    start_step: u64,
 }
 
 /// How often `train` and `fuse` print a plain progress line when stderr is not a terminal.
@@ -93,6 +100,8 @@ pub struct Recordings {
     pub mcap: Option<TrainRecorder>,
     /// `--live`.
     pub live: Option<LiveView>,
+    /// The run's checkpoints.
+    pub checkpoints: Option<CheckpointWriter>,
 }
 
 /// A training run's MCAP file: every `every`th episode step by step, every episode's and every
@@ -172,7 +181,67 @@ impl CliObserver {
             mcap: None,
             live: None,
             plain: None,
+            checkpoints: None,
+            before_s: 0.0,
+            start_step: 0,
         })
+    }
+
+    /// An observer that continues a resumed run's CSV at `csv_path`: its header and the rows
+    /// of the episodes before the state was saved are kept (a run killed after its last
+    /// checkpoint wrote rows the resumed run writes again), then rows are appended.
+    pub fn resumed(
+        bar: ProgressBar,
+        csv_path: &Path,
+        arena: &str,
+        seed: u64,
+        state: &TrainState,
+    ) -> Result<CliObserver> {
+        let kept = kept_rows(csv_path, state.episodes())?;
+        crate::output::write_atomic(csv_path, kept.as_bytes())?;
+        let file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(csv_path)
+            .with_context(|| format!("cannot open episode log {}", csv_path.display()))?;
+        let csv =
+            csv::WriterBuilder::new().has_headers(false).from_writer(Box::new(file) as Box<dyn std::io::Write + Send>);
+        let returns = state.returns();
+        bar.set_position(state.steps_done());
+        Ok(CliObserver {
+            bar,
+            csv,
+            csv_path: csv_path.to_path_buf(),
+            arena: arena.to_string(),
+            seed,
+            recent: returns[returns.len().saturating_sub(20)..].iter().copied().collect(),
+            episodes: state.episodes(),
+            epsilon: 1.0,
+            started: Instant::now(),
+            csv_error: None,
+            warned: false,
+            mcap: None,
+            live: None,
+            plain: None,
+            checkpoints: None,
+            before_s: state.wall_s(),
+            start_step: state.steps_done(),
+        })
+    }
+
+    /// Also write checkpoints with `writer`.
+    pub fn with_checkpoints(mut self, writer: CheckpointWriter) -> CliObserver {
+        self.checkpoints = Some(writer);
+        self
+    }
+
+    /// Wall seconds since the run started, across a resume.
+    fn wall_s(&self) -> f64 {
+        self.before_s + self.started.elapsed().as_secs_f64()
+    }
+
+    /// Print `line` above the bar, or on stderr without one.
+    fn println(&self, line: String) {
+        if self.plain.is_some() || self.bar.is_hidden() { eprintln!("{line}") } else { self.bar.println(line) }
     }
 
     /// Print a plain progress line every [`PLAIN_INTERVAL`] (stderr is not a terminal).
@@ -211,7 +280,8 @@ impl CliObserver {
     /// Flush the CSV (reporting the first write error, if any) and hand back the recordings.
     pub fn finish(mut self) -> (Result<()>, Recordings) {
         self.bar.finish();
-        let recordings = Recordings { mcap: self.mcap.take(), live: self.live.take() };
+        let recordings =
+            Recordings { mcap: self.mcap.take(), live: self.live.take(), checkpoints: self.checkpoints.take() };
         let path = self.csv_path.display();
         let flushed = match (self.csv.flush(), &self.csv_error) {
             (Err(e), _) => Err(anyhow::Error::new(e).context(format!("cannot write episode log {path}"))),
@@ -227,7 +297,8 @@ impl CliObserver {
         } else {
             format!("{:.1}", self.recent.iter().sum::<f32>() / self.recent.len() as f32)
         };
-        let sps = self.bar.position() as f64 / self.started.elapsed().as_secs_f64().max(1e-9);
+        let sps =
+            self.bar.position().saturating_sub(self.start_step) as f64 / self.started.elapsed().as_secs_f64().max(1e-9);
         self.bar.set_message(format!(
             "{sps:>6.0} steps/s  ep {:>5}  return(20) {mean:>8}  eps {:.3}",
             self.episodes, self.epsilon
@@ -239,6 +310,23 @@ impl CliObserver {
             self.plain = Some(Instant::now());
         }
     }
+}
+
+/// The header and the first `rows` rows of the CSV at `path` (all it has when fewer), as text;
+/// a missing file gives the episode log's header alone.
+fn kept_rows(path: &Path, rows: u64) -> Result<String> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(text) => text,
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(format!("{}\n", CSV_HEADER.join(","))),
+        Err(error) => return Err(error).with_context(|| format!("cannot read episode log {}", path.display())),
+    };
+    let mut kept = String::new();
+    for line in text.split_inclusive('\n').take(1 + rows as usize) {
+        if line.ends_with('\n') {
+            kept.push_str(line);
+        }
+    }
+    Ok(kept)
 }
 
 /// Print one `warning: ..` line per run the first time its metrics look diverged
@@ -267,12 +355,13 @@ impl TrainObserver for CliObserver {
         self.bar.reset_elapsed();
         self.bar.reset_eta();
         if self.plain.is_some() {
-            eprintln!(
-                "{}: training {} env steps (seed {})",
-                self.arena,
-                indicatif::HumanCount(self.bar.length().unwrap_or(0)),
-                self.seed
-            );
+            let total = indicatif::HumanCount(self.bar.length().unwrap_or(0));
+            if self.start_step > 0 {
+                let at = indicatif::HumanCount(self.start_step);
+                eprintln!("{}: resuming at step {at} of {total} env steps (seed {})", self.arena, self.seed);
+            } else {
+                eprintln!("{}: training {total} env steps (seed {})", self.arena, self.seed);
+            }
             self.plain = Some(Instant::now());
         }
     }
@@ -295,7 +384,7 @@ impl TrainObserver for CliObserver {
             terminated: r.terminated,
             truncated: r.truncated,
             epsilon: Decimals(f64::from(r.epsilon)),
-            wall_s: Decimals(self.started.elapsed().as_secs_f64()),
+            wall_s: Decimals(self.wall_s()),
         };
         if let Err(e) = self.csv.serialize(&row)
             && self.csv_error.is_none()
@@ -325,12 +414,8 @@ impl TrainObserver for CliObserver {
         }
         self.bar.set_position(r.global_step);
         if r.requirement_met {
-            let line = format!(
-                "{}: score requirement met at step {} ({:.1} s)",
-                self.arena,
-                r.global_step,
-                self.started.elapsed().as_secs_f64()
-            );
+            let line =
+                format!("{}: score requirement met at step {} ({:.1} s)", self.arena, r.global_step, self.wall_s());
             match self.plain {
                 Some(_) => eprintln!("{line}"),
                 None => self.bar.println(line),
@@ -361,6 +446,21 @@ impl TrainObserver for CliObserver {
 
     fn stop_requested(&mut self) -> bool {
         crate::interrupt::requested()
+    }
+
+    fn checkpoint_due(&mut self, steps_done: u64) -> bool {
+        self.checkpoints.as_mut().is_some_and(|writer| writer.due(steps_done))
+    }
+
+    fn on_checkpoint(&mut self, checkpoint: &lfrl_rl::Checkpoint<'_>) {
+        let Some(writer) = &mut self.checkpoints else { return };
+        let periodic = !crate::interrupt::requested();
+        match writer.save(checkpoint) {
+            // A stop's state is named in the closing message.
+            Ok(line) if periodic && self.plain.is_some() => self.println(line),
+            Ok(_) => {}
+            Err(warning) => self.println(warning),
+        }
     }
 
     fn records_episode(&mut self, episode: u64) -> bool {

@@ -139,6 +139,16 @@ impl TrainState {
     pub fn episodes(&self) -> u64 {
         self.saved.counters.episode
     }
+
+    /// The return of every episode finished before the state was saved.
+    pub fn returns(&self) -> &[f32] {
+        &self.saved.returns
+    }
+
+    /// Wall seconds the run had trained before the state was saved.
+    pub fn wall_s(&self) -> f64 {
+        self.saved.loop_f64[2]
+    }
 }
 
 /// The integer counters of a run, the `counters` metadata entry (JSON).

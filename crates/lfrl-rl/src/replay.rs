@@ -237,7 +237,7 @@ impl StateLog {
     pub(crate) fn refill(&mut self, obs: &[f32], next: usize) -> std::result::Result<(), String> {
         let d = self.obs_dim;
         let n = obs.len() / d;
-        let consistent = obs.len() % d == 0
+        let consistent = obs.len().is_multiple_of(d)
             && n <= self.capacity
             && (if n < self.capacity { next == n } else { next < self.capacity });
         if !consistent {

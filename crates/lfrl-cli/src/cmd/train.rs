@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::Flags;
 use super::store::UploadRecord;
+use crate::checkpoints::{CheckpointRecord, CheckpointWriter};
 use crate::live::LiveView;
 use crate::mcap_log::{EvalRecorder, McapLog, RunInfo};
 use crate::observer::{CliObserver, Recordings, TrainRecorder, bar_style};
@@ -24,7 +25,7 @@ use crate::observer::{CliObserver, Recordings, TrainRecorder, bar_style};
 pub struct Args {
     /// Arenas to train in, comma-separated built-in names (see `lfrl arenas`) or TOML files.
     /// Several arenas train several private models at once.
-    #[arg(long, value_name = "ARENA[,ARENA..]", value_delimiter = ',', required = true)]
+    #[arg(long, value_name = "ARENA[,ARENA..]", value_delimiter = ',', required_unless_present = "resume")]
     pub env: Vec<String>,
     /// Environment steps per model [default: the config's total_timesteps, 250000].
     #[arg(long, value_name = "N")]
@@ -116,6 +117,22 @@ pub struct Args {
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::live::DEFAULT_ADDR,
           value_parser = crate::live::parse_addr)]
     pub live: Option<std::net::SocketAddr>,
+    /// Every N env steps, save the model (RUN_DIR/checkpoints/<run>-<step>.st) and the whole
+    /// training state for --resume (RUN_DIR/checkpoints/<run>.state: replay buffer, optimizer
+    /// moments, target network, RNG states, epsilon, counters; replaced each time). A Ctrl-C or
+    /// SIGTERM saves the state too, with or without this flag; a run that finishes removes it.
+    #[arg(long, value_name = "N")]
+    pub checkpoint_every: Option<u64>,
+    /// Continue the stopped runs of RUN_DIR from their training states (RUN_DIR/checkpoints/
+    /// *.state): each ends with the model, bit for bit, of a run that never stopped, and the
+    /// episode logs and summary.json are completed. The runs' settings come from their states;
+    /// only --threads, --quiet, --json, --checkpoint-every and --live may be given with it.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = [
+        "env", "steps", "seed", "out", "init", "features", "hidden", "config", "run_dir", "force",
+        "laser_noise", "step_limit", "start_e", "exploration_fraction", "stop_at_requirement",
+        "keep_states", "eval_episodes", "upload", "robot", "mcap",
+    ])]
+    pub resume: Option<PathBuf>,
     /// With --live: play shown episodes this many times faster than the robot drives.
     #[arg(long, value_name = "X", default_value_t = 1.0, requires = "live", value_parser = crate::live::parse_speed)]
     pub live_speed: f64,
@@ -228,6 +245,12 @@ struct RunSummary {
     /// Where a Ctrl-C or SIGTERM stopped the run.
     #[serde(skip_serializing_if = "Option::is_none")]
     stopped_at_step: Option<u64>,
+    /// The step this process resumed the run at (`--resume`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    resumed_at_step: Option<u64>,
+    /// The checkpoints this process wrote: how many, their size and time.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    checkpoints: Option<CheckpointRecord>,
 }
 
 /// Where a run's `--mcap` recording went.
@@ -238,7 +261,86 @@ struct McapRecord {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    job(&args)?.run()
+    match &args.resume {
+        Some(dir) => resume_job(&args, dir)?.run(),
+        None => job(&args)?.run(),
+    }
+}
+
+/// `lfrl train --resume RUN_DIR`: the runs of RUN_DIR's training states, with the settings they
+/// carry.
+fn resume_job(args: &Args, dir: &Path) -> Result<Job> {
+    use crate::checkpoints::entry;
+    if !dir.is_dir() {
+        bail!("--resume {}: no such run folder", dir.display());
+    }
+    let folder = dir.join(crate::checkpoints::FOLDER);
+    let mut paths: Vec<PathBuf> = match std::fs::read_dir(&folder) {
+        Ok(entries) => entries
+            .filter_map(|entry| entry.ok().map(|e| e.path()))
+            .filter(|path| path.extension().is_some_and(|e| e == "state") && path.is_file())
+            .collect(),
+        Err(_) => Vec::new(),
+    };
+    paths.sort();
+    if paths.is_empty() {
+        bail!(
+            "--resume {}: nothing to resume, {} holds no training state (a run saves its state every \
+             --checkpoint-every steps and when Ctrl-C or SIGTERM stops it, and removes it when it finishes)",
+            dir.display(),
+            folder.display()
+        );
+    }
+    let mut runs = Vec::new();
+    let mut settings = None;
+    for path in paths {
+        let state = lfrl_rl::TrainState::load(&path)?;
+        let extra = state.extra();
+        let get = |key: &str| extra.get(key).cloned();
+        let missing = |key: &str| {
+            anyhow::anyhow!("{}: the state has no `{key}` entry (not written by lfrl train)", path.display())
+        };
+        let name = get(entry::NAME).ok_or_else(|| missing(entry::NAME))?;
+        // The path as given, unless resumed from another folder.
+        let given = PathBuf::from(get(entry::OUT).ok_or_else(|| missing(entry::OUT))?);
+        let out = match get(entry::OUT_ABSOLUTE) {
+            Some(absolute) if std::path::absolute(&given).ok() != Some(PathBuf::from(&absolute)) => {
+                PathBuf::from(absolute)
+            }
+            _ => given,
+        };
+        let eval_episodes: usize = get(entry::EVAL_EPISODES)
+            .ok_or_else(|| missing(entry::EVAL_EPISODES))?
+            .parse()
+            .with_context(|| format!("{}: its eval_episodes entry is not a number", path.display()))?;
+        let every = get(entry::CHECKPOINT_EVERY).map(|n| n.parse::<u64>()).transpose()?;
+        settings.get_or_insert((eval_episodes, get(entry::UPLOAD), get(entry::ROBOT), every));
+        runs.push(JobRun { name, request: state.request().clone(), out, mcap: None, state: Some(state) });
+    }
+    let (eval_episodes, upload, robot, every) = settings.expect("at least one state");
+    let checkpoint_every = args.checkpoint_every.or(every);
+    if checkpoint_every == Some(0) {
+        bail!("--checkpoint-every must be at least 1, got 0");
+    }
+    let config = RunConfig { dqn: runs[0].request.dqn.clone(), sim: runs[0].request.sim.clone() };
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = args.threads.unwrap_or(runs.len().min(cores)).max(1);
+    Ok(Job {
+        config,
+        runs,
+        run_dir: dir.to_path_buf(),
+        threads,
+        eval_episodes,
+        quiet: args.quiet,
+        json: args.json,
+        upload_url: upload.clone(),
+        upload: upload.as_deref().map(Store::open_or_create).transpose()?,
+        robot,
+        mcap_every: 1,
+        live: args.live.map(|addr| LivePlan { addr, speed: args.live_speed }),
+        checkpoint_every,
+        resumed: true,
+    })
 }
 
 /// `lfrl train`'s flags as a [`Job`]: every input read and checked.
@@ -286,6 +388,7 @@ fn job(args: &Args) -> Result<Job> {
         robot: args.robot.clone(),
         mcap: args.mcap.as_ref().map(|file| McapPlan { file: file.clone(), every: args.mcap_every }),
         live: args.live.map(|addr| LivePlan { addr, speed: args.live_speed }),
+        checkpoint_every: args.checkpoint_every,
     })
 }
 
@@ -373,6 +476,8 @@ pub struct Plan<'a> {
     pub mcap: Option<McapPlan>,
     /// `--live`.
     pub live: Option<LivePlan>,
+    /// `--checkpoint-every`.
+    pub checkpoint_every: Option<u64>,
 }
 
 /// One run of a [`Job`].
@@ -384,6 +489,8 @@ struct JobRun {
     out: PathBuf,
     /// Where its MCAP recording goes (`--mcap`).
     mcap: Option<PathBuf>,
+    /// `--resume`: the state it continues from.
+    state: Option<lfrl_rl::TrainState>,
 }
 
 /// Training runs with every input read and checked: what `lfrl train` and `lfrl transfer` run.
@@ -398,11 +505,17 @@ pub struct Job {
     json: bool,
     /// Where the trained models are uploaded.
     upload: Option<Store>,
+    /// `--upload`'s text, for the training states.
+    upload_url: Option<String>,
     robot: Option<String>,
     /// `--mcap-every`.
     mcap_every: u64,
     /// `--live`.
     live: Option<LivePlan>,
+    /// `--checkpoint-every`.
+    checkpoint_every: Option<u64>,
+    /// `--resume`: the runs continue from their states.
+    resumed: bool,
 }
 
 impl Job {
@@ -427,6 +540,7 @@ impl Job {
             robot,
             mcap,
             live,
+            checkpoint_every,
         } = plan;
         config.dqn.validate().map_err(|e| flags.rl(e))?;
         config.sim.validate().map_err(|e| flags.sim(e))?;
@@ -437,6 +551,12 @@ impl Job {
                 "{} must be at least 1: 0 steps train nothing",
                 flags.flag_of("total_timesteps").unwrap_or("total_timesteps in --config")
             );
+        }
+        if checkpoint_every == Some(0) {
+            bail!("--checkpoint-every must be at least 1, got 0");
+        }
+        if checkpoint_every.is_some() && config.dqn.backend != lfrl_rl::Backend::Fast {
+            bail!("--checkpoint-every needs the fast backend: the candle backend cannot save its optimizer state");
         }
         let arenas = env.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
         let mut seen = std::collections::BTreeMap::<String, usize>::new();
@@ -491,16 +611,56 @@ impl Job {
             .zip(requests)
             .zip(outputs)
             .zip(mcap_paths)
-            .map(|(((name, request), out), mcap)| JobRun { name, request, out, mcap })
+            .map(|(((name, request), out), mcap)| JobRun { name, request, out, mcap, state: None })
             .collect();
         // Last of the checks: a local store's folder is made here.
+        let upload_url = upload.clone();
         let upload = upload.as_deref().map(Store::open_or_create).transpose()?;
         let mcap_every = mcap.map_or(1, |plan| plan.every);
-        Ok(Job { config, runs, run_dir, threads, eval_episodes, quiet, json, upload, robot, mcap_every, live })
+        Ok(Job {
+            config,
+            runs,
+            run_dir,
+            threads,
+            eval_episodes,
+            quiet,
+            json,
+            upload,
+            upload_url,
+            robot,
+            mcap_every,
+            live,
+            checkpoint_every,
+            resumed: false,
+        })
+    }
+
+    /// The entries a run's training state carries for `--resume`.
+    fn state_entries(&self, run: &JobRun) -> std::collections::BTreeMap<String, String> {
+        use crate::checkpoints::entry;
+        let absolute = std::path::absolute(&run.out).unwrap_or_else(|_| run.out.clone());
+        let mut entries = std::collections::BTreeMap::from([
+            (entry::NAME.to_string(), run.name.clone()),
+            (entry::OUT.to_string(), run.out.display().to_string()),
+            (entry::OUT_ABSOLUTE.to_string(), absolute.display().to_string()),
+            (entry::EVAL_EPISODES.to_string(), self.eval_episodes.to_string()),
+            (entry::LFRL_VERSION.to_string(), env!("CARGO_PKG_VERSION").to_string()),
+        ]);
+        let optional = [
+            (entry::UPLOAD, self.upload_url.clone()),
+            (entry::ROBOT, self.robot.clone()),
+            (entry::CHECKPOINT_EVERY, self.checkpoint_every.map(|n| n.to_string())),
+        ];
+        for (key, value) in optional {
+            if let Some(value) = value {
+                entries.insert(key.to_string(), value);
+            }
+        }
+        entries
     }
 
     /// Make the run folder, train, save, evaluate and print the summary.
-    pub fn run(self) -> Result<()> {
+    pub fn run(mut self) -> Result<()> {
         // The live view first: a port in use stops the job before the run folder is made.
         let mut live = match (self.live, self.runs.first()) {
             (Some(plan), Some(run)) => {
@@ -522,7 +682,9 @@ impl Job {
         crate::interrupt::install("stopping training at the end of the current step")?;
         let run_dir = &self.run_dir;
         std::fs::create_dir_all(run_dir).with_context(|| format!("cannot create run folder {}", run_dir.display()))?;
-        super::write_atomic(&run_dir.join("config.toml"), toml::to_string_pretty(&self.config)?.as_bytes())?;
+        if !self.resumed {
+            super::write_atomic(&run_dir.join("config.toml"), toml::to_string_pretty(&self.config)?.as_bytes())?;
+        }
 
         let multi = MultiProgress::new();
         if self.quiet {
@@ -534,7 +696,20 @@ impl Job {
             bar.set_style(bar_style());
             bar.set_prefix(run.name.clone());
             let csv = run_dir.join(format!("episodes-{}.csv", run.name));
-            let mut observer = CliObserver::new(bar, &csv, &run.name, run.request.seed)?;
+            let mut observer = match &run.state {
+                Some(state) => CliObserver::resumed(bar, &csv, &run.name, run.request.seed, state)?,
+                None => CliObserver::new(bar, &csv, &run.name, run.request.seed)?,
+            };
+            // The candle backend cannot save its optimizer state (`--checkpoint-every` refuses it).
+            if run.request.dqn.backend == lfrl_rl::Backend::Fast {
+                let entries = self.state_entries(run);
+                observer = observer.with_checkpoints(CheckpointWriter::new(
+                    run_dir,
+                    &run.name,
+                    self.checkpoint_every,
+                    entries,
+                ));
+            }
             if crate::observer::plain_progress(self.quiet) {
                 observer = observer.with_plain_progress();
             }
@@ -547,15 +722,22 @@ impl Job {
             }
             observers.push(observer);
         }
-        let requests: Vec<TrainRequest> = self.runs.iter().map(|run| run.request.clone()).collect();
-        let mut results = train_parallel(&requests, &mut observers, self.threads)?;
+        let resumed_at: Vec<Option<u64>> =
+            self.runs.iter().map(|run| run.state.as_ref().map(lfrl_rl::TrainState::steps_done)).collect();
+        let mut results = if self.resumed {
+            let states =
+                self.runs.iter_mut().map(|run| run.state.take().expect("a resumed run has its state")).collect();
+            lfrl_rl::resume_parallel(states, &mut observers, self.threads)?
+        } else {
+            let requests: Vec<TrainRequest> = self.runs.iter().map(|run| run.request.clone()).collect();
+            train_parallel(&requests, &mut observers, self.threads)?
+        };
         let interrupted = crate::interrupt::requested();
-        if interrupted {
-            // Marked in the lineage's neighbours: a model cut short says where.
-            for outcome in results.iter_mut().flatten() {
-                outcome.model.meta.extra.insert("stopped_at_step".to_string(), outcome.env_steps.to_string());
-            }
+        // Marked in the model: a model cut short says where.
+        for outcome in results.iter_mut().flatten().filter(|outcome| outcome.stopped) {
+            outcome.model.meta.extra.insert("stopped_at_step".to_string(), outcome.env_steps.to_string());
         }
+        let run_dir = &self.run_dir;
         if let Some(robot) = &self.robot {
             for (outcome, run) in results.iter_mut().zip(&self.runs) {
                 if let Ok(outcome) = outcome {
@@ -578,9 +760,25 @@ impl Job {
 
         let mut summaries = Vec::new();
         for ((run, outcome, mut recordings), upload) in saved.into_iter().zip(uploads) {
-            let mut summary = RunSummary { upload, ..self.summary(run, &outcome, &mut recordings, interrupted)? };
-            if interrupted {
+            let mut summary = RunSummary { upload, ..self.summary(run, &outcome, &mut recordings, outcome.stopped)? };
+            if outcome.stopped {
                 summary.stopped_at_step = Some(outcome.env_steps);
+            }
+            let index = self.runs.iter().position(|r| r.name == run.name).expect("a run of the job");
+            summary.resumed_at_step = resumed_at[index];
+            if let Some(writer) = recordings.checkpoints.take() {
+                let (record, error) = writer.finish();
+                summary.checkpoints = record;
+                failures.extend(error);
+            }
+            if !outcome.stopped {
+                // Finished: its state is of no more use (the checkpoints' models stay).
+                let state = crate::checkpoints::state_path(run_dir, &run.name);
+                if let Err(error) = std::fs::remove_file(&state)
+                    && error.kind() != std::io::ErrorKind::NotFound
+                {
+                    failures.push(anyhow::Error::new(error).context(format!("cannot remove {}", state.display())));
+                }
             }
             if let Some(recorder) = recordings.mcap {
                 match recorder.finish() {
@@ -594,7 +792,9 @@ impl Job {
             }
             summaries.push(summary);
         }
-        super::write_atomic(&run_dir.join("summary.json"), serde_json::to_string_pretty(&summaries)?.as_bytes())?;
+        let written =
+            if self.resumed { merged_summary(run_dir, &summaries)? } else { serde_json::to_value(&summaries)? };
+        super::write_atomic(&run_dir.join("summary.json"), serde_json::to_string_pretty(&written)?.as_bytes())?;
         if self.json {
             println!("{}", serde_json::to_string_pretty(&summaries)?);
         } else {
@@ -604,11 +804,20 @@ impl Job {
             }
         }
         if interrupted && failures.is_empty() {
-            let kept: Vec<String> = summaries
-                .iter()
+            let stopped = summaries.iter().filter(|s| s.stopped_at_step.is_some());
+            let mut kept: Vec<String> = stopped
+                .clone()
                 .map(|s| format!("{} (stopped at step {})", s.model, s.env_steps))
                 .chain([run_dir.join("summary.json").display().to_string()])
                 .collect();
+            let states: Vec<String> = stopped.filter_map(|s| s.checkpoints.as_ref().map(|c| c.state.clone())).collect();
+            if !states.is_empty() {
+                kept.push(format!(
+                    "the training state ({}); continue with: lfrl train --resume {}",
+                    states.join(", "),
+                    run_dir.display()
+                ));
+            }
             return Err(crate::interrupt::Interrupted(format!("kept {}", kept.join(", "))).into());
         }
         match failures.as_slice() {
@@ -680,8 +889,29 @@ impl Job {
             mcap: None,
             live: None,
             stopped_at_step: None,
+            resumed_at_step: None,
+            checkpoints: None,
         })
     }
+}
+
+/// summary.json of a resumed job: the folder's earlier entries with the resumed runs' replaced
+/// (matched by run name), new ones appended.
+fn merged_summary(run_dir: &Path, summaries: &[RunSummary]) -> Result<serde_json::Value> {
+    let path = run_dir.join("summary.json");
+    let mut entries: Vec<serde_json::Value> = match std::fs::read_to_string(&path) {
+        Ok(text) => serde_json::from_str(&text).with_context(|| format!("{} is not a list of runs", path.display()))?,
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => Vec::new(),
+        Err(error) => return Err(error).with_context(|| format!("cannot read {}", path.display())),
+    };
+    for summary in summaries {
+        let value = serde_json::to_value(summary)?;
+        match entries.iter_mut().find(|entry| entry["arena"] == value["arena"]) {
+            Some(entry) => *entry = value,
+            None => entries.push(value),
+        }
+    }
+    Ok(serde_json::Value::Array(entries))
 }
 
 fn print_summaries(summaries: &[RunSummary], run_dir: &Path) {
@@ -711,6 +941,21 @@ fn print_summaries(summaries: &[RunSummary], run_dir: &Path) {
         }
         if let Some(url) = &s.live {
             println!("live view ({}) at {url} has stopped", s.arena);
+        }
+        if let Some(c) = &s.checkpoints {
+            let kept = if s.stopped_at_step.is_some() { c.state.clone() } else { "removed: the run finished".into() };
+            println!(
+                "checkpoints ({}): {} saved, the last at step {}; state {} ({kept}), {:.2} s each ({:.2} s at most)",
+                s.arena,
+                c.saved,
+                c.last_step,
+                lfrl_rl::human_bytes(c.state_bytes),
+                c.mean_s,
+                c.max_s
+            );
+        }
+        if let Some(step) = s.resumed_at_step {
+            println!("resumed ({}) at step {step}", s.arena);
         }
     }
     println!("run folder: {}", run_dir.display());
@@ -900,6 +1145,7 @@ mod tests {
             request: TrainRequest::new(arena, Default::default(), dqn, 1),
             out,
             mcap: None,
+            state: None,
         }
     }
 

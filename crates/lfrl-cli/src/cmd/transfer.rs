@@ -130,5 +130,6 @@ fn job(args: &Args) -> Result<Job> {
         robot: args.robot.clone(),
         mcap: None,
         live: None,
+        checkpoint_every: None,
     })
 }

@@ -1,0 +1,128 @@
+//! `lfrl train --checkpoint-every N` and `lfrl train --resume RUN_DIR`.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use crate::util::{fails, ok};
+
+/// The episode log without its wall-clock column.
+fn episodes_without_wall(path: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(path).unwrap();
+    text.lines().map(|line| line.rsplit_once(',').unwrap().0.to_string()).collect()
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// The issue's test, from the CLI: a run stopped by a real SIGINT after its first checkpoint and
+/// resumed ends with the model file, bit for bit, of the run that never stopped; its episode log
+/// has the same rows (wall times aside) and its summary says where it resumed; the finished run
+/// removes its training state and keeps the checkpoints' models.
+#[cfg(unix)]
+#[test]
+fn a_run_stopped_by_sigint_and_resumed_ends_with_the_model_of_the_run_that_never_stopped() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let train = ["train", "--env", "env3", "--steps", "60000", "--checkpoint-every", "3000", "--keep-states", "300"];
+    fn with<'a>(train: &[&'a str], run: &'a str) -> Vec<&'a str> {
+        [train, &["--run-dir", run, "--eval-episodes", "5", "-q"]].concat()
+    }
+    ok(&with(&train, "straight"), d);
+
+    let child = Command::new(crate::util::lfrl_bin())
+        .args(with(&train, "cut"))
+        .current_dir(d)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let first = d.join("cut/checkpoints/env3-3000.st");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !first.exists() {
+        assert!(Instant::now() < deadline, "no checkpoint written");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let pid = child.id().to_string();
+    assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(
+        stderr.contains("the training state (cut/checkpoints/env3.state); continue with: lfrl train --resume cut"),
+        "{stderr}"
+    );
+    let stopped = json(&d.join("cut/summary.json"))[0]["stopped_at_step"].as_u64().unwrap();
+    assert!((3_000..60_000).contains(&stopped), "{stopped}");
+    let state = lfrl_rl::TrainState::load(&d.join("cut/checkpoints/env3.state")).unwrap();
+    assert_eq!(state.steps_done(), stopped, "the state is saved where the signal stopped the run");
+
+    let summary = ok(&["train", "--resume", "cut"], d);
+    assert!(summary.contains("resumed (env3) at step"), "{summary}");
+    let straight = std::fs::read(d.join("straight/env3.st")).unwrap();
+    assert_eq!(std::fs::read(d.join("cut/env3.st")).unwrap(), straight, "the resumed model is bit-identical");
+    assert_eq!(
+        episodes_without_wall(&d.join("cut/episodes-env3.csv")),
+        episodes_without_wall(&d.join("straight/episodes-env3.csv"))
+    );
+    let resumed = json(&d.join("cut/summary.json"));
+    let never = json(&d.join("straight/summary.json"));
+    assert_eq!(resumed[0]["resumed_at_step"].as_u64(), Some(stopped));
+    assert!(resumed[0].get("stopped_at_step").is_none());
+    for field in ["env_steps", "episodes", "steps_to_requirement", "last20_return", "eval"] {
+        assert_eq!(resumed[0][field], never[0][field], "{field}");
+    }
+    assert!(!d.join("cut/checkpoints/env3.state").exists(), "a finished run removes its state");
+    let snapshot = lfrl_rl::ModelFile::load(&d.join("cut/checkpoints/env3-57000.st")).unwrap();
+    assert_eq!(snapshot.meta.extra["checkpoint_step"], "57000");
+    assert_eq!(snapshot.meta.env_steps, 57_000);
+    assert_eq!(
+        std::fs::read(d.join("cut/checkpoints/env3-57000.st")).unwrap(),
+        std::fs::read(d.join("straight/checkpoints/env3-57000.st")).unwrap()
+    );
+    let record = &never[0]["checkpoints"];
+    assert_eq!(record["saved"].as_u64(), Some(19));
+    assert_eq!(record["last_step"].as_u64(), Some(57_000));
+    assert!(record["state_bytes"].as_u64().unwrap() > 1_000_000, "{record}");
+}
+
+#[test]
+fn resume_refuses_a_folder_without_states_a_corrupt_state_and_other_flags() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let err = fails(&["train", "--resume", "nowhere"], d);
+    assert!(err.contains("--resume nowhere: no such run folder"), "{err}");
+    ok(
+        &[
+            "train",
+            "--env",
+            "env1",
+            "--steps",
+            "800",
+            "--checkpoint-every",
+            "300",
+            "--run-dir",
+            "r",
+            "--eval-episodes",
+            "0",
+            "-q",
+        ],
+        d,
+    );
+    let err = fails(&["train", "--resume", "r"], d);
+    assert!(err.contains("--resume r: nothing to resume, r/checkpoints holds no training state"), "{err}");
+    std::fs::write(d.join("r/checkpoints/env1.state"), std::fs::read(d.join("r/checkpoints/env1-300.st")).unwrap())
+        .unwrap();
+    let err = fails(&["train", "--resume", "r"], d);
+    assert!(
+        err.contains("training state r/checkpoints/env1.state: this is a model file, not a training state"),
+        "{err}"
+    );
+    std::fs::write(d.join("r/checkpoints/env1.state"), b"\x10\x00\x00\x00\x00\x00\x00\x00{\"a\":").unwrap();
+    let err = fails(&["train", "--resume", "r"], d);
+    assert!(err.contains("training state r/checkpoints/env1.state: not a valid safetensors file"), "{err}");
+    let err = fails(&["train", "--resume", "r", "--steps", "10"], d);
+    assert!(err.contains("the argument '--resume <RUN_DIR>' cannot be used with '--steps <N>'"), "{err}");
+    let err = fails(&["train", "--env", "env1", "--checkpoint-every", "0"], d);
+    assert!(err.contains("--checkpoint-every must be at least 1, got 0"), "{err}");
+}
