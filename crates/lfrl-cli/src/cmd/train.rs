@@ -123,9 +123,9 @@ pub struct Args {
     /// SIGTERM saves the state too, with or without this flag; a run that finishes removes it.
     #[arg(long, value_name = "N")]
     pub checkpoint_every: Option<u64>,
-    /// Continue the stopped runs of RUN_DIR from their training states (RUN_DIR/checkpoints/
-    /// *.state): each ends with the model, bit for bit, of a run that never stopped, and the
-    /// episode logs and summary.json are completed. The runs' settings come from their states;
+    /// Continue the stopped runs of RUN_DIR from their training states
+    /// (RUN_DIR/checkpoints/*.state): each ends with the model, bit for bit, of a run that never
+    /// stopped, and the episode logs and summary.json are completed. The runs' settings come from their states;
     /// only --threads, --quiet, --json, --checkpoint-every and --live may be given with it.
     #[arg(long, value_name = "RUN_DIR", conflicts_with_all = [
         "env", "steps", "seed", "out", "init", "features", "hidden", "config", "run_dir", "force",
