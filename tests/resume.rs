@@ -126,3 +126,46 @@ fn resume_refuses_a_folder_without_states_a_corrupt_state_and_other_flags() {
     let err = fails(&["train", "--env", "env1", "--checkpoint-every", "0"], d);
     assert!(err.contains("--checkpoint-every must be at least 1, got 0"), "{err}");
 }
+
+#[cfg(unix)]
+#[test]
+fn a_training_state_given_as_a_model_is_named_for_what_it_is() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(
+        &[
+            "train",
+            "--env",
+            "env1",
+            "--steps",
+            "2000",
+            "--checkpoint-every",
+            "500",
+            "--run-dir",
+            "r",
+            "--eval-episodes",
+            "0",
+            "-q",
+        ],
+        d,
+    );
+    // A finished run removed its state; stopping one keeps it.
+    let mut child = Command::new(crate::util::lfrl_bin())
+        .args(["train", "--env", "env1", "--steps", "5000000", "--run-dir", "s", "-q"])
+        .current_dir(d)
+        .stderr(Stdio::null())
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let csv = d.join("s/episodes-env1.csv");
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) < 3 {
+        assert!(Instant::now() < deadline, "no episodes logged");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap().success());
+    assert_eq!(child.wait().unwrap().code(), Some(130));
+    let err = fails(&["inspect", "s/checkpoints/env1.state"], d);
+    assert!(err.contains("s/checkpoints/env1.state: this is a training state, not a model: `lfrl train --resume RUN_DIR` continues it"), "{err}");
+    ok(&["inspect", "r/checkpoints/env1-500.st"], d);
+}

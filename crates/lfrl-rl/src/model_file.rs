@@ -460,6 +460,11 @@ fn decode_meta(metadata: &HashMap<String, String>, tensor_names: &[&str]) -> Res
     };
     match metadata.get("format") {
         Some(format) if format == FORMAT => {}
+        Some(format) if format == crate::checkpoint::STATE_FORMAT => {
+            return Err("this is a training state, not a model: `lfrl train --resume RUN_DIR` continues it, and \
+                        the run's models are its --out and RUN_DIR/checkpoints/<run>-<step>.st"
+                .to_string());
+        }
         Some(format) => {
             return Err(format!("not an lfrl model: format is {format:?}, expected {FORMAT:?} ({})", found()));
         }
