@@ -11,6 +11,13 @@
 //! count, so an experiment gives the same models and numbers (wall times aside) whatever
 //! [`Settings::threads`] is. Nothing here prints: progress goes to an [`Observer`].
 //!
+//! The loop stops early when [`Observer::stop_requested`] says so (a Ctrl-C handler sets what it
+//! reads): the training runs in progress end at their current step and their round is dropped
+//! (nothing of it is saved, uploaded or fused), a fusion in progress ends after its current epoch
+//! and publishes the best student so far, as `lfrl fuse` does ([`Generation::stopped_at_epoch`]),
+//! and no round starts after it. What was finished stays, in the stores and in
+//! [`Lifelong::stopped`]'s account.
+//!
 //! ```no_run
 //! use lfrl_cloud::lifelong::{self, Plan, Settings, Silent};
 //! let plan = Plan {
@@ -67,6 +74,12 @@ pub trait Observer: Sync {
     fn on_fusion_epoch(&self, _seed: u64, _epoch: usize, _train_mse: f64, _val_mse: f64) {}
     /// Seed `seed`'s store published a generation; its copy is at `saved`.
     fn on_published(&self, _seed: u64, _published: &Published, _saved: &Path) {}
+    /// Asked before every training step of every run, after every epoch of every fusion and
+    /// between rounds: `true` stops the experiment where it can keep what it finished (see the
+    /// module's documentation). Once `true`, it should stay so.
+    fn stop_requested(&self) -> bool {
+        false
+    }
 }
 
 /// An [`Observer`] that ignores everything.
@@ -105,6 +118,10 @@ pub struct Generation {
     pub published: Published,
     /// Where its copy was saved.
     pub saved: PathBuf,
+    /// A stop request ended its distillation after this many epochs: the generation is the
+    /// best student so far (of epoch `published.report.best_epoch`), not what a full fusion
+    /// would have published.
+    pub stopped_at_epoch: Option<usize>,
 }
 
 /// What the lifelong loop of one seed produced.
@@ -127,6 +144,31 @@ pub struct Lifelong {
     pub lfrl: Vec<RunResult>,
     /// Per seed, in the order of [`Plan::seeds`].
     pub chains: Vec<Chain>,
+    /// Where a stop request ended the loop; `None` when it ran to its end.
+    pub stopped: Option<Stopped>,
+}
+
+/// Where a stop request ([`Observer::stop_requested`]) ended a lifelong loop.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Stopped {
+    /// Rounds finished and kept: the arenas `plan.envs[..rounds]`, generations 1G to
+    /// `rounds`G of every seed (the last one's fusion may have been cut short:
+    /// [`Generation::stopped_at_epoch`]). `plan.envs.len()` when the stop came after the last
+    /// round's training.
+    pub rounds: usize,
+    /// The arena of the round whose training the stop cut short. Its runs, even those that had
+    /// finished, are dropped: none is saved, uploaded, fused or in [`Lifelong`]'s runs, since
+    /// the round's generation needs all of them.
+    pub dropped: Option<String>,
+}
+
+impl Lifelong {
+    /// Whether a stop request left out anything a full loop does: a round dropped or not run,
+    /// or a fusion cut short.
+    pub fn is_partial(&self, rounds_planned: usize) -> bool {
+        self.stopped.as_ref().is_some_and(|s| s.rounds < rounds_planned || s.dropped.is_some())
+            || self.chains.iter().flat_map(|c| &c.generations).any(|g| g.stopped_at_epoch.is_some())
+    }
 }
 
 /// The address of seed `seed`'s store under `base`: `<base>/seed-<seed>` (a folder, or an S3
@@ -157,7 +199,12 @@ pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
     }
     let mut generic = Vec::new();
     let mut lfrl = Vec::new();
+    let mut stopped = None;
     for (k, arena) in envs.iter().enumerate() {
+        if observer.stop_requested() {
+            stopped = Some(Stopped { rounds: k, dropped: None });
+            break;
+        }
         // Download: every seed's robots start from its store's latest generation (none in env1).
         let mut runs = Vec::new();
         for &seed in seeds {
@@ -183,7 +230,13 @@ pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
 
         // Train.
         observer.on_round(arena, seeds.len(), runs.len() - seeds.len());
-        let mut results = run_batch(runs, settings.threads, observer)?.into_iter();
+        let results = run_batch(runs, settings.threads, observer)?;
+        if observer.stop_requested() {
+            // The round's generation needs every run of it: none is kept.
+            stopped = Some(Stopped { rounds: k, dropped: Some(arena.name.clone()) });
+            break;
+        }
+        let mut results = results.into_iter();
         let generic_here: Vec<RunResult> = results.by_ref().take(seeds.len()).collect();
         let mut lfrl_here: Vec<RunResult> = results.collect();
         if k == 0 {
@@ -206,7 +259,7 @@ pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
         let generation = k as u32 + 1;
         observer.on_evolve(generation, chains.len());
         let published = evolve_side_by_side(&chains, &settings.fusion, settings.threads, observer)?;
-        for (chain, published) in chains.iter_mut().zip(published) {
+        for (chain, (published, stopped_at_epoch)) in chains.iter_mut().zip(published) {
             let expected = lfrl_here.iter().filter(|r| r.seed == chain.seed).count();
             if published.generation != generation || published.fused.len() != expected {
                 return Err(Error::Experiment(format!(
@@ -220,12 +273,15 @@ pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
             let saved = models_dir.join(format!("shared-{generation}G-s{}.st", chain.seed));
             save(&published.model, &saved)?;
             observer.on_published(chain.seed, &published, &saved);
-            chain.generations.push(Generation { published, saved });
+            chain.generations.push(Generation { published, saved, stopped_at_epoch });
         }
         generic.extend(generic_here);
         lfrl.extend(lfrl_here);
     }
-    Ok(Lifelong { generic, lfrl, chains })
+    if stopped.is_none() && observer.stop_requested() {
+        stopped = Some(Stopped { rounds: envs.len(), dropped: None });
+    }
+    Ok(Lifelong { generic, lfrl, chains, stopped })
 }
 
 /// The store at `url`, created if absent; refused unless it is empty.
@@ -263,26 +319,39 @@ fn save(model: &lfrl_rl::ModelFile, path: &Path) -> Result<()> {
     model.save(path).map_err(|e| Error::Experiment(format!("cannot save {}: {e}", path.display())))
 }
 
-/// Passes a fusion's epochs on to the experiment's observer.
+/// Passes a fusion's epochs on to the experiment's observer, and its stop requests back.
 struct Epochs<'a> {
     observer: &'a dyn Observer,
     seed: u64,
+    /// The last epoch ended.
+    epoch: usize,
+    /// The epoch after which a stop request ended the distillation.
+    stopped_at: Option<usize>,
 }
 
 impl FusionObserver for Epochs<'_> {
     fn on_epoch(&mut self, epoch: usize, train_mse: f64, val_mse: f64) {
+        self.epoch = epoch;
         self.observer.on_fusion_epoch(self.seed, epoch, train_mse, val_mse);
+    }
+    fn stop_requested(&mut self) -> bool {
+        let stop = self.observer.stop_requested();
+        if stop && self.stopped_at.is_none() {
+            self.stopped_at = Some(self.epoch);
+        }
+        stop
     }
 }
 
 /// Evolve every chain's store once, side by side on `threads` cores (shared out among them;
 /// the result does not depend on it). A chain's fusion seed is its seed plus `fusion.seed`.
+/// With each generation, the epoch after which a stop request ended its distillation.
 fn evolve_side_by_side(
     chains: &[Chain],
     fusion: &FusionConfig,
     threads: usize,
     observer: &dyn Observer,
-) -> Result<Vec<Published>> {
+) -> Result<Vec<(Published, Option<usize>)>> {
     use rayon::prelude::*;
     let side_by_side = threads.max(1).min(chains.len().max(1));
     let pool = rayon::ThreadPoolBuilder::new()
@@ -299,7 +368,8 @@ fn evolve_side_by_side(
                     fusion: FusionConfig { seed: chain.seed.wrapping_add(fusion.seed), ..fusion.clone() },
                     threads: threads_per_store,
                 };
-                let evolution = evolve(&chain.store, &config, &mut Epochs { observer, seed: chain.seed })?;
+                let mut epochs = Epochs { observer, seed: chain.seed, epoch: 0, stopped_at: None };
+                let evolution = evolve(&chain.store, &config, &mut epochs)?;
                 if let Some(refused) = evolution.refused.first() {
                     return Err(Error::Experiment(format!(
                         "store {} refused the private {}: {}",
@@ -308,9 +378,10 @@ fn evolve_side_by_side(
                         refused.reason
                     )));
                 }
-                evolution
+                let published = evolution
                     .published
-                    .ok_or_else(|| Error::Experiment(format!("store {} had no private to evolve", chain.store.url())))
+                    .ok_or_else(|| Error::Experiment(format!("store {} had no private to evolve", chain.store.url())))?;
+                Ok((published, epochs.stopped_at))
             })
             .collect()
     })
@@ -365,6 +436,129 @@ mod tests {
         assert!(!dir.path().join("store/seed-2").exists(), "checking creates nothing");
         let err = run(&Plan { envs: vec![], ..plan("memory://", dir.path()) }, &Silent).unwrap_err().to_string();
         assert_eq!(err, "a lifelong experiment needs at least one arena");
+    }
+
+    /// Where [`StopAt`] asks the loop to stop.
+    #[derive(Clone, Copy)]
+    enum When {
+        /// Once this generation is published.
+        Published(u32),
+        /// At the first episode of a run in this arena.
+        Training(&'static str),
+        /// After this epoch of this generation's fusion.
+        Fusion(u32, usize),
+    }
+
+    /// An observer that asks the loop to stop at one point, and from then on.
+    struct StopAt {
+        when: When,
+        stop: std::sync::atomic::AtomicBool,
+        generation: std::sync::atomic::AtomicU32,
+    }
+
+    impl StopAt {
+        fn new(when: When) -> StopAt {
+            StopAt { when, stop: Default::default(), generation: Default::default() }
+        }
+        fn set(&self) {
+            self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
+    }
+
+    struct FirstEpisode<'a>(&'a StopAt);
+
+    impl TrainObserver for FirstEpisode<'_> {
+        fn on_episode_end(&mut self, _report: &lfrl_rl::EpisodeReport) {
+            self.0.set();
+        }
+    }
+
+    impl Observer for StopAt {
+        fn run_observer(&self, run: &Run) -> Box<dyn TrainObserver + Send + '_> {
+            match self.when {
+                When::Training(arena) if run.request.arena.name == arena => Box::new(FirstEpisode(self)),
+                _ => Box::new(NoTrainObserver),
+            }
+        }
+        fn on_evolve(&self, generation: u32, _stores: usize) {
+            self.generation.store(generation, std::sync::atomic::Ordering::SeqCst);
+        }
+        fn on_fusion_epoch(&self, _seed: u64, epoch: usize, _train_mse: f64, _val_mse: f64) {
+            if let When::Fusion(generation, at) = self.when
+                && self.generation.load(std::sync::atomic::Ordering::SeqCst) == generation
+                && epoch == at
+            {
+                self.set();
+            }
+        }
+        fn on_published(&self, _seed: u64, published: &Published, _saved: &Path) {
+            if let When::Published(generation) = self.when
+                && published.generation == generation
+            {
+                self.set();
+            }
+        }
+        fn stop_requested(&self) -> bool {
+            self.stop.load(std::sync::atomic::Ordering::SeqCst)
+        }
+    }
+
+    /// The generations and privates of seed 1's store under `store`, and the privates not fused.
+    fn stored(store: &str) -> (Vec<u32>, usize, usize) {
+        let state = StoreState::read(&Store::open(&seed_store_url(store, 1)).unwrap()).unwrap();
+        (state.generations.iter().map(|g| g.generation).collect(), state.privates.len(), state.pending().count())
+    }
+
+    #[test]
+    fn a_stop_between_rounds_keeps_the_finished_ones() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = dir.path().join("store").display().to_string();
+        let result = run(&plan(&store, &dir.path().join("models")), &StopAt::new(When::Published(1))).unwrap();
+        assert_eq!(result.stopped, Some(Stopped { rounds: 1, dropped: None }));
+        assert!(result.is_partial(2));
+        assert_eq!(result.chains[0].generations.len(), 1);
+        assert_eq!(result.chains[0].generations[0].stopped_at_epoch, None, "1G's fusion ran to its end");
+        assert_eq!((result.generic.len(), result.lfrl.len()), (1, 1));
+        assert_eq!(stored(&store), (vec![1], 1, 0));
+        assert!(!dir.path().join("models/generic-env2-s1.st").exists());
+    }
+
+    #[test]
+    fn a_stop_during_training_drops_the_round() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = dir.path().join("store").display().to_string();
+        let result = run(&plan(&store, &dir.path().join("models")), &StopAt::new(When::Training("env2"))).unwrap();
+        assert_eq!(result.stopped, Some(Stopped { rounds: 1, dropped: Some("env2".to_string()) }));
+        assert!(result.generic.iter().chain(&result.lfrl).all(|r| r.arena == "env1" && !r.stopped));
+        assert_eq!(result.chains[0].generations.len(), 1);
+        // env2's runs are neither uploaded nor saved: the store holds 1G and env1's private.
+        assert_eq!(stored(&store), (vec![1], 1, 0));
+        let saved: Vec<String> = std::fs::read_dir(dir.path().join("models"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        assert!(saved.iter().all(|name| !name.contains("env2")), "{saved:?}");
+    }
+
+    #[test]
+    fn a_stop_during_a_fusion_publishes_the_best_student_so_far() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = dir.path().join("store").display().to_string();
+        let plan = plan(&store, &dir.path().join("models"));
+        let result = run(&plan, &StopAt::new(When::Fusion(2, 3))).unwrap();
+        assert_eq!(result.stopped, Some(Stopped { rounds: 2, dropped: None }));
+        let two = &result.chains[0].generations[1];
+        assert_eq!(two.stopped_at_epoch, Some(3));
+        assert_eq!(two.published.report.epochs, 3, "the distillation ended after the epoch the stop came in");
+        assert!(result.is_partial(2), "a fusion cut short is not the full loop's");
+        assert_eq!(stored(&store), (vec![1, 2], 2, 0));
+        // The first generation is the one a full loop makes.
+        let whole = run(&Plan { store: "memory://".into(), models_dir: dir.path().join("whole"), ..plan }, &Silent)
+            .unwrap();
+        assert_eq!(whole.stopped, None);
+        assert!(!whole.is_partial(2));
+        assert_eq!(whole.chains[0].generations[0].published.model, result.chains[0].generations[0].published.model);
+        assert_ne!(whole.chains[0].generations[1].published.model, two.published.model);
     }
 
     #[test]

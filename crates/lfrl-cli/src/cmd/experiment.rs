@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use indicatif::{HumanCount, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use lfrl_cloud::Published;
-pub use lfrl_cloud::lifelong::{Lifelong, ROBOT_SEED_STRIDE, Run, RunResult, Settings, mean_std};
+pub use lfrl_cloud::lifelong::{Lifelong, ROBOT_SEED_STRIDE, Run, RunResult, Settings, mean, mean_std};
 use lfrl_fusion::FusionConfig;
 use lfrl_rl::{DqnConfig, EpisodeReport, MetricsReport, TrainObserver};
 use lfrl_sim::ArenaSpec;
@@ -237,6 +237,13 @@ impl lfrl_cloud::lifelong::Observer for Progress {
         if result.outcome.env_steps < result.budget {
             self.drop_env_steps(result.budget - result.outcome.env_steps);
         }
+        if !result.stopped {
+            self.println(format!("finished {}", run_line(result)));
+        }
+    }
+
+    fn stop_requested(&self) -> bool {
+        crate::interrupt::requested()
     }
 
     fn on_round(&self, arena: &ArenaSpec, generic: usize, lfrl: usize) {
@@ -266,6 +273,16 @@ impl lfrl_cloud::lifelong::Observer for Progress {
             report.seconds
         ));
     }
+}
+
+/// `generic in env1 (seed 1, robot 0): 1,200 steps, requirement met at step 900, mean return 812`.
+pub fn run_line(r: &RunResult) -> String {
+    let requirement = match r.steps_to_requirement() {
+        Some(step) => format!("requirement met at step {}", HumanCount(step)),
+        None => "requirement not met".to_string(),
+    };
+    let mean = r.mean_return().map_or(String::new(), |m| format!(", mean return {m:.0}"));
+    format!("{}: {} steps, {requirement}{mean}", r.name(), HumanCount(r.outcome.env_steps))
 }
 
 /// Train `runs` on `threads` cores under the bar; results in the order of `runs`.
@@ -316,9 +333,107 @@ impl StoreOption {
     }
 }
 
-/// The lifelong loop of `plan` under the bar.
+/// The lifelong loop of `plan` under the bar (stopped early by a signal: see
+/// [`lfrl_cloud::lifelong::Observer::stop_requested`]).
 pub fn lifelong(plan: &lfrl_cloud::lifelong::Plan, progress: &Progress) -> Result<Lifelong> {
     Ok(lfrl_cloud::lifelong::run(plan, progress)?)
+}
+
+/// What a signal left out of an experiment's output, for the labels of its tables and pictures.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Partial {
+    /// `stopped by a signal after 2 of 4 rounds`: a picture's title says it.
+    pub what: String,
+    /// `env3's training was cut short and dropped`, ..: the Markdown says them too.
+    pub details: Vec<String>,
+}
+
+impl Partial {
+    pub fn new(what: String) -> Partial {
+        Partial { what, details: Vec::new() }
+    }
+
+    /// The line at the top of a Markdown report: `**Partial: stopped .. rounds**: env3's .. .`
+    pub fn markdown(&self) -> String {
+        let details = if self.details.is_empty() { String::new() } else { format!(": {}", self.details.join("; ")) };
+        format!("**Partial: {}**{details}.\n\n", self.what)
+    }
+
+    /// A picture's title with the label: `Fig. 6 .. (partial: stopped .. rounds)`.
+    pub fn title(&self, title: &str) -> String {
+        format!("{title} (partial: {})", self.what)
+    }
+}
+
+/// What a signal left out of the lifelong loop over `envs` that gave `result`; `None` for a
+/// whole loop (one stopped after its last fusion ended is whole).
+pub fn loop_partial(result: &Lifelong, envs: &[ArenaSpec]) -> Option<Partial> {
+    if !result.is_partial(envs.len()) {
+        return None;
+    }
+    let stopped = result.stopped.clone().unwrap_or(lfrl_cloud::lifelong::Stopped { rounds: envs.len(), dropped: None });
+    let mut partial =
+        Partial::new(format!("stopped by a signal after {} of {} rounds", stopped.rounds, envs.len()));
+    // Fusions cut short, by generation: `2G's distillation stopped after epoch 3 (seed 1), ..`.
+    let mut cut: Vec<(u32, u64, usize)> = Vec::new();
+    for chain in &result.chains {
+        for g in &chain.generations {
+            if let Some(epoch) = g.stopped_at_epoch {
+                cut.push((g.published.generation, chain.seed, epoch));
+            }
+        }
+    }
+    cut.sort();
+    let mut generations: Vec<u32> = cut.iter().map(|c| c.0).collect();
+    generations.dedup();
+    for generation in generations {
+        let epochs: Vec<String> = cut
+            .iter()
+            .filter(|c| c.0 == generation)
+            .map(|&(_, seed, epoch)| format!("epoch {epoch} (seed {seed})"))
+            .collect();
+        partial.details.push(format!(
+            "{generation}G's distillation was stopped after {}, and the best student so far published",
+            epochs.join(", ")
+        ));
+    }
+    let mut next = stopped.rounds;
+    if let Some(arena) = &stopped.dropped {
+        partial.details.push(format!("{arena}'s training was cut short and its runs dropped"));
+        next += 1;
+    }
+    if let Some(rest) = envs.get(next..).filter(|rest| !rest.is_empty()) {
+        let names: Vec<&str> = rest.iter().map(|a| a.name.as_str()).collect();
+        partial.details.push(format!("{} not run", names.join(", ")));
+    }
+    Some(partial)
+}
+
+/// `<store>/seed-<n>`: the stores of every seed under `store`, in a message.
+pub fn seed_stores(store: &str) -> String {
+    if store.starts_with("memory:") {
+        return store.to_string();
+    }
+    format!("{}/seed-<n>", store.trim_end_matches('/'))
+}
+
+/// `kept 2 of 4 rounds (env1, env2): generations 1G-2G of 3 seeds in <store>/seed-<n> and
+/// <dir>/models`: what a stopped loop kept, for the message.
+pub fn loop_kept(result: &Lifelong, envs: &[ArenaSpec], store: &str, models: &Path) -> String {
+    let rounds = result.chains.iter().map(|c| c.generations.len()).max().unwrap_or(0);
+    let seeds = super::count(result.chains.len(), "seed");
+    if rounds == 0 {
+        return format!("no round of the lifelong loop finished (of {})", envs.len());
+    }
+    let names: Vec<&str> = envs[..rounds.min(envs.len())].iter().map(|a| a.name.as_str()).collect();
+    let generations = if rounds == 1 { "generation 1G".to_string() } else { format!("generations 1G-{rounds}G") };
+    format!(
+        "{rounds} of {} rounds ({}): {generations} of {seeds} in {} and {}",
+        envs.len(),
+        names.join(", "),
+        seed_stores(store),
+        models.display()
+    )
 }
 
 pub fn file_name(path: &Path) -> String {
@@ -364,8 +479,15 @@ pub fn plus_minus(n: usize, spread: impl std::fmt::Display) -> String {
     if n < 2 { String::new() } else { format!(" ± {spread}") }
 }
 
-/// `12,345 ± 1,234 (2/3 met)`-style cell for steps to requirement over seeds.
+/// What a table's cell of no runs says: only a run stopped by a signal leaves one.
+pub const NOT_RUN: &str = "not run";
+
+/// `12,345 ± 1,234 (2/3 met)`-style cell for steps to requirement over seeds; [`NOT_RUN`] for no
+/// runs.
 pub fn steps_cell(runs: &[&RunResult]) -> String {
+    if runs.is_empty() {
+        return NOT_RUN.to_string();
+    }
     let met: Vec<f64> = runs.iter().filter_map(|r| r.steps_to_requirement()).map(|s| s as f64).collect();
     let budget = runs.first().map_or(0, |r| r.budget);
     match mean_std(&met) {
@@ -377,8 +499,11 @@ pub fn steps_cell(runs: &[&RunResult]) -> String {
     }
 }
 
-/// `1234 ± 56` over seeds of a per-run value.
+/// `1234 ± 56` over seeds of a per-run value; [`NOT_RUN`] for no runs.
 pub fn value_cell(runs: &[&RunResult], value: impl Fn(&RunResult) -> Option<f64>) -> String {
+    if runs.is_empty() {
+        return NOT_RUN.to_string();
+    }
     let values: Vec<f64> = runs.iter().filter_map(|r| value(r)).collect();
     match mean_std(&values) {
         Some((m, s)) => format!("{m:.0}{}", plus_minus(values.len(), format!("{s:.0}"))),

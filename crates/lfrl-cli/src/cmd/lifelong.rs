@@ -8,7 +8,7 @@ use lfrl_cloud::lifelong::{CautiousRow, CautiousSummary, Retention, RetentionRow
 use lfrl_fusion::FusionReport;
 use serde::Serialize;
 
-use super::experiment::{self, Common, Lifelong, Progress, RunResult, Settings, StoreOption};
+use super::experiment::{self, Common, Lifelong, Partial, Progress, RunResult, Settings, StoreOption};
 use super::fuse_options::FuseOptions;
 use crate::csv_rows::{Decimals, writer_with_header};
 use crate::plot::curves::{CurvesPicture, Panel, Run, lifelong_approaches};
@@ -145,14 +145,20 @@ impl Job {
         let runs_total = envs.len() * seeds.len() * (1 + robots) - seeds.len();
         let fusions = (envs.len() * seeds.len()) as u64;
         let steps = settings.dqn.total_timesteps;
+        crate::interrupt::install(INTERRUPT)?;
         let progress = Progress::new(runs_total as u64 * steps, fusions, &settings.fusion, quiet);
         let started = std::time::Instant::now();
         let plan = lfrl_cloud::lifelong::Plan { envs, seeds, robots, settings, store, models_dir: dir.join("models") };
         let result = experiment::lifelong(&plan, &progress)?;
         progress.finish();
-        let mut report = write_outputs(&dir, &result, &plan.settings)?;
-        write_curves_picture(&dir.join("curves.png"), &result, &plan.envs, steps)?;
-        if retention_episodes > 0 {
+        // A signal after the loop's last fusion leaves it whole, without its retention.
+        let retention_skipped = retention_episodes > 0 && crate::interrupt::requested();
+        let partial = experiment::loop_partial(&result, &plan.envs).or_else(|| {
+            retention_skipped.then(|| Partial::new("stopped by a signal before the retention evaluation".to_string()))
+        });
+        let mut report = write_outputs(&dir, &result, &plan, partial.as_ref())?;
+        write_curves_picture(&dir.join("curves.png"), &result, &plan.envs, steps, partial.as_ref())?;
+        if retention_episodes > 0 && !retention_skipped {
             if !quiet {
                 let models: usize = result.chains.iter().map(|c| c.generations.len()).sum();
                 eprintln!(
@@ -172,13 +178,33 @@ impl Job {
             print!("{report}");
             println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
         }
+        if crate::interrupt::requested() {
+            let mut kept = experiment::loop_kept(&result, &plan.envs, &plan.store, &plan.models_dir);
+            let written = "lifelong.csv, curves.csv, fusion.csv, lifelong.md and curves.png";
+            kept.push_str(&match (&partial, retention_episodes > 0 && !retention_skipped) {
+                (Some(partial), _) => format!("; {written} in {} (partial: {})", dir.display(), partial.what),
+                (None, true) => format!("; {written}, retention.csv and cautious.csv in {}", dir.display()),
+                (None, false) => format!("; {written} in {}", dir.display()),
+            });
+            return Err(crate::interrupt::Interrupted(format!("kept {kept}")).into());
+        }
         Ok(())
     }
 }
 
+/// What the first Ctrl-C or SIGTERM does to `lfrl lifelong` and `lfrl reproduce`.
+pub const INTERRUPT: &str = "stopping the experiment: training ends at the current step and its round is dropped, \
+                             a fusion after the current epoch";
+
 /// Draw `curves.csv` as the paper's Fig. 6 into `path` (PNG): a panel per arena of `envs`, in
-/// their order, generic in blue and LFRL in red.
-pub fn write_curves_picture(path: &Path, result: &Lifelong, envs: &[lfrl_sim::ArenaSpec], budget: u64) -> Result<()> {
+/// their order, generic in blue and LFRL in red; the title says what `partial` left out.
+pub fn write_curves_picture(
+    path: &Path,
+    result: &Lifelong,
+    envs: &[lfrl_sim::ArenaSpec],
+    budget: u64,
+    partial: Option<&Partial>,
+) -> Result<()> {
     let arenas: Vec<(String, Option<f32>)> = envs.iter().map(|a| (a.name.clone(), a.score_requirement)).collect();
     let runs = result
         .generic
@@ -186,7 +212,10 @@ pub fn write_curves_picture(path: &Path, result: &Lifelong, envs: &[lfrl_sim::Ar
         .map(|r| (GENERIC, r))
         .chain(result.lfrl.iter().map(|r| (LFRL, r)))
         .map(|(approach, r)| (approach, r.arena.as_str(), r.curve.as_slice()));
-    let picture = curves_picture(&arenas, budget, result.chains.len(), runs);
+    let mut picture = curves_picture(&arenas, budget, result.chains.len(), runs);
+    if let Some(partial) = partial {
+        picture.title = partial.title(&picture.title);
+    }
     let bytes = plot::render(&picture, Format::Png).context("cannot draw curves.png")?;
     super::write_atomic(path, &bytes)
 }
@@ -229,7 +258,8 @@ pub fn curves_picture<'a>(
 }
 
 /// Columns of `fusion.csv`.
-const FUSION_HEADER: [&str; 8] = ["seed", "generation", "file", "r2", "mse", "action_agreement", "seconds", "inputs"];
+const FUSION_HEADER: [&str; 9] =
+    ["seed", "generation", "file", "r2", "mse", "action_agreement", "seconds", "inputs", "stopped_at_epoch"];
 
 /// A row of `fusion.csv`: one fusion of a chain.
 #[derive(Serialize)]
@@ -243,10 +273,12 @@ struct FusionRow {
     seconds: Decimals<2>,
     /// `a.st (confidence 0.123, weight 0.456); ..`
     inputs: String,
+    /// The epoch after which a signal stopped the distillation (empty: it ran to its end).
+    stopped_at_epoch: Option<usize>,
 }
 
 impl FusionRow {
-    fn of(seed: u64, r: &FusionReport, path: &Path) -> FusionRow {
+    fn of(seed: u64, r: &FusionReport, path: &Path, stopped_at_epoch: Option<usize>) -> FusionRow {
         let inputs: Vec<String> = r
             .inputs
             .iter()
@@ -261,14 +293,22 @@ impl FusionRow {
             action_agreement: Decimals(r.fit.action_agreement),
             seconds: Decimals(r.seconds),
             inputs: inputs.join("; "),
+            stopped_at_epoch,
         }
     }
 }
 
-/// Write `lifelong.csv`, `curves.csv`, `fusion.csv`, `settings.json` and `lifelong.md`; return the Markdown
+/// Write `lifelong.csv`, `curves.csv`, `fusion.csv`, `settings.json` and `lifelong.md` of `plan`'s
+/// `result`, the Markdown labelled with what `partial` left out; return the Markdown
 /// (`curves.png` is drawn by [`write_curves_picture`]).
-pub fn write_outputs(dir: &Path, result: &Lifelong, settings: &Settings) -> Result<String> {
-    let mut w = csv::Writer::from_writer(Vec::new());
+pub fn write_outputs(
+    dir: &Path,
+    result: &Lifelong,
+    plan: &lfrl_cloud::lifelong::Plan,
+    partial: Option<&Partial>,
+) -> Result<String> {
+    let settings = &plan.settings;
+    let mut w = writer_with_header(Vec::new(), &LIFELONG_HEADER)?;
     for r in result.lfrl.iter().chain(&result.generic) {
         w.serialize(Row::of(r))?;
     }
@@ -279,31 +319,48 @@ pub fn write_outputs(dir: &Path, result: &Lifelong, settings: &Settings) -> Resu
     let mut w = writer_with_header(Vec::new(), &FUSION_HEADER)?;
     for chain in &result.chains {
         for generation in &chain.generations {
-            w.serialize(FusionRow::of(chain.seed, &generation.published.report, &generation.saved))?;
+            let report = &generation.published.report;
+            w.serialize(FusionRow::of(chain.seed, report, &generation.saved, generation.stopped_at_epoch))?;
         }
     }
     super::write_atomic(&dir.join("fusion.csv"), &w.into_inner()?)?;
     super::write_atomic(&dir.join("settings.json"), serde_json::to_string_pretty(settings)?.as_bytes())?;
 
-    let md = markdown(result, settings);
+    let md = markdown(result, &plan.envs, settings, partial);
     super::write_atomic(&dir.join("lifelong.md"), md.as_bytes())?;
     Ok(md)
 }
 
-fn markdown(result: &Lifelong, settings: &Settings) -> String {
+/// Columns of `lifelong.csv`.
+const LIFELONG_HEADER: [&str; 10] = [
+    "arena",
+    "approach",
+    "seed",
+    "steps_to_requirement",
+    "mean_return",
+    "robot",
+    "wall_s_to_requirement",
+    "last5_return",
+    "env_steps",
+    "init",
+];
+
+/// `lifelong.md`: a row per arena of `envs` (those a signal left out say "not run").
+fn markdown(result: &Lifelong, envs: &[lfrl_sim::ArenaSpec], settings: &Settings, partial: Option<&Partial>) -> String {
     let mut arenas: Vec<&str> = Vec::new();
-    for r in &result.generic {
-        if !arenas.contains(&r.arena.as_str()) {
-            arenas.push(&r.arena);
+    for arena in envs {
+        if !arenas.contains(&arena.name.as_str()) {
+            arenas.push(&arena.name);
         }
     }
     let n_seeds = result.chains.len();
     let mut md = format!(
-        "# Lifelong learning (the paper's Fig. 6)\n\n{}, {} environment steps per run; mean ± std over seeds \
+        "# Lifelong learning (the paper's Fig. 6)\n\n{}{}, {} environment steps per run; mean ± std over seeds \
          (and robots). LFRL trains each arena from the previous generation's shared model (parameter transfer, \
          exploration from 0.1); generic trains each from scratch.\n\n\
          | arena | start | steps to requirement, LFRL | generic | wall s, LFRL | generic | mean return, LFRL | generic |\n\
          |---|---|---|---|---|---|---|---|\n",
+        partial.map_or(String::new(), Partial::markdown),
         super::count(n_seeds, "seed"),
         settings.dqn.total_timesteps
     );
@@ -312,6 +369,9 @@ fn markdown(result: &Lifelong, settings: &Settings) -> String {
         let generic: Vec<&RunResult> = result.generic.iter().filter(|r| r.arena == *arena).collect();
         let start = if k == 0 { "scratch".to_string() } else { format!("{k}G") };
         let wall = |runs: &[&RunResult]| {
+            if runs.is_empty() {
+                return experiment::NOT_RUN.to_string();
+            }
             let v: Vec<f64> = runs.iter().filter_map(|r| r.outcome.requirement_wall_s).collect();
             experiment::mean_std(&v)
                 .map_or("-".into(), |(m, s)| format!("{m:.1}{}", experiment::plus_minus(v.len(), format!("{s:.1}"))))
@@ -330,10 +390,14 @@ fn markdown(result: &Lifelong, settings: &Settings) -> String {
     let fits: Vec<String> = result
         .chains
         .iter()
-        .flat_map(|c| c.generations.iter().map(move |g| (c.seed, &g.published)))
-        .map(|(seed, f)| {
+        .flat_map(|c| c.generations.iter().map(move |g| (c.seed, g)))
+        .map(|(seed, g)| {
+            let f = &g.published;
+            let stopped = g
+                .stopped_at_epoch
+                .map_or(String::new(), |e| format!(" (stopped by a signal after epoch {e}: the best student so far)"));
             format!(
-                "s{seed} {}G R2 {:.3} agreement {:.0}% {:.1} s",
+                "s{seed} {}G R2 {:.3} agreement {:.0}% {:.1} s{stopped}",
                 f.report.generation,
                 f.report.fit.r2,
                 100.0 * f.report.fit.action_agreement,
@@ -341,6 +405,7 @@ fn markdown(result: &Lifelong, settings: &Settings) -> String {
             )
         })
         .collect();
+    md.push_str(if fits.is_empty() { "none" } else { "" });
     md.push_str(&fits.join("; "));
     md.push('\n');
     md

@@ -7,8 +7,9 @@ use lfrl_rl::ModelFile;
 use lfrl_sim::ArenaSpec;
 use serde::Serialize;
 
-use super::experiment::{self, Common, Progress, Run, RunResult, Settings, StoreOption};
+use super::experiment::{self, Common, Partial, Progress, Run, RunResult, Settings, StoreOption};
 use super::fuse_options::FuseOptions;
+use crate::csv_rows::writer_with_header;
 use crate::plot::curves::{Approach, CurvesPicture, Panel, Run as CurveRun};
 use crate::plot::table::Table1Picture;
 use crate::plot::{self, Format};
@@ -214,12 +215,22 @@ impl Table1Job {
             store: store.clone(),
             models_dir: dir.join("models"),
         };
+        crate::interrupt::install(super::lifelong::INTERRUPT)?;
         let lifelong = experiment::lifelong(&plan, &progress)?;
-        super::lifelong::write_outputs(dir, &lifelong, settings)?;
+        let loop_partial = experiment::loop_partial(&lifelong, envs);
+        super::lifelong::write_outputs(dir, &lifelong, &plan, loop_partial.as_ref())?;
+        super::lifelong::write_curves_picture(
+            &dir.join("curves.png"),
+            &lifelong,
+            envs,
+            self.steps(),
+            loop_partial.as_ref(),
+        )?;
 
-        // Generic model k of seed s, the shared model of seed s, or nothing, into every test arena.
+        // Generic model k of seed s, the shared model of seed s, or nothing, into every test arena;
+        // none once a signal came.
         let mut runs = Vec::new();
-        for test in tests {
+        for test in tests.iter().filter(|_| !crate::interrupt::requested()) {
             for &seed in seeds {
                 for (k, env) in envs.iter().enumerate() {
                     let generic = lifelong
@@ -244,11 +255,37 @@ impl Table1Job {
                 });
             }
         }
-        progress.stage("tests", format!("{} transfer runs in {}", runs.len(), self.test_names.join(", ")));
-        let results = experiment::run_batch(runs, test_settings.threads, &progress)?;
+        let planned = (tests.len() * seeds.len() * (envs.len() + 2)) as usize;
+        let mut results = Vec::new();
+        if !runs.is_empty() {
+            progress.stage("tests", format!("{} transfer runs in {}", runs.len(), self.test_names.join(", ")));
+            results = experiment::run_batch(runs, test_settings.threads, &progress)?;
+        }
         progress.finish();
+        // A run a signal cut short is dropped: the table holds whole runs only.
+        results.retain(|r| !r.stopped);
+        let partial = match &loop_partial {
+            Some(partial) => Some(Partial {
+                what: format!("{} in the lifelong loop", partial.what),
+                details: [partial.details.clone(), vec!["no test run".to_string()]].concat(),
+            }),
+            None if results.len() < planned => {
+                let what = format!("stopped by a signal after {} of {planned} test runs", results.len());
+                let dropped = planned - results.len();
+                Some(Partial {
+                    what,
+                    details: vec![format!(
+                        "{} cut short or not started {} dropped; a cell without runs says \"{}\"",
+                        super::count(dropped, "run"),
+                        if dropped == 1 { "is" } else { "are" },
+                        experiment::NOT_RUN
+                    )],
+                })
+            }
+            None => None,
+        };
 
-        let mut w = csv::Writer::from_writer(Vec::new());
+        let mut w = writer_with_header(Vec::new(), &TABLE1_HEADER)?;
         for r in &results {
             w.serialize(Table1Row::of(r))?;
         }
@@ -258,23 +295,50 @@ impl Table1Job {
         let mut models: Vec<String> = (1..=envs.len()).map(|k| format!("generic{k}")).collect();
         models.extend(["shared".to_string(), "scratch".to_string()]);
         let test_names: Vec<String> = tests.iter().map(|t| t.name.clone()).collect();
-        let md = table1_markdown(&results, &models, &test_names, &self, &lifelong);
+        let md = table1_markdown(&results, &models, &test_names, &self, &lifelong, partial.as_ref());
         super::write_atomic(&dir.join("table1.md"), md.as_bytes())?;
-        super::lifelong::write_curves_picture(&dir.join("curves.png"), &lifelong, envs, self.steps())?;
-        let picture = table1_picture(seeds.len(), self.test_steps(), test_names, models, |test, model| {
+        let mut picture = table1_picture(seeds.len(), self.test_steps(), test_names, models, |test, model| {
             results
                 .iter()
                 .filter(|r| r.approach == model && r.arena == test)
                 .map(RunResult::steps_to_requirement)
                 .collect()
         });
+        if let Some(partial) = &partial {
+            picture.title = partial.title(&picture.title);
+        }
         let png = plot::render(&picture, Format::Png).context("cannot draw table1.png")?;
         super::write_atomic(&dir.join("table1.png"), &png)?;
         print!("{md}");
         println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
+        if crate::interrupt::requested() {
+            let kept = experiment::loop_kept(&lifelong, envs, store, &plan.models_dir);
+            let written = "table1.csv, table1.md, table1.png, curves-tests.csv and the lifelong loop's files";
+            let label = partial.as_ref().map_or(String::new(), |p| format!(" (partial: {})", p.what));
+            return Err(crate::interrupt::Interrupted(format!(
+                "kept the lifelong loop's {kept}, {} of {planned} test runs; {written} in {}{label}",
+                results.len(),
+                dir.display()
+            ))
+            .into());
+        }
         Ok(())
     }
 }
+
+/// Columns of `table1.csv`.
+const TABLE1_HEADER: [&str; 10] = [
+    "model",
+    "arena",
+    "seed",
+    "steps_to_requirement",
+    "wall_s",
+    "mean_score",
+    "last5_score",
+    "sim_s_to_requirement",
+    "env_steps",
+    "wall_s_total",
+];
 
 fn table1_markdown(
     results: &[RunResult],
@@ -282,17 +346,19 @@ fn table1_markdown(
     tests: &[String],
     job: &Table1Job,
     lifelong: &experiment::Lifelong,
+    partial: Option<&Partial>,
 ) -> String {
     let runs = |model: &str, test: &str| -> Vec<&RunResult> {
         results.iter().filter(|r| r.approach == model && r.arena == test).collect()
     };
     let mut md = format!(
-        "# Table 1: transfer into the test arenas\n\n\
+        "# Table 1: transfer into the test arenas\n\n{}\
          Generic model k: trained from scratch in {} ({} steps). Shared: the {}G model of the lifelong loop \
          over the same arenas. Each is transferred by parameters (exploration from 0.1) into every test arena for \
          {} steps; scratch trains from random parameters (exploration from 1.0). Mean ± std over {} ({}). \
          Requirement: 5 consecutive episodes at or above the arena's score requirement; \"not met\" = not \
          within the budget (the paper's \"> 3h\").\n\n",
+        partial.map_or(String::new(), Partial::markdown),
         job.env_names.join(", "),
         job.steps(),
         job.env_names.len(),
@@ -329,7 +395,8 @@ fn table1_markdown(
         for model in models {
             md.push_str(&format!("| {model} |"));
             for t in tests {
-                md.push_str(&format!(" {} |", cell(&runs(model, t))));
+                let here = runs(model, t);
+                md.push_str(&format!(" {}{} |", cell(&here), seeds_note(here.len(), job.seeds.len())));
             }
             md.push('\n');
         }
@@ -337,25 +404,30 @@ fn table1_markdown(
     }
 
     md.push_str("## Ranking of the transferred models\n\nBy mean steps to requirement, a run that did not meet it counted as the budget (lower is better):\n\n");
+    // The mean of a model's runs in a test arena, `None` for no runs (a run a signal left out).
+    let mean_steps = |model: &str, test: &str| {
+        let r = runs(model, test);
+        experiment::mean(r.iter().map(|r| r.steps_or_budget() as f64))
+    };
     for t in tests {
         let mut ranked: Vec<(f64, &str)> = models
             .iter()
             .filter(|m| *m != "scratch")
-            .map(|m| {
-                let r = runs(m, t);
-                (r.iter().map(|r| r.steps_or_budget() as f64).sum::<f64>() / r.len().max(1) as f64, m.as_str())
-            })
+            .filter_map(|m| Some((mean_steps(m, t)?, m.as_str())))
             .collect();
         ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let scratch = runs("scratch", t);
-        let scratch_mean =
-            scratch.iter().map(|r| r.steps_or_budget() as f64).sum::<f64>() / scratch.len().max(1) as f64;
+        let scratch = mean_steps("scratch", t).map_or(experiment::NOT_RUN.to_string(), |m| {
+            experiment::rounded(m).to_string()
+        });
+        if ranked.is_empty() {
+            md.push_str(&format!("- {t}: no transferred model's run finished; scratch {scratch}\n"));
+            continue;
+        }
         md.push_str(&format!(
-            "- {t}: shared ranks {} of {}; {}; scratch {}\n",
+            "- {t}: shared ranks {} of {}; {}; scratch {scratch}\n",
             rank_of(&ranked, "shared"),
             ranked.len(),
             ranking_text(&ranked),
-            experiment::rounded(scratch_mean)
         ));
     }
     md.push_str("\n## Fusion of the shared models\n\n| seed | generation | R2 | action agreement | seconds |\n|---|---|---|---|---|\n");
@@ -374,8 +446,18 @@ fn table1_markdown(
     md
 }
 
-/// `12.3 ± 4.5` over the runs that met the requirement, with `(k/n met)` or `not met`.
+/// ` (2 of 3 seeds)` after a cell of a run a signal stopped, whose cells have runs of fewer
+/// seeds than planned; nothing when they are all there, or none is.
+fn seeds_note(runs: usize, seeds: usize) -> String {
+    if runs == 0 || runs >= seeds { String::new() } else { format!(" ({runs} of {seeds} seeds)") }
+}
+
+/// `12.3 ± 4.5` over the runs that met the requirement, with `(k/n met)` or `not met`;
+/// [`experiment::NOT_RUN`] for no runs.
 fn cell_met(values: &[f64], n: usize, decimals: usize) -> String {
+    if n == 0 {
+        return experiment::NOT_RUN.to_string();
+    }
     match experiment::mean_std(values) {
         None => "not met".into(),
         Some((m, s)) if values.len() == n => {
@@ -479,10 +561,13 @@ impl TransferJob {
                 envs.len() as u64
             }
         };
+        crate::interrupt::install(super::lifelong::INTERRUPT)?;
         let progress = Progress::new(total, fusions, &settings.fusion, quiet);
 
-        let (shared, shared_name) = match shared {
-            SharedSource::Given { model, name } => (model, name),
+        // The shared model (none when a signal stopped the loop before 1G), and what a signal
+        // left of the loop.
+        let (shared, shared_name, loop_partial, loop_kept) = match shared {
+            SharedSource::Given { model, name } => (Some(model), name, None, None),
             SharedSource::Lifelong { envs, seed, settings: lifelong_settings, store } => {
                 let plan = lfrl_cloud::lifelong::Plan {
                     envs,
@@ -493,31 +578,65 @@ impl TransferJob {
                     models_dir: dir.join("models"),
                 };
                 let chain = experiment::lifelong(&plan, &progress)?;
-                super::lifelong::write_outputs(&dir, &chain, &plan.settings)?;
+                let partial = experiment::loop_partial(&chain, &plan.envs);
+                super::lifelong::write_outputs(&dir, &chain, &plan, partial.as_ref())?;
                 let budget = plan.settings.dqn.total_timesteps;
-                super::lifelong::write_curves_picture(&dir.join("curves.png"), &chain, &plan.envs, budget)?;
-                let last = chain.chains[0].generations.last().expect("one generation at least");
-                (last.published.model.clone(), last.saved.display().to_string())
+                let picture = dir.join("curves.png");
+                super::lifelong::write_curves_picture(&picture, &chain, &plan.envs, budget, partial.as_ref())?;
+                let kept = experiment::loop_kept(&chain, &plan.envs, &plan.store, &plan.models_dir);
+                match chain.chains[0].generations.last() {
+                    Some(last) => {
+                        let name = last.saved.display().to_string();
+                        (Some(last.published.model.clone()), name, partial, Some(kept))
+                    }
+                    None => (None, "none".to_string(), partial, Some(kept)),
+                }
             }
         };
-        check_plain(&shared, &shared_name)?;
-
-        let mut runs = Vec::new();
-        for &seed in &seeds {
-            runs.push(Run { approach: "scratch".into(), seed, robot: 0, request: settings.scratch(&test, seed) });
-            let request = settings.transfer_params(&test, seed, &shared, &shared_name);
-            runs.push(Run { approach: "params".into(), seed, robot: 0, request });
-            let request = settings.transfer_features(&test, seed, &shared, &shared_name);
-            runs.push(Run { approach: "features".into(), seed, robot: 0, request });
+        if let Some(shared) = &shared {
+            check_plain(shared, &shared_name)?;
         }
-        progress.stage(
-            &test.name,
-            format!("{} runs: scratch, params, features x {}", runs.len(), super::count(seeds.len(), "seed")),
-        );
-        let results = experiment::run_batch(runs, settings.threads, &progress)?;
-        progress.finish();
 
-        let mut w = csv::Writer::from_writer(Vec::new());
+        // No run starts once a signal came.
+        let mut runs = Vec::new();
+        if let Some(shared) = shared.filter(|_| !crate::interrupt::requested()) {
+            for &seed in &seeds {
+                runs.push(Run { approach: "scratch".into(), seed, robot: 0, request: settings.scratch(&test, seed) });
+                let request = settings.transfer_params(&test, seed, &shared, &shared_name);
+                runs.push(Run { approach: "params".into(), seed, robot: 0, request });
+                let request = settings.transfer_features(&test, seed, &shared, &shared_name);
+                runs.push(Run { approach: "features".into(), seed, robot: 0, request });
+            }
+        }
+        let planned = 3 * seeds.len();
+        let mut results = Vec::new();
+        if !runs.is_empty() {
+            progress.stage(
+                &test.name,
+                format!("{} runs: scratch, params, features x {}", runs.len(), super::count(seeds.len(), "seed")),
+            );
+            results = experiment::run_batch(runs, settings.threads, &progress)?;
+        }
+        progress.finish();
+        // A run a signal cut short is dropped: the table holds whole runs only.
+        results.retain(|r| !r.stopped);
+        let partial = match &loop_partial {
+            Some(partial) => Some(Partial {
+                what: format!("{} in the lifelong loop", partial.what),
+                details: [partial.details.clone(), vec!["no transfer run".to_string()]].concat(),
+            }),
+            None if results.len() < planned => Some(Partial {
+                what: format!("stopped by a signal after {} of {planned} runs", results.len()),
+                details: vec![format!(
+                    "{} cut short or not started dropped; an approach without runs says \"{}\"",
+                    super::count(planned - results.len(), "run"),
+                    experiment::NOT_RUN
+                )],
+            }),
+            None => None,
+        };
+
+        let mut w = writer_with_header(Vec::new(), &TRANSFER_HEADER)?;
         for r in &results {
             w.serialize(TransferRow {
                 approach: r.approach.clone(),
@@ -532,17 +651,35 @@ impl TransferJob {
         super::write_atomic(&dir.join("transfer.csv"), &w.into_inner()?)?;
         let refs: Vec<&RunResult> = results.iter().collect();
         experiment::write_curves(&dir.join("curves-transfer.csv"), &refs)?;
-        let md = transfer_markdown(&results, &test.name, &shared_name, &seeds, test_steps);
+        let md = transfer_markdown(&results, &test.name, &shared_name, &seeds, test_steps, partial.as_ref());
         super::write_atomic(&dir.join("transfer.md"), md.as_bytes())?;
         let runs = results.iter().map(|r| (r.approach.as_str(), r.curve.as_slice()));
-        let picture = transfer_picture(&test.name, test.score_requirement, test_steps, seeds.len(), runs);
+        let mut picture = transfer_picture(&test.name, test.score_requirement, test_steps, seeds.len(), runs);
+        if let Some(partial) = &partial {
+            picture.title = partial.title(&picture.title);
+        }
         let png = plot::render(&picture, Format::Png).context("cannot draw transfer.png")?;
         super::write_atomic(&dir.join("transfer.png"), &png)?;
         print!("{md}");
         println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
+        if crate::interrupt::requested() {
+            let looped = loop_kept.map_or(String::new(), |kept| format!("the lifelong loop's {kept}, "));
+            let label = partial.as_ref().map_or(String::new(), |p| format!(" (partial: {})", p.what));
+            return Err(crate::interrupt::Interrupted(format!(
+                "kept {looped}{} of {planned} runs; transfer.csv, transfer.md, transfer.png and curves-transfer.csv in \
+                 {}{label}",
+                results.len(),
+                dir.display()
+            ))
+            .into());
+        }
         Ok(())
     }
 }
+
+/// Columns of `transfer.csv`.
+const TRANSFER_HEADER: [&str; 7] =
+    ["approach", "arena", "seed", "steps_to_requirement", "wall_s", "mean_return", "last5_return"];
 
 /// Table 1 as a picture: per test arena of `tests` a bar per model of `models`, from each run's
 /// steps to the requirement (`steps(test, model)`, `None` when not met within `budget`).
@@ -660,21 +797,30 @@ fn curve_spread(runs: &[&RunResult], budget: u64) -> Option<f64> {
     experiment::mean_std(&spreads).map(|(m, _)| m)
 }
 
-fn transfer_markdown(results: &[RunResult], arena: &str, shared: &str, seeds: &[u64], budget: u64) -> String {
+fn transfer_markdown(
+    results: &[RunResult],
+    arena: &str,
+    shared: &str,
+    seeds: &[u64],
+    budget: u64,
+    partial: Option<&Partial>,
+) -> String {
     let mut md = format!(
-        "# Fig. 8: transfer approaches in {arena}\n\nShared model: {shared}. {}, {budget} steps per run. \
+        "# Fig. 8: transfer approaches in {arena}\n\n{}Shared model: {shared}. {}, {budget} steps per run. \
          params: the shared model's parameters as the initial Q-network (exploration from 0.1); features: the shared \
          model frozen, its Q-values appended to the inputs (28 + 5) of a new network (exploration from 1.0); scratch: \
          a new network (exploration from 1.0).\n\n\
          | approach | steps to requirement | wall s to requirement | mean return | last five | spread between seeds |\n\
          |---|---|---|---|---|---|\n",
+        partial.map_or(String::new(), Partial::markdown),
         super::count(seeds.len(), "seed")
     );
     for approach in ["scratch", "params", "features"] {
         let runs: Vec<&RunResult> = results.iter().filter(|r| r.approach == approach).collect();
         let wall: Vec<f64> = runs.iter().filter_map(|r| r.outcome.requirement_wall_s).collect();
         md.push_str(&format!(
-            "| {approach} | {} | {} | {} | {} | {} |\n",
+            "| {approach}{} | {} | {} | {} | {} | {} |\n",
+            seeds_note(runs.len(), seeds.len()),
             experiment::steps_cell(&runs),
             cell_met(&wall, runs.len(), 1),
             experiment::value_cell(&runs, RunResult::mean_return),

@@ -331,6 +331,8 @@ impl CurvesPicture<'_> {
     /// What the caption says beside the arena's name, from the lines' bands and run counts.
     fn caption(&self, panel: &Panel, lines: &[(Vec<Band>, usize)]) -> String {
         match self.style {
+            // No run: a signal stopped the experiment before it (or none was in the CSV file).
+            Style::Experiment if lines.iter().all(|l| l.1 == 0) => format!("{} (not run)", panel.arena),
             Style::Experiment => {
                 // "2 runs a line", or "runs: 2 generic, 4 LFRL" when the counts differ.
                 let counts = if lines.iter().all(|l| l.1 == lines[0].1) {

@@ -169,7 +169,9 @@ impl Picture for Table1Picture {
                             .map_err(drawing)?,
                     };
                 }
-                let count = format!("met {}/{}", met.len(), runs.len());
+                // No run: a signal stopped the experiment before it.
+                let count =
+                    if runs.is_empty() { "not run".to_string() } else { format!("met {}/{}", met.len(), runs.len()) };
                 chart
                     .draw_series(std::iter::once(Text::new(
                         count,

@@ -99,9 +99,17 @@ pub struct RunResult {
     pub outcome: TrainOutcome,
     /// `(global_step, episodic_return)` of every episode.
     pub curve: Vec<(u64, f32)>,
+    /// A stop request ([`Observer::stop_requested`]) ended the run before its budget: its
+    /// outcome covers the `outcome.env_steps` steps taken.
+    pub stopped: bool,
 }
 
 impl RunResult {
+    /// `lfrl in env2 (seed 1, robot 0)`, as its [`Run::name`].
+    pub fn name(&self) -> String {
+        format!("{} in {} (seed {}, robot {})", self.approach, self.arena, self.seed, self.robot)
+    }
+
     /// Environment steps to 5 consecutive episodes at or above the requirement.
     pub fn steps_to_requirement(&self) -> Option<u64> {
         self.outcome.requirement_step
@@ -146,10 +154,14 @@ pub fn mean_std(values: &[f64]) -> Option<(f64, f64)> {
     Some((m, var.sqrt()))
 }
 
-/// Keeps a run's curve and passes every event on to the caller's observer.
+/// Keeps a run's curve, passes every event on to the caller's observer and asks the
+/// experiment's observer whether to stop.
 struct Recorder<'a> {
     curve: Vec<(u64, f32)>,
     inner: Box<dyn TrainObserver + Send + 'a>,
+    experiment: &'a dyn Observer,
+    /// A stop request ended the run.
+    stopped: bool,
 }
 
 impl TrainObserver for Recorder<'_> {
@@ -163,30 +175,46 @@ impl TrainObserver for Recorder<'_> {
     fn on_metrics(&mut self, report: &MetricsReport) {
         self.inner.on_metrics(report);
     }
+    fn stop_requested(&mut self) -> bool {
+        // Asked only before a step the budget still holds: `true` cuts the run short.
+        let stop = self.experiment.stop_requested() || self.inner.stop_requested();
+        self.stopped |= stop;
+        stop
+    }
 }
 
-/// Train `runs` on `threads` cores; results in the order of `runs`. Every run is deterministic
-/// on its own (`lfrl_rl::train`), so the results do not depend on `threads`.
+/// Train `runs` on `threads` cores; results in the order of `runs`, each passed to
+/// [`Observer::on_run_end`] as soon as it ends (from its worker thread). Every run is
+/// deterministic on its own (`lfrl_rl::train`), so the results do not depend on `threads`. Once
+/// [`Observer::stop_requested`] says so, the runs in progress end at their current step and those
+/// not started yet take none ([`RunResult::stopped`]); a run that had finished is as before.
 pub fn run_batch(runs: Vec<Run>, threads: usize, observer: &dyn Observer) -> Result<Vec<RunResult>> {
-    let mut recorders: Vec<Recorder> =
-        runs.iter().map(|run| Recorder { curve: Vec::new(), inner: observer.run_observer(run) }).collect();
-    let requests: Vec<TrainRequest> = runs.iter().map(|r| r.request.clone()).collect();
-    let results = lfrl_rl::train_parallel(&requests, &mut recorders, threads)
-        .map_err(|e| Error::Experiment(format!("cannot start the training runs: {e}")))?;
-    let mut out = Vec::with_capacity(runs.len());
-    for ((run, result), recorder) in runs.into_iter().zip(results).zip(recorders) {
-        let outcome = result.map_err(|e| Error::Experiment(format!("training {} failed: {e}", run.name())))?;
-        let finished = RunResult {
-            approach: run.approach,
-            arena: run.request.arena.name.clone(),
-            seed: run.seed,
-            robot: run.robot,
-            budget: run.request.dqn.total_timesteps,
-            outcome,
-            curve: recorder.curve,
-        };
-        observer.on_run_end(&finished);
-        out.push(finished);
-    }
-    Ok(out)
+    use rayon::prelude::*;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()
+        .map_err(|e| Error::Experiment(format!("cannot start the training runs on {threads} threads: {e}")))?;
+    let results: Vec<Result<RunResult>> = pool.install(|| {
+        runs.into_par_iter()
+            .map(|run| {
+                let mut recorder =
+                    Recorder { curve: Vec::new(), inner: observer.run_observer(&run), experiment: observer, stopped: false };
+                let outcome = lfrl_rl::train(&run.request, &mut recorder)
+                    .map_err(|e| Error::Experiment(format!("training {} failed: {e}", run.name())))?;
+                let finished = RunResult {
+                    arena: run.request.arena.name.clone(),
+                    seed: run.seed,
+                    robot: run.robot,
+                    budget: run.request.dqn.total_timesteps,
+                    outcome,
+                    curve: recorder.curve,
+                    stopped: recorder.stopped,
+                    approach: run.approach,
+                };
+                observer.on_run_end(&finished);
+                Ok(finished)
+            })
+            .collect()
+    });
+    results.into_iter().collect()
 }
