@@ -298,3 +298,248 @@ fn reproduce_table1_and_transfer_write_their_tables() {
     assert_eq!(header[..2], ["approach", "arena"]);
     assert!(rows.iter().all(|r| r[1] == "test1"), "only the transfer runs' curves");
 }
+
+/// `lfrl args..` in `dir`, its output piped, and its process id for `kill`.
+#[cfg(unix)]
+fn spawn(args: &[&str], dir: &Path) -> (std::process::Child, String) {
+    let child = std::process::Command::new(crate::util::lfrl_bin())
+        .args(args)
+        .current_dir(dir)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id().to_string();
+    (child, pid)
+}
+
+/// A real SIGINT to process `pid`.
+#[cfg(unix)]
+fn interrupt(pid: &str) {
+    assert!(std::process::Command::new("kill").args(["-INT", pid]).status().unwrap().success());
+}
+
+/// Every file under `dir`, as paths relative to it.
+fn files_under(dir: &Path) -> Vec<String> {
+    let mut files = Vec::new();
+    let mut folders = vec![dir.to_path_buf()];
+    while let Some(folder) = folders.pop() {
+        for entry in std::fs::read_dir(&folder).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                folders.push(path);
+            } else {
+                files.push(path.strip_prefix(dir).unwrap().display().to_string());
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+/// A PNG file that decodes, and its size.
+fn png_size(path: &Path) -> (u32, u32) {
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+    let mut reader = decoder.read_info().unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut pixels = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut pixels).unwrap();
+    (info.width, info.height)
+}
+
+/// SIGINT (a real signal to a real process) once the lifelong loop's first round is stored: the
+/// round in progress is dropped, the finished one is kept in the stores, the models and the
+/// tables (labelled partial), the retention evaluation is skipped, the message names what was
+/// kept, and the exit code is 130; nothing is half-written.
+#[cfg(unix)]
+#[test]
+fn sigint_during_lifelong_keeps_the_finished_rounds() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // Rounds of 30,000 steps: the signal comes seconds before the second one could end.
+    let args = ["lifelong", "--envs", "env1,env2,env3", "--seeds", "2", "--steps", "30000", "--samples", "400"];
+    let (child, pid) = spawn(&[&args[..], &["--threads", "2", "--retention-episodes", "2", "--out", "ll"]].concat(), d);
+    // The second seed's 1G is saved last in the first round.
+    let last_of_round_one = d.join("ll/models/shared-1G-s2.st");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    while !last_of_round_one.is_file() {
+        assert!(std::time::Instant::now() < deadline, "no first round");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    interrupt(&pid);
+    let out = child.wait_with_output().unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(
+        stderr.contains(
+            "interrupted: kept 1 of 3 rounds of the lifelong loop (env1): generation 1G of 2 seeds in \
+             ll/store/seed-<n> and ll/models; lifelong.csv, curves.csv, fusion.csv, lifelong.md and curves.png in ll \
+             (partial: stopped by a signal after 1 of 3 rounds: "
+        ),
+        "{stderr}"
+    );
+    assert!(stderr.trim_end().ends_with("; no retention evaluation"), "{stderr}");
+
+    // The stores hold 1G and the privates it fused, nothing of the round that was stopped.
+    for seed in [1, 2] {
+        let store = lfrl_cloud::Store::open(&d.join(format!("ll/store/seed-{seed}")).display().to_string()).unwrap();
+        let state = lfrl_cloud::StoreState::read(&store).unwrap();
+        assert_eq!(state.generations.iter().map(|g| g.generation).collect::<Vec<_>>(), [1]);
+        assert_eq!((state.privates.len(), state.pending().count()), (1, 0), "{state:?}");
+        let copy = ModelFile::load(&d.join(format!("ll/models/shared-1G-s{seed}.st"))).unwrap();
+        assert_eq!(copy.tensor_sha256(), state.generations[0].sha256);
+        assert!(store.evaluations().unwrap().is_empty(), "no retention evaluation");
+    }
+    let files = files_under(&d.join("ll"));
+    assert!(!files.iter().any(|f| f.contains("env2") || f.contains("env3") || f.contains("2G")), "{files:?}");
+    assert!(!files.iter().any(|f| f.contains(".tmp")), "{files:?}");
+    assert!(!files.iter().any(|f| f.starts_with("retention") || f.starts_with("cautious")), "{files:?}");
+
+    // The tables hold the first round's runs, whole; the Markdown says what is missing.
+    let (header, rows) = read_csv(&d.join("ll/lifelong.csv"));
+    let (arena, env_steps) = (column(&header, "arena"), column(&header, "env_steps"));
+    assert_eq!(rows.len(), 4, "env1's generic and LFRL runs of 2 seeds: {rows:?}");
+    assert!(rows.iter().all(|r| r[arena] == "env1" && r[env_steps] == "30000"), "{rows:?}");
+    let (_, curves) = read_csv(&d.join("ll/curves.csv"));
+    assert!(!curves.is_empty() && curves.iter().all(|r| r[1] == "env1"));
+    let (header, fusions) = read_csv(&d.join("ll/fusion.csv"));
+    let stopped_at = column(&header, "stopped_at_epoch");
+    assert_eq!(fusions.len(), 2);
+    assert!(fusions.iter().all(|r| r[stopped_at].is_empty()), "1G's fusions ran to their end: {fusions:?}");
+    let md = std::fs::read_to_string(d.join("ll/lifelong.md")).unwrap();
+    assert!(md.contains("**Partial: stopped by a signal after 1 of 3 rounds**: "), "{md}");
+    assert!(md.contains("| env3 | 2G | not run | not run |"), "{md}");
+    assert!(stdout.contains("**Partial: stopped by a signal after 1 of 3 rounds**"), "{stdout}");
+    assert_eq!(png_size(&d.join("ll/curves.png")), (1240, 960), "three panels in rows of two");
+}
+
+/// SIGINT during `reproduce table1`'s test runs (one at a time): the runs that finished are in
+/// the table, the one in progress and those not started are left out (cells "not run"), the
+/// tables and pictures are labelled partial, the message names what was kept, the exit code is
+/// 130. Then the same for `reproduce transfer`.
+#[cfg(unix)]
+#[test]
+fn sigint_during_reproduce_keeps_the_finished_runs() {
+    use std::io::{BufRead, Read};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // Stop after `finished` is printed, then read the rest; the exit status, stdout and stderr.
+    let stop_after = |args: &[&str], finished: &str| {
+        let (mut child, pid) = spawn(args, d);
+        let mut stderr = std::io::BufReader::new(child.stderr.take().unwrap());
+        let mut seen = String::new();
+        loop {
+            let mut line = String::new();
+            assert!(stderr.read_line(&mut line).unwrap() > 0, "ended before {finished}: {seen}");
+            seen.push_str(&line);
+            if line.starts_with(finished) {
+                break;
+            }
+        }
+        interrupt(&pid);
+        stderr.read_to_string(&mut seen).unwrap();
+        let mut stdout = String::new();
+        child.stdout.take().unwrap().read_to_string(&mut stdout).unwrap();
+        (child.wait().unwrap(), stdout, seen)
+    };
+
+    // 6 test runs of 30,000 steps on one thread: generic1, shared and scratch in test1, per seed.
+    let (status, stdout, stderr) = stop_after(
+        &[
+            "reproduce",
+            "table1",
+            "--envs",
+            "env1",
+            "--tests",
+            "test1",
+            "--seeds",
+            "2",
+            "--steps",
+            "2000",
+            "--test-steps",
+            "30000",
+            "--samples",
+            "400",
+            "--threads",
+            "1",
+            "--out",
+            "t1",
+        ],
+        "finished generic1 in test1 (seed 1, robot 0)",
+    );
+    assert_eq!(status.code(), Some(130), "{stderr}");
+    let (header, rows) = read_csv(&d.join("t1/table1.csv"));
+    let kept = rows.len();
+    assert!((1..6).contains(&kept), "{rows:?}");
+    assert_eq!(rows[0][..3], ["generic1", "test1", "1"]);
+    let env_steps = column(&header, "env_steps");
+    assert!(rows.iter().all(|r| r[env_steps] == "30000"), "only whole runs: {rows:?}");
+    assert!(
+        stderr.contains(&format!(
+            "interrupted: kept 1 of 1 rounds of the lifelong loop (env1): generation 1G of 2 seeds in t1/store/seed-<n> \
+             and t1/models; {kept} of 6 test runs; table1.csv, table1.md, table1.png, curves-tests.csv and the \
+             lifelong loop's files in t1 (partial: stopped by a signal after {kept} of 6 test runs: "
+        )),
+        "{stderr}"
+    );
+    let md = std::fs::read_to_string(d.join("t1/table1.md")).unwrap();
+    assert!(md.contains(&format!("**Partial: stopped by a signal after {kept} of 6 test runs**")), "{md}");
+    // A model's first row (steps to the requirement): "not run", or one seed of two, or both.
+    let cell = |model: &str| {
+        let line = md.lines().find(|l| l.starts_with(&format!("| {model} |"))).unwrap();
+        match rows.iter().filter(|r| r[0] == model).count() {
+            0 => assert_eq!(line, format!("| {model} | not run |")),
+            1 => assert!(line.ends_with(" (1 of 2 seeds) |"), "{line}"),
+            _ => assert!(!line.contains("seeds"), "{line}"),
+        }
+    };
+    for model in ["generic1", "shared", "scratch"] {
+        cell(model);
+    }
+    assert!(stdout.contains("# Table 1") && stdout.contains("**Partial: "), "{stdout}");
+    // The lifelong loop before the tests is whole.
+    assert!(!std::fs::read_to_string(d.join("t1/lifelong.md")).unwrap().contains("Partial"));
+    let (_, curves) = read_csv(&d.join("t1/curves-tests.csv"));
+    let runs: std::collections::BTreeSet<(&str, &str)> =
+        curves.iter().map(|r| (r[0].as_str(), r[2].as_str())).collect();
+    let whole: std::collections::BTreeSet<(&str, &str)> = rows.iter().map(|r| (r[0].as_str(), r[2].as_str())).collect();
+    assert_eq!(runs, whole, "the curves of the whole runs, none of a dropped one");
+    assert_eq!(png_size(&d.join("t1/table1.png")), (1240, 640));
+    assert!(!files_under(&d.join("t1")).iter().any(|f| f.contains(".tmp")));
+
+    // Fig. 8 from the loop's 1G: scratch, params, features per seed.
+    let (status, _, stderr) = stop_after(
+        &[
+            "reproduce",
+            "transfer",
+            "--env",
+            "test1",
+            "--from",
+            "t1/models/shared-1G-s1.st",
+            "--seeds",
+            "2",
+            "--test-steps",
+            "30000",
+            "--threads",
+            "1",
+            "--out",
+            "f8",
+        ],
+        "finished scratch in test1 (seed 1, robot 0)",
+    );
+    assert_eq!(status.code(), Some(130), "{stderr}");
+    let (_, rows) = read_csv(&d.join("f8/transfer.csv"));
+    let kept = rows.len();
+    assert!((1..6).contains(&kept) && rows[0][..3] == ["scratch", "test1", "1"], "{rows:?}");
+    assert!(stderr.contains(&format!("interrupted: kept {kept} of 6 runs; transfer.csv, ")), "{stderr}");
+    let md = std::fs::read_to_string(d.join("f8/transfer.md")).unwrap();
+    assert!(md.contains(&format!("**Partial: stopped by a signal after {kept} of 6 runs**")), "{md}");
+    for approach in ["scratch", "params", "features"] {
+        let line = md.lines().find(|l| l.starts_with(&format!("| {approach}"))).unwrap();
+        match rows.iter().filter(|r| r[0] == approach).count() {
+            0 => assert!(line.starts_with(&format!("| {approach} | not run |")), "{line}"),
+            1 => assert!(line.starts_with(&format!("| {approach} (1 of 2 seeds) |")), "{line}"),
+            _ => assert!(line.starts_with(&format!("| {approach} | ")), "{line}"),
+        }
+    }
+    png_size(&d.join("f8/transfer.png"));
+}

@@ -378,9 +378,9 @@ fn evolve_side_by_side(
                         refused.reason
                     )));
                 }
-                let published = evolution
-                    .published
-                    .ok_or_else(|| Error::Experiment(format!("store {} had no private to evolve", chain.store.url())))?;
+                let published = evolution.published.ok_or_else(|| {
+                    Error::Experiment(format!("store {} had no private to evolve", chain.store.url()))
+                })?;
                 Ok((published, epochs.stopped_at))
             })
             .collect()
@@ -553,8 +553,8 @@ mod tests {
         assert!(result.is_partial(2), "a fusion cut short is not the full loop's");
         assert_eq!(stored(&store), (vec![1, 2], 2, 0));
         // The first generation is the one a full loop makes.
-        let whole = run(&Plan { store: "memory://".into(), models_dir: dir.path().join("whole"), ..plan }, &Silent)
-            .unwrap();
+        let whole =
+            run(&Plan { store: "memory://".into(), models_dir: dir.path().join("whole"), ..plan }, &Silent).unwrap();
         assert_eq!(whole.stopped, None);
         assert!(!whole.is_partial(2));
         assert_eq!(whole.chains[0].generations[0].published.model, result.chains[0].generations[0].published.model);

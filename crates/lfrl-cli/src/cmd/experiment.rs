@@ -359,6 +359,11 @@ impl Partial {
         format!("**Partial: {}**{details}.\n\n", self.what)
     }
 
+    /// `stopped .. rounds: env3's ..; env4 not run`, for the message.
+    pub fn line(&self) -> String {
+        if self.details.is_empty() { self.what.clone() } else { format!("{}: {}", self.what, self.details.join("; ")) }
+    }
+
     /// A picture's title with the label: `Fig. 6 .. (partial: stopped .. rounds)`.
     pub fn title(&self, title: &str) -> String {
         format!("{title} (partial: {})", self.what)
@@ -372,8 +377,7 @@ pub fn loop_partial(result: &Lifelong, envs: &[ArenaSpec]) -> Option<Partial> {
         return None;
     }
     let stopped = result.stopped.clone().unwrap_or(lfrl_cloud::lifelong::Stopped { rounds: envs.len(), dropped: None });
-    let mut partial =
-        Partial::new(format!("stopped by a signal after {} of {} rounds", stopped.rounds, envs.len()));
+    let mut partial = Partial::new(format!("stopped by a signal after {} of {} rounds", stopped.rounds, envs.len()));
     // Fusions cut short, by generation: `2G's distillation stopped after epoch 3 (seed 1), ..`.
     let mut cut: Vec<(u32, u64, usize)> = Vec::new();
     for chain in &result.chains {
@@ -390,10 +394,10 @@ pub fn loop_partial(result: &Lifelong, envs: &[ArenaSpec]) -> Option<Partial> {
         let epochs: Vec<String> = cut
             .iter()
             .filter(|c| c.0 == generation)
-            .map(|&(_, seed, epoch)| format!("epoch {epoch} (seed {seed})"))
+            .map(|&(_, seed, epoch)| format!("{epoch} (seed {seed})"))
             .collect();
         partial.details.push(format!(
-            "{generation}G's distillation was stopped after {}, and the best student so far published",
+            "{generation}G's distillation was stopped after epoch {}: it is the best student so far",
             epochs.join(", ")
         ));
     }
@@ -417,18 +421,18 @@ pub fn seed_stores(store: &str) -> String {
     format!("{}/seed-<n>", store.trim_end_matches('/'))
 }
 
-/// `kept 2 of 4 rounds (env1, env2): generations 1G-2G of 3 seeds in <store>/seed-<n> and
-/// <dir>/models`: what a stopped loop kept, for the message.
+/// `2 of 4 rounds of the lifelong loop (env1, env2): generations 1G-2G of 3 seeds in
+/// <store>/seed-<n> and <dir>/models`: what a stopped loop kept, for the message.
 pub fn loop_kept(result: &Lifelong, envs: &[ArenaSpec], store: &str, models: &Path) -> String {
     let rounds = result.chains.iter().map(|c| c.generations.len()).max().unwrap_or(0);
     let seeds = super::count(result.chains.len(), "seed");
     if rounds == 0 {
-        return format!("no round of the lifelong loop finished (of {})", envs.len());
+        return format!("no round of the lifelong loop (of {})", envs.len());
     }
     let names: Vec<&str> = envs[..rounds.min(envs.len())].iter().map(|a| a.name.as_str()).collect();
     let generations = if rounds == 1 { "generation 1G".to_string() } else { format!("generations 1G-{rounds}G") };
     format!(
-        "{rounds} of {} rounds ({}): {generations} of {seeds} in {} and {}",
+        "{rounds} of {} rounds of the lifelong loop ({}): {generations} of {seeds} in {} and {}",
         envs.len(),
         names.join(", "),
         seed_stores(store),

@@ -182,10 +182,13 @@ impl Job {
             let mut kept = experiment::loop_kept(&result, &plan.envs, &plan.store, &plan.models_dir);
             let written = "lifelong.csv, curves.csv, fusion.csv, lifelong.md and curves.png";
             kept.push_str(&match (&partial, retention_episodes > 0 && !retention_skipped) {
-                (Some(partial), _) => format!("; {written} in {} (partial: {})", dir.display(), partial.what),
+                (Some(partial), _) => format!("; {written} in {} (partial: {})", dir.display(), partial.line()),
                 (None, true) => format!("; {written}, retention.csv and cautious.csv in {}", dir.display()),
                 (None, false) => format!("; {written} in {}", dir.display()),
             });
+            if retention_skipped {
+                kept.push_str("; no retention evaluation");
+            }
             return Err(crate::interrupt::Interrupted(format!("kept {kept}")).into());
         }
         Ok(())
@@ -637,7 +640,25 @@ mod tests {
             action_agreement: Decimals(0.8),
             seconds: Decimals(1.0),
             inputs: String::new(),
+            stopped_at_epoch: Some(3),
         };
         assert_eq!(crate::csv_rows::header_of(&row), FUSION_HEADER.join(","));
+    }
+
+    #[test]
+    fn the_lifelong_header_names_the_row_s_fields() {
+        let row = Row {
+            arena: "env1".into(),
+            approach: "lfrl".into(),
+            seed: 1,
+            steps_to_requirement: None,
+            mean_return: Some(1.0),
+            robot: 0,
+            wall_s_to_requirement: None,
+            last5_return: None,
+            env_steps: 10,
+            init: None,
+        };
+        assert_eq!(crate::csv_rows::header_of(&row), LIFELONG_HEADER.join(","));
     }
 }

@@ -314,9 +314,9 @@ impl Table1Job {
         if crate::interrupt::requested() {
             let kept = experiment::loop_kept(&lifelong, envs, store, &plan.models_dir);
             let written = "table1.csv, table1.md, table1.png, curves-tests.csv and the lifelong loop's files";
-            let label = partial.as_ref().map_or(String::new(), |p| format!(" (partial: {})", p.what));
+            let label = partial.as_ref().map_or(String::new(), |p| format!(" (partial: {})", p.line()));
             return Err(crate::interrupt::Interrupted(format!(
-                "kept the lifelong loop's {kept}, {} of {planned} test runs; {written} in {}{label}",
+                "kept {kept}; {} of {planned} test runs; {written} in {}{label}",
                 results.len(),
                 dir.display()
             ))
@@ -410,15 +410,11 @@ fn table1_markdown(
         experiment::mean(r.iter().map(|r| r.steps_or_budget() as f64))
     };
     for t in tests {
-        let mut ranked: Vec<(f64, &str)> = models
-            .iter()
-            .filter(|m| *m != "scratch")
-            .filter_map(|m| Some((mean_steps(m, t)?, m.as_str())))
-            .collect();
+        let mut ranked: Vec<(f64, &str)> =
+            models.iter().filter(|m| *m != "scratch").filter_map(|m| Some((mean_steps(m, t)?, m.as_str()))).collect();
         ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let scratch = mean_steps("scratch", t).map_or(experiment::NOT_RUN.to_string(), |m| {
-            experiment::rounded(m).to_string()
-        });
+        let scratch =
+            mean_steps("scratch", t).map_or(experiment::NOT_RUN.to_string(), |m| experiment::rounded(m).to_string());
         if ranked.is_empty() {
             md.push_str(&format!("- {t}: no transferred model's run finished; scratch {scratch}\n"));
             continue;
@@ -628,8 +624,9 @@ impl TransferJob {
             None if results.len() < planned => Some(Partial {
                 what: format!("stopped by a signal after {} of {planned} runs", results.len()),
                 details: vec![format!(
-                    "{} cut short or not started dropped; an approach without runs says \"{}\"",
+                    "{} cut short or not started {} dropped; an approach without runs says \"{}\"",
                     super::count(planned - results.len(), "run"),
+                    if planned - results.len() == 1 { "is" } else { "are" },
                     experiment::NOT_RUN
                 )],
             }),
@@ -651,6 +648,9 @@ impl TransferJob {
         super::write_atomic(&dir.join("transfer.csv"), &w.into_inner()?)?;
         let refs: Vec<&RunResult> = results.iter().collect();
         experiment::write_curves(&dir.join("curves-transfer.csv"), &refs)?;
+        // A loop a signal stopped made no shared model to transfer.
+        let shared_name =
+            if loop_partial.is_some() { "none (the lifelong loop was stopped)".to_string() } else { shared_name };
         let md = transfer_markdown(&results, &test.name, &shared_name, &seeds, test_steps, partial.as_ref());
         super::write_atomic(&dir.join("transfer.md"), md.as_bytes())?;
         let runs = results.iter().map(|r| (r.approach.as_str(), r.curve.as_slice()));
@@ -663,8 +663,8 @@ impl TransferJob {
         print!("{md}");
         println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
         if crate::interrupt::requested() {
-            let looped = loop_kept.map_or(String::new(), |kept| format!("the lifelong loop's {kept}, "));
-            let label = partial.as_ref().map_or(String::new(), |p| format!(" (partial: {})", p.what));
+            let looped = loop_kept.map_or(String::new(), |kept| format!("{kept}; "));
+            let label = partial.as_ref().map_or(String::new(), |p| format!(" (partial: {})", p.line()));
             return Err(crate::interrupt::Interrupted(format!(
                 "kept {looped}{} of {planned} runs; transfer.csv, transfer.md, transfer.png and curves-transfer.csv in \
                  {}{label}",
@@ -825,7 +825,11 @@ fn transfer_markdown(
             cell_met(&wall, runs.len(), 1),
             experiment::value_cell(&runs, RunResult::mean_return),
             experiment::value_cell(&runs, RunResult::last5_return),
-            curve_spread(&runs, budget).map_or("-".into(), |s| format!("{s:.0}")),
+            if runs.is_empty() {
+                experiment::NOT_RUN.to_string()
+            } else {
+                curve_spread(&runs, budget).map_or("-".into(), |s| format!("{s:.0}"))
+            },
         ));
     }
     md.push_str(
@@ -837,7 +841,43 @@ fn transfer_markdown(
 
 #[cfg(test)]
 mod tests {
-    use super::{rank_of, ranking_text};
+    use super::*;
+
+    #[test]
+    fn the_headers_name_the_rows_fields() {
+        let row = Table1Row {
+            model: "shared".into(),
+            arena: "test1".into(),
+            seed: 1,
+            steps_to_requirement: Some(5),
+            wall_s: None,
+            mean_score: None,
+            last5_score: None,
+            sim_s_to_requirement: None,
+            env_steps: 10,
+            wall_s_total: 1.0,
+        };
+        assert_eq!(crate::csv_rows::header_of(&row), TABLE1_HEADER.join(","));
+        let row = TransferRow {
+            approach: "params".into(),
+            arena: "test1".into(),
+            seed: 1,
+            steps_to_requirement: None,
+            wall_s: None,
+            mean_return: None,
+            last5_return: None,
+        };
+        assert_eq!(crate::csv_rows::header_of(&row), TRANSFER_HEADER.join(","));
+    }
+
+    #[test]
+    fn a_cell_of_fewer_seeds_says_how_many() {
+        assert_eq!(seeds_note(1, 3), " (1 of 3 seeds)");
+        assert_eq!(seeds_note(3, 3), "");
+        assert_eq!(seeds_note(0, 3), "", "a cell of no runs says \"not run\" itself");
+        assert_eq!(cell_met(&[], 0, 1), "not run");
+        assert_eq!(cell_met(&[], 2, 1), "not met");
+    }
 
     #[test]
     fn equal_means_share_a_rank() {

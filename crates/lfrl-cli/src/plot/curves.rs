@@ -287,7 +287,8 @@ impl Picture for CurvesPicture<'_> {
         root.fill(&WHITE).map_err(drawing)?;
         let extra = LEGEND_ROW * (self.legend_rows() - 1);
         let (header, body) = root.split_vertically(HEADER_HEIGHT as i32 + extra);
-        header.draw(&Text::new(self.title.clone(), (MARGIN, 12), text(22))).map_err(drawing)?;
+        let title_size = super::fitting_size(&self.title, 22, self.size().0 as i32 - 2 * MARGIN);
+        header.draw(&Text::new(self.title.clone(), (MARGIN, 12), text(title_size))).map_err(drawing)?;
         // Legend: one entry per approach, then the band and the requirement.
         for (entry, x, row) in self.legend() {
             let y = LEGEND_Y + LEGEND_ROW * row;
@@ -328,20 +329,29 @@ impl Picture for CurvesPicture<'_> {
 }
 
 impl CurvesPicture<'_> {
-    /// What the caption says beside the arena's name, from the lines' bands and run counts.
-    fn caption(&self, panel: &Panel, lines: &[(Vec<Band>, usize)]) -> String {
+    /// Whether panel `index` has no run at all (a signal stopped the experiment before its arena).
+    fn not_run(&self, index: usize) -> bool {
+        !self.runs.iter().any(|r| r.panel == index)
+    }
+
+    /// What the caption of panel `index` says beside the arena's name, from the lines' bands and
+    /// run counts.
+    fn caption(&self, index: usize, panel: &Panel, lines: &[(Vec<Band>, usize)]) -> String {
         match self.style {
-            // No run: a signal stopped the experiment before it (or none was in the CSV file).
-            Style::Experiment if lines.iter().all(|l| l.1 == 0) => format!("{} (not run)", panel.arena),
+            Style::Experiment if self.not_run(index) => format!("{} (not run)", panel.arena),
             Style::Experiment => {
-                // "2 runs a line", or "runs: 2 generic, 4 LFRL" when the counts differ.
+                // "2 runs a line", or "runs: 2 generic, 4 LFRL" when the counts differ (each
+                // label up to its parenthesis).
                 let counts = if lines.iter().all(|l| l.1 == lines[0].1) {
-                    format!("{} runs a line", lines.first().map_or(0, |l| l.1))
+                    match lines.first().map_or(0, |l| l.1) {
+                        1 => "1 run a line".to_string(),
+                        n => format!("{n} runs a line"),
+                    }
                 } else {
                     let each: Vec<String> = lines
                         .iter()
                         .zip(&self.approaches)
-                        .map(|(l, a)| format!("{} {}", l.1, a.label.split(' ').next().unwrap_or("")))
+                        .map(|(l, a)| format!("{} {}", l.1, a.label.split(" (").next().unwrap_or("")))
                         .collect();
                     format!("runs: {}", each.join(", "))
                 };
@@ -371,6 +381,10 @@ impl CurvesPicture<'_> {
             lo = lo.min(f64::from(r));
             hi = hi.max(f64::from(r));
         }
+        if lines.iter().all(|(bands, _)| bands.is_empty()) && lo.is_finite() {
+            // No line: the requirement over 0, rather than a range of ±1 around it.
+            (lo, hi) = (lo.min(0.0), hi.max(0.0));
+        }
         if !lo.is_finite() {
             (lo, hi) = (-1.0, 1.0);
         }
@@ -385,7 +399,7 @@ impl CurvesPicture<'_> {
         };
         let x_label = |v: &f64| if seconds { seconds_label(*v / 1000.0, budget / 1000.0) } else { steps_label(*v) };
         let mut chart = ChartBuilder::on(area)
-            .caption(self.caption(panel, &lines), text(18))
+            .caption(self.caption(index, panel, &lines), text(18))
             .margin(12)
             .margin_right(24)
             .x_label_area_size(44)
@@ -420,6 +434,16 @@ impl CurvesPicture<'_> {
         for ((bands, _), approach) in lines.iter().zip(&self.approaches) {
             chart
                 .draw_series(LineSeries::new(bands.iter().map(|b| (b.step, b.mean)), approach.colour.stroke_width(2)))
+                .map_err(drawing)?;
+        }
+        if self.not_run(index) {
+            let centre = plotters::style::text_anchor::Pos::new(
+                plotters::style::text_anchor::HPos::Center,
+                plotters::style::text_anchor::VPos::Center,
+            );
+            let style = text(20).color(&super::GREY).pos(centre);
+            chart
+                .draw_series(std::iter::once(Text::new("not run", (budget / 2.0, (lo + hi) / 2.0), style)))
                 .map_err(drawing)?;
         }
         if let Some(r) = panel.requirement {
@@ -551,6 +575,27 @@ mod tests {
         assert_eq!(two.first().unwrap(), &Band { step: 10.0, mean: 2.0, std: 1.0 });
         assert_eq!(two.last().unwrap(), &Band { step: 20.0, mean: 4.0, std: 1.0 });
         assert!(picture.banded(1) && !picture.banded(0));
+    }
+
+    #[test]
+    fn captions_count_the_runs_and_name_a_panel_without_any() {
+        let a = [(10, 1.0), (20, 3.0)];
+        let panel = |arena: &str| Panel { arena: arena.into(), requirement: None, budget: 40 };
+        let runs = vec![Run { approach: 0, panel: 0, episodes: &a }, Run { approach: 1, panel: 0, episodes: &a }];
+        let approaches = vec![
+            Approach { label: "from scratch".into(), colour: BLUE },
+            Approach { label: "LFRL (from the shared model)".into(), colour: RED },
+        ];
+        let picture = CurvesPicture::experiment("t".into(), approaches, vec![panel("env1"), panel("env2")], runs);
+        let caption = |index: usize| {
+            let lines: Vec<(Vec<Band>, usize)> = (0..2).map(|approach| picture.panel_bands(index, approach)).collect();
+            picture.caption(index, &picture.panels[index], &lines)
+        };
+        assert_eq!(caption(0), "env1 (1 run a line; the lines coincide)");
+        assert_eq!(caption(1), "env2 (not run)", "a signal stopped the experiment before env2");
+        let one_line = CurvesPicture { runs: vec![Run { approach: 0, panel: 0, episodes: &a }], ..picture };
+        let lines: Vec<(Vec<Band>, usize)> = (0..2).map(|approach| one_line.panel_bands(0, approach)).collect();
+        assert_eq!(one_line.caption(0, &one_line.panels[0], &lines), "env1 (runs: 1 from scratch, 0 LFRL)");
     }
 
     #[test]

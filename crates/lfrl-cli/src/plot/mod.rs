@@ -110,6 +110,19 @@ pub fn text(size: u32) -> TextStyle<'static> {
     (FONT, size).into_font().into()
 }
 
+/// The largest text size up to `size` pixels (at least 10) at which `line` fits in `width`
+/// pixels: a title that a long label would push past the picture's edge shrinks instead.
+pub fn fitting_size(line: &str, size: u32, width: i32) -> u32 {
+    let mut size = size;
+    while size > 10 {
+        match text(size).font.layout_box(line) {
+            Ok(((x0, _), (x1, _))) if x1 - x0 > width => size -= 1,
+            _ => break,
+        }
+    }
+    size
+}
+
 /// The blue of generic (non-fused) models in the experiment plots, and of moving obstacles.
 pub const BLUE: RGBColor = RGBColor(31, 119, 180);
 /// The red of LFRL (fused) models in the experiment plots, and of goals.
@@ -135,3 +148,21 @@ pub const PALETTE: [RGBColor; 10] = [
     RGBColor(188, 189, 34),
     RGBColor(23, 190, 207),
 ];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_title_too_wide_for_the_picture_shrinks_to_fit() {
+        register_fonts();
+        assert_eq!(fitting_size("Table 1", 22, 1200), 22);
+        let long = "Lifelong learning (Fig. 6): episode return against environment steps, 3 seeds (partial: stopped by \
+                    a signal after 12 of 14 rounds)";
+        let size = fitting_size(long, 22, 1200);
+        assert!((10..22).contains(&size), "{size}");
+        let ((x0, _), (x1, _)) = text(size).font.layout_box(long).unwrap();
+        assert!(x1 - x0 <= 1200);
+        assert_eq!(fitting_size(&"x".repeat(10_000), 22, 100), 10, "never below 10 pixels");
+    }
+}

@@ -71,7 +71,8 @@ impl Picture for Table1Picture {
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         root.fill(&WHITE).map_err(drawing)?;
-        root.draw(&Text::new(self.title.clone(), (20, 12), text(22))).map_err(drawing)?;
+        let title_size = super::fitting_size(&self.title, 22, WIDTH as i32 - 40);
+        root.draw(&Text::new(self.title.clone(), (20, 12), text(title_size))).map_err(drawing)?;
         // Legend: the models, then the markers.
         let mut x = 20;
         let y = 58;

@@ -197,8 +197,12 @@ pub fn run_batch(runs: Vec<Run>, threads: usize, observer: &dyn Observer) -> Res
     let results: Vec<Result<RunResult>> = pool.install(|| {
         runs.into_par_iter()
             .map(|run| {
-                let mut recorder =
-                    Recorder { curve: Vec::new(), inner: observer.run_observer(&run), experiment: observer, stopped: false };
+                let mut recorder = Recorder {
+                    curve: Vec::new(),
+                    inner: observer.run_observer(&run),
+                    experiment: observer,
+                    stopped: false,
+                };
                 let outcome = lfrl_rl::train(&run.request, &mut recorder)
                     .map_err(|e| Error::Experiment(format!("training {} failed: {e}", run.name())))?;
                 let finished = RunResult {
