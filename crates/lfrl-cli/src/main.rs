@@ -49,6 +49,7 @@ enum Command {
     /// Train from a shared model: as initial parameters or as a frozen feature extractor.
     Transfer(cmd::transfer::Args),
     /// The paper's Fig. 6: the lifelong loop env1 -> 1G -> env2 -> 2G .. vs training from scratch (curves.png).
+    #[command(after_help = cmd::lifelong::INTERRUPT_HELP)]
     Lifelong(cmd::lifelong::Args),
     /// Draw train runs' learning curves side by side, or an experiment folder's picture again, as PNG or SVG.
     Plot(cmd::plot::Args),
@@ -59,6 +60,7 @@ enum Command {
     /// The cloud: evolve the shared model in a store (once, or as Algorithm 1's loop), show its status.
     Cloud(cmd::cloud::Args),
     /// Reproduce the paper's experiments: `table1` (Table 1) and `transfer` (Fig. 8).
+    #[command(after_help = cmd::lifelong::INTERRUPT_HELP)]
     Reproduce(cmd::reproduce::Args),
     /// Measure simulator and training speed on one core.
     Bench(cmd::bench::Args),

@@ -344,7 +344,8 @@ pub fn lifelong(plan: &lfrl_cloud::lifelong::Plan, progress: &Progress) -> Resul
 pub struct Partial {
     /// `stopped by a signal after 2 of 4 rounds`: a picture's title says it.
     pub what: String,
-    /// `env3's training was cut short and dropped`, ..: the Markdown says them too.
+    /// `env3's training was cut short and its runs dropped`, ..: the Markdown and the message
+    /// say them too.
     pub details: Vec<String>,
 }
 
@@ -378,7 +379,7 @@ pub fn loop_partial(result: &Lifelong, envs: &[ArenaSpec]) -> Option<Partial> {
     }
     let stopped = result.stopped.clone().unwrap_or(lfrl_cloud::lifelong::Stopped { rounds: envs.len(), dropped: None });
     let mut partial = Partial::new(format!("stopped by a signal after {} of {} rounds", stopped.rounds, envs.len()));
-    // Fusions cut short, by generation: `2G's distillation stopped after epoch 3 (seed 1), ..`.
+    // Fusions cut short, by generation: `2G's distillation was stopped after epoch 3 (seed 1), ..`.
     let mut cut: Vec<(u32, u64, usize)> = Vec::new();
     for chain in &result.chains {
         for g in &chain.generations {
@@ -641,6 +642,26 @@ mod tests {
         let big = FusionConfig { samples: 10_000_000, ..FusionConfig::default() };
         let err = check_robots(13, &big).unwrap_err().to_string();
         assert!(err.starts_with("--samples 10000000 with 14 models would take 8.8 GB"), "{err}");
+    }
+
+    #[test]
+    fn a_partial_label_says_what_is_missing_in_each_place() {
+        let mut partial = Partial::new("stopped by a signal after 1 of 3 rounds".into());
+        assert_eq!(partial.markdown(), "**Partial: stopped by a signal after 1 of 3 rounds**.\n\n");
+        assert_eq!(partial.line(), "stopped by a signal after 1 of 3 rounds");
+        partial.details = vec!["env2's training was cut short and its runs dropped".into(), "env3 not run".into()];
+        assert_eq!(
+            partial.markdown(),
+            "**Partial: stopped by a signal after 1 of 3 rounds**: env2's training was cut short and its runs \
+             dropped; env3 not run.\n\n"
+        );
+        assert_eq!(
+            partial.line(),
+            "stopped by a signal after 1 of 3 rounds: env2's training was cut short and its runs dropped; env3 not run"
+        );
+        assert_eq!(partial.title("Fig. 6"), "Fig. 6 (partial: stopped by a signal after 1 of 3 rounds)");
+        assert_eq!(seed_stores("runs/x/store/"), "runs/x/store/seed-<n>");
+        assert_eq!(seed_stores("memory://"), "memory://");
     }
 
     #[test]

@@ -195,9 +195,16 @@ impl Job {
     }
 }
 
+/// What `--help` of `lfrl lifelong` and `lfrl reproduce` says of Ctrl-C.
+pub const INTERRUPT_HELP: &str = "Ctrl-C or SIGTERM stops the experiment and keeps what finished: the training runs in \
+progress end at their current step and are dropped (in the lifelong loop with their round), a fusion ends after its \
+current epoch and publishes the best student so far; no run starts after it. The stored generations, the models and \
+the finished runs are kept, and the tables, Markdown and pictures are written for them, labelled \"partial\". Exit \
+code 130. A second Ctrl-C exits at once.";
+
 /// What the first Ctrl-C or SIGTERM does to `lfrl lifelong` and `lfrl reproduce`.
-pub const INTERRUPT: &str = "stopping the experiment: training ends at the current step and its round is dropped, \
-                             a fusion after the current epoch";
+pub const INTERRUPT: &str = "stopping the experiment: the training runs in progress end at their current step and \
+                             are dropped, a fusion after its current epoch";
 
 /// Draw `curves.csv` as the paper's Fig. 6 into `path` (PNG): a panel per arena of `envs`, in
 /// their order, generic in blue and LFRL in red; the title says what `partial` left out.

@@ -24,8 +24,10 @@ pub struct Args {
 enum Experiment {
     /// Table 1: generic models 1-4 and the shared 4G model, each transferred into the test
     /// arenas, against training from scratch.
+    #[command(after_help = super::lifelong::INTERRUPT_HELP)]
     Table1(Table1Args),
     /// Fig. 8: training from scratch vs parameter transfer vs feature extractor, over seeds.
+    #[command(after_help = super::lifelong::INTERRUPT_HELP)]
     Transfer(TransferArgs),
 }
 
@@ -255,7 +257,7 @@ impl Table1Job {
                 });
             }
         }
-        let planned = (tests.len() * seeds.len() * (envs.len() + 2)) as usize;
+        let planned = tests.len() * seeds.len() * (envs.len() + 2);
         let mut results = Vec::new();
         if !runs.is_empty() {
             progress.stage("tests", format!("{} transfer runs in {}", runs.len(), self.test_names.join(", ")));
