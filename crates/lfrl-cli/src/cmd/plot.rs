@@ -209,6 +209,9 @@ fn lifelong_folder(dir: &Path, args: &Args, window: usize, format: Format) -> Re
     let data = ExperimentCurves::read(dir, "curves.csv")?;
     // Every run has a row in lifelong.csv; one without a finished episode none in curves.csv.
     let rows: Vec<(u64, LifelongRow)> = read_csv(&dir.join("lifelong.csv"), &["arena", "seed"])?;
+    if rows.is_empty() {
+        bail!("{} has no run", dir.join("lifelong.csv").display());
+    }
     let arenas: Vec<(String, Option<f32>)> = distinct(rows.iter().map(|(_, r)| r.arena.clone()))
         .into_iter()
         .map(|a| (a.clone(), requirement_of(&a)))
@@ -221,6 +224,7 @@ fn lifelong_folder(dir: &Path, args: &Args, window: usize, format: Format) -> Re
         .map(|r| Ok((lifelong_line(&data.path, r)?, r.arena.as_str(), r.episodes.as_slice())))
         .collect::<Result<Vec<_>>>()?;
     let mut picture = super::lifelong::curves_picture(&arenas, budget, seeds, runs);
+    label_partial(&mut picture.title, dir, "lifelong.md");
     retitle(&mut picture.title, args.title.as_deref());
     smooth(&mut picture, window);
     plot::render(&picture, format)
@@ -239,6 +243,7 @@ fn transfer_folder(dir: &Path, args: &Args, window: usize, format: Format) -> Re
     let runs = data.runs.iter().map(|r| (r.approach.as_str(), r.episodes.as_slice()));
     let mut picture =
         super::reproduce::transfer_picture(&first.arena, requirement_of(&first.arena), budget, seeds, runs);
+    label_partial(&mut picture.title, dir, "transfer.md");
     retitle(&mut picture.title, args.title.as_deref());
     smooth(&mut picture, window);
     plot::render(&picture, format)
@@ -259,6 +264,7 @@ fn table1_folder(dir: &Path, args: &Args, format: Format) -> Result<Vec<u8>> {
     let mut picture = super::reproduce::table1_picture(seeds, budget, tests, models, |test, model| {
         rows.iter().filter(|(_, r)| r.arena == test && r.model == model).map(|(_, r)| r.steps_to_requirement).collect()
     });
+    label_partial(&mut picture.title, dir, "table1.md");
     retitle(&mut picture.title, args.title.as_deref());
     plot::render(&picture, format)
 }
@@ -403,6 +409,24 @@ fn distinct<T: PartialEq>(values: impl IntoIterator<Item = T>) -> Vec<T> {
 /// A built-in arena's score requirement (an arena from a TOML file is not in the folders).
 fn requirement_of(arena: &str) -> Option<f32> {
     ArenaSpec::builtin(arena).and_then(|a| a.score_requirement)
+}
+
+/// The label of a run a signal stopped, as the experiment put it in its title: from the
+/// `**Partial: ..**` line of `dir/<report>` (none when the report is absent or whole).
+fn label_partial(title: &mut String, dir: &Path, report: &str) {
+    let Ok(text) = lfrl_sim::read_capped_to_string(&dir.join(report), MAX_JSON_BYTES, "a report") else {
+        return;
+    };
+    if let Some(what) = partial_in_report(&text) {
+        *title = super::experiment::Partial::new(what).title(title);
+    }
+}
+
+/// `X` of the first `**Partial: X**` in `text`.
+fn partial_in_report(text: &str) -> Option<String> {
+    let start = text.find("**Partial: ")? + "**Partial: ".len();
+    let end = text[start..].find("**")?;
+    Some(text[start..start + end].to_string())
 }
 
 fn retitle(title: &mut String, given: Option<&str>) {
@@ -801,6 +825,20 @@ mod tests {
         let md = "# Fig. 8\n\nShared model: m/shared-4G-s1.st. 3 seeds, 250000 steps per run. params: ..";
         assert_eq!(budget_in_report(md), Some(250_000));
         assert_eq!(budget_in_report("no budget here"), None);
+    }
+
+    #[test]
+    fn a_partial_run_s_label_is_read_from_its_report() {
+        let md = "# Lifelong\n\n**Partial: stopped by a signal after 1 of 3 rounds**: env2's training was cut ..";
+        assert_eq!(partial_in_report(md).as_deref(), Some("stopped by a signal after 1 of 3 rounds"));
+        assert_eq!(partial_in_report("# Lifelong\n\n1 seed, 300 environment steps per run"), None);
+        let mut title = "Fig. 6".to_string();
+        let dir = tempfile::tempdir().unwrap();
+        label_partial(&mut title, dir.path(), "lifelong.md");
+        assert_eq!(title, "Fig. 6", "no report: no label");
+        std::fs::write(dir.path().join("lifelong.md"), md).unwrap();
+        label_partial(&mut title, dir.path(), "lifelong.md");
+        assert_eq!(title, "Fig. 6 (partial: stopped by a signal after 1 of 3 rounds)");
     }
 
     #[test]
