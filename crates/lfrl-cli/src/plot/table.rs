@@ -71,7 +71,8 @@ impl Picture for Table1Picture {
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         root.fill(&WHITE).map_err(drawing)?;
-        root.draw(&Text::new(self.title.clone(), (20, 12), text(22))).map_err(drawing)?;
+        let title_size = super::fitting_size(&self.title, 22, WIDTH as i32 - 40);
+        root.draw(&Text::new(self.title.clone(), (20, 12), text(title_size))).map_err(drawing)?;
         // Legend: the models, then the markers.
         let mut x = 20;
         let y = 58;
@@ -169,7 +170,9 @@ impl Picture for Table1Picture {
                             .map_err(drawing)?,
                     };
                 }
-                let count = format!("met {}/{}", met.len(), runs.len());
+                // No run: a signal stopped the experiment before it.
+                let count =
+                    if runs.is_empty() { "not run".to_string() } else { format!("met {}/{}", met.len(), runs.len()) };
                 chart
                     .draw_series(std::iter::once(Text::new(
                         count,
