@@ -160,8 +160,6 @@ struct Recorder<'a> {
     curve: Vec<(u64, f32)>,
     inner: Box<dyn TrainObserver + Send + 'a>,
     experiment: &'a dyn Observer,
-    /// A stop request ended the run.
-    stopped: bool,
 }
 
 impl TrainObserver for Recorder<'_> {
@@ -177,9 +175,7 @@ impl TrainObserver for Recorder<'_> {
     }
     fn stop_requested(&mut self) -> bool {
         // Asked only before a step the budget still holds: `true` cuts the run short.
-        let stop = self.experiment.stop_requested() || self.inner.stop_requested();
-        self.stopped |= stop;
-        stop
+        self.experiment.stop_requested() || self.inner.stop_requested()
     }
 }
 
@@ -197,12 +193,8 @@ pub fn run_batch(runs: Vec<Run>, threads: usize, observer: &dyn Observer) -> Res
     let results: Vec<Result<RunResult>> = pool.install(|| {
         runs.into_par_iter()
             .map(|run| {
-                let mut recorder = Recorder {
-                    curve: Vec::new(),
-                    inner: observer.run_observer(&run),
-                    experiment: observer,
-                    stopped: false,
-                };
+                let mut recorder =
+                    Recorder { curve: Vec::new(), inner: observer.run_observer(&run), experiment: observer };
                 let outcome = lfrl_rl::train(&run.request, &mut recorder)
                     .map_err(|e| Error::Experiment(format!("training {} failed: {e}", run.name())))?;
                 let finished = RunResult {
@@ -210,10 +202,10 @@ pub fn run_batch(runs: Vec<Run>, threads: usize, observer: &dyn Observer) -> Res
                     seed: run.seed,
                     robot: run.robot,
                     budget: run.request.dqn.total_timesteps,
-                    outcome,
                     curve: recorder.curve,
-                    stopped: recorder.stopped,
+                    stopped: outcome.stopped,
                     approach: run.approach,
+                    outcome,
                 };
                 observer.on_run_end(&finished);
                 Ok(finished)
