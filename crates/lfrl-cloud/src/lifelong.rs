@@ -248,19 +248,23 @@ pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
         for g in &generic_here {
             save(&g.outcome.model, &models_dir.join(format!("generic-{}-s{}.st", g.arena, g.seed)))?;
         }
+        // Robots whose models are bit-identical (runs shorter than learning_starts upload the
+        // shared model's parameters unchanged) are one private in the store.
+        let mut distinct = Vec::new();
         for chain in &chains {
+            let mut keys = std::collections::BTreeSet::new();
             for r in lfrl_here.iter().filter(|r| r.seed == chain.seed) {
                 save(&r.outcome.model, &models_dir.join(format!("private-{}-s{}-r{}.st", r.arena, r.seed, r.robot)))?;
-                chain.store.upload_private_model(&r.outcome.model)?;
+                keys.insert(chain.store.upload_private_model(&r.outcome.model)?.sha256);
             }
+            distinct.push(keys.len());
         }
 
         // Evolve: every seed's store fuses its privates onto its latest generation.
         let generation = k as u32 + 1;
         observer.on_evolve(generation, chains.len());
         let published = evolve_side_by_side(&chains, &settings.fusion, settings.threads, observer)?;
-        for (chain, (published, stopped_at_epoch)) in chains.iter_mut().zip(published) {
-            let expected = lfrl_here.iter().filter(|r| r.seed == chain.seed).count();
+        for ((chain, (published, stopped_at_epoch)), expected) in chains.iter_mut().zip(published).zip(distinct) {
             if published.generation != generation || published.fused.len() != expected {
                 return Err(Error::Experiment(format!(
                     "store {} published generation {} of {} privates, expected generation {generation} of \
@@ -507,6 +511,20 @@ mod tests {
     fn stored(store: &str) -> (Vec<u32>, usize, usize) {
         let state = StoreState::read(&Store::open(&seed_store_url(store, 1)).unwrap()).unwrap();
         (state.generations.iter().map(|g| g.generation).collect(), state.privates.len(), state.pending().count())
+    }
+
+    /// Regression: two robots that trained less than learning_starts upload the shared model's
+    /// parameters unchanged, one private in the store; the loop stopped, "expected 2 privates".
+    #[test]
+    fn robots_with_identical_models_are_one_private() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = dir.path().join("store").display().to_string();
+        let result = run(&Plan { robots: 2, ..plan(&store, &dir.path().join("models")) }, &Silent).unwrap();
+        let env2: Vec<&RunResult> = result.lfrl.iter().filter(|r| r.arena == "env2").collect();
+        assert_eq!(env2.len(), 2);
+        assert_eq!(env2[0].outcome.model.tensor_sha256(), env2[1].outcome.model.tensor_sha256());
+        let two = &result.chains[0].generations[1].published;
+        assert_eq!((two.generation, two.fused.len()), (2, 1));
     }
 
     #[test]
