@@ -195,6 +195,10 @@ pub(crate) struct SavedRun {
     pub loop_f32: [f32; 2],
     /// loss_sum, requirement_wall_s (NaN: none), wall_s.
     pub loop_f64: [f64; 3],
+    /// The sums of the batches' mean Q and mean |TD error| since the last metrics report (NaN
+    /// in a file from a build before them, which has no `loop.td_sums`: the first report after
+    /// resuming it has no `q_values` and `td_error_abs`).
+    pub td_sums: [f64; 2],
 }
 
 impl SavedRun {
@@ -325,7 +329,9 @@ fn encode<'a>(
     tensors.push(("obs".into(), Tensor::f32(&run.obs, vec![run.obs.len()])));
     tensors.push(("loop.f32".into(), Tensor::f32(&[run.epsilon, episodes.episodic_return], vec![2])));
     let requirement_wall_s = episodes.requirement_wall_s.unwrap_or(f64::NAN);
-    tensors.push(("loop.f64".into(), Tensor::f64(&[run.losses.sum, requirement_wall_s, run.clock.elapsed_s()])));
+    let [loss_sum, q_sum, abs_td_error_sum] = run.losses.sums;
+    tensors.push(("loop.f64".into(), Tensor::f64(&[loss_sum, requirement_wall_s, run.clock.elapsed_s()])));
+    tensors.push(("loop.td_sums".into(), Tensor::f64(&[q_sum, abs_td_error_sum])));
 
     let env = run.env.state();
     let (previous_point, previous_goal_index) = match env.previous_goal {
@@ -470,6 +476,10 @@ fn decode(bytes: &[u8]) -> Result<TrainState, String> {
     let obs = reader.f32("obs", Some(&[n_in]))?;
     let loop_f32: [f32; 2] = reader.f32("loop.f32", Some(&[2]))?.try_into().expect("shape checked");
     let loop_f64: [f64; 3] = reader.f64("loop.f64", 3)?.try_into().expect("shape checked");
+    let td_sums: [f64; 2] = match file.tensor("loop.td_sums") {
+        Ok(_) => reader.f64("loop.td_sums", 2)?.try_into().expect("shape checked"),
+        Err(_) => [f64::NAN; 2],
+    };
     let env_f64 = reader.f64("env.f64", 9)?;
     let env_f32 = reader.f32("env.f32", Some(&[3 + OBS_DIM]))?;
     let env_rng_seed: [u8; 32] = reader.bytes("env.rng_seed", Some(32))?.try_into().expect("shape checked");
@@ -513,6 +523,7 @@ fn decode(bytes: &[u8]) -> Result<TrainState, String> {
         obs,
         loop_f32,
         loop_f64,
+        td_sums,
     };
     // The RNG positions parse.
     saved.rng()?;
@@ -706,6 +717,35 @@ mod tests {
             assert!(!resumed.stopped);
             assert_same(&resumed, &straight, &format!("{what}, resumed from step {at}"));
         }
+    }
+
+    /// The metrics reports after a resume are those of the run that never stopped (but for the
+    /// steps per second): the state keeps the sums of the interval the stop cut in two.
+    #[test]
+    fn a_resumed_run_reports_the_metrics_of_the_run_that_never_stopped() {
+        #[derive(Default)]
+        struct Reports(Vec<crate::MetricsReport>);
+        impl TrainObserver for Reports {
+            fn on_metrics(&mut self, report: &crate::MetricsReport) {
+                self.0.push(report.clone());
+            }
+        }
+        let numbers = |r: &crate::MetricsReport| {
+            let floats = [r.td_loss, r.q_values, r.td_error_abs, r.grad_norm, r.mean_abs_q, r.epsilon, r.mean_return];
+            (r.global_step, r.episodes, floats.map(f32::to_bits))
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.state");
+        let request = request("env2", Start::Scratch, 0, None);
+        let mut straight = Reports::default();
+        train(&request, &mut straight).unwrap();
+        train(&request, &mut SaveAt::new(2_500, true, path.clone())).unwrap();
+        let mut resumed = Reports::default();
+        resume(TrainState::load(&path).unwrap(), &mut resumed).unwrap();
+        let after: Vec<_> = straight.0.iter().filter(|r| r.global_step > 2_500).map(numbers).collect();
+        assert_eq!(after.len(), 2);
+        assert!(after.iter().all(|(_, _, floats)| floats.iter().all(|&x| f32::from_bits(x).is_finite())));
+        assert_eq!(resumed.0.iter().map(numbers).collect::<Vec<_>>(), after);
     }
 
     #[test]

@@ -345,6 +345,40 @@ impl<'a> TdLoss<'a> {
     pub fn new(opt: &OptimizerConfig, actions: &'a [u32], targets: &'a [f32]) -> TdLoss<'a> {
         TdLoss { actions, targets, kind: opt.loss, huber_delta: opt.huber_delta }
     }
+
+    /// [`OutputLoss::loss_and_gradient`] with what the batch says besides the loss: the mean
+    /// Q-value of the taken actions and the mean |TD error|. The loss and `grad` are the same
+    /// bits either way.
+    pub fn loss_gradient_and_stats(&self, q: &[f32], batch: usize, n_out: usize, grad: &mut [f32]) -> TdStats {
+        assert!(self.targets.len() >= batch, "targets hold {} values for {batch} rows", self.targets.len());
+        let scale = 1.0 / batch as f32;
+        let (mut loss_sum, mut q_sum, mut abs_error_sum) = (0.0f32, 0.0f32, 0.0f32);
+        for b in 0..batch {
+            let q_taken = q[b * n_out + self.actions[b] as usize];
+            let td_error = q_taken - self.targets[b];
+            let (loss, d_loss) = match self.kind {
+                LossKind::Mse => (td_error * td_error, 2.0 * td_error),
+                LossKind::Huber => huber(td_error, self.huber_delta),
+            };
+            loss_sum += loss;
+            q_sum += q_taken;
+            abs_error_sum += td_error.abs();
+            grad[b] = d_loss * scale;
+        }
+        TdStats { loss: loss_sum * scale, mean_q: q_sum * scale, mean_abs_td_error: abs_error_sum * scale }
+    }
+}
+
+/// One batch's TD loss and what else it shows ([`TdLoss::loss_gradient_and_stats`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TdStats {
+    /// The loss, what [`OutputLoss::loss_and_gradient`] returns.
+    pub loss: f32,
+    /// Mean `Q(obs_b)[actions_b]`: the network's value of the taken actions before the step
+    /// (cleanrl's `old_val.mean()`).
+    pub mean_q: f32,
+    /// Mean `|Q(obs_b)[actions_b] - targets_b|`.
+    pub mean_abs_td_error: f32,
 }
 
 impl OutputLoss for TdLoss<'_> {
@@ -354,19 +388,26 @@ impl OutputLoss for TdLoss<'_> {
 
     /// `grad[b] = d loss / d Q(obs_b)[actions_b]`; returns the loss.
     fn loss_and_gradient(&self, q: &[f32], batch: usize, n_out: usize, grad: &mut [f32]) -> f32 {
-        assert!(self.targets.len() >= batch, "targets hold {} values for {batch} rows", self.targets.len());
-        let scale = 1.0 / batch as f32;
-        let mut loss_sum = 0.0f32;
-        for b in 0..batch {
-            let td_error = q[b * n_out + self.actions[b] as usize] - self.targets[b];
-            let (loss, d_loss) = match self.kind {
-                LossKind::Mse => (td_error * td_error, 2.0 * td_error),
-                LossKind::Huber => huber(td_error, self.huber_delta),
-            };
-            loss_sum += loss;
-            grad[b] = d_loss * scale;
-        }
-        loss_sum * scale
+        self.loss_gradient_and_stats(q, batch, n_out, grad).loss
+    }
+}
+
+/// A [`TdLoss`] that keeps its batch's [`TdStats`] for the metrics (a network hands the loss
+/// only `&self`).
+struct RecordedTdLoss<'a> {
+    loss: TdLoss<'a>,
+    stats: std::cell::Cell<TdStats>,
+}
+
+impl OutputLoss for RecordedTdLoss<'_> {
+    fn support(&self) -> GradientSupport<'_> {
+        self.loss.support()
+    }
+
+    fn loss_and_gradient(&self, q: &[f32], batch: usize, n_out: usize, grad: &mut [f32]) -> f32 {
+        let stats = self.loss.loss_gradient_and_stats(q, batch, n_out, grad);
+        self.stats.set(stats);
+        stats.loss
     }
 }
 
@@ -407,8 +448,17 @@ pub struct EpisodeReport {
 pub struct MetricsReport {
     /// Environment steps taken so far.
     pub global_step: u64,
-    /// Mean TD loss over the updates since the last report (`losses/td_loss`).
+    /// Mean TD loss over the updates since the last report (`losses/td_loss`); NaN when none ran.
     pub td_loss: f32,
+    /// Mean Q-value the online network gave the taken actions of those updates' batches, before
+    /// each step (`losses/q_values`, cleanrl's `old_val.mean()`); NaN when none ran.
+    pub q_values: f32,
+    /// Mean |TD error| over those batches (`losses/td_error_abs`); NaN when none ran.
+    pub td_error_abs: f32,
+    /// The gradient's global L2 norm before clipping in the last of those updates
+    /// ([`QNetwork::grad_norm`], `losses/grad_norm`; one update's, as computing it for every
+    /// update would cost 2% of training); NaN when none ran.
+    pub grad_norm: f32,
     /// Environment steps per second since training started (`charts/SPS`).
     pub sps: f64,
     /// Current exploration rate.
@@ -787,7 +837,8 @@ impl Run {
         let [epsilon, episodic_return] = saved.loop_f32;
         let [loss_sum, requirement_wall_s, _] = saved.loop_f64;
         self.epsilon = epsilon;
-        self.losses = LossMean { sum: loss_sum, count: c.loss_count };
+        let [q_sum, abs_td_error_sum] = saved.td_sums;
+        self.losses = LossMean { sums: [loss_sum, q_sum, abs_td_error_sum], count: c.loss_count };
         let e = &mut self.episodes;
         e.streak = c.streak;
         e.requirement_step = c.requirement_step;
@@ -874,9 +925,14 @@ impl Run {
 
             if dqn.metrics_interval > 0 && (global_step + 1) % dqn.metrics_interval == 0 {
                 let mean_abs_q = if self.losses.count > 0 { self.td_update.mean_abs_q_next() } else { f32::NAN };
+                let grad_norm = if self.losses.count > 0 { self.q_network.grad_norm() } else { f32::NAN };
+                let means = self.losses.take();
                 observer.on_metrics(&MetricsReport {
                     global_step: global_step + 1,
-                    td_loss: self.losses.take(),
+                    td_loss: means.loss,
+                    q_values: means.mean_q,
+                    td_error_abs: means.mean_abs_td_error,
+                    grad_norm,
                     sps: (global_step + 1) as f64 / self.clock.elapsed_s().max(1e-9),
                     epsilon: self.epsilon,
                     mean_return: self.episodes.recent_mean_return(),
@@ -1001,8 +1057,8 @@ impl TdUpdate {
 
     /// One TD step on the sampled `batch`: `target = r + gamma * (1 - terminated) * Q'(s',
     /// a*)`, with `a*` the online network's greedy action (Double DQN) or the target's; returns
-    /// the loss before the step.
-    fn step(&mut self, dqn: &DqnConfig, q_network: &mut dyn QNetwork, target_params: &MlpParams) -> f32 {
+    /// the loss and the batch's statistics, before the step.
+    fn step(&mut self, dqn: &DqnConfig, q_network: &mut dyn QNetwork, target_params: &MlpParams) -> TdStats {
         let (batch, b) = (&self.batch, dqn.batch_size);
         forward(target_params, &batch.next_obs, b, &mut self.scratch, &mut self.q_next);
         if dqn.double_dqn {
@@ -1017,8 +1073,12 @@ impl TdUpdate {
             };
             self.td_target[i] = batch.rewards[i] + dqn.gamma * (1.0 - batch.terminated[i]) * next_value;
         }
-        let td_loss = TdLoss::new(&dqn.optimizer, &batch.actions, &self.td_target);
-        q_network.train_step(&batch.obs, b, &td_loss)
+        let td_loss = RecordedTdLoss {
+            loss: TdLoss::new(&dqn.optimizer, &batch.actions, &self.td_target),
+            stats: Default::default(),
+        };
+        q_network.train_step(&batch.obs, b, &td_loss);
+        td_loss.stats.get()
     }
 }
 
@@ -1029,24 +1089,30 @@ impl TdUpdate {
     }
 }
 
-/// The mean TD loss over the updates since it was last taken.
+/// The means of the TD updates' [`TdStats`] since they were last taken: the TD loss, the mean
+/// Q-value and the mean |TD error|.
 #[derive(Default)]
 pub(crate) struct LossMean {
-    pub(crate) sum: f64,
+    /// Sums of loss, mean Q, mean |TD error|.
+    pub(crate) sums: [f64; 3],
     pub(crate) count: u64,
 }
 
 impl LossMean {
-    fn add(&mut self, loss: f32) {
-        self.sum += f64::from(loss);
+    fn add(&mut self, stats: TdStats) {
+        let TdStats { loss, mean_q, mean_abs_td_error } = stats;
+        for (sum, value) in self.sums.iter_mut().zip([loss, mean_q, mean_abs_td_error]) {
+            *sum += f64::from(value);
+        }
         self.count += 1;
     }
 
-    /// The mean (NaN without updates), then start over.
-    fn take(&mut self) -> f32 {
-        let mean = if self.count > 0 { (self.sum / self.count as f64) as f32 } else { f32::NAN };
+    /// The means of every field (NaN without updates), then start over.
+    fn take(&mut self) -> TdStats {
+        let [loss, mean_q, mean_abs_td_error] =
+            self.sums.map(|sum| if self.count > 0 { (sum / self.count as f64) as f32 } else { f32::NAN });
         *self = LossMean::default();
-        mean
+        TdStats { loss, mean_q, mean_abs_td_error }
     }
 }
 
@@ -1336,6 +1402,9 @@ mod tests {
         let report = |td_loss: f32, mean_abs_q: f32| MetricsReport {
             global_step: 5000,
             td_loss,
+            q_values: 1.0,
+            td_error_abs: 0.5,
+            grad_norm: 0.1,
             sps: 1.0,
             epsilon: 0.1,
             mean_return: 0.0,
@@ -1399,12 +1468,16 @@ mod tests {
         let q = [1.0, 2.0, 3.0, 4.0];
         let (actions, targets) = ([1, 0], [0.0, 5.0]);
         let mut grad = [0.0; 2];
+        // Either way the taken actions' Q-values are 2 and 3 (mean 2.5), the mean |error| 2.
         let mse = TdLoss { actions: &actions, targets: &targets, kind: LossKind::Mse, huber_delta: 1.0 };
         assert_eq!(mse.loss_and_gradient(&q, 2, 2, &mut grad), 4.0);
         assert_eq!(grad, [2.0, -2.0]);
+        let stats = TdStats { loss: 4.0, mean_q: 2.5, mean_abs_td_error: 2.0 };
+        assert_eq!(mse.loss_gradient_and_stats(&q, 2, 2, &mut grad), stats);
         let huber = TdLoss { kind: LossKind::Huber, ..mse };
         assert_eq!(huber.loss_and_gradient(&q, 2, 2, &mut grad), 1.5);
         assert_eq!(grad, [0.5, -0.5]);
+        assert_eq!(huber.loss_gradient_and_stats(&q, 2, 2, &mut grad), TdStats { loss: 1.5, ..stats });
         assert!(matches!(huber.support(), GradientSupport::OnePerRow(a) if a == [1, 0]));
     }
 

@@ -326,6 +326,11 @@ pub trait QNetwork: Send {
     fn set_optimizer_state(&mut self, _state: &OptimizerState) -> bool {
         false
     }
+
+    /// The global L2 norm of the last [`QNetwork::train_step`]'s gradients over all parameters,
+    /// before clipping: what `torch.nn.utils.clip_grad_norm_` returns, whether or not
+    /// [`OptimizerConfig::max_grad_norm`] is set. NaN before the first step.
+    fn grad_norm(&self) -> f32;
 }
 
 /// An optimizer's state beside the parameters: Adam's step count and moments (RMSprop keeps

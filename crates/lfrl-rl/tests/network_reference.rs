@@ -126,6 +126,11 @@ fn fast_and_candle_agree_for_every_setting() {
                             (loss_fast - loss_candle).abs() <= 1e-4 * loss_candle.abs().max(1.0),
                             "{what} step {step}: loss fast {loss_fast} vs candle {loss_candle}"
                         );
+                        let (norm_fast, norm_candle) = (fast.grad_norm(), candle.grad_norm());
+                        assert!(
+                            norm_fast > 0.0 && (norm_fast - norm_candle).abs() <= 1e-4 * norm_candle,
+                            "{what} step {step}: gradient norm fast {norm_fast} vs candle {norm_candle}"
+                        );
                     }
                     let difference = max_param_difference(fast.params(), candle.params());
                     assert!(difference < 1e-4, "{what}: parameters differ by {difference} after 20 steps");
@@ -160,6 +165,23 @@ fn training_actually_changes_parameters_and_clipping_bites() {
     unclipped.train_step(&b.obs, 64, &b.td_loss(&OptimizerConfig::default()));
     assert!(max_param_difference(plain.params(), &params) > 1e-4);
     assert!(max_param_difference(clipped.params(), unclipped.params()) > 1e-5, "RMSprop's first step sees the clip");
+}
+
+/// `grad_norm` is the global norm before clipping, as `clip_grad_norm_` returns it. By hand, for
+/// 2 -> 1 with w = [1, 2], b = 0.5 on x = [1, 3], target 5.5: q = 7.5, error 2, MSE gradient
+/// d_out = 4, so grad_w = [4, 12], grad_b = 4 and the norm is sqrt(16 + 144 + 16) = sqrt(176).
+#[test]
+fn grad_norm_is_the_norm_before_clipping() {
+    let params = MlpParams::new(vec![2, 1], vec![vec![1.0, 2.0]], vec![vec![0.5]]).unwrap();
+    let (obs, actions, targets) = ([1.0, 3.0], [0], [5.5]);
+    for max_grad_norm in [None, Some(1.0)] {
+        let opt = OptimizerConfig { max_grad_norm, ..OptimizerConfig::default() };
+        let mut q_network = FastMlp::new(params.clone(), opt.clone(), 1);
+        assert!(q_network.grad_norm().is_nan(), "no step yet");
+        let loss = q_network.train_step(&obs, 1, &TdLoss::new(&opt, &actions, &targets));
+        assert_eq!(loss, 4.0);
+        assert!((q_network.grad_norm() - 176f32.sqrt()).abs() < 1e-5, "{max_grad_norm:?}: {}", q_network.grad_norm());
+    }
 }
 
 #[test]

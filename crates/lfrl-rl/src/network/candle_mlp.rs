@@ -25,6 +25,9 @@ pub struct CandleMlp {
     /// `biases[l]`: `[out]`.
     biases: Vec<Var>,
     optimizer: CandleOptimizer,
+    /// The last step's gradient norm before clipping ([`QNetwork::grad_norm`]); NaN before the
+    /// first step.
+    grad_norm: f32,
 }
 
 enum CandleOptimizer {
@@ -43,8 +46,8 @@ impl CandleMlp {
             weights.push(Var::from_slice(&params.weights[l], (pair[1], pair[0]), &device)?);
             biases.push(Var::from_slice(&params.biases[l], pair[1], &device)?);
         }
-        let mut net =
-            CandleMlp { params, opt, device, weights, biases, optimizer: CandleOptimizer::RmsProp(Vec::new()) };
+        let optimizer = CandleOptimizer::RmsProp(Vec::new());
+        let mut net = CandleMlp { params, opt, device, weights, biases, optimizer, grad_norm: f32::NAN };
         net.optimizer = net.new_optimizer()?;
         Ok(net)
     }
@@ -118,8 +121,13 @@ impl CandleMlp {
         let mut grads = (q * d_q)?.sum_all()?.backward()?;
 
         let vars = self.vars();
-        if let Some(max_norm) = self.opt.max_grad_norm {
-            clip_grad_norm(&mut grads, &vars, max_norm)?;
+        let sum_sq = grad_sum_of_squares(&grads, &vars)?;
+        self.grad_norm = match &sum_sq {
+            Some(sum_sq) => sum_sq.to_scalar::<f32>()?.sqrt(),
+            None => 0.0,
+        };
+        if let (Some(max_norm), Some(sum_sq)) = (self.opt.max_grad_norm, &sum_sq) {
+            clip_grad_norm(&mut grads, &vars, sum_sq, max_norm)?;
         }
         self.optimizer_step(&vars, &grads)?;
         self.sync_params()?;
@@ -166,9 +174,8 @@ fn dense_output_gradient(loss: &dyn OutputLoss, q: &[f32], batch: usize, n_out: 
     }
 }
 
-/// `torch.nn.utils.clip_grad_norm_`: scale every gradient by `min(1, max_norm / (norm + 1e-6))`,
-/// where `norm` is the L2 norm of all gradients together.
-fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f32) -> candle_core::Result<()> {
+/// The sum of the squares of all of `vars`' gradients (a scalar tensor), `None` when none has one.
+fn grad_sum_of_squares(grads: &GradStore, vars: &[Var]) -> candle_core::Result<Option<Tensor>> {
     let mut sum_sq: Option<Tensor> = None;
     for var in vars {
         if let Some(g) = grads.get(var) {
@@ -179,7 +186,13 @@ fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f32) -> candle_
             });
         }
     }
-    let Some(sum_sq) = sum_sq else { return Ok(()) };
+    Ok(sum_sq)
+}
+
+/// `torch.nn.utils.clip_grad_norm_`: scale every gradient by `min(1, max_norm / (norm + 1e-6))`,
+/// where `norm` is the L2 norm of all gradients together (`sum_sq` its square,
+/// [`grad_sum_of_squares`]).
+fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], sum_sq: &Tensor, max_norm: f32) -> candle_core::Result<()> {
     let coef = ((sum_sq.sqrt()? + 1e-6)?.recip()? * f64::from(max_norm))?.clamp(0.0, 1.0)?;
     for var in vars {
         if let Some(g) = grads.remove(var) {
@@ -228,5 +241,9 @@ impl QNetwork for CandleMlp {
             }
         }
         self.try_train_step(obs, batch, loss).expect("candle CPU ops on checked shapes cannot fail")
+    }
+
+    fn grad_norm(&self) -> f32 {
+        self.grad_norm
     }
 }

@@ -29,6 +29,10 @@ pub struct FastMlp {
     d_out: Vec<f32>,
     grad_weights: Vec<Vec<f32>>,
     grad_biases: Vec<Vec<f32>>,
+    /// Whether a step ran, so the gradient buffers hold its gradients ([`QNetwork::grad_norm`]).
+    stepped: bool,
+    /// The last step's gradient norm before clipping, when clipping computed it.
+    clipped_norm: Option<f32>,
     /// Adam first moments (unused by RMSprop), shaped as the parameters.
     moment1_weights: Vec<Vec<f32>>,
     moment1_biases: Vec<Vec<f32>>,
@@ -64,6 +68,8 @@ impl FastMlp {
             d_out: vec![0.0; max_batch * params.n_outputs()],
             grad_weights: zeros_like(&params.weights),
             grad_biases: zeros_like(&params.biases),
+            stepped: false,
+            clipped_norm: None,
             moment1_weights: zeros_like(&params.weights),
             moment1_biases: zeros_like(&params.biases),
             moment2_weights: zeros_like(&params.weights),
@@ -242,12 +248,22 @@ impl FastMlp {
         self.refresh_transposed();
     }
 
-    /// `torch.nn.utils.clip_grad_norm_` over all gradients, if configured.
+    /// `Σ g²` over every gradient.
+    #[inline(always)]
+    fn gradient_sum_of_squares(&self) -> f32 {
+        self.grad_weights.iter().chain(&self.grad_biases).map(|g| sum_of_squares(g)).sum()
+    }
+
+    /// `torch.nn.utils.clip_grad_norm_` over all gradients, if configured, keeping the norm it
+    /// computes for [`QNetwork::grad_norm`]. Without clipping the norm is not computed here: the
+    /// pass over the gradients costs 3-4% of an update, so `grad_norm` computes it when asked.
     #[inline(always)]
     fn clip_gradients(&mut self) {
+        self.stepped = true;
         if let Some(max_norm) = self.opt.max_grad_norm {
-            let sum_sq: f32 = self.grad_weights.iter().chain(&self.grad_biases).map(|g| sum_of_squares(g)).sum();
-            let clip_coef = max_norm / (sum_sq.sqrt() + 1e-6);
+            let norm = self.gradient_sum_of_squares().sqrt();
+            self.clipped_norm = Some(norm);
+            let clip_coef = max_norm / (norm + 1e-6);
             if clip_coef < 1.0 {
                 for g in self.grad_weights.iter_mut().chain(self.grad_biases.iter_mut()) {
                     for x in g.iter_mut() {
@@ -370,6 +386,16 @@ impl QNetwork for FastMlp {
         }
         self.step = state.step;
         true
+    }
+
+    /// The buffers keep the last step's gradients: clipped ones when clipping is on, whose norm
+    /// before clipping was kept; otherwise their norm is computed now, a pass over them.
+    fn grad_norm(&self) -> f32 {
+        match (self.stepped, self.clipped_norm) {
+            (false, _) => f32::NAN,
+            (true, Some(norm)) => norm,
+            (true, None) => self.gradient_sum_of_squares().sqrt(),
+        }
     }
 }
 
