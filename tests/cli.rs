@@ -842,8 +842,8 @@ fn progress_without_a_terminal_is_plain_lines() {
 }
 
 /// SIGINT (a real signal to a real process) stops `lfrl train` at the end of a step: it exits
-/// 130 and leaves a loadable model marked where it stopped, a complete episode log and the
-/// summary; nothing half-written.
+/// 130 and leaves a loadable model marked where it stopped, complete episode and metrics logs and
+/// the summary; nothing half-written.
 #[cfg(unix)]
 #[test]
 fn sigint_during_train_keeps_the_model_the_log_and_the_summary() {
@@ -856,11 +856,13 @@ fn sigint_during_train_keeps_the_model_the_log_and_the_summary() {
         .stdout(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    // Wait for some finished episodes, then interrupt.
+    // Wait for some finished episodes and two metrics rows, then interrupt.
     let csv = d.join("r/episodes-env2.csv");
+    let metrics = d.join("r/metrics.csv");
+    let lines = |path: &Path| std::fs::read_to_string(path).map_or(0, |t| t.lines().count());
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
-    while std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) < 5 {
-        assert!(std::time::Instant::now() < deadline, "no episodes logged");
+    while lines(&csv) < 5 || lines(&metrics) < 3 {
+        assert!(std::time::Instant::now() < deadline, "no episodes or metrics logged");
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
     let pid = child.id().to_string();
@@ -884,6 +886,12 @@ fn sigint_during_train_keeps_the_model_the_log_and_the_summary() {
     assert!(log.lines().all(|l| l.split(',').count() == columns), "every row is whole");
     let last_step: u64 = log.lines().last().unwrap().split(',').nth(3).unwrap().parse().unwrap();
     assert!(last_step <= stopped);
+    let log = std::fs::read_to_string(&metrics).unwrap();
+    assert!(log.starts_with("global_step,losses/td_loss,") && log.ends_with('\n'), "{log}");
+    assert!(log.lines().all(|l| l.split(',').count() == 10), "every row is whole: {log}");
+    let steps: Vec<u64> = log.lines().skip(1).map(|l| l.split(',').next().unwrap().parse().unwrap()).collect();
+    assert!(steps.len() >= 2 && steps.iter().enumerate().all(|(i, &s)| s == 5000 * (i as u64 + 1)), "{steps:?}");
+    assert!(*steps.last().unwrap() <= stopped);
     let names: Vec<String> =
         std::fs::read_dir(d.join("r")).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
     assert!(!names.iter().any(|n| n.contains(".tmp")), "{names:?}");

@@ -12,13 +12,24 @@ fn episodes_without_wall(path: &Path) -> Vec<String> {
     text.lines().map(|line| line.rsplit_once(',').unwrap().0.to_string()).collect()
 }
 
+/// The metrics log without its steps-per-second column (`charts/SPS`, the 8th).
+fn metrics_without_sps(path: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let without = |line: &str| -> String {
+        let cells: Vec<&str> = line.split(',').enumerate().filter(|&(i, _)| i != 7).map(|(_, c)| c).collect();
+        cells.join(",")
+    };
+    text.lines().map(without).collect()
+}
+
 fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
 /// The test, from the CLI: a run stopped by a real SIGINT after its first checkpoint and
 /// resumed ends with the model file, bit for bit, of the run that never stopped; its episode log
-/// has the same rows (wall times aside) and its summary says where it resumed; the finished run
+/// and metrics log have the same rows (wall times and steps per second aside) and its summary
+/// says where it resumed; the finished run
 /// removes its training state and keeps the checkpoints' models.
 #[cfg(unix)]
 #[test]
@@ -65,6 +76,13 @@ fn a_run_stopped_by_sigint_and_resumed_ends_with_the_model_of_the_run_that_never
         episodes_without_wall(&d.join("cut/episodes-env3.csv")),
         episodes_without_wall(&d.join("straight/episodes-env3.csv"))
     );
+    let metrics = metrics_without_sps(&d.join("cut/metrics.csv"));
+    assert_eq!(
+        metrics[0],
+        "global_step,losses/td_loss,losses/q_values,losses/td_error_abs,losses/grad_norm,losses/target_abs_q,charts/epsilon,charts/mean_return,charts/episodes"
+    );
+    assert_eq!(metrics.len(), 1 + 12, "a row every 5,000 steps");
+    assert_eq!(metrics, metrics_without_sps(&d.join("straight/metrics.csv")));
     let resumed = json(&d.join("cut/summary.json"));
     let never = json(&d.join("straight/summary.json"));
     assert_eq!(resumed[0]["resumed_at_step"].as_u64(), Some(stopped));

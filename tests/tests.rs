@@ -10,6 +10,7 @@ mod experiments;
 mod fuse;
 mod live;
 mod mcap;
+mod metrics;
 mod pictures;
 mod plot;
 mod resume;

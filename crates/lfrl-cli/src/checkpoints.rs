@@ -43,6 +43,8 @@ pub mod entry {
     pub const ROBOT: &str = "robot";
     /// `--checkpoint-every`, if any.
     pub const CHECKPOINT_EVERY: &str = "checkpoint_every";
+    /// The run's metrics log, a file name in the run folder (`metrics.csv`, `metrics-env2.csv`).
+    pub const METRICS: &str = "metrics";
     /// The lfrl version that wrote the state.
     pub const LFRL_VERSION: &str = "lfrl_version";
 }

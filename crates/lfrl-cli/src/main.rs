@@ -17,6 +17,7 @@ mod csv_rows;
 mod interrupt;
 mod live;
 mod mcap_log;
+mod metrics_log;
 mod observer;
 mod output;
 mod plot;

@@ -1,4 +1,4 @@
-//! The CLI's training observer: a progress bar and a per-episode CSV.
+//! The CLI's training observer: a progress bar, a per-episode CSV and the metrics CSV.
 
 use std::collections::VecDeque;
 use std::fs::File;
@@ -16,6 +16,7 @@ use crate::checkpoints::CheckpointWriter;
 use crate::csv_rows::{Decimals, writer_with_header};
 use crate::live::LiveView;
 use crate::mcap_log::{Decision, McapLog};
+use crate::metrics_log::MetricsLog;
 
 /// Columns of `episodes-*.csv`.
 const CSV_HEADER: [&str; 11] = [
@@ -48,7 +49,8 @@ struct EpisodeRow<'a> {
     wall_s: Decimals<3>,
 }
 
-/// Draws one progress bar and writes one CSV row per episode.
+/// Draws one progress bar, writes one CSV row per episode and, with a [`MetricsLog`], one per
+/// metrics report.
 pub struct CliObserver {
     bar: ProgressBar,
     csv: csv::Writer<Box<dyn std::io::Write + Send>>,
@@ -63,6 +65,8 @@ pub struct CliObserver {
     csv_error: Option<String>,
     /// Whether the run's one divergence warning was printed.
     warned: bool,
+    /// The run's `metrics.csv`.
+    metrics: Option<MetricsLog>,
     /// `--mcap`: the run's recording.
     mcap: Option<TrainRecorder>,
     /// `--live`: the run's live view.
@@ -178,6 +182,7 @@ impl CliObserver {
             started: Instant::now(),
             csv_error: None,
             warned: false,
+            metrics: None,
             mcap: None,
             live: None,
             plain: None,
@@ -219,6 +224,7 @@ impl CliObserver {
             started: Instant::now(),
             csv_error: None,
             warned: false,
+            metrics: None,
             mcap: None,
             live: None,
             plain: None,
@@ -271,24 +277,32 @@ impl CliObserver {
         self
     }
 
+    /// Also write every metrics report to `log`.
+    pub fn with_metrics(mut self, log: MetricsLog) -> CliObserver {
+        self.metrics = Some(log);
+        self
+    }
+
     /// Also record the run in `recorder`'s MCAP file.
     pub fn with_mcap(mut self, recorder: TrainRecorder) -> CliObserver {
         self.mcap = Some(recorder);
         self
     }
 
-    /// Flush the CSV (reporting the first write error, if any) and hand back the recordings.
-    pub fn finish(mut self) -> (Result<()>, Recordings) {
+    /// Flush the CSVs and hand back the recordings, with the first write error of each log.
+    pub fn finish(mut self) -> (Vec<anyhow::Error>, Recordings) {
         self.bar.finish();
         let recordings =
             Recordings { mcap: self.mcap.take(), live: self.live.take(), checkpoints: self.checkpoints.take() };
         let path = self.csv_path.display();
-        let flushed = match (self.csv.flush(), &self.csv_error) {
-            (Err(e), _) => Err(anyhow::Error::new(e).context(format!("cannot write episode log {path}"))),
-            (Ok(()), Some(e)) => Err(anyhow::anyhow!("cannot write episode log {path}: {e}")),
-            (Ok(()), None) => Ok(()),
-        };
-        (flushed, recordings)
+        let mut errors = Vec::new();
+        match (self.csv.flush(), &self.csv_error) {
+            (Err(e), _) => errors.push(anyhow::Error::new(e).context(format!("cannot write episode log {path}"))),
+            (Ok(()), Some(e)) => errors.push(anyhow::anyhow!("cannot write episode log {path}: {e}")),
+            (Ok(()), None) => {}
+        }
+        errors.extend(self.metrics.take().and_then(|log| log.finish().err()));
+        (errors, recordings)
     }
 
     fn refresh(&mut self) {
@@ -427,9 +441,13 @@ impl TrainObserver for CliObserver {
     fn on_metrics(&mut self, m: &MetricsReport) {
         warn_once(&mut self.warned, &self.bar, &format!("{} (seed {})", self.arena, self.seed), m);
         self.epsilon = m.epsilon;
+        if let Some(log) = &mut self.metrics {
+            log.write(m);
+        }
         if self.mcap.is_some() || self.live.is_some() {
             let value = serde_json::json!({
-                "td_loss": m.td_loss, "mean_abs_q": m.mean_abs_q, "sps": m.sps, "epsilon": m.epsilon,
+                "td_loss": m.td_loss, "q_values": m.q_values, "td_error_abs": m.td_error_abs,
+                "grad_norm": m.grad_norm, "mean_abs_q": m.mean_abs_q, "sps": m.sps, "epsilon": m.epsilon,
                 "mean_return": m.mean_return, "env_steps": m.global_step, "episodes": m.episodes,
             });
             if let Some(recorder) = &mut self.mcap {

@@ -19,6 +19,7 @@ use super::store::UploadRecord;
 use crate::checkpoints::{CheckpointRecord, CheckpointWriter};
 use crate::live::LiveView;
 use crate::mcap_log::{EvalRecorder, McapLog, RunInfo};
+use crate::metrics_log::MetricsLog;
 use crate::observer::{CliObserver, Recordings, TrainRecorder, bar_style};
 
 #[derive(clap::Args)]
@@ -54,7 +55,8 @@ pub struct Args {
     /// TOML file with [dqn] and [sim] tables (as written to the run folder's config.toml).
     #[arg(long, value_name = "FILE.toml")]
     pub config: Option<PathBuf>,
-    /// Folder for config.toml, episode CSVs and summary.json (default: runs/<time>-<arenas>-s<seed>).
+    /// Folder for config.toml, episode CSVs, metrics.csv and summary.json (default:
+    /// runs/<time>-<arenas>-s<seed>).
     #[arg(long, value_name = "DIR")]
     pub run_dir: Option<PathBuf>,
     /// Write into a --run-dir that is not empty (a previous run's files there are overwritten).
@@ -315,7 +317,9 @@ fn resume_job(args: &Args, dir: &Path) -> Result<Job> {
             .with_context(|| format!("{}: its eval_episodes entry is not a number", path.display()))?;
         let every = get(entry::CHECKPOINT_EVERY).map(|n| n.parse::<u64>()).transpose()?;
         settings.get_or_insert((eval_episodes, get(entry::UPLOAD), get(entry::ROBOT), every));
-        runs.push(JobRun { name, request: state.request().clone(), out, mcap: None, state: Some(state) });
+        // A state from before the metrics log names none: the one-run name.
+        let metrics = dir.join(get(entry::METRICS).unwrap_or_else(|| "metrics.csv".into()));
+        runs.push(JobRun { name, request: state.request().clone(), out, mcap: None, metrics, state: Some(state) });
     }
     let (eval_episodes, upload, robot, every) = settings.expect("at least one state");
     let checkpoint_every = args.checkpoint_every.or(every);
@@ -491,6 +495,8 @@ struct JobRun {
     mcap: Option<PathBuf>,
     /// `--resume`: the state it continues from.
     state: Option<lfrl_rl::TrainState>,
+    /// Its metrics log: `RUN_DIR/metrics.csv`, or `metrics-<name>.csv` beside the others'.
+    metrics: PathBuf,
 }
 
 /// Training runs with every input read and checked: what `lfrl train` and `lfrl transfer` run.
@@ -590,7 +596,8 @@ impl Job {
                 super::check_writable("--out", out)?;
             }
         }
-        check_run_files(&run_dir, &names, &outputs)?;
+        let metrics = per_run_paths(&run_dir.join("metrics.csv"), &names, "csv");
+        check_run_files(&run_dir, &names, &outputs, &metrics)?;
         let mcap_paths = match &mcap {
             Some(plan) => {
                 if plan.every == 0 {
@@ -611,7 +618,8 @@ impl Job {
             .zip(requests)
             .zip(outputs)
             .zip(mcap_paths)
-            .map(|(((name, request), out), mcap)| JobRun { name, request, out, mcap, state: None })
+            .zip(metrics)
+            .map(|((((name, request), out), mcap), metrics)| JobRun { name, request, out, mcap, metrics, state: None })
             .collect();
         // Last of the checks: a local store's folder is made here.
         let upload_url = upload.clone();
@@ -644,6 +652,7 @@ impl Job {
             (entry::OUT.to_string(), run.out.display().to_string()),
             (entry::OUT_ABSOLUTE.to_string(), absolute.display().to_string()),
             (entry::EVAL_EPISODES.to_string(), self.eval_episodes.to_string()),
+            (entry::METRICS.to_string(), super::experiment::file_name(&run.metrics)),
             (entry::LFRL_VERSION.to_string(), env!("CARGO_PKG_VERSION").to_string()),
         ]);
         let optional = [
@@ -700,6 +709,11 @@ impl Job {
                 Some(state) => CliObserver::resumed(bar, &csv, &run.name, run.request.seed, state)?,
                 None => CliObserver::new(bar, &csv, &run.name, run.request.seed)?,
             };
+            let metrics = match &run.state {
+                Some(state) => MetricsLog::resumed(&run.metrics, state.steps_done())?,
+                None => MetricsLog::create(&run.metrics)?,
+            };
+            observer = observer.with_metrics(metrics);
             // The candle backend cannot save its optimizer state (`--checkpoint-every` refuses it).
             if run.request.dqn.backend == lfrl_rl::Backend::Fast {
                 let entries = self.state_entries(run);
@@ -1043,7 +1057,7 @@ fn save_then_log(
     let mut kept = Vec::new();
     for ((outcome, observer), run) in saved.into_iter().zip(observers).zip(runs) {
         let (flushed, recordings) = observer.finish();
-        failures.extend(flushed.err());
+        failures.extend(flushed);
         match outcome {
             Some(outcome) => kept.push((run, outcome, recordings)),
             None => {
@@ -1064,20 +1078,26 @@ fn save_then_log(
 /// Where `--mcap [FILE]` puts each run's recording: FILE (default `RUN_DIR/run.mcap`) for one
 /// run; for several, FILE's stem plus `-<run>` beside it.
 fn mcap_paths(file: Option<&Path>, run_dir: &Path, names: &[String]) -> Vec<PathBuf> {
-    let file = file.map_or_else(|| run_dir.join("run.mcap"), Path::to_path_buf);
+    per_run_paths(&file.map_or_else(|| run_dir.join("run.mcap"), Path::to_path_buf), names, "mcap")
+}
+
+/// A file of each run named `names`: `file` itself for one run; for several, `file`'s stem plus
+/// `-<run>.<extension>` beside it (`metrics.csv` -> `metrics-env1.csv`, `metrics-env2.csv`).
+fn per_run_paths(file: &Path, names: &[String], extension: &str) -> Vec<PathBuf> {
     if names.len() == 1 {
-        return vec![file];
+        return vec![file.to_path_buf()];
     }
     let stem = file.file_stem().map_or_else(|| "run".into(), |s| s.to_string_lossy().into_owned());
-    names.iter().map(|name| file.with_file_name(format!("{stem}-{name}.mcap"))).collect()
+    names.iter().map(|name| file.with_file_name(format!("{stem}-{name}.{extension}"))).collect()
 }
 
 /// Refuse a folder, FIFO, device or socket where the run folder's files go (a `--force`d
 /// `--run-dir` may hold anything), before any training.
-fn check_run_files(run_dir: &Path, names: &[String], outputs: &[PathBuf]) -> Result<()> {
-    let logs = names.iter().map(|name| format!("episodes-{name}.csv"));
-    for file in ["config.toml".to_string(), "summary.json".to_string()].into_iter().chain(logs) {
-        super::check_target("run folder file", &run_dir.join(file))?;
+fn check_run_files(run_dir: &Path, names: &[String], outputs: &[PathBuf], metrics: &[PathBuf]) -> Result<()> {
+    let logs = names.iter().map(|name| run_dir.join(format!("episodes-{name}.csv")));
+    let files = ["config.toml", "summary.json"].map(|file| run_dir.join(file));
+    for file in files.into_iter().chain(logs).chain(metrics.iter().cloned()) {
+        super::check_target("run folder file", &file)?;
     }
     for out in outputs {
         super::check_target("model file", out)?;
@@ -1145,6 +1165,7 @@ mod tests {
             request: TrainRequest::new(arena, Default::default(), dqn, 1),
             out,
             mcap: None,
+            metrics: PathBuf::from("run/metrics.csv"),
             state: None,
         }
     }

@@ -46,7 +46,7 @@ pub struct Args {
     /// TOML file with [dqn] and [sim] tables.
     #[arg(long, value_name = "FILE.toml")]
     config: Option<PathBuf>,
-    /// Folder for config.toml, episode CSVs and summary.json.
+    /// Folder for config.toml, episode CSVs, metrics.csv and summary.json.
     #[arg(long, value_name = "DIR")]
     run_dir: Option<PathBuf>,
     /// Write into a --run-dir that is not empty (a previous run's files there are overwritten).
