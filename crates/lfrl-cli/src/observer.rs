@@ -400,7 +400,10 @@ impl TrainObserver for CliObserver {
             epsilon: Decimals(f64::from(r.epsilon)),
             wall_s: Decimals(self.wall_s()),
         };
-        if let Err(e) = self.csv.serialize(&row)
+        // Each row goes out whole (one write), so a second Ctrl-C, which exits at once, leaves no
+        // row cut in half.
+        let written = self.csv.serialize(&row).and_then(|()| self.csv.flush().map_err(csv::Error::from));
+        if let Err(e) = written
             && self.csv_error.is_none()
         {
             self.csv_error = Some(e.to_string());

@@ -195,9 +195,7 @@ pub(crate) struct SavedRun {
     pub loop_f32: [f32; 2],
     /// loss_sum, requirement_wall_s (NaN: none), wall_s.
     pub loop_f64: [f64; 3],
-    /// The sums of the batches' mean Q and mean |TD error| since the last metrics report (NaN
-    /// in a file from a build before them, which has no `loop.td_sums`: the first report after
-    /// resuming it has no `q_values` and `td_error_abs`).
+    /// The sums of the batches' mean Q and mean |TD error| since the last metrics report.
     pub td_sums: [f64; 2],
 }
 
@@ -476,10 +474,7 @@ fn decode(bytes: &[u8]) -> Result<TrainState, String> {
     let obs = reader.f32("obs", Some(&[n_in]))?;
     let loop_f32: [f32; 2] = reader.f32("loop.f32", Some(&[2]))?.try_into().expect("shape checked");
     let loop_f64: [f64; 3] = reader.f64("loop.f64", 3)?.try_into().expect("shape checked");
-    let td_sums: [f64; 2] = match file.tensor("loop.td_sums") {
-        Ok(_) => reader.f64("loop.td_sums", 2)?.try_into().expect("shape checked"),
-        Err(_) => [f64::NAN; 2],
-    };
+    let td_sums: [f64; 2] = reader.f64("loop.td_sums", 2)?.try_into().expect("shape checked");
     let env_f64 = reader.f64("env.f64", 9)?;
     let env_f32 = reader.f32("env.f32", Some(&[3 + OBS_DIM]))?;
     let env_rng_seed: [u8; 32] = reader.bytes("env.rng_seed", Some(32))?.try_into().expect("shape checked");
