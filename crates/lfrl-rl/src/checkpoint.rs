@@ -11,52 +11,27 @@
 use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
+use std::time::Instant;
 
 use lfrl_sim::{ArenaSpec, EnvState, N_ACTIONS, OBS_DIM, PreviousGoal, SimConfig};
 use rand_chacha::ChaCha8Rng;
 use safetensors::{Dtype, SafeTensors, View};
 use serde::{Deserialize, Serialize};
 
-use crate::dqn::{DqnConfig, Run, Start, TrainRequest};
+use crate::dqn::{Checkpoint, Clock, DqnConfig, LossMean, Run, Start, TrainObserver, TrainOutcome, TrainRequest};
 use crate::model_file::ModelFile;
 use crate::network::{MlpParams, OptimizerState};
 use crate::{Error, Result};
 
 /// The `format` metadata entry of a training state file.
-pub const STATE_FORMAT: &str = "lfrl-train-state";
+pub const STATE_FORMAT: &str = crate::model_file::TRAIN_STATE_FORMAT;
 /// The `format_version` this build writes and reads.
 pub const STATE_FORMAT_VERSION: u32 = 1;
 /// The largest training state file read: two replay buffers' worth of the 4 GiB limit (the
 /// buffer and the `--keep-states` log beside it) and 1 GiB for the rest.
 pub const MAX_STATE_FILE_BYTES: u64 = 2 * crate::dqn::MAX_REPLAY_BYTES + (1 << 30);
 
-/// A run between two steps, handed to
-/// [`TrainObserver::on_checkpoint`](crate::TrainObserver::on_checkpoint): everything it would
-/// need to go on, borrowed from the loop.
-pub struct Checkpoint<'a> {
-    pub(crate) request: &'a TrainRequest,
-    pub(crate) run: &'a Run,
-}
-
 impl Checkpoint<'_> {
-    /// Environment steps taken so far.
-    pub fn steps_done(&self) -> u64 {
-        self.run.steps_done
-    }
-
-    /// Episodes finished so far.
-    pub fn episodes(&self) -> u64 {
-        self.run.episodes.episode
-    }
-
-    /// The online network as a model file of the steps so far (no `states`: those are drawn
-    /// when training ends), with `checkpoint_step` in its metadata.
-    pub fn model(&self) -> ModelFile {
-        let mut model = crate::dqn::model_of(self.request, self.run.q_network.params(), self.run, Vec::new());
-        model.meta.extra.insert("checkpoint_step".into(), self.run.steps_done.to_string());
-        model
-    }
-
     /// Write the run's whole state to `path` (a temporary file renamed over it), with `extra`
     /// (the caller's own entries, such as where the model goes) beside it; returns the file's
     /// size in bytes. [`TrainState::load`] reads it back.
@@ -148,6 +123,93 @@ impl TrainState {
     /// Wall seconds the run had trained before the state was saved.
     pub fn wall_s(&self) -> f64 {
         self.saved.loop_f64[2]
+    }
+}
+
+/// Continue a run from a training state a [`Checkpoint`] saved: the outcome, and the model bit
+/// for bit, are those the run would have had without stopping (the observer sees the episodes
+/// and metrics from the checkpoint on; its wall times count the time before it too).
+pub fn resume(state: TrainState, observer: &mut dyn TrainObserver) -> Result<TrainOutcome> {
+    let TrainState { request, saved, .. } = state;
+    request.dqn.validate()?;
+    crate::dqn::check_extractor(request.start.extractor())?;
+    crate::network::set_flush_to_zero();
+    let clock = Clock { started: Instant::now(), before_s: saved.loop_f64[2] };
+    observer.on_start();
+    let mut run = Run::new(&request, clock)?;
+    run.restore(&request, saved).map_err(|reason| Error::State { path: "(resumed)".into(), reason })?;
+    run.go(&request, observer)
+}
+
+/// [`resume`] several runs at once, as [`train_parallel`](crate::train_parallel) trains them: `observers[i]` watching
+/// `states[i]`'s run, on a pool of `threads` threads.
+pub fn resume_parallel<O: TrainObserver + Send>(
+    states: Vec<TrainState>,
+    observers: &mut [O],
+    threads: usize,
+) -> Result<Vec<Result<TrainOutcome>>> {
+    use rayon::prelude::*;
+    assert_eq!(states.len(), observers.len(), "one observer per state");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()
+        .map_err(|e| Error::Threads { threads, reason: e.to_string() })?;
+    Ok(pool.install(|| {
+        states.into_par_iter().zip(observers.par_iter_mut()).map(|(state, observer)| resume(state, observer)).collect()
+    }))
+}
+
+impl Run {
+    /// Put back a saved run's state into this fresh run of the same request.
+    fn restore(&mut self, request: &TrainRequest, saved: SavedRun) -> Result<(), String> {
+        let c = &saved.counters;
+        if c.steps_done > request.dqn.total_timesteps {
+            return Err(format!(
+                "it is at step {}, past the run's {} steps",
+                c.steps_done, request.dqn.total_timesteps
+            ));
+        }
+        self.rng = saved.rng()?;
+        self.env.set_state(&saved.env).map_err(|e| e.to_string())?;
+        self.q_network.set_params(&saved.online);
+        if !self.q_network.set_optimizer_state(&saved.optimizer) {
+            return Err(format!("the {:?} backend cannot take an optimizer state", request.dqn.backend));
+        }
+        self.target_params = saved.target;
+        let replay = crate::replay::ReplayParts {
+            next: c.replay_next,
+            obs: &saved.replay_obs,
+            next_obs: &saved.replay_next_obs,
+            actions: &saved.replay_actions,
+            rewards: &saved.replay_rewards,
+            terminated: &saved.replay_terminated,
+        };
+        self.replay.refill(&replay)?;
+        match (&mut self.state_log, &saved.state_log, c.state_log_next) {
+            (Some(log), Some(obs), Some(next)) => log.refill(obs, next)?,
+            (None, None, None) => {}
+            _ => return Err("its state log does not match keep_states".into()),
+        }
+        if saved.obs.len() != self.obs.len() {
+            return Err(format!("its observation has {} inputs, the network {}", saved.obs.len(), self.obs.len()));
+        }
+        self.obs.copy_from_slice(&saved.obs);
+        let [epsilon, episodic_return] = saved.loop_f32;
+        let [loss_sum, requirement_wall_s, _] = saved.loop_f64;
+        self.epsilon = epsilon;
+        let [q_sum, abs_td_error_sum] = saved.td_sums;
+        self.losses = LossMean { sums: [loss_sum, q_sum, abs_td_error_sum], count: c.loss_count };
+        let e = &mut self.episodes;
+        e.streak = c.streak;
+        e.requirement_step = c.requirement_step;
+        e.requirement_wall_s = (!requirement_wall_s.is_nan()).then_some(requirement_wall_s);
+        e.episode = c.episode;
+        e.episodic_return = episodic_return;
+        e.length = c.length;
+        e.goals = c.goals;
+        e.returns = saved.returns;
+        self.steps_done = c.steps_done;
+        Ok(())
     }
 }
 

@@ -11,7 +11,6 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{Checkpoint, TrainState};
 use crate::model_file::{ModelFile, ModelMeta};
 #[cfg(feature = "candle")]
 use crate::network::CandleMlp;
@@ -535,7 +534,7 @@ pub trait TrainObserver {
     }
     /// The run's whole state, between two steps: when [`TrainObserver::checkpoint_due`] said
     /// so, and when [`TrainObserver::stop_requested`] stopped the run (so a stopped run can be
-    /// resumed). [`Checkpoint::save`] writes it; [`resume`] continues from the file.
+    /// resumed). [`Checkpoint::save`] writes it; [`resume`](crate::resume) continues from the file.
     fn on_checkpoint(&mut self, _checkpoint: &Checkpoint<'_>) {}
 }
 
@@ -675,7 +674,7 @@ fn make_network(dqn: &DqnConfig, params: MlpParams) -> Result<Box<dyn QNetwork>>
 /// Deterministic: the same request gives the same model, bit for bit. Sets flush-to-zero on the
 /// calling thread (subnormal Adam moments otherwise slow updates down). When the observer asks
 /// ([`TrainObserver::checkpoint_due`]), and when it stops the run, it is handed a
-/// [`Checkpoint`] of the whole state, from which [`resume`] continues.
+/// [`Checkpoint`] of the whole state, from which [`resume`](crate::resume) continues.
 pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result<TrainOutcome> {
     request.dqn.validate()?;
     check_extractor(request.start.extractor())?;
@@ -686,26 +685,39 @@ pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result
     run.go(request, observer)
 }
 
-/// Continue a run from a training state a [`Checkpoint`] saved: the outcome, and the model bit
-/// for bit, are those the run would have had without stopping (the observer sees the episodes
-/// and metrics from the checkpoint on; its wall times count the time before it too).
-pub fn resume(state: TrainState, observer: &mut dyn TrainObserver) -> Result<TrainOutcome> {
-    let TrainState { request, saved, .. } = state;
-    request.dqn.validate()?;
-    check_extractor(request.start.extractor())?;
-    set_flush_to_zero();
-    let clock = Clock { started: Instant::now(), before_s: saved.loop_f64[2] };
-    observer.on_start();
-    let mut run = Run::new(&request, clock)?;
-    run.restore(&request, saved).map_err(|reason| Error::State { path: "(resumed)".into(), reason })?;
-    run.go(&request, observer)
+/// A run between two steps, handed to
+/// [`TrainObserver::on_checkpoint`](crate::TrainObserver::on_checkpoint): everything it would
+/// need to go on, borrowed from the loop.
+pub struct Checkpoint<'a> {
+    pub(crate) request: &'a TrainRequest,
+    pub(crate) run: &'a Run,
+}
+
+impl Checkpoint<'_> {
+    /// Environment steps taken so far.
+    pub fn steps_done(&self) -> u64 {
+        self.run.steps_done
+    }
+
+    /// Episodes finished so far.
+    pub fn episodes(&self) -> u64 {
+        self.run.episodes.episode
+    }
+
+    /// The online network as a model file of the steps so far (no `states`: those are drawn
+    /// when training ends), with `checkpoint_step` in its metadata.
+    pub fn model(&self) -> ModelFile {
+        let mut model = model_of(self.request, self.run.q_network.params(), self.run, Vec::new());
+        model.meta.extra.insert("checkpoint_step".into(), self.run.steps_done.to_string());
+        model
+    }
 }
 
 /// Wall time of a run, across a resume.
 pub(crate) struct Clock {
-    started: Instant,
+    pub(crate) started: Instant,
     /// Seconds the run took before it was resumed.
-    before_s: f64,
+    pub(crate) before_s: f64,
 }
 
 impl Clock {
@@ -756,7 +768,7 @@ pub(crate) struct Run {
 
 impl Run {
     /// A run at step 0: seeded RNG, environment reset, initial parameters, empty buffers.
-    fn new(request: &TrainRequest, clock: Clock) -> Result<Run> {
+    pub(crate) fn new(request: &TrainRequest, clock: Clock) -> Result<Run> {
         let TrainRequest { arena, sim, dqn, seed, start } = request;
         let mut rng = ChaCha8Rng::seed_from_u64(*seed);
         let env_seed: u64 = rng.random();
@@ -800,60 +812,8 @@ impl Run {
         })
     }
 
-    /// Put back a saved run's state into this fresh run of the same request.
-    fn restore(&mut self, request: &TrainRequest, saved: crate::checkpoint::SavedRun) -> Result<(), String> {
-        let c = &saved.counters;
-        if c.steps_done > request.dqn.total_timesteps {
-            return Err(format!(
-                "it is at step {}, past the run's {} steps",
-                c.steps_done, request.dqn.total_timesteps
-            ));
-        }
-        self.rng = saved.rng()?;
-        self.env.set_state(&saved.env).map_err(|e| e.to_string())?;
-        self.q_network.set_params(&saved.online);
-        if !self.q_network.set_optimizer_state(&saved.optimizer) {
-            return Err(format!("the {:?} backend cannot take an optimizer state", request.dqn.backend));
-        }
-        self.target_params = saved.target;
-        let replay = crate::replay::ReplayParts {
-            next: c.replay_next,
-            obs: &saved.replay_obs,
-            next_obs: &saved.replay_next_obs,
-            actions: &saved.replay_actions,
-            rewards: &saved.replay_rewards,
-            terminated: &saved.replay_terminated,
-        };
-        self.replay.refill(&replay)?;
-        match (&mut self.state_log, &saved.state_log, c.state_log_next) {
-            (Some(log), Some(obs), Some(next)) => log.refill(obs, next)?,
-            (None, None, None) => {}
-            _ => return Err("its state log does not match keep_states".into()),
-        }
-        if saved.obs.len() != self.obs.len() {
-            return Err(format!("its observation has {} inputs, the network {}", saved.obs.len(), self.obs.len()));
-        }
-        self.obs.copy_from_slice(&saved.obs);
-        let [epsilon, episodic_return] = saved.loop_f32;
-        let [loss_sum, requirement_wall_s, _] = saved.loop_f64;
-        self.epsilon = epsilon;
-        let [q_sum, abs_td_error_sum] = saved.td_sums;
-        self.losses = LossMean { sums: [loss_sum, q_sum, abs_td_error_sum], count: c.loss_count };
-        let e = &mut self.episodes;
-        e.streak = c.streak;
-        e.requirement_step = c.requirement_step;
-        e.requirement_wall_s = (!requirement_wall_s.is_nan()).then_some(requirement_wall_s);
-        e.episode = c.episode;
-        e.episodic_return = episodic_return;
-        e.length = c.length;
-        e.goals = c.goals;
-        e.returns = saved.returns;
-        self.steps_done = c.steps_done;
-        Ok(())
-    }
-
     /// Train from `steps_done` to the end of the budget, a stop request, or the requirement.
-    fn go(mut self, request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result<TrainOutcome> {
+    pub(crate) fn go(mut self, request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result<TrainOutcome> {
         let dqn = &request.dqn;
         // An episode resumed mid-way is not shown: it started before the observer was there.
         let mut recording = self.steps_done == 0 && observer.records_episode(0);
@@ -1005,7 +965,7 @@ fn kept_states(log: Option<&crate::replay::StateLog>, keep: usize, seed: u64) ->
 }
 
 /// Refuse a feature extractor that does not map the observation to the action values.
-fn check_extractor(features: Option<&MlpParams>) -> Result<()> {
+pub(crate) fn check_extractor(features: Option<&MlpParams>) -> Result<()> {
     match features {
         Some(f) if f.n_inputs() != OBS_DIM || f.n_outputs() != N_ACTIONS => Err(Error::Incompatible(format!(
             "a feature extractor must map the {OBS_DIM} observation values to {N_ACTIONS} action values, this one has layer sizes {:?}",
@@ -1199,24 +1159,6 @@ fn sync_target(target: &mut MlpParams, online: &MlpParams, tau: f32) {
             }
         }
     }
-}
-
-/// [`resume`] several runs at once, as [`train_parallel`] trains them: `observers[i]` watching
-/// `states[i]`'s run, on a pool of `threads` threads.
-pub fn resume_parallel<O: TrainObserver + Send>(
-    states: Vec<TrainState>,
-    observers: &mut [O],
-    threads: usize,
-) -> Result<Vec<Result<TrainOutcome>>> {
-    use rayon::prelude::*;
-    assert_eq!(states.len(), observers.len(), "one observer per state");
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads.max(1))
-        .build()
-        .map_err(|e| Error::Threads { threads, reason: e.to_string() })?;
-    Ok(pool.install(|| {
-        states.into_par_iter().zip(observers.par_iter_mut()).map(|(state, observer)| resume(state, observer)).collect()
-    }))
 }
 
 /// Train several private models at once on an explicit rayon pool of `threads` threads, one

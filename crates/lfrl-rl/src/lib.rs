@@ -31,11 +31,13 @@
 
 #![warn(missing_docs)]
 
-pub use crate::checkpoint::{Checkpoint, MAX_STATE_FILE_BYTES, STATE_FORMAT, STATE_FORMAT_VERSION, TrainState};
+pub use crate::checkpoint::{
+    MAX_STATE_FILE_BYTES, STATE_FORMAT, STATE_FORMAT_VERSION, TrainState, resume, resume_parallel,
+};
 pub use crate::dqn::{
-    Backend, DEFAULT_KEEP_STATES, DqnConfig, EpisodeReport, EpsilonSchedule, MAX_BATCH, MAX_KEEP_STATES,
+    Backend, Checkpoint, DEFAULT_KEEP_STATES, DqnConfig, EpisodeReport, EpsilonSchedule, MAX_BATCH, MAX_KEEP_STATES,
     MAX_REPLAY_BYTES, MAX_SANE_Q, MetricsReport, NoObserver, REQUIREMENT_STREAK, STATES_STREAM, Start, TdLoss, TdStats,
-    TrainObserver, TrainOutcome, TrainRequest, linear_schedule, resume, resume_parallel, train, train_parallel,
+    TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train, train_parallel,
 };
 pub use crate::error::{Error, Result, human_bytes};
 pub use crate::eval::{

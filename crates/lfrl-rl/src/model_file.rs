@@ -39,6 +39,9 @@ use crate::provenance::{LINEAGE_KEYS, Provenance};
 pub const FORMAT: &str = "lfrl-q-network";
 /// The model file version this build writes and reads.
 pub const FORMAT_VERSION: u32 = 1;
+/// The `format` entry of a training state ([`TrainState`](crate::TrainState)), named in the
+/// error when one is given as a model.
+pub(crate) const TRAIN_STATE_FORMAT: &str = "lfrl-train-state";
 
 /// Metadata keys written by [`ModelFile`] besides the lineage; [`ModelMeta::extra`] may not use them.
 const RESERVED_KEYS: [&str; 9] =
@@ -460,7 +463,7 @@ fn decode_meta(metadata: &HashMap<String, String>, tensor_names: &[&str]) -> Res
     };
     match metadata.get("format") {
         Some(format) if format == FORMAT => {}
-        Some(format) if format == crate::checkpoint::STATE_FORMAT => {
+        Some(format) if format == TRAIN_STATE_FORMAT => {
             return Err("this is a training state, not a model: `lfrl train --resume RUN_DIR` continues it, and \
                         the run's models are its --out and RUN_DIR/checkpoints/<run>-<step>.st"
                 .to_string());
