@@ -170,7 +170,18 @@ impl CliObserver {
     ) -> Result<CliObserver> {
         let csv = writer_with_header(sink, &CSV_HEADER)
             .with_context(|| format!("cannot write episode log {}", csv_path.display()))?;
-        Ok(CliObserver {
+        Ok(CliObserver::of_csv(bar, csv, csv_path, arena, seed))
+    }
+
+    /// An observer of a new run writing episode rows to `csv`.
+    fn of_csv(
+        bar: ProgressBar,
+        csv: csv::Writer<Box<dyn std::io::Write + Send>>,
+        csv_path: &Path,
+        arena: &str,
+        seed: u64,
+    ) -> CliObserver {
+        CliObserver {
             bar,
             csv,
             csv_path: csv_path.to_path_buf(),
@@ -189,7 +200,7 @@ impl CliObserver {
             checkpoints: None,
             before_s: 0.0,
             start_step: 0,
-        })
+        }
     }
 
     /// An observer that continues a resumed run's CSV at `csv_path`: its header and the rows
@@ -213,24 +224,11 @@ impl CliObserver {
         let returns = state.returns();
         bar.set_position(state.steps_done());
         Ok(CliObserver {
-            bar,
-            csv,
-            csv_path: csv_path.to_path_buf(),
-            arena: arena.to_string(),
-            seed,
             recent: returns[returns.len().saturating_sub(20)..].iter().copied().collect(),
             episodes: state.episodes(),
-            epsilon: 1.0,
-            started: Instant::now(),
-            csv_error: None,
-            warned: false,
-            metrics: None,
-            mcap: None,
-            live: None,
-            plain: None,
-            checkpoints: None,
             before_s: state.wall_s(),
             start_step: state.steps_done(),
+            ..CliObserver::of_csv(bar, csv, csv_path, arena, seed)
         })
     }
 

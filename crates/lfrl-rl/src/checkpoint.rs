@@ -141,8 +141,8 @@ pub fn resume(state: TrainState, observer: &mut dyn TrainObserver) -> Result<Tra
     run.go(&request, observer)
 }
 
-/// [`resume`] several runs at once, as [`train_parallel`](crate::train_parallel) trains them: `observers[i]` watching
-/// `states[i]`'s run, on a pool of `threads` threads.
+/// [`resume`] several runs at once, as [`train_parallel`](crate::train_parallel) trains them:
+/// `observers[i]` watching `states[i]`'s run, on a pool of `threads` threads.
 pub fn resume_parallel<O: TrainObserver + Send>(
     states: Vec<TrainState>,
     observers: &mut [O],
@@ -150,11 +150,7 @@ pub fn resume_parallel<O: TrainObserver + Send>(
 ) -> Result<Vec<Result<TrainOutcome>>> {
     use rayon::prelude::*;
     assert_eq!(states.len(), observers.len(), "one observer per state");
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads.max(1))
-        .build()
-        .map_err(|e| Error::Threads { threads, reason: e.to_string() })?;
-    Ok(pool.install(|| {
+    Ok(crate::dqn::thread_pool(threads)?.install(|| {
         states.into_par_iter().zip(observers.par_iter_mut()).map(|(state, observer)| resume(state, observer)).collect()
     }))
 }

@@ -1161,6 +1161,14 @@ fn sync_target(target: &mut MlpParams, online: &MlpParams, tau: f32) {
     }
 }
 
+/// The rayon pool of `threads` threads (at least one) that runs training runs side by side.
+pub(crate) fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()
+        .map_err(|e| Error::Threads { threads, reason: e.to_string() })
+}
+
 /// Train several private models at once on an explicit rayon pool of `threads` threads, one
 /// agent per task, `observers[i]` watching `requests[i]` (the caller keeps them, to read what
 /// they gathered). Each run is as deterministic as when trained alone. Results in the order of
@@ -1172,11 +1180,7 @@ pub fn train_parallel<O: TrainObserver + Send>(
 ) -> Result<Vec<Result<TrainOutcome>>> {
     use rayon::prelude::*;
     assert_eq!(requests.len(), observers.len(), "one observer per request");
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads.max(1))
-        .build()
-        .map_err(|e| Error::Threads { threads, reason: e.to_string() })?;
-    Ok(pool.install(|| {
+    Ok(thread_pool(threads)?.install(|| {
         requests.par_iter().zip(observers.par_iter_mut()).map(|(request, observer)| train(request, observer)).collect()
     }))
 }
