@@ -849,24 +849,13 @@ fn progress_without_a_terminal_is_plain_lines() {
 fn sigint_during_train_keeps_the_model_the_log_and_the_summary() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let child = std::process::Command::new(crate::util::lfrl_bin())
-        .args(["train", "--env", "env2", "--steps", "5000000", "--run-dir", "r", "-q"])
-        .current_dir(d)
-        .stderr(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let (child, pid) = crate::util::spawn(&["train", "--env", "env2", "--steps", "5000000", "--run-dir", "r", "-q"], d);
     // Wait for some finished episodes and two metrics rows, then interrupt.
     let csv = d.join("r/episodes-env2.csv");
     let metrics = d.join("r/metrics.csv");
     let lines = |path: &Path| std::fs::read_to_string(path).map_or(0, |t| t.lines().count());
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
-    while lines(&csv) < 5 || lines(&metrics) < 3 {
-        assert!(std::time::Instant::now() < deadline, "no episodes or metrics logged");
-        std::thread::sleep(std::time::Duration::from_millis(50));
-    }
-    let pid = child.id().to_string();
-    assert!(std::process::Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    crate::util::wait_until(120, "no episodes or metrics logged", || lines(&csv) >= 5 && lines(&metrics) >= 3);
+    crate::util::interrupt(&pid);
     let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(130), "{stderr}");
@@ -906,13 +895,8 @@ fn sigint_during_fuse_keeps_the_best_student_so_far() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     crate::util::ok(&["train", "--env", "env1", "--steps", "500", "--eval-episodes", "0", "-q", "--out", "a.st"], d);
-    let mut child = std::process::Command::new(crate::util::lfrl_bin())
-        .args(["fuse", "a.st", "--out", "s.st", "--samples", "5000", "--epochs", "1000000", "--patience", "0"])
-        .current_dir(d)
-        .stderr(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let fuse = ["fuse", "a.st", "--out", "s.st", "--samples", "5000", "--epochs", "1000000", "--patience", "0"];
+    let (mut child, pid) = crate::util::spawn(&fuse, d);
     // Without a terminal fuse prints plain lines: wait for the distillation to start.
     let mut stderr = std::io::BufReader::new(child.stderr.take().unwrap());
     let mut seen = String::new();
@@ -925,8 +909,7 @@ fn sigint_during_fuse_keeps_the_best_student_so_far() {
         }
     }
     std::thread::sleep(std::time::Duration::from_millis(300));
-    let pid = child.id().to_string();
-    assert!(std::process::Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    crate::util::interrupt(&pid);
     let mut rest = String::new();
     std::io::Read::read_to_string(&mut stderr, &mut rest).unwrap();
     let status = child.wait().unwrap();

@@ -6,6 +6,8 @@ use std::path::Path;
 use lfrl_rl::ModelFile;
 
 use crate::util::{fails, ok};
+#[cfg(unix)]
+use crate::util::{interrupt, spawn, wait_until};
 
 /// Header and rows of a CSV file.
 fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
@@ -299,26 +301,6 @@ fn reproduce_table1_and_transfer_write_their_tables() {
     assert!(rows.iter().all(|r| r[1] == "test1"), "only the transfer runs' curves");
 }
 
-/// `lfrl args..` in `dir`, its output piped, and its process id for `kill`.
-#[cfg(unix)]
-fn spawn(args: &[&str], dir: &Path) -> (std::process::Child, String) {
-    let child = std::process::Command::new(crate::util::lfrl_bin())
-        .args(args)
-        .current_dir(dir)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let pid = child.id().to_string();
-    (child, pid)
-}
-
-/// A real SIGINT to process `pid`.
-#[cfg(unix)]
-fn interrupt(pid: &str) {
-    assert!(std::process::Command::new("kill").args(["-INT", pid]).status().unwrap().success());
-}
-
 /// Every file under `dir`, as paths relative to it.
 fn files_under(dir: &Path) -> Vec<String> {
     let mut files = Vec::new();
@@ -360,11 +342,7 @@ fn sigint_during_lifelong_keeps_the_finished_rounds() {
     let (child, pid) = spawn(&[&args[..], &["--threads", "2", "--retention-episodes", "2", "--out", "ll"]].concat(), d);
     // The second seed's 1G is saved last in the first round.
     let last_of_round_one = d.join("ll/models/shared-1G-s2.st");
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
-    while !last_of_round_one.is_file() {
-        assert!(std::time::Instant::now() < deadline, "no first round");
-        std::thread::sleep(std::time::Duration::from_millis(20));
-    }
+    wait_until(300, "no first round", || last_of_round_one.is_file());
     interrupt(&pid);
     let out = child.wait_with_output().unwrap();
     let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));

@@ -1,10 +1,10 @@
 //! `lfrl train --checkpoint-every N` and `lfrl train --resume RUN_DIR`.
 
 use std::path::Path;
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
 
 use crate::util::{fails, ok};
+#[cfg(unix)]
+use crate::util::{interrupt, spawn, wait_until};
 
 /// The episode log without its wall-clock column.
 fn episodes_without_wall(path: &Path) -> Vec<String> {
@@ -42,20 +42,10 @@ fn a_run_stopped_by_sigint_and_resumed_ends_with_the_model_of_the_run_that_never
     }
     ok(&with(&train, "straight"), d);
 
-    let child = Command::new(crate::util::lfrl_bin())
-        .args(with(&train, "cut"))
-        .current_dir(d)
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let (child, pid) = spawn(&with(&train, "cut"), d);
     let first = d.join("cut/checkpoints/env3-3000.st");
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while !first.exists() {
-        assert!(Instant::now() < deadline, "no checkpoint written");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let pid = child.id().to_string();
-    assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    wait_until(120, "no checkpoint written", || first.exists());
+    interrupt(&pid);
     let out = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(130), "{stderr}");
@@ -168,21 +158,11 @@ fn a_training_state_given_as_a_model_is_named_for_what_it_is() {
         d,
     );
     // A finished run removed its state; stopping one keeps it.
-    let mut child = Command::new(crate::util::lfrl_bin())
-        .args(["train", "--env", "env1", "--steps", "5000000", "--run-dir", "s", "-q"])
-        .current_dir(d)
-        .stderr(Stdio::null())
-        .stdout(Stdio::null())
-        .spawn()
-        .unwrap();
+    let (child, pid) = spawn(&["train", "--env", "env1", "--steps", "5000000", "--run-dir", "s", "-q"], d);
     let csv = d.join("s/episodes-env1.csv");
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) < 3 {
-        assert!(Instant::now() < deadline, "no episodes logged");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    assert!(Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap().success());
-    assert_eq!(child.wait().unwrap().code(), Some(130));
+    wait_until(120, "no episodes logged", || std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) >= 3);
+    interrupt(&pid);
+    assert_eq!(child.wait_with_output().unwrap().status.code(), Some(130));
     let err = fails(&["inspect", "s/checkpoints/env1.state"], d);
     assert!(err.contains("s/checkpoints/env1.state: this is a training state, not a model: `lfrl train --resume RUN_DIR` continues it"), "{err}");
     ok(&["inspect", "r/checkpoints/env1-500.st"], d);

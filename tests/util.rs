@@ -66,3 +66,34 @@ pub fn fails(args: &[&str], dir: &Path) -> String {
     );
     stderr
 }
+
+/// `lfrl args..` in `dir`, started and left running, its output piped, and its process id for
+/// [`interrupt`].
+#[cfg(unix)]
+pub fn spawn(args: &[&str], dir: &Path) -> (std::process::Child, String) {
+    let child = Command::new(lfrl_bin())
+        .args(args)
+        .current_dir(dir)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start lfrl");
+    let pid = child.id().to_string();
+    (child, pid)
+}
+
+/// A real SIGINT to process `pid`.
+#[cfg(unix)]
+pub fn interrupt(pid: &str) {
+    assert!(Command::new("kill").args(["-INT", pid]).status().unwrap().success());
+}
+
+/// Polls `done` every 20 ms until it holds; fails naming `what` after `seconds`.
+#[cfg(unix)]
+pub fn wait_until(seconds: u64, what: &str, mut done: impl FnMut() -> bool) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(seconds);
+    while !done() {
+        assert!(std::time::Instant::now() < deadline, "{what}");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
