@@ -5,7 +5,7 @@ use std::path::Path;
 
 use crate::util::ok;
 
-/// The columns the README documents, in order.
+/// The columns docs/formats.md documents, in order.
 const COLUMNS: [&str; 10] = [
     "global_step",
     "losses/td_loss",
@@ -92,10 +92,13 @@ fn train_writes_metrics_csv_every_metrics_interval_steps() {
 }
 
 #[test]
-fn the_readme_documents_every_column() {
-    let readme = include_str!("../README.md");
+fn the_docs_document_every_column() {
+    let formats = include_str!("../docs/formats.md");
     for name in COLUMNS {
-        assert!(readme.contains(&format!("`{name}`")), "README.md does not name the column `{name}`");
+        assert!(formats.contains(&format!("`{name}`")), "docs/formats.md does not name the column `{name}`");
     }
-    assert!(readme.contains("`metrics.csv`") && readme.contains("`metrics-<run>.csv`"), "README.md names the file");
+    assert!(
+        formats.contains("`metrics.csv`") && formats.contains("`metrics-<run>.csv`"),
+        "docs/formats.md names the file"
+    );
 }

@@ -5,6 +5,7 @@ mod util;
 
 mod cli;
 mod cloud;
+mod docs;
 mod evolve;
 mod experiments;
 mod fuse;
