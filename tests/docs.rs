@@ -73,8 +73,8 @@ fn shell_words(line: &str) -> Result<Vec<String>, String> {
     let mut chars = line.chars().peekable();
     loop {
         while chars.next_if(|c| c.is_whitespace()).is_some() {}
-        match chars.peek() {
-            None | Some('#') | Some('>') => break,
+        match chars.peek().copied() {
+            None | Some('#' | '>') => break,
             Some('2') if line_has_redirection_at(&chars) => break,
             _ => {}
         }
@@ -232,7 +232,8 @@ $ lfrl fuse a.st [--samples 50000]
 fn console_blocks_refuse_what_cannot_be_checked() {
     for (line, why) in [
         ("$ cargo test --workspace --release", "not an lfrl command"),
-        ("$ for s in 1 2; do lfrl train --seed $s; done", "not an lfrl command"),
+        ("$ for s in 1 2; do lfrl train --seed $s; done", "shell syntax `;`"),
+        ("$ examples/fleet.sh", "not an lfrl command"),
         ("$ lfrl train --env env1 | tee log", "shell syntax `|`"),
         ("$ lfrl train --env env1; lfrl eval a.st", "shell syntax `;`"),
         ("$ lfrl train --env $ENV", "a shell variable"),
@@ -244,4 +245,84 @@ fn console_blocks_refuse_what_cannot_be_checked() {
         assert!(error.starts_with("line 2: ") && error.contains(why), "{line}: {error}");
     }
     assert!(console_commands("```console\n$ lfrl arenas\n").unwrap_err().contains("not closed"));
+}
+
+/// A heading's anchor as GitHub, GitLab and Gitea make it: lower case, spaces to hyphens, other
+/// punctuation dropped.
+fn anchor(heading: &str) -> String {
+    heading
+        .trim()
+        .to_lowercase()
+        .chars()
+        .filter_map(|c| match c {
+            ' ' => Some('-'),
+            c if c.is_alphanumeric() || c == '-' || c == '_' => Some(c),
+            _ => None,
+        })
+        .collect()
+}
+
+/// The targets of the Markdown links and images `](target)` of `markdown`, outside code blocks.
+fn link_targets(markdown: &str) -> Vec<String> {
+    let mut targets = Vec::new();
+    let mut in_code = false;
+    for line in markdown.lines() {
+        if line.trim_start().starts_with("```") {
+            in_code = !in_code;
+            continue;
+        }
+        if in_code {
+            continue;
+        }
+        let mut rest = line;
+        while let Some(at) = rest.find("](") {
+            rest = &rest[at + 2..];
+            if let Some(end) = rest.find(')') {
+                targets.push(rest[..end].to_string());
+                rest = &rest[end..];
+            }
+        }
+    }
+    targets
+}
+
+#[test]
+fn every_relative_link_resolves() {
+    let mut broken = Vec::new();
+    for path in documents() {
+        let text = std::fs::read_to_string(&path).unwrap();
+        let folder = path.parent().unwrap();
+        for target in link_targets(&text) {
+            if target.starts_with("http://") || target.starts_with("https://") {
+                continue;
+            }
+            let (file, fragment) = target.split_once('#').unwrap_or((&target, ""));
+            let linked = if file.is_empty() { path.clone() } else { folder.join(file) };
+            if !linked.exists() {
+                broken.push(format!("{}: {target}: no such file", path.display()));
+                continue;
+            }
+            if fragment.is_empty() {
+                continue;
+            }
+            let headings = std::fs::read_to_string(&linked).unwrap();
+            let anchors: Vec<String> = headings
+                .lines()
+                .filter_map(|line| line.strip_prefix('#'))
+                .map(|h| anchor(h.trim_start_matches('#')))
+                .collect();
+            if !anchors.iter().any(|a| a == fragment) {
+                broken.push(format!("{}: {target}: no heading with that anchor", path.display()));
+            }
+        }
+    }
+    assert!(broken.is_empty(), "broken links:\n{}", broken.join("\n"));
+}
+
+#[test]
+fn anchors_are_the_code_hosts() {
+    assert_eq!(anchor(" The paper's experiments"), "the-papers-experiments");
+    assert_eq!(anchor(" Retention: fusing on the states robots visit"), "retention-fusing-on-the-states-robots-visit");
+    assert_eq!(anchor(" Fig. 6: the lifelong loop"), "fig-6-the-lifelong-loop");
+    assert_eq!(link_targets("see [a](docs/a.md#b) and ![p](p.png)\n```\n[x](y)\n```\n"), ["docs/a.md#b", "p.png"]);
 }
