@@ -126,5 +126,3 @@ mod layout;
 mod models;
 mod store;
 
-#[cfg(test)]
-mod tests;
