@@ -8,13 +8,16 @@
 #
 #   scripts/bench-mcap.sh                 # builds target/release/lfrl first
 #   STEPS=250000 RUNS=5 scripts/bench-mcap.sh
+#   VARIANTS="plain mcap-every-1" LFRL=/other/lfrl scripts/bench-mcap.sh   # some variants, another binary
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUNS=${RUNS:-3}
 STEPS=${STEPS:-100000}
 ENV=${ENV:-env4}
-cargo build --release --quiet -p lfrl-cli
-LFRL=$PWD/target/release/lfrl
+if [ -z "${LFRL:-}" ]; then
+    cargo build --release --quiet -p lfrl-cli
+    LFRL=$PWD/target/release/lfrl
+fi
 WORK=$(mktemp -d)
 trap 'rm -rf "$WORK"' EXIT
 PORT=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
@@ -25,7 +28,8 @@ declare -A FLAGS=(
     [mcap-every-1]="--mcap --mcap-every 1"
     [live]="--live 127.0.0.1:$PORT"
 )
-VARIANTS=(plain mcap mcap-every-1 live)
+# shellcheck disable=SC2206
+VARIANTS=(${VARIANTS:-plain mcap mcap-every-1 live})
 for run in $(seq 1 "$RUNS"); do
     for variant in "${VARIANTS[@]}"; do
         dir="$WORK/$variant-$run"

@@ -532,26 +532,7 @@ fn bench_reports_json() {
 }
 
 fn write_model(dir: &Path, name: &str, n_inputs: usize) -> PathBuf {
-    let sim = SimConfig::default();
-    let mut obs = obs_spec(&sim);
-    obs.n_inputs = n_inputs;
-    obs.input_scale.truncate(n_inputs);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let params = MlpParams::new_random(&[n_inputs, 64, 64, 5], &mut rng);
-    let meta = ModelMeta {
-        format_version: 1,
-        obs,
-        actions: action_spec(),
-        hidden: vec![64, 64],
-        arena: "env1".into(),
-        env_steps: 0,
-        seed: 0,
-        provenance: lfrl_rl::Provenance::Unrecorded,
-        extra: Default::default(),
-    };
-    let path = dir.join(name);
-    ModelFile { params, extractor: None, meta, states: Vec::new() }.save(&path).unwrap();
-    path
+    crate::util::write_random_model(dir, name, n_inputs, 0)
 }
 
 /// `lfrl rollout .. | head -1`: a closed pipe ends the output quietly, without a panic.

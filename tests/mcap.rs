@@ -4,13 +4,9 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use lfrl_rl::network::MlpParams;
-use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
-use lfrl_sim::SimConfig;
-use rand::SeedableRng;
 use serde_json::Value;
 
-use crate::util::{fails, lfrl, ok};
+use crate::util::{fails, lfrl, ok, write_random_model};
 
 /// One message as read back: topic, log time, publish time, JSON body.
 struct Read {
@@ -182,7 +178,7 @@ fn mcap_into_a_place_that_cannot_be_written_is_refused_before_work() {
     std::fs::create_dir(d.join("folder")).unwrap();
     let err = fails(&["rollout", "--env", "env1", "--actions", "2", "--mcap", "folder"], d);
     assert!(err.contains("--mcap folder is a folder; give a file name"), "{err}");
-    write_model(d, "m.st");
+    write_random_model(d, "m.st", 28, 1);
     let err = fails(&["eval", "m.st", "--env", "env1", "--episodes", "1", "--mcap", "file/e.mcap"], d);
     assert!(err.contains("--mcap file/e.mcap: file is a file, not a folder"), "{err}");
     // Refused before any output: nothing printed, no file.
@@ -195,7 +191,7 @@ fn mcap_into_a_place_that_cannot_be_written_is_refused_before_work() {
 fn eval_mcap_records_every_episode() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    write_model(d, "m.st");
+    write_random_model(d, "m.st", 28, 1);
     let report: Value = serde_json::from_str(&ok(
         &["eval", "m.st", "--env", "env1", "--episodes", "2", "--step-limit", "40", "--json", "--mcap", "e.mcap"],
         d,
@@ -224,32 +220,11 @@ fn eval_mcap_records_every_episode() {
     assert_eq!(metadata.metadata["model_kind"], "unrecorded");
 }
 
-/// A random 28-input model for env1.
-fn write_model(dir: &Path, name: &str) {
-    let sim = SimConfig::default();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-    let params = MlpParams::new_random(&[28, 64, 64, 5], &mut rng);
-    let meta = ModelMeta {
-        format_version: 1,
-        obs: obs_spec(&sim),
-        actions: action_spec(),
-        hidden: vec![64, 64],
-        arena: "env1".into(),
-        env_steps: 0,
-        seed: 0,
-        provenance: lfrl_rl::Provenance::Unrecorded,
-        extra: Default::default(),
-    };
-    ModelFile { params, extractor: None, meta, states: Vec::new() }.save(&dir.join(name)).unwrap();
-}
-
 #[test]
 fn train_mcap_records_sampled_episodes_and_every_episode_s_numbers() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    std::fs::write(d.join("metrics.toml"), "[dqn]\nmetrics_interval = 1000\n").unwrap();
-    let args =
-        ["train", "--env", "env1", "--steps", "3000", "--eval-episodes", "0", "--quiet", "--config", "metrics.toml"];
+    let args = small_training(d, "metrics_interval = 1000", ["--env", "env1", "--steps", "3000", "--eval-episodes", "0"]);
     ok(&[&args[..], &["--run-dir", "run", "--mcap", "--mcap-every", "3"]].concat(), d);
     let bytes = std::fs::read(d.join("run/run.mcap")).unwrap();
     let messages = read_messages_with_train(&bytes);
@@ -335,9 +310,8 @@ fn train_mcap_ends_with_the_final_evaluation_and_the_summary_names_the_file() {
 fn the_foxglove_layout_shows_topics_training_files_have() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    std::fs::write(d.join("metrics.toml"), "[dqn]\nmetrics_interval = 100\nlearning_starts = 100\n").unwrap();
-    let args =
-        ["train", "--env", "env1", "--steps", "300", "--eval-episodes", "1", "--quiet", "--config", "metrics.toml"];
+    let dqn = "metrics_interval = 100\nlearning_starts = 100";
+    let args = small_training(d, dqn, ["--env", "env1", "--steps", "300", "--eval-episodes", "1"]);
     ok(&[&args[..], &["--run-dir", "run", "--mcap"]].concat(), d);
     let bytes = std::fs::read(d.join("run/run.mcap")).unwrap();
     let topics: std::collections::BTreeSet<String> =
@@ -399,9 +373,8 @@ fn every_message_is_valid_under_the_schema_its_file_carries() {
     for env in ["env3", "test3"] {
         ok(&["rollout", "--env", env, "--seed", "2", "--actions", &actions, "--mcap", &format!("{env}.mcap")], d);
     }
-    std::fs::write(d.join("metrics.toml"), "[dqn]\nmetrics_interval = 100\nlearning_starts = 100\n").unwrap();
-    let args =
-        ["train", "--env", "env3", "--steps", "400", "--eval-episodes", "2", "--quiet", "--config", "metrics.toml"];
+    let dqn = "metrics_interval = 100\nlearning_starts = 100";
+    let args = small_training(d, dqn, ["--env", "env3", "--steps", "400", "--eval-episodes", "2"]);
     ok(&[&args[..], &["--run-dir", "run", "--mcap", "train.mcap", "--mcap-every", "2"]].concat(), d);
     let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("../crates/lfrl-cli/assets/foxglove-schemas");
     for file in ["env3.mcap", "test3.mcap", "train.mcap"] {
@@ -430,6 +403,13 @@ fn every_message_is_valid_under_the_schema_its_file_carries() {
             assert!(checked.get(topic).is_some_and(|&n| n > 0), "{file}: no {topic} messages: {checked:?}");
         }
     }
+}
+
+/// `lfrl train FLAGS --quiet --config metrics.toml`, where `d/metrics.toml` holds `dqn` as its
+/// `[dqn]` table.
+fn small_training<'a>(d: &Path, dqn: &str, flags: [&'a str; 6]) -> Vec<&'a str> {
+    std::fs::write(d.join("metrics.toml"), format!("[dqn]\n{dqn}\n")).unwrap();
+    [&["train"][..], &flags, &["--quiet", "--config", "metrics.toml"]].concat()
 }
 
 /// [`read_messages`] for a training file, which also has `/train` and `/eval`.

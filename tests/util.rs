@@ -4,6 +4,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
+use lfrl_rl::network::MlpParams;
+use lfrl_rl::{ModelFile, ModelMeta};
+use rand::SeedableRng;
+
 /// The `lfrl` binary of this workspace, built once per test run with the test's own profile.
 ///
 /// The tests live in a package of their own, and cargo builds a package's binaries only for its
@@ -96,4 +100,28 @@ pub fn wait_until(seconds: u64, what: &str, mut done: impl FnMut() -> bool) {
         assert!(std::time::Instant::now() < deadline, "{what}");
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
+}
+
+/// Saves a model of random weights from `seed` as `dir/name`: `n_inputs` -> 64 -> 64 -> 5, of the
+/// default simulator's spec cut to `n_inputs` inputs, of no recorded lineage.
+pub fn write_random_model(dir: &Path, name: &str, n_inputs: usize, seed: u64) -> PathBuf {
+    let mut obs = lfrl_rl::obs_spec(&lfrl_sim::SimConfig::default());
+    obs.n_inputs = n_inputs;
+    obs.input_scale.truncate(n_inputs);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let params = MlpParams::new_random(&[n_inputs, 64, 64, 5], &mut rng);
+    let meta = ModelMeta {
+        format_version: 1,
+        obs,
+        actions: lfrl_rl::action_spec(),
+        hidden: vec![64, 64],
+        arena: "env1".into(),
+        env_steps: 0,
+        seed: 0,
+        provenance: lfrl_rl::Provenance::Unrecorded,
+        extra: Default::default(),
+    };
+    let path = dir.join(name);
+    ModelFile { params, extractor: None, meta, states: Vec::new() }.save(&path).unwrap();
+    path
 }

@@ -11,7 +11,6 @@
 //! final evaluation (`/eval`) go out at once. With no client connected nothing is recorded,
 //! so training runs as fast as without `--live`.
 
-use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -24,7 +23,7 @@ use foxglove::{Context, PartialMetadata, RawChannel, Schema, WebSocketServer, We
 use lfrl_sim::{Env, Step};
 use serde_json::Value;
 
-use crate::mcap_log::{Decision, Recorder, RunInfo, Sink};
+use crate::mcap_log::{Channel, Decision, Recorder, RunInfo, Sink};
 
 /// `--live` without an address.
 pub const DEFAULT_ADDR: &str = "127.0.0.1:8765";
@@ -72,19 +71,14 @@ pub struct LiveSink {
 }
 
 impl Sink for LiveSink {
-    fn add_channel(
-        &mut self,
-        topic: &str,
-        schema_name: &str,
-        schema: &[u8],
-        metadata: BTreeMap<String, String>,
-    ) -> Result<u16> {
+    fn add_channel(&mut self, spec: &Channel) -> Result<u16> {
+        let topic = spec.topic;
         let channel = self
             .context
             .channel_builder(topic)
             .message_encoding("json")
-            .schema(Schema::new(schema_name, "jsonschema", schema.to_vec()))
-            .metadata(metadata)
+            .schema(Schema::new(spec.schema_name, "jsonschema", spec.schema.to_vec()))
+            .metadata(spec.metadata.clone())
             .build_raw()
             .map_err(|e| anyhow!("cannot offer {topic} to the live view: {e}"))?;
         let id = u16::try_from(self.channels.len()).context("too many live topics")?;
