@@ -6,13 +6,12 @@
 //! the latest one ([`lfrl_rl::TrainState`]), replaced each time, also written when a signal stops
 //! the run, and removed when the run finishes.
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use lfrl_rl::Checkpoint;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// The run folder's subfolder of checkpoints.
 pub const FOLDER: &str = "checkpoints";
@@ -27,26 +26,44 @@ pub fn model_path(run_dir: &Path, run: &str, step: u64) -> PathBuf {
     run_dir.join(FOLDER).join(format!("{run}-{step}.st"))
 }
 
-/// The entries a training state carries for `lfrl train --resume`, beside the run's request.
-pub mod entry {
+/// The entries a training state carries for `lfrl train --resume`, beside the run's request
+/// (the state's `extra` entry, JSON).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ResumeEntries {
     /// The run's name (`env2`, `env2-1`).
-    pub const NAME: &str = "name";
+    pub name: String,
     /// Where its model goes, as given.
-    pub const OUT: &str = "out";
+    pub out: PathBuf,
     /// The same, absolute (a resume from another folder writes there).
-    pub const OUT_ABSOLUTE: &str = "out_absolute";
+    pub out_absolute: PathBuf,
     /// Evaluation episodes after training.
-    pub const EVAL_EPISODES: &str = "eval_episodes";
+    pub eval_episodes: usize,
     /// `--upload`'s store, if any.
-    pub const UPLOAD: &str = "upload";
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub upload: Option<String>,
     /// `--robot`, if any.
-    pub const ROBOT: &str = "robot";
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot: Option<String>,
     /// `--checkpoint-every`, if any.
-    pub const CHECKPOINT_EVERY: &str = "checkpoint_every";
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint_every: Option<u64>,
     /// The run's metrics log, a file name in the run folder (`metrics.csv`, `metrics-env2.csv`).
-    pub const METRICS: &str = "metrics";
+    pub metrics: String,
     /// The lfrl version that wrote the state.
-    pub const LFRL_VERSION: &str = "lfrl_version";
+    pub lfrl_version: String,
+}
+
+impl ResumeEntries {
+    /// Where the model goes: the path as given, unless resumed from another folder (then the
+    /// absolute one).
+    pub fn out(&self) -> PathBuf {
+        if std::path::absolute(&self.out).ok().as_ref() != Some(&self.out_absolute) {
+            self.out_absolute.clone()
+        } else {
+            self.out.clone()
+        }
+    }
 }
 
 /// What a run's checkpoints cost, for its summary.
@@ -72,7 +89,7 @@ pub struct CheckpointWriter {
     run_dir: PathBuf,
     run: String,
     every: Option<u64>,
-    extra: BTreeMap<String, String>,
+    entries: ResumeEntries,
     /// `checkpoint_due` said yes: the next checkpoint is a periodic one (else a stop's).
     due: bool,
     record: CheckpointRecord,
@@ -83,13 +100,13 @@ pub struct CheckpointWriter {
 
 impl CheckpointWriter {
     /// A writer for run `run` of `run_dir`, every `every` steps (`None`: only at a stop), whose
-    /// states carry `extra`.
-    pub fn new(run_dir: &Path, run: &str, every: Option<u64>, extra: BTreeMap<String, String>) -> CheckpointWriter {
+    /// states carry `entries`.
+    pub fn new(run_dir: &Path, run: &str, every: Option<u64>, entries: ResumeEntries) -> CheckpointWriter {
         CheckpointWriter {
             run_dir: run_dir.to_path_buf(),
             run: run.to_string(),
             every,
-            extra,
+            entries,
             due: false,
             record: CheckpointRecord::default(),
             total_s: 0.0,
@@ -144,7 +161,7 @@ impl CheckpointWriter {
         if periodic {
             checkpoint.model().save(&model_path(&self.run_dir, &self.run, checkpoint.steps_done()))?;
         }
-        Ok(checkpoint.save(&state_path(&self.run_dir, &self.run), &self.extra)?)
+        Ok(checkpoint.save(&state_path(&self.run_dir, &self.run), &self.entries)?)
     }
 
     /// What the checkpoints cost (none written: `None`), and the first failure.

@@ -1,33 +1,31 @@
 //! What may stand where the tool writes a file, and writing it (a leaf module: commands, the
-//! episode log and the MCAP files check and write their outputs with it).
+//! episode log and the MCAP files check and write their outputs with it): the anyhow face of
+//! `lfrl_sim`'s I/O module (`write_target`, `write_atomic`, `folder_of`), with the flag named.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use lfrl_sim::folder_of;
 
-/// The file that writing `path` replaces ([`lfrl_rl::write_target`]): refuses a folder, FIFO,
+/// The file that writing `path` replaces ([`lfrl_sim::write_target`]): refuses a folder, FIFO,
 /// device or socket there, saying which, e.g. `--out /dev/null is a character device, not a
 /// regular file; ..`. A symlink is written through: its target must be a regular file or absent.
 /// Other errors (a parent that is a file, say) are left to the caller's checks and the write.
 pub fn check_target(what: &str, path: &Path) -> Result<PathBuf> {
-    match lfrl_rl::write_target(path) {
+    match lfrl_sim::write_target(path) {
         Ok(target) => Ok(target),
         Err(error) if error.kind() == std::io::ErrorKind::InvalidInput => bail!("{what} {} {error}", path.display()),
         Err(_) => Ok(path.to_path_buf()),
     }
 }
 
-fn folder_of(path: &Path) -> &Path {
-    path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."))
-}
-
-/// Create `path`'s folder and write `bytes` to it atomically ([`lfrl_rl::write_atomic`]: a
+/// Create `path`'s folder and write `bytes` to it atomically ([`lfrl_sim::write_atomic`]: a
 /// temporary file in the same folder, then a rename; never a half-written `path`). A folder, FIFO,
 /// device or socket at `path` is refused; a symlink is written through to its target.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = folder_of(path);
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
-    lfrl_rl::write_atomic(path, bytes).with_context(|| format!("cannot write {}", path.display()))
+    lfrl_sim::write_atomic(path, bytes).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Make sure a file can be created at `path` before hours of work go into it: what is there must

@@ -1,546 +1,39 @@
-//! Deep Q-learning on one arena: the training loop, its config and its observer.
+//! Deep Q-learning on one arena: the training loop ([`train`], read top to bottom in `Run::go`),
+//! what it starts from ([`TrainRequest`], [`Start`]) and what it gives ([`TrainOutcome`]).
 //!
 //! Reads top to bottom as cleanrl's `dqn.py`: act (epsilon-greedy), store the transition, learn
-//! (one TD update per `train_frequency` steps), sync the target network. The loop never prints;
-//! it reports through [`TrainObserver`].
+//! (one TD update per `train_frequency` steps, `td.rs`), sync the target network. Its
+//! hyperparameters are [`DqnConfig`] (`config.rs`); it never prints and reports through
+//! [`TrainObserver`] (`observer.rs`).
 
 use std::time::Instant;
 
-use lfrl_sim::{ArenaSpec, Env, N_ACTIONS, OBS_DIM, SimConfig, Step};
+use lfrl_sim::{ArenaSpec, Env, N_ACTIONS, OBS_DIM, SimConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 
+pub use crate::config::{
+    Backend, DEFAULT_KEEP_STATES, DqnConfig, EpsilonSchedule, MAX_BATCH, MAX_KEEP_STATES, MAX_REPLAY_BYTES,
+    STATES_STREAM,
+};
+use crate::config::{CANDLE_MISSING, check_replay_bytes, network_sizes};
 use crate::model_file::{ModelFile, ModelMeta};
 #[cfg(feature = "candle")]
 use crate::network::CandleMlp;
-use crate::network::{
-    FastMlp, ForwardScratch, GradientSupport, LossKind, MlpParams, OptimizerConfig, OutputLoss, QNetwork,
-    check_parameter_count, forward, greedy_action, set_flush_to_zero,
-};
+use crate::network::{FastMlp, MlpParams, QNetwork, check_parameter_count, greedy_action, set_flush_to_zero};
 use crate::obs::{ObsScaler, action_spec, obs_spec};
+pub use crate::observer::{EpisodeReport, MAX_SANE_Q, MetricsReport, NoObserver, TrainObserver};
 use crate::provenance::{PrivateOrigin, Provenance};
 use crate::qfunction::FeatureExtractor;
+pub use crate::td::{TdLoss, TdStats};
+use crate::td::{LossMean, TdUpdate};
 use crate::{Error, Result};
-
-/// How the exploration rate changes during training.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum EpsilonSchedule {
-    /// cleanrl: linear from `start_e` to `end_e` over the first `exploration_fraction` of
-    /// `total_timesteps`, then constant.
-    Linear {
-        /// Exploration rate at step 0.
-        start_e: f32,
-        /// Exploration rate at the end of the decay.
-        end_e: f32,
-        /// Fraction of the budget over which epsilon decays.
-        exploration_fraction: f32,
-    },
-    /// ROBOTIS: `epsilon *= decay` after every episode, floored at `end_e`.
-    PerEpisode {
-        /// Exploration rate of the first episode.
-        start_e: f32,
-        /// Multiplier applied at the end of each episode (ROBOTIS: 0.99).
-        decay: f32,
-        /// Lowest exploration rate (ROBOTIS: 0.05).
-        end_e: f32,
-    },
-}
-
-impl EpsilonSchedule {
-    /// The schedule of parameter transfer (`lfrl transfer --mode params`, the experiments): the
-    /// network starts from a trained policy, so exploration starts at 0.1 instead of 1.0 and
-    /// decays over the first 10% of the budget (the paper: "reduce the probability of random
-    /// action").
-    pub fn parameter_transfer() -> EpsilonSchedule {
-        EpsilonSchedule::Linear { start_e: 0.1, end_e: 0.02, exploration_fraction: 0.1 }
-    }
-}
-
-/// Which implementation of the Q-network trains.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Backend {
-    /// Hand-written sgemm forward/backward and optimizer (the default; fastest).
-    Fast,
-    /// candle tensors and autograd (the reference implementation). Needs the cargo feature
-    /// `candle`; without it the variant still parses, and [`DqnConfig::validate`] refuses it.
-    Candle,
-}
-
-impl Backend {
-    /// Whether this build can train with the backend: [`Backend::Candle`] needs the cargo feature
-    /// `candle`.
-    pub fn is_available(self) -> bool {
-        match self {
-            Backend::Fast => true,
-            Backend::Candle => cfg!(feature = "candle"),
-        }
-    }
-}
-
-/// Why [`Backend::Candle`] is refused by a build without the cargo feature `candle`.
-const CANDLE_MISSING: &str = "= \"candle\" needs the cargo feature `candle`, and this build was made without it \
-     (rebuild with `cargo build --release --features candle`)";
-
-/// The most bytes a replay buffer preallocates ([`ReplayBuffer::bytes`](crate::ReplayBuffer::bytes)):
-/// 4 GiB, 18,199,013 transitions of the 28-value observation. `lfrl train` trains up to one run
-/// per thread at once, each with its own buffer: two cores hold two, 8 GiB.
-pub const MAX_REPLAY_BYTES: u64 = 4 << 30;
-/// The most samples per DQN update.
-pub const MAX_BATCH: usize = 1 << 20;
-/// The most observations [`DqnConfig::keep_states`] may ask for: 1,000,000 (112 MB in the
-/// model file), the `states` limit of model files.
-pub const MAX_KEEP_STATES: usize = 1_000_000;
-/// States the robots of `lfrl lifelong` and `lfrl reproduce` keep when their fusions sample
-/// visited states (and what the README recommends for `lfrl train --keep-states`): 10,000
-/// observations, 1.1 MB of the model file (the network is 26 KB). Fewer fused worse shared
-/// models (README, "Fusing on the states robots visit").
-pub const DEFAULT_KEEP_STATES: usize = 10_000;
-/// RNG stream (of ChaCha8 seeded with the run's seed) that draws the kept states; training
-/// draws from stream 0.
-pub const STATES_STREAM: u64 = 1 << 32;
-
-/// Every DQN hyperparameter, with cleanrl's names where they fit.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DqnConfig {
-    /// Environment steps to train for.
-    pub total_timesteps: u64,
-    /// Hidden layer sizes of the Q-network: at most
-    /// [`MAX_PARAMETERS`](crate::network::MAX_PARAMETERS) parameters in all.
-    pub hidden: Vec<usize>,
-    /// Replay buffer capacity, in transitions.
-    pub buffer_size: usize,
-    /// Discount factor.
-    pub gamma: f32,
-    /// Transitions per TD update.
-    pub batch_size: usize,
-    /// Environment steps before the first update.
-    pub learning_starts: u64,
-    /// Environment steps between TD updates (1 = one update per step, as ROBOTIS).
-    pub train_frequency: u64,
-    /// Environment steps between target network syncs; 0 syncs at every episode end (ROBOTIS).
-    pub target_network_frequency: u64,
-    /// Target sync rate: 1.0 copies the online network, smaller values blend (Polyak).
-    pub tau: f32,
-    /// Double DQN: the online network picks the next action, the target network values it.
-    pub double_dqn: bool,
-    /// Multiplier applied to rewards before they enter the TD target (returns are reported unscaled).
-    pub reward_scale: f32,
-    /// Exploration schedule.
-    pub epsilon: EpsilonSchedule,
-    /// Optimizer, learning rate, loss and gradient clipping.
-    pub optimizer: OptimizerConfig,
-    /// Q-network implementation.
-    pub backend: Backend,
-    /// Stop as soon as the arena's score requirement is met (used by the experiments).
-    pub stop_at_requirement: bool,
-    /// Environment steps between metric reports.
-    pub metrics_interval: u64,
-    /// Observations the model file keeps as its `states` tensor: drawn uniformly without
-    /// replacement from the replay buffer's (its latest `buffer_size` steps) at the end of
-    /// training, from an RNG stream of their own ([`STATES_STREAM`]), so the trained weights do
-    /// not depend on it. 0 (the default here): none, and the file is what it was before states
-    /// existed. `lfrl fuse --sampling visited` labels these observations.
-    pub keep_states: usize,
-}
-
-impl Default for DqnConfig {
-    fn default() -> DqnConfig {
-        DqnConfig {
-            total_timesteps: 250_000,
-            hidden: vec![64, 64],
-            buffer_size: 100_000,
-            gamma: 0.99,
-            batch_size: 64,
-            learning_starts: 1_000,
-            train_frequency: 1,
-            target_network_frequency: 500,
-            tau: 1.0,
-            double_dqn: true,
-            reward_scale: 0.01,
-            epsilon: EpsilonSchedule::Linear { start_e: 1.0, end_e: 0.02, exploration_fraction: 0.3 },
-            optimizer: OptimizerConfig::default(),
-            backend: Backend::Fast,
-            stop_at_requirement: false,
-            metrics_interval: 5_000,
-            keep_states: 0,
-        }
-    }
-}
-
-impl DqnConfig {
-    /// Reject values that would make training meaningless, panic or abort: every number
-    /// outside its domain (NaN and infinities included), and hidden sizes that make a network
-    /// of more than [`MAX_PARAMETERS`](crate::network::MAX_PARAMETERS) parameters (counting the
-    /// [`OBS_DIM`] inputs and [`N_ACTIONS`] outputs; [`train`] checks again with a feature
-    /// extractor's extra inputs), a replay buffer of more than [`MAX_REPLAY_BYTES`], or
-    /// batches of more than [`MAX_BATCH`]: all before anything is allocated. Also a backend this
-    /// build does not have ([`Backend::is_available`]).
-    ///
-    /// Errors are [`Error::InvalidConfig`], naming the field.
-    pub fn validate(&self) -> Result<()> {
-        if !self.backend.is_available() {
-            return invalid("backend", CANDLE_MISSING.into());
-        }
-        if self.hidden.is_empty() || self.hidden.contains(&0) {
-            return invalid("hidden", format!("sizes must be positive, got {:?}", self.hidden));
-        }
-        check_parameter_count(&network_sizes(OBS_DIM, &self.hidden))?;
-        for (field, value) in [("batch_size", self.batch_size), ("buffer_size", self.buffer_size)] {
-            if value == 0 {
-                return invalid(field, "must be at least 1, got 0".into());
-            }
-        }
-        check_replay_bytes(self, OBS_DIM)?;
-        if self.keep_states > MAX_KEEP_STATES {
-            return invalid(
-                "keep_states",
-                format!("must be at most {MAX_KEEP_STATES}, got {} (the states of a model file)", self.keep_states),
-            );
-        }
-        if self.batch_size > MAX_BATCH {
-            return invalid("batch_size", format!("must be at most {MAX_BATCH}, got {}", self.batch_size));
-        }
-        crate::network::check_batch_bytes(&network_sizes(OBS_DIM, &self.hidden), self.batch_size)?;
-        if !(0.0..=1.0).contains(&self.gamma) {
-            return invalid("gamma", format!("must be in [0, 1], got {}", self.gamma));
-        }
-        if self.train_frequency == 0 {
-            return invalid("train_frequency", "must be at least 1".into());
-        }
-        if !(self.tau > 0.0 && self.tau <= 1.0) {
-            return invalid("tau", format!("must be in (0, 1], got {}", self.tau));
-        }
-        if !(self.reward_scale.is_finite() && self.reward_scale > 0.0) {
-            return invalid("reward_scale", format!("must be finite and > 0, got {}", self.reward_scale));
-        }
-        self.validate_epsilon()?;
-        self.validate_optimizer()
-    }
-
-    fn validate_epsilon(&self) -> Result<()> {
-        let (EpsilonSchedule::Linear { start_e, end_e, .. } | EpsilonSchedule::PerEpisode { start_e, end_e, .. }) =
-            self.epsilon;
-        for (field, value) in [("start_e", start_e), ("end_e", end_e)] {
-            if !(0.0..=1.0).contains(&value) {
-                return invalid(field, format!("must be in [0, 1], got {value}"));
-            }
-        }
-        match self.epsilon {
-            EpsilonSchedule::Linear { exploration_fraction, .. } => {
-                if !(exploration_fraction > 0.0 && exploration_fraction <= 1.0) {
-                    return invalid("exploration_fraction", format!("must be in (0, 1], got {exploration_fraction}"));
-                }
-                // `linear_schedule` floors at the smaller rate only: a rising line would pass
-                // end_e and keep rising to the end of training.
-                if end_e > start_e {
-                    return invalid(
-                        "end_e",
-                        format!("must be at most start_e = {start_e} for the linear schedule, got {end_e}"),
-                    );
-                }
-            }
-            // end_e is a floor here: a start below it is raised to it after the first episode.
-            EpsilonSchedule::PerEpisode { decay, .. } => {
-                if !(0.0..=1.0).contains(&decay) {
-                    return invalid("decay", format!("must be in [0, 1], got {decay}"));
-                }
-            }
-        }
-        Ok(())
-    }
-
-    fn validate_optimizer(&self) -> Result<()> {
-        let opt = &self.optimizer;
-        for (field, value) in [
-            ("learning_rate", opt.learning_rate),
-            ("adam_eps", opt.adam_eps),
-            ("rmsprop_eps", opt.rmsprop_eps),
-            ("huber_delta", opt.huber_delta),
-        ] {
-            if !(value.is_finite() && value > 0.0) {
-                return invalid(field, format!("must be finite and > 0, got {value}"));
-            }
-        }
-        // 1 would stop the moments from moving (and divide by zero in Adam's bias correction).
-        for (field, value) in
-            [("adam_beta1", opt.adam_beta1), ("adam_beta2", opt.adam_beta2), ("rmsprop_alpha", opt.rmsprop_alpha)]
-        {
-            if !(0.0..1.0).contains(&value) {
-                return invalid(field, format!("must be in [0, 1), got {value}"));
-            }
-        }
-        if let Some(norm) = opt.max_grad_norm
-            && !(norm.is_finite() && norm > 0.0)
-        {
-            return invalid(
-                "max_grad_norm",
-                format!("must be finite and > 0 (leave it out for no clipping), got {norm}"),
-            );
-        }
-        Ok(())
-    }
-}
-
-/// Refuse a replay buffer of more than [`MAX_REPLAY_BYTES`] for `n_inputs`-value observations:
-/// it holds min(buffer_size, total_timesteps) transitions, preallocated.
-fn check_replay_bytes(dqn: &DqnConfig, n_inputs: usize) -> Result<()> {
-    let capacity = (dqn.buffer_size as u64).min(dqn.total_timesteps.max(1));
-    let bytes = crate::ReplayBuffer::bytes(capacity.try_into().unwrap_or(usize::MAX), n_inputs);
-    if bytes > MAX_REPLAY_BYTES {
-        let per_transition = crate::ReplayBuffer::bytes(1, n_inputs);
-        return invalid(
-            "buffer_size",
-            format!(
-                "{} with total_timesteps {} preallocates {capacity} transitions of {n_inputs} inputs, {} \
-                 ({per_transition} bytes each); the most is 4 GiB ({} transitions)",
-                dqn.buffer_size,
-                dqn.total_timesteps,
-                crate::human_bytes(bytes),
-                MAX_REPLAY_BYTES / per_transition
-            ),
-        );
-    }
-    Ok(())
-}
-
-/// `Err(Error::InvalidConfig { field, reason })`.
-fn invalid(field: &'static str, reason: String) -> Result<()> {
-    Err(Error::InvalidConfig { field, reason })
-}
-
-/// `[n_in, hidden.., N_ACTIONS]`.
-fn network_sizes(n_in: usize, hidden: &[usize]) -> Vec<usize> {
-    crate::network::layer_sizes(n_in, hidden, N_ACTIONS)
-}
 
 /// Exploration rate at `global_step` for the linear schedule (cleanrl's `linear_schedule`).
 pub fn linear_schedule(start_e: f32, end_e: f32, duration: f32, t: f32) -> f32 {
     let slope = (end_e - start_e) / duration.max(1.0);
     (slope * t + start_e).max(end_e.min(start_e))
 }
-
-/// The TD loss of one batch, `mean_b loss(Q(obs_b)[actions_b] - targets_b)`: only the taken
-/// action's output has a gradient ([`GradientSupport::OnePerRow`]). [`LossKind::Mse`] is the
-/// mean squared TD error (`nn.MSELoss`), [`LossKind::Huber`] PyTorch's `nn.HuberLoss` with
-/// `huber_delta`.
-#[derive(Clone, Copy, Debug)]
-pub struct TdLoss<'a> {
-    /// `[batch]`: the action taken in each row.
-    pub actions: &'a [u32],
-    /// `[batch]`: the TD target of each row.
-    pub targets: &'a [f32],
-    /// Which loss of the TD error.
-    pub kind: LossKind,
-    /// Huber: errors beyond this are penalized linearly.
-    pub huber_delta: f32,
-}
-
-impl<'a> TdLoss<'a> {
-    /// The TD loss `opt` configures ([`OptimizerConfig::loss`], [`OptimizerConfig::huber_delta`]).
-    pub fn new(opt: &OptimizerConfig, actions: &'a [u32], targets: &'a [f32]) -> TdLoss<'a> {
-        TdLoss { actions, targets, kind: opt.loss, huber_delta: opt.huber_delta }
-    }
-
-    /// [`OutputLoss::loss_and_gradient`] with what the batch says besides the loss: the mean
-    /// Q-value of the taken actions and the mean |TD error|. The loss and `grad` are the same
-    /// bits either way.
-    pub fn loss_gradient_and_stats(&self, q: &[f32], batch: usize, n_out: usize, grad: &mut [f32]) -> TdStats {
-        assert!(self.targets.len() >= batch, "targets hold {} values for {batch} rows", self.targets.len());
-        let scale = 1.0 / batch as f32;
-        let (mut loss_sum, mut q_sum, mut abs_error_sum) = (0.0f32, 0.0f32, 0.0f32);
-        for b in 0..batch {
-            let q_taken = q[b * n_out + self.actions[b] as usize];
-            let td_error = q_taken - self.targets[b];
-            let (loss, d_loss) = match self.kind {
-                LossKind::Mse => (td_error * td_error, 2.0 * td_error),
-                LossKind::Huber => huber(td_error, self.huber_delta),
-            };
-            loss_sum += loss;
-            q_sum += q_taken;
-            abs_error_sum += td_error.abs();
-            grad[b] = d_loss * scale;
-        }
-        TdStats { loss: loss_sum * scale, mean_q: q_sum * scale, mean_abs_td_error: abs_error_sum * scale }
-    }
-}
-
-/// One batch's TD loss and what else it shows ([`TdLoss::loss_gradient_and_stats`]).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct TdStats {
-    /// The loss, what [`OutputLoss::loss_and_gradient`] returns.
-    pub loss: f32,
-    /// Mean `Q(obs_b)[actions_b]`: the network's value of the taken actions before the step
-    /// (cleanrl's `old_val.mean()`).
-    pub mean_q: f32,
-    /// Mean `|Q(obs_b)[actions_b] - targets_b|`.
-    pub mean_abs_td_error: f32,
-}
-
-impl OutputLoss for TdLoss<'_> {
-    fn support(&self) -> GradientSupport<'_> {
-        GradientSupport::OnePerRow(self.actions)
-    }
-
-    /// `grad[b] = d loss / d Q(obs_b)[actions_b]`; returns the loss.
-    fn loss_and_gradient(&self, q: &[f32], batch: usize, n_out: usize, grad: &mut [f32]) -> f32 {
-        self.loss_gradient_and_stats(q, batch, n_out, grad).loss
-    }
-}
-
-/// A [`TdLoss`] that keeps its batch's [`TdStats`] for the metrics (a network hands the loss
-/// only `&self`).
-struct RecordedTdLoss<'a> {
-    loss: TdLoss<'a>,
-    stats: std::cell::Cell<TdStats>,
-}
-
-impl OutputLoss for RecordedTdLoss<'_> {
-    fn support(&self) -> GradientSupport<'_> {
-        self.loss.support()
-    }
-
-    fn loss_and_gradient(&self, q: &[f32], batch: usize, n_out: usize, grad: &mut [f32]) -> f32 {
-        let stats = self.loss.loss_gradient_and_stats(q, batch, n_out, grad);
-        self.stats.set(stats);
-        stats.loss
-    }
-}
-
-/// Huber loss (PyTorch `nn.HuberLoss`) of one error and its derivative.
-fn huber(error: f32, delta: f32) -> (f32, f32) {
-    if error.abs() < delta {
-        (0.5 * error * error, error)
-    } else {
-        (delta * (error.abs() - 0.5 * delta), delta * error.signum())
-    }
-}
-
-/// What the loop reports at the end of every episode.
-#[derive(Clone, Debug, Serialize)]
-pub struct EpisodeReport {
-    /// 0-based episode index.
-    pub episode: u64,
-    /// Environment steps taken so far, including this episode.
-    pub global_step: u64,
-    /// Undiscounted, unscaled return: the paper's score.
-    pub episodic_return: f32,
-    /// Steps in this episode.
-    pub length: u32,
-    /// Goals reached in this episode.
-    pub goals: u32,
-    /// Ended by a collision.
-    pub terminated: bool,
-    /// Ended by the step limit.
-    pub truncated: bool,
-    /// Exploration rate during the episode's last step.
-    pub epsilon: f32,
-    /// Set on the episode that first completes 5 consecutive episodes at or above the requirement.
-    pub requirement_met: bool,
-}
-
-/// Periodic training metrics.
-#[derive(Clone, Debug, Serialize)]
-pub struct MetricsReport {
-    /// Environment steps taken so far.
-    pub global_step: u64,
-    /// Mean TD loss over the updates since the last report (`losses/td_loss`); NaN when none ran.
-    pub td_loss: f32,
-    /// Mean Q-value the online network gave the taken actions of those updates' batches, before
-    /// each step (`losses/q_values`, cleanrl's `old_val.mean()`); NaN when none ran.
-    pub q_values: f32,
-    /// Mean |TD error| over those batches (`losses/td_error_abs`); NaN when none ran.
-    pub td_error_abs: f32,
-    /// The gradient's global L2 norm before clipping in the last of those updates
-    /// ([`QNetwork::grad_norm`], `losses/grad_norm`; one update's, as computing it for every
-    /// update would cost 2% of training); NaN when none ran.
-    pub grad_norm: f32,
-    /// Environment steps per second since training started (`charts/SPS`).
-    pub sps: f64,
-    /// Current exploration rate.
-    pub epsilon: f32,
-    /// Mean return of the last (up to) 20 episodes.
-    pub mean_return: f32,
-    /// Episodes finished so far.
-    pub episodes: u64,
-    /// Mean |Q| of the target network over the last update's batch and actions (NaN when no
-    /// update ran since the last report): how large the Q-values have grown.
-    pub mean_abs_q: f32,
-}
-
-/// Largest mean |Q| [`MetricsReport::divergence`] takes as sane: rewards are at most a few
-/// hundred and scaled by `reward_scale`, so Q-values stay far below it unless training diverges.
-pub const MAX_SANE_Q: f32 = 1e6;
-
-impl MetricsReport {
-    /// Why the report looks like a diverging run, if it does: a TD loss that is not finite
-    /// although updates ran, or a mean |Q| that is not finite or above [`MAX_SANE_Q`] (a
-    /// learning rate far too large trains to Q-values of 1e21).
-    pub fn divergence(&self) -> Option<String> {
-        let updated = !self.mean_abs_q.is_nan();
-        if updated && !self.td_loss.is_finite() {
-            return Some(format!("the TD loss is {} at step {}", self.td_loss, self.global_step));
-        }
-        if !(self.mean_abs_q.is_nan() || self.mean_abs_q <= MAX_SANE_Q) {
-            return Some(format!(
-                "the mean |Q| is {:e} at step {} (sane values stay below {MAX_SANE_Q:e})",
-                self.mean_abs_q, self.global_step
-            ));
-        }
-        None
-    }
-}
-
-/// Receives training progress. Every method has an empty default.
-pub trait TrainObserver {
-    /// Called once when the run starts (a run queued behind others on a thread pool starts
-    /// when its turn comes, not when it was requested); wall times are measured from here.
-    fn on_start(&mut self) {}
-    /// Called after every episode.
-    fn on_episode_end(&mut self, _report: &EpisodeReport) {}
-    /// Called every `metrics_interval` environment steps.
-    fn on_metrics(&mut self, _report: &MetricsReport) {}
-    /// Asked once at each reset, `episode` being the 0-based number of the episode starting:
-    /// whether to show it step by step ([`TrainObserver::on_reset`], [`TrainObserver::on_step`]).
-    /// Default: no episode, and the loop does nothing more per step than test a flag.
-    fn records_episode(&mut self, _episode: u64) -> bool {
-        false
-    }
-    /// A recorded episode began: `env` was just reset.
-    fn on_reset(&mut self, _env: &Env) {}
-    /// A recorded episode's step: the action taken, its Q-values when it was chosen greedily
-    /// (`None` for a random one), the exploration rate, and the outcome; `env` is after the step.
-    fn on_step(
-        &mut self,
-        _env: &Env,
-        _action: usize,
-        _q_values: Option<&[f32; N_ACTIONS]>,
-        _epsilon: f32,
-        _step: &Step,
-    ) {
-    }
-    /// Asked before every step: `true` ends the run there, as if its budget were spent (the
-    /// outcome, model and counts cover the steps taken). A Ctrl-C handler sets what this reads.
-    fn stop_requested(&mut self) -> bool {
-        false
-    }
-    /// Asked after every step but the last, with the steps taken: whether to take a checkpoint
-    /// now ([`TrainObserver::on_checkpoint`]). Default: never.
-    fn checkpoint_due(&mut self, _steps_done: u64) -> bool {
-        false
-    }
-    /// The run's whole state, between two steps: when [`TrainObserver::checkpoint_due`] said
-    /// so, and when [`TrainObserver::stop_requested`] stopped the run (so a stopped run can be
-    /// resumed). [`Checkpoint::save`] writes it; [`resume`](crate::resume) continues from the file.
-    fn on_checkpoint(&mut self, _checkpoint: &Checkpoint<'_>) {}
-}
-
-/// An observer that ignores everything.
-pub struct NoObserver;
-impl TrainObserver for NoObserver {}
 
 /// Episodes in a row that must reach the score requirement (the paper's "5 consecutive times").
 pub const REQUIREMENT_STREAK: u32 = 5;
@@ -708,7 +201,7 @@ impl Checkpoint<'_> {
     /// when training ends), with `checkpoint_step` in its metadata.
     pub fn model(&self) -> ModelFile {
         let mut model = model_of(self.request, self.run.q_network.params(), self.run, Vec::new());
-        model.meta.extra.insert("checkpoint_step".into(), self.run.steps_done.to_string());
+        model.meta.checkpoint_step = Some(self.run.steps_done);
         model
     }
 }
@@ -784,7 +277,7 @@ impl Run {
         let params = initial_params(start, &sizes, &mut rng)?;
         let q_network = make_network(dqn, params.clone())?;
 
-        let capacity = dqn.buffer_size.min(dqn.total_timesteps.max(1) as usize);
+        let capacity = replay_capacity(dqn);
         let replay = crate::replay::ReplayBuffer::new(capacity, n_in)?;
         let state_log = if dqn.keep_states > 0 { Some(crate::replay::StateLog::new(capacity, OBS_DIM)?) } else { None };
         let mut obs = vec![0.0f32; n_in];
@@ -934,25 +427,24 @@ pub(crate) fn model_of(request: &TrainRequest, params: &MlpParams, run: &Run, st
         init: request.start.init_name().map(str::to_string),
         features: request.start.extractor_name().map(str::to_string),
     });
-    let mut meta = ModelMeta {
-        format_version: crate::model_file::FORMAT_VERSION,
-        obs: obs_spec(&request.sim),
-        actions: action_spec(),
-        hidden: request.dqn.hidden.clone(),
+    let meta = ModelMeta {
         arena: request.arena.name.clone(),
         env_steps: run.steps_done,
         seed: request.seed,
         provenance,
-        extra: Default::default(),
+        episodes: Some(run.episodes.episode),
+        // Q-values are in units of reward * reward_scale, discounted by gamma.
+        reward_scale: Some(request.dqn.reward_scale),
+        gamma: Some(request.dqn.gamma),
+        requirement_step: run.episodes.requirement_step,
+        ..ModelMeta::new(obs_spec(&request.sim), action_spec(), request.dqn.hidden.clone())
     };
-    meta.extra.insert("episodes".into(), run.episodes.episode.to_string());
-    // Q-values are in units of reward * reward_scale, discounted by gamma.
-    meta.extra.insert("reward_scale".into(), request.dqn.reward_scale.to_string());
-    meta.extra.insert("gamma".into(), request.dqn.gamma.to_string());
-    if let Some(step) = run.episodes.requirement_step {
-        meta.extra.insert("requirement_step".into(), step.to_string());
-    }
     ModelFile { params: params.clone(), extractor: request.start.extractor().cloned(), meta, states }
+}
+
+/// The replay buffer's (and state log's) capacity: `buffer_size`, or fewer for a shorter run.
+pub(crate) fn replay_capacity(dqn: &DqnConfig) -> usize {
+    dqn.buffer_size.min(dqn.total_timesteps.max(1) as usize)
 }
 
 /// `keep` observations of `log` (all when it holds fewer), drawn from [`STATES_STREAM`] of
@@ -990,95 +482,9 @@ fn initial_params(start: &Start, sizes: &[usize], rng: &mut ChaCha8Rng) -> Resul
     }
 }
 
-/// The TD update's buffers, allocated once: a sampled minibatch, the target network's (and for
-/// Double DQN the online network's) Q-values of the next observations, and the TD targets.
-struct TdUpdate {
-    batch: crate::replay::Batch,
-    scratch: ForwardScratch,
-    /// `[batch, n_actions]`
-    q_next: Vec<f32>,
-    /// `[batch, n_actions]`
-    q_next_online: Vec<f32>,
-    /// `[batch]`
-    td_target: Vec<f32>,
-}
-
-impl TdUpdate {
-    fn new(dqn: &DqnConfig, sizes: &[usize]) -> TdUpdate {
-        let n_in = sizes[0];
-        TdUpdate {
-            batch: crate::replay::Batch::new(dqn.batch_size, n_in),
-            scratch: ForwardScratch::new(sizes, dqn.batch_size),
-            q_next: vec![0.0; dqn.batch_size * N_ACTIONS],
-            q_next_online: vec![0.0; dqn.batch_size * N_ACTIONS],
-            td_target: vec![0.0; dqn.batch_size],
-        }
-    }
-
-    /// One TD step on the sampled `batch`: `target = r + gamma * (1 - terminated) * Q'(s',
-    /// a*)`, with `a*` the online network's greedy action (Double DQN) or the target's; returns
-    /// the loss and the batch's statistics, before the step.
-    fn step(&mut self, dqn: &DqnConfig, q_network: &mut dyn QNetwork, target_params: &MlpParams) -> TdStats {
-        let (batch, b) = (&self.batch, dqn.batch_size);
-        forward(target_params, &batch.next_obs, b, &mut self.scratch, &mut self.q_next);
-        if dqn.double_dqn {
-            q_network.forward(&batch.next_obs, b, &mut self.q_next_online);
-        }
-        for i in 0..b {
-            let row = &self.q_next[i * N_ACTIONS..(i + 1) * N_ACTIONS];
-            let next_value = if dqn.double_dqn {
-                row[greedy_action(&self.q_next_online[i * N_ACTIONS..(i + 1) * N_ACTIONS])]
-            } else {
-                row.iter().copied().fold(f32::NEG_INFINITY, f32::max)
-            };
-            self.td_target[i] = batch.rewards[i] + dqn.gamma * (1.0 - batch.terminated[i]) * next_value;
-        }
-        let td_loss = RecordedTdLoss {
-            loss: TdLoss::new(&dqn.optimizer, &batch.actions, &self.td_target),
-            stats: Default::default(),
-        };
-        q_network.train_step(&batch.obs, b, &td_loss);
-        td_loss.stats.get()
-    }
-}
-
-impl TdUpdate {
-    /// Mean |Q| of the target network's values of the last update's next observations.
-    fn mean_abs_q_next(&self) -> f32 {
-        (self.q_next.iter().map(|q| f64::from(q.abs())).sum::<f64>() / self.q_next.len() as f64) as f32
-    }
-}
-
-/// The means of the TD updates' [`TdStats`] since they were last taken: the TD loss, the mean
-/// Q-value and the mean |TD error|.
-#[derive(Default)]
-pub(crate) struct LossMean {
-    /// Sums of loss, mean Q, mean |TD error|.
-    pub(crate) sums: [f64; 3],
-    pub(crate) count: u64,
-}
-
-impl LossMean {
-    fn add(&mut self, stats: TdStats) {
-        let TdStats { loss, mean_q, mean_abs_td_error } = stats;
-        for (sum, value) in self.sums.iter_mut().zip([loss, mean_q, mean_abs_td_error]) {
-            *sum += f64::from(value);
-        }
-        self.count += 1;
-    }
-
-    /// The means of every field (NaN without updates), then start over.
-    fn take(&mut self) -> TdStats {
-        let [loss, mean_q, mean_abs_td_error] =
-            self.sums.map(|sum| if self.count > 0 { (sum / self.count as f64) as f32 } else { f32::NAN });
-        *self = LossMean::default();
-        TdStats { loss, mean_q, mean_abs_td_error }
-    }
-}
-
 /// The running episode's counters, every episode's return, and the score requirement's streak.
 pub(crate) struct EpisodeTracker {
-    requirement: Option<f32>,
+    pub(crate) requirement: Option<f32>,
     pub(crate) streak: u32,
     pub(crate) requirement_step: Option<u64>,
     pub(crate) requirement_wall_s: Option<f64>,
@@ -1090,7 +496,7 @@ pub(crate) struct EpisodeTracker {
 }
 
 impl EpisodeTracker {
-    fn new(requirement: Option<f32>) -> EpisodeTracker {
+    pub(crate) fn new(requirement: Option<f32>) -> EpisodeTracker {
         EpisodeTracker {
             requirement,
             streak: 0,
@@ -1188,127 +594,10 @@ pub fn train_parallel<O: TrainObserver + Send>(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::network::OptimizerConfig;
 
     fn config_error(config: &DqnConfig) -> String {
         config.validate().unwrap_err().to_string()
-    }
-
-    /// `backend = "candle"` parses in every build; without the cargo feature `candle` it is
-    /// refused by name instead of reaching a network that does not exist.
-    #[test]
-    fn the_candle_backend_parses_and_needs_its_feature() {
-        let backend: Backend = serde_json::from_str("\"candle\"").unwrap();
-        let config = DqnConfig { backend, ..DqnConfig::default() };
-        assert_eq!(backend.is_available(), cfg!(feature = "candle"));
-        if cfg!(feature = "candle") {
-            config.validate().unwrap();
-        } else {
-            assert!(config_error(&config).contains("needs the cargo feature `candle`"), "{}", config_error(&config));
-        }
-        assert!(Backend::Fast.is_available());
-    }
-
-    /// Regression: `[dqn.epsilon] start_e = 2.0`, a negative reward_scale or max_grad_norm, a
-    /// zero huber_delta and the like were accepted from a `--config` file.
-    #[test]
-    fn out_of_domain_values_are_refused_with_their_name() {
-        DqnConfig::default().validate().unwrap();
-        let linear = |start_e, end_e, exploration_fraction| DqnConfig {
-            epsilon: EpsilonSchedule::Linear { start_e, end_e, exploration_fraction },
-            ..DqnConfig::default()
-        };
-        let per_episode = |start_e, decay, end_e| DqnConfig {
-            epsilon: EpsilonSchedule::PerEpisode { start_e, decay, end_e },
-            ..DqnConfig::default()
-        };
-        let optimizer = |optimizer: OptimizerConfig| DqnConfig { optimizer, ..DqnConfig::default() };
-        let opt = OptimizerConfig::default;
-        let cases = [
-            (linear(2.0, 0.02, 0.3), "start_e must be in [0, 1], got 2"),
-            (linear(1.0, -0.1, 0.3), "end_e must be in [0, 1], got -0.1"),
-            (linear(f32::NAN, 0.02, 0.3), "start_e must be in [0, 1], got NaN"),
-            (linear(0.1, 0.5, 0.3), "end_e must be at most start_e = 0.1 for the linear schedule, got 0.5"),
-            (linear(1.0, 0.02, 0.0), "exploration_fraction must be in (0, 1], got 0"),
-            (linear(1.0, 0.02, 1.5), "exploration_fraction must be in (0, 1], got 1.5"),
-            (per_episode(5.0, 0.99, 0.05), "start_e must be in [0, 1], got 5"),
-            (per_episode(1.0, 0.99, 1.5), "end_e must be in [0, 1], got 1.5"),
-            (per_episode(1.0, 1.01, 0.05), "decay must be in [0, 1], got 1.01"),
-            (
-                DqnConfig { buffer_size: usize::MAX, total_timesteps: u64::MAX, ..DqnConfig::default() },
-                "preallocates 18446744073709551615 transitions of 28 inputs, 18446744.1 TB (236 bytes each); the \
-                 most is 4 GiB (18199013 transitions)",
-            ),
-            (
-                DqnConfig { buffer_size: 50_000_000, total_timesteps: 50_000_000, ..DqnConfig::default() },
-                "buffer_size 50000000 with total_timesteps 50000000 preallocates 50000000 transitions of 28 inputs, \
-                 11.8 GB (236 bytes each); the most is 4 GiB (18199013 transitions)",
-            ),
-            (
-                DqnConfig { batch_size: 1 << 21, ..DqnConfig::default() },
-                "batch_size must be at most 1048576, got 2097152",
-            ),
-            (
-                DqnConfig { batch_size: 1 << 20, hidden: vec![4096, 4096], ..DqnConfig::default() },
-                "batch_size 1048576 with layer sizes [28, 4096, 4096, 5] would take 103.4 GB for one training step; \
-                 the most is 4 GiB",
-            ),
-            (DqnConfig { reward_scale: -1.0, ..DqnConfig::default() }, "reward_scale must be finite and > 0, got -1"),
-            (DqnConfig { reward_scale: 0.0, ..DqnConfig::default() }, "reward_scale must be finite and > 0, got 0"),
-            (
-                DqnConfig { reward_scale: f32::INFINITY, ..DqnConfig::default() },
-                "reward_scale must be finite and > 0, got inf",
-            ),
-            (
-                optimizer(OptimizerConfig { max_grad_norm: Some(-1.0), ..opt() }),
-                "max_grad_norm must be finite and > 0 (leave it out for no clipping), got -1",
-            ),
-            (optimizer(OptimizerConfig { max_grad_norm: Some(0.0), ..opt() }), "max_grad_norm must be finite"),
-            (optimizer(OptimizerConfig { max_grad_norm: Some(f32::NAN), ..opt() }), "max_grad_norm must be finite"),
-            (
-                optimizer(OptimizerConfig { loss: crate::network::LossKind::Huber, huber_delta: 0.0, ..opt() }),
-                "huber_delta must be finite and > 0, got 0",
-            ),
-            (optimizer(OptimizerConfig { huber_delta: f32::NAN, ..opt() }), "huber_delta must be finite and > 0"),
-            (
-                optimizer(OptimizerConfig { learning_rate: f32::INFINITY, ..opt() }),
-                "learning_rate must be finite and > 0, got inf",
-            ),
-            (optimizer(OptimizerConfig { learning_rate: 0.0, ..opt() }), "learning_rate must be finite and > 0"),
-            (optimizer(OptimizerConfig { adam_eps: 0.0, ..opt() }), "adam_eps must be finite and > 0, got 0"),
-            (optimizer(OptimizerConfig { rmsprop_eps: -1e-6, ..opt() }), "rmsprop_eps must be finite and > 0"),
-            (optimizer(OptimizerConfig { adam_beta1: 1.0, ..opt() }), "adam_beta1 must be in [0, 1), got 1"),
-            (optimizer(OptimizerConfig { adam_beta2: -0.5, ..opt() }), "adam_beta2 must be in [0, 1), got -0.5"),
-            (optimizer(OptimizerConfig { rmsprop_alpha: f32::NAN, ..opt() }), "rmsprop_alpha must be in [0, 1)"),
-            (DqnConfig { gamma: f32::NAN, ..DqnConfig::default() }, "gamma must be in [0, 1], got NaN"),
-            (DqnConfig { tau: 0.0, ..DqnConfig::default() }, "tau must be in (0, 1], got 0"),
-        ];
-        for (config, needle) in cases {
-            let err = config_error(&config);
-            assert!(err.starts_with("invalid config: ") && err.contains(needle), "{needle}: {err}");
-        }
-        // The edges of every domain are accepted.
-        for config in [
-            linear(0.0, 0.0, 1.0),
-            per_episode(0.02, 0.0, 0.05),
-            optimizer(OptimizerConfig { max_grad_norm: Some(10.0), loss: crate::network::LossKind::Huber, ..opt() }),
-            optimizer(OptimizerConfig { adam_beta1: 0.0, rmsprop_alpha: 0.0, ..opt() }),
-        ] {
-            config.validate().unwrap();
-        }
-    }
-
-    /// Values read from a config file (the CLI's `--config` TOML goes through the same serde
-    /// derive) are refused the same way.
-    #[test]
-    fn deserialized_values_are_validated() {
-        let parse = |text: &str| serde_json::from_str::<DqnConfig>(text).unwrap();
-        let config =
-            parse(r#"{"epsilon": {"kind": "linear", "start_e": 2.0, "end_e": 0.02, "exploration_fraction": 0.3}}"#);
-        assert!(config_error(&config).contains("start_e must be in [0, 1], got 2"));
-        let config = parse(r#"{"optimizer": {"loss": "huber", "huber_delta": 0.0}}"#);
-        assert!(config_error(&config).contains("huber_delta must be finite and > 0, got 0"));
-        let config = parse(r#"{"reward_scale": -1.0, "optimizer": {"max_grad_norm": -1.0}}"#);
-        assert!(config_error(&config).contains("reward_scale must be finite and > 0, got -1"));
     }
 
     /// Regression: `--hidden 100000,100000` passed validation and aborted the process with
@@ -1396,35 +685,6 @@ mod tests {
         assert_eq!(linear_schedule(1.0, 0.05, 100.0, 0.0), 1.0);
         assert!((linear_schedule(1.0, 0.05, 100.0, 50.0) - 0.525).abs() < 1e-6);
         assert_eq!(linear_schedule(1.0, 0.05, 100.0, 1000.0), 0.05);
-    }
-
-    #[test]
-    fn huber_matches_pytorch() {
-        // torch.nn.HuberLoss(delta=1.0): 0.5 x^2 inside, |x| - 0.5 outside.
-        assert_eq!(huber(0.5, 1.0), (0.125, 0.5));
-        assert_eq!(huber(-3.0, 1.0), (2.5, -1.0));
-        assert_eq!(huber(3.0, 2.0), (4.0, 2.0));
-    }
-
-    #[test]
-    fn td_loss_matches_hand_computed_values() {
-        // q = [[1, 2], [3, 4]], actions [1, 0], targets [0, 5]: errors 2 and -2.
-        // MSE: (4 + 4) / 2 = 4, grad = 2 * error / 2 = [2, -2].
-        // Huber (delta 1): (1.5 + 1.5) / 2 = 1.5, grad = sign(error) / 2 = [0.5, -0.5].
-        let q = [1.0, 2.0, 3.0, 4.0];
-        let (actions, targets) = ([1, 0], [0.0, 5.0]);
-        let mut grad = [0.0; 2];
-        // Either way the taken actions' Q-values are 2 and 3 (mean 2.5), the mean |error| 2.
-        let mse = TdLoss { actions: &actions, targets: &targets, kind: LossKind::Mse, huber_delta: 1.0 };
-        assert_eq!(mse.loss_and_gradient(&q, 2, 2, &mut grad), 4.0);
-        assert_eq!(grad, [2.0, -2.0]);
-        let stats = TdStats { loss: 4.0, mean_q: 2.5, mean_abs_td_error: 2.0 };
-        assert_eq!(mse.loss_gradient_and_stats(&q, 2, 2, &mut grad), stats);
-        let huber = TdLoss { kind: LossKind::Huber, ..mse };
-        assert_eq!(huber.loss_and_gradient(&q, 2, 2, &mut grad), 1.5);
-        assert_eq!(grad, [0.5, -0.5]);
-        assert_eq!(huber.loss_gradient_and_stats(&q, 2, 2, &mut grad), TdStats { loss: 1.5, ..stats });
-        assert!(matches!(huber.support(), GradientSupport::OnePerRow(a) if a == [1, 0]));
     }
 
     #[test]

@@ -45,10 +45,10 @@ pub use crate::eval::{
     evaluate_parallel,
 };
 pub use crate::model_file::{
-    ActionSpec, MAX_HEADER_BYTES, MAX_MODEL_FILE_BYTES, MAX_STATE_VALUES, ModelFile, ModelMeta, ObsSpec, STATES_TENSOR,
-    describe_spec, remove_stale_temporaries, write_atomic, write_atomic_with, write_target,
+    MAX_HEADER_BYTES, MAX_MODEL_FILE_BYTES, MAX_STATE_VALUES, ModelBuilder, ModelFile, ModelMeta, STATES_TENSOR,
 };
-pub use crate::obs::{ObsScaler, action_spec, obs_spec};
+pub use crate::network::parse_hidden;
+pub use crate::obs::{ActionSpec, ObsScaler, ObsSpec, action_spec, describe_spec, obs_spec};
 pub use crate::provenance::{FitReport, FusedInput, InputRole, PrivateOrigin, Provenance, SharedOrigin};
 pub use crate::qfunction::{FeatureExtractor, QFunction};
 
@@ -56,12 +56,16 @@ pub mod network;
 pub mod provenance;
 
 mod checkpoint;
+mod config;
 mod dqn;
 mod error;
 mod eval;
 mod model_file;
 mod obs;
+mod observer;
 mod qfunction;
 mod replay;
+mod td;
+mod tensors;
 
 pub use crate::replay::{Batch, ReplayBuffer, StateLog};

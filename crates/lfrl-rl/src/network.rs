@@ -49,7 +49,7 @@ mod params;
 #[cfg(feature = "candle")]
 pub use candle_mlp::CandleMlp;
 pub use fast::FastMlp;
-pub use params::{MlpParams, TensorSpec};
+pub use params::{MlpParams, TensorSpec, hidden_string, parse_hidden};
 
 use kernels::Isa;
 

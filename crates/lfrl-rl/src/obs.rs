@@ -1,4 +1,5 @@
-//! The observation and action specs every model carries, and the fixed input scaling.
+//! The observation and action specs every model carries ([`ObsSpec`], [`ActionSpec`], those of
+//! the simulator: [`obs_spec`], [`action_spec`]), and the fixed input scaling ([`ObsScaler`]).
 //!
 //! Every arena gives the same 28 values (24 ranges, heading, goal distance, min range, index of
 //! the min range), so every model takes the same inputs and any two can be fused. Before layer 0
@@ -7,8 +8,49 @@
 //! index by `1 / (beams - 1)`. The scale depends on nothing arena-specific.
 
 use lfrl_sim::{ANGULAR_VELOCITIES, LINEAR_VELOCITY, N_BEAMS, OBS_DIM, SimConfig};
+use serde::{Deserialize, Serialize};
 
-use crate::model_file::{ActionSpec, ObsSpec};
+/// What the network's inputs are.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObsSpec {
+    /// Number of inputs (28).
+    pub n_inputs: usize,
+    /// Laser beams among them (24).
+    pub beams: usize,
+    /// Laser range (m) at which readings saturate (3.5).
+    pub range_max: f32,
+    /// Order of the inputs, e.g. `ranges[24],heading,goal_distance,min_range,min_range_index`.
+    pub layout: String,
+    /// Per-input multiplier applied to raw observations before layer 0; `n_inputs` values.
+    pub input_scale: Vec<f32>,
+}
+
+/// What the network's outputs mean: output `a` drives at `linear_velocity` and
+/// `angular_velocities[a]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActionSpec {
+    /// Forward speed (m/s) of every action.
+    pub linear_velocity: f32,
+    /// Turn rate (rad/s) of each action, e.g. `[1.5, 0.75, 0, -0.75, -1.5]`.
+    pub angular_velocities: Vec<f32>,
+}
+
+/// A spec in words, for errors that compare two: `28 inputs (ranges[24],..), 24 beams, laser
+/// range 3.5 m, 5 actions (v = 0.15 m/s, omega = [1.5, ..] rad/s)`.
+pub fn describe_spec(obs: &ObsSpec, actions: &ActionSpec) -> String {
+    format!(
+        "{} inputs ({}), {} beams, laser range {} m, {} actions (v = {} m/s, omega = {:?} rad/s)",
+        obs.n_inputs,
+        obs.layout,
+        obs.beams,
+        obs.range_max,
+        actions.angular_velocities.len(),
+        actions.linear_velocity,
+        actions.angular_velocities
+    )
+}
 
 /// The order of the 28 inputs, as recorded in model files.
 pub const OBS_LAYOUT: &str = "ranges[24],heading,goal_distance,min_range,min_range_index";

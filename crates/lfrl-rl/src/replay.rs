@@ -98,6 +98,11 @@ impl ReplayBuffer {
         self.len
     }
 
+    /// Values of one observation.
+    pub(crate) fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
     /// True when nothing is stored.
     pub fn is_empty(&self) -> bool {
         self.len == 0

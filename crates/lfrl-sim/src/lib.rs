@@ -45,24 +45,27 @@ pub use env::{Env, EnvState, SimConfig, Step, round2};
 pub use error::Error;
 pub use goals::PreviousGoal;
 pub use load::MAX_ARENA_FILE_BYTES;
-pub use read::{ReadError, read_capped, read_capped_to_string, regular_file_size};
+pub use io::{
+    FileKind, ReadError, folder_of, read_capped, read_capped_to_string, regular_file_size, remove_stale_temporaries,
+    write_atomic, write_atomic_with, write_target,
+};
 pub use robot::{
     ANGULAR_VELOCITIES, DT, LASER_MIN_RANGE, LASER_OFFSET_X, LINEAR_VELOCITY, N_ACTIONS, N_BEAMS, Pose, ROBOT_RADIUS,
     wrap_angle,
 };
 pub use toml_error::describe_toml_error;
 
-// Imports between these files run one way, leaves first: robot, read, toml_error, error (which
-// names read's ReadError) <- arena (the data and its pure checks) <- world <- goals, geodesic <-
+// Imports between these files run one way, leaves first: robot, io, toml_error, error (which
+// names io's ReadError) <- arena (the data and its pure checks) <- world <- goals, geodesic <-
 // placement (the checks that need a world) <- load; env builds on everything but load.
 mod arena;
 mod env;
 mod error;
 mod geodesic;
 mod goals;
+mod io;
 mod load;
 mod placement;
-mod read;
 mod robot;
 mod toml_error;
 mod world;

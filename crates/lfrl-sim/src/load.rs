@@ -5,7 +5,7 @@ use std::path::Path;
 
 use crate::arena::ArenaSpec;
 use crate::error::Error;
-use crate::read::read_capped_to_string;
+use crate::io::read_capped_to_string;
 use crate::toml_error::describe_toml_error;
 
 /// Names of the builtin arenas, in the order of [`BUILTIN_TOML`].

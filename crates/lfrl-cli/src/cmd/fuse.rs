@@ -249,7 +249,7 @@ impl Job {
         let interrupted = crate::interrupt::requested();
         if interrupted {
             let epochs = outcome.report.epochs;
-            outcome.model.meta.extra.insert("stopped_at_epoch".to_string(), epochs.to_string());
+            outcome.model.meta.stopped_at_epoch = Some(epochs as u64);
         }
         outcome.model.save(&self.out)?;
         for warning in &self.warnings {

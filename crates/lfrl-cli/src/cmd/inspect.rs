@@ -163,7 +163,5 @@ fn entry_value(text: String) -> serde_json::Value {
 
 /// The lineage and the other metadata entries, as the file stores them.
 fn recorded_entries(meta: &lfrl_rl::ModelMeta) -> std::collections::BTreeMap<String, String> {
-    let mut entries = meta.provenance.entries();
-    entries.extend(meta.extra.clone());
-    entries
+    meta.recorded_entries()
 }

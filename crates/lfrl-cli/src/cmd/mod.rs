@@ -139,16 +139,6 @@ pub fn count(n: usize, noun: &str) -> String {
     if n == 1 { format!("1 {noun}") } else { format!("{n} {noun}s") }
 }
 
-/// Parse "64,64" into layer sizes.
-pub fn parse_hidden(text: &str) -> Result<Vec<usize>, String> {
-    text.split(',')
-        .map(|s| match s.trim().parse::<usize>() {
-            Ok(0) | Err(_) => Err(format!("hidden sizes are positive integers separated by commas, got {text:?}")),
-            Ok(n) => Ok(n),
-        })
-        .collect()
-}
-
 /// A built-in arena name or a TOML file (the error names the file, line and field).
 pub fn load_arena(name_or_path: &str) -> Result<ArenaSpec> {
     Ok(ArenaSpec::load(name_or_path)?)
@@ -183,6 +173,8 @@ pub fn sim_config(config: Option<&Path>) -> Result<SimConfig> {
 
 /// The folder a file goes into (`.` for a bare file name).
 pub use crate::output::{check_target, check_writable, write_atomic};
+/// Parse "64,64" into layer sizes (the flags' value parser).
+pub use lfrl_rl::parse_hidden;
 
 /// Refuse a run or output folder that holds anything, unless `force` (`--force`): a second run
 /// would overwrite some of the first one's files and leave others, a mix of two runs. `what`

@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::Flags;
 use super::store::UploadRecord;
-use crate::checkpoints::{CheckpointRecord, CheckpointWriter};
+use crate::checkpoints::{CheckpointRecord, CheckpointWriter, ResumeEntries};
 use crate::live::LiveView;
 use crate::mcap_log::{EvalRecorder, McapLog, RunInfo};
 use crate::metrics_log::MetricsLog;
@@ -272,7 +272,6 @@ pub fn run(args: Args) -> Result<()> {
 /// `lfrl train --resume RUN_DIR`: the runs of RUN_DIR's training states, with the settings they
 /// carry.
 fn resume_job(args: &Args, dir: &Path) -> Result<Job> {
-    use crate::checkpoints::entry;
     if !dir.is_dir() {
         bail!("--resume {}: no such run folder", dir.display());
     }
@@ -297,28 +296,12 @@ fn resume_job(args: &Args, dir: &Path) -> Result<Job> {
     let mut settings = None;
     for path in paths {
         let state = lfrl_rl::TrainState::load(&path)?;
-        let extra = state.extra();
-        let get = |key: &str| extra.get(key).cloned();
-        let missing = |key: &str| {
-            anyhow::anyhow!("{}: the state has no `{key}` entry (not written by lfrl train)", path.display())
-        };
-        let name = get(entry::NAME).ok_or_else(|| missing(entry::NAME))?;
-        // The path as given, unless resumed from another folder.
-        let given = PathBuf::from(get(entry::OUT).ok_or_else(|| missing(entry::OUT))?);
-        let out = match get(entry::OUT_ABSOLUTE) {
-            Some(absolute) if std::path::absolute(&given).ok() != Some(PathBuf::from(&absolute)) => {
-                PathBuf::from(absolute)
-            }
-            _ => given,
-        };
-        let eval_episodes: usize = get(entry::EVAL_EPISODES)
-            .ok_or_else(|| missing(entry::EVAL_EPISODES))?
-            .parse()
-            .with_context(|| format!("{}: its eval_episodes entry is not a number", path.display()))?;
-        let every = get(entry::CHECKPOINT_EVERY).map(|n| n.parse::<u64>()).transpose()?;
-        settings.get_or_insert((eval_episodes, get(entry::UPLOAD), get(entry::ROBOT), every));
-        // A state from before the metrics log names none: the one-run name.
-        let metrics = dir.join(get(entry::METRICS).unwrap_or_else(|| "metrics.csv".into()));
+        let entries: ResumeEntries = state
+            .extra()
+            .with_context(|| format!("{}: the state's entries are not lfrl train's", path.display()))?;
+        let (name, out) = (entries.name.clone(), entries.out());
+        settings.get_or_insert((entries.eval_episodes, entries.upload, entries.robot, entries.checkpoint_every));
+        let metrics = dir.join(&entries.metrics);
         runs.push(JobRun { name, request: state.request().clone(), out, mcap: None, metrics, state: Some(state) });
     }
     let (eval_episodes, upload, robot, every) = settings.expect("at least one state");
@@ -644,28 +627,18 @@ impl Job {
     }
 
     /// The entries a run's training state carries for `--resume`.
-    fn state_entries(&self, run: &JobRun) -> std::collections::BTreeMap<String, String> {
-        use crate::checkpoints::entry;
-        let absolute = std::path::absolute(&run.out).unwrap_or_else(|_| run.out.clone());
-        let mut entries = std::collections::BTreeMap::from([
-            (entry::NAME.to_string(), run.name.clone()),
-            (entry::OUT.to_string(), run.out.display().to_string()),
-            (entry::OUT_ABSOLUTE.to_string(), absolute.display().to_string()),
-            (entry::EVAL_EPISODES.to_string(), self.eval_episodes.to_string()),
-            (entry::METRICS.to_string(), super::experiment::file_name(&run.metrics)),
-            (entry::LFRL_VERSION.to_string(), env!("CARGO_PKG_VERSION").to_string()),
-        ]);
-        let optional = [
-            (entry::UPLOAD, self.upload_url.clone()),
-            (entry::ROBOT, self.robot.clone()),
-            (entry::CHECKPOINT_EVERY, self.checkpoint_every.map(|n| n.to_string())),
-        ];
-        for (key, value) in optional {
-            if let Some(value) = value {
-                entries.insert(key.to_string(), value);
-            }
+    fn state_entries(&self, run: &JobRun) -> ResumeEntries {
+        ResumeEntries {
+            name: run.name.clone(),
+            out: run.out.clone(),
+            out_absolute: std::path::absolute(&run.out).unwrap_or_else(|_| run.out.clone()),
+            eval_episodes: self.eval_episodes,
+            upload: self.upload_url.clone(),
+            robot: self.robot.clone(),
+            checkpoint_every: self.checkpoint_every,
+            metrics: super::experiment::file_name(&run.metrics),
+            lfrl_version: env!("CARGO_PKG_VERSION").to_string(),
         }
-        entries
     }
 
     /// Make the run folder, train, save, evaluate and print the summary.
@@ -749,7 +722,7 @@ impl Job {
         let interrupted = crate::interrupt::requested();
         // Marked in the model: a model cut short says where.
         for outcome in results.iter_mut().flatten().filter(|outcome| outcome.stopped) {
-            outcome.model.meta.extra.insert("stopped_at_step".to_string(), outcome.env_steps.to_string());
+            outcome.model.meta.stopped_at_step = Some(outcome.env_steps);
         }
         let run_dir = &self.run_dir;
         if let Some(robot) = &self.robot {

@@ -4,6 +4,7 @@
 use rand::Rng;
 
 use crate::Error;
+use crate::tensors::{Persist, TensorError, TensorReader, TensorWriter};
 
 /// Parameters in PyTorch layout: layer `l`'s weights are `[out, in]` row-major, its biases `[out]`.
 ///
@@ -191,6 +192,44 @@ impl MlpParams {
     }
 }
 
+impl Persist for MlpParams {
+    /// The layer widths `[n_in, h1, .., n_out]`.
+    type Shape = [usize];
+
+    /// Every tensor of [`MlpParams::named_tensors`], f32 in PyTorch layout.
+    fn save<'a>(&'a self, prefix: &str, out: &mut TensorWriter<'a>) {
+        for (spec, values) in self.named_tensors(prefix) {
+            out.f32(spec.name, spec.shape, values);
+        }
+    }
+
+    fn load(prefix: &str, file: &TensorReader<'_>, sizes: &[usize]) -> Result<MlpParams, TensorError> {
+        let mut weights = Vec::with_capacity(sizes.len().saturating_sub(1));
+        let mut biases = Vec::with_capacity(sizes.len().saturating_sub(1));
+        for [weight, bias] in MlpParams::tensor_specs(sizes, prefix) {
+            weights.push(file.f32(&weight.name, &weight.shape)?);
+            biases.push(file.f32(&bias.name, &bias.shape)?);
+        }
+        MlpParams::new(sizes.to_vec(), weights, biases).map_err(|e| TensorError::Invalid(e.to_string()))
+    }
+}
+
+/// `[64, 64]` -> `"64,64"` (as model files and the CLI write hidden widths); none -> `""`.
+pub fn hidden_string(hidden: &[usize]) -> String {
+    hidden.iter().map(usize::to_string).collect::<Vec<_>>().join(",")
+}
+
+/// Parse hidden widths like `64,64` (spaces around a width are allowed): positive integers
+/// separated by commas, else `hidden sizes are positive integers separated by commas, got "x"`.
+pub fn parse_hidden(text: &str) -> Result<Vec<usize>, String> {
+    text.split(',')
+        .map(|s| match s.trim().parse::<usize>() {
+            Ok(0) | Err(_) => Err(format!("hidden sizes are positive integers separated by commas, got {text:?}")),
+            Ok(n) => Ok(n),
+        })
+        .collect()
+}
+
 /// Why `sizes` are not the widths of a network, if they are not.
 fn check_sizes(sizes: &[usize]) -> Result<(), String> {
     if sizes.len() >= 2 && !sizes.contains(&0) {
@@ -220,6 +259,15 @@ mod tests {
         assert!(missing.contains("need 2 weight and bias vectors, got 1 and 1"), "{missing}");
         let zero = MlpParams::new(vec![2, 0], vec![vec![]], vec![vec![]]).unwrap_err().to_string();
         assert!(zero.contains("at least two positive numbers"), "{zero}");
+    }
+
+    #[test]
+    fn hidden_widths_parse_and_print() {
+        assert_eq!(parse_hidden("64, 64").unwrap(), [64, 64]);
+        assert_eq!(hidden_string(&[64, 32]), "64,32");
+        let err = parse_hidden("64,0").unwrap_err();
+        assert_eq!(err, "hidden sizes are positive integers separated by commas, got \"64,0\"");
+        assert!(parse_hidden("").is_err());
     }
 
     #[test]
