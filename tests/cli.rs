@@ -3,9 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use lfrl_rl::network::MlpParams;
-use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
-use lfrl_sim::SimConfig;
+use lfrl_rl::ModelFile;
 use rand::SeedableRng;
 
 use crate::util::{fails, ok};
@@ -532,25 +530,8 @@ fn bench_reports_json() {
 }
 
 fn write_model(dir: &Path, name: &str, n_inputs: usize) -> PathBuf {
-    let sim = SimConfig::default();
-    let mut obs = obs_spec(&sim);
-    obs.n_inputs = n_inputs;
-    obs.input_scale.truncate(n_inputs);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let params = MlpParams::new_random(&[n_inputs, 64, 64, 5], &mut rng);
-    let meta = ModelMeta {
-        format_version: 1,
-        obs,
-        actions: action_spec(),
-        hidden: vec![64, 64],
-        arena: "env1".into(),
-        env_steps: 0,
-        seed: 0,
-        provenance: lfrl_rl::Provenance::Unrecorded,
-        extra: Default::default(),
-    };
     let path = dir.join(name);
-    ModelFile { params, extractor: None, meta, states: Vec::new() }.save(&path).unwrap();
+    ModelFile::builder().n_inputs(n_inputs).build().save(&path).unwrap();
     path
 }
 
@@ -861,7 +842,7 @@ fn sigint_during_train_keeps_the_model_the_log_and_the_summary() {
     assert_eq!(out.status.code(), Some(130), "{stderr}");
     assert!(stderr.contains("interrupted: kept r/env2.st (stopped at step"), "{stderr}");
     let model = lfrl_rl::ModelFile::load(&d.join("r/env2.st")).expect("a loadable model");
-    let stopped: u64 = model.meta.extra["stopped_at_step"].parse().unwrap();
+    let stopped: u64 = model.meta.stopped_at_step.unwrap();
     assert_eq!(model.meta.env_steps, stopped);
     assert!(stopped > 0 && stopped < 5_000_000);
     let summary: serde_json::Value =
@@ -917,6 +898,6 @@ fn sigint_during_fuse_keeps_the_best_student_so_far() {
     assert!(rest.contains("interrupted: kept s.st (distillation stopped after epoch"), "{rest}");
     let model = lfrl_rl::ModelFile::load(&d.join("s.st")).expect("a loadable shared model");
     assert_eq!(model.meta.provenance.generation(), Some(1));
-    let epochs: usize = model.meta.extra["stopped_at_epoch"].parse().unwrap();
+    let epochs = model.meta.stopped_at_epoch.unwrap() as usize;
     assert!((1..1_000_000).contains(&epochs), "{epochs}");
 }

@@ -5,28 +5,19 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use lfrl_cloud::{Area, Key, Store, StoreState};
-use lfrl_rl::network::MlpParams;
-use lfrl_rl::{ModelFile, ModelMeta, PrivateOrigin, Provenance, action_spec, obs_spec};
-use lfrl_sim::SimConfig;
-use rand::SeedableRng;
+use lfrl_rl::{ModelFile, PrivateOrigin, Provenance};
 
 use crate::util::{fails, lfrl_bin, ok};
 
 /// A private model `28 -> 16 -> 5` with random parameters.
 fn private(seed: u64) -> ModelFile {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let meta = ModelMeta {
-        format_version: 1,
-        obs: obs_spec(&SimConfig::default()),
-        actions: action_spec(),
-        hidden: vec![16],
-        arena: format!("env{}", seed % 4 + 1),
-        env_steps: 100,
-        seed,
-        provenance: Provenance::Private(PrivateOrigin::default()),
-        extra: Default::default(),
-    };
-    ModelFile { params: MlpParams::new_random(&[28, 16, 5], &mut rng), extractor: None, meta, states: Vec::new() }
+    ModelFile::builder()
+        .hidden(&[16])
+        .arena(&format!("env{}", seed % 4 + 1))
+        .env_steps(100)
+        .seed(seed)
+        .provenance(Provenance::Private(PrivateOrigin::default()))
+        .build()
 }
 
 /// A folder store `dir/store` holding privates of these seeds.

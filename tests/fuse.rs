@@ -3,35 +3,20 @@
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-use lfrl_rl::network::MlpParams;
-use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
-use lfrl_sim::SimConfig;
-use rand::SeedableRng;
+use lfrl_rl::ModelFile;
 
 use crate::util::{fails, lfrl, ok_output};
 
 /// A model file `n_inputs -> hidden -> 5` with random parameters.
 fn write_model(dir: &Path, name: &str, n_inputs: usize, hidden: &[usize], seed: u64) -> PathBuf {
-    let mut obs = obs_spec(&SimConfig::default());
-    obs.n_inputs = n_inputs;
-    obs.input_scale.truncate(n_inputs);
-    let mut sizes = vec![n_inputs];
-    sizes.extend_from_slice(hidden);
-    sizes.push(5);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let meta = ModelMeta {
-        format_version: 1,
-        obs,
-        actions: action_spec(),
-        hidden: hidden.to_vec(),
-        arena: format!("env{seed}"),
-        env_steps: 100,
-        seed,
-        provenance: lfrl_rl::Provenance::Unrecorded,
-        extra: Default::default(),
-    };
     let path = dir.join(name);
-    ModelFile { params: MlpParams::new_random(&sizes, &mut rng), extractor: None, meta, states: Vec::new() }
+    ModelFile::builder()
+        .n_inputs(n_inputs)
+        .hidden(hidden)
+        .arena(&format!("env{seed}"))
+        .env_steps(100)
+        .seed(seed)
+        .build()
         .save(&path)
         .unwrap();
     path

@@ -4,10 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use lfrl_rl::network::MlpParams;
-use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
-use lfrl_sim::SimConfig;
-use rand::SeedableRng;
+use lfrl_rl::ModelFile;
 use serde_json::Value;
 
 use crate::util::{fails, lfrl, ok};
@@ -226,21 +223,7 @@ fn eval_mcap_records_every_episode() {
 
 /// A random 28-input model for env1.
 fn write_model(dir: &Path, name: &str) {
-    let sim = SimConfig::default();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-    let params = MlpParams::new_random(&[28, 64, 64, 5], &mut rng);
-    let meta = ModelMeta {
-        format_version: 1,
-        obs: obs_spec(&sim),
-        actions: action_spec(),
-        hidden: vec![64, 64],
-        arena: "env1".into(),
-        env_steps: 0,
-        seed: 0,
-        provenance: lfrl_rl::Provenance::Unrecorded,
-        extra: Default::default(),
-    };
-    ModelFile { params, extractor: None, meta, states: Vec::new() }.save(&dir.join(name)).unwrap();
+    ModelFile::builder().init_seed(1).build().save(&dir.join(name)).unwrap();
 }
 
 #[test]

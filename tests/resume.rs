@@ -82,7 +82,7 @@ fn a_run_stopped_by_sigint_and_resumed_ends_with_the_model_of_the_run_that_never
     }
     assert!(!d.join("cut/checkpoints/env3.state").exists(), "a finished run removes its state");
     let snapshot = lfrl_rl::ModelFile::load(&d.join("cut/checkpoints/env3-57000.st")).unwrap();
-    assert_eq!(snapshot.meta.extra["checkpoint_step"], "57000");
+    assert_eq!(snapshot.meta.checkpoint_step, Some(57000));
     assert_eq!(snapshot.meta.env_steps, 57_000);
     assert_eq!(
         std::fs::read(d.join("cut/checkpoints/env3-57000.st")).unwrap(),

@@ -10,27 +10,17 @@
 
 use lfrl_cloud::{EvolveConfig, Store, evolve};
 use lfrl_fusion::{FusionConfig, NoObserver};
-use lfrl_rl::network::MlpParams;
-use lfrl_rl::{ModelFile, ModelMeta, PrivateOrigin, Provenance};
-use rand::SeedableRng;
+use lfrl_rl::{ModelFile, PrivateOrigin, Provenance};
 
 fn private(seed: u64) -> ModelFile {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let meta = ModelMeta {
-        format_version: 1,
-        obs: lfrl_rl::obs_spec(&lfrl_sim::SimConfig::default()),
-        actions: lfrl_rl::action_spec(),
-        hidden: vec![16],
-        arena: format!("env{}", seed % 4 + 1),
-        env_steps: 1000,
-        seed,
-        provenance: Provenance::Private(PrivateOrigin {
-            robot: Some(format!("robot-{}", seed % 16)),
-            ..PrivateOrigin::default()
-        }),
-        extra: Default::default(),
-    };
-    ModelFile { params: MlpParams::new_random(&[28, 16, 5], &mut rng), extractor: None, meta, states: Vec::new() }
+    let robot = Some(format!("robot-{}", seed % 16));
+    ModelFile::builder()
+        .hidden(&[16])
+        .arena(&format!("env{}", seed % 4 + 1))
+        .env_steps(1000)
+        .seed(seed)
+        .provenance(Provenance::Private(PrivateOrigin { robot, ..PrivateOrigin::default() }))
+        .build()
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

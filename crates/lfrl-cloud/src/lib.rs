@@ -11,11 +11,8 @@
 //!
 //! ```
 //! use lfrl_cloud::{PutOutcome, Store};
-//! # use lfrl_rl::{ModelFile, ModelMeta, network::MlpParams};
-//! # use rand::SeedableRng;
+//! # use lfrl_rl::ModelFile;
 //! # fn model(kind: &str, seed: u64) -> ModelFile {
-//! #     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-//! #     let sim = lfrl_sim::SimConfig::default();
 //! #     let provenance = if kind == "shared" {
 //! #         lfrl_rl::Provenance::Shared(lfrl_rl::SharedOrigin {
 //! #             tensor_sha256: None, generation: 1, inputs: vec![], fusion_config: "{}".into(),
@@ -24,16 +21,7 @@
 //! #     } else {
 //! #         lfrl_rl::Provenance::Private(Default::default())
 //! #     };
-//! #     ModelFile {
-//! #         params: MlpParams::new_random(&[28, 8, 5], &mut rng),
-//! #         extractor: None,
-//! #         meta: ModelMeta {
-//! #             format_version: 1, obs: lfrl_rl::obs_spec(&sim), actions: lfrl_rl::action_spec(),
-//! #             hidden: vec![8], arena: "env1".into(), env_steps: 0, seed, provenance,
-//! #             extra: Default::default(),
-//! #         },
-//! #         states: Vec::new(),
-//! #     }
+//! #     ModelFile::builder().hidden(&[8]).seed(seed).provenance(provenance).build()
 //! # }
 //! let store = Store::open("memory://")?;
 //! let private: ModelFile = model("private", 1); // e.g. `train(..)?.model`

@@ -1,16 +1,13 @@
 //! Unit tests on `memory://` and on temporary folders.
 
-use std::collections::BTreeMap;
-
+use lfrl_rl::ModelFile;
 use lfrl_rl::network::MlpParams;
-use lfrl_rl::{ModelFile, ModelMeta};
 use rand::SeedableRng;
 
 use crate::*;
 
 /// A small model (28 -> 8 -> 5) of the simulator's spec, `kind` and `generation` as given.
 fn model(kind: &str, generation: Option<u32>, seed: u64) -> ModelFile {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let provenance = match (kind, generation) {
         ("shared", Some(generation)) => lfrl_rl::Provenance::Shared(lfrl_rl::SharedOrigin {
             tensor_sha256: None,
@@ -22,22 +19,7 @@ fn model(kind: &str, generation: Option<u32>, seed: u64) -> ModelFile {
         ("private", None) => lfrl_rl::Provenance::Private(lfrl_rl::PrivateOrigin::default()),
         _ => lfrl_rl::Provenance::Unrecorded,
     };
-    ModelFile {
-        params: MlpParams::new_random(&[28, 8, 5], &mut rng),
-        extractor: None,
-        meta: ModelMeta {
-            format_version: 1,
-            obs: lfrl_rl::obs_spec(&lfrl_sim::SimConfig::default()),
-            actions: lfrl_rl::action_spec(),
-            hidden: vec![8],
-            arena: "env1".to_string(),
-            env_steps: 1000,
-            seed,
-            provenance,
-            extra: BTreeMap::new(),
-        },
-        states: Vec::new(),
-    }
+    ModelFile::builder().hidden(&[8]).env_steps(1000).seed(seed).provenance(provenance).build()
 }
 
 fn private(seed: u64) -> ModelFile {

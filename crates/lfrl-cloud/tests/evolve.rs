@@ -1,12 +1,10 @@
 //! The evolve loop on `memory://` and folder stores: generations in order, every private fused
 //! exactly once, corrupt privates refused and recorded, racing evolvers.
 
-use std::collections::BTreeMap;
-
 use lfrl_cloud::{Area, EvolveConfig, Key, PutOutcome, Store, StoreState, evolve};
 use lfrl_fusion::{FusionConfig, NoObserver};
 use lfrl_rl::network::MlpParams;
-use lfrl_rl::{InputRole, ModelFile, ModelMeta, PrivateOrigin, Provenance};
+use lfrl_rl::{InputRole, ModelFile, PrivateOrigin, Provenance};
 use rand::SeedableRng;
 
 fn private(seed: u64) -> ModelFile {
@@ -15,24 +13,14 @@ fn private(seed: u64) -> ModelFile {
     // Q-values of a few units, as trained models give.
     let last = params.n_layers() - 1;
     params.biases_mut(last).iter_mut().for_each(|b| *b = *b * 4.0 + 3.0);
-    let mut extra = BTreeMap::new();
-    extra.insert("reward_scale".to_string(), "0.01".to_string());
-    ModelFile {
-        params,
-        extractor: None,
-        meta: ModelMeta {
-            format_version: 1,
-            obs: lfrl_rl::obs_spec(&lfrl_sim::SimConfig::default()),
-            actions: lfrl_rl::action_spec(),
-            hidden: vec![16],
-            arena: format!("env{}", seed % 4 + 1),
-            env_steps: 1000,
-            seed,
-            provenance: Provenance::Private(PrivateOrigin::default()),
-            extra,
-        },
-        states: Vec::new(),
-    }
+    ModelFile::builder()
+        .params(params)
+        .arena(&format!("env{}", seed % 4 + 1))
+        .env_steps(1000)
+        .seed(seed)
+        .provenance(Provenance::Private(PrivateOrigin::default()))
+        .reward_scale(0.01)
+        .build()
 }
 
 fn config(min_privates: usize) -> EvolveConfig {

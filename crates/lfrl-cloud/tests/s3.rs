@@ -4,17 +4,13 @@
 #[path = "support/moto.rs"]
 mod moto;
 
-use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use lfrl_cloud::{Area, Error, Key, OPERATION_TIMEOUT, OpenOptions, PutOutcome, Store};
-use lfrl_rl::network::MlpParams;
-use lfrl_rl::{ModelFile, ModelMeta};
+use lfrl_rl::ModelFile;
 use moto::{MotoServer, SECRET_ACCESS_KEY};
-use rand::SeedableRng;
 
 fn model(kind: &str, generation: Option<u32>, seed: u64) -> ModelFile {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let provenance = match (kind, generation) {
         ("shared", Some(generation)) => lfrl_rl::Provenance::Shared(lfrl_rl::SharedOrigin {
             tensor_sha256: None,
@@ -26,22 +22,7 @@ fn model(kind: &str, generation: Option<u32>, seed: u64) -> ModelFile {
         ("private", None) => lfrl_rl::Provenance::Private(lfrl_rl::PrivateOrigin::default()),
         _ => lfrl_rl::Provenance::Unrecorded,
     };
-    ModelFile {
-        params: MlpParams::new_random(&[28, 64, 64, 5], &mut rng),
-        extractor: None,
-        meta: ModelMeta {
-            format_version: 1,
-            obs: lfrl_rl::obs_spec(&lfrl_sim::SimConfig::default()),
-            actions: lfrl_rl::action_spec(),
-            hidden: vec![64, 64],
-            arena: "env1".to_string(),
-            env_steps: 1000,
-            seed,
-            provenance,
-            extra: BTreeMap::new(),
-        },
-        states: Vec::new(),
-    }
+    ModelFile::builder().env_steps(1000).seed(seed).provenance(provenance).build()
 }
 
 fn private(seed: u64) -> ModelFile {

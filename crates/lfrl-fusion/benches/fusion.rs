@@ -4,36 +4,17 @@
 //! Run with `cargo bench -p lfrl-fusion --bench fusion`. Whole fusions are timed by
 //! `lfrl fuse --json` (`seconds`).
 
-use std::collections::BTreeMap;
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group};
 use lfrl_fusion::{
     FusionConfig, FusionInput, NoObserver, Sampling, fuse_with_threads, generate_samples, score_samples,
 };
-use lfrl_rl::network::MlpParams;
-use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
+use lfrl_rl::{ModelFile, obs_spec};
 use lfrl_sim::SimConfig;
-use rand::SeedableRng;
 
 fn model(seed: u64) -> ModelFile {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    ModelFile {
-        params: MlpParams::new_random(&[28, 64, 64, 5], &mut rng),
-        extractor: None,
-        meta: ModelMeta {
-            format_version: 1,
-            obs: obs_spec(&SimConfig::default()),
-            actions: action_spec(),
-            hidden: vec![64, 64],
-            arena: format!("env{seed}"),
-            env_steps: 0,
-            seed,
-            provenance: lfrl_rl::Provenance::Unrecorded,
-            extra: BTreeMap::new(),
-        },
-        states: Vec::new(),
-    }
+    ModelFile::builder().hidden(&[64, 64]).arena(&format!("env{seed}")).seed(seed).build()
 }
 
 fn benches(c: &mut Criterion) {

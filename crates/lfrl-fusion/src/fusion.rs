@@ -2,7 +2,6 @@
 //! weigh the scores into labels, train the new shared model on (x, label), measure the fit,
 //! record where the model came from.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
@@ -169,8 +168,8 @@ pub fn fuse_with_threads(
     for (input, _) in &inputs[1..] {
         check_same_spec(reference, input)?;
     }
-    let reward_scale = common_entry(&inputs, "reward_scale")?;
-    let gamma = inputs.iter().map(|(i, _)| i.model.meta.extra.get("gamma")).collect::<Option<Vec<_>>>();
+    let reward_scale = common_reward_scale(&inputs)?;
+    let gamma = inputs.iter().map(|(i, _)| i.model.meta.gamma).collect::<Option<Vec<_>>>();
     let generation = match shared {
         None => 1,
         Some(shared) => shared_generation(shared)?.checked_add(1).ok_or_else(|| Error::Input {
@@ -402,9 +401,9 @@ fn train_student(
 /// What a shared model's metadata records beyond its inputs.
 struct Lineage<'a> {
     generation: u32,
-    reward_scale: Option<String>,
-    /// Every input's `gamma` entry, if all have one.
-    gamma: Option<Vec<&'a String>>,
+    reward_scale: Option<f32>,
+    /// Every input's `gamma`, if all have one.
+    gamma: Option<Vec<f32>>,
     hidden: &'a [usize],
 }
 
@@ -425,25 +424,21 @@ fn shared_meta(
         fusion_config: config_json(config, lineage.hidden),
         fit: fit.clone(),
     });
-    let mut extra = BTreeMap::new();
-    if let Some(scale) = &lineage.reward_scale {
-        extra.insert("reward_scale".to_string(), scale.clone());
-    }
-    if let Some(gammas) = &lineage.gamma
-        && gammas.windows(2).all(|w| w[0] == w[1])
-    {
-        extra.insert("gamma".to_string(), gammas[0].to_string());
-    }
+    // A gamma only when every input has the same one.
+    let gamma = lineage.gamma.as_ref().filter(|g| g.windows(2).all(|w| w[0] == w[1])).map(|g| g[0]);
     ModelMeta {
         format_version: reference.model.meta.format_version,
-        obs: reference.model.meta.obs.clone(),
-        actions: reference.model.meta.actions.clone(),
-        hidden: lineage.hidden.to_vec(),
         arena: "fused".to_string(),
         env_steps: inputs.iter().fold(0u64, |sum, (i, _)| sum.saturating_add(i.model.meta.env_steps)),
         seed: config.seed,
         provenance,
-        extra,
+        reward_scale: lineage.reward_scale,
+        gamma,
+        ..ModelMeta::new(
+            reference.model.meta.obs.clone(),
+            reference.model.meta.actions.clone(),
+            lineage.hidden.to_vec(),
+        )
     }
 }
 
@@ -702,29 +697,29 @@ fn shared_generation(shared: &FusionInput) -> Result<u32, Error> {
     }
 }
 
-/// The value of metadata entry `key` that every input carrying it agrees on; an error naming two
-/// inputs that disagree (their Q-values would be in different units).
-fn common_entry(inputs: &[(&FusionInput, InputRole)], key: &str) -> Result<Option<String>, Error> {
-    let mut found: Option<(&FusionInput, &String)> = None;
+/// The `reward_scale` every input recording one agrees on, compared as numbers (`0.01` and
+/// `1e-2` are one scale); an error naming two inputs that disagree (their Q-values would be in
+/// different units).
+fn common_reward_scale(inputs: &[(&FusionInput, InputRole)]) -> Result<Option<f32>, Error> {
+    let mut found: Option<(&FusionInput, f32)> = None;
     for (input, _) in inputs {
-        if let Some(value) = input.model.meta.extra.get(key) {
-            match found {
-                Some((first, first_value)) if first_value != value => {
-                    return Err(Error::Incompatible {
-                        file: input.name.clone(),
-                        reference: first.name.clone(),
-                        reason: format!(
-                            "{} has {key} = {value}, {} has {key} = {first_value}: their Q-values are in different units",
-                            input.name, first.name
-                        ),
-                    });
-                }
-                Some(_) => {}
-                None => found = Some((input, value)),
+        let Some(value) = input.model.meta.reward_scale else { continue };
+        match found {
+            Some((first, first_value)) if first_value != value => {
+                return Err(Error::Incompatible {
+                    file: input.name.clone(),
+                    reference: first.name.clone(),
+                    reason: format!(
+                        "{} has reward_scale = {value}, {} has reward_scale = {first_value}: their Q-values are in different units",
+                        input.name, first.name
+                    ),
+                });
             }
+            Some(_) => {}
+            None => found = Some((input, value)),
         }
     }
-    Ok(found.map(|(_, value)| value.clone()))
+    Ok(found.map(|(_, value)| value))
 }
 
 /// Refuse a hand-built model whose parameters do not fit its metadata (a loaded file always

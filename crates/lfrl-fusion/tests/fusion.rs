@@ -1,15 +1,12 @@
 //! End-to-end fusions of small models: shapes, extractors, fedavg, determinism, metadata,
 //! refusals.
 
-use std::collections::BTreeMap;
-
 use lfrl_fusion::{
     Error, FusionConfig, FusionInput, FusionObserver, Method, NoObserver, Normalization, Sampling, StudentInit, fuse,
     fuse_with_threads, tensor_sha256,
 };
 use lfrl_rl::network::MlpParams;
-use lfrl_rl::{FitReport, ModelFile, ModelMeta, PrivateOrigin, Provenance, SharedOrigin, action_spec, obs_spec};
-use lfrl_sim::SimConfig;
+use lfrl_rl::{FitReport, ModelFile, PrivateOrigin, Provenance, SharedOrigin};
 use rand::SeedableRng;
 use sha2::{Digest, Sha256};
 
@@ -24,24 +21,14 @@ fn model(hidden: &[usize], seed: u64) -> ModelFile {
     let last = params.n_layers() - 1;
     params.weights_mut(last).iter_mut().for_each(|w| *w *= 8.0);
     params.biases_mut(last).iter_mut().for_each(|b| *b = *b * 4.0 + 3.0);
-    let mut extra = BTreeMap::new();
-    extra.insert("reward_scale".to_string(), "0.01".to_string());
-    ModelFile {
-        params,
-        extractor: None,
-        meta: ModelMeta {
-            format_version: 1,
-            obs: obs_spec(&SimConfig::default()),
-            actions: action_spec(),
-            hidden: hidden.to_vec(),
-            arena: format!("env{seed}"),
-            env_steps: 1000 * seed,
-            seed,
-            provenance: Provenance::Private(PrivateOrigin::default()),
-            extra,
-        },
-        states: Vec::new(),
-    }
+    ModelFile::builder()
+        .params(params)
+        .arena(&format!("env{seed}"))
+        .env_steps(1000 * seed)
+        .seed(seed)
+        .provenance(Provenance::Private(PrivateOrigin::default()))
+        .reward_scale(0.01)
+        .build()
 }
 
 fn input(name: &str, model: ModelFile) -> FusionInput {
@@ -264,10 +251,26 @@ fn other_observation_specs_are_refused_naming_both_files() {
     assert!(err.contains("s.st has 28 inputs") && err.contains("4 actions") && err.contains("5 actions"), "{err}");
 
     let mut units = model(&[16], 2);
-    units.meta.extra.insert("reward_scale".to_string(), "1".to_string());
+    units.meta.reward_scale = Some(1.0);
     let privates = [input("a.st", model(&[16], 1)), input("u.st", units)];
     let err = fuse(&privates, None, &small(), &mut NoObserver).unwrap_err().to_string();
     assert!(err.contains("u.st has reward_scale = 1, a.st has reward_scale = 0.01"), "{err}");
+}
+
+/// Regression: fusion compared `reward_scale` entries as text, so a model whose file says
+/// `1e-2` (another tool's spelling of 0.01) was refused beside one that says `0.01`.
+#[test]
+fn reward_scales_are_compared_as_numbers_not_as_text() {
+    let bytes = model(&[16], 2).to_bytes().unwrap();
+    let (from, to) = (b"\"reward_scale\":\"0.01\"", b"\"reward_scale\":\"1e-2\"");
+    let at = bytes.windows(from.len()).position(|w| w == from).expect("the reward_scale entry");
+    let mut spelled = bytes.clone();
+    spelled[at..at + from.len()].copy_from_slice(to);
+    let other = ModelFile::from_bytes(&spelled).unwrap();
+    assert_eq!(other.meta.reward_scale, Some(0.01));
+    let privates = [input("a.st", model(&[16], 1)), input("b.st", other)];
+    let fused = fuse(&privates, None, &small(), &mut NoObserver).unwrap();
+    assert_eq!(fused.model.meta.reward_scale, Some(0.01));
 }
 
 #[test]
@@ -312,7 +315,8 @@ fn metadata_records_the_inputs_config_and_fit() {
     let m = &outcome.model;
     assert_eq!(m.meta.provenance.kind(), Some("shared"));
     assert_eq!(m.meta.provenance.generation(), Some(3));
-    assert_eq!(m.meta.extra["reward_scale"], "0.01");
+    assert_eq!(m.meta.reward_scale, Some(0.01));
+    assert_eq!(m.meta.recorded_entries()["reward_scale"], "0.01", "the entry's text is the inputs'");
     assert_eq!(m.meta.arena, "fused");
     assert_eq!(m.meta.seed, 5);
     assert_eq!(m.meta.env_steps, 1000 + 2000 + 9000);

@@ -426,5 +426,4 @@ mod tests {
         let config = parse(r#"{"reward_scale": -1.0, "optimizer": {"max_grad_norm": -1.0}}"#);
         assert!(config_error(&config).contains("reward_scale must be finite and > 0, got -1"));
     }
-
 }

@@ -25,8 +25,8 @@ use crate::obs::{ObsScaler, action_spec, obs_spec};
 pub use crate::observer::{EpisodeReport, MAX_SANE_Q, MetricsReport, NoObserver, TrainObserver};
 use crate::provenance::{PrivateOrigin, Provenance};
 use crate::qfunction::FeatureExtractor;
-pub use crate::td::{TdLoss, TdStats};
 use crate::td::{LossMean, TdUpdate};
+pub use crate::td::{TdLoss, TdStats};
 use crate::{Error, Result};
 
 /// Exploration rate at `global_step` for the linear schedule (cleanrl's `linear_schedule`).

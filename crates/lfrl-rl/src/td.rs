@@ -5,7 +5,9 @@
 use lfrl_sim::N_ACTIONS;
 
 use crate::config::DqnConfig;
-use crate::network::{ForwardScratch, GradientSupport, LossKind, MlpParams, OptimizerConfig, OutputLoss, QNetwork, forward, greedy_action};
+use crate::network::{
+    ForwardScratch, GradientSupport, LossKind, MlpParams, OptimizerConfig, OutputLoss, QNetwork, forward, greedy_action,
+};
 
 /// The TD loss of one batch, `mean_b loss(Q(obs_b)[actions_b] - targets_b)`: only the taken
 /// action's output has a gradient ([`GradientSupport::OnePerRow`]). [`LossKind::Mse`] is the
@@ -221,5 +223,4 @@ mod tests {
         assert_eq!(huber.loss_gradient_and_stats(&q, 2, 2, &mut grad), TdStats { loss: 1.5, ..stats });
         assert!(matches!(huber.support(), GradientSupport::OnePerRow(a) if a == [1, 0]));
     }
-
 }

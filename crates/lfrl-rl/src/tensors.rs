@@ -46,7 +46,9 @@ impl std::fmt::Display for TensorError {
         match self {
             TensorError::Missing(name) => write!(f, "missing tensor {name}"),
             TensorError::Dtype { name, found, expected } => write!(f, "{name} has dtype {found}, expected {expected}"),
-            TensorError::Shape { name, found, expected } => write!(f, "{name} has shape {found:?}, expected {expected}"),
+            TensorError::Shape { name, found, expected } => {
+                write!(f, "{name} has shape {found:?}, expected {expected}")
+            }
             TensorError::Invalid(reason) => f.write_str(reason),
         }
     }

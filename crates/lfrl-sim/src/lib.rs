@@ -44,11 +44,11 @@ pub use arena::{
 pub use env::{Env, EnvState, SimConfig, Step, round2};
 pub use error::Error;
 pub use goals::PreviousGoal;
-pub use load::MAX_ARENA_FILE_BYTES;
 pub use io::{
     FileKind, ReadError, folder_of, read_capped, read_capped_to_string, regular_file_size, remove_stale_temporaries,
     write_atomic, write_atomic_with, write_target,
 };
+pub use load::MAX_ARENA_FILE_BYTES;
 pub use robot::{
     ANGULAR_VELOCITIES, DT, LASER_MIN_RANGE, LASER_OFFSET_X, LINEAR_VELOCITY, N_ACTIONS, N_BEAMS, Pose, ROBOT_RADIUS,
     wrap_angle,

@@ -83,7 +83,9 @@ pub fn run(args: Args) -> Result<()> {
     job(&args)?.run()
 }
 
-/// An experiment with every input read and checked and its folder made.
+/// An experiment with every input read and checked and its folder made (one per command, so
+/// the variants' sizes do not matter).
+#[allow(clippy::large_enum_variant)]
 enum Job {
     Table1(Table1Job),
     Transfer(TransferJob),

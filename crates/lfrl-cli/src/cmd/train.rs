@@ -296,9 +296,8 @@ fn resume_job(args: &Args, dir: &Path) -> Result<Job> {
     let mut settings = None;
     for path in paths {
         let state = lfrl_rl::TrainState::load(&path)?;
-        let entries: ResumeEntries = state
-            .extra()
-            .with_context(|| format!("{}: the state's entries are not lfrl train's", path.display()))?;
+        let entries: ResumeEntries =
+            state.extra().with_context(|| format!("{}: the state's entries are not lfrl train's", path.display()))?;
         let (name, out) = (entries.name.clone(), entries.out());
         settings.get_or_insert((entries.eval_episodes, entries.upload, entries.robot, entries.checkpoint_every));
         let metrics = dir.join(&entries.metrics);

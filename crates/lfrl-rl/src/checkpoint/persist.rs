@@ -21,13 +21,13 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::{STATE_FORMAT, STATE_FORMAT_VERSION, TrainState};
+use crate::DqnConfig;
 use crate::dqn::{EpisodeTracker, Run, Start, TrainRequest, replay_capacity};
 use crate::model_file::ModelFile;
 use crate::network::{MlpParams, OptimizerState, hidden_string, layer_sizes, parse_hidden};
 use crate::replay::{ReplayBuffer, ReplayParts, StateLog};
 use crate::td::LossMean;
 use crate::tensors::{Persist, TensorError, TensorReader, TensorWriter};
-use crate::DqnConfig;
 
 /// Everything of a run but its request, owned: what [`Run::restore`] puts back.
 pub(crate) struct SavedRun {
@@ -337,8 +337,14 @@ impl Persist for ReplayBuffer {
         let rewards = file.f32(&key(prefix, "rewards"), &[n])?;
         let terminated = file.f32(&key(prefix, "terminated"), &[n])?;
         let next = file.number(&key(prefix, "next"))?;
-        let parts =
-            ReplayParts { next, obs: &obs, next_obs: &next_obs, actions: &actions, rewards: &rewards, terminated: &terminated };
+        let parts = ReplayParts {
+            next,
+            obs: &obs,
+            next_obs: &next_obs,
+            actions: &actions,
+            rewards: &rewards,
+            terminated: &terminated,
+        };
         let mut replay = ReplayBuffer::new(capacity, d).map_err(|e| TensorError::Invalid(e.to_string()))?;
         replay.refill(&parts)?;
         Ok(replay)

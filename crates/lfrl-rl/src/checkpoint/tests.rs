@@ -54,11 +54,7 @@ fn request(arena: &str, start: Start, keep_states: usize, epsilon: Option<Epsilo
 
 fn assert_same(a: &TrainOutcome, b: &TrainOutcome, what: &str) {
     assert_eq!(a.model.to_bytes().unwrap(), b.model.to_bytes().unwrap(), "{what}: the model file");
-    assert_eq!(
-        (a.episodes, a.env_steps, a.requirement_step),
-        (b.episodes, b.env_steps, b.requirement_step),
-        "{what}"
-    );
+    assert_eq!((a.episodes, a.env_steps, a.requirement_step), (b.episodes, b.env_steps, b.requirement_step), "{what}");
     assert_eq!(a.returns, b.returns, "{what}: the returns");
 }
 

@@ -193,14 +193,7 @@ fn files_follow_the_pytorch_naming() {
     names.sort_unstable();
     assert_eq!(
         names,
-        [
-            "layers.0.bias",
-            "layers.0.weight",
-            "layers.2.bias",
-            "layers.2.weight",
-            "layers.4.bias",
-            "layers.4.weight"
-        ]
+        ["layers.0.bias", "layers.0.weight", "layers.2.bias", "layers.2.weight", "layers.4.bias", "layers.4.weight"]
     );
     assert_eq!(file.tensor("layers.2.weight").unwrap().shape(), [64, 64]);
     assert_eq!(file.tensor("layers.4.weight").unwrap().shape(), [5, 64]);
@@ -424,8 +417,7 @@ fn non_finite_parameters_are_refused_naming_the_tensor() {
     let path = dir.path().join("inf.st");
     std::fs::write(&path, bytes_with(&m, MARKER, f32::NEG_INFINITY)).unwrap();
     let err = ModelFile::load(&path).unwrap_err().to_string();
-    let want =
-        format!("model file {}: layers.0.weight holds a non-finite value (-inf) at index 100", path.display());
+    let want = format!("model file {}: layers.0.weight holds a non-finite value (-inf) at index 100", path.display());
     assert_eq!(err, want);
     m.params.weights_mut(0)[100] = f32::NEG_INFINITY;
     let out = dir.path().join("diverged.st");
