@@ -1,32 +1,11 @@
 //! The models of the tests, built in one place: small networks of the simulator's spec.
 
-use std::collections::BTreeMap;
-
-use lfrl_rl::network::MlpParams;
-use lfrl_rl::{ModelFile, ModelMeta, PrivateOrigin, Provenance};
-use rand::SeedableRng;
+use lfrl_rl::{ModelFile, PrivateOrigin, Provenance};
 
 /// A model of the simulator's spec with `hidden` layers (28 -> hidden -> 5) of random weights
 /// from `seed`, trained in env1 for 1000 steps, with `provenance`.
 pub fn model(provenance: Provenance, hidden: &[usize], seed: u64) -> ModelFile {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let sizes: Vec<usize> = std::iter::once(28).chain(hidden.iter().copied()).chain([5]).collect();
-    ModelFile {
-        params: MlpParams::new_random(&sizes, &mut rng),
-        extractor: None,
-        meta: ModelMeta {
-            format_version: 1,
-            obs: lfrl_rl::obs_spec(&lfrl_sim::SimConfig::default()),
-            actions: lfrl_rl::action_spec(),
-            hidden: hidden.to_vec(),
-            arena: "env1".to_string(),
-            env_steps: 1000,
-            seed,
-            provenance,
-            extra: BTreeMap::new(),
-        },
-        states: Vec::new(),
-    }
+    ModelFile::builder().hidden(hidden).env_steps(1000).seed(seed).provenance(provenance).build()
 }
 
 /// A private model (28 -> 8 -> 5).
@@ -52,7 +31,7 @@ pub fn trained_private(seed: u64) -> ModelFile {
     let mut model = model(Provenance::Private(PrivateOrigin::default()), &[16], seed);
     let last = model.params.n_layers() - 1;
     model.params.biases_mut(last).iter_mut().for_each(|b| *b = *b * 4.0 + 3.0);
-    model.meta.extra.insert("reward_scale".to_string(), "0.01".to_string());
+    model.meta.reward_scale = Some(0.01);
     model.meta.arena = format!("env{}", seed % 4 + 1);
     model
 }
