@@ -3,9 +3,6 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use lfrl_rl::network::MlpParams;
-use lfrl_rl::{ModelFile, ModelMeta, action_spec, obs_spec};
-use lfrl_sim::SimConfig;
 use rand::SeedableRng;
 
 use crate::util::{fails, ok};

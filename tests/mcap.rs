@@ -224,7 +224,8 @@ fn eval_mcap_records_every_episode() {
 fn train_mcap_records_sampled_episodes_and_every_episode_s_numbers() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let args = small_training(d, "metrics_interval = 1000", ["--env", "env1", "--steps", "3000", "--eval-episodes", "0"]);
+    let args =
+        small_training(d, "metrics_interval = 1000", ["--env", "env1", "--steps", "3000", "--eval-episodes", "0"]);
     ok(&[&args[..], &["--run-dir", "run", "--mcap", "--mcap-every", "3"]].concat(), d);
     let bytes = std::fs::read(d.join("run/run.mcap")).unwrap();
     let messages = read_messages_with_train(&bytes);

@@ -125,4 +125,3 @@ mod evolve;
 mod layout;
 mod models;
 mod store;
-

@@ -41,7 +41,11 @@ const FLAT_TOPICS: [(&str, &str, &[&str]); 5] = [
             "episodes",
         ],
     ),
-    ("/eval", "lfrl.Eval", &["episodes", "success_rate", "collision_rate", "timeout_rate", "spl", "mean_score", "env_steps"]),
+    (
+        "/eval",
+        "lfrl.Eval",
+        &["episodes", "success_rate", "collision_rate", "timeout_rate", "spl", "mean_score", "env_steps"],
+    ),
 ];
 
 /// Channel ids of the topics.
@@ -82,7 +86,18 @@ impl Channels {
             flat.push(add(topic, schema_name, &schema, BTreeMap::new())?);
         }
         let (q, reward, episode) = (flat[0], flat[1], flat[2]);
-        Ok(Channels { tf, scan, arena, path, log, q, reward, episode, train: flat.get(3).copied(), eval: flat.get(4).copied() })
+        Ok(Channels {
+            tf,
+            scan,
+            arena,
+            path,
+            log,
+            q,
+            reward,
+            episode,
+            train: flat.get(3).copied(),
+            eval: flat.get(4).copied(),
+        })
     }
 }
 

@@ -34,11 +34,20 @@ struct DisplayNumbers;
 
 impl serde_json::ser::Formatter for DisplayNumbers {
     fn write_f32<W: ?Sized + std::io::Write>(&mut self, writer: &mut W, value: f32) -> std::io::Result<()> {
-        write!(writer, "{value}")
+        match value.to_bits() {
+            // The messages' many fixed zeros and ones, without the formatting machinery.
+            0 => writer.write_all(b"0"),
+            0x3f80_0000 => writer.write_all(b"1"),
+            _ => write!(writer, "{value}"),
+        }
     }
 
     fn write_f64<W: ?Sized + std::io::Write>(&mut self, writer: &mut W, value: f64) -> std::io::Result<()> {
-        write!(writer, "{value}")
+        match value.to_bits() {
+            0 => writer.write_all(b"0"),
+            0x3ff0_0000_0000_0000 => writer.write_all(b"1"),
+            _ => write!(writer, "{value}"),
+        }
     }
 
     fn write_byte_array<W: ?Sized + std::io::Write>(&mut self, writer: &mut W, value: &[u8]) -> std::io::Result<()> {

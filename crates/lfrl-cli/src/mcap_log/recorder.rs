@@ -430,7 +430,13 @@ fn static_scene(env: &Env, timestamp: Time) -> Vec<u8> {
     let arena = env.arena();
     let mut entities = vec![b'['];
     for (i, shape) in arena.walls.iter().enumerate() {
-        write_shape_entity(&mut entities, timestamp, EntityId::Wall(i), shape, Color { r: 0.55, g: 0.55, b: 0.6, a: 1.0 });
+        write_shape_entity(
+            &mut entities,
+            timestamp,
+            EntityId::Wall(i),
+            shape,
+            Color { r: 0.55, g: 0.55, b: 0.6, a: 1.0 },
+        );
         entities.push(b',');
     }
     for (i, shape) in arena.obstacles.iter().enumerate() {
