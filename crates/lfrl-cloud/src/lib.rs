@@ -113,4 +113,3 @@ mod evolve;
 mod layout;
 mod models;
 mod store;
-
