@@ -14,6 +14,7 @@ use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 mod checkpoints;
 mod cmd;
 mod csv_rows;
+mod experiment;
 mod interrupt;
 mod live;
 mod mcap_log;
@@ -51,7 +52,7 @@ enum Command {
     /// Train from a shared model: as initial parameters or as a frozen feature extractor.
     Transfer(cmd::transfer::Args),
     /// The paper's Fig. 6: the lifelong loop env1 -> 1G -> env2 -> 2G .. vs training from scratch (curves.png).
-    #[command(after_help = cmd::lifelong::INTERRUPT_HELP)]
+    #[command(after_help = experiment::INTERRUPT_HELP)]
     Lifelong(cmd::lifelong::Args),
     /// Draw train runs' learning curves side by side, or an experiment folder's picture again, as PNG or SVG.
     Plot(cmd::plot::Args),
@@ -62,7 +63,7 @@ enum Command {
     /// The cloud: evolve the shared model in a store (once, or as Algorithm 1's loop), show its status.
     Cloud(cmd::cloud::Args),
     /// Reproduce the paper's experiments: `table1` (Table 1) and `transfer` (Fig. 8).
-    #[command(after_help = cmd::lifelong::INTERRUPT_HELP)]
+    #[command(after_help = experiment::INTERRUPT_HELP)]
     Reproduce(cmd::reproduce::Args),
     /// Measure simulator and training speed on one core.
     Bench(cmd::bench::Args),

@@ -112,9 +112,6 @@ pub enum Error {
     /// a laser range of 3.5 m, environment has 2 m`.
     #[error("cannot evaluate: {0}")]
     Evaluate(String),
-    /// An experiment that cannot go on, e.g. `training lfrl in env2 (seed 1, robot 0) failed: ..`.
-    #[error("{0}")]
-    Experiment(String),
     /// The fusion failed (an invalid fusion config, or an input that cannot be fused).
     #[error(transparent)]
     Fusion(#[from] lfrl_fusion::Error),

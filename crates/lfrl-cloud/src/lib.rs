@@ -52,11 +52,9 @@
 //! ```
 //!
 //! The cloud step of the paper's Algorithm 1 is [`evolve`]: fuse every pending private onto the
-//! latest generation and publish the next. [`lifelong`] runs the paper's lifelong experiment
-//! (Fig. 6) through stores, a robot at a time: train, upload, evolve, download, train on; and
-//! measures retention ([`lifelong::retention`]): every generation evaluated in every arena.
-//! [`evaluate_generation`] evaluates a generation and [`Store::put_evaluation`] keeps the result
-//! beside it.
+//! latest generation and publish the next. [`evaluate_generation`] evaluates a generation and
+//! [`Store::put_evaluation`] keeps the result beside it. The paper's experiments, run through
+//! stores, are the `lfrl-lab` crate's.
 //!
 //! # Layout (a stable contract)
 //!
@@ -116,8 +114,6 @@ pub use crate::store::{
     CONNECT_TIMEOUT, MAX_RETRIES, OPERATION_TIMEOUT, ObjectInfo, OpenOptions, PutOutcome, REQUEST_TIMEOUT, S3Settings,
     Store,
 };
-
-pub mod lifelong;
 
 mod error;
 mod evaluations;

@@ -5,7 +5,6 @@ pub mod bench;
 pub mod cloud;
 pub mod download;
 pub mod eval;
-pub mod experiment;
 pub mod fuse;
 pub mod fuse_options;
 pub mod inspect;

@@ -5,12 +5,15 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
+use lfrl_lab::manifest::{self, MANIFEST, Manifest};
+use lfrl_lab::rows::{CURVES_CSV, CURVES_TRANSFER_CSV, CsvRow, CurveRow, TABLE1_CSV, Table1Row};
+use lfrl_lab::{Approach as RunApproach, Partial};
 use lfrl_sim::ArenaSpec;
 use serde::Deserialize;
 use serde::de::DeserializeOwned;
 
-use super::lifelong::{GENERIC, LFRL};
 use crate::plot::curves::{Approach, CurvesPicture, Panel, ROLLING_EPISODES, Run, Style, XAxis};
+use crate::plot::experiments::{curves_picture, table1_picture, transfer_picture};
 use crate::plot::{self, Format, PALETTE};
 
 #[derive(clap::Args)]
@@ -76,7 +79,7 @@ const MAX_WINDOW: u64 = 100_000;
 const MAX_LINES: usize = PALETTE.len();
 /// Largest CSV file read: 256 MiB (a million episodes' rows).
 const MAX_CSV_BYTES: u64 = 256 << 20;
-/// Largest `summary.json` or `settings.json` read.
+/// Largest `summary.json` or `manifest.json` read.
 const MAX_JSON_BYTES: u64 = 16 << 20;
 
 pub fn run(args: Args) -> Result<()> {
@@ -98,11 +101,11 @@ struct Job {
 enum Kind {
     /// `lfrl train` or `lfrl transfer`: `episodes-*.csv`.
     Train,
-    /// `lfrl lifelong`: `curves.csv` and `lifelong.csv`.
+    /// `lfrl lifelong`: `manifest.json` and `curves.csv`.
     Lifelong,
-    /// `lfrl reproduce table1`: `table1.csv`.
+    /// `lfrl reproduce table1`: `manifest.json` and `table1.csv`.
     Table1,
-    /// `lfrl reproduce transfer`: `transfer.csv` and `curves-transfer.csv`.
+    /// `lfrl reproduce transfer`: `manifest.json` and `curves-transfer.csv`.
     Transfer,
 }
 
@@ -125,7 +128,8 @@ fn job(args: &Args) -> Result<Job> {
     if !args.force && std::fs::symlink_metadata(&args.out).is_ok() {
         bail!("--out {} already exists; give a new file name, or --force to replace it", args.out.display());
     }
-    let kinds = args.runs.iter().map(|dir| kind_of(dir)).collect::<Result<Vec<Kind>>>()?;
+    let folders = args.runs.iter().map(|dir| kind_of(dir)).collect::<Result<Vec<(Kind, Option<Manifest>)>>>()?;
+    let kinds: Vec<Kind> = folders.iter().map(|f| f.0).collect();
     check_distinct(&args.runs)?;
     let kind = kinds[0];
     if let Some(k) = kinds.iter().position(|&other| other != kind) {
@@ -165,9 +169,9 @@ fn job(args: &Args) -> Result<Job> {
         }
         (_, None) => kind,
         (Kind::Table1 | Kind::Transfer, Some(PictureChoice::Curves)) => {
-            if !dir.join("curves.csv").is_file() || !dir.join("lifelong.csv").is_file() {
+            if folders[0].1.as_ref().is_none_or(|m| m.lifelong.is_none()) || !dir.join(CURVES_CSV).is_file() {
                 bail!(
-                    "--picture curves: {} has no lifelong loop's curves.csv and lifelong.csv (it transferred a given --from model?)",
+                    "--picture curves: {} has no lifelong loop's curves.csv (it transferred a given --from model?)",
                     dir.display()
                 );
             }
@@ -188,84 +192,81 @@ fn job(args: &Args) -> Result<Job> {
         bail!("--window smooths curves; Table 1's picture is bars");
     }
     let window = args.window.map_or(ROLLING_EPISODES, |w| w as usize);
-    let (bytes, what, warnings) = match picture {
-        Kind::Train => {
+    let manifest = folders[0].1.as_ref();
+    let (bytes, what, warnings) = match (picture, manifest) {
+        (Kind::Train, _) | (_, None) => {
             let runs = read_train_runs(&args.runs, args.labels.as_deref())?;
             let (bytes, warnings) = train_picture(&runs, args, window, format)?;
             let what =
                 format!("{} of {}", super::count(runs.runs.len(), "run"), super::count(args.runs.len(), "folder"));
             (bytes, what, warnings)
         }
-        Kind::Lifelong => (lifelong_folder(dir, args, window, format)?, "the lifelong curves (Fig. 6)".into(), vec![]),
-        Kind::Transfer => (transfer_folder(dir, args, window, format)?, "the transfer curves (Fig. 8)".into(), vec![]),
-        Kind::Table1 => (table1_folder(dir, args, format)?, "Table 1".into(), vec![]),
+        (Kind::Lifelong, Some(m)) => {
+            (lifelong_folder(dir, m, args, window, format)?, "the lifelong curves (Fig. 6)".into(), vec![])
+        }
+        (Kind::Transfer, Some(m)) => {
+            (transfer_folder(dir, m, args, window, format)?, "the transfer curves (Fig. 8)".into(), vec![])
+        }
+        (Kind::Table1, Some(m)) => (table1_folder(dir, m, args, format)?, "Table 1".into(), vec![]),
     };
     Ok(Job { bytes, out: args.out.clone(), warnings, what })
 }
 
-/// An `lfrl lifelong` folder's Fig. 6 (curves.png), drawn again from curves.csv, lifelong.csv
-/// and settings.json.
-fn lifelong_folder(dir: &Path, args: &Args, window: usize, format: Format) -> Result<Vec<u8>> {
-    let data = ExperimentCurves::read(dir, "curves.csv")?;
-    // Every run has a row in lifelong.csv; one without a finished episode none in curves.csv.
-    let rows: Vec<(u64, LifelongRow)> = read_csv(&dir.join("lifelong.csv"), &["arena", "seed"])?;
-    if rows.is_empty() {
-        bail!("{} has no run", dir.join("lifelong.csv").display());
-    }
-    let arenas: Vec<(String, Option<f32>)> = distinct(rows.iter().map(|(_, r)| r.arena.clone()))
-        .into_iter()
-        .map(|a| (a.clone(), requirement_of(&a)))
-        .collect();
-    let seeds = distinct(rows.iter().map(|(_, r)| r.seed)).len();
-    let budget = lifelong_budget(dir)?;
+/// An experiment folder's Fig. 6 (curves.png: `lfrl lifelong`'s, or the loop a `reproduce`
+/// ran first), drawn again from its manifest and curves.csv.
+fn lifelong_folder(dir: &Path, manifest: &Manifest, args: &Args, window: usize, format: Format) -> Result<Vec<u8>> {
+    let path = dir.join(MANIFEST);
+    let part = manifest.lifelong.as_ref().ok_or_else(|| anyhow!("{}: no lifelong loop", path.display()))?;
+    let budget =
+        manifest.budgets.steps.ok_or_else(|| anyhow!("{}: no budgets.steps (the runs' budget)", path.display()))?;
+    let data = ExperimentCurves::read(dir, CURVES_CSV)?;
+    let arenas: Vec<(String, Option<f32>)> = part.envs.iter().map(|a| (a.name.clone(), a.score_requirement)).collect();
     let runs = data
         .runs
         .iter()
         .map(|r| Ok((lifelong_line(&data.path, r)?, r.arena.as_str(), r.episodes.as_slice())))
         .collect::<Result<Vec<_>>>()?;
-    let mut picture = super::lifelong::curves_picture(&arenas, budget, seeds, runs);
-    label_partial(&mut picture.title, dir, "lifelong.md");
-    retitle(&mut picture.title, args.title.as_deref());
+    let mut picture = curves_picture(&arenas, budget, part.seeds.len(), runs);
+    // `lfrl lifelong`'s picture says what the experiment left out; a `reproduce`'s, the loop.
+    let partial = if manifest.kind == manifest::Kind::Lifelong { &manifest.partial } else { &part.partial };
+    label(&mut picture.title, partial.as_ref(), args.title.as_deref());
     smooth(&mut picture, window);
     plot::render(&picture, format)
 }
 
-/// A `reproduce transfer` folder's Fig. 8 (transfer.png), drawn again from curves-transfer.csv,
-/// transfer.csv and transfer.md.
-fn transfer_folder(dir: &Path, args: &Args, window: usize, format: Format) -> Result<Vec<u8>> {
-    let data = ExperimentCurves::read(dir, "curves-transfer.csv")?;
-    let rows: Vec<(u64, TransferRow)> = read_csv(&dir.join("transfer.csv"), &["approach", "arena", "seed"])?;
-    let Some((_, first)) = rows.first() else {
-        bail!("{} has no run", dir.join("transfer.csv").display());
-    };
-    let seeds = distinct(rows.iter().map(|(_, r)| r.seed)).len();
-    let budget = transfer_budget(dir)?;
-    let runs = data.runs.iter().map(|r| (r.approach.as_str(), r.episodes.as_slice()));
-    let mut picture =
-        super::reproduce::transfer_picture(&first.arena, requirement_of(&first.arena), budget, seeds, runs);
-    label_partial(&mut picture.title, dir, "transfer.md");
-    retitle(&mut picture.title, args.title.as_deref());
+/// A `reproduce transfer` folder's Fig. 8 (transfer.png), drawn again from its manifest and
+/// curves-transfer.csv.
+fn transfer_folder(dir: &Path, manifest: &Manifest, args: &Args, window: usize, format: Format) -> Result<Vec<u8>> {
+    let path = dir.join(MANIFEST);
+    let test = manifest.tests.first().ok_or_else(|| anyhow!("{}: no test arena", path.display()))?;
+    let budget = manifest
+        .budgets
+        .test_steps
+        .ok_or_else(|| anyhow!("{}: no budgets.test_steps (the runs' budget)", path.display()))?;
+    let data = ExperimentCurves::read(dir, CURVES_TRANSFER_CSV)?;
+    let runs = data.runs.iter().map(|r| (r.approach, r.episodes.as_slice()));
+    let mut picture = transfer_picture(&test.name, test.score_requirement, budget, manifest.seeds.len(), runs);
+    label(&mut picture.title, manifest.partial.as_ref(), args.title.as_deref());
     smooth(&mut picture, window);
     plot::render(&picture, format)
 }
 
-/// A `reproduce table1` folder's Table 1 (table1.png), drawn again from table1.csv.
-fn table1_folder(dir: &Path, args: &Args, format: Format) -> Result<Vec<u8>> {
-    let path = dir.join("table1.csv");
-    let rows: Vec<(u64, Table1Row)> =
-        read_csv(&path, &["model", "arena", "seed", "steps_to_requirement", "env_steps"])?;
-    if rows.is_empty() {
-        bail!("{} has no run", path.display());
-    }
-    let tests = distinct(rows.iter().map(|(_, r)| r.arena.clone()));
-    let models = distinct(rows.iter().map(|(_, r)| r.model.clone()));
-    let seeds = distinct(rows.iter().map(|(_, r)| r.seed)).len();
-    let budget = rows.iter().map(|(_, r)| r.env_steps).max().unwrap_or(0);
-    let mut picture = super::reproduce::table1_picture(seeds, budget, tests, models, |test, model| {
+/// A `reproduce table1` folder's Table 1 (table1.png), drawn again from its manifest and
+/// table1.csv.
+fn table1_folder(dir: &Path, manifest: &Manifest, args: &Args, format: Format) -> Result<Vec<u8>> {
+    let path = dir.join(MANIFEST);
+    let part = manifest.lifelong.as_ref().ok_or_else(|| anyhow!("{}: no lifelong loop", path.display()))?;
+    let budget = manifest
+        .budgets
+        .test_steps
+        .ok_or_else(|| anyhow!("{}: no budgets.test_steps (the runs' budget)", path.display()))?;
+    let rows: Vec<(u64, Table1Row)> = read_csv(&dir.join(TABLE1_CSV), Table1Row::HEADER)?;
+    let tests: Vec<String> = manifest.tests.iter().map(|t| t.name.clone()).collect();
+    let models = RunApproach::table1(part.envs.len());
+    let mut picture = table1_picture(manifest.seeds.len(), budget, tests, models, |test, model| {
         rows.iter().filter(|(_, r)| r.arena == test && r.model == model).map(|(_, r)| r.steps_to_requirement).collect()
     });
-    label_partial(&mut picture.title, dir, "table1.md");
-    retitle(&mut picture.title, args.title.as_deref());
+    label(&mut picture.title, manifest.partial.as_ref(), args.title.as_deref());
     plot::render(&picture, format)
 }
 
@@ -289,30 +290,36 @@ fn choice_name(choice: PictureChoice) -> &'static str {
     }
 }
 
-/// What `dir` is, from the files in it.
-fn kind_of(dir: &Path) -> Result<Kind> {
+/// What `dir` is, from the files in it, and an experiment folder's manifest.
+fn kind_of(dir: &Path) -> Result<(Kind, Option<Manifest>)> {
     let metadata = std::fs::metadata(dir).map_err(|e| anyhow!("RUN_DIR {}: {}", dir.display(), not_found_or(&e)))?;
     if !metadata.is_dir() {
         bail!("RUN_DIR {} is a file, not a folder", dir.display());
     }
-    let has = |name: &str| dir.join(name).is_file();
-    if has("table1.csv") {
-        return Ok(Kind::Table1);
+    let path = dir.join(MANIFEST);
+    if path.exists() {
+        let text = lfrl_sim::read_capped_to_string(&path, MAX_JSON_BYTES, "a manifest")
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let manifest = Manifest::parse(&text).with_context(|| format!("{}", path.display()))?;
+        let kind = match manifest.kind {
+            manifest::Kind::Lifelong => Kind::Lifelong,
+            manifest::Kind::Table1 => Kind::Table1,
+            manifest::Kind::Transfer => Kind::Transfer,
+        };
+        return Ok((kind, Some(manifest)));
     }
-    if has("transfer.csv") {
-        return Ok(Kind::Transfer);
-    }
-    if has("lifelong.csv") && has("curves.csv") {
-        return Ok(Kind::Lifelong);
+    // An experiment folder of an lfrl before manifests: its tables, no manifest.
+    if let Some(table) = ["table1.csv", "transfer.csv", "lifelong.csv"].iter().find(|t| dir.join(t).is_file()) {
+        bail!(
+            "{} has {table} but no {MANIFEST}: an experiment folder written before lfrl recorded its experiments; \
+             run the experiment again to draw it",
+            dir.display()
+        );
     }
     if !episode_logs(dir)?.is_empty() {
-        return Ok(Kind::Train);
+        return Ok((Kind::Train, None));
     }
-    bail!(
-        "{} is not a train run folder: no episodes-*.csv (nor an experiment folder: no lifelong.csv and curves.csv, \
-         table1.csv or transfer.csv)",
-        dir.display()
-    )
+    bail!("{} is not a train run folder: no episodes-*.csv (nor an experiment folder: no {MANIFEST})", dir.display())
 }
 
 /// `does not exist`, or the error itself.
@@ -411,27 +418,13 @@ fn requirement_of(arena: &str) -> Option<f32> {
     ArenaSpec::builtin(arena).and_then(|a| a.score_requirement)
 }
 
-/// The label of a run a signal stopped, as the experiment put it in its title: from the
-/// `**Partial: ..**` line of `dir/<report>` (none when the report is absent or whole).
-fn label_partial(title: &mut String, dir: &Path, report: &str) {
-    let Ok(text) = lfrl_sim::read_capped_to_string(&dir.join(report), MAX_JSON_BYTES, "a report") else {
-        return;
-    };
-    if let Some(what) = partial_in_report(&text) {
-        *title = super::experiment::Partial::new(what).title(title);
-    }
-}
-
-/// `X` of the first `**Partial: X**` in `text`.
-fn partial_in_report(text: &str) -> Option<String> {
-    let start = text.find("**Partial: ")? + "**Partial: ".len();
-    let end = text[start..].find("**")?;
-    Some(text[start..start + end].to_string())
-}
-
-fn retitle(title: &mut String, given: Option<&str>) {
+/// An experiment picture's title: `given` (`--title`), or its own labelled with what `partial`
+/// (the manifest's) left out.
+fn label(title: &mut String, partial: Option<&Partial>, given: Option<&str>) {
     if let Some(given) = given {
         *title = given.to_string();
+    } else if let Some(partial) = partial {
+        *title = partial.title(title);
     }
 }
 
@@ -693,20 +686,9 @@ fn train_picture(train: &TrainRuns, args: &Args, window: usize, format: Format) 
 
 // Experiment folders.
 
-/// A row of `curves.csv` / `curves-*.csv`: one episode of one run.
-#[derive(Deserialize)]
-struct CurveRow {
-    approach: String,
-    arena: String,
-    seed: u64,
-    robot: usize,
-    global_step: u64,
-    episodic_return: f32,
-}
-
 /// One run of an experiment's curves file.
 struct CurveRun {
-    approach: String,
+    approach: RunApproach,
     arena: String,
     /// Line of its first episode in the file.
     line: u64,
@@ -722,88 +704,31 @@ struct ExperimentCurves {
 impl ExperimentCurves {
     fn read(dir: &Path, file: &str) -> Result<ExperimentCurves> {
         let path = dir.join(file);
-        let rows: Vec<(u64, CurveRow)> =
-            read_csv(&path, &["approach", "arena", "seed", "robot", "global_step", "episodic_return"])?;
+        let rows: Vec<(u64, CurveRow)> = read_csv(&path, CurveRow::HEADER)?;
         let mut runs: Vec<CurveRun> = Vec::new();
-        let mut index: HashMap<(String, String, u64, usize), usize> = HashMap::new();
+        let mut index: HashMap<(RunApproach, String, u64, usize), usize> = HashMap::new();
         for (line, row) in rows {
-            if !row.episodic_return.is_finite() {
-                bail!("{}, line {line}: episodic_return {} is not a number", path.display(), row.episodic_return);
+            let episodic_return = row.episodic_return.0 as f32;
+            if !episodic_return.is_finite() {
+                bail!("{}, line {line}: episodic_return {} is not a number", path.display(), row.episodic_return.0);
             }
-            let key = (row.approach.clone(), row.arena.clone(), row.seed, row.robot);
+            let key = (row.approach, row.arena.clone(), row.seed, row.robot);
             let k = *index.entry(key).or_insert_with(|| {
-                runs.push(CurveRun {
-                    approach: row.approach.clone(),
-                    arena: row.arena.clone(),
-                    line,
-                    episodes: Vec::new(),
-                });
+                runs.push(CurveRun { approach: row.approach, arena: row.arena.clone(), line, episodes: Vec::new() });
                 runs.len() - 1
             });
-            runs[k].episodes.push((row.global_step, row.episodic_return));
+            runs[k].episodes.push((row.global_step, episodic_return));
         }
         Ok(ExperimentCurves { path, runs })
     }
 }
 
-/// A lifelong curves run's line: `generic` or `lfrl`.
-fn lifelong_line(path: &Path, run: &CurveRun) -> Result<usize> {
-    match run.approach.as_str() {
-        "generic" => Ok(GENERIC),
-        "lfrl" => Ok(LFRL),
+/// A lifelong curves run's approach: `generic` or `lfrl`.
+fn lifelong_line(path: &Path, run: &CurveRun) -> Result<RunApproach> {
+    match run.approach {
+        RunApproach::Generic | RunApproach::Lfrl => Ok(run.approach),
         other => bail!("{}, line {}: approach `{other}` is neither generic nor lfrl", path.display(), run.line),
     }
-}
-
-/// The lifelong runs' budget: `dqn.total_timesteps` of the folder's `settings.json`.
-fn lifelong_budget(dir: &Path) -> Result<u64> {
-    let path = dir.join("settings.json");
-    let text = lfrl_sim::read_capped_to_string(&path, MAX_JSON_BYTES, "a settings file")
-        .with_context(|| format!("cannot read {} (the runs' budget)", path.display()))?;
-    let settings: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| anyhow!("{}: not an experiment's settings: {e}", path.display()))?;
-    settings["dqn"]["total_timesteps"]
-        .as_u64()
-        .ok_or_else(|| anyhow!("{}: no dqn.total_timesteps (the runs' budget)", path.display()))
-}
-
-/// The transfer runs' budget, as `transfer.md` states it: `.., 250000 steps per run.`.
-fn transfer_budget(dir: &Path) -> Result<u64> {
-    let path = dir.join("transfer.md");
-    let text = lfrl_sim::read_capped_to_string(&path, MAX_JSON_BYTES, "a report")
-        .with_context(|| format!("cannot read {} (the runs' budget)", path.display()))?;
-    budget_in_report(&text).ok_or_else(|| anyhow!("{}: no `N steps per run` (the runs' budget)", path.display()))
-}
-
-/// `N` of the first `N steps per run` in `text`.
-fn budget_in_report(text: &str) -> Option<u64> {
-    let end = text.find(" steps per run")?;
-    let digits: String = text[..end].chars().rev().take_while(char::is_ascii_digit).collect();
-    digits.chars().rev().collect::<String>().parse().ok()
-}
-
-/// A row of `lifelong.csv`: the columns read.
-#[derive(Deserialize)]
-struct LifelongRow {
-    arena: String,
-    seed: u64,
-}
-
-/// A row of `transfer.csv`: the columns read.
-#[derive(Deserialize)]
-struct TransferRow {
-    arena: String,
-    seed: u64,
-}
-
-/// A row of `table1.csv`: the columns drawn.
-#[derive(Deserialize)]
-struct Table1Row {
-    model: String,
-    arena: String,
-    seed: u64,
-    steps_to_requirement: Option<u64>,
-    env_steps: u64,
 }
 
 #[cfg(test)]
@@ -821,24 +746,29 @@ mod tests {
     }
 
     #[test]
-    fn the_transfer_budget_is_read_from_the_report() {
-        let md = "# Fig. 8\n\nShared model: m/shared-4G-s1.st. 3 seeds, 250000 steps per run. params: ..";
-        assert_eq!(budget_in_report(md), Some(250_000));
-        assert_eq!(budget_in_report("no budget here"), None);
+    fn an_experiment_title_says_what_its_manifest_left_out() {
+        let mut title = "Fig. 6".to_string();
+        label(&mut title, None, None);
+        assert_eq!(title, "Fig. 6", "a whole experiment: no label");
+        let partial = Partial::new("stopped by a signal after 1 of 3 rounds".into());
+        label(&mut title, Some(&partial), None);
+        assert_eq!(title, "Fig. 6 (partial: stopped by a signal after 1 of 3 rounds)");
+        label(&mut title, Some(&partial), Some("Mine"));
+        assert_eq!(title, "Mine", "--title replaces the whole title");
     }
 
     #[test]
-    fn a_partial_run_s_label_is_read_from_its_report() {
-        let md = "# Lifelong\n\n**Partial: stopped by a signal after 1 of 3 rounds**: env2's training was cut ..";
-        assert_eq!(partial_in_report(md).as_deref(), Some("stopped by a signal after 1 of 3 rounds"));
-        assert_eq!(partial_in_report("# Lifelong\n\n1 seed, 300 environment steps per run"), None);
-        let mut title = "Fig. 6".to_string();
+    fn an_experiment_folder_without_a_manifest_is_refused_by_name() {
         let dir = tempfile::tempdir().unwrap();
-        label_partial(&mut title, dir.path(), "lifelong.md");
-        assert_eq!(title, "Fig. 6", "no report: no label");
-        std::fs::write(dir.path().join("lifelong.md"), md).unwrap();
-        label_partial(&mut title, dir.path(), "lifelong.md");
-        assert_eq!(title, "Fig. 6 (partial: stopped by a signal after 1 of 3 rounds)");
+        std::fs::write(dir.path().join("transfer.csv"), "approach,arena\n").unwrap();
+        let err = kind_of(dir.path()).unwrap_err().to_string();
+        assert!(
+            err.ends_with(
+                "has transfer.csv but no manifest.json: an experiment folder written before lfrl \
+                               recorded its experiments; run the experiment again to draw it"
+            ),
+            "{err}"
+        );
     }
 
     #[test]

@@ -1,17 +1,23 @@
-//! `lfrl reproduce table1|transfer`: the paper's Table 1 and Fig. 8.
+//! `lfrl reproduce table1|transfer`: the paper's Table 1 and Fig. 8 (`lfrl_lab::table1`,
+//! `lfrl_lab::transfer`), their tables, Markdown reports and pictures.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
+use lfrl_lab::lifelong::{self, Lifelong};
+use lfrl_lab::manifest::{ArenaInfo, Budgets, Kind, LoopPart};
+use lfrl_lab::rows::{
+    CURVES_TESTS_CSV, CURVES_TRANSFER_CSV, CurveRow, TABLE1_CSV, TRANSFER_CSV, Table1Row, TransferRow,
+};
+use lfrl_lab::table1::{self, Table1};
+use lfrl_lab::transfer::{self, Transfer};
+use lfrl_lab::{Approach, Partial, RunResult, Settings};
 use lfrl_rl::ModelFile;
 use lfrl_sim::ArenaSpec;
-use serde::Serialize;
 
-use super::experiment::{self, Common, Partial, Progress, Run, RunResult, Settings, StoreOption};
 use super::fuse_options::FuseOptions;
-use crate::csv_rows::writer_with_header;
-use crate::plot::curves::{Approach, CurvesPicture, Panel, Run as CurveRun};
-use crate::plot::table::Table1Picture;
+use crate::experiment::{self, Common, Progress, StoreOption};
+use crate::plot::experiments::{table1_picture, transfer_picture};
 use crate::plot::{self, Format};
 
 #[derive(clap::Args)]
@@ -24,10 +30,10 @@ pub struct Args {
 enum Experiment {
     /// Table 1: generic models 1-4 and the shared 4G model, each transferred into the test
     /// arenas, against training from scratch.
-    #[command(after_help = super::lifelong::INTERRUPT_HELP)]
+    #[command(after_help = crate::experiment::INTERRUPT_HELP)]
     Table1(Table1Args),
     /// Fig. 8: training from scratch vs parameter transfer vs feature extractor, over seeds.
-    #[command(after_help = super::lifelong::INTERRUPT_HELP)]
+    #[command(after_help = crate::experiment::INTERRUPT_HELP)]
     Transfer(TransferArgs),
 }
 
@@ -106,56 +112,13 @@ impl Job {
     }
 }
 
-/// A row of `table1.csv`.
-#[derive(Serialize)]
-struct Table1Row {
-    model: String,
-    arena: String,
-    seed: u64,
-    steps_to_requirement: Option<u64>,
-    /// Wall seconds to the requirement (empty when not met).
-    wall_s: Option<f64>,
-    mean_score: Option<f64>,
-    last5_score: Option<f64>,
-    sim_s_to_requirement: Option<f64>,
-    env_steps: u64,
-    wall_s_total: f64,
-}
-
-impl Table1Row {
-    fn of(r: &RunResult) -> Table1Row {
-        Table1Row {
-            model: r.approach.clone(),
-            arena: r.arena.clone(),
-            seed: r.seed,
-            steps_to_requirement: r.steps_to_requirement(),
-            wall_s: r.outcome.requirement_wall_s,
-            mean_score: r.mean_return(),
-            last5_score: r.last5_return(),
-            sim_s_to_requirement: r.sim_s_to_requirement(),
-            env_steps: r.outcome.env_steps,
-            wall_s_total: r.outcome.wall_s,
-        }
-    }
-}
-
 /// `reproduce table1` with its arenas loaded, its settings checked and its folder made.
 struct Table1Job {
-    /// Training arenas (generic models, lifelong loop).
-    envs: Vec<ArenaSpec>,
-    /// Test arenas.
-    tests: Vec<ArenaSpec>,
-    /// `--envs` and `--tests` as given, for the report.
+    /// The experiment: its arenas, seeds, settings and stores.
+    plan: table1::Plan,
+    /// `--envs` as given, for the report.
     env_names: Vec<String>,
-    test_names: Vec<String>,
-    seeds: Vec<u64>,
-    /// Runs in the training arenas (`--steps`).
-    settings: Settings,
-    /// Runs in the test arenas (`--test-steps`).
-    test_settings: Settings,
     dir: PathBuf,
-    /// The lifelong loop's stores' base address (seed n's store is `<store>/seed-<n>`).
-    store: String,
     quiet: bool,
 }
 
@@ -164,23 +127,18 @@ fn table1_job(args: &Table1Args) -> Result<Table1Job> {
     let envs = args.envs.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?;
     let tests = args.tests.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?;
     let fusion = args.fusion.config()?;
-    let runs_per_seed = (envs.len() * 2).saturating_sub(1) + tests.len() * (envs.len() + 2);
+    let runs_per_seed = table1::Plan::runs_per_seed(envs.len(), tests.len());
     let seeds = experiment::seeds(c.seed, c.seeds, runs_per_seed, fusion.seed)?;
     let settings = Settings::new(args.steps, fusion, c.threads);
     let test_settings = Settings::new(args.test_steps, settings.fusion.clone(), c.threads);
     args.store.check(&seeds)?;
     let dir = experiment::out_dir(c.out.as_deref(), "table1", c.force)?;
     let store = args.store.base(&dir, &seeds, c.force)?;
+    let models_dir = dir.join("models");
     Ok(Table1Job {
-        envs,
-        tests,
+        plan: table1::Plan { envs, tests, seeds, settings, test_settings, store, models_dir },
         env_names: args.envs.clone(),
-        test_names: args.tests.clone(),
-        seeds,
-        settings,
-        test_settings,
         dir,
-        store,
         quiet: c.quiet,
     })
 }
@@ -188,171 +146,99 @@ fn table1_job(args: &Table1Args) -> Result<Table1Job> {
 impl Table1Job {
     /// Environment steps of each training-arena run.
     fn steps(&self) -> u64 {
-        self.settings.dqn.total_timesteps
+        self.plan.settings.dqn.total_timesteps
     }
 
     /// Environment steps of each test-arena run.
     fn test_steps(&self) -> u64 {
-        self.test_settings.dqn.total_timesteps
+        self.plan.test_settings.dqn.total_timesteps
     }
 
     fn run(self) -> Result<()> {
-        let Table1Job { envs, tests, seeds, settings, test_settings, dir, store, .. } = &self;
+        let (plan, dir) = (&self.plan, &self.dir);
         let started = std::time::Instant::now();
-
-        let lifelong_runs = (envs.len() * seeds.len() * 2 - seeds.len()) as u64;
-        let test_runs = (tests.len() * seeds.len() * (envs.len() + 2)) as u64;
-        let fusions = (envs.len() * seeds.len()) as u64;
-        let progress = Progress::new(
-            lifelong_runs * self.steps() + test_runs * self.test_steps(),
-            fusions,
-            &settings.fusion,
-            self.quiet,
-        );
-        let plan = lfrl_cloud::lifelong::Plan {
-            envs: envs.clone(),
-            seeds: seeds.clone(),
-            robots: 1,
-            settings: settings.clone(),
-            store: store.clone(),
-            models_dir: dir.join("models"),
-        };
-        crate::interrupt::install(super::lifelong::INTERRUPT)?;
-        let lifelong = experiment::lifelong(&plan, &progress)?;
-        let loop_partial = experiment::loop_partial(&lifelong, envs);
-        super::lifelong::write_outputs(dir, &lifelong, &plan, loop_partial.as_ref())?;
-        super::lifelong::write_curves_picture(
-            &dir.join("curves.png"),
-            &lifelong,
-            envs,
-            self.steps(),
-            loop_partial.as_ref(),
-        )?;
+        let fusions = (plan.envs.len() * plan.seeds.len()) as u64;
+        let total = plan.lifelong_runs() as u64 * self.steps() + plan.test_runs() as u64 * self.test_steps();
+        let progress = Progress::new(total, fusions, &plan.settings.fusion, self.quiet);
+        let loop_plan = plan.lifelong();
+        crate::interrupt::install(experiment::INTERRUPT)?;
+        let lifelong = lifelong::run(&loop_plan, &progress)?;
+        let loop_partial = lifelong.partial(&plan.envs);
+        experiment::write_lifelong_outputs(dir, &lifelong, &loop_plan, loop_partial.as_ref())?;
+        let curves = dir.join("curves.png");
+        experiment::write_curves_picture(&curves, &lifelong, &plan.envs, self.steps(), loop_partial.as_ref())?;
 
         // Generic model k of seed s, the shared model of seed s, or nothing, into every test arena;
         // none once a signal came.
-        let mut runs = Vec::new();
-        for test in tests.iter().filter(|_| !crate::interrupt::requested()) {
-            for &seed in seeds {
-                for (k, env) in envs.iter().enumerate() {
-                    let generic = lifelong
-                        .generic
-                        .iter()
-                        .find(|r| r.seed == seed && r.arena == env.name)
-                        .expect("a generic run per env and seed");
-                    let name = format!("generic-{}-s{seed}.st", env.name);
-                    let request = test_settings.transfer_params(test, seed, &generic.outcome.model, &name);
-                    runs.push(Run { approach: format!("generic{}", k + 1), seed, robot: 0, request });
-                }
-                let chain = lifelong.chains.iter().find(|ch| ch.seed == seed).expect("a chain per seed");
-                let shared = chain.generations.last().expect("at least one generation");
-                let name = experiment::file_name(&shared.saved);
-                let request = test_settings.transfer_params(test, seed, &shared.published.model, &name);
-                runs.push(Run { approach: "shared".into(), seed, robot: 0, request });
-                runs.push(Run {
-                    approach: "scratch".into(),
-                    seed,
-                    robot: 0,
-                    request: test_settings.scratch(test, seed),
-                });
-            }
-        }
-        let planned = tests.len() * seeds.len() * (envs.len() + 2);
-        let mut results = Vec::new();
-        if !runs.is_empty() {
-            progress.stage("tests", format!("{} transfer runs in {}", runs.len(), self.test_names.join(", ")));
-            results = experiment::run_batch(runs, test_settings.threads, &progress)?;
-        }
+        let table = table1::run_tests(plan, &lifelong, &progress)?;
         progress.finish();
-        // A run a signal cut short is dropped: the table holds whole runs only.
-        results.retain(|r| !r.stopped);
-        let partial = match &loop_partial {
-            Some(partial) => Some(Partial {
-                what: format!("{} in the lifelong loop", partial.what),
-                details: [partial.details.clone(), vec!["no test run".to_string()]].concat(),
-            }),
-            None if results.len() < planned => {
-                let what = format!("stopped by a signal after {} of {planned} test runs", results.len());
-                let dropped = planned - results.len();
-                Some(Partial {
-                    what,
-                    details: vec![format!(
-                        "{} cut short or not started {} dropped; a cell without runs says \"{}\"",
-                        super::count(dropped, "run"),
-                        if dropped == 1 { "is" } else { "are" },
-                        experiment::NOT_RUN
-                    )],
-                })
-            }
-            None => None,
-        };
-
-        let mut w = writer_with_header(Vec::new(), &TABLE1_HEADER)?;
-        for r in &results {
-            w.serialize(Table1Row::of(r))?;
-        }
-        super::write_atomic(&dir.join("table1.csv"), &w.into_inner()?)?;
-        let refs: Vec<&RunResult> = results.iter().collect();
-        experiment::write_curves(&dir.join("curves-tests.csv"), &refs)?;
-        let mut models: Vec<String> = (1..=envs.len()).map(|k| format!("generic{k}")).collect();
-        models.extend(["shared".to_string(), "scratch".to_string()]);
-        let test_names: Vec<String> = tests.iter().map(|t| t.name.clone()).collect();
-        let md = table1_markdown(&results, &models, &test_names, &self, &lifelong, partial.as_ref());
-        super::write_atomic(&dir.join("table1.md"), md.as_bytes())?;
-        let mut picture = table1_picture(seeds.len(), self.test_steps(), test_names, models, |test, model| {
-            results
-                .iter()
-                .filter(|r| r.approach == model && r.arena == test)
-                .map(RunResult::steps_to_requirement)
-                .collect()
-        });
-        if let Some(partial) = &partial {
-            picture.title = partial.title(&picture.title);
-        }
-        let png = plot::render(&picture, Format::Png).context("cannot draw table1.png")?;
-        super::write_atomic(&dir.join("table1.png"), &png)?;
+        let md = self.write(&table, &lifelong)?;
+        self.write_manifest(&table, loop_partial)?;
         print!("{md}");
         println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
         if crate::interrupt::requested() {
-            let kept = experiment::loop_kept(&lifelong, envs, store, &plan.models_dir);
+            let kept = experiment::loop_kept(&lifelong, &plan.envs, &plan.store, &plan.models_dir);
             let written = "table1.csv, table1.md, table1.png, curves-tests.csv and the lifelong loop's files";
-            let label = partial.as_ref().map_or(String::new(), |p| format!(" (partial: {})", p.line()));
+            let label = table.partial.as_ref().map_or(String::new(), |p| format!(" (partial: {})", p.line()));
             return Err(crate::interrupt::Interrupted(format!(
-                "kept {kept}; {} of {planned} test runs; {written} in {}{label}",
-                results.len(),
+                "kept {kept}; {} of {} test runs; {written} in {}{label}",
+                table.results.len(),
+                table.planned,
                 dir.display()
             ))
             .into());
         }
         Ok(())
     }
+
+    /// Write `table1.csv`, `curves-tests.csv`, `table1.md` and `table1.png`; return the Markdown.
+    fn write(&self, table: &Table1, lifelong: &Lifelong) -> Result<String> {
+        let dir = &self.dir;
+        experiment::write_rows(&dir.join(TABLE1_CSV), table.results.iter().map(Table1Row::of))?;
+        experiment::write_rows(&dir.join(CURVES_TESTS_CSV), table.results.iter().flat_map(CurveRow::of))?;
+        let models = self.plan.models();
+        let test_names: Vec<String> = self.plan.tests.iter().map(|t| t.name.clone()).collect();
+        let md = table1_markdown(table, &models, &test_names, self, lifelong);
+        crate::output::write_atomic(&dir.join("table1.md"), md.as_bytes())?;
+        let n_seeds = self.plan.seeds.len();
+        let mut picture =
+            table1_picture(n_seeds, self.test_steps(), test_names, models, |test, model| table.steps(model, test));
+        if let Some(partial) = &table.partial {
+            picture.title = partial.title(&picture.title);
+        }
+        let png = plot::render(&picture, Format::Png).context("cannot draw table1.png")?;
+        crate::output::write_atomic(&dir.join("table1.png"), &png)?;
+        Ok(md)
+    }
+
+    /// Write `manifest.json`.
+    fn write_manifest(&self, table: &Table1, loop_partial: Option<Partial>) -> Result<()> {
+        let plan = &self.plan;
+        let mut manifest = experiment::manifest(Kind::Table1, &plan.settings.fusion, &plan.seeds);
+        manifest.budgets =
+            Budgets { steps: Some(self.steps()), test_steps: Some(self.test_steps()), retention_episodes: None };
+        manifest.lifelong = Some(LoopPart {
+            envs: ArenaInfo::all(&plan.envs),
+            seeds: plan.seeds.clone(),
+            robots: 1,
+            partial: loop_partial,
+        });
+        manifest.tests = ArenaInfo::all(&plan.tests);
+        manifest.partial = table.partial.clone();
+        let files = [&experiment::LIFELONG_FILES[..], &[TABLE1_CSV, CURVES_TESTS_CSV, "table1.md", "table1.png"]];
+        let files = [files.concat(), vec!["models/", "store/"]].concat();
+        experiment::write_manifest(&self.dir, manifest, &files)
+    }
 }
 
-/// Columns of `table1.csv`.
-const TABLE1_HEADER: [&str; 10] = [
-    "model",
-    "arena",
-    "seed",
-    "steps_to_requirement",
-    "wall_s",
-    "mean_score",
-    "last5_score",
-    "sim_s_to_requirement",
-    "env_steps",
-    "wall_s_total",
-];
-
 fn table1_markdown(
-    results: &[RunResult],
-    models: &[String],
+    table: &Table1,
+    models: &[Approach],
     tests: &[String],
     job: &Table1Job,
-    lifelong: &experiment::Lifelong,
-    partial: Option<&Partial>,
+    lifelong: &Lifelong,
 ) -> String {
-    let runs = |model: &str, test: &str| -> Vec<&RunResult> {
-        results.iter().filter(|r| r.approach == model && r.arena == test).collect()
-    };
+    let seeds = &job.plan.seeds;
     let mut md = format!(
         "# Table 1: transfer into the test arenas\n\n{}\
          Generic model k: trained from scratch in {} ({} steps). Shared: the {}G model of the lifelong loop \
@@ -360,13 +246,13 @@ fn table1_markdown(
          {} steps; scratch trains from random parameters (exploration from 1.0). Mean ± std over {} ({}). \
          Requirement: 5 consecutive episodes at or above the arena's score requirement; \"not met\" = not \
          within the budget (the paper's \"> 3h\").\n\n",
-        partial.map_or(String::new(), Partial::markdown),
+        table.partial.as_ref().map_or(String::new(), Partial::markdown),
         job.env_names.join(", "),
         job.steps(),
         job.env_names.len(),
         job.test_steps(),
-        super::count(job.seeds.len(), "seed"),
-        job.seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
+        super::count(seeds.len(), "seed"),
+        seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
     );
     let header = |title: &str| {
         let mut h = format!("| {title} |");
@@ -394,11 +280,11 @@ fn table1_markdown(
     for (title, cell) in sections {
         md.push_str(&format!("## {title}\n\n"));
         md.push_str(&header("model"));
-        for model in models {
+        for &model in models {
             md.push_str(&format!("| {model} |"));
             for t in tests {
-                let here = runs(model, t);
-                md.push_str(&format!(" {}{} |", cell(&here), seeds_note(here.len(), job.seeds.len())));
+                let here = table.runs(model, t);
+                md.push_str(&format!(" {}{} |", cell(&here), seeds_note(here.len(), seeds.len())));
             }
             md.push('\n');
         }
@@ -406,24 +292,18 @@ fn table1_markdown(
     }
 
     md.push_str("## Ranking of the transferred models\n\nBy mean steps to requirement, a run that did not meet it counted as the budget (lower is better):\n\n");
-    // The mean of a model's runs in a test arena, `None` for no runs (a run a signal left out).
-    let mean_steps = |model: &str, test: &str| {
-        let r = runs(model, test);
-        experiment::mean(r.iter().map(|r| r.steps_or_budget() as f64))
-    };
     for t in tests {
-        let mut ranked: Vec<(f64, &str)> =
-            models.iter().filter(|m| *m != "scratch").filter_map(|m| Some((mean_steps(m, t)?, m.as_str()))).collect();
-        ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let scratch =
-            mean_steps("scratch", t).map_or(experiment::NOT_RUN.to_string(), |m| experiment::rounded(m).to_string());
+        let ranked = table.ranking(models, t);
+        let scratch = table
+            .mean_steps(Approach::Scratch, t)
+            .map_or(experiment::NOT_RUN.to_string(), |m| experiment::rounded(m).to_string());
         if ranked.is_empty() {
             md.push_str(&format!("- {t}: no transferred model's run finished; scratch {scratch}\n"));
             continue;
         }
         md.push_str(&format!(
             "- {t}: shared ranks {} of {}; {}; scratch {scratch}\n",
-            rank_of(&ranked, "shared"),
+            rank_text(&ranked, Approach::Shared),
             ranked.len(),
             ranking_text(&ranked),
         ));
@@ -469,18 +349,6 @@ fn cell_met(values: &[f64], n: usize, decimals: usize) -> String {
     }
 }
 
-/// A row of `transfer.csv`.
-#[derive(Serialize)]
-struct TransferRow {
-    approach: String,
-    arena: String,
-    seed: u64,
-    steps_to_requirement: Option<u64>,
-    wall_s: Option<f64>,
-    mean_return: Option<f64>,
-    last5_return: Option<f64>,
-}
-
 /// `reproduce transfer` with its arenas and shared model loaded, its settings checked and its
 /// folder made.
 struct TransferJob {
@@ -504,6 +372,16 @@ enum SharedSource {
     Lifelong { envs: Vec<ArenaSpec>, seed: u64, settings: Settings, store: String },
 }
 
+/// The shared model of a [`SharedSource`] and what the lifelong loop that made it left.
+struct SharedModel {
+    /// `None` when a signal stopped the loop before its first generation.
+    model: Option<ModelFile>,
+    /// Its file, or `none`.
+    name: String,
+    /// The loop that ran, with what a signal left out of it and what it kept (for the message).
+    lifelong: Option<(lifelong::Plan, Option<Partial>, String)>,
+}
+
 fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
     let c = &args.common;
     let test = super::load_arena(&args.env)?;
@@ -520,7 +398,7 @@ fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
     let mut shared = match &args.from {
         Some(path) => {
             let (model, name) = (super::load_model(path, &settings.sim)?, path.display().to_string());
-            check_plain(&model, &name)?;
+            lfrl_lab::transfer::check_plain(&model, &name)?;
             if super::kind(&model) != Some("shared") {
                 warnings.push(format!(
                     "--from {name} is not a fused model; it is transferred as the shared model all the same"
@@ -545,219 +423,131 @@ fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
 
 impl TransferJob {
     fn run(self) -> Result<()> {
-        let TransferJob { test, seeds, settings, shared, dir, quiet, warnings } = self;
-        for warning in &warnings {
+        for warning in &self.warnings {
             eprintln!("warning: {warning}");
         }
         let started = std::time::Instant::now();
-        let test_steps = settings.dqn.total_timesteps;
-        let mut total = 3 * seeds.len() as u64 * test_steps;
-        let fusions = match &shared {
+        let test_steps = self.settings.dqn.total_timesteps;
+        let mut total = 3 * self.seeds.len() as u64 * test_steps;
+        let fusions = match &self.shared {
             SharedSource::Given { .. } => 0,
             SharedSource::Lifelong { envs, settings, .. } => {
                 total += (envs.len() * 2).saturating_sub(1) as u64 * settings.dqn.total_timesteps;
                 envs.len() as u64
             }
         };
-        crate::interrupt::install(super::lifelong::INTERRUPT)?;
-        let progress = Progress::new(total, fusions, &settings.fusion, quiet);
-
-        // The shared model (none when a signal stopped the loop before 1G), and what a signal
-        // left of the loop.
-        let (shared, shared_name, loop_partial, loop_kept) = match shared {
-            SharedSource::Given { model, name } => (Some(model), name, None, None),
-            SharedSource::Lifelong { envs, seed, settings: lifelong_settings, store } => {
-                let plan = lfrl_cloud::lifelong::Plan {
-                    envs,
-                    seeds: vec![seed],
-                    robots: 1,
-                    settings: lifelong_settings,
-                    store,
-                    models_dir: dir.join("models"),
-                };
-                let chain = experiment::lifelong(&plan, &progress)?;
-                let partial = experiment::loop_partial(&chain, &plan.envs);
-                super::lifelong::write_outputs(&dir, &chain, &plan, partial.as_ref())?;
-                let budget = plan.settings.dqn.total_timesteps;
-                let picture = dir.join("curves.png");
-                super::lifelong::write_curves_picture(&picture, &chain, &plan.envs, budget, partial.as_ref())?;
-                let kept = experiment::loop_kept(&chain, &plan.envs, &plan.store, &plan.models_dir);
-                match chain.chains[0].generations.last() {
-                    Some(last) => {
-                        let name = last.saved.display().to_string();
-                        (Some(last.published.model.clone()), name, partial, Some(kept))
-                    }
-                    None => (None, "none".to_string(), partial, Some(kept)),
-                }
-            }
-        };
-        if let Some(shared) = &shared {
-            check_plain(shared, &shared_name)?;
-        }
-
-        // No run starts once a signal came.
-        let mut runs = Vec::new();
-        if let Some(shared) = shared.filter(|_| !crate::interrupt::requested()) {
-            for &seed in &seeds {
-                runs.push(Run { approach: "scratch".into(), seed, robot: 0, request: settings.scratch(&test, seed) });
-                let request = settings.transfer_params(&test, seed, &shared, &shared_name);
-                runs.push(Run { approach: "params".into(), seed, robot: 0, request });
-                let request = settings.transfer_features(&test, seed, &shared, &shared_name);
-                runs.push(Run { approach: "features".into(), seed, robot: 0, request });
-            }
-        }
-        let planned = 3 * seeds.len();
-        let mut results = Vec::new();
-        if !runs.is_empty() {
-            progress.stage(
-                &test.name,
-                format!("{} runs: scratch, params, features x {}", runs.len(), super::count(seeds.len(), "seed")),
-            );
-            results = experiment::run_batch(runs, settings.threads, &progress)?;
-        }
+        crate::interrupt::install(experiment::INTERRUPT)?;
+        let progress = Progress::new(total, fusions, &self.settings.fusion, self.quiet);
+        let shared = self.shared_model(&progress)?;
+        let loop_partial = shared.lifelong.as_ref().and_then(|(_, partial, _)| partial.as_ref());
+        let plan =
+            transfer::Plan { test: self.test.clone(), seeds: self.seeds.clone(), settings: self.settings.clone() };
+        let model = shared.model.as_ref().map(|model| transfer::Shared { model, name: &shared.name });
+        let result = transfer::run(&plan, model, loop_partial, &progress)?;
         progress.finish();
-        // A run a signal cut short is dropped: the table holds whole runs only.
-        results.retain(|r| !r.stopped);
-        let partial = match &loop_partial {
-            Some(partial) => Some(Partial {
-                what: format!("{} in the lifelong loop", partial.what),
-                details: [partial.details.clone(), vec!["no transfer run".to_string()]].concat(),
-            }),
-            None if results.len() < planned => Some(Partial {
-                what: format!("stopped by a signal after {} of {planned} runs", results.len()),
-                details: vec![format!(
-                    "{} cut short or not started {} dropped; an approach without runs says \"{}\"",
-                    super::count(planned - results.len(), "run"),
-                    if planned - results.len() == 1 { "is" } else { "are" },
-                    experiment::NOT_RUN
-                )],
-            }),
-            None => None,
-        };
-
-        let mut w = writer_with_header(Vec::new(), &TRANSFER_HEADER)?;
-        for r in &results {
-            w.serialize(TransferRow {
-                approach: r.approach.clone(),
-                arena: r.arena.clone(),
-                seed: r.seed,
-                steps_to_requirement: r.steps_to_requirement(),
-                wall_s: r.outcome.requirement_wall_s,
-                mean_return: r.mean_return(),
-                last5_return: r.last5_return(),
-            })?;
-        }
-        super::write_atomic(&dir.join("transfer.csv"), &w.into_inner()?)?;
-        let refs: Vec<&RunResult> = results.iter().collect();
-        experiment::write_curves(&dir.join("curves-transfer.csv"), &refs)?;
-        // A loop a signal stopped made no shared model to transfer.
-        let shared_name =
-            if loop_partial.is_some() { "none (the lifelong loop was stopped)".to_string() } else { shared_name };
-        let md = transfer_markdown(&results, &test.name, &shared_name, &seeds, test_steps, partial.as_ref());
-        super::write_atomic(&dir.join("transfer.md"), md.as_bytes())?;
-        let runs = results.iter().map(|r| (r.approach.as_str(), r.curve.as_slice()));
-        let mut picture = transfer_picture(&test.name, test.score_requirement, test_steps, seeds.len(), runs);
-        if let Some(partial) = &partial {
-            picture.title = partial.title(&picture.title);
-        }
-        let png = plot::render(&picture, Format::Png).context("cannot draw transfer.png")?;
-        super::write_atomic(&dir.join("transfer.png"), &png)?;
+        let md = self.write(&result, &shared)?;
         print!("{md}");
-        println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), dir.display());
+        println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), self.dir.display());
         if crate::interrupt::requested() {
-            let looped = loop_kept.map_or(String::new(), |kept| format!("{kept}; "));
-            let label = partial.as_ref().map_or(String::new(), |p| format!(" (partial: {})", p.line()));
+            let looped = shared.lifelong.as_ref().map_or(String::new(), |(_, _, kept)| format!("{kept}; "));
+            let label = result.partial.as_ref().map_or(String::new(), |p| format!(" (partial: {})", p.line()));
             return Err(crate::interrupt::Interrupted(format!(
-                "kept {looped}{} of {planned} runs; transfer.csv, transfer.md, transfer.png and curves-transfer.csv in \
+                "kept {looped}{} of {} runs; transfer.csv, transfer.md, transfer.png and curves-transfer.csv in \
                  {}{label}",
-                results.len(),
-                dir.display()
+                result.results.len(),
+                result.planned,
+                self.dir.display()
             ))
             .into());
         }
         Ok(())
     }
-}
 
-/// Columns of `transfer.csv`.
-const TRANSFER_HEADER: [&str; 7] =
-    ["approach", "arena", "seed", "steps_to_requirement", "wall_s", "mean_return", "last5_return"];
+    /// The shared model: `--from`, or the last generation of the lifelong loop, run here (with
+    /// its files written) under `progress`.
+    fn shared_model(&self, progress: &Progress) -> Result<SharedModel> {
+        let (envs, seed, settings, store) = match &self.shared {
+            SharedSource::Given { model, name } => {
+                return Ok(SharedModel { model: Some(model.clone()), name: name.clone(), lifelong: None });
+            }
+            SharedSource::Lifelong { envs, seed, settings, store } => (envs, seed, settings, store),
+        };
+        let plan = lifelong::Plan {
+            envs: envs.clone(),
+            seeds: vec![*seed],
+            robots: 1,
+            settings: settings.clone(),
+            store: store.clone(),
+            models_dir: self.dir.join("models"),
+        };
+        let chain = lifelong::run(&plan, progress)?;
+        let partial = chain.partial(&plan.envs);
+        experiment::write_lifelong_outputs(&self.dir, &chain, &plan, partial.as_ref())?;
+        let budget = plan.settings.dqn.total_timesteps;
+        let picture = self.dir.join("curves.png");
+        experiment::write_curves_picture(&picture, &chain, &plan.envs, budget, partial.as_ref())?;
+        let kept = experiment::loop_kept(&chain, &plan.envs, &plan.store, &plan.models_dir);
+        let (model, name) = match chain.chains[0].generations.last() {
+            Some(last) => (Some(last.published.model.clone()), last.saved.display().to_string()),
+            None => (None, "none".to_string()),
+        };
+        Ok(SharedModel { model, name, lifelong: Some((plan, partial, kept)) })
+    }
 
-/// Table 1 as a picture: per test arena of `tests` a bar per model of `models`, from each run's
-/// steps to the requirement (`steps(test, model)`, `None` when not met within `budget`).
-/// `reproduce table1` draws it from its results, `lfrl plot` from `table1.csv`.
-pub fn table1_picture(
-    n_seeds: usize,
-    budget: u64,
-    tests: Vec<String>,
-    models: Vec<String>,
-    steps: impl Fn(&str, &str) -> Vec<Option<u64>>,
-) -> Table1Picture {
-    Table1Picture {
-        title: format!(
-            "Table 1: environment steps to the requirement in the test arenas, {}",
-            super::count(n_seeds, "seed")
-        ),
-        steps: tests.iter().map(|test| models.iter().map(|model| steps(test, model)).collect()).collect(),
-        tests,
-        models,
-        budget,
+    /// Write `transfer.csv`, `curves-transfer.csv`, `transfer.md`, `transfer.png` and
+    /// `manifest.json`; return the Markdown.
+    fn write(&self, result: &Transfer, shared: &SharedModel) -> Result<String> {
+        let (dir, test, test_steps) = (&self.dir, &self.test, self.settings.dqn.total_timesteps);
+        experiment::write_rows(&dir.join(TRANSFER_CSV), result.results.iter().map(TransferRow::of))?;
+        experiment::write_rows(&dir.join(CURVES_TRANSFER_CSV), result.results.iter().flat_map(CurveRow::of))?;
+        let loop_partial = shared.lifelong.as_ref().and_then(|(_, partial, _)| partial.clone());
+        // A loop a signal stopped made no shared model to transfer.
+        let shared_name = if loop_partial.is_some() {
+            "none (the lifelong loop was stopped)".to_string()
+        } else {
+            shared.name.clone()
+        };
+        let md = transfer_markdown(result, &test.name, &shared_name, &self.seeds, test_steps);
+        crate::output::write_atomic(&dir.join("transfer.md"), md.as_bytes())?;
+        let runs = result.results.iter().map(|r| (r.approach, r.curve.as_slice()));
+        let mut picture = transfer_picture(&test.name, test.score_requirement, test_steps, self.seeds.len(), runs);
+        if let Some(partial) = &result.partial {
+            picture.title = partial.title(&picture.title);
+        }
+        let png = plot::render(&picture, Format::Png).context("cannot draw transfer.png")?;
+        crate::output::write_atomic(&dir.join("transfer.png"), &png)?;
+
+        let mut manifest = experiment::manifest(Kind::Transfer, &self.settings.fusion, &self.seeds);
+        let steps = shared.lifelong.as_ref().map(|(plan, _, _)| plan.settings.dqn.total_timesteps);
+        manifest.budgets = Budgets { steps, test_steps: Some(test_steps), retention_episodes: None };
+        manifest.lifelong = shared.lifelong.as_ref().map(|(plan, partial, _)| LoopPart {
+            envs: ArenaInfo::all(&plan.envs),
+            seeds: plan.seeds.clone(),
+            robots: 1,
+            partial: partial.clone(),
+        });
+        manifest.tests = vec![ArenaInfo::of(test)];
+        manifest.shared = shared.model.as_ref().map(|_| shared.name.clone());
+        manifest.partial = result.partial.clone();
+        let own = [TRANSFER_CSV, CURVES_TRANSFER_CSV, "transfer.md", "transfer.png", "models/", "store/"];
+        let files = [&experiment::LIFELONG_FILES[..], &own[..]].concat();
+        experiment::write_manifest(dir, manifest, &files)?;
+        Ok(md)
     }
 }
 
-/// The approaches of Fig. 8: `(approach in transfer.csv, legend label, colour)`.
-pub const TRANSFER_APPROACHES: [(&str, &str, plotters::style::RGBColor); 3] = [
-    ("scratch", "from scratch", plot::GREY),
-    ("params", "parameter transfer", plot::RED),
-    ("features", "feature extractor", plot::BLUE),
-];
-
-/// Fig. 8 as a picture: one panel, the test arena `test` over `budget` steps, a line per
-/// approach of [`TRANSFER_APPROACHES`]; `runs` are `(approach, episodes)`, other approaches
-/// left out. `reproduce transfer` draws it from its results, `lfrl plot` from
-/// `curves-transfer.csv`.
-pub fn transfer_picture<'a>(
-    test: &str,
-    requirement: Option<f32>,
-    budget: u64,
-    n_seeds: usize,
-    runs: impl IntoIterator<Item = (&'a str, &'a [(u64, f32)])>,
-) -> CurvesPicture<'a> {
-    CurvesPicture::experiment(
-        format!(
-            "Transfer into {test} (Fig. 8): episode return against environment steps, {}",
-            super::count(n_seeds, "seed")
-        ),
-        TRANSFER_APPROACHES
-            .iter()
-            .map(|(_, label, colour)| Approach { label: label.to_string(), colour: *colour })
-            .collect(),
-        vec![Panel { arena: test.to_string(), requirement, budget }],
-        runs.into_iter()
-            .filter_map(|(approach, episodes)| {
-                let approach = TRANSFER_APPROACHES.iter().position(|a| a.0 == approach)?;
-                Some(CurveRun { approach, panel: 0, episodes })
-            })
-            .collect(),
-    )
-}
-
-/// The rank of `who` in `ranked` (sorted by mean, lower first): equal means share a rank, so
-/// `"2"` alone or `"1-5 (tied)"` when tied with the others; `"-"` when absent.
-fn rank_of(ranked: &[(f64, &str)], who: &str) -> String {
-    match ranked.iter().find(|(_, m)| *m == who) {
-        Some(&(mean, _)) => {
-            let first = 1 + ranked.iter().filter(|(s, _)| *s < mean).count();
-            let last = ranked.iter().filter(|(s, _)| *s <= mean).count();
-            if first == last { first.to_string() } else { format!("{first}-{last} (tied)") }
-        }
+/// `2`, or `1-5 (tied)` when `who` shares its mean with others in `ranked`; `-` when absent.
+fn rank_text(ranked: &[(f64, Approach)], who: Approach) -> String {
+    match table1::rank_of(ranked, who) {
+        Some((first, last)) if first == last => first.to_string(),
+        Some((first, last)) => format!("{first}-{last} (tied)"),
         None => "-".to_string(),
     }
 }
 
 /// `generic3 20,000 < shared 21,500 = generic1 21,500`: `ranked` (sorted by mean) with `<`
 /// between different means and `=` between equal ones.
-fn ranking_text(ranked: &[(f64, &str)]) -> String {
+fn ranking_text(ranked: &[(f64, Approach)]) -> String {
     let mut text = String::new();
     for (i, (mean, model)) in ranked.iter().enumerate() {
         if i > 0 {
@@ -768,45 +558,7 @@ fn ranking_text(ranked: &[(f64, &str)]) -> String {
     text
 }
 
-fn check_plain(model: &ModelFile, name: &str) -> Result<()> {
-    if model.extractor.is_some() {
-        anyhow::bail!("{name} embeds a feature extractor; transfer a plain network such as a fused shared model");
-    }
-    Ok(())
-}
-
-/// Spread between seeds of the return curves: the mean over evaluation points (every 5% of
-/// the budget) of the standard deviation across seeds of the mean return of the episodes
-/// ending in that window.
-fn curve_spread(runs: &[&RunResult], budget: u64) -> Option<f64> {
-    let windows = 20u64;
-    let width = (budget / windows).max(1);
-    let mut spreads = Vec::new();
-    for w in 0..windows {
-        let (lo, hi) = (w * width, (w + 1) * width);
-        let means: Vec<f64> = runs
-            .iter()
-            .filter_map(|r| {
-                let v: Vec<f64> =
-                    r.curve.iter().filter(|(s, _)| *s > lo && *s <= hi).map(|(_, ret)| f64::from(*ret)).collect();
-                experiment::mean_std(&v).map(|(m, _)| m)
-            })
-            .collect();
-        if means.len() == runs.len() && means.len() > 1 {
-            spreads.push(experiment::mean_std(&means)?.1);
-        }
-    }
-    experiment::mean_std(&spreads).map(|(m, _)| m)
-}
-
-fn transfer_markdown(
-    results: &[RunResult],
-    arena: &str,
-    shared: &str,
-    seeds: &[u64],
-    budget: u64,
-    partial: Option<&Partial>,
-) -> String {
+fn transfer_markdown(result: &Transfer, arena: &str, shared: &str, seeds: &[u64], budget: u64) -> String {
     let mut md = format!(
         "# Fig. 8: transfer approaches in {arena}\n\n{}Shared model: {shared}. {}, {budget} steps per run. \
          params: the shared model's parameters as the initial Q-network (exploration from 0.1); features: the shared \
@@ -814,11 +566,11 @@ fn transfer_markdown(
          a new network (exploration from 1.0).\n\n\
          | approach | steps to requirement | wall s to requirement | mean return | last five | spread between seeds |\n\
          |---|---|---|---|---|---|\n",
-        partial.map_or(String::new(), Partial::markdown),
+        result.partial.as_ref().map_or(String::new(), Partial::markdown),
         super::count(seeds.len(), "seed")
     );
-    for approach in ["scratch", "params", "features"] {
-        let runs: Vec<&RunResult> = results.iter().filter(|r| r.approach == approach).collect();
+    for approach in Approach::TRANSFER {
+        let runs = result.runs(approach);
         let wall: Vec<f64> = runs.iter().filter_map(|r| r.outcome.requirement_wall_s).collect();
         md.push_str(&format!(
             "| {approach}{} | {} | {} | {} | {} | {} |\n",
@@ -830,7 +582,7 @@ fn transfer_markdown(
             if runs.is_empty() {
                 experiment::NOT_RUN.to_string()
             } else {
-                curve_spread(&runs, budget).map_or("-".into(), |s| format!("{s:.0}"))
+                transfer::curve_spread(&runs, budget).map_or("-".into(), |s| format!("{s:.0}"))
             },
         ));
     }
@@ -846,33 +598,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_headers_name_the_rows_fields() {
-        let row = Table1Row {
-            model: "shared".into(),
-            arena: "test1".into(),
-            seed: 1,
-            steps_to_requirement: Some(5),
-            wall_s: None,
-            mean_score: None,
-            last5_score: None,
-            sim_s_to_requirement: None,
-            env_steps: 10,
-            wall_s_total: 1.0,
-        };
-        assert_eq!(crate::csv_rows::header_of(&row), TABLE1_HEADER.join(","));
-        let row = TransferRow {
-            approach: "params".into(),
-            arena: "test1".into(),
-            seed: 1,
-            steps_to_requirement: None,
-            wall_s: None,
-            mean_return: None,
-            last5_return: None,
-        };
-        assert_eq!(crate::csv_rows::header_of(&row), TRANSFER_HEADER.join(","));
-    }
-
-    #[test]
     fn a_cell_of_fewer_seeds_says_how_many() {
         assert_eq!(seeds_note(1, 3), " (1 of 3 seeds)");
         assert_eq!(seeds_note(3, 3), "");
@@ -883,14 +608,15 @@ mod tests {
 
     #[test]
     fn equal_means_share_a_rank() {
-        let tied = [(20_000.0, "generic1"), (20_000.0, "generic2"), (20_000.0, "shared")];
-        assert_eq!(rank_of(&tied, "shared"), "1-3 (tied)");
+        use Approach::{GenericModel as G, Scratch, Shared};
+        let tied = [(20_000.0, G(1)), (20_000.0, G(2)), (20_000.0, Shared)];
+        assert_eq!(rank_text(&tied, Shared), "1-3 (tied)");
         assert_eq!(ranking_text(&tied), "generic1 20,000 = generic2 20,000 = shared 20,000");
-        let mixed = [(10_000.0, "generic3"), (21_500.0, "shared"), (21_500.0, "generic1"), (30_000.0, "generic2")];
-        assert_eq!(rank_of(&mixed, "shared"), "2-3 (tied)");
+        let mixed = [(10_000.0, G(3)), (21_500.0, Shared), (21_500.0, G(1)), (30_000.0, G(2))];
+        assert_eq!(rank_text(&mixed, Shared), "2-3 (tied)");
         assert_eq!(ranking_text(&mixed), "generic3 10,000 < shared 21,500 = generic1 21,500 < generic2 30,000");
-        let alone = [(10_000.0, "shared"), (12_000.0, "generic1")];
-        assert_eq!(rank_of(&alone, "shared"), "1");
-        assert_eq!(rank_of(&alone, "scratch"), "-");
+        let alone = [(10_000.0, Shared), (12_000.0, G(1))];
+        assert_eq!(rank_text(&alone, Shared), "1");
+        assert_eq!(rank_text(&alone, Scratch), "-");
     }
 }

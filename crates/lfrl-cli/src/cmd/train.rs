@@ -652,7 +652,7 @@ impl Job {
             (entry::OUT.to_string(), run.out.display().to_string()),
             (entry::OUT_ABSOLUTE.to_string(), absolute.display().to_string()),
             (entry::EVAL_EPISODES.to_string(), self.eval_episodes.to_string()),
-            (entry::METRICS.to_string(), super::experiment::file_name(&run.metrics)),
+            (entry::METRICS.to_string(), crate::experiment::file_name(&run.metrics)),
             (entry::LFRL_VERSION.to_string(), env!("CARGO_PKG_VERSION").to_string()),
         ]);
         let optional = [

@@ -7,7 +7,8 @@ use lfrl_sim::{ArenaSpec, GOAL_RADIUS, GoalRule, Motion, ROBOT_RADIUS, Shape};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::{BLUE, GREEN, ORANGE, Picture, RED, drawing, text};
+use super::style::{BLUE, GREEN, HEADLINE_SIZE, LABEL_SIZE, LEGEND_SIZE, MARGIN, NOTE_SIZE, ORANGE, RED};
+use super::{Picture, drawing, text};
 
 /// Picture size, pixels: the map on the left, the legend on the right.
 const WIDTH: u32 = 1040;
@@ -39,13 +40,14 @@ impl Picture for ArenaPicture<'_> {
         let arena = self.arena;
         root.fill(&WHITE).map_err(drawing)?;
         let (title, body) = root.split_vertically(TITLE_HEIGHT);
-        title.draw(&Text::new(format!("Arena {}", arena.name), (20, 10), text(28))).map_err(drawing)?;
-        title.draw(&Text::new(origin(&arena.description), (20, 44), text(16))).map_err(drawing)?;
+        title.draw(&Text::new(format!("Arena {}", arena.name), (MARGIN, 10), text(HEADLINE_SIZE))).map_err(drawing)?;
+        title.draw(&Text::new(origin(&arena.description), (MARGIN, 44), text(LEGEND_SIZE))).map_err(drawing)?;
         let (map, legend) = body.split_horizontally(WIDTH - LEGEND_WIDTH);
 
         // The view: the walls' bounding box and a margin, square.
         let (min, max) = view_box(arena);
-        // Plot area = map width - 20 - 60 by map height - 20 - 50, square by construction below.
+        // Plot area = map width - 20 - 60 by map height - 20 - 50, square by construction below (so
+        // these are the map's own, not the style's chart margins).
         let mut chart = ChartBuilder::on(&map)
             .margin(10)
             .margin_right(20)
@@ -53,16 +55,9 @@ impl Picture for ArenaPicture<'_> {
             .y_label_area_size(60)
             .build_cartesian_2d(min.0..max.0, min.1..max.1)
             .map_err(drawing)?;
-        chart
-            .configure_mesh()
-            .x_desc("x, m")
-            .y_desc("y, m")
-            .label_style(text(15))
-            .axis_desc_style(text(17))
-            .bold_line_style(RGBColor(225, 225, 225))
-            .light_line_style(RGBColor(245, 245, 245))
-            .draw()
-            .map_err(drawing)?;
+        let mut mesh = chart.configure_mesh();
+        mesh.x_desc("x, m").y_desc("y, m");
+        super::style::mesh(&mut mesh).draw().map_err(drawing)?;
 
         // Goal region (grid rule) under everything else.
         match &arena.goals.rule {
@@ -187,7 +182,7 @@ impl Picture for ArenaPicture<'_> {
             let tick = vec![(x, bar_y - 0.008 * side_len), (x, bar_y + 0.008 * side_len)];
             chart.draw_series(std::iter::once(PathElement::new(tick, BLACK.stroke_width(2)))).map_err(drawing)?;
         }
-        let label_style = text(16).pos(plotters::style::text_anchor::Pos::new(
+        let label_style = text(LEGEND_SIZE).pos(plotters::style::text_anchor::Pos::new(
             plotters::style::text_anchor::HPos::Center,
             plotters::style::text_anchor::VPos::Bottom,
         ));
@@ -208,7 +203,7 @@ impl ArenaPicture<'_> {
         let mut y = 20;
         let row = 34;
         let label = |area: &DrawingArea<DB, Shift>, s: &str, y: i32| {
-            area.draw(&Text::new(s.to_string(), (x + 46, y - 9), text(16))).map_err(drawing)
+            area.draw(&Text::new(s.to_string(), (x + 46, y - 9), text(LEGEND_SIZE))).map_err(drawing)
         };
         let swatch = |area: &DrawingArea<DB, Shift>, colour: RGBAColor, y: i32| {
             area.draw(&Rectangle::new([(x, y - 9), (x + 34, y + 9)], colour.filled())).map_err(drawing)
@@ -257,7 +252,8 @@ impl ArenaPicture<'_> {
         label(area, &format!("laser reach ({} m)", trim(self.laser_range as f32)), y)?;
         if reach_hidden {
             y += 22;
-            area.draw(&Text::new("beyond the view: it covers all", (x + 46, y - 9), text(14))).map_err(drawing)?;
+            area.draw(&Text::new("beyond the view: it covers all", (x + 46, y - 9), text(NOTE_SIZE)))
+                .map_err(drawing)?;
         }
         y += row + 20;
 
@@ -272,7 +268,7 @@ impl ArenaPicture<'_> {
             facts.push(format!("{} a step within {} m", trim(p.value), trim(p.distance)));
         }
         for fact in facts {
-            area.draw(&Text::new(fact, (x, y), text(15))).map_err(drawing)?;
+            area.draw(&Text::new(fact, (x, y), text(LABEL_SIZE))).map_err(drawing)?;
             y += 24;
         }
         Ok(())

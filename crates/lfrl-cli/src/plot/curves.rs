@@ -6,7 +6,10 @@ use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use super::{BLUE, Picture, RED, drawing, text};
+use super::style::{
+    CAPTION_SIZE, CHART_MARGIN, CHART_MARGIN_RIGHT, GREY, LEGEND_SIZE, MARGIN, NOTE_SIZE, X_LABEL_AREA, Y_LABEL_AREA,
+};
+use super::{Picture, drawing, text};
 
 /// Episodes in the rolling mean of a run's returns (fewer while a run has fewer).
 pub const ROLLING_EPISODES: usize = 20;
@@ -43,14 +46,6 @@ pub struct Approach {
     pub label: String,
     /// Its colour.
     pub colour: RGBColor,
-}
-
-/// Generic in blue, LFRL in red: the two approaches of `lfrl lifelong`.
-pub fn lifelong_approaches() -> Vec<Approach> {
-    vec![
-        Approach { label: "generic (each arena from scratch)".into(), colour: BLUE },
-        Approach { label: "LFRL (from the previous shared model)".into(), colour: RED },
-    ]
 }
 
 /// The picture: a title, a legend, and the panels in rows (of two for the experiments; one
@@ -184,12 +179,10 @@ const LEGEND_ROW: i32 = 26;
 const LEGEND_GAP: i32 = 30;
 /// A legend entry's swatch and the space before its text, pixels.
 const SWATCH: i32 = 44;
-/// The header's left margin, pixels.
-const MARGIN: i32 = 20;
 
-/// A legend entry's text width in the 16-pixel legend font (as a backend's `estimate_text_size`).
+/// A legend entry's text width in the legend font (as a backend's `estimate_text_size`).
 fn legend_text_width(label: &str) -> i32 {
-    match text(16).font.layout_box(label) {
+    match text(LEGEND_SIZE).font.layout_box(label) {
         Ok(((x0, _), (x1, _))) => x1 - x0,
         Err(_) => 9 * label.chars().count() as i32,
     }
@@ -287,8 +280,7 @@ impl Picture for CurvesPicture<'_> {
         root.fill(&WHITE).map_err(drawing)?;
         let extra = LEGEND_ROW * (self.legend_rows() - 1);
         let (header, body) = root.split_vertically(HEADER_HEIGHT as i32 + extra);
-        let title_size = super::fitting_size(&self.title, 22, self.size().0 as i32 - 2 * MARGIN);
-        header.draw(&Text::new(self.title.clone(), (MARGIN, 12), text(title_size))).map_err(drawing)?;
+        super::draw_title(&header, &self.title, self.size().0)?;
         // Legend: one entry per approach, then the band and the requirement.
         for (entry, x, row) in self.legend() {
             let y = LEGEND_Y + LEGEND_ROW * row;
@@ -303,7 +295,9 @@ impl Picture for CurvesPicture<'_> {
                     header
                         .draw(&PathElement::new(vec![(x, y), (x + 36, y)], approach.colour.stroke_width(3)))
                         .map_err(drawing)?;
-                    header.draw(&Text::new(approach.label.clone(), (x + SWATCH, y - 9), text(16))).map_err(drawing)?;
+                    header
+                        .draw(&Text::new(approach.label.clone(), (x + SWATCH, y - 9), text(LEGEND_SIZE)))
+                        .map_err(drawing)?;
                 }
                 None => {
                     for dash in 0..4 {
@@ -314,11 +308,13 @@ impl Picture for CurvesPicture<'_> {
                             ))
                             .map_err(drawing)?;
                     }
-                    header.draw(&Text::new("score requirement", (x + SWATCH, y - 9), text(16))).map_err(drawing)?;
+                    header
+                        .draw(&Text::new("score requirement", (x + SWATCH, y - 9), text(LEGEND_SIZE)))
+                        .map_err(drawing)?;
                 }
             }
         }
-        header.draw(&Text::new(self.note.clone(), (MARGIN, 82 + extra), text(14))).map_err(drawing)?;
+        header.draw(&Text::new(self.note.clone(), (MARGIN, 82 + extra), text(NOTE_SIZE))).map_err(drawing)?;
 
         let cells = body.split_evenly((self.rows(), self.columns()));
         for (index, (panel, cell)) in self.panels.iter().zip(&cells).enumerate() {
@@ -399,27 +395,21 @@ impl CurvesPicture<'_> {
         };
         let x_label = |v: &f64| if seconds { seconds_label(*v / 1000.0, budget / 1000.0) } else { steps_label(*v) };
         let mut chart = ChartBuilder::on(area)
-            .caption(self.caption(index, panel, &lines), text(18))
-            .margin(12)
-            .margin_right(24)
-            .x_label_area_size(44)
-            .y_label_area_size(70)
+            .caption(self.caption(index, panel, &lines), text(CAPTION_SIZE))
+            .margin(CHART_MARGIN)
+            .margin_right(CHART_MARGIN_RIGHT)
+            .x_label_area_size(X_LABEL_AREA)
+            .y_label_area_size(Y_LABEL_AREA)
             .build_cartesian_2d(0.0..budget, (lo - pad)..(hi + pad))
             .map_err(drawing)?;
-        chart
-            .configure_mesh()
-            .x_desc(x_desc)
+        let mut mesh = chart.configure_mesh();
+        mesh.x_desc(x_desc)
             .y_desc("episode return")
             .x_labels(6)
             .y_labels(6)
             .x_label_formatter(&x_label)
-            .y_label_formatter(&|v| format!("{v:.0}"))
-            .label_style(text(14))
-            .axis_desc_style(text(15))
-            .bold_line_style(RGBColor(225, 225, 225))
-            .light_line_style(RGBColor(245, 245, 245))
-            .draw()
-            .map_err(drawing)?;
+            .y_label_formatter(&|v| format!("{v:.0}"));
+        super::style::mesh(&mut mesh).draw().map_err(drawing)?;
         for ((bands, n_runs), approach) in lines.iter().zip(&self.approaches) {
             // A band of one run has no width (the experiments draw it all the same).
             if bands.is_empty() || (*n_runs == 1 && self.style == Style::Runs) {
@@ -441,7 +431,7 @@ impl CurvesPicture<'_> {
                 plotters::style::text_anchor::HPos::Center,
                 plotters::style::text_anchor::VPos::Center,
             );
-            let style = text(20).color(&super::GREY).pos(centre);
+            let style = text(CAPTION_SIZE).color(&GREY).pos(centre);
             chart
                 .draw_series(std::iter::once(Text::new("not run", (budget / 2.0, (lo + hi) / 2.0), style)))
                 .map_err(drawing)?;
@@ -471,8 +461,8 @@ impl CurvesPicture<'_> {
                     }
                 }
             };
-            let anchor =
-                text(14).pos(plotters::style::text_anchor::Pos::new(h_pos, plotters::style::text_anchor::VPos::Bottom));
+            let anchor = text(NOTE_SIZE)
+                .pos(plotters::style::text_anchor::Pos::new(h_pos, plotters::style::text_anchor::VPos::Bottom));
             chart
                 .draw_series(std::iter::once(Text::new(format!("requirement {r:.0}"), (x, r + pad * 0.15), anchor)))
                 .map_err(drawing)?;
@@ -532,7 +522,10 @@ mod tests {
         let panel = || Panel { arena: "env1".into(), requirement: Some(1.0), budget: 100 };
         let picture = |n: usize| CurvesPicture {
             approaches: (0..n)
-                .map(|i| Approach { label: format!("a-rather-long-run-folder-name-s{i}"), colour: BLUE })
+                .map(|i| Approach {
+                    label: format!("a-rather-long-run-folder-name-s{i}"),
+                    colour: crate::plot::style::BLUE,
+                })
                 .collect(),
             style: Style::Runs,
             ..CurvesPicture::experiment("title".into(), vec![], vec![panel(), panel()], vec![])
@@ -559,8 +552,10 @@ mod tests {
             Run { approach: 1, panel: 0, episodes: &a },
             Run { approach: 1, panel: 0, episodes: &b },
         ];
-        let approaches =
-            vec![Approach { label: "a".into(), colour: BLUE }, Approach { label: "ab".into(), colour: RED }];
+        let approaches = vec![
+            Approach { label: "a".into(), colour: crate::plot::style::BLUE },
+            Approach { label: "ab".into(), colour: crate::plot::style::RED },
+        ];
         let picture = CurvesPicture {
             window: 1,
             style: Style::Runs,
@@ -583,8 +578,8 @@ mod tests {
         let panel = |arena: &str| Panel { arena: arena.into(), requirement: None, budget: 40 };
         let runs = vec![Run { approach: 0, panel: 0, episodes: &a }, Run { approach: 1, panel: 0, episodes: &a }];
         let approaches = vec![
-            Approach { label: "from scratch".into(), colour: BLUE },
-            Approach { label: "LFRL (from the shared model)".into(), colour: RED },
+            Approach { label: "from scratch".into(), colour: crate::plot::style::BLUE },
+            Approach { label: "LFRL (from the shared model)".into(), colour: crate::plot::style::RED },
         ];
         let picture = CurvesPicture::experiment("t".into(), approaches, vec![panel("env1"), panel("env2")], runs);
         let caption = |index: usize| {

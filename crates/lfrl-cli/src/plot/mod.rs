@@ -1,7 +1,9 @@
-//! Pictures (PNG and SVG) drawn with plotters: arenas seen from above ([`arena`]) and the
-//! experiments' learning curves ([`curves`]) and Table 1's steps to the requirement ([`table`]). Every picture is drawn into memory through one
-//! generic function, so PNG and SVG show the same thing; text uses the bundled DejaVu Sans
-//! (`assets/DejaVuSans.ttf`), so a picture looks the same on a machine without system fonts.
+//! Pictures (PNG and SVG) drawn with plotters: arenas seen from above ([`arena`]), learning
+//! curves ([`curves`]) and Table 1's steps to the requirement ([`table`]), in one chart style
+//! ([`style`]); the experiments' pictures are built in [`experiments`]. Every picture is drawn
+//! into memory through one generic function, so PNG and SVG show the same thing; text uses the
+//! bundled DejaVu Sans (`assets/DejaVuSans.ttf`), so a picture looks the same on a machine
+//! without system fonts.
 
 use std::path::Path;
 use std::sync::Once;
@@ -10,12 +12,15 @@ use anyhow::{Result, anyhow, bail};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+pub use self::style::{PALETTE, text};
+
 pub mod arena;
 pub mod curves;
+pub mod experiments;
+pub mod style;
 pub mod table;
 
-/// The font family every picture's text names (registered from the bundled file).
-pub const FONT: &str = "sans-serif";
+use self::style::FONT;
 
 /// DejaVu Sans 2.37 (Debian `fonts-dejavu-core`; licence in `assets/DejaVuSans-LICENSE`).
 static DEJAVU_SANS: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
@@ -105,11 +110,6 @@ pub fn drawing<E: std::fmt::Display>(error: E) -> anyhow::Error {
     anyhow!("cannot draw the picture: {error}")
 }
 
-/// Text in the bundled font at `size` pixels.
-pub fn text(size: u32) -> TextStyle<'static> {
-    (FONT, size).into_font().into()
-}
-
 /// The largest text size up to `size` pixels (at least 10) at which `line` fits in `width`
 /// pixels: a title that a long label would push past the picture's edge shrinks instead.
 pub fn fitting_size(line: &str, size: u32, width: i32) -> u32 {
@@ -123,31 +123,12 @@ pub fn fitting_size(line: &str, size: u32, width: i32) -> u32 {
     size
 }
 
-/// The blue of generic (non-fused) models in the experiment plots, and of moving obstacles.
-pub const BLUE: RGBColor = RGBColor(31, 119, 180);
-/// The red of LFRL (fused) models in the experiment plots, and of goals.
-pub const RED: RGBColor = RGBColor(214, 39, 40);
-/// Green: the start pose.
-pub const GREEN: RGBColor = RGBColor(44, 160, 44);
-/// Grey: training from scratch in the transfer plots.
-pub const GREY: RGBColor = RGBColor(120, 120, 120);
-/// Orange: the laser's reach.
-pub const ORANGE: RGBColor = RGBColor(255, 127, 14);
-
-/// The lines of `lfrl plot`, in order (matplotlib's `tab10`, whose colours stay apart for most
-/// eyes and in print).
-pub const PALETTE: [RGBColor; 10] = [
-    BLUE,
-    ORANGE,
-    GREEN,
-    RED,
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(127, 127, 127),
-    RGBColor(188, 189, 34),
-    RGBColor(23, 190, 207),
-];
+/// The title line at the top left of `area`, a picture `width` pixels wide: in
+/// [`style::TITLE_SIZE`], or smaller to fit ([`fitting_size`]).
+pub fn draw_title<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, title: &str, width: u32) -> Result<()> {
+    let size = fitting_size(title, style::TITLE_SIZE, width as i32 - 2 * style::MARGIN);
+    area.draw(&Text::new(title.to_string(), (style::MARGIN, 12), text(size))).map_err(drawing)
+}
 
 #[cfg(test)]
 mod tests {

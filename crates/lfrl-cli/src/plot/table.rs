@@ -8,12 +8,17 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use super::{BLUE, Picture, RED, drawing, text};
+use lfrl_lab::Approach;
+
+use super::style::{
+    BLUE, CAPTION_SIZE, CHART_MARGIN, CHART_MARGIN_RIGHT, GREY, LEGEND_SIZE, MARGIN, NOTE_SIZE, RED, SMALL_SIZE,
+    X_LABEL_AREA, Y_LABEL_AREA,
+};
+use super::{Picture, drawing, text};
 
 const WIDTH: u32 = 1240;
 const HEIGHT: u32 = 640;
 const HEADER_HEIGHT: u32 = 96;
-const GREY: RGBColor = RGBColor(140, 140, 140);
 
 /// Steps to the requirement of every run, per test arena and model.
 pub struct Table1Picture {
@@ -22,7 +27,7 @@ pub struct Table1Picture {
     /// Test arenas: the groups, left to right.
     pub tests: Vec<String>,
     /// Models: the bars of a group (`generic1`.., `shared`, `scratch`).
-    pub models: Vec<String>,
+    pub models: Vec<Approach>,
     /// Each test run's budget of environment steps.
     pub budget: u64,
     /// `steps[test][model]`: each run's steps to the requirement, `None` when not met.
@@ -30,27 +35,27 @@ pub struct Table1Picture {
 }
 
 /// A bar's colour: generic models in blues (darker for later arenas), shared red, scratch grey.
-fn colour(models: &[String], index: usize) -> RGBColor {
-    let name = &models[index];
-    if name == "shared" {
-        return RED;
+fn colour(models: &[Approach], index: usize) -> RGBColor {
+    let is_generic = |m: &&Approach| matches!(m, Approach::GenericModel(_));
+    match models[index] {
+        Approach::Shared => return RED,
+        Approach::Scratch => return GREY,
+        _ => {}
     }
-    if name == "scratch" {
-        return GREY;
-    }
-    let generics = models.iter().filter(|m| m.starts_with("generic")).count().max(1);
-    let k = models[..index].iter().filter(|m| m.starts_with("generic")).count();
+    let generics = models.iter().filter(is_generic).count().max(1);
+    let k = models[..index].iter().filter(is_generic).count();
     let t = if generics == 1 { 1.0 } else { k as f64 / (generics - 1) as f64 };
     let mix = |light: u8, dark: u8| (f64::from(light) + (f64::from(dark) - f64::from(light)) * t).round() as u8;
     RGBColor(mix(158, BLUE.0 / 2), mix(202, BLUE.1 / 2), mix(225, BLUE.2))
 }
 
 /// What a model's legend entry says.
-fn label(name: &str) -> String {
-    match name {
-        "shared" => "shared (LFRL)".into(),
-        "scratch" => "from scratch".into(),
-        other => other.replacen("generic", "generic ", 1),
+fn label(model: Approach) -> String {
+    match model {
+        Approach::Shared => "shared (LFRL)".into(),
+        Approach::Scratch => "from scratch".into(),
+        Approach::GenericModel(k) => format!("generic {k}"),
+        other => other.to_string(),
     }
 }
 
@@ -71,28 +76,27 @@ impl Picture for Table1Picture {
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         root.fill(&WHITE).map_err(drawing)?;
-        let title_size = super::fitting_size(&self.title, 22, WIDTH as i32 - 40);
-        root.draw(&Text::new(self.title.clone(), (20, 12), text(title_size))).map_err(drawing)?;
+        super::draw_title(root, &self.title, WIDTH)?;
         // Legend: the models, then the markers.
-        let mut x = 20;
+        let mut x = MARGIN;
         let y = 58;
         for (i, model) in self.models.iter().enumerate() {
             root.draw(&Rectangle::new([(x, y - 8), (x + 26, y + 8)], colour(&self.models, i).filled()))
                 .map_err(drawing)?;
-            let name = label(model);
-            let width = root.estimate_text_size(&name, &text(16)).map_err(drawing)?.0 as i32;
-            root.draw(&Text::new(name, (x + 32, y - 9), text(16))).map_err(drawing)?;
+            let name = label(*model);
+            let width = root.estimate_text_size(&name, &text(LEGEND_SIZE)).map_err(drawing)?.0 as i32;
+            root.draw(&Text::new(name, (x + 32, y - 9), text(LEGEND_SIZE))).map_err(drawing)?;
             x += 32 + width + 24;
         }
         root.draw(&Circle::new((x + 6, y), 4, BLACK.filled())).map_err(drawing)?;
-        root.draw(&Text::new("a run", (x + 16, y - 9), text(16))).map_err(drawing)?;
+        root.draw(&Text::new("a run", (x + 16, y - 9), text(LEGEND_SIZE))).map_err(drawing)?;
         x += 80;
         root.draw(&Cross::new((x + 6, y), 5, RED.stroke_width(2))).map_err(drawing)?;
-        root.draw(&Text::new("not met within the budget", (x + 16, y - 9), text(16))).map_err(drawing)?;
+        root.draw(&Text::new("not met within the budget", (x + 16, y - 9), text(LEGEND_SIZE))).map_err(drawing)?;
         root.draw(&Text::new(
             "bars: mean steps to the requirement of the runs that met it; whiskers: ± one standard deviation",
-            (20, 78),
-            text(14),
+            (MARGIN, 78),
+            text(NOTE_SIZE),
         ))
         .map_err(drawing)?;
 
@@ -100,26 +104,20 @@ impl Picture for Table1Picture {
         let n_tests = self.tests.len().max(1);
         let budget = self.budget.max(1) as f64;
         let mut chart = ChartBuilder::on(&body)
-            .margin(12)
-            .margin_right(24)
-            .x_label_area_size(40)
-            .y_label_area_size(80)
+            .margin(CHART_MARGIN)
+            .margin_right(CHART_MARGIN_RIGHT)
+            .x_label_area_size(X_LABEL_AREA)
+            .y_label_area_size(Y_LABEL_AREA)
             .build_cartesian_2d(0.0..n_tests as f64, 0.0..budget * 1.1)
             .map_err(drawing)?;
-        chart
-            .configure_mesh()
-            .disable_x_mesh()
+        let mut mesh = chart.configure_mesh();
+        mesh.disable_x_mesh()
             .x_labels(0)
             .x_label_formatter(&|_| String::new())
             .y_desc("environment steps to the requirement")
             .y_labels(8)
-            .y_label_formatter(&|v| format!("{v:.0}"))
-            .label_style(text(14))
-            .axis_desc_style(text(15))
-            .bold_line_style(RGBColor(225, 225, 225))
-            .light_line_style(RGBColor(245, 245, 245))
-            .draw()
-            .map_err(drawing)?;
+            .y_label_formatter(&|v| format!("{v:.0}"));
+        super::style::mesh(&mut mesh).draw().map_err(drawing)?;
         chart
             .draw_series(DashedLineSeries::new(
                 vec![(0.0, budget), (n_tests as f64, budget)],
@@ -133,7 +131,7 @@ impl Picture for Table1Picture {
             .draw_series(std::iter::once(Text::new(
                 format!("budget {}", self.budget),
                 (n_tests as f64 - 0.01, budget * 1.012),
-                text(14).pos(right_bottom),
+                text(NOTE_SIZE).pos(right_bottom),
             )))
             .map_err(drawing)?;
 
@@ -177,14 +175,18 @@ impl Picture for Table1Picture {
                     .draw_series(std::iter::once(Text::new(
                         count,
                         (centre, budget * 1.09),
-                        text(12).pos(Pos::new(HPos::Center, VPos::Top)),
+                        text(SMALL_SIZE).pos(Pos::new(HPos::Center, VPos::Top)),
                     )))
                     .map_err(drawing)?;
             }
             // The arena's name under its group, in the x label band.
             let (px, py) = chart.backend_coord(&(t as f64 + 0.5, 0.0));
-            root.draw(&Text::new(test.clone(), (px, py + 10), text(17).pos(Pos::new(HPos::Center, VPos::Top))))
-                .map_err(drawing)?;
+            root.draw(&Text::new(
+                test.clone(),
+                (px, py + 10),
+                text(CAPTION_SIZE).pos(Pos::new(HPos::Center, VPos::Top)),
+            ))
+            .map_err(drawing)?;
         }
         Ok(())
     }
@@ -203,7 +205,7 @@ mod tests {
 
     #[test]
     fn generic_models_go_from_light_to_dark_blue() {
-        let models: Vec<String> = ["generic1", "generic2", "shared", "scratch"].map(String::from).to_vec();
+        let models = Approach::table1(2);
         assert_eq!(colour(&models, 0), RGBColor(158, 202, 225));
         assert_eq!(colour(&models, 1), RGBColor(15, 59, 180));
         assert_eq!(colour(&models, 2), RED);

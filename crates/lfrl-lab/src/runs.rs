@@ -9,7 +9,8 @@ use lfrl_rl::{
 use lfrl_sim::{ArenaSpec, DT, SimConfig};
 use serde::Serialize;
 
-use super::Observer;
+use crate::approach::Approach;
+use crate::observer::Observer;
 use crate::{Error, Result};
 
 /// The experiments' settings shared by every run.
@@ -65,8 +66,8 @@ impl Settings {
 /// One training run of an experiment and what identifies it in tables.
 #[derive(Clone, Debug)]
 pub struct Run {
-    /// e.g. `generic`, `lfrl`, `shared`, `generic2`, `scratch`, `params`, `features`.
-    pub approach: String,
+    /// What the run stands for in the tables and pictures.
+    pub approach: Approach,
     /// Experiment seed (the run's own seed adds the robot offset).
     pub seed: u64,
     /// 0-based robot index (multi-robot lifelong runs).
@@ -86,7 +87,7 @@ impl Run {
 #[derive(Clone, Debug)]
 pub struct RunResult {
     /// As in its [`Run`].
-    pub approach: String,
+    pub approach: Approach,
     /// The arena's name.
     pub arena: String,
     /// Experiment seed.

@@ -7,11 +7,11 @@
 use std::collections::BTreeSet;
 use std::time::Instant;
 
+use lfrl_cloud::GenerationEvaluation;
 use lfrl_rl::{EvalConfig, EvalJob, EvalReport, ModelFile, evaluate_parallel};
 use lfrl_sim::ArenaSpec;
 
-use super::{Lifelong, Plan};
-use crate::evaluations::GenerationEvaluation;
+use crate::lifelong::{Lifelong, Plan};
 use crate::{Error, Result};
 
 /// One evaluation of [`retention`]: a model of one seed's chain in one arena.
@@ -72,7 +72,7 @@ pub fn retention_arenas(envs: &[ArenaSpec], extra: &[ArenaSpec]) -> Vec<ArenaSpe
 /// every arena of [`retention_arenas`]`(plan.envs, extra)`, and each private model in its own
 /// arena, with [`retention_config`]`(seed, episodes)`, on `plan.settings.threads` threads (the
 /// numbers do not depend on it), with `plan.settings.sim`. Each generation's evaluation is also
-/// stored in its seed's store ([`Store::put_evaluation`](crate::Store::put_evaluation)), its
+/// stored in its seed's store ([`Store::put_evaluation`](lfrl_cloud::Store::put_evaluation)), its
 /// `seconds` being its share of the whole batch's wall time. Nothing
 /// trained or fused is touched: the models, and every random stream behind them, are as before.
 pub fn retention(plan: &Plan, result: &Lifelong, extra: &[ArenaSpec], episodes: usize) -> Result<Retention> {
@@ -414,6 +414,11 @@ mod tests {
         assert_eq!(summary[1].inputs, ["1G in env1", "private-env2-r0 in env2", "private-env2-r1 in env2"]);
         let (own, inputs) = summary[1].success_rate;
         assert!((own - 0.65).abs() < 1e-12 && (inputs - 0.7).abs() < 1e-12, "{own} {inputs}");
+    }
+
+    #[test]
+    fn a_generation_without_its_private_has_no_input_to_meet() {
+        assert!(cautious(&[row(1, "1G", "env1", 1.0, 0.0)]).is_empty());
     }
 
     #[test]

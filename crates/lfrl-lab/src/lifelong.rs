@@ -1,5 +1,5 @@
 //! The paper's lifelong experiment (Fig. 6) run through model stores, as Algorithm 1 runs it:
-//! each robot uploads its private model, the cloud step ([`evolve`](crate::evolve)) fuses it
+//! each robot uploads its private model, the cloud step ([`lfrl_cloud::evolve`]) fuses it
 //! onto the latest generation, and the next robot downloads that generation and trains from it.
 //!
 //! Every seed has a store of its own ([`seed_store_url`]: `<store>/seed-<n>`), since a store's
@@ -19,7 +19,8 @@
 //! [`Lifelong::stopped`]'s account.
 //!
 //! ```no_run
-//! use lfrl_cloud::lifelong::{self, Plan, Settings, Silent};
+//! use lfrl_lab::lifelong::{self, Plan};
+//! use lfrl_lab::{Settings, Silent};
 //! let plan = Plan {
 //!     envs: ["env1", "env2"].iter().map(|n| lfrl_sim::ArenaSpec::builtin(n).unwrap()).collect(),
 //!     seeds: vec![1],
@@ -30,66 +31,23 @@
 //! };
 //! let result = lifelong::run(&plan, &Silent)?;
 //! assert_eq!(result.chains[0].generations.len(), 2); // 1G and 2G, in runs/ll/store/seed-1
-//! # Ok::<(), lfrl_cloud::Error>(())
+//! # Ok::<(), lfrl_lab::Error>(())
 //! ```
 
 use std::path::{Path, PathBuf};
 
+use lfrl_cloud::{EvolveConfig, Key, Published, Store, StoreState, evolve};
 use lfrl_fusion::{FusionConfig, FusionObserver};
-use lfrl_rl::TrainObserver;
 use lfrl_sim::ArenaSpec;
 
-use crate::evolve::{EvolveConfig, Published, StoreState, evolve};
-use crate::layout::Key;
-use crate::store::Store;
+use crate::approach::Approach;
+use crate::observer::Observer;
+use crate::partial::Partial;
+use crate::runs::{Run, RunResult, Settings, run_batch};
 use crate::{Error, Result};
-
-pub use retention::{
-    CautiousRow, CautiousSummary, Retention, RetentionRow, cautious, cautious_summary, retention, retention_arenas,
-    retention_config,
-};
-pub use runs::{Run, RunResult, Settings, mean, mean_std, run_batch};
-
-mod retention;
-mod runs;
 
 /// Seed offset between robots of the same seed: robot r trains with seed + r * 1000.
 pub const ROBOT_SEED_STRIDE: u64 = 1000;
-
-/// What an experiment reports as it goes. Every method has an empty default; the calls come
-/// from the worker threads, so an implementation is `Sync`.
-pub trait Observer: Sync {
-    /// The observer of one training run's episodes and metrics (the run's curve is kept
-    /// whatever this returns).
-    fn run_observer(&self, _run: &Run) -> Box<dyn TrainObserver + Send + '_> {
-        Box::new(NoTrainObserver)
-    }
-    /// A run finished (`env_steps` below its budget when it stopped early).
-    fn on_run_end(&self, _result: &RunResult) {}
-    /// A round starts training `generic` runs from scratch and `lfrl` robots in `arena`.
-    fn on_round(&self, _arena: &ArenaSpec, _generic: usize, _lfrl: usize) {}
-    /// The stores of `stores` seeds evolve into `generation`.
-    fn on_evolve(&self, _generation: u32, _stores: usize) {}
-    /// An epoch of seed `seed`'s fusion ended.
-    fn on_fusion_epoch(&self, _seed: u64, _epoch: usize, _train_mse: f64, _val_mse: f64) {}
-    /// Seed `seed`'s store published a generation; its copy is at `saved`.
-    fn on_published(&self, _seed: u64, _published: &Published, _saved: &Path) {}
-    /// Asked before every training step of every run, after every epoch of every fusion and
-    /// between rounds: `true` stops the experiment where it can keep what it finished (see the
-    /// module's documentation). Once `true`, it should stay so.
-    fn stop_requested(&self) -> bool {
-        false
-    }
-}
-
-/// An [`Observer`] that ignores everything.
-pub struct Silent;
-
-impl Observer for Silent {}
-
-struct NoTrainObserver;
-
-impl TrainObserver for NoTrainObserver {}
 
 /// A lifelong experiment to run.
 #[derive(Clone, Debug)]
@@ -169,6 +127,61 @@ impl Lifelong {
         self.stopped.as_ref().is_some_and(|s| s.rounds < rounds_planned || s.dropped.is_some())
             || self.chains.iter().flat_map(|c| &c.generations).any(|g| g.stopped_at_epoch.is_some())
     }
+
+    /// What a stop request left out of the loop over `envs` that gave this result, for the
+    /// labels of its tables and pictures; `None` for a whole loop (one stopped after its last
+    /// fusion ended is whole).
+    pub fn partial(&self, envs: &[ArenaSpec]) -> Option<Partial> {
+        if !self.is_partial(envs.len()) {
+            return None;
+        }
+        let stopped = self.stopped.clone().unwrap_or(Stopped { rounds: envs.len(), dropped: None });
+        let mut partial =
+            Partial::new(format!("stopped by a signal after {} of {} rounds", stopped.rounds, envs.len()));
+        // Fusions cut short, by generation: `2G's distillation was stopped after epoch 3 (seed 1), ..`.
+        let mut cut: Vec<(u32, u64, usize)> = Vec::new();
+        for chain in &self.chains {
+            for g in &chain.generations {
+                if let Some(epoch) = g.stopped_at_epoch {
+                    cut.push((g.published.generation, chain.seed, epoch));
+                }
+            }
+        }
+        cut.sort();
+        let mut generations: Vec<u32> = cut.iter().map(|c| c.0).collect();
+        generations.dedup();
+        for generation in generations {
+            let epochs: Vec<String> = cut
+                .iter()
+                .filter(|c| c.0 == generation)
+                .map(|&(_, seed, epoch)| format!("{epoch} (seed {seed})"))
+                .collect();
+            partial.details.push(format!(
+                "{generation}G's distillation was stopped after epoch {}: it is the best student so far",
+                epochs.join(", ")
+            ));
+        }
+        let mut next = stopped.rounds;
+        if let Some(arena) = &stopped.dropped {
+            partial.details.push(format!("{arena}'s training was cut short and its runs dropped"));
+            next += 1;
+        }
+        if let Some(rest) = envs.get(next..).filter(|rest| !rest.is_empty()) {
+            let names: Vec<&str> = rest.iter().map(|a| a.name.as_str()).collect();
+            partial.details.push(format!("{} not run", names.join(", ")));
+        }
+        Some(partial)
+    }
+
+    /// Rounds kept in every seed's store: the generations of the longest chain.
+    pub fn rounds_kept(&self) -> usize {
+        self.chains.iter().map(|c| c.generations.len()).max().unwrap_or(0)
+    }
+
+    /// All runs, LFRL's first, as `lifelong.csv` and `curves.csv` list them.
+    pub fn runs(&self) -> impl Iterator<Item = &RunResult> {
+        self.lfrl.iter().chain(&self.generic)
+    }
 }
 
 /// The address of seed `seed`'s store under `base`: `<base>/seed-<seed>` (a folder, or an S3
@@ -208,7 +221,7 @@ pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
         // Download: every seed's robots start from its store's latest generation (none in env1).
         let mut runs = Vec::new();
         for &seed in seeds {
-            runs.push(Run { approach: "generic".into(), seed, robot: 0, request: settings.scratch(arena, seed) });
+            runs.push(Run { approach: Approach::Generic, seed, robot: 0, request: settings.scratch(arena, seed) });
         }
         for chain in &chains {
             let latest = match chain.generations.last() {
@@ -224,7 +237,7 @@ pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
                     None => settings.scratch(arena, run_seed),
                     Some((model, key)) => settings.transfer_params(arena, run_seed, model, key),
                 };
-                runs.push(Run { approach: "lfrl".into(), seed: chain.seed, robot, request });
+                runs.push(Run { approach: Approach::Lfrl, seed: chain.seed, robot, request });
             }
         }
 
@@ -240,7 +253,7 @@ pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
         let generic_here: Vec<RunResult> = results.by_ref().take(seeds.len()).collect();
         let mut lfrl_here: Vec<RunResult> = results.collect();
         if k == 0 {
-            lfrl_here.extend(generic_here.iter().map(|g| RunResult { approach: "lfrl".into(), ..g.clone() }));
+            lfrl_here.extend(generic_here.iter().map(|g| RunResult { approach: Approach::Lfrl, ..g.clone() }));
             lfrl_here.sort_by_key(|r| (r.seed, r.robot));
         }
 
@@ -300,8 +313,8 @@ fn empty_store(url: &str) -> Result<Store> {
 pub fn check_store(url: &str) -> Result<()> {
     match Store::open(url) {
         Ok(store) => refuse_used(&store),
-        Err(Error::NoStore { .. }) => Ok(()),
-        Err(other) => Err(other),
+        Err(lfrl_cloud::Error::NoStore { .. }) => Ok(()),
+        Err(other) => Err(other.into()),
     }
 }
 
@@ -393,7 +406,12 @@ fn evolve_side_by_side(
 
 #[cfg(test)]
 mod tests {
+    use lfrl_rl::TrainObserver;
+
     use super::*;
+    use crate::Silent;
+    use crate::observer::NoTrainObserver;
+    use crate::retention::{cautious, retention, retention_config};
 
     #[test]
     fn every_seed_has_a_store_of_its_own() {
