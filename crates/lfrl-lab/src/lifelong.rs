@@ -219,27 +219,7 @@ pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
             break;
         }
         // Download: every seed's robots start from its store's latest generation (none in env1).
-        let mut runs = Vec::new();
-        for &seed in seeds {
-            runs.push(Run { approach: Approach::Generic, seed, robot: 0, request: settings.scratch(arena, seed) });
-        }
-        for chain in &chains {
-            let latest = match chain.generations.last() {
-                None => None,
-                Some(g) => Some((chain.store.get_generation(g.published.generation)?.0, g.published.key.to_string())),
-            };
-            for robot in 0..*robots {
-                if latest.is_none() && robot == 0 {
-                    continue; // the generic run is this run
-                }
-                let run_seed = chain.seed + ROBOT_SEED_STRIDE * robot as u64;
-                let request = match &latest {
-                    None => settings.scratch(arena, run_seed),
-                    Some((model, key)) => settings.transfer_params(arena, run_seed, model, key),
-                };
-                runs.push(Run { approach: Approach::Lfrl, seed: chain.seed, robot, request });
-            }
-        }
+        let runs = round_runs(plan, &chains, arena)?;
 
         // Train.
         observer.on_round(arena, seeds.len(), runs.len() - seeds.len());
@@ -299,6 +279,35 @@ pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
         stopped = Some(Stopped { rounds: envs.len(), dropped: None });
     }
     Ok(Lifelong { generic, lfrl, chains, stopped })
+}
+
+/// The runs of a round in `arena`: every seed's generic run from scratch, then every chain's
+/// LFRL robots from its store's latest generation (robot 0 of the first round is the generic
+/// run itself, so it is not trained twice).
+fn round_runs(plan: &Plan, chains: &[Chain], arena: &ArenaSpec) -> Result<Vec<Run>> {
+    let Plan { seeds, robots, settings, .. } = plan;
+    let mut runs = Vec::new();
+    for &seed in seeds {
+        runs.push(Run { approach: Approach::Generic, seed, robot: 0, request: settings.scratch(arena, seed) });
+    }
+    for chain in chains {
+        let latest = match chain.generations.last() {
+            None => None,
+            Some(g) => Some((chain.store.get_generation(g.published.generation)?.0, g.published.key.to_string())),
+        };
+        for robot in 0..*robots {
+            if latest.is_none() && robot == 0 {
+                continue; // the generic run is this run
+            }
+            let run_seed = chain.seed + ROBOT_SEED_STRIDE * robot as u64;
+            let request = match &latest {
+                None => settings.scratch(arena, run_seed),
+                Some((model, key)) => settings.transfer_params(arena, run_seed, model, key),
+            };
+            runs.push(Run { approach: Approach::Lfrl, seed: chain.seed, robot, request });
+        }
+    }
+    Ok(runs)
 }
 
 /// The store at `url`, created if absent; refused unless it is empty.

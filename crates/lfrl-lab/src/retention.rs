@@ -85,19 +85,69 @@ pub fn retention(plan: &Plan, result: &Lifelong, extra: &[ArenaSpec], episodes: 
     }
 
     // What to evaluate, in the order of the rows.
-    struct Target<'a> {
-        chain: usize,
-        generation: u32,
-        model_name: String,
-        model: &'a ModelFile,
-        arena: &'a ArenaSpec,
+    let targets = targets(plan, result, &arenas)?;
+
+    // Evaluate, side by side.
+    let jobs: Vec<EvalJob> =
+        targets.iter().map(|t| EvalJob { model: t.model, arena: t.arena, sim, config: &configs[t.chain] }).collect();
+    let reports = evaluate_parallel(&jobs, plan.settings.threads).map_err(|e| Error::Evaluate(e.to_string()))?;
+    let mut rows = Vec::with_capacity(targets.len());
+    for (target, report) in targets.iter().zip(reports) {
+        let report = report.map_err(|e| {
+            Error::Evaluate(format!(
+                "{} of seed {} in {}: {e}",
+                target.model_name, result.chains[target.chain].seed, target.arena.name
+            ))
+        })?;
+        rows.push(RetentionRow {
+            generation: target.generation,
+            seed: result.chains[target.chain].seed,
+            model: target.model_name.clone(),
+            report,
+        });
     }
+
+    // Store each generation's evaluation with it.
+    let seconds_each = started.elapsed().as_secs_f64() / targets.len().max(1) as f64;
+    for chain in &result.chains {
+        for generation in &chain.generations {
+            let number = generation.published.generation;
+            let results: Vec<EvalReport> = rows
+                .iter()
+                .filter(|r| r.seed == chain.seed && r.generation == number && !r.is_private())
+                .map(|r| r.report.clone())
+                .collect();
+            let seconds = seconds_each * results.len() as f64;
+            let evaluation = GenerationEvaluation::new(number, &generation.published.model, results, seconds)?;
+            chain.store.put_evaluation(&evaluation)?;
+        }
+    }
+    Ok(Retention {
+        rows,
+        arenas: arenas.iter().map(|a| a.name.clone()).collect(),
+        episodes,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// What [`retention`] evaluates: a model of a chain in an arena.
+struct Target<'a> {
+    chain: usize,
+    generation: u32,
+    model_name: String,
+    model: &'a ModelFile,
+    arena: &'a ArenaSpec,
+}
+
+/// The evaluations of [`retention`], in the order of its rows: per chain and generation, the
+/// generation in every arena of `arenas`, then the privates it fused by robot, each at home.
+fn targets<'a>(plan: &'a Plan, result: &'a Lifelong, arenas: &'a [ArenaSpec]) -> Result<Vec<Target<'a>>> {
     let private_hashes: Vec<String> = result.lfrl.iter().map(|r| r.outcome.model.tensor_sha256()).collect();
     let mut targets: Vec<Target> = Vec::new();
     for (chain_index, chain) in result.chains.iter().enumerate() {
         for generation in &chain.generations {
             let number = generation.published.generation;
-            for arena in &arenas {
+            for arena in arenas {
                 targets.push(Target {
                     chain: chain_index,
                     generation: number,
@@ -142,47 +192,7 @@ pub fn retention(plan: &Plan, result: &Lifelong, extra: &[ArenaSpec], episodes: 
         }
     }
 
-    // Evaluate, side by side.
-    let jobs: Vec<EvalJob> =
-        targets.iter().map(|t| EvalJob { model: t.model, arena: t.arena, sim, config: &configs[t.chain] }).collect();
-    let reports = evaluate_parallel(&jobs, plan.settings.threads).map_err(|e| Error::Evaluate(e.to_string()))?;
-    let mut rows = Vec::with_capacity(targets.len());
-    for (target, report) in targets.iter().zip(reports) {
-        let report = report.map_err(|e| {
-            Error::Evaluate(format!(
-                "{} of seed {} in {}: {e}",
-                target.model_name, result.chains[target.chain].seed, target.arena.name
-            ))
-        })?;
-        rows.push(RetentionRow {
-            generation: target.generation,
-            seed: result.chains[target.chain].seed,
-            model: target.model_name.clone(),
-            report,
-        });
-    }
-
-    // Store each generation's evaluation with it.
-    let seconds_each = started.elapsed().as_secs_f64() / targets.len().max(1) as f64;
-    for chain in &result.chains {
-        for generation in &chain.generations {
-            let number = generation.published.generation;
-            let results: Vec<EvalReport> = rows
-                .iter()
-                .filter(|r| r.seed == chain.seed && r.generation == number && !r.is_private())
-                .map(|r| r.report.clone())
-                .collect();
-            let seconds = seconds_each * results.len() as f64;
-            let evaluation = GenerationEvaluation::new(number, &generation.published.model, results, seconds)?;
-            chain.store.put_evaluation(&evaluation)?;
-        }
-    }
-    Ok(Retention {
-        rows,
-        arenas: arenas.iter().map(|a| a.name.clone()).collect(),
-        episodes,
-        seconds: started.elapsed().as_secs_f64(),
-    })
+    Ok(targets)
 }
 
 /// One arena of a generation's inputs, for the "cautious" claim: the generation against the

@@ -5,6 +5,7 @@
 use anyhow::Result;
 use lfrl_sim::{ArenaSpec, GOAL_RADIUS, GoalRule, Motion, ROBOT_RADIUS, Shape};
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 use super::style::{BLUE, GREEN, HEADLINE_SIZE, LABEL_SIZE, LEGEND_SIZE, MARGIN, NOTE_SIZE, ORANGE, RED};
@@ -60,37 +61,7 @@ impl Picture for ArenaPicture<'_> {
         super::style::mesh(&mut mesh).draw().map_err(drawing)?;
 
         // Goal region (grid rule) under everything else.
-        match &arena.goals.rule {
-            GoalRule::Grid(grid) => {
-                let (lo, hi) = (f64::from(grid.min), f64::from(grid.max));
-                chart
-                    .draw_series(std::iter::once(Rectangle::new([(lo, lo), (hi, hi)], RED.mix(0.07).filled())))
-                    .map_err(drawing)?;
-                let half = f64::from(grid.exclusion_half_size);
-                for c in &grid.exclusion_centres {
-                    let (cx, cy) = (f64::from(c[0]), f64::from(c[1]));
-                    let a = ((cx - half).max(lo), (cy - half).max(lo));
-                    let b = ((cx + half).min(hi), (cy + half).min(hi));
-                    if a.0 < b.0 && a.1 < b.1 {
-                        chart.draw_series(std::iter::once(Rectangle::new([a, b], WHITE.filled()))).map_err(drawing)?;
-                    }
-                }
-                let dots = grid_points(grid);
-                if dots.len() <= 4000 {
-                    chart
-                        .draw_series(dots.into_iter().map(|p| Circle::new(p, 1, RED.mix(0.45).filled())))
-                        .map_err(drawing)?;
-                }
-                chart
-                    .draw_series(std::iter::once(Rectangle::new([(lo, lo), (hi, hi)], RED.mix(0.6).stroke_width(1))))
-                    .map_err(drawing)?;
-            }
-            GoalRule::List { points } => {
-                chart
-                    .draw_series(points.iter().map(|p| Cross::new(pt(*p), 7, RED.stroke_width(3))))
-                    .map_err(drawing)?;
-            }
-        }
+        draw_goal_region(&mut chart, &arena.goals.rule)?;
 
         // Laser reach around the start, clipped to the view.
         let start = (f64::from(arena.start.x), f64::from(arena.start.y));
@@ -111,31 +82,7 @@ impl Picture for ArenaPicture<'_> {
         }
 
         // Moving obstacles: paths first, then the shapes at t = 0.
-        for group in &arena.moving {
-            for shape in &group.shapes {
-                // One element a segment: the bitmap backend loses wide polylines that turn back
-                // on themselves (an out-and-back patrol).
-                let path = centre_path(&group.motion, centre(shape));
-                chart
-                    .draw_series(path.windows(2).map(|w| PathElement::new(w.to_vec(), BLUE.mix(0.6).stroke_width(2))))
-                    .map_err(drawing)?;
-            }
-            // The pivot, unless the start pose would hide it.
-            if let Motion::Rotation { pivot, .. } = &group.motion
-                && distance(pt(*pivot), pt([arena.start.x, arena.start.y])) > 0.35
-            {
-                chart.draw_series(std::iter::once(Cross::new(pt(*pivot), 5, BLUE.stroke_width(2)))).map_err(drawing)?;
-            }
-        }
-        for group in &arena.moving {
-            for shape in &group.shapes {
-                let outline = outline(shape);
-                chart
-                    .draw_series(std::iter::once(Polygon::new(outline.clone(), BLUE.mix(0.75).filled())))
-                    .map_err(drawing)?;
-                chart.draw_series(std::iter::once(PathElement::new(closed(outline), BLUE))).map_err(drawing)?;
-            }
-        }
+        draw_moving(&mut chart, arena)?;
 
         // Initial goal.
         let goal = pt(arena.goals.initial);
@@ -173,25 +120,98 @@ impl Picture for ArenaPicture<'_> {
             .map_err(drawing)?;
 
         // Scale bar: 1 m in the lower left corner of the margin.
-        let side_len = max.0 - min.0;
-        let bar_y = min.1 + 0.035 * side_len;
-        let bar_x = min.0 + 0.03 * side_len;
-        let bar = vec![(bar_x, bar_y), (bar_x + 1.0, bar_y)];
-        chart.draw_series(std::iter::once(PathElement::new(bar, BLACK.stroke_width(4)))).map_err(drawing)?;
-        for x in [bar_x, bar_x + 1.0] {
-            let tick = vec![(x, bar_y - 0.008 * side_len), (x, bar_y + 0.008 * side_len)];
-            chart.draw_series(std::iter::once(PathElement::new(tick, BLACK.stroke_width(2)))).map_err(drawing)?;
-        }
-        let label_style = text(LEGEND_SIZE).pos(plotters::style::text_anchor::Pos::new(
-            plotters::style::text_anchor::HPos::Center,
-            plotters::style::text_anchor::VPos::Bottom,
-        ));
-        chart
-            .draw_series(std::iter::once(Text::new("1 m", (bar_x + 0.5, bar_y + 0.012 * side_len), label_style)))
-            .map_err(drawing)?;
+        draw_scale_bar(&mut chart, min, max)?;
 
         self.draw_legend(&legend, reach.is_empty())
     }
+}
+
+/// The map's chart: metres on both axes.
+type Map<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The goal region of a grid rule (its cells, the exclusions cut out), or a list rule's goals.
+fn draw_goal_region<DB: DrawingBackend>(chart: &mut Map<DB>, rule: &GoalRule) -> Result<()> {
+    match rule {
+        GoalRule::Grid(grid) => {
+            let (lo, hi) = (f64::from(grid.min), f64::from(grid.max));
+            chart
+                .draw_series(std::iter::once(Rectangle::new([(lo, lo), (hi, hi)], RED.mix(0.07).filled())))
+                .map_err(drawing)?;
+            let half = f64::from(grid.exclusion_half_size);
+            for c in &grid.exclusion_centres {
+                let (cx, cy) = (f64::from(c[0]), f64::from(c[1]));
+                let a = ((cx - half).max(lo), (cy - half).max(lo));
+                let b = ((cx + half).min(hi), (cy + half).min(hi));
+                if a.0 < b.0 && a.1 < b.1 {
+                    chart.draw_series(std::iter::once(Rectangle::new([a, b], WHITE.filled()))).map_err(drawing)?;
+                }
+            }
+            let dots = grid_points(grid);
+            if dots.len() <= 4000 {
+                chart
+                    .draw_series(dots.into_iter().map(|p| Circle::new(p, 1, RED.mix(0.45).filled())))
+                    .map_err(drawing)?;
+            }
+            chart
+                .draw_series(std::iter::once(Rectangle::new([(lo, lo), (hi, hi)], RED.mix(0.6).stroke_width(1))))
+                .map_err(drawing)?;
+        }
+        GoalRule::List { points } => {
+            chart.draw_series(points.iter().map(|p| Cross::new(pt(*p), 7, RED.stroke_width(3)))).map_err(drawing)?;
+        }
+    }
+    Ok(())
+}
+
+/// Moving obstacles: every shape's path (and a rotation's pivot), then the shapes at t = 0.
+fn draw_moving<DB: DrawingBackend>(chart: &mut Map<DB>, arena: &ArenaSpec) -> Result<()> {
+    for group in &arena.moving {
+        for shape in &group.shapes {
+            // One element a segment: the bitmap backend loses wide polylines that turn back
+            // on themselves (an out-and-back patrol).
+            let path = centre_path(&group.motion, centre(shape));
+            chart
+                .draw_series(path.windows(2).map(|w| PathElement::new(w.to_vec(), BLUE.mix(0.6).stroke_width(2))))
+                .map_err(drawing)?;
+        }
+        // The pivot, unless the start pose would hide it.
+        if let Motion::Rotation { pivot, .. } = &group.motion
+            && distance(pt(*pivot), pt([arena.start.x, arena.start.y])) > 0.35
+        {
+            chart.draw_series(std::iter::once(Cross::new(pt(*pivot), 5, BLUE.stroke_width(2)))).map_err(drawing)?;
+        }
+    }
+    for group in &arena.moving {
+        for shape in &group.shapes {
+            let outline = outline(shape);
+            chart
+                .draw_series(std::iter::once(Polygon::new(outline.clone(), BLUE.mix(0.75).filled())))
+                .map_err(drawing)?;
+            chart.draw_series(std::iter::once(PathElement::new(closed(outline), BLUE))).map_err(drawing)?;
+        }
+    }
+    Ok(())
+}
+
+/// A 1 m scale bar in the lower left corner of the view `min`..`max`.
+fn draw_scale_bar<DB: DrawingBackend>(chart: &mut Map<DB>, min: Point, max: Point) -> Result<()> {
+    let side_len = max.0 - min.0;
+    let bar_y = min.1 + 0.035 * side_len;
+    let bar_x = min.0 + 0.03 * side_len;
+    let bar = vec![(bar_x, bar_y), (bar_x + 1.0, bar_y)];
+    chart.draw_series(std::iter::once(PathElement::new(bar, BLACK.stroke_width(4)))).map_err(drawing)?;
+    for x in [bar_x, bar_x + 1.0] {
+        let tick = vec![(x, bar_y - 0.008 * side_len), (x, bar_y + 0.008 * side_len)];
+        chart.draw_series(std::iter::once(PathElement::new(tick, BLACK.stroke_width(2)))).map_err(drawing)?;
+    }
+    let label_style = text(LEGEND_SIZE).pos(plotters::style::text_anchor::Pos::new(
+        plotters::style::text_anchor::HPos::Center,
+        plotters::style::text_anchor::VPos::Bottom,
+    ));
+    chart
+        .draw_series(std::iter::once(Text::new("1 m", (bar_x + 0.5, bar_y + 0.012 * side_len), label_style)))
+        .map_err(drawing)?;
+    Ok(())
 }
 
 impl ArenaPicture<'_> {

@@ -367,26 +367,7 @@ impl CurvesPicture<'_> {
         let lines: Vec<(Vec<Band>, usize)> =
             (0..self.approaches.len()).map(|approach| self.panel_bands(index, approach)).collect();
         // The y range: every band and the requirement, with a margin.
-        let mut lo = f64::INFINITY;
-        let mut hi = f64::NEG_INFINITY;
-        for band in lines.iter().flat_map(|(bands, _)| bands) {
-            lo = lo.min(band.mean - band.std);
-            hi = hi.max(band.mean + band.std);
-        }
-        if let Some(r) = panel.requirement {
-            lo = lo.min(f64::from(r));
-            hi = hi.max(f64::from(r));
-        }
-        if lines.iter().all(|(bands, _)| bands.is_empty()) && lo.is_finite() {
-            // No line: the requirement over 0, rather than a range of ±1 around it.
-            (lo, hi) = (lo.min(0.0), hi.max(0.0));
-        }
-        if !lo.is_finite() {
-            (lo, hi) = (-1.0, 1.0);
-        }
-        if hi - lo < 1e-6 {
-            (lo, hi) = (lo - 1.0, hi + 1.0);
-        }
+        let (lo, hi) = y_range(&lines, panel.requirement);
         let pad = (hi - lo) * 0.06;
         let budget = panel.budget.max(1) as f64;
         let (x_desc, seconds) = match self.x_axis {
@@ -469,6 +450,32 @@ impl CurvesPicture<'_> {
         }
         Ok(())
     }
+}
+
+/// The y range of a panel's `lines` and `requirement` (before its margin): every band, the
+/// requirement over 0 when there is no line, ±1 around a flat range.
+fn y_range(lines: &[(Vec<Band>, usize)], requirement: Option<f32>) -> (f64, f64) {
+    let mut lo = f64::INFINITY;
+    let mut hi = f64::NEG_INFINITY;
+    for band in lines.iter().flat_map(|(bands, _)| bands) {
+        lo = lo.min(band.mean - band.std);
+        hi = hi.max(band.mean + band.std);
+    }
+    if let Some(r) = requirement {
+        lo = lo.min(f64::from(r));
+        hi = hi.max(f64::from(r));
+    }
+    if lines.iter().all(|(bands, _)| bands.is_empty()) && lo.is_finite() {
+        // No line: the requirement over 0, rather than a range of ±1 around it.
+        (lo, hi) = (lo.min(0.0), hi.max(0.0));
+    }
+    if !lo.is_finite() {
+        (lo, hi) = (-1.0, 1.0);
+    }
+    if hi - lo < 1e-6 {
+        (lo, hi) = (lo - 1.0, hi + 1.0);
+    }
+    (lo, hi)
 }
 
 /// `12`, `2.5`, `0.25`: seconds for an axis label, with the decimals an axis ending at `end`

@@ -29,8 +29,10 @@ pub const CHART_MARGIN: u32 = 12;
 pub const CHART_MARGIN_RIGHT: u32 = 24;
 /// A chart's x label band, pixels.
 pub const X_LABEL_AREA: u32 = 44;
-/// A chart's y label band, pixels: room for `250000` and `-1200`.
-pub const Y_LABEL_AREA: u32 = 80;
+/// A chart's y label band, pixels: room for returns such as `-1200`.
+pub const Y_LABEL_AREA: u32 = 70;
+/// The y label band of a chart of step counts, pixels: room for `250000` (Table 1).
+pub const WIDE_Y_LABEL_AREA: u32 = 80;
 
 /// The grid: major lines, and the minor lines between them.
 pub const GRID_BOLD: RGBColor = RGBColor(225, 225, 225);

@@ -12,7 +12,7 @@ use lfrl_lab::Approach;
 
 use super::style::{
     BLUE, CAPTION_SIZE, CHART_MARGIN, CHART_MARGIN_RIGHT, GREY, LEGEND_SIZE, MARGIN, NOTE_SIZE, RED, SMALL_SIZE,
-    X_LABEL_AREA, Y_LABEL_AREA,
+    WIDE_Y_LABEL_AREA, X_LABEL_AREA,
 };
 use super::{Picture, drawing, text};
 
@@ -69,15 +69,10 @@ fn mean_std(values: &[f64]) -> Option<(f64, f64)> {
     Some((mean, (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt()))
 }
 
-impl Picture for Table1Picture {
-    fn size(&self) -> (u32, u32) {
-        (WIDTH, HEIGHT)
-    }
-
-    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
-        root.fill(&WHITE).map_err(drawing)?;
-        super::draw_title(root, &self.title, WIDTH)?;
-        // Legend: the models, then the markers.
+impl Table1Picture {
+    /// The legend under the title: the models, then the markers, and the line saying what
+    /// bars and whiskers are.
+    fn draw_legend<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
         let mut x = MARGIN;
         let y = 58;
         for (i, model) in self.models.iter().enumerate() {
@@ -99,6 +94,19 @@ impl Picture for Table1Picture {
             text(NOTE_SIZE),
         ))
         .map_err(drawing)?;
+        Ok(())
+    }
+}
+
+impl Picture for Table1Picture {
+    fn size(&self) -> (u32, u32) {
+        (WIDTH, HEIGHT)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
+        root.fill(&WHITE).map_err(drawing)?;
+        super::draw_title(root, &self.title, WIDTH)?;
+        self.draw_legend(root)?;
 
         let (_, body) = root.split_vertically(HEADER_HEIGHT);
         let n_tests = self.tests.len().max(1);
@@ -107,7 +115,7 @@ impl Picture for Table1Picture {
             .margin(CHART_MARGIN)
             .margin_right(CHART_MARGIN_RIGHT)
             .x_label_area_size(X_LABEL_AREA)
-            .y_label_area_size(Y_LABEL_AREA)
+            .y_label_area_size(WIDE_Y_LABEL_AREA)
             .build_cartesian_2d(0.0..n_tests as f64, 0.0..budget * 1.1)
             .map_err(drawing)?;
         let mut mesh = chart.configure_mesh();
