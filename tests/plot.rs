@@ -155,6 +155,19 @@ fn experiment_folders_are_drawn_again_as_svg() {
         texts.iter().any(|t| t.starts_with("env1 (")) && texts.iter().any(|t| t.starts_with("env2 (")),
         "{texts:?}"
     );
+    // The folder's manifest says what made it; plot reads it and the CSV rows, never Markdown.
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("ll/manifest.json")).unwrap()).unwrap();
+    assert_eq!((manifest["format"].as_str(), manifest["kind"].as_str()), (Some("lfrl-experiment"), Some("lifelong")));
+    assert_eq!(manifest["seeds"], serde_json::json!([1, 2]));
+    assert_eq!(manifest["budgets"]["steps"], 300);
+    assert_eq!(manifest["recipe"]["fusion"]["samples"], 200);
+    assert!(manifest["partial"].is_null(), "{manifest}");
+    let files: Vec<&str> = manifest["files"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
+    for file in ["lifelong.csv", "curves.csv", "fusion.csv", "retention.csv", "curves.png", "models/"] {
+        assert!(files.contains(&file), "{file} not in {files:?}");
+    }
+    std::fs::remove_file(d.join("ll/lifelong.md")).unwrap();
     // As PNG: the picture lifelong drew.
     ok(&["plot", "ll", "--out", "fig6.png"], d);
     assert_eq!(decode_png(&d.join("fig6.png")), decode_png(&d.join("ll/curves.png")));
@@ -182,4 +195,8 @@ fn experiment_folders_are_drawn_again_as_svg() {
     }
     let err = fails(&["plot", "ll", "tr", "--out", "both.png"], d);
     assert!(err.contains("plot one kind at a time"), "{err}");
+    // A folder of an lfrl before manifests is refused by name.
+    std::fs::remove_file(d.join("tr/manifest.json")).unwrap();
+    let err = fails(&["plot", "tr", "--out", "old.png"], d);
+    assert!(err.contains("tr has transfer.csv but no manifest.json"), "{err}");
 }
