@@ -635,7 +635,7 @@ impl Job {
             upload: self.upload_url.clone(),
             robot: self.robot.clone(),
             checkpoint_every: self.checkpoint_every,
-            metrics: super::experiment::file_name(&run.metrics),
+            metrics: crate::experiment::file_name(&run.metrics),
             lfrl_version: env!("CARGO_PKG_VERSION").to_string(),
         }
     }

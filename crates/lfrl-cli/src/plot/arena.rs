@@ -5,9 +5,11 @@
 use anyhow::Result;
 use lfrl_sim::{ArenaSpec, GOAL_RADIUS, GoalRule, Motion, ROBOT_RADIUS, Shape};
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
-use super::{BLUE, GREEN, ORANGE, Picture, RED, drawing, text};
+use super::style::{BLUE, GREEN, HEADLINE_SIZE, LABEL_SIZE, LEGEND_SIZE, MARGIN, NOTE_SIZE, ORANGE, RED};
+use super::{Picture, drawing, text};
 
 /// Picture size, pixels: the map on the left, the legend on the right.
 const WIDTH: u32 = 1040;
@@ -39,13 +41,14 @@ impl Picture for ArenaPicture<'_> {
         let arena = self.arena;
         root.fill(&WHITE).map_err(drawing)?;
         let (title, body) = root.split_vertically(TITLE_HEIGHT);
-        title.draw(&Text::new(format!("Arena {}", arena.name), (20, 10), text(28))).map_err(drawing)?;
-        title.draw(&Text::new(origin(&arena.description), (20, 44), text(16))).map_err(drawing)?;
+        title.draw(&Text::new(format!("Arena {}", arena.name), (MARGIN, 10), text(HEADLINE_SIZE))).map_err(drawing)?;
+        title.draw(&Text::new(origin(&arena.description), (MARGIN, 44), text(LEGEND_SIZE))).map_err(drawing)?;
         let (map, legend) = body.split_horizontally(WIDTH - LEGEND_WIDTH);
 
         // The view: the walls' bounding box and a margin, square.
         let (min, max) = view_box(arena);
-        // Plot area = map width - 20 - 60 by map height - 20 - 50, square by construction below.
+        // Plot area = map width - 20 - 60 by map height - 20 - 50, square by construction below (so
+        // these are the map's own, not the style's chart margins).
         let mut chart = ChartBuilder::on(&map)
             .margin(10)
             .margin_right(20)
@@ -53,49 +56,12 @@ impl Picture for ArenaPicture<'_> {
             .y_label_area_size(60)
             .build_cartesian_2d(min.0..max.0, min.1..max.1)
             .map_err(drawing)?;
-        chart
-            .configure_mesh()
-            .x_desc("x, m")
-            .y_desc("y, m")
-            .label_style(text(15))
-            .axis_desc_style(text(17))
-            .bold_line_style(RGBColor(225, 225, 225))
-            .light_line_style(RGBColor(245, 245, 245))
-            .draw()
-            .map_err(drawing)?;
+        let mut mesh = chart.configure_mesh();
+        mesh.x_desc("x, m").y_desc("y, m");
+        super::style::mesh(&mut mesh).draw().map_err(drawing)?;
 
         // Goal region (grid rule) under everything else.
-        match &arena.goals.rule {
-            GoalRule::Grid(grid) => {
-                let (lo, hi) = (f64::from(grid.min), f64::from(grid.max));
-                chart
-                    .draw_series(std::iter::once(Rectangle::new([(lo, lo), (hi, hi)], RED.mix(0.07).filled())))
-                    .map_err(drawing)?;
-                let half = f64::from(grid.exclusion_half_size);
-                for c in &grid.exclusion_centres {
-                    let (cx, cy) = (f64::from(c[0]), f64::from(c[1]));
-                    let a = ((cx - half).max(lo), (cy - half).max(lo));
-                    let b = ((cx + half).min(hi), (cy + half).min(hi));
-                    if a.0 < b.0 && a.1 < b.1 {
-                        chart.draw_series(std::iter::once(Rectangle::new([a, b], WHITE.filled()))).map_err(drawing)?;
-                    }
-                }
-                let dots = grid_points(grid);
-                if dots.len() <= 4000 {
-                    chart
-                        .draw_series(dots.into_iter().map(|p| Circle::new(p, 1, RED.mix(0.45).filled())))
-                        .map_err(drawing)?;
-                }
-                chart
-                    .draw_series(std::iter::once(Rectangle::new([(lo, lo), (hi, hi)], RED.mix(0.6).stroke_width(1))))
-                    .map_err(drawing)?;
-            }
-            GoalRule::List { points } => {
-                chart
-                    .draw_series(points.iter().map(|p| Cross::new(pt(*p), 7, RED.stroke_width(3))))
-                    .map_err(drawing)?;
-            }
-        }
+        draw_goal_region(&mut chart, &arena.goals.rule)?;
 
         // Laser reach around the start, clipped to the view.
         let start = (f64::from(arena.start.x), f64::from(arena.start.y));
@@ -116,31 +82,7 @@ impl Picture for ArenaPicture<'_> {
         }
 
         // Moving obstacles: paths first, then the shapes at t = 0.
-        for group in &arena.moving {
-            for shape in &group.shapes {
-                // One element a segment: the bitmap backend loses wide polylines that turn back
-                // on themselves (an out-and-back patrol).
-                let path = centre_path(&group.motion, centre(shape));
-                chart
-                    .draw_series(path.windows(2).map(|w| PathElement::new(w.to_vec(), BLUE.mix(0.6).stroke_width(2))))
-                    .map_err(drawing)?;
-            }
-            // The pivot, unless the start pose would hide it.
-            if let Motion::Rotation { pivot, .. } = &group.motion
-                && distance(pt(*pivot), pt([arena.start.x, arena.start.y])) > 0.35
-            {
-                chart.draw_series(std::iter::once(Cross::new(pt(*pivot), 5, BLUE.stroke_width(2)))).map_err(drawing)?;
-            }
-        }
-        for group in &arena.moving {
-            for shape in &group.shapes {
-                let outline = outline(shape);
-                chart
-                    .draw_series(std::iter::once(Polygon::new(outline.clone(), BLUE.mix(0.75).filled())))
-                    .map_err(drawing)?;
-                chart.draw_series(std::iter::once(PathElement::new(closed(outline), BLUE))).map_err(drawing)?;
-            }
-        }
+        draw_moving(&mut chart, arena)?;
 
         // Initial goal.
         let goal = pt(arena.goals.initial);
@@ -178,25 +120,98 @@ impl Picture for ArenaPicture<'_> {
             .map_err(drawing)?;
 
         // Scale bar: 1 m in the lower left corner of the margin.
-        let side_len = max.0 - min.0;
-        let bar_y = min.1 + 0.035 * side_len;
-        let bar_x = min.0 + 0.03 * side_len;
-        let bar = vec![(bar_x, bar_y), (bar_x + 1.0, bar_y)];
-        chart.draw_series(std::iter::once(PathElement::new(bar, BLACK.stroke_width(4)))).map_err(drawing)?;
-        for x in [bar_x, bar_x + 1.0] {
-            let tick = vec![(x, bar_y - 0.008 * side_len), (x, bar_y + 0.008 * side_len)];
-            chart.draw_series(std::iter::once(PathElement::new(tick, BLACK.stroke_width(2)))).map_err(drawing)?;
-        }
-        let label_style = text(16).pos(plotters::style::text_anchor::Pos::new(
-            plotters::style::text_anchor::HPos::Center,
-            plotters::style::text_anchor::VPos::Bottom,
-        ));
-        chart
-            .draw_series(std::iter::once(Text::new("1 m", (bar_x + 0.5, bar_y + 0.012 * side_len), label_style)))
-            .map_err(drawing)?;
+        draw_scale_bar(&mut chart, min, max)?;
 
         self.draw_legend(&legend, reach.is_empty())
     }
+}
+
+/// The map's chart: metres on both axes.
+type Map<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The goal region of a grid rule (its cells, the exclusions cut out), or a list rule's goals.
+fn draw_goal_region<DB: DrawingBackend>(chart: &mut Map<DB>, rule: &GoalRule) -> Result<()> {
+    match rule {
+        GoalRule::Grid(grid) => {
+            let (lo, hi) = (f64::from(grid.min), f64::from(grid.max));
+            chart
+                .draw_series(std::iter::once(Rectangle::new([(lo, lo), (hi, hi)], RED.mix(0.07).filled())))
+                .map_err(drawing)?;
+            let half = f64::from(grid.exclusion_half_size);
+            for c in &grid.exclusion_centres {
+                let (cx, cy) = (f64::from(c[0]), f64::from(c[1]));
+                let a = ((cx - half).max(lo), (cy - half).max(lo));
+                let b = ((cx + half).min(hi), (cy + half).min(hi));
+                if a.0 < b.0 && a.1 < b.1 {
+                    chart.draw_series(std::iter::once(Rectangle::new([a, b], WHITE.filled()))).map_err(drawing)?;
+                }
+            }
+            let dots = grid_points(grid);
+            if dots.len() <= 4000 {
+                chart
+                    .draw_series(dots.into_iter().map(|p| Circle::new(p, 1, RED.mix(0.45).filled())))
+                    .map_err(drawing)?;
+            }
+            chart
+                .draw_series(std::iter::once(Rectangle::new([(lo, lo), (hi, hi)], RED.mix(0.6).stroke_width(1))))
+                .map_err(drawing)?;
+        }
+        GoalRule::List { points } => {
+            chart.draw_series(points.iter().map(|p| Cross::new(pt(*p), 7, RED.stroke_width(3)))).map_err(drawing)?;
+        }
+    }
+    Ok(())
+}
+
+/// Moving obstacles: every shape's path (and a rotation's pivot), then the shapes at t = 0.
+fn draw_moving<DB: DrawingBackend>(chart: &mut Map<DB>, arena: &ArenaSpec) -> Result<()> {
+    for group in &arena.moving {
+        for shape in &group.shapes {
+            // One element a segment: the bitmap backend loses wide polylines that turn back
+            // on themselves (an out-and-back patrol).
+            let path = centre_path(&group.motion, centre(shape));
+            chart
+                .draw_series(path.windows(2).map(|w| PathElement::new(w.to_vec(), BLUE.mix(0.6).stroke_width(2))))
+                .map_err(drawing)?;
+        }
+        // The pivot, unless the start pose would hide it.
+        if let Motion::Rotation { pivot, .. } = &group.motion
+            && distance(pt(*pivot), pt([arena.start.x, arena.start.y])) > 0.35
+        {
+            chart.draw_series(std::iter::once(Cross::new(pt(*pivot), 5, BLUE.stroke_width(2)))).map_err(drawing)?;
+        }
+    }
+    for group in &arena.moving {
+        for shape in &group.shapes {
+            let outline = outline(shape);
+            chart
+                .draw_series(std::iter::once(Polygon::new(outline.clone(), BLUE.mix(0.75).filled())))
+                .map_err(drawing)?;
+            chart.draw_series(std::iter::once(PathElement::new(closed(outline), BLUE))).map_err(drawing)?;
+        }
+    }
+    Ok(())
+}
+
+/// A 1 m scale bar in the lower left corner of the view `min`..`max`.
+fn draw_scale_bar<DB: DrawingBackend>(chart: &mut Map<DB>, min: Point, max: Point) -> Result<()> {
+    let side_len = max.0 - min.0;
+    let bar_y = min.1 + 0.035 * side_len;
+    let bar_x = min.0 + 0.03 * side_len;
+    let bar = vec![(bar_x, bar_y), (bar_x + 1.0, bar_y)];
+    chart.draw_series(std::iter::once(PathElement::new(bar, BLACK.stroke_width(4)))).map_err(drawing)?;
+    for x in [bar_x, bar_x + 1.0] {
+        let tick = vec![(x, bar_y - 0.008 * side_len), (x, bar_y + 0.008 * side_len)];
+        chart.draw_series(std::iter::once(PathElement::new(tick, BLACK.stroke_width(2)))).map_err(drawing)?;
+    }
+    let label_style = text(LEGEND_SIZE).pos(plotters::style::text_anchor::Pos::new(
+        plotters::style::text_anchor::HPos::Center,
+        plotters::style::text_anchor::VPos::Bottom,
+    ));
+    chart
+        .draw_series(std::iter::once(Text::new("1 m", (bar_x + 0.5, bar_y + 0.012 * side_len), label_style)))
+        .map_err(drawing)?;
+    Ok(())
 }
 
 impl ArenaPicture<'_> {
@@ -208,7 +223,7 @@ impl ArenaPicture<'_> {
         let mut y = 20;
         let row = 34;
         let label = |area: &DrawingArea<DB, Shift>, s: &str, y: i32| {
-            area.draw(&Text::new(s.to_string(), (x + 46, y - 9), text(16))).map_err(drawing)
+            area.draw(&Text::new(s.to_string(), (x + 46, y - 9), text(LEGEND_SIZE))).map_err(drawing)
         };
         let swatch = |area: &DrawingArea<DB, Shift>, colour: RGBAColor, y: i32| {
             area.draw(&Rectangle::new([(x, y - 9), (x + 34, y + 9)], colour.filled())).map_err(drawing)
@@ -257,7 +272,8 @@ impl ArenaPicture<'_> {
         label(area, &format!("laser reach ({} m)", trim(self.laser_range as f32)), y)?;
         if reach_hidden {
             y += 22;
-            area.draw(&Text::new("beyond the view: it covers all", (x + 46, y - 9), text(14))).map_err(drawing)?;
+            area.draw(&Text::new("beyond the view: it covers all", (x + 46, y - 9), text(NOTE_SIZE)))
+                .map_err(drawing)?;
         }
         y += row + 20;
 
@@ -272,7 +288,7 @@ impl ArenaPicture<'_> {
             facts.push(format!("{} a step within {} m", trim(p.value), trim(p.distance)));
         }
         for fact in facts {
-            area.draw(&Text::new(fact, (x, y), text(15))).map_err(drawing)?;
+            area.draw(&Text::new(fact, (x, y), text(LABEL_SIZE))).map_err(drawing)?;
             y += 24;
         }
         Ok(())
