@@ -11,9 +11,11 @@ use std::process::ExitCode;
 use clap::error::ErrorKind;
 use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
+mod args;
 mod checkpoints;
 mod cmd;
 mod csv_rows;
+mod inputs;
 mod interrupt;
 mod live;
 mod mcap_log;
@@ -21,6 +23,10 @@ mod metrics_log;
 mod observer;
 mod output;
 mod plot;
+mod progress;
+mod run_dir;
+mod store_input;
+mod training;
 
 /// Lifelong federated reinforcement learning for robot navigation (Liu, Wang & Liu, 2019).
 ///

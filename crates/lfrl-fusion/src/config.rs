@@ -360,6 +360,7 @@ impl FusionConfig {
             let sizes = lfrl_rl::network::layer_sizes(lfrl_sim::OBS_DIM, hidden, lfrl_sim::N_ACTIONS);
             lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::config_of)?;
         }
+        self.check_sampling_rules()?;
         if let Some(fraction) = self.visited_fraction
             && !(fraction.is_finite() && fraction > 0.0 && fraction <= 1.0)
         {
@@ -377,6 +378,20 @@ impl FusionConfig {
                 "max_goal_distance",
                 format!("must be finite and above the goal radius {} m, got {distance}", lfrl_sim::GOAL_RADIUS),
             );
+        }
+        Ok(())
+    }
+
+    /// The rules between fields: `visited_fraction` needs mixed sampling, `max_states` visited
+    /// or mixed. The reason names the other field in backquotes (`` `sampling` ``), so a caller
+    /// can name its flag instead.
+    fn check_sampling_rules(&self) -> Result<(), Error> {
+        let sampling = self.sampling.name();
+        if self.visited_fraction.is_some() && self.sampling != Sampling::Mixed {
+            return invalid("visited_fraction", format!("needs `sampling` mixed, got {sampling}"));
+        }
+        if self.max_states.is_some() && !self.sampling.uses_states() {
+            return invalid("max_states", format!("needs `sampling` visited or mixed, got {sampling}"));
         }
         Ok(())
     }
@@ -450,6 +465,18 @@ mod tests {
         assert_eq!(config.method, Method::Entropy);
         assert_eq!(config.held_out(), 5_000);
         assert!((default_max_goal_distance() - 5.0 * std::f32::consts::SQRT_2).abs() < 1e-5);
+    }
+
+    #[test]
+    fn rules_between_fields_name_both() {
+        let mixed_only = FusionConfig { visited_fraction: Some(0.3), ..FusionConfig::default() };
+        let err = mixed_only.validate().unwrap_err().to_string();
+        assert_eq!(err, "invalid config: visited_fraction needs `sampling` mixed, got uniform");
+        FusionConfig { sampling: Sampling::Mixed, ..mixed_only }.validate().unwrap();
+        let states = FusionConfig { max_states: Some(10), sampling: Sampling::Scenes, ..FusionConfig::default() };
+        let err = states.validate().unwrap_err().to_string();
+        assert_eq!(err, "invalid config: max_states needs `sampling` visited or mixed, got scenes");
+        FusionConfig { sampling: Sampling::Visited, ..states }.validate().unwrap();
     }
 
     #[test]

@@ -5,17 +5,18 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use lfrl_sim::{ArenaSpec, SimConfig};
 
+use crate::args::Json;
 use crate::plot::{self, Format, arena::ArenaPicture};
 
 #[derive(clap::Args)]
+#[command(mut_arg("json", |arg| arg.help("Print the list as JSON.").conflicts_with_all(["show", "render"])))]
 pub struct Args {
     /// Print this arena as TOML instead of the list: a built-in's own file, with its comments;
     /// a TOML file as parsed, with every default written out.
     #[arg(long, value_name = "ARENA")]
     show: Option<String>,
-    /// Print the list as JSON.
-    #[arg(long, conflicts_with_all = ["show", "render"])]
-    json: bool,
+    #[command(flatten)]
+    json: Json,
     /// Draw this arena (a built-in's name or a TOML file) from above into `--out`: walls,
     /// obstacles, moving obstacles and their paths, start pose, goals, laser reach, scale bar.
     #[arg(long, value_name = "ARENA", conflicts_with = "show", requires = "out")]
@@ -44,8 +45,8 @@ fn job(args: &Args) -> Result<Job> {
     if let Some(name) = &args.render {
         let out = args.out.clone().expect("clap requires --out with --render");
         let format = Format::from_path("--out", &out)?;
-        super::check_writable("--out", &out)?;
-        let arena = super::load_arena(name)?;
+        crate::output::check_writable("--out", &out)?;
+        let arena = crate::inputs::load_arena(name)?;
         let picture = ArenaPicture { arena: &arena, laser_range: f64::from(SimConfig::default().laser_range) };
         let bytes = plot::render(&picture, format).with_context(|| format!("cannot draw arena {}", arena.name))?;
         return Ok(Job::Render { bytes, out });
@@ -53,9 +54,9 @@ fn job(args: &Args) -> Result<Job> {
     Ok(match &args.show {
         Some(name) => Job::Show(match ArenaSpec::builtin_source(name) {
             Some(source) => source.to_string(),
-            None => super::load_arena(name)?.to_toml_string(),
+            None => crate::inputs::load_arena(name)?.to_toml_string(),
         }),
-        None => Job::List { json: args.json },
+        None => Job::List { json: args.json.json },
     })
 }
 
@@ -68,7 +69,7 @@ impl Job {
             }
             Job::List { json } => json,
             Job::Render { bytes, out } => {
-                super::write_atomic(&out, &bytes)?;
+                crate::output::write_atomic(&out, &bytes)?;
                 println!("wrote {} ({} bytes)", out.display(), bytes.len());
                 return Ok(());
             }

@@ -7,7 +7,10 @@ use lfrl_rl::{Backend, DqnConfig, NoObserver, Start, TrainRequest, train};
 use lfrl_sim::{ArenaSpec, Env, N_ACTIONS, SimConfig};
 use serde_json::{Map, Value, json};
 
+use crate::args::Json;
+
 #[derive(clap::Args)]
+#[command(mut_arg("json", |arg| arg.help("Print {\"sim\": {arena: steps/s}, \"train\": {arena: steps/s}} as JSON.")))]
 pub struct Args {
     /// Simulator steps per arena.
     #[arg(long, default_value_t = 400_000)]
@@ -25,9 +28,8 @@ pub struct Args {
     /// Repeats of every measurement but the candle one; the median is reported.
     #[arg(long, default_value_t = 3)]
     repeats: usize,
-    /// Print {"sim": {arena: steps/s}, "train": {arena: steps/s}} as JSON.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    json: Json,
 }
 
 /// A fixed pseudo-random action sequence (xorshift64*), the same in every run.
@@ -110,14 +112,14 @@ fn job(args: &Args) -> Result<Job> {
         );
     }
     let train_arenas =
-        args.train_env.iter().map(|name| Ok((name.clone(), super::load_arena(name)?))).collect::<Result<Vec<_>>>()?;
+        args.train_env.iter().map(|name| Ok((name.clone(), crate::inputs::load_arena(name)?))).collect::<Result<Vec<_>>>()?;
     Ok(Job {
         sim_steps: args.sim_steps,
         train_steps: args.train_steps,
         train_arenas,
         candle: args.candle,
         repeats: args.repeats,
-        json: args.json,
+        json: args.json.json,
     })
 }
 

@@ -1,7 +1,6 @@
 //! `lfrl cloud evolve | run | status`: the cloud side of Algorithm 1 on a model store, with
 //! `--eval` evaluating each new generation and storing the result beside it.
 
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant, SystemTime};
@@ -12,8 +11,8 @@ use lfrl_fusion::{FusionConfig, NoObserver};
 use lfrl_rl::EvalConfig;
 use lfrl_sim::{ArenaSpec, SimConfig};
 
-use super::fuse::{BarObserver, FusionFlags};
-use super::fuse_options::read_fusion_config;
+use crate::args::{Flags, FusionFlags, FusionSeed, Json, Quiet};
+use crate::progress::BarObserver;
 
 /// Help text of every `--store` flag.
 const STORE_HELP: &str = "The model store: a folder, file:///path, s3://bucket/prefix (credentials from AWS_* variables) or memory://; every store operation gives up after 15 s";
@@ -45,12 +44,10 @@ struct EvolveFlags {
     min_privates: u64,
     #[command(flatten)]
     fusion: FusionFlags,
-    /// A JSON file of fusion settings (fields of a shared model's `fusion_config`, e.g.
-    /// examples/fusion-best-fit.json), instead of the fusion flags.
-    #[arg(long, value_name = "FILE.json", conflicts_with = "FusionFlags")]
-    fusion_config: Option<PathBuf>,
+    #[command(flatten)]
+    seed: FusionSeed,
     /// Threads for sampling and scoring (default: all cores); the result does not depend on it.
-    #[arg(long, value_name = "N", value_parser = super::parse_threads)]
+    #[arg(long, value_name = "N", value_parser = crate::args::parse_threads)]
     threads: Option<usize>,
     /// Evaluate each new generation as it is published, greedily and without further training,
     /// in these arenas (built-in names or TOML files, e.g. env1,env2,test1; default simulator
@@ -75,19 +72,19 @@ struct EvalPlan {
 }
 
 #[derive(clap::Args)]
+#[command(mut_arg("json", |arg| arg.help("Print one JSON object: generation, key, sha256, fused privates, refused, \
+    fit, seconds, and the evaluation (`null` without --eval).")))]
 struct EvolveArgs {
     #[command(flatten)]
     evolve: EvolveFlags,
-    /// Print one JSON object: generation, key, sha256, fused privates, refused, fit, seconds,
-    /// and the evaluation (`null` without --eval).
-    #[arg(long)]
-    json: bool,
-    /// No progress bar.
-    #[arg(long, short)]
-    quiet: bool,
+    #[command(flatten)]
+    json: Json,
+    #[command(flatten)]
+    quiet: Quiet,
 }
 
 #[derive(clap::Args)]
+#[command(mut_arg("json", |arg| arg.help("One JSON object per check instead of a log line.")))]
 struct RunArgs {
     #[command(flatten)]
     evolve: EvolveFlags,
@@ -97,25 +94,24 @@ struct RunArgs {
     /// Stop after publishing this many generations (default: run until Ctrl-C or SIGTERM).
     #[arg(long, value_name = "N")]
     generations: Option<u64>,
-    /// One JSON object per check instead of a log line.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    json: Json,
 }
 
 #[derive(clap::Args)]
+#[command(mut_arg("json", |arg| arg.help("Print one JSON object.")))]
 struct StatusArgs {
     #[arg(long, value_name = "URL", help = STORE_HELP)]
     store: String,
-    /// Print one JSON object.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    json: Json,
 }
 
 pub fn run(args: Args) -> Result<()> {
     match args.command {
         Command::Evolve(args) => {
             let (store, config, eval) = evolve_job(&args.evolve, false)?;
-            run_evolve(&store, &config, eval.as_ref(), args.json, args.quiet)
+            run_evolve(&store, &config, eval.as_ref(), args.json.json, args.quiet.quiet)
         }
         Command::Run(args) => {
             let (store, config, eval) = evolve_job(&args.evolve, true)?;
@@ -123,7 +119,7 @@ pub fn run(args: Args) -> Result<()> {
         }
         Command::Status(args) => {
             let store = Store::open(&args.store)?;
-            status(&store, args.json)
+            status(&store, args.json.json)
         }
     }
 }
@@ -140,27 +136,20 @@ fn parse_duration(text: &str) -> Result<Duration, String> {
 /// `create`: a local store folder that does not exist is made (`cloud run` may start before any
 /// robot).
 fn evolve_job(flags: &EvolveFlags, create: bool) -> Result<(Store, EvolveConfig, Option<EvalPlan>)> {
-    let fusion: FusionConfig = match &flags.fusion_config {
-        Some(path) => {
-            let config = read_fusion_config(path)?;
-            config.validate()?;
-            config
-        }
-        None => flags.fusion.config()?.0,
-    };
+    let fusion: FusionConfig = flags.fusion.resolve(Some(flags.seed))?.0;
     let eval = if flags.eval.is_empty() {
         None
     } else {
         let config =
             EvalConfig { episodes: flags.eval_episodes, score_episodes: flags.eval_episodes, seed: flags.eval_seed };
-        let mut names = super::Flags::default();
+        let mut names = Flags::default();
         names.set(true, "episodes", "--eval-episodes");
         names.set(true, "score_episodes", "--eval-episodes");
         names.set(true, "seed", "--eval-seed");
         config.validate().map_err(|e| names.rl(e))?;
         let mut arenas: Vec<ArenaSpec> = Vec::new();
         for name in &flags.eval {
-            let arena = super::load_arena(name).with_context(|| format!("--eval {name}"))?;
+            let arena = crate::inputs::load_arena(name).with_context(|| format!("--eval {name}"))?;
             if !arenas.iter().any(|a| a.name == arena.name) {
                 arenas.push(arena);
             }
@@ -350,7 +339,7 @@ fn run_loop(store: &Store, config: &EvolveConfig, eval: Option<&EvalPlan>, args:
                 // A failed evaluation is logged too; the generation stays published.
                 let evaluation = evaluate_published(store, &evolution, eval);
                 let time = humantime::format_rfc3339_seconds(SystemTime::now());
-                if args.json {
+                if args.json.json {
                     let mut value = evolution_json(store, &evolution);
                     value["check"] = check.into();
                     if eval.is_some() {

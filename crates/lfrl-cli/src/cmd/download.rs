@@ -5,9 +5,11 @@ use std::path::PathBuf;
 use anyhow::Result;
 use lfrl_cloud::Store;
 
-use super::store::{Generation, fetch_generation};
+use crate::args::{Json, ModelOut};
+use crate::store_input::{Generation, fetch_generation};
 
 #[derive(clap::Args)]
+#[command(mut_arg("json", |arg| arg.help("Print one JSON object: store, generation, key, sha256, out.")))]
 pub struct Args {
     /// The store: a folder, file:///path, or s3://bucket/prefix (with AWS_ACCESS_KEY_ID,
     /// AWS_SECRET_ACCESS_KEY, AWS_REGION, AWS_ENDPOINT_URL, AWS_ALLOW_HTTP). Each store
@@ -15,14 +17,12 @@ pub struct Args {
     #[arg(long, value_name = "URL")]
     store: String,
     /// Which shared model: `latest` or a generation number (1 is 1G).
-    #[arg(long, value_name = "N|latest", default_value = "latest", value_parser = super::store::parse_generation)]
+    #[arg(long, value_name = "N|latest", default_value = "latest", value_parser = crate::store_input::parse_generation)]
     generation: Generation,
-    /// Output model file (an existing file is replaced).
-    #[arg(long, value_name = "FILE.st")]
-    out: PathBuf,
-    /// Print one JSON object: store, generation, key, sha256, out.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    out: ModelOut,
+    #[command(flatten)]
+    json: Json,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -38,9 +38,9 @@ struct Job {
 }
 
 fn job(args: &Args) -> Result<Job> {
-    super::check_writable("--out", &args.out)?;
+    crate::output::check_writable("--out", &args.out.out)?;
     let store = Store::open(&args.store)?;
-    Ok(Job { store, generation: args.generation, out: args.out.clone(), json: args.json })
+    Ok(Job { store, generation: args.generation, out: args.out.out.clone(), json: args.json.json })
 }
 
 impl Job {
@@ -48,7 +48,7 @@ impl Job {
     /// its bytes as stored, atomically.
     fn run(self) -> Result<()> {
         let fetched = fetch_generation(&self.store, self.generation)?;
-        super::write_atomic(&self.out, &fetched.bytes)?;
+        crate::output::write_atomic(&self.out, &fetched.bytes)?;
         let sha256 = fetched.model.tensor_sha256();
         if self.json {
             let value = serde_json::json!({

@@ -5,9 +5,14 @@ use std::path::PathBuf;
 use anyhow::Result;
 use lfrl_rl::{EvalConfig, evaluate_observed};
 
+use crate::args::{Flags, Json, McapOut, SimFlags};
 use crate::mcap_log::{EvalRecorder, McapLog, RunInfo};
 
 #[derive(clap::Args)]
+#[command(mut_arg("json", |arg| arg.help("Print a JSON object: env, episodes, success_rate, collision_rate, \
+    timeout_rate, mean_steps_to_goal, spl, mean_score (and score_episodes, seed, model).")))]
+#[command(mut_arg("mcap", |arg| arg.help("Also record every episode (navigation, then score) in this MCAP file \
+    (Foxglove: /tf, /scan, /arena, /robot/path, /log, /q, /reward, /episode).")))]
 pub struct Args {
     /// Model file to evaluate.
     model: PathBuf,
@@ -20,44 +25,32 @@ pub struct Args {
     /// Seed of the first episode (episode i uses seed + i).
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Gaussian laser noise standard deviation in metres.
-    #[arg(long, value_name = "SIGMA")]
-    laser_noise: Option<f32>,
-    /// Episode step limit (default: the arena's).
-    #[arg(long, value_name = "N")]
-    step_limit: Option<u32>,
+    #[command(flatten)]
+    sim: SimFlags,
     /// A run's config.toml: its [sim] settings (laser range, noise, ..) are the simulator's, as
     /// in training; --laser-noise and --step-limit override them.
     #[arg(long, value_name = "FILE.toml")]
     config: Option<PathBuf>,
-    /// Print a JSON object: env, episodes, success_rate, collision_rate, timeout_rate,
-    /// mean_steps_to_goal, spl, mean_score (and score_episodes, seed, model).
-    #[arg(long)]
-    json: bool,
-    /// Also record every episode (navigation, then score) in this MCAP file (Foxglove: /tf,
-    /// /scan, /arena, /robot/path, /log, /q, /reward, /episode).
-    #[arg(long, value_name = "FILE.mcap")]
-    mcap: Option<PathBuf>,
-    /// Replace an existing --mcap file.
-    #[arg(long, requires = "mcap")]
-    force: bool,
+    #[command(flatten)]
+    json: Json,
+    #[command(flatten)]
+    mcap: McapOut,
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let sim = super::sim_config(args.config.as_deref())?;
-    let sim = super::sim_with_flags(sim, args.laser_noise, args.step_limit)?;
+    let sim = args.sim.checked(crate::run_dir::sim_config(args.config.as_deref())?)?;
     let config = EvalConfig { episodes: args.episodes, score_episodes: args.episodes, seed: args.seed };
-    let mut flags = super::Flags::default();
+    let mut flags = Flags::default();
     flags.set(true, "episodes", "--episodes");
     flags.set(true, "score_episodes", "--episodes");
     flags.set(true, "seed", "--seed");
     config.validate().map_err(|e| flags.rl(e))?;
-    let arena = super::load_arena(&args.env)?;
-    if let Some(path) = &args.mcap {
-        crate::mcap_log::check_target(path, args.force)?;
+    let arena = crate::inputs::load_arena(&args.env)?;
+    if let Some(path) = &args.mcap.mcap {
+        crate::mcap_log::check_target(path, args.mcap.force)?;
     }
-    let model = super::load_model(&args.model, &sim)?;
-    let mut log = match &args.mcap {
+    let model = crate::inputs::load_model(&args.model, &sim)?;
+    let mut log = match &args.mcap.mcap {
         Some(path) => {
             let info = RunInfo {
                 command: "eval",
@@ -83,11 +76,11 @@ pub fn run(args: Args) -> Result<()> {
         None => evaluate_observed(&model, &arena, &sim, &config, &mut ())?,
     };
     if let Some(log) = log {
-        let path = args.mcap.as_deref().expect("a recording has a path");
+        let path = args.mcap.mcap.as_deref().expect("a recording has a path");
         let size = log.finish()?;
         eprintln!("mcap               {} ({})", path.display(), lfrl_rl::human_bytes(size));
     }
-    if args.json {
+    if args.json.json {
         let mut value = serde_json::to_value(&report)?;
         value["model"] = serde_json::Value::String(args.model.display().to_string());
         println!("{}", serde_json::to_string_pretty(&value)?);

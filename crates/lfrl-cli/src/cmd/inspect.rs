@@ -6,14 +6,15 @@ use anyhow::Result;
 use lfrl_rl::ModelFile;
 use lfrl_rl::network::{MlpParams, TensorSpec};
 
+use crate::args::Json;
+
 #[derive(clap::Args)]
+#[command(mut_arg("json", |arg| arg.help("Print a JSON object instead of text (a shared model's lineage also parsed, under `fusion`: generation, fused_from, config, fit).")))]
 pub struct Args {
     /// Model file to show.
     model: PathBuf,
-    /// Print a JSON object instead of text (a shared model's lineage also parsed, under `fusion`:
-    /// generation, fused_from, config, fit).
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    json: Json,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -30,7 +31,7 @@ struct Job {
 
 /// `lfrl inspect`'s flags as a [`Job`]: the model file read and checked.
 fn job(args: &Args) -> Result<Job> {
-    Ok(Job { file: args.model.clone(), model: ModelFile::load(&args.model)?, json: args.json })
+    Ok(Job { file: args.model.clone(), model: ModelFile::load(&args.model)?, json: args.json.json })
 }
 
 impl Job {

@@ -9,7 +9,7 @@ use lfrl_fusion::FusionReport;
 use serde::Serialize;
 
 use super::experiment::{self, Common, Lifelong, Partial, Progress, RunResult, Settings, StoreOption};
-use super::fuse_options::FuseOptions;
+use crate::args::FusionFlags;
 use crate::csv_rows::{Decimals, writer_with_header};
 use crate::plot::curves::{CurvesPicture, Panel, Run, lifelong_approaches};
 use crate::plot::{self, Format};
@@ -29,7 +29,7 @@ pub struct Args {
     #[arg(long, default_value_t = 100_000, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     steps: u64,
     #[command(flatten)]
-    fusion: FuseOptions,
+    fusion: FusionFlags,
     #[command(flatten)]
     store: StoreOption,
     /// Print the rows of lifelong.csv as JSON instead of the table.

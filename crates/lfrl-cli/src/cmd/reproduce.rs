@@ -8,7 +8,7 @@ use lfrl_sim::ArenaSpec;
 use serde::Serialize;
 
 use super::experiment::{self, Common, Partial, Progress, Run, RunResult, Settings, StoreOption};
-use super::fuse_options::FuseOptions;
+use crate::args::FusionFlags;
 use crate::csv_rows::writer_with_header;
 use crate::plot::curves::{Approach, CurvesPicture, Panel, Run as CurveRun};
 use crate::plot::table::Table1Picture;
@@ -49,7 +49,7 @@ struct Table1Args {
     #[arg(long, default_value_t = 250_000, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     test_steps: u64,
     #[command(flatten)]
-    fusion: FuseOptions,
+    fusion: FusionFlags,
     #[command(flatten)]
     store: StoreOption,
 }
@@ -74,7 +74,7 @@ struct TransferArgs {
     #[arg(long, default_value_t = 250_000, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     test_steps: u64,
     #[command(flatten)]
-    fusion: FuseOptions,
+    fusion: FusionFlags,
     #[command(flatten)]
     store: StoreOption,
 }

@@ -8,6 +8,7 @@ use lfrl_rl::GreedyPolicy;
 use lfrl_sim::{Env, N_ACTIONS};
 use serde_json::{Value, json};
 
+use crate::args::{McapOut, SimFlags};
 use crate::mcap_log::{Decision, McapLog, RunInfo};
 
 #[derive(clap::Args)]
@@ -29,19 +30,13 @@ pub struct Args {
     #[arg(long, value_name = "N")]
     steps: Option<u64>,
     /// A run's config.toml: its [sim] settings (laser range, noise, ..) are the simulator's, as
-    /// in training; --laser-noise overrides its noise.
+    /// in training; --laser-noise and --step-limit override them.
     #[arg(long, value_name = "FILE.toml")]
     config: Option<PathBuf>,
-    /// Gaussian laser noise standard deviation in metres.
-    #[arg(long, value_name = "SIGMA")]
-    laser_noise: Option<f32>,
-    /// Also record the episode in this MCAP file (Foxglove: /tf, /scan, /arena, /robot/path,
-    /// /log, /q, /reward, /episode).
-    #[arg(long, value_name = "FILE.mcap")]
-    mcap: Option<PathBuf>,
-    /// Replace an existing --mcap file.
-    #[arg(long, requires = "mcap")]
-    force: bool,
+    #[command(flatten)]
+    sim: SimFlags,
+    #[command(flatten)]
+    mcap: McapOut,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -73,16 +68,16 @@ fn job(args: &Args) -> Result<Job> {
     if args.actions.is_none() && args.model.is_none() {
         bail!("rollout needs a policy: give --actions A,A,.. (e.g. --actions 2,2,1) or --model MODEL.st");
     }
-    let sim = super::sim_with_flags(super::sim_config(args.config.as_deref())?, args.laser_noise, None)?;
+    let sim = args.sim.checked(crate::run_dir::sim_config(args.config.as_deref())?)?;
     if let Some(actions) = &args.actions
         && let Some(bad) = actions.iter().find(|&&a| a >= N_ACTIONS)
     {
         bail!("action {bad} is out of range: actions are 0..{}", N_ACTIONS - 1);
     }
-    let arena = super::load_arena(&args.env)?;
+    let arena = crate::inputs::load_arena(&args.env)?;
     // clap's `policy` group allows one of the two.
     let model = match (&args.actions, &args.model) {
-        (None, Some(path)) => Some(super::load_model(path, &sim)?),
+        (None, Some(path)) => Some(crate::inputs::load_model(path, &sim)?),
         _ => None,
     };
     let policy = match (&args.actions, &model) {
@@ -90,9 +85,9 @@ fn job(args: &Args) -> Result<Job> {
         (None, Some(model)) => Policy::Model(Box::new(GreedyPolicy::new(model))),
         (None, None) => unreachable!("checked above"),
     };
-    let mcap = match &args.mcap {
+    let mcap = match &args.mcap.mcap {
         Some(path) => {
-            crate::mcap_log::check_target(path, args.force)?;
+            crate::mcap_log::check_target(path, args.mcap.force)?;
             let (model_kind, generation) = match &model {
                 Some(model) => {
                     (model.meta.provenance.kind().unwrap_or("unrecorded"), model.meta.provenance.generation())

@@ -6,9 +6,11 @@ use anyhow::{Result, bail};
 use lfrl_cloud::Store;
 use lfrl_rl::{MAX_MODEL_FILE_BYTES, ModelFile};
 
-use super::store::UploadRecord;
+use crate::args::Json;
+use crate::store_input::UploadRecord;
 
 #[derive(clap::Args)]
+#[command(mut_arg("json", |arg| arg.help("Print one JSON object: store, uploads (file, key, sha256, new, robot).")))]
 pub struct Args {
     /// Private models to upload (from `lfrl train`). All are checked before any is written.
     #[arg(required = true, value_name = "MODEL.st")]
@@ -19,11 +21,10 @@ pub struct Args {
     #[arg(long, value_name = "URL")]
     store: String,
     /// Record this robot in the uploaded models' lineage (their keys do not change).
-    #[arg(long, value_name = "NAME", value_parser = super::store::parse_robot)]
+    #[arg(long, value_name = "NAME", value_parser = crate::store_input::parse_robot)]
     robot: Option<String>,
-    /// Print one JSON object: store, uploads (file, key, sha256, new, robot).
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    json: Json,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -76,7 +77,7 @@ fn job(args: &Args) -> Result<Job> {
         Err(lfrl_cloud::Error::NoStore { .. }) => None,
         Err(error) => return Err(error.into()),
     };
-    Ok(Job { url: args.store.clone(), store, uploads, json: args.json })
+    Ok(Job { url: args.store.clone(), store, uploads, json: args.json.json })
 }
 
 /// Read a model file and check it can be uploaded: it loads (every value finite), is not a
@@ -96,7 +97,7 @@ fn read(file: &std::path::Path, robot: Option<&str>) -> Result<Upload> {
     }
     let bytes = match robot {
         Some(robot) => {
-            super::store::set_robot(&mut model, robot, &name.to_string())?;
+            crate::store_input::set_robot(&mut model, robot, &name.to_string())?;
             model.to_bytes()?
         }
         None => bytes,

@@ -128,7 +128,7 @@ pub fn fetch_generation(store: &Store, which: Generation) -> Result<Fetched> {
 /// fleet) gives `None` and a warning instead of an error.
 pub fn load_model_input(input: &Path, sim: &SimConfig, empty_is_none: bool) -> Result<Option<(ModelFile, String)>> {
     let Some(address) = store_model(input) else {
-        return Ok(Some((super::load_model(input, sim)?, input.display().to_string())));
+        return Ok(Some((crate::inputs::load_model(input, sim)?, input.display().to_string())));
     };
     let address = address?;
     let scratch_if_empty = empty_is_none && address.generation == Generation::Latest;

@@ -1,0 +1,238 @@
+//! The fusion flags (Algorithm 2's settings) of `fuse`, `cloud evolve|run`, `lifelong` and
+//! `reproduce`: one group, [`FusionFlags`], over an optional `--fusion-config` file.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use lfrl_fusion::{FusionConfig, LrSchedule, Method, Normalization, Sampling, StudentInit};
+
+use super::Flags;
+
+/// Algorithm 2's settings as flags. Every flag left out keeps the `--fusion-config` file's
+/// value, or the default ([`FusionConfig::default`]; `help_states_the_defaults` holds the help
+/// texts to it).
+#[derive(clap::Args, Clone, Debug)]
+pub struct FusionFlags {
+    /// Generated samples K per fusion [default: 50000, the paper's].
+    #[arg(long, value_name = "K")]
+    pub samples: Option<usize>,
+    /// How labels weigh the models: entropy (the paper's formula (1)), uniform, fedavg
+    /// (parameter averaging), variance or std (spread of the scores) [default: entropy].
+    #[arg(long, value_enum)]
+    pub method: Option<Method>,
+    /// Samples: uniform (the paper's independent draws), scenes (scans ray-cast in random
+    /// rooms), visited (the states the inputs carry: observations robots kept with `train
+    /// --keep-states`, a shared model's reservoir) or mixed (visited plus uniform samples); in
+    /// `lifelong` and `reproduce`, visited and mixed make each run keep 10000 of its replay
+    /// buffer's observations [default: uniform].
+    #[arg(long, value_enum)]
+    pub sampling: Option<Sampling>,
+    /// With --sampling mixed: the share of visited states among the samples, in (0, 1]
+    /// [default: 0.5].
+    #[arg(long, value_name = "F")]
+    pub visited_fraction: Option<f32>,
+    /// With --sampling visited or mixed: the most states the new shared model carries forward
+    /// (a seeded reservoir of the visited states it was fused on) [default: 20000].
+    #[arg(long, value_name = "N")]
+    pub max_states: Option<usize>,
+    /// How Q-values become the distribution of formula (1): shift (subtract the smallest score
+    /// when it is negative, so non-negative scores give the paper's p = s / sum s), min-shift
+    /// (always subtract it: a better fit, a worse prior) or softmax [default: shift].
+    #[arg(long, value_enum)]
+    pub normalize: Option<Normalization>,
+    /// Softmax temperature, in Q-value units (with --normalize softmax; default 1).
+    #[arg(long, value_name = "T")]
+    pub temperature: Option<f32>,
+    /// Hidden layer sizes of the new model (default: the shared model's, else the first private's).
+    #[arg(long, value_name = "H1,H2,..", value_parser = super::parse_hidden)]
+    pub hidden: Option<super::LayerSizes>,
+    /// Where the new model's training starts: random, or teacher (the parameters of the input
+    /// with the largest mean weight, if it has the new model's layer sizes; else random: a
+    /// better fit, a worse prior) [default: random].
+    #[arg(long, value_enum)]
+    pub init: Option<StudentInit>,
+    /// Weight of the policy-distillation (KL) term beside the MSE; 0 trains on the paper's MSE
+    /// alone. A better fit of the greedy actions; as a prior, better in some arenas and worse
+    /// in others (README) [default: 0].
+    #[arg(long, value_name = "W")]
+    pub kl_weight: Option<f32>,
+    /// Temperature of the policy-distillation term, in Q-value units [default: 0.1].
+    #[arg(long, value_name = "T")]
+    pub kl_temperature: Option<f32>,
+    /// Adam learning rate (at the first epoch with --cosine) [default: 0.001].
+    #[arg(long, value_name = "LR")]
+    pub learning_rate: Option<f32>,
+    /// Most training epochs (the length of the schedule with --cosine) [default: 500].
+    #[arg(long, value_name = "N")]
+    pub epochs: Option<usize>,
+    /// Samples per Adam step [default: 64].
+    #[arg(long, value_name = "N")]
+    pub batch_size: Option<usize>,
+    /// Stop after this many epochs without a better held-out MSE (0: never) [default: 40].
+    #[arg(long, value_name = "N")]
+    pub patience: Option<usize>,
+    /// Let the learning rate fall to 0 on a cosine over --epochs.
+    #[arg(long)]
+    pub cosine: bool,
+    /// A JSON file with any other fusion settings: fields of the `fusion_config` entry that
+    /// `lfrl inspect` shows in a shared model, e.g. a file holding {"kl_weight": 3} (see
+    /// examples/fusion-best-fit.json); the flags win. In `lifelong` and `reproduce` its `seed`
+    /// is added to each run's seed.
+    #[arg(long, value_name = "FILE.json")]
+    pub fusion_config: Option<PathBuf>,
+}
+
+/// `--seed` of `fuse` and `cloud evolve|run` (the experiments seed their fusions from their
+/// runs' seeds).
+#[derive(clap::Args, Clone, Copy, Debug)]
+pub struct FusionSeed {
+    /// Seed of the samples, the split and the new network [default: 0, or the --fusion-config
+    /// file's].
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
+
+impl FusionFlags {
+    /// The fusion config of the flags (over `--fusion-config`, else the defaults), checked;
+    /// errors name the flags.
+    pub fn config(&self) -> Result<FusionConfig> {
+        Ok(self.resolve(None)?.0)
+    }
+
+    /// [`FusionFlags::config`] with `--seed` over the file's seed, and which flags set which
+    /// fields (for the checks the fusion makes with the inputs).
+    pub fn resolve(&self, seed: Option<FusionSeed>) -> Result<(FusionConfig, Flags)> {
+        let mut config = match &self.fusion_config {
+            Some(path) => read_fusion_config(path)?,
+            None => FusionConfig::default(),
+        };
+        let seed = seed.and_then(|s| s.seed);
+        let flags = self.apply(&mut config, seed)?;
+        if let Err(error) = config.validate() {
+            let of_a_flag =
+                matches!(&error, lfrl_fusion::Error::InvalidConfig { field, .. } if flags.flag_of(field).is_some());
+            return Err(match &self.fusion_config {
+                Some(path) if !of_a_flag => {
+                    anyhow::Error::new(error).context(format!("--fusion-config {}", path.display()))
+                }
+                _ => flags.fusion(error),
+            });
+        }
+        Ok((config, flags))
+    }
+
+    /// Set the given flags' fields of `config`; which flags set which fields.
+    fn apply(&self, config: &mut FusionConfig, seed: Option<u64>) -> Result<Flags> {
+        let mut flags = Flags::default();
+        flags.name("sampling", "--sampling");
+        flags.set(seed.is_some(), "seed", "--seed");
+        flags.set(self.samples.is_some(), "samples", "--samples");
+        flags.set(self.temperature.is_some(), "normalization.temperature", "--temperature");
+        flags.set(self.hidden.is_some(), "hidden", "--hidden");
+        flags.set(self.visited_fraction.is_some(), "visited_fraction", "--visited-fraction");
+        flags.set(self.max_states.is_some(), "max_states", "--max-states");
+        flags.set(self.kl_weight.is_some(), "kl_weight", "--kl-weight");
+        flags.set(self.kl_temperature.is_some(), "kl_temperature", "--kl-temperature");
+        flags.set(self.epochs.is_some(), "max_epochs", "--epochs");
+        flags.set(self.learning_rate.is_some(), "learning_rate", "--learning-rate");
+        flags.set(self.batch_size.is_some(), "batch_size", "--batch-size");
+        flags.set(self.patience.is_some(), "patience", "--patience");
+        set(&mut config.samples, self.samples);
+        set(&mut config.method, self.method);
+        set(&mut config.sampling, self.sampling);
+        set(&mut config.seed, seed);
+        set(&mut config.init, self.init);
+        set(&mut config.kl_weight, self.kl_weight);
+        set(&mut config.kl_temperature, self.kl_temperature);
+        set(&mut config.learning_rate, self.learning_rate);
+        set(&mut config.max_epochs, self.epochs);
+        set(&mut config.batch_size, self.batch_size);
+        set(&mut config.patience, self.patience);
+        if self.hidden.is_some() {
+            config.hidden = self.hidden.clone();
+        }
+        if self.visited_fraction.is_some() {
+            config.visited_fraction = self.visited_fraction;
+        }
+        if self.max_states.is_some() {
+            config.max_states = self.max_states;
+        }
+        if self.cosine {
+            config.lr_schedule = LrSchedule::Cosine;
+        }
+        if let Some(normalization) = self.normalize {
+            config.normalization = normalization;
+        }
+        // `--temperature` is the softmax's: a flag rule, as the config has no temperature
+        // without softmax.
+        match (&mut config.normalization, self.temperature) {
+            (Normalization::Softmax { temperature }, Some(t)) => *temperature = t,
+            (_, Some(_)) => bail!("--temperature needs --normalize softmax"),
+            (_, None) => {}
+        }
+        Ok(flags)
+    }
+}
+
+/// `*field = value`, when given.
+fn set<T>(field: &mut T, value: Option<T>) {
+    if let Some(value) = value {
+        *field = value;
+    }
+}
+
+/// A `--fusion-config` file: a JSON object of `FusionConfig` fields (the others default), not
+/// yet validated.
+pub fn read_fusion_config(path: &Path) -> Result<FusionConfig> {
+    let text = lfrl_sim::read_capped_to_string(path, crate::inputs::MAX_TEXT_FILE_BYTES, "a fusion config file")
+        .with_context(|| format!("cannot read --fusion-config {}", path.display()))?;
+    // serde also takes a struct from a JSON array (`[]` would be all defaults).
+    if !text.trim_start().starts_with('{') {
+        bail!(
+            "--fusion-config {} is not a fusion config: it must hold a JSON object such as {{\"kl_weight\": 3}}",
+            path.display()
+        );
+    }
+    serde_json::from_str(&text).with_context(|| format!("--fusion-config {} is not a fusion config", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::{Args, Command};
+    use lfrl_fusion::{DEFAULT_MAX_STATES, DEFAULT_VISITED_FRACTION, FusionConfig, LrSchedule, Normalization};
+
+    use super::FusionFlags;
+
+    /// The flags have no clap defaults (a flag left out keeps the `--fusion-config` file's
+    /// value), so their help texts state the defaults: the library's.
+    #[test]
+    fn help_states_the_defaults() {
+        let d = FusionConfig::default();
+        let command = FusionFlags::augment_args(Command::new("fuse"));
+        let help = |id: &str| {
+            let arg = command.get_arguments().find(|a| a.get_id() == id).expect("a fusion flag");
+            arg.get_help().expect("a help text").to_string()
+        };
+        let cases = [
+            ("samples", format!("[default: {}, the paper's]", d.samples)),
+            ("method", format!("[default: {}]", d.method.name())),
+            ("sampling", format!("[default: {}]", d.sampling.name())),
+            ("visited_fraction", format!("[default: {DEFAULT_VISITED_FRACTION}]")),
+            ("max_states", format!("[default: {DEFAULT_MAX_STATES}]")),
+            ("normalize", "[default: shift]".to_string()),
+            ("init", format!("[default: {}]", d.init.name())),
+            ("kl_weight", format!("[default: {}]", d.kl_weight)),
+            ("kl_temperature", format!("[default: {}]", d.kl_temperature)),
+            ("learning_rate", format!("[default: {}]", d.learning_rate)),
+            ("epochs", format!("[default: {}]", d.max_epochs)),
+            ("batch_size", format!("[default: {}]", d.batch_size)),
+            ("patience", format!("[default: {}]", d.patience)),
+        ];
+        for (id, want) in cases {
+            assert!(help(id).contains(&want), "--{id}: {want} missing from {:?}", help(id));
+        }
+        assert_eq!(d.normalization, Normalization::Shift);
+        assert_eq!(d.lr_schedule, LrSchedule::Constant);
+        assert_eq!(d.seed, 0);
+    }
+}

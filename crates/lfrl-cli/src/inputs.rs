@@ -1,0 +1,67 @@
+//! What the commands read: arenas (built-in names or TOML files), model files checked against
+//! the simulator, TOML files with one-line errors.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use lfrl_rl::ModelFile;
+use lfrl_sim::{ArenaSpec, SimConfig};
+
+/// Largest `--config` TOML or `--fusion-config` JSON file read: 1 MiB.
+pub const MAX_TEXT_FILE_BYTES: u64 = 1 << 20;
+
+/// A built-in arena name or a TOML file (the error names the file, line and field).
+pub fn load_arena(name_or_path: &str) -> Result<ArenaSpec> {
+    Ok(ArenaSpec::load(name_or_path)?)
+}
+
+/// Load a model and check it fits the simulator.
+pub fn load_model(path: &Path, sim: &SimConfig) -> Result<ModelFile> {
+    let model = ModelFile::load(path)?;
+    let obs = lfrl_rl::obs_spec(sim);
+    // Of the simulator settings, only the laser range reaches the observation spec.
+    let hint = if model.meta.obs.range_max != obs.range_max {
+        " (the simulator settings give another laser range than it was trained with: pass its run's config.toml \
+         with --config)"
+    } else {
+        ""
+    };
+    model
+        .check_compatible(&obs, &lfrl_rl::action_spec())
+        .with_context(|| format!("cannot use model {}{hint}", path.display()))?;
+    Ok(model)
+}
+
+/// A model file's `kind` metadata entry: `shared` for a fused model, `private` for a trained one.
+pub fn kind(model: &ModelFile) -> Option<&str> {
+    model.meta.provenance.kind()
+}
+
+/// `1 seed`, `3 seeds`.
+pub fn count(n: usize, noun: &str) -> String {
+    if n == 1 { format!("1 {noun}") } else { format!("{n} {noun}s") }
+}
+
+/// A TOML file deserialized into `T`; errors are one line naming the file, line, column and key,
+/// e.g. `config file c.toml, line 3, column 1: unknown field `learnin_rate`, expected one of ..`.
+pub fn read_toml<T: serde::de::DeserializeOwned>(kind: &str, path: &Path) -> Result<T> {
+    let text = lfrl_sim::read_capped_to_string(path, MAX_TEXT_FILE_BYTES, &format!("a {kind} file"))
+        .with_context(|| format!("cannot read {kind} file {}", path.display()))?;
+    toml::from_str(&text).map_err(|error| {
+        let (line, column, mut message) = lfrl_sim::describe_toml_error(&text, &error);
+        if let Some(field) = message.strip_prefix("unknown field `").and_then(|rest| rest.split('`').next())
+            && optimizer_fields().iter().any(|known| known == field)
+        {
+            message = format!("{message}; `{field}` is an optimizer setting: it goes in the [dqn.optimizer] table");
+        }
+        anyhow::anyhow!("{kind} file {}, line {line}, column {column}: {message}", path.display())
+    })
+}
+
+/// The keys of `[dqn.optimizer]`, for the hint when one is given in `[dqn]`.
+fn optimizer_fields() -> Vec<String> {
+    match serde_json::to_value(lfrl_rl::network::OptimizerConfig::default()) {
+        Ok(serde_json::Value::Object(fields)) => fields.keys().cloned().collect(),
+        _ => Vec::new(),
+    }
+}

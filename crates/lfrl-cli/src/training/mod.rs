@@ -1,0 +1,263 @@
+//! Training runs as `lfrl train` and `lfrl transfer` run them: a [`Plan`] (the flags applied
+//! to the config) becomes a [`Job`] (every input read and checked), which trains, saves,
+//! evaluates and writes the run folder.
+//!
+//! - `start.rs`: what the runs start from (`--init`, `--features`) and the DQN flags.
+//! - `resume.rs`: a job of a run folder's training states (`--resume`).
+//! - `run.rs`: [`Job::run`]: the observers, training, saving and uploads.
+//! - `summary.rs`: `summary.json` and the printed table, with each run's evaluation.
+//! - `paths.rs`: where the models, logs and recordings go.
+
+mod paths;
+mod resume;
+mod run;
+mod start;
+mod summary;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Result, bail};
+use lfrl_cloud::Store;
+use lfrl_rl::{Start, TrainRequest};
+
+pub use resume::Resume;
+pub use start::{apply_exploration, apply_hidden, resolve_start};
+
+use crate::args::{Flags, JobFlags, TrainingFlags};
+use crate::run_dir::RunConfig;
+
+/// `--live [ADDR]` and `--live-speed X` of `lfrl train`.
+#[derive(Clone, Copy)]
+pub struct LivePlan {
+    /// Where the server listens.
+    pub addr: std::net::SocketAddr,
+    /// How many times faster than the robot shown episodes play.
+    pub speed: f64,
+}
+
+/// `--mcap [FILE]` and `--mcap-every N` of `lfrl train`.
+pub struct McapPlan {
+    /// The file; `None`: `RUN_DIR/run.mcap`.
+    pub file: Option<PathBuf>,
+    /// Every this many episodes one is recorded step by step.
+    pub every: u64,
+}
+
+
+/// A `lfrl train` or `lfrl transfer` job as its flags give it, before any check: the config
+/// with the flags applied, what the runs start from, where they go.
+pub struct Plan<'a> {
+    /// `--config` (or the defaults) with the flags' values in.
+    pub config: RunConfig,
+    /// Which flags set which fields, for errors.
+    pub flags: Flags,
+    /// What every run starts from.
+    pub start: Start,
+    /// The model files `start` was read from: no output may overwrite them.
+    pub inputs: Vec<PathBuf>,
+    /// The arenas (one run each; repeats of an arena add 1, 2, .. to the seed), outputs,
+    /// evaluation and upload.
+    pub training: &'a TrainingFlags,
+    /// Threads, progress bars, JSON.
+    pub job: JobFlags,
+    /// `--mcap`.
+    pub mcap: Option<McapPlan>,
+    /// `--live`.
+    pub live: Option<LivePlan>,
+    /// `--checkpoint-every`.
+    pub checkpoint_every: Option<u64>,
+}
+
+/// One run of a [`Job`].
+struct JobRun {
+    /// `env1`, or `env1-1` for the second run in env1.
+    name: String,
+    request: TrainRequest,
+    /// Where the model goes.
+    out: PathBuf,
+    /// Where its MCAP recording goes (`--mcap`).
+    mcap: Option<PathBuf>,
+    /// `--resume`: the state it continues from.
+    state: Option<lfrl_rl::TrainState>,
+    /// Its metrics log: `RUN_DIR/metrics.csv`, or `metrics-<name>.csv` beside the others'.
+    metrics: PathBuf,
+}
+
+/// Training runs with every input read and checked: what `lfrl train` and `lfrl transfer` run.
+pub struct Job {
+    /// Written to the run folder's `config.toml`.
+    config: RunConfig,
+    runs: Vec<JobRun>,
+    run_dir: PathBuf,
+    threads: usize,
+    eval_episodes: usize,
+    quiet: bool,
+    json: bool,
+    /// Where the trained models are uploaded.
+    upload: Option<Store>,
+    /// `--upload`'s text, for the training states.
+    upload_url: Option<String>,
+    robot: Option<String>,
+    /// `--mcap-every`.
+    mcap_every: u64,
+    /// `--live`.
+    live: Option<LivePlan>,
+    /// `--checkpoint-every`.
+    checkpoint_every: Option<u64>,
+    /// `--resume`: the runs continue from their states.
+    resumed: bool,
+}
+
+impl Job {
+    /// Check the plan's config (errors name the flags), load the arenas, name the runs and
+    /// check their outputs; nothing is written but probe files.
+    pub fn new(plan: Plan) -> Result<Job> {
+        let Plan { config, flags, start, inputs, training, job, mcap, live, checkpoint_every } = plan;
+        let TrainingFlags { env, seed, out, run_dir, force, eval_episodes, upload, robot, .. } = training;
+        let (seed, force, out) = (*seed, *force, out.as_deref());
+        check_config(&config, &flags, checkpoint_every)?;
+        let (names, requests) = requests(env, seed, &start, &config)?;
+        // Every input is checked before the run folder is made and before training starts.
+        let run_dir = run_dir.as_deref().map_or_else(|| paths::default_run_dir(&names, seed), Path::to_path_buf);
+        crate::run_dir::check_fresh_folder("--run-dir", &run_dir, force)?;
+        let outputs = paths::output_paths(out, &run_dir, &names)?;
+        if out.is_some() {
+            let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
+            for out in &outputs {
+                crate::run_dir::check_not_an_input("--out", out, &inputs)?;
+                crate::output::check_writable("--out", out)?;
+            }
+        }
+        let metrics = paths::per_run_paths(&run_dir.join("metrics.csv"), &names, "csv");
+        paths::check_run_files(&run_dir, &names, &outputs, &metrics)?;
+        let mcap_paths = match &mcap {
+            Some(plan) => {
+                if plan.every == 0 {
+                    bail!("--mcap-every must be at least 1, got 0");
+                }
+                let paths = paths::mcap_paths(plan.file.as_deref(), &run_dir, &names);
+                for path in &paths {
+                    crate::mcap_log::check_target(path, force)?;
+                }
+                paths.into_iter().map(Some).collect()
+            }
+            None => vec![None; names.len()],
+        };
+        let threads = job.threads.unwrap_or(requests.len().min(cores())).max(1);
+        let runs = names
+            .into_iter()
+            .zip(requests)
+            .zip(outputs)
+            .zip(mcap_paths)
+            .zip(metrics)
+            .map(|((((name, request), out), mcap), metrics)| JobRun { name, request, out, mcap, metrics, state: None })
+            .collect();
+        // Last of the checks: a local store's folder is made here.
+        let upload_url = upload.clone();
+        let upload = upload.as_deref().map(Store::open_or_create).transpose()?;
+        let robot = robot.clone();
+        let mcap_every = mcap.map_or(1, |plan| plan.every);
+        Ok(Job {
+            config,
+            runs,
+            run_dir,
+            threads,
+            eval_episodes: *eval_episodes,
+            quiet: job.quiet.quiet,
+            json: job.json.json,
+            upload,
+            upload_url,
+            robot,
+            mcap_every,
+            live,
+            checkpoint_every,
+            resumed: false,
+        })
+    }
+
+    /// The entries a run's training state carries for `--resume`.
+    fn state_entries(&self, run: &JobRun) -> BTreeMap<String, String> {
+        use crate::checkpoints::entry;
+        let absolute = std::path::absolute(&run.out).unwrap_or_else(|_| run.out.clone());
+        let mut entries = BTreeMap::from([
+            (entry::NAME.to_string(), run.name.clone()),
+            (entry::OUT.to_string(), run.out.display().to_string()),
+            (entry::OUT_ABSOLUTE.to_string(), absolute.display().to_string()),
+            (entry::EVAL_EPISODES.to_string(), self.eval_episodes.to_string()),
+            (entry::METRICS.to_string(), file_name(&run.metrics)),
+            (entry::LFRL_VERSION.to_string(), env!("CARGO_PKG_VERSION").to_string()),
+        ]);
+        let optional = [
+            (entry::UPLOAD, self.upload_url.clone()),
+            (entry::ROBOT, self.robot.clone()),
+            (entry::CHECKPOINT_EVERY, self.checkpoint_every.map(|n| n.to_string())),
+        ];
+        for (key, value) in optional {
+            if let Some(value) = value {
+                entries.insert(key.to_string(), value);
+            }
+        }
+        entries
+    }
+}
+
+/// The number of cores, for the default `--threads`.
+fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// Refuse a config that trains nothing, and checkpoints the backend cannot write; errors name
+/// the flags.
+fn check_config(config: &RunConfig, flags: &Flags, checkpoint_every: Option<u64>) -> Result<()> {
+    config.dqn.validate().map_err(|e| flags.rl(e))?;
+    config.sim.validate().map_err(|e| flags.sim(e))?;
+    if config.dqn.total_timesteps == 0 {
+        // One rule with `lifelong` and `reproduce`: a run of no steps is refused, not saved as
+        // an untrained model.
+        bail!(
+            "{} must be at least 1: 0 steps train nothing",
+            flags.flag_of("total_timesteps").unwrap_or("total_timesteps in --config")
+        );
+    }
+    if checkpoint_every == Some(0) {
+        bail!("--checkpoint-every must be at least 1, got 0");
+    }
+    if checkpoint_every.is_some() && config.dqn.backend != lfrl_rl::Backend::Fast {
+        bail!("--checkpoint-every needs the fast backend: the candle backend cannot save its optimizer state");
+    }
+    Ok(())
+}
+
+/// The runs of `env`, named and seeded: `env1`, then `env1-1` with seed + 1 for a second run
+/// in env1.
+fn requests(env: &[String], seed: u64, start: &Start, config: &RunConfig) -> Result<(Vec<String>, Vec<TrainRequest>)> {
+    let arenas = env.iter().map(|name| crate::inputs::load_arena(name)).collect::<Result<Vec<_>>>()?;
+    let mut seen = BTreeMap::<String, usize>::new();
+    let mut names = Vec::new();
+    let mut requests = Vec::new();
+    for arena in arenas {
+        let count = seen.entry(arena.name.clone()).or_default();
+        let repeat = *count;
+        *count += 1;
+        names.push(if repeat == 0 { arena.name.clone() } else { format!("{}-{}", arena.name, repeat) });
+        let Some(run_seed) = seed.checked_add(repeat as u64) else {
+            bail!(
+                "--seed {seed} is too large: repeat {repeat} of {} trains with seed + {repeat}, past {}",
+                arena.name,
+                u64::MAX
+            );
+        };
+        requests.push(TrainRequest {
+            start: start.clone(),
+            ..TrainRequest::new(arena, config.sim.clone(), config.dqn.clone(), run_seed)
+        });
+    }
+    Ok((names, requests))
+}
+
+/// A path's file name (the whole path when it has none), as the training state records the
+/// metrics log.
+fn file_name(path: &Path) -> String {
+    path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned())
+}
