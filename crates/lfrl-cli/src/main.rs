@@ -74,6 +74,11 @@ enum Command {
     Bench(cmd::bench::Args),
 }
 
+/// The command line: [`Cli`] with what its derive cannot say.
+fn command() -> clap::Command {
+    negative_numbers(Cli::command()).mut_subcommand("train", cmd::train::resume_conflicts)
+}
+
 /// `--exploration-fraction -1` reaches the flag's own check ("must be in (0, 1]") instead of
 /// clap's "unexpected argument '-1'", for every flag of every subcommand.
 fn negative_numbers(command: clap::Command) -> clap::Command {
@@ -88,7 +93,7 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
-    let parsed = negative_numbers(Cli::command()).try_get_matches().and_then(|m| Cli::from_arg_matches(&m));
+    let parsed = command().try_get_matches().and_then(|m| Cli::from_arg_matches(&m));
     let cli = match parsed {
         Ok(cli) => cli,
         Err(err) if !err.use_stderr() || err.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand => {
@@ -143,4 +148,50 @@ fn one_line(err: &clap::Error) -> String {
     }
     let line = parts.join("; ");
     line.strip_prefix("error: ").unwrap_or(&line).to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::error::ErrorKind;
+
+    use super::command;
+
+    fn parse(args: &[&str]) -> Result<clap::ArgMatches, clap::Error> {
+        command().try_get_matches_from([&["lfrl"], args].concat())
+    }
+
+    /// clap's own checks of the flag groups (a flag declared twice, a conflict with a flag
+    /// that is not there), which a release build skips.
+    #[test]
+    fn the_flag_groups_fit_together() {
+        command().debug_assert();
+    }
+
+    #[test]
+    fn resume_refuses_the_flags_of_a_new_run_by_their_groups() {
+        let refused = [
+            ["--steps", "5"],
+            ["--env", "env1"],
+            ["--laser-noise", "0.1"],
+            ["--init", "a.st"],
+            ["--keep-states", "10"],
+            ["--eval-episodes", "3"],
+            ["--robot", "r"],
+        ];
+        for flag in refused {
+            let err = parse(&[&["train", "--resume", "d"], &flag[..]].concat()).unwrap_err();
+            assert_eq!(err.kind(), ErrorKind::ArgumentConflict, "{flag:?}: {err}");
+            let text = err.to_string();
+            assert!(text.contains(&format!("'--resume <RUN_DIR>' cannot be used with '{}", flag[0])), "{text}");
+        }
+        let err = parse(&["train", "--resume", "d", "--force"]).unwrap_err();
+        assert!(err.to_string().contains("cannot be used with '--force'"), "{err}");
+        let allowed = ["--threads", "2", "--quiet", "--json", "--checkpoint-every", "5", "--live"];
+        parse(&[&["train", "--resume", "d"], &allowed[..]].concat()).unwrap();
+        let err = parse(&["train", "--steps", "5"]).unwrap_err();
+        assert_eq!(err.kind(), ErrorKind::MissingRequiredArgument, "{err}");
+        let err = parse(&["transfer", "--from", "x.st"]).unwrap_err();
+        assert_eq!(err.kind(), ErrorKind::MissingRequiredArgument, "transfer needs --env: {err}");
+        parse(&["transfer", "--from", "x.st", "--env", "env1", "--json", "-q", "--threads", "1"]).unwrap();
+    }
 }

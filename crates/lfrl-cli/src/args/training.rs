@@ -62,7 +62,7 @@ pub struct TrainingFlags {
 
 /// The flags of a training job that `train --resume` takes too.
 #[derive(clap::Args, Clone, Copy, Debug)]
-#[command(mut_arg("json", |arg| arg.help("Print the summary as JSON.")))]
+#[command(mut_arg("json", |arg| arg.help("Print the summary as JSON")))]
 pub struct JobFlags {
     /// Training threads (default: one per model, at most the number of cores).
     #[arg(long, value_name = "N", value_parser = super::parse_threads)]

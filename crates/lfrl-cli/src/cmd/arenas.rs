@@ -9,7 +9,7 @@ use crate::args::Json;
 use crate::plot::{self, Format, arena::ArenaPicture};
 
 #[derive(clap::Args)]
-#[command(mut_arg("json", |arg| arg.help("Print the list as JSON.").conflicts_with_all(["show", "render"])))]
+#[command(mut_arg("json", |arg| arg.help("Print the list as JSON").conflicts_with_all(["show", "render"])))]
 pub struct Args {
     /// Print this arena as TOML instead of the list: a built-in's own file, with its comments;
     /// a TOML file as parsed, with every default written out.

@@ -10,7 +10,7 @@ use serde_json::{Map, Value, json};
 use crate::args::Json;
 
 #[derive(clap::Args)]
-#[command(mut_arg("json", |arg| arg.help("Print {\"sim\": {arena: steps/s}, \"train\": {arena: steps/s}} as JSON.")))]
+#[command(mut_arg("json", |arg| arg.help("Print {\"sim\": {arena: steps/s}, \"train\": {arena: steps/s}} as JSON")))]
 pub struct Args {
     /// Simulator steps per arena.
     #[arg(long, default_value_t = 400_000)]

@@ -73,7 +73,7 @@ struct EvalPlan {
 
 #[derive(clap::Args)]
 #[command(mut_arg("json", |arg| arg.help("Print one JSON object: generation, key, sha256, fused privates, refused, \
-    fit, seconds, and the evaluation (`null` without --eval).")))]
+    fit, seconds, and the evaluation (`null` without --eval)")))]
 struct EvolveArgs {
     #[command(flatten)]
     evolve: EvolveFlags,
@@ -84,7 +84,7 @@ struct EvolveArgs {
 }
 
 #[derive(clap::Args)]
-#[command(mut_arg("json", |arg| arg.help("One JSON object per check instead of a log line.")))]
+#[command(mut_arg("json", |arg| arg.help("One JSON object per check instead of a log line")))]
 struct RunArgs {
     #[command(flatten)]
     evolve: EvolveFlags,
@@ -99,7 +99,7 @@ struct RunArgs {
 }
 
 #[derive(clap::Args)]
-#[command(mut_arg("json", |arg| arg.help("Print one JSON object.")))]
+#[command(mut_arg("json", |arg| arg.help("Print one JSON object")))]
 struct StatusArgs {
     #[arg(long, value_name = "URL", help = STORE_HELP)]
     store: String,

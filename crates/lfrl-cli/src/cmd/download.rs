@@ -9,7 +9,7 @@ use crate::args::{Json, ModelOut};
 use crate::store_input::{Generation, fetch_generation};
 
 #[derive(clap::Args)]
-#[command(mut_arg("json", |arg| arg.help("Print one JSON object: store, generation, key, sha256, out.")))]
+#[command(mut_arg("json", |arg| arg.help("Print one JSON object: store, generation, key, sha256, out")))]
 pub struct Args {
     /// The store: a folder, file:///path, or s3://bucket/prefix (with AWS_ACCESS_KEY_ID,
     /// AWS_SECRET_ACCESS_KEY, AWS_REGION, AWS_ENDPOINT_URL, AWS_ALLOW_HTTP). Each store

@@ -12,9 +12,9 @@ use crate::observer::bar_style;
 use crate::progress::BarObserver;
 
 #[derive(clap::Args)]
-#[command(mut_arg("out", |arg| arg.help("Output model file (the new shared model).")))]
+#[command(mut_arg("out", |arg| arg.help("Output model file (the new shared model)")))]
 #[command(mut_arg("json", |arg| arg.help("Print one JSON object: generation, inputs (file, mean_entropy, mean_weight, \
-    mean_spread, ..), fit (r2, mse, action_agreement), seconds, out.")))]
+    mean_spread, ..), fit (r2, mse, action_agreement), seconds, out")))]
 pub struct Args {
     /// Models to fuse: private models (from `lfrl train`) and, if one is among them, the current
     /// shared model, which its lineage names (so `lfrl fuse dir/*.st` fuses a folder's privates

@@ -9,7 +9,7 @@ use lfrl_rl::network::{MlpParams, TensorSpec};
 use crate::args::Json;
 
 #[derive(clap::Args)]
-#[command(mut_arg("json", |arg| arg.help("Print a JSON object instead of text (a shared model's lineage also parsed, under `fusion`: generation, fused_from, config, fit).")))]
+#[command(mut_arg("json", |arg| arg.help("Print a JSON object instead of text (a shared model's lineage also parsed, under `fusion`: generation, fused_from, config, fit)")))]
 pub struct Args {
     /// Model file to show.
     model: PathBuf,

@@ -38,8 +38,27 @@ pub struct Args {
     /// (RUN_DIR/checkpoints/*.state): each ends with the model, bit for bit, of a run that never
     /// stopped, and the episode logs and summary.json are completed. The runs' settings come from their states;
     /// only --threads, --quiet, --json, --checkpoint-every and --live may be given with it.
-    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["TrainingFlags", "SimFlags", "NewRunFlags"])]
+    // [`resume_conflicts`] makes the flags of the groups [`RESUME_REFUSES`] conflict with it.
+    #[arg(long, value_name = "RUN_DIR")]
     pub resume: Option<PathBuf>,
+}
+
+/// The flag groups of `lfrl train` that `--resume` refuses: the new runs' settings.
+pub const RESUME_REFUSES: [&str; 3] = ["TrainingFlags", "SimFlags", "NewRunFlags"];
+
+/// `train`'s command with every flag of [`RESUME_REFUSES`]' groups in conflict with `--resume`.
+/// Flag by flag rather than `conflicts_with = "TrainingFlags"`, since clap's error then names
+/// the flag given (`'--resume <RUN_DIR>' cannot be used with '--steps <N>'`) instead of listing
+/// the whole group.
+pub fn resume_conflicts(command: clap::Command) -> clap::Command {
+    let refused: Vec<clap::Id> = RESUME_REFUSES
+        .iter()
+        .flat_map(|id| {
+            let group = command.get_groups().find(|group| group.get_id() == id).expect("a flag group of train");
+            group.get_args().cloned().collect::<Vec<_>>()
+        })
+        .collect();
+    refused.iter().fold(command, |command, id| command.mut_arg(id, |arg| arg.conflicts_with("resume")))
 }
 
 /// The flags of a new run that only `train` has: what it starts from, what it keeps, what

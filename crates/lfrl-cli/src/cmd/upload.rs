@@ -10,7 +10,7 @@ use crate::args::Json;
 use crate::store_input::UploadRecord;
 
 #[derive(clap::Args)]
-#[command(mut_arg("json", |arg| arg.help("Print one JSON object: store, uploads (file, key, sha256, new, robot).")))]
+#[command(mut_arg("json", |arg| arg.help("Print one JSON object: store, uploads (file, key, sha256, new, robot)")))]
 pub struct Args {
     /// Private models to upload (from `lfrl train`). All are checked before any is written.
     #[arg(required = true, value_name = "MODEL.st")]
