@@ -395,7 +395,8 @@ fn a_fusion_config_file_obeys_the_rules_the_flags_do() {
     std::fs::write(d.join("fraction.json"), r#"{"visited_fraction": 0.3}"#).unwrap();
     std::fs::write(d.join("states.json"), r#"{"max_states": 10, "sampling": "scenes"}"#).unwrap();
     let err = fails(&["fuse", "a.st", "--fusion-config", "fraction.json", "--out", "o.st"], d);
-    let want = "--fusion-config fraction.json: invalid config: visited_fraction needs `sampling` mixed, got uniform";
+    let want =
+        "--fusion-config fraction.json: invalid fusion config: visited_fraction needs `sampling` mixed, got uniform";
     assert!(err.contains(want), "{err}");
     let err = fails(&["cloud", "evolve", "--store", "memory://", "--fusion-config", "states.json"], d);
     assert!(err.contains("max_states needs `sampling` visited or mixed, got scenes"), "{err}");

@@ -360,7 +360,6 @@ impl FusionConfig {
             let sizes = lfrl_rl::network::layer_sizes(lfrl_sim::OBS_DIM, hidden, lfrl_sim::N_ACTIONS);
             lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::config_of)?;
         }
-        self.check_sampling_rules()?;
         if let Some(fraction) = self.visited_fraction
             && !(fraction.is_finite() && fraction > 0.0 && fraction <= 1.0)
         {
@@ -379,7 +378,7 @@ impl FusionConfig {
                 format!("must be finite and above the goal radius {} m, got {distance}", lfrl_sim::GOAL_RADIUS),
             );
         }
-        Ok(())
+        self.check_sampling_rules()
     }
 
     /// The rules between fields: `visited_fraction` needs mixed sampling, `max_states` visited
@@ -471,11 +470,11 @@ mod tests {
     fn rules_between_fields_name_both() {
         let mixed_only = FusionConfig { visited_fraction: Some(0.3), ..FusionConfig::default() };
         let err = mixed_only.validate().unwrap_err().to_string();
-        assert_eq!(err, "invalid config: visited_fraction needs `sampling` mixed, got uniform");
+        assert_eq!(err, "invalid fusion config: visited_fraction needs `sampling` mixed, got uniform");
         FusionConfig { sampling: Sampling::Mixed, ..mixed_only }.validate().unwrap();
         let states = FusionConfig { max_states: Some(10), sampling: Sampling::Scenes, ..FusionConfig::default() };
         let err = states.validate().unwrap_err().to_string();
-        assert_eq!(err, "invalid config: max_states needs `sampling` visited or mixed, got scenes");
+        assert_eq!(err, "invalid fusion config: max_states needs `sampling` visited or mixed, got scenes");
         FusionConfig { sampling: Sampling::Visited, ..states }.validate().unwrap();
     }
 

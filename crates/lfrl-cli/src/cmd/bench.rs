@@ -111,8 +111,11 @@ fn job(args: &Args) -> Result<Job> {
             args.repeats
         );
     }
-    let train_arenas =
-        args.train_env.iter().map(|name| Ok((name.clone(), crate::inputs::load_arena(name)?))).collect::<Result<Vec<_>>>()?;
+    let train_arenas = args
+        .train_env
+        .iter()
+        .map(|name| Ok((name.clone(), crate::inputs::load_arena(name)?)))
+        .collect::<Result<Vec<_>>>()?;
     Ok(Job {
         sim_steps: args.sim_steps,
         train_steps: args.train_steps,

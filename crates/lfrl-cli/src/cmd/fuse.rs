@@ -197,7 +197,8 @@ fn check_roles(args: &Args, privates: &[FusionInput], shared: Option<&FusionInpu
 /// Without `--shared`: the shared model among the inputs (its lineage says so) becomes the shared
 /// input. None among them: a first generation; several: an error naming them.
 fn infer_shared(inputs: &mut Vec<FusionInput>) -> Result<Option<FusionInput>> {
-    let shared: Vec<usize> = (0..inputs.len()).filter(|&i| crate::inputs::kind(&inputs[i].model) == Some("shared")).collect();
+    let shared: Vec<usize> =
+        (0..inputs.len()).filter(|&i| crate::inputs::kind(&inputs[i].model) == Some("shared")).collect();
     match shared.as_slice() {
         [] => Ok(None),
         &[one] => {

@@ -44,7 +44,6 @@ pub struct McapPlan {
     pub every: u64,
 }
 
-
 /// A `lfrl train` or `lfrl transfer` job as its flags give it, before any check: the config
 /// with the flags applied, what the runs start from, where they go.
 pub struct Plan<'a> {

@@ -6,7 +6,6 @@ use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::{Result, bail};
 
-
 /// Where `--mcap [FILE]` puts each run's recording: FILE (default `RUN_DIR/run.mcap`) for one
 /// run; for several, FILE's stem plus `-<run>` beside it.
 pub(super) fn mcap_paths(file: Option<&Path>, run_dir: &Path, names: &[String]) -> Vec<PathBuf> {
@@ -25,7 +24,12 @@ pub(super) fn per_run_paths(file: &Path, names: &[String], extension: &str) -> V
 
 /// Refuse a folder, FIFO, device or socket where the run folder's files go (a `--force`d
 /// `--run-dir` may hold anything), before any training.
-pub(super) fn check_run_files(run_dir: &Path, names: &[String], outputs: &[PathBuf], metrics: &[PathBuf]) -> Result<()> {
+pub(super) fn check_run_files(
+    run_dir: &Path,
+    names: &[String],
+    outputs: &[PathBuf],
+    metrics: &[PathBuf],
+) -> Result<()> {
     let logs = names.iter().map(|name| run_dir.join(format!("episodes-{name}.csv")));
     let files = ["config.toml", "summary.json"].map(|file| run_dir.join(file));
     for file in files.into_iter().chain(logs).chain(metrics.iter().cloned()) {

@@ -51,59 +51,59 @@ impl Job {
     /// `lfrl train --resume RUN_DIR`: the runs of RUN_DIR's training states, with the settings
     /// they carry.
     pub fn resume(dir: &Path, flags: Resume) -> Result<Job> {
-    use crate::checkpoints::entry;
-    let paths = state_paths(dir)?;
-    let mut runs = Vec::new();
-    let mut settings = None;
-    for path in paths {
-        let state = lfrl_rl::TrainState::load(&path)?;
-        let extra = state.extra();
-        let get = |key: &str| extra.get(key).cloned();
-        let missing = |key: &str| {
-            anyhow::anyhow!("{}: the state has no `{key}` entry (not written by lfrl train)", path.display())
-        };
-        let name = get(entry::NAME).ok_or_else(|| missing(entry::NAME))?;
-        // The path as given, unless resumed from another folder.
-        let given = PathBuf::from(get(entry::OUT).ok_or_else(|| missing(entry::OUT))?);
-        let out = match get(entry::OUT_ABSOLUTE) {
-            Some(absolute) if std::path::absolute(&given).ok() != Some(PathBuf::from(&absolute)) => {
-                PathBuf::from(absolute)
-            }
-            _ => given,
-        };
-        let eval_episodes: usize = get(entry::EVAL_EPISODES)
-            .ok_or_else(|| missing(entry::EVAL_EPISODES))?
-            .parse()
-            .with_context(|| format!("{}: its eval_episodes entry is not a number", path.display()))?;
-        let every = get(entry::CHECKPOINT_EVERY).map(|n| n.parse::<u64>()).transpose()?;
-        settings.get_or_insert((eval_episodes, get(entry::UPLOAD), get(entry::ROBOT), every));
-        // A state from before the metrics log names none: the one-run name.
-        let metrics = dir.join(get(entry::METRICS).unwrap_or_else(|| "metrics.csv".into()));
-        runs.push(JobRun { name, request: state.request().clone(), out, mcap: None, metrics, state: Some(state) });
+        use crate::checkpoints::entry;
+        let paths = state_paths(dir)?;
+        let mut runs = Vec::new();
+        let mut settings = None;
+        for path in paths {
+            let state = lfrl_rl::TrainState::load(&path)?;
+            let extra = state.extra();
+            let get = |key: &str| extra.get(key).cloned();
+            let missing = |key: &str| {
+                anyhow::anyhow!("{}: the state has no `{key}` entry (not written by lfrl train)", path.display())
+            };
+            let name = get(entry::NAME).ok_or_else(|| missing(entry::NAME))?;
+            // The path as given, unless resumed from another folder.
+            let given = PathBuf::from(get(entry::OUT).ok_or_else(|| missing(entry::OUT))?);
+            let out = match get(entry::OUT_ABSOLUTE) {
+                Some(absolute) if std::path::absolute(&given).ok() != Some(PathBuf::from(&absolute)) => {
+                    PathBuf::from(absolute)
+                }
+                _ => given,
+            };
+            let eval_episodes: usize = get(entry::EVAL_EPISODES)
+                .ok_or_else(|| missing(entry::EVAL_EPISODES))?
+                .parse()
+                .with_context(|| format!("{}: its eval_episodes entry is not a number", path.display()))?;
+            let every = get(entry::CHECKPOINT_EVERY).map(|n| n.parse::<u64>()).transpose()?;
+            settings.get_or_insert((eval_episodes, get(entry::UPLOAD), get(entry::ROBOT), every));
+            // A state from before the metrics log names none: the one-run name.
+            let metrics = dir.join(get(entry::METRICS).unwrap_or_else(|| "metrics.csv".into()));
+            runs.push(JobRun { name, request: state.request().clone(), out, mcap: None, metrics, state: Some(state) });
+        }
+        let (eval_episodes, upload, robot, every) = settings.expect("at least one state");
+        let checkpoint_every = flags.checkpoint_every.or(every);
+        if checkpoint_every == Some(0) {
+            bail!("--checkpoint-every must be at least 1, got 0");
+        }
+        let config = RunConfig { dqn: runs[0].request.dqn.clone(), sim: runs[0].request.sim.clone() };
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let threads = flags.threads.unwrap_or(runs.len().min(cores)).max(1);
+        Ok(Job {
+            config,
+            runs,
+            run_dir: dir.to_path_buf(),
+            threads,
+            eval_episodes,
+            quiet: flags.quiet,
+            json: flags.json,
+            upload_url: upload.clone(),
+            upload: upload.as_deref().map(Store::open_or_create).transpose()?,
+            robot,
+            mcap_every: 1,
+            live: flags.live,
+            checkpoint_every,
+            resumed: true,
+        })
     }
-    let (eval_episodes, upload, robot, every) = settings.expect("at least one state");
-    let checkpoint_every = flags.checkpoint_every.or(every);
-    if checkpoint_every == Some(0) {
-        bail!("--checkpoint-every must be at least 1, got 0");
-    }
-    let config = RunConfig { dqn: runs[0].request.dqn.clone(), sim: runs[0].request.sim.clone() };
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let threads = flags.threads.unwrap_or(runs.len().min(cores)).max(1);
-    Ok(Job {
-        config,
-        runs,
-        run_dir: dir.to_path_buf(),
-        threads,
-        eval_episodes,
-        quiet: flags.quiet,
-        json: flags.json,
-        upload_url: upload.clone(),
-        upload: upload.as_deref().map(Store::open_or_create).transpose()?,
-        robot,
-        mcap_every: 1,
-        live: flags.live,
-        checkpoint_every,
-        resumed: true,
-    })
-}
 }

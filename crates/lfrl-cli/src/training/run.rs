@@ -25,7 +25,10 @@ impl Job {
         let run_dir = &self.run_dir;
         std::fs::create_dir_all(run_dir).with_context(|| format!("cannot create run folder {}", run_dir.display()))?;
         if !self.resumed {
-            crate::output::write_atomic(&run_dir.join("config.toml"), toml::to_string_pretty(&self.config)?.as_bytes())?;
+            crate::output::write_atomic(
+                &run_dir.join("config.toml"),
+                toml::to_string_pretty(&self.config)?.as_bytes(),
+            )?;
         }
         let observers = self.observers(live)?;
         let resumed_at: Vec<Option<u64>> =
@@ -250,7 +253,6 @@ fn run_info(run: &JobRun) -> Result<RunInfo<'_>> {
     })
 }
 
-
 /// Save each run's model to its `--out`, then flush the episode logs: the models first, as they
 /// are what the training bought and a log that cannot be written (a full run folder) must not
 /// cost them; a failed run, save or log does not stop the others. The saved runs with their
@@ -307,8 +309,8 @@ mod tests {
     use lfrl_rl::{DqnConfig, TrainRequest};
 
     use super::save_then_log;
-    use crate::training::JobRun;
     use crate::observer::CliObserver;
+    use crate::training::JobRun;
 
     /// A sink that fails as a full disk does.
     struct FullDisk;
