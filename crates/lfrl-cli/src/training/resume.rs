@@ -87,8 +87,7 @@ impl Job {
             bail!("--checkpoint-every must be at least 1, got 0");
         }
         let config = RunConfig { dqn: runs[0].request.dqn.clone(), sim: runs[0].request.sim.clone() };
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let threads = flags.threads.unwrap_or(runs.len().min(cores)).max(1);
+        let threads = flags.threads.unwrap_or(runs.len().min(super::cores())).max(1);
         Ok(Job {
             config,
             runs,

@@ -30,10 +30,9 @@ impl Job {
                 toml::to_string_pretty(&self.config)?.as_bytes(),
             )?;
         }
-        let observers = self.observers(live)?;
+        let mut observers = self.observers(live)?;
         let resumed_at: Vec<Option<u64>> =
             self.runs.iter().map(|run| run.state.as_ref().map(lfrl_rl::TrainState::steps_done)).collect();
-        let mut observers = observers;
         let mut results = if self.resumed {
             let states =
                 self.runs.iter_mut().map(|run| run.state.take().expect("a resumed run has its state")).collect();

@@ -13,6 +13,7 @@ use crate::mcap_log::EvalRecorder;
 use crate::observer::Recordings;
 use crate::store_input::UploadRecord;
 
+/// One run's entry of `summary.json` (and of `--json`).
 #[derive(Serialize)]
 pub(super) struct RunSummary {
     pub(super) arena: String,
