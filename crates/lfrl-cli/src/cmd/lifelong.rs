@@ -11,7 +11,7 @@ use lfrl_lab::retention::{CautiousSummary, Retention, RetentionRow};
 use lfrl_lab::rows::{CAUTIOUS_CSV, CautiousCsvRow, LifelongRow, RETENTION_CSV, RetentionCsvRow};
 use lfrl_lab::{Partial, Settings};
 
-use super::fuse_options::FuseOptions;
+use crate::args::FusionFlags;
 use crate::experiment::{self, Common, Progress, StoreOption};
 
 #[derive(clap::Args)]
@@ -29,7 +29,7 @@ pub struct Args {
     #[arg(long, default_value_t = 100_000, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     steps: u64,
     #[command(flatten)]
-    fusion: FuseOptions,
+    fusion: FusionFlags,
     #[command(flatten)]
     store: StoreOption,
     /// Print the rows of lifelong.csv as JSON instead of the table.

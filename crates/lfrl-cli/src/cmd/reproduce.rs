@@ -15,7 +15,7 @@ use lfrl_lab::{Approach, Partial, RunResult, Settings};
 use lfrl_rl::ModelFile;
 use lfrl_sim::ArenaSpec;
 
-use super::fuse_options::FuseOptions;
+use crate::args::FusionFlags;
 use crate::experiment::{self, Common, Progress, StoreOption};
 use crate::plot::experiments::{table1_picture, transfer_picture};
 use crate::plot::{self, Format};
@@ -55,7 +55,7 @@ struct Table1Args {
     #[arg(long, default_value_t = 250_000, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     test_steps: u64,
     #[command(flatten)]
-    fusion: FuseOptions,
+    fusion: FusionFlags,
     #[command(flatten)]
     store: StoreOption,
 }
@@ -80,7 +80,7 @@ struct TransferArgs {
     #[arg(long, default_value_t = 250_000, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     test_steps: u64,
     #[command(flatten)]
-    fusion: FuseOptions,
+    fusion: FusionFlags,
     #[command(flatten)]
     store: StoreOption,
 }

@@ -151,10 +151,6 @@ pub fn manifest(kind: lfrl_lab::manifest::Kind, fusion: &FusionConfig, seeds: &[
     Manifest { seeds: seeds.to_vec(), ..Manifest::new(kind, fusion.clone()) }
 }
 
-pub fn file_name(path: &Path) -> String {
-    path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned())
-}
-
 /// ` ± {spread}` after a mean over `n` values; nothing for one value, whose spread is unknown.
 pub fn plus_minus(n: usize, spread: impl std::fmt::Display) -> String {
     if n < 2 { String::new() } else { format!(" ± {spread}") }
