@@ -4,7 +4,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
-
 /// The `lfrl` binary of this workspace, built once per test run with the test's own profile.
 ///
 /// The tests live in a package of their own, and cargo builds a package's binaries only for its

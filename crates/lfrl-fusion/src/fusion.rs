@@ -158,33 +158,8 @@ pub fn fuse_with_threads(
     let started = Instant::now();
 
     // Check the inputs.
-    config.validate()?;
-    let reference = privates.first().ok_or(Error::NoPrivates)?;
-    let inputs: Vec<(&FusionInput, InputRole)> =
-        privates.iter().map(|p| (p, InputRole::Private)).chain(shared.map(|s| (s, InputRole::Shared))).collect();
-    for (input, _) in &inputs {
-        check_consistent(input)?;
-    }
-    for (input, _) in &inputs[1..] {
-        check_same_spec(reference, input)?;
-    }
-    let reward_scale = common_reward_scale(&inputs)?;
-    let gamma = inputs.iter().map(|(i, _)| i.model.meta.gamma).collect::<Option<Vec<_>>>();
-    let generation = match shared {
-        None => 1,
-        Some(shared) => shared_generation(shared)?.checked_add(1).ok_or_else(|| Error::Input {
-            file: shared.name.clone(),
-            reason: "generation is already the largest number".to_string(),
-        })?,
-    };
-    let hidden = match (&config.hidden, shared) {
-        (Some(hidden), _) => hidden.clone(),
-        (None, Some(shared)) => shared.model.meta.hidden.clone(),
-        (None, None) => reference.model.meta.hidden.clone(),
-    };
-    if config.method == Method::Fedavg {
-        check_fedavg(&inputs, &hidden)?;
-    }
+    let Checked { inputs, reward_scale, gamma, generation, hidden } = check_inputs(privates, shared, config)?;
+    let reference = &privates[0];
     let obs = reference.model.meta.obs.clone();
     let n_inputs = obs.n_inputs;
     let n_actions = reference.model.meta.actions.angular_velocities.len();
@@ -218,26 +193,8 @@ pub fn fuse_with_threads(
     // x: [K, n_inputs]
     let k = config.samples;
     observer.on_stage("sampling", k as u64);
-    let visited = visited_samples(&models, n_visited, config.seed); // [n_visited, n_inputs]
-    let generator = if config.sampling.uses_states() { Sampling::Uniform } else { config.sampling };
-    let mut x = visited.clone();
-    x.extend(generate_samples_in(
-        Some(&pool),
-        &obs,
-        generator,
-        n_generated,
-        config.resolved_max_goal_distance(),
-        config.seed,
-        &mut |done| observer.on_progress(n_visited as u64 + done),
-    )?);
-    if config.sampling.uses_states() {
-        // The held-out share then mixes every input's states and the generated samples.
-        shuffle_rows(&mut x, n_inputs, config.seed);
-    }
+    let (x, states_kept) = draw_samples(&pool, &models, &obs, config, n_visited, n_generated, observer)?;
     observer.on_progress(k as u64);
-    // The states the new model carries forward: a reservoir of the visited ones.
-    let states_kept = reservoir(&visited, n_inputs, config.resolved_max_states(), config.seed);
-    drop(visited);
 
     // Score. scores: [K, n_models, n_actions]
     observer.on_stage("scoring", k as u64);
@@ -295,6 +252,88 @@ pub fn fuse_with_threads(
         seconds: started.elapsed().as_secs_f64(),
     };
     Ok(FusionOutcome { model, report })
+}
+
+/// The checked inputs of a fusion and what they agree on.
+struct Checked<'a> {
+    /// The privates, then the shared model.
+    inputs: Vec<(&'a FusionInput, InputRole)>,
+    reward_scale: Option<f32>,
+    gamma: Option<Vec<f32>>,
+    /// The generation the new model is.
+    generation: u32,
+    /// The new model's hidden widths.
+    hidden: Vec<usize>,
+}
+
+/// Checks the config and the inputs (consistent, of one spec and reward scale, a shared model
+/// of a generation that has a next) before any work.
+fn check_inputs<'a>(
+    privates: &'a [FusionInput],
+    shared: Option<&'a FusionInput>,
+    config: &FusionConfig,
+) -> Result<Checked<'a>, Error> {
+    config.validate()?;
+    let reference = privates.first().ok_or(Error::NoPrivates)?;
+    let inputs: Vec<(&FusionInput, InputRole)> =
+        privates.iter().map(|p| (p, InputRole::Private)).chain(shared.map(|s| (s, InputRole::Shared))).collect();
+    for (input, _) in &inputs {
+        check_consistent(input)?;
+    }
+    for (input, _) in &inputs[1..] {
+        check_same_spec(reference, input)?;
+    }
+    let reward_scale = common_reward_scale(&inputs)?;
+    let gamma = inputs.iter().map(|(i, _)| i.model.meta.gamma).collect::<Option<Vec<_>>>();
+    let generation = match shared {
+        None => 1,
+        Some(shared) => shared_generation(shared)?.checked_add(1).ok_or_else(|| Error::Input {
+            file: shared.name.clone(),
+            reason: "generation is already the largest number".to_string(),
+        })?,
+    };
+    let hidden = match (&config.hidden, shared) {
+        (Some(hidden), _) => hidden.clone(),
+        (None, Some(shared)) => shared.model.meta.hidden.clone(),
+        (None, None) => reference.model.meta.hidden.clone(),
+    };
+    if config.method == Method::Fedavg {
+        check_fedavg(&inputs, &hidden)?;
+    }
+    Ok(Checked { inputs, reward_scale, gamma, generation, hidden })
+}
+
+/// The K samples, visited states first (then shuffled among the generated ones when states are
+/// used), and the reservoir of visited states the new model carries forward.
+fn draw_samples(
+    pool: &rayon::ThreadPool,
+    models: &[&ModelFile],
+    obs: &lfrl_rl::ObsSpec,
+    config: &FusionConfig,
+    n_visited: usize,
+    n_generated: usize,
+    observer: &mut dyn FusionObserver,
+) -> Result<(Vec<f32>, Vec<f32>), Error> {
+    let n_inputs = obs.n_inputs;
+    let visited = visited_samples(models, n_visited, config.seed); // [n_visited, n_inputs]
+    let generator = if config.sampling.uses_states() { Sampling::Uniform } else { config.sampling };
+    let mut x = visited.clone();
+    x.extend(generate_samples_in(
+        Some(pool),
+        obs,
+        generator,
+        n_generated,
+        config.resolved_max_goal_distance(),
+        config.seed,
+        &mut |done| observer.on_progress(n_visited as u64 + done),
+    )?);
+    if config.sampling.uses_states() {
+        // The held-out share then mixes every input's states and the generated samples.
+        shuffle_rows(&mut x, n_inputs, config.seed);
+    }
+    // The states the new model carries forward: a reservoir of the visited ones.
+    let states_kept = reservoir(&visited, n_inputs, config.resolved_max_states(), config.seed);
+    Ok((x, states_kept))
 }
 
 /// Refuse an input whose Q-values of a generated sample are not finite, naming the input.

@@ -29,10 +29,11 @@
 #![warn(missing_docs)]
 
 pub use crate::approach::{Approach, UnknownApproach};
+pub use crate::batch::run_batch;
 pub use crate::error::{Error, Result};
 pub use crate::observer::{Observer, Silent};
 pub use crate::partial::Partial;
-pub use crate::runs::{Run, RunResult, Settings, mean, mean_std, run_batch};
+pub use crate::runs::{Run, RunResult, Settings, mean, mean_std};
 pub use crate::seeds::{MAX_ROBOTS, MAX_SEEDS, SeedsError, seeds};
 
 pub mod lifelong;
@@ -43,6 +44,7 @@ pub mod table1;
 pub mod transfer;
 
 mod approach;
+mod batch;
 mod error;
 mod observer;
 mod partial;

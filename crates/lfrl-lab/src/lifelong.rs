@@ -41,9 +41,10 @@ use lfrl_fusion::{FusionConfig, FusionObserver};
 use lfrl_sim::ArenaSpec;
 
 use crate::approach::Approach;
+use crate::batch::run_batch;
 use crate::observer::Observer;
 use crate::partial::Partial;
-use crate::runs::{Run, RunResult, Settings, run_batch};
+use crate::runs::{Run, RunResult, Settings};
 use crate::{Error, Result};
 
 /// Seed offset between robots of the same seed: robot r trains with seed + r * 1000.

@@ -1,17 +1,12 @@
-//! Training runs of an experiment: the settings every run shares, a batch of runs spread over
-//! the cores, and what a finished run measured.
+//! Training runs of an experiment: the settings every run shares, a run, and what a finished
+//! run measured ([`run_batch`](crate::run_batch) trains them).
 
 use lfrl_fusion::FusionConfig;
-use lfrl_rl::{
-    DqnConfig, EpisodeReport, EpsilonSchedule, MetricsReport, ModelFile, Start, TrainObserver, TrainOutcome,
-    TrainRequest,
-};
+use lfrl_rl::{DqnConfig, EpsilonSchedule, ModelFile, Start, TrainOutcome, TrainRequest};
 use lfrl_sim::{ArenaSpec, DT, SimConfig};
 use serde::Serialize;
 
 use crate::approach::Approach;
-use crate::observer::Observer;
-use crate::{Error, Result};
 
 /// The experiments' settings shared by every run.
 #[derive(Clone, Debug, Serialize)]
@@ -100,7 +95,7 @@ pub struct RunResult {
     pub outcome: TrainOutcome,
     /// `(global_step, episodic_return)` of every episode.
     pub curve: Vec<(u64, f32)>,
-    /// A stop request ([`Observer::stop_requested`]) ended the run before its budget: its
+    /// A stop request ([`Observer::stop_requested`](crate::Observer::stop_requested)) ended the run before its budget: its
     /// outcome covers the `outcome.env_steps` steps taken.
     pub stopped: bool,
 }
@@ -153,65 +148,4 @@ pub fn mean_std(values: &[f64]) -> Option<(f64, f64)> {
         0.0
     };
     Some((m, var.sqrt()))
-}
-
-/// Keeps a run's curve, passes every event on to the caller's observer and asks the
-/// experiment's observer whether to stop.
-struct Recorder<'a> {
-    curve: Vec<(u64, f32)>,
-    inner: Box<dyn TrainObserver + Send + 'a>,
-    experiment: &'a dyn Observer,
-}
-
-impl TrainObserver for Recorder<'_> {
-    fn on_start(&mut self) {
-        self.inner.on_start();
-    }
-    fn on_episode_end(&mut self, report: &EpisodeReport) {
-        self.curve.push((report.global_step, report.episodic_return));
-        self.inner.on_episode_end(report);
-    }
-    fn on_metrics(&mut self, report: &MetricsReport) {
-        self.inner.on_metrics(report);
-    }
-    fn stop_requested(&mut self) -> bool {
-        // Asked only before a step the budget still holds: `true` cuts the run short.
-        self.experiment.stop_requested() || self.inner.stop_requested()
-    }
-}
-
-/// Train `runs` on `threads` cores; results in the order of `runs`, each passed to
-/// [`Observer::on_run_end`] as soon as it ends (from its worker thread). Every run is
-/// deterministic on its own (`lfrl_rl::train`), so the results do not depend on `threads`. Once
-/// [`Observer::stop_requested`] says so, the runs in progress end at their current step and those
-/// not started yet take none ([`RunResult::stopped`]); a run that had finished is as before.
-pub fn run_batch(runs: Vec<Run>, threads: usize, observer: &dyn Observer) -> Result<Vec<RunResult>> {
-    use rayon::prelude::*;
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads.max(1))
-        .build()
-        .map_err(|e| Error::Experiment(format!("cannot start the training runs on {threads} threads: {e}")))?;
-    let results: Vec<Result<RunResult>> = pool.install(|| {
-        runs.into_par_iter()
-            .map(|run| {
-                let mut recorder =
-                    Recorder { curve: Vec::new(), inner: observer.run_observer(&run), experiment: observer };
-                let outcome = lfrl_rl::train(&run.request, &mut recorder)
-                    .map_err(|e| Error::Experiment(format!("training {} failed: {e}", run.name())))?;
-                let finished = RunResult {
-                    arena: run.request.arena.name.clone(),
-                    seed: run.seed,
-                    robot: run.robot,
-                    budget: run.request.dqn.total_timesteps,
-                    curve: recorder.curve,
-                    stopped: outcome.stopped,
-                    approach: run.approach,
-                    outcome,
-                };
-                observer.on_run_end(&finished);
-                Ok(finished)
-            })
-            .collect()
-    });
-    results.into_iter().collect()
 }

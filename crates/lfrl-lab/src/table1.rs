@@ -29,10 +29,11 @@ use std::path::PathBuf;
 use lfrl_sim::ArenaSpec;
 
 use crate::approach::Approach;
+use crate::batch::run_batch;
 use crate::lifelong::{self, Lifelong};
 use crate::observer::Observer;
 use crate::partial::Partial;
-use crate::runs::{Run, RunResult, Settings, mean, run_batch};
+use crate::runs::{Run, RunResult, Settings, mean};
 use crate::{Error, Result};
 
 /// A Table 1 experiment to run.

@@ -6,9 +6,10 @@ use lfrl_rl::ModelFile;
 use lfrl_sim::ArenaSpec;
 
 use crate::approach::Approach;
+use crate::batch::run_batch;
 use crate::observer::Observer;
 use crate::partial::Partial;
-use crate::runs::{Run, RunResult, Settings, mean_std, run_batch};
+use crate::runs::{Run, RunResult, Settings, mean_std};
 use crate::{Error, Result};
 
 /// A Fig. 8 experiment to run.

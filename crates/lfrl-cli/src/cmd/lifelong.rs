@@ -72,7 +72,7 @@ struct Job {
 fn job(args: &Args) -> Result<Job> {
     let fusion = args.fusion.config()?;
     experiment::check_robots(args.robots, &fusion)?;
-    let envs = args.envs.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
+    let envs = args.envs.iter().map(|name| crate::inputs::load_arena(name)).collect::<Result<Vec<_>>>()?;
     let runs_per_seed = (envs.len() * (1 + args.robots)).saturating_sub(1);
     let span = (lifelong::ROBOT_SEED_STRIDE * (args.robots as u64 - 1)).max(fusion.seed);
     let seeds = experiment::seeds(args.common.seed, args.common.seeds, runs_per_seed, span)?;
@@ -85,7 +85,7 @@ fn job(args: &Args) -> Result<Job> {
                 .with_context(|| format!("--retention-episodes {} with seed {seed}", args.retention_episodes))?;
         }
     }
-    let test_arenas = TEST_ARENAS.iter().map(|name| super::load_arena(name)).collect::<Result<Vec<_>>>()?;
+    let test_arenas = TEST_ARENAS.iter().map(|name| crate::inputs::load_arena(name)).collect::<Result<Vec<_>>>()?;
     args.store.check(&seeds)?;
     let dir = experiment::out_dir(args.common.out.as_deref(), "lifelong", args.common.force)?;
     let store = args.store.base(&dir, &seeds, args.common.force)?;
@@ -130,7 +130,7 @@ impl Job {
                 let models: usize = result.chains.iter().map(|c| c.generations.len()).sum();
                 eprintln!(
                     "retention: evaluating {} and their privates, {} episodes each",
-                    super::count(models, "generation"),
+                    crate::inputs::count(models, "generation"),
                     retention_episodes
                 );
             }
@@ -204,7 +204,7 @@ fn retention_markdown(retention: &Retention, cautious: &[CautiousSummary]) -> St
          navigation episodes per model and arena (seeds from the experiment seed), mean over {}. Every figure, with \
          timeouts, SPL and score, is in retention.csv.\n\n| model | {} |\n|---|{}\n",
         retention.episodes,
-        super::count(seeds.len(), "seed"),
+        crate::inputs::count(seeds.len(), "seed"),
         retention.arenas.join(" | "),
         "---|".repeat(retention.arenas.len())
     );
@@ -261,7 +261,7 @@ fn retention_markdown(retention: &Retention, cautious: &[CautiousSummary]) -> St
     }
     md.push_str(&format!(
         "\nRetention evaluation: {} ({} navigation + {} score episodes each) in {:.1} s.\n",
-        super::count(retention.rows.len(), "evaluation"),
+        crate::inputs::count(retention.rows.len(), "evaluation"),
         retention.episodes,
         retention.episodes,
         retention.seconds

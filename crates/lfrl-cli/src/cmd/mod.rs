@@ -16,10 +16,3 @@ pub mod rollout;
 pub mod train;
 pub mod transfer;
 pub mod upload;
-
-// The shared helpers under their old names, for the experiment commands (`experiment.rs`,
-// `lifelong.rs`, `reproduce.rs`, `plot.rs`) that still call them as `super::..`.
-pub use crate::args::{Flags, parse_threads};
-pub use crate::inputs::{count, kind, load_arena, load_model};
-pub use crate::output::{check_writable, write_atomic};
-pub use crate::run_dir::{check_fresh_folder, fresh_run_dir};

@@ -124,7 +124,7 @@ impl Kind {
 /// picture drawn.
 fn job(args: &Args) -> Result<Job> {
     let format = Format::from_path("--out", &args.out)?;
-    super::check_writable("--out", &args.out)?;
+    crate::output::check_writable("--out", &args.out)?;
     if !args.force && std::fs::symlink_metadata(&args.out).is_ok() {
         bail!("--out {} already exists; give a new file name, or --force to replace it", args.out.display());
     }
@@ -197,8 +197,11 @@ fn job(args: &Args) -> Result<Job> {
         (Kind::Train, _) | (_, None) => {
             let runs = read_train_runs(&args.runs, args.labels.as_deref())?;
             let (bytes, warnings) = train_picture(&runs, args, window, format)?;
-            let what =
-                format!("{} of {}", super::count(runs.runs.len(), "run"), super::count(args.runs.len(), "folder"));
+            let what = format!(
+                "{} of {}",
+                crate::inputs::count(runs.runs.len(), "run"),
+                crate::inputs::count(args.runs.len(), "folder")
+            );
             (bytes, what, warnings)
         }
         (Kind::Lifelong, Some(m)) => {
@@ -275,7 +278,7 @@ impl Job {
         for warning in &self.warnings {
             eprintln!("warning: {warning}");
         }
-        super::write_atomic(&self.out, &self.bytes)?;
+        crate::output::write_atomic(&self.out, &self.bytes)?;
         println!("wrote {} ({} bytes): {}", self.out.display(), self.bytes.len(), self.what);
         Ok(())
     }
@@ -485,8 +488,8 @@ fn read_train_runs(dirs: &[PathBuf], labels: Option<&[String]>) -> Result<TrainR
             if labels.len() != dirs.len() {
                 bail!(
                     "--labels gives {} for {}: one label per RUN_DIR",
-                    super::count(labels.len(), "label"),
-                    super::count(dirs.len(), "folder")
+                    crate::inputs::count(labels.len(), "label"),
+                    crate::inputs::count(dirs.len(), "folder")
                 );
             }
             if let Some(k) = labels.iter().position(|l| l.trim().is_empty()) {

@@ -126,8 +126,8 @@ struct Table1Job {
 
 fn table1_job(args: &Table1Args) -> Result<Table1Job> {
     let c = &args.common;
-    let envs = args.envs.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?;
-    let tests = args.tests.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?;
+    let envs = args.envs.iter().map(|n| crate::inputs::load_arena(n)).collect::<Result<Vec<_>>>()?;
+    let tests = args.tests.iter().map(|n| crate::inputs::load_arena(n)).collect::<Result<Vec<_>>>()?;
     let fusion = args.fusion.config()?;
     let runs_per_seed = table1::Plan::runs_per_seed(envs.len(), tests.len());
     let seeds = experiment::seeds(c.seed, c.seeds, runs_per_seed, fusion.seed)?;
@@ -253,7 +253,7 @@ fn table1_markdown(
         job.steps(),
         job.env_names.len(),
         job.test_steps(),
-        super::count(seeds.len(), "seed"),
+        crate::inputs::count(seeds.len(), "seed"),
         seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
     );
     let header = |title: &str| {
@@ -386,7 +386,7 @@ struct SharedModel {
 
 fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
     let c = &args.common;
-    let test = super::load_arena(&args.env)?;
+    let test = crate::inputs::load_arena(&args.env)?;
     let fusion = args.fusion.config()?;
     let seeds = experiment::seeds(c.seed, c.seeds, 3, fusion.seed)?;
     let settings = Settings::new(args.test_steps, fusion, c.threads);
@@ -399,9 +399,9 @@ fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
     }
     let mut shared = match &args.from {
         Some(path) => {
-            let (model, name) = (super::load_model(path, &settings.sim)?, path.display().to_string());
+            let (model, name) = (crate::inputs::load_model(path, &settings.sim)?, path.display().to_string());
             lfrl_lab::transfer::check_plain(&model, &name)?;
-            if super::kind(&model) != Some("shared") {
+            if crate::inputs::kind(&model) != Some("shared") {
                 warnings.push(format!(
                     "--from {name} is not a fused model; it is transferred as the shared model all the same"
                 ));
@@ -409,7 +409,7 @@ fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
             SharedSource::Given { model, name }
         }
         None => SharedSource::Lifelong {
-            envs: args.envs.iter().map(|n| super::load_arena(n)).collect::<Result<Vec<_>>>()?,
+            envs: args.envs.iter().map(|n| crate::inputs::load_arena(n)).collect::<Result<Vec<_>>>()?,
             seed: c.seed,
             settings: Settings::new(args.steps, settings.fusion.clone(), c.threads),
             store: String::new(), // in the output folder by default, set once it is made
@@ -569,7 +569,7 @@ fn transfer_markdown(result: &Transfer, arena: &str, shared: &str, seeds: &[u64]
          | approach | steps to requirement | wall s to requirement | mean return | last five | spread between seeds |\n\
          |---|---|---|---|---|---|\n",
         result.partial.as_ref().map_or(String::new(), Partial::markdown),
-        super::count(seeds.len(), "seed")
+        crate::inputs::count(seeds.len(), "seed")
     );
     for approach in Approach::TRANSFER {
         let runs = result.runs(approach);

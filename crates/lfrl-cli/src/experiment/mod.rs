@@ -47,7 +47,7 @@ pub struct Common {
     #[arg(long)]
     pub force: bool,
     /// Threads (default: all cores).
-    #[arg(long, value_name = "N", value_parser = crate::cmd::parse_threads)]
+    #[arg(long, value_name = "N", value_parser = crate::args::parse_threads)]
     pub threads: Option<usize>,
     /// No progress bar.
     #[arg(long, short)]
@@ -109,7 +109,7 @@ pub fn seed_stores(store: &str) -> String {
 /// <store>/seed-<n> and <dir>/models`: what a stopped loop kept, for the message.
 pub fn loop_kept(result: &Lifelong, envs: &[ArenaSpec], store: &str, models: &Path) -> String {
     let rounds = result.rounds_kept();
-    let seeds = crate::cmd::count(result.chains.len(), "seed");
+    let seeds = crate::inputs::count(result.chains.len(), "seed");
     if rounds == 0 {
         return format!("no round of the lifelong loop (of {})", envs.len());
     }
@@ -198,13 +198,13 @@ pub fn out_dir(out: Option<&Path>, name: &str, force: bool) -> Result<PathBuf> {
         Some(d) => d.to_path_buf(),
         None => {
             let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-            crate::cmd::fresh_run_dir(&format!("{secs}-{name}"))
+            crate::run_dir::fresh_run_dir(&format!("{secs}-{name}"))
         }
     };
     if dir.is_file() {
         bail!("--out {} is a file, not a folder", dir.display());
     }
-    crate::cmd::check_fresh_folder("--out", &dir, force)?;
+    crate::run_dir::check_fresh_folder("--out", &dir, force)?;
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
     crate::output::check_writable("--out", &dir.join("probe"))?;
     Ok(dir)
@@ -230,7 +230,7 @@ pub fn seeds(first: u64, count: usize, runs_per_seed: usize, span: u64) -> Resul
                 if span > 0 { format!(" (plus up to {span} for robots and the fusion seed)") } else { String::new() };
             anyhow::anyhow!(
                 "--seed {first} is too large: {} from it{offsets} pass {}; the largest first seed is {largest}",
-                crate::cmd::count(count, "seed"),
+                crate::inputs::count(count, "seed"),
                 u64::MAX,
             )
         }
@@ -251,7 +251,7 @@ pub fn check_robots(robots: usize, fusion: &FusionConfig) -> Result<()> {
             robots + 1
         );
     }
-    let mut flags = crate::cmd::Flags::default();
+    let mut flags = crate::args::Flags::default();
     flags.set(true, "samples", "--samples");
     fusion.check_memory(robots + 1, lfrl_sim::OBS_DIM, lfrl_sim::N_ACTIONS).map_err(|e| flags.fusion(e))
 }

@@ -10,7 +10,7 @@ use lfrl_lab::rows::{CURVES_CSV, CurveRow, FUSION_CSV, FusionRow, LIFELONG_CSV, 
 use lfrl_lab::{Partial, RunResult, Settings};
 use lfrl_sim::ArenaSpec;
 
-use crate::cmd::count;
+use crate::inputs::count;
 use crate::output::write_atomic;
 use crate::plot::experiments::curves_picture;
 use crate::plot::{self, Format};

@@ -14,7 +14,7 @@ use lfrl_lab::{Approach, Run, RunResult};
 use lfrl_rl::{DqnConfig, EpisodeReport, MetricsReport, TrainObserver};
 use lfrl_sim::ArenaSpec;
 
-use crate::cmd::count;
+use crate::inputs::count;
 
 /// One progress bar over every environment step and fusion of an experiment, with an ETA.
 ///
