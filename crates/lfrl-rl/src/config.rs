@@ -159,7 +159,7 @@ impl DqnConfig {
     /// Reject values that would make training meaningless, panic or abort: every number
     /// outside its domain (NaN and infinities included), and hidden sizes that make a network
     /// of more than [`MAX_PARAMETERS`](crate::network::MAX_PARAMETERS) parameters (counting the
-    /// [`OBS_DIM`] inputs and [`N_ACTIONS`] outputs; [`train`] checks again with a feature
+    /// [`OBS_DIM`] inputs and [`N_ACTIONS`] outputs; [`train`](crate::train) checks again with a feature
     /// extractor's extra inputs), a replay buffer of more than [`MAX_REPLAY_BYTES`], or
     /// batches of more than [`MAX_BATCH`]: all before anything is allocated. Also a backend this
     /// build does not have ([`Backend::is_available`]).

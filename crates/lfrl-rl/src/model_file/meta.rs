@@ -83,7 +83,7 @@ pub struct ModelMeta {
 
 impl ModelMeta {
     /// The metadata of a model of these specs and hidden widths, this build's
-    /// [`FORMAT_VERSION`], recording nothing else (arena `""`, steps and seed 0, no lineage,
+    /// format version (1), recording nothing else (arena `""`, steps and seed 0, no lineage,
     /// no training facts); set the rest with struct update syntax.
     pub fn new(obs: ObsSpec, actions: ActionSpec, hidden: Vec<usize>) -> ModelMeta {
         ModelMeta {
