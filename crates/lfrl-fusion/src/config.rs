@@ -114,7 +114,7 @@ pub enum Normalization {
     /// `s - min s`, then `p = s / sum s`: every vector shifted so its smallest entry is 0. The
     /// confidence depends only on how the actions' scores differ, not on their offset or scale;
     /// the paper's example still gives the shared model the larger weight (0.78). The weights
-    /// are smoother and the labels fit better, but the shared models are worse priors (README,
+    /// are smoother and the labels fit better, but the shared models are worse priors (docs/results.md,
     /// "Fusion fit against prior"): the offset is information, since a model that predicts a
     /// collision has a negative Q-value, and `Shift` trusts it.
     MinShift,
@@ -148,7 +148,7 @@ impl clap::ValueEnum for Normalization {
 pub enum StudentInit {
     /// From the parameters of the input model with the largest mean weight, when it has the
     /// new model's layer sizes and no feature extractor; random otherwise. A better fit, but
-    /// the model keeps its teacher's trained parameters and is a worse prior (README, "Fusion
+    /// the model keeps its teacher's trained parameters and is a worse prior (docs/results.md, "Fusion
     /// fit against prior").
     Teacher,
     /// Random (He-uniform) parameters from the fusion seed (the default).
@@ -189,7 +189,7 @@ pub enum LrSchedule {
     /// Cosine from `learning_rate` at the first epoch to 0 after `max_epochs` (SGDR without
     /// restarts): the late small steps settle the fine structure the greedy actions need.
     /// Use it with `patience: 0`, or early stopping ends it before the small steps. A better
-    /// fit and a worse prior (README, "Fusion fit against prior").
+    /// fit and a worse prior (docs/results.md, "Fusion fit against prior").
     Cosine,
 }
 
@@ -234,7 +234,7 @@ pub struct FusionConfig {
     /// divergence from `softmax(label / T)` to `softmax(output / T)` per sample (Rusu et al.
     /// 2016). 0 (the default): the paper's MSE alone. It keeps the order of near-tied
     /// Q-values, and so the greedy actions, which the MSE alone blurs; as a prior, its shared
-    /// models are better in some arenas and worse in others (README, "Fusion fit against
+    /// models are better in some arenas and worse in others (docs/results.md, "Fusion fit against
     /// prior").
     pub kl_weight: f32,
     /// T of the policy-distillation term, in Q units (reward x reward_scale); > 0.
@@ -276,7 +276,7 @@ impl Default for FusionConfig {
             // 500 epochs leave room for the fits that still improve late (a private fused with
             // a shared model); early stopping ends the others. Batch 64 fits better than 128 at
             // the same cost per epoch. The options that fit the labels better made no prior
-            // better on every count. Measured in the README's "Fusion fit against prior".
+            // better on every count. Measured in docs/results.md, "Fusion fit against prior".
             max_epochs: 500,
             patience: 40,
             batch_size: 64,

@@ -63,7 +63,7 @@
 //!    else of the first private, or [`FusionConfig::hidden`]) trained by Adam on the MSE to the
 //!    labels, mini-batches of [`FusionConfig::batch_size`], early stopping on a held-out share
 //!    (the best epoch's parameters are kept). Options that fit better, measured as priors in
-//!    the README's "Fusion fit against prior": [`FusionConfig::kl_weight`] adds
+//!    "Fusion fit against prior" in docs/results.md: [`FusionConfig::kl_weight`] adds
 //!    the policy-distillation KL divergence between the softmaxes of labels and outputs at
 //!    [`FusionConfig::kl_temperature`], which weighs the order of near-tied actions (Q-values'
 //!    action gaps are small against their spread: median 0.2 against 3.7 on uniform samples);
@@ -80,7 +80,7 @@
 //! exactly as the paper writes them, others get their smallest entry moved to 0, so a model
 //! that predicts a collision (a negative Q-value) weighs more. [`Normalization::MinShift`]
 //! subtracts every vector's smallest entry: confidences then ignore the Q-values' offset, the
-//! labels fit better and the shared models transfer worse (measured in the README).
+//! labels fit better and the shared models transfer worse (measured in docs/results.md).
 //! [`Normalization::Softmax`] uses `softmax(s / T)` instead. Degenerate cases: `0 ln 0 = 0`;
 //! all-equal scores (also all zero) give `c = 1`; a single action gives `c = 1`; when every
 //! `1 - c_j` is 0 the weights are equal (`1 / n`); non-finite Q-values are refused with the

@@ -78,9 +78,9 @@ pub const MAX_BATCH: usize = 1 << 20;
 /// model file), the `states` limit of model files.
 pub const MAX_KEEP_STATES: usize = 1_000_000;
 /// States the robots of `lfrl lifelong` and `lfrl reproduce` keep when their fusions sample
-/// visited states (and what the README recommends for `lfrl train --keep-states`): 10,000
+/// visited states (and what docs/guide.md recommends for `lfrl train --keep-states`): 10,000
 /// observations, 1.1 MB of the model file (the network is 26 KB). Fewer fused worse shared
-/// models (README, "Fusing on the states robots visit").
+/// models (docs/results.md, "Retention: fusing on the states robots visit").
 pub const DEFAULT_KEEP_STATES: usize = 10_000;
 /// RNG stream (of ChaCha8 seeded with the run's seed) that draws the kept states; training
 /// draws from stream 0.

@@ -1,5 +1,5 @@
 //! The environment: the robot driven through a world, laser noise, observation, reward and
-//! episode rules (ML-2018 `environment_stage_N.py`; the README's "The arenas" summarizes them).
+//! episode rules (ML-2018 `environment_stage_N.py`; docs/arenas.md summarizes them).
 
 use std::f64::consts::{PI, TAU};
 use std::sync::OnceLock;

@@ -3,7 +3,7 @@
 //! three test arenas after the paper's Test-Env-1..3 (`test1`..`test3`). Geometry and ray casts
 //! run on rapier2d; arenas are TOML data (`arenas/*.toml`, embedded); observation, reward and
 //! episode rules follow ML-2018 `environment_stage_N.py` of ROBOTIS `turtlebot3_machine_learning`
-//! (the README's "The arenas" summarizes them).
+//! (docs/arenas.md summarizes them).
 //!
 //! ```
 //! use lfrl_sim::{ArenaSpec, Env, SimConfig, N_ACTIONS};

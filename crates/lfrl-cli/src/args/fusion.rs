@@ -53,7 +53,7 @@ pub struct FusionFlags {
     pub init: Option<StudentInit>,
     /// Weight of the policy-distillation (KL) term beside the MSE; 0 trains on the paper's MSE
     /// alone. A better fit of the greedy actions; as a prior, better in some arenas and worse
-    /// in others (README) [default: 0].
+    /// in others (docs/results.md) [default: 0].
     #[arg(long, value_name = "W")]
     pub kl_weight: Option<f32>,
     /// Temperature of the policy-distillation term, in Q-value units [default: 0.1].

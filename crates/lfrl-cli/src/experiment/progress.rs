@@ -45,7 +45,7 @@ struct Counts {
 
 /// The env steps a fusion epoch counts for on the progress bar: its Adam steps over the
 /// training samples, at the cost of DQN steps (one simulator step and one update of batch 64
-/// each): 1/128 step per sample, the README's measured ratio, scaled by the student's
+/// each): 1/128 step per sample, the measured ratio of docs/results.md, scaled by the student's
 /// parameters against the default 64-64 network's.
 pub fn fusion_epoch_work(config: &FusionConfig) -> u64 {
     use lfrl_rl::network::{layer_sizes, parameter_count};
