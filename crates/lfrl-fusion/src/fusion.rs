@@ -170,24 +170,13 @@ pub fn fuse_with_threads(
     let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
     // Visited states: how many, and how many generated beside them. The samples count from
     // here on is the one the fusion takes.
-    let (n_visited, n_generated) = if config.sampling.uses_states() {
-        let states: usize = models.iter().map(|m| m.n_states()).sum();
-        let names: Vec<&str> = inputs.iter().map(|(i, _)| i.name.as_str()).collect();
-        sample_counts(config, states, &names)?
-    } else {
-        (0, config.samples)
-    };
+    let (n_visited, n_generated) = visited_and_generated(config, &inputs)?;
     let config = &FusionConfig { samples: n_visited + n_generated, ..config.clone() };
     config.check_memory(n_models, n_inputs, n_actions)?;
     // Distillation trains on batches of at most the training samples.
     let batch = config.batch_size.min(config.samples - config.held_out());
     lfrl_rl::network::check_batch_bytes(&sizes, batch).map_err(Error::config_of)?;
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .start_handler(|_| lfrl_rl::network::set_flush_to_zero())
-        .build()
-        .map_err(|e| Error::Threads { threads, reason: e.to_string() })?;
-    lfrl_rl::network::set_flush_to_zero();
+    let pool = fusion_pool(threads)?;
 
     // Generate samples, or take the visited states (and uniform samples beside them, mixed).
     // x: [K, n_inputs]
@@ -301,6 +290,28 @@ fn check_inputs<'a>(
         check_fedavg(&inputs, &hidden)?;
     }
     Ok(Checked { inputs, reward_scale, gamma, generation, hidden })
+}
+
+/// How many of the samples are the inputs' visited states and how many are generated beside them.
+fn visited_and_generated(config: &FusionConfig, inputs: &[(&FusionInput, InputRole)]) -> Result<(usize, usize), Error> {
+    if !config.sampling.uses_states() {
+        return Ok((0, config.samples));
+    }
+    let states: usize = inputs.iter().map(|(i, _)| i.model.n_states()).sum();
+    let names: Vec<&str> = inputs.iter().map(|(i, _)| i.name.as_str()).collect();
+    sample_counts(config, states, &names)
+}
+
+/// The pool of sampling and scoring (flush-to-zero on every thread and on the calling one, as
+/// training sets it).
+fn fusion_pool(threads: usize) -> Result<rayon::ThreadPool, Error> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .start_handler(|_| lfrl_rl::network::set_flush_to_zero())
+        .build()
+        .map_err(|e| Error::Threads { threads, reason: e.to_string() })?;
+    lfrl_rl::network::set_flush_to_zero();
+    Ok(pool)
 }
 
 /// The K samples, visited states first (then shuffled among the generated ones when states are
