@@ -16,7 +16,7 @@ pub use crate::config::{
     Backend, DEFAULT_KEEP_STATES, DqnConfig, EpsilonSchedule, MAX_BATCH, MAX_KEEP_STATES, MAX_REPLAY_BYTES,
     STATES_STREAM,
 };
-use crate::config::{CANDLE_MISSING, check_replay_bytes, network_sizes};
+use crate::config::{check_replay_bytes, network_sizes};
 use crate::model_file::{ModelFile, ModelMeta};
 #[cfg(feature = "candle")]
 use crate::network::CandleMlp;
@@ -158,7 +158,9 @@ fn make_network(dqn: &DqnConfig, params: MlpParams) -> Result<Box<dyn QNetwork>>
         #[cfg(feature = "candle")]
         Backend::Candle => Box::new(CandleMlp::new(params, dqn.optimizer.clone())?),
         #[cfg(not(feature = "candle"))]
-        Backend::Candle => return Err(Error::InvalidConfig { field: "backend", reason: CANDLE_MISSING.into() }),
+        Backend::Candle => {
+            return Err(Error::InvalidConfig { field: "backend", reason: crate::config::CANDLE_MISSING.into() });
+        }
     })
 }
 
