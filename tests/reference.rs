@@ -2,7 +2,9 @@
 //! row of these runs fails here, so results change only on purpose (then update the table below
 //! from the test's output, and say why in the commit).
 //!
-//! Each run is the paper's experiment at a tiny budget (3,000 steps a run, 1,000 fusion samples):
+//! Every run is `--recipe paper`: the paper's method as this project first built it, which must
+//! stay bit for bit what it was (the table was made with the binary of commit 7105591, before
+//! recipes existed). Each run is the paper's experiment at a tiny budget (3,000 steps a run, 1,000 fusion samples):
 //! the lifelong loop with its retention evaluation, Table 1 (which runs the loop again and trains
 //! the test arenas from every model) and Fig. 8's transfer (scratch, parameters, features). Wall
 //! times and output paths are the only columns left out.
@@ -171,6 +173,8 @@ fn lifelong_seed_1_gives_its_reference_bytes() {
             "1000",
             "--retention-episodes",
             "20",
+            "--recipe",
+            "paper",
             "--quiet",
             "--out",
             out_s,
@@ -192,6 +196,8 @@ fn lifelong_seed_1_gives_its_reference_bytes() {
             "3000",
             "--from",
             shared.to_str().unwrap(),
+            "--recipe",
+            "paper",
             "--quiet",
             "--out",
             tr.to_str().unwrap(),
@@ -217,6 +223,8 @@ fn table1_seed_1_gives_its_reference_bytes() {
             "3000",
             "--samples",
             "1000",
+            "--recipe",
+            "paper",
             "--quiet",
             "--out",
             out.to_str().unwrap(),

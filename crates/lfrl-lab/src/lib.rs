@@ -33,6 +33,7 @@ pub use crate::batch::run_batch;
 pub use crate::error::{Error, Result};
 pub use crate::observer::{Observer, Silent};
 pub use crate::partial::Partial;
+pub use crate::recipe::{Recipe, UnknownRecipe};
 pub use crate::runs::{Run, RunResult, Settings, mean, mean_std};
 pub use crate::seeds::{MAX_ROBOTS, MAX_SEEDS, SeedsError, seeds};
 
@@ -48,6 +49,7 @@ mod batch;
 mod error;
 mod observer;
 mod partial;
+mod recipe;
 mod runs;
 mod seeds;
 

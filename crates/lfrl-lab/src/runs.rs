@@ -2,18 +2,22 @@
 //! run measured ([`run_batch`](crate::run_batch) trains them).
 
 use lfrl_fusion::FusionConfig;
-use lfrl_rl::{DqnConfig, EpsilonSchedule, ModelFile, Start, TrainOutcome, TrainRequest};
+use lfrl_rl::{DqnConfig, ModelFile, Start, TrainOutcome, TrainRequest};
 use lfrl_sim::{ArenaSpec, DT, SimConfig};
 use serde::Serialize;
 
 use crate::approach::Approach;
+use crate::recipe::Recipe;
 
 /// The experiments' settings shared by every run.
 #[derive(Clone, Debug, Serialize)]
 pub struct Settings {
+    /// The recipe the transfer runs and fusions follow ([`Recipe`]).
+    pub recipe: Recipe,
     /// DQN of runs from scratch (the defaults with the budget applied).
     pub dqn: DqnConfig,
-    /// DQN of parameter-transfer runs: the same with [`EpsilonSchedule::parameter_transfer`].
+    /// DQN of parameter-transfer runs: the same with the recipe's exploration and
+    /// `[dqn.transfer]` ([`Recipe::transfer_dqn`]).
     pub dqn_transfer: DqnConfig,
     /// The simulator of every run.
     pub sim: SimConfig,
@@ -24,15 +28,28 @@ pub struct Settings {
 }
 
 impl Settings {
-    /// Runs of `steps` environment steps, fusions with `fusion`, on `threads` threads (all cores
-    /// when `None`). When fusion samples visited states, every run keeps
-    /// [`DEFAULT_KEEP_STATES`](lfrl_rl::DEFAULT_KEEP_STATES) of them.
+    /// [`Settings::with_recipe`] of the paper's recipe.
     pub fn new(steps: u64, fusion: FusionConfig, threads: Option<usize>) -> Settings {
-        let keep_states = if fusion.sampling.uses_states() { lfrl_rl::DEFAULT_KEEP_STATES } else { 0 };
+        Settings::with_recipe(Recipe::Paper, steps, fusion, threads)
+    }
+
+    /// Runs of `steps` environment steps, transfers as `recipe` does them, fusions with
+    /// `fusion`, on `threads` threads (all cores when `None`). When fusion samples visited
+    /// states ([`Recipe::keeps_states`]), every run keeps
+    /// [`DEFAULT_KEEP_STATES`](lfrl_rl::DEFAULT_KEEP_STATES) of them.
+    pub fn with_recipe(recipe: Recipe, steps: u64, fusion: FusionConfig, threads: Option<usize>) -> Settings {
+        let keep_states = if recipe.keeps_states(&fusion) { lfrl_rl::DEFAULT_KEEP_STATES } else { 0 };
         let dqn = DqnConfig { total_timesteps: steps, keep_states, ..DqnConfig::default() };
-        let dqn_transfer = DqnConfig { epsilon: EpsilonSchedule::parameter_transfer(), ..dqn.clone() };
+        let dqn_transfer = recipe.transfer_dqn(&dqn);
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        Settings { dqn, dqn_transfer, sim: SimConfig::default(), fusion, threads: threads.unwrap_or(cores).max(1) }
+        Settings {
+            recipe,
+            dqn,
+            dqn_transfer,
+            sim: SimConfig::default(),
+            fusion,
+            threads: threads.unwrap_or(cores).max(1),
+        }
     }
 
     /// A run from scratch.

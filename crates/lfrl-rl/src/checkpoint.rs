@@ -201,6 +201,9 @@ impl Run {
         self.epsilon = saved.epsilon;
         self.losses = saved.losses;
         self.episodes = saved.episodes;
+        if self.jumpstart.is_some() {
+            self.jumpstart = crate::transfer::JumpStart::replayed(&request.dqn.transfer, &self.episodes.returns);
+        }
         self.steps_done = saved.steps_done;
         Ok(())
     }

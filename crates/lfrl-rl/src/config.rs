@@ -129,6 +129,9 @@ pub struct DqnConfig {
     /// not depend on it. 0 (the default here): none, and the file is what it was before states
     /// existed. `lfrl fuse --sampling visited` labels these observations.
     pub keep_states: usize,
+    /// What a run that starts from a trained model does to keep what it knows (`[dqn.transfer]`;
+    /// every default off, and a run from scratch ignores it).
+    pub transfer: crate::transfer::TransferConfig,
 }
 
 impl Default for DqnConfig {
@@ -151,6 +154,7 @@ impl Default for DqnConfig {
             stop_at_requirement: false,
             metrics_interval: 5_000,
             keep_states: 0,
+            transfer: crate::transfer::TransferConfig::default(),
         }
     }
 }
@@ -169,6 +173,7 @@ impl DqnConfig {
         if !self.backend.is_available() {
             return invalid("backend", CANDLE_MISSING.into());
         }
+        self.transfer.validate()?;
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return invalid("hidden", format!("sizes must be positive, got {:?}", self.hidden));
         }

@@ -27,6 +27,7 @@ use crate::provenance::{PrivateOrigin, Provenance};
 use crate::qfunction::FeatureExtractor;
 use crate::td::{LossMean, TdUpdate};
 pub use crate::td::{TdLoss, TdStats};
+use crate::transfer::{JumpStart, Prior};
 use crate::{Error, Result};
 
 /// Exploration rate at `global_step` for the linear schedule (cleanrl's `linear_schedule`).
@@ -259,6 +260,10 @@ pub(crate) struct Run {
     /// Environment steps taken.
     pub(crate) steps_done: u64,
     pub(crate) clock: Clock,
+    /// The model the run started from, when `[dqn.transfer]` needs its Q-values.
+    prior: Option<Prior>,
+    /// The jump-start curriculum, with a prior and `transfer.jumpstart_steps`.
+    pub(crate) jumpstart: Option<JumpStart>,
 }
 
 impl Run {
@@ -304,6 +309,8 @@ impl Run {
             losses: LossMean::default(),
             steps_done: 0,
             clock,
+            prior: if dqn.transfer.is_active() { Prior::of(start, dqn.batch_size) } else { None },
+            jumpstart: if matches!(start, Start::Scratch) { None } else { JumpStart::new(&dqn.transfer) },
         })
     }
 
@@ -325,12 +332,18 @@ impl Run {
                 let duration = exploration_fraction * dqn.total_timesteps as f32;
                 self.epsilon = linear_schedule(start_e, end_e, duration, global_step as f32);
             }
-            let explore = self.rng.random::<f32>() < self.epsilon;
-            let action = if explore {
-                self.rng.random_range(0..N_ACTIONS)
-            } else {
-                self.q_network.forward(&self.obs, 1, &mut self.q_one);
-                greedy_action(&self.q_one)
+            let prior_acts = self.prior.is_some() && prior_drives(dqn, global_step, &self);
+            let (action, q_values) = match self.prior.as_mut().filter(|_| prior_acts) {
+                Some(prior) => (prior.act(&self.obs), false),
+                None => {
+                    let explore = self.rng.random::<f32>() < self.epsilon;
+                    if explore {
+                        (self.rng.random_range(0..N_ACTIONS), false)
+                    } else {
+                        self.q_network.forward(&self.obs, 1, &mut self.q_one);
+                        (greedy_action(&self.q_one), true)
+                    }
+                }
             };
             if let Some(log) = &mut self.state_log {
                 log.push(self.env.observation()); // the state `obs` was observed from
@@ -338,7 +351,7 @@ impl Run {
             let step = self.env.step(action);
             self.inputs.observe(self.env.observation(), &mut self.next_obs);
             if recording {
-                observer.on_step(&self.env, action, (!explore).then_some(&self.q_one), self.epsilon, &step);
+                observer.on_step(&self.env, action, q_values.then_some(&self.q_one), self.epsilon, &step);
             }
 
             // Store transition. Truncation is not termination: the target still bootstraps.
@@ -348,10 +361,13 @@ impl Run {
             if step.terminated || step.truncated {
                 let report = self.episodes.end_episode(global_step + 1, &step, self.epsilon, &self.clock);
                 observer.on_episode_end(&report);
+                if let Some(jumpstart) = &mut self.jumpstart {
+                    jumpstart.on_episode(&self.episodes.returns);
+                }
                 if let EpsilonSchedule::PerEpisode { decay, end_e, .. } = dqn.epsilon {
                     self.epsilon = (self.epsilon * decay).max(end_e);
                 }
-                if dqn.target_network_frequency == 0 {
+                if dqn.target_network_frequency == 0 && global_step >= dqn.transfer.target_hold_steps {
                     sync_target(&mut self.target_params, self.q_network.params(), dqn.tau);
                 }
                 self.inputs.observe(self.env.reset(None), &mut self.obs);
@@ -368,13 +384,16 @@ impl Run {
             }
 
             // Learn.
-            if global_step >= dqn.learning_starts && global_step % dqn.train_frequency == 0 && !self.replay.is_empty() {
-                self.replay.sample(&mut self.rng, &mut self.td_update.batch);
-                self.losses.add(self.td_update.step(dqn, self.q_network.as_mut(), &self.target_params));
+            let first_update = dqn.learning_starts.max(dqn.transfer.prefill_steps);
+            if global_step >= first_update && global_step % dqn.train_frequency == 0 && !self.replay.is_empty() {
+                self.learn(dqn, global_step, first_update);
             }
 
             // Sync target.
-            if dqn.target_network_frequency > 0 && (global_step + 1) % dqn.target_network_frequency == 0 {
+            if dqn.target_network_frequency > 0
+                && (global_step + 1) % dqn.target_network_frequency == 0
+                && global_step >= dqn.transfer.target_hold_steps
+            {
                 sync_target(&mut self.target_params, self.q_network.params(), dqn.tau);
             }
 
@@ -403,6 +422,21 @@ impl Run {
         Ok(self.finish(request, false))
     }
 
+    /// One TD update on a sampled batch, with `[dqn.transfer]`'s learning-rate warm-up and
+    /// kickstarting loss when they are on.
+    fn learn(&mut self, dqn: &DqnConfig, global_step: u64, first_update: u64) {
+        let transfer = &dqn.transfer;
+        if transfer.lr_warmup_steps > 0 && global_step <= first_update + transfer.lr_warmup_steps {
+            let share = transfer.lr_share_at(global_step, first_update);
+            self.q_network.set_learning_rate(dqn.optimizer.learning_rate * share);
+        }
+        self.replay.sample(&mut self.rng, &mut self.td_update.batch);
+        let weight = transfer.kickstart_weight_at(global_step);
+        let kickstart = self.prior.as_mut().filter(|_| weight > 0.0).map(|prior| (prior, weight));
+        let stats = self.td_update.step(dqn, self.q_network.as_mut(), &self.target_params, kickstart);
+        self.losses.add(stats);
+    }
+
     /// The trained model with its metadata (and its kept states), and the run's figures.
     fn finish(self, request: &TrainRequest, stopped: bool) -> TrainOutcome {
         let states = kept_states(self.state_log.as_ref(), request.dqn.keep_states, request.seed);
@@ -420,6 +454,13 @@ impl Run {
             stopped,
         }
     }
+}
+
+/// Whether the prior acts at `global_step` instead of the learner: during the warm-up
+/// (`transfer.prefill_steps`) and the jump-start's first steps of every episode.
+fn prior_drives(dqn: &DqnConfig, global_step: u64, run: &Run) -> bool {
+    global_step < dqn.transfer.prefill_steps
+        || run.jumpstart.as_ref().is_some_and(|j| run.episodes.length < j.horizon())
 }
 
 /// The model file of `params` after `run.steps_done` steps of `request`.

@@ -67,5 +67,7 @@ mod qfunction;
 mod replay;
 mod td;
 mod tensors;
+mod transfer;
 
 pub use crate::replay::{Batch, ReplayBuffer, StateLog};
+pub use crate::transfer::{JUMPSTART_WINDOW, TransferConfig};

@@ -304,6 +304,9 @@ pub trait QNetwork: Send {
     /// If `params` has other layer sizes than the network.
     fn set_params(&mut self, params: &MlpParams);
 
+    /// Set the optimizer's step size (a learning-rate schedule); the optimizer's moments stay.
+    fn set_learning_rate(&mut self, learning_rate: f32);
+
     /// Q-values of `obs` `[batch, n_in]` into `q` `[batch, n_out]`.
     fn forward(&mut self, obs: &[f32], batch: usize, q: &mut [f32]);
 

@@ -8,6 +8,7 @@ use crate::config::DqnConfig;
 use crate::network::{
     ForwardScratch, GradientSupport, LossKind, MlpParams, OptimizerConfig, OutputLoss, QNetwork, forward, greedy_action,
 };
+use crate::transfer::{KickstartLoss, Prior};
 
 /// The TD loss of one batch, `mean_b loss(Q(obs_b)[actions_b] - targets_b)`: only the taken
 /// action's output has a gradient ([`GradientSupport::OnePerRow`]). [`LossKind::Mse`] is the
@@ -133,7 +134,15 @@ impl TdUpdate {
     /// One TD step on the sampled `batch`: `target = r + gamma * (1 - terminated) * Q'(s',
     /// a*)`, with `a*` the online network's greedy action (Double DQN) or the target's; returns
     /// the loss and the batch's statistics, before the step.
-    pub(crate) fn step(&mut self, dqn: &DqnConfig, q_network: &mut dyn QNetwork, target_params: &MlpParams) -> TdStats {
+    /// With `kickstart` (the prior and the loss's weight), the loss adds `[dqn.transfer]`'s
+    /// kickstarting term ([`KickstartLoss`]); the statistics are the TD loss's either way.
+    pub(crate) fn step(
+        &mut self,
+        dqn: &DqnConfig,
+        q_network: &mut dyn QNetwork,
+        target_params: &MlpParams,
+        kickstart: Option<(&mut Prior, f32)>,
+    ) -> TdStats {
         let (batch, b) = (&self.batch, dqn.batch_size);
         forward(target_params, &batch.next_obs, b, &mut self.scratch, &mut self.q_next);
         if dqn.double_dqn {
@@ -148,10 +157,20 @@ impl TdUpdate {
             };
             self.td_target[i] = batch.rewards[i] + dqn.gamma * (1.0 - batch.terminated[i]) * next_value;
         }
-        let td_loss = RecordedTdLoss {
-            loss: TdLoss::new(&dqn.optimizer, &batch.actions, &self.td_target),
-            stats: Default::default(),
-        };
+        let loss = TdLoss::new(&dqn.optimizer, &batch.actions, &self.td_target);
+        if let Some((prior, weight)) = kickstart {
+            prior.values(&batch.obs, b);
+            let kickstart = KickstartLoss {
+                td: loss,
+                prior: &prior.q_batch,
+                weight,
+                temperature: dqn.transfer.kickstart_temperature,
+                stats: Default::default(),
+            };
+            q_network.train_step(&batch.obs, b, &kickstart);
+            return kickstart.stats.get();
+        }
+        let td_loss = RecordedTdLoss { loss, stats: Default::default() };
         q_network.train_step(&batch.obs, b, &td_loss);
         td_loss.stats.get()
     }

@@ -80,6 +80,8 @@ pub struct FusionFlags {
     /// is added to each run's seed.
     #[arg(long, value_name = "FILE.json")]
     pub fusion_config: Option<PathBuf>,
+    #[command(flatten)]
+    pub recipe: super::RecipeFlag,
 }
 
 /// `--seed` of `fuse` and `cloud evolve|run` (the experiments seed their fusions from their
@@ -102,9 +104,10 @@ impl FusionFlags {
     /// [`FusionFlags::config`] with `--seed` over the file's seed, and which flags set which
     /// fields (for the checks the fusion makes with the inputs).
     pub fn resolve(&self, seed: Option<FusionSeed>) -> Result<(FusionConfig, Flags)> {
+        let base = self.recipe.recipe.fusion();
         let mut config = match &self.fusion_config {
-            Some(path) => read_fusion_config(path)?,
-            None => FusionConfig::default(),
+            Some(path) => read_fusion_config(path, &base)?,
+            None => base,
         };
         let seed = seed.and_then(|s| s.seed);
         let flags = self.apply(&mut config, seed)?;
@@ -181,9 +184,9 @@ fn set<T>(field: &mut T, value: Option<T>) {
     }
 }
 
-/// A `--fusion-config` file: a JSON object of `FusionConfig` fields (the others default), not
-/// yet validated.
-pub fn read_fusion_config(path: &Path) -> Result<FusionConfig> {
+/// A `--fusion-config` file: a JSON object of `FusionConfig` fields over `base` (the recipe's),
+/// not yet validated.
+pub fn read_fusion_config(path: &Path, base: &FusionConfig) -> Result<FusionConfig> {
     let text = lfrl_sim::read_capped_to_string(path, crate::inputs::MAX_TEXT_FILE_BYTES, "a fusion config file")
         .with_context(|| format!("cannot read --fusion-config {}", path.display()))?;
     // serde also takes a struct from a JSON array (`[]` would be all defaults).
@@ -193,7 +196,14 @@ pub fn read_fusion_config(path: &Path) -> Result<FusionConfig> {
             path.display()
         );
     }
-    serde_json::from_str(&text).with_context(|| format!("--fusion-config {} is not a fusion config", path.display()))
+    let not_a_config = || format!("--fusion-config {} is not a fusion config", path.display());
+    let given: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&text).with_context(not_a_config)?;
+    let serde_json::Value::Object(mut merged) = serde_json::to_value(base).context("the recipe's fusion config")?
+    else {
+        bail!("the recipe's fusion config is not a JSON object");
+    };
+    merged.extend(given);
+    serde_json::from_value(serde_json::Value::Object(merged)).with_context(not_a_config)
 }
 
 #[cfg(test)]

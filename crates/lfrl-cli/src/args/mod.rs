@@ -7,17 +7,20 @@
 //! - `sim.rs`: [`SimFlags`] (`train`, `eval`, `rollout`).
 //! - `fusion.rs`: [`FusionFlags`] (`fuse`, `cloud evolve|run`, `lifelong`, `reproduce`).
 //! - `output.rs`: [`Json`], [`Quiet`], [`ModelOut`], [`McapOut`].
+//! - `recipe.rs`: [`RecipeFlag`] (in [`TrainingFlags`] and [`FusionFlags`]).
 //! - `names.rs`: [`Flags`].
 
 mod fusion;
 mod names;
 mod output;
+mod recipe;
 mod sim;
 mod training;
 
 pub use fusion::{FusionFlags, FusionSeed};
 pub use names::Flags;
 pub use output::{Json, McapOut, ModelOut, Quiet};
+pub use recipe::RecipeFlag;
 pub use sim::SimFlags;
 pub use training::{JobFlags, TrainingFlags};
 

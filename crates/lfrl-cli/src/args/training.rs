@@ -58,6 +58,8 @@ pub struct TrainingFlags {
     /// Record this robot in the trained models' lineage.
     #[arg(long, value_name = "NAME", value_parser = crate::store_input::parse_robot)]
     pub robot: Option<String>,
+    #[command(flatten)]
+    pub recipe: super::RecipeFlag,
 }
 
 /// The flags of a training job that `train --resume` takes too.

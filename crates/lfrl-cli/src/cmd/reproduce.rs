@@ -131,8 +131,9 @@ fn table1_job(args: &Table1Args) -> Result<Table1Job> {
     let fusion = args.fusion.config()?;
     let runs_per_seed = table1::Plan::runs_per_seed(envs.len(), tests.len());
     let seeds = experiment::seeds(c.seed, c.seeds, runs_per_seed, fusion.seed)?;
-    let settings = Settings::new(args.steps, fusion, c.threads);
-    let test_settings = Settings::new(args.test_steps, settings.fusion.clone(), c.threads);
+    let recipe = args.fusion.recipe.recipe;
+    let settings = Settings::with_recipe(recipe, args.steps, fusion, c.threads);
+    let test_settings = Settings::with_recipe(recipe, args.test_steps, settings.fusion.clone(), c.threads);
     args.store.check(&seeds)?;
     let dir = experiment::out_dir(c.out.as_deref(), "table1", c.force)?;
     let store = args.store.base(&dir, &seeds, c.force)?;
@@ -389,7 +390,8 @@ fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
     let test = crate::inputs::load_arena(&args.env)?;
     let fusion = args.fusion.config()?;
     let seeds = experiment::seeds(c.seed, c.seeds, 3, fusion.seed)?;
-    let settings = Settings::new(args.test_steps, fusion, c.threads);
+    let recipe = args.fusion.recipe.recipe;
+    let settings = Settings::with_recipe(recipe, args.test_steps, fusion, c.threads);
     let mut warnings = Vec::new();
     // A given shared model is checked before the output folder is made.
     if args.from.is_some()
@@ -411,7 +413,7 @@ fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
         None => SharedSource::Lifelong {
             envs: args.envs.iter().map(|n| crate::inputs::load_arena(n)).collect::<Result<Vec<_>>>()?,
             seed: c.seed,
-            settings: Settings::new(args.steps, settings.fusion.clone(), c.threads),
+            settings: Settings::with_recipe(recipe, args.steps, settings.fusion.clone(), c.threads),
             store: String::new(), // in the output folder by default, set once it is made
         },
     };

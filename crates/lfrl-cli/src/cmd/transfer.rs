@@ -10,8 +10,9 @@ use crate::training::{Job, Plan};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Mode {
-    /// The shared model is the initial Q-network ("initial actor network"); exploration starts
-    /// at 0.1 instead of 1.0 and decays over the first 10% of the budget.
+    /// The shared model is the initial Q-network ("initial actor network"), trained as --recipe
+    /// says (paper: exploration from 0.1 instead of 1.0, decaying over the first 10% of the
+    /// budget).
     Params,
     /// The shared model is a frozen feature extractor: its 5 Q-values are appended to the 28
     /// inputs of a new network (the paper's Fig. 5), which the output file embeds.
@@ -44,15 +45,6 @@ pub fn run(args: Args) -> Result<()> {
 fn job(args: &Args) -> Result<Job> {
     let mut flags = Flags::default();
     let mut config = args.training.config(&mut flags)?;
-    let (mut start_e, mut exploration_fraction) = (args.training.start_e, args.training.exploration_fraction);
-    if args.mode == Mode::Params
-        && let EpsilonSchedule::Linear { start_e: s, exploration_fraction: f, .. } =
-            EpsilonSchedule::parameter_transfer()
-    {
-        start_e = start_e.or(Some(s));
-        exploration_fraction = exploration_fraction.or(Some(f));
-    }
-    crate::training::apply_exploration(&mut config.dqn, start_e, exploration_fraction, &mut flags)?;
     // Errors about the model name the flag of `train` it becomes; say which.
     let (init, features, from_as) = match args.mode {
         Mode::Params => (Some(args.from.as_path()), None, "--mode params trains with it as --init"),
@@ -60,6 +52,16 @@ fn job(args: &Args) -> Result<Job> {
     };
     let from_as = || format!("--from {} ({from_as})", args.from.display());
     let start = crate::training::resolve_start(init, features, &config.sim, false).with_context(from_as)?;
+    let recipe = args.training.recipe;
+    recipe.apply_to_transfer(&mut config.dqn, &start, args.training.config.as_deref())?;
+    let (mut start_e, mut exploration_fraction) = (args.training.start_e, args.training.exploration_fraction);
+    if args.mode == Mode::Params
+        && let EpsilonSchedule::Linear { start_e: s, exploration_fraction: f, .. } = recipe.recipe.transfer_epsilon()
+    {
+        start_e = start_e.or(Some(s));
+        exploration_fraction = exploration_fraction.or(Some(f));
+    }
+    crate::training::apply_exploration(&mut config.dqn, start_e, exploration_fraction, &mut flags)?;
     crate::training::apply_hidden(&mut config.dqn, args.training.hidden.as_deref(), &start, &mut flags)
         .with_context(from_as)?;
     Job::new(Plan {

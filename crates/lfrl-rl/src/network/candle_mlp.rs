@@ -207,6 +207,13 @@ impl QNetwork for CandleMlp {
         &self.params
     }
 
+    fn set_learning_rate(&mut self, learning_rate: f32) {
+        self.opt.learning_rate = learning_rate;
+        if let CandleOptimizer::Adam(adam) = &mut self.optimizer {
+            adam.set_learning_rate(f64::from(learning_rate));
+        }
+    }
+
     fn set_params(&mut self, params: &MlpParams) {
         self.params.assert_replaceable_by(params);
         let result = (|| -> candle_core::Result<()> {

@@ -327,6 +327,10 @@ impl QNetwork for FastMlp {
         &self.params
     }
 
+    fn set_learning_rate(&mut self, learning_rate: f32) {
+        FastMlp::set_learning_rate(self, learning_rate);
+    }
+
     fn set_params(&mut self, params: &MlpParams) {
         self.params.assert_replaceable_by(params);
         for (dst, src) in self.params.tensors_mut().zip(params.tensors()) {

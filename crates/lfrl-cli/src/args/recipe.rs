@@ -1,0 +1,49 @@
+//! `--recipe`: which bundle of transfer and fusion settings the defaults come from
+//! ([`lfrl_lab::Recipe`]).
+
+use std::path::Path;
+
+use anyhow::Result;
+use lfrl_lab::Recipe;
+use lfrl_rl::{DqnConfig, Start};
+
+/// `--recipe paper|lfrl` of `train`, `transfer`, `fuse`, `cloud evolve|run`, `lifelong` and
+/// `reproduce`.
+#[derive(clap::Args, Clone, Copy, Debug)]
+pub struct RecipeFlag {
+    /// Where the defaults of transfer and fusion come from: lfrl (this project's measured best:
+    /// a transfer that keeps what the shared model knows, fusion on the states robots visited
+    /// when they carry them) or paper (the paper's method as first built: exploration from 0.1
+    /// after a transfer, fusion on uniform samples). Flags and --config / --fusion-config
+    /// entries win over it. docs/results.md compares them.
+    #[arg(long, value_name = "RECIPE", default_value = "lfrl", value_parser = parse_recipe)]
+    pub recipe: Recipe,
+}
+
+fn parse_recipe(text: &str) -> Result<Recipe, String> {
+    text.parse().map_err(|e: lfrl_lab::UnknownRecipe| e.to_string())
+}
+
+impl RecipeFlag {
+    /// The recipe's transfer settings in `dqn` for a run from a model's parameters: its
+    /// exploration (unless `--config` sets `[dqn.epsilon]`) and `[dqn.transfer]` (unless
+    /// `--config` has that table). The paper's recipe changes nothing: `train --init` explores
+    /// as its config says, `transfer` as the paper (from 0.1).
+    pub fn apply_to_transfer(&self, dqn: &mut DqnConfig, start: &Start, config: Option<&Path>) -> Result<()> {
+        if self.recipe == Recipe::Paper || !matches!(start, Start::Params { .. }) {
+            return Ok(());
+        }
+        let sets = |key: &str| -> Result<bool> {
+            let Some(path) = config else { return Ok(false) };
+            let table: toml::Table = crate::inputs::read_toml("config", path)?;
+            Ok(table.get("dqn").and_then(|dqn| dqn.get(key)).is_some())
+        };
+        if !sets("epsilon")? {
+            dqn.epsilon = self.recipe.transfer_epsilon();
+        }
+        if !sets("transfer")? {
+            dqn.transfer = self.recipe.transfer();
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,112 @@
+//! [`Recipe`]: the named bundles of transfer and fusion settings. `paper` is the paper's method
+//! as this project first built it, bit for bit; `lfrl` is the best this project measured
+//! (docs/results.md, "Knowledge that carries").
+
+use std::fmt;
+use std::str::FromStr;
+
+use lfrl_fusion::{FusionConfig, Sampling};
+use lfrl_rl::{DqnConfig, EpsilonSchedule, TransferConfig};
+use serde::{Deserialize, Serialize};
+
+/// How a robot takes over a shared model and how the cloud fuses: the defaults of `train
+/// --init`, `transfer --mode params`, `fuse`, `cloud evolve|run`, `lifelong` and `reproduce`
+/// (any flag or config entry still wins over them).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Recipe {
+    /// The paper's: parameter transfer with exploration from 0.1 decaying over the first 10%
+    /// of the budget, nothing else; fusion on uniform samples (Algorithm 2 as written).
+    Paper,
+    /// This project's: the measured best transfer ([`Recipe::transfer`]) and fusion
+    /// ([`Recipe::fusion`]); the experiments' robots keep states for it.
+    #[default]
+    Lfrl,
+}
+
+impl Recipe {
+    /// Every recipe, in the order the results show them.
+    pub const ALL: [Recipe; 2] = [Recipe::Paper, Recipe::Lfrl];
+
+    /// `paper` or `lfrl`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Recipe::Paper => "paper",
+            Recipe::Lfrl => "lfrl",
+        }
+    }
+
+    /// The exploration schedule of a run that starts from a model's parameters.
+    pub fn transfer_epsilon(self) -> EpsilonSchedule {
+        match self {
+            Recipe::Paper => EpsilonSchedule::parameter_transfer(),
+            Recipe::Lfrl => EpsilonSchedule::Linear { start_e: 0.0, end_e: 0.0, exploration_fraction: 0.1 },
+        }
+    }
+
+    /// The `[dqn.transfer]` settings of a run that starts from a model.
+    pub fn transfer(self) -> TransferConfig {
+        match self {
+            Recipe::Paper => TransferConfig::default(),
+            Recipe::Lfrl => TransferConfig::default(),
+        }
+    }
+
+    /// `dqn` for a run that starts from a model's parameters: the recipe's exploration and
+    /// `[dqn.transfer]`.
+    pub fn transfer_dqn(self, dqn: &DqnConfig) -> DqnConfig {
+        DqnConfig { epsilon: self.transfer_epsilon(), transfer: self.transfer(), ..dqn.clone() }
+    }
+
+    /// The fusion settings every flag and `--fusion-config` entry left out takes.
+    pub fn fusion(self) -> FusionConfig {
+        match self {
+            Recipe::Paper => FusionConfig::default(),
+            Recipe::Lfrl => FusionConfig { sampling: Sampling::Mixed, ..FusionConfig::default() },
+        }
+    }
+
+    /// Whether the experiments' robots keep [`DEFAULT_KEEP_STATES`](lfrl_rl::DEFAULT_KEEP_STATES)
+    /// states with `fusion`: when its samples use states (or may: `auto`).
+    pub fn keeps_states(self, fusion: &FusionConfig) -> bool {
+        fusion.sampling.uses_states()
+    }
+}
+
+impl fmt::Display for Recipe {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A text that names no [`Recipe`].
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("unknown recipe `{0}`: expected paper or lfrl")]
+pub struct UnknownRecipe(pub String);
+
+impl FromStr for Recipe {
+    type Err = UnknownRecipe;
+
+    fn from_str(text: &str) -> Result<Recipe, UnknownRecipe> {
+        Recipe::ALL.into_iter().find(|r| r.name() == text).ok_or_else(|| UnknownRecipe(text.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_paper_recipe_is_the_first_builds_defaults() {
+        assert_eq!(Recipe::Paper.fusion(), FusionConfig::default());
+        assert_eq!(Recipe::Paper.transfer(), TransferConfig::default());
+        assert_eq!(Recipe::Paper.transfer_epsilon(), EpsilonSchedule::parameter_transfer());
+        for recipe in Recipe::ALL {
+            assert_eq!(recipe.name().parse::<Recipe>(), Ok(recipe));
+            recipe.fusion().validate().unwrap();
+            recipe.transfer_dqn(&DqnConfig::default()).validate().unwrap();
+        }
+        assert_eq!("Paper".parse::<Recipe>(), Err(UnknownRecipe("Paper".into())));
+        assert_eq!(Recipe::default(), Recipe::Lfrl);
+    }
+}
