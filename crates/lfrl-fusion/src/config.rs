@@ -179,18 +179,24 @@ impl clap::ValueEnum for StudentInit {
     }
 }
 
-/// The learning rate over the epochs.
+/// The learning rate over the epochs (after the warm-up of [`FusionConfig::warmup_epochs`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LrSchedule {
     /// `learning_rate` throughout (the default).
     #[default]
     Constant,
-    /// Cosine from `learning_rate` at the first epoch to 0 after `max_epochs` (SGDR without
-    /// restarts): the late small steps settle the fine structure the greedy actions need.
-    /// Use it with `patience: 0`, or early stopping ends it before the small steps. A better
-    /// fit and a worse prior (docs/results.md, "Fusion fit against prior").
+    /// Cosine from `learning_rate` at the first epoch after the warm-up to 0 after
+    /// `max_epochs` (SGDR without restarts), set once an epoch: the late small steps settle the
+    /// fine structure the greedy actions need. Use it with `patience: 0`, or early stopping
+    /// ends it before the small steps. A better fit and a worse prior at batch 64
+    /// (docs/results.md, "Fusion fit against prior").
     Cosine,
+    /// Reduce on plateau: `learning_rate` until [`FusionConfig::plateau_patience`] epochs pass
+    /// without a held-out MSE better by [`FusionConfig::min_improvement`], then times
+    /// [`FusionConfig::plateau_factor`], again after each such run of epochs
+    /// (`ReduceLROnPlateau` without cooldown).
+    Plateau,
 }
 
 /// Every setting of a fusion. `Default` holds the paper's settings where it has them and
@@ -219,15 +225,42 @@ pub struct FusionConfig {
     pub validation_fraction: f32,
     /// Passes over the training samples (the length of the cosine schedule).
     pub max_epochs: usize,
-    /// Stop after this many epochs without a lower held-out MSE (0: never stop early). The
-    /// best epoch's parameters are kept either way.
+    /// Stop after this many epochs without a lower held-out MSE (0: never stop early), lower by
+    /// [`FusionConfig::min_improvement`]. The best epoch's parameters are kept either way.
     pub patience: usize,
-    /// Samples per Adam step.
+    /// Samples per Adam step. A larger batch takes fewer, better-averaged steps an epoch, and
+    /// parallel shards ([`FusionConfig::gradient_shards`]) have more rows each; raise
+    /// `learning_rate` with it.
     pub batch_size: usize,
-    /// Adam step size (at the first epoch, for the cosine schedule).
+    /// Adam step size (after the warm-up, at the first epoch of the cosine schedule, before any
+    /// plateau reduction).
     pub learning_rate: f32,
     /// The learning rate over the epochs.
     pub lr_schedule: LrSchedule,
+    /// Linear learning-rate warm-up over this many epochs' steps: step `t` (from 0) of the
+    /// first `warmup_epochs x steps per epoch` takes `learning_rate x (t + 1) / that many`.
+    /// 0 (the default): none. Large batches at a large rate need it (Goyal et al. 2017).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub warmup_epochs: usize,
+    /// The relative decrease of the held-out MSE below the best so far that counts as an
+    /// improvement for [`FusionConfig::patience`] and [`LrSchedule::Plateau`], in [0, 1): 0.01
+    /// asks for 1% lower. 0 (the default): any decrease. The best epoch's parameters are kept on
+    /// any decrease.
+    #[serde(skip_serializing_if = "is_zero_f64")]
+    pub min_improvement: f64,
+    /// [`LrSchedule::Plateau`]: the factor of each reduction, in (0, 1).
+    #[serde(skip_serializing_if = "is_default_plateau_factor")]
+    pub plateau_factor: f32,
+    /// [`LrSchedule::Plateau`]: epochs without an improvement before each reduction, at least 1.
+    #[serde(skip_serializing_if = "is_default_plateau_patience")]
+    pub plateau_patience: usize,
+    /// Shards of every batch for a data-parallel step: each shard's gradient is computed on the
+    /// fusion's threads, the shards' gradients summed in shard order, then one Adam step. The
+    /// split depends on the batch size and this count only, so the bytes do not depend on the
+    /// thread count; they do depend on this count (sums in another order). 1 (the default):
+    /// the whole batch on the calling thread, today's step. At most [`MAX_GRADIENT_SHARDS`].
+    #[serde(skip_serializing_if = "is_one")]
+    pub gradient_shards: usize,
     /// Where training starts.
     pub init: StudentInit,
     /// Weight of the policy-distillation term added to the MSE of formula (6): the KL
@@ -253,6 +286,33 @@ pub struct FusionConfig {
     /// out of the JSON when `None` (recorded resolved with visited or mixed sampling).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_states: Option<usize>,
+}
+
+/// Most [`FusionConfig::gradient_shards`].
+pub const MAX_GRADIENT_SHARDS: usize = 256;
+/// [`FusionConfig::plateau_factor`] by default: halve the rate.
+pub const DEFAULT_PLATEAU_FACTOR: f32 = 0.5;
+/// [`FusionConfig::plateau_patience`] by default.
+pub const DEFAULT_PLATEAU_PATIENCE: usize = 5;
+
+fn is_zero(value: &usize) -> bool {
+    *value == 0
+}
+
+fn is_one(value: &usize) -> bool {
+    *value == 1
+}
+
+fn is_zero_f64(value: &f64) -> bool {
+    *value == 0.0
+}
+
+fn is_default_plateau_factor(value: &f32) -> bool {
+    *value == DEFAULT_PLATEAU_FACTOR
+}
+
+fn is_default_plateau_patience(value: &usize) -> bool {
+    *value == DEFAULT_PLATEAU_PATIENCE
 }
 
 /// The share of visited states in [`Sampling::Mixed`] by default: half.
@@ -282,6 +342,11 @@ impl Default for FusionConfig {
             batch_size: 64,
             learning_rate: 1e-3,
             lr_schedule: LrSchedule::Constant,
+            warmup_epochs: 0,
+            min_improvement: 0.0,
+            plateau_factor: DEFAULT_PLATEAU_FACTOR,
+            plateau_patience: DEFAULT_PLATEAU_PATIENCE,
+            gradient_shards: 1,
             init: StudentInit::Random,
             kl_weight: 0.0,
             kl_temperature: 0.1,
@@ -333,6 +398,7 @@ impl FusionConfig {
         if !(fraction.is_finite() && fraction > 0.0 && fraction < 1.0) {
             return invalid("validation_fraction", format!("must be in (0, 1), got {fraction}"));
         }
+        self.check_schedule()?;
         for (field, value) in [("max_epochs", self.max_epochs), ("batch_size", self.batch_size)] {
             if value == 0 {
                 return invalid(field, "must be at least 1, got 0".to_string());
@@ -379,6 +445,34 @@ impl FusionConfig {
             );
         }
         self.check_sampling_rules()
+    }
+
+    /// The schedule's and the data-parallel step's fields in their domains.
+    fn check_schedule(&self) -> Result<(), Error> {
+        if self.warmup_epochs > 0 && self.warmup_epochs >= self.max_epochs {
+            return invalid(
+                "warmup_epochs",
+                format!("must be below max_epochs {}, got {}", self.max_epochs, self.warmup_epochs),
+            );
+        }
+        let improvement = self.min_improvement;
+        if !(improvement.is_finite() && (0.0..1.0).contains(&improvement)) {
+            return invalid("min_improvement", format!("must be in [0, 1), got {improvement}"));
+        }
+        let factor = self.plateau_factor;
+        if !(factor.is_finite() && factor > 0.0 && factor < 1.0) {
+            return invalid("plateau_factor", format!("must be in (0, 1), got {factor}"));
+        }
+        if self.plateau_patience == 0 {
+            return invalid("plateau_patience", "must be at least 1, got 0".to_string());
+        }
+        if !(1..=MAX_GRADIENT_SHARDS).contains(&self.gradient_shards) {
+            return invalid(
+                "gradient_shards",
+                format!("must be between 1 and {MAX_GRADIENT_SHARDS}, got {}", self.gradient_shards),
+            );
+        }
+        Ok(())
     }
 
     /// The rules between fields: `visited_fraction` needs mixed sampling, `max_states` visited

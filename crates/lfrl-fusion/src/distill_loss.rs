@@ -21,6 +21,9 @@ pub(crate) struct Distillation<'a> {
     pub(crate) loss: DistillLoss,
     /// `[batch, n_out]`: the labels.
     pub(crate) targets: &'a [f32],
+    /// The rows the loss is the mean over: the batch, or for one shard of a data-parallel step
+    /// the whole batch the shards split, so the shards' gradients sum to the batch's.
+    pub(crate) rows: usize,
 }
 
 impl OutputLoss for Distillation<'_> {
@@ -34,7 +37,7 @@ impl OutputLoss for Distillation<'_> {
     fn loss_and_gradient(&self, q: &[f32], batch: usize, n_out: usize, grad: &mut [f32]) -> f32 {
         let n = batch * n_out;
         let (q, targets, grad) = (&q[..n], &self.targets[..n], &mut grad[..n]);
-        let scale = 1.0 / n as f32;
+        let scale = 1.0 / (self.rows * n_out) as f32;
         let mut loss_sum = 0.0f32;
         for ((d, q), t) in grad.iter_mut().zip(q).zip(targets) {
             let error = q - t;
@@ -42,18 +45,24 @@ impl OutputLoss for Distillation<'_> {
             *d = 2.0 * error * scale;
         }
         if let DistillLoss::MseKl { weight, temperature } = self.loss {
-            add_kl_gradient(q, targets, n_out, weight, temperature, grad);
+            add_kl_gradient(q, targets, n_out, self.rows, [weight, temperature], grad);
         }
         loss_sum * scale
     }
 }
 
-/// `+ weight * KL(softmax(t / T) || softmax(q / T))` per row, averaged over the batch:
-/// `d/dq = weight * (softmax(q / T) - softmax(t / T)) / (T * batch)`.
+/// `+ weight * KL(softmax(t / T) || softmax(q / T))` per row, averaged over `rows`:
+/// `d/dq = weight * (softmax(q / T) - softmax(t / T)) / (T * rows)`.
 #[inline]
-fn add_kl_gradient(q: &[f32], targets: &[f32], n_out: usize, weight: f32, temperature: f32, grad: &mut [f32]) {
-    let batch = q.len() / n_out;
-    let factor = weight / (temperature * batch as f32);
+fn add_kl_gradient(
+    q: &[f32],
+    targets: &[f32],
+    n_out: usize,
+    rows: usize,
+    [weight, temperature]: [f32; 2],
+    grad: &mut [f32],
+) {
+    let factor = weight / (temperature * rows as f32);
     for ((d, q), t) in grad.chunks_exact_mut(n_out).zip(q.chunks_exact(n_out)).zip(targets.chunks_exact(n_out)) {
         let q_max = q.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
         let t_max = t.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
@@ -84,7 +93,8 @@ mod tests {
         let q: Vec<f32> = (0..batch * n_out).map(|_| rng.random_range(-1.0..1.0)).collect();
         let targets: Vec<f32> = (0..batch * n_out).map(|_| rng.random_range(-1.0..1.0)).collect();
         let (weight, temperature) = (2.0f32, 0.3f32);
-        let distillation = Distillation { loss: DistillLoss::MseKl { weight, temperature }, targets: &targets };
+        let loss = DistillLoss::MseKl { weight, temperature };
+        let distillation = Distillation { loss, targets: &targets, rows: batch };
         let mut grad = vec![0.0f32; batch * n_out];
         let mse = distillation.loss_and_gradient(&q, batch, n_out, &mut grad);
         let softmax = |v: &[f64]| -> Vec<f64> {
@@ -126,7 +136,7 @@ mod tests {
     #[test]
     fn mse_matches_hand_computed_values() {
         // q = [1, 2], targets = [0, 4]: errors 1 and -2, MSE (1 + 4) / 2 = 2.5, grad 2 e / 2 = [1, -2].
-        let distillation = Distillation { loss: DistillLoss::Mse, targets: &[0.0, 4.0] };
+        let distillation = Distillation { loss: DistillLoss::Mse, targets: &[0.0, 4.0], rows: 1 };
         let mut grad = [0.0; 2];
         assert_eq!(distillation.loss_and_gradient(&[1.0, 2.0], 1, 2, &mut grad), 2.5);
         assert_eq!(grad, [1.0, -2.0]);

@@ -5,15 +5,14 @@
 use std::path::Path;
 use std::time::Instant;
 
-use lfrl_rl::network::{FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action};
+use lfrl_rl::network::MlpParams;
 use lfrl_rl::{FitReport, FusedInput, InputRole, ModelFile, ModelMeta, ObsScaler, Provenance, QFunction, SharedOrigin};
-use rand::seq::SliceRandom;
 use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::confidence::{entropy_confidence, fused_label, sample_weights};
-use crate::config::{FusionConfig, LrSchedule, Method, Normalization, Sampling, StudentInit};
-use crate::distill_loss::{DistillLoss, Distillation};
+use crate::config::{FusionConfig, Method, Normalization, Sampling, StudentInit};
+use crate::distill::{Dataset, distill, measure_fit_in};
 use crate::error::Error;
 use crate::samples::{generate_samples_in, in_pool, stream_rng};
 use crate::visited::{reservoir, sample_counts, shuffle_rows, visited_samples};
@@ -23,8 +22,6 @@ use crate::visited::{reservoir, sample_counts, shuffle_rows, visited_samples};
 pub const SCORE_CHUNK: usize = 256;
 /// RNG stream of the new network's initial parameters.
 const INIT_STREAM: u64 = 1;
-/// RNG stream of the batch order.
-const SHUFFLE_STREAM: u64 = 2;
 
 /// One model to fuse, with the name reports and errors show (e.g. its path).
 #[derive(Clone, Debug)]
@@ -210,9 +207,9 @@ pub fn fuse_with_threads(
 
     // Train the new shared model (formulas (6), (7)), or average parameters.
     let data = Dataset { train_x, train_y, val_x, val_y, n_inputs, n_actions };
-    let student = train_student(&inputs, &models, &input_reports, &sizes, &data, config, observer);
+    let student = train_student(&inputs, &models, &input_reports, &sizes, &data, config, &pool, observer);
     let Student { params, epochs, best_epoch, init } = student;
-    let fit = measure_fit(&params, val_x, val_y);
+    let fit = measure_fit_in(Some(&pool), &params, val_x, val_y);
 
     // Record where it came from.
     let lineage = Lineage { generation, reward_scale, gamma, hidden: &hidden };
@@ -419,6 +416,7 @@ fn train_student(
     sizes: &[usize],
     data: &Dataset,
     config: &FusionConfig,
+    pool: &rayon::ThreadPool,
     observer: &mut dyn FusionObserver,
 ) -> Student {
     if config.method == Method::Fedavg {
@@ -443,7 +441,7 @@ fn train_student(
             None => MlpParams::new_random(sizes, &mut stream_rng(config.seed, INIT_STREAM)),
         };
         observer.on_stage("distilling", config.max_epochs as u64);
-        let (params, epochs, best_epoch) = distill(data, init, config, observer);
+        let (params, epochs, best_epoch) = distill(data, init, config, pool, observer);
         Student { params, epochs, best_epoch, init: teacher.map_or_else(|| "random".to_string(), |t| t.name.clone()) }
     }
 }
@@ -590,120 +588,6 @@ pub fn label_samples(
             }
         });
     out
-}
-
-/// Training and held-out samples: scaled inputs and labels.
-struct Dataset<'a> {
-    train_x: &'a [f32],
-    train_y: &'a [f32],
-    val_x: &'a [f32],
-    val_y: &'a [f32],
-    n_inputs: usize,
-    n_actions: usize,
-}
-
-/// Formulas (6)/(7): the network `init` trained by Adam on the MSE to the labels (plus the
-/// policy-distillation term of [`FusionConfig::kl_weight`]), in shuffled mini-batches, the
-/// learning rate following [`FusionConfig::lr_schedule`]; keeps the parameters of the epoch
-/// with the lowest held-out MSE (stopping early after [`FusionConfig::patience`] epochs
-/// without one, when > 0). Returns them, the epochs run and the best epoch.
-fn distill(
-    data: &Dataset,
-    init: MlpParams,
-    config: &FusionConfig,
-    observer: &mut dyn FusionObserver,
-) -> (MlpParams, usize, usize) {
-    let (n_inputs, n_actions) = (data.n_inputs, data.n_actions);
-    let n_train = data.train_x.len() / n_inputs;
-    let batch_size = config.batch_size.min(n_train);
-    let loss_kind = if config.kl_weight > 0.0 {
-        DistillLoss::MseKl { weight: config.kl_weight, temperature: config.kl_temperature }
-    } else {
-        DistillLoss::Mse
-    };
-    let optimizer = OptimizerConfig { learning_rate: config.learning_rate, ..OptimizerConfig::default() };
-    let mut network = FastMlp::new(init.clone(), optimizer, batch_size);
-    let mut shuffle_rng = stream_rng(config.seed, SHUFFLE_STREAM);
-    let mut order: Vec<u32> = (0..n_train as u32).collect();
-    let mut batch_x = vec![0.0f32; batch_size * n_inputs]; // [batch, n_inputs]
-    let mut batch_y = vec![0.0f32; batch_size * n_actions]; // [batch, n_actions]
-    let mut best = (f64::INFINITY, init, 0usize);
-    let mut epochs = 0;
-    for epoch in 1..=config.max_epochs {
-        epochs = epoch;
-        if config.lr_schedule == LrSchedule::Cosine {
-            let progress = (epoch - 1) as f64 / config.max_epochs as f64;
-            let rate = f64::from(config.learning_rate) * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos());
-            network.set_learning_rate(rate as f32);
-        }
-        order.shuffle(&mut shuffle_rng);
-        let mut loss_sum = 0.0f64;
-        for indices in order.chunks(batch_size) {
-            for (slot, &i) in indices.iter().enumerate() {
-                let i = i as usize;
-                batch_x[slot * n_inputs..][..n_inputs].copy_from_slice(&data.train_x[i * n_inputs..][..n_inputs]);
-                batch_y[slot * n_actions..][..n_actions].copy_from_slice(&data.train_y[i * n_actions..][..n_actions]);
-            }
-            let distillation = Distillation { loss: loss_kind, targets: &batch_y };
-            let loss = network.train_step_with(&batch_x, indices.len(), &distillation);
-            loss_sum += f64::from(loss) * indices.len() as f64;
-        }
-        let val_mse = measure_fit(network.params(), data.val_x, data.val_y).mse;
-        observer.on_epoch(epoch, loss_sum / n_train as f64, val_mse);
-        observer.on_progress(epoch as u64);
-        if val_mse < best.0 {
-            best = (val_mse, network.params().clone(), epoch);
-        } else if config.patience > 0 && epoch - best.2 >= config.patience {
-            break;
-        }
-        if observer.stop_requested() {
-            break;
-        }
-    }
-    (best.1, epochs, best.2)
-}
-
-/// MSE, R^2 and action agreement of `params` on scaled inputs `x` `[n, n_inputs]` against
-/// `labels` `[n, n_actions]`.
-pub fn measure_fit(params: &MlpParams, x: &[f32], labels: &[f32]) -> FitReport {
-    let (n_inputs, n_actions) = (params.n_inputs(), params.n_outputs());
-    let n = x.len() / n_inputs;
-    let mut scratch = ForwardScratch::new(params.sizes(), SCORE_CHUNK);
-    let mut predictions = vec![0.0f32; n * n_actions]; // [n, n_actions]
-    for (x, p) in x.chunks(SCORE_CHUNK * n_inputs).zip(predictions.chunks_mut(SCORE_CHUNK * n_actions)) {
-        forward(params, x, x.len() / n_inputs, &mut scratch, p);
-    }
-    let mut means = vec![0.0f64; n_actions];
-    for row in labels.chunks_exact(n_actions) {
-        for (m, &y) in means.iter_mut().zip(row) {
-            *m += f64::from(y);
-        }
-    }
-    means.iter_mut().for_each(|m| *m /= n.max(1) as f64);
-    let (mut sse, mut sst, mut agree, mut regret) = (0.0f64, 0.0f64, 0usize, 0.0f64);
-    for (y, p) in labels.chunks_exact(n_actions).zip(predictions.chunks_exact(n_actions)) {
-        for ((&y, &p), m) in y.iter().zip(p).zip(&means) {
-            sse += (f64::from(y) - f64::from(p)).powi(2);
-            sst += (f64::from(y) - m).powi(2);
-        }
-        let (best, chosen) = (greedy_action(y), greedy_action(p));
-        agree += usize::from(best == chosen);
-        regret += f64::from(y[best]) - f64::from(y[chosen]);
-    }
-    let r2 = if sst > 0.0 {
-        1.0 - sse / sst
-    } else if sse == 0.0 {
-        1.0
-    } else {
-        0.0
-    };
-    let per_sample = 1.0 / n.max(1) as f64;
-    FitReport {
-        r2,
-        mse: sse / (n * n_actions).max(1) as f64,
-        action_agreement: agree as f64 * per_sample,
-        mean_regret: regret * per_sample,
-    }
 }
 
 /// Elementwise mean of the models' parameters (equal weights), summed in f64 in input order.

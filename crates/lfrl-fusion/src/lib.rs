@@ -125,21 +125,24 @@ pub use crate::confidence::{
     score_std_dev, score_variance, spread_weights,
 };
 pub use crate::config::{
-    DEFAULT_MAX_STATES, DEFAULT_VISITED_FRACTION, FusionConfig, LrSchedule, MAX_FUSION_BYTES, MAX_SAMPLES, MIN_SAMPLES,
-    Method, Normalization, Sampling, StudentInit, default_max_goal_distance, sample_bytes,
+    DEFAULT_MAX_STATES, DEFAULT_PLATEAU_FACTOR, DEFAULT_PLATEAU_PATIENCE, DEFAULT_VISITED_FRACTION, FusionConfig,
+    LrSchedule, MAX_FUSION_BYTES, MAX_GRADIENT_SHARDS, MAX_SAMPLES, MIN_SAMPLES, Method, Normalization, Sampling,
+    StudentInit, default_max_goal_distance, sample_bytes,
 };
 pub use crate::error::{Error, Result};
 pub use lfrl_rl::FitReport;
 
+pub use crate::distill::measure_fit;
 pub use crate::fusion::{
     FusionInput, FusionObserver, FusionOutcome, FusionReport, InputReport, Labelled, NoObserver, SCORE_CHUNK,
-    average_params, fuse, fuse_with_threads, label_samples, measure_fit, score_samples, tensor_sha256,
+    average_params, fuse, fuse_with_threads, label_samples, score_samples, tensor_sha256,
 };
 pub use crate::samples::{SCENE_SAMPLES, UNIFORM_CHUNK, check_layout, generate_samples, goal_terms, indirect_features};
 pub use crate::visited::{MIX_STREAM, RESERVOIR_STREAM, VISITED_STREAM, reservoir, sample_counts, visited_samples};
 
 mod confidence;
 mod config;
+mod distill;
 mod distill_loss;
 mod error;
 mod fusion;

@@ -121,7 +121,7 @@ impl FastMlp {
             check_columns(columns, batch, self.params.n_outputs());
         }
         match self.isa {
-            Isa::Portable => self.train_step_impl(obs, batch, loss),
+            Isa::Portable => self.train_step_and_update(obs, batch, loss),
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the CPU has AVX2 and FMA (detected at construction).
             Isa::Avx2Fma => unsafe { train_step_avx2(self, obs, batch, loss) },
@@ -146,8 +146,9 @@ impl FastMlp {
         layer_forward(self.isa, &self.params, Some(&self.weights_t[n_layers - 1]), n_layers - 1, input, batch, q);
     }
 
+    /// Forward, the loss's gradient and backward into the gradient buffers (no step).
     #[inline(always)]
-    fn train_step_impl<L: OutputLoss + ?Sized>(&mut self, obs: &[f32], batch: usize, loss: &L) -> f32 {
+    fn gradient_impl<L: OutputLoss + ?Sized>(&mut self, obs: &[f32], batch: usize, loss: &L) -> f32 {
         let n_out = self.params.n_outputs();
         let last = self.params.n_layers() - 1;
 
@@ -169,8 +170,80 @@ impl FastMlp {
             GradientSupport::OnePerRow(columns) => self.backward_output_one_per_row(obs, &columns[..batch], batch),
             GradientSupport::Dense => self.backward_output_dense(obs, batch),
         }
-        self.backward_hidden_and_step(obs, batch);
+        self.backward_hidden(obs, batch);
         value
+    }
+
+    #[inline(always)]
+    fn train_step_and_update<L: OutputLoss + ?Sized>(&mut self, obs: &[f32], batch: usize, loss: &L) -> f32 {
+        let value = self.gradient_impl(obs, batch, loss);
+        self.step_on_gradients_impl();
+        value
+    }
+
+    /// Forward and backward of `loss` on `obs` `[batch, n_in]`, the gradients left in this
+    /// network's buffers and no optimizer step: one shard of a data-parallel step, whose
+    /// gradients [`FastMlp::add_gradients`] sums and [`FastMlp::step_on_gradients`] applies.
+    /// Returns what the loss reports. Never allocates.
+    ///
+    /// # Panics
+    /// As [`FastMlp::train_step_with`].
+    pub fn gradient_with<L: OutputLoss + ?Sized>(&mut self, obs: &[f32], batch: usize, loss: &L) -> f32 {
+        self.check_batch(obs, batch);
+        assert!(batch > 0, "gradient on an empty batch");
+        if let GradientSupport::OnePerRow(columns) = loss.support() {
+            check_columns(columns, batch, self.params.n_outputs());
+        }
+        match self.isa {
+            Isa::Portable => self.gradient_impl(obs, batch, loss),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the CPU has AVX2 and FMA (detected at construction).
+            Isa::Avx2Fma => unsafe { gradient_avx2(self, obs, batch, loss) },
+        }
+    }
+
+    /// Replace this network's gradients by `other`'s (`add: false`) or add `other`'s to them
+    /// elementwise (`add: true`), in the parameters' order. Summing shards one after the other
+    /// in a fixed order gives the same bits whatever thread computed each.
+    ///
+    /// # Panics
+    /// If the networks' layer sizes differ.
+    pub fn add_gradients(&mut self, other: &FastMlp, add: bool) {
+        assert_eq!(self.params.sizes, other.params.sizes, "add_gradients of networks of different sizes");
+        let targets = self.grad_weights.iter_mut().chain(self.grad_biases.iter_mut());
+        for (dst, src) in targets.zip(other.grad_weights.iter().chain(&other.grad_biases)) {
+            if add {
+                dst.iter_mut().zip(src).for_each(|(d, s)| *d += s);
+            } else {
+                dst.copy_from_slice(src);
+            }
+        }
+    }
+
+    /// Clip (if configured) and take one optimizer step on the gradients in the buffers (left
+    /// by [`FastMlp::gradient_with`] and [`FastMlp::add_gradients`]).
+    pub fn step_on_gradients(&mut self) {
+        match self.isa {
+            Isa::Portable => self.step_on_gradients_impl(),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the CPU has AVX2 and FMA (detected at construction).
+            Isa::Avx2Fma => unsafe { step_avx2(self) },
+        }
+    }
+
+    /// Take `other`'s parameters (and transposed weights), keeping this network's optimizer
+    /// state: how a shard's worker follows the network that steps.
+    ///
+    /// # Panics
+    /// If the networks' layer sizes differ.
+    pub fn copy_params_from(&mut self, other: &FastMlp) {
+        assert_eq!(self.params.sizes, other.params.sizes, "copy_params_from a network of different sizes");
+        for (dst, src) in self.params.tensors_mut().zip(other.params.tensors()) {
+            dst.copy_from_slice(src);
+        }
+        for (dst, src) in self.weights_t.iter_mut().zip(&other.weights_t) {
+            dst.copy_from_slice(src);
+        }
     }
 
     /// The output layer's gradients and `deltas[last - 1]` from `d_out` `[batch]`, the gradient
@@ -224,10 +297,10 @@ impl FastMlp {
         }
     }
 
-    /// Backward through the hidden layers from `deltas[last - 1]`, clip, take the optimizer step
-    /// and refresh the transposed weights. The output layer's gradients must be in place.
+    /// Backward through the hidden layers from `deltas[last - 1]`. The output layer's gradients
+    /// must be in place.
     #[inline(always)]
-    fn backward_hidden_and_step(&mut self, obs: &[f32], batch: usize) {
+    fn backward_hidden(&mut self, obs: &[f32], batch: usize) {
         let last = self.params.n_layers() - 1;
         for l in (0..last).rev() {
             let (n_in, n_out_l) = (self.params.sizes[l], self.params.sizes[l + 1]);
@@ -243,6 +316,11 @@ impl FastMlp {
                 kernels::gemm_nn(self.isa, delta, w, mask, MatMut::row_major(&mut deltas_below[l - 1], batch, n_in));
             }
         }
+    }
+
+    /// Clip, take the optimizer step and refresh the transposed weights.
+    #[inline(always)]
+    fn step_on_gradients_impl(&mut self) {
         self.clip_gradients();
         self.optimizer_step();
         self.refresh_transposed();
@@ -405,7 +483,19 @@ impl QNetwork for FastMlp {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn train_step_avx2<L: OutputLoss + ?Sized>(net: &mut FastMlp, obs: &[f32], batch: usize, loss: &L) -> f32 {
-    net.train_step_impl(obs, batch, loss)
+    net.train_step_and_update(obs, batch, loss)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn gradient_avx2<L: OutputLoss + ?Sized>(net: &mut FastMlp, obs: &[f32], batch: usize, loss: &L) -> f32 {
+    net.gradient_impl(obs, batch, loss)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn step_avx2(net: &mut FastMlp) {
+    net.step_on_gradients_impl()
 }
 
 #[cfg(target_arch = "x86_64")]

@@ -1,0 +1,367 @@
+//! Formulas (6)/(7): the new shared model trained on the labels, with its learning-rate
+//! schedule, early stopping and the data-parallel step of [`FusionConfig::gradient_shards`];
+//! and the fit it reaches ([`measure_fit`]).
+
+use lfrl_rl::FitReport;
+use lfrl_rl::network::{FastMlp, ForwardScratch, MlpParams, OptimizerConfig, QNetwork, forward, greedy_action};
+use rand::seq::SliceRandom;
+use rayon::prelude::*;
+
+use crate::config::{FusionConfig, LrSchedule};
+use crate::distill_loss::{DistillLoss, Distillation};
+use crate::fusion::{FusionObserver, SCORE_CHUNK};
+use crate::samples::{in_pool, stream_rng};
+
+/// RNG stream of the batch order.
+const SHUFFLE_STREAM: u64 = 2;
+
+/// Training and held-out samples: scaled inputs and labels.
+pub(crate) struct Dataset<'a> {
+    pub(crate) train_x: &'a [f32],
+    pub(crate) train_y: &'a [f32],
+    pub(crate) val_x: &'a [f32],
+    pub(crate) val_y: &'a [f32],
+    pub(crate) n_inputs: usize,
+    pub(crate) n_actions: usize,
+}
+
+/// The network that trains: one [`FastMlp`] stepping on whole batches, or the one that steps
+/// and one worker per shard.
+enum Trainer<'p> {
+    Single(FastMlp),
+    Sharded { main: FastMlp, shards: Vec<FastMlp>, shard_rows: usize, pool: &'p rayon::ThreadPool },
+}
+
+impl<'p> Trainer<'p> {
+    fn new(
+        init: MlpParams,
+        optimizer: OptimizerConfig,
+        batch_size: usize,
+        shards: usize,
+        pool: &'p rayon::ThreadPool,
+    ) -> Trainer<'p> {
+        let n = shards;
+        if n <= 1 {
+            return Trainer::Single(FastMlp::new(init, optimizer, batch_size));
+        }
+        let shard_rows = batch_size.div_ceil(n);
+        let shards = (0..n).map(|_| FastMlp::new(init.clone(), optimizer.clone(), shard_rows)).collect();
+        Trainer::Sharded { main: FastMlp::new(init, optimizer, 1), shards, shard_rows, pool }
+    }
+
+    fn network(&self) -> &FastMlp {
+        match self {
+            Trainer::Single(net) | Trainer::Sharded { main: net, .. } => net,
+        }
+    }
+
+    fn set_learning_rate(&mut self, rate: f32) {
+        match self {
+            Trainer::Single(net) | Trainer::Sharded { main: net, .. } => net.set_learning_rate(rate),
+        }
+    }
+
+    /// One step on `rows` rows of `x` `[rows, n_inputs]` and `y` `[rows, n_actions]`; the
+    /// batch's mean loss before the step.
+    fn step(&mut self, loss: DistillLoss, x: &[f32], y: &[f32], rows: usize) -> f32 {
+        match self {
+            Trainer::Single(net) => net.train_step_with(x, rows, &Distillation { loss, targets: y, rows }),
+            Trainer::Sharded { main, shards, shard_rows, pool } => {
+                let (n_inputs, n_actions) = (x.len() / rows, y.len() / rows);
+                let main_ref = &*main;
+                let used = rows.div_ceil(*shard_rows);
+                let losses: Vec<f32> = pool.install(|| {
+                    shards[..used]
+                        .par_iter_mut()
+                        .zip(x.par_chunks(*shard_rows * n_inputs))
+                        .zip(y.par_chunks(*shard_rows * n_actions))
+                        .map(|((shard, x), y)| {
+                            shard.copy_params_from(main_ref);
+                            shard.gradient_with(x, x.len() / n_inputs, &Distillation { loss, targets: y, rows })
+                        })
+                        .collect()
+                });
+                // Summed in shard order, whatever thread computed each.
+                for (s, shard) in shards[..used].iter().enumerate() {
+                    main.add_gradients(shard, s > 0);
+                }
+                main.step_on_gradients();
+                losses.iter().sum()
+            }
+        }
+    }
+}
+
+/// The learning rate's multiplier over the epochs, and what early stopping watches.
+struct Schedule<'c> {
+    config: &'c FusionConfig,
+    /// Steps of the warm-up (0: none).
+    warmup_steps: usize,
+    /// The multiplier the plateau reductions reached.
+    plateau: f64,
+    /// Held-out MSE an improvement must beat (by `min_improvement`), and the epoch it was met.
+    reference: (f64, usize),
+    /// Epochs since the last improvement or plateau reduction.
+    plateau_epochs: usize,
+}
+
+impl Schedule<'_> {
+    fn new(config: &FusionConfig, steps_per_epoch: usize) -> Schedule<'_> {
+        let warmup_steps = config.warmup_epochs * steps_per_epoch;
+        Schedule { config, warmup_steps, plateau: 1.0, reference: (f64::INFINITY, 0), plateau_epochs: 0 }
+    }
+
+    /// Whether the rate ever changes (the constant schedule without warm-up never sets it, so
+    /// its steps are today's).
+    fn varies(&self) -> bool {
+        self.config.lr_schedule != LrSchedule::Constant || self.warmup_steps > 0
+    }
+
+    /// The rate of global step `step` (from 0) in `epoch` (from 1).
+    fn rate(&self, epoch: usize, step: usize) -> f32 {
+        let config = self.config;
+        let base = f64::from(config.learning_rate);
+        let warmup = if step < self.warmup_steps { (step + 1) as f64 / self.warmup_steps as f64 } else { 1.0 };
+        let factor = match config.lr_schedule {
+            LrSchedule::Constant => 1.0,
+            LrSchedule::Cosine => {
+                // Today's formula without warm-up; after it, over the epochs that remain.
+                let w = config.warmup_epochs;
+                let progress = epoch.saturating_sub(1 + w) as f64 / (config.max_epochs - w) as f64;
+                0.5 * (1.0 + (std::f64::consts::PI * progress).cos())
+            }
+            LrSchedule::Plateau => self.plateau,
+        };
+        // `x 1.0` is exact: without warm-up the cosine gives today's rates.
+        (base * factor * warmup) as f32
+    }
+
+    /// After an epoch with held-out MSE `val_mse`: whether to stop (patience ran out).
+    fn end_epoch(&mut self, epoch: usize, val_mse: f64) -> bool {
+        let config = self.config;
+        if val_mse < self.reference.0 * (1.0 - config.min_improvement) {
+            self.reference = (val_mse, epoch);
+            self.plateau_epochs = 0;
+        } else {
+            self.plateau_epochs += 1;
+            if config.lr_schedule == LrSchedule::Plateau && self.plateau_epochs >= config.plateau_patience {
+                self.plateau *= f64::from(config.plateau_factor);
+                self.plateau_epochs = 0;
+            }
+        }
+        config.patience > 0 && epoch - self.reference.1 >= config.patience
+    }
+}
+
+/// Formulas (6)/(7): the network `init` trained by Adam on the MSE to the labels (plus the
+/// policy-distillation term of [`FusionConfig::kl_weight`]), in shuffled mini-batches (split
+/// into [`FusionConfig::gradient_shards`] on `pool`), the learning rate following
+/// [`FusionConfig::warmup_epochs`] and [`FusionConfig::lr_schedule`]; keeps the parameters of
+/// the epoch with the lowest held-out MSE (stopping early after [`FusionConfig::patience`]
+/// epochs without an improvement, when > 0). Returns them, the epochs run and the best epoch.
+pub(crate) fn distill(
+    data: &Dataset,
+    init: MlpParams,
+    config: &FusionConfig,
+    pool: &rayon::ThreadPool,
+    observer: &mut dyn FusionObserver,
+) -> (MlpParams, usize, usize) {
+    let (n_inputs, n_actions) = (data.n_inputs, data.n_actions);
+    let n_train = data.train_x.len() / n_inputs;
+    let batch_size = config.batch_size.min(n_train);
+    let loss_kind = if config.kl_weight > 0.0 {
+        DistillLoss::MseKl { weight: config.kl_weight, temperature: config.kl_temperature }
+    } else {
+        DistillLoss::Mse
+    };
+    let optimizer = OptimizerConfig { learning_rate: config.learning_rate, ..OptimizerConfig::default() };
+    let mut trainer = Trainer::new(init.clone(), optimizer, batch_size, config.gradient_shards, pool);
+    let mut schedule = Schedule::new(config, n_train.div_ceil(batch_size));
+    let mut shuffle_rng = stream_rng(config.seed, SHUFFLE_STREAM);
+    let mut order: Vec<u32> = (0..n_train as u32).collect();
+    let mut batch_x = vec![0.0f32; batch_size * n_inputs]; // [batch, n_inputs]
+    let mut batch_y = vec![0.0f32; batch_size * n_actions]; // [batch, n_actions]
+    let mut best = (f64::INFINITY, init, 0usize);
+    let (mut epochs, mut step) = (0, 0);
+    for epoch in 1..=config.max_epochs {
+        epochs = epoch;
+        order.shuffle(&mut shuffle_rng);
+        let mut loss_sum = 0.0f64;
+        for indices in order.chunks(batch_size) {
+            if schedule.varies() {
+                trainer.set_learning_rate(schedule.rate(epoch, step));
+            }
+            for (slot, &i) in indices.iter().enumerate() {
+                let i = i as usize;
+                batch_x[slot * n_inputs..][..n_inputs].copy_from_slice(&data.train_x[i * n_inputs..][..n_inputs]);
+                batch_y[slot * n_actions..][..n_actions].copy_from_slice(&data.train_y[i * n_actions..][..n_actions]);
+            }
+            let rows = indices.len();
+            let loss = trainer.step(loss_kind, &batch_x[..rows * n_inputs], &batch_y[..rows * n_actions], rows);
+            loss_sum += f64::from(loss) * rows as f64;
+            step += 1;
+        }
+        let val_mse = measure_fit_in(Some(pool), trainer.network().params(), data.val_x, data.val_y).mse;
+        observer.on_epoch(epoch, loss_sum / n_train as f64, val_mse);
+        observer.on_progress(epoch as u64);
+        if val_mse < best.0 {
+            best = (val_mse, trainer.network().params().clone(), epoch);
+        }
+        if schedule.end_epoch(epoch, val_mse) || observer.stop_requested() {
+            break;
+        }
+    }
+    (best.1, epochs, best.2)
+}
+
+/// MSE, R^2 and action agreement of `params` on scaled inputs `x` `[n, n_inputs]` against
+/// `labels` `[n, n_actions]`.
+pub fn measure_fit(params: &MlpParams, x: &[f32], labels: &[f32]) -> FitReport {
+    measure_fit_in(None, params, x, labels)
+}
+
+/// [`measure_fit`], the forward passes in chunks of [`SCORE_CHUNK`] rows on `pool` (the same
+/// bits on any pool: the sums run in row order afterwards).
+pub(crate) fn measure_fit_in(
+    pool: Option<&rayon::ThreadPool>,
+    params: &MlpParams,
+    x: &[f32],
+    labels: &[f32],
+) -> FitReport {
+    let (n_inputs, n_actions) = (params.n_inputs(), params.n_outputs());
+    let n = x.len() / n_inputs;
+    let mut predictions = vec![0.0f32; n * n_actions]; // [n, n_actions]
+    in_pool(pool, || {
+        x.par_chunks(SCORE_CHUNK * n_inputs).zip(predictions.par_chunks_mut(SCORE_CHUNK * n_actions)).for_each_init(
+            || ForwardScratch::new(params.sizes(), SCORE_CHUNK),
+            |scratch, (x, p)| forward(params, x, x.len() / n_inputs, scratch, p),
+        )
+    });
+    let mut means = vec![0.0f64; n_actions];
+    for row in labels.chunks_exact(n_actions) {
+        for (m, &y) in means.iter_mut().zip(row) {
+            *m += f64::from(y);
+        }
+    }
+    means.iter_mut().for_each(|m| *m /= n.max(1) as f64);
+    let (mut sse, mut sst, mut agree, mut regret) = (0.0f64, 0.0f64, 0usize, 0.0f64);
+    for (y, p) in labels.chunks_exact(n_actions).zip(predictions.chunks_exact(n_actions)) {
+        for ((&y, &p), m) in y.iter().zip(p).zip(&means) {
+            sse += (f64::from(y) - f64::from(p)).powi(2);
+            sst += (f64::from(y) - m).powi(2);
+        }
+        let (best, chosen) = (greedy_action(y), greedy_action(p));
+        agree += usize::from(best == chosen);
+        regret += f64::from(y[best]) - f64::from(y[chosen]);
+    }
+    let r2 = if sst > 0.0 {
+        1.0 - sse / sst
+    } else if sse == 0.0 {
+        1.0
+    } else {
+        0.0
+    };
+    let per_sample = 1.0 / n.max(1) as f64;
+    FitReport {
+        r2,
+        mse: sse / (n * n_actions).max(1) as f64,
+        action_agreement: agree as f64 * per_sample,
+        mean_regret: regret * per_sample,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn pool(threads: usize) -> rayon::ThreadPool {
+        rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap()
+    }
+
+    /// The shards' gradients, each the mean over the whole batch, sum to the batch's: a sharded
+    /// step is the whole batch's step up to rounding.
+    #[test]
+    fn sharded_steps_follow_the_whole_batch_s_steps() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let init = MlpParams::new_random(&[28, 32, 32, 5], &mut rng);
+        let (rows, pool) = (100, pool(2));
+        let x: Vec<f32> = (0..rows * 28).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let y: Vec<f32> = (0..rows * 5).map(|_| rng.random_range(-2.0..2.0)).collect();
+        let loss = DistillLoss::MseKl { weight: 1.0, temperature: 0.5 };
+        let mut single = Trainer::new(init.clone(), OptimizerConfig::default(), rows, 1, &pool);
+        let mut sharded = Trainer::new(init.clone(), OptimizerConfig::default(), rows, 8, &pool);
+        assert!(matches!(sharded, Trainer::Sharded { shard_rows: 13, .. }));
+        for _ in 0..5 {
+            let a = single.step(loss, &x, &y, rows);
+            let b = sharded.step(loss, &x, &y, rows);
+            assert!((a - b).abs() <= 1e-5 * a.abs(), "loss {a} vs {b}");
+            // A short last batch leaves shards empty.
+            sharded.step(loss, &x[..20 * 28], &y[..20 * 5], 20);
+            single.step(loss, &x[..20 * 28], &y[..20 * 5], 20);
+        }
+        let (a, b) = (single.network().params(), sharded.network().params());
+        let moved = a.tensors().flatten().zip(init.tensors().flatten()).any(|(a, b)| a != b);
+        assert!(moved, "the steps changed the parameters");
+        for (a, b) in a.tensors().flatten().zip(b.tensors().flatten()) {
+            assert!((a - b).abs() <= 1e-4 * a.abs().max(1e-2), "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn warm_up_ramps_the_rate_then_the_cosine_falls_from_it() {
+        let config = FusionConfig {
+            learning_rate: 0.01,
+            warmup_epochs: 2,
+            max_epochs: 12,
+            lr_schedule: LrSchedule::Cosine,
+            ..FusionConfig::default()
+        };
+        let schedule = Schedule::new(&config, 5);
+        assert!(schedule.varies());
+        assert_eq!(schedule.warmup_steps, 10);
+        assert!((schedule.rate(1, 0) - 0.001).abs() < 1e-9, "{}", schedule.rate(1, 0));
+        assert!((schedule.rate(2, 9) - 0.01).abs() < 1e-9);
+        assert_eq!(schedule.rate(3, 10), 0.01, "the cosine starts after the warm-up");
+        assert!((schedule.rate(8, 35) - 0.005).abs() < 1e-7, "half way: {}", schedule.rate(8, 35));
+        assert!(schedule.rate(12, 55) < 0.0003);
+        // Without warm-up the cosine is the one of before (per epoch from the first).
+        let plain = FusionConfig { warmup_epochs: 0, ..config };
+        let schedule = Schedule::new(&plain, 5);
+        assert_eq!(schedule.rate(1, 0), 0.01);
+        let expected = (0.01f64 * 0.5 * (1.0 + (std::f64::consts::PI * 6.0 / 12.0).cos())) as f32;
+        assert_eq!(schedule.rate(7, 30), expected);
+        assert!(!Schedule::new(&FusionConfig::default(), 5).varies(), "the default never sets the rate");
+    }
+
+    #[test]
+    fn plateaus_reduce_the_rate_and_min_improvement_ends_the_run_sooner() {
+        let config = FusionConfig {
+            learning_rate: 0.01,
+            lr_schedule: LrSchedule::Plateau,
+            plateau_patience: 2,
+            plateau_factor: 0.5,
+            patience: 5,
+            min_improvement: 0.1,
+            ..FusionConfig::default()
+        };
+        let mut schedule = Schedule::new(&config, 10);
+        // Epoch 1 improves; 2-3 improve by less than 10%: a plateau; the rate halves.
+        assert!(!schedule.end_epoch(1, 1.0));
+        assert!(!schedule.end_epoch(2, 0.95));
+        assert_eq!(schedule.rate(3, 20), 0.01);
+        assert!(!schedule.end_epoch(3, 0.92));
+        assert_eq!(schedule.rate(4, 30), 0.005);
+        assert!(!schedule.end_epoch(4, 0.5), "an improvement");
+        assert!(!schedule.end_epoch(5, 0.49));
+        assert!(!schedule.end_epoch(6, 0.48));
+        assert_eq!(schedule.rate(7, 60), 0.0025);
+        assert!(!schedule.end_epoch(7, 0.47));
+        assert!(!schedule.end_epoch(8, 0.46));
+        assert!(schedule.end_epoch(9, 0.455), "5 epochs without a 10% improvement since epoch 4");
+        // Any decrease counts without min_improvement.
+        let any_decrease = FusionConfig { min_improvement: 0.0, ..config };
+        let mut any = Schedule::new(&any_decrease, 10);
+        assert!((1..=9).all(|e| !any.end_epoch(e, 1.0 - e as f64 * 0.01)));
+    }
+}
