@@ -668,6 +668,41 @@ mod tests {
     }
 
     #[test]
+    fn schedule_and_shard_values_are_checked() {
+        let cases = [
+            (
+                FusionConfig { warmup_epochs: 500, ..FusionConfig::default() },
+                "warmup_epochs must be below max_epochs 500, got 500",
+            ),
+            (
+                FusionConfig { min_improvement: 1.0, ..FusionConfig::default() },
+                "min_improvement must be in [0, 1), got 1",
+            ),
+            (FusionConfig { min_improvement: -0.1, ..FusionConfig::default() }, "min_improvement"),
+            (
+                FusionConfig { plateau_factor: 1.0, ..FusionConfig::default() },
+                "plateau_factor must be in (0, 1), got 1",
+            ),
+            (FusionConfig { plateau_patience: 0, ..FusionConfig::default() }, "plateau_patience must be at least 1"),
+            (
+                FusionConfig { gradient_shards: 0, ..FusionConfig::default() },
+                "gradient_shards must be between 1 and 256, got 0",
+            ),
+            (FusionConfig { gradient_shards: 257, ..FusionConfig::default() }, "gradient_shards"),
+        ];
+        for (config, needle) in cases {
+            let err = config.validate().unwrap_err().to_string();
+            assert!(err.contains(needle), "{err}");
+        }
+        let fast: FusionConfig =
+            serde_json::from_str(r#"{"gradient_shards": 4, "warmup_epochs": 2, "lr_schedule": "plateau"}"#).unwrap();
+        fast.validate().unwrap();
+        assert_eq!((fast.gradient_shards, fast.warmup_epochs, fast.lr_schedule), (4, 2, LrSchedule::Plateau));
+        let text = serde_json::to_string(&fast).unwrap();
+        assert!(text.contains(r#""warmup_epochs":2"#) && !text.contains("plateau_factor"), "{text}");
+    }
+
+    #[test]
     fn held_out_keeps_both_parts_non_empty() {
         let tiny = FusionConfig { samples: 10, validation_fraction: 0.01, ..FusionConfig::default() };
         assert_eq!(tiny.held_out(), 1);

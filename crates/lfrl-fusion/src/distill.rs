@@ -26,27 +26,21 @@ pub(crate) struct Dataset<'a> {
 }
 
 /// The network that trains: one [`FastMlp`] stepping on whole batches, or the one that steps
-/// and one worker per shard.
-enum Trainer<'p> {
+/// and one worker per shard (whose gradients are computed on the current rayon pool).
+enum Trainer {
     Single(FastMlp),
-    Sharded { main: FastMlp, shards: Vec<FastMlp>, shard_rows: usize, pool: &'p rayon::ThreadPool },
+    Sharded { main: FastMlp, shards: Vec<FastMlp>, shard_rows: usize },
 }
 
-impl<'p> Trainer<'p> {
-    fn new(
-        init: MlpParams,
-        optimizer: OptimizerConfig,
-        batch_size: usize,
-        shards: usize,
-        pool: &'p rayon::ThreadPool,
-    ) -> Trainer<'p> {
+impl Trainer {
+    fn new(init: MlpParams, optimizer: OptimizerConfig, batch_size: usize, shards: usize) -> Trainer {
         let n = shards;
         if n <= 1 {
             return Trainer::Single(FastMlp::new(init, optimizer, batch_size));
         }
         let shard_rows = batch_size.div_ceil(n);
         let shards = (0..n).map(|_| FastMlp::new(init.clone(), optimizer.clone(), shard_rows)).collect();
-        Trainer::Sharded { main: FastMlp::new(init, optimizer, 1), shards, shard_rows, pool }
+        Trainer::Sharded { main: FastMlp::new(init, optimizer, 1), shards, shard_rows }
     }
 
     fn network(&self) -> &FastMlp {
@@ -66,21 +60,19 @@ impl<'p> Trainer<'p> {
     fn step(&mut self, loss: DistillLoss, x: &[f32], y: &[f32], rows: usize) -> f32 {
         match self {
             Trainer::Single(net) => net.train_step_with(x, rows, &Distillation { loss, targets: y, rows }),
-            Trainer::Sharded { main, shards, shard_rows, pool } => {
+            Trainer::Sharded { main, shards, shard_rows } => {
                 let (n_inputs, n_actions) = (x.len() / rows, y.len() / rows);
                 let main_ref = &*main;
                 let used = rows.div_ceil(*shard_rows);
-                let losses: Vec<f32> = pool.install(|| {
-                    shards[..used]
-                        .par_iter_mut()
-                        .zip(x.par_chunks(*shard_rows * n_inputs))
-                        .zip(y.par_chunks(*shard_rows * n_actions))
-                        .map(|((shard, x), y)| {
-                            shard.copy_params_from(main_ref);
-                            shard.gradient_with(x, x.len() / n_inputs, &Distillation { loss, targets: y, rows })
-                        })
-                        .collect()
-                });
+                let losses: Vec<f32> = shards[..used]
+                    .par_iter_mut()
+                    .zip(x.par_chunks(*shard_rows * n_inputs))
+                    .zip(y.par_chunks(*shard_rows * n_actions))
+                    .map(|((shard, x), y)| {
+                        shard.copy_params_from(main_ref);
+                        shard.gradient_with(x, x.len() / n_inputs, &Distillation { loss, targets: y, rows })
+                    })
+                    .collect();
                 // Summed in shard order, whatever thread computed each.
                 for (s, shard) in shards[..used].iter().enumerate() {
                     main.add_gradients(shard, s > 0);
@@ -175,32 +167,25 @@ pub(crate) fn distill(
         DistillLoss::Mse
     };
     let optimizer = OptimizerConfig { learning_rate: config.learning_rate, ..OptimizerConfig::default() };
-    let mut trainer = Trainer::new(init.clone(), optimizer, batch_size, config.gradient_shards, pool);
+    let mut trainer = Trainer::new(init.clone(), optimizer, batch_size, config.gradient_shards);
     let mut schedule = Schedule::new(config, n_train.div_ceil(batch_size));
     let mut shuffle_rng = stream_rng(config.seed, SHUFFLE_STREAM);
     let mut order: Vec<u32> = (0..n_train as u32).collect();
-    let mut batch_x = vec![0.0f32; batch_size * n_inputs]; // [batch, n_inputs]
-    let mut batch_y = vec![0.0f32; batch_size * n_actions]; // [batch, n_actions]
+    let mut batch = Batch {
+        x: vec![0.0f32; batch_size * n_inputs],  // [batch, n_inputs]
+        y: vec![0.0f32; batch_size * n_actions], // [batch, n_actions]
+        size: batch_size,
+        loss: loss_kind,
+    };
     let mut best = (f64::INFINITY, init, 0usize);
     let (mut epochs, mut step) = (0, 0);
     for epoch in 1..=config.max_epochs {
         epochs = epoch;
         order.shuffle(&mut shuffle_rng);
-        let mut loss_sum = 0.0f64;
-        for indices in order.chunks(batch_size) {
-            if schedule.varies() {
-                trainer.set_learning_rate(schedule.rate(epoch, step));
-            }
-            for (slot, &i) in indices.iter().enumerate() {
-                let i = i as usize;
-                batch_x[slot * n_inputs..][..n_inputs].copy_from_slice(&data.train_x[i * n_inputs..][..n_inputs]);
-                batch_y[slot * n_actions..][..n_actions].copy_from_slice(&data.train_y[i * n_actions..][..n_actions]);
-            }
-            let rows = indices.len();
-            let loss = trainer.step(loss_kind, &batch_x[..rows * n_inputs], &batch_y[..rows * n_actions], rows);
-            loss_sum += f64::from(loss) * rows as f64;
-            step += 1;
-        }
+        let mut run = || train_epoch(&mut trainer, &schedule, (epoch, &mut step), data, &order, &mut batch);
+        // The sharded steps run on the pool, the whole epoch in one call (one hand-over to the
+        // pool an epoch, not one a step); whole batches on the calling thread, as before.
+        let loss_sum = if config.gradient_shards > 1 { pool.install(run) } else { run() };
         let val_mse = measure_fit_in(Some(pool), trainer.network().params(), data.val_x, data.val_y).mse;
         observer.on_epoch(epoch, loss_sum / n_train as f64, val_mse);
         observer.on_progress(epoch as u64);
@@ -212,6 +197,43 @@ pub(crate) fn distill(
         }
     }
     (best.1, epochs, best.2)
+}
+
+/// A batch's buffers and loss.
+struct Batch {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    size: usize,
+    loss: DistillLoss,
+}
+
+/// One epoch's steps over the training samples in `order`, `step` counting the steps; the
+/// loss summed over the rows (each batch's mean loss times its rows).
+fn train_epoch(
+    trainer: &mut Trainer,
+    schedule: &Schedule,
+    (epoch, step): (usize, &mut usize),
+    data: &Dataset,
+    order: &[u32],
+    batch: &mut Batch,
+) -> f64 {
+    let (n_inputs, n_actions) = (data.n_inputs, data.n_actions);
+    let mut loss_sum = 0.0f64;
+    for indices in order.chunks(batch.size) {
+        if schedule.varies() {
+            trainer.set_learning_rate(schedule.rate(epoch, *step));
+        }
+        for (slot, &i) in indices.iter().enumerate() {
+            let i = i as usize;
+            batch.x[slot * n_inputs..][..n_inputs].copy_from_slice(&data.train_x[i * n_inputs..][..n_inputs]);
+            batch.y[slot * n_actions..][..n_actions].copy_from_slice(&data.train_y[i * n_actions..][..n_actions]);
+        }
+        let rows = indices.len();
+        let loss = trainer.step(batch.loss, &batch.x[..rows * n_inputs], &batch.y[..rows * n_actions], rows);
+        loss_sum += f64::from(loss) * rows as f64;
+        *step += 1;
+    }
+    loss_sum
 }
 
 /// MSE, R^2 and action agreement of `params` on scaled inputs `x` `[n, n_inputs]` against
@@ -289,15 +311,15 @@ mod tests {
         let x: Vec<f32> = (0..rows * 28).map(|_| rng.random_range(-1.0..1.0)).collect();
         let y: Vec<f32> = (0..rows * 5).map(|_| rng.random_range(-2.0..2.0)).collect();
         let loss = DistillLoss::MseKl { weight: 1.0, temperature: 0.5 };
-        let mut single = Trainer::new(init.clone(), OptimizerConfig::default(), rows, 1, &pool);
-        let mut sharded = Trainer::new(init.clone(), OptimizerConfig::default(), rows, 8, &pool);
+        let mut single = Trainer::new(init.clone(), OptimizerConfig::default(), rows, 1);
+        let mut sharded = Trainer::new(init.clone(), OptimizerConfig::default(), rows, 8);
         assert!(matches!(sharded, Trainer::Sharded { shard_rows: 13, .. }));
         for _ in 0..5 {
             let a = single.step(loss, &x, &y, rows);
-            let b = sharded.step(loss, &x, &y, rows);
+            let b = pool.install(|| sharded.step(loss, &x, &y, rows));
             assert!((a - b).abs() <= 1e-5 * a.abs(), "loss {a} vs {b}");
             // A short last batch leaves shards empty.
-            sharded.step(loss, &x[..20 * 28], &y[..20 * 5], 20);
+            pool.install(|| sharded.step(loss, &x[..20 * 28], &y[..20 * 5], 20));
             single.step(loss, &x[..20 * 28], &y[..20 * 5], 20);
         }
         let (a, b) = (single.network().params(), sharded.network().params());

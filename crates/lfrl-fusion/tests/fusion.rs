@@ -2,8 +2,8 @@
 //! refusals.
 
 use lfrl_fusion::{
-    Error, FusionConfig, FusionInput, FusionObserver, Method, NoObserver, Normalization, Sampling, StudentInit, fuse,
-    fuse_with_threads, tensor_sha256,
+    Error, FusionConfig, FusionInput, FusionObserver, LrSchedule, Method, NoObserver, Normalization, Sampling,
+    StudentInit, fuse, fuse_with_threads, tensor_sha256,
 };
 use lfrl_rl::network::MlpParams;
 use lfrl_rl::{FitReport, ModelFile, PrivateOrigin, Provenance, SharedOrigin};
@@ -535,4 +535,98 @@ fn visited_sampling_without_states_is_a_clear_error() {
     assert!(outcome.model.states.is_empty());
     let config = metadata(&outcome.model, "fusion_config");
     assert!(config.get("max_states").is_none() && config.get("visited_fraction").is_none(), "{config}");
+}
+
+/// The data-parallel step: shards split every batch independently of the threads, so 1, 2 and
+/// 8 threads give the same bytes; its model is the one-shard model's up to rounding.
+#[test]
+fn sharded_distillation_gives_the_same_bytes_for_any_thread_count() {
+    let privates = [input("a.st", model(&[16], 1)), input("b.st", model(&[24], 2))];
+    let shared = shared(1);
+    let config = FusionConfig {
+        samples: 1500,
+        max_epochs: 6,
+        batch_size: 100,
+        gradient_shards: 4,
+        warmup_epochs: 1,
+        lr_schedule: LrSchedule::Cosine,
+        ..small()
+    };
+    let run = |threads: usize, config: &FusionConfig| {
+        fuse_with_threads(&privates, Some(&shared), config, threads, &mut NoObserver).unwrap()
+    };
+    let one = run(1, &config);
+    let bytes = one.model.to_bytes().unwrap();
+    for threads in [2, 8, 0] {
+        assert_eq!(bytes, run(threads, &config).model.to_bytes().unwrap(), "1 vs {threads} threads");
+    }
+    let whole = run(2, &FusionConfig { gradient_shards: 1, ..config.clone() });
+    assert_ne!(tensor_sha256(&whole.model), tensor_sha256(&one.model), "the shards sum in another order");
+    let (a, b) = (one.report.fit.mse, whole.report.fit.mse);
+    assert!((a - b).abs() <= 1e-3 * b, "the same training up to rounding: held-out MSE {a} vs {b}");
+    let recorded = metadata(&one.model, "fusion_config");
+    assert_eq!(recorded["gradient_shards"], 4);
+    assert_eq!(recorded["warmup_epochs"], 1);
+}
+
+/// Every schedule option changes the model and is recorded; the defaults write the JSON they
+/// wrote before the options existed.
+#[test]
+fn schedule_options_change_the_model_and_are_recorded() {
+    let privates = [input("a.st", model(&[16], 1))];
+    let base = FusionConfig { max_epochs: 8, ..small() };
+    let run = |config: &FusionConfig| fuse(&privates, None, config, &mut NoObserver).unwrap();
+    let plain = run(&base);
+    let recorded = metadata(&plain.model, "fusion_config");
+    for field in ["warmup_epochs", "min_improvement", "plateau_factor", "plateau_patience", "gradient_shards"] {
+        assert!(recorded.get(field).is_none(), "{field} is left out at its default: {recorded}");
+    }
+    let options = [
+        FusionConfig { warmup_epochs: 3, ..base.clone() },
+        // Every epoch but the first a plateau: no fall of 90%.
+        FusionConfig {
+            lr_schedule: LrSchedule::Plateau,
+            plateau_patience: 1,
+            plateau_factor: 0.1,
+            min_improvement: 0.9,
+            ..base.clone()
+        },
+    ];
+    for config in options {
+        let outcome = run(&config);
+        assert_ne!(tensor_sha256(&outcome.model), tensor_sha256(&plain.model), "{config:?}");
+        let recorded: FusionConfig = serde_json::from_value(metadata(&outcome.model, "fusion_config")).unwrap();
+        assert_eq!((recorded.warmup_epochs, recorded.lr_schedule), (config.warmup_epochs, config.lr_schedule));
+        assert_eq!(
+            (recorded.plateau_patience, recorded.plateau_factor),
+            (config.plateau_patience, config.plateau_factor)
+        );
+    }
+}
+
+/// With `min_improvement` only a large enough fall of the held-out MSE resets the patience:
+/// the run stops `patience` epochs after the last one, keeping the best epoch's parameters.
+#[test]
+fn min_improvement_ends_the_run_sooner() {
+    let privates = [input("a.st", model(&[8], 1))];
+    let config = FusionConfig { samples: 600, max_epochs: 60, patience: 3, learning_rate: 0.01, ..small() };
+    let any = fuse(&privates, None, &config, &mut NoObserver).unwrap().report;
+    let strict = FusionConfig { min_improvement: 0.2, ..config };
+    let mut recorder = Recorder::default();
+    let report = fuse(&privates, None, &strict, &mut recorder).unwrap().report;
+    // The rule, replayed on the held-out MSEs the observer saw.
+    let (mut reference, mut last, mut stop) = (f64::INFINITY, 0, 0);
+    for &(epoch, _, val) in &recorder.epochs {
+        if val < reference * 0.8 {
+            (reference, last) = (val, epoch);
+        }
+        if epoch - last >= 3 {
+            stop = epoch;
+            break;
+        }
+    }
+    assert_eq!(report.epochs, stop, "{:?}", recorder.epochs);
+    assert!(any.epochs > report.epochs, "{} epochs without min_improvement, {} with", any.epochs, report.epochs);
+    let best = recorder.epochs.iter().min_by(|a, b| a.2.total_cmp(&b.2)).unwrap().0;
+    assert_eq!(report.best_epoch, best, "the best epoch is kept on any decrease");
 }
