@@ -207,7 +207,7 @@ pub fn fuse_with_threads(
 
     // Train the new shared model (formulas (6), (7)), or average parameters.
     let data = Dataset { train_x, train_y, val_x, val_y, n_inputs, n_actions };
-    let student = train_student(&inputs, &models, &input_reports, &sizes, &data, config, &pool, observer);
+    let student = train_student(&inputs, &input_reports, &sizes, &data, config, &pool, observer);
     let Student { params, epochs, best_epoch, init } = student;
     let fit = measure_fit_in(Some(&pool), &params, val_x, val_y);
 
@@ -411,7 +411,6 @@ struct Student {
 /// Train the new shared model on the labels (formulas (6), (7)), or average parameters.
 fn train_student(
     inputs: &[(&FusionInput, InputRole)],
-    models: &[&ModelFile],
     input_reports: &[InputReport],
     sizes: &[usize],
     data: &Dataset,
@@ -421,7 +420,8 @@ fn train_student(
 ) -> Student {
     if config.method == Method::Fedavg {
         observer.on_stage("averaging", 1);
-        let params = average_params(models);
+        let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
+        let params = average_params(&models);
         observer.on_progress(1);
         Student { params, epochs: 0, best_epoch: 0, init: "none".to_string() }
     } else {

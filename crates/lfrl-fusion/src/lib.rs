@@ -115,8 +115,9 @@
 //!
 //! Every random draw comes from ChaCha8 streams of [`FusionConfig::seed`] (one per chunk of
 //! samples, one for the initial parameters, one for the batch order), scoring uses fixed
-//! chunks and training runs on one thread: the same inputs and config give the same bytes,
-//! whatever the thread count of [`fuse_with_threads`].
+//! chunks and training runs on one thread, or with [`FusionConfig::gradient_shards`] in a fixed
+//! number of shards whose gradients are summed in shard order: the same inputs and config give
+//! the same bytes, whatever the thread count of [`fuse_with_threads`].
 
 #![warn(missing_docs)]
 
