@@ -189,8 +189,9 @@ pub enum LrSchedule {
     /// Cosine from `learning_rate` at the first epoch after the warm-up to 0 after
     /// `max_epochs` (SGDR without restarts), set once an epoch: the late small steps settle the
     /// fine structure the greedy actions need. Use it with `patience: 0`, or early stopping
-    /// ends it before the small steps. A better fit and a worse prior at batch 64
-    /// (docs/results.md, "Fusion fit against prior").
+    /// ends it before the small steps. Over 500 epochs, a better fit and a worse prior
+    /// (docs/results.md, "Fusion fit against prior"); after a warm-up at 4x the rate over 55
+    /// epochs, the fast fusion of `examples/fusion-fast.json` (docs/results.md, "Fast fusion").
     Cosine,
     /// Reduce on plateau: `learning_rate` until [`FusionConfig::plateau_patience`] epochs pass
     /// without a held-out MSE better by [`FusionConfig::min_improvement`], then times
@@ -700,6 +701,14 @@ mod tests {
         assert_eq!((fast.gradient_shards, fast.warmup_epochs, fast.lr_schedule), (4, 2, LrSchedule::Plateau));
         let text = serde_json::to_string(&fast).unwrap();
         assert!(text.contains(r#""warmup_epochs":2"#) && !text.contains("plateau_factor"), "{text}");
+    }
+
+    /// The fast settings of the examples folder are a valid config with the fields they name.
+    #[test]
+    fn the_fast_example_is_valid() {
+        let fast: FusionConfig = serde_json::from_str(include_str!("../../../examples/fusion-fast.json")).unwrap();
+        fast.validate().unwrap();
+        assert_eq!((fast.max_epochs, fast.warmup_epochs, fast.lr_schedule), (55, 2, LrSchedule::Cosine));
     }
 
     #[test]
