@@ -115,8 +115,9 @@
 //!
 //! Every random draw comes from ChaCha8 streams of [`FusionConfig::seed`] (one per chunk of
 //! samples, one for the initial parameters, one for the batch order), scoring uses fixed
-//! chunks and training runs on one thread: the same inputs and config give the same bytes,
-//! whatever the thread count of [`fuse_with_threads`].
+//! chunks and training runs on one thread, or with [`FusionConfig::gradient_shards`] in a fixed
+//! number of shards whose gradients are summed in shard order: the same inputs and config give
+//! the same bytes, whatever the thread count of [`fuse_with_threads`].
 
 #![warn(missing_docs)]
 
@@ -125,21 +126,24 @@ pub use crate::confidence::{
     score_std_dev, score_variance, spread_weights,
 };
 pub use crate::config::{
-    DEFAULT_MAX_STATES, DEFAULT_VISITED_FRACTION, FusionConfig, LrSchedule, MAX_FUSION_BYTES, MAX_SAMPLES, MIN_SAMPLES,
-    Method, Normalization, Sampling, StudentInit, default_max_goal_distance, sample_bytes,
+    DEFAULT_MAX_STATES, DEFAULT_PLATEAU_FACTOR, DEFAULT_PLATEAU_PATIENCE, DEFAULT_VISITED_FRACTION, FusionConfig,
+    LrSchedule, MAX_FUSION_BYTES, MAX_GRADIENT_SHARDS, MAX_SAMPLES, MIN_SAMPLES, Method, Normalization, Sampling,
+    StudentInit, default_max_goal_distance, sample_bytes,
 };
 pub use crate::error::{Error, Result};
 pub use lfrl_rl::FitReport;
 
+pub use crate::distill::measure_fit;
 pub use crate::fusion::{
     FusionInput, FusionObserver, FusionOutcome, FusionReport, InputReport, Labelled, NoObserver, SCORE_CHUNK,
-    average_params, fuse, fuse_with_threads, label_samples, measure_fit, score_samples, tensor_sha256,
+    average_params, fuse, fuse_with_threads, label_samples, score_samples, tensor_sha256,
 };
 pub use crate::samples::{SCENE_SAMPLES, UNIFORM_CHUNK, check_layout, generate_samples, goal_terms, indirect_features};
 pub use crate::visited::{MIX_STREAM, RESERVOIR_STREAM, VISITED_STREAM, reservoir, sample_counts, visited_samples};
 
 mod confidence;
 mod config;
+mod distill;
 mod distill_loss;
 mod error;
 mod fusion;
