@@ -5,7 +5,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use lfrl_fusion::{FusionConfig, Sampling};
+use lfrl_fusion::{FusionConfig, LrSchedule, Sampling};
 use lfrl_rl::{DqnConfig, EpsilonSchedule, TransferConfig};
 use serde::{Deserialize, Serialize};
 
@@ -62,7 +62,17 @@ impl Recipe {
     pub fn fusion(self) -> FusionConfig {
         match self {
             Recipe::Paper => FusionConfig::default(),
-            Recipe::Lfrl => FusionConfig { sampling: Sampling::Mixed, ..FusionConfig::default() },
+            // 55 epochs at 4x the learning rate, 2 of warm-up, then a cosine to 0: a quarter
+            // of the paper schedule's time, priors as good (docs/results.md, "Fast fusion").
+            Recipe::Lfrl => FusionConfig {
+                sampling: Sampling::Mixed,
+                learning_rate: 4e-3,
+                warmup_epochs: 2,
+                lr_schedule: LrSchedule::Cosine,
+                max_epochs: 55,
+                patience: 0,
+                ..FusionConfig::default()
+            },
         }
     }
 

@@ -70,4 +70,4 @@ mod tensors;
 mod transfer;
 
 pub use crate::replay::{Batch, ReplayBuffer, StateLog};
-pub use crate::transfer::{JUMPSTART_WINDOW, TransferConfig};
+pub use crate::transfer::{JUMPSTART_MAX_STAGE_EPISODES, JUMPSTART_WINDOW, TransferConfig};

@@ -48,7 +48,7 @@ pub struct TransferConfig {
     /// Jump-start RL (Uchendu et al. 2022): the prior acts greedily in the first h steps of
     /// every episode, h starting here and falling by `jumpstart_steps / jumpstart_stages` each
     /// time the last [`JUMPSTART_WINDOW`] episodes' mean return reaches the prior's (the first
-    /// window's, within 5%). 0: off.
+    /// window's, within 5%), or after [`JUMPSTART_MAX_STAGE_EPISODES`]. 0: off.
     pub jumpstart_steps: u32,
     /// Stages of the jump-start curriculum (at least 1).
     pub jumpstart_stages: u32,
@@ -72,6 +72,10 @@ impl Default for TransferConfig {
 
 /// Episodes whose mean return the jump-start curriculum compares (its moving window).
 pub const JUMPSTART_WINDOW: usize = 10;
+/// The most episodes a jump-start stage lasts: the prior's greedy actions from ROBOTIS's fixed
+/// restart pose can repeat one episode forever (the same collision at the same step), and a
+/// window that never improves would then hold the horizon for the whole run.
+pub const JUMPSTART_MAX_STAGE_EPISODES: usize = 100;
 
 impl TransferConfig {
     /// Whether any setting is on (a run then needs its prior's Q-values).
@@ -294,7 +298,7 @@ impl JumpStart {
         let window = &in_stage[in_stage.len() - JUMPSTART_WINDOW..];
         let mean = window.iter().sum::<f32>() / JUMPSTART_WINDOW as f32;
         let reference = *self.reference.get_or_insert(mean);
-        if mean >= reference - 0.05 * reference.abs() {
+        if mean >= reference - 0.05 * reference.abs() || in_stage.len() >= JUMPSTART_MAX_STAGE_EPISODES {
             self.stage += 1;
             self.stage_start = returns.len();
         }
@@ -355,7 +359,14 @@ mod tests {
             jump.on_episode(&returns[..end]);
         }
         assert_eq!(jump.horizon(), 100);
-        assert_eq!(JumpStart::replayed(&config, &returns), Some(jump));
+        assert_eq!(JumpStart::replayed(&config, &returns), Some(jump.clone()));
+        // A stage that never reaches the reference ends after its most episodes.
+        let start = returns.len();
+        returns.extend(vec![0.0; JUMPSTART_MAX_STAGE_EPISODES]);
+        for end in start + 1..=returns.len() {
+            jump.on_episode(&returns[..end]);
+        }
+        assert_eq!(jump.horizon(), 50);
     }
 
     #[test]

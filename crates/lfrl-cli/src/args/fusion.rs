@@ -24,7 +24,8 @@ pub struct FusionFlags {
     /// rooms), visited (the states the inputs carry: observations robots kept with `train
     /// --keep-states`, a shared model's reservoir) or mixed (visited plus uniform samples); in
     /// `lifelong` and `reproduce`, visited and mixed make each run keep 10000 of its replay
-    /// buffer's observations [default: uniform].
+    /// buffer's observations; auto: mixed when any input carries states, else uniform
+    /// [default: auto with --recipe lfrl, uniform with --recipe paper].
     #[arg(long, value_enum)]
     pub sampling: Option<Sampling>,
     /// With --sampling mixed: the share of visited states among the samples, in (0, 1]
@@ -59,19 +60,22 @@ pub struct FusionFlags {
     /// Temperature of the policy-distillation term, in Q-value units [default: 0.1].
     #[arg(long, value_name = "T")]
     pub kl_temperature: Option<f32>,
-    /// Adam learning rate (at the first epoch with --cosine) [default: 0.001].
+    /// Adam learning rate (at the first epoch with --cosine) [default: 0.004 with --recipe lfrl
+    /// (after a 2-epoch warm-up), 0.001 with --recipe paper].
     #[arg(long, value_name = "LR")]
     pub learning_rate: Option<f32>,
-    /// Most training epochs (the length of the schedule with --cosine) [default: 500].
+    /// Most training epochs (the length of the schedule with --cosine) [default: 55 with --recipe
+    /// lfrl, 500 with --recipe paper].
     #[arg(long, value_name = "N")]
     pub epochs: Option<usize>,
     /// Samples per Adam step [default: 64].
     #[arg(long, value_name = "N")]
     pub batch_size: Option<usize>,
-    /// Stop after this many epochs without a better held-out MSE (0: never) [default: 40].
+    /// Stop after this many epochs without a better held-out MSE (0: never) [default: 0 with
+    /// --recipe lfrl, 40 with --recipe paper].
     #[arg(long, value_name = "N")]
     pub patience: Option<usize>,
-    /// Let the learning rate fall to 0 on a cosine over --epochs.
+    /// Let the learning rate fall to 0 on a cosine over --epochs (on with --recipe lfrl).
     #[arg(long)]
     pub cosine: bool,
     /// A JSON file with any other fusion settings: fields of the `fusion_config` entry that
@@ -211,35 +215,53 @@ mod tests {
     use clap::{Args, Command};
     use lfrl_fusion::{DEFAULT_MAX_STATES, DEFAULT_VISITED_FRACTION, FusionConfig, LrSchedule, Normalization};
 
+    use lfrl_lab::Recipe;
+
     use super::FusionFlags;
 
     /// The flags have no clap defaults (a flag left out keeps the `--fusion-config` file's
-    /// value), so their help texts state the defaults: the library's.
+    /// value, else the recipe's), so their help texts state the defaults: the recipes'.
     #[test]
     fn help_states_the_defaults() {
         let d = FusionConfig::default();
+        let (paper, lfrl) = (Recipe::Paper.fusion(), Recipe::Lfrl.fusion());
+        assert_eq!(paper, d);
         let command = FusionFlags::augment_args(Command::new("fuse"));
         let help = |id: &str| {
             let arg = command.get_arguments().find(|a| a.get_id() == id).expect("a fusion flag");
-            arg.get_help().expect("a help text").to_string()
+            arg.get_help().expect("a help text").to_string().replace('\n', " ")
         };
+        let both =
+            |lfrl: String, paper: String| format!("[default: {lfrl} with --recipe lfrl, {paper} with --recipe paper]");
         let cases = [
             ("samples", format!("[default: {}, the paper's]", d.samples)),
             ("method", format!("[default: {}]", d.method.name())),
-            ("sampling", format!("[default: {}]", d.sampling.name())),
+            ("sampling", both(lfrl.sampling.name().into(), paper.sampling.name().into())),
             ("visited_fraction", format!("[default: {DEFAULT_VISITED_FRACTION}]")),
             ("max_states", format!("[default: {DEFAULT_MAX_STATES}]")),
             ("normalize", "[default: shift]".to_string()),
             ("init", format!("[default: {}]", d.init.name())),
             ("kl_weight", format!("[default: {}]", d.kl_weight)),
             ("kl_temperature", format!("[default: {}]", d.kl_temperature)),
-            ("learning_rate", format!("[default: {}]", d.learning_rate)),
-            ("epochs", format!("[default: {}]", d.max_epochs)),
+            ("epochs", both(lfrl.max_epochs.to_string(), paper.max_epochs.to_string())),
             ("batch_size", format!("[default: {}]", d.batch_size)),
-            ("patience", format!("[default: {}]", d.patience)),
+            ("patience", both(lfrl.patience.to_string(), paper.patience.to_string())),
         ];
         for (id, want) in cases {
             assert!(help(id).contains(&want), "--{id}: {want} missing from {:?}", help(id));
+        }
+        let rate = help("learning_rate");
+        assert!(
+            rate.contains(&format!(
+                "[default: {} with --recipe lfrl (after a {}-epoch warm-up), {} with --recipe paper]",
+                lfrl.learning_rate, lfrl.warmup_epochs, paper.learning_rate
+            )),
+            "{rate}"
+        );
+        assert_eq!(lfrl.lr_schedule, LrSchedule::Cosine);
+        assert!(help("cosine").contains("on with --recipe lfrl"));
+        for (a, b) in [(lfrl.samples, d.samples), (lfrl.batch_size, d.batch_size)] {
+            assert_eq!(a, b, "a default the help states once is the same in both recipes");
         }
         assert_eq!(d.normalization, Normalization::Shift);
         assert_eq!(d.lr_schedule, LrSchedule::Constant);
