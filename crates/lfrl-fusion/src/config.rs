@@ -7,7 +7,7 @@ use lfrl_rl::human_bytes;
 use crate::error::Error;
 
 /// How the K inputs are drawn. With the `clap` feature, also a command-line value (`uniform`,
-/// `scenes`, `visited`, `mixed`).
+/// `scenes`, `visited`, `mixed`, `auto`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
@@ -33,24 +33,82 @@ pub enum Sampling {
     /// of the whole.
     #[cfg_attr(feature = "clap", value(help = "Visited states plus uniform samples (--visited-fraction)"))]
     Mixed,
+    /// [`Sampling::Mixed`] when any input carries states, [`Sampling::Uniform`] otherwise:
+    /// resolved when the fusion starts ([`FusionConfig::resolved_for`]); the new model's
+    /// `fusion_config` and the report record the sampling it resolved to.
+    #[cfg_attr(feature = "clap", value(help = "mixed when any input carries states, uniform otherwise"))]
+    Auto,
 }
 
 impl Sampling {
     /// The name used in JSON, reports and on the command line: `uniform`, `scenes`,
-    /// `visited`, `mixed`.
+    /// `visited`, `mixed`, `auto`.
     pub fn name(self) -> &'static str {
         match self {
             Sampling::Uniform => "uniform",
             Sampling::Scenes => "scenes",
             Sampling::Visited => "visited",
             Sampling::Mixed => "mixed",
+            Sampling::Auto => "auto",
         }
     }
 
     /// Whether the samples include the inputs' states (visited, mixed): the robots must keep
     /// states (`DqnConfig::keep_states`), and the new model carries a reservoir of them.
+    /// `false` for [`Sampling::Auto`], which uses them only when the inputs carry some.
     pub fn uses_states(self) -> bool {
         matches!(self, Sampling::Visited | Sampling::Mixed)
+    }
+
+    /// Whether the samples may include the inputs' states: visited, mixed, and auto (when the
+    /// inputs carry some). The settings of states ([`FusionConfig::visited_fraction`],
+    /// [`FusionConfig::max_states`], [`FusionConfig::reservoir`], ..) need it.
+    pub fn may_use_states(self) -> bool {
+        self.uses_states() || self == Sampling::Auto
+    }
+
+    /// The sampling a fusion of inputs that carry states (`any_states`) or not does:
+    /// [`Sampling::Auto`] is mixed or uniform, every other one itself.
+    pub fn resolve(self, any_states: bool) -> Sampling {
+        match self {
+            Sampling::Auto if any_states => Sampling::Mixed,
+            Sampling::Auto => Sampling::Uniform,
+            other => other,
+        }
+    }
+}
+
+/// How the states of a fusion are shared among the arenas they came from (a private model's
+/// `arena`; a shared model's `state_arenas`, or its own arena `fused` when it records none).
+/// Used by [`FusionConfig::reservoir`] and [`FusionConfig::visited_shares`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Shares {
+    /// Every state the same chance: each arena's share is its share of the states there are,
+    /// so an arena's share halves with every generation that adds as many new states (the
+    /// default, today's behaviour).
+    #[default]
+    ByArrival,
+    /// Every arena the same share (of the reservoir, or of the visited samples), whatever its
+    /// count of states; an arena with fewer states than its share gives all it has and the
+    /// rest is shared among the others. Each arena's states are drawn from a seeded stream of
+    /// its own, and a reservoir records the arena of its states (the model file's
+    /// `state_arenas`), so the arenas stay equal in the generations after.
+    PerArena,
+}
+
+impl Shares {
+    /// The name used in JSON and reports: `by_arrival`, `per_arena`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Shares::ByArrival => "by_arrival",
+            Shares::PerArena => "per_arena",
+        }
+    }
+
+    /// Whether it is [`Shares::ByArrival`] (the default, left out of the JSON).
+    pub fn is_by_arrival(&self) -> bool {
+        *self == Shares::ByArrival
     }
 }
 
@@ -253,6 +311,21 @@ pub struct FusionConfig {
     /// out of the JSON when `None` (recorded resolved with visited or mixed sampling).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_states: Option<usize>,
+    /// Visited and mixed sampling: how the new shared model's reservoir of states
+    /// ([`FusionConfig::max_states`]) is shared among the arenas its states came from.
+    /// [`Shares::ByArrival`] (the default, left out of the JSON): a seeded reservoir of the
+    /// visited samples, each the same chance. [`Shares::PerArena`]: every arena the same share
+    /// of it, drawn from all the inputs' states, the states grouped by arena and their arenas
+    /// recorded in the file (`state_arenas`), so the arenas of the generations before keep
+    /// their share.
+    #[serde(skip_serializing_if = "Shares::is_by_arrival")]
+    pub reservoir: Shares,
+    /// Visited and mixed sampling: how the visited samples are drawn from the inputs' states
+    /// when they hold more than wanted. [`Shares::ByArrival`] (the default, left out of the
+    /// JSON): each state the same chance. [`Shares::PerArena`]: every arena the same share of
+    /// the visited samples.
+    #[serde(skip_serializing_if = "Shares::is_by_arrival")]
+    pub visited_shares: Shares,
 }
 
 /// The share of visited states in [`Sampling::Mixed`] by default: half.
@@ -288,6 +361,8 @@ impl Default for FusionConfig {
             max_goal_distance: None,
             visited_fraction: None,
             max_states: None,
+            reservoir: Shares::ByArrival,
+            visited_shares: Shares::ByArrival,
         }
     }
 }
@@ -381,18 +456,46 @@ impl FusionConfig {
         self.check_sampling_rules()
     }
 
-    /// The rules between fields: `visited_fraction` needs mixed sampling, `max_states` visited
-    /// or mixed. The reason names the other field in backquotes (`` `sampling` ``), so a caller
-    /// can name its flag instead.
+    /// The rules between fields: `visited_fraction` needs mixed or auto sampling;
+    /// `max_states`, a `per_arena` `reservoir` or `visited_shares` need visited, mixed or auto.
+    /// The reason names the other field in backquotes (`` `sampling` ``), so a caller can name
+    /// its flag instead.
     fn check_sampling_rules(&self) -> Result<(), Error> {
         let sampling = self.sampling.name();
-        if self.visited_fraction.is_some() && self.sampling != Sampling::Mixed {
-            return invalid("visited_fraction", format!("needs `sampling` mixed, got {sampling}"));
+        if self.visited_fraction.is_some() && !matches!(self.sampling, Sampling::Mixed | Sampling::Auto) {
+            return invalid("visited_fraction", format!("needs `sampling` mixed or auto, got {sampling}"));
         }
-        if self.max_states.is_some() && !self.sampling.uses_states() {
-            return invalid("max_states", format!("needs `sampling` visited or mixed, got {sampling}"));
+        if self.sampling.may_use_states() {
+            return Ok(());
         }
-        Ok(())
+        let state_settings = [
+            ("max_states", self.max_states.is_some()),
+            ("reservoir", !self.reservoir.is_by_arrival()),
+            ("visited_shares", !self.visited_shares.is_by_arrival()),
+        ];
+        match state_settings.into_iter().find(|&(_, set)| set) {
+            Some((field, _)) => invalid(field, format!("needs `sampling` visited, mixed or auto, got {sampling}")),
+            None => Ok(()),
+        }
+    }
+
+    /// The config a fusion of inputs that carry states (`any_states`) or not runs:
+    /// [`Sampling::Auto`] resolved ([`Sampling::resolve`]); resolved to uniform, the settings
+    /// of states are dropped (`visited_fraction`, `max_states`, `reservoir`, `visited_shares`
+    /// to their defaults), so the config recorded is a valid uniform one. Any other sampling:
+    /// the config as it is.
+    pub fn resolved_for(&self, any_states: bool) -> FusionConfig {
+        match self.sampling.resolve(any_states) {
+            Sampling::Uniform if self.sampling == Sampling::Auto => FusionConfig {
+                sampling: Sampling::Uniform,
+                visited_fraction: None,
+                max_states: None,
+                reservoir: Shares::ByArrival,
+                visited_shares: Shares::ByArrival,
+                ..self.clone()
+            },
+            sampling => FusionConfig { sampling, ..self.clone() },
+        }
     }
 
     /// Refuse samples whose arrays ([`sample_bytes`]) would take more than
@@ -470,12 +573,47 @@ mod tests {
     fn rules_between_fields_name_both() {
         let mixed_only = FusionConfig { visited_fraction: Some(0.3), ..FusionConfig::default() };
         let err = mixed_only.validate().unwrap_err().to_string();
-        assert_eq!(err, "invalid fusion config: visited_fraction needs `sampling` mixed, got uniform");
-        FusionConfig { sampling: Sampling::Mixed, ..mixed_only }.validate().unwrap();
+        assert_eq!(err, "invalid fusion config: visited_fraction needs `sampling` mixed or auto, got uniform");
+        FusionConfig { sampling: Sampling::Mixed, ..mixed_only.clone() }.validate().unwrap();
+        FusionConfig { sampling: Sampling::Auto, ..mixed_only }.validate().unwrap();
         let states = FusionConfig { max_states: Some(10), sampling: Sampling::Scenes, ..FusionConfig::default() };
         let err = states.validate().unwrap_err().to_string();
-        assert_eq!(err, "invalid fusion config: max_states needs `sampling` visited or mixed, got scenes");
-        FusionConfig { sampling: Sampling::Visited, ..states }.validate().unwrap();
+        assert_eq!(err, "invalid fusion config: max_states needs `sampling` visited, mixed or auto, got scenes");
+        FusionConfig { sampling: Sampling::Visited, ..states.clone() }.validate().unwrap();
+        FusionConfig { sampling: Sampling::Auto, ..states }.validate().unwrap();
+        for (config, field) in [
+            (FusionConfig { reservoir: Shares::PerArena, ..FusionConfig::default() }, "reservoir"),
+            (FusionConfig { visited_shares: Shares::PerArena, ..FusionConfig::default() }, "visited_shares"),
+        ] {
+            let err = config.validate().unwrap_err().to_string();
+            assert_eq!(err, format!("invalid fusion config: {field} needs `sampling` visited, mixed or auto, got uniform"));
+            FusionConfig { sampling: Sampling::Auto, ..config }.validate().unwrap();
+        }
+    }
+
+    /// Auto is mixed when any input carries states, uniform otherwise; resolved to uniform, it
+    /// drops the settings of states, so the recorded config is a valid uniform one.
+    #[test]
+    fn auto_resolves_to_mixed_iff_states_are_present() {
+        assert_eq!((Sampling::Auto.resolve(true), Sampling::Auto.resolve(false)), (Sampling::Mixed, Sampling::Uniform));
+        assert_eq!(Sampling::Scenes.resolve(true), Sampling::Scenes);
+        assert!(Sampling::Auto.may_use_states() && !Sampling::Auto.uses_states() && !Sampling::Scenes.may_use_states());
+        let auto = FusionConfig {
+            sampling: Sampling::Auto,
+            visited_fraction: Some(0.7),
+            max_states: Some(40_000),
+            reservoir: Shares::PerArena,
+            visited_shares: Shares::PerArena,
+            ..FusionConfig::default()
+        };
+        let mixed = auto.resolved_for(true);
+        assert_eq!(mixed, FusionConfig { sampling: Sampling::Mixed, ..auto.clone() });
+        let uniform = auto.resolved_for(false);
+        assert_eq!(uniform, FusionConfig { sampling: Sampling::Uniform, seed: auto.seed, ..FusionConfig::default() });
+        uniform.validate().unwrap();
+        let config: FusionConfig = serde_json::from_str(r#"{"sampling": "auto", "reservoir": "per_arena"}"#).unwrap();
+        assert_eq!((config.sampling, config.reservoir, config.visited_shares), (Sampling::Auto, Shares::PerArena, Shares::ByArrival));
+        assert_eq!(FusionConfig::default().sampling, Sampling::Uniform, "the default stays the paper's");
     }
 
     #[test]
@@ -549,6 +687,7 @@ mod tests {
     fn state_settings_are_optional_in_json() {
         let text = serde_json::to_string(&FusionConfig::default()).unwrap();
         assert!(!text.contains("visited_fraction") && !text.contains("max_states"), "{text}");
+        assert!(!text.contains("reservoir") && !text.contains("visited_shares"), "{text}");
         let config: FusionConfig =
             serde_json::from_str(r#"{"sampling": "mixed", "visited_fraction": 0.25, "max_states": 500}"#).unwrap();
         assert_eq!(config.sampling, Sampling::Mixed);

@@ -16,7 +16,7 @@ use crate::config::{FusionConfig, LrSchedule, Method, Normalization, Sampling, S
 use crate::distill_loss::{DistillLoss, Distillation};
 use crate::error::Error;
 use crate::samples::{generate_samples_in, in_pool, stream_rng};
-use crate::visited::{reservoir, sample_counts, shuffle_rows, visited_samples};
+use crate::visited::{draw_visited, kept_states, sample_counts, shuffle_rows};
 
 /// Rows evaluated per forward call when scoring and measuring the fit. Fixed, so the bits do
 /// not depend on the thread count.
@@ -159,6 +159,8 @@ pub fn fuse_with_threads(
 
     // Check the inputs.
     let Checked { inputs, reward_scale, gamma, generation, hidden } = check_inputs(privates, shared, config)?;
+    // `auto` sampling resolved: mixed when any input carries states, else uniform.
+    let config = &config.resolved_for(inputs.iter().any(|(i, _)| i.model.n_states() > 0));
     let reference = &privates[0];
     let obs = reference.model.meta.obs.clone();
     let n_inputs = obs.n_inputs;
@@ -182,7 +184,7 @@ pub fn fuse_with_threads(
     // x: [K, n_inputs]
     let k = config.samples;
     observer.on_stage("sampling", k as u64);
-    let (x, states_kept) = draw_samples(&pool, &models, &obs, config, n_visited, n_generated, observer)?;
+    let (x, (states_kept, state_arenas)) = draw_samples(&pool, &models, &obs, config, n_visited, n_generated, observer)?;
     observer.on_progress(k as u64);
 
     // Score. scores: [K, n_models, n_actions]
@@ -219,6 +221,7 @@ pub fn fuse_with_threads(
     let meta = shared_meta(reference, &inputs, config, &lineage, &fit);
     let n_states_kept = states_kept.len() / n_inputs;
     let mut model = ModelFile { params, extractor: None, meta, states: states_kept };
+    model.meta.state_arenas = state_arenas;
     let own_hash = model.tensor_sha256();
     if let Provenance::Shared(shared) = &mut model.meta.provenance {
         shared.tensor_sha256 = Some(own_hash);
@@ -315,7 +318,7 @@ fn fusion_pool(threads: usize) -> Result<rayon::ThreadPool, Error> {
 }
 
 /// The K samples, visited states first (then shuffled among the generated ones when states are
-/// used), and the reservoir of visited states the new model carries forward.
+/// used), and the reservoir of states the new model carries forward with their arenas.
 fn draw_samples(
     pool: &rayon::ThreadPool,
     models: &[&ModelFile],
@@ -324,9 +327,9 @@ fn draw_samples(
     n_visited: usize,
     n_generated: usize,
     observer: &mut dyn FusionObserver,
-) -> Result<(Vec<f32>, Vec<f32>), Error> {
+) -> Result<(Vec<f32>, (Vec<f32>, Vec<lfrl_rl::StateArena>)), Error> {
     let n_inputs = obs.n_inputs;
-    let visited = visited_samples(models, n_visited, config.seed); // [n_visited, n_inputs]
+    let visited = draw_visited(models, n_visited, config); // [n_visited, n_inputs]
     let generator = if config.sampling.uses_states() { Sampling::Uniform } else { config.sampling };
     let mut x = visited.clone();
     x.extend(generate_samples_in(
@@ -342,8 +345,8 @@ fn draw_samples(
         // The held-out share then mixes every input's states and the generated samples.
         shuffle_rows(&mut x, n_inputs, config.seed);
     }
-    // The states the new model carries forward: a reservoir of the visited ones.
-    let states_kept = reservoir(&visited, n_inputs, config.resolved_max_states(), config.seed);
+    // The states the new model carries forward: a reservoir of the visited ones (or per arena).
+    let states_kept = kept_states(models, &visited, n_inputs, config);
     Ok((x, states_kept))
 }
 

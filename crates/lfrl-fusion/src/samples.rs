@@ -95,10 +95,11 @@ pub(crate) fn generate_samples_in(
 ) -> Result<Vec<f32>, Error> {
     let beams = check_layout(obs)?;
     let n_inputs = obs.n_inputs;
-    if sampling.uses_states() {
+    if sampling.may_use_states() {
         return Err(Error::Samples(format!(
-            "sampling {} takes the inputs' states, which are not generated (fuse draws them)",
-            sampling.name()
+            "sampling {} takes the inputs' states, which are not generated (fuse draws them{})",
+            sampling.name(),
+            if sampling == Sampling::Auto { "; auto is resolved by fuse" } else { "" }
         )));
     }
     if sampling == Sampling::Scenes && (beams != lfrl_sim::N_BEAMS || n_inputs != lfrl_sim::OBS_DIM) {
@@ -111,7 +112,7 @@ pub(crate) fn generate_samples_in(
     let chunk = match sampling {
         Sampling::Uniform => UNIFORM_CHUNK,
         Sampling::Scenes => SCENE_SAMPLES,
-        Sampling::Visited | Sampling::Mixed => unreachable!("refused above"),
+        Sampling::Visited | Sampling::Mixed | Sampling::Auto => unreachable!("refused above"),
     };
     let mut out = vec![0.0f32; samples * n_inputs]; // [samples, n_inputs]
     let block = chunk * CHUNKS_PER_REPORT * n_inputs;
@@ -131,7 +132,7 @@ pub(crate) fn generate_samples_in(
                         Ok(())
                     }
                     Sampling::Scenes => scene_samples(&mut stream_rng(seed, SCENE_STREAM + index), &sim, rows),
-                    Sampling::Visited | Sampling::Mixed => unreachable!("refused above"),
+                    Sampling::Visited | Sampling::Mixed | Sampling::Auto => unreachable!("refused above"),
                 }
             })
         };

@@ -2,16 +2,19 @@
 //! the union of the inputs' `states` tensors, a seeded draw of them, and the reservoir the new
 //! shared model carries forward.
 //!
-//! Three ChaCha8 streams of the fusion seed: [`VISITED_STREAM`] picks the visited samples
-//! when the union holds more than wanted, [`MIX_STREAM`] shuffles the samples (so the held-out
-//! share mixes every input's states and the generated ones), [`RESERVOIR_STREAM`] fills the
-//! reservoir.
+//! ChaCha8 streams of the fusion seed: [`VISITED_STREAM`] picks the visited samples when the
+//! union holds more than wanted, [`MIX_STREAM`] shuffles the samples (so the held-out share
+//! mixes every input's states and the generated ones), [`RESERVOIR_STREAM`] fills the
+//! reservoir. With [`Shares::PerArena`], arena `a` (in the order of [`states_by_arena`]) draws
+//! its visited samples from [`ARENA_VISITED_STREAM`]` + a` and its share of the reservoir from
+//! [`ARENA_RESERVOIR_STREAM`]` + a`.
 
-use lfrl_rl::ModelFile;
+use lfrl_rl::{ModelFile, StateArena};
 use rand::Rng;
 use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
 
-use crate::config::{FusionConfig, MIN_SAMPLES, Sampling};
+use crate::config::{FusionConfig, MIN_SAMPLES, Sampling, Shares};
 use crate::error::Error;
 use crate::samples::stream_rng;
 
@@ -21,6 +24,11 @@ pub const VISITED_STREAM: u64 = 3 << 40;
 pub const MIX_STREAM: u64 = 4 << 40;
 /// RNG stream of the new shared model's reservoir of states.
 pub const RESERVOIR_STREAM: u64 = 5 << 40;
+/// RNG stream of arena `a`'s visited samples with [`Shares::PerArena`]: `ARENA_VISITED_STREAM + a`.
+pub const ARENA_VISITED_STREAM: u64 = 6 << 40;
+/// RNG stream of arena `a`'s share of the reservoir with [`Shares::PerArena`]:
+/// `ARENA_RESERVOIR_STREAM + a`.
+pub const ARENA_RESERVOIR_STREAM: u64 = 7 << 40;
 
 /// How many visited and generated samples a fusion of `config` takes from `states` available
 /// states: visited: `min(samples, states)` and none generated; mixed: `v = min(round(samples x
@@ -70,6 +78,132 @@ pub fn visited_samples(models: &[&ModelFile], n: usize, seed: u64) -> Vec<f32> {
         chosen = picked;
     }
     chosen.iter().flat_map(|&i| rows[i as usize].iter().copied()).collect()
+}
+
+/// The visited samples of a fusion of `config`: `n` of the inputs' states, drawn as
+/// [`FusionConfig::visited_shares`] says ([`visited_samples`], or [`visited_per_arena`]).
+pub fn draw_visited(models: &[&ModelFile], n: usize, config: &FusionConfig) -> Vec<f32> {
+    match config.visited_shares {
+        Shares::ByArrival => visited_samples(models, n, config.seed),
+        Shares::PerArena => visited_per_arena(models, n, config.seed),
+    }
+}
+
+/// The reservoir of states the new shared model carries, and the arenas of its states (empty
+/// when unrecorded; both empty unless the sampling uses states), as [`FusionConfig::reservoir`] says: [`Shares::ByArrival`], a
+/// [`reservoir`] of the `visited` samples; [`Shares::PerArena`], an [`arena_reservoir`] of all
+/// the inputs' states.
+pub fn kept_states(
+    models: &[&ModelFile],
+    visited: &[f32],
+    n_inputs: usize,
+    config: &FusionConfig,
+) -> (Vec<f32>, Vec<StateArena>) {
+    let cap = config.resolved_max_states();
+    if !config.sampling.uses_states() {
+        return (Vec::new(), Vec::new());
+    }
+    match config.reservoir {
+        Shares::ByArrival => (reservoir(visited, n_inputs, cap, config.seed), Vec::new()),
+        Shares::PerArena => arena_reservoir(models, cap, config.seed),
+    }
+}
+
+/// The inputs' states by the arena they came from ([`ModelFile::state_arena_runs`]: a
+/// private's own arena, a shared model's recorded `state_arenas`): every arena once, in the
+/// order it first appears in the union (the inputs in order, each input's states in its file's
+/// order), with its states in the union's order.
+pub fn states_by_arena<'a>(models: &[&'a ModelFile]) -> Vec<(String, Vec<&'a [f32]>)> {
+    let mut groups: Vec<(String, Vec<&'a [f32]>)> = Vec::new();
+    for model in models {
+        let mut rows = model.state_rows();
+        for run in model.state_arena_runs() {
+            let index = match groups.iter().position(|(arena, _)| *arena == run.arena) {
+                Some(index) => index,
+                None => {
+                    groups.push((run.arena.clone(), Vec::new()));
+                    groups.len() - 1
+                }
+            };
+            groups[index].1.extend(rows.by_ref().take(run.states));
+        }
+    }
+    groups
+}
+
+/// Equal shares of `n` among groups of `counts` items: each group `n / groups`, a group with
+/// fewer gives all it has and the rest is shared among the others (water-filling); what does not
+/// divide evenly goes one each to the first groups with room. All of every group when they
+/// hold `n` or fewer.
+pub fn equal_shares(counts: &[usize], n: usize) -> Vec<usize> {
+    if counts.iter().sum::<usize>() <= n {
+        return counts.to_vec();
+    }
+    let mut shares = vec![0usize; counts.len()];
+    let mut open: Vec<usize> = (0..counts.len()).collect();
+    let mut left = n;
+    loop {
+        let each = left / open.len();
+        let (full, rest): (Vec<usize>, Vec<usize>) = open.iter().partition(|&&g| counts[g] <= each);
+        if full.is_empty() {
+            for (rank, &g) in open.iter().enumerate() {
+                shares[g] = each + usize::from(rank < left % open.len());
+            }
+            return shares;
+        }
+        for g in full {
+            shares[g] = counts[g];
+            left -= counts[g];
+        }
+        open = rest;
+    }
+}
+
+/// `n` of the inputs' states, every arena of [`states_by_arena`] an equal share
+/// ([`equal_shares`]): arena `a`'s drawn without replacement from [`ARENA_VISITED_STREAM`]` + a`
+/// of `seed`, in the union's order; the arenas in order.
+pub fn visited_per_arena(models: &[&ModelFile], n: usize, seed: u64) -> Vec<f32> {
+    per_arena_draw(models, n, seed, ARENA_VISITED_STREAM).0
+}
+
+/// At most `cap` of the inputs' states, every arena of [`states_by_arena`] an equal share
+/// ([`equal_shares`]), arena `a`'s drawn from [`ARENA_RESERVOIR_STREAM`]` + a` of `seed`; the
+/// states grouped by arena, with the runs that record their arenas (the new model's
+/// `state_arenas`).
+pub fn arena_reservoir(models: &[&ModelFile], cap: usize, seed: u64) -> (Vec<f32>, Vec<StateArena>) {
+    per_arena_draw(models, cap, seed, ARENA_RESERVOIR_STREAM)
+}
+
+/// `n` states in equal shares per arena, from `stream + a` for arena `a`, and their runs.
+fn per_arena_draw(models: &[&ModelFile], n: usize, seed: u64, stream: u64) -> (Vec<f32>, Vec<StateArena>) {
+    let groups = states_by_arena(models);
+    let counts: Vec<usize> = groups.iter().map(|(_, rows)| rows.len()).collect();
+    let shares = equal_shares(&counts, n);
+    let mut out = Vec::new();
+    let mut runs = Vec::new();
+    for (a, ((arena, rows), &share)) in groups.iter().zip(&shares).enumerate() {
+        if share == 0 {
+            continue;
+        }
+        let mut rng = stream_rng(seed, stream + a as u64);
+        for i in pick(rows.len(), share, &mut rng) {
+            out.extend_from_slice(rows[i as usize]);
+        }
+        runs.push(StateArena { arena: arena.clone(), states: share });
+    }
+    (out, runs)
+}
+
+/// `k` of the indices `0..n` without replacement, in increasing order (all when `k >= n`).
+fn pick(n: usize, k: usize, rng: &mut ChaCha8Rng) -> Vec<u32> {
+    let mut chosen: Vec<u32> = (0..n as u32).collect();
+    if k < n {
+        let (picked, _) = chosen.partial_shuffle(rng, k);
+        let mut picked = picked.to_vec();
+        picked.sort_unstable();
+        chosen = picked;
+    }
+    chosen
 }
 
 /// Shuffle the rows of `x` (`n_inputs` values each) with [`MIX_STREAM`] of `seed`.
@@ -126,6 +260,21 @@ mod tests {
         let late = firsts.iter().filter(|&&v| v >= 500.0).count();
         assert!((35..=65).contains(&late), "{late} of 100 from the second half");
         assert_eq!(reservoir(&all[..20], 2, 100, 7), all[..20], "fewer than the cap: all, in order");
+    }
+
+    #[test]
+    fn equal_shares_fill_the_small_arenas_first() {
+        assert_eq!(equal_shares(&[100, 100, 100], 90), [30, 30, 30]);
+        assert_eq!(equal_shares(&[100, 10, 100], 90), [40, 10, 40], "a small arena gives all, the rest share");
+        assert_eq!(equal_shares(&[100, 100, 100], 100), [34, 33, 33], "the remainder to the first");
+        assert_eq!(equal_shares(&[5, 10], 100), [5, 10], "fewer than wanted: all");
+        assert_eq!(equal_shares(&[3, 50, 7, 50], 40), [3, 15, 7, 15]);
+        assert_eq!(equal_shares(&[], 10), Vec::<usize>::new());
+        for (counts, n) in [(vec![1, 2, 3, 1000], 500), (vec![7, 7, 7], 20), (vec![40_000, 10_000], 20_000)] {
+            let shares = equal_shares(&counts, n);
+            assert_eq!(shares.iter().sum::<usize>(), n.min(counts.iter().sum()), "{counts:?}");
+            assert!(shares.iter().zip(&counts).all(|(s, c)| s <= c), "{counts:?}: {shares:?}");
+        }
     }
 
     #[test]

@@ -46,6 +46,7 @@ pub use crate::eval::{
 };
 pub use crate::model_file::{
     MAX_HEADER_BYTES, MAX_MODEL_FILE_BYTES, MAX_STATE_VALUES, ModelBuilder, ModelFile, ModelMeta, STATES_TENSOR,
+    StateArena,
 };
 pub use crate::network::parse_hidden;
 pub use crate::obs::{ActionSpec, ObsScaler, ObsSpec, action_spec, describe_spec, obs_spec};

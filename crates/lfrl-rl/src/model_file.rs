@@ -37,7 +37,7 @@ use crate::tensors::{
 };
 
 pub use self::builder::ModelBuilder;
-pub use self::meta::ModelMeta;
+pub use self::meta::{ModelMeta, StateArena};
 use self::meta::{decode_meta, parse_hidden_entry};
 
 mod builder;
@@ -175,6 +175,17 @@ impl ModelFile {
         self.states.chunks_exact(self.meta.obs.n_inputs.max(1))
     }
 
+    /// The arenas of [`ModelFile::states`], as runs of consecutive states covering them all:
+    /// [`ModelMeta::state_arenas`] when recorded, else one run of [`ModelMeta::arena`] (none
+    /// without states).
+    pub fn state_arena_runs(&self) -> Vec<StateArena> {
+        match self.n_states() {
+            0 => Vec::new(),
+            _ if !self.meta.state_arenas.is_empty() => self.meta.state_arenas.clone(),
+            n => vec![StateArena { arena: self.meta.arena.clone(), states: n }],
+        }
+    }
+
     /// SHA-256 (64 lowercase hex digits) of the model's tensor data as its file stores it: every
     /// tensor's f32 little-endian values, in file order (`layers.0.weight`, `layers.0.bias`,
     /// `layers.2.weight`, .., then the extractor's in the same order, then `states` if there
@@ -254,6 +265,7 @@ impl ModelFile {
         meta.check_encodable()?;
         check_states_shape(self.states.len(), meta.obs.n_inputs)?;
         check_finite(STATES_TENSOR, &self.states)?;
+        check_state_arenas(&self.meta, self.n_states())?;
         self.check_recorded_hash()?;
         // A model that load would refuse is not written (a diverged training run fails here,
         // naming the tensor, instead of leaving a file nothing can read).
@@ -303,6 +315,7 @@ impl ModelFile {
         let params = loaded.pop().expect("the main network");
         let states = if file.has(STATES_TENSOR) { read_states(&file, meta.obs.n_inputs)? } else { Vec::new() };
         let model = ModelFile { params, extractor, meta, states };
+        check_state_arenas(&model.meta, model.n_states())?;
         model.check_recorded_hash()?;
         Ok(model)
     }
@@ -356,6 +369,18 @@ fn read_network(
         check_finite(&spec.name, values)?;
     }
     Ok(params)
+}
+
+/// Refuse a `state_arenas` entry whose runs do not add up to the `n_states` states.
+fn check_state_arenas(meta: &ModelMeta, n_states: usize) -> Result<(), String> {
+    if meta.state_arenas.is_empty() {
+        return Ok(());
+    }
+    let total = meta.state_arenas.iter().fold(0usize, |sum, run| sum.saturating_add(run.states));
+    if total != n_states {
+        return Err(format!("state_arenas counts {total} states, the {STATES_TENSOR} tensor holds {n_states}"));
+    }
+    Ok(())
 }
 
 /// Refuse `states` of `len` values that are not whole observations of `n_inputs` values, or

@@ -3,6 +3,8 @@
 
 use std::collections::{BTreeMap, HashMap};
 
+use serde::{Deserialize, Serialize};
+
 use crate::obs::{ActionSpec, ObsSpec};
 use crate::provenance::{LINEAGE_KEYS, Provenance};
 use crate::tensors::check_finite;
@@ -11,7 +13,7 @@ use super::{FORMAT, FORMAT_VERSION, TRAIN_STATE_FORMAT};
 
 /// Metadata keys written by [`ModelMeta`]'s own fields besides the lineage; [`ModelMeta::extra`]
 /// may not use them.
-const RESERVED_KEYS: [&str; 16] = [
+const RESERVED_KEYS: [&str; 17] = [
     "format",
     "format_version",
     "obs_spec",
@@ -28,6 +30,7 @@ const RESERVED_KEYS: [&str; 16] = [
     "checkpoint_step",
     "stopped_at_step",
     "stopped_at_epoch",
+    "state_arenas",
 ];
 
 /// A key [`ModelMeta::extra`] may not use: a standard entry or a lineage entry.
@@ -76,9 +79,26 @@ pub struct ModelMeta {
     pub stopped_at_step: Option<u64>,
     /// The epoch at which a signal stopped the distillation (`stopped_at_epoch`).
     pub stopped_at_epoch: Option<u64>,
+    /// Where the observations of the `states` tensor came from (`state_arenas`, JSON): runs of
+    /// consecutive states, in the tensor's order, each with its arena and count, the counts
+    /// summing to the states. Empty (the default, and no entry is written): every state is
+    /// of [`ModelMeta::arena`] (a private model's own; a shared model fused before the
+    /// reservoir recorded arenas, or with `reservoir: by_arrival`).
+    pub state_arenas: Vec<StateArena>,
     /// Entries this build does not know (made by another tool), kept for round trips: stored as
     /// metadata entries of their own.
     pub extra: BTreeMap<String, String>,
+}
+
+/// A run of consecutive observations of a model's `states` tensor that came from one arena
+/// ([`ModelMeta::state_arenas`]).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StateArena {
+    /// The arena the robot visited them in (a model's `arena`).
+    pub arena: String,
+    /// How many consecutive states, at least 1.
+    pub states: usize,
 }
 
 impl ModelMeta {
@@ -102,6 +122,7 @@ impl ModelMeta {
             checkpoint_step: None,
             stopped_at_step: None,
             stopped_at_epoch: None,
+            state_arenas: Vec::new(),
             extra: BTreeMap::new(),
         }
     }
@@ -126,7 +147,12 @@ impl ModelMeta {
         ];
         let floats = [("reward_scale", self.reward_scale), ("gamma", self.gamma)];
         let counts = counts.into_iter().filter_map(|(key, value)| Some((key, value?.to_string())));
-        counts.chain(floats.into_iter().filter_map(|(key, value)| Some((key, value?.to_string())))).collect()
+        let mut entries: Vec<(&'static str, String)> =
+            counts.chain(floats.into_iter().filter_map(|(key, value)| Some((key, value?.to_string())))).collect();
+        if !self.state_arenas.is_empty() {
+            entries.push(("state_arenas", serde_json::to_string(&self.state_arenas).expect("state_arenas serialize")));
+        }
+        entries
     }
 
     /// The `__metadata__` entries of a file of this metadata (`extractor_hidden`: the embedded
@@ -234,12 +260,24 @@ pub(super) fn decode_meta(metadata: &HashMap<String, String>, tensor_names: &[&s
         checkpoint_step: count("checkpoint_step")?,
         stopped_at_step: count("stopped_at_step")?,
         stopped_at_epoch: count("stopped_at_epoch")?,
+        state_arenas: decode_state_arenas(metadata.get("state_arenas"))?,
         extra: metadata.iter().filter(|(k, _)| !is_reserved(k)).map(|(k, v)| (k.clone(), v.clone())).collect(),
         format_version,
         ..ModelMeta::new(obs, actions, hidden)
     };
     check_meta_finite(&meta)?;
     Ok(meta)
+}
+
+/// The runs of a `state_arenas` entry (none without one), each of at least one state.
+fn decode_state_arenas(text: Option<&String>) -> Result<Vec<StateArena>, String> {
+    let Some(text) = text else { return Ok(Vec::new()) };
+    let runs: Vec<StateArena> = serde_json::from_str(text)
+        .map_err(|e| format!("state_arenas is not a list of {{\"arena\": name, \"states\": count}}: {e}"))?;
+    if runs.is_empty() || runs.iter().any(|r| r.states == 0) {
+        return Err(format!("state_arenas {text:?} has an empty run (each needs at least 1 state)"));
+    }
+    Ok(runs)
 }
 
 /// The hidden widths of a `hidden` or `extractor_hidden` entry: `64,64`, or `` for none.

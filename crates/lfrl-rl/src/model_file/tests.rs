@@ -124,6 +124,30 @@ fn states_survive_save_and_load_and_networks_ignore_them() {
     assert_eq!(plain.tensor_sha256(), hash(plain_data));
 }
 
+/// The arenas of a reservoir's states round-trip as the `state_arenas` entry, only when
+/// recorded, and must add up to the states.
+#[test]
+fn state_arenas_round_trip_and_must_count_the_states() {
+    let mut m = with_states(5);
+    let plain_bytes = m.to_bytes().unwrap();
+    assert!(!String::from_utf8_lossy(&plain_bytes).contains("state_arenas"), "not written unless recorded");
+    let runs = |pairs: &[(&str, usize)]| -> Vec<StateArena> {
+        pairs.iter().map(|&(arena, states)| StateArena { arena: arena.to_string(), states }).collect()
+    };
+    assert_eq!(m.state_arena_runs(), runs(&[("env1", 5)]), "unrecorded: the model's own arena");
+    m.meta.state_arenas = runs(&[("env1", 2), ("env3", 3)]);
+    let loaded = ModelFile::from_bytes(&m.to_bytes().unwrap()).unwrap();
+    assert_eq!(loaded, m);
+    assert_eq!(loaded.state_arena_runs(), runs(&[("env1", 2), ("env3", 3)]));
+    assert_eq!(
+        loaded.meta.recorded_entries()["state_arenas"],
+        r#"[{"arena":"env1","states":2},{"arena":"env3","states":3}]"#
+    );
+    m.meta.state_arenas = runs(&[("env1", 2), ("env3", 4)]);
+    let err = m.to_bytes().unwrap_err().to_string();
+    assert!(err.ends_with("state_arenas counts 6 states, the states tensor holds 5"), "{err}");
+}
+
 #[test]
 fn a_tampered_states_tensor_of_a_shared_model_is_caught() {
     let mut m = with_states(2);
