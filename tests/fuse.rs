@@ -380,15 +380,14 @@ fn a_fusion_config_file_obeys_the_rules_the_flags_do() {
     std::fs::write(d.join("fraction.json"), r#"{"visited_fraction": 0.3}"#).unwrap();
     std::fs::write(d.join("states.json"), r#"{"max_states": 10, "sampling": "scenes"}"#).unwrap();
     let err = fails(&["fuse", "a.st", "--fusion-config", "fraction.json", "--out", "o.st"], d);
-    let want =
-        "--fusion-config fraction.json: invalid fusion config: visited_fraction needs `sampling` mixed, got uniform";
+    let want = "--fusion-config fraction.json: invalid fusion config: visited_fraction needs `sampling` mixed or auto, got uniform";
     assert!(err.contains(want), "{err}");
     let err = fails(&["cloud", "evolve", "--store", "memory://", "--fusion-config", "states.json"], d);
-    assert!(err.contains("max_states needs `sampling` visited or mixed, got scenes"), "{err}");
+    assert!(err.contains("max_states needs `sampling` visited, mixed or auto, got scenes"), "{err}");
     let err = fails(&["lifelong", "--steps", "100", "--fusion-config", "fraction.json", "--out", "l"], d);
     assert!(err.contains(want), "{err}");
     // The flag that breaks a rule is named, whether the other field came from the file or not.
     let err = fails(&["fuse", "a.st", "--fusion-config", "states.json", "--max-states", "5", "--out", "o.st"], d);
-    assert!(err.contains("--max-states needs --sampling visited or mixed, got scenes"), "{err}");
+    assert!(err.contains("--max-states needs --sampling visited, mixed or auto, got scenes"), "{err}");
     assert!(!d.join("o.st").exists() && !d.join("l").exists());
 }

@@ -586,7 +586,10 @@ mod tests {
             (FusionConfig { visited_shares: Shares::PerArena, ..FusionConfig::default() }, "visited_shares"),
         ] {
             let err = config.validate().unwrap_err().to_string();
-            assert_eq!(err, format!("invalid fusion config: {field} needs `sampling` visited, mixed or auto, got uniform"));
+            assert_eq!(
+                err,
+                format!("invalid fusion config: {field} needs `sampling` visited, mixed or auto, got uniform")
+            );
             FusionConfig { sampling: Sampling::Auto, ..config }.validate().unwrap();
         }
     }
@@ -612,7 +615,10 @@ mod tests {
         assert_eq!(uniform, FusionConfig { sampling: Sampling::Uniform, seed: auto.seed, ..FusionConfig::default() });
         uniform.validate().unwrap();
         let config: FusionConfig = serde_json::from_str(r#"{"sampling": "auto", "reservoir": "per_arena"}"#).unwrap();
-        assert_eq!((config.sampling, config.reservoir, config.visited_shares), (Sampling::Auto, Shares::PerArena, Shares::ByArrival));
+        assert_eq!(
+            (config.sampling, config.reservoir, config.visited_shares),
+            (Sampling::Auto, Shares::PerArena, Shares::ByArrival)
+        );
         assert_eq!(FusionConfig::default().sampling, Sampling::Uniform, "the default stays the paper's");
     }
 

@@ -16,7 +16,7 @@ use crate::config::{FusionConfig, LrSchedule, Method, Normalization, Sampling, S
 use crate::distill_loss::{DistillLoss, Distillation};
 use crate::error::Error;
 use crate::samples::{generate_samples_in, in_pool, stream_rng};
-use crate::visited::{draw_visited, kept_states, sample_counts, shuffle_rows};
+use crate::visited::{KeptStates, draw_visited, kept_states, sample_counts, shuffle_rows};
 
 /// Rows evaluated per forward call when scoring and measuring the fit. Fixed, so the bits do
 /// not depend on the thread count.
@@ -184,7 +184,8 @@ pub fn fuse_with_threads(
     // x: [K, n_inputs]
     let k = config.samples;
     observer.on_stage("sampling", k as u64);
-    let (x, (states_kept, state_arenas)) = draw_samples(&pool, &models, &obs, config, n_visited, n_generated, observer)?;
+    let (x, (states_kept, state_arenas)) =
+        draw_samples(&pool, &models, &obs, config, n_visited, n_generated, observer)?;
     observer.on_progress(k as u64);
 
     // Score. scores: [K, n_models, n_actions]
@@ -327,7 +328,7 @@ fn draw_samples(
     n_visited: usize,
     n_generated: usize,
     observer: &mut dyn FusionObserver,
-) -> Result<(Vec<f32>, (Vec<f32>, Vec<lfrl_rl::StateArena>)), Error> {
+) -> Result<(Vec<f32>, KeptStates), Error> {
     let n_inputs = obs.n_inputs;
     let visited = draw_visited(models, n_visited, config); // [n_visited, n_inputs]
     let generator = if config.sampling.uses_states() { Sampling::Uniform } else { config.sampling };

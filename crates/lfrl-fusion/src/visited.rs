@@ -89,16 +89,15 @@ pub fn draw_visited(models: &[&ModelFile], n: usize, config: &FusionConfig) -> V
     }
 }
 
+/// A reservoir of states `[n, n_inputs]` and the runs recording their arenas (empty when
+/// unrecorded).
+pub type KeptStates = (Vec<f32>, Vec<StateArena>);
+
 /// The reservoir of states the new shared model carries, and the arenas of its states (empty
 /// when unrecorded; both empty unless the sampling uses states), as [`FusionConfig::reservoir`] says: [`Shares::ByArrival`], a
 /// [`reservoir`] of the `visited` samples; [`Shares::PerArena`], an [`arena_reservoir`] of all
 /// the inputs' states.
-pub fn kept_states(
-    models: &[&ModelFile],
-    visited: &[f32],
-    n_inputs: usize,
-    config: &FusionConfig,
-) -> (Vec<f32>, Vec<StateArena>) {
+pub fn kept_states(models: &[&ModelFile], visited: &[f32], n_inputs: usize, config: &FusionConfig) -> KeptStates {
     let cap = config.resolved_max_states();
     if !config.sampling.uses_states() {
         return (Vec::new(), Vec::new());
