@@ -199,6 +199,37 @@ impl clap::ValueEnum for Normalization {
     }
 }
 
+/// Who labels the visited samples ([`FusionConfig::visited_labels`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VisitedLabels {
+    /// Every model, weighed by [`FusionConfig::method`], as the generated samples are (the
+    /// default, today's behaviour).
+    #[default]
+    Method,
+    /// The input that carried the state alone (weight 1): a private model's states by that
+    /// private, the states a shared model carries (its reservoir of the arenas before) by the
+    /// shared model. Each teacher labels the states of its own arena, as in multi-task policy
+    /// distillation (Rusu et al. 2016), so a private that forgot an older arena cannot pull
+    /// the labels of that arena's states; the generated samples are weighed by the method.
+    Owner,
+}
+
+impl VisitedLabels {
+    /// The name used in JSON and reports: `method`, `owner`.
+    pub fn name(self) -> &'static str {
+        match self {
+            VisitedLabels::Method => "method",
+            VisitedLabels::Owner => "owner",
+        }
+    }
+
+    /// Whether it is [`VisitedLabels::Method`] (the default, left out of the JSON).
+    pub fn is_method(&self) -> bool {
+        *self == VisitedLabels::Method
+    }
+}
+
 /// Where the new shared model's training starts. With the `clap` feature, also a command-line
 /// value (`teacher`, `random`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -326,6 +357,11 @@ pub struct FusionConfig {
     /// the visited samples.
     #[serde(skip_serializing_if = "Shares::is_by_arrival")]
     pub visited_shares: Shares,
+    /// Visited and mixed sampling: who labels the visited samples. [`VisitedLabels::Method`]
+    /// (the default, left out of the JSON): every model, by [`FusionConfig::method`].
+    /// [`VisitedLabels::Owner`]: the input that carried the state.
+    #[serde(skip_serializing_if = "VisitedLabels::is_method")]
+    pub visited_labels: VisitedLabels,
 }
 
 /// The share of visited states in [`Sampling::Mixed`] by default: half.
@@ -363,6 +399,7 @@ impl Default for FusionConfig {
             max_states: None,
             reservoir: Shares::ByArrival,
             visited_shares: Shares::ByArrival,
+            visited_labels: VisitedLabels::Method,
         }
     }
 }
@@ -457,7 +494,8 @@ impl FusionConfig {
     }
 
     /// The rules between fields: `visited_fraction` needs mixed or auto sampling;
-    /// `max_states`, a `per_arena` `reservoir` or `visited_shares` need visited, mixed or auto.
+    /// `max_states`, a `per_arena` `reservoir` or `visited_shares`, `owner` `visited_labels`
+    /// need visited, mixed or auto.
     /// The reason names the other field in backquotes (`` `sampling` ``), so a caller can name
     /// its flag instead.
     fn check_sampling_rules(&self) -> Result<(), Error> {
@@ -472,6 +510,7 @@ impl FusionConfig {
             ("max_states", self.max_states.is_some()),
             ("reservoir", !self.reservoir.is_by_arrival()),
             ("visited_shares", !self.visited_shares.is_by_arrival()),
+            ("visited_labels", !self.visited_labels.is_method()),
         ];
         match state_settings.into_iter().find(|&(_, set)| set) {
             Some((field, _)) => invalid(field, format!("needs `sampling` visited, mixed or auto, got {sampling}")),
@@ -481,8 +520,8 @@ impl FusionConfig {
 
     /// The config a fusion of inputs that carry states (`any_states`) or not runs:
     /// [`Sampling::Auto`] resolved ([`Sampling::resolve`]); resolved to uniform, the settings
-    /// of states are dropped (`visited_fraction`, `max_states`, `reservoir`, `visited_shares`
-    /// to their defaults), so the config recorded is a valid uniform one. Any other sampling:
+    /// of states are dropped (`visited_fraction`, `max_states`, `reservoir`, `visited_shares`,
+    /// `visited_labels` to their defaults), so the config recorded is a valid uniform one. Any other sampling:
     /// the config as it is.
     pub fn resolved_for(&self, any_states: bool) -> FusionConfig {
         match self.sampling.resolve(any_states) {
@@ -492,6 +531,7 @@ impl FusionConfig {
                 max_states: None,
                 reservoir: Shares::ByArrival,
                 visited_shares: Shares::ByArrival,
+                visited_labels: VisitedLabels::Method,
                 ..self.clone()
             },
             sampling => FusionConfig { sampling, ..self.clone() },
@@ -584,6 +624,7 @@ mod tests {
         for (config, field) in [
             (FusionConfig { reservoir: Shares::PerArena, ..FusionConfig::default() }, "reservoir"),
             (FusionConfig { visited_shares: Shares::PerArena, ..FusionConfig::default() }, "visited_shares"),
+            (FusionConfig { visited_labels: VisitedLabels::Owner, ..FusionConfig::default() }, "visited_labels"),
         ] {
             let err = config.validate().unwrap_err().to_string();
             assert_eq!(
@@ -607,6 +648,7 @@ mod tests {
             max_states: Some(40_000),
             reservoir: Shares::PerArena,
             visited_shares: Shares::PerArena,
+            visited_labels: VisitedLabels::Owner,
             ..FusionConfig::default()
         };
         let mixed = auto.resolved_for(true);
@@ -694,6 +736,7 @@ mod tests {
         let text = serde_json::to_string(&FusionConfig::default()).unwrap();
         assert!(!text.contains("visited_fraction") && !text.contains("max_states"), "{text}");
         assert!(!text.contains("reservoir") && !text.contains("visited_shares"), "{text}");
+        assert!(!text.contains("visited_labels"), "{text}");
         let config: FusionConfig =
             serde_json::from_str(r#"{"sampling": "mixed", "visited_fraction": 0.25, "max_states": 500}"#).unwrap();
         assert_eq!(config.sampling, Sampling::Mixed);

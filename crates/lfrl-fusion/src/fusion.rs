@@ -16,7 +16,9 @@ use crate::config::{FusionConfig, LrSchedule, Method, Normalization, Sampling, S
 use crate::distill_loss::{DistillLoss, Distillation};
 use crate::error::Error;
 use crate::samples::{generate_samples_in, in_pool, stream_rng};
-use crate::visited::{KeptStates, draw_visited, kept_states, sample_counts, shuffle_rows};
+use crate::visited::{
+    KeptStates, NO_OWNER, draw_visited, kept_states, label_by_owner, sample_counts, shuffle_rows_and_owners,
+};
 
 /// Rows evaluated per forward call when scoring and measuring the fit. Fixed, so the bits do
 /// not depend on the thread count.
@@ -184,7 +186,7 @@ pub fn fuse_with_threads(
     // x: [K, n_inputs]
     let k = config.samples;
     observer.on_stage("sampling", k as u64);
-    let (x, (states_kept, state_arenas)) =
+    let (x, owners, (states_kept, state_arenas)) =
         draw_samples(&pool, &models, &obs, config, n_visited, n_generated, observer)?;
     observer.on_progress(k as u64);
 
@@ -196,7 +198,9 @@ pub fn fuse_with_threads(
     // Label: confidences, weights, y = sum_j w_j score_j. [K, n_models], [K, n_actions]
     observer.on_stage("labelling", k as u64);
     // `sample_weights` gives `fedavg` equal weights, so its fit is measured against uniform labels.
-    let labelled = pool.install(|| label_samples(&scores, n_models, n_actions, config.method, config.normalization));
+    let mut labelled =
+        pool.install(|| label_samples(&scores, n_models, n_actions, config.method, config.normalization));
+    label_by_owner(config, &mut labelled, &scores, &owners);
     observer.on_progress(k as u64);
     let input_reports = input_reports(&inputs, &labelled, k, config.method);
 
@@ -319,7 +323,8 @@ fn fusion_pool(threads: usize) -> Result<rayon::ThreadPool, Error> {
 }
 
 /// The K samples, visited states first (then shuffled among the generated ones when states are
-/// used), and the reservoir of states the new model carries forward with their arenas.
+/// used), the input each came from ([`NO_OWNER`] for a generated one), and the reservoir of
+/// states the new model carries forward with their arenas.
 fn draw_samples(
     pool: &rayon::ThreadPool,
     models: &[&ModelFile],
@@ -328,9 +333,9 @@ fn draw_samples(
     n_visited: usize,
     n_generated: usize,
     observer: &mut dyn FusionObserver,
-) -> Result<(Vec<f32>, KeptStates), Error> {
+) -> Result<(Vec<f32>, Vec<u32>, KeptStates), Error> {
     let n_inputs = obs.n_inputs;
-    let visited = draw_visited(models, n_visited, config); // [n_visited, n_inputs]
+    let (visited, mut owners) = draw_visited(models, n_visited, config); // [n_visited, n_inputs], [n_visited]
     let generator = if config.sampling.uses_states() { Sampling::Uniform } else { config.sampling };
     let mut x = visited.clone();
     x.extend(generate_samples_in(
@@ -342,13 +347,14 @@ fn draw_samples(
         config.seed,
         &mut |done| observer.on_progress(n_visited as u64 + done),
     )?);
+    owners.resize(x.len() / n_inputs, NO_OWNER);
     if config.sampling.uses_states() {
         // The held-out share then mixes every input's states and the generated samples.
-        shuffle_rows(&mut x, n_inputs, config.seed);
+        shuffle_rows_and_owners(&mut x, &mut owners, n_inputs, config.seed);
     }
     // The states the new model carries forward: a reservoir of the visited ones (or per arena).
     let states_kept = kept_states(models, &visited, n_inputs, config);
-    Ok((x, states_kept))
+    Ok((x, owners, states_kept))
 }
 
 /// Refuse an input whose Q-values of a generated sample are not finite, naming the input.

@@ -126,7 +126,7 @@ pub use crate::confidence::{
 };
 pub use crate::config::{
     DEFAULT_MAX_STATES, DEFAULT_VISITED_FRACTION, FusionConfig, LrSchedule, MAX_FUSION_BYTES, MAX_SAMPLES, MIN_SAMPLES,
-    Method, Normalization, Sampling, Shares, StudentInit, default_max_goal_distance, sample_bytes,
+    Method, Normalization, Sampling, Shares, StudentInit, VisitedLabels, default_max_goal_distance, sample_bytes,
 };
 pub use crate::error::{Error, Result};
 pub use lfrl_rl::FitReport;

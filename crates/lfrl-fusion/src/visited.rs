@@ -14,8 +14,9 @@ use rand::Rng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
-use crate::config::{FusionConfig, MIN_SAMPLES, Sampling, Shares};
+use crate::config::{FusionConfig, MIN_SAMPLES, Sampling, Shares, VisitedLabels};
 use crate::error::Error;
+use crate::fusion::Labelled;
 use crate::samples::stream_rng;
 
 /// RNG stream that picks the visited samples among the inputs' states.
@@ -24,6 +25,9 @@ pub const VISITED_STREAM: u64 = 3 << 40;
 pub const MIX_STREAM: u64 = 4 << 40;
 /// RNG stream of the new shared model's reservoir of states.
 pub const RESERVOIR_STREAM: u64 = 5 << 40;
+/// The owner of a generated sample (one no input carried), in [`draw_visited`]'s owners.
+pub const NO_OWNER: u32 = u32::MAX;
+
 /// RNG stream of arena `a`'s visited samples with [`Shares::PerArena`]: `ARENA_VISITED_STREAM + a`.
 pub const ARENA_VISITED_STREAM: u64 = 6 << 40;
 /// RNG stream of arena `a`'s share of the reservoir with [`Shares::PerArena`]:
@@ -68,7 +72,13 @@ pub fn sample_counts(config: &FusionConfig, states: usize, names: &[&str]) -> Re
 /// each input's states in its file's order): all of them when they are `n`, else `n` drawn
 /// without replacement from [`VISITED_STREAM`] of `seed`.
 pub fn visited_samples(models: &[&ModelFile], n: usize, seed: u64) -> Vec<f32> {
-    let rows: Vec<&[f32]> = models.iter().flat_map(|m| m.state_rows()).collect();
+    owned_visited_samples(models, n, seed).0
+}
+
+/// [`visited_samples`] and the index of the input each came from.
+fn owned_visited_samples(models: &[&ModelFile], n: usize, seed: u64) -> (Vec<f32>, Vec<u32>) {
+    let rows: Vec<(u32, &[f32])> =
+        models.iter().enumerate().flat_map(|(j, m)| m.state_rows().map(move |row| (j as u32, row))).collect();
     let mut chosen: Vec<u32> = (0..rows.len() as u32).collect();
     if n < rows.len() {
         let mut rng = stream_rng(seed, VISITED_STREAM);
@@ -77,15 +87,41 @@ pub fn visited_samples(models: &[&ModelFile], n: usize, seed: u64) -> Vec<f32> {
         picked.sort_unstable();
         chosen = picked;
     }
-    chosen.iter().flat_map(|&i| rows[i as usize].iter().copied()).collect()
+    let x = chosen.iter().flat_map(|&i| rows[i as usize].1.iter().copied()).collect();
+    (x, chosen.iter().map(|&i| rows[i as usize].0).collect())
 }
 
 /// The visited samples of a fusion of `config`: `n` of the inputs' states, drawn as
-/// [`FusionConfig::visited_shares`] says ([`visited_samples`], or [`visited_per_arena`]).
-pub fn draw_visited(models: &[&ModelFile], n: usize, config: &FusionConfig) -> Vec<f32> {
+/// [`FusionConfig::visited_shares`] says ([`visited_samples`], or every arena of [`states_by_arena`] an equal share
+/// ([`equal_shares`]), arena `a`'s drawn from [`ARENA_VISITED_STREAM`]` + a`), and
+/// the index (in `models`) of the input each came from.
+pub fn draw_visited(models: &[&ModelFile], n: usize, config: &FusionConfig) -> (Vec<f32>, Vec<u32>) {
     match config.visited_shares {
-        Shares::ByArrival => visited_samples(models, n, config.seed),
-        Shares::PerArena => visited_per_arena(models, n, config.seed),
+        Shares::ByArrival => owned_visited_samples(models, n, config.seed),
+        Shares::PerArena => {
+            let (x, _, owners) = per_arena_draw(models, n, config.seed, ARENA_VISITED_STREAM);
+            (x, owners)
+        }
+    }
+}
+
+/// [`VisitedLabels::Owner`]: the label of every sample an input carried (`owners[i]` not
+/// [`NO_OWNER`]) becomes that input's scores, its weight 1 and the others' 0; the generated
+/// samples keep theirs. [`VisitedLabels::Method`]: nothing changes. `scores` is `[K, n_models,
+/// n_actions]`, `owners` `[K]`.
+pub fn label_by_owner(config: &FusionConfig, labelled: &mut Labelled, scores: &[f32], owners: &[u32]) {
+    if config.visited_labels != VisitedLabels::Owner || owners.is_empty() {
+        return;
+    }
+    let k = owners.len();
+    let n_models = labelled.weights.len() / k;
+    let n_actions = labelled.labels.len() / k;
+    for (i, &owner) in owners.iter().enumerate().filter(|&(_, &owner)| owner != NO_OWNER) {
+        let owner = owner as usize;
+        let weights = &mut labelled.weights[i * n_models..][..n_models];
+        weights.iter_mut().enumerate().for_each(|(j, w)| *w = if j == owner { 1.0 } else { 0.0 });
+        let own = &scores[(i * n_models + owner) * n_actions..][..n_actions];
+        labelled.labels[i * n_actions..][..n_actions].copy_from_slice(own);
     }
 }
 
@@ -111,11 +147,11 @@ pub fn kept_states(models: &[&ModelFile], visited: &[f32], n_inputs: usize, conf
 /// The inputs' states by the arena they came from ([`ModelFile::state_arena_runs`]: a
 /// private's own arena, a shared model's recorded `state_arenas`): every arena once, in the
 /// order it first appears in the union (the inputs in order, each input's states in its file's
-/// order), with its states in the union's order.
-pub fn states_by_arena<'a>(models: &[&'a ModelFile]) -> Vec<(String, Vec<&'a [f32]>)> {
-    let mut groups: Vec<(String, Vec<&'a [f32]>)> = Vec::new();
-    for model in models {
-        let mut rows = model.state_rows();
+/// order), with its states in the union's order, each with the index of the input it came from.
+pub fn states_by_arena<'a>(models: &[&'a ModelFile]) -> Vec<(String, Vec<(u32, &'a [f32])>)> {
+    let mut groups: Vec<(String, Vec<(u32, &'a [f32])>)> = Vec::new();
+    for (j, model) in models.iter().enumerate() {
+        let mut rows = model.state_rows().map(|row| (j as u32, row));
         for run in model.state_arena_runs() {
             let index = match groups.iter().position(|(arena, _)| *arena == run.arena) {
                 Some(index) => index,
@@ -158,27 +194,23 @@ pub fn equal_shares(counts: &[usize], n: usize) -> Vec<usize> {
     }
 }
 
-/// `n` of the inputs' states, every arena of [`states_by_arena`] an equal share
-/// ([`equal_shares`]): arena `a`'s drawn without replacement from [`ARENA_VISITED_STREAM`]` + a`
-/// of `seed`, in the union's order; the arenas in order.
-pub fn visited_per_arena(models: &[&ModelFile], n: usize, seed: u64) -> Vec<f32> {
-    per_arena_draw(models, n, seed, ARENA_VISITED_STREAM).0
-}
-
 /// At most `cap` of the inputs' states, every arena of [`states_by_arena`] an equal share
 /// ([`equal_shares`]), arena `a`'s drawn from [`ARENA_RESERVOIR_STREAM`]` + a` of `seed`; the
 /// states grouped by arena, with the runs that record their arenas (the new model's
 /// `state_arenas`).
-pub fn arena_reservoir(models: &[&ModelFile], cap: usize, seed: u64) -> (Vec<f32>, Vec<StateArena>) {
-    per_arena_draw(models, cap, seed, ARENA_RESERVOIR_STREAM)
+pub fn arena_reservoir(models: &[&ModelFile], cap: usize, seed: u64) -> KeptStates {
+    let (x, runs, _) = per_arena_draw(models, cap, seed, ARENA_RESERVOIR_STREAM);
+    (x, runs)
 }
 
-/// `n` states in equal shares per arena, from `stream + a` for arena `a`, and their runs.
-fn per_arena_draw(models: &[&ModelFile], n: usize, seed: u64, stream: u64) -> (Vec<f32>, Vec<StateArena>) {
+/// `n` states in equal shares per arena, from `stream + a` for arena `a`, their runs and the
+/// input each came from.
+fn per_arena_draw(models: &[&ModelFile], n: usize, seed: u64, stream: u64) -> (Vec<f32>, Vec<StateArena>, Vec<u32>) {
     let groups = states_by_arena(models);
     let counts: Vec<usize> = groups.iter().map(|(_, rows)| rows.len()).collect();
     let shares = equal_shares(&counts, n);
     let mut out = Vec::new();
+    let mut owners = Vec::new();
     let mut runs = Vec::new();
     for (a, ((arena, rows), &share)) in groups.iter().zip(&shares).enumerate() {
         if share == 0 {
@@ -186,11 +218,13 @@ fn per_arena_draw(models: &[&ModelFile], n: usize, seed: u64, stream: u64) -> (V
         }
         let mut rng = stream_rng(seed, stream + a as u64);
         for i in pick(rows.len(), share, &mut rng) {
-            out.extend_from_slice(rows[i as usize]);
+            let (owner, row) = rows[i as usize];
+            out.extend_from_slice(row);
+            owners.push(owner);
         }
         runs.push(StateArena { arena: arena.clone(), states: share });
     }
-    (out, runs)
+    (out, runs, owners)
 }
 
 /// `k` of the indices `0..n` without replacement, in increasing order (all when `k >= n`).
@@ -205,14 +239,21 @@ fn pick(n: usize, k: usize, rng: &mut ChaCha8Rng) -> Vec<u32> {
     chosen
 }
 
-/// Shuffle the rows of `x` (`n_inputs` values each) with [`MIX_STREAM`] of `seed`.
-pub fn shuffle_rows(x: &mut [f32], n_inputs: usize, seed: u64) {
+/// Shuffle the rows of `x` (`n_inputs` values each) with [`MIX_STREAM`] of `seed`, and `owners`
+/// (one per row, or empty) in the same order.
+pub fn shuffle_rows_and_owners(x: &mut [f32], owners: &mut [u32], n_inputs: usize, seed: u64) {
     let n = x.len() / n_inputs;
     let mut order: Vec<u32> = (0..n as u32).collect();
     order.shuffle(&mut stream_rng(seed, MIX_STREAM));
     let original = x.to_vec();
     for (row, &from) in x.chunks_exact_mut(n_inputs).zip(&order) {
         row.copy_from_slice(&original[from as usize * n_inputs..][..n_inputs]);
+    }
+    if !owners.is_empty() {
+        let original = owners.to_vec();
+        for (owner, &from) in owners.iter_mut().zip(&order) {
+            *owner = original[from as usize];
+        }
     }
 }
 

@@ -1,7 +1,7 @@
 //! Fusion that remembers: `auto` sampling, and the reservoir and visited samples shared per
 //! arena ([`Shares::PerArena`]) over a chain of generations.
 
-use lfrl_fusion::{FusionConfig, FusionInput, NoObserver, Sampling, Shares, fuse, fuse_with_threads};
+use lfrl_fusion::{FusionConfig, FusionInput, NoObserver, Sampling, Shares, VisitedLabels, fuse, fuse_with_threads};
 use lfrl_rl::network::MlpParams;
 use lfrl_rl::{ModelFile, PrivateOrigin, Provenance, StateArena};
 use rand::SeedableRng;
@@ -138,4 +138,26 @@ fn per_arena_fusion_does_not_depend_on_the_thread_count() {
     let two = fuse_with_threads(&privates, None, &config, 2, &mut NoObserver).unwrap();
     assert_eq!(one.model.to_bytes().unwrap(), two.model.to_bytes().unwrap());
     assert_eq!(one.model.meta.state_arenas.iter().map(|r| r.states).collect::<Vec<_>>(), [40, 40]);
+}
+
+/// Owner labels: every visited sample is labelled by the input that carried it alone, so an
+/// input's mean weight is its share of the visited samples; the generated ones keep the
+/// method's weights.
+#[test]
+fn owner_labels_give_each_state_its_own_teacher() {
+    let privates = [input("a.st", private(1, 300)), input("b.st", private(2, 60))];
+    let owner = FusionConfig { visited_labels: VisitedLabels::Owner, ..small(Sampling::Visited) };
+    let report = fuse(&privates, None, &owner, &mut NoObserver).unwrap().report;
+    let weights: Vec<f64> = report.inputs.iter().map(|i| i.mean_weight).collect();
+    assert!((weights[0] - 300.0 / 360.0).abs() < 1e-12 && (weights[1] - 60.0 / 360.0).abs() < 1e-12, "{weights:?}");
+    let by_method = fuse(&privates, None, &small(Sampling::Visited), &mut NoObserver).unwrap().report;
+    assert!((by_method.inputs[1].mean_weight - 60.0 / 360.0).abs() > 0.05, "{:?}", by_method.inputs);
+    // Mixed: the 360 visited samples are the owners', the 360 uniform ones weighed as before.
+    let mixed = FusionConfig { sampling: Sampling::Mixed, ..owner.clone() };
+    let report = fuse(&privates, None, &mixed, &mut NoObserver).unwrap().report;
+    let sum: f64 = report.inputs.iter().map(|i| i.mean_weight).sum();
+    assert!((sum - 1.0).abs() < 1e-9 && (report.inputs[1].mean_weight - 30.0 / 360.0).abs() > 1e-6);
+    let one = fuse_with_threads(&privates, None, &mixed, 1, &mut NoObserver).unwrap().model;
+    let two = fuse_with_threads(&privates, None, &mixed, 2, &mut NoObserver).unwrap().model;
+    assert_eq!(one.to_bytes().unwrap(), two.to_bytes().unwrap(), "any thread count, the same bytes");
 }
