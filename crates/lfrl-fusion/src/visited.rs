@@ -144,12 +144,15 @@ pub fn kept_states(models: &[&ModelFile], visited: &[f32], n_inputs: usize, conf
     }
 }
 
+/// An arena's name and its states, each with the index of the input it came from.
+pub type ArenaStates<'a> = (String, Vec<(u32, &'a [f32])>);
+
 /// The inputs' states by the arena they came from ([`ModelFile::state_arena_runs`]: a
 /// private's own arena, a shared model's recorded `state_arenas`): every arena once, in the
 /// order it first appears in the union (the inputs in order, each input's states in its file's
 /// order), with its states in the union's order, each with the index of the input it came from.
-pub fn states_by_arena<'a>(models: &[&'a ModelFile]) -> Vec<(String, Vec<(u32, &'a [f32])>)> {
-    let mut groups: Vec<(String, Vec<(u32, &'a [f32])>)> = Vec::new();
+pub fn states_by_arena<'a>(models: &[&'a ModelFile]) -> Vec<ArenaStates<'a>> {
+    let mut groups: Vec<ArenaStates<'a>> = Vec::new();
     for (j, model) in models.iter().enumerate() {
         let mut rows = model.state_rows().map(|row| (j as u32, row));
         for run in model.state_arena_runs() {
