@@ -212,6 +212,8 @@ pub enum VisitedLabels {
     /// shared model. Each teacher labels the states of its own arena, as in multi-task policy
     /// distillation (Rusu et al. 2016), so a private that forgot an older arena cannot pull
     /// the labels of that arena's states; the generated samples are weighed by the method.
+    /// Measured on the lifelong chain (docs/results.md, "Fusion that remembers"): a better prior
+    /// for env4 but a worse memory (the 4G keeps env3 in 58% of episodes against mixed's 77%).
     Owner,
 }
 

@@ -161,3 +161,16 @@ fn owner_labels_give_each_state_its_own_teacher() {
     let two = fuse_with_threads(&privates, None, &mixed, 2, &mut NoObserver).unwrap().model;
     assert_eq!(one.to_bytes().unwrap(), two.to_bytes().unwrap(), "any thread count, the same bytes");
 }
+
+/// `examples/fusion-remember.json` (the measured config of docs/results.md, "Fusion that
+/// remembers") is a valid config: auto sampling, every arena an equal share.
+#[test]
+fn the_remembering_example_config_is_valid() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../examples/fusion-remember.json");
+    let config: FusionConfig = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    config.validate().unwrap();
+    assert_eq!(
+        (config.sampling, config.reservoir, config.visited_shares),
+        (Sampling::Auto, Shares::PerArena, Shares::PerArena)
+    );
+}
