@@ -1,6 +1,7 @@
 //! The states robots visited as fusion samples ([`Sampling::Visited`], [`Sampling::Mixed`]):
 //! the union of the inputs' `states` tensors, a seeded draw of them, and the reservoir the new
-//! shared model carries forward.
+//! shared model carries forward; each visited sample remembers the input it came from, for
+//! [`VisitedLabels::Owner`] ([`label_by_owner`]).
 //!
 //! ChaCha8 streams of the fusion seed: [`VISITED_STREAM`] picks the visited samples when the
 //! union holds more than wanted, [`MIX_STREAM`] shuffles the samples (so the held-out share
