@@ -6,199 +6,9 @@ use lfrl_rl::human_bytes;
 
 use crate::error::Error;
 
-/// How the K inputs are drawn. With the `clap` feature, also a command-line value (`uniform`,
-/// `scenes`, `visited`, `mixed`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
-#[serde(rename_all = "snake_case")]
-pub enum Sampling {
-    /// The paper's "randomly generated based on sensor data attributes": every laser range,
-    /// the heading and the goal distance drawn independently and uniformly over their domains;
-    /// min range and its index computed from the ranges.
-    #[default]
-    #[cfg_attr(feature = "clap", value(help = "Independent uniform sensor values (the paper's)"))]
-    Uniform,
-    /// Scans ray-cast by the simulator in random rooms with random circles and boxes, from a
-    /// random free robot pose, towards a random goal in the room: inputs that look like real
-    /// observations.
-    #[cfg_attr(feature = "clap", value(help = "Scans ray-cast in random rooms with obstacles"))]
-    Scenes,
-    /// The states robots visited: the union of the inputs' `states` (observations a private
-    /// model kept from its replay buffer, the reservoir a shared model carries), K of them
-    /// drawn without replacement when there are more. The new shared model carries a reservoir
-    /// of them ([`FusionConfig::max_states`]).
-    #[cfg_attr(feature = "clap", value(help = "The observations the inputs' robots visited (their states)"))]
-    Visited,
-    /// Visited states and uniform samples, the visited ones [`FusionConfig::visited_fraction`]
-    /// of the whole.
-    #[cfg_attr(feature = "clap", value(help = "Visited states plus uniform samples (--visited-fraction)"))]
-    Mixed,
-}
+mod choices;
 
-impl Sampling {
-    /// The name used in JSON, reports and on the command line: `uniform`, `scenes`,
-    /// `visited`, `mixed`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Sampling::Uniform => "uniform",
-            Sampling::Scenes => "scenes",
-            Sampling::Visited => "visited",
-            Sampling::Mixed => "mixed",
-        }
-    }
-
-    /// Whether the samples include the inputs' states (visited, mixed): the robots must keep
-    /// states (`DqnConfig::keep_states`), and the new model carries a reservoir of them.
-    pub fn uses_states(self) -> bool {
-        matches!(self, Sampling::Visited | Sampling::Mixed)
-    }
-}
-
-/// How a sample's label weighs the models' scores. Spelled `std_dev` etc. in JSON and reports;
-/// with the `clap` feature, also a command-line value, where [`Method::StdDev`] is `std`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
-#[serde(rename_all = "snake_case")]
-pub enum Method {
-    /// The paper's: weights from the normalized information entropy of each model's scores,
-    /// formulas (1), (2)/(4); a sharper score vector weighs more.
-    #[default]
-    #[cfg_attr(feature = "clap", value(help = "The paper's entropy confidence, formulas (1)-(5)"))]
-    Entropy,
-    /// Every model weighs `1 / n` (the baseline the confidence is meant to beat).
-    #[cfg_attr(feature = "clap", value(help = "Equal weights"))]
-    Uniform,
-    /// No labels: the new model is the elementwise mean of the inputs' parameters (FedAvg with
-    /// equal weights). Needs identical layer sizes and no feature extractors.
-    #[cfg_attr(feature = "clap", value(help = "Parameter averaging (identical shapes only)"))]
-    Fedavg,
-    /// Weights proportional to the variance of each model's scores (an alternative the paper
-    /// weighs against entropy).
-    #[cfg_attr(feature = "clap", value(help = "Weights proportional to the variance of each model's scores"))]
-    Variance,
-    /// Weights proportional to the standard deviation of each model's scores.
-    #[cfg_attr(feature = "clap", value(name = "std", help = "Weights proportional to their standard deviation"))]
-    StdDev,
-}
-
-impl Method {
-    /// The name used in JSON and reports: `entropy`, `uniform`, `fedavg`, `variance`,
-    /// `std_dev`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Method::Entropy => "entropy",
-            Method::Uniform => "uniform",
-            Method::Fedavg => "fedavg",
-            Method::Variance => "variance",
-            Method::StdDev => "std_dev",
-        }
-    }
-}
-
-/// How a score vector becomes the distribution formula (1) takes.
-///
-/// Q-values can be negative, while `p_i = s_i / sum s` needs non-negative scores. With the
-/// `clap` feature, also a command-line value: `shift`, `min-shift` or `softmax` (at temperature
-/// 1; the CLI takes the temperature from a flag of its own).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum Normalization {
-    /// `s - min(0, min s)`, then `p = s / sum s`: a vector without negative entries is used as
-    /// the paper writes it; one with negative entries is shifted so its smallest entry is 0.
-    /// The confidence then depends on the scores' offset (the state's value, the same for
-    /// every action): large positive Q-values look unsure, a negative entry (a predicted
-    /// collision) looks sure, and the weights jump between models as their smallest Q-value
-    /// crosses 0.
-    #[default]
-    Shift,
-    /// `s - min s`, then `p = s / sum s`: every vector shifted so its smallest entry is 0. The
-    /// confidence depends only on how the actions' scores differ, not on their offset or scale;
-    /// the paper's example still gives the shared model the larger weight (0.78). The weights
-    /// are smoother and the labels fit better, but the shared models are worse priors (docs/results.md,
-    /// "Fusion fit against prior"): the offset is information, since a model that predicts a
-    /// collision has a negative Q-value, and `Shift` trusts it.
-    MinShift,
-    /// `p = softmax(s / temperature)`: positive for any scores, invariant to shifts.
-    Softmax {
-        /// In the units of the scores (reward x reward_scale); > 0.
-        temperature: f32,
-    },
-}
-
-// Written out, since derive(ValueEnum) takes only unit variants.
-#[cfg(feature = "clap")]
-impl clap::ValueEnum for Normalization {
-    fn value_variants<'a>() -> &'a [Self] {
-        &[Normalization::Shift, Normalization::MinShift, Normalization::Softmax { temperature: 1.0 }]
-    }
-
-    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
-        Some(clap::builder::PossibleValue::new(match self {
-            Normalization::Shift => "shift",
-            Normalization::MinShift => "min-shift",
-            Normalization::Softmax { .. } => "softmax",
-        }))
-    }
-}
-
-/// Where the new shared model's training starts. With the `clap` feature, also a command-line
-/// value (`teacher`, `random`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum StudentInit {
-    /// From the parameters of the input model with the largest mean weight, when it has the
-    /// new model's layer sizes and no feature extractor; random otherwise. A better fit, but
-    /// the model keeps its teacher's trained parameters and is a worse prior (docs/results.md, "Fusion
-    /// fit against prior").
-    Teacher,
-    /// Random (He-uniform) parameters from the fusion seed (the default).
-    #[default]
-    Random,
-}
-
-impl StudentInit {
-    /// The name used on the command line and in reports: `teacher`, `random`.
-    pub fn name(self) -> &'static str {
-        match self {
-            StudentInit::Teacher => "teacher",
-            StudentInit::Random => "random",
-        }
-    }
-}
-
-// Written out: derive(ValueEnum) would print the variants' docs in `lfrl fuse --help`, and
-// `--init`'s own help says it shorter.
-#[cfg(feature = "clap")]
-impl clap::ValueEnum for StudentInit {
-    fn value_variants<'a>() -> &'a [Self] {
-        &[StudentInit::Teacher, StudentInit::Random]
-    }
-
-    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
-        Some(clap::builder::PossibleValue::new(self.name()))
-    }
-}
-
-/// The learning rate over the epochs (after the warm-up of [`FusionConfig::warmup_epochs`]).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum LrSchedule {
-    /// `learning_rate` throughout (the default).
-    #[default]
-    Constant,
-    /// Cosine from `learning_rate` at the first epoch after the warm-up to 0 after
-    /// `max_epochs` (SGDR without restarts), set once an epoch: the late small steps settle the
-    /// fine structure the greedy actions need. Use it with `patience: 0`, or early stopping
-    /// ends it before the small steps. Over 500 epochs, a better fit and a worse prior
-    /// (docs/results.md, "Fusion fit against prior"); after a warm-up at 4x the rate over 55
-    /// epochs, the fast fusion of `examples/fusion-fast.json` (docs/results.md, "Fast fusion").
-    Cosine,
-    /// Reduce on plateau: `learning_rate` until [`FusionConfig::plateau_patience`] epochs pass
-    /// without a held-out MSE better by [`FusionConfig::min_improvement`], then times
-    /// [`FusionConfig::plateau_factor`], again after each such run of epochs
-    /// (`ReduceLROnPlateau` without cooldown).
-    Plateau,
-}
+pub use choices::{LrSchedule, Method, Normalization, Sampling, Shares, StudentInit, VisitedLabels};
 
 /// Every setting of a fusion. `Default` holds the paper's settings where it has them and
 /// measured ones elsewhere.
@@ -287,6 +97,26 @@ pub struct FusionConfig {
     /// out of the JSON when `None` (recorded resolved with visited or mixed sampling).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_states: Option<usize>,
+    /// Visited and mixed sampling: how the new shared model's reservoir of states
+    /// ([`FusionConfig::max_states`]) is shared among the arenas its states came from.
+    /// [`Shares::ByArrival`] (the default, left out of the JSON): a seeded reservoir of the
+    /// visited samples, each the same chance. [`Shares::PerArena`]: every arena the same share
+    /// of it, drawn from all the inputs' states, the states grouped by arena and their arenas
+    /// recorded in the file (`state_arenas`), so the arenas of the generations before keep
+    /// their share.
+    #[serde(skip_serializing_if = "Shares::is_by_arrival")]
+    pub reservoir: Shares,
+    /// Visited and mixed sampling: how the visited samples are drawn from the inputs' states
+    /// when they hold more than wanted. [`Shares::ByArrival`] (the default, left out of the
+    /// JSON): each state the same chance. [`Shares::PerArena`]: every arena the same share of
+    /// the visited samples.
+    #[serde(skip_serializing_if = "Shares::is_by_arrival")]
+    pub visited_shares: Shares,
+    /// Visited and mixed sampling: who labels the visited samples. [`VisitedLabels::Method`]
+    /// (the default, left out of the JSON): every model, by [`FusionConfig::method`].
+    /// [`VisitedLabels::Owner`]: the input that carried the state.
+    #[serde(skip_serializing_if = "VisitedLabels::is_method")]
+    pub visited_labels: VisitedLabels,
 }
 
 /// Most [`FusionConfig::gradient_shards`].
@@ -354,6 +184,9 @@ impl Default for FusionConfig {
             max_goal_distance: None,
             visited_fraction: None,
             max_states: None,
+            reservoir: Shares::ByArrival,
+            visited_shares: Shares::ByArrival,
+            visited_labels: VisitedLabels::Method,
         }
     }
 }
@@ -476,18 +309,49 @@ impl FusionConfig {
         Ok(())
     }
 
-    /// The rules between fields: `visited_fraction` needs mixed sampling, `max_states` visited
-    /// or mixed. The reason names the other field in backquotes (`` `sampling` ``), so a caller
-    /// can name its flag instead.
+    /// The rules between fields: `visited_fraction` needs mixed or auto sampling;
+    /// `max_states`, a `per_arena` `reservoir` or `visited_shares`, `owner` `visited_labels`
+    /// need visited, mixed or auto.
+    /// The reason names the other field in backquotes (`` `sampling` ``), so a caller can name
+    /// its flag instead.
     fn check_sampling_rules(&self) -> Result<(), Error> {
         let sampling = self.sampling.name();
-        if self.visited_fraction.is_some() && self.sampling != Sampling::Mixed {
-            return invalid("visited_fraction", format!("needs `sampling` mixed, got {sampling}"));
+        if self.visited_fraction.is_some() && !matches!(self.sampling, Sampling::Mixed | Sampling::Auto) {
+            return invalid("visited_fraction", format!("needs `sampling` mixed or auto, got {sampling}"));
         }
-        if self.max_states.is_some() && !self.sampling.uses_states() {
-            return invalid("max_states", format!("needs `sampling` visited or mixed, got {sampling}"));
+        if self.sampling.may_use_states() {
+            return Ok(());
         }
-        Ok(())
+        let state_settings = [
+            ("max_states", self.max_states.is_some()),
+            ("reservoir", !self.reservoir.is_by_arrival()),
+            ("visited_shares", !self.visited_shares.is_by_arrival()),
+            ("visited_labels", !self.visited_labels.is_method()),
+        ];
+        match state_settings.into_iter().find(|&(_, set)| set) {
+            Some((field, _)) => invalid(field, format!("needs `sampling` visited, mixed or auto, got {sampling}")),
+            None => Ok(()),
+        }
+    }
+
+    /// The config a fusion of inputs that carry states (`any_states`) or not runs:
+    /// [`Sampling::Auto`] resolved ([`Sampling::resolve`]); resolved to uniform, the settings
+    /// of states are dropped (`visited_fraction`, `max_states`, `reservoir`, `visited_shares`,
+    /// `visited_labels` to their defaults), so the config recorded is a valid uniform one. Any other sampling:
+    /// the config as it is.
+    pub fn resolved_for(&self, any_states: bool) -> FusionConfig {
+        match self.sampling.resolve(any_states) {
+            Sampling::Uniform if self.sampling == Sampling::Auto => FusionConfig {
+                sampling: Sampling::Uniform,
+                visited_fraction: None,
+                max_states: None,
+                reservoir: Shares::ByArrival,
+                visited_shares: Shares::ByArrival,
+                visited_labels: VisitedLabels::Method,
+                ..self.clone()
+            },
+            sampling => FusionConfig { sampling, ..self.clone() },
+        }
     }
 
     /// Refuse samples whose arrays ([`sample_bytes`]) would take more than
@@ -565,12 +429,55 @@ mod tests {
     fn rules_between_fields_name_both() {
         let mixed_only = FusionConfig { visited_fraction: Some(0.3), ..FusionConfig::default() };
         let err = mixed_only.validate().unwrap_err().to_string();
-        assert_eq!(err, "invalid fusion config: visited_fraction needs `sampling` mixed, got uniform");
-        FusionConfig { sampling: Sampling::Mixed, ..mixed_only }.validate().unwrap();
+        assert_eq!(err, "invalid fusion config: visited_fraction needs `sampling` mixed or auto, got uniform");
+        FusionConfig { sampling: Sampling::Mixed, ..mixed_only.clone() }.validate().unwrap();
+        FusionConfig { sampling: Sampling::Auto, ..mixed_only }.validate().unwrap();
         let states = FusionConfig { max_states: Some(10), sampling: Sampling::Scenes, ..FusionConfig::default() };
         let err = states.validate().unwrap_err().to_string();
-        assert_eq!(err, "invalid fusion config: max_states needs `sampling` visited or mixed, got scenes");
-        FusionConfig { sampling: Sampling::Visited, ..states }.validate().unwrap();
+        assert_eq!(err, "invalid fusion config: max_states needs `sampling` visited, mixed or auto, got scenes");
+        FusionConfig { sampling: Sampling::Visited, ..states.clone() }.validate().unwrap();
+        FusionConfig { sampling: Sampling::Auto, ..states }.validate().unwrap();
+        for (config, field) in [
+            (FusionConfig { reservoir: Shares::PerArena, ..FusionConfig::default() }, "reservoir"),
+            (FusionConfig { visited_shares: Shares::PerArena, ..FusionConfig::default() }, "visited_shares"),
+            (FusionConfig { visited_labels: VisitedLabels::Owner, ..FusionConfig::default() }, "visited_labels"),
+        ] {
+            let err = config.validate().unwrap_err().to_string();
+            assert_eq!(
+                err,
+                format!("invalid fusion config: {field} needs `sampling` visited, mixed or auto, got uniform")
+            );
+            FusionConfig { sampling: Sampling::Auto, ..config }.validate().unwrap();
+        }
+    }
+
+    /// Auto is mixed when any input carries states, uniform otherwise; resolved to uniform, it
+    /// drops the settings of states, so the recorded config is a valid uniform one.
+    #[test]
+    fn auto_resolves_to_mixed_iff_states_are_present() {
+        assert_eq!((Sampling::Auto.resolve(true), Sampling::Auto.resolve(false)), (Sampling::Mixed, Sampling::Uniform));
+        assert_eq!(Sampling::Scenes.resolve(true), Sampling::Scenes);
+        assert!(Sampling::Auto.may_use_states() && !Sampling::Auto.uses_states() && !Sampling::Scenes.may_use_states());
+        let auto = FusionConfig {
+            sampling: Sampling::Auto,
+            visited_fraction: Some(0.7),
+            max_states: Some(40_000),
+            reservoir: Shares::PerArena,
+            visited_shares: Shares::PerArena,
+            visited_labels: VisitedLabels::Owner,
+            ..FusionConfig::default()
+        };
+        let mixed = auto.resolved_for(true);
+        assert_eq!(mixed, FusionConfig { sampling: Sampling::Mixed, ..auto.clone() });
+        let uniform = auto.resolved_for(false);
+        assert_eq!(uniform, FusionConfig { sampling: Sampling::Uniform, seed: auto.seed, ..FusionConfig::default() });
+        uniform.validate().unwrap();
+        let config: FusionConfig = serde_json::from_str(r#"{"sampling": "auto", "reservoir": "per_arena"}"#).unwrap();
+        assert_eq!(
+            (config.sampling, config.reservoir, config.visited_shares),
+            (Sampling::Auto, Shares::PerArena, Shares::ByArrival)
+        );
+        assert_eq!(FusionConfig::default().sampling, Sampling::Uniform, "the default stays the paper's");
     }
 
     #[test]
@@ -644,6 +551,8 @@ mod tests {
     fn state_settings_are_optional_in_json() {
         let text = serde_json::to_string(&FusionConfig::default()).unwrap();
         assert!(!text.contains("visited_fraction") && !text.contains("max_states"), "{text}");
+        assert!(!text.contains("reservoir") && !text.contains("visited_shares"), "{text}");
+        assert!(!text.contains("visited_labels"), "{text}");
         let config: FusionConfig =
             serde_json::from_str(r#"{"sampling": "mixed", "visited_fraction": 0.25, "max_states": 500}"#).unwrap();
         assert_eq!(config.sampling, Sampling::Mixed);

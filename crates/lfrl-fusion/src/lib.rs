@@ -128,7 +128,7 @@ pub use crate::confidence::{
 pub use crate::config::{
     DEFAULT_MAX_STATES, DEFAULT_PLATEAU_FACTOR, DEFAULT_PLATEAU_PATIENCE, DEFAULT_VISITED_FRACTION, FusionConfig,
     LrSchedule, MAX_FUSION_BYTES, MAX_GRADIENT_SHARDS, MAX_SAMPLES, MIN_SAMPLES, Method, Normalization, Sampling,
-    StudentInit, default_max_goal_distance, sample_bytes,
+    Shares, StudentInit, VisitedLabels, default_max_goal_distance, sample_bytes,
 };
 pub use crate::error::{Error, Result};
 pub use lfrl_rl::FitReport;

@@ -5,7 +5,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use lfrl_fusion::{FusionConfig, LrSchedule, Sampling};
+use lfrl_fusion::{FusionConfig, LrSchedule, Sampling, Shares};
 use lfrl_rl::{DqnConfig, EpsilonSchedule, TransferConfig};
 use serde::{Deserialize, Serialize};
 
@@ -62,10 +62,14 @@ impl Recipe {
     pub fn fusion(self) -> FusionConfig {
         match self {
             Recipe::Paper => FusionConfig::default(),
-            // 55 epochs at 4x the learning rate, 2 of warm-up, then a cosine to 0: a quarter
-            // of the paper schedule's time, priors as good (docs/results.md, "Fast fusion").
+            // The visited states when the inputs carry them, every arena an equal share of the
+            // samples and of the reservoir ("Fusion that remembers"); 55 epochs at 4x the
+            // learning rate, 2 of warm-up, then a cosine to 0: a quarter of the paper
+            // schedule's time, priors as good ("Fast fusion"; both in docs/results.md).
             Recipe::Lfrl => FusionConfig {
-                sampling: Sampling::Mixed,
+                sampling: Sampling::Auto,
+                reservoir: Shares::PerArena,
+                visited_shares: Shares::PerArena,
                 learning_rate: 4e-3,
                 warmup_epochs: 2,
                 lr_schedule: LrSchedule::Cosine,
@@ -79,7 +83,7 @@ impl Recipe {
     /// Whether the experiments' robots keep [`DEFAULT_KEEP_STATES`](lfrl_rl::DEFAULT_KEEP_STATES)
     /// states with `fusion`: when its samples use states (or may: `auto`).
     pub fn keeps_states(self, fusion: &FusionConfig) -> bool {
-        fusion.sampling.uses_states()
+        fusion.sampling.may_use_states()
     }
 }
 

@@ -332,19 +332,7 @@ impl Run {
                 let duration = exploration_fraction * dqn.total_timesteps as f32;
                 self.epsilon = linear_schedule(start_e, end_e, duration, global_step as f32);
             }
-            let prior_acts = self.prior.is_some() && prior_drives(dqn, global_step, &self);
-            let (action, q_values) = match self.prior.as_mut().filter(|_| prior_acts) {
-                Some(prior) => (prior.act(&self.obs), false),
-                None => {
-                    let explore = self.rng.random::<f32>() < self.epsilon;
-                    if explore {
-                        (self.rng.random_range(0..N_ACTIONS), false)
-                    } else {
-                        self.q_network.forward(&self.obs, 1, &mut self.q_one);
-                        (greedy_action(&self.q_one), true)
-                    }
-                }
-            };
+            let (action, q_values) = self.act(dqn, global_step);
             if let Some(log) = &mut self.state_log {
                 log.push(self.env.observation()); // the state `obs` was observed from
             }
@@ -420,6 +408,21 @@ impl Run {
             }
         }
         Ok(self.finish(request, false))
+    }
+
+    /// The action at `global_step`: the prior's when it drives (`[dqn.transfer]`), else
+    /// epsilon-greedy; and whether `q_one` holds the Q-values it was chosen by.
+    fn act(&mut self, dqn: &DqnConfig, global_step: u64) -> (usize, bool) {
+        let prior_acts = self.prior.is_some() && prior_drives(dqn, global_step, self);
+        if let Some(prior) = self.prior.as_mut().filter(|_| prior_acts) {
+            return (prior.act(&self.obs), false);
+        }
+        if self.rng.random::<f32>() < self.epsilon {
+            (self.rng.random_range(0..N_ACTIONS), false)
+        } else {
+            self.q_network.forward(&self.obs, 1, &mut self.q_one);
+            (greedy_action(&self.q_one), true)
+        }
     }
 
     /// One TD update on a sampled batch, with `[dqn.transfer]`'s learning-rate warm-up and
