@@ -53,7 +53,39 @@ fn transfer_in_both_modes_records_its_origin() {
     assert!(params.extractor.is_none());
     assert_eq!(params.meta.provenance.private().and_then(|p| p.init.as_deref()), Some("shared-1G.st"));
     let config = std::fs::read_to_string(d.join("rp/config.toml")).unwrap();
-    assert!(config.contains("start_e = 0.1"), "params mode explores less: {config}");
+    let lfrl = lfrl_lab::Recipe::Lfrl.transfer();
+    assert!(config.contains("start_e = 0.0"), "--recipe lfrl (the default) takes no random action: {config}");
+    assert!(config.contains(&format!("lr_warmup_steps = {}", lfrl.lr_warmup_steps)), "{config}");
+    assert!(lfrl.lr_warmup_steps > 0);
+
+    // --recipe paper: the paper's exploration from 0.1 and nothing else.
+    let paper_run = ["--from", "shared-1G.st", "--env", "env2", "--steps", "1500", "-q", "--eval-episodes", "0"];
+    ok(&[&["transfer", "--recipe", "paper", "--out", "pp.st", "--run-dir", "rpp"][..], &paper_run].concat(), d);
+    let config = std::fs::read_to_string(d.join("rpp/config.toml")).unwrap();
+    assert!(config.contains("start_e = 0.1") && config.contains("lr_warmup_steps = 0"), "{config}");
+    // It is `train --init` with the paper's exploration, bit for bit.
+    ok(
+        &[
+            &["train", "--init", "shared-1G.st", "--recipe", "paper", "--start-e", "0.1"][..],
+            &["--exploration-fraction", "0.1", "--out", "pt.st", "--run-dir", "rpt"],
+            &paper_run[2..],
+        ]
+        .concat(),
+        d,
+    );
+    assert_eq!(std::fs::read(d.join("pp.st")).unwrap(), std::fs::read(d.join("pt.st")).unwrap());
+    // A --config with [dqn.transfer] wins over the recipe's.
+    std::fs::write(d.join("t.toml"), "[dqn.transfer]\nlr_warmup_steps = 7\n").unwrap();
+    ok(
+        &[
+            &["train", "--init", "shared-1G.st", "--config", "t.toml", "--out", "ct.st", "--run-dir", "rct"][..],
+            &paper_run[2..],
+        ]
+        .concat(),
+        d,
+    );
+    let config = std::fs::read_to_string(d.join("rct/config.toml")).unwrap();
+    assert!(config.contains("lr_warmup_steps = 7") && config.contains("start_e = 0.0"), "{config}");
 
     ok(
         &[

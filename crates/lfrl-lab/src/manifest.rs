@@ -7,7 +7,7 @@
 //!   "command": ["lfrl", "reproduce", "table1", "--seeds", "1"],
 //!   "seeds": [1],
 //!   "budgets": {"steps": 100000, "test_steps": 250000, "retention_episodes": null},
-//!   "recipe": {"name": null, "fusion": {"method": "distill", "..": ".."}},
+//!   "recipe": {"name": "lfrl", "fusion": {"method": "entropy", "..": ".."}, "transfer_epsilon": {..}, "transfer": {..}},
 //!   "lifelong": {"envs": [{"name": "env1", "score_requirement": 3660.0}], "seeds": [1], "robots": 1, "partial": null},
 //!   "tests": [{"name": "test1", "score_requirement": 2310.0}],
 //!   "shared": null,
@@ -85,14 +85,21 @@ pub struct Budgets {
     pub retention_episodes: Option<usize>,
 }
 
-/// How the generations were fused: the fusion config, and the recipe's name when it came from
-/// one (none yet: every fusion config is given by flags or `--fusion-config`).
+/// How the robots took over the shared models and how the generations were fused: the
+/// recipe's name ([`crate::Recipe`]: `paper`, `lfrl`) and the settings it resolved to under the
+/// flags.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Recipe {
-    /// The recipe's name; `None` for a config of flags or a file.
+    /// The recipe's name (`--recipe`); `None` in manifests written before recipes had names.
     pub name: Option<String>,
     /// Algorithm 2's settings of every fusion (each seed's fusion adds the seed to its `seed`).
     pub fusion: FusionConfig,
+    /// The exploration of parameter-transfer runs; `None` in manifests written before.
+    #[serde(default)]
+    pub transfer_epsilon: Option<lfrl_rl::EpsilonSchedule>,
+    /// The `[dqn.transfer]` of parameter-transfer runs; `None` in manifests written before.
+    #[serde(default)]
+    pub transfer: Option<lfrl_rl::TransferConfig>,
 }
 
 /// The lifelong loop an experiment ran.
@@ -139,7 +146,7 @@ impl Manifest {
             command: Vec::new(),
             seeds: Vec::new(),
             budgets: Budgets::default(),
-            recipe: Recipe { name: None, fusion },
+            recipe: Recipe { name: None, fusion, transfer_epsilon: None, transfer: None },
             lifelong: None,
             tests: Vec::new(),
             shared: None,

@@ -40,7 +40,19 @@ impl Recipe {
     pub fn transfer_epsilon(self) -> EpsilonSchedule {
         match self {
             Recipe::Paper => EpsilonSchedule::parameter_transfer(),
+            // No random actions: the prior's greedy policy explores enough (measured against
+            // 0.1 in docs/results.md).
             Recipe::Lfrl => EpsilonSchedule::Linear { start_e: 0.0, end_e: 0.0, exploration_fraction: 0.1 },
+        }
+    }
+
+    /// How a parameter-transfer run trains, for the reports: `exploration from 0.1` (paper).
+    pub fn describe_transfer(self) -> &'static str {
+        match self {
+            Recipe::Paper => "exploration from 0.1, the paper's recipe",
+            Recipe::Lfrl => {
+                "no random actions, the learning rate warmed up from a tenth over 20,000 steps: the lfrl recipe"
+            }
         }
     }
 
@@ -48,7 +60,12 @@ impl Recipe {
     pub fn transfer(self) -> TransferConfig {
         match self {
             Recipe::Paper => TransferConfig::default(),
-            Recipe::Lfrl => TransferConfig::default(),
+            // The learning rate rises from a tenth over the first 20,000 steps: Adam's first
+            // steps (moments at 0, every parameter moved by about the learning rate) otherwise
+            // undo the prior (docs/results.md, "Transfer that keeps what the prior knows").
+            Recipe::Lfrl => {
+                TransferConfig { lr_warmup_steps: 20_000, lr_warmup_start: 0.1, ..TransferConfig::default() }
+            }
         }
     }
 

@@ -181,7 +181,7 @@ fn write_manifest(
     partial: Option<Partial>,
     retention_episodes: Option<usize>,
 ) -> Result<()> {
-    let mut manifest = experiment::manifest(Kind::Lifelong, &plan.settings.fusion, &plan.seeds);
+    let mut manifest = experiment::manifest(Kind::Lifelong, &plan.settings, &plan.seeds);
     manifest.budgets = Budgets { steps: Some(plan.settings.dqn.total_timesteps), test_steps: None, retention_episodes };
     manifest.lifelong = Some(LoopPart {
         envs: ArenaInfo::all(&plan.envs),

@@ -11,7 +11,7 @@ use lfrl_lab::rows::{
 };
 use lfrl_lab::table1::{self, Table1};
 use lfrl_lab::transfer::{self, Transfer};
-use lfrl_lab::{Approach, Partial, RunResult, Settings};
+use lfrl_lab::{Approach, Partial, Recipe, RunResult, Settings};
 use lfrl_rl::ModelFile;
 use lfrl_sim::ArenaSpec;
 
@@ -217,7 +217,7 @@ impl Table1Job {
     /// Write `manifest.json`.
     fn write_manifest(&self, table: &Table1, loop_partial: Option<Partial>) -> Result<()> {
         let plan = &self.plan;
-        let mut manifest = experiment::manifest(Kind::Table1, &plan.settings.fusion, &plan.seeds);
+        let mut manifest = experiment::manifest(Kind::Table1, &plan.settings, &plan.seeds);
         manifest.budgets =
             Budgets { steps: Some(self.steps()), test_steps: Some(self.test_steps()), retention_episodes: None };
         manifest.lifelong = Some(LoopPart {
@@ -245,7 +245,7 @@ fn table1_markdown(
     let mut md = format!(
         "# Table 1: transfer into the test arenas\n\n{}\
          Generic model k: trained from scratch in {} ({} steps). Shared: the {}G model of the lifelong loop \
-         over the same arenas. Each is transferred by parameters (exploration from 0.1) into every test arena for \
+         over the same arenas. Each is transferred by parameters ({}) into every test arena for \
          {} steps; scratch trains from random parameters (exploration from 1.0). Mean ± std over {} ({}). \
          Requirement: 5 consecutive episodes at or above the arena's score requirement; \"not met\" = not \
          within the budget (the paper's \"> 3h\").\n\n",
@@ -253,6 +253,7 @@ fn table1_markdown(
         job.env_names.join(", "),
         job.steps(),
         job.env_names.len(),
+        job.plan.settings.recipe.describe_transfer(),
         job.test_steps(),
         crate::inputs::count(seeds.len(), "seed"),
         seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
@@ -511,7 +512,7 @@ impl TransferJob {
         } else {
             shared.name.clone()
         };
-        let md = transfer_markdown(result, &test.name, &shared_name, &self.seeds, test_steps);
+        let md = transfer_markdown(result, &test.name, &shared_name, &self.seeds, test_steps, self.settings.recipe);
         crate::output::write_atomic(&dir.join("transfer.md"), md.as_bytes())?;
         let runs = result.results.iter().map(|r| (r.approach, r.curve.as_slice()));
         let mut picture = transfer_picture(&test.name, test.score_requirement, test_steps, self.seeds.len(), runs);
@@ -521,7 +522,7 @@ impl TransferJob {
         let png = plot::render(&picture, Format::Png).context("cannot draw transfer.png")?;
         crate::output::write_atomic(&dir.join("transfer.png"), &png)?;
 
-        let mut manifest = experiment::manifest(Kind::Transfer, &self.settings.fusion, &self.seeds);
+        let mut manifest = experiment::manifest(Kind::Transfer, &self.settings, &self.seeds);
         let steps = shared.lifelong.as_ref().map(|(plan, _, _)| plan.settings.dqn.total_timesteps);
         manifest.budgets = Budgets { steps, test_steps: Some(test_steps), retention_episodes: None };
         manifest.lifelong = shared.lifelong.as_ref().map(|(plan, partial, _)| LoopPart {
@@ -562,16 +563,24 @@ fn ranking_text(ranked: &[(f64, Approach)]) -> String {
     text
 }
 
-fn transfer_markdown(result: &Transfer, arena: &str, shared: &str, seeds: &[u64], budget: u64) -> String {
+fn transfer_markdown(
+    result: &Transfer,
+    arena: &str,
+    shared: &str,
+    seeds: &[u64],
+    budget: u64,
+    recipe: Recipe,
+) -> String {
     let mut md = format!(
         "# Fig. 8: transfer approaches in {arena}\n\n{}Shared model: {shared}. {}, {budget} steps per run. \
-         params: the shared model's parameters as the initial Q-network (exploration from 0.1); features: the shared \
+         params: the shared model's parameters as the initial Q-network ({}); features: the shared \
          model frozen, its Q-values appended to the inputs (28 + 5) of a new network (exploration from 1.0); scratch: \
          a new network (exploration from 1.0).\n\n\
          | approach | steps to requirement | wall s to requirement | mean return | last five | spread between seeds |\n\
          |---|---|---|---|---|---|\n",
         result.partial.as_ref().map_or(String::new(), Partial::markdown),
-        crate::inputs::count(seeds.len(), "seed")
+        crate::inputs::count(seeds.len(), "seed"),
+        recipe.describe_transfer()
     );
     for approach in Approach::TRANSFER {
         let runs = result.runs(approach);

@@ -145,10 +145,14 @@ pub fn write_manifest(dir: &Path, mut manifest: Manifest, files: &[&str]) -> Res
     crate::output::write_atomic(&dir.join(MANIFEST), manifest.to_json().as_bytes())
 }
 
-/// `--fusion-config`'s or the flags' fusion config as the manifest's recipe (no recipe names
-/// yet).
-pub fn manifest(kind: lfrl_lab::manifest::Kind, fusion: &FusionConfig, seeds: &[u64]) -> Manifest {
-    Manifest { seeds: seeds.to_vec(), ..Manifest::new(kind, fusion.clone()) }
+/// The manifest's recipe: `--recipe`'s name and what it resolved to under the flags (the fusion
+/// config, the transfer runs' exploration and `[dqn.transfer]`).
+pub fn manifest(kind: lfrl_lab::manifest::Kind, settings: &lfrl_lab::Settings, seeds: &[u64]) -> Manifest {
+    let mut manifest = Manifest { seeds: seeds.to_vec(), ..Manifest::new(kind, settings.fusion.clone()) };
+    manifest.recipe.name = Some(settings.recipe.name().to_string());
+    manifest.recipe.transfer_epsilon = Some(settings.dqn_transfer.epsilon.clone());
+    manifest.recipe.transfer = Some(settings.dqn_transfer.transfer.clone());
+    manifest
 }
 
 /// ` ± {spread}` after a mean over `n` values; nothing for one value, whose spread is unknown.

@@ -68,12 +68,13 @@ fn markdown(result: &Lifelong, envs: &[ArenaSpec], settings: &Settings, partial:
     let mut md = format!(
         "# Lifelong learning (the paper's Fig. 6)\n\n{}{}, {} environment steps per run; mean ± std over seeds \
          (and robots). LFRL trains each arena from the previous generation's shared model (parameter transfer, \
-         exploration from 0.1); generic trains each from scratch.\n\n\
+         {}); generic trains each from scratch.\n\n\
          | arena | start | steps to requirement, LFRL | generic | wall s, LFRL | generic | mean return, LFRL | generic |\n\
          |---|---|---|---|---|---|---|---|\n",
         partial.map_or(String::new(), Partial::markdown),
         count(n_seeds, "seed"),
-        settings.dqn.total_timesteps
+        settings.dqn.total_timesteps,
+        settings.recipe.describe_transfer()
     );
     for (k, arena) in arenas.iter().enumerate() {
         let lfrl: Vec<&RunResult> = result.lfrl.iter().filter(|r| r.arena == *arena).collect();
