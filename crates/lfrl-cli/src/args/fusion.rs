@@ -84,8 +84,8 @@ pub struct FusionFlags {
     /// is added to each run's seed.
     #[arg(long, value_name = "FILE.json")]
     pub fusion_config: Option<PathBuf>,
-    #[command(flatten)]
-    pub recipe: super::RecipeFlag,
+    #[arg(long, value_name = "RECIPE", default_value = "lfrl", value_parser = super::recipe::parse_recipe, help = super::recipe::RECIPE_HELP)]
+    recipe: lfrl_lab::Recipe,
 }
 
 /// `--seed` of `fuse` and `cloud evolve|run` (the experiments seed their fusions from their
@@ -99,6 +99,11 @@ pub struct FusionSeed {
 }
 
 impl FusionFlags {
+    /// `--recipe`.
+    pub fn recipe(&self) -> super::RecipeFlag {
+        super::RecipeFlag { recipe: self.recipe }
+    }
+
     /// The fusion config of the flags (over `--fusion-config`, else the defaults), checked;
     /// errors name the flags.
     pub fn config(&self) -> Result<FusionConfig> {
@@ -108,7 +113,7 @@ impl FusionFlags {
     /// [`FusionFlags::config`] with `--seed` over the file's seed, and which flags set which
     /// fields (for the checks the fusion makes with the inputs).
     pub fn resolve(&self, seed: Option<FusionSeed>) -> Result<(FusionConfig, Flags)> {
-        let base = self.recipe.recipe.fusion();
+        let base = self.recipe.fusion();
         let mut config = match &self.fusion_config {
             Some(path) => read_fusion_config(path, &base)?,
             None => base,

@@ -7,20 +7,26 @@ use anyhow::Result;
 use lfrl_lab::Recipe;
 use lfrl_rl::{DqnConfig, Start};
 
+/// `--recipe`'s help, the same in [`TrainingFlags`](super::TrainingFlags) and
+/// [`FusionFlags`](super::FusionFlags).
+pub const RECIPE_HELP: &str = "Where the defaults of transfer and fusion come from: lfrl (this project's measured best: \
+    no random actions and a learning-rate warm-up after a transfer; fusion on the states robots visited when they \
+    carry them, every arena an equal share, in a quarter of the time) or paper (the paper's method as first built: \
+    exploration from 0.1 after a transfer, fusion on uniform samples). Flags and --config / --fusion-config entries \
+    win over it; docs/results.md compares them";
+
 /// `--recipe paper|lfrl` of `train`, `transfer`, `fuse`, `cloud evolve|run`, `lifelong` and
-/// `reproduce`.
-#[derive(clap::Args, Clone, Copy, Debug)]
+/// `reproduce`: a field of [`TrainingFlags`](super::TrainingFlags) and
+/// [`FusionFlags`](super::FusionFlags) (not a group of its own: `train --resume` refuses
+/// `TrainingFlags`' flags one by one).
+#[derive(Clone, Copy, Debug)]
 pub struct RecipeFlag {
-    /// Where the defaults of transfer and fusion come from: lfrl (this project's measured best:
-    /// a transfer that keeps what the shared model knows, fusion on the states robots visited
-    /// when they carry them) or paper (the paper's method as first built: exploration from 0.1
-    /// after a transfer, fusion on uniform samples). Flags and --config / --fusion-config
-    /// entries win over it. docs/results.md compares them.
-    #[arg(long, value_name = "RECIPE", default_value = "lfrl", value_parser = parse_recipe)]
+    /// The recipe given, or `lfrl`.
     pub recipe: Recipe,
 }
 
-fn parse_recipe(text: &str) -> Result<Recipe, String> {
+/// Parse `--recipe`.
+pub fn parse_recipe(text: &str) -> Result<Recipe, String> {
     text.parse().map_err(|e: lfrl_lab::UnknownRecipe| e.to_string())
 }
 

@@ -58,8 +58,8 @@ pub struct TrainingFlags {
     /// Record this robot in the trained models' lineage.
     #[arg(long, value_name = "NAME", value_parser = crate::store_input::parse_robot)]
     pub robot: Option<String>,
-    #[command(flatten)]
-    pub recipe: super::RecipeFlag,
+    #[arg(long, value_name = "RECIPE", default_value = "lfrl", value_parser = super::recipe::parse_recipe, help = super::recipe::RECIPE_HELP)]
+    recipe: lfrl_lab::Recipe,
 }
 
 /// The flags of a training job that `train --resume` takes too.
@@ -76,6 +76,11 @@ pub struct JobFlags {
 }
 
 impl TrainingFlags {
+    /// `--recipe`.
+    pub fn recipe(&self) -> super::RecipeFlag {
+        super::RecipeFlag { recipe: self.recipe }
+    }
+
     /// `--config` (or the defaults) with `--steps` and `--stop-at-requirement` in, recorded in
     /// `flags`; the caller applies the rest and checks it.
     pub fn config(&self, flags: &mut Flags) -> Result<RunConfig> {

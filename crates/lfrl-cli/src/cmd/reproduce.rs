@@ -131,7 +131,7 @@ fn table1_job(args: &Table1Args) -> Result<Table1Job> {
     let fusion = args.fusion.config()?;
     let runs_per_seed = table1::Plan::runs_per_seed(envs.len(), tests.len());
     let seeds = experiment::seeds(c.seed, c.seeds, runs_per_seed, fusion.seed)?;
-    let recipe = args.fusion.recipe.recipe;
+    let recipe = args.fusion.recipe().recipe;
     let settings = Settings::with_recipe(recipe, args.steps, fusion, c.threads);
     let test_settings = Settings::with_recipe(recipe, args.test_steps, settings.fusion.clone(), c.threads);
     args.store.check(&seeds)?;
@@ -391,7 +391,7 @@ fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
     let test = crate::inputs::load_arena(&args.env)?;
     let fusion = args.fusion.config()?;
     let seeds = experiment::seeds(c.seed, c.seeds, 3, fusion.seed)?;
-    let recipe = args.fusion.recipe.recipe;
+    let recipe = args.fusion.recipe().recipe;
     let settings = Settings::with_recipe(recipe, args.test_steps, fusion, c.threads);
     let mut warnings = Vec::new();
     // A given shared model is checked before the output folder is made.

@@ -121,7 +121,7 @@ fn job(args: &Args, live: Option<LivePlan>) -> Result<Job> {
     let training = &args.training;
     let start =
         crate::training::resolve_start(new_run.init.as_deref(), new_run.features.as_deref(), &config.sim, true)?;
-    training.recipe.apply_to_transfer(&mut config.dqn, &start, training.config.as_deref())?;
+    training.recipe().apply_to_transfer(&mut config.dqn, &start, training.config.as_deref())?;
     crate::training::apply_exploration(&mut config.dqn, training.start_e, training.exploration_fraction, &mut flags)?;
     crate::training::apply_hidden(&mut config.dqn, training.hidden.as_deref(), &start, &mut flags)?;
     let inputs = new_run.init.iter().chain(&new_run.features).cloned().collect();

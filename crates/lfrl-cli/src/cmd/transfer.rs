@@ -52,7 +52,7 @@ fn job(args: &Args) -> Result<Job> {
     };
     let from_as = || format!("--from {} ({from_as})", args.from.display());
     let start = crate::training::resolve_start(init, features, &config.sim, false).with_context(from_as)?;
-    let recipe = args.training.recipe;
+    let recipe = args.training.recipe();
     recipe.apply_to_transfer(&mut config.dqn, &start, args.training.config.as_deref())?;
     let (mut start_e, mut exploration_fraction) = (args.training.start_e, args.training.exploration_fraction);
     if args.mode == Mode::Params
