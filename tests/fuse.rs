@@ -364,7 +364,7 @@ fn fuse_sampling_visited_labels_the_states_train_keeps() {
     );
     assert_eq!((v["inputs"][0]["states"].as_u64(), v["inputs"][1]["states"].as_u64()), (Some(400), Some(0)));
     assert_eq!(ModelFile::load(&d.join("s.st")).unwrap().n_states(), 300);
-    let err = fails(&["fuse", "env1.st", "--visited-fraction", "0.3", "--out", "t.st"], d);
+    let err = fails(&["fuse", "env1.st", "--recipe", "paper", "--visited-fraction", "0.3", "--out", "t.st"], d);
     assert!(err.contains("--visited-fraction needs --sampling mixed"), "{err}");
     let err = fails(&["fuse", "env1.st", "--sampling", "mixed", "--visited-fraction", "2", "--out", "t.st"], d);
     assert!(err.contains("--visited-fraction") && err.contains("must be in (0, 1], got 2"), "{err}");
@@ -372,6 +372,7 @@ fn fuse_sampling_visited_labels_the_states_train_keeps() {
 
 /// Regression: the rules between fusion settings ("visited_fraction needs mixed sampling") were
 /// checks of the flags alone, so a `--fusion-config` file that broke them was accepted silently.
+/// (`--recipe paper`: uniform sampling; `lfrl`'s `auto` takes a visited fraction.)
 #[test]
 fn a_fusion_config_file_obeys_the_rules_the_flags_do() {
     let dir = tempfile::tempdir().unwrap();
@@ -379,12 +380,15 @@ fn a_fusion_config_file_obeys_the_rules_the_flags_do() {
     write_model(d, "a.st", 28, &[16], 1);
     std::fs::write(d.join("fraction.json"), r#"{"visited_fraction": 0.3}"#).unwrap();
     std::fs::write(d.join("states.json"), r#"{"max_states": 10, "sampling": "scenes"}"#).unwrap();
-    let err = fails(&["fuse", "a.st", "--fusion-config", "fraction.json", "--out", "o.st"], d);
+    let err = fails(&["fuse", "a.st", "--recipe", "paper", "--fusion-config", "fraction.json", "--out", "o.st"], d);
     let want = "--fusion-config fraction.json: invalid fusion config: visited_fraction needs `sampling` mixed or auto, got uniform";
     assert!(err.contains(want), "{err}");
     let err = fails(&["cloud", "evolve", "--store", "memory://", "--fusion-config", "states.json"], d);
     assert!(err.contains("max_states needs `sampling` visited, mixed or auto, got scenes"), "{err}");
-    let err = fails(&["lifelong", "--steps", "100", "--fusion-config", "fraction.json", "--out", "l"], d);
+    let err = fails(
+        &["lifelong", "--steps", "100", "--recipe", "paper", "--fusion-config", "fraction.json", "--out", "l"],
+        d,
+    );
     assert!(err.contains(want), "{err}");
     // The flag that breaks a rule is named, whether the other field came from the file or not.
     let err = fails(&["fuse", "a.st", "--fusion-config", "states.json", "--max-states", "5", "--out", "o.st"], d);

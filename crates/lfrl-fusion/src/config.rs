@@ -50,7 +50,9 @@ pub struct FusionConfig {
     pub lr_schedule: LrSchedule,
     /// Linear learning-rate warm-up over this many epochs' steps: step `t` (from 0) of the
     /// first `warmup_epochs x steps per epoch` takes `learning_rate x (t + 1) / that many`.
-    /// 0 (the default): none. Large batches at a large rate need it (Goyal et al. 2017).
+    /// 0 (the default): none. Large batches at a large rate need it (Goyal et al. 2017). A run
+    /// of fewer epochs warms up over all but its last (`--epochs 2` beside a recipe's 2-epoch
+    /// warm-up: one).
     #[serde(skip_serializing_if = "is_zero")]
     pub warmup_epochs: usize,
     /// The relative decrease of the held-out MSE below the best so far that counts as an
@@ -283,12 +285,6 @@ impl FusionConfig {
 
     /// The schedule's and the data-parallel step's fields in their domains.
     fn check_schedule(&self) -> Result<(), Error> {
-        if self.warmup_epochs > 0 && self.warmup_epochs >= self.max_epochs {
-            return invalid(
-                "warmup_epochs",
-                format!("must be below max_epochs {}, got {}", self.max_epochs, self.warmup_epochs),
-            );
-        }
         let improvement = self.min_improvement;
         if !(improvement.is_finite() && (0.0..1.0).contains(&improvement)) {
             return invalid("min_improvement", format!("must be in [0, 1), got {improvement}"));
@@ -580,10 +576,6 @@ mod tests {
     #[test]
     fn schedule_and_shard_values_are_checked() {
         let cases = [
-            (
-                FusionConfig { warmup_epochs: 500, ..FusionConfig::default() },
-                "warmup_epochs must be below max_epochs 500, got 500",
-            ),
             (
                 FusionConfig { min_improvement: 1.0, ..FusionConfig::default() },
                 "min_improvement must be in [0, 1), got 1",

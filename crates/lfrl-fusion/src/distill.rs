@@ -97,9 +97,14 @@ struct Schedule<'c> {
     plateau_epochs: usize,
 }
 
+/// The epochs of the warm-up: [`FusionConfig::warmup_epochs`], at most all but the last epoch.
+fn warmup_epochs(config: &FusionConfig) -> usize {
+    config.warmup_epochs.min(config.max_epochs.saturating_sub(1))
+}
+
 impl Schedule<'_> {
     fn new(config: &FusionConfig, steps_per_epoch: usize) -> Schedule<'_> {
-        let warmup_steps = config.warmup_epochs * steps_per_epoch;
+        let warmup_steps = warmup_epochs(config) * steps_per_epoch;
         Schedule { config, warmup_steps, plateau: 1.0, reference: (f64::INFINITY, 0), plateau_epochs: 0 }
     }
 
@@ -118,7 +123,7 @@ impl Schedule<'_> {
             LrSchedule::Constant => 1.0,
             LrSchedule::Cosine => {
                 // Today's formula without warm-up; after it, over the epochs that remain.
-                let w = config.warmup_epochs;
+                let w = warmup_epochs(config);
                 let progress = epoch.saturating_sub(1 + w) as f64 / (config.max_epochs - w) as f64;
                 0.5 * (1.0 + (std::f64::consts::PI * progress).cos())
             }

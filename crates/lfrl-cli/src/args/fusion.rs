@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use lfrl_fusion::{FusionConfig, LrSchedule, Method, Normalization, Sampling, StudentInit};
+use lfrl_fusion::{FusionConfig, LrSchedule, Method, Normalization, Sampling, Shares, StudentInit};
 
 use super::Flags;
 
@@ -152,6 +152,11 @@ impl FusionFlags {
         set(&mut config.samples, self.samples);
         set(&mut config.method, self.method);
         set(&mut config.sampling, self.sampling);
+        if self.sampling.is_some_and(|s| !s.may_use_states()) && self.fusion_config.is_none() {
+            // The recipe's per-arena shares are of states, which these samples have none of.
+            config.reservoir = Shares::ByArrival;
+            config.visited_shares = Shares::ByArrival;
+        }
         set(&mut config.seed, seed);
         set(&mut config.init, self.init);
         set(&mut config.kl_weight, self.kl_weight);
