@@ -39,15 +39,16 @@ impl RecipeFlag {
         if self.recipe == Recipe::Paper || !matches!(start, Start::Params { .. }) {
             return Ok(());
         }
-        let sets = |key: &str| -> Result<bool> {
-            let Some(path) = config else { return Ok(false) };
-            let table: toml::Table = crate::inputs::read_toml("config", path)?;
-            Ok(table.get("dqn").and_then(|dqn| dqn.get(key)).is_some())
+        // The `[dqn]` table the file gives, read once; its keys keep their values.
+        let given = match config {
+            Some(path) => crate::inputs::read_toml::<toml::Table>("config", path)?.remove("dqn"),
+            None => None,
         };
-        if !sets("epsilon")? {
+        let sets = |key: &str| given.as_ref().and_then(|dqn| dqn.get(key)).is_some();
+        if !sets("epsilon") {
             dqn.epsilon = self.recipe.transfer_epsilon();
         }
-        if !sets("transfer")? {
+        if !sets("transfer") {
             dqn.transfer = self.recipe.transfer();
         }
         Ok(())
