@@ -264,6 +264,8 @@ pub(crate) struct Run {
     prior: Option<Prior>,
     /// The jump-start curriculum, with a prior and `transfer.jumpstart_steps`.
     pub(crate) jumpstart: Option<JumpStart>,
+    /// Whether `transfer.head_only_steps` applies (parameter transfer).
+    head_only: bool,
 }
 
 impl Run {
@@ -282,7 +284,14 @@ impl Run {
         crate::network::check_batch_bytes(&sizes, dqn.batch_size)?;
         check_replay_bytes(dqn, n_in)?;
         let params = initial_params(start, &sizes, &mut rng)?;
-        let q_network = make_network(dqn, params.clone())?;
+        let mut q_network = make_network(dqn, params.clone())?;
+        let head_only = dqn.transfer.head_only_steps > 0 && matches!(start, Start::Params { .. });
+        if head_only && !q_network.set_frozen_layers(0) {
+            return Err(Error::InvalidConfig {
+                field: "transfer.head_only_steps",
+                reason: format!("the {:?} backend cannot freeze layers; use the fast backend", dqn.backend),
+            });
+        }
 
         let capacity = replay_capacity(dqn);
         let replay = crate::replay::ReplayBuffer::new(capacity, n_in)?;
@@ -311,6 +320,7 @@ impl Run {
             clock,
             prior: if dqn.transfer.is_active() { Prior::of(start, dqn.batch_size) } else { None },
             jumpstart: if matches!(start, Start::Scratch) { None } else { JumpStart::new(&dqn.transfer) },
+            head_only,
         })
     }
 
@@ -432,6 +442,10 @@ impl Run {
         if transfer.lr_warmup_steps > 0 && global_step <= first_update + transfer.lr_warmup_steps {
             let share = transfer.lr_share_at(global_step, first_update);
             self.q_network.set_learning_rate(dqn.optimizer.learning_rate * share);
+        }
+        if self.head_only {
+            let frozen = if transfer.head_only_at(global_step, first_update) { dqn.hidden.len() } else { 0 };
+            self.q_network.set_frozen_layers(frozen);
         }
         self.replay.sample(&mut self.rng, &mut self.td_update.batch);
         let weight = transfer.kickstart_weight_at(global_step);

@@ -307,6 +307,14 @@ pub trait QNetwork: Send {
     /// Set the optimizer's step size (a learning-rate schedule); the optimizer's moments stay.
     fn set_learning_rate(&mut self, learning_rate: f32);
 
+    /// Keep the parameters of layers `0..layers` (the first hidden layers) out of the
+    /// following steps, whose optimizer moments still follow their gradients, so that a layer
+    /// thawed later steps on warm moments (linear probing then fine-tuning, Kumar et al. 2022);
+    /// 0 trains every layer. `false` when the backend cannot.
+    fn set_frozen_layers(&mut self, _layers: usize) -> bool {
+        false
+    }
+
     /// Q-values of `obs` `[batch, n_in]` into `q` `[batch, n_out]`.
     fn forward(&mut self, obs: &[f32], batch: usize, q: &mut [f32]);
 

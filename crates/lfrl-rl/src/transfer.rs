@@ -33,6 +33,12 @@ pub struct TransferConfig {
     pub lr_warmup_steps: u64,
     /// The learning rate's share at the first update with `lr_warmup_steps`, in [0, 1].
     pub lr_warmup_start: f32,
+    /// Linear probing, then fine-tuning (LP-FT, Kumar et al. 2022): for this many environment
+    /// steps after the first update only the output layer learns, so the new arena's TD
+    /// targets first refit the prior's values on its features before the features move (the
+    /// hidden layers' Adam moments follow their gradients meanwhile). Parameter transfer only;
+    /// the fast backend. 0: off.
+    pub head_only_steps: u64,
     /// The target network stays the prior for this many environment steps (no sync before
     /// them): the first TD targets are the prior's values. 0: off.
     pub target_hold_steps: u64,
@@ -60,6 +66,7 @@ impl Default for TransferConfig {
             prefill_steps: 0,
             lr_warmup_steps: 0,
             lr_warmup_start: 0.1,
+            head_only_steps: 0,
             target_hold_steps: 0,
             kickstart_weight: 0.0,
             kickstart_steps: 0,
@@ -117,6 +124,12 @@ impl TransferConfig {
             return 0.0;
         }
         self.kickstart_weight * (1.0 - global_step as f32 / self.kickstart_steps as f32)
+    }
+
+    /// Whether only the output layer learns at `global_step`, the first update being at
+    /// `first_update` (`head_only_steps`).
+    pub fn head_only_at(&self, global_step: u64, first_update: u64) -> bool {
+        global_step < first_update.saturating_add(self.head_only_steps)
     }
 
     /// The learning rate's share at `global_step`, the first update being at `first_update`.

@@ -140,6 +140,7 @@ fn a_held_target_and_a_warmed_up_learning_rate_change_the_run_and_resume_bit_for
     for transfer in [
         TransferConfig { target_hold_steps: 1_200, ..TransferConfig::default() },
         TransferConfig { lr_warmup_steps: 1_000, lr_warmup_start: 0.0, ..TransferConfig::default() },
+        TransferConfig { head_only_steps: 1_000, ..TransferConfig::default() },
         TransferConfig {
             jumpstart_steps: 30,
             jumpstart_stages: 2,
@@ -170,4 +171,26 @@ fn a_held_target_and_a_warmed_up_learning_rate_change_the_run_and_resume_bit_for
         let resumed = resume(state, &mut NoObserver).unwrap();
         assert_eq!(resumed.model.params, whole.model.params, "{transfer:?} resumes bit for bit");
     }
+}
+
+#[test]
+fn head_only_steps_move_the_output_layer_alone_then_every_layer() {
+    let prior = prior();
+    let out = prior.params.n_layers() - 1;
+    // learning_starts is 200: the first 1,000 updates' steps train the output layer alone.
+    let transfer = TransferConfig { head_only_steps: 1_000, ..TransferConfig::default() };
+    let probed = train(&request(&prior, 1_100, transfer.clone()), &mut NoObserver).unwrap().model.params;
+    for l in 0..out {
+        assert_eq!(probed.weights(l), prior.params.weights(l), "hidden layer {l}'s weights stay the prior's");
+        assert_eq!(probed.biases(l), prior.params.biases(l), "hidden layer {l}'s biases stay the prior's");
+    }
+    assert_ne!(probed.weights(out), prior.params.weights(out), "the output layer learns");
+    // After them every layer learns, on the moments gathered meanwhile: a different model from
+    // the one a plain run makes.
+    let thawed = train(&request(&prior, 1_600, transfer), &mut NoObserver).unwrap().model.params;
+    let plain = train(&request(&prior, 1_600, TransferConfig::default()), &mut NoObserver).unwrap().model.params;
+    for l in 0..out {
+        assert_ne!(thawed.weights(l), prior.params.weights(l), "hidden layer {l} learns after the probe");
+    }
+    assert_ne!(thawed, plain);
 }

@@ -39,6 +39,9 @@ pub struct FastMlp {
     /// Adam second moments / RMSprop mean squares, shaped as the parameters.
     moment2_weights: Vec<Vec<f32>>,
     moment2_biases: Vec<Vec<f32>>,
+    /// Layers `0..frozen_layers` keep their parameters; their optimizer moments still track
+    /// their gradients ([`QNetwork::set_frozen_layers`]).
+    frozen_layers: usize,
 }
 
 impl FastMlp {
@@ -74,6 +77,7 @@ impl FastMlp {
             moment1_biases: zeros_like(&params.biases),
             moment2_weights: zeros_like(&params.weights),
             moment2_biases: zeros_like(&params.biases),
+            frozen_layers: 0,
             params,
             opt,
         };
@@ -352,25 +356,30 @@ impl FastMlp {
         }
     }
 
-    /// One step of the configured optimizer on every parameter.
+    /// One step of the configured optimizer on every parameter, but for the frozen layers'
+    /// parameters, whose moments alone take the step.
     #[inline(always)]
     fn optimizer_step(&mut self) {
+        let frozen = self.frozen_layers;
+        let n_layers = self.params.n_layers();
         let params = self.params.weights.iter_mut().chain(self.params.biases.iter_mut());
         let grads = self.grad_weights.iter().chain(&self.grad_biases);
         let moments = self.moment1_weights.iter_mut().chain(self.moment1_biases.iter_mut());
         let squares = self.moment2_weights.iter_mut().chain(self.moment2_biases.iter_mut());
+        // Tensor `i` is layer `i % n_layers`'s weights, then its biases.
+        let tensors = params.zip(grads).zip(moments).zip(squares).enumerate();
         match self.opt.kind {
             OptimizerKind::Adam => {
                 self.step += 1;
                 let step = AdamStep::new(&self.opt, self.step);
-                for (((p, g), m), v) in params.zip(grads).zip(moments).zip(squares) {
-                    step.apply(p, g, m, v);
+                for (i, (((p, g), m), v)) in tensors {
+                    step.apply(p, g, m, v, i % n_layers >= frozen);
                 }
             }
             OptimizerKind::RmsProp => {
                 let step = RmsPropStep::new(&self.opt);
-                for ((p, g), v) in params.zip(grads).zip(squares) {
-                    step.apply(p, g, v);
+                for (i, (((p, g), _), v)) in tensors {
+                    step.apply(p, g, v, i % n_layers >= frozen);
                 }
             }
         }
@@ -407,6 +416,11 @@ impl QNetwork for FastMlp {
 
     fn set_learning_rate(&mut self, learning_rate: f32) {
         FastMlp::set_learning_rate(self, learning_rate);
+    }
+
+    fn set_frozen_layers(&mut self, layers: usize) -> bool {
+        self.frozen_layers = layers.min(self.params.n_layers());
+        true
     }
 
     fn set_params(&mut self, params: &MlpParams) {
@@ -639,8 +653,9 @@ impl AdamStep {
         }
     }
 
+    /// The step on `params`, or with `!update` on the moments alone (a frozen layer).
     #[inline(always)]
-    fn apply(&self, params: &mut [f32], grads: &[f32], moment1: &mut [f32], moment2: &mut [f32]) {
+    fn apply(&self, params: &mut [f32], grads: &[f32], moment1: &mut [f32], moment2: &mut [f32], update: bool) {
         let n = params.len();
         let (grads, moment1, moment2) = (&grads[..n], &mut moment1[..n], &mut moment2[..n]);
         for i in 0..n {
@@ -649,6 +664,9 @@ impl AdamStep {
             let v = self.beta2 * moment2[i] + self.one_minus_beta2 * (g * g);
             moment1[i] = m;
             moment2[i] = v;
+            if !update {
+                continue;
+            }
             // PyTorch divides by sqrt(1 - beta2^t); multiplying by the inverse saves a division.
             let denom = v.sqrt() * self.inv_bias_correction2_sqrt + self.eps;
             params[i] -= self.step_size * (m / denom);
@@ -674,14 +692,18 @@ impl RmsPropStep {
         }
     }
 
+    /// The step on `params`, or with `!update` on the mean squares alone (a frozen layer).
     #[inline(always)]
-    fn apply(&self, params: &mut [f32], grads: &[f32], square_avg: &mut [f32]) {
+    fn apply(&self, params: &mut [f32], grads: &[f32], square_avg: &mut [f32], update: bool) {
         let n = params.len();
         let (grads, square_avg) = (&grads[..n], &mut square_avg[..n]);
         for i in 0..n {
             let g = grads[i];
             let v = self.alpha * square_avg[i] + self.one_minus_alpha * (g * g);
             square_avg[i] = v;
+            if !update {
+                continue;
+            }
             params[i] -= self.learning_rate * (g / (v.sqrt() + self.eps));
         }
     }
