@@ -3,7 +3,8 @@
 from `lfrl lifelong --seeds 5 --recipe paper --out ll5`): env2 from 1G, env3 from 2G, env4 from 3G, test1-3
 from 4G, 100,000 steps each, a miss counted as the budget.
 usage: scripts/transfer-sweep.py NAME SEEDS [lfrl transfer flags..] [-- TOML with \\n for newlines]
-example: scripts/transfer-sweep.py e0 1,2,3 --start-e 0"""
+example: scripts/transfer-sweep.py e0 1,2,3 --start-e 0
+environment: LFRL (the binary), MODELS (the shared models' folder), RECIPE (paper, the default, or lfrl), PAR (runs at once)"""
 import json, os, subprocess, sys, concurrent.futures as cf
 BIN = os.environ.get("LFRL", "target/release/lfrl")
 MODELS = os.environ.get("MODELS", "ll5/models")
@@ -23,7 +24,7 @@ def one(job):
     tag = f"{env}-s{s}"
     cmd = [BIN, "transfer", "--from", f"{MODELS}/shared-{g}G-s{s}.st", "--env", env, "--steps", str(BUDGET), "--seed", str(s),
            "--stop-at-requirement", "--json", "--threads", "1", "--eval-episodes", "0", "--out", f"{out}/{tag}.st",
-           "--run-dir", f"{out}/run-{tag}", "--force", "-q", "--recipe", "paper"] + rest + cfg
+           "--run-dir", f"{out}/run-{tag}", "--force", "-q", "--recipe", os.environ.get("RECIPE", "paper")] + rest + cfg
     r = subprocess.run(["nice", "-n", "5"] + cmd, capture_output=True, text=True)
     if r.returncode != 0:
         return (env, s, None, r.stderr[-500:])

@@ -444,9 +444,13 @@ fn unwritable_out_is_refused_before_training() {
         std::fs::set_permissions(&read_only, std::fs::Permissions::from_mode(0o755)).unwrap();
     }
     assert!(!d.join("runs").exists(), "no run folder for a refused --out");
-    // A deep folder that does not exist yet is created.
-    ok(&["train", "--env", "env1", "--steps", "10", "--out", "a/b/c/m.st", "--eval-episodes", "0", "--quiet"], d);
-    assert!(d.join("a/b/c/m.st").is_file());
+    // A file in a folder that does not exist is refused (no folder is made unasked); a folder
+    // asked for with a trailing `/` is made.
+    let err = train("a/b/c/m.st");
+    assert!(err.contains("--out a/b/c/m.st: folder a/b/c does not exist; make it first"), "{err}");
+    assert!(!d.join("a").exists());
+    ok(&["train", "--env", "env1", "--steps", "10", "--out", "a/b/c/", "--eval-episodes", "0", "--quiet"], d);
+    assert!(d.join("a/b/c/env1.st").is_file());
     assert!(!files_under(d).iter().any(|f| f.contains(".tmp") || f.contains("probe")), "{:?}", files_under(d));
 }
 
@@ -563,7 +567,7 @@ fn out_folders_and_default_run_folders() {
     let args = ["train", "--env", "env1", "--steps", "10", "--eval-episodes", "0", "--quiet"];
     ok(&[&args[..], &["--out", "models/"]].concat(), d);
     assert!(d.join("models/env1.st").is_file(), "{:?}", files_under(d));
-    ok(&[&args[..], &["--out", "models"]].concat(), d); // now an existing folder
+    ok(&[&args[..], &["--out", "models", "--force"]].concat(), d); // now an existing folder, its model replaced
     let runs: Vec<String> = (0..2)
         .map(|_| {
             let text = ok(&args, d);
@@ -634,7 +638,7 @@ fn out_replaces_whatever_is_at_the_path() {
     ok(&["fuse", "m.st", "--out", "link.st", "--samples", "100", "-q"], d);
     assert!(std::fs::symlink_metadata(d.join("link.st")).unwrap().file_type().is_symlink());
     assert!(d.join("real.st").is_file());
-    ok(&[&train[..], &["--out", "link.st", "--run-dir", "r2"]].concat(), d);
+    ok(&[&train[..], &["--out", "link.st", "--run-dir", "r2", "--force"]].concat(), d);
     assert!(std::fs::symlink_metadata(d.join("link.st")).unwrap().file_type().is_symlink());
     // A dangling symlink into a missing folder is refused: no folder is made where it points.
     std::os::unix::fs::symlink("missing/x.st", d.join("dangling.st")).unwrap();

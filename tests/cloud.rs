@@ -175,7 +175,7 @@ fn download_writes_a_generation_or_says_there_is_none() {
     assert_eq!(std::fs::read(d.join("g.st")).unwrap(), std::fs::read(&shared).unwrap());
     // An existing --out is replaced, as `fuse --out` does.
     std::fs::write(d.join("g.st"), b"old").unwrap();
-    let text = ok(&["download", "--store", "store", "--generation", "1", "--out", "g.st"], d);
+    let text = ok(&["download", "--store", "store", "--generation", "1", "--out", "g.st", "--force"], d);
     assert_eq!(text.trim(), format!("1G: shared/000001.st (sha256 {sha}) -> g.st"));
     assert_eq!(std::fs::read(d.join("g.st")).unwrap(), std::fs::read(&shared).unwrap());
 
@@ -228,7 +228,7 @@ fn train_starts_from_a_store_generation_and_uploads_what_it_trained() {
     assert_eq!(std::fs::read(d.join("store").join(&key)).unwrap(), std::fs::read(d.join("b.st")).unwrap());
     // The same as an existing file named like an address: the file wins.
     std::fs::copy(&shared, d.join("x@1")).unwrap();
-    let out = json_of(&ok_output(&with(&["--features", "x@1", "--json", "--run-dir", "r2"]), d));
+    let out = json_of(&ok_output(&with(&["--features", "x@1", "--json", "--run-dir", "r2", "--force"]), d));
     assert_eq!(out[0]["features"], "x@1");
     // transfer --from takes an address too.
     let out = ok_output(

@@ -99,7 +99,7 @@ fn fuse_prints_a_summary_and_is_deterministic() {
         &["--method", "std", "--normalize", "softmax", "--temperature", "0.5"],
         &["--method", "uniform", "--hidden", "8,8"],
     ] {
-        let mut all = vec!["fuse", "a.st", "b.st", "--out", "z.st", "--samples", "500", "--json"];
+        let mut all = vec!["fuse", "a.st", "b.st", "--out", "z.st", "--samples", "500", "--json", "--force"];
         all.extend_from_slice(extra);
         let v = json_of(&ok_output(&all, d));
         assert_eq!(v["generation"], 1, "{extra:?}");

@@ -32,6 +32,7 @@ fn every_builtin_arena_renders_as_png_and_svg() {
     let d = tmp.path();
     let names = builtin_arenas(d);
     assert!(names.len() >= 7, "{names:?}");
+    std::fs::create_dir(d.join("pics")).unwrap();
     for name in &names {
         let png = format!("pics/{name}.png");
         let out = ok(&["arenas", "--render", name, "--out", &png], d);

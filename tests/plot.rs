@@ -45,6 +45,7 @@ fn train_runs_are_drawn_side_by_side_as_png_and_svg() {
     train(d, "env1,env2", "1", "r1");
     train(d, "env1,env2", "2", "r2");
 
+    std::fs::create_dir(d.join("pics")).unwrap();
     let out = ok(&["plot", "r1", "r2", "--out", "pics/runs.png"], d);
     assert!(out.contains("wrote pics/runs.png") && out.contains("4 runs of 2 folders"), "{out}");
     // Two panels side by side (620 x 430 each) under a 100-pixel header.

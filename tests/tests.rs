@@ -9,6 +9,7 @@ mod docs;
 mod evolve;
 mod experiments;
 mod fuse;
+mod hardening;
 mod house;
 mod live;
 mod mcap;

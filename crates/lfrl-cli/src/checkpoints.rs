@@ -37,6 +37,10 @@ pub struct ResumeEntries {
     pub out: PathBuf,
     /// The same, absolute (a resume from another folder writes there).
     pub out_absolute: PathBuf,
+    /// Where the model goes relative to the run folder, when it lies inside it: a resumed
+    /// run writes there, in the folder it resumes, wherever that folder now is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub out_in_run: Option<PathBuf>,
     /// Evaluation episodes after training.
     pub eval_episodes: usize,
     /// `--upload`'s store, if any.
@@ -55,9 +59,27 @@ pub struct ResumeEntries {
 }
 
 impl ResumeEntries {
-    /// Where the model goes: the path as given, unless resumed from another folder (then the
-    /// absolute one).
-    pub fn out(&self) -> PathBuf {
+    /// Where the model of a run resumed from `run_dir` goes: inside `run_dir` when it was inside
+    /// the run folder (`out_in_run`); else the path as given, unless resumed from another
+    /// working folder (then the absolute one). A `metrics` or `out_in_run` that would leave the
+    /// run folder is refused.
+    pub fn out(&self, run_dir: &Path) -> std::result::Result<PathBuf, String> {
+        let inside = |path: &Path| {
+            !path.as_os_str().is_empty() && path.components().all(|c| matches!(c, std::path::Component::Normal(_)))
+        };
+        if !inside(Path::new(&self.metrics)) || Path::new(&self.metrics).components().count() != 1 {
+            return Err(format!("its metrics log {:?} is not a file name in the run folder", self.metrics));
+        }
+        if let Some(relative) = &self.out_in_run {
+            if !inside(relative) {
+                return Err(format!("its model path {} leaves the run folder", relative.display()));
+            }
+            return Ok(run_dir.join(relative));
+        }
+        Ok(self.given_out())
+    }
+
+    fn given_out(&self) -> PathBuf {
         if std::path::absolute(&self.out).ok().as_ref() != Some(&self.out_absolute) {
             self.out_absolute.clone()
         } else {

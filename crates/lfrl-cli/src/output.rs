@@ -29,9 +29,17 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// Make sure a file can be created at `path` before hours of work go into it: what is there must
-/// be a regular file or nothing (a symlink counts as its target, [`check_target`]); create its
-/// folder and a (removed) probe file there. `what` names the flag, e.g. `--out`.
+/// be a regular file or nothing (a symlink counts as its target, [`check_target`]), and its
+/// folder must exist and take a (removed) probe file. No folder is made: a missing one is an
+/// error naming it. `what` names the flag, e.g. `--out`.
 pub fn check_writable(what: &str, path: &Path) -> Result<()> {
+    check_writable_in(what, path, &[])
+}
+
+/// [`check_writable`] for a command that makes the folders `made` itself (a run folder, an
+/// `--out DIR/`): `path` may lie in one of them before it exists; the nearest existing folder
+/// above it takes the probe then.
+pub fn check_writable_in(what: &str, path: &Path, made: &[&Path]) -> Result<()> {
     if path.file_name().is_none() {
         bail!("{what} {:?} is not a file name", path.display().to_string());
     }
@@ -40,23 +48,103 @@ pub fn check_writable(what: &str, path: &Path) -> Result<()> {
     }
     let target = check_target(what, path)?;
     let dir = folder_of(&target);
-    // The folders of `path` are made; those of a symlink's target are the link's business.
     if target != path && !dir.is_dir() {
         bail!("{what} {} is a symlink to {}, whose folder does not exist", path.display(), target.display());
     }
     if let Some(file) = dir.ancestors().find(|a| a.exists()).filter(|a| !a.is_dir()) {
         bail!("{what} {}: {} is a file, not a folder", path.display(), file.display());
     }
-    if let Err(error) = std::fs::create_dir_all(dir) {
-        bail!("{what} {}: cannot create folder {}: {error}", path.display(), dir.display());
-    }
-    let probe = dir.join(format!(".lfrl-probe-{}", std::process::id()));
+    let probe_dir = if dir.is_dir() {
+        dir
+    } else if made.iter().any(|m| same_path(m, dir)) {
+        dir.ancestors().find(|a| a.is_dir()).unwrap_or(Path::new("."))
+    } else {
+        bail!(
+            "{what} {}: folder {} does not exist; make it first (mkdir -p {}), or give a path in an existing folder",
+            path.display(),
+            dir.display(),
+            dir.display()
+        );
+    };
+    let probe = probe_dir.join(format!(".lfrl-probe-{}", std::process::id()));
     match std::fs::OpenOptions::new().write(true).create_new(true).open(&probe) {
         Ok(_) => {
             let _ = std::fs::remove_file(&probe);
             Ok(())
         }
         Err(error) if error.kind() == std::io::ErrorKind::AlreadyExists => Ok(()),
-        Err(error) => bail!("{what} {}: cannot write into folder {}: {error}", path.display(), dir.display()),
+        Err(error) => bail!("{what} {}: cannot write into folder {}: {error}", path.display(), probe_dir.display()),
+    }
+}
+
+/// The one rule for a model file a command writes (`train`, `transfer`, `fuse`, `download`):
+/// an existing file is kept unless `force` (`--force`), then [`check_writable_in`].
+pub fn check_model_target(what: &str, path: &Path, force: bool, made: &[&Path]) -> Result<()> {
+    check_writable_in(what, path, made)?;
+    // A symlink counts as its target: a dangling one replaces nothing.
+    if !force && std::fs::metadata(path).is_ok() {
+        bail!("{what} {} already exists; give a new file name, or --force to replace it", path.display());
+    }
+    Ok(())
+}
+
+/// Refuse two outputs of one command on one file (`--out x.st --mcap x.st`, `--out
+/// R/summary.json` beside the run folder R), before any work: each `(what, path)` names the
+/// output, e.g. `("--mcap", ..)`.
+pub fn check_distinct(outputs: &[(String, PathBuf)]) -> Result<()> {
+    for (i, (what_a, a)) in outputs.iter().enumerate() {
+        if let Some((what_b, b)) = outputs[..i].iter().find(|(_, b)| same_path(a, b)) {
+            bail!(
+                "{what_b} {} and {what_a} {} are the same file: one would overwrite the other; give each its own path",
+                b.display(),
+                a.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Whether `a` and `b` name one file: the same absolute path once `.` and `..` are resolved
+/// lexically and an existing folder's symlinks are followed.
+pub fn same_path(a: &Path, b: &Path) -> bool {
+    resolved(a) == resolved(b)
+}
+
+/// `path` relative to `folder` when it lies inside it (both resolved as [`same_path`] does).
+pub fn relative_inside(path: &Path, folder: &Path) -> Option<PathBuf> {
+    let relative = resolved(path).strip_prefix(resolved(folder)).ok()?.to_path_buf();
+    (!relative.as_os_str().is_empty()).then_some(relative)
+}
+
+fn resolved(path: &Path) -> PathBuf {
+    let absolute = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
+    let mut lexical = PathBuf::new();
+    for part in absolute.components() {
+        match part {
+            std::path::Component::ParentDir => {
+                lexical.pop();
+            }
+            std::path::Component::CurDir => {}
+            other => lexical.push(other),
+        }
+    }
+    match (lexical.parent().and_then(|p| p.canonicalize().ok()), lexical.file_name()) {
+        (Some(parent), Some(name)) => parent.join(name),
+        _ => lexical,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn same_path_sees_through_dots_and_trailing_separators() {
+        assert!(same_path(Path::new("a/./b.st"), Path::new("a/b.st")));
+        assert!(same_path(Path::new("a/c/../b.st"), Path::new("a/b.st")));
+        assert!(!same_path(Path::new("a/b.st"), Path::new("a/b.mcap")));
+        let outputs = vec![("--out".to_string(), PathBuf::from("x.st")), ("--mcap".to_string(), PathBuf::from("./x.st"))];
+        let error = check_distinct(&outputs).unwrap_err().to_string();
+        assert!(error.contains("--out x.st and --mcap ./x.st are the same file"), "{error}");
     }
 }

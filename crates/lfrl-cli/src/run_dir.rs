@@ -72,3 +72,30 @@ pub fn check_fresh_folder(what: &str, dir: &Path, force: bool) -> Result<()> {
     }
     Ok(())
 }
+
+/// The lock file of a run folder that a training process holds ([`lock`]).
+pub const LOCK_FILE: &str = "lfrl.lock";
+
+/// Take the run folder's lock for as long as the returned file lives: an OS file lock on
+/// `dir/lfrl.lock`, released when the process ends, however it ends. A second process that
+/// trains in the same folder (two `train --resume R` at once) is refused.
+pub fn lock(dir: &Path) -> Result<std::fs::File> {
+    let path = dir.join(LOCK_FILE);
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .with_context(|| format!("cannot open the run folder's lock file {}", path.display()))?;
+    match file.try_lock() {
+        Ok(()) => Ok(file),
+        Err(std::fs::TryLockError::WouldBlock) => bail!(
+            "run folder {} is in use: another lfrl process trains in it (it holds {}); wait for it to end",
+            dir.display(),
+            path.display()
+        ),
+        Err(std::fs::TryLockError::Error(error)) => {
+            Err(error).with_context(|| format!("cannot lock the run folder's lock file {}", path.display()))
+        }
+    }
+}

@@ -20,12 +20,15 @@ pub struct Quiet {
     pub quiet: bool,
 }
 
-/// `--out FILE.st`: the model file a command writes (`fuse`, `download`).
+/// `--out FILE.st` and its `--force`: the model file a command writes (`fuse`, `download`).
 #[derive(clap::Args, Clone, Debug)]
 pub struct ModelOut {
-    /// Output model file (an existing file is replaced).
+    /// Output model file; its folder must exist, and an existing file is kept unless --force.
     #[arg(long, value_name = "FILE.st")]
     pub out: PathBuf,
+    /// Replace an existing --out file.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// `--mcap FILE.mcap` and its `--force` (`eval`, `rollout`).

@@ -21,8 +21,9 @@ pub struct TrainingFlags {
     /// Seed of everything random; the k-th repeat of the same arena uses seed + k.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Output model file (one arena), or folder (several arenas, or a path ending in `/`) for
-    /// `<arena>.st` files; default: inside the run folder.
+    /// Output model file (one arena), or folder (several arenas, or a path ending in `/`, made
+    /// if missing) for `<arena>.st` files; default: inside the run folder. A file's folder must
+    /// exist; an existing model is kept unless --force.
     #[arg(long, value_name = "PATH")]
     pub out: Option<PathBuf>,
     /// Hidden layer sizes (default 64,64, or the --init model's).
@@ -35,7 +36,8 @@ pub struct TrainingFlags {
     /// runs/<time>-<arenas>-s<seed>).
     #[arg(long, value_name = "DIR")]
     pub run_dir: Option<PathBuf>,
-    /// Write into a --run-dir that is not empty (a previous run's files there are overwritten).
+    /// Write into a --run-dir that is not empty (a previous run's files there are overwritten)
+    /// and replace existing --out and --mcap files.
     #[arg(long)]
     pub force: bool,
     /// Exploration rate at step 0 (default 1.0; parameter transfer usually wants less).

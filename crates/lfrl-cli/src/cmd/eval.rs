@@ -47,7 +47,7 @@ pub fn run(args: Args) -> Result<()> {
     config.validate().map_err(|e| flags.rl(e))?;
     let arena = crate::inputs::load_arena(&args.env)?;
     if let Some(path) = &args.mcap.mcap {
-        crate::mcap_log::check_target(path, args.mcap.force)?;
+        crate::mcap_log::check_target(path, args.mcap.force, &[])?;
     }
     let model = crate::inputs::load_model(&args.model, &sim)?;
     let mut log = match &args.mcap.mcap {

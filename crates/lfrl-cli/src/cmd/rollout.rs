@@ -87,7 +87,7 @@ fn job(args: &Args) -> Result<Job> {
     };
     let mcap = match &args.mcap.mcap {
         Some(path) => {
-            crate::mcap_log::check_target(path, args.mcap.force)?;
+            crate::mcap_log::check_target(path, args.mcap.force, &[])?;
             let (model_kind, generation) = match &model {
                 Some(model) => {
                     (model.meta.provenance.kind().unwrap_or("unrecorded"), model.meta.provenance.generation())

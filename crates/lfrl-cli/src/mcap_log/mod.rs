@@ -124,12 +124,13 @@ pub trait Sink {
 }
 
 /// Refuses `--mcap FILE` before any work: an existing file (unless `force`), a folder, or a
-/// place that cannot be written ([`crate::output::check_writable`]).
-pub fn check_target(path: &Path, force: bool) -> Result<()> {
+/// place that cannot be written ([`crate::output::check_writable_in`]; `made`: the folders the
+/// command makes, such as its run folder).
+pub fn check_target(path: &Path, force: bool, made: &[&Path]) -> Result<()> {
     if !force && std::fs::symlink_metadata(path).is_ok() && !path.is_dir() {
         anyhow::bail!("--mcap {} already exists; give a new file name, or --force to replace it", path.display());
     }
-    crate::output::check_writable("--mcap", path)
+    crate::output::check_writable_in("--mcap", path, made)
 }
 
 impl RunInfo<'_> {

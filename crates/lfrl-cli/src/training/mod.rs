@@ -107,6 +107,8 @@ pub struct Job {
     checkpoint_every: Option<u64>,
     /// `--resume`: the runs continue from their states.
     resumed: bool,
+    /// `--out DIR/`: the models' folder, made with the run folder.
+    out_dir: Option<PathBuf>,
 }
 
 impl Job {
@@ -122,12 +124,15 @@ impl Job {
         let run_dir = run_dir.as_deref().map_or_else(|| paths::default_run_dir(&names, seed), Path::to_path_buf);
         crate::run_dir::check_fresh_folder("--run-dir", &run_dir, force)?;
         let outputs = paths::output_paths(out, &run_dir, &names)?;
-        if out.is_some() {
-            let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
-            for out in &outputs {
-                crate::run_dir::check_not_an_input("--out", out, &inputs)?;
-                crate::output::check_writable("--out", out)?;
-            }
+        // The folders this job makes: the run folder, and an `--out DIR/` for the models.
+        let out_dir = out.filter(|_| outputs.len() > 1 || paths::is_folder(out.unwrap_or(&run_dir)));
+        let made: Vec<&Path> = std::iter::once(run_dir.as_path()).chain(out_dir).collect();
+        let what = if out.is_some() { "--out" } else { "model file" };
+        let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
+        for (out, request) in outputs.iter().zip(&requests) {
+            crate::run_dir::check_not_an_input(what, out, &inputs)?;
+            crate::output::check_model_target(what, out, force, &made)?;
+            paths::warn_other_arena(out, &request.arena.name);
         }
         let metrics = paths::per_run_paths(&run_dir.join("metrics.csv"), &names, "csv");
         paths::check_run_files(&run_dir, &names, &outputs, &metrics)?;
@@ -138,12 +143,13 @@ impl Job {
                 }
                 let paths = paths::mcap_paths(plan.file.as_deref(), &run_dir, &names);
                 for path in &paths {
-                    crate::mcap_log::check_target(path, force)?;
+                    crate::mcap_log::check_target(path, force, &made)?;
                 }
                 paths.into_iter().map(Some).collect()
             }
             None => vec![None; names.len()],
         };
+        paths::check_distinct(&run_dir, &names, what, &outputs, &mcap_paths, &metrics)?;
         let threads = job.threads.unwrap_or(requests.len().min(cores())).max(1);
         let runs = names
             .into_iter()
@@ -173,6 +179,7 @@ impl Job {
             live,
             checkpoint_every,
             resumed: false,
+            out_dir: out_dir.map(Path::to_path_buf),
         })
     }
 
@@ -182,6 +189,7 @@ impl Job {
             name: run.name.clone(),
             out: run.out.clone(),
             out_absolute: std::path::absolute(&run.out).unwrap_or_else(|_| run.out.clone()),
+            out_in_run: crate::output::relative_inside(&run.out, &self.run_dir),
             eval_episodes: self.eval_episodes,
             upload: self.upload_url.clone(),
             robot: self.robot.clone(),

@@ -50,9 +50,45 @@ pub(super) fn default_run_dir(names: &[String], seed: u64) -> PathBuf {
     crate::run_dir::fresh_run_dir(&format!("{secs}-{label}-s{seed}"))
 }
 
+/// Whether `--out` names a folder (an existing one, or a path ending in `/`), which takes
+/// `<arena>.st` files.
+pub(super) fn is_folder(path: &Path) -> bool {
+    path.is_dir() || path.as_os_str().to_string_lossy().ends_with(['/', '\\'])
+}
+
+/// Warn when a model of `arena` is written under another built-in arena's name
+/// (`--out private/env1.st` for an env2 run).
+pub(super) fn warn_other_arena(out: &Path, arena: &str) {
+    let stem = out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    if stem != arena && lfrl_sim::ArenaSpec::builtin(&stem).is_some() {
+        eprintln!("warning: {} is named for arena {stem}, but this model is trained in {arena}", out.display());
+    }
+}
+
+/// Refuse two of a job's outputs on one file: the models, the MCAP recordings, the metrics logs
+/// and the run folder's own files.
+pub(super) fn check_distinct(
+    run_dir: &Path,
+    names: &[String],
+    what: &str,
+    outputs: &[PathBuf],
+    mcap: &[Option<PathBuf>],
+    metrics: &[PathBuf],
+) -> Result<()> {
+    let mut all: Vec<(String, PathBuf)> = Vec::new();
+    for file in ["config.toml", "summary.json"] {
+        all.push(("the run folder's file".to_string(), run_dir.join(file)));
+    }
+    for name in names {
+        all.push(("the episode log".into(), run_dir.join(format!("episodes-{name}.csv"))));
+    }
+    all.extend(metrics.iter().map(|m| ("the metrics log".to_string(), m.clone())));
+    all.extend(outputs.iter().map(|o| (what.to_string(), o.clone())));
+    all.extend(mcap.iter().flatten().map(|m| ("--mcap".to_string(), m.clone())));
+    crate::output::check_distinct(&all)
+}
+
 pub(super) fn output_paths(out: Option<&Path>, run_dir: &Path, names: &[String]) -> Result<Vec<PathBuf>> {
-    // A folder (an existing one, or a path ending in `/`) takes `<arena>.st` files.
-    let is_folder = |path: &Path| path.is_dir() || path.as_os_str().to_string_lossy().ends_with(['/', '\\']);
     match (out, names.len()) {
         (Some(path), 1) if !is_folder(path) => Ok(vec![path.to_path_buf()]),
         (Some(dir), n) => {

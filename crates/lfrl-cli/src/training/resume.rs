@@ -60,7 +60,10 @@ impl Job {
             let entries: ResumeEntries = state
                 .extra()
                 .with_context(|| format!("{}: the state's entries are not lfrl train's", path.display()))?;
-            let (name, out) = (entries.name.clone(), entries.out());
+            let out = entries.out(dir).map_err(|e| anyhow::anyhow!("--resume {}: {e}", path.display()))?;
+            // The model's folder must still be there (the run is not trained for nothing).
+            crate::output::check_writable("the resumed run's model file", &out)?;
+            let name = entries.name.clone();
             settings.get_or_insert((entries.eval_episodes, entries.upload, entries.robot, entries.checkpoint_every));
             let metrics = dir.join(&entries.metrics);
             runs.push(JobRun { name, request: state.request().clone(), out, mcap: None, metrics, state: Some(state) });
@@ -87,6 +90,7 @@ impl Job {
             live: flags.live,
             checkpoint_every,
             resumed: true,
+            out_dir: None,
         })
     }
 }

@@ -24,6 +24,10 @@ impl Job {
         crate::interrupt::install("stopping training at the end of the current step")?;
         let run_dir = &self.run_dir;
         std::fs::create_dir_all(run_dir).with_context(|| format!("cannot create run folder {}", run_dir.display()))?;
+        let _lock = crate::run_dir::lock(run_dir)?;
+        if let Some(dir) = &self.out_dir {
+            std::fs::create_dir_all(dir).with_context(|| format!("cannot create --out folder {}", dir.display()))?;
+        }
         if !self.resumed {
             crate::output::write_atomic(
                 &run_dir.join("config.toml"),

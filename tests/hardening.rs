@@ -1,0 +1,184 @@
+//! Issue 24's findings, each reproduced as the issue wrote it: what a hostile probe, a fleet on a
+//! real S3 server and a new user found. One test per numbered item (`item_NN_...`).
+
+use std::path::Path;
+
+use crate::util::{fails, lfrl, ok, write_random_model};
+
+/// A tiny training run's flags: `train --env env2 --steps 600` with no evaluation.
+const TINY: [&str; 8] = ["train", "--env", "env2", "--steps", "600", "--eval-episodes", "0", "-q"];
+
+fn tiny<'a>(extra: &[&'a str]) -> Vec<&'a str> {
+    TINY.iter().copied().chain(extra.iter().copied()).collect()
+}
+
+#[test]
+fn item_01_two_outputs_of_one_command_on_one_path_are_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // --run-dir R --mcap R/env2.st: the recording would be the model.
+    let error = fails(&tiny(&["--run-dir", "R", "--mcap", "R/env2.st"]), d);
+    assert!(error.contains("are the same file"), "{error}");
+    assert!(!d.join("R").exists(), "nothing is written before the refusal");
+    // --out x.st --mcap x.st.
+    let error = fails(&tiny(&["--out", "x.st", "--mcap", "x.st", "--run-dir", "R"]), d);
+    assert!(error.contains("--out x.st and --mcap x.st are the same file"), "{error}");
+    assert!(!d.join("x.st").exists());
+    // --out into the run folder's own files.
+    for file in ["summary.json", "config.toml", "episodes-env2.csv", "metrics.csv"] {
+        let out = format!("R/{file}");
+        let error = fails(&tiny(&["--run-dir", "R", "--out", &out]), d);
+        assert!(error.contains("are the same file") && error.contains(&out), "{file}: {error}");
+    }
+    assert!(!d.join("R").exists());
+}
+
+#[test]
+fn item_02_a_model_file_is_kept_unless_force() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::create_dir(d.join("private")).unwrap();
+    let env1 = write_random_model(&d.join("private"), "env1.st", 28, 1);
+    let before = std::fs::read(&env1).unwrap();
+    // train --out FILE over an existing model: refused, the model untouched.
+    let error = fails(&tiny(&["--out", "private/env1.st", "--run-dir", "R1"]), d);
+    assert!(error.contains("private/env1.st already exists") && error.contains("--force"), "{error}");
+    assert_eq!(std::fs::read(&env1).unwrap(), before);
+    // train --out FOLDER/ over an existing <arena>.st.
+    let env2 = write_random_model(&d.join("private"), "env2.st", 28, 2);
+    let error = fails(&tiny(&["--out", "private/", "--run-dir", "R2"]), d);
+    assert!(error.contains("env2.st already exists"), "{error}");
+    // fuse --out and download --out over an existing file.
+    let keep = write_random_model(d, "keep-1G.st", 28, 3);
+    let kept = std::fs::read(&keep).unwrap();
+    let error = fails(&["fuse", env2.to_str().unwrap(), "--out", "keep-1G.st", "--epochs", "1", "-q"], d);
+    assert!(error.contains("keep-1G.st already exists"), "{error}");
+    assert_eq!(std::fs::read(&keep).unwrap(), kept);
+    let error = fails(&["download", "--store", "nostore", "--out", "keep-1G.st"], d);
+    assert!(error.contains("keep-1G.st already exists"), "{error}");
+    // With --force the file is replaced, and a model written under another arena's name warns.
+    let out = lfrl(&tiny(&["--out", "private/env1.st", "--run-dir", "R3", "--force"]), d);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("warning: private/env1.st is named for arena env1, but this model is trained in env2"), "{stderr}");
+    assert_ne!(std::fs::read(&env1).unwrap(), before);
+    ok(&["fuse", env2.to_str().unwrap(), "--out", "keep-1G.st", "--epochs", "1", "-q", "--force"], d);
+    assert_ne!(std::fs::read(&keep).unwrap(), kept);
+}
+
+#[test]
+fn item_05_no_command_creates_parent_folders_it_was_not_asked_to() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let missing = d.join("nonexistent/dir");
+    let model = write_random_model(d, "m.st", 28, 1);
+    let p = missing.join("p.png");
+    let error = fails(&["plot", d.to_str().unwrap(), "--out", p.to_str().unwrap()], d);
+    assert!(error.contains("does not exist"), "{error}");
+    let out = missing.join("x.st");
+    let error = fails(&["fuse", model.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q"], d);
+    assert!(error.contains("does not exist"), "{error}");
+    let error = fails(&tiny(&["--out", out.to_str().unwrap(), "--run-dir", "R"]), d);
+    assert!(error.contains("does not exist"), "{error}");
+    let error = fails(&["arenas", "--render", "env2", "--out", p.to_str().unwrap()], d);
+    assert!(error.contains("does not exist"), "{error}");
+    assert!(!d.join("nonexistent").exists(), "no folder was made");
+    // A folder asked for is made: `--out DIR/` and the run folder.
+    ok(&tiny(&["--out", "asked/", "--run-dir", "R"]), d);
+    assert!(Path::new(&d.join("asked/env2.st")).is_file());
+}
+
+/// A run of env2 stopped by SIGINT in folder `run` of `d`, its training state kept.
+#[cfg(unix)]
+fn stopped_run(d: &Path, run: &str, extra: &[&str]) {
+    use crate::util::{interrupt, spawn, wait_until};
+    let args: Vec<&str> =
+        ["train", "--env", "env2", "--steps", "5000000", "--eval-episodes", "0", "-q", "--run-dir", run]
+            .into_iter()
+            .chain(extra.iter().copied())
+            .collect();
+    let (child, pid) = spawn(&args, d);
+    let csv = d.join(run).join("episodes-env2.csv");
+    wait_until(120, "no episodes logged", || std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) >= 3);
+    interrupt(&pid);
+    assert_eq!(child.wait_with_output().unwrap().status.code(), Some(130));
+    assert!(d.join(run).join("checkpoints/env2.state").is_file());
+}
+
+/// `train --resume run` in `d`.
+#[cfg(unix)]
+fn resume_ok(d: &Path, run: &str) -> std::process::Output {
+    lfrl(&["train", "--resume", run, "-q", "--threads", "1"], d)
+}
+
+#[cfg(unix)]
+#[test]
+fn item_03_a_resumed_run_writes_inside_the_folder_it_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // A budget the resume finishes quickly: stop early in a run of 8,000 steps.
+    stopped_run_of(d, "ra", 8_000);
+    copy_dir(&d.join("ra"), &d.join("B"));
+    // The stop saved the model so far in ra; the resume of the copy must not touch it.
+    let stopped = std::fs::read(d.join("ra/env2.st")).unwrap();
+    let out = resume_ok(d, "B");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_ne!(std::fs::read(d.join("B/env2.st")).unwrap(), stopped, "the finished model is written inside B");
+    assert_eq!(std::fs::read(d.join("ra/env2.st")).unwrap(), stopped, "the original folder is left alone");
+    // With the original renamed away, the copy still resumes and saves in itself.
+    copy_dir(&d.join("ra"), &d.join("C"));
+    std::fs::rename(d.join("ra"), d.join("gone")).unwrap();
+    let out = resume_ok(d, "C");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(d.join("C/env2.st").is_file());
+}
+
+/// [`stopped_run`] of a `steps`-step budget (stopped before its end).
+#[cfg(unix)]
+fn stopped_run_of(d: &Path, run: &str, steps: u64) {
+    use crate::util::{interrupt, spawn, wait_until};
+    let steps = steps.to_string();
+    let args = ["train", "--env", "env2", "--steps", &steps, "--eval-episodes", "0", "-q", "--run-dir", run];
+    let (child, pid) = spawn(&args, d);
+    let csv = d.join(run).join("episodes-env2.csv");
+    wait_until(120, "no episodes logged", || std::fs::read_to_string(&csv).map_or(0, |t| t.lines().count()) >= 2);
+    interrupt(&pid);
+    let code = child.wait_with_output().unwrap().status.code();
+    assert_eq!(code, Some(130), "the run was stopped before its {steps} steps");
+}
+
+#[cfg(unix)]
+fn copy_dir(from: &Path, to: &Path) {
+    assert!(std::process::Command::new("cp").arg("-a").arg(from).arg(to).status().unwrap().success());
+}
+
+#[cfg(unix)]
+#[test]
+fn item_04_a_run_folder_is_locked_while_a_process_trains_in_it() {
+    use crate::util::{spawn, wait_until};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    stopped_run(d, "ra", &[]);
+    let episodes_before = std::fs::read_to_string(d.join("ra/episodes-env2.csv")).unwrap().lines().count();
+    let (mut first, _pid) = spawn(&["train", "--resume", "ra", "-q"], d);
+    // The first resume holds the lock once it trains (its episode log grows).
+    wait_until(120, "the first resume never trained", || {
+        std::fs::read_to_string(d.join("ra/episodes-env2.csv")).map_or(0, |t| t.lines().count()) > episodes_before
+    });
+    let error = fails(&["train", "--resume", "ra", "-q"], d);
+    assert!(error.contains("run folder ra is in use"), "{error}");
+    first.kill().unwrap();
+    first.wait().unwrap();
+    // A killed process releases the lock: the folder resumes again.
+    let lines = || std::fs::read_to_string(d.join("ra/episodes-env2.csv")).map_or(0, |t| t.lines().count());
+    let killed_at = lines();
+    let (second, pid) = spawn(&["train", "--resume", "ra", "-q"], d);
+    wait_until(120, "the second resume never trained", || lines() != killed_at);
+    crate::util::interrupt(&pid);
+    assert_eq!(second.wait_with_output().unwrap().status.code(), Some(130));
+    // No episode is logged twice.
+    let log = std::fs::read_to_string(d.join("ra/episodes-env2.csv")).unwrap();
+    let episodes: Vec<&str> = log.lines().skip(1).map(|l| l.split(',').nth(2).unwrap()).collect();
+    let unique: std::collections::BTreeSet<&str> = episodes.iter().copied().collect();
+    assert_eq!(episodes.len(), unique.len(), "duplicated episodes in the log");
+}
