@@ -182,3 +182,65 @@ fn item_04_a_run_folder_is_locked_while_a_process_trains_in_it() {
     let unique: std::collections::BTreeSet<&str> = episodes.iter().copied().collect();
     assert_eq!(episodes.len(), unique.len(), "duplicated episodes in the log");
 }
+
+/// `state` rewritten with `edit` applied to its tensors and its checksum recomputed, as a tool
+/// that edits a state on purpose would.
+fn rewrite_state(state: &Path, edit: impl Fn(&str, &mut Vec<u8>)) {
+    use safetensors::tensor::{Dtype, TensorView};
+    let bytes = std::fs::read(state).unwrap();
+    let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let mut metadata = header.metadata().clone().unwrap();
+    let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = file
+        .tensors()
+        .into_iter()
+        .map(|(name, view)| {
+            let mut data = view.data().to_vec();
+            edit(&name, &mut data);
+            (name, view.dtype(), view.shape().to_vec(), data)
+        })
+        .collect();
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
+    let serialize = |metadata: &std::collections::HashMap<String, String>| {
+        let views: Vec<(String, TensorView<'_>)> = tensors
+            .iter()
+            .map(|(name, dtype, shape, data)| (name.clone(), TensorView::new(*dtype, shape.clone(), data).unwrap()))
+            .collect();
+        safetensors::serialize(views, Some(metadata.clone())).unwrap()
+    };
+    let first = serialize(&metadata);
+    let header_len = u64::from_le_bytes(first[..8].try_into().unwrap()) as usize;
+    use sha2::Digest;
+    let sum: String = sha2::Sha256::digest(&first[8 + header_len..]).iter().map(|b| format!("{b:02x}")).collect();
+    metadata.insert("data_sha256".into(), sum);
+    std::fs::write(state, serialize(&metadata)).unwrap();
+}
+
+#[cfg(unix)]
+#[test]
+fn item_14_a_training_state_is_checked_value_by_value_and_by_its_checksum() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    stopped_run(d, "ra", &[]);
+    let state = d.join("ra/checkpoints/env2.state");
+    let good = std::fs::read(&state).unwrap();
+    // A flipped byte in the tensors.
+    let mut flipped = good.clone();
+    let last = flipped.len() - 1;
+    flipped[last] ^= 0x40;
+    std::fs::write(&state, &flipped).unwrap();
+    let error = fails(&["train", "--resume", "ra", "-q"], d);
+    assert!(error.contains("does not match its checksum"), "{error}");
+    // replay.actions set to 7 (with the checksum made to fit): refused, not a panic.
+    std::fs::write(&state, &good).unwrap();
+    rewrite_state(&state, |name, data| {
+        if name == "replay.actions" {
+            data[..4].copy_from_slice(&7u32.to_le_bytes());
+        }
+    });
+    let error = fails(&["train", "--resume", "ra", "-q"], d);
+    assert!(error.contains("replay.actions[0] is 7, out of range for 5 actions"), "{error}");
+    // The intact state still resumes.
+    std::fs::write(&state, &good).unwrap();
+    lfrl_rl::TrainState::load(&state).unwrap();
+}

@@ -29,7 +29,7 @@ mod persist;
 pub const STATE_FORMAT: &str = crate::model_file::TRAIN_STATE_FORMAT;
 /// The `format_version` this build writes and reads: 2, whose entries are named (version 1
 /// packed numbers by position and is refused).
-pub const STATE_FORMAT_VERSION: u32 = 2;
+pub const STATE_FORMAT_VERSION: u32 = 3;
 /// The largest training state file read: two replay buffers' worth of the 4 GiB limit (the
 /// buffer and the `--keep-states` log beside it) and 1 GiB for the rest.
 pub const MAX_STATE_FILE_BYTES: u64 = 2 * crate::dqn::MAX_REPLAY_BYTES + (1 << 30);
@@ -48,7 +48,9 @@ impl Checkpoint<'_> {
             ))
         })?;
         let parts = (optimizer, self.run.env.state());
-        let out = persist::encode(self.request, self.run, &parts, extra).map_err(error)?;
+        let mut out = persist::encode(self.request, self.run, &parts, extra).map_err(error)?;
+        let checksum = out.data_sha256();
+        out.meta(persist::CHECKSUM, checksum);
         let header = out.header().map_err(error)?;
         if path.file_name().is_none() {
             return Err(error("is not a file name".into()));
@@ -108,6 +110,7 @@ impl TrainState {
             error: e,
         })?;
         let file = TensorReader::parse(&bytes).map_err(error)?;
+        persist::verify_checksum(&file, &bytes).map_err(error)?;
         persist::decode(&file).map_err(error)
     }
 

@@ -150,6 +150,21 @@ impl ReplayBuffer {
                 parts.next, self.capacity
             ));
         }
+        if let Some(i) = parts.actions.iter().position(|&a| a as usize >= lfrl_sim::N_ACTIONS) {
+            return Err(format!(
+                "replay.actions[{i}] is {}, out of range for {} actions",
+                parts.actions[i],
+                lfrl_sim::N_ACTIONS
+            ));
+        }
+        if let Some(i) = parts.terminated.iter().position(|&t| t != 0.0 && t != 1.0) {
+            return Err(format!("replay.terminated[{i}] is {}, not 0 or 1", parts.terminated[i]));
+        }
+        for (name, values) in [("obs", parts.obs), ("next_obs", parts.next_obs), ("rewards", parts.rewards)] {
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                return Err(format!("replay.{name}[{i}] is {}, not a finite number", values[i]));
+            }
+        }
         self.obs[..n * d].copy_from_slice(parts.obs);
         self.next_obs[..n * d].copy_from_slice(parts.next_obs);
         self.actions[..n].copy_from_slice(parts.actions);

@@ -204,6 +204,27 @@ impl<'a> TensorWriter<'a> {
         Ok(header)
     }
 
+    /// SHA-256 of the data section (every tensor's bytes, in the order written), lower-case
+    /// hex: a checksum to put in the metadata before [`TensorWriter::header`].
+    pub fn data_sha256(&self) -> String {
+        /// `std::io::Write` into a hasher (sha2 0.11's hashers have no such impl).
+        struct Hashing(sha2::Sha256);
+        impl std::io::Write for Hashing {
+            fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
+                sha2::Digest::update(&mut self.0, bytes);
+                Ok(bytes.len())
+            }
+            fn flush(&mut self) -> std::io::Result<()> {
+                Ok(())
+            }
+        }
+        let mut hasher = Hashing(sha2::Digest::new());
+        for (_, _, values) in &self.tensors {
+            values.write(&mut hasher).expect("hashing does not fail");
+        }
+        hex(&sha2::Digest::finalize(hasher.0))
+    }
+
     /// Bytes of the data section.
     pub fn data_len(&self) -> usize {
         self.tensors.iter().map(|(_, _, values)| values.byte_len()).sum()
@@ -516,4 +537,9 @@ mod tests {
         let file = TensorReader::parse(&bytes).unwrap();
         assert_eq!(file.number::<u64>("count").unwrap_err().to_string(), "count \"x\" is not a number");
     }
+}
+
+/// Lower-case hex of `bytes`.
+pub(crate) fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }

@@ -101,6 +101,30 @@ pub(super) fn encode<'a>(
     Ok(out)
 }
 
+/// The metadata entry of the data section's SHA-256 ([`TensorWriter::data_sha256`]).
+pub(super) const CHECKSUM: &str = "data_sha256";
+
+/// Refuse a state whose data section is not what was written (a flipped byte, a partial copy):
+/// its SHA-256 must be the `data_sha256` entry. A file of another format or version passes
+/// here and is named for what it is by [`decode`].
+pub(super) fn verify_checksum(file: &TensorReader<'_>, bytes: &[u8]) -> Result<(), String> {
+    use sha2::Digest;
+    if file.get("format") != Some(STATE_FORMAT) || file.get("format_version") != Some(&STATE_FORMAT_VERSION.to_string())
+    {
+        return Ok(());
+    }
+    let want = file.entry(CHECKSUM)?;
+    let header_len = bytes.get(..8).map_or(0, |b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize);
+    let data = bytes.get(8 + header_len..).unwrap_or_default();
+    let found = crate::tensors::hex(&sha2::Sha256::digest(data));
+    if found != want {
+        return Err(format!(
+            "its data does not match its checksum (SHA-256 {found}, the state says {want}): the file was damaged after it was written"
+        ));
+    }
+    Ok(())
+}
+
 /// The request and state of a training state file, or why it is not one.
 pub(super) fn decode(file: &TensorReader<'_>) -> Result<TrainState, String> {
     match file.get("format") {
@@ -118,6 +142,12 @@ pub(super) fn decode(file: &TensorReader<'_>) -> Result<TrainState, String> {
         "1" => {
             return Err(format!(
                 "format_version is 1, whose numbers are packed by position; this build reads version \
+                 {STATE_FORMAT_VERSION}: rerun the training (or resume with the lfrl that wrote it)"
+            ));
+        }
+        "2" => {
+            return Err(format!(
+                "format_version is 2, which carries no checksum; this build reads version \
                  {STATE_FORMAT_VERSION}: rerun the training (or resume with the lfrl that wrote it)"
             ));
         }
@@ -168,6 +198,14 @@ fn decode_run(file: &TensorReader<'_>, request: &TrainRequest) -> Result<SavedRu
         true => Some(StateLog::load("state_log.", file, &(capacity, OBS_DIM))?),
         false => None,
     };
+    let epsilon = file.f32_scalar("epsilon")?;
+    if !(0.0..=1.0).contains(&epsilon) {
+        return Err(format!("epsilon is {epsilon}, not in [0, 1]"));
+    }
+    let obs = file.f32("obs", &[n_in])?;
+    if let Some(i) = obs.iter().position(|v| !v.is_finite()) {
+        return Err(format!("obs[{i}] is {}, not a finite number", obs[i]));
+    }
     Ok(SavedRun {
         steps_done: file.number("steps_done")?,
         rng: ChaCha8Rng::load("rng.", file, &())?,
@@ -179,8 +217,8 @@ fn decode_run(file: &TensorReader<'_>, request: &TrainRequest) -> Result<SavedRu
         state_log,
         episodes: EpisodeTracker::load("episodes.", file, &request.arena.score_requirement)?,
         losses: LossMean::load("losses.", file, &())?,
-        obs: file.f32("obs", &[n_in])?,
-        epsilon: file.f32_scalar("epsilon")?,
+        obs,
+        epsilon,
         wall_s: file.f64_scalar("wall_s")?,
     })
 }

@@ -161,17 +161,26 @@ fn files_that_are_not_a_training_state_are_refused() {
     );
     let err = load(b"[dqn]\ngamma = 0.9\n");
     assert!(err.contains("not a valid safetensors file"), "{err}");
-    let key = b"\"format_version\":\"2\"";
+    let key = b"\"format_version\":\"3\"";
     let at = bytes.windows(key.len()).position(|w| w == key).expect("the version entry");
     let mut newer = bytes.clone();
     newer[at + key.len() - 2] = b'9';
     let err = load(&newer);
-    assert!(err.contains("format_version is 9; this build reads version 2"), "{err}");
+    assert!(err.contains("format_version is 9; this build reads version 3"), "{err}");
     // A state of the version before its entries were named is refused, naming the version.
     let mut older = bytes.clone();
     older[at + key.len() - 2] = b'1';
     let err = load(&older);
     assert!(err.contains("format_version is 1") && err.contains("rerun the training"), "{err}");
+    older[at + key.len() - 2] = b'2';
+    let err = load(&older);
+    assert!(err.contains("format_version is 2, which carries no checksum"), "{err}");
+    // A flipped byte in the data section.
+    let mut flipped = bytes.clone();
+    let last = flipped.len() - 1;
+    flipped[last] ^= 1;
+    let err = load(&flipped);
+    assert!(err.contains("its data does not match its checksum"), "{err}");
     let missing = TrainState::load(&dir.path().join("none.state")).unwrap_err().to_string();
     assert!(missing.starts_with("cannot read training state"), "{missing}");
 }
