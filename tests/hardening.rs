@@ -244,3 +244,50 @@ fn item_14_a_training_state_is_checked_value_by_value_and_by_its_checksum() {
     std::fs::write(&state, &good).unwrap();
     lfrl_rl::TrainState::load(&state).unwrap();
 }
+
+/// Waits up to `seconds` for `child` to exit (a hang fails the test instead of blocking it).
+#[cfg(unix)]
+fn exits_within(child: &mut std::process::Child, seconds: u64, what: &str) -> std::process::ExitStatus {
+    let mut status = None;
+    crate::util::wait_until(seconds, what, || {
+        status = child.try_wait().unwrap();
+        status.is_some()
+    });
+    status.unwrap()
+}
+
+#[cfg(unix)]
+#[test]
+fn item_15_the_first_ctrl_c_stops_the_final_evaluation_and_a_fusion_epoch() {
+    use std::io::{BufRead, BufReader};
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // train's final evaluation of 100,000 episodes (tens of minutes): stopped by the first signal.
+    let args = ["train", "--env", "env2", "--steps", "300", "--eval-episodes", "100000", "-q", "--run-dir", "r"];
+    let (mut child, pid) = crate::util::spawn(&args, d);
+    crate::util::wait_until(120, "the model was never saved", || d.join("r/env2.st").is_file());
+    crate::util::interrupt(&pid);
+    let status = exits_within(&mut child, 60, "the evaluation did not stop at the first Ctrl-C");
+    assert_eq!(status.code(), Some(130));
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+    assert!(stderr.contains("r/env2.st (trained; not evaluated)"), "{stderr}");
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("r/summary.json")).unwrap()).unwrap();
+    assert!(summary[0]["eval"].is_null(), "{summary}");
+
+    // A fusion whose one epoch takes minutes (a 1500x1500 student on 300,000 samples): the first
+    // Ctrl-C ends it within the epoch and keeps the student so far.
+    let model = write_random_model(d, "m.st", 28, 1);
+    let args = ["fuse", model.to_str().unwrap(), "--out", "f.st", "--samples", "300000", "--hidden", "1500,1500"];
+    let (mut child, pid) = crate::util::spawn(&args, d);
+    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    let distilling = lines.by_ref().map_while(Result::ok).any(|line| line.starts_with("fuse: distilling"));
+    assert!(distilling, "the fusion never started distilling");
+    crate::util::interrupt(&pid);
+    let status = exits_within(&mut child, 60, "the fusion epoch did not stop at the first Ctrl-C");
+    assert_eq!(status.code(), Some(130));
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    assert!(rest.iter().any(|l| l.contains("interrupted: kept f.st (distillation stopped after epoch 1")), "{rest:?}");
+    let fused = lfrl_rl::ModelFile::load(&d.join("f.st")).unwrap();
+    assert_eq!(fused.meta.stopped_at_epoch, Some(1));
+}

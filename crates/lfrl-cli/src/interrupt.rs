@@ -10,6 +10,16 @@ use anyhow::{Context, Result};
 /// Signals received.
 static SIGNALS: AtomicUsize = AtomicUsize::new(0);
 
+/// Set by the first signal, for the libraries' loops that check it inside long steps (a
+/// fusion epoch).
+static STOP: std::sync::LazyLock<std::sync::Arc<std::sync::atomic::AtomicBool>> =
+    std::sync::LazyLock::new(Default::default);
+
+/// The flag the first signal sets.
+pub fn flag() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+    STOP.clone()
+}
+
 /// The exit code of a command stopped by a signal (128 + SIGINT), as shells report Ctrl-C.
 pub const EXIT_CODE: u8 = 130;
 
@@ -34,6 +44,7 @@ pub fn install(what: &'static str) -> Result<()> {
             eprintln!("second interrupt: exiting now");
             std::process::exit(i32::from(EXIT_CODE));
         }
+        STOP.store(true, Ordering::SeqCst);
         eprintln!("interrupt: {what}, keeping what is done (again to exit now)");
     })
     .context("cannot install the Ctrl-C handler")

@@ -54,4 +54,8 @@ impl FusionObserver for BarObserver {
     fn stop_requested(&mut self) -> bool {
         crate::interrupt::requested()
     }
+
+    fn stop_flag(&self) -> Option<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+        Some(crate::interrupt::flag())
+    }
 }

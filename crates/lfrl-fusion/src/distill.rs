@@ -155,14 +155,16 @@ impl Schedule<'_> {
 /// into [`FusionConfig::gradient_shards`] on `pool`), the learning rate following
 /// [`FusionConfig::warmup_epochs`] and [`FusionConfig::lr_schedule`]; keeps the parameters of
 /// the epoch with the lowest held-out MSE (stopping early after [`FusionConfig::patience`]
-/// epochs without an improvement, when > 0). Returns them, the epochs run and the best epoch.
+/// epochs without an improvement, when > 0). Returns them, the epochs run, the best epoch and
+/// its held-out fit. An epoch its observer's stop flag cut short is not measured (the best
+/// whole epoch's student is kept), unless it is the first.
 pub(crate) fn distill(
     data: &Dataset,
     init: MlpParams,
     config: &FusionConfig,
     pool: &rayon::ThreadPool,
     observer: &mut dyn FusionObserver,
-) -> (MlpParams, usize, usize) {
+) -> (MlpParams, usize, usize, FitReport) {
     let (n_inputs, n_actions) = (data.n_inputs, data.n_actions);
     let n_train = data.train_x.len() / n_inputs;
     let batch_size = config.batch_size.min(n_train);
@@ -182,26 +184,36 @@ pub(crate) fn distill(
         size: batch_size,
         loss: loss_kind,
     };
-    let mut best = (f64::INFINITY, init, 0usize);
+    let mut best: (f64, MlpParams, usize, Option<FitReport>) = (f64::INFINITY, init, 0usize, None);
     let (mut epochs, mut step) = (0, 0);
+    let flag = observer.stop_flag();
+    let stop = flag.as_deref();
     for epoch in 1..=config.max_epochs {
         epochs = epoch;
         order.shuffle(&mut shuffle_rng);
-        let mut run = || train_epoch(&mut trainer, &schedule, (epoch, &mut step), data, &order, &mut batch);
+        let mut run = || train_epoch(&mut trainer, &schedule, (epoch, &mut step), data, (&order, stop), &mut batch);
         // The sharded steps run on the pool, the whole epoch in one call (one hand-over to the
         // pool an epoch, not one a step); whole batches on the calling thread, as before.
         let loss_sum = if config.gradient_shards > 1 { pool.install(run) } else { run() };
-        let val_mse = measure_fit_in(Some(pool), trainer.network().params(), data.val_x, data.val_y).mse;
+        let stopped = stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed));
+        if stopped && best.2 > 0 {
+            epochs = epoch - 1;
+            break;
+        }
+        let fit = measure_fit_in(Some(pool), trainer.network().params(), data.val_x, data.val_y);
+        let val_mse = fit.mse;
         observer.on_epoch(epoch, loss_sum / n_train as f64, val_mse);
         observer.on_progress(epoch as u64);
         if val_mse < best.0 {
-            best = (val_mse, trainer.network().params().clone(), epoch);
+            best = (val_mse, trainer.network().params().clone(), epoch, Some(fit));
         }
-        if schedule.end_epoch(epoch, val_mse) || observer.stop_requested() {
+        if schedule.end_epoch(epoch, val_mse) || observer.stop_requested() || stopped {
             break;
         }
     }
-    (best.1, epochs, best.2)
+    // No epoch improved on the start (a diverged fit): the start is kept, and measured here.
+    let fit = best.3.unwrap_or_else(|| measure_fit_in(Some(pool), &best.1, data.val_x, data.val_y));
+    (best.1, epochs, best.2, fit)
 }
 
 /// A batch's buffers and loss.
@@ -213,18 +225,22 @@ struct Batch {
 }
 
 /// One epoch's steps over the training samples in `order`, `step` counting the steps; the
-/// loss summed over the rows (each batch's mean loss times its rows).
+/// loss summed over the rows (each batch's mean loss times its rows). A set `stop` flag ends
+/// the epoch after the current step.
 fn train_epoch(
     trainer: &mut Trainer,
     schedule: &Schedule,
     (epoch, step): (usize, &mut usize),
     data: &Dataset,
-    order: &[u32],
+    (order, stop): (&[u32], Option<&std::sync::atomic::AtomicBool>),
     batch: &mut Batch,
 ) -> f64 {
     let (n_inputs, n_actions) = (data.n_inputs, data.n_actions);
     let mut loss_sum = 0.0f64;
     for indices in order.chunks(batch.size) {
+        if stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
+            break;
+        }
         if schedule.varies() {
             trainer.set_learning_rate(schedule.rate(epoch, *step));
         }

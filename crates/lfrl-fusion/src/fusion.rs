@@ -50,6 +50,11 @@ pub trait FusionObserver {
     fn stop_requested(&mut self) -> bool {
         false
     }
+    /// A flag checked between the steps of an epoch (a Ctrl-C handler sets it): once set, the
+    /// epoch ends after the current step and the distillation after it.
+    fn stop_flag(&self) -> Option<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+        None
+    }
 }
 
 /// Observes nothing.
@@ -215,8 +220,9 @@ pub fn fuse_with_threads(
     // Train the new shared model (formulas (6), (7)), or average parameters.
     let data = Dataset { train_x, train_y, val_x, val_y, n_inputs, n_actions };
     let student = train_student(&inputs, &input_reports, &sizes, &data, config, &pool, observer);
-    let Student { params, epochs, best_epoch, init } = student;
-    let fit = measure_fit_in(Some(&pool), &params, val_x, val_y);
+    let Student { params, epochs, best_epoch, init, fit } = student;
+    // The distillation measured its best student's fit already.
+    let fit = fit.unwrap_or_else(|| measure_fit_in(Some(&pool), &params, val_x, val_y));
 
     // Record where it came from.
     let lineage = Lineage { generation, reward_scale, gamma, hidden: &hidden };
@@ -416,6 +422,8 @@ struct Student {
     best_epoch: usize,
     /// Where the student started: `random`, `none` (fedavg) or the teacher's name.
     init: String,
+    /// Its held-out fit, when the distillation measured it.
+    fit: Option<FitReport>,
 }
 
 /// Train the new shared model on the labels (formulas (6), (7)), or average parameters.
@@ -433,7 +441,7 @@ fn train_student(
         let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
         let params = average_params(&models);
         observer.on_progress(1);
-        Student { params, epochs: 0, best_epoch: 0, init: "none".to_string() }
+        Student { params, epochs: 0, best_epoch: 0, init: "none".to_string(), fit: None }
     } else {
         let teacher = match config.init {
             StudentInit::Random => None,
@@ -451,8 +459,9 @@ fn train_student(
             None => MlpParams::new_random(sizes, &mut stream_rng(config.seed, INIT_STREAM)),
         };
         observer.on_stage("distilling", config.max_epochs as u64);
-        let (params, epochs, best_epoch) = distill(data, init, config, pool, observer);
-        Student { params, epochs, best_epoch, init: teacher.map_or_else(|| "random".to_string(), |t| t.name.clone()) }
+        let (params, epochs, best_epoch, fit) = distill(data, init, config, pool, observer);
+        let init = teacher.map_or_else(|| "random".to_string(), |t| t.name.clone());
+        Student { params, epochs, best_epoch, init, fit: Some(fit) }
     }
 }
 

@@ -8,6 +8,12 @@ use std::path::PathBuf;
 /// error chains (anyhow's `{:#}`) shows each cause once.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
+    /// An evaluation its observer stopped ([`EvalObserver::stop_requested`](crate::EvalObserver::stop_requested)).
+    #[error("the evaluation was stopped after {episodes} episodes")]
+    EvaluationStopped {
+        /// Episodes finished before the stop.
+        episodes: usize,
+    },
     /// An I/O error on a named file, e.g. `cannot read model file m.st: No such file or directory`.
     #[error("cannot {action} {}: {error}", path.display())]
     Io {

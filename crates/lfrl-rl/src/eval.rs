@@ -114,6 +114,13 @@ impl EvalConfig {
 /// Watches the episodes of [`evaluate_observed`] step by step (a recorder, a viewer); every
 /// method does nothing by default, and `()` watches nothing.
 pub trait EvalObserver {
+    /// Asked before every episode: `true` ends the evaluation there with
+    /// [`Error::EvaluationStopped`](crate::Error::EvaluationStopped) (a Ctrl-C handler sets
+    /// what this reads).
+    fn stop_requested(&mut self) -> bool {
+        false
+    }
+
     /// `env` was just reset with `seed` for a navigation episode (`score` false) or a
     /// training-style score episode (`score` true).
     fn on_reset(&mut self, env: &Env, seed: u64, score: bool) {
@@ -150,6 +157,9 @@ pub fn evaluate_observed(
     let mut steps_to_goal = 0u64;
     let mut spl_sum = 0.0f64;
     for i in 0..config.episodes {
+        if observer.stop_requested() {
+            return Err(crate::Error::EvaluationStopped { episodes: i });
+        }
         let seed = config.seed + i as u64;
         let mut observation = *env.reset(Some(seed));
         observer.on_reset(&env, seed, false);
@@ -187,6 +197,9 @@ pub fn evaluate_observed(
     let mut env = Env::new(arena.clone(), sim.clone())?;
     let mut score_sum = 0.0f64;
     for i in 0..config.score_episodes {
+        if observer.stop_requested() {
+            return Err(crate::Error::EvaluationStopped { episodes: config.episodes + i });
+        }
         let seed = config.seed + SCORE_SEED_OFFSET + i as u64;
         let mut observation = *env.reset(Some(seed));
         observer.on_reset(&env, seed, true);

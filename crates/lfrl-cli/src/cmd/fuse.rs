@@ -104,7 +104,7 @@ fn job(args: &Args) -> Result<Job> {
 
 impl Job {
     fn run(self) -> Result<()> {
-        crate::interrupt::install("stopping the distillation at the end of the current epoch")?;
+        crate::interrupt::install("stopping the distillation after the current step")?;
         let bar = ProgressBar::new(0);
         bar.set_style(bar_style());
         if self.quiet || self.json {

@@ -85,6 +85,10 @@ impl<'a> EvalRecorder<'a> {
 }
 
 impl lfrl_rl::EvalObserver for EvalRecorder<'_> {
+    fn stop_requested(&mut self) -> bool {
+        crate::interrupt::requested()
+    }
+
     fn on_reset(&mut self, env: &Env, seed: u64, score: bool) {
         self.recording = self.score_episodes || !score;
         if self.recording {

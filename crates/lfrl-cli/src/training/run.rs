@@ -65,7 +65,8 @@ impl Job {
             let summary = self.finish_run(run, &outcome, recordings, &mut failures)?;
             summaries.push(RunSummary { upload, resumed_at_step: resumed_at[index], ..summary });
         }
-        self.report(&summaries, interrupted, &failures)
+        // A signal during the final evaluation stops it too (the model is saved by then).
+        self.report(&summaries, interrupted || crate::interrupt::requested(), &failures)
     }
 
     /// The live view of the first run (`--live`), serving.
@@ -222,9 +223,11 @@ impl Job {
 /// with the command that continues them.
 fn interrupted_error(summaries: &[RunSummary], run_dir: &Path) -> anyhow::Error {
     let stopped = summaries.iter().filter(|s| s.stopped_at_step.is_some());
+    let trained = summaries.iter().filter(|s| s.stopped_at_step.is_none());
     let mut kept: Vec<String> = stopped
         .clone()
         .map(|s| format!("{} (stopped at step {})", s.model, s.env_steps))
+        .chain(trained.map(|s| format!("{} (trained; not evaluated)", s.model)))
         .chain([run_dir.join("summary.json").display().to_string()])
         .collect();
     let states: Vec<String> = stopped.filter_map(|s| s.checkpoints.as_ref().map(|c| c.state.clone())).collect();

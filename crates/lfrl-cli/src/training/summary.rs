@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use lfrl_rl::{EvalConfig, TrainOutcome, evaluate, evaluate_observed};
+use lfrl_rl::{EvalConfig, TrainOutcome, evaluate_observed};
 use serde::Serialize;
 
 use super::{Job, JobRun};
@@ -82,9 +82,14 @@ impl Job {
                     let report = evaluate_observed(&outcome.model, &request.arena, &request.sim, &cfg, &mut recorder);
                     let error = recorder.error.take();
                     recording.keep(error.map_or(Ok(()), Err));
-                    report?
+                    report
                 }
-                None => evaluate(&outcome.model, &request.arena, &request.sim, &cfg)?,
+                None => evaluate_observed(&outcome.model, &request.arena, &request.sim, &cfg, &mut StopOnSignal),
+            };
+            // A Ctrl-C during the evaluation ends it: the run reports no figures.
+            let report = match report {
+                Err(lfrl_rl::Error::EvaluationStopped { .. }) => return Ok(self.run_summary(run, outcome, None)),
+                other => other?,
             };
             let value = serde_json::json!({
                 "episodes": report.episodes, "success_rate": report.success_rate,
@@ -102,8 +107,14 @@ impl Job {
         } else {
             None
         };
+        Ok(self.run_summary(run, outcome, eval))
+    }
+
+    /// The summary of `run` with its evaluation `eval` (none when it was not run).
+    fn run_summary(&self, run: &JobRun, outcome: &TrainOutcome, eval: Option<lfrl_rl::EvalReport>) -> RunSummary {
+        let request = &run.request;
         let recent = &outcome.returns[outcome.returns.len().saturating_sub(20)..];
-        Ok(RunSummary {
+        RunSummary {
             arena: run.name.clone(),
             seed: request.seed,
             model: run.out.display().to_string(),
@@ -125,7 +136,7 @@ impl Job {
             stopped_at_step: None,
             resumed_at_step: None,
             checkpoints: None,
-        })
+        }
     }
 }
 
@@ -193,4 +204,13 @@ pub(super) fn print_summaries(summaries: &[RunSummary], run_dir: &Path) {
         }
     }
     println!("run folder: {}", run_dir.display());
+}
+
+/// Stops an evaluation at the first Ctrl-C.
+struct StopOnSignal;
+
+impl lfrl_rl::EvalObserver for StopOnSignal {
+    fn stop_requested(&mut self) -> bool {
+        crate::interrupt::requested()
+    }
 }
