@@ -443,11 +443,13 @@ fn train_student(
         observer.on_progress(1);
         Student { params, epochs: 0, best_epoch: 0, init: "none".to_string(), fit: None }
     } else {
+        let first = inputs.iter().all(|(_, role)| *role != InputRole::Shared);
         let teacher = match config.init {
             StudentInit::Random => None,
+            StudentInit::FirstTeacher if !first => None,
             // The heaviest input, if the new model can take its parameters (a lighter one is
             // a worse start than random: measured on the tests' models).
-            StudentInit::Teacher => input_reports
+            StudentInit::Teacher | StudentInit::FirstTeacher => input_reports
                 .iter()
                 .zip(inputs)
                 .max_by(|(a, _), (b, _)| a.mean_weight.total_cmp(&b.mean_weight))

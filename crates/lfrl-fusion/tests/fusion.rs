@@ -630,3 +630,18 @@ fn min_improvement_ends_the_run_sooner() {
     let best = recorder.epochs.iter().min_by(|a, b| a.2.total_cmp(&b.2)).unwrap().0;
     assert_eq!(report.best_epoch, best, "the best epoch is kept on any decrease");
 }
+
+#[test]
+fn first_teacher_starts_a_first_generation_from_its_teacher_and_later_ones_at_random() {
+    let privates = [input("a.st", model(&[64, 64], 1))];
+    let config = FusionConfig { max_epochs: 3, init: StudentInit::FirstTeacher, ..small() };
+    let first = fuse(&privates, None, &config, &mut NoObserver).unwrap();
+    assert_eq!(first.report.init, "a.st", "a 1G starts from its private");
+    assert!(first.report.fit.action_agreement > 0.99, "one private distilled from itself stays itself");
+    let shared = input("shared-1G.st", first.model);
+    let second = fuse(&[input("b.st", model(&[64, 64], 2))], Some(&shared), &config, &mut NoObserver).unwrap();
+    assert_eq!(second.report.init, "random", "a generation with a shared input starts at random");
+    let teacher = FusionConfig { init: StudentInit::Teacher, ..config };
+    let second = fuse(&[input("b.st", model(&[64, 64], 2))], Some(&shared), &teacher, &mut NoObserver).unwrap();
+    assert_ne!(second.report.init, "random", "teacher starts every generation from its heaviest input");
+}

@@ -234,7 +234,7 @@ impl VisitedLabels {
 }
 
 /// Where the new shared model's training starts. With the `clap` feature, also a command-line
-/// value (`teacher`, `random`).
+/// value (`teacher`, `first-teacher`, `random`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StudentInit {
@@ -243,16 +243,22 @@ pub enum StudentInit {
     /// the model keeps its teacher's trained parameters and is a worse prior (docs/results.md, "Fusion
     /// fit against prior").
     Teacher,
+    /// [`StudentInit::Teacher`] for a first generation (no shared input: the 1G, distilled from
+    /// the first robots alone), [`StudentInit::Random`] after. One private distilled alone then
+    /// stays that private, whose parameters are the better prior for the next arena
+    /// (docs/results.md, "Knowledge that carries").
+    FirstTeacher,
     /// Random (He-uniform) parameters from the fusion seed (the default).
     #[default]
     Random,
 }
 
 impl StudentInit {
-    /// The name used on the command line and in reports: `teacher`, `random`.
+    /// The name used on the command line and in reports: `teacher`, `first-teacher`, `random`.
     pub fn name(self) -> &'static str {
         match self {
             StudentInit::Teacher => "teacher",
+            StudentInit::FirstTeacher => "first-teacher",
             StudentInit::Random => "random",
         }
     }
@@ -263,7 +269,7 @@ impl StudentInit {
 #[cfg(feature = "clap")]
 impl clap::ValueEnum for StudentInit {
     fn value_variants<'a>() -> &'a [Self] {
-        &[StudentInit::Teacher, StudentInit::Random]
+        &[StudentInit::Teacher, StudentInit::FirstTeacher, StudentInit::Random]
     }
 
     fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
