@@ -291,3 +291,35 @@ fn item_15_the_first_ctrl_c_stops_the_final_evaluation_and_a_fusion_epoch() {
     let fused = lfrl_rl::ModelFile::load(&d.join("f.st")).unwrap();
     assert_eq!(fused.meta.stopped_at_epoch, Some(1));
 }
+
+#[test]
+fn item_17_no_credential_is_printed_and_masking_touches_only_the_credential() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let model = write_random_model(d, "m.st", 28, 1);
+    let upload = |envs: &[(&str, &str)]| {
+        let mut command = std::process::Command::new(crate::util::lfrl_bin());
+        command.args(["upload", model.to_str().unwrap(), "--store", "s3://fleet/lab"]).current_dir(d);
+        for (key, value) in envs {
+            command.env(key, value);
+        }
+        let out = command.env("AWS_ALLOW_HTTP", "true").output().unwrap();
+        assert_eq!(out.status.code(), Some(1));
+        String::from_utf8(out.stderr).unwrap()
+    };
+    let error = upload(&[
+        ("AWS_ENDPOINT_URL", "http://AKIDUSER:hunter2pass@127.0.0.1:1"),
+        ("AWS_ACCESS_KEY_ID", "AKIDUSER"),
+        ("AWS_SECRET_ACCESS_KEY", "hunter2pass"),
+    ]);
+    assert!(error.starts_with("error: "), "{error}");
+    assert!(!error.contains("hunter2pass") && !error.contains("AKIDUSER"), "{error}");
+    // A one-letter key: the message still reads as written.
+    let error = upload(&[
+        ("AWS_ENDPOINT_URL", "http://127.0.0.1:1"),
+        ("AWS_ACCESS_KEY_ID", "a"),
+        ("AWS_SECRET_ACCESS_KEY", "b"),
+    ]);
+    assert!(error.contains("s3://fleet/lab"), "{error}");
+    assert!(!error.contains("l***b") && !error.contains("***fter"), "{error}");
+}

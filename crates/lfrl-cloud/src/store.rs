@@ -83,13 +83,18 @@ impl S3Settings {
         }
     }
 
-    /// The secrets to mask in messages.
+    /// The secrets to mask in messages: the keys, the token and the endpoint's userinfo.
     fn secrets(&self) -> Vec<String> {
+        let userinfo = self.endpoint.as_deref().and_then(url_userinfo).map(|info| {
+            let (user, password) = info.split_once(':').unwrap_or((info, ""));
+            [user.to_string(), password.to_string()]
+        });
         [&self.access_key_id, &self.secret_access_key, &self.session_token]
             .into_iter()
             .flatten()
-            .filter(|secret| !secret.is_empty())
             .cloned()
+            .chain(userinfo.into_iter().flatten())
+            .filter(|secret| !secret.is_empty())
             .collect()
     }
 }
@@ -102,7 +107,7 @@ impl fmt::Debug for S3Settings {
             .field("secret_access_key", &hidden(&self.secret_access_key))
             .field("session_token", &hidden(&self.session_token))
             .field("region", &self.region)
-            .field("endpoint", &self.endpoint)
+            .field("endpoint", &self.endpoint.as_deref().map(hide_userinfo))
             .field("allow_http", &self.allow_http)
             .finish()
     }
@@ -643,9 +648,55 @@ fn short_reason(text: &str, secrets: &[String]) -> String {
     }
 }
 
-/// `text` with every secret replaced by `***`.
+/// The `user:password` of `scheme://user:password@host/..`, if any.
+fn url_userinfo(url: &str) -> Option<&str> {
+    let rest = url.split_once("://")?.1;
+    let authority = rest.split(['/', '?', '#']).next().unwrap_or(rest);
+    authority.rsplit_once('@').map(|(info, _)| info)
+}
+
+/// `text` with the userinfo of every URL in it (`http://user:pass@host` -> `http://***@host`)
+/// and every secret replaced by `***`. A secret is masked where it stands as a whole word
+/// (not inside a longer run of letters and digits), so a one-letter key does not mask every
+/// such letter of the message.
 fn mask(text: &str, secrets: &[String]) -> String {
-    secrets.iter().fold(text.to_string(), |text, secret| text.replace(secret.as_str(), "***"))
+    let mut out = String::with_capacity(text.len());
+    let mut rest = text;
+    while let Some(at) = rest.find("://") {
+        let (head, tail) = rest.split_at(at + 3);
+        out.push_str(head);
+        let authority_len = tail.find(|c: char| c == '/' || c == '?' || c == '#' || c.is_whitespace()).unwrap_or(tail.len());
+        match tail[..authority_len].rfind('@') {
+            Some(userinfo_end) => {
+                out.push_str("***");
+                rest = &tail[userinfo_end..];
+            }
+            None => rest = tail,
+        }
+    }
+    out.push_str(rest);
+    secrets.iter().filter(|s| !s.is_empty()).fold(out, |text, secret| mask_word(&text, secret))
+}
+
+/// `text` with `secret` replaced by `***` where no letter or digit touches it on either side.
+fn mask_word(text: &str, secret: &str) -> String {
+    let word = |c: Option<char>| c.is_some_and(char::is_alphanumeric);
+    let mut out = String::with_capacity(text.len());
+    let mut last = 0;
+    for (at, _) in text.match_indices(secret) {
+        if at < last {
+            continue;
+        }
+        let before = text[..at].chars().next_back();
+        let after = text[at + secret.len()..].chars().next();
+        if !word(before) && !word(after) {
+            out.push_str(&text[last..at]);
+            out.push_str("***");
+            last = at + secret.len();
+        }
+    }
+    out.push_str(&text[last..]);
+    out
 }
 
 #[cfg(test)]
@@ -691,6 +742,20 @@ mod tests {
         assert!(error.contains("AWS_ACCESS_KEY_ID"), "{error}");
         assert!(!error.contains("hunter2") && !error.contains("AKIDSECRET"), "{error}");
         assert!(error.contains("s3://***@fleet/lab"), "{error}");
+    }
+
+    #[test]
+    fn masking_touches_only_the_credentials() {
+        let secrets = vec!["a".to_string(), "hunter2pass".to_string()];
+        let text = "error sending request for url (http://AKIDUSER:hunter2pass@127.0.0.1:1/lab/x): key a after lab";
+        let masked = mask(text, &secrets);
+        assert_eq!(masked, "error sending request for url (http://***@127.0.0.1:1/lab/x): key *** after lab");
+        let settings = S3Settings {
+            endpoint: Some("http://AKIDUSER:hunter2pass@127.0.0.1:1".into()),
+            ..S3Settings::default()
+        };
+        assert_eq!(settings.secrets(), ["AKIDUSER", "hunter2pass"]);
+        assert!(!format!("{settings:?}").contains("hunter2pass"));
     }
 
     #[test]
