@@ -53,10 +53,9 @@ fn transfer_in_both_modes_records_its_origin() {
     assert!(params.extractor.is_none());
     assert_eq!(params.meta.provenance.private().and_then(|p| p.init.as_deref()), Some("shared-1G.st"));
     let config = std::fs::read_to_string(d.join("rp/config.toml")).unwrap();
-    let lfrl = lfrl_lab::Recipe::Lfrl.transfer();
-    assert!(config.contains("start_e = 0.0"), "--recipe lfrl (the default) takes no random action: {config}");
-    assert!(config.contains(&format!("lr_warmup_steps = {}", lfrl.lr_warmup_steps)), "{config}");
-    assert!(lfrl.lr_warmup_steps > 0);
+    // --recipe lfrl (the default) transfers as the paper does: exploration from 0.1.
+    assert_eq!(lfrl_lab::Recipe::Lfrl.transfer(), lfrl_rl::TransferConfig::default());
+    assert!(config.contains("start_e = 0.1") && config.contains("lr_warmup_steps = 0"), "{config}");
 
     // --recipe paper: the paper's exploration from 0.1 and nothing else.
     let paper_run = ["--from", "shared-1G.st", "--env", "env2", "--steps", "1500", "-q", "--eval-episodes", "0"];
@@ -74,6 +73,9 @@ fn transfer_in_both_modes_records_its_origin() {
         d,
     );
     assert_eq!(std::fs::read(d.join("pp.st")).unwrap(), std::fs::read(d.join("pt.st")).unwrap());
+    // The lfrl recipe's transfer is the paper's, bit for bit.
+    ok(&[&["transfer", "--out", "pl.st", "--run-dir", "rpl"][..], &paper_run].concat(), d);
+    assert_eq!(std::fs::read(d.join("pp.st")).unwrap(), std::fs::read(d.join("pl.st")).unwrap());
     // A --config with [dqn.transfer] wins over the recipe's.
     std::fs::write(d.join("t.toml"), "[dqn.transfer]\nlr_warmup_steps = 7\n").unwrap();
     ok(
@@ -85,7 +87,7 @@ fn transfer_in_both_modes_records_its_origin() {
         d,
     );
     let config = std::fs::read_to_string(d.join("rct/config.toml")).unwrap();
-    assert!(config.contains("lr_warmup_steps = 7") && config.contains("start_e = 0.0"), "{config}");
+    assert!(config.contains("lr_warmup_steps = 7") && config.contains("start_e = 0.1"), "{config}");
 
     ok(
         &[

@@ -193,9 +193,12 @@ fn fit_options_are_used_and_recorded() {
     assert_eq!(config["lr_schedule"], "cosine");
     assert_eq!(config["init"], "teacher");
     assert_eq!(config["batch_size"], 32);
-    // The defaults: the paper's MSE from random parameters.
+    // The defaults: the paper's MSE; a first generation (no shared input) from its teacher
+    // with --recipe lfrl, from random parameters with --recipe paper.
     let v = json_of(&ok_output(&["fuse", "a.st", "--out", "p.st", "--samples", "500", "--json"], d));
-    assert_eq!(v["init"], "random");
+    assert_eq!(v["init"], "a.st");
+    let paper = ["fuse", "a.st", "--out", "pp.st", "--samples", "500", "--json", "--recipe", "paper"];
+    assert_eq!(json_of(&ok_output(&paper, d))["init"], "random");
     let model = ModelFile::load(&d.join("p.st")).unwrap();
     let config: serde_json::Value =
         serde_json::from_str(&model.meta.provenance.shared().unwrap().fusion_config).unwrap();

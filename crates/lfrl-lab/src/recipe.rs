@@ -5,7 +5,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use lfrl_fusion::{FusionConfig, LrSchedule, Sampling, Shares};
+use lfrl_fusion::{FusionConfig, LrSchedule, Sampling, Shares, StudentInit};
 use lfrl_rl::{DqnConfig, EpsilonSchedule, TransferConfig};
 use serde::{Deserialize, Serialize};
 
@@ -18,8 +18,9 @@ pub enum Recipe {
     /// The paper's: parameter transfer with exploration from 0.1 decaying over the first 10%
     /// of the budget, nothing else; fusion on uniform samples (Algorithm 2 as written).
     Paper,
-    /// This project's: the measured best transfer ([`Recipe::transfer`]) and fusion
-    /// ([`Recipe::fusion`]); the experiments' robots keep states for it.
+    /// This project's: the paper's transfer (none of `[dqn.transfer]` made the chain faster,
+    /// [`Recipe::transfer`]) and the measured best fusion ([`Recipe::fusion`]); the
+    /// experiments' robots keep states for it.
     #[default]
     Lfrl,
 }
@@ -38,35 +39,27 @@ impl Recipe {
 
     /// The exploration schedule of a run that starts from a model's parameters.
     pub fn transfer_epsilon(self) -> EpsilonSchedule {
-        match self {
-            Recipe::Paper => EpsilonSchedule::parameter_transfer(),
-            // No random actions: the prior's greedy policy explores enough (measured against
-            // 0.1 in docs/results.md).
-            Recipe::Lfrl => EpsilonSchedule::Linear { start_e: 0.0, end_e: 0.0, exploration_fraction: 0.1 },
-        }
+        let _ = self;
+        // Both explore from 0.1: with no random actions the robots of env2 never learn the
+        // obstacles their prior does not know (docs/results.md, "Knowledge that carries").
+        EpsilonSchedule::parameter_transfer()
     }
 
     /// How a parameter-transfer run trains, for the reports: `exploration from 0.1` (paper).
     pub fn describe_transfer(self) -> &'static str {
         match self {
             Recipe::Paper => "exploration from 0.1, the paper's recipe",
-            Recipe::Lfrl => {
-                "no random actions, the learning rate warmed up from a tenth over 20,000 steps: the lfrl recipe"
-            }
+            Recipe::Lfrl => "exploration from 0.1 (the paper's transfer), the first generation fused from its teacher: the lfrl recipe",
         }
     }
 
     /// The `[dqn.transfer]` settings of a run that starts from a model.
     pub fn transfer(self) -> TransferConfig {
-        match self {
-            Recipe::Paper => TransferConfig::default(),
-            // The learning rate rises from a tenth over the first 20,000 steps: Adam's first
-            // steps (moments at 0, every parameter moved by about the learning rate) otherwise
-            // undo the prior (docs/results.md, "Transfer that keeps what the prior knows").
-            Recipe::Lfrl => {
-                TransferConfig { lr_warmup_steps: 20_000, lr_warmup_start: 0.1, ..TransferConfig::default() }
-            }
-        }
+        // None: each setting alone helped some arenas and hurt others, and with the lfrl
+        // fusion's priors the paper's plain transfer made the fastest chain (docs/results.md,
+        // "Knowledge that carries").
+        let _ = self;
+        TransferConfig::default()
     }
 
     /// `dqn` for a run that starts from a model's parameters: the recipe's exploration and
@@ -82,8 +75,11 @@ impl Recipe {
             // The visited states when the inputs carry them, every arena an equal share of the
             // samples and of the reservoir ("Fusion that remembers"); 55 epochs at 4x the
             // learning rate, 2 of warm-up, then a cosine to 0: a quarter of the paper
-            // schedule's time, priors as good ("Fast fusion"; both in docs/results.md).
+            // schedule's time, priors as good ("Fast fusion"; both in docs/results.md). A first
+            // generation starts from its teacher: one private distilled alone stays itself, a
+            // better prior for env2 than a student fitted to it ("Knowledge that carries").
             Recipe::Lfrl => FusionConfig {
+                init: StudentInit::FirstTeacher,
                 sampling: Sampling::Auto,
                 reservoir: Shares::PerArena,
                 visited_shares: Shares::PerArena,

@@ -47,9 +47,11 @@ pub struct FusionFlags {
     /// Hidden layer sizes of the new model (default: the shared model's, else the first private's).
     #[arg(long, value_name = "H1,H2,..", value_parser = super::parse_hidden)]
     pub hidden: Option<super::LayerSizes>,
-    /// Where the new model's training starts: random, or teacher (the parameters of the input
+    /// Where the new model's training starts: random, teacher (the parameters of the input
     /// with the largest mean weight, if it has the new model's layer sizes; else random: a
-    /// better fit, a worse prior) [default: random].
+    /// better fit, a worse prior), or first-teacher (teacher for a first generation, which
+    /// has no shared input; random after) [default: first-teacher with --recipe lfrl, random
+    /// with --recipe paper].
     #[arg(long, value_enum)]
     pub init: Option<StudentInit>,
     /// Weight of the policy-distillation (KL) term beside the MSE; 0 trains on the paper's MSE
@@ -250,7 +252,7 @@ mod tests {
             ("visited_fraction", format!("[default: {DEFAULT_VISITED_FRACTION}]")),
             ("max_states", format!("[default: {DEFAULT_MAX_STATES}]")),
             ("normalize", "[default: shift]".to_string()),
-            ("init", format!("[default: {}]", d.init.name())),
+            ("init", both(lfrl.init.name().into(), paper.init.name().into())),
             ("kl_weight", format!("[default: {}]", d.kl_weight)),
             ("kl_temperature", format!("[default: {}]", d.kl_temperature)),
             ("epochs", both(lfrl.max_epochs.to_string(), paper.max_epochs.to_string())),

@@ -10,10 +10,10 @@ use lfrl_rl::{DqnConfig, Start};
 /// `--recipe`'s help, the same in [`TrainingFlags`](super::TrainingFlags) and
 /// [`FusionFlags`](super::FusionFlags).
 pub const RECIPE_HELP: &str = "Where the defaults of transfer and fusion come from: lfrl (this project's measured best: \
-    no random actions and a learning-rate warm-up after a transfer; fusion on the states robots visited when they \
-    carry them, every arena an equal share, in a quarter of the time) or paper (the paper's method as first built: \
-    exploration from 0.1 after a transfer, fusion on uniform samples). Flags and --config / --fusion-config entries \
-    win over it; docs/results.md compares them";
+    the paper's transfer, exploration from 0.1; fusion on the states robots visited when they carry them, every \
+    arena an equal share, in a quarter of the time, the first generation started from its teacher) or paper (the \
+    paper's method as first built: exploration from 0.1 after a transfer, fusion on uniform samples). Flags and \
+    --config / --fusion-config entries win over it; docs/results.md compares them";
 
 /// `--recipe paper|lfrl` of `train`, `transfer`, `fuse`, `cloud evolve|run`, `lifelong` and
 /// `reproduce`: a field of [`TrainingFlags`](super::TrainingFlags) and
