@@ -1,15 +1,18 @@
-//! The three backends a store runs on, each as a fresh, empty store: a local folder,
-//! `memory://`, and S3 (a moto server started for the test, bucket `fleet`, prefix `lab`).
+//! The backends a store runs on, each as a fresh, empty store: a local folder, `memory://`, and
+//! S3 on two servers started for the test (bucket `fleet`, prefix `lab`): moto, a mock, and
+//! SeaweedFS, a real store with its own consistency behaviour.
 
 use lfrl_cloud::{OpenOptions, Store};
 
 use crate::moto::MotoServer;
+use crate::seaweedfs::SeaweedServer;
 
 /// What keeps a backend alive: its folder or its server.
 enum Guard {
     Folder(#[allow(dead_code)] tempfile::TempDir),
     Memory,
     S3(#[allow(dead_code)] MotoServer),
+    SeaweedFs(#[allow(dead_code)] SeaweedServer),
 }
 
 /// A fresh store, and the means to open other handles on it.
@@ -44,6 +47,13 @@ impl Backend {
         Backend { store: Store::open_with(&url, &options).unwrap(), url, options, guard: Guard::S3(server) }
     }
 
+    /// `s3://fleet/lab` on a SeaweedFS server of its own (`weed mini`).
+    pub fn seaweedfs() -> Backend {
+        let server = SeaweedServer::start();
+        let (url, options) = ("s3://fleet/lab".to_string(), server.options());
+        Backend { store: Store::open_with(&url, &options).unwrap(), url, options, guard: Guard::SeaweedFs(server) }
+    }
+
     /// The store's address.
     pub fn url(&self) -> &str {
         &self.url
@@ -54,7 +64,7 @@ impl Backend {
     pub fn reopen(&self) -> Store {
         match self.guard {
             Guard::Memory => self.store.clone(),
-            Guard::Folder(_) | Guard::S3(_) => Store::open_with(&self.url, &self.options).unwrap(),
+            Guard::Folder(_) | Guard::S3(_) | Guard::SeaweedFs(_) => Store::open_with(&self.url, &self.options).unwrap(),
         }
     }
 
