@@ -323,3 +323,26 @@ fn item_17_no_credential_is_printed_and_masking_touches_only_the_credential() {
     assert!(error.contains("s3://fleet/lab"), "{error}");
     assert!(!error.contains("l***b") && !error.contains("***fter"), "{error}");
 }
+
+#[test]
+fn item_16_malformed_urls_and_stores_that_keep_nothing_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let model = write_random_model(d, "m.st", 28, 1);
+    let m = model.to_str().unwrap();
+    for url in ["s3:/fleet/lab", "file:x", "s3//fleet/lab"] {
+        let error = fails(&["upload", m, "--store", url], d);
+        assert!(error.contains("a malformed URL"), "{url}: {error}");
+    }
+    assert!(!d.join("s3:").exists() && !d.join("file:x").exists() && !d.join("s3").exists(), "no folder made");
+    let error = fails(&["upload", m, "--store", "memory://"], d);
+    assert!(error.contains("memory:// keeps nothing after this command exits"), "{error}");
+    let error = fails(&tiny(&["--upload", "memory://", "--run-dir", "R"]), d);
+    assert!(error.contains("--upload memory:// keeps nothing"), "{error}");
+    assert!(!d.join("R").exists(), "refused before training");
+    // A missing local store for --init is an error, not an empty fleet.
+    let error = fails(&tiny(&["--init", "nostore@latest", "--run-dir", "R"]), d);
+    assert!(error.contains("nostore"), "{error}");
+    assert!(!error.contains("has no shared model yet"), "{error}");
+    assert!(!d.join("R").exists());
+}

@@ -131,9 +131,13 @@ pub fn load_model_input(input: &Path, sim: &SimConfig, empty_is_none: bool) -> R
         return Ok(Some((crate::inputs::load_model(input, sim)?, input.display().to_string())));
     };
     let address = address?;
+    check_lasting("the store of", &address.url)?;
     let scratch_if_empty = empty_is_none && address.generation == Generation::Latest;
+    // A missing local folder is a typo, not an empty fleet: only an S3 prefix (which exists
+    // once something is written under it) may be missing for `@latest`.
+    let is_s3 = address.url.to_ascii_lowercase().starts_with("s3://");
     let store = match Store::open(&address.url) {
-        Err(lfrl_cloud::Error::NoStore { .. }) if scratch_if_empty => None,
+        Err(lfrl_cloud::Error::NoStore { .. }) if scratch_if_empty && is_s3 => None,
         store => Some(store?),
     };
     let empty = match &store {
@@ -248,4 +252,14 @@ mod tests {
     fn the_help_states_the_library_timeout() {
         assert_eq!(lfrl_cloud::OPERATION_TIMEOUT, std::time::Duration::from_secs(15), "update the --help texts");
     }
+}
+
+/// Refuse `memory://` where nothing would survive: every `lfrl` command but the experiments runs
+/// in one process, so a memory store is gone when the command exits (`--store memory://` on
+/// `upload` reported "new" and lost the model).
+pub fn check_lasting(flag: &str, url: &str) -> Result<()> {
+    if url.to_ascii_lowercase().starts_with("memory://") {
+        bail!("{flag} {url} keeps nothing after this command exits: give a folder or s3://bucket/prefix");
+    }
+    Ok(())
 }

@@ -409,9 +409,15 @@ impl Store {
     /// The first object of the whole location, if any.
     fn list_first(&self) -> Result<Option<String>> {
         let objects = &self.inner.objects;
+        // A zero-byte `prefix/` object is a folder marker (S3 consoles make them), not content.
         let first = async {
             let mut stream = objects.list(None);
-            stream.try_next().await
+            loop {
+                match stream.try_next().await {
+                    Ok(Some(meta)) if meta.size == 0 && is_folder_marker(meta.location.as_ref()) => continue,
+                    other => break other,
+                }
+            }
         };
         let meta = self.block("list", "", first)?.map_err(|error| self.backend_error("list", "", error))?;
         Ok(meta.map(|meta| meta.location.to_string()))
@@ -462,6 +468,14 @@ fn parse_address(url: &str) -> Result<Location> {
         return Err(refuse("the address is empty"));
     }
     let Some((scheme, rest)) = url.split_once("://") else {
+        // `s3:/fleet/lab`, `file:x`, `s3//fleet/lab`: a URL mistyped, not a folder to make.
+        let lower = url.to_ascii_lowercase();
+        let mistyped = ["s3", "file", "memory", "http", "https"]
+            .iter()
+            .any(|scheme| lower.starts_with(&format!("{scheme}:")) || lower.starts_with(&format!("{scheme}//")));
+        if mistyped {
+            return Err(refuse("a malformed URL: write s3://bucket/prefix, file:///path, memory://, or a folder path"));
+        }
         return Ok(Location::Local(PathBuf::from(url)));
     };
     match scheme.to_ascii_lowercase().as_str() {
@@ -648,6 +662,11 @@ fn short_reason(text: &str, secrets: &[String]) -> String {
     }
 }
 
+/// Whether `key` (relative to the store) names a folder marker: empty, or ending in `/`.
+fn is_folder_marker(key: &str) -> bool {
+    key.is_empty() || key.ends_with('/')
+}
+
 /// The `user:password` of `scheme://user:password@host/..`, if any.
 fn url_userinfo(url: &str) -> Option<&str> {
     let rest = url.split_once("://")?.1;
@@ -742,6 +761,16 @@ mod tests {
         assert!(error.contains("AWS_ACCESS_KEY_ID"), "{error}");
         assert!(!error.contains("hunter2") && !error.contains("AKIDSECRET"), "{error}");
         assert!(error.contains("s3://***@fleet/lab"), "{error}");
+    }
+
+    #[test]
+    fn mistyped_urls_are_not_folders() {
+        for url in ["s3:/fleet/lab", "file:x", "s3//fleet/lab", "S3:fleet", "memory:"] {
+            let error = parse_address(url).unwrap_err().to_string();
+            assert!(error.contains("a malformed URL"), "{url}: {error}");
+        }
+        assert_eq!(parse_address("s3x/lab").unwrap(), Location::Local(PathBuf::from("s3x/lab")));
+        assert!(is_folder_marker("") && is_folder_marker("lab2/") && !is_folder_marker("store.json"));
     }
 
     #[test]

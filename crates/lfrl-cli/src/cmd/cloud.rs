@@ -118,6 +118,7 @@ pub fn run(args: Args) -> Result<()> {
             run_loop(&store, &config, eval.as_ref(), &args)
         }
         Command::Status(args) => {
+            crate::store_input::check_lasting("--store", &args.store)?;
             let store = Store::open(&args.store)?;
             status(&store, args.json.json)
         }
@@ -156,6 +157,7 @@ fn evolve_job(flags: &EvolveFlags, create: bool) -> Result<(Store, EvolveConfig,
         }
         Some(EvalPlan { arenas, config, threads: flags.threads.unwrap_or(0) })
     };
+    crate::store_input::check_lasting("--store", &flags.store)?;
     let store = if create { Store::open_or_create(&flags.store)? } else { Store::open(&flags.store)? };
     let min_privates = usize::try_from(flags.min_privates).expect("at most 100,000");
     Ok((store, EvolveConfig { min_privates, fusion, threads: flags.threads.unwrap_or(0) }, eval))

@@ -66,6 +66,7 @@ fn job(args: &Args) -> Result<Job> {
             }
         }
     }
+    crate::store_input::check_lasting("--store", &args.store)?;
     let store = match Store::open(&args.store) {
         Ok(store) => {
             for upload in &uploads {

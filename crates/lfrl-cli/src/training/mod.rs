@@ -160,6 +160,9 @@ impl Job {
             .map(|((((name, request), out), mcap), metrics)| JobRun { name, request, out, mcap, metrics, state: None })
             .collect();
         // Last of the checks: a local store's folder is made here.
+        if let Some(url) = upload {
+            crate::store_input::check_lasting("--upload", url)?;
+        }
         let upload_url = upload.clone();
         let upload = upload.as_deref().map(Store::open_or_create).transpose()?;
         let robot = robot.clone();
