@@ -60,7 +60,10 @@ fn item_02_a_model_file_is_kept_unless_force() {
     let out = lfrl(&tiny(&["--out", "private/env1.st", "--run-dir", "R3", "--force"]), d);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("warning: private/env1.st is named for arena env1, but this model is trained in env2"), "{stderr}");
+    assert!(
+        stderr.contains("warning: private/env1.st is named for arena env1, but this model is trained in env2"),
+        "{stderr}"
+    );
     assert_ne!(std::fs::read(&env1).unwrap(), before);
     ok(&["fuse", env2.to_str().unwrap(), "--out", "keep-1G.st", "--epochs", "1", "-q", "--force"], d);
     assert_ne!(std::fs::read(&keep).unwrap(), kept);
@@ -272,7 +275,8 @@ fn item_15_the_first_ctrl_c_stops_the_final_evaluation_and_a_fusion_epoch() {
     let mut stderr = String::new();
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut stderr).unwrap();
     assert!(stderr.contains("r/env2.st (trained; not evaluated)"), "{stderr}");
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(d.join("r/summary.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("r/summary.json")).unwrap()).unwrap();
     assert!(summary[0]["eval"].is_null(), "{summary}");
 
     // A fusion whose one epoch takes minutes (a 1500x1500 student on 300,000 samples): the first
@@ -345,4 +349,27 @@ fn item_16_malformed_urls_and_stores_that_keep_nothing_are_refused() {
     assert!(error.contains("nostore"), "{error}");
     assert!(!error.contains("has no shared model yet"), "{error}");
     assert!(!d.join("R").exists());
+}
+
+#[test]
+fn item_18_small_ones_steps_with_suffixes_near_arena_names_and_an_mcap_file_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // `--steps 10k`, `1.5M` and `250_000` are step counts.
+    let out =
+        ok(&["train", "--env", "env2", "--steps", "1k", "--eval-episodes", "0", "-q", "--run-dir", "R", "--json"], d);
+    let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(summary[0]["env_steps"], 1000);
+    for steps in ["1.5M", "250_000"] {
+        ok(&["lifelong", "--steps", steps, "--help"], d);
+    }
+    let error = fails(&["train", "--env", "env2", "--steps", "1.5", "-q"], d);
+    assert!(error.contains("a whole number of steps such as 250000, 250_000, 10k or 1.5M"), "{error}");
+    // An unknown arena suggests the near name.
+    let error = fails(&["train", "--env", "evn2", "-q"], d);
+    assert!(error.contains("did you mean `env2`?"), "{error}");
+    // An MCAP file given as a model says it is one.
+    ok(&["rollout", "--env", "env1", "--actions", "2,2,1", "--mcap", "r.mcap"], d);
+    let error = fails(&["train", "--env", "env2", "--init", "r.mcap", "-q"], d);
+    assert!(error.contains("this is an MCAP recording"), "{error}");
 }

@@ -143,7 +143,8 @@ mod tests {
         assert!(same_path(Path::new("a/./b.st"), Path::new("a/b.st")));
         assert!(same_path(Path::new("a/c/../b.st"), Path::new("a/b.st")));
         assert!(!same_path(Path::new("a/b.st"), Path::new("a/b.mcap")));
-        let outputs = vec![("--out".to_string(), PathBuf::from("x.st")), ("--mcap".to_string(), PathBuf::from("./x.st"))];
+        let outputs =
+            vec![("--out".to_string(), PathBuf::from("x.st")), ("--mcap".to_string(), PathBuf::from("./x.st"))];
         let error = check_distinct(&outputs).unwrap_err().to_string();
         assert!(error.contains("--out x.st and --mcap ./x.st are the same file"), "{error}");
     }

@@ -684,7 +684,8 @@ fn mask(text: &str, secrets: &[String]) -> String {
     while let Some(at) = rest.find("://") {
         let (head, tail) = rest.split_at(at + 3);
         out.push_str(head);
-        let authority_len = tail.find(|c: char| c == '/' || c == '?' || c == '#' || c.is_whitespace()).unwrap_or(tail.len());
+        let authority_len =
+            tail.find(|c: char| c == '/' || c == '?' || c == '#' || c.is_whitespace()).unwrap_or(tail.len());
         match tail[..authority_len].rfind('@') {
             Some(userinfo_end) => {
                 out.push_str("***");
@@ -779,10 +780,8 @@ mod tests {
         let text = "error sending request for url (http://AKIDUSER:hunter2pass@127.0.0.1:1/lab/x): key a after lab";
         let masked = mask(text, &secrets);
         assert_eq!(masked, "error sending request for url (http://***@127.0.0.1:1/lab/x): key *** after lab");
-        let settings = S3Settings {
-            endpoint: Some("http://AKIDUSER:hunter2pass@127.0.0.1:1".into()),
-            ..S3Settings::default()
-        };
+        let settings =
+            S3Settings { endpoint: Some("http://AKIDUSER:hunter2pass@127.0.0.1:1".into()), ..S3Settings::default() };
         assert_eq!(settings.secrets(), ["AKIDUSER", "hunter2pass"]);
         assert!(!format!("{settings:?}").contains("hunter2pass"));
     }

@@ -49,7 +49,9 @@ impl Recipe {
     pub fn describe_transfer(self) -> &'static str {
         match self {
             Recipe::Paper => "exploration from 0.1, the paper's recipe",
-            Recipe::Lfrl => "exploration from 0.1 (the paper's transfer), the first generation fused from its teacher: the lfrl recipe",
+            Recipe::Lfrl => {
+                "exploration from 0.1 (the paper's transfer), the first generation fused from its teacher: the lfrl recipe"
+            }
         }
     }
 

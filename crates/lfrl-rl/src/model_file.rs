@@ -32,7 +32,7 @@ use crate::Error;
 use crate::network::{MAX_PARAMETERS, MlpParams};
 use crate::obs::{ActionSpec, ObsSpec};
 use crate::tensors::{
-    Persist, TEXT_PROBE_BYTES, TensorError, TensorReader, TensorWriter, check_finite, is_text, scan_header,
+    MCAP_MAGIC, Persist, TEXT_PROBE_BYTES, TensorError, TensorReader, TensorWriter, check_finite, is_text, scan_header,
     truncated_header_reason,
 };
 
@@ -426,6 +426,11 @@ fn read_model_bytes(path: &Path) -> Result<Vec<u8>, Error> {
     read_up_to(&mut bytes, TEXT_PROBE_BYTES as u64)?;
     if bytes.len() < 8 || is_text(&bytes) {
         return Ok(bytes); // decode says what it is
+    }
+    if bytes.starts_with(MCAP_MAGIC) {
+        return refuse(
+            "this is an MCAP recording (`--mcap`; open it in Foxglove), not a safetensors model".to_string(),
+        );
     }
     let header_len = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes"));
     if header_len > MAX_HEADER_BYTES {

@@ -413,6 +413,9 @@ fn not_safetensors(bytes: &[u8], error: &safetensors::SafeTensorError) -> String
     format!("not a valid safetensors file: {reason}")
 }
 
+/// The first bytes of an MCAP file (the MCAP specification's magic).
+pub(crate) const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
 /// Whether the start of a file is text (a JSON or TOML file given as a model).
 pub(crate) fn is_text(head: &[u8]) -> bool {
     head.iter().all(|b| b.is_ascii_graphic() || b.is_ascii_whitespace())

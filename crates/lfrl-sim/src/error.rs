@@ -63,12 +63,14 @@ pub enum Error {
         error: Box<Error>,
     },
     /// [`ArenaSpec::load`](crate::ArenaSpec::load) got neither a builtin name nor a file path.
-    #[error("unknown arena `{name}`: not a builtin arena ({builtins}) and no such file")]
+    #[error("unknown arena `{name}`: not a builtin arena ({builtins}) and no such file{suggestion}")]
     UnknownArena {
         /// What was asked for.
         name: String,
         /// Comma-separated builtin names.
         builtins: String,
+        /// `; did you mean `env2`?` for the nearest builtin name, or empty.
+        suggestion: String,
     },
 }
 

@@ -80,7 +80,14 @@ impl ArenaSpec {
         if looks_like_path || path.exists() {
             return ArenaSpec::from_path(path);
         }
-        Err(Error::UnknownArena { name: name_or_path.to_string(), builtins: BUILTIN_NAMES.join(", ") })
+        // The nearest builtin name within two edits (`evn2` -> `env2`), as clap suggests flags.
+        let nearest = BUILTIN_NAMES
+            .iter()
+            .map(|builtin| (strsim::damerau_levenshtein(name_or_path, builtin), builtin))
+            .filter(|(distance, _)| *distance <= 2)
+            .min();
+        let suggestion = nearest.map_or_else(String::new, |(_, name)| format!("; did you mean `{name}`?"));
+        Err(Error::UnknownArena { name: name_or_path.to_string(), builtins: BUILTIN_NAMES.join(", "), suggestion })
     }
 }
 

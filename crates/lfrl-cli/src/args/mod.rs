@@ -45,5 +45,47 @@ pub fn parse_threads(text: &str) -> Result<usize, String> {
     }
 }
 
+/// Parse a step count: `250000`, `250_000`, `10k`, `1.5M` (k = 1,000, M = 1,000,000, G =
+/// 1,000,000,000), at least 1.
+pub fn parse_steps(text: &str) -> Result<u64, String> {
+    let bad = || format!("a whole number of steps such as 250000, 250_000, 10k or 1.5M, got {text:?}");
+    let clean: String = text.trim().chars().filter(|&c| c != '_').collect();
+    let (number, scale) = match clean.chars().last() {
+        Some('k' | 'K') => (&clean[..clean.len() - 1], 1e3),
+        Some('m' | 'M') => (&clean[..clean.len() - 1], 1e6),
+        Some('g' | 'G') => (&clean[..clean.len() - 1], 1e9),
+        _ => (clean.as_str(), 1.0),
+    };
+    let steps = if scale == 1.0 {
+        number.parse::<u64>().map_err(|_| bad())?
+    } else {
+        let value: f64 = number.parse().map_err(|_| bad())?;
+        let steps = value * scale;
+        if !(steps.is_finite() && steps >= 0.0 && steps.fract() == 0.0 && steps <= u64::MAX as f64) {
+            return Err(bad());
+        }
+        steps as u64
+    };
+    if steps == 0 {
+        return Err("must be at least 1".to_string());
+    }
+    Ok(steps)
+}
+
 /// Parse "64,64" into layer sizes (the flags' value parser).
 pub use lfrl_rl::parse_hidden;
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn steps_take_suffixes_and_separators() {
+        for (text, steps) in
+            [("250000", 250_000), ("250_000", 250_000), ("10k", 10_000), ("1.5M", 1_500_000), ("2G", 2_000_000_000)]
+        {
+            assert_eq!(super::parse_steps(text), Ok(steps), "{text}");
+        }
+        for text in ["0", "1.5", "abc", "-3k", "1.0001k", "k"] {
+            assert!(super::parse_steps(text).is_err(), "{text}");
+        }
+    }
+}

@@ -16,7 +16,7 @@ pub struct TrainingFlags {
     #[arg(long, value_name = "ARENA[,ARENA..]", value_delimiter = ',', required = true)]
     pub env: Vec<String>,
     /// Environment steps per model [default: the config's total_timesteps, 250000].
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = super::parse_steps)]
     pub steps: Option<u64>,
     /// Seed of everything random; the k-th repeat of the same arena uses seed + k.
     #[arg(long, default_value_t = 1)]

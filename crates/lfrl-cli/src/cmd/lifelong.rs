@@ -26,7 +26,7 @@ pub struct Args {
     #[arg(long, default_value_t = 1, value_name = "N")]
     robots: usize,
     /// Environment steps of every training run.
-    #[arg(long, default_value_t = 100_000, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 100_000, value_name = "N", value_parser = crate::args::parse_steps)]
     steps: u64,
     #[command(flatten)]
     fusion: FusionFlags,

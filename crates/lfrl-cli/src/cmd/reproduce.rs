@@ -48,11 +48,11 @@ struct Table1Args {
     #[arg(long, value_name = "ARENA,..", value_delimiter = ',', default_value = "test1,test2,test3")]
     tests: Vec<String>,
     /// Environment steps of each training-arena run (generic models, lifelong loop).
-    #[arg(long, default_value_t = 100_000, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 100_000, value_name = "N", value_parser = crate::args::parse_steps)]
     steps: u64,
     /// Environment steps of each test-arena run (the default training budget, at which the
     /// test arenas' requirements were set); "not met" means not within these.
-    #[arg(long, default_value_t = 250_000, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 250_000, value_name = "N", value_parser = crate::args::parse_steps)]
     test_steps: u64,
     #[command(flatten)]
     fusion: FusionFlags,
@@ -74,10 +74,10 @@ struct TransferArgs {
     #[arg(long, value_name = "ARENA,..", value_delimiter = ',', default_value = "env1,env2,env3,env4")]
     envs: Vec<String>,
     /// Environment steps of each lifelong run (without --from).
-    #[arg(long, default_value_t = 100_000, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 100_000, value_name = "N", value_parser = crate::args::parse_steps)]
     steps: u64,
     /// Environment steps of each test-arena run.
-    #[arg(long, default_value_t = 250_000, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 250_000, value_name = "N", value_parser = crate::args::parse_steps)]
     test_steps: u64,
     #[command(flatten)]
     fusion: FusionFlags,

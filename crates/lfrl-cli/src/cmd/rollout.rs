@@ -27,7 +27,7 @@ pub struct Args {
     #[arg(long, value_name = "MODEL.st")]
     model: Option<PathBuf>,
     /// At most this many steps.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", value_parser = crate::args::parse_steps)]
     steps: Option<u64>,
     /// A run's config.toml: its [sim] settings (laser range, noise, ..) are the simulator's, as
     /// in training; --laser-noise and --step-limit override them.

@@ -64,7 +64,9 @@ impl Backend {
     pub fn reopen(&self) -> Store {
         match self.guard {
             Guard::Memory => self.store.clone(),
-            Guard::Folder(_) | Guard::S3(_) | Guard::SeaweedFs(_) => Store::open_with(&self.url, &self.options).unwrap(),
+            Guard::Folder(_) | Guard::S3(_) | Guard::SeaweedFs(_) => {
+                Store::open_with(&self.url, &self.options).unwrap()
+            }
         }
     }
 
