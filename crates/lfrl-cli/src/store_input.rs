@@ -213,6 +213,16 @@ impl UploadRecord {
     }
 }
 
+/// Refuse `memory://` where nothing would survive: every `lfrl` command but the experiments runs
+/// in one process, so a memory store is gone when the command exits (`--store memory://` on
+/// `upload` reported "new" and lost the model).
+pub fn check_lasting(flag: &str, url: &str) -> Result<()> {
+    if url.to_ascii_lowercase().starts_with("memory://") {
+        bail!("{flag} {url} keeps nothing after this command exits: give a folder or s3://bucket/prefix");
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use std::path::Path;
@@ -252,14 +262,4 @@ mod tests {
     fn the_help_states_the_library_timeout() {
         assert_eq!(lfrl_cloud::OPERATION_TIMEOUT, std::time::Duration::from_secs(15), "update the --help texts");
     }
-}
-
-/// Refuse `memory://` where nothing would survive: every `lfrl` command but the experiments runs
-/// in one process, so a memory store is gone when the command exits (`--store memory://` on
-/// `upload` reported "new" and lost the model).
-pub fn check_lasting(flag: &str, url: &str) -> Result<()> {
-    if url.to_ascii_lowercase().starts_with("memory://") {
-        bail!("{flag} {url} keeps nothing after this command exits: give a folder or s3://bucket/prefix");
-    }
-    Ok(())
 }

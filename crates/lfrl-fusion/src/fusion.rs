@@ -219,10 +219,9 @@ pub fn fuse_with_threads(
 
     // Train the new shared model (formulas (6), (7)), or average parameters.
     let data = Dataset { train_x, train_y, val_x, val_y, n_inputs, n_actions };
-    let student = train_student(&inputs, &input_reports, &sizes, &data, config, &pool, observer);
-    let Student { params, epochs, best_epoch, init, fit } = student;
-    // The distillation measured its best student's fit already.
-    let fit = fit.unwrap_or_else(|| measure_fit_in(Some(&pool), &params, val_x, val_y));
+    let Student { params, epochs, best_epoch, init, fit } =
+        train_student(&inputs, &input_reports, &sizes, &data, config, &pool, observer);
+    let fit = fit.unwrap_or_else(|| measure_fit_in(Some(&pool), &params, val_x, val_y)); // distillation's, or now
 
     // Record where it came from.
     let lineage = Lineage { generation, reward_scale, gamma, hidden: &hidden };

@@ -508,6 +508,11 @@ impl<'de> Deserialize<'de> for MetadataKeys {
     }
 }
 
+/// Lower-case hex of `bytes`.
+pub(crate) fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -540,9 +545,4 @@ mod tests {
         let file = TensorReader::parse(&bytes).unwrap();
         assert_eq!(file.number::<u64>("count").unwrap_err().to_string(), "count \"x\" is not a number");
     }
-}
-
-/// Lower-case hex of `bytes`.
-pub(crate) fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
