@@ -373,3 +373,25 @@ fn item_18_small_ones_steps_with_suffixes_near_arena_names_and_an_mcap_file_name
     let error = fails(&["train", "--env", "env2", "--init", "r.mcap", "-q"], d);
     assert!(error.contains("this is an MCAP recording"), "{error}");
 }
+
+#[test]
+fn item_20_every_field_a_message_carries_is_in_its_schema() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args = ["train", "--env", "env2", "--steps", "600", "--eval-episodes", "2", "-q", "--run-dir", "R", "--mcap"];
+    ok(&args, d);
+    let bytes = std::fs::read(d.join("R/run.mcap")).unwrap();
+    let mut seen = std::collections::BTreeSet::new();
+    for message in ::mcap::MessageStream::new(&bytes).unwrap() {
+        let message = message.unwrap();
+        let schema = message.channel.schema.as_ref().unwrap();
+        let schema: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+        let properties = schema["properties"].as_object().unwrap();
+        let body: serde_json::Value = serde_json::from_slice(&message.data).unwrap();
+        for key in body.as_object().unwrap().keys() {
+            assert!(properties.contains_key(key), "{} carries `{key}`, which its schema lacks", message.channel.topic);
+        }
+        seen.insert(message.channel.topic.clone());
+    }
+    assert!(seen.contains("/scan") && seen.contains("/episode"), "{seen:?}");
+}

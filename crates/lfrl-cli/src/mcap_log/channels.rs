@@ -24,7 +24,11 @@ static LOG: &[u8] = include_bytes!("../../assets/foxglove-schemas/Log.json");
 const FLAT_TOPICS: [(&str, &str, &[&str]); 5] = [
     ("/q", "lfrl.Q", &["q0", "q1", "q2", "q3", "q4", "action", "epsilon", "greedy"]),
     ("/reward", "lfrl.Reward", &["reward", "return", "distance", "heading", "step"]),
-    ("/episode", "lfrl.Episode", &["episode", "return", "length", "goals", "outcome_code", "epsilon", "env_steps"]),
+    (
+        "/episode",
+        "lfrl.Episode",
+        &["episode", "return", "length", "goals", "outcome", "outcome_code", "epsilon", "env_steps"],
+    ),
     (
         "/train",
         "lfrl.Train",
@@ -101,10 +105,16 @@ impl Channels {
     }
 }
 
-/// An object of the named numeric fields (the Plot panel's kind of message); `null` where a
-/// value is missing (the Q-values of a random or played action) or not finite.
+/// The flat topics' fields that are text (`/episode`'s `outcome`: `goal`, `collision`, ..).
+const TEXT_FIELDS: [&str; 1] = ["outcome"];
+
+/// An object of the named fields, numbers (the Plot panel's kind of message; `null` where a
+/// value is missing, the Q-values of a random or played action, or not finite) or the text of
+/// [`TEXT_FIELDS`], and no others.
 fn flat_schema(fields: &[&str]) -> Value {
-    let properties: serde_json::Map<String, Value> =
-        fields.iter().map(|f| (f.to_string(), json!({"type": ["number", "null"]}))).collect();
-    json!({"type": "object", "properties": properties})
+    let kind = |f: &str| {
+        if TEXT_FIELDS.contains(&f) { json!({"type": "string"}) } else { json!({"type": ["number", "null"]}) }
+    };
+    let properties: serde_json::Map<String, Value> = fields.iter().map(|f| (f.to_string(), kind(f))).collect();
+    json!({"type": "object", "properties": properties, "additionalProperties": false})
 }

@@ -212,7 +212,6 @@ pub struct LaserScan<'a> {
     pub end_angle: f64,
     pub ranges: &'a [f32],
     pub intensities: [f32; 0],
-    pub range_max: f32,
 }
 
 /// `foxglove.PosesInFrame`: the path so far, its poses already written.

@@ -39,8 +39,6 @@ pub struct Recorder<S: Sink> {
     goals: u32,
     /// The current episode has been closed with its `/episode` message.
     closed: bool,
-    /// Laser range cap, m.
-    range_max: f32,
     /// The log writes `/episode` itself at each episode's end (rollout, eval); training writes
     /// it from its episode reports ([`Recorder::episode_report`]), recorded or not.
     episode_messages: bool,
@@ -79,7 +77,6 @@ impl<S: Sink> Recorder<S> {
             episodic_return: 0.0,
             goals: 0,
             closed: true,
-            range_max: info.sim_toml_range(),
             episode_messages: !training,
             buffer: Vec::new(),
             goal_entity: None,
@@ -318,7 +315,6 @@ impl<S: Sink> Recorder<S> {
             end_angle: std::f64::consts::TAU,
             ranges: &env.observation()[..N_BEAMS],
             intensities: [],
-            range_max: self.range_max,
         };
         self.write_step_message(self.channels.scan, &scan)?;
         self.write_moving(env, timestamp)?;
