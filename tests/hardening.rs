@@ -395,3 +395,28 @@ fn item_20_every_field_a_message_carries_is_in_its_schema() {
     }
     assert!(seen.contains("/scan") && seen.contains("/episode"), "{seen:?}");
 }
+
+#[test]
+fn item_18_robot_names_are_visible_text_and_init_s_at_n_suggests_s_at_latest() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let model = write_random_model(d, "m.st", 28, 1);
+    let m = model.to_str().unwrap();
+    for name in ["tb3\u{202E}a", "tb3\u{2028}a", "tb3\u{200B}a", "tb3\u{1b}[31ma"] {
+        let error = fails(&["upload", m, "--store", "s", "--robot", name], d);
+        assert!(error.contains("invisible or control character"), "{name:?}: {error}");
+        assert!(!error.contains('\u{1b}') && !error.contains('\u{202E}'), "the name is echoed escaped: {error:?}");
+    }
+    // A store with 1G only: `--init s@7` suggests `s@latest`, not a download flag.
+    let shared = d.join("shared.st");
+    ok(&["fuse", m, "--out", shared.to_str().unwrap(), "--samples", "500", "--epochs", "1", "-q"], d);
+    let store = lfrl_cloud::Store::open_with(
+        d.join("s").to_str().unwrap(),
+        &lfrl_cloud::OpenOptions { create: true, ..lfrl_cloud::OpenOptions::default() },
+    )
+    .unwrap();
+    store.put_generation(1, &std::fs::read(&shared).unwrap()).unwrap();
+    let error = fails(&tiny(&["--init", "s@7", "--run-dir", "R"]), d);
+    assert!(error.contains("the store s has no generation 7") && error.contains("(s@latest)"), "{error}");
+    assert!(!error.contains("--generation"), "{error}");
+}

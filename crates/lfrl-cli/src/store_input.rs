@@ -20,13 +20,43 @@ pub fn parse_robot(text: &str) -> Result<String, String> {
     if text.chars().count() > MAX_ROBOT_CHARS {
         return Err(format!("a robot name has at most {MAX_ROBOT_CHARS} characters, got {}", text.chars().count()));
     }
-    if let Some(c) = text.chars().find(|c| c.is_control()) {
-        return Err(format!("a robot name is printable text, got the control character {c:?}"));
+    // Control characters, and the invisible ones that reorder or hide text (U+202E, U+2028,
+    // U+200B, ..): a name is shown in listings and must read as what it is.
+    let invisible =
+        |c: char| matches!(c, '\u{200B}'..='\u{200F}' | '\u{2028}'..='\u{202E}' | '\u{2060}'..='\u{206F}' | '\u{FEFF}');
+    if let Some(c) = text.chars().find(|&c| c.is_control() || invisible(c)) {
+        return Err(format!(
+            "a robot name is printable text, got the invisible or control character {:?} in {:?}",
+            c.escape_unicode().to_string(),
+            text.escape_debug().to_string()
+        ));
     }
     if text.trim() != text {
         return Err(format!("a robot name has no spaces at either end, got {text:?}"));
     }
     Ok(text.to_string())
+}
+
+/// `--robot`'s value parser: [`parse_robot`], whose refusal is the whole message (clap's own
+/// would echo the raw value, escape characters and all).
+#[derive(Clone, Copy, Debug)]
+pub struct RobotName;
+
+impl clap::builder::TypedValueParser for RobotName {
+    type Value = String;
+
+    fn parse_ref(
+        &self,
+        _cmd: &clap::Command,
+        _arg: Option<&clap::Arg>,
+        value: &std::ffi::OsStr,
+    ) -> Result<String, clap::Error> {
+        let text = value.to_str().ok_or_else(|| {
+            clap::Error::raw(clap::error::ErrorKind::InvalidUtf8, "--robot: a robot name is UTF-8 text\n")
+        })?;
+        parse_robot(text)
+            .map_err(|reason| clap::Error::raw(clap::error::ErrorKind::InvalidValue, format!("--robot: {reason}\n")))
+    }
 }
 
 /// A generation of a store: the latest one, or a number.
@@ -96,7 +126,7 @@ pub struct Fetched {
 }
 
 /// Read a generation of `store`; a clear error when the store has none yet or not that one.
-pub fn fetch_generation(store: &Store, which: Generation) -> Result<Fetched> {
+pub fn fetch_generation(store: &Store, which: Generation, latest_hint: &str) -> Result<Fetched> {
     let url = store.url();
     let generations = store.generations()?;
     let Some(&latest) = generations.last() else {
@@ -113,7 +143,7 @@ pub fn fetch_generation(store: &Store, which: Generation) -> Result<Fetched> {
                 }
                 many => format!("{} generations", many.len()),
             };
-            bail!("the store {url} has no generation {n}: it has {has}; the latest is {latest} (--generation latest)");
+            bail!("the store {url} has no generation {n}: it has {has}; the latest is {latest} ({latest_hint})");
         }
     };
     let (model, bytes) = store.get_generation(generation)?;
@@ -148,7 +178,7 @@ pub fn load_model_input(input: &Path, sim: &SimConfig, empty_is_none: bool) -> R
         eprintln!("warning: {} has no shared model yet; training starts from scratch", address.url);
         return Ok(None);
     };
-    let fetched = fetch_generation(&store, address.generation)?;
+    let fetched = fetch_generation(&store, address.generation, &format!("{}@latest", address.url))?;
     let name = format!("{}@{}", store.url(), fetched.generation);
     fetched
         .model

@@ -625,6 +625,11 @@ fn error_chain(error: &dyn std::error::Error) -> String {
     let mut source = error.source();
     while let Some(cause) = source {
         let message = cause.to_string();
+        // object_store's errors nest with the same `Generic S3 error: ` at every level.
+        let message = match message.split_once(" error: ") {
+            Some((kind, rest)) if text.contains(&format!("{kind} error: ")) => rest.to_string(),
+            _ => message,
+        };
         if !text.contains(&message) {
             text.push_str(": ");
             text.push_str(&message);
@@ -762,6 +767,27 @@ mod tests {
         assert!(error.contains("AWS_ACCESS_KEY_ID"), "{error}");
         assert!(!error.contains("hunter2") && !error.contains("AKIDSECRET"), "{error}");
         assert!(error.contains("s3://***@fleet/lab"), "{error}");
+    }
+
+    #[test]
+    fn a_nested_error_names_its_kind_once() {
+        #[derive(Debug)]
+        struct Nested(&'static str, Option<Box<Nested>>);
+        impl fmt::Display for Nested {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str(self.0)
+            }
+        }
+        impl std::error::Error for Nested {
+            fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+                self.1.as_deref().map(|e| e as &(dyn std::error::Error + 'static))
+            }
+        }
+        let error = Nested(
+            "Generic S3 error: request failed",
+            Some(Box::new(Nested("Generic S3 error: connection refused", None))),
+        );
+        assert_eq!(error_chain(&error), "Generic S3 error: request failed: connection refused");
     }
 
     #[test]

@@ -58,7 +58,7 @@ pub struct TrainingFlags {
     #[arg(long, value_name = "URL")]
     pub upload: Option<String>,
     /// Record this robot in the trained models' lineage.
-    #[arg(long, value_name = "NAME", value_parser = crate::store_input::parse_robot)]
+    #[arg(long, value_name = "NAME", value_parser = crate::store_input::RobotName)]
     pub robot: Option<String>,
     #[arg(long, value_name = "RECIPE", default_value = "lfrl", value_parser = super::recipe::parse_recipe, help = super::recipe::RECIPE_HELP)]
     recipe: lfrl_lab::Recipe,

@@ -48,7 +48,7 @@ impl Job {
     /// Read the generation (checked: it loads and is that generation's shared model) and write
     /// its bytes as stored, atomically.
     fn run(self) -> Result<()> {
-        let fetched = fetch_generation(&self.store, self.generation)?;
+        let fetched = fetch_generation(&self.store, self.generation, "--generation latest")?;
         crate::output::write_atomic(&self.out, &fetched.bytes)?;
         let sha256 = fetched.model.tensor_sha256();
         if self.json {

@@ -21,7 +21,7 @@ pub struct Args {
     #[arg(long, value_name = "URL")]
     store: String,
     /// Record this robot in the uploaded models' lineage (their keys do not change).
-    #[arg(long, value_name = "NAME", value_parser = crate::store_input::parse_robot)]
+    #[arg(long, value_name = "NAME", value_parser = crate::store_input::RobotName)]
     robot: Option<String>,
     #[command(flatten)]
     json: Json,
