@@ -420,3 +420,23 @@ fn item_18_robot_names_are_visible_text_and_init_s_at_n_suggests_s_at_latest() {
     assert!(error.contains("the store s has no generation 7") && error.contains("(s@latest)"), "{error}");
     assert!(!error.contains("--generation"), "{error}");
 }
+
+#[cfg(unix)]
+#[test]
+fn item_13_an_idle_connection_that_never_handshakes_does_not_hold_the_run_open() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args = ["train", "--env", "env2", "--steps", "3000", "--eval-episodes", "0", "-q", "--run-dir", "R"];
+    let (mut child, _pid) = crate::util::spawn(&[&args[..], &["--live", "127.0.0.1:0"]].concat(), d);
+    let mut stderr = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    stderr.read_line(&mut line).unwrap();
+    let url = line.split_whitespace().find(|w| w.starts_with("ws://")).expect("the live view's address").to_string();
+    // A TCP connection that never sends a byte, held open until the run has ended.
+    let idle = std::net::TcpStream::connect(url.trim_start_matches("ws://")).unwrap();
+    let status = exits_within(&mut child, 60, "the run did not end while an idle connection was open");
+    assert!(status.success(), "{status:?}");
+    assert!(d.join("R/summary.json").is_file(), "summary.json is written when the work ends");
+    drop(idle);
+}

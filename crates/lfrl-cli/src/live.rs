@@ -206,14 +206,24 @@ impl LiveView {
         let _ = self.recorder.eval_report(value);
     }
 
-    /// Stops the player (what it has not played is dropped) and the server.
+    /// Stops the player (what it has not played is dropped) and the server, waiting at most
+    /// [`SHUTDOWN_WAIT`] for its connections to close: a client that never finished its
+    /// handshake (an idle TCP connection) would otherwise hold the run open.
     pub fn finish(mut self) {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(player) = self.player.take() {
             let _ = player.join();
         }
         if let Some(server) = self.server.take() {
-            server.stop().wait_blocking();
+            let shutdown = server.stop();
+            let (done, finished) = mpsc::channel();
+            let waiter = std::thread::Builder::new().name("lfrl-live-stop".into()).spawn(move || {
+                shutdown.wait_blocking();
+                let _ = done.send(());
+            });
+            if waiter.is_ok() {
+                let _ = finished.recv_timeout(SHUTDOWN_WAIT);
+            }
         }
     }
 }
@@ -226,6 +236,9 @@ impl Drop for LiveView {
         }
     }
 }
+
+/// The longest a finished run waits for the live view's connections to close.
+const SHUTDOWN_WAIT: Duration = Duration::from_secs(2);
 
 /// The player: sends each queued message at its log time, until `stop` or the queue closes.
 fn play(incoming: &mpsc::Receiver<Queued>, stop: &AtomicBool) {
