@@ -56,13 +56,14 @@ fn arenas_lists_every_builtin() {
         assert!(text.contains(name), "{name} missing from:\n{text}");
     }
     let toml = ok(&["arenas", "--show", "env2"], dir.path());
-    assert!(toml.contains("name = \"env2\""), "{toml}");
+    // A copy named for nothing built in, its inherited requirement marked.
+    assert!(toml.contains("name = \"env2-custom\"") && toml.contains("# Inherited from env2"), "{toml}");
     // A built-in prints its own file, comments and all; a file prints as parsed.
     assert!(toml.starts_with("# ROBOTIS TurtleBot3 DQN stage 2"), "{toml}");
     assert!(toml.contains("# 80% of the mean score"), "{toml}");
     std::fs::write(dir.path().join("mine.toml"), &toml).unwrap();
     let parsed = ok(&["arenas", "--show", "mine.toml"], dir.path());
-    assert!(!parsed.contains('#') && parsed.contains("name = \"env2\""), "{parsed}");
+    assert!(!parsed.contains('#') && parsed.contains("name = \"env2-custom\""), "{parsed}");
 }
 
 #[test]
@@ -283,9 +284,9 @@ fn bad_arena_files_give_one_line_naming_file_line_and_field() {
     let want = [
         format!("error: arena file wrong-type.toml, line {radius_line}, column 10: field `radius`: invalid type: string \"big\""),
         "error: arena file unknown-field.toml, line 3, column 1: unknown field `colour`".to_string(),
-        "error: arena file negative.toml: invalid arena `env2`: field `obstacles[0].circle.radius`: must be positive, got -0.15"
+        "error: arena file negative.toml: invalid arena `env2-custom`: field `obstacles[0].circle.radius`: must be positive, got -0.15"
             .to_string(),
-        "error: arena file no-goals.toml: invalid arena `env4`: field `goals.rule.list.points`: needs at least 2 points"
+        "error: arena file no-goals.toml: invalid arena `env4-custom`: field `goals.rule.list.points`: needs at least 2 points"
             .to_string(),
     ];
     for ((file, _), want) in cases.iter().zip(want) {
@@ -461,7 +462,7 @@ fn zero_steps_and_zero_eval_episodes_print_no_nan() {
     let args = ["train", "--env", "env1", "--out", "m.st", "--run-dir", "run", "--quiet"];
     // 0 steps is refused, as lifelong and reproduce refuse it, by flag or by config.
     let err = fails(&[&args[..], &["--steps", "0", "--eval-episodes", "2"]].concat(), d);
-    assert!(err.contains("--steps must be at least 1: 0 steps train nothing"), "{err}");
+    assert!(err.contains("'--steps <N>': must be at least 1: 0 steps train nothing"), "{err}");
     std::fs::write(d.join("zero.toml"), "[dqn]\ntotal_timesteps = 0\n").unwrap();
     let err = fails(&[&args[..], &["--config", "zero.toml"]].concat(), d);
     assert!(err.contains("total_timesteps in --config must be at least 1"), "{err}");

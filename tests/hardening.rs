@@ -440,3 +440,45 @@ fn item_13_an_idle_connection_that_never_handshakes_does_not_hold_the_run_open()
     assert!(d.join("R/summary.json").is_file(), "summary.json is written when the work ends");
     drop(idle);
 }
+
+#[test]
+fn item_19_a_custom_arena_does_not_keep_the_built_in_identity() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // `lfrl arenas --show env2 > my.toml`: named for nothing built in, the requirement marked.
+    let shown = ok(&["arenas", "--show", "env2"], d);
+    assert!(shown.contains("name = \"env2-custom\""), "{shown}");
+    assert!(shown.contains("# Inherited from env2"), "{shown}");
+    // A file that reuses a built-in name anyway is named after its stem, with a warning.
+    std::fs::write(d.join("my.toml"), shown.replace("env2-custom", "env2")).unwrap();
+    let args =
+        ["train", "--env", "my.toml", "--steps", "600", "--eval-episodes", "0", "-q", "--run-dir", "R", "--json"];
+    let out = lfrl(&args, d);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("warning: my.toml reuses the built-in arena name env2; it is called my here"), "{stderr}");
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary[0]["arena"], "my");
+    // `lfrl eval MODEL` takes the arena from the model when --env is absent.
+    let model = d.join("m.st");
+    ok(
+        &[
+            "train",
+            "--env",
+            "env2",
+            "--steps",
+            "600",
+            "--eval-episodes",
+            "0",
+            "-q",
+            "--run-dir",
+            "R2",
+            "--out",
+            model.to_str().unwrap(),
+        ],
+        d,
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&ok(&["eval", "m.st", "--episodes", "2", "--json"], d)).unwrap();
+    assert_eq!(report["env"], "env2");
+}

@@ -53,7 +53,7 @@ fn every_builtin_arena_renders_as_png_and_svg() {
 fn an_arena_file_renders_and_bad_outputs_are_refused() {
     let tmp = tempfile::tempdir().unwrap();
     let d = tmp.path();
-    let toml = ok(&["arenas", "--show", "env4"], d).replace("name = \"env4\"", "name = \"mine\"");
+    let toml = ok(&["arenas", "--show", "env4"], d).replace("name = \"env4-custom\"", "name = \"mine\"");
     std::fs::write(d.join("mine.toml"), toml).unwrap();
     ok(&["arenas", "--render", "mine.toml", "--out", "mine.png"], d);
     assert_eq!(decode_png(&d.join("mine.png")), (1040, 840));

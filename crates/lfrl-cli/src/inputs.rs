@@ -11,8 +11,26 @@ use lfrl_sim::{ArenaSpec, SimConfig};
 pub const MAX_TEXT_FILE_BYTES: u64 = 1 << 20;
 
 /// A built-in arena name or a TOML file (the error names the file, line and field).
+///
+/// An arena file that reuses a built-in arena's name (`lfrl arenas --show env2 > my.toml`, then
+/// edited) is named after the file's stem instead, with a warning: its models would otherwise be
+/// called env2 and drawn in env2's panel against env2's requirement.
 pub fn load_arena(name_or_path: &str) -> Result<ArenaSpec> {
-    Ok(ArenaSpec::load(name_or_path)?)
+    let mut arena = ArenaSpec::load(name_or_path)?;
+    if ArenaSpec::builtin(name_or_path).is_none() && ArenaSpec::builtin(&arena.name).is_some() {
+        let stem = std::path::Path::new(name_or_path).file_stem().map(|s| s.to_string_lossy().into_owned());
+        let renamed = match stem {
+            Some(stem) if ArenaSpec::builtin(&stem).is_none() && !stem.is_empty() => stem,
+            _ => format!("{}-custom", arena.name),
+        };
+        eprintln!(
+            "warning: {name_or_path} reuses the built-in arena name {}; it is called {renamed} here (its models, \
+             logs and plots), and its score_requirement is the built-in's unless you measured your own",
+            arena.name
+        );
+        arena.name = renamed;
+    }
+    Ok(arena)
 }
 
 /// Load a model and check it fits the simulator.

@@ -67,7 +67,7 @@ pub fn parse_steps(text: &str) -> Result<u64, String> {
         steps as u64
     };
     if steps == 0 {
-        return Err("must be at least 1".to_string());
+        return Err("must be at least 1: 0 steps train nothing".to_string());
     }
     Ok(steps)
 }

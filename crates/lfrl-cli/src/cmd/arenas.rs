@@ -53,7 +53,7 @@ fn job(args: &Args) -> Result<Job> {
     }
     Ok(match &args.show {
         Some(name) => Job::Show(match ArenaSpec::builtin_source(name) {
-            Some(source) => source.to_string(),
+            Some(source) => as_a_new_arena(source, name),
             None => crate::inputs::load_arena(name)?.to_toml_string(),
         }),
         None => Job::List { json: args.json.json },
@@ -109,4 +109,27 @@ fn summary(description: &str) -> String {
     }
     let cut: String = first.chars().take(89).collect();
     format!("{cut}…")
+}
+
+/// A built-in arena's file as the start of a new one: named `<name>-custom` (a name nothing
+/// built in has, so a model trained on the edited file is not called `name`), its score
+/// requirement marked as the built-in's.
+fn as_a_new_arena(source: &str, name: &str) -> String {
+    let mut out = String::with_capacity(source.len() + 200);
+    for line in source.lines() {
+        if line.trim_start().starts_with("name = ") {
+            out.push_str(&format!("# A copy of the built-in arena {name}: rename it after your arena.\n"));
+            out.push_str(&format!("name = \"{name}-custom\"\n"));
+        } else if line.trim_start().starts_with("score_requirement = ") {
+            out.push_str(&format!(
+                "# Inherited from {name}: measured for the built-in arena; measure your own for an edited one.\n"
+            ));
+            out.push_str(line);
+            out.push('\n');
+        } else {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    out
 }

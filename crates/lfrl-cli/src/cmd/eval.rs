@@ -16,9 +16,10 @@ use crate::mcap_log::{EvalRecorder, McapLog, RunInfo};
 pub struct Args {
     /// Model file to evaluate.
     model: PathBuf,
-    /// Arena: a built-in name or a TOML file.
+    /// Arena: a built-in name or a TOML file [default: the arena the model was trained in,
+    /// when it is built in].
     #[arg(long)]
-    env: String,
+    env: Option<String>,
     /// Navigation episodes (each ends at the first goal); as many training-style episodes give the score.
     #[arg(long, default_value_t = 100)]
     episodes: usize,
@@ -45,11 +46,22 @@ pub fn run(args: Args) -> Result<()> {
     flags.set(true, "score_episodes", "--episodes");
     flags.set(true, "seed", "--seed");
     config.validate().map_err(|e| flags.rl(e))?;
-    let arena = crate::inputs::load_arena(&args.env)?;
+    let given = args.env.as_deref().map(crate::inputs::load_arena).transpose()?;
     if let Some(path) = &args.mcap.mcap {
         crate::mcap_log::check_target(path, args.mcap.force, &[])?;
     }
     let model = crate::inputs::load_model(&args.model, &sim)?;
+    let arena = match given {
+        Some(arena) => arena,
+        None => match lfrl_sim::ArenaSpec::builtin(&model.meta.arena) {
+            Some(arena) => arena,
+            None => anyhow::bail!(
+                "{} was trained in arena {:?}, which is not built in: give it with --env FILE.toml",
+                args.model.display(),
+                model.meta.arena
+            ),
+        },
+    };
     let mut log = match &args.mcap.mcap {
         Some(path) => {
             let info = RunInfo {
