@@ -77,9 +77,10 @@ pub fn check_writable_in(what: &str, path: &Path, made: &[&Path]) -> Result<()> 
     }
 }
 
-/// The one rule for a model file a command writes (`train`, `transfer`, `fuse`, `download`):
-/// an existing file is kept unless `force` (`--force`), then [`check_writable_in`].
-pub fn check_model_target(what: &str, path: &Path, force: bool, made: &[&Path]) -> Result<()> {
+/// The one rule for an output file the user names or may have put there (the models of
+/// `train`, `transfer`, `fuse` and `download`, `--mcap`, `plot --out`): [`check_writable_in`],
+/// then an existing file is kept unless `force` (`--force`).
+pub fn check_replaceable(what: &str, path: &Path, force: bool, made: &[&Path]) -> Result<()> {
     check_writable_in(what, path, made)?;
     // A symlink counts as its target: a dangling one replaces nothing.
     if !force && std::fs::metadata(path).is_ok() {

@@ -38,7 +38,7 @@ struct Job {
 }
 
 fn job(args: &Args) -> Result<Job> {
-    crate::output::check_model_target("--out", &args.out.out, args.out.force, &[])?;
+    crate::output::check_replaceable("--out", &args.out.out, args.out.force, &[])?;
     crate::store_input::check_lasting("--store", &args.store)?;
     let store = Store::open(&args.store)?;
     Ok(Job { store, generation: args.generation, out: args.out.out.clone(), json: args.json.json })

@@ -87,7 +87,7 @@ fn job(args: &Args) -> Result<Job> {
             }
         ));
     }
-    crate::output::check_model_target("--out", &args.out.out, args.out.force, &[])?;
+    crate::output::check_replaceable("--out", &args.out.out, args.out.force, &[])?;
     Ok(Job {
         config,
         privates,

@@ -124,10 +124,7 @@ impl Kind {
 /// picture drawn.
 fn job(args: &Args) -> Result<Job> {
     let format = Format::from_path("--out", &args.out)?;
-    crate::output::check_writable("--out", &args.out)?;
-    if !args.force && std::fs::symlink_metadata(&args.out).is_ok() {
-        bail!("--out {} already exists; give a new file name, or --force to replace it", args.out.display());
-    }
+    crate::output::check_replaceable("--out", &args.out, args.force, &[])?;
     let folders = args.runs.iter().map(|dir| kind_of(dir)).collect::<Result<Vec<(Kind, Option<Manifest>)>>>()?;
     let kinds: Vec<Kind> = folders.iter().map(|f| f.0).collect();
     check_distinct(&args.runs)?;

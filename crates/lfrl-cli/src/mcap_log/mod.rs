@@ -131,10 +131,7 @@ pub trait Sink {
 /// place that cannot be written ([`crate::output::check_writable_in`]; `made`: the folders the
 /// command makes, such as its run folder).
 pub fn check_target(path: &Path, force: bool, made: &[&Path]) -> Result<()> {
-    if !force && std::fs::symlink_metadata(path).is_ok() && !path.is_dir() {
-        anyhow::bail!("--mcap {} already exists; give a new file name, or --force to replace it", path.display());
-    }
-    crate::output::check_writable_in("--mcap", path, made)
+    crate::output::check_replaceable("--mcap", path, force, made)
 }
 
 impl RunInfo<'_> {

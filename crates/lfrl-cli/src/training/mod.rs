@@ -131,7 +131,7 @@ impl Job {
         let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
         for (out, request) in outputs.iter().zip(&requests) {
             crate::run_dir::check_not_an_input(what, out, &inputs)?;
-            crate::output::check_model_target(what, out, force, &made)?;
+            crate::output::check_replaceable(what, out, force, &made)?;
             paths::warn_other_arena(out, &request.arena.name);
         }
         let metrics = paths::per_run_paths(&run_dir.join("metrics.csv"), &names, "csv");
