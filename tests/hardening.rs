@@ -482,3 +482,49 @@ fn item_19_a_custom_arena_does_not_keep_the_built_in_identity() {
         serde_json::from_str(&ok(&["eval", "m.st", "--episodes", "2", "--json"], d)).unwrap();
     assert_eq!(report["env"], "env2");
 }
+
+/// Overwrites every value of the `states` tensor of the model file at `path` with `value`, in
+/// place (the header and every other byte unchanged).
+fn overwrite_states(path: &Path, value: f32) {
+    let mut bytes = std::fs::read(path).unwrap();
+    let (start, len) = {
+        let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let data = file.tensor("states").unwrap().data();
+        (data.as_ptr() as usize - bytes.as_ptr() as usize, data.len())
+    };
+    for chunk in bytes[start..start + len].chunks_exact_mut(4) {
+        chunk.copy_from_slice(&value.to_le_bytes());
+    }
+    std::fs::write(path, bytes).unwrap();
+}
+
+#[test]
+fn item_08_impossible_states_are_refused_at_upload_and_fusion() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&tiny(&["--keep-states", "50", "--out", "m.st"]), d);
+    let good = std::fs::read(d.join("m.st")).unwrap();
+    overwrite_states(&d.join("m.st"), 3e38);
+    let error = fails(&["upload", "m.st", "--store", "S"], d);
+    assert!(
+        error.contains("states row 0 is not an observation: value 0 (range 0) is 3e38, outside [0, 3.5]"),
+        "{error}"
+    );
+    let error = fails(&["fuse", "m.st", "--sampling", "visited", "--out", "g.st", "-q"], d);
+    assert!(error.contains("states row 0 is not an observation"), "{error}");
+    assert!(!d.join("g.st").exists() && !d.join("S/privates").exists());
+    // One impossible value of each kind is named: the heading, the index of the min range.
+    std::fs::write(d.join("m.st"), &good).unwrap();
+    let mut model = lfrl_rl::ModelFile::load(&d.join("m.st")).unwrap();
+    model.states[24] = 4.0;
+    let error = model.save(&d.join("bad.st")).unwrap_err().to_string();
+    assert!(error.contains("value 24 (heading) is 4.0, outside [-pi, pi]"), "{error}");
+    model.states[24] = 0.0;
+    model.states[27] = 2.5;
+    let error = model.save(&d.join("bad.st")).unwrap_err().to_string();
+    assert!(error.contains("value 27 (index of the min range) is 2.5"), "{error}");
+    assert!(!d.join("bad.st").exists());
+    // The intact model uploads.
+    std::fs::write(d.join("m.st"), &good).unwrap();
+    ok(&["upload", "m.st", "--store", "S"], d);
+}

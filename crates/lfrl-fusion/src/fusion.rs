@@ -443,17 +443,23 @@ fn train_student(
         Student { params, epochs: 0, best_epoch: 0, init: "none".to_string(), fit: None }
     } else {
         let first = inputs.iter().all(|(_, role)| *role != InputRole::Shared);
+        let fits = |input: &FusionInput| input.model.extractor.is_none() && input.model.params.sizes() == sizes;
         let teacher = match config.init {
             StudentInit::Random => None,
             StudentInit::FirstTeacher if !first => None,
+            StudentInit::Lineage if !first => inputs
+                .iter()
+                .find(|(_, role)| *role == InputRole::Shared)
+                .map(|(input, _)| *input)
+                .filter(|input| fits(input)),
             // The heaviest input, if the new model can take its parameters (a lighter one is
             // a worse start than random: measured on the tests' models).
-            StudentInit::Teacher | StudentInit::FirstTeacher => input_reports
+            StudentInit::Teacher | StudentInit::FirstTeacher | StudentInit::Lineage => input_reports
                 .iter()
                 .zip(inputs)
                 .max_by(|(a, _), (b, _)| a.mean_weight.total_cmp(&b.mean_weight))
                 .map(|(_, (input, _))| *input)
-                .filter(|input| input.model.extractor.is_none() && input.model.params.sizes() == sizes),
+                .filter(|input| fits(input)),
         };
         let init = match teacher {
             Some(teacher) => teacher.model.params.clone(),

@@ -265,6 +265,7 @@ impl ModelFile {
         meta.check_encodable()?;
         check_states_shape(self.states.len(), meta.obs.n_inputs)?;
         check_finite(STATES_TENSOR, &self.states)?;
+        check_state_values(&self.meta, &self.states)?;
         check_state_arenas(&self.meta, self.n_states())?;
         self.check_recorded_hash()?;
         // A model that load would refuse is not written (a diverged training run fails here,
@@ -314,6 +315,7 @@ impl ModelFile {
         let extractor = if loaded.len() > 1 { loaded.pop() } else { None };
         let params = loaded.pop().expect("the main network");
         let states = if file.has(STATES_TENSOR) { read_states(&file, meta.obs.n_inputs)? } else { Vec::new() };
+        check_state_values(&meta, &states)?;
         let model = ModelFile { params, extractor, meta, states };
         check_state_arenas(&model.meta, model.n_states())?;
         model.check_recorded_hash()?;
@@ -369,6 +371,17 @@ fn read_network(
         check_finite(&spec.name, values)?;
     }
     Ok(params)
+}
+
+/// Refuse `states` holding an observation no robot of the model's spec can see
+/// ([`ObsSpec::check_observation`](crate::ObsSpec::check_observation)).
+fn check_state_values(meta: &ModelMeta, states: &[f32]) -> Result<(), String> {
+    for (row, observation) in states.chunks_exact(meta.obs.n_inputs.max(1)).enumerate() {
+        meta.obs
+            .check_observation(observation)
+            .map_err(|reason| format!("{STATES_TENSOR} row {row} is not an observation: {reason}"))?;
+    }
+    Ok(())
 }
 
 /// Refuse a `state_arenas` entry whose runs do not add up to the `n_states` states.

@@ -52,6 +52,43 @@ pub fn describe_spec(obs: &ObsSpec, actions: &ActionSpec) -> String {
     )
 }
 
+impl ObsSpec {
+    /// Refuse an observation no robot under this spec can see, naming the first impossible
+    /// value: a range or the min range outside `[0, range_max]`, a heading outside `[-pi, pi]`,
+    /// a goal distance outside `[0, the diagonal of the largest arena]`, an index of the min
+    /// range that is not a beam's. Only for the [`OBS_LAYOUT`] layout (another passes).
+    pub fn check_observation(&self, values: &[f32]) -> Result<(), String> {
+        if self.layout != OBS_LAYOUT || values.len() != self.beams + 4 {
+            return Ok(());
+        }
+        // ROBOTIS rounds ranges, heading and distances to 2 decimals: allow that much over.
+        const ROUNDING: f32 = 0.005 + 1e-4;
+        let range = |v: f32| (-ROUNDING..=self.range_max + ROUNDING).contains(&v);
+        let max_distance = lfrl_sim::MAX_ARENA_SIDE * std::f32::consts::SQRT_2 + ROUNDING;
+        let beams = self.beams;
+        let check = |index: usize, what: &str, ok: bool, bound: String| {
+            if ok { Ok(()) } else { Err(format!("value {index} ({what}) is {:?}, outside {bound}", values[index])) }
+        };
+        let range_bound = || format!("[0, {}] (the laser range)", self.range_max);
+        for (i, &v) in values[..beams].iter().enumerate() {
+            check(i, &format!("range {i}"), range(v), range_bound())?;
+        }
+        let pi = std::f32::consts::PI + ROUNDING;
+        check(beams, "heading", (-pi..=pi).contains(&values[beams]), "[-pi, pi]".to_string())?;
+        let distance = values[beams + 1];
+        check(
+            beams + 1,
+            "goal distance",
+            (-ROUNDING..=max_distance).contains(&distance),
+            format!("[0, {max_distance}]"),
+        )?;
+        check(beams + 2, "min range", range(values[beams + 2]), range_bound())?;
+        let index = values[beams + 3];
+        let whole = index.fract() == 0.0 && (0.0..beams as f32).contains(&index);
+        check(beams + 3, "index of the min range", whole, format!("the beams 0..={}", beams - 1))
+    }
+}
+
 /// The order of the 28 inputs, as recorded in model files.
 pub const OBS_LAYOUT: &str = "ranges[24],heading,goal_distance,min_range,min_range_index";
 

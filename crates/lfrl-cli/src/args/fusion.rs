@@ -49,8 +49,9 @@ pub struct FusionFlags {
     pub hidden: Option<super::LayerSizes>,
     /// Where the new model's training starts: random, teacher (the parameters of the input
     /// with the largest mean weight, if it has the new model's layer sizes; else random: a
-    /// better fit, a worse prior), or first-teacher (teacher for a first generation, which
-    /// has no shared input; random after) [default: first-teacher with --recipe lfrl, random
+    /// better fit, a worse prior), first-teacher (teacher for a first generation, which
+    /// has no shared input; random after) or lineage (first-teacher's first generation, then
+    /// the shared model being extended) [default: first-teacher with --recipe lfrl, random
     /// with --recipe paper].
     #[arg(long, value_enum)]
     pub init: Option<StudentInit>,

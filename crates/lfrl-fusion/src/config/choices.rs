@@ -234,7 +234,7 @@ impl VisitedLabels {
 }
 
 /// Where the new shared model's training starts. With the `clap` feature, also a command-line
-/// value (`teacher`, `first-teacher`, `random`).
+/// value (`teacher`, `first-teacher`, `lineage`, `random`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StudentInit {
@@ -248,17 +248,23 @@ pub enum StudentInit {
     /// stays that private, whose parameters are the better prior for the next arena
     /// (docs/results.md, "Knowledge that carries").
     FirstTeacher,
+    /// [`StudentInit::FirstTeacher`] for a first generation, and from the shared model it
+    /// extends after: every generation continues its predecessor's parameters, so the chain
+    /// never leaves the parameters a robot trained.
+    Lineage,
     /// Random (He-uniform) parameters from the fusion seed (the default).
     #[default]
     Random,
 }
 
 impl StudentInit {
-    /// The name used on the command line and in reports: `teacher`, `first-teacher`, `random`.
+    /// The name used on the command line and in reports: `teacher`, `first-teacher`, `lineage`,
+    /// `random`.
     pub fn name(self) -> &'static str {
         match self {
             StudentInit::Teacher => "teacher",
             StudentInit::FirstTeacher => "first-teacher",
+            StudentInit::Lineage => "lineage",
             StudentInit::Random => "random",
         }
     }
@@ -269,7 +275,7 @@ impl StudentInit {
 #[cfg(feature = "clap")]
 impl clap::ValueEnum for StudentInit {
     fn value_variants<'a>() -> &'a [Self] {
-        &[StudentInit::Teacher, StudentInit::FirstTeacher, StudentInit::Random]
+        &[StudentInit::Teacher, StudentInit::FirstTeacher, StudentInit::Lineage, StudentInit::Random]
     }
 
     fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {

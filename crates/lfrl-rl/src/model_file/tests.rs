@@ -86,11 +86,31 @@ fn round_trip_is_bit_exact() {
     }
 }
 
-/// A model with `n` states of distinct values.
+/// A model with `n` states of distinct values, each an observation a robot can see (the
+/// index of the min range, the last value, is the row's number).
 fn with_states(n: usize) -> ModelFile {
     let mut m = model(28, &[8]);
-    m.states = (0..n * 28).map(|i| i as f32 * 0.01).collect();
+    m.states = (0..n * 28).map(|i| if i % 28 == 27 { (i / 28) as f32 } else { i as f32 * 0.01 }).collect();
     m
+}
+
+#[test]
+fn states_a_robot_cannot_see_are_refused() {
+    let good = with_states(2);
+    good.to_bytes().unwrap();
+    for (index, value, want) in [
+        (3, 3.6, "value 3 (range 3) is 3.6, outside [0, 3.5] (the laser range)"),
+        (28, -0.5, "row 1 is not an observation: value 0 (range 0) is -0.5"),
+        (24, -3.2, "value 24 (heading) is -3.2, outside [-pi, pi]"),
+        (25, 200.0, "value 25 (goal distance) is 200.0, outside [0, 141.4"),
+        (26, 3e38, "value 26 (min range) is 3e38"),
+        (27, 24.0, "value 27 (index of the min range) is 24.0, outside the beams 0..=23"),
+    ] {
+        let mut m = good.clone();
+        m.states[index] = value;
+        let err = m.to_bytes().unwrap_err().to_string();
+        assert!(err.contains(want), "{err}");
+    }
 }
 
 #[test]
@@ -158,7 +178,7 @@ fn a_tampered_states_tensor_of_a_shared_model_is_caught() {
     let mut bytes = m.to_bytes().unwrap();
     ModelFile::from_bytes(&bytes).unwrap();
     let last = bytes.len() - 4;
-    bytes[last..].copy_from_slice(&9.5f32.to_le_bytes()); // the last state value
+    bytes[last..].copy_from_slice(&7.0f32.to_le_bytes()); // the last state value (an index)
     let err = error_of(&bytes);
     assert!(err.contains("but its metadata records") && err.contains("altered file"), "{err}");
 }
