@@ -645,3 +645,24 @@ fn first_teacher_starts_a_first_generation_from_its_teacher_and_later_ones_at_ra
     let second = fuse(&[input("b.st", model(&[64, 64], 2))], Some(&shared), &teacher, &mut NoObserver).unwrap();
     assert_ne!(second.report.init, "random", "teacher starts every generation from its heaviest input");
 }
+
+#[test]
+fn lineage_starts_a_first_generation_from_its_teacher_and_later_ones_from_the_shared_model() {
+    let config = FusionConfig { max_epochs: 3, init: StudentInit::Lineage, ..small() };
+    let first = fuse(&[input("a.st", model(&[64, 64], 1))], None, &config, &mut NoObserver).unwrap();
+    assert_eq!(first.report.init, "a.st", "a 1G starts from its private");
+    let shared = input("shared-1G.st", first.model);
+    let second = fuse(&[input("b.st", model(&[64, 64], 2))], Some(&shared), &config, &mut NoObserver).unwrap();
+    assert_eq!(second.report.init, "shared-1G.st", "a later generation continues the shared model");
+    // A shared model of other layer sizes cannot be continued: random.
+    let other =
+        input("shared-64.st", fuse(&[input("c.st", model(&[64], 3))], None, &config, &mut NoObserver).unwrap().model);
+    let third = fuse(
+        &[input("b.st", model(&[64, 64], 2))],
+        Some(&other),
+        &FusionConfig { hidden: Some(vec![64, 64]), ..config },
+        &mut NoObserver,
+    )
+    .unwrap();
+    assert_eq!(third.report.init, "random");
+}
