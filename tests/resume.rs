@@ -131,8 +131,10 @@ fn resume_refuses_a_folder_without_states_a_corrupt_state_and_other_flags() {
     assert!(err.contains("training state r/checkpoints/env1.state: not a valid safetensors file"), "{err}");
     let err = fails(&["train", "--resume", "r", "--steps", "10"], d);
     assert!(err.contains("the argument '--resume <RUN_DIR>' cannot be used with '--steps <N>'"), "{err}");
-    let err = fails(&["train", "--env", "env1", "--checkpoint-every", "0"], d);
-    assert!(err.contains("--checkpoint-every must be at least 1, got 0"), "{err}");
+    for every in ["1", "99"] {
+        let err = fails(&["train", "--env", "env1", "--checkpoint-every", every], d);
+        assert!(err.contains(&format!("--checkpoint-every must be at least 100 steps, got {every}")), "{err}");
+    }
 }
 
 #[cfg(unix)]

@@ -22,7 +22,8 @@ pub struct Args {
     /// training state for --resume (RUN_DIR/checkpoints/<run>.state: replay buffer, optimizer
     /// moments, target network, RNG states, epsilon, counters; replaced each time). A Ctrl-C or
     /// SIGTERM saves the state too, with or without this flag; a run that finishes removes it.
-    #[arg(long, value_name = "N")]
+    /// At least 100; 50k and 1.5M are read as steps.
+    #[arg(long, value_name = "N", value_parser = crate::args::parse_steps)]
     pub checkpoint_every: Option<u64>,
     /// Watch the run in Foxglove while it trains: serve the --mcap topics over the Foxglove
     /// WebSocket protocol on ADDR (PORT or IP:PORT; default 127.0.0.1:8765, this machine only)

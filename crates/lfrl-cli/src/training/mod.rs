@@ -208,6 +208,21 @@ fn cores() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
+/// The fewest steps between two checkpoints: each writes the whole training state (megabytes:
+/// the replay buffer), and SB3's `CheckpointCallback` users pick tens of thousands.
+pub const MIN_CHECKPOINT_EVERY: u64 = 100;
+
+/// Refuse checkpoints more often than every [`MIN_CHECKPOINT_EVERY`] steps.
+pub fn check_checkpoint_every(every: Option<u64>) -> Result<()> {
+    match every {
+        Some(every) if every < MIN_CHECKPOINT_EVERY => bail!(
+            "--checkpoint-every must be at least {MIN_CHECKPOINT_EVERY} steps, got {every}: each checkpoint \
+             writes the whole training state (the replay buffer: megabytes) and a model file"
+        ),
+        _ => Ok(()),
+    }
+}
+
 /// Refuse a config that trains nothing, and checkpoints the backend cannot write; errors name
 /// the flags.
 fn check_config(config: &RunConfig, flags: &Flags, checkpoint_every: Option<u64>) -> Result<()> {
@@ -221,9 +236,7 @@ fn check_config(config: &RunConfig, flags: &Flags, checkpoint_every: Option<u64>
             flags.flag_of("total_timesteps").unwrap_or("total_timesteps in --config")
         );
     }
-    if checkpoint_every == Some(0) {
-        bail!("--checkpoint-every must be at least 1, got 0");
-    }
+    check_checkpoint_every(checkpoint_every)?;
     if checkpoint_every.is_some() && config.dqn.backend != lfrl_rl::Backend::Fast {
         bail!("--checkpoint-every needs the fast backend: the candle backend cannot save its optimizer state");
     }

@@ -70,9 +70,7 @@ impl Job {
         }
         let (eval_episodes, upload, robot, every) = settings.expect("at least one state");
         let checkpoint_every = flags.checkpoint_every.or(every);
-        if checkpoint_every == Some(0) {
-            bail!("--checkpoint-every must be at least 1, got 0");
-        }
+        super::check_checkpoint_every(checkpoint_every)?;
         let config = RunConfig { dqn: runs[0].request.dqn.clone(), sim: runs[0].request.sim.clone() };
         let threads = flags.threads.unwrap_or(runs.len().min(super::cores())).max(1);
         Ok(Job {
