@@ -528,3 +528,26 @@ fn item_08_impossible_states_are_refused_at_upload_and_fusion() {
     std::fs::write(d.join("m.st"), &good).unwrap();
     ok(&["upload", "m.st", "--store", "S"], d);
 }
+
+#[test]
+fn item_18_cloud_run_shows_a_fusion_s_stages_and_no_stage_line_claims_eta_0s() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    for seed in [1, 2] {
+        write_random_model(d, &format!("p{seed}.st"), 28, seed);
+        ok(&["upload", &format!("p{seed}.st"), "--store", "S"], d);
+    }
+    let out = lfrl(&["cloud", "run", "--store", "S", "--min-privates", "1", "--generations", "1", "--epochs", "3"], d);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    for stage in ["sampling", "scoring", "labelling", "distilling (0 of 3)"] {
+        assert!(stderr.contains(&format!("fuse: {stage}")), "{stage}: {stderr}");
+    }
+    assert!(!stderr.contains("0% (0 of") && !stderr.contains("ETA 0s"), "{stderr}");
+    assert!(String::from_utf8_lossy(&out.stdout).contains("check 1: published 1G"));
+    // `cloud evolve` says the same, and --quiet and --json keep stderr free of it.
+    write_random_model(d, "p3.st", 28, 3);
+    ok(&["upload", "p3.st", "--store", "S"], d);
+    let out = lfrl(&["cloud", "evolve", "--store", "S", "--min-privates", "1", "--epochs", "3", "--json"], d);
+    assert!(out.status.success() && !String::from_utf8_lossy(&out.stderr).contains("fuse:"));
+}

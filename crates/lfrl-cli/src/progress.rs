@@ -12,6 +12,22 @@ pub struct BarObserver {
 }
 
 impl BarObserver {
+    /// A bar on stderr, hidden when `quiet`; plain lines instead when stderr is no terminal.
+    pub fn new(quiet: bool) -> BarObserver {
+        let bar = ProgressBar::new(0);
+        bar.set_style(crate::observer::bar_style());
+        if quiet {
+            bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+        }
+        let plain = crate::observer::plain_progress(quiet).then(std::time::Instant::now);
+        BarObserver { bar, plain }
+    }
+
+    /// Clear the bar (the work is done).
+    pub fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+
     /// A plain line, at most every [`crate::observer::PLAIN_INTERVAL`] unless `now`.
     fn plain_line(&mut self, now: bool) {
         let Some(last) = self.plain else { return };
@@ -20,6 +36,12 @@ impl BarObserver {
         }
         let (done, total) = (self.bar.position(), self.bar.length().unwrap_or(0).max(1));
         let message = self.bar.message();
+        if done == 0 {
+            // Nothing done yet: no rate to tell the time left by.
+            eprintln!("fuse: {} (0 of {total})", self.bar.prefix());
+            self.plain = Some(std::time::Instant::now());
+            return;
+        }
         eprintln!(
             "fuse: {} {}% ({done} of {total}), ETA {}{}{message}",
             self.bar.prefix(),

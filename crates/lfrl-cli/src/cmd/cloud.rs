@@ -7,7 +7,7 @@ use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context, Result};
 use lfrl_cloud::{Evolution, EvolveConfig, GenerationEvaluation, PutOutcome, Store, StoreState, evolve};
-use lfrl_fusion::{FusionConfig, NoObserver};
+use lfrl_fusion::FusionConfig;
 use lfrl_rl::EvalConfig;
 use lfrl_sim::{ArenaSpec, SimConfig};
 
@@ -210,14 +210,9 @@ fn evaluation_line(evaluation: &GenerationEvaluation, outcome: PutOutcome) -> St
 }
 
 fn run_evolve(store: &Store, config: &EvolveConfig, eval: Option<&EvalPlan>, json: bool, quiet: bool) -> Result<()> {
-    let bar = indicatif::ProgressBar::new(0);
-    bar.set_style(crate::observer::bar_style());
-    if quiet || json {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    let plain = crate::observer::plain_progress(quiet || json).then(std::time::Instant::now);
-    let evolution = evolve(store, config, &mut BarObserver { bar: bar.clone(), plain });
-    bar.finish_and_clear();
+    let mut progress = BarObserver::new(quiet || json);
+    let evolution = evolve(store, config, &mut progress);
+    progress.finish();
     let evolution = evolution?;
     if !json {
         for refused in &evolution.refused {
@@ -335,7 +330,11 @@ fn run_loop(store: &Store, config: &EvolveConfig, eval: Option<&EvalPlan>, args:
         check += 1;
         let started = Instant::now();
         // A failed check (the store unreachable for a moment) is logged; the loop goes on.
-        match evolve(store, config, &mut NoObserver) {
+        // A fusion's stages, as `cloud evolve` shows them (a fusion can take many seconds).
+        let mut progress = BarObserver::new(args.json.json);
+        let evolution = evolve(store, config, &mut progress);
+        progress.finish();
+        match evolution {
             Ok(evolution) => {
                 published += u64::from(evolution.published.is_some());
                 // A failed evaluation is logged too; the generation stays published.

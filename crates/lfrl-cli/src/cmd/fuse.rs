@@ -3,12 +3,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail};
-use indicatif::{ProgressBar, ProgressDrawTarget};
 use lfrl_fusion::{FusionConfig, FusionInput, FusionReport, fuse_with_threads};
 use lfrl_rl::ModelFile;
 
 use crate::args::{Flags, FusionFlags, FusionSeed, Json, ModelOut, Quiet};
-use crate::observer::bar_style;
 use crate::progress::BarObserver;
 
 #[derive(clap::Args)]
@@ -105,16 +103,10 @@ fn job(args: &Args) -> Result<Job> {
 impl Job {
     fn run(self) -> Result<()> {
         crate::interrupt::install("stopping the distillation after the current step")?;
-        let bar = ProgressBar::new(0);
-        bar.set_style(bar_style());
-        if self.quiet || self.json {
-            bar.set_draw_target(ProgressDrawTarget::hidden());
-        }
-        let plain = crate::observer::plain_progress(self.quiet || self.json);
-        let mut observer = BarObserver { bar: bar.clone(), plain: plain.then(std::time::Instant::now) };
+        let mut observer = BarObserver::new(self.quiet || self.json);
         let outcome =
             fuse_with_threads(&self.privates, self.shared.as_ref(), &self.config, self.threads, &mut observer);
-        bar.finish_and_clear();
+        observer.finish();
         let mut outcome = outcome.map_err(|e| self.flags.fusion(e))?;
         let interrupted = crate::interrupt::requested();
         if interrupted {
