@@ -4,11 +4,13 @@ from `lfrl lifelong --seeds 5 --recipe paper --out ll5`): env2 from 1G, env3 fro
 from 4G, 100,000 steps each, a miss counted as the budget.
 usage: scripts/transfer-sweep.py NAME SEEDS [lfrl transfer flags..] [-- TOML with \\n for newlines]
 example: scripts/transfer-sweep.py e0 1,2,3 --start-e 0
-environment: LFRL (the binary), MODELS (the shared models' folder), RECIPE (paper, the default, or lfrl), PAR (runs at once)"""
+environment: LFRL (the binary), MODELS (the shared models' folder), RECIPE (paper, the default, or lfrl), PAR (runs at once),
+BUDGET (steps per run, default 100000), ONLY (comma-separated arenas to run, e.g. test1,test2,test3 with BUDGET=250000
+for Table 1's shared-model row)"""
 import json, os, subprocess, sys, concurrent.futures as cf
 BIN = os.environ.get("LFRL", "target/release/lfrl")
 MODELS = os.environ.get("MODELS", "ll5/models")
-BUDGET = 100000
+BUDGET = int(os.environ.get("BUDGET", "100000"))
 name, seeds = sys.argv[1], [int(s) for s in sys.argv[2].split(",")]
 rest = sys.argv[3:]
 toml = None
@@ -19,6 +21,8 @@ cfg = []
 if toml:
     open(f"{out}/config.toml", "w").write(toml.replace("\\n", "\n")); cfg = ["--config", f"{out}/config.toml"]
 pairs = [("env2", 1), ("env3", 2), ("env4", 3), ("test1", 4), ("test2", 4), ("test3", 4)]
+if os.environ.get("ONLY"):
+    pairs = [p for p in pairs if p[0] in os.environ["ONLY"].split(",")]
 def one(job):
     env, g, s = job
     tag = f"{env}-s{s}"
