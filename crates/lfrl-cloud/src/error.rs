@@ -89,6 +89,17 @@ pub enum Error {
         /// The cap.
         max: u64,
     },
+    /// Something that is not an object where an object should be, in a folder store: a folder,
+    /// a FIFO, a device. It is never opened (a FIFO would block), and never removed.
+    #[error("store {url}: {key} is not an object but {kind}: remove it by hand")]
+    NotAnObject {
+        /// The store's address.
+        url: String,
+        /// The key.
+        key: String,
+        /// What stands there, e.g. `a FIFO (named pipe)`.
+        kind: &'static str,
+    },
     /// An object in the store that is not what its key says: a truncated or foreign file, a
     /// non-finite value, a tensor hash other than its name. An evolver skips it and records
     /// why ([`Store::put_refused`](crate::Store::put_refused)).

@@ -8,6 +8,7 @@ use lfrl_sim::{ArenaSpec, SimConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::layout::{Area, Key, parse_evaluation_key};
+use crate::models::Damaged;
 use crate::store::{PutOutcome, Store};
 use crate::{Error, Result};
 
@@ -112,7 +113,23 @@ impl Store {
             )));
         }
         let bytes = serde_json::to_vec_pretty(evaluation).expect("an evaluation serializes");
-        self.put_create(&key, bytes)
+        let outcome = self.put_create(&key, bytes.clone())?;
+        if outcome == PutOutcome::AlreadyExists {
+            // Keep the first evaluation of this model; replace a damaged record, or one of
+            // another model numbered so (left before this generation was published).
+            let stale = match self.get_evaluation(evaluation.generation) {
+                Ok(stored) => stored.sha256 != evaluation.sha256,
+                Err(error) => {
+                    crate::models::damage_reason(&error).ok_or(error)?;
+                    true
+                }
+            };
+            if stale {
+                self.delete(&key)?;
+                return self.put_create(&key, bytes);
+            }
+        }
+        Ok(outcome)
     }
 
     /// The evaluation of a generation, checked: it parses and names that generation; otherwise
@@ -142,5 +159,30 @@ impl Store {
             self.list(Area::Evals)?.iter().filter_map(|object| parse_evaluation_key(&object.key)).collect();
         generations.sort_unstable();
         generations.into_iter().map(|generation| self.get_evaluation(generation)).collect()
+    }
+
+    /// The stored evaluations that read, by generation, and those that do not (each read with
+    /// a bound of 1 MiB), listed as [`Damaged`]; only a failing store is an error. An
+    /// evaluation of a model other than the generation the store holds is not shown for it:
+    /// see [`Store::put_evaluation`], which replaces it.
+    pub fn read_evaluations(&self) -> Result<(Vec<GenerationEvaluation>, Vec<Damaged>)> {
+        let mut generations: Vec<u32> =
+            self.list(Area::Evals)?.iter().filter_map(|object| parse_evaluation_key(&object.key)).collect();
+        generations.sort_unstable();
+        let mut evaluations = Vec::new();
+        let mut damaged = Vec::new();
+        for generation in generations {
+            match self.get_evaluation(generation) {
+                Ok(evaluation) => evaluations.push(evaluation),
+                Err(error) => {
+                    let reason = crate::models::damage_reason(&error).ok_or(error)?;
+                    damaged.push(Damaged { key: Key::evaluation(generation)?.to_string(), reason });
+                }
+            }
+        }
+        for (key, kind) in self.non_objects(Area::Evals)? {
+            damaged.push(Damaged { key, reason: format!("not an object but {kind}") });
+        }
+        Ok((evaluations, damaged))
     }
 }

@@ -8,163 +8,26 @@
 //! wins the create-only write; the other reads the store again and fuses what is still pending
 //! on top of the winner, so every private is fused exactly once.
 
-use std::collections::BTreeSet;
-use std::time::{Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 use lfrl_fusion::{FusionConfig, FusionInput, FusionObserver, FusionReport, fuse_with_threads};
-use lfrl_rl::{FitReport, FusedInput, InputRole, ModelFile};
+use lfrl_rl::ModelFile;
 
-use crate::layout::{Area, Key, parse_private_key, parse_shared_key};
-use crate::models::Refusal;
+use crate::layout::{Key, parse_private_key};
+use crate::lineage::LineageRecord;
+use crate::models::{Damaged, damage_reason};
+use crate::state::StoreState;
 use crate::store::{PutOutcome, Store};
 use crate::{Error, Result};
 
 /// How many times [`evolve`] reads the store again after losing a generation to another
 /// evolver before it returns without publishing (the other evolver is doing the work).
 pub const MAX_ATTEMPTS: usize = 8;
-
-/// One generation as the store holds it.
-#[derive(Clone, Debug)]
-pub struct GenerationInfo {
-    /// 1 for 1G.
-    pub generation: u32,
-    /// `shared/<NNNNNN>.st`.
-    pub key: String,
-    /// SHA-256 of its tensor data.
-    pub sha256: String,
-    /// Its inputs, as its lineage records them.
-    pub inputs: Vec<FusedInput>,
-    /// Its fit to its labels.
-    pub fit: FitReport,
-    /// The fusion settings (JSON object).
-    pub fusion_config: String,
-    /// Sum of its inputs' environment steps.
-    pub env_steps: u64,
-    /// When it was published (the store's time of the object).
-    pub published: SystemTime,
-    /// Bytes of the object.
-    pub size: u64,
-}
-
-impl GenerationInfo {
-    /// The hashes of the private models it fused.
-    pub fn private_hashes(&self) -> impl Iterator<Item = &str> {
-        self.inputs.iter().filter(|input| input.role == InputRole::Private).map(|input| input.sha256.as_str())
-    }
-}
-
-/// A private model in the store.
-#[derive(Clone, Debug)]
-pub struct PrivateInfo {
-    /// SHA-256 of its tensor data (its name).
-    pub sha256: String,
-    /// `privates/<sha256>.st`.
-    pub key: String,
-    /// When it was uploaded.
-    pub uploaded: SystemTime,
-    /// Bytes of the object.
-    pub size: u64,
-    /// The generation that fused it, if one has.
-    pub fused_in: Option<u32>,
-    /// Whether the evolver refused it.
-    pub refused: bool,
-}
-
-/// What a store holds, read once: generations, privates and refusals.
-#[derive(Clone, Debug)]
-pub struct StoreState {
-    /// Every generation, ascending.
-    pub generations: Vec<GenerationInfo>,
-    /// Generations that could not be read, with the reason (a corrupt object).
-    pub unreadable: Vec<(u32, String)>,
-    /// Every private, in key order.
-    pub privates: Vec<PrivateInfo>,
-    /// The evolver's refusal records.
-    pub refused: Vec<Refusal>,
-    /// The model of the latest readable generation (what the next generation continues).
-    pub latest_model: Option<ModelFile>,
-}
-
-impl StoreState {
-    /// Read the store: list every area, read every generation's lineage (not the privates).
-    pub fn read(store: &Store) -> Result<StoreState> {
-        let mut generations = Vec::new();
-        let mut unreadable = Vec::new();
-        let mut latest_model = None;
-        let mut shared: Vec<(u32, crate::store::ObjectInfo)> = store
-            .list(Area::Shared)?
-            .into_iter()
-            .filter_map(|object| parse_shared_key(&object.key).map(|generation| (generation, object)))
-            .collect();
-        shared.sort_by_key(|(generation, _)| *generation);
-        for (generation, object) in shared {
-            match store.get_generation(generation) {
-                Ok((model, _)) => {
-                    generations.push(generation_info(generation, &model, &object));
-                    latest_model = Some(model);
-                }
-                Err(Error::Corrupt { reason, .. }) => unreadable.push((generation, reason)),
-                Err(other) => return Err(other),
-            }
-        }
-        let refused = store.refused()?;
-        let refused_set: BTreeSet<&str> = refused.iter().map(|r| r.sha256.as_str()).collect();
-        let mut fused_in = std::collections::HashMap::new();
-        for info in &generations {
-            for sha in info.private_hashes() {
-                fused_in.entry(sha.to_string()).or_insert(info.generation);
-            }
-        }
-        let privates = store
-            .list(Area::Privates)?
-            .into_iter()
-            .filter_map(|object| {
-                let sha256 = parse_private_key(&object.key)?.to_string();
-                Some(PrivateInfo {
-                    fused_in: fused_in.get(&sha256).copied(),
-                    refused: refused_set.contains(sha256.as_str()),
-                    key: object.key,
-                    sha256,
-                    uploaded: object.last_modified,
-                    size: object.size,
-                })
-            })
-            .collect();
-        Ok(StoreState { generations, unreadable, privates, refused, latest_model })
-    }
-
-    /// The latest generation, if any.
-    pub fn latest(&self) -> Option<&GenerationInfo> {
-        self.generations.last()
-    }
-
-    /// The highest generation number present, readable or not.
-    pub fn latest_number(&self) -> Option<u32> {
-        let readable = self.latest().map(|g| g.generation);
-        let unreadable = self.unreadable.iter().map(|(g, _)| *g).max();
-        readable.max(unreadable)
-    }
-
-    /// The privates no generation has fused and the evolver has not refused, in key order.
-    pub fn pending(&self) -> impl Iterator<Item = &PrivateInfo> {
-        self.privates.iter().filter(|p| p.fused_in.is_none() && !p.refused)
-    }
-}
-
-fn generation_info(generation: u32, model: &ModelFile, object: &crate::store::ObjectInfo) -> GenerationInfo {
-    let shared = model.meta.provenance.shared().expect("get_generation checks the kind");
-    GenerationInfo {
-        generation,
-        key: object.key.clone(),
-        sha256: model.tensor_sha256(),
-        inputs: shared.inputs.clone(),
-        fit: shared.fit.clone(),
-        fusion_config: shared.fusion_config.clone(),
-        env_steps: model.meta.env_steps,
-        published: object.last_modified,
-        size: object.size,
-    }
-}
+/// Writes of a new generation tried within one evolution before the fused bytes are kept for
+/// the [`Evolver`]'s next one.
+pub const PUBLISH_TRIES: usize = 3;
+/// Pause between two tries of a publish.
+const PUBLISH_PAUSE: Duration = Duration::from_secs(1);
 
 /// Settings of one evolution.
 #[derive(Clone, Debug)]
@@ -201,9 +64,11 @@ pub struct Published {
     /// The model as published.
     pub model: ModelFile,
     /// `true` when this call's write created the object; `false` when the store already held
-    /// these exact bytes (another evolver fused the same inputs onto the same generation, as
-    /// fusion is deterministic, or a retried request of this call had written them).
+    /// these exact bytes after a write of this evolver that failed (its request landed).
     pub created: bool,
+    /// Whether the fusion was an earlier evolution's, whose publish had failed: this one wrote
+    /// the same bytes without fusing again.
+    pub retried: bool,
 }
 
 /// A private [`evolve`] refused (also recorded in the store, [`Store::refused`]).
@@ -218,7 +83,8 @@ pub struct Refused {
 /// What [`evolve`] did.
 #[derive(Clone, Debug)]
 pub struct Evolution {
-    /// The new generation, or `None` when too few privates were pending.
+    /// The new generation, or `None` when too few privates were pending, every pending one
+    /// was refused, or another evolver published first.
     pub published: Option<Published>,
     /// The latest generation after the call.
     pub latest: Option<u32>,
@@ -228,8 +94,33 @@ pub struct Evolution {
     pub refused: Vec<Refused>,
     /// Times another evolver published the generation first.
     pub lost_races: usize,
+    /// The generation another evolver published first, the last time this call lost one.
+    pub lost_to: Option<u32>,
+    /// Objects of the store that could not be read (generations first), as the store was last
+    /// read; none of them changed what was fused.
+    pub damaged: Vec<Damaged>,
     /// Wall time of the call, s.
     pub seconds: f64,
+}
+
+/// A fusion whose publish failed: the bytes to write again.
+#[derive(Clone, Debug)]
+struct Unpublished {
+    published: Published,
+    bytes: Vec<u8>,
+    refused: Vec<Refused>,
+    /// Whether a write of these bytes failed before (and may have landed).
+    failed: bool,
+}
+
+/// An evolver that keeps, across evolutions, a fusion whose publish failed: its next
+/// [`Evolver::evolve`] writes those bytes again (if the store's latest generation and pending
+/// privates are still those it fused) instead of fusing again. `lfrl cloud run` holds one.
+#[derive(Debug)]
+pub struct Evolver<'s> {
+    store: &'s Store,
+    config: EvolveConfig,
+    unpublished: Option<Unpublished>,
 }
 
 /// One evolution: fuse every pending private with the latest generation (none for 1G) into
@@ -240,74 +131,200 @@ pub struct Evolution {
 /// refused: recorded under `refused/` with the reason and left out. Privates are fused in key
 /// order, so the same store state gives the same model.
 pub fn evolve(store: &Store, config: &EvolveConfig, observer: &mut dyn FusionObserver) -> Result<Evolution> {
-    let started = Instant::now();
-    if config.min_privates == 0 {
-        return Err(Error::Evolve("min_privates must be at least 1".to_string()));
+    Evolver::new(store, config.clone()).evolve(observer)
+}
+
+impl<'s> Evolver<'s> {
+    /// An evolver of `store` with these settings.
+    pub fn new(store: &'s Store, config: EvolveConfig) -> Evolver<'s> {
+        Evolver { store, config, unpublished: None }
     }
-    let mut refused = Vec::new();
-    let mut lost_races = 0;
-    loop {
-        let state = StoreState::read(store)?;
-        if let Some((generation, reason)) = state.unreadable.iter().max_by_key(|(g, _)| *g)
-            && state.latest().is_none_or(|latest| latest.generation < *generation)
-        {
-            return Err(Error::Corrupt {
-                url: store.url().to_string(),
-                key: Key::shared(*generation)?.to_string(),
-                reason: format!("{reason}; the latest generation cannot be evolved"),
-            });
+
+    /// The generation of a fusion whose publish failed and that the next evolution writes
+    /// again, if any.
+    pub fn unpublished(&self) -> Option<u32> {
+        self.unpublished.as_ref().map(|u| u.published.generation)
+    }
+
+    /// One evolution, as [`evolve`]; first the write of a fusion whose publish failed, if it
+    /// still continues the store's latest generation with privates still pending.
+    pub fn evolve(&mut self, observer: &mut dyn FusionObserver) -> Result<Evolution> {
+        let started = Instant::now();
+        if self.config.min_privates == 0 {
+            return Err(Error::Evolve("min_privates must be at least 1".to_string()));
         }
+        let mut refused = Vec::new();
+        let mut lost_races = 0;
+        let mut lost_to = None;
+        loop {
+            let state = StoreState::read(self.store)?;
+            check_latest_readable(self.store, &state)?;
+            write_missing_lineage(self.store, &state)?;
+            let latest = state.latest().map(|g| g.generation);
+            let pending: Vec<String> = state.pending().map(|p| p.sha256.clone()).collect();
+            let finish = |published, refused, lost_races, lost_to| Evolution {
+                published,
+                latest,
+                pending: pending.len(),
+                refused,
+                lost_races,
+                lost_to,
+                damaged: state.damaged_objects(),
+                seconds: started.elapsed().as_secs_f64(),
+            };
+            let (unpublished, retried) = match self.unpublished.take() {
+                Some(kept)
+                    if kept.published.previous == latest
+                        && kept.published.fused.iter().all(|sha| pending.contains(sha)) =>
+                {
+                    refused.extend(kept.refused.iter().cloned());
+                    (kept, true)
+                }
+                _ => {
+                    if pending.len() < self.config.min_privates {
+                        return Ok(finish(None, refused, lost_races, lost_to));
+                    }
+                    let Some(fused) = self.fuse(&state, &pending, observer, &mut refused)? else {
+                        // Everything pending was refused: nothing to publish this time.
+                        return Ok(finish(None, refused, lost_races, lost_to));
+                    };
+                    (fused, false)
+                }
+            };
+            match self.publish(unpublished, &refused)? {
+                Some(mut published) => {
+                    published.retried = retried;
+                    let mut evolution = finish(Some(published), refused, lost_races, None);
+                    evolution.latest = evolution.published.as_ref().map(|p| p.generation);
+                    return Ok(evolution);
+                }
+                None => {
+                    lost_races += 1;
+                    lost_to = latest.map_or(Some(1), |g| g.checked_add(1));
+                }
+            }
+            if lost_races >= MAX_ATTEMPTS {
+                // Another evolver keeps publishing first: it is doing the work.
+                return Ok(finish(None, refused, lost_races, lost_to));
+            }
+        }
+    }
+
+    /// Load the pending privates (refusing those that cannot be fused) and fuse them onto the
+    /// latest generation; `None` when every one was refused.
+    fn fuse(
+        &self,
+        state: &StoreState,
+        pending: &[String],
+        observer: &mut dyn FusionObserver,
+        refused: &mut Vec<Refused>,
+    ) -> Result<Option<Unpublished>> {
         let latest = state.latest().map(|g| g.generation);
-        let pending: Vec<String> = state.pending().map(|p| p.sha256.clone()).collect();
-        let finish = |published, refused, lost_races| Evolution {
-            published,
-            latest,
-            pending: pending.len(),
-            refused,
-            lost_races,
-            seconds: started.elapsed().as_secs_f64(),
-        };
-        if pending.len() < config.min_privates {
-            return Ok(finish(None, refused, lost_races));
-        }
-        let shared = match (latest, state.latest_model) {
-            (Some(generation), Some(model)) => Some(FusionInput { name: Key::shared(generation)?.to_string(), model }),
+        let shared = match (latest, &state.latest_model) {
+            (Some(generation), Some(model)) => {
+                Some(FusionInput { name: Key::shared(generation)?.to_string(), model: model.clone() })
+            }
             _ => None,
         };
-        let (inputs, newly_refused) = load_pending(store, &pending, shared.as_ref())?;
+        let (inputs, newly_refused) = load_pending(self.store, pending, shared.as_ref())?;
         refused.extend(newly_refused);
-        let Some((outcome, fused)) = fuse_refusing(store, inputs, shared.as_ref(), config, observer, &mut refused)?
+        let Some((outcome, fused)) =
+            fuse_refusing(self.store, inputs, shared.as_ref(), &self.config, observer, refused)?
         else {
-            // Everything pending was refused: nothing to publish this time.
-            return Ok(finish(None, refused, lost_races));
+            return Ok(None);
         };
         let next = latest
             .map_or(Some(1), |g| g.checked_add(1))
             .ok_or_else(|| Error::Evolve("the store's latest generation is already the largest number".to_string()))?;
         let bytes = outcome.model.to_bytes().map_err(|e| Error::Evolve(format!("cannot encode the new model: {e}")))?;
-        let key = Key::shared(next)?;
-        let created = store.put_generation(next, &bytes)? == PutOutcome::Created;
-        if created || store.get(&key, bytes.len() as u64 + 1).is_ok_and(|stored| stored == bytes) {
-            let published = Published {
-                generation: next,
-                key,
-                sha256: outcome.model.tensor_sha256(),
-                fused,
-                previous: latest,
-                report: outcome.report,
-                model: outcome.model,
-                created,
-            };
-            let mut evolution = finish(Some(published), refused, lost_races);
-            evolution.latest = Some(next);
-            return Ok(evolution);
+        let published = Published {
+            generation: next,
+            key: Key::shared(next)?,
+            sha256: outcome.model.tensor_sha256(),
+            fused,
+            previous: latest,
+            report: outcome.report,
+            model: outcome.model,
+            created: true,
+            retried: false,
+        };
+        Ok(Some(Unpublished { published, bytes, refused: refused.clone(), failed: false }))
+    }
+
+    /// Write the new generation create-only, trying [`PUBLISH_TRIES`] times; then its lineage
+    /// record. `None` when another evolver published the generation first (the same bytes
+    /// included: a fusion of the same inputs); an error, with the bytes kept for the next
+    /// evolution, when every try failed.
+    fn publish(&mut self, unpublished: Unpublished, refused: &[Refused]) -> Result<Option<Published>> {
+        let Unpublished { mut published, bytes, mut failed, .. } = unpublished;
+        let mut tries = 0;
+        let outcome = loop {
+            tries += 1;
+            match self.store.put_generation(published.generation, &bytes) {
+                Ok(outcome) => break outcome,
+                Err(error @ (Error::Backend { .. } | Error::Timeout { .. })) => {
+                    failed = true;
+                    if tries >= PUBLISH_TRIES {
+                        let refused = refused.to_vec();
+                        self.unpublished = Some(Unpublished { published, bytes, refused, failed });
+                        return Err(error);
+                    }
+                    std::thread::sleep(PUBLISH_PAUSE);
+                }
+                Err(other) => return Err(other),
+            }
+        };
+        if outcome == PutOutcome::AlreadyExists {
+            // Ours only if a write of ours failed and may have landed; otherwise another
+            // evolver won, whatever it wrote.
+            let ours =
+                failed && self.store.get(&published.key, bytes.len() as u64 + 1).is_ok_and(|stored| stored == bytes);
+            if !ours {
+                return Ok(None);
+            }
+            published.created = false;
         }
-        lost_races += 1;
-        if lost_races >= MAX_ATTEMPTS {
-            // Another evolver keeps publishing first: it is doing the work.
-            return Ok(finish(None, refused, lost_races));
+        let record =
+            LineageRecord::new(published.generation, &published.sha256, published.previous, published.fused.clone())?;
+        // The generation is published and holds its lineage; a record that fails to be written
+        // is written by the next evolution.
+        let _ = self.store.put_lineage(&record);
+        Ok(Some(published))
+    }
+}
+
+/// Refuse to evolve a store whose highest generation does not read: the next one would not
+/// continue it.
+fn check_latest_readable(store: &Store, state: &StoreState) -> Result<()> {
+    if let Some((generation, reason)) = state.unreadable.iter().max_by_key(|(g, _)| *g)
+        && state.latest().is_none_or(|latest| latest.generation < *generation)
+    {
+        return Err(Error::Corrupt {
+            url: store.url().to_string(),
+            key: Key::shared(*generation)?.to_string(),
+            reason: format!("{reason}; the latest generation cannot be evolved"),
+        });
+    }
+    Ok(())
+}
+
+/// Write the lineage record of every readable generation that has none (a store made before
+/// the records, an evolver killed between its two writes), create-only.
+fn write_missing_lineage(store: &Store, state: &StoreState) -> Result<()> {
+    for info in &state.generations {
+        if state.lineage.iter().any(|r| r.generation == info.generation) {
+            continue;
+        }
+        let privates = info.private_hashes().map(str::to_string).collect();
+        let previous = info.inputs.iter().find_map(|input| input.generation);
+        let record = LineageRecord::new(info.generation, &info.sha256, previous, privates)?;
+        match store.put_lineage(&record) {
+            Ok(_) => {}
+            Err(error) if damage_reason(&error).is_some() => {}
+            Err(error) => return Err(error),
         }
     }
+    Ok(())
 }
 
 /// The pending privates that load and match the store's spec, and those refused (recorded).
@@ -318,11 +335,16 @@ fn load_pending(
 ) -> Result<(Vec<FusionInput>, Vec<Refused>)> {
     let mut inputs: Vec<FusionInput> = Vec::new();
     let mut refused = Vec::new();
+    // The spec store.json records, else the latest generation's, else the first input's.
+    let recorded = store.spec();
     for sha in pending {
         let problem = match store.get_private(sha) {
             Ok((model, _)) => {
-                let reference = shared.or(inputs.first()).map(|input| &input.model);
-                match reference.map(|r| model.check_compatible(&r.meta.obs, &r.meta.actions)) {
+                let reference = match &recorded {
+                    Some(spec) => Some((&spec.obs, &spec.actions)),
+                    None => shared.or(inputs.first()).map(|input| (&input.model.meta.obs, &input.model.meta.actions)),
+                };
+                match reference.map(|(obs, actions)| model.check_compatible(obs, actions)) {
                     Some(Err(error)) => Some(format!("its spec differs from the store's: {error}")),
                     _ if model.meta.provenance.shared().is_some() => {
                         Some("a shared model among the privates".to_string())
@@ -333,11 +355,15 @@ fn load_pending(
                     }
                 }
             }
-            Err(Error::Corrupt { reason, .. }) => Some(reason),
-            Err(Error::TooLarge { size, max, .. }) => {
-                Some(format!("{size} bytes, more than the {max} a model may have"))
+            // Removed since the listing (a repair under way): judged at the next evolution.
+            Err(Error::NotFound { .. }) => continue,
+            Err(error) => {
+                let reason = damage_reason(&error).ok_or(error)?;
+                // A damaged copy: a good upload lifts this refusal.
+                store.put_refusal(sha, &reason, true)?;
+                refused.push(Refused { sha256: sha.clone(), reason });
+                continue;
             }
-            Err(other) => return Err(other),
         };
         if let Some(reason) = problem {
             store.put_refused(sha, &reason)?;

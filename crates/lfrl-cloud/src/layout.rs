@@ -26,6 +26,8 @@ pub enum Area {
     Refused,
     /// `evals/`: greedy evaluations of generations, `<NNNNNN>.json`.
     Evals,
+    /// `lineage/`: what each generation fused, `<NNNNNN>.json`, written after it is published.
+    Lineage,
 }
 
 impl Area {
@@ -36,6 +38,7 @@ impl Area {
             Area::Shared => "shared",
             Area::Refused => "refused",
             Area::Evals => "evals",
+            Area::Lineage => "lineage",
         }
     }
 }
@@ -60,6 +63,12 @@ impl Key {
     /// `evals/<NNNNNN>.json`, the evaluation of a generation (numbered as [`Key::shared`]).
     pub fn evaluation(generation: u32) -> Result<Key> {
         generation_key(Area::Evals, generation, ".json")
+    }
+
+    /// `lineage/<NNNNNN>.json`, the record of what a generation fused (numbered as
+    /// [`Key::shared`]).
+    pub fn lineage(generation: u32) -> Result<Key> {
+        generation_key(Area::Lineage, generation, ".json")
     }
 
     /// `refused/<sha256>.json`, the record of why the evolver refused the private of that hash.
@@ -124,6 +133,22 @@ pub fn parse_shared_key(key: &str) -> Option<u32> {
 /// is 12), `None` for any other key.
 pub fn parse_evaluation_key(key: &str) -> Option<u32> {
     parse_generation_key(key, Area::Evals, ".json")
+}
+
+/// The generation in a key of `lineage/` as [`Key::lineage`] writes it, `None` for any other key.
+pub fn parse_lineage_key(key: &str) -> Option<u32> {
+    parse_generation_key(key, Area::Lineage, ".json")
+}
+
+/// Whether `key` is a key of the layout (the marker, a private, a generation, a refusal, an
+/// evaluation, a lineage record).
+pub fn is_layout_key(key: &str) -> bool {
+    key == MARKER_KEY
+        || parse_private_key(key).is_some()
+        || parse_refused_key(key).is_some()
+        || parse_shared_key(key).is_some()
+        || parse_evaluation_key(key).is_some()
+        || parse_lineage_key(key).is_some()
 }
 
 fn parse_generation_key(key: &str, area: Area, extension: &str) -> Option<u32> {

@@ -7,7 +7,7 @@ use lfrl_rl::{MAX_MODEL_FILE_BYTES, ModelFile};
 use serde::{Deserialize, Serialize};
 
 use crate::layout::{Area, Key, parse_private_key, parse_refused_key, parse_shared_key};
-use crate::store::{PutOutcome, Reference, Store};
+use crate::store::{PutOutcome, Reference, Store, StoreSpec};
 use crate::{Error, Result};
 
 /// Largest refusal record read: 64 KiB.
@@ -25,6 +25,25 @@ pub struct UploadOutcome {
     pub sha256: String,
     /// `true` when this call wrote it, `false` when a model with these tensors was there already.
     pub new: bool,
+    /// Why the copy the store held was replaced by this one, when it was damaged (it did not
+    /// load, or its tensors did not have the hash its key names); `new` is then `true`.
+    pub repaired: Option<String>,
+    /// Whether this upload lifted the evolver's refusal of the private (a refusal of a damaged
+    /// copy, or of a copy this upload replaced): the evolver judges the good copy again.
+    pub lifted: bool,
+    /// When the store kept its own copy (`new` is `false`): the robot that copy records, which
+    /// is the one its lineage keeps (the key names the tensors only).
+    pub stored_robot: Option<String>,
+}
+
+/// An object of the store that could not be read as what its key names, listed instead of
+/// failing the whole reading (a status, an evolution).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Damaged {
+    /// Its key, e.g. `refused/<sha256>.json`.
+    pub key: String,
+    /// What is wrong with it.
+    pub reason: String,
 }
 
 /// The evolver's record of a private it refused: `refused/<sha256>.json`, JSON
@@ -39,6 +58,10 @@ pub struct Refusal {
     pub reason: String,
     /// When (whole seconds, UTC).
     pub time: SystemTime,
+    /// Whether the stored copy was damaged (it did not load, or its tensors did not have the
+    /// hash its key names), rather than a model the evolver could not fuse: a good upload
+    /// lifts such a refusal.
+    pub damaged: bool,
 }
 
 /// A refusal record as JSON.
@@ -49,6 +72,8 @@ struct RefusalRecord {
     sha256: String,
     reason: String,
     time: String,
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    damaged: bool,
 }
 
 /// Whether a model is a shared one (its lineage says `kind` = `shared`). Upload refuses
@@ -69,6 +94,17 @@ fn generation_problem(model: &ModelFile, generation: u32) -> Option<String> {
             Some(format!("it records generation {recorded}, its key says {generation}"))
         }
         Some(_) => None,
+    }
+}
+
+/// What is wrong with an object that `error` says is damaged: corrupt, larger than its bound,
+/// or not an object; `None` for an error of the store itself (unreachable, timeout, not found).
+pub(crate) fn damage_reason(error: &Error) -> Option<String> {
+    match error {
+        Error::Corrupt { reason, .. } => Some(reason.clone()),
+        Error::TooLarge { size, max, .. } => Some(format!("{size} bytes, more than the {max} it may have")),
+        Error::NotAnObject { kind, .. } => Some(format!("not an object but {kind}")),
+        _ => None,
     }
 }
 
@@ -110,10 +146,59 @@ impl Store {
 
     fn upload_checked(&self, model: &ModelFile, bytes: &[u8]) -> Result<UploadOutcome> {
         self.check_private(model)?;
+        let spec = StoreSpec::of(model);
+        // The first writer of an empty store fixes its spec; another writer's marker, written
+        // first, is read back and this model checked against it.
+        if self.ensure_marker(Some(&spec))? == PutOutcome::AlreadyExists {
+            self.check_private(model)?;
+        }
+        self.repair_marker(&spec)?;
         let sha256 = model.tensor_sha256();
         let key = Key::private(&sha256)?;
-        let outcome = self.put_create(&key, bytes.to_vec())?;
-        Ok(UploadOutcome { key, sha256, new: outcome == PutOutcome::Created })
+        let mut outcome = UploadOutcome {
+            new: self.put_create_with(&key, bytes.to_vec(), Some(&spec))? == PutOutcome::Created,
+            key,
+            sha256,
+            repaired: None,
+            lifted: false,
+            stored_robot: None,
+        };
+        if !outcome.new {
+            // Verify the stored copy: it must load and its tensors have the hash of its key.
+            match self.get_private(&outcome.sha256) {
+                Ok((stored, _)) => {
+                    outcome.stored_robot = stored.meta.provenance.private().and_then(|p| p.robot.clone())
+                }
+                Err(Error::NotFound { .. }) => {
+                    outcome.new = self.put_create(&outcome.key, bytes.to_vec())? == PutOutcome::Created;
+                }
+                Err(error) => {
+                    let Some(reason) = damage_reason(&error) else { return Err(error) };
+                    self.delete(&outcome.key)?;
+                    outcome.new = self.put_create(&outcome.key, bytes.to_vec())? == PutOutcome::Created;
+                    outcome.repaired = Some(reason);
+                }
+            }
+        }
+        outcome.lifted = self.lift_refusal(&outcome.sha256, outcome.new)?;
+        Ok(outcome)
+    }
+
+    /// Remove the refusal of the private `sha256` when it no longer holds: it was of a damaged
+    /// copy, its record is itself damaged, or `written` (this upload wrote the copy the store
+    /// now holds, so the refused object is gone). `true` when a refusal was lifted.
+    fn lift_refusal(&self, sha256: &str, written: bool) -> Result<bool> {
+        let key = Key::refused(sha256)?;
+        let lift = match self.get_refusal(sha256) {
+            Ok(refusal) => written || refusal.damaged,
+            Err(Error::NotFound { .. }) => false,
+            Err(error) if damage_reason(&error).is_some() => true,
+            Err(error) => return Err(error),
+        };
+        if lift {
+            self.delete(&key)?;
+        }
+        Ok(lift)
     }
 
     /// The checks of [`Store::upload_private`] on a loaded model, writing nothing: refused with
@@ -139,7 +224,10 @@ impl Store {
 
     /// The spec the store's models share: the latest generation's, else the first private in
     /// key order that loads; `None` in a store without models. Kept once found.
-    fn reference(&self) -> Result<Option<Reference>> {
+    pub(crate) fn reference(&self) -> Result<Option<Reference>> {
+        if let Some(spec) = self.spec() {
+            return Ok(Some(Reference { key: Key::marker(), obs: spec.obs, actions: spec.actions }));
+        }
         if let Some(reference) = self.reference_cell().lock().expect("reference poisoned").clone() {
             return Ok(Some(reference));
         }
@@ -223,46 +311,91 @@ impl Store {
         if let Some(problem) = generation_problem(&model, generation) {
             return Err(Error::Refused(format!("cannot be generation {generation}: {problem}")));
         }
-        self.put_create(&key, bytes.to_vec())
+        self.put_create_with(&key, bytes.to_vec(), Some(&StoreSpec::of(&model)))
     }
 
     /// Record that the private of this hash was refused, and why (create-only: a second
     /// record of the same private is [`PutOutcome::AlreadyExists`] and leaves the first).
     pub fn put_refused(&self, sha256: &str, reason: &str) -> Result<PutOutcome> {
+        self.put_refusal(sha256, reason, false)
+    }
+
+    /// [`Store::put_refused`], saying whether the stored copy was damaged. A record already
+    /// there that is itself damaged is replaced.
+    pub(crate) fn put_refusal(&self, sha256: &str, reason: &str, damaged: bool) -> Result<PutOutcome> {
         let key = Key::refused(sha256)?;
         let record = RefusalRecord {
             key: Key::private(sha256)?.to_string(),
             sha256: sha256.to_string(),
             reason: reason.to_string(),
             time: chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Secs, true),
+            damaged,
         };
         let bytes = serde_json::to_vec_pretty(&record).expect("a refusal record serializes");
-        self.put_create(&key, bytes)
+        let outcome = self.put_create(&key, bytes.clone())?;
+        if outcome == PutOutcome::AlreadyExists
+            && let Err(error) = self.get_refusal(sha256)
+        {
+            damage_reason(&error).ok_or(error)?;
+            self.delete(&key)?;
+            return self.put_create(&key, bytes);
+        }
+        Ok(outcome)
+    }
+
+    /// The refusal record of the private `sha256`, checked: [`Error::Corrupt`] when it does not
+    /// parse or names another private, [`Error::TooLarge`] over 64 KiB.
+    pub fn get_refusal(&self, sha256: &str) -> Result<Refusal> {
+        let key = Key::refused(sha256)?;
+        let bytes = self.get(&key, MAX_REFUSAL_BYTES)?;
+        let record: RefusalRecord = serde_json::from_slice(&bytes)
+            .map_err(|error| self.corrupt(&key, format!("not a refusal record: {error}")))?;
+        if record.sha256 != sha256 || record.key != Key::private(sha256)?.as_str() {
+            return Err(self.corrupt(&key, format!("it records {}, not the private its key names", record.key)));
+        }
+        let time = chrono::DateTime::parse_from_rfc3339(&record.time)
+            .map_err(|error| self.corrupt(&key, format!("time {:?}: {error}", record.time)))?;
+        Ok(Refusal {
+            sha256: record.sha256,
+            key: record.key,
+            reason: record.reason,
+            time: time.with_timezone(&chrono::Utc).into(),
+            damaged: record.damaged,
+        })
     }
 
     /// The refusal records, in key order (keys of `refused/` that are not `<sha256>.json` are
-    /// left out; a record that does not parse is [`Error::Corrupt`]).
+    /// left out; a record that does not read is [`Error::Corrupt`]: see [`Store::read_refusals`]
+    /// for a reading that lists it instead).
     pub fn refused(&self) -> Result<Vec<Refusal>> {
+        let (refusals, damaged) = self.read_refusals()?;
+        match damaged.into_iter().next() {
+            Some(damaged) => {
+                Err(Error::Corrupt { url: self.url().to_string(), key: damaged.key, reason: damaged.reason })
+            }
+            None => Ok(refusals),
+        }
+    }
+
+    /// The refusal records that read, in key order, and those that do not (each read with a
+    /// bound of 64 KiB), listed as [`Damaged`]; only a failing store is an error.
+    pub fn read_refusals(&self) -> Result<(Vec<Refusal>, Vec<Damaged>)> {
         let mut refusals = Vec::new();
+        let mut damaged = Vec::new();
         for object in self.list(Area::Refused)? {
             let Some(sha256) = parse_refused_key(&object.key) else { continue };
-            let key = Key::refused(sha256)?;
-            let bytes = self.get(&key, MAX_REFUSAL_BYTES)?;
-            let record: RefusalRecord = serde_json::from_slice(&bytes)
-                .map_err(|error| self.corrupt(&key, format!("not a refusal record: {error}")))?;
-            if record.sha256 != sha256 || record.key != Key::private(sha256)?.as_str() {
-                return Err(self.corrupt(&key, format!("it records {}, not the private its key names", record.key)));
+            match self.get_refusal(sha256) {
+                Ok(refusal) => refusals.push(refusal),
+                Err(error) => {
+                    let reason = damage_reason(&error).ok_or(error)?;
+                    damaged.push(Damaged { key: object.key, reason });
+                }
             }
-            let time = chrono::DateTime::parse_from_rfc3339(&record.time)
-                .map_err(|error| self.corrupt(&key, format!("time {:?}: {error}", record.time)))?;
-            refusals.push(Refusal {
-                sha256: record.sha256,
-                key: record.key,
-                reason: record.reason,
-                time: time.with_timezone(&chrono::Utc).into(),
-            });
         }
-        Ok(refusals)
+        for (key, kind) in self.non_objects(Area::Refused)? {
+            damaged.push(Damaged { key, reason: format!("not an object but {kind}") });
+        }
+        Ok((refusals, damaged))
     }
 
     fn corrupt(&self, key: &Key, reason: String) -> Error {

@@ -16,9 +16,10 @@ use object_store::prefix::PrefixStore;
 use object_store::{
     BackoffConfig, ClientOptions, ObjectStore, ObjectStoreExt, PutMode, PutOptions, PutPayload, RetryConfig,
 };
-use serde::{Deserialize, Serialize};
 
-use crate::layout::{Area, Key, MARKER_KEY, STORE_FORMAT, STORE_VERSION};
+use self::marker::MarkerState;
+pub use self::marker::StoreSpec;
+use crate::layout::{Area, Key, MARKER_KEY};
 
 /// The observation and action spec of a model of the store, with the key it was read from
 /// (what uploads are compared with; kept once found).
@@ -158,26 +159,32 @@ struct Inner {
     /// The address as shown in messages (no credentials).
     url: String,
     objects: Arc<dyn ObjectStore>,
-    runtime: tokio::runtime::Runtime,
+    /// Taken on drop, to shut down without waiting for a blocked file operation.
+    runtime: Option<tokio::runtime::Runtime>,
     /// Strings masked in messages.
     secrets: Vec<String>,
-    /// Whether the marker is known to be there.
-    marker_present: Mutex<bool>,
+    /// The folder of a local store, where what stands at a key is checked before it is read.
+    folder: Option<PathBuf>,
+    /// What is known of the marker.
+    marker: Mutex<MarkerState>,
     /// Observation and action spec of the store's models, once one was read.
     reference: Mutex<Option<Reference>>,
+}
+
+impl Drop for Inner {
+    fn drop(&mut self) {
+        // A file operation stuck in the kernel (what no check foresaw) is left behind instead
+        // of holding the process open: every operation already gave up at its time bound.
+        if let Some(runtime) = self.runtime.take() {
+            runtime.shutdown_background();
+        }
+    }
 }
 
 impl fmt::Debug for Store {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("Store").field("url", &self.inner.url).finish_non_exhaustive()
     }
-}
-
-/// The marker object's contents.
-#[derive(Serialize, Deserialize)]
-struct Marker {
-    format: String,
-    version: u32,
 }
 
 /// Where an address points.
@@ -219,6 +226,10 @@ impl Store {
             Error::Backend { url: shown.clone(), action: "open", key: String::new(), reason: error.to_string() }
         })?;
         let mut secrets = Vec::new();
+        let folder = match &location {
+            Location::Local(path) => Some(path.clone()),
+            _ => None,
+        };
         let objects: Arc<dyn ObjectStore> = match location {
             Location::Memory => Arc::new(InMemory::new()),
             Location::Local(path) => Arc::new(open_folder(url, &path, options.create)?),
@@ -235,9 +246,10 @@ impl Store {
             inner: Arc::new(Inner {
                 url: shown,
                 objects,
-                runtime,
+                runtime: Some(runtime),
                 secrets,
-                marker_present: Mutex::new(false),
+                folder,
+                marker: Mutex::new(MarkerState::default()),
                 reference: Mutex::new(None),
             }),
         };
@@ -266,10 +278,74 @@ impl Store {
     /// with [`Error::Timeout`] may still land: a caller that must know compares the stored
     /// object with its own.
     pub fn put_create(&self, key: &Key, bytes: Vec<u8>) -> Result<PutOutcome> {
+        self.put_create_with(key, bytes, None)
+    }
+
+    /// [`Store::put_create`] of a model of `spec`: the marker written first records it.
+    pub(crate) fn put_create_with(&self, key: &Key, bytes: Vec<u8>, spec: Option<&StoreSpec>) -> Result<PutOutcome> {
         if key.as_str() != MARKER_KEY {
-            self.ensure_marker()?;
+            self.ensure_marker(spec)?;
         }
         self.put_create_raw(key, bytes)
+    }
+
+    /// Remove the object under `key` (nothing when there is none). Only repairs remove: a
+    /// damaged object (one that does not read back as what its key names) is removed by the
+    /// upload or evolver that writes a good one in its place; see the crate docs.
+    pub fn delete(&self, key: &Key) -> Result<()> {
+        let objects = &self.inner.objects;
+        let path = ObjectPath::from(key.as_str());
+        if let Some(kind) = self.non_object(key.as_str()) {
+            // A folder or FIFO is not an object: removing it is the operator's.
+            return Err(self.not_an_object(key.as_str(), kind));
+        }
+        match self.block("delete", key.as_str(), objects.delete(&path))? {
+            Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
+            Err(error) => Err(self.backend_error("delete", key.as_str(), error)),
+        }
+    }
+
+    /// The keys under `area/` of a folder store where something other than a regular file
+    /// stands (a folder, a FIFO, a device), with what it is; always empty for other stores.
+    /// Listings skip those; readers report them ([`Error::NotAnObject`]).
+    pub fn non_objects(&self, area: Area) -> Result<Vec<(String, &'static str)>> {
+        let Some(folder) = &self.inner.folder else { return Ok(Vec::new()) };
+        let entries = match std::fs::read_dir(folder.join(area.prefix())) {
+            Ok(entries) => entries,
+            Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(error) => {
+                return Err(Error::Backend {
+                    url: self.inner.url.clone(),
+                    action: "list",
+                    key: format!("{}/", area.prefix()),
+                    reason: error.to_string(),
+                });
+            }
+        };
+        let mut found = Vec::new();
+        for entry in entries.flatten() {
+            let Some(name) = entry.file_name().to_str().map(str::to_string) else { continue };
+            let key = format!("{}/{name}", area.prefix());
+            if crate::layout::is_layout_key(&key)
+                && let Some(kind) = self.non_object(&key)
+            {
+                found.push((key, kind));
+            }
+        }
+        found.sort();
+        Ok(found)
+    }
+
+    /// What stands at `key` in a folder store when it is not a regular file (`None` for a
+    /// regular file, nothing, or another backend). Symlinks are followed, as reads follow them.
+    fn non_object(&self, key: &str) -> Option<&'static str> {
+        let folder = self.inner.folder.as_ref()?;
+        let metadata = std::fs::metadata(folder.join(key)).ok()?;
+        lfrl_sim::FileKind::not_a_regular_file(&metadata.file_type()).map(lfrl_sim::FileKind::write_noun)
+    }
+
+    fn not_an_object(&self, key: &str, kind: &'static str) -> Error {
+        Error::NotAnObject { url: self.inner.url.clone(), key: key.to_string(), kind }
     }
 
     /// The object under `key`, refused without reading it when larger than `max_bytes`.
@@ -282,81 +358,12 @@ impl Store {
         self.list_raw(Some(area.prefix()))
     }
 
-    // ----- The marker.
-
-    /// Check the marker, or that the location is empty when there is none.
-    fn check_marker(&self) -> Result<()> {
-        match self.get_raw(MARKER_KEY, MAX_MARKER_BYTES) {
-            Ok(bytes) => {
-                self.check_marker_bytes(&bytes)?;
-                *self.inner.marker_present.lock().expect("marker flag poisoned") = true;
-                Ok(())
-            }
-            Err(Error::TooLarge { .. }) => {
-                Err(self.not_a_store(format!("its {MARKER_KEY} is not an lfrl store marker")))
-            }
-            Err(Error::NotFound { .. }) => {
-                if self.list_first()?.is_none() {
-                    return Ok(());
-                }
-                // Another writer may have written the marker and its first object between the
-                // two reads: the marker is always written first, so read it once more.
-                match self.get_raw(MARKER_KEY, MAX_MARKER_BYTES) {
-                    Ok(bytes) => {
-                        self.check_marker_bytes(&bytes)?;
-                        *self.inner.marker_present.lock().expect("marker flag poisoned") = true;
-                        Ok(())
-                    }
-                    Err(Error::NotFound { .. }) => {
-                        Err(self.not_a_store(format!("it holds other files and no {MARKER_KEY}")))
-                    }
-                    Err(other) => Err(other),
-                }
-            }
-            Err(other) => Err(other),
-        }
-    }
-
-    fn check_marker_bytes(&self, bytes: &[u8]) -> Result<()> {
-        let Ok(marker) = serde_json::from_slice::<Marker>(bytes) else {
-            return Err(self.not_a_store(format!("its {MARKER_KEY} is not an lfrl store marker")));
-        };
-        if marker.format != STORE_FORMAT {
-            return Err(self.not_a_store(format!("its {MARKER_KEY} has format {:?}", marker.format)));
-        }
-        if marker.version != STORE_VERSION {
-            return Err(self.not_a_store(format!(
-                "its {MARKER_KEY} has layout version {}, this build reads version {STORE_VERSION}",
-                marker.version
-            )));
-        }
-        Ok(())
-    }
-
-    /// Write the marker unless it is known to be there.
-    fn ensure_marker(&self) -> Result<()> {
-        let mut present = self.inner.marker_present.lock().expect("marker flag poisoned");
-        if *present {
-            return Ok(());
-        }
-        let marker = Marker { format: STORE_FORMAT.to_string(), version: STORE_VERSION };
-        let bytes = serde_json::to_vec(&marker).expect("the marker serializes");
-        if self.put_create_raw(&Key::marker(), bytes)? == PutOutcome::AlreadyExists {
-            // Written by another writer since this store was opened: check it is ours.
-            let bytes = self.get_raw(MARKER_KEY, MAX_MARKER_BYTES)?;
-            self.check_marker_bytes(&bytes)?;
-        }
-        *present = true;
-        Ok(())
-    }
-
-    fn not_a_store(&self, reason: String) -> Error {
-        Error::NotAStore { url: self.inner.url.clone(), reason }
-    }
-
     // ----- Raw operations, each bounded by OPERATION_TIMEOUT.
 
     fn put_create_raw(&self, key: &Key, bytes: Vec<u8>) -> Result<PutOutcome> {
+        if let Some(kind) = self.non_object(key.as_str()) {
+            return Err(self.not_an_object(key.as_str(), kind));
+        }
         let objects = &self.inner.objects;
         let path = ObjectPath::from(key.as_str());
         let options = PutOptions::from(PutMode::Create);
@@ -369,6 +376,10 @@ impl Store {
     }
 
     fn get_raw(&self, key: &str, max_bytes: u64) -> Result<Vec<u8>> {
+        // A FIFO would block the read forever, a folder is no object: never opened.
+        if let Some(kind) = self.non_object(key) {
+            return Err(self.not_an_object(key, kind));
+        }
         let objects = &self.inner.objects;
         let path = ObjectPath::from(key);
         let read = async {
@@ -425,13 +436,12 @@ impl Store {
 
     /// Run `future` on the store's runtime, failing after [`OPERATION_TIMEOUT`].
     fn block<T>(&self, action: &'static str, key: &str, future: impl Future<Output = T>) -> Result<T> {
-        self.inner.runtime.block_on(async { tokio::time::timeout(OPERATION_TIMEOUT, future).await }).map_err(|_| {
-            Error::Timeout {
-                url: self.inner.url.clone(),
-                action,
-                key: key.to_string(),
-                seconds: OPERATION_TIMEOUT.as_secs(),
-            }
+        let runtime = self.inner.runtime.as_ref().expect("the runtime lives as long as the store");
+        runtime.block_on(async { tokio::time::timeout(OPERATION_TIMEOUT, future).await }).map_err(|_| Error::Timeout {
+            url: self.inner.url.clone(),
+            action,
+            key: key.to_string(),
+            seconds: OPERATION_TIMEOUT.as_secs(),
         })
     }
 
@@ -724,118 +734,6 @@ fn mask_word(text: &str, secret: &str) -> String {
     out
 }
 
+mod marker;
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn addresses_parse() {
-        assert_eq!(parse_address("runs/store").unwrap(), Location::Local(PathBuf::from("runs/store")));
-        assert_eq!(parse_address("file:///tmp/s").unwrap(), Location::Local(PathBuf::from("/tmp/s")));
-        assert_eq!(parse_address("file://localhost/tmp/s").unwrap(), Location::Local(PathBuf::from("/tmp/s")));
-        assert_eq!(parse_address("memory://").unwrap(), Location::Memory);
-        assert_eq!(
-            parse_address("s3://fleet/lab/a/").unwrap(),
-            Location::S3 { bucket: "fleet".into(), prefix: "lab/a".into() }
-        );
-        assert_eq!(
-            parse_address("s3://fleet").unwrap(),
-            Location::S3 { bucket: "fleet".into(), prefix: String::new() }
-        );
-    }
-
-    #[test]
-    fn bad_addresses_are_refused_without_their_credentials() {
-        for (url, needle) in [
-            ("", "empty"),
-            ("http://host/x", "use a folder, file://, s3:// or memory://"),
-            ("gs://bucket/x", "use a folder"),
-            ("file://relative/x", "absolute path"),
-            ("memory://x", "memory://"),
-            ("s3://", "invalid bucket name"),
-            ("s3://Bad_Bucket/x", "invalid bucket name"),
-            ("s3://b/x", "invalid bucket name"),
-            ("s3://fleet/a//b", "segment \"\""),
-            ("s3://fleet/a/../b", "segment \"..\""),
-            ("s3://fleet/a?x=1", "no query"),
-            ("s3://host:9000/fleet", "AWS_ENDPOINT_URL"),
-        ] {
-            let error = parse_address(url).unwrap_err().to_string();
-            assert!(error.contains(needle), "{url}: {error}");
-        }
-        let error = parse_address("s3://AKIDSECRET:hunter2@fleet/lab").unwrap_err().to_string();
-        assert!(error.contains("AWS_ACCESS_KEY_ID"), "{error}");
-        assert!(!error.contains("hunter2") && !error.contains("AKIDSECRET"), "{error}");
-        assert!(error.contains("s3://***@fleet/lab"), "{error}");
-    }
-
-    #[test]
-    fn a_nested_error_names_its_kind_once() {
-        #[derive(Debug)]
-        struct Nested(&'static str, Option<Box<Nested>>);
-        impl fmt::Display for Nested {
-            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-                f.write_str(self.0)
-            }
-        }
-        impl std::error::Error for Nested {
-            fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
-                self.1.as_deref().map(|e| e as &(dyn std::error::Error + 'static))
-            }
-        }
-        let error = Nested(
-            "Generic S3 error: request failed",
-            Some(Box::new(Nested("Generic S3 error: connection refused", None))),
-        );
-        assert_eq!(error_chain(&error), "Generic S3 error: request failed: connection refused");
-    }
-
-    #[test]
-    fn mistyped_urls_are_not_folders() {
-        for url in ["s3:/fleet/lab", "file:x", "s3//fleet/lab", "S3:fleet", "memory:"] {
-            let error = parse_address(url).unwrap_err().to_string();
-            assert!(error.contains("a malformed URL"), "{url}: {error}");
-        }
-        assert_eq!(parse_address("s3x/lab").unwrap(), Location::Local(PathBuf::from("s3x/lab")));
-        assert!(is_folder_marker("") && is_folder_marker("lab2/") && !is_folder_marker("store.json"));
-    }
-
-    #[test]
-    fn masking_touches_only_the_credentials() {
-        let secrets = vec!["a".to_string(), "hunter2pass".to_string()];
-        let text = "error sending request for url (http://AKIDUSER:hunter2pass@127.0.0.1:1/lab/x): key a after lab";
-        let masked = mask(text, &secrets);
-        assert_eq!(masked, "error sending request for url (http://***@127.0.0.1:1/lab/x): key *** after lab");
-        let settings =
-            S3Settings { endpoint: Some("http://AKIDUSER:hunter2pass@127.0.0.1:1".into()), ..S3Settings::default() };
-        assert_eq!(settings.secrets(), ["AKIDUSER", "hunter2pass"]);
-        assert!(!format!("{settings:?}").contains("hunter2pass"));
-    }
-
-    #[test]
-    fn reasons_are_one_short_line_without_secrets() {
-        let text = "Generic S3 error: Error performing PUT http://h/b/k in 2ms - Server returned non-2xx status code: \
-                    403 Forbidden: <?xml version=\"1.0\"?>\n<Error><Code>InvalidAccessKeyId</Code>\n<Message>The key \
-                    AKIAEXAMPLE does not exist</Message><AWSAccessKeyId>AKIAEXAMPLE</AWSAccessKeyId></Error>";
-        let reason = short_reason(text, &["AKIAEXAMPLE".to_string()]);
-        assert_eq!(reason, "403 Forbidden: InvalidAccessKeyId: The key *** does not exist");
-        let long = "word\n".repeat(500);
-        let reason = short_reason(&long, &[]);
-        assert!(!reason.contains('\n') && reason.chars().count() == MAX_REASON_CHARS + 3, "{reason}");
-    }
-
-    #[test]
-    fn settings_debug_hides_secrets() {
-        let settings = S3Settings {
-            access_key_id: Some("AKIAEXAMPLE".into()),
-            secret_access_key: Some("hunter2".into()),
-            session_token: Some("tok".into()),
-            region: Some("eu-west-1".into()),
-            endpoint: None,
-            allow_http: false,
-        };
-        let debug = format!("{settings:?}");
-        assert!(!debug.contains("AKIAEXAMPLE") && !debug.contains("hunter2") && !debug.contains("tok\""), "{debug}");
-        assert!(debug.contains("eu-west-1"), "{debug}");
-    }
-}
+mod tests;
