@@ -217,29 +217,57 @@ pub struct UploadRecord {
     pub sha256: String,
     /// Whether this upload wrote it (`false`: it was there already).
     pub new: bool,
-    /// The robot its lineage records, if any.
+    /// The robot the stored copy's lineage records, if any (when it was there already: that
+    /// copy's, which the store keeps).
     pub robot: Option<String>,
+    /// The robot this upload's model records, when it is not the stored copy's.
+    pub robot_not_recorded: Option<String>,
+    /// Why the store's copy was replaced (it was damaged), if it was.
+    pub repaired: Option<String>,
+    /// Whether the evolver's refusal of the private was lifted.
+    pub lifted: bool,
 }
 
 impl UploadRecord {
     /// The record of `outcome`, the upload of `model` from `file`.
     pub fn new(file: &Path, model: &ModelFile, outcome: UploadOutcome) -> UploadRecord {
+        let asked = model.meta.provenance.private().and_then(|private| private.robot.clone());
+        let robot = if outcome.new { asked.clone() } else { outcome.stored_robot };
         UploadRecord {
             file: file.display().to_string(),
             key: outcome.key.to_string(),
             sha256: outcome.sha256,
             new: outcome.new,
-            robot: model.meta.provenance.private().and_then(|private| private.robot.clone()),
+            robot_not_recorded: asked.filter(|asked| robot.as_ref() != Some(asked)),
+            robot,
+            repaired: outcome.repaired,
+            lifted: outcome.lifted,
         }
     }
 
-    /// `runs/a.st: privates/<sha256>.st (new)`, or `(already there)`.
+    /// `runs/a.st: privates/<sha256>.st (new)`, or `(already there)`, with the robot the
+    /// stored copy records, a replaced damaged copy and a lifted refusal.
     pub fn line(&self) -> String {
-        let state = if self.new { "new" } else { "already there" };
-        match &self.robot {
-            Some(robot) => format!("{}: {} ({state}, robot {robot})", self.file, self.key),
-            None => format!("{}: {} ({state})", self.file, self.key),
+        let mut words = vec![match (&self.repaired, self.new) {
+            (Some(reason), _) => format!("new: replaced a damaged copy ({reason})"),
+            (None, true) => "new".to_string(),
+            (None, false) => "already there".to_string(),
+        }];
+        match (&self.robot, self.new) {
+            (Some(robot), true) => words.push(format!("robot {robot}")),
+            (Some(robot), false) => words.push(format!("the stored copy's robot {robot}")),
+            (None, false) if self.robot_not_recorded.is_some() => {
+                words.push("the stored copy records no robot".to_string());
+            }
+            (None, _) => {}
         }
+        if let Some(asked) = &self.robot_not_recorded {
+            words.push(format!("robot {asked} not recorded: the store keeps the first copy"));
+        }
+        if self.lifted {
+            words.push("its refusal lifted: the evolver judges it again".to_string());
+        }
+        format!("{}: {} ({})", self.file, self.key, words.join(", "))
     }
 }
 

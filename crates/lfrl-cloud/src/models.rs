@@ -209,15 +209,23 @@ impl Store {
         if is_shared(model) {
             return Err(Error::Refused("a shared model (kind = shared): upload is for private models".to_string()));
         }
-        if let Some(reference) = self.reference()?
-            && model.check_compatible(&reference.obs, &reference.actions).is_err()
-        {
-            return Err(Error::Refused(format!(
-                "its observations or actions differ from the store's: it has {}; {} has {}",
-                lfrl_rl::describe_spec(&model.meta.obs, &model.meta.actions),
-                reference.key,
-                lfrl_rl::describe_spec(&reference.obs, &reference.actions)
-            )));
+        self.check_spec(&StoreSpec::of(model))
+    }
+
+    /// Refuse, with [`Error::Refused`], models of `spec` when the store's models have another:
+    /// the spec `store.json` records, else (a store made before it was recorded) the latest
+    /// generation's or the first private's. `lfrl train --upload` asks this before training.
+    pub fn check_spec(&self, spec: &StoreSpec) -> Result<()> {
+        if let Some(reference) = self.reference()? {
+            let recorded = StoreSpec { obs: reference.obs, actions: reference.actions };
+            if !spec.matches(&recorded) {
+                return Err(Error::Refused(format!(
+                    "its observations or actions differ from the store's: it has {}; {} has {}",
+                    lfrl_rl::describe_spec(&spec.obs, &spec.actions),
+                    reference.key,
+                    lfrl_rl::describe_spec(&recorded.obs, &recorded.actions)
+                )));
+            }
         }
         Ok(())
     }

@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context, Result};
-use lfrl_cloud::{Evolution, EvolveConfig, GenerationEvaluation, PutOutcome, Store, StoreState, evolve};
+use lfrl_cloud::{Damaged, Evolution, EvolveConfig, Evolver, GenerationEvaluation, PutOutcome, Store, StoreState};
 use lfrl_fusion::{FusionConfig, NoObserver};
 use lfrl_rl::EvalConfig;
 use lfrl_sim::{ArenaSpec, SimConfig};
@@ -30,8 +30,20 @@ enum Command {
     /// Algorithm 1's loop: check the store every --every and evolve when enough privates wait.
     Run(RunArgs),
     /// Generations with their inputs and fits, their stored evaluations, pending privates,
-    /// refused privates.
+    /// refused privates, damaged objects.
     Status(StatusArgs),
+    /// Make a store and fix its observation and action spec (store.json, create-only): the
+    /// default simulator's, or a model's. Without it the first upload fixes it.
+    Init(InitArgs),
+}
+
+#[derive(clap::Args)]
+struct InitArgs {
+    #[arg(long, value_name = "URL", help = STORE_HELP)]
+    store: String,
+    /// Take the spec of this model file instead of the default simulator's.
+    #[arg(long, value_name = "MODEL.st")]
+    like: Option<std::path::PathBuf>,
 }
 
 /// What `evolve` and `run` share.
@@ -122,7 +134,39 @@ pub fn run(args: Args) -> Result<()> {
             let store = Store::open(&args.store)?;
             status(&store, args.json.json)
         }
+        Command::Init(args) => init(&args),
     }
+}
+
+/// `cloud init`: write store.json with the spec, create-only.
+fn init(args: &InitArgs) -> Result<()> {
+    let spec = match &args.like {
+        Some(file) => {
+            let bytes = lfrl_sim::read_capped(file, lfrl_rl::MAX_MODEL_FILE_BYTES, "a model file")
+                .with_context(|| format!("--like {}", file.display()))?;
+            let model = lfrl_rl::ModelFile::from_bytes(&bytes).with_context(|| format!("--like {}", file.display()))?;
+            lfrl_cloud::StoreSpec::of(&model)
+        }
+        None => {
+            let sim = SimConfig::default();
+            lfrl_cloud::StoreSpec { obs: lfrl_rl::obs_spec(&sim), actions: lfrl_rl::action_spec() }
+        }
+    };
+    crate::store_input::check_lasting("--store", &args.store)?;
+    let store = Store::open_or_create(&args.store)?;
+    let outcome = store.init(&spec)?;
+    let described = lfrl_rl::describe_spec(&spec.obs, &spec.actions);
+    match (outcome, store.spec()) {
+        (PutOutcome::Created, _) => println!("store {}: made, for models of {described}", store.url()),
+        (PutOutcome::AlreadyExists, Some(_)) => {
+            println!("store {}: already a store for models of {described}", store.url());
+        }
+        (PutOutcome::AlreadyExists, None) => println!(
+            "store {}: already a store, made before its spec was recorded: its models are checked against its latest generation",
+            store.url()
+        ),
+    }
+    Ok(())
 }
 
 fn parse_duration(text: &str) -> Result<Duration, String> {
@@ -216,10 +260,13 @@ fn run_evolve(store: &Store, config: &EvolveConfig, eval: Option<&EvalPlan>, jso
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     let plain = crate::observer::plain_progress(quiet || json).then(std::time::Instant::now);
-    let evolution = evolve(store, config, &mut BarObserver { bar: bar.clone(), plain });
+    let evolution = Evolver::new(store, config.clone()).evolve(&mut BarObserver { bar: bar.clone(), plain });
     bar.finish_and_clear();
     let evolution = evolution?;
     if !json {
+        for damaged in &evolution.damaged {
+            eprintln!("warning: damaged {}: {}", damaged.key, damaged.reason);
+        }
         for refused in &evolution.refused {
             eprintln!("warning: refused privates/{}.st: {}", refused.sha256, refused.reason);
         }
@@ -255,8 +302,10 @@ fn evolution_line(evolution: &Evolution, min_privates: usize) -> String {
         Some(p) => {
             let fit = &p.report.fit;
             let from = p.previous.map_or("as the first generation".to_string(), |g| format!("onto {g}G"));
+            let retried =
+                if p.retried { " (the fusion of an earlier check, whose publish failed, written again)" } else { "" };
             format!(
-                "published {}G ({}): fused {} of {} pending {from}, fit r2 {:.3} agreement {:.1}%, {} refused, {:.1} s",
+                "published {}G ({}){retried}: fused {} of {} pending {from}, fit r2 {:.3} agreement {:.1}%, {} refused, {:.1} s",
                 p.generation,
                 p.key,
                 p.fused.len(),
@@ -268,8 +317,17 @@ fn evolution_line(evolution: &Evolution, min_privates: usize) -> String {
             )
         }
         None if evolution.lost_races > 0 => format!(
-            "latest {latest}: another evolver published first {} times; {} pending, {:.1} s",
-            evolution.lost_races, evolution.pending, evolution.seconds
+            "latest {latest}: lost {}: another evolver published it first ({} times), nothing written by this one; {} pending, {:.1} s",
+            evolution.lost_to.map_or("the generation".to_string(), |g| format!("{g}G")),
+            evolution.lost_races,
+            evolution.pending,
+            evolution.seconds
+        ),
+        None if !evolution.refused.is_empty() && evolution.pending >= min_privates => format!(
+            "latest {latest}: nothing evolved: {} pending, {} refused (see the warnings), none left to fuse, {:.1} s",
+            evolution.pending,
+            evolution.refused.len(),
+            evolution.seconds
         ),
         None => format!(
             "latest {latest}: {} pending (evolving needs {min_privates}), {} refused, {:.1} s",
@@ -289,6 +347,7 @@ fn evolution_json(store: &Store, evolution: &Evolution) -> serde_json::Value {
             "previous": p.previous,
             "fused": p.fused,
             "created": p.created,
+            "retried": p.retried,
             "fit": p.report.fit,
             "inputs": p.report.inputs,
             "fusion_seconds": p.report.seconds,
@@ -304,6 +363,8 @@ fn evolution_json(store: &Store, evolution: &Evolution) -> serde_json::Value {
         "pending": evolution.pending,
         "refused": refused,
         "lost_races": evolution.lost_races,
+        "lost_to": evolution.lost_to,
+        "damaged": damaged_json(&evolution.damaged),
         "seconds": evolution.seconds,
     })
 }
@@ -331,11 +392,13 @@ fn run_loop(store: &Store, config: &EvolveConfig, eval: Option<&EvalPlan>, args:
     );
     let mut published = 0u64;
     let mut check = 0u64;
+    // Keeps a fusion whose publish failed, to write it again at the next check.
+    let mut evolver = Evolver::new(store, config.clone());
     while !stopped() {
         check += 1;
         let started = Instant::now();
         // A failed check (the store unreachable for a moment) is logged; the loop goes on.
-        match evolve(store, config, &mut NoObserver) {
+        match evolver.evolve(&mut NoObserver) {
             Ok(evolution) => {
                 published += u64::from(evolution.published.is_some());
                 // A failed evaluation is logged too; the generation stays published.
@@ -352,6 +415,9 @@ fn run_loop(store: &Store, config: &EvolveConfig, eval: Option<&EvalPlan>, args:
                     }
                     println!("{}", serde_json::to_string(&value)?);
                 } else {
+                    for damaged in &evolution.damaged {
+                        println!("{time} check {check}: damaged {}: {}", damaged.key, damaged.reason);
+                    }
                     for refused in &evolution.refused {
                         println!("{time} check {check}: refused privates/{}.st: {}", refused.sha256, refused.reason);
                     }
@@ -367,7 +433,10 @@ fn run_loop(store: &Store, config: &EvolveConfig, eval: Option<&EvalPlan>, args:
             }
             Err(error) => {
                 let time = humantime::format_rfc3339_seconds(SystemTime::now());
-                eprintln!("{time} check {check}: error: {error}");
+                let kept = evolver
+                    .unpublished()
+                    .map_or(String::new(), |g| format!(" (the fused {g}G is kept: the next check writes it again)"));
+                eprintln!("{time} check {check}: error: {error}{kept}");
             }
         }
         if args.generations.is_some_and(|n| published >= n) {
@@ -387,18 +456,25 @@ fn run_loop(store: &Store, config: &EvolveConfig, eval: Option<&EvalPlan>, args:
 
 fn status(store: &Store, json: bool) -> Result<()> {
     let state = StoreState::read(store)?;
-    // A corrupt evaluation record is shown, and the rest of the status still is.
-    let evaluations = store.evaluations();
+    // A damaged evaluation record is listed, and the rest of the status still is.
+    let evaluations = store.read_evaluations().map(|(evaluations, damaged)| (held(&state, evaluations), damaged));
     if json {
         println!("{}", serde_json::to_string_pretty(&status_json(store, &state, &evaluations))?);
         return Ok(());
     }
     let time = |t: SystemTime| humantime::format_rfc3339_seconds(t).to_string();
     let pending: Vec<_> = state.pending().collect();
+    let damaged_generations = match state.unreadable.as_slice() {
+        [] => String::new(),
+        unreadable => {
+            let names: Vec<String> = unreadable.iter().map(|(g, _)| format!("{g}G")).collect();
+            format!(", {} damaged: {}", unreadable.len(), names.join(", "))
+        }
+    };
     println!(
-        "store {}: {} generations (latest {}), {} privates, {} pending, {} refused",
+        "store {}: {} generations (latest {}{damaged_generations}), {} privates, {} pending, {} refused",
         store.url(),
-        state.generations.len(),
+        state.generations.len() + state.unreadable.len(),
         state.latest_number().map_or("none".to_string(), |g| format!("{g}G")),
         state.privates.len(),
         pending.len(),
@@ -425,10 +501,43 @@ fn status(store: &Store, json: bool) -> Result<()> {
         }
     }
     for (generation, reason) in &state.unreadable {
-        println!("{generation:>3}G  unreadable: {reason}");
+        let lineage = if state.unknown_lineage.contains(generation) {
+            "what it fused is unknown (no lineage record)"
+        } else {
+            "its privates are known from lineage/"
+        };
+        println!("{generation:>3}G  damaged: {reason}; {lineage}");
     }
-    match &evaluations {
-        Ok(evaluations) if !evaluations.is_empty() => {
+    print_evaluations(&evaluations);
+    print_privates(&state, &pending);
+    let mut damaged = state.damaged.clone();
+    if let Ok((_, evals)) = &evaluations {
+        damaged.extend(evals.iter().cloned());
+    }
+    if !damaged.is_empty() {
+        println!();
+        println!("damaged (listed, not used; a good write replaces them):");
+        for d in &damaged {
+            println!("  {}  {}", d.key, d.reason);
+        }
+    }
+    Ok(())
+}
+
+/// The evaluations of the generations the store holds (an evaluation of another model under a
+/// generation's number, left before it was published, is not this generation's).
+fn held(state: &StoreState, evaluations: Vec<GenerationEvaluation>) -> Vec<GenerationEvaluation> {
+    evaluations
+        .into_iter()
+        .filter(|e| state.generations.iter().any(|g| g.generation == e.generation && g.sha256 == e.sha256))
+        .collect()
+}
+
+type Evaluations = lfrl_cloud::Result<(Vec<GenerationEvaluation>, Vec<Damaged>)>;
+
+fn print_evaluations(evaluations: &Evaluations) {
+    match evaluations {
+        Ok((evaluations, _)) if !evaluations.is_empty() => {
             println!();
             println!("evaluations (greedy, without further training; evals/):");
             println!(
@@ -458,10 +567,14 @@ fn status(store: &Store, json: bool) -> Result<()> {
             println!("evaluations unreadable: {error}");
         }
     }
+}
+
+fn print_privates(state: &StoreState, pending: &[&lfrl_cloud::PrivateInfo]) {
+    let time = |t: SystemTime| humantime::format_rfc3339_seconds(t).to_string();
     if !pending.is_empty() {
         println!();
         println!("pending (fused by the next evolution):");
-        for p in &pending {
+        for p in pending {
             println!("  {}  uploaded {}  {} bytes", p.key, time(p.uploaded), p.size);
         }
     }
@@ -472,7 +585,10 @@ fn status(store: &Store, json: bool) -> Result<()> {
             println!("  {}  {}  {}", r.key, time(r.time), r.reason);
         }
     }
-    Ok(())
+}
+
+fn damaged_json(damaged: &[Damaged]) -> Vec<serde_json::Value> {
+    damaged.iter().map(|d| serde_json::json!({ "key": d.key, "reason": d.reason })).collect()
 }
 
 /// A generation's inputs in a few words: `env1:1fd04f7c env2:6255e6f8 onto 1G`, or counts per
@@ -494,11 +610,7 @@ fn inputs_summary(inputs: &[lfrl_rl::FusedInput]) -> String {
     words.join(" ")
 }
 
-fn status_json(
-    store: &Store,
-    state: &StoreState,
-    evaluations: &lfrl_cloud::Result<Vec<GenerationEvaluation>>,
-) -> serde_json::Value {
+fn status_json(store: &Store, state: &StoreState, evaluations: &Evaluations) -> serde_json::Value {
     let time = |t: SystemTime| humantime::format_rfc3339_seconds(t).to_string();
     let generations: Vec<serde_json::Value> = state
         .generations
@@ -520,7 +632,11 @@ fn status_json(
     let unreadable: Vec<serde_json::Value> = state
         .unreadable
         .iter()
-        .map(|(generation, reason)| serde_json::json!({ "generation": generation, "reason": reason }))
+        .map(|(generation, reason)| {
+            serde_json::json!({
+                "generation": generation, "reason": reason, "lineage_known": !state.unknown_lineage.contains(generation),
+            })
+        })
         .collect();
     let privates = |filter: &dyn Fn(&lfrl_cloud::PrivateInfo) -> bool| -> Vec<serde_json::Value> {
         state
@@ -539,8 +655,12 @@ fn status_json(
         .iter()
         .map(|r| serde_json::json!({ "sha256": r.sha256, "key": r.key, "reason": r.reason, "time": time(r.time) }))
         .collect();
+    let mut damaged = state.damaged.clone();
+    if let Ok((_, evals)) = evaluations {
+        damaged.extend(evals.iter().cloned());
+    }
     let (evaluations, evaluations_error) = match evaluations {
-        Ok(evaluations) => (serde_json::to_value(evaluations).expect("evaluations serialize"), None),
+        Ok((evaluations, _)) => (serde_json::to_value(evaluations).expect("evaluations serialize"), None),
         Err(error) => (serde_json::Value::Array(Vec::new()), Some(error.to_string())),
     };
     serde_json::json!({
@@ -554,5 +674,6 @@ fn status_json(
         "refused": refused,
         "evaluations": evaluations,
         "evaluations_error": evaluations_error,
+        "damaged": damaged_json(&damaged),
     })
 }

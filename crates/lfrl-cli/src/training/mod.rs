@@ -165,6 +165,16 @@ impl Job {
         }
         let upload_url = upload.clone();
         let upload = upload.as_deref().map(Store::open_or_create).transpose()?;
+        if let Some(store) = &upload {
+            // A model of another spec would be refused after training: refuse it before step 0.
+            let spec = lfrl_cloud::StoreSpec { obs: lfrl_rl::obs_spec(&config.sim), actions: lfrl_rl::action_spec() };
+            store.check_spec(&spec).map_err(|error| match error {
+                lfrl_cloud::Error::Refused(reason) => {
+                    anyhow::anyhow!("--upload {}: the trained models would be refused: {reason}", store.url())
+                }
+                other => other.into(),
+            })?;
+        }
         let robot = robot.clone();
         let mcap_every = mcap.map_or(1, |plan| plan.every);
         Ok(Job {

@@ -24,6 +24,17 @@ impl StoreSpec {
     pub fn of(model: &lfrl_rl::ModelFile) -> StoreSpec {
         StoreSpec { obs: model.meta.obs.clone(), actions: model.meta.actions.clone() }
     }
+
+    /// Whether models of the two specs fit each other: the same inputs (count, beams, laser
+    /// range, layout) and actions; the input scaling is each model's own.
+    pub fn matches(&self, other: &StoreSpec) -> bool {
+        let (a, b) = (&self.obs, &other.obs);
+        a.n_inputs == b.n_inputs
+            && a.beams == b.beams
+            && a.range_max == b.range_max
+            && a.layout == b.layout
+            && self.actions == other.actions
+    }
 }
 
 /// The marker object's contents: `{"format":"lfrl-store","version":1}` and, since the spec is
@@ -70,7 +81,7 @@ impl Store {
     pub fn init(&self, spec: &StoreSpec) -> Result<PutOutcome> {
         let outcome = self.ensure_marker(Some(spec))?;
         match self.spec() {
-            Some(recorded) if recorded != *spec => Err(Error::Refused(format!(
+            Some(recorded) if !recorded.matches(spec) => Err(Error::Refused(format!(
                 "the store's {MARKER_KEY} records {}, not {}",
                 lfrl_rl::describe_spec(&recorded.obs, &recorded.actions),
                 lfrl_rl::describe_spec(&spec.obs, &spec.actions)

@@ -32,7 +32,11 @@ pub fn the_marker_is_written_with_the_first_object(backend: &Backend) {
     assert_eq!(Key::marker().as_str(), MARKER_KEY);
     store.upload_private_model(&private(1)).unwrap();
     let marker: serde_json::Value = serde_json::from_slice(&store.get(&Key::marker(), 4096).unwrap()).unwrap();
-    assert_eq!(marker, serde_json::json!({"format": "lfrl-store", "version": 1}));
+    assert_eq!((&marker["format"], &marker["version"]), (&serde_json::json!("lfrl-store"), &serde_json::json!(1)));
+    // The first model's spec, fixed with the marker.
+    assert_eq!(marker["obs_spec"], serde_json::to_value(&private(1).meta.obs).unwrap());
+    assert_eq!(marker["action_spec"], serde_json::to_value(&private(1).meta.actions).unwrap());
+    assert_eq!(backend.reopen().spec(), Some(lfrl_cloud::StoreSpec::of(&private(1))));
     // Reopened, the store has its model.
     assert_eq!(backend.reopen().privates().unwrap(), vec![private(1).tensor_sha256()]);
 }
@@ -133,12 +137,25 @@ pub fn uploads_are_refused_before_anything_is_written(backend: &Backend) {
     assert_eq!(store.privates().unwrap().len(), 1);
 }
 
+/// The first writer's spec is the store's, in store.json; in a store made before the spec was
+/// recorded there (its marker has none), the latest generation's.
 pub fn the_latest_generation_is_the_spec_reference(backend: &Backend) {
     let store = &backend.store;
     let mut generation = shared(1, 9);
     generation.meta.actions.linear_velocity = 0.3;
     store.put_generation(1, &generation.to_bytes().unwrap()).unwrap();
     let error = store.upload_private_model(&private(1)).unwrap_err().to_string();
+    assert!(error.contains("store.json has") && error.contains("v = 0.3 m/s"), "{error}");
+
+    if backend.url() == "memory://" {
+        return; // each opening is a new store: no older store to reopen
+    }
+    let old = backend.reopen();
+    old.delete(&Key::marker()).unwrap();
+    old.put_create(&Key::marker(), br#"{"format":"lfrl-store","version":1}"#.to_vec()).unwrap();
+    let old = backend.reopen();
+    assert_eq!(old.spec(), None);
+    let error = old.upload_private_model(&private(1)).unwrap_err().to_string();
     assert!(error.contains("shared/000001.st has") && error.contains("v = 0.3 m/s"), "{error}");
 }
 

@@ -13,7 +13,8 @@ fn the_marker_is_a_file_in_the_folder() {
     store.upload_private_model(&private(1)).unwrap();
     let marker: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.path().join(MARKER_KEY)).unwrap()).unwrap();
-    assert_eq!(marker, serde_json::json!({"format": "lfrl-store", "version": 1}));
+    assert_eq!((&marker["format"], &marker["version"]), (&serde_json::json!("lfrl-store"), &serde_json::json!(1)));
+    assert!(marker["obs_spec"].is_object() && marker["action_spec"].is_object(), "{marker}");
 }
 
 #[test]

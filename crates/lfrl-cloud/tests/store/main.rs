@@ -1,6 +1,7 @@
 //! The store's tests: one conformance suite (`conformance`, `evolve`) run on every backend (a
 //! local folder, `memory://`, and S3 on a moto server and on a SeaweedFS server), as
-//! `object_store` runs one suite on each of its stores; then what only one backend has
+//! `object_store` runs one suite on each of its stores, and the fault suite (`faults`: each kind
+//! of object damaged in place); then what only one backend has
 //! (`folder`, `memory`, `s3`).
 //!
 //! The S3 runs need `moto_server` (`python3 -m pip install "moto[server]"`) and `weed`
@@ -14,6 +15,7 @@ mod seaweedfs;
 mod backend;
 mod conformance;
 mod evolve;
+mod faults;
 mod fixture;
 
 mod folder;
@@ -60,6 +62,14 @@ on_every_backend!(
     evolve::racing_evolvers_publish_each_generation_once_and_fuse_each_private_once,
     evolve::an_upload_during_a_fusion_lands_in_the_next_generation,
     evolve::visited_sampling_evolves_on_the_latest_generation_s_states,
+    faults::a_damaged_private_is_repaired_by_a_good_upload,
+    faults::a_damaged_generation_changes_nothing_fused,
+    faults::a_damaged_lineage_record_is_written_again,
+    faults::a_damaged_refusal_record_is_listed_and_written_again,
+    faults::a_damaged_evaluation_is_listed_and_replaced,
+    faults::a_damaged_store_spec_is_listed_and_written_again,
+    faults::the_first_writer_fixes_the_store_s_spec,
+    faults::the_loser_of_a_race_says_it_lost,
 );
 
 /// Evaluating needs no store: a model that does not fit the simulator is an error.
