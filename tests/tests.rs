@@ -10,6 +10,7 @@ mod evolve;
 mod experiments;
 mod fuse;
 mod hardening;
+mod hardening_store;
 mod house;
 mod live;
 mod mcap;

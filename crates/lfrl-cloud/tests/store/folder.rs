@@ -84,3 +84,114 @@ fn what_is_not_a_store_is_refused() {
     assert!(empty.privates().unwrap().is_empty() && empty.generations().unwrap().is_empty());
     assert!(empty.refused().unwrap().is_empty());
 }
+
+/// `mkfifo` at `path`.
+fn mkfifo(path: &std::path::Path) {
+    let status = std::process::Command::new("mkfifo").arg(path).status().unwrap();
+    assert!(status.success(), "mkfifo {}", path.display());
+}
+
+/// A FIFO or a folder where an object should be is reported as such at once, never opened
+/// (a FIFO would block the read, and the process at its exit) (issue 24, item 11).
+#[test]
+fn a_fifo_or_a_folder_where_an_object_should_be_is_reported() {
+    use std::time::{Duration, Instant};
+    let dir = tempfile::tempdir().unwrap();
+    mkfifo(&dir.path().join(MARKER_KEY));
+    let started = Instant::now();
+    let error = Store::open(dir.path().to_str().unwrap()).unwrap_err().to_string();
+    assert!(started.elapsed() < Duration::from_secs(5), "{:?}", started.elapsed());
+    assert!(error.contains("store.json is not an object but a FIFO"), "{error}");
+
+    let config = || lfrl_cloud::EvolveConfig {
+        min_privates: 1,
+        fusion: lfrl_fusion::FusionConfig { samples: 500, max_epochs: 1, patience: 0, ..Default::default() },
+        threads: 1,
+    };
+    for make in [mkfifo as fn(&std::path::Path), |p: &std::path::Path| std::fs::create_dir(p).unwrap()] {
+        let backend = Backend::folder();
+        let (root, store) = (std::path::Path::new(backend.url()), &backend.store);
+        for generation in [1, 2] {
+            store.put_generation(generation, &shared(generation, generation.into()).to_bytes().unwrap()).unwrap();
+        }
+        store.upload_private_model(&crate::fixture::trained_private(1)).unwrap();
+        make(&root.join("shared/000003.st"));
+        let started = Instant::now();
+        let state = lfrl_cloud::StoreState::read(store).unwrap();
+        assert_eq!(state.unreadable.len(), 1, "{:?}", state.unreadable);
+        assert_eq!(state.unreadable[0].0, 3);
+        assert!(state.unreadable[0].1.starts_with("not an object but a "), "{:?}", state.unreadable);
+        let error = lfrl_cloud::evolve(store, &config(), &mut lfrl_fusion::NoObserver).unwrap_err().to_string();
+        assert!(error.contains("shared/000003.st") && error.contains("not an object but a "), "{error}");
+        assert!(started.elapsed() < Duration::from_secs(5), "no fusion, no wait: {:?}", started.elapsed());
+        // A private's key: the upload says so instead of "already there".
+        let sha = private(9).tensor_sha256();
+        make(&root.join(format!("privates/{sha}.st")));
+        let error = store.upload_private_model(&private(9)).unwrap_err().to_string();
+        assert!(error.contains(&format!("privates/{sha}.st is not an object but a ")), "{error}");
+    }
+}
+
+/// A 600 MB sparse file where a generation should be is listed as damaged without being read
+/// (issue 24, item 10).
+#[test]
+fn a_huge_generation_is_listed_as_damaged_unread() {
+    let backend = Backend::folder();
+    let (root, store) = (std::path::Path::new(backend.url()), &backend.store);
+    for generation in [1, 2] {
+        store.put_generation(generation, &shared(generation, generation.into()).to_bytes().unwrap()).unwrap();
+    }
+    let file = std::fs::File::create(root.join("shared/000003.st")).unwrap();
+    file.set_len(600_000_000).unwrap();
+    let state = lfrl_cloud::StoreState::read(store).unwrap();
+    assert_eq!(state.generations.len(), 2);
+    assert_eq!(state.unreadable.len(), 1);
+    assert!(state.unreadable[0].1.contains("600000000 bytes, more than the"), "{:?}", state.unreadable);
+}
+
+/// Counts the epochs of the fusions it observes, and breaks the store's `shared/` (a file in
+/// its place) at the first one when asked.
+struct Breaker {
+    root: std::path::PathBuf,
+    epochs: usize,
+    break_at_first: bool,
+}
+
+impl lfrl_fusion::FusionObserver for Breaker {
+    fn on_epoch(&mut self, _epoch: usize, _train: f64, _val: f64) {
+        self.epochs += 1;
+        if self.break_at_first && self.epochs == 1 {
+            std::fs::write(self.root.join("shared"), b"in the way").unwrap();
+        }
+    }
+}
+
+/// A publish that fails after the fusion is written again by the evolver's next evolution with
+/// the fused bytes, without fusing again (issue 24, item 12).
+#[test]
+fn a_failed_publish_is_written_again_without_fusing_again() {
+    let backend = Backend::folder();
+    let (root, store) = (std::path::Path::new(backend.url()), &backend.store);
+    let sha = store.upload_private_model(&crate::fixture::trained_private(1)).unwrap().sha256;
+    let config = lfrl_cloud::EvolveConfig {
+        min_privates: 1,
+        fusion: lfrl_fusion::FusionConfig { samples: 500, max_epochs: 2, patience: 0, ..Default::default() },
+        threads: 1,
+    };
+    let mut evolver = lfrl_cloud::Evolver::new(store, config);
+    let mut breaker = Breaker { root: root.to_path_buf(), epochs: 0, break_at_first: true };
+    let error = evolver.evolve(&mut breaker).unwrap_err().to_string();
+    assert!(error.contains("cannot write shared/000001.st"), "{error}");
+    assert_eq!(evolver.unpublished(), Some(1));
+    assert!(store.generations().unwrap().is_empty());
+
+    std::fs::remove_file(root.join("shared")).unwrap();
+    let mut counter = Breaker { root: root.to_path_buf(), epochs: 0, break_at_first: false };
+    let evolution = evolver.evolve(&mut counter).unwrap();
+    let published = evolution.published.expect("1G written");
+    assert!(published.retried && published.created);
+    assert_eq!(counter.epochs, 0, "no second fusion");
+    assert_eq!(published.fused, vec![sha]);
+    assert_eq!(store.get_generation(1).unwrap().0, published.model);
+    assert_eq!(evolver.unpublished(), None);
+}
