@@ -254,8 +254,10 @@ impl UploadRecord {
             (None, false) => "already there".to_string(),
         }];
         match (&self.robot, self.new) {
-            (Some(robot), true) => words.push(format!("robot {robot}")),
-            (Some(robot), false) => words.push(format!("the stored copy's robot {robot}")),
+            (Some(robot), false) if self.robot_not_recorded.is_some() => {
+                words.push(format!("the stored copy's robot {robot}"));
+            }
+            (Some(robot), _) => words.push(format!("robot {robot}")),
             (None, false) if self.robot_not_recorded.is_some() => {
                 words.push("the stored copy records no robot".to_string());
             }
