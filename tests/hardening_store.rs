@@ -250,3 +250,65 @@ fn item_18_upload_names_the_stored_robot_evolve_says_why_nothing_evolved() {
     assert_eq!(status["pending"], serde_json::json!([]), "{status}");
     assert_eq!(status["unreadable"][0]["lineage_known"], true, "{status}");
 }
+
+/// CPU seconds process `pid` has used (Linux `/proc/<pid>/stat`, at 100 ticks a second).
+fn cpu_seconds(pid: &str) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let fields: Vec<&str> = stat.rsplit_once(')').map_or("", |(_, rest)| rest).split_whitespace().collect();
+    let ticks = |i: usize| fields.get(i).and_then(|f| f.parse::<f64>().ok()).unwrap_or(0.0);
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+#[test]
+fn item_12_a_failed_publish_is_written_again_and_not_fused_again() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let url = d.join("S").display().to_string();
+    ok(&["upload", &private_file(d, 1).0, "--store", &url], d);
+    let run = [
+        "cloud",
+        "run",
+        "--store",
+        &url,
+        "--every",
+        "1s",
+        "--generations",
+        "1",
+        "--samples",
+        "200000",
+        "--epochs",
+        "30",
+        "--threads",
+        "1",
+    ];
+    let (mut child, pid) = crate::util::spawn(&run, d);
+    let log = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+    let stderr = child.stderr.take().unwrap();
+    let lines = std::sync::Arc::clone(&log);
+    let reader = std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
+            let mut log = lines.lock().unwrap();
+            log.push_str(&line);
+            log.push('\n');
+        }
+    });
+    // Once the fusion runs, the store breaks (a file where `shared/` goes): its publish fails.
+    crate::util::wait_until(60, "the fusion starts", || cpu_seconds(&pid) > 1.0);
+    std::fs::write(d.join("S/shared"), b"in the way").unwrap();
+    crate::util::wait_until(60, "the publish fails and the fusion is kept", || {
+        log.lock().unwrap().contains("the fused 1G is kept: the next check writes it again")
+    });
+    std::fs::remove_file(d.join("S/shared")).unwrap();
+    let out = child.wait_with_output().unwrap();
+    reader.join().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", log.lock().unwrap());
+    assert!(
+        stdout.contains(
+            "published 1G (shared/000001.st) (the fusion of an earlier check, whose publish failed, written again)"
+        ),
+        "{stdout}"
+    );
+    assert_eq!(stdout.matches("published").count(), 1, "{stdout}");
+}

@@ -90,6 +90,7 @@ impl StoreState {
     /// readable lineage records, so one damaged object does not change it. Only a failing
     /// store (unreachable, a timeout) is an error.
     pub fn read(store: &Store) -> Result<StoreState> {
+        store.refresh_marker();
         let (generations, unreadable, latest_model) = read_generations(store)?;
         let (lineage, mut damaged) = store.read_lineage()?;
         let (refused, damaged_refusals) = store.read_refusals()?;

@@ -90,6 +90,15 @@ impl Store {
         }
     }
 
+    /// Read `store.json` again when it was not there as this handle opened it: another writer
+    /// may have made the store since (a long-running `cloud run` started on an empty store).
+    /// A failure leaves the state as it was: the readers that need the marker report it.
+    pub(crate) fn refresh_marker(&self) {
+        if !self.marker_state().present {
+            let _ = self.check_marker();
+        }
+    }
+
     pub(crate) fn marker_state(&self) -> MarkerState {
         self.inner.marker.lock().expect("marker state poisoned").clone()
     }
