@@ -312,3 +312,29 @@ fn item_12_a_failed_publish_is_written_again_and_not_fused_again() {
     );
     assert_eq!(stdout.matches("published").count(), 1, "{stdout}");
 }
+
+#[test]
+fn item_12_the_loser_of_an_evolver_race_does_not_say_it_published() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let url = d.join("S").display().to_string();
+    ok(&["upload", &private_file(d, 1).0, "--store", &url], d);
+    // Two evolvers at once on the same privates: the same fusion, the same bytes.
+    let evolve = ["cloud", "evolve", "--store", &url, "-q", "--samples", "50000", "--epochs", "10", "--threads", "1"];
+    let children: Vec<_> = (0..2).map(|_| crate::util::spawn(&evolve, d).0).collect();
+    let outputs: Vec<String> = children
+        .into_iter()
+        .map(|child| {
+            let out = child.wait_with_output().unwrap();
+            assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+            String::from_utf8(out.stdout).unwrap()
+        })
+        .collect();
+    let published: Vec<&String> = outputs.iter().filter(|o| o.starts_with("published 1G")).collect();
+    assert_eq!(published.len(), 1, "exactly one evolver published 1G: {outputs:?}");
+    let other = outputs.iter().find(|o| !o.starts_with("published")).unwrap();
+    assert!(
+        other.contains("lost 1G: another evolver published it first") || other.contains("0 pending"),
+        "the other lost the race or came after it: {other}"
+    );
+}
