@@ -317,9 +317,13 @@ fn evolution_line(evolution: &Evolution, min_privates: usize) -> String {
             )
         }
         None if evolution.lost_races > 0 => format!(
-            "latest {latest}: lost {}: another evolver published it first ({} times), nothing written by this one; {} pending, {:.1} s",
+            "latest {latest}: lost {}: another evolver published it first{}, nothing written by this one; {} pending, {:.1} s",
             evolution.lost_to.map_or("the generation".to_string(), |g| format!("{g}G")),
-            evolution.lost_races,
+            if evolution.lost_races > 1 {
+                format!(" ({} generations lost in a row)", evolution.lost_races)
+            } else {
+                String::new()
+            },
             evolution.pending,
             evolution.seconds
         ),
