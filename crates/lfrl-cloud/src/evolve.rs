@@ -1,8 +1,9 @@
 //! The cloud's side of the paper's Algorithm 1: read the store, fuse every pending private with
 //! the latest generation, publish the next generation create-only.
 //!
-//! A private is *pending* until a generation lists its hash in its lineage (`fused_from`) or the
-//! evolver has refused it (`refused/<sha256>.json`). Nothing is written before the new
+//! A private is *pending* until a readable generation lists its hash in its lineage
+//! (`fused_from`) or a readable lineage record `lineage/<NNNNNN>.json` does, or the evolver has
+//! refused it (`refused/<sha256>.json`; see [`StoreState`]). Nothing is written before the new
 //! generation is complete, so a killed evolver leaves the store as it was (refusal records
 //! aside, which are whole objects too). Of two evolvers publishing the same generation, one
 //! wins the create-only write; the other reads the store again and fuses what is still pending

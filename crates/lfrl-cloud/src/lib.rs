@@ -85,13 +85,18 @@
 //!   exists.
 //! - memory: the object is inserted under a lock, complete.
 //!
+//! A damaged object is replaced by removing it and writing the good one create-only: between
+//! the two, readers see no object (a pending private is then judged at the next evolution).
+//!
 //! # Time bounds
 //!
 //! Every operation gives up within [`OPERATION_TIMEOUT`] (15 s) with [`Error::Timeout`] or the
 //! backend's error: S3 requests have [`CONNECT_TIMEOUT`] to connect and [`REQUEST_TIMEOUT`] to
 //! finish, and at most [`MAX_RETRIES`] retries. S3 credentials are taken only from the settings
 //! (never from instance metadata or config files), so a missing credential is an immediate
-//! error, and they never appear in messages or `Debug` output.
+//! error, and they never appear in messages or `Debug` output. In a folder store, what stands
+//! at a key is looked at before it is opened: a FIFO (whose opening would block) or a folder is
+//! [`Error::NotAnObject`] at once.
 
 #![warn(missing_docs)]
 

@@ -121,10 +121,13 @@ impl Store {
     ///
     /// Refused with [`Error::Refused`], before anything is written: bytes that are not a model
     /// file (every value must be finite; at most [`MAX_MODEL_FILE_BYTES`]), a shared model
-    /// ([`is_shared`]), a model whose observations or actions differ from the store's models
-    /// (the latest generation's, or in a store without generations the first private that
-    /// loads). Idempotent: uploading a model whose tensors are there already writes nothing and
-    /// gives `new: false`.
+    /// ([`is_shared`]), a model whose observations or actions differ from the store's spec
+    /// ([`Store::check_spec`]; the first upload into an empty store fixes it in `store.json`,
+    /// create-only, so of two first uploads of different specs one is refused). Idempotent:
+    /// uploading a model whose tensors are there already writes nothing and gives `new: false`,
+    /// once the stored copy is checked (it loads and its tensors have the hash of its key); a
+    /// damaged copy is replaced (`repaired`). The evolver's refusal of a damaged copy, or of a
+    /// copy this upload wrote, is lifted (`lifted`).
     pub fn upload_private(&self, bytes: &[u8]) -> Result<UploadOutcome> {
         if bytes.len() as u64 > MAX_MODEL_FILE_BYTES {
             return Err(Error::Refused(format!(
