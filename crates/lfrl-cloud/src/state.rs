@@ -71,8 +71,8 @@ pub struct StoreState {
     /// Generations present but unreadable whose privates no lineage record lists: what they
     /// fused is unknown (a store made before lineage records, with a damaged generation).
     pub unknown_lineage: Vec<u32>,
-    /// Every other object that could not be read: refusal records, evaluations, lineage
-    /// records, and `store.json`'s spec.
+    /// Every other object that could not be read: refusal records, lineage records, and
+    /// `store.json`'s spec (evaluations are [`Store::read_evaluations`]'s).
     pub damaged: Vec<Damaged>,
     /// The lineage records that read, by generation.
     pub lineage: Vec<LineageRecord>,
@@ -158,10 +158,12 @@ impl StoreState {
     }
 }
 
+/// The generations that read, those that do not with the reason, and the latest readable model.
+type Generations = (Vec<GenerationInfo>, Vec<(u32, String)>, Option<ModelFile>);
+
 /// Every generation that reads with its lineage, those that do not with the reason, and the
 /// model of the latest readable one.
-#[allow(clippy::type_complexity)]
-fn read_generations(store: &Store) -> Result<(Vec<GenerationInfo>, Vec<(u32, String)>, Option<ModelFile>)> {
+fn read_generations(store: &Store) -> Result<Generations> {
     let mut generations = Vec::new();
     let mut unreadable = Vec::new();
     let mut latest_model = None;
@@ -188,7 +190,6 @@ fn read_generations(store: &Store) -> Result<(Vec<GenerationInfo>, Vec<(u32, Str
         }
     }
     unreadable.sort_by_key(|(generation, _)| *generation);
-    // The latest readable model is the latest generation's only if no higher one is unreadable.
     Ok((generations, unreadable, latest_model))
 }
 
