@@ -107,3 +107,124 @@ fn a_server_that_never_answers_fails_within_the_timeout() {
         assert!(error.starts_with("store s3://fleet/lab: cannot read store.json: "), "{error}");
     });
 }
+
+/// A TCP relay to an S3 server on a port of its own, that can be stopped (connections refused,
+/// open ones cut), as a server that goes down, and started again on the same port.
+struct Relay {
+    port: u16,
+    upstream: std::net::SocketAddr,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Relay {
+    fn start(port: u16, upstream: std::net::SocketAddr) -> Relay {
+        use std::sync::atomic::Ordering;
+        let listener = std::net::TcpListener::bind(("127.0.0.1", port)).unwrap();
+        listener.set_nonblocking(true).unwrap();
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = std::sync::Arc::clone(&stop);
+        let thread = std::thread::spawn(move || {
+            let mut pipes = Vec::new();
+            while !flag.load(Ordering::SeqCst) {
+                match listener.accept() {
+                    Ok((client, _)) => {
+                        let server = std::net::TcpStream::connect(upstream).unwrap();
+                        for (from, to) in [(&client, &server), (&server, &client)] {
+                            let (mut from, mut to) = (from.try_clone().unwrap(), to.try_clone().unwrap());
+                            from.set_nonblocking(false).unwrap();
+                            from.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
+                            let flag = std::sync::Arc::clone(&flag);
+                            pipes.push(std::thread::spawn(move || pipe(&mut from, &mut to, &flag)));
+                        }
+                    }
+                    Err(_) => std::thread::sleep(Duration::from_millis(10)),
+                }
+            }
+            pipes.into_iter().for_each(|p| p.join().unwrap());
+        });
+        Relay { port, upstream, stop, thread: Some(thread) }
+    }
+
+    /// Stop: the port refuses connections and open connections are closed.
+    fn stop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        if let Some(thread) = self.thread.take() {
+            thread.join().unwrap();
+        }
+    }
+}
+
+impl Drop for Relay {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// Copy `from` to `to` until either closes or `stop` is set, then close both.
+fn pipe(from: &mut std::net::TcpStream, to: &mut std::net::TcpStream, stop: &std::sync::atomic::AtomicBool) {
+    use std::io::{Read, Write};
+    let mut buffer = [0u8; 16 * 1024];
+    while !stop.load(std::sync::atomic::Ordering::SeqCst) {
+        match from.read(&mut buffer) {
+            Ok(0) => break,
+            Ok(n) if to.write_all(&buffer[..n]).is_ok() => {}
+            Ok(_) => break,
+            Err(error) if matches!(error.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
+            Err(_) => break,
+        }
+    }
+    let _ = from.shutdown(std::net::Shutdown::Both);
+    let _ = to.shutdown(std::net::Shutdown::Both);
+}
+
+/// Stops the relay at the first epoch of the fusion, and counts the epochs.
+struct StopAtFirstEpoch<'a> {
+    relay: Option<&'a mut Relay>,
+    epochs: usize,
+}
+
+impl lfrl_fusion::FusionObserver for StopAtFirstEpoch<'_> {
+    fn on_epoch(&mut self, _epoch: usize, _train: f64, _val: f64) {
+        self.epochs += 1;
+        if let Some(relay) = self.relay.take() {
+            relay.stop();
+        }
+    }
+}
+
+/// The S3 server stops during a fusion: the publish fails, and the evolver's next evolution,
+/// once the server is back, writes the fused bytes without fusing again (issue 24, item 12).
+#[test]
+fn a_publish_the_stopped_server_refused_is_written_again_without_fusing_again() {
+    let server = MotoServer::start();
+    server.create_bucket("fleet");
+    let upstream: std::net::SocketAddr =
+        server.endpoint().trim_start_matches("http://").parse().expect("moto's endpoint is 127.0.0.1:port");
+    let port = moto::free_port();
+    let mut relay = Relay::start(port, upstream);
+    let mut options = server.options();
+    options.s3.endpoint = Some(format!("http://127.0.0.1:{port}"));
+    let store = Store::open_with("s3://fleet/lab", &options).unwrap();
+    let sha = store.upload_private_model(&crate::fixture::trained_private(1)).unwrap().sha256;
+    let config = lfrl_cloud::EvolveConfig {
+        min_privates: 1,
+        fusion: lfrl_fusion::FusionConfig { samples: 500, max_epochs: 2, patience: 0, ..Default::default() },
+        threads: 1,
+    };
+    let mut evolver = lfrl_cloud::Evolver::new(&store, config);
+    let mut observer = StopAtFirstEpoch { relay: Some(&mut relay), epochs: 0 };
+    let started = Instant::now();
+    let error = evolver.evolve(&mut observer).unwrap_err().to_string();
+    assert!(error.contains("cannot write shared/000001.st"), "{error}");
+    assert!(started.elapsed() < Duration::from_secs(60), "{:?}", started.elapsed());
+    assert_eq!(evolver.unpublished(), Some(1));
+
+    let _back = Relay::start(relay.port, relay.upstream);
+    let mut counter = StopAtFirstEpoch { relay: None, epochs: 0 };
+    let published = evolver.evolve(&mut counter).unwrap().published.expect("1G written");
+    assert!(published.retried, "{published:?}");
+    assert_eq!(counter.epochs, 0, "no second fusion");
+    assert_eq!(published.fused, vec![sha]);
+    assert_eq!(store.get_generation(1).unwrap().0, published.model);
+}
