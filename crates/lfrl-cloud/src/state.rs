@@ -71,8 +71,8 @@ pub struct StoreState {
     /// Generations present but unreadable whose privates no lineage record lists: what they
     /// fused is unknown (a store made before lineage records, with a damaged generation).
     pub unknown_lineage: Vec<u32>,
-    /// Every other object that could not be read: refusal records, lineage records, and
-    /// `store.json`'s spec (evaluations are [`Store::read_evaluations`]'s).
+    /// Every other object that could not be read: refusal records, lineage records, what
+    /// stands at a private's key in a folder store and is no object, and `store.json`'s spec (evaluations are [`Store::read_evaluations`]'s).
     pub damaged: Vec<Damaged>,
     /// The lineage records that read, by generation.
     pub lineage: Vec<LineageRecord>,
@@ -95,6 +95,9 @@ impl StoreState {
         let (lineage, mut damaged) = store.read_lineage()?;
         let (refused, damaged_refusals) = store.read_refusals()?;
         damaged.extend(damaged_refusals);
+        for (key, kind) in store.non_objects(Area::Privates)? {
+            damaged.push(Damaged { key, reason: format!("not an object but {kind}") });
+        }
         if let Some(reason) = store.marker_damage() {
             damaged.push(Damaged { key: Key::marker().to_string(), reason });
         }

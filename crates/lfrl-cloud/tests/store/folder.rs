@@ -129,6 +129,8 @@ fn a_fifo_or_a_folder_where_an_object_should_be_is_reported() {
         make(&root.join(format!("privates/{sha}.st")));
         let error = store.upload_private_model(&private(9)).unwrap_err().to_string();
         assert!(error.contains(&format!("privates/{sha}.st is not an object but a ")), "{error}");
+        let damaged = lfrl_cloud::StoreState::read(store).unwrap().damaged;
+        assert!(damaged.iter().any(|d| d.key == format!("privates/{sha}.st")), "{damaged:?}");
     }
 }
 
