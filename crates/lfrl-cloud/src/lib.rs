@@ -52,13 +52,20 @@
 //!
 //! | key | what | written |
 //! |---|---|---|
-//! | `store.json` | marker `{"format":"lfrl-store","version":1}` | create-only, before the first other object |
-//! | `privates/<sha256>.st` | an uploaded private model, named by the SHA-256 of its tensor data ([`lfrl_rl::ModelFile::tensor_sha256`]) | create-only: a second upload of the same tensors writes nothing |
+//! | `store.json` | marker `{"format":"lfrl-store","version":1,"obs_spec":{..},"action_spec":{..}}`: the spec every model of the store has ([`StoreSpec`]; a store made before it was recorded has only `format` and `version`, and takes its latest generation's) | create-only, before the first other object ([`Store::init`], or the first upload or generation): the spec is fixed once; one whose spec does not read is written again by the next good upload |
+//! | `privates/<sha256>.st` | an uploaded private model, named by the SHA-256 of its tensor data ([`lfrl_rl::ModelFile::tensor_sha256`]) | create-only: a second upload of the same tensors writes nothing once it has checked the stored copy; a damaged copy is replaced |
 //! | `shared/<NNNNNN>.st` | the shared model of generation N, zero-padded to 6 digits (`000001.st` is 1G) | create-only: exactly one evolver wins a generation number; never overwritten |
-//! | `refused/<sha256>.json` | why the evolver refused the private `privates/<sha256>.st`: `{"key", "sha256", "reason", "time"}` (RFC 3339, UTC) | create-only |
+//! | `refused/<sha256>.json` | why the evolver refused the private `privates/<sha256>.st`: `{"key", "sha256", "reason", "time"}` (RFC 3339, UTC), and `"damaged": true` when the stored copy was damaged | create-only; removed by an upload that wrote the copy, or found the refusal of a damaged one; a damaged record is written again |
+//! | `lineage/<NNNNNN>.json` | the privates generation N fused ([`LineageRecord`]): `{"format":"lfrl-lineage", "generation", "key", "sha256", "previous", "privates"}` | create-only, right after the generation, by its evolver; any evolution writes a readable generation's missing record |
 //! | `evals/<NNNNNN>.json` | the greedy evaluation of generation N without further training ([`GenerationEvaluation`]): `{"format":"lfrl-eval", "generation", "key", "sha256", "time", "seconds", "results"}`, `results` holding one `lfrl eval --json` object per arena | create-only, only for a generation the store holds with that `sha256` |
 //!
-//! "Latest" is the highest generation present; there is no mutable pointer. Model files are
+//! "Latest" is the highest generation present; there is no mutable pointer. A private is fused
+//! when a readable generation's `fused_from` or a readable lineage record lists it, so one
+//! damaged object does not change which privates are fused ([`StoreState`]).
+//!
+//! Every object is read with a bound; one that does not read as what its key names, is larger,
+//! or (folder store) is not a regular file is listed as [`Damaged`], never fatal, and only a
+//! damaged object is ever removed ([`Store::delete`]), by the write that replaces it. Model files are
 //! the `.st` files of `lfrl_rl::ModelFile` (safetensors, readable by PyTorch).
 //!
 //! A location is a store when it holds `store.json` of format `lfrl-store` and version 1, or
@@ -78,34 +85,41 @@
 //!   exists.
 //! - memory: the object is inserted under a lock, complete.
 //!
+//! A damaged object is replaced by removing it and writing the good one create-only: between
+//! the two, readers see no object (a pending private is then judged at the next evolution).
+//!
 //! # Time bounds
 //!
 //! Every operation gives up within [`OPERATION_TIMEOUT`] (15 s) with [`Error::Timeout`] or the
 //! backend's error: S3 requests have [`CONNECT_TIMEOUT`] to connect and [`REQUEST_TIMEOUT`] to
 //! finish, and at most [`MAX_RETRIES`] retries. S3 credentials are taken only from the settings
 //! (never from instance metadata or config files), so a missing credential is an immediate
-//! error, and they never appear in messages or `Debug` output.
+//! error, and they never appear in messages or `Debug` output. In a folder store, what stands
+//! at a key is looked at before it is opened: a FIFO (whose opening would block) or a folder is
+//! [`Error::NotAnObject`] at once.
 
 #![warn(missing_docs)]
 
 pub use crate::error::{Error, Result};
 pub use crate::evaluations::{EVALUATION_FORMAT, GenerationEvaluation, evaluate_generation};
-pub use crate::evolve::{
-    Evolution, EvolveConfig, GenerationInfo, MAX_ATTEMPTS, PrivateInfo, Published, Refused, StoreState, evolve,
-};
+pub use crate::evolve::{Evolution, EvolveConfig, Evolver, MAX_ATTEMPTS, PUBLISH_TRIES, Published, Refused, evolve};
 pub use crate::layout::{
-    Area, GENERATION_DIGITS, Key, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256, is_sha256,
-    parse_evaluation_key, parse_private_key, parse_refused_key, parse_shared_key,
+    Area, GENERATION_DIGITS, Key, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256, is_layout_key, is_sha256,
+    parse_evaluation_key, parse_lineage_key, parse_private_key, parse_refused_key, parse_shared_key,
 };
-pub use crate::models::{Refusal, UploadOutcome, is_shared};
+pub use crate::lineage::{LINEAGE_FORMAT, LineageRecord};
+pub use crate::models::{Damaged, Refusal, UploadOutcome, is_shared};
+pub use crate::state::{GenerationInfo, PrivateInfo, StoreState};
 pub use crate::store::{
     CONNECT_TIMEOUT, MAX_RETRIES, OPERATION_TIMEOUT, ObjectInfo, OpenOptions, PutOutcome, REQUEST_TIMEOUT, S3Settings,
-    Store,
+    Store, StoreSpec,
 };
 
 mod error;
 mod evaluations;
 mod evolve;
 mod layout;
+mod lineage;
 mod models;
+mod state;
 mod store;
