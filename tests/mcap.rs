@@ -7,6 +7,7 @@ use std::path::Path;
 use serde_json::Value;
 
 use crate::util::{fails, lfrl, ok, write_random_model};
+use crate::viewer_schema;
 
 /// One message as read back: topic, log time, publish time, JSON body.
 struct Read {
@@ -18,10 +19,11 @@ struct Read {
 
 /// Every topic with its schema name: those of every file, then the two only training has
 /// (`/train`, `/eval`); the live view offers them all.
-pub const TOPICS: [(&str, &str); 10] = [
+pub const TOPICS: [(&str, &str); 11] = [
     ("/tf", "foxglove.FrameTransforms"),
     ("/scan", "foxglove.LaserScan"),
     ("/arena", "foxglove.SceneUpdate"),
+    ("/arena/static", "foxglove.SceneUpdate"),
     ("/robot/path", "foxglove.PosesInFrame"),
     ("/log", "foxglove.Log"),
     ("/q", "lfrl.Q"),
@@ -33,7 +35,7 @@ pub const TOPICS: [(&str, &str); 10] = [
 
 /// Every message of the file, in file order, checking each channel's schema and encodings.
 fn read_messages(bytes: &[u8]) -> Vec<Read> {
-    let want: BTreeMap<&str, &str> = TOPICS[..8].iter().copied().collect();
+    let want: BTreeMap<&str, &str> = TOPICS[..9].iter().copied().collect();
     let mut messages = Vec::new();
     for message in ::mcap::MessageStream::new(bytes).expect("an MCAP file") {
         let message = message.expect("a readable message");
@@ -71,7 +73,7 @@ fn check_times(messages: &[Read]) {
         let stamp = match m.topic.as_str() {
             "/tf" => Some(&m.body["transforms"][0]["timestamp"]),
             "/scan" | "/robot/path" | "/log" => Some(&m.body["timestamp"]),
-            "/arena" => Some(&m.body["entities"][0]["timestamp"]),
+            "/arena" | "/arena/static" => Some(&m.body["entities"][0]["timestamp"]),
             _ => None,
         };
         if let Some(stamp) = stamp {
@@ -79,6 +81,11 @@ fn check_times(messages: &[Read]) {
             assert_eq!(ns, m.log_time, "{} timestamp", m.topic);
         }
     }
+}
+
+/// The ids of a `SceneUpdate`'s entities.
+fn entity_ids(scene: &Value) -> Vec<&str> {
+    scene["entities"].as_array().unwrap().iter().map(|e| e["id"].as_str().unwrap()).collect()
 }
 
 fn f32s(value: &Value) -> Vec<f32> {
@@ -106,8 +113,9 @@ fn rollout_mcap_holds_what_rollout_prints() {
     assert_eq!(count(&messages, "/robot/path"), steps + 1);
     assert_eq!(count(&messages, "/q"), steps);
     assert_eq!(count(&messages, "/reward"), steps);
-    // The static shapes once, then goal and moving obstacles with every state.
-    assert_eq!(count(&messages, "/arena"), steps + 2);
+    // With every state: the walls and static obstacles, and the goal, moving obstacles and robot.
+    assert_eq!(count(&messages, "/arena"), steps + 1);
+    assert_eq!(count(&messages, "/arena/static"), steps + 1);
     assert_eq!(count(&messages, "/episode"), 1);
     check_times(&messages);
     let first = messages.first().unwrap().log_time;
@@ -138,10 +146,18 @@ fn rollout_mcap_holds_what_rollout_prints() {
     for (line, q) in lines[1..].iter().zip(bodies(&messages, "/q")) {
         assert_eq!(q["action"], line["action"]);
     }
-    // The walls get stable ids in the episode's first scene update.
-    let scene = bodies(&messages, "/arena").next().unwrap();
-    let ids: Vec<&str> = scene["entities"].as_array().unwrap().iter().map(|e| e["id"].as_str().unwrap()).collect();
-    assert!(ids.contains(&"wall/0") && ids.contains(&"obstacle/0") && ids.contains(&"robot"), "{ids:?}");
+    // The walls and obstacles with stable ids in every static update, the robot and the goal in
+    // every other.
+    for scene in bodies(&messages, "/arena/static") {
+        let ids = entity_ids(scene);
+        assert!(ids.contains(&"wall/3") && ids.contains(&"obstacle/0") && !ids.contains(&"robot"), "{ids:?}");
+    }
+    for scene in bodies(&messages, "/arena") {
+        let ids = entity_ids(scene);
+        assert!(ids.contains(&"robot") && ids.contains(&"goal") && !ids.contains(&"wall/0"), "{ids:?}");
+    }
+    // A rollout has no training run: no env_steps.
+    assert!(bodies(&messages, "/q").all(|q| q.get("env_steps").is_none()));
     let path = bodies(&messages, "/robot/path").last().unwrap();
     assert_eq!(path["poses"].as_array().unwrap().len(), steps + 1);
     let episode = bodies(&messages, "/episode").next().unwrap();
@@ -249,10 +265,29 @@ fn train_mcap_records_sampled_episodes_and_every_episode_s_numbers() {
     assert_eq!(count(&messages, "/tf") as u64, want + lengths.len().div_ceil(3) as u64 + u64::from(last_recorded));
     let train: Vec<u64> = bodies(&messages, "/train").map(|t| t["env_steps"].as_u64().unwrap()).collect();
     assert_eq!(train, [1000, 2000, 3000]);
-    // The clock runs over unrecorded episodes too: 0.2 s a step and a step between episodes.
-    let last_episode = messages.iter().rfind(|m| m.topic == "/episode").unwrap().log_time;
-    let total_steps: u64 = lengths.iter().sum::<u64>() + lengths.len() as u64 - 1;
-    assert_eq!(last_episode - messages[0].log_time, total_steps * 200_000_000);
+    // The recorded episodes play back to back, 0.2 s a step and a step between episodes; the
+    // unrecorded ones take no time.
+    let n_recorded = lengths.len().div_ceil(3) as u64 + u64::from(last_recorded);
+    let last = messages.last().unwrap().log_time;
+    assert_eq!(last - messages[0].log_time, (want + n_recorded - 1) * 200_000_000);
+    let states: Vec<u64> = messages.iter().filter(|m| m.topic == "/tf").map(|m| m.log_time).collect();
+    assert!(states.windows(2).all(|w| w[1] - w[0] == 200_000_000), "no gap between recorded states");
+    // Each recorded step says which step of training it is: episode k's steps follow the
+    // steps of the episodes before it.
+    let mut steps_of_recorded = Vec::new();
+    let mut done = 0;
+    for (k, length) in lengths.iter().chain([&cut]).enumerate() {
+        if k.is_multiple_of(3) {
+            steps_of_recorded.extend(done + 1..=done + length);
+        }
+        done += length;
+    }
+    let q_steps: Vec<u64> = bodies(&messages, "/q").map(|q| q["env_steps"].as_u64().unwrap()).collect();
+    assert_eq!(q_steps, steps_of_recorded);
+    let reward_steps: Vec<u64> = bodies(&messages, "/reward").map(|r| r["env_steps"].as_u64().unwrap()).collect();
+    assert_eq!(reward_steps, steps_of_recorded);
+    // The path with every state.
+    assert_eq!(count(&messages, "/robot/path"), count(&messages, "/tf"));
     // Recording changes nothing in the model.
     ok(&[&args[..], &["--run-dir", "plain"]].concat(), d);
     assert_eq!(std::fs::read(d.join("run/env1.st")).unwrap(), std::fs::read(d.join("plain/env1.st")).unwrap());
@@ -322,14 +357,19 @@ fn the_foxglove_layout_shows_topics_training_files_have() {
     let panels = layout["configById"].as_object().unwrap();
     let mut used = Vec::new();
     for (id, config) in panels {
-        for path in config["paths"].as_array().into_iter().flatten() {
+        for path in config["paths"].as_array().into_iter().chain([&vec![config["xAxisPath"].clone()]]).flatten() {
+            if path.is_null() {
+                continue;
+            }
             let value = path["value"].as_str().unwrap();
             let (topic, field) = value.split_once('.').unwrap();
             used.push(topic.to_string());
-            // The field is one the topic's messages have.
-            let message = read_messages_with_train(&bytes).into_iter().find(|m| m.topic == topic);
-            let message = message.unwrap_or_else(|| panic!("{id}: no message on {topic}"));
-            assert!(message.body.get(field).is_some(), "{id}: {value}: no field {field} in {}", message.body);
+            // The field is one the topic's messages have (a field may be absent from some, as
+            // the Q-values of a random action).
+            let on_topic: Vec<Read> =
+                read_messages_with_train(&bytes).into_iter().filter(|m| m.topic == topic).collect();
+            assert!(!on_topic.is_empty(), "{id}: no message on {topic}");
+            assert!(on_topic.iter().any(|m| m.body.get(field).is_some()), "{id}: {value}: no message has {field}");
         }
         if let Some(shown) = config["topics"].as_object() {
             used.extend(shown.keys().cloned());
@@ -341,6 +381,21 @@ fn the_foxglove_layout_shows_topics_training_files_have() {
     for topic in &used {
         assert!(topics.contains(topic), "the layout shows {topic}, which a training file does not have");
     }
+    // A top-down view of the world that stays put (following base_link turns the view with the
+    // robot's first heading), showing the static scene's topic.
+    let scene = &panels["3D!lfrlscene"];
+    assert_eq!((scene["followTf"].as_str(), scene["followMode"].as_str()), (Some("world"), Some("follow-none")));
+    assert_eq!(
+        (scene["cameraState"]["phi"].as_f64(), scene["cameraState"]["perspective"].as_bool()),
+        (Some(0.0), Some(false))
+    );
+    assert_eq!(scene["topics"]["/arena/static"]["visible"], true);
+    // The step plot follows the playback with a 60 s window (a synced plot takes other panels'
+    // range instead); the return plot's x is training's env step, which every /episode carries.
+    assert_eq!(
+        (panels["Plot!lfrlstep"]["followingViewWidth"].as_f64(), panels["Plot!lfrlstep"]["isSynced"].as_bool()),
+        (Some(60.0), Some(false))
+    );
     for kind in ["3D!", "Plot!", "StateTransitions!", "RosOut!"] {
         assert!(panels.keys().any(|id| id.starts_with(kind)), "a {kind} panel");
     }
@@ -403,6 +458,82 @@ fn every_message_is_valid_under_the_schema_its_file_carries() {
         for topic in ["/tf", "/scan", "/arena", "/robot/path", "/log"] {
             assert!(checked.get(topic).is_some_and(|&n| n > 0), "{file}: no {topic} messages: {checked:?}");
         }
+    }
+}
+
+/// The files as the Foxglove-family viewers read them (Lichtblick, Foxglove Studio): every
+/// schema is one they parse ([`viewer_schema::read_schema`]: one type a field) with supported
+/// keywords only, every message fits it with no undeclared field, and a seek to any time (the
+/// viewers restore the newest message of each topic) finds the whole scene: every wall and
+/// static obstacle in the newest `/arena/static`, the robot and the goal in the newest `/arena`,
+/// both of the newest state. Rollouts in arenas with moving obstacles (env3) and polygons
+/// (test3), a training file with its evaluation.
+#[test]
+fn files_hold_to_the_rules_the_foxglove_viewers_impose() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let actions = [vec!["2"; 15], vec!["0"; 10], vec!["2"; 10]].concat().join(",");
+    for env in ["env3", "test3"] {
+        ok(&["rollout", "--env", env, "--seed", "2", "--actions", &actions, "--mcap", &format!("{env}.mcap")], d);
+    }
+    let dqn = "metrics_interval = 100\nlearning_starts = 100";
+    let args = small_training(d, dqn, ["--env", "env2", "--steps", "600", "--eval-episodes", "2"]);
+    ok(&[&args[..], &["--run-dir", "run", "--mcap", "train.mcap", "--mcap-every", "2"]].concat(), d);
+    for file in ["env3.mcap", "test3.mcap", "train.mcap"] {
+        let bytes = std::fs::read(d.join(file)).unwrap();
+        let mut datatypes = BTreeMap::new();
+        let mut messages = Vec::new();
+        for message in ::mcap::MessageStream::new(&bytes).unwrap() {
+            let message = message.unwrap();
+            let topic = message.channel.topic.clone();
+            let datatype = datatypes.entry(message.channel.id).or_insert_with(|| {
+                let schema = message.channel.schema.as_ref().expect("a schema");
+                let json: Value = serde_json::from_slice(&schema.data).expect("a JSON schema");
+                let unsupported = viewer_schema::unsupported_keywords(&json);
+                assert!(unsupported.is_empty(), "{file}: {topic}'s schema uses {unsupported:?}");
+                viewer_schema::read_schema(&json, &schema.name)
+                    .unwrap_or_else(|error| panic!("{file}: the viewers refuse {topic}'s schema: {error}"))
+            });
+            let body: Value = serde_json::from_slice(&message.data).expect("a JSON message");
+            if let Err(error) = viewer_schema::check_message(&body, datatype) {
+                panic!("{file}: {topic} message {body}: {error}");
+            }
+            messages.push(Read { topic, log_time: message.log_time, publish_time: message.publish_time, body });
+        }
+        assert!(datatypes.len() >= 9, "{file}: {} topics", datatypes.len());
+        // The arena's walls and static obstacles, as its attached TOML lists them.
+        let summary = ::mcap::Summary::read(&bytes).unwrap().unwrap();
+        let attachment = ::mcap::read::attachment(&bytes, &summary.attachment_indexes[0]).unwrap();
+        let toml = std::str::from_utf8(&attachment.data).unwrap();
+        let n = |table: &str| toml.lines().filter(|l| l.trim() == table).count();
+        let mut want: Vec<String> = (0..n("[[walls]]")).map(|i| format!("wall/{i}")).collect();
+        want.extend((0..n("[[obstacles]]")).map(|i| format!("obstacle/{i}")));
+        assert!(want.len() >= 4, "{file}: {want:?}");
+        check_seeks(file, &messages, &want);
+    }
+}
+
+/// Seeks to a dozen times of the file and to each episode's start: the newest messages then
+/// hold the whole scene (`want`: the static entities' ids) of the newest state.
+fn check_seeks(file: &str, messages: &[Read], want: &[String]) {
+    let (first, last) = (messages[0].log_time, messages.last().unwrap().log_time);
+    let mut times: Vec<u64> = (0..=12).map(|i| first + (last - first) * i / 12).collect();
+    let begins =
+        messages.iter().filter(|m| m.topic == "/log" && m.body["message"].as_str().unwrap().contains("begins"));
+    times.extend(begins.map(|m| m.log_time));
+    assert!(times.len() >= 14, "{file}: an episode begins");
+    for t in times {
+        let newest = |topic: &str| messages.iter().filter(|m| m.topic == topic && m.log_time <= t).last();
+        let state = newest("/tf").unwrap_or_else(|| panic!("{file}: no state by {t}"));
+        let scene = newest("/arena/static").unwrap_or_else(|| panic!("{file}: no /arena/static by {t}"));
+        let ids = entity_ids(&scene.body);
+        for id in want {
+            assert!(ids.contains(&id.as_str()), "{file}: a seek to {t} shows no {id}: {ids:?}");
+        }
+        let moving = newest("/arena").unwrap_or_else(|| panic!("{file}: no /arena by {t}"));
+        let ids = entity_ids(&moving.body);
+        assert!(ids.contains(&"robot") && ids.contains(&"goal"), "{file}: a seek to {t} shows {ids:?}");
+        assert_eq!((scene.log_time, moving.log_time), (state.log_time, state.log_time), "{file}: at {t}");
     }
 }
 

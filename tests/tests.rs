@@ -19,3 +19,4 @@ mod plot;
 mod reference;
 mod resume;
 mod retention;
+mod viewer_schema;

@@ -153,9 +153,9 @@ impl LiveView {
         };
         let sink = LiveSink { context, channels: Vec::new(), immediate: Vec::new(), queue };
         let step_ns = (crate::mcap_log::STEP_NS as f64 / speed).round().max(1.0) as u64;
-        let mut recorder = Recorder::with_sink(sink, info, now_ns(), step_ns)?;
-        // A client that connects during a shown episode sees the walls within 5 s of it.
-        recorder.repeat_scene_every(25);
+        // A client that connects during a shown episode sees the whole arena at once: every
+        // shown state carries the walls (`/arena/static`).
+        let recorder = Recorder::with_sink(sink, info, now_ns(), step_ns)?;
         Ok(LiveView { recorder, server: Some(server), player: Some(player), stop, showing: false, busy_until: 0, url })
     }
 
@@ -191,9 +191,9 @@ impl LiveView {
         self.busy_until = self.recorder.time_ns();
     }
 
-    /// An episode's `/episode` message (shown or not).
-    pub fn episode_report(&mut self, value: &Value) {
-        let _ = self.recorder.episode_report(value);
+    /// An episode's `/episode` message (shown or not), ending at training's step `env_steps`.
+    pub fn episode_report(&mut self, value: &Value, env_steps: u64) {
+        let _ = self.recorder.episode_report(value, env_steps);
     }
 
     /// A `/train` message.

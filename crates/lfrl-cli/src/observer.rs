@@ -417,14 +417,11 @@ impl TrainObserver for CliObserver {
                 "outcome": outcome.0, "outcome_code": outcome.1, "epsilon": r.epsilon, "env_steps": r.global_step,
             });
             if let Some(recorder) = &mut self.mcap {
-                if !recorder.recording {
-                    recorder.log.skip_episode(r.length);
-                }
-                let result = recorder.log.episode_report(&value);
+                let result = recorder.log.episode_report(&value, r.global_step);
                 recorder.keep(result);
             }
             if let Some(view) = &mut self.live {
-                view.episode_report(&value);
+                view.episode_report(&value, r.global_step);
             }
         }
         self.bar.set_position(r.global_step);

@@ -22,8 +22,8 @@ static LOG: &[u8] = include_bytes!("../../assets/foxglove-schemas/Log.json");
 
 /// The Plot panel's topics: topic, schema name, fields; `/train` and `/eval` in a `train` file only.
 const FLAT_TOPICS: [(&str, &str, &[&str]); 5] = [
-    ("/q", "lfrl.Q", &["q0", "q1", "q2", "q3", "q4", "action", "epsilon", "greedy"]),
-    ("/reward", "lfrl.Reward", &["reward", "return", "distance", "heading", "step"]),
+    ("/q", "lfrl.Q", &["q0", "q1", "q2", "q3", "q4", "action", "epsilon", "greedy", "env_steps"]),
+    ("/reward", "lfrl.Reward", &["reward", "return", "distance", "heading", "step", "env_steps"]),
     (
         "/episode",
         "lfrl.Episode",
@@ -57,6 +57,8 @@ pub struct Channels {
     pub tf: u16,
     pub scan: u16,
     pub arena: u16,
+    /// `/arena/static`: the walls and static obstacles, with every recorded state.
+    pub arena_static: u16,
     pub path: u16,
     pub log: u16,
     pub q: u16,
@@ -81,6 +83,7 @@ impl Channels {
         let tf = add("/tf", "foxglove.FrameTransforms", FRAME_TRANSFORMS, BTreeMap::new())?;
         let scan = add("/scan", "foxglove.LaserScan", LASER_SCAN, scan_metadata)?;
         let arena = add("/arena", "foxglove.SceneUpdate", SCENE_UPDATE, BTreeMap::new())?;
+        let arena_static = add("/arena/static", "foxglove.SceneUpdate", SCENE_UPDATE, BTreeMap::new())?;
         let path = add("/robot/path", "foxglove.PosesInFrame", POSES_IN_FRAME, BTreeMap::new())?;
         let log = add("/log", "foxglove.Log", LOG, BTreeMap::new())?;
         let n_flat = if training { FLAT_TOPICS.len() } else { 3 };
@@ -94,6 +97,7 @@ impl Channels {
             tf,
             scan,
             arena,
+            arena_static,
             path,
             log,
             q,
@@ -108,13 +112,15 @@ impl Channels {
 /// The flat topics' fields that are text (`/episode`'s `outcome`: `goal`, `collision`, ..).
 const TEXT_FIELDS: [&str; 1] = ["outcome"];
 
-/// An object of the named fields, numbers (the Plot panel's kind of message; `null` where a
-/// value is missing, the Q-values of a random or played action, or not finite) or the text of
-/// [`TEXT_FIELDS`], and no others.
+/// An object of the named fields, numbers (the Plot panel's kind of message) or the text of
+/// [`TEXT_FIELDS`]: one type a field, as the Foxglove-family viewers read a JSON Schema (their
+/// reader refuses a type array such as `["number", "null"]`, and with it the whole topic). A
+/// value that is missing (the Q-values of a random or played action, a metric before the first
+/// update) or not finite is left out of the message, never `null`. No `additionalProperties`
+/// either (the viewers' reader knows no such keyword): every field a message carries is
+/// declared here, which the tests check.
 fn flat_schema(fields: &[&str]) -> Value {
-    let kind = |f: &str| {
-        if TEXT_FIELDS.contains(&f) { json!({"type": "string"}) } else { json!({"type": ["number", "null"]}) }
-    };
+    let kind = |f: &str| if TEXT_FIELDS.contains(&f) { json!({"type": "string"}) } else { json!({"type": "number"}) };
     let properties: serde_json::Map<String, Value> = fields.iter().map(|f| (f.to_string(), kind(f))).collect();
-    json!({"type": "object", "properties": properties, "additionalProperties": false})
+    json!({"type": "object", "properties": properties})
 }

@@ -136,18 +136,29 @@ pub struct Color<T> {
     pub a: T,
 }
 
-/// `/q`: the Q-values the action was chosen on (`null` for a random or played action).
+/// `/q`: the Q-values the action was chosen on (left out for a random or played action, or
+/// where not finite: the viewers read one type a field, so never `null`).
 #[derive(Serialize)]
 pub struct Q {
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub q0: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub q1: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub q2: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub q3: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub q4: Option<f32>,
     pub action: usize,
     pub epsilon: f32,
     /// 1 for the greedy action, 0 for an exploration.
     pub greedy: u8,
+    /// The training run's env step: the global step this step took (a training episode), or
+    /// the steps the evaluated model had trained (the final evaluation); absent in `rollout`
+    /// and `eval` files.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub env_steps: Option<u64>,
 }
 
 /// `/reward`: a step's reward, the episode's return so far, the goal's distance and heading.
@@ -159,6 +170,9 @@ pub struct Reward {
     pub distance: f32,
     pub heading: f32,
     pub step: u32,
+    /// As [`Q::env_steps`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub env_steps: Option<u64>,
 }
 
 /// `/episode` at an episode's end, as the log writes it (rollout, eval).
@@ -172,6 +186,9 @@ pub struct EpisodeEnd<'a> {
     pub outcome: &'a str,
     /// 1 collision, 2 truncated, 3 goal, 0 stopped.
     pub outcome_code: u8,
+    /// As [`Q::env_steps`] (a training file's final evaluation).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub env_steps: Option<u64>,
 }
 
 /// `foxglove.Log`.

@@ -46,17 +46,20 @@ pub struct Recorder<S: Sink> {
     buffer: Vec<u8>,
     /// The goal's scene entity after its timestamp, written, and where the goal was.
     goal_entity: Option<([f32; 2], Vec<u8>)>,
-    /// The entities of a `/arena` message (reused).
+    /// The robot's scene entity after its timestamp, written once.
+    robot_entity: Vec<u8>,
+    /// The current episode's walls and static obstacles, each entity after its timestamp
+    /// (`/arena/static` repeats them with every state).
+    static_entities: Vec<Vec<u8>>,
+    /// The entities of an `/arena` or `/arena/static` message (reused).
     entities: Vec<u8>,
-    /// `/robot/path` every this many steps (and at the reset and the episode's end); 1: every step.
-    path_every: u32,
     /// What `/log` calls an episode: `episode`, or `evaluation episode` in a training file's
     /// final evaluation.
     episode_name: &'static str,
-    /// The current episode's static shapes (walls, obstacles, robot), kept to repeat them.
-    scene: Option<Vec<u8>>,
-    /// Repeat `scene` every this many steps (0: never; a file has it once per episode).
-    scene_every: u32,
+    /// The training run's env step (a `train` file; `None` in `rollout` and `eval` files).
+    env_steps: Option<u64>,
+    /// Each recorded step adds one to `env_steps` (training; not its final evaluation).
+    counts_env_steps: bool,
 }
 
 impl<S: Sink> Recorder<S> {
@@ -80,24 +83,24 @@ impl<S: Sink> Recorder<S> {
             episode_messages: !training,
             buffer: Vec::new(),
             goal_entity: None,
+            robot_entity: entity_after_timestamp(&robot_entity()),
+            static_entities: Vec::new(),
             entities: Vec::new(),
-            // A path message per step of a training file's long episodes would cost training
-            // (and file size) quadratically in their length: every 5 s of simulated time there,
-            // and at each episode's end.
-            path_every: if training { 25 } else { 1 },
             episode_name: "episode",
-            scene: None,
-            scene_every: 0,
+            env_steps: training.then_some(0),
+            counts_env_steps: training,
         })
     }
 
-    /// Training is over: the episodes that follow are the final evaluation's, recorded as
-    /// `lfrl eval` records them (each closed with its `/episode` message, numbered from 1).
-    pub fn begin_evaluation(&mut self) {
+    /// Training is over after `env_steps` steps: the episodes that follow are the final
+    /// evaluation's, recorded as `lfrl eval` records them (each closed with its `/episode`
+    /// message, numbered from 1), their `/q` and `/reward` carrying `env_steps`.
+    pub fn begin_evaluation(&mut self, env_steps: u64) {
         self.episode_messages = true;
-        self.path_every = 1;
         self.episode = 0;
         self.episode_name = "evaluation episode";
+        self.env_steps = Some(env_steps);
+        self.counts_env_steps = false;
     }
 
     /// Restarts the clock at `time_ns` for the next episode (the live view plays each episode
@@ -120,20 +123,13 @@ impl<S: Sink> Recorder<S> {
         Ok(self.sink)
     }
 
-    /// Writes the arena's static shapes again every `steps` steps of an episode (a live viewer
-    /// that connects mid-episode sees them).
-    pub fn repeat_scene_every(&mut self, steps: u32) {
-        self.scene_every = steps;
-    }
-
     /// The time of the last message, ns since the Unix epoch.
     pub fn time_ns(&self) -> u64 {
         self.time_ns
     }
 
-    /// Records a freshly reset `env` (with its seed, if known): `/log` (new episode), the
-    /// arena's static shapes, the moving obstacles, goal and robot, the transforms, the scan and
-    /// the path's first pose.
+    /// Records a freshly reset `env` (with its seed, if known): `/log` (new episode), then its
+    /// state ([`Recorder::write_state`]).
     pub fn begin_episode(&mut self, env: &Env, seed: Option<u64>) -> Result<()> {
         if !self.closed {
             self.end_episode("stopped")?;
@@ -153,19 +149,18 @@ impl<S: Sink> Recorder<S> {
             None => format!("{} {} begins", self.episode_name, self.episode),
         };
         self.log(2, &begins)?;
-        let scene = static_scene(env, Time::from_ns(self.time_ns));
-        self.write_bytes(self.channels.arena, &scene)?;
-        if self.scene_every > 0 {
-            self.scene = Some(scene);
-        }
-        self.write_state(env, false)
+        self.static_entities = static_entities(env);
+        self.write_state(env)
     }
 
     /// Records one step taken on `decision`'s `action` with outcome `step`; `env` is after it.
     pub fn step(&mut self, env: &Env, action: usize, decision: &Decision, step: &Step) -> Result<()> {
         self.time_ns += self.step_ns;
         self.episodic_return += f64::from(step.reward);
-        let q = |i: usize| decision.q_values.and_then(|q| q.get(i)).copied();
+        if self.counts_env_steps {
+            self.env_steps = self.env_steps.map(|n| n + 1);
+        }
+        let q = |i: usize| decision.q_values.and_then(|q| q.get(i)).copied().filter(|q| q.is_finite());
         let q = Q {
             q0: q(0),
             q1: q(1),
@@ -175,6 +170,7 @@ impl<S: Sink> Recorder<S> {
             action,
             epsilon: decision.epsilon,
             greedy: u8::from(decision.greedy),
+            env_steps: self.env_steps,
         };
         self.write_step_message(self.channels.q, &q)?;
         let observation = env.observation();
@@ -184,19 +180,11 @@ impl<S: Sink> Recorder<S> {
             distance: observation[N_BEAMS + 1],
             heading: observation[N_BEAMS],
             step: env.episode_steps(),
+            env_steps: self.env_steps,
         };
         self.write_step_message(self.channels.reward, &reward)?;
-        self.write_state(env, step.terminated || step.truncated)?;
-        let steps = env.episode_steps();
-        if self.scene_every > 0
-            && steps.is_multiple_of(self.scene_every)
-            && let Some(scene) = self.scene.take()
-        {
-            let result = self.write_bytes(self.channels.arena, &scene);
-            self.scene = Some(scene);
-            result?;
-        }
-        self.log_events(step, steps)?;
+        self.write_state(env)?;
+        self.log_events(step, env.episode_steps())?;
         if step.terminated || step.truncated {
             let outcome = if step.collision {
                 "collision"
@@ -234,31 +222,38 @@ impl<S: Sink> Recorder<S> {
         self.episode = number.saturating_sub(1);
     }
 
-    /// An episode that was not recorded step by step: the clock moves over its `length` steps
-    /// (and the reset before it), as if it had been.
-    pub fn skip_episode(&mut self, length: u32) {
-        if self.started {
-            self.time_ns += self.step_ns;
-        }
-        self.started = true;
-        self.time_ns += u64::from(length) * self.step_ns;
-    }
-
-    /// A training episode's `/episode` message (recorded or not), at the current time.
-    pub fn episode_report(&mut self, value: &Value) -> Result<()> {
-        self.write_json_message(self.channels.episode, value)
+    /// A training episode's `/episode` message (recorded or not), at the current time, ending
+    /// at training's step `env_steps`. An episode that was not recorded step by step takes no
+    /// log time: the recorded ones play back to back, and the messages' `env_steps` say where
+    /// in training each one is.
+    pub fn episode_report(&mut self, value: &Value, env_steps: u64) -> Result<()> {
+        self.env_steps = Some(env_steps);
+        self.write_flat_message(self.channels.episode, value)
     }
 
     /// A `/train` message at the current time (a `train` file only).
     pub fn train_metrics(&mut self, value: &Value) -> Result<()> {
         let channel = self.channels.train.expect("train_metrics in a train file");
-        self.write_json_message(channel, value)
+        self.write_flat_message(channel, value)
     }
 
     /// The final evaluation's `/eval` message at the current time (a `train` file only).
     pub fn eval_report(&mut self, value: &Value) -> Result<()> {
         let channel = self.channels.eval.expect("eval_report in a train file");
-        self.write_json_message(channel, value)
+        self.write_flat_message(channel, value)
+    }
+
+    /// A flat topic's message, its `null` fields (missing or not finite values) left out: the
+    /// viewers read one type a field.
+    fn write_flat_message(&mut self, channel_id: u16, value: &Value) -> Result<()> {
+        match value {
+            Value::Object(fields) if fields.values().any(Value::is_null) => {
+                let kept: serde_json::Map<String, Value> =
+                    fields.iter().filter(|(_, v)| !v.is_null()).map(|(k, v)| (k.clone(), v.clone())).collect();
+                self.write_json_message(channel_id, &kept)
+            }
+            _ => self.write_json_message(channel_id, value),
+        }
     }
 
     /// Closes the current episode with its `/episode` message (`outcome`: `collision`,
@@ -278,13 +273,15 @@ impl<S: Sink> Recorder<S> {
             goals: self.goals,
             outcome,
             outcome_code,
+            env_steps: self.env_steps,
         };
         self.write_json_message(self.channels.episode, &end)
     }
 
-    /// `/tf`, `/scan`, moving obstacles and goal on `/arena`, `/robot/path`, at the current time.
-    /// `last`: the episode's last state, whose path is always written.
-    fn write_state(&mut self, env: &Env, last: bool) -> Result<()> {
+    /// `/tf`, `/scan`, the walls and static obstacles on `/arena/static`, the moving obstacles,
+    /// goal and robot on `/arena`, `/robot/path`, at the current time: every message a viewer
+    /// needs to draw the state is the newest of its topic, so a seek to any time shows it whole.
+    fn write_state(&mut self, env: &Env) -> Result<()> {
         let timestamp = Time::from_ns(self.time_ns);
         let pose = env.pose();
         let (rotation_z, rotation_w) = yaw_quaternion(f64::from(pose.yaw));
@@ -310,18 +307,46 @@ impl<S: Sink> Recorder<S> {
         let scan = LaserScan {
             timestamp,
             frame_id: "base_scan",
-            pose: Pose::<f32>::yawed(0.0, 0.0, 0.0, 0.0),
+            // Drawn above the walls and obstacles (0.3 m), which would hide the points at the
+            // laser's own height; the ranges are the laser's.
+            pose: Pose::<f32>::yawed(0.0, 0.0, SCAN_DRAWN_ABOVE_LASER, 0.0),
             start_angle: 0.0,
             end_angle: std::f64::consts::TAU,
             ranges: &env.observation()[..N_BEAMS],
             intensities: [],
         };
         self.write_step_message(self.channels.scan, &scan)?;
+        self.write_static(timestamp)?;
         self.write_moving(env, timestamp)?;
-        self.write_path(env, timestamp, last)
+        self.write_path(env, timestamp)
     }
 
-    /// The moving obstacles where they are now and the goal, on `/arena`.
+    /// The walls and static obstacles on `/arena/static`, stamped `timestamp`.
+    fn write_static(&mut self, timestamp: Time) -> Result<()> {
+        let entities = &mut self.entities;
+        entities.clear();
+        entities.push(b'[');
+        for (i, rest) in self.static_entities.iter().enumerate() {
+            if i > 0 {
+                entities.push(b',');
+            }
+            push_entity(entities, timestamp, rest);
+        }
+        entities.push(b']');
+        self.write_scene(self.channels.arena_static)
+    }
+
+    /// `self.entities` as a `SceneUpdate` on `channel_id`.
+    fn write_scene(&mut self, channel_id: u16) -> Result<()> {
+        let mut out = std::mem::take(&mut self.buffer);
+        out.clear();
+        write_step(&mut out, &SceneUpdate { deletions: [], entities: Raw(&self.entities) });
+        let result = self.write_bytes(channel_id, &out);
+        self.buffer = out;
+        result
+    }
+
+    /// The moving obstacles where they are now, the goal and the robot, on `/arena`.
     fn write_moving(&mut self, env: &Env, timestamp: Time) -> Result<()> {
         let goal = env.goal();
         if self.goal_entity.as_ref().is_none_or(|(at, _)| *at != goal) {
@@ -348,22 +373,16 @@ impl<S: Sink> Recorder<S> {
                 entities.push(b',');
             }
         }
-        // The goal's entity: its timestamp, then the rest as written once.
-        entities.extend_from_slice(b"{\"timestamp\":");
-        write_json(entities, &timestamp);
-        entities.extend_from_slice(goal_rest);
+        // The goal's and the robot's entities: their timestamp, then the rest as written once.
+        push_entity(entities, timestamp, goal_rest);
+        entities.push(b',');
+        push_entity(entities, timestamp, &self.robot_entity);
         entities.push(b']');
-        let mut out = std::mem::take(&mut self.buffer);
-        out.clear();
-        write_step(&mut out, &SceneUpdate { deletions: [], entities: Raw(&self.entities) });
-        let result = self.write_bytes(self.channels.arena, &out);
-        self.buffer = out;
-        result
+        self.write_scene(self.channels.arena)
     }
 
-    /// Adds the robot's pose to the path, and writes `/robot/path` every `path_every` steps and
-    /// at the episode's end (`last`).
-    fn write_path(&mut self, env: &Env, timestamp: Time, last: bool) -> Result<()> {
+    /// Adds the robot's pose to the path, and writes `/robot/path`.
+    fn write_path(&mut self, env: &Env, timestamp: Time) -> Result<()> {
         let pose = env.pose();
         // The simulator's f32 values (the quaternion's rounded to f32), printed as the f64s they
         // are, as the path has always had them.
@@ -381,9 +400,6 @@ impl<S: Sink> Recorder<S> {
         write_json(&mut self.poses, &pose);
         self.poses.push(b']');
         self.n_poses += 1;
-        if !last && !env.episode_steps().is_multiple_of(self.path_every) {
-            return Ok(());
-        }
         let path = PosesInFrame { timestamp, frame_id: "world", poses: Raw(&self.poses) };
         let mut out = std::mem::take(&mut self.buffer);
         out.clear();
@@ -421,25 +437,34 @@ impl<S: Sink> Recorder<S> {
     }
 }
 
-/// The `/arena` message of an episode's start: the walls, the static obstacles and the robot.
-fn static_scene(env: &Env, timestamp: Time) -> Vec<u8> {
+/// The entities of `/arena/static`: the walls and the static obstacles of `env`'s arena, each
+/// after its timestamp ([`entity_after_timestamp`]).
+fn static_entities(env: &Env) -> Vec<Vec<u8>> {
     let arena = env.arena();
-    let mut entities = vec![b'['];
-    for (i, shape) in arena.walls.iter().enumerate() {
-        write_shape_entity(
-            &mut entities,
-            timestamp,
-            EntityId::Wall(i),
-            shape,
-            Color { r: 0.55, g: 0.55, b: 0.6, a: 1.0 },
-        );
-        entities.push(b',');
-    }
-    for (i, shape) in arena.obstacles.iter().enumerate() {
-        let color = Color { r: 0.45, g: 0.35, b: 0.3, a: 1.0 };
-        write_shape_entity(&mut entities, timestamp, EntityId::Obstacle(i), shape, color);
-        entities.push(b',');
-    }
+    let walls = arena.walls.iter().enumerate().map(|(i, shape)| (EntityId::Wall(i), shape, WALL_COLOR));
+    let obstacles = arena.obstacles.iter().enumerate().map(|(i, shape)| (EntityId::Obstacle(i), shape, OBSTACLE_COLOR));
+    walls
+        .chain(obstacles)
+        .map(|(id, shape, color)| {
+            let mut text = Vec::new();
+            write_shape_entity(&mut text, Time::FOREVER, id, shape, color);
+            entity_after_timestamp(&text)
+        })
+        .collect()
+}
+
+/// Walls' colour.
+const WALL_COLOR: Color<f32> = Color { r: 0.55, g: 0.55, b: 0.6, a: 1.0 };
+/// Static obstacles' colour.
+const OBSTACLE_COLOR: Color<f32> = Color { r: 0.45, g: 0.35, b: 0.3, a: 1.0 };
+
+/// How far above the laser (0.17 m) `/scan` is drawn, m: at 0.35 m, above the walls and
+/// obstacles (0.3 m) and the robot, so that no point hides inside one.
+const SCAN_DRAWN_ABOVE_LASER: f64 = 0.18;
+
+/// The robot, a blue disc with a white arrow for its heading, in `base_link` (frame-locked: it
+/// moves with the robot's transform), written with [`write_json`] at timestamp 0.
+fn robot_entity() -> Vec<u8> {
     let diameter = 2.0 * f64::from(ROBOT_RADIUS);
     let body = CylinderPrimitive {
         pose: Pose::<f64>::yawed(0.0, 0.0, 0.05, 0.0),
@@ -460,17 +485,31 @@ fn static_scene(env: &Env, timestamp: Time) -> Vec<u8> {
         frame_locked: true,
         arrows: std::slice::from_ref(&heading),
         cylinders: std::slice::from_ref(&body),
-        ..SceneEntity::new(timestamp, "base_link", EntityId::Named("robot"))
+        ..SceneEntity::new(Time::FOREVER, "base_link", EntityId::Named("robot"))
     };
-    write_json(&mut entities, &robot);
-    entities.push(b']');
-    let mut scene = Vec::new();
-    write_step(&mut scene, &SceneUpdate { deletions: [], entities: Raw(&entities) });
-    scene
+    let mut text = Vec::new();
+    write_json(&mut text, &robot);
+    text
 }
 
-/// The goal's scene entity at `goal`, written with [`write_json`], after its timestamp (the
-/// timestamp comes first; each message puts its own before the rest).
+/// An entity written at timestamp 0, less its opening and timestamp: [`push_entity`] puts a
+/// message's own timestamp before the rest.
+fn entity_after_timestamp(text: &[u8]) -> Vec<u8> {
+    let head = b"{\"timestamp\":{\"sec\":0,\"nsec\":0}";
+    assert!(text.starts_with(head), "the timestamp comes first");
+    text[head.len()..].to_vec()
+}
+
+/// An entity at the end of `out`: its opening, `timestamp`, then `rest`
+/// ([`entity_after_timestamp`]).
+fn push_entity(out: &mut Vec<u8>, timestamp: Time, rest: &[u8]) {
+    out.extend_from_slice(b"{\"timestamp\":");
+    write_json(out, &timestamp);
+    out.extend_from_slice(rest);
+}
+
+/// The goal's scene entity at `goal`, written with [`write_json`], after its timestamp
+/// ([`entity_after_timestamp`]).
 fn goal_entity_after_timestamp(goal: [f32; 2]) -> Vec<u8> {
     let diameter = 2.0 * f64::from(lfrl_sim::GOAL_RADIUS);
     let disc = CylinderPrimitive {
@@ -486,9 +525,7 @@ fn goal_entity_after_timestamp(goal: [f32; 2]) -> Vec<u8> {
     };
     let mut text = Vec::new();
     write_json(&mut text, &entity);
-    let head = b"{\"timestamp\":{\"sec\":0,\"nsec\":0}";
-    assert!(text.starts_with(head), "the timestamp comes first");
-    text.split_off(head.len())
+    entity_after_timestamp(&text)
 }
 
 /// `shape` (as the arena gives it at t = 0) with its centre moved to `centre` and turned by

@@ -77,7 +77,7 @@ impl Job {
             let cfg = EvalConfig { episodes: self.eval_episodes, score_episodes: self.eval_episodes, seed: 0 };
             let report = match &mut recordings.mcap {
                 Some(recording) => {
-                    recording.log().begin_evaluation();
+                    recording.log().begin_evaluation(outcome.env_steps);
                     let mut recorder = EvalRecorder::new(recording.log(), false);
                     let report = evaluate_observed(&outcome.model, &request.arena, &request.sim, &cfg, &mut recorder);
                     let error = recorder.error.take();
