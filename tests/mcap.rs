@@ -523,7 +523,7 @@ fn check_seeks(file: &str, messages: &[Read], want: &[String]) {
     times.extend(begins.map(|m| m.log_time));
     assert!(times.len() >= 14, "{file}: an episode begins");
     for t in times {
-        let newest = |topic: &str| messages.iter().filter(|m| m.topic == topic && m.log_time <= t).last();
+        let newest = |topic: &str| messages.iter().rfind(|m| m.topic == topic && m.log_time <= t);
         let state = newest("/tf").unwrap_or_else(|| panic!("{file}: no state by {t}"));
         let scene = newest("/arena/static").unwrap_or_else(|| panic!("{file}: no /arena/static by {t}"));
         let ids = entity_ids(&scene.body);

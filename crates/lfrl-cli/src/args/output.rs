@@ -34,8 +34,8 @@ pub struct ModelOut {
 /// `--mcap FILE.mcap` and its `--force` (`eval`, `rollout`).
 #[derive(clap::Args, Clone, Debug)]
 pub struct McapOut {
-    /// Also record the episode in this MCAP file (Foxglove: /tf, /scan, /arena, /robot/path,
-    /// /log, /q, /reward, /episode).
+    /// Also record the episode in this MCAP file (Foxglove: /tf, /scan, /arena, /arena/static,
+    /// /robot/path, /log, /q, /reward, /episode).
     #[arg(long, value_name = "FILE.mcap")]
     pub mcap: Option<PathBuf>,
     /// Replace an existing --mcap file.

@@ -12,7 +12,7 @@ use crate::mcap_log::{EvalRecorder, McapLog, RunInfo};
 #[command(mut_arg("json", |arg| arg.help("Print a JSON object: env, episodes, success_rate, collision_rate, \
     timeout_rate, mean_steps_to_goal, spl, mean_score (and score_episodes, seed, model)")))]
 #[command(mut_arg("mcap", |arg| arg.help("Also record every episode (navigation, then score) in this MCAP file \
-    (Foxglove: /tf, /scan, /arena, /robot/path, /log, /q, /reward, /episode)")))]
+    (Foxglove: /tf, /scan, /arena, /arena/static, /robot/path, /log, /q, /reward, /episode)")))]
 pub struct Args {
     /// Model file to evaluate.
     model: PathBuf,

@@ -7,9 +7,13 @@
 //! for the Plot panel (`/q`, `/reward`, `/episode`; a training file adds `/train` and `/eval`)
 //! (`messages.rs`, JSON-encoded; the topics and schemas in `channels.rs`), and writes them to a
 //! [`Sink`]. In a file ([`McapFile`](file::McapFile), `file.rs`, written with the `mcap` crate) time is
-//! simulated: [`EPOCH_NS`] plus 0.2 s a step, episodes laid end to end, so the same seed gives
-//! the same file; every message's log time, publish time and in-message timestamp are equal. The
-//! file is built in memory and written to a temporary name, then renamed
+//! simulated: [`EPOCH_NS`] plus 0.2 s a step, the recorded episodes laid end to end (a training
+//! file's unrecorded ones take no time; `env_steps` says where in training a message is), so the
+//! same seed gives the same file; every message's log time, publish time and in-message timestamp
+//! are equal. Every state writes all that draws it (the walls on `/arena/static`, the rest of the
+//! scene on `/arena`), so a viewer that seeks finds it in the newest message of each topic; every
+//! schema gives each field one type, as the Foxglove-family viewers read JSON Schema. The file is
+//! built in memory and written to a temporary name, then renamed
 //! ([`crate::output::write_atomic`]).
 
 use std::collections::BTreeMap;
