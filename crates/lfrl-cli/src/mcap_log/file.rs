@@ -44,6 +44,10 @@ impl McapLog {
             .compression_threads(0)
             // zstd level 1: a recorded training step costs less; the file grows a little.
             .compression_level(1)
+            // 4 MiB chunks (the crate's default is 1 MiB): each chunk's compression starts
+            // afresh, and a state's path and static scene repeat the last state's, so fewer
+            // restarts keep files smaller; a viewer still decompresses little to seek.
+            .chunk_size(Some(4 << 20))
             .profile("")
             .library(format!("lfrl {}", env!("CARGO_PKG_VERSION")))
             .create(Cursor::new(Vec::new()))
