@@ -559,3 +559,50 @@ fn moved_shape(shape: &Shape, centre: [f32; 2], turn: f32) -> Shape {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mcap_log::Channel;
+
+    /// A sink that keeps every message, by topic.
+    #[derive(Default)]
+    struct Kept {
+        topics: Vec<String>,
+        messages: Vec<(String, Value)>,
+    }
+
+    impl Sink for Kept {
+        fn add_channel(&mut self, channel: &Channel) -> Result<u16> {
+            self.topics.push(channel.topic.to_string());
+            Ok(u16::try_from(self.topics.len() - 1).expect("few topics"))
+        }
+
+        fn write(&mut self, channel: u16, _log_time: u64, data: &[u8]) -> Result<()> {
+            let message = serde_json::from_slice(data).expect("a JSON message");
+            self.messages.push((self.topics[usize::from(channel)].clone(), message));
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn a_missing_or_non_finite_value_is_left_out_never_null() {
+        let arena = lfrl_sim::ArenaSpec::builtin("env1").expect("a built-in arena");
+        let info = RunInfo {
+            command: "train",
+            arena: &arena,
+            seed: 1,
+            model_kind: "none",
+            generation: None,
+            sim_toml: String::new(),
+        };
+        let mut recorder = Recorder::with_sink(Kept::default(), &info, 0, 1).unwrap();
+        let metrics = serde_json::json!({"td_loss": f32::NAN, "sps": 10.0, "env_steps": 100});
+        recorder.train_metrics(&metrics).unwrap();
+        let episode = serde_json::json!({"episode": 0, "return": f32::INFINITY, "env_steps": 7});
+        recorder.episode_report(&episode, 7).unwrap();
+        let kept = recorder.into_sink().unwrap().messages;
+        assert_eq!(kept[0], ("/train".to_string(), serde_json::json!({"sps": 10.0, "env_steps": 100})));
+        assert_eq!(kept[1], ("/episode".to_string(), serde_json::json!({"episode": 0, "env_steps": 7})));
+    }
+}
