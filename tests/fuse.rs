@@ -193,8 +193,8 @@ fn fit_options_are_used_and_recorded() {
     assert_eq!(config["lr_schedule"], "cosine");
     assert_eq!(config["init"], "teacher");
     assert_eq!(config["batch_size"], 32);
-    // The defaults: the paper's MSE; a first generation (no shared input) from its teacher
-    // with --recipe lfrl, from random parameters with --recipe paper.
+    // The defaults: a first generation (no shared input) from its teacher and the KL term with
+    // --recipe lfrl; random parameters and the paper's MSE with --recipe paper.
     let v = json_of(&ok_output(&["fuse", "a.st", "--out", "p.st", "--samples", "500", "--json"], d));
     assert_eq!(v["init"], "a.st");
     let paper = ["fuse", "a.st", "--out", "pp.st", "--samples", "500", "--json", "--recipe", "paper"];
@@ -202,7 +202,11 @@ fn fit_options_are_used_and_recorded() {
     let model = ModelFile::load(&d.join("p.st")).unwrap();
     let config: serde_json::Value =
         serde_json::from_str(&model.meta.provenance.shared().unwrap().fusion_config).unwrap();
-    assert_eq!(config["kl_weight"], 0.0);
+    assert_eq!(config["kl_weight"], 3.0, "--recipe lfrl distils the policy too");
+    let model = ModelFile::load(&d.join("pp.st")).unwrap();
+    let config: serde_json::Value =
+        serde_json::from_str(&model.meta.provenance.shared().unwrap().fusion_config).unwrap();
+    assert_eq!(config["kl_weight"], 0.0, "--recipe paper: the paper's MSE alone");
     assert_eq!(config["normalization"]["kind"], "shift");
 }
 

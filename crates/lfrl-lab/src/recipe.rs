@@ -79,9 +79,13 @@ impl Recipe {
             // learning rate, 2 of warm-up, then a cosine to 0: a quarter of the paper
             // schedule's time, priors as good ("Fast fusion"; both in docs/results.md). A first
             // generation starts from its teacher: one private distilled alone stays itself, a
-            // better prior for env2 than a student fitted to it ("Knowledge that carries").
+            // better prior for env2 than a student fitted to it ("Knowledge that carries"). The
+            // policy-distillation term at weight 3 beside the MSE keeps each arena's greedy
+            // actions: over seeds 1-10 a better memory (env3) and better test priors (Table 1)
+            // ("The third round").
             Recipe::Lfrl => FusionConfig {
                 init: StudentInit::FirstTeacher,
+                kl_weight: 3.0,
                 sampling: Sampling::Auto,
                 reservoir: Shares::PerArena,
                 visited_shares: Shares::PerArena,

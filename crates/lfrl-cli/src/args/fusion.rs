@@ -56,8 +56,9 @@ pub struct FusionFlags {
     #[arg(long, value_enum)]
     pub init: Option<StudentInit>,
     /// Weight of the policy-distillation (KL) term beside the MSE; 0 trains on the paper's MSE
-    /// alone. A better fit of the greedy actions; as a prior, better in some arenas and worse
-    /// in others (docs/results.md) [default: 0].
+    /// alone. A better fit of the greedy actions: a better memory of each arena and, over ten
+    /// seeds, better priors for the test arenas (docs/results.md) [default: 3 with --recipe
+    /// lfrl, 0 with --recipe paper].
     #[arg(long, value_name = "W")]
     pub kl_weight: Option<f32>,
     /// Temperature of the policy-distillation term, in Q-value units [default: 0.1].
@@ -254,7 +255,7 @@ mod tests {
             ("max_states", format!("[default: {DEFAULT_MAX_STATES}]")),
             ("normalize", "[default: shift]".to_string()),
             ("init", both(lfrl.init.name().into(), paper.init.name().into())),
-            ("kl_weight", format!("[default: {}]", d.kl_weight)),
+            ("kl_weight", both(lfrl.kl_weight.to_string(), paper.kl_weight.to_string())),
             ("kl_temperature", format!("[default: {}]", d.kl_temperature)),
             ("epochs", both(lfrl.max_epochs.to_string(), paper.max_epochs.to_string())),
             ("batch_size", format!("[default: {}]", d.batch_size)),
