@@ -226,8 +226,9 @@ const isWall = (r, g, b) => {
   const max = Math.max(r, g, b);
   return max >= 95 && max <= 225 && b >= r - 4 && b - r <= 30 && Math.abs(r - g) <= 10;
 };
-// The robot: a blue disc (0.1, 0.4, 0.9).
-const isRobot = (r, g, b) => b >= 150 && b - r >= 90 && g >= 50 && g <= 170 && r <= 110;
+// The robot: a blue disc (0.1, 0.4, 0.9, alpha 0.8), drawn about (36, 92, 198); the laser's
+// turbo colours and the path's gradient stay off this narrow box.
+const isRobot = (r, g, b) => Math.abs(r - 36) <= 14 && Math.abs(g - 92) <= 14 && Math.abs(b - 198) <= 14;
 
 function measure(img, box, test, holes = []) {
   const x0 = Math.max(0, Math.round(box.x));
@@ -281,12 +282,19 @@ async function panelBox(page, id, part) {
       }
       const r = el.getBoundingClientRect();
       const rootRect = root.getBoundingClientRect();
-      // A Plot's floating legend lies over its canvas, with a swatch of each series' colour: left out.
-      // Each row (swatch, name, error icon) is the label's grandparent.
-      const holes = [...root.querySelectorAll('[data-testid="plot-legend-row-path-label"]')].map((l) => {
-        const b = (l.parentElement?.parentElement ?? l).getBoundingClientRect();
-        return { x: b.x - 8, y: b.y - 8, width: b.width + 16, height: b.height + 16 };
-      });
+      // A Plot's floating legend lies over its canvas, with a swatch of each series' colour (a
+      // checkbox) and maybe an error icon beside each name: the box around all of them is left out.
+      const labels = [...root.querySelectorAll('[data-testid="plot-legend-row-path-label"]')];
+      const parts = labels.flatMap((l) => [l, ...(l.parentElement?.querySelectorAll("svg") ?? [])]);
+      parts.push(...root.querySelectorAll(".MuiCheckbox-root"));
+      const rects = parts.map((e) => e.getBoundingClientRect()).filter((b) => b.width > 0 && b.height > 0);
+      const holes = rects.length === 0 ? [] : [(() => {
+        const x0 = Math.min(...rects.map((b) => b.left)) - 8;
+        const y0 = Math.min(...rects.map((b) => b.top)) - 8;
+        const x1 = Math.max(...rects.map((b) => b.right)) + 8;
+        const y1 = Math.max(...rects.map((b) => b.bottom)) + 8;
+        return { x: x0, y: y0, width: x1 - x0, height: y1 - y0 };
+      })()];
       // Leave out the panel's toolbar (about 30 px) when measuring the whole panel.
       const top = el === root ? r.y + 32 : Math.max(r.y, rootRect.y + 30);
       return { x: r.x, y: top, width: r.width, height: r.bottom - top, holes };
@@ -416,7 +424,10 @@ async function checkFile(browser, base, file, index, outDir) {
     };
     for (const id of [...plots, ...states]) {
       const box = await panelBox(page, id, "canvas");
-      if (!box) continue;
+      if (!box || !(box.width > 0 && box.height > 0)) {
+        problems.push(`seek ${k + 1}: ${id} is not on the page`);
+        continue;
+      }
       const m = measure(img, box, isColoured, box.holes);
       seek.panels[id] = m;
       // Drawn: coloured pixels outside the legend, at least a point's worth (a rollout file's
@@ -428,7 +439,9 @@ async function checkFile(browser, base, file, index, outDir) {
     }
     if (scene) {
       const box = await panelBox(page, scene, "canvas");
-      if (box) {
+      if (!box || !(box.width > 0 && box.height > 0)) {
+        problems.push(`seek ${k + 1}: ${scene} is not on the page`);
+      } else {
         const walls = measure(img, box, isWall);
         const robot = measure(img, box, isRobot);
         seek.panels[scene] = { walls, robot };
@@ -437,7 +450,7 @@ async function checkFile(browser, base, file, index, outDir) {
             `seek ${k + 1} (${seek.shown}): ${scene} does not show the full arena (wall pixels ${(100 * walls.share).toFixed(2)}%, across ${(100 * walls.width).toFixed(0)}% x ${(100 * walls.height).toFixed(0)}%)`,
           );
         }
-        if (robot.pixels < 30) problems.push(`seek ${k + 1} (${seek.shown}): ${scene} shows no robot`);
+        if (robot.pixels < 60) problems.push(`seek ${k + 1} (${seek.shown}): ${scene} shows no robot`);
       }
     }
     seeks.push(seek);
