@@ -390,12 +390,14 @@ fn the_foxglove_layout_shows_topics_training_files_have() {
         (Some(0.0), Some(false))
     );
     assert_eq!(scene["topics"]["/arena/static"]["visible"], true);
-    // The step plot follows the playback with a 60 s window (a synced plot takes other panels'
-    // range instead); the return plot's x is training's env step, which every /episode carries.
-    assert_eq!(
-        (panels["Plot!lfrlstep"]["followingViewWidth"].as_f64(), panels["Plot!lfrlstep"]["isSynced"].as_bool()),
-        (Some(60.0), Some(false))
-    );
+    // The rules Lichtblick imposes, which its browser check found (docs/foxglove.md): a plot
+    // with a following window or a custom x axis draws nothing, and a 3D panel that does not
+    // preload transforms raises an alert.
+    for (id, config) in panels.iter().filter(|(id, _)| id.starts_with("Plot!")) {
+        assert!(config.get("followingViewWidth").is_none(), "{id}: a following window draws nothing");
+        assert_eq!(config["xAxisVal"], "timestamp", "{id}: a custom x axis draws nothing");
+    }
+    assert_eq!(scene["scene"]["transforms"]["enablePreloading"], true);
     for kind in ["3D!", "Plot!", "StateTransitions!", "RosOut!"] {
         assert!(panels.keys().any(|id| id.starts_with(kind)), "a {kind} panel");
     }
