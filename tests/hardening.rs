@@ -551,3 +551,20 @@ fn item_18_cloud_run_shows_a_fusion_s_stages_and_no_stage_line_claims_eta_0s() {
     let out = lfrl(&["cloud", "evolve", "--store", "S", "--min-privates", "1", "--epochs", "3", "--json"], d);
     assert!(out.status.success() && !String::from_utf8_lossy(&out.stderr).contains("fuse:"));
 }
+
+#[cfg(unix)]
+#[test]
+fn item_07_a_resumed_run_checks_its_upload_store_s_spec_before_it_trains() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    stopped_run(d, "ra", &["--upload", "S"]);
+    // The store is made anew meanwhile, for models of another laser range.
+    std::fs::remove_dir_all(d.join("S")).unwrap();
+    let mut odd = lfrl_rl::ModelFile::load(&write_random_model(d, "odd.st", 28, 1)).unwrap();
+    odd.meta.obs.range_max = 4.0;
+    odd.save(&d.join("odd.st")).unwrap();
+    ok(&["cloud", "init", "--store", "S", "--like", "odd.st"], d);
+    let error = fails(&["train", "--resume", "ra", "-q"], d);
+    assert!(error.contains("--upload") && error.contains("would be refused"), "{error}");
+    assert!(d.join("ra/checkpoints/env2.state").is_file(), "the state is kept for a later resume");
+}

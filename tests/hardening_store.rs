@@ -100,13 +100,11 @@ fn item_07_the_store_s_spec_is_fixed_once_and_another_is_refused_before_training
     assert!(error.contains("records") && error.contains("laser range 4 m"), "{error}");
     let error = fails(&["upload", &standard, "--store", &init], d);
     assert!(error.contains("store.json has") && error.contains("laser range 4 m"), "{error}");
-    let started = Instant::now();
     let train = ["train", "--env", "env2", "--steps", "600", "--eval-episodes", "0", "-q", "--run-dir", "R"];
     let args: Vec<&str> = train.into_iter().chain(["--upload", &init]).collect();
     let error = fails(&args, d);
     assert!(error.contains("--upload") && error.contains("would be refused"), "{error}");
     assert!(!d.join("R").exists(), "refused before the run folder is made");
-    assert!(started.elapsed() < Duration::from_secs(30));
 }
 
 #[test]

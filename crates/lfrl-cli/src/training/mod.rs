@@ -166,14 +166,7 @@ impl Job {
         let upload_url = upload.clone();
         let upload = upload.as_deref().map(Store::open_or_create).transpose()?;
         if let Some(store) = &upload {
-            // A model of another spec would be refused after training: refuse it before step 0.
-            let spec = lfrl_cloud::StoreSpec { obs: lfrl_rl::obs_spec(&config.sim), actions: lfrl_rl::action_spec() };
-            store.check_spec(&spec).map_err(|error| match error {
-                lfrl_cloud::Error::Refused(reason) => {
-                    anyhow::anyhow!("--upload {}: the trained models would be refused: {reason}", store.url())
-                }
-                other => other.into(),
-            })?;
+            check_upload_spec(store, &config.sim)?;
         }
         let robot = robot.clone();
         let mcap_every = mcap.map_or(1, |plan| plan.every);
@@ -216,6 +209,18 @@ impl Job {
 /// The number of cores, for the default `--threads`.
 fn cores() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// Refuse an `--upload` store whose spec is not the one the run's models will have: they would
+/// be refused after training, so refuse them before step 0.
+pub fn check_upload_spec(store: &Store, sim: &lfrl_sim::SimConfig) -> Result<()> {
+    let spec = lfrl_cloud::StoreSpec { obs: lfrl_rl::obs_spec(sim), actions: lfrl_rl::action_spec() };
+    store.check_spec(&spec).map_err(|error| match error {
+        lfrl_cloud::Error::Refused(reason) => {
+            anyhow::anyhow!("--upload {}: the trained models would be refused: {reason}", store.url())
+        }
+        other => other.into(),
+    })
 }
 
 /// The fewest steps between two checkpoints: each writes the whole training state (megabytes:

@@ -73,6 +73,11 @@ impl Job {
         super::check_checkpoint_every(checkpoint_every)?;
         let config = RunConfig { dqn: runs[0].request.dqn.clone(), sim: runs[0].request.sim.clone() };
         let threads = flags.threads.unwrap_or(runs.len().min(super::cores())).max(1);
+        let store = upload.as_deref().map(Store::open_or_create).transpose()?;
+        if let Some(store) = &store {
+            // The store's spec may have been fixed since the run stopped.
+            super::check_upload_spec(store, &config.sim)?;
+        }
         Ok(Job {
             config,
             runs,
@@ -82,7 +87,7 @@ impl Job {
             quiet: flags.quiet,
             json: flags.json,
             upload_url: upload.clone(),
-            upload: upload.as_deref().map(Store::open_or_create).transpose()?,
+            upload: store,
             robot,
             mcap_every: 1,
             live: flags.live,
