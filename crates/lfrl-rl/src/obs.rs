@@ -56,7 +56,8 @@ impl ObsSpec {
     /// Refuse an observation no robot under this spec can see, naming the first impossible
     /// value: a range or the min range outside `[0, range_max]`, a heading outside `[-pi, pi]`,
     /// a goal distance outside `[0, the diagonal of the largest arena]`, an index of the min
-    /// range that is not a beam's. Only for the [`OBS_LAYOUT`] layout (another passes).
+    /// range that is not a beam's. Only for the simulator's layout (`ranges[24],heading,..`;
+    /// another passes).
     pub fn check_observation(&self, values: &[f32]) -> Result<(), String> {
         if self.layout != OBS_LAYOUT || values.len() != self.beams + 4 {
             return Ok(());
