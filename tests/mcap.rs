@@ -420,6 +420,18 @@ fn the_foxglove_layout_shows_topics_training_files_have() {
     assert_eq!(ids, configured);
 }
 
+/// Writes `env3.mcap` and `test3.mcap` (rollouts in arenas with moving obstacles and polygons)
+/// and `train.mcap` (a `steps`-step training run in `train_env` with its evaluation) into `d`.
+fn record_sample_files(d: &Path, train_env: &str, steps: &str) {
+    let actions = [vec!["2"; 15], vec!["0"; 10], vec!["2"; 10]].concat().join(",");
+    for env in ["env3", "test3"] {
+        ok(&["rollout", "--env", env, "--seed", "2", "--actions", &actions, "--mcap", &format!("{env}.mcap")], d);
+    }
+    let dqn = "metrics_interval = 100\nlearning_starts = 100";
+    let args = small_training(d, dqn, ["--env", train_env, "--steps", steps, "--eval-episodes", "2"]);
+    ok(&[&args[..], &["--run-dir", "run", "--mcap", "train.mcap", "--mcap-every", "2"]].concat(), d);
+}
+
 /// Every message of a file is valid under the JSON Schema its channel carries, and the
 /// well-known ones are Foxglove's own (`@foxglove/schemas`): rollouts in arenas with moving
 /// obstacles (env3) and polygons (test3), and a training file with its evaluation.
@@ -427,13 +439,7 @@ fn the_foxglove_layout_shows_topics_training_files_have() {
 fn every_message_is_valid_under_the_schema_its_file_carries() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let actions = [vec!["2"; 15], vec!["0"; 10], vec!["2"; 10]].concat().join(",");
-    for env in ["env3", "test3"] {
-        ok(&["rollout", "--env", env, "--seed", "2", "--actions", &actions, "--mcap", &format!("{env}.mcap")], d);
-    }
-    let dqn = "metrics_interval = 100\nlearning_starts = 100";
-    let args = small_training(d, dqn, ["--env", "env3", "--steps", "400", "--eval-episodes", "2"]);
-    ok(&[&args[..], &["--run-dir", "run", "--mcap", "train.mcap", "--mcap-every", "2"]].concat(), d);
+    record_sample_files(d, "env3", "400");
     let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("../crates/lfrl-cli/assets/foxglove-schemas");
     for file in ["env3.mcap", "test3.mcap", "train.mcap"] {
         let bytes = std::fs::read(d.join(file)).unwrap();
@@ -474,13 +480,7 @@ fn every_message_is_valid_under_the_schema_its_file_carries() {
 fn files_hold_to_the_rules_the_foxglove_viewers_impose() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let actions = [vec!["2"; 15], vec!["0"; 10], vec!["2"; 10]].concat().join(",");
-    for env in ["env3", "test3"] {
-        ok(&["rollout", "--env", env, "--seed", "2", "--actions", &actions, "--mcap", &format!("{env}.mcap")], d);
-    }
-    let dqn = "metrics_interval = 100\nlearning_starts = 100";
-    let args = small_training(d, dqn, ["--env", "env2", "--steps", "600", "--eval-episodes", "2"]);
-    ok(&[&args[..], &["--run-dir", "run", "--mcap", "train.mcap", "--mcap-every", "2"]].concat(), d);
+    record_sample_files(d, "env2", "600");
     for file in ["env3.mcap", "test3.mcap", "train.mcap"] {
         let bytes = std::fs::read(d.join(file)).unwrap();
         let mut datatypes = BTreeMap::new();
