@@ -166,23 +166,6 @@ impl Store {
     /// evaluation of a model other than the generation the store holds is not shown for it:
     /// see [`Store::put_evaluation`], which replaces it.
     pub fn read_evaluations(&self) -> Result<(Vec<GenerationEvaluation>, Vec<Damaged>)> {
-        let mut generations: Vec<u32> =
-            self.list(Area::Evals)?.iter().filter_map(|object| parse_evaluation_key(&object.key)).collect();
-        generations.sort_unstable();
-        let mut evaluations = Vec::new();
-        let mut damaged = Vec::new();
-        for generation in generations {
-            match self.get_evaluation(generation) {
-                Ok(evaluation) => evaluations.push(evaluation),
-                Err(error) => {
-                    let reason = crate::models::damage_reason(&error).ok_or(error)?;
-                    damaged.push(Damaged { key: Key::evaluation(generation)?.to_string(), reason });
-                }
-            }
-        }
-        for (key, kind) in self.non_objects(Area::Evals)? {
-            damaged.push(Damaged { key, reason: format!("not an object but {kind}") });
-        }
-        Ok((evaluations, damaged))
+        self.read_records(Area::Evals, parse_evaluation_key, |generation| self.get_evaluation(generation))
     }
 }

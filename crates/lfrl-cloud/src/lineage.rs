@@ -105,23 +105,6 @@ impl Store {
     /// Every lineage record that reads, by generation, and those that do not, listed as
     /// [`Damaged`]; only a failing store is an error.
     pub fn read_lineage(&self) -> Result<(Vec<LineageRecord>, Vec<Damaged>)> {
-        let mut generations: Vec<u32> =
-            self.list(Area::Lineage)?.iter().filter_map(|object| parse_lineage_key(&object.key)).collect();
-        generations.sort_unstable();
-        let mut records = Vec::new();
-        let mut damaged = Vec::new();
-        for generation in generations {
-            match self.get_lineage(generation) {
-                Ok(record) => records.push(record),
-                Err(error) => {
-                    let reason = damage_reason(&error).ok_or(error)?;
-                    damaged.push(Damaged { key: Key::lineage(generation)?.to_string(), reason });
-                }
-            }
-        }
-        for (key, kind) in self.non_objects(Area::Lineage)? {
-            damaged.push(Damaged { key, reason: format!("not an object but {kind}") });
-        }
-        Ok((records, damaged))
+        self.read_records(Area::Lineage, parse_lineage_key, |generation| self.get_lineage(generation))
     }
 }

@@ -391,22 +391,40 @@ impl Store {
     /// The refusal records that read, in key order, and those that do not (each read with a
     /// bound of 64 KiB), listed as [`Damaged`]; only a failing store is an error.
     pub fn read_refusals(&self) -> Result<(Vec<Refusal>, Vec<Damaged>)> {
-        let mut refusals = Vec::new();
+        self.read_records(
+            Area::Refused,
+            |key| parse_refused_key(key).map(str::to_string),
+            |sha256| self.get_refusal(&sha256),
+        )
+    }
+
+    /// The records of `area` whose keys `id_of` parses, each read by `get`: those that read, in
+    /// the order of their ids, and those that do not, listed as [`Damaged`] with the area's
+    /// non-objects (a FIFO, a folder); only a failing store is an error.
+    pub(crate) fn read_records<I: Ord, T>(
+        &self,
+        area: Area,
+        id_of: impl Fn(&str) -> Option<I>,
+        get: impl Fn(I) -> Result<T>,
+    ) -> Result<(Vec<T>, Vec<Damaged>)> {
+        let mut ids: Vec<(I, String)> =
+            self.list(area)?.into_iter().filter_map(|object| Some((id_of(&object.key)?, object.key))).collect();
+        ids.sort_by(|a, b| a.0.cmp(&b.0));
+        let mut records = Vec::new();
         let mut damaged = Vec::new();
-        for object in self.list(Area::Refused)? {
-            let Some(sha256) = parse_refused_key(&object.key) else { continue };
-            match self.get_refusal(sha256) {
-                Ok(refusal) => refusals.push(refusal),
+        for (id, key) in ids {
+            match get(id) {
+                Ok(record) => records.push(record),
                 Err(error) => {
                     let reason = damage_reason(&error).ok_or(error)?;
-                    damaged.push(Damaged { key: object.key, reason });
+                    damaged.push(Damaged { key, reason });
                 }
             }
         }
-        for (key, kind) in self.non_objects(Area::Refused)? {
+        for (key, kind) in self.non_objects(area)? {
             damaged.push(Damaged { key, reason: format!("not an object but {kind}") });
         }
-        Ok((refusals, damaged))
+        Ok((records, damaged))
     }
 
     fn corrupt(&self, key: &Key, reason: String) -> Error {
