@@ -370,6 +370,15 @@ fn fuse_sampling_visited_labels_the_states_train_keeps() {
         (Some(400), Some(400), Some(300))
     );
     assert_eq!((v["inputs"][0]["states"].as_u64(), v["inputs"][1]["states"].as_u64()), (Some(400), Some(0)));
+    // Fewer states than the samples asked: the fusion says why it labelled fewer.
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("note: 400 samples, not the 50000 asked: the inputs carry 400 states"), "{stderr}");
+    let out = ok_output(&["fuse", "env1.st", "--sampling", "mixed", "--samples", "1000", "--out", "m.st"], d);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("note: 800 samples, not the 1000 asked: the inputs carry 400 states"), "{stderr}");
+    assert!(stderr.contains("and 400 generated samples, keeping the visited share"), "{stderr}");
+    let out = ok_output(&["fuse", "env1.st", "--sampling", "mixed", "--samples", "600", "--out", "m2.st"], d);
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("note:"), "enough states: no note");
     assert_eq!(ModelFile::load(&d.join("s.st")).unwrap().n_states(), 300);
     let err = fails(&["fuse", "env1.st", "--recipe", "paper", "--visited-fraction", "0.3", "--out", "t.st"], d);
     assert!(err.contains("--visited-fraction needs --sampling mixed"), "{err}");

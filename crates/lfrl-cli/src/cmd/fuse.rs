@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail};
-use lfrl_fusion::{FusionConfig, FusionInput, FusionReport, fuse_with_threads};
+use lfrl_fusion::{FusionConfig, FusionInput, FusionReport, Sampling, fuse_with_threads};
 use lfrl_rl::ModelFile;
 
 use crate::args::{Flags, FusionFlags, FusionSeed, Json, ModelOut, Quiet};
@@ -119,6 +119,9 @@ impl Job {
         }
 
         let report = &outcome.report;
+        if let Some(note) = fewer_samples_note(report, &self.config) {
+            eprintln!("note: {note}");
+        }
         if self.json {
             let mut value = serde_json::to_value(report)?;
             value["out"] = serde_json::Value::String(self.out.display().to_string());
@@ -249,6 +252,33 @@ fn named_generation(path: &Path) -> Option<u32> {
 fn load(path: &Path) -> Result<FusionInput> {
     let model = ModelFile::load(path)?;
     Ok(FusionInput { name: path.display().to_string(), model })
+}
+
+/// Why a fusion of states labelled fewer samples than `config.samples` (`--samples`), if it
+/// did: the inputs carry fewer states than its visited share wants (they were all taken), and
+/// mixed sampling keeps its shares.
+fn fewer_samples_note(report: &FusionReport, config: &FusionConfig) -> Option<String> {
+    let asked = config.samples;
+    let wanted = match report.sampling {
+        Sampling::Mixed => (asked as f64 * f64::from(config.resolved_visited_fraction())).round() as usize,
+        Sampling::Visited => asked,
+        _ => return None,
+    };
+    if report.visited_samples >= wanted {
+        return None;
+    }
+    let generated = report.samples - report.visited_samples;
+    Some(format!(
+        "{} samples, not the {asked} asked: the inputs carry {} states in all, so the fusion labelled \
+         them all{} (keep more states with `lfrl train --keep-states N`, or lower --visited-fraction)",
+        report.samples,
+        report.visited_samples,
+        if generated > 0 {
+            format!(" and {generated} generated samples, keeping the visited share")
+        } else {
+            String::new()
+        }
+    ))
 }
 
 fn print_summary(report: &FusionReport, out: &Path) {
