@@ -761,7 +761,7 @@ fn input_files_that_are_not_small_regular_files_are_refused() {
     std::io::Write::write_all(&mut huge, &(1u64 << 60).to_le_bytes()).unwrap();
     huge.set_len(2 << 30).unwrap(); // sparse
     let err = fails(&["inspect", "huge.st"], d);
-    assert!(err.contains("model file huge.st: the file has 2147483648 bytes, more than the 513048584"), "{err}");
+    assert!(err.contains("model file huge.st: the file has 2147483648 bytes, more than the 625048584"), "{err}");
     let err = fails(&["inspect", "/dev/zero"], d);
     assert_eq!(err.trim_end(), "error: model file /dev/zero: is a character device, not a regular file");
     assert!(std::process::Command::new("mkfifo").arg(d.join("fifo")).status().unwrap().success());

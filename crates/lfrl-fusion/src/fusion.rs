@@ -11,9 +11,10 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::confidence::{entropy_confidence, fused_label, sample_weights};
-use crate::config::{FusionConfig, Method, Normalization, Sampling, StudentInit};
+use crate::config::{FusionConfig, Method, Normalization, Sampling, StudentInit, VisitedLabels};
 use crate::distill::{Dataset, distill, measure_fit_in};
 use crate::error::Error;
+use crate::kept_labels::KeptLabels;
 use crate::samples::{generate_samples_in, in_pool, stream_rng};
 use crate::visited::{
     KeptStates, NO_OWNER, draw_visited, kept_states, label_by_owner, sample_counts, shuffle_rows_and_owners,
@@ -203,6 +204,14 @@ pub fn fuse_with_threads(
     let mut labelled =
         pool.install(|| label_samples(&scores, n_models, n_actions, config.method, config.normalization));
     label_by_owner(config, &mut labelled, &scores, &owners);
+    let kept_labels = (config.visited_labels == VisitedLabels::Kept && config.sampling.uses_states()).then(|| {
+        KeptLabels::new(&models, n_actions, &mut |j| {
+            score_samples_in(Some(&pool), &models[j..=j], &models[j].states, &mut |_| {})
+        })
+    });
+    if let Some(kept) = &kept_labels {
+        kept.relabel(&mut labelled, &x, &owners, n_inputs);
+    }
     observer.on_progress(k as u64);
     let input_reports = input_reports(&inputs, &labelled, k, config.method);
 
@@ -227,7 +236,8 @@ pub fn fuse_with_threads(
     let lineage = Lineage { generation, reward_scale, gamma, hidden: &hidden };
     let meta = shared_meta(reference, &inputs, config, &lineage, &fit);
     let n_states_kept = states_kept.len() / n_inputs;
-    let mut model = ModelFile { params, extractor: None, meta, states: states_kept };
+    let state_labels = kept_labels.map_or_else(Vec::new, |kept| kept.of_reservoir(&states_kept, n_inputs));
+    let mut model = ModelFile { params, extractor: None, meta, states: states_kept, state_labels };
     model.meta.state_arenas = state_arenas;
     let own_hash = model.tensor_sha256();
     if let Provenance::Shared(shared) = &mut model.meta.provenance {

@@ -147,5 +147,6 @@ mod distill;
 mod distill_loss;
 mod error;
 mod fusion;
+mod kept_labels;
 mod samples;
 mod visited;

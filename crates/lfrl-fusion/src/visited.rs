@@ -106,12 +106,12 @@ pub fn draw_visited(models: &[&ModelFile], n: usize, config: &FusionConfig) -> (
     }
 }
 
-/// [`VisitedLabels::Owner`]: the label of every sample an input carried (`owners[i]` not
+/// [`VisitedLabels::Owner`] and [`VisitedLabels::Kept`] (whose kept labels then replace these): the label of every sample an input carried (`owners[i]` not
 /// [`NO_OWNER`]) becomes that input's scores, its weight 1 and the others' 0; the generated
 /// samples keep theirs. [`VisitedLabels::Method`]: nothing changes. `scores` is `[K, n_models,
 /// n_actions]`, `owners` `[K]`.
 pub fn label_by_owner(config: &FusionConfig, labelled: &mut Labelled, scores: &[f32], owners: &[u32]) {
-    if config.visited_labels != VisitedLabels::Owner || owners.is_empty() {
+    if config.visited_labels == VisitedLabels::Method || owners.is_empty() {
         return;
     }
     let k = owners.len();

@@ -162,6 +162,50 @@ fn owner_labels_give_each_state_its_own_teacher() {
     assert_eq!(one.to_bytes().unwrap(), two.to_bytes().unwrap(), "any thread count, the same bytes");
 }
 
+/// Kept labels: the 1G carries, beside each of its states, its private's Q-values of it; the 2G
+/// labels the 1G's states with those kept labels (not with the 1G's own outputs, which only
+/// approximate them) and carries them on, and the new private's states with its Q-values.
+#[test]
+fn kept_labels_travel_with_the_states_across_generations() {
+    let kept = FusionConfig {
+        visited_labels: VisitedLabels::Kept,
+        reservoir: Shares::PerArena,
+        max_states: Some(400),
+        ..small(Sampling::Mixed)
+    };
+    let a = private(1, 300);
+    let b = private(2, 200);
+    let q = |model: &ModelFile, states: &[f32]| lfrl_fusion::score_samples(&[model], states);
+    let g1 = fuse(&[input("a.st", a.clone())], None, &kept, &mut NoObserver).unwrap().model;
+    assert_eq!(g1.n_states(), 300);
+    assert_eq!(g1.state_labels, q(&a, &g1.states), "the 1G keeps a's labels of a's states");
+    let g1 = ModelFile::from_bytes(&g1.to_bytes().unwrap()).unwrap();
+    assert_ne!(q(&g1, &g1.states), g1.state_labels, "the 1G's outputs only approximate them");
+
+    let g2 = fuse(&[input("b.st", b.clone())], Some(&input("1G.st", g1.clone())), &kept, &mut NoObserver).unwrap();
+    let g2 = g2.model;
+    assert_eq!(g2.meta.state_arenas.iter().map(|r| r.states).collect::<Vec<_>>(), [200, 200]);
+    let n_actions = 5;
+    let (mut from_a, mut from_b) = (0, 0);
+    for (row, label) in g2.state_rows().zip(g2.state_labels.chunks_exact(n_actions)) {
+        if let Some(r) = a.state_rows().position(|s| s == row) {
+            assert_eq!(label, &q(&a, &a.states)[r * n_actions..][..n_actions], "a's state keeps a's label");
+            from_a += 1;
+        } else {
+            let r = b.state_rows().position(|s| s == row).expect("every state is a's or b's");
+            assert_eq!(label, &q(&b, &b.states)[r * n_actions..][..n_actions], "b's state is labelled by b");
+            from_b += 1;
+        }
+    }
+    assert_eq!((from_a, from_b), (200, 200));
+    // Owner labels instead label the 1G's states with the 1G's outputs, and keep no labels.
+    let owner = FusionConfig { visited_labels: VisitedLabels::Owner, ..kept.clone() };
+    let by_owner = fuse(&[input("b.st", b)], Some(&input("1G.st", g1)), &owner, &mut NoObserver).unwrap().model;
+    assert!(by_owner.state_labels.is_empty());
+    assert_eq!(by_owner.states, g2.states, "the same reservoir");
+    assert_ne!(by_owner.params, g2.params, "trained on other labels");
+}
+
 /// `examples/fusion-remember.json` (the measured config of docs/results.md, "Fusion that
 /// remembers") is a valid config: auto sampling, every arena an equal share.
 #[test]

@@ -499,7 +499,13 @@ pub(crate) fn model_of(request: &TrainRequest, params: &MlpParams, run: &Run, st
         requirement_step: run.episodes.requirement_step,
         ..ModelMeta::new(obs_spec(&request.sim), action_spec(), request.dqn.hidden.clone())
     };
-    ModelFile { params: params.clone(), extractor: request.start.extractor().cloned(), meta, states }
+    ModelFile {
+        params: params.clone(),
+        extractor: request.start.extractor().cloned(),
+        meta,
+        states,
+        state_labels: Vec::new(),
+    }
 }
 
 /// The replay buffer's (and state log's) capacity: `buffer_size`, or fewer for a shorter run.

@@ -57,6 +57,10 @@ const EXTRACTOR_PREFIX: &str = "extractor.";
 /// Name of the optional tensor of observations ([`ModelFile::states`]).
 pub const STATES_TENSOR: &str = "states";
 
+/// Name of the optional tensor of the labels kept with the states
+/// ([`ModelFile::state_labels`]).
+pub const STATE_LABELS_TENSOR: &str = "state_labels";
+
 /// Most values the `states` tensor may hold: 28,000,000 (1,000,000 observations of 28 values,
 /// 112 MB).
 pub const MAX_STATE_VALUES: u64 = 28_000_000;
@@ -69,9 +73,9 @@ pub const MAX_HEADER_BYTES: u64 = 1 << 20;
 
 /// Largest model file [`ModelFile::load`] reads: the 8 bytes of the header length, the
 /// largest header, two networks (the Q-network and a feature extractor) of
-/// [`MAX_PARAMETERS`] f32 parameters each and the largest `states` tensor
-/// ([`MAX_STATE_VALUES`] f32), 513,048,584 bytes.
-pub const MAX_MODEL_FILE_BYTES: u64 = 8 + MAX_HEADER_BYTES + 2 * 4 * MAX_PARAMETERS + 4 * MAX_STATE_VALUES;
+/// [`MAX_PARAMETERS`] f32 parameters each, the largest `states` tensor ([`MAX_STATE_VALUES`]
+/// f32) and as many `state_labels` values, 625,048,584 bytes.
+pub const MAX_MODEL_FILE_BYTES: u64 = 8 + MAX_HEADER_BYTES + 2 * 4 * MAX_PARAMETERS + 2 * 4 * MAX_STATE_VALUES;
 
 /// A Q-network with its metadata, as stored in a `.st` (safetensors) file.
 #[derive(Clone, Debug, PartialEq)]
@@ -86,6 +90,10 @@ pub struct ModelFile {
     /// Raw observations the model was trained or distilled on, `[N, meta.obs.n_inputs]` row by
     /// row (the file's `states` tensor); empty for none (no tensor is written).
     pub states: Vec<f32>,
+    /// The labels (Q-values, `[N, n_actions]`) a fusion kept with each of `states`, so the
+    /// next fusion labels them as the private they came from did, not as this model now does
+    /// (the file's `state_labels` tensor; `visited_labels: kept`); empty for none.
+    pub state_labels: Vec<f32>,
 }
 
 impl ModelFile {
@@ -165,6 +173,11 @@ impl ModelFile {
         std::iter::once(("", &self.params)).chain(self.extractor.iter().map(|e| (EXTRACTOR_PREFIX, e)))
     }
 
+    /// Number of actions (outputs of the Q-network).
+    pub fn n_actions(&self) -> usize {
+        self.meta.actions.angular_velocities.len()
+    }
+
     /// Number of observations in [`ModelFile::states`].
     pub fn n_states(&self) -> usize {
         self.states.len() / self.meta.obs.n_inputs.max(1)
@@ -188,8 +201,8 @@ impl ModelFile {
 
     /// SHA-256 (64 lowercase hex digits) of the model's tensor data as its file stores it: every
     /// tensor's f32 little-endian values, in file order (`layers.0.weight`, `layers.0.bias`,
-    /// `layers.2.weight`, .., then the extractor's in the same order, then `states` if there
-    /// are any). Equal to the hash of the file's data section; the metadata does not enter it.
+    /// `layers.2.weight`, .., then the extractor's in the same order, then `states` and
+    /// `state_labels` if there are any). Equal to the hash of the file's data section; the metadata does not enter it.
     /// Lineage records it (so altered states are caught as altered parameters are), and the
     /// model store names private models by it. A model without states hashes as before states
     /// existed.
@@ -210,6 +223,11 @@ impl ModelFile {
             let shape = vec![self.n_states(), self.meta.obs.n_inputs];
             tensors.push((crate::network::TensorSpec { name: STATES_TENSOR.to_string(), shape }, &self.states));
         }
+        if !self.state_labels.is_empty() {
+            let shape = vec![self.n_states(), self.n_actions()];
+            let spec = crate::network::TensorSpec { name: STATE_LABELS_TENSOR.to_string(), shape };
+            tensors.push((spec, &self.state_labels));
+        }
         tensors
     }
 
@@ -223,6 +241,9 @@ impl ModelFile {
         }
         if !self.states.is_empty() {
             out.f32(STATES_TENSOR, vec![self.n_states(), self.meta.obs.n_inputs], &self.states[..]);
+        }
+        if !self.state_labels.is_empty() {
+            out.f32(STATE_LABELS_TENSOR, vec![self.n_states(), self.n_actions()], &self.state_labels[..]);
         }
         Ok(out)
     }
@@ -267,6 +288,8 @@ impl ModelFile {
         check_finite(STATES_TENSOR, &self.states)?;
         check_state_values(&self.meta, &self.states)?;
         check_state_arenas(&self.meta, self.n_states())?;
+        check_state_labels(self.state_labels.len(), self.n_states(), self.n_actions())?;
+        check_finite(STATE_LABELS_TENSOR, &self.state_labels)?;
         self.check_recorded_hash()?;
         // A model that load would refuse is not written (a diverged training run fails here,
         // naming the tensor, instead of leaving a file nothing can read).
@@ -297,7 +320,7 @@ impl ModelFile {
             .iter()
             .flat_map(|(prefix, sizes)| MlpParams::tensor_specs(sizes, prefix).into_iter().flatten())
             .map(|spec| spec.name)
-            .chain(std::iter::once(STATES_TENSOR.to_string()))
+            .chain([STATES_TENSOR.to_string(), STATE_LABELS_TENSOR.to_string()])
             .collect();
         let unexpected: Vec<&str> =
             tensor_names.iter().copied().filter(|n| !expected_names.iter().any(|e| e == n)).collect();
@@ -316,7 +339,22 @@ impl ModelFile {
         let params = loaded.pop().expect("the main network");
         let states = if file.has(STATES_TENSOR) { read_states(&file, meta.obs.n_inputs)? } else { Vec::new() };
         check_state_values(&meta, &states)?;
-        let model = ModelFile { params, extractor, meta, states };
+        let n_actions = meta.actions.angular_velocities.len();
+        let state_labels = if file.has(STATE_LABELS_TENSOR) {
+            let (values, shape) = file.f32_any(STATE_LABELS_TENSOR)?;
+            let n_states = states.len() / meta.obs.n_inputs.max(1);
+            if shape != [n_states, n_actions] {
+                return Err(format!(
+                    "{STATE_LABELS_TENSOR} has shape {shape:?}, expected [{n_states}, {n_actions}] (a label of the \
+                     model's {n_actions} actions for each of its {n_states} states)"
+                ));
+            }
+            check_finite(STATE_LABELS_TENSOR, &values)?;
+            values
+        } else {
+            Vec::new()
+        };
+        let model = ModelFile { params, extractor, meta, states, state_labels };
         check_state_arenas(&model.meta, model.n_states())?;
         model.check_recorded_hash()?;
         Ok(model)
@@ -396,6 +434,18 @@ fn check_state_arenas(meta: &ModelMeta, n_states: usize) -> Result<(), String> {
     Ok(())
 }
 
+/// Refuse `state_labels` of `len` values that are not one label of `n_actions` values for each
+/// of `n_states` states (or none).
+fn check_state_labels(len: usize, n_states: usize, n_actions: usize) -> Result<(), String> {
+    if len != 0 && len != n_states * n_actions {
+        return Err(format!(
+            "{STATE_LABELS_TENSOR} holds {len} values, not one label of {n_actions} actions for each of the \
+             {n_states} states"
+        ));
+    }
+    Ok(())
+}
+
 /// Refuse `states` of `len` values that are not whole observations of `n_inputs` values, or
 /// more than [`MAX_STATE_VALUES`].
 fn check_states_shape(len: usize, n_inputs: usize) -> Result<(), String> {
@@ -426,8 +476,8 @@ fn read_model_bytes(path: &Path) -> Result<Vec<u8>, Error> {
     if size > MAX_MODEL_FILE_BYTES {
         return refuse(format!(
             "the file has {size} bytes, more than the {MAX_MODEL_FILE_BYTES} of the largest model \
-             (two networks of {MAX_PARAMETERS} f32 parameters, {MAX_STATE_VALUES} f32 states and a \
-             {MAX_HEADER_BYTES}-byte header)"
+             (two networks of {MAX_PARAMETERS} f32 parameters, {MAX_STATE_VALUES} f32 states, as many \
+             state labels and a {MAX_HEADER_BYTES}-byte header)"
         ));
     }
     let mut file = std::fs::File::open(path).map_err(io)?;

@@ -216,14 +216,23 @@ pub enum VisitedLabels {
     /// Measured on the lifelong chain (docs/results.md, "Fusion that remembers"): a better prior
     /// for env4 but a worse memory (the 4G keeps env3 in 58% of episodes against mixed's 77%).
     Owner,
+    /// [`VisitedLabels::Owner`], and every state keeps its label across generations: the new
+    /// model carries, beside each state of its reservoir, the label its owner gave it (the
+    /// file's `state_labels`), and a later fusion labels a state a shared input carries with
+    /// the label kept for it, not with the shared model's own outputs. Each arena's states are
+    /// labelled by that arena's private in every generation, not by a copy of a copy, as dark
+    /// experience replay keeps a replayed example's logits (Buzzega et al. 2020). A shared
+    /// input without kept labels (fused otherwise) labels its states itself, as with `owner`.
+    Kept,
 }
 
 impl VisitedLabels {
-    /// The name used in JSON and reports: `method`, `owner`.
+    /// The name used in JSON and reports: `method`, `owner`, `kept`.
     pub fn name(self) -> &'static str {
         match self {
             VisitedLabels::Method => "method",
             VisitedLabels::Owner => "owner",
+            VisitedLabels::Kept => "kept",
         }
     }
 

@@ -72,7 +72,7 @@ pub(super) fn encode<'a>(
             out.meta("start", "params");
             out.meta("init_name", name.clone());
             // The model as its file; its states do not take part in training.
-            let plain = ModelFile { states: Vec::new(), ..(**model).clone() };
+            let plain = ModelFile { states: Vec::new(), state_labels: Vec::new(), ..(**model).clone() };
             let bytes = plain.to_bytes().map_err(|e| format!("cannot embed the initial model: {e}"))?;
             out.bytes("init_model", bytes);
         }

@@ -183,6 +183,46 @@ fn a_tampered_states_tensor_of_a_shared_model_is_caught() {
     assert!(err.contains("but its metadata records") && err.contains("altered file"), "{err}");
 }
 
+/// The labels a fusion keeps with its states travel with them, in the hash, and a file whose
+/// labels do not fit its states is refused.
+#[test]
+fn state_labels_survive_save_and_load_and_must_fit_the_states() {
+    let mut m = with_states(3);
+    let without = m.tensor_sha256();
+    m.state_labels = (0..15).map(|i| i as f32 * 0.5).collect();
+    let loaded = ModelFile::from_bytes(&m.to_bytes().unwrap()).unwrap();
+    assert_eq!(loaded, m);
+    assert_ne!(loaded.tensor_sha256(), without, "the labels are part of the tensor data");
+    let file_bytes = m.to_bytes().unwrap();
+    let file = SafeTensors::deserialize(&file_bytes).unwrap();
+    assert_eq!(file.tensor("state_labels").unwrap().shape(), [3, 5]);
+
+    let mut short = m.clone();
+    short.state_labels.pop();
+    let err = short.to_bytes().unwrap_err().to_string();
+    assert!(
+        err.ends_with("state_labels holds 14 values, not one label of 5 actions for each of the 3 states"),
+        "{err}"
+    );
+    let mut nan = m.clone();
+    nan.state_labels[4] = f32::NAN;
+    assert!(nan.to_bytes().unwrap_err().to_string().contains("state_labels holds a non-finite value (NaN) at index 4"));
+    let mut tensors: Vec<(&str, Vec<usize>)> = vec![
+        ("layers.0.weight", vec![8, 28]),
+        ("layers.0.bias", vec![8]),
+        ("layers.2.weight", vec![5, 8]),
+        ("layers.2.bias", vec![5]),
+        ("states", vec![3, 28]),
+        ("state_labels", vec![3, 4]),
+    ];
+    let meta = metadata_of(&model(28, &[8]));
+    let err = error_of(&raw_file(&tensors, Some(meta.clone())));
+    assert!(err.contains("state_labels has shape [3, 4], expected [3, 5]"), "{err}");
+    tensors.remove(4); // labels without states
+    let err = error_of(&raw_file(&tensors, Some(meta)));
+    assert!(err.contains("state_labels has shape [3, 4], expected [0, 5]"), "{err}");
+}
+
 #[test]
 fn misshapen_or_non_finite_states_are_refused() {
     let m = model(28, &[8]);
@@ -502,7 +542,7 @@ fn huge_header_length_is_refused_without_reading_the_file() {
     // A sparse 2 GB file is refused by its size alone.
     std::fs::File::create(&path).unwrap().set_len(2 << 30).unwrap();
     let err = ModelFile::load(&path).unwrap_err().to_string();
-    assert!(err.contains("the file has 2147483648 bytes, more than the 513048584 of the largest model"), "{err}");
+    assert!(err.contains("the file has 2147483648 bytes, more than the 625048584 of the largest model"), "{err}");
 }
 
 #[test]
