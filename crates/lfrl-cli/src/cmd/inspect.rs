@@ -83,6 +83,7 @@ fn print_json(file: &Path, model: &ModelFile, n_params: usize, layers: Vec<serde
         "action_spec": f32_numbers(serde_json::to_value(&m.actions)?),
         "layers": layers,
         "states": model.n_states(),
+        "state_labels": !model.state_labels.is_empty(),
         "extra": entries.into_iter().map(|(k, v)| (k, entry_value(v))).collect::<serde_json::Map<_, _>>(),
         "fusion": fusion,
     });
@@ -122,6 +123,9 @@ fn print_text(file: &Path, model: &ModelFile, n_params: usize, layer_specs: &[[T
     }
     if !model.states.is_empty() {
         println!("states        {} observations [{}, {}]", model.n_states(), model.n_states(), m.obs.n_inputs);
+    }
+    if !model.state_labels.is_empty() {
+        println!("state_labels  a kept label of each state [{}, {}]", model.n_states(), model.n_actions());
     }
     // Metadata entries line up with each other (and with the lines above when their keys fit).
     let entries = recorded_entries(m);
