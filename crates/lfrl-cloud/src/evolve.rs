@@ -3,7 +3,8 @@
 //!
 //! A private is *pending* until a readable generation lists its hash in its lineage
 //! (`fused_from`) or a readable lineage record `lineage/<NNNNNN>.json` does, or the evolver has
-//! refused it (`refused/<sha256>.json`; see [`StoreState`]). Nothing is written before the new
+//! refused it (`refused/<sha256>.json`; see [`StoreState`]). An evolution reads only the newest
+//! index and what follows it ([`Books`]), whatever the history. Nothing is written before the new
 //! generation is complete, so a killed evolver leaves the store as it was (refusal records
 //! aside, which are whole objects too). Of two evolvers publishing the same generation, one
 //! wins the create-only write; the other reads the store again and fuses what is still pending
@@ -16,8 +17,11 @@ use lfrl_rl::ModelFile;
 
 use crate::layout::{Key, parse_private_key};
 use crate::lineage::LineageRecord;
-use crate::models::{Damaged, damage_reason};
+use crate::books::Books;
+#[cfg(doc)]
 use crate::state::StoreState;
+use crate::models::{Damaged, damage_reason};
+use crate::state::GenerationInfo;
 use crate::store::{PutOutcome, Store};
 use crate::{Error, Result};
 
@@ -158,11 +162,12 @@ impl<'s> Evolver<'s> {
         let mut lost_races = 0;
         let mut lost_to = None;
         loop {
-            let state = StoreState::read(self.store)?;
+            // The newest index and what follows it, the missing lineage records written.
+            let mut state = Books::read(self.store, true)?;
             check_latest_readable(self.store, &state)?;
-            write_missing_lineage(self.store, &state)?;
-            let latest = state.latest().map(|g| g.generation);
+            let latest = state.latest;
             let pending: Vec<String> = state.pending().map(|p| p.sha256.clone()).collect();
+            let damaged = state.damaged_objects();
             let finish = |published, refused, lost_races, lost_to| Evolution {
                 published,
                 latest,
@@ -170,7 +175,7 @@ impl<'s> Evolver<'s> {
                 refused,
                 lost_races,
                 lost_to,
-                damaged: state.damaged_objects(),
+                damaged: damaged.clone(),
                 seconds: started.elapsed().as_secs_f64(),
             };
             let (unpublished, retried) = match self.unpublished.take() {
@@ -195,6 +200,10 @@ impl<'s> Evolver<'s> {
             match self.publish(unpublished, &refused)? {
                 Some(mut published) => {
                     published.retried = retried;
+                    // The index of a multiple of INDEX_EVERY; one that fails to be written is
+                    // written by the next evolution.
+                    let info = published_info(&published);
+                    let _ = state.publish(self.store, info, published.model.clone());
                     let mut evolution = finish(Some(published), refused, lost_races, None);
                     evolution.latest = evolution.published.as_ref().map(|p| p.generation);
                     return Ok(evolution);
@@ -215,12 +224,12 @@ impl<'s> Evolver<'s> {
     /// latest generation; `None` when every one was refused.
     fn fuse(
         &self,
-        state: &StoreState,
+        state: &Books,
         pending: &[String],
         observer: &mut dyn FusionObserver,
         refused: &mut Vec<Refused>,
     ) -> Result<Option<Unpublished>> {
-        let latest = state.latest().map(|g| g.generation);
+        let latest = state.latest;
         let shared = match (latest, &state.latest_model) {
             (Some(generation), Some(model)) => {
                 Some(FusionInput { name: Key::shared(generation)?.to_string(), model: model.clone() })
@@ -296,9 +305,9 @@ impl<'s> Evolver<'s> {
 
 /// Refuse to evolve a store whose highest generation does not read: the next one would not
 /// continue it.
-fn check_latest_readable(store: &Store, state: &StoreState) -> Result<()> {
+fn check_latest_readable(store: &Store, state: &Books) -> Result<()> {
     if let Some((generation, reason)) = state.unreadable.iter().max_by_key(|(g, _)| *g)
-        && state.latest().is_none_or(|latest| latest.generation < *generation)
+        && state.latest_readable().is_none_or(|latest| latest.generation < *generation)
     {
         return Err(Error::Corrupt {
             url: store.url().to_string(),
@@ -309,23 +318,20 @@ fn check_latest_readable(store: &Store, state: &StoreState) -> Result<()> {
     Ok(())
 }
 
-/// Write the lineage record of every readable generation that has none (a store made before
-/// the records, an evolver killed between its two writes), create-only.
-fn write_missing_lineage(store: &Store, state: &StoreState) -> Result<()> {
-    for info in &state.generations {
-        if state.lineage.iter().any(|r| r.generation == info.generation) {
-            continue;
-        }
-        let privates = info.private_hashes().map(str::to_string).collect();
-        let previous = info.inputs.iter().find_map(|input| input.generation);
-        let record = LineageRecord::new(info.generation, &info.sha256, previous, privates)?;
-        match store.put_lineage(&record) {
-            Ok(_) => {}
-            Err(error) if damage_reason(&error).is_some() => {}
-            Err(error) => return Err(error),
-        }
+/// What the books keep of a generation this evolver published.
+fn published_info(published: &Published) -> GenerationInfo {
+    let shared = published.model.meta.provenance.shared().expect("a fusion gives a shared model");
+    GenerationInfo {
+        generation: published.generation,
+        key: published.key.to_string(),
+        sha256: published.sha256.clone(),
+        inputs: shared.inputs.clone(),
+        fit: shared.fit.clone(),
+        fusion_config: shared.fusion_config.clone(),
+        env_steps: published.model.meta.env_steps,
+        published: std::time::SystemTime::now(),
+        size: 0,
     }
-    Ok(())
 }
 
 /// The pending privates that load and match the store's spec, and those refused (recorded).

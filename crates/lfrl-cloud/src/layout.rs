@@ -28,10 +28,14 @@ pub enum Area {
     Evals,
     /// `lineage/`: what each generation fused, `<NNNNNN>.json`, written after it is published.
     Lineage,
+    /// `index/`: the store's bookkeeping up to a generation, `<NNNNNN>.json`, and the hint
+    /// `latest.json` naming the newest.
+    Index,
 }
 
 impl Area {
-    /// The key prefix, without the trailing `/`: `privates`, `shared`, `refused` or `evals`.
+    /// The key prefix, without the trailing `/`: `privates`, `shared`, `refused`, `evals`, `lineage`
+    /// or `index`.
     pub fn prefix(self) -> &'static str {
         match self {
             Area::Privates => "privates",
@@ -39,6 +43,7 @@ impl Area {
             Area::Refused => "refused",
             Area::Evals => "evals",
             Area::Lineage => "lineage",
+            Area::Index => "index",
         }
     }
 }
@@ -69,6 +74,17 @@ impl Key {
     /// [`Key::shared`]).
     pub fn lineage(generation: u32) -> Result<Key> {
         generation_key(Area::Lineage, generation, ".json")
+    }
+
+    /// `index/<NNNNNN>.json`, the bookkeeping of the store up to a generation (numbered as
+    /// [`Key::shared`]).
+    pub fn index(generation: u32) -> Result<Key> {
+        generation_key(Area::Index, generation, ".json")
+    }
+
+    /// `index/latest.json`, the hint naming the newest index (overwritten; only a hint).
+    pub fn index_hint() -> Key {
+        Key(format!("{}/{INDEX_HINT_NAME}", Area::Index.prefix()))
     }
 
     /// `refused/<sha256>.json`, the record of why the evolver refused the private of that hash.
@@ -140,6 +156,15 @@ pub fn parse_lineage_key(key: &str) -> Option<u32> {
     parse_generation_key(key, Area::Lineage, ".json")
 }
 
+/// The generation in a key of `index/` as [`Key::index`] writes it, `None` for any other key
+/// (the hint `index/latest.json` included).
+pub fn parse_index_key(key: &str) -> Option<u32> {
+    parse_generation_key(key, Area::Index, ".json")
+}
+
+/// Name of the index hint in `index/`.
+const INDEX_HINT_NAME: &str = "latest.json";
+
 /// Whether `key` is a key of the layout (the marker, a private, a generation, a refusal, an
 /// evaluation, a lineage record).
 pub fn is_layout_key(key: &str) -> bool {
@@ -149,6 +174,8 @@ pub fn is_layout_key(key: &str) -> bool {
         || parse_shared_key(key).is_some()
         || parse_evaluation_key(key).is_some()
         || parse_lineage_key(key).is_some()
+        || parse_index_key(key).is_some()
+        || key == Key::index_hint().as_str()
 }
 
 fn parse_generation_key(key: &str, area: Area, extension: &str) -> Option<u32> {

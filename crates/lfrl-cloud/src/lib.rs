@@ -101,20 +101,22 @@
 #![warn(missing_docs)]
 
 pub use crate::error::{Error, Result};
+pub use crate::books::{Books, GenerationPage, INDEX_EVERY, INDEX_FORMAT, INDEX_HINT_FORMAT, IndexRecord, IndexedRefusal};
 pub use crate::evaluations::{EVALUATION_FORMAT, GenerationEvaluation, evaluate_generation};
 pub use crate::evolve::{Evolution, EvolveConfig, Evolver, MAX_ATTEMPTS, PUBLISH_TRIES, Published, Refused, evolve};
 pub use crate::layout::{
     Area, GENERATION_DIGITS, Key, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256, is_layout_key, is_sha256,
-    parse_evaluation_key, parse_lineage_key, parse_private_key, parse_refused_key, parse_shared_key,
+    parse_evaluation_key, parse_index_key, parse_lineage_key, parse_private_key, parse_refused_key, parse_shared_key,
 };
 pub use crate::lineage::{LINEAGE_FORMAT, LineageRecord};
 pub use crate::models::{Damaged, Refusal, UploadOutcome, is_shared};
 pub use crate::state::{GenerationInfo, PrivateInfo, StoreState};
 pub use crate::store::{
-    CONNECT_TIMEOUT, MAX_RETRIES, OPERATION_TIMEOUT, ObjectInfo, OpenOptions, PutOutcome, REQUEST_TIMEOUT, S3Settings,
+    CONNECT_TIMEOUT, MAX_RETRIES, OPERATION_TIMEOUT, ObjectInfo, OpenOptions, PutOutcome, REQUEST_TIMEOUT, Requests, S3Settings,
     Store, StoreSpec,
 };
 
+mod books;
 mod error;
 mod evaluations;
 mod evolve;

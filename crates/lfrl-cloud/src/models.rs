@@ -303,11 +303,19 @@ impl Store {
     pub fn get_generation(&self, generation: u32) -> Result<(ModelFile, Vec<u8>)> {
         let key = Key::shared(generation)?;
         let bytes = self.get(&key, MAX_MODEL_FILE_BYTES)?;
-        let model = ModelFile::from_bytes(&bytes).map_err(|error| self.corrupt(&key, model_reason(error)))?;
+        let model = self.generation_from_bytes(generation, &bytes)?;
+        Ok((model, bytes))
+    }
+
+    /// The shared model of generation `generation` in `bytes` read from its key, checked as
+    /// [`Store::get_generation`] checks it.
+    pub(crate) fn generation_from_bytes(&self, generation: u32, bytes: &[u8]) -> Result<ModelFile> {
+        let key = Key::shared(generation)?;
+        let model = ModelFile::from_bytes(bytes).map_err(|error| self.corrupt(&key, model_reason(error)))?;
         if let Some(problem) = generation_problem(&model, generation) {
             return Err(self.corrupt(&key, problem));
         }
-        Ok((model, bytes))
+        Ok(model)
     }
 
     /// Publish the bytes of a shared model as generation `generation`, create-only: of several

@@ -196,7 +196,7 @@ fn read_generations(store: &Store) -> Result<Generations> {
     Ok((generations, unreadable, latest_model))
 }
 
-fn generation_info(generation: u32, model: &ModelFile, object: &ObjectInfo) -> GenerationInfo {
+pub(crate) fn generation_info(generation: u32, model: &ModelFile, object: &ObjectInfo) -> GenerationInfo {
     let shared = model.meta.provenance.shared().expect("get_generation checks the kind");
     GenerationInfo {
         generation,

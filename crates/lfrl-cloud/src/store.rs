@@ -145,6 +145,51 @@ pub struct ObjectInfo {
     pub last_modified: SystemTime,
 }
 
+/// The requests a [`Store`] made, by kind ([`Store::requests`]): what `--stats` prints and the
+/// tests bound. A listing is one request here whatever its length (S3 pages it by 1,000 keys;
+/// `listed` counts the keys).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Requests {
+    /// Objects read (`GET`).
+    pub get: u64,
+    /// Listings (`LIST`, each however many pages).
+    pub list: u64,
+    /// Keys the listings returned.
+    pub listed: u64,
+    /// Objects written (`PUT`).
+    pub put: u64,
+    /// Objects removed (`DELETE`).
+    pub delete: u64,
+}
+
+impl Requests {
+    /// Objects read and listings: what a reading costs.
+    pub fn reads(&self) -> u64 {
+        self.get + self.list
+    }
+
+    /// The requests made since `before` was taken.
+    pub fn since(&self, before: &Requests) -> Requests {
+        Requests {
+            get: self.get - before.get,
+            list: self.list - before.list,
+            listed: self.listed - before.listed,
+            put: self.put - before.put,
+            delete: self.delete - before.delete,
+        }
+    }
+}
+
+impl fmt::Display for Requests {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} get, {} list ({} keys), {} put, {} delete",
+            self.get, self.list, self.listed, self.put, self.delete
+        )
+    }
+}
+
 /// A model store: a local folder, an S3 prefix or memory, with the layout of the crate docs.
 ///
 /// Every method is synchronous: the store owns a current-thread tokio runtime and blocks on it,
@@ -169,6 +214,8 @@ struct Inner {
     marker: Mutex<MarkerState>,
     /// Observation and action spec of the store's models, once one was read.
     reference: Mutex<Option<Reference>>,
+    /// The requests made so far, by kind.
+    requests: Mutex<Requests>,
 }
 
 impl Drop for Inner {
@@ -251,6 +298,7 @@ impl Store {
                 folder,
                 marker: Mutex::new(MarkerState::default()),
                 reference: Mutex::new(None),
+                requests: Mutex::new(Requests::default()),
             }),
         };
         store.check_marker()?;
@@ -299,6 +347,7 @@ impl Store {
             // A folder or FIFO is not an object: removing it is the operator's.
             return Err(self.not_an_object(key.as_str(), kind));
         }
+        self.count(|r| r.delete += 1);
         match self.block("delete", key.as_str(), objects.delete(&path))? {
             Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
             Err(error) => Err(self.backend_error("delete", key.as_str(), error)),
@@ -358,6 +407,80 @@ impl Store {
         self.list_raw(Some(area.prefix()))
     }
 
+    /// The objects under `area/` whose keys sort after `after` (a key or the start of one, e.g.
+    /// `shared/000010.st`), sorted by key, at most `max` of them (`None`: all). On S3 this is
+    /// one listing that starts there (`start-after`), so its length is what follows `after`,
+    /// not the whole area; a folder store reads its folder and keeps what follows.
+    pub fn list_after(&self, area: Area, after: &str, max: Option<usize>) -> Result<Vec<ObjectInfo>> {
+        let objects = &self.inner.objects;
+        let prefix = ObjectPath::from(area.prefix());
+        let shown = format!("{}/", area.prefix());
+        let offset = ObjectPath::from(after);
+        let max = max.unwrap_or(usize::MAX);
+        let listing = async {
+            let mut stream = objects.list_with_offset(Some(&prefix), &offset);
+            let mut metas = Vec::new();
+            // The stream asks for the next page only when it is read: stop at `max`.
+            while metas.len() < max {
+                match stream.try_next().await? {
+                    Some(meta) => metas.push(meta),
+                    None => break,
+                }
+            }
+            Ok::<_, object_store::Error>(metas)
+        };
+        self.count(|r| r.list += 1);
+        let metas = self.block("list", &shown, listing)?.map_err(|error| self.backend_error("list", &shown, error))?;
+        Ok(self.infos(metas))
+    }
+
+    /// Write `bytes` under `key`, replacing what is there: only for hints, objects that may be
+    /// stale or missing and are checked against create-only objects before use.
+    pub(crate) fn put_overwrite(&self, key: &Key, bytes: Vec<u8>) -> Result<()> {
+        if let Some(kind) = self.non_object(key.as_str()) {
+            return Err(self.not_an_object(key.as_str(), kind));
+        }
+        self.ensure_marker(None)?;
+        let path = ObjectPath::from(key.as_str());
+        self.count(|r| r.put += 1);
+        let result = self.block("write", key.as_str(), self.inner.objects.put(&path, PutPayload::from(bytes)))?;
+        result.map(|_| ()).map_err(|error| self.backend_error("write", key.as_str(), error))
+    }
+
+    /// The object under `key` with its size and time, refused without reading it when larger
+    /// than `max_bytes`.
+    pub fn get_with_info(&self, key: &Key, max_bytes: u64) -> Result<(Vec<u8>, ObjectInfo)> {
+        self.get_meta_raw(key.as_str(), max_bytes)
+    }
+
+    /// The requests this store (and its clones) made so far, by kind.
+    pub fn requests(&self) -> Requests {
+        *self.inner.requests.lock().expect("requests poisoned")
+    }
+
+    /// Count the requests from zero again.
+    pub fn reset_requests(&self) {
+        *self.inner.requests.lock().expect("requests poisoned") = Requests::default();
+    }
+
+    fn count(&self, change: impl FnOnce(&mut Requests)) {
+        change(&mut self.inner.requests.lock().expect("requests poisoned"));
+    }
+
+    fn infos(&self, metas: Vec<object_store::ObjectMeta>) -> Vec<ObjectInfo> {
+        self.count(|r| r.listed += metas.len() as u64);
+        let mut infos: Vec<ObjectInfo> = metas
+            .into_iter()
+            .map(|meta| ObjectInfo {
+                key: meta.location.to_string(),
+                size: meta.size,
+                last_modified: meta.last_modified.into(),
+            })
+            .collect();
+        infos.sort_by(|a, b| a.key.cmp(&b.key));
+        infos
+    }
+
     // ----- Raw operations, each bounded by OPERATION_TIMEOUT.
 
     fn put_create_raw(&self, key: &Key, bytes: Vec<u8>) -> Result<PutOutcome> {
@@ -367,6 +490,7 @@ impl Store {
         let objects = &self.inner.objects;
         let path = ObjectPath::from(key.as_str());
         let options = PutOptions::from(PutMode::Create);
+        self.count(|r| r.put += 1);
         let result = self.block("write", key.as_str(), objects.put_opts(&path, PutPayload::from(bytes), options))?;
         match result {
             Ok(_) => Ok(PutOutcome::Created),
@@ -376,6 +500,10 @@ impl Store {
     }
 
     fn get_raw(&self, key: &str, max_bytes: u64) -> Result<Vec<u8>> {
+        self.get_meta_raw(key, max_bytes).map(|(bytes, _)| bytes)
+    }
+
+    fn get_meta_raw(&self, key: &str, max_bytes: u64) -> Result<(Vec<u8>, ObjectInfo)> {
         // A FIFO would block the read forever, a folder is no object: never opened.
         if let Some(kind) = self.non_object(key) {
             return Err(self.not_an_object(key, kind));
@@ -384,14 +512,18 @@ impl Store {
         let path = ObjectPath::from(key);
         let read = async {
             let result = objects.get(&path).await?;
-            let size = result.meta.size;
-            if size > max_bytes {
-                return Ok(Err(size));
+            let meta = result.meta.clone();
+            if meta.size > max_bytes {
+                return Ok(Err(meta.size));
             }
-            Ok(Ok(result.bytes().await?))
+            Ok(Ok((result.bytes().await?, meta)))
         };
+        self.count(|r| r.get += 1);
         match self.block("read", key, read)? {
-            Ok(Ok(bytes)) => Ok(bytes.to_vec()),
+            Ok(Ok((bytes, meta))) => {
+                let info = ObjectInfo { key: key.to_string(), size: meta.size, last_modified: meta.last_modified.into() };
+                Ok((bytes.to_vec(), info))
+            }
             Ok(Err(size)) => {
                 Err(Error::TooLarge { url: self.inner.url.clone(), key: key.to_string(), size, max: max_bytes })
             }
@@ -404,17 +536,9 @@ impl Store {
         let path = prefix.map(ObjectPath::from);
         let shown = prefix.map_or(String::new(), |p| format!("{p}/"));
         let listing = objects.list(path.as_ref()).try_collect::<Vec<_>>();
+        self.count(|r| r.list += 1);
         let metas = self.block("list", &shown, listing)?.map_err(|error| self.backend_error("list", &shown, error))?;
-        let mut infos: Vec<ObjectInfo> = metas
-            .into_iter()
-            .map(|meta| ObjectInfo {
-                key: meta.location.to_string(),
-                size: meta.size,
-                last_modified: meta.last_modified.into(),
-            })
-            .collect();
-        infos.sort_by(|a, b| a.key.cmp(&b.key));
-        Ok(infos)
+        Ok(self.infos(metas))
     }
 
     /// The first object of the whole location, if any.
@@ -430,6 +554,7 @@ impl Store {
                 }
             }
         };
+        self.count(|r| r.list += 1);
         let meta = self.block("list", "", first)?.map_err(|error| self.backend_error("list", "", error))?;
         Ok(meta.map(|meta| meta.location.to_string()))
     }
