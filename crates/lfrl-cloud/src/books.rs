@@ -36,7 +36,11 @@ use std::time::SystemTime;
 use lfrl_rl::{MAX_MODEL_FILE_BYTES, ModelFile};
 use serde::{Deserialize, Serialize};
 
-use crate::layout::{Area, GENERATION_DIGITS, Key, check_sha256, parse_index_key, parse_private_key, parse_refused_key, parse_shared_key};
+use crate::evaluations::GenerationEvaluation;
+use crate::layout::{
+    Area, GENERATION_DIGITS, Key, check_sha256, parse_evaluation_key, parse_index_key, parse_lineage_key,
+    parse_private_key, parse_refused_key, parse_shared_key,
+};
 use crate::lineage::LineageRecord;
 use crate::models::{Damaged, Refusal, damage_reason};
 use crate::state::{GenerationInfo, PrivateInfo};
@@ -163,14 +167,23 @@ impl Books {
             books.unknown_lineage = index.unknown_lineage.clone();
             books.latest = Some(index.generation);
         }
-        let mut listed = generations_after(store, after)?;
+        let mut listed = generations_after(store, Area::Shared, after)?;
         books.present_after.extend(listed.iter().copied());
+        // Lineage records of generations no longer listed (deleted) still say what they fused.
+        let records: BTreeSet<u32> = generations_after(store, Area::Lineage, after)?.into_iter().collect();
         if listed.is_empty() && after > 0 {
             // The latest is the index's: read its model (what the next generation continues).
             listed.push(after);
         }
         for &generation in &listed {
-            books.read_generation(store, generation, generation > after, repair)?;
+            let record = generation > after && records.contains(&generation);
+            books.read_generation(store, generation, generation > after, record, repair)?;
+        }
+        let orphans: Vec<u32> = records.iter().copied().filter(|g| !books.present_after.contains(g)).collect();
+        for generation in orphans {
+            if let Some(record) = books.read_lineage(store, generation)? {
+                books.fused.insert(generation, record.privates);
+            }
         }
         for (key, kind) in store.non_objects(Area::Shared)? {
             if let Some(generation) = parse_shared_key(&key).filter(|g| *g > after)
@@ -290,7 +303,14 @@ impl Books {
     }
 
     /// Read a generation's model and (when `new`, after the index) its lineage record.
-    fn read_generation(&mut self, store: &Store, generation: u32, new: bool, repair: bool) -> Result<()> {
+    fn read_generation(
+        &mut self,
+        store: &Store,
+        generation: u32,
+        new: bool,
+        listed_record: bool,
+        repair: bool,
+    ) -> Result<()> {
         let model = match store.get_generation_info(generation) {
             Ok((model, info)) => {
                 self.recent.push(info);
@@ -323,15 +343,7 @@ impl Books {
             let previous = shared.inputs.iter().find_map(|i| i.generation);
             (m.tensor_sha256(), previous, privates)
         });
-        let record = match store.get_lineage(generation) {
-            Ok(record) => Some(record),
-            Err(Error::NotFound { .. }) => None,
-            Err(error) => {
-                let reason = damage_reason(&error).ok_or(error)?;
-                self.damaged.push(Damaged { key: Key::lineage(generation)?.to_string(), reason });
-                None
-            }
-        };
+        let record = if listed_record { self.read_lineage(store, generation)? } else { None };
         let mut privates: Vec<String> = record.as_ref().map(|r| r.privates.clone()).unwrap_or_default();
         if let Some((sha256, previous, from_model)) = from_model {
             for sha in &from_model {
@@ -353,6 +365,19 @@ impl Books {
         }
         self.fused.insert(generation, privates);
         Ok(())
+    }
+
+    /// A generation's lineage record, `None` when it is missing or damaged (then listed).
+    fn read_lineage(&mut self, store: &Store, generation: u32) -> Result<Option<LineageRecord>> {
+        match store.get_lineage(generation) {
+            Ok(record) => Ok(Some(record)),
+            Err(Error::NotFound { .. }) => Ok(None),
+            Err(error) => {
+                let reason = damage_reason(&error).ok_or(error)?;
+                self.damaged.push(Damaged { key: Key::lineage(generation)?.to_string(), reason });
+                Ok(None)
+            }
+        }
     }
 
     /// List the privates and the refusals; read the refusal records the index does not hold.
@@ -474,15 +499,16 @@ impl Books {
     }
 }
 
-/// The generations present after `after`, ascending (a listing from `shared/<after>.st`).
-fn generations_after(store: &Store, after: u32) -> Result<Vec<u32>> {
+/// The generations of `area` (`shared/` or `lineage/`) after `after`, ascending (a listing
+/// from `<area>/<after>`).
+fn generations_after(store: &Store, area: Area, after: u32) -> Result<Vec<u32>> {
     let listing = if after == 0 || after > SORTED_UP_TO {
-        store.list(Area::Shared)?
+        store.list(area)?
     } else {
-        store.list_after(Area::Shared, Key::shared(after)?.as_str(), None)?
+        store.list_after(area, &format!("{}/{after:0GENERATION_DIGITS$}.", area.prefix()), None)?
     };
-    let mut generations: Vec<u32> =
-        listing.iter().filter_map(|o| parse_shared_key(&o.key)).filter(|g| *g > after).collect();
+    let parse = |key: &str| if area == Area::Shared { parse_shared_key(key) } else { parse_lineage_key(key) };
+    let mut generations: Vec<u32> = listing.iter().filter_map(|o| parse(&o.key)).filter(|g| *g > after).collect();
     generations.sort_unstable();
     Ok(generations)
 }
@@ -553,6 +579,46 @@ impl Books {
     }
 }
 
+impl GenerationPage {
+    /// The first and last generation of the page, if it has any.
+    pub fn range(&self) -> Option<(u32, u32)> {
+        let numbers = self.generations.iter().map(|g| g.generation).chain(self.unreadable.iter().map(|(g, _)| *g));
+        numbers.fold(None, |range, g| match range {
+            None => Some((g, g)),
+            Some((first, last)) => Some((first.min(g), last.max(g))),
+        })
+    }
+
+    /// The stored evaluations of the page's generations that read, and those that do not (a
+    /// listing of `evals/` from the page's first generation, and a read of each).
+    pub fn evaluations(&self, store: &Store) -> Result<(Vec<GenerationEvaluation>, Vec<Damaged>)> {
+        let Some((first, last)) = self.range() else { return Ok((Vec::new(), Vec::new())) };
+        let most = usize::try_from(last - first + 1).unwrap_or(usize::MAX);
+        let listing = if first <= 1 || first > SORTED_UP_TO {
+            store.list(Area::Evals)?
+        } else {
+            store.list_after(Area::Evals, Key::evaluation(first - 1)?.as_str(), Some(most))?
+        };
+        let in_page = |g: &u32| (first..=last).contains(g);
+        let mut evaluations = Vec::new();
+        let mut damaged = Vec::new();
+        for object in listing {
+            let Some(generation) = parse_evaluation_key(&object.key).filter(in_page) else { continue };
+            match store.get_evaluation(generation) {
+                Ok(evaluation) => evaluations.push(evaluation),
+                Err(Error::NotFound { .. }) => {}
+                Err(error) => damaged.push(Damaged { key: object.key, reason: damage_reason(&error).ok_or(error)? }),
+            }
+        }
+        for (key, kind) in store.non_objects(Area::Evals)? {
+            if parse_evaluation_key(&key).is_some_and(|g| in_page(&g)) {
+                damaged.push(Damaged { key, reason: format!("not an object but {kind}") });
+            }
+        }
+        Ok((evaluations, damaged))
+    }
+}
+
 impl Store {
     /// The shared model of a generation, checked as [`Store::get_generation`], with what the
     /// store holds of it.
@@ -587,8 +653,14 @@ impl Store {
         let bytes = self.get(&key, MAX_INDEX_BYTES)?;
         let corrupt = |reason: String| Error::Corrupt { url: self.url().to_string(), key: key.to_string(), reason };
         let record: IndexRecord = serde_json::from_slice(&bytes).map_err(|e| corrupt(format!("not an index: {e}")))?;
-        if record.format != INDEX_FORMAT || record.generation != generation || record.key != Key::shared(generation)?.as_str() {
-            return Err(corrupt(format!("it indexes {} (format {:?}), not the generation its key names", record.key, record.format)));
+        if record.format != INDEX_FORMAT
+            || record.generation != generation
+            || record.key != Key::shared(generation)?.as_str()
+        {
+            return Err(corrupt(format!(
+                "it indexes {} (format {:?}), not the generation its key names",
+                record.key, record.format
+            )));
         }
         if record.fused.keys().chain(record.unknown_lineage.iter()).any(|g| *g > generation || *g == 0) {
             return Err(corrupt("it lists a generation after its own".to_string()));

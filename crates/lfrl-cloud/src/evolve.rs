@@ -15,13 +15,13 @@ use std::time::{Duration, Instant};
 use lfrl_fusion::{FusionConfig, FusionInput, FusionObserver, FusionReport, fuse_with_threads};
 use lfrl_rl::ModelFile;
 
+use crate::books::Books;
 use crate::layout::{Key, parse_private_key};
 use crate::lineage::LineageRecord;
-use crate::books::Books;
-#[cfg(doc)]
-use crate::state::StoreState;
 use crate::models::{Damaged, damage_reason};
 use crate::state::GenerationInfo;
+#[cfg(doc)]
+use crate::state::StoreState;
 use crate::store::{PutOutcome, Store};
 use crate::{Error, Result};
 

@@ -100,8 +100,10 @@
 
 #![warn(missing_docs)]
 
+pub use crate::books::{
+    Books, GenerationPage, INDEX_EVERY, INDEX_FORMAT, INDEX_HINT_FORMAT, IndexRecord, IndexedRefusal,
+};
 pub use crate::error::{Error, Result};
-pub use crate::books::{Books, GenerationPage, INDEX_EVERY, INDEX_FORMAT, INDEX_HINT_FORMAT, IndexRecord, IndexedRefusal};
 pub use crate::evaluations::{EVALUATION_FORMAT, GenerationEvaluation, evaluate_generation};
 pub use crate::evolve::{Evolution, EvolveConfig, Evolver, MAX_ATTEMPTS, PUBLISH_TRIES, Published, Refused, evolve};
 pub use crate::layout::{
@@ -112,8 +114,8 @@ pub use crate::lineage::{LINEAGE_FORMAT, LineageRecord};
 pub use crate::models::{Damaged, Refusal, UploadOutcome, is_shared};
 pub use crate::state::{GenerationInfo, PrivateInfo, StoreState};
 pub use crate::store::{
-    CONNECT_TIMEOUT, MAX_RETRIES, OPERATION_TIMEOUT, ObjectInfo, OpenOptions, PutOutcome, REQUEST_TIMEOUT, Requests, S3Settings,
-    Store, StoreSpec,
+    CONNECT_TIMEOUT, MAX_RETRIES, OPERATION_TIMEOUT, ObjectInfo, OpenOptions, PutOutcome, REQUEST_TIMEOUT, Requests,
+    S3Settings, Store, StoreSpec,
 };
 
 mod books;

@@ -521,7 +521,8 @@ impl Store {
         self.count(|r| r.get += 1);
         match self.block("read", key, read)? {
             Ok(Ok((bytes, meta))) => {
-                let info = ObjectInfo { key: key.to_string(), size: meta.size, last_modified: meta.last_modified.into() };
+                let info =
+                    ObjectInfo { key: key.to_string(), size: meta.size, last_modified: meta.last_modified.into() };
                 Ok((bytes.to_vec(), info))
             }
             Ok(Err(size)) => {

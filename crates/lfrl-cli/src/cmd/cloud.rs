@@ -6,7 +6,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context, Result};
-use lfrl_cloud::{Damaged, Evolution, EvolveConfig, Evolver, GenerationEvaluation, PutOutcome, Store, StoreState};
+use lfrl_cloud::{
+    Books, Damaged, Evolution, EvolveConfig, Evolver, GenerationEvaluation, GenerationPage, PutOutcome, Store,
+};
 use lfrl_fusion::FusionConfig;
 use lfrl_rl::EvalConfig;
 use lfrl_sim::{ArenaSpec, SimConfig};
@@ -89,6 +91,9 @@ struct EvalPlan {
 struct EvolveArgs {
     #[command(flatten)]
     evolve: EvolveFlags,
+    /// Print the store requests made (objects read, listings, keys listed, writes) on stderr.
+    #[arg(long)]
+    stats: bool,
     #[command(flatten)]
     json: Json,
     #[command(flatten)]
@@ -115,6 +120,16 @@ struct RunArgs {
 struct StatusArgs {
     #[arg(long, value_name = "URL", help = STORE_HELP)]
     store: String,
+    /// List at most N generations: the latest N, or N from --since (0: all). Only the listed
+    /// generations' models and evaluations are read.
+    #[arg(long, value_name = "N", default_value_t = 10)]
+    limit: usize,
+    /// List the generations from this one on (1 for 1G).
+    #[arg(long, value_name = "GENERATION", value_parser = clap::value_parser!(u32).range(1..))]
+    since: Option<u32>,
+    /// Print the store requests made (objects read, listings, keys listed, writes) on stderr.
+    #[arg(long)]
+    stats: bool,
     #[command(flatten)]
     json: Json,
 }
@@ -123,7 +138,11 @@ pub fn run(args: Args) -> Result<()> {
     match args.command {
         Command::Evolve(args) => {
             let (store, config, eval) = evolve_job(&args.evolve, false)?;
-            run_evolve(&store, &config, eval.as_ref(), args.json.json, args.quiet.quiet)
+            run_evolve(&store, &config, eval.as_ref(), args.json.json, args.quiet.quiet)?;
+            if args.stats {
+                eprintln!("store requests: {}", store.requests());
+            }
+            Ok(())
         }
         Command::Run(args) => {
             let (store, config, eval) = evolve_job(&args.evolve, true)?;
@@ -132,7 +151,11 @@ pub fn run(args: Args) -> Result<()> {
         Command::Status(args) => {
             crate::store_input::check_lasting("--store", &args.store)?;
             let store = Store::open(&args.store)?;
-            status(&store, args.json.json)
+            status(&store, &args)?;
+            if args.stats {
+                eprintln!("store requests: {}", store.requests());
+            }
+            Ok(())
         }
         Command::Init(args) => init(&args),
     }
@@ -365,6 +388,7 @@ fn evolution_json(store: &Store, evolution: &Evolution) -> serde_json::Value {
         "lost_to": evolution.lost_to,
         "damaged": damaged_json(&evolution.damaged),
         "seconds": evolution.seconds,
+        "requests": store.requests(),
     })
 }
 
@@ -457,17 +481,38 @@ fn run_loop(store: &Store, config: &EvolveConfig, eval: Option<&EvalPlan>, args:
     Ok(())
 }
 
-fn status(store: &Store, json: bool) -> Result<()> {
-    let state = StoreState::read(store)?;
+/// What `cloud status` shows: the books, the page of generations listed, and every generation
+/// known to be damaged.
+struct StatusView {
+    books: Books,
+    page: GenerationPage,
+    unreadable: Vec<(u32, String)>,
+    limit: Option<usize>,
+}
+
+fn status(store: &Store, args: &StatusArgs) -> Result<()> {
+    let books = Books::read(store, false)?;
+    let limit = (args.limit > 0).then_some(args.limit);
+    let page = books.page(store, args.since, limit)?;
+    let mut unreadable = books.unreadable.clone();
+    for (generation, reason) in &page.unreadable {
+        if !unreadable.iter().any(|(g, _)| g == generation) {
+            unreadable.push((*generation, reason.clone()));
+        }
+    }
+    unreadable.sort_by_key(|(g, _)| *g);
+    let view = StatusView { books, page, unreadable, limit };
     // A damaged evaluation record is listed, and the rest of the status still is.
-    let evaluations = store.read_evaluations().map(|(evaluations, damaged)| (held(&state, evaluations), damaged));
-    if json {
-        println!("{}", serde_json::to_string_pretty(&status_json(store, &state, &evaluations))?);
+    let evaluations =
+        view.page.evaluations(store).map(|(evaluations, damaged)| (held(&view.page, evaluations), damaged));
+    if args.json.json {
+        println!("{}", serde_json::to_string_pretty(&status_json(store, &view, &evaluations))?);
         return Ok(());
     }
+    let state = &view.books;
     let time = |t: SystemTime| humantime::format_rfc3339_seconds(t).to_string();
     let pending: Vec<_> = state.pending().collect();
-    let damaged_generations = match state.unreadable.as_slice() {
+    let damaged_generations = match view.unreadable.as_slice() {
         [] => String::new(),
         unreadable => {
             let names: Vec<String> = unreadable.iter().map(|(g, _)| format!("{g}G")).collect();
@@ -477,19 +522,19 @@ fn status(store: &Store, json: bool) -> Result<()> {
     println!(
         "store {}: {} generations (latest {}{damaged_generations}), {} privates, {} pending, {} refused",
         store.url(),
-        state.generations.len() + state.unreadable.len(),
-        state.latest_number().map_or("none".to_string(), |g| format!("{g}G")),
+        state.generations,
+        state.latest.map_or("none".to_string(), |g| format!("{g}G")),
         state.privates.len(),
         pending.len(),
         state.refused.len()
     );
-    if !state.generations.is_empty() {
+    if !view.page.generations.is_empty() {
         println!();
         println!(
             "{:>4}  {:<20}  {:>8}  {:>7}  {:>9}  {:>11}  inputs",
             "gen", "published", "privates", "r2", "agreement", "env steps"
         );
-        for g in &state.generations {
+        for g in &view.page.generations {
             let arenas = inputs_summary(&g.inputs);
             println!(
                 "{:>3}G  {:<20}  {:>8}  {:>7.3}  {:>8.1}%  {:>11}  {}",
@@ -503,7 +548,7 @@ fn status(store: &Store, json: bool) -> Result<()> {
             );
         }
     }
-    for (generation, reason) in &state.unreadable {
+    for (generation, reason) in &view.unreadable {
         let lineage = if state.unknown_lineage.contains(generation) {
             "what it fused is unknown (no lineage record)"
         } else {
@@ -511,8 +556,15 @@ fn status(store: &Store, json: bool) -> Result<()> {
         };
         println!("{generation:>3}G  damaged: {reason}; {lineage}");
     }
+    let shown = view.page.generations.len() + view.page.unreadable.len();
+    if u32::try_from(shown).is_ok_and(|shown| shown < state.generations) {
+        println!(
+            "(listed {shown} of {} generations, from {}G: --since GENERATION and --limit N list others, --limit 0 all)",
+            state.generations, view.page.since
+        );
+    }
     print_evaluations(&evaluations);
-    print_privates(&state, &pending);
+    print_privates(state, &pending);
     let mut damaged = state.damaged.clone();
     if let Ok((_, evals)) = &evaluations {
         damaged.extend(evals.iter().cloned());
@@ -529,10 +581,10 @@ fn status(store: &Store, json: bool) -> Result<()> {
 
 /// The evaluations of the generations the store holds (an evaluation of another model under a
 /// generation's number, left before it was published, is not this generation's).
-fn held(state: &StoreState, evaluations: Vec<GenerationEvaluation>) -> Vec<GenerationEvaluation> {
+fn held(page: &GenerationPage, evaluations: Vec<GenerationEvaluation>) -> Vec<GenerationEvaluation> {
     evaluations
         .into_iter()
-        .filter(|e| state.generations.iter().any(|g| g.generation == e.generation && g.sha256 == e.sha256))
+        .filter(|e| page.generations.iter().any(|g| g.generation == e.generation && g.sha256 == e.sha256))
         .collect()
 }
 
@@ -572,7 +624,7 @@ fn print_evaluations(evaluations: &Evaluations) {
     }
 }
 
-fn print_privates(state: &StoreState, pending: &[&lfrl_cloud::PrivateInfo]) {
+fn print_privates(state: &Books, pending: &[&lfrl_cloud::PrivateInfo]) {
     let time = |t: SystemTime| humantime::format_rfc3339_seconds(t).to_string();
     if !pending.is_empty() {
         println!();
@@ -613,9 +665,11 @@ fn inputs_summary(inputs: &[lfrl_rl::FusedInput]) -> String {
     words.join(" ")
 }
 
-fn status_json(store: &Store, state: &StoreState, evaluations: &Evaluations) -> serde_json::Value {
+fn status_json(store: &Store, view: &StatusView, evaluations: &Evaluations) -> serde_json::Value {
+    let state = &view.books;
     let time = |t: SystemTime| humantime::format_rfc3339_seconds(t).to_string();
-    let generations: Vec<serde_json::Value> = state
+    let generations: Vec<serde_json::Value> = view
+        .page
         .generations
         .iter()
         .map(|g| {
@@ -632,7 +686,7 @@ fn status_json(store: &Store, state: &StoreState, evaluations: &Evaluations) -> 
             })
         })
         .collect();
-    let unreadable: Vec<serde_json::Value> = state
+    let unreadable: Vec<serde_json::Value> = view
         .unreadable
         .iter()
         .map(|(generation, reason)| {
@@ -668,8 +722,11 @@ fn status_json(store: &Store, state: &StoreState, evaluations: &Evaluations) -> 
     };
     serde_json::json!({
         "store": store.url(),
-        "latest": state.latest_number(),
+        "latest": state.latest,
         "generations": generations,
+        "generations_count": state.generations,
+        "listing": { "since": view.page.since, "limit": view.limit, "shown": view.page.generations.len() + view.page.unreadable.len() },
+        "index": state.index,
         "unreadable": unreadable,
         "privates": state.privates.len(),
         "pending": privates(&|p| p.fused_in.is_none() && !p.refused),
@@ -678,5 +735,6 @@ fn status_json(store: &Store, state: &StoreState, evaluations: &Evaluations) -> 
         "evaluations": evaluations,
         "evaluations_error": evaluations_error,
         "damaged": damaged_json(&damaged),
+        "requests": store.requests(),
     })
 }

@@ -13,6 +13,7 @@ mod moto;
 mod seaweedfs;
 
 mod backend;
+mod books;
 mod conformance;
 mod evolve;
 mod faults;
@@ -70,6 +71,10 @@ on_every_backend!(
     faults::a_damaged_store_spec_is_listed_and_written_again,
     faults::the_first_writer_fixes_the_store_s_spec,
     faults::the_loser_of_a_race_says_it_lost,
+    books::reads_do_not_grow_with_the_history,
+    books::a_damaged_index_changes_nothing_fused,
+    books::a_store_without_indexes_is_read_from_its_lineage,
+    books::racing_evolvers_fuse_each_private_once_across_an_index,
 );
 
 /// Evaluating needs no store: a model that does not fit the simulator is an error.
