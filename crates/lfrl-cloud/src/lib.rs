@@ -59,6 +59,9 @@
 //! | `lineage/<NNNNNN>.json` | the privates generation N fused ([`LineageRecord`]): `{"format":"lfrl-lineage", "generation", "key", "sha256", "previous", "privates"}` | create-only, right after the generation, by its evolver; any evolution writes a readable generation's missing record |
 //! | `evals/<NNNNNN>.json` | the greedy evaluation of generation N without further training ([`GenerationEvaluation`]): `{"format":"lfrl-eval", "generation", "key", "sha256", "time", "seconds", "results"}`, `results` holding one `lfrl eval --json` object per arena | create-only, only for a generation the store holds with that `sha256` |
 //!
+//! | `index/<NNNNNN>.json` | the bookkeeping up to generation N, N a multiple of [`INDEX_EVERY`] ([`IndexRecord`]): which privates each generation fused, the generations counted and found damaged, the refusal records with their listed size and time | create-only, by the evolver of generation N or the next evolution; a damaged one is written again |
+//! | `index/latest.json` | hint `{"format":"lfrl-index-hint","generation":N}` naming the newest index | overwritten (the one object that is): only a hint, checked against the listing of `index/` |
+//!
 //! "Latest" is the highest generation present; there is no mutable pointer. A private is fused
 //! when a readable generation's `fused_from` or a readable lineage record lists it, so one
 //! damaged object does not change which privates are fused ([`StoreState`]).
