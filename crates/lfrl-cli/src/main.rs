@@ -58,7 +58,7 @@ enum Command {
     /// Train from a shared model: as initial parameters or as a frozen feature extractor.
     Transfer(cmd::transfer::Args),
     /// The paper's Fig. 6: the lifelong loop env1 -> 1G -> env2 -> 2G .. vs training from scratch (curves.png).
-    #[command(after_help = experiment::INTERRUPT_HELP)]
+    #[command(after_help = format!("{}\n\n{}", experiment::INTERRUPT_HELP, experiment::SHARD_HELP))]
     Lifelong(cmd::lifelong::Args),
     /// Draw train runs' learning curves side by side, or an experiment folder's picture again, as PNG or SVG.
     Plot(cmd::plot::Args),

@@ -11,6 +11,9 @@ pub const STORE_FORMAT: &str = "lfrl-store";
 /// Store layout version this build writes and reads.
 pub const STORE_VERSION: u32 = 1;
 
+/// Name of a seed's lifelong loop record in `results/` ([`Key::loop_results`]).
+pub const LOOP_RESULTS: &str = "lifelong.json";
+
 /// Digits of a shared model's key: `shared/000001.st` is generation 1. Larger generations
 /// take more digits (`shared/1000000.st`).
 pub const GENERATION_DIGITS: usize = 6;
@@ -28,6 +31,10 @@ pub enum Area {
     Evals,
     /// `lineage/`: what each generation fused, `<NNNNNN>.json`, written after it is published.
     Lineage,
+    /// `results/`: an experiment's results kept beside the models it made, for a sharded
+    /// experiment's `--collect`: `lifelong.json` (a seed's lifelong loop), `test-<NNNNNN>.json`
+    /// (a test run), `<sha256>.st` (a run's model that is no private). The evolver never reads it.
+    Results,
 }
 
 impl Area {
@@ -39,6 +46,7 @@ impl Area {
             Area::Refused => "refused",
             Area::Evals => "evals",
             Area::Lineage => "lineage",
+            Area::Results => "results",
         }
     }
 }
@@ -75,6 +83,24 @@ impl Key {
     pub fn refused(sha256: &str) -> Result<Key> {
         check_sha256(sha256)?;
         Ok(Key(format!("{}/{sha256}.json", Area::Refused.prefix())))
+    }
+
+    /// `results/lifelong.json`, the record of a seed's lifelong loop, written when it ended.
+    pub fn loop_results() -> Key {
+        Key(format!("{}/{LOOP_RESULTS}", Area::Results.prefix()))
+    }
+
+    /// `results/test-<NNNNNN>.json`, the record of test run `index` (0-based, of the
+    /// experiment's test runs in their order; [`GENERATION_DIGITS`] digits or more).
+    pub fn test_results(index: u32) -> Key {
+        Key(format!("{}/test-{index:0width$}.json", Area::Results.prefix(), width = GENERATION_DIGITS))
+    }
+
+    /// `results/<sha256>.st`, a model an experiment trained that is no private (a generic run's,
+    /// a test run's), by the hash of its tensor data.
+    pub fn results_model(sha256: &str) -> Result<Key> {
+        check_sha256(sha256)?;
+        Ok(Key(format!("{}/{sha256}.st", Area::Results.prefix())))
     }
 
     /// `store.json`, the marker object.
@@ -149,6 +175,23 @@ pub fn is_layout_key(key: &str) -> bool {
         || parse_shared_key(key).is_some()
         || parse_evaluation_key(key).is_some()
         || parse_lineage_key(key).is_some()
+        || is_results_key(key)
+}
+
+/// Whether `key` is a key of `results/` as [`Key::loop_results`], [`Key::test_results`] and
+/// [`Key::results_model`] write them.
+pub fn is_results_key(key: &str) -> bool {
+    let Some(name) = key.strip_prefix(Area::Results.prefix()).and_then(|k| k.strip_prefix('/')) else {
+        return false;
+    };
+    if name == LOOP_RESULTS {
+        return true;
+    }
+    if let Some(index) = name.strip_prefix("test-").and_then(|n| n.strip_suffix(".json")) {
+        return index.bytes().all(|b| b.is_ascii_digit())
+            && index.parse::<u32>().is_ok_and(|i| Key::test_results(i).as_str() == key);
+    }
+    parse_hash_key(key, Area::Results, ".st").is_some()
 }
 
 fn parse_generation_key(key: &str, area: Area, extension: &str) -> Option<u32> {
@@ -220,5 +263,19 @@ mod tests {
             assert_eq!(parse_evaluation_key(stray), None, "{stray}");
         }
         assert_eq!(parse_private_key(&format!("privates/{}.st", HASH.to_uppercase())), None);
+    }
+
+    #[test]
+    fn results_keys_are_fixed_names_numbers_and_hashes() {
+        assert_eq!(Key::loop_results().as_str(), "results/lifelong.json");
+        assert_eq!(Key::test_results(7).as_str(), "results/test-000007.json");
+        assert_eq!(Key::results_model(HASH).unwrap().as_str(), format!("results/{HASH}.st"));
+        assert!(Key::results_model("../x").is_err());
+        for key in ["results/lifelong.json", "results/test-000000.json", "results/test-1234567.json"] {
+            assert!(is_layout_key(key), "{key}");
+        }
+        for stray in ["results/test-1.json", "results/test-00000x.json", "results/x.json", "results/lifelong.st"] {
+            assert!(!is_results_key(stray), "{stray}");
+        }
     }
 }

@@ -58,6 +58,7 @@
 //! | `refused/<sha256>.json` | why the evolver refused the private `privates/<sha256>.st`: `{"key", "sha256", "reason", "time"}` (RFC 3339, UTC), and `"damaged": true` when the stored copy was damaged | create-only; removed by an upload that wrote the copy, or found the refusal of a damaged one; a damaged record is written again |
 //! | `lineage/<NNNNNN>.json` | the privates generation N fused ([`LineageRecord`]): `{"format":"lfrl-lineage", "generation", "key", "sha256", "previous", "privates"}` | create-only, right after the generation, by its evolver; any evolution writes a readable generation's missing record |
 //! | `evals/<NNNNNN>.json` | the greedy evaluation of generation N without further training ([`GenerationEvaluation`]): `{"format":"lfrl-eval", "generation", "key", "sha256", "time", "seconds", "results"}`, `results` holding one `lfrl eval --json` object per arena | create-only, only for a generation the store holds with that `sha256` |
+//! | `results/lifelong.json`, `results/test-<NNNNNN>.json`, `results/<sha256>.st` | a sharded experiment's results (`lfrl_lab::shards`): a seed's lifelong loop, a test run, a model that is no private; the evolver never reads them | create-only, by the shard that ran them |
 //!
 //! "Latest" is the highest generation present; there is no mutable pointer. A private is fused
 //! when a readable generation's `fused_from` or a readable lineage record lists it, so one
@@ -104,8 +105,9 @@ pub use crate::error::{Error, Result};
 pub use crate::evaluations::{EVALUATION_FORMAT, GenerationEvaluation, evaluate_generation};
 pub use crate::evolve::{Evolution, EvolveConfig, Evolver, MAX_ATTEMPTS, PUBLISH_TRIES, Published, Refused, evolve};
 pub use crate::layout::{
-    Area, GENERATION_DIGITS, Key, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256, is_layout_key, is_sha256,
-    parse_evaluation_key, parse_lineage_key, parse_private_key, parse_refused_key, parse_shared_key,
+    Area, GENERATION_DIGITS, Key, LOOP_RESULTS, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256, is_layout_key,
+    is_results_key, is_sha256, parse_evaluation_key, parse_lineage_key, parse_private_key, parse_refused_key,
+    parse_shared_key,
 };
 pub use crate::lineage::{LINEAGE_FORMAT, LineageRecord};
 pub use crate::models::{Damaged, Refusal, UploadOutcome, is_shared};

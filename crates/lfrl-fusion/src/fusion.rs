@@ -8,7 +8,7 @@ use std::time::Instant;
 use lfrl_rl::network::MlpParams;
 use lfrl_rl::{FitReport, FusedInput, InputRole, ModelFile, ModelMeta, ObsScaler, Provenance, QFunction, SharedOrigin};
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::confidence::{entropy_confidence, fused_label, sample_weights};
 use crate::config::{FusionConfig, Method, Normalization, Sampling, StudentInit};
@@ -71,8 +71,8 @@ pub struct FusionOutcome {
     pub report: FusionReport,
 }
 
-/// What a fusion did (`--json` prints it).
-#[derive(Clone, Debug, Serialize)]
+/// What a fusion did (`--json` prints it; read back by a sharded experiment's `--collect`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct FusionReport {
     /// Generation of the new shared model.
     pub generation: u32,
@@ -108,7 +108,7 @@ pub struct FusionReport {
 }
 
 /// One input model's part in the labels.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct InputReport {
     /// Its name ([`FusionInput::name`]).
     pub file: String,

@@ -41,6 +41,7 @@ pub mod lifelong;
 pub mod manifest;
 pub mod retention;
 pub mod rows;
+pub mod shards;
 pub mod table1;
 pub mod transfer;
 

@@ -328,7 +328,7 @@ pub fn check_store(url: &str) -> Result<()> {
     }
 }
 
-fn refuse_used(store: &Store) -> Result<()> {
+pub(crate) fn refuse_used(store: &Store) -> Result<()> {
     let state = StoreState::read(store)?;
     let generations = state.generations.len() + state.unreadable.len();
     if generations > 0 || !state.privates.is_empty() || !state.refused.is_empty() {

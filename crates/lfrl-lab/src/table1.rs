@@ -108,7 +108,31 @@ pub fn run_tests(plan: &Plan, lifelong: &Lifelong, observer: &dyn Observer) -> R
     let loop_partial = lifelong.partial(&plan.envs);
     let settings = &plan.test_settings;
     let mut runs = Vec::new();
-    for test in plan.tests.iter().filter(|_| !observer.stop_requested()) {
+    if !observer.stop_requested() {
+        runs = test_runs(plan, lifelong)?;
+    }
+    let planned = plan.test_runs();
+    let mut results = Vec::new();
+    if !runs.is_empty() {
+        observer.on_batch(&runs);
+        results = run_batch(runs, settings.threads, observer)?;
+    }
+    // A run a stop cut short is dropped: the table holds whole runs only.
+    results.retain(|r| !r.stopped);
+    let partial = match &loop_partial {
+        Some(partial) => Some(Partial::of_loop(partial, "no test run")),
+        None => Partial::of_batch(results.len(), planned, "test runs", "a cell"),
+    };
+    Ok(Table1 { results, planned, partial })
+}
+
+/// Every test run of `plan` from the models of `lifelong`, in the order [`run_tests`] runs them
+/// (and a sharded experiment numbers them): by test arena, seed, then model
+/// (`generic1..generic<n>`, `shared`, `scratch`).
+pub fn test_runs(plan: &Plan, lifelong: &Lifelong) -> Result<Vec<Run>> {
+    let settings = &plan.test_settings;
+    let mut runs = Vec::new();
+    for test in &plan.tests {
         for &seed in &plan.seeds {
             for (k, env) in plan.envs.iter().enumerate() {
                 let generic =
@@ -134,19 +158,7 @@ pub fn run_tests(plan: &Plan, lifelong: &Lifelong, observer: &dyn Observer) -> R
             runs.push(Run { approach: Approach::Scratch, seed, robot: 0, request: settings.scratch(test, seed) });
         }
     }
-    let planned = plan.test_runs();
-    let mut results = Vec::new();
-    if !runs.is_empty() {
-        observer.on_batch(&runs);
-        results = run_batch(runs, settings.threads, observer)?;
-    }
-    // A run a stop cut short is dropped: the table holds whole runs only.
-    results.retain(|r| !r.stopped);
-    let partial = match &loop_partial {
-        Some(partial) => Some(Partial::of_loop(partial, "no test run")),
-        None => Partial::of_batch(results.len(), planned, "test runs", "a cell"),
-    };
-    Ok(Table1 { results, planned, partial })
+    Ok(runs)
 }
 
 impl Table1 {

@@ -9,10 +9,11 @@ use lfrl_lab::lifelong::{self, Lifelong};
 use lfrl_lab::manifest::{ArenaInfo, Budgets, Kind, LoopPart};
 use lfrl_lab::retention::{CautiousSummary, Retention, RetentionRow};
 use lfrl_lab::rows::{CAUTIOUS_CSV, CautiousCsvRow, LifelongRow, RETENTION_CSV, RetentionCsvRow};
+use lfrl_lab::shards::seeds_text;
 use lfrl_lab::{Partial, Settings};
 
 use crate::args::FusionFlags;
-use crate::experiment::{self, Common, Progress, StoreOption};
+use crate::experiment::{self, Common, Mode, Progress, ShardFlags, StoreOption};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -32,6 +33,8 @@ pub struct Args {
     fusion: FusionFlags,
     #[command(flatten)]
     store: StoreOption,
+    #[command(flatten)]
+    shards: ShardFlags,
     /// Print the rows of lifelong.csv as JSON instead of the table.
     #[arg(long)]
     json: bool,
@@ -48,7 +51,11 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    job(&args)?.run()
+    match job(&args)? {
+        Some(job) if job.mode == Mode::Collect => job.collect(),
+        Some(job) => job.run(),
+        None => Ok(()),
+    }
 }
 
 /// A lifelong experiment with every input read and checked and its folder made.
@@ -66,10 +73,18 @@ struct Job {
     test_arenas: Vec<lfrl_sim::ArenaSpec>,
     quiet: bool,
     json: bool,
+    /// Whole, one shard (`plan.seeds` are the shard's seeds still to run) or a collect.
+    mode: Mode,
+    /// The experiment's settings, as the shards' records carry them.
+    fingerprint: String,
+    /// `--shards`, to name missing shards.
+    shards: Option<u32>,
+    /// Every seed of the experiment (a shard's and a collect's plan may hold fewer).
+    all_seeds: Vec<u64>,
 }
 
-/// `lfrl lifelong`'s flags as a [`Job`].
-fn job(args: &Args) -> Result<Job> {
+/// `lfrl lifelong`'s flags as a [`Job`]; `None` when a shard finds all its seeds recorded.
+fn job(args: &Args) -> Result<Option<Job>> {
     let fusion = args.fusion.config()?;
     experiment::check_robots(args.robots, &fusion)?;
     let envs = args.envs.iter().map(|name| crate::inputs::load_arena(name)).collect::<Result<Vec<_>>>()?;
@@ -86,10 +101,37 @@ fn job(args: &Args) -> Result<Job> {
         }
     }
     let test_arenas = TEST_ARENAS.iter().map(|name| crate::inputs::load_arena(name)).collect::<Result<Vec<_>>>()?;
-    args.store.check(&seeds)?;
+    let mode = args.shards.mode(&args.store)?;
+    let all_seeds = seeds.clone();
+    let seeds = match &mode {
+        Mode::Whole => {
+            args.store.check(&seeds)?;
+            seeds
+        }
+        Mode::Collect => seeds,
+        Mode::Shard(shard, from) => {
+            let url = args.store.store.as_deref().unwrap_or_default();
+            let (todo, done) = experiment::shards::shard_seeds(*shard, &seeds, url)?;
+            if !done.is_empty() && !args.common.quiet {
+                eprintln!("shard {shard} ({from}): {} already recorded in {url}: not run again", seeds_text(&done));
+            }
+            if todo.is_empty() {
+                println!("shard {shard}: nothing to run, every seed of it is recorded in {url}");
+                return Ok(None);
+            }
+            todo
+        }
+    };
+    let retention_arenas = lfrl_lab::retention::retention_arenas(&envs, &test_arenas);
+    let extra = (args.retention_episodes, retention_arenas);
+    let fingerprint = lfrl_lab::shards::fingerprint(&envs, args.robots, &[&settings], &extra);
     let dir = experiment::out_dir(args.common.out.as_deref(), "lifelong", args.common.force)?;
     let store = args.store.base(&dir, &seeds, args.common.force)?;
-    Ok(Job {
+    Ok(Some(Job {
+        mode,
+        fingerprint,
+        shards: args.shards.shards,
+        all_seeds,
         envs,
         seeds,
         robots: args.robots,
@@ -100,7 +142,7 @@ fn job(args: &Args) -> Result<Job> {
         test_arenas,
         quiet: args.common.quiet,
         json: args.json,
-    })
+    }))
 }
 
 /// The built-in test arenas every generation is also evaluated in.
@@ -108,7 +150,7 @@ const TEST_ARENAS: [&str; 3] = ["test1", "test2", "test3"];
 
 impl Job {
     fn run(self) -> Result<()> {
-        let Job { envs, seeds, robots, settings, dir, store, retention_episodes, test_arenas, quiet, json } = self;
+        let Job { envs, seeds, robots, settings, dir, store, retention_episodes, test_arenas, quiet, json, .. } = self;
         let runs_total = envs.len() * seeds.len() * (1 + robots) - seeds.len();
         let fusions = (envs.len() * seeds.len()) as u64;
         let steps = settings.dqn.total_timesteps;
@@ -123,8 +165,14 @@ impl Job {
         let partial = result.partial(&plan.envs).or_else(|| {
             retention_skipped.then(|| Partial::new("stopped by a signal before the retention evaluation".to_string()))
         });
-        let mut report = experiment::write_lifelong_outputs(&dir, &result, &plan, partial.as_ref())?;
-        experiment::write_curves_picture(&dir.join("curves.png"), &result, &plan.envs, steps, partial.as_ref())?;
+        // A shard's own files hold its seeds only.
+        let label = match &self.mode {
+            Mode::Shard(shard, _) if partial.is_none() => Some(experiment::shards::shard_partial(*shard, &plan.seeds)),
+            _ => partial.clone(),
+        };
+        let mut report = experiment::write_lifelong_outputs(&dir, &result, &plan, label.as_ref())?;
+        experiment::write_curves_picture(&dir.join("curves.png"), &result, &plan.envs, steps, label.as_ref())?;
+        let mut retention = None;
         if retention_episodes > 0 && !retention_skipped {
             if !quiet {
                 let models: usize = result.chains.iter().map(|c| c.generations.len()).sum();
@@ -134,12 +182,29 @@ impl Job {
                     retention_episodes
                 );
             }
-            let retention = lfrl_lab::retention::retention(&plan, &result, &test_arenas, retention_episodes)?;
-            report.push_str(&write_retention(&dir, &retention)?);
+            let evaluated = lfrl_lab::retention::retention(&plan, &result, &test_arenas, retention_episodes)?;
+            report.push_str(&write_retention(&dir, &evaluated)?);
             crate::output::write_atomic(&dir.join("lifelong.md"), report.as_bytes())?;
+            retention = Some(evaluated);
         }
-        let retained = retention_episodes > 0 && !retention_skipped;
-        write_manifest(&dir, &plan, &result, partial.clone(), retained.then_some(retention_episodes))?;
+        let retained = retention.is_some();
+        write_manifest(&dir, &plan, &result, label.clone(), retained.then_some(retention_episodes))?;
+        if let Mode::Shard(shard, _) = &self.mode
+            && partial.is_none()
+        {
+            let kept = lfrl_lab::shards::put_loops(&plan, &result, retention.as_ref(), &self.fingerprint)?;
+            if !kept.is_empty() {
+                eprintln!(
+                    "shard {shard}: {} recorded by another run already; the first record is kept",
+                    seeds_text(&kept)
+                );
+            }
+            eprintln!(
+                "shard {shard}: recorded {} in {}",
+                seeds_text(&plan.seeds),
+                experiment::seed_stores(&plan.store)
+            );
+        }
         if json {
             let rows: Vec<LifelongRow> = result.runs().map(LifelongRow::of).collect();
             println!("{}", serde_json::to_string_pretty(&rows)?);
@@ -158,7 +223,48 @@ impl Job {
             if retention_skipped {
                 kept.push_str("; no retention evaluation");
             }
+            if matches!(self.mode, Mode::Shard(..)) {
+                kept.push_str("; nothing recorded in the store for --collect");
+            }
             return Err(crate::interrupt::Interrupted(format!("kept {kept}")).into());
+        }
+        Ok(())
+    }
+
+    /// `--collect`: the files of a whole run, from the records the shards left in the store.
+    fn collect(self) -> Result<()> {
+        let Job { envs, robots, settings, dir, store, retention_episodes, test_arenas, json, .. } = self;
+        let seeds = self.all_seeds.clone();
+        let steps = settings.dqn.total_timesteps;
+        let plan = lifelong::Plan { envs, seeds, robots, settings, store, models_dir: dir.join("models") };
+        let gathered = lfrl_lab::shards::gather_loops(&plan, &self.fingerprint)?;
+        let result = gathered.lifelong;
+        let partial = experiment::shards::missing_partial(&gathered.missing, &plan.seeds, self.shards, "results");
+        if let Some(partial) = &partial {
+            eprintln!("collect: {} in {}", partial.line(), experiment::seed_stores(&plan.store));
+        }
+        let mut report = experiment::write_lifelong_outputs(&dir, &result, &plan, partial.as_ref())?;
+        experiment::write_curves_picture(&dir.join("curves.png"), &result, &plan.envs, steps, partial.as_ref())?;
+        let retained = retention_episodes > 0 && gathered.retention.is_some();
+        if let Some((rows, seconds)) = gathered.retention.filter(|_| retention_episodes > 0) {
+            let arenas = lfrl_lab::retention::retention_arenas(&plan.envs, &test_arenas);
+            let arenas = arenas.iter().map(|a| a.name.clone()).collect();
+            let retention = Retention { rows, arenas, episodes: retention_episodes, seconds };
+            report.push_str(&write_retention(&dir, &retention)?);
+            crate::output::write_atomic(&dir.join("lifelong.md"), report.as_bytes())?;
+        }
+        write_manifest(&dir, &plan, &result, partial, retained.then_some(retention_episodes))?;
+        if json {
+            let rows: Vec<LifelongRow> = result.runs().map(LifelongRow::of).collect();
+            println!("{}", serde_json::to_string_pretty(&rows)?);
+        } else {
+            print!("{report}");
+            println!(
+                "collected {} of {}; outputs in {}",
+                result.chains.len(),
+                crate::inputs::count(plan.seeds.len(), "seed"),
+                dir.display()
+            );
         }
         Ok(())
     }

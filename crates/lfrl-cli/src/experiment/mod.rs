@@ -16,9 +16,11 @@ use lfrl_sim::ArenaSpec;
 
 pub use self::outputs::{LIFELONG_FILES, write_curves_picture, write_lifelong_outputs};
 pub use self::progress::Progress;
+pub use self::shards::{Mode, SHARD_HELP, ShardFlags};
 
 mod outputs;
 mod progress;
+pub mod shards;
 
 /// What `--help` of `lfrl lifelong` and `lfrl reproduce` says of Ctrl-C.
 pub const INTERRUPT_HELP: &str = "Ctrl-C or SIGTERM stops the experiment and keeps what finished: the training runs in \
