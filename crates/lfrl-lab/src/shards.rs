@@ -29,7 +29,7 @@ use crate::{Error, Result};
 
 pub use self::records::{
     GatheredLoops, GatheredTests, RECORD_FORMAT, RECORD_VERSION, TestShard, gather_loops, gather_tests, put_loops,
-    run_test_shard,
+    run_test_shard, test_run_seed, test_runs_to_do,
 };
 
 mod records;

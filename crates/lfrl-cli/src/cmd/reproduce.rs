@@ -16,7 +16,7 @@ use lfrl_rl::ModelFile;
 use lfrl_sim::ArenaSpec;
 
 use crate::args::FusionFlags;
-use crate::experiment::{self, Common, Progress, StoreOption};
+use crate::experiment::{self, Common, Mode, Progress, ShardFlags, StoreOption};
 use crate::plot::experiments::{table1_picture, transfer_picture};
 use crate::plot::{self, Format};
 
@@ -30,7 +30,12 @@ pub struct Args {
 enum Experiment {
     /// Table 1: generic models 1-4 and the shared 4G model, each transferred into the test
     /// arenas, against training from scratch.
-    #[command(after_help = crate::experiment::INTERRUPT_HELP)]
+    #[command(after_help = format!(
+        "{}\n\n{} Table 1's test runs are numbered by test arena, seed and model, and test run j goes to shard j mod \
+         N + 1; a shard waits (--wait) for the lifelong loops of the seeds its test runs need.",
+        crate::experiment::INTERRUPT_HELP,
+        crate::experiment::SHARD_HELP
+    ))]
     Table1(Table1Args),
     /// Fig. 8: training from scratch vs parameter transfer vs feature extractor, over seeds.
     #[command(after_help = crate::experiment::INTERRUPT_HELP)]
@@ -58,6 +63,8 @@ struct Table1Args {
     fusion: FusionFlags,
     #[command(flatten)]
     store: StoreOption,
+    #[command(flatten)]
+    shards: ShardFlags,
 }
 
 #[derive(clap::Args)]
@@ -108,7 +115,11 @@ fn job(args: &Args) -> Result<Job> {
 impl Job {
     fn run(self) -> Result<()> {
         match self {
-            Job::Table1(job) => job.run(),
+            Job::Table1(job) => match job.mode.clone() {
+                Mode::Whole => job.run(),
+                Mode::Shard(shard, from) => job.run_shard(shard, &from),
+                Mode::Collect => job.collect(),
+            },
             Job::Transfer(job) => job.run(),
         }
     }
@@ -122,6 +133,14 @@ struct Table1Job {
     env_names: Vec<String>,
     dir: PathBuf,
     quiet: bool,
+    /// Whole, one shard or a collect.
+    mode: Mode,
+    /// The experiment's settings, as the shards' records carry them.
+    fingerprint: String,
+    /// `--shards`, to name missing shards.
+    shards: Option<u32>,
+    /// `--wait`.
+    wait: std::time::Duration,
 }
 
 fn table1_job(args: &Table1Args) -> Result<Table1Job> {
@@ -134,7 +153,11 @@ fn table1_job(args: &Table1Args) -> Result<Table1Job> {
     let recipe = args.fusion.recipe().recipe;
     let settings = Settings::with_recipe(recipe, args.steps, fusion, c.threads);
     let test_settings = Settings::with_recipe(recipe, args.test_steps, settings.fusion.clone(), c.threads);
-    args.store.check(&seeds)?;
+    let mode = args.shards.mode(&args.store)?;
+    if mode == Mode::Whole {
+        args.store.check(&seeds)?;
+    }
+    let fingerprint = lfrl_lab::shards::fingerprint(&envs, 1, &[&settings, &test_settings], &tests);
     let dir = experiment::out_dir(c.out.as_deref(), "table1", c.force)?;
     let store = args.store.base(&dir, &seeds, c.force)?;
     let models_dir = dir.join("models");
@@ -143,6 +166,10 @@ fn table1_job(args: &Table1Args) -> Result<Table1Job> {
         env_names: args.envs.clone(),
         dir,
         quiet: c.quiet,
+        mode,
+        fingerprint,
+        shards: args.shards.shards,
+        wait: args.shards.wait,
     })
 }
 
@@ -231,6 +258,115 @@ impl Table1Job {
         let files = [&experiment::LIFELONG_FILES[..], &[TABLE1_CSV, CURVES_TESTS_CSV, "table1.md", "table1.png"]];
         let files = [files.concat(), vec!["models/", "store/"]].concat();
         experiment::write_manifest(&self.dir, manifest, &files)
+    }
+}
+
+/// Sharded Table 1 (`lfrl_lab::shards`): a shard runs its seeds' lifelong loops, then its test
+/// runs from every seed's loop; `--collect` writes the files of a whole run from the records.
+impl Table1Job {
+    fn run_shard(self, shard: lfrl_lab::shards::Shard, from: &str) -> Result<()> {
+        use lfrl_lab::shards::{self, seeds_text};
+        let plan = &self.plan;
+        let (todo, done) = experiment::shards::shard_seeds(shard, &plan.seeds, &plan.store)?;
+        let tests = shards::test_runs_to_do(plan, shard)?;
+        if !self.quiet {
+            eprintln!(
+                "shard {shard} ({from}): the lifelong loop of {}{}, {} test runs{}",
+                if todo.is_empty() { "no seed".to_string() } else { seeds_text(&todo) },
+                if done.is_empty() { String::new() } else { format!(" ({} recorded before)", seeds_text(&done)) },
+                tests.len(),
+                if tests.is_empty() { " (every one of it recorded)" } else { "" }
+            );
+        }
+        let fusions = (plan.envs.len() * todo.len()) as u64;
+        let loop_runs = (plan.envs.len() * 2 * todo.len()).saturating_sub(todo.len()) as u64;
+        let total = loop_runs * self.steps() + tests.len() as u64 * self.test_steps();
+        let progress = Progress::new(total, fusions, &plan.settings.fusion, self.quiet);
+        crate::interrupt::install(experiment::INTERRUPT)?;
+        let loop_plan = lifelong::Plan { seeds: todo.clone(), ..plan.lifelong() };
+        if !todo.is_empty() {
+            let result = lifelong::run(&loop_plan, &progress)?;
+            if result.partial(&plan.envs).is_some() || crate::interrupt::requested() {
+                progress.finish();
+                let kept = experiment::loop_kept(&result, &plan.envs, &plan.store, &plan.models_dir);
+                return Err(
+                    crate::interrupt::Interrupted(format!("kept {kept}; nothing recorded for --collect")).into()
+                );
+            }
+            shards::put_loops(&loop_plan, &result, None, &self.fingerprint)?;
+        }
+        let mut outcome = shards::TestShard::default();
+        if !tests.is_empty() {
+            let say = |seeds: &[u64]| {
+                eprintln!(
+                    "shard {shard}: waiting up to {} for the lifelong loop of {} in {}",
+                    humantime::format_duration(self.wait),
+                    seeds_text(seeds),
+                    experiment::seed_stores(&plan.store)
+                );
+            };
+            shards::wait_for_loops(&plan.store, &plan.seeds, self.wait, &say, &crate::interrupt::requested)?;
+            let every_seed = shards::gather_loops(&plan.lifelong(), &self.fingerprint)?;
+            outcome = shards::run_test_shard(plan, &every_seed.lifelong, shard, &self.fingerprint, &progress)?;
+        }
+        progress.finish();
+        println!(
+            "shard {shard}: recorded the lifelong loop of {} and {} test runs in {} ({} recorded before)",
+            crate::inputs::count(todo.len(), "seed"),
+            outcome.ran,
+            experiment::seed_stores(&plan.store),
+            outcome.done + done.len()
+        );
+        if crate::interrupt::requested() {
+            return Err(crate::interrupt::Interrupted(format!(
+                "{} test runs cut short and not recorded",
+                outcome.stopped
+            ))
+            .into());
+        }
+        Ok(())
+    }
+
+    fn collect(self) -> Result<()> {
+        use lfrl_lab::shards;
+        let plan = &self.plan;
+        let loop_plan = plan.lifelong();
+        let gathered = shards::gather_loops(&loop_plan, &self.fingerprint)?;
+        let lifelong = gathered.lifelong;
+        let loop_partial =
+            experiment::shards::missing_partial(&gathered.missing, &plan.seeds, self.shards, "lifelong loop");
+        experiment::write_lifelong_outputs(&self.dir, &lifelong, &loop_plan, loop_partial.as_ref())?;
+        let curves = self.dir.join("curves.png");
+        experiment::write_curves_picture(&curves, &lifelong, &plan.envs, self.steps(), loop_partial.as_ref())?;
+        let tests = shards::gather_tests(plan, &self.fingerprint)?;
+        let planned = plan.test_runs();
+        let partial = if tests.missing.is_empty() {
+            loop_partial.clone()
+        } else {
+            let mut partial =
+                Partial::new(format!("{} of {planned} test runs missing in the store", tests.missing.len()));
+            if let Some(n) = self.shards {
+                let mut named: Vec<usize> =
+                    tests.missing.iter().map(|&(j, _)| lfrl_lab::shards::Shard::of(j as usize, n as usize)).collect();
+                named.sort();
+                named.dedup();
+                let list: Vec<String> = named.iter().map(|k| format!("{k}/{n}")).collect();
+                partial.details.push(format!("no test runs of shard {}", list.join(", ")));
+            }
+            if let Some(loop_partial) = &loop_partial {
+                partial.details.push(loop_partial.line());
+            }
+            Some(partial)
+        };
+        if let Some(partial) = &partial {
+            eprintln!("collect: {} in {}", partial.line(), experiment::seed_stores(&plan.store));
+        }
+        let table = Table1 { results: tests.results, planned, partial };
+        let md = self.write(&table, &lifelong)?;
+        self.write_manifest(&table, loop_partial)?;
+        print!("{md}");
+        println!("collected {} of {planned} test runs; outputs in {}", table.results.len(), self.dir.display());
+        Ok(())
     }
 }
 

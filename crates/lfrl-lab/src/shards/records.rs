@@ -415,6 +415,25 @@ pub fn run_test_shard(
     Ok(outcome)
 }
 
+/// The seed of test run `j` of `plan` (numbered as [`table1::test_runs`] orders them: by test
+/// arena, seed, then model).
+pub fn test_run_seed(plan: &table1::Plan, j: usize) -> u64 {
+    let per_seed = plan.envs.len() + 2;
+    plan.seeds[(j / per_seed) % plan.seeds.len().max(1)]
+}
+
+/// The test runs of `plan` that `shard` owns and has not recorded yet, by number.
+pub fn test_runs_to_do(plan: &table1::Plan, shard: Shard) -> Result<Vec<u32>> {
+    let mut todo = Vec::new();
+    for j in (0..plan.test_runs()).filter(|&j| shard.owns(j)) {
+        let index = u32::try_from(j).map_err(|_| Error::Experiment(format!("test run {j} is too many")))?;
+        if !super::test_done(&plan.store, test_run_seed(plan, j), index)? {
+            todo.push(index);
+        }
+    }
+    Ok(todo)
+}
+
 /// What [`gather_tests`] found.
 #[derive(Debug)]
 pub struct GatheredTests {
@@ -427,11 +446,10 @@ pub struct GatheredTests {
 /// Read every test run's record of `plan` (its seeds' and models' order: the number `j` of
 /// [`table1::test_runs`], in the store of its seed) and check it was made with `settings`.
 pub fn gather_tests(plan: &table1::Plan, settings: &str) -> Result<GatheredTests> {
-    let per_seed = plan.envs.len() + 2;
     let mut results = Vec::new();
     let mut missing = Vec::new();
     for j in 0..plan.test_runs() {
-        let seed = plan.seeds[(j / per_seed) % plan.seeds.len()];
+        let seed = test_run_seed(plan, j);
         let index = u32::try_from(j).map_err(|_| Error::Experiment(format!("test run {j} is too many")))?;
         let store = match Store::open(&seed_store_url(&plan.store, seed)) {
             Ok(store) => store,
