@@ -20,4 +20,5 @@ mod plot;
 mod reference;
 mod resume;
 mod retention;
+mod shards;
 mod viewer_schema;
