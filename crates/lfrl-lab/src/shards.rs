@@ -240,7 +240,7 @@ mod tests {
     fn a_missing_loop_is_waited_for_and_named() {
         let dir = tempfile::tempdir().unwrap();
         let base = dir.path().join("store").display().to_string();
-        let told = std::cell::RefCell::new(Vec::new());
+        let told = std::cell::RefCell::new(Vec::<u64>::new());
         let err =
             wait_for_loops(&base, &[1, 2], Duration::from_millis(100), &|s| told.borrow_mut().extend(s), &|| false)
                 .unwrap_err()
