@@ -159,15 +159,15 @@ fn item_10_one_bad_record_stops_no_reporting() {
     let status = json(&ok(&["cloud", "status", "--store", &url, "--json"], d));
     assert_eq!(status["evaluations"].as_array().unwrap().len(), 1, "{status}");
 
-    // A refusal record of `{}`, one over 64 KiB, a corrupt evaluation, a 600 MB sparse generation.
+    // A refusal record of `{}`, one over 64 KiB, a corrupt evaluation, a 700 MB sparse generation.
     std::fs::create_dir_all(d.join("S/refused")).unwrap();
     std::fs::write(d.join(format!("S/refused/{}.json", "a".repeat(64))), b"{}").unwrap();
     std::fs::write(d.join(format!("S/refused/{}.json", "b".repeat(64))), vec![b' '; 65 * 1024]).unwrap();
     std::fs::write(d.join("S/evals/000002.json"), b"garbage").unwrap();
-    std::fs::File::create(d.join("S/shared/000003.st")).unwrap().set_len(600_000_000).unwrap();
+    std::fs::File::create(d.join("S/shared/000003.st")).unwrap().set_len(700_000_000).unwrap();
     let status = ok(&["cloud", "status", "--store", &url], d);
     for needle in [
-        "3G  damaged: 600000000 bytes",
+        "3G  damaged: 700000000 bytes",
         &format!("refused/{}.json  not a refusal record", "a".repeat(64)),
         &format!("refused/{}.json  66560 bytes", "b".repeat(64)),
         "evals/000002.json  not an evaluation record",

@@ -230,6 +230,17 @@ fn lifelong_shards_through_seaweedfs_collect_to_the_single_process_results() {
     let out = command(&server, &other.iter().map(String::as_str).collect::<Vec<_>>(), d).output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && stderr.contains("was made with other settings than these"), "{stderr}");
+
+    // A store that holds nothing of the experiment is an error, not an empty partial collect.
+    let elsewhere = format!("s3://{}/nothing-here", seaweedfs::BUCKET);
+    let none = with(&flags, &["--collect", "--store", &elsewhere, "--out", "none"]);
+    let out = command(&server, &none.iter().map(String::as_str).collect::<Vec<_>>(), d).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("nothing to collect: none of seeds 1, 2, 3 has results"),
+        "{stderr}"
+    );
+    assert!(!d.join("none/lifelong.csv").exists());
 }
 
 #[test]

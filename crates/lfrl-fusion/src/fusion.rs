@@ -200,18 +200,7 @@ pub fn fuse_with_threads(
 
     // Label: confidences, weights, y = sum_j w_j score_j. [K, n_models], [K, n_actions]
     observer.on_stage("labelling", k as u64);
-    // `sample_weights` gives `fedavg` equal weights, so its fit is measured against uniform labels.
-    let mut labelled =
-        pool.install(|| label_samples(&scores, n_models, n_actions, config.method, config.normalization));
-    label_by_owner(config, &mut labelled, &scores, &owners);
-    let kept_labels = (config.visited_labels == VisitedLabels::Kept && config.sampling.uses_states()).then(|| {
-        KeptLabels::new(&models, n_actions, &mut |j| {
-            score_samples_in(Some(&pool), &models[j..=j], &models[j].states, &mut |_| {})
-        })
-    });
-    if let Some(kept) = &kept_labels {
-        kept.relabel(&mut labelled, &x, &owners, n_inputs);
-    }
+    let (labelled, kept_labels) = label(&pool, &models, &scores, &x, &owners, config);
     observer.on_progress(k as u64);
     let input_reports = input_reports(&inputs, &labelled, k, config.method);
 
@@ -367,6 +356,34 @@ fn draw_samples(
     // The states the new model carries forward: a reservoir of the visited ones (or per arena).
     let states_kept = kept_states(models, &visited, n_inputs, config);
     Ok((x, owners, states_kept))
+}
+
+/// The labels of the samples `x` from the `models`' `scores` (`[K, n_models, n_actions]`):
+/// by the method, then by the owners of the visited ones (`owners`, [`VisitedLabels`]), and
+/// with `kept` labels the labels every input keeps for its states.
+fn label(
+    pool: &rayon::ThreadPool,
+    models: &[&ModelFile],
+    scores: &[f32],
+    x: &[f32],
+    owners: &[u32],
+    config: &FusionConfig,
+) -> (Labelled, Option<KeptLabels>) {
+    let n_models = models.len();
+    let n_inputs = models[0].meta.obs.n_inputs;
+    let n_actions = models[0].n_actions();
+    // `sample_weights` gives `fedavg` equal weights, so its fit is measured against uniform labels.
+    let mut labelled = pool.install(|| label_samples(scores, n_models, n_actions, config.method, config.normalization));
+    label_by_owner(config, &mut labelled, scores, owners);
+    let kept = (config.visited_labels == VisitedLabels::Kept && config.sampling.uses_states()).then(|| {
+        KeptLabels::new(models, n_actions, &mut |j| {
+            score_samples_in(Some(pool), &models[j..=j], &models[j].states, &mut |_| {})
+        })
+    });
+    if let Some(kept) = &kept {
+        kept.relabel(&mut labelled, x, owners, n_inputs);
+    }
+    (labelled, kept)
 }
 
 /// Refuse an input whose Q-values of a generated sample are not finite, naming the input.

@@ -238,6 +238,7 @@ impl Job {
         let steps = settings.dqn.total_timesteps;
         let plan = lifelong::Plan { envs, seeds, robots, settings, store, models_dir: dir.join("models") };
         let gathered = lfrl_lab::shards::gather_loops(&plan, &self.fingerprint)?;
+        experiment::shards::refuse_nothing_found(&gathered.missing, &plan.seeds, &plan.store)?;
         let result = gathered.lifelong;
         let partial = experiment::shards::missing_partial(&gathered.missing, &plan.seeds, self.shards, "results");
         if let Some(partial) = &partial {

@@ -332,6 +332,7 @@ impl Table1Job {
         let plan = &self.plan;
         let loop_plan = plan.lifelong();
         let gathered = shards::gather_loops(&loop_plan, &self.fingerprint)?;
+        experiment::shards::refuse_nothing_found(&gathered.missing, &plan.seeds, &loop_plan.store)?;
         let lifelong = gathered.lifelong;
         let loop_partial =
             experiment::shards::missing_partial(&gathered.missing, &plan.seeds, self.shards, "lifelong loop");

@@ -160,6 +160,19 @@ pub fn shard_partial(shard: Shard, seeds: &[u64]) -> Partial {
     ))
 }
 
+/// Refuse a `--collect` that found no seed's records at all (`missing` is every one of
+/// `seeds`): a wrong `--store`, or shards that never ran, not a partial experiment.
+pub fn refuse_nothing_found(missing: &[u64], seeds: &[u64], store: &str) -> Result<()> {
+    if !seeds.is_empty() && missing.len() == seeds.len() {
+        bail!(
+            "nothing to collect: none of {} has results in {} (did the shards run with this --store?)",
+            seeds_text(seeds),
+            crate::experiment::seed_stores(store)
+        );
+    }
+    Ok(())
+}
+
 /// The label of a `--collect` that found no record of `missing` seeds of `seeds`, naming
 /// their shards when `shards` is known.
 pub fn missing_partial(missing: &[u64], seeds: &[u64], shards: Option<u32>, what: &str) -> Option<Partial> {

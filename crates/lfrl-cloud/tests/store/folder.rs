@@ -134,7 +134,7 @@ fn a_fifo_or_a_folder_where_an_object_should_be_is_reported() {
     }
 }
 
-/// A 600 MB sparse file where a generation should be is listed as damaged without being read
+/// A 700 MB sparse file where a generation should be is listed as damaged without being read
 /// (issue 24, item 10).
 #[test]
 fn a_huge_generation_is_listed_as_damaged_unread() {
@@ -144,11 +144,11 @@ fn a_huge_generation_is_listed_as_damaged_unread() {
         store.put_generation(generation, &shared(generation, generation.into()).to_bytes().unwrap()).unwrap();
     }
     let file = std::fs::File::create(root.join("shared/000003.st")).unwrap();
-    file.set_len(600_000_000).unwrap();
+    file.set_len(700_000_000).unwrap();
     let state = lfrl_cloud::StoreState::read(store).unwrap();
     assert_eq!(state.generations.len(), 2);
     assert_eq!(state.unreadable.len(), 1);
-    assert!(state.unreadable[0].1.contains("600000000 bytes, more than the"), "{:?}", state.unreadable);
+    assert!(state.unreadable[0].1.contains("700000000 bytes, more than the"), "{:?}", state.unreadable);
 }
 
 /// Counts the epochs of the fusions it observes, and breaks the store's `shared/` (a file in
