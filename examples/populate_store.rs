@@ -1,9 +1,12 @@
 //! Write a model store with a long history, quickly, to measure what its bookkeeping costs:
 //! `--generations G` generations fusing `--privates P` privates between them (all but
-//! `--pending N`, left for the next evolution), written as evolve writes them: the generation
-//! `shared/<NNNNNN>.st` (a small shared model whose lineage lists its privates and the
-//! generation it continues), its lineage record, and the index of every tenth generation with
-//! the hint. Models are small real model files (28 -> 16 -> 5); nothing is fused.
+//! `--pending N`, left for the next evolution), written as uploads and evolve write them: each
+//! private with its journal entry `journal/<NNNNNNNNNNNN>.json` (in upload order), each
+//! generation `shared/<NNNNNN>.st` (a small shared model whose lineage lists its privates and
+//! the generation it continues) with its lineage record, then the index of the latest tenth
+//! generation and the hint, as an evolution writes them. Models are small real model files
+//! (28 -> 16 -> 5); nothing is fused. `--no-journal` writes the privates as a build before the
+//! journal did (no entries, no index): a store to measure the first evolution's migration on.
 //!
 //! ```sh
 //! cargo run --release -p lfrl-cloud --example populate_store -- \
@@ -14,7 +17,7 @@
 
 use std::time::Instant;
 
-use lfrl_cloud::{Books, GenerationInfo, Key, LineageRecord, Store, StoreSpec};
+use lfrl_cloud::{Books, JOURNAL_FORMAT, JournalEntry, Key, LineageRecord, Store, StoreSpec};
 use lfrl_rl::{FitReport, FusedInput, InputRole, ModelFile, PrivateOrigin, Provenance, SharedOrigin};
 
 struct Args {
@@ -23,15 +26,20 @@ struct Args {
     privates: usize,
     pending: usize,
     threads: usize,
+    journal: bool,
 }
 
 const USAGE: &str =
-    "usage: populate_store --store URL --generations G --privates P [--pending N (10)] [--threads T (8)]";
+    "usage: populate_store --store URL --generations G --privates P [--pending N (10)] [--threads T (8)] [--no-journal]";
 
 fn parse_args() -> Result<Args, String> {
-    let mut args = Args { store: String::new(), generations: 0, privates: 0, pending: 10, threads: 8 };
+    let mut args = Args { store: String::new(), generations: 0, privates: 0, pending: 10, threads: 8, journal: true };
     let mut words = std::env::args().skip(1);
     while let Some(flag) = words.next() {
+        if flag == "--no-journal" {
+            args.journal = false;
+            continue;
+        }
         let value = words.next().ok_or_else(|| format!("{flag} takes a value; {USAGE}"))?;
         let number = |what: &str| value.parse::<usize>().map_err(|e| format!("{what} {value:?}: {e}"));
         match flag.as_str() {
@@ -149,8 +157,21 @@ fn main() {
             (model.tensor_sha256(), model.to_bytes().unwrap())
         })
         .collect();
-    in_parallel(&store, &privates, args.threads, |store, (sha256, bytes)| {
+    let numbered: Vec<(u64, &(String, Vec<u8>))> = (1..).zip(privates.iter()).collect();
+    let uploaded = chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Secs, true);
+    in_parallel(&store, &numbered, args.threads, |store, (sequence, (sha256, bytes))| {
         store.put_create(&Key::private(sha256).unwrap(), bytes.clone()).unwrap();
+        if args.journal {
+            let entry = JournalEntry {
+                format: JOURNAL_FORMAT.to_string(),
+                sequence: *sequence,
+                key: Key::private(sha256).unwrap().to_string(),
+                sha256: sha256.clone(),
+                size: bytes.len() as u64,
+                uploaded: uploaded.clone(),
+            };
+            store.put_create(&Key::journal(*sequence).unwrap(), serde_json::to_vec(&entry).unwrap()).unwrap();
+        }
     });
     eprintln!("{} privates written, {:.1} s", privates.len(), started.elapsed().as_secs_f64());
 
@@ -178,30 +199,16 @@ fn main() {
         let record = LineageRecord::new(generation, &model.tensor_sha256(), previous, privates).unwrap();
         store.put_lineage(&record).unwrap();
     });
-    // The indexes, in order, as the evolvers that published them write them.
-    let mut books = Books::default();
-    for model in generations {
-        let shared = model.meta.provenance.shared().unwrap().clone();
-        let info = GenerationInfo {
-            generation: shared.generation,
-            key: Key::shared(shared.generation).unwrap().to_string(),
-            sha256: model.tensor_sha256(),
-            inputs: shared.inputs,
-            fit: shared.fit,
-            fusion_config: shared.fusion_config,
-            env_steps: model.meta.env_steps,
-            published: std::time::SystemTime::now(),
-            size: 0,
-        };
-        books.publish(&store, info, model).unwrap();
-    }
+    // The index of the latest tenth generation and the hint, as the next evolution writes them
+    // (a reading of the whole store, once); a store of a build before the journal has none.
+    let written = if args.journal { Books::read(&store, true).unwrap().written } else { Vec::new() };
     println!(
         "{}: {} generations, {} privates ({} pending), {} indexes, {:.1} s; store requests: {}",
         store.url(),
         args.generations,
         args.privates,
         args.pending,
-        books.written.len(),
+        written.len(),
         started.elapsed().as_secs_f64(),
         store.requests()
     );

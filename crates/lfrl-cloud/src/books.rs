@@ -38,8 +38,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::evaluations::GenerationEvaluation;
 use crate::layout::{
-    Area, GENERATION_DIGITS, Key, check_sha256, parse_evaluation_key, parse_index_key, parse_lineage_key,
-    parse_private_key, parse_refused_key, parse_shared_key,
+    Area, GENERATION_DIGITS, Key, check_sha256, parse_evaluation_key, parse_index_key, parse_journal_key,
+    parse_lineage_key, parse_private_key, parse_refused_key, parse_shared_key,
 };
 use crate::lineage::LineageRecord;
 use crate::models::{Damaged, Refusal, damage_reason};
@@ -85,6 +85,32 @@ pub struct IndexRecord {
     pub unknown_lineage: Vec<u32>,
     /// The refusal records when it was written.
     pub refused: Vec<IndexedRefusal>,
+    /// The journal position it accounts for: every private of an entry up to it is counted
+    /// here (`None`: an index of a build before the journal, whose `fused` holds every
+    /// generation's privates; with it, `fused` holds only the last [`INDEX_EVERY`] generations').
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub journal: Option<u64>,
+    /// Privates counted (every private of the journal up to `journal`, and those found before it).
+    #[serde(default)]
+    pub privates: u64,
+    /// Of those, the ones a generation up to this one fused.
+    #[serde(default)]
+    pub fused_count: u64,
+    /// The others (pending or refused), each with its key, size and upload time.
+    #[serde(default)]
+    pub unfused: Vec<KnownPrivate>,
+}
+
+/// A private an index keeps by name: one not fused up to its generation.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KnownPrivate {
+    /// Its hash.
+    pub sha256: String,
+    /// Bytes of the model.
+    pub size: u64,
+    /// When it was uploaded (RFC 3339).
+    pub uploaded: String,
 }
 
 /// A refusal record as an index keeps it, with the size and time its listing showed: a record
@@ -111,6 +137,19 @@ pub struct IndexedRefusal {
 struct Hint {
     format: String,
     generation: u32,
+    /// The journal position of that index (where uploaders start listing the journal).
+    #[serde(default)]
+    journal: u64,
+}
+
+/// The journal position the index hint names (0 when there is none): where an upload starts
+/// listing the journal.
+pub(crate) fn journal_hint(store: &Store) -> u64 {
+    store
+        .get(&Key::index_hint(), MAX_HINT_BYTES)
+        .ok()
+        .and_then(|bytes| serde_json::from_slice::<Hint>(&bytes).ok())
+        .map_or(0, |hint| hint.journal)
 }
 
 /// What evolve and status need of a store, read with a bounded number of requests (see the
@@ -136,8 +175,21 @@ pub struct Books {
     /// Every other object found damaged: indexes, the hint, lineage and refusal records read,
     /// non-objects among privates, `store.json`'s spec.
     pub damaged: Vec<Damaged>,
-    /// Every private, in key order.
+    /// The privates this reading knows by name, in key order: every private when the books
+    /// start from no index or one of a build before the journal; otherwise those the index
+    /// keeps (not fused up to it) and those of the journal after it.
     pub privates: Vec<PrivateInfo>,
+    /// Privates in the store, counted ([`IndexRecord::privates`] and the new ones).
+    pub privates_count: u64,
+    /// Of those, the ones fused.
+    pub fused_count: u64,
+    /// The journal position read up to.
+    pub journal: u64,
+    /// Whether the books start from an index with a journal position (else every private was
+    /// listed).
+    pub compact: bool,
+    /// The index's counts and generation, which the counts of the books add to.
+    base: (u64, u64, u32),
     /// The refusal records.
     pub refused: Vec<Refusal>,
     /// The indexes this reading wrote.
@@ -235,6 +287,11 @@ impl Books {
     /// when its number is a multiple of [`INDEX_EVERY`].
     pub fn publish(&mut self, store: &Store, info: GenerationInfo, model: ModelFile) -> Result<()> {
         let generation = info.generation;
+        let hashes: BTreeSet<&str> = info.private_hashes().collect();
+        for private in self.privates.iter_mut().filter(|p| p.fused_in.is_none() && hashes.contains(p.sha256.as_str())) {
+            private.fused_in = Some(generation);
+        }
+        self.fused_count = self.fused_up_to(u32::MAX);
         self.fused.insert(generation, info.private_hashes().map(str::to_string).collect());
         if self.present_after.insert(generation) {
             self.generations += 1;
@@ -380,8 +437,100 @@ impl Books {
         }
     }
 
-    /// List the privates and the refusals; read the refusal records the index does not hold.
+    /// Read the refusals, then the privates: those the index keeps and the journal after it,
+    /// or (no index, or one without a journal position) the whole listing of `privates/`.
     fn read_privates(&mut self, store: &Store, base: Option<&IndexRecord>) -> Result<()> {
+        self.read_refusals(store, base)?;
+        for (key, kind) in store.non_objects(Area::Privates)? {
+            self.damaged.push(Damaged { key, reason: format!("not an object but {kind}") });
+        }
+        let refused: BTreeSet<String> = self.refused.iter().map(|r| r.sha256.clone()).collect();
+        let mut fused_in: BTreeMap<String, u32> = BTreeMap::new();
+        for (generation, privates) in &self.fused {
+            for sha in privates {
+                fused_in.entry(sha.clone()).or_insert(*generation);
+            }
+        }
+        match base.and_then(|index| index.journal.map(|position| (index, position))) {
+            Some((index, position)) => self.read_journal(store, index, position, &fused_in, &refused)?,
+            None => {
+                // Entries up to this position name privates written before it: the listing
+                // after it holds them.
+                let journal = store.list(Area::Journal)?;
+                self.journal = journal.iter().filter_map(|o| parse_journal_key(&o.key)).max().unwrap_or(0);
+                self.privates = store
+                    .list(Area::Privates)?
+                    .into_iter()
+                    .filter_map(|object| {
+                        let sha256 = parse_private_key(&object.key)?.to_string();
+                        Some(PrivateInfo {
+                            fused_in: fused_in.get(sha256.as_str()).copied(),
+                            refused: refused.contains(sha256.as_str()),
+                            key: object.key,
+                            sha256,
+                            uploaded: object.last_modified,
+                            size: object.size,
+                        })
+                    })
+                    .collect();
+                self.privates_count = self.privates.len() as u64;
+            }
+        }
+        self.fused_count = self.fused_up_to(u32::MAX);
+        Ok(())
+    }
+
+    /// The privates the index keeps and those of the journal after its position.
+    fn read_journal(
+        &mut self,
+        store: &Store,
+        index: &IndexRecord,
+        position: u64,
+        fused_in: &BTreeMap<String, u32>,
+        refused: &BTreeSet<String>,
+    ) -> Result<()> {
+        let tail = store.read_journal_after(position)?;
+        self.damaged.extend(tail.damaged);
+        self.journal = tail.last;
+        self.compact = true;
+        self.base = (index.privates, index.fused_count, index.generation);
+        let info = |sha256: &str, size: u64, uploaded: SystemTime| PrivateInfo {
+            fused_in: fused_in.get(sha256).copied(),
+            refused: refused.contains(sha256),
+            key: Key::private(sha256).map_or_else(|_| String::new(), |k| k.to_string()),
+            sha256: sha256.to_string(),
+            uploaded,
+            size,
+        };
+        let mut known: BTreeMap<String, PrivateInfo> = BTreeMap::new();
+        for private in &index.unfused {
+            known.insert(private.sha256.clone(), info(&private.sha256, private.size, parse_time(&private.uploaded)));
+        }
+        let mut new = 0;
+        for entry in tail.entries {
+            // A second entry of a private, or a late one of a private the index counted.
+            if known.contains_key(&entry.sha256) || fused_in.get(&entry.sha256).is_some_and(|g| *g <= index.generation)
+            {
+                continue;
+            }
+            new += 1;
+            known.insert(entry.sha256.clone(), info(&entry.sha256, entry.size, entry.uploaded_time()));
+        }
+        self.privates = known.into_values().collect();
+        self.privates_count = index.privates + new;
+        Ok(())
+    }
+
+    /// Privates fused by the generations up to `generation`: the index's count and those of
+    /// the privates known by name fused after it.
+    fn fused_up_to(&self, generation: u32) -> u64 {
+        let (_, fused, after) = self.base;
+        let later = self.privates.iter().filter(|p| p.fused_in.is_some_and(|g| g > after && g <= generation)).count();
+        fused + later as u64
+    }
+
+    /// List the refusals; read the refusal records the index does not hold.
+    fn read_refusals(&mut self, store: &Store, base: Option<&IndexRecord>) -> Result<()> {
         let indexed: BTreeMap<&str, &IndexedRefusal> =
             base.map(|b| b.refused.iter().map(|r| (r.sha256.as_str(), r)).collect()).unwrap_or_default();
         for object in store.list(Area::Refused)? {
@@ -410,33 +559,9 @@ impl Books {
             });
             self.refused.push(refusal);
         }
-        for area in [Area::Refused, Area::Privates] {
-            for (key, kind) in store.non_objects(area)? {
-                self.damaged.push(Damaged { key, reason: format!("not an object but {kind}") });
-            }
+        for (key, kind) in store.non_objects(Area::Refused)? {
+            self.damaged.push(Damaged { key, reason: format!("not an object but {kind}") });
         }
-        let mut fused_in: BTreeMap<&str, u32> = BTreeMap::new();
-        for (generation, privates) in &self.fused {
-            for sha in privates {
-                fused_in.entry(sha.as_str()).or_insert(*generation);
-            }
-        }
-        let refused: BTreeSet<&str> = self.refused.iter().map(|r| r.sha256.as_str()).collect();
-        self.privates = store
-            .list(Area::Privates)?
-            .into_iter()
-            .filter_map(|object| {
-                let sha256 = parse_private_key(&object.key)?.to_string();
-                Some(PrivateInfo {
-                    fused_in: fused_in.get(sha256.as_str()).copied(),
-                    refused: refused.contains(sha256.as_str()),
-                    key: object.key,
-                    sha256,
-                    uploaded: object.last_modified,
-                    size: object.size,
-                })
-            })
-            .collect();
         Ok(())
     }
 
@@ -469,10 +594,28 @@ impl Books {
             generation,
             key: Key::shared(generation)?.to_string(),
             generations: self.generations.saturating_sub(later),
-            fused: self.fused.range(..=generation).map(|(g, p)| (*g, p.clone())).collect(),
+            fused: self
+                .fused
+                .range(generation.saturating_sub(INDEX_EVERY) + 1..=generation)
+                .map(|(g, p)| (*g, p.clone()))
+                .collect(),
             unreadable: self.unreadable.iter().filter(|(g, _)| *g <= generation).cloned().collect(),
             unknown_lineage: self.unknown_lineage.iter().copied().filter(|g| *g <= generation).collect(),
             refused: self.refusal_meta.clone(),
+            journal: Some(self.journal),
+            privates: self.privates_count,
+            fused_count: self.fused_up_to(generation),
+            unfused: self
+                .privates
+                .iter()
+                .filter(|p| p.fused_in.is_none_or(|g| g > generation))
+                .map(|p| KnownPrivate {
+                    sha256: p.sha256.clone(),
+                    size: p.size,
+                    uploaded: chrono::DateTime::<chrono::Utc>::from(p.uploaded)
+                        .to_rfc3339_opts(chrono::SecondsFormat::Secs, true),
+                })
+                .collect(),
         };
         match store.put_index(&record) {
             Ok(_) => {
@@ -494,7 +637,7 @@ impl Books {
         if current.is_some_and(|g| g >= generation) {
             return Ok(());
         }
-        let hint = Hint { format: INDEX_HINT_FORMAT.to_string(), generation };
+        let hint = Hint { format: INDEX_HINT_FORMAT.to_string(), generation, journal: self.journal };
         store.put_overwrite(&Key::index_hint(), serde_json::to_vec(&hint).expect("a hint serializes"))
     }
 }
@@ -517,9 +660,12 @@ fn nanos(time: SystemTime) -> u64 {
     time.duration_since(SystemTime::UNIX_EPOCH).map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
+fn parse_time(text: &str) -> SystemTime {
+    chrono::DateTime::parse_from_rfc3339(text).map_or(SystemTime::UNIX_EPOCH, |t| t.with_timezone(&chrono::Utc).into())
+}
+
 fn refusal_of(kept: &IndexedRefusal) -> Refusal {
-    let time = chrono::DateTime::parse_from_rfc3339(&kept.time)
-        .map_or(SystemTime::UNIX_EPOCH, |t| t.with_timezone(&chrono::Utc).into());
+    let time = parse_time(&kept.time);
     Refusal {
         sha256: kept.sha256.clone(),
         key: Key::private(&kept.sha256).map_or_else(|_| String::new(), |k| k.to_string()),
@@ -665,7 +811,12 @@ impl Store {
         if record.fused.keys().chain(record.unknown_lineage.iter()).any(|g| *g > generation || *g == 0) {
             return Err(corrupt("it lists a generation after its own".to_string()));
         }
-        let hashes = record.fused.values().flatten().chain(record.refused.iter().map(|r| &r.sha256));
+        let hashes = record
+            .fused
+            .values()
+            .flatten()
+            .chain(record.refused.iter().map(|r| &r.sha256))
+            .chain(record.unfused.iter().map(|p| &p.sha256));
         if let Some(bad) = hashes.into_iter().find(|sha| check_sha256(sha).is_err()) {
             return Err(corrupt(format!("it lists {bad:?}, which is no sha256")));
         }

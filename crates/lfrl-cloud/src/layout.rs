@@ -18,6 +18,11 @@ pub const LOOP_RESULTS: &str = "lifelong.json";
 /// take more digits (`shared/1000000.st`).
 pub const GENERATION_DIGITS: usize = 6;
 
+/// Digits of a journal entry's key: `journal/000000000001.json` is the first.
+pub const JOURNAL_DIGITS: usize = 12;
+/// The highest journal sequence (12 digits).
+pub const MAX_JOURNAL_SEQUENCE: u64 = 999_999_999_999;
+
 /// The folders of a store, as [`Store::list`](crate::Store::list) takes them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Area {
@@ -38,6 +43,9 @@ pub enum Area {
     /// experiment's `--collect`: `lifelong.json` (a seed's lifelong loop), `test-<NNNNNN>.json`
     /// (a test run), `<sha256>.st` (a run's model that is no private). The evolver never reads it.
     Results,
+    /// `journal/`: one entry per private uploaded, `<NNNNNNNNNNNN>.json`, numbered in upload
+    /// order without gaps ([`Key::journal`]).
+    Journal,
 }
 
 impl Area {
@@ -52,6 +60,7 @@ impl Area {
             Area::Lineage => "lineage",
             Area::Index => "index",
             Area::Results => "results",
+            Area::Journal => "journal",
         }
     }
 }
@@ -93,6 +102,15 @@ impl Key {
     /// `index/latest.json`, the hint naming the newest index (overwritten; only a hint).
     pub fn index_hint() -> Key {
         Key(format!("{}/{INDEX_HINT_NAME}", Area::Index.prefix()))
+    }
+
+    /// `journal/<NNNNNNNNNNNN>.json`, entry `sequence` of the upload journal (1 is the first;
+    /// [`JOURNAL_DIGITS`] digits, so keys sort as the sequence does).
+    pub fn journal(sequence: u64) -> Result<Key> {
+        if sequence == 0 || sequence > MAX_JOURNAL_SEQUENCE {
+            return Err(Error::InvalidKey(format!("invalid journal sequence {sequence}: 1 to {MAX_JOURNAL_SEQUENCE}")));
+        }
+        Ok(Key(format!("{}/{sequence:0JOURNAL_DIGITS$}.json", Area::Journal.prefix())))
     }
 
     /// `refused/<sha256>.json`, the record of why the evolver refused the private of that hash.
@@ -188,6 +206,15 @@ pub fn parse_index_key(key: &str) -> Option<u32> {
     parse_generation_key(key, Area::Index, ".json")
 }
 
+/// The sequence in a key of `journal/` as [`Key::journal`] writes it, `None` for any other key.
+pub fn parse_journal_key(key: &str) -> Option<u64> {
+    let digits = key.strip_prefix(Area::Journal.prefix())?.strip_prefix('/')?.strip_suffix(".json")?;
+    if digits.len() != JOURNAL_DIGITS || !digits.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    digits.parse().ok().filter(|s| *s > 0)
+}
+
 /// Name of the index hint in `index/`.
 const INDEX_HINT_NAME: &str = "latest.json";
 
@@ -202,6 +229,7 @@ pub fn is_layout_key(key: &str) -> bool {
         || parse_lineage_key(key).is_some()
         || parse_index_key(key).is_some()
         || key == Key::index_hint().as_str()
+        || parse_journal_key(key).is_some()
         || is_results_key(key)
 }
 

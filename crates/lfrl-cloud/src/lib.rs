@@ -105,14 +105,15 @@
 #![warn(missing_docs)]
 
 pub use crate::books::{
-    Books, GenerationPage, INDEX_EVERY, INDEX_FORMAT, INDEX_HINT_FORMAT, IndexRecord, IndexedRefusal,
+    Books, GenerationPage, INDEX_EVERY, INDEX_FORMAT, INDEX_HINT_FORMAT, IndexRecord, IndexedRefusal, KnownPrivate,
 };
+pub use crate::journal::{JOURNAL_FORMAT, JournalEntry, JournalTail};
 pub use crate::error::{Error, Result};
 pub use crate::evaluations::{EVALUATION_FORMAT, GenerationEvaluation, evaluate_generation};
 pub use crate::evolve::{Evolution, EvolveConfig, Evolver, MAX_ATTEMPTS, PUBLISH_TRIES, Published, Refused, evolve};
 pub use crate::layout::{
-    Area, GENERATION_DIGITS, Key, LOOP_RESULTS, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256, is_layout_key,
-    is_results_key, is_sha256, parse_evaluation_key, parse_index_key, parse_lineage_key, parse_private_key,
+    Area, GENERATION_DIGITS, JOURNAL_DIGITS, Key, LOOP_RESULTS, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256, is_layout_key,
+    is_results_key, is_sha256, parse_evaluation_key, parse_index_key, parse_journal_key, parse_lineage_key, parse_private_key,
     parse_refused_key, parse_shared_key,
 };
 pub use crate::lineage::{LINEAGE_FORMAT, LineageRecord};
@@ -128,6 +129,7 @@ mod error;
 mod evaluations;
 mod evolve;
 mod layout;
+mod journal;
 mod lineage;
 mod models;
 mod state;

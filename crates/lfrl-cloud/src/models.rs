@@ -166,7 +166,11 @@ impl Store {
             lifted: false,
             stored_robot: None,
         };
-        if !outcome.new {
+        if outcome.new {
+            // A private new to the store enters the journal, where evolutions find it.
+            let hint = crate::books::journal_hint(self);
+            self.append_journal(&outcome.sha256, bytes.len() as u64, hint)?;
+        } else {
             // Verify the stored copy: it must load and its tensors have the hash of its key.
             match self.get_private(&outcome.sha256) {
                 Ok((stored, _)) => {

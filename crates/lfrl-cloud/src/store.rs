@@ -152,6 +152,8 @@ pub struct ObjectInfo {
 pub struct Requests {
     /// Objects read (`GET`).
     pub get: u64,
+    /// Bytes those reads returned.
+    pub bytes: u64,
     /// Listings (`LIST`, each however many pages).
     pub list: u64,
     /// Keys the listings returned.
@@ -172,6 +174,7 @@ impl Requests {
     pub fn since(&self, before: &Requests) -> Requests {
         Requests {
             get: self.get - before.get,
+            bytes: self.bytes - before.bytes,
             list: self.list - before.list,
             listed: self.listed - before.listed,
             put: self.put - before.put,
@@ -184,8 +187,8 @@ impl fmt::Display for Requests {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "{} get, {} list ({} keys), {} put, {} delete",
-            self.get, self.list, self.listed, self.put, self.delete
+            "{} get ({} bytes), {} list ({} keys), {} put, {} delete",
+            self.get, self.bytes, self.list, self.listed, self.put, self.delete
         )
     }
 }
@@ -521,6 +524,7 @@ impl Store {
         self.count(|r| r.get += 1);
         match self.block("read", key, read)? {
             Ok(Ok((bytes, meta))) => {
+                self.count(|r| r.bytes += bytes.len() as u64);
                 let info =
                     ObjectInfo { key: key.to_string(), size: meta.size, last_modified: meta.last_modified.into() };
                 Ok((bytes.to_vec(), info))

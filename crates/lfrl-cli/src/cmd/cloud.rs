@@ -91,7 +91,13 @@ struct EvalPlan {
 struct EvolveArgs {
     #[command(flatten)]
     evolve: EvolveFlags,
-    /// Print the store requests made (objects read, listings, keys listed, writes) on stderr.
+    /// First reconcile the store in full: find the privates no journal entry names (uploaded by
+    /// a build before the journal, or by an upload stopped before its entry) and write their
+    /// entries. Reads every generation, lineage record and key of privates/.
+    #[arg(long)]
+    reconcile: bool,
+    /// Print the store requests made (objects read and their bytes, listings, keys listed,
+    /// writes) on stderr.
     #[arg(long)]
     stats: bool,
     #[command(flatten)]
@@ -138,6 +144,12 @@ pub fn run(args: Args) -> Result<()> {
     match args.command {
         Command::Evolve(args) => {
             let (store, config, eval) = evolve_job(&args.evolve, false)?;
+            if args.reconcile {
+                let adopted = lfrl_cloud::Books::reconcile(&store, RECONCILE_MIN_AGE)?;
+                if !args.quiet.quiet && !args.json.json {
+                    eprintln!("reconciled: {} privates without a journal entry found", adopted.len());
+                }
+            }
             run_evolve(&store, &config, eval.as_ref(), args.json.json, args.quiet.quiet)?;
             if args.stats {
                 eprintln!("store requests: {}", store.requests());
@@ -160,6 +172,10 @@ pub fn run(args: Args) -> Result<()> {
         Command::Init(args) => init(&args),
     }
 }
+
+/// Age a private must have for `--reconcile` to write its journal entry (a younger one's upload
+/// may still be writing it).
+const RECONCILE_MIN_AGE: Duration = Duration::from_secs(600);
 
 /// `cloud init`: write store.json with the spec, create-only.
 fn init(args: &InitArgs) -> Result<()> {
@@ -524,7 +540,7 @@ fn status(store: &Store, args: &StatusArgs) -> Result<()> {
         store.url(),
         state.generations,
         state.latest.map_or("none".to_string(), |g| format!("{g}G")),
-        state.privates.len(),
+        state.privates_count,
         pending.len(),
         state.refused.len()
     );
@@ -728,9 +744,11 @@ fn status_json(store: &Store, view: &StatusView, evaluations: &Evaluations) -> s
         "listing": { "since": view.page.since, "limit": view.limit, "shown": view.page.generations.len() + view.page.unreadable.len() },
         "index": state.index,
         "unreadable": unreadable,
-        "privates": state.privates.len(),
+        "privates": state.privates_count,
         "pending": privates(&|p| p.fused_in.is_none() && !p.refused),
         "fused": privates(&|p| p.fused_in.is_some()),
+        "fused_count": state.fused_count,
+        "journal": state.journal,
         "refused": refused,
         "evaluations": evaluations,
         "evaluations_error": evaluations_error,
