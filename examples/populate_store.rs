@@ -13,7 +13,9 @@
 //!     --store s3://fleet/big --generations 1000 --privates 10000
 //! ```
 //!
-//! The store must be empty (a new folder, prefix or `memory://`).
+//! The store must be empty (a new folder, prefix or `memory://`). `--add N --seed S` instead
+//! uploads N more privates (models S, S+1, ..) into an existing store as `lfrl upload` does,
+//! journal entries included: the pending privates of the next evolution to measure.
 
 use std::time::Instant;
 
@@ -27,13 +29,15 @@ struct Args {
     pending: usize,
     threads: usize,
     journal: bool,
+    add: usize,
+    seed: usize,
 }
 
 const USAGE: &str =
-    "usage: populate_store --store URL --generations G --privates P [--pending N (10)] [--threads T (8)] [--no-journal]";
+    "usage: populate_store --store URL --generations G --privates P [--pending N (10)] [--threads T (8)] [--no-journal]\n       populate_store --store URL --add N --seed S";
 
 fn parse_args() -> Result<Args, String> {
-    let mut args = Args { store: String::new(), generations: 0, privates: 0, pending: 10, threads: 8, journal: true };
+    let mut args = Args { store: String::new(), generations: 0, privates: 0, pending: 10, threads: 8, journal: true, add: 0, seed: 0 };
     let mut words = std::env::args().skip(1);
     while let Some(flag) = words.next() {
         if flag == "--no-journal" {
@@ -48,8 +52,13 @@ fn parse_args() -> Result<Args, String> {
             "--privates" => args.privates = number("--privates")?,
             "--pending" => args.pending = number("--pending")?,
             "--threads" => args.threads = number("--threads")?.max(1),
+            "--add" => args.add = number("--add")?,
+            "--seed" => args.seed = number("--seed")?,
             other => return Err(format!("unknown flag {other}; {USAGE}")),
         }
+    }
+    if !args.store.is_empty() && args.add > 0 {
+        return Ok(args);
     }
     if args.store.is_empty() || args.generations == 0 {
         return Err(USAGE.to_string());
@@ -143,6 +152,13 @@ fn main() {
         eprintln!("error: {error}");
         std::process::exit(1);
     });
+    if args.add > 0 {
+        for i in args.seed..args.seed + args.add {
+            store.upload_private_model(&private(i)).unwrap();
+        }
+        println!("{}: {} privates uploaded; store requests: {}", store.url(), args.add, store.requests());
+        return;
+    }
     if !store.generations().unwrap().is_empty() || !store.privates().unwrap().is_empty() {
         eprintln!("error: {} is not empty: populate a new store", store.url());
         std::process::exit(1);

@@ -5,9 +5,9 @@
 
 use std::collections::BTreeMap;
 
-use lfrl_cloud::{Books, EvolveConfig, GenerationInfo, INDEX_EVERY, Key, LineageRecord, Store, StoreState, evolve};
+use lfrl_cloud::{Books, EvolveConfig, INDEX_EVERY, Key, LineageRecord, Store, StoreState, evolve};
 use lfrl_fusion::{FusionConfig, NoObserver};
-use lfrl_rl::{FitReport, FusedInput, InputRole, ModelFile, Provenance, SharedOrigin};
+use lfrl_rl::{FitReport, FusedInput, InputRole, Provenance, SharedOrigin};
 
 use crate::backend::Backend;
 use crate::fixture::trained_private;
@@ -18,12 +18,19 @@ fn config() -> EvolveConfig {
 }
 
 /// Generations `from..=to` as evolve writes them, each fusing one new private (seed = its
-/// number) onto the one before; with `indexes`, the index of every tenth. The books of the
-/// writer are kept in `books`.
-fn populate(store: &Store, books: &mut Books, from: u32, to: u32, indexes: bool) {
+/// number) onto the one before; with `indexes`, the index of every tenth, as its evolver
+/// writes it (from its reading of the store). Without, the store is one of a build before
+/// indexes and the journal: privates are written without journal entries.
+fn populate(store: &Store, from: u32, to: u32, indexes: bool) {
     for generation in from..=to {
         let private = trained_private(u64::from(generation));
-        let sha = store.upload_private_model(&private).unwrap().sha256;
+        let sha = if indexes {
+            store.upload_private_model(&private).unwrap().sha256
+        } else {
+            let sha = private.tensor_sha256();
+            store.put_create(&Key::private(&sha).unwrap(), private.to_bytes().unwrap()).unwrap();
+            sha
+        };
         let mut inputs = vec![FusedInput {
             file: format!("{sha}.st"),
             role: InputRole::Private,
@@ -57,29 +64,21 @@ fn populate(store: &Store, books: &mut Books, from: u32, to: u32, indexes: bool)
         store
             .put_lineage(&LineageRecord::new(generation, &model.tensor_sha256(), previous, vec![sha]).unwrap())
             .unwrap();
-        if indexes {
-            books.publish(store, info(generation, &model, origin), model).unwrap();
+        if indexes && generation.is_multiple_of(INDEX_EVERY) {
+            let books = Books::read(store, true).unwrap();
+            assert_eq!(books.written.last(), Some(&generation), "the index of {generation}G is written");
         }
     }
 }
 
-fn info(generation: u32, model: &ModelFile, origin: SharedOrigin) -> GenerationInfo {
-    GenerationInfo {
-        generation,
-        key: Key::shared(generation).unwrap().to_string(),
-        sha256: model.tensor_sha256(),
-        inputs: origin.inputs,
-        fit: origin.fit,
-        fusion_config: origin.fusion_config,
-        env_steps: 0,
-        published: std::time::SystemTime::now(),
-        size: 0,
-    }
-}
-
-/// Which generation fused each private, as the books read it.
+/// Which generation fused each private the books know by name.
 fn fused_in(books: &Books) -> BTreeMap<String, Option<u32>> {
     books.privates.iter().map(|p| (p.sha256.clone(), p.fused_in)).collect()
+}
+
+/// The pending privates and the counts of the books.
+fn summary(books: &Books) -> (Vec<String>, u64, u64) {
+    (books.pending().map(|p| p.sha256.clone()).collect(), books.privates_count, books.fused_count)
 }
 
 /// The requests of a reading of the books (as status makes it) and of one evolution that fuses
@@ -100,37 +99,38 @@ fn costs(backend: &Backend, seed: u64) -> (lfrl_cloud::Requests, lfrl_cloud::Req
 
 pub fn reads_do_not_grow_with_the_history(backend: &Backend) {
     let store = &backend.store;
-    let mut books = Books::default();
-    populate(store, &mut books, 1, 10, true);
+    populate(store, 1, 10, true);
     let (small_read, small_evolve) = costs(backend, 10_001);
-    let mut books = Books::read(store, false).unwrap();
+    let books = Books::read(store, false).unwrap();
     assert_eq!((books.index, books.latest), (Some(10), Some(11)));
-    populate(store, &mut books, 12, 1000, true);
+    populate(store, 12, 1000, true);
     let (large_read, large_evolve) = costs(backend, 10_002);
-    // The same requests for 10 and 1,000 generations (only the listing of privates/ is longer).
-    assert_eq!((large_read.get, large_read.list), (small_read.get, small_read.list), "{small_read} / {large_read}");
-    assert_eq!(
-        (large_evolve.get, large_evolve.list),
-        (small_evolve.get, small_evolve.list),
-        "{small_evolve} / {large_evolve}"
-    );
-    assert!(large_read.reads() <= 8, "{large_read}");
-    // Between two indexes: at most two objects per generation after the index.
-    let mut books = Books::read(store, false).unwrap();
-    populate(store, &mut books, 1002, 1007, true);
+    // The same requests, keys listed and (within the models' own sizes) bytes for 10 and 1,000
+    // generations.
+    for (small, large) in [(small_read, large_read), (small_evolve, large_evolve)] {
+        assert_eq!((large.get, large.list, large.listed), (small.get, small.list, small.listed), "{small} / {large}");
+        assert!(large.bytes <= small.bytes + small.bytes / 10, "{small} / {large}");
+    }
+    assert!(large_read.reads() <= 12, "{large_read}");
+    assert!(large_read.bytes < 64 * 1024, "{large_read}");
+    // Between two indexes: at most three objects per generation after the index (its model,
+    // its lineage record, its private's journal entry).
+    populate(store, 1002, 1007, true);
     let store = backend.reopen();
     store.reset_requests();
     let books = Books::read(&store, false).unwrap();
     assert_eq!((books.index, books.latest, books.generations), (Some(1000), Some(1007), 1007));
-    assert!(store.requests().get <= small_read.get + 2 * u64::from(INDEX_EVERY), "{}", store.requests());
+    assert!(store.requests().get <= small_read.get + 3 * u64::from(INDEX_EVERY), "{}", store.requests());
     assert_eq!(books.pending().count(), 0);
-    assert!(books.privates.iter().all(|p| p.fused_in.is_some()), "every private fused, by index or lineage");
+    assert_eq!((books.privates_count, books.fused_count), (1007, 1007), "every private counted and fused");
+    let state = StoreState::read(&store).unwrap();
+    assert_eq!(state.privates.len(), 1007);
+    assert!(state.privates.iter().all(|p| p.fused_in.is_some()));
 }
 
 pub fn a_damaged_index_changes_nothing_fused(backend: &Backend) {
     let store = &backend.store;
-    let mut books = Books::default();
-    populate(store, &mut books, 1, 25, true);
+    populate(store, 1, 25, true);
     store.upload_private_model(&trained_private(777)).unwrap();
     let before = Books::read(store, false).unwrap();
     assert_eq!(before.index, Some(20));
@@ -141,7 +141,10 @@ pub fn a_damaged_index_changes_nothing_fused(backend: &Backend) {
     }
     let damaged = Books::read(&backend.reopen(), false).unwrap();
     assert_eq!(damaged.index, Some(10), "the index before the damaged one");
-    assert_eq!(fused_in(&damaged), fused_in(&before), "nothing fused changed");
+    assert_eq!(summary(&damaged), summary(&before), "nothing pending or counted changed");
+    for private in &damaged.privates {
+        assert_eq!(fused_in(&before).get(&private.sha256).copied().unwrap_or(private.fused_in), private.fused_in);
+    }
     let keys: Vec<&str> = damaged.damaged.iter().map(|d| d.key.as_str()).collect();
     assert_eq!(keys, ["index/latest.json", "index/000020.json"], "{:?}", damaged.damaged);
     // The next evolution fuses the pending private once and writes the index again.
@@ -155,7 +158,7 @@ pub fn a_damaged_index_changes_nothing_fused(backend: &Backend) {
 
 pub fn a_store_without_indexes_is_read_from_its_lineage(backend: &Backend) {
     let store = &backend.store;
-    populate(store, &mut Books::default(), 1, 23, false);
+    populate(store, 1, 23, false);
     store.upload_private_model(&trained_private(888)).unwrap();
     let books = Books::read(store, false).unwrap();
     let state = StoreState::read(store).unwrap();
@@ -167,12 +170,16 @@ pub fn a_store_without_indexes_is_read_from_its_lineage(backend: &Backend) {
     evolve(&backend.reopen(), &config(), &mut NoObserver).unwrap().published.unwrap();
     let books = Books::read(&backend.reopen(), false).unwrap();
     assert_eq!((books.index, books.latest, books.pending().count()), (Some(20), Some(24), 0));
-    assert_eq!(store.get_index(20).unwrap().fused.len(), 20);
+    // The index keeps the last ten generations' privates by generation, counts the rest, and
+    // names only those not fused up to it.
+    let index = store.get_index(20).unwrap();
+    assert_eq!(index.fused.keys().copied().collect::<Vec<u32>>(), (11..=20).collect::<Vec<u32>>());
+    assert_eq!((index.privates, index.fused_count, index.unfused.len()), (24, 20, 4));
 }
 
 pub fn racing_evolvers_fuse_each_private_once_across_an_index(backend: &Backend) {
     let store = &backend.store;
-    populate(store, &mut Books::default(), 1, 8, true);
+    populate(store, 1, 8, true);
     for seed in 0..6 {
         store.upload_private_model(&trained_private(2000 + seed)).unwrap();
         std::thread::scope(|scope| {
@@ -201,4 +208,83 @@ pub fn racing_evolvers_fuse_each_private_once_across_an_index(backend: &Backend)
             record.generation
         );
     }
+}
+
+/// Every private fused exactly once, by the store's whole reading (lineage records).
+fn assert_each_fused_once(store: &Store) {
+    let state = StoreState::read(store).unwrap();
+    let mut times: BTreeMap<&str, usize> = BTreeMap::new();
+    for record in &state.lineage {
+        for sha in &record.privates {
+            *times.entry(sha.as_str()).or_default() += 1;
+        }
+    }
+    for private in &state.privates {
+        assert_eq!(times.get(private.sha256.as_str()), Some(&1), "{} fused once", private.sha256);
+    }
+}
+
+pub fn racing_uploads_and_evolvers_journal_each_private_once(backend: &Backend) {
+    let store = &backend.store;
+    populate(store, 1, 8, true);
+    // Four uploaders and two evolvers at once, across the index of 10G.
+    std::thread::scope(|scope| {
+        for uploader in 0..4u64 {
+            let store = backend.reopen();
+            scope.spawn(move || {
+                for i in 0..4 {
+                    store.upload_private_model(&trained_private(3000 + 10 * uploader + i)).unwrap();
+                }
+            });
+        }
+        for _ in 0..2 {
+            let store = backend.reopen();
+            scope.spawn(move || {
+                for _ in 0..3 {
+                    evolve(&store, &config(), &mut NoObserver).unwrap();
+                }
+            });
+        }
+    });
+    evolve(&backend.reopen(), &config(), &mut NoObserver).unwrap();
+    // The journal numbers its 8 + 16 entries 1..24 without a gap, one per private.
+    let mut named: Vec<String> = (1..=24).map(|n| store.get_journal(n).unwrap().sha256).collect();
+    assert!(store.get_journal(25).is_err(), "no entry after the last upload");
+    named.sort();
+    named.dedup();
+    assert_eq!(named.len(), 24, "each private has one entry");
+    let books = Books::read(&backend.reopen(), false).unwrap();
+    assert_eq!((books.privates_count, books.fused_count, books.pending().count()), (24, 24, 0));
+    assert_each_fused_once(store);
+}
+
+pub fn privates_without_journal_entries_are_found_by_a_reconciliation(backend: &Backend) {
+    let store = &backend.store;
+    populate(store, 1, 10, true);
+    // An old build's upload (no journal entry) and a journal entry damaged in place.
+    let old = trained_private(4001);
+    let old_sha = old.tensor_sha256();
+    store.put_create(&Key::private(&old_sha).unwrap(), old.to_bytes().unwrap()).unwrap();
+    let good = store.upload_private_model(&trained_private(4002)).unwrap().sha256;
+    let damaged = trained_private(4003);
+    let damaged_sha = store.upload_private_model(&damaged).unwrap().sha256;
+    let entry = Key::journal(12).unwrap();
+    assert_eq!(store.get_journal(12).unwrap().sha256, damaged_sha);
+    store.delete(&entry).unwrap();
+    store.put_create(&entry, b"{not json".to_vec()).unwrap();
+    let books = Books::read(&backend.reopen(), false).unwrap();
+    let pending: Vec<&str> = books.pending().map(|p| p.sha256.as_str()).collect();
+    assert_eq!(pending, [good.as_str()], "only the journaled private is seen");
+    assert_eq!(books.damaged.iter().map(|d| d.key.as_str()).collect::<Vec<_>>(), [entry.as_str()]);
+    // The reconciliation writes entries for the two others; one evolution fuses all three once.
+    let mut adopted = Books::reconcile(&backend.reopen(), std::time::Duration::ZERO).unwrap();
+    adopted.sort();
+    let mut expected = vec![old_sha, damaged_sha];
+    expected.sort();
+    assert_eq!(adopted, expected);
+    assert!(Books::reconcile(&backend.reopen(), std::time::Duration::ZERO).unwrap().is_empty(), "once");
+    let published = evolve(&backend.reopen(), &config(), &mut NoObserver).unwrap().published.unwrap();
+    assert_eq!(published.fused.len(), 3);
+    assert_each_fused_once(store);
+    assert_eq!(Books::read(&backend.reopen(), false).unwrap().pending().count(), 0);
 }

@@ -75,6 +75,8 @@ on_every_backend!(
     books::a_damaged_index_changes_nothing_fused,
     books::a_store_without_indexes_is_read_from_its_lineage,
     books::racing_evolvers_fuse_each_private_once_across_an_index,
+    books::racing_uploads_and_evolvers_journal_each_private_once,
+    books::privates_without_journal_entries_are_found_by_a_reconciliation,
 );
 
 /// Evaluating needs no store: a model that does not fit the simulator is an error.
