@@ -33,11 +33,19 @@ struct Args {
     seed: usize,
 }
 
-const USAGE: &str =
-    "usage: populate_store --store URL --generations G --privates P [--pending N (10)] [--threads T (8)] [--no-journal]\n       populate_store --store URL --add N --seed S";
+const USAGE: &str = "usage: populate_store --store URL --generations G --privates P [--pending N (10)] [--threads T (8)] [--no-journal]\n       populate_store --store URL --add N --seed S";
 
 fn parse_args() -> Result<Args, String> {
-    let mut args = Args { store: String::new(), generations: 0, privates: 0, pending: 10, threads: 8, journal: true, add: 0, seed: 0 };
+    let mut args = Args {
+        store: String::new(),
+        generations: 0,
+        privates: 0,
+        pending: 10,
+        threads: 8,
+        journal: true,
+        add: 0,
+        seed: 0,
+    };
     let mut words = std::env::args().skip(1);
     while let Some(flag) = words.next() {
         if flag == "--no-journal" {

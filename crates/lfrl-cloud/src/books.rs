@@ -4,31 +4,40 @@
 //! after it.
 //!
 //! Every [`INDEX_EVERY`] generations, the evolver that publishes a generation whose number is a
-//! multiple of it writes the index of that generation, create-only: the privates every
-//! generation up to it fused, the generations it counted, those it found damaged, and the
-//! refusal records with the size and time of each (so that a reader reads again only a record
-//! that changed). The hint `index/latest.json` names the newest index; it is overwritten and only
-//! a hint: readers list `index/` from it (one short listing) and fall back to the whole listing
-//! when it is missing, damaged or names an index that is not there.
+//! multiple of it writes the index of that generation, create-only: the journal position it
+//! accounts for (every private of an entry up to it), the counts of privates and of fused ones,
+//! the privates not fused up to it by name (pending or refused), the privates each of its last
+//! [`INDEX_EVERY`] generations fused, the generations it counted and those it found damaged,
+//! and the refusal records with the size and time of each (so that a reader reads again only a
+//! record that changed). The hint `index/latest.json` names the newest index and its journal
+//! position; it is overwritten and only a hint: readers list `index/` from it (one short
+//! listing) and fall back to the whole listing when it is missing, damaged or names an index
+//! that is not there.
 //!
-//! What one reading costs, whatever the history (`K` = [`INDEX_EVERY`], `P` = privates):
-//! - O(1) objects read: the hint, the newest index, the model and lineage record of each of the
-//!   fewer than `K` generations after it (and of the latest), the refusal records not in the
-//!   index (new ones);
-//! - O(1) listings of O(K) keys: `index/` and `shared/` from the hint and the index;
-//! - one listing of `privates/` (P keys: 10 requests of 1,000 keys on S3 for 10,000 privates;
-//!   privates are named by their hash, so finding new ones takes the listing) and one of
-//!   `refused/` (one key per refusal);
-//! - bytes: the index holds one hash per fused private (67 bytes each), so it is O(P), as the
-//!   listing of `privates/` is.
+//! What one reading costs, whatever the history (`K` = [`INDEX_EVERY`]):
+//! - objects read: the hint, the newest index, the model and lineage record of each of the
+//!   fewer than `K` generations after it (and of the latest), the journal entries after the
+//!   index's position (the uploads since), the refusal records not in the index (new ones);
+//! - listings: `index/`, `shared/` and `lineage/` from the hint and the index, `journal/` from
+//!   the index's position, and `refused/` (one key per refusal);
+//! - bytes: the index holds the pending and refused privates and the last `K` generations'
+//!   privates, not every fused one, so it does not grow with the history.
+//!
+//! An index of a build before the journal (no position; its `fused` holds every generation's
+//! privates), or no index at all, is read as before: with the whole listing of `privates/`. The
+//! next index written then has a position. A private the journal does not name (an older
+//! build's upload into a journaled store, an upload stopped before its entry, a damaged entry)
+//! is found by [`Books::reconcile`], which reads the whole store.
 //!
 //! Consistency: indexes are create-only and summarise only generations that are published
-//! (create-only too), so racing evolvers write the same index and one of them wins. A damaged
-//! index changes nothing fused: the reader takes the one before it (and the lineage records
-//! after that), lists the damaged one as damaged, and the next evolution writes it again. A
-//! store without indexes (made before them) is read from its lineage records, and its first
-//! evolution writes the index of its latest multiple of `K`. An evolver killed at any point
-//! leaves at most an index or hint not yet written, which the next evolution writes.
+//! (create-only too) and journal entries that are there (numbered without gaps: an entry after
+//! the position is always listed after it), so racing evolvers write indexes that are each
+//! right, and one of them wins. A damaged index changes nothing fused: the reader takes the one
+//! before it (and the generations and journal after that), lists the damaged one as damaged,
+//! and the next evolution writes it again. A store without indexes (made before them) is read
+//! from its lineage records, and its first evolution writes the index of its latest multiple of
+//! `K`. An evolver killed at any point leaves at most an index or hint not yet written, which
+//! the next evolution writes.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::SystemTime;

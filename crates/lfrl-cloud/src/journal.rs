@@ -157,7 +157,10 @@ impl Store {
         let entry: JournalEntry =
             serde_json::from_slice(&bytes).map_err(|e| corrupt(format!("not a journal entry: {e}")))?;
         if entry.format != JOURNAL_FORMAT || entry.sequence != sequence {
-            return Err(corrupt(format!("entry {} (format {:?}), not the one its key names", entry.sequence, entry.format)));
+            return Err(corrupt(format!(
+                "entry {} (format {:?}), not the one its key names",
+                entry.sequence, entry.format
+            )));
         }
         check_sha256(&entry.sha256).map_err(|_| corrupt(format!("it names {:?}, which is no sha256", entry.sha256)))?;
         if entry.key != Key::private(&entry.sha256)?.as_str() {

@@ -60,8 +60,9 @@
 //! | `evals/<NNNNNN>.json` | the greedy evaluation of generation N without further training ([`GenerationEvaluation`]): `{"format":"lfrl-eval", "generation", "key", "sha256", "time", "seconds", "results"}`, `results` holding one `lfrl eval --json` object per arena | create-only, only for a generation the store holds with that `sha256` |
 //! | `results/lifelong.json`, `results/test-<NNNNNN>.json`, `results/<sha256>.st` | a sharded experiment's results (`lfrl_lab::shards`): a seed's lifelong loop, a test run, a model that is no private; the evolver never reads them | create-only, by the shard that ran them |
 //!
-//! | `index/<NNNNNN>.json` | the bookkeeping up to generation N, N a multiple of [`INDEX_EVERY`] ([`IndexRecord`]): which privates each generation fused, the generations counted and found damaged, the refusal records with their listed size and time | create-only, by the evolver of generation N or the next evolution; a damaged one is written again |
-//! | `index/latest.json` | hint `{"format":"lfrl-index-hint","generation":N}` naming the newest index | overwritten (the one object that is): only a hint, checked against the listing of `index/` |
+//! | `index/<NNNNNN>.json` | the bookkeeping up to generation N, N a multiple of [`INDEX_EVERY`] ([`IndexRecord`]): the journal position it accounts for, the counts of privates and fused ones, the privates not fused up to it, which privates each of its last 10 generations fused, the generations counted and found damaged, the refusal records with their listed size and time | create-only, by the evolver of generation N or the next evolution; a damaged one is written again |
+//! | `index/latest.json` | hint `{"format":"lfrl-index-hint","generation":N,"journal":Q}` naming the newest index and its journal position | overwritten (the one object that is): only a hint, checked against the listing of `index/` (and, by uploaders, of `journal/`) |
+//! | `journal/<NNNNNNNNNNNN>.json` | the upload journal ([`JournalEntry`]): `{"format":"lfrl-journal", "sequence", "key", "sha256", "size", "uploaded"}`, one per private new to the store, numbered in upload order without gaps (12 digits) | create-only, by the upload, right after the private; a number taken is [`PutOutcome::AlreadyExists`] and the next is tried |
 //!
 //! "Latest" is the highest generation present; there is no mutable pointer. A private is fused
 //! when a readable generation's `fused_from` or a readable lineage record lists it, so one
@@ -107,14 +108,14 @@
 pub use crate::books::{
     Books, GenerationPage, INDEX_EVERY, INDEX_FORMAT, INDEX_HINT_FORMAT, IndexRecord, IndexedRefusal, KnownPrivate,
 };
-pub use crate::journal::{JOURNAL_FORMAT, JournalEntry, JournalTail};
 pub use crate::error::{Error, Result};
 pub use crate::evaluations::{EVALUATION_FORMAT, GenerationEvaluation, evaluate_generation};
 pub use crate::evolve::{Evolution, EvolveConfig, Evolver, MAX_ATTEMPTS, PUBLISH_TRIES, Published, Refused, evolve};
+pub use crate::journal::{JOURNAL_FORMAT, JournalEntry, JournalTail};
 pub use crate::layout::{
-    Area, GENERATION_DIGITS, JOURNAL_DIGITS, Key, LOOP_RESULTS, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256, is_layout_key,
-    is_results_key, is_sha256, parse_evaluation_key, parse_index_key, parse_journal_key, parse_lineage_key, parse_private_key,
-    parse_refused_key, parse_shared_key,
+    Area, GENERATION_DIGITS, JOURNAL_DIGITS, Key, LOOP_RESULTS, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256,
+    is_layout_key, is_results_key, is_sha256, parse_evaluation_key, parse_index_key, parse_journal_key,
+    parse_lineage_key, parse_private_key, parse_refused_key, parse_shared_key,
 };
 pub use crate::lineage::{LINEAGE_FORMAT, LineageRecord};
 pub use crate::models::{Damaged, Refusal, UploadOutcome, is_shared};
@@ -128,8 +129,8 @@ mod books;
 mod error;
 mod evaluations;
 mod evolve;
-mod layout;
 mod journal;
+mod layout;
 mod lineage;
 mod models;
 mod state;
