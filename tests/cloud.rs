@@ -93,7 +93,8 @@ fn upload_is_idempotent_and_checks_every_file_before_writing() {
     let again = ok(&["upload", "a.st", "--store", "store"], d);
     assert_eq!(again.trim(), format!("a.st: {key} (already there)"));
     let stored = objects(&d.join("store"));
-    assert_eq!(stored, vec![key.clone(), "store.json".to_string()]);
+    // The model, its upload journal entry (one: the second upload wrote nothing) and the marker.
+    assert_eq!(stored, vec!["journal/000000000001.json".to_string(), key.clone(), "store.json".to_string()]);
 
     // A shared model, a truncated file, a file of another spec: refused, nothing written.
     let shared = fuse(d, &["a.st"], "shared.st");
