@@ -36,7 +36,7 @@ pub enum Area {
     Index,
     /// `results/`: an experiment's results kept beside the models it made, for a sharded
     /// experiment's `--collect`: `lifelong.json` (a seed's lifelong loop), `test-<NNNNNN>.json`
-    /// (a test run), `<sha256>.st` (a run's model that is no private). The evolver never reads it.
+    /// (a test run), `transfer-<NNNNNN>.json` (a transfer run), `<sha256>.st` (a run's model that is no private). The evolver never reads it.
     Results,
 }
 
@@ -110,6 +110,12 @@ impl Key {
     /// experiment's test runs in their order; [`GENERATION_DIGITS`] digits or more).
     pub fn test_results(index: u32) -> Key {
         Key(format!("{}/test-{index:0width$}.json", Area::Results.prefix(), width = GENERATION_DIGITS))
+    }
+
+    /// `results/transfer-<NNNNNN>.json`, the record of Fig. 8's transfer run `index` (0-based,
+    /// of the experiment's transfer runs in their order; [`GENERATION_DIGITS`] digits or more).
+    pub fn transfer_results(index: u32) -> Key {
+        Key(format!("{}/transfer-{index:0width$}.json", Area::Results.prefix(), width = GENERATION_DIGITS))
     }
 
     /// `results/<sha256>.st`, a model an experiment trained that is no private (a generic run's,
@@ -205,8 +211,8 @@ pub fn is_layout_key(key: &str) -> bool {
         || is_results_key(key)
 }
 
-/// Whether `key` is a key of `results/` as [`Key::loop_results`], [`Key::test_results`] and
-/// [`Key::results_model`] write them.
+/// Whether `key` is a key of `results/` as [`Key::loop_results`], [`Key::test_results`],
+/// [`Key::transfer_results`] and [`Key::results_model`] write them.
 pub fn is_results_key(key: &str) -> bool {
     let Some(name) = key.strip_prefix(Area::Results.prefix()).and_then(|k| k.strip_prefix('/')) else {
         return false;
@@ -217,6 +223,10 @@ pub fn is_results_key(key: &str) -> bool {
     if let Some(index) = name.strip_prefix("test-").and_then(|n| n.strip_suffix(".json")) {
         return index.bytes().all(|b| b.is_ascii_digit())
             && index.parse::<u32>().is_ok_and(|i| Key::test_results(i).as_str() == key);
+    }
+    if let Some(index) = name.strip_prefix("transfer-").and_then(|n| n.strip_suffix(".json")) {
+        return index.bytes().all(|b| b.is_ascii_digit())
+            && index.parse::<u32>().is_ok_and(|i| Key::transfer_results(i).as_str() == key);
     }
     parse_hash_key(key, Area::Results, ".st").is_some()
 }
@@ -296,12 +306,24 @@ mod tests {
     fn results_keys_are_fixed_names_numbers_and_hashes() {
         assert_eq!(Key::loop_results().as_str(), "results/lifelong.json");
         assert_eq!(Key::test_results(7).as_str(), "results/test-000007.json");
+        assert_eq!(Key::transfer_results(7).as_str(), "results/transfer-000007.json");
         assert_eq!(Key::results_model(HASH).unwrap().as_str(), format!("results/{HASH}.st"));
         assert!(Key::results_model("../x").is_err());
-        for key in ["results/lifelong.json", "results/test-000000.json", "results/test-1234567.json"] {
+        for key in [
+            "results/lifelong.json",
+            "results/test-000000.json",
+            "results/test-1234567.json",
+            "results/transfer-000003.json",
+        ] {
             assert!(is_layout_key(key), "{key}");
         }
-        for stray in ["results/test-1.json", "results/test-00000x.json", "results/x.json", "results/lifelong.st"] {
+        for stray in [
+            "results/test-1.json",
+            "results/test-00000x.json",
+            "results/x.json",
+            "results/lifelong.st",
+            "results/transfer-1.json",
+        ] {
             assert!(!is_results_key(stray), "{stray}");
         }
     }

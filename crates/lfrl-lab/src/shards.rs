@@ -8,7 +8,8 @@
 //! Table 1's test runs are numbered in the order a single process runs them
 //! ([`crate::table1::test_runs`]) and test run `j` belongs to shard `j mod N + 1`; its record is
 //! `results/test-<j>.json` in the store of its seed. A shard whose test runs need a loop of
-//! another shard's seed waits for its record ([`wait_for_loops`]).
+//! another shard's seed waits for its record ([`wait_for_loops`]). Fig. 8's split is
+//! [`TransferSplit`]'s.
 //!
 //! Every record is written create-only and last (after the models it names), so a record
 //! present means its work is whole; a shard run again finds its records and runs nothing
@@ -31,8 +32,10 @@ pub use self::records::{
     GatheredLoops, GatheredTests, RECORD_FORMAT, RECORD_VERSION, TestShard, gather_loops, gather_tests, put_loops,
     run_test_shard, test_run_seed, test_runs_to_do,
 };
+pub use self::transfer::TransferSplit;
 
 mod records;
+mod transfer;
 
 /// One shard of a sharded experiment: `index` of `count`, 1-based.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -149,6 +152,15 @@ pub fn loop_done(base: &str, seed: u64) -> Result<bool> {
 pub fn test_done(base: &str, seed: u64, index: u32) -> Result<bool> {
     match Store::open(&seed_store_url(base, seed)) {
         Ok(store) => has(&store, &Key::test_results(index)),
+        Err(lfrl_cloud::Error::NoStore { .. }) => Ok(false),
+        Err(other) => Err(other.into()),
+    }
+}
+
+/// Whether the store of `seed` under `base` holds an object under `key` (an absent store does not).
+pub fn recorded(base: &str, seed: u64, key: &Key) -> Result<bool> {
+    match Store::open(&seed_store_url(base, seed)) {
+        Ok(store) => has(&store, key),
         Err(lfrl_cloud::Error::NoStore { .. }) => Ok(false),
         Err(other) => Err(other.into()),
     }

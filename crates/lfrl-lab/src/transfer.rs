@@ -28,6 +28,26 @@ impl Plan {
     pub fn planned(&self) -> usize {
         Approach::TRANSFER.len() * self.seeds.len()
     }
+
+    /// Run `j` of the experiment as [`run`] orders them, by seed, then approach
+    /// ([`Approach::TRANSFER`]): its seed and approach.
+    pub fn run_of(&self, j: usize) -> (u64, Approach) {
+        let n = Approach::TRANSFER.len();
+        (self.seeds[(j / n) % self.seeds.len().max(1)], Approach::TRANSFER[j % n])
+    }
+
+    /// The run of `approach` and `seed`; `None` for an approach that starts from the shared
+    /// model when there is none (training from scratch needs none).
+    pub fn request(&self, seed: u64, approach: Approach, shared: Option<Shared<'_>>) -> Option<Run> {
+        let (test, settings) = (&self.test, &self.settings);
+        let request = match (approach, shared) {
+            (Approach::Scratch, _) => settings.scratch(test, seed),
+            (Approach::Params, Some(Shared { model, name })) => settings.transfer_params(test, seed, model, name),
+            (Approach::Features, Some(Shared { model, name })) => settings.transfer_features(test, seed, model, name),
+            _ => return None,
+        };
+        Some(Run { approach, seed, robot: 0, request })
+    }
 }
 
 /// The shared model Fig. 8 transfers.
@@ -35,7 +55,7 @@ impl Plan {
 pub struct Shared<'a> {
     /// The model: a plain network ([`check_plain`]).
     pub model: &'a ModelFile,
-    /// How the runs record where they started: the model's file.
+    /// How the runs record where they started: the model's file name.
     pub name: &'a str,
 }
 
@@ -72,22 +92,20 @@ pub fn run(
     if let Some(shared) = shared {
         check_plain(shared.model, shared.name)?;
     }
-    let Plan { test, seeds, settings } = plan;
     let mut runs = Vec::new();
-    if let Some(Shared { model, name }) = shared.filter(|_| !observer.stop_requested()) {
-        for &seed in seeds {
-            runs.push(Run { approach: Approach::Scratch, seed, robot: 0, request: settings.scratch(test, seed) });
-            let request = settings.transfer_params(test, seed, model, name);
-            runs.push(Run { approach: Approach::Params, seed, robot: 0, request });
-            let request = settings.transfer_features(test, seed, model, name);
-            runs.push(Run { approach: Approach::Features, seed, robot: 0, request });
-        }
+    if shared.is_some() && !observer.stop_requested() {
+        runs = (0..plan.planned())
+            .filter_map(|j| {
+                let (seed, approach) = plan.run_of(j);
+                plan.request(seed, approach, shared)
+            })
+            .collect();
     }
     let planned = plan.planned();
     let mut results = Vec::new();
     if !runs.is_empty() {
         observer.on_batch(&runs);
-        results = run_batch(runs, settings.threads, observer)?;
+        results = run_batch(runs, plan.settings.threads, observer)?;
     }
     // A run a stop cut short is dropped: the table holds whole runs only.
     results.retain(|r| !r.stopped);

@@ -3,22 +3,21 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use lfrl_lab::lifelong::{self, Lifelong};
 use lfrl_lab::manifest::{ArenaInfo, Budgets, Kind, LoopPart};
-use lfrl_lab::rows::{
-    CURVES_TESTS_CSV, CURVES_TRANSFER_CSV, CurveRow, TABLE1_CSV, TRANSFER_CSV, Table1Row, TransferRow,
-};
+use lfrl_lab::rows::{CURVES_TESTS_CSV, CurveRow, TABLE1_CSV, Table1Row};
 use lfrl_lab::table1::{self, Table1};
-use lfrl_lab::transfer::{self, Transfer};
-use lfrl_lab::{Approach, Partial, Recipe, RunResult, Settings};
-use lfrl_rl::ModelFile;
-use lfrl_sim::ArenaSpec;
+use lfrl_lab::{Approach, Partial, RunResult, Settings};
 
 use crate::args::FusionFlags;
 use crate::experiment::{self, Common, Mode, Progress, ShardFlags, StoreOption};
-use crate::plot::experiments::{table1_picture, transfer_picture};
+use crate::plot::experiments::table1_picture;
 use crate::plot::{self, Format};
+
+use self::fig8::{TransferArgs, TransferJob, transfer_job};
+
+mod fig8;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -38,7 +37,12 @@ enum Experiment {
     ))]
     Table1(Table1Args),
     /// Fig. 8: training from scratch vs parameter transfer vs feature extractor, over seeds.
-    #[command(after_help = crate::experiment::INTERRUPT_HELP)]
+    #[command(after_help = format!(
+        "{}\n\n{}\n\n{}",
+        crate::experiment::INTERRUPT_HELP,
+        crate::experiment::SHARD_HELP,
+        fig8::SHARD_HELP
+    ))]
     Transfer(TransferArgs),
 }
 
@@ -65,31 +69,6 @@ struct Table1Args {
     store: StoreOption,
     #[command(flatten)]
     shards: ShardFlags,
-}
-
-#[derive(clap::Args)]
-struct TransferArgs {
-    #[command(flatten)]
-    common: Common,
-    /// The test arena.
-    #[arg(long, default_value = "test3", value_name = "ARENA")]
-    env: String,
-    /// Shared model to transfer; default: run the lifelong loop over --envs (first seed) for 4G.
-    #[arg(long, value_name = "FILE.st")]
-    from: Option<PathBuf>,
-    /// Training arenas of the lifelong loop (without --from).
-    #[arg(long, value_name = "ARENA,..", value_delimiter = ',', default_value = "env1,env2,env3,env4")]
-    envs: Vec<String>,
-    /// Environment steps of each lifelong run (without --from).
-    #[arg(long, default_value_t = 100_000, value_name = "N", value_parser = crate::args::parse_steps)]
-    steps: u64,
-    /// Environment steps of each test-arena run.
-    #[arg(long, default_value_t = 250_000, value_name = "N", value_parser = crate::args::parse_steps)]
-    test_steps: u64,
-    #[command(flatten)]
-    fusion: FusionFlags,
-    #[command(flatten)]
-    store: StoreOption,
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -120,7 +99,11 @@ impl Job {
                 Mode::Shard(shard, from) => job.run_shard(shard, &from),
                 Mode::Collect => job.collect(),
             },
-            Job::Transfer(job) => job.run(),
+            Job::Transfer(job) => match job.mode.clone() {
+                Mode::Whole => job.run(),
+                Mode::Shard(shard, from) => job.run_shard(shard, &from),
+                Mode::Collect => job.collect(),
+            },
         }
     }
 }
@@ -466,13 +449,13 @@ fn table1_markdown(
 
 /// ` (2 of 3 seeds)` after a cell of a run a signal stopped, whose cells have runs of fewer
 /// seeds than planned; nothing when they are all there, or none is.
-fn seeds_note(runs: usize, seeds: usize) -> String {
+pub(super) fn seeds_note(runs: usize, seeds: usize) -> String {
     if runs == 0 || runs >= seeds { String::new() } else { format!(" ({runs} of {seeds} seeds)") }
 }
 
 /// `12.3 ± 4.5` over the runs that met the requirement, with `(k/n met)` or `not met`;
 /// [`experiment::NOT_RUN`] for no runs.
-fn cell_met(values: &[f64], n: usize, decimals: usize) -> String {
+pub(super) fn cell_met(values: &[f64], n: usize, decimals: usize) -> String {
     if n == 0 {
         return experiment::NOT_RUN.to_string();
     }
@@ -486,194 +469,6 @@ fn cell_met(values: &[f64], n: usize, decimals: usize) -> String {
             experiment::plus_minus(values.len(), format!("{s:.decimals$}")),
             values.len()
         ),
-    }
-}
-
-/// `reproduce transfer` with its arenas and shared model loaded, its settings checked and its
-/// folder made.
-struct TransferJob {
-    /// The test arena.
-    test: ArenaSpec,
-    seeds: Vec<u64>,
-    /// Runs in the test arena (`--test-steps`).
-    settings: Settings,
-    shared: SharedSource,
-    dir: PathBuf,
-    quiet: bool,
-    /// Printed before the work starts.
-    warnings: Vec<String>,
-}
-
-/// The shared model `reproduce transfer` transfers.
-enum SharedSource {
-    /// `--from`, read and checked.
-    Given { model: ModelFile, name: String },
-    /// The last of the lifelong loop over these arenas from `seed`, with these settings (`--steps`).
-    Lifelong { envs: Vec<ArenaSpec>, seed: u64, settings: Settings, store: String },
-}
-
-/// The shared model of a [`SharedSource`] and what the lifelong loop that made it left.
-struct SharedModel {
-    /// `None` when a signal stopped the loop before its first generation.
-    model: Option<ModelFile>,
-    /// Its file, or `none`.
-    name: String,
-    /// The loop that ran, with what a signal left out of it and what it kept (for the message).
-    lifelong: Option<(lifelong::Plan, Option<Partial>, String)>,
-}
-
-fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
-    let c = &args.common;
-    let test = crate::inputs::load_arena(&args.env)?;
-    let fusion = args.fusion.config()?;
-    let seeds = experiment::seeds(c.seed, c.seeds, 3, fusion.seed)?;
-    let recipe = args.fusion.recipe().recipe;
-    let settings = Settings::with_recipe(recipe, args.test_steps, fusion, c.threads);
-    let mut warnings = Vec::new();
-    // A given shared model is checked before the output folder is made.
-    if args.from.is_some()
-        && let Some(store) = &args.store.store
-    {
-        bail!("--store {store} is where the lifelong loop keeps its models; with --from there is no loop");
-    }
-    let mut shared = match &args.from {
-        Some(path) => {
-            let (model, name) = (crate::inputs::load_model(path, &settings.sim)?, path.display().to_string());
-            lfrl_lab::transfer::check_plain(&model, &name)?;
-            if crate::inputs::kind(&model) != Some("shared") {
-                warnings.push(format!(
-                    "--from {name} is not a fused model; it is transferred as the shared model all the same"
-                ));
-            }
-            SharedSource::Given { model, name }
-        }
-        None => SharedSource::Lifelong {
-            envs: args.envs.iter().map(|n| crate::inputs::load_arena(n)).collect::<Result<Vec<_>>>()?,
-            seed: c.seed,
-            settings: Settings::with_recipe(recipe, args.steps, settings.fusion.clone(), c.threads),
-            store: String::new(), // in the output folder by default, set once it is made
-        },
-    };
-    args.store.check(&[c.seed])?;
-    let dir = experiment::out_dir(c.out.as_deref(), "transfer", c.force)?;
-    if let SharedSource::Lifelong { store, .. } = &mut shared {
-        *store = args.store.base(&dir, &[c.seed], c.force)?;
-    }
-    Ok(TransferJob { test, seeds, settings, shared, dir, quiet: c.quiet, warnings })
-}
-
-impl TransferJob {
-    fn run(self) -> Result<()> {
-        for warning in &self.warnings {
-            eprintln!("warning: {warning}");
-        }
-        let started = std::time::Instant::now();
-        let test_steps = self.settings.dqn.total_timesteps;
-        let mut total = 3 * self.seeds.len() as u64 * test_steps;
-        let fusions = match &self.shared {
-            SharedSource::Given { .. } => 0,
-            SharedSource::Lifelong { envs, settings, .. } => {
-                total += (envs.len() * 2).saturating_sub(1) as u64 * settings.dqn.total_timesteps;
-                envs.len() as u64
-            }
-        };
-        crate::interrupt::install(experiment::INTERRUPT)?;
-        let progress = Progress::new(total, fusions, &self.settings.fusion, self.quiet);
-        let shared = self.shared_model(&progress)?;
-        let loop_partial = shared.lifelong.as_ref().and_then(|(_, partial, _)| partial.as_ref());
-        let plan =
-            transfer::Plan { test: self.test.clone(), seeds: self.seeds.clone(), settings: self.settings.clone() };
-        let model = shared.model.as_ref().map(|model| transfer::Shared { model, name: &shared.name });
-        let result = transfer::run(&plan, model, loop_partial, &progress)?;
-        progress.finish();
-        let md = self.write(&result, &shared)?;
-        print!("{md}");
-        println!("{:.0} s; outputs in {}", started.elapsed().as_secs_f64(), self.dir.display());
-        if crate::interrupt::requested() {
-            let looped = shared.lifelong.as_ref().map_or(String::new(), |(_, _, kept)| format!("{kept}; "));
-            let label = result.partial.as_ref().map_or(String::new(), |p| format!(" (partial: {})", p.line()));
-            return Err(crate::interrupt::Interrupted(format!(
-                "kept {looped}{} of {} runs; transfer.csv, transfer.md, transfer.png and curves-transfer.csv in \
-                 {}{label}",
-                result.results.len(),
-                result.planned,
-                self.dir.display()
-            ))
-            .into());
-        }
-        Ok(())
-    }
-
-    /// The shared model: `--from`, or the last generation of the lifelong loop, run here (with
-    /// its files written) under `progress`.
-    fn shared_model(&self, progress: &Progress) -> Result<SharedModel> {
-        let (envs, seed, settings, store) = match &self.shared {
-            SharedSource::Given { model, name } => {
-                return Ok(SharedModel { model: Some(model.clone()), name: name.clone(), lifelong: None });
-            }
-            SharedSource::Lifelong { envs, seed, settings, store } => (envs, seed, settings, store),
-        };
-        let plan = lifelong::Plan {
-            envs: envs.clone(),
-            seeds: vec![*seed],
-            robots: 1,
-            settings: settings.clone(),
-            store: store.clone(),
-            models_dir: self.dir.join("models"),
-        };
-        let chain = lifelong::run(&plan, progress)?;
-        let partial = chain.partial(&plan.envs);
-        experiment::write_lifelong_outputs(&self.dir, &chain, &plan, partial.as_ref())?;
-        let budget = plan.settings.dqn.total_timesteps;
-        let picture = self.dir.join("curves.png");
-        experiment::write_curves_picture(&picture, &chain, &plan.envs, budget, partial.as_ref())?;
-        let kept = experiment::loop_kept(&chain, &plan.envs, &plan.store, &plan.models_dir);
-        let (model, name) = match chain.chains[0].generations.last() {
-            Some(last) => (Some(last.published.model.clone()), last.saved.display().to_string()),
-            None => (None, "none".to_string()),
-        };
-        Ok(SharedModel { model, name, lifelong: Some((plan, partial, kept)) })
-    }
-
-    /// Write `transfer.csv`, `curves-transfer.csv`, `transfer.md`, `transfer.png` and
-    /// `manifest.json`; return the Markdown.
-    fn write(&self, result: &Transfer, shared: &SharedModel) -> Result<String> {
-        let (dir, test, test_steps) = (&self.dir, &self.test, self.settings.dqn.total_timesteps);
-        experiment::write_rows(&dir.join(TRANSFER_CSV), result.results.iter().map(TransferRow::of))?;
-        experiment::write_rows(&dir.join(CURVES_TRANSFER_CSV), result.results.iter().flat_map(CurveRow::of))?;
-        let loop_partial = shared.lifelong.as_ref().and_then(|(_, partial, _)| partial.clone());
-        // A loop a signal stopped made no shared model to transfer.
-        let shared_name = if loop_partial.is_some() {
-            "none (the lifelong loop was stopped)".to_string()
-        } else {
-            shared.name.clone()
-        };
-        let md = transfer_markdown(result, &test.name, &shared_name, &self.seeds, test_steps, self.settings.recipe);
-        crate::output::write_atomic(&dir.join("transfer.md"), md.as_bytes())?;
-        let runs = result.results.iter().map(|r| (r.approach, r.curve.as_slice()));
-        let mut picture = transfer_picture(&test.name, test.score_requirement, test_steps, self.seeds.len(), runs);
-        if let Some(partial) = &result.partial {
-            picture.title = partial.title(&picture.title);
-        }
-        let png = plot::render(&picture, Format::Png).context("cannot draw transfer.png")?;
-        crate::output::write_atomic(&dir.join("transfer.png"), &png)?;
-
-        let mut manifest = experiment::manifest(Kind::Transfer, &self.settings, &self.seeds);
-        let steps = shared.lifelong.as_ref().map(|(plan, _, _)| plan.settings.dqn.total_timesteps);
-        manifest.budgets = Budgets { steps, test_steps: Some(test_steps), retention_episodes: None };
-        manifest.lifelong = shared.lifelong.as_ref().map(|(plan, partial, _)| LoopPart {
-            envs: ArenaInfo::all(&plan.envs),
-            seeds: plan.seeds.clone(),
-            robots: 1,
-            partial: partial.clone(),
-        });
-        manifest.tests = vec![ArenaInfo::of(test)];
-        manifest.shared = shared.model.as_ref().map(|_| shared.name.clone());
-        manifest.partial = result.partial.clone();
-        let own = [TRANSFER_CSV, CURVES_TRANSFER_CSV, "transfer.md", "transfer.png", "models/", "store/"];
-        let files = [&experiment::LIFELONG_FILES[..], &own[..]].concat();
-        experiment::write_manifest(dir, manifest, &files)?;
-        Ok(md)
     }
 }
 
@@ -697,49 +492,6 @@ fn ranking_text(ranked: &[(f64, Approach)]) -> String {
         text.push_str(&format!("{model} {}", experiment::rounded(*mean)));
     }
     text
-}
-
-fn transfer_markdown(
-    result: &Transfer,
-    arena: &str,
-    shared: &str,
-    seeds: &[u64],
-    budget: u64,
-    recipe: Recipe,
-) -> String {
-    let mut md = format!(
-        "# Fig. 8: transfer approaches in {arena}\n\n{}Shared model: {shared}. {}, {budget} steps per run. \
-         params: the shared model's parameters as the initial Q-network ({}); features: the shared \
-         model frozen, its Q-values appended to the inputs (28 + 5) of a new network (exploration from 1.0); scratch: \
-         a new network (exploration from 1.0).\n\n\
-         | approach | steps to requirement | wall s to requirement | mean return | last five | spread between seeds |\n\
-         |---|---|---|---|---|---|\n",
-        result.partial.as_ref().map_or(String::new(), Partial::markdown),
-        crate::inputs::count(seeds.len(), "seed"),
-        recipe.describe_transfer()
-    );
-    for approach in Approach::TRANSFER {
-        let runs = result.runs(approach);
-        let wall: Vec<f64> = runs.iter().filter_map(|r| r.outcome.requirement_wall_s).collect();
-        md.push_str(&format!(
-            "| {approach}{} | {} | {} | {} | {} | {} |\n",
-            seeds_note(runs.len(), seeds.len()),
-            experiment::steps_cell(&runs),
-            cell_met(&wall, runs.len(), 1),
-            experiment::value_cell(&runs, RunResult::mean_return),
-            experiment::value_cell(&runs, RunResult::last5_return),
-            if runs.is_empty() {
-                experiment::NOT_RUN.to_string()
-            } else {
-                transfer::curve_spread(&runs, budget).map_or("-".into(), |s| format!("{s:.0}"))
-            },
-        ));
-    }
-    md.push_str(
-        "\nSpread between seeds: the standard deviation across seeds of the mean return in each 5% window of the \
-         budget, averaged over the windows (lower is more stable).\n",
-    );
-    md
 }
 
 #[cfg(test)]

@@ -341,8 +341,8 @@ fn check(store: &Store, key: &Key, format: &str, version: u32, made_with: &str, 
     }
     if made_with != settings {
         return Err(Error::Experiment(format!(
-            "store {}: {key} was made with other settings than these (arenas, steps, fusion, recipe or \
-             retention): run every shard and --collect with the same flags",
+            "store {}: {key} was made with other settings than these (arenas, steps, fusion, recipe, retention \
+             or shared model): run every shard and --collect with the same flags",
             store.url()
         )));
     }
@@ -399,17 +399,7 @@ pub fn run_test_shard(
             outcome.stopped += 1;
             continue;
         }
-        let store = Store::open_or_create(&seed_store_url(&plan.store, result.seed))?;
-        put_model(&store, &result.outcome.model)?;
-        let record = TestRecord {
-            format: RECORD_FORMAT.to_string(),
-            version: RECORD_VERSION,
-            settings: settings.to_string(),
-            index,
-            run: RunRecord::of(&result, 0),
-        };
-        let bytes = serde_json::to_vec(&record).map_err(|e| Error::Experiment(format!("cannot encode: {e}")))?;
-        put(&store, &Key::test_results(index), bytes)?;
+        put_run(&plan.store, &Key::test_results(index), index, &result, settings)?;
         outcome.ran += 1;
     }
     Ok(outcome)
@@ -451,30 +441,49 @@ pub fn gather_tests(plan: &table1::Plan, settings: &str) -> Result<GatheredTests
     for j in 0..plan.test_runs() {
         let seed = test_run_seed(plan, j);
         let index = u32::try_from(j).map_err(|_| Error::Experiment(format!("test run {j} is too many")))?;
-        let store = match Store::open(&seed_store_url(&plan.store, seed)) {
-            Ok(store) => store,
-            Err(lfrl_cloud::Error::NoStore { .. }) => {
-                missing.push((index, seed));
-                continue;
-            }
-            Err(other) => return Err(other.into()),
-        };
-        let key = Key::test_results(index);
-        let bytes = match store.get(&key, MAX_RECORD_BYTES) {
-            Ok(bytes) => bytes,
-            Err(lfrl_cloud::Error::NotFound { .. }) => {
-                missing.push((index, seed));
-                continue;
-            }
-            Err(other) => return Err(other.into()),
-        };
-        let record: TestRecord = decode(&store, &key, &bytes)?;
-        check(&store, &key, &record.format, record.version, &record.settings, settings)?;
-        if record.index != index || record.run.seed != seed {
-            return Err(Error::Experiment(format!("store {}: {key} is not test run {j} of seed {seed}", store.url())));
+        match read_run(&plan.store, &Key::test_results(index), index, seed, settings)? {
+            Some(result) => results.push(result),
+            None => missing.push((index, seed)),
         }
-        let model = get_model(&store, &record.run.model)?;
-        results.push(record.run.result(model));
     }
     Ok(GatheredTests { results, missing })
+}
+
+/// Record the whole run `result`, number `index`, under `key` in the store of its seed under
+/// `base`, create-only, after its model (`results/<sha256>.st`).
+pub(super) fn put_run(base: &str, key: &Key, index: u32, result: &RunResult, settings: &str) -> Result<()> {
+    let store = Store::open_or_create(&seed_store_url(base, result.seed))?;
+    put_model(&store, &result.outcome.model)?;
+    let record = TestRecord {
+        format: RECORD_FORMAT.to_string(),
+        version: RECORD_VERSION,
+        settings: settings.to_string(),
+        index,
+        run: RunRecord::of(result, 0),
+    };
+    let bytes = serde_json::to_vec(&record).map_err(|e| Error::Experiment(format!("cannot encode: {e}")))?;
+    put(&store, key, bytes)?;
+    Ok(())
+}
+
+/// The run recorded under `key` (number `index`, of `seed`) in the store of `seed` under
+/// `base`, checked to be made with `settings`; `None` when the store or the record is not there.
+pub(super) fn read_run(base: &str, key: &Key, index: u32, seed: u64, settings: &str) -> Result<Option<RunResult>> {
+    let store = match Store::open(&seed_store_url(base, seed)) {
+        Ok(store) => store,
+        Err(lfrl_cloud::Error::NoStore { .. }) => return Ok(None),
+        Err(other) => return Err(other.into()),
+    };
+    let bytes = match store.get(key, MAX_RECORD_BYTES) {
+        Ok(bytes) => bytes,
+        Err(lfrl_cloud::Error::NotFound { .. }) => return Ok(None),
+        Err(other) => return Err(other.into()),
+    };
+    let record: TestRecord = decode(&store, key, &bytes)?;
+    check(&store, key, &record.format, record.version, &record.settings, settings)?;
+    if record.index != index || record.run.seed != seed {
+        return Err(Error::Experiment(format!("store {}: {key} is not run {index} of seed {seed}", store.url())));
+    }
+    let model = get_model(&store, &record.run.model)?;
+    Ok(Some(record.run.result(model)))
 }
