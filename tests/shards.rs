@@ -1,5 +1,5 @@
-//! Sharded experiments (issue 26, item 1): shards of `lfrl lifelong` and `lfrl reproduce
-//! table1` run as separate processes against one SeaweedFS store, then `--collect`, give what
+//! Sharded experiments (issue 26, item 1): shards of `lfrl lifelong`, `lfrl reproduce table1`
+//! and `lfrl reproduce transfer` run as separate processes against one SeaweedFS store, then `--collect`, give what
 //! one process gives (wall times aside); a shard run twice changes no object; a missing shard
 //! is named.
 
@@ -133,6 +133,8 @@ fn raw_get(store: &Store, key: &str) -> Vec<u8> {
         Key::loop_results()
     } else if let Some(index) = key.strip_prefix("results/test-").and_then(|k| k.strip_suffix(".json")) {
         Key::test_results(index.parse().unwrap())
+    } else if let Some(index) = key.strip_prefix("results/transfer-").and_then(|k| k.strip_suffix(".json")) {
+        Key::transfer_results(index.parse().unwrap())
     } else if let Some(sha) = key.strip_prefix("results/").and_then(|k| k.strip_suffix(".st")) {
         Key::results_model(sha).unwrap()
     } else {
@@ -306,6 +308,94 @@ fn table1_shards_through_seaweedfs_collect_to_the_single_process_table() {
     let mut more = flags.to_vec();
     more[13] = "test1,test2,test3"; // --tests
     let other = with(&more, &["--collect", "--store", &url, "--out", "other"]);
+    let out = command(&server, &other.iter().map(String::as_str).collect::<Vec<_>>(), d).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("other settings"), "{stderr}");
+}
+
+#[test]
+fn transfer_shards_through_seaweedfs_collect_to_the_single_process_figure() {
+    let server = seaweedfs::SeaweedServer::start();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let url = format!("s3://{}/transfer", seaweedfs::BUCKET);
+    let flags = [
+        "reproduce",
+        "transfer",
+        "--seeds",
+        "2",
+        "--steps",
+        "1000",
+        "--test-steps",
+        "1000",
+        "--samples",
+        "500",
+        "--envs",
+        "env1,env2",
+        "--env",
+        "test1",
+        "--threads",
+        "1",
+        "-q",
+    ];
+    // Shard 1/3: the loop and the feature runs; 2/3: the runs from scratch (they wait for
+    // nothing); 3/3: parameter transfer, which waits for shard 1's loop.
+    let shard = |k: usize, out: &str| {
+        with(&flags, &["--shard", &format!("{k}/3"), "--store", &url, "--out", out, "--wait", "5m"])
+    };
+    let shards: Vec<Vec<String>> = (1..=3).map(|k| shard(k, &format!("shard-{k}"))).collect();
+    let stderr = run_at_once(&server, &shards, d);
+    assert!(!stderr[1].contains("waiting"), "{}", stderr[1]);
+    run(
+        &server,
+        &with(&flags, &["--store", "one-store", "--out", "one"]).iter().map(String::as_str).collect::<Vec<_>>(),
+        d,
+    );
+    let collect = with(&flags, &["--collect", "--store", &url, "--out", "collected"]);
+    run(&server, &collect.iter().map(String::as_str).collect::<Vec<_>>(), d);
+
+    let (one, collected) = (d.join("one"), d.join("collected"));
+    let rows = rows_without(&collected.join("transfer.csv"), &["wall_s"]);
+    assert_eq!(rows.len(), 2 * 3, "2 seeds x (scratch, params, features)");
+    assert_eq!(rows, rows_without(&one.join("transfer.csv"), &["wall_s"]));
+    let curves = "curves-transfer.csv";
+    assert_eq!(rows_without(&collected.join(curves), &[]), rows_without(&one.join(curves), &[]));
+    let wall = ["wall_s_to_requirement"];
+    assert_eq!(rows_without(&collected.join("lifelong.csv"), &wall), rows_without(&one.join("lifelong.csv"), &wall));
+    assert_eq!(models(&collected).len(), 2 + 2 + 2, "generic, private and shared models of 2 arenas");
+    assert_eq!(models(&collected), models(&one));
+    let md = std::fs::read_to_string(collected.join("transfer.md")).unwrap();
+    assert!(!md.contains("Partial") && md.contains("collected/models/shared-2G-s1.st"), "{md}");
+    assert!(collected.join("transfer.png").is_file());
+    // A shard's own --out holds its runs, labelled as the shard's.
+    let own = std::fs::read_to_string(d.join("shard-3/transfer.md")).unwrap();
+    assert!(own.contains("shard 3/3 of the experiment, 2 of 6 transfer runs"), "{own}");
+    let own = rows_without(&d.join("shard-3/transfer.csv"), &["wall_s"]);
+    assert_eq!(own, rows.iter().filter(|r| r[0] == "params").cloned().collect::<Vec<_>>());
+
+    // A shard run twice changes no object.
+    let before = objects(&server, &url, &[1, 2]);
+    for k in [1, 3] {
+        let again = shard(k, &format!("again-{k}"));
+        let stdout = run(&server, &again.iter().map(String::as_str).collect::<Vec<_>>(), d);
+        assert!(!stdout.contains("waiting"), "{stdout}");
+        assert_eq!(objects(&server, &url, &[1, 2]), before, "shard {k}/3 run twice changes no object");
+    }
+
+    // Shard 2/3's run 3 (seed 2 from scratch) gone: --collect names it.
+    let seed2 = Store::open_with(&format!("{url}/seed-2"), &server.options()).unwrap();
+    seed2.delete(&Key::transfer_results(3)).unwrap();
+    let missing = with(&flags, &["--collect", "--shards", "3", "--store", &url, "--out", "missing"]);
+    let stderr = run(&server, &missing.iter().map(String::as_str).collect::<Vec<_>>(), d);
+    assert!(stderr.contains("1 of 6 transfer runs missing in the store: no transfer runs of shard 2/3"), "{stderr}");
+    let md = std::fs::read_to_string(d.join("missing/transfer.md")).unwrap();
+    assert!(md.contains("**Partial: 1 of 6 transfer runs missing in the store**"), "{md}");
+    assert_eq!(rows_without(&d.join("missing/transfer.csv"), &["wall_s"]).len(), 5);
+
+    // Another test arena is other settings than the shards'.
+    let mut other = flags.to_vec();
+    other[13] = "test2"; // --env
+    let other = with(&other, &["--collect", "--store", &url, "--out", "other"]);
     let out = command(&server, &other.iter().map(String::as_str).collect::<Vec<_>>(), d).output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && stderr.contains("other settings"), "{stderr}");
