@@ -288,6 +288,14 @@ fn table1_shards_through_seaweedfs_collect_to_the_single_process_table() {
     assert_eq!(rows_without(&collected.join("lifelong.csv"), &wall), rows_without(&one.join("lifelong.csv"), &wall));
     assert_eq!(models(&collected), models(&one));
     assert!(collected.join("table1.png").is_file());
+    // A shard's own --out holds its seeds' loops and its test runs, labelled as the shard's.
+    let own = std::fs::read_to_string(d.join("shard-2/table1.md")).unwrap();
+    assert!(own.contains("shard 2/2 of the experiment, 8 of 16 test runs and the lifelong loop of seed 2"), "{own}");
+    let own = rows_without(&d.join("shard-2/table1.csv"), &["wall_s", "wall_s_total"]);
+    assert_eq!(own, table1.iter().skip(1).step_by(2).cloned().collect::<Vec<_>>(), "test runs 1, 3, ..");
+    let own = rows_without(&d.join("shard-2/lifelong.csv"), &wall);
+    assert!(!own.is_empty() && own.iter().all(|row| row[2] == "2"), "seed 2 only: {own:?}");
+    assert!(std::fs::read_to_string(d.join("shard-2/lifelong.md")).unwrap().contains("shard 2/2 of the experiment"));
 
     let before = objects(&server, &url, &[1, 2]);
     let again = with(&flags, &["--shard", "1/2", "--store", &url, "--out", "again"]);
@@ -399,4 +407,34 @@ fn transfer_shards_through_seaweedfs_collect_to_the_single_process_figure() {
     let out = command(&server, &other.iter().map(String::as_str).collect::<Vec<_>>(), d).output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && stderr.contains("other settings"), "{stderr}");
+}
+
+#[test]
+fn two_copies_of_one_shard_at_once_name_each_other() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args = ["lifelong", "--seeds", "1", "--steps", "1000", "--samples", "500", "--envs", "env1,env2"];
+    let args = [&args[..], &["--retention-episodes", "0", "--threads", "1", "-q", "--shard", "1/1"]].concat();
+    let children: Vec<_> = ["a", "b"]
+        .iter()
+        .map(|out| {
+            Command::new(lfrl_bin())
+                .args(&args)
+                .args(["--store", "twin", "--out", out])
+                .env_remove("SLURM_ARRAY_TASK_ID")
+                .env_remove("JOB_COMPLETION_INDEX")
+                .current_dir(d)
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    let outputs: Vec<Output> = children.into_iter().map(|c| c.wait_with_output().unwrap()).collect();
+    assert!(outputs.iter().any(|o| o.status.success()), "{outputs:?}");
+    for out in outputs.iter().filter(|o| !o.status.success()) {
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains("another copy of shard 1/1"), "{stderr}");
+    }
+    assert!(d.join("twin/seed-1/results/lifelong.json").is_file(), "the seed is recorded once");
 }

@@ -158,7 +158,10 @@ impl Job {
         let progress = Progress::new(runs_total as u64 * steps, fusions, &settings.fusion, quiet);
         let started = std::time::Instant::now();
         let plan = lifelong::Plan { envs, seeds, robots, settings, store, models_dir: dir.join("models") };
-        let result = lifelong::run(&plan, &progress)?;
+        let result = lifelong::run(&plan, &progress).map_err(|error| match &self.mode {
+            Mode::Shard(shard, _) => experiment::shards::loop_failed(error, *shard, &plan.seeds, &plan.store),
+            _ => error.into(),
+        })?;
         progress.finish();
         // A signal after the loop's last fusion leaves it whole, without its retention.
         let retention_skipped = retention_episodes > 0 && crate::interrupt::requested();

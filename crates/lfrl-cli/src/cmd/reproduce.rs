@@ -268,7 +268,8 @@ impl Table1Job {
         crate::interrupt::install(experiment::INTERRUPT)?;
         let loop_plan = lifelong::Plan { seeds: todo.clone(), ..plan.lifelong() };
         if !todo.is_empty() {
-            let result = lifelong::run(&loop_plan, &progress)?;
+            let result = lifelong::run(&loop_plan, &progress)
+                .map_err(|e| experiment::shards::loop_failed(e, shard, &todo, &plan.store))?;
             if result.partial(&plan.envs).is_some() || crate::interrupt::requested() {
                 progress.finish();
                 let kept = experiment::loop_kept(&result, &plan.envs, &plan.store, &plan.models_dir);
@@ -293,6 +294,7 @@ impl Table1Job {
             outcome = shards::run_test_shard(plan, &every_seed.lifelong, shard, &self.fingerprint, &progress)?;
         }
         progress.finish();
+        self.write_shard(shard)?;
         println!(
             "shard {shard}: recorded the lifelong loop of {} and {} test runs in {} ({} recorded before)",
             crate::inputs::count(todo.len(), "seed"),
@@ -310,6 +312,31 @@ impl Table1Job {
         Ok(())
     }
 
+    /// A shard's own `--out`: the lifelong loops of its seeds and its test runs as the store
+    /// holds them, labelled as the shard's.
+    fn write_shard(&self, shard: lfrl_lab::shards::Shard) -> Result<()> {
+        use lfrl_lab::shards;
+        let plan = &self.plan;
+        let seeds = shard.pick(&plan.seeds);
+        let loop_plan = lifelong::Plan { seeds: seeds.clone(), ..plan.lifelong() };
+        let lifelong = shards::gather_loops(&loop_plan, &self.fingerprint)?.lifelong;
+        let label = experiment::shards::shard_partial(shard, &seeds);
+        experiment::write_lifelong_outputs(&self.dir, &lifelong, &loop_plan, Some(&label))?;
+        let curves = self.dir.join("curves.png");
+        experiment::write_curves_picture(&curves, &lifelong, &plan.envs, self.steps(), Some(&label))?;
+        let tests = shards::gather_tests(plan, &self.fingerprint, Some(shard))?;
+        let planned = tests.results.len() + tests.missing.len();
+        let partial = Partial::new(format!(
+            "shard {shard} of the experiment, {planned} of {} test runs and the lifelong loop of {}; `--collect` \
+             gathers every shard's from the store",
+            plan.test_runs(),
+            if seeds.is_empty() { "no seed".to_string() } else { shards::seeds_text(&seeds) }
+        ));
+        let table = Table1 { results: tests.results, planned, partial: Some(partial) };
+        self.write(&table, &lifelong)?;
+        self.write_manifest(&table, Some(label))
+    }
+
     fn collect(self) -> Result<()> {
         use lfrl_lab::shards;
         let plan = &self.plan;
@@ -321,7 +348,7 @@ impl Table1Job {
         experiment::write_lifelong_outputs(&self.dir, &lifelong, &loop_plan, loop_partial.as_ref())?;
         let curves = self.dir.join("curves.png");
         experiment::write_curves_picture(&curves, &lifelong, &plan.envs, self.steps(), loop_partial.as_ref())?;
-        let tests = shards::gather_tests(plan, &self.fingerprint)?;
+        let tests = shards::gather_tests(plan, &self.fingerprint, None)?;
         let planned = plan.test_runs();
         let partial = if tests.missing.is_empty() {
             loop_partial.clone()

@@ -152,6 +152,33 @@ pub fn shard_seeds(shard: Shard, seeds: &[u64], store: &str) -> Result<(Vec<u64>
     Ok((todo, done))
 }
 
+/// The error of a shard's lifelong loop of `seeds` that failed with `error`, saying when
+/// another process wrote the same seed's store at once (two copies of one shard: the second
+/// finds generations or privates it did not expect).
+pub fn loop_failed(error: lfrl_lab::Error, shard: Shard, seeds: &[u64], store: &str) -> anyhow::Error {
+    let mut recorded = Vec::new();
+    for &seed in seeds {
+        if lfrl_lab::shards::loop_done(store, seed).unwrap_or(false) {
+            recorded.push(seed);
+        }
+    }
+    if !recorded.is_empty() {
+        return anyhow::anyhow!(
+            "shard {shard}: another process recorded the lifelong loop of {} in {} while this one ran it: another \
+             copy of shard {shard} ran with this --store at once; its record is kept and this copy recorded nothing \
+             ({error})",
+            seeds_text(&recorded),
+            super::seed_stores(store)
+        );
+    }
+    anyhow::anyhow!(
+        "shard {shard}, {}: {error}; if another copy of shard {shard} runs with this --store at once (e.g. a \
+         requeued job whose first attempt still runs), the second fails so: let the first finish, its record is \
+         the seed's and a shard run after it runs nothing",
+        seeds_text(seeds)
+    )
+}
+
 /// The label of a shard's own outputs: only its seeds.
 pub fn shard_partial(shard: Shard, seeds: &[u64]) -> Partial {
     Partial::new(format!(

@@ -434,11 +434,12 @@ pub struct GatheredTests {
 }
 
 /// Read every test run's record of `plan` (its seeds' and models' order: the number `j` of
-/// [`table1::test_runs`], in the store of its seed) and check it was made with `settings`.
-pub fn gather_tests(plan: &table1::Plan, settings: &str) -> Result<GatheredTests> {
+/// [`table1::test_runs`], in the store of its seed), with `shard` only that shard's, and check
+/// it was made with `settings`.
+pub fn gather_tests(plan: &table1::Plan, settings: &str, shard: Option<Shard>) -> Result<GatheredTests> {
     let mut results = Vec::new();
     let mut missing = Vec::new();
-    for j in 0..plan.test_runs() {
+    for j in (0..plan.test_runs()).filter(|&j| shard.is_none_or(|s| s.owns(j))) {
         let seed = test_run_seed(plan, j);
         let index = u32::try_from(j).map_err(|_| Error::Experiment(format!("test run {j} is too many")))?;
         match read_run(&plan.store, &Key::test_results(index), index, seed, settings)? {

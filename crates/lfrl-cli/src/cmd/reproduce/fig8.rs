@@ -346,7 +346,8 @@ impl TransferJob {
         let progress = Progress::new(total, fusions, &self.settings.fusion, self.quiet);
         crate::interrupt::install(experiment::INTERRUPT)?;
         if let Some(loop_plan) = loop_plan.as_ref().filter(|_| run_loop) {
-            let result = lifelong::run(loop_plan, &progress)?;
+            let result = lifelong::run(loop_plan, &progress)
+                .map_err(|e| experiment::shards::loop_failed(e, shard, &loop_plan.seeds, &self.store))?;
             if result.partial(&loop_plan.envs).is_some() || crate::interrupt::requested() {
                 progress.finish();
                 let kept = experiment::loop_kept(&result, &loop_plan.envs, &loop_plan.store, &loop_plan.models_dir);
