@@ -239,7 +239,7 @@ impl TransferJob {
         };
         let chain = lifelong::run(&plan, progress)?;
         let partial = chain.partial(&plan.envs);
-        Ok(self.loop_outputs(plan, chain, partial, "stopped")?)
+        self.loop_outputs(plan, chain, partial, "the lifelong loop was stopped")
     }
 
     /// `--from` as the shared model.
@@ -406,7 +406,7 @@ impl TransferJob {
         };
         lfrl_lab::shards::wait_for_loops(&self.store, &plan.seeds, self.wait, &say, &crate::interrupt::requested)?;
         let gathered = lfrl_lab::shards::gather_loops(&plan, &self.fingerprint)?;
-        self.loop_outputs(plan, gathered.lifelong, None, "missing in the store")
+        self.loop_outputs(plan, gathered.lifelong, None, "the lifelong loop is missing in the store")
     }
 
     /// A shard's own `--out`: its transfer runs as the store holds them (and the loop's files
@@ -423,7 +423,7 @@ impl TransferJob {
             (None, None) => self.given(),
             (None, Some(plan)) if ran_loop || lfrl_lab::shards::loop_done(&self.store, plan.seeds[0])? => {
                 let gathered = lfrl_lab::shards::gather_loops(&plan, &self.fingerprint)?;
-                self.loop_outputs(plan, gathered.lifelong, None, "missing in the store")?
+                self.loop_outputs(plan, gathered.lifelong, None, "the lifelong loop is missing in the store")?
             }
             (None, Some(_)) => SharedModel {
                 model: None,
