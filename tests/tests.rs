@@ -13,6 +13,7 @@ mod hardening;
 mod hardening_store;
 mod house;
 mod live;
+mod load;
 mod mcap;
 mod metrics;
 mod pictures;
