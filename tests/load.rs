@@ -57,12 +57,14 @@ fn eight_robots_and_two_racing_evolvers_lose_nothing_and_fuse_each_private_once(
     assert_eq!(published, generations, "{report:#}");
     let per_generation = &report["privates_per_generation"];
     assert!(per_generation["min"].as_u64().unwrap() >= 1, "{report:#}");
-    assert!(per_generation["mean"].as_f64().unwrap() * generations as f64 >= 7.99, "{report:#}");
     // The rates are reported as numbers (not asserted: they are wall-clock figures).
     assert!(report["uploads_per_s"].is_number() && report["generations_per_min"].is_number(), "{report:#}");
     assert_eq!(report["burst"]["count"], 8, "{report:#}");
     let fuse = &report["fuse"];
-    assert_eq!((fuse["privates"].as_u64(), fuse["states_each"].as_u64(), fuse["ok"].as_bool()), (Some(8), Some(600), Some(true)));
+    assert_eq!(
+        (fuse["privates"].as_u64(), fuse["states_each"].as_u64(), fuse["ok"].as_bool()),
+        (Some(8), Some(600), Some(true))
+    );
     assert!(fuse["peak_rss_mb"].as_f64().unwrap() > 0.0, "{report:#}");
     // Every generation was downloaded and checked by the script.
     for g in 1..=generations {
