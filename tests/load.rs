@@ -7,27 +7,13 @@ use std::process::Command;
 
 use crate::util::lfrl_bin;
 
-/// Eight robots, two evolvers: every robot uploads, every private is fused exactly once, in
-/// contiguous generations whose lineage chains, nothing lost; then eight concurrent uploads and
-/// the fusion of eight privates in one generation.
-#[test]
-fn eight_robots_and_two_racing_evolvers_lose_nothing_and_fuse_each_private_once() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("load");
+/// Run the script with `settings`; its report, after asserting it passed.
+fn load_test(out: &Path, settings: &[(&str, &str)]) -> serde_json::Value {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/load-test.py");
     let output = Command::new("python3")
         .arg(&script)
-        .envs([
-            ("ROBOTS", "8"),
-            ("STEPS", "600"),
-            ("KEEP_STATES", "600"),
-            ("EVOLVERS", "2"),
-            ("SAMPLES", "2000"),
-            ("EVERY", "200ms"),
-            ("STAGGER", "0.3"),
-            ("TIMEOUT", "600"),
-        ])
-        .env("OUT", &out)
+        .envs(settings.iter().copied())
+        .env("OUT", out)
         .env("LFRL", lfrl_bin())
         .output()
         .expect("run python3 scripts/load-test.py");
@@ -35,28 +21,62 @@ fn eight_robots_and_two_racing_evolvers_lose_nothing_and_fuse_each_private_once(
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(output.status.success(), "load-test.py failed:\n{stdout}\n{stderr}");
     assert_eq!(stdout.lines().last(), Some("PASS"), "{stdout}");
-
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["pass"], true, "{report:#}");
     assert_eq!(report["failures"].as_array().map(Vec::len), Some(0), "{report:#}");
-    assert_eq!(report["robots_ok"], 8, "{report:#}");
-    assert_eq!(report["uploads"], 8, "{report:#}");
+    report
+}
+
+/// What holds of every passing run of `robots` robots: each uploaded, each private fused once,
+/// nothing lost or unknown, contiguous generations, each downloaded and checked into
+/// `out/generations`.
+fn assert_whole(out: &Path, report: &serde_json::Value, robots: u64) -> u64 {
+    assert_eq!(report["robots_ok"], robots, "{report:#}");
+    assert_eq!(report["uploads"], robots, "{report:#}");
     for field in ["fused_twice", "never_fused", "lost", "strangers", "unknown_fused"] {
         assert_eq!(report[field], 0, "{field}: {report:#}");
     }
-    assert_eq!(report["fused_once"], 8, "{report:#}");
+    assert_eq!(report["fused_once"], robots, "{report:#}");
     assert_eq!(report["contiguous"], true, "{report:#}");
     let generations = report["generations"].as_u64().unwrap();
-    assert!((1..=8).contains(&generations), "{report:#}");
+    assert!((1..=robots).contains(&generations), "{report:#}");
+    assert!(report["privates_per_generation"]["min"].as_u64().unwrap() >= 1, "{report:#}");
+    let indexes: Vec<String> = (10..=generations).step_by(10).map(|g| format!("{g:06}.json")).collect();
+    assert_eq!(report["indexes"], serde_json::json!(indexes), "{report:#}");
+    for g in 1..=generations {
+        let model = lfrl_rl::ModelFile::load(&out.join(format!("generations/{g:06}.st"))).unwrap();
+        assert_eq!(model.meta.provenance.generation(), Some(g as u32), "{g}G");
+    }
+    generations
+}
+
+/// Eight robots, two evolvers: every robot uploads, every private is fused exactly once, in
+/// contiguous generations whose lineage chains, nothing lost; then eight concurrent uploads and
+/// the fusion of eight privates in one generation.
+#[test]
+fn eight_robots_and_two_racing_evolvers_lose_nothing_and_fuse_each_private_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("load");
+    let settings = [
+        ("ROBOTS", "8"),
+        ("STEPS", "600"),
+        ("KEEP_STATES", "600"),
+        ("EVOLVERS", "2"),
+        ("SAMPLES", "2000"),
+        ("EVERY", "200ms"),
+        ("STAGGER", "0.3"),
+        ("PARALLEL", "4"),
+        ("TIMEOUT", "600"),
+    ];
+    let report = load_test(&out, &settings);
+    let generations = assert_whole(&out, &report, 8);
     // What the evolvers published adds up to the generations, and every fused private is
     // counted once across them.
     let evolvers = report["evolver_stats"].as_array().unwrap();
     assert_eq!(evolvers.len(), 2, "{report:#}");
     let published: u64 = evolvers.iter().map(|e| e["published"].as_u64().unwrap()).sum();
     assert_eq!(published, generations, "{report:#}");
-    let per_generation = &report["privates_per_generation"];
-    assert!(per_generation["min"].as_u64().unwrap() >= 1, "{report:#}");
     // The rates are reported as numbers (not asserted: they are wall-clock figures).
     assert!(report["uploads_per_s"].is_number() && report["generations_per_min"].is_number(), "{report:#}");
     assert_eq!(report["burst"]["count"], 8, "{report:#}");
@@ -66,9 +86,30 @@ fn eight_robots_and_two_racing_evolvers_lose_nothing_and_fuse_each_private_once(
         (Some(8), Some(600), Some(true))
     );
     assert!(fuse["peak_rss_mb"].as_f64().unwrap() > 0.0, "{report:#}");
-    // Every generation was downloaded and checked by the script.
-    for g in 1..=generations {
-        let model = lfrl_rl::ModelFile::load(&out.join(format!("generations/{g:06}.st"))).unwrap();
-        assert_eq!(model.meta.provenance.generation(), Some(g as u32), "{g}G");
-    }
+}
+
+/// Sixteen robots while an evolver is killed (kill -9) about every second, at whatever it is
+/// doing, and started again: the store still ends whole (each private fused once, every lineage
+/// record and index written, nothing damaged).
+#[test]
+fn evolvers_killed_at_random_moments_leave_a_whole_store() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("load");
+    let settings = [
+        ("ROBOTS", "16"),
+        ("STEPS", "600"),
+        ("KEEP_STATES", "600"),
+        ("SAMPLES", "1000"),
+        ("EVERY", "200ms"),
+        // The robots take at least 15 x 0.5 s, the first kill comes within 1.5 s.
+        ("STAGGER", "0.5"),
+        ("PARALLEL", "2"),
+        ("KILL_EVERY", "1"),
+        ("FUSE", "0"),
+        ("TIMEOUT", "600"),
+    ];
+    let report = load_test(&out, &settings);
+    assert_whole(&out, &report, 16);
+    assert!(report["evolvers_killed"].as_u64().unwrap() >= 1, "{report:#}");
+    assert!(report.get("fuse").is_none(), "{report:#}");
 }
