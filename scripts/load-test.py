@@ -671,6 +671,12 @@ def print_report(r):
 
 if __name__ == "__main__":
     try:
-        sys.exit(main())
+        code = main()
+    except Exception:  # a check that could not run is a failure too, said as one
+        import traceback
+        traceback.print_exc()
+        print("FAIL")
+        code = 1
     finally:
         end_children()
+    sys.exit(code)
