@@ -351,24 +351,14 @@ impl Table1Job {
         experiment::write_curves_picture(&curves, &lifelong, &plan.envs, self.steps(), loop_partial.as_ref())?;
         let tests = shards::gather_tests(plan, &self.fingerprint, None)?;
         let planned = plan.test_runs();
-        let partial = if tests.missing.is_empty() {
-            loop_partial.clone()
-        } else {
-            let mut partial =
-                Partial::new(format!("{} of {planned} test runs missing in the store", tests.missing.len()));
-            if let Some(n) = self.shards {
-                let mut named: Vec<usize> =
-                    tests.missing.iter().map(|&(j, _)| lfrl_lab::shards::Shard::of(j as usize, n as usize)).collect();
-                named.sort();
-                named.dedup();
-                let list: Vec<String> = named.iter().map(|k| format!("{k}/{n}")).collect();
-                partial.details.push(format!("no test runs of shard {}", list.join(", ")));
-            }
-            if let Some(loop_partial) = &loop_partial {
-                partial.details.push(loop_partial.line());
-            }
-            Some(partial)
-        };
+        let partial = experiment::shards::missing_runs_partial(
+            "test runs",
+            &tests.missing,
+            planned,
+            self.shards,
+            lfrl_lab::shards::Shard::of,
+            loop_partial.as_ref(),
+        );
         if let Some(partial) = &partial {
             eprintln!("collect: {} in {}", partial.line(), experiment::seed_stores(&plan.store));
         }

@@ -200,6 +200,35 @@ pub fn refuse_nothing_found(missing: &[u64], seeds: &[u64], store: &str) -> Resu
     Ok(())
 }
 
+/// The label of a `--collect` that found no record of the runs `missing` (their numbers and
+/// seeds) of `planned` runs of `what` (`test runs`, `transfer runs`): naming their shards
+/// (`shard_of(run, shards)`) when `shards` is known, and the lifelong loop's label after it.
+/// The loop's label alone when no run is missing.
+pub fn missing_runs_partial(
+    what: &str,
+    missing: &[(u32, u64)],
+    planned: usize,
+    shards: Option<u32>,
+    shard_of: impl Fn(usize, usize) -> usize,
+    loop_partial: Option<&Partial>,
+) -> Option<Partial> {
+    if missing.is_empty() {
+        return loop_partial.cloned();
+    }
+    let mut partial = Partial::new(format!("{} of {planned} {what} missing in the store", missing.len()));
+    if let Some(n) = shards {
+        let mut named: Vec<usize> = missing.iter().map(|&(j, _)| shard_of(j as usize, n as usize)).collect();
+        named.sort();
+        named.dedup();
+        let list: Vec<String> = named.iter().map(|k| format!("{k}/{n}")).collect();
+        partial.details.push(format!("no {what} of shard {}", list.join(", ")));
+    }
+    if let Some(loop_partial) = loop_partial {
+        partial.details.push(loop_partial.line());
+    }
+    Some(partial)
+}
+
 /// The label of a `--collect` that found no record of `missing` seeds of `seeds`, naming
 /// their shards when `shards` is known.
 pub fn missing_partial(missing: &[u64], seeds: &[u64], shards: Option<u32>, what: &str) -> Option<Partial> {

@@ -465,24 +465,14 @@ impl TransferJob {
         let gathered = split.gather(&self.fingerprint, None)?;
         let planned = plan.planned();
         let loop_partial = shared.lifelong.as_ref().and_then(|(_, partial, _)| partial.clone());
-        let partial = if gathered.missing.is_empty() {
-            loop_partial
-        } else {
-            let mut partial =
-                Partial::new(format!("{} of {planned} transfer runs missing in the store", gathered.missing.len()));
-            if let Some(n) = self.shards {
-                let mut named: Vec<usize> =
-                    gathered.missing.iter().map(|&(j, _)| split.shard_of(j as usize, n as usize)).collect();
-                named.sort();
-                named.dedup();
-                let list: Vec<String> = named.iter().map(|k| format!("{k}/{n}")).collect();
-                partial.details.push(format!("no transfer runs of shard {}", list.join(", ")));
-            }
-            if let Some(loop_partial) = &loop_partial {
-                partial.details.push(loop_partial.line());
-            }
-            Some(partial)
-        };
+        let partial = experiment::shards::missing_runs_partial(
+            "transfer runs",
+            &gathered.missing,
+            planned,
+            self.shards,
+            |run, n| split.shard_of(run, n),
+            loop_partial.as_ref(),
+        );
         if let Some(partial) = &partial {
             eprintln!("collect: {} in {}", partial.line(), experiment::seed_stores(&self.store));
         }
