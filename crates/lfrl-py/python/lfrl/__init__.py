@@ -1,0 +1,22 @@
+"""The LFRL arenas (ROBOTIS TurtleBot3 DQN stages, simulated in Rust) as Gymnasium environments.
+
+- ``lfrl.make("env2", seed=0)``: one environment (:class:`LfrlEnv`); any built-in arena name
+  (``lfrl.ARENAS``) or an arena TOML file.
+- ``gymnasium.make("lfrl/env2-v0")``: the same, registered when ``lfrl`` is imported
+  (``gymnasium.make("lfrl:lfrl/env2-v0")`` imports it for you); ``lfrl/arena-v0`` takes
+  ``arena="my-arena.toml"``.
+- ``lfrl.VectorEnv("env2", num_envs=64, seed=0)``: N environments stepped in one call in Rust,
+  a Gymnasium ``VectorEnv`` with next-step autoreset.
+
+Observations are the raw 28 values ``lfrl rollout`` prints (24 laser ranges, heading, goal
+distance, minimum range, its index); a model file's ``input_scale`` scales them for its network.
+"""
+
+from lfrl._lfrl import ARENAS, DT, N_ACTIONS, OBS_DIM
+from lfrl.env import LfrlEnv, make
+from lfrl.registration import register_envs
+from lfrl.vector import VectorEnv
+
+__all__ = ["ARENAS", "DT", "N_ACTIONS", "OBS_DIM", "LfrlEnv", "VectorEnv", "make", "register_envs"]
+
+register_envs()
