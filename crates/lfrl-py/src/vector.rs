@@ -146,15 +146,17 @@ impl VecSim {
         end_at_goal: bool,
         random_first_goal: bool,
     ) -> PyResult<VecSim> {
-        let n = usize::try_from(num_envs).ok().filter(|n| (1..=MAX_ENVS).contains(n)).ok_or_else(|| {
-            PyValueError::new_err(format!("num_envs must be in 1..={MAX_ENVS}, got {num_envs}"))
-        })?;
+        let n = usize::try_from(num_envs)
+            .ok()
+            .filter(|n| (1..=MAX_ENVS).contains(n))
+            .ok_or_else(|| PyValueError::new_err(format!("num_envs must be in 1..={MAX_ENVS}, got {num_envs}")))?;
         let pool = match num_threads {
             None => None,
             Some(threads) => {
-                let threads = usize::try_from(threads).ok().filter(|t| (1..=1024).contains(t)).ok_or_else(|| {
-                    PyValueError::new_err(format!("num_threads must be in 1..=1024, got {threads}"))
-                })?;
+                let threads = usize::try_from(threads)
+                    .ok()
+                    .filter(|t| (1..=1024).contains(t))
+                    .ok_or_else(|| PyValueError::new_err(format!("num_threads must be in 1..=1024, got {threads}")))?;
                 let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build();
                 Some(pool.map_err(|e| PyRuntimeError::new_err(format!("cannot start {threads} threads: {e}")))?)
             }
