@@ -5,7 +5,9 @@
 //! generation `shared/<NNNNNN>.st` (a small shared model whose lineage lists its privates and
 //! the generation it continues) with its lineage record, then the index of the latest tenth
 //! generation and the hint, as an evolution writes them. Models are small real model files
-//! (28 -> 16 -> 5); nothing is fused. `--no-journal` writes the privates as a build before the
+//! (28 -> 16 -> 5); nothing is fused. `--states S` gives every generation a reservoir of S
+//! observations (112 bytes each), as a fusion of trained models keeps (18,000: about 2 MB, as in
+//! the load test). `--no-journal` writes the privates as a build before the
 //! journal did (no entries, no index): a store to measure the first evolution's migration on.
 //!
 //! ```sh
@@ -31,9 +33,10 @@ struct Args {
     journal: bool,
     add: usize,
     seed: usize,
+    states: usize,
 }
 
-const USAGE: &str = "usage: populate_store --store URL --generations G --privates P [--pending N (10)] [--threads T (8)] [--no-journal]\n       populate_store --store URL --add N --seed S";
+const USAGE: &str = "usage: populate_store --store URL --generations G --privates P [--pending N (10)] [--threads T (8)] [--states S (0)] [--no-journal]\n       populate_store --store URL --add N --seed S";
 
 fn parse_args() -> Result<Args, String> {
     let mut args = Args {
@@ -45,6 +48,7 @@ fn parse_args() -> Result<Args, String> {
         journal: true,
         add: 0,
         seed: 0,
+        states: 0,
     };
     let mut words = std::env::args().skip(1);
     while let Some(flag) = words.next() {
@@ -62,6 +66,7 @@ fn parse_args() -> Result<Args, String> {
             "--threads" => args.threads = number("--threads")?.max(1),
             "--add" => args.add = number("--add")?,
             "--seed" => args.seed = number("--seed")?,
+            "--states" => args.states = number("--states")?,
             other => return Err(format!("unknown flag {other}; {USAGE}")),
         }
     }
@@ -97,7 +102,7 @@ fn private(i: usize) -> ModelFile {
 }
 
 /// Generation `generation` fusing `privates` onto `previous` (its number and tensor hash).
-fn shared(generation: u32, privates: &[(String, usize)], previous: Option<(u32, String)>) -> ModelFile {
+fn shared(generation: u32, privates: &[(String, usize)], previous: Option<(u32, String)>, states: &[f32]) -> ModelFile {
     let mut inputs: Vec<FusedInput> = privates
         .iter()
         .map(|(sha256, i)| FusedInput {
@@ -135,6 +140,7 @@ fn shared(generation: u32, privates: &[(String, usize)], previous: Option<(u32, 
         .provenance(Provenance::Shared(origin))
         .build();
     model.meta.reward_scale = Some(0.01);
+    model.states = states.to_vec();
     model
 }
 
@@ -206,11 +212,19 @@ fn main() {
     let mut next = 0;
     let mut previous: Option<(u32, String)> = None;
     let mut generations = Vec::new();
+    // The state reservoir every generation keeps (--states, 112 bytes each), as a fusion does.
+    let obs = private(0).meta.obs;
+    let scenes = lfrl_fusion::Sampling::Scenes;
+    let states = if args.states == 0 {
+        Vec::new()
+    } else {
+        lfrl_fusion::generate_samples(&obs, scenes, args.states, 5.0, 1).expect("the observations are drawn")
+    };
     for generation in 1..=args.generations {
         let count = per + usize::from((generation as usize) <= extra);
         let mine: Vec<(String, usize)> = (next..next + count).map(|i| (privates[i].0.clone(), i)).collect();
         next += count;
-        let model = shared(generation, &mine, previous.take());
+        let model = shared(generation, &mine, previous.take(), &states);
         previous = Some((generation, model.tensor_sha256()));
         generations.push(model);
     }

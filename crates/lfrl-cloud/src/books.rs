@@ -15,8 +15,11 @@
 //! that is not there.
 //!
 //! What one reading costs, whatever the history (`K` = [`INDEX_EVERY`]):
-//! - objects read: the hint, the newest index, the model and lineage record of each of the
-//!   fewer than `K` generations after it (and of the latest), the journal entries after the
+//! - objects read: the hint, the newest index, the lineage record of each of the fewer than
+//!   `K` generations after it (its model only when the record is missing or damaged; the
+//!   models of the others only by [`Books::read_models`], which an evolution that publishes
+//!   and a status call, and before an index is written; an evolution with nothing pending
+//!   checks the latest's header, [`Books::check_latest`]), the journal entries after the
 //!   index's position (the uploads since), the refusal records not in the index (new ones);
 //! - listings: `index/`, `shared/` and `lineage/` from the hint and the index, `journal/` from
 //!   the index's position, and `refused/` (one key per refusal);
@@ -173,10 +176,14 @@ pub struct Books {
     pub index: Option<u32>,
     /// The privates each generation fused, by generation (`None` where it is unknown).
     pub fused: BTreeMap<u32, Vec<String>>,
-    /// The generations read (those after the index, and the latest), ascending.
+    /// The generations whose models were read, ascending: after the index, those without a
+    /// lineage record that reads, and all of them after [`Books::read_models`].
     pub recent: Vec<GenerationInfo>,
     /// The model of the latest generation that reads among those read.
     pub latest_model: Option<ModelFile>,
+    /// The generations after the index (or the index's, when none follows it) whose models
+    /// were not read (their lineage records say what they fused), ascending.
+    pub unread: Vec<u32>,
     /// Generations that did not read (those read, and those the index records), with the reason.
     pub unreadable: Vec<(u32, String)>,
     /// Of those, the ones whose privates no lineage record names.
@@ -237,8 +244,11 @@ impl Books {
             listed.push(after);
         }
         for &generation in &listed {
-            let record = generation > after && records.contains(&generation);
-            books.read_generation(store, generation, generation > after, record, repair)?;
+            if generation > after {
+                books.read_generation(store, generation, records.contains(&generation), repair)?;
+            } else {
+                books.unread.push(generation);
+            }
         }
         let orphans: Vec<u32> = records.iter().copied().filter(|g| !books.present_after.contains(g)).collect();
         for generation in orphans {
@@ -281,6 +291,38 @@ impl Books {
     /// The latest generation that reads, among those read.
     pub fn latest_readable(&self) -> Option<&GenerationInfo> {
         self.recent.last()
+    }
+
+    /// Read the models of the generations [`Books::unread`] names (what an evolution that fuses
+    /// and a status do: the latest model to fuse onto, every generation after the index
+    /// checked, a damaged one listed).
+    pub fn read_models(&mut self, store: &Store) -> Result<()> {
+        for generation in std::mem::take(&mut self.unread) {
+            self.read_model(store, generation)?;
+        }
+        self.unreadable.sort_by_key(|(g, _)| *g);
+        Ok(())
+    }
+
+    /// What an evolution with nothing to fuse checks of the latest generation: that it looks
+    /// whole from its header (a few KiB), else its model is read, and listed if damaged.
+    pub fn check_latest(&mut self, store: &Store) -> Result<()> {
+        let Some(latest) = self.latest.filter(|g| self.unread.contains(g)) else { return Ok(()) };
+        // One an index lists as damaged is read whole (it may be damaged past its header).
+        if self.unreadable.iter().any(|(g, _)| *g == latest) || !store.generation_head_ok(latest) {
+            self.unread.retain(|g| *g != latest);
+            self.read_model(store, latest)?;
+            self.unreadable.sort_by_key(|(g, _)| *g);
+        }
+        Ok(())
+    }
+
+    /// Whether the highest generation present is damaged (then it cannot be evolved).
+    pub fn latest_damaged(&self) -> Option<&(u32, String)> {
+        self.unreadable.iter().max_by_key(|(g, _)| *g).filter(|(g, _)| {
+            let good = self.recent.iter().map(|r| r.generation).chain(self.unread.iter().copied()).max();
+            good.is_none_or(|good| good < *g)
+        })
     }
 
     /// Every damaged object, generations first, as `(key, reason)`.
@@ -368,20 +410,47 @@ impl Books {
         Ok(None)
     }
 
-    /// Read a generation's model and (when `new`, after the index) its lineage record.
-    fn read_generation(
-        &mut self,
-        store: &Store,
-        generation: u32,
-        new: bool,
-        listed_record: bool,
-        repair: bool,
-    ) -> Result<()> {
-        let model = match store.get_generation_info(generation) {
+    /// Read a generation after the index: its lineage record when one is listed, and its model
+    /// only when the record is missing or damaged (`repair`: the record is then written again).
+    fn read_generation(&mut self, store: &Store, generation: u32, listed_record: bool, repair: bool) -> Result<()> {
+        self.generations += 1;
+        self.latest = self.latest.max(Some(generation));
+        if listed_record && let Some(record) = self.read_lineage(store, generation)? {
+            self.fused.insert(generation, record.privates);
+            self.unread.push(generation);
+            return Ok(());
+        }
+        let Some(model) = self.read_model(store, generation)? else {
+            self.unknown_lineage.push(generation);
+            return Ok(());
+        };
+        let shared = model.meta.provenance.shared().expect("get_generation checks the kind");
+        let privates: Vec<String> =
+            shared.inputs.iter().filter(|i| i.role == lfrl_rl::InputRole::Private).map(|i| i.sha256.clone()).collect();
+        if repair {
+            let previous = shared.inputs.iter().find_map(|i| i.generation);
+            let record = LineageRecord::new(generation, &model.tensor_sha256(), previous, privates.clone())?;
+            match store.put_lineage(&record) {
+                Ok(_) => {}
+                Err(error) if damage_reason(&error).is_some() => {}
+                Err(error) => return Err(error),
+            }
+        }
+        self.fused.insert(generation, privates);
+        Ok(())
+    }
+
+    /// Read a generation's model into [`Books::recent`] (and [`Books::latest_model`] when it is
+    /// the highest read), or list it as unreadable.
+    fn read_model(&mut self, store: &Store, generation: u32) -> Result<Option<ModelFile>> {
+        match store.get_generation_info(generation) {
             Ok((model, info)) => {
-                self.recent.push(info);
-                self.latest_model = Some(model.clone());
-                Some(model)
+                let at = self.recent.partition_point(|r| r.generation < generation);
+                if at == self.recent.len() {
+                    self.latest_model = Some(model.clone());
+                }
+                self.recent.insert(at, info);
+                Ok(Some(model))
             }
             Err(error) => {
                 let reason = match &error {
@@ -390,47 +459,9 @@ impl Books {
                 };
                 self.unreadable.retain(|(g, _)| *g != generation);
                 self.unreadable.push((generation, reason));
-                None
+                Ok(None)
             }
-        };
-        if !new {
-            return Ok(());
         }
-        self.generations += 1;
-        self.latest = self.latest.max(Some(generation));
-        let from_model = model.as_ref().map(|m| {
-            let shared = m.meta.provenance.shared().expect("get_generation checks the kind");
-            let privates: Vec<String> = shared
-                .inputs
-                .iter()
-                .filter(|i| i.role == lfrl_rl::InputRole::Private)
-                .map(|i| i.sha256.clone())
-                .collect();
-            let previous = shared.inputs.iter().find_map(|i| i.generation);
-            (m.tensor_sha256(), previous, privates)
-        });
-        let record = if listed_record { self.read_lineage(store, generation)? } else { None };
-        let mut privates: Vec<String> = record.as_ref().map(|r| r.privates.clone()).unwrap_or_default();
-        if let Some((sha256, previous, from_model)) = from_model {
-            for sha in &from_model {
-                if !privates.contains(sha) {
-                    privates.push(sha.clone());
-                }
-            }
-            if record.is_none() && repair {
-                let record = LineageRecord::new(generation, &sha256, previous, from_model)?;
-                match store.put_lineage(&record) {
-                    Ok(_) => {}
-                    Err(error) if damage_reason(&error).is_some() => {}
-                    Err(error) => return Err(error),
-                }
-            }
-        } else if record.is_none() {
-            self.unknown_lineage.push(generation);
-            return Ok(());
-        }
-        self.fused.insert(generation, privates);
-        Ok(())
     }
 
     /// A generation's lineage record, `None` when it is missing or damaged (then listed).
@@ -585,6 +616,10 @@ impl Books {
         }
         // Only generations all known (present or damaged) up to the target are summarised.
         targets.retain(|target| *target <= latest);
+        if !targets.is_empty() {
+            // An index lists the damaged generations it summarises: every model is checked.
+            self.read_models(store)?;
+        }
         for &target in &targets {
             self.write_index(store, target)?;
         }

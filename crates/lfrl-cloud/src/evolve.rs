@@ -4,7 +4,9 @@
 //! A private is *pending* until a readable generation lists its hash in its lineage
 //! (`fused_from`) or a readable lineage record `lineage/<NNNNNN>.json` does, or the evolver has
 //! refused it (`refused/<sha256>.json`; see [`StoreState`]). An evolution reads only the newest
-//! index and what follows it ([`Books`]), whatever the history. Nothing is written before the new
+//! index and what follows it ([`Books`]), whatever the history: the lineage records of the
+//! generations after the index, and their models only when there is something to fuse (an
+//! evolution with nothing pending checks the latest generation from its header alone). Nothing is written before the new
 //! generation is complete, so a killed evolver leaves the store as it was (refusal records
 //! aside, which are whole objects too). Of two evolvers publishing the same generation, one
 //! wins the create-only write; the other reads the store again and fuses what is still pending
@@ -162,11 +164,18 @@ impl<'s> Evolver<'s> {
         let mut lost_races = 0;
         let mut lost_to = None;
         loop {
-            // The newest index and what follows it, the missing lineage records written.
+            // The newest index and what follows it (lineage records), the missing records written.
             let mut state = Books::read(self.store, true)?;
-            check_latest_readable(self.store, &state)?;
             let latest = state.latest;
             let pending: Vec<String> = state.pending().map(|p| p.sha256.clone()).collect();
+            if pending.len() >= self.config.min_privates || self.unpublished.is_some() {
+                // Something to publish: the models after the index checked, the latest to fuse onto.
+                state.read_models(self.store)?;
+            } else {
+                // Nothing to fuse: the latest generation only checked from its header.
+                state.check_latest(self.store)?;
+            }
+            check_latest_readable(self.store, &state)?;
             let damaged = state.damaged_objects();
             let finish = |published, refused, lost_races, lost_to| Evolution {
                 published,
@@ -306,9 +315,7 @@ impl<'s> Evolver<'s> {
 /// Refuse to evolve a store whose highest generation does not read: the next one would not
 /// continue it.
 fn check_latest_readable(store: &Store, state: &Books) -> Result<()> {
-    if let Some((generation, reason)) = state.unreadable.iter().max_by_key(|(g, _)| *g)
-        && state.latest_readable().is_none_or(|latest| latest.generation < *generation)
-    {
+    if let Some((generation, reason)) = state.latest_damaged() {
         return Err(Error::Corrupt {
             url: store.url().to_string(),
             key: Key::shared(*generation)?.to_string(),

@@ -84,6 +84,11 @@ pub fn is_shared(model: &ModelFile) -> bool {
 
 /// Why `model` cannot be generation `generation`, if it cannot: it is not a shared model, or
 /// it records another generation.
+/// Bytes of a generation read first by [`Store::generation_head_ok`].
+const HEAD_BYTES: u64 = 64 * 1024;
+/// Largest safetensors header [`Store::generation_head_ok`] reads.
+const MAX_HEADER_BYTES: u64 = 16 * 1024 * 1024;
+
 fn generation_problem(model: &ModelFile, generation: u32) -> Option<String> {
     match model.meta.provenance.generation() {
         None => {
@@ -309,6 +314,43 @@ impl Store {
         let bytes = self.get(&key, MAX_MODEL_FILE_BYTES)?;
         let model = self.generation_from_bytes(generation, &bytes)?;
         Ok((model, bytes))
+    }
+
+    /// Whether a generation looks whole without reading its tensors (a few KiB instead of its
+    /// megabytes): its safetensors header, from its first bytes, parses, and its tensors end
+    /// where the object does (a truncated or overwritten model does not). `false` is no
+    /// verdict: the caller reads the model ([`Store::get_generation`]) to know why.
+    pub(crate) fn generation_head_ok(&self, generation: u32) -> bool {
+        let Ok(key) = Key::shared(generation) else { return false };
+        let Ok((mut head, size)) = self.get_prefix(&key, HEAD_BYTES) else { return false };
+        let Some(n) = head.get(..8).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes"))) else { return false };
+        let Some(end) = n.checked_add(8).filter(|end| *end <= size.min(MAX_HEADER_BYTES)) else { return false };
+        if size > MAX_MODEL_FILE_BYTES {
+            return false;
+        }
+        if end > head.len() as u64 {
+            match self.get_prefix(&key, end) {
+                Ok((whole, _)) => head = whole,
+                Err(_) => return false,
+            }
+        }
+        let Some(header) = usize::try_from(end).ok().and_then(|end| head.get(8..end)) else { return false };
+        let Ok(serde_json::Value::Object(entries)) = serde_json::from_slice::<serde_json::Value>(header) else {
+            return false;
+        };
+        let mut data = 0;
+        for (name, entry) in &entries {
+            if name == "__metadata__" {
+                continue;
+            }
+            match entry.get("data_offsets").and_then(|o| o.as_array()).map(Vec::as_slice) {
+                Some([start, stop]) if start.as_u64().is_some_and(|a| stop.as_u64().is_some_and(|b| a <= b)) => {
+                    data = data.max(stop.as_u64().unwrap_or(0));
+                }
+                _ => return false,
+            }
+        }
+        entries.contains_key("__metadata__") && end.checked_add(data) == Some(size)
     }
 
     /// The shared model of generation `generation` in `bytes` read from its key, checked as

@@ -14,7 +14,8 @@ use object_store::memory::InMemory;
 use object_store::path::Path as ObjectPath;
 use object_store::prefix::PrefixStore;
 use object_store::{
-    BackoffConfig, ClientOptions, ObjectStore, ObjectStoreExt, PutMode, PutOptions, PutPayload, RetryConfig,
+    BackoffConfig, ClientOptions, GetOptions, GetRange, ObjectStore, ObjectStoreExt, PutMode, PutOptions, PutPayload,
+    RetryConfig,
 };
 
 use self::marker::MarkerState;
@@ -534,6 +535,25 @@ impl Store {
             }
             Err(error) => Err(self.backend_error("read", key, error)),
         }
+    }
+
+    /// The first `len` bytes of the object under `key` (all of it when shorter) and its size.
+    pub(crate) fn get_prefix(&self, key: &Key, len: u64) -> Result<(Vec<u8>, u64)> {
+        if let Some(kind) = self.non_object(key.as_str()) {
+            return Err(self.not_an_object(key.as_str(), kind));
+        }
+        let options = GetOptions { range: Some(GetRange::Bounded(0..len.max(1))), ..GetOptions::default() };
+        let path = ObjectPath::from(key.as_str());
+        let read = async {
+            let result = self.inner.objects.get_opts(&path, options).await?;
+            let size = result.meta.size;
+            Ok::<_, object_store::Error>((result.bytes().await?, size))
+        };
+        self.count(|r| r.get += 1);
+        let (bytes, size) =
+            self.block("read", key.as_str(), read)?.map_err(|error| self.backend_error("read", key.as_str(), error))?;
+        self.count(|r| r.bytes += bytes.len() as u64);
+        Ok((bytes.to_vec(), size))
     }
 
     fn list_raw(&self, prefix: Option<&str>) -> Result<Vec<ObjectInfo>> {

@@ -507,7 +507,9 @@ struct StatusView {
 }
 
 fn status(store: &Store, args: &StatusArgs) -> Result<()> {
-    let books = Books::read(store, false)?;
+    let mut books = Books::read(store, false)?;
+    // Every generation after the index read, so that a damaged one is listed.
+    books.read_models(store)?;
     let limit = (args.limit > 0).then_some(args.limit);
     let page = books.page(store, args.since, limit)?;
     let mut unreadable = books.unreadable.clone();

@@ -22,6 +22,12 @@ fn config() -> EvolveConfig {
 /// writes it (from its reading of the store). Without, the store is one of a build before
 /// indexes and the journal: privates are written without journal entries.
 fn populate(store: &Store, from: u32, to: u32, indexes: bool) {
+    populate_with_states(store, from, to, indexes, 0);
+}
+
+/// [`populate`], each generation's model with a reservoir of `states` observations (as a
+/// fusion of trained models keeps them: 112 bytes each).
+fn populate_with_states(store: &Store, from: u32, to: u32, indexes: bool, states: usize) {
     for generation in from..=to {
         let private = trained_private(u64::from(generation));
         let sha = if indexes {
@@ -59,6 +65,10 @@ fn populate(store: &Store, from: u32, to: u32, indexes: bool) {
         };
         let mut model = crate::fixture::model(Provenance::Shared(origin.clone()), &[16], 500 + u64::from(generation));
         model.meta.reward_scale = Some(0.01);
+        if states > 0 {
+            let scenes = lfrl_fusion::Sampling::Scenes;
+            model.states = lfrl_fusion::generate_samples(&model.meta.obs, scenes, states, 5.0, 1).unwrap();
+        }
         store.put_generation(generation, &model.to_bytes().unwrap()).unwrap();
         let previous = (generation > 1).then(|| generation - 1);
         store
@@ -287,4 +297,49 @@ pub fn privates_without_journal_entries_are_found_by_a_reconciliation(backend: &
     assert_eq!(published.fused.len(), 3);
     assert_each_fused_once(store);
     assert_eq!(Books::read(&backend.reopen(), false).unwrap().pending().count(), 0);
+}
+
+/// An evolution with nothing pending reads the lineage records of the generations after the
+/// index, not their models (each 1.1 MB here, with its state reservoir): the latest is checked
+/// from its header. One with a private to fuse reads them all (the latest to fuse onto).
+pub fn an_idle_evolution_reads_no_generation_model(backend: &Backend) {
+    let store = &backend.store;
+    populate(store, 1, 10, true);
+    populate_with_states(store, 11, 14, true, 10_000);
+    let sizes: Vec<u64> = store
+        .list(lfrl_cloud::Area::Shared)
+        .unwrap()
+        .into_iter()
+        .filter(|o| lfrl_cloud::parse_shared_key(&o.key).is_some_and(|g| g > 10))
+        .map(|o| o.size)
+        .collect();
+    assert_eq!(sizes.len(), 4);
+    assert!(sizes.iter().all(|size| *size > 1_000_000), "{sizes:?}");
+    let smallest = *sizes.iter().min().unwrap();
+
+    let idle_store = backend.reopen();
+    idle_store.reset_requests();
+    let idle = evolve(&idle_store, &config(), &mut NoObserver).unwrap();
+    assert!(idle.published.is_none() && idle.pending == 0 && idle.damaged.is_empty(), "{idle:?}");
+    assert_eq!(idle.latest, Some(14));
+    let idle = idle_store.requests();
+    assert!(idle.bytes < smallest / 4, "an idle evolution read {idle}, a model is {smallest} bytes");
+
+    // The latest damaged: the header check finds it, and evolving is refused as before.
+    let key = Key::shared(14).unwrap();
+    let whole = store.get(&key, u64::MAX).unwrap();
+    store.delete(&key).unwrap();
+    store.put_create(&key, whole[..whole.len() - 100].to_vec()).unwrap();
+    let error = evolve(&backend.reopen(), &config(), &mut NoObserver).unwrap_err().to_string();
+    assert!(error.contains("shared/000014.st") && error.contains("cannot be evolved"), "{error}");
+    store.delete(&key).unwrap();
+    store.put_create(&key, whole).unwrap();
+
+    store.upload_private_model(&trained_private(20_001)).unwrap();
+    let busy_store = backend.reopen();
+    busy_store.reset_requests();
+    let busy = evolve(&busy_store, &config(), &mut NoObserver).unwrap();
+    assert_eq!(busy.published.as_ref().map(|p| (p.generation, p.fused.len())), Some((15, 1)), "{busy:?}");
+    let busy = busy_store.requests();
+    assert!(busy.bytes >= sizes.iter().sum::<u64>(), "an evolution that fuses read {busy}, the models {sizes:?}");
 }

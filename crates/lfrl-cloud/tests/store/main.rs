@@ -72,6 +72,7 @@ on_every_backend!(
     faults::the_first_writer_fixes_the_store_s_spec,
     faults::the_loser_of_a_race_says_it_lost,
     books::reads_do_not_grow_with_the_history,
+    books::an_idle_evolution_reads_no_generation_model,
     books::a_damaged_index_changes_nothing_fused,
     books::a_store_without_indexes_is_read_from_its_lineage,
     books::racing_evolvers_fuse_each_private_once_across_an_index,
