@@ -229,7 +229,14 @@ pub fn the_first_writer_fixes_the_store_s_spec(backend: &Backend) {
     assert_eq!(results.iter().filter(|r| r.is_ok()).count(), 1, "{results:?}");
     let winner = results.iter().position(Result::is_ok).unwrap();
     let error = results[1 - winner].as_ref().unwrap_err().to_string();
-    assert!(error.contains("differ from the store's") && error.contains("store.json has"), "{error}");
+    // The loser names what it was checked against: the winner's `store.json`, or, when the
+    // winner's whole upload ended before the loser's first check, the winner's private.
+    let winner_private = format!("privates/{}.st has", models[winner].tensor_sha256());
+    assert!(
+        error.contains("differ from the store's")
+            && (error.contains("store.json has") || error.contains(&winner_private)),
+        "{error}"
+    );
     assert_eq!(backend.reopen().spec(), Some(StoreSpec::of(&models[winner])));
     assert_eq!(backend.store.privates().unwrap(), vec![models[winner].tensor_sha256()]);
 }
