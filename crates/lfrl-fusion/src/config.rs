@@ -119,6 +119,34 @@ pub struct FusionConfig {
     /// [`VisitedLabels::Owner`]: the input that carried the state.
     #[serde(skip_serializing_if = "VisitedLabels::is_method")]
     pub visited_labels: VisitedLabels,
+    /// On-policy distillation (DAgger, Ross et al. 2011): after the distillation the new model
+    /// drives this many steps greedily in every built-in arena its inputs come from (a
+    /// private's arena, the arenas of a shared input's states); the states it visits, labelled
+    /// by that arena's privates (or the shared input, for the arenas of the generations
+    /// before), join the samples and it trains [`FusionConfig::rollout_epochs`] more epochs.
+    /// 0 (the default, left out of the JSON): none. Not with [`Method::Fedavg`].
+    #[serde(skip_serializing_if = "is_zero")]
+    pub rollout_steps: usize,
+    /// Rounds of [`FusionConfig::rollout_steps`], each driving the student of the round before;
+    /// at least 1.
+    #[serde(skip_serializing_if = "is_default_rollout_rounds")]
+    pub rollout_rounds: usize,
+    /// Epochs after each round of rollouts, at least 1.
+    #[serde(skip_serializing_if = "is_default_rollout_epochs")]
+    pub rollout_epochs: usize,
+}
+
+/// [`FusionConfig::rollout_rounds`] by default.
+pub const DEFAULT_ROLLOUT_ROUNDS: usize = 1;
+/// [`FusionConfig::rollout_epochs`] by default.
+pub const DEFAULT_ROLLOUT_EPOCHS: usize = 15;
+
+fn is_default_rollout_rounds(value: &usize) -> bool {
+    *value == DEFAULT_ROLLOUT_ROUNDS
+}
+
+fn is_default_rollout_epochs(value: &usize) -> bool {
+    *value == DEFAULT_ROLLOUT_EPOCHS
 }
 
 /// Most [`FusionConfig::gradient_shards`].
@@ -189,6 +217,9 @@ impl Default for FusionConfig {
             reservoir: Shares::ByArrival,
             visited_shares: Shares::ByArrival,
             visited_labels: VisitedLabels::Method,
+            rollout_steps: 0,
+            rollout_rounds: DEFAULT_ROLLOUT_ROUNDS,
+            rollout_epochs: DEFAULT_ROLLOUT_EPOCHS,
         }
     }
 }
@@ -235,7 +266,18 @@ impl FusionConfig {
             return invalid("validation_fraction", format!("must be in (0, 1), got {fraction}"));
         }
         self.check_schedule()?;
-        for (field, value) in [("max_epochs", self.max_epochs), ("batch_size", self.batch_size)] {
+        if self.rollout_steps > MAX_SAMPLES {
+            return invalid("rollout_steps", format!("must be at most {MAX_SAMPLES}, got {}", self.rollout_steps));
+        }
+        if self.rollout_steps > 0 && self.method == Method::Fedavg {
+            return invalid("rollout_steps", "needs a method that distills, got fedavg".to_string());
+        }
+        for (field, value) in [
+            ("max_epochs", self.max_epochs),
+            ("batch_size", self.batch_size),
+            ("rollout_rounds", self.rollout_rounds),
+            ("rollout_epochs", self.rollout_epochs),
+        ] {
             if value == 0 {
                 return invalid(field, "must be at least 1, got 0".to_string());
             }

@@ -15,6 +15,7 @@ use crate::config::{FusionConfig, Method, Normalization, Sampling, StudentInit, 
 use crate::distill::{Dataset, distill, measure_fit_in};
 use crate::error::Error;
 use crate::kept_labels::KeptLabels;
+use crate::rollout::{refine, rollout_arenas};
 use crate::samples::{generate_samples_in, in_pool, stream_rng};
 use crate::visited::{
     KeptStates, NO_OWNER, draw_visited, kept_states, label_by_owner, sample_counts, shuffle_rows_and_owners,
@@ -100,6 +101,16 @@ pub struct FusionReport {
     /// Where training started: the file name of the input whose parameters it took, or
     /// `random` (`none` for fedavg).
     pub init: String,
+    /// The built-in arenas the new model drove in ([`FusionConfig::rollout_steps`]; empty
+    /// without rollouts).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rollout_arenas: Vec<String>,
+    /// States the new model visited there and trained on, labelled by each arena's models.
+    #[serde(default)]
+    pub rollout_samples: usize,
+    /// Epochs trained after the rollouts, in all rounds.
+    #[serde(default)]
+    pub rollout_epochs: usize,
     /// One entry per input: the privates in order, then the shared model.
     pub inputs: Vec<InputReport>,
     /// Fit of the new model to the labels on the held-out samples.
@@ -219,7 +230,10 @@ pub fn fuse_with_threads(
     let data = Dataset { train_x, train_y, val_x, val_y, n_inputs, n_actions };
     let Student { params, epochs, best_epoch, init, fit } =
         train_student(&inputs, &input_reports, &sizes, &data, config, &pool, observer);
-    let fit = fit.unwrap_or_else(|| measure_fit_in(Some(&pool), &params, val_x, val_y)); // distillation's, or now
+    // On-policy distillation: the student drives in the inputs' arenas, and learns their labels there.
+    let arenas = if config.rollout_steps > 0 { rollout_arenas(&inputs) } else { Vec::new() };
+    let (params, rollouts) = refine(&models, &arenas, params, &data, &obs, config, &pool, observer)?;
+    let fit = rollouts.fit.or(fit).unwrap_or_else(|| measure_fit_in(Some(&pool), &params, val_x, val_y));
 
     // Record where it came from.
     let lineage = Lineage { generation, reward_scale, gamma, hidden: &hidden };
@@ -245,6 +259,9 @@ pub fn fuse_with_threads(
         epochs,
         best_epoch,
         init,
+        rollout_arenas: rollouts.arenas,
+        rollout_samples: rollouts.samples,
+        rollout_epochs: rollouts.epochs,
         inputs: input_reports,
         fit,
         seconds: started.elapsed().as_secs_f64(),
@@ -553,7 +570,7 @@ pub fn score_samples(models: &[&ModelFile], samples: &[f32]) -> Vec<f32> {
     score_samples_in(None, models, samples, &mut |_| {})
 }
 
-fn score_samples_in(
+pub(crate) fn score_samples_in(
     pool: Option<&rayon::ThreadPool>,
     models: &[&ModelFile],
     samples: &[f32],

@@ -126,9 +126,10 @@ pub use crate::confidence::{
     score_std_dev, score_variance, spread_weights,
 };
 pub use crate::config::{
-    DEFAULT_MAX_STATES, DEFAULT_PLATEAU_FACTOR, DEFAULT_PLATEAU_PATIENCE, DEFAULT_VISITED_FRACTION, FusionConfig,
-    LrSchedule, MAX_FUSION_BYTES, MAX_GRADIENT_SHARDS, MAX_SAMPLES, MIN_SAMPLES, Method, Normalization, Sampling,
-    Shares, StudentInit, VisitedLabels, default_max_goal_distance, sample_bytes,
+    DEFAULT_MAX_STATES, DEFAULT_PLATEAU_FACTOR, DEFAULT_PLATEAU_PATIENCE, DEFAULT_ROLLOUT_EPOCHS,
+    DEFAULT_ROLLOUT_ROUNDS, DEFAULT_VISITED_FRACTION, FusionConfig, LrSchedule, MAX_FUSION_BYTES, MAX_GRADIENT_SHARDS,
+    MAX_SAMPLES, MIN_SAMPLES, Method, Normalization, Sampling, Shares, StudentInit, VisitedLabels,
+    default_max_goal_distance, sample_bytes,
 };
 pub use crate::error::{Error, Result};
 pub use lfrl_rl::FitReport;
@@ -138,6 +139,7 @@ pub use crate::fusion::{
     FusionInput, FusionObserver, FusionOutcome, FusionReport, InputReport, Labelled, NoObserver, SCORE_CHUNK,
     average_params, fuse, fuse_with_threads, label_samples, score_samples, tensor_sha256,
 };
+pub use crate::rollout::ROLLOUT_STREAM;
 pub use crate::samples::{SCENE_SAMPLES, UNIFORM_CHUNK, check_layout, generate_samples, goal_terms, indirect_features};
 pub use crate::visited::{MIX_STREAM, RESERVOIR_STREAM, VISITED_STREAM, reservoir, sample_counts, visited_samples};
 
@@ -148,5 +150,6 @@ mod distill_loss;
 mod error;
 mod fusion;
 mod kept_labels;
+mod rollout;
 mod samples;
 mod visited;
