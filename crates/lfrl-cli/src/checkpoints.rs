@@ -54,11 +54,28 @@ pub struct ResumeEntries {
     pub checkpoint_every: Option<u64>,
     /// The run's metrics log, a file name in the run folder (`metrics.csv`, `metrics-env2.csv`).
     pub metrics: String,
+    /// `--tensorboard`: the run's event file, relative to the run folder when inside it, else
+    /// absolute.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tensorboard: Option<PathBuf>,
     /// The lfrl version that wrote the state.
     pub lfrl_version: String,
 }
 
 impl ResumeEntries {
+    /// The event file of a run resumed from `run_dir` (`--tensorboard`), if it had one; a
+    /// relative path that would leave the run folder is refused.
+    pub fn tensorboard(&self, run_dir: &Path) -> std::result::Result<Option<PathBuf>, String> {
+        let Some(file) = &self.tensorboard else { return Ok(None) };
+        if file.is_absolute() {
+            return Ok(Some(file.clone()));
+        }
+        if file.as_os_str().is_empty() || !file.components().all(|c| matches!(c, std::path::Component::Normal(_))) {
+            return Err(format!("its event file {} leaves the run folder", file.display()));
+        }
+        Ok(Some(run_dir.join(file)))
+    }
+
     /// Where the model of a run resumed from `run_dir` goes: inside `run_dir` when it was inside
     /// the run folder (`out_in_run`); else the path as given, unless resumed from another
     /// working folder (then the absolute one). A `metrics` or `out_in_run` that would leave the

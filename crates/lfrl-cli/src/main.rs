@@ -27,6 +27,7 @@ mod plot;
 mod progress;
 mod run_dir;
 mod store_input;
+mod tensorboard;
 mod training;
 
 /// Lifelong federated reinforcement learning for robot navigation (Liu, Wang & Liu, 2019).

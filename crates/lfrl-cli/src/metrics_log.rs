@@ -1,14 +1,19 @@
 //! A training run's `metrics.csv`: a row per [`MetricsReport`] (every `metrics_interval` env
-//! steps), its columns named as cleanrl names its scalars, each row flushed whole.
+//! steps), its columns named as cleanrl names its scalars, each row flushed whole; with
+//! `--tensorboard`, the same cells as TensorBoard scalars, and each episode's return and length.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use lfrl_rl::MetricsReport;
+use lfrl_rl::{EpisodeReport, MetricsReport};
 use serde::Serialize;
 
 use crate::csv_rows::writer_with_header;
+use crate::tensorboard::EventFile;
+
+/// The TensorBoard tags of each episode's return and length (cleanrl's).
+pub const EPISODE_TAGS: [&str; 2] = ["charts/episodic_return", "charts/episodic_length"];
 
 /// Columns of `metrics.csv` (`metrics-<run>.csv` for several runs).
 pub const METRICS_HEADER: [&str; 10] = [
@@ -78,6 +83,8 @@ pub struct MetricsLog {
     path: PathBuf,
     /// The first write error.
     error: Option<String>,
+    /// `--tensorboard`: the run's event file.
+    events: Option<EventFile>,
 }
 
 impl MetricsLog {
@@ -112,7 +119,7 @@ impl MetricsLog {
             .with_context(|| format!("cannot open metrics log {}", path.display()))?;
         let sink: Box<dyn std::io::Write + Send> = Box::new(file);
         let csv = csv::WriterBuilder::new().has_headers(false).from_writer(sink);
-        Ok(MetricsLog { csv, path: path.to_path_buf(), error: None })
+        Ok(MetricsLog { csv, path: path.to_path_buf(), error: None, events: None })
     }
 
     /// A log written to `sink`; `path` names it in errors.
@@ -120,12 +127,28 @@ impl MetricsLog {
         let mut csv = writer_with_header(sink, &METRICS_HEADER)
             .with_context(|| format!("cannot write metrics log {}", path.display()))?;
         csv.flush().with_context(|| format!("cannot write metrics log {}", path.display()))?;
-        Ok(MetricsLog { csv, path: path.to_path_buf(), error: None })
+        Ok(MetricsLog { csv, path: path.to_path_buf(), error: None, events: None })
     }
 
-    /// Append `m`'s row and flush it; the first error is kept for [`MetricsLog::finish`].
+    /// Also write every row's cells, and every episode's return and length, to `events`.
+    pub fn with_events(mut self, events: EventFile) -> MetricsLog {
+        self.events = Some(events);
+        self
+    }
+
+    /// The event file, if any.
+    pub fn events(&self) -> Option<&EventFile> {
+        self.events.as_ref()
+    }
+
+    /// Append `m`'s row and flush it, and write its cells to the event file as scalars at its
+    /// `global_step`; the first error is kept for [`MetricsLog::finish`].
     pub fn write(&mut self, m: &MetricsReport) {
-        let written = self.csv.serialize(MetricsRow::of(m)).map_err(|e| e.to_string());
+        let row = MetricsRow::of(m);
+        if let Some(events) = &mut self.events {
+            events.scalars(m.global_step, &scalars(&row));
+        }
+        let written = self.csv.serialize(row).map_err(|e| e.to_string());
         let flushed = written.and_then(|()| self.csv.flush().map_err(|e| e.to_string()));
         if let Err(e) = flushed
             && self.error.is_none()
@@ -134,15 +157,40 @@ impl MetricsLog {
         }
     }
 
-    /// Flush the file, reporting the first write error, if any.
+    /// Write an episode's return and length to the event file, at the step it ended.
+    pub fn episode(&mut self, r: &EpisodeReport) {
+        if let Some(events) = &mut self.events {
+            let [episodic_return, episodic_length] = EPISODE_TAGS;
+            events.scalars(r.global_step, &[(episodic_return, r.episodic_return), (episodic_length, r.length as f32)]);
+        }
+    }
+
+    /// Flush the files, reporting the first write error, if any (the CSV's first).
     pub fn finish(mut self) -> Result<()> {
         let path = self.path.display();
+        let events = self.events.take().map_or(Ok(()), EventFile::finish);
         match (self.csv.flush(), self.error) {
             (Err(e), _) => Err(anyhow::Error::new(e).context(format!("cannot write metrics log {path}"))),
             (Ok(()), Some(e)) => Err(anyhow::anyhow!("cannot write metrics log {path}: {e}")),
-            (Ok(()), None) => Ok(()),
+            (Ok(()), None) => events,
         }
     }
+}
+
+/// `row`'s cells as TensorBoard scalars: the very text `metrics.csv` gets, read back as `f32`
+/// (so both say the same), under the column names; an empty cell is left out.
+fn scalars(row: &MetricsRow) -> Vec<(&'static str, f32)> {
+    let mut cells = csv::WriterBuilder::new().has_headers(false).from_writer(Vec::new());
+    let line = match cells
+        .serialize(row)
+        .map_err(|e| e.to_string())
+        .and_then(|()| cells.into_inner().map_err(|e| e.to_string()))
+    {
+        Ok(bytes) => String::from_utf8(bytes).expect("csv writes UTF-8"),
+        Err(_) => return Vec::new(),
+    };
+    let cells = line.trim_end().split(',');
+    METRICS_HEADER.iter().zip(cells).skip(1).filter_map(|(&tag, cell)| Some((tag, cell.parse::<f32>().ok()?))).collect()
 }
 
 #[cfg(test)]
@@ -190,6 +238,29 @@ mod tests {
         let fresh = dir.path().join("metrics-env2.csv");
         MetricsLog::resumed(&fresh, 2500).unwrap().finish().unwrap();
         assert_eq!(std::fs::read_to_string(&fresh).unwrap(), format!("{}\n", METRICS_HEADER.join(",")));
+    }
+
+    #[test]
+    fn the_scalars_are_the_csv_s_cells() {
+        let row = MetricsRow::of(&MetricsReport { grad_norm: f32::INFINITY, ..report(f32::NAN, -12.5) });
+        let scalars = scalars(&row);
+        let tags: Vec<&str> = scalars.iter().map(|s| s.0).collect();
+        // No td_loss (an empty cell); SPS as the CSV rounds it.
+        assert_eq!(
+            tags,
+            [
+                "losses/q_values",
+                "losses/td_error_abs",
+                "losses/grad_norm",
+                "losses/target_abs_q",
+                "charts/epsilon",
+                "charts/SPS",
+                "charts/mean_return",
+                "charts/episodes"
+            ]
+        );
+        let values: Vec<f32> = scalars.iter().map(|s| s.1).collect();
+        assert_eq!(values, [0.25, 0.125, f32::INFINITY, 0.3, 0.02, 20124.0, -12.5, 12.0]);
     }
 
     #[test]

@@ -1,4 +1,5 @@
-//! The CLI's training observer: a progress bar, a per-episode CSV and the metrics CSV.
+//! The CLI's training observer: a progress bar, a per-episode CSV and the metrics CSV (with
+//! `--tensorboard`, its event file).
 
 use std::collections::VecDeque;
 use std::fs::File;
@@ -405,6 +406,9 @@ impl TrainObserver for CliObserver {
             && self.csv_error.is_none()
         {
             self.csv_error = Some(e.to_string());
+        }
+        if let Some(log) = &mut self.metrics {
+            log.episode(r);
         }
         if self.mcap.is_some() || self.live.is_some() {
             let outcome = match (r.terminated, r.truncated) {

@@ -36,8 +36,15 @@ pub struct TrainingFlags {
     /// runs/<time>-<arenas>-s<seed>).
     #[arg(long, value_name = "DIR")]
     pub run_dir: Option<PathBuf>,
+    /// Also write TensorBoard event files: metrics.csv's scalars under the same names
+    /// (losses/td_loss, charts/epsilon, ..) and each episode's charts/episodic_return and
+    /// charts/episodic_length, against env steps, as the run trains. Each run writes
+    /// DIR/<run>/events.out.tfevents.*; DIR defaults to RUN_DIR/tensorboard. Then:
+    /// `tensorboard --logdir DIR`.
+    #[arg(long, value_name = "DIR", num_args = 0..=1)]
+    pub tensorboard: Option<Option<PathBuf>>,
     /// Write into a --run-dir that is not empty (a previous run's files there are overwritten)
-    /// and replace existing --out and --mcap files.
+    /// and replace existing --out and --mcap files and --tensorboard event files.
     #[arg(long)]
     pub force: bool,
     /// Exploration rate at step 0 (default 1.0; parameter transfer usually wants less).

@@ -82,6 +82,17 @@ struct JobRun {
     state: Option<lfrl_rl::TrainState>,
     /// Its metrics log: `RUN_DIR/metrics.csv`, or `metrics-<name>.csv` beside the others'.
     metrics: PathBuf,
+    /// `--tensorboard`: where its event file goes.
+    events: Option<EventsAt>,
+}
+
+/// Where a run's TensorBoard event file goes.
+#[derive(Clone, Debug)]
+enum EventsAt {
+    /// A new run: a new file in this folder (`DIR/<run>`).
+    Folder(PathBuf),
+    /// A resumed run: its file, continued.
+    File(PathBuf),
 }
 
 /// Training runs with every input read and checked: what `lfrl train` and `lfrl transfer` run.
@@ -150,6 +161,7 @@ impl Job {
             None => vec![None; names.len()],
         };
         paths::check_distinct(&run_dir, &names, what, &outputs, &mcap_paths, &metrics)?;
+        let events = event_folders(training.tensorboard.as_ref(), &run_dir, &names, force)?;
         let threads = job.threads.unwrap_or(requests.len().min(cores())).max(1);
         let runs = names
             .into_iter()
@@ -157,7 +169,16 @@ impl Job {
             .zip(outputs)
             .zip(mcap_paths)
             .zip(metrics)
-            .map(|((((name, request), out), mcap), metrics)| JobRun { name, request, out, mcap, metrics, state: None })
+            .zip(events)
+            .map(|(((((name, request), out), mcap), metrics), events)| JobRun {
+                name,
+                request,
+                out,
+                mcap,
+                metrics,
+                events,
+                state: None,
+            })
             .collect();
         // Last of the checks: a local store's folder is made here.
         if let Some(url) = upload {
@@ -189,8 +210,8 @@ impl Job {
         })
     }
 
-    /// The entries a run's training state carries for `--resume`.
-    fn state_entries(&self, run: &JobRun) -> ResumeEntries {
+    /// The entries a run's training state carries for `--resume`; `events`: its event file.
+    fn state_entries(&self, run: &JobRun, events: Option<&Path>) -> ResumeEntries {
         ResumeEntries {
             name: run.name.clone(),
             out: run.out.clone(),
@@ -201,9 +222,32 @@ impl Job {
             robot: self.robot.clone(),
             checkpoint_every: self.checkpoint_every,
             metrics: file_name(&run.metrics),
+            tensorboard: events.map(|file| {
+                crate::output::relative_inside(file, &self.run_dir)
+                    .unwrap_or_else(|| std::path::absolute(file).unwrap_or_else(|_| file.to_path_buf()))
+            }),
             lfrl_version: env!("CARGO_PKG_VERSION").to_string(),
         }
     }
+}
+
+/// `--tensorboard [DIR]`: each run's folder `DIR/<run>` (DIR defaults to `RUN_DIR/tensorboard`),
+/// checked; `None` for every run without the flag.
+fn event_folders(
+    tensorboard: Option<&Option<PathBuf>>,
+    run_dir: &Path,
+    names: &[String],
+    force: bool,
+) -> Result<Vec<Option<EventsAt>>> {
+    let Some(dir) = tensorboard else { return Ok(vec![None; names.len()]) };
+    let dir = dir.clone().unwrap_or_else(|| run_dir.join(crate::tensorboard::FOLDER));
+    let mut folders = Vec::new();
+    for name in names {
+        let folder = crate::tensorboard::run_folder(&dir, name);
+        crate::tensorboard::check_folder(&folder, force)?;
+        folders.push(Some(EventsAt::Folder(folder)));
+    }
+    Ok(folders)
 }
 
 /// The number of cores, for the default `--threads`.

@@ -64,9 +64,14 @@ impl Job {
             // The model's folder must still be there (the run is not trained for nothing).
             crate::output::check_writable("the resumed run's model file", &out)?;
             let name = entries.name.clone();
+            let events = entries
+                .tensorboard(dir)
+                .map_err(|e| anyhow::anyhow!("--resume {}: {e}", path.display()))?
+                .map(super::EventsAt::File);
             settings.get_or_insert((entries.eval_episodes, entries.upload, entries.robot, entries.checkpoint_every));
             let metrics = dir.join(&entries.metrics);
-            runs.push(JobRun { name, request: state.request().clone(), out, mcap: None, metrics, state: Some(state) });
+            let request = state.request().clone();
+            runs.push(JobRun { name, request, out, mcap: None, metrics, events, state: Some(state) });
         }
         let (eval_episodes, upload, robot, every) = settings.expect("at least one state");
         let checkpoint_every = flags.checkpoint_every.or(every);

@@ -8,13 +8,14 @@ use indicatif::{MultiProgress, ProgressBar};
 use lfrl_rl::{Start, TrainOutcome, TrainRequest, train_parallel};
 
 use super::summary::{McapRecord, RunSummary, merged_summary, print_summaries};
-use super::{Job, JobRun};
+use super::{EventsAt, Job, JobRun};
 use crate::checkpoints::CheckpointWriter;
 use crate::live::LiveView;
 use crate::mcap_log::{McapLog, RunInfo};
 use crate::metrics_log::MetricsLog;
 use crate::observer::{CliObserver, Recordings, TrainRecorder, bar_style};
 use crate::store_input::UploadRecord;
+use crate::tensorboard::EventFile;
 
 impl Job {
     /// Make the run folder, train, save, evaluate and print the summary.
@@ -103,14 +104,22 @@ impl Job {
                 Some(state) => CliObserver::resumed(bar, &csv, &run.name, run.request.seed, state)?,
                 None => CliObserver::new(bar, &csv, &run.name, run.request.seed)?,
             };
-            let metrics = match &run.state {
+            let mut metrics = match &run.state {
                 Some(state) => MetricsLog::resumed(&run.metrics, state.steps_done())?,
                 None => MetricsLog::create(&run.metrics)?,
             };
+            metrics = match (&run.events, &run.state) {
+                (Some(EventsAt::File(file)), Some(state)) => {
+                    metrics.with_events(EventFile::resumed(file, state.steps_done())?)
+                }
+                (Some(EventsAt::Folder(folder)), _) => metrics.with_events(EventFile::create(folder)?),
+                _ => metrics,
+            };
+            let events = metrics.events().map(|file| file.path().to_path_buf());
             observer = observer.with_metrics(metrics);
             // The candle backend cannot save its optimizer state (`--checkpoint-every` refuses it).
             if run.request.dqn.backend == lfrl_rl::Backend::Fast {
-                let entries = self.state_entries(run);
+                let entries = self.state_entries(run, events.as_deref());
                 observer = observer.with_checkpoints(CheckpointWriter::new(
                     run_dir,
                     &run.name,
@@ -339,6 +348,7 @@ mod tests {
             out,
             mcap: None,
             metrics: PathBuf::from("run/metrics.csv"),
+            events: None,
             state: None,
         }
     }
