@@ -1,5 +1,8 @@
 //! `lfrl plot`: the learning curves of train runs side by side, as rl-zoo3's plot scripts draw
-//! them, or an experiment folder's picture drawn again, as PNG or SVG.
+//! them, or an experiment folder's picture drawn again, as PNG or SVG; `--metric` draws columns
+//! of the runs' `metrics.csv` instead (`plot/metric.rs`).
+
+mod metric;
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -51,6 +54,12 @@ pub struct Args {
     /// `wall_s`, seconds since the run started).
     #[arg(long, value_enum, default_value_t = XChoice::EnvSteps, value_name = "AXIS")]
     x: XChoice,
+    /// Draw this column of the train runs' metrics.csv (metrics-<run>.csv in a folder of several
+    /// runs) against environment steps instead of the episode returns, e.g. losses/td_loss,
+    /// losses/q_values, charts/epsilon: a panel per column and arena, each run's rows as they
+    /// are (--window smooths them). Give it several times for several columns.
+    #[arg(long, value_name = "COLUMN")]
+    metric: Vec<String>,
 }
 
 /// `--x`.
@@ -140,6 +149,9 @@ fn job(args: &Args) -> Result<Job> {
     }
     if kind != Kind::Train {
         let dir = &args.runs[0];
+        if !args.metric.is_empty() {
+            bail!("--metric draws columns of train runs' metrics.csv; {} is {}", dir.display(), kind.name());
+        }
         if args.runs.len() > 1 {
             bail!("{} and {} are experiment folders: plot one at a time", dir.display(), args.runs[1].display());
         }
@@ -191,6 +203,15 @@ fn job(args: &Args) -> Result<Job> {
     let window = args.window.map_or(ROLLING_EPISODES, |w| w as usize);
     let manifest = folders[0].1.as_ref();
     let (bytes, what, warnings) = match (picture, manifest) {
+        (Kind::Train, _) | (_, None) if !args.metric.is_empty() => {
+            if args.x == XChoice::Time {
+                bail!("--metric draws metrics.csv against environment steps; it has no wall time (drop --x time)");
+            }
+            let runs = read_train_runs(&args.runs, args.labels.as_deref())?;
+            let (bytes, warnings) = metric::picture(&runs, args, args.window.map_or(1, |w| w as usize), format)?;
+            let what = format!("{} of {}", args.metric.join(", "), crate::inputs::count(runs.runs.len(), "run"));
+            (bytes, what, warnings)
+        }
         (Kind::Train, _) | (_, None) => {
             let runs = read_train_runs(&args.runs, args.labels.as_deref())?;
             let (bytes, warnings) = train_picture(&runs, args, window, format)?;
@@ -636,7 +657,7 @@ fn train_picture(train: &TrainRuns, args: &Args, window: usize, format: Format) 
             } else {
                 runs.iter().map(|r| r.budget).max().unwrap_or(0)
             };
-            Panel { arena: arena.clone(), requirement: runs.iter().find_map(|r| r.requirement), budget }
+            Panel { arena: arena.clone(), requirement: runs.iter().find_map(|r| r.requirement), budget, metric: None }
         })
         .collect();
     let runs: Vec<Run> = train

@@ -38,6 +38,9 @@ pub struct Panel {
     pub requirement: Option<f32>,
     /// The runs' budget of environment steps: the x axis' end.
     pub budget: u64,
+    /// A column of `metrics.csv` the panel draws (`lfrl plot --metric`): the y axis' name;
+    /// `None`: episode returns.
+    pub metric: Option<String>,
 }
 
 /// A line's name and colour.
@@ -384,12 +387,14 @@ impl CurvesPicture<'_> {
             .build_cartesian_2d(0.0..budget, (lo - pad)..(hi + pad))
             .map_err(drawing)?;
         let mut mesh = chart.configure_mesh();
+        let span = hi - lo + 2.0 * pad;
+        let y_label = |v: &f64| if panel.metric.is_some() { value_label(*v, span) } else { format!("{v:.0}") };
         mesh.x_desc(x_desc)
-            .y_desc("episode return")
+            .y_desc(panel.metric.as_deref().unwrap_or("episode return"))
             .x_labels(6)
             .y_labels(6)
             .x_label_formatter(&x_label)
-            .y_label_formatter(&|v| format!("{v:.0}"));
+            .y_label_formatter(&y_label);
         super::style::mesh(&mut mesh).draw().map_err(drawing)?;
         for ((bands, n_runs), approach) in lines.iter().zip(&self.approaches) {
             // A band of one run has no width (the experiments draw it all the same).
@@ -490,6 +495,16 @@ fn seconds_label(seconds: f64, end: f64) -> String {
     }
 }
 
+/// `-12`, `0.25`, `0.0213`, `3.20e-7`: a metric's value for an axis label, with the decimals an
+/// axis spanning `span` needs (one more than the span's first digit).
+fn value_label(value: f64, span: f64) -> String {
+    if span < 1e-5 && value != 0.0 {
+        return format!("{value:.2e}");
+    }
+    let decimals = (1.0 - span.max(1e-5).log10().floor()).clamp(0.0, 6.0) as usize;
+    format!("{value:.decimals$}")
+}
+
 /// `250k`, `1.5M`, `800`: a step count for an axis label.
 fn steps_label(steps: f64) -> String {
     let trim = |s: String| if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s };
@@ -526,7 +541,7 @@ mod tests {
     #[test]
     fn a_long_legend_wraps_onto_rows_within_the_width_and_the_picture_grows_by_them() {
         super::super::register_fonts();
-        let panel = || Panel { arena: "env1".into(), requirement: Some(1.0), budget: 100 };
+        let panel = || Panel { arena: "env1".into(), requirement: Some(1.0), budget: 100, metric: None };
         let picture = |n: usize| CurvesPicture {
             approaches: (0..n)
                 .map(|i| Approach {
@@ -553,7 +568,7 @@ mod tests {
     fn a_line_of_one_run_is_its_own_points_and_of_several_ends_at_the_shortest() {
         let a = [(10, 1.0), (20, 3.0)];
         let b = [(10, 3.0), (15, 5.0), (30, 7.0)];
-        let panel = Panel { arena: "env1".into(), requirement: None, budget: 40 };
+        let panel = Panel { arena: "env1".into(), requirement: None, budget: 40, metric: None };
         let runs = vec![
             Run { approach: 0, panel: 0, episodes: &a },
             Run { approach: 1, panel: 0, episodes: &a },
@@ -582,7 +597,7 @@ mod tests {
     #[test]
     fn captions_count_the_runs_and_name_a_panel_without_any() {
         let a = [(10, 1.0), (20, 3.0)];
-        let panel = |arena: &str| Panel { arena: arena.into(), requirement: None, budget: 40 };
+        let panel = |arena: &str| Panel { arena: arena.into(), requirement: None, budget: 40, metric: None };
         let runs = vec![Run { approach: 0, panel: 0, episodes: &a }, Run { approach: 1, panel: 0, episodes: &a }];
         let approaches = vec![
             Approach { label: "from scratch".into(), colour: crate::plot::style::BLUE },
@@ -605,6 +620,15 @@ mod tests {
         assert_eq!(seconds_label(1.25, 1.5), "1.25");
         assert_eq!(seconds_label(2.5, 3.0), "2.5");
         assert_eq!(seconds_label(1500.0, 3000.0), "1.5k");
+    }
+
+    #[test]
+    fn value_labels_have_the_decimals_the_axis_needs() {
+        assert_eq!(value_label(-12.4, 40.0), "-12");
+        assert_eq!(value_label(0.25, 5.0), "0.2");
+        assert_eq!(value_label(0.25, 0.6), "0.25");
+        assert_eq!(value_label(0.02125, 0.009), "0.0213");
+        assert_eq!(value_label(3.2e-7, 1e-6), "3.20e-7");
     }
 
     #[test]

@@ -44,7 +44,7 @@ pub fn curves_picture<'a>(
 ) -> CurvesPicture<'a> {
     let panels: Vec<Panel> = arenas
         .iter()
-        .map(|(arena, requirement)| Panel { arena: arena.clone(), requirement: *requirement, budget })
+        .map(|(arena, requirement)| Panel { arena: arena.clone(), requirement: *requirement, budget, metric: None })
         .collect();
     let runs = runs
         .into_iter()
@@ -95,7 +95,7 @@ pub fn transfer_picture<'a>(
     CurvesPicture::experiment(
         format!("Transfer into {test} (Fig. 8): episode return against environment steps, {}", seeds(n_seeds)),
         lines(&TRANSFER_APPROACHES),
-        vec![Panel { arena: test.to_string(), requirement, budget }],
+        vec![Panel { arena: test.to_string(), requirement, budget, metric: None }],
         runs.into_iter()
             .filter_map(|(approach, episodes)| {
                 let line = TRANSFER_APPROACHES.iter().position(|a| a.0 == approach)?;
