@@ -201,3 +201,45 @@ fn experiment_folders_are_drawn_again_as_svg() {
     let err = fails(&["plot", "tr", "--out", "old.png"], d);
     assert!(err.contains("tr has transfer.csv but no manifest.json"), "{err}");
 }
+
+#[test]
+fn metric_columns_are_drawn_against_env_steps_and_an_unknown_one_names_the_columns() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    std::fs::write(d.join("c.toml"), "[dqn]\nmetrics_interval = 500\nlearning_starts = 500\n").unwrap();
+    let args = ["train", "--env", "env1", "--steps", "2000", "--config", "c.toml", "--eval-episodes", "0", "-q"];
+    ok(&[&args[..], &["--run-dir", "r1"]].concat(), d);
+    ok(
+        &[
+            "train",
+            "--env",
+            "env1,env2",
+            "--steps",
+            "2000",
+            "--config",
+            "c.toml",
+            "--eval-episodes",
+            "0",
+            "-q",
+            "--run-dir",
+            "r2",
+        ],
+        d,
+    );
+
+    let out = ok(&["plot", "r1", "--metric", "losses/td_loss", "--out", "td.png"], d);
+    assert!(out.contains("wrote td.png") && out.contains("losses/td_loss of 1 run"), "{out}");
+    assert_eq!(decode_png(&d.join("td.png")), (1240, 530), "one panel under the header");
+    // Two columns of two folders (metrics.csv and metrics-<run>.csv): a row of arenas each.
+    ok(&["plot", "r1", "r2", "--metric", "losses/td_loss", "--metric", "charts/epsilon", "--out", "m.svg"], d);
+    assert_eq!(svg_size(&d.join("m.svg")), (1240, 960), "2 x 2 panels");
+    let texts = svg_texts(&d.join("m.svg"));
+    for want in ["Training metrics against environment steps", "losses/td_loss", "charts/epsilon", "env2 (1 run)"] {
+        assert!(texts.iter().any(|t| t == want), "{want:?} not in {texts:?}");
+    }
+
+    let error = fails(&["plot", "r1", "--metric", "losses/nope", "--out", "x.png"], d);
+    assert!(error.contains("--metric losses/nope: r1/metrics.csv has no such column"), "{error}");
+    assert!(error.contains("its columns are: losses/td_loss, losses/q_values"), "{error}");
+    assert!(!d.join("x.png").exists(), "nothing is written");
+}

@@ -22,4 +22,5 @@ mod reference;
 mod resume;
 mod retention;
 mod shards;
+mod tensorboard;
 mod viewer_schema;

@@ -247,11 +247,10 @@ mod tests {
     #[test]
     fn the_masked_crc_is_tensorflow_s() {
         // CRC-32C of "123456789" is 0xE3069283 (the catalogue's check value); TensorFlow's
-        // `masked_crc32c` is ((crc >> 15) | (crc << 17)) + 0xa282ead8, mod 2^32.
-        let crc: u32 = 0xe306_9283;
-        let want = ((crc >> 15) | (crc << 17)).wrapping_add(0xa282_ead8);
-        assert_eq!(CRC32C.checksum(b"123456789"), crc);
-        assert_eq!(masked_crc32c(b"123456789"), want);
+        // `masked_crc32c` is ((crc >> 15) | (crc << 17)) + 0xa282ead8 mod 2^32, by Python:
+        // c = 0xE3069283; hex((((c >> 15) | (c << 17)) & 0xffffffff) + 0xa282ead8 & 0xffffffff)
+        assert_eq!(CRC32C.checksum(b"123456789"), 0xe306_9283);
+        assert_eq!(masked_crc32c(b"123456789"), 0xc78ab0e5);
     }
 
     #[test]

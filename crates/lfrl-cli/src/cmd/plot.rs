@@ -203,15 +203,7 @@ fn job(args: &Args) -> Result<Job> {
     let window = args.window.map_or(ROLLING_EPISODES, |w| w as usize);
     let manifest = folders[0].1.as_ref();
     let (bytes, what, warnings) = match (picture, manifest) {
-        (Kind::Train, _) | (_, None) if !args.metric.is_empty() => {
-            if args.x == XChoice::Time {
-                bail!("--metric draws metrics.csv against environment steps; it has no wall time (drop --x time)");
-            }
-            let runs = read_train_runs(&args.runs, args.labels.as_deref())?;
-            let (bytes, warnings) = metric::picture(&runs, args, args.window.map_or(1, |w| w as usize), format)?;
-            let what = format!("{} of {}", args.metric.join(", "), crate::inputs::count(runs.runs.len(), "run"));
-            (bytes, what, warnings)
-        }
+        (Kind::Train, _) | (_, None) if !args.metric.is_empty() => metric::job(args, format)?,
         (Kind::Train, _) | (_, None) => {
             let runs = read_train_runs(&args.runs, args.labels.as_deref())?;
             let (bytes, warnings) = train_picture(&runs, args, window, format)?;

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
 
-use super::{Args, MAX_CSV_BYTES, TrainRun, TrainRuns, csv_error, distinct};
+use super::{Args, MAX_CSV_BYTES, TrainRun, TrainRuns, XChoice, csv_error, distinct, read_train_runs};
 use crate::plot::curves::{Approach, CurvesPicture, Panel, Run, Style, XAxis};
 use crate::plot::{self, Format, PALETTE};
 
@@ -72,9 +72,20 @@ fn read_columns(path: &Path, metrics: &[String]) -> Result<Vec<Vec<(u64, f32)>>>
     Ok(values)
 }
 
+/// `--metric`'s picture of the train run folders: its bytes, what it draws, and warnings.
+pub(super) fn job(args: &Args, format: Format) -> Result<(Vec<u8>, String, Vec<String>)> {
+    if args.x == XChoice::Time {
+        bail!("--metric draws metrics.csv against environment steps; it has no wall time (drop --x time)");
+    }
+    let runs = read_train_runs(&args.runs, args.labels.as_deref())?;
+    let (bytes, warnings) = picture(&runs, args, args.window.map_or(1, |w| w as usize), format)?;
+    let what = format!("{} of {}", args.metric.join(", "), crate::inputs::count(runs.runs.len(), "run"));
+    Ok((bytes, what, warnings))
+}
+
 /// Draw `--metric`'s columns of the train runs: a panel per column and arena, a line per label,
 /// each run's rows smoothed by a rolling mean of `window` rows. Returns the bytes and warnings.
-pub(super) fn picture(train: &TrainRuns, args: &Args, window: usize, format: Format) -> Result<(Vec<u8>, Vec<String>)> {
+fn picture(train: &TrainRuns, args: &Args, window: usize, format: Format) -> Result<(Vec<u8>, Vec<String>)> {
     let metrics = distinct(args.metric.iter().cloned());
     // [run][metric] -> points.
     let mut points = Vec::new();
