@@ -119,35 +119,29 @@ pub struct FusionConfig {
     /// [`VisitedLabels::Owner`]: the input that carried the state.
     #[serde(skip_serializing_if = "VisitedLabels::is_method")]
     pub visited_labels: VisitedLabels,
-    /// On-policy distillation (DAgger, Ross et al. 2011): after the distillation the new model
-    /// drives this many steps greedily in every built-in arena its inputs come from (a
-    /// private's arena, the arenas of a shared input's states); the states it visits, labelled
-    /// by that arena's privates (or the shared input, for the arenas of the generations
-    /// before), join the samples and it trains [`FusionConfig::rollout_epochs`] more epochs.
-    /// 0 (the default, left out of the JSON): none. Not with [`Method::Fedavg`].
+    /// On-policy distillation (DAgger, Ross et al. 2011): in each of
+    /// [`FusionConfig::rollout_rounds`] rounds during the distillation the student drives this
+    /// many steps greedily in every built-in arena its inputs come from (a private's arena, the
+    /// arenas of a shared input's states); the states it visits, labelled by that arena's
+    /// privates (or the shared input, for the arenas of the generations before), join the
+    /// samples for the epochs that remain. 0 (the default, left out of the JSON): none. Not with
+    /// [`Method::Fedavg`].
     #[serde(skip_serializing_if = "is_zero")]
     pub rollout_steps: usize,
-    /// Rounds of [`FusionConfig::rollout_steps`], each driving the student of the round before;
-    /// at least 1.
+    /// Rounds of [`FusionConfig::rollout_steps`], splitting the schedule's
+    /// [`FusionConfig::max_epochs`] evenly: round r of R after epoch `max_epochs x r / (R + 1)`
+    /// (a distillation that stops early skips the rounds after it); at least 1.
     #[serde(skip_serializing_if = "is_default_rollout_rounds")]
     pub rollout_rounds: usize,
-    /// Epochs after each round of rollouts, at least 1.
-    #[serde(skip_serializing_if = "is_default_rollout_epochs")]
-    pub rollout_epochs: usize,
 }
 
 /// [`FusionConfig::rollout_rounds`] by default.
 pub const DEFAULT_ROLLOUT_ROUNDS: usize = 1;
-/// [`FusionConfig::rollout_epochs`] by default.
-pub const DEFAULT_ROLLOUT_EPOCHS: usize = 15;
 
 fn is_default_rollout_rounds(value: &usize) -> bool {
     *value == DEFAULT_ROLLOUT_ROUNDS
 }
 
-fn is_default_rollout_epochs(value: &usize) -> bool {
-    *value == DEFAULT_ROLLOUT_EPOCHS
-}
 
 /// Most [`FusionConfig::gradient_shards`].
 pub const MAX_GRADIENT_SHARDS: usize = 256;
@@ -219,7 +213,6 @@ impl Default for FusionConfig {
             visited_labels: VisitedLabels::Method,
             rollout_steps: 0,
             rollout_rounds: DEFAULT_ROLLOUT_ROUNDS,
-            rollout_epochs: DEFAULT_ROLLOUT_EPOCHS,
         }
     }
 }
@@ -276,7 +269,6 @@ impl FusionConfig {
             ("max_epochs", self.max_epochs),
             ("batch_size", self.batch_size),
             ("rollout_rounds", self.rollout_rounds),
-            ("rollout_epochs", self.rollout_epochs),
         ] {
             if value == 0 {
                 return invalid(field, "must be at least 1, got 0".to_string());

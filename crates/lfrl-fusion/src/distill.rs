@@ -16,6 +16,7 @@ use crate::samples::{in_pool, stream_rng};
 const SHUFFLE_STREAM: u64 = 2;
 
 /// Training and held-out samples: scaled inputs and labels.
+#[derive(Clone, Copy)]
 pub(crate) struct Dataset<'a> {
     pub(crate) train_x: &'a [f32],
     pub(crate) train_y: &'a [f32],
@@ -24,6 +25,7 @@ pub(crate) struct Dataset<'a> {
     pub(crate) n_inputs: usize,
     pub(crate) n_actions: usize,
 }
+
 
 /// The network that trains: one [`FastMlp`] stepping on whole batches, or the one that steps
 /// and one worker per shard (whose gradients are computed on the current rayon pool).
@@ -150,6 +152,50 @@ impl Schedule<'_> {
     }
 }
 
+/// Rows a distillation gains in a round of [`Growth`]: scaled inputs and labels, training and
+/// held-out.
+#[derive(Default)]
+pub(crate) struct Grown {
+    pub(crate) train_x: Vec<f32>,
+    pub(crate) train_y: Vec<f32>,
+    pub(crate) val_x: Vec<f32>,
+    pub(crate) val_y: Vec<f32>,
+}
+
+impl Grown {
+    fn extend(&mut self, more: Grown) {
+        self.train_x.extend(more.train_x);
+        self.train_y.extend(more.train_y);
+        self.val_x.extend(more.val_x);
+        self.val_y.extend(more.val_y);
+    }
+
+    fn view(&self, n_inputs: usize, n_actions: usize) -> Dataset<'_> {
+        Dataset {
+            train_x: &self.train_x,
+            train_y: &self.train_y,
+            val_x: &self.val_x,
+            val_y: &self.val_y,
+            n_inputs,
+            n_actions,
+        }
+    }
+}
+
+/// Rounds that add rows to a distillation as it goes (the rollouts of
+/// [`FusionConfig::rollout_steps`]): after each epoch of `after_epochs`, `grow` gets the
+/// student and returns the rows to add.
+pub(crate) struct Growth<'g> {
+    /// The epochs (1-based, increasing) after which a round runs.
+    pub(crate) after_epochs: Vec<usize>,
+    /// One round: its index (from 0) and the student now.
+    pub(crate) grow: &'g mut dyn FnMut(usize, &MlpParams) -> Result<Grown, crate::Error>,
+}
+
+/// What [`distill`] reached: the parameters kept, the epochs run, the epoch kept (from 1) and
+/// its held-out fit.
+pub(crate) type Distilled = (MlpParams, usize, usize, FitReport);
+
 /// Formulas (6)/(7): the network `init` trained by Adam on the MSE to the labels (plus the
 /// policy-distillation term of [`FusionConfig::kl_weight`]), in shuffled mini-batches (split
 /// into [`FusionConfig::gradient_shards`] on `pool`), the learning rate following
@@ -157,15 +203,25 @@ impl Schedule<'_> {
 /// the epoch with the lowest held-out MSE (stopping early after [`FusionConfig::patience`]
 /// epochs without an improvement, when > 0). Returns them, the epochs run, the best epoch and
 /// its held-out fit. An epoch its observer's stop flag cut short is not measured (the best
-/// whole epoch's student is kept), unless it is the first.
+/// whole epoch's student is kept), unless it is the first. With `growth`, the rows of each of
+/// its rounds join the data after its epoch, and the best epoch is the best after the last
+/// round that ran (the held-out rows are others before it).
 pub(crate) fn distill(
     data: &Dataset,
     init: MlpParams,
     config: &FusionConfig,
     pool: &rayon::ThreadPool,
     observer: &mut dyn FusionObserver,
-) -> (MlpParams, usize, usize, FitReport) {
+    mut growth: Option<Growth>,
+) -> Result<Distilled, crate::Error> {
     let (n_inputs, n_actions) = (data.n_inputs, data.n_actions);
+    // The data, copied when rounds will add to it.
+    let mut owned = growth.as_ref().map(|_| Grown {
+        train_x: data.train_x.to_vec(),
+        train_y: data.train_y.to_vec(),
+        val_x: data.val_x.to_vec(),
+        val_y: data.val_y.to_vec(),
+    });
     let n_train = data.train_x.len() / n_inputs;
     let batch_size = config.batch_size.min(n_train);
     let loss_kind = if config.kl_weight > 0.0 {
@@ -190,8 +246,9 @@ pub(crate) fn distill(
     let stop = flag.as_deref();
     for epoch in 1..=config.max_epochs {
         epochs = epoch;
+        let data = owned.as_ref().map_or_else(|| *data, |o| o.view(n_inputs, n_actions));
         order.shuffle(&mut shuffle_rng);
-        let mut run = || train_epoch(&mut trainer, &schedule, (epoch, &mut step), data, (&order, stop), &mut batch);
+        let mut run = || train_epoch(&mut trainer, &schedule, (epoch, &mut step), &data, (&order, stop), &mut batch);
         // The sharded steps run on the pool, the whole epoch in one call (one hand-over to the
         // pool an epoch, not one a step); whole batches on the calling thread, as before.
         let loss_sum = if config.gradient_shards > 1 { pool.install(run) } else { run() };
@@ -202,7 +259,7 @@ pub(crate) fn distill(
         }
         let fit = measure_fit_in(Some(pool), trainer.network().params(), data.val_x, data.val_y);
         let val_mse = fit.mse;
-        observer.on_epoch(epoch, loss_sum / n_train as f64, val_mse);
+        observer.on_epoch(epoch, loss_sum / order.len() as f64, val_mse);
         observer.on_progress(epoch as u64);
         if val_mse < best.0 {
             best = (val_mse, trainer.network().params().clone(), epoch, Some(fit));
@@ -210,10 +267,20 @@ pub(crate) fn distill(
         if schedule.end_epoch(epoch, val_mse) || observer.stop_requested() || stopped {
             break;
         }
+        if let (Some(growth), Some(owned)) = (growth.as_mut(), owned.as_mut())
+            && let Some(round) = growth.after_epochs.iter().position(|&e| e == epoch)
+        {
+            owned.extend((growth.grow)(round, trainer.network().params())?);
+            order = (0..(owned.train_x.len() / n_inputs) as u32).collect();
+            // Held-out MSEs from here on are over more rows: only they compete.
+            best.0 = f64::INFINITY;
+            schedule.reference = (f64::INFINITY, epoch);
+        }
     }
     // No epoch improved on the start (a diverged fit): the start is kept, and measured here.
+    let data = owned.as_ref().map_or_else(|| *data, |o| o.view(n_inputs, n_actions));
     let fit = best.3.unwrap_or_else(|| measure_fit_in(Some(pool), &best.1, data.val_x, data.val_y));
-    (best.1, epochs, best.2, fit)
+    Ok((best.1, epochs, best.2, fit))
 }
 
 /// A batch's buffers and loss.

@@ -12,10 +12,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::confidence::{entropy_confidence, fused_label, sample_weights};
 use crate::config::{FusionConfig, Method, Normalization, Sampling, StudentInit, VisitedLabels};
-use crate::distill::{Dataset, distill, measure_fit_in};
+use crate::distill::{Dataset, Growth, distill, measure_fit_in};
 use crate::error::Error;
 use crate::kept_labels::KeptLabels;
-use crate::rollout::{refine, rollout_arenas};
+use crate::rollout::{Rollouts, rollout_arenas, rollout_round, round_epochs};
 use crate::samples::{generate_samples_in, in_pool, stream_rng};
 use crate::visited::{
     KeptStates, NO_OWNER, draw_visited, kept_states, label_by_owner, sample_counts, shuffle_rows_and_owners,
@@ -105,12 +105,10 @@ pub struct FusionReport {
     /// without rollouts).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub rollout_arenas: Vec<String>,
-    /// States the new model visited there and trained on, labelled by each arena's models.
+    /// States the new model visited there and trained on, labelled by each arena's models, in
+    /// all rounds.
     #[serde(default)]
     pub rollout_samples: usize,
-    /// Epochs trained after the rollouts, in all rounds.
-    #[serde(default)]
-    pub rollout_epochs: usize,
     /// One entry per input: the privates in order, then the shared model.
     pub inputs: Vec<InputReport>,
     /// Fit of the new model to the labels on the held-out samples.
@@ -228,12 +226,9 @@ pub fn fuse_with_threads(
 
     // Train the new shared model (formulas (6), (7)), or average parameters.
     let data = Dataset { train_x, train_y, val_x, val_y, n_inputs, n_actions };
-    let Student { params, epochs, best_epoch, init, fit } =
-        train_student(&inputs, &input_reports, &sizes, &data, config, &pool, observer);
-    // On-policy distillation: the student drives in the inputs' arenas, and learns their labels there.
-    let arenas = if config.rollout_steps > 0 { rollout_arenas(&inputs) } else { Vec::new() };
-    let (params, rollouts) = refine(&models, &arenas, params, &data, &obs, config, &pool, observer)?;
-    let fit = rollouts.fit.or(fit).unwrap_or_else(|| measure_fit_in(Some(&pool), &params, val_x, val_y));
+    let Student { params, epochs, best_epoch, init, fit, rollouts } =
+        train_student(&inputs, &input_reports, &sizes, &data, config, &pool, observer)?;
+    let fit = fit.unwrap_or_else(|| measure_fit_in(Some(&pool), &params, val_x, val_y)); // distillation's, or now
 
     // Record where it came from.
     let lineage = Lineage { generation, reward_scale, gamma, hidden: &hidden };
@@ -261,7 +256,6 @@ pub fn fuse_with_threads(
         init,
         rollout_arenas: rollouts.arenas,
         rollout_samples: rollouts.samples,
-        rollout_epochs: rollouts.epochs,
         inputs: input_reports,
         fit,
         seconds: started.elapsed().as_secs_f64(),
@@ -467,6 +461,8 @@ struct Student {
     init: String,
     /// Its held-out fit, when the distillation measured it.
     fit: Option<FitReport>,
+    /// Its rollouts ([`FusionConfig::rollout_steps`]).
+    rollouts: Rollouts,
 }
 
 /// Train the new shared model on the labels (formulas (6), (7)), or average parameters.
@@ -478,13 +474,14 @@ fn train_student(
     config: &FusionConfig,
     pool: &rayon::ThreadPool,
     observer: &mut dyn FusionObserver,
-) -> Student {
+) -> Result<Student, Error> {
     if config.method == Method::Fedavg {
         observer.on_stage("averaging", 1);
         let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
         let params = average_params(&models);
         observer.on_progress(1);
-        Student { params, epochs: 0, best_epoch: 0, init: "none".to_string(), fit: None }
+        let rollouts = Rollouts::default();
+        Ok(Student { params, epochs: 0, best_epoch: 0, init: "none".to_string(), fit: None, rollouts })
     } else {
         let first = inputs.iter().all(|(_, role)| *role != InputRole::Shared);
         let fits = |input: &FusionInput| input.model.extractor.is_none() && input.model.params.sizes() == sizes;
@@ -509,10 +506,23 @@ fn train_student(
             Some(teacher) => teacher.model.params.clone(),
             None => MlpParams::new_random(sizes, &mut stream_rng(config.seed, INIT_STREAM)),
         };
+        // On-policy distillation: rounds in which the student drives in the inputs' arenas and
+        // their labels there join its samples.
+        let arenas = if config.rollout_steps > 0 { rollout_arenas(inputs) } else { Vec::new() };
+        let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
+        let obs = &inputs[0].0.model.meta.obs;
+        let mut samples = 0;
+        let mut grow = |round: usize, student: &MlpParams| {
+            let grown = rollout_round(&models, &arenas, student, obs, config, pool, round)?;
+            samples += (grown.train_x.len() + grown.val_x.len()) / obs.n_inputs;
+            Ok(grown)
+        };
+        let growth = (!arenas.is_empty()).then(|| Growth { after_epochs: round_epochs(config), grow: &mut grow });
         observer.on_stage("distilling", config.max_epochs as u64);
-        let (params, epochs, best_epoch, fit) = distill(data, init, config, pool, observer);
+        let (params, epochs, best_epoch, fit) = distill(data, init, config, pool, observer, growth)?;
         let init = teacher.map_or_else(|| "random".to_string(), |t| t.name.clone());
-        Student { params, epochs, best_epoch, init, fit: Some(fit) }
+        let rollouts = Rollouts { arenas: arenas.iter().map(|a| a.spec.name.clone()).collect(), samples };
+        Ok(Student { params, epochs, best_epoch, init, fit: Some(fit), rollouts })
     }
 }
 

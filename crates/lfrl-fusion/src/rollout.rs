@@ -1,6 +1,6 @@
 //! On-policy distillation ([`FusionConfig::rollout_steps`]): the new shared model drives in
 //! the built-in arenas its inputs come from, the states it visits are labelled by each arena's
-//! own models, and it trains on them beside the samples. DAgger (Ross et al. 2011) with the
+//! own models, and they join its samples as it trains ([`round_epochs`]). DAgger (Ross et al. 2011) with the
 //! student's own policy: a student fitted on its teachers' states goes wrong where its small
 //! errors take it off them, and there it has no labels; the rollouts bring it the labels of the
 //! states its own mistakes lead to.
@@ -10,25 +10,22 @@
 //! the fusion's threads, each on its own, so the bytes do not depend on the thread count.
 
 use lfrl_rl::network::{ForwardScratch, MlpParams, forward, greedy_action};
-use lfrl_rl::{FitReport, InputRole, ModelFile, ObsScaler, ObsSpec};
+use lfrl_rl::{InputRole, ModelFile, ObsScaler, ObsSpec};
 use lfrl_sim::{ArenaSpec, Env, OBS_DIM, SimConfig};
 use rand::Rng;
 use rand::seq::SliceRandom;
 use rayon::prelude::*;
 
-use crate::config::{FusionConfig, LrSchedule};
-use crate::distill::{Dataset, distill};
+use crate::config::FusionConfig;
+use crate::distill::Grown;
 use crate::error::Error;
-use crate::fusion::{FusionInput, FusionObserver, label_samples, score_samples_in};
+use crate::fusion::{FusionInput, label_samples, score_samples_in};
 use crate::samples::stream_rng;
 
 /// RNG stream of the rollouts' episode seeds (see the module docs).
 pub const ROLLOUT_STREAM: u64 = 8 << 40;
 /// RNG stream that splits a round's rollout states into training and held-out ones.
 const ROLLOUT_SPLIT_STREAM: u64 = 9 << 40;
-/// The learning rate of the epochs after a round, as a share of [`FusionConfig::learning_rate`]:
-/// the student is already fitted, and a fresh Adam at the full rate would undo much of it.
-const ROLLOUT_LR_SHARE: f32 = 0.5;
 
 /// An arena the new model drives in and the inputs that label its states there.
 pub(crate) struct RolloutArena {
@@ -87,91 +84,72 @@ pub(crate) struct Rollouts {
     pub(crate) arenas: Vec<String>,
     /// States visited and labelled, over all rounds and arenas.
     pub(crate) samples: usize,
-    /// Epochs trained after the rounds, in all.
-    pub(crate) epochs: usize,
-    /// The held-out fit after the last round (on the samples' and the rollouts' held-out states).
-    pub(crate) fit: Option<FitReport>,
 }
 
-/// [`FusionConfig::rollout_rounds`] rounds: the student drives [`FusionConfig::rollout_steps`]
-/// steps in every arena of `arenas`, its states are labelled by the arena's teachers (by the
-/// fusion's method among them), a share [`FusionConfig::validation_fraction`] of them joins the
-/// held-out samples and the rest the training ones, and the student trains
-/// [`FusionConfig::rollout_epochs`] more epochs on all of them (a one-epoch warm-up, then a
-/// cosine from half the learning rate), keeping the epoch of the lowest held-out MSE.
+/// The epochs (1-based) after which the rounds of rollouts run: round `r` (from 1) of `R`
+/// after epoch `max_epochs x r / (R + 1)` (at least 1), so the rounds split the schedule evenly;
+/// rounds that would fall on one epoch run once.
+pub(crate) fn round_epochs(config: &FusionConfig) -> Vec<usize> {
+    let rounds = config.rollout_rounds;
+    let mut epochs: Vec<usize> = (1..=rounds).map(|r| (config.max_epochs * r / (rounds + 1)).max(1)).collect();
+    epochs.dedup();
+    epochs
+}
+
+/// One round of rollouts: `student` drives [`FusionConfig::rollout_steps`] steps in every
+/// arena of `arenas` (in parallel on `pool`), its states are labelled by the arena's teachers
+/// (by the fusion's method among them) and scaled, and a share
+/// [`FusionConfig::validation_fraction`] of each arena's is held out (a seeded draw).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn refine(
+pub(crate) fn rollout_round(
     inputs: &[&ModelFile],
     arenas: &[RolloutArena],
-    mut params: MlpParams,
-    data: &Dataset,
+    student: &MlpParams,
     obs: &ObsSpec,
     config: &FusionConfig,
     pool: &rayon::ThreadPool,
-    observer: &mut dyn FusionObserver,
-) -> Result<(MlpParams, Rollouts), Error> {
-    let mut report = Rollouts { arenas: arenas.iter().map(|a| a.spec.name.clone()).collect(), ..Rollouts::default() };
-    if config.rollout_steps == 0 || arenas.is_empty() {
-        return Ok((params, report));
-    }
+    round: usize,
+) -> Result<Grown, Error> {
     check_simulator_observation(obs)?;
-    let (n_inputs, n_actions) = (data.n_inputs, data.n_actions);
+    let (n_inputs, n_actions) = (obs.n_inputs, student.n_outputs());
     let scaler = ObsScaler::new(obs);
-    let (mut train_x, mut train_y) = (data.train_x.to_vec(), data.train_y.to_vec());
-    let (mut val_x, mut val_y) = (data.val_x.to_vec(), data.val_y.to_vec());
-    for round in 0..config.rollout_rounds {
-        observer.on_stage("rolling out", (config.rollout_steps * arenas.len()) as u64);
-        let student = &params;
-        let visited: Vec<Result<Vec<f32>, Error>> = pool.install(|| {
-            arenas
-                .par_iter()
-                .enumerate()
-                .map(|(a, arena)| {
-                    let stream = ROLLOUT_STREAM + ((round as u64) << 16) + a as u64;
-                    drive(student, &arena.spec, obs, config.rollout_steps, stream_rng(config.seed, stream))
-                })
-                .collect()
-        });
-        observer.on_progress((config.rollout_steps * arenas.len()) as u64);
-        for (arena, states) in arenas.iter().zip(visited) {
-            let states = states?;
-            let teachers: Vec<&ModelFile> = arena.teachers.iter().map(|&j| inputs[j]).collect();
-            let scores = score_samples_in(Some(pool), &teachers, &states, &mut |_| {});
-            let labels = pool.install(|| {
-                label_samples(&scores, teachers.len(), n_actions, config.method, config.normalization).labels
-            });
-            let mut scaled = vec![0.0f32; states.len()];
-            for (raw, out) in states.chunks_exact(n_inputs).zip(scaled.chunks_exact_mut(n_inputs)) {
-                scaler.scale(raw, out);
-            }
-            let n = states.len() / n_inputs;
-            let mut order: Vec<usize> = (0..n).collect();
-            order.shuffle(&mut stream_rng(config.seed, ROLLOUT_SPLIT_STREAM + ((round as u64) << 16)));
-            let n_val = ((n as f64 * f64::from(config.validation_fraction)).round() as usize).min(n);
-            for (rank, &i) in order.iter().enumerate() {
-                let (x, y) = if rank < n_val { (&mut val_x, &mut val_y) } else { (&mut train_x, &mut train_y) };
-                x.extend_from_slice(&scaled[i * n_inputs..][..n_inputs]);
-                y.extend_from_slice(&labels[i * n_actions..][..n_actions]);
-            }
-            report.samples += n;
+    let visited: Vec<Result<Vec<f32>, Error>> = pool.install(|| {
+        arenas
+            .par_iter()
+            .enumerate()
+            .map(|(a, arena)| {
+                let stream = ROLLOUT_STREAM + ((round as u64) << 16) + a as u64;
+                drive(student, &arena.spec, obs, config.rollout_steps, stream_rng(config.seed, stream))
+            })
+            .collect()
+    });
+    let mut grown = Grown::default();
+    for (a, (arena, states)) in arenas.iter().zip(visited).enumerate() {
+        let states = states?;
+        let teachers: Vec<&ModelFile> = arena.teachers.iter().map(|&j| inputs[j]).collect();
+        let scores = score_samples_in(Some(pool), &teachers, &states, &mut |_| {});
+        let labels = pool
+            .install(|| label_samples(&scores, teachers.len(), n_actions, config.method, config.normalization).labels);
+        let mut scaled = vec![0.0f32; states.len()];
+        for (raw, out) in states.chunks_exact(n_inputs).zip(scaled.chunks_exact_mut(n_inputs)) {
+            scaler.scale(raw, out);
         }
-        let epochs = FusionConfig {
-            max_epochs: config.rollout_epochs,
-            learning_rate: config.learning_rate * ROLLOUT_LR_SHARE,
-            lr_schedule: LrSchedule::Cosine,
-            warmup_epochs: 1,
-            patience: 0,
-            seed: config.seed.wrapping_add(round as u64 + 1),
-            ..config.clone()
-        };
-        let data = Dataset { train_x: &train_x, train_y: &train_y, val_x: &val_x, val_y: &val_y, n_inputs, n_actions };
-        observer.on_stage("distilling", epochs.max_epochs as u64);
-        let (refined, ran, _, fit) = distill(&data, params, &epochs, pool, observer);
-        params = refined;
-        report.epochs += ran;
-        report.fit = Some(fit);
+        let n = states.len() / n_inputs;
+        let mut order: Vec<usize> = (0..n).collect();
+        let stream = ROLLOUT_SPLIT_STREAM + ((round as u64) << 16) + a as u64;
+        order.shuffle(&mut stream_rng(config.seed, stream));
+        let n_val = ((n as f64 * f64::from(config.validation_fraction)).round() as usize).min(n);
+        for (rank, &i) in order.iter().enumerate() {
+            let (x, y) = if rank < n_val {
+                (&mut grown.val_x, &mut grown.val_y)
+            } else {
+                (&mut grown.train_x, &mut grown.train_y)
+            };
+            x.extend_from_slice(&scaled[i * n_inputs..][..n_inputs]);
+            y.extend_from_slice(&labels[i * n_actions..][..n_actions]);
+        }
     }
-    Ok((params, report))
+    Ok(grown)
 }
 
 /// The rollouts step the simulator, whose observation the inputs must share.

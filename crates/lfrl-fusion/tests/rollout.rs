@@ -77,12 +77,12 @@ fn rollouts_teach_the_student_its_teacher_s_actions_where_it_drives() {
     let plain = fuse(&inputs, None, &small(), &mut NoObserver).unwrap();
     assert_eq!(plain.report.rollout_samples, 0);
     assert!(plain.report.rollout_arenas.is_empty());
-    let config = FusionConfig { rollout_steps: 3000, rollout_rounds: 2, rollout_epochs: 10, ..small() };
+    let config = FusionConfig { rollout_steps: 3000, rollout_rounds: 2, ..small() };
     let rolled = fuse(&inputs, None, &config, &mut NoObserver).unwrap();
     let report = &rolled.report;
     assert_eq!(report.rollout_arenas, ["env1"]);
     assert_eq!(report.rollout_samples, 6000, "two rounds of 3000 steps in one arena");
-    assert_eq!(report.rollout_epochs, 20);
+    assert_eq!(report.epochs, 20, "the rounds take no epochs of their own");
     let before = agreement_where_it_drives(&plain.model, &teacher, "env1", 3000);
     let after = agreement_where_it_drives(&rolled.model, &teacher, "env1", 3000);
     eprintln!("agreement with the teacher where the student drives: {before:.3} -> {after:.3}");
@@ -125,7 +125,7 @@ fn shared_of(arenas: &[&str]) -> FusionInput {
 fn the_arenas_are_the_privates_then_the_shared_model_s_and_only_built_in_ones() {
     let privates = [input("a.st", private("env2", 1)), input("b.st", private("my-floor", 2))];
     let shared = shared_of(&["env1", "env2", "somewhere"]);
-    let config = FusionConfig { rollout_steps: 200, rollout_epochs: 2, ..small() };
+    let config = FusionConfig { rollout_steps: 200, ..small() };
     let outcome = fuse(&privates, Some(&shared), &config, &mut NoObserver).unwrap();
     assert_eq!(outcome.report.rollout_arenas, ["env2", "env1"], "no simulator for my-floor or somewhere");
     assert_eq!(outcome.report.rollout_samples, 400);
@@ -143,7 +143,6 @@ fn bad_rollout_settings_are_refused_naming_the_field() {
     let cases = [
         (FusionConfig { rollout_steps: 100, method: Method::Fedavg, ..small() }, "rollout_steps"),
         (FusionConfig { rollout_steps: 100, rollout_rounds: 0, ..small() }, "rollout_rounds"),
-        (FusionConfig { rollout_steps: 100, rollout_epochs: 0, ..small() }, "rollout_epochs"),
         (FusionConfig { rollout_steps: 20_000_000, ..small() }, "rollout_steps"),
     ];
     for (config, field) in cases {

@@ -82,6 +82,16 @@ pub struct FusionFlags {
     /// Let the learning rate fall to 0 on a cosine over --epochs (on with --recipe lfrl).
     #[arg(long)]
     pub cosine: bool,
+    /// On-policy distillation: after fitting, the new model drives this many steps in every
+    /// built-in arena its inputs come from, and trains on the states it visits there, labelled
+    /// by that arena's privates (or the shared model, for older arenas); 0: none [default:
+    /// ROLLOUT_LFRL with --recipe lfrl, 0 with --recipe paper].
+    #[arg(long, value_name = "N")]
+    pub rollout_steps: Option<usize>,
+    /// Rounds of --rollout-steps, each driving the model the round before made [default: ROUNDS_LFRL with
+    /// --recipe lfrl, 1 with --recipe paper].
+    #[arg(long, value_name = "N")]
+    pub rollout_rounds: Option<usize>,
     /// A JSON file with any other fusion settings: fields of the `fusion_config` entry that
     /// `lfrl inspect` shows in a shared model, e.g. a file holding {"kl_weight": 3} (see
     /// examples/fusion-best-fit.json); the flags win. In `lifelong` and `reproduce` its `seed`
@@ -153,6 +163,8 @@ impl FusionFlags {
         flags.set(self.learning_rate.is_some(), "learning_rate", "--learning-rate");
         flags.set(self.batch_size.is_some(), "batch_size", "--batch-size");
         flags.set(self.patience.is_some(), "patience", "--patience");
+        flags.set(self.rollout_steps.is_some(), "rollout_steps", "--rollout-steps");
+        flags.set(self.rollout_rounds.is_some(), "rollout_rounds", "--rollout-rounds");
         set(&mut config.samples, self.samples);
         set(&mut config.method, self.method);
         set(&mut config.sampling, self.sampling);
@@ -169,6 +181,8 @@ impl FusionFlags {
         set(&mut config.max_epochs, self.epochs);
         set(&mut config.batch_size, self.batch_size);
         set(&mut config.patience, self.patience);
+        set(&mut config.rollout_steps, self.rollout_steps);
+        set(&mut config.rollout_rounds, self.rollout_rounds);
         if self.hidden.is_some() {
             config.hidden = self.hidden.clone();
         }
@@ -260,6 +274,8 @@ mod tests {
             ("epochs", both(lfrl.max_epochs.to_string(), paper.max_epochs.to_string())),
             ("batch_size", format!("[default: {}]", d.batch_size)),
             ("patience", both(lfrl.patience.to_string(), paper.patience.to_string())),
+            ("rollout_steps", both(lfrl.rollout_steps.to_string(), paper.rollout_steps.to_string())),
+            ("rollout_rounds", both(lfrl.rollout_rounds.to_string(), paper.rollout_rounds.to_string())),
         ];
         for (id, want) in cases {
             assert!(help(id).contains(&want), "--{id}: {want} missing from {:?}", help(id));
