@@ -1,7 +1,9 @@
 //! `Sim`: one environment, stepped one action at a time.
 
+use lfrl_render::ArenaPicture;
 use lfrl_sim::Env;
-use numpy::PyArray1;
+use numpy::{PyArray1, PyArray3, PyArrayMethods};
+use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -67,6 +69,15 @@ impl Sim {
         let step = self.env.step(action);
         let obs = PyArray1::from_slice(py, self.env.observation());
         Ok((obs, f64::from(step.reward), step.terminated, step.truncated, info(py, &self.env, Some(&step))?))
+    }
+
+    /// A top-down picture of the arena with the robot, its scan and the goal now (the drawing
+    /// of `lfrl arenas --render`): an (height, width, 3) uint8 array, drawn with the GIL released.
+    fn render<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray3<u8>>> {
+        let picture = ArenaPicture::live(&self.env);
+        let (width, height) = picture.size();
+        let rgb = py.detach(|| picture.rgb()).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        PyArray1::from_vec(py, rgb).reshape([height as usize, width as usize, 3])
     }
 
     /// The arena's name.

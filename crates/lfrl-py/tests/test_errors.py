@@ -77,7 +77,7 @@ def test_the_rust_layer_refuses_what_the_python_layer_would():
         ({"step_limit": 0}, "step_limit must be at least 1"),
         ({"laser_range": 0.1}, "laser_range"),
         ({"laser_noise": -1.0}, "laser_noise_std"),
-        ({"render_mode": "rgb_array"}, "not supported yet"),
+        ({"render_mode": "human"}, "render_mode .human. is not supported: use None or .rgb_array."),
     ],
 )
 def test_bad_settings(kwargs, match):

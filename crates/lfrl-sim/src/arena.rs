@@ -55,6 +55,40 @@ pub enum Shape {
     },
 }
 
+impl Shape {
+    /// This shape (as the arena gives it at t = 0) with its centre moved to `centre` and turned by
+    /// `turn` rad about it (a rotating group turns its shapes with it).
+    pub fn moved(&self, centre: [f32; 2], turn: f32) -> Shape {
+        match self {
+            Shape::Circle { radius, .. } => Shape::Circle { centre, radius: *radius },
+            Shape::Box { size, angle, .. } => Shape::Box { centre, size: *size, angle: angle + turn },
+            Shape::Segment { from, to, thickness } => {
+                let half = [(to[0] - from[0]) / 2.0, (to[1] - from[1]) / 2.0];
+                let (sin, cos) = turn.sin_cos();
+                let half = [half[0] * cos - half[1] * sin, half[0] * sin + half[1] * cos];
+                Shape::Segment {
+                    from: [centre[0] - half[0], centre[1] - half[1]],
+                    to: [centre[0] + half[0], centre[1] + half[1]],
+                    thickness: *thickness,
+                }
+            }
+            Shape::Polygon { points } => {
+                let n = points.len().max(1) as f32;
+                let mean = points.iter().fold([0.0f32; 2], |acc, p| [acc[0] + p[0] / n, acc[1] + p[1] / n]);
+                let (sin, cos) = turn.sin_cos();
+                let points = points
+                    .iter()
+                    .map(|p| {
+                        let d = [p[0] - mean[0], p[1] - mean[1]];
+                        [centre[0] + d[0] * cos - d[1] * sin, centre[1] + d[0] * sin + d[1] * cos]
+                    })
+                    .collect();
+                Shape::Polygon { points }
+            }
+        }
+    }
+}
+
 /// `[x, y]`, refusing arrays of any other length (serde's `[f32; 2]` drops extra values).
 fn pair<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<[f32; 2], D::Error> {
     let values = Vec::<f32>::deserialize(deserializer)?;

@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
-use crate::arena::ArenaSpec;
+use crate::arena::{ArenaSpec, Motion, Shape};
 use crate::error::Error;
 use crate::geodesic::OccupancyGrid;
 use crate::goals::{GoalSampler, PreviousGoal};
@@ -409,6 +409,26 @@ impl Env {
     /// Centres of the moving obstacles' shapes now, m, in arena order (allocates).
     pub fn obstacle_positions(&self) -> Vec<[f32; 2]> {
         self.world.moving_positions()
+    }
+
+    /// The moving obstacles' shapes now, in arena order (their centres at
+    /// [`obstacle_positions`](Env::obstacle_positions), a rotating group's shapes turned with it;
+    /// allocates).
+    pub fn moving_shapes(&self) -> Vec<Shape> {
+        let time = f64::from(self.time());
+        let mut positions = self.obstacle_positions().into_iter();
+        let mut shapes = Vec::new();
+        for group in &self.arena.moving {
+            let turn = match group.motion {
+                Motion::Rotation { rate, .. } => (f64::from(rate) * time) as f32,
+                Motion::WaypointLoop { .. } => 0.0,
+            };
+            for shape in &group.shapes {
+                let Some(centre) = positions.next() else { return shapes };
+                shapes.push(shape.moved(centre, turn));
+            }
+        }
+        shapes
     }
 
     /// Every goal the arena's goal rule can draw (list points, or admissible grid points

@@ -51,7 +51,7 @@ pub use io::{
 pub use load::MAX_ARENA_FILE_BYTES;
 pub use robot::{
     ANGULAR_VELOCITIES, DT, LASER_MIN_RANGE, LASER_OFFSET_X, LINEAR_VELOCITY, N_ACTIONS, N_BEAMS, Pose, ROBOT_RADIUS,
-    wrap_angle,
+    beam_angle, wrap_angle,
 };
 pub use toml_error::describe_toml_error;
 

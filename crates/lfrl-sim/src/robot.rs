@@ -84,12 +84,18 @@ pub(crate) fn integrate_unicycle(pose: RobotPose, linear: f64, angular: f64, dt:
     }
 }
 
+/// Beam `index`'s angle in the laser's frame, rad: `index · 2π / (N_BEAMS - 1)` counter-clockwise
+/// from straight ahead (observation `index` is its range).
+pub fn beam_angle(index: usize) -> f64 {
+    index as f64 * TAU / (N_BEAMS - 1) as f64
+}
+
 /// (cos, sin) of every beam's angle in the robot frame: beam `i` at `i · 2π / (N_BEAMS - 1)`
 /// counter-clockwise from straight ahead, so the first and last beams both point forward.
 pub(crate) fn beam_directions() -> [[f64; 2]; N_BEAMS] {
     let mut directions = [[0.0; 2]; N_BEAMS];
     for (index, direction) in directions.iter_mut().enumerate() {
-        let angle = index as f64 * TAU / (N_BEAMS - 1) as f64;
+        let angle = beam_angle(index);
         *direction = [angle.cos(), angle.sin()];
     }
     directions

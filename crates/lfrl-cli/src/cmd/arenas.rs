@@ -6,7 +6,9 @@ use anyhow::{Context, Result};
 use lfrl_sim::{ArenaSpec, SimConfig};
 
 use crate::args::Json;
-use crate::plot::{self, Format, arena::ArenaPicture};
+use lfrl_render::ArenaPicture;
+
+use crate::plot::{self, Format};
 
 #[derive(clap::Args)]
 #[command(mut_arg("json", |arg| arg.help("Print the list as JSON").conflicts_with_all(["show", "render"])))]
@@ -47,7 +49,8 @@ fn job(args: &Args) -> Result<Job> {
         let format = Format::from_path("--out", &out)?;
         crate::output::check_writable("--out", &out)?;
         let arena = crate::inputs::load_arena(name)?;
-        let picture = ArenaPicture { arena: &arena, laser_range: f64::from(SimConfig::default().laser_range) };
+        let picture =
+            ArenaPicture { arena: &arena, laser_range: f64::from(SimConfig::default().laser_range), frame: None };
         let bytes = plot::render(&picture, format).with_context(|| format!("cannot draw arena {}", arena.name))?;
         return Ok(Job::Render { bytes, out });
     }

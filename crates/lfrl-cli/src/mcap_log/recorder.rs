@@ -2,7 +2,7 @@
 //! on a clock of simulated steps.
 
 use anyhow::Result;
-use lfrl_sim::{Env, LASER_OFFSET_X, Motion, N_BEAMS, ROBOT_RADIUS, Shape, Step};
+use lfrl_sim::{Env, LASER_OFFSET_X, Motion, N_BEAMS, ROBOT_RADIUS, Step};
 use serde_json::Value;
 
 use super::channels::Channels;
@@ -367,7 +367,7 @@ impl<S: Sink> Recorder<S> {
             for (i, shape) in moving.shapes.iter().enumerate() {
                 let Some(&[cx, cy]) = positions.get(index) else { break };
                 index += 1;
-                let moved = moved_shape(shape, [cx, cy], turn as f32);
+                let moved = shape.moved([cx, cy], turn as f32);
                 let color = Color { r: 0.9, g: 0.5, b: 0.1, a: 1.0 };
                 write_shape_entity(entities, timestamp, EntityId::Moving(group, i), &moved, color);
                 entities.push(b',');
@@ -526,38 +526,6 @@ fn goal_entity_after_timestamp(goal: [f32; 2]) -> Vec<u8> {
     let mut text = Vec::new();
     write_json(&mut text, &entity);
     entity_after_timestamp(&text)
-}
-
-/// `shape` (as the arena gives it at t = 0) with its centre moved to `centre` and turned by
-/// `turn` rad about it (a rotating group turns its shapes with it).
-fn moved_shape(shape: &Shape, centre: [f32; 2], turn: f32) -> Shape {
-    match shape {
-        Shape::Circle { radius, .. } => Shape::Circle { centre, radius: *radius },
-        Shape::Box { size, angle, .. } => Shape::Box { centre, size: *size, angle: angle + turn },
-        Shape::Segment { from, to, thickness } => {
-            let half = [(to[0] - from[0]) / 2.0, (to[1] - from[1]) / 2.0];
-            let (sin, cos) = turn.sin_cos();
-            let half = [half[0] * cos - half[1] * sin, half[0] * sin + half[1] * cos];
-            Shape::Segment {
-                from: [centre[0] - half[0], centre[1] - half[1]],
-                to: [centre[0] + half[0], centre[1] + half[1]],
-                thickness: *thickness,
-            }
-        }
-        Shape::Polygon { points } => {
-            let n = points.len().max(1) as f32;
-            let mean = points.iter().fold([0.0f32; 2], |acc, p| [acc[0] + p[0] / n, acc[1] + p[1] / n]);
-            let (sin, cos) = turn.sin_cos();
-            let points = points
-                .iter()
-                .map(|p| {
-                    let d = [p[0] - mean[0], p[1] - mean[1]];
-                    [centre[0] + d[0] * cos - d[1] * sin, centre[1] + d[0] * sin + d[1] * cos]
-                })
-                .collect();
-            Shape::Polygon { points }
-        }
-    }
 }
 
 #[cfg(test)]

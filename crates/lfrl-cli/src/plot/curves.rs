@@ -525,7 +525,7 @@ mod tests {
 
     #[test]
     fn a_long_legend_wraps_onto_rows_within_the_width_and_the_picture_grows_by_them() {
-        super::super::register_fonts();
+        lfrl_render::register_fonts();
         let panel = || Panel { arena: "env1".into(), requirement: Some(1.0), budget: 100 };
         let picture = |n: usize| CurvesPicture {
             approaches: (0..n)

@@ -2,38 +2,23 @@
 //! curves ([`curves`]) and Table 1's steps to the requirement ([`table`]), in one chart style
 //! ([`style`]); the experiments' pictures are built in [`experiments`]. Every picture is drawn
 //! into memory through one generic function, so PNG and SVG show the same thing; text uses the
-//! bundled DejaVu Sans (`assets/DejaVuSans.ttf`), so a picture looks the same on a machine
-//! without system fonts.
+//! DejaVu Sans that lfrl-render bundles (`lfrl_render::register_fonts`), so a picture looks the
+//! same on a machine without system fonts. The arena's drawing is lfrl-render's.
 
 use std::path::Path;
-use std::sync::Once;
 
 use anyhow::{Result, anyhow, bail};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
 pub use self::style::{PALETTE, text};
+/// The one chart style of every picture (lfrl-render's, which draws the arenas).
+pub use lfrl_render::style;
 
 pub mod arena;
 pub mod curves;
 pub mod experiments;
-pub mod style;
 pub mod table;
-
-use self::style::FONT;
-
-/// DejaVu Sans 2.37 (Debian `fonts-dejavu-core`; licence in `assets/DejaVuSans-LICENSE`).
-static DEJAVU_SANS: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
-
-/// Register the bundled font under [`FONT`] (once per process).
-fn register_fonts() {
-    static ONCE: Once = Once::new();
-    ONCE.call_once(|| {
-        if plotters::style::register_font(FONT, FontStyle::Normal, DEJAVU_SANS).is_err() {
-            panic!("the bundled DejaVuSans.ttf is a valid font");
-        }
-    });
-}
 
 /// A picture file's format, from its extension.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -67,7 +52,7 @@ pub trait Picture {
 
 /// Draw `picture` into memory as a `format` file's bytes.
 pub fn render(picture: &impl Picture, format: Format) -> Result<Vec<u8>> {
-    register_fonts();
+    lfrl_render::register_fonts();
     let (width, height) = picture.size();
     match format {
         Format::Png => {
@@ -136,7 +121,7 @@ mod tests {
 
     #[test]
     fn a_title_too_wide_for_the_picture_shrinks_to_fit() {
-        register_fonts();
+        lfrl_render::register_fonts();
         assert_eq!(fitting_size("Table 1", 22, 1200), 22);
         let long = "Lifelong learning (Fig. 6): episode return against environment steps, 3 seeds (partial: stopped by \
                     a signal after 12 of 14 rounds)";

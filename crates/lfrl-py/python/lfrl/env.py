@@ -29,22 +29,26 @@ class LfrlEnv(gym.Env):
     the RNG stream and keeps the goal (ROBOTIS' reset). The first ``reset()`` without a seed uses
     the constructor's ``seed``, or a random one when that is None.
 
+    ``render_mode="rgb_array"``: ``render()`` returns a top-down picture of the arena, the robot,
+    its 24 beams and the current goal as a ``(840, 1040, 3)`` uint8 array (the drawing of ``lfrl
+    arenas --render``, with the episode's state on it).
+
     Keywords are the simulator settings of ``lfrl train``'s ``[sim]``: ``laser_range`` (m),
     ``laser_noise`` (the noise's standard deviation, m), ``step_limit``, ``end_at_goal``,
     ``random_first_goal``.
     """
 
-    metadata = {"render_modes": [], "render_fps": 5}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
 
     def __init__(self, arena="env2", *, seed=None, render_mode=None, **sim):
-        if render_mode is not None:
-            raise ValueError(f"render_mode {render_mode!r} is not supported yet (no render modes so far)")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r} is not supported: use None or 'rgb_array'")
         if not isinstance(arena, str):
             arena = str(arena)  # a pathlib.Path
         self._seed = checked_seed(seed)
         self._sim = _lfrl.Sim(arena, **sim)
         self._seeded = False
-        self.render_mode = None
+        self.render_mode = render_mode
         self.arena = self._sim.arena_name
         self.observation_space = observation_space(self._sim.laser_range)
         self.action_space = spaces.Discrete(_lfrl.N_ACTIONS)
@@ -64,6 +68,14 @@ class LfrlEnv(gym.Env):
 
     def step(self, action):
         return self._sim.step(action)
+
+    def render(self):
+        """The frame now as an ``(840, 1040, 3)`` uint8 array with ``render_mode="rgb_array"``;
+        None (with Gymnasium's warning) without a render mode."""
+        if self.render_mode is None:
+            gym.logger.warn("render() was called without a render mode: make the environment with render_mode='rgb_array'")
+            return None
+        return self._sim.render()
 
 
 def make(arena="env2", *, seed=None, **kwargs):
