@@ -3,7 +3,9 @@
 //!
 //! - `Sim`: one [`Env`], stepped one action at a time (`lfrl.LfrlEnv`);
 //! - `VecSim`: N of them, stepped in one call on a rayon pool with the GIL released, numpy
-//!   arrays in and out, autoreset in Gymnasium 1.x's next-step mode (`lfrl.VectorEnv`).
+//!   arrays in and out, autoreset in Gymnasium 1.x's next-step mode (`lfrl.VectorEnv`);
+//! - `read_model` / `write_model`: model files through `lfrl_rl::ModelFile` (`lfrl.load_model`,
+//!   `lfrl.save_model`).
 //!
 //! Bad input (an unknown arena, an action outside 0..4, a wrong shape) raises a Python
 //! exception before anything is stepped; `Env::step`'s panic on a bad action is never reached.
@@ -14,6 +16,7 @@ use lfrl_sim::{ArenaSpec, Env, Error, N_ACTIONS, N_BEAMS, OBS_DIM, SimConfig};
 use pyo3::exceptions::{PyOSError, PyValueError};
 use pyo3::prelude::*;
 
+mod models;
 mod sim;
 mod vector;
 
@@ -83,6 +86,8 @@ fn _lfrl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<sim::Sim>()?;
     m.add_class::<vector::VecSim>()?;
     m.add_function(wrap_pyfunction!(observation_bounds, m)?)?;
+    m.add_function(wrap_pyfunction!(models::read_model, m)?)?;
+    m.add_function(wrap_pyfunction!(models::write_model, m)?)?;
     m.add("ARENAS", ArenaSpec::builtin_names().to_vec())?;
     m.add("OBS_DIM", OBS_DIM)?;
     m.add("N_ACTIONS", N_ACTIONS)?;

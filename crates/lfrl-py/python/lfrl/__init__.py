@@ -8,15 +8,31 @@
 - ``lfrl.VectorEnv("env2", num_envs=64, seed=0)``: N environments stepped in one call in Rust,
   a Gymnasium ``VectorEnv`` with next-step autoreset.
 
+- ``lfrl.load_model(path)`` / ``lfrl.save_model(model, path)``: model files as torch modules
+  (or numpy, without torch), read and written by the same Rust code as the CLI.
+
 Observations are the raw 28 values ``lfrl rollout`` prints (24 laser ranges, heading, goal
 distance, minimum range, its index); a model file's ``input_scale`` scales them for its network.
 """
 
 from lfrl._lfrl import ARENAS, DT, N_ACTIONS, OBS_DIM
 from lfrl.env import LfrlEnv, make
+from lfrl.models import NumpyModel, load_model, save_model
 from lfrl.registration import register_envs
 from lfrl.vector import VectorEnv
 
-__all__ = ["ARENAS", "DT", "N_ACTIONS", "OBS_DIM", "LfrlEnv", "VectorEnv", "make", "register_envs"]
+__all__ = [
+    "ARENAS",
+    "DT",
+    "N_ACTIONS",
+    "OBS_DIM",
+    "LfrlEnv",
+    "NumpyModel",
+    "VectorEnv",
+    "load_model",
+    "make",
+    "register_envs",
+    "save_model",
+]
 
 register_envs()
