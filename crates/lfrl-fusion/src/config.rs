@@ -142,7 +142,6 @@ fn is_default_rollout_rounds(value: &usize) -> bool {
     *value == DEFAULT_ROLLOUT_ROUNDS
 }
 
-
 /// Most [`FusionConfig::gradient_shards`].
 pub const MAX_GRADIENT_SHARDS: usize = 256;
 /// [`FusionConfig::plateau_factor`] by default: halve the rate.
@@ -265,11 +264,9 @@ impl FusionConfig {
         if self.rollout_steps > 0 && self.method == Method::Fedavg {
             return invalid("rollout_steps", "needs a method that distills, got fedavg".to_string());
         }
-        for (field, value) in [
-            ("max_epochs", self.max_epochs),
-            ("batch_size", self.batch_size),
-            ("rollout_rounds", self.rollout_rounds),
-        ] {
+        for (field, value) in
+            [("max_epochs", self.max_epochs), ("batch_size", self.batch_size), ("rollout_rounds", self.rollout_rounds)]
+        {
             if value == 0 {
                 return invalid(field, "must be at least 1, got 0".to_string());
             }

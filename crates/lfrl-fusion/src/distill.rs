@@ -26,7 +26,6 @@ pub(crate) struct Dataset<'a> {
     pub(crate) n_actions: usize,
 }
 
-
 /// The network that trains: one [`FastMlp`] stepping on whole batches, or the one that steps
 /// and one worker per shard (whose gradients are computed on the current rayon pool).
 enum Trainer {

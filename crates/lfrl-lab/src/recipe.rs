@@ -82,7 +82,9 @@ impl Recipe {
             // better prior for env2 than a student fitted to it ("Knowledge that carries"). The
             // policy-distillation term at weight 3 beside the MSE keeps each arena's greedy
             // actions: over seeds 1-10 a better memory (env3) and better test priors (Table 1)
-            // ("The third round").
+            // ("The third round"). Two rounds of on-policy distillation: the student drives
+            // 5,000 steps in each of its inputs' arenas and learns their labels where it goes,
+            // which keeps env3 and the test arenas ("The fifth round").
             Recipe::Lfrl => FusionConfig {
                 init: StudentInit::FirstTeacher,
                 kl_weight: 3.0,
@@ -94,6 +96,8 @@ impl Recipe {
                 lr_schedule: LrSchedule::Cosine,
                 max_epochs: 55,
                 patience: 0,
+                rollout_steps: 5_000,
+                rollout_rounds: 2,
                 ..FusionConfig::default()
             },
         }

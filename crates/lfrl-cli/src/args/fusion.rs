@@ -82,14 +82,14 @@ pub struct FusionFlags {
     /// Let the learning rate fall to 0 on a cosine over --epochs (on with --recipe lfrl).
     #[arg(long)]
     pub cosine: bool,
-    /// On-policy distillation: after fitting, the new model drives this many steps in every
+    /// On-policy distillation: in each round the new model drives this many steps in every
     /// built-in arena its inputs come from, and trains on the states it visits there, labelled
-    /// by that arena's privates (or the shared model, for older arenas); 0: none [default:
-    /// ROLLOUT_LFRL with --recipe lfrl, 0 with --recipe paper].
+    /// by that arena's privates (or the shared model, for older arenas), for the epochs that
+    /// remain; 0: none [default: 5000 with --recipe lfrl, 0 with --recipe paper].
     #[arg(long, value_name = "N")]
     pub rollout_steps: Option<usize>,
-    /// Rounds of --rollout-steps, each driving the model the round before made [default: ROUNDS_LFRL with
-    /// --recipe lfrl, 1 with --recipe paper].
+    /// Rounds of --rollout-steps, spread evenly over --epochs, each driving the model of the
+    /// moment [default: 2 with --recipe lfrl, 1 with --recipe paper].
     #[arg(long, value_name = "N")]
     pub rollout_rounds: Option<usize>,
     /// A JSON file with any other fusion settings: fields of the `fusion_config` entry that
@@ -181,6 +181,10 @@ impl FusionFlags {
         set(&mut config.max_epochs, self.epochs);
         set(&mut config.batch_size, self.batch_size);
         set(&mut config.patience, self.patience);
+        if config.method == Method::Fedavg && self.rollout_steps.is_none() {
+            // The recipe's rollouts need a distillation, which fedavg has none of.
+            config.rollout_steps = 0;
+        }
         set(&mut config.rollout_steps, self.rollout_steps);
         set(&mut config.rollout_rounds, self.rollout_rounds);
         if self.hidden.is_some() {

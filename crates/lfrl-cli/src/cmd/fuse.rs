@@ -317,5 +317,12 @@ fn print_summary(report: &FusionReport, out: &Path) {
             report.visited_samples, report.states_kept
         );
     }
+    if report.rollout_samples > 0 {
+        println!(
+            "on-policy: the new model drove in {} and trained on the {} states it visited there",
+            report.rollout_arenas.join(", "),
+            report.rollout_samples
+        );
+    }
     println!("wrote {} (generation {}) in {:.1} s", out.display(), report.generation, report.seconds);
 }
