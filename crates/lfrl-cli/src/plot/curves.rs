@@ -411,6 +411,12 @@ impl CurvesPicture<'_> {
             chart
                 .draw_series(LineSeries::new(bands.iter().map(|b| (b.step, b.mean)), approach.colour.stroke_width(2)))
                 .map_err(drawing)?;
+            // A line of one point draws nothing: a dot shows it.
+            if let [only] = bands.as_slice() {
+                chart
+                    .draw_series(std::iter::once(Circle::new((only.step, only.mean), 4, approach.colour.filled())))
+                    .map_err(drawing)?;
+            }
         }
         if self.not_run(index) {
             let centre = plotters::style::text_anchor::Pos::new(
