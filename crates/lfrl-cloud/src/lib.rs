@@ -39,6 +39,11 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 //!
+//! A robot's uploads and downloads, as `lfrl upload` / `lfrl download` and Python's
+//! `lfrl.upload` / `lfrl.download` make them (every file checked before anything is written;
+//! the generation looked up with a clear error), are [`PrivateUpload::read`], [`plan_upload`]
+//! and [`download_generation`], with errors of [`TransferError`].
+//!
 //! The cloud step of the paper's Algorithm 1 is [`evolve`]: fuse every pending private onto the
 //! latest generation and publish the next. [`evaluate_generation`] evaluates a generation and
 //! [`Store::put_evaluation`] keeps the result beside it. The paper's experiments, run through
@@ -124,6 +129,11 @@ pub use crate::store::{
     CONNECT_TIMEOUT, MAX_RETRIES, OPERATION_TIMEOUT, ObjectInfo, OpenOptions, PutOutcome, REQUEST_TIMEOUT, Requests,
     S3Settings, Store, StoreSpec,
 };
+pub use crate::transfer::{
+    Fetched, Generation, MAX_ROBOT_CHARS, PrivateUpload, TransferError, UploadPlan, UploadRecord, Wording,
+    check_lasting, download_generation, download_generation_hinted, parse_generation, parse_robot, plan_upload,
+    set_robot,
+};
 
 mod books;
 mod error;
@@ -135,3 +145,4 @@ mod lineage;
 mod models;
 mod state;
 mod store;
+mod transfer;

@@ -6,6 +6,8 @@
 //!   arrays in and out, autoreset in Gymnasium 1.x's next-step mode (`lfrl.VectorEnv`);
 //! - `read_model` / `write_model`: model files through `lfrl_rl::ModelFile` (`lfrl.load_model`,
 //!   `lfrl.save_model`).
+//! - `upload` / `download`: the store through `lfrl_cloud`, the code of `lfrl upload` and
+//!   `lfrl download` (`lfrl.upload`, `lfrl.download`), with the GIL released during store I/O.
 //!
 //! Bad input (an unknown arena, an action outside 0..4, a wrong shape) raises a Python
 //! exception before anything is stepped; `Env::step`'s panic on a bad action is never reached.
@@ -18,6 +20,7 @@ use pyo3::prelude::*;
 
 mod models;
 mod sim;
+mod store;
 mod vector;
 
 /// A simulator error as a Python exception: `OSError` when a file could not be read,
@@ -88,6 +91,9 @@ fn _lfrl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(observation_bounds, m)?)?;
     m.add_function(wrap_pyfunction!(models::read_model, m)?)?;
     m.add_function(wrap_pyfunction!(models::write_model, m)?)?;
+    m.add_function(wrap_pyfunction!(store::upload, m)?)?;
+    m.add_function(wrap_pyfunction!(store::download, m)?)?;
+    m.add("StoreError", m.py().get_type::<store::StoreError>())?;
     m.add("ARENAS", ArenaSpec::builtin_names().to_vec())?;
     m.add("OBS_DIM", OBS_DIM)?;
     m.add("N_ACTIONS", N_ACTIONS)?;

@@ -3,10 +3,9 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use lfrl_cloud::Store;
+use lfrl_cloud::{Generation, Store, Wording};
 
 use crate::args::{Json, ModelOut};
-use crate::store_input::{Generation, fetch_generation};
 
 #[derive(clap::Args)]
 #[command(mut_arg("json", |arg| arg.help("Print one JSON object: store, generation, key, sha256, out")))]
@@ -17,7 +16,7 @@ pub struct Args {
     #[arg(long, value_name = "URL")]
     store: String,
     /// Which shared model: `latest` or a generation number (1 is 1G).
-    #[arg(long, value_name = "N|latest", default_value = "latest", value_parser = crate::store_input::parse_generation)]
+    #[arg(long, value_name = "N|latest", default_value = "latest", value_parser = lfrl_cloud::parse_generation)]
     generation: Generation,
     #[command(flatten)]
     out: ModelOut,
@@ -48,7 +47,7 @@ impl Job {
     /// Read the generation (checked: it loads and is that generation's shared model) and write
     /// its bytes as stored, atomically.
     fn run(self) -> Result<()> {
-        let fetched = fetch_generation(&self.store, self.generation, "--generation latest")?;
+        let fetched = lfrl_cloud::download_generation(&self.store, self.generation, Wording::CLI)?;
         crate::output::write_atomic(&self.out, &fetched.bytes)?;
         let sha256 = fetched.model.tensor_sha256();
         if self.json {
