@@ -145,3 +145,55 @@ def test_s3_credentials_are_never_printed(privates, monkeypatch):
         lfrl.upload(privates / "a.st", "s3://bucket/prefix")
     assert "s3://bucket/prefix" in str(error.value)
     assert "s3cr3t" not in str(error.value) and "AKIDEXAMPLE" not in str(error.value)
+
+
+@pytest.fixture
+def moto_s3(monkeypatch):
+    """A moto S3 server on 127.0.0.1 at a free port with a bucket `fleet`, and the AWS_*
+    variables that reach it; the server is stopped afterwards."""
+    import shutil
+    import socket
+    import time
+    import urllib.request
+
+    moto = shutil.which("moto_server")
+    # Fail, not skip: .ci/run installs moto and puts its scripts folder on PATH.
+    assert moto, 'moto_server is not on PATH: python3 -m pip install "moto[server]"'
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    server = subprocess.Popen([moto, "-H", "127.0.0.1", "-p", str(port)], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    try:
+        endpoint = f"http://127.0.0.1:{port}"
+        for _ in range(600):
+            try:
+                urllib.request.urlopen(urllib.request.Request(f"{endpoint}/fleet", method="PUT"), timeout=1)
+                break
+            except OSError:
+                assert server.poll() is None, "moto_server exited"
+                time.sleep(0.1)
+        else:
+            raise AssertionError("moto_server did not answer within 60 s")
+        for name, value in [("AWS_ACCESS_KEY_ID", "AKIALFRLTESTKEY00001"),
+                            ("AWS_SECRET_ACCESS_KEY", "lfrl-test-secret-do-not-print"),
+                            ("AWS_REGION", "us-east-1"), ("AWS_ENDPOINT_URL", endpoint), ("AWS_ALLOW_HTTP", "true")]:
+            monkeypatch.setenv(name, value)
+        yield "s3://fleet/lab"
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+
+
+def test_an_s3_store_goes_through_the_same_code(lfrl_bin, privates, moto_s3, tmp_path):
+    uploads = lfrl.upload([privates / "a.st", privates / "b.st"], moto_s3, robot="tb3-s3")
+    assert [u["new"] for u in uploads] == [True, True] and uploads[0]["store"] == moto_s3
+    cli = json.loads(run(lfrl_bin, "upload", privates / "a.st", "--store", moto_s3, "--json"))
+    assert cli["uploads"][0]["key"] == uploads[0]["key"] and not cli["uploads"][0]["new"]
+    run(lfrl_bin, "cloud", "evolve", "--store", moto_s3, "--recipe", "paper", "--samples", 2000, "--epochs", 5)
+    got = lfrl.download(moto_s3, out=tmp_path / "py.st")
+    run(lfrl_bin, "download", "--store", moto_s3, "--out", tmp_path / "cli.st")
+    assert got["generation"] == 1 and (tmp_path / "py.st").read_bytes() == (tmp_path / "cli.st").read_bytes()
+    with pytest.raises(lfrl.StoreError) as error:
+        lfrl.download(moto_s3, 2, tmp_path / "two.st")
+    assert "has no generation 2" in str(error.value) and "do-not-print" not in str(error.value)
