@@ -3,6 +3,7 @@ rollout --model` prints them, round trips, files the CLI takes, clear errors."""
 
 import json
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -69,8 +70,9 @@ def test_load_model_reads_the_metadata_and_kept_states(models):
     assert shared.states.shape == (100, 28)
 
 
-@pytest.mark.skipif(HAS_TORCH, reason="torch is installed: the default backend is torch")
-def test_without_torch_the_default_backend_is_numpy_and_torch_says_why(models):
+def test_without_torch_the_default_backend_is_numpy_and_torch_says_why(models, monkeypatch):
+    # Runs with torch installed too: `import torch` then fails as it does without it.
+    monkeypatch.setitem(sys.modules, "torch", None)
     assert isinstance(lfrl.load_model(models / "a.st"), lfrl.NumpyModel)
     with pytest.raises(ImportError, match="backend='torch' needs PyTorch"):
         lfrl.load_model(models / "a.st", backend="torch")
