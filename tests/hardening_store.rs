@@ -87,7 +87,13 @@ fn item_07_the_store_s_spec_is_fixed_once_and_another_is_refused_before_training
     assert_eq!(outputs.iter().filter(|o| o.status.success()).count(), 1, "one upload wins the store's spec");
     let loser = outputs.iter().find(|o| !o.status.success()).unwrap();
     let stderr = String::from_utf8_lossy(&loser.stderr);
-    assert!(stderr.contains("differ from the store's") && stderr.contains("store.json has"), "{stderr}");
+    // The loser names what it was checked against: the winner's `store.json`, or, when the
+    // winner's whole upload ended before the loser's first check, the winner's private.
+    let against_private = stderr.contains("privates/") && stderr.contains(".st has");
+    assert!(
+        stderr.contains("differ from the store's") && (stderr.contains("store.json has") || against_private),
+        "{stderr}"
+    );
 
     // `cloud init` fixes the spec of an empty store; train --upload of another spec is refused
     // before step 0 (no run folder, no model).
