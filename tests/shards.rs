@@ -131,6 +131,8 @@ fn raw_get(store: &Store, key: &str) -> Vec<u8> {
         Key::lineage(generation).unwrap()
     } else if key == "results/lifelong.json" {
         Key::loop_results()
+    } else if key == "results/lifelong-claim.json" {
+        Key::loop_claim()
     } else if let Some(index) = key.strip_prefix("results/test-").and_then(|k| k.strip_suffix(".json")) {
         Key::test_results(index.parse().unwrap())
     } else if let Some(index) = key.strip_prefix("results/transfer-").and_then(|k| k.strip_suffix(".json")) {

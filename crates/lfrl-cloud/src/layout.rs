@@ -13,6 +13,8 @@ pub const STORE_VERSION: u32 = 1;
 
 /// Name of a seed's lifelong loop record in `results/` ([`Key::loop_results`]).
 pub const LOOP_RESULTS: &str = "lifelong.json";
+/// Name of the claim a lifelong loop writes in `results/` before it starts ([`Key::loop_claim`]).
+pub const LOOP_CLAIM: &str = "lifelong-claim.json";
 
 /// Digits of a shared model's key: `shared/000001.st` is generation 1. Larger generations
 /// take more digits (`shared/1000000.st`).
@@ -122,6 +124,12 @@ impl Key {
     /// `results/lifelong.json`, the record of a seed's lifelong loop, written when it ended.
     pub fn loop_results() -> Key {
         Key(format!("{}/{LOOP_RESULTS}", Area::Results.prefix()))
+    }
+
+    /// `results/lifelong-claim.json`, written create-only by a lifelong loop before its first
+    /// upload: of two loops started on one store at once, only the one that wrote it goes on.
+    pub fn loop_claim() -> Key {
+        Key(format!("{}/{LOOP_CLAIM}", Area::Results.prefix()))
     }
 
     /// `results/test-<NNNNNN>.json`, the record of test run `index` (0-based, of the
@@ -239,13 +247,13 @@ pub fn is_layout_key(key: &str) -> bool {
         || is_results_key(key)
 }
 
-/// Whether `key` is a key of `results/` as [`Key::loop_results`], [`Key::test_results`],
+/// Whether `key` is a key of `results/` as [`Key::loop_results`], [`Key::loop_claim`], [`Key::test_results`],
 /// [`Key::transfer_results`] and [`Key::results_model`] write them.
 pub fn is_results_key(key: &str) -> bool {
     let Some(name) = key.strip_prefix(Area::Results.prefix()).and_then(|k| k.strip_prefix('/')) else {
         return false;
     };
-    if name == LOOP_RESULTS {
+    if name == LOOP_RESULTS || name == LOOP_CLAIM {
         return true;
     }
     if let Some(index) = name.strip_prefix("test-").and_then(|n| n.strip_suffix(".json")) {

@@ -315,7 +315,35 @@ fn round_runs(plan: &Plan, chains: &[Chain], arena: &ArenaSpec) -> Result<Vec<Ru
 fn empty_store(url: &str) -> Result<Store> {
     let store = Store::open_or_create(url)?;
     refuse_used(&store)?;
+    claim(&store)?;
     Ok(store)
+}
+
+/// Write the store's [`Key::loop_claim`], create-only: of two loops started on one store at
+/// once, the one that did not write it stops here, before it uploads anything.
+fn claim(store: &Store) -> Result<()> {
+    let started = chrono::Utc::now();
+    let claim = serde_json::json!({
+        "format": "lfrl-loop-claim",
+        "pid": std::process::id(),
+        "started": started.to_rfc3339_opts(chrono::SecondsFormat::Nanos, true),
+    });
+    let bytes = claim.to_string().into_bytes();
+    if store.put_create(&Key::loop_claim(), bytes.clone())? == lfrl_cloud::PutOutcome::Created {
+        return Ok(());
+    }
+    // A create retried after its answer was lost reports the object it wrote itself as there.
+    let stored = store.get(&Key::loop_claim(), 4096).unwrap_or_default();
+    if stored == bytes {
+        return Ok(());
+    }
+    Err(Error::Experiment(format!(
+        "store {} was claimed by another lifelong loop as this one started ({}: {}); one seed's store takes one \
+         loop at a time",
+        store.url(),
+        Key::loop_claim(),
+        String::from_utf8_lossy(&stored)
+    )))
 }
 
 /// Check, without creating anything, that `url` is a store [`run`] can start from: absent (a
@@ -337,6 +365,13 @@ pub(crate) fn refuse_used(store: &Store) -> Result<()> {
              an empty store",
             store.url(),
             state.privates.len()
+        )));
+    }
+    if crate::shards::has(store, &Key::loop_claim())? {
+        return Err(Error::Experiment(format!(
+            "store {} holds {}: a lifelong loop started there; a lifelong experiment starts from an empty store",
+            store.url(),
+            Key::loop_claim()
         )));
     }
     Ok(())
