@@ -63,10 +63,26 @@ fn add_kl_gradient(
     grad: &mut [f32],
 ) {
     let factor = weight / (temperature * rows as f32);
+    // Each exponential once, kept on the stack for the usual few actions (the same values,
+    // so the same bits, as computing them twice).
+    const STACK: usize = 16;
+    let (mut e_q, mut e_t) = ([0.0f32; STACK], [0.0f32; STACK]);
     for ((d, q), t) in grad.chunks_exact_mut(n_out).zip(q.chunks_exact(n_out)).zip(targets.chunks_exact(n_out)) {
         let q_max = q.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
         let t_max = t.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
         let (mut q_sum, mut t_sum) = (0.0f32, 0.0f32);
+        if n_out <= STACK {
+            for (k, (&q, &t)) in q.iter().zip(t).enumerate() {
+                e_q[k] = ((q - q_max) / temperature).exp();
+                e_t[k] = ((t - t_max) / temperature).exp();
+                q_sum += e_q[k];
+                t_sum += e_t[k];
+            }
+            for ((d, &e_q), &e_t) in d.iter_mut().zip(&e_q[..n_out]).zip(&e_t[..n_out]) {
+                *d += factor * (e_q / q_sum - e_t / t_sum);
+            }
+            continue;
+        }
         for (&q, &t) in q.iter().zip(t) {
             q_sum += ((q - q_max) / temperature).exp();
             t_sum += ((t - t_max) / temperature).exp();

@@ -67,26 +67,29 @@ impl ObsSpec {
         let range = |v: f32| (-ROUNDING..=self.range_max + ROUNDING).contains(&v);
         let max_distance = lfrl_sim::MAX_ARENA_SIDE * std::f32::consts::SQRT_2 + ROUNDING;
         let beams = self.beams;
-        let check = |index: usize, what: &str, ok: bool, bound: String| {
-            if ok { Ok(()) } else { Err(format!("value {index} ({what}) is {:?}, outside {bound}", values[index])) }
+        // The messages are built only for a value out of bounds: this runs on every state a
+        // model file carries.
+        let check = |index: usize, ok: bool, what: &dyn Fn() -> String, bound: &dyn Fn() -> String| {
+            if ok {
+                Ok(())
+            } else {
+                Err(format!("value {index} ({}) is {:?}, outside {}", what(), values[index], bound()))
+            }
         };
         let range_bound = || format!("[0, {}] (the laser range)", self.range_max);
         for (i, &v) in values[..beams].iter().enumerate() {
-            check(i, &format!("range {i}"), range(v), range_bound())?;
+            check(i, range(v), &|| format!("range {i}"), &range_bound)?;
         }
         let pi = std::f32::consts::PI + ROUNDING;
-        check(beams, "heading", (-pi..=pi).contains(&values[beams]), "[-pi, pi]".to_string())?;
+        check(beams, (-pi..=pi).contains(&values[beams]), &|| "heading".to_string(), &|| "[-pi, pi]".to_string())?;
         let distance = values[beams + 1];
-        check(
-            beams + 1,
-            "goal distance",
-            (-ROUNDING..=max_distance).contains(&distance),
-            format!("[0, {max_distance}]"),
-        )?;
-        check(beams + 2, "min range", range(values[beams + 2]), range_bound())?;
+        check(beams + 1, (-ROUNDING..=max_distance).contains(&distance), &|| "goal distance".to_string(), &|| {
+            format!("[0, {max_distance}]")
+        })?;
+        check(beams + 2, range(values[beams + 2]), &|| "min range".to_string(), &range_bound)?;
         let index = values[beams + 3];
         let whole = index.fract() == 0.0 && (0.0..beams as f32).contains(&index);
-        check(beams + 3, "index of the min range", whole, format!("the beams 0..={}", beams - 1))
+        check(beams + 3, whole, &|| "index of the min range".to_string(), &|| format!("the beams 0..={}", beams - 1))
     }
 }
 
