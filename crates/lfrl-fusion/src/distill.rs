@@ -303,12 +303,22 @@ fn train_epoch(
 ) -> f64 {
     let (n_inputs, n_actions) = (data.n_inputs, data.n_actions);
     let mut loss_sum = 0.0f64;
-    for indices in order.chunks(batch.size) {
+    let mut batches = order.chunks(batch.size).peekable();
+    while let Some(indices) = batches.next() {
         if stop.is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed)) {
             break;
         }
         if schedule.varies() {
             trainer.set_learning_rate(schedule.rate(epoch, *step));
+        }
+        // The next batch's rows are scattered over the samples (megabytes): ask for them now,
+        // so the memory reads overlap this step's arithmetic.
+        if let Some(next) = batches.peek() {
+            for &i in *next {
+                let i = i as usize;
+                prefetch(&data.train_x[i * n_inputs..][..n_inputs]);
+                prefetch(&data.train_y[i * n_actions..][..n_actions]);
+            }
         }
         for (slot, &i) in indices.iter().enumerate() {
             let i = i as usize;
@@ -321,6 +331,26 @@ fn train_epoch(
         *step += 1;
     }
     loss_sum
+}
+
+/// Ask the CPU to bring the cache lines of `values` in (no effect on the results).
+#[inline(always)]
+fn prefetch(values: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        const LINE: usize = 64 / std::mem::size_of::<f32>();
+        // SAFETY: a prefetch is a hint that reads nothing and cannot fault; SSE, which it
+        // needs, is part of every x86_64 CPU.
+        unsafe {
+            for k in (0..values.len()).step_by(LINE) {
+                _mm_prefetch::<_MM_HINT_T0>(values[k..].as_ptr().cast());
+            }
+            _mm_prefetch::<_MM_HINT_T0>(values[values.len() - 1..].as_ptr().cast());
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = values;
 }
 
 /// MSE, R^2 and action agreement of `params` on scaled inputs `x` `[n, n_inputs]` against
