@@ -8,7 +8,7 @@ use crate::error::Error;
 
 mod choices;
 
-pub use choices::{LrSchedule, Method, Normalization, Sampling, Shares, StudentInit, VisitedLabels};
+pub use choices::{LrSchedule, Method, Normalization, RolloutShares, Sampling, Shares, StudentInit, VisitedLabels};
 
 /// Every setting of a fusion. `Default` holds the paper's settings where it has them and
 /// measured ones elsewhere.
@@ -133,6 +133,10 @@ pub struct FusionConfig {
     /// (a distillation that stops early skips the rounds after it); at least 1.
     #[serde(skip_serializing_if = "is_default_rollout_rounds")]
     pub rollout_rounds: usize,
+    /// How each round shares its steps among the arenas: [`RolloutShares::Equal`] (the
+    /// default, left out of the JSON) or by the collisions of the round before.
+    #[serde(skip_serializing_if = "RolloutShares::is_equal")]
+    pub rollout_shares: RolloutShares,
 }
 
 /// [`FusionConfig::rollout_rounds`] by default.
@@ -212,6 +216,7 @@ impl Default for FusionConfig {
             visited_labels: VisitedLabels::Method,
             rollout_steps: 0,
             rollout_rounds: DEFAULT_ROLLOUT_ROUNDS,
+            rollout_shares: RolloutShares::Equal,
         }
     }
 }

@@ -15,7 +15,7 @@ use crate::config::{FusionConfig, Method, Normalization, Sampling, StudentInit, 
 use crate::distill::{Dataset, Growth, distill, measure_fit_in};
 use crate::error::Error;
 use crate::kept_labels::KeptLabels;
-use crate::rollout::{Rollouts, rollout_arenas, rollout_round, round_epochs};
+use crate::rollout::{Rollouts, rollout_arenas, rollout_round, round_epochs, round_steps};
 use crate::samples::{generate_samples_in, in_pool, stream_rng};
 use crate::visited::{
     KeptStates, NO_OWNER, draw_visited, kept_states, label_by_owner, sample_counts, shuffle_rows_and_owners,
@@ -109,6 +109,13 @@ pub struct FusionReport {
     /// all rounds.
     #[serde(default)]
     pub rollout_samples: usize,
+    /// Each round's collisions of the new model in each arena of `rollout_arenas` (empty
+    /// without rollouts): where it still crashes as it learns.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rollout_collisions: Vec<Vec<usize>>,
+    /// Each round's steps in each arena of `rollout_arenas` ([`FusionConfig::rollout_shares`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rollout_arena_steps: Vec<Vec<usize>>,
     /// One entry per input: the privates in order, then the shared model.
     pub inputs: Vec<InputReport>,
     /// Fit of the new model to the labels on the held-out samples.
@@ -256,6 +263,8 @@ pub fn fuse_with_threads(
         init,
         rollout_arenas: rollouts.arenas,
         rollout_samples: rollouts.samples,
+        rollout_collisions: rollouts.collisions,
+        rollout_arena_steps: rollouts.steps,
         inputs: input_reports,
         fit,
         seconds: started.elapsed().as_secs_f64(),
@@ -512,8 +521,12 @@ fn train_student(
         let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
         let obs = &inputs[0].0.model.meta.obs;
         let mut samples = 0;
+        let (mut collisions, mut arena_steps): (Vec<Vec<usize>>, Vec<Vec<usize>>) = (Vec::new(), Vec::new());
         let mut grow = |round: usize, student: &MlpParams| {
-            let grown = rollout_round(&models, &arenas, student, obs, config, pool, round)?;
+            let steps = round_steps(config, arenas.len(), collisions.last().map(Vec::as_slice));
+            let (grown, crashes) = rollout_round(&models, &arenas, &steps, student, obs, config, pool, round)?;
+            collisions.push(crashes);
+            arena_steps.push(steps);
             samples += (grown.train_x.len() + grown.val_x.len()) / obs.n_inputs;
             Ok(grown)
         };
@@ -521,7 +534,8 @@ fn train_student(
         observer.on_stage("distilling", config.max_epochs as u64);
         let (params, epochs, best_epoch, fit) = distill(data, init, config, pool, observer, growth)?;
         let init = teacher.map_or_else(|| "random".to_string(), |t| t.name.clone());
-        let rollouts = Rollouts { arenas: arenas.iter().map(|a| a.spec.name.clone()).collect(), samples };
+        let arenas = arenas.iter().map(|a| a.spec.name.clone()).collect();
+        let rollouts = Rollouts { arenas, samples, collisions, steps: arena_steps };
         Ok(Student { params, epochs, best_epoch, init, fit: Some(fit), rollouts })
     }
 }

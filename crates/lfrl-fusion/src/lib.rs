@@ -128,8 +128,8 @@ pub use crate::confidence::{
 pub use crate::config::{
     DEFAULT_MAX_STATES, DEFAULT_PLATEAU_FACTOR, DEFAULT_PLATEAU_PATIENCE, DEFAULT_ROLLOUT_ROUNDS,
     DEFAULT_VISITED_FRACTION, FusionConfig, LrSchedule, MAX_FUSION_BYTES, MAX_GRADIENT_SHARDS, MAX_SAMPLES,
-    MIN_SAMPLES, Method, Normalization, Sampling, Shares, StudentInit, VisitedLabels, default_max_goal_distance,
-    sample_bytes,
+    MIN_SAMPLES, Method, Normalization, RolloutShares, Sampling, Shares, StudentInit, VisitedLabels,
+    default_max_goal_distance, sample_bytes,
 };
 pub use crate::error::{Error, Result};
 pub use lfrl_rl::FitReport;

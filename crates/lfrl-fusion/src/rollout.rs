@@ -16,7 +16,7 @@ use rand::Rng;
 use rand::seq::SliceRandom;
 use rayon::prelude::*;
 
-use crate::config::FusionConfig;
+use crate::config::{FusionConfig, RolloutShares};
 use crate::distill::Grown;
 use crate::error::Error;
 use crate::fusion::{FusionInput, label_samples, score_samples_in};
@@ -84,6 +84,10 @@ pub(crate) struct Rollouts {
     pub(crate) arenas: Vec<String>,
     /// States visited and labelled, over all rounds and arenas.
     pub(crate) samples: usize,
+    /// Each round's collisions in each arena.
+    pub(crate) collisions: Vec<Vec<usize>>,
+    /// Each round's steps in each arena.
+    pub(crate) steps: Vec<Vec<usize>>,
 }
 
 /// The epochs (1-based) after which the rounds of rollouts run: round `r` (from 1) of `R`
@@ -96,36 +100,65 @@ pub(crate) fn round_epochs(config: &FusionConfig) -> Vec<usize> {
     epochs
 }
 
-/// One round of rollouts: `student` drives [`FusionConfig::rollout_steps`] steps in every
-/// arena of `arenas` (in parallel on `pool`), its states are labelled by the arena's teachers
-/// (by the fusion's method among them) and scaled, and a share
-/// [`FusionConfig::validation_fraction`] of each arena's is held out (a seeded draw).
+/// The steps of each arena in a round: [`FusionConfig::rollout_steps`] each, or with
+/// [`RolloutShares::Failures`] and the collisions of a round before, the same total shared as
+/// it says (a quarter of rollout_steps each, the rest by collisions plus one, the remainder of
+/// the division to the arenas in order).
+pub(crate) fn round_steps(config: &FusionConfig, arenas: usize, collisions: Option<&[usize]>) -> Vec<usize> {
+    let steps = config.rollout_steps;
+    let (RolloutShares::Failures, Some(collisions)) = (config.rollout_shares, collisions) else {
+        return vec![steps; arenas];
+    };
+    let floor = steps / 4;
+    let rest = (steps - floor) * arenas;
+    let weights: Vec<usize> = collisions.iter().map(|c| c + 1).collect();
+    let total: usize = weights.iter().sum();
+    let mut shares: Vec<usize> = weights.iter().map(|w| floor + rest * w / total).collect();
+    // Each share lost less than one step to the division: fewer steps left than arenas.
+    let left = steps * arenas - shares.iter().sum::<usize>();
+    for share in shares.iter_mut().take(left) {
+        *share += 1;
+    }
+    shares
+}
+
+/// One round of rollouts: `student` drives `steps[a]` steps in arena `a` of `arenas` (in
+/// parallel on `pool`), its states are labelled by the arena's teachers (by the fusion's
+/// method among them) and scaled, and a share [`FusionConfig::validation_fraction`] of each
+/// arena's is held out (a seeded draw). Returns them and each arena's collisions.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn rollout_round(
     inputs: &[&ModelFile],
     arenas: &[RolloutArena],
+    steps: &[usize],
     student: &MlpParams,
     obs: &ObsSpec,
     config: &FusionConfig,
     pool: &rayon::ThreadPool,
     round: usize,
-) -> Result<Grown, Error> {
+) -> Result<(Grown, Vec<usize>), Error> {
     check_simulator_observation(obs)?;
     let (n_inputs, n_actions) = (obs.n_inputs, student.n_outputs());
     let scaler = ObsScaler::new(obs);
-    let visited: Vec<Result<Vec<f32>, Error>> = pool.install(|| {
+    let visited: Vec<Result<(Vec<f32>, usize), Error>> = pool.install(|| {
         arenas
             .par_iter()
+            .zip(steps)
             .enumerate()
-            .map(|(a, arena)| {
+            .map(|(a, (arena, &steps))| {
                 let stream = ROLLOUT_STREAM + ((round as u64) << 16) + a as u64;
-                drive(student, &arena.spec, obs, config.rollout_steps, stream_rng(config.seed, stream))
+                drive(student, &arena.spec, obs, steps, stream_rng(config.seed, stream))
             })
             .collect()
     });
     let mut grown = Grown::default();
-    for (a, (arena, states)) in arenas.iter().zip(visited).enumerate() {
-        let states = states?;
+    let mut collisions = Vec::with_capacity(arenas.len());
+    for (a, (arena, visited)) in arenas.iter().zip(visited).enumerate() {
+        let (states, crashes) = visited?;
+        collisions.push(crashes);
+        if states.is_empty() {
+            continue;
+        }
         let teachers: Vec<&ModelFile> = arena.teachers.iter().map(|&j| inputs[j]).collect();
         let scores = score_samples_in(Some(pool), &teachers, &states, &mut |_| {});
         let labels = pool
@@ -149,7 +182,7 @@ pub(crate) fn rollout_round(
             y.extend_from_slice(&labels[i * n_actions..][..n_actions]);
         }
     }
-    Ok(grown)
+    Ok((grown, collisions))
 }
 
 /// The rollouts step the simulator, whose observation the inputs must share.
@@ -169,14 +202,14 @@ fn check_simulator_observation(obs: &ObsSpec) -> Result<(), Error> {
 
 /// `steps` raw observations `[steps, OBS_DIM]` of `student` driving greedily in `arena`, in
 /// training-style episodes (goals respawn until a collision or the step limit) whose first goal
-/// is drawn from the arena's rule, each episode seeded from `rng`.
+/// is drawn from the arena's rule, each episode seeded from `rng`; and the collisions.
 fn drive(
     student: &MlpParams,
     arena: &ArenaSpec,
     obs: &ObsSpec,
     steps: usize,
     mut rng: rand_chacha::ChaCha8Rng,
-) -> Result<Vec<f32>, Error> {
+) -> Result<(Vec<f32>, usize), Error> {
     let sim = SimConfig { laser_range: obs.range_max, random_first_goal: true, ..SimConfig::default() };
     let mut env = Env::new(arena.clone(), sim)?;
     let scaler = ObsScaler::new(obs);
@@ -184,13 +217,33 @@ fn drive(
     let (mut scaled, mut q) = ([0.0f32; OBS_DIM], vec![0.0f32; student.n_outputs()]);
     let mut out = Vec::with_capacity(steps * OBS_DIM);
     let mut observation = *env.reset(Some(rng.random()));
+    let mut collisions = 0;
     for _ in 0..steps {
         out.extend_from_slice(&observation);
         scaler.scale(&observation, &mut scaled);
         forward(student, &scaled, 1, &mut scratch, &mut q);
         let step = env.step(greedy_action(&q));
+        collisions += usize::from(step.terminated);
         observation =
             if step.terminated || step.truncated { *env.reset(Some(rng.random())) } else { *env.observation() };
     }
-    Ok(out)
+    Ok((out, collisions))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn failures_share_a_round_by_the_collisions_before_it() {
+        let equal = FusionConfig { rollout_steps: 5_000, ..FusionConfig::default() };
+        assert_eq!(round_steps(&equal, 4, Some(&[0, 0, 8, 4])), vec![5_000; 4], "equal ignores collisions");
+        let failures = FusionConfig { rollout_shares: RolloutShares::Failures, ..equal };
+        assert_eq!(round_steps(&failures, 4, None), vec![5_000; 4], "the first round is equal");
+        // Weights 1, 1, 26, 7 of 35 over the 15,000 steps above the floors of 1,250.
+        let shares = round_steps(&failures, 4, Some(&[0, 0, 25, 6]));
+        assert_eq!(shares.iter().sum::<usize>(), 20_000, "{shares:?}");
+        assert_eq!(shares, vec![1_250 + 428 + 1, 1_250 + 428 + 1, 1_250 + 11_142, 1_250 + 3_000], "{shares:?}");
+        assert_eq!(round_steps(&failures, 3, Some(&[0, 0, 0])), vec![5_000; 3], "no collisions: equal");
+    }
 }

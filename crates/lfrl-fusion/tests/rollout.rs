@@ -121,6 +121,32 @@ fn shared_of(arenas: &[&str]) -> FusionInput {
     input("shared-1G.st", model)
 }
 
+/// With `failures`, the second round gives the arena where the student crashed more in the
+/// first the larger share of the same total; `equal` keeps every arena's steps.
+#[test]
+fn failure_shares_send_the_second_round_where_the_student_crashed() {
+    // A trained env1 private drives env1 well; a random env3 one crashes there.
+    let inputs = [input("env1.st", trained("env1", 6000)), input("env3.st", private("env3", 5))];
+    let equal = FusionConfig { rollout_steps: 1000, rollout_rounds: 2, ..small() };
+    let plain = fuse(&inputs, None, &equal, &mut NoObserver).unwrap().report;
+    assert_eq!(plain.rollout_arenas, ["env1", "env3"]);
+    assert_eq!(plain.rollout_arena_steps, [[1000, 1000], [1000, 1000]]);
+    let config = FusionConfig { rollout_shares: lfrl_fusion::RolloutShares::Failures, ..equal };
+    let outcome = fuse(&inputs, None, &config, &mut NoObserver).unwrap();
+    let report = &outcome.report;
+    let [first, second] = [&report.rollout_collisions[0], &report.rollout_collisions[1]];
+    eprintln!("collisions {first:?} then {second:?}, steps {:?}", report.rollout_arena_steps);
+    assert_eq!(report.rollout_collisions.len(), 2, "a row a round");
+    assert!(first[1] > first[0], "the student crashes more in env3: {first:?}");
+    let steps = &report.rollout_arena_steps;
+    assert_eq!(steps[0], [1000, 1000], "the first round is equal");
+    assert!(steps[1][1] > steps[1][0] && steps[1][0] >= 250, "{steps:?}");
+    assert_eq!(steps[1].iter().sum::<usize>(), 2000, "the same total");
+    assert_eq!(report.rollout_samples, plain.rollout_samples);
+    let recorded = &outcome.model.meta.provenance.entries()["fusion_config"];
+    assert!(recorded.contains(r#""rollout_shares":"failures""#), "{recorded}");
+}
+
 #[test]
 fn the_arenas_are_the_privates_then_the_shared_model_s_and_only_built_in_ones() {
     let privates = [input("a.st", private("env2", 1)), input("b.st", private("my-floor", 2))];

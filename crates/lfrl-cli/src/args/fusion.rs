@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use lfrl_fusion::{FusionConfig, LrSchedule, Method, Normalization, Sampling, Shares, StudentInit};
+use lfrl_fusion::{FusionConfig, LrSchedule, Method, Normalization, RolloutShares, Sampling, Shares, StudentInit};
 
 use super::Flags;
 
@@ -92,6 +92,12 @@ pub struct FusionFlags {
     /// moment [default: 2 with --recipe lfrl, 1 with --recipe paper].
     #[arg(long, value_name = "N")]
     pub rollout_rounds: Option<usize>,
+    /// How a round shares its steps among the arenas: equal (--rollout-steps each) or
+    /// failures (from the second round, the same total by the new model's collisions in the
+    /// round before: a quarter of --rollout-steps each, the rest to where it crashed)
+    /// [default: equal].
+    #[arg(long, value_enum, value_name = "HOW")]
+    pub rollout_shares: Option<RolloutShares>,
     /// A JSON file with any other fusion settings: fields of the `fusion_config` entry that
     /// `lfrl inspect` shows in a shared model, e.g. a file holding {"kl_weight": 3} (see
     /// examples/fusion-best-fit.json); the flags win. In `lifelong` and `reproduce` its `seed`
@@ -165,6 +171,7 @@ impl FusionFlags {
         flags.set(self.patience.is_some(), "patience", "--patience");
         flags.set(self.rollout_steps.is_some(), "rollout_steps", "--rollout-steps");
         flags.set(self.rollout_rounds.is_some(), "rollout_rounds", "--rollout-rounds");
+        flags.set(self.rollout_shares.is_some(), "rollout_shares", "--rollout-shares");
         set(&mut config.samples, self.samples);
         set(&mut config.method, self.method);
         set(&mut config.sampling, self.sampling);
@@ -187,6 +194,7 @@ impl FusionFlags {
         }
         set(&mut config.rollout_steps, self.rollout_steps);
         set(&mut config.rollout_rounds, self.rollout_rounds);
+        set(&mut config.rollout_shares, self.rollout_shares);
         if self.hidden.is_some() {
             config.hidden = self.hidden.clone();
         }
@@ -280,6 +288,7 @@ mod tests {
             ("patience", both(lfrl.patience.to_string(), paper.patience.to_string())),
             ("rollout_steps", both(lfrl.rollout_steps.to_string(), paper.rollout_steps.to_string())),
             ("rollout_rounds", both(lfrl.rollout_rounds.to_string(), paper.rollout_rounds.to_string())),
+            ("rollout_shares", "[default: equal]".to_string()),
         ];
         for (id, want) in cases {
             assert!(help(id).contains(&want), "--{id}: {want} missing from {:?}", help(id));

@@ -323,6 +323,11 @@ fn print_summary(report: &FusionReport, out: &Path) {
             report.rollout_arenas.join(", "),
             report.rollout_samples
         );
+        for (round, collisions) in report.rollout_collisions.iter().enumerate() {
+            let by_arena: Vec<String> =
+                report.rollout_arenas.iter().zip(collisions).map(|(arena, n)| format!("{arena} {n}")).collect();
+            println!("  round {}: collisions {}", round + 1, by_arena.join(", "));
+        }
     }
     println!("wrote {} (generation {}) in {:.1} s", out.display(), report.generation, report.seconds);
 }

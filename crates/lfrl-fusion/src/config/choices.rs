@@ -312,3 +312,43 @@ pub enum LrSchedule {
     /// (`ReduceLROnPlateau` without cooldown).
     Plateau,
 }
+
+/// How a round of rollouts shares its steps among the arenas ([`FusionConfig::rollout_shares`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RolloutShares {
+    /// [`FusionConfig::rollout_steps`] in every arena, every round (the default).
+    #[default]
+    Equal,
+    /// The first round as `equal`; each later round shares the same total (rollout_steps times
+    /// the arenas) by the collisions of the round before: every arena a quarter of
+    /// rollout_steps, the rest in proportion to its collisions plus one. The arenas where the
+    /// student crashes get the labels it lacks there.
+    Failures,
+}
+
+impl RolloutShares {
+    /// The name used in JSON and reports: `equal`, `failures`.
+    pub fn name(self) -> &'static str {
+        match self {
+            RolloutShares::Equal => "equal",
+            RolloutShares::Failures => "failures",
+        }
+    }
+
+    /// Whether it is [`RolloutShares::Equal`] (the default, left out of the JSON).
+    pub fn is_equal(&self) -> bool {
+        *self == RolloutShares::Equal
+    }
+}
+
+#[cfg(feature = "clap")]
+impl clap::ValueEnum for RolloutShares {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[RolloutShares::Equal, RolloutShares::Failures]
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.name()))
+    }
+}
