@@ -333,7 +333,7 @@ fn claim(store: &Store) -> Result<()> {
         return Ok(());
     }
     // A create retried after its answer was lost reports the object it wrote itself as there.
-    let stored = store.get(&Key::loop_claim(), 4096).unwrap_or_default();
+    let stored = store.get(&Key::loop_claim(), 4096)?;
     if stored == bytes {
         return Ok(());
     }
@@ -369,7 +369,8 @@ pub(crate) fn refuse_used(store: &Store) -> Result<()> {
     }
     if crate::shards::has(store, &Key::loop_claim())? {
         return Err(Error::Experiment(format!(
-            "store {} holds {}: a lifelong loop started there; a lifelong experiment starts from an empty store",
+            "store {} holds {}: a lifelong loop started there (remove the store to start again); a lifelong \
+             experiment starts from an empty store",
             store.url(),
             Key::loop_claim()
         )));
