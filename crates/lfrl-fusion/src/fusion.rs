@@ -223,11 +223,7 @@ pub fn fuse_with_threads(
     // Split: the last `held_out` samples are the validation set.
     let n_val = config.held_out();
     let n_train = k - n_val;
-    let scaler = ObsScaler::new(&obs);
-    let mut scaled = vec![0.0f32; x.len()]; // [K, n_inputs]
-    for (raw, out) in x.chunks_exact(n_inputs).zip(scaled.chunks_exact_mut(n_inputs)) {
-        scaler.scale(raw, out);
-    }
+    let scaled = scaled_rows(&obs, &x); // [K, n_inputs]
     let (train_x, val_x) = scaled.split_at(n_train * n_inputs);
     let (train_y, val_y) = labelled.labels.split_at(n_train * n_actions);
 
@@ -270,6 +266,16 @@ pub fn fuse_with_threads(
         seconds: started.elapsed().as_secs_f64(),
     };
     Ok(FusionOutcome { model, report })
+}
+
+/// Raw observations `[n, n_inputs]` scaled as the networks take them (`spec`'s input scale).
+pub(crate) fn scaled_rows(spec: &lfrl_rl::ObsSpec, raw: &[f32]) -> Vec<f32> {
+    let (scaler, n_inputs) = (ObsScaler::new(spec), spec.n_inputs);
+    let mut scaled = vec![0.0f32; raw.len()];
+    for (raw, out) in raw.chunks_exact(n_inputs).zip(scaled.chunks_exact_mut(n_inputs)) {
+        scaler.scale(raw, out);
+    }
+    scaled
 }
 
 /// The checked inputs of a fusion and what they agree on.

@@ -19,7 +19,7 @@ use rayon::prelude::*;
 use crate::config::{FusionConfig, RolloutShares};
 use crate::distill::Grown;
 use crate::error::Error;
-use crate::fusion::{FusionInput, label_samples, score_samples_in};
+use crate::fusion::{FusionInput, label_samples, scaled_rows, score_samples_in};
 use crate::samples::stream_rng;
 
 /// RNG stream of the rollouts' episode seeds (see the module docs).
@@ -139,7 +139,6 @@ pub(crate) fn rollout_round(
 ) -> Result<(Grown, Vec<usize>), Error> {
     check_simulator_observation(obs)?;
     let (n_inputs, n_actions) = (obs.n_inputs, student.n_outputs());
-    let scaler = ObsScaler::new(obs);
     let visited: Vec<Result<(Vec<f32>, usize), Error>> = pool.install(|| {
         arenas
             .par_iter()
@@ -163,10 +162,7 @@ pub(crate) fn rollout_round(
         let scores = score_samples_in(Some(pool), &teachers, &states, &mut |_| {});
         let labels = pool
             .install(|| label_samples(&scores, teachers.len(), n_actions, config.method, config.normalization).labels);
-        let mut scaled = vec![0.0f32; states.len()];
-        for (raw, out) in states.chunks_exact(n_inputs).zip(scaled.chunks_exact_mut(n_inputs)) {
-            scaler.scale(raw, out);
-        }
+        let scaled = scaled_rows(obs, &states);
         let n = states.len() / n_inputs;
         let mut order: Vec<usize> = (0..n).collect();
         let stream = ROLLOUT_SPLIT_STREAM + ((round as u64) << 16) + a as u64;
