@@ -39,6 +39,12 @@ pub struct FusionConfig {
     /// Stop after this many epochs without a lower held-out MSE (0: never stop early), lower by
     /// [`FusionConfig::min_improvement`]. The best epoch's parameters are kept either way.
     pub patience: usize,
+    /// Training rows an epoch takes: each epoch steps through this many of them, a fresh
+    /// random choice every epoch (all of them when fewer are left), so the rounds of
+    /// [`FusionConfig::rollout_steps`] add rows without adding steps. 0 (the default, left out
+    /// of the JSON): every row every epoch.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub epoch_rows: usize,
     /// Samples per Adam step. A larger batch takes fewer, better-averaged steps an epoch, and
     /// parallel shards ([`FusionConfig::gradient_shards`]) have more rows each; raise
     /// `learning_rate` with it.
@@ -197,6 +203,7 @@ impl Default for FusionConfig {
             // better on every count. Measured in docs/results.md, "Fusion fit against prior".
             max_epochs: 500,
             patience: 40,
+            epoch_rows: 0,
             batch_size: 64,
             learning_rate: 1e-3,
             lr_schedule: LrSchedule::Constant,

@@ -56,19 +56,19 @@ impl Trainer {
         }
     }
 
-    /// One step on `rows` rows of `x` `[rows, n_inputs]` and `y` `[rows, n_actions]`; the
-    /// batch's mean loss before the step.
+    /// One step on `rows` rows of `x` `[rows, n_inputs]` and `y` `[rows, loss.width(n_actions)]`
+    /// ([`DistillLoss::target_rows`]); the batch's mean loss before the step.
     fn step(&mut self, loss: DistillLoss, x: &[f32], y: &[f32], rows: usize) -> f32 {
         match self {
             Trainer::Single(net) => net.train_step_with(x, rows, &Distillation { loss, targets: y, rows }),
             Trainer::Sharded { main, shards, shard_rows } => {
-                let (n_inputs, n_actions) = (x.len() / rows, y.len() / rows);
+                let (n_inputs, width) = (x.len() / rows, y.len() / rows);
                 let main_ref = &*main;
                 let used = rows.div_ceil(*shard_rows);
                 let losses: Vec<f32> = shards[..used]
                     .par_iter_mut()
                     .zip(x.par_chunks(*shard_rows * n_inputs))
-                    .zip(y.par_chunks(*shard_rows * n_actions))
+                    .zip(y.par_chunks(*shard_rows * width))
                     .map(|((shard, x), y)| {
                         shard.copy_params_from(main_ref);
                         shard.gradient_with(x, x.len() / n_inputs, &Distillation { loss, targets: y, rows })
@@ -191,9 +191,9 @@ pub(crate) struct Growth<'g> {
     pub(crate) grow: &'g mut dyn FnMut(usize, &MlpParams) -> Result<Grown, crate::Error>,
 }
 
-/// What [`distill`] reached: the parameters kept, the epochs run, the epoch kept (from 1) and
-/// its held-out fit.
-pub(crate) type Distilled = (MlpParams, usize, usize, FitReport);
+/// What [`distill`] reached: the parameters kept, the epochs run, the epoch kept (from 1), its
+/// held-out fit and the optimizer steps taken.
+pub(crate) type Distilled = (MlpParams, usize, usize, FitReport, usize);
 
 /// Formulas (6)/(7): the network `init` trained by Adam on the MSE to the labels (plus the
 /// policy-distillation term of [`FusionConfig::kl_weight`]), in shuffled mini-batches (split
@@ -230,12 +230,15 @@ pub(crate) fn distill(
     };
     let optimizer = OptimizerConfig { learning_rate: config.learning_rate, ..OptimizerConfig::default() };
     let mut trainer = Trainer::new(init.clone(), optimizer, batch_size, config.gradient_shards);
-    let mut schedule = Schedule::new(config, n_train.div_ceil(batch_size));
+    let mut schedule = Schedule::new(config, epoch_rows(config, n_train).div_ceil(batch_size));
     let mut shuffle_rng = stream_rng(config.seed, SHUFFLE_STREAM);
     let mut order: Vec<u32> = (0..n_train as u32).collect();
+    // The training rows' targets as the loss takes them: [n_train, width].
+    let width = loss_kind.width(n_actions);
+    let mut targets = loss_kind.target_rows(data.train_y, n_actions);
     let mut batch = Batch {
-        x: vec![0.0f32; batch_size * n_inputs],  // [batch, n_inputs]
-        y: vec![0.0f32; batch_size * n_actions], // [batch, n_actions]
+        x: vec![0.0f32; batch_size * n_inputs], // [batch, n_inputs]
+        y: vec![0.0f32; batch_size * width],    // [batch, width]
         size: batch_size,
         loss: loss_kind,
     };
@@ -247,7 +250,10 @@ pub(crate) fn distill(
         epochs = epoch;
         let data = owned.as_ref().map_or_else(|| *data, |o| o.view(n_inputs, n_actions));
         order.shuffle(&mut shuffle_rng);
-        let mut run = || train_epoch(&mut trainer, &schedule, (epoch, &mut step), &data, (&order, stop), &mut batch);
+        // The first `epoch_rows` of a fresh permutation: a uniform choice of rows.
+        let rows = &order[..epoch_rows(config, order.len())];
+        let rows = (data.train_x, &targets[..], rows);
+        let mut run = || train_epoch(&mut trainer, &schedule, (epoch, &mut step), rows, stop, &mut batch);
         // The sharded steps run on the pool, the whole epoch in one call (one hand-over to the
         // pool an epoch, not one a step); whole batches on the calling thread, as before.
         let loss_sum = if config.gradient_shards > 1 { pool.install(run) } else { run() };
@@ -258,7 +264,7 @@ pub(crate) fn distill(
         }
         let fit = measure_fit_in(Some(pool), trainer.network().params(), data.val_x, data.val_y);
         let val_mse = fit.mse;
-        observer.on_epoch(epoch, loss_sum / order.len() as f64, val_mse);
+        observer.on_epoch(epoch, loss_sum / rows.2.len() as f64, val_mse);
         observer.on_progress(epoch as u64);
         if val_mse < best.0 {
             best = (val_mse, trainer.network().params().clone(), epoch, Some(fit));
@@ -269,7 +275,9 @@ pub(crate) fn distill(
         if let (Some(growth), Some(owned)) = (growth.as_mut(), owned.as_mut())
             && let Some(round) = growth.after_epochs.iter().position(|&e| e == epoch)
         {
-            owned.extend((growth.grow)(round, trainer.network().params())?);
+            let grown = (growth.grow)(round, trainer.network().params())?;
+            targets.extend(loss_kind.target_rows(&grown.train_y, n_actions));
+            owned.extend(grown);
             order = (0..(owned.train_x.len() / n_inputs) as u32).collect();
             // Held-out MSEs from here on are over more rows: only they compete.
             best.0 = f64::INFINITY;
@@ -279,7 +287,12 @@ pub(crate) fn distill(
     // No epoch improved on the start (a diverged fit): the start is kept, and measured here.
     let data = owned.as_ref().map_or_else(|| *data, |o| o.view(n_inputs, n_actions));
     let fit = best.3.unwrap_or_else(|| measure_fit_in(Some(pool), &best.1, data.val_x, data.val_y));
-    Ok((best.1, epochs, best.2, fit))
+    Ok((best.1, epochs, best.2, fit, step))
+}
+
+/// The rows an epoch over `n_train` training rows takes ([`FusionConfig::epoch_rows`]).
+fn epoch_rows(config: &FusionConfig, n_train: usize) -> usize {
+    if config.epoch_rows == 0 { n_train } else { config.epoch_rows.min(n_train) }
 }
 
 /// A batch's buffers and loss.
@@ -290,18 +303,20 @@ struct Batch {
     loss: DistillLoss,
 }
 
-/// One epoch's steps over the training samples in `order`, `step` counting the steps; the
-/// loss summed over the rows (each batch's mean loss times its rows). A set `stop` flag ends
-/// the epoch after the current step.
+/// One epoch's steps over the training rows `order` of the scaled inputs `train_x` and their
+/// `targets` (as the loss takes them), `step` counting the steps; the loss summed over the rows
+/// (each batch's mean loss times its rows). A set `stop` flag ends the epoch after the current
+/// step.
 fn train_epoch(
     trainer: &mut Trainer,
     schedule: &Schedule,
     (epoch, step): (usize, &mut usize),
-    data: &Dataset,
-    (order, stop): (&[u32], Option<&std::sync::atomic::AtomicBool>),
+    (train_x, targets, order): (&[f32], &[f32], &[u32]),
+    stop: Option<&std::sync::atomic::AtomicBool>,
     batch: &mut Batch,
 ) -> f64 {
-    let (n_inputs, n_actions) = (data.n_inputs, data.n_actions);
+    let (n_inputs, width) = (batch.x.len() / batch.size, batch.y.len() / batch.size);
+    debug_assert_eq!(train_x.len() / n_inputs, targets.len() / width, "a target row per input row");
     let mut loss_sum = 0.0f64;
     let mut batches = order.chunks(batch.size).peekable();
     while let Some(indices) = batches.next() {
@@ -316,17 +331,17 @@ fn train_epoch(
         if let Some(next) = batches.peek() {
             for &i in *next {
                 let i = i as usize;
-                prefetch(&data.train_x[i * n_inputs..][..n_inputs]);
-                prefetch(&data.train_y[i * n_actions..][..n_actions]);
+                prefetch(&train_x[i * n_inputs..][..n_inputs]);
+                prefetch(&targets[i * width..][..width]);
             }
         }
         for (slot, &i) in indices.iter().enumerate() {
             let i = i as usize;
-            batch.x[slot * n_inputs..][..n_inputs].copy_from_slice(&data.train_x[i * n_inputs..][..n_inputs]);
-            batch.y[slot * n_actions..][..n_actions].copy_from_slice(&data.train_y[i * n_actions..][..n_actions]);
+            batch.x[slot * n_inputs..][..n_inputs].copy_from_slice(&train_x[i * n_inputs..][..n_inputs]);
+            batch.y[slot * width..][..width].copy_from_slice(&targets[i * width..][..width]);
         }
         let rows = indices.len();
-        let loss = trainer.step(batch.loss, &batch.x[..rows * n_inputs], &batch.y[..rows * n_actions], rows);
+        let loss = trainer.step(batch.loss, &batch.x[..rows * n_inputs], &batch.y[..rows * width], rows);
         loss_sum += f64::from(loss) * rows as f64;
         *step += 1;
     }
@@ -428,6 +443,7 @@ mod tests {
         let x: Vec<f32> = (0..rows * 28).map(|_| rng.random_range(-1.0..1.0)).collect();
         let y: Vec<f32> = (0..rows * 5).map(|_| rng.random_range(-2.0..2.0)).collect();
         let loss = DistillLoss::MseKl { weight: 1.0, temperature: 0.5 };
+        let y = loss.target_rows(&y, 5); // [rows, 10]
         let mut single = Trainer::new(init.clone(), OptimizerConfig::default(), rows, 1);
         let mut sharded = Trainer::new(init.clone(), OptimizerConfig::default(), rows, 8);
         assert!(matches!(sharded, Trainer::Sharded { shard_rows: 13, .. }));
@@ -436,8 +452,8 @@ mod tests {
             let b = pool.install(|| sharded.step(loss, &x, &y, rows));
             assert!((a - b).abs() <= 1e-5 * a.abs(), "loss {a} vs {b}");
             // A short last batch leaves shards empty.
-            pool.install(|| sharded.step(loss, &x[..20 * 28], &y[..20 * 5], 20));
-            single.step(loss, &x[..20 * 28], &y[..20 * 5], 20);
+            pool.install(|| sharded.step(loss, &x[..20 * 28], &y[..20 * 10], 20));
+            single.step(loss, &x[..20 * 28], &y[..20 * 10], 20);
         }
         let (a, b) = (single.network().params(), sharded.network().params());
         let moved = a.tensors().flatten().zip(init.tensors().flatten()).any(|(a, b)| a != b);
@@ -502,5 +518,43 @@ mod tests {
         let any_decrease = FusionConfig { min_improvement: 0.0, ..config };
         let mut any = Schedule::new(&any_decrease, 10);
         assert!((1..=9).all(|e| !any.end_epoch(e, 1.0 - e as f64 * 0.01)));
+    }
+
+    /// `epoch_rows` caps every epoch's steps, also after a round grows the data; at or above
+    /// the rows it is every row, the same bits as 0.
+    #[test]
+    fn epoch_rows_bound_every_epoch_s_steps() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+        let (n_train, n_val) = (1000, 100);
+        let mut random = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
+        let (train_x, train_y, val_x, val_y) =
+            (random(n_train * 28), random(n_train * 5), random(n_val * 28), random(n_val * 5));
+        let data =
+            Dataset { train_x: &train_x, train_y: &train_y, val_x: &val_x, val_y: &val_y, n_inputs: 28, n_actions: 5 };
+        let init = MlpParams::new_random(&[28, 16, 5], &mut rand_chacha::ChaCha8Rng::seed_from_u64(7));
+        let base = FusionConfig { max_epochs: 3, patience: 0, batch_size: 10, ..FusionConfig::default() };
+        let pool = pool(1);
+        let run = |epoch_rows: usize, growth: Option<Growth>| {
+            let config = FusionConfig { epoch_rows, ..base.clone() };
+            distill(&data, init.clone(), &config, &pool, &mut crate::NoObserver, growth).unwrap()
+        };
+        let all = run(0, None);
+        assert_eq!(all.4, 300, "3 epochs of 100 batches");
+        let capped = run(250, None);
+        assert_eq!(capped.4, 75, "3 epochs of 25 batches");
+        assert_ne!(capped.0, all.0);
+        let above = run(5000, None);
+        assert_eq!((above.0, above.4), (all.0.clone(), 300), "every row: the bits of 0");
+        // A round after epoch 1 doubles the training rows: the later epochs still take 250.
+        let mut grow = |_: usize, _: &MlpParams| {
+            Ok(Grown { train_x: train_x.clone(), train_y: train_y.clone(), val_x: Vec::new(), val_y: Vec::new() })
+        };
+        let grown = run(250, Some(Growth { after_epochs: vec![1], grow: &mut grow }));
+        assert_eq!(grown.4, 75);
+        let mut grow = |_: usize, _: &MlpParams| {
+            Ok(Grown { train_x: train_x.clone(), train_y: train_y.clone(), val_x: Vec::new(), val_y: Vec::new() })
+        };
+        let uncapped = run(0, Some(Growth { after_epochs: vec![1], grow: &mut grow }));
+        assert_eq!(uncapped.4, 100 + 200 + 200);
     }
 }

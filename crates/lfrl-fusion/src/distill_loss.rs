@@ -14,12 +14,48 @@ pub(crate) enum DistillLoss {
     MseKl { weight: f32, temperature: f32 },
 }
 
+impl DistillLoss {
+    /// Values per row of [`Distillation::targets`] for `n_out` outputs: the labels, and for the
+    /// KL term the labels' softmax after them.
+    pub(crate) fn width(self, n_out: usize) -> usize {
+        match self {
+            DistillLoss::Mse => n_out,
+            DistillLoss::MseKl { .. } => 2 * n_out,
+        }
+    }
+
+    /// The rows [`Distillation::targets`] takes for `labels` `[rows, n_out]`: each row's labels,
+    /// then for the KL term their softmax at its temperature, computed once here rather than
+    /// at every step (the same values the step would compute).
+    pub(crate) fn target_rows(self, labels: &[f32], n_out: usize) -> Vec<f32> {
+        let DistillLoss::MseKl { temperature, .. } = self else {
+            return labels.to_vec();
+        };
+        let mut rows = Vec::with_capacity(2 * labels.len());
+        for t in labels.chunks_exact(n_out) {
+            rows.extend_from_slice(t);
+            let t_max = t.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
+            let start = rows.len();
+            let mut t_sum = 0.0f32;
+            for &t in t {
+                let e = ((t - t_max) / temperature).exp();
+                t_sum += e;
+                rows.push(e);
+            }
+            for p in &mut rows[start..] {
+                *p /= t_sum;
+            }
+        }
+        rows
+    }
+}
+
 /// [`DistillLoss`] on one batch of labels.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Distillation<'a> {
     /// The loss.
     pub(crate) loss: DistillLoss,
-    /// `[batch, n_out]`: the labels.
+    /// `[batch, loss.width(n_out)]`: [`DistillLoss::target_rows`] of the batch's labels.
     pub(crate) targets: &'a [f32],
     /// The rows the loss is the mean over: the batch, or for one shard of a data-parallel step
     /// the whole batch the shards split, so the shards' gradients sum to the batch's.
@@ -35,14 +71,16 @@ impl OutputLoss for Distillation<'_> {
     /// for [`DistillLoss::MseKl`], the KL term's gradient added; returns the MSE part.
     #[inline]
     fn loss_and_gradient(&self, q: &[f32], batch: usize, n_out: usize, grad: &mut [f32]) -> f32 {
-        let n = batch * n_out;
-        let (q, targets, grad) = (&q[..n], &self.targets[..n], &mut grad[..n]);
+        let width = self.loss.width(n_out);
+        let (q, targets, grad) = (&q[..batch * n_out], &self.targets[..batch * width], &mut grad[..batch * n_out]);
         let scale = 1.0 / (self.rows * n_out) as f32;
         let mut loss_sum = 0.0f32;
-        for ((d, q), t) in grad.iter_mut().zip(q).zip(targets) {
-            let error = q - t;
-            loss_sum += error * error;
-            *d = 2.0 * error * scale;
+        for ((d, q), t) in grad.chunks_exact_mut(n_out).zip(q.chunks_exact(n_out)).zip(targets.chunks_exact(width)) {
+            for ((d, q), t) in d.iter_mut().zip(q).zip(&t[..n_out]) {
+                let error = q - t;
+                loss_sum += error * error;
+                *d = 2.0 * error * scale;
+            }
         }
         if let DistillLoss::MseKl { weight, temperature } = self.loss {
             add_kl_gradient(q, targets, n_out, self.rows, [weight, temperature], grad);
@@ -52,7 +90,8 @@ impl OutputLoss for Distillation<'_> {
 }
 
 /// `+ weight * KL(softmax(t / T) || softmax(q / T))` per row, averaged over `rows`:
-/// `d/dq = weight * (softmax(q / T) - softmax(t / T)) / (T * rows)`.
+/// `d/dq = weight * (softmax(q / T) - softmax(t / T)) / (T * rows)`; `targets` holds each row's
+/// labels and then their softmax ([`DistillLoss::target_rows`]).
 #[inline]
 fn add_kl_gradient(
     q: &[f32],
@@ -66,30 +105,26 @@ fn add_kl_gradient(
     // Each exponential once, kept on the stack for the usual few actions (the same values,
     // so the same bits, as computing them twice).
     const STACK: usize = 16;
-    let (mut e_q, mut e_t) = ([0.0f32; STACK], [0.0f32; STACK]);
-    for ((d, q), t) in grad.chunks_exact_mut(n_out).zip(q.chunks_exact(n_out)).zip(targets.chunks_exact(n_out)) {
+    let mut e_q = [0.0f32; STACK];
+    for ((d, q), t) in grad.chunks_exact_mut(n_out).zip(q.chunks_exact(n_out)).zip(targets.chunks_exact(2 * n_out)) {
+        let p_t = &t[n_out..];
         let q_max = q.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-        let t_max = t.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-        let (mut q_sum, mut t_sum) = (0.0f32, 0.0f32);
+        let mut q_sum = 0.0f32;
         if n_out <= STACK {
-            for (k, (&q, &t)) in q.iter().zip(t).enumerate() {
+            for (k, &q) in q.iter().enumerate() {
                 e_q[k] = ((q - q_max) / temperature).exp();
-                e_t[k] = ((t - t_max) / temperature).exp();
                 q_sum += e_q[k];
-                t_sum += e_t[k];
             }
-            for ((d, &e_q), &e_t) in d.iter_mut().zip(&e_q[..n_out]).zip(&e_t[..n_out]) {
-                *d += factor * (e_q / q_sum - e_t / t_sum);
+            for ((d, &e_q), &p_t) in d.iter_mut().zip(&e_q[..n_out]).zip(p_t) {
+                *d += factor * (e_q / q_sum - p_t);
             }
             continue;
         }
-        for (&q, &t) in q.iter().zip(t) {
+        for &q in q {
             q_sum += ((q - q_max) / temperature).exp();
-            t_sum += ((t - t_max) / temperature).exp();
         }
-        for ((d, &q), &t) in d.iter_mut().zip(q).zip(t) {
+        for ((d, &q), &p_t) in d.iter_mut().zip(q).zip(p_t) {
             let p_q = ((q - q_max) / temperature).exp() / q_sum;
-            let p_t = ((t - t_max) / temperature).exp() / t_sum;
             *d += factor * (p_q - p_t);
         }
     }
@@ -110,7 +145,8 @@ mod tests {
         let targets: Vec<f32> = (0..batch * n_out).map(|_| rng.random_range(-1.0..1.0)).collect();
         let (weight, temperature) = (2.0f32, 0.3f32);
         let loss = DistillLoss::MseKl { weight, temperature };
-        let distillation = Distillation { loss, targets: &targets, rows: batch };
+        let rows = loss.target_rows(&targets, n_out);
+        let distillation = Distillation { loss, targets: &rows, rows: batch };
         let mut grad = vec![0.0f32; batch * n_out];
         let mse = distillation.loss_and_gradient(&q, batch, n_out, &mut grad);
         let softmax = |v: &[f64]| -> Vec<f64> {

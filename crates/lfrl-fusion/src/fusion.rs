@@ -98,6 +98,9 @@ pub struct FusionReport {
     pub epochs: usize,
     /// Epoch whose parameters were kept (lowest held-out MSE; 0 for fedavg).
     pub best_epoch: usize,
+    /// Optimizer steps of the distillation over all epochs (0 for fedavg): its cost.
+    #[serde(default)]
+    pub steps: usize,
     /// Where training started: the file name of the input whose parameters it took, or
     /// `random` (`none` for fedavg).
     pub init: String,
@@ -229,7 +232,7 @@ pub fn fuse_with_threads(
 
     // Train the new shared model (formulas (6), (7)), or average parameters.
     let data = Dataset { train_x, train_y, val_x, val_y, n_inputs, n_actions };
-    let Student { params, epochs, best_epoch, init, fit, rollouts } =
+    let Student { params, epochs, best_epoch, steps, init, fit, rollouts } =
         train_student(&inputs, &input_reports, &sizes, &data, config, &pool, observer)?;
     let fit = fit.unwrap_or_else(|| measure_fit_in(Some(&pool), &params, val_x, val_y)); // distillation's, or now
 
@@ -256,6 +259,7 @@ pub fn fuse_with_threads(
         hidden,
         epochs,
         best_epoch,
+        steps,
         init,
         rollout_arenas: rollouts.arenas,
         rollout_samples: rollouts.samples,
@@ -472,6 +476,8 @@ struct Student {
     params: MlpParams,
     epochs: usize,
     best_epoch: usize,
+    /// Optimizer steps taken.
+    steps: usize,
     /// Where the student started: `random`, `none` (fedavg) or the teacher's name.
     init: String,
     /// Its held-out fit, when the distillation measured it.
@@ -496,7 +502,7 @@ fn train_student(
         let params = average_params(&models);
         observer.on_progress(1);
         let rollouts = Rollouts::default();
-        Ok(Student { params, epochs: 0, best_epoch: 0, init: "none".to_string(), fit: None, rollouts })
+        Ok(Student { params, epochs: 0, best_epoch: 0, steps: 0, init: "none".to_string(), fit: None, rollouts })
     } else {
         let first = inputs.iter().all(|(_, role)| *role != InputRole::Shared);
         let fits = |input: &FusionInput| input.model.extractor.is_none() && input.model.params.sizes() == sizes;
@@ -538,11 +544,11 @@ fn train_student(
         };
         let growth = (!arenas.is_empty()).then(|| Growth { after_epochs: round_epochs(config), grow: &mut grow });
         observer.on_stage("distilling", config.max_epochs as u64);
-        let (params, epochs, best_epoch, fit) = distill(data, init, config, pool, observer, growth)?;
+        let (params, epochs, best_epoch, fit, steps) = distill(data, init, config, pool, observer, growth)?;
         let init = teacher.map_or_else(|| "random".to_string(), |t| t.name.clone());
         let arenas = arenas.iter().map(|a| a.spec.name.clone()).collect();
         let rollouts = Rollouts { arenas, samples, collisions, steps: arena_steps };
-        Ok(Student { params, epochs, best_epoch, init, fit: Some(fit), rollouts })
+        Ok(Student { params, epochs, best_epoch, steps, init, fit: Some(fit), rollouts })
     }
 }
 

@@ -79,6 +79,11 @@ pub struct FusionFlags {
     /// --recipe lfrl, 40 with --recipe paper].
     #[arg(long, value_name = "N")]
     pub patience: Option<usize>,
+    /// Training rows each epoch steps through, a fresh random choice every epoch, so the
+    /// rollouts' rows add no steps; 0: every row [default: 0 with --recipe lfrl, 0 with
+    /// --recipe paper].
+    #[arg(long, value_name = "N")]
+    pub epoch_rows: Option<usize>,
     /// Let the learning rate fall to 0 on a cosine over --epochs (on with --recipe lfrl).
     #[arg(long)]
     pub cosine: bool,
@@ -169,6 +174,7 @@ impl FusionFlags {
         flags.set(self.learning_rate.is_some(), "learning_rate", "--learning-rate");
         flags.set(self.batch_size.is_some(), "batch_size", "--batch-size");
         flags.set(self.patience.is_some(), "patience", "--patience");
+        flags.set(self.epoch_rows.is_some(), "epoch_rows", "--epoch-rows");
         flags.set(self.rollout_steps.is_some(), "rollout_steps", "--rollout-steps");
         flags.set(self.rollout_rounds.is_some(), "rollout_rounds", "--rollout-rounds");
         flags.set(self.rollout_shares.is_some(), "rollout_shares", "--rollout-shares");
@@ -188,6 +194,7 @@ impl FusionFlags {
         set(&mut config.max_epochs, self.epochs);
         set(&mut config.batch_size, self.batch_size);
         set(&mut config.patience, self.patience);
+        set(&mut config.epoch_rows, self.epoch_rows);
         if config.method == Method::Fedavg && self.rollout_steps.is_none() {
             // The recipe's rollouts need a distillation, which fedavg has none of.
             config.rollout_steps = 0;
@@ -286,6 +293,7 @@ mod tests {
             ("epochs", both(lfrl.max_epochs.to_string(), paper.max_epochs.to_string())),
             ("batch_size", format!("[default: {}]", d.batch_size)),
             ("patience", both(lfrl.patience.to_string(), paper.patience.to_string())),
+            ("epoch_rows", both(lfrl.epoch_rows.to_string(), paper.epoch_rows.to_string())),
             ("rollout_steps", both(lfrl.rollout_steps.to_string(), paper.rollout_steps.to_string())),
             ("rollout_rounds", both(lfrl.rollout_rounds.to_string(), paper.rollout_rounds.to_string())),
             ("rollout_shares", "[default: equal]".to_string()),

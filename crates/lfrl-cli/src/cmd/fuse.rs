@@ -303,7 +303,7 @@ fn print_summary(report: &FusionReport, out: &Path) {
     let training = if report.epochs == 0 {
         "parameters averaged".to_string()
     } else {
-        format!("{} epochs (best {}) from {}", report.epochs, report.best_epoch, report.init)
+        format!("{} epochs (best {}, {} steps) from {}", report.epochs, report.best_epoch, report.steps, report.init)
     };
     println!(
         "method {}, sampling {}, hidden {:?}, {training}",
