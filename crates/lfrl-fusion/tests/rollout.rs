@@ -178,3 +178,21 @@ fn bad_rollout_settings_are_refused_naming_the_field() {
         }
     }
 }
+
+/// `epoch_rows` holds every epoch at that many rows while the rounds add rows, and the model
+/// records it; the report counts the steps.
+#[test]
+fn epoch_rows_keep_the_steps_while_the_rounds_add_rows() {
+    let inputs = [input("env1.st", private("env1", 1)), input("env2.st", private("env2", 2))];
+    let grown = FusionConfig { rollout_steps: 300, rollout_rounds: 2, ..small() };
+    let all = fuse(&inputs, None, &grown, &mut NoObserver).unwrap().report;
+    // 1,800 training rows, then 540 more after each of epochs 6 and 13 (90% of 600 states).
+    let rows = |epoch: usize| 1800 + 540 * usize::from(epoch > 6) + 540 * usize::from(epoch > 13);
+    assert_eq!(all.steps, (1..=20).map(|e| rows(e).div_ceil(64)).sum::<usize>(), "{all:?}");
+    let capped = FusionConfig { epoch_rows: 1000, ..grown };
+    let outcome = fuse(&inputs, None, &capped, &mut NoObserver).unwrap();
+    assert_eq!(outcome.report.steps, 20 * 1000usize.div_ceil(64));
+    assert_eq!(outcome.report.rollout_samples, all.rollout_samples, "the same rounds");
+    let recorded = &outcome.model.meta.provenance.entries()["fusion_config"];
+    assert!(recorded.contains(r#""epoch_rows":1000"#), "{recorded}");
+}
