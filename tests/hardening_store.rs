@@ -283,6 +283,9 @@ fn item_12_a_failed_publish_is_written_again_and_not_fused_again() {
         "200000",
         "--epochs",
         "30",
+        // Every row every epoch: a fusion of a few seconds, long enough to break the store in.
+        "--epoch-rows",
+        "0",
         "--threads",
         "1",
     ];

@@ -82,9 +82,12 @@ impl Recipe {
             // better prior for env2 than a student fitted to it ("Knowledge that carries"). The
             // policy-distillation term at weight 3 beside the MSE keeps each arena's greedy
             // actions: over seeds 1-10 a better memory (env3) and better test priors (Table 1)
-            // ("The third round"). Two rounds of on-policy distillation: the student drives
+            // ("The third round"). Three rounds of on-policy distillation: the student drives
             // 5,000 steps in each of its inputs' arenas and learns their labels where it goes,
-            // which keeps env3 and the test arenas ("The fifth round").
+            // which keeps env3 and the test arenas ("The fifth round"); each epoch takes 40,000
+            // of the rows, so the rounds add no steps: a fusion costs under 30,000 training
+            // steps' worth, and over seeds 1-10 the third round kept env3 in every 4G ("The
+            // seventh round").
             Recipe::Lfrl => FusionConfig {
                 init: StudentInit::FirstTeacher,
                 kl_weight: 3.0,
@@ -97,7 +100,8 @@ impl Recipe {
                 max_epochs: 55,
                 patience: 0,
                 rollout_steps: 5_000,
-                rollout_rounds: 2,
+                rollout_rounds: 3,
+                epoch_rows: 40_000,
                 ..FusionConfig::default()
             },
         }

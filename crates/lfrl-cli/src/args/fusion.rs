@@ -80,7 +80,7 @@ pub struct FusionFlags {
     #[arg(long, value_name = "N")]
     pub patience: Option<usize>,
     /// Training rows each epoch steps through, a fresh random choice every epoch, so the
-    /// rollouts' rows add no steps; 0: every row [default: 0 with --recipe lfrl, 0 with
+    /// rollouts' rows add no steps; 0: every row [default: 40000 with --recipe lfrl, 0 with
     /// --recipe paper].
     #[arg(long, value_name = "N")]
     pub epoch_rows: Option<usize>,
@@ -94,7 +94,7 @@ pub struct FusionFlags {
     #[arg(long, value_name = "N")]
     pub rollout_steps: Option<usize>,
     /// Rounds of --rollout-steps, spread evenly over --epochs, each driving the model of the
-    /// moment [default: 2 with --recipe lfrl, 1 with --recipe paper].
+    /// moment [default: 3 with --recipe lfrl, 1 with --recipe paper].
     #[arg(long, value_name = "N")]
     pub rollout_rounds: Option<usize>,
     /// How a round shares its steps among the arenas: equal (--rollout-steps each) or
