@@ -251,8 +251,8 @@ pub(crate) fn distill(
         let data = owned.as_ref().map_or_else(|| *data, |o| o.view(n_inputs, n_actions));
         order.shuffle(&mut shuffle_rng);
         // The first `epoch_rows` of a fresh permutation: a uniform choice of rows.
-        let rows = &order[..epoch_rows(config, order.len())];
-        let rows = (data.train_x, &targets[..], rows);
+        let chosen = &order[..epoch_rows(config, order.len())];
+        let rows = (data.train_x, &targets[..], chosen);
         let mut run = || train_epoch(&mut trainer, &schedule, (epoch, &mut step), rows, stop, &mut batch);
         // The sharded steps run on the pool, the whole epoch in one call (one hand-over to the
         // pool an epoch, not one a step); whole batches on the calling thread, as before.
@@ -264,7 +264,7 @@ pub(crate) fn distill(
         }
         let fit = measure_fit_in(Some(pool), trainer.network().params(), data.val_x, data.val_y);
         let val_mse = fit.mse;
-        observer.on_epoch(epoch, loss_sum / rows.2.len() as f64, val_mse);
+        observer.on_epoch(epoch, loss_sum / chosen.len() as f64, val_mse);
         observer.on_progress(epoch as u64);
         if val_mse < best.0 {
             best = (val_mse, trainer.network().params().clone(), epoch, Some(fit));
