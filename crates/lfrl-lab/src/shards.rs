@@ -106,7 +106,8 @@ pub enum SeedState {
     Fresh,
     /// The loop's record: it ran, and runs not again.
     Done,
-    /// Models but no record: an earlier attempt stopped part-way. The message says what to do.
+    /// Models or a claim but no record: another copy runs the loop now, or an earlier attempt
+    /// stopped part-way. The message says what to do.
     Started(String),
 }
 
@@ -123,8 +124,8 @@ pub fn seed_state(url: &str) -> Result<SeedState> {
     Ok(match lifelong::refuse_used(&store) {
         Ok(()) => SeedState::Fresh,
         Err(error) => SeedState::Started(format!(
-            "{error}, but no {}: an earlier run of its shard stopped part-way; remove that store to run the seed \
-             again",
+            "{error}, but no {}: the loop has not recorded its end; unless another process runs it now, an earlier \
+             run of its shard stopped part-way: remove that store to run the seed again",
             Key::loop_results()
         )),
     })

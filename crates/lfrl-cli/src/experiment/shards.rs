@@ -146,10 +146,20 @@ pub fn shard_seeds(shard: Shard, seeds: &[u64], store: &str) -> Result<(Vec<u64>
         match lfrl_lab::shards::seed_state(&lfrl_lab::lifelong::seed_store_url(store, seed))? {
             SeedState::Fresh => todo.push(seed),
             SeedState::Done => done.push(seed),
-            SeedState::Started(message) => bail!("shard {shard}, seed {seed}: {message}"),
+            SeedState::Started(message) => return Err(seed_started(shard, seed, &message)),
         }
     }
     Ok((todo, done))
+}
+
+/// The error of a shard whose seed's store holds a started loop and no record
+/// ([`SeedState::Started`]): it may be another copy of the shard running now.
+pub fn seed_started(shard: Shard, seed: u64, message: &str) -> anyhow::Error {
+    anyhow::anyhow!(
+        "shard {shard}, seed {seed}: {message}; if another copy of shard {shard} runs with this --store at once \
+         (e.g. a requeued job whose first attempt still runs), let it finish: its record is the seed's and a shard \
+         run after it runs nothing"
+    )
 }
 
 /// The error of a shard's lifelong loop of `seeds` that failed with `error`, saying when

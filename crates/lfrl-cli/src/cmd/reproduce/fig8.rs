@@ -326,7 +326,9 @@ impl TransferJob {
             match lfrl_lab::shards::seed_state(&seed_store_url(&self.store, seed))? {
                 SeedState::Fresh => run_loop = true,
                 SeedState::Done => {}
-                SeedState::Started(message) => bail!("shard {shard}, seed {seed}: {message}"),
+                SeedState::Started(message) => {
+                    return Err(crate::experiment::shards::seed_started(shard, seed, &message));
+                }
             }
         }
         if !self.quiet {
