@@ -422,24 +422,27 @@ fn transfer_shards_through_seaweedfs_collect_to_the_single_process_figure() {
     assert!(!out.status.success() && stderr.contains("other settings"), "{stderr}");
 }
 
+/// Shard 1/1 of a one-seed lifelong loop of two tiny arenas run in `d`, with `--store store
+/// --out out` (and no scheduler's shard index from the environment).
+fn tiny_lifelong_shard(d: &Path, store: &str, out: &str) -> Command {
+    let mut command = Command::new(lfrl_bin());
+    command
+        .args(["lifelong", "--seeds", "1", "--steps", "1000", "--samples", "500", "--envs", "env1,env2"])
+        .args(["--retention-episodes", "0", "--threads", "1", "-q", "--shard", "1/1"])
+        .args(["--store", store, "--out", out])
+        .env_remove("SLURM_ARRAY_TASK_ID")
+        .env_remove("JOB_COMPLETION_INDEX")
+        .current_dir(d);
+    command
+}
+
 /// A seed's store whose loop started and recorded no end (killed, or another copy running it
 /// now) is refused, saying both, whichever way the race of two copies went.
 #[test]
 fn a_started_seed_without_its_record_is_refused_naming_both_causes() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let args = ["lifelong", "--seeds", "1", "--steps", "1000", "--samples", "500", "--envs", "env1,env2"];
-    let args = [&args[..], &["--retention-episodes", "0", "--threads", "1", "-q", "--shard", "1/1"]].concat();
-    let run = |out: &str| {
-        Command::new(lfrl_bin())
-            .args(&args)
-            .args(["--store", "st", "--out", out])
-            .env_remove("SLURM_ARRAY_TASK_ID")
-            .env_remove("JOB_COMPLETION_INDEX")
-            .current_dir(d)
-            .output()
-            .unwrap()
-    };
+    let run = |out: &str| tiny_lifelong_shard(d, "st", out).output().unwrap();
     assert!(run("a").status.success());
     std::fs::remove_file(d.join("st/seed-1/results/lifelong.json")).unwrap();
     let out = run("b");
@@ -454,17 +457,10 @@ fn a_started_seed_without_its_record_is_refused_naming_both_causes() {
 fn two_copies_of_one_shard_at_once_name_each_other() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let args = ["lifelong", "--seeds", "1", "--steps", "1000", "--samples", "500", "--envs", "env1,env2"];
-    let args = [&args[..], &["--retention-episodes", "0", "--threads", "1", "-q", "--shard", "1/1"]].concat();
     let children: Vec<_> = ["a", "b"]
         .iter()
         .map(|out| {
-            Command::new(lfrl_bin())
-                .args(&args)
-                .args(["--store", "twin", "--out", out])
-                .env_remove("SLURM_ARRAY_TASK_ID")
-                .env_remove("JOB_COMPLETION_INDEX")
-                .current_dir(d)
+            tiny_lifelong_shard(d, "twin", out)
                 .stdout(std::process::Stdio::piped())
                 .stderr(std::process::Stdio::piped())
                 .spawn()
