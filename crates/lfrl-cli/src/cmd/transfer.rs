@@ -21,7 +21,7 @@ pub enum Mode {
 
 #[derive(clap::Args)]
 #[command(mut_arg("hidden", |arg| arg.help("Hidden layer sizes of the new network (features mode; params mode uses the model's)")))]
-#[command(mut_arg("start_e", |arg| arg.help("Exploration rate at step 0 (default in params mode: 0 with --recipe lfrl, 0.1 with --recipe paper; 1.0 in features mode)")))]
+#[command(mut_arg("start_e", |arg| arg.help("Exploration rate at step 0 (default: 0.1 in params mode, the paper's, with either recipe; 1.0 in features mode)")))]
 #[command(mut_arg("exploration_fraction", |arg| arg.help("Fraction of the budget over which exploration decays (default: 0.1 params, 0.3 features)")))]
 pub struct Args {
     /// The shared model to transfer: a file, e.g. shared-2G.st, or a store's: URL@latest or
