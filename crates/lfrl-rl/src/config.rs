@@ -72,6 +72,8 @@ pub(crate) const CANDLE_MISSING: &str = "= \"candle\" needs the cargo feature `c
 /// 4 GiB, 18,199,013 transitions of the 28-value observation. `lfrl train` trains up to one run
 /// per thread at once, each with its own buffer: two cores hold two, 8 GiB.
 pub const MAX_REPLAY_BYTES: u64 = 4 << 30;
+/// The most rewards an n-step TD target sums ([`DqnConfig::n_step`]): an episode's 500 steps.
+pub const MAX_N_STEP: usize = 500;
 /// The most samples per DQN update.
 pub const MAX_BATCH: usize = 1 << 20;
 /// The most observations [`DqnConfig::keep_states`] may ask for: 1,000,000 (112 MB in the
@@ -99,6 +101,11 @@ pub struct DqnConfig {
     pub buffer_size: usize,
     /// Discount factor.
     pub gamma: f32,
+    /// n-step returns (Sutton & Barto 2018, ch. 7; Rainbow's 3): the TD target sums the next
+    /// `n_step` rewards of the same episode, discounted, and bootstraps from the observation
+    /// after them with `gamma^n_step`; fewer where the episode ends or the buffer's newest
+    /// transition comes first. 1: one-step targets, ROBOTIS's.
+    pub n_step: usize,
     /// Transitions per TD update.
     pub batch_size: usize,
     /// Environment steps before the first update.
@@ -141,6 +148,7 @@ impl Default for DqnConfig {
             hidden: vec![64, 64],
             buffer_size: 100_000,
             gamma: 0.99,
+            n_step: 1,
             batch_size: 64,
             learning_starts: 1_000,
             train_frequency: 1,
@@ -196,6 +204,9 @@ impl DqnConfig {
         crate::network::check_batch_bytes(&network_sizes(OBS_DIM, &self.hidden), self.batch_size)?;
         if !(0.0..=1.0).contains(&self.gamma) {
             return invalid("gamma", format!("must be in [0, 1], got {}", self.gamma));
+        }
+        if !(1..=MAX_N_STEP).contains(&self.n_step) {
+            return invalid("n_step", format!("must be in 1..={MAX_N_STEP}, got {}", self.n_step));
         }
         if self.train_frequency == 0 {
             return invalid("train_frequency", "must be at least 1".into());

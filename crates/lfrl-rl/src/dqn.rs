@@ -447,7 +447,7 @@ impl Run {
             let frozen = if transfer.head_only_at(global_step, first_update) { dqn.hidden.len() } else { 0 };
             self.q_network.set_frozen_layers(frozen);
         }
-        self.replay.sample(&mut self.rng, &mut self.td_update.batch);
+        self.replay.sample(&mut self.rng, &mut self.td_update.batch, dqn.n_step, dqn.gamma);
         let weight = transfer.kickstart_weight_at(global_step);
         let kickstart = self.prior.as_mut().filter(|_| weight > 0.0).map(|prior| (prior, weight));
         let stats = self.td_update.step(dqn, self.q_network.as_mut(), &self.target_params, kickstart);

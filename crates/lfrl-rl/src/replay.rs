@@ -33,6 +33,8 @@ pub struct Batch {
     pub rewards: Vec<f32>,
     /// 1.0 where the episode terminated (no bootstrap), else 0.0, `[size]`.
     pub terminated: Vec<f32>,
+    /// The bootstrap's discount, `gamma^k` for the k rewards `rewards` sums, `[size]`.
+    pub discount: Vec<f32>,
 }
 
 impl Batch {
@@ -45,6 +47,7 @@ impl Batch {
             actions: vec![0; size],
             rewards: vec![0.0; size],
             terminated: vec![0.0; size],
+            discount: vec![0.0; size],
         }
     }
 }
@@ -175,17 +178,36 @@ impl ReplayBuffer {
         Ok(())
     }
 
-    /// Fill `batch` with `batch.size` transitions drawn uniformly with replacement.
-    pub fn sample(&self, rng: &mut impl Rng, batch: &mut Batch) {
+    /// Fill `batch` with `batch.size` transitions drawn uniformly with replacement, each with
+    /// the n-step return of up to `n_step` rewards discounted by `gamma` (1: the transition's
+    /// own). A return runs on through the transitions stored after the drawn one while each
+    /// continues the last (its observation is the last's next observation, which a reset
+    /// breaks) and none terminated, up to the newest; `next_obs`, `terminated` and `discount`
+    /// are those of its last transition.
+    pub fn sample(&self, rng: &mut impl Rng, batch: &mut Batch, n_step: usize, gamma: f32) {
         assert!(!self.is_empty(), "sample from an empty replay buffer");
         let d = self.obs_dim;
         for b in 0..batch.size {
             let i = rng.random_range(0..self.len);
+            let (mut last, mut reward, mut discount) = (i, self.rewards[i], gamma);
+            for _ in 1..n_step {
+                let k = (last + 1) % self.capacity;
+                let continues = self.terminated[last] == 0.0
+                    && k != self.next
+                    && self.obs[k * d..(k + 1) * d] == self.next_obs[last * d..(last + 1) * d];
+                if !continues {
+                    break;
+                }
+                reward += discount * self.rewards[k];
+                discount *= gamma;
+                last = k;
+            }
             batch.obs[b * d..(b + 1) * d].copy_from_slice(&self.obs[i * d..(i + 1) * d]);
-            batch.next_obs[b * d..(b + 1) * d].copy_from_slice(&self.next_obs[i * d..(i + 1) * d]);
+            batch.next_obs[b * d..(b + 1) * d].copy_from_slice(&self.next_obs[last * d..(last + 1) * d]);
             batch.actions[b] = self.actions[i];
-            batch.rewards[b] = self.rewards[i];
-            batch.terminated[b] = self.terminated[i];
+            batch.rewards[b] = reward;
+            batch.terminated[b] = self.terminated[last];
+            batch.discount[b] = discount;
         }
     }
 }
@@ -305,13 +327,68 @@ mod tests {
         assert_eq!(buffer.len(), 3);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         let mut batch = Batch::new(64, 2);
-        buffer.sample(&mut rng, &mut batch);
+        buffer.sample(&mut rng, &mut batch, 1, 0.5);
         for b in 0..64 {
             let v = batch.obs[2 * b];
             assert!((2.0..=4.0).contains(&v), "sampled an overwritten transition {v}");
             assert_eq!(batch.next_obs[2 * b], v + 1.0);
             assert_eq!(batch.actions[b] as f32, v);
             assert_eq!(batch.terminated[b], if v == 4.0 { 1.0 } else { 0.0 });
+            assert_eq!((batch.rewards[b], batch.discount[b]), (v, 0.5));
+        }
+    }
+
+    /// Two episodes in a buffer of 8: steps 0-3 end in a collision, steps 4-6 are a new
+    /// episode after a reset (step 4's observation is not step 3's next), step 6 is the newest.
+    #[test]
+    fn n_step_returns_stop_at_an_episode_end_and_at_the_newest_transition() {
+        let mut buffer = ReplayBuffer::new(8, 1).unwrap();
+        for k in 0..7 {
+            let obs = if k == 4 { 100.0 } else { k as f32 };
+            let next = if k == 3 { 99.0 } else { k as f32 + 1.0 };
+            buffer.push(&[obs], 0, 1.0 + k as f32, &[next], k == 3);
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let mut batch = Batch::new(200, 1);
+        buffer.sample(&mut rng, &mut batch, 3, 0.5);
+        let mut seen = [false; 7];
+        for b in 0..200 {
+            let first = match batch.obs[b] {
+                100.0 => 4,
+                v => v as usize,
+            };
+            seen[first] = true;
+            // (return, next observation, terminated, discount) from each first transition:
+            // rewards 1 + k, three at most, none past step 3's collision or step 6.
+            let expected = match first {
+                0 => (1.0 + 0.5 * 2.0 + 0.25 * 3.0, 3.0, 0.0, 0.125),
+                1 => (2.0 + 0.5 * 3.0 + 0.25 * 4.0, 99.0, 1.0, 0.125),
+                2 => (3.0 + 0.5 * 4.0, 99.0, 1.0, 0.25),
+                3 => (4.0, 99.0, 1.0, 0.5),
+                4 => (5.0 + 0.5 * 6.0 + 0.25 * 7.0, 7.0, 0.0, 0.125),
+                5 => (6.0 + 0.5 * 7.0, 7.0, 0.0, 0.25),
+                _ => (7.0, 7.0, 0.0, 0.5),
+            };
+            let got = (batch.rewards[b], batch.next_obs[b], batch.terminated[b], batch.discount[b]);
+            assert_eq!(got, expected, "from step {first}");
+        }
+        assert!(seen.iter().all(|&s| s), "every transition drawn: {seen:?}");
+    }
+
+    /// The ring: once full, the slot after the newest holds the oldest, which no return reaches.
+    #[test]
+    fn n_step_returns_do_not_wrap_past_the_newest_transition() {
+        let mut buffer = ReplayBuffer::new(3, 1).unwrap();
+        for k in 0..5 {
+            buffer.push(&[k as f32], 0, 1.0, &[k as f32 + 1.0], false);
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let mut batch = Batch::new(64, 1);
+        buffer.sample(&mut rng, &mut batch, 5, 1.0);
+        for b in 0..64 {
+            // Steps 2, 3, 4 are stored; a return from step k sums steps k..=4.
+            let first = batch.obs[b];
+            assert_eq!((batch.rewards[b], batch.next_obs[b]), (5.0 - first, 5.0), "from step {first}");
         }
     }
 

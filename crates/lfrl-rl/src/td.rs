@@ -131,8 +131,8 @@ impl TdUpdate {
         }
     }
 
-    /// One TD step on the sampled `batch`: `target = r + gamma * (1 - terminated) * Q'(s',
-    /// a*)`, with `a*` the online network's greedy action (Double DQN) or the target's; returns
+    /// One TD step on the sampled `batch`: `target = r + discount * (1 - terminated) * Q'(s',
+    /// a*)` (`r` an n-step return and `discount` its `gamma^n`, [`ReplayBuffer::sample`](crate::ReplayBuffer::sample)), with `a*` the online network's greedy action (Double DQN) or the target's; returns
     /// the loss and the batch's statistics, before the step.
     /// With `kickstart` (the prior and the loss's weight), the loss adds `[dqn.transfer]`'s
     /// kickstarting term ([`KickstartLoss`]); the statistics are the TD loss's either way.
@@ -155,7 +155,7 @@ impl TdUpdate {
             } else {
                 row.iter().copied().fold(f32::NEG_INFINITY, f32::max)
             };
-            self.td_target[i] = batch.rewards[i] + dqn.gamma * (1.0 - batch.terminated[i]) * next_value;
+            self.td_target[i] = batch.rewards[i] + batch.discount[i] * (1.0 - batch.terminated[i]) * next_value;
         }
         let loss = TdLoss::new(&dqn.optimizer, &batch.actions, &self.td_target);
         if let Some((prior, weight)) = kickstart {
