@@ -52,6 +52,13 @@ impl Settings {
         }
     }
 
+    /// These settings with `n_step`-step TD targets in every run ([`DqnConfig::n_step`]).
+    pub fn with_n_step(mut self, n_step: usize) -> Settings {
+        self.dqn.n_step = n_step;
+        self.dqn_transfer.n_step = n_step;
+        self
+    }
+
     /// A run from scratch.
     pub fn scratch(&self, arena: &ArenaSpec, seed: u64) -> TrainRequest {
         TrainRequest::new(arena.clone(), self.sim.clone(), self.dqn.clone(), seed)

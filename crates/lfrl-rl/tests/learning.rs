@@ -33,6 +33,18 @@ fn dqn_learns_env1() {
     assert!(untrained.success_rate < 0.5, "untrained baseline: {untrained:?}");
 }
 
+/// `n_step = 3` changes the TD targets (another model from the same seed) and still learns.
+#[test]
+fn dqn_with_n_step_returns_learns_env1() {
+    let one_step = request("env1", 30_000, 2);
+    let n_step = TrainRequest { dqn: DqnConfig { n_step: 3, ..one_step.dqn.clone() }, ..one_step.clone() };
+    let trained = train(&n_step, &mut NoObserver).unwrap();
+    let report = eval(&trained, &n_step);
+    assert!(report.success_rate >= 0.9, "env1 after 30k steps with 3-step returns: {report:?}");
+    assert!(trained.requirement_step.is_some(), "the requirement met within 30k steps: {report:?}");
+    assert_ne!(trained.model.params, train(&one_step, &mut NoObserver).unwrap().model.params);
+}
+
 #[test]
 fn training_is_deterministic_alone_and_in_parallel() {
     let a = request("env2", 4_000, 5);

@@ -54,6 +54,11 @@ pub struct Common {
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
+    /// n-step TD targets for every training run, from scratch and after a transfer alike
+    /// (`[dqn] n_step`: N rewards, then a bootstrap with gamma^N; docs/results.md, "The eighth
+    /// round"). 1: one-step targets, the paper's.
+    #[arg(long, default_value_t = 1, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=500))]
+    pub n_step: u16,
 }
 
 /// `--store`: where the lifelong loop keeps its models, a store per seed.
