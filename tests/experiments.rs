@@ -229,6 +229,17 @@ fn lifelong_writes_the_generations_and_the_comparison() {
     assert!(err.contains("cannot read --fusion-config none.json"), "{err}");
     let err = fails(&["lifelong", "--seeds", "0"], d);
     assert!(err.contains("--seeds"), "{err}");
+    // --n-step sets every run's TD targets, recorded in settings.json; the runs change.
+    let short = ["lifelong", "--envs", "env1", "--seeds", "1", "--steps", "1500", "--samples", "200", "-q"];
+    ok(&[&short[..], &["--out", "n1"]].concat(), d);
+    ok(&[&short[..], &["--out", "n3", "--n-step", "3"]].concat(), d);
+    let settings: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("n3/settings.json")).unwrap()).unwrap();
+    assert_eq!((settings["dqn"]["n_step"].as_u64(), settings["dqn_transfer"]["n_step"].as_u64()), (Some(3), Some(3)));
+    let model = |dir: &str| ModelFile::load(&d.join(dir).join("models/generic-env1-s1.st")).unwrap().params;
+    assert_ne!(model("n1"), model("n3"), "3-step targets train another model");
+    let err = fails(&["lifelong", "--n-step", "0"], d);
+    assert!(err.contains("--n-step"), "{err}");
 }
 
 /// `lfrl lifelong --store DIR` runs the loop through a store per seed, kept afterwards: every
