@@ -41,6 +41,10 @@ pub fn load_model(path: &Path, sim: &SimConfig) -> Result<ModelFile> {
     let hint = if model.meta.obs.range_max != obs.range_max {
         " (the simulator settings give another laser range than it was trained with: pass its run's config.toml \
          with --config)"
+    } else if model.meta.obs.is_waypoints() && !sim.waypoints {
+        " (pass --waypoints)"
+    } else if !model.meta.obs.is_waypoints() && sim.waypoints {
+        " (leave out --waypoints)"
     } else {
         ""
     };

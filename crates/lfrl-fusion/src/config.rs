@@ -441,9 +441,10 @@ fn invalid(field: &'static str, reason: String) -> Result<(), Error> {
     Err(Error::InvalidConfig { field, reason })
 }
 
-/// The largest diagonal of the built-in arenas' wall bounds: `sqrt(2) x max scale` (7.07 m).
+/// The largest diagonal of the paper's arenas' wall bounds: `sqrt(2) x max scale` (7.07 m). The
+/// paper's arenas only, so that a new builtin arena leaves the paper's fusion as it was.
 pub fn default_max_goal_distance() -> f32 {
-    lfrl_sim::ArenaSpec::builtin_names()
+    lfrl_sim::ArenaSpec::paper_names()
         .iter()
         .filter_map(|name| lfrl_sim::ArenaSpec::builtin(name))
         .map(|arena| arena.scale() * std::f32::consts::SQRT_2)

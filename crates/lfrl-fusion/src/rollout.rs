@@ -183,7 +183,7 @@ pub(crate) fn rollout_round(
 
 /// The rollouts step the simulator, whose observation the inputs must share.
 fn check_simulator_observation(obs: &ObsSpec) -> Result<(), Error> {
-    let simulator = lfrl_rl::obs_spec(&SimConfig::default());
+    let simulator = lfrl_rl::obs_spec(&SimConfig { waypoints: obs.is_waypoints(), ..SimConfig::default() });
     if obs.n_inputs != OBS_DIM || obs.layout != simulator.layout {
         return Err(Error::InvalidConfig {
             field: "rollout_steps",
@@ -206,7 +206,12 @@ fn drive(
     steps: usize,
     mut rng: rand_chacha::ChaCha8Rng,
 ) -> Result<(Vec<f32>, usize), Error> {
-    let sim = SimConfig { laser_range: obs.range_max, random_first_goal: true, ..SimConfig::default() };
+    let sim = SimConfig {
+        laser_range: obs.range_max,
+        random_first_goal: true,
+        waypoints: obs.is_waypoints(),
+        ..SimConfig::default()
+    };
     let mut env = Env::new(arena.clone(), sim)?;
     let scaler = ObsScaler::new(obs);
     let mut scratch = ForwardScratch::new(student.sizes(), 1);

@@ -50,11 +50,14 @@ const START_CLEARANCE: f32 = 0.35;
 const MAX_TRIES: usize = 64;
 
 /// The observation layout every sampler writes: `ranges[B],heading,goal_distance,min_range,
-/// min_range_index`, checked against a model's spec. Returns the beam count.
+/// min_range_index`, or the waypoint mode's `ranges[B],waypoint_heading,path_distance,..` (a
+/// heading and a distance to where the robot heads, drawn alike), checked against a model's
+/// spec. Returns the beam count.
 pub fn check_layout(obs: &ObsSpec) -> Result<usize, Error> {
     let beams = obs.beams;
     let layout = format!("ranges[{beams}],heading,goal_distance,min_range,min_range_index");
-    if obs.layout != layout || obs.n_inputs != beams + 4 || beams == 0 {
+    let waypoints = format!("ranges[{beams}],waypoint_heading,path_distance,min_range,min_range_index");
+    if (obs.layout != layout && obs.layout != waypoints) || obs.n_inputs != beams + 4 || beams == 0 {
         return Err(Error::Samples(format!(
             "the inputs are {:?} ({} values, {} beams); the sample generator writes {layout:?}",
             obs.layout, obs.n_inputs, beams

@@ -46,7 +46,8 @@ fn sim_config(
             PyValueError::new_err(format!("step_limit must be at least 1 (and below 2^32), got {limit}"))
         })?),
     };
-    let config = SimConfig { laser_range, laser_noise_std: laser_noise, step_limit, end_at_goal, random_first_goal };
+    let config =
+        SimConfig { laser_range, laser_noise_std: laser_noise, step_limit, end_at_goal, random_first_goal, waypoints: false };
     config.validate().map_err(to_py)?;
     Ok(config)
 }

@@ -49,7 +49,9 @@ pub use crate::model_file::{
     StateArena,
 };
 pub use crate::network::parse_hidden;
-pub use crate::obs::{ActionSpec, ObsScaler, ObsSpec, action_spec, describe_spec, obs_spec};
+pub use crate::obs::{
+    ActionSpec, OBS_LAYOUT, ObsScaler, ObsSpec, WAYPOINT_LAYOUT, action_spec, describe_spec, obs_spec,
+};
 pub use crate::provenance::{FitReport, FusedInput, InputRole, PrivateOrigin, Provenance, SharedOrigin};
 pub use crate::qfunction::{FeatureExtractor, QFunction};
 

@@ -53,19 +53,31 @@ pub fn describe_spec(obs: &ObsSpec, actions: &ActionSpec) -> String {
 }
 
 impl ObsSpec {
+    /// True for the waypoint mode's inputs ([`WAYPOINT_LAYOUT`]).
+    pub fn is_waypoints(&self) -> bool {
+        self.layout == WAYPOINT_LAYOUT
+    }
+
     /// Refuse an observation no robot under this spec can see, naming the first impossible
     /// value: a range or the min range outside `[0, range_max]`, a heading outside `[-pi, pi]`,
     /// a goal distance outside `[0, the diagonal of the largest arena]`, an index of the min
     /// range that is not a beam's. Only for the simulator's layout (`ranges[24],heading,..`;
     /// another passes).
     pub fn check_observation(&self, values: &[f32]) -> Result<(), String> {
-        if self.layout != OBS_LAYOUT || values.len() != self.beams + 4 {
+        let waypoints = self.layout == WAYPOINT_LAYOUT;
+        if !(self.layout == OBS_LAYOUT || waypoints) || values.len() != self.beams + 4 {
             return Ok(());
         }
         // ROBOTIS rounds ranges, heading and distances to 2 decimals: allow that much over.
         const ROUNDING: f32 = 0.005 + 1e-4;
         let range = |v: f32| (-ROUNDING..=self.range_max + ROUNDING).contains(&v);
-        let max_distance = lfrl_sim::MAX_ARENA_SIDE * std::f32::consts::SQRT_2 + ROUNDING;
+        // A path may wind through the arena: bounded by the planner's grid (every 0.05 m cell
+        // once, at most 0.0707 m each) rather than the diagonal.
+        let max_distance = if waypoints {
+            lfrl_sim::MAX_ARENA_SIDE * lfrl_sim::MAX_ARENA_SIDE / 0.05 * std::f32::consts::SQRT_2
+        } else {
+            lfrl_sim::MAX_ARENA_SIDE * std::f32::consts::SQRT_2 + ROUNDING
+        };
         let beams = self.beams;
         // The messages are built only for a value out of bounds: this runs on every state a
         // model file carries.
@@ -96,6 +108,11 @@ impl ObsSpec {
 /// The order of the 28 inputs, as recorded in model files.
 pub const OBS_LAYOUT: &str = "ranges[24],heading,goal_distance,min_range,min_range_index";
 
+/// The order of the 28 inputs in the waypoint mode ([`SimConfig::waypoints`]): the heading to
+/// the planner's next waypoint and the path's length to the goal in place of the goal's own
+/// heading and distance.
+pub const WAYPOINT_LAYOUT: &str = "ranges[24],waypoint_heading,path_distance,min_range,min_range_index";
+
 /// The observation spec of the simulator under `sim`.
 pub fn obs_spec(sim: &SimConfig) -> ObsSpec {
     let range_max = sim.laser_range;
@@ -104,7 +121,8 @@ pub fn obs_spec(sim: &SimConfig) -> ObsSpec {
     input_scale[N_BEAMS + 1] = 1.0 / range_max;
     input_scale[N_BEAMS + 2] = 1.0 / range_max;
     input_scale[N_BEAMS + 3] = 1.0 / (N_BEAMS as f32 - 1.0);
-    ObsSpec { n_inputs: OBS_DIM, beams: N_BEAMS, range_max, layout: OBS_LAYOUT.to_string(), input_scale }
+    let layout = if sim.waypoints { WAYPOINT_LAYOUT } else { OBS_LAYOUT };
+    ObsSpec { n_inputs: OBS_DIM, beams: N_BEAMS, range_max, layout: layout.to_string(), input_scale }
 }
 
 /// The action spec of the simulator: constant forward speed, 5 angular velocities.

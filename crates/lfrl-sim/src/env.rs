@@ -13,12 +13,16 @@ use crate::arena::{ArenaSpec, Motion, Shape};
 use crate::error::Error;
 use crate::geodesic::OccupancyGrid;
 use crate::goals::{GoalSampler, PreviousGoal};
+use crate::planner::Planner;
 use crate::robot::{
     ANGULAR_VELOCITIES, DT_SECONDS, LASER_MIN_RANGE, LINEAR_VELOCITY_F64, N_ACTIONS, N_BEAMS, Pose, RobotPose,
     integrate_unicycle, wrap_angle,
 };
 use crate::world::World;
 use crate::{COLLISION_RANGE, OBS_DIM, Observation};
+
+/// Most goals whose plans the waypoint mode keeps (a list rule's are all kept).
+const MAX_PLANS: usize = 32;
 
 /// Floor of the distance-rate denominator, m (guards a goal drawn at the robot's position).
 const MIN_GOAL_DISTANCE: f64 = 0.01;
@@ -41,6 +45,13 @@ pub struct SimConfig {
     /// false: a seeded reset puts the goal at the arena's initial goal ((0.6, 0) in every stage).
     /// true: a seeded reset draws the first goal from the arena's goal rule (evaluation).
     pub random_first_goal: bool,
+    /// false (ROBOTIS): the heading and distance of the observation are the goal's own.
+    /// true (the waypoint mode): they point at the next waypoint of the shortest path on the
+    /// static map, [`LOOKAHEAD`](crate::LOOKAHEAD) ahead, and give the path's length to the goal,
+    /// what a navigation stack's global planner hands its local policy; the reward's shaping
+    /// follows them. Models of the two modes never mix (their observation specs differ).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub waypoints: bool,
 }
 
 impl Default for SimConfig {
@@ -51,6 +62,7 @@ impl Default for SimConfig {
             step_limit: None,
             end_at_goal: false,
             random_first_goal: false,
+            waypoints: false,
         }
     }
 }
@@ -189,6 +201,9 @@ pub struct Env {
     heading: f64,
     /// Rounded distance to the goal, m.
     distance: f64,
+    /// Rounded distance the shaping and the observation use, m: `distance`, or in the
+    /// waypoint mode the path's length to the goal.
+    progress: f64,
     /// Rounded minimum laser range, m.
     min_range: f64,
     /// Unrounded minimum laser reading, m.
@@ -196,6 +211,8 @@ pub struct Env {
     ranges: [f32; N_BEAMS],
     observation: Observation,
     occupancy: OnceLock<OccupancyGrid>,
+    /// The waypoint mode's planner.
+    planner: Option<Box<Planner>>,
 }
 
 impl Env {
@@ -214,6 +231,11 @@ impl Env {
         let step_limit = config.step_limit.unwrap_or(arena.step_limit);
         let robot = RobotPose::from(arena.start);
         let goal = goals.initial();
+        // A plan kept for every goal the rule can draw, up to MAX_PLANS.
+        let planner = config.waypoints.then(|| {
+            let goals = goals.candidates().len() + 1;
+            Box::new(Planner::new(&world, &arena, goals.min(MAX_PLANS)))
+        });
         let mut env = Env {
             arena,
             config,
@@ -228,11 +250,13 @@ impl Env {
             goal_distance: 1.0,
             heading: 0.0,
             distance: 0.0,
+            progress: 0.0,
             min_range: 0.0,
             min_reading: 0.0,
             ranges: [0.0; N_BEAMS],
             observation: [0.0; OBS_DIM],
             occupancy: OnceLock::new(),
+            planner,
         };
         env.reset(Some(0));
         Ok(env)
@@ -253,7 +277,7 @@ impl Env {
         self.steps = 0;
         self.world.set_time(0.0);
         self.sense();
-        self.goal_distance = self.distance;
+        self.goal_distance = self.progress;
         &self.observation
     }
 
@@ -289,7 +313,7 @@ impl Env {
         // Reward: shaping, replaced by the terminal values.
         let rewards = &self.arena.rewards;
         let mut reward = round2(heading_shaping(self.heading, action) * 5.0)
-            * 2f64.powf(self.distance / self.goal_distance.max(MIN_GOAL_DISTANCE));
+            * 2f64.powf(self.progress / self.goal_distance.max(MIN_GOAL_DISTANCE));
         if let Some(proximity) = &rewards.proximity
             && self.min_range < f64::from(proximity.distance)
         {
@@ -302,7 +326,7 @@ impl Env {
             reward = f64::from(rewards.goal);
             self.goal = self.goals.next_goal(&mut self.rng);
             self.update_goal_terms();
-            self.goal_distance = self.distance;
+            self.goal_distance = self.progress;
         }
 
         let terminated = collision || (goal_reached && self.config.end_at_goal);
@@ -363,6 +387,8 @@ impl Env {
         self.observation = state.observation;
         self.ranges.copy_from_slice(&state.observation[..N_BEAMS]);
         self.world.set_time(self.time_f64());
+        // The waypoint and the path follow from the pose and the goal.
+        self.update_goal_terms();
         Ok(())
     }
 
@@ -483,14 +509,27 @@ impl Env {
         self.update_goal_terms();
     }
 
-    /// Recomputes heading and distance to the goal (both rounded to 2 d.p.).
+    /// Recomputes heading and distance to the goal (both rounded to 2 d.p.), in the waypoint
+    /// mode the heading to the waypoint and the path's length.
     fn update_goal_terms(&mut self) {
         let dx = f64::from(self.goal[0]) - self.robot.x;
         let dy = f64::from(self.goal[1]) - self.robot.y;
-        self.heading = round2(wrap_angle(dy.atan2(dx) - self.robot.yaw));
         self.distance = round2(dx.hypot(dy));
+        let (dx, dy) = match self.planner.as_deref_mut() {
+            Some(planner) => {
+                planner.plan(self.goal);
+                let (waypoint, length) = planner.waypoint([self.robot.x, self.robot.y]);
+                self.progress = round2(length);
+                (waypoint[0] - self.robot.x, waypoint[1] - self.robot.y)
+            }
+            None => {
+                self.progress = self.distance;
+                (dx, dy)
+            }
+        };
+        self.heading = round2(wrap_angle(dy.atan2(dx) - self.robot.yaw));
         self.observation[N_BEAMS] = self.heading as f32;
-        self.observation[N_BEAMS + 1] = self.distance as f32;
+        self.observation[N_BEAMS + 1] = self.progress as f32;
     }
 }
 

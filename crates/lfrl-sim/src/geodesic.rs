@@ -9,13 +9,13 @@ use crate::robot::ROBOT_RADIUS;
 use crate::world::World;
 
 /// Grid cell side, m.
-const CELL: f64 = 0.05;
+pub(crate) const CELL: f64 = 0.05;
 
 /// A cell offset `(dx, dy)`.
 type Offset = (i64, i64);
 
 /// Moves of the 16-neighbourhood with the cells each move sweeps besides its end cell.
-const MOVES: [(Offset, &[Offset]); 16] = [
+pub(crate) const MOVES: [(Offset, &[Offset]); 16] = [
     ((1, 0), &[]),
     ((-1, 0), &[]),
     ((0, 1), &[]),
@@ -205,6 +205,6 @@ impl OccupancyGrid {
 }
 
 /// Euclidean distance between two points, m.
-fn euclid(a: [f64; 2], b: [f64; 2]) -> f64 {
+pub(crate) fn euclid(a: [f64; 2], b: [f64; 2]) -> f64 {
     (b[0] - a[0]).hypot(b[1] - a[1])
 }

@@ -49,6 +49,7 @@ pub use io::{
     write_atomic, write_atomic_with, write_target,
 };
 pub use load::MAX_ARENA_FILE_BYTES;
+pub use planner::LOOKAHEAD;
 pub use robot::{
     ANGULAR_VELOCITIES, DT, LASER_MIN_RANGE, LASER_OFFSET_X, LINEAR_VELOCITY, N_ACTIONS, N_BEAMS, Pose, ROBOT_RADIUS,
     beam_angle, wrap_angle,
@@ -57,7 +58,7 @@ pub use toml_error::describe_toml_error;
 
 // Imports between these files run one way, leaves first: robot, io, toml_error, error (which
 // names io's ReadError) <- arena (the data and its pure checks) <- world <- goals, geodesic <-
-// placement (the checks that need a world) <- load; env builds on everything but load.
+// planner (the waypoint mode's, on geodesic's grid), placement (the checks that need a world) <- load; env builds on everything but load.
 mod arena;
 mod env;
 mod error;
@@ -66,6 +67,7 @@ mod goals;
 mod io;
 mod load;
 mod placement;
+mod planner;
 mod robot;
 mod toml_error;
 mod world;

@@ -9,10 +9,13 @@ use crate::io::read_capped_to_string;
 use crate::toml_error::describe_toml_error;
 
 /// Names of the builtin arenas, in the order of [`BUILTIN_TOML`].
-const BUILTIN_NAMES: [&str; 7] = ["env1", "env2", "env3", "env4", "test1", "test2", "test3"];
+const BUILTIN_NAMES: [&str; 8] = ["env1", "env2", "env3", "env4", "test1", "test2", "test3", "office"];
+
+/// The arenas of the paper: the four ROBOTIS stages and its three test arenas.
+const PAPER_NAMES: [&str; 7] = ["env1", "env2", "env3", "env4", "test1", "test2", "test3"];
 
 /// The builtin arena files, embedded at compile time.
-const BUILTIN_TOML: [&str; 7] = [
+const BUILTIN_TOML: [&str; 8] = [
     include_str!("../../../arenas/env1.toml"),
     include_str!("../../../arenas/env2.toml"),
     include_str!("../../../arenas/env3.toml"),
@@ -20,15 +23,23 @@ const BUILTIN_TOML: [&str; 7] = [
     include_str!("../../../arenas/test1.toml"),
     include_str!("../../../arenas/test2.toml"),
     include_str!("../../../arenas/test3.toml"),
+    include_str!("../../../arenas/office.toml"),
 ];
 
 /// Largest arena file [`ArenaSpec::from_path`] reads: 1 MiB (the builtin ones have about 2 KB).
 pub const MAX_ARENA_FILE_BYTES: u64 = 1 << 20;
 
 impl ArenaSpec {
-    /// Names accepted by [`ArenaSpec::builtin`]: the four ROBOTIS stages and three test arenas.
+    /// Names accepted by [`ArenaSpec::builtin`]: the four ROBOTIS stages, the paper's three
+    /// test arenas and the office floor.
     pub fn builtin_names() -> &'static [&'static str] {
         &BUILTIN_NAMES
+    }
+
+    /// The builtin arenas of the paper's experiments: the four ROBOTIS stages and the three test
+    /// arenas (every builtin but `office`).
+    pub fn paper_names() -> &'static [&'static str] {
+        &PAPER_NAMES
     }
 
     /// A builtin arena, parsed from the TOML embedded from `arenas/`; `None` for other names.

@@ -14,7 +14,8 @@ fn line_of(text: &str, needle: &str) -> usize {
 
 #[test]
 fn builtins_load_and_round_trip() {
-    assert_eq!(ArenaSpec::builtin_names(), ["env1", "env2", "env3", "env4", "test1", "test2", "test3"]);
+    assert_eq!(ArenaSpec::builtin_names(), ["env1", "env2", "env3", "env4", "test1", "test2", "test3", "office"]);
+    assert_eq!(ArenaSpec::paper_names(), &ArenaSpec::builtin_names()[..7]);
     for name in ArenaSpec::builtin_names() {
         let arena = ArenaSpec::builtin(name).unwrap();
         assert_eq!(arena.name, *name);

@@ -550,3 +550,62 @@ fn env3_nominal_orbit_cannot_be_crossed_but_builtin_can() {
     assert_eq!(crossings(nominal), 0);
     assert!(crossings(ArenaSpec::builtin("env3").unwrap()) > 10);
 }
+
+/// The waypoint mode in the office: from the corridor's west end to the north-west room, whose
+/// wall stands between them, the heading input points along the corridor to the room's door
+/// (x -1.4..-0.6), not at the goal through the wall, and the distance input is the path's length.
+#[test]
+fn the_waypoint_mode_points_at_the_door_rather_than_through_the_wall() {
+    let goal = [-2.0f32, 2.6];
+    let mut arena = ArenaSpec::builtin("office").unwrap();
+    arena.goals.initial = goal;
+    let plain = Env::new(arena.clone(), SimConfig::default()).unwrap();
+    let planned = Env::new(arena, SimConfig { waypoints: true, ..SimConfig::default() }).unwrap();
+    let (direct, waypoint) = (plain.observation(), planned.observation());
+    assert_eq!(direct[..N_BEAMS], waypoint[..N_BEAMS], "the same laser");
+    assert_eq!(direct[N_BEAMS + 2..], waypoint[N_BEAMS + 2..]);
+    // The goal is 2.6 m north and 0.6 m east: heading 1.34 rad, distance 2.67 m.
+    assert!((direct[N_BEAMS] - 1.34).abs() < 0.01, "{}", direct[N_BEAMS]);
+    assert!((direct[N_BEAMS + 1] - 2.67).abs() < 0.01, "{}", direct[N_BEAMS + 1]);
+    // The waypoint lies ahead along the corridor (east, a little north).
+    let heading = waypoint[N_BEAMS];
+    assert!((0.0..0.8).contains(&heading), "heading to the waypoint {heading}");
+    // The path goes east to the door (x about -1.0), north through it and back west: more than
+    // 1.6 + 2.4 + 1.5 m.
+    let path = waypoint[N_BEAMS + 1];
+    assert!(path > 4.5 && path < 6.5, "path length {path}");
+}
+
+/// Driving the waypoint heading alone (turn toward it, else straight) takes the robot from
+/// room to room through the doors in the static office (the person removed), without a collision.
+#[test]
+fn following_the_waypoints_reaches_goals_in_other_rooms() {
+    let mut arena = ArenaSpec::builtin("office").unwrap();
+    arena.moving.clear();
+    let config = SimConfig { waypoints: true, random_first_goal: true, ..SimConfig::default() };
+    let mut env = Env::new(arena, config).unwrap();
+    env.reset(Some(5));
+    let mut goals = 0;
+    for _ in 0..3_000 {
+        let heading = env.observation()[N_BEAMS];
+        // Actions 0..4 turn at 1.5, 0.75, 0, -0.75, -1.5 rad/s.
+        let action = if heading > 0.3 {
+            0
+        } else if heading > 0.05 {
+            1
+        } else if heading < -0.3 {
+            4
+        } else if heading < -0.05 {
+            3
+        } else {
+            2
+        };
+        let step = env.step(action);
+        assert!(!step.collision, "collided at {:?} heading for {:?}", env.pose(), env.goal());
+        goals += usize::from(step.goal_reached);
+        if step.truncated {
+            env.reset(None);
+        }
+    }
+    assert!(goals >= 10, "{goals} goals in 3000 steps");
+}

@@ -42,8 +42,9 @@ fn run(env: &mut Env, steps: usize) {
 
 #[test]
 fn step_and_reset_do_not_allocate() {
-    for name in ArenaSpec::builtin_names() {
-        let config = SimConfig { laser_noise_std: 0.01, ..SimConfig::default() };
+    let modes = ArenaSpec::builtin_names().iter().map(|name| (*name, false)).chain([("office", true), ("env2", true)]);
+    for (name, waypoints) in modes {
+        let config = SimConfig { laser_noise_std: 0.01, waypoints, ..SimConfig::default() };
         let mut env = Env::new(ArenaSpec::builtin(name).unwrap(), config).unwrap();
         run(&mut env, 2_000); // warm-up: workspace buffers reach their size
         let before = ALLOCATIONS.load(Ordering::Relaxed);
@@ -51,6 +52,6 @@ fn step_and_reset_do_not_allocate() {
         env.reset(Some(3));
         run(&mut env, 1_000);
         let allocations = ALLOCATIONS.load(Ordering::Relaxed) - before;
-        assert_eq!(allocations, 0, "{name}: {allocations} allocations in 21000 steps");
+        assert_eq!(allocations, 0, "{name} (waypoints {waypoints}): {allocations} allocations in 21000 steps");
     }
 }
