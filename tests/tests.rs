@@ -16,6 +16,7 @@ mod live;
 mod load;
 mod mcap;
 mod metrics;
+mod office;
 mod pictures;
 mod plot;
 mod reference;

@@ -39,6 +39,7 @@ fn sim_config(
     step_limit: Option<i64>,
     end_at_goal: bool,
     random_first_goal: bool,
+    waypoints: bool,
 ) -> PyResult<SimConfig> {
     let step_limit = match step_limit {
         None => None,
@@ -47,7 +48,7 @@ fn sim_config(
         })?),
     };
     let config =
-        SimConfig { laser_range, laser_noise_std: laser_noise, step_limit, end_at_goal, random_first_goal, waypoints: false };
+        SimConfig { laser_range, laser_noise_std: laser_noise, step_limit, end_at_goal, random_first_goal, waypoints };
     config.validate().map_err(to_py)?;
     Ok(config)
 }

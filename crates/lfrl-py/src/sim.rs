@@ -38,7 +38,7 @@ impl Sim {
     /// An environment of `arena` (a built-in name or an arena TOML file) with the given
     /// simulator settings (as `lfrl train`'s `[sim]`).
     #[new]
-    #[pyo3(signature = (arena, *, laser_range = 3.5, laser_noise = 0.0, step_limit = None, end_at_goal = false, random_first_goal = false))]
+    #[pyo3(signature = (arena, *, laser_range = 3.5, laser_noise = 0.0, step_limit = None, end_at_goal = false, random_first_goal = false, waypoints = false))]
     fn new(
         arena: &str,
         laser_range: f32,
@@ -46,8 +46,10 @@ impl Sim {
         step_limit: Option<i64>,
         end_at_goal: bool,
         random_first_goal: bool,
+        waypoints: bool,
     ) -> PyResult<Sim> {
-        let config = crate::sim_config(laser_range, laser_noise, step_limit, end_at_goal, random_first_goal)?;
+        let config =
+            crate::sim_config(laser_range, laser_noise, step_limit, end_at_goal, random_first_goal, waypoints)?;
         Ok(Sim { env: crate::new_env(crate::load_arena(arena)?, config)? })
     }
 

@@ -134,7 +134,7 @@ impl VecSim {
     /// simulator settings; `num_threads` threads step them (None: rayon's global pool, one
     /// thread per core or `RAYON_NUM_THREADS`). The results do not depend on the thread count.
     #[new]
-    #[pyo3(signature = (arena, num_envs, *, num_threads = None, laser_range = 3.5, laser_noise = 0.0, step_limit = None, end_at_goal = false, random_first_goal = false))]
+    #[pyo3(signature = (arena, num_envs, *, num_threads = None, laser_range = 3.5, laser_noise = 0.0, step_limit = None, end_at_goal = false, random_first_goal = false, waypoints = false))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         arena: &str,
@@ -145,6 +145,7 @@ impl VecSim {
         step_limit: Option<i64>,
         end_at_goal: bool,
         random_first_goal: bool,
+        waypoints: bool,
     ) -> PyResult<VecSim> {
         let n = usize::try_from(num_envs)
             .ok()
@@ -161,7 +162,8 @@ impl VecSim {
                 Some(pool.map_err(|e| PyRuntimeError::new_err(format!("cannot start {threads} threads: {e}")))?)
             }
         };
-        let config = crate::sim_config(laser_range, laser_noise, step_limit, end_at_goal, random_first_goal)?;
+        let config =
+            crate::sim_config(laser_range, laser_noise, step_limit, end_at_goal, random_first_goal, waypoints)?;
         let arena = crate::load_arena(arena)?;
         let envs = (0..n).map(|_| crate::new_env(arena.clone(), config.clone())).collect::<PyResult<Vec<_>>>()?;
         Ok(VecSim { envs, needs_reset: vec![false; n], pool })

@@ -23,8 +23,8 @@ def test_check_env_passes_on_every_builtin_arena(arena):
     assert env.action_space == gym.spaces.Discrete(5)
 
 
-def test_the_builtin_arenas_are_the_four_stages_and_three_tests():
-    assert sorted(lfrl.ARENAS) == ["env1", "env2", "env3", "env4", "test1", "test2", "test3"]
+def test_the_builtin_arenas_are_the_four_stages_three_tests_and_the_office():
+    assert sorted(lfrl.ARENAS) == ["env1", "env2", "env3", "env4", "office", "test1", "test2", "test3"]
 
 
 def test_gymnasium_make_gives_every_builtin_arena_and_files(tmp_path):
@@ -113,6 +113,21 @@ def test_goals_noise_and_step_limit_match_rollout(lfrl_bin):
     assert sum(line.get("goal_reached", False) for line in lines) >= 2, "the heading policy should reach goals"
     assert lines[-1]["truncated"] or lines[-1]["terminated"]
     assert_same(lines, rollout(lfrl_bin, "env1", 5, actions, "--laser-noise", "0.01", "--step-limit", "300"))
+
+
+def test_the_waypoint_mode_matches_rollout_and_reaches_goals_behind_walls(lfrl_bin, tmp_path):
+    # Steering by the waypoint's heading alone takes the robot from room to room in the office
+    # (its walking person left out: the planner knows only the static map).
+    office = (REPO / "arenas" / "office.toml").read_text()
+    path = tmp_path / "still-office.toml"
+    path.write_text(office[: office.index("[[moving]]")].replace('name = "office"', 'name = "still-office"'))
+    env = lfrl.make(path, waypoints=True)
+    obs, _ = env.reset(seed=4)
+    direct, _ = lfrl.make(path).reset(seed=4)
+    assert np.array_equal(obs[:24], direct[:24]) and obs[25] >= direct[25], "the path is never shorter"
+    actions, lines = play(env, 4, heading_policy, 500)
+    assert sum(line.get("goal_reached", False) for line in lines) >= 2, "the waypoints lead to goals"
+    assert_same(lines, rollout(lfrl_bin, path, 4, actions, "--waypoints"))
 
 
 def test_an_arena_file_matches_rollout(lfrl_bin, tmp_path):

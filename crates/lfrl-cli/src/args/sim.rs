@@ -15,7 +15,7 @@ pub struct SimFlags {
     #[arg(long, value_name = "N")]
     pub step_limit: Option<u32>,
     /// The waypoint mode: the heading and distance inputs point at the next waypoint of the
-    /// shortest path on the arena's static map (0.5 m ahead) and give the path's length, as a
+    /// shortest path on the arena's static map (0.35 m ahead) and give the path's length, as a
     /// navigation stack's global planner hands its local policy a plan. Recorded in the model's
     /// observation spec: models of the two modes never fuse or transfer into each other, and a
     /// waypoint model is evaluated with --waypoints too

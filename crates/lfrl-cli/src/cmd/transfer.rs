@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use lfrl_rl::EpsilonSchedule;
 
-use crate::args::{Flags, JobFlags, TrainingFlags};
+use crate::args::{Flags, JobFlags, SimFlags, TrainingFlags};
 use crate::training::{Job, Plan};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -34,6 +34,8 @@ pub struct Args {
     #[command(flatten)]
     training: TrainingFlags,
     #[command(flatten)]
+    sim: SimFlags,
+    #[command(flatten)]
     job: JobFlags,
 }
 
@@ -45,6 +47,7 @@ pub fn run(args: Args) -> Result<()> {
 fn job(args: &Args) -> Result<Job> {
     let mut flags = Flags::default();
     let mut config = args.training.config(&mut flags)?;
+    args.sim.apply(&mut config.sim, &mut flags);
     // Errors about the model name the flag of `train` it becomes; say which.
     let (init, features, from_as) = match args.mode {
         Mode::Params => (Some(args.from.as_path()), None, "--mode params trains with it as --init"),

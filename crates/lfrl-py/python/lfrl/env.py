@@ -35,7 +35,9 @@ class LfrlEnv(gym.Env):
 
     Keywords are the simulator settings of ``lfrl train``'s ``[sim]``: ``laser_range`` (m),
     ``laser_noise`` (the noise's standard deviation, m), ``step_limit``, ``end_at_goal``,
-    ``random_first_goal``.
+    ``random_first_goal``, ``waypoints`` (the waypoint mode: the heading and distance point at
+    the next waypoint of the shortest path on the static map and give the path's length, as
+    ``lfrl train --waypoints``).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}

@@ -1,0 +1,58 @@
+//! The office floor and the waypoint mode from the command line: the arena is listed and drawn,
+//! a waypoint model records its mode, and models of the two modes never meet.
+
+use crate::util::{fails, ok};
+
+#[test]
+fn the_office_is_built_in_and_drawn() {
+    let dir = tempfile::tempdir().unwrap();
+    let list = ok(&["arenas"], dir.path());
+    assert!(list.lines().any(|line| line.starts_with("office")), "{list}");
+    let picture = dir.path().join("office.png");
+    ok(&["arenas", "--render", "office", "--out", picture.to_str().unwrap()], dir.path());
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&picture).unwrap()));
+    let info = decoder.read_info().unwrap().info().clone();
+    assert!(info.width >= 600 && info.height >= 600, "{}x{}", info.width, info.height);
+}
+
+#[test]
+fn models_of_the_two_modes_never_mix() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    let (waypoint, plain) = (path("waypoint.st"), path("plain.st"));
+    let train = |out: &str, extra: &[&str]| {
+        let mut args = vec!["train", "--env", "office", "--steps", "1500", "--eval-episodes", "2", "-q", "--out", out];
+        args.extend_from_slice(extra);
+        ok(&args, dir.path());
+    };
+    train(&waypoint, &["--waypoints", "--run-dir", &path("run-waypoint")]);
+    train(&plain, &["--run-dir", &path("run-plain")]);
+
+    // The mode is in the model's observation spec and in the run's config.
+    let inspected = ok(&["inspect", &waypoint, "--json"], dir.path());
+    assert!(inspected.contains("waypoint_heading,path_distance"), "{inspected}");
+    let config = std::fs::read_to_string(dir.path().join("run-waypoint/config.toml")).unwrap();
+    assert!(config.contains("waypoints = true"), "{config}");
+    let config = std::fs::read_to_string(dir.path().join("run-plain/config.toml")).unwrap();
+    assert!(!config.contains("waypoints"), "the default writes nothing new: {config}");
+
+    // Evaluated, transferred or fused across modes: refused, naming the mode and the fix.
+    let err = fails(&["eval", &waypoint, "--episodes", "2"], dir.path());
+    assert!(err.contains("waypoint mode") && err.contains("pass --waypoints"), "{err}");
+    let err = fails(&["eval", &plain, "--episodes", "2", "--waypoints"], dir.path());
+    assert!(err.contains("without the waypoint mode") && err.contains("leave out --waypoints"), "{err}");
+    let err = fails(&["train", "--env", "office", "--steps", "500", "--init", &waypoint, "-q"], dir.path());
+    assert!(err.contains("waypoint mode"), "{err}");
+    let err = fails(&["fuse", &waypoint, &plain, "--out", &path("fused.st")], dir.path());
+    assert!(err.contains("waypoint") && err.contains("plain.st"), "{err}");
+    assert!(!dir.path().join("fused.st").exists());
+
+    // Within a mode everything goes on: evaluation, and a fusion of two waypoint models.
+    let report = ok(&["eval", &waypoint, "--episodes", "2", "--waypoints", "--json"], dir.path());
+    assert!(report.contains("\"success_rate\""), "{report}");
+    let second = path("waypoint2.st");
+    train(&second, &["--waypoints", "--seed", "2", "--run-dir", &path("run-waypoint2")]);
+    ok(&["fuse", &waypoint, &second, "--out", &path("fused.st"), "--epochs", "2"], dir.path());
+    let fused = ok(&["inspect", &path("fused.st"), "--json"], dir.path());
+    assert!(fused.contains("waypoint_heading,path_distance"), "{fused}");
+}
