@@ -42,10 +42,11 @@ pub(crate) struct OccupancyGrid {
     free: Vec<bool>,
 }
 
+/// A cell in a min-heap on `estimate` (A* here, Dijkstra in the planner).
 #[derive(PartialEq)]
-struct Candidate {
-    estimate: f64,
-    cell: usize,
+pub(crate) struct Candidate {
+    pub(crate) estimate: f64,
+    pub(crate) cell: usize,
 }
 
 impl Eq for Candidate {}

@@ -12,11 +12,10 @@
 //! Planning fills buffers allocated once, so [`Env::step`](crate::Env::step) stays free of
 //! allocation when it draws a new goal.
 
-use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
 use crate::arena::{ArenaSpec, bounding_box};
-use crate::geodesic::{CELL, MOVES, euclid};
+use crate::geodesic::{CELL, Candidate, MOVES, euclid};
 use crate::world::World;
 
 /// A cell whose centre is this close to a static shape is blocked, m: the robot's radius
@@ -41,27 +40,6 @@ const AT_GOAL: u32 = u32::MAX - 1;
 
 /// How far around a blocked cell the planner looks for a planned one, cells.
 const SEARCH_RADIUS: i64 = 4;
-
-#[derive(PartialEq)]
-struct Entry {
-    cost: f64,
-    cell: usize,
-}
-
-impl Eq for Entry {}
-
-impl Ord for Entry {
-    fn cmp(&self, other: &Entry) -> Ordering {
-        // Min-heap on cost; ties broken by cell index for determinism.
-        other.cost.total_cmp(&self.cost).then_with(|| other.cell.cmp(&self.cell))
-    }
-}
-
-impl PartialOrd for Entry {
-    fn partial_cmp(&self, other: &Entry) -> Option<Ordering> {
-        Some(self.cmp(other))
-    }
-}
 
 /// The plan toward one goal: each cell's next cell ([`NONE`], [`AT_GOAL`]) and path length from
 /// its centre to the goal, m.
@@ -88,7 +66,7 @@ pub(crate) struct Planner {
     current: usize,
     /// Dijkstra's cost of each cell's path to the goal (infinite: none).
     cost: Vec<f64>,
-    heap: BinaryHeap<Entry>,
+    heap: BinaryHeap<Candidate>,
 }
 
 impl Planner {
@@ -192,9 +170,9 @@ impl Planner {
         self.cost[goal_cell] = 0.0;
         plan.toward[goal_cell] = AT_GOAL;
         plan.length[goal_cell] = euclid(centre(goal_cell), goal) as f32;
-        self.heap.push(Entry { cost: 0.0, cell: goal_cell });
+        self.heap.push(Candidate { estimate: 0.0, cell: goal_cell });
         let factor = &self.factor;
-        while let Some(Entry { cost, cell }) = self.heap.pop() {
+        while let Some(Candidate { estimate: cost, cell }) = self.heap.pop() {
             if cost > self.cost[cell] {
                 continue; // stale entry
             }
@@ -212,7 +190,7 @@ impl Planner {
                     self.cost[next] = next_cost;
                     plan.toward[next] = cell as u32;
                     plan.length[next] = plan.length[cell] + step as f32;
-                    self.heap.push(Entry { cost: next_cost, cell: next });
+                    self.heap.push(Candidate { estimate: next_cost, cell: next });
                 }
             }
         }
