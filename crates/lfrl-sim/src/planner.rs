@@ -296,6 +296,27 @@ mod tests {
     }
 
     #[test]
+    fn every_builtin_goal_has_a_plan_from_the_start() {
+        // The costmap blocks more than the SPL grid (0.16 m against the robot's 0.105 m): every
+        // goal must still be reachable through it, or the waypoint mode falls back to the goal.
+        for name in ArenaSpec::builtin_names() {
+            let arena = ArenaSpec::builtin(name).unwrap();
+            let world = World::new(&arena);
+            let goals = crate::goals::GoalSampler::new(&arena.goals, &world).unwrap().candidates();
+            let mut planner = Planner::new(&world, &arena, 1);
+            let start = [f64::from(arena.start.x), f64::from(arena.start.y)];
+            for goal in goals.into_iter().chain([arena.goals.initial]) {
+                planner.plan(goal);
+                let cell = planner.planned_cell(start);
+                assert!(cell.is_some(), "{name}: no path from the start to {goal:?}");
+                let (_, length) = planner.waypoint(start);
+                let straight = euclid(start, [f64::from(goal[0]), f64::from(goal[1])]);
+                assert!(length.is_finite() && length >= straight - 0.05, "{name}: {goal:?} {length} < {straight}");
+            }
+        }
+    }
+
+    #[test]
     fn in_sight_and_near_the_waypoint_is_the_goal() {
         let (world, arena) = office();
         let mut planner = Planner::new(&world, &arena, 2);
