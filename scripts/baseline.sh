@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
-# Train env1..env4 from scratch with the default settings over several seeds, evaluate each
+# Train env1..env4 and test1..test3 from scratch with the default settings over several seeds, evaluate each
 # model on 100 episodes and print a Markdown table: steps and wall time to the score
 # requirement, success rate, SPL and score.
-#   scripts/baseline.sh [SEEDS (default "1 2 3")] [ARENAS (default env1,env2,env3,env4)]
+#   scripts/baseline.sh [SEEDS (default "1 2 3")] [ARENAS (default env1,env2,env3,env4,test1,test2,test3)]
 set -euo pipefail
 seeds=${1:-1 2 3}
-arenas=${2:-env1,env2,env3,env4}
+arenas=${2:-env1,env2,env3,env4,test1,test2,test3}
 out=${OUT:-runs/baseline}
 lfrl=${LFRL:-target/release/lfrl}
 [[ -x $lfrl ]] || cargo build --release

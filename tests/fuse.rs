@@ -202,7 +202,7 @@ fn fit_options_are_used_and_recorded() {
     let model = ModelFile::load(&d.join("p.st")).unwrap();
     let config: serde_json::Value =
         serde_json::from_str(&model.meta.provenance.shared().unwrap().fusion_config).unwrap();
-    assert_eq!(config["kl_weight"], 3.0, "--recipe lfrl distils the policy too");
+    assert_eq!(config["kl_weight"], 30.0, "--recipe lfrl distils the policy too");
     let model = ModelFile::load(&d.join("pp.st")).unwrap();
     let config: serde_json::Value =
         serde_json::from_str(&model.meta.provenance.shared().unwrap().fusion_config).unwrap();

@@ -15,12 +15,13 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Recipe {
-    /// The paper's: parameter transfer with exploration from 0.1 decaying over the first 10%
-    /// of the budget, nothing else; fusion on uniform samples (Algorithm 2 as written).
+    /// The paper's: one-step TD targets, parameter transfer with exploration from 0.1 decaying
+    /// over the first 10% of the budget, nothing else; fusion on uniform samples (Algorithm 2
+    /// as written).
     Paper,
-    /// This project's: the paper's transfer (none of `[dqn.transfer]` made the chain faster,
-    /// [`Recipe::transfer`]) and the measured best fusion ([`Recipe::fusion`]); the
-    /// experiments' robots keep states for it.
+    /// This project's: 3-step TD targets in every run ([`Recipe::n_step`]), the paper's
+    /// transfer (none of `[dqn.transfer]` made the chain faster, [`Recipe::transfer`]) and the
+    /// measured best fusion ([`Recipe::fusion`]); the experiments' robots keep states for it.
     #[default]
     Lfrl,
 }
@@ -34,6 +35,16 @@ impl Recipe {
         match self {
             Recipe::Paper => "paper",
             Recipe::Lfrl => "lfrl",
+        }
+    }
+
+    /// The learner's n-step TD targets ([`DqnConfig::n_step`]) in every run, from scratch and
+    /// after a transfer: one-step for the paper; three for this project, which makes the
+    /// transfers faster and the office learnable (docs/results.md, "The ninth round").
+    pub fn n_step(self) -> usize {
+        match self {
+            Recipe::Paper => 1,
+            Recipe::Lfrl => 3,
         }
     }
 
@@ -80,9 +91,10 @@ impl Recipe {
             // schedule's time, priors as good ("Fast fusion"; both in docs/results.md). A first
             // generation starts from its teacher: one private distilled alone stays itself, a
             // better prior for env2 than a student fitted to it ("Knowledge that carries"). The
-            // policy-distillation term at weight 3 beside the MSE keeps each arena's greedy
-            // actions: over seeds 1-10 a better memory (env3) and better test priors (Table 1)
-            // ("The third round"). Three rounds of on-policy distillation: the student drives
+            // policy-distillation term beside the MSE keeps each arena's greedy actions: at
+            // weight 3 over seeds 1-10 a better memory (env3) and better test priors (Table 1)
+            // ("The third round"); with the learners' 3-step targets weight 30 keeps test3 and
+            // makes the 4G a better test prior than generic4 again ("The ninth round"). Three rounds of on-policy distillation: the student drives
             // 5,000 steps in each of its inputs' arenas and learns their labels where it goes,
             // which keeps env3 and the test arenas ("The fifth round"); each epoch takes 40,000
             // of the rows, so the rounds add no steps: a fusion costs under 30,000 training
@@ -90,7 +102,7 @@ impl Recipe {
             // seventh round").
             Recipe::Lfrl => FusionConfig {
                 init: StudentInit::FirstTeacher,
-                kl_weight: 3.0,
+                kl_weight: 30.0,
                 sampling: Sampling::Auto,
                 reservoir: Shares::PerArena,
                 visited_shares: Shares::PerArena,

@@ -33,13 +33,14 @@ impl Settings {
         Settings::with_recipe(Recipe::Paper, steps, fusion, threads)
     }
 
-    /// Runs of `steps` environment steps, transfers as `recipe` does them, fusions with
+    /// Runs of `steps` environment steps with the recipe's n-step targets
+    /// ([`Recipe::n_step`]), transfers as `recipe` does them, fusions with
     /// `fusion`, on `threads` threads (all cores when `None`). When fusion samples visited
     /// states ([`Recipe::keeps_states`]), every run keeps
     /// [`DEFAULT_KEEP_STATES`](lfrl_rl::DEFAULT_KEEP_STATES) of them.
     pub fn with_recipe(recipe: Recipe, steps: u64, fusion: FusionConfig, threads: Option<usize>) -> Settings {
         let keep_states = if recipe.keeps_states(&fusion) { lfrl_rl::DEFAULT_KEEP_STATES } else { 0 };
-        let dqn = DqnConfig { total_timesteps: steps, keep_states, ..DqnConfig::default() };
+        let dqn = DqnConfig { total_timesteps: steps, keep_states, n_step: recipe.n_step(), ..DqnConfig::default() };
         let dqn_transfer = recipe.transfer_dqn(&dqn);
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         Settings {

@@ -56,9 +56,9 @@ pub struct FusionFlags {
     #[arg(long, value_enum)]
     pub init: Option<StudentInit>,
     /// Weight of the policy-distillation (KL) term beside the MSE; 0 trains on the paper's MSE
-    /// alone. A better fit of the greedy actions: a better memory of each arena and, over ten
-    /// seeds, better priors for the test arenas (docs/results.md) [default: 3 with --recipe
-    /// lfrl, 0 with --recipe paper].
+    /// alone. A better fit of the greedy actions: a better memory of each arena and better
+    /// priors for the test arenas (docs/results.md) [default: 30 with --recipe lfrl, 0 with
+    /// --recipe paper].
     #[arg(long, value_name = "W")]
     pub kl_weight: Option<f32>,
     /// Temperature of the policy-distillation term, in Q-value units [default: 0.1].

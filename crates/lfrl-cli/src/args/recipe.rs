@@ -9,11 +9,12 @@ use lfrl_rl::{DqnConfig, Start};
 
 /// `--recipe`'s help, the same in [`TrainingFlags`](super::TrainingFlags) and
 /// [`FusionFlags`](super::FusionFlags).
-pub const RECIPE_HELP: &str = "Where the defaults of transfer and fusion come from: lfrl (this project's measured best: \
-    the paper's transfer, exploration from 0.1; fusion on the states robots visited when they carry them, every \
-    arena an equal share, in a quarter of the time, the first generation started from its teacher) or paper (the \
-    paper's method as first built: exploration from 0.1 after a transfer, fusion on uniform samples). Flags and \
-    --config / --fusion-config entries win over it; docs/results.md compares them";
+pub const RECIPE_HELP: &str = "Where the defaults of the learner, transfer and fusion come from: lfrl (this \
+    project's measured best: 3-step TD targets in every run; the paper's transfer, exploration from 0.1; fusion on \
+    the states robots visited when they carry them, every arena an equal share, in a quarter of the time, the first \
+    generation started from its teacher) or paper (the paper's method as first built: one-step targets, exploration \
+    from 0.1 after a transfer, fusion on uniform samples). Flags and --config / --fusion-config entries win over it; \
+    docs/results.md compares them";
 
 /// `--recipe paper|lfrl` of `train`, `transfer`, `fuse`, `cloud evolve|run`, `lifelong` and
 /// `reproduce`: a field of [`TrainingFlags`](super::TrainingFlags) and
@@ -39,18 +40,20 @@ impl RecipeFlag {
         if self.recipe == Recipe::Paper || !matches!(start, Start::Params { .. }) {
             return Ok(());
         }
-        // The `[dqn]` table the file gives, read once; its keys keep their values.
-        let given = match config {
-            Some(path) => crate::inputs::read_toml::<toml::Table>("config", path)?.remove("dqn"),
-            None => None,
-        };
-        let sets = |key: &str| given.as_ref().and_then(|dqn| dqn.get(key)).is_some();
-        if !sets("epsilon") {
+        // The `[dqn]` table the file gives; its keys keep their values.
+        if !config_sets(config, "epsilon")? {
             dqn.epsilon = self.recipe.transfer_epsilon();
         }
-        if !sets("transfer") {
+        if !config_sets(config, "transfer")? {
             dqn.transfer = self.recipe.transfer();
         }
         Ok(())
     }
+}
+
+/// Whether the `--config` file's `[dqn]` table sets `key` (false without a file).
+pub fn config_sets(config: Option<&Path>, key: &str) -> Result<bool> {
+    let Some(path) = config else { return Ok(false) };
+    let dqn = crate::inputs::read_toml::<toml::Table>("config", path)?.remove("dqn");
+    Ok(dqn.and_then(|dqn| dqn.get(key).cloned()).is_some())
 }

@@ -67,6 +67,10 @@ pub struct TrainingFlags {
     /// Record this robot in the trained models' lineage.
     #[arg(long, value_name = "NAME", value_parser = crate::store_input::RobotName)]
     pub robot: Option<String>,
+    /// n-step TD targets: N rewards, then a bootstrap with gamma^N (`[dqn] n_step`) [default:
+    /// the config's n_step, else the recipe's: 3 with lfrl, 1 with paper]
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=500))]
+    pub n_step: Option<u16>,
     #[arg(long, value_name = "RECIPE", default_value = "lfrl", value_parser = super::recipe::parse_recipe, help = super::recipe::RECIPE_HELP)]
     recipe: lfrl_lab::Recipe,
 }
@@ -97,6 +101,14 @@ impl TrainingFlags {
         flags.set(self.steps.is_some(), "total_timesteps", "--steps");
         if let Some(steps) = self.steps {
             config.dqn.total_timesteps = steps;
+        }
+        flags.set(self.n_step.is_some(), "n_step", "--n-step");
+        match self.n_step {
+            Some(n_step) => config.dqn.n_step = n_step.into(),
+            None if !super::recipe::config_sets(self.config.as_deref(), "n_step")? => {
+                config.dqn.n_step = self.recipe.n_step();
+            }
+            None => {}
         }
         config.dqn.stop_at_requirement |= self.stop_at_requirement;
         Ok(config)

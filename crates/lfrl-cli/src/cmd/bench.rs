@@ -28,6 +28,10 @@ pub struct Args {
     /// Repeats of every measurement but the candle one; the median is reported.
     #[arg(long, default_value_t = 3)]
     repeats: usize,
+    /// n-step TD targets of the training benchmark [default: the default learner's, the lfrl
+    /// recipe's: 3]
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=500))]
+    n_step: Option<u16>,
     #[command(flatten)]
     json: Json,
 }
@@ -57,9 +61,10 @@ fn sim_steps_per_s(arena: &ArenaSpec, steps: u64) -> Result<f64> {
     Ok(steps as f64 / started.elapsed().as_secs_f64())
 }
 
-fn train_steps_per_s(arena: &ArenaSpec, steps: u64, backend: Backend) -> Result<f64> {
+fn train_steps_per_s(arena: &ArenaSpec, steps: u64, n_step: usize, backend: Backend) -> Result<f64> {
     let dqn = DqnConfig {
         total_timesteps: steps,
+        n_step,
         learning_starts: 64,
         train_frequency: 1,
         batch_size: 64,
@@ -87,6 +92,7 @@ pub fn run(args: Args) -> Result<()> {
 struct Job {
     sim_steps: u64,
     train_steps: u64,
+    n_step: usize,
     /// The training arenas as given, and loaded.
     train_arenas: Vec<(String, ArenaSpec)>,
     /// Also time the candle backend (this build has it).
@@ -119,6 +125,7 @@ fn job(args: &Args) -> Result<Job> {
     Ok(Job {
         sim_steps: args.sim_steps,
         train_steps: args.train_steps,
+        n_step: args.n_step.map_or_else(|| lfrl_lab::Recipe::default().n_step(), usize::from),
         train_arenas,
         candle: args.candle,
         repeats: args.repeats,
@@ -145,13 +152,18 @@ impl Job {
         let mut trained = Map::new();
         let mut candle = Map::new();
         for (name, arena) in &self.train_arenas {
-            let sps = median(self.repeats, || train_steps_per_s(arena, self.train_steps, Backend::Fast))?;
+            let sps = median(self.repeats, || train_steps_per_s(arena, self.train_steps, self.n_step, Backend::Fast))?;
             if !self.json {
-                println!("train  {name:<6} {sps:>12.0} env steps/s (DQN, 1 update of batch 64 per step, fast backend)");
+                println!(
+                    "train  {name:<6} {sps:>12.0} env steps/s (DQN, {}-step targets, 1 update of batch 64 per step, fast backend)",
+                    self.n_step
+                );
             }
             trained.insert(arena.name.clone(), json!(sps.round()));
             if self.candle {
-                let sps = median(1, || train_steps_per_s(arena, (self.train_steps / 5).max(1), Backend::Candle))?;
+                let sps = median(1, || {
+                    train_steps_per_s(arena, (self.train_steps / 5).max(1), self.n_step, Backend::Candle)
+                })?;
                 if !self.json {
                     println!("train  {name:<6} {sps:>12.0} env steps/s (candle backend)");
                 }

@@ -91,8 +91,9 @@ fn job(args: &Args) -> Result<Option<Job>> {
     let runs_per_seed = (envs.len() * (1 + args.robots)).saturating_sub(1);
     let span = (lifelong::ROBOT_SEED_STRIDE * (args.robots as u64 - 1)).max(fusion.seed);
     let seeds = experiment::seeds(args.common.seed, args.common.seeds, runs_per_seed, span)?;
-    let settings = Settings::with_recipe(args.fusion.recipe().recipe, args.steps, fusion, args.common.threads)
-        .with_n_step(args.common.n_step.into());
+    let recipe = args.fusion.recipe().recipe;
+    let settings =
+        Settings::with_recipe(recipe, args.steps, fusion, args.common.threads).with_n_step(args.common.n_step(recipe));
     settings.dqn.validate()?;
     if args.retention_episodes > 0 {
         for &seed in &seeds {

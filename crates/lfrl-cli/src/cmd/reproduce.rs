@@ -134,9 +134,9 @@ fn table1_job(args: &Table1Args) -> Result<Table1Job> {
     let runs_per_seed = table1::Plan::runs_per_seed(envs.len(), tests.len());
     let seeds = experiment::seeds(c.seed, c.seeds, runs_per_seed, fusion.seed)?;
     let recipe = args.fusion.recipe().recipe;
-    let settings = Settings::with_recipe(recipe, args.steps, fusion, c.threads).with_n_step(c.n_step.into());
-    let test_settings =
-        Settings::with_recipe(recipe, args.test_steps, settings.fusion.clone(), c.threads).with_n_step(c.n_step.into());
+    let settings = Settings::with_recipe(recipe, args.steps, fusion, c.threads).with_n_step(c.n_step(recipe));
+    let test_settings = Settings::with_recipe(recipe, args.test_steps, settings.fusion.clone(), c.threads)
+        .with_n_step(c.n_step(recipe));
     let mode = args.shards.mode(&args.store)?;
     if mode == Mode::Whole {
         args.store.check(&seeds)?;

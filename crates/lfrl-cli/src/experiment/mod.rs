@@ -56,9 +56,16 @@ pub struct Common {
     pub quiet: bool,
     /// n-step TD targets for every training run, from scratch and after a transfer alike
     /// (`[dqn] n_step`: N rewards, then a bootstrap with gamma^N; docs/results.md, "The eighth
-    /// round"). 1: one-step targets, the paper's.
-    #[arg(long, default_value_t = 1, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=500))]
-    pub n_step: u16,
+    /// round" and "The ninth round") [default: the recipe's: 3 with lfrl, 1 with paper]
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=500))]
+    pub n_step: Option<u16>,
+}
+
+impl Common {
+    /// `--n-step`, or the recipe's.
+    pub fn n_step(&self, recipe: lfrl_lab::Recipe) -> usize {
+        self.n_step.map_or_else(|| recipe.n_step(), usize::from)
+    }
 }
 
 /// `--store`: where the lifelong loop keeps its models, a store per seed.
