@@ -903,3 +903,27 @@ fn sigint_during_fuse_keeps_the_best_student_so_far() {
     let epochs = model.meta.stopped_at_epoch.unwrap() as usize;
     assert!((1..1_000_000).contains(&epochs), "{epochs}");
 }
+
+/// `train`'s TD targets: the recipe's (3 with lfrl, 1 with paper), a `--config` file's
+/// `n_step` over it, `--n-step` over both; each recorded in the run's config.toml.
+#[test]
+fn train_takes_its_n_step_from_the_recipe_unless_told() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("two.toml"), "[dqn]\nn_step = 2\n").unwrap();
+    let n_step = |run: &str, extra: &[&str]| {
+        let mut args = vec!["train", "--env", "env1", "--steps", "300", "--eval-episodes", "0", "-q", "--run-dir", run];
+        args.extend_from_slice(extra);
+        ok(&args, d);
+        let config: toml::Table = std::fs::read_to_string(d.join(run).join("config.toml")).unwrap().parse().unwrap();
+        config["dqn"]["n_step"].as_integer().unwrap()
+    };
+    assert_eq!(n_step("lfrl", &[]), 3);
+    assert_eq!(n_step("paper", &["--recipe", "paper"]), 1);
+    assert_eq!(n_step("file", &["--config", "two.toml"]), 2);
+    assert_eq!(n_step("flag", &["--config", "two.toml", "--n-step", "5"]), 5);
+    // A run's own config.toml repeats it, under either recipe.
+    assert_eq!(n_step("again", &["--config", "paper/config.toml"]), 1);
+    let err = fails(&["train", "--env", "env1", "--n-step", "0"], d);
+    assert!(err.contains("--n-step"), "{err}");
+}

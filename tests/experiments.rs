@@ -73,9 +73,14 @@ fn transfer_in_both_modes_records_its_origin() {
         d,
     );
     assert_eq!(std::fs::read(d.join("pp.st")).unwrap(), std::fs::read(d.join("pt.st")).unwrap());
-    // The lfrl recipe's transfer is the paper's, bit for bit.
-    ok(&[&["transfer", "--out", "pl.st", "--run-dir", "rpl"][..], &paper_run].concat(), d);
+    // The lfrl recipe's transfer is the paper's with 3-step targets: with one-step targets it is
+    // the paper's, bit for bit.
+    ok(&[&["transfer", "--out", "pl.st", "--run-dir", "rpl", "--n-step", "1"][..], &paper_run].concat(), d);
     assert_eq!(std::fs::read(d.join("pp.st")).unwrap(), std::fs::read(d.join("pl.st")).unwrap());
+    ok(&[&["transfer", "--out", "p3.st", "--run-dir", "rp3"][..], &paper_run].concat(), d);
+    assert_ne!(std::fs::read(d.join("pp.st")).unwrap(), std::fs::read(d.join("p3.st")).unwrap());
+    let config = std::fs::read_to_string(d.join("rp3/config.toml")).unwrap();
+    assert!(config.contains("n_step = 3"), "{config}");
     // A --config with [dqn.transfer] wins over the recipe's.
     std::fs::write(d.join("t.toml"), "[dqn.transfer]\nlr_warmup_steps = 7\n").unwrap();
     ok(
@@ -229,15 +234,23 @@ fn lifelong_writes_the_generations_and_the_comparison() {
     assert!(err.contains("cannot read --fusion-config none.json"), "{err}");
     let err = fails(&["lifelong", "--seeds", "0"], d);
     assert!(err.contains("--seeds"), "{err}");
-    // --n-step sets every run's TD targets, recorded in settings.json; the runs change.
+    // Every run's TD targets: the recipe's (3 with lfrl, 1 with paper) unless --n-step says,
+    // recorded in settings.json; the runs change with them.
     let short = ["lifelong", "--envs", "env1", "--seeds", "1", "--steps", "1500", "--samples", "200", "-q"];
-    ok(&[&short[..], &["--out", "n1"]].concat(), d);
-    ok(&[&short[..], &["--out", "n3", "--n-step", "3"]].concat(), d);
-    let settings: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("n3/settings.json")).unwrap()).unwrap();
-    assert_eq!((settings["dqn"]["n_step"].as_u64(), settings["dqn_transfer"]["n_step"].as_u64()), (Some(3), Some(3)));
+    ok(&[&short[..], &["--out", "n3"]].concat(), d);
+    ok(&[&short[..], &["--out", "n1", "--n-step", "1"]].concat(), d);
+    ok(&[&short[..], &["--out", "np", "--recipe", "paper"]].concat(), d);
+    let n_steps = |dir: &str| {
+        let settings: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join(dir).join("settings.json")).unwrap()).unwrap();
+        (settings["dqn"]["n_step"].as_u64(), settings["dqn_transfer"]["n_step"].as_u64())
+    };
+    assert_eq!(n_steps("n3"), (Some(3), Some(3)), "the lfrl recipe's 3-step targets");
+    assert_eq!(n_steps("n1"), (Some(1), Some(1)));
+    assert_eq!(n_steps("np"), (Some(1), Some(1)), "the paper's one-step targets");
     let model = |dir: &str| ModelFile::load(&d.join(dir).join("models/generic-env1-s1.st")).unwrap().params;
     assert_ne!(model("n1"), model("n3"), "3-step targets train another model");
+    assert_eq!(model("n1"), model("np"), "from scratch the recipes differ only in the targets");
     let err = fails(&["lifelong", "--n-step", "0"], d);
     assert!(err.contains("--n-step"), "{err}");
 }
