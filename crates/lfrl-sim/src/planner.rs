@@ -32,6 +32,14 @@ const INFLATION_COST: f64 = 10.0;
 /// How far along the path the waypoint lies, m.
 pub const LOOKAHEAD: f64 = 0.35;
 
+/// Most bytes the kept plans take (8 a cell each): room for 528 plans of the office (6.3 x 6.3 m,
+/// 15,876 cells), 2 of a 100 x 100 m arena.
+const PLAN_BYTES: usize = 64 << 20;
+
+/// Most entries the Dijkstra heap reserves (16 bytes each): every push a map of up to 262,144
+/// cells (25 x 25 m) can make.
+const HEAP_ENTRIES: usize = 1 << 22;
+
 /// No next cell: blocked, or not connected to the goal.
 const NONE: u32 = u32::MAX;
 
@@ -71,7 +79,7 @@ pub(crate) struct Planner {
 
 impl Planner {
     /// The costmap of `arena`'s static shapes over the walls' bounding box, with room for the
-    /// plans of `goals` goals (at least 1).
+    /// plans of `goals` goals (at least 1, and as many as `PLAN_BYTES` hold).
     pub(crate) fn new(world: &World, arena: &ArenaSpec, goals: usize) -> Planner {
         let [min, max] = bounding_box(&arena.walls);
         let origin = [f64::from(min[0]), f64::from(min[1])];
@@ -94,7 +102,8 @@ impl Planner {
                 });
             }
         }
-        let plans = (0..goals.max(1))
+        let kept = goals.min(PLAN_BYTES / (cells * 8).max(1)).max(1);
+        let plans = (0..kept)
             .map(|_| Plan { goal: None, toward: vec![NONE; cells], length: vec![f32::INFINITY; cells] })
             .collect();
         Planner {
@@ -108,8 +117,8 @@ impl Planner {
             current: 0,
             cost: vec![f64::INFINITY; cells],
             // Every relaxation pushes at most once per move: this bound keeps planning free of
-            // allocation.
-            heap: BinaryHeap::with_capacity(cells * MOVES.len() + 1),
+            // allocation (up to HEAP_ENTRIES; a larger map's heap grows in its first plans).
+            heap: BinaryHeap::with_capacity((cells * MOVES.len() + 1).min(HEAP_ENTRIES)),
         }
     }
 

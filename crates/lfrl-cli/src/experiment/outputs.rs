@@ -68,13 +68,14 @@ fn markdown(result: &Lifelong, envs: &[ArenaSpec], settings: &Settings, partial:
     let mut md = format!(
         "# Lifelong learning (the paper's Fig. 6)\n\n{}{}, {} environment steps per run; mean ± std over seeds \
          (and robots). LFRL trains each arena from the previous generation's shared model (parameter transfer, \
-         {}); generic trains each from scratch.\n\n\
+         {}); generic trains each from scratch; every run learns with {}-step TD targets.\n\n\
          | arena | start | steps to requirement, LFRL | generic | wall s, LFRL | generic | mean return, LFRL | generic |\n\
          |---|---|---|---|---|---|---|---|\n",
         partial.map_or(String::new(), Partial::markdown),
         count(n_seeds, "seed"),
         settings.dqn.total_timesteps,
-        settings.recipe.describe_transfer()
+        settings.recipe.describe_transfer(),
+        settings.dqn.n_step
     );
     for (k, arena) in arenas.iter().enumerate() {
         let lfrl: Vec<&RunResult> = result.lfrl.iter().filter(|r| r.arena == *arena).collect();
