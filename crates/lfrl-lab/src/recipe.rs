@@ -94,7 +94,8 @@ impl Recipe {
             // policy-distillation term beside the MSE keeps each arena's greedy actions: at
             // weight 3 over seeds 1-10 a better memory (env3) and better test priors (Table 1)
             // ("The third round"); with the learners' 3-step targets weight 30 keeps test3 and
-            // makes the 4G a better test prior than generic4 again ("The ninth round"). Three rounds of on-policy distillation: the student drives
+            // makes the 4G a better test prior than generic4 again ("The ninth round"). Three
+            // rounds of on-policy distillation: the student drives
             // 5,000 steps in each of its inputs' arenas and learns their labels where it goes,
             // which keeps env3 and the test arenas ("The fifth round"); each epoch takes 40,000
             // of the rows, so the rounds add no steps: a fusion costs under 30,000 training

@@ -145,11 +145,11 @@ impl ModelFile {
             format!("model expects {} laser beams, environment has {}", obs.beams, expected.beams)
         } else if obs.range_max != expected.range_max {
             format!("model expects a laser range of {} m, environment has {} m", obs.range_max, expected.range_max)
-        } else if obs.layout != expected.layout && obs.is_waypoints() && expected.layout == crate::obs::OBS_LAYOUT {
+        } else if obs.is_waypoints() && expected.layout == crate::obs::OBS_LAYOUT {
             "model was trained in the waypoint mode (its heading and distance inputs are the planner's next waypoint \
              and the path's length); the environment gives the goal's own heading and distance"
                 .to_string()
-        } else if obs.layout != expected.layout && expected.is_waypoints() && obs.layout == crate::obs::OBS_LAYOUT {
+        } else if expected.is_waypoints() && obs.layout == crate::obs::OBS_LAYOUT {
             "model was trained without the waypoint mode (its heading and distance inputs are the goal's own); the \
              environment gives the planner's next waypoint and the path's length"
                 .to_string()

@@ -21,9 +21,6 @@ use crate::robot::{
 use crate::world::World;
 use crate::{COLLISION_RANGE, OBS_DIM, Observation};
 
-/// Most goals whose plans the waypoint mode keeps (a list rule's are all kept).
-const MAX_PLANS: usize = 32;
-
 /// Floor of the distance-rate denominator, m (guards a goal drawn at the robot's position).
 const MIN_GOAL_DISTANCE: f64 = 0.01;
 
@@ -231,11 +228,8 @@ impl Env {
         let step_limit = config.step_limit.unwrap_or(arena.step_limit);
         let robot = RobotPose::from(arena.start);
         let goal = goals.initial();
-        // A plan kept for every goal the rule can draw, up to MAX_PLANS.
-        let planner = config.waypoints.then(|| {
-            let goals = goals.candidates().len() + 1;
-            Box::new(Planner::new(&world, &arena, goals.min(MAX_PLANS)))
-        });
+        // A plan kept for every goal the rule can draw (the planner bounds how many).
+        let planner = config.waypoints.then(|| Box::new(Planner::new(&world, &arena, goals.candidates().len() + 1)));
         let mut env = Env {
             arena,
             config,

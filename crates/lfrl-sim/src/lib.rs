@@ -58,7 +58,8 @@ pub use toml_error::describe_toml_error;
 
 // Imports between these files run one way, leaves first: robot, io, toml_error, error (which
 // names io's ReadError) <- arena (the data and its pure checks) <- world <- goals, geodesic <-
-// planner (the waypoint mode's, on geodesic's grid), placement (the checks that need a world) <- load; env builds on everything but load.
+// planner (the waypoint mode's, on geodesic's grid), placement (the checks that need a world) <-
+// load; env builds on everything but load.
 mod arena;
 mod env;
 mod error;

@@ -32,6 +32,9 @@ const INFLATION_COST: f64 = 10.0;
 /// How far along the path the waypoint lies, m.
 pub const LOOKAHEAD: f64 = 0.35;
 
+/// Most goals whose plans are kept (a list rule's are all kept).
+const MAX_PLANS: usize = 32;
+
 /// Most bytes the kept plans take (8 a cell each): room for 528 plans of the office (6.3 x 6.3 m,
 /// 15,876 cells), 2 of a 100 x 100 m arena.
 const PLAN_BYTES: usize = 64 << 20;
@@ -79,7 +82,8 @@ pub(crate) struct Planner {
 
 impl Planner {
     /// The costmap of `arena`'s static shapes over the walls' bounding box, with room for the
-    /// plans of `goals` goals (at least 1, and as many as `PLAN_BYTES` hold).
+    /// plans of `goals` goals (at least 1, at most `MAX_PLANS` and as many as `PLAN_BYTES`
+    /// hold).
     pub(crate) fn new(world: &World, arena: &ArenaSpec, goals: usize) -> Planner {
         let [min, max] = bounding_box(&arena.walls);
         let origin = [f64::from(min[0]), f64::from(min[1])];
@@ -102,7 +106,7 @@ impl Planner {
                 });
             }
         }
-        let kept = goals.min(PLAN_BYTES / (cells * 8).max(1)).max(1);
+        let kept = goals.min(MAX_PLANS).min(PLAN_BYTES / (cells * 8).max(1)).max(1);
         let plans = (0..kept)
             .map(|_| Plan { goal: None, toward: vec![NONE; cells], length: vec![f32::INFINITY; cells] })
             .collect();
