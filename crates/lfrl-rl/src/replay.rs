@@ -35,6 +35,9 @@ pub struct Batch {
     pub terminated: Vec<f32>,
     /// The bootstrap's discount, `gamma^k` for the k rewards `rewards` sums, `[size]`.
     pub discount: Vec<f32>,
+    /// The slots drawn for this batch, `[size]`: drawn first, so that their rows are fetched
+    /// from memory side by side ([`ReplayBuffer::sample`]).
+    drawn: Vec<usize>,
 }
 
 impl Batch {
@@ -48,6 +51,7 @@ impl Batch {
             rewards: vec![0.0; size],
             terminated: vec![0.0; size],
             discount: vec![0.0; size],
+            drawn: vec![0; size],
         }
     }
 }
@@ -187,8 +191,18 @@ impl ReplayBuffer {
     pub fn sample(&self, rng: &mut impl Rng, batch: &mut Batch, n_step: usize, gamma: f32) {
         assert!(!self.is_empty(), "sample from an empty replay buffer");
         let d = self.obs_dim;
+        // The slots first (the same draws, in the same order, as one at a time), the rows of
+        // each asked of memory at once: a buffer of 100,000 transitions is larger than the
+        // caches, and the rows of every sample are then fetched side by side, not in turn.
         for b in 0..batch.size {
             let i = rng.random_range(0..self.len);
+            batch.drawn[b] = i;
+            let rows = n_step.min(self.capacity - i);
+            prefetch(&self.obs[i * d..(i + rows) * d]);
+            prefetch(&self.next_obs[i * d..(i + rows) * d]);
+        }
+        for b in 0..batch.size {
+            let i = batch.drawn[b];
             let (mut last, mut reward, mut discount) = (i, self.rewards[i], gamma);
             for _ in 1..n_step {
                 let k = (last + 1) % self.capacity;
@@ -210,6 +224,31 @@ impl ReplayBuffer {
             batch.discount[b] = discount;
         }
     }
+}
+
+/// Ask the memory for the cache lines of `values` ahead of their use: a hint, which changes no
+/// value (and does nothing off x86-64).
+#[inline]
+fn prefetch(values: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        const LINE: usize = 64 / std::mem::size_of::<f32>();
+        let mut at = 0;
+        while at < values.len() {
+            // SAFETY: SSE is part of x86-64, and a prefetch reads nothing the program sees
+            // (the address is inside a live slice anyway).
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(values[at..].as_ptr().cast()) };
+            at += LINE;
+        }
+        // The last line, which the steps above miss when the slice starts inside a line.
+        if let Some(last) = values.last() {
+            // SAFETY: as above.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>((last as *const f32).cast()) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = values;
 }
 
 /// A [`ReplayBuffer`]'s stored transitions, borrowed ([`ReplayBuffer::filled`]).

@@ -9,7 +9,8 @@
 //!   layer below).
 //!
 //! Each has an AVX2+FMA path (register-blocked micro-kernels, chosen at run time when the CPU has
-//! the features) and a portable path. Neither allocates or spawns threads, and each always sums
+//! the features) and a portable path; [`gemm_nn`] also has an AVX-512 path, which computes every
+//! element by the same chain of fused multiply-adds as the AVX2 one, and so the same bits. Neither allocates or spawns threads, and each always sums
 //! in the same order, so the same inputs give the same bits on a given machine.
 //! (`matrixmultiply::sgemm` allocates its packing buffers on every call, and at these sizes
 //! packing costs more than it saves, so it is not used.)
@@ -195,7 +196,10 @@ pub(crate) fn gemm_nn(isa: Isa, a: Mat<'_>, b: Mat<'_>, epilogue: Epilogue<'_>, 
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the features were detected at run time and every index the kernel touches
         // was bounds-checked above.
-        Isa::Avx2Fma => unsafe { avx2::gemm_nn(a, b, epilogue, c) },
+        // The 512-bit kernel sums every element in the same order, so it gives the same bits.
+        Isa::Avx2Fma => unsafe {
+            if avx512::available() { avx512::gemm_nn(a, b, epilogue, c) } else { avx2::gemm_nn(a, b, epilogue, c) }
+        },
     }
 }
 
@@ -654,6 +658,9 @@ mod avx2 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx512;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -756,6 +763,51 @@ mod tests {
                             assert!(c[i * ldc + n..(i + 1) * ldc].iter().all(|x| x.is_nan()), "wrote past n");
                         }
                     }
+                }
+            }
+        }
+    }
+
+    /// The AVX-512 `gemm_nn` gives the AVX2 one's bits, on the shapes the networks use and odd
+    /// ones (every epilogue, both layouts of `A`); skipped on a CPU without AVX-512F.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx512_gemm_nn_gives_the_avx2_bits() {
+        if !avx512::available() || Isa::detect() != Isa::Avx2Fma {
+            eprintln!("no AVX-512F here: nothing to compare");
+            return;
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(10);
+        for &(m, n, k) in &[(64, 64, 64), (64, 28, 64), (64, 64, 5), (1, 64, 28), (7, 13, 3), (13, 100, 17), (6, 16, 1)]
+        {
+            for transposed_a in [false, true] {
+                let (rsa, csa) = if transposed_a { (1, m + 1) } else { (k + 1, 1) };
+                let a = random((m + 1) * (k + 1) + 1, &mut rng);
+                let (ldb, ldc, ldh) = (n + 2, n + 1, n + 3);
+                let b = random(k.max(1) * ldb, &mut rng);
+                let h = random(m * ldh, &mut rng);
+                let bias = random(n, &mut rng);
+                for ep in [
+                    Epilogue::Store,
+                    Epilogue::ReluMask { h: &h, ldh },
+                    Epilogue::Bias { bias: &bias, relu: false },
+                    Epilogue::Bias { bias: &bias, relu: true },
+                ] {
+                    let run = |wide: bool| {
+                        let mut c = vec![f32::NAN; m * ldc];
+                        let a_mat = Mat { data: &a, rows: m, cols: k, row_stride: rsa, col_stride: csa };
+                        let (b_mat, c_mat) = (Mat::strided(&b, k, n, ldb), MatMut::strided(&mut c, m, n, ldc));
+                        // SAFETY: both features were detected; the shapes fit the slices.
+                        unsafe {
+                            if wide {
+                                avx512::gemm_nn(a_mat, b_mat, ep, c_mat)
+                            } else {
+                                avx2::gemm_nn(a_mat, b_mat, ep, c_mat)
+                            }
+                        }
+                        c.iter().map(|x| x.to_bits()).collect::<Vec<u32>>()
+                    };
+                    assert_eq!(run(true), run(false), "{m}x{n}x{k} t{transposed_a} {ep:?}");
                 }
             }
         }
