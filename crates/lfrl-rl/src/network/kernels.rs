@@ -715,29 +715,55 @@ mod tests {
         }
     }
 
+    /// Operands of a `gemm_nn` case of `[m, k]` by `[k, n]`, padded rows everywhere: `A` stored
+    /// row-major or as the transpose of a row-major `[k, m]`, a ReLU mask `h` and a bias.
+    struct NnCase {
+        a: Vec<f32>,
+        b: Vec<f32>,
+        h: Vec<f32>,
+        bias: Vec<f32>,
+        rsa: usize,
+        csa: usize,
+        ldb: usize,
+        ldc: usize,
+        ldh: usize,
+    }
+
+    impl NnCase {
+        fn new((m, n, k): (usize, usize, usize), transposed_a: bool, rng: &mut impl Rng) -> NnCase {
+            let (rsa, csa) = if transposed_a { (1, m + 1) } else { (k + 1, 1) };
+            let a = random((m + 1) * (k + 1) + 1, rng);
+            let (ldb, ldc, ldh) = (n + 2, n + 1, n + 3);
+            let b = random(k.max(1) * ldb, rng);
+            let h = random(m * ldh, rng);
+            let bias = random(n, rng);
+            NnCase { a, b, h, bias, rsa, csa, ldb, ldc, ldh }
+        }
+
+        /// Every epilogue, named.
+        fn epilogues(&self) -> [(&'static str, Epilogue<'_>); 4] {
+            [
+                ("store", Epilogue::Store),
+                ("mask", Epilogue::ReluMask { h: &self.h, ldh: self.ldh }),
+                ("bias", Epilogue::Bias { bias: &self.bias, relu: false }),
+                ("bias+relu", Epilogue::Bias { bias: &self.bias, relu: true }),
+            ]
+        }
+    }
+
     #[test]
     fn gemm_nn_matches_naive_on_awkward_shapes() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
         for isa in isas() {
             for &(m, n, k) in &[(1, 64, 5), (64, 28, 64), (7, 13, 3), (6, 16, 1), (11, 25, 9), (3, 7, 0)] {
                 for transposed_a in [false, true] {
-                    // A stored row-major [m, k] or as the transpose of a row-major [k, m].
-                    let (rsa, csa) = if transposed_a { (1, m + 1) } else { (k + 1, 1) };
-                    let a = random((m + 1) * (k + 1) + 1, &mut rng);
-                    let (ldb, ldc, ldh) = (n + 2, n + 1, n + 3);
-                    let b = random(k.max(1) * ldb, &mut rng);
-                    let h = random(m * ldh, &mut rng);
-                    let bias = random(n, &mut rng);
-                    for epilogue in 0..4 {
-                        let (name, ep) = match epilogue {
-                            0 => ("store", Epilogue::Store),
-                            1 => ("mask", Epilogue::ReluMask { h: &h, ldh }),
-                            2 => ("bias", Epilogue::Bias { bias: &bias, relu: false }),
-                            _ => ("bias+relu", Epilogue::Bias { bias: &bias, relu: true }),
-                        };
+                    let case = NnCase::new((m, n, k), transposed_a, &mut rng);
+                    let NnCase { a, b, h, bias, rsa, csa, ldb, ldc, ldh } = &case;
+                    let (rsa, csa, ldb, ldc, ldh) = (*rsa, *csa, *ldb, *ldc, *ldh);
+                    for (epilogue, (name, ep)) in case.epilogues().into_iter().enumerate() {
                         let mut c = vec![f32::NAN; m * ldc];
-                        let a_mat = Mat { data: &a, rows: m, cols: k, row_stride: rsa, col_stride: csa };
-                        gemm_nn(isa, a_mat, Mat::strided(&b, k, n, ldb), ep, MatMut::strided(&mut c, m, n, ldc));
+                        let a_mat = Mat { data: a, rows: m, cols: k, row_stride: rsa, col_stride: csa };
+                        gemm_nn(isa, a_mat, Mat::strided(b, k, n, ldb), ep, MatMut::strided(&mut c, m, n, ldc));
                         for i in 0..m {
                             let want: Vec<f64> = (0..n)
                                 .map(|j| {
@@ -778,25 +804,17 @@ mod tests {
             return;
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(10);
-        for &(m, n, k) in &[(64, 64, 64), (64, 28, 64), (64, 64, 5), (1, 64, 28), (7, 13, 3), (13, 100, 17), (6, 16, 1)]
-        {
+        let shapes = [(64, 64, 64), (64, 28, 64), (64, 64, 5), (1, 64, 28), (7, 13, 3), (13, 100, 17), (6, 16, 1)];
+        for (m, n, k) in shapes {
             for transposed_a in [false, true] {
-                let (rsa, csa) = if transposed_a { (1, m + 1) } else { (k + 1, 1) };
-                let a = random((m + 1) * (k + 1) + 1, &mut rng);
-                let (ldb, ldc, ldh) = (n + 2, n + 1, n + 3);
-                let b = random(k.max(1) * ldb, &mut rng);
-                let h = random(m * ldh, &mut rng);
-                let bias = random(n, &mut rng);
-                for ep in [
-                    Epilogue::Store,
-                    Epilogue::ReluMask { h: &h, ldh },
-                    Epilogue::Bias { bias: &bias, relu: false },
-                    Epilogue::Bias { bias: &bias, relu: true },
-                ] {
+                let case = NnCase::new((m, n, k), transposed_a, &mut rng);
+                for (name, ep) in case.epilogues() {
                     let run = |wide: bool| {
-                        let mut c = vec![f32::NAN; m * ldc];
-                        let a_mat = Mat { data: &a, rows: m, cols: k, row_stride: rsa, col_stride: csa };
-                        let (b_mat, c_mat) = (Mat::strided(&b, k, n, ldb), MatMut::strided(&mut c, m, n, ldc));
+                        let mut c = vec![f32::NAN; m * case.ldc];
+                        let (rsa, csa) = (case.rsa, case.csa);
+                        let a_mat = Mat { data: &case.a, rows: m, cols: k, row_stride: rsa, col_stride: csa };
+                        let b_mat = Mat::strided(&case.b, k, n, case.ldb);
+                        let c_mat = MatMut::strided(&mut c, m, n, case.ldc);
                         // SAFETY: both features were detected; the shapes fit the slices.
                         unsafe {
                             if wide {
@@ -807,7 +825,7 @@ mod tests {
                         }
                         c.iter().map(|x| x.to_bits()).collect::<Vec<u32>>()
                     };
-                    assert_eq!(run(true), run(false), "{m}x{n}x{k} t{transposed_a} {ep:?}");
+                    assert_eq!(run(true), run(false), "{m}x{n}x{k} t{transposed_a} {name}");
                 }
             }
         }
