@@ -282,8 +282,9 @@ fn item_12_a_failed_publish_is_written_again_and_not_fused_again() {
         "--samples",
         "200000",
         "--epochs",
-        "30",
-        // Every row every epoch: a fusion of a few seconds, long enough to break the store in.
+        "120",
+        // Every row every epoch: a fusion of a few seconds, long enough to break the store in
+        // (30 epochs took under a second of CPU once the kernels had AVX-512).
         "--epoch-rows",
         "0",
         "--threads",
