@@ -503,14 +503,9 @@ mod avx2 {
     /// See [`super::gemm_nn`]; the shapes and bounds must have been checked.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn gemm_nn(a: Mat<'_>, b: Mat<'_>, epilogue: super::Epilogue<'_>, c: MatMut<'_>) {
-        let (m, n, k) = (a.rows, b.cols, a.cols);
-        let (rsa, ldc) = (a.row_stride, c.ld);
-        let epilogue = match epilogue {
-            super::Epilogue::Store => NnEpilogue::Store,
-            super::Epilogue::ReluMask { h, ldh } => NnEpilogue::ReluMask(h.as_ptr(), ldh),
-            super::Epilogue::Bias { bias, relu } => NnEpilogue::Bias(bias.as_ptr(), relu),
-        };
-        let ctx = NnCtx { k, rsa, csa: a.col_stride, ldb: b.row_stride, epilogue, ldc };
+        let (m, n) = (a.rows, b.cols);
+        let ctx = NnCtx::new(&a, &b, epilogue, &c);
+        let (rsa, ldc) = (ctx.rsa, ctx.ldc);
         let (a, b, c) = (a.data.as_ptr(), b.data.as_ptr(), c.data.as_mut_ptr());
         let mut i = 0;
         // SAFETY (all calls): rows i..i+MR < m are in bounds (checked by the caller).
@@ -532,13 +527,25 @@ mod avx2 {
         }
     }
 
-    struct NnCtx {
-        k: usize,
-        rsa: usize,
-        csa: usize,
-        ldb: usize,
-        epilogue: NnEpilogue,
-        ldc: usize,
+    /// What the micro-kernels of a `gemm_nn` share (both the AVX2 and the AVX-512 ones).
+    pub(super) struct NnCtx {
+        pub(super) k: usize,
+        pub(super) rsa: usize,
+        pub(super) csa: usize,
+        pub(super) ldb: usize,
+        pub(super) epilogue: NnEpilogue,
+        pub(super) ldc: usize,
+    }
+
+    impl NnCtx {
+        pub(super) fn new(a: &Mat<'_>, b: &Mat<'_>, epilogue: super::Epilogue<'_>, c: &MatMut<'_>) -> NnCtx {
+            let epilogue = match epilogue {
+                super::Epilogue::Store => NnEpilogue::Store,
+                super::Epilogue::ReluMask { h, ldh } => NnEpilogue::ReluMask(h.as_ptr(), ldh),
+                super::Epilogue::Bias { bias, relu } => NnEpilogue::Bias(bias.as_ptr(), relu),
+            };
+            NnCtx { k: a.cols, rsa: a.row_stride, csa: a.col_stride, ldb: b.row_stride, epilogue, ldc: c.ld }
+        }
     }
 
     /// `MR` rows of `C` starting at row `i`: 16 columns at a time, then 8, then a masked rest.

@@ -5,7 +5,7 @@
 
 use std::arch::x86_64::*;
 
-use super::avx2::NnEpilogue;
+use super::avx2::{NnCtx, NnEpilogue};
 use super::{Mat, MatMut};
 
 /// Whether this CPU has AVX-512F (cached by `std`).
@@ -13,25 +13,11 @@ pub(super) fn available() -> bool {
     std::arch::is_x86_feature_detected!("avx512f")
 }
 
-struct Ctx {
-    k: usize,
-    rsa: usize,
-    csa: usize,
-    ldb: usize,
-    epilogue: NnEpilogue,
-    ldc: usize,
-}
-
 /// See [`super::gemm_nn`]; the shapes and bounds must have been checked.
 #[target_feature(enable = "avx512f")]
 pub(super) unsafe fn gemm_nn(a: Mat<'_>, b: Mat<'_>, epilogue: super::Epilogue<'_>, c: MatMut<'_>) {
     let (m, n) = (a.rows, b.cols);
-    let epilogue = match epilogue {
-        super::Epilogue::Store => NnEpilogue::Store,
-        super::Epilogue::ReluMask { h, ldh } => NnEpilogue::ReluMask(h.as_ptr(), ldh),
-        super::Epilogue::Bias { bias, relu } => NnEpilogue::Bias(bias.as_ptr(), relu),
-    };
-    let ctx = Ctx { k: a.cols, rsa: a.row_stride, csa: a.col_stride, ldb: b.row_stride, epilogue, ldc: c.ld };
+    let ctx = NnCtx::new(&a, &b, epilogue, &c);
     let (rsa, ldc) = (ctx.rsa, ctx.ldc);
     let (a, b, c) = (a.data.as_ptr(), b.data.as_ptr(), c.data.as_mut_ptr());
     let mut i = 0;
@@ -56,7 +42,7 @@ pub(super) unsafe fn gemm_nn(a: Mat<'_>, b: Mat<'_>, epilogue: super::Epilogue<'
 /// `MR` rows of `C` from row `i`: 64 columns at a time, then 48, 32 or 16, then a masked rest.
 #[inline]
 #[target_feature(enable = "avx512f")]
-unsafe fn rows<const MR: usize>(ctx: &Ctx, n: usize, a: *const f32, b: *const f32, i: usize, c: *mut f32) {
+unsafe fn rows<const MR: usize>(ctx: &NnCtx, n: usize, a: *const f32, b: *const f32, i: usize, c: *mut f32) {
     let mut j = 0;
     // SAFETY: columns j..j+16*NV <= n, or the masked columns j..n.
     unsafe {
@@ -83,7 +69,7 @@ unsafe fn rows<const MR: usize>(ctx: &Ctx, n: usize, a: *const f32, b: *const f3
 #[inline]
 #[target_feature(enable = "avx512f")]
 unsafe fn block<const MR: usize, const NV: usize, const MASKED: bool>(
-    ctx: &Ctx,
+    ctx: &NnCtx,
     a: *const f32,
     b: *const f32,
     i: usize,
