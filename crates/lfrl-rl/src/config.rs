@@ -139,6 +139,8 @@ pub struct DqnConfig {
     /// What a run that starts from a trained model does to keep what it knows (`[dqn.transfer]`;
     /// every default off, and a run from scratch ignores it).
     pub transfer: crate::transfer::TransferConfig,
+    /// Prioritized replay (`[dqn.prioritized]`; off by default: uniform draws).
+    pub prioritized: crate::replay::priority::PrioritizedConfig,
 }
 
 impl Default for DqnConfig {
@@ -163,6 +165,7 @@ impl Default for DqnConfig {
             metrics_interval: 5_000,
             keep_states: 0,
             transfer: crate::transfer::TransferConfig::default(),
+            prioritized: crate::replay::priority::PrioritizedConfig::default(),
         }
     }
 }
@@ -182,6 +185,7 @@ impl DqnConfig {
             return invalid("backend", CANDLE_MISSING.into());
         }
         self.transfer.validate()?;
+        self.prioritized.validate()?;
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return invalid("hidden", format!("sizes must be positive, got {:?}", self.hidden));
         }
@@ -286,10 +290,15 @@ impl DqnConfig {
 }
 
 /// Refuse a replay buffer of more than [`MAX_REPLAY_BYTES`] for `n_inputs`-value observations:
-/// it holds min(buffer_size, total_timesteps) transitions, preallocated.
+/// it holds min(buffer_size, total_timesteps) transitions, preallocated (and their priorities'
+/// sum tree with `[dqn.prioritized]`).
 pub(crate) fn check_replay_bytes(dqn: &DqnConfig, n_inputs: usize) -> Result<()> {
     let capacity = (dqn.buffer_size as u64).min(dqn.total_timesteps.max(1));
-    let bytes = crate::ReplayBuffer::bytes(capacity.try_into().unwrap_or(usize::MAX), n_inputs);
+    let slots = capacity.try_into().unwrap_or(usize::MAX);
+    let mut bytes = crate::ReplayBuffer::bytes(slots, n_inputs);
+    if dqn.prioritized.is_active() {
+        bytes = bytes.saturating_add(crate::replay::priority::Priorities::bytes(slots.min(1 << 40)));
+    }
     if bytes > MAX_REPLAY_BYTES {
         let per_transition = crate::ReplayBuffer::bytes(1, n_inputs);
         return invalid(

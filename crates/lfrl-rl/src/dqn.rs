@@ -294,7 +294,10 @@ impl Run {
         }
 
         let capacity = replay_capacity(dqn);
-        let replay = crate::replay::ReplayBuffer::new(capacity, n_in)?;
+        let mut replay = crate::replay::ReplayBuffer::new(capacity, n_in)?;
+        if dqn.prioritized.is_active() {
+            replay.prioritize(&dqn.prioritized)?;
+        }
         let state_log = if dqn.keep_states > 0 { Some(crate::replay::StateLog::new(capacity, OBS_DIM)?) } else { None };
         let mut obs = vec![0.0f32; n_in];
         inputs.observe(env.reset(Some(env_seed)), &mut obs);
@@ -447,10 +450,19 @@ impl Run {
             let frozen = if transfer.head_only_at(global_step, first_update) { dqn.hidden.len() } else { 0 };
             self.q_network.set_frozen_layers(frozen);
         }
-        self.replay.sample(&mut self.rng, &mut self.td_update.batch, dqn.n_step, dqn.gamma);
+        let batch = &mut self.td_update.batch;
+        if self.replay.is_prioritized() {
+            let beta = dqn.prioritized.beta_at(global_step, dqn.total_timesteps);
+            self.replay.sample_prioritized(&mut self.rng, batch, dqn.n_step, dqn.gamma, beta);
+        } else {
+            self.replay.sample(&mut self.rng, batch, dqn.n_step, dqn.gamma);
+        }
         let weight = transfer.kickstart_weight_at(global_step);
         let kickstart = self.prior.as_mut().filter(|_| weight > 0.0).map(|prior| (prior, weight));
         let stats = self.td_update.step(dqn, self.q_network.as_mut(), &self.target_params, kickstart);
+        if self.replay.is_prioritized() {
+            self.replay.set_priorities(&self.td_update.batch, &self.td_update.td_errors);
+        }
         self.losses.add(stats);
     }
 

@@ -72,5 +72,6 @@ mod td;
 mod tensors;
 mod transfer;
 
+pub use crate::replay::priority::PrioritizedConfig;
 pub use crate::replay::{Batch, ReplayBuffer, StateLog};
 pub use crate::transfer::{JUMPSTART_MAX_STAGE_EPISODES, JUMPSTART_WINDOW, TransferConfig};

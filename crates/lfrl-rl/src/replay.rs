@@ -1,8 +1,12 @@
-//! A preallocated uniform replay buffer.
+//! A preallocated replay buffer, drawn uniformly or by priority ([`priority`]).
 
 use rand::Rng;
 
 use crate::{Error, Result};
+
+pub(crate) mod priority;
+
+use priority::{Priorities, PrioritizedConfig};
 
 /// Ring buffer of transitions `(obs, action, reward, next_obs, terminated)`, stored flat.
 ///
@@ -17,6 +21,8 @@ pub struct ReplayBuffer {
     actions: Vec<u32>,
     rewards: Vec<f32>,
     terminated: Vec<f32>, // 1.0 when the episode terminated (no bootstrap), else 0.0
+    /// The slots' priorities with prioritized replay ([`ReplayBuffer::prioritize`]).
+    priorities: Option<Priorities>,
 }
 
 /// A sampled minibatch, reused between calls.
@@ -35,9 +41,14 @@ pub struct Batch {
     pub terminated: Vec<f32>,
     /// The bootstrap's discount, `gamma^k` for the k rewards `rewards` sums, `[size]`.
     pub discount: Vec<f32>,
+    /// Each row's loss weight, `[size]`: 1 with uniform draws, the importance-sampling weight
+    /// with prioritized ones ([`ReplayBuffer::sample_prioritized`]).
+    pub weights: Vec<f32>,
     /// The slots drawn for this batch, `[size]`: drawn first, so that their rows are fetched
     /// from memory side by side ([`ReplayBuffer::sample`]).
     drawn: Vec<usize>,
+    /// Prioritized draws' running sums, `[size]`.
+    masses: Vec<f64>,
 }
 
 impl Batch {
@@ -51,7 +62,9 @@ impl Batch {
             rewards: vec![0.0; size],
             terminated: vec![0.0; size],
             discount: vec![0.0; size],
+            weights: vec![1.0; size],
             drawn: vec![0; size],
+            masses: vec![0.0; size],
         }
     }
 }
@@ -90,7 +103,21 @@ impl ReplayBuffer {
             actions,
             rewards: zeros(capacity)?,
             terminated: zeros(capacity)?,
+            priorities: None,
         })
+    }
+
+    /// Draw by priority from now on (`config` active; the buffer still empty): see
+    /// [`priority`]. Allocates [`Priorities::bytes`] more.
+    pub(crate) fn prioritize(&mut self, config: &PrioritizedConfig) -> Result<()> {
+        assert!(self.is_empty() && config.is_active(), "prioritize an empty buffer with alpha > 0");
+        self.priorities = Some(Priorities::new(self.capacity, config)?);
+        Ok(())
+    }
+
+    /// Whether draws go by priority.
+    pub(crate) fn is_prioritized(&self) -> bool {
+        self.priorities.is_some()
     }
 
     /// Bytes a buffer of `capacity` transitions of `obs_dim` values allocates: two observations
@@ -124,6 +151,9 @@ impl ReplayBuffer {
         self.actions[i] = action as u32;
         self.rewards[i] = reward;
         self.terminated[i] = if terminated { 1.0 } else { 0.0 };
+        if let Some(priorities) = &mut self.priorities {
+            priorities.set_new(i);
+        }
         self.next = (self.next + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
@@ -140,6 +170,21 @@ impl ReplayBuffer {
             rewards: &self.rewards[..n],
             terminated: &self.terminated[..n],
         }
+    }
+
+    /// The stored slots' priorities and the largest given, with prioritized replay: what a
+    /// checkpoint saves beside [`ReplayBuffer::filled`].
+    pub(crate) fn priority_leaves(&self) -> Option<(Vec<f32>, f32)> {
+        self.priorities.as_ref().map(|p| p.leaves(self.len))
+    }
+
+    /// Puts back what [`ReplayBuffer::priority_leaves`] gave, after [`ReplayBuffer::refill`]
+    /// into a [`ReplayBuffer::prioritize`]d buffer: one priority per stored transition.
+    pub(crate) fn refill_priorities(&mut self, leaves: &[f32], max_priority: f32) -> std::result::Result<(), String> {
+        if leaves.len() != self.len {
+            return Err(format!("{} priorities for {} stored transitions", leaves.len(), self.len));
+        }
+        self.priorities.as_mut().expect("a prioritized buffer").refill(leaves, max_priority)
     }
 
     /// Puts back what [`ReplayBuffer::filled`] gave, into this (empty, same-shaped) buffer.
@@ -190,17 +235,72 @@ impl ReplayBuffer {
     /// are those of its last transition.
     pub fn sample(&self, rng: &mut impl Rng, batch: &mut Batch, n_step: usize, gamma: f32) {
         assert!(!self.is_empty(), "sample from an empty replay buffer");
-        let d = self.obs_dim;
         // The slots first (the same draws, in the same order, as one at a time), the rows of
         // each asked of memory at once: a buffer of 100,000 transitions is larger than the
         // caches, and the rows of every sample are then fetched side by side, not in turn.
         for b in 0..batch.size {
             let i = rng.random_range(0..self.len);
             batch.drawn[b] = i;
-            let rows = n_step.min(self.capacity - i);
-            prefetch(&self.obs[i * d..(i + rows) * d]);
-            prefetch(&self.next_obs[i * d..(i + rows) * d]);
+            self.prefetch_rows(i, n_step);
         }
+        self.fill(batch, n_step, gamma);
+    }
+
+    /// [`ReplayBuffer::sample`] by priority (a [`ReplayBuffer::prioritize`]d buffer): row `b`
+    /// drawn in the `b`-th of `batch.size` equal parts of the priorities' sum, with
+    /// probability `P(i) = p_i / sum p`, its `weights` entry `(len P(i))^-beta` over the
+    /// batch's largest.
+    pub(crate) fn sample_prioritized(
+        &self,
+        rng: &mut impl Rng,
+        batch: &mut Batch,
+        n_step: usize,
+        gamma: f32,
+        beta: f32,
+    ) {
+        assert!(!self.is_empty(), "sample from an empty replay buffer");
+        let priorities = self.priorities.as_ref().expect("a prioritized buffer");
+        let total = priorities.total();
+        let part = total / batch.size as f64;
+        for (b, mass) in batch.masses.iter_mut().enumerate() {
+            *mass = (b as f64 + rng.random::<f64>()) * part;
+        }
+        priorities.find_all(&mut batch.masses, &mut batch.drawn, self.len);
+        let mut largest = 0.0f32;
+        for b in 0..batch.size {
+            let i = batch.drawn[b];
+            self.prefetch_rows(i, n_step);
+            let probability = f64::from(priorities.get(i)) / total;
+            let weight = (self.len as f64 * probability).powf(-f64::from(beta)) as f32;
+            batch.weights[b] = weight;
+            largest = largest.max(weight);
+        }
+        for weight in &mut batch.weights[..batch.size] {
+            *weight /= largest;
+        }
+        self.fill(batch, n_step, gamma);
+    }
+
+    /// After an update on `batch` (drawn by [`ReplayBuffer::sample_prioritized`]): each drawn
+    /// slot's priority from its row's TD error, in the order drawn (a slot drawn twice keeps
+    /// its last row's).
+    pub(crate) fn set_priorities(&mut self, batch: &Batch, td_errors: &[f32]) {
+        let priorities = self.priorities.as_mut().expect("a prioritized buffer");
+        for (&i, &error) in batch.drawn[..batch.size].iter().zip(td_errors) {
+            priorities.set_error(i, error);
+        }
+    }
+
+    fn prefetch_rows(&self, i: usize, n_step: usize) {
+        let d = self.obs_dim;
+        let rows = n_step.min(self.capacity - i);
+        prefetch(&self.obs[i * d..(i + rows) * d]);
+        prefetch(&self.next_obs[i * d..(i + rows) * d]);
+    }
+
+    /// The rows of the slots in `batch.drawn`, with their n-step returns.
+    fn fill(&self, batch: &mut Batch, n_step: usize, gamma: f32) {
+        let d = self.obs_dim;
         for b in 0..batch.size {
             let i = batch.drawn[b];
             let (mut last, mut reward, mut discount) = (i, self.rewards[i], gamma);
@@ -229,22 +329,22 @@ impl ReplayBuffer {
 /// Ask the memory for the cache lines of `values` ahead of their use: a hint, which changes no
 /// value (and does nothing off x86-64).
 #[inline]
-fn prefetch(values: &[f32]) {
+fn prefetch<T>(values: &[T]) {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
-        const LINE: usize = 64 / std::mem::size_of::<f32>();
+        let line = (64 / std::mem::size_of::<T>()).max(1);
         let mut at = 0;
         while at < values.len() {
             // SAFETY: SSE is part of x86-64, and a prefetch reads nothing the program sees
             // (the address is inside a live slice anyway).
             unsafe { _mm_prefetch::<_MM_HINT_T0>(values[at..].as_ptr().cast()) };
-            at += LINE;
+            at += line;
         }
         // The last line, which the steps above miss when the slice starts inside a line.
         if let Some(last) = values.last() {
             // SAFETY: as above.
-            unsafe { _mm_prefetch::<_MM_HINT_T0>((last as *const f32).cast()) };
+            unsafe { _mm_prefetch::<_MM_HINT_T0>((last as *const T).cast()) };
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
@@ -428,6 +528,35 @@ mod tests {
             // Steps 2, 3, 4 are stored; a return from step k sums steps k..=4.
             let first = batch.obs[b];
             assert_eq!((batch.rewards[b], batch.next_obs[b]), (5.0 - first, 5.0), "from step {first}");
+        }
+    }
+
+    /// Prioritized replay: equal priorities draw each stored slot once per batch of their number
+    /// (stratified), a slot with a large TD error is then drawn in proportion to its priority,
+    /// and its rows weigh least (the batch's largest weight is 1).
+    #[test]
+    fn prioritized_draws_follow_the_td_errors_and_weigh_them_back() {
+        let config = PrioritizedConfig { alpha: 1.0, beta_start: 1.0, epsilon: 1.0 };
+        let mut buffer = ReplayBuffer::new(4, 1).unwrap();
+        buffer.prioritize(&config).unwrap();
+        for k in 0..4 {
+            buffer.push(&[k as f32], 0, 0.0, &[k as f32 + 0.5], true);
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let mut batch = Batch::new(4, 1);
+        buffer.sample_prioritized(&mut rng, &mut batch, 1, 0.9, 1.0);
+        assert_eq!(batch.obs, [0.0, 1.0, 2.0, 3.0], "one draw in each quarter of equal priorities");
+        assert_eq!(batch.weights, [1.0; 4]);
+        // TD errors 5 at slot 2, 0 elsewhere: priorities 1, 1, 6, 1 (epsilon 1, alpha 1).
+        buffer.set_priorities(&batch, &[0.0, 0.0, -5.0, 0.0]);
+        let mut batch = Batch::new(900, 1);
+        buffer.sample_prioritized(&mut rng, &mut batch, 1, 0.9, 1.0);
+        let drawn = batch.obs.iter().filter(|&&o| o == 2.0).count();
+        assert_eq!(drawn, 600, "6/9 of the mass, stratified: exactly its share");
+        for (o, w) in batch.obs.iter().zip(&batch.weights) {
+            // (n P)^-1 over the largest: 1/6 for slot 2's rows against 1 for the others.
+            let expected = if *o == 2.0 { 1.0 / 6.0 } else { 1.0 };
+            assert!((w - expected).abs() < 1e-6, "row of slot {o}: weight {w}");
         }
     }
 

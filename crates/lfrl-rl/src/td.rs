@@ -2,6 +2,8 @@
 //! shows besides, [`TdStats`]), one update on a sampled batch ([`TdUpdate`]) and the means of
 //! the updates between two metrics reports ([`LossMean`]).
 
+use std::cell::Cell;
+
 use lfrl_sim::N_ACTIONS;
 
 use crate::config::DqnConfig;
@@ -24,12 +26,18 @@ pub struct TdLoss<'a> {
     pub kind: LossKind,
     /// Huber: errors beyond this are penalized linearly.
     pub huber_delta: f32,
+    /// `[batch]`: each row's weight in the mean (prioritized replay's importance weights);
+    /// `None` weighs every row 1.
+    pub weights: Option<&'a [f32]>,
+    /// `[batch]`: where each row's TD error `Q(obs_b)[actions_b] - targets_b` is written (for
+    /// prioritized replay's priorities); `None` keeps none.
+    pub errors: Option<&'a [Cell<f32>]>,
 }
 
 impl<'a> TdLoss<'a> {
     /// The TD loss `opt` configures ([`OptimizerConfig::loss`], [`OptimizerConfig::huber_delta`]).
     pub fn new(opt: &OptimizerConfig, actions: &'a [u32], targets: &'a [f32]) -> TdLoss<'a> {
-        TdLoss { actions, targets, kind: opt.loss, huber_delta: opt.huber_delta }
+        TdLoss { actions, targets, kind: opt.loss, huber_delta: opt.huber_delta, weights: None, errors: None }
     }
 
     /// [`OutputLoss::loss_and_gradient`] with what the batch says besides the loss: the mean
@@ -42,10 +50,17 @@ impl<'a> TdLoss<'a> {
         for b in 0..batch {
             let q_taken = q[b * n_out + self.actions[b] as usize];
             let td_error = q_taken - self.targets[b];
-            let (loss, d_loss) = match self.kind {
+            let (mut loss, mut d_loss) = match self.kind {
                 LossKind::Mse => (td_error * td_error, 2.0 * td_error),
                 LossKind::Huber => huber(td_error, self.huber_delta),
             };
+            if let Some(weights) = self.weights {
+                loss *= weights[b];
+                d_loss *= weights[b];
+            }
+            if let Some(errors) = self.errors {
+                errors[b].set(td_error);
+            }
             loss_sum += loss;
             q_sum += q_taken;
             abs_error_sum += td_error.abs();
@@ -117,6 +132,8 @@ pub(crate) struct TdUpdate {
     q_next_online: Vec<f32>,
     /// `[batch]`
     td_target: Vec<f32>,
+    /// `[batch]`: the last update's TD errors, with prioritized replay.
+    pub(crate) td_errors: Vec<f32>,
 }
 
 impl TdUpdate {
@@ -128,12 +145,14 @@ impl TdUpdate {
             q_next: vec![0.0; dqn.batch_size * N_ACTIONS],
             q_next_online: vec![0.0; dqn.batch_size * N_ACTIONS],
             td_target: vec![0.0; dqn.batch_size],
+            td_errors: vec![0.0; dqn.batch_size],
         }
     }
 
     /// One TD step on the sampled `batch`: `target = r + discount * (1 - terminated) * Q'(s',
     /// a*)` (`r` an n-step return and `discount` its `gamma^n`, [`ReplayBuffer::sample`](crate::ReplayBuffer::sample)), with `a*` the online network's greedy action (Double DQN) or the target's; returns
-    /// the loss and the batch's statistics, before the step.
+    /// the loss and the batch's statistics, before the step. With `[dqn.prioritized]` each
+    /// row's loss has the batch's importance weight and its TD error lands in `td_errors`.
     /// With `kickstart` (the prior and the loss's weight), the loss adds `[dqn.transfer]`'s
     /// kickstarting term ([`KickstartLoss`]); the statistics are the TD loss's either way.
     pub(crate) fn step(
@@ -157,7 +176,11 @@ impl TdUpdate {
             };
             self.td_target[i] = batch.rewards[i] + batch.discount[i] * (1.0 - batch.terminated[i]) * next_value;
         }
-        let loss = TdLoss::new(&dqn.optimizer, &batch.actions, &self.td_target);
+        let mut loss = TdLoss::new(&dqn.optimizer, &batch.actions, &self.td_target);
+        if dqn.prioritized.is_active() {
+            loss.weights = Some(&batch.weights);
+            loss.errors = Some(Cell::from_mut(&mut self.td_errors[..]).as_slice_of_cells());
+        }
         if let Some((prior, weight)) = kickstart {
             prior.values(&batch.obs, b);
             let kickstart = KickstartLoss {
@@ -231,7 +254,14 @@ mod tests {
         let (actions, targets) = ([1, 0], [0.0, 5.0]);
         let mut grad = [0.0; 2];
         // Either way the taken actions' Q-values are 2 and 3 (mean 2.5), the mean |error| 2.
-        let mse = TdLoss { actions: &actions, targets: &targets, kind: LossKind::Mse, huber_delta: 1.0 };
+        let mse = TdLoss {
+            actions: &actions,
+            targets: &targets,
+            kind: LossKind::Mse,
+            huber_delta: 1.0,
+            weights: None,
+            errors: None,
+        };
         assert_eq!(mse.loss_and_gradient(&q, 2, 2, &mut grad), 4.0);
         assert_eq!(grad, [2.0, -2.0]);
         let stats = TdStats { loss: 4.0, mean_q: 2.5, mean_abs_td_error: 2.0 };
@@ -241,5 +271,23 @@ mod tests {
         assert_eq!(grad, [0.5, -0.5]);
         assert_eq!(huber.loss_gradient_and_stats(&q, 2, 2, &mut grad), TdStats { loss: 1.5, ..stats });
         assert!(matches!(huber.support(), GradientSupport::OnePerRow(a) if a == [1, 0]));
+    }
+
+    /// Prioritized replay's weights scale each row's loss and gradient, and the TD errors land
+    /// where the replay buffer reads them.
+    #[test]
+    fn weighted_td_loss_scales_rows_and_hands_back_the_errors() {
+        let q = [1.0, 2.0, 3.0, 4.0];
+        let (actions, targets, weights) = ([1, 0], [0.0, 5.0], [0.5, 1.0]);
+        let mut errors = [0.0f32; 2];
+        let cells = Cell::from_mut(&mut errors[..]).as_slice_of_cells();
+        let mut loss = TdLoss::new(&OptimizerConfig::default(), &actions, &targets);
+        loss.weights = Some(&weights);
+        loss.errors = Some(cells);
+        let mut grad = [0.0; 2];
+        // (0.5 * 4 + 1 * 4) / 2 = 3; grad = w * 2 * error / 2 = [1, -2].
+        assert_eq!(loss.loss_and_gradient(&q, 2, 2, &mut grad), 3.0);
+        assert_eq!(grad, [1.0, -2.0]);
+        assert_eq!(errors, [2.0, -2.0]);
     }
 }

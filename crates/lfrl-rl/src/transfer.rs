@@ -222,7 +222,9 @@ impl OutputLoss for KickstartLoss<'_> {
             let row = &q[b * n_out..(b + 1) * n_out];
             let actions = std::slice::from_ref(&self.td.actions[b]);
             let targets = std::slice::from_ref(&self.td.targets[b]);
-            let one = TdLoss { actions, targets, ..self.td };
+            let weights = self.td.weights.map(|w| &w[b..b + 1]);
+            let errors = self.td.errors.map(|e| &e[b..b + 1]);
+            let one = TdLoss { actions, targets, weights, errors, ..self.td };
             let stats = one.loss_gradient_and_stats(row, 1, n_out, &mut td_grad);
             td_sum.loss += stats.loss;
             td_sum.mean_q += stats.mean_q;
@@ -387,7 +389,7 @@ mod tests {
         let q = [0.1f32, 0.2, 0.3, 0.4, 0.5];
         let prior = [0.5f32, 0.4, 0.3, 0.2, 0.1];
         let (actions, targets) = ([2u32], [1.0f32]);
-        let td = TdLoss { actions: &actions, targets: &targets, kind: crate::network::LossKind::Mse, huber_delta: 1.0 };
+        let td = TdLoss::new(&crate::network::OptimizerConfig::default(), &actions, &targets);
         let loss = KickstartLoss { td, prior: &prior, weight: 0.5, temperature: 0.1, stats: Default::default() };
         let mut grad = [0.0f32; 5];
         let value = loss.loss_and_gradient(&q, 1, 5, &mut grad);

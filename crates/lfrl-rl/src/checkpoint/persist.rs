@@ -8,7 +8,7 @@
 //! | RNG | `rng.seed` (u8 32); `meta:` `rng.stream`, `rng.word_pos` |
 //! | networks | `online.layers.*`, `target.layers.*` ([`MlpParams`]'s own names) |
 //! | optimizer | `optimizer.moment1.layers.*`, `optimizer.moment2.layers.*`; `meta:` `optimizer.step` |
-//! | replay buffer | `replay.obs` `[n, inputs]`, `replay.next_obs`, `replay.actions` (u32), `replay.rewards`, `replay.terminated`; `meta:` `replay.next` |
+//! | replay buffer | `replay.obs` `[n, inputs]`, `replay.next_obs`, `replay.actions` (u32), `replay.rewards`, `replay.terminated`; `meta:` `replay.next`; with `[dqn.prioritized]`, `replay.priorities` `[n]` and `replay.max_priority` |
 //! | state log | `state_log.obs` `[n, 28]`; `meta:` `state_log.next` (with `keep_states` only) |
 //! | episodes | `episodes.returns`, `episodes.episodic_return`, `episodes.requirement_wall_s` (if met); `meta:` `episodes.episode`, `.length`, `.goals`, `.streak`, `.requirement_step` (if met) |
 //! | TD means | `losses.loss_sum`, `losses.q_sum`, `losses.abs_td_error_sum` (f64); `meta:` `losses.count` |
@@ -25,6 +25,7 @@ use crate::DqnConfig;
 use crate::dqn::{EpisodeTracker, Run, Start, TrainRequest, replay_capacity};
 use crate::model_file::ModelFile;
 use crate::network::{MlpParams, OptimizerState, hidden_string, layer_sizes, parse_hidden};
+use crate::replay::priority::PrioritizedConfig;
 use crate::replay::{ReplayBuffer, ReplayParts, StateLog};
 use crate::td::LossMean;
 use crate::tensors::{Persist, TensorError, TensorReader, TensorWriter};
@@ -194,6 +195,7 @@ fn decode_run(file: &TensorReader<'_>, request: &TrainRequest) -> Result<SavedRu
     let n_in = request.n_inputs();
     let sizes = layer_sizes(n_in, &request.dqn.hidden, N_ACTIONS);
     let capacity = replay_capacity(&request.dqn);
+    let prioritized = Some(request.dqn.prioritized.clone()).filter(PrioritizedConfig::is_active);
     let state_log = match request.dqn.keep_states > 0 {
         true => Some(StateLog::load("state_log.", file, &(capacity, OBS_DIM))?),
         false => None,
@@ -213,7 +215,7 @@ fn decode_run(file: &TensorReader<'_>, request: &TrainRequest) -> Result<SavedRu
         online: MlpParams::load("online.", file, &sizes)?,
         optimizer: OptimizerState::load("optimizer.", file, &sizes)?,
         target: MlpParams::load("target.", file, &sizes)?,
-        replay: ReplayBuffer::load("replay.", file, &(capacity, n_in))?,
+        replay: ReplayBuffer::load("replay.", file, &(capacity, n_in, prioritized))?,
         state_log,
         episodes: EpisodeTracker::load("episodes.", file, &request.arena.score_requirement)?,
         losses: LossMean::load("losses.", file, &())?,
@@ -347,8 +349,8 @@ impl Persist for OptimizerState {
 
 /// The stored transitions (the filled slots) and the slot written next.
 impl Persist for ReplayBuffer {
-    /// Capacity and observation length.
-    type Shape = (usize, usize);
+    /// Capacity, observation length and prioritized replay's settings (when on).
+    type Shape = (usize, usize, Option<PrioritizedConfig>);
 
     fn save<'a>(&'a self, prefix: &str, out: &mut TensorWriter<'a>) {
         let parts = self.filled();
@@ -359,9 +361,14 @@ impl Persist for ReplayBuffer {
         out.f32_vec(key(prefix, "rewards"), parts.rewards);
         out.f32_vec(key(prefix, "terminated"), parts.terminated);
         out.meta(key(prefix, "next"), parts.next.to_string());
+        if let Some((leaves, max_priority)) = self.priority_leaves() {
+            out.f32_vec(key(prefix, "priorities"), leaves);
+            out.f32_scalar(key(prefix, "max_priority"), max_priority);
+        }
     }
 
-    fn load(prefix: &str, file: &TensorReader<'_>, &(capacity, d): &(usize, usize)) -> Result<Self, TensorError> {
+    fn load(prefix: &str, file: &TensorReader<'_>, shape: &Self::Shape) -> Result<Self, TensorError> {
+        let (capacity, d, prioritized) = (shape.0, shape.1, shape.2.as_ref());
         let actions = file.u32_vec(&key(prefix, "actions"), None)?;
         let n = actions.len();
         let rows = |name: &str| -> Result<Vec<f32>, TensorError> {
@@ -384,7 +391,14 @@ impl Persist for ReplayBuffer {
             terminated: &terminated,
         };
         let mut replay = ReplayBuffer::new(capacity, d).map_err(|e| TensorError::Invalid(e.to_string()))?;
+        if let Some(config) = prioritized {
+            replay.prioritize(config).map_err(|e| TensorError::Invalid(e.to_string()))?;
+        }
         replay.refill(&parts)?;
+        if prioritized.is_some() {
+            let leaves = file.f32(&key(prefix, "priorities"), &[n])?;
+            replay.refill_priorities(&leaves, file.f32_scalar(&key(prefix, "max_priority"))?)?;
+        }
         Ok(replay)
     }
 }

@@ -52,6 +52,12 @@ fn request(arena: &str, start: Start, keep_states: usize, epsilon: Option<Epsilo
     TrainRequest { start, ..TrainRequest::new(ArenaSpec::builtin(arena).unwrap(), sim, dqn, 11) }
 }
 
+/// `request` with prioritized replay: the priorities and their largest are part of the state.
+fn prioritized(mut request: TrainRequest) -> TrainRequest {
+    request.dqn.prioritized = crate::PrioritizedConfig { alpha: 0.6, ..Default::default() };
+    request
+}
+
 fn assert_same(a: &TrainOutcome, b: &TrainOutcome, what: &str) {
     assert_eq!(a.model.to_bytes().unwrap(), b.model.to_bytes().unwrap(), "{what}: the model file");
     assert_eq!((a.episodes, a.env_steps, a.requirement_step), (b.episodes, b.env_steps, b.requirement_step), "{what}");
@@ -60,7 +66,8 @@ fn assert_same(a: &TrainOutcome, b: &TrainOutcome, what: &str) {
 
 /// The test: resumed from step N, a run ends with the model, bit for bit, of the run
 /// that never stopped; across the replay buffer wrapping, the target syncs, a feature
-/// extractor, a parameter-transfer start, kept states and both epsilon schedules.
+/// extractor, a parameter-transfer start, kept states, both epsilon schedules and prioritized
+/// replay.
 #[test]
 fn a_resumed_run_ends_with_the_model_of_the_run_that_never_stopped() {
     let dir = tempfile::tempdir().unwrap();
@@ -85,6 +92,7 @@ fn a_resumed_run_ends_with_the_model_of_the_run_that_never_stopped() {
             2_900,
             false,
         ),
+        ("env2 with prioritized replay", prioritized(request("env2", Start::Scratch, 0, None)), 3_333, true),
     ];
     for (what, request, at, stop) in cases {
         let straight = train(&request, &mut NoObserver).unwrap();
