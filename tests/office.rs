@@ -56,3 +56,31 @@ fn models_of_the_two_modes_never_mix() {
     let fused = ok(&["inspect", &path("fused.st"), "--json"], dir.path());
     assert!(fused.contains("waypoint_heading,path_distance"), "{fused}");
 }
+
+/// The learner's options behind `[dqn]` tables (prioritized replay, the goal-distance
+/// curriculum): read from a config file, recorded in the run's config, the same model from the
+/// same seed, and a value out of range refused by name.
+#[test]
+fn learner_options_come_from_the_config_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let options = "[dqn.prioritized]\nalpha = 0.6\n\n[dqn.goal_curriculum]\nsteps = 1000\nstart = 1.5\nend = 3.0\n";
+    std::fs::write(d.join("options.toml"), options).unwrap();
+    for run in ["a", "b"] {
+        let out = format!("{run}.st");
+        let run_dir = format!("run-{run}");
+        let args = ["train", "--env", "office", "--steps", "1500", "--config", "options.toml", "--eval-episodes", "0"];
+        ok(&[&args[..], &["-q", "--out", &out, "--run-dir", &run_dir]].concat(), d);
+    }
+    assert_eq!(std::fs::read(d.join("a.st")).unwrap(), std::fs::read(d.join("b.st")).unwrap(), "seeded");
+    let config = std::fs::read_to_string(d.join("run-a/config.toml")).unwrap();
+    assert!(config.contains("[dqn.prioritized]") && config.contains("alpha = 0.6"), "{config}");
+    assert!(config.contains("[dqn.goal_curriculum]") && config.contains("steps = 1000"), "{config}");
+
+    std::fs::write(d.join("bad.toml"), "[dqn.prioritized]\nalpha = 1.5\n").unwrap();
+    let err = fails(&["train", "--env", "office", "--steps", "500", "--config", "bad.toml", "-q"], d);
+    assert!(err.contains("prioritized.alpha") && err.contains("must be in [0, 1], got 1.5"), "{err}");
+    std::fs::write(d.join("bad.toml"), "[dqn.goal_curriculum]\nsteps = 10\nstart = 2.0\nend = 1.0\n").unwrap();
+    let err = fails(&["train", "--env", "office", "--steps", "500", "--config", "bad.toml", "-q"], d);
+    assert!(err.contains("goal_curriculum.end") && err.contains("at least start = 2"), "{err}");
+}

@@ -141,6 +141,50 @@ pub struct DqnConfig {
     pub transfer: crate::transfer::TransferConfig,
     /// Prioritized replay (`[dqn.prioritized]`; off by default: uniform draws).
     pub prioritized: crate::replay::priority::PrioritizedConfig,
+    /// A curriculum over goal distance (`[dqn.goal_curriculum]`; off by default).
+    pub goal_curriculum: GoalCurriculum,
+}
+
+/// `[dqn.goal_curriculum]`: for the first `steps` environment steps every goal drawn lies
+/// within a radius of the robot ([`lfrl_sim::Env::set_goal_range`]) that grows linearly from
+/// `start` to `end` metres; after them, the arena's rule alone. Off with `steps = 0` (the
+/// default), the bits of a run without it. A grid rule's `min_separation` (1 m per axis in
+/// ROBOTIS's arenas) puts no goal nearer than it, so `start` should exceed it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GoalCurriculum {
+    /// Environment steps the curriculum lasts; 0: off.
+    pub steps: u64,
+    /// The radius at step 0, m.
+    pub start: f32,
+    /// The radius at step `steps`, m, at least `start`.
+    pub end: f32,
+}
+
+impl Default for GoalCurriculum {
+    fn default() -> GoalCurriculum {
+        GoalCurriculum { steps: 0, start: 1.5, end: 4.0 }
+    }
+}
+
+impl GoalCurriculum {
+    /// The goal radius at `step`: `None` when off or over.
+    pub fn range_at(&self, step: u64) -> Option<f32> {
+        (step < self.steps).then(|| self.start + (self.end - self.start) * (step as f64 / self.steps as f64) as f32)
+    }
+
+    fn validate(&self) -> Result<()> {
+        if !(self.start.is_finite() && self.start > 0.0) {
+            return invalid("goal_curriculum.start", format!("must be finite and > 0, got {}", self.start));
+        }
+        if !(self.end.is_finite() && self.end >= self.start) {
+            return invalid(
+                "goal_curriculum.end",
+                format!("must be finite and at least start = {}, got {}", self.start, self.end),
+            );
+        }
+        Ok(())
+    }
 }
 
 impl Default for DqnConfig {
@@ -166,6 +210,7 @@ impl Default for DqnConfig {
             keep_states: 0,
             transfer: crate::transfer::TransferConfig::default(),
             prioritized: crate::replay::priority::PrioritizedConfig::default(),
+            goal_curriculum: GoalCurriculum::default(),
         }
     }
 }
@@ -186,6 +231,7 @@ impl DqnConfig {
         }
         self.transfer.validate()?;
         self.prioritized.validate()?;
+        self.goal_curriculum.validate()?;
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return invalid("hidden", format!("sizes must be positive, got {:?}", self.hidden));
         }

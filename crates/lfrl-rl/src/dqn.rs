@@ -13,8 +13,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 pub use crate::config::{
-    Backend, DEFAULT_KEEP_STATES, DqnConfig, EpsilonSchedule, MAX_BATCH, MAX_KEEP_STATES, MAX_REPLAY_BYTES,
-    STATES_STREAM,
+    Backend, DEFAULT_KEEP_STATES, DqnConfig, EpsilonSchedule, GoalCurriculum, MAX_BATCH, MAX_KEEP_STATES,
+    MAX_REPLAY_BYTES, STATES_STREAM,
 };
 use crate::config::{check_replay_bytes, network_sizes};
 use crate::model_file::{ModelFile, ModelMeta};
@@ -344,6 +344,9 @@ impl Run {
             if let EpsilonSchedule::Linear { start_e, end_e, exploration_fraction } = dqn.epsilon {
                 let duration = exploration_fraction * dqn.total_timesteps as f32;
                 self.epsilon = linear_schedule(start_e, end_e, duration, global_step as f32);
+            }
+            if dqn.goal_curriculum.steps > 0 {
+                self.env.set_goal_range(dqn.goal_curriculum.range_at(global_step));
             }
             let (action, q_values) = self.act(dqn, global_step);
             if let Some(log) = &mut self.state_log {

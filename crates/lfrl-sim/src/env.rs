@@ -210,6 +210,8 @@ pub struct Env {
     occupancy: OnceLock<OccupancyGrid>,
     /// The waypoint mode's planner.
     planner: Option<Box<Planner>>,
+    /// The farthest a newly drawn goal may be from the robot ([`Env::set_goal_range`]).
+    goal_range: Option<f32>,
 }
 
 impl Env {
@@ -251,6 +253,7 @@ impl Env {
             observation: [0.0; OBS_DIM],
             occupancy: OnceLock::new(),
             planner,
+            goal_range: None,
         };
         env.reset(Some(0));
         Ok(env)
@@ -264,8 +267,12 @@ impl Env {
         if let Some(seed) = seed {
             self.rng = ChaCha8Rng::seed_from_u64(seed);
             self.goals.restart();
-            self.goal =
-                if self.config.random_first_goal { self.goals.next_goal(&mut self.rng) } else { self.goals.initial() };
+            let start = [self.arena.start.x, self.arena.start.y];
+            self.goal = if self.config.random_first_goal {
+                self.goals.next_goal_within(&mut self.rng, start, self.goal_range)
+            } else {
+                self.goals.initial()
+            };
         }
         self.robot = RobotPose::from(self.arena.start);
         self.steps = 0;
@@ -318,7 +325,8 @@ impl Env {
         }
         if goal_reached {
             reward = f64::from(rewards.goal);
-            self.goal = self.goals.next_goal(&mut self.rng);
+            let here = [self.robot.x as f32, self.robot.y as f32];
+            self.goal = self.goals.next_goal_within(&mut self.rng, here, self.goal_range);
             self.update_goal_terms();
             self.goal_distance = self.progress;
         }
@@ -395,6 +403,15 @@ impl Env {
     /// Robot pose (`base_footprint`, the wheel-axle midpoint); yaw in (-π, π].
     pub fn pose(&self) -> Pose {
         Pose { x: self.robot.x as f32, y: self.robot.y as f32, yaw: self.robot.yaw as f32 }
+    }
+
+    /// Goals drawn from now on lie at most `range` metres (straight-line) from the robot when
+    /// they are drawn (a curriculum over goal distance; the rule's draws that land farther are
+    /// dropped, and after a thousand the next is kept wherever it lands). `None` (the default):
+    /// the arena's rule alone, as ROBOTIS's. Not part of [`EnvState`]: the trainer sets it
+    /// before every step.
+    pub fn set_goal_range(&mut self, range: Option<f32>) {
+        self.goal_range = range;
     }
 
     /// Current goal, m.
@@ -593,6 +610,30 @@ mod tests {
                 let closed = 1.0 - 2.0 * wrap_angle(heading + (action as f64 - 2.0) * PI / 8.0).abs() / PI;
                 assert!((heading_shaping(heading, action) - closed).abs() < 1e-9, "{heading} {action}");
             }
+        }
+    }
+
+    /// The goal-distance curriculum: with a range, every goal drawn on arrival lies within it
+    /// of the robot, in a grid arena (env2) and a listed one (office); without, farther ones come.
+    #[test]
+    fn a_goal_range_keeps_new_goals_near_the_robot() {
+        for (name, range) in [("env2", 1.6f32), ("office", 2.0)] {
+            let mut env = Env::new(ArenaSpec::builtin(name).unwrap(), SimConfig::default()).unwrap();
+            let mut farthest = [0.0f32; 2];
+            for (limited, farthest) in farthest.iter_mut().enumerate() {
+                env.set_goal_range((limited == 1).then_some(range));
+                env.reset(Some(7));
+                for _ in 0..60 {
+                    let [x, y] = env.goal();
+                    env.set_pose(Pose { x, y, yaw: 0.0 });
+                    let step = env.step(2);
+                    assert!(step.goal_reached, "{name}: the robot stands on its goal");
+                    let (here, next) = (env.pose(), env.goal());
+                    *farthest = farthest.max((next[0] - here.x).hypot(next[1] - here.y));
+                }
+            }
+            assert!(farthest[1] <= range, "{name}: a goal {} m away with range {range}", farthest[1]);
+            assert!(farthest[0] > range, "{name}: without a range goals come farther ({})", farthest[0]);
         }
     }
 

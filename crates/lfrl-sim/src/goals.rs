@@ -6,6 +6,9 @@ use rand::Rng;
 use crate::arena::{GoalRule, GoalSpec, GridGoalRule};
 use crate::world::World;
 
+/// Draws [`GoalSampler::next_goal_within`] makes before it gives up the range.
+pub(crate) const RANGE_TRIES: usize = 1_000;
+
 /// The exact decimal value an f32 was written as (`0.6f32` -> `0.6f64`, not 0.6000000238...).
 fn decimal(value: f32) -> f64 {
     value.to_string().parse().expect("an f32's Display output parses as f64")
@@ -161,6 +164,23 @@ impl GoalSampler {
             }
         }
         Ok(())
+    }
+
+    /// [`GoalSampler::next_goal`] within `range` metres (straight-line) of `from`: the rule's
+    /// draws until one is that near, each rejected draw forgotten (the rule's memory of the
+    /// previous goal is put back), and after [`RANGE_TRIES`] the rule's next draw wherever it
+    /// lands. `None`: the rule's draw.
+    pub(crate) fn next_goal_within(&mut self, rng: &mut impl Rng, from: [f32; 2], range: Option<f32>) -> [f32; 2] {
+        let Some(range) = range else { return self.next_goal(rng) };
+        let previous = self.previous();
+        for _ in 0..RANGE_TRIES {
+            let goal = self.next_goal(rng);
+            if (goal[0] - from[0]).hypot(goal[1] - from[1]) <= range {
+                return goal;
+            }
+            self.set_previous(previous).expect("the rule's own memory");
+        }
+        self.next_goal(rng)
     }
 
     /// Draws the next goal and remembers it as the previous one.
