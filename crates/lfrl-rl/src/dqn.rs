@@ -283,7 +283,7 @@ impl Run {
         check_parameter_count(&sizes)?;
         crate::network::check_batch_bytes(&sizes, dqn.batch_size)?;
         check_replay_bytes(dqn, n_in)?;
-        let params = initial_params(start, &sizes, &mut rng)?;
+        let params = initial_params(start, &sizes, dqn.transfer.shrink_perturb, &mut rng)?;
         let mut q_network = make_network(dqn, params.clone())?;
         let head_only = dqn.transfer.head_only_steps > 0 && matches!(start, Start::Params { .. });
         if head_only && !q_network.set_frozen_layers(0) {
@@ -549,8 +549,9 @@ pub(crate) fn check_extractor(features: Option<&MlpParams>) -> Result<()> {
 }
 
 /// The online network's first parameters: the start's (parameter transfer), which must have
-/// the layer sizes `sizes`, or PyTorch's random init drawn from `rng`.
-fn initial_params(start: &Start, sizes: &[usize], rng: &mut ChaCha8Rng) -> Result<MlpParams> {
+/// the layer sizes `sizes` (with `[dqn.transfer] shrink_perturb` = `perturb` > 0 blended with a
+/// fresh initialization), or PyTorch's random init drawn from `rng`.
+fn initial_params(start: &Start, sizes: &[usize], perturb: f32, rng: &mut ChaCha8Rng) -> Result<MlpParams> {
     check_parameter_count(sizes)?;
     match start.initial_params() {
         Some(p) if p.sizes() != sizes => Err(Error::Incompatible(format!(
@@ -558,6 +559,15 @@ fn initial_params(start: &Start, sizes: &[usize], rng: &mut ChaCha8Rng) -> Resul
             p.sizes(),
             sizes
         ))),
+        Some(p) if perturb > 0.0 => {
+            let mut blended = MlpParams::new_random(sizes, rng);
+            for (fresh, prior) in blended.tensors_mut().zip(p.tensors()) {
+                for (f, &w) in fresh.iter_mut().zip(prior) {
+                    *f = (1.0 - perturb) * w + perturb * *f;
+                }
+            }
+            Ok(blended)
+        }
         Some(p) => Ok(p.clone()),
         None => Ok(MlpParams::new_random(sizes, rng)),
     }

@@ -58,6 +58,12 @@ pub struct TransferConfig {
     pub jumpstart_steps: u32,
     /// Stages of the jump-start curriculum (at least 1).
     pub jumpstart_stages: u32,
+    /// Shrink and perturb (Ash & Adams 2020; D'Oro et al. 2023 in RL): a parameter transfer
+    /// starts from `(1 - p)` x the prior's parameters plus `p` x a fresh random initialization
+    /// (He-uniform, from the run's RNG), keeping the prior's direction and giving back some of
+    /// a fresh network's plasticity; the kickstarting and jump-start prior stays the model
+    /// itself. In [0, 1); 0: off.
+    pub shrink_perturb: f32,
 }
 
 impl Default for TransferConfig {
@@ -73,6 +79,7 @@ impl Default for TransferConfig {
             kickstart_temperature: 0.1,
             jumpstart_steps: 0,
             jumpstart_stages: 4,
+            shrink_perturb: 0.0,
         }
     }
 }
@@ -110,6 +117,9 @@ impl TransferConfig {
                 "transfer.kickstart_temperature",
                 format!("must be finite and > 0, got {}", self.kickstart_temperature),
             );
+        }
+        if !(0.0..1.0).contains(&self.shrink_perturb) {
+            return invalid("transfer.shrink_perturb", format!("must be in [0, 1), got {}", self.shrink_perturb));
         }
         if self.jumpstart_stages == 0 {
             return invalid("transfer.jumpstart_stages", "must be at least 1".into());
@@ -340,6 +350,37 @@ mod tests {
         assert!(bad.validate().unwrap_err().to_string().contains("transfer.lr_warmup_start must be in [0, 1]"));
         let bad = TransferConfig { jumpstart_stages: 0, ..TransferConfig::default() };
         assert!(bad.validate().is_err());
+        let bad = TransferConfig { shrink_perturb: 1.0, ..TransferConfig::default() };
+        assert!(bad.validate().unwrap_err().to_string().contains("transfer.shrink_perturb must be in [0, 1)"));
+    }
+
+    /// Shrink and perturb: the run starts at `(1 - p) prior + p fresh`, the fresh network the
+    /// same draw for every p (so p = 0.25 lands halfway to where p = 0.5 does), and p = 0 at the
+    /// prior itself. No update happens in these runs (learning starts after their budget).
+    #[test]
+    fn shrink_and_perturb_starts_between_the_prior_and_a_fresh_network() {
+        let arena = lfrl_sim::ArenaSpec::builtin("env2").unwrap();
+        let dqn = crate::DqnConfig { total_timesteps: 20, learning_starts: 100, ..crate::DqnConfig::default() };
+        let scratch = crate::TrainRequest::new(arena, lfrl_sim::SimConfig::default(), dqn, 3);
+        // Another seed than the transfers': a prior drawn from theirs would be their fresh draw.
+        let other = crate::TrainRequest { seed: 4, ..scratch.clone() };
+        let prior = crate::train(&other, &mut crate::NoObserver).unwrap().model;
+        let start_with = |p: f32| {
+            let mut request = scratch.clone();
+            request.dqn.transfer.shrink_perturb = p;
+            request.start = Start::Params { model: Box::new(prior.clone()), name: "prior.st".into() };
+            crate::train(&request, &mut crate::NoObserver).unwrap().model.params
+        };
+        assert_eq!(start_with(0.0), prior.params);
+        let (half, quarter) = (start_with(0.5), start_with(0.25));
+        let mut moved = 0.0f32;
+        for ((h, q), w) in half.tensors().zip(quarter.tensors()).zip(prior.params.tensors()) {
+            for ((&h, &q), &w) in h.iter().zip(q).zip(w) {
+                assert!(((q - w) - 0.5 * (h - w)).abs() < 1e-5, "{q} is not halfway from {w} to {h}");
+                moved = moved.max((h - w).abs());
+            }
+        }
+        assert!(moved > 0.01, "the blend moves the parameters ({moved})");
     }
 
     #[test]
