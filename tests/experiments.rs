@@ -53,15 +53,17 @@ fn transfer_in_both_modes_records_its_origin() {
     assert!(params.extractor.is_none());
     assert_eq!(params.meta.provenance.private().and_then(|p| p.init.as_deref()), Some("shared-1G.st"));
     let config = std::fs::read_to_string(d.join("rp/config.toml")).unwrap();
-    // --recipe lfrl (the default) transfers as the paper does: exploration from 0.1.
-    assert_eq!(lfrl_lab::Recipe::Lfrl.transfer(), lfrl_rl::TransferConfig::default());
-    assert!(config.contains("start_e = 0.1") && config.contains("lr_warmup_steps = 0"), "{config}");
+    // --recipe lfrl (the default): exploration from 0.1 as the paper's, from halfway between the
+    // model and a fresh network (shrink and perturb).
+    let lfrl_transfer = lfrl_rl::TransferConfig { shrink_perturb: 0.5, ..lfrl_rl::TransferConfig::default() };
+    assert_eq!(lfrl_lab::Recipe::Lfrl.transfer(), lfrl_transfer);
+    assert!(config.contains("start_e = 0.1") && config.contains("shrink_perturb = 0.5"), "{config}");
 
     // --recipe paper: the paper's exploration from 0.1 and nothing else.
     let paper_run = ["--from", "shared-1G.st", "--env", "env2", "--steps", "1500", "-q", "--eval-episodes", "0"];
     ok(&[&["transfer", "--recipe", "paper", "--out", "pp.st", "--run-dir", "rpp"][..], &paper_run].concat(), d);
     let config = std::fs::read_to_string(d.join("rpp/config.toml")).unwrap();
-    assert!(config.contains("start_e = 0.1") && config.contains("lr_warmup_steps = 0"), "{config}");
+    assert!(config.contains("start_e = 0.1") && config.contains("shrink_perturb = 0.0"), "{config}");
     // It is `train --init` with the paper's exploration, bit for bit.
     ok(
         &[
@@ -73,9 +75,12 @@ fn transfer_in_both_modes_records_its_origin() {
         d,
     );
     assert_eq!(std::fs::read(d.join("pp.st")).unwrap(), std::fs::read(d.join("pt.st")).unwrap());
-    // The lfrl recipe's transfer is the paper's with 3-step targets: with one-step targets it is
-    // the paper's, bit for bit.
-    ok(&[&["transfer", "--out", "pl.st", "--run-dir", "rpl", "--n-step", "1"][..], &paper_run].concat(), d);
+    // The lfrl recipe's transfer is the paper's with 3-step targets and shrink and perturb: with
+    // one-step targets and a `[dqn.transfer]` of its own (every setting off) it is the paper's,
+    // bit for bit.
+    std::fs::write(d.join("off.toml"), "[dqn.transfer]\n").unwrap();
+    let one_step = ["transfer", "--out", "pl.st", "--run-dir", "rpl", "--n-step", "1", "--config", "off.toml"];
+    ok(&[&one_step[..], &paper_run].concat(), d);
     assert_eq!(std::fs::read(d.join("pp.st")).unwrap(), std::fs::read(d.join("pl.st")).unwrap());
     ok(&[&["transfer", "--out", "p3.st", "--run-dir", "rp3"][..], &paper_run].concat(), d);
     assert_ne!(std::fs::read(d.join("pp.st")).unwrap(), std::fs::read(d.join("p3.st")).unwrap());
@@ -93,6 +98,7 @@ fn transfer_in_both_modes_records_its_origin() {
     );
     let config = std::fs::read_to_string(d.join("rct/config.toml")).unwrap();
     assert!(config.contains("lr_warmup_steps = 7") && config.contains("start_e = 0.1"), "{config}");
+    assert!(config.contains("shrink_perturb = 0.0"), "the file's table, not the recipe's: {config}");
 
     ok(
         &[

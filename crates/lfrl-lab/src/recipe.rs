@@ -61,18 +61,22 @@ impl Recipe {
         match self {
             Recipe::Paper => "exploration from 0.1, the paper's recipe",
             Recipe::Lfrl => {
-                "exploration from 0.1 (the paper's transfer), the first generation fused from its teacher: the lfrl recipe"
+                "shrink and perturb at 0.5 (halfway to a fresh network), exploration from 0.1, the first generation fused from its teacher: the lfrl recipe"
             }
         }
     }
 
     /// The `[dqn.transfer]` settings of a run that starts from a model.
     pub fn transfer(self) -> TransferConfig {
-        // None: each setting alone helped some arenas and hurt others, and with the lfrl
-        // fusion's priors the paper's plain transfer made the fastest chain (docs/results.md,
-        // "Knowledge that carries").
-        let _ = self;
-        TransferConfig::default()
+        match self {
+            Recipe::Paper => TransferConfig::default(),
+            // Shrink and perturb at 0.5: the run starts halfway between the prior and a fresh
+            // network. Over seeds 1-10 the only setting that made every arena of the chain
+            // faster than generic (env3 most: 0.79-0.82x against 1.03-1.11x), and the 4G a
+            // better test prior than every generic model; the settings before it each helped
+            // some arenas and hurt others (docs/results.md, "The eleventh round").
+            Recipe::Lfrl => TransferConfig { shrink_perturb: 0.5, ..TransferConfig::default() },
+        }
     }
 
     /// `dqn` for a run that starts from a model's parameters: the recipe's exploration and

@@ -10,8 +10,8 @@ use lfrl_rl::{DqnConfig, Start};
 /// `--recipe`'s help, the same in [`TrainingFlags`](super::TrainingFlags) and
 /// [`FusionFlags`](super::FusionFlags).
 pub const RECIPE_HELP: &str = "Where the defaults of the learner, transfer and fusion come from: lfrl (this \
-    project's measured best: 3-step TD targets in every run; the paper's transfer, exploration from 0.1; fusion on \
-    the states robots visited when they carry them, every arena an equal share, in a quarter of the time, the first \
+    project's measured best: 3-step TD targets in every run; a transfer starts halfway between the model and a \
+    fresh network (shrink and perturb), exploring from 0.1; fusion on the states robots visited when they carry them, every arena an equal share, in a quarter of the time, the first \
     generation started from its teacher) or paper (the paper's method as first built: one-step targets, exploration \
     from 0.1 after a transfer, fusion on uniform samples). Flags and --config / --fusion-config entries win over it; \
     docs/results.md compares them";
