@@ -42,7 +42,7 @@ pub struct Batch {
     /// The bootstrap's discount, `gamma^k` for the k rewards `rewards` sums, `[size]`.
     pub discount: Vec<f32>,
     /// Each row's loss weight, `[size]`: 1 with uniform draws, the importance-sampling weight
-    /// with prioritized ones ([`ReplayBuffer::sample_prioritized`]).
+    /// with prioritized ones (`[dqn.prioritized]`).
     pub weights: Vec<f32>,
     /// The slots drawn for this batch, `[size]`: drawn first, so that their rows are fetched
     /// from memory side by side ([`ReplayBuffer::sample`]).
