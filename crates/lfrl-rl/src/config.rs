@@ -343,6 +343,7 @@ pub(crate) fn check_replay_bytes(dqn: &DqnConfig, n_inputs: usize) -> Result<()>
     let slots = capacity.try_into().unwrap_or(usize::MAX);
     let mut bytes = crate::ReplayBuffer::bytes(slots, n_inputs);
     if dqn.prioritized.is_active() {
+        // Capped so that `next_power_of_two` cannot overflow; such a buffer is refused anyway.
         bytes = bytes.saturating_add(crate::replay::priority::Priorities::bytes(slots.min(1 << 40)));
     }
     if bytes > MAX_REPLAY_BYTES {
