@@ -61,6 +61,14 @@ pub struct FusionConfig {
     /// warm-up: one).
     #[serde(skip_serializing_if = "is_zero")]
     pub warmup_epochs: usize,
+    /// Weight averaging (SWA, Izmailov et al. 2018): the student kept is the mean of the
+    /// parameters after each of the schedule's last `average_epochs` epochs (after the last
+    /// round of [`FusionConfig::rollout_steps`] that falls among them), not the epoch of the
+    /// lowest held-out MSE (every epoch's when more than [`FusionConfig::max_epochs`]). A
+    /// distillation that stops before them keeps its best epoch. 0 (the default, left out of
+    /// the JSON): off.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub average_epochs: usize,
     /// The relative decrease of the held-out MSE below the best so far that counts as an
     /// improvement for [`FusionConfig::patience`] and [`LrSchedule::Plateau`], in [0, 1): 0.01
     /// asks for 1% lower. 0 (the default): any decrease. The best epoch's parameters are kept on
@@ -159,7 +167,7 @@ pub const DEFAULT_PLATEAU_FACTOR: f32 = 0.5;
 /// [`FusionConfig::plateau_patience`] by default.
 pub const DEFAULT_PLATEAU_PATIENCE: usize = 5;
 
-fn is_zero(value: &usize) -> bool {
+pub(crate) fn is_zero(value: &usize) -> bool {
     *value == 0
 }
 
@@ -208,6 +216,7 @@ impl Default for FusionConfig {
             learning_rate: 1e-3,
             lr_schedule: LrSchedule::Constant,
             warmup_epochs: 0,
+            average_epochs: 0,
             min_improvement: 0.0,
             plateau_factor: DEFAULT_PLATEAU_FACTOR,
             plateau_patience: DEFAULT_PLATEAU_PATIENCE,

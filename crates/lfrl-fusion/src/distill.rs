@@ -191,16 +191,18 @@ pub(crate) struct Growth<'g> {
     pub(crate) grow: &'g mut dyn FnMut(usize, &MlpParams) -> Result<Grown, crate::Error>,
 }
 
-/// What [`distill`] reached: the parameters kept, the epochs run, the epoch kept (from 1), its
-/// held-out fit and the optimizer steps taken.
-pub(crate) type Distilled = (MlpParams, usize, usize, FitReport, usize);
+/// What [`distill`] reached: the parameters kept, the epochs run, the epoch kept (from 1; the
+/// last averaged), its held-out fit, the optimizer steps taken and the students averaged
+/// ([`FusionConfig::average_epochs`]; 0: the best epoch's kept).
+pub(crate) type Distilled = (MlpParams, usize, usize, FitReport, usize, usize);
 
 /// Formulas (6)/(7): the network `init` trained by Adam on the MSE to the labels (plus the
 /// policy-distillation term of [`FusionConfig::kl_weight`]), in shuffled mini-batches (split
 /// into [`FusionConfig::gradient_shards`] on `pool`), the learning rate following
 /// [`FusionConfig::warmup_epochs`] and [`FusionConfig::lr_schedule`]; keeps the parameters of
 /// the epoch with the lowest held-out MSE (stopping early after [`FusionConfig::patience`]
-/// epochs without an improvement, when > 0). Returns them, the epochs run, the best epoch and
+/// epochs without an improvement, when > 0), or the mean of the last epochs' of
+/// [`FusionConfig::average_epochs`]. Returns them, the epochs run, the best epoch and
 /// its held-out fit. An epoch its observer's stop flag cut short is not measured (the best
 /// whole epoch's student is kept), unless it is the first. With `growth`, the rows of each of
 /// its rounds join the data after its epoch, and the best epoch is the best after the last
@@ -244,6 +246,7 @@ pub(crate) fn distill(
     };
     let mut best: (f64, MlpParams, usize, Option<FitReport>) = (f64::INFINITY, init, 0usize, None);
     let (mut epochs, mut step) = (0, 0);
+    let mut average = Average::default();
     let flag = observer.stop_flag();
     let stop = flag.as_deref();
     for epoch in 1..=config.max_epochs {
@@ -269,12 +272,17 @@ pub(crate) fn distill(
         if val_mse < best.0 {
             best = (val_mse, trainer.network().params().clone(), epoch, Some(fit));
         }
+        if epoch + config.average_epochs > config.max_epochs {
+            average.add(trainer.network().params());
+        }
         if schedule.end_epoch(epoch, val_mse) || observer.stop_requested() || stopped {
             break;
         }
         if let (Some(growth), Some(owned)) = (growth.as_mut(), owned.as_mut())
             && let Some(round) = growth.after_epochs.iter().position(|&e| e == epoch)
         {
+            // The mean is of the students that trained on every round's rows.
+            average = Average::default();
             let grown = (growth.grow)(round, trainer.network().params())?;
             targets.extend(loss_kind.target_rows(&grown.train_y, n_actions));
             owned.extend(grown);
@@ -284,10 +292,45 @@ pub(crate) fn distill(
             schedule.reference = (f64::INFINITY, epoch);
         }
     }
-    // No epoch improved on the start (a diverged fit): the start is kept, and measured here.
     let data = owned.as_ref().map_or_else(|| *data, |o| o.view(n_inputs, n_actions));
+    if let Some(mean) = average.mean(&best.1) {
+        let fit = measure_fit_in(Some(pool), &mean, data.val_x, data.val_y);
+        return Ok((mean, epochs, epochs, fit, step, average.count));
+    }
+    // No epoch improved on the start (a diverged fit): the start is kept, and measured here.
     let fit = best.3.unwrap_or_else(|| measure_fit_in(Some(pool), &best.1, data.val_x, data.val_y));
-    Ok((best.1, epochs, best.2, fit, step))
+    Ok((best.1, epochs, best.2, fit, step, 0))
+}
+
+/// The running sum of students' parameters for [`FusionConfig::average_epochs`], in f64, in
+/// epoch order (so the mean's bits depend on the students alone).
+#[derive(Default)]
+struct Average {
+    sum: Vec<f64>,
+    count: usize,
+}
+
+impl Average {
+    fn add(&mut self, params: &MlpParams) {
+        let values = params.tensors().flatten();
+        if self.count == 0 {
+            self.sum = values.map(|&v| f64::from(v)).collect();
+        } else {
+            self.sum.iter_mut().zip(values).for_each(|(s, &v)| *s += f64::from(v));
+        }
+        self.count += 1;
+    }
+
+    /// The mean, shaped as `like`; `None` before any student.
+    fn mean(&self, like: &MlpParams) -> Option<MlpParams> {
+        if self.count == 0 {
+            return None;
+        }
+        let mut mean = like.clone();
+        let n = self.count as f64;
+        mean.tensors_mut().flatten().zip(&self.sum).for_each(|(m, &s)| *m = (s / n) as f32);
+        Some(mean)
+    }
 }
 
 /// The rows an epoch over `n_train` training rows takes ([`FusionConfig::epoch_rows`]).
@@ -518,6 +561,50 @@ mod tests {
         let any_decrease = FusionConfig { min_improvement: 0.0, ..config };
         let mut any = Schedule::new(&any_decrease, 10);
         assert!((1..=9).all(|e| !any.end_epoch(e, 1.0 - e as f64 * 0.01)));
+    }
+
+    /// `average_epochs` keeps the mean of the last epochs' students (the constant rate makes
+    /// the student after epoch e the same in runs of any length), restarted by a round of
+    /// rows among them; a distillation stopped before them keeps its best epoch.
+    #[test]
+    fn averaging_keeps_the_mean_of_the_last_students() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        let (n_train, n_val) = (300, 60);
+        let mut random = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
+        let (train_x, train_y, val_x, val_y) =
+            (random(n_train * 28), random(n_train * 5), random(n_val * 28), random(n_val * 5));
+        let data =
+            Dataset { train_x: &train_x, train_y: &train_y, val_x: &val_x, val_y: &val_y, n_inputs: 28, n_actions: 5 };
+        let init = MlpParams::new_random(&[28, 16, 5], &mut rand_chacha::ChaCha8Rng::seed_from_u64(9));
+        let pool = pool(1);
+        let run = |max_epochs: usize, average_epochs: usize, growth: Option<Growth>| {
+            let config =
+                FusionConfig { max_epochs, average_epochs, patience: 0, batch_size: 20, ..FusionConfig::default() };
+            distill(&data, init.clone(), &config, &pool, &mut crate::NoObserver, growth).unwrap()
+        };
+        let students: Vec<MlpParams> = (3..=5).map(|e| run(e, 1, None).0).collect();
+        let averaged = run(5, 3, None);
+        assert_eq!((averaged.1, averaged.2, averaged.5), (5, 5, 3), "5 epochs, the last 3 averaged");
+        let flat = |p: &MlpParams| p.tensors().flatten().copied().collect::<Vec<f32>>();
+        let parts: Vec<Vec<f32>> = students.iter().map(flat).collect();
+        let expected: Vec<f32> = (0..parts[0].len())
+            .map(|i| ((f64::from(parts[0][i]) + f64::from(parts[1][i]) + f64::from(parts[2][i])) / 3.0) as f32)
+            .collect();
+        assert_eq!(flat(&averaged.0), expected, "the mean of the students after epochs 3, 4 and 5");
+        assert_ne!(flat(&averaged.0), parts[2], "not the last student");
+        assert_eq!(averaged.3, measure_fit(&averaged.0, &val_x, &val_y), "the fit is the mean's");
+        // Off: the best epoch's student, as before.
+        let best = run(5, 0, None);
+        assert_eq!(best.5, 0);
+        assert_eq!(best.0, run(best.2, 1, None).0);
+        // A round after epoch 4 restarts the mean: epoch 5's student alone.
+        let grown = |_: usize, _: &MlpParams| {
+            Ok(Grown { train_x: train_x.clone(), train_y: train_y.clone(), val_x: Vec::new(), val_y: Vec::new() })
+        };
+        let (mut g1, mut g2) = (grown, grown);
+        let restarted = run(5, 3, Some(Growth { after_epochs: vec![4], grow: &mut g1 }));
+        let last = run(5, 1, Some(Growth { after_epochs: vec![4], grow: &mut g2 }));
+        assert_eq!((restarted.0, restarted.5), (last.0, 1));
     }
 
     /// `epoch_rows` caps every epoch's steps, also after a round grows the data; at or above

@@ -96,8 +96,13 @@ pub struct FusionReport {
     pub hidden: Vec<usize>,
     /// Epochs trained (0 for fedavg).
     pub epochs: usize,
-    /// Epoch whose parameters were kept (lowest held-out MSE; 0 for fedavg).
+    /// Epoch whose parameters were kept (lowest held-out MSE; 0 for fedavg), or the last of
+    /// those averaged.
     pub best_epoch: usize,
+    /// Students averaged into the model kept ([`FusionConfig::average_epochs`]: the last
+    /// epochs' after the last round of rollouts among them); 0: the best epoch's was kept.
+    #[serde(default, skip_serializing_if = "crate::config::is_zero")]
+    pub averaged_epochs: usize,
     /// Optimizer steps of the distillation over all epochs (0 for fedavg): its cost.
     #[serde(default)]
     pub steps: usize,
@@ -232,7 +237,7 @@ pub fn fuse_with_threads(
 
     // Train the new shared model (formulas (6), (7)), or average parameters.
     let data = Dataset { train_x, train_y, val_x, val_y, n_inputs, n_actions };
-    let Student { params, epochs, best_epoch, steps, init, fit, rollouts } =
+    let Student { params, epochs, best_epoch, averaged_epochs, steps, init, fit, rollouts } =
         train_student(&inputs, &input_reports, &sizes, &data, config, &pool, observer)?;
     let fit = fit.unwrap_or_else(|| measure_fit_in(Some(&pool), &params, val_x, val_y)); // distillation's, or now
 
@@ -259,6 +264,7 @@ pub fn fuse_with_threads(
         hidden,
         epochs,
         best_epoch,
+        averaged_epochs,
         steps,
         init,
         rollout_arenas: rollouts.arenas,
@@ -476,6 +482,8 @@ struct Student {
     params: MlpParams,
     epochs: usize,
     best_epoch: usize,
+    /// Students averaged into `params` (0: the best epoch's).
+    averaged_epochs: usize,
     /// Optimizer steps taken.
     steps: usize,
     /// Where the student started: `random`, `none` (fedavg) or the teacher's name.
@@ -502,7 +510,8 @@ fn train_student(
         let params = average_params(&models);
         observer.on_progress(1);
         let rollouts = Rollouts::default();
-        Ok(Student { params, epochs: 0, best_epoch: 0, steps: 0, init: "none".to_string(), fit: None, rollouts })
+        let init = "none".to_string();
+        Ok(Student { params, epochs: 0, best_epoch: 0, averaged_epochs: 0, steps: 0, init, fit: None, rollouts })
     } else {
         let first = inputs.iter().all(|(_, role)| *role != InputRole::Shared);
         let fits = |input: &FusionInput| input.model.extractor.is_none() && input.model.params.sizes() == sizes;
@@ -544,11 +553,12 @@ fn train_student(
         };
         let growth = (!arenas.is_empty()).then(|| Growth { after_epochs: round_epochs(config), grow: &mut grow });
         observer.on_stage("distilling", config.max_epochs as u64);
-        let (params, epochs, best_epoch, fit, steps) = distill(data, init, config, pool, observer, growth)?;
+        let (params, epochs, best_epoch, fit, steps, averaged_epochs) =
+            distill(data, init, config, pool, observer, growth)?;
         let init = teacher.map_or_else(|| "random".to_string(), |t| t.name.clone());
         let arenas = arenas.iter().map(|a| a.spec.name.clone()).collect();
         let rollouts = Rollouts { arenas, samples, collisions, steps: arena_steps };
-        Ok(Student { params, epochs, best_epoch, steps, init, fit: Some(fit), rollouts })
+        Ok(Student { params, epochs, best_epoch, averaged_epochs, steps, init, fit: Some(fit), rollouts })
     }
 }
 

@@ -104,7 +104,9 @@ impl Recipe {
             // which keeps env3 and the test arenas ("The fifth round"); each epoch takes 40,000
             // of the rows, so the rounds add no steps: a fusion costs under 30,000 training
             // steps' worth, and over seeds 1-10 the third round kept env3 in every 4G ("The
-            // seventh round").
+            // seventh round"). The model kept is the mean of the students of the 14 epochs after
+            // the last round (weight averaging): over seeds 1-5 it keeps test3 and env3 where the
+            // last student alone did not ("The twelfth round").
             Recipe::Lfrl => FusionConfig {
                 init: StudentInit::FirstTeacher,
                 kl_weight: 30.0,
@@ -119,6 +121,7 @@ impl Recipe {
                 rollout_steps: 5_000,
                 rollout_rounds: 3,
                 epoch_rows: 40_000,
+                average_epochs: 14,
                 ..FusionConfig::default()
             },
         }

@@ -84,6 +84,11 @@ pub struct FusionFlags {
     /// --recipe paper].
     #[arg(long, value_name = "N")]
     pub epoch_rows: Option<usize>,
+    /// Keep the mean of the last N epochs' students (weight averaging, SWA; after the last
+    /// round of --rollout-steps among them) instead of the epoch with the best held-out fit;
+    /// 0: off [default: 14 with --recipe lfrl, 0 with --recipe paper].
+    #[arg(long, value_name = "N")]
+    pub average_epochs: Option<usize>,
     /// Let the learning rate fall to 0 on a cosine over --epochs (on with --recipe lfrl).
     #[arg(long)]
     pub cosine: bool,
@@ -175,6 +180,7 @@ impl FusionFlags {
         flags.set(self.batch_size.is_some(), "batch_size", "--batch-size");
         flags.set(self.patience.is_some(), "patience", "--patience");
         flags.set(self.epoch_rows.is_some(), "epoch_rows", "--epoch-rows");
+        flags.set(self.average_epochs.is_some(), "average_epochs", "--average-epochs");
         flags.set(self.rollout_steps.is_some(), "rollout_steps", "--rollout-steps");
         flags.set(self.rollout_rounds.is_some(), "rollout_rounds", "--rollout-rounds");
         flags.set(self.rollout_shares.is_some(), "rollout_shares", "--rollout-shares");
@@ -195,6 +201,7 @@ impl FusionFlags {
         set(&mut config.batch_size, self.batch_size);
         set(&mut config.patience, self.patience);
         set(&mut config.epoch_rows, self.epoch_rows);
+        set(&mut config.average_epochs, self.average_epochs);
         if config.method == Method::Fedavg && self.rollout_steps.is_none() {
             // The recipe's rollouts need a distillation, which fedavg has none of.
             config.rollout_steps = 0;
@@ -294,6 +301,7 @@ mod tests {
             ("batch_size", format!("[default: {}]", d.batch_size)),
             ("patience", both(lfrl.patience.to_string(), paper.patience.to_string())),
             ("epoch_rows", both(lfrl.epoch_rows.to_string(), paper.epoch_rows.to_string())),
+            ("average_epochs", both(lfrl.average_epochs.to_string(), paper.average_epochs.to_string())),
             ("rollout_steps", both(lfrl.rollout_steps.to_string(), paper.rollout_steps.to_string())),
             ("rollout_rounds", both(lfrl.rollout_rounds.to_string(), paper.rollout_rounds.to_string())),
             ("rollout_shares", "[default: equal]".to_string()),

@@ -142,12 +142,16 @@ impl Job {
         if !interrupted {
             return Ok(());
         }
+        let kept = if report.averaged_epochs > 0 {
+            format!("the mean of the last {} students", report.averaged_epochs)
+        } else {
+            format!("the best student so far, epoch {}", report.best_epoch)
+        };
         Err(crate::interrupt::Interrupted(format!(
-            "kept {} (distillation stopped after epoch {} of at most {}: the best student so far, epoch {})",
+            "kept {} (distillation stopped after epoch {} of at most {}: {kept})",
             self.out.display(),
             report.epochs,
             self.config.max_epochs,
-            report.best_epoch
         ))
         .into())
     }
@@ -302,6 +306,9 @@ fn print_summary(report: &FusionReport, out: &Path) {
     );
     let training = if report.epochs == 0 {
         "parameters averaged".to_string()
+    } else if report.averaged_epochs > 0 {
+        let (n, steps, init) = (report.averaged_epochs, report.steps, &report.init);
+        format!("{} epochs (the mean of the last {n} students, {steps} steps) from {init}", report.epochs)
     } else {
         format!("{} epochs (best {}, {} steps) from {}", report.epochs, report.best_epoch, report.steps, report.init)
     };
