@@ -210,6 +210,39 @@ fn fit_options_are_used_and_recorded() {
     assert_eq!(config["normalization"]["kind"], "shift");
 }
 
+/// `--average-epochs`: the report, the text output and the recorded config say the mean was
+/// kept; the recipe averages 14 and `--recipe paper` none.
+#[test]
+fn average_epochs_keeps_the_mean_and_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write_model(d, "a.st", 28, &[16], 1);
+    write_model(d, "b.st", 28, &[16], 2);
+    let base = ["fuse", "a.st", "b.st", "--samples", "500", "--epochs", "6", "--rollout-steps", "0"];
+    let run = |out: &str, more: &[&str]| {
+        let args: Vec<&str> = base.iter().copied().chain(["--out", out]).chain(more.iter().copied()).collect();
+        ok_output(&args, d)
+    };
+    let v = json_of(&run("m.st", &["--average-epochs", "3", "--json"]));
+    assert_eq!(
+        (v["epochs"].as_u64(), v["best_epoch"].as_u64(), v["averaged_epochs"].as_u64()),
+        (Some(6), Some(6), Some(3))
+    );
+    let text = String::from_utf8(run("t.st", &["--average-epochs", "3", "--force"]).stdout).unwrap();
+    assert!(text.contains("6 epochs (the mean of the last 3 students,"), "{text}");
+    let model = |name: &str| ModelFile::load(&d.join(name)).unwrap();
+    let config: serde_json::Value =
+        serde_json::from_str(&model("m.st").meta.provenance.shared().unwrap().fusion_config).unwrap();
+    assert_eq!(config["average_epochs"], 3);
+    // Off: the best epoch's student, other parameters, no field in the report.
+    let v = json_of(&run("b0.st", &["--average-epochs", "0", "--json"]));
+    assert!(v.get("averaged_epochs").is_none(), "{v}");
+    assert_ne!(model("b0.st").params, model("m.st").params);
+    // The recipe's 14 cover every epoch of a 6-epoch run; the paper's recipe averages none.
+    assert_eq!(json_of(&run("r.st", &["--json"]))["averaged_epochs"], 6);
+    assert!(json_of(&run("p.st", &["--json", "--recipe", "paper"])).get("averaged_epochs").is_none());
+}
+
 #[test]
 fn out_must_not_be_an_input_and_odd_roles_are_warned_about() {
     let dir = tempfile::tempdir().unwrap();
