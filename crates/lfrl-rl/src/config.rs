@@ -118,6 +118,12 @@ pub struct DqnConfig {
     pub tau: f32,
     /// Double DQN: the online network picks the next action, the target network values it.
     pub double_dqn: bool,
+    /// A dueling head (Wang et al. 2016): the output layer learns as `Q = V + A - mean A`, a
+    /// value and advantages on the last hidden layer, so a TD error on one action moves every
+    /// action's value. The model stays a plain Q-network (the heads are linear: their sum is one
+    /// layer), so it fuses and transfers as any other. The fast backend only. Off by default.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub dueling: bool,
     /// Multiplier applied to rewards before they enter the TD target (returns are reported unscaled).
     pub reward_scale: f32,
     /// Exploration schedule.
@@ -211,6 +217,7 @@ impl Default for DqnConfig {
             transfer: crate::transfer::TransferConfig::default(),
             prioritized: crate::replay::priority::PrioritizedConfig::default(),
             goal_curriculum: GoalCurriculum::default(),
+            dueling: false,
         }
     }
 }

@@ -285,6 +285,12 @@ impl Run {
         check_replay_bytes(dqn, n_in)?;
         let params = initial_params(start, &sizes, dqn.transfer.shrink_perturb, &mut rng)?;
         let mut q_network = make_network(dqn, params.clone())?;
+        if dqn.dueling && !q_network.set_dueling(true) {
+            return Err(Error::InvalidConfig {
+                field: "dueling",
+                reason: format!("the {:?} backend has no dueling head; use the fast backend", dqn.backend),
+            });
+        }
         let head_only = dqn.transfer.head_only_steps > 0 && matches!(start, Start::Params { .. });
         if head_only && !q_network.set_frozen_layers(0) {
             return Err(Error::InvalidConfig {

@@ -315,6 +315,14 @@ pub trait QNetwork: Send {
         false
     }
 
+    /// Train the output layer as a dueling head (Wang et al. 2016): `Q = V + A - mean A`, the
+    /// value and the advantages linear heads on the last hidden layer, so the parameters stay
+    /// one plain output layer and only the steps change (`[dqn] dueling`); `false` turns it
+    /// off. Resets nothing but the value head's moments. `false` when the backend cannot.
+    fn set_dueling(&mut self, _on: bool) -> bool {
+        false
+    }
+
     /// Q-values of `obs` `[batch, n_in]` into `q` `[batch, n_out]`.
     fn forward(&mut self, obs: &[f32], batch: usize, q: &mut [f32]);
 
@@ -354,6 +362,9 @@ pub struct OptimizerState {
     pub moment1: MlpParams,
     /// Adam's second moments, or RMSprop's mean squares.
     pub moment2: MlpParams,
+    /// A dueling head's value-head moments (`moment1`, `moment2`; its weights then its bias),
+    /// `None` without one.
+    pub value_moments: Option<[Vec<f32>; 2]>,
 }
 
 /// Which outputs of a batch an [`OutputLoss`] gives a gradient.

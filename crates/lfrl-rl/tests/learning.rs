@@ -45,6 +45,21 @@ fn dqn_with_n_step_returns_learns_env1() {
     assert_ne!(trained.model.params, train(&one_step, &mut NoObserver).unwrap().model.params);
 }
 
+/// `dueling = true` trains another model from the same seed, which still learns env1; its file
+/// is a plain Q-network of the same layers, so it fuses and transfers as any other.
+#[test]
+fn dqn_with_a_dueling_head_learns_env1() {
+    let plain = request("env1", 30_000, 2);
+    let plain = TrainRequest { dqn: DqnConfig { n_step: 3, ..plain.dqn.clone() }, ..plain };
+    let dueling = TrainRequest { dqn: DqnConfig { dueling: true, ..plain.dqn.clone() }, ..plain.clone() };
+    let trained = train(&dueling, &mut NoObserver).unwrap();
+    let report = eval(&trained, &dueling);
+    assert!(report.success_rate >= 0.9, "env1 after 30k steps with a dueling head: {report:?}");
+    let plain = train(&plain, &mut NoObserver).unwrap().model;
+    assert_eq!(trained.model.params.sizes(), plain.params.sizes());
+    assert_ne!(trained.model.params, plain.params);
+}
+
 #[test]
 fn training_is_deterministic_alone_and_in_parallel() {
     let a = request("env2", 4_000, 5);

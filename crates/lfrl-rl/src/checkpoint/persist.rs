@@ -7,7 +7,7 @@
 //! | caller | `meta:` `extra` (JSON) |
 //! | RNG | `rng.seed` (u8 32); `meta:` `rng.stream`, `rng.word_pos` |
 //! | networks | `online.layers.*`, `target.layers.*` ([`MlpParams`]'s own names) |
-//! | optimizer | `optimizer.moment1.layers.*`, `optimizer.moment2.layers.*`; `meta:` `optimizer.step` |
+//! | optimizer | `optimizer.moment1.layers.*`, `optimizer.moment2.layers.*`; with `[dqn] dueling`, the value head's `optimizer.value_moment1`, `optimizer.value_moment2` `[last hidden + 1]`; `meta:` `optimizer.step` |
 //! | replay buffer | `replay.obs` `[n, inputs]`, `replay.next_obs`, `replay.actions` (u32), `replay.rewards`, `replay.terminated`; `meta:` `replay.next`; with `[dqn.prioritized]`, `replay.priorities` `[n]` and `replay.max_priority` |
 //! | state log | `state_log.obs` `[n, 28]`; `meta:` `state_log.next` (with `keep_states` only) |
 //! | episodes | `episodes.returns`, `episodes.episodic_return`, `episodes.requirement_wall_s` (if met); `meta:` `episodes.episode`, `.length`, `.goals`, `.streak`, `.requirement_step` (if met) |
@@ -335,14 +335,29 @@ impl Persist for OptimizerState {
     fn save<'a>(&'a self, prefix: &str, out: &mut TensorWriter<'a>) {
         self.moment1.save(&key(prefix, "moment1."), out);
         self.moment2.save(&key(prefix, "moment2."), out);
+        if let Some([m1, m2]) = &self.value_moments {
+            out.f32(key(prefix, "value_moment1"), vec![m1.len()], m1);
+            out.f32(key(prefix, "value_moment2"), vec![m2.len()], m2);
+        }
         out.meta(key(prefix, "step"), self.step.to_string());
     }
 
     fn load(prefix: &str, file: &TensorReader<'_>, sizes: &[usize]) -> Result<OptimizerState, TensorError> {
+        // A dueling head's: one weight per input of the output layer, and the bias.
+        let value_len = [sizes[sizes.len() - 2] + 1];
+        let value_moments = if file.has(&key(prefix, "value_moment1")) {
+            Some([
+                file.f32(&key(prefix, "value_moment1"), &value_len)?,
+                file.f32(&key(prefix, "value_moment2"), &value_len)?,
+            ])
+        } else {
+            None
+        };
         Ok(OptimizerState {
             step: file.number(&key(prefix, "step"))?,
             moment1: MlpParams::load(&key(prefix, "moment1."), file, sizes)?,
             moment2: MlpParams::load(&key(prefix, "moment2."), file, sizes)?,
+            value_moments,
         })
     }
 }

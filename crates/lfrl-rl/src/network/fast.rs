@@ -1,5 +1,7 @@
 //! [`FastMlp`]: forward, backward and optimizer by hand, every buffer allocated at construction.
 
+mod dueling;
+
 use super::kernels::{self, Epilogue, Isa, Mat, MatMut};
 use super::{GradientSupport, MlpParams, OptimizerConfig, OptimizerKind, OptimizerState, OutputLoss, QNetwork};
 
@@ -42,6 +44,8 @@ pub struct FastMlp {
     /// Layers `0..frozen_layers` keep their parameters; their optimizer moments still track
     /// their gradients ([`QNetwork::set_frozen_layers`]).
     frozen_layers: usize,
+    /// The output layer learns as a dueling head ([`QNetwork::set_dueling`]).
+    dueling: Option<dueling::Dueling>,
 }
 
 impl FastMlp {
@@ -78,6 +82,7 @@ impl FastMlp {
             moment2_weights: zeros_like(&params.weights),
             moment2_biases: zeros_like(&params.biases),
             frozen_layers: 0,
+            dueling: None,
             params,
             opt,
         };
@@ -366,8 +371,11 @@ impl FastMlp {
         let grads = self.grad_weights.iter().chain(&self.grad_biases);
         let moments = self.moment1_weights.iter_mut().chain(self.moment1_biases.iter_mut());
         let squares = self.moment2_weights.iter_mut().chain(self.moment2_biases.iter_mut());
-        // Tensor `i` is layer `i % n_layers`'s weights, then its biases.
-        let tensors = params.zip(grads).zip(moments).zip(squares).enumerate();
+        // Tensor `i` is layer `i % n_layers`'s weights, then its biases; a dueling head steps
+        // on the output layer's below.
+        let last = n_layers - 1;
+        let plain = |i: &usize| !(self.dueling.is_some() && i % n_layers == last);
+        let tensors = params.zip(grads).zip(moments).zip(squares).enumerate().filter(|(i, _)| plain(i));
         match self.opt.kind {
             OptimizerKind::Adam => {
                 self.step += 1;
@@ -375,14 +383,30 @@ impl FastMlp {
                 for (i, (((p, g), m), v)) in tensors {
                     step.apply(p, g, m, v, i % n_layers >= frozen);
                 }
+                self.dueling_step(&mut |p, g, m, v| step.apply(p, g, m, v, true));
             }
             OptimizerKind::RmsProp => {
                 let step = RmsPropStep::new(&self.opt);
                 for (i, (((p, g), _), v)) in tensors {
                     step.apply(p, g, v, i % n_layers >= frozen);
                 }
+                self.dueling_step(&mut |p, g, _, v| step.apply(p, g, v, true));
             }
         }
+    }
+
+    /// The dueling head's step on the output layer, when it is on.
+    #[inline(always)]
+    fn dueling_step(&mut self, apply: &mut dueling::Apply<'_>) {
+        let Some(head) = self.dueling.as_mut() else { return };
+        let last = self.params.n_layers() - 1;
+        head.step(
+            apply,
+            (&mut self.params.weights[last], &mut self.params.biases[last]),
+            (&self.grad_weights[last], &self.grad_biases[last]),
+            (&mut self.moment1_weights[last], &mut self.moment2_weights[last]),
+            (&mut self.moment1_biases[last], &mut self.moment2_biases[last]),
+        );
     }
 }
 
@@ -435,8 +459,17 @@ impl QNetwork for FastMlp {
                 x.fill(0.0);
             }
         }
+        if let Some(head) = self.dueling.as_mut() {
+            head.reset();
+        }
         self.step = 0;
         self.refresh_transposed();
+    }
+
+    fn set_dueling(&mut self, on: bool) -> bool {
+        let (n_out, n_below) = (self.params.n_outputs(), self.params.sizes[self.params.n_layers() - 1]);
+        self.dueling = on.then(|| dueling::Dueling::new(n_out, n_below));
+        true
     }
 
     fn forward(&mut self, obs: &[f32], batch: usize, q: &mut [f32]) {
@@ -465,12 +498,21 @@ impl QNetwork for FastMlp {
             step: self.step,
             moment1: moments(&self.moment1_weights, &self.moment1_biases),
             moment2: moments(&self.moment2_weights, &self.moment2_biases),
+            value_moments: self.dueling.as_ref().map(|head| [head.moment1.clone(), head.moment2.clone()]),
         })
     }
 
     fn set_optimizer_state(&mut self, state: &OptimizerState) -> bool {
         if !(state.moment1.same_shape(&self.params) && state.moment2.same_shape(&self.params)) {
             return false;
+        }
+        match (self.dueling.as_mut(), &state.value_moments) {
+            (Some(head), Some([m1, m2])) if m1.len() == head.moment1.len() && m2.len() == head.moment2.len() => {
+                head.moment1.copy_from_slice(m1);
+                head.moment2.copy_from_slice(m2);
+            }
+            (None, None) => {}
+            _ => return false,
         }
         let targets = self.moment1_weights.iter_mut().chain(self.moment1_biases.iter_mut());
         for (dst, src) in targets.zip(state.moment1.tensors()) {
