@@ -84,3 +84,43 @@ fn learner_options_come_from_the_config_file() {
     let err = fails(&["train", "--env", "office", "--steps", "500", "--config", "bad.toml", "-q"], d);
     assert!(err.contains("goal_curriculum.end") && err.contains("at least start = 2"), "{err}");
 }
+
+/// `[dqn] history = 2` from the command line: the model records the history, `eval` drives it,
+/// two such models fuse (uniform samples of two observations, and their kept states), and a
+/// model of another history is refused, naming the history, by `fuse` and by `train --init`.
+#[test]
+fn a_history_model_evaluates_and_fuses_and_never_mixes_with_another_history() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("h2.toml"), "[dqn]\nhistory = 2\n").unwrap();
+    let train = |env: &str, out: &str, more: &[&str]| {
+        let args = ["train", "--env", env, "--steps", "600", "--eval-episodes", "0", "-q", "--out", out];
+        ok(&[&args[..], more].concat(), d)
+    };
+    train("env1", "a.st", &["--config", "h2.toml", "--keep-states", "200"]);
+    train("env2", "b.st", &["--config", "h2.toml", "--keep-states", "200"]);
+    train("env2", "one.st", &[]);
+    let a = lfrl_rl::ModelFile::load(&d.join("a.st")).unwrap();
+    assert_eq!((a.meta.obs.history, a.meta.obs.n_inputs, a.params.n_inputs()), (2, 56, 56));
+    assert_eq!(a.n_states(), 200);
+    assert!(ok(&["inspect", "a.st"], d).contains("a history of 2"), "inspect names the history");
+    let eval = ok(&["eval", "a.st", "--env", "env1", "--episodes", "3"], d);
+    assert!(eval.contains("success rate"), "{eval}");
+    for sampling in ["uniform", "mixed"] {
+        let out = format!("s-{sampling}.st");
+        // The rollouts drive the student, which keeps its history as it goes.
+        let fuse =
+            ["fuse", "a.st", "b.st", "--out", &out, "--samples", "300", "--epochs", "2", "--rollout-steps", "300"];
+        ok(&[&fuse[..], &["--sampling", sampling, "-q"]].concat(), d);
+        let fused = lfrl_rl::ModelFile::load(&d.join(&out)).unwrap();
+        assert_eq!((fused.meta.obs.history, fused.params.n_inputs()), (2, 56), "{sampling}");
+    }
+    let err = fails(&["fuse", "a.st", "one.st", "--out", "x.st", "--samples", "300"], d);
+    assert!(err.contains("history of"), "{err}");
+    let err = fails(&["train", "--env", "env2", "--steps", "300", "--init", "a.st", "-q", "--out", "y.st"], d);
+    assert!(err.contains("a history of 2") && err.contains("[dqn] history"), "{err}");
+    assert!(!d.join("x.st").exists() && !d.join("y.st").exists());
+    std::fs::write(d.join("bad.toml"), "[dqn]\nhistory = 9\n").unwrap();
+    let err = fails(&["train", "--env", "env1", "--steps", "300", "--config", "bad.toml", "-q"], d);
+    assert!(err.contains("history") && err.contains("must be in 1..=8, got 9"), "{err}");
+}

@@ -36,7 +36,8 @@ pub fn load_arena(name_or_path: &str) -> Result<ArenaSpec> {
 /// Load a model and check it fits the simulator.
 pub fn load_model(path: &Path, sim: &SimConfig) -> Result<ModelFile> {
     let model = ModelFile::load(path)?;
-    let obs = lfrl_rl::obs_spec(sim);
+    // A history model's driver keeps its history; a training run checks the length itself.
+    let obs = lfrl_rl::with_history(lfrl_rl::obs_spec(sim), model.meta.obs.history);
     // Of the simulator settings, only the laser range reaches the observation spec.
     let hint = if model.meta.obs.range_max != obs.range_max {
         " (the simulator settings give another laser range than it was trained with: pass its run's config.toml \

@@ -93,7 +93,10 @@ pub fn load_model_input(input: &Path, sim: &SimConfig, empty_is_none: bool) -> R
     let name = format!("{}@{}", store.url(), fetched.generation);
     fetched
         .model
-        .check_compatible(&lfrl_rl::obs_spec(sim), &lfrl_rl::action_spec())
+        .check_compatible(
+            &lfrl_rl::with_history(lfrl_rl::obs_spec(sim), fetched.model.meta.obs.history),
+            &lfrl_rl::action_spec(),
+        )
         .with_context(|| format!("cannot use model {name} ({})", fetched.key))?;
     Ok(Some((fetched.model, name)))
 }

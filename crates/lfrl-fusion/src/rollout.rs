@@ -10,7 +10,7 @@
 //! the fusion's threads, each on its own, so the bytes do not depend on the thread count.
 
 use lfrl_rl::network::{ForwardScratch, MlpParams, forward, greedy_action};
-use lfrl_rl::{InputRole, ModelFile, ObsScaler, ObsSpec};
+use lfrl_rl::{InputRole, ModelFile, ObsHistory, ObsScaler, ObsSpec};
 use lfrl_sim::{ArenaSpec, Env, OBS_DIM, SimConfig};
 use rand::Rng;
 use rand::seq::SliceRandom;
@@ -184,7 +184,7 @@ pub(crate) fn rollout_round(
 /// The rollouts step the simulator, whose observation the inputs must share.
 fn check_simulator_observation(obs: &ObsSpec) -> Result<(), Error> {
     let simulator = lfrl_rl::obs_spec(&SimConfig { waypoints: obs.is_waypoints(), ..SimConfig::default() });
-    if obs.n_inputs != OBS_DIM || obs.layout != simulator.layout {
+    if obs.n_inputs != OBS_DIM * obs.history || obs.layout != simulator.layout {
         return Err(Error::InvalidConfig {
             field: "rollout_steps",
             reason: format!(
@@ -196,7 +196,8 @@ fn check_simulator_observation(obs: &ObsSpec) -> Result<(), Error> {
     Ok(())
 }
 
-/// `steps` raw observations `[steps, OBS_DIM]` of `student` driving greedily in `arena`, in
+/// `steps` raw observations `[steps, n_inputs]` (with the ones before each of a history, as
+/// `ObsHistory` keeps them) of `student` driving greedily in `arena`, in
 /// training-style episodes (goals respawn until a collision or the step limit) whose first goal
 /// is drawn from the arena's rule, each episode seeded from `rng`; and the collisions.
 fn drive(
@@ -215,18 +216,24 @@ fn drive(
     let mut env = Env::new(arena.clone(), sim)?;
     let scaler = ObsScaler::new(obs);
     let mut scratch = ForwardScratch::new(student.sizes(), 1);
-    let (mut scaled, mut q) = ([0.0f32; OBS_DIM], vec![0.0f32; student.n_outputs()]);
-    let mut out = Vec::with_capacity(steps * OBS_DIM);
+    let (mut scaled, mut q) = (vec![0.0f32; obs.n_inputs], vec![0.0f32; student.n_outputs()]);
+    let mut history = ObsHistory::new(obs);
+    let mut out = Vec::with_capacity(steps * obs.n_inputs);
     let mut observation = *env.reset(Some(rng.random()));
     let mut collisions = 0;
     for _ in 0..steps {
-        out.extend_from_slice(&observation);
-        scaler.scale(&observation, &mut scaled);
+        let row = history.push(&observation);
+        out.extend_from_slice(row);
+        scaler.scale(row, &mut scaled);
         forward(student, &scaled, 1, &mut scratch, &mut q);
         let step = env.step(greedy_action(&q));
         collisions += usize::from(step.terminated);
-        observation =
-            if step.terminated || step.truncated { *env.reset(Some(rng.random())) } else { *env.observation() };
+        observation = if step.terminated || step.truncated {
+            history.start_episode();
+            *env.reset(Some(rng.random()))
+        } else {
+            *env.observation()
+        };
     }
     Ok((out, collisions))
 }

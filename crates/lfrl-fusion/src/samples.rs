@@ -57,7 +57,7 @@ pub fn check_layout(obs: &ObsSpec) -> Result<usize, Error> {
     let beams = obs.beams;
     let layout = format!("ranges[{beams}],heading,goal_distance,min_range,min_range_index");
     let waypoints = format!("ranges[{beams}],waypoint_heading,path_distance,min_range,min_range_index");
-    if (obs.layout != layout && obs.layout != waypoints) || obs.n_inputs != beams + 4 || beams == 0 {
+    if (obs.layout != layout && obs.layout != waypoints) || obs.n_inputs != (beams + 4) * obs.history || beams == 0 {
         return Err(Error::Samples(format!(
             "the inputs are {:?} ({} values, {} beams); the sample generator writes {layout:?}",
             obs.layout, obs.n_inputs, beams
@@ -105,6 +105,13 @@ pub(crate) fn generate_samples_in(
             if sampling == Sampling::Auto { "; auto is resolved by fuse" } else { "" }
         )));
     }
+    if sampling == Sampling::Scenes && obs.history > 1 {
+        return Err(Error::Samples(format!(
+            "scenes are single scans, and the models take a history of {} observations: use uniform samples or \
+             the robots' states",
+            obs.history
+        )));
+    }
     if sampling == Sampling::Scenes && (beams != lfrl_sim::N_BEAMS || n_inputs != lfrl_sim::OBS_DIM) {
         return Err(Error::Samples(format!(
             "scenes are cast by the simulator's {}-beam laser; the models take {beams} beams",
@@ -129,7 +136,8 @@ pub(crate) fn generate_samples_in(
                 match sampling {
                     Sampling::Uniform => {
                         let mut rng = stream_rng(seed, UNIFORM_STREAM + index);
-                        for row in rows.chunks_exact_mut(n_inputs) {
+                        // A history model's row: as many independent observations.
+                        for row in rows.chunks_exact_mut(beams + 4) {
                             uniform_sample(&mut rng, beams, obs.range_max, max_goal_distance, row);
                         }
                         Ok(())

@@ -152,7 +152,7 @@ impl TrainState {
 pub fn resume(state: TrainState, observer: &mut dyn TrainObserver) -> Result<TrainOutcome> {
     let TrainState { request, saved, .. } = state;
     request.dqn.validate()?;
-    crate::dqn::check_extractor(request.start.extractor())?;
+    crate::dqn::check_extractor(request.start.extractor(), request.dqn.history)?;
     crate::network::set_flush_to_zero();
     let clock = Clock { started: Instant::now(), before_s: saved.wall_s };
     observer.on_start();
@@ -201,6 +201,10 @@ impl Run {
             return Err(format!("its observation has {} inputs, the network {}", saved.obs.len(), self.obs.len()));
         }
         self.obs = saved.obs;
+        match saved.history {
+            Some(row) => self.inputs.history.set_row(&row),
+            None => self.inputs.history.set_row(self.env.observation()),
+        }
         self.epsilon = saved.epsilon;
         self.losses = saved.losses;
         self.episodes = saved.episodes;

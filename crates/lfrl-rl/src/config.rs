@@ -124,6 +124,13 @@ pub struct DqnConfig {
     /// layer), so it fuses and transfers as any other. The fast backend only. Off by default.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub dueling: bool,
+    /// Observations the network sees at once (frame stacking, as Atari DQN's 4): the current
+    /// one and the `history - 1` before it, newest first, an episode's first repeated; the
+    /// model's observation spec records it (`ObsSpec::history`), and models of other histories
+    /// neither fuse nor transfer. 1 (the default): the current observation. At most
+    /// [`MAX_HISTORY`].
+    #[serde(skip_serializing_if = "is_one")]
+    pub history: usize,
     /// Multiplier applied to rewards before they enter the TD target (returns are reported unscaled).
     pub reward_scale: f32,
     /// Exploration schedule.
@@ -193,6 +200,13 @@ impl GoalCurriculum {
     }
 }
 
+/// Most [`DqnConfig::history`].
+pub const MAX_HISTORY: usize = 8;
+
+fn is_one(value: &usize) -> bool {
+    *value == 1
+}
+
 impl Default for DqnConfig {
     fn default() -> DqnConfig {
         DqnConfig {
@@ -218,6 +232,7 @@ impl Default for DqnConfig {
             prioritized: crate::replay::priority::PrioritizedConfig::default(),
             goal_curriculum: GoalCurriculum::default(),
             dueling: false,
+            history: 1,
         }
     }
 }
@@ -242,13 +257,17 @@ impl DqnConfig {
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return invalid("hidden", format!("sizes must be positive, got {:?}", self.hidden));
         }
-        check_parameter_count(&network_sizes(OBS_DIM, &self.hidden))?;
+        if !(1..=MAX_HISTORY).contains(&self.history) {
+            return invalid("history", format!("must be in 1..={MAX_HISTORY}, got {}", self.history));
+        }
+        let n_obs = OBS_DIM * self.history;
+        check_parameter_count(&network_sizes(n_obs, &self.hidden))?;
         for (field, value) in [("batch_size", self.batch_size), ("buffer_size", self.buffer_size)] {
             if value == 0 {
                 return invalid(field, "must be at least 1, got 0".into());
             }
         }
-        check_replay_bytes(self, OBS_DIM)?;
+        check_replay_bytes(self, n_obs)?;
         if self.keep_states > MAX_KEEP_STATES {
             return invalid(
                 "keep_states",
@@ -258,7 +277,7 @@ impl DqnConfig {
         if self.batch_size > MAX_BATCH {
             return invalid("batch_size", format!("must be at most {MAX_BATCH}, got {}", self.batch_size));
         }
-        crate::network::check_batch_bytes(&network_sizes(OBS_DIM, &self.hidden), self.batch_size)?;
+        crate::network::check_batch_bytes(&network_sizes(n_obs, &self.hidden), self.batch_size)?;
         if !(0.0..=1.0).contains(&self.gamma) {
             return invalid("gamma", format!("must be in [0, 1], got {}", self.gamma));
         }

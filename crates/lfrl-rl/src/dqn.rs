@@ -125,9 +125,15 @@ impl TrainRequest {
         TrainRequest { arena, sim, dqn, seed, start: Start::Scratch }
     }
 
-    /// Number of network inputs: the observation, plus the extractor's outputs if any.
+    /// Number of network inputs: the observation (`[dqn] history` of them), plus the
+    /// extractor's outputs if any.
     pub fn n_inputs(&self) -> usize {
-        OBS_DIM + self.start.extractor().map_or(0, MlpParams::n_outputs)
+        OBS_DIM * self.dqn.history + self.start.extractor().map_or(0, MlpParams::n_outputs)
+    }
+
+    /// The observation spec of the run's models: the simulator's, over `[dqn] history`.
+    pub fn obs_spec(&self) -> crate::ObsSpec {
+        crate::obs::with_history(obs_spec(&self.sim), self.dqn.history)
     }
 }
 
@@ -173,7 +179,7 @@ fn make_network(dqn: &DqnConfig, params: MlpParams) -> Result<Box<dyn QNetwork>>
 /// [`Checkpoint`] of the whole state, from which [`resume`](crate::resume) continues.
 pub fn train(request: &TrainRequest, observer: &mut dyn TrainObserver) -> Result<TrainOutcome> {
     request.dqn.validate()?;
-    check_extractor(request.start.extractor())?;
+    check_extractor(request.start.extractor(), request.dqn.history)?;
     set_flush_to_zero();
     let clock = Clock { started: Instant::now(), before_s: 0.0 };
     observer.on_start();
@@ -222,16 +228,23 @@ impl Clock {
     }
 }
 
-/// The network input of a raw observation: scaled, then the extractor's outputs appended.
-struct Inputs {
+/// The network input of a raw observation: with the ones before it (`[dqn] history`), scaled,
+/// then the extractor's outputs appended.
+pub(crate) struct Inputs {
     scaler: ObsScaler,
     extractor: Option<FeatureExtractor>,
-    scaled: [f32; OBS_DIM],
+    /// The raw observations of the input, newest first.
+    pub(crate) history: crate::obs::ObsHistory,
+    scaled: Vec<f32>,
 }
 
 impl Inputs {
-    fn observe(&mut self, raw: &[f32; OBS_DIM], out: &mut [f32]) {
-        self.scaler.scale(raw, &mut self.scaled);
+    /// The input of `raw`, the first of an episode when `fresh`.
+    fn observe(&mut self, raw: &[f32; OBS_DIM], fresh: bool, out: &mut [f32]) {
+        if fresh {
+            self.history.start_episode();
+        }
+        self.scaler.scale(self.history.push(raw), &mut self.scaled);
         match &mut self.extractor {
             Some(e) => e.append(&self.scaled, 1, out),
             None => out.copy_from_slice(&self.scaled),
@@ -243,7 +256,7 @@ impl Inputs {
 pub(crate) struct Run {
     pub(crate) rng: ChaCha8Rng,
     pub(crate) env: Env,
-    inputs: Inputs,
+    pub(crate) inputs: Inputs,
     pub(crate) q_network: Box<dyn QNetwork>,
     pub(crate) target_params: MlpParams,
     pub(crate) replay: crate::replay::ReplayBuffer,
@@ -277,7 +290,10 @@ impl Run {
         let mut env = Env::new(arena.clone(), sim.clone())?;
         let n_in = request.n_inputs();
         let extractor = start.extractor().cloned().map(|f| FeatureExtractor::new(f, 1));
-        let mut inputs = Inputs { scaler: ObsScaler::new(&obs_spec(sim)), extractor, scaled: [0.0; OBS_DIM] };
+        let spec = request.obs_spec();
+        check_start_history(start, dqn.history)?;
+        let history = crate::obs::ObsHistory::new(&spec);
+        let mut inputs = Inputs { scaler: ObsScaler::new(&spec), extractor, history, scaled: vec![0.0; spec.n_inputs] };
 
         let sizes = network_sizes(n_in, &dqn.hidden);
         check_parameter_count(&sizes)?;
@@ -304,9 +320,10 @@ impl Run {
         if dqn.prioritized.is_active() {
             replay.prioritize(&dqn.prioritized)?;
         }
-        let state_log = if dqn.keep_states > 0 { Some(crate::replay::StateLog::new(capacity, OBS_DIM)?) } else { None };
+        let state_log =
+            if dqn.keep_states > 0 { Some(crate::replay::StateLog::new(capacity, spec.n_inputs)?) } else { None };
         let mut obs = vec![0.0f32; n_in];
-        inputs.observe(env.reset(Some(env_seed)), &mut obs);
+        inputs.observe(env.reset(Some(env_seed)), true, &mut obs);
         let epsilon = match dqn.epsilon {
             EpsilonSchedule::Linear { start_e, .. } | EpsilonSchedule::PerEpisode { start_e, .. } => start_e,
         };
@@ -356,10 +373,10 @@ impl Run {
             }
             let (action, q_values) = self.act(dqn, global_step);
             if let Some(log) = &mut self.state_log {
-                log.push(self.env.observation()); // the state `obs` was observed from
+                log.push(self.inputs.history.row()); // the state `obs` was observed from
             }
             let step = self.env.step(action);
-            self.inputs.observe(self.env.observation(), &mut self.next_obs);
+            self.inputs.observe(self.env.observation(), false, &mut self.next_obs);
             if recording {
                 observer.on_step(&self.env, action, q_values.then_some(&self.q_one), self.epsilon, &step);
             }
@@ -380,7 +397,7 @@ impl Run {
                 if dqn.target_network_frequency == 0 && global_step >= dqn.transfer.target_hold_steps {
                     sync_target(&mut self.target_params, self.q_network.params(), dqn.tau);
                 }
-                self.inputs.observe(self.env.reset(None), &mut self.obs);
+                self.inputs.observe(self.env.reset(None), true, &mut self.obs);
                 recording = observer.records_episode(self.episodes.episode);
                 if recording {
                     observer.on_reset(&self.env);
@@ -518,7 +535,7 @@ pub(crate) fn model_of(request: &TrainRequest, params: &MlpParams, run: &Run, st
         reward_scale: Some(request.dqn.reward_scale),
         gamma: Some(request.dqn.gamma),
         requirement_step: run.episodes.requirement_step,
-        ..ModelMeta::new(obs_spec(&request.sim), action_spec(), request.dqn.hidden.clone())
+        ..ModelMeta::new(request.obs_spec(), action_spec(), request.dqn.hidden.clone())
     };
     ModelFile {
         params: params.clone(),
@@ -543,12 +560,26 @@ fn kept_states(log: Option<&crate::replay::StateLog>, keep: usize, seed: u64) ->
     log.sample(keep, &mut rng)
 }
 
-/// Refuse a feature extractor that does not map the observation to the action values.
-pub(crate) fn check_extractor(features: Option<&MlpParams>) -> Result<()> {
+/// Refuse a feature extractor that does not map the observation (`history` of them) to the
+/// action values.
+pub(crate) fn check_extractor(features: Option<&MlpParams>, history: usize) -> Result<()> {
+    let n_obs = OBS_DIM * history;
     match features {
-        Some(f) if f.n_inputs() != OBS_DIM || f.n_outputs() != N_ACTIONS => Err(Error::Incompatible(format!(
-            "a feature extractor must map the {OBS_DIM} observation values to {N_ACTIONS} action values, this one has layer sizes {:?}",
+        Some(f) if f.n_inputs() != n_obs || f.n_outputs() != N_ACTIONS => Err(Error::Incompatible(format!(
+            "a feature extractor must map the {n_obs} observation values to {N_ACTIONS} action values, this one has layer sizes {:?}",
             f.sizes()
+        ))),
+        _ => Ok(()),
+    }
+}
+
+/// Refuse a start model of another observation history than the run's (`[dqn] history`).
+fn check_start_history(start: &Start, history: usize) -> Result<()> {
+    match start {
+        Start::Params { model, name } if model.meta.obs.history != history => Err(Error::Incompatible(format!(
+            "{name} takes a history of {} observation(s), this run {history} ([dqn] history): models of other \
+             histories do not transfer",
+            model.meta.obs.history
         ))),
         _ => Ok(()),
     }

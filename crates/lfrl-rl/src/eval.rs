@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::model_file::ModelFile;
 use crate::network::greedy_action;
+use crate::obs::ObsHistory;
 use crate::qfunction::QFunction;
 use crate::{Error, Result};
 
@@ -12,17 +13,31 @@ use crate::{Error, Result};
 pub struct GreedyPolicy {
     q_function: QFunction,
     q: [f32; N_ACTIONS],
+    /// The last observations of a history model (`[dqn] history`), else `None`.
+    history: Option<ObsHistory>,
 }
 
 impl GreedyPolicy {
     /// The greedy policy of a loaded model (call [`ModelFile::check_compatible`] first).
     pub fn new(model: &ModelFile) -> GreedyPolicy {
-        GreedyPolicy { q_function: QFunction::new(model, 1), q: [0.0; N_ACTIONS] }
+        let history = (model.meta.obs.history > 1).then(|| ObsHistory::new(&model.meta.obs));
+        GreedyPolicy { q_function: QFunction::new(model, 1), q: [0.0; N_ACTIONS], history }
     }
 
-    /// Q-values of every action for a raw observation.
+    /// An episode starts: the next observation fills a history model's history. Call after
+    /// every reset of the environment (nothing for a model without history).
+    pub fn start_episode(&mut self) {
+        if let Some(history) = self.history.as_mut() {
+            history.start_episode();
+        }
+    }
+
+    /// Q-values of every action for a raw observation (the newest of a history model's).
     pub fn q_values(&mut self, observation: &Observation) -> &[f32; N_ACTIONS] {
-        self.q_function.q_values(observation, 1, &mut self.q);
+        match self.history.as_mut() {
+            Some(history) => self.q_function.q_values(history.push(observation), 1, &mut self.q),
+            None => self.q_function.q_values(observation, 1, &mut self.q),
+        }
         &self.q
     }
 
@@ -162,6 +177,7 @@ pub fn evaluate_observed(
         }
         let seed = config.seed + i as u64;
         let mut observation = *env.reset(Some(seed));
+        policy.start_episode();
         observer.on_reset(&env, seed, false);
         let start = env.pose();
         let shortest = env.geodesic_distance([start.x, start.y], env.goal());
@@ -202,6 +218,7 @@ pub fn evaluate_observed(
         }
         let seed = config.seed + SCORE_SEED_OFFSET + i as u64;
         let mut observation = *env.reset(Some(seed));
+        policy.start_episode();
         observer.on_reset(&env, seed, true);
         loop {
             let q_values = *policy.q_values(&observation);
@@ -258,7 +275,8 @@ pub fn evaluate_parallel(jobs: &[EvalJob<'_>], threads: usize) -> Result<Vec<Res
     Ok(pool.install(|| {
         jobs.par_iter()
             .map(|job| {
-                job.model.check_compatible(&crate::obs_spec(job.sim), &crate::action_spec())?;
+                let obs = crate::with_history(crate::obs_spec(job.sim), job.model.meta.obs.history);
+                job.model.check_compatible(&obs, &crate::action_spec())?;
                 evaluate(job.model, job.arena, job.sim, job.config)
             })
             .collect()

@@ -50,7 +50,8 @@ pub use crate::model_file::{
 };
 pub use crate::network::parse_hidden;
 pub use crate::obs::{
-    ActionSpec, OBS_LAYOUT, ObsScaler, ObsSpec, WAYPOINT_LAYOUT, action_spec, describe_spec, obs_spec,
+    ActionSpec, OBS_LAYOUT, ObsHistory, ObsScaler, ObsSpec, WAYPOINT_LAYOUT, action_spec, describe_spec, obs_spec,
+    with_history,
 };
 pub use crate::provenance::{FitReport, FusedInput, InputRole, PrivateOrigin, Provenance, SharedOrigin};
 pub use crate::qfunction::{FeatureExtractor, QFunction};

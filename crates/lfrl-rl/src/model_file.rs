@@ -139,8 +139,18 @@ impl ModelFile {
     pub fn check_compatible(&self, expected: &ObsSpec, expected_actions: &ActionSpec) -> Result<(), Error> {
         let obs = &self.meta.obs;
         let actions = &self.meta.actions;
-        let problem = if obs.n_inputs != expected.n_inputs {
-            format!("model expects {} inputs, environment gives {}", obs.n_inputs, expected.n_inputs)
+        // One observation's inputs first, then how many observations (`[dqn] history`); a
+        // driver of a history model keeps its history (`ObsHistory`): it checks against
+        // `with_history(obs_spec(sim), model's history)`.
+        let (frame, expected_frame) = (obs.n_inputs / obs.history.max(1), expected.n_inputs / expected.history.max(1));
+        let problem = if frame != expected_frame {
+            format!("model expects {frame} inputs, environment gives {expected_frame}")
+        } else if obs.history != expected.history {
+            format!(
+                "model takes a history of {} observation(s), the other side {} (`[dqn] history`: models of other \
+                 histories neither fuse nor transfer)",
+                obs.history, expected.history
+            )
         } else if obs.beams != expected.beams {
             format!("model expects {} laser beams, environment has {}", obs.beams, expected.beams)
         } else if obs.range_max != expected.range_max {

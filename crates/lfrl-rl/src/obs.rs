@@ -24,6 +24,19 @@ pub struct ObsSpec {
     pub layout: String,
     /// Per-input multiplier applied to raw observations before layer 0; `n_inputs` values.
     pub input_scale: Vec<f32>,
+    /// Observations the inputs hold, newest first (`[dqn] history`, frame stacking): the
+    /// `n_inputs` are `history` observations of `n_inputs / history` values each, the layout
+    /// and scale of one repeated. 1 (the default, left out of the file): the current one.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub history: usize,
+}
+
+fn one() -> usize {
+    1
+}
+
+fn is_one(value: &usize) -> bool {
+    *value == 1
 }
 
 /// What the network's outputs mean: output `a` drives at `linear_velocity` and
@@ -40,8 +53,9 @@ pub struct ActionSpec {
 /// A spec in words, for errors that compare two: `28 inputs (ranges[24],..), 24 beams, laser
 /// range 3.5 m, 5 actions (v = 0.15 m/s, omega = [1.5, ..] rad/s)`.
 pub fn describe_spec(obs: &ObsSpec, actions: &ActionSpec) -> String {
+    let history = if obs.history > 1 { format!(", a history of {}", obs.history) } else { String::new() };
     format!(
-        "{} inputs ({}), {} beams, laser range {} m, {} actions (v = {} m/s, omega = {:?} rad/s)",
+        "{} inputs ({}{history}), {} beams, laser range {} m, {} actions (v = {} m/s, omega = {:?} rad/s)",
         obs.n_inputs,
         obs.layout,
         obs.beams,
@@ -64,6 +78,18 @@ impl ObsSpec {
     /// range that is not a beam's. Only for the simulator's layout (`ranges[24],heading,..`;
     /// another passes).
     pub fn check_observation(&self, values: &[f32]) -> Result<(), String> {
+        let frame = self.beams + 4;
+        if self.history > 1 && values.len() == frame * self.history {
+            // Each observation of the history alone, named by its place in the row.
+            for (k, one) in values.chunks_exact(frame).enumerate() {
+                self.check_frame(one).map_err(|e| format!("observation {k} of the history: {e}"))?;
+            }
+            return Ok(());
+        }
+        self.check_frame(values)
+    }
+
+    fn check_frame(&self, values: &[f32]) -> Result<(), String> {
         let waypoints = self.layout == WAYPOINT_LAYOUT;
         if !(self.layout == OBS_LAYOUT || waypoints) || values.len() != self.beams + 4 {
             return Ok(());
@@ -122,7 +148,76 @@ pub fn obs_spec(sim: &SimConfig) -> ObsSpec {
     input_scale[N_BEAMS + 2] = 1.0 / range_max;
     input_scale[N_BEAMS + 3] = 1.0 / (N_BEAMS as f32 - 1.0);
     let layout = if sim.waypoints { WAYPOINT_LAYOUT } else { OBS_LAYOUT };
-    ObsSpec { n_inputs: OBS_DIM, beams: N_BEAMS, range_max, layout: layout.to_string(), input_scale }
+    ObsSpec { n_inputs: OBS_DIM, beams: N_BEAMS, range_max, layout: layout.to_string(), input_scale, history: 1 }
+}
+
+/// `spec` (of one observation) over a history of `history` observations: the inputs and their
+/// scale repeated, newest first ([`ObsHistory`]).
+pub fn with_history(spec: ObsSpec, history: usize) -> ObsSpec {
+    let frame = spec.n_inputs / spec.history.max(1);
+    let one = &spec.input_scale[..frame];
+    let input_scale = (0..history).flat_map(|_| one.iter().copied()).collect();
+    ObsSpec { n_inputs: frame * history, input_scale, history, ..spec }
+}
+
+/// The last `k` raw observations, newest first, as one row of a history model's inputs
+/// ([`ObsSpec::history`]); an episode's first observation fills every place (a robot that
+/// stood still before it). Never allocates after construction.
+#[derive(Clone, Debug)]
+pub struct ObsHistory {
+    frame: usize,
+    values: Vec<f32>,
+    fresh: bool,
+}
+
+impl ObsHistory {
+    /// The history a model of `spec` takes.
+    pub fn new(spec: &ObsSpec) -> ObsHistory {
+        let frame = spec.n_inputs / spec.history.max(1);
+        ObsHistory { frame, values: vec![0.0; spec.n_inputs], fresh: true }
+    }
+
+    /// Observations held (1: the current one only).
+    pub fn len(&self) -> usize {
+        self.values.len() / self.frame
+    }
+
+    /// Whether it holds no observation (never: at least the current one).
+    pub fn is_empty(&self) -> bool {
+        self.values.is_empty()
+    }
+
+    /// The next [`ObsHistory::push`] starts an episode.
+    pub fn start_episode(&mut self) {
+        self.fresh = true;
+    }
+
+    /// Add the current observation `obs` (one frame) and return the row, newest first.
+    pub fn push(&mut self, obs: &[f32]) -> &[f32] {
+        let frame = self.frame;
+        if self.fresh {
+            for place in self.values.chunks_exact_mut(frame) {
+                place.copy_from_slice(&obs[..frame]);
+            }
+            self.fresh = false;
+        } else {
+            let n = self.values.len();
+            self.values.copy_within(..n - frame, frame);
+            self.values[..frame].copy_from_slice(&obs[..frame]);
+        }
+        &self.values
+    }
+
+    /// The row as it stands.
+    pub fn row(&self) -> &[f32] {
+        &self.values
+    }
+
+    /// Put back a row [`ObsHistory::row`] gave (a resumed run); the next push continues it.
+    pub fn set_row(&mut self, row: &[f32]) {
+        self.values.copy_from_slice(row);
+        self.fresh = false;
+    }
 }
 
 /// The action spec of the simulator: constant forward speed, 5 angular velocities.
@@ -147,5 +242,39 @@ impl ObsScaler {
         for ((o, r), s) in out.iter_mut().zip(raw).zip(&self.scale) {
             *o = r * s;
         }
+    }
+}
+
+#[cfg(test)]
+mod history_tests {
+    use super::*;
+
+    /// Newest first; an episode's first observation fills every place; the spec over a history
+    /// repeats the one observation's scale.
+    #[test]
+    fn a_history_holds_the_last_observations_newest_first() {
+        let spec = with_history(obs_spec(&SimConfig::default()), 3);
+        assert_eq!((spec.n_inputs, spec.history, spec.input_scale.len()), (84, 3, 84));
+        assert_eq!(spec.input_scale[28..56], spec.input_scale[..28]);
+        let mut history = ObsHistory::new(&spec);
+        assert_eq!(history.len(), 3);
+        let frame = |v: f32| [v; OBS_DIM];
+        let firsts: Vec<f32> = history.push(&frame(1.0)).chunks(28).map(|f| f[0]).collect();
+        assert_eq!(firsts, [1.0, 1.0, 1.0], "the first observation fills the history");
+        history.push(&frame(2.0));
+        let row: Vec<f32> = history.push(&frame(3.0)).chunks(28).map(|f| f[0]).collect();
+        assert_eq!(row, [3.0, 2.0, 1.0]);
+        history.start_episode();
+        assert!(history.push(&frame(9.0)).iter().all(|&v| v == 9.0), "a new episode forgets the old one");
+        // One observation: the row is the observation, and the spec is the simulator's.
+        let one = with_history(obs_spec(&SimConfig::default()), 1);
+        assert_eq!(one, obs_spec(&SimConfig::default()));
+        let mut single = ObsHistory::new(&one);
+        assert_eq!(single.push(&frame(4.0)), &frame(4.0)[..]);
+        assert_eq!(single.push(&frame(5.0)), &frame(5.0)[..]);
+        // A spec file without the field reads as history 1; history 1 is not written.
+        let json = serde_json::to_string(&one).unwrap();
+        assert!(!json.contains("history"), "{json}");
+        assert!(serde_json::to_string(&spec).unwrap().contains("\"history\":3"));
     }
 }

@@ -410,6 +410,11 @@ impl StateLog {
     }
 
     /// The stored observations (the first `len` slots) and the slot written next.
+    /// Values of one state.
+    pub(crate) fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
     pub(crate) fn filled(&self) -> (&[f32], usize) {
         (&self.obs[..self.len * self.obs_dim], self.next)
     }

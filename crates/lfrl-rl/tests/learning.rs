@@ -60,6 +60,22 @@ fn dqn_with_a_dueling_head_learns_env1() {
     assert_ne!(trained.model.params, plain.params);
 }
 
+/// `history = 2`: the network sees the last two observations (56 inputs), the model's spec says
+/// so, and it still learns env1, evaluated by a policy that keeps the history.
+#[test]
+fn dqn_with_a_history_of_observations_learns_env1() {
+    let base = request("env1", 30_000, 2);
+    let request = TrainRequest { dqn: DqnConfig { history: 2, n_step: 3, ..base.dqn.clone() }, ..base };
+    let trained = train(&request, &mut NoObserver).unwrap();
+    assert_eq!(trained.model.meta.obs.history, 2);
+    assert_eq!((trained.model.meta.obs.n_inputs, trained.model.params.n_inputs()), (56, 56));
+    let report = eval(&trained, &request);
+    assert!(report.success_rate >= 0.9, "env1 after 30k steps with a history of 2: {report:?}");
+    // Its saved file reads back with the history.
+    let back = ModelFile::from_bytes(&trained.model.to_bytes().unwrap()).unwrap();
+    assert_eq!(back.meta.obs, trained.model.meta.obs);
+}
+
 #[test]
 fn training_is_deterministic_alone_and_in_parallel() {
     let a = request("env2", 4_000, 5);

@@ -306,9 +306,11 @@ fn print_summary(report: &FusionReport, out: &Path) {
     );
     let training = if report.epochs == 0 {
         "parameters averaged".to_string()
-    } else if report.averaged_epochs > 0 {
+    } else if report.averaged_epochs > 1 {
         let (n, steps, init) = (report.averaged_epochs, report.steps, &report.init);
         format!("{} epochs (the mean of the last {n} students, {steps} steps) from {init}", report.epochs)
+    } else if report.averaged_epochs == 1 {
+        format!("{} epochs (the last student, {} steps) from {}", report.epochs, report.steps, report.init)
     } else {
         format!("{} epochs (best {}, {} steps) from {}", report.epochs, report.best_epoch, report.steps, report.init)
     };

@@ -99,7 +99,12 @@ fn print_text(file: &Path, model: &ModelFile, n_params: usize, layer_specs: &[[T
     println!("arena         {}", m.arena);
     println!("env steps     {}", m.env_steps);
     println!("seed          {}", m.seed);
-    println!("inputs        {} ({}; laser {} beams, {} m)", m.obs.n_inputs, m.obs.layout, m.obs.beams, m.obs.range_max);
+    let history =
+        if m.obs.history > 1 { format!("; a history of {}, newest first", m.obs.history) } else { String::new() };
+    println!(
+        "inputs        {} ({}; laser {} beams, {} m{history})",
+        m.obs.n_inputs, m.obs.layout, m.obs.beams, m.obs.range_max
+    );
     println!(
         "actions       {} (v = {} m/s, omega = {:?} rad/s)",
         m.actions.angular_velocities.len(),

@@ -56,7 +56,7 @@ pub fn resolve_start(
             other => *other = Provenance::Private(PrivateOrigin { features: Some(name), ..PrivateOrigin::default() }),
         }
     }
-    let n_inputs = lfrl_sim::OBS_DIM + model.extractor.as_ref().map_or(0, MlpParams::n_outputs);
+    let n_inputs = model.meta.obs.n_inputs + model.extractor.as_ref().map_or(0, MlpParams::n_outputs);
     if model.params.n_inputs() != n_inputs {
         let what = if had_extractor { "has a feature extractor" } else { "is a plain network" };
         let (want, hint) = if model.extractor.is_some() {

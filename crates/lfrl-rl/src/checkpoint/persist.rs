@@ -9,7 +9,7 @@
 //! | networks | `online.layers.*`, `target.layers.*` ([`MlpParams`]'s own names) |
 //! | optimizer | `optimizer.moment1.layers.*`, `optimizer.moment2.layers.*`; with `[dqn] dueling`, the value head's `optimizer.value_moment1`, `optimizer.value_moment2` `[last hidden + 1]`; `meta:` `optimizer.step` |
 //! | replay buffer | `replay.obs` `[n, inputs]`, `replay.next_obs`, `replay.actions` (u32), `replay.rewards`, `replay.terminated`; `meta:` `replay.next`; with `[dqn.prioritized]`, `replay.priorities` `[n]` and `replay.max_priority` |
-//! | state log | `state_log.obs` `[n, 28]`; `meta:` `state_log.next` (with `keep_states` only) |
+//! | state log | `state_log.obs` `[n, 28 x history]`; `meta:` `state_log.next` (with `keep_states` only) |
 //! | episodes | `episodes.returns`, `episodes.episodic_return`, `episodes.requirement_wall_s` (if met); `meta:` `episodes.episode`, `.length`, `.goals`, `.streak`, `.requirement_step` (if met) |
 //! | TD means | `losses.loss_sum`, `losses.q_sum`, `losses.abs_td_error_sum` (f64); `meta:` `losses.count` |
 //! | environment | `env.robot` (f64 x, y, yaw), `env.goal`, `env.goal_distance`, `env.heading`, `env.distance`, `env.min_range`, `env.min_reading`, `env.observation`, `env.previous_goal_point` (grid rules), `env.rng.*`; `meta:` `env.steps`, `env.previous_goal_index` (list rules) |
@@ -44,6 +44,8 @@ pub(crate) struct SavedRun {
     pub losses: LossMean,
     /// The network input of the current observation.
     pub obs: Vec<f32>,
+    /// The raw observations of that input, newest first, with `[dqn] history` > 1.
+    pub history: Option<Vec<f32>>,
     pub epsilon: f32,
     /// Wall seconds trained before the state was saved.
     pub wall_s: f64,
@@ -96,6 +98,9 @@ pub(super) fn encode<'a>(
     run.losses.save("losses.", &mut out);
     env.save("env.", &mut out);
     out.f32_vec("obs", &run.obs[..]);
+    if run.inputs.history.len() > 1 {
+        out.f32_vec("history", run.inputs.history.row());
+    }
     out.f32_scalar("epsilon", run.epsilon);
     out.f64_scalar("wall_s", run.clock.elapsed_s());
     out.meta("steps_done", run.steps_done.to_string());
@@ -197,7 +202,7 @@ fn decode_run(file: &TensorReader<'_>, request: &TrainRequest) -> Result<SavedRu
     let capacity = replay_capacity(&request.dqn);
     let prioritized = Some(request.dqn.prioritized.clone()).filter(PrioritizedConfig::is_active);
     let state_log = match request.dqn.keep_states > 0 {
-        true => Some(StateLog::load("state_log.", file, &(capacity, OBS_DIM))?),
+        true => Some(StateLog::load("state_log.", file, &(capacity, OBS_DIM * request.dqn.history))?),
         false => None,
     };
     let epsilon = file.f32_scalar("epsilon")?;
@@ -208,6 +213,10 @@ fn decode_run(file: &TensorReader<'_>, request: &TrainRequest) -> Result<SavedRu
     if let Some(i) = obs.iter().position(|v| !v.is_finite()) {
         return Err(format!("obs[{i}] is {}, not a finite number", obs[i]));
     }
+    let history = match request.dqn.history {
+        1 => None,
+        k => Some(file.f32("history", &[OBS_DIM * k])?),
+    };
     Ok(SavedRun {
         steps_done: file.number("steps_done")?,
         rng: ChaCha8Rng::load("rng.", file, &())?,
@@ -220,6 +229,7 @@ fn decode_run(file: &TensorReader<'_>, request: &TrainRequest) -> Result<SavedRu
         episodes: EpisodeTracker::load("episodes.", file, &request.arena.score_requirement)?,
         losses: LossMean::load("losses.", file, &())?,
         obs,
+        history,
         epsilon,
         wall_s: file.f64_scalar("wall_s")?,
     })
@@ -425,7 +435,8 @@ impl Persist for StateLog {
 
     fn save<'a>(&'a self, prefix: &str, out: &mut TensorWriter<'a>) {
         let (obs, next) = self.filled();
-        out.f32(key(prefix, "obs"), vec![obs.len() / OBS_DIM, OBS_DIM], obs);
+        let d = self.obs_dim();
+        out.f32(key(prefix, "obs"), vec![obs.len() / d, d], obs);
         out.meta(key(prefix, "next"), next.to_string());
     }
 

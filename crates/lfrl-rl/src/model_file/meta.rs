@@ -236,6 +236,14 @@ pub(super) fn decode_meta(metadata: &HashMap<String, String>, tensor_names: &[&s
     if obs.input_scale.len() != obs.n_inputs {
         return Err(format!("input_scale has {} values, obs_spec has {} inputs", obs.input_scale.len(), obs.n_inputs));
     }
+    if !(1..=crate::config::MAX_HISTORY).contains(&obs.history) || !obs.n_inputs.is_multiple_of(obs.history) {
+        return Err(format!(
+            "obs_spec has a history of {} observations over {} inputs: not 1..={} observations of equal size",
+            obs.history,
+            obs.n_inputs,
+            crate::config::MAX_HISTORY
+        ));
+    }
     if actions.angular_velocities.is_empty() {
         return Err("action_spec has no actions".to_string());
     }

@@ -13,6 +13,7 @@ fn obs_spec(n_inputs: usize) -> ObsSpec {
         range_max: 3.5,
         layout: "ranges[24],heading,goal_distance,min_range,min_range_index".to_string(),
         input_scale: vec![1.0 / 3.5; n_inputs],
+        history: 1,
     }
 }
 
@@ -661,4 +662,19 @@ fn out_replaces_whatever_is_at_the_path_a_fifo_is_refused_and_kept() {
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no temporary file left");
     let err = lfrl_sim::write_atomic(dir.path(), b"x").unwrap_err().to_string();
     assert!(err.starts_with("is a folder, not a regular file"), "{err}");
+}
+
+/// A history that does not divide the inputs into equal observations, or is out of range, is
+/// refused on load, naming the history.
+#[test]
+fn a_history_that_does_not_split_the_inputs_is_refused() {
+    for history in [0, 3, 9] {
+        let mut bad = model(28, &[16]);
+        bad.meta.obs.history = history;
+        let err = ModelFile::from_bytes(&bad.to_bytes().unwrap()).unwrap_err().to_string();
+        assert!(err.contains(&format!("a history of {history} observations over 28 inputs")), "{err}");
+    }
+    let mut good = model(56, &[16]);
+    good.meta.obs.history = 2;
+    assert_eq!(ModelFile::from_bytes(&good.to_bytes().unwrap()).unwrap().meta.obs.history, 2);
 }
