@@ -565,10 +565,21 @@ fn kept_states(log: Option<&crate::replay::StateLog>, keep: usize, seed: u64) ->
 pub(crate) fn check_extractor(features: Option<&MlpParams>, history: usize) -> Result<()> {
     let n_obs = OBS_DIM * history;
     match features {
-        Some(f) if f.n_inputs() != n_obs || f.n_outputs() != N_ACTIONS => Err(Error::Incompatible(format!(
-            "a feature extractor must map the {n_obs} observation values to {N_ACTIONS} action values, this one has layer sizes {:?}",
-            f.sizes()
-        ))),
+        Some(f) if f.n_inputs() != n_obs || f.n_outputs() != N_ACTIONS => {
+            let others = f.n_inputs().is_multiple_of(OBS_DIM) && f.n_inputs() != n_obs;
+            let hint = if others {
+                format!(
+                    " (a history of {} observations; this run takes {history}: [dqn] history)",
+                    f.n_inputs() / OBS_DIM
+                )
+            } else {
+                String::new()
+            };
+            Err(Error::Incompatible(format!(
+                "a feature extractor must map the {n_obs} observation values to {N_ACTIONS} action values, this one has layer sizes {:?}{hint}",
+                f.sizes()
+            )))
+        }
         _ => Ok(()),
     }
 }
