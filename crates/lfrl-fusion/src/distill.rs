@@ -563,16 +563,20 @@ mod tests {
         assert!((1..=9).all(|e| !any.end_epoch(e, 1.0 - e as f64 * 0.01)));
     }
 
+    /// Random training and held-out rows of 28 inputs and 5 labels, from `seed`, in the order
+    /// the tests draw them: training inputs, training labels, held-out inputs, held-out labels.
+    fn random_rows(seed: u64, n_train: usize, n_val: usize) -> [Vec<f32>; 4] {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut random = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
+        [random(n_train * 28), random(n_train * 5), random(n_val * 28), random(n_val * 5)]
+    }
+
     /// `average_epochs` keeps the mean of the last epochs' students (the constant rate makes
     /// the student after epoch e the same in runs of any length), restarted by a round of
     /// rows among them; a distillation stopped before them keeps its best epoch.
     #[test]
     fn averaging_keeps_the_mean_of_the_last_students() {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
-        let (n_train, n_val) = (300, 60);
-        let mut random = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
-        let (train_x, train_y, val_x, val_y) =
-            (random(n_train * 28), random(n_train * 5), random(n_val * 28), random(n_val * 5));
+        let [train_x, train_y, val_x, val_y] = random_rows(8, 300, 60);
         let data =
             Dataset { train_x: &train_x, train_y: &train_y, val_x: &val_x, val_y: &val_y, n_inputs: 28, n_actions: 5 };
         let init = MlpParams::new_random(&[28, 16, 5], &mut rand_chacha::ChaCha8Rng::seed_from_u64(9));
@@ -611,11 +615,7 @@ mod tests {
     /// the rows it is every row, the same bits as 0.
     #[test]
     fn epoch_rows_bound_every_epoch_s_steps() {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
-        let (n_train, n_val) = (1000, 100);
-        let mut random = |n: usize| (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
-        let (train_x, train_y, val_x, val_y) =
-            (random(n_train * 28), random(n_train * 5), random(n_val * 28), random(n_val * 5));
+        let [train_x, train_y, val_x, val_y] = random_rows(6, 1000, 100);
         let data =
             Dataset { train_x: &train_x, train_y: &train_y, val_x: &val_x, val_y: &val_y, n_inputs: 28, n_actions: 5 };
         let init = MlpParams::new_random(&[28, 16, 5], &mut rand_chacha::ChaCha8Rng::seed_from_u64(7));
