@@ -142,8 +142,10 @@ impl Job {
         if !interrupted {
             return Ok(());
         }
-        let kept = if report.averaged_epochs > 0 {
+        let kept = if report.averaged_epochs > 1 {
             format!("the mean of the last {} students", report.averaged_epochs)
+        } else if report.averaged_epochs == 1 {
+            "the last student".to_string()
         } else {
             format!("the best student so far, epoch {}", report.best_epoch)
         };
