@@ -13,7 +13,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 pub use crate::config::{
-    Backend, DEFAULT_KEEP_STATES, DqnConfig, EpsilonSchedule, GoalCurriculum, MAX_BATCH, MAX_KEEP_STATES,
+    Backend, DEFAULT_KEEP_STATES, DqnConfig, EpsilonSchedule, GoalCurriculum, MAX_BATCH, MAX_HISTORY, MAX_KEEP_STATES,
     MAX_REPLAY_BYTES, STATES_STREAM,
 };
 use crate::config::{check_replay_bytes, network_sizes};

@@ -36,8 +36,9 @@ pub use crate::checkpoint::{
 };
 pub use crate::dqn::{
     Backend, Checkpoint, DEFAULT_KEEP_STATES, DqnConfig, EpisodeReport, EpsilonSchedule, GoalCurriculum, MAX_BATCH,
-    MAX_KEEP_STATES, MAX_REPLAY_BYTES, MAX_SANE_Q, MetricsReport, NoObserver, REQUIREMENT_STREAK, STATES_STREAM, Start,
-    TdLoss, TdStats, TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train, train_parallel,
+    MAX_HISTORY, MAX_KEEP_STATES, MAX_REPLAY_BYTES, MAX_SANE_Q, MetricsReport, NoObserver, REQUIREMENT_STREAK,
+    STATES_STREAM, Start, TdLoss, TdStats, TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train,
+    train_parallel,
 };
 pub use crate::error::{Error, Result, human_bytes};
 pub use crate::eval::{
