@@ -69,47 +69,56 @@ impl Dueling {
         (mb1, mb2): (&mut [f32], &mut [f32]),
     ) {
         let h = self.n_below;
-        let n_out = b.len();
-        let inv_n = 1.0 / n_out as f32;
-        // Split W into the centred advantages and the value (the mean over the actions); the
-        // value's gradient is the sum over the actions of the layer's, the advantages' the
-        // layer's centred.
-        for j in 0..=h {
-            let (mut mean, mut grad_sum) = (0.0f32, 0.0f32);
-            for a in 0..n_out {
-                let (p, g) = if j < h { (w[a * h + j], gw[a * h + j]) } else { (b[a], gb[a]) };
-                mean += p;
-                grad_sum += g;
-            }
-            mean *= inv_n;
-            self.value[j] = mean;
-            self.value_grad[j] = grad_sum;
-            let grad_mean = grad_sum * inv_n;
-            for a in 0..n_out {
-                if j < h {
-                    self.advantage_w[a * h + j] = w[a * h + j] - mean;
-                    self.grad_w[a * h + j] = gw[a * h + j] - grad_mean;
-                } else {
-                    self.advantage_b[a] = b[a] - mean;
-                    self.grad_b[a] = gb[a] - grad_mean;
-                }
-            }
-        }
+        // The biases are the layer's last column: `[n_out, 1]` as the weights are `[n_out, h]`.
+        let (value_w, value_b) = self.value.split_at_mut(h);
+        let (value_grad_w, value_grad_b) = self.value_grad.split_at_mut(h);
+        split(w, gw, h, (&mut self.advantage_w, &mut self.grad_w), (value_w, value_grad_w));
+        split(b, gb, 1, (&mut self.advantage_b, &mut self.grad_b), (value_b, value_grad_b));
         apply(&mut self.advantage_w, &self.grad_w, mw1, mw2);
         apply(&mut self.advantage_b, &self.grad_b, mb1, mb2);
         apply(&mut self.value, &self.value_grad, &mut self.moment1, &mut self.moment2);
-        // Q = V + A - mean A.
-        for j in 0..=h {
-            let mean =
-                (0..n_out).map(|a| if j < h { self.advantage_w[a * h + j] } else { self.advantage_b[a] }).sum::<f32>()
-                    * inv_n;
-            for a in 0..n_out {
-                if j < h {
-                    w[a * h + j] = self.advantage_w[a * h + j] - mean + self.value[j];
-                } else {
-                    b[a] = self.advantage_b[a] - mean + self.value[j];
-                }
-            }
+        join(w, h, &self.advantage_w, &self.value[..h]);
+        join(b, 1, &self.advantage_b, &self.value[h..]);
+    }
+}
+
+/// Split the columns of `p` `[n_out, cols]` (and its gradient `g`) into the centred advantages
+/// and the value, each column's mean over the actions; the value's gradient is the column's
+/// sum over the actions, the advantages' the gradient centred.
+fn split(
+    p: &[f32],
+    g: &[f32],
+    cols: usize,
+    (advantage, advantage_grad): (&mut [f32], &mut [f32]),
+    (value, value_grad): (&mut [f32], &mut [f32]),
+) {
+    let n_out = p.len() / cols;
+    let inv_n = 1.0 / n_out as f32;
+    for j in 0..cols {
+        let (mut mean, mut grad_sum) = (0.0f32, 0.0f32);
+        for a in 0..n_out {
+            mean += p[a * cols + j];
+            grad_sum += g[a * cols + j];
+        }
+        mean *= inv_n;
+        value[j] = mean;
+        value_grad[j] = grad_sum;
+        let grad_mean = grad_sum * inv_n;
+        for a in 0..n_out {
+            advantage[a * cols + j] = p[a * cols + j] - mean;
+            advantage_grad[a * cols + j] = g[a * cols + j] - grad_mean;
+        }
+    }
+}
+
+/// `p` `[n_out, cols]` = V + A - mean A, column by column.
+fn join(p: &mut [f32], cols: usize, advantage: &[f32], value: &[f32]) {
+    let n_out = p.len() / cols;
+    let inv_n = 1.0 / n_out as f32;
+    for j in 0..cols {
+        let mean = (0..n_out).map(|a| advantage[a * cols + j]).sum::<f32>() * inv_n;
+        for a in 0..n_out {
+            p[a * cols + j] = advantage[a * cols + j] - mean + value[j];
         }
     }
 }
