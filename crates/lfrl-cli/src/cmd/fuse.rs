@@ -142,13 +142,7 @@ impl Job {
         if !interrupted {
             return Ok(());
         }
-        let kept = if report.averaged_epochs > 1 {
-            format!("the mean of the last {} students", report.averaged_epochs)
-        } else if report.averaged_epochs == 1 {
-            "the last student".to_string()
-        } else {
-            format!("the best student so far, epoch {}", report.best_epoch)
-        };
+        let kept = averaged(report).unwrap_or_else(|| format!("the best student so far, epoch {}", report.best_epoch));
         Err(crate::interrupt::Interrupted(format!(
             "kept {} (distillation stopped after epoch {} of at most {}: {kept})",
             self.out.display(),
@@ -156,6 +150,15 @@ impl Job {
             self.config.max_epochs,
         ))
         .into())
+    }
+}
+
+/// The student a fusion with `average_epochs` kept, in words; `None` for the best epoch's.
+fn averaged(report: &FusionReport) -> Option<String> {
+    match report.averaged_epochs {
+        0 => None,
+        1 => Some("the last student".to_string()),
+        n => Some(format!("the mean of the last {n} students")),
     }
 }
 
@@ -308,11 +311,8 @@ fn print_summary(report: &FusionReport, out: &Path) {
     );
     let training = if report.epochs == 0 {
         "parameters averaged".to_string()
-    } else if report.averaged_epochs > 1 {
-        let (n, steps, init) = (report.averaged_epochs, report.steps, &report.init);
-        format!("{} epochs (the mean of the last {n} students, {steps} steps) from {init}", report.epochs)
-    } else if report.averaged_epochs == 1 {
-        format!("{} epochs (the last student, {} steps) from {}", report.epochs, report.steps, report.init)
+    } else if let Some(kept) = averaged(report) {
+        format!("{} epochs ({kept}, {} steps) from {}", report.epochs, report.steps, report.init)
     } else {
         format!("{} epochs (best {}, {} steps) from {}", report.epochs, report.best_epoch, report.steps, report.init)
     };
