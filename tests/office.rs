@@ -124,3 +124,40 @@ fn a_history_model_evaluates_and_fuses_and_never_mixes_with_another_history() {
     let err = fails(&["train", "--env", "env1", "--steps", "300", "--config", "bad.toml", "-q"], d);
     assert!(err.contains("history") && err.contains("must be in 1..=8, got 9"), "{err}");
 }
+
+/// `[dqn.recurrent] units = 16` from the command line: the model keeps its GRU, `inspect`
+/// names it, `eval` and `rollout` drive it (stepping its state), a run resumes from its
+/// checkpoint, and what cannot take it says why: `fuse`, and `train --init` into a run
+/// without the layer (or with another one), and a batch that the sequences do not divide.
+#[test]
+fn a_recurrent_model_trains_evaluates_and_is_refused_where_it_cannot_go() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("r16.toml"), "[dqn.recurrent]\nunits = 16\nsequence = 4\nburn_in = 2\n").unwrap();
+    let train = |env: &str, out: &str, more: &[&str]| {
+        let args = ["train", "--env", env, "--steps", "1500", "--eval-episodes", "0", "-q", "--out", out];
+        ok(&[&args[..], more].concat(), d)
+    };
+    train("env1", "r.st", &["--config", "r16.toml"]);
+    train("env2", "one.st", &[]);
+    let r = lfrl_rl::ModelFile::load(&d.join("r.st")).unwrap();
+    assert_eq!((r.recurrent.as_ref().map(|g| g.units()), r.params.n_inputs()), (Some(16), 44));
+    assert!(ok(&["inspect", "r.st"], d).contains("a GRU of 16 units"), "inspect names the layer");
+    assert!(ok(&["eval", "r.st", "--env", "env1", "--episodes", "3"], d).contains("success rate"));
+    let rollout = ok(&["rollout", "--env", "env1", "--model", "r.st", "--steps", "20"], d);
+    assert!(rollout.lines().count() > 5 && rollout.contains("\"q\""), "{rollout}");
+    // From the layer into a run with the same layer, and a resumed run.
+    train("env2", "r2.st", &["--config", "r16.toml", "--init", "r.st"]);
+    let state_args = ["--config", "r16.toml", "--run-dir", "run", "--checkpoint-every", "700"];
+    train("env1", "c.st", &state_args);
+    let err = fails(&["fuse", "r.st", "one.st", "--out", "x.st", "--samples", "300"], d);
+    assert!(err.contains("recurrent layer") && err.contains("fuse feed-forward models"), "{err}");
+    let err = fails(&["train", "--env", "env2", "--steps", "300", "--init", "r.st", "-q", "--out", "y.st"], d);
+    assert!(err.contains("a recurrent layer of 16 units") && err.contains("[dqn.recurrent]"), "{err}");
+    assert!(!d.join("x.st").exists() && !d.join("y.st").exists());
+    std::fs::write(d.join("bad.toml"), "batch_size = 30\n[dqn.recurrent]\nunits = 8\n").unwrap();
+    let bad = std::fs::read_to_string(d.join("bad.toml")).unwrap().replace("batch_size", "[dqn]\nbatch_size");
+    std::fs::write(d.join("bad.toml"), bad).unwrap();
+    let err = fails(&["train", "--env", "env1", "--steps", "300", "--config", "bad.toml", "-q"], d);
+    assert!(err.contains("batch_size") && err.contains("multiple of recurrent.sequence = 8"), "{err}");
+}

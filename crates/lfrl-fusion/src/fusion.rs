@@ -246,7 +246,7 @@ pub fn fuse_with_threads(
     let meta = shared_meta(reference, &inputs, config, &lineage, &fit);
     let n_states_kept = states_kept.len() / n_inputs;
     let state_labels = kept_labels.map_or_else(Vec::new, |kept| kept.of_reservoir(&states_kept, n_inputs));
-    let mut model = ModelFile { params, extractor: None, meta, states: states_kept, state_labels };
+    let mut model = ModelFile { params, extractor: None, recurrent: None, meta, states: states_kept, state_labels };
     model.meta.state_arenas = state_arenas;
     let own_hash = model.tensor_sha256();
     if let Provenance::Shared(shared) = &mut model.meta.provenance {
@@ -775,6 +775,16 @@ fn common_reward_scale(inputs: &[(&FusionInput, InputRole)]) -> Result<Option<f3
 /// Refuse a hand-built model whose parameters do not fit its metadata (a loaded file always
 /// does): the checks `ModelFile::save` makes.
 fn check_consistent(input: &FusionInput) -> Result<(), Error> {
+    if let Some(gru) = &input.model.recurrent {
+        return Err(Error::Input {
+            file: input.name.clone(),
+            reason: format!(
+                "has a recurrent layer ({} units, [dqn.recurrent]): its Q-values depend on the episode so far, not \
+                 on one observation, so it cannot label samples; fuse feed-forward models",
+                gru.units()
+            ),
+        });
+    }
     match input.model.to_bytes() {
         Ok(_) => Ok(()),
         Err(lfrl_rl::Error::Model { reason, .. }) => Err(Error::Input { file: input.name.clone(), reason }),

@@ -161,7 +161,7 @@ pub fn write_model(
         episodes,
         ..ModelMeta::new(obs, action_spec(), params.hidden().to_vec())
     };
-    let model = ModelFile { params, extractor, meta, states, state_labels: Vec::new() };
+    let model = ModelFile { params, extractor, recurrent: None, meta, states, state_labels: Vec::new() };
     // Every check of loading, before anything is written.
     let bytes = model.to_bytes().map_err(to_py)?;
     let checked = ModelFile::from_bytes(&bytes).map_err(to_py)?;

@@ -205,6 +205,16 @@ impl Run {
             Some(row) => self.inputs.history.set_row(&row),
             None => self.inputs.history.set_row(self.env.observation()),
         }
+        match (saved.recurrence, &mut self.inputs.recurrence, &mut self.sequence) {
+            (Some(saved), Some((gru, state)), Some(sequence)) => {
+                *gru = saved.online;
+                state.set_state(&saved.state);
+                sequence.target = saved.target;
+                sequence.optimizer = saved.optimizer;
+            }
+            (None, None, None) => {}
+            _ => return Err("its recurrent layer does not match [dqn.recurrent]".into()),
+        }
         self.epsilon = saved.epsilon;
         self.losses = saved.losses;
         self.episodes = saved.episodes;

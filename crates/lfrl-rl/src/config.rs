@@ -156,6 +156,10 @@ pub struct DqnConfig {
     pub prioritized: crate::replay::priority::PrioritizedConfig,
     /// A curriculum over goal distance (`[dqn.goal_curriculum]`; off by default).
     pub goal_curriculum: GoalCurriculum,
+    /// A recurrent layer (GRU) whose state the network sees beside the observation
+    /// (`[dqn.recurrent]`; off by default, and then left out of a written config).
+    #[serde(skip_serializing_if = "crate::RecurrentConfig::is_default")]
+    pub recurrent: crate::RecurrentConfig,
 }
 
 /// `[dqn.goal_curriculum]`: for the first `steps` environment steps every goal drawn lies
@@ -233,6 +237,7 @@ impl Default for DqnConfig {
             goal_curriculum: GoalCurriculum::default(),
             dueling: false,
             history: 1,
+            recurrent: crate::RecurrentConfig::default(),
         }
     }
 }
@@ -254,6 +259,7 @@ impl DqnConfig {
         self.transfer.validate()?;
         self.prioritized.validate()?;
         self.goal_curriculum.validate()?;
+        self.recurrent.validate(self)?;
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return invalid("hidden", format!("sizes must be positive, got {:?}", self.hidden));
         }

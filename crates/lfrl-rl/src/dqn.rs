@@ -20,7 +20,9 @@ use crate::config::{check_replay_bytes, network_sizes};
 use crate::model_file::{ModelFile, ModelMeta};
 #[cfg(feature = "candle")]
 use crate::network::CandleMlp;
-use crate::network::{FastMlp, MlpParams, QNetwork, check_parameter_count, greedy_action, set_flush_to_zero};
+use crate::network::{
+    FastMlp, GruParams, GruState, MlpParams, QNetwork, check_parameter_count, greedy_action, set_flush_to_zero,
+};
 use crate::obs::{ObsScaler, action_spec, obs_spec};
 pub use crate::observer::{EpisodeReport, MAX_SANE_Q, MetricsReport, NoObserver, TrainObserver};
 use crate::provenance::{PrivateOrigin, Provenance};
@@ -126,9 +128,9 @@ impl TrainRequest {
     }
 
     /// Number of network inputs: the observation (`[dqn] history` of them), plus the
-    /// extractor's outputs if any.
+    /// extractor's outputs if any, plus the recurrent layer's state (`[dqn.recurrent]`).
     pub fn n_inputs(&self) -> usize {
-        OBS_DIM * self.dqn.history + self.start.extractor().map_or(0, MlpParams::n_outputs)
+        OBS_DIM * self.dqn.history + self.start.extractor().map_or(0, MlpParams::n_outputs) + self.dqn.recurrent.units
     }
 
     /// The observation spec of the run's models: the simulator's, over `[dqn] history`.
@@ -236,6 +238,8 @@ pub(crate) struct Inputs {
     /// The raw observations of the input, newest first.
     pub(crate) history: crate::obs::ObsHistory,
     scaled: Vec<f32>,
+    /// The online recurrent layer and the state it acts from (`[dqn.recurrent]`).
+    pub(crate) recurrence: Option<(GruParams, GruState)>,
 }
 
 impl Inputs {
@@ -245,9 +249,17 @@ impl Inputs {
             self.history.start_episode();
         }
         self.scaler.scale(self.history.push(raw), &mut self.scaled);
-        match &mut self.extractor {
-            Some(e) => e.append(&self.scaled, 1, out),
-            None => out.copy_from_slice(&self.scaled),
+        match (&mut self.extractor, &mut self.recurrence) {
+            (Some(e), _) => e.append(&self.scaled, 1, out),
+            (None, Some((gru, state))) => {
+                if fresh {
+                    state.reset();
+                }
+                let n_x = self.scaled.len();
+                out[..n_x].copy_from_slice(&self.scaled);
+                out[n_x..].copy_from_slice(state.step(gru, &self.scaled));
+            }
+            (None, None) => out.copy_from_slice(&self.scaled),
         }
     }
 }
@@ -263,6 +275,9 @@ pub(crate) struct Run {
     /// The raw observations of the replay buffer's transitions, for `keep_states`.
     pub(crate) state_log: Option<crate::replay::StateLog>,
     td_update: TdUpdate,
+    /// The sequence TD update of a recurrent run (`[dqn.recurrent]`), which then replaces
+    /// `td_update`.
+    pub(crate) sequence: Option<crate::recurrent::SequenceUpdate>,
     q_one: [f32; N_ACTIONS],
     /// The network input of the current observation.
     pub(crate) obs: Vec<f32>,
@@ -292,14 +307,18 @@ impl Run {
         let extractor = start.extractor().cloned().map(|f| FeatureExtractor::new(f, 1));
         let spec = request.obs_spec();
         check_start_history(start, dqn.history)?;
+        crate::recurrent::check_start(start, &dqn.recurrent)?;
         let history = crate::obs::ObsHistory::new(&spec);
-        let mut inputs = Inputs { scaler: ObsScaler::new(&spec), extractor, history, scaled: vec![0.0; spec.n_inputs] };
 
         let sizes = network_sizes(n_in, &dqn.hidden);
         check_parameter_count(&sizes)?;
         crate::network::check_batch_bytes(&sizes, dqn.batch_size)?;
         check_replay_bytes(dqn, n_in)?;
         let params = initial_params(start, &sizes, dqn.transfer.shrink_perturb, &mut rng)?;
+        let recurrence = crate::recurrent::initial_layer(start, &dqn.recurrent, spec.n_inputs, &mut rng);
+        let sequence = recurrence.as_ref().map(|(gru, _)| crate::recurrent::SequenceUpdate::new(dqn, &sizes, gru));
+        let scaled = vec![0.0; spec.n_inputs];
+        let mut inputs = Inputs { scaler: ObsScaler::new(&spec), extractor, history, scaled, recurrence };
         let mut q_network = make_network(dqn, params.clone())?;
         if dqn.dueling && !q_network.set_dueling(true) {
             return Err(Error::InvalidConfig {
@@ -336,6 +355,7 @@ impl Run {
             replay,
             state_log,
             td_update: TdUpdate::new(dqn, &sizes),
+            sequence,
             q_one: [0.0; N_ACTIONS],
             obs,
             next_obs: vec![0.0f32; n_in],
@@ -395,7 +415,7 @@ impl Run {
                     self.epsilon = (self.epsilon * decay).max(end_e);
                 }
                 if dqn.target_network_frequency == 0 && global_step >= dqn.transfer.target_hold_steps {
-                    sync_target(&mut self.target_params, self.q_network.params(), dqn.tau);
+                    self.sync_targets(dqn.tau);
                 }
                 self.inputs.observe(self.env.reset(None), true, &mut self.obs);
                 recording = observer.records_episode(self.episodes.episode);
@@ -421,11 +441,11 @@ impl Run {
                 && (global_step + 1) % dqn.target_network_frequency == 0
                 && global_step >= dqn.transfer.target_hold_steps
             {
-                sync_target(&mut self.target_params, self.q_network.params(), dqn.tau);
+                self.sync_targets(dqn.tau);
             }
 
             if dqn.metrics_interval > 0 && (global_step + 1) % dqn.metrics_interval == 0 {
-                let mean_abs_q = if self.losses.count > 0 { self.td_update.mean_abs_q_next() } else { f32::NAN };
+                let mean_abs_q = self.mean_abs_q_next();
                 let grad_norm = if self.losses.count > 0 { self.q_network.grad_norm() } else { f32::NAN };
                 let means = self.losses.take();
                 observer.on_metrics(&MetricsReport {
@@ -476,6 +496,15 @@ impl Run {
             let frozen = if transfer.head_only_at(global_step, first_update) { dqn.hidden.len() } else { 0 };
             self.q_network.set_frozen_layers(frozen);
         }
+        if let Some(sequence) = &mut self.sequence {
+            if self.replay.len() >= sequence.transitions() {
+                let (gru, _) = self.inputs.recurrence.as_mut().expect("a recurrent run's layer");
+                let stats =
+                    sequence.step(dqn, &mut self.rng, &self.replay, self.q_network.as_mut(), &self.target_params, gru);
+                self.losses.add(stats);
+            }
+            return;
+        }
         let batch = &mut self.td_update.batch;
         if self.replay.is_prioritized() {
             let beta = dqn.prioritized.beta_at(global_step, dqn.total_timesteps);
@@ -490,6 +519,23 @@ impl Run {
             self.replay.set_priorities(&self.td_update.batch, &self.td_update.td_errors);
         }
         self.losses.add(stats);
+    }
+
+    /// The target network's mean |Q| on the last update's next inputs; NaN before one.
+    fn mean_abs_q_next(&self) -> f32 {
+        match &self.sequence {
+            _ if self.losses.count == 0 => f32::NAN,
+            Some(sequence) => sequence.mean_abs_q_next(),
+            None => self.td_update.mean_abs_q_next(),
+        }
+    }
+
+    /// Move the target network (and the target recurrent layer) toward the online one.
+    fn sync_targets(&mut self, tau: f32) {
+        sync_target(&mut self.target_params, self.q_network.params(), tau);
+        if let (Some(sequence), Some((gru, _))) = (&mut self.sequence, &self.inputs.recurrence) {
+            sequence.target.blend_from(gru, tau);
+        }
     }
 
     /// The trained model with its metadata (and its kept states), and the run's figures.
@@ -540,6 +586,7 @@ pub(crate) fn model_of(request: &TrainRequest, params: &MlpParams, run: &Run, st
     ModelFile {
         params: params.clone(),
         extractor: request.start.extractor().cloned(),
+        recurrent: run.inputs.recurrence.as_ref().map(|(gru, _)| gru.clone()),
         meta,
         states,
         state_labels: Vec::new(),

@@ -24,12 +24,14 @@ impl GreedyPolicy {
         GreedyPolicy { q_function: QFunction::new(model, 1), q: [0.0; N_ACTIONS], history }
     }
 
-    /// An episode starts: the next observation fills a history model's history. Call after
-    /// every reset of the environment (nothing for a model without history).
+    /// An episode starts: the next observation fills a history model's history, and a
+    /// recurrent model's state goes back to zero. Call after every reset of the environment
+    /// (nothing for a model with neither).
     pub fn start_episode(&mut self) {
         if let Some(history) = self.history.as_mut() {
             history.start_episode();
         }
+        self.q_function.start_episode();
     }
 
     /// Q-values of every action for a raw observation (the newest of a history model's).

@@ -69,11 +69,13 @@ mod model_file;
 mod obs;
 mod observer;
 mod qfunction;
+mod recurrent;
 mod replay;
 mod td;
 mod tensors;
 mod transfer;
 
+pub use crate::recurrent::{MAX_RECURRENT_UNITS, MAX_SEQUENCE, RecurrentConfig};
 pub use crate::replay::priority::PrioritizedConfig;
 pub use crate::replay::{Batch, ReplayBuffer, StateLog};
 pub use crate::transfer::{JUMPSTART_MAX_STAGE_EPISODES, JUMPSTART_WINDOW, TransferConfig};

@@ -13,6 +13,13 @@
 //! -> n_actions`, and the metadata entry `extractor_hidden`. Its own network then takes
 //! `n_inputs + n_actions` inputs: the scaled observation followed by the extractor's outputs.
 //!
+//! A model trained with a recurrent layer (`[dqn.recurrent]`) also holds it: a GRU cell,
+//! tensors `recurrent.weight_ih` `[3 units, n_inputs]`, `recurrent.weight_hh` `[3 units,
+//! units]`, `recurrent.bias_ih` and `recurrent.bias_hh` `[3 units]` (PyTorch's `nn.GRUCell`
+//! stored under the attribute `recurrent`), and the metadata entry `recurrent_units`. Its
+//! network then takes `n_inputs + units` inputs: the scaled observation followed by the
+//! GRU's state after it, which starts from zero in every episode.
+//!
 //! A model may also hold the observations it was trained or distilled on: the tensor `states`
 //! `[N, n_inputs]` of raw observations (as the environment gives them, before `input_scale`),
 //! written after the networks' tensors in the data section. It is optional (a file without it
@@ -29,7 +36,7 @@ use std::path::Path;
 use sha2::{Digest, Sha256};
 
 use crate::Error;
-use crate::network::{MAX_PARAMETERS, MlpParams};
+use crate::network::{GRU_TENSORS, GruParams, MAX_PARAMETERS, MlpParams};
 use crate::obs::{ActionSpec, ObsSpec};
 use crate::tensors::{
     MCAP_MAGIC, Persist, TEXT_PROBE_BYTES, TensorError, TensorReader, TensorWriter, check_finite, is_text, scan_header,
@@ -53,6 +60,9 @@ pub(crate) const TRAIN_STATE_FORMAT: &str = "lfrl-train-state";
 
 /// Tensor name prefix of the embedded feature extractor.
 const EXTRACTOR_PREFIX: &str = "extractor.";
+
+/// Tensor name prefix of the recurrent layer.
+pub const RECURRENT_PREFIX: &str = "recurrent.";
 
 /// Name of the optional tensor of observations ([`ModelFile::states`]).
 pub const STATES_TENSOR: &str = "states";
@@ -85,6 +95,9 @@ pub struct ModelFile {
     /// The frozen feature extractor whose outputs are appended to the inputs of `params`
     /// (feature-extractor transfer), or `None` for a plain Q-network.
     pub extractor: Option<MlpParams>,
+    /// The recurrent layer (`[dqn.recurrent]`) whose state is appended to the scaled
+    /// observation, or `None`. A model never has both it and an extractor.
+    pub recurrent: Option<GruParams>,
     /// What the parameters mean.
     pub meta: ModelMeta,
     /// Raw observations the model was trained or distilled on, `[N, meta.obs.n_inputs]` row by
@@ -237,6 +250,11 @@ impl ModelFile {
     fn data_tensors(&self) -> Vec<(crate::network::TensorSpec, &[f32])> {
         let mut tensors: Vec<(crate::network::TensorSpec, &[f32])> =
             self.networks().flat_map(|(prefix, params)| params.named_tensors(prefix)).collect();
+        if let Some(gru) = &self.recurrent {
+            for ((name, shape), values) in GRU_TENSORS.iter().zip(gru.shapes()).zip(gru.tensors()) {
+                tensors.push((crate::network::TensorSpec { name: format!("{RECURRENT_PREFIX}{name}"), shape }, values));
+            }
+        }
         if !self.states.is_empty() {
             let shape = vec![self.n_states(), self.meta.obs.n_inputs];
             tensors.push((crate::network::TensorSpec { name: STATES_TENSOR.to_string(), shape }, &self.states));
@@ -253,9 +271,13 @@ impl ModelFile {
     /// [`MlpParams::named_tensors`]), then `states`.
     fn writer(&self) -> Result<TensorWriter<'_>, String> {
         let mut out = TensorWriter::new();
-        out.meta_entries(self.meta.entries(self.extractor.as_ref().map(MlpParams::hidden))?);
+        let recurrent_units = self.recurrent.as_ref().map(GruParams::units);
+        out.meta_entries(self.meta.entries(self.extractor.as_ref().map(MlpParams::hidden), recurrent_units)?);
         for (prefix, params) in self.networks() {
             params.save(prefix, &mut out);
+        }
+        if let Some(gru) = &self.recurrent {
+            gru.save(RECURRENT_PREFIX, &mut out);
         }
         if !self.states.is_empty() {
             out.f32(STATES_TENSOR, vec![self.n_states(), self.meta.obs.n_inputs], &self.states[..]);
@@ -284,7 +306,24 @@ impl ModelFile {
     /// metadata, inconsistent metadata, or a non-finite parameter.
     fn check_encodable(&self) -> Result<(), String> {
         let meta = &self.meta;
-        let sizes = expected_sizes(meta, self.extractor.as_ref().map(|e| e.hidden()));
+        let units = self.recurrent.as_ref().map(GruParams::units);
+        let sizes = expected_sizes(meta, self.extractor.as_ref().map(|e| e.hidden()), units);
+        if let Some(gru) = &self.recurrent {
+            if self.extractor.is_some() {
+                return Err("a model has a recurrent layer or a feature extractor, not both".to_string());
+            }
+            if gru.n_inputs() != meta.obs.n_inputs {
+                return Err(format!(
+                    "the recurrent layer takes {} inputs, the observation spec {}",
+                    gru.n_inputs(),
+                    meta.obs.n_inputs
+                ));
+            }
+            for (name, values) in GRU_TENSORS.iter().zip(gru.tensors()) {
+                check_finite(&format!("{RECURRENT_PREFIX}{name}"), values)
+                    .map_err(|reason| format!("{reason} (diverged training?)"))?;
+            }
+        }
         if self.params.sizes() != sizes {
             return Err(format!(
                 "parameters have layer sizes {:?}, metadata implies {:?} (inputs, hidden, actions)",
@@ -327,9 +366,11 @@ impl ModelFile {
         let hidden_text = file.get("hidden").expect("decode_meta checked the hidden entry");
         let extractor_hidden =
             file.get("extractor_hidden").map(|text| parse_hidden_entry("extractor_hidden", text)).transpose()?;
+        let units = recurrent_units(file.get("recurrent_units"), extractor_hidden.is_some())?;
 
-        // Tensors: exactly the chain inputs -> hidden.. -> actions (and the extractor's).
-        let sizes = expected_sizes(&meta, extractor_hidden.as_deref());
+        // Tensors: exactly the chain inputs -> hidden.. -> actions (and the extractor's, or
+        // the recurrent layer's).
+        let sizes = expected_sizes(&meta, extractor_hidden.as_deref(), units);
         let mut networks = vec![("", sizes)];
         if let Some(hidden) = &extractor_hidden {
             networks.push((EXTRACTOR_PREFIX, extractor_sizes(&meta, hidden)));
@@ -338,6 +379,7 @@ impl ModelFile {
             .iter()
             .flat_map(|(prefix, sizes)| MlpParams::tensor_specs(sizes, prefix).into_iter().flatten())
             .map(|spec| spec.name)
+            .chain(units.into_iter().flat_map(|_| GRU_TENSORS.map(|name| format!("{RECURRENT_PREFIX}{name}"))))
             .chain([STATES_TENSOR.to_string(), STATE_LABELS_TENSOR.to_string()])
             .collect();
         let unexpected: Vec<&str> =
@@ -355,6 +397,8 @@ impl ModelFile {
         }
         let extractor = if loaded.len() > 1 { loaded.pop() } else { None };
         let params = loaded.pop().expect("the main network");
+        let recurrent =
+            units.map(|units| read_recurrent(&file, &tensor_names, meta.obs.n_inputs, units)).transpose()?;
         let states = if file.has(STATES_TENSOR) { read_states(&file, meta.obs.n_inputs)? } else { Vec::new() };
         check_state_values(&meta, &states)?;
         let n_actions = meta.actions.angular_velocities.len();
@@ -372,7 +416,7 @@ impl ModelFile {
         } else {
             Vec::new()
         };
-        let model = ModelFile { params, extractor, meta, states, state_labels };
+        let model = ModelFile { params, extractor, recurrent, meta, states, state_labels };
         check_state_arenas(&model.meta, model.n_states())?;
         model.check_recorded_hash()?;
         Ok(model)
@@ -427,6 +471,36 @@ fn read_network(
         check_finite(&spec.name, values)?;
     }
     Ok(params)
+}
+
+/// The `recurrent_units` entry: a positive count of at most
+/// [`MAX_RECURRENT_UNITS`](crate::MAX_RECURRENT_UNITS), never beside an extractor.
+fn recurrent_units(entry: Option<&str>, has_extractor: bool) -> Result<Option<usize>, String> {
+    let Some(text) = entry else { return Ok(None) };
+    match text.parse::<usize>() {
+        Ok(units) if (1..=crate::MAX_RECURRENT_UNITS).contains(&units) && !has_extractor => Ok(Some(units)),
+        Ok(_) if has_extractor => Err("a model has a recurrent layer or a feature extractor, not both".to_string()),
+        _ => Err(format!("recurrent_units {text:?} is not a count of 1 to {} units", crate::MAX_RECURRENT_UNITS)),
+    }
+}
+
+/// The recurrent layer of `units` units on `n_inputs` inputs, read and checked (present, F32,
+/// of the right shapes, finite).
+fn read_recurrent(
+    file: &TensorReader<'_>,
+    tensor_names: &[&str],
+    n_inputs: usize,
+    units: usize,
+) -> Result<GruParams, String> {
+    let gru = GruParams::load(RECURRENT_PREFIX, file, &(n_inputs, units)).map_err(|error| match error {
+        TensorError::Missing(name) => format!("missing tensor {name} (found {tensor_names:?})"),
+        shape @ TensorError::Shape { .. } => format!("{shape} (a GRU of {units} units on {n_inputs} inputs)"),
+        other => other.to_string(),
+    })?;
+    for (name, values) in GRU_TENSORS.iter().zip(gru.tensors()) {
+        check_finite(&format!("{RECURRENT_PREFIX}{name}"), values)?;
+    }
+    Ok(gru)
 }
 
 /// Refuse `states` holding an observation no robot of the model's spec can see
@@ -552,9 +626,10 @@ fn model_error(path: &Path, reason: String) -> Error {
 }
 
 /// `[n_inputs (+ n_actions with an extractor), hidden.., n_actions]`.
-fn expected_sizes(meta: &ModelMeta, extractor_hidden: Option<&[usize]>) -> Vec<usize> {
+fn expected_sizes(meta: &ModelMeta, extractor_hidden: Option<&[usize]>, recurrent_units: Option<usize>) -> Vec<usize> {
     let n_actions = meta.actions.angular_velocities.len();
-    let mut sizes = vec![meta.obs.n_inputs + if extractor_hidden.is_some() { n_actions } else { 0 }];
+    let extra = if extractor_hidden.is_some() { n_actions } else { 0 } + recurrent_units.unwrap_or(0);
+    let mut sizes = vec![meta.obs.n_inputs + extra];
     sizes.extend_from_slice(&meta.hidden);
     sizes.push(n_actions);
     sizes

@@ -43,12 +43,16 @@ use serde::{Deserialize, Serialize};
 #[cfg(feature = "candle")]
 mod candle_mlp;
 mod fast;
+mod gru;
 mod kernels;
+mod optim;
 mod params;
 
 #[cfg(feature = "candle")]
 pub use candle_mlp::CandleMlp;
 pub use fast::FastMlp;
+pub(crate) use gru::GruUnroll;
+pub use gru::{GRU_TENSORS, GruOptimizer, GruParams, GruState};
 pub use params::{MlpParams, TensorSpec, hidden_string, parse_hidden};
 
 use kernels::Isa;
@@ -333,6 +337,20 @@ pub trait QNetwork: Send {
     /// If `batch` is 0 or `obs` holds fewer rows, or a [`GradientSupport::OnePerRow`] loss names
     /// fewer than `batch` columns or one out of range.
     fn train_step(&mut self, obs: &[f32], batch: usize, loss: &dyn OutputLoss) -> f32;
+
+    /// [`QNetwork::train_step`] that also writes the loss's gradient with respect to the
+    /// inputs, before the step, into `d_inputs` `[batch, n_in]` (how `[dqn.recurrent]`'s GRU
+    /// learns through the network); `None` when the backend cannot (nothing is stepped then).
+    /// The network must have a hidden layer.
+    fn train_step_with_input_gradient(
+        &mut self,
+        _obs: &[f32],
+        _batch: usize,
+        _loss: &dyn OutputLoss,
+        _d_inputs: &mut [f32],
+    ) -> Option<f32> {
+        None
+    }
 
     /// The optimizer's state, for a checkpoint; `None` when the backend cannot give it (the
     /// candle backend: its optimizers keep their moments to themselves).

@@ -1,8 +1,9 @@
 //! A model file's Q-function on raw observations: input scaling, the optional frozen feature
-//! extractor, the network. What evaluation, rollouts and knowledge fusion call.
+//! extractor or recurrent layer, the network. What evaluation, rollouts and knowledge fusion
+//! call.
 
 use crate::model_file::ModelFile;
-use crate::network::{ForwardScratch, MlpParams, forward};
+use crate::network::{ForwardScratch, GruParams, GruState, MlpParams, forward};
 use crate::obs::ObsScaler;
 
 /// A frozen network whose outputs are appended to the (scaled) observation: the feature
@@ -70,6 +71,9 @@ impl FeatureExtractor {
 ///
 /// Scales the observation with the file's `input_scale`, runs the embedded feature extractor if
 /// there is one, then the network. Never allocates after construction; deterministic.
+///
+/// A model with a recurrent layer has a state: each call steps it on one observation (a batch
+/// of 1), and [`QFunction::start_episode`] zeroes it.
 #[derive(Clone, Debug)]
 pub struct QFunction {
     params: MlpParams,
@@ -79,8 +83,11 @@ pub struct QFunction {
     max_batch: usize,
     /// `[max_batch, n_obs]`.
     scaled: Vec<f32>,
-    /// `[max_batch, n_obs + n_features]` (empty without an extractor).
+    /// `[max_batch, n_obs + n_features]` (empty without an extractor), or `[n_obs + units]`
+    /// with a recurrent layer.
     augmented: Vec<f32>,
+    /// The recurrent layer and its state.
+    recurrence: Option<(GruParams, GruState)>,
     scratch: ForwardScratch,
 }
 
@@ -90,9 +97,14 @@ impl QFunction {
         let max_batch = max_batch.max(1);
         let n_obs = model.meta.obs.n_inputs;
         let extractor = model.extractor.clone().map(|e| FeatureExtractor::new(e, max_batch));
-        let augmented = match &extractor {
-            Some(e) => vec![0.0; max_batch * (n_obs + e.n_features())],
-            None => Vec::new(),
+        let recurrence = model.recurrent.clone().map(|gru| {
+            let state = GruState::new(gru.units());
+            (gru, state)
+        });
+        let augmented = match (&extractor, &recurrence) {
+            (Some(e), _) => vec![0.0; max_batch * (n_obs + e.n_features())],
+            (None, Some((gru, _))) => vec![0.0; n_obs + gru.units()],
+            (None, None) => Vec::new(),
         };
         QFunction {
             scratch: ForwardScratch::new(model.params.sizes(), max_batch),
@@ -103,6 +115,19 @@ impl QFunction {
             max_batch,
             scaled: vec![0.0; max_batch * n_obs],
             augmented,
+            recurrence,
+        }
+    }
+
+    /// Whether the model has a recurrent layer, whose state [`QFunction::q_values`] steps.
+    pub fn is_recurrent(&self) -> bool {
+        self.recurrence.is_some()
+    }
+
+    /// An episode starts: a recurrent layer's state goes back to zero (nothing otherwise).
+    pub fn start_episode(&mut self) {
+        if let Some((_, state)) = &mut self.recurrence {
+            state.reset();
         }
     }
 
@@ -124,7 +149,8 @@ impl QFunction {
     /// Q-values of raw observations `obs` `[batch, n_obs]` into `q` `[batch, n_actions]`.
     ///
     /// # Panics
-    /// If `batch` exceeds `max_batch` or the slices are shorter than `batch` rows.
+    /// If `batch` exceeds `max_batch` or the slices are shorter than `batch` rows, or the model
+    /// is recurrent and `batch` is not 1.
     pub fn q_values(&mut self, obs: &[f32], batch: usize, q: &mut [f32]) {
         assert!(batch <= self.max_batch, "QFunction built for {} rows, got {batch}", self.max_batch);
         assert!(obs.len() >= batch * self.n_obs, "obs holds {} values, {batch} rows need more", obs.len());
@@ -132,12 +158,18 @@ impl QFunction {
         for (raw, scaled) in obs.chunks_exact(n).zip(self.scaled.chunks_exact_mut(n)).take(batch) {
             self.scaler.scale(raw, scaled);
         }
-        let input = match &mut self.extractor {
-            Some(extractor) => {
+        let input = match (&mut self.extractor, &mut self.recurrence) {
+            (Some(extractor), _) => {
                 extractor.append(&self.scaled, batch, &mut self.augmented);
                 &self.augmented[..]
             }
-            None => &self.scaled[..],
+            (None, Some((gru, state))) => {
+                assert_eq!(batch, 1, "a recurrent model steps one observation at a time");
+                self.augmented[..n].copy_from_slice(&self.scaled[..n]);
+                self.augmented[n..].copy_from_slice(state.step(gru, &self.scaled[..n]));
+                &self.augmented[..]
+            }
+            (None, None) => &self.scaled[..],
         };
         forward(&self.params, input, batch, &mut self.scratch, q);
     }

@@ -5,6 +5,7 @@ use rand::Rng;
 use crate::{Error, Result};
 
 pub(crate) mod priority;
+mod sequence;
 
 use priority::{Priorities, PrioritizedConfig};
 

@@ -95,9 +95,9 @@ impl OutputLoss for TdLoss<'_> {
 
 /// A [`TdLoss`] that keeps its batch's [`TdStats`] for the metrics (a network hands the loss
 /// only `&self`).
-struct RecordedTdLoss<'a> {
-    loss: TdLoss<'a>,
-    stats: std::cell::Cell<TdStats>,
+pub(crate) struct RecordedTdLoss<'a> {
+    pub(crate) loss: TdLoss<'a>,
+    pub(crate) stats: std::cell::Cell<TdStats>,
 }
 
 impl OutputLoss for RecordedTdLoss<'_> {

@@ -76,6 +76,37 @@ fn dqn_with_a_history_of_observations_learns_env1() {
     assert_eq!(back.meta.obs, trained.model.meta.obs);
 }
 
+/// `[dqn.recurrent] units = 32`: a GRU in front of the network, trained on sequences with a
+/// burn-in and 3-step returns, learns env1; the network takes the observation and the GRU's
+/// state (28 + 32 inputs), the file keeps the layer, and its greedy policy (which steps the
+/// state) reaches the goals. Two runs of the same seed give the same model.
+#[test]
+fn dqn_with_a_recurrent_layer_learns_env1() {
+    let base = request("env1", 30_000, 1);
+    let recurrent = lfrl_rl::RecurrentConfig { units: 32, ..Default::default() };
+    let request = TrainRequest { dqn: DqnConfig { recurrent, n_step: 3, ..base.dqn.clone() }, ..base };
+    let trained = train(&request, &mut NoObserver).unwrap();
+    let gru = trained.model.recurrent.as_ref().expect("the model keeps its recurrent layer");
+    assert_eq!((gru.n_inputs(), gru.units(), trained.model.params.n_inputs()), (28, 32, 60));
+    let report = eval(&trained, &request);
+    assert!(report.success_rate >= 0.9, "env1 after 30k steps with a recurrent layer: {report:?}");
+    let back = ModelFile::from_bytes(&trained.model.to_bytes().unwrap()).unwrap();
+    assert_eq!(back, trained.model, "the file reads back with its layer");
+    let config = EvalConfig { episodes: 50, score_episodes: 10, seed: 0 };
+    assert_eq!(evaluate(&back, &request.arena, &request.sim, &config).unwrap(), report);
+    let again = train(
+        &TrainRequest { dqn: DqnConfig { total_timesteps: 3_000, ..request.dqn.clone() }, ..request.clone() },
+        &mut NoObserver,
+    )
+    .unwrap();
+    let again2 = train(
+        &TrainRequest { dqn: DqnConfig { total_timesteps: 3_000, ..request.dqn.clone() }, ..request },
+        &mut NoObserver,
+    )
+    .unwrap();
+    assert_eq!(again.model.to_bytes().unwrap(), again2.model.to_bytes().unwrap(), "same seed, same bits");
+}
+
 #[test]
 fn training_is_deterministic_alone_and_in_parallel() {
     let a = request("env2", 4_000, 5);

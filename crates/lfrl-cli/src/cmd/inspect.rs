@@ -47,7 +47,9 @@ impl Job {
                 |[weight, bias]| serde_json::json!({ "weight": weight.name, "shape": weight.shape, "bias": bias.name }),
             )
             .collect();
-        let n_params: usize = p.n_parameters() + model.extractor.as_ref().map_or(0, MlpParams::n_parameters);
+        let n_params: usize = p.n_parameters()
+            + model.extractor.as_ref().map_or(0, MlpParams::n_parameters)
+            + model.recurrent.as_ref().map_or(0, lfrl_rl::network::GruParams::n_parameters);
         if self.json {
             print_json(&self.file, model, n_params, layers)
         } else {
@@ -78,6 +80,7 @@ fn print_json(file: &Path, model: &ModelFile, n_params: usize, layers: Vec<serde
         "seed": m.seed,
         "hidden": m.hidden,
         "extractor_hidden": model.extractor.as_ref().map(|e| e.hidden().to_vec()),
+        "recurrent_units": model.recurrent.as_ref().map(|g| g.units()),
         "n_parameters": n_params,
         "obs_spec": f32_numbers(serde_json::to_value(&m.obs)?),
         "action_spec": f32_numbers(serde_json::to_value(&m.actions)?),
@@ -119,6 +122,14 @@ fn print_text(file: &Path, model: &ModelFile, n_params: usize, layer_specs: &[[T
             e.hidden(),
             e.n_outputs(),
             m.obs.n_inputs
+        );
+    }
+    if let Some(gru) = &model.recurrent {
+        println!(
+            "recurrent     a GRU of {} units on the {} inputs (recurrent.weight_ih, .weight_hh, .bias_ih, .bias_hh), \
+             its state appended to them; zero at every episode start",
+            gru.units(),
+            gru.n_inputs()
         );
     }
     println!("parameters    {n_params}");

@@ -123,8 +123,13 @@ impl Job {
         let mut line = json!({
             "t": 0, "pose": floats(&[pose.x, pose.y, pose.yaw]), "goal": floats(&env.goal()), "obs": floats(env.observation()),
         });
+        // The Q-values shown with an observation are the ones the next action is chosen by: a
+        // model of a history or a recurrent layer sees each observation once.
+        let mut shown = None;
         if let Policy::Model(policy) = &mut policy {
-            line["q"] = floats(policy.q_values(env.observation()));
+            let q = *policy.q_values(env.observation());
+            line["q"] = floats(&q);
+            shown = Some(q);
         }
         writeln!(out, "{line}")?;
         let mut t = 0u64;
@@ -136,7 +141,7 @@ impl Job {
                     None => break,
                 },
                 Policy::Model(policy) => {
-                    let q = *policy.q_values(env.observation());
+                    let q = shown.take().unwrap_or_else(|| *policy.q_values(env.observation()));
                     q_values = Some(q);
                     lfrl_rl::network::greedy_action(&q)
                 }
@@ -157,7 +162,9 @@ impl Job {
                 line["goal_reached"] = json!(true);
             }
             if let Policy::Model(policy) = &mut policy {
-                line["q"] = floats(policy.q_values(env.observation()));
+                let q = *policy.q_values(env.observation());
+                line["q"] = floats(&q);
+                shown = Some(q);
             }
             writeln!(out, "{line}")?;
             if step.terminated || step.truncated {

@@ -56,7 +56,9 @@ pub fn resolve_start(
             other => *other = Provenance::Private(PrivateOrigin { features: Some(name), ..PrivateOrigin::default() }),
         }
     }
-    let n_inputs = model.meta.obs.n_inputs + model.extractor.as_ref().map_or(0, MlpParams::n_outputs);
+    let n_inputs = model.meta.obs.n_inputs
+        + model.extractor.as_ref().map_or(0, MlpParams::n_outputs)
+        + model.recurrent.as_ref().map_or(0, |gru| gru.units());
     if model.params.n_inputs() != n_inputs {
         let what = if had_extractor { "has a feature extractor" } else { "is a plain network" };
         let (want, hint) = if model.extractor.is_some() {

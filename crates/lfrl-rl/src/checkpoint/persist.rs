@@ -13,6 +13,7 @@
 //! | episodes | `episodes.returns`, `episodes.episodic_return`, `episodes.requirement_wall_s` (if met); `meta:` `episodes.episode`, `.length`, `.goals`, `.streak`, `.requirement_step` (if met) |
 //! | TD means | `losses.loss_sum`, `losses.q_sum`, `losses.abs_td_error_sum` (f64); `meta:` `losses.count` |
 //! | environment | `env.robot` (f64 x, y, yaw), `env.goal`, `env.goal_distance`, `env.heading`, `env.distance`, `env.min_range`, `env.min_reading`, `env.observation`, `env.previous_goal_point` (grid rules), `env.rng.*`; `meta:` `env.steps`, `env.previous_goal_index` (list rules) |
+//! | recurrent layer | with `[dqn.recurrent]`: `recurrent.online.*`, `recurrent.target.*`, `recurrent.moment1.*`, `recurrent.moment2.*` (`weight_ih`, `weight_hh`, `bias_ih`, `bias_hh`), `recurrent.state` `[units]` (the acting state); `meta:` `recurrent.step` |
 //! | loop | `obs` (the network input), `epsilon`, `wall_s`; `meta:` `steps_done` |
 
 use lfrl_sim::{ArenaSpec, EnvState, N_ACTIONS, OBS_DIM, PreviousGoal, SimConfig};
@@ -24,7 +25,7 @@ use super::{STATE_FORMAT, STATE_FORMAT_VERSION, TrainState};
 use crate::DqnConfig;
 use crate::dqn::{EpisodeTracker, Run, Start, TrainRequest, replay_capacity};
 use crate::model_file::ModelFile;
-use crate::network::{MlpParams, OptimizerState, hidden_string, layer_sizes, parse_hidden};
+use crate::network::{GruOptimizer, GruParams, MlpParams, OptimizerState, hidden_string, layer_sizes, parse_hidden};
 use crate::replay::priority::PrioritizedConfig;
 use crate::replay::{ReplayBuffer, ReplayParts, StateLog};
 use crate::td::LossMean;
@@ -49,6 +50,17 @@ pub(crate) struct SavedRun {
     pub epsilon: f32,
     /// Wall seconds trained before the state was saved.
     pub wall_s: f64,
+    /// The recurrent layer, with `[dqn.recurrent]`.
+    pub recurrence: Option<SavedRecurrence>,
+}
+
+/// A recurrent run's layer: the online and target GRUs, the optimizer's moments and the state
+/// the robot acts from.
+pub(crate) struct SavedRecurrence {
+    pub online: GruParams,
+    pub target: GruParams,
+    pub optimizer: GruOptimizer,
+    pub state: Vec<f32>,
 }
 
 /// The entries of a run's state, or why it cannot be saved.
@@ -97,6 +109,14 @@ pub(super) fn encode<'a>(
     run.episodes.save("episodes.", &mut out);
     run.losses.save("losses.", &mut out);
     env.save("env.", &mut out);
+    if let (Some((gru, state)), Some(sequence)) = (&run.inputs.recurrence, &run.sequence) {
+        gru.save("recurrent.online.", &mut out);
+        sequence.target.save("recurrent.target.", &mut out);
+        sequence.optimizer.moment1.save("recurrent.moment1.", &mut out);
+        sequence.optimizer.moment2.save("recurrent.moment2.", &mut out);
+        out.meta("recurrent.step", sequence.optimizer.step.to_string());
+        out.f32_vec("recurrent.state", state.state());
+    }
     out.f32_vec("obs", &run.obs[..]);
     if run.inputs.history.len() > 1 {
         out.f32_vec("history", run.inputs.history.row());
@@ -217,6 +237,28 @@ fn decode_run(file: &TensorReader<'_>, request: &TrainRequest) -> Result<SavedRu
         1 => None,
         k => Some(file.f32("history", &[OBS_DIM * k])?),
     };
+    let recurrence = match request.dqn.recurrent.units {
+        0 => None,
+        units => {
+            let shape = (OBS_DIM * request.dqn.history, units);
+            let optimizer = GruOptimizer {
+                step: file.number("recurrent.step")?,
+                moment1: GruParams::load("recurrent.moment1.", file, &shape)?,
+                moment2: GruParams::load("recurrent.moment2.", file, &shape)?,
+            };
+            let state = file.f32("recurrent.state", &[units])?;
+            if let Some(i) = state.iter().position(|v| !v.is_finite()) {
+                return Err(format!("recurrent.state[{i}] is {}, not a finite number", state[i]));
+            }
+            let online = GruParams::load("recurrent.online.", file, &shape)?;
+            Some(SavedRecurrence {
+                online,
+                target: GruParams::load("recurrent.target.", file, &shape)?,
+                optimizer,
+                state,
+            })
+        }
+    };
     Ok(SavedRun {
         steps_done: file.number("steps_done")?,
         rng: ChaCha8Rng::load("rng.", file, &())?,
@@ -232,6 +274,7 @@ fn decode_run(file: &TensorReader<'_>, request: &TrainRequest) -> Result<SavedRu
         history,
         epsilon,
         wall_s: file.f64_scalar("wall_s")?,
+        recurrence,
     })
 }
 

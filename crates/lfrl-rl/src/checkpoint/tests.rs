@@ -71,6 +71,14 @@ fn history(mut request: TrainRequest) -> TrainRequest {
     request
 }
 
+/// `request` with a recurrent layer of 8 units and 3-step returns: both GRUs, their moments
+/// and the acting state are part of the state.
+fn recurrent(mut request: TrainRequest) -> TrainRequest {
+    request.dqn.recurrent = crate::RecurrentConfig { units: 8, sequence: 4, burn_in: 2 };
+    request.dqn.n_step = 3;
+    request
+}
+
 fn assert_same(a: &TrainOutcome, b: &TrainOutcome, what: &str) {
     assert_eq!(a.model.to_bytes().unwrap(), b.model.to_bytes().unwrap(), "{what}: the model file");
     assert_eq!((a.episodes, a.env_steps, a.requirement_step), (b.episodes, b.env_steps, b.requirement_step), "{what}");
@@ -80,7 +88,7 @@ fn assert_same(a: &TrainOutcome, b: &TrainOutcome, what: &str) {
 /// The test: resumed from step N, a run ends with the model, bit for bit, of the run
 /// that never stopped; across the replay buffer wrapping, the target syncs, a feature
 /// extractor, a parameter-transfer start, kept states, both epsilon schedules, prioritized
-/// replay, a dueling head and a history of observations.
+/// replay, a dueling head, a history of observations and a recurrent layer.
 #[test]
 fn a_resumed_run_ends_with_the_model_of_the_run_that_never_stopped() {
     let dir = tempfile::tempdir().unwrap();
@@ -108,6 +116,8 @@ fn a_resumed_run_ends_with_the_model_of_the_run_that_never_stopped() {
         ("env2 with prioritized replay", prioritized(request("env2", Start::Scratch, 0, None)), 3_333, true),
         ("env1 with a dueling head", dueling(request("env1", Start::Scratch, 0, None)), 3_100, true),
         ("env3 with a history of 3 and kept states", history(request("env3", Start::Scratch, 150, None)), 2_222, true),
+        ("env2 with a recurrent layer", recurrent(request("env2", Start::Scratch, 0, None)), 2_600, true),
+        ("env1 with a recurrent layer, not stopped", recurrent(request("env1", Start::Scratch, 0, None)), 2_050, false),
     ];
     for (what, request, at, stop) in cases {
         let straight = train(&request, &mut NoObserver).unwrap();

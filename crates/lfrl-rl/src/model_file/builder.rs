@@ -153,6 +153,6 @@ impl ModelBuilder {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(init_seed.unwrap_or(meta.seed));
             MlpParams::new_random(&sizes, &mut rng)
         });
-        ModelFile { params, extractor, meta, states, state_labels: Vec::new() }
+        ModelFile { params, extractor, recurrent: None, meta, states, state_labels: Vec::new() }
     }
 }

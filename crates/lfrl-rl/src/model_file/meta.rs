@@ -13,7 +13,7 @@ use super::{FORMAT, FORMAT_VERSION, TRAIN_STATE_FORMAT};
 
 /// Metadata keys written by [`ModelMeta`]'s own fields besides the lineage; [`ModelMeta::extra`]
 /// may not use them.
-const RESERVED_KEYS: [&str; 17] = [
+const RESERVED_KEYS: [&str; 18] = [
     "format",
     "format_version",
     "obs_spec",
@@ -23,6 +23,7 @@ const RESERVED_KEYS: [&str; 17] = [
     "env_steps",
     "seed",
     "extractor_hidden",
+    "recurrent_units",
     "episodes",
     "reward_scale",
     "gamma",
@@ -156,8 +157,12 @@ impl ModelMeta {
     }
 
     /// The `__metadata__` entries of a file of this metadata (`extractor_hidden`: the embedded
-    /// extractor's hidden widths, if there is one).
-    pub(super) fn entries(&self, extractor_hidden: Option<&[usize]>) -> Result<BTreeMap<String, String>, String> {
+    /// extractor's hidden widths, if there is one; `recurrent_units`: the recurrent layer's).
+    pub(super) fn entries(
+        &self,
+        extractor_hidden: Option<&[usize]>,
+        recurrent_units: Option<usize>,
+    ) -> Result<BTreeMap<String, String>, String> {
         let mut metadata = BTreeMap::new();
         metadata.insert("format".to_string(), FORMAT.to_string());
         metadata.insert("format_version".to_string(), self.format_version.to_string());
@@ -169,6 +174,9 @@ impl ModelMeta {
         metadata.insert("seed".to_string(), self.seed.to_string());
         if let Some(hidden) = extractor_hidden {
             metadata.insert("extractor_hidden".to_string(), crate::network::hidden_string(hidden));
+        }
+        if let Some(units) = recurrent_units {
+            metadata.insert("recurrent_units".to_string(), units.to_string());
         }
         metadata.extend(self.recorded_entries());
         Ok(metadata)

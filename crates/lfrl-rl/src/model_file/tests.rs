@@ -678,3 +678,58 @@ fn a_history_that_does_not_split_the_inputs_is_refused() {
     good.meta.obs.history = 2;
     assert_eq!(ModelFile::from_bytes(&good.to_bytes().unwrap()).unwrap().meta.obs.history, 2);
 }
+
+/// A model with a recurrent layer of 4 units on the 28 inputs: its network takes 32.
+fn recurrent_model() -> ModelFile {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+    let mut m = model(28, &[16]);
+    m.params = MlpParams::new_random(&[32, 16, 5], &mut rng);
+    m.recurrent = Some(GruParams::new_random(28, 4, &mut rng));
+    m.meta.provenance = Provenance::Unrecorded;
+    m
+}
+
+#[test]
+fn a_recurrent_layer_round_trips_under_pytorch_names() {
+    let m = recurrent_model();
+    let bytes = m.to_bytes().unwrap();
+    assert_eq!(ModelFile::from_bytes(&bytes).unwrap(), m);
+    let file = SafeTensors::deserialize(&bytes).unwrap();
+    let shape = |name: &str| file.tensor(name).unwrap().shape().to_vec();
+    assert_eq!(shape("recurrent.weight_ih"), [12, 28]);
+    assert_eq!(shape("recurrent.weight_hh"), [12, 4]);
+    assert_eq!(shape("recurrent.bias_hh"), [12]);
+    assert_eq!(shape("layers.0.weight"), [16, 32]);
+    assert_eq!(metadata_of(&m)["recurrent_units"], "4");
+    assert_ne!(m.tensor_sha256(), ModelFile { recurrent: None, ..model(32, &[16]) }.tensor_sha256());
+}
+
+#[test]
+fn a_broken_recurrent_layer_is_refused() {
+    let m = recurrent_model();
+    // Without the layer the network's 32 inputs do not fit the 28 of the spec.
+    let plain = ModelFile { recurrent: None, ..m.clone() };
+    assert!(plain.to_bytes().unwrap_err().to_string().contains("metadata implies [28, 16, 5]"));
+    // A layer on other inputs, and one beside an extractor.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let other = ModelFile { recurrent: Some(GruParams::new_random(27, 4, &mut rng)), ..m.clone() };
+    assert!(other.to_bytes().unwrap_err().to_string().contains("the recurrent layer takes 27 inputs"));
+    let both = ModelFile { extractor: Some(MlpParams::new_random(&[28, 8, 5], &mut rng)), ..m.clone() };
+    assert!(both.to_bytes().unwrap_err().to_string().contains("not both"));
+    // A file that says 4 units and lacks a tensor, or says nonsense.
+    let mut meta = metadata_of(&m);
+    let good: Vec<(&str, Vec<usize>)> = vec![
+        ("layers.0.weight", vec![16, 32]),
+        ("layers.0.bias", vec![16]),
+        ("layers.2.weight", vec![5, 16]),
+        ("layers.2.bias", vec![5]),
+        ("recurrent.weight_ih", vec![12, 28]),
+        ("recurrent.weight_hh", vec![12, 4]),
+        ("recurrent.bias_ih", vec![12]),
+    ];
+    let error = error_of(&raw_file(&good, Some(meta.clone())));
+    assert!(error.contains("missing tensor recurrent.bias_hh"), "{error}");
+    meta.insert("recurrent_units".into(), "0".into());
+    let error = error_of(&raw_file(&good, Some(meta)));
+    assert!(error.contains("recurrent_units \"0\" is not a count"), "{error}");
+}
