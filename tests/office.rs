@@ -155,9 +155,14 @@ fn a_recurrent_model_trains_evaluates_and_is_refused_where_it_cannot_go() {
     let err = fails(&["train", "--env", "env2", "--steps", "300", "--init", "r.st", "-q", "--out", "y.st"], d);
     assert!(err.contains("a recurrent layer of 16 units") && err.contains("[dqn.recurrent]"), "{err}");
     assert!(!d.join("x.st").exists() && !d.join("y.st").exists());
-    std::fs::write(d.join("bad.toml"), "batch_size = 30\n[dqn.recurrent]\nunits = 8\n").unwrap();
-    let bad = std::fs::read_to_string(d.join("bad.toml")).unwrap().replace("batch_size", "[dqn]\nbatch_size");
-    std::fs::write(d.join("bad.toml"), bad).unwrap();
+    // The cloud fuses feed-forward models: refused at upload, and by `train --upload` before step 0.
+    let err = fails(&["upload", "r.st", "--store", "store"], d);
+    assert!(err.contains("a recurrent model (16 units"), "{err}");
+    let err =
+        fails(&["train", "--env", "env1", "--steps", "300", "--config", "r16.toml", "--upload", "store2", "-q"], d);
+    assert!(err.contains("--upload: a recurrent run"), "{err}");
+    assert!(!d.join("store2").exists(), "no store folder is made for a refused run");
+    std::fs::write(d.join("bad.toml"), "[dqn]\nbatch_size = 30\n[dqn.recurrent]\nunits = 8\n").unwrap();
     let err = fails(&["train", "--env", "env1", "--steps", "300", "--config", "bad.toml", "-q"], d);
     assert!(err.contains("batch_size") && err.contains("multiple of recurrent.sequence = 8"), "{err}");
 }

@@ -363,6 +363,9 @@ fn load_pending(
                     _ if model.meta.provenance.shared().is_some() => {
                         Some("a shared model among the privates".to_string())
                     }
+                    _ if model.recurrent.is_some() => {
+                        Some("a recurrent model: fusion takes feed-forward models".to_string())
+                    }
                     _ => {
                         inputs.push(FusionInput { name: Key::private(sha)?.to_string(), model });
                         None

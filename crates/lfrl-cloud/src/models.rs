@@ -221,6 +221,12 @@ impl Store {
         if is_shared(model) {
             return Err(Error::Refused("a shared model (kind = shared): upload is for private models".to_string()));
         }
+        if let Some(gru) = &model.recurrent {
+            return Err(Error::Refused(format!(
+                "a recurrent model ({} units, [dqn.recurrent]): the cloud fuses feed-forward models only",
+                gru.units()
+            )));
+        }
         self.check_spec(&StoreSpec::of(model))
     }
 

@@ -182,6 +182,7 @@ impl Job {
             .collect();
         // Last of the checks: a local store's folder is made here.
         if let Some(url) = upload {
+            check_upload_recurrent(&config.dqn)?;
             crate::store_input::check_lasting("--upload", url)?;
         }
         let upload_url = upload.clone();
@@ -265,6 +266,19 @@ pub fn check_upload_spec(store: &Store, sim: &lfrl_sim::SimConfig) -> Result<()>
         }
         other => other.into(),
     })
+}
+
+/// Refuse `--upload` for recurrent runs before step 0: the cloud fuses feed-forward models,
+/// and the store would refuse theirs after training.
+pub fn check_upload_recurrent(dqn: &lfrl_rl::DqnConfig) -> Result<()> {
+    if dqn.recurrent.is_active() {
+        anyhow::bail!(
+            "--upload: a recurrent run ([dqn.recurrent] units = {}) makes models the cloud cannot fuse (their \
+             Q-values depend on the episode so far); train without --upload, or without the layer",
+            dqn.recurrent.units
+        );
+    }
+    Ok(())
 }
 
 /// The fewest steps between two checkpoints: each writes the whole training state (megabytes:

@@ -78,6 +78,9 @@ impl Job {
         super::check_checkpoint_every(checkpoint_every)?;
         let config = RunConfig { dqn: runs[0].request.dqn.clone(), sim: runs[0].request.sim.clone() };
         let threads = flags.threads.unwrap_or(runs.len().min(super::cores())).max(1);
+        if upload.is_some() {
+            super::check_upload_recurrent(&config.dqn)?;
+        }
         let store = upload.as_deref().map(Store::open_or_create).transpose()?;
         if let Some(store) = &store {
             // The store's spec may have been fixed since the run stopped.
