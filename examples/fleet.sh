@@ -18,7 +18,8 @@
 # Settings (environment): STEPS (each robot's budget, default 100000, as `lfrl lifelong`),
 # TEST_STEPS (the transfer runs' budget, default 250000), STAGGER (seconds between robot starts,
 # default 25: about one robot's training and one fusion), EVERY (the cloud's check interval, default 2s), SAMPLES (fusion samples, default
-# the paper's 50000), TRANSFER (1 or 0), LFRL (the binary; default: target/release/lfrl, built if
+# the paper's 50000), ADMIT_EPISODES (the cloud's admission episodes per private, default 20; 0
+# fuses every private untested, for budgets too small to learn), TRANSFER (1 or 0), LFRL (the binary; default: target/release/lfrl, built if
 # missing). Needs moto: `python3 -m pip install "moto[server]"`.
 set -euo pipefail
 
@@ -28,6 +29,7 @@ STEPS=${STEPS:-100000}
 TEST_STEPS=${TEST_STEPS:-250000}
 STAGGER=${STAGGER:-25}
 EVERY=${EVERY:-2s}
+ADMIT_EPISODES=${ADMIT_EPISODES:-20}
 SAMPLES=${SAMPLES:-50000}
 TRANSFER=${TRANSFER:-1}
 LFRL=${LFRL:-$ROOT/target/release/lfrl}
@@ -68,7 +70,7 @@ STORE=s3://fleet/lab
 echo "store $STORE on a local S3 server at 127.0.0.1:$PORT; logs in $OUT"
 
 # The cloud: Algorithm 1's loop.
-"$LFRL" cloud run --store "$STORE" --every "$EVERY" --samples "$SAMPLES" > "$OUT/cloud.log" 2>&1 &
+"$LFRL" cloud run --store "$STORE" --every "$EVERY" --samples "$SAMPLES" --admit-episodes "$ADMIT_EPISODES" > "$OUT/cloud.log" 2>&1 &
 CLOUD_PID=$!
 
 # Four robots at staggered times, each its own process.

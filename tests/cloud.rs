@@ -2,16 +2,16 @@
 //! on a local folder store and on a real S3 server (moto).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use std::time::{Duration, Instant};
 
 use lfrl_cloud::{OpenOptions, PutOutcome, Store};
 use lfrl_rl::ModelFile;
 
-use crate::util::{fails, lfrl_bin, ok, ok_output};
+use crate::util::{fails, ok, ok_output};
 
 #[path = "../crates/lfrl-cloud/tests/support/moto.rs"]
-mod moto;
+pub(crate) mod moto;
 
 /// Train a tiny private model into `dir/name`.
 fn train(dir: &Path, name: &str, seed: u64) -> PathBuf {
@@ -263,7 +263,7 @@ fn help_states_the_store_timeout() {
 
 /// `lfrl args..` in `dir` with the AWS variables that reach `endpoint` with the test credentials.
 fn lfrl_s3(args: &[&str], dir: &Path, endpoint: &str) -> Output {
-    let mut command = Command::new(lfrl_bin());
+    let mut command = crate::util::lfrl_command();
     for name in ["AWS_SESSION_TOKEN", "AWS_DEFAULT_REGION", "AWS_ENDPOINT", "AWS_PROFILE"] {
         command.env_remove(name);
     }
@@ -363,7 +363,7 @@ fn an_unreachable_store_fails_in_bounded_time_without_credentials() {
     }
     assert!(!d.join("g.st").exists());
     // Without credentials: an immediate, clear error.
-    let out = Command::new(lfrl_bin())
+    let out = crate::util::lfrl_command()
         .args(["upload", "a.st", "--store", "s3://fleet/lab"])
         .current_dir(d)
         .env_remove("AWS_ACCESS_KEY_ID")

@@ -8,9 +8,6 @@
 //! blocks; a console block that holds one is refused, so nothing there goes unchecked.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
-
-use crate::util::lfrl_bin;
 
 /// One documented command: where it is and the arguments after `lfrl`.
 #[derive(Debug, PartialEq)]
@@ -123,7 +120,7 @@ fn line_has_redirection_at(chars: &std::iter::Peekable<std::str::Chars>) -> bool
 
 /// Runs `lfrl ARGS.. --help` in `dir`; `Err` holds what it printed when it did not exit 0.
 fn parses(args: &[String], dir: &Path) -> Result<(), String> {
-    let out = Command::new(lfrl_bin()).args(args).arg("--help").current_dir(dir).output().expect("run lfrl");
+    let out = crate::util::lfrl_command().args(args).arg("--help").current_dir(dir).output().expect("run lfrl");
     if out.status.success() {
         Ok(())
     } else {

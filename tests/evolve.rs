@@ -43,16 +43,18 @@ fn evolve_publishes_the_next_generation_and_status_shows_it() {
     assert_eq!(before["latest"], serde_json::Value::Null);
     assert_eq!(before["pending"].as_array().unwrap().len(), 2);
 
-    let waiting = json(&ok(&["cloud", "evolve", "--store", &url, "--min-privates", "3", "--json"], d));
+    let waiting =
+        json(&ok(&["cloud", "evolve", "--store", &url, "--admit-episodes", "0", "--min-privates", "3", "--json"], d));
     assert_eq!(waiting["published"], serde_json::Value::Null, "2 pending, 3 asked for");
     assert_eq!(waiting["pending"], 2);
 
-    let first = json(&ok(&["cloud", "evolve", "--store", &url, "--samples", "2000", "--json"], d));
+    let first =
+        json(&ok(&["cloud", "evolve", "--store", &url, "--admit-episodes", "0", "--samples", "2000", "--json"], d));
     assert_eq!(first["published"]["generation"], 1);
     assert_eq!(first["published"]["key"], "shared/000001.st");
     assert_eq!(first["published"]["fused"].as_array().unwrap().len(), 2);
     store.upload_private_model(&private(3)).unwrap();
-    let text = ok(&["cloud", "evolve", "--store", &url, "--samples", "2000"], d);
+    let text = ok(&["cloud", "evolve", "--store", &url, "--admit-episodes", "0", "--samples", "2000"], d);
     assert!(text.starts_with("published 2G (shared/000002.st): fused 1 of 1 pending onto 1G"), "{text}");
 
     let status = json(&ok(&["cloud", "status", "--store", &url, "--json"], d));
@@ -75,8 +77,8 @@ fn a_corrupt_private_is_skipped_and_reported() {
     truncated.truncate(truncated.len() - 10);
     let bad = Key::private(&private(2).tensor_sha256()).unwrap();
     store.put_create(&bad, truncated).unwrap();
-    let out = Command::new(lfrl_bin())
-        .args(["cloud", "evolve", "--store", &url, "--samples", "2000"])
+    let out = crate::util::lfrl_command()
+        .args(["cloud", "evolve", "--store", &url, "--admit-episodes", "0", "--samples", "2000"])
         .current_dir(d)
         .output()
         .unwrap();
@@ -97,8 +99,8 @@ fn a_killed_evolver_leaves_the_store_as_it_was() {
     let d = dir.path();
     let (url, store) = store_with(d, &[1, 2]);
     // A fusion of 2M samples takes seconds; kill -9 it in the middle.
-    let mut child = Command::new(lfrl_bin())
-        .args(["cloud", "evolve", "--store", &url, "--samples", "2000000", "--threads", "1"])
+    let mut child = crate::util::lfrl_command()
+        .args(["cloud", "evolve", "--store", &url, "--admit-episodes", "0", "--samples", "2000000", "--threads", "1"])
         .current_dir(d)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
@@ -111,7 +113,7 @@ fn a_killed_evolver_leaves_the_store_as_it_was() {
     let stray: Vec<_> = walk(&d.join("store")).into_iter().filter(|p| p.contains('#')).collect();
     assert!(stray.is_empty(), "no staging files: {stray:?}");
     // The next evolver proceeds.
-    let text = ok(&["cloud", "evolve", "--store", &url, "--samples", "2000"], d);
+    let text = ok(&["cloud", "evolve", "--store", &url, "--admit-episodes", "0", "--samples", "2000"], d);
     assert!(text.starts_with("published 1G"), "{text}");
 }
 
@@ -134,7 +136,7 @@ fn cloud_run_evolves_what_arrives_and_stops_on_sigterm() {
     let d = dir.path();
     let url = d.join("store").display().to_string();
     // The loop starts before any robot: it creates the store folder.
-    let child = Command::new(lfrl_bin())
+    let child = crate::util::lfrl_command()
         .args([
             "cloud",
             "run",
@@ -146,6 +148,8 @@ fn cloud_run_evolves_what_arrives_and_stops_on_sigterm() {
             "2",
             "--samples",
             "2000",
+            "--admit-episodes",
+            "0",
             "--json",
         ])
         .current_dir(d)
@@ -207,7 +211,7 @@ fn cloud_commands_refuse_bad_input() {
     let err = fails(&["cloud", "status", "--store", "."], d);
     assert!(err.contains("is not an lfrl store"), "{err}");
     let (url, _) = store_with(d, &[1]);
-    let err = fails(&["cloud", "evolve", "--store", &url, "--samples", "3"], d);
+    let err = fails(&["cloud", "evolve", "--store", &url, "--admit-episodes", "0", "--samples", "3"], d);
     assert!(err.contains("--samples"), "{err}");
 }
 
@@ -220,7 +224,14 @@ fn the_fleet_example_runs_with_small_budgets() {
     let out = Command::new("bash")
         .arg(&script)
         .arg(dir.path().join("fleet"))
-        .envs([("STEPS", "2000"), ("STAGGER", "1"), ("EVERY", "200ms"), ("SAMPLES", "2000"), ("TRANSFER", "0")])
+        .envs([
+            ("STEPS", "2000"),
+            ("STAGGER", "1"),
+            ("EVERY", "200ms"),
+            ("SAMPLES", "2000"),
+            ("TRANSFER", "0"),
+            ("ADMIT_EPISODES", "0"),
+        ])
         .env("LFRL", lfrl_bin())
         .output()
         .unwrap();

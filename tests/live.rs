@@ -4,7 +4,7 @@
 
 use std::io::{BufRead, BufReader};
 use std::net::TcpListener;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
@@ -12,7 +12,7 @@ use tungstenite::client::IntoClientRequest;
 use tungstenite::stream::MaybeTlsStream;
 use tungstenite::{Message, WebSocket};
 
-use crate::util::{fails, lfrl_bin};
+use crate::util::fails;
 
 /// Kills the training process however the test ends.
 struct Killed(Child);
@@ -39,7 +39,7 @@ fn next_text(socket: &mut WebSocket<MaybeTlsStream<std::net::TcpStream>>, deadli
 fn a_foxglove_client_connects_subscribes_to_scan_and_receives_scans() {
     let dir = tempfile::tempdir().unwrap();
     // Port 0: the system picks a free one, and the tool says which.
-    let child = Command::new(lfrl_bin())
+    let child = crate::util::lfrl_command()
         .args(["train", "--env", "env1", "--steps", "2000000", "--eval-episodes", "0", "--quiet"])
         .args(["--run-dir", "run", "--live", "127.0.0.1:0", "--live-speed", "50"])
         .current_dir(dir.path())

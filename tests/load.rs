@@ -15,6 +15,8 @@ fn load_test(out: &Path, settings: &[(&str, &str)]) -> serde_json::Value {
         .envs(settings.iter().copied())
         .env("OUT", out)
         .env("LFRL", lfrl_bin())
+        // Random and few-hundred-step models: admission by simulation would refuse them.
+        .env("LFRL_ADMIT_EPISODES", "0")
         .output()
         .expect("run python3 scripts/load-test.py");
     let stdout = String::from_utf8_lossy(&output.stdout);

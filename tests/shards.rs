@@ -9,14 +9,12 @@ use std::process::{Command, Output};
 use lfrl_cloud::{Area, Key, Store};
 use sha2::Digest;
 
-use crate::util::lfrl_bin;
-
 #[path = "../crates/lfrl-cloud/tests/support/seaweedfs.rs"]
 mod seaweedfs;
 
 /// `lfrl args..` in `dir` with the S3 settings of `server`.
 fn command(server: &seaweedfs::SeaweedServer, args: &[&str], dir: &Path) -> Command {
-    let mut command = Command::new(lfrl_bin());
+    let mut command = crate::util::lfrl_command();
     for name in ["AWS_SESSION_TOKEN", "AWS_DEFAULT_REGION", "AWS_ENDPOINT", "AWS_PROFILE"] {
         command.env_remove(name);
     }
@@ -425,7 +423,7 @@ fn transfer_shards_through_seaweedfs_collect_to_the_single_process_figure() {
 /// Shard 1/1 of a one-seed lifelong loop of two tiny arenas run in `d`, with `--store store
 /// --out out` (and no scheduler's shard index from the environment).
 fn tiny_lifelong_shard(d: &Path, store: &str, out: &str) -> Command {
-    let mut command = Command::new(lfrl_bin());
+    let mut command = crate::util::lfrl_command();
     command
         .args(["lifelong", "--seeds", "1", "--steps", "1000", "--samples", "500", "--envs", "env1,env2"])
         .args(["--retention-episodes", "0", "--threads", "1", "-q", "--shard", "1/1"])

@@ -3,6 +3,7 @@
 
 mod util;
 
+mod admission;
 mod cli;
 mod cloud;
 mod docs;
@@ -23,5 +24,6 @@ mod reference;
 mod resume;
 mod retention;
 mod shards;
+mod signing;
 mod tensorboard;
 mod viewer_schema;

@@ -31,9 +31,19 @@ pub fn lfrl_bin() -> &'static Path {
     })
 }
 
+/// A command running the `lfrl` binary. Admission by simulation is off
+/// (`LFRL_ADMIT_EPISODES=0`): the tests' models are trained for a few hundred steps or are
+/// random, and admission refuses what cannot reach its goals; tests of admission give
+/// `--admit-episodes`, which wins over the variable.
+pub fn lfrl_command() -> Command {
+    let mut command = Command::new(lfrl_bin());
+    command.env("LFRL_ADMIT_EPISODES", "0");
+    command
+}
+
 /// `lfrl args..` in `dir`.
 pub fn lfrl(args: &[&str], dir: &Path) -> Output {
-    Command::new(lfrl_bin()).args(args).current_dir(dir).output().expect("run lfrl")
+    lfrl_command().args(args).current_dir(dir).output().expect("run lfrl")
 }
 
 /// Runs lfrl expecting success; returns the whole output.
@@ -71,7 +81,7 @@ pub fn fails(args: &[&str], dir: &Path) -> String {
 /// [`interrupt`].
 #[cfg(unix)]
 pub fn spawn(args: &[&str], dir: &Path) -> (std::process::Child, String) {
-    let child = Command::new(lfrl_bin())
+    let child = lfrl_command()
         .args(args)
         .current_dir(dir)
         .stdout(std::process::Stdio::piped())

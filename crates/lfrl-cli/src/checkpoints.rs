@@ -49,6 +49,9 @@ pub struct ResumeEntries {
     /// `--robot`, if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub robot: Option<String>,
+    /// `--key`, absolute, if any: the resumed run reads the key again to sign its uploads.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub key: Option<PathBuf>,
     /// `--checkpoint-every`, if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub checkpoint_every: Option<u64>,

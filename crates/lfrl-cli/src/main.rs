@@ -69,6 +69,8 @@ enum Command {
     Download(cmd::download::Args),
     /// The cloud: evolve the shared model in a store (once, or as Algorithm 1's loop), show its status.
     Cloud(cmd::cloud::Args),
+    /// A robot's identity: `keygen` makes the ed25519 key pair that signs its uploads.
+    Robot(cmd::robot::Args),
     /// Reproduce the paper's experiments: `table1` (Table 1) and `transfer` (Fig. 8).
     #[command(after_help = experiment::INTERRUPT_HELP)]
     Reproduce(cmd::reproduce::Args),
@@ -120,6 +122,7 @@ fn main() -> ExitCode {
         Command::Upload(args) => cmd::upload::run(args),
         Command::Download(args) => cmd::download::run(args),
         Command::Cloud(args) => cmd::cloud::run(args),
+        Command::Robot(args) => cmd::robot::run(args),
         Command::Bench(args) => cmd::bench::run(args),
     };
     match result {

@@ -1,5 +1,5 @@
-//! Model stores on the command line: `--store URL`, `--upload URL`, `--robot NAME`, and model
-//! inputs that name a generation of a store (`URL@latest`, `URL@N`).
+//! Model stores on the command line: `--store URL`, `--upload URL`, `--robot NAME`, `--key FILE`,
+//! and model inputs that name a generation of a store (`URL@latest`, `URL@N`).
 
 use std::path::Path;
 
@@ -105,6 +105,12 @@ pub fn load_model_input(input: &Path, sim: &SimConfig, empty_is_none: bool) -> R
 /// words).
 pub fn set_robot(model: &mut ModelFile, robot: &str, name: &str) -> Result<()> {
     Ok(lfrl_cloud::set_robot(model, robot, name, Wording::CLI)?)
+}
+
+/// `--key FILE`: a robot's secret key, read with a bound and checked
+/// ([`lfrl_cloud::RobotKey::read`]); `flag` names the option in the error.
+pub fn read_key(flag: &str, file: &Path) -> Result<lfrl_cloud::RobotKey> {
+    lfrl_cloud::RobotKey::read(file).with_context(|| flag.to_string())
 }
 
 /// Refuse `memory://` where nothing would survive: every `lfrl` command but the experiments runs

@@ -116,6 +116,19 @@ pub enum Error {
     /// (upload is for private models)`.
     #[error("model refused: {0}")]
     Refused(String),
+    /// A robot's key file that cannot be used, e.g. `key file tb3-a.pub: a public key (-----BEGIN
+    /// PUBLIC KEY-----), where the robot's secret key is expected`. The message never holds
+    /// the key itself.
+    #[error("key file {file}: {reason}")]
+    KeyFile {
+        /// The file, as given.
+        file: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// An enrollment refused, e.g. `cannot enroll: robot tb3-a is enrolled with another key`.
+    #[error("cannot enroll: {0}")]
+    Enroll(String),
     /// An evolution that cannot go on, e.g. `cannot evolve: min_privates must be at least 1`.
     #[error("cannot evolve: {0}")]
     Evolve(String),

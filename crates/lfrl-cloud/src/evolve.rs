@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 use lfrl_fusion::{FusionConfig, FusionInput, FusionObserver, FusionReport, fuse_with_threads};
 use lfrl_rl::ModelFile;
 
+use crate::admission::{AdmissionConfig, AdmissionResult, admit};
 use crate::books::Books;
 use crate::layout::{Key, parse_private_key};
 use crate::lineage::LineageRecord;
@@ -45,11 +46,18 @@ pub struct EvolveConfig {
     pub fusion: FusionConfig,
     /// Worker threads of the fusion (0: all cores); the result does not depend on it.
     pub threads: usize,
+    /// Admission by simulation: each private driven in its own arena before it is fused.
+    pub admission: AdmissionConfig,
 }
 
 impl Default for EvolveConfig {
     fn default() -> Self {
-        EvolveConfig { min_privates: 1, fusion: FusionConfig::default(), threads: 0 }
+        EvolveConfig {
+            min_privates: 1,
+            fusion: FusionConfig::default(),
+            threads: 0,
+            admission: AdmissionConfig::default(),
+        }
     }
 }
 
@@ -99,6 +107,11 @@ pub struct Evolution {
     pub pending: usize,
     /// Privates refused by this call.
     pub refused: Vec<Refused>,
+    /// How each private this call drove before fusing it did (admitted and refused alike), in
+    /// key order; empty when admission is off or nothing was fused.
+    pub admission: Vec<AdmissionResult>,
+    /// Wall time of admission's evaluations, s (part of `seconds`).
+    pub admission_seconds: f64,
     /// Times another evolver published the generation first.
     pub lost_races: usize,
     /// The generation another evolver published first, the last time this call lost one.
@@ -116,6 +129,7 @@ struct Unpublished {
     published: Published,
     bytes: Vec<u8>,
     refused: Vec<Refused>,
+    admission: Vec<AdmissionResult>,
     /// Whether a write of these bytes failed before (and may have landed).
     failed: bool,
 }
@@ -161,6 +175,7 @@ impl<'s> Evolver<'s> {
             return Err(Error::Evolve("min_privates must be at least 1".to_string()));
         }
         let mut refused = Vec::new();
+        let mut admission = Vec::new();
         let mut lost_races = 0;
         let mut lost_to = None;
         loop {
@@ -177,11 +192,13 @@ impl<'s> Evolver<'s> {
             }
             check_latest_readable(self.store, &state)?;
             let damaged = state.damaged_objects();
-            let finish = |published, refused, lost_races, lost_to| Evolution {
+            let finish = |published, refused, admission: Vec<AdmissionResult>, lost_races, lost_to| Evolution {
                 published,
                 latest,
                 pending: pending.len(),
                 refused,
+                admission_seconds: admission.iter().map(|r| r.seconds).sum(),
+                admission,
                 lost_races,
                 lost_to,
                 damaged: damaged.clone(),
@@ -193,15 +210,17 @@ impl<'s> Evolver<'s> {
                         && kept.published.fused.iter().all(|sha| pending.contains(sha)) =>
                 {
                     refused.extend(kept.refused.iter().cloned());
+                    admission = kept.admission.clone();
                     (kept, true)
                 }
                 _ => {
                     if pending.len() < self.config.min_privates {
-                        return Ok(finish(None, refused, lost_races, lost_to));
+                        return Ok(finish(None, refused, admission, lost_races, lost_to));
                     }
-                    let Some(fused) = self.fuse(&state, &pending, observer, &mut refused)? else {
+                    admission.clear();
+                    let Some(fused) = self.fuse(&state, &pending, observer, &mut refused, &mut admission)? else {
                         // Everything pending was refused: nothing to publish this time.
-                        return Ok(finish(None, refused, lost_races, lost_to));
+                        return Ok(finish(None, refused, admission, lost_races, lost_to));
                     };
                     (fused, false)
                 }
@@ -213,7 +232,7 @@ impl<'s> Evolver<'s> {
                     // written by the next evolution.
                     let info = published_info(&published);
                     let _ = state.publish(self.store, info, published.model.clone());
-                    let mut evolution = finish(Some(published), refused, lost_races, None);
+                    let mut evolution = finish(Some(published), refused, admission, lost_races, None);
                     evolution.latest = evolution.published.as_ref().map(|p| p.generation);
                     return Ok(evolution);
                 }
@@ -224,7 +243,7 @@ impl<'s> Evolver<'s> {
             }
             if lost_races >= MAX_ATTEMPTS {
                 // Another evolver keeps publishing first: it is doing the work.
-                return Ok(finish(None, refused, lost_races, lost_to));
+                return Ok(finish(None, refused, admission, lost_races, lost_to));
             }
         }
     }
@@ -237,6 +256,7 @@ impl<'s> Evolver<'s> {
         pending: &[String],
         observer: &mut dyn FusionObserver,
         refused: &mut Vec<Refused>,
+        admission: &mut Vec<AdmissionResult>,
     ) -> Result<Option<Unpublished>> {
         let latest = state.latest;
         let shared = match (latest, &state.latest_model) {
@@ -245,8 +265,22 @@ impl<'s> Evolver<'s> {
             }
             _ => None,
         };
-        let (inputs, newly_refused) = load_pending(self.store, pending, shared.as_ref())?;
+        let (mut inputs, newly_refused) = load_pending(self.store, pending, shared.as_ref())?;
         refused.extend(newly_refused);
+        if self.config.admission.is_active() && !inputs.is_empty() {
+            let candidates: Vec<(&str, &ModelFile)> =
+                inputs.iter().map(|input| (input.name.as_str(), &input.model)).collect();
+            let previous = shared.as_ref().map(|s| &s.model);
+            *admission = admit(&candidates, previous, &self.config.admission, self.config.threads)?;
+            for result in admission.iter() {
+                if let Some(reason) = &result.refusal {
+                    let sha = hash_of_name(&result.name).to_string();
+                    self.store.put_refused(&sha, reason)?;
+                    refused.push(Refused { sha256: sha, reason: reason.clone() });
+                }
+            }
+            inputs.retain(|input| admission.iter().any(|r| r.name == input.name && r.refusal.is_none()));
+        }
         let Some((outcome, fused)) =
             fuse_refusing(self.store, inputs, shared.as_ref(), &self.config, observer, refused)?
         else {
@@ -267,7 +301,13 @@ impl<'s> Evolver<'s> {
             created: true,
             retried: false,
         };
-        Ok(Some(Unpublished { published, bytes, refused: refused.clone(), failed: false }))
+        Ok(Some(Unpublished {
+            published,
+            bytes,
+            refused: refused.clone(),
+            admission: admission.clone(),
+            failed: false,
+        }))
     }
 
     /// Write the new generation create-only, trying [`PUBLISH_TRIES`] times; then its lineage
@@ -275,7 +315,7 @@ impl<'s> Evolver<'s> {
     /// included: a fusion of the same inputs); an error, with the bytes kept for the next
     /// evolution, when every try failed.
     fn publish(&mut self, unpublished: Unpublished, refused: &[Refused]) -> Result<Option<Published>> {
-        let Unpublished { mut published, bytes, mut failed, .. } = unpublished;
+        let Unpublished { mut published, bytes, mut failed, admission, .. } = unpublished;
         let mut tries = 0;
         let outcome = loop {
             tries += 1;
@@ -285,7 +325,7 @@ impl<'s> Evolver<'s> {
                     failed = true;
                     if tries >= PUBLISH_TRIES {
                         let refused = refused.to_vec();
-                        self.unpublished = Some(Unpublished { published, bytes, refused, failed });
+                        self.unpublished = Some(Unpublished { published, bytes, refused, admission, failed });
                         return Err(error);
                     }
                     std::thread::sleep(PUBLISH_PAUSE);
@@ -351,14 +391,18 @@ fn load_pending(
     let mut refused = Vec::new();
     // The spec store.json records, else the latest generation's, else the first input's.
     let recorded = store.spec();
+    // A store that enrolls robots fuses only privates signed by them (read once).
+    let enrollments = store.enrollments()?;
     for sha in pending {
         let problem = match store.get_private(sha) {
-            Ok((model, _)) => {
+            Ok((model, bytes)) => {
                 let reference = match &recorded {
                     Some(spec) => Some((&spec.obs, &spec.actions)),
                     None => shared.or(inputs.first()).map(|input| (&input.model.meta.obs, &input.model.meta.actions)),
                 };
+                let unsigned = store.signature_problem(&enrollments, sha, &model, &bytes)?;
                 match reference.map(|(obs, actions)| model.check_compatible(obs, actions)) {
+                    _ if unsigned.is_some() => unsigned,
                     Some(Err(error)) => Some(format!("its spec differs from the store's: {error}")),
                     _ if model.meta.provenance.shared().is_some() => {
                         Some("a shared model among the privates".to_string())

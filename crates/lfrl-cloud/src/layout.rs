@@ -48,11 +48,17 @@ pub enum Area {
     /// `journal/`: one entry per private uploaded, `<NNNNNNNNNNNN>.json`, numbered in upload
     /// order without gaps ([`Key::journal`]).
     Journal,
+    /// `robots/`: the robots the store enrolls, `<NAME>.json` each with the robot's public key
+    /// ([`Key::enrollment`]); written by whoever administers the store. A store with none is open.
+    Robots,
+    /// `signatures/`: the robots' signatures of their privates, `<sha256>.json` beside
+    /// `privates/<sha256>.st` ([`Key::signature`]).
+    Signatures,
 }
 
 impl Area {
     /// The key prefix, without the trailing `/`: `privates`, `shared`, `refused`, `evals`, `lineage`,
-    /// `index` or `results`.
+    /// `index`, `results`, `journal`, `robots` or `signatures`.
     pub fn prefix(self) -> &'static str {
         match self {
             Area::Privates => "privates",
@@ -63,6 +69,8 @@ impl Area {
             Area::Index => "index",
             Area::Results => "results",
             Area::Journal => "journal",
+            Area::Robots => "robots",
+            Area::Signatures => "signatures",
         }
     }
 }
@@ -119,6 +127,19 @@ impl Key {
     pub fn refused(sha256: &str) -> Result<Key> {
         check_sha256(sha256)?;
         Ok(Key(format!("{}/{sha256}.json", Area::Refused.prefix())))
+    }
+
+    /// `robots/<NAME>.json`, the enrollment of robot `robot` ([`check_enrolled_name`]: letters,
+    /// digits, `.`, `_` and `-`, so that the name is the key as it stands).
+    pub fn enrollment(robot: &str) -> Result<Key> {
+        check_enrolled_name(robot)?;
+        Ok(Key(format!("{}/{robot}.json", Area::Robots.prefix())))
+    }
+
+    /// `signatures/<sha256>.json`, the signature of the private `privates/<sha256>.st`.
+    pub fn signature(sha256: &str) -> Result<Key> {
+        check_sha256(sha256)?;
+        Ok(Key(format!("{}/{sha256}.json", Area::Signatures.prefix())))
     }
 
     /// `results/lifelong.json`, the record of a seed's lifelong loop, written when it ended.
@@ -187,6 +208,31 @@ pub fn check_sha256(text: &str) -> Result<()> {
     }
 }
 
+/// Refuse a robot name a store cannot enroll: one [`parse_robot`](crate::parse_robot) refuses,
+/// or one with other characters than ASCII letters, digits, `.`, `_` and `-`, or starting
+/// with `.` (its enrollment's key is `robots/<NAME>.json`, the name as it stands).
+pub fn check_enrolled_name(robot: &str) -> Result<()> {
+    crate::parse_robot(robot).map_err(Error::InvalidKey)?;
+    let allowed = robot.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'));
+    if !allowed || robot.starts_with('.') {
+        return Err(Error::InvalidKey(format!(
+            "robot {robot:?} cannot be enrolled: an enrolled robot's name has ASCII letters, digits, '.', '_' and '-' only, and does not start with '.'"
+        )));
+    }
+    Ok(())
+}
+
+/// The robot in a key of `robots/` (`robots/<NAME>.json`), `None` for any other key.
+pub fn parse_enrollment_key(key: &str) -> Option<&str> {
+    let name = key.strip_prefix(Area::Robots.prefix())?.strip_prefix('/')?.strip_suffix(".json")?;
+    check_enrolled_name(name).is_ok().then_some(name)
+}
+
+/// The hash in a key of `signatures/` (`signatures/<sha256>.json`), `None` for any other key.
+pub fn parse_signature_key(key: &str) -> Option<&str> {
+    parse_hash_key(key, Area::Signatures, ".json")
+}
+
 /// The hash in a key of `privates/` (`privates/<sha256>.st`), `None` for any other key.
 pub fn parse_private_key(key: &str) -> Option<&str> {
     parse_hash_key(key, Area::Privates, ".st")
@@ -233,7 +279,7 @@ pub fn parse_journal_key(key: &str) -> Option<u64> {
 const INDEX_HINT_NAME: &str = "latest.json";
 
 /// Whether `key` is a key of the layout (the marker, a private, a generation, a refusal, an
-/// evaluation, a lineage record).
+/// evaluation, a lineage record, an index, a journal entry, an enrollment, a signature, a result).
 pub fn is_layout_key(key: &str) -> bool {
     key == MARKER_KEY
         || parse_private_key(key).is_some()
@@ -244,6 +290,8 @@ pub fn is_layout_key(key: &str) -> bool {
         || parse_index_key(key).is_some()
         || key == Key::index_hint().as_str()
         || parse_journal_key(key).is_some()
+        || parse_enrollment_key(key).is_some()
+        || parse_signature_key(key).is_some()
         || is_results_key(key)
 }
 
@@ -362,5 +410,21 @@ mod tests {
         ] {
             assert!(!is_results_key(stray), "{stray}");
         }
+    }
+
+    #[test]
+    fn enrollment_and_signature_keys_are_names_and_hashes() {
+        assert_eq!(Key::enrollment("tb3-a").unwrap().as_str(), "robots/tb3-a.json");
+        assert_eq!(Key::signature(HASH).unwrap().as_str(), format!("signatures/{HASH}.json"));
+        assert_eq!(parse_enrollment_key("robots/tb3-a.json"), Some("tb3-a"));
+        assert_eq!(parse_signature_key(&format!("signatures/{HASH}.json")), Some(HASH));
+        for bad in ["", "a/b", "../x", ".hidden", "robot 7", "r\u{e9}", "a\nb", &"r".repeat(65)] {
+            assert!(Key::enrollment(bad).is_err(), "{bad:?}");
+        }
+        for stray in ["robots/a b.json", "robots/.x.json", "robots/a.st", "robots/sub/a.json", "signatures/x.json"] {
+            assert!(!is_layout_key(stray), "{stray}");
+        }
+        assert!(is_layout_key("robots/tb3-a.json") && is_layout_key(&format!("signatures/{HASH}.json")));
+        assert!(Key::signature("../x").is_err());
     }
 }

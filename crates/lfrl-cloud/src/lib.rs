@@ -44,6 +44,10 @@
 //! the generation looked up with a clear error), are [`PrivateUpload::read`], [`plan_upload`]
 //! and [`download_generation`], with errors of [`TransferError`].
 //!
+//! Robots sign their uploads with a [`RobotKey`] ([`Store::upload_private_signed`],
+//! [`plan_upload_signed`]); a store that enrolls robots ([`Store::enroll`]) takes only those, and
+//! its evolver fuses only privates whose signature holds ([`verify`], [`Enrollments`]).
+//!
 //! The cloud step of the paper's Algorithm 1 is [`evolve`]: fuse every pending private onto the
 //! latest generation and publish the next. [`evaluate_generation`] evaluates a generation and
 //! [`Store::put_evaluation`] keeps the result beside it. The paper's experiments, run through
@@ -52,8 +56,9 @@
 //! # Layout (a stable contract)
 //!
 //! Keys are relative to the store's root (the folder, or the bucket's prefix), and are built
-//! only from SHA-256 hashes (64 lowercase hex digits, checked) and generation numbers, never
-//! from user-supplied paths ([`Key`]).
+//! only from SHA-256 hashes (64 lowercase hex digits, checked), generation numbers and robot
+//! names of ASCII letters, digits, `.`, `_` and `-` ([`check_enrolled_name`]), never from
+//! user-supplied paths ([`Key`]).
 //!
 //! | key | what | written |
 //! |---|---|---|
@@ -67,7 +72,9 @@
 //! | `results/lifelong-claim.json` | `{"format":"lfrl-loop-claim", "pid", "started"}`: a lifelong loop runs on this store ([`Key::loop_claim`]) | create-only, by the loop, before its first upload; of two loops at once only its writer goes on |
 //!
 //! | `index/<NNNNNN>.json` | the bookkeeping up to generation N, N a multiple of [`INDEX_EVERY`] ([`IndexRecord`]): the journal position it accounts for, the counts of privates and fused ones, the privates not fused up to it, which privates each of its last 10 generations fused, the generations counted and found damaged, the refusal records with their listed size and time | create-only, by the evolver of generation N or the next evolution; a damaged one is written again |
-//! | `index/latest.json` | hint `{"format":"lfrl-index-hint","generation":N,"journal":Q}` naming the newest index and its journal position | overwritten (the one object that is): only a hint, checked against the listing of `index/` (and, by uploaders, of `journal/`) |
+//! | `index/latest.json` | hint `{"format":"lfrl-index-hint","generation":N,"journal":Q}` naming the newest index and its journal position | overwritten (with a signature and a forced enrollment, the only objects that are): only a hint, checked against the listing of `index/` (and, by uploaders, of `journal/`) |
+//! | `robots/<NAME>.json` | a robot the store enrolls ([`EnrolledRobot`]): `{"format":"lfrl-robot", "robot", "public_key", "enrolled"}`; a store with any fuses only privates signed by its robots ([`Enrollments`]) | create-only, by [`Store::enroll`] (the administrator); replaced only when forced |
+//! | `signatures/<sha256>.json` | robot `robot`'s signature of the exact bytes of `privates/<sha256>.st` ([`SignatureRecord`]): `{"format":"lfrl-signature", "robot", "public_key", "file_sha256", "signature"}` | by a signed upload ([`Store::upload_private_signed`]), before the private; overwritten by a signed upload of the same bytes |
 //! | `journal/<NNNNNNNNNNNN>.json` | the upload journal ([`JournalEntry`]): `{"format":"lfrl-journal", "sequence", "key", "sha256", "size", "uploaded"}`, one per private new to the store, numbered in upload order without gaps (12 digits) | create-only, by the upload, right after the private; a number taken is [`PutOutcome::AlreadyExists`] and the next is tried |
 //!
 //! "Latest" is the highest generation present; there is no mutable pointer. A private is fused
@@ -111,6 +118,7 @@
 
 #![warn(missing_docs)]
 
+pub use crate::admission::{ADMIT_EPISODES, AdmissionConfig, AdmissionResult, admit};
 pub use crate::books::{
     Books, GenerationPage, INDEX_EVERY, INDEX_FORMAT, INDEX_HINT_FORMAT, IndexRecord, IndexedRefusal, KnownPrivate,
 };
@@ -123,8 +131,13 @@ pub use crate::layout::{
     is_layout_key, is_results_key, is_sha256, parse_evaluation_key, parse_index_key, parse_journal_key,
     parse_lineage_key, parse_private_key, parse_refused_key, parse_shared_key,
 };
+pub use crate::layout::{check_enrolled_name, parse_enrollment_key, parse_signature_key};
 pub use crate::lineage::{LINEAGE_FORMAT, LineageRecord};
 pub use crate::models::{Damaged, Refusal, UploadOutcome, is_shared};
+pub use crate::signing::{
+    ENROLLMENT_FORMAT, EnrollOutcome, EnrolledRobot, Enrollments, MAX_KEY_FILE_BYTES, PublicKey, RobotKey,
+    SIGNATURE_FORMAT, SIGNED_PREFIX, SignatureRecord, sign_private, verify,
+};
 pub use crate::state::{GenerationInfo, PrivateInfo, StoreState};
 pub use crate::store::{
     CONNECT_TIMEOUT, MAX_RETRIES, OPERATION_TIMEOUT, ObjectInfo, OpenOptions, PutOutcome, REQUEST_TIMEOUT, Requests,
@@ -133,9 +146,10 @@ pub use crate::store::{
 pub use crate::transfer::{
     Fetched, Generation, MAX_ROBOT_CHARS, PrivateUpload, TransferError, UploadPlan, UploadRecord, Wording,
     check_lasting, download_generation, download_generation_hinted, parse_generation, parse_robot, plan_upload,
-    set_robot,
+    plan_upload_signed, set_robot,
 };
 
+mod admission;
 mod books;
 mod error;
 mod evaluations;
@@ -144,6 +158,7 @@ mod journal;
 mod layout;
 mod lineage;
 mod models;
+mod signing;
 mod state;
 mod store;
 mod transfer;

@@ -34,6 +34,10 @@ pub struct UploadOutcome {
     /// When the store kept its own copy (`new` is `false`): the robot that copy records, which
     /// is the one its lineage keeps (the key names the tensors only).
     pub stored_robot: Option<String>,
+    /// The robot whose signature of these bytes the store holds, for a signed upload
+    /// ([`Store::upload_private_signed`]); `None` unsigned, or when the store keeps another
+    /// copy of these tensors, whose signature was left as it was.
+    pub signed_by: Option<String>,
 }
 
 /// An object of the store that could not be read as what its key names, listed instead of
@@ -113,6 +117,24 @@ pub(crate) fn damage_reason(error: &Error) -> Option<String> {
     }
 }
 
+/// The model in the bytes of an upload: refused ([`Error::Refused`]) over
+/// [`MAX_MODEL_FILE_BYTES`] or when they are not a valid model file.
+pub(crate) fn model_to_upload(bytes: &[u8]) -> Result<ModelFile> {
+    if bytes.len() as u64 > MAX_MODEL_FILE_BYTES {
+        return Err(Error::Refused(format!(
+            "{} bytes is more than the {MAX_MODEL_FILE_BYTES} a model file may have",
+            bytes.len()
+        )));
+    }
+    ModelFile::from_bytes(bytes)
+        .map_err(|error| Error::Refused(format!("not a valid model file: {}", model_reason(error))))
+}
+
+/// The bytes a model in memory is uploaded as.
+pub(crate) fn model_bytes(model: &ModelFile) -> Result<Vec<u8>> {
+    model.to_bytes().map_err(|error| Error::Refused(format!("not a valid model: {}", model_reason(error))))
+}
+
 /// The reason of a model-file error, without the "(in memory)" file name.
 fn model_reason(error: lfrl_rl::Error) -> String {
     match error {
@@ -132,27 +154,20 @@ impl Store {
     /// uploading a model whose tensors are there already writes nothing and gives `new: false`,
     /// once the stored copy is checked (it loads and its tensors have the hash of its key); a
     /// damaged copy is replaced (`repaired`). The evolver's refusal of a damaged copy, or of a
-    /// copy this upload wrote, is lifted (`lifted`).
+    /// copy this upload wrote, is lifted (`lifted`). A store that enrolls robots refuses it:
+    /// it takes only signed uploads ([`Store::upload_private_signed`]).
     pub fn upload_private(&self, bytes: &[u8]) -> Result<UploadOutcome> {
-        if bytes.len() as u64 > MAX_MODEL_FILE_BYTES {
-            return Err(Error::Refused(format!(
-                "{} bytes is more than the {MAX_MODEL_FILE_BYTES} a model file may have",
-                bytes.len()
-            )));
-        }
-        let model = ModelFile::from_bytes(bytes)
-            .map_err(|error| Error::Refused(format!("not a valid model file: {}", model_reason(error))))?;
-        self.upload_checked(&model, bytes)
+        self.upload_signed(&model_to_upload(bytes)?, bytes, None)
     }
 
     /// [`Store::upload_private`] of a model in memory (stored as [`ModelFile::to_bytes`] writes it).
     pub fn upload_private_model(&self, model: &ModelFile) -> Result<UploadOutcome> {
-        let bytes =
-            model.to_bytes().map_err(|error| Error::Refused(format!("not a valid model: {}", model_reason(error))))?;
-        self.upload_checked(model, &bytes)
+        self.upload_signed(model, &model_bytes(model)?, None)
     }
 
-    fn upload_checked(&self, model: &ModelFile, bytes: &[u8]) -> Result<UploadOutcome> {
+    /// The upload of a model checked by [`Store::upload_signed`] (its signature, if any,
+    /// written): the marker, the private, its journal entry.
+    pub(crate) fn upload_checked(&self, model: &ModelFile, bytes: &[u8]) -> Result<UploadOutcome> {
         self.check_private(model)?;
         let spec = StoreSpec::of(model);
         // The first writer of an empty store fixes its spec; another writer's marker, written
@@ -170,6 +185,7 @@ impl Store {
             repaired: None,
             lifted: false,
             stored_robot: None,
+            signed_by: None,
         };
         if outcome.new {
             // A private new to the store enters the journal, where evolutions find it.
@@ -199,7 +215,7 @@ impl Store {
     /// Remove the refusal of the private `sha256` when it no longer holds: it was of a damaged
     /// copy, its record is itself damaged, or `written` (this upload wrote the copy the store
     /// now holds, so the refused object is gone). `true` when a refusal was lifted.
-    fn lift_refusal(&self, sha256: &str, written: bool) -> Result<bool> {
+    pub(crate) fn lift_refusal(&self, sha256: &str, written: bool) -> Result<bool> {
         let key = Key::refused(sha256)?;
         let lift = match self.get_refusal(sha256) {
             Ok(refusal) => written || refusal.damaged,

@@ -16,7 +16,7 @@ use std::path::Path;
 use lfrl_rl::{MAX_MODEL_FILE_BYTES, ModelFile, PrivateOrigin, Provenance};
 use serde::Serialize;
 
-use crate::{Error, Key, Store, UploadOutcome};
+use crate::{Enrollments, Error, Key, RobotKey, Store, UploadOutcome};
 
 /// How a caller names its parameters in messages.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -29,15 +29,27 @@ pub struct Wording {
     pub latest: &'static str,
     /// When a `memory://` store is gone, e.g. `this command exits`.
     pub lifetime: &'static str,
+    /// How to sign an upload, e.g. `--key`.
+    pub key: &'static str,
 }
 
 impl Wording {
     /// The `lfrl` command line's flags.
-    pub const CLI: Wording =
-        Wording { store: "--store", robot: "--robot", latest: "--generation latest", lifetime: "this command exits" };
+    pub const CLI: Wording = Wording {
+        store: "--store",
+        robot: "--robot",
+        latest: "--generation latest",
+        lifetime: "this command exits",
+        key: "--key",
+    };
     /// Python's keywords (`lfrl.upload`, `lfrl.download`).
-    pub const PYTHON: Wording =
-        Wording { store: "store", robot: "robot", latest: "generation=None", lifetime: "this call returns" };
+    pub const PYTHON: Wording = Wording {
+        store: "store",
+        robot: "robot",
+        latest: "generation=None",
+        lifetime: "this call returns",
+        key: "a robot's key (`lfrl upload --key`; lfrl.upload does not sign)",
+    };
 }
 
 /// Why an upload or a download did not happen. Messages are one line and name the file or the
@@ -286,12 +298,27 @@ pub struct UploadPlan {
     /// The store, opened; `None` for a local folder that does not exist yet.
     store: Option<Store>,
     uploads: Vec<PrivateUpload>,
+    /// The key that signs every upload, if any.
+    key: Option<RobotKey>,
 }
 
 /// Check `uploads` against each other (one observation and action spec) and against the store
 /// at `url` ([`Store::check_private`]), writing nothing. A local folder that does not exist
 /// yet is an empty store, made by [`UploadPlan::run`].
 pub fn plan_upload(url: &str, uploads: Vec<PrivateUpload>, wording: Wording) -> Result<UploadPlan, TransferError> {
+    plan_upload_signed(url, uploads, None, wording)
+}
+
+/// [`plan_upload`] of uploads signed with `key` (`None`: unsigned), each for the robot its
+/// model records (`--robot`'s, when given to [`PrivateUpload::read`]). Also refused before
+/// anything is written ([`Enrollments::signer_problem`]): an unsigned upload into a store that
+/// enrolls robots, a signed one that names no robot, a key that is not its robot's enrolled key.
+pub fn plan_upload_signed(
+    url: &str,
+    uploads: Vec<PrivateUpload>,
+    key: Option<RobotKey>,
+    wording: Wording,
+) -> Result<UploadPlan, TransferError> {
     if let Some((first, rest)) = uploads.split_first() {
         for other in rest {
             if let Err(error) = other.model.check_compatible(&first.model.meta.obs, &first.model.meta.actions) {
@@ -315,7 +342,18 @@ pub fn plan_upload(url: &str, uploads: Vec<PrivateUpload>, wording: Wording) -> 
         Err(Error::NoStore { .. }) => None,
         Err(error) => return Err(error.into()),
     };
-    Ok(UploadPlan { url: url.to_string(), store, uploads })
+    let enrollments = match &store {
+        Some(store) => store.enrollments()?,
+        None => Enrollments::default(),
+    };
+    let public_key = key.as_ref().map(RobotKey::public_key);
+    for upload in &uploads {
+        let robot = crate::signing::recorded_robot(&upload.model);
+        if let Some(reason) = enrollments.signer_problem(public_key.as_ref(), robot.as_deref(), wording) {
+            return Err(TransferError::Refused { file: upload.file.display().to_string(), reason });
+        }
+    }
+    Ok(UploadPlan { url: url.to_string(), store, uploads, key })
 }
 
 impl UploadPlan {
@@ -334,7 +372,9 @@ impl UploadPlan {
         };
         let mut records = Vec::new();
         for upload in &self.uploads {
-            let outcome = store.upload_private(&upload.bytes).map_err(|error| refused(&upload.file, error))?;
+            let outcome = store
+                .upload_private_signed(&upload.bytes, self.key.as_ref())
+                .map_err(|error| refused(&upload.file, error))?;
             let record = UploadRecord::new(&upload.file, &upload.model, outcome);
             each(&record);
             records.push(record);
@@ -371,6 +411,9 @@ pub struct UploadRecord {
     pub repaired: Option<String>,
     /// Whether the evolver's refusal of the private was lifted.
     pub lifted: bool,
+    /// The robot whose signature of the stored bytes this upload wrote or found (`--key`),
+    /// if any.
+    pub signed_by: Option<String>,
 }
 
 impl UploadRecord {
@@ -387,6 +430,7 @@ impl UploadRecord {
             robot,
             repaired: outcome.repaired,
             lifted: outcome.lifted,
+            signed_by: outcome.signed_by,
         }
     }
 
@@ -407,6 +451,9 @@ impl UploadRecord {
                 words.push("the stored copy records no robot".to_string());
             }
             (None, _) => {}
+        }
+        if let Some(robot) = &self.signed_by {
+            words.push(format!("signed by robot {robot}"));
         }
         if let Some(asked) = &self.robot_not_recorded {
             words.push(format!("robot {asked} not recorded: the store keeps the first copy"));

@@ -36,8 +36,9 @@
 
 use std::path::{Path, PathBuf};
 
-use lfrl_cloud::{EvolveConfig, Key, Published, Store, StoreState, evolve};
+use lfrl_cloud::{AdmissionResult, EvolveConfig, Key, Published, Store, StoreState, evolve};
 use lfrl_fusion::{FusionConfig, FusionObserver};
+use lfrl_rl::ModelFile;
 use lfrl_sim::ArenaSpec;
 
 use crate::approach::Approach;
@@ -92,6 +93,27 @@ pub struct Chain {
     pub store: Store,
     /// `generations[k]`: the (k+1)G model.
     pub generations: Vec<Generation>,
+    /// Per generation (`admission[k]` for the (k+1)G), how the evolver's admission by
+    /// simulation judged each private it drove, refused ones included.
+    pub admission: Vec<Vec<AdmissionResult>>,
+    /// The privates an [`Intruder`] uploaded, by round, as `privates/<sha256>.st` names.
+    pub intruders: Vec<Vec<String>>,
+}
+
+/// An attacker of a lifelong loop, for robustness experiments ([`run_with_intruder`]): in every
+/// round it uploads privates of its own into each seed's store beside the honest ones.
+pub trait Intruder: Sync {
+    /// The privates to upload in round `round` (0 for the first arena) into seed `seed`'s
+    /// store, made from that seed's honest privates of the round (trained in `arena`) and the
+    /// generation they started from (`None` in the first round).
+    fn privates(
+        &self,
+        round: usize,
+        seed: u64,
+        arena: &ArenaSpec,
+        honest: &[&ModelFile],
+        start: Option<&ModelFile>,
+    ) -> Result<Vec<ModelFile>>;
 }
 
 /// Everything a lifelong experiment computes.
@@ -198,6 +220,12 @@ pub fn seed_store_url(base: &str, seed: u64) -> String {
 /// LFRL robot(s) train env1 from scratch, uploaded and evolved into 1G; env k from the
 /// downloaded (k-1)G, evolved onto it into kG.
 pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
+    run_with_intruder(plan, None, observer)
+}
+
+/// [`run`], with `intruder`'s privates uploaded beside the honest ones in every round. The
+/// evolver may refuse or fuse them; an honest private refused is an error, as in [`run`].
+pub fn run_with_intruder(plan: &Plan, intruder: Option<&dyn Intruder>, observer: &dyn Observer) -> Result<Lifelong> {
     let Plan { envs, seeds, robots, settings, store, models_dir } = plan;
     if envs.is_empty() {
         return Err(Error::Experiment("a lifelong experiment needs at least one arena".to_string()));
@@ -209,7 +237,13 @@ pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
         .map_err(|e| Error::Experiment(format!("cannot create folder {}: {e}", models_dir.display())))?;
     let mut chains = Vec::with_capacity(seeds.len());
     for &seed in seeds {
-        chains.push(Chain { seed, store: empty_store(&seed_store_url(store, seed))?, generations: Vec::new() });
+        chains.push(Chain {
+            seed,
+            store: empty_store(&seed_store_url(store, seed))?,
+            generations: Vec::new(),
+            admission: Vec::new(),
+            intruders: Vec::new(),
+        });
     }
     let mut generic = Vec::new();
     let mut lfrl = Vec::new();
@@ -242,32 +276,30 @@ pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
         for g in &generic_here {
             save(&g.outcome.model, &models_dir.join(format!("generic-{}-s{}.st", g.arena, g.seed)))?;
         }
-        // Robots whose models are bit-identical (runs shorter than learning_starts upload the
-        // shared model's parameters unchanged) are one private in the store.
-        let mut distinct = Vec::new();
-        for chain in &chains {
-            let mut keys = std::collections::BTreeSet::new();
-            for r in lfrl_here.iter().filter(|r| r.seed == chain.seed) {
-                save(&r.outcome.model, &models_dir.join(format!("private-{}-s{}-r{}.st", r.arena, r.seed, r.robot)))?;
-                keys.insert(chain.store.upload_private_model(&r.outcome.model)?.sha256);
-            }
-            distinct.push(keys.len());
-        }
+        let distinct = upload_round(&mut chains, &lfrl_here, intruder, k, arena, models_dir)?;
 
         // Evolve: every seed's store fuses its privates onto its latest generation.
         let generation = k as u32 + 1;
         observer.on_evolve(generation, chains.len());
-        let published = evolve_side_by_side(&chains, &settings.fusion, settings.threads, observer)?;
-        for ((chain, (published, stopped_at_epoch)), expected) in chains.iter_mut().zip(published).zip(distinct) {
-            if published.generation != generation || published.fused.len() != expected {
+        let published = evolve_side_by_side(&chains, settings, observer)?;
+        for ((chain, (published, stopped_at_epoch, admission)), expected) in
+            chains.iter_mut().zip(published).zip(distinct)
+        {
+            let intruders = chain.intruders.last().map_or(&[][..], Vec::as_slice);
+            let honest_fused = published.fused.iter().filter(|sha| expected.contains(*sha)).count();
+            let others = published.fused.iter().filter(|sha| !expected.contains(*sha));
+            let unknown = others.filter(|sha| !intruders.iter().any(|name| name.contains(sha.as_str()))).count();
+            if published.generation != generation || honest_fused != expected.len() || unknown > 0 {
                 return Err(Error::Experiment(format!(
                     "store {} published generation {} of {} privates, expected generation {generation} of \
-                     {expected}: did another writer use the store?",
+                     {}: did another writer use the store?",
                     chain.store.url(),
                     published.generation,
-                    published.fused.len()
+                    published.fused.len(),
+                    expected.len()
                 )));
             }
+            chain.admission.push(admission);
             let saved = models_dir.join(format!("shared-{generation}G-s{}.st", chain.seed));
             save(&published.model, &saved)?;
             observer.on_published(chain.seed, &published, &saved);
@@ -280,6 +312,41 @@ pub fn run(plan: &Plan, observer: &dyn Observer) -> Result<Lifelong> {
         stopped = Some(Stopped { rounds: envs.len(), dropped: None });
     }
     Ok(Lifelong { generic, lfrl, chains, stopped })
+}
+
+/// Upload round `k`'s privates into every chain's store (a copy of each saved in `models_dir`),
+/// and `intruder`'s beside them (recorded in [`Chain::intruders`]); per chain, the hashes of its
+/// honest privates. Robots whose models are bit-identical (runs shorter than learning_starts
+/// upload the shared model's parameters unchanged) are one private in the store.
+fn upload_round(
+    chains: &mut [Chain],
+    lfrl_here: &[RunResult],
+    intruder: Option<&dyn Intruder>,
+    k: usize,
+    arena: &ArenaSpec,
+    models_dir: &Path,
+) -> Result<Vec<std::collections::BTreeSet<String>>> {
+    let mut distinct = Vec::new();
+    for chain in chains.iter_mut() {
+        let mut keys = std::collections::BTreeSet::new();
+        let mut honest = Vec::new();
+        for r in lfrl_here.iter().filter(|r| r.seed == chain.seed) {
+            save(&r.outcome.model, &models_dir.join(format!("private-{}-s{}-r{}.st", r.arena, r.seed, r.robot)))?;
+            keys.insert(chain.store.upload_private_model(&r.outcome.model)?.sha256);
+            honest.push(&r.outcome.model);
+        }
+        let mut intruders = Vec::new();
+        if let Some(intruder) = intruder {
+            let start = chain.generations.last().map(|g| &g.published.model);
+            for model in intruder.privates(k, chain.seed, arena, &honest, start)? {
+                let sha = chain.store.upload_private_model(&model)?.sha256;
+                intruders.push(Key::private(&sha)?.to_string());
+            }
+        }
+        chain.intruders.push(intruders);
+        distinct.push(keys);
+    }
+    Ok(distinct)
 }
 
 /// The runs of a round in `arena`: every seed's generic run from scratch, then every chain's
@@ -406,16 +473,16 @@ impl FusionObserver for Epochs<'_> {
     }
 }
 
+/// What one chain's evolution gave: the generation, the epoch a stop request ended its
+/// distillation after, and admission's judgements.
+type Evolved = (Published, Option<usize>, Vec<AdmissionResult>);
+
 /// Evolve every chain's store once, side by side on `threads` cores (shared out among them;
 /// the result does not depend on it). A chain's fusion seed is its seed plus `fusion.seed`.
 /// With each generation, the epoch after which a stop request ended its distillation.
-fn evolve_side_by_side(
-    chains: &[Chain],
-    fusion: &FusionConfig,
-    threads: usize,
-    observer: &dyn Observer,
-) -> Result<Vec<(Published, Option<usize>)>> {
+fn evolve_side_by_side(chains: &[Chain], settings: &Settings, observer: &dyn Observer) -> Result<Vec<Evolved>> {
     use rayon::prelude::*;
+    let (fusion, threads) = (&settings.fusion, settings.threads);
     let side_by_side = threads.max(1).min(chains.len().max(1));
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(side_by_side)
@@ -430,12 +497,23 @@ fn evolve_side_by_side(
                     min_privates: 1,
                     fusion: FusionConfig { seed: chain.seed.wrapping_add(fusion.seed), ..fusion.clone() },
                     threads: threads_per_store,
+                    admission: settings.admission.clone(),
                 };
                 let mut epochs = Epochs { observer, seed: chain.seed, epoch: 0, stopped_at: None };
                 let evolution = evolve(&chain.store, &config, &mut epochs)?;
-                if let Some(refused) = evolution.refused.first() {
+                // An intruder's private may be refused; an honest one may not.
+                let intruders = chain.intruders.last().map_or(&[][..], Vec::as_slice);
+                let honest_refused =
+                    evolution.refused.iter().find(|r| !intruders.iter().any(|name| name.contains(&r.sha256)));
+                if let Some(refused) = honest_refused {
+                    let hint = if refused.reason.starts_with("admission:") {
+                        " (a run too short to learn its arena fails admission: train longer, or give \
+                         --admit-episodes 0 to fuse every private untested)"
+                    } else {
+                        ""
+                    };
                     return Err(Error::Experiment(format!(
-                        "store {} refused the private {}: {}",
+                        "store {} refused the private {}: {}{hint}",
                         chain.store.url(),
                         Key::private(&refused.sha256)?,
                         refused.reason
@@ -444,7 +522,7 @@ fn evolve_side_by_side(
                 let published = evolution.published.ok_or_else(|| {
                     Error::Experiment(format!("store {} had no private to evolve", chain.store.url()))
                 })?;
-                Ok((published, epochs.stopped_at))
+                Ok((published, epochs.stopped_at, evolution.admission))
             })
             .collect()
     })
@@ -453,6 +531,8 @@ fn evolve_side_by_side(
 #[cfg(test)]
 mod tests {
     use lfrl_rl::TrainObserver;
+
+    use lfrl_cloud::AdmissionConfig;
 
     use super::*;
     use crate::Silent;
@@ -472,7 +552,11 @@ mod tests {
             envs: ["env1", "env2"].iter().map(|n| ArenaSpec::builtin(n).unwrap()).collect(),
             seeds: vec![1],
             robots: 1,
-            settings: Settings::new(300, FusionConfig { samples: 200, ..FusionConfig::default() }, Some(1)),
+            // Runs this short do not pass admission: the loop is tested without it.
+            settings: Settings {
+                admission: AdmissionConfig::off(),
+                ..Settings::new(300, FusionConfig { samples: 200, ..FusionConfig::default() }, Some(1))
+            },
             store: store.to_string(),
             models_dir: models.to_path_buf(),
         }
@@ -690,5 +774,52 @@ mod tests {
         let pairs: Vec<(u32, &str, &str)> =
             cautious.iter().map(|r| (r.generation, r.arena.as_str(), r.input.as_str())).collect();
         assert_eq!(pairs, [(1, "env1", "private-env1-r0"), (2, "env1", "1G"), (2, "env2", "private-env2-r0")]);
+    }
+
+    /// An intruder claiming an arena the evolver cannot build: refused in every round, the
+    /// honest private fused, the loop goes on.
+    #[test]
+    fn an_intruder_the_evolver_refuses_leaves_the_honest_chain_as_it_was() {
+        struct Nowhere;
+        impl Intruder for Nowhere {
+            fn privates(
+                &self,
+                round: usize,
+                _seed: u64,
+                _arena: &ArenaSpec,
+                honest: &[&ModelFile],
+                _start: Option<&ModelFile>,
+            ) -> Result<Vec<ModelFile>> {
+                let mut model = honest[0].clone();
+                model.meta.arena = format!("nowhere-{round}");
+                model.params.biases_mut(model.params.n_layers() - 1)[0] += 1.0;
+                Ok(vec![model])
+            }
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let admission = AdmissionConfig {
+            min_success: 0.0,
+            max_collision: 1.0,
+            tolerance: 1.0,
+            episodes: 2,
+            ..AdmissionConfig::default()
+        };
+        let base = plan("memory://", &dir.path().join("honest"));
+        let plan = Plan { settings: Settings { admission, ..base.settings.clone() }, ..base };
+        let honest = run(&Plan { models_dir: dir.path().join("h"), ..plan.clone() }, &Silent).unwrap();
+        let attacked =
+            run_with_intruder(&Plan { models_dir: dir.path().join("a"), ..plan }, Some(&Nowhere), &Silent).unwrap();
+        let chain = &attacked.chains[0];
+        assert_eq!(chain.intruders.iter().map(Vec::len).collect::<Vec<_>>(), [1, 1]);
+        for (k, generation) in chain.generations.iter().enumerate() {
+            let intruder = &chain.admission[k].iter().find(|r| r.name == chain.intruders[k][0]).unwrap();
+            let reason = intruder.refusal.as_deref().unwrap();
+            assert!(reason.contains(&format!("`nowhere-{k}` is not one the cloud can build")), "{reason}");
+            assert!(
+                chain.admission[k].iter().any(|r| r.name != intruder.name && r.refusal.is_none()),
+                "honest admitted"
+            );
+            assert_eq!(generation.published.sha256, honest.chains[0].generations[k].published.sha256);
+        }
     }
 }

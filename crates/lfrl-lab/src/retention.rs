@@ -157,7 +157,12 @@ fn targets<'a>(plan: &'a Plan, result: &'a Lifelong, arenas: &'a [ArenaSpec]) ->
                 });
             }
             let mut privates = Vec::with_capacity(generation.published.fused.len());
+            // An intruder's privates ([`crate::lifelong::Intruder`]) are no run's: not evaluated.
+            let intruders = chain.intruders.get(number as usize - 1).map_or(&[][..], Vec::as_slice);
             for sha in &generation.published.fused {
+                if intruders.iter().any(|name| name.contains(sha.as_str())) {
+                    continue;
+                }
                 let Some(run) = result
                     .lfrl
                     .iter()

@@ -1,6 +1,7 @@
 //! Training runs of an experiment: the settings every run shares, a run, and what a finished
 //! run measured ([`run_batch`](crate::run_batch) trains them).
 
+use lfrl_cloud::AdmissionConfig;
 use lfrl_fusion::FusionConfig;
 use lfrl_rl::{DqnConfig, ModelFile, Start, TrainOutcome, TrainRequest};
 use lfrl_sim::{ArenaSpec, DT, SimConfig};
@@ -25,6 +26,8 @@ pub struct Settings {
     pub fusion: FusionConfig,
     /// Worker threads (at least 1); results do not depend on it.
     pub threads: usize,
+    /// The evolvers' admission by simulation ([`AdmissionConfig`]; the default's).
+    pub admission: AdmissionConfig,
 }
 
 impl Settings {
@@ -50,6 +53,7 @@ impl Settings {
             sim: SimConfig::default(),
             fusion,
             threads: threads.unwrap_or(cores).max(1),
+            admission: AdmissionConfig::default(),
         }
     }
 

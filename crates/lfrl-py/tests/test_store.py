@@ -47,7 +47,8 @@ def test_upload_evolve_download_matches_the_cli(lfrl_bin, privates, tmp_path):
 
     with pytest.raises(lfrl.StoreError, match="has no shared model yet; `lfrl cloud evolve --store"):
         lfrl.download(store, out=tmp_path / "none.st")
-    run(lfrl_bin, "cloud", "evolve", "--store", store, "--recipe", "paper", "--samples", 2000, "--epochs", 5)
+    run(lfrl_bin, "cloud", "evolve", "--store", store, "--recipe", "paper", "--samples", 2000, "--epochs", 5,
+        "--admit-episodes", 0)
 
     got = lfrl.download(store, out=tmp_path / "py.st")
     assert got["generation"] == 1 and got["key"] == "shared/000001.st"
@@ -76,7 +77,8 @@ def test_upload_evolve_download_matches_the_cli(lfrl_bin, privates, tmp_path):
 def test_download_without_out_writes_the_generation_in_the_current_folder(lfrl_bin, privates, tmp_path, monkeypatch):
     store = tmp_path / "store"
     lfrl.upload([privates / "a.st", privates / "b.st"], store)
-    run(lfrl_bin, "cloud", "evolve", "--store", store, "--recipe", "paper", "--samples", 2000, "--epochs", 5)
+    run(lfrl_bin, "cloud", "evolve", "--store", store, "--recipe", "paper", "--samples", 2000, "--epochs", 5,
+        "--admit-episodes", 0)
     monkeypatch.chdir(tmp_path)
     got = lfrl.download(store)
     assert got["out"].name == "1G.st" and (tmp_path / "1G.st").read_bytes() == (store / "shared/000001.st").read_bytes()
@@ -190,7 +192,8 @@ def test_an_s3_store_goes_through_the_same_code(lfrl_bin, privates, moto_s3, tmp
     assert [u["new"] for u in uploads] == [True, True] and uploads[0]["store"] == moto_s3
     cli = json.loads(run(lfrl_bin, "upload", privates / "a.st", "--store", moto_s3, "--json"))
     assert cli["uploads"][0]["key"] == uploads[0]["key"] and not cli["uploads"][0]["new"]
-    run(lfrl_bin, "cloud", "evolve", "--store", moto_s3, "--recipe", "paper", "--samples", 2000, "--epochs", 5)
+    run(lfrl_bin, "cloud", "evolve", "--store", moto_s3, "--recipe", "paper", "--samples", 2000, "--epochs", 5,
+        "--admit-episodes", 0)
     got = lfrl.download(moto_s3, out=tmp_path / "py.st")
     run(lfrl_bin, "download", "--store", moto_s3, "--out", tmp_path / "cli.st")
     assert got["generation"] == 1 and (tmp_path / "py.st").read_bytes() == (tmp_path / "cli.st").read_bytes()

@@ -38,7 +38,7 @@ pub use crate::dqn::{
     Backend, Checkpoint, DEFAULT_KEEP_STATES, DqnConfig, EpisodeReport, EpsilonSchedule, GoalCurriculum, MAX_BATCH,
     MAX_HISTORY, MAX_KEEP_STATES, MAX_REPLAY_BYTES, MAX_SANE_Q, MetricsReport, NoObserver, REQUIREMENT_STREAK,
     STATES_STREAM, Start, TdLoss, TdStats, TrainObserver, TrainOutcome, TrainRequest, linear_schedule, train,
-    train_parallel,
+    train_parallel, train_with_inverted_rewards,
 };
 pub use crate::error::{Error, Result, human_bytes};
 pub use crate::eval::{

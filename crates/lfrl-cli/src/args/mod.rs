@@ -5,11 +5,13 @@
 //! - `training.rs`: [`TrainingFlags`] (`train`, `transfer`; `--resume` refuses the group) and
 //!   [`JobFlags`].
 //! - `sim.rs`: [`SimFlags`] (`train`, `eval`, `rollout`).
+//! - `admission.rs`: [`AdmitFlags`] (`cloud evolve|run`, `lifelong`, `reproduce`).
 //! - `fusion.rs`: [`FusionFlags`] (`fuse`, `cloud evolve|run`, `lifelong`, `reproduce`).
 //! - `output.rs`: [`Json`], [`Quiet`], [`ModelOut`], [`McapOut`].
 //! - `recipe.rs`: [`RecipeFlag`] (in [`TrainingFlags`] and [`FusionFlags`]).
 //! - `names.rs`: [`Flags`].
 
+mod admission;
 mod fusion;
 mod names;
 mod output;
@@ -17,6 +19,7 @@ mod recipe;
 mod sim;
 mod training;
 
+pub use admission::AdmitFlags;
 pub use fusion::{FusionFlags, FusionSeed};
 pub use names::Flags;
 pub use output::{Json, McapOut, ModelOut, Quiet};

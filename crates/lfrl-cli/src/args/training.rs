@@ -67,6 +67,11 @@ pub struct TrainingFlags {
     /// Record this robot in the trained models' lineage.
     #[arg(long, value_name = "NAME", value_parser = crate::store_input::RobotName)]
     pub robot: Option<String>,
+    /// Sign --upload's uploads with this robot's secret key (the NAME.key of `lfrl robot
+    /// keygen`), for the robot --robot names; checked against the store before step 0 (a store
+    /// that enrolls robots takes only uploads signed by the robot's enrolled key).
+    #[arg(long, value_name = "FILE", requires = "upload")]
+    pub key: Option<PathBuf>,
     /// n-step TD targets: N rewards, then a bootstrap with gamma^N (`[dqn] n_step`) [default:
     /// the config's n_step, else the recipe's: 3 with lfrl, 1 with paper]
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=500))]

@@ -37,6 +37,10 @@ enum Command {
     /// Make a store and fix its observation and action spec (store.json, create-only): the
     /// default simulator's, or a model's. Without it the first upload fixes it.
     Init(InitArgs),
+    /// Enroll a robot's public key (robots/NAME.json): a store that enrolls robots fuses only
+    /// privates signed by their keys (`upload --key`, `train --upload URL --key`); a store that
+    /// enrolls none is open and fuses every upload.
+    Enroll(enroll::EnrollArgs),
 }
 
 #[derive(clap::Args)]
@@ -60,6 +64,8 @@ struct EvolveFlags {
     fusion: FusionFlags,
     #[command(flatten)]
     seed: FusionSeed,
+    #[command(flatten)]
+    admit: crate::args::AdmitFlags,
     /// Threads for sampling and scoring (default: all cores); the result does not depend on it.
     #[arg(long, value_name = "N", value_parser = crate::args::parse_threads)]
     threads: Option<usize>,
@@ -170,6 +176,7 @@ pub fn run(args: Args) -> Result<()> {
             Ok(())
         }
         Command::Init(args) => init(&args),
+        Command::Enroll(args) => enroll::run(&args),
     }
 }
 
@@ -243,7 +250,8 @@ fn evolve_job(flags: &EvolveFlags, create: bool) -> Result<(Store, EvolveConfig,
     crate::store_input::check_lasting("--store", &flags.store)?;
     let store = if create { Store::open_or_create(&flags.store)? } else { Store::open(&flags.store)? };
     let min_privates = usize::try_from(flags.min_privates).expect("at most 100,000");
-    Ok((store, EvolveConfig { min_privates, fusion, threads: flags.threads.unwrap_or(0) }, eval))
+    let admission = flags.admit.resolve(&[])?;
+    Ok((store, EvolveConfig { min_privates, fusion, threads: flags.threads.unwrap_or(0), admission }, eval))
 }
 
 /// Evaluate the generation `evolution` published, if any and if `--eval` asks, and store the
@@ -329,6 +337,28 @@ fn run_evolve(store: &Store, config: &EvolveConfig, eval: Option<&EvalPlan>, jso
     Ok(())
 }
 
+/// How admission judged each private it drove: `{private, arena, admitted, success_rate,
+/// collision_rate, previous_success_rate, episodes, reason}`.
+fn admission_json(results: &[lfrl_cloud::AdmissionResult]) -> serde_json::Value {
+    let rows: Vec<serde_json::Value> = results
+        .iter()
+        .map(|r| {
+            serde_json::json!({
+                "private": r.name,
+                "arena": r.arena,
+                "admitted": r.refusal.is_none(),
+                "tested": r.report.is_some(),
+                "success_rate": r.report.as_ref().map(|e| e.success_rate),
+                "collision_rate": r.report.as_ref().map(|e| e.collision_rate),
+                "previous_success_rate": r.previous_success,
+                "episodes": r.report.as_ref().map(|e| e.episodes),
+                "reason": r.refusal,
+            })
+        })
+        .collect();
+    serde_json::Value::Array(rows)
+}
+
 /// One line about an evolution, as `cloud run` logs each check.
 fn evolution_line(evolution: &Evolution, min_privates: usize) -> String {
     let latest = evolution.latest.map_or("none".to_string(), |g| format!("{g}G"));
@@ -339,7 +369,7 @@ fn evolution_line(evolution: &Evolution, min_privates: usize) -> String {
             let retried =
                 if p.retried { " (the fusion of an earlier check, whose publish failed, written again)" } else { "" };
             format!(
-                "published {}G ({}){retried}: fused {} of {} pending {from}, fit r2 {:.3} agreement {:.1}%, {} refused, {:.1} s",
+                "published {}G ({}){retried}: fused {} of {} pending {from}, fit r2 {:.3} agreement {:.1}%, {} refused, {:.1} s{}",
                 p.generation,
                 p.key,
                 p.fused.len(),
@@ -347,7 +377,8 @@ fn evolution_line(evolution: &Evolution, min_privates: usize) -> String {
                 fit.r2,
                 100.0 * fit.action_agreement,
                 evolution.refused.len(),
-                evolution.seconds
+                evolution.seconds,
+                admission_note(evolution)
             )
         }
         None if evolution.lost_races > 0 => format!(
@@ -376,6 +407,15 @@ fn evolution_line(evolution: &Evolution, min_privates: usize) -> String {
     }
 }
 
+/// `(admission: 2 privates driven, 0.4 s)`, when admission drove any.
+fn admission_note(evolution: &Evolution) -> String {
+    let driven = evolution.admission.iter().filter(|r| r.report.is_some()).count();
+    if evolution.admission.is_empty() {
+        return String::new();
+    }
+    format!(" (admission: {driven} driven, {:.1} s)", evolution.admission_seconds)
+}
+
 fn evolution_json(store: &Store, evolution: &Evolution) -> serde_json::Value {
     let published = evolution.published.as_ref().map(|p| {
         serde_json::json!({
@@ -400,6 +440,8 @@ fn evolution_json(store: &Store, evolution: &Evolution) -> serde_json::Value {
         "latest": evolution.latest,
         "pending": evolution.pending,
         "refused": refused,
+        "admission": admission_json(&evolution.admission),
+        "admission_seconds": evolution.admission_seconds,
         "lost_races": evolution.lost_races,
         "lost_to": evolution.lost_to,
         "damaged": damaged_json(&evolution.damaged),
@@ -504,6 +546,8 @@ struct StatusView {
     page: GenerationPage,
     unreadable: Vec<(u32, String)>,
     limit: Option<usize>,
+    /// The robots the store enrolls (none: an open store).
+    enrollments: lfrl_cloud::Enrollments,
 }
 
 fn status(store: &Store, args: &StatusArgs) -> Result<()> {
@@ -519,7 +563,8 @@ fn status(store: &Store, args: &StatusArgs) -> Result<()> {
         }
     }
     unreadable.sort_by_key(|(g, _)| *g);
-    let view = StatusView { books, page, unreadable, limit };
+    let enrollments = store.enrollments()?;
+    let view = StatusView { books, page, unreadable, limit, enrollments };
     // A damaged evaluation record is listed, and the rest of the status still is.
     let evaluations =
         view.page.evaluations(store).map(|(evaluations, damaged)| (held(&view.page, evaluations), damaged));
@@ -546,6 +591,7 @@ fn status(store: &Store, args: &StatusArgs) -> Result<()> {
         pending.len(),
         state.refused.len()
     );
+    println!("{}", robots_line(&view.enrollments));
     if !view.page.generations.is_empty() {
         println!();
         println!(
@@ -587,6 +633,7 @@ fn status(store: &Store, args: &StatusArgs) -> Result<()> {
     if let Ok((_, evals)) = &evaluations {
         damaged.extend(evals.iter().cloned());
     }
+    damaged.extend(view.enrollments.damaged.iter().cloned());
     if !damaged.is_empty() {
         println!();
         println!("damaged (listed, not used; a good write replaces them):");
@@ -658,6 +705,23 @@ fn print_privates(state: &Books, pending: &[&lfrl_cloud::PrivateInfo]) {
             println!("  {}  {}  {}", r.key, time(r.time), r.reason);
         }
     }
+}
+
+/// `robots: open (no robot enrolled: every upload is fused)`, or `robots: 2 enrolled (tb3-a,
+/// tb3-b): only their signed privates are fused`.
+fn robots_line(enrollments: &lfrl_cloud::Enrollments) -> String {
+    if !enrollments.is_enrolled() {
+        return "robots: open (no robot enrolled: every upload is fused)".to_string();
+    }
+    let damaged = match enrollments.damaged.len() {
+        0 => String::new(),
+        n => format!(", {n} enrollment(s) damaged (listed below)"),
+    };
+    format!(
+        "robots: {} enrolled ({}){damaged}: only their signed privates are fused",
+        enrollments.robots.len(),
+        enrollments.names().join(", ")
+    )
 }
 
 fn damaged_json(damaged: &[Damaged]) -> Vec<serde_json::Value> {
@@ -734,6 +798,7 @@ fn status_json(store: &Store, view: &StatusView, evaluations: &Evaluations) -> s
     if let Ok((_, evals)) = evaluations {
         damaged.extend(evals.iter().cloned());
     }
+    damaged.extend(view.enrollments.damaged.iter().cloned());
     let (evaluations, evaluations_error) = match evaluations {
         Ok((evaluations, _)) => (serde_json::to_value(evaluations).expect("evaluations serialize"), None),
         Err(error) => (serde_json::Value::Array(Vec::new()), Some(error.to_string())),
@@ -755,6 +820,9 @@ fn status_json(store: &Store, view: &StatusView, evaluations: &Evaluations) -> s
         "evaluations": evaluations,
         "evaluations_error": evaluations_error,
         "damaged": damaged_json(&damaged),
+        "enrolled_robots": view.enrollments.names(),
         "requests": store.requests(),
     })
 }
+
+mod enroll;

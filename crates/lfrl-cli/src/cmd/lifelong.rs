@@ -92,8 +92,7 @@ fn job(args: &Args) -> Result<Option<Job>> {
     let span = (lifelong::ROBOT_SEED_STRIDE * (args.robots as u64 - 1)).max(fusion.seed);
     let seeds = experiment::seeds(args.common.seed, args.common.seeds, runs_per_seed, span)?;
     let recipe = args.fusion.recipe().recipe;
-    let settings =
-        Settings::with_recipe(recipe, args.steps, fusion, args.common.threads).with_n_step(args.common.n_step(recipe));
+    let settings = args.common.settings(recipe, args.steps, fusion, &envs)?;
     settings.dqn.validate()?;
     if args.retention_episodes > 0 {
         for &seed in &seeds {

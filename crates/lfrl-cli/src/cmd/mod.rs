@@ -12,6 +12,7 @@ pub mod inspect;
 pub mod lifelong;
 pub mod plot;
 pub mod reproduce;
+pub mod robot;
 pub mod rollout;
 pub mod train;
 pub mod transfer;

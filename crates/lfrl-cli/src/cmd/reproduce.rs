@@ -8,7 +8,7 @@ use lfrl_lab::lifelong::{self, Lifelong};
 use lfrl_lab::manifest::{ArenaInfo, Budgets, Kind, LoopPart};
 use lfrl_lab::rows::{CURVES_TESTS_CSV, CurveRow, TABLE1_CSV, Table1Row};
 use lfrl_lab::table1::{self, Table1};
-use lfrl_lab::{Approach, Partial, RunResult, Settings};
+use lfrl_lab::{Approach, Partial, RunResult};
 
 use crate::args::FusionFlags;
 use crate::experiment::{self, Common, Mode, Progress, ShardFlags, StoreOption};
@@ -134,9 +134,8 @@ fn table1_job(args: &Table1Args) -> Result<Table1Job> {
     let runs_per_seed = table1::Plan::runs_per_seed(envs.len(), tests.len());
     let seeds = experiment::seeds(c.seed, c.seeds, runs_per_seed, fusion.seed)?;
     let recipe = args.fusion.recipe().recipe;
-    let settings = Settings::with_recipe(recipe, args.steps, fusion, c.threads).with_n_step(c.n_step(recipe));
-    let test_settings = Settings::with_recipe(recipe, args.test_steps, settings.fusion.clone(), c.threads)
-        .with_n_step(c.n_step(recipe));
+    let settings = c.settings(recipe, args.steps, fusion, &envs)?;
+    let test_settings = c.settings(recipe, args.test_steps, settings.fusion.clone(), &tests)?;
     let mode = args.shards.mode(&args.store)?;
     if mode == Mode::Whole {
         args.store.check(&seeds)?;

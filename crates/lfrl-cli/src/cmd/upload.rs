@@ -8,7 +8,7 @@ use lfrl_cloud::{PrivateUpload, UploadPlan, Wording};
 use crate::args::Json;
 
 #[derive(clap::Args)]
-#[command(mut_arg("json", |arg| arg.help("Print one JSON object: store, uploads (file, key, sha256, new, robot)")))]
+#[command(mut_arg("json", |arg| arg.help("Print one JSON object: store, uploads (file, key, sha256, new, robot, signed_by)")))]
 pub struct Args {
     /// Private models to upload (from `lfrl train`). All are checked before any is written.
     #[arg(required = true, value_name = "MODEL.st")]
@@ -21,6 +21,11 @@ pub struct Args {
     /// Record this robot in the uploaded models' lineage (their keys do not change).
     #[arg(long, value_name = "NAME", value_parser = crate::store_input::RobotName)]
     robot: Option<String>,
+    /// Sign the uploads with this robot's secret key (the NAME.key of `lfrl robot keygen`), for
+    /// the robot --robot names (else the one the models record). A store that enrolls robots
+    /// takes only uploads signed by the robot's enrolled key.
+    #[arg(long, value_name = "FILE")]
+    key: Option<PathBuf>,
     #[command(flatten)]
     json: Json,
 }
@@ -44,9 +49,10 @@ pub fn run(args: Args) -> Result<()> {
 }
 
 fn plan(args: &Args) -> Result<UploadPlan> {
+    let key = args.key.as_deref().map(|file| crate::store_input::read_key("--key", file)).transpose()?;
     let mut uploads = Vec::new();
     for file in &args.models {
         uploads.push(PrivateUpload::read(file, args.robot.as_deref(), Wording::CLI)?);
     }
-    Ok(lfrl_cloud::plan_upload(&args.store, uploads, Wording::CLI)?)
+    Ok(lfrl_cloud::plan_upload_signed(&args.store, uploads, key, Wording::CLI)?)
 }

@@ -59,9 +59,26 @@ pub struct Common {
     /// round" and "The ninth round") [default: the recipe's: 3 with lfrl, 1 with paper]
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..=500))]
     pub n_step: Option<u16>,
+    #[command(flatten)]
+    pub admit: crate::args::AdmitFlags,
 }
 
 impl Common {
+    /// The settings of runs of `steps` steps with `recipe` and `fusion`: `--n-step`, and the
+    /// evolvers' admission (`--admit-*`), which can drive privates in `envs` too.
+    pub fn settings(
+        &self,
+        recipe: lfrl_lab::Recipe,
+        steps: u64,
+        fusion: lfrl_fusion::FusionConfig,
+        envs: &[lfrl_sim::ArenaSpec],
+    ) -> anyhow::Result<lfrl_lab::Settings> {
+        let mut settings =
+            lfrl_lab::Settings::with_recipe(recipe, steps, fusion, self.threads).with_n_step(self.n_step(recipe));
+        settings.admission = self.admit.resolve(envs)?;
+        Ok(settings)
+    }
+
     /// `--n-step`, or the recipe's.
     pub fn n_step(&self, recipe: lfrl_lab::Recipe) -> usize {
         self.n_step.map_or_else(|| recipe.n_step(), usize::from)

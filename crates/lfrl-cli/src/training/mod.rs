@@ -18,7 +18,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail};
-use lfrl_cloud::Store;
+use lfrl_cloud::{RobotKey, Store};
 use lfrl_rl::{Start, TrainRequest};
 
 pub use resume::Resume;
@@ -110,6 +110,8 @@ pub struct Job {
     /// `--upload`'s text, for the training states.
     upload_url: Option<String>,
     robot: Option<String>,
+    /// `--key`: the key that signs the uploads, and its file (absolute, for the training states).
+    key: Option<(PathBuf, RobotKey)>,
     /// `--mcap-every`.
     mcap_every: u64,
     /// `--live`.
@@ -127,7 +129,7 @@ impl Job {
     /// check their outputs; nothing is written but probe files.
     pub fn new(plan: Plan) -> Result<Job> {
         let Plan { config, flags, start, inputs, training, job, mcap, live, checkpoint_every } = plan;
-        let TrainingFlags { env, seed, out, run_dir, force, eval_episodes, upload, robot, .. } = training;
+        let TrainingFlags { env, seed, out, run_dir, force, eval_episodes, upload, robot, key, .. } = training;
         let (seed, force, out) = (*seed, *force, out.as_deref());
         check_config(&config, &flags, checkpoint_every)?;
         let (names, requests) = requests(env, seed, &start, &config)?;
@@ -185,10 +187,12 @@ impl Job {
             check_upload_recurrent(&config.dqn)?;
             crate::store_input::check_lasting("--upload", url)?;
         }
+        let key = read_upload_key(key.as_deref(), robot.as_deref())?;
         let upload_url = upload.clone();
         let upload = upload.as_deref().map(Store::open_or_create).transpose()?;
         if let Some(store) = &upload {
             check_upload_spec(store, &config.sim)?;
+            check_upload_signer(store, key.as_ref(), robot.as_deref())?;
         }
         let robot = robot.clone();
         let mcap_every = mcap.map_or(1, |plan| plan.every);
@@ -203,6 +207,7 @@ impl Job {
             upload,
             upload_url,
             robot,
+            key,
             mcap_every,
             live,
             checkpoint_every,
@@ -221,6 +226,7 @@ impl Job {
             eval_episodes: self.eval_episodes,
             upload: self.upload_url.clone(),
             robot: self.robot.clone(),
+            key: self.key.as_ref().map(|(file, _)| file.clone()),
             checkpoint_every: self.checkpoint_every,
             metrics: file_name(&run.metrics),
             tensorboard: events.map(|file| {
@@ -261,6 +267,30 @@ fn cores() -> usize {
 pub fn check_upload_spec(store: &Store, sim: &lfrl_sim::SimConfig) -> Result<()> {
     let spec = lfrl_cloud::StoreSpec { obs: lfrl_rl::obs_spec(sim), actions: lfrl_rl::action_spec() };
     store.check_spec(&spec).map_err(|error| match error {
+        lfrl_cloud::Error::Refused(reason) => {
+            anyhow::anyhow!("--upload {}: the trained models would be refused: {reason}", store.url())
+        }
+        other => other.into(),
+    })
+}
+
+/// `--key`, read and checked before the store is opened (or made): the key and its file,
+/// absolute. A key signs for a robot, so it needs `--robot`.
+pub fn read_upload_key(file: Option<&Path>, robot: Option<&str>) -> Result<Option<(PathBuf, RobotKey)>> {
+    let Some(file) = file else { return Ok(None) };
+    let key = crate::store_input::read_key("--key", file)?;
+    if robot.is_none() {
+        bail!("--key signs for a robot: give --robot NAME");
+    }
+    Ok(Some((std::path::absolute(file).unwrap_or_else(|_| file.to_path_buf()), key)))
+}
+
+/// Refuse an `--upload` store that would refuse the trained models' uploads, signed with `key`
+/// or not, before step 0: an unsigned upload into a store that enrolls robots, a key that is
+/// not the enrolled key of `robot`.
+pub fn check_upload_signer(store: &Store, key: Option<&(PathBuf, RobotKey)>, robot: Option<&str>) -> Result<()> {
+    let public_key = key.map(|(_, key)| key.public_key());
+    store.check_signer(public_key.as_ref(), robot, lfrl_cloud::Wording::CLI).map_err(|error| match error {
         lfrl_cloud::Error::Refused(reason) => {
             anyhow::anyhow!("--upload {}: the trained models would be refused: {reason}", store.url())
         }

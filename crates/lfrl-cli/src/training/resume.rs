@@ -68,12 +68,18 @@ impl Job {
                 .tensorboard(dir)
                 .map_err(|e| anyhow::anyhow!("--resume {}: {e}", path.display()))?
                 .map(super::EventsAt::File);
-            settings.get_or_insert((entries.eval_episodes, entries.upload, entries.robot, entries.checkpoint_every));
+            settings.get_or_insert((
+                entries.eval_episodes,
+                entries.upload,
+                entries.robot,
+                entries.key,
+                entries.checkpoint_every,
+            ));
             let metrics = dir.join(&entries.metrics);
             let request = state.request().clone();
             runs.push(JobRun { name, request, out, mcap: None, metrics, events, state: Some(state) });
         }
-        let (eval_episodes, upload, robot, every) = settings.expect("at least one state");
+        let (eval_episodes, upload, robot, key, every) = settings.expect("at least one state");
         let checkpoint_every = flags.checkpoint_every.or(every);
         super::check_checkpoint_every(checkpoint_every)?;
         let config = RunConfig { dqn: runs[0].request.dqn.clone(), sim: runs[0].request.sim.clone() };
@@ -81,10 +87,12 @@ impl Job {
         if upload.is_some() {
             super::check_upload_recurrent(&config.dqn)?;
         }
+        let key = super::read_upload_key(key.as_deref(), robot.as_deref()).context("--resume: the run's --key")?;
         let store = upload.as_deref().map(Store::open_or_create).transpose()?;
         if let Some(store) = &store {
-            // The store's spec may have been fixed since the run stopped.
+            // The store's spec, and its enrolled robots, may have changed since the run stopped.
             super::check_upload_spec(store, &config.sim)?;
+            super::check_upload_signer(store, key.as_ref(), robot.as_deref())?;
         }
         Ok(Job {
             config,
@@ -97,6 +105,7 @@ impl Job {
             upload_url: upload.clone(),
             upload: store,
             robot,
+            key,
             mcap_every: 1,
             live: flags.live,
             checkpoint_every,

@@ -151,13 +151,16 @@ impl Job {
     ) -> Vec<Option<UploadRecord>> {
         let mut uploads = Vec::new();
         for (run, outcome, _) in saved {
-            let upload = self.upload.as_ref().and_then(|store| match store.upload_private_model(&outcome.model) {
-                Ok(done) => Some(UploadRecord::new(&run.out, &outcome.model, done)),
-                Err(error) => {
-                    failures.push(anyhow::anyhow!("{} is saved, but its upload failed: {error}", run.out.display()));
-                    None
-                }
-            });
+            let key = self.key.as_ref().map(|(_, key)| key);
+            let upload =
+                self.upload.as_ref().and_then(|store| match store.upload_private_model_signed(&outcome.model, key) {
+                    Ok(done) => Some(UploadRecord::new(&run.out, &outcome.model, done)),
+                    Err(error) => {
+                        failures
+                            .push(anyhow::anyhow!("{} is saved, but its upload failed: {error}", run.out.display()));
+                        None
+                    }
+                });
             uploads.push(upload);
         }
         uploads

@@ -14,7 +14,7 @@ use crate::fixture::trained_private;
 
 fn config() -> EvolveConfig {
     let fusion = FusionConfig { samples: 1000, max_epochs: 2, patience: 0, seed: 3, ..FusionConfig::default() };
-    EvolveConfig { min_privates: 1, fusion, threads: 1 }
+    EvolveConfig { min_privates: 1, fusion, threads: 1, admission: lfrl_cloud::AdmissionConfig::off() }
 }
 
 /// Generations `from..=to` as evolve writes them, each fusing one new private (seed = its

@@ -15,7 +15,7 @@ use crate::fixture::trained_private as private;
 
 fn config(min_privates: usize) -> EvolveConfig {
     let fusion = FusionConfig { samples: 1000, max_epochs: 2, patience: 0, seed: 3, ..FusionConfig::default() };
-    EvolveConfig { min_privates, fusion, threads: 1 }
+    EvolveConfig { min_privates, fusion, threads: 1, admission: lfrl_cloud::AdmissionConfig::off() }
 }
 
 fn upload(store: &Store, seed: u64) -> String {

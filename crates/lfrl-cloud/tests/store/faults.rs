@@ -12,7 +12,7 @@ use crate::fixture::{private as plain_private, trained_private as private};
 
 fn config() -> EvolveConfig {
     let fusion = FusionConfig { samples: 1000, max_epochs: 2, patience: 0, seed: 3, ..FusionConfig::default() };
-    EvolveConfig { min_privates: 1, fusion, threads: 1 }
+    EvolveConfig { min_privates: 1, fusion, threads: 1, admission: lfrl_cloud::AdmissionConfig::off() }
 }
 
 /// Replace the object under `key` by `bytes`, as a disk or a hand would damage it.

@@ -107,6 +107,7 @@ fn a_fifo_or_a_folder_where_an_object_should_be_is_reported() {
         min_privates: 1,
         fusion: lfrl_fusion::FusionConfig { samples: 500, max_epochs: 1, patience: 0, ..Default::default() },
         threads: 1,
+        admission: lfrl_cloud::AdmissionConfig::off(),
     };
     for make in [mkfifo as fn(&std::path::Path), |p: &std::path::Path| std::fs::create_dir(p).unwrap()] {
         let backend = Backend::folder();
@@ -179,6 +180,7 @@ fn a_failed_publish_is_written_again_without_fusing_again() {
         min_privates: 1,
         fusion: lfrl_fusion::FusionConfig { samples: 500, max_epochs: 2, patience: 0, ..Default::default() },
         threads: 1,
+        admission: lfrl_cloud::AdmissionConfig::off(),
     };
     let mut evolver = lfrl_cloud::Evolver::new(store, config);
     let mut breaker = Breaker { root: root.to_path_buf(), epochs: 0, break_at_first: true };

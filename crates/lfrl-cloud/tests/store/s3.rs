@@ -211,6 +211,7 @@ fn a_publish_the_stopped_server_refused_is_written_again_without_fusing_again() 
         min_privates: 1,
         fusion: lfrl_fusion::FusionConfig { samples: 500, max_epochs: 2, patience: 0, ..Default::default() },
         threads: 1,
+        admission: lfrl_cloud::AdmissionConfig::off(),
     };
     let mut evolver = lfrl_cloud::Evolver::new(&store, config);
     let mut observer = StopAtFirstEpoch { relay: Some(&mut relay), epochs: 0 };

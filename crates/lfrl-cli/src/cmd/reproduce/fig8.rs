@@ -109,7 +109,7 @@ pub fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
     let fusion = args.fusion.config()?;
     let seeds = experiment::seeds(c.seed, c.seeds, 3, fusion.seed)?;
     let recipe = args.fusion.recipe().recipe;
-    let settings = Settings::with_recipe(recipe, args.test_steps, fusion, c.threads).with_n_step(c.n_step(recipe));
+    let settings = c.settings(recipe, args.test_steps, fusion, std::slice::from_ref(&test))?;
     let mode = args.shards.mode(&args.store)?;
     let mut warnings = Vec::new();
     // A given shared model is checked before the output folder is made.
@@ -130,12 +130,11 @@ pub fn transfer_job(args: &TransferArgs) -> Result<TransferJob> {
             }
             SharedSource::Given { model, path: shown }
         }
-        None => SharedSource::Lifelong {
-            envs: args.envs.iter().map(|n| crate::inputs::load_arena(n)).collect::<Result<Vec<_>>>()?,
-            seed: c.seed,
-            settings: Settings::with_recipe(recipe, args.steps, settings.fusion.clone(), c.threads)
-                .with_n_step(c.n_step(recipe)),
-        },
+        None => {
+            let envs = args.envs.iter().map(|n| crate::inputs::load_arena(n)).collect::<Result<Vec<_>>>()?;
+            let settings = c.settings(recipe, args.steps, settings.fusion.clone(), &envs)?;
+            SharedSource::Lifelong { envs, seed: c.seed, settings }
+        }
     };
     // The records of every shard carry the loop's arenas and settings, the test arena, the
     // given model's hash and the loop's seed.
