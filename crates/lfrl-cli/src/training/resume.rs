@@ -87,7 +87,7 @@ impl Job {
         if upload.is_some() {
             super::check_upload_recurrent(&config.dqn)?;
         }
-        let key = super::read_upload_key(key.as_deref(), robot.as_deref()).context("--resume: the run's --key")?;
+        let key = super::read_upload_key(key.as_deref(), robot.as_deref()).context("--resume")?;
         let store = upload.as_deref().map(Store::open_or_create).transpose()?;
         if let Some(store) = &store {
             // The store's spec, and its enrolled robots, may have changed since the run stopped.
