@@ -13,6 +13,7 @@
 //! ```text
 //! cargo run --release -p lfrl-lab --example attacks -- --seeds 3 --out runs/attacks
 //! cargo run --release -p lfrl-lab --example attacks -- --seeds 3 --out runs/attacks-open --no-admission
+//! cargo run --release -p lfrl-lab --example attacks -- --no-admission --method uniform --out runs/uniform
 //! ```
 //! Prints one line per seed, attack and generation, and writes `attacks.json` into `--out`.
 
@@ -94,6 +95,7 @@ struct Args {
     attacks: Vec<Attack>,
     episodes: usize,
     steps: u64,
+    method: Option<lfrl_fusion::Method>,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -104,6 +106,7 @@ fn parse_args() -> Result<Args, String> {
         attacks: vec![Attack::Constant, Attack::Negated, Attack::Inverted],
         episodes: 50,
         steps: 100_000,
+        method: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -114,6 +117,13 @@ fn parse_args() -> Result<Args, String> {
             "--episodes" => args.episodes = value()?.parse().map_err(|e| format!("--episodes: {e}"))?,
             "--steps" => args.steps = value()?.parse().map_err(|e| format!("--steps: {e}"))?,
             "--no-admission" => args.admission = false,
+            "--method" => {
+                let name = value()?;
+                args.method = Some(
+                    serde_json::from_value(serde_json::json!(name))
+                        .map_err(|e| format!("--method {name}: {e} (entropy, uniform, variance, std_dev)"))?,
+                );
+            }
             "--attack" => {
                 let name = value()?;
                 args.attacks = match name.as_str() {
@@ -134,6 +144,9 @@ fn plan(args: &Args, name: &str) -> Plan {
     let mut settings = Settings::with_recipe(Recipe::Lfrl, args.steps, Recipe::Lfrl.fusion(), None);
     if !args.admission {
         settings.admission = AdmissionConfig::off();
+    }
+    if let Some(method) = args.method {
+        settings.fusion.method = method;
     }
     let dir = args.out.join(name);
     Plan {
@@ -212,7 +225,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
     }
-    let json = serde_json::json!({"admission": args.admission, "episodes": args.episodes, "runs": records});
+    let method = honest_plan.settings.fusion.method.name();
+    let json =
+        serde_json::json!({"admission": args.admission, "method": method, "episodes": args.episodes, "runs": records});
     std::fs::write(args.out.join("attacks.json"), serde_json::to_string_pretty(&json)?)?;
     Ok(())
 }
