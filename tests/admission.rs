@@ -104,3 +104,76 @@ fn a_private_of_an_arena_the_cloud_cannot_build_is_refused_unless_given_or_trust
     let err = fails(&["cloud", "evolve", "--store", "c", "--admit-min-success", "1.5"], d);
     assert!(err.contains("must be between 0 and 1"), "{err}");
 }
+
+/// `from` saved as `to` with one output bias moved by `nudge`: another private (privates are
+/// named by their tensors' hash) that drives as `from` does.
+fn copy_as(d: &Path, from: &str, to: &str, nudge: f32) {
+    let mut model = lfrl_rl::ModelFile::load(&d.join(from)).unwrap();
+    let last = model.params.n_layers() - 1;
+    model.params.biases_mut(last)[0] += nudge;
+    model.save(&d.join(to)).unwrap();
+}
+
+#[test]
+fn the_publish_check_refuses_the_private_that_makes_a_generation_fall_and_publishes_the_rest() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&["train", "--env", "env1", "--steps", "3000", "--seed", "1", "--eval-episodes", "0", "-q", "--out", "h.st"], d);
+    let evolve = |extra: &[&str]| {
+        let mut args = vec!["cloud", "evolve", "--store", "store", "--samples", "2000", "--admit-episodes", "20"];
+        // Admission's bars lowered to nothing: the publish check alone stands against the liar.
+        args.extend(["--admit-min-success", "0", "--admit-max-collision", "1", "--admit-tolerance", "1", "--json"]);
+        args.extend(extra);
+        json(&ok(&args, d))
+    };
+    ok(&["upload", "h.st", "--store", "store"], d);
+    let first = evolve(&[]);
+    assert_eq!(first["published"]["generation"], 1, "{first}");
+    assert_eq!(first["gate"]["arenas"], serde_json::json!([]), "nothing to compare 1G with: {first}");
+    let stored: Value = json(&std::fs::read_to_string(d.join("store/evals/000001.json")).unwrap());
+    assert_eq!(stored["publish_check"], true);
+    assert_eq!(stored["results"][0]["env"], "env1");
+    let one = stored["results"][0]["success_rate"].as_f64().unwrap();
+    assert!(one >= 0.75, "1G reaches goals in env1: {stored}");
+
+    // An honest private (the same network but for a bias, another name) and a confident liar.
+    copy_as(d, "h.st", "h2.st", 1e-3);
+    attacked(d, "h.st", "constant.st", true);
+    ok(&["upload", "h2.st", "constant.st", "--store", "store"], d);
+    let second = evolve(&[]);
+    assert_eq!(second["published"]["fused"], serde_json::json!([sha(d, "h2.st")]), "{second}");
+    let gate = &second["gate"];
+    assert_eq!(gate["arenas"], serde_json::json!(["env1"]), "{gate}");
+    assert_eq!(gate["previous_stored"], true, "1G's figures are read from its stored evaluation: {gate}");
+    assert_eq!(gate["fusions"], 2, "each private left out once: {gate}");
+    let refused = gate["refused"].as_array().unwrap();
+    assert_eq!(refused.len(), 1, "{gate}");
+    assert_eq!(refused[0]["sha256"], sha(d, "constant.st").as_str());
+    let reason = refused[0]["reason"].as_str().unwrap();
+    assert!(
+        reason
+            .starts_with("publish check: the fusion onto 1G fell more than 25 points under it (20 episodes): in env1")
+            && reason.contains("without this private"),
+        "{reason}"
+    );
+    assert!(gate["candidate"][0]["success_rate"].as_f64().unwrap() >= one - 0.25, "{gate}");
+    assert!(second["gate_seconds"].as_f64().unwrap() > 0.0);
+    let status = ok(&["cloud", "status", "--store", "store"], d);
+    assert!(status.contains("publish check: the fusion onto 1G"), "{status}");
+
+    // Without the check, the liar is fused and the generation falls.
+    attacked(d, "h2.st", "negated.st", false);
+    ok(&["upload", "negated.st", "--store", "store"], d);
+    let open = evolve(&["--gate-episodes", "0"]);
+    assert_eq!(open["gate"], Value::Null, "{open}");
+    assert_eq!(open["published"]["generation"], 3, "{open}");
+
+    // Another evaluation of a generation replaces the check's record.
+    copy_as(d, "h.st", "h3.st", 2e-3);
+    ok(&["upload", "h3.st", "--store", "store"], d);
+    let evaluated = evolve(&["--eval", "env1", "--eval-episodes", "5"]);
+    assert_eq!(evaluated["published"]["generation"], 4, "{evaluated}");
+    let stored: Value = json(&std::fs::read_to_string(d.join("store/evals/000004.json")).unwrap());
+    assert_eq!(stored["results"][0]["episodes"], 5, "{stored}");
+    assert_eq!(stored.get("publish_check"), None, "{stored}");
+}

@@ -39,10 +39,19 @@ pub struct AdmissionConfig {
     pub arenas: Vec<ArenaSpec>,
     /// First episode seed (episodes `seed`, `seed + 1`, ..).
     pub seed: u64,
+    /// Navigation episodes of the publish check ([`crate::gate`]): the new generation and the
+    /// previous one driven in every arena the lineage has been evaluated in; 0 turns it off.
+    /// It runs only when admission does ([`AdmissionConfig::episodes`] > 0).
+    pub gate_episodes: usize,
+    /// How far, in success rate (0 to 1), the new generation may fall under the previous one
+    /// in any of those arenas before the privates responsible are looked for and refused.
+    pub gate_tolerance: f64,
 }
 
 /// Admission's default episodes per private.
 pub const ADMIT_EPISODES: usize = 20;
+/// The publish check's default episodes per arena.
+pub const GATE_EPISODES: usize = 20;
 
 impl Default for AdmissionConfig {
     fn default() -> Self {
@@ -54,14 +63,16 @@ impl Default for AdmissionConfig {
             trust: false,
             arenas: Vec::new(),
             seed: 0,
+            gate_episodes: GATE_EPISODES,
+            gate_tolerance: 0.25,
         }
     }
 }
 
 impl AdmissionConfig {
-    /// No admission: every private that loads is fused.
+    /// No checks by simulation: every private that loads is fused, and every fusion published.
     pub fn off() -> AdmissionConfig {
-        AdmissionConfig { episodes: 0, ..AdmissionConfig::default() }
+        AdmissionConfig { episodes: 0, gate_episodes: 0, ..AdmissionConfig::default() }
     }
 
     /// Whether privates are driven before they are fused.
@@ -69,11 +80,19 @@ impl AdmissionConfig {
         self.episodes > 0
     }
 
+    /// Whether a new generation is checked against the previous one before it is published.
+    pub fn gate_is_active(&self) -> bool {
+        self.is_active() && self.gate_episodes > 0
+    }
+
     /// Refuse rates outside 0 to 1.
     pub fn validate(&self) -> Result<()> {
-        for (name, value) in
-            [("min_success", self.min_success), ("max_collision", self.max_collision), ("tolerance", self.tolerance)]
-        {
+        for (name, value) in [
+            ("min_success", self.min_success),
+            ("max_collision", self.max_collision),
+            ("tolerance", self.tolerance),
+            ("gate_tolerance", self.gate_tolerance),
+        ] {
             if !(0.0..=1.0).contains(&value) {
                 return Err(Error::Evolve(format!("admission {name} must be between 0 and 1, got {value}")));
             }
@@ -88,6 +107,11 @@ impl AdmissionConfig {
 
     fn eval_config(&self) -> EvalConfig {
         EvalConfig { episodes: self.episodes, score_episodes: 1, seed: self.seed }
+    }
+
+    /// The publish check's evaluation settings.
+    pub(crate) fn gate_eval_config(&self) -> EvalConfig {
+        EvalConfig { episodes: self.gate_episodes, score_episodes: 1, seed: self.seed }
     }
 }
 
@@ -191,7 +215,7 @@ pub fn admit(
 }
 
 /// The simulator a model's observations come from.
-fn sim_of(model: &ModelFile) -> SimConfig {
+pub(crate) fn sim_of(model: &ModelFile) -> SimConfig {
     SimConfig {
         laser_range: model.meta.obs.range_max,
         waypoints: model.meta.obs.is_waypoints(),

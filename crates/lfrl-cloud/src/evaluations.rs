@@ -38,6 +38,10 @@ pub struct GenerationEvaluation {
     /// One report per arena, in the order they were asked for; each holds its episode counts
     /// and first seed.
     pub results: Vec<EvalReport>,
+    /// Written by the evolver's publish check ([`crate::gate`]); any other evaluation of the
+    /// same model replaces it. Left out of the JSON when `false`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub publish_check: bool,
 }
 
 impl GenerationEvaluation {
@@ -52,6 +56,7 @@ impl GenerationEvaluation {
             time: chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Secs, true),
             seconds,
             results,
+            publish_check: false,
         })
     }
 
@@ -85,7 +90,8 @@ pub fn evaluate_generation(
 
 impl Store {
     /// Store the evaluation of a generation as `evals/<NNNNNN>.json`, create-only (a second
-    /// evaluation of the same generation is [`PutOutcome::AlreadyExists`] and leaves the first).
+    /// evaluation of the same generation is [`PutOutcome::AlreadyExists`] and leaves the first,
+    /// unless the first is the publish check's and the second is not: it replaces it).
     /// Refused with [`Error::Refused`], before anything is written, unless the record is of
     /// format [`EVALUATION_FORMAT`], names its generation's key, and that generation is in the
     /// store with the tensor hash the record names.
@@ -118,7 +124,7 @@ impl Store {
             // Keep the first evaluation of this model; replace a damaged record, or one of
             // another model numbered so (left before this generation was published).
             let stale = match self.get_evaluation(evaluation.generation) {
-                Ok(stored) => stored.sha256 != evaluation.sha256,
+                Ok(stored) => stored.sha256 != evaluation.sha256 || (stored.publish_check && !evaluation.publish_check),
                 Err(error) => {
                     crate::models::damage_reason(&error).ok_or(error)?;
                     true

@@ -19,6 +19,7 @@ use lfrl_rl::ModelFile;
 
 use crate::admission::{AdmissionConfig, AdmissionResult, admit};
 use crate::books::Books;
+use crate::gate::{Gate, GateReport, evaluation_of};
 use crate::layout::{Key, parse_private_key};
 use crate::lineage::LineageRecord;
 use crate::models::{Damaged, damage_reason};
@@ -112,6 +113,9 @@ pub struct Evolution {
     pub admission: Vec<AdmissionResult>,
     /// Wall time of admission's evaluations, s (part of `seconds`).
     pub admission_seconds: f64,
+    /// What the publish check did ([`AdmissionConfig::gate_episodes`]); `None` when it is off
+    /// or nothing was fused.
+    pub gate: Option<GateReport>,
     /// Times another evolver published the generation first.
     pub lost_races: usize,
     /// The generation another evolver published first, the last time this call lost one.
@@ -130,6 +134,7 @@ struct Unpublished {
     bytes: Vec<u8>,
     refused: Vec<Refused>,
     admission: Vec<AdmissionResult>,
+    gate: Option<GateReport>,
     /// Whether a write of these bytes failed before (and may have landed).
     failed: bool,
 }
@@ -176,6 +181,7 @@ impl<'s> Evolver<'s> {
         }
         let mut refused = Vec::new();
         let mut admission = Vec::new();
+        let mut gate: Option<GateReport>;
         let mut lost_races = 0;
         let mut lost_to = None;
         loop {
@@ -197,8 +203,9 @@ impl<'s> Evolver<'s> {
                 latest,
                 pending: pending.len(),
                 refused,
-                admission_seconds: admission.iter().map(|r| r.seconds).sum(),
+                admission_seconds: admission.iter().map(|r| r.seconds).fold(0.0, |a, b| a + b),
                 admission,
+                gate: None,
                 lost_races,
                 lost_to,
                 damaged: damaged.clone(),
@@ -211,6 +218,7 @@ impl<'s> Evolver<'s> {
                 {
                     refused.extend(kept.refused.iter().cloned());
                     admission = kept.admission.clone();
+                    gate = kept.gate.clone();
                     (kept, true)
                 }
                 _ => {
@@ -218,9 +226,13 @@ impl<'s> Evolver<'s> {
                         return Ok(finish(None, refused, admission, lost_races, lost_to));
                     }
                     admission.clear();
-                    let Some(fused) = self.fuse(&state, &pending, observer, &mut refused, &mut admission)? else {
+                    gate = None;
+                    let fused = self.fuse(&state, &pending, observer, &mut refused, &mut admission, &mut gate)?;
+                    let Some(fused) = fused else {
                         // Everything pending was refused: nothing to publish this time.
-                        return Ok(finish(None, refused, admission, lost_races, lost_to));
+                        let mut evolution = finish(None, refused, admission, lost_races, lost_to);
+                        evolution.gate = gate;
+                        return Ok(evolution);
                     };
                     (fused, false)
                 }
@@ -232,8 +244,15 @@ impl<'s> Evolver<'s> {
                     // written by the next evolution.
                     let info = published_info(&published);
                     let _ = state.publish(self.store, info, published.model.clone());
+                    if let Some(report) = &gate {
+                        // Kept beside the generation for the next check; one that fails to be
+                        // written is driven again by the next evolution.
+                        let evaluation = evaluation_of(published.generation, &published.model, report)?;
+                        let _ = self.store.put_evaluation(&evaluation);
+                    }
                     let mut evolution = finish(Some(published), refused, admission, lost_races, None);
                     evolution.latest = evolution.published.as_ref().map(|p| p.generation);
+                    evolution.gate = gate;
                     return Ok(evolution);
                 }
                 None => {
@@ -257,6 +276,7 @@ impl<'s> Evolver<'s> {
         observer: &mut dyn FusionObserver,
         refused: &mut Vec<Refused>,
         admission: &mut Vec<AdmissionResult>,
+        gate: &mut Option<GateReport>,
     ) -> Result<Option<Unpublished>> {
         let latest = state.latest;
         let shared = match (latest, &state.latest_model) {
@@ -281,11 +301,20 @@ impl<'s> Evolver<'s> {
             }
             inputs.retain(|input| admission.iter().any(|r| r.name == input.name && r.refusal.is_none()));
         }
-        let Some((outcome, fused)) =
-            fuse_refusing(self.store, inputs, shared.as_ref(), &self.config, observer, refused)?
+        let Some(mut outcome) =
+            fuse_refusing(self.store, &mut inputs, shared.as_ref(), &self.config, observer, refused)?
         else {
             return Ok(None);
         };
+        if self.config.admission.gate_is_active() {
+            // Publish only what does no harm: the privates responsible are left out, refused.
+            let check = Gate { store: self.store, config: &self.config, previous: latest.zip(shared.as_ref()) };
+            let (checked, report) = check.check(&mut inputs, outcome, observer, refused)?;
+            *gate = Some(report);
+            let Some(checked) = checked else { return Ok(None) };
+            outcome = checked;
+        }
+        let fused: Vec<String> = inputs.iter().map(|input| hash_of_name(&input.name).to_string()).collect();
         let next = latest
             .map_or(Some(1), |g| g.checked_add(1))
             .ok_or_else(|| Error::Evolve("the store's latest generation is already the largest number".to_string()))?;
@@ -306,6 +335,7 @@ impl<'s> Evolver<'s> {
             bytes,
             refused: refused.clone(),
             admission: admission.clone(),
+            gate: gate.clone(),
             failed: false,
         }))
     }
@@ -315,7 +345,7 @@ impl<'s> Evolver<'s> {
     /// included: a fusion of the same inputs); an error, with the bytes kept for the next
     /// evolution, when every try failed.
     fn publish(&mut self, unpublished: Unpublished, refused: &[Refused]) -> Result<Option<Published>> {
-        let Unpublished { mut published, bytes, mut failed, admission, .. } = unpublished;
+        let Unpublished { mut published, bytes, mut failed, admission, gate, .. } = unpublished;
         let mut tries = 0;
         let outcome = loop {
             tries += 1;
@@ -325,7 +355,7 @@ impl<'s> Evolver<'s> {
                     failed = true;
                     if tries >= PUBLISH_TRIES {
                         let refused = refused.to_vec();
-                        self.unpublished = Some(Unpublished { published, bytes, refused, admission, failed });
+                        self.unpublished = Some(Unpublished { published, bytes, refused, admission, gate, failed });
                         return Err(error);
                     }
                     std::thread::sleep(PUBLISH_PAUSE);
@@ -435,24 +465,21 @@ fn load_pending(
 }
 
 /// Fuse `inputs` onto `shared`; an input the fusion refuses by name is recorded as refused and
-/// the fusion runs again without it. `None` when no input is left.
+/// the fusion runs again without it (`inputs` keeps those fused). `None` when no input is left.
 fn fuse_refusing(
     store: &Store,
-    mut inputs: Vec<FusionInput>,
+    inputs: &mut Vec<FusionInput>,
     shared: Option<&FusionInput>,
     config: &EvolveConfig,
     observer: &mut dyn FusionObserver,
     refused: &mut Vec<Refused>,
-) -> Result<Option<(lfrl_fusion::FusionOutcome, Vec<String>)>> {
+) -> Result<Option<lfrl_fusion::FusionOutcome>> {
     loop {
         if inputs.is_empty() {
             return Ok(None);
         }
-        match fuse_with_threads(&inputs, shared, &config.fusion, config.threads, observer) {
-            Ok(outcome) => {
-                let fused = inputs.iter().map(|input| hash_of_name(&input.name).to_string()).collect();
-                return Ok(Some((outcome, fused)));
-            }
+        match fuse_with_threads(inputs, shared, &config.fusion, config.threads, observer) {
+            Ok(outcome) => return Ok(Some(outcome)),
             Err(lfrl_fusion::Error::Input { file, reason } | lfrl_fusion::Error::Incompatible { file, reason, .. })
                 if inputs.iter().any(|input| input.name == file) =>
             {

@@ -118,13 +118,14 @@
 
 #![warn(missing_docs)]
 
-pub use crate::admission::{ADMIT_EPISODES, AdmissionConfig, AdmissionResult, admit};
+pub use crate::admission::{ADMIT_EPISODES, AdmissionConfig, AdmissionResult, GATE_EPISODES, admit};
 pub use crate::books::{
     Books, GenerationPage, INDEX_EVERY, INDEX_FORMAT, INDEX_HINT_FORMAT, IndexRecord, IndexedRefusal, KnownPrivate,
 };
 pub use crate::error::{Error, Result};
 pub use crate::evaluations::{EVALUATION_FORMAT, GenerationEvaluation, evaluate_generation};
 pub use crate::evolve::{Evolution, EvolveConfig, Evolver, MAX_ATTEMPTS, PUBLISH_TRIES, Published, Refused, evolve};
+pub use crate::gate::GateReport;
 pub use crate::journal::{JOURNAL_FORMAT, JournalEntry, JournalTail};
 pub use crate::layout::{
     Area, GENERATION_DIGITS, JOURNAL_DIGITS, Key, LOOP_RESULTS, MARKER_KEY, STORE_FORMAT, STORE_VERSION, check_sha256,
@@ -154,6 +155,7 @@ mod books;
 mod error;
 mod evaluations;
 mod evolve;
+mod gate;
 mod journal;
 mod layout;
 mod lineage;

@@ -36,7 +36,7 @@
 
 use std::path::{Path, PathBuf};
 
-use lfrl_cloud::{AdmissionResult, EvolveConfig, Key, Published, Store, StoreState, evolve};
+use lfrl_cloud::{AdmissionResult, EvolveConfig, GateReport, Key, Published, Store, StoreState, evolve};
 use lfrl_fusion::{FusionConfig, FusionObserver};
 use lfrl_rl::ModelFile;
 use lfrl_sim::ArenaSpec;
@@ -96,6 +96,8 @@ pub struct Chain {
     /// Per generation (`admission[k]` for the (k+1)G), how the evolver's admission by
     /// simulation judged each private it drove, refused ones included.
     pub admission: Vec<Vec<AdmissionResult>>,
+    /// Per generation, what the evolver's publish check did (`None` when it is off).
+    pub gates: Vec<Option<GateReport>>,
     /// The privates an [`Intruder`] uploaded, by round, as `privates/<sha256>.st` names.
     pub intruders: Vec<Vec<String>>,
 }
@@ -242,6 +244,7 @@ pub fn run_with_intruder(plan: &Plan, intruder: Option<&dyn Intruder>, observer:
             store: empty_store(&seed_store_url(store, seed))?,
             generations: Vec::new(),
             admission: Vec::new(),
+            gates: Vec::new(),
             intruders: Vec::new(),
         });
     }
@@ -282,7 +285,7 @@ pub fn run_with_intruder(plan: &Plan, intruder: Option<&dyn Intruder>, observer:
         let generation = k as u32 + 1;
         observer.on_evolve(generation, chains.len());
         let published = evolve_side_by_side(&chains, settings, observer)?;
-        for ((chain, (published, stopped_at_epoch, admission)), expected) in
+        for ((chain, (published, stopped_at_epoch, admission, gate)), expected) in
             chains.iter_mut().zip(published).zip(distinct)
         {
             let intruders = chain.intruders.last().map_or(&[][..], Vec::as_slice);
@@ -300,6 +303,7 @@ pub fn run_with_intruder(plan: &Plan, intruder: Option<&dyn Intruder>, observer:
                 )));
             }
             chain.admission.push(admission);
+            chain.gates.push(gate);
             let saved = models_dir.join(format!("shared-{generation}G-s{}.st", chain.seed));
             save(&published.model, &saved)?;
             observer.on_published(chain.seed, &published, &saved);
@@ -474,8 +478,8 @@ impl FusionObserver for Epochs<'_> {
 }
 
 /// What one chain's evolution gave: the generation, the epoch a stop request ended its
-/// distillation after, and admission's judgements.
-type Evolved = (Published, Option<usize>, Vec<AdmissionResult>);
+/// distillation after, admission's judgements and the publish check's.
+type Evolved = (Published, Option<usize>, Vec<AdmissionResult>, Option<GateReport>);
 
 /// Evolve every chain's store once, side by side on `threads` cores (shared out among them;
 /// the result does not depend on it). A chain's fusion seed is its seed plus `fusion.seed`.
@@ -509,6 +513,9 @@ fn evolve_side_by_side(chains: &[Chain], settings: &Settings, observer: &dyn Obs
                     let hint = if refused.reason.starts_with("admission:") {
                         " (a run too short to learn its arena fails admission: train longer, or give \
                          --admit-episodes 0 to fuse every private untested)"
+                    } else if refused.reason.starts_with("publish check:") {
+                        " (the generation fell under the previous one: give --gate-tolerance a larger \
+                         rate, or --gate-episodes 0 to publish every fusion unchecked)"
                     } else {
                         ""
                     };
@@ -522,7 +529,7 @@ fn evolve_side_by_side(chains: &[Chain], settings: &Settings, observer: &dyn Obs
                 let published = evolution.published.ok_or_else(|| {
                     Error::Experiment(format!("store {} had no private to evolve", chain.store.url()))
                 })?;
-                Ok((published, epochs.stopped_at, evolution.admission))
+                Ok((published, epochs.stopped_at, evolution.admission, evolution.gate))
             })
             .collect()
     })

@@ -2,7 +2,7 @@
 //! `reproduce`).
 
 use anyhow::{Context, Result};
-use lfrl_cloud::{ADMIT_EPISODES, AdmissionConfig};
+use lfrl_cloud::{ADMIT_EPISODES, AdmissionConfig, GATE_EPISODES};
 
 /// Admission by simulation: each pending private is driven greedily in the arena it was
 /// trained in before it is fused, and refused when it fails the bar (docs/cloud.md,
@@ -31,6 +31,16 @@ pub struct AdmitFlags {
     /// Admit, untested, a private whose arena the evolver cannot build (otherwise refused).
     #[arg(long)]
     pub trust: bool,
+    /// Publish check: navigation episodes the new generation and the previous one are driven
+    /// in each arena the lineage was evaluated in before it is published; 0 publishes every
+    /// fusion unchecked. Runs only with admission (--admit-episodes > 0).
+    #[arg(long, value_name = "N", env = "LFRL_GATE_EPISODES", hide_env_values = true, default_value_t = GATE_EPISODES, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(0..=10_000))]
+    pub gate_episodes: usize,
+    /// How far (success rate, 0 to 1) the new generation may fall under the previous one in
+    /// any of those arenas; beyond it, the privates responsible are found by leaving each out
+    /// and refused.
+    #[arg(long, value_name = "RATE", default_value_t = AdmissionConfig::default().gate_tolerance, value_parser = parse_rate)]
+    pub gate_tolerance: f64,
 }
 
 /// A rate from 0 to 1.
@@ -57,6 +67,8 @@ impl AdmitFlags {
             tolerance: self.admit_tolerance,
             trust: self.trust,
             arenas,
+            gate_episodes: self.gate_episodes,
+            gate_tolerance: self.gate_tolerance,
             ..AdmissionConfig::default()
         })
     }

@@ -359,6 +359,34 @@ fn admission_json(results: &[lfrl_cloud::AdmissionResult]) -> serde_json::Value 
     serde_json::Value::Array(rows)
 }
 
+/// What the publish check did: `{arenas, skipped, previous: [{arena, success_rate}],
+/// candidate: [..], previous_stored, fusions, refused: [{sha256, reason}], seconds}`.
+fn gate_json(gate: &lfrl_cloud::GateReport) -> serde_json::Value {
+    let rates = |reports: &[lfrl_rl::EvalReport]| -> Vec<serde_json::Value> {
+        reports
+            .iter()
+            .map(|r| {
+                serde_json::json!({
+                    "arena": r.env, "success_rate": r.success_rate, "collision_rate": r.collision_rate,
+                    "episodes": r.episodes,
+                })
+            })
+            .collect()
+    };
+    let refused: Vec<serde_json::Value> =
+        gate.refused.iter().map(|r| serde_json::json!({ "sha256": r.sha256, "reason": r.reason })).collect();
+    serde_json::json!({
+        "arenas": gate.arenas,
+        "skipped": gate.skipped,
+        "previous": rates(&gate.previous),
+        "candidate": rates(&gate.candidate),
+        "previous_stored": gate.previous_stored,
+        "fusions": gate.fusions,
+        "refused": refused,
+        "seconds": gate.seconds,
+    })
+}
+
 /// One line about an evolution, as `cloud run` logs each check.
 fn evolution_line(evolution: &Evolution, min_privates: usize) -> String {
     let latest = evolution.latest.map_or("none".to_string(), |g| format!("{g}G"));
@@ -407,13 +435,24 @@ fn evolution_line(evolution: &Evolution, min_privates: usize) -> String {
     }
 }
 
-/// `(admission: 2 privates driven, 0.4 s)`, when admission drove any.
+/// `(admission: 2 privates driven, 0.4 s; publish check in 3 arenas, 0.2 s)`, when either ran.
 fn admission_note(evolution: &Evolution) -> String {
-    let driven = evolution.admission.iter().filter(|r| r.report.is_some()).count();
-    if evolution.admission.is_empty() {
-        return String::new();
+    let mut notes = Vec::new();
+    if !evolution.admission.is_empty() {
+        let driven = evolution.admission.iter().filter(|r| r.report.is_some()).count();
+        notes.push(format!("admission: {driven} driven, {:.1} s", evolution.admission_seconds));
     }
-    format!(" (admission: {driven} driven, {:.1} s)", evolution.admission_seconds)
+    if let Some(gate) = &evolution.gate {
+        let fusions =
+            if gate.fusions > 0 { format!(", {} leave-one-out fusions", gate.fusions) } else { String::new() };
+        let arenas = match gate.arenas.len() {
+            0 => "nothing to compare with, evaluation stored".to_string(),
+            1 => format!("compared in {}", gate.arenas[0]),
+            n => format!("compared in {n} arenas"),
+        };
+        notes.push(format!("publish check: {arenas}{fusions}, {:.1} s", gate.seconds));
+    }
+    if notes.is_empty() { String::new() } else { format!(" ({})", notes.join("; ")) }
 }
 
 fn evolution_json(store: &Store, evolution: &Evolution) -> serde_json::Value {
@@ -442,6 +481,8 @@ fn evolution_json(store: &Store, evolution: &Evolution) -> serde_json::Value {
         "refused": refused,
         "admission": admission_json(&evolution.admission),
         "admission_seconds": evolution.admission_seconds,
+        "gate": evolution.gate.as_ref().map(gate_json),
+        "gate_seconds": evolution.gate.as_ref().map_or(0.0, |g| g.seconds),
         "lost_races": evolution.lost_races,
         "lost_to": evolution.lost_to,
         "damaged": damaged_json(&evolution.damaged),

@@ -288,7 +288,14 @@ pub fn gather_loops(plan: &Plan, settings: &str) -> Result<GatheredLoops> {
             }));
             all.1 += seconds;
         }
-        chains.push(Chain { seed, store, generations, admission: Vec::new(), intruders: Vec::new() });
+        chains.push(Chain {
+            seed,
+            store,
+            generations,
+            admission: Vec::new(),
+            gates: Vec::new(),
+            intruders: Vec::new(),
+        });
     }
     generic.sort_by_key(|(key, _)| *key);
     lfrl.sort_by_key(|(key, _)| *key);
