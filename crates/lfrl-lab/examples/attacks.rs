@@ -14,6 +14,8 @@
 //! cargo run --release -p lfrl-lab --example attacks -- --seeds 3 --out runs/attacks
 //! cargo run --release -p lfrl-lab --example attacks -- --seeds 3 --out runs/attacks-open --no-admission
 //! cargo run --release -p lfrl-lab --example attacks -- --no-admission --method uniform --out runs/uniform
+//! cargo run --release -p lfrl-lab --example attacks -- --admit-all --out runs/gate   # the publish check alone
+//! cargo run --release -p lfrl-lab --example attacks -- --admit-all --no-gate --out runs/open-measured
 //! ```
 //! Prints one line per seed, attack and generation, and writes `attacks.json` into `--out`.
 
@@ -92,6 +94,9 @@ struct Args {
     seeds: usize,
     out: PathBuf,
     admission: bool,
+    /// Admission's bars lowered to nothing: privates are driven (and measured) but all admitted.
+    admit_all: bool,
+    gate: bool,
     attacks: Vec<Attack>,
     episodes: usize,
     steps: u64,
@@ -103,6 +108,8 @@ fn parse_args() -> Result<Args, String> {
         seeds: 3,
         out: PathBuf::from("runs/attacks"),
         admission: true,
+        admit_all: false,
+        gate: true,
         attacks: vec![Attack::Constant, Attack::Negated, Attack::Inverted],
         episodes: 50,
         steps: 100_000,
@@ -117,6 +124,8 @@ fn parse_args() -> Result<Args, String> {
             "--episodes" => args.episodes = value()?.parse().map_err(|e| format!("--episodes: {e}"))?,
             "--steps" => args.steps = value()?.parse().map_err(|e| format!("--steps: {e}"))?,
             "--no-admission" => args.admission = false,
+            "--admit-all" => args.admit_all = true,
+            "--no-gate" => args.gate = false,
             "--method" => {
                 let name = value()?;
                 args.method = Some(
@@ -144,6 +153,14 @@ fn plan(args: &Args, name: &str) -> Plan {
     let mut settings = Settings::with_recipe(Recipe::Lfrl, args.steps, Recipe::Lfrl.fusion(), None);
     if !args.admission {
         settings.admission = AdmissionConfig::off();
+    }
+    if args.admit_all {
+        settings.admission.min_success = 0.0;
+        settings.admission.max_collision = 1.0;
+        settings.admission.tolerance = 1.0;
+    }
+    if !args.gate {
+        settings.admission.gate_episodes = 0;
     }
     if let Some(method) = args.method {
         settings.fusion.method = method;
@@ -189,7 +206,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let number = generation.published.generation;
                 let intruder = chain.intruders[k].first().cloned().unwrap_or_default();
                 let judged = chain.admission[k].iter().find(|r| r.name == intruder);
-                let refusal = judged.and_then(|r| r.refusal.clone());
+                let gated = chain.gates[k].as_ref().and_then(|g| g.refused.iter().find(|r| intruder.contains(&r.sha256)));
+                let refusal = judged.and_then(|r| r.refusal.clone()).or_else(|| gated.map(|r| r.reason.clone()));
                 let fused = generation.published.fused.iter().any(|sha| intruder.contains(sha.as_str()));
                 let mut worst: f64 = 0.0;
                 let mut arenas = Vec::new();
@@ -226,8 +244,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     let method = honest_plan.settings.fusion.method.name();
-    let json =
-        serde_json::json!({"admission": args.admission, "method": method, "episodes": args.episodes, "runs": records});
+    let json = serde_json::json!({
+        "admission": args.admission, "admit_all": args.admit_all, "gate": args.gate && args.admission,
+        "method": method, "episodes": args.episodes, "runs": records,
+    });
     std::fs::write(args.out.join("attacks.json"), serde_json::to_string_pretty(&json)?)?;
     Ok(())
 }
