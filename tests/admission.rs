@@ -152,7 +152,7 @@ fn the_publish_check_refuses_the_private_that_makes_a_generation_fall_and_publis
     let reason = refused[0]["reason"].as_str().unwrap();
     assert!(
         reason
-            .starts_with("publish check: the fusion onto 1G fell more than 25 points under it (20 episodes): in env1")
+            .starts_with("publish check: the fusion onto 1G fell more than 25 points under the bar (20 episodes): in env1")
             && reason.contains("without this private"),
         "{reason}"
     );
@@ -167,6 +167,20 @@ fn the_publish_check_refuses_the_private_that_makes_a_generation_fall_and_publis
     let open = evolve(&["--gate-episodes", "0"]);
     assert_eq!(open["gate"], Value::Null, "{open}");
     assert_eq!(open["published"]["generation"], 3, "{open}");
+
+    // A first generation is held to its privates' own figures.
+    let mut args = vec!["cloud", "evolve", "--store", "first", "--samples", "2000", "--admit-episodes", "20"];
+    args.extend(["--admit-min-success", "0", "--admit-max-collision", "1", "--admit-tolerance", "1", "--json"]);
+    ok(&["upload", "h.st", "constant.st", "--store", "first"], d);
+    let first = json(&ok(&args, d));
+    assert_eq!(first["published"]["fused"], serde_json::json!([sha(d, "h.st")]), "{first}");
+    assert_eq!(first["gate"]["privates"][0]["arena"], "env1", "{first}");
+    let reason = first["refused"][0]["reason"].as_str().unwrap();
+    assert!(
+        reason.starts_with("publish check: the first generation's fusion fell more than 25 points under the bar")
+            && reason.contains("where the best private trained there reaches"),
+        "{reason}"
+    );
 
     // Another evaluation of a generation replaces the check's record.
     copy_as(d, "h.st", "h3.st", 2e-3);

@@ -308,7 +308,8 @@ impl<'s> Evolver<'s> {
         };
         if self.config.admission.gate_is_active() {
             // Publish only what does no harm: the privates responsible are left out, refused.
-            let check = Gate { store: self.store, config: &self.config, previous: latest.zip(shared.as_ref()) };
+            let previous = latest.zip(shared.as_ref());
+            let check = Gate { store: self.store, config: &self.config, previous, admission };
             let (checked, report) = check.check(&mut inputs, outcome, observer, refused)?;
             *gate = Some(report);
             let Some(checked) = checked else { return Ok(None) };

@@ -1,10 +1,13 @@
 //! Publishing only what does no harm: before the evolver publishes a new generation, it drives
 //! it greedily in every arena the lineage has been evaluated in, beside the previous generation
-//! on the same seeded episodes, and publishes it only when it falls under the previous one by
-//! at most [`AdmissionConfig::gate_tolerance`] in each. Otherwise it looks for the privates
-//! responsible by leaving each one out in turn: the private whose absence does least harm is
-//! refused (recorded with the figures), the rest are fused and checked again, until a fusion
-//! passes or no private is left (then nothing is published).
+//! on the same seeded episodes, and in the arenas its privates bring, and publishes it only when
+//! it falls by at most [`AdmissionConfig::gate_tolerance`] under the bar in each: the previous
+//! generation's success rate in an arena seen before, the best rate a private fused reached in
+//! its own new arena in admission (so a first generation is checked too). Otherwise it looks
+//! for the privates responsible by leaving each one out in turn: the private whose absence does
+//! least harm is refused (recorded with the figures), the bars of the privates left are taken
+//! again, and the rest are fused and checked, until a fusion passes or no private is left (then
+//! nothing is published).
 //!
 //! The arenas compared are those of the previous generation's stored evaluation
 //! (`evals/<NNNNNN>.json`, which this check writes for every generation it publishes, and
@@ -19,7 +22,7 @@ use lfrl_fusion::{FusionInput, FusionObserver, FusionOutcome, fuse_with_threads}
 use lfrl_rl::{EvalJob, EvalReport, InputRole, ModelFile, evaluate_parallel};
 use lfrl_sim::ArenaSpec;
 
-use crate::admission::{AdmissionConfig, sim_of};
+use crate::admission::{AdmissionConfig, AdmissionResult, sim_of};
 use crate::evaluations::GenerationEvaluation;
 use crate::evolve::{EvolveConfig, Refused};
 use crate::layout::parse_private_key;
@@ -36,6 +39,9 @@ pub struct GateReport {
     pub skipped: Vec<String>,
     /// The previous generation in [`GateReport::arenas`].
     pub previous: Vec<EvalReport>,
+    /// In each new arena (one of the privates' that is not among [`GateReport::arenas`]), the
+    /// admission figures of the best private fused that was trained there: its bar.
+    pub privates: Vec<EvalReport>,
     /// The generation published (or the last one tried) in [`GateReport::arenas`], then in
     /// the arenas of its privates that are not among them.
     pub candidate: Vec<EvalReport>,
@@ -52,7 +58,12 @@ pub struct GateReport {
 impl GateReport {
     /// Whether the generation checked can be published.
     pub fn passed(&self, tolerance: f64) -> bool {
-        harms(&self.previous, &self.candidate, tolerance).is_empty()
+        harms(&self.bars(), &self.candidate, tolerance).is_empty()
+    }
+
+    /// The bar in every arena compared: the previous generation's figures, then the privates'.
+    fn bars(&self) -> Vec<EvalReport> {
+        self.previous.iter().chain(&self.privates).cloned().collect()
     }
 }
 
@@ -62,9 +73,11 @@ pub(crate) struct Gate<'a> {
     pub config: &'a EvolveConfig,
     /// The previous generation's number and model (the input the fusion continues).
     pub previous: Option<(u32, &'a FusionInput)>,
+    /// Admission's judgements of the privates (their figures in their own arenas).
+    pub admission: &'a [AdmissionResult],
 }
 
-/// An arena where a candidate falls too far: (arena, previous rate, candidate rate).
+/// An arena where a candidate falls too far: (arena, bar, candidate rate).
 type Harm = (String, f64, f64);
 
 impl Gate<'_> {
@@ -87,6 +100,7 @@ impl Gate<'_> {
             arenas: arenas.iter().map(|a| a.name.clone()).collect(),
             skipped,
             previous,
+            privates: Vec::new(),
             candidate: Vec::new(),
             previous_stored,
             fusions: 0,
@@ -94,9 +108,11 @@ impl Gate<'_> {
             seconds: 0.0,
         };
         let mut outcome = first;
+        report.privates = self.private_bars(&report.arenas, inputs);
         report.candidate = self.drive(&outcome.model, &arenas, inputs)?;
         loop {
-            let harm = harms(&report.previous, &report.candidate, admission.gate_tolerance);
+            let bars = report.bars();
+            let harm = harms(&bars, &report.candidate, admission.gate_tolerance);
             if harm.is_empty() {
                 break;
             }
@@ -111,7 +127,7 @@ impl Gate<'_> {
                         .map_err(Error::Fusion)?;
                     report.fusions += 1;
                     let figures = self.drive(&fused.model, &arenas, &rest)?;
-                    let worst = worst_fall(&report.previous, &figures);
+                    let worst = worst_fall(&bars, &figures);
                     if best.as_ref().is_none_or(|b| worst < b.3) {
                         best = Some((left_out, fused, figures, worst));
                     }
@@ -119,13 +135,15 @@ impl Gate<'_> {
             }
             let culprit = best.as_ref().map_or(0, |b| b.0);
             let without = best.as_ref().map(|b| b.2.as_slice());
-            let reason = self.reason(&harm, inputs.len(), without);
+            let reason = self.reason(&harm, &report.arenas, inputs.len(), without);
             let sha = parse_private_key(&inputs[culprit].name).unwrap_or(&inputs[culprit].name).to_string();
             self.store.put_refused(&sha, &reason)?;
             let refusal = Refused { sha256: sha, reason };
             report.refused.push(refusal.clone());
             refused.push(refusal);
             inputs.remove(culprit);
+            // The bars of the privates left: the one refused sets none.
+            report.privates = self.private_bars(&report.arenas, inputs);
             match best {
                 Some((_, fused, figures, _)) => {
                     outcome = fused;
@@ -184,6 +202,28 @@ impl Gate<'_> {
         Ok((evaluate(&input.model, arenas, self.config)?, false))
     }
 
+    /// In each arena of `privates` not among `seen`, admission's figures of the best of them
+    /// trained there (none for a private admitted untested).
+    fn private_bars(&self, seen: &[String], privates: &[FusionInput]) -> Vec<EvalReport> {
+        let mut bars: Vec<EvalReport> = Vec::new();
+        for input in privates {
+            let Some(figures) =
+                self.admission.iter().find(|r| r.name == input.name).and_then(|r| r.report.as_ref())
+            else {
+                continue;
+            };
+            if seen.contains(&figures.env) {
+                continue;
+            }
+            match bars.iter_mut().find(|b| b.env == figures.env) {
+                Some(bar) if bar.success_rate < figures.success_rate => *bar = figures.clone(),
+                Some(_) => {}
+                None => bars.push(figures.clone()),
+            }
+        }
+        bars
+    }
+
     /// `model` in `arenas`, then in the arenas of `privates` not among them (those it can build).
     fn drive(&self, model: &ModelFile, arenas: &[ArenaSpec], privates: &[FusionInput]) -> Result<Vec<EvalReport>> {
         let mut all = arenas.to_vec();
@@ -198,15 +238,16 @@ impl Gate<'_> {
     }
 
     /// Why the private left out was refused, with the figures.
-    fn reason(&self, harm: &[Harm], fused: usize, without: Option<&[EvalReport]>) -> String {
-        let previous = self.previous.map_or("the previous generation".to_string(), |(g, _)| format!("{g}G"));
+    fn reason(&self, harm: &[Harm], seen: &[String], fused: usize, without: Option<&[EvalReport]>) -> String {
+        let previous = self.previous.map_or("nothing".to_string(), |(g, _)| format!("{g}G"));
         let percent = |rate: f64| format!("{:.0}%", rate * 100.0);
         let falls: Vec<String> = harm
             .iter()
             .map(|(arena, before, after)| {
                 let kept = without.and_then(|w| w.iter().find(|r| &r.env == arena)).map(|r| r.success_rate);
+                let whose = if seen.contains(arena) { previous.clone() } else { "the best private trained there".into() };
                 format!(
-                    "in {arena} it reached the goal in {} where {previous} reaches {}{}",
+                    "in {arena} it reached the goal in {} where {whose} reaches {}{}",
                     percent(*after),
                     percent(*before),
                     kept.map_or(String::new(), |k| format!(" (without this private, {})", percent(k)))
@@ -214,13 +255,14 @@ impl Gate<'_> {
             })
             .collect();
         let admission: &AdmissionConfig = &self.config.admission;
+        let onto = self.previous.map_or("the first generation's fusion".to_string(), |(g, _)| format!("the fusion onto {g}G"));
         let whom = if fused > 1 {
             format!("of the {fused} privates fused, leaving this one out harmed least")
         } else {
             "it was the only private fused".to_string()
         };
         format!(
-            "publish check: the fusion onto {previous} fell more than {} points under it ({} episodes): {}; {whom}",
+            "publish check: {onto} fell more than {} points under the bar ({} episodes): {}; {whom}",
             (admission.gate_tolerance * 100.0).round(),
             admission.gate_episodes,
             falls.join("; ")

@@ -359,8 +359,9 @@ fn admission_json(results: &[lfrl_cloud::AdmissionResult]) -> serde_json::Value 
     serde_json::Value::Array(rows)
 }
 
-/// What the publish check did: `{arenas, skipped, previous: [{arena, success_rate}],
-/// candidate: [..], previous_stored, fusions, refused: [{sha256, reason}], seconds}`.
+/// What the publish check did: `{arenas, skipped, previous: [{arena, success_rate, ..}],
+/// privates: [..], candidate: [..], previous_stored, fusions, refused: [{sha256, reason}],
+/// seconds}`.
 fn gate_json(gate: &lfrl_cloud::GateReport) -> serde_json::Value {
     let rates = |reports: &[lfrl_rl::EvalReport]| -> Vec<serde_json::Value> {
         reports
@@ -379,6 +380,7 @@ fn gate_json(gate: &lfrl_cloud::GateReport) -> serde_json::Value {
         "arenas": gate.arenas,
         "skipped": gate.skipped,
         "previous": rates(&gate.previous),
+        "privates": rates(&gate.privates),
         "candidate": rates(&gate.candidate),
         "previous_stored": gate.previous_stored,
         "fusions": gate.fusions,
