@@ -261,7 +261,7 @@ impl<'s> Evolver<'s> {
         let latest = state.latest;
         let shared = match (latest, &state.latest_model) {
             (Some(generation), Some(model)) => {
-                Some(FusionInput { name: Key::shared(generation)?.to_string(), model: model.clone() })
+                Some(FusionInput::new(Key::shared(generation)?.to_string(), model.clone()))
             }
             _ => None,
         };
@@ -411,7 +411,7 @@ fn load_pending(
                         Some("a recurrent model: fusion takes feed-forward models".to_string())
                     }
                     _ => {
-                        inputs.push(FusionInput { name: Key::private(sha)?.to_string(), model });
+                        inputs.push(FusionInput::new(Key::private(sha)?.to_string(), model));
                         None
                     }
                 }

@@ -31,8 +31,7 @@ fn benches(c: &mut Criterion) {
     let samples = generate_samples(&spec, Sampling::Uniform, 50_000, 7.07, 0).unwrap();
     let refs: Vec<&ModelFile> = models.iter().collect();
     group.bench_function("score 50k samples x 4 models", |b| b.iter(|| score_samples(&refs, black_box(&samples))));
-    let inputs: Vec<FusionInput> =
-        models.iter().map(|m| FusionInput { name: m.meta.arena.clone(), model: m.clone() }).collect();
+    let inputs: Vec<FusionInput> = models.iter().map(|m| FusionInput::new(m.meta.arena.clone(), m.clone())).collect();
     let one_epoch = FusionConfig { max_epochs: 1, ..FusionConfig::default() };
     group.bench_function("fuse 4 models, 50k samples, 1 epoch, 1 thread", |b| {
         b.iter(|| fuse_with_threads(&inputs, None, &one_epoch, 1, &mut NoObserver).unwrap())

@@ -21,7 +21,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Generation 1: one private model, distilled into the first shared model.
     let env1 = ArenaSpec::builtin("env1").expect("built-in");
     let private1 = train(&TrainRequest::new(env1, sim.clone(), dqn.clone(), 1), &mut lfrl_rl::NoObserver)?.model;
-    let g1 = fuse(&[FusionInput { name: "env1.st".into(), model: private1 }], None, &config, &mut NoObserver)?;
+    let g1 = fuse(&[FusionInput::new("env1.st", private1)], None, &config, &mut NoObserver)?;
     println!("1G: R2 {:.3}, action agreement {:.2}", g1.report.fit.r2, g1.report.fit.action_agreement);
 
     // Generation 2: a robot in env2 starts from 1G (parameter transfer, less exploration).
@@ -32,8 +32,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..TrainRequest::new(env2.clone(), sim.clone(), DqnConfig::default(), 2)
     };
     let private2 = train(&request, &mut lfrl_rl::NoObserver)?.model;
-    let shared = FusionInput { name: "shared-1G.st".into(), model: g1.model };
-    let g2 = fuse(&[FusionInput { name: "env2.st".into(), model: private2 }], Some(&shared), &config, &mut NoObserver)?;
+    let shared = FusionInput::new("shared-1G.st", g1.model);
+    let g2 = fuse(&[FusionInput::new("env2.st", private2)], Some(&shared), &config, &mut NoObserver)?;
     for input in &g2.report.inputs {
         println!("  {}: mean confidence {:.4}, mean weight {:.3}", input.file, input.mean_entropy, input.mean_weight);
     }

@@ -138,8 +138,9 @@ pub fn fused_label(scores: &[f32], weights: &[f64], label: &mut [f32]) {
 /// `confidences` and `weights` `[n_models]`.
 ///
 /// `confidences` holds the measure the weights come from: formula (1) for
-/// [`Method::Entropy`] (and, for information, [`Method::Uniform`] and [`Method::Fedavg`]), the
-/// variance or the standard deviation for those methods.
+/// [`Method::Entropy`] (and, for information, [`Method::Uniform`], [`Method::Fedavg`] and
+/// [`Method::Median`], whose weights are `1 / n`), the variance or the standard deviation for
+/// those methods.
 ///
 /// # Panics
 /// If the lengths do not fit.
@@ -158,7 +159,7 @@ pub fn sample_weights(
     let n_actions = scores.len() / n_models;
     let rows = scores.chunks_exact(n_actions);
     match method {
-        Method::Entropy | Method::Uniform | Method::Fedavg => {
+        Method::Entropy | Method::Uniform | Method::Fedavg | Method::Median => {
             for (c, row) in confidences.iter_mut().zip(rows) {
                 *c = entropy_confidence(row, normalization);
             }
@@ -178,7 +179,7 @@ pub fn sample_weights(
 }
 
 /// Divide by the sum, or make every entry `1 / n` when the sum is not positive.
-fn normalize_or_uniform(weights: &mut [f64]) {
+pub(crate) fn normalize_or_uniform(weights: &mut [f64]) {
     let sum: f64 = weights.iter().sum();
     if sum > 0.0 && sum.is_finite() {
         for w in weights.iter_mut() {

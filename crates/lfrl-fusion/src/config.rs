@@ -26,6 +26,13 @@ pub struct FusionConfig {
     /// How scores become the distribution of formula (1) (entropy confidences, also reported
     /// for the other methods).
     pub normalization: Normalization,
+    /// The largest share of a sample's weight any input may take, in (0, 1]: the weights of
+    /// entropy, variance, std_dev and uniform are capped by water-filling (the excess shared
+    /// among the inputs under the cap in proportion to their weights), so a confident liar
+    /// cannot take more; below `1 / n` every input weighs `1 / n`. `None` (the default, left
+    /// out of the JSON): no cap. Not with fedavg or median, which do not weigh.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_share: Option<f64>,
     /// Hidden layer widths of the new shared model; `None`: the shared input's, else the first
     /// private model's. At most [`MAX_PARAMETERS`](lfrl_rl::network::MAX_PARAMETERS)
     /// parameters in all.
@@ -202,6 +209,7 @@ impl Default for FusionConfig {
             sampling: Sampling::Uniform,
             method: Method::Entropy,
             normalization: Normalization::Shift,
+            max_share: None,
             hidden: None,
             seed: 0,
             validation_fraction: 0.1,
@@ -305,6 +313,7 @@ impl FusionConfig {
         {
             return invalid("normalization.temperature", format!("must be finite and > 0, got {temperature}"));
         }
+        self.check_max_share()?;
         if let Some(hidden) = &self.hidden {
             // At least one layer, as DQN needs to train from the shared model.
             if hidden.is_empty() || hidden.contains(&0) {
@@ -333,6 +342,21 @@ impl FusionConfig {
             );
         }
         self.check_sampling_rules()
+    }
+
+    /// [`FusionConfig::max_share`] in (0, 1], and with a method that weighs the inputs.
+    fn check_max_share(&self) -> Result<(), Error> {
+        let Some(share) = self.max_share else { return Ok(()) };
+        if !(share.is_finite() && share > 0.0 && share <= 1.0) {
+            return invalid("max_share", format!("must be in (0, 1], got {share}"));
+        }
+        if matches!(self.method, Method::Fedavg | Method::Median) {
+            return invalid(
+                "max_share",
+                format!("needs `method` entropy, uniform, variance or std_dev, got {}", self.method.name()),
+            );
+        }
+        Ok(())
     }
 
     /// The schedule's and the data-parallel step's fields in their domains.
@@ -624,6 +648,36 @@ mod tests {
             let err = config.validate().unwrap_err().to_string();
             assert!(err.contains(needle), "{err}");
         }
+    }
+
+    /// `max_share` is refused out of (0, 1] and beside the methods that do not weigh, with its
+    /// name; left out, the JSON is the bytes it was before the field existed.
+    #[test]
+    fn max_share_is_checked_and_optional_in_json() {
+        for (share, method, needle) in [
+            (0.0, Method::Entropy, "max_share must be in (0, 1], got 0"),
+            (1.5, Method::Entropy, "max_share must be in (0, 1], got 1.5"),
+            (f64::NAN, Method::Variance, "max_share must be in (0, 1], got NaN"),
+            (0.5, Method::Fedavg, "max_share needs `method` entropy, uniform, variance or std_dev, got fedavg"),
+            (0.5, Method::Median, "got median"),
+        ] {
+            let config = FusionConfig { max_share: Some(share), method, ..FusionConfig::default() };
+            let err = config.validate().unwrap_err().to_string();
+            assert!(err.starts_with("invalid fusion config: ") && err.contains(needle), "{err}");
+        }
+        for method in [Method::Entropy, Method::Uniform, Method::Variance, Method::StdDev] {
+            FusionConfig { max_share: Some(1.0), method, ..FusionConfig::default() }.validate().unwrap();
+        }
+        FusionConfig { method: Method::Median, ..FusionConfig::default() }.validate().unwrap();
+        // Without max_share: the JSON of before, and it reads back to the same bytes.
+        let before = r#"{"samples":50000,"sampling":"uniform","method":"entropy","normalization":{"kind":"shift"},"hidden":null,"seed":0,"validation_fraction":0.1,"max_epochs":500,"patience":40,"batch_size":64,"learning_rate":0.001,"lr_schedule":"constant","init":"random","kl_weight":0.0,"kl_temperature":0.1,"max_goal_distance":null}"#;
+        assert_eq!(serde_json::to_string(&FusionConfig::default()).unwrap(), before);
+        let back: FusionConfig = serde_json::from_str(before).unwrap();
+        assert_eq!((serde_json::to_string(&back).unwrap().as_str(), back.max_share), (before, None));
+        let capped: FusionConfig = serde_json::from_str(r#"{"max_share": 0.5, "method": "median"}"#).unwrap();
+        assert_eq!((capped.max_share, capped.method), (Some(0.5), Method::Median));
+        let text = serde_json::to_string(&FusionConfig { max_share: Some(0.5), ..FusionConfig::default() }).unwrap();
+        assert!(text.contains(r#""max_share":0.5"#), "{text}");
     }
 
     #[test]

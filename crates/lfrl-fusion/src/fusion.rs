@@ -10,11 +10,12 @@ use lfrl_rl::{FitReport, FusedInput, InputRole, ModelFile, ModelMeta, ObsScaler,
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::confidence::{entropy_confidence, fused_label, sample_weights};
 use crate::config::{FusionConfig, Method, Normalization, Sampling, StudentInit, VisitedLabels};
 use crate::distill::{Dataset, Growth, distill, measure_fit_in};
 use crate::error::Error;
 use crate::kept_labels::KeptLabels;
+use crate::robust::LabelRule;
+pub use crate::robust::{Labelled, label_samples, label_samples_with};
 use crate::rollout::{Rollouts, rollout_arenas, rollout_round, round_epochs, round_steps};
 use crate::samples::{generate_samples_in, in_pool, stream_rng};
 use crate::visited::{
@@ -34,6 +35,17 @@ pub struct FusionInput {
     pub name: String,
     /// The model.
     pub model: ModelFile,
+    /// A prior weight from outside, finite and in [0, 1] (e.g. the share of goals it reached in
+    /// simulation): each sample's weight of this model is `trust x` the method's, normalized
+    /// over the models; 0 leaves it out of the labels. 1 (the default) changes no bit.
+    pub trust: f64,
+}
+
+impl FusionInput {
+    /// `model` named `name`, of trust 1.
+    pub fn new(name: impl Into<String>, model: ModelFile) -> FusionInput {
+        FusionInput { name: name.into(), model, trust: 1.0 }
+    }
 }
 
 /// Progress of a fusion, for a progress bar. Stages, in order: `sampling` (total: samples),
@@ -158,6 +170,9 @@ pub struct InputReport {
     /// Mean over the samples of the spread the variance or std method weighs by (the variance or
     /// the standard deviation of its scores); `None` for the other methods.
     pub mean_spread: Option<f64>,
+    /// Its trust ([`FusionInput::trust`]; 1 in reports from before trust).
+    #[serde(default = "crate::robust::default_trust")]
+    pub trust: f64,
 }
 
 /// Fuse `privates` and the current `shared` model (if any) into the next shared model:
@@ -224,7 +239,7 @@ pub fn fuse_with_threads(
 
     // Label: confidences, weights, y = sum_j w_j score_j. [K, n_models], [K, n_actions]
     observer.on_stage("labelling", k as u64);
-    let (labelled, kept_labels) = label(&pool, &models, &scores, &x, &owners, config);
+    let (labelled, kept_labels) = label(&pool, &inputs, &scores, &x, &owners, config);
     observer.on_progress(k as u64);
     let input_reports = input_reports(&inputs, &labelled, k, config.method);
 
@@ -314,6 +329,7 @@ fn check_inputs<'a>(
     for (input, _) in &inputs {
         check_consistent(input)?;
     }
+    crate::robust::check_trust(&inputs, config.method)?;
     for (input, _) in &inputs[1..] {
         check_same_spec(reference, input)?;
     }
@@ -394,25 +410,29 @@ fn draw_samples(
     Ok((x, owners, states_kept))
 }
 
-/// The labels of the samples `x` from the `models`' `scores` (`[K, n_models, n_actions]`):
-/// by the method, then by the owners of the visited ones (`owners`, [`VisitedLabels`]), and
-/// with `kept` labels the labels every input keeps for its states.
+/// The labels of the samples `x` from the `inputs`' `scores` (`[K, n_models, n_actions]`):
+/// by the method (and the inputs' trust), then by the owners of the visited ones (`owners`,
+/// [`VisitedLabels`]; an owner of trust 0 leaves its states to the method), and with `kept`
+/// labels the labels every input keeps for its states.
 fn label(
     pool: &rayon::ThreadPool,
-    models: &[&ModelFile],
+    inputs: &[(&FusionInput, InputRole)],
     scores: &[f32],
     x: &[f32],
     owners: &[u32],
     config: &FusionConfig,
 ) -> (Labelled, Option<KeptLabels>) {
-    let n_models = models.len();
-    let n_inputs = models[0].meta.obs.n_inputs;
-    let n_actions = models[0].n_actions();
+    let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
+    let trust: Vec<f64> = inputs.iter().map(|(i, _)| i.trust).collect();
+    let (n_models, n_inputs, n_actions) = (models.len(), models[0].meta.obs.n_inputs, models[0].n_actions());
     // `sample_weights` gives `fedavg` equal weights, so its fit is measured against uniform labels.
-    let mut labelled = pool.install(|| label_samples(scores, n_models, n_actions, config.method, config.normalization));
+    let rule = LabelRule::of(config, &trust);
+    let mut labelled = pool.install(|| label_samples_with(scores, n_models, n_actions, &rule));
+    let trusted_owners = crate::robust::trusted_owners(owners, &trust);
+    let owners = trusted_owners.as_deref().unwrap_or(owners);
     label_by_owner(config, &mut labelled, scores, owners);
     let kept = (config.visited_labels == VisitedLabels::Kept && config.sampling.uses_states()).then(|| {
-        KeptLabels::new(models, n_actions, &mut |j| {
+        KeptLabels::new(&models, n_actions, &mut |j| {
             score_samples_in(Some(pool), &models[j..=j], &models[j].states, &mut |_| {})
         })
     });
@@ -472,6 +492,7 @@ fn input_reports(
                 mean_entropy: mean(&labelled.entropies),
                 mean_weight: mean(&labelled.weights),
                 mean_spread: matches!(method, Method::Variance | Method::StdDev).then(|| mean(&labelled.confidences)),
+                trust: input.trust,
             }
         })
         .collect()
@@ -540,12 +561,14 @@ fn train_student(
         // their labels there join its samples.
         let arenas = if config.rollout_steps > 0 { rollout_arenas(inputs) } else { Vec::new() };
         let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
+        let trust: Vec<f64> = inputs.iter().map(|(i, _)| i.trust).collect();
         let obs = &inputs[0].0.model.meta.obs;
         let mut samples = 0;
         let (mut collisions, mut arena_steps): (Vec<Vec<usize>>, Vec<Vec<usize>>) = (Vec::new(), Vec::new());
         let mut grow = |round: usize, student: &MlpParams| {
             let steps = round_steps(config, arenas.len(), collisions.last().map(Vec::as_slice));
-            let (grown, crashes) = rollout_round(&models, &arenas, &steps, student, obs, config, pool, round)?;
+            let (grown, crashes) =
+                rollout_round((&models, &trust), &arenas, &steps, student, obs, config, pool, round)?;
             collisions.push(crashes);
             arena_steps.push(steps);
             samples += (grown.train_x.len() + grown.val_x.len()) / obs.n_inputs;
@@ -659,51 +682,6 @@ pub(crate) fn score_samples_in(
         progress(((b + 1) * block_rows).min(k) as u64);
     }
     scores
-}
-
-/// Labels and the weights behind them.
-#[derive(Clone, Debug)]
-pub struct Labelled {
-    /// `[K, n_actions]`.
-    pub labels: Vec<f32>,
-    /// `[K, n_models]`: what the method weighs by.
-    pub confidences: Vec<f64>,
-    /// `[K, n_models]`.
-    pub weights: Vec<f64>,
-    /// `[K, n_models]`: formula (1).
-    pub entropies: Vec<f64>,
-}
-
-/// Formulas (1)-(5) for every sample of `scores` `[K, n_models, n_actions]` (as
-/// [`score_samples`] returns them), on the current rayon pool, as [`fuse`] labels its samples.
-pub fn label_samples(
-    scores: &[f32],
-    n_models: usize,
-    n_actions: usize,
-    method: Method,
-    normalization: Normalization,
-) -> Labelled {
-    let k = scores.len() / (n_models * n_actions);
-    let mut out = Labelled {
-        labels: vec![0.0; k * n_actions],
-        confidences: vec![0.0; k * n_models],
-        weights: vec![0.0; k * n_models],
-        entropies: vec![0.0; k * n_models],
-    };
-    scores
-        .par_chunks(n_models * n_actions)
-        .zip(out.labels.par_chunks_mut(n_actions))
-        .zip(out.confidences.par_chunks_mut(n_models))
-        .zip(out.weights.par_chunks_mut(n_models))
-        .zip(out.entropies.par_chunks_mut(n_models))
-        .for_each(|((((s, y), c), w), e)| {
-            sample_weights(s, method, normalization, c, w);
-            fused_label(s, w, y);
-            for (e, row) in e.iter_mut().zip(s.chunks_exact(n_actions)) {
-                *e = entropy_confidence(row, normalization);
-            }
-        });
-    out
 }
 
 /// Elementwise mean of the models' parameters (equal weights), summed in f64 in input order.

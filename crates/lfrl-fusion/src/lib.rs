@@ -21,7 +21,7 @@
 //!         start: Start::Scratch,
 //!     };
 //!     let model = train(&request, &mut lfrl_rl::NoObserver)?.model;
-//!     privates.push(FusionInput { name: format!("{name}.st"), model });
+//!     privates.push(FusionInput::new(format!("{name}.st"), model));
 //! }
 //! // The paper's K is 50,000 (the default); 2,000 samples and 30 epochs keep the example quick.
 //! let config = FusionConfig { samples: 2_000, max_epochs: 30, ..FusionConfig::default() };
@@ -95,6 +95,20 @@
 //! identical layer sizes without extractors only; its fit is measured against uniform-weight
 //! labels.
 //!
+//! # Robust weights (off by default)
+//!
+//! Formula (1) trusts a model's own sharpness: a private whose Q-values are the constant
+//! `(10, 0, 0, 0, 0)` takes about 97% of the weight. Three bounds on such a confident liar, each
+//! leaving the default labels bit for bit as they are ([`sample_label`]):
+//!
+//! - [`FusionInput::trust`], a prior weight in [0, 1] from outside (e.g. the share of goals the
+//!   input reached in simulation): each sample's weight is `trust_j x w_j`, normalized
+//!   ([`apply_trust`]); trust 0 leaves the input out. Fedavg refuses a trust other than 1.
+//! - [`FusionConfig::max_share`]: no input takes more than this share of a sample's weight; the
+//!   excess is shared among the others by water-filling ([`cap_shares`]).
+//! - [`Method::Median`]: each action's label is the median of the models' scores for it
+//!   ([`median_label`]), which one model in three cannot move.
+//!
 //! # The output
 //!
 //! A plain model file (no extractor) with the observation and action spec of the inputs (the
@@ -137,8 +151,9 @@ pub use lfrl_rl::FitReport;
 pub use crate::distill::measure_fit;
 pub use crate::fusion::{
     FusionInput, FusionObserver, FusionOutcome, FusionReport, InputReport, Labelled, NoObserver, SCORE_CHUNK,
-    average_params, fuse, fuse_with_threads, label_samples, score_samples, tensor_sha256,
+    average_params, fuse, fuse_with_threads, label_samples, label_samples_with, score_samples, tensor_sha256,
 };
+pub use crate::robust::{LabelRule, apply_trust, cap_shares, median_label, sample_label};
 pub use crate::rollout::ROLLOUT_STREAM;
 pub use crate::samples::{SCENE_SAMPLES, UNIFORM_CHUNK, check_layout, generate_samples, goal_terms, indirect_features};
 pub use crate::visited::{MIX_STREAM, RESERVOIR_STREAM, VISITED_STREAM, reservoir, sample_counts, visited_samples};
@@ -150,6 +165,7 @@ mod distill_loss;
 mod error;
 mod fusion;
 mod kept_labels;
+mod robust;
 mod rollout;
 mod samples;
 mod visited;

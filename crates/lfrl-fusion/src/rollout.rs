@@ -19,7 +19,8 @@ use rayon::prelude::*;
 use crate::config::{FusionConfig, RolloutShares};
 use crate::distill::Grown;
 use crate::error::Error;
-use crate::fusion::{FusionInput, label_samples, scaled_rows, score_samples_in};
+use crate::fusion::{FusionInput, scaled_rows, score_samples_in};
+use crate::robust::{LabelRule, label_samples_with};
 use crate::samples::stream_rng;
 
 /// RNG stream of the rollouts' episode seeds (see the module docs).
@@ -128,7 +129,7 @@ pub(crate) fn round_steps(config: &FusionConfig, arenas: usize, collisions: Opti
 /// arena's is held out (a seeded draw). Returns them and each arena's collisions.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn rollout_round(
-    inputs: &[&ModelFile],
+    (inputs, trust): (&[&ModelFile], &[f64]),
     arenas: &[RolloutArena],
     steps: &[usize],
     student: &MlpParams,
@@ -160,8 +161,9 @@ pub(crate) fn rollout_round(
         }
         let teachers: Vec<&ModelFile> = arena.teachers.iter().map(|&j| inputs[j]).collect();
         let scores = score_samples_in(Some(pool), &teachers, &states, &mut |_| {});
-        let labels = pool
-            .install(|| label_samples(&scores, teachers.len(), n_actions, config.method, config.normalization).labels);
+        let trust: Vec<f64> = arena.teachers.iter().map(|&j| trust[j]).collect();
+        let rule = LabelRule::of(config, &trust);
+        let labels = pool.install(|| label_samples_with(&scores, teachers.len(), n_actions, &rule).labels);
         let scaled = scaled_rows(obs, &states);
         let n = states.len() / n_inputs;
         let mut order: Vec<usize> = (0..n).collect();

@@ -32,7 +32,7 @@ fn model(hidden: &[usize], seed: u64) -> ModelFile {
 }
 
 fn input(name: &str, model: ModelFile) -> FusionInput {
-    FusionInput { name: name.to_string(), model }
+    FusionInput::new(name, model)
 }
 
 /// A shared model of generation `generation`.

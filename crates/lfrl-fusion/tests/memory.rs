@@ -28,7 +28,7 @@ fn private(seed: u64, n: usize) -> ModelFile {
 }
 
 fn input(name: &str, model: ModelFile) -> FusionInput {
-    FusionInput { name: name.to_string(), model }
+    FusionInput::new(name, model)
 }
 
 fn small(sampling: Sampling) -> FusionConfig {

@@ -29,7 +29,7 @@ fn private(arena: &str, seed: u64) -> ModelFile {
 }
 
 fn input(name: &str, model: ModelFile) -> FusionInput {
-    FusionInput { name: name.to_string(), model }
+    FusionInput::new(name, model)
 }
 
 fn small() -> FusionConfig {

@@ -121,7 +121,7 @@ fn parse_args() -> Result<Args, String> {
                 let name = value()?;
                 args.method = Some(
                     serde_json::from_value(serde_json::json!(name))
-                        .map_err(|e| format!("--method {name}: {e} (entropy, uniform, variance, std_dev)"))?,
+                        .map_err(|e| format!("--method {name}: {e} (entropy, uniform, variance, std_dev, median)"))?,
                 );
             }
             "--attack" => {

@@ -260,7 +260,7 @@ fn named_generation(path: &Path) -> Option<u32> {
 
 fn load(path: &Path) -> Result<FusionInput> {
     let model = ModelFile::load(path)?;
-    Ok(FusionInput { name: path.display().to_string(), model })
+    Ok(FusionInput::new(path.display().to_string(), model))
 }
 
 /// Why a fusion of states labelled fewer samples than `config.samples` (`--samples`), if it

@@ -138,11 +138,20 @@ pub enum Method {
     /// Weights proportional to the standard deviation of each model's scores.
     #[cfg_attr(feature = "clap", value(name = "std", help = "Weights proportional to their standard deviation"))]
     StdDev,
+    /// The label of each action is the median over the models of their score for it (the mean
+    /// of the two middle ones for an even count), so one model in three cannot move it however
+    /// sure it is; the models of trust 0 are left out. Confidences as for uniform, weights
+    /// reported `1 / n`.
+    #[cfg_attr(
+        feature = "clap",
+        value(help = "Per-action median of the models' scores (robust to one outlier in three)")
+    )]
+    Median,
 }
 
 impl Method {
     /// The name used in JSON and reports: `entropy`, `uniform`, `fedavg`, `variance`,
-    /// `std_dev`.
+    /// `std_dev`, `median`.
     pub fn name(self) -> &'static str {
         match self {
             Method::Entropy => "entropy",
@@ -150,6 +159,7 @@ impl Method {
             Method::Fedavg => "fedavg",
             Method::Variance => "variance",
             Method::StdDev => "std_dev",
+            Method::Median => "median",
         }
     }
 }
