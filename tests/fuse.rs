@@ -444,3 +444,47 @@ fn a_fusion_config_file_obeys_the_rules_the_flags_do() {
     assert!(err.contains("--max-states needs --sampling visited, mixed or auto, got scenes"), "{err}");
     assert!(!d.join("o.st").exists() && !d.join("l").exists());
 }
+
+/// `--max-share` caps every input's weight and is recorded; `--method median` labels by the
+/// median; each is refused out of its domain, naming the flag.
+#[test]
+fn max_share_and_median_fuse_and_bad_values_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write_model(d, "a.st", 28, &[16], 1);
+    write_model(d, "b.st", 28, &[16], 2);
+    write_model(d, "c.st", 28, &[16], 3);
+    let base = ["fuse", "a.st", "b.st", "c.st", "--samples", "500", "--epochs", "2", "--json", "--force"];
+    let run = |extra: &[&str]| {
+        let mut all = base.to_vec();
+        all.extend_from_slice(extra);
+        json_of(&ok_output(&all, d))
+    };
+    let v = run(&["--out", "capped.st", "--max-share", "0.4"]);
+    let inputs = v["inputs"].as_array().unwrap();
+    assert!(inputs.iter().all(|i| i["mean_weight"].as_f64().unwrap() <= 0.4 + 1e-9 && i["trust"] == 1.0), "{v}");
+    let recorded = ModelFile::load(&d.join("capped.st")).unwrap().meta.provenance.entries()["fusion_config"].clone();
+    assert!(recorded.contains(r#""max_share":0.4"#), "{recorded}");
+    let plain = run(&["--out", "plain.st"]);
+    let recorded = ModelFile::load(&d.join("plain.st")).unwrap().meta.provenance.entries()["fusion_config"].clone();
+    assert!(!recorded.contains("max_share"), "{recorded}");
+    assert_eq!(plain["method"], "entropy");
+    let v = run(&["--out", "median.st", "--method", "median"]);
+    assert_eq!(v["method"], "median");
+    let inputs = v["inputs"].as_array().unwrap();
+    assert!(inputs.iter().all(|i| (i["mean_weight"].as_f64().unwrap() - 1.0 / 3.0).abs() < 1e-9), "{v}");
+    for (extra, want) in [
+        (&["--max-share", "0"][..], "--max-share must be in (0, 1], got 0"),
+        (&["--max-share", "1.5"], "--max-share must be in (0, 1], got 1.5"),
+        (
+            &["--max-share", "0.5", "--method", "median"],
+            "--max-share needs --method entropy, uniform, variance or std_dev, got median",
+        ),
+    ] {
+        let mut all = vec!["fuse", "a.st", "b.st", "--out", "bad.st"];
+        all.extend_from_slice(extra);
+        let err = fails(&all, d);
+        assert!(err.contains(want), "{extra:?}: {err}");
+    }
+    assert!(!d.join("bad.st").exists());
+}

@@ -17,9 +17,15 @@ pub struct FusionFlags {
     #[arg(long, value_name = "K")]
     pub samples: Option<usize>,
     /// How labels weigh the models: entropy (the paper's formula (1)), uniform, fedavg
-    /// (parameter averaging), variance or std (spread of the scores) [default: entropy].
+    /// (parameter averaging), variance or std (spread of the scores), median (each action's
+    /// median score) [default: entropy].
     #[arg(long, value_enum)]
     pub method: Option<Method>,
+    /// The largest share of a sample's weight any input may take, in (0, 1]: the excess goes to
+    /// the others in proportion to their weights, so a confident liar cannot take all (with
+    /// entropy, uniform, variance, std) [default: no cap].
+    #[arg(long, value_name = "F")]
+    pub max_share: Option<f64>,
     /// Samples: uniform (the paper's independent draws), scenes (scans ray-cast in random
     /// rooms), visited (the states the inputs carry: observations robots kept with `train
     /// --keep-states`, a shared model's reservoir) or mixed (visited plus uniform samples); in
@@ -167,12 +173,14 @@ impl FusionFlags {
     fn apply(&self, config: &mut FusionConfig, seed: Option<u64>) -> Result<Flags> {
         let mut flags = Flags::default();
         flags.name("sampling", "--sampling");
+        flags.name("method", "--method");
         flags.set(seed.is_some(), "seed", "--seed");
         flags.set(self.samples.is_some(), "samples", "--samples");
         flags.set(self.temperature.is_some(), "normalization.temperature", "--temperature");
         flags.set(self.hidden.is_some(), "hidden", "--hidden");
         flags.set(self.visited_fraction.is_some(), "visited_fraction", "--visited-fraction");
         flags.set(self.max_states.is_some(), "max_states", "--max-states");
+        flags.set(self.max_share.is_some(), "max_share", "--max-share");
         flags.set(self.kl_weight.is_some(), "kl_weight", "--kl-weight");
         flags.set(self.kl_temperature.is_some(), "kl_temperature", "--kl-temperature");
         flags.set(self.epochs.is_some(), "max_epochs", "--epochs");
@@ -217,6 +225,9 @@ impl FusionFlags {
         }
         if self.max_states.is_some() {
             config.max_states = self.max_states;
+        }
+        if self.max_share.is_some() {
+            config.max_share = self.max_share;
         }
         if self.cosine {
             config.lr_schedule = LrSchedule::Cosine;
@@ -293,6 +304,7 @@ mod tests {
             ("sampling", both(lfrl.sampling.name().into(), paper.sampling.name().into())),
             ("visited_fraction", format!("[default: {DEFAULT_VISITED_FRACTION}]")),
             ("max_states", format!("[default: {DEFAULT_MAX_STATES}]")),
+            ("max_share", "[default: no cap]".to_string()),
             ("normalize", "[default: shift]".to_string()),
             ("init", both(lfrl.init.name().into(), paper.init.name().into())),
             ("kl_weight", both(lfrl.kl_weight.to_string(), paper.kl_weight.to_string())),
