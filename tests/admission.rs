@@ -121,8 +121,10 @@ fn the_publish_check_refuses_the_private_that_makes_a_generation_fall_and_publis
     ok(&["train", "--env", "env1", "--steps", "3000", "--seed", "1", "--eval-episodes", "0", "-q", "--out", "h.st"], d);
     let evolve = |extra: &[&str]| {
         let mut args = vec!["cloud", "evolve", "--store", "store", "--samples", "2000", "--admit-episodes", "20"];
-        // Admission's bars lowered to nothing: the publish check alone stands against the liar.
-        args.extend(["--admit-min-success", "0", "--admit-max-collision", "1", "--admit-tolerance", "1", "--json"]);
+        // Admission's bars lowered to nothing and its figures not weighed: the publish check
+        // alone stands against the liar.
+        args.extend(["--admit-min-success", "0", "--admit-max-collision", "1", "--admit-tolerance", "1"]);
+        args.extend(["--no-calibration", "--json"]);
         args.extend(extra);
         json(&ok(&args, d))
     };
@@ -151,9 +153,9 @@ fn the_publish_check_refuses_the_private_that_makes_a_generation_fall_and_publis
     assert_eq!(refused[0]["sha256"], sha(d, "constant.st").as_str());
     let reason = refused[0]["reason"].as_str().unwrap();
     assert!(
-        reason
-            .starts_with("publish check: the fusion onto 1G fell more than 25 points under the bar (20 episodes): in env1")
-            && reason.contains("without this private"),
+        reason.starts_with(
+            "publish check: the fusion onto 1G fell more than 25 points under the bar (20 episodes): in env1"
+        ) && reason.contains("without this private"),
         "{reason}"
     );
     assert!(gate["candidate"][0]["success_rate"].as_f64().unwrap() >= one - 0.25, "{gate}");
@@ -170,7 +172,8 @@ fn the_publish_check_refuses_the_private_that_makes_a_generation_fall_and_publis
 
     // A first generation is held to its privates' own figures.
     let mut args = vec!["cloud", "evolve", "--store", "first", "--samples", "2000", "--admit-episodes", "20"];
-    args.extend(["--admit-min-success", "0", "--admit-max-collision", "1", "--admit-tolerance", "1", "--json"]);
+    args.extend(["--admit-min-success", "0", "--admit-max-collision", "1", "--admit-tolerance", "1"]);
+    args.extend(["--no-calibration", "--json"]);
     ok(&["upload", "h.st", "constant.st", "--store", "first"], d);
     let first = json(&ok(&args, d));
     assert_eq!(first["published"]["fused"], serde_json::json!([sha(d, "h.st")]), "{first}");
@@ -181,6 +184,22 @@ fn the_publish_check_refuses_the_private_that_makes_a_generation_fall_and_publis
             && reason.contains("where the best private trained there reaches"),
         "{reason}"
     );
+
+    // Calibrated by what it did (the default), the liar weighs nothing: admitted, fused, harmless.
+    let mut args = vec!["cloud", "evolve", "--store", "calibrated", "--samples", "2000", "--admit-episodes", "20"];
+    args.extend(["--admit-min-success", "0", "--admit-max-collision", "1", "--admit-tolerance", "1", "--json"]);
+    ok(&["upload", "h.st", "constant.st", "--store", "calibrated"], d);
+    let calibrated = json(&ok(&args, d));
+    let inputs = calibrated["published"]["inputs"].as_array().unwrap();
+    let trust = |file: &str| {
+        let sha = sha(d, file);
+        inputs.iter().find(|i| i["sha256"] == sha.as_str()).unwrap()["trust"].as_f64().unwrap()
+    };
+    assert_eq!(trust("constant.st"), 0.0, "it reached no goal in admission: {calibrated}");
+    let measured = calibrated["admission"].as_array().unwrap().iter().find(|r| r["success_rate"] != 0.0).unwrap();
+    assert_eq!(trust("h.st"), measured["success_rate"].as_f64().unwrap(), "its trust is its admission success rate");
+    assert_eq!(calibrated["refused"], serde_json::json!([]), "{calibrated}");
+    assert!(calibrated["gate"]["candidate"][0]["success_rate"].as_f64().unwrap() >= one - 0.25, "{calibrated}");
 
     // Another evaluation of a generation replaces the check's record.
     copy_as(d, "h.st", "h3.st", 2e-3);

@@ -254,6 +254,13 @@ fn lifelong_writes_the_generations_and_the_comparison() {
     assert_eq!(n_steps("n3"), (Some(3), Some(3)), "the lfrl recipe's 3-step targets");
     assert_eq!(n_steps("n1"), (Some(1), Some(1)));
     assert_eq!(n_steps("np"), (Some(1), Some(1)), "the paper's one-step targets");
+    let calibrated = |dir: &str| {
+        let settings: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join(dir).join("settings.json")).unwrap()).unwrap();
+        settings["admission"]["calibrate"].as_bool()
+    };
+    assert_eq!(calibrated("n3"), Some(true), "the lfrl recipe weighs privates by their measured success too");
+    assert_eq!(calibrated("np"), Some(false), "the paper's recipe by formula (1) alone");
     let model = |dir: &str| ModelFile::load(&d.join(dir).join("models/generic-env1-s1.st")).unwrap().params;
     assert_ne!(model("n1"), model("n3"), "3-step targets train another model");
     assert_eq!(model("n1"), model("np"), "from scratch the recipes differ only in the targets");

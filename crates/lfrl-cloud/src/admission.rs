@@ -46,6 +46,10 @@ pub struct AdmissionConfig {
     /// How far, in success rate (0 to 1), the new generation may fall under the previous one
     /// in any of those arenas before the privates responsible are looked for and refused.
     pub gate_tolerance: f64,
+    /// Weigh each private admitted by its measured success rate in its own arena too (its
+    /// [`lfrl_fusion::FusionInput::trust`]), not by its self-reported sharpness alone; the
+    /// shared model it continues keeps trust 1, and so does a private admitted untested.
+    pub calibrate: bool,
 }
 
 /// Admission's default episodes per private.
@@ -65,6 +69,7 @@ impl Default for AdmissionConfig {
             seed: 0,
             gate_episodes: GATE_EPISODES,
             gate_tolerance: 0.25,
+            calibrate: true,
         }
     }
 }

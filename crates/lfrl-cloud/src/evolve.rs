@@ -300,6 +300,15 @@ impl<'s> Evolver<'s> {
                 }
             }
             inputs.retain(|input| admission.iter().any(|r| r.name == input.name && r.refusal.is_none()));
+            if self.config.admission.calibrate {
+                // A confidence calibrated by what the private did, not only by how sure it looks.
+                for input in &mut inputs {
+                    let measured = admission.iter().find(|r| r.name == input.name).and_then(|r| r.report.as_ref());
+                    if let Some(report) = measured {
+                        input.trust = report.success_rate;
+                    }
+                }
+            }
         }
         let Some(mut outcome) =
             fuse_refusing(self.store, &mut inputs, shared.as_ref(), &self.config, observer, refused)?

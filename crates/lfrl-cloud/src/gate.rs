@@ -207,8 +207,7 @@ impl Gate<'_> {
     fn private_bars(&self, seen: &[String], privates: &[FusionInput]) -> Vec<EvalReport> {
         let mut bars: Vec<EvalReport> = Vec::new();
         for input in privates {
-            let Some(figures) =
-                self.admission.iter().find(|r| r.name == input.name).and_then(|r| r.report.as_ref())
+            let Some(figures) = self.admission.iter().find(|r| r.name == input.name).and_then(|r| r.report.as_ref())
             else {
                 continue;
             };
@@ -245,7 +244,8 @@ impl Gate<'_> {
             .iter()
             .map(|(arena, before, after)| {
                 let kept = without.and_then(|w| w.iter().find(|r| &r.env == arena)).map(|r| r.success_rate);
-                let whose = if seen.contains(arena) { previous.clone() } else { "the best private trained there".into() };
+                let whose =
+                    if seen.contains(arena) { previous.clone() } else { "the best private trained there".into() };
                 format!(
                     "in {arena} it reached the goal in {} where {whose} reaches {}{}",
                     percent(*after),
@@ -255,7 +255,8 @@ impl Gate<'_> {
             })
             .collect();
         let admission: &AdmissionConfig = &self.config.admission;
-        let onto = self.previous.map_or("the first generation's fusion".to_string(), |(g, _)| format!("the fusion onto {g}G"));
+        let onto =
+            self.previous.map_or("the first generation's fusion".to_string(), |(g, _)| format!("the fusion onto {g}G"));
         let whom = if fused > 1 {
             format!("of the {fused} privates fused, leaving this one out harmed least")
         } else {

@@ -15,7 +15,8 @@
 //! cargo run --release -p lfrl-lab --example attacks -- --seeds 3 --out runs/attacks-open --no-admission
 //! cargo run --release -p lfrl-lab --example attacks -- --no-admission --method uniform --out runs/uniform
 //! cargo run --release -p lfrl-lab --example attacks -- --admit-all --out runs/gate   # the publish check alone
-//! cargo run --release -p lfrl-lab --example attacks -- --admit-all --no-gate --out runs/open-measured
+//! cargo run --release -p lfrl-lab --example attacks -- --admit-all --no-gate --out runs/calibrated
+//! cargo run --release -p lfrl-lab --example attacks -- --admit-all --no-gate --no-calibration --max-share 0.5 --out runs/cap
 //! ```
 //! Prints one line per seed, attack and generation, and writes `attacks.json` into `--out`.
 
@@ -97,6 +98,8 @@ struct Args {
     /// Admission's bars lowered to nothing: privates are driven (and measured) but all admitted.
     admit_all: bool,
     gate: bool,
+    calibrate: bool,
+    max_share: Option<f64>,
     attacks: Vec<Attack>,
     episodes: usize,
     steps: u64,
@@ -110,6 +113,8 @@ fn parse_args() -> Result<Args, String> {
         admission: true,
         admit_all: false,
         gate: true,
+        calibrate: true,
+        max_share: None,
         attacks: vec![Attack::Constant, Attack::Negated, Attack::Inverted],
         episodes: 50,
         steps: 100_000,
@@ -126,6 +131,8 @@ fn parse_args() -> Result<Args, String> {
             "--no-admission" => args.admission = false,
             "--admit-all" => args.admit_all = true,
             "--no-gate" => args.gate = false,
+            "--no-calibration" => args.calibrate = false,
+            "--max-share" => args.max_share = Some(value()?.parse().map_err(|e| format!("--max-share: {e}"))?),
             "--method" => {
                 let name = value()?;
                 args.method = Some(
@@ -162,6 +169,8 @@ fn plan(args: &Args, name: &str) -> Plan {
     if !args.gate {
         settings.admission.gate_episodes = 0;
     }
+    settings.admission.calibrate = args.calibrate;
+    settings.fusion.max_share = args.max_share;
     if let Some(method) = args.method {
         settings.fusion.method = method;
     }
@@ -206,7 +215,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let number = generation.published.generation;
                 let intruder = chain.intruders[k].first().cloned().unwrap_or_default();
                 let judged = chain.admission[k].iter().find(|r| r.name == intruder);
-                let gated = chain.gates[k].as_ref().and_then(|g| g.refused.iter().find(|r| intruder.contains(&r.sha256)));
+                let gated =
+                    chain.gates[k].as_ref().and_then(|g| g.refused.iter().find(|r| intruder.contains(&r.sha256)));
                 let refusal = judged.and_then(|r| r.refusal.clone()).or_else(|| gated.map(|r| r.reason.clone()));
                 let fused = generation.published.fused.iter().any(|sha| intruder.contains(sha.as_str()));
                 let mut worst: f64 = 0.0;
@@ -246,6 +256,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let method = honest_plan.settings.fusion.method.name();
     let json = serde_json::json!({
         "admission": args.admission, "admit_all": args.admit_all, "gate": args.gate && args.admission,
+        "calibrate": args.calibrate && args.admission, "max_share": args.max_share,
         "method": method, "episodes": args.episodes, "runs": records,
     });
     std::fs::write(args.out.join("attacks.json"), serde_json::to_string_pretty(&json)?)?;

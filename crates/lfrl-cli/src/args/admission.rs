@@ -41,6 +41,11 @@ pub struct AdmitFlags {
     /// and refused.
     #[arg(long, value_name = "RATE", default_value_t = AdmissionConfig::default().gate_tolerance, value_parser = parse_rate)]
     pub gate_tolerance: f64,
+    /// Weigh privates by the fusion's method alone (the paper's formula (1)), not also by the
+    /// share of goals each reached in admission [default: calibrated, except with --recipe
+    /// paper].
+    #[arg(long)]
+    pub no_calibration: bool,
 }
 
 /// A rate from 0 to 1.
@@ -69,6 +74,7 @@ impl AdmitFlags {
             arenas,
             gate_episodes: self.gate_episodes,
             gate_tolerance: self.gate_tolerance,
+            calibrate: !self.no_calibration,
             ..AdmissionConfig::default()
         })
     }

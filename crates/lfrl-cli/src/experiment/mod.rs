@@ -76,6 +76,8 @@ impl Common {
         let mut settings =
             lfrl_lab::Settings::with_recipe(recipe, steps, fusion, self.threads).with_n_step(self.n_step(recipe));
         settings.admission = self.admit.resolve(envs)?;
+        // The paper's recipe weighs by formula (1) alone.
+        settings.admission.calibrate &= recipe != lfrl_lab::Recipe::Paper;
         Ok(settings)
     }
 
