@@ -203,8 +203,15 @@ pub fn fuse_with_threads(
 
     // Check the inputs.
     let Checked { inputs, reward_scale, gamma, generation, hidden } = check_inputs(privates, shared, config)?;
+    // An input of trust 0 weighs nothing, and its states do not shape the samples either.
+    let stateless: Vec<Option<ModelFile>> = inputs
+        .iter()
+        .map(|(i, _)| (i.trust == 0.0 && i.model.n_states() > 0).then(|| without_states(&i.model)))
+        .collect();
+    let sampled: Vec<&ModelFile> =
+        inputs.iter().zip(&stateless).map(|((i, _), s)| s.as_ref().unwrap_or(&i.model)).collect();
     // `auto` sampling resolved: mixed when any input carries states, else uniform.
-    let config = &config.resolved_for(inputs.iter().any(|(i, _)| i.model.n_states() > 0));
+    let config = &config.resolved_for(sampled.iter().any(|m| m.n_states() > 0));
     let reference = &privates[0];
     let obs = reference.model.meta.obs.clone();
     let n_inputs = obs.n_inputs;
@@ -216,7 +223,7 @@ pub fn fuse_with_threads(
     let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
     // Visited states: how many, and how many generated beside them. The samples count from
     // here on is the one the fusion takes.
-    let (n_visited, n_generated) = visited_and_generated(config, &inputs)?;
+    let (n_visited, n_generated) = visited_and_generated(config, &inputs, &sampled)?;
     let config = &FusionConfig { samples: n_visited + n_generated, ..config.clone() };
     config.check_memory(n_models, n_inputs, n_actions)?;
     // Distillation trains on batches of at most the training samples.
@@ -229,7 +236,7 @@ pub fn fuse_with_threads(
     let k = config.samples;
     observer.on_stage("sampling", k as u64);
     let (x, owners, (states_kept, state_arenas)) =
-        draw_samples(&pool, &models, &obs, config, n_visited, n_generated, observer)?;
+        draw_samples(&pool, &sampled, &obs, config, n_visited, n_generated, observer)?;
     observer.on_progress(k as u64);
 
     // Score. scores: [K, n_models, n_actions]
@@ -354,13 +361,26 @@ fn check_inputs<'a>(
 }
 
 /// How many of the samples are the inputs' visited states and how many are generated beside them.
-fn visited_and_generated(config: &FusionConfig, inputs: &[(&FusionInput, InputRole)]) -> Result<(usize, usize), Error> {
+fn visited_and_generated(
+    config: &FusionConfig,
+    inputs: &[(&FusionInput, InputRole)],
+    sampled: &[&ModelFile],
+) -> Result<(usize, usize), Error> {
     if !config.sampling.uses_states() {
         return Ok((0, config.samples));
     }
-    let states: usize = inputs.iter().map(|(i, _)| i.model.n_states()).sum();
+    let states: usize = sampled.iter().map(|m| m.n_states()).sum();
     let names: Vec<&str> = inputs.iter().map(|(i, _)| i.name.as_str()).collect();
     sample_counts(config, states, &names)
+}
+
+/// `model` without the states it carries (and their labels), for sampling only.
+fn without_states(model: &ModelFile) -> ModelFile {
+    let mut model = model.clone();
+    model.states.clear();
+    model.state_labels.clear();
+    model.meta.state_arenas.clear();
+    model
 }
 
 /// The pool of sampling and scoring (flush-to-zero on every thread and on the calling one, as
@@ -559,7 +579,9 @@ fn train_student(
         };
         // On-policy distillation: rounds in which the student drives in the inputs' arenas and
         // their labels there join its samples.
-        let arenas = if config.rollout_steps > 0 { rollout_arenas(inputs) } else { Vec::new() };
+        // (not in the arenas of inputs of trust 0, which weigh nothing)
+        let trusted: Vec<(&FusionInput, InputRole)> = inputs.iter().filter(|(i, _)| i.trust > 0.0).copied().collect();
+        let arenas = if config.rollout_steps > 0 { rollout_arenas(&trusted) } else { Vec::new() };
         let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
         let trust: Vec<f64> = inputs.iter().map(|(i, _)| i.trust).collect();
         let obs = &inputs[0].0.model.meta.obs;

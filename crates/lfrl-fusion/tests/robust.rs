@@ -135,6 +135,24 @@ fn median_labels_are_the_honest_ones_where_the_honest_agree() {
 /// With visited samples labelled by their owners, an owner of trust 0 gives its states up to
 /// the method: it weighs 0 in every sample, its own states too.
 #[test]
+fn an_input_of_trust_0_changes_no_bit_of_the_fused_network() {
+    let with_states = |mut model: ModelFile, seed: u64| {
+        model.states = generate_samples(&model.meta.obs, Sampling::Scenes, 300, 5.0, seed).unwrap();
+        model
+    };
+    let honest = FusionInput::new("honest.st", with_states(honest(1), 2));
+    let mut liar = FusionInput::new("liar.st", with_states(liar(), 1));
+    liar.trust = 0.0;
+    for sampling in [Sampling::Uniform, Sampling::Mixed] {
+        let config = FusionConfig { sampling, samples: 600, max_epochs: 3, ..small() };
+        let alone = fuse(std::slice::from_ref(&honest), None, &config, &mut NoObserver).unwrap();
+        let beside = fuse(&[liar.clone(), honest.clone()], None, &config, &mut NoObserver).unwrap();
+        assert_eq!(alone.model.params, beside.model.params, "{sampling:?}");
+        assert_eq!(weights(&beside.report.inputs), [0.0, 1.0], "{sampling:?}");
+    }
+}
+
+#[test]
 fn an_untrusted_owner_labels_none_of_its_states() {
     let with_states = |mut model: ModelFile, seed: u64| {
         model.states = generate_samples(&model.meta.obs, Sampling::Scenes, 300, 5.0, seed).unwrap();
@@ -155,7 +173,7 @@ fn an_untrusted_owner_labels_none_of_its_states() {
     for visited_labels in [VisitedLabels::Owner, VisitedLabels::Kept] {
         let config = FusionConfig { visited_labels, ..config.clone() };
         let outcome = fuse(&privates, None, &config, &mut NoObserver).unwrap();
-        assert_eq!(outcome.report.visited_samples, 600);
+        assert_eq!(outcome.report.visited_samples, 300, "the untrusted input's states are not drawn");
         assert_eq!(weights(&outcome.report.inputs), [0.0, 1.0], "{visited_labels:?}");
     }
 }
