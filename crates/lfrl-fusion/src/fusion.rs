@@ -204,18 +204,14 @@ pub fn fuse_with_threads(
     // Check the inputs.
     let Checked { inputs, reward_scale, gamma, generation, hidden } = check_inputs(privates, shared, config)?;
     // An input of trust 0 weighs nothing, and its states do not shape the samples either.
-    let stateless: Vec<Option<ModelFile>> = inputs
-        .iter()
-        .map(|(i, _)| (i.trust == 0.0 && i.model.n_states() > 0).then(|| without_states(&i.model)))
-        .collect();
+    let stateless: Vec<Option<ModelFile>> = inputs.iter().map(|(i, _)| without_states(i)).collect();
     let sampled: Vec<&ModelFile> =
         inputs.iter().zip(&stateless).map(|((i, _), s)| s.as_ref().unwrap_or(&i.model)).collect();
     // `auto` sampling resolved: mixed when any input carries states, else uniform.
     let config = &config.resolved_for(sampled.iter().any(|m| m.n_states() > 0));
     let reference = &privates[0];
-    let obs = reference.model.meta.obs.clone();
+    let (obs, n_actions) = (reference.model.meta.obs.clone(), reference.model.meta.actions.angular_velocities.len());
     let n_inputs = obs.n_inputs;
-    let n_actions = reference.model.meta.actions.angular_velocities.len();
     // The new model's layer sizes, checked before the samples are generated.
     let sizes = lfrl_rl::network::layer_sizes(n_inputs, &hidden, n_actions);
     lfrl_rl::network::check_parameter_count(&sizes).map_err(Error::config_of)?;
@@ -251,8 +247,7 @@ pub fn fuse_with_threads(
     let input_reports = input_reports(&inputs, &labelled, k, config.method);
 
     // Split: the last `held_out` samples are the validation set.
-    let n_val = config.held_out();
-    let n_train = k - n_val;
+    let (n_val, n_train) = (config.held_out(), k - config.held_out());
     let scaled = scaled_rows(&obs, &x); // [K, n_inputs]
     let (train_x, val_x) = scaled.split_at(n_train * n_inputs);
     let (train_y, val_y) = labelled.labels.split_at(n_train * n_actions);
@@ -268,12 +263,10 @@ pub fn fuse_with_threads(
     let meta = shared_meta(reference, &inputs, config, &lineage, &fit);
     let n_states_kept = states_kept.len() / n_inputs;
     let state_labels = kept_labels.map_or_else(Vec::new, |kept| kept.of_reservoir(&states_kept, n_inputs));
-    let mut model = ModelFile { params, extractor: None, recurrent: None, meta, states: states_kept, state_labels };
-    model.meta.state_arenas = state_arenas;
-    let own_hash = model.tensor_sha256();
-    if let Provenance::Shared(shared) = &mut model.meta.provenance {
-        shared.tensor_sha256 = Some(own_hash);
-    }
+    let model = sealed(
+        ModelFile { params, extractor: None, recurrent: None, meta, states: states_kept, state_labels },
+        state_arenas,
+    );
     let report = FusionReport {
         generation,
         method: config.method,
@@ -374,13 +367,27 @@ fn visited_and_generated(
     sample_counts(config, states, &names)
 }
 
-/// `model` without the states it carries (and their labels), for sampling only.
-fn without_states(model: &ModelFile) -> ModelFile {
-    let mut model = model.clone();
+/// The new model with the arenas of its states, and the hash of its own tensors recorded.
+fn sealed(mut model: ModelFile, state_arenas: Vec<lfrl_rl::StateArena>) -> ModelFile {
+    model.meta.state_arenas = state_arenas;
+    let own_hash = model.tensor_sha256();
+    if let Provenance::Shared(shared) = &mut model.meta.provenance {
+        shared.tensor_sha256 = Some(own_hash);
+    }
+    model
+}
+
+/// The model of an input of trust 0 that carries states, without them (and their labels), for
+/// sampling only; `None` for any other input.
+fn without_states(input: &FusionInput) -> Option<ModelFile> {
+    if input.trust != 0.0 || input.model.n_states() == 0 {
+        return None;
+    }
+    let mut model = input.model.clone();
     model.states.clear();
     model.state_labels.clear();
     model.meta.state_arenas.clear();
-    model
+    Some(model)
 }
 
 /// The pool of sampling and scoring (flush-to-zero on every thread and on the calling one, as
