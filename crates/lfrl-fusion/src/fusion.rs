@@ -586,9 +586,7 @@ fn train_student(
         };
         // On-policy distillation: rounds in which the student drives in the inputs' arenas and
         // their labels there join its samples.
-        // (not in the arenas of inputs of trust 0, which weigh nothing)
-        let trusted: Vec<(&FusionInput, InputRole)> = inputs.iter().filter(|(i, _)| i.trust > 0.0).copied().collect();
-        let arenas = if config.rollout_steps > 0 { rollout_arenas(&trusted) } else { Vec::new() };
+        let arenas = if config.rollout_steps > 0 { rollout_arenas(inputs) } else { Vec::new() };
         let models: Vec<&ModelFile> = inputs.iter().map(|(i, _)| &i.model).collect();
         let trust: Vec<f64> = inputs.iter().map(|(i, _)| i.trust).collect();
         let obs = &inputs[0].0.model.meta.obs;

@@ -38,7 +38,7 @@ pub(crate) struct RolloutArena {
 }
 
 /// The built-in arenas the inputs come from, in the order they first appear: each private's
-/// arena, then the arenas the shared input's states came from (`state_arenas`) or, without
+/// arena (but a private's of trust 0, which labels nothing), then the arenas the shared input's states came from (`state_arenas`) or, without
 /// them, its own inputs' arenas. Names that are no built-in arena (`fused`, an arena file's) are
 /// left out: the cloud has no simulator for them.
 pub(crate) fn rollout_arenas(inputs: &[(&FusionInput, InputRole)]) -> Vec<RolloutArena> {
@@ -47,6 +47,8 @@ pub(crate) fn rollout_arenas(inputs: &[(&FusionInput, InputRole)]) -> Vec<Rollou
     for (input, role) in inputs {
         let model = &input.model;
         let arenas: Vec<String> = match role {
+            // A private of trust 0 weighs nothing: it brings no arena and labels none.
+            InputRole::Private if input.trust == 0.0 => Vec::new(),
             InputRole::Private => vec![model.meta.arena.clone()],
             InputRole::Shared if !model.meta.state_arenas.is_empty() => {
                 model.meta.state_arenas.iter().map(|run| run.arena.clone()).collect()
@@ -69,7 +71,9 @@ pub(crate) fn rollout_arenas(inputs: &[(&FusionInput, InputRole)]) -> Vec<Rollou
             let privates: Vec<usize> = inputs
                 .iter()
                 .enumerate()
-                .filter(|(_, (input, role))| *role == InputRole::Private && input.model.meta.arena == name)
+                .filter(|(_, (input, role))| {
+                    *role == InputRole::Private && input.model.meta.arena == name && input.trust > 0.0
+                })
                 .map(|(j, _)| j)
                 .collect();
             let teachers = if privates.is_empty() { shared.into_iter().collect() } else { privates };
