@@ -146,14 +146,8 @@ fn an_input_of_trust_0_changes_no_bit_of_the_fused_network() {
     // In a built-in arena of its own and in the honest one's, first among the inputs.
     for (sampling, arena) in [(Sampling::Uniform, "env2"), (Sampling::Mixed, "env2"), (Sampling::Mixed, "env1")] {
         liar.model.meta.arena = arena.to_string();
-        let config = FusionConfig {
-            sampling,
-            samples: 600,
-            max_epochs: 3,
-            rollout_steps: 200,
-            rollout_rounds: 1,
-            ..small()
-        };
+        let config =
+            FusionConfig { sampling, samples: 600, max_epochs: 3, rollout_steps: 200, rollout_rounds: 1, ..small() };
         let alone = fuse(std::slice::from_ref(&honest), None, &config, &mut NoObserver).unwrap();
         let beside = fuse(&[liar.clone(), honest.clone()], None, &config, &mut NoObserver).unwrap();
         assert_eq!(alone.report.rollout_arenas, ["env1"]);
