@@ -39,7 +39,7 @@ pub struct AdmissionConfig {
     pub arenas: Vec<ArenaSpec>,
     /// First episode seed (episodes `seed`, `seed + 1`, ..).
     pub seed: u64,
-    /// Navigation episodes of the publish check ([`crate::gate`]): the new generation and the
+    /// Navigation episodes of the publish check ([`crate::GateReport`]): the new generation and the
     /// previous one driven in every arena the lineage has been evaluated in; 0 turns it off.
     /// It runs only when admission does ([`AdmissionConfig::episodes`] > 0).
     pub gate_episodes: usize,

@@ -38,7 +38,7 @@ pub struct GenerationEvaluation {
     /// One report per arena, in the order they were asked for; each holds its episode counts
     /// and first seed.
     pub results: Vec<EvalReport>,
-    /// Written by the evolver's publish check ([`crate::gate`]); any other evaluation of the
+    /// Written by the evolver's publish check ([`crate::GateReport`]); any other evaluation of the
     /// same model replaces it. Left out of the JSON when `false`.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub publish_check: bool,
