@@ -87,7 +87,8 @@ fn learner_options_come_from_the_config_file() {
 
 /// `[dqn] history = 2` from the command line: the model records the history, `eval` drives it,
 /// two such models fuse (uniform samples of two observations, and their kept states), and a
-/// model of another history is refused, naming the history, by `fuse` and by `train --init`.
+/// model of another history is refused, naming the history, by `fuse`, by `train --init` and,
+/// before step 0, by `train --upload` into a store of one-observation models.
 #[test]
 fn a_history_model_evaluates_and_fuses_and_never_mixes_with_another_history() {
     let dir = tempfile::tempdir().unwrap();
@@ -120,6 +121,12 @@ fn a_history_model_evaluates_and_fuses_and_never_mixes_with_another_history() {
     let err = fails(&["train", "--env", "env2", "--steps", "300", "--init", "a.st", "-q", "--out", "y.st"], d);
     assert!(err.contains("a history of 2") && err.contains("[dqn] history"), "{err}");
     assert!(!d.join("x.st").exists() && !d.join("y.st").exists());
+    // A store of one-observation models refuses a history run's upload before it trains.
+    ok(&["cloud", "init", "--store", "S"], d);
+    let upload = ["train", "--env", "env1", "--steps", "300", "--config", "h2.toml", "--upload", "S", "-q"];
+    let err = fails(&[&upload[..], &["--out", "u.st"]].concat(), d);
+    assert!(err.contains("--upload") && err.contains("would be refused") && err.contains("history"), "{err}");
+    assert!(!d.join("u.st").exists(), "refused before step 0");
     std::fs::write(d.join("bad.toml"), "[dqn]\nhistory = 9\n").unwrap();
     let err = fails(&["train", "--env", "env1", "--steps", "300", "--config", "bad.toml", "-q"], d);
     assert!(err.contains("history") && err.contains("must be in 1..=8, got 9"), "{err}");

@@ -191,7 +191,7 @@ impl Job {
         let upload_url = upload.clone();
         let upload = upload.as_deref().map(Store::open_or_create).transpose()?;
         if let Some(store) = &upload {
-            check_upload_spec(store, &config.sim)?;
+            check_upload_spec(store, &config)?;
             check_upload_signer(store, key.as_ref(), robot.as_deref())?;
         }
         let robot = robot.clone();
@@ -262,10 +262,12 @@ fn cores() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
-/// Refuse an `--upload` store whose spec is not the one the run's models will have: they would
-/// be refused after training, so refuse them before step 0.
-pub fn check_upload_spec(store: &Store, sim: &lfrl_sim::SimConfig) -> Result<()> {
-    let spec = lfrl_cloud::StoreSpec { obs: lfrl_rl::obs_spec(sim), actions: lfrl_rl::action_spec() };
+/// Refuse an `--upload` store whose spec is not the one the run's models will have (the
+/// simulator's observation over `[dqn] history`): they would be refused after training, so
+/// refuse them before step 0.
+pub fn check_upload_spec(store: &Store, config: &RunConfig) -> Result<()> {
+    let obs = lfrl_rl::with_history(lfrl_rl::obs_spec(&config.sim), config.dqn.history);
+    let spec = lfrl_cloud::StoreSpec { obs, actions: lfrl_rl::action_spec() };
     store.check_spec(&spec).map_err(|error| match error {
         lfrl_cloud::Error::Refused(reason) => {
             anyhow::anyhow!("--upload {}: the trained models would be refused: {reason}", store.url())

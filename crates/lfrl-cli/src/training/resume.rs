@@ -91,7 +91,7 @@ impl Job {
         let store = upload.as_deref().map(Store::open_or_create).transpose()?;
         if let Some(store) = &store {
             // The store's spec, and its enrolled robots, may have changed since the run stopped.
-            super::check_upload_spec(store, &config.sim)?;
+            super::check_upload_spec(store, &config)?;
             super::check_upload_signer(store, key.as_ref(), robot.as_deref())?;
         }
         Ok(Job {
