@@ -183,7 +183,8 @@ pub fn admit(
                 None,
                 Some(format!(
                     "admission: its arena `{claimed}` is not one the cloud can build (a built-in: {}{}); give \
-                     it with --admit-arena FILE.toml, or admit untested privates with --trust",
+                     it with --admit-arena FILE.toml, or admit untested privates with --trust, after \
+                     `lfrl cloud readmit` lifts this refusal",
                     ArenaSpec::builtin_names().join(", "),
                     config.arenas.iter().map(|a| format!(", {}", a.name)).collect::<String>()
                 )),

@@ -129,6 +129,10 @@ pub enum Error {
     /// An enrollment refused, e.g. `cannot enroll: robot tb3-a is enrolled with another key`.
     #[error("cannot enroll: {0}")]
     Enroll(String),
+    /// A readmission refused before any refusal was lifted, e.g. `cannot readmit: private
+    /// 1fd0.. is not refused` ([`Store::readmit`](crate::Store::readmit)).
+    #[error("cannot readmit: {0}")]
+    Readmit(String),
     /// An evolution that cannot go on, e.g. `cannot evolve: min_privates must be at least 1`.
     #[error("cannot evolve: {0}")]
     Evolve(String),

@@ -65,7 +65,7 @@
 //! | `store.json` | marker `{"format":"lfrl-store","version":1,"obs_spec":{..},"action_spec":{..}}`: the spec every model of the store has ([`StoreSpec`]; a store made before it was recorded has only `format` and `version`, and takes its latest generation's) | create-only, before the first other object ([`Store::init`], or the first upload or generation): the spec is fixed once; one whose spec does not read is written again by the next good upload |
 //! | `privates/<sha256>.st` | an uploaded private model, named by the SHA-256 of its tensor data ([`lfrl_rl::ModelFile::tensor_sha256`]) | create-only: a second upload of the same tensors writes nothing once it has checked the stored copy; a damaged copy is replaced |
 //! | `shared/<NNNNNN>.st` | the shared model of generation N, zero-padded to 6 digits (`000001.st` is 1G) | create-only: exactly one evolver wins a generation number; never overwritten |
-//! | `refused/<sha256>.json` | why the evolver refused the private `privates/<sha256>.st`: `{"key", "sha256", "reason", "time"}` (RFC 3339, UTC), and `"damaged": true` when the stored copy was damaged | create-only; removed by an upload that wrote the copy, or found the refusal of a damaged one; a damaged record is written again |
+//! | `refused/<sha256>.json` | why the evolver refused the private `privates/<sha256>.st`: `{"key", "sha256", "reason", "time"}` (RFC 3339, UTC), and `"damaged": true` when the stored copy was damaged | create-only; removed by an upload that wrote the copy, or found the refusal of a damaged one, or by `lfrl cloud readmit` ([`Store::readmit`]: the private is pending again); a damaged record is written again |
 //! | `lineage/<NNNNNN>.json` | the privates generation N fused ([`LineageRecord`]): `{"format":"lfrl-lineage", "generation", "key", "sha256", "previous", "privates"}` | create-only, right after the generation, by its evolver; any evolution writes a readable generation's missing record |
 //! | `evals/<NNNNNN>.json` | the greedy evaluation of generation N without further training ([`GenerationEvaluation`]): `{"format":"lfrl-eval", "generation", "key", "sha256", "time", "seconds", "results"}`, `results` holding one `lfrl eval --json` object per arena | create-only, only for a generation the store holds with that `sha256` |
 //! | `results/lifelong.json`, `results/test-<NNNNNN>.json`, `results/<sha256>.st` | a sharded experiment's results (`lfrl_lab::shards`): a seed's lifelong loop, a test run, a model that is no private; the evolver never reads them | create-only, by the shard that ran them |
@@ -83,7 +83,8 @@
 //!
 //! Every object is read with a bound; one that does not read as what its key names, is larger,
 //! or (folder store) is not a regular file is listed as [`Damaged`], never fatal, and only a
-//! damaged object is ever removed ([`Store::delete`]), by the write that replaces it. Model files are
+//! damaged object is ever removed ([`Store::delete`]), by the write that replaces it, and a
+//! refusal record, when its refusal is lifted ([`Store::readmit`]). Model files are
 //! the `.st` files of `lfrl_rl::ModelFile` (safetensors, readable by PyTorch).
 //!
 //! A location is a store when it holds `store.json` of format `lfrl-store` and version 1, or
@@ -135,6 +136,7 @@ pub use crate::layout::{
 pub use crate::layout::{check_enrolled_name, parse_enrollment_key, parse_signature_key};
 pub use crate::lineage::{LINEAGE_FORMAT, LineageRecord};
 pub use crate::models::{Damaged, Refusal, UploadOutcome, is_shared};
+pub use crate::readmit::{MIN_PREFIX_DIGITS, Readmission};
 pub use crate::signing::{
     ENROLLMENT_FORMAT, EnrollOutcome, EnrolledRobot, Enrollments, MAX_KEY_FILE_BYTES, PublicKey, RobotKey,
     SIGNATURE_FORMAT, SIGNED_PREFIX, SignatureRecord, sign_private, verify,
@@ -160,6 +162,7 @@ mod journal;
 mod layout;
 mod lineage;
 mod models;
+mod readmit;
 mod signing;
 mod state;
 mod store;

@@ -343,7 +343,8 @@ impl Store {
 
     /// Remove the object under `key` (nothing when there is none). Only repairs remove: a
     /// damaged object (one that does not read back as what its key names) is removed by the
-    /// upload or evolver that writes a good one in its place; see the crate docs.
+    /// upload or evolver that writes a good one in its place; see the crate docs. And a
+    /// refusal record is removed when its refusal is lifted ([`Store::readmit`]).
     pub fn delete(&self, key: &Key) -> Result<()> {
         let objects = &self.inner.objects;
         let path = ObjectPath::from(key.as_str());

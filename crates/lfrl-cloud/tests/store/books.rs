@@ -343,3 +343,67 @@ pub fn an_idle_evolution_reads_no_generation_model(backend: &Backend) {
     let busy = busy_store.requests();
     assert!(busy.bytes >= sizes.iter().sum::<u64>(), "an evolution that fuses read {busy}, the models {sizes:?}");
 }
+
+/// A readmitted private is pending again, though the index written since its refusal keeps the
+/// refusal record (and its size and time) and the private among the unfused; the next evolution
+/// fuses it. Only a refused private that would then be pending is readmitted.
+pub fn a_readmitted_private_is_pending_again_across_an_index(backend: &Backend) {
+    let store = &backend.store;
+    populate(store, 1, 9, true);
+    let refused = store.upload_private_model(&trained_private(5001)).unwrap().sha256;
+    let other = store.upload_private_model(&trained_private(5002)).unwrap().sha256;
+    store.put_refused(&refused, "admission: its arena `corridor` is not one the cloud can build").unwrap();
+    store.put_refused(&other, "another reason").unwrap();
+    populate(store, 10, 10, true);
+    let index = store.get_index(10).unwrap();
+    assert!(index.refused.iter().any(|r| r.sha256 == refused), "the index keeps the refusal");
+    assert!(index.unfused.iter().any(|p| p.sha256 == refused), "and the private among the unfused");
+    let books = Books::read(&backend.reopen(), false).unwrap();
+    assert_eq!((books.index, books.pending().count()), (Some(10), 0));
+
+    // A prefix of 10 hex digits names it; checked before anything is lifted.
+    let fused = trained_private(3).tensor_sha256();
+    let bad = |privates: &[&str]| backend.reopen().readmit(privates).unwrap_err().to_string();
+    let error = bad(&[&refused[..10], "xyz"]);
+    assert!(error.starts_with("invalid sha256 \"xyz\": expected 64 hex digits"), "{error}");
+    let error = bad(&[&refused[..10], &fused]);
+    assert_eq!(error, format!("cannot readmit: private {fused} is not refused: it was fused by 3G"));
+    assert_eq!(store.refused().unwrap().len(), 2, "nothing lifted");
+    let lifted = backend.reopen().readmit(&[&refused[..10]]).unwrap();
+    assert_eq!(lifted.len(), 1);
+    assert_eq!(
+        (lifted[0].sha256.as_str(), lifted[0].reason.as_str()),
+        (refused.as_str(), "admission: its arena `corridor` is not one the cloud can build")
+    );
+
+    let books = Books::read(&backend.reopen(), false).unwrap();
+    assert_eq!(books.pending().map(|p| p.sha256.as_str()).collect::<Vec<_>>(), [refused.as_str()]);
+    assert_eq!(books.refused.iter().map(|r| r.sha256.as_str()).collect::<Vec<_>>(), [other.as_str()]);
+    let state = StoreState::read(&backend.reopen()).unwrap();
+    assert_eq!(state.pending().map(|p| p.sha256.as_str()).collect::<Vec<_>>(), [refused.as_str()]);
+    let error = bad(&[&refused]);
+    assert_eq!(
+        error,
+        format!("cannot readmit: private {refused} is not refused: it is pending (the next evolution judges it)")
+    );
+
+    // A refusal of a private fused (before the index) is kept by --all, refused by name.
+    store.put_refused(&fused, "a refusal of a private fused").unwrap();
+    let error = bad(&[&fused]);
+    assert_eq!(
+        error,
+        format!("cannot readmit: private {fused} was fused by 3G: lifting its refusal would not make it pending")
+    );
+    let all = backend.reopen().readmit_all().unwrap();
+    assert_eq!(all.lifted.iter().map(|r| r.sha256.as_str()).collect::<Vec<_>>(), [other.as_str()]);
+    assert_eq!(
+        all.kept.iter().map(|(r, why)| (r.sha256.as_str(), why.as_str())).collect::<Vec<_>>(),
+        [(fused.as_str(), "was fused by 3G")]
+    );
+
+    let published = evolve(&backend.reopen(), &config(), &mut NoObserver).unwrap().published.unwrap();
+    let mut expected = vec![refused, other];
+    expected.sort();
+    assert_eq!(published.fused, expected, "both readmitted privates are fused");
+    assert_each_fused_once(store);
+}

@@ -78,6 +78,7 @@ on_every_backend!(
     books::racing_evolvers_fuse_each_private_once_across_an_index,
     books::racing_uploads_and_evolvers_journal_each_private_once,
     books::privates_without_journal_entries_are_found_by_a_reconciliation,
+    books::a_readmitted_private_is_pending_again_across_an_index,
 );
 
 /// Evaluating needs no store: a model that does not fit the simulator is an error.
