@@ -210,3 +210,81 @@ fn the_publish_check_refuses_the_private_that_makes_a_generation_fall_and_publis
     assert_eq!(stored["results"][0]["episodes"], 5, "{stored}");
     assert_eq!(stored.get("publish_check"), None, "{stored}");
 }
+
+#[test]
+fn a_refused_private_readmitted_is_fused_by_the_next_evolution_with_its_arena_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let corridor = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/corridor.toml");
+    std::fs::copy(&corridor, d.join("corridor.toml")).unwrap();
+    ok(&["train", "--env", "corridor.toml", "--steps", "300", "--eval-episodes", "0", "-q", "--out", "c.st"], d);
+    let c = sha(d, "c.st");
+    let evolve = |store: &str, more: &[&str]| {
+        let args =
+            [&["cloud", "evolve", "--store", store, "--samples", "1000", "--admit-episodes", "20", "--json"][..], more]
+                .concat();
+        json(&ok(&args, d))
+    };
+    // Driven in the corridor (300 steps do not learn it), it is admitted with the bars lowered.
+    let with_file = [
+        "--admit-arena",
+        "corridor.toml",
+        "--admit-min-success",
+        "0",
+        "--admit-max-collision",
+        "1",
+        "--no-calibration",
+    ];
+    ok(&["upload", "c.st", "--store", "store"], d);
+    let refused = evolve("store", &[]);
+    assert_eq!(refused["refused"][0]["sha256"], c.as_str(), "{refused}");
+    let reason = refused["refused"][0]["reason"].as_str().unwrap().to_string();
+    assert!(reason.contains("not one the cloud can build") && reason.contains("lfrl cloud readmit"), "{reason}");
+    // Refused for good: the arena file comes too late.
+    let late = evolve("store", &with_file);
+    assert!(late["published"].is_null() && late["pending"] == 0, "{late}");
+    let status = ok(&["cloud", "status", "--store", "store"], d);
+    assert!(status.contains("lift a refusal with `lfrl cloud readmit --store URL SHA256`"), "{status}");
+
+    // Errors, before anything is lifted.
+    let err = fails(&["cloud", "readmit", "--store", "store", "xyz"], d);
+    assert!(err.contains("invalid sha256 \"xyz\": expected 64 hex digits"), "{err}");
+    let zeros = "0".repeat(64);
+    let err = fails(&["cloud", "readmit", "--store", "store", &c, &zeros], d);
+    assert!(err.contains(&format!("cannot readmit: private {zeros} is not refused")), "{err}");
+    let err = fails(&["cloud", "readmit", "--store", "nowhere", &c], d);
+    assert!(err.contains("no store at nowhere"), "{err}");
+    assert!(!d.join("nowhere").exists(), "readmit makes no store");
+
+    // Readmitted by a prefix, it is pending again and the next evolution fuses it.
+    let lifted = json(&ok(&["cloud", "readmit", "--store", "store", &c[..12], "--json"], d));
+    assert_eq!(lifted, serde_json::json!([{ "sha256": c, "reason": reason }]));
+    assert!(!d.join(format!("store/refused/{c}.json")).exists());
+    let err = fails(&["cloud", "readmit", "--store", "store", &c], d);
+    assert!(err.contains("is not refused: it is pending"), "{err}");
+    let fused = evolve("store", &with_file);
+    assert_eq!(fused["published"]["fused"], serde_json::json!([c]), "{fused}");
+    assert_eq!(fused["admission"][0]["tested"], true, "{fused}");
+    let status = json(&ok(&["cloud", "status", "--store", "store", "--json"], d));
+    assert_eq!(status["fused"][0]["sha256"], c.as_str(), "{status}");
+    assert_eq!(status["fused"][0]["fused_in"], 1, "{status}");
+    assert_eq!((status["pending"].as_array().unwrap().len(), status["refused"].as_array().unwrap().len()), (0, 0));
+
+    // A fused private is not readmitted, even with a refusal of its own (written by hand).
+    let err = fails(&["cloud", "readmit", "--store", "store", &c], d);
+    assert!(err.contains("is not refused: it was fused by 1G"), "{err}");
+    let store = lfrl_cloud::Store::open(d.join("store").to_str().unwrap()).unwrap();
+    store.put_refused(&c, "by hand").unwrap();
+    let err = fails(&["cloud", "readmit", "--store", "store", &c], d);
+    assert!(err.contains("was fused by 1G: lifting its refusal would not make it pending"), "{err}");
+
+    // --all, as text: every refusal of a private not fused.
+    ok(&["upload", "c.st", "--store", "other"], d);
+    evolve("other", &[]);
+    let all = ok(&["cloud", "readmit", "--store", "other", "--all"], d);
+    assert!(all.starts_with(&format!("readmitted {} (was refused: {reason})\n", &c[..8])), "{all}");
+    assert!(all.contains("store other: 1 readmitted, pending again"), "{all}");
+    let all = ok(&["cloud", "readmit", "--store", "store", "--all"], d);
+    assert!(all.contains(&format!("kept the refusal of {}: it was fused by 1G", &c[..8])), "{all}");
+    assert!(all.contains("no refusal lifted"), "{all}");
+}

@@ -1,5 +1,6 @@
 //! `lfrl cloud evolve | run | status`: the cloud side of Algorithm 1 on a model store, with
-//! `--eval` evaluating each new generation and storing the result beside it.
+//! `--eval` evaluating each new generation and storing the result beside it; `init`, `enroll`
+//! and `readmit` (lift refusals) look after the store.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -41,6 +42,9 @@ enum Command {
     /// privates signed by their keys (`upload --key`, `train --upload URL --key`); a store that
     /// enrolls none is open and fuses every upload.
     Enroll(enroll::EnrollArgs),
+    /// Lift the evolver's refusals of privates (refused/<sha256>.json): the next evolution judges
+    /// them again as pending, e.g. with the --admit-arena FILE.toml or --trust they lacked.
+    Readmit(readmit::ReadmitArgs),
 }
 
 #[derive(clap::Args)]
@@ -177,6 +181,7 @@ pub fn run(args: Args) -> Result<()> {
         }
         Command::Init(args) => init(&args),
         Command::Enroll(args) => enroll::run(&args),
+        Command::Readmit(args) => readmit::run(&args),
     }
 }
 
@@ -747,6 +752,7 @@ fn print_privates(state: &Books, pending: &[&lfrl_cloud::PrivateInfo]) {
         for r in &state.refused {
             println!("  {}  {}  {}", r.key, time(r.time), r.reason);
         }
+        println!("(lift a refusal with `lfrl cloud readmit --store URL SHA256`)");
     }
 }
 
@@ -869,3 +875,4 @@ fn status_json(store: &Store, view: &StatusView, evaluations: &Evaluations) -> s
 }
 
 mod enroll;
+mod readmit;
