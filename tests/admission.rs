@@ -71,13 +71,19 @@ fn liars_are_refused_by_simulation_with_their_figures_and_honest_privates_fused(
     assert_eq!(open["admission"], serde_json::json!([]));
 }
 
+/// `corridor.toml` (examples/, an arena the cloud cannot build by name) into `d`, and `c.st`, a
+/// private trained there for 300 steps (too few to learn it).
+fn corridor_private(d: &Path) {
+    let corridor = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/corridor.toml");
+    std::fs::copy(&corridor, d.join("corridor.toml")).unwrap();
+    ok(&["train", "--env", "corridor.toml", "--steps", "300", "--eval-episodes", "0", "-q", "--out", "c.st"], d);
+}
+
 #[test]
 fn a_private_of_an_arena_the_cloud_cannot_build_is_refused_unless_given_or_trusted() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let corridor = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/corridor.toml");
-    std::fs::copy(&corridor, d.join("corridor.toml")).unwrap();
-    ok(&["train", "--env", "corridor.toml", "--steps", "300", "--eval-episodes", "0", "-q", "--out", "c.st"], d);
+    corridor_private(d);
     let evolve = |store: &str, more: &[&str]| {
         ok(&["upload", "c.st", "--store", store], d);
         let args =
@@ -215,9 +221,7 @@ fn the_publish_check_refuses_the_private_that_makes_a_generation_fall_and_publis
 fn a_refused_private_readmitted_is_fused_by_the_next_evolution_with_its_arena_file() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let corridor = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/corridor.toml");
-    std::fs::copy(&corridor, d.join("corridor.toml")).unwrap();
-    ok(&["train", "--env", "corridor.toml", "--steps", "300", "--eval-episodes", "0", "-q", "--out", "c.st"], d);
+    corridor_private(d);
     let c = sha(d, "c.st");
     let evolve = |store: &str, more: &[&str]| {
         let args =
