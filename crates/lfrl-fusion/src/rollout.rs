@@ -38,9 +38,9 @@ pub(crate) struct RolloutArena {
 }
 
 /// The built-in arenas the inputs come from, in the order they first appear: each private's
-/// arena (but a private's of trust 0, which labels nothing), then the arenas the shared input's states came from (`state_arenas`) or, without
-/// them, its own inputs' arenas. Names that are no built-in arena (`fused`, an arena file's) are
-/// left out: the cloud has no simulator for them.
+/// arena (but a private's of trust 0, which labels nothing), then the arenas the shared input's
+/// states came from (`state_arenas`) or, without them, its own inputs' arenas. Names that are no
+/// built-in arena (`fused`, an arena file's) are left out: the cloud has no simulator for them.
 pub(crate) fn rollout_arenas(inputs: &[(&FusionInput, InputRole)]) -> Vec<RolloutArena> {
     let mut names: Vec<String> = Vec::new();
     let shared = inputs.iter().position(|(_, role)| *role == InputRole::Shared);
