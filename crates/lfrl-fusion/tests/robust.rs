@@ -132,8 +132,8 @@ fn median_labels_are_the_honest_ones_where_the_honest_agree() {
     assert!(agreement(&entropy.model, &h) < 0.5, "entropy follows the liar");
 }
 
-/// With visited samples labelled by their owners, an owner of trust 0 gives its states up to
-/// the method: it weighs 0 in every sample, its own states too.
+/// An input of trust 0 brings no states to the samples and no arena to the rollouts: the fused
+/// network is the one without it, bit for bit.
 #[test]
 fn an_input_of_trust_0_changes_no_bit_of_the_fused_network() {
     let with_states = |mut model: ModelFile, seed: u64| {
@@ -157,6 +157,8 @@ fn an_input_of_trust_0_changes_no_bit_of_the_fused_network() {
     }
 }
 
+/// With visited samples labelled by their owners, an owner of trust 0 labels none: its states
+/// are not drawn, and it weighs 0 in every sample.
 #[test]
 fn an_untrusted_owner_labels_none_of_its_states() {
     let with_states = |mut model: ModelFile, seed: u64| {
